@@ -1,0 +1,1 @@
+"""Calibration of attitude estimates against KITTI odometry ground-truth poses."""

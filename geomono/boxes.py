@@ -1,0 +1,108 @@
+"""3D boxes in KITTI's convention: corners, projection, ``alpha <-> rotation_y``, change of frame.
+
+A box is ``(h, w, l)`` metres with its bottom centre at ``location`` and heading ``rotation_y``
+about the frame's y axis (y down). The box's length axis points along ``[cos ry, 0, -sin ry]``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from geomono.camera import Intrinsics
+from geomono.kitti import KittiObject
+
+
+def wrap_angle(angle_rad: float | np.ndarray) -> float | np.ndarray:
+    """Wrap to [-pi, pi)."""
+    return (np.asarray(angle_rad) + math.pi) % (2 * math.pi) - math.pi
+
+
+def alpha_from_rotation_y(rotation_y: float, x: float, z: float) -> float:
+    """Observation angle ``alpha = ry - atan2(x, z)`` (KITTI devkit), wrapped to [-pi, pi)."""
+    return float(wrap_angle(rotation_y - math.atan2(x, z)))
+
+
+def rotation_y_from_alpha(alpha: float, x: float, z: float) -> float:
+    """Heading ``ry = alpha + atan2(x, z)``, wrapped to [-pi, pi)."""
+    return float(wrap_angle(alpha + math.atan2(x, z)))
+
+
+def box_corners(dimensions: np.ndarray, location: np.ndarray, rotation_y: float) -> np.ndarray:
+    """The 8 corners of a box, (8, 3) float64, in the box's frame, metres.
+
+    Order: bottom face 0-3 then top face 4-7 (y up is negative), each counter-clockwise seen from
+    above starting at the front-left corner.
+    """
+    h, w, l = (float(v) for v in dimensions)
+    x = np.array([l, l, -l, -l, l, l, -l, -l]) / 2.0
+    y = np.array([0, 0, 0, 0, -h, -h, -h, -h], dtype=np.float64)
+    z = np.array([w, -w, -w, w, w, -w, -w, w]) / 2.0
+    c, s = math.cos(rotation_y), math.sin(rotation_y)
+    R = np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+    return (R @ np.stack([x, y, z])).T + np.asarray(location, dtype=np.float64)
+
+
+def object_corners(obj: KittiObject) -> np.ndarray:
+    """Corners of a label's box, (8, 3) float64."""
+    return box_corners(obj.dimensions, obj.location, obj.rotation_y)
+
+
+def heading_vector(rotation_y: float) -> np.ndarray:
+    """Unit vector of the box's length axis, ``[cos ry, 0, -sin ry]``."""
+    return np.array([math.cos(rotation_y), 0.0, -math.sin(rotation_y)])
+
+
+def rotation_y_from_heading(direction: np.ndarray) -> float:
+    """Heading about the y axis of a direction vector (its y component is ignored)."""
+    return math.atan2(-float(direction[2]), float(direction[0]))
+
+
+def box_2d_from_corners(corners: np.ndarray, intr: Intrinsics, clip: bool = True) -> tuple[float, ...] | None:
+    """The 2D box ``(left, top, right, bottom)`` px of projected corners, or None when behind the camera.
+
+    Corners behind a near plane (z < 0.1 m) are dropped; with ``clip`` the box is clipped to the
+    image (which needs ``intr`` to know the image size).
+    """
+    front = corners[corners[:, 2] > 0.1]
+    if len(front) == 0:
+        return None
+    uv = intr.project(front)
+    left, top = uv.min(axis=0)
+    right, bottom = uv.max(axis=0)
+    if clip and intr.size is not None:
+        w, h = intr.size
+        left, right = np.clip([left, right], 0, w - 1)
+        top, bottom = np.clip([top, bottom], 0, h - 1)
+        if right <= left or bottom <= top:
+            return None
+    return (float(left), float(top), float(right), float(bottom))
+
+
+def rotate_object(obj: KittiObject, R_new_old: np.ndarray, intr: Intrinsics | None = None) -> KittiObject:
+    """Express a labelled box in a frame rotated about the camera centre: ``X_new = R_new_old @ X_old``.
+
+    The bottom centre moves as a point; ``rotation_y`` becomes the heading of the rotated length
+    axis about the new y axis; ``alpha`` follows; with ``intr`` the 2D box is recomputed from the
+    rotated corners (clipped to the image). The box stays upright in the new frame: KITTI labels
+    cannot carry the small tilt that a pitch or roll of a degree or two gives it.
+    ``DontCare`` entries keep their fields.
+    """
+    if obj.type == "DontCare":
+        return obj
+    R = np.asarray(R_new_old, dtype=np.float64)
+    loc = R @ np.asarray(obj.location, dtype=np.float64)
+    ry = rotation_y_from_heading(R @ heading_vector(obj.rotation_y))
+    bbox = obj.bbox
+    if intr is not None:
+        corners = (R @ object_corners(obj).T).T
+        new_box = box_2d_from_corners(corners, intr)
+        if new_box is not None:
+            bbox = new_box
+    return obj.with_(
+        location=tuple(float(v) for v in loc),
+        rotation_y=float(wrap_angle(ry)),
+        alpha=alpha_from_rotation_y(ry, loc[0], loc[2]),
+        bbox=tuple(float(v) for v in bbox),
+    )

@@ -1,0 +1,210 @@
+"""Pinhole intrinsics: from KITTI matrices, numbers or a field of view; resize, crop; project, unproject.
+
+Convention: pixel ``(u, v)`` = (column, row), centre of the top-left pixel at ``(0, 0)``;
+``K = [[fx, 0, cx], [0, fy, cy], [0, 0, 1]]``. Points are in the ``cam`` frame, metres.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from geomono.errors import CameraError
+
+
+@dataclass(frozen=True)
+class Intrinsics:
+    """Pinhole camera intrinsics, optionally with the image size they belong to.
+
+    Attributes
+    ----------
+    fx, fy : float
+        Focal lengths, px. Finite and positive.
+    cx, cy : float
+        Principal point, px.
+    width, height : int or None
+        Image size, px, when known.
+    assumed : bool
+        True when the values were assumed (from a default field of view), not measured.
+    """
+
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    width: int | None = None
+    height: int | None = None
+    assumed: bool = False
+
+    def __post_init__(self) -> None:
+        for name in ("fx", "fy", "cx", "cy"):
+            value = getattr(self, name)
+            if not isinstance(value, (int, float, np.floating, np.integer)) or not math.isfinite(value):
+                raise CameraError(f"intrinsics: {name} must be a finite number, got {value!r}")
+            object.__setattr__(self, name, float(value))
+        if self.fx <= 0 or self.fy <= 0:
+            raise CameraError(f"intrinsics: focal lengths must be positive, got fx={self.fx}, fy={self.fy}")
+        for name in ("width", "height"):
+            value = getattr(self, name)
+            if value is not None:
+                if int(value) <= 0:
+                    raise CameraError(f"intrinsics: {name} must be positive, got {value}")
+                object.__setattr__(self, name, int(value))
+
+    # ------------------------------------------------------------------ construction
+    @classmethod
+    def from_K(cls, K: np.ndarray, width: int | None = None, height: int | None = None) -> Intrinsics:
+        """From a 3x3 camera matrix (skew must be zero)."""
+        K = np.asarray(K, dtype=np.float64)
+        if K.shape != (3, 3):
+            raise CameraError(f"intrinsics: K must be 3x3, got shape {K.shape}")
+        if not np.all(np.isfinite(K)):
+            raise CameraError("intrinsics: K contains NaN or infinity")
+        if abs(K[0, 1]) > 1e-6 * max(abs(K[0, 0]), 1.0):
+            raise CameraError("intrinsics: skewed cameras are not supported")
+        if abs(K[2, 2]) < 1e-12:
+            raise CameraError("intrinsics: K[2, 2] is zero")
+        K = K / K[2, 2]
+        return cls(K[0, 0], K[1, 1], K[0, 2], K[1, 2], width, height)
+
+    @classmethod
+    def from_P(cls, P: np.ndarray, width: int | None = None, height: int | None = None) -> Intrinsics:
+        """From a KITTI 3x4 projection matrix (``P2``): ``K = P[:, :3]``."""
+        P = np.asarray(P, dtype=np.float64)
+        if P.shape != (3, 4):
+            raise CameraError(f"intrinsics: P must be 3x4, got shape {P.shape}")
+        return cls.from_K(P[:, :3], width, height)
+
+    @classmethod
+    def from_fov(cls, hfov_deg: float, width: int, height: int) -> Intrinsics:
+        """Assumed intrinsics from a horizontal field of view, principal point at the image centre.
+
+        ``fx = fy = (W / 2) / tan(hfov / 2)``; the result is marked ``assumed``.
+        """
+        if not (math.isfinite(hfov_deg) and 0.0 < hfov_deg < 180.0):
+            raise CameraError(f"intrinsics: field of view must be in (0, 180) degrees, got {hfov_deg}")
+        f = (width / 2.0) / math.tan(math.radians(hfov_deg) / 2.0)
+        return cls(f, f, (width - 1) / 2.0, (height - 1) / 2.0, width, height, assumed=True)
+
+    @classmethod
+    def from_string(cls, text: str, width: int | None = None, height: int | None = None) -> Intrinsics:
+        """From ``"fx,fy,cx,cy"`` (as the ``--intrinsics`` flag takes it)."""
+        parts = [p.strip() for p in text.split(",")]
+        if len(parts) != 4:
+            raise CameraError(f"intrinsics: expected 'fx,fy,cx,cy', got {text!r}")
+        try:
+            fx, fy, cx, cy = (float(p) for p in parts)
+        except ValueError:
+            raise CameraError(f"intrinsics: expected four numbers 'fx,fy,cx,cy', got {text!r}") from None
+        return cls(fx, fy, cx, cy, width, height)
+
+    # ------------------------------------------------------------------ views
+    @property
+    def K(self) -> np.ndarray:
+        """The 3x3 camera matrix, float64."""
+        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
+
+    @property
+    def K_inv(self) -> np.ndarray:
+        """The inverse of :attr:`K`, float64."""
+        return np.array(
+            [[1.0 / self.fx, 0.0, -self.cx / self.fx], [0.0, 1.0 / self.fy, -self.cy / self.fy], [0.0, 0.0, 1.0]]
+        )
+
+    @property
+    def size(self) -> tuple[int, int] | None:
+        """``(width, height)`` px, or None when unknown."""
+        if self.width is None or self.height is None:
+            return None
+        return (self.width, self.height)
+
+    def with_size(self, width: int, height: int) -> Intrinsics:
+        """The same intrinsics, tagged with an image size."""
+        return replace(self, width=width, height=height)
+
+    # ------------------------------------------------------------------ image operations
+    def scaled(self, sx: float, sy: float | None = None) -> Intrinsics:
+        """Intrinsics of the image resized by ``(sx, sy)``.
+
+        Per ``CONVENTIONS.md``: ``fx, cx`` scale by ``sx`` and ``fy, cy`` by ``sy``, i.e. the pixel
+        map ``u' = sx u``. ``cv2.resize`` maps pixel centres as ``u' = sx (u + 0.5) - 0.5``, which
+        differs by ``0.5 (sx - 1)`` px; :func:`geomono.images.resize` warps with ``u' = sx u`` exactly.
+        """
+        sy = sx if sy is None else sy
+        width = None if self.width is None else int(round(self.width * sx))
+        height = None if self.height is None else int(round(self.height * sy))
+        return replace(
+            self,
+            fx=self.fx * sx,
+            fy=self.fy * sy,
+            cx=self.cx * sx,
+            cy=self.cy * sy,
+            width=width,
+            height=height,
+        )
+
+    def resized_to(self, width: int, height: int) -> Intrinsics:
+        """Intrinsics of the image resized to ``(width, height)`` px; needs a known size."""
+        if self.size is None:
+            raise CameraError("intrinsics: cannot resize intrinsics with an unknown image size")
+        return self.scaled(width / self.width, height / self.height)
+
+    def cropped(self, u0: int, v0: int, width: int | None = None, height: int | None = None) -> Intrinsics:
+        """Intrinsics of the crop whose top-left pixel is ``(u0, v0)`` of this image."""
+        return replace(self, cx=self.cx - u0, cy=self.cy - v0, width=width, height=height)
+
+    # ------------------------------------------------------------------ geometry
+    def project(self, points_cam: np.ndarray) -> np.ndarray:
+        """Project points to pixels.
+
+        Parameters
+        ----------
+        points_cam : (N, 3) float64, cam frame, metres. Points must have ``z > 0`` to be meaningful.
+
+        Returns
+        -------
+        (N, 2) float64 pixels ``(u, v)``.
+        """
+        X = np.asarray(points_cam, dtype=np.float64).reshape(-1, 3)
+        z = X[:, 2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            u = self.fx * X[:, 0] / z + self.cx
+            v = self.fy * X[:, 1] / z + self.cy
+        return np.stack([u, v], axis=1)
+
+    def unproject(self, pixels: np.ndarray, depth_m: np.ndarray | float = 1.0) -> np.ndarray:
+        """Lift pixels to cam-frame points at the given depths (z, metres).
+
+        Parameters
+        ----------
+        pixels : (N, 2) float64 ``(u, v)`` px.
+        depth_m : float or (N,) float64, depth z of each point, metres.
+
+        Returns
+        -------
+        (N, 3) float64 points in the cam frame.
+        """
+        uv = np.asarray(pixels, dtype=np.float64).reshape(-1, 2)
+        z = np.broadcast_to(np.asarray(depth_m, dtype=np.float64), (uv.shape[0],))
+        x = (uv[:, 0] - self.cx) / self.fx * z
+        y = (uv[:, 1] - self.cy) / self.fy * z
+        return np.stack([x, y, z], axis=1)
+
+    def rays(self, pixels: np.ndarray) -> np.ndarray:
+        """Unit viewing rays of pixels, (N, 3) float64 in the cam frame."""
+        d = self.unproject(pixels, 1.0)
+        return d / np.linalg.norm(d, axis=1, keepdims=True)
+
+    def to_dict(self) -> dict:
+        """A JSON-ready record of the intrinsics."""
+        return {
+            "fx": self.fx,
+            "fy": self.fy,
+            "cx": self.cx,
+            "cy": self.cy,
+            "width": self.width,
+            "height": self.height,
+            "assumed": self.assumed,
+        }

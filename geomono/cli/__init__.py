@@ -1,0 +1,71 @@
+"""The ``geomono`` command line: one thin module per command.
+
+Each command module defines ``add_parser(subparsers)`` (which registers the sub-command and sets
+``func``) and does its heavy imports inside the function that runs it. Every
+:class:`~geomono.errors.GeomonoError` becomes one line on stderr and exit code 1.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+# In data-flow order; a module that is not there (yet) is simply not offered.
+COMMANDS = (
+    "attitude",
+    "synth",
+    "perturb",
+    "eval",
+    "train",
+    "detect",
+    "export",
+    "run",
+    "compare",
+    "calibrate",
+    "intrinsics",
+    "demo",
+)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The top-level parser with every available sub-command."""
+    parser = argparse.ArgumentParser(
+        prog="geomono",
+        description="Camera pitch and roll from the image; pitch/roll-immune monocular 3D detection.",
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name in COMMANDS:
+        try:
+            module = importlib.import_module(f"geomono.cli.{name}")
+        except ModuleNotFoundError as exc:
+            if exc.name == f"geomono.cli.{name}":
+                continue
+            raise
+        module.add_parser(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``geomono`` console script; returns the exit code."""
+    from geomono.errors import GeomonoError
+
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 1
+    try:
+        code = args.func(args)
+    except GeomonoError as exc:
+        print(f"geomono {args.command}: error: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print(f"geomono {args.command}: interrupted", file=sys.stderr)
+        return 130
+    except BrokenPipeError:
+        return 0
+    except OSError as exc:  # disk full, permission denied...: a user's environment, not a bug
+        print(f"geomono {args.command}: error: {exc}", file=sys.stderr)
+        return 1
+    return int(code or 0)

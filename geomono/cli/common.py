@@ -1,0 +1,96 @@
+"""Pieces shared by the command modules: intrinsics flags, JSON output, warnings."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+from geomono.camera import Intrinsics
+from geomono.conventions import DEFAULT_DASHCAM_HFOV_DEG
+from geomono.errors import InputError
+from geomono.kitti import intrinsics_from_calib
+
+
+def add_intrinsics_args(parser: argparse.ArgumentParser) -> None:
+    """``--calib FILE | --intrinsics fx,fy,cx,cy | --fov-deg H`` (``CONTRACTS.md``)."""
+    group = parser.add_mutually_exclusive_group()
+    group.add_argument(
+        "--calib", metavar="FILE", help="KITTI object calib, odometry calib.txt or a 'geomono intrinsics' file"
+    )
+    group.add_argument("--intrinsics", metavar="FX,FY,CX,CY", help="pinhole intrinsics in pixels")
+    group.add_argument(
+        "--fov-deg", type=float, metavar="H", help="horizontal field of view; principal point at the centre"
+    )
+
+
+def explicit_intrinsics(args: argparse.Namespace, width: int, height: int) -> Intrinsics | None:
+    """Intrinsics given on the command line for an image of ``width x height`` px, or None."""
+    if getattr(args, "calib", None):
+        path = Path(args.calib)
+        if not path.is_file():
+            raise InputError(f"{path}: calib file not found")
+        return intrinsics_from_calib(path, width, height)
+    if getattr(args, "intrinsics", None):
+        return Intrinsics.from_string(args.intrinsics, width, height)
+    if getattr(args, "fov_deg", None) is not None:
+        return Intrinsics.from_fov(args.fov_deg, width, height)
+    return None
+
+
+_warned: set[str] = set()
+
+
+def warn_once(key: str, message: str) -> None:
+    """Print a warning to stderr once per process."""
+    if key not in _warned:
+        _warned.add(key)
+        print(f"geomono: warning: {message}", file=sys.stderr)
+
+
+def resolve_intrinsics(args: argparse.Namespace, width: int, height: int, calib_path: Path | None = None) -> Intrinsics:
+    """Intrinsics for one frame: the flags, else the frame's own calib, else an assumed field of view.
+
+    An assumed camera is announced once on stderr and marked ``assumed``.
+    """
+    intr = explicit_intrinsics(args, width, height)
+    if intr is not None:
+        return intr
+    if calib_path is not None:
+        return intrinsics_from_calib(calib_path, width, height)
+    warn_once(
+        "assumed-intrinsics",
+        f"no intrinsics given (--calib, --intrinsics or --fov-deg): assuming a {DEFAULT_DASHCAM_HFOV_DEG:g} degree "
+        "horizontal field of view with the principal point at the image centre",
+    )
+    return Intrinsics.from_fov(DEFAULT_DASHCAM_HFOV_DEG, width, height)
+
+
+def _clean(obj):
+    """Replace NaN/inf floats by None, recursively, so that the JSON is strict."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: _clean(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_clean(v) for v in obj]
+    return obj
+
+
+def dumps_json(obj, **kwargs) -> str:
+    """Strict JSON (no NaN) of a record."""
+    return json.dumps(_clean(obj), allow_nan=False, **kwargs)
+
+
+def write_json(path: str | Path, obj) -> None:
+    """Write a strict, indented JSON file."""
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    Path(path).write_text(dumps_json(obj, indent=2) + "\n")
+
+
+def check_positive(name: str, value: float, allow_zero: bool = True) -> None:
+    """Raise InputError for a negative (or zero) numeric flag."""
+    if not math.isfinite(value) or value < 0 or (value == 0 and not allow_zero):
+        raise InputError(f"{name} must be {'>= 0' if allow_zero else '> 0'}, got {value}")

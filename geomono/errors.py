@@ -1,0 +1,45 @@
+"""One root error for the project, one subclass per stage.
+
+The CLI turns every :class:`GeomonoError` into one line on stderr and exit code 1. Per-frame
+failures (too few segments, no consensus) are *results* that carry a reason, not exceptions.
+"""
+
+
+class GeomonoError(Exception):
+    """Root of every error that geomono raises on purpose (bad input, bad files)."""
+
+
+class CameraError(GeomonoError):
+    """Intrinsics that cannot describe a camera: NaN or non-positive focal length, bad strings."""
+
+
+class CalibFormatError(GeomonoError):
+    """A calibration file that cannot be parsed or lacks the matrix we need."""
+
+
+class LabelFormatError(GeomonoError):
+    """A KITTI label file with a malformed line."""
+
+
+class ImageReadError(GeomonoError):
+    """An image that is missing or cannot be decoded."""
+
+
+class InputError(GeomonoError):
+    """A command-line input that does not exist or is of the wrong kind."""
+
+
+class VideoError(GeomonoError):
+    """A video that cannot be opened or decoded at all."""
+
+
+class PosesError(GeomonoError):
+    """A KITTI odometry poses, times or calib file that cannot be used."""
+
+
+class EvalError(GeomonoError):
+    """Inputs of the KITTI evaluation that cannot be scored."""
+
+
+class DetectorError(GeomonoError):
+    """Weights or checkpoints that cannot be loaded, a model that cannot run."""

@@ -1,0 +1,77 @@
+"""Reading images into one form: 8-bit, 3-channel BGR, whatever the file holds.
+
+Grey, 16-bit and 4-channel files are converted; a missing or undecodable file raises
+:class:`~geomono.errors.ImageReadError` naming it.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from geomono.camera import Intrinsics
+from geomono.errors import ImageReadError
+
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".ppm", ".pgm", ".webp")
+
+
+def to_bgr8(image: np.ndarray) -> np.ndarray:
+    """Convert an (H, W), (H, W, 1), (H, W, 3) or (H, W, 4) array of any integer or float depth to uint8 BGR.
+
+    16-bit images are scaled by 1/257; float images are taken as 0..1 when their maximum is <= 1.
+    """
+    img = np.asarray(image)
+    if img.ndim == 3 and img.shape[2] == 1:
+        img = img[:, :, 0]
+    if img.dtype != np.uint8:
+        if img.dtype == np.uint16:
+            img = (img.astype(np.float32) / 257.0).round()
+        elif np.issubdtype(img.dtype, np.floating):
+            finite = np.nan_to_num(img.astype(np.float32))
+            img = finite * 255.0 if finite.size and finite.max() <= 1.0 else finite
+        img = np.clip(img, 0, 255).astype(np.uint8)
+    if img.ndim == 2:
+        return cv2.cvtColor(img, cv2.COLOR_GRAY2BGR)
+    if img.ndim == 3 and img.shape[2] == 4:
+        return cv2.cvtColor(img, cv2.COLOR_BGRA2BGR)
+    if img.ndim == 3 and img.shape[2] == 3:
+        return img
+    raise ImageReadError(f"unsupported image shape {img.shape}")
+
+
+def read_image(path: str | Path) -> np.ndarray:
+    """Read an image file as (H, W, 3) uint8 BGR."""
+    path = Path(path)
+    if not path.is_file():
+        raise ImageReadError(f"{path}: image not found")
+    data = np.fromfile(str(path), dtype=np.uint8)
+    img = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
+    if img is None:
+        raise ImageReadError(f"{path}: cannot decode image")
+    try:
+        return to_bgr8(img)
+    except ImageReadError as exc:
+        raise ImageReadError(f"{path}: {exc}") from None
+
+
+def to_gray(image: np.ndarray) -> np.ndarray:
+    """(H, W) uint8 grey from a BGR or grey image."""
+    if image.ndim == 2:
+        return image
+    return cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+
+
+def resize(image: np.ndarray, intr: Intrinsics, sx: float, sy: float | None = None) -> tuple[np.ndarray, Intrinsics]:
+    """Resize an image by ``(sx, sy)`` with the pixel map ``u' = sx u`` and return the matching intrinsics.
+
+    Uses :meth:`Intrinsics.scaled`, so the image and its ``K`` stay consistent by construction.
+    """
+    sy = sx if sy is None else sy
+    h, w = image.shape[:2]
+    new_w, new_h = int(round(w * sx)), int(round(h * sy))
+    M = np.array([[sx, 0.0, 0.0], [0.0, sy, 0.0]])
+    interp = cv2.INTER_AREA if sx < 1 and sy < 1 else cv2.INTER_LINEAR
+    out = cv2.warpAffine(image, M, (new_w, new_h), flags=interp, borderMode=cv2.BORDER_REPLICATE)
+    return out, intr.scaled(sx, sy).with_size(new_w, new_h)

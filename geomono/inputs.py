@@ -1,0 +1,77 @@
+"""Command-line inputs: image files, folders of images, KITTI object roots -> frames to process.
+
+A KITTI object root is a folder with ``image_2/`` and ``calib/``; its images pair with calib files
+by stem, whatever the stem (``000123``, ``000123_4``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from geomono.errors import InputError
+from geomono.images import IMAGE_SUFFIXES
+
+
+@dataclass(frozen=True)
+class FrameInput:
+    """One image to process.
+
+    Attributes
+    ----------
+    frame : str
+        The file's stem (``000123``).
+    image_path : Path
+    calib_path : Path or None
+        The frame's own KITTI calib when it comes from a KITTI root and the file exists.
+    root : Path or None
+        The KITTI root the frame belongs to, if any.
+    """
+
+    frame: str
+    image_path: Path
+    calib_path: Path | None = None
+    root: Path | None = None
+
+
+def is_kitti_root(path: Path) -> bool:
+    """True for a folder with ``image_2/`` and ``calib/``."""
+    return path.is_dir() and (path / "image_2").is_dir() and (path / "calib").is_dir()
+
+
+def list_images(folder: Path) -> list[Path]:
+    """Image files directly in a folder, sorted by name."""
+    return sorted(p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES)
+
+
+def expand_inputs(inputs: list[str | Path]) -> list[FrameInput]:
+    """Expand command-line INPUTs into frames, in input order (folders sorted by name).
+
+    Raises
+    ------
+    InputError
+        For a path that does not exist, a file that is not an image, or no image at all.
+    """
+    frames: list[FrameInput] = []
+    for item in inputs:
+        path = Path(item)
+        if not path.exists():
+            raise InputError(f"{path}: no such file or folder")
+        if is_kitti_root(path):
+            for img in list_images(path / "image_2"):
+                calib = path / "calib" / f"{img.stem}.txt"
+                frames.append(FrameInput(img.stem, img, calib if calib.is_file() else None, path))
+        elif path.is_dir():
+            images = list_images(path)
+            if not images and (path / "image_2").is_dir():
+                images = list_images(path / "image_2")
+            if not images:
+                raise InputError(f"{path}: folder holds no images")
+            frames.extend(FrameInput(p.stem, p) for p in images)
+        else:
+            if path.suffix.lower() not in IMAGE_SUFFIXES:
+                raise InputError(f"{path}: not an image file (expected one of {', '.join(IMAGE_SUFFIXES)})")
+            frames.append(FrameInput(path.stem, path))
+    if not frames:
+        raise InputError("no input images")
+    return frames

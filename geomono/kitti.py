@@ -1,0 +1,246 @@
+"""KITTI object-format files: calibration and labels.
+
+Calib files hold ``KEY: v1 v2 ...`` lines (``P0``..``P3``, ``R0_rect``, ``Tr_velo_to_cam``, odometry's
+``Tr``, tracking's ``R_rect``); any subset is accepted, and :func:`intrinsics_from_calib` needs ``P2``
+alone (else ``P0``). Labels: one object a line, 15 fields (16 with a score), frames ``cam`` (labels of
+``label_2``) or ``level`` (``label_level``), metres and radians.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from collections.abc import Iterable
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from geomono.camera import Intrinsics
+from geomono.errors import CalibFormatError, CameraError, LabelFormatError
+
+_KEY_RE = re.compile(r"^\s*([A-Za-z_][A-Za-z0-9_]*)\s*[:=]?\s*(.*)$")
+
+
+# ---------------------------------------------------------------------------------------------- calib
+def read_calib(path: str | Path) -> dict[str, np.ndarray]:
+    """Read a KITTI calib file into ``{key: float64 array}`` (flat, as written).
+
+    Blank lines are skipped; a line that has a key but non-numeric values is an error naming the
+    file and line. Accepts ``KEY: values``, ``KEY values`` (tracking calib) and ``KEY=values``.
+    """
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        raise CalibFormatError(f"{path}: calib file not found") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise CalibFormatError(f"{path}: cannot read calib file ({exc})") from None
+    out: dict[str, np.ndarray] = {}
+    for lineno, line in enumerate(text.splitlines(), start=1):
+        if not line.strip() or line.lstrip().startswith("#"):
+            continue
+        m = _KEY_RE.match(line)
+        if not m:
+            raise CalibFormatError(f"{path}:{lineno}: not a 'KEY: values' line: {line.strip()[:60]!r}")
+        key, rest = m.group(1), m.group(2).replace(",", " ").split()
+        try:
+            values = np.array([float(x) for x in rest], dtype=np.float64)
+        except ValueError:
+            raise CalibFormatError(f"{path}:{lineno}: non-numeric value in {key!r}") from None
+        if values.size and not np.all(np.isfinite(values)):
+            raise CalibFormatError(f"{path}:{lineno}: NaN or infinity in {key!r}")
+        out[key] = values
+    return out
+
+
+def projection_matrix(calib: dict[str, np.ndarray], path: str | Path = "<calib>") -> np.ndarray:
+    """The 3x4 matrix of camera 2 (``P2``), else camera 0 (``P0``), from :func:`read_calib`'s dict."""
+    for key in ("P2", "P_rect_02", "P0", "P_rect_00"):
+        if key in calib:
+            values = calib[key]
+            if values.size != 12:
+                raise CalibFormatError(f"{path}: {key} has {values.size} values, expected 12")
+            return values.reshape(3, 4)
+    raise CalibFormatError(f"{path}: no P2 or P0 matrix")
+
+
+def intrinsics_from_calib(path: str | Path, width: int | None = None, height: int | None = None) -> Intrinsics:
+    """Intrinsics from a KITTI object calib, odometry ``calib.txt`` or a ``geomono intrinsics`` file."""
+    calib = read_calib(path)
+    P = projection_matrix(calib, path)
+    try:
+        return Intrinsics.from_P(P, width, height)
+    except CameraError as exc:
+        raise CalibFormatError(f"{path}: {exc}") from None
+
+
+def distortion_from_calib(path: str | Path) -> np.ndarray | None:
+    """OpenCV distortion coefficients (``D:`` line written by ``geomono intrinsics``), or None."""
+    calib = read_calib(path)
+    d = calib.get("D")
+    return None if d is None or d.size == 0 else d
+
+
+def format_calib_line(key: str, values: Iterable[float]) -> str:
+    """One ``KEY: v v v`` line with KITTI's ``%.12e`` formatting."""
+    return f"{key}: " + " ".join(f"{float(v):.12e}" for v in values)
+
+
+def write_calib(path: str | Path, matrices: dict[str, np.ndarray]) -> None:
+    """Write ``{key: array}`` as a KITTI calib file (values flattened row-major)."""
+    lines = [format_calib_line(k, np.asarray(v, dtype=np.float64).ravel()) for k, v in matrices.items()]
+    Path(path).write_text("\n".join(lines) + "\n")
+
+
+def calib_from_intrinsics(intr: Intrinsics) -> dict[str, np.ndarray]:
+    """A minimal calib dict (``P0``..``P3`` = ``[K | 0]``, ``R0_rect`` = I) for a camera with intrinsics only."""
+    P = np.hstack([intr.K, np.zeros((3, 1))])
+    return {"P0": P, "P1": P, "P2": P, "P3": P, "R0_rect": np.eye(3)}
+
+
+# ---------------------------------------------------------------------------------------------- labels
+KITTI_CLASSES = (
+    "Car",
+    "Van",
+    "Truck",
+    "Pedestrian",
+    "Person_sitting",
+    "Cyclist",
+    "Tram",
+    "Misc",
+    "DontCare",
+)
+
+
+@dataclass(frozen=True)
+class KittiObject:
+    """One KITTI object label (or detection, with ``score``).
+
+    Attributes
+    ----------
+    type : str
+        Class name (``Car``, ``Pedestrian``, ``Cyclist``, ``DontCare`` ...).
+    truncated : float
+        0 (fully in the image) .. 1 (fully out).
+    occluded : int
+        0 visible, 1 partly, 2 largely occluded, 3 unknown.
+    alpha : float
+        Observation angle, radians, in [-pi, pi].
+    bbox : tuple
+        2D box ``(left, top, right, bottom)`` px.
+    dimensions : tuple
+        ``(h, w, l)`` metres.
+    location : tuple
+        Bottom centre ``(x, y, z)`` of the box, metres, in the file's frame.
+    rotation_y : float
+        Heading about the frame's y axis, radians, in [-pi, pi].
+    score : float or None
+        Detection confidence; None for ground truth.
+    """
+
+    type: str
+    truncated: float = 0.0
+    occluded: int = 0
+    alpha: float = -10.0
+    bbox: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
+    dimensions: tuple[float, float, float] = (-1.0, -1.0, -1.0)
+    location: tuple[float, float, float] = (-1000.0, -1000.0, -1000.0)
+    rotation_y: float = -10.0
+    score: float | None = None
+    extra: dict = field(default_factory=dict, compare=False, repr=False)
+
+    @property
+    def h(self) -> float:
+        """Height, metres."""
+        return self.dimensions[0]
+
+    @property
+    def w(self) -> float:
+        """Width, metres."""
+        return self.dimensions[1]
+
+    @property
+    def l(self) -> float:
+        """Length, metres."""
+        return self.dimensions[2]
+
+    def with_(self, **changes) -> KittiObject:
+        """A copy with fields replaced."""
+        return replace(self, **changes)
+
+    def to_line(self) -> str:
+        """The label line in KITTI's text format (2 decimals for px and m, like the devkit)."""
+        fields = [
+            self.type,
+            f"{self.truncated:.2f}",
+            f"{int(self.occluded)}",
+            f"{self.alpha:.2f}",
+            *(f"{v:.2f}" for v in self.bbox),
+            *(f"{v:.2f}" for v in self.dimensions),
+            *(f"{v:.2f}" for v in self.location),
+            f"{self.rotation_y:.2f}",
+        ]
+        if self.score is not None:
+            fields.append(f"{self.score:.4f}")
+        return " ".join(fields)
+
+
+def parse_label_line(line: str, path: str | Path = "<labels>", lineno: int = 0) -> KittiObject:
+    """Parse one label line; errors name the file and line."""
+    parts = line.split()
+    where = f"{path}:{lineno}"
+    if len(parts) not in (15, 16):
+        raise LabelFormatError(f"{where}: expected 15 or 16 fields, got {len(parts)}")
+    try:
+        nums = [float(x) for x in parts[1:]]
+    except ValueError:
+        raise LabelFormatError(f"{where}: non-numeric field") from None
+    if not all(math.isfinite(x) for x in nums):
+        raise LabelFormatError(f"{where}: NaN or infinity in a field")
+    occluded = nums[1]
+    if occluded != int(occluded):
+        raise LabelFormatError(f"{where}: occluded must be an integer, got {parts[2]}")
+    return KittiObject(
+        type=parts[0],
+        truncated=nums[0],
+        occluded=int(occluded),
+        alpha=nums[2],
+        bbox=(nums[3], nums[4], nums[5], nums[6]),
+        dimensions=(nums[7], nums[8], nums[9]),
+        location=(nums[10], nums[11], nums[12]),
+        rotation_y=nums[13],
+        score=nums[14] if len(nums) == 15 else None,
+    )
+
+
+def read_labels(path: str | Path, require_score: bool = False) -> list[KittiObject]:
+    """Read a KITTI label file; an empty file is a frame with no objects.
+
+    Parameters
+    ----------
+    require_score : bool
+        For detection files: every line must carry a 16th field, the score.
+    """
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        raise LabelFormatError(f"{path}: label file not found") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise LabelFormatError(f"{path}: cannot read label file ({exc})") from None
+    objects = []
+    for lineno, line in enumerate(text.splitlines(), start=1):
+        if not line.strip():
+            continue
+        obj = parse_label_line(line, path, lineno)
+        if require_score and obj.score is None:
+            raise LabelFormatError(f"{path}:{lineno}: detection without a score (16th field)")
+        objects.append(obj)
+    return objects
+
+
+def write_labels(path: str | Path, objects: Iterable[KittiObject]) -> None:
+    """Write objects as a KITTI label file (empty file for no objects)."""
+    lines = [o.to_line() for o in objects]
+    Path(path).write_text("".join(line + "\n" for line in lines))

@@ -1,0 +1,57 @@
+"""Shared test fixtures: the real data of ``../shared/data`` (or ``$GEOMONO_DATA``).
+
+A user's clone has no such folder: tests that need it skip with a reason. ``GEOMONO_REQUIRE_DATA=1``
+(set by ``.ci/run``) turns every such skip into a failure.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+
+
+def data_root() -> Path | None:
+    """The shared data folder, or None when it is not there."""
+    env = os.environ.get("GEOMONO_DATA")
+    root = Path(env) if env else REPO_ROOT.parent / "shared" / "data"
+    return root if root.is_dir() else None
+
+
+def require_data(*parts: str) -> Path:
+    """Path of a shared data item; skip (or fail under GEOMONO_REQUIRE_DATA=1) when missing."""
+    root = data_root()
+    path = None if root is None else root.joinpath(*parts)
+    if path is None or not path.exists():
+        msg = f"shared data not found: {'/'.join(parts)} (set GEOMONO_DATA or clone beside ../shared)"
+        if os.environ.get("GEOMONO_REQUIRE_DATA") == "1":
+            pytest.fail(msg)
+        pytest.skip(msg)
+    return path
+
+
+@pytest.fixture
+def kitti_object_root() -> Path:
+    """``kitti_object/training``: 16 real KITTI frames with labels and calib."""
+    return require_data("kitti_object", "training")
+
+
+@pytest.fixture
+def yud_root() -> Path:
+    """York Urban DB, training split."""
+    return require_data("yud")
+
+
+@pytest.fixture
+def odometry_root() -> Path:
+    """KITTI odometry poses and a few frames."""
+    return require_data("kitti_odometry")
+
+
+@pytest.fixture
+def dashcam_root() -> Path:
+    """Udacity dashcam clips and chessboard images."""
+    return require_data("dashcam")

@@ -1,0 +1,59 @@
+import math
+
+import numpy as np
+import pytest
+
+from geomono import boxes
+from geomono.camera import Intrinsics
+from geomono.kitti import KittiObject, parse_label_line, read_labels
+from geomono.rotation import R_cam_level_from_angles
+
+
+def test_alpha_round_trip():
+    rng = np.random.default_rng(0)
+    for ry, x, z in zip(rng.uniform(-3, 3, 30), rng.uniform(-20, 20, 30), rng.uniform(2, 60, 30)):
+        a = boxes.alpha_from_rotation_y(ry, x, z)
+        assert -math.pi <= a < math.pi
+        assert boxes.wrap_angle(boxes.rotation_y_from_alpha(a, x, z) - ry) == pytest.approx(0.0, abs=1e-12)
+
+
+def test_corners_geometry():
+    c = boxes.box_corners((1.5, 1.8, 4.0), (1.0, 1.65, 20.0), 0.0)
+    assert c[:, 1].max() == pytest.approx(1.65) and c[:, 1].min() == pytest.approx(0.15)
+    assert c[:, 0].max() - c[:, 0].min() == pytest.approx(4.0)
+    assert c[:, 2].max() - c[:, 2].min() == pytest.approx(1.8)
+    # Heading vector points along the length axis.
+    c = boxes.box_corners((1.5, 1.8, 4.0), (0, 0, 0), 0.7)
+    front = c[[0, 1]].mean(axis=0)
+    np.testing.assert_allclose(front / np.linalg.norm(front), boxes.heading_vector(0.7), atol=1e-12)
+
+
+def test_rotate_object_round_trip():
+    obj = parse_label_line("Car 0.00 0 -1.58 587.01 173.33 614.12 200.12 1.65 1.67 3.64 -0.65 1.71 46.70 -1.59")
+    R = R_cam_level_from_angles(math.radians(1.2), math.radians(-0.8))
+    intr = Intrinsics(721.5, 721.5, 609.6, 172.9, 1242, 375)
+    there = boxes.rotate_object(obj, R, intr)
+    back = boxes.rotate_object(there, R.T, intr)
+    np.testing.assert_allclose(back.location, obj.location, atol=1e-9)
+    assert back.rotation_y == pytest.approx(obj.rotation_y, abs=1e-3)
+    # pitch > 0 looks down: a distant box moves up the image by about f * pitch pixels.
+    assert obj.bbox[1] - there.bbox[1] == pytest.approx(721.5 * math.radians(1.2), abs=3.0)
+
+
+def test_projected_boxes_frame_real_2d_boxes(kitti_object_root):
+    from geomono.kitti import intrinsics_from_calib
+
+    errs = []
+    for stem in ("000001", "000002", "000004"):
+        intr = intrinsics_from_calib(kitti_object_root / "calib" / f"{stem}.txt", 1242, 375)
+        for obj in read_labels(kitti_object_root / "label_2" / f"{stem}.txt"):
+            if obj.type == "DontCare" or obj.truncated > 0:
+                continue
+            box = boxes.box_2d_from_corners(boxes.object_corners(obj), intr)
+            errs.append(np.abs(np.array(box) - np.array(obj.bbox)).max())
+    assert errs and np.median(errs) < 8.0  # K without P2's small baseline offset: a few px
+
+
+def test_dontcare_untouched():
+    obj = KittiObject("DontCare", bbox=(1, 2, 3, 4))
+    assert boxes.rotate_object(obj, np.eye(3)) is obj

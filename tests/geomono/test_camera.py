@@ -1,0 +1,53 @@
+import math
+
+import numpy as np
+import pytest
+
+from geomono.camera import Intrinsics
+from geomono.errors import CameraError
+
+
+def test_project_unproject_round_trip():
+    rng = np.random.default_rng(0)
+    intr = Intrinsics(721.5, 720.0, 609.6, 172.9, 1242, 375)
+    pts = np.column_stack([rng.uniform(-10, 10, 50), rng.uniform(-2, 3, 50), rng.uniform(2, 80, 50)])
+    uv = intr.project(pts)
+    back = intr.unproject(uv, pts[:, 2])
+    np.testing.assert_allclose(back, pts, atol=1e-9)
+
+
+def test_scale_and_crop_keep_projection_consistent():
+    intr = Intrinsics(700.0, 705.0, 600.0, 180.0, 1242, 375)
+    pts = np.array([[1.0, 0.5, 10.0], [-3.0, 1.2, 25.0]])
+    uv = intr.project(pts)
+    half = intr.scaled(0.5, 0.25)
+    np.testing.assert_allclose(half.project(pts), uv * [0.5, 0.25], atol=1e-9)
+    assert half.size == (621, 94)
+    crop = intr.cropped(100, 40, 500, 200)
+    np.testing.assert_allclose(crop.project(pts), uv - [100, 40], atol=1e-9)
+
+
+def test_fov_and_string():
+    intr = Intrinsics.from_fov(90.0, 1000, 500)
+    assert intr.fx == pytest.approx(500.0)
+    assert intr.assumed
+    assert (intr.cx, intr.cy) == (499.5, 249.5)
+    s = Intrinsics.from_string("700, 701, 600.5, 180")
+    assert (s.fx, s.fy, s.cx, s.cy) == (700.0, 701.0, 600.5, 180.0)
+
+
+@pytest.mark.parametrize("text", ["1,2,3", "a,b,c,d", "0,700,600,180", "nan,700,600,180", "-5,700,1,1"])
+def test_bad_intrinsics_raise(text):
+    with pytest.raises(CameraError):
+        Intrinsics.from_string(text)
+
+
+def test_bad_fov_raises():
+    for fov in (0.0, 180.0, math.nan, -10.0):
+        with pytest.raises(CameraError):
+            Intrinsics.from_fov(fov, 640, 480)
+
+
+def test_K_inverse():
+    intr = Intrinsics(721.5, 720.0, 609.6, 172.9)
+    np.testing.assert_allclose(intr.K @ intr.K_inv, np.eye(3), atol=1e-12)

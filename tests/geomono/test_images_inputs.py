@@ -1,0 +1,49 @@
+import cv2
+import numpy as np
+import pytest
+
+from geomono.camera import Intrinsics
+from geomono.errors import ImageReadError, InputError
+from geomono.images import read_image, resize
+from geomono.inputs import expand_inputs
+
+
+def test_read_image_variants(tmp_path):
+    grey = (np.arange(64 * 48) % 256).astype(np.uint8).reshape(48, 64)
+    cv2.imwrite(str(tmp_path / "g.png"), grey)
+    cv2.imwrite(str(tmp_path / "d16.png"), grey.astype(np.uint16) * 257)
+    cv2.imwrite(str(tmp_path / "rgba.png"), np.dstack([grey, grey, grey, grey]))
+    for name in ("g.png", "d16.png", "rgba.png"):
+        img = read_image(tmp_path / name)
+        assert img.shape == (48, 64, 3) and img.dtype == np.uint8
+        np.testing.assert_array_equal(img[:, :, 0], grey)
+    (tmp_path / "junk.png").write_bytes(b"not an image")
+    with pytest.raises(ImageReadError, match="cannot decode"):
+        read_image(tmp_path / "junk.png")
+    with pytest.raises(ImageReadError, match="not found"):
+        read_image(tmp_path / "missing.png")
+
+
+def test_resize_keeps_K_consistent():
+    img = np.zeros((100, 200, 3), np.uint8)
+    img[40, 120] = 255
+    intr = Intrinsics(100.0, 100.0, 99.5, 49.5, 200, 100)
+    small, small_intr = resize(img, intr, 0.5)
+    assert small.shape[:2] == (50, 100) and small_intr.size == (100, 50)
+    v, u = np.unravel_index(np.argmax(small[:, :, 0]), small.shape[:2])
+    assert abs(u - 60) <= 1 and abs(v - 20) <= 1
+
+
+def test_expand_inputs(tmp_path, kitti_object_root):
+    frames = expand_inputs([kitti_object_root])
+    assert [f.frame for f in frames][:3] == ["000000", "000001", "000002"]
+    assert frames[0].calib_path is not None and frames[-1].frame == "000015" and frames[-1].calib_path is None
+    with pytest.raises(InputError):
+        expand_inputs([tmp_path / "nope"])
+    (tmp_path / "a.txt").write_text("x")
+    with pytest.raises(InputError, match="not an image"):
+        expand_inputs([tmp_path / "a.txt"])
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    with pytest.raises(InputError, match="no images"):
+        expand_inputs([empty])

@@ -1,0 +1,88 @@
+import math
+
+import numpy as np
+import pytest
+
+from geomono import kitti
+from geomono.errors import CalibFormatError, LabelFormatError
+
+LINE = "Car 0.00 0 -1.58 587.01 173.33 614.12 200.12 1.65 1.67 3.64 -0.65 1.71 46.70 -1.59"
+
+
+def test_label_round_trip(tmp_path):
+    obj = kitti.parse_label_line(LINE)
+    assert obj.type == "Car" and obj.dimensions == (1.65, 1.67, 3.64) and obj.score is None
+    path = tmp_path / "a.txt"
+    kitti.write_labels(path, [obj, obj.with_(score=0.5)])
+    back = kitti.read_labels(path)
+    assert back[0] == obj
+    assert back[1].score == 0.5
+
+
+def test_empty_and_whitespace(tmp_path):
+    path = tmp_path / "e.txt"
+    path.write_text("")
+    assert kitti.read_labels(path) == []
+    path.write_text("\n  " + LINE.replace(" ", "   ") + "  \n\n")
+    assert len(kitti.read_labels(path)) == 1
+
+
+@pytest.mark.parametrize(
+    "bad,message",
+    [
+        ("Car 0 0 1 2 3", "expected 15 or 16 fields"),
+        (LINE.replace("46.70", "nan"), "NaN"),
+        (LINE.replace("46.70", "abc"), "non-numeric"),
+    ],
+)
+def test_bad_label_lines_name_file_and_line(tmp_path, bad, message):
+    path = tmp_path / "bad.txt"
+    path.write_text(LINE + "\n" + bad + "\n")
+    with pytest.raises(LabelFormatError, match=rf"bad.txt:2: .*{message}"):
+        kitti.read_labels(path)
+
+
+def test_detection_needs_score(tmp_path):
+    path = tmp_path / "det.txt"
+    path.write_text(LINE + "\n")
+    with pytest.raises(LabelFormatError, match="without a score"):
+        kitti.read_labels(path, require_score=True)
+
+
+def test_calib_variants(tmp_path):
+    K = np.array([[700.0, 0, 600.0], [0, 701.0, 180.0], [0, 0, 1]])
+    P = np.hstack([K, [[45.0], [0.2], [0.003]]])
+    only_p2 = tmp_path / "p2.txt"
+    only_p2.write_text(kitti.format_calib_line("P2", P.ravel()) + "\n")
+    intr = kitti.intrinsics_from_calib(only_p2)
+    assert (intr.fx, intr.fy, intr.cx, intr.cy) == (700.0, 701.0, 600.0, 180.0)
+    only_p0 = tmp_path / "p0.txt"
+    kitti.write_calib(only_p0, {"P0": np.hstack([K, np.zeros((3, 1))]), "Tr": np.eye(3, 4)})
+    assert kitti.intrinsics_from_calib(only_p0).fx == 700.0
+    no_p = tmp_path / "none.txt"
+    no_p.write_text("R0_rect: 1 0 0 0 1 0 0 0 1\n")
+    with pytest.raises(CalibFormatError, match="no P2 or P0"):
+        kitti.intrinsics_from_calib(no_p)
+    bad = tmp_path / "bad.txt"
+    bad.write_text("P2: 1 2 x\n")
+    with pytest.raises(CalibFormatError, match="bad.txt:1"):
+        kitti.read_calib(bad)
+    zero = tmp_path / "zero.txt"
+    zero.write_text(kitti.format_calib_line("P2", np.zeros(12)) + "\n")
+    with pytest.raises(CalibFormatError):
+        kitti.intrinsics_from_calib(zero)
+
+
+def test_real_kitti_files(kitti_object_root):
+    for calib in sorted((kitti_object_root / "calib").glob("*.txt")):
+        intr = kitti.intrinsics_from_calib(calib)
+        assert 650 < intr.fx < 760 and 550 < intr.cx < 650
+    n = 0
+    for label in sorted((kitti_object_root / "label_2").glob("*.txt")):
+        for obj in kitti.read_labels(label):
+            assert obj.type in kitti.KITTI_CLASSES
+            if obj.type == "DontCare":
+                continue
+            assert -math.pi - 0.01 <= obj.rotation_y <= math.pi + 0.01
+            n += 1
+    assert n > 20
