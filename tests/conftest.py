@@ -7,6 +7,8 @@ A user's clone has no such folder: tests that need it skip with a reason. ``GEOM
 from __future__ import annotations
 
 import os
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -55,3 +57,23 @@ def odometry_root() -> Path:
 def dashcam_root() -> Path:
     """Udacity dashcam clips and chessboard images."""
     return require_data("dashcam")
+
+
+def run_cli(*args, cwd: Path | None = None, timeout: float = 600) -> subprocess.CompletedProcess:
+    """Run ``python -m geomono ARGS`` in a subprocess with this checkout first on the path."""
+    env = dict(os.environ)
+    env["PYTHONPATH"] = str(REPO_ROOT) + os.pathsep + env.get("PYTHONPATH", "")
+    return subprocess.run(
+        [sys.executable, "-m", "geomono", *map(str, args)],
+        cwd=cwd,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
+
+
+@pytest.fixture
+def cli():
+    """``cli(*args)`` runs ``python -m geomono`` in a subprocess (see :func:`run_cli`)."""
+    return run_cli

@@ -1,0 +1,69 @@
+"""Rectification: warp an image between the camera it was taken with and the level camera.
+
+``H_level_cam = K @ R_cam_level.T @ inv(K)`` maps pixels of the perturbed (tilted) image to the
+level image; its inverse synthesises a perturbed image from a level one. Both are exact for every
+depth: the perturbation is a rotation about the optical centre. Pixels with no source take a
+border value; the fraction of them is reported.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from geomono.rotation import H_cam_level, H_level_cam
+
+
+@dataclass(frozen=True)
+class Warped:
+    """A warped image.
+
+    Attributes
+    ----------
+    image : (H, W[, C]) array, same dtype as the input.
+    H : (3, 3) float64, the homography from source to destination pixels.
+    border_fraction : float
+        Fraction of destination pixels with no source pixel (0..1).
+    """
+
+    image: np.ndarray
+    H: np.ndarray
+    border_fraction: float
+
+
+def warp(
+    image: np.ndarray,
+    H: np.ndarray,
+    size: tuple[int, int] | None = None,
+    border_value: int | tuple = 0,
+    interpolation: int = cv2.INTER_LINEAR,
+) -> Warped:
+    """Warp ``image`` by homography ``H`` (source pixels -> destination pixels).
+
+    Parameters
+    ----------
+    size : (W, H) of the destination, px; defaults to the source size.
+    border_value : value given to destination pixels that have no source.
+    """
+    h, w = image.shape[:2]
+    size = (w, h) if size is None else size
+    H = np.asarray(H, dtype=np.float64)
+    out = cv2.warpPerspective(
+        image, H, size, flags=interpolation, borderMode=cv2.BORDER_CONSTANT, borderValue=border_value
+    )
+    valid = cv2.warpPerspective(
+        np.full((h, w), 255, np.uint8), H, size, flags=cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT
+    )
+    return Warped(out, H, float(np.mean(valid == 0)))
+
+
+def rectify_image(image: np.ndarray, K: np.ndarray, R_cam_level: np.ndarray, **kwargs) -> Warped:
+    """The image a level camera would see: warp by ``H_level_cam``. ``K``: (3, 3) float64."""
+    return warp(image, H_level_cam(K, R_cam_level), **kwargs)
+
+
+def perturb_image(image: np.ndarray, K: np.ndarray, R_cam_level: np.ndarray, **kwargs) -> Warped:
+    """The image a camera with attitude ``R_cam_level`` would see of a level image: warp by ``H_cam_level``."""
+    return warp(image, H_cam_level(K, R_cam_level), **kwargs)
