@@ -1,0 +1,136 @@
+"""The extrinsic-free composition: image + K -> attitude -> rectified image -> detector -> boxes.
+
+Any detector that maps ``(image_bgr, Intrinsics)`` to KITTI boxes of a *level* camera plugs in
+(:class:`Detector`); geomono rectifies the image with ``H_level_cam = K R_cam_level^T K^-1``
+(``CONVENTIONS.md``), runs the detector on it, and rotates its boxes back into the camera frame with
+``X_cam = R_cam_level @ X_level`` (location rotated, ``rotation_y`` the heading of the rotated box,
+2D box from the projected geometry). This replaces MonoEF's feature transfer (Zhou et al., CVPR 2021,
+sec. 3.4) by an exact image warp: a pure rotation about the optical centre needs no depth.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+from geomono.attitude import Attitude
+from geomono.boxes import rotate_object
+from geomono.camera import Intrinsics
+from geomono.conventions import KITTI_CAM_HEIGHT_M
+from geomono.kitti import KittiObject
+from geomono.rectify import rectify_image
+
+
+class Detector(Protocol):
+    """A monocular 3D detector of a level camera: ``(image_bgr (H, W, 3) uint8, Intrinsics) -> boxes``.
+
+    The boxes are KITTI objects (with scores) in the frame of the camera that took ``image_bgr``.
+    """
+
+    def __call__(self, image_bgr: np.ndarray, intr: Intrinsics) -> list[KittiObject]:
+        """Detect objects in one image."""
+        ...
+
+
+#: A source of attitude for one frame: ``(image_bgr, Intrinsics) -> Attitude``.
+AttitudeSource = Callable[[np.ndarray, Intrinsics], Attitude]
+
+
+@dataclass(frozen=True)
+class FrameResult:
+    """One frame through the pipeline.
+
+    Attributes
+    ----------
+    attitude : Attitude or None
+        The attitude used (None: the image was not rectified).
+    R_cam_level : (3, 3) float64
+        Rotation used to rectify (identity when not rectified or the attitude is invalid).
+    rectified : bool
+        True when the image was warped.
+    objects_level : list of KittiObject
+        Detections in the level frame (KITTI boxes of the level camera).
+    objects_cam : list of KittiObject
+        The same boxes in the input image's camera frame.
+    border_fraction : float
+        Fraction of the rectified image without a source pixel.
+    time_ms : dict
+        ``attitude_ms``, ``rectify_ms``, ``detect_ms``.
+    """
+
+    attitude: Attitude | None
+    R_cam_level: np.ndarray
+    rectified: bool
+    objects_level: list[KittiObject]
+    objects_cam: list[KittiObject]
+    border_fraction: float = 0.0
+    time_ms: dict = field(default_factory=dict)
+
+
+def detect_frame(
+    image_bgr: np.ndarray,
+    intr: Intrinsics,
+    detector: Detector,
+    attitude: Attitude | AttitudeSource | None = None,
+) -> FrameResult:
+    """Rectify one image with its attitude, detect, and rotate the boxes back.
+
+    Parameters
+    ----------
+    image_bgr : (H, W, 3) uint8 BGR image of the (possibly tilted) camera.
+    intr : intrinsics of that image (with its size).
+    detector : any :class:`Detector`.
+    attitude : an :class:`Attitude`, a callable that estimates one, or None (no rectification).
+        An invalid attitude leaves the image as it is (the detector sees the tilted image).
+    """
+    h, w = image_bgr.shape[:2]
+    intr = intr if intr.size == (w, h) else intr.with_size(w, h)
+    times = {"attitude_ms": 0.0, "rectify_ms": 0.0, "detect_ms": 0.0}
+    if callable(attitude) and not isinstance(attitude, Attitude):
+        t0 = time.perf_counter()
+        attitude = attitude(image_bgr, intr)
+        times["attitude_ms"] = (time.perf_counter() - t0) * 1e3
+    R = attitude.R_cam_level if isinstance(attitude, Attitude) and attitude.valid else None
+    image_in, border, rectified = image_bgr, 0.0, False
+    if R is not None:
+        t0 = time.perf_counter()
+        warped = rectify_image(image_bgr, intr.K, R)
+        times["rectify_ms"] = (time.perf_counter() - t0) * 1e3
+        image_in, border, rectified = warped.image, warped.border_fraction, True
+    else:
+        R = np.eye(3)
+    t0 = time.perf_counter()
+    objects_level = list(detector(image_in, intr))
+    times["detect_ms"] = (time.perf_counter() - t0) * 1e3
+    objects_cam = [rotate_object(o, R, intr) for o in objects_level] if rectified else objects_level
+    return FrameResult(attitude, R, rectified, objects_level, objects_cam, border, times)
+
+
+def level_to_ground(obj: KittiObject, cam_height_m: float = KITTI_CAM_HEIGHT_M) -> KittiObject:
+    """A level-frame box in the ground frame: origin on the road below the camera, y down.
+
+    ``X_ground = X_level - [0, cam_height_m, 0]``; a box standing on the road gets ``y ~ 0``.
+    """
+    if obj.type == "DontCare":
+        return obj
+    x, y, z = obj.location
+    return obj.with_(location=(x, y - cam_height_m, z))
+
+
+def snap_to_ground(obj: KittiObject, cam_height_m: float = KITTI_CAM_HEIGHT_M) -> KittiObject:
+    """A level-frame box moved along its viewing ray so that its bottom lies on the road (y = height).
+
+    Monocular depth is the weakest coordinate; on a flat road the camera height fixes it:
+    the bottom centre ``X`` is scaled by ``cam_height_m / X_y`` (only for boxes below the horizon).
+    """
+    if obj.type == "DontCare":
+        return obj
+    x, y, z = obj.location
+    if y <= 0.1:
+        return obj
+    s = cam_height_m / y
+    return obj.with_(location=(x * s, cam_height_m, z * s))

@@ -1,0 +1,89 @@
+import math
+
+import numpy as np
+import pytest
+
+from geomono.attitude import Attitude
+from geomono.boxes import box_2d_from_corners, object_corners, rotate_object
+from geomono.camera import Intrinsics
+from geomono.kitti import KittiObject
+from geomono.pipeline import detect_frame, level_to_ground, snap_to_ground
+from geomono.rectify import perturb_image
+from geomono.rotation import R_cam_level_from_angles
+
+INTR = Intrinsics(721.5377, 721.5377, 609.5593, 172.854, 1242, 375)
+
+
+def car(x, z, ry=0.3):
+    obj = KittiObject("Car", 0.0, 0, 0.0, (0, 0, 0, 0), (1.5, 1.7, 4.2), (x, 1.65, z), ry, 0.9)
+    return obj.with_(bbox=box_2d_from_corners(object_corners(obj), INTR))
+
+
+class BrightSpotDetector:
+    """A trivial level-camera detector: one 'car' per bright marker, at 20 m on the road.
+
+    It knows nothing about attitude; it shows that any (image, K) -> boxes callable plugs in.
+    """
+
+    def __call__(self, image, intr):
+        mask = image[:, :, 2] > 200
+        if not mask.any():
+            return []
+        v, u = np.nonzero(mask)
+        uc, vc = u.mean(), v.mean()
+        z = 20.0
+        x = (uc - intr.cx) / intr.fx * z
+        y = (vc - intr.cy) / intr.fy * z
+        return [KittiObject("Car", 0, 0, 0, (0, 0, 0, 0), (1.5, 1.7, 4.2), (x, y, z), 0.0, 1.0)]
+
+
+def test_plug_in_detector_sees_a_level_camera():
+    # A marker on the road 20 m ahead, seen by a camera pitched and rolled.
+    p, r = math.radians(1.5), math.radians(-1.0)
+    R = R_cam_level_from_angles(p, r)
+    X_level = np.array([2.0, 1.65, 20.0])
+    level = np.zeros((375, 1242, 3), np.uint8)
+    u, v = INTR.project(X_level[None])[0]
+    level[int(round(v)) - 2 : int(round(v)) + 3, int(round(u)) - 2 : int(round(u)) + 3] = (0, 0, 255)
+    tilted = perturb_image(level, INTR.K, R).image
+    det = BrightSpotDetector()
+    true_att = Attitude(pitch_rad=p, roll_rad=r, valid=True)
+    res = detect_frame(tilted, INTR, det, true_att)
+    assert res.rectified
+    np.testing.assert_allclose(res.objects_level[0].location, X_level, atol=0.05)
+    np.testing.assert_allclose(res.objects_cam[0].location, R @ X_level, atol=0.05)
+    # Without rectification the same detector puts the marker off the road (it reads tilt as height).
+    plain = detect_frame(tilted, INTR, det, None)
+    assert not plain.rectified
+    assert abs(plain.objects_cam[0].location[1] - 1.65) > 0.3
+    # An invalid attitude leaves the image as it is.
+    bad = detect_frame(tilted, INTR, det, Attitude.invalid("no lines"))
+    assert not bad.rectified and bad.objects_cam[0].location == plain.objects_cam[0].location
+    # An attitude source is called once per frame and timed.
+    calls = []
+    res = detect_frame(tilted, INTR, det, lambda img, intr: calls.append(1) or true_att)
+    assert calls == [1] and res.time_ms["attitude_ms"] >= 0.0
+
+
+def test_rotate_back_matches_label_transform():
+    p, r = math.radians(-0.7), math.radians(1.3)
+    objs = [car(-3.0, 15.0), car(4.0, 30.0, -1.2)]
+
+    def oracle(image, intr):
+        return objs
+
+    blank = np.zeros((375, 1242, 3), np.uint8)
+    res = detect_frame(blank, INTR, oracle, Attitude(pitch_rad=p, roll_rad=r, valid=True))
+    np.testing.assert_allclose(res.R_cam_level, R_cam_level_from_angles(p, r))
+    expected = [rotate_object(o, res.R_cam_level, INTR) for o in objs]
+    assert res.objects_cam == expected
+    assert all(a.location != b.location for a, b in zip(res.objects_cam, objs))
+
+
+def test_ground_frame_helpers():
+    obj = car(1.0, 25.0)
+    assert level_to_ground(obj).location[1] == pytest.approx(0.0)
+    high = obj.with_(location=(1.0, 1.5, 25.0))
+    snapped = snap_to_ground(high)
+    assert snapped.location[1] == pytest.approx(1.65)
+    assert snapped.location[2] == pytest.approx(25.0 * 1.65 / 1.5)
