@@ -1,0 +1,161 @@
+"""Per-frame attitude estimates to calibrate: ``geomono attitude`` / ``geomono run`` JSONL records.
+
+A record (``CONTRACTS.md``) has ``frame`` (the image's stem, e.g. ``000012``), ``valid``, ``pitch_deg``,
+``roll_deg``, ``yaw_deg`` and ``*_std_deg``; ``geomono run`` records add ``index`` and ``t_s``. A frame's
+pose index is the number its stem ends with (``000012`` -> 12), else the record's ``index``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+from collections.abc import Iterable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from geomono.errors import InputError
+
+_TRAILING_INT = re.compile(r"(\d+)$")
+
+
+@dataclass(frozen=True)
+class AttitudeEstimates:
+    """Per-frame estimates, in input order. Arrays are (N,) float64 radians (NaN where unknown).
+
+    Attributes
+    ----------
+    frames : tuple of str
+        Frame names (stems).
+    pose_index : (N,) int64
+        Index into the poses file, -1 when the frame name carries none.
+    t_s : (N,) float64
+        The record's own time stamp (``t_s``), seconds, NaN when absent.
+    valid : (N,) bool
+        ``valid`` of the record and pitch and roll both finite.
+    pitch_rad, roll_rad, yaw_rad, pitch_std_rad, roll_std_rad : (N,) float64
+    """
+
+    frames: tuple
+    pose_index: np.ndarray
+    t_s: np.ndarray
+    valid: np.ndarray
+    pitch_rad: np.ndarray
+    roll_rad: np.ndarray
+    yaw_rad: np.ndarray
+    pitch_std_rad: np.ndarray
+    roll_std_rad: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.frames)
+
+    def subset(self, mask: np.ndarray) -> AttitudeEstimates:
+        """The estimates where ``mask`` (N,) bool is True."""
+        mask = np.asarray(mask, dtype=bool)
+        return AttitudeEstimates(
+            tuple(f for f, m in zip(self.frames, mask) if m),
+            *(getattr(self, k)[mask] for k in _ARRAYS),
+        )
+
+
+_ARRAYS = ("pose_index", "t_s", "valid", "pitch_rad", "roll_rad", "yaw_rad", "pitch_std_rad", "roll_std_rad")
+
+
+def pose_index_of(frame: str, index=None) -> int:
+    """Pose index of a frame: the integer its name ends with, else ``index``, else -1."""
+    m = _TRAILING_INT.search(str(frame))
+    if m:
+        return int(m.group(1))
+    if isinstance(index, int) and not isinstance(index, bool) and index >= 0:
+        return index
+    return -1
+
+
+def _num(record: dict, key: str, where: str) -> float:
+    value = record.get(key)
+    if value is None:
+        return math.nan
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise InputError(f"{where}: {key!r} must be a number or null, got {value!r}")
+    return float(value)
+
+
+def estimates_from_records(
+    records: Iterable[dict], source: str = "<records>", linenos: list[int] | None = None
+) -> AttitudeEstimates:
+    """Build :class:`AttitudeEstimates` from ``geomono attitude`` records (degrees -> radians).
+
+    ``linenos`` (the file line of each record) makes messages say ``source:line``; else the record number.
+
+    Raises
+    ------
+    InputError
+        A record without ``frame``, a non-numeric angle, or the same frame twice.
+    """
+    frames, rows, seen = [], [], {}
+    for k, rec in enumerate(records, start=1):
+        where = f"{source}:{linenos[k - 1] if linenos else k}"
+        if not isinstance(rec, dict) or "frame" not in rec:
+            raise InputError(f"{where}: record has no 'frame'")
+        frame = str(rec["frame"])
+        if frame in seen:
+            raise InputError(f"{where}: frame {frame!r} appears twice (first at {source}:{seen[frame]})")
+        seen[frame] = linenos[k - 1] if linenos else k
+        pitch, roll = _num(rec, "pitch_deg", where), _num(rec, "roll_deg", where)
+        valid = bool(rec.get("valid", True)) and math.isfinite(pitch) and math.isfinite(roll)
+        rows.append(
+            (
+                pose_index_of(frame, rec.get("index")),
+                _num(rec, "t_s", where),
+                valid,
+                math.radians(pitch),
+                math.radians(roll),
+                math.radians(_num(rec, "yaw_deg", where)),
+                math.radians(_num(rec, "pitch_std_deg", where)),
+                math.radians(_num(rec, "roll_std_deg", where)),
+            )
+        )
+        frames.append(frame)
+    cols = list(zip(*rows)) if rows else [[]] * len(_ARRAYS)
+    arrays = [
+        np.asarray(cols[0], dtype=np.int64),
+        np.asarray(cols[1], dtype=np.float64),
+        np.asarray(cols[2], dtype=bool),
+        *(np.asarray(c, dtype=np.float64) for c in cols[3:]),
+    ]
+    return AttitudeEstimates(tuple(frames), *arrays)
+
+
+def read_estimates_jsonl(path: str | Path) -> AttitudeEstimates:
+    """Read a ``geomono attitude`` (or ``geomono run`` ``frames.jsonl``) file.
+
+    Raises
+    ------
+    InputError
+        Missing file, a line that is not a JSON object, or a bad record; the message names ``file:line``.
+    """
+    path = Path(path)
+    try:
+        lines = path.read_text().splitlines()
+    except FileNotFoundError:
+        raise InputError(f"{path}: estimates file not found") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InputError(f"{path}: cannot read estimates file ({exc})") from None
+    records = []
+    linenos = []
+    for lineno, line in enumerate(lines, start=1):
+        if not line.strip():
+            continue
+        try:
+            rec = json.loads(line)
+        except json.JSONDecodeError as exc:
+            raise InputError(f"{path}:{lineno}: not a JSON record ({exc.msg})") from None
+        if not isinstance(rec, dict):
+            raise InputError(f"{path}:{lineno}: not a JSON object")
+        records.append(rec)
+        linenos.append(lineno)
+    if not records:
+        raise InputError(f"{path}: estimates file holds no records")
+    return estimates_from_records(records, str(path), linenos)

@@ -1,0 +1,442 @@
+"""Robust fit of the constant mounting attitude from per-frame estimates and poses; time offset; association.
+
+Model (``CONVENTIONS.md``): frame ``i``'s attitude is ``R_cam_i_level0 = R_0_i.T @ R_m`` with the unknown
+mounting attitude ``R_m = R_cam0_level0 = Rz(roll_m) @ Rx(pitch_m)``. Each valid estimate alone implies one
+mounting attitude (:func:`calib.reference.implied_mount`, exact, no small-angle step); the fit is a robust
+location of those per-frame mounts, one per angle:
+
+- ``huber``: Huber's M-estimator of location (Huber, Ann. Math. Statist. 1964) with ``k = 1.345`` times a
+  MAD scale (95 % efficiency at the normal; Holland & Welsch 1977), by iteratively reweighted means.
+- ``tukey``: Tukey's biweight (Beaton & Tukey 1974, ``c = 4.685`` MAD scales), started from the Huber
+  estimate; it gives zero weight to frames beyond ``c`` scales, so one-sided outliers do not bias it.
+- ``median``: the median (breakdown 50 %).
+- ``mean``: the plain mean, for comparison only (no robustness: one bad frame moves it).
+
+Association of estimates with poses: by index (a frame's stem is its pose line) or by time (the record's
+``t_s``, else ``times.txt`` at its index, plus a time offset; poses slerped between neighbours).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import minimize_scalar
+
+from calib.estimates import AttitudeEstimates
+from calib.odometry import Poses, check_covers
+from calib.reference import implied_mount, interpolate_positions, interpolate_rotations, reference_attitude
+from geomono.errors import InputError, PosesError
+
+FIT_METHODS = ("huber", "tukey", "median", "mean")
+
+#: Huber's tuning constant: 95 % asymptotic efficiency at the normal distribution (Holland & Welsch 1977).
+HUBER_K = 1.345
+
+#: Tukey's biweight constant: 95 % efficiency at the normal (Beaton & Tukey, Technometrics 1974).
+TUKEY_C = 4.685
+
+#: MAD -> standard deviation at the normal distribution (1 / Phi^-1(3/4)).
+MAD_TO_SIGMA = 1.4826
+
+#: Smallest scale used by the robust fits, radians (0.001 deg): keeps noiseless synthetic data well-posed.
+MIN_SCALE_RAD = math.radians(1e-3)
+
+
+# ------------------------------------------------------------------------------------------ location
+@dataclass(frozen=True)
+class Location:
+    """A robust location estimate of one angle (radians).
+
+    Attributes
+    ----------
+    value_rad : the estimate.
+    std_rad : its one-sigma uncertainty (asymptotic, from the residuals).
+    scale_rad : robust spread of the samples (MAD * 1.4826).
+    weights : (N,) float64 final weights of the samples (1 = full weight; all ones for median and mean).
+    """
+
+    value_rad: float
+    std_rad: float
+    scale_rad: float
+    weights: np.ndarray
+
+
+def _mad_scale(r: np.ndarray) -> float:
+    return MAD_TO_SIGMA * float(np.median(np.abs(r - np.median(r))))
+
+
+def robust_location(
+    x_rad: np.ndarray,
+    method: str = "huber",
+    prior_weights: np.ndarray | None = None,
+    huber_k: float = HUBER_K,
+    max_iter: int = 100,
+    tol_rad: float = 1e-12,
+) -> Location:
+    """Robust location of samples ``x_rad`` (N,) float64 radians.
+
+    Parameters
+    ----------
+    method : ``"huber"``, ``"tukey"``, ``"median"`` or ``"mean"``.
+    prior_weights : (N,) float64 or None
+        Per-sample weights (e.g. ``1 / std**2``) for ``huber`` and ``mean``; None = equal.
+
+    Returns
+    -------
+    Location
+        The estimate, its standard error and scale. The standard error uses the sandwich formula
+        ``s^2 mean(psi^2) / mean(psi')^2 / N`` for Huber and Tukey (Huber 1964), ``1.2533 s / sqrt(N)`` for the median
+        and ``std / sqrt(N)`` for the mean.
+    """
+    x = np.asarray(x_rad, dtype=np.float64)
+    n = x.shape[0]
+    if n == 0:
+        raise ValueError("robust_location needs at least one sample")
+    if method not in FIT_METHODS:
+        raise ValueError(f"unknown fit method {method!r}; expected one of {FIT_METHODS}")
+    w0 = np.ones(n) if prior_weights is None else np.asarray(prior_weights, dtype=np.float64)
+    scale = max(_mad_scale(x), MIN_SCALE_RAD)
+    if method == "mean":
+        mu = float(np.sum(w0 * x) / np.sum(w0))
+        sd = float(np.std(x, ddof=1)) if n > 1 else 0.0
+        return Location(mu, sd / math.sqrt(n), scale, np.ones(n))
+    if method == "median":
+        mu = float(np.median(x))
+        return Location(mu, 1.2533 * scale / math.sqrt(n), scale, np.ones(n))
+    mu = _irls(x, float(np.median(x)), w0, lambda r: _huber_weight(r, huber_k * scale), max_iter, tol_rad)
+    if method == "huber":
+        u = (x - mu) / scale
+        psi = np.clip(u, -huber_k, huber_k)
+        dpsi = np.mean(np.abs(u) <= huber_k)
+    else:
+        c = TUKEY_C * scale
+        mu = _irls(x, mu, w0, lambda r: _tukey_weight(r, c), max_iter, tol_rad)
+        u = (x - mu) / scale
+        inside = np.abs(u) <= TUKEY_C
+        q = (u / TUKEY_C) ** 2
+        psi = np.where(inside, u * (1 - q) ** 2, 0.0)
+        dpsi = np.mean(np.where(inside, (1 - q) * (1 - 5 * q), 0.0))
+    w = _huber_weight(x - mu, huber_k * scale) if method == "huber" else _tukey_weight(x - mu, TUKEY_C * scale)
+    std = scale * math.sqrt(float(np.mean(psi**2))) / max(float(dpsi), 1.0 / n) / math.sqrt(n)
+    return Location(mu, std, scale, w)
+
+
+def _huber_weight(r: np.ndarray, c: float) -> np.ndarray:
+    a = np.abs(r)
+    return np.where(a <= c, 1.0, c / np.maximum(a, 1e-300))
+
+
+def _tukey_weight(r: np.ndarray, c: float) -> np.ndarray:
+    q = (np.asarray(r) / c) ** 2
+    return np.where(q < 1.0, (1.0 - q) ** 2, 0.0)
+
+
+def _irls(x, mu, w0, weight_fn, max_iter, tol_rad) -> float:
+    """Iteratively reweighted mean from ``mu``; keeps the last estimate if every weight vanishes."""
+    for _ in range(max_iter):
+        w = w0 * weight_fn(x - mu)
+        if np.sum(w) <= 0:
+            break
+        new = float(np.sum(w * x) / np.sum(w))
+        done = abs(new - mu) < tol_rad
+        mu = new
+        if done:
+            break
+    return mu
+
+
+# ------------------------------------------------------------------------------------------ mount fit
+@dataclass(frozen=True)
+class FitConfig:
+    """How to fit the mounting attitude.
+
+    Attributes
+    ----------
+    method : ``huber`` (default), ``tukey``, ``median`` or ``mean``.
+    use_std : weight frames by ``1 / std**2`` of their estimates (where every used frame has one).
+    huber_k : Huber's constant in units of the MAD scale.
+    """
+
+    method: str = "huber"
+    use_std: bool = False
+    huber_k: float = HUBER_K
+
+    def __post_init__(self) -> None:
+        if self.method not in FIT_METHODS:
+            raise InputError(f"fit method must be one of {', '.join(FIT_METHODS)}, got {self.method!r}")
+        if not (math.isfinite(self.huber_k) and self.huber_k > 0):
+            raise InputError(f"huber_k must be > 0, got {self.huber_k}")
+
+
+@dataclass(frozen=True)
+class MountFit:
+    """The fitted mounting attitude ``R_cam0_level0 = Rz(roll) @ Rx(pitch)`` (radians).
+
+    Attributes
+    ----------
+    pitch_rad, roll_rad : the mounting attitude.
+    pitch_std_rad, roll_std_rad : one-sigma uncertainties.
+    pitch_scale_rad, roll_scale_rad : robust spread of the per-frame implied mounts.
+    n_frames : frames used.
+    method : the fit method.
+    """
+
+    pitch_rad: float
+    roll_rad: float
+    pitch_std_rad: float
+    roll_std_rad: float
+    pitch_scale_rad: float
+    roll_scale_rad: float
+    n_frames: int
+    method: str
+
+
+def fit_mount(
+    R_0_i: np.ndarray,
+    pitch_rad: np.ndarray,
+    roll_rad: np.ndarray,
+    config: FitConfig = FitConfig(),
+    pitch_std_rad: np.ndarray | None = None,
+    roll_std_rad: np.ndarray | None = None,
+) -> MountFit:
+    """Fit the mounting attitude to per-frame estimates.
+
+    Parameters
+    ----------
+    R_0_i : (N, 3, 3) float64 pose rotations of the estimated frames (frame ``i`` -> frame 0).
+    pitch_rad, roll_rad : (N,) float64 estimates (attitude to the road), radians, all finite.
+    pitch_std_rad, roll_std_rad : (N,) float64 or None, used when ``config.use_std``.
+    """
+    pitch_m, roll_m = implied_mount(R_0_i, pitch_rad, roll_rad)
+    wp = wr = None
+    if config.use_std and pitch_std_rad is not None and roll_std_rad is not None:
+        sp, sr = np.asarray(pitch_std_rad), np.asarray(roll_std_rad)
+        if np.all(np.isfinite(sp) & (sp > 0)) and np.all(np.isfinite(sr) & (sr > 0)):
+            wp, wr = 1.0 / sp**2, 1.0 / sr**2
+    lp = robust_location(pitch_m, config.method, wp, config.huber_k)
+    lr = robust_location(roll_m, config.method, wr, config.huber_k)
+    return MountFit(
+        lp.value_rad, lr.value_rad, lp.std_rad, lr.std_rad, lp.scale_rad, lr.scale_rad, len(pitch_m), config.method
+    )
+
+
+def residuals(
+    R_0_i: np.ndarray, pitch_rad: np.ndarray, roll_rad: np.ndarray, pitch_mount_rad: float, roll_mount_rad: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Estimate minus reference, ``(pitch, roll)`` (N,) radians wrapped to ``(-pi, pi]``, for a given mount."""
+    ref = reference_attitude(R_0_i, pitch_mount_rad, roll_mount_rad)
+    wrap = lambda a: np.remainder(a + np.pi, 2 * np.pi) - np.pi  # noqa: E731
+    return wrap(np.asarray(pitch_rad) - ref.pitch_rad), wrap(np.asarray(roll_rad) - ref.roll_rad)
+
+
+def held_out_residuals(
+    R_0_i: np.ndarray,
+    pitch_rad: np.ndarray,
+    roll_rad: np.ndarray,
+    config: FitConfig = FitConfig(),
+    max_leave_one_out: int = 500,
+    folds: int = 10,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Residual of every frame against a mount fitted without it, (N,) radians each (NaN when N < 2).
+
+    Leave-one-out up to ``max_leave_one_out`` frames, else ``folds`` contiguous blocks (a block of a drive
+    shares its road and light, so held-out blocks are the stricter test). An honest error on small sets,
+    where a 2-parameter fit to a handful of frames flatters its own residuals.
+    """
+    n = len(pitch_rad)
+    rp, rr = np.full(n, np.nan), np.full(n, np.nan)
+    if n < 2:
+        return rp, rr
+    groups = [np.array([i]) for i in range(n)] if n <= max_leave_one_out else np.array_split(np.arange(n), folds)
+    for held in groups:
+        keep = np.ones(n, dtype=bool)
+        keep[held] = False
+        f = fit_mount(R_0_i[keep], pitch_rad[keep], roll_rad[keep], config)
+        p, r = residuals(R_0_i[held], pitch_rad[held], roll_rad[held], f.pitch_rad, f.roll_rad)
+        rp[held], rr[held] = p, r
+    return rp, rr
+
+
+# ------------------------------------------------------------------------------------------ association
+ASSOCIATIONS = ("index", "time")
+
+
+@dataclass(frozen=True)
+class Association:
+    """Valid estimates matched to poses.
+
+    Attributes
+    ----------
+    rows : (M,) int64 rows of the estimates used.
+    R_0_i : (M, 3, 3) float64 pose rotations at the matched instants.
+    positions_m : (M, 3) float64 camera centres in frame 0, metres.
+    distance_m : (M,) float64 distance driven from frame 0, metres.
+    x : (M,) float64 the matched pose index (index mode) or time in seconds (time mode), for plots.
+    mode : ``index`` or ``time``.
+    time_offset_s : float, added to the estimates' times (time mode or a fixed offset).
+    n_out_of_range : valid estimates whose time fell outside the poses' times.
+    """
+
+    rows: np.ndarray
+    R_0_i: np.ndarray
+    positions_m: np.ndarray
+    distance_m: np.ndarray
+    x: np.ndarray
+    mode: str
+    time_offset_s: float
+    n_out_of_range: int
+
+
+def _check_times(poses: Poses, times_s: np.ndarray | None, times_name: str) -> None:
+    if times_s is not None and len(times_s) != len(poses):
+        raise PosesError(f"{times_name}: has {len(times_s)} lines, but {poses.path or '<poses>'} has {len(poses)}")
+
+
+def estimate_times(est: AttitudeEstimates, times_s: np.ndarray | None, mode: str) -> np.ndarray:
+    """Each estimate's own time, seconds (N,): ``t_s`` of the record (time mode), else ``times[pose_index]``."""
+    t = np.full(len(est), np.nan)
+    if times_s is not None:
+        ok = (est.pose_index >= 0) & (est.pose_index < len(times_s))
+        t[ok] = times_s[est.pose_index[ok]]
+    if mode == "time":
+        has = np.isfinite(est.t_s)
+        t[has] = est.t_s[has]
+    return t
+
+
+def associate(
+    est: AttitudeEstimates,
+    poses: Poses,
+    times_s: np.ndarray | None = None,
+    mode: str = "index",
+    time_offset_s: float = 0.0,
+    times_name: str = "times.txt",
+    rows: np.ndarray | None = None,
+) -> Association:
+    """Match valid estimates with poses, by index or by time.
+
+    Parameters
+    ----------
+    est : the estimates; only valid ones are matched.
+    times_s : (N_poses,) float64 pose times (``times.txt``) or None.
+    mode : ``index`` (a frame's stem is its pose line) or ``time`` (the record's ``t_s``, else
+        ``times_s[index]``, plus ``time_offset_s``; needs ``times_s``).
+    time_offset_s : seconds added to every estimate's time; a non-zero offset in index mode needs times too.
+    rows : restrict to these estimate rows (they must be valid).
+
+    Raises
+    ------
+    PosesError
+        A frame index past the end of the poses (fewer lines than images), times and poses of different lengths.
+    InputError
+        Time association without times, a frame with no pose index in index mode.
+    """
+    if mode not in ASSOCIATIONS:
+        raise InputError(f"association must be one of {', '.join(ASSOCIATIONS)}, got {mode!r}")
+    _check_times(poses, times_s, times_name)
+    named = est.pose_index >= 0
+    check_covers(poses, est.pose_index[named], "the estimates")
+    use = np.flatnonzero(est.valid) if rows is None else np.asarray(rows, dtype=np.int64)
+    needs_time = mode == "time" or time_offset_s != 0.0
+    if needs_time and times_s is None:
+        raise InputError("association by time (or a time offset) needs the poses' times.txt (--times FILE)")
+    if not needs_time:
+        nameless = [est.frames[i] for i in use if est.pose_index[i] < 0]
+        if nameless:
+            raise InputError(f"frame {nameless[0]!r} names no pose index (expected a stem like 000012)")
+        idx = est.pose_index[use]
+        dist = poses.distance_m()
+        return Association(
+            use, poses.R_0_i[idx], poses.positions_m[idx], dist[idx], idx.astype(np.float64), mode, 0.0, 0
+        )
+    t = estimate_times(est, times_s, mode)[use] + time_offset_s
+    R_q, inside = interpolate_rotations(times_s, poses.R_0_i, t)
+    use, t, R_q = use[inside], t[inside], R_q[inside]
+    pos = interpolate_positions(times_s, poses.positions_m, t)
+    dist = np.interp(t, times_s, poses.distance_m())
+    x = t if mode == "time" else est.pose_index[use].astype(np.float64)
+    return Association(use, R_q, pos, dist, x, mode, float(time_offset_s), int((~inside).sum()))
+
+
+# ------------------------------------------------------------------------------------------ time offset
+@dataclass(frozen=True)
+class TimeOffsetFit:
+    """The time offset that best explains the estimates (seconds added to their times).
+
+    Attributes
+    ----------
+    offset_s : the fitted offset.
+    grid_s, cost : (G,) float64 the searched offsets and the robust cost (sum of Huber losses) at each.
+    n_frames : frames that stay inside the poses' time range over the whole search.
+    """
+
+    offset_s: float
+    grid_s: np.ndarray
+    cost: np.ndarray
+    n_frames: int
+
+
+def _huber_rho(u: np.ndarray, k: float) -> np.ndarray:
+    a = np.abs(u)
+    return np.where(a <= k, 0.5 * u**2, k * a - 0.5 * k**2)
+
+
+def fit_time_offset(
+    est: AttitudeEstimates,
+    poses: Poses,
+    times_s: np.ndarray,
+    max_offset_s: float,
+    mode: str = "index",
+    config: FitConfig = FitConfig(),
+    step_s: float | None = None,
+) -> TimeOffsetFit:
+    """Search the time offset in ``[-max_offset_s, max_offset_s]`` that minimises the robust residual cost.
+
+    At each offset the mount is re-fitted and the cost is the sum of Huber losses of the pitch and roll
+    residuals, scaled by the residual spread at offset 0 (a fixed scale keeps costs comparable). A grid
+    (default step: a fifth of the median frame interval) then a bounded scalar search in the best cell.
+    Only frames inside the poses' time range for every offset take part.
+    """
+    if times_s is None:
+        raise InputError("fitting a time offset needs the poses' times.txt (--times FILE)")
+    if not (math.isfinite(max_offset_s) and max_offset_s > 0):
+        raise InputError(f"the time offset search range must be > 0 s, got {max_offset_s}")
+    _check_times(poses, times_s, "times.txt")
+    dt = float(np.median(np.diff(times_s))) if len(times_s) > 1 else 0.1
+    step = step_s or max(dt / 5.0, 1e-4)
+    t_own = estimate_times(est, times_s, mode)
+    rows = np.flatnonzero(est.valid & np.isfinite(t_own))
+    t = t_own[rows]
+    rows = rows[(t - max_offset_s >= times_s[0]) & (t + max_offset_s <= times_s[-1])]
+    if rows.size < 3:
+        raise InputError(
+            f"fitting a time offset needs at least 3 valid frames inside the poses' times, got {rows.size}"
+        )
+    P, Rr = est.pitch_rad, est.roll_rad
+
+    def residual_at(offset: float):
+        a = associate(est, poses, times_s, mode, offset, rows=rows)
+        f = fit_mount(a.R_0_i, P[a.rows], Rr[a.rows], config)
+        return residuals(a.R_0_i, P[a.rows], Rr[a.rows], f.pitch_rad, f.roll_rad)
+
+    rp0, rr0 = residual_at(0.0)
+    sp, sr = max(_mad_scale(rp0), MIN_SCALE_RAD), max(_mad_scale(rr0), MIN_SCALE_RAD)
+
+    def cost(offset: float) -> float:
+        rp, rr = residual_at(offset)
+        return float(np.sum(_huber_rho(rp / sp, config.huber_k)) + np.sum(_huber_rho(rr / sr, config.huber_k)))
+
+    n_steps = int(math.ceil(max_offset_s / step))
+    grid = np.linspace(-n_steps * step, n_steps * step, 2 * n_steps + 1)
+    grid = grid[np.abs(grid) <= max_offset_s + 1e-12]
+    costs = np.array([cost(g) for g in grid])
+    k = int(np.argmin(costs))
+    lo, hi = grid[max(k - 1, 0)], grid[min(k + 1, len(grid) - 1)]
+    best = float(grid[k])
+    if hi > lo:
+        res = minimize_scalar(cost, bounds=(lo, hi), method="bounded", options={"xatol": step / 100})
+        if res.fun <= costs[k]:
+            best = float(res.x)
+    return TimeOffsetFit(best, grid, costs, int(rows.size))
