@@ -1,19 +1,31 @@
-"""The camera's attitude to the road, as one frame's estimate.
+"""The camera's attitude to the road, as one frame's estimate, and the classical estimator.
 
 :class:`Attitude` is the result type every estimator returns (classical, learned, given, fused).
 Angles in radians per ``CONVENTIONS.md`` (``R_cam_level = Rz(roll) @ Rx(pitch)``); an angle that
 could not be observed is ``None`` and ``reason`` says why. Per-frame failure is a result, never an
 exception.
+
+:func:`estimate_attitude` is the classical single-frame estimator: line segments
+(:mod:`geomono.segments`) -> three orthogonal vanishing directions through ``K``
+(:mod:`geomono.vanishing`) -> ``R_cam_manhattan = R_cam_level @ Ry(yaw)`` -> pitch, roll, yaw, with
+standard deviations propagated from the refined rotation's covariance.
 """
 
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from geomono.rotation import R_cam_level_from_angles
+from geomono.camera import Intrinsics
+from geomono.rotation import (
+    R_cam_level_from_angles,
+    angles_from_R_cam_level,
+    horizon_from_angles,
+    pitch_yaw_from_vp_forward,
+)
 
 
 def _deg(x: float | None) -> float | None:
@@ -93,3 +105,257 @@ class Attitude:
             "vp_forward": vec(self.vp_forward),
             "time_ms": round(float(self.time_ms), 3),
         }
+
+
+# ---------------------------------------------------------------------------------------------- estimator
+@dataclass(frozen=True)
+class AttitudeConfig:
+    """Options of the classical estimator.
+
+    Attributes
+    ----------
+    detector : {"lsd", "fld"}
+        Line segment detector (:func:`geomono.segments.detect_segments`).
+    downscale : float
+        Detect segments on the image resized by this factor (0 < downscale <= 1); segments are mapped
+        back to full-resolution pixels, ``K`` is never changed.
+    min_length_frac : float
+        Shortest segment kept, as a fraction of the image diagonal.
+    max_segments : int
+        Keep at most this many of the longest segments.
+    ransac_iterations : int
+        Hypotheses at most (the adaptive stop may use fewer).
+    seed : int
+        Seed of the RANSAC sampling (same image + seed -> same result).
+    inlier_px : float
+        End-point tolerance of a segment through a vanishing point, full-resolution px.
+    min_vp_inliers : int
+        Inlier segments a vanishing direction needs to count as observed.
+    weight_power : float
+        Segment weight ``length ** weight_power`` in the refinement.
+    roll_prior_deg, roll_prior_std_deg : float or None, float
+        Optional Gaussian prior on roll (e.g. 0 and 1 degree for a dashcam). It is fused with an
+        observed roll and used in place of an unobservable one (the record then says so).
+    pitch_prior_deg, pitch_prior_std_deg : float or None, float
+        The same for pitch.
+    mask_fill : bool
+        Drop segments that border exact-zero fill (the black border of a warped image).
+    tilt_from_vertical : bool
+        When the vertical direction is observed, take pitch and roll from the vertical direction
+        refined on its own inlier segments (the orthogonal frame still labels the segments and gives
+        yaw). Real scenes are rarely exactly Manhattan, and the horizontal directions, often with many
+        more segments, would otherwise pull the vertical. False: pitch and roll of the orthogonal frame.
+    """
+
+    detector: str = "lsd"
+    downscale: float = 1.0
+    min_length_frac: float = 0.015
+    max_segments: int = 800
+    ransac_iterations: int = 512
+    seed: int = 0
+    inlier_px: float = 2.0
+    min_vp_inliers: int = 6
+    weight_power: float = 2.0
+    roll_prior_deg: float | None = None
+    roll_prior_std_deg: float = 1.0
+    pitch_prior_deg: float | None = None
+    pitch_prior_std_deg: float = 1.0
+    mask_fill: bool = True
+    tilt_from_vertical: bool = True
+
+    def __post_init__(self) -> None:
+        if self.detector not in ("lsd", "fld"):
+            raise ValueError(f"AttitudeConfig: detector must be 'lsd' or 'fld', got {self.detector!r}")
+        if not (0.0 < self.downscale <= 1.0):
+            raise ValueError(f"AttitudeConfig: downscale must be in (0, 1], got {self.downscale}")
+        for name in ("roll_prior_std_deg", "pitch_prior_std_deg"):
+            if not (getattr(self, name) > 0 and math.isfinite(getattr(self, name))):
+                raise ValueError(f"AttitudeConfig: {name} must be a positive number")
+
+
+MIN_IMAGE_SIDE_PX = 16
+
+
+def _fuse(value: float | None, std: float | None, prior: float, prior_std: float) -> tuple[float, float]:
+    """Inverse-variance fusion of an estimate with a Gaussian prior (either may be missing)."""
+    if value is None:
+        return prior, prior_std
+    if std is None or not math.isfinite(std) or std <= 0:
+        return value, std if std is not None else float("nan")
+    w1, w2 = 1.0 / std**2, 1.0 / prior_std**2
+    return (w1 * value + w2 * prior) / (w1 + w2), math.sqrt(1.0 / (w1 + w2))
+
+
+def angle_stds(R_cam_manhattan: np.ndarray, cov_rot: np.ndarray | None) -> tuple[float, float, float] | None:
+    """Standard deviations of (pitch, roll, yaw), radians, from the rotation's covariance.
+
+    ``angles(R exp([w]x))`` is linearised by central differences (step 1e-6 rad) and the covariance of
+    ``w`` is propagated: ``cov_angles = J cov_w J^T``.
+    """
+    from geomono.vanishing import exp_so3
+
+    if cov_rot is None or not np.all(np.isfinite(cov_rot)):
+        return None
+    h = 1e-6
+    J = np.zeros((3, 3))
+    for k in range(3):
+        dw = np.zeros(3)
+        dw[k] = h
+        a_plus = np.array(angles_from_R_cam_level(R_cam_manhattan @ exp_so3(dw)))
+        a_minus = np.array(angles_from_R_cam_level(R_cam_manhattan @ exp_so3(-dw)))
+        diff = a_plus - a_minus
+        diff = (diff + np.pi) % (2 * np.pi) - np.pi
+        J[:, k] = diff / (2 * h)
+    cov = J @ cov_rot @ J.T
+    return tuple(float(math.sqrt(max(c, 0.0))) for c in np.diag(cov))
+
+
+def _tilt_from_direction(
+    d_down: np.ndarray, cov_d: np.ndarray | None
+) -> tuple[float, float, float | None, float | None]:
+    """``(pitch, roll, pitch_std, roll_std)`` radians from the down direction ``n_cam`` and its covariance.
+
+    ``n_cam = [-sin r cos p, cos r cos p, sin p]`` (``CONVENTIONS.md``): ``p = asin(n_z)``,
+    ``r = atan2(-n_x, n_y)``; the covariance is propagated through the analytic Jacobian.
+    """
+    n = np.asarray(d_down, dtype=np.float64)
+    n = n / np.linalg.norm(n)
+    if n[1] < 0:
+        n = -n
+    pitch = math.asin(float(np.clip(n[2], -1.0, 1.0)))
+    roll = math.atan2(-n[0], n[1])
+    if cov_d is None:
+        return pitch, roll, None, None
+    cz = math.sqrt(max(1.0 - n[2] ** 2, 1e-12))
+    rxy = n[0] ** 2 + n[1] ** 2
+    J = np.array([[0.0, 0.0, 1.0 / cz], [-n[1] / rxy, n[0] / rxy, 0.0]])
+    cov = J @ cov_d @ J.T
+    return pitch, roll, math.sqrt(max(cov[0, 0], 0.0)), math.sqrt(max(cov[1, 1], 0.0))
+
+
+def estimate_attitude(image_bgr: np.ndarray, intr: Intrinsics, config: AttitudeConfig | None = None) -> Attitude:
+    """The camera's pitch, roll and yaw to the scene's vertical and road direction, from one image.
+
+    Parameters
+    ----------
+    image_bgr : (H, W, 3) uint8 BGR (grey and other depths are accepted too).
+    intr : Intrinsics of this image (its ``K`` in pixels of ``image_bgr``).
+    config : AttitudeConfig, optional.
+
+    Returns
+    -------
+    Attitude
+        Angles in radians per ``CONVENTIONS.md``. Unobservable angles are None with a ``reason``:
+        with one (non-vertical) vanishing point only, roll is unobservable and yaw/pitch come from the
+        forward vanishing point alone; with vertical structure only, yaw is unobservable.
+        ``extra`` holds the numbers of segments and inliers per direction.
+    """
+    from geomono.segments import detect_segments, fill_side_mask, gray8, segment_lengths
+    from geomono.vanishing import AXES, estimate_manhattan, lift_segments, refine_direction
+
+    cfg = config or AttitudeConfig()
+    t0 = time.perf_counter()
+
+    def elapsed() -> float:
+        return (time.perf_counter() - t0) * 1000.0
+
+    img = np.asarray(image_bgr)
+    if img.ndim < 2 or min(img.shape[:2]) < MIN_IMAGE_SIDE_PX:
+        shape = "x".join(str(x) for x in img.shape[:2][::-1])
+        return Attitude.invalid(f"image too small ({shape} px)", elapsed())
+    h, w = img.shape[:2]
+    K = intr.K
+    gray = gray8(img)
+    segs = detect_segments(gray, cfg.detector, cfg.downscale)
+    n_detected = len(segs)
+    lengths = segment_lengths(segs)
+    keep = lengths >= cfg.min_length_frac * math.hypot(w, h)
+    if cfg.mask_fill and keep.any():
+        keep[keep] = ~fill_side_mask(gray, segs[keep])
+    segs, lengths = segs[keep], lengths[keep]
+    if len(segs) > cfg.max_segments:
+        order = np.argsort(-lengths, kind="stable")[: cfg.max_segments]
+        segs, lengths = segs[np.sort(order)], lengths[np.sort(order)]
+    extra = {"n_segments": int(n_detected), "n_used": int(len(segs))}
+    if len(segs) < 2 * cfg.min_vp_inliers:
+        return Attitude.invalid(f"too few segments ({len(segs)})", elapsed(), **extra)
+
+    rays = lift_segments(segs, K)
+    rng = np.random.default_rng(cfg.seed)
+    vr = estimate_manhattan(
+        rays,
+        rng,
+        inlier_px=cfg.inlier_px,
+        max_hypotheses=cfg.ransac_iterations,
+        min_vp_inliers=cfg.min_vp_inliers,
+        weight_power=cfg.weight_power,
+    )
+    extra["n_hypotheses"] = int(vr.n_hypotheses)
+    if not vr.success:
+        return Attitude.invalid(vr.reason or "no vanishing points", elapsed(), **extra)
+    extra.update({f"n_{name}": int(c) for name, c in zip(AXES, vr.counts)})
+    extra["observed"] = [name for name, s in zip(AXES, vr.supported) if s]
+    lat, vert, fwd = (bool(x) for x in vr.supported)
+    R = vr.R_cam_manhattan
+
+    pitch = roll = yaw = None
+    pitch_std = roll_std = None
+    reasons: list[str] = []
+    if vert or (lat and fwd):
+        pitch, roll, yaw = angles_from_R_cam_level(R)
+        stds = angle_stds(R, vr.cov_rot)
+        if stds is not None:
+            pitch_std, roll_std = stds[0], stds[1]
+        if vert and cfg.tilt_from_vertical:
+            L = rays.lengths_px
+            d_vert, cov_d = refine_direction(R[:, 1], rays, vr.labels == 1, (L / L.max()) ** cfg.weight_power)
+            pitch, roll, pitch_std, roll_std = _tilt_from_direction(d_vert, cov_d)
+            extra["tilt_source"] = "vertical"
+        if not (lat or fwd):
+            yaw = None
+            reasons.append("yaw unobservable: vertical structure only, no horizontal vanishing point")
+    elif fwd:
+        vp = vr.vp_px(K, 2)
+        roll_given = 0.0 if cfg.roll_prior_deg is None else math.radians(cfg.roll_prior_deg)
+        if vp is not None:
+            pitch, yaw = pitch_yaw_from_vp_forward(vp, K, roll_given)
+            stds = angle_stds(R, vr.cov_rot)
+            if stds is not None:
+                pitch_std = stds[0]
+        reasons.append("roll unobservable: one vanishing point only, no vertical structure")
+    else:
+        reasons.append("pitch and roll unobservable: only a lateral vanishing point")
+
+    if cfg.roll_prior_deg is not None:
+        had = roll is not None
+        roll, roll_std = _fuse(roll, roll_std, math.radians(cfg.roll_prior_deg), math.radians(cfg.roll_prior_std_deg))
+        if not had:
+            reasons = [r for r in reasons if not r.startswith("roll unobservable")]
+            reasons.append("roll from the prior (one vanishing point only)")
+            extra["roll_source"] = "prior"
+    if cfg.pitch_prior_deg is not None:
+        had = pitch is not None
+        pitch, pitch_std = _fuse(
+            pitch, pitch_std, math.radians(cfg.pitch_prior_deg), math.radians(cfg.pitch_prior_std_deg)
+        )
+        if not had:
+            extra["pitch_source"] = "prior"
+
+    valid = pitch is not None and roll is not None
+    horizon = horizon_from_angles(pitch, roll, K) if valid else None
+    vp_forward = None
+    if fwd or (valid and lat):
+        vp_forward = vr.vp_px(K, 2)
+    return Attitude(
+        pitch_rad=pitch,
+        roll_rad=roll,
+        yaw_rad=yaw,
+        pitch_std_rad=pitch_std,
+        roll_std_rad=roll_std,
+        valid=valid,
+        reason="; ".join(reasons) if reasons else None,
+        horizon=horizon,
+        vp_forward=vp_forward,
+        time_ms=elapsed(),
+        extra=extra,
+    )

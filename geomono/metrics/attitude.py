@@ -1,0 +1,94 @@
+"""Attitude errors: angle differences, the horizon error and its AUC, recovered perturbations.
+
+Horizon error (Barinova et al., ECCV 2010; used for YUD by Lezama et al., CVPR 2014, and Zhai et al.,
+CVPR 2016): the largest vertical distance between the estimated and the true horizon inside the
+image, divided by the image height. For two lines the vertical gap is linear in ``u``, so its
+largest value over the image is at the left or right edge (``u = 0`` or ``u = W - 1``). The score is
+the area under the cumulative error curve for errors in ``[0, 0.25]``, divided by 0.25 (1 = perfect).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from geomono.rotation import R_cam_level_from_angles, angles_from_R_cam_level, horizon_v_at
+
+
+def angle_diff_rad(a: np.ndarray | float, b: np.ndarray | float) -> np.ndarray | float:
+    """``a - b`` wrapped to ``[-pi, pi)``, radians."""
+    d = np.asarray(a, dtype=np.float64) - np.asarray(b, dtype=np.float64)
+    out = (d + np.pi) % (2 * np.pi) - np.pi
+    return float(out) if out.ndim == 0 else out
+
+
+def horizon_error(line_est: np.ndarray | None, line_true: np.ndarray, width: int, height: int) -> float:
+    """Largest vertical distance between two horizons inside a ``width x height`` image, over ``height``.
+
+    Parameters
+    ----------
+    line_est, line_true : (3,) float64 lines in pixels (any scale and sign); ``line_est`` None -> ``inf``.
+
+    Returns
+    -------
+    float, a fraction of the image height (``inf`` for a missing or vertical estimate).
+    """
+    if line_est is None:
+        return math.inf
+    le = np.asarray(line_est, dtype=np.float64)
+    lt = np.asarray(line_true, dtype=np.float64)
+    if not np.all(np.isfinite(le)) or abs(le[1]) < 1e-12:
+        return math.inf
+    u = np.array([0.0, width - 1.0])
+    gap = np.abs(horizon_v_at(le, u) - horizon_v_at(lt, u))
+    return float(np.max(gap) / height)
+
+
+def horizon_auc(errors: np.ndarray, max_error: float = 0.25) -> float:
+    """Area under the cumulative distribution of horizon errors on ``[0, max_error]``, normalised to [0, 1].
+
+    Missing estimates count as ``inf`` (never below the threshold). The curve is the exact step
+    function ``F(e) = #(errors <= e) / n``, integrated exactly.
+    """
+    err = np.sort(np.asarray(errors, dtype=np.float64).ravel())
+    n = len(err)
+    if n == 0:
+        return float("nan")
+    err = np.where(np.isfinite(err), err, np.inf)
+    inside = err[err < max_error]
+    # Each error e contributes (max_error - e) / n to the integral of the step CDF.
+    return float(np.sum(max_error - inside) / (n * max_error))
+
+
+def perturbed_angles(
+    pitch_rad: float, roll_rad: float, pert_pitch_rad: float, pert_roll_rad: float
+) -> tuple[float, float]:
+    """Pitch and roll of a camera ``(pitch, roll)`` further rotated by a perturbation.
+
+    ``perturb_image(img, K, R_pert)`` shows what a camera with ``X_cam' = R_pert X_cam`` sees, so its
+    attitude is ``R_pert @ R_cam_level``; returns that rotation's (pitch, roll), radians.
+    """
+    R = R_cam_level_from_angles(pert_pitch_rad, pert_roll_rad) @ R_cam_level_from_angles(pitch_rad, roll_rad)
+    p, r, _ = angles_from_R_cam_level(R)
+    return p, r
+
+
+def recovered_perturbation_error(
+    est_orig: tuple[float, float],
+    est_warped: tuple[float, float],
+    pert: tuple[float, float],
+) -> tuple[float, float]:
+    """Error of the perturbation recovered as "estimate on the warped frame minus estimate on the original".
+
+    The expected attitude of the warped frame is ``R_pert @ R_orig_est``; the error is the warped
+    estimate minus that, per angle (radians). For small angles this is
+    ``(p_w - p_o) - p_pert`` and ``(r_w - r_o) - r_pert``.
+
+    Parameters
+    ----------
+    est_orig, est_warped : (pitch, roll) radians.
+    pert : (pitch, roll) radians of the applied ``R_pert = Rz(roll) @ Rx(pitch)``.
+    """
+    p_exp, r_exp = perturbed_angles(est_orig[0], est_orig[1], pert[0], pert[1])
+    return angle_diff_rad(est_warped[0], p_exp), angle_diff_rad(est_warped[1], r_exp)

@@ -1,0 +1,377 @@
+"""Vanishing points of a Manhattan-like scene: lateral, vertical and forward directions through ``K``.
+
+Every segment ``s`` is lifted to its *interpretation plane*: the plane through the optical centre and
+the segment, with unit normal ``n = K^T l / |K^T l|`` (``l`` the segment's image line). A direction
+``d`` (unit, cam frame) is the vanishing direction of the segment when ``n . d = 0``. The residual of
+a segment under a direction is the sine of the angle, seen at the segment's midpoint ray ``m``,
+between the segment's great circle and the great circle through ``m`` and ``d``:
+``r = |n . d| / |m x d|`` (the image angle between the segment and the line joining its midpoint to
+the vanishing point, in the calibrated camera).
+
+Three mutually orthogonal directions (orthogonality enforced through ``K``) are fitted by seeded
+RANSAC (:mod:`geomono.ransac`) over 3-segment samples: two segments give ``d1 = n_a x n_b``, a third
+gives ``d2 = d1 x n_c`` and ``d3 = d1 x d2`` (the minimal Manhattan solver, cf. Bazin et al., IROS
+2012, and Lu et al., WACV 2017, who use the same construction with an exhaustive search over ``d2``).
+The winner is refined by robust Gauss-Newton over *all* inlier segments of the supported directions,
+on the rotation itself (so orthogonality holds exactly); its covariance comes from the same normal
+equations, ``cov = sigma^2 H^-1`` with ``sigma^2`` the weighted residual variance.
+
+Columns of the returned rotation are ordered like the ``level`` frame: lateral (x, right), vertical
+(y, down: the road normal) and forward (z, along the road), so that
+``R_cam_manhattan = R_cam_level @ Ry(yaw)`` (``CONVENTIONS.md``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from geomono.ransac import ransac
+from geomono.segments import segment_lengths, segment_lines
+
+AXES = ("lateral", "vertical", "forward")
+_EPS = 1e-12
+
+
+@dataclass(frozen=True)
+class SegmentRays:
+    """Segments lifted to the calibrated camera.
+
+    Attributes
+    ----------
+    normals : (N, 3) float64
+        Unit normals of the interpretation planes, cam frame.
+    mids : (N, 3) float64
+        Unit rays through the segments' midpoints, cam frame.
+    lengths_px : (N,) float64
+        Segment lengths, px.
+    """
+
+    normals: np.ndarray
+    mids: np.ndarray
+    lengths_px: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.lengths_px)
+
+    def subset(self, mask: np.ndarray) -> SegmentRays:
+        """The rays of the selected segments."""
+        return SegmentRays(self.normals[mask], self.mids[mask], self.lengths_px[mask])
+
+
+def lift_segments(segments: np.ndarray, K: np.ndarray) -> SegmentRays:
+    """Interpretation-plane normals and midpoint rays of segments.
+
+    Parameters
+    ----------
+    segments : (N, 4) float64, ``(u0, v0, u1, v1)`` px.
+    K : (3, 3) float64 camera matrix.
+    """
+    segs = np.asarray(segments, dtype=np.float64).reshape(-1, 4)
+    K = np.asarray(K, dtype=np.float64)
+    lines = segment_lines(segs)
+    normals = lines @ K  # (K^T l)^T = l^T K
+    normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), _EPS)
+    mid_px = np.stack([(segs[:, 0] + segs[:, 2]) / 2, (segs[:, 1] + segs[:, 3]) / 2, np.ones(len(segs))], axis=1)
+    mids = np.linalg.solve(K, mid_px.T).T
+    mids /= np.linalg.norm(mids, axis=1, keepdims=True)
+    return SegmentRays(normals, mids, segment_lengths(segs))
+
+
+def direction_residuals(d: np.ndarray, rays: SegmentRays) -> np.ndarray:
+    """Residuals ``|n . d| / |m x d|`` of every segment under directions ``d``.
+
+    Parameters
+    ----------
+    d : (..., 3) float64 unit directions, cam frame.
+
+    Returns
+    -------
+    (..., N) float64, the sine of the image angle (``inf`` when ``d`` lies on the midpoint ray).
+    """
+    nd = np.abs(d @ rays.normals.T)
+    md = d @ rays.mids.T
+    sin_phi = np.sqrt(np.maximum(1.0 - md * md, 0.0))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r = nd / sin_phi
+    return np.where(sin_phi > 1e-6, r, np.inf)
+
+
+class ManhattanModel:
+    """The 3-segment minimal solver for three orthogonal directions (a :class:`geomono.ransac.BatchModel`).
+
+    Parameters are ``(3, 3)`` rotations whose columns are the three directions (in no particular order);
+    the residual of a segment is its smallest residual over the three directions.
+    """
+
+    min_samples = 3
+
+    def estimate_batch(self, data: SegmentRays, samples: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Rotations ``(B, 3, 3)`` from samples ``(B, 3)`` and a validity mask ``(B,)``."""
+        n = data.normals
+        d1 = np.cross(n[samples[:, 0]], n[samples[:, 1]])
+        d2 = np.cross(d1, n[samples[:, 2]])
+        n1 = np.linalg.norm(d1, axis=1)
+        n2 = np.linalg.norm(d2, axis=1)
+        # Near-parallel planes (sin < 1e-3) give an ill-defined intersection.
+        ok = (n1 > 1e-3) & (n2 > 1e-3 * np.maximum(n1, _EPS))
+        d1 = d1 / np.maximum(n1, _EPS)[:, None]
+        d2 = d2 / np.maximum(np.linalg.norm(d2, axis=1), _EPS)[:, None]
+        d3 = np.cross(d1, d2)
+        return np.stack([d1, d2, d3], axis=2), ok
+
+    def residuals_batch(self, params: np.ndarray, data: SegmentRays) -> np.ndarray:
+        """Smallest residual over the three directions, ``(B, N)``."""
+        d = np.swapaxes(params, 1, 2)  # (B, 3 directions, 3)
+        return direction_residuals(d, data).min(axis=1)
+
+
+@dataclass(frozen=True)
+class VanishingResult:
+    """Three orthogonal vanishing directions with their support.
+
+    Attributes
+    ----------
+    success : bool
+    reason : str or None
+        Why no directions were found (None on success).
+    R_cam_manhattan : (3, 3) float64 or None
+        Columns: lateral (right), vertical (down), forward (z > 0) directions in the cam frame; a
+        proper rotation, ``R_cam_level @ Ry(yaw)``.
+    supported : (3,) bool
+        Whether each of (lateral, vertical, forward) has enough inlier segments to be observed.
+    labels : (N,) int
+        Per segment: 0, 1, 2 for its direction, -1 for an outlier.
+    counts : (3,) int
+        Inlier segments per direction.
+    cov_rot : (3, 3) float64 or None
+        Covariance of the rotation error ``w`` in ``R_true = R_est @ exp([w]x)``, rad^2 (body frame).
+    residual_sigma : float
+        Robust weighted RMS of the inlier residuals (sine of an angle).
+    n_hypotheses : int
+    """
+
+    success: bool
+    reason: str | None
+    R_cam_manhattan: np.ndarray | None
+    supported: np.ndarray
+    labels: np.ndarray
+    counts: np.ndarray
+    cov_rot: np.ndarray | None
+    residual_sigma: float
+    n_hypotheses: int
+
+    def vp_px(self, K: np.ndarray, axis: int) -> np.ndarray | None:
+        """Vanishing point of an axis in pixels, ``(2,)``; None when it lies at infinity."""
+        if self.R_cam_manhattan is None:
+            return None
+        p = np.asarray(K, dtype=np.float64) @ self.R_cam_manhattan[:, axis]
+        if abs(p[2]) < 1e-9:
+            return None
+        return p[:2] / p[2]
+
+
+def _skew(v: np.ndarray) -> np.ndarray:
+    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+
+
+def exp_so3(w: np.ndarray) -> np.ndarray:
+    """Rodrigues: ``exp([w]x)`` for ``w`` (3,) radians, (3, 3) float64."""
+    theta = float(np.linalg.norm(w))
+    W = _skew(w)
+    if theta < 1e-12:
+        return np.eye(3) + W
+    return np.eye(3) + np.sin(theta) / theta * W + (1 - np.cos(theta)) / theta**2 * (W @ W)
+
+
+def canonical_axes(R: np.ndarray) -> np.ndarray:
+    """Reorder and sign the columns of a rotation into (lateral, vertical, forward).
+
+    Vertical is the direction closest to the image's y axis (pointing down, ``d_y > 0``); forward the
+    remaining one closest to the optical axis (``d_z > 0``); lateral completes a right-handed frame.
+    The result is ``R @ P`` for a signed permutation ``P = R^T R_new`` (a rotation).
+    """
+    R = np.asarray(R, dtype=np.float64)
+    iv = int(np.argmax(np.abs(R[1])))
+    rest = [i for i in range(3) if i != iv]
+    ifw = rest[int(np.argmax(np.abs(R[2, rest])))]
+    v = R[:, iv] * np.sign(R[1, iv] or 1.0)
+    f = R[:, ifw] * np.sign(R[2, ifw] or 1.0)
+    lat = np.cross(v, f)
+    return np.stack([lat, v, f], axis=1)
+
+
+def assign(R: np.ndarray, rays: SegmentRays, thresholds: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Label each segment with its closest direction (column of ``R``) or -1 beyond its threshold.
+
+    Returns ``(labels (N,) int, residuals (N,) float64)``.
+    """
+    res = direction_residuals(R.T, rays)  # (3, N)
+    labels = np.argmin(res, axis=0)
+    best = res[labels, np.arange(res.shape[1])]
+    labels = np.where(best < thresholds, labels, -1)
+    return labels, best
+
+
+def refine_rotation(
+    R: np.ndarray,
+    rays: SegmentRays,
+    labels: np.ndarray,
+    weights: np.ndarray,
+    axes: np.ndarray,
+    huber: float,
+    iterations: int = 6,
+) -> tuple[np.ndarray, np.ndarray | None, float]:
+    """Robust Gauss-Newton on ``R`` over the inlier segments of the directions in ``axes``.
+
+    Minimises ``sum_i w_i rho(n_i . R e_j(i) / s_i)`` with ``s_i = |m_i x R e_j(i)|`` held per
+    iteration and ``rho`` Huber's loss (scale ``huber``). The update is ``R <- R exp([dw]x)``, so ``R``
+    stays a rotation: orthogonality of the directions is exact.
+
+    Returns
+    -------
+    R : (3, 3) refined rotation.
+    cov : (3, 3) covariance of ``w`` (pseudo-inverse where a rotation is unobservable), or None.
+    sigma : weighted RMS residual.
+    """
+    use = np.isin(labels, axes)
+    if use.sum() < 3:
+        return R, None, float("nan")
+    n = rays.normals[use]
+    m = rays.mids[use]
+    j = labels[use]
+    w0 = weights[use]
+    E = np.eye(3)
+    H = np.eye(3)
+    r = np.zeros(len(j))
+    wr = w0
+    for _ in range(iterations):
+        d = R[:, j].T  # (M, 3)
+        s = np.sqrt(np.maximum(1.0 - np.sum(m * d, axis=1) ** 2, 1e-12))
+        r = np.sum(n * d, axis=1) / s
+        # r(R exp([dw]x)) = r + (R^T n) . (dw x e_j) / s = r + dw . (e_j x R^T n) / s
+        nb = n @ R  # R^T n in body coordinates, (M, 3)
+        J = np.cross(E[j], nb) / s[:, None]
+        a = np.abs(r)
+        robust = np.where(a <= huber, 1.0, huber / np.maximum(a, _EPS))
+        wr = w0 * robust
+        H = (J * wr[:, None]).T @ J
+        g = (J * wr[:, None]).T @ r
+        dw = -np.linalg.lstsq(H, g, rcond=1e-10)[0]
+        R = R @ exp_so3(dw)
+        if np.linalg.norm(dw) < 1e-10:
+            break
+    dof = max(len(r) - 3, 1)
+    sigma2 = float(np.sum(wr * r * r) / np.sum(wr) * len(r) / dof)
+    # Weights are relative; express H in units where sigma2 is the variance of a unit-weight residual.
+    H_unit = H / (np.sum(wr) / len(r))
+    cov = sigma2 * np.linalg.pinv(H_unit, rcond=1e-9)
+    return R, cov, float(np.sqrt(sigma2))
+
+
+def estimate_manhattan(
+    rays: SegmentRays,
+    rng: np.random.Generator,
+    inlier_px: float = 2.0,
+    min_inlier_sin: float = np.sin(np.radians(0.5)),
+    max_inlier_sin: float = np.sin(np.radians(3.0)),
+    max_hypotheses: int = 512,
+    min_vp_inliers: int = 6,
+    weight_power: float = 2.0,
+    refine_rounds: int = 2,
+) -> VanishingResult:
+    """Fit three orthogonal vanishing directions to lifted segments.
+
+    Parameters
+    ----------
+    rays : SegmentRays of N segments.
+    rng : numpy Generator (seeded by the caller).
+    inlier_px : float
+        Endpoint tolerance, px: a segment of length L is an inlier below an image angle of about
+        ``inlier_px / L`` (clipped to ``[min_inlier_sin, max_inlier_sin]``).
+    max_hypotheses : RANSAC hypotheses at most.
+    min_vp_inliers : a direction with fewer inlier segments is not observed.
+    weight_power : segment weight ``L ** weight_power`` (2 = inverse variance of the angle).
+    refine_rounds : refine, re-assign inliers, refine again.
+    """
+    N = len(rays)
+    empty_labels = -np.ones(N, dtype=int)
+
+    def fail(reason: str, hyp: int = 0) -> VanishingResult:
+        return VanishingResult(
+            False, reason, None, np.zeros(3, bool), empty_labels, np.zeros(3, int), None, np.nan, hyp
+        )
+
+    if N < 3:
+        return fail(f"too few segments ({N})")
+    L = rays.lengths_px
+    thresholds = np.clip(inlier_px / np.maximum(L, 1e-6), min_inlier_sin, max_inlier_sin)
+    weights = (L / L.max()) ** weight_power
+    result = ransac(
+        ManhattanModel(),
+        rays,
+        N,
+        thresholds,
+        rng,
+        max_hypotheses=max_hypotheses,
+        weights=np.sqrt(weights) if weight_power > 0 else None,
+        sample_p=L,
+        min_inliers=min_vp_inliers,
+    )
+    if not result.success:
+        return fail(result.reason or "no consensus", result.n_hypotheses)
+    R = canonical_axes(result.params)
+    cov, sigma = None, float("nan")
+    labels, _ = assign(R, rays, thresholds)
+    for _ in range(max(refine_rounds, 1)):
+        counts = np.bincount(labels[labels >= 0], minlength=3)
+        supported = counts >= min_vp_inliers
+        axes = np.flatnonzero(supported)
+        if len(axes) == 0:
+            break
+        R_body, cov, sigma = refine_rotation(R, rays, labels, weights, axes, huber=float(np.median(thresholds)))
+        R = canonical_axes(R_body)
+        if cov is not None:
+            # Same rotation, columns permuted: R = R_body P, so w' = P^T w and cov' = P^T cov P.
+            P = np.round(R_body.T @ R)
+            cov = P.T @ cov @ P
+        labels, _ = assign(R, rays, thresholds)
+    counts = np.bincount(labels[labels >= 0], minlength=3)
+    supported = counts >= min_vp_inliers
+    if not supported.any():
+        return fail(f"no vanishing point with {min_vp_inliers} inlier segments", result.n_hypotheses)
+    return VanishingResult(True, None, R, supported, labels, counts, cov, sigma, result.n_hypotheses)
+
+
+def refine_direction(
+    d0: np.ndarray, rays: SegmentRays, mask: np.ndarray, weights: np.ndarray, iterations: int = 3
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """Least-squares vanishing direction of the selected segments alone (no orthogonality).
+
+    Minimises ``sum_i w_i (n_i . d)^2 / s_i^2`` over unit ``d`` (``s_i = |m_i x d|`` held per
+    iteration): the smallest eigenvector of ``M = sum_i (w_i / s_i^2) n_i n_i^T``. Its covariance,
+    to first order, is ``sigma^2 sum_k e_k e_k^T / (lambda_k - lambda_0)`` over the two other
+    eigenvectors, with ``sigma^2 = lambda_0 / (n - 2)`` per unit weight (weights normalised to mean 1).
+
+    Returns
+    -------
+    d : (3,) unit direction, sign as ``d0``.
+    cov : (3, 3) float64 covariance of ``d`` (rank 2, tangent to the sphere), or None for < 3 segments.
+    """
+    d = np.asarray(d0, dtype=np.float64)
+    if mask.sum() < 3:
+        return d, None
+    n = rays.normals[mask]
+    m = rays.mids[mask]
+    w = weights[mask] / np.mean(weights[mask])
+    ev = evec = None
+    for _ in range(iterations):
+        s2 = np.maximum(1.0 - (m @ d) ** 2, 1e-12)
+        M = (n * (w / s2)[:, None]).T @ n
+        ev, evec = np.linalg.eigh(M)
+        d_new = evec[:, 0]
+        d = d_new if d_new @ d >= 0 else -d_new
+    sigma2 = max(ev[0], 0.0) / max(len(w) - 2, 1)
+    cov = sigma2 * sum(np.outer(evec[:, k], evec[:, k]) / max(ev[k] - ev[0], 1e-18) for k in (1, 2))
+    return d, cov
