@@ -1,0 +1,233 @@
+"""``geomono calibrate``: fit the camera's mounting attitude to KITTI odometry poses, report the residuals.
+
+``geomono calibrate --poses FILE (--images DIR... [intrinsics] | --estimates FILE.jsonl) [--json FILE]``
+(``CONTRACTS.md``). The work is :func:`calib.calibration.calibrate`; this module parses, reads, prints, writes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from geomono.cli.common import add_intrinsics_args, check_positive, dumps_json, resolve_intrinsics, write_json
+
+
+def add_parser(subparsers) -> None:
+    """Register ``geomono calibrate``."""
+    p = subparsers.add_parser(
+        "calibrate",
+        help="fit the camera's mounting attitude to KITTI odometry poses and report residuals",
+        description=(
+            "Associate per-frame attitude estimates with KITTI odometry ground-truth poses (a frame's stem is "
+            "its pose line, or by time), fit the constant mounting attitude R_cam0_level0 robustly, and report "
+            "pitch/roll residuals before and after the fit (RMSE, median, p95, max, degrees) and the angular "
+            "error per metre driven."
+        ),
+    )
+    p.add_argument("--poses", required=True, metavar="FILE", help="KITTI odometry poses/XX.txt (T_0_i of camera 0)")
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument(
+        "--images",
+        nargs="+",
+        metavar="DIR",
+        help="image folders or files (a KITTI sequence folder: all of image_0..image_3); the classical "
+        "estimator runs on them",
+    )
+    src.add_argument("--estimates", metavar="FILE.jsonl", help="'geomono attitude' or 'geomono run' JSONL records")
+    add_intrinsics_args(p)
+    p.add_argument(
+        "--times",
+        metavar="FILE",
+        help="the poses' times.txt (default: found beside the images or at poses/../sequences/XX/times.txt)",
+    )
+    p.add_argument("--no-times", action="store_true", help="do not look for a times.txt")
+    p.add_argument(
+        "--associate",
+        choices=("index", "time"),
+        default="index",
+        help="index: a frame's stem is its pose line (default); time: the record's t_s (else times.txt at its "
+        "index) plus the time offset, poses interpolated",
+    )
+    p.add_argument("--time-offset-s", type=float, default=0.0, metavar="S", help="added to the estimates' times")
+    p.add_argument("--fit-time-offset", type=float, metavar="MAX_S", help="search a time offset in [-MAX_S, MAX_S]")
+    p.add_argument(
+        "--fit",
+        choices=("huber", "tukey", "median", "mean"),
+        default="huber",
+        help="robust fit of the mounting attitude (default huber; mean only for comparison)",
+    )
+    p.add_argument("--weight-by-std", action="store_true", help="weight frames by 1/std^2 of their estimates")
+    p.add_argument("--json", metavar="FILE", help="write the report as JSON")
+    p.add_argument("--mount-out", metavar="FILE", help="write the mounting file that --mount FILE accepts")
+    p.add_argument("--plot", metavar="FILE.png", help="plot estimates and reference over frames")
+    p.add_argument(
+        "--trajectory-out",
+        metavar="DIR",
+        help="write reference and estimate trajectories of the used frames in KITTI and TUM formats (for evo)",
+    )
+    p.add_argument("--estimates-out", metavar="FILE.jsonl", help="with --images: save the estimator's records")
+    p.add_argument("--seed", type=int, default=0, help="seed of the estimator's RANSAC (default 0)")
+    p.set_defaults(func=run)
+
+
+def _find_times(args, poses_path: Path) -> Path | None:
+    if args.no_times:
+        return None
+    if args.times:
+        return Path(args.times)
+    candidates = []
+    for item in args.images or []:
+        d = Path(item)
+        d = d if d.is_dir() else d.parent
+        candidates += [d / "times.txt", d.parent / "times.txt"]
+    if args.estimates:
+        candidates.append(Path(args.estimates).parent / "times.txt")
+    candidates.append(poses_path.parent.parent / "sequences" / poses_path.stem / "times.txt")
+    return next((c for c in candidates if c.is_file()), None)
+
+
+def _image_frames(items: list[str]):
+    """Frames of ``--images``: files, folders, or KITTI sequence folders (image_0..image_3, first camera wins)."""
+    from geomono.errors import InputError
+    from geomono.inputs import FrameInput, expand_inputs, list_images
+
+    frames: dict[str, FrameInput] = {}
+    for item in items:
+        path = Path(item)
+        cams = [path / f"image_{k}" for k in (2, 3, 0, 1)] if path.is_dir() else []
+        cams = [c for c in cams if c.is_dir()]
+        if cams:
+            found = [FrameInput(p.stem, p) for c in cams for p in list_images(c)]
+            if not found:
+                raise InputError(f"{path}: sequence folder holds no images")
+        else:
+            found = expand_inputs([path])
+        for f in found:
+            frames.setdefault(f.frame, f)
+    return sorted(frames.values(), key=lambda f: (len(f.frame), f.frame))
+
+
+def _sequence_calib(items: list[str]) -> Path | None:
+    for item in items:
+        d = Path(item)
+        d = d if d.is_dir() else d.parent
+        for c in (d / "calib.txt", d.parent / "calib.txt"):
+            if c.is_file():
+                return c
+    return None
+
+
+def _estimate_images(args, poses):
+    """Run the classical estimator on ``--images``; stream records to ``--estimates-out``."""
+    from tqdm import tqdm
+
+    from calib.estimates import estimates_from_records, pose_index_of
+    from calib.odometry import check_covers
+    from geomono.attitude import AttitudeConfig, estimate_attitude
+    from geomono.images import read_image
+
+    frames = _image_frames(args.images)
+    check_covers(poses, [pose_index_of(f.frame) for f in frames if pose_index_of(f.frame) >= 0], "the images")
+    seq_calib = _sequence_calib(args.images)
+    config = AttitudeConfig(seed=args.seed)
+    out = None
+    if args.estimates_out:
+        Path(args.estimates_out).parent.mkdir(parents=True, exist_ok=True)
+        out = open(args.estimates_out, "w")  # noqa: SIM115 -- closed in finally; lines flushed as they come
+    records = []
+    try:
+        for f in tqdm(frames, desc="attitude", unit="frame", file=sys.stderr, disable=len(frames) < 2):
+            img = read_image(f.image_path)
+            h, w = img.shape[:2]
+            intr = resolve_intrinsics(args, w, h, f.calib_path or seq_calib)
+            rec = estimate_attitude(img, intr, config).to_record(f.frame, str(f.image_path))
+            records.append(rec)
+            if out is not None:
+                out.write(dumps_json(rec) + "\n")
+                out.flush()
+    finally:
+        if out is not None:
+            out.close()
+    return estimates_from_records(records, "<images>")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the command; returns the exit code."""
+    import numpy as np
+
+    from calib.calibration import CalibrateConfig, calibrate
+    from calib.estimates import read_estimates_jsonl
+    from calib.fit import FitConfig
+    from calib.odometry import read_poses, read_times, write_kitti_trajectory, write_tum_trajectory
+    from calib.reference import reference_attitude
+    from calib.report import plot_calibration
+    from geomono.errors import InputError
+    from geomono.mount import write_mount
+
+    if args.fit_time_offset is not None:
+        check_positive("--fit-time-offset", args.fit_time_offset, allow_zero=False)
+    if not np.isfinite(args.time_offset_s):
+        raise InputError("--time-offset-s must be a finite number of seconds")
+    if args.estimates_out and not args.images:
+        raise InputError("--estimates-out needs --images")
+    poses_path = Path(args.poses)
+    poses = read_poses(poses_path)
+    times_path = _find_times(args, poses_path)
+    times = read_times(times_path) if times_path is not None else None
+    est = _estimate_images(args, poses) if args.images else read_estimates_jsonl(args.estimates)
+    config = CalibrateConfig(
+        association=args.associate,
+        time_offset_s=args.time_offset_s,
+        fit_time_offset_max_s=args.fit_time_offset,
+        fit=FitConfig(method=args.fit, use_std=args.weight_by_std),
+    )
+    result = calibrate(est, poses, times, config, str(times_path) if times_path else "times.txt")
+
+    print(f"poses: {poses_path} ({len(poses)} frames); times: {times_path or 'none'}")
+    print(f"estimates: {len(est)} frames, {result.n_valid} valid, {len(result.association.rows)} used")
+    print(result.table())
+    sources = {
+        "poses": str(poses_path),
+        "times": str(times_path) if times_path else None,
+        "estimates": args.estimates,
+        "images": args.images,
+    }
+    if args.json:
+        write_json(args.json, {**result.to_dict(), **sources})
+    if args.mount_out:
+        write_mount(args.mount_out, result.mount(poses=str(poses_path), estimates=args.estimates or args.images))
+    if args.plot:
+        f = result.mount_fit
+        x_all = times if (args.associate == "time" and times is not None) else np.arange(len(poses), dtype=float)
+        after = reference_attitude(poses.R_0_i, f.pitch_rad, f.roll_rad)
+        before = reference_attitude(poses.R_0_i, 0.0, 0.0)
+        rows = result.association.rows
+        Path(args.plot).parent.mkdir(parents=True, exist_ok=True)
+        plot_calibration(
+            args.plot,
+            x_all,
+            (np.degrees(after.pitch_rad), np.degrees(after.roll_rad)),
+            (np.degrees(before.pitch_rad), np.degrees(before.roll_rad)),
+            result.association.x,
+            (np.degrees(est.pitch_rad[rows]), np.degrees(est.roll_rad[rows])),
+            (np.degrees(result.residual_after[0]), np.degrees(result.residual_after[1])),
+            x_label="time [s]" if args.associate == "time" else "frame (pose index)",
+            title=f"{poses_path.name}: pitch rmse {np.degrees(result.stats_after[0].rmse_rad):.3f} deg, "
+            f"roll rmse {np.degrees(result.stats_after[1].rmse_rad):.3f} deg after the fit",
+        )
+    if args.trajectory_out:
+        T_ref, T_est = result.trajectories(poses)
+        d = Path(args.trajectory_out)
+        write_kitti_trajectory(d / "reference.kitti.txt", T_ref)
+        write_kitti_trajectory(d / "estimate.kitti.txt", T_est)
+        a = result.association
+        if a.mode == "time":
+            t = a.x
+        elif times is not None:
+            t = times[est.pose_index[a.rows]] + a.time_offset_s
+        else:
+            t = a.x  # no times: the pose index stands in for the time stamp
+        write_tum_trajectory(d / "reference.tum.txt", t, T_ref)
+        write_tum_trajectory(d / "estimate.tum.txt", t, T_est)
+    return 0
