@@ -1,0 +1,144 @@
+import json
+
+import numpy as np
+import pytest
+
+from calib.odometry import read_poses, read_tum_trajectory, write_kitti_trajectory
+from calib.simulate import DriveConfig, simulate_drive
+from geomono.mount import read_mount
+
+SEQ06_INTRINSICS = "707.0912,707.0912,601.8873,183.1104"  # sequences/06/intrinsics_derived.txt
+
+
+@pytest.fixture
+def drive_files(tmp_path):
+    drive = simulate_drive(DriveConfig(n_frames=300), seed=11)
+    write_kitti_trajectory(tmp_path / "poses.txt", drive.poses.T_0_i)
+    (tmp_path / "times.txt").write_text("\n".join(f"{t:.6e}" for t in drive.times_s) + "\n")
+    (tmp_path / "est.jsonl").write_text("\n".join(json.dumps(r) for r in drive.records) + "\n")
+    return tmp_path, drive
+
+
+def _one_line_error(res):
+    assert res.returncode == 1
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in res.stderr, res.stderr
+    return lines[0]
+
+
+def test_calibrate_synthetic_estimates(cli, drive_files):
+    d, drive = drive_files
+    res = cli(
+        "calibrate", "--poses", d / "poses.txt", "--estimates", d / "est.jsonl", "--times", d / "times.txt",
+        "--json", d / "r.json", "--mount-out", d / "mount.json", "--plot", d / "p.png", "--trajectory-out", d / "traj",
+    )  # fmt: skip
+    assert res.returncode == 0, res.stderr
+    assert "after fit" in res.stdout and "pitch rmse" in res.stdout
+    r = json.loads((d / "r.json").read_text())
+    for key in ("pitch_rmse_deg", "roll_rmse_deg", "before", "after", "mount", "angular_error_deg_per_m", "frames"):
+        assert key in r
+    assert r["after"]["pitch_rmse_deg"] == r["pitch_rmse_deg"]
+    assert r["before"]["pitch_rmse_deg"] > r["after"]["pitch_median_abs_deg"]
+    assert abs(r["mount"]["pitch_deg"] - drive.config.mount_pitch_deg) < 0.05
+    assert abs(r["mount"]["roll_deg"] - drive.config.mount_roll_deg) < 0.05
+    assert r["frames_used"] == int(drive.estimates.valid.sum())
+    m = read_mount(d / "mount.json")
+    assert np.degrees(m.pitch_rad) == pytest.approx(r["mount"]["pitch_deg"])
+    assert np.degrees(m.yaw_rad) == pytest.approx(drive.config.mount_yaw_deg, abs=0.02)
+    assert (d / "p.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    ref = read_poses(d / "traj" / "reference.kitti.txt")
+    est = read_poses(d / "traj" / "estimate.kitti.txt")
+    assert len(ref) == len(est) == r["frames_used"]
+    np.testing.assert_allclose(ref.positions_m, est.positions_m)
+    t, T = read_tum_trajectory(d / "traj" / "estimate.tum.txt")
+    np.testing.assert_allclose(T, est.T_0_i, atol=1e-7)
+    assert np.all(np.diff(t) > 0)
+
+
+def test_calibrate_by_time_with_an_offset_search(cli, drive_files):
+    d, _ = drive_files
+    res = cli(
+        "calibrate", "--poses", d / "poses.txt", "--estimates", d / "est.jsonl", "--times", d / "times.txt",
+        "--associate", "time", "--fit-time-offset", "0.2", "--json", d / "r.json",
+    )  # fmt: skip
+    assert res.returncode == 0, res.stderr
+    r = json.loads((d / "r.json").read_text())
+    assert r["association"] == "time" and abs(r["time_offset_fit"]["offset_s"]) < 0.05
+
+
+def test_bad_poses_line_is_one_clear_error(cli, drive_files):
+    d, _ = drive_files
+    lines = (d / "poses.txt").read_text().splitlines()
+    lines[41] = " ".join(lines[41].split()[:11])
+    (d / "poses.txt").write_text("\n".join(lines) + "\n")
+    err = _one_line_error(cli("calibrate", "--poses", d / "poses.txt", "--estimates", d / "est.jsonl"))
+    assert "poses.txt:42:" in err and "expected 12 numbers" in err
+
+
+def test_fewer_pose_lines_than_frames(cli, drive_files):
+    d, _ = drive_files
+    lines = (d / "poses.txt").read_text().splitlines()[:100]
+    (d / "short.txt").write_text("\n".join(lines) + "\n")
+    err = _one_line_error(cli("calibrate", "--poses", d / "short.txt", "--estimates", d / "est.jsonl", "--no-times"))
+    assert "has 100 lines" in err and "line" in err
+
+
+def test_time_association_without_times(cli, drive_files):
+    d, _ = drive_files
+    err = _one_line_error(
+        cli(
+            "calibrate", "--poses", d / "poses.txt", "--estimates", d / "est.jsonl", "--associate", "time", "--no-times"
+        )
+    )
+    assert "times" in err
+
+
+def test_missing_inputs(cli, tmp_path):
+    err = _one_line_error(cli("calibrate", "--poses", tmp_path / "no.txt", "--estimates", tmp_path / "no.jsonl"))
+    assert "not found" in err
+
+
+def test_real_sequence_06_frames_from_images(cli, odometry_root, tmp_path):
+    seq = odometry_root / "sequences" / "06"
+    res = cli(
+        "calibrate", "--poses", odometry_root / "poses" / "06.txt", "--images", seq,
+        "--intrinsics", SEQ06_INTRINSICS, "--json", tmp_path / "r.json", "--estimates-out", tmp_path / "e.jsonl",
+        "--mount-out", tmp_path / "m.json",
+    )  # fmt: skip
+    assert res.returncode == 0, res.stderr
+    r = json.loads((tmp_path / "r.json").read_text())
+    # 4 colour frames (image_2) and 2 grey ones (image_0), matched to poses/06.txt by their stems.
+    assert sorted(f["frame"] for f in r["frames"]) == ["000012", "000013", "000014", "000017", "000435", "000436"]
+    assert r["times"].endswith("times.txt")
+    for key in ("pitch_rmse_deg", "roll_rmse_deg"):
+        assert r[key] is not None and 0 <= r[key] < 5
+    assert r["pitch_rmse_deg"] <= r["before"]["pitch_rmse_deg"]
+    assert len((tmp_path / "e.jsonl").read_text().splitlines()) == 6
+    read_mount(tmp_path / "m.json")
+    # The same records through --estimates, on a sequence without times, give the same fit.
+    res2 = cli(
+        "calibrate", "--poses", odometry_root / "poses" / "06.txt", "--estimates", tmp_path / "e.jsonl",
+        "--no-times", "--json", tmp_path / "r2.json",
+    )  # fmt: skip
+    assert res2.returncode == 0, res2.stderr
+    r2 = json.loads((tmp_path / "r2.json").read_text())
+    assert r2["times"] is None
+    assert r2["mount"]["pitch_deg"] == pytest.approx(r["mount"]["pitch_deg"], abs=1e-9)
+    assert r2["pitch_rmse_deg"] == pytest.approx(r["pitch_rmse_deg"], abs=1e-9)
+
+
+def test_real_images_past_the_end_of_the_poses(cli, odometry_root, tmp_path):
+    lines = (odometry_root / "poses" / "06.txt").read_text().splitlines()[:400]
+    (tmp_path / "06.txt").write_text("\n".join(lines) + "\n")
+    err = _one_line_error(
+        cli(
+            "calibrate",
+            "--poses",
+            tmp_path / "06.txt",
+            "--images",
+            odometry_root / "sequences" / "06",
+            "--intrinsics",
+            SEQ06_INTRINSICS,
+        )  # fmt: skip
+    )
+    assert "has 400 lines" in err and "000436" in err and "line 437" in err

@@ -1,0 +1,203 @@
+import math
+
+import numpy as np
+import pytest
+
+from calib.calibration import CalibrateConfig, calibrate
+from calib.estimates import estimates_from_records, read_estimates_jsonl
+from calib.fit import FitConfig, associate, fit_mount, held_out_residuals, robust_location
+from calib.odometry import Poses
+from calib.reference import R_batch_from_angles
+from calib.report import angular_error_per_m, residual_stats
+from calib.simulate import DriveConfig, simulate_drive
+from geomono.errors import InputError, PosesError
+from geomono.rotation import rot_y
+
+DEG = math.pi / 180
+
+
+def _mount_error_deg(result, cfg):
+    f = result.mount_fit
+    return abs(math.degrees(f.pitch_rad) - cfg.mount_pitch_deg), abs(math.degrees(f.roll_rad) - cfg.mount_roll_deg)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+@pytest.mark.parametrize("method", ["huber", "tukey", "median"])
+def test_robust_fit_recovers_the_mount_within_0_05_deg(seed, method):
+    # 600 frames, 0.2 deg noise, 10 % one-sided outliers of 2..6 deg, 5 % invalid, heading through 450 deg.
+    drive = simulate_drive(DriveConfig(), seed=seed)
+    result = calibrate(drive.estimates, drive.poses, drive.times_s, CalibrateConfig(fit=FitConfig(method=method)))
+    dp, dr = _mount_error_deg(result, drive.config)
+    assert dp < 0.05 and dr < 0.05, (dp, dr)
+    # The reported uncertainty is honest: the error is within 4 sigma.
+    assert dp < 4 * math.degrees(result.mount_fit.pitch_std_rad) + 0.01
+
+
+def test_plain_mean_is_pulled_by_the_outliers():
+    drive = simulate_drive(DriveConfig(), seed=0)
+    robust = calibrate(drive.estimates, drive.poses, drive.times_s, CalibrateConfig(fit=FitConfig(method="huber")))
+    mean = calibrate(drive.estimates, drive.poses, drive.times_s, CalibrateConfig(fit=FitConfig(method="mean")))
+    assert _mount_error_deg(mean, drive.config)[0] > 2 * _mount_error_deg(robust, drive.config)[0]
+    assert _mount_error_deg(mean, drive.config)[0] > 0.05
+
+
+def test_residuals_shrink_after_the_fit_and_match_the_noise():
+    drive = simulate_drive(DriveConfig(outlier_fraction=0.0, invalid_fraction=0.0, noise_deg=0.15), seed=5)
+    r = calibrate(drive.estimates, drive.poses, drive.times_s)
+    p_after, r_after = r.stats_after
+    p_before, r_before = r.stats_before
+    assert math.degrees(p_after.rmse_rad) == pytest.approx(0.15, rel=0.15)
+    assert math.degrees(r_after.rmse_rad) == pytest.approx(0.15, rel=0.15)
+    assert p_before.rmse_rad > 4 * p_after.rmse_rad
+    # The estimates carry std = 0.15 deg: z RMS near 1.
+    assert p_after.z_rms == pytest.approx(1.0, abs=0.15)
+    d = r.to_dict()
+    assert d["pitch_rmse_deg"] == pytest.approx(math.degrees(p_after.rmse_rad))
+    assert d["roll_rmse_deg"] == pytest.approx(math.degrees(r_after.rmse_rad))
+    assert d["target_met"] is True  # 0.15 deg noise < 0.2 deg target
+
+
+def test_time_offset_is_recovered():
+    cfg = DriveConfig(time_offset_s=0.07, body_pitch_amp_deg=2.0, noise_deg=0.1)
+    drive = simulate_drive(cfg, seed=1)
+    r = calibrate(drive.estimates, drive.poses, drive.times_s, CalibrateConfig(fit_time_offset_max_s=0.3))
+    assert abs(r.time_offset.offset_s - 0.07) < 0.015
+    dp, dr = _mount_error_deg(r, cfg)
+    assert dp < 0.05 and dr < 0.05
+    # Without the offset the residuals are larger.
+    r0 = calibrate(drive.estimates, drive.poses, drive.times_s)
+    assert r.stats_after[0].median_abs_rad < r0.stats_after[0].median_abs_rad
+
+
+def test_robust_location():
+    rng = np.random.default_rng(0)
+    x = rng.normal(0.5, 0.1, 2000)
+    for method in ("huber", "tukey", "median", "mean"):
+        loc = robust_location(x, method)
+        assert loc.value_rad == pytest.approx(0.5, abs=0.01)
+        assert loc.std_rad == pytest.approx(0.1 / math.sqrt(2000) * (1.25 if method == "median" else 1.0), rel=0.15)
+    y = np.concatenate([x, np.full(200, 5.0)])  # 9 % gross outliers on one side
+    assert robust_location(y, "mean").value_rad > 0.9
+    assert robust_location(y, "huber").value_rad == pytest.approx(0.5, abs=0.03)
+    assert robust_location(y, "tukey").value_rad == pytest.approx(0.5, abs=0.01)
+    assert robust_location(y, "tukey").weights[-1] == 0.0
+    with pytest.raises(ValueError):
+        robust_location(x, "trimmed")
+
+
+def test_fit_is_exact_on_noiseless_estimates_with_any_heading():
+    rng = np.random.default_rng(3)
+    heading = rng.uniform(-math.pi, math.pi, 30)
+    R_0_i = np.stack([rot_y(h) for h in heading])
+    R_m = R_batch_from_angles(np.array([0.9 * DEG]), np.array([-0.4 * DEG]))[0]
+    from calib.reference import angles_from_R_batch
+
+    p, r, _ = angles_from_R_batch(np.transpose(R_0_i, (0, 2, 1)) @ R_m)
+    for method in ("huber", "tukey", "median", "mean"):
+        f = fit_mount(R_0_i, p, r, FitConfig(method=method))
+        assert f.pitch_rad == pytest.approx(0.9 * DEG, abs=1e-12)
+        assert f.roll_rad == pytest.approx(-0.4 * DEG, abs=1e-12)
+
+
+def test_held_out_residuals_are_not_flattering():
+    drive = simulate_drive(DriveConfig(n_frames=12, invalid_fraction=0.0, outlier_fraction=0.0), seed=2)
+    a = associate(drive.estimates, drive.poses)
+    P, R = drive.estimates.pitch_rad[a.rows], drive.estimates.roll_rad[a.rows]
+    f = fit_mount(a.R_0_i, P, R)
+    from calib.fit import residuals
+
+    rp_in, _ = residuals(a.R_0_i, P, R, f.pitch_rad, f.roll_rad)
+    rp_out, _ = held_out_residuals(a.R_0_i, P, R)
+    assert np.sqrt(np.mean(rp_out**2)) > np.sqrt(np.mean(rp_in**2))
+
+
+# ------------------------------------------------------------------------------------------ association
+def _records(frames, **kw):
+    return [{"frame": f, "valid": True, "pitch_deg": 1.0, "roll_deg": 0.0, **kw} for f in frames]
+
+
+def _poses(n):
+    T = np.tile(np.eye(4), (n, 1, 1))
+    T[:, 2, 3] = np.arange(n) * 1.0
+    return Poses(T, None)
+
+
+def test_association_by_index_and_its_errors():
+    est = estimates_from_records(_records(["000002", "000005", "000007"]))
+    a = associate(est, _poses(10))
+    assert a.x.tolist() == [2.0, 5.0, 7.0] and a.distance_m.tolist() == [2.0, 5.0, 7.0]
+    with pytest.raises(PosesError, match="000012.*line 13"):
+        associate(estimates_from_records(_records(["000001", "000012"])), _poses(10))
+    with pytest.raises(InputError, match="names no pose index"):
+        associate(estimates_from_records(_records(["left"])), _poses(10))
+    with pytest.raises(InputError, match="times"):
+        associate(est, _poses(10), None, "time")
+    with pytest.raises(PosesError, match="has 9 lines"):
+        associate(est, _poses(10), np.arange(9) * 0.1)
+
+
+def test_association_by_time_uses_t_s_and_drops_frames_outside():
+    recs = _records(["a", "b", "c"])
+    for rec, t in zip(recs, [0.25, 0.55, 3.0]):
+        rec["t_s"] = t
+    est = estimates_from_records(recs)
+    a = associate(est, _poses(10), np.arange(10) * 0.1, "time", time_offset_s=0.05)
+    assert a.rows.tolist() == [0, 1] and a.n_out_of_range == 1
+    np.testing.assert_allclose(a.distance_m, [3.0, 6.0])
+
+
+def test_estimates_jsonl_errors(tmp_path):
+    p = tmp_path / "e.jsonl"
+    p.write_text('{"frame": "000001", "pitch_deg": 1, "roll_deg": 0}\nnot json\n')
+    with pytest.raises(InputError, match=r"e.jsonl:2:"):
+        read_estimates_jsonl(p)
+    p.write_text('{"frame": "000001", "pitch_deg": 1, "roll_deg": 0}\n\n{"frame": "000001", "pitch_deg": 2}\n')
+    with pytest.raises(InputError, match=r"e.jsonl:3: frame '000001' appears twice"):
+        read_estimates_jsonl(p)
+    p.write_text('{"frame": "000001", "pitch_deg": "high", "roll_deg": 0}\n')
+    with pytest.raises(InputError, match=r"e.jsonl:1: 'pitch_deg'"):
+        read_estimates_jsonl(p)
+    p.write_text('{"frame": "000001", "valid": false, "pitch_deg": null, "roll_deg": null}\n')
+    est = read_estimates_jsonl(p)
+    assert est.valid.tolist() == [False]
+    with pytest.raises(InputError, match="no valid estimate"):
+        calibrate(est, _poses(5))
+
+
+# ------------------------------------------------------------------------------------------ report
+def test_residual_stats():
+    r = np.radians([0.1, -0.2, 0.3, np.nan, -0.4])
+    s = residual_stats(r, np.radians([0.1, 0.1, 0.1, 0.1, 0.1]))
+    assert s.n == 4
+    assert math.degrees(s.rmse_rad) == pytest.approx(math.sqrt((0.01 + 0.04 + 0.09 + 0.16) / 4))
+    assert math.degrees(s.median_abs_rad) == pytest.approx(0.25)
+    assert math.degrees(s.max_abs_rad) == pytest.approx(0.4)
+    assert math.degrees(s.mean_rad) == pytest.approx(-0.05)
+    assert s.z_rms == pytest.approx(math.sqrt((1 + 4 + 9 + 16) / 4))
+    assert residual_stats(np.array([np.nan])).n == 0
+
+
+def test_angular_error_per_metre():
+    d = np.array([0.0, 50.0, 100.0, 250.0])
+    straight = np.zeros(4)
+    A = R_batch_from_angles(np.zeros(4), np.zeros(4), straight)
+    assert angular_error_per_m(d, A, A).deg_per_m == pytest.approx(0.0, abs=1e-12)
+    # Driving straight, a constant tilt bias cancels in the relative rotations.
+    E = R_batch_from_angles(np.full(4, 0.5 * DEG), np.full(4, 0.2 * DEG), straight)
+    s = angular_error_per_m(d, A, E)
+    assert s.deg_per_m == pytest.approx(0.0, abs=1e-9)
+    # 100 m segments start at frames 0, 1, 2 and end at 2, 3, 3; 200 m from 0 and 1 end at 3: 4 distinct pairs.
+    assert s.n_segments == 4
+    # Turning, it does not: the devkit error angle(dR_ref^T dR_est) is not invariant to a camera-frame bias.
+    turning = np.array([0.0, 0.3, 0.6, 1.0])
+    A_t = R_batch_from_angles(np.zeros(4), np.zeros(4), turning)
+    E_t = R_batch_from_angles(np.full(4, 0.5 * DEG), np.full(4, 0.2 * DEG), turning)
+    assert angular_error_per_m(d, A_t, E_t).deg_per_m > 1e-3
+    # A 0.5 deg pitch error on frame 2 only, 100 m segments: (0, 2) 100 m errs 0.5 deg, (1, 3) 200 m errs 0,
+    # (2, 3) 150 m errs 0.5 deg.
+    E = R_batch_from_angles(np.array([0, 0, 0.5 * DEG, 0]), np.zeros(4), straight)
+    s = angular_error_per_m(d, A, E, lengths_m=(100.0,))
+    assert s.n_segments == 3
+    assert s.deg_per_m == pytest.approx((0.5 / 100 + 0.0 + 0.5 / 150) / 3, rel=1e-6)
+    assert s.mean_length_m == pytest.approx(150.0)
+    assert angular_error_per_m(d[:2], A[:2], E[:2]).deg_per_m is None

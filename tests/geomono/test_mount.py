@@ -1,0 +1,81 @@
+import json
+import math
+
+import pytest
+
+from geomono.attitude import Attitude
+from geomono.mount import Mount, MountFileError, deviation_fields, deviation_from_mount, read_mount, write_mount
+from geomono.rotation import R_cam_level_from_angles, angles_from_R_cam_level
+
+DEG = math.pi / 180
+
+
+def test_mount_file_round_trip(tmp_path):
+    m = Mount(1.2 * DEG, -0.4 * DEG, 0.3 * DEG, 0.02 * DEG, 0.03 * DEG, {"frames_used": 12})
+    write_mount(tmp_path / "m.json", m)
+    obj = json.loads((tmp_path / "m.json").read_text())
+    assert obj["pitch_deg"] == pytest.approx(1.2) and obj["roll_deg"] == pytest.approx(-0.4)
+    assert obj["format"] == "geomono-mount" and obj["frames_used"] == 12
+    back = read_mount(tmp_path / "m.json")
+    assert back.pitch_rad == pytest.approx(m.pitch_rad, abs=1e-15)
+    assert back.roll_rad == pytest.approx(m.roll_rad, abs=1e-15)
+    assert back.yaw_rad == pytest.approx(m.yaw_rad, abs=1e-15)
+    assert back.extra == {"frames_used": 12}
+
+
+def test_minimal_mount_file(tmp_path):
+    (tmp_path / "m.json").write_text('{"pitch_deg": 0.5, "roll_deg": 0}')
+    m = read_mount(tmp_path / "m.json")
+    assert m.yaw_rad is None and m.pitch_rad == pytest.approx(0.5 * DEG)
+
+
+@pytest.mark.parametrize(
+    "text, needle",
+    [
+        ("{not json", "not valid JSON"),
+        ("[1, 2]", "JSON object"),
+        ('{"roll_deg": 0}', "no 'pitch_deg'"),
+        ('{"pitch_deg": "up", "roll_deg": 0}', "finite number"),
+        ('{"pitch_deg": NaN, "roll_deg": 0}', "finite number"),
+        ('{"pitch_deg": 95, "roll_deg": 0}', "not a camera mounting"),
+        ('{"format": "other", "pitch_deg": 1, "roll_deg": 0}', "not a geomono mounting file"),
+        ('{"version": 7, "pitch_deg": 1, "roll_deg": 0}', "version"),
+    ],
+)
+def test_bad_mount_files(tmp_path, text, needle):
+    p = tmp_path / "m.json"
+    p.write_text(text)
+    with pytest.raises(MountFileError, match=needle):
+        read_mount(p)
+
+
+def test_missing_mount_file(tmp_path):
+    with pytest.raises(MountFileError, match="not found"):
+        read_mount(tmp_path / "none.json")
+
+
+def test_deviation_from_mount():
+    m = Mount(1.0 * DEG, -0.5 * DEG, 0.2 * DEG)
+    at_rest = Attitude(pitch_rad=1.0 * DEG, roll_rad=-0.5 * DEG, yaw_rad=0.2 * DEG, valid=True)
+    dev = deviation_from_mount(at_rest, m)
+    assert abs(dev.pitch_rad) < 1e-15 and abs(dev.roll_rad) < 1e-15 and abs(dev.yaw_rad) < 1e-15
+    # Pitch only, on a pitch-only mount: exact difference.
+    d = deviation_from_mount(Attitude(pitch_rad=3.0 * DEG, roll_rad=0.0, valid=True), Mount(1.0 * DEG, 0.0))
+    assert d.pitch_rad == pytest.approx(2.0 * DEG, abs=1e-15) and abs(d.roll_rad) < 1e-15 and d.yaw_rad is None
+    # General case: the deviation rotation composes back to the frame's attitude.
+    att = Attitude(pitch_rad=2.5 * DEG, roll_rad=1.5 * DEG, valid=True)
+    d = deviation_from_mount(att, m)
+    R_dev = R_cam_level_from_angles(
+        d.pitch_rad, d.roll_rad, angles_from_R_cam_level(att.R_cam_level @ m.R_cam_level_rest.T)[2]
+    )
+    assert abs(d.pitch_rad - 1.5 * DEG) < 0.01 * DEG and abs(d.roll_rad - 2.0 * DEG) < 0.01 * DEG
+    assert abs(R_dev @ m.R_cam_level_rest - att.R_cam_level).max() < 1e-12
+    # Unknown angles: a result with None, not an error.
+    assert deviation_from_mount(Attitude.invalid("too few segments"), m).pitch_rad is None
+
+
+def test_deviation_fields_of_a_record():
+    m = Mount(1.0 * DEG, 0.0, None)
+    f = deviation_fields({"frame": "000001", "pitch_deg": 1.25, "roll_deg": 0.0, "yaw_deg": 0.4}, m)
+    assert f["pitch_dev_deg"] == pytest.approx(0.25) and f["yaw_dev_deg"] is None
+    assert deviation_fields({"pitch_deg": None, "roll_deg": None}, m)["pitch_dev_deg"] is None
