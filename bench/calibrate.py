@@ -125,7 +125,8 @@ def real_seq06(data: Path) -> None:
     print("per frame (huber): estimate / reference / residual, degrees; estimator std")
     ref = reference_attitude(r.association.R_0_i, r.mount_fit.pitch_rad, r.mount_fit.roll_rad)
     print(
-        f"{'frame':<8} {'pitch est':>9} {'ref':>6} {'res':>6} {'std':>5}   {'roll est':>8} {'ref':>6} {'res':>6} {'std':>5}"
+        f"{'frame':<8} {'pitch est':>9} {'ref':>6} {'res':>6} {'std':>5}   "
+        f"{'roll est':>8} {'ref':>6} {'res':>6} {'std':>5}"
     )
     for k, row in enumerate(r.association.rows):
         print(
@@ -146,9 +147,8 @@ def real_seq06(data: Path) -> None:
             drs.append(dr)
             print(f"{i:06d} -> {i + 1:06d}: pitch {dp:+.3f}  roll {dr:+.3f}")
     if dps:
-        print(
-            f"rms over {len(dps)} pairs: pitch {np.sqrt(np.mean(np.square(dps))):.3f}, roll {np.sqrt(np.mean(np.square(drs))):.3f}"
-        )
+        rp, rr = np.sqrt(np.mean(np.square(dps))), np.sqrt(np.mean(np.square(drs)))
+        print(f"rms over {len(dps)} pairs: pitch {rp:.3f}, roll {rr:.3f}")
 
 
 def main() -> None:
