@@ -83,11 +83,13 @@ def _num(record: dict, key: str, where: str) -> float:
 
 
 def estimates_from_records(
-    records: Iterable[dict], source: str = "<records>", linenos: list[int] | None = None
+    records: Iterable[dict], source: str = "<records>", linenos: list[int] | None = None, raw: bool = False
 ) -> AttitudeEstimates:
     """Build :class:`AttitudeEstimates` from ``geomono attitude`` records (degrees -> radians).
 
     ``linenos`` (the file line of each record) makes messages say ``source:line``; else the record number.
+    ``raw``: take ``pitch_raw_deg`` / ``roll_raw_deg`` (``geomono run``'s single-frame angles) where a record
+    has them, instead of the smoothed ``pitch_deg`` / ``roll_deg``.
 
     Raises
     ------
@@ -103,7 +105,8 @@ def estimates_from_records(
         if frame in seen:
             raise InputError(f"{where}: frame {frame!r} appears twice (first at {source}:{seen[frame]})")
         seen[frame] = linenos[k - 1] if linenos else k
-        pitch, roll = _num(rec, "pitch_deg", where), _num(rec, "roll_deg", where)
+        pk, rk = ("pitch_raw_deg", "roll_raw_deg") if raw and "pitch_raw_deg" in rec else ("pitch_deg", "roll_deg")
+        pitch, roll = _num(rec, pk, where), _num(rec, rk, where)
         valid = bool(rec.get("valid", True)) and math.isfinite(pitch) and math.isfinite(roll)
         rows.append(
             (
@@ -128,8 +131,10 @@ def estimates_from_records(
     return AttitudeEstimates(tuple(frames), *arrays)
 
 
-def read_estimates_jsonl(path: str | Path) -> AttitudeEstimates:
+def read_estimates_jsonl(path: str | Path, raw: bool = False) -> AttitudeEstimates:
     """Read a ``geomono attitude`` (or ``geomono run`` ``frames.jsonl``) file.
+
+    ``raw``: as in :func:`estimates_from_records`.
 
     Raises
     ------
@@ -158,4 +163,4 @@ def read_estimates_jsonl(path: str | Path) -> AttitudeEstimates:
         linenos.append(lineno)
     if not records:
         raise InputError(f"{path}: estimates file holds no records")
-    return estimates_from_records(records, str(path), linenos)
+    return estimates_from_records(records, str(path), linenos, raw)

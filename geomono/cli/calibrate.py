@@ -35,6 +35,11 @@ def add_parser(subparsers) -> None:
         "estimator runs on them",
     )
     src.add_argument("--estimates", metavar="FILE.jsonl", help="'geomono attitude' or 'geomono run' JSONL records")
+    p.add_argument(
+        "--raw",
+        action="store_true",
+        help="with 'geomono run' records: fit the single-frame pitch_raw_deg/roll_raw_deg, not the smoothed angles",
+    )
     add_intrinsics_args(p)
     p.add_argument(
         "--times",
@@ -175,7 +180,7 @@ def run(args: argparse.Namespace) -> int:
     poses = read_poses(poses_path)
     times_path = _find_times(args, poses_path)
     times = read_times(times_path) if times_path is not None else None
-    est = _estimate_images(args, poses) if args.images else read_estimates_jsonl(args.estimates)
+    est = _estimate_images(args, poses) if args.images else read_estimates_jsonl(args.estimates, args.raw)
     config = CalibrateConfig(
         association=args.associate,
         time_offset_s=args.time_offset_s,

@@ -1,3 +1,4 @@
+import json
 import math
 
 import numpy as np
@@ -162,6 +163,17 @@ def test_estimates_jsonl_errors(tmp_path):
     assert est.valid.tolist() == [False]
     with pytest.raises(InputError, match="no valid estimate"):
         calibrate(est, _poses(5))
+
+
+def test_run_records_raw_or_smoothed(tmp_path):
+    p = tmp_path / "frames.jsonl"
+    rec = {"frame": "000003", "index": 3, "t_s": 0.3, "valid": True, "pitch_deg": 1.0, "roll_deg": 0.5}
+    rec.update({"pitch_raw_deg": 1.4, "roll_raw_deg": 0.1})
+    p.write_text(json.dumps(rec) + "\n")
+    assert math.degrees(read_estimates_jsonl(p).pitch_rad[0]) == pytest.approx(1.0)
+    est = read_estimates_jsonl(p, raw=True)
+    assert math.degrees(est.pitch_rad[0]) == pytest.approx(1.4) and math.degrees(est.roll_rad[0]) == pytest.approx(0.1)
+    assert est.pose_index[0] == 3 and est.t_s[0] == 0.3
 
 
 # ------------------------------------------------------------------------------------------ report
