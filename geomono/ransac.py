@@ -76,7 +76,8 @@ def draw_samples(rng: np.random.Generator, n: int, m: int, count: int, p: np.nda
     """``count`` samples of ``m`` distinct indices out of ``n``, ``(count, m)`` int64.
 
     ``p`` (N,) are optional sampling probabilities (e.g. favouring long segments). Rows with a repeated
-    index are redrawn once, then resolved by shifting the repeat (keeps the call vectorised).
+    index are redrawn up to three times (vectorised); a row that still repeats one is left for the
+    model's degeneracy test to reject.
     """
     idx = rng.choice(n, size=(count, m), replace=True, p=p)
     if m > 1:

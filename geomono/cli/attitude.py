@@ -1,0 +1,116 @@
+"""``geomono attitude INPUT... [--out FILE.jsonl] [--method classical|learned]`` (``CONTRACTS.md``).
+
+One JSON object per image, in input order, flushed line by line. An image that shows nothing usable
+is ``valid: false`` with a reason (exit code 0); a user's mistake (missing file, unreadable image,
+bad intrinsics or calib) is one line on stderr and exit code 1.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+
+def add_parser(subparsers) -> None:
+    """Register ``geomono attitude``."""
+    from geomono.cli.common import add_intrinsics_args
+
+    p = subparsers.add_parser(
+        "attitude",
+        help="camera pitch, roll and yaw from single images (vanishing points)",
+        description="Estimate the camera's pitch and roll (and yaw) to the road from each image. "
+        "INPUT: image files, folders of images, or KITTI object roots (per-frame calib used).",
+    )
+    p.add_argument("inputs", nargs="+", metavar="INPUT", help="image files, folders, or KITTI object roots")
+    p.add_argument("--out", metavar="FILE.jsonl", help="output file (default: stdout)")
+    p.add_argument("--method", choices=("classical", "learned"), default="classical")
+    add_intrinsics_args(p)
+    g = p.add_argument_group("classical estimator")
+    g.add_argument("--detector", choices=("lsd", "fld"), default=None, help="line segment detector")
+    g.add_argument("--downscale", type=float, default=None, help="detect segments at this scale (0 < s <= 1)")
+    g.add_argument("--seed", type=int, default=0, help="RANSAC seed")
+    g.add_argument("--roll-prior-deg", type=float, default=None, help="Gaussian prior on roll, degrees")
+    g.add_argument("--roll-prior-std-deg", type=float, default=1.0, help="its standard deviation, degrees")
+    g.add_argument("--pitch-prior-deg", type=float, default=None, help="Gaussian prior on pitch, degrees")
+    g.add_argument("--pitch-prior-std-deg", type=float, default=1.0, help="its standard deviation, degrees")
+    p.set_defaults(func=run)
+
+
+def _config(args: argparse.Namespace):
+    import math
+    from dataclasses import replace
+
+    from geomono.attitude import AttitudeConfig
+    from geomono.errors import InputError
+
+    cfg = AttitudeConfig(seed=args.seed)
+    if args.detector is not None:
+        cfg = replace(cfg, detector=args.detector)
+    if args.downscale is not None:
+        if not (math.isfinite(args.downscale) and 0 < args.downscale <= 1):
+            raise InputError(f"--downscale must be in (0, 1], got {args.downscale}")
+        cfg = replace(cfg, downscale=args.downscale)
+    for name in ("roll_prior_deg", "pitch_prior_deg"):
+        v = getattr(args, name)
+        if v is not None and not math.isfinite(v):
+            raise InputError(f"--{name.replace('_', '-')} must be a finite number, got {v}")
+    for name in ("roll_prior_std_deg", "pitch_prior_std_deg"):
+        v = getattr(args, name)
+        if not (math.isfinite(v) and v > 0):
+            raise InputError(f"--{name.replace('_', '-')} must be > 0, got {v}")
+    return replace(
+        cfg,
+        roll_prior_deg=args.roll_prior_deg,
+        roll_prior_std_deg=args.roll_prior_std_deg,
+        pitch_prior_deg=args.pitch_prior_deg,
+        pitch_prior_std_deg=args.pitch_prior_std_deg,
+    )
+
+
+def _learned_estimator():
+    """The learned estimator's function, or an error saying that it needs the learned weights."""
+    from geomono.errors import GeomonoError
+
+    try:
+        from detector import attitude_net  # torch only where the command needs it
+    except ImportError as exc:
+        raise GeomonoError(
+            f"--method learned needs the learned attitude network and its weights (detector.attitude_net): {exc}"
+        ) from None
+    fn = getattr(attitude_net, "estimate_attitude", None)
+    if fn is None:
+        raise GeomonoError("--method learned needs detector.attitude_net.estimate_attitude and its weights")
+    return fn
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the command; returns the exit code."""
+    from geomono.attitude import estimate_attitude
+    from geomono.cli.common import dumps_json, explicit_intrinsics, resolve_intrinsics
+    from geomono.images import read_image
+    from geomono.inputs import expand_inputs
+
+    frames = expand_inputs(args.inputs)
+    if args.method == "learned":
+        estimator = _learned_estimator()
+        cfg = None
+    else:
+        cfg = _config(args)
+        estimator = estimate_attitude
+    explicit_intrinsics(args, 640, 480)  # a bad flag or calib fails before any output
+    out = open(args.out, "w") if args.out else sys.stdout  # noqa: SIM115
+    try:
+        for fr in frames:
+            image = read_image(fr.image_path)
+            h, w = image.shape[:2]
+            intr = resolve_intrinsics(args, w, h, fr.calib_path)
+            att = estimator(image, intr, cfg) if cfg is not None else estimator(image, intr)
+            record = att.to_record(fr.frame, str(fr.image_path))
+            if intr.assumed:
+                record["intrinsics_assumed"] = True
+            out.write(dumps_json(record) + "\n")
+            out.flush()
+    finally:
+        if out is not sys.stdout:
+            out.close()
+    return 0

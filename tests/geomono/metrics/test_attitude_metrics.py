@@ -1,0 +1,52 @@
+import math
+
+import numpy as np
+import pytest
+
+from geomono.metrics.attitude import (
+    angle_diff_rad,
+    horizon_auc,
+    horizon_error,
+    perturbed_angles,
+    recovered_perturbation_error,
+)
+from geomono.rotation import horizon_from_angles
+
+K = np.array([[700.0, 0, 320], [0, 700.0, 240], [0, 0, 1.0]])
+
+
+def test_angle_diff_wraps():
+    assert angle_diff_rad(math.pi - 0.1, -math.pi + 0.1) == pytest.approx(-0.2)
+    np.testing.assert_allclose(angle_diff_rad(np.array([0.3]), np.array([0.1])), [0.2])
+
+
+def test_horizon_error_of_parallel_and_tilted_lines():
+    a = np.array([0.0, 1.0, -100.0])  # v = 100
+    b = np.array([0.0, 2.0, -2 * 148.0])  # v = 148, any scale
+    assert horizon_error(a, b, 640, 480) == pytest.approx(48 / 480)
+    tilted = np.array([-0.1, 1.0, -100.0])  # v = 100 + 0.1 u: gap largest at the right edge
+    assert horizon_error(tilted, a, 640, 480) == pytest.approx(0.1 * 639 / 480)
+    assert horizon_error(None, a, 640, 480) == math.inf
+    assert horizon_error(a, a, 640, 480) == 0.0
+
+
+def test_auc_limits_and_value():
+    assert horizon_auc([0.0, 0.0]) == pytest.approx(1.0)
+    assert horizon_auc([0.3, math.inf]) == 0.0
+    # One perfect, one at 0.125: CDF 0.5 on [0, 0.125), 1 after: area (0.5*0.125 + 0.125) / 0.25 = 0.75.
+    assert horizon_auc([0.0, 0.125]) == pytest.approx(0.75)
+
+
+def test_recovered_perturbation_is_exact_for_composed_rotation():
+    p0, r0 = math.radians(1.0), math.radians(-0.5)
+    dp, dr = math.radians(0.8), math.radians(1.2)
+    pw, rw = perturbed_angles(p0, r0, dp, dr)
+    e = recovered_perturbation_error((p0, r0), (pw, rw), (dp, dr))
+    np.testing.assert_allclose(e, 0.0, atol=1e-12)
+    # And for small angles this is nearly the plain difference.
+    assert abs((pw - p0) - dp) < math.radians(0.05) and abs((rw - r0) - dr) < math.radians(0.05)
+
+
+def test_horizon_error_zero_for_same_attitude():
+    line = horizon_from_angles(0.1, 0.05, K)
+    assert horizon_error(-line * 3, line, 640, 480) == pytest.approx(0.0, abs=1e-12)

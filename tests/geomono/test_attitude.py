@@ -1,0 +1,125 @@
+import math
+
+import numpy as np
+import pytest
+from attitude_scenes import K_KITTI, SIZE_KITTI, draw_segments, manhattan_segments
+
+from geomono.attitude import AttitudeConfig, estimate_attitude
+from geomono.camera import Intrinsics
+from geomono.images import read_image
+from geomono.metrics.attitude import horizon_auc, horizon_error, recovered_perturbation_error
+from geomono.rectify import perturb_image
+from geomono.rotation import R_cam_level_from_angles, horizon_from_angles
+
+INTR = Intrinsics.from_K(K_KITTI, *SIZE_KITTI)
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_drawn_scene_round_trip_through_lsd(seed):
+    rng = np.random.default_rng(seed)
+    p, r = np.radians(rng.normal(0, 3, 2))
+    y = np.radians(rng.uniform(-20, 20))
+    segs, _ = manhattan_segments(rng, p, r, y, per_axis=(40, 40, 40), noise_px=0.0, n_outliers=20)
+    img = draw_segments(segs, SIZE_KITTI)
+    att = estimate_attitude(img, INTR, AttitudeConfig(seed=seed))
+    assert att.valid and att.reason is None
+    # Stated tolerance: 0.3 degree for pitch and roll from a rendered (anti-aliased) scene.
+    assert abs(math.degrees(att.pitch_rad - p)) < 0.3
+    assert abs(math.degrees(att.roll_rad - r)) < 0.3
+    assert abs(math.degrees(att.yaw_rad - y)) < 1.0
+    assert 0 < att.pitch_std_rad < math.radians(1) and 0 < att.roll_std_rad < math.radians(1)
+    np.testing.assert_allclose(att.horizon, horizon_from_angles(att.pitch_rad, att.roll_rad, K_KITTI))
+
+
+def test_same_seed_same_result_and_record_is_strict():
+    rng = np.random.default_rng(4)
+    segs, _ = manhattan_segments(rng, 0.02, -0.01, 0.1)
+    img = draw_segments(segs, SIZE_KITTI)
+    a = estimate_attitude(img, INTR, AttitudeConfig(seed=3))
+    b = estimate_attitude(img, INTR, AttitudeConfig(seed=3))
+    assert (a.pitch_rad, a.roll_rad, a.yaw_rad) == (b.pitch_rad, b.roll_rad, b.yaw_rad)
+    rec = a.to_record("x", None)
+    assert set(rec) >= {"pitch_deg", "roll_deg", "yaw_deg", "pitch_std_deg", "roll_std_deg", "horizon", "vp_forward"}
+
+
+def test_forward_only_leaves_roll_unobserved_unless_prior():
+    rng = np.random.default_rng(5)
+    p, r, y = np.radians([2.0, 1.5, 3.0])
+    segs, _ = manhattan_segments(rng, p, r, y, per_axis=(0, 0, 60), n_outliers=0)
+    img = draw_segments(segs, SIZE_KITTI)
+    att = estimate_attitude(img, INTR)
+    assert not att.valid and att.roll_rad is None and "roll unobservable" in att.reason
+    assert att.pitch_rad is not None and abs(math.degrees(att.pitch_rad - p)) < 0.5
+    assert att.vp_forward is not None and att.to_record("f", None)["roll_deg"] is None
+    with_prior = estimate_attitude(img, INTR, AttitudeConfig(roll_prior_deg=0.0, roll_prior_std_deg=1.0))
+    assert with_prior.valid and with_prior.roll_rad == 0.0 and "prior" in with_prior.reason
+    assert with_prior.roll_std_rad == pytest.approx(math.radians(1.0))
+
+
+def test_vertical_only_leaves_yaw_unobserved():
+    rng = np.random.default_rng(6)
+    p, r = np.radians([8.0, -4.0])
+    segs, _ = manhattan_segments(rng, p, r, 0.0, per_axis=(0, 60, 0), n_outliers=0)
+    att = estimate_attitude(draw_segments(segs, SIZE_KITTI), INTR)
+    assert att.valid and att.yaw_rad is None and "yaw unobservable" in att.reason
+    assert abs(math.degrees(att.roll_rad - r)) < 0.5 and abs(math.degrees(att.pitch_rad - p)) < 1.0
+
+
+def test_roll_prior_is_fused():
+    rng = np.random.default_rng(7)
+    segs, _ = manhattan_segments(rng, 0.0, math.radians(2.0), 0.0)
+    img = draw_segments(segs, SIZE_KITTI)
+    free = estimate_attitude(img, INTR)
+    tight = estimate_attitude(img, INTR, AttitudeConfig(roll_prior_deg=0.0, roll_prior_std_deg=1e-3))
+    assert abs(tight.roll_rad) < 0.2 * abs(free.roll_rad)
+    assert tight.roll_std_rad < free.roll_std_rad
+
+
+@pytest.mark.parametrize(
+    "img, reason",
+    [
+        (np.zeros((8, 8, 3), np.uint8), "too small"),
+        (np.full((200, 300, 3), 128, np.uint8), "too few segments"),
+        (np.random.default_rng(0).integers(0, 255, (120, 160), dtype=np.uint8), ""),
+    ],
+)
+def test_images_without_lines_are_invalid_with_reason(img, reason):
+    intr = Intrinsics.from_fov(70.0, img.shape[1], img.shape[0])
+    att = estimate_attitude(img, intr)
+    rec = att.to_record("x", None)
+    assert not att.valid and reason in att.reason
+    assert all(v is None or not isinstance(v, float) or math.isfinite(v) for v in rec.values())
+
+
+def test_yud_training_split_horizon_auc(yud_root):
+    from geomono import yud
+
+    errors = []
+    for fr in yud.iter_frames(yud_root, "train"):
+        att = estimate_attitude(read_image(fr.image_path), fr.intr)
+        errors.append(horizon_error(att.horizon, fr.horizon, 640, 480))
+    assert len(errors) == 51
+    # Measured 0.90 (see BENCHMARKS.md); 0.80 catches a broken estimator or a sign error.
+    assert horizon_auc(errors) > 0.80
+
+
+def test_kitti_warp_recovers_known_rotation(kitti_object_root):
+    from geomono.kitti import intrinsics_from_calib
+
+    rng = np.random.default_rng(11)
+    errs = []
+    for stem in ("000001", "000003", "000008"):
+        img = read_image(kitti_object_root / "image_2" / f"{stem}.png")
+        intr = intrinsics_from_calib(kitti_object_root / "calib" / f"{stem}.txt", img.shape[1], img.shape[0])
+        base = estimate_attitude(img, intr)
+        assert base.valid
+        for _ in range(2):
+            dp, dr = np.radians(rng.normal(0, 1.0, 2))
+            warped = perturb_image(img, intr.K, R_cam_level_from_angles(dp, dr)).image
+            att = estimate_attitude(warped, intr)
+            assert att.valid
+            e = recovered_perturbation_error((base.pitch_rad, base.roll_rad), (att.pitch_rad, att.roll_rad), (dp, dr))
+            errs.append(np.degrees(np.abs(e)))
+    errs = np.array(errs)
+    # Tolerance per warp: 0.5 degree (the benchmark reports the distribution over 160 warps).
+    assert np.median(errs[:, 0]) < 0.5 and np.median(errs[:, 1]) < 0.5

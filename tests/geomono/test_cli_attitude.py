@@ -1,0 +1,81 @@
+import json
+
+import cv2
+import numpy as np
+from attitude_scenes import SIZE_KITTI, draw_segments, manhattan_segments
+
+
+def records(text):
+    return [json.loads(line) for line in text.splitlines() if line.strip()]
+
+
+def test_kitti_root_one_line_per_image_in_order(cli, kitti_object_root, tmp_path):
+    out = tmp_path / "att.jsonl"
+    res = cli("attitude", kitti_object_root, "--out", out)
+    assert res.returncode == 0, res.stderr
+    recs = records(out.read_text())
+    stems = sorted(p.stem for p in (kitti_object_root / "image_2").iterdir())
+    assert [r["frame"] for r in recs] == stems
+    keys = {
+        "frame",
+        "path",
+        "valid",
+        "reason",
+        "pitch_deg",
+        "roll_deg",
+        "yaw_deg",
+        "pitch_std_deg",
+        "roll_std_deg",
+        "horizon",
+        "vp_forward",
+        "time_ms",
+    }
+    for r in recs:
+        assert keys <= set(r)
+        if r["valid"]:
+            assert abs(r["pitch_deg"]) < 10 and abs(r["roll_deg"]) < 10 and len(r["horizon"]) == 3
+    assert sum(r["valid"] for r in recs) >= 14
+    # 000015 has no calib: the assumed field of view is announced on stderr.
+    assert "assuming" in res.stderr
+
+
+def test_bad_and_odd_inputs(cli, tmp_path):
+    rng = np.random.default_rng(0)
+    segs, _ = manhattan_segments(rng, 0.02, 0.01, 0.1)
+    img = draw_segments(segs, SIZE_KITTI)
+    cv2.imwrite(str(tmp_path / "grey.png"), img)
+    cv2.imwrite(str(tmp_path / "deep.png"), img.astype(np.uint16) * 257)
+    cv2.imwrite(str(tmp_path / "rgba.png"), cv2.cvtColor(img, cv2.COLOR_GRAY2BGRA))
+    cv2.imwrite(str(tmp_path / "tiny.png"), np.zeros((4, 4), np.uint8))
+    cv2.imwrite(str(tmp_path / "blank.png"), np.full((200, 200), 90, np.uint8))
+    intr = "721.5,721.5,609.6,172.9"
+    res = cli(
+        "attitude", *(tmp_path / f"{n}.png" for n in ("grey", "deep", "rgba", "tiny", "blank")), "--intrinsics", intr
+    )
+    assert res.returncode == 0, res.stderr
+    recs = records(res.stdout)
+    assert [r["valid"] for r in recs] == [True, True, True, False, False]
+    assert "NaN" not in res.stdout and "too small" in recs[3]["reason"] and "segments" in recs[4]["reason"]
+    for bad in (["--intrinsics", "nan,700,300,200"], ["--intrinsics", "0,0,300,200"]):
+        r = cli("attitude", tmp_path / "grey.png", *bad)
+        assert r.returncode == 1 and "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    calib = tmp_path / "calib.txt"
+    calib.write_text("P1: 1 0 0 0 0 1 0 0 0 0 1 0\n")
+    r = cli("attitude", tmp_path / "grey.png", "--calib", calib)
+    assert r.returncode == 1 and "P2" in r.stderr and "Traceback" not in r.stderr
+    r = cli("attitude", tmp_path / "missing.png")
+    assert r.returncode == 1 and "Traceback" not in r.stderr
+    (tmp_path / "broken.png").write_bytes(b"not an image")
+    r = cli("attitude", tmp_path / "broken.png", "--fov-deg", "60")
+    assert r.returncode == 1 and "Traceback" not in r.stderr
+
+
+def test_learned_method_needs_weights(cli, tmp_path):
+    cv2.imwrite(str(tmp_path / "a.png"), np.full((50, 50), 9, np.uint8))
+    r = cli("attitude", tmp_path / "a.png", "--method", "learned", "--fov-deg", "60")
+    try:
+        import detector.attitude_net  # noqa: F401
+    except ImportError:
+        assert r.returncode == 1 and "learned" in r.stderr and "Traceback" not in r.stderr
+    else:
+        assert r.returncode == 0

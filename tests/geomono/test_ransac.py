@@ -1,0 +1,68 @@
+import numpy as np
+
+from geomono.ransac import draw_samples, ransac
+
+
+class LineModel:
+    """2D line through points (toy model for the generic RANSAC)."""
+
+    min_samples = 2
+
+    def estimate_batch(self, data, samples):
+        p, q = data[samples[:, 0]], data[samples[:, 1]]
+        d = q - p
+        n = np.stack([-d[:, 1], d[:, 0]], axis=1)
+        norm = np.linalg.norm(n, axis=1)
+        ok = norm > 1e-9
+        n = n / np.maximum(norm, 1e-12)[:, None]
+        c = -np.sum(n * p, axis=1)
+        return np.concatenate([n, c[:, None]], axis=1), ok
+
+    def residuals_batch(self, params, data):
+        return np.abs(params[:, :2] @ data.T + params[:, 2:3])
+
+
+def make_data(seed):
+    rng = np.random.default_rng(seed)
+    t = rng.uniform(-10, 10, 60)
+    inl = np.stack([t, 0.5 * t + 2.0], axis=1) + rng.normal(0, 0.05, (60, 2))
+    out = rng.uniform(-10, 10, (40, 2))
+    return np.concatenate([inl, out]), np.r_[np.ones(60, bool), np.zeros(40, bool)]
+
+
+def test_ransac_finds_line_and_inliers():
+    data, truth = make_data(1)
+    res = ransac(LineModel(), data, len(data), 0.2, np.random.default_rng(0))
+    assert res.success and res.reason is None
+    n = res.params[:2]
+    assert abs(abs(n[1] / n[0]) - 2.0) < 0.05  # normal of y = 0.5 x + 2 is ~(0.5, -1)
+    assert (res.inliers & truth).sum() >= 57 and (res.inliers & ~truth).sum() <= 3
+
+
+def test_ransac_is_deterministic_given_seed():
+    data, _ = make_data(2)
+    a = ransac(LineModel(), data, len(data), 0.2, np.random.default_rng(5))
+    b = ransac(LineModel(), data, len(data), 0.2, np.random.default_rng(5))
+    np.testing.assert_array_equal(a.params, b.params)
+    np.testing.assert_array_equal(a.inliers, b.inliers)
+
+
+def test_ransac_failure_carries_reason():
+    res = ransac(LineModel(), np.zeros((1, 2)), 1, 0.1, np.random.default_rng(0))
+    assert not res.success and "too few" in res.reason
+    same = np.zeros((10, 2))  # every sample degenerate
+    res = ransac(LineModel(), same, 10, 0.1, np.random.default_rng(0), max_hypotheses=50)
+    assert not res.success and res.params is None and not res.inliers.any()
+    rng = np.random.default_rng(3)
+    noise = rng.uniform(-100, 100, (30, 2))
+    res = ransac(LineModel(), noise, 30, 1e-6, np.random.default_rng(0), min_inliers=10)
+    assert not res.success and "consensus" in res.reason
+
+
+def test_draw_samples_distinct():
+    s = draw_samples(np.random.default_rng(0), 30, 3, 1000)
+    assert s.shape == (1000, 3) and s.min() >= 0 and s.max() < 30
+    assert np.mean([len(set(r)) == 3 for r in s]) > 0.999
+    p = np.r_[np.ones(10), np.zeros(20)]
+    s = draw_samples(np.random.default_rng(0), 30, 2, 500, p=p / p.sum())
+    assert s.max() < 10
