@@ -86,8 +86,6 @@ def _find_times(args, poses_path: Path) -> Path | None:
         d = Path(item)
         d = d if d.is_dir() else d.parent
         candidates += [d / "times.txt", d.parent / "times.txt"]
-    if args.estimates:
-        candidates.append(Path(args.estimates).parent / "times.txt")
     candidates.append(poses_path.parent.parent / "sequences" / poses_path.stem / "times.txt")
     return next((c for c in candidates if c.is_file()), None)
 

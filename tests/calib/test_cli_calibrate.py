@@ -142,3 +142,18 @@ def test_real_images_past_the_end_of_the_poses(cli, odometry_root, tmp_path):
         )  # fmt: skip
     )
     assert "has 400 lines" in err and "000436" in err and "line 437" in err
+
+
+def test_attitude_records_feed_calibrate(cli, odometry_root, tmp_path):
+    seq = odometry_root / "sequences" / "06"
+    res = cli(
+        "attitude", seq / "image_2", seq / "image_0", "--intrinsics", SEQ06_INTRINSICS, "--out", tmp_path / "a.jsonl"
+    )
+    assert res.returncode == 0, res.stderr
+    res = cli(
+        "calibrate", "--poses", odometry_root / "poses" / "06.txt", "--estimates", tmp_path / "a.jsonl",
+        "--json", tmp_path / "r.json",
+    )  # fmt: skip
+    assert res.returncode == 0, res.stderr
+    r = json.loads((tmp_path / "r.json").read_text())
+    assert r["frames_used"] == 6 and r["times"].endswith("06/times.txt")
