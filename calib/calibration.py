@@ -16,11 +16,13 @@ from calib.fit import (
     Association,
     FitConfig,
     MountFit,
+    PosesOnlyMount,
     TimeOffsetFit,
     associate,
     fit_mount,
     fit_time_offset,
     held_out_residuals,
+    mount_from_poses_only,
     residuals,
 )
 from calib.odometry import Poses
@@ -81,6 +83,7 @@ class CalibrationResult:
     segment_error : angular error per metre driven.
     n_frames, n_valid : estimates given, and valid ones.
     est : the estimates.
+    poses_only : the mount from the poses alone (a cross-check, :func:`calib.fit.mount_from_poses_only`).
     """
 
     mount_fit: MountFit
@@ -99,6 +102,7 @@ class CalibrationResult:
     n_valid: int
     est: AttitudeEstimates
     yaw_est_median_rad: float | None = None
+    poses_only: PosesOnlyMount | None = None
 
     def mount(self, **extra) -> Mount:
         """The :class:`geomono.mount.Mount` to write (``--mount-out``)."""
@@ -134,6 +138,12 @@ class CalibrationResult:
                 else ""
             ),
         ]
+        po = self.poses_only
+        if po is not None and po.pitch_rad is not None:
+            lines.append(
+                f"cross-check, mount from the poses alone (attitude independent of heading): pitch "
+                f"{math.degrees(po.pitch_rad):.3f} deg, roll {math.degrees(po.roll_rad):.3f} deg"
+            )
         if self.time_offset is not None:
             lines.append(f"time offset: {self.time_offset.offset_s * 1e3:.1f} ms ({self.time_offset.n_frames} frames)")
         lines.append(format_table(rows))
@@ -171,6 +181,15 @@ class CalibrationResult:
                 "yaw_estimates_median_deg": deg(self.yaw_est_median_rad),
                 "method": f.method,
                 "convention": "R_cam0_level0 = Rz(roll) @ Rx(pitch); yaw: camera yaw to the direction of travel",
+            },
+            "mount_poses_only": None
+            if self.poses_only is None
+            else {
+                "pitch_deg": deg(self.poses_only.pitch_rad),
+                "roll_deg": deg(self.poses_only.roll_rad),
+                "heading_resultant": self.poses_only.heading_resultant,
+                "reason": self.poses_only.reason,
+                "definition": "the mount that minimises var(pitch) + var(roll) of the poses' attitude over all frames",
             },
             "after": {**self.stats_after[0].to_dict("pitch_"), **self.stats_after[1].to_dict("roll_")},
             "before": {**self.stats_before[0].to_dict("pitch_"), **self.stats_before[1].to_dict("roll_")},
@@ -332,4 +351,5 @@ def calibrate(
         n_valid=n_valid,
         est=est,
         yaw_est_median_rad=yaw_med,
+        poses_only=mount_from_poses_only(poses.R_0_i),
     )

@@ -259,6 +259,53 @@ def held_out_residuals(
     return rp, rr
 
 
+@dataclass(frozen=True)
+class PosesOnlyMount:
+    """The mounting tilt that makes the poses' attitude to gravity independent of the heading.
+
+    Attributes
+    ----------
+    pitch_rad, roll_rad : the mounting attitude ``Rz(roll) @ Rx(pitch)``, radians; None when unobservable.
+    heading_resultant : length of the mean heading unit vector (0: every direction driven equally, 1: one).
+    reason : why it is None.
+    """
+
+    pitch_rad: float | None
+    roll_rad: float | None
+    heading_resultant: float
+    reason: str | None = None
+
+
+def mount_from_poses_only(R_0_i: np.ndarray, max_heading_resultant: float = 0.8) -> PosesOnlyMount:
+    """A cross-check of the mount from the poses alone, without any estimate.
+
+    A wrong mount tilts frame 0's level frame; that tilt turns with the heading (``reference_attitude``), so
+    on a drive that heads in many directions the pitch and roll to gravity vary more than they need to. The
+    mount that minimises ``var(pitch) + var(roll)`` of the reference over all frames removes that part. It
+    assumes the attitude to gravity does not depend on the heading (roads graded and banked alike in every
+    direction); on a drive that keeps one heading (``heading_resultant`` above ``max_heading_resultant``)
+    the mount is unobservable this way and the result is None with a reason.
+
+    Parameters
+    ----------
+    R_0_i : (N, 3, 3) float64 every pose rotation of the sequence.
+    """
+    from scipy.optimize import minimize
+
+    R_0_i = np.asarray(R_0_i, dtype=np.float64)
+    yaw0 = reference_attitude(R_0_i, 0.0, 0.0).yaw_rad
+    resultant = float(np.hypot(np.mean(np.cos(yaw0)), np.mean(np.sin(yaw0))))
+    if len(R_0_i) < 3 or resultant > max_heading_resultant:
+        return PosesOnlyMount(None, None, resultant, f"heading too uniform (resultant {resultant:.2f})")
+
+    def cost(x: np.ndarray) -> float:
+        ref = reference_attitude(R_0_i, float(x[0]), float(x[1]))
+        return float(np.var(ref.pitch_rad) + np.var(ref.roll_rad))
+
+    res = minimize(cost, np.zeros(2), method="Nelder-Mead", options={"xatol": 1e-7, "fatol": 1e-14, "maxiter": 400})
+    return PosesOnlyMount(float(res.x[0]), float(res.x[1]), resultant)
+
+
 # ------------------------------------------------------------------------------------------ association
 ASSOCIATIONS = ("index", "time")
 

@@ -213,3 +213,31 @@ def test_angular_error_per_metre():
     assert s.deg_per_m == pytest.approx((0.5 / 100 + 0.0 + 0.5 / 150) / 3, rel=1e-6)
     assert s.mean_length_m == pytest.approx(150.0)
     assert angular_error_per_m(d[:2], A[:2], E[:2]).deg_per_m is None
+
+
+def test_mount_from_poses_only():
+    from calib.fit import mount_from_poses_only
+
+    drive = simulate_drive(DriveConfig(), seed=0)
+    m = mount_from_poses_only(drive.poses.R_0_i)
+    assert m.reason is None and m.heading_resultant < 0.5
+    assert abs(math.degrees(m.pitch_rad) - drive.config.mount_pitch_deg) < 0.05
+    assert abs(math.degrees(m.roll_rad) - drive.config.mount_roll_deg) < 0.05
+    straight = simulate_drive(DriveConfig(turns=0.0), seed=0)
+    m = mount_from_poses_only(straight.poses.R_0_i)
+    assert m.pitch_rad is None and "heading" in m.reason
+
+
+def test_mount_from_real_poses_agrees_with_itself(odometry_root):
+    # Sequence 06 drives the same loop both ways: the poses alone pin the mount; the first and second
+    # halves of the sequence (each with a U-turn) must agree to a fraction of a degree.
+    from calib.fit import mount_from_poses_only
+    from calib.odometry import read_poses
+
+    poses = read_poses(odometry_root / "poses" / "06.txt")
+    full = mount_from_poses_only(poses.R_0_i)
+    assert full.reason is None
+    assert 0.5 < math.degrees(full.pitch_rad) < 2.0 and -3.0 < math.degrees(full.roll_rad) < -1.5
+    first, second = mount_from_poses_only(poses.R_0_i[:550]), mount_from_poses_only(poses.R_0_i[550:])
+    assert abs(math.degrees(first.pitch_rad - second.pitch_rad)) < 0.2
+    assert abs(math.degrees(first.roll_rad - second.roll_rad)) < 0.2
