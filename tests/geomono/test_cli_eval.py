@@ -1,0 +1,138 @@
+"""``geomono eval`` end to end: table, JSON layout, one-line errors with exit 1."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import pytest
+
+from geomono.kitti import KittiObject, read_labels, write_labels
+
+
+def _obj(k, f, type="Car", score=None):
+    dims = (1.5, 1.6, 3.9) if type == "Car" else (1.7, 0.6, 0.8)
+    return KittiObject(
+        type=type,
+        truncated=0.0,
+        occluded=0,
+        alpha=0.1 * k,
+        bbox=(10 + 300 * k, 150, 90 + 300 * k, 210),
+        dimensions=dims,
+        location=(-12 + 8 * k, 1.6, 15 + f % 5),
+        rotation_y=0.1 * k,
+        score=score,
+    )
+
+
+@pytest.fixture
+def folders(tmp_path):
+    gt, det = tmp_path / "gt", tmp_path / "det"
+    gt.mkdir()
+    det.mkdir()
+    for f in range(20):
+        objs = [_obj(k, f) for k in range(3)] + [_obj(3, f, "Pedestrian")]
+        write_labels(gt / f"{f:06d}.txt", objs + [KittiObject("DontCare", -1, -1, -10, (1000, 100, 1100, 200))])
+        if f < 10:  # half the frames detected: Car R40 = 50 (recall 0.5 at precision 1)
+            write_labels(det / f"{f:06d}.txt", [o.with_(score=0.9) for o in objs])
+        else:
+            write_labels(det / f"{f:06d}.txt", [])
+    return gt, det
+
+
+def test_eval_table_and_json(cli, folders, tmp_path):
+    gt, det = folders
+    out = tmp_path / "res" / "eval.json"
+    r = cli("eval", "--gt", gt, "--det", det, "--json", out)
+    assert r.returncode == 0, r.stderr
+    assert "Car@0.5" in r.stdout and "Pedestrian@0.25" in r.stdout and "AP|R40" in r.stdout and "AP|R11" in r.stdout
+    data = json.loads(out.read_text())
+    assert list(data) == ["Car", "Car@0.5", "Pedestrian", "Pedestrian@0.25"]  # no Cyclist ground truth
+    assert data["Car"]["iou"] == {"2d": 0.7, "bev": 0.7, "3d": 0.7}
+    assert data["Car@0.5"]["iou"] == {"2d": 0.7, "bev": 0.5, "3d": 0.5}
+    assert data["Pedestrian@0.25"]["iou"] == {"2d": 0.5, "bev": 0.25, "3d": 0.25}
+    for key in data:
+        assert set(data[key]) == {"iou", "2d", "bev", "3d", "aos"}
+        for m in ("2d", "bev", "3d", "aos"):
+            assert set(data[key][m]) == {"R40", "R11"}
+            assert all(len(data[key][m][s]) == 3 for s in ("R40", "R11"))
+    # 60 cars, 30 found exactly: R40 thresholds at recall 0..20/40 -> 50; R11 at 0..0.5 -> 6/11.
+    assert data["Car"]["3d"]["R40"] == pytest.approx([50.0] * 3)
+    assert data["Car"]["3d"]["R11"] == pytest.approx([6 / 11 * 100] * 3)
+    # 20 pedestrians, 10 found: with fewer than 40 objects each true positive becomes one of the 41 sample
+    # points (0..9), so R40 counts 9 of 40; the 11 coarser steps reach recall 0.5 (points 0..5) -> 6/11.
+    assert data["Pedestrian"]["2d"]["R40"] == pytest.approx([22.5] * 3)
+    assert data["Pedestrian"]["2d"]["R11"] == pytest.approx([6 / 11 * 100] * 3)
+
+
+def test_classes_flag_and_unknown_class(cli, folders, tmp_path):
+    gt, det = folders
+    out = tmp_path / "car.json"
+    r = cli("eval", "--gt", gt, "--det", det, "--json", out, "--classes", "car")
+    assert r.returncode == 0, r.stderr
+    assert list(json.loads(out.read_text())) == ["Car", "Car@0.5"]
+    r = cli("eval", "--gt", gt, "--det", det, "--classes", "Car,Truck")
+    assert r.returncode == 1
+    assert r.stderr.strip().count("\n") == 0 and "Truck" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_missing_detection_file_said_once(cli, folders):
+    gt, det = folders
+    for f in range(10, 20):
+        (det / f"{f:06d}.txt").unlink()
+    r = cli("eval", "--gt", gt, "--det", det)
+    assert r.returncode == 0, r.stderr
+    warnings = [line for line in r.stderr.splitlines() if "no detection file" in line]
+    assert len(warnings) == 1 and "10 ground-truth frames" in warnings[0]
+
+
+def _one_line_error(r, *needles):
+    assert r.returncode == 1
+    lines = [line for line in r.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1, r.stderr
+    assert "Traceback" not in r.stderr
+    for n in needles:
+        assert n in lines[0], lines[0]
+
+
+def test_bad_inputs_name_file_and_line(cli, folders, tmp_path):
+    gt, det = folders
+    bad = det / "000003.txt"
+    good = bad.read_text()
+    bad.write_text(good + "Car 0 0 0.1 10 150 90 210 1.5 1.6 3.9\n")  # 11 fields
+    _one_line_error(cli("eval", "--gt", gt, "--det", det), "000003.txt:5", "fields")
+    bad.write_text(good + "Car 0 0 nan 10 150 90 210 1.5 1.6 3.9 0 1.6 15 0 0.5\n")
+    _one_line_error(cli("eval", "--gt", gt, "--det", det), "000003.txt:5", "NaN")
+    bad.write_text(good + "Car 0 0 0.1 10 150 90 210 1.5 1.6 3.9 0 1.6 15 0\n")  # no score
+    _one_line_error(cli("eval", "--gt", gt, "--det", det), "000003.txt:5", "score")
+    bad.write_text(good)
+    (gt / "000001.txt").write_text("Car 0 0 0.1 10 150 90 210\n")
+    _one_line_error(cli("eval", "--gt", gt, "--det", det), "000001.txt:1")
+
+
+def test_detection_without_ground_truth_and_missing_folders(cli, folders, tmp_path):
+    gt, det = folders
+    (det / "000777.txt").write_text("")
+    _one_line_error(cli("eval", "--gt", gt, "--det", det), "000777.txt", "no ground truth")
+    (det / "000777.txt").unlink()
+    _one_line_error(cli("eval", "--gt", tmp_path / "nope", "--det", det), "nope", "not found")
+    _one_line_error(cli("eval", "--gt", gt, "--det", tmp_path / "nope"), "nope", "not found")
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    _one_line_error(cli("eval", "--gt", empty, "--det", det), "no ground-truth label files")
+
+
+def test_real_labels_as_detections(cli, kitti_object_root, tmp_path):
+    det = tmp_path / "det"
+    det.mkdir()
+    for p in sorted((kitti_object_root / "label_2").glob("*.txt")):
+        write_labels(det / p.name, [o.with_(score=0.7) for o in read_labels(p) if o.type != "DontCare"])
+    out = tmp_path / "real.json"
+    r = cli("eval", "--gt", kitti_object_root / "label_2", "--det", det, "--json", out)
+    assert r.returncode == 0, r.stderr
+    data = json.loads(out.read_text())
+    # 11 easy / 19 moderate / 21 hard cars in these 16 frames: every point up to recall 1 has precision 1,
+    # so R11 is 100 while R40 sees only the n_gt - 1 steps past recall 0 (devkit behaviour below 40 objects).
+    assert data["Car"]["3d"]["R11"] == pytest.approx([100.0] * 3)
+    assert data["Car"]["3d"]["R40"] == pytest.approx([10 / 40 * 100, 18 / 40 * 100, 20 / 40 * 100])
+    assert all(math.isfinite(v) for v in data["Car"]["aos"]["R40"])
