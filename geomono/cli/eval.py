@@ -30,6 +30,7 @@ def add_parser(subparsers) -> None:
         help="R11 from its own 11-step sampling as the devkit (11, default) or every 4th point of the 41-step "
         "curve as OpenPCDet (41)",
     )
+    p.add_argument("--plots", metavar="DIR", help="also write precision-recall curves, one PNG per class and IoU")
     p.set_defaults(func=run)
 
 
@@ -53,4 +54,44 @@ def run(args: argparse.Namespace) -> int:
     print(result.format_table())
     if args.json:
         write_json(args.json, result.to_dict())
+    if args.plots:
+        for path in write_pr_plots(result, args.plots):
+            print(f"wrote {path}", file=sys.stderr)
     return 0
+
+
+def write_pr_plots(result, out_dir) -> list:
+    """One PNG per row of ``result``: interpolated precision (and AOS) against recall, 41 steps."""
+    from pathlib import Path
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    recall = [i / 40 for i in range(41)]
+    paths = []
+    for row in result.rows:
+        fig, axes = plt.subplots(1, 4, figsize=(16, 3.6), sharey=True)
+        for ax, metric in zip(axes, ("2d", "bev", "3d", "aos")):
+            for diff in ("easy", "moderate", "hard"):
+                curve = row.curves[(metric, diff)]
+                values = curve.aos if metric == "aos" else curve.precision
+                ap40 = row.metric(metric).R40[("easy", "moderate", "hard").index(diff)]
+                ax.plot(recall, values, label=f"{diff} {ap40:.1f}")
+            iou = row.iou[("2d", "bev", "3d").index(metric if metric != "aos" else "2d")]
+            ax.set_title(f"{row.key} {metric.upper()} (IoU {iou:g})")
+            ax.set_xlabel("recall step i / 40 (the devkit's axis)")
+            ax.set_xlim(0, 1)
+            ax.set_ylim(0, 1.02)
+            ax.grid(alpha=0.3)
+            ax.legend(title="AP R40", fontsize=8)
+        axes[0].set_ylabel("precision (AOS: orientation similarity)")
+        fig.tight_layout()
+        path = out_dir / f"pr_{row.key.replace('@', '_at_')}.png"
+        fig.savefig(path, dpi=80)
+        plt.close(fig)
+        paths.append(path)
+    return paths
