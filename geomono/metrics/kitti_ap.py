@@ -258,6 +258,16 @@ class _Pairs:
 def _pair_overlaps(gt: _Objects, det: _Objects, gt_idx: np.ndarray, det_idx: np.ndarray, num_frames: int) -> _Pairs:
     ia, ib = _same_frame_pairs(gt.frame[gt_idx], det.frame[det_idx], num_frames)
     g, d = gt_idx[ia], det_idx[ib]
+    # Cheap exact pre-test: the 2D boxes intersect, or the BEV circumscribed circles do.
+    gb, db = gt.bbox, det.bbox
+    meet_2d = (np.minimum(gb[g, 2], db[d, 2]) > np.maximum(gb[g, 0], db[d, 0])) & (
+        np.minimum(gb[g, 3], db[d, 3]) > np.maximum(gb[g, 1], db[d, 1])
+    )
+    radius_g = 0.5 * np.hypot(gt.box3d[:, 4], gt.box3d[:, 5])
+    radius_d = 0.5 * np.hypot(det.box3d[:, 4], det.box3d[:, 5])
+    dist = np.hypot(gt.box3d[g, 0] - det.box3d[d, 0], gt.box3d[g, 2] - det.box3d[d, 2])
+    near = meet_2d | (dist <= (radius_g[g] + radius_d[d]) * (1 + 1e-9) + 1e-12)
+    g, d = g[near], d[near]
     o2d = iou_2d_pairs(det.bbox[d], gt.bbox[g])
     obev, o3d = iou_bev_3d_pairs(det.box3d[d], gt.box3d[g])
     keep = (o2d > 0) | (obev > 0) | (o3d > 0)
