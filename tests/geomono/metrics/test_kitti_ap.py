@@ -577,3 +577,57 @@ def test_read_label_folders_errors(tmp_path):
         read_label_folders(gt_dir, det_dir)
     with pytest.raises(InputError, match="folder not found"):
         read_label_folders(tmp_path / "nope", det_dir)
+
+
+def test_difficulty_boundaries_follow_the_devkit():
+    # Ground truth: ignored when height <= min (40 px exactly is out of easy), occlusion > max, truncation > max.
+    gt = grid_scene(n_frames=10, per_frame=1)
+    extra = {
+        "height_40": dict(height=40.0),
+        "height_40.01": dict(height=40.01),
+        "trunc_0.15": dict(trunc=0.15),
+        "trunc_0.16": dict(trunc=0.16),
+        "occ_1": dict(occ=1),
+        "height_25": dict(height=25.0),
+        "trunc_0.5": dict(trunc=0.5),
+        "occ_2": dict(occ=2),
+        "occ_3": dict(occ=3),
+    }
+    for f in gt:
+        for k, kwargs in enumerate(extra.values()):
+            gt[f].append(car(x=-40 + 9 * k, z=40, left=20 + 130 * k, **kwargs))
+    r = evaluate(gt, {}, ["Car"])
+    # easy: base + 40.01 + trunc 0.15; moderate adds 40, 0.16, occ 1; hard adds trunc 0.5 and occ 2.
+    assert r["Car"].num_gt == (30, 60, 80)
+    # Detections: ignored when |bottom - top| < min height, whatever their class; 40 px is not ignored.
+    gt = grid_scene()
+    det = {k: as_det(v, 0.9) for k, v in gt.items()}
+    for f in det:
+        det[f].append(car(x=30, z=50, left=1100, height=39.99, score=0.99, type="Pedestrian"))
+    assert ap(evaluate(gt, det, ["Car"]), "Car", "2d")[0] == pytest.approx(100.0)
+    for f in det:
+        det[f][-1] = det[f][-1].with_(bbox=(1100, 150, 1148, 190), type="Car")  # 40 px exactly: a false positive
+    assert ap(evaluate(gt, det, ["Car"]), "Car", "2d")[0] == pytest.approx(80.0)
+
+
+def test_small_detection_of_another_class_absorbs_a_ground_truth():
+    # Devkit quirk: a too-small detection of any class overlapping a ground truth makes it neither hit nor
+    # miss (no FN), while the recall sampling still divides by every counted ground truth.
+    gt = grid_scene()
+    for f in gt:
+        gt[f].append(car(x=30, z=50, left=1100, height=45))  # 45 px: counted in every difficulty
+    det = {k: as_det(v[:-1], 0.9) for k, v in gt.items()}
+    r = evaluate(gt, det, ["Car"])
+    assert ap(r, "Car", "3d")[1] == pytest.approx(80.0)  # 80 of 100 found at precision 1
+    assert r["Car"].curves[("3d", "moderate")].recall.max() == pytest.approx(0.8)
+    # The same 3D box as a 24 px tall Pedestrian, scored above the thresholds (a lower score would leave
+    # it inactive at every threshold): BEV/3D IoU 1, below the 25 px minimum.
+    for f in det:
+        det[f].append(car(x=30, z=50, left=1100, type="Pedestrian", score=0.95).with_(bbox=(1100, 150, 1154, 174)))
+    r = evaluate(gt, det, ["Car"])
+    prec, _ = _devkit_reference(gt, det, "Car", 1, "3d", 0.7, 41, _devkit_overlaps(gt, det))
+    assert ap(r, "Car", "3d")[1] == pytest.approx(sum(prec[1:]) / 40 * 100, abs=1e-9)
+    assert ap(r, "Car", "3d")[1] == pytest.approx(80.0)  # not a false positive, not a hit
+    assert r["Car"].curves[("3d", "moderate")].recall.max() == pytest.approx(1.0)  # tp / (tp + fn): no misses
+    assert ap(r, "Car", "2d")[1] == pytest.approx(80.0)  # in 2D the boxes barely overlap: plain misses
+    assert r["Car"].curves[("2d", "moderate")].recall.max() == pytest.approx(0.8)
