@@ -30,6 +30,12 @@ def add_parser(subparsers) -> None:
         help="R11 from its own 11-step sampling as the devkit (11, default) or every 4th point of the 41-step "
         "curve as OpenPCDet (41)",
     )
+    p.add_argument(
+        "--frames",
+        metavar="FILE",
+        help="evaluate only the frames listed in FILE, one a line (e.g. KITTI ImageSets/val.txt); "
+        "detection files of other frames are ignored",
+    )
     p.add_argument("--plots", metavar="DIR", help="also write precision-recall curves, one PNG per class and IoU")
     p.set_defaults(func=run)
 
@@ -37,15 +43,17 @@ def add_parser(subparsers) -> None:
 def run(args: argparse.Namespace) -> int:
     """Run the evaluation; returns the exit code."""
     from geomono.cli.common import write_json
-    from geomono.metrics.kitti_ap import evaluate, normalise_classes, read_label_folders
+    from geomono.metrics.kitti_ap import evaluate, normalise_classes, read_frame_list, read_label_folders
 
     classes = normalise_classes(args.classes)
-    folders = read_label_folders(args.gt, args.det)
+    frames = read_frame_list(args.frames) if args.frames else None
+    folders = read_label_folders(args.gt, args.det, frames)
     if folders.missing_det:
         n = len(folders.missing_det)
         print(
             f"geomono eval: warning: {n} ground-truth frame{'s' if n > 1 else ''} ha{'ve' if n > 1 else 's'} no "
-            f"detection file in {args.det} (e.g. {folders.missing_det[0]}.txt): scored as frames with no detections",
+            f"detection file in {args.det} (e.g. {folders.missing_det[0]}.txt): scored as frames with no detections"
+            + ("" if args.frames else " (--frames FILE evaluates a split only)"),
             file=sys.stderr,
         )
     result = evaluate(folders.gt, folders.det, classes, r11_points=args.r11_points, progress=True)

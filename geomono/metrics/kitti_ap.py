@@ -717,39 +717,64 @@ class LabelFolders:
     missing_det: tuple[str, ...]
 
 
-def read_label_folder(path: str | Path, require_score: bool) -> dict[str, list[KittiObject]]:
-    """All ``*.txt`` label files of a folder, keyed by stem; errors name the file and line."""
-    path = Path(path)
+def _check_folder(path: Path) -> None:
     if not path.exists():
         raise InputError(f"{path}: folder not found")
     if not path.is_dir():
         raise InputError(f"{path}: not a folder")
+
+
+def read_label_folder(path: str | Path, require_score: bool) -> dict[str, list[KittiObject]]:
+    """All ``*.txt`` label files of a folder, keyed by stem; errors name the file and line."""
+    path = Path(path)
+    _check_folder(path)
     return {f.stem: read_labels(f, require_score=require_score) for f in sorted(path.glob("*.txt")) if f.is_file()}
 
 
-def read_label_folders(gt_dir: str | Path, det_dir: str | Path) -> LabelFolders:
+def read_frame_list(path: str | Path) -> tuple[str, ...]:
+    """Frame names, one a line (KITTI ``ImageSets/val.txt``: ``000001``); blank lines skipped, order kept."""
+    path = Path(path)
+    try:
+        lines = path.read_text().split()
+    except FileNotFoundError:
+        raise InputError(f"{path}: frame list not found") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InputError(f"{path}: cannot read frame list ({exc})") from None
+    names = tuple(dict.fromkeys(n[:-4] if n.endswith(".txt") else n for n in lines))
+    if not names:
+        raise InputError(f"{path}: empty frame list")
+    return names
+
+
+def read_label_folders(gt_dir: str | Path, det_dir: str | Path, frames: Sequence[str] | None = None) -> LabelFolders:
     """Read a ground-truth folder and a detection folder for :func:`evaluate`.
 
-    A ground-truth frame without a detection file has no detections (listed in ``missing_det``);
-    a detection file whose frame has no ground-truth file is an error naming it; an empty
-    ground-truth folder is an error.
+    Parameters
+    ----------
+    frames : sequence of str, optional
+        Evaluate only these frames (a split such as KITTI's ``val.txt``): each needs a ground-truth
+        file; detection files of other frames are not read. Without it every ground-truth file is
+        a frame, and a detection file whose frame has no ground-truth file is an error naming it.
+
+    A ground-truth frame without a detection file has no detections (listed in ``missing_det``); an
+    empty ground-truth folder is an error.
     """
     gt_dir, det_dir = Path(gt_dir), Path(det_dir)
-    gt = read_label_folder(gt_dir, require_score=False)
-    if not gt:
-        raise EvalError(f"{gt_dir}: no ground-truth label files (*.txt)")
-    for p in (det_dir,):
-        if not p.exists():
-            raise InputError(f"{p}: folder not found")
-        if not p.is_dir():
-            raise InputError(f"{p}: not a folder")
+    _check_folder(gt_dir)
+    _check_folder(det_dir)
+    if frames is None:
+        gt = read_label_folder(gt_dir, require_score=False)
+        if not gt:
+            raise EvalError(f"{gt_dir}: no ground-truth label files (*.txt)")
+    else:
+        gt = {name: read_labels(gt_dir / f"{name}.txt") for name in frames}
     det_files = sorted(f for f in det_dir.glob("*.txt") if f.is_file())
     extra = [f for f in det_files if f.stem not in gt]
-    if extra:
+    if extra and frames is None:
         raise EvalError(
             f"{extra[0]}: detection file for a frame with no ground truth in {gt_dir}"
             + (f" ({len(extra)} such files)" if len(extra) > 1 else "")
         )
-    det = {f.stem: read_labels(f, require_score=True) for f in det_files}
+    det = {f.stem: read_labels(f, require_score=True) for f in det_files if f.stem in gt}
     missing = tuple(sorted(set(gt) - set(det)))
     return LabelFolders(gt=gt, det=det, missing_det=missing)

@@ -136,3 +136,20 @@ def test_real_labels_as_detections(cli, kitti_object_root, tmp_path):
     assert data["Car"]["3d"]["R11"] == pytest.approx([100.0] * 3)
     assert data["Car"]["3d"]["R40"] == pytest.approx([10 / 40 * 100, 18 / 40 * 100, 20 / 40 * 100])
     assert all(math.isfinite(v) for v in data["Car"]["aos"]["R40"])
+
+
+def test_frames_list_selects_a_split(cli, folders, tmp_path):
+    gt, det = folders
+    (det / "000777.txt").write_text("")  # outside the split: ignored, not an error
+    split = tmp_path / "val.txt"
+    split.write_text("\n".join(f"{f:06d}" for f in range(10)) + "\n")  # only the detected frames
+    out = tmp_path / "val.json"
+    r = cli("eval", "--gt", gt, "--det", det, "--frames", split, "--json", out, "--classes", "Car")
+    assert r.returncode == 0, r.stderr
+    data = json.loads(out.read_text())
+    # 30 cars, all found: below 40 objects R40 reaches only 29/40 of the points; R11 is 100.
+    assert data["Car"]["3d"]["R11"] == pytest.approx([100.0] * 3)
+    assert data["Car"]["3d"]["R40"] == pytest.approx([29 / 40 * 100] * 3)
+    split.write_text("000000\n000999\n")
+    _one_line_error(cli("eval", "--gt", gt, "--det", det, "--frames", split), "000999.txt", "not found")
+    _one_line_error(cli("eval", "--gt", gt, "--det", det, "--frames", tmp_path / "none.txt"), "frame list not found")
