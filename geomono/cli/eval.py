@@ -43,11 +43,11 @@ def add_parser(subparsers) -> None:
 def run(args: argparse.Namespace) -> int:
     """Run the evaluation; returns the exit code."""
     from geomono.cli.common import write_json
-    from geomono.metrics.kitti_ap import evaluate, normalise_classes, read_frame_list, read_label_folders
+    from geomono.metrics.kitti_ap import evaluate_folders, normalise_classes, read_frame_list
 
     classes = normalise_classes(args.classes)
     frames = read_frame_list(args.frames) if args.frames else None
-    folders = read_label_folders(args.gt, args.det, frames)
+    folders = evaluate_folders(args.gt, args.det, classes, frames, r11_points=args.r11_points, progress=True)
     if folders.missing_det:
         n = len(folders.missing_det)
         print(
@@ -56,7 +56,7 @@ def run(args: argparse.Namespace) -> int:
             + ("" if args.frames else " (--frames FILE evaluates a split only)"),
             file=sys.stderr,
         )
-    result = evaluate(folders.gt, folders.det, classes, r11_points=args.r11_points, progress=True)
+    result = folders.result
     if not result.rows:
         print("geomono eval: warning: no ground truth of the evaluated classes: nothing to score", file=sys.stderr)
     print(result.format_table())

@@ -176,6 +176,15 @@ class KittiEvalResult:
 
 
 # -------------------------------------------------------------------------------------- data as arrays
+def _rows_of(objects: Sequence[KittiObject]) -> np.ndarray:
+    """``(N, 15)`` numbers of label objects in file order (truncated .. rotation_y), the score (0 if none) last."""
+    rows = [
+        (o.truncated, o.occluded, o.alpha, *o.bbox, *o.dimensions, *o.location, o.rotation_y, o.score or 0.0)
+        for o in objects
+    ]
+    return np.array(rows, dtype=np.float64).reshape(-1, 15)
+
+
 @dataclass
 class _Objects:
     """Objects of all frames as arrays, frame after frame, file order within a frame."""
@@ -191,40 +200,32 @@ class _Objects:
 
     @classmethod
     def build(cls, frames: Sequence[str], by_frame: Mapping[str, Sequence[KittiObject]], detections: bool) -> _Objects:
-        rows = []
-        fid = []
+        """From label objects, frame after frame in the order of ``frames``."""
+        fid, types, objects = [], [], []
         for i, name in enumerate(frames):
             for k, o in enumerate(by_frame.get(name, ())):
                 if detections and o.score is None:
                     raise EvalError(f"frame {name}: detection {k + 1} has no score")
-                rows.append(
-                    (
-                        o.truncated,
-                        o.occluded,
-                        o.alpha,
-                        *o.bbox,
-                        o.location[0],
-                        o.location[1],
-                        o.location[2],
-                        *o.dimensions,
-                        o.rotation_y,
-                        o.score if o.score is not None else 0.0,
-                    )
-                )
                 fid.append(i)
-        types = [o.type.lower() for name in frames for o in by_frame.get(name, ())]
-        a = np.array(rows, dtype=np.float64).reshape(-1, 15)
+                types.append(o.type.lower())
+                objects.append(o)
+        a = _rows_of(objects)
         if not np.all(np.isfinite(a)):
             raise EvalError("NaN or infinity in a label or detection")
+        return cls.from_rows(np.array(fid, dtype=np.int64), types, a)
+
+    @classmethod
+    def from_rows(cls, frame: np.ndarray, types: Sequence[str], rows: np.ndarray) -> _Objects:
+        """From ``(N, 15)`` label numbers in file order (truncated .. rotation_y, score) and lower-case types."""
+        a = rows
         return cls(
-            frame=np.array(fid, dtype=np.int64),
-            type=np.array(types, dtype=object),
+            frame=frame,
+            type=np.array(types, dtype=object).reshape(-1),
             truncated=a[:, 0],
             occluded=a[:, 1],
             alpha=a[:, 2],
             bbox=a[:, 3:7],
-            # x y z h w l ry (the dimensions of a label are h w l)
-            box3d=np.column_stack([a[:, 7:10], a[:, 10:13], a[:, 13]]),
+            box3d=a[:, [10, 11, 12, 7, 8, 9, 13]],  # x y z h w l ry
             score=a[:, 14],
         )
 
@@ -585,16 +586,20 @@ def evaluate(
         Rows ``Class`` (strict IoU) and ``Class@0.5`` / ``Class@0.25`` (loose) for each class that has
         ground truth counted in at least one difficulty.
     """
-    classes = normalise_classes(classes)
-    if r11_points not in (11, 41):
-        raise EvalError(f"r11_points must be 11 or 41, got {r11_points}")
     extra = sorted(set(det) - set(gt))
     if extra:
         raise EvalError(f"detections for frame {extra[0]} which has no ground truth ({len(extra)} such frames)")
     frames = sorted(gt)
     g = _Objects.build(frames, gt, detections=False)
     d = _Objects.build(frames, det, detections=True)
-    F = len(frames)
+    return _evaluate_objects(len(frames), g, d, classes, r11_points, progress)
+
+
+def _evaluate_objects(F: int, g: _Objects, d: _Objects, classes, r11_points: int, progress: bool) -> KittiEvalResult:
+    """:func:`evaluate` on objects already in arrays (``F`` frames)."""
+    classes = normalise_classes(classes)
+    if r11_points not in (11, 41):
+        raise EvalError(f"r11_points must be 11 or 41, got {r11_points}")
     aos_ok = bool(np.all(d.alpha != INVALID_ALPHA))
 
     relevant_types = {c.lower() for c in classes} | {
@@ -778,3 +783,99 @@ def read_label_folders(gt_dir: str | Path, det_dir: str | Path, frames: Sequence
     det = {f.stem: read_labels(f, require_score=True) for f in det_files if f.stem in gt}
     missing = tuple(sorted(set(gt) - set(det)))
     return LabelFolders(gt=gt, det=det, missing_det=missing)
+
+
+# ------------------------------------------------------------------------------- fast folder path
+def _read_rows(path: Path, detections: bool) -> tuple[list[str], np.ndarray]:
+    """Types and ``(N, 15)`` numbers of one label file, parsed in bulk.
+
+    Anything unusual (wrong field count, non-numbers, NaN, a non-integer occlusion, a score on a
+    ground-truth line) goes through :func:`geomono.kitti.read_labels`, which names the file and line of
+    an error, so both paths accept and reject exactly the same files.
+    """
+    try:
+        text = path.read_text()
+    except (OSError, UnicodeDecodeError):
+        text = None
+    if text is not None:
+        parts = [line.split() for line in text.splitlines() if line.strip()]
+        want = 16 if detections else 15
+        if all(len(p) == want for p in parts):
+            try:
+                nums = np.array([p[1:] for p in parts], dtype=np.float64).reshape(len(parts), want - 1)
+            except ValueError:
+                nums = None
+            if nums is not None and np.all(np.isfinite(nums)) and np.all(nums[:, 1] == np.round(nums[:, 1])):
+                if not detections:
+                    nums = np.column_stack([nums, np.zeros(len(nums))])
+                return [p[0].lower() for p in parts], nums
+    objects = read_labels(path, require_score=detections)  # raises with file:line, or parses the odd file
+    return [o.type.lower() for o in objects], _rows_of(objects)
+
+
+@dataclass(frozen=True)
+class FolderEvaluation:
+    """:func:`evaluate_folders`' answer: the result and the frames that had no detection file."""
+
+    result: KittiEvalResult
+    missing_det: tuple[str, ...]
+
+
+def evaluate_folders(
+    gt_dir: str | Path,
+    det_dir: str | Path,
+    classes: Sequence[str] = CLASSES,
+    frames: Sequence[str] | None = None,
+    r11_points: int = 11,
+    progress: bool = False,
+) -> FolderEvaluation:
+    """:func:`evaluate` on two label folders, with :func:`read_label_folders`' rules, reading in bulk.
+
+    Same numbers as ``evaluate(read_label_folders(...).gt, ...det, ...)``, faster on large folders.
+    """
+    gt_dir, det_dir = Path(gt_dir), Path(det_dir)
+    classes = normalise_classes(classes)
+    _check_folder(gt_dir)
+    _check_folder(det_dir)
+    if frames is None:
+        gt_files = {f.stem: f for f in sorted(gt_dir.glob("*.txt")) if f.is_file()}
+        if not gt_files:
+            raise EvalError(f"{gt_dir}: no ground-truth label files (*.txt)")
+    else:
+        gt_files = {name: gt_dir / f"{name}.txt" for name in frames}
+    det_files = {f.stem: f for f in sorted(det_dir.glob("*.txt")) if f.is_file()}
+    extra = [f for name, f in det_files.items() if name not in gt_files]
+    if extra and frames is None:
+        raise EvalError(
+            f"{extra[0]}: detection file for a frame with no ground truth in {gt_dir}"
+            + (f" ({len(extra)} such files)" if len(extra) > 1 else "")
+        )
+    names = sorted(gt_files)
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(names), desc="read", unit="frame", leave=False, disable=None)
+    parts = {True: ([], [], []), False: ([], [], [])}
+    for i, name in enumerate(names):
+        for is_det, path in ((False, gt_files[name]), (True, det_files.get(name))):
+            if path is None:
+                continue
+            types, rows = _read_rows(path, is_det)
+            fid, ty, nums = parts[is_det]
+            fid.append(np.full(len(rows), i, dtype=np.int64))
+            ty.extend(types)
+            nums.append(rows)
+        if bar is not None:
+            bar.update(1)
+    if bar is not None:
+        bar.close()
+    objs = {}
+    for is_det, (fid, ty, nums) in parts.items():
+        objs[is_det] = _Objects.from_rows(
+            np.concatenate(fid) if fid else np.zeros(0, dtype=np.int64),
+            ty,
+            np.concatenate(nums) if nums else np.zeros((0, 15)),
+        )
+    result = _evaluate_objects(len(names), objs[False], objs[True], classes, r11_points, progress)
+    return FolderEvaluation(result=result, missing_det=tuple(n for n in names if n not in det_files))

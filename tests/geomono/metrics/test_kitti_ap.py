@@ -17,6 +17,7 @@ from geomono.metrics.kitti_ap import (
     MIN_HEIGHT_PX,
     STRICT_IOU,
     evaluate,
+    evaluate_folders,
     get_thresholds,
     read_label_folders,
 )
@@ -631,3 +632,36 @@ def test_small_detection_of_another_class_absorbs_a_ground_truth():
     assert r["Car"].curves[("3d", "moderate")].recall.max() == pytest.approx(1.0)  # tp / (tp + fn): no misses
     assert ap(r, "Car", "2d")[1] == pytest.approx(80.0)  # in 2D the boxes barely overlap: plain misses
     assert r["Car"].curves[("2d", "moderate")].recall.max() == pytest.approx(0.8)
+
+
+def test_folder_path_equals_object_path(tmp_path, kitti_object_root):
+    rng = np.random.default_rng(11)
+    gt, det = random_scene(rng, 40)
+    real = {p.stem: read_labels(p) for p in sorted((kitti_object_root / "label_2").glob("*.txt"))}
+    gt.update({f"r{k}": v for k, v in real.items()})  # real label lines (DontCare, -1 fields, 2-decimal text)
+    det.update({f"r{k}": as_det(v, 0.6) for k, v in real.items()})
+    gt_dir, det_dir = tmp_path / "gt", tmp_path / "det"
+    gt_dir.mkdir()
+    det_dir.mkdir()
+    for name in gt:
+        write_labels(gt_dir / f"{name}.txt", gt[name])
+        if name != "000005":
+            write_labels(det_dir / f"{name}.txt", det[name])
+    # A ground-truth file with a score column on one line takes the line-by-line reader; same numbers.
+    lines = (gt_dir / "000001.txt").read_text().splitlines()
+    lines[0] += " 0.5"
+    (gt_dir / "000001.txt").write_text("\n".join(lines) + "\n")
+    folders = read_label_folders(gt_dir, det_dir)
+    fast = evaluate_folders(gt_dir, det_dir)
+    assert fast.missing_det == folders.missing_det == ("000005",)
+    _close(fast.result.to_dict(), evaluate(folders.gt, folders.det).to_dict())
+    # The same errors, naming the file and line.
+    (det_dir / "000002.txt").write_text("Car 0 0 0.1 10 150 90 210 1.5 1.6 3.9 0 1.6 15 0\n")
+    with pytest.raises(LabelFormatError, match="000002.txt:1: detection without a score"):
+        evaluate_folders(gt_dir, det_dir)
+    (det_dir / "000002.txt").write_text("Car 0 0.5 0.1 10 150 90 210 1.5 1.6 3.9 0 1.6 15 0 0.3\n")
+    with pytest.raises(LabelFormatError, match="000002.txt:1: occluded must be an integer"):
+        evaluate_folders(gt_dir, det_dir)
+    (det_dir / "000002.txt").write_text("Car 0 0 0.1 10 150 90 210 1.5 1.6 3.9 0 1.6 inf 0 0.3\n")
+    with pytest.raises(LabelFormatError, match="000002.txt:1: NaN or infinity"):
+        evaluate_folders(gt_dir, det_dir)
