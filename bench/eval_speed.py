@@ -5,8 +5,9 @@ Ground truth: seeded random scenes with KITTI-like class mix and object counts (
 objects (depth error growing with distance, duplicates), false positives, optionally padded with
 low-score clutter up to a number per frame (a detector exported without a score threshold).
 
-Prints one row per detection density: time to read the two label folders, to evaluate, and the
-whole ``python -m geomono eval`` command.
+Prints one row per detection density: time to read the two label folders into ``KittiObject`` lists
+(``read_label_folders``), to ``evaluate`` them, ``evaluate_folders`` (bulk reading + evaluation, the
+CLI's path; checked to give the same numbers), and the whole ``python -m geomono eval`` command.
 
     python bench/eval_speed.py --frames 3769 --seed 0
 """
@@ -30,7 +31,7 @@ sys.path.insert(0, str(REPO))
 from geomono.boxes import alpha_from_rotation_y, box_2d_from_corners, box_corners  # noqa: E402
 from geomono.camera import Intrinsics  # noqa: E402
 from geomono.kitti import KittiObject, write_labels  # noqa: E402
-from geomono.metrics.kitti_ap import evaluate, read_label_folders  # noqa: E402
+from geomono.metrics.kitti_ap import evaluate, evaluate_folders, read_label_folders  # noqa: E402
 
 # KITTI 000000's P2 (training calib), image 1242 x 375.
 P2 = np.array([[721.5377, 0.0, 609.5593, 44.85728], [0.0, 721.5377, 172.854, 0.2163791], [0.0, 0.0, 1.0, 0.002745884]])
@@ -159,6 +160,9 @@ def main() -> None:
             t1 = time.perf_counter()
             result = evaluate(folders.gt, folders.det)
             t2 = time.perf_counter()
+            fast = evaluate_folders(gt_dir, det_dir).result
+            t2b = time.perf_counter()
+            assert fast.to_dict() == result.to_dict()
             env = dict(os.environ, PYTHONPATH=str(REPO))
             cmd = [
                 sys.executable,
@@ -179,10 +183,13 @@ def main() -> None:
                 raise SystemExit(proc.stderr)
         n_gt = sum(len(v) for v in gt.values())
         n_det = sum(len(v) for v in det.values())
-        rows.append((args.frames, n_gt, n_det, t1 - t0, t2 - t1, t4 - t3, result["Car"].ap_3d.R40[1]))
-    print(f"{'frames':>7} {'GT objs':>8} {'dets':>8} {'read s':>7} {'eval s':>7} {'CLI s':>7} {'Car 3D R40 mod':>15}")
+        rows.append((args.frames, n_gt, n_det, t1 - t0, t2 - t1, t2b - t2, t4 - t3, result["Car"].ap_3d.R40[1]))
+    print(
+        f"{'frames':>7} {'GT objs':>8} {'dets':>8} {'read s':>7} {'eval s':>7} {'folders s':>10} {'CLI s':>7} "
+        f"{'Car 3D R40 mod':>15}"
+    )
     for r in rows:
-        print(f"{r[0]:>7} {r[1]:>8} {r[2]:>8} {r[3]:>7.2f} {r[4]:>7.2f} {r[5]:>7.2f} {r[6]:>15.2f}")
+        print(f"{r[0]:>7} {r[1]:>8} {r[2]:>8} {r[3]:>7.2f} {r[4]:>7.2f} {r[5]:>10.2f} {r[6]:>7.2f} {r[7]:>15.2f}")
 
 
 if __name__ == "__main__":

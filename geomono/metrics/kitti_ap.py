@@ -511,12 +511,12 @@ def _evaluate_one(
     for comp in comps:
         cache = {}
         scores = comp[2]
+        n_counted = sum(1 for x in comp[0] if x == 0)
         for ti, t in enumerate(all_t):
-            key = tuple(s >= t for s in scores)
+            key = tuple(s >= t for s in scores)  # the outcome depends only on which detections are active
             if key not in cache:
                 cache[key] = _devkit_frame(*comp, float(t))
             ctp, cfp, cfn, csim = cache[key]
-            n_counted = sum(1 for x in comp[0] if x == 0)
             tp[ti] += ctp
             fp[ti] += cfp
             notfn[ti] += n_counted - cfn
@@ -537,6 +537,8 @@ def _curves(stats: _Stats, num_thresholds: int, num_points: int) -> tuple[np.nda
     k = min(num_thresholds, num_points)
     for i in range(k):
         tp, fp, fn = int(stats.tp[i]), int(stats.fp[i]), int(stats.fn[i])
+        # tp + fp = 0 at a threshold needs every true positive of the first pass to be absorbed in the
+        # second (contrived); the devkit would divide 0 by 0 there, we count precision 0.
         recall[i] = tp / (tp + fn) if tp + fn > 0 else 0.0
         precision[i] = tp / (tp + fp) if tp + fp > 0 else 0.0
         aos[i] = stats.similarity[i] / (tp + fp) if tp + fp > 0 else 0.0

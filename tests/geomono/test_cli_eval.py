@@ -7,7 +7,25 @@ import math
 
 import pytest
 
+from geomono.cli import main
 from geomono.kitti import KittiObject, read_labels, write_labels
+
+
+class _Run:
+    def __init__(self, returncode, stdout, stderr):
+        self.returncode, self.stdout, self.stderr = returncode, stdout, stderr
+
+
+@pytest.fixture
+def run(capsys):
+    """``run(*args)``: ``geomono`` in this process (fast), with the exit code and captured output."""
+
+    def _run(*args):
+        code = main([str(a) for a in args])
+        out = capsys.readouterr()
+        return _Run(code, out.out, out.err)
+
+    return _run
 
 
 def _obj(k, f, type="Car", score=None):
@@ -65,22 +83,22 @@ def test_eval_table_and_json(cli, folders, tmp_path):
     assert data["Pedestrian"]["2d"]["R11"] == pytest.approx([6 / 11 * 100] * 3)
 
 
-def test_classes_flag_and_unknown_class(cli, folders, tmp_path):
+def test_classes_flag_and_unknown_class(run, folders, tmp_path):
     gt, det = folders
     out = tmp_path / "car.json"
-    r = cli("eval", "--gt", gt, "--det", det, "--json", out, "--classes", "car")
+    r = run("eval", "--gt", gt, "--det", det, "--json", out, "--classes", "car")
     assert r.returncode == 0, r.stderr
     assert list(json.loads(out.read_text())) == ["Car", "Car@0.5"]
-    r = cli("eval", "--gt", gt, "--det", det, "--classes", "Car,Truck")
+    r = run("eval", "--gt", gt, "--det", det, "--classes", "Car,Truck")
     assert r.returncode == 1
     assert r.stderr.strip().count("\n") == 0 and "Truck" in r.stderr and "Traceback" not in r.stderr
 
 
-def test_missing_detection_file_said_once(cli, folders):
+def test_missing_detection_file_said_once(run, folders):
     gt, det = folders
     for f in range(10, 20):
         (det / f"{f:06d}.txt").unlink()
-    r = cli("eval", "--gt", gt, "--det", det)
+    r = run("eval", "--gt", gt, "--det", det)
     assert r.returncode == 0, r.stderr
     warnings = [line for line in r.stderr.splitlines() if "no detection file" in line]
     assert len(warnings) == 1 and "10 ground-truth frames" in warnings[0]
@@ -95,31 +113,31 @@ def _one_line_error(r, *needles):
         assert n in lines[0], lines[0]
 
 
-def test_bad_inputs_name_file_and_line(cli, folders, tmp_path):
+def test_bad_inputs_name_file_and_line(run, folders, tmp_path):
     gt, det = folders
     bad = det / "000003.txt"
     good = bad.read_text()
     bad.write_text(good + "Car 0 0 0.1 10 150 90 210 1.5 1.6 3.9\n")  # 11 fields
-    _one_line_error(cli("eval", "--gt", gt, "--det", det), "000003.txt:5", "fields")
+    _one_line_error(run("eval", "--gt", gt, "--det", det), "000003.txt:5", "fields")
     bad.write_text(good + "Car 0 0 nan 10 150 90 210 1.5 1.6 3.9 0 1.6 15 0 0.5\n")
-    _one_line_error(cli("eval", "--gt", gt, "--det", det), "000003.txt:5", "NaN")
+    _one_line_error(run("eval", "--gt", gt, "--det", det), "000003.txt:5", "NaN")
     bad.write_text(good + "Car 0 0 0.1 10 150 90 210 1.5 1.6 3.9 0 1.6 15 0\n")  # no score
-    _one_line_error(cli("eval", "--gt", gt, "--det", det), "000003.txt:5", "score")
+    _one_line_error(run("eval", "--gt", gt, "--det", det), "000003.txt:5", "score")
     bad.write_text(good)
     (gt / "000001.txt").write_text("Car 0 0 0.1 10 150 90 210\n")
-    _one_line_error(cli("eval", "--gt", gt, "--det", det), "000001.txt:1")
+    _one_line_error(run("eval", "--gt", gt, "--det", det), "000001.txt:1")
 
 
-def test_detection_without_ground_truth_and_missing_folders(cli, folders, tmp_path):
+def test_detection_without_ground_truth_and_missing_folders(run, folders, tmp_path):
     gt, det = folders
     (det / "000777.txt").write_text("")
-    _one_line_error(cli("eval", "--gt", gt, "--det", det), "000777.txt", "no ground truth")
+    _one_line_error(run("eval", "--gt", gt, "--det", det), "000777.txt", "no ground truth")
     (det / "000777.txt").unlink()
-    _one_line_error(cli("eval", "--gt", tmp_path / "nope", "--det", det), "nope", "not found")
-    _one_line_error(cli("eval", "--gt", gt, "--det", tmp_path / "nope"), "nope", "not found")
+    _one_line_error(run("eval", "--gt", tmp_path / "nope", "--det", det), "nope", "not found")
+    _one_line_error(run("eval", "--gt", gt, "--det", tmp_path / "nope"), "nope", "not found")
     empty = tmp_path / "empty"
     empty.mkdir()
-    _one_line_error(cli("eval", "--gt", empty, "--det", det), "no ground-truth label files")
+    _one_line_error(run("eval", "--gt", empty, "--det", det), "no ground-truth label files")
 
 
 def test_real_labels_as_detections(cli, kitti_object_root, tmp_path):
@@ -138,18 +156,18 @@ def test_real_labels_as_detections(cli, kitti_object_root, tmp_path):
     assert all(math.isfinite(v) for v in data["Car"]["aos"]["R40"])
 
 
-def test_frames_list_selects_a_split(cli, folders, tmp_path):
+def test_frames_list_selects_a_split(run, folders, tmp_path):
     gt, det = folders
     (det / "000777.txt").write_text("")  # outside the split: ignored, not an error
     split = tmp_path / "val.txt"
     split.write_text("\n".join(f"{f:06d}" for f in range(10)) + "\n")  # only the detected frames
     out = tmp_path / "val.json"
-    r = cli("eval", "--gt", gt, "--det", det, "--frames", split, "--json", out, "--classes", "Car")
+    r = run("eval", "--gt", gt, "--det", det, "--frames", split, "--json", out, "--classes", "Car")
     assert r.returncode == 0, r.stderr
     data = json.loads(out.read_text())
     # 30 cars, all found: below 40 objects R40 reaches only 29/40 of the points; R11 is 100.
     assert data["Car"]["3d"]["R11"] == pytest.approx([100.0] * 3)
     assert data["Car"]["3d"]["R40"] == pytest.approx([29 / 40 * 100] * 3)
     split.write_text("000000\n000999\n")
-    _one_line_error(cli("eval", "--gt", gt, "--det", det, "--frames", split), "000999.txt", "not found")
-    _one_line_error(cli("eval", "--gt", gt, "--det", det, "--frames", tmp_path / "none.txt"), "frame list not found")
+    _one_line_error(run("eval", "--gt", gt, "--det", det, "--frames", split), "000999.txt", "not found")
+    _one_line_error(run("eval", "--gt", gt, "--det", det, "--frames", tmp_path / "none.txt"), "frame list not found")
