@@ -665,3 +665,47 @@ def test_folder_path_equals_object_path(tmp_path, kitti_object_root):
     (det_dir / "000002.txt").write_text("Car 0 0 0.1 10 150 90 210 1.5 1.6 3.9 0 1.6 inf 0 0.3\n")
     with pytest.raises(LabelFormatError, match="000002.txt:1: NaN or infinity"):
         evaluate_folders(gt_dir, det_dir)
+
+
+def test_matches_literal_devkit_on_real_labels_with_noisy_detections(kitti_object_root):
+    labels = {p.stem: read_labels(p) for p in sorted((kitti_object_root / "label_2").glob("*.txt"))}
+    rng = np.random.default_rng(21)
+    gt, det = {}, {}
+    for rep in range(4):
+        for name, objs in labels.items():
+            key = f"{rep}{name}"
+            gt[key] = objs
+            dets = []
+            for o in objs:
+                if o.type == "DontCare" or rng.uniform() < 0.2:
+                    continue
+                for _ in range(1 + int(rng.uniform() < 0.2)):
+                    loc = np.array(o.location) + rng.normal(0, [0.15, 0.05, 0.4])
+                    dets.append(
+                        o.with_(
+                            bbox=tuple(np.array(o.bbox) + rng.normal(0, 4, 4)),
+                            location=tuple(loc),
+                            rotation_y=o.rotation_y + rng.normal(0, 0.2),
+                            alpha=o.alpha + rng.normal(0, 0.2),
+                            type=o.type if o.type != "Van" or rng.uniform() < 0.5 else "Car",
+                            score=float(rng.uniform()),
+                        )
+                    )
+            det[key] = dets
+    r = evaluate(gt, det)
+    overlaps = _devkit_overlaps(gt, det)
+    for row in r.rows:
+        table = LOOSE_IOU if "@" in row.key else STRICT_IOU
+        for mi, metric in enumerate(("2d", "bev", "3d")):
+            for k in range(3):
+                for n, sampling in ((41, "R40"), (11, "R11")):
+                    prec, aos = _devkit_reference(
+                        gt, det, row.class_name, k, metric, table[row.class_name][mi], n, overlaps
+                    )
+                    idx = range(1, 41) if n == 41 else range(11)
+                    got = getattr(row.metric(metric), sampling)[k]
+                    assert got == pytest.approx(sum(prec[i] for i in idx) / len(idx) * 100, abs=1e-9)
+                    if metric == "2d":
+                        got_aos = getattr(row.aos, sampling)[k]
+                        assert got_aos == pytest.approx(sum(aos[i] for i in idx) / len(idx) * 100, abs=1e-9)
+    assert 20 < r["Car"].ap_2d.R40[1] < 100 and r["Car@0.5"].ap_3d.R40[1] > 5
