@@ -232,9 +232,6 @@ class _Objects:
     def __len__(self) -> int:
         return len(self.frame)
 
-    def take(self, idx: np.ndarray) -> _Objects:
-        return _Objects(*(getattr(self, f)[idx] for f in self.__dataclass_fields__))
-
 
 def _same_frame_pairs(frame_a: np.ndarray, frame_b: np.ndarray, num_frames: int) -> tuple[np.ndarray, np.ndarray]:
     """All ``(i, j)`` with ``frame_a[i] == frame_b[j]``; both inputs sorted by frame."""
@@ -588,6 +585,8 @@ def evaluate(
         Rows ``Class`` (strict IoU) and ``Class@0.5`` / ``Class@0.25`` (loose) for each class that has
         ground truth counted in at least one difficulty.
     """
+    if not gt:
+        raise EvalError("no ground-truth frames to evaluate")
     extra = sorted(set(det) - set(gt))
     if extra:
         raise EvalError(f"detections for frame {extra[0]} which has no ground truth ({len(extra)} such frames)")
@@ -627,7 +626,9 @@ def _evaluate_objects(F: int, g: _Objects, d: _Objects, classes, r11_points: int
         per_iou = {"strict": {}, "loose": {}}
         num_gt = []
         for k in range(3):
-            valid = np.where(g.type == c, 1, np.where(g.type == NEIGHBOUR_CLASS.get(c, "\0"), 0, -1))
+            # cleanData: 1 the class, 0 its neighbour (ignored), -1 anything else (not looked at).
+            neighbour = g.type == NEIGHBOUR_CLASS[c] if c in NEIGHBOUR_CLASS else np.zeros(len(g), dtype=bool)
+            valid = np.where(g.type == c, 1, np.where(neighbour, 0, -1))
             ignore = (
                 (g.occluded > MAX_OCCLUSION[k]) | (g.truncated > MAX_TRUNCATION[k]) | (gt_height <= MIN_HEIGHT_PX[k])
             )
