@@ -171,3 +171,17 @@ def test_frames_list_selects_a_split(run, folders, tmp_path):
     split.write_text("000000\n000999\n")
     _one_line_error(run("eval", "--gt", gt, "--det", det, "--frames", split), "000999.txt", "not found")
     _one_line_error(run("eval", "--gt", gt, "--det", det, "--frames", tmp_path / "none.txt"), "frame list not found")
+
+
+def test_aos_null_in_json_when_a_detection_has_no_alpha(run, folders, tmp_path):
+    gt, det = folders
+    f = det / "000000.txt"
+    objs = read_labels(f, require_score=True)
+    write_labels(f, [objs[0].with_(alpha=-10.0), *objs[1:]])
+    out = tmp_path / "noaos.json"
+    r = run("eval", "--gt", gt, "--det", det, "--json", out)
+    assert r.returncode == 0, r.stderr
+    data = json.loads(out.read_text())
+    assert data["Car"]["aos"] == {"R40": [None] * 3, "R11": [None] * 3}
+    assert data["Car"]["2d"]["R40"] == pytest.approx([50.0] * 3)
+    assert "AOS not computed" in r.stdout
