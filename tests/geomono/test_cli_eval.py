@@ -185,3 +185,12 @@ def test_aos_null_in_json_when_a_detection_has_no_alpha(run, folders, tmp_path):
     assert data["Car"]["aos"] == {"R40": [None] * 3, "R11": [None] * 3}
     assert data["Car"]["2d"]["R40"] == pytest.approx([50.0] * 3)
     assert "AOS not computed" in r.stdout
+
+
+def test_plots_written(run, folders, tmp_path):
+    gt, det = folders
+    r = run("eval", "--gt", gt, "--det", det, "--classes", "Car", "--plots", tmp_path / "pr")
+    assert r.returncode == 0, r.stderr
+    pngs = sorted(p.name for p in (tmp_path / "pr").glob("*.png"))
+    assert pngs == ["pr_Car.png", "pr_Car_at_0.5.png"]
+    assert all((tmp_path / "pr" / p).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" for p in pngs)
