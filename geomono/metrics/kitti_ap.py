@@ -253,23 +253,44 @@ class _Pairs:
     overlap: dict  # metric -> (P,) float64
 
 
+def _frame_blocks(frame_a: np.ndarray, frame_b: np.ndarray, num_frames: int, max_pairs: int = 1_000_000):
+    """Split the frames into consecutive blocks of at most about ``max_pairs`` same-frame pairs (bounded memory)."""
+    per_frame = np.bincount(frame_a, minlength=num_frames) * np.bincount(frame_b, minlength=num_frames)
+    block = np.cumsum(per_frame) // max_pairs
+    edges = np.flatnonzero(np.r_[True, block[1:] != block[:-1]])
+    return list(zip(edges, np.r_[edges[1:], num_frames]))
+
+
 def _pair_overlaps(gt: _Objects, det: _Objects, gt_idx: np.ndarray, det_idx: np.ndarray, num_frames: int) -> _Pairs:
-    ia, ib = _same_frame_pairs(gt.frame[gt_idx], det.frame[det_idx], num_frames)
-    g, d = gt_idx[ia], det_idx[ib]
-    # Cheap exact pre-test: the 2D boxes intersect, or the BEV circumscribed circles do.
-    gb, db = gt.bbox, det.bbox
-    meet_2d = (np.minimum(gb[g, 2], db[d, 2]) > np.maximum(gb[g, 0], db[d, 0])) & (
-        np.minimum(gb[g, 3], db[d, 3]) > np.maximum(gb[g, 1], db[d, 1])
-    )
+    """Overlaps of every same-frame (ground truth, detection) pair that meets in 2D, BEV or 3D."""
     radius_g = 0.5 * np.hypot(gt.box3d[:, 4], gt.box3d[:, 5])
     radius_d = 0.5 * np.hypot(det.box3d[:, 4], det.box3d[:, 5])
-    dist = np.hypot(gt.box3d[g, 0] - det.box3d[d, 0], gt.box3d[g, 2] - det.box3d[d, 2])
-    near = meet_2d | (dist <= (radius_g[g] + radius_d[d]) * (1 + 1e-9) + 1e-12)
-    g, d = g[near], d[near]
-    o2d = iou_2d_pairs(det.bbox[d], gt.bbox[g])
-    obev, o3d = iou_bev_3d_pairs(det.box3d[d], gt.box3d[g])
-    keep = (o2d > 0) | (obev > 0) | (o3d > 0)
-    return _Pairs(g[keep], d[keep], {"2d": o2d[keep], "bev": obev[keep], "3d": o3d[keep]})
+    fa, fb = gt.frame[gt_idx], det.frame[det_idx]
+    out_g, out_d, out_o = [], [], {m: [] for m in METRICS}
+    for f0, f1 in _frame_blocks(fa, fb, num_frames):
+        sa = gt_idx[(fa >= f0) & (fa < f1)]
+        sb = det_idx[(fb >= f0) & (fb < f1)]
+        ia, ib = _same_frame_pairs(gt.frame[sa], det.frame[sb], num_frames)
+        g, d = sa[ia], sb[ib]
+        # Cheap exact pre-test: the 2D boxes intersect, or the BEV circumscribed circles do.
+        gb, db = gt.bbox, det.bbox
+        meet_2d = (np.minimum(gb[g, 2], db[d, 2]) > np.maximum(gb[g, 0], db[d, 0])) & (
+            np.minimum(gb[g, 3], db[d, 3]) > np.maximum(gb[g, 1], db[d, 1])
+        )
+        dist = np.hypot(gt.box3d[g, 0] - det.box3d[d, 0], gt.box3d[g, 2] - det.box3d[d, 2])
+        near = meet_2d | (dist <= (radius_g[g] + radius_d[d]) * (1 + 1e-9) + 1e-12)
+        g, d = g[near], d[near]
+        o2d = iou_2d_pairs(det.bbox[d], gt.bbox[g])
+        obev, o3d = iou_bev_3d_pairs(det.box3d[d], gt.box3d[g])
+        keep = (o2d > 0) | (obev > 0) | (o3d > 0)
+        out_g.append(g[keep])
+        out_d.append(d[keep])
+        for m, o in (("2d", o2d), ("bev", obev), ("3d", o3d)):
+            out_o[m].append(o[keep])
+    if not out_g:
+        empty = np.zeros(0, dtype=np.int64)
+        return _Pairs(empty, empty, {m: np.zeros(0) for m in METRICS})
+    return _Pairs(np.concatenate(out_g), np.concatenate(out_d), {m: np.concatenate(v) for m, v in out_o.items()})
 
 
 def _dontcare_cover(gt: _Objects, det: _Objects, det_idx: np.ndarray, num_frames: int) -> dict:

@@ -709,3 +709,14 @@ def test_matches_literal_devkit_on_real_labels_with_noisy_detections(kitti_objec
                         got_aos = getattr(row.aos, sampling)[k]
                         assert got_aos == pytest.approx(sum(aos[i] for i in idx) / len(idx) * 100, abs=1e-9)
     assert 20 < r["Car"].ap_2d.R40[1] < 100 and r["Car@0.5"].ap_3d.R40[1] > 5
+
+
+def test_pair_blocks_change_nothing(monkeypatch):
+    import geomono.metrics.kitti_ap as kitti_ap
+
+    gt, det = random_scene(np.random.default_rng(5), 40)
+    ref = evaluate(gt, det).to_dict()
+    blocks = kitti_ap._frame_blocks
+    monkeypatch.setattr(kitti_ap, "_frame_blocks", lambda a, b, n: blocks(a, b, n, max_pairs=30))
+    assert len(kitti_ap._frame_blocks(np.arange(40), np.arange(40).repeat(10), 40)) > 5
+    _close(evaluate(gt, det).to_dict(), ref)
