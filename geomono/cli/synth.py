@@ -1,0 +1,86 @@
+"""``geomono synth --out DIR --frames N --seed S [--sigma-deg 1.0] [--sequence]``: synthetic KITTI scenes."""
+
+from __future__ import annotations
+
+import argparse
+import math
+
+
+def add_parser(subparsers) -> None:
+    """Register ``synth``."""
+    p = subparsers.add_parser(
+        "synth",
+        help="generate synthetic KITTI-format driving scenes with exact labels and camera attitude",
+        description="Writes a KITTI object root: image_2, calib, label_2 (perturbed camera frame), label_level "
+        "(level frame) and attitude.csv; --sequence adds video.mp4, poses.txt and times.txt.",
+    )
+    p.add_argument("--out", required=True, metavar="DIR", help="output KITTI object root")
+    p.add_argument("--frames", type=int, required=True, metavar="N", help="number of frames (>= 1)")
+    p.add_argument("--seed", type=int, default=0, metavar="S", help="random seed (same seed, same bytes)")
+    p.add_argument("--sigma-deg", type=float, default=1.0, help="std of per-frame pitch and roll, degrees")
+    p.add_argument("--mount-pitch-deg", type=float, default=0.0, help="fixed mounting pitch added to every frame")
+    p.add_argument("--mount-roll-deg", type=float, default=0.0, help="fixed mounting roll added to every frame")
+    p.add_argument(
+        "--sequence", action="store_true", help="one continuous drive (also video.mp4, poses.txt, times.txt)"
+    )
+    p.add_argument("--fps", type=float, default=10.0, help="frame rate of --sequence (KITTI: 10)")
+    p.add_argument("--width", type=int, default=1242, help="image width, px")
+    p.add_argument("--height", type=int, default=375, help="image height, px")
+    p.add_argument(
+        "--p2",
+        metavar="12 NUMBERS",
+        help="camera-2 projection matrix, row-major, comma or space separated (default: KITTI's P2)",
+    )
+    p.add_argument("--cam-height-m", type=float, default=1.65, help="camera height above the road, metres")
+    p.add_argument("--clean", action="store_true", help="no lighting noise, blur or compression (for debugging)")
+    p.set_defaults(func=run)
+
+
+def _parse_p2(text: str):
+    import numpy as np
+
+    from geomono.errors import InputError
+
+    try:
+        values = [float(v) for v in text.replace(",", " ").split()]
+    except ValueError:
+        raise InputError(f"--p2: expected 12 numbers, got {text!r}") from None
+    if len(values) != 12 or not all(math.isfinite(v) for v in values):
+        raise InputError(f"--p2: expected 12 finite numbers, got {len(values)}")
+    P = np.array(values).reshape(3, 4)
+    if P[0, 0] <= 0 or P[1, 1] <= 0 or abs(P[2, 2] - 1.0) > 1e-9:
+        raise InputError("--p2: expected fx > 0, fy > 0 and P[2, 2] = 1")
+    return P
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run ``geomono synth``."""
+    from geomono.errors import InputError
+    from geomono.synth import CameraConfig, SynthConfig, write_dataset
+    from geomono.synth.generate import KITTI_P2
+
+    if args.frames < 1:
+        raise InputError(f"--frames must be >= 1, got {args.frames}")
+    for name in ("sigma_deg", "cam_height_m", "fps"):
+        value = getattr(args, name)
+        if not math.isfinite(value) or value < 0 or (value == 0 and name != "sigma_deg"):
+            flag = "--" + name.replace("_", "-")
+            raise InputError(f"{flag} must be {'>= 0' if name == 'sigma_deg' else '> 0'}, got {value}")
+    for name in ("mount_pitch_deg", "mount_roll_deg"):
+        if not math.isfinite(getattr(args, name)) or abs(getattr(args, name)) > 30:
+            raise InputError(f"--{name.replace('_', '-')} must be within +-30 degrees")
+    if args.width < 16 or args.height < 16:
+        raise InputError(f"image size must be at least 16x16, got {args.width}x{args.height}")
+    P2 = _parse_p2(args.p2) if args.p2 else KITTI_P2.copy()
+    cam = CameraConfig(P2=P2, width=args.width, height=args.height, cam_height_m=args.cam_height_m)
+    cfg = SynthConfig(
+        camera=cam,
+        sigma_rad=math.radians(args.sigma_deg),
+        mount_pitch_rad=math.radians(args.mount_pitch_deg),
+        mount_roll_rad=math.radians(args.mount_roll_deg),
+        effects=not args.clean,
+    )
+    summary = write_dataset(args.out, args.frames, args.seed, cfg, progress=True, sequence=args.sequence, fps=args.fps)
+    objs = ", ".join(f"{k} {v}" for k, v in sorted(summary.objects.items()))
+    print(f"wrote {summary.frames} frames to {summary.out_dir} ({objs or 'no objects'})")
+    return 0

@@ -1,0 +1,132 @@
+"""Synthetic KITTI-format driving scenes with exact labels and camera attitude (``geomono synth``).
+
+Data flow: :mod:`~geomono.synth.world` (road and scenery) and :mod:`~geomono.synth.scene`
+(objects) -> :mod:`~geomono.synth.render` (painter's algorithm with the perturbed camera) ->
+:mod:`~geomono.synth.labels` (KITTI fields from the object-id buffer) ->
+:mod:`~geomono.synth.generate` (one frame) / :mod:`~geomono.synth.sequence` (a continuous drive)
+-> :func:`write_dataset` (a KITTI object root).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+
+from geomono.errors import InputError
+from geomono.kitti import write_calib, write_labels
+from geomono.synth.generate import CameraConfig, Frame, SynthConfig, synth_frame
+
+__all__ = ["CameraConfig", "SynthConfig", "Frame", "synth_frame", "write_dataset", "SynthSummary", "frame_stem"]
+
+
+@dataclass(frozen=True)
+class SynthSummary:
+    """What :func:`write_dataset` wrote.
+
+    Attributes
+    ----------
+    out_dir : the KITTI object root.
+    frames : number of frames.
+    objects : labelled objects by class (DontCare included).
+    """
+
+    out_dir: Path
+    frames: int
+    objects: dict
+
+
+def frame_stem(index: int) -> str:
+    """The file stem of frame ``index``: six digits, like KITTI."""
+    return f"{index:06d}"
+
+
+def _prepare(out_dir: Path) -> None:
+    for sub in ("image_2", "calib", "label_2", "label_level"):
+        (out_dir / sub).mkdir(parents=True, exist_ok=True)
+
+
+def write_frame(out_dir: Path, stem: str, frame: Frame, calib: dict, png_compression: int = 3) -> None:
+    """Write one frame's image, calib and both label files."""
+    ok = cv2.imwrite(
+        str(out_dir / "image_2" / f"{stem}.png"), frame.image, [cv2.IMWRITE_PNG_COMPRESSION, png_compression]
+    )
+    if not ok:
+        raise InputError(f"{out_dir / 'image_2' / stem}.png: cannot write image")
+    write_calib(out_dir / "calib" / f"{stem}.txt", calib)
+    write_labels(out_dir / "label_2" / f"{stem}.txt", frame.labels_cam)
+    write_labels(out_dir / "label_level" / f"{stem}.txt", frame.labels_level)
+
+
+def write_dataset(
+    out_dir: str | Path,
+    frames: int,
+    seed: int,
+    cfg: SynthConfig | None = None,
+    progress: bool = False,
+    sequence: bool = False,
+    fps: float = 10.0,
+) -> SynthSummary:
+    """Generate ``frames`` frames into a KITTI object root (see ``CONTRACTS.md``, ``geomono synth``).
+
+    Independent frames each have their own scene; with ``sequence`` the frames are one drive and
+    ``video.mp4``, ``poses.txt`` and ``times.txt`` are written too. The attitude file is written as
+    frames are made (one flushed line per frame), so nothing done is lost on a crash.
+    """
+    cfg = cfg or SynthConfig()
+    if frames < 1:
+        raise InputError(f"--frames must be >= 1, got {frames}")
+    if not (math.isfinite(cfg.sigma_rad) and cfg.sigma_rad >= 0):
+        raise InputError(f"--sigma-deg must be >= 0, got {math.degrees(cfg.sigma_rad)}")
+    out_dir = Path(out_dir)
+    if out_dir.exists() and not out_dir.is_dir():
+        raise InputError(f"{out_dir}: exists and is not a folder")
+    _prepare(out_dir)
+    calib = cfg.camera.calib()
+    counts: dict[str, int] = {}
+    iterator = range(frames)
+    if progress:
+        from tqdm import tqdm
+
+        iterator = tqdm(iterator, desc="synth", unit="frame")
+    if sequence:
+        from geomono.synth.sequence import Drive
+
+        drive = Drive(cfg, seed, fps=fps)
+        frame_source = drive.frames(frames)
+    else:
+        drive = None
+        frame_source = (synth_frame(cfg, seed, i) for i in range(frames))
+    video = None
+    if sequence:
+        from geomono.video import VideoWriter
+
+        video = VideoWriter(out_dir / "video.mp4", fps)
+    try:
+        with open(out_dir / "attitude.csv", "w") as att:
+            att.write("frame,pitch_deg,roll_deg\n")
+            poses_f = open(out_dir / "poses.txt", "w") if sequence else None
+            times_f = open(out_dir / "times.txt", "w") if sequence else None
+            try:
+                for i, frame in zip(iterator, frame_source):
+                    stem = frame_stem(i)
+                    write_frame(out_dir, stem, frame, calib)
+                    att.write(f"{stem},{math.degrees(frame.pitch_rad):.6f},{math.degrees(frame.roll_rad):.6f}\n")
+                    att.flush()
+                    for o in frame.labels_cam:
+                        counts[o.type] = counts.get(o.type, 0) + 1
+                    if sequence:
+                        video.write(frame.image)
+                        pose = drive.pose_rows[i]
+                        poses_f.write(" ".join(f"{v:.6e}" for v in pose) + "\n")
+                        times_f.write(f"{drive.times_s[i]:.6e}\n")
+            finally:
+                if poses_f:
+                    poses_f.close()
+                    times_f.close()
+    finally:
+        if video is not None:
+            video.close()
+    return SynthSummary(out_dir, frames, counts)

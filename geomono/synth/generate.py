@@ -1,0 +1,378 @@
+"""Synthetic KITTI frames: place objects on a random road, render them with a perturbed camera, label them.
+
+One frame = a road and its scenery (:mod:`geomono.synth.world`), Cars, Pedestrians and Cyclists
+(:mod:`geomono.synth.scene`) at 3-70 m, a camera attitude ``R_cam_level = Rz(roll) @ Rx(pitch)``,
+the image rendered directly by that camera (:mod:`geomono.synth.render`) with lighting, texture,
+blur, noise and compression, and KITTI labels in both frames (:mod:`geomono.synth.labels`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from geomono.camera import Intrinsics
+from geomono.kitti import KittiObject
+from geomono.rotation import R_cam_level_from_angles
+from geomono.synth import render as rnd
+from geomono.synth.labels import label_objects
+from geomono.synth.scene import LAYER_GROUND, Face, Group, SceneObject, object_groups, sample_dimensions, sample_style
+from geomono.synth.world import Road, build_world, make_road
+
+# KITTI object-benchmark camera 2 (P2 of the training calib files of 2011_09_26): a fact of the data set.
+KITTI_P2 = np.array(
+    [[721.5377, 0.0, 609.5593, 44.85728], [0.0, 721.5377, 172.854, 0.2163791], [0.0, 0.0, 1.0, 0.002745884]]
+)
+# Extrinsics of a KITTI calib file (training/calib/000000.txt of the object benchmark), written for
+# tools that expect all keys; the synthetic images do not depend on them.
+KITTI_TR_VELO_TO_CAM = np.array(
+    [
+        [6.927964e-03, -9.999722e-01, -2.757829e-03, -2.457729e-02],
+        [-1.162982e-03, 2.749836e-03, -9.999955e-01, -6.127237e-02],
+        [9.999753e-01, 6.931141e-03, -1.143899e-03, -3.321029e-01],
+    ]
+)
+KITTI_TR_IMU_TO_VELO = np.array(
+    [
+        [9.999976e-01, 7.553071e-04, -2.035826e-03, -8.086759e-01],
+        [-7.854027e-04, 9.998898e-01, -1.482298e-02, 3.195559e-01],
+        [2.024406e-03, 1.482454e-02, 9.998881e-01, -7.997231e-01],
+    ]
+)
+STEREO_BASELINE_M = 0.54  # KITTI's stereo baseline (Geiger et al., IJRR 2013)
+
+
+@dataclass(frozen=True)
+class CameraConfig:
+    """The synthetic camera: KITTI's camera 2 by default.
+
+    Attributes
+    ----------
+    P2 : (3, 4) float64 projection matrix of the image's camera (reference frame: rectified camera 0).
+    width, height : image size, px.
+    cam_height_m : height of the camera above the road, metres.
+    """
+
+    P2: np.ndarray = field(default_factory=lambda: KITTI_P2.copy())
+    width: int = 1242
+    height: int = 375
+    cam_height_m: float = 1.65
+
+    @property
+    def K(self) -> np.ndarray:
+        """(3, 3) float64."""
+        return self.P2[:, :3]
+
+    @property
+    def t_m(self) -> np.ndarray:
+        """Camera 2's offset ``K^-1 P2[:, 3]``, (3,) metres."""
+        return np.linalg.solve(self.K, self.P2[:, 3])
+
+    @property
+    def intrinsics(self) -> Intrinsics:
+        """Intrinsics with the image size."""
+        return Intrinsics.from_P(self.P2, self.width, self.height)
+
+    def calib(self) -> dict[str, np.ndarray]:
+        """KITTI calib matrices ``P0..P3, R0_rect, Tr_velo_to_cam, Tr_imu_to_velo`` of this camera."""
+        K = self.K
+        t2 = self.t_m
+        P0 = np.hstack([K, np.zeros((3, 1))])
+        P1 = np.hstack([K, (K @ np.array([-STEREO_BASELINE_M, 0.0, 0.0]))[:, None]])
+        P3 = np.hstack([K, (K @ (t2 - np.array([STEREO_BASELINE_M, 0.0, 0.0])))[:, None]])
+        return {
+            "P0": P0,
+            "P1": P1,
+            "P2": self.P2,
+            "P3": P3,
+            "R0_rect": np.eye(3),
+            "Tr_velo_to_cam": KITTI_TR_VELO_TO_CAM,
+            "Tr_imu_to_velo": KITTI_TR_IMU_TO_VELO,
+        }
+
+
+@dataclass(frozen=True)
+class SynthConfig:
+    """What ``geomono synth`` generates.
+
+    Attributes
+    ----------
+    camera : CameraConfig.
+    sigma_rad : std of the per-frame pitch and roll, radians.
+    mount_pitch_rad, mount_roll_rad : fixed mounting offset added to every frame, radians.
+    min_depth_m, max_depth_m : range of object depths (bottom-centre z), metres.
+    effects : apply lighting, blur, noise and compression (off: clean renders for tests).
+    """
+
+    camera: CameraConfig = field(default_factory=CameraConfig)
+    sigma_rad: float = math.radians(1.0)
+    mount_pitch_rad: float = 0.0
+    mount_roll_rad: float = 0.0
+    min_depth_m: float = 3.0
+    max_depth_m: float = 70.0
+    effects: bool = True
+
+
+@dataclass(frozen=True)
+class Frame:
+    """One generated frame.
+
+    Attributes
+    ----------
+    image : (H, W, 3) uint8 BGR.
+    ids : (H, W) object-id buffer (0 scenery, k + 1 object k).
+    labels_cam, labels_level : KITTI labels in the perturbed camera frame and the level frame.
+    pitch_rad, roll_rad : attitude ``R_cam_level = Rz(roll) @ Rx(pitch)`` of the camera.
+    objects : the placed objects (level frame), ``info`` per labelled object.
+    """
+
+    image: np.ndarray
+    ids: np.ndarray
+    labels_cam: list
+    labels_level: list
+    pitch_rad: float
+    roll_rad: float
+    objects: list
+    info: list
+
+
+# ---------------------------------------------------------------------------------------------- placement
+def _heading_ry(view: rnd.View, direction_world: np.ndarray) -> float:
+    d = view.R_level_world @ direction_world
+    return math.atan2(-d[2], d[0])
+
+
+def _road_dir(road: Road, s: float, sign: float, yaw_offset: float = 0.0) -> np.ndarray:
+    yaw = float(np.interp(s, road.s_m, road.yaw_rad)) + yaw_offset
+    return sign * np.array([math.sin(yaw), 0.0, math.cos(yaw)])
+
+
+def place_objects(
+    rng: np.random.Generator, road: Road, s_ego: float, view: rnd.View, cfg: SynthConfig, density: float = 1.0
+) -> list[SceneObject]:
+    """Cars on lanes and parked, pedestrians on sidewalks or crossing, cyclists near the edge."""
+    placed: list[SceneObject] = []
+    radii: list[tuple[np.ndarray, float]] = []
+
+    def try_add(cls, s, x, direction_world, dims=None):
+        dims = dims or sample_dimensions(rng, cls)
+        loc_w = road.point(s, x, 0.0)
+        loc = view.world_to_level(loc_w[None])[0]
+        if not (cfg.min_depth_m <= loc[2] <= cfg.max_depth_m):
+            return False
+        r = 0.5 * math.hypot(dims[1], dims[2])
+        for c, rr in radii:
+            if math.hypot(*(c - loc[[0, 2]])) < r + rr + 0.3:
+                return False
+        ry = _heading_ry(view, direction_world)
+        obj = SceneObject(cls, dims, tuple(float(v) for v in loc), float(ry), sample_style(rng, cls))
+        # Every corner in front of the camera by a margin (objects partly behind it are not labelled).
+        from geomono.boxes import box_corners
+
+        if box_corners(dims, loc, ry)[:, 2].min() < 1.0:
+            return False
+        placed.append(obj)
+        radii.append((loc[[0, 2]], r))
+        return True
+
+    far = cfg.max_depth_m + 5.0
+    lane_w = float(road.lanes_x_m[1] - road.lanes_x_m[0]) if len(road.lanes_x_m) > 1 else 3.5
+    for x_lane, d in zip(road.lanes_x_m, road.lane_dirs):
+        pos = s_ego + rng.uniform(1.0, 14.0)
+        while pos < s_ego + far:
+            if rng.random() < 0.55 * density:
+                x = x_lane + rng.normal(0, 0.25)
+                try_add("Car", pos, x, _road_dir(road, pos, d, rng.normal(0, 0.03)))
+            pos += rng.uniform(8.0, 28.0)
+    for side, has in ((-1, road.parking_left), (1, road.parking_right)):
+        if not has:
+            continue
+        x_park = (road.road_left_m + 1.1) if side < 0 else (road.road_right_m - 1.1)
+        pos = s_ego + rng.uniform(-3.0, 6.0)
+        while pos < s_ego + far:
+            if rng.random() < 0.7 * density:
+                sign = 1.0 if rng.random() < 0.8 else -1.0
+                try_add("Car", pos, x_park + rng.normal(0, 0.1), _road_dir(road, pos, sign, rng.normal(0, 0.04)))
+            pos += rng.uniform(4.6, 9.0)
+    for _ in range(int(rng.poisson(3.0 * density))):
+        side = -1 if rng.random() < 0.5 else 1
+        edge = road.road_left_m if side < 0 else road.road_right_m
+        sw = road.sidewalk_m[0 if side < 0 else 1]
+        if rng.random() < 0.2:  # crossing the road
+            x = rng.uniform(road.road_left_m + 0.5, road.road_right_m - 0.5)
+            direction = _road_dir(road, 0.0, 1.0, math.pi / 2 * (1 if rng.random() < 0.5 else -1))
+            s = s_ego + rng.uniform(6, 40)
+            try_add("Pedestrian", s, x, direction)
+        else:
+            x = edge + side * rng.uniform(0.4, max(0.5, sw - 0.4))
+            s = s_ego + rng.uniform(3, far)
+            direction = _road_dir(road, s, 1.0 if rng.random() < 0.5 else -1.0, rng.normal(0, 0.3))
+            cls_dims = sample_dimensions(rng, "Pedestrian")
+            if try_add("Pedestrian", s, x, direction, cls_dims) and rng.random() < 0.25:
+                try_add("Pedestrian", s + rng.uniform(0.8, 1.5), x + rng.normal(0, 0.4), direction)
+            placed_last = placed[-1] if placed else None
+            _ = placed_last
+    for _ in range(int(rng.poisson(0.8 * density))):
+        x = road.lanes_x_m[-1] + lane_w / 2 - rng.uniform(0.5, 1.0)
+        s = s_ego + rng.uniform(4, far)
+        d = 1.0 if rng.random() < 0.85 else -1.0
+        try_add("Cyclist", s, x, _road_dir(road, s, d, rng.normal(0, 0.05)))
+    return placed
+
+
+def shadow_group(obj: SceneObject, sun_level: np.ndarray, cam_height_m: float) -> Group:
+    """A soft dark footprint under an object, on the road (ground layer)."""
+    from geomono.boxes import box_corners
+
+    h, w, l = obj.dimensions
+    grow = 1.15
+    c = box_corners((h, w * grow, l * (1.05 if obj.type == "Car" else 1.6)), obj.location, obj.rotation_y)[:4]
+    # Offset away from the sun on the ground, a little.
+    off = -sun_level * np.array([1.0, 0.0, 1.0]) * 0.3 * h
+    poly = c + off
+    poly[:, 1] = obj.location[1] - 0.002
+    return Group(LAYER_GROUND, [Face([poly], (25.0, 25.0, 28.0), None)], np.asarray(obj.location))
+
+
+# ---------------------------------------------------------------------------------------------- effects
+def _wrap_blur(img: np.ndarray, sigma: float) -> np.ndarray:
+    """Gaussian blur of a tile with wrap-around (tileable), float32."""
+    pad = int(3 * sigma) + 1
+    big = np.pad(img, pad, mode="wrap")
+    return cv2.GaussianBlur(big, (0, 0), sigma)[pad:-pad, pad:-pad]
+
+
+def ground_texture(rng: np.random.Generator, size: int = 128) -> np.ndarray:
+    """A tileable asphalt-like grain (size, size) uint8 around 128."""
+    fine = _wrap_blur(rng.normal(0.0, 1.0, (size, size)).astype(np.float32), 0.7) * 25
+    coarse = _wrap_blur(rng.normal(0.0, 1.0, (size, size)).astype(np.float32), 6.0) * 150
+    return np.clip(128 + fine + coarse, 60, 200).astype(np.uint8)
+
+
+def apply_ground_texture(
+    img: np.ndarray, tex: np.ndarray, view: rnd.View, cam_height_m: float, metres_per_px: float, offset_m=(0.0, 0.0)
+) -> None:
+    """Modulate the pixels below the horizon by a texture lying on the road plane (in place)."""
+    ox, oz = offset_m
+    # Plane y = h in the level frame: X = (res a - ox, h, res b - oz), image ~ K R (X + t).
+    t = view.t_m
+    M = np.array([[metres_per_px, 0.0, -ox + t[0]], [0.0, 0.0, cam_height_m + t[1]], [0.0, metres_per_px, -oz + t[2]]])
+    H = view.K @ view.R_cam_level @ M
+    warped = cv2.warpPerspective(tex, H, (view.width, view.height), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
+    # Only where the ray meets the road in front of the camera (below the horizon).
+    n_cam = view.R_cam_level @ np.array([0.0, 1.0, 0.0])
+    line = np.linalg.solve(view.K.T, n_cam)
+    u = np.arange(view.width, dtype=np.float32)
+    v = np.arange(view.height, dtype=np.float32)
+    below = (line[0] * u[None, :] + line[1] * v[:, None] + line[2]) * np.sign(line[1]) > 0
+    warped[~below] = 128
+    cv2.multiply(img, cv2.cvtColor(warped, cv2.COLOR_GRAY2BGR), dst=img, scale=1.0 / 128.0)
+
+
+def post_effects(img: np.ndarray, rng: np.random.Generator, jpeg: bool = True) -> np.ndarray:
+    """Exposure, colour cast, vignetting, blur, sensor noise and JPEG-like compression, (H, W, 3) uint8."""
+    H, W = img.shape[:2]
+    gain = rng.uniform(0.7, 1.25)
+    cast = 1.0 + rng.normal(0.0, 0.05, 3)
+    f = img.astype(np.float32)
+    yy = (np.arange(H, dtype=np.float32) - H / 2) / (H / 2)
+    xx = (np.arange(W, dtype=np.float32) - W / 2) / (W / 2)
+    vig = 1.0 - rng.uniform(0.0, 0.25) * (xx[None, :] ** 2 * 0.6 + yy[:, None] ** 2 * 0.4)
+    f *= (vig * gain)[..., None] * cast.astype(np.float32)
+    sigma_blur = rng.uniform(0.0, 1.1)
+    if sigma_blur > 0.3:
+        f = cv2.GaussianBlur(f, (0, 0), sigma_blur)
+    noise = rng.standard_normal((H, W), dtype=np.float32) * rng.uniform(1.0, 5.0)
+    f += noise[..., None]
+    out = np.clip(f, 0, 255).astype(np.uint8)
+    if jpeg and rng.random() < 0.8:
+        ok, buf = cv2.imencode(".jpg", out, [cv2.IMWRITE_JPEG_QUALITY, int(rng.integers(55, 96))])
+        if ok:
+            out = cv2.imdecode(buf, cv2.IMREAD_COLOR)
+    return out
+
+
+# ---------------------------------------------------------------------------------------------- frames
+def sample_attitude(rng: np.random.Generator, cfg: SynthConfig) -> tuple[float, float]:
+    """``(pitch, roll)`` radians: N(0, sigma) each, plus the mounting offset."""
+    pitch = cfg.mount_pitch_rad + float(rng.normal(0.0, cfg.sigma_rad)) if cfg.sigma_rad > 0 else cfg.mount_pitch_rad
+    roll = cfg.mount_roll_rad + float(rng.normal(0.0, cfg.sigma_rad)) if cfg.sigma_rad > 0 else cfg.mount_roll_rad
+    return pitch, roll
+
+
+def random_look(rng: np.random.Generator) -> dict:
+    """Lighting of a scene: sun direction and sky colours."""
+    elev = math.radians(rng.uniform(12, 70))
+    az = rng.uniform(-math.pi, math.pi)
+    sun = np.array([math.cos(elev) * math.sin(az), -math.sin(elev), math.cos(elev) * math.cos(az)])
+    overcast = rng.random() < 0.35
+    if overcast:
+        g = rng.uniform(170, 225)
+        top = (g + 5, g, g - 5)
+        hor = (min(255, g + 20),) * 3
+    else:
+        top = (rng.uniform(170, 230), rng.uniform(110, 160), rng.uniform(50, 100))
+        hor = (rng.uniform(200, 250), rng.uniform(190, 235), rng.uniform(170, 225))
+    return {"sun": -sun if sun[1] > 0 else sun, "sky_top": top, "sky_horizon": hor}
+
+
+def render_frame(
+    rng: np.random.Generator,
+    cfg: SynthConfig,
+    road: Road,
+    world: rnd.Compiled,
+    objects: list[SceneObject],
+    view: rnd.View,
+    look: dict,
+    tex: np.ndarray,
+    tex_offset_m=(0.0, 0.0),
+) -> Frame:
+    """Render scenery and objects with ``view`` and label the objects."""
+    sun_level = view.R_level_world @ look["sun"]
+    obj_groups = [object_groups(o, k + 1, sun_level) for k, o in enumerate(objects)]
+    shadows = [shadow_group(o, sun_level, cfg.camera.cam_height_m) for o in objects]
+    groups = shadows + obj_groups
+    bg = rnd.sky(view, rng, look["sky_top"], look["sky_horizon"])
+
+    def texture(img):
+        apply_ground_texture(img, tex, view, cfg.camera.cam_height_m, 0.04, tex_offset_m)
+
+    img, ids = rnd.render(groups, view, bg, len(objects), after_ground=texture if cfg.effects else None, world=world)
+    labels_cam, labels_level, info = label_objects(objects, obj_groups, view, ids, cfg.camera.t_m)
+    if cfg.effects:
+        img = post_effects(img, rng)
+    from geomono.rotation import angles_from_R_cam_level
+
+    pitch, roll, _ = angles_from_R_cam_level(view.R_cam_level)
+    return Frame(img, ids, labels_cam, labels_level, pitch, roll, objects, info)
+
+
+def synth_frame(cfg: SynthConfig, seed: int, index: int) -> Frame:
+    """One independent frame: its own road, scenery, objects and attitude, from ``(seed, index)``."""
+    rng = np.random.default_rng([int(seed), int(index)])
+    cam = cfg.camera
+    road = make_road(rng, 330.0, curvy=rng.random() < 0.3, hilly=False)
+    s_ego = 20.0
+    x_ego = 0.0
+    look = random_look(rng)
+    world = rnd.Compiled(build_world(rng, road, look["sun"], (0.0, 300.0)))
+    pitch, roll = sample_attitude(rng, cfg)
+    R_world_road = road.frame(s_ego)
+    origin = road.point(s_ego, x_ego, cam.cam_height_m)
+    view = rnd.View(cam.K, cam.t_m, R_cam_level_from_angles(pitch, roll), cam.width, cam.height, R_world_road.T, origin)
+    objects = place_objects(rng, road, s_ego, view, cfg, density=float(rng.uniform(0.5, 1.5)))
+    tex = ground_texture(rng)
+    return render_frame(rng, cfg, road, world, objects, view, look, tex, (x_ego, s_ego))
+
+
+def labels_valid(labels: list[KittiObject]) -> bool:
+    """Quick self-check used by tests and the writer: every field finite and in its KITTI range."""
+    for o in labels:
+        if o.type == "DontCare":
+            continue
+        if not (0 <= o.truncated <= 1 and o.occluded in (0, 1, 2, 3) and -math.pi <= o.alpha <= math.pi):
+            return False
+    return True
