@@ -253,13 +253,35 @@ def ground_texture(rng: np.random.Generator, size: int = 128) -> np.ndarray:
 
 
 def apply_ground_texture(
-    img: np.ndarray, tex: np.ndarray, view: rnd.View, cam_height_m: float, metres_per_px: float, offset_m=(0.0, 0.0)
+    img: np.ndarray,
+    tex: np.ndarray,
+    view: rnd.View,
+    cam_height_m: float,
+    metres_per_px: float,
+    offset_m=(0.0, 0.0),
+    rotation: np.ndarray | None = None,
 ) -> None:
-    """Modulate the pixels below the horizon by a texture lying on the road plane (in place)."""
+    """Modulate the pixels below the horizon by a texture lying on the road plane (in place).
+
+    Texture pixel ``(a, b)`` lies at ground coordinates ``(res a - ox, res b - oz)``; with
+    ``rotation`` (``R_level_world``) these are world x, z and the texture stays fixed in the world.
+    """
     ox, oz = offset_m
-    # Plane y = h in the level frame: X = (res a - ox, h, res b - oz), image ~ K R (X + t).
+    B = (
+        np.eye(2)
+        if rotation is None
+        else np.array([[rotation[0, 0], rotation[0, 2]], [rotation[2, 0], rotation[2, 2]]])
+    )
+    r = metres_per_px
     t = view.t_m
-    M = np.array([[metres_per_px, 0.0, -ox + t[0]], [0.0, 0.0, cam_height_m + t[1]], [0.0, metres_per_px, -oz + t[2]]])
+    # Level point X = (B (r a - ox, r b - oz), h) and image ~ K R (X + t).
+    M = np.array(
+        [
+            [B[0, 0] * r, B[0, 1] * r, -(B[0, 0] * ox + B[0, 1] * oz) + t[0]],
+            [0.0, 0.0, cam_height_m + t[1]],
+            [B[1, 0] * r, B[1, 1] * r, -(B[1, 0] * ox + B[1, 1] * oz) + t[2]],
+        ]
+    )
     H = view.K @ view.R_cam_level @ M
     warped = cv2.warpPerspective(tex, H, (view.width, view.height), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
     # Only where the ray meets the road in front of the camera (below the horizon).
@@ -272,22 +294,33 @@ def apply_ground_texture(
     cv2.multiply(img, cv2.cvtColor(warped, cv2.COLOR_GRAY2BGR), dst=img, scale=1.0 / 128.0)
 
 
+def _vignette(H: int, W: int, strength: float) -> np.ndarray:
+    """A radial fall-off multiplier, (H, W, 1) float32, 1 at the centre."""
+    yy = (np.arange(H, dtype=np.float32) - H / 2) / (H / 2)
+    xx = (np.arange(W, dtype=np.float32) - W / 2) / (W / 2)
+    return (1.0 - strength * (xx[None, :] ** 2 * 0.6 + yy[:, None] ** 2 * 0.4))[..., None]
+
+
 def post_effects(img: np.ndarray, rng: np.random.Generator, jpeg: bool = True) -> np.ndarray:
     """Exposure, colour cast, vignetting, blur, sensor noise and JPEG-like compression, (H, W, 3) uint8."""
     H, W = img.shape[:2]
     gain = rng.uniform(0.7, 1.25)
     cast = 1.0 + rng.normal(0.0, 0.05, 3)
-    f = img.astype(np.float32)
-    yy = (np.arange(H, dtype=np.float32) - H / 2) / (H / 2)
-    xx = (np.arange(W, dtype=np.float32) - W / 2) / (W / 2)
-    vig = 1.0 - rng.uniform(0.0, 0.25) * (xx[None, :] ** 2 * 0.6 + yy[:, None] ** 2 * 0.4)
-    f *= (vig * gain)[..., None] * cast.astype(np.float32)
+    gamma = rng.uniform(0.85, 1.2)
+    # Exposure, colour cast and gamma as one lookup table per channel.
+    x = np.arange(256, dtype=np.float64) / 255.0
+    lut = np.stack([np.clip(255.0 * np.clip(x * gain * c, 0, 1) ** gamma, 0, 255) for c in cast], axis=1)
+    out = cv2.LUT(img, lut.astype(np.uint8).reshape(256, 1, 3))
+    strength = rng.uniform(0.0, 0.3)
+    if strength > 0.05:
+        vig = np.round(_vignette(H, W, strength)[..., 0] * 255).astype(np.uint8)
+        cv2.multiply(out, cv2.merge([vig, vig, vig]), dst=out, scale=1.0 / 255.0)
     sigma_blur = rng.uniform(0.0, 1.1)
     if sigma_blur > 0.3:
-        f = cv2.GaussianBlur(f, (0, 0), sigma_blur)
-    noise = rng.standard_normal((H, W), dtype=np.float32) * rng.uniform(1.0, 5.0)
-    f += noise[..., None]
-    out = np.clip(f, 0, 255).astype(np.uint8)
+        out = cv2.GaussianBlur(out, (0, 0), sigma_blur)
+    # Sensor noise: grey-level Gaussian noise, the same in the three channels.
+    noise = (rng.standard_normal((H, W), dtype=np.float32) * rng.uniform(1.0, 5.0)).astype(np.int16)
+    out = np.clip(out.astype(np.int16) + noise[..., None], 0, 255).astype(np.uint8)
     if jpeg and rng.random() < 0.8:
         ok, buf = cv2.imencode(".jpg", out, [cv2.IMWRITE_JPEG_QUALITY, int(rng.integers(55, 96))])
         if ok:
@@ -329,19 +362,23 @@ def render_frame(
     look: dict,
     tex: np.ndarray,
     tex_offset_m=(0.0, 0.0),
+    extra_groups: list | None = None,
+    tex_rotation: np.ndarray | None = None,
 ) -> Frame:
     """Render scenery and objects with ``view`` and label the objects."""
     sun_level = view.R_level_world @ look["sun"]
     obj_groups = [object_groups(o, k + 1, sun_level) for k, o in enumerate(objects)]
     shadows = [shadow_group(o, sun_level, cfg.camera.cam_height_m) for o in objects]
-    groups = shadows + obj_groups
+    groups = list(extra_groups or []) + shadows + obj_groups
     bg = rnd.sky(view, rng, look["sky_top"], look["sky_horizon"])
 
     def texture(img):
-        apply_ground_texture(img, tex, view, cfg.camera.cam_height_m, 0.04, tex_offset_m)
+        apply_ground_texture(img, tex, view, cfg.camera.cam_height_m, 0.04, tex_offset_m, tex_rotation)
 
     img, ids = rnd.render(groups, view, bg, len(objects), after_ground=texture if cfg.effects else None, world=world)
-    labels_cam, labels_level, info = label_objects(objects, obj_groups, view, ids, cfg.camera.t_m)
+    labels_cam, labels_level, info = label_objects(
+        objects, obj_groups, view, ids, cfg.camera.t_m, (cfg.min_depth_m, cfg.max_depth_m)
+    )
     if cfg.effects:
         img = post_effects(img, rng)
     from geomono.rotation import angles_from_R_cam_level
@@ -354,11 +391,11 @@ def synth_frame(cfg: SynthConfig, seed: int, index: int) -> Frame:
     """One independent frame: its own road, scenery, objects and attitude, from ``(seed, index)``."""
     rng = np.random.default_rng([int(seed), int(index)])
     cam = cfg.camera
-    road = make_road(rng, 330.0, curvy=rng.random() < 0.3, hilly=False)
+    road = make_road(rng, 260.0, curvy=rng.random() < 0.3, hilly=False)
     s_ego = 20.0
     x_ego = 0.0
     look = random_look(rng)
-    world = rnd.Compiled(build_world(rng, road, look["sun"], (0.0, 300.0)))
+    world = rnd.Compiled(build_world(rng, road, look["sun"], (s_ego - 10.0, s_ego + 180.0)))
     pitch, roll = sample_attitude(rng, cfg)
     R_world_road = road.frame(s_ego)
     origin = road.point(s_ego, x_ego, cam.cam_height_m)

@@ -70,13 +70,19 @@ def _mask_count(polys: list, box: tuple, scale: float) -> tuple[np.ndarray, int]
     w = max(1, int(math.ceil((right - left) * scale)) + 1)
     h = max(1, int(math.ceil((bottom - top) * scale)) + 1)
     mask = np.zeros((h, w), np.uint8)
-    pts = [np.round((p - (left, top)) * scale * 16).astype(np.int32) for p in polys]
+    off = np.array([left, top])
+    pts = [np.round((p - off) * (scale * 16)).astype(np.int32) for p in polys]
     cv2.fillPoly(mask, pts, 1, lineType=cv2.LINE_8, shift=4)
     return mask, int(mask.sum())
 
 
 def label_objects(
-    objects: list[SceneObject], groups: list[Group], view: View, ids: np.ndarray, t_m: np.ndarray
+    objects: list[SceneObject],
+    groups: list[Group],
+    view: View,
+    ids: np.ndarray,
+    t_m: np.ndarray,
+    depth_range_m: tuple = (0.0, np.inf),
 ) -> tuple[list[KittiObject], list[KittiObject], list[dict]]:
     """Labels of rendered objects in the image's camera frame and in the level frame.
 
@@ -85,6 +91,7 @@ def label_objects(
     objects : the frame's objects; ``groups[k]`` holds object ``k``'s faces (id ``k + 1``), level frame.
     view : the perturbed view the image was rendered with; ``ids``: its object-id buffer (H, W).
     t_m : (3,) camera 2 offset, metres.
+    depth_range_m : objects whose bottom centre lies outside this depth range (level z) are ``DontCare``.
 
     Returns
     -------
@@ -106,13 +113,17 @@ def label_objects(
         visible_px = int(counts[k + 1])
         if visible_px == 0:
             continue
-        scale = min(1.0, _CANVAS_PX / max(right - left, bottom - top, 1.0))
-        mask, total = _mask_count(polys, box, scale)
-        inside = _inside_count(mask, box, scale, W, H)
-        truncation = float(np.clip(1.0 - inside / max(total, 1), 0.0, 1.0))
-        # Visible fraction: id-buffer pixels over the in-image silhouette, rasterised exactly as rendered.
         ix0, iy0 = int(math.floor(cl[0])), int(math.floor(cl[1]))
-        _, in_px = _mask_count(polys, (float(ix0), float(iy0), float(math.ceil(cl[2])), float(math.ceil(cl[3]))), 1.0)
+        in_box = (float(ix0), float(iy0), float(math.ceil(cl[2])), float(math.ceil(cl[3])))
+        # In-image silhouette pixels, rasterised exactly as rendered (the id buffer's denominator).
+        _, in_px = _mask_count(polys, in_box, 1.0)
+        if left >= -0.5 and top >= -0.5 and right <= W - 0.5 and bottom <= H - 0.5:
+            truncation = 0.0
+        else:
+            scale = min(1.0, _CANVAS_PX / max(right - left, bottom - top, 1.0))
+            mask, total = _mask_count(polys, box, scale)
+            inside = _inside_count(mask, box, scale, W, H)
+            truncation = float(np.clip(1.0 - inside / max(total, 1), 0.0, 1.0))
         visible = float(min(1.0, visible_px / max(in_px, 1)))
         R = view.R_cam_level
         base = KittiObject(
@@ -129,16 +140,24 @@ def label_objects(
         # The level frame's own 2D box and truncation: the same object seen by the level camera.
         lpolys, lbox = object_silhouette(g, level_view)
         if lbox is not None:
-            lscale = min(1.0, _CANVAS_PX / max(lbox[2] - lbox[0], lbox[3] - lbox[1], 1.0))
-            lmask, ltotal = _mask_count(lpolys, lbox, lscale)
-            lin = _inside_count(lmask, lbox, lscale, W, H)
             lcl = (max(lbox[0], 0.0), max(lbox[1], 0.0), min(lbox[2], W - 1.0), min(lbox[3], H - 1.0))
-            lab_level = base.with_(
-                truncated=float(np.clip(1.0 - lin / max(ltotal, 1), 0, 1)), bbox=tuple(float(v) for v in lcl)
-            )
+            if lbox[0] >= -0.5 and lbox[1] >= -0.5 and lbox[2] <= W - 0.5 and lbox[3] <= H - 0.5:
+                ltrunc = 0.0
+            else:
+                lscale = min(1.0, _CANVAS_PX / max(lbox[2] - lbox[0], lbox[3] - lbox[1], 1.0))
+                lmask, ltotal = _mask_count(lpolys, lbox, lscale)
+                ltrunc = float(np.clip(1.0 - _inside_count(lmask, lbox, lscale, W, H) / max(ltotal, 1), 0, 1))
+            if lcl[2] > lcl[0] and lcl[3] > lcl[1]:
+                lab_level = base.with_(truncated=ltrunc, bbox=tuple(float(v) for v in lcl))
+            else:
+                lab_level = base.with_(truncated=1.0)
         else:
-            lab_level = base
-        dont_care = (cl[3] - cl[1]) < MIN_HEIGHT_PX or visible < VISIBLE_MIN
+            lab_level = base.with_(truncated=1.0)
+        dont_care = (
+            (cl[3] - cl[1]) < MIN_HEIGHT_PX
+            or visible < VISIBLE_MIN
+            or not (depth_range_m[0] <= obj.location[2] <= depth_range_m[1])
+        )
         if dont_care:
             lab_cam = KittiObject(type="DontCare", bbox=lab_cam.bbox)
             lab_level = KittiObject(type="DontCare", bbox=lab_level.bbox)

@@ -189,7 +189,7 @@ class Compiled:
                 if n == 0:
                     continue
                 chunks.extend(f.polys)
-                faces.append((gi, total, total + n, np.cumsum(sizes)[:-1], f.colour, f.normal))
+                faces.append((gi, total, total + n, np.cumsum(sizes)[:-1], f.colour, f.normal, f.radii))
                 total += n
         self.V = np.concatenate(chunks, axis=0) if chunks else np.zeros((0, 3))
         self.faces = faces
@@ -197,6 +197,7 @@ class Compiled:
         self.first = np.array([f[1] for f in faces], dtype=np.int64)
         self.starts = self.first
         self.anchors = np.array([g.anchor for g in groups]).reshape(-1, 3)
+        self.billboard = np.array([f[6] is not None for f in faces], dtype=bool)
 
 
 def render(
@@ -260,7 +261,7 @@ def render(
         vmin, vmax = np.minimum.reduceat(v, st), np.maximum.reduceat(v, st)
         facing = np.einsum("ij,ij->i", NL, c - XL[comp.first])
         cull = ~np.isnan(NL[:, 0]) & (facing <= 0.0)
-        off = (zmin >= NEAR_M) & ((umax < 0) | (vmax < 0) | (umin > W) | (vmin > H))
+        off = (zmin >= NEAR_M) & ~comp.billboard & ((umax < 0) | (vmax < 0) | (umin > W) | (vmin > H))
         skip = cull | (zmax < NEAR_M) | off
         prepared.append((comp, XC, fixed, zmin, skip))
         for gi, g in enumerate(comp.groups):
@@ -274,6 +275,7 @@ def render(
             continue
         for fi, f in enumerate(prep[0].faces):
             group_faces.setdefault((pi, f[0]), []).append(fi)
+    cam_view = _CAM_ONLY(view)
     ground_done = False
     for layer, _, pi, gi in items:
         if layer != LAYER_GROUND and not ground_done:
@@ -285,9 +287,24 @@ def render(
         for fi in group_faces.get((pi, gi), ()):
             if skip[fi]:
                 continue
-            _, a, b, cuts, colour, _ = comp.faces[fi]
-            if zmin[fi] < NEAR_M:
-                pts = project_polys([XC[a:b][s:e] for s, e in zip((0, *cuts), (*cuts, b - a))], _CAM_ONLY(view))
+            _, a, b, cuts, colour, _, radii = comp.faces[fi]
+            if radii is not None:
+                P = XC[a]
+                if P[2] < 1.0:
+                    continue
+                ang = np.arange(len(radii)) * (2 * np.pi / len(radii))
+                u = K[0, 0] * (P[0] + radii * np.cos(ang)) / P[2] + K[0, 2]
+                v = K[1, 1] * (P[1] + radii * np.sin(ang)) / P[2] + K[1, 2]
+                pts = [np.round(np.stack([u, v], axis=1) * (1 << SHIFT)).astype(np.int32)]
+            elif zmin[fi] < NEAR_M:
+                pts = []
+                bounds = zip((0, *cuts), (*cuts, b - a))
+                for s0, s1 in bounds:
+                    P = XC[a + s0 : a + s1]
+                    if P[:, 2].min() >= NEAR_M:
+                        pts.append(fixed[a + s0 : a + s1])
+                    elif P[:, 2].max() >= NEAR_M:
+                        pts += project_polys([P], cam_view)
             else:
                 pts = np.split(fixed[a:b], cuts)
             if not pts:
@@ -316,24 +333,25 @@ def object_silhouette(group: Group, view: View) -> tuple[list, tuple | None]:
     """
     polys = [p for f in group.faces for p in f.polys]
     X = view.level_to_cam(np.concatenate(polys, axis=0))
-    out = []
-    start = 0
     K = view.K
-    for p in polys:
-        P = X[start : start + len(p)]
-        start += len(p)
-        if P[:, 2].min() < NEAR_M:
-            P = clip_near(P)
-            if len(P) < 3:
-                continue
-        u = K[0, 0] * P[:, 0] / P[:, 2] + K[0, 2]
-        v = K[1, 1] * P[:, 1] / P[:, 2] + K[1, 2]
-        out.append(np.stack([u, v], axis=1))
+    if X[:, 2].min() >= NEAR_M:
+        uv = np.stack([K[0, 0] * X[:, 0] / X[:, 2] + K[0, 2], K[1, 1] * X[:, 1] / X[:, 2] + K[1, 2]], axis=1)
+        out = np.split(uv, np.cumsum([len(p) for p in polys])[:-1])
+    else:
+        out = []
+        start = 0
+        for p in polys:
+            P = X[start : start + len(p)]
+            start += len(p)
+            if P[:, 2].min() < NEAR_M:
+                P = clip_near(P)
+                if len(P) < 3:
+                    continue
+            u = K[0, 0] * P[:, 0] / P[:, 2] + K[0, 2]
+            v = K[1, 1] * P[:, 1] / P[:, 2] + K[1, 2]
+            out.append(np.stack([u, v], axis=1))
     if not out:
         return [], None
     allp = np.concatenate(out)
     lo, hi = allp.min(axis=0), allp.max(axis=0)
     return out, (float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1]))
-
-
-__all__ = ["View", "render", "sky", "object_silhouette", "to_level", "draw_order", "LAYER_NEAR", "LAYER_FAR"]

@@ -58,11 +58,15 @@ class Face:
     polys : list of (k, 3) float64, vertices, metres, in the frame of the owning group.
     colour : (3,) float, BGR 0..255, already lit.
     normal : (3,) float64 or None, outward normal for back-face culling (None: always drawn).
+    radii : (n,) float64 or None. When given, the face is a billboard: ``polys`` holds one centre
+        point (1, 3) and the polygon is drawn facing the camera, vertex i at distance ``radii[i]``
+        from the centre in direction ``2 pi i / n`` (tree crowns).
     """
 
     polys: list
     colour: tuple
     normal: np.ndarray | None = None
+    radii: np.ndarray | None = None
 
 
 @dataclass

@@ -151,9 +151,40 @@ def _jitter(rng, colour, amount=18.0) -> tuple:
     return tuple(float(np.clip(c + common + rng.normal(0, amount / 3), 0, 255)) for c in colour)
 
 
-def build_world(rng: np.random.Generator, road: Road, sun_world: np.ndarray, s_range: tuple) -> list:
-    """Static scenery over ``s_range`` (metres of arc length) as a list of :class:`Group` (world frame)."""
+def world_style(rng: np.random.Generator) -> dict:
+    """Colours and marking patterns of one road, drawn once so that chunks of a long drive match."""
+    asphalt = _jitter(rng, (95, 95, 98), 20)
+    return {
+        "asphalt": asphalt,
+        "patch": _jitter(rng, asphalt, 12),
+        "pave": _jitter(rng, (150, 155, 160), 25),
+        "verge": _jitter(rng, [(60, 120, 90), (70, 110, 120), (110, 130, 140)][int(rng.integers(3))], 15),
+        "white": _jitter(rng, (225, 228, 230), 8),
+        "line_w": float(rng.uniform(0.12, 0.2)),
+        "dash_len": float(rng.choice([3.0, 4.5, 6.0])),
+        "dash_period": float(rng.choice([9.0, 12.0])),
+        "dash_phase": float(rng.uniform(0, 12.0)),
+        "double_centre": bool(rng.random() < 0.5),
+        "curb": _jitter(rng, (170, 172, 175), 15),
+        "kind": str(rng.choice(["urban", "residential", "rural"], p=[0.5, 0.35, 0.15])),
+    }
+
+
+def build_world(
+    rng: np.random.Generator,
+    road: Road,
+    sun_world: np.ndarray,
+    s_range: tuple,
+    style: dict | None = None,
+    backdrop: bool = True,
+) -> list:
+    """Static scenery over ``s_range`` (metres of arc length) as a list of :class:`Group` (world frame).
+
+    ``style`` (from :func:`world_style`) fixes colours and marking patterns (drawn from ``rng`` when
+    None); ``backdrop`` adds far hills beside and beyond the range (off for the chunks of a drive).
+    """
     s0, s1 = s_range
+    st = style or world_style(rng)
     groups: list[Group] = []
     step = 4.0
     up = np.array([0.0, -1.0, 0.0])
@@ -161,49 +192,46 @@ def build_world(rng: np.random.Generator, road: Road, sun_world: np.ndarray, s_r
     def ground(polys, colour):
         groups.append(Group(LAYER_GROUND, [Face(polys, shade(colour, up, sun_world), None)], np.zeros(3)))
 
-    asphalt = _jitter(rng, (95, 95, 98), 20)
-    pave = _jitter(rng, (150, 155, 160), 25)
-    verge = _jitter(rng, rng.choice([(60, 120, 90), (70, 110, 120), (110, 130, 140)]), 15)
     sw_l, sw_r = road.sidewalk_m
     curb = road.curb_m
     L, R = road.road_left_m, road.road_right_m
     far = 60.0
-    ground(_ribbon(road, s0, s1, -far, L - sw_l, curb, 20.0) + _ribbon(road, s0, s1, R + sw_r, far, curb, 20.0), verge)
-    ground(_ribbon(road, s0, s1, L - sw_l, L, curb, step) + _ribbon(road, s0, s1, R, R + sw_r, curb, step), pave)
-    ground(_ribbon(road, s0, s1, L, R, 0.0, step), asphalt)
-    # Road wear: patches of darker or lighter asphalt, and cracks.
+    ground(
+        _ribbon(road, s0, s1, -far, L - sw_l, curb, 20.0) + _ribbon(road, s0, s1, R + sw_r, far, curb, 20.0),
+        st["verge"],
+    )
+    ground(_ribbon(road, s0, s1, L - sw_l, L, curb, step) + _ribbon(road, s0, s1, R, R + sw_r, curb, step), st["pave"])
+    ground(_ribbon(road, s0, s1, L, R, 0.0, step), st["asphalt"])
+    # Road wear: patches of darker or lighter asphalt.
     patches = []
-    for _ in range(int(rng.integers(3, 12))):
-        ps = rng.uniform(s0, s1)
+    for _ in range(int(rng.integers(3, 12) * (s1 - s0) / 200.0) + 1):
+        ps = rng.uniform(s0, max(s0, s1 - 8.0))
         px = rng.uniform(L, R)
         patches += _ribbon(road, ps, ps + rng.uniform(1, 8), px, min(R, px + rng.uniform(0.5, 3)), 0.0, 8.0)
-    ground(patches, _jitter(rng, asphalt, 12))
+    ground(patches, st["patch"])
     # Markings: solid edge lines, dashed lane lines, a solid or double centre line on two-way roads.
-    white = _jitter(rng, (225, 228, 230), 8)
-    lw = float(rng.uniform(0.12, 0.2))
+    lw = st["line_w"]
     lanes, dirs = road.lanes_x_m, road.lane_dirs
     lane_w = float(lanes[1] - lanes[0]) if len(lanes) > 1 else 3.5
     solid, dashed = [], []
     solid += _ribbon(road, s0, s1, lanes[0] - lane_w / 2 - lw / 2, lanes[0] - lane_w / 2 + lw / 2, 0.0, step)
     solid += _ribbon(road, s0, s1, lanes[-1] + lane_w / 2 - lw / 2, lanes[-1] + lane_w / 2 + lw / 2, 0.0, step)
-    dash_len, period = float(rng.choice([3.0, 4.5, 6.0])), float(rng.choice([9.0, 12.0]))
-    phase = float(rng.uniform(0, period))
+    dash_len, period, phase = st["dash_len"], st["dash_period"], st["dash_phase"]
     for i in range(len(lanes) - 1):
         xm = (lanes[i] + lanes[i + 1]) / 2
         if dirs[i] != dirs[i + 1]:
-            for off in (0.0,) if rng.random() < 0.5 else (-0.12 - lw / 2, 0.12 + lw / 2):
+            for off in (-0.12 - lw / 2, 0.12 + lw / 2) if st["double_centre"] else (0.0,):
                 solid += _ribbon(road, s0, s1, xm + off - lw / 2, xm + off + lw / 2, 0.0, step)
             continue
-        ds = s0 + phase - period
+        ds = math.floor((s0 - phase) / period) * period + phase  # dashes fixed in arc length
         while ds < s1:
             a, b = max(ds, s0), min(ds + dash_len, s1)
             if b > a:
-                solid_part = _ribbon(road, a, b, xm - lw / 2, xm + lw / 2, 0.0, 8.0)
-                dashed += solid_part
+                dashed += _ribbon(road, a, b, xm - lw / 2, xm + lw / 2, 0.0, 8.0)
             ds += period
-    ground(solid + dashed, white)
+    ground(solid + dashed, st["white"])
     # Curb faces (towards the road).
-    curb_col = _jitter(rng, (170, 172, 175), 15)
+    curb_col = st["curb"]
     cl = _wall(road, s0, s1, L, 0.0, curb, step)
     cr = _wall(road, s0, s1, R, 0.0, curb, step)
     groups.append(
@@ -216,17 +244,18 @@ def build_world(rng: np.random.Generator, road: Road, sun_world: np.ndarray, s_r
             np.zeros(3),
         )
     )
-    kind = rng.choice(["urban", "residential", "rural"], p=[0.5, 0.35, 0.15])
+    kind = st["kind"]
     for side in (-1, 1):
         edge = (L - sw_l) if side < 0 else (R + sw_r)
         _buildings(rng, road, groups, side, edge, s0, s1, sun_world, kind, curb)
         _furniture(rng, road, groups, side, (L if side < 0 else R), s0, s1, sun_world, curb)
-    _background(rng, road, groups, s0, s1, sun_world)
+    if backdrop:
+        _background(rng, road, groups, s0, s1, sun_world)
     return groups
 
 
 def _buildings(rng, road, groups, side, edge, s0, s1, sun, kind, base_h):
-    pos = s0 - rng.uniform(0, 10)
+    pos = s0 + rng.uniform(0, 2)
     palette = [(170, 190, 210), (120, 130, 140), (60, 80, 150), (200, 205, 210), (110, 150, 190), (90, 95, 100)]
     while pos < s1:
         if kind == "rural":
@@ -241,7 +270,9 @@ def _buildings(rng, road, groups, side, edge, s0, s1, sun, kind, base_h):
         depth = rng.uniform(8, 15)
         xf = edge + side * setback
         xb = xf + side * depth
-        a, b = pos, pos + length
+        a, b = pos, min(pos + length, s1)
+        if b - a < 3.0:
+            break
         colour = _jitter(rng, palette[int(rng.integers(len(palette)))], 20)
         yaw = float(np.interp((a + b) / 2, road.s_m, road.yaw_rad))
         Ry = np.array([[math.cos(yaw), 0, math.sin(yaw)], [0, 1, 0], [-math.sin(yaw), 0, math.cos(yaw)]])
@@ -332,15 +363,19 @@ def _tree(rng, road, s, x, sun, scale=1.0) -> Group:
     ]
     green = _jitter(rng, (50, 110, 70), 18)
     centre = base + np.array([0.0, -(trunk_h + r * 0.8), 0.0])
-    blobs = []
-    for ang in (0.0, math.pi / 3, 2 * math.pi / 3):
-        u = np.array([math.cos(ang), 0.0, math.sin(ang)])
-        pts = disc(centre, u, (0, 1, 0), r, 14)
-        jitter = rng.uniform(0.75, 1.1, size=(14, 1))
-        blobs.append(centre + (pts - centre) * jitter)
-    faces.append(Face(blobs, shade(green, None, sun), None))
-    dark = [centre + (b - centre) * 0.6 + np.array([0, 0.3 * r, 0]) for b in blobs[:1]]
-    faces.append(Face(dark, shade(_jitter(rng, green, 10), None, sun, ambient=0.4), None))
+    n = 18
+    ang = np.arange(n) * 2 * math.pi / n
+    lumps = 1.0 + 0.12 * np.sin(ang * int(rng.integers(3, 7)) + rng.uniform(0, 6)) + rng.uniform(-0.1, 0.1, n)
+    faces.append(Face([centre[None]], shade(green, None, sun, ambient=0.45), None, r * lumps))
+    top = centre + np.array([rng.uniform(-0.2, 0.2) * r, -0.25 * r, 0.0])
+    faces.append(
+        Face(
+            [top[None]],
+            shade(_jitter(rng, green, 10), None, sun, ambient=0.75),
+            None,
+            0.62 * r * (1.0 + rng.uniform(-0.12, 0.12, n)),
+        )
+    )
     return Group(LAYER_NEAR, faces, base)
 
 
