@@ -64,15 +64,20 @@ def transform_object(obj: KittiObject, R_new_old: np.ndarray, t_m: np.ndarray) -
     )
 
 
-def _mask_count(polys: list, box: tuple, scale: float) -> tuple[np.ndarray, int]:
-    """Rasterise polygons (px) inside ``box`` at ``scale``; returns the mask and its pixel count."""
+def _mask_count(faces: list, box: tuple, scale: float) -> tuple[np.ndarray, int]:
+    """Rasterise per-face polygon lists (px) inside ``box`` at ``scale``; the mask and its pixel count.
+
+    Each face is filled on its own (its polygons together, even-odd, as the renderer does), so that
+    overlapping faces add up instead of cancelling.
+    """
     left, top, right, bottom = box
     w = max(1, int(math.ceil((right - left) * scale)) + 1)
     h = max(1, int(math.ceil((bottom - top) * scale)) + 1)
     mask = np.zeros((h, w), np.uint8)
     off = np.array([left, top])
-    pts = [np.round((p - off) * (scale * 16)).astype(np.int32) for p in polys]
-    cv2.fillPoly(mask, pts, 1, lineType=cv2.LINE_8, shift=4)
+    for fp in faces:
+        pts = [np.round((p - off) * (scale * 16)).astype(np.int32) for p in fp]
+        cv2.fillPoly(mask, pts, 1, lineType=cv2.LINE_8, shift=4)
     return mask, int(mask.sum())
 
 

@@ -119,36 +119,6 @@ def visible_faces(group: Group, view: View) -> list:
     return out
 
 
-def to_level(groups: list, view: View) -> list:
-    """World-frame groups -> level-frame groups (a new list; faces re-expressed)."""
-    from geomono.synth.scene import Face
-
-    R, o = view.R_level_world, view.origin_world
-    out = []
-    for g in groups:
-        faces = [
-            Face([(R @ (p - o).T).T for p in f.polys], f.colour, None if f.normal is None else R @ f.normal)
-            for f in g.faces
-        ]
-        out.append(Group(g.layer, faces, R @ (g.anchor - o), g.object_id))
-    return out
-
-
-def draw_order(groups: list, view: View) -> list:
-    """Groups in painter's order: by layer, then far to near within the far and near layers."""
-    c = view.camera_centre_level
-
-    def key(g: Group):
-        if g.layer == LAYER_GROUND:
-            return (LAYER_GROUND, 0.0)
-        d = g.anchor - c
-        return (g.layer, -float(d[0] ** 2 + d[2] ** 2))
-
-    ground = [g for g in groups if g.layer == LAYER_GROUND]  # keep build order (road before markings)
-    rest = sorted((g for g in groups if g.layer != LAYER_GROUND), key=key)
-    return ground + rest
-
-
 def sky(view: View, rng: np.random.Generator, top_bgr, horizon_bgr) -> np.ndarray:
     """A sky gradient from the horizon up, (H, W, 3) uint8; follows the tilted horizon."""
     H, W = view.height, view.width
@@ -324,23 +294,25 @@ def _CAM_ONLY(view: View) -> View:
 
 
 def object_silhouette(group: Group, view: View) -> tuple[list, tuple | None]:
-    """Projected polygons of an object (all faces, culled ones included) and their unclipped bbox.
+    """Projected polygons of an object's camera-facing faces (what is drawn) and their unclipped bbox.
 
     Returns
     -------
-    pts : list of (k, 2) float64 pixel polygons.
+    faces : list (one entry per drawn face) of lists of (k, 2) float64 pixel polygons; the polygons
+        of one face are filled together (even-odd, as the renderer fills them).
     bbox : (left, top, right, bottom) px of every projected vertex (not clipped to the image), or None.
     """
-    polys = [p for f in group.faces for p in f.polys]
+    faces = visible_faces(group, view)
+    polys = [p for f in faces for p in f.polys]
+    if not polys:
+        return [], None
     X = view.level_to_cam(np.concatenate(polys, axis=0))
     K = view.K
-    if X[:, 2].min() >= NEAR_M:
-        uv = np.stack([K[0, 0] * X[:, 0] / X[:, 2] + K[0, 2], K[1, 1] * X[:, 1] / X[:, 2] + K[1, 2]], axis=1)
-        out = np.split(uv, np.cumsum([len(p) for p in polys])[:-1])
-    else:
-        out = []
-        start = 0
-        for p in polys:
+    out = []
+    start = 0
+    for f in faces:
+        fp = []
+        for p in f.polys:
             P = X[start : start + len(p)]
             start += len(p)
             if P[:, 2].min() < NEAR_M:
@@ -349,9 +321,14 @@ def object_silhouette(group: Group, view: View) -> tuple[list, tuple | None]:
                     continue
             u = K[0, 0] * P[:, 0] / P[:, 2] + K[0, 2]
             v = K[1, 1] * P[:, 1] / P[:, 2] + K[1, 2]
-            out.append(np.stack([u, v], axis=1))
+            fp.append(np.stack([u, v], axis=1))
+        if fp:
+            out.append(fp)
     if not out:
         return [], None
-    allp = np.concatenate(out)
+    allp = np.concatenate([p for fp in out for p in fp])
     lo, hi = allp.min(axis=0), allp.max(axis=0)
     return out, (float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1]))
+
+
+__all__ = ["View", "Compiled", "render", "sky", "object_silhouette", "project_polys", "clip_near"]

@@ -216,6 +216,7 @@ def _car_local(obj: SceneObject, sun_local: np.ndarray) -> list:
     col = s["colour"]
     faces = []
     wheel_r = min(s["wheel_r_m"], hb * 0.8)
+    tyre, rim = (22, 22, 24), (120, 120, 125)
     wheel_x = l / 2 - max(0.55, 0.2 * l)
     wheels_left, wheels_right = [], []
     for xw in (wheel_x, -wheel_x):
@@ -224,7 +225,6 @@ def _car_local(obj: SceneObject, sun_local: np.ndarray) -> list:
             outer = disc(centre, (1, 0, 0), (0, 1, 0), wheel_r, 14)
             bucket.append(outer)
             bucket.append(disc(centre, (1, 0, 0), (0, 1, 0), wheel_r * 0.55, 10))
-    tyre, rim = (22, 22, 24), (120, 120, 125)
     for bucket, n in ((wheels_left, (0, 0, 1.0)), (wheels_right, (0, 0, -1.0))):
         n = np.array(n)
         faces.append(Face(bucket[0::2], shade(tyre, n, sun_local), n))
@@ -240,8 +240,16 @@ def _car_local(obj: SceneObject, sun_local: np.ndarray) -> list:
         {**dict.fromkeys(("top", "front", "back", "left", "right"), col), "bottom": (15, 15, 15)},
         sun_local,
     )
-    # Wheels are drawn after the body (they stick out by a few millimetres).
-    faces = body + faces
+    # Tyres: boxes inside the body's sides, seen below the body; drawn before the body, the wheel
+    # discs on the sides after it.
+    tread = min(0.24, 0.15 * w)
+    tyres = []
+    for xw in (wheel_x, -wheel_x):
+        for zs in (1, -1):
+            z0, z1 = sorted((zs * (w / 2 - tread), zs * w / 2))
+            tyres += box_faces(xw - 0.8 * wheel_r, xw + 0.8 * wheel_r, -1.6 * wheel_r, 0.0, z0, z1, tyre, sun_local,
+                               skip=("top", "bottom"))
+    faces = tyres + body + faces
     # Lights and a plate on the front and back faces.
     lz = w / 2 - 0.22
     for xs, light in ((1, (200, 230, 240)), (-1, (30, 30, 170))):

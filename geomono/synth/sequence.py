@@ -91,12 +91,14 @@ class Drive:
     pose_rows : (n, 12) float64 KITTI odometry rows ``T_0_i`` (filled as frames are made).
     """
 
-    def __init__(self, cfg: SynthConfig, seed: int, fps: float = 10.0, n_frames: int | None = None) -> None:
+    def __init__(
+        self, cfg: SynthConfig, seed: int, fps: float = 10.0, curvy: bool = True, hilly: bool = True
+    ) -> None:
         self.cfg = cfg
+        self.curvy, self.hilly = curvy, hilly
         self.seed = int(seed)
         self.fps = float(fps)
         self.rng = np.random.default_rng([self.seed, 1_000_003])
-        self._n = n_frames
         self.times_s = np.zeros(0)
         self.pose_rows: list = []
 
@@ -115,7 +117,7 @@ class Drive:
         self.s_ego = 30.0 + np.concatenate([[0.0], np.cumsum(speed[:-1] * dt)])
         self.accel = np.gradient(speed, dt)
         length = float(self.s_ego[-1]) + AHEAD_M + 2 * CHUNK_M + 40.0
-        self.road = make_road(rng, length, curvy=True, hilly=True)
+        self.road = make_road(rng, length, curvy=self.curvy, hilly=self.hilly)
         wander_f = rng.uniform(0.05, 0.15)
         self.x_ego = 0.25 * np.sin(2 * math.pi * wander_f * self.times_s + rng.uniform(0, 6))
         pitch = spring_process(rng, n, dt, cfg.sigma_rad)

@@ -1,0 +1,46 @@
+"""``geomono perturb DATA --out DIR --sigma-deg 1.0 --seed S``: MonoEF's pitch/roll perturbation of a KITTI root."""
+
+from __future__ import annotations
+
+import argparse
+import math
+
+
+def add_parser(subparsers) -> None:
+    """Register ``perturb``."""
+    p = subparsers.add_parser(
+        "perturb",
+        help="warp a KITTI object root by random camera pitch and roll, with its labels",
+        description="Per image: pitch, roll ~ N(0, sigma); image warped by K R K^-1, label_2 rotated to the "
+        "perturbed camera, label_level = the input labels, calib copied, attitude.csv, perturb.csv/json "
+        "(border fractions). Frames without a calib file are skipped with a message.",
+    )
+    p.add_argument("data", metavar="DATA", help="KITTI object root with image_2/, label_2/ and calib/")
+    p.add_argument("--out", required=True, metavar="DIR", help="output KITTI object root")
+    p.add_argument("--sigma-deg", type=float, default=1.0, help="std of pitch and roll, degrees (MonoEF: 1)")
+    p.add_argument("--seed", type=int, default=0, help="random seed")
+    p.add_argument("--border-value", type=int, default=0, help="grey value of pixels with no source (0..255)")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run ``geomono perturb``."""
+    from pathlib import Path
+
+    from geomono.errors import InputError
+    from geomono.perturb import perturb_root
+
+    if not math.isfinite(args.sigma_deg) or args.sigma_deg < 0:
+        raise InputError(f"--sigma-deg must be >= 0, got {args.sigma_deg}")
+    if not 0 <= args.border_value <= 255:
+        raise InputError(f"--border-value must be in 0..255, got {args.border_value}")
+    summary = perturb_root(
+        Path(args.data), Path(args.out), math.radians(args.sigma_deg), args.seed, args.border_value, progress=True
+    )
+    fr = [f.border_fraction for f in summary.frames]
+    mean = sum(fr) / len(fr) if fr else float("nan")
+    print(
+        f"perturbed {len(summary.frames)} frames into {summary.out_dir} (skipped {len(summary.skipped)}); "
+        f"border fraction mean {mean:.4f}, max {max(fr) if fr else float('nan'):.4f}"
+    )
+    return 0

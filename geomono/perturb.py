@@ -1,0 +1,224 @@
+"""The seed paper's perturbation protocol on a KITTI object root (``geomono perturb``).
+
+MonoEF (Zhou et al., CVPR 2021, Sec. 5.1) perturbs KITTI images by camera pitch and roll drawn from
+N(0, 1 deg). Per image: ``pitch, roll ~ N(0, sigma)``, ``R_cam_level = Rz(roll) @ Rx(pitch)``; the
+image is warped by ``H_cam_level = K @ R_cam_level @ inv(K)`` (exact for every depth: the
+perturbation is a rotation about the optical centre of camera 2, the image's camera); labels move
+with the same rotation about camera 2's centre, ``X' = R (X + t) - t`` with ``t = K^-1 P2[:, 3]``
+(:func:`geomono.synth.labels.transform_object`), ``rotation_y`` becomes the heading of the rotated
+box and ``alpha`` follows. The 2D box is the bounding box of the original 2D box's corners
+mapped by ``H_cam_level`` (the object's pixels move exactly by that map), clipped to the image;
+its truncation grows by the part of the moved box that leaves the image; a label whose moved
+box leaves the image entirely is dropped from ``label_2``. ``label_level`` is the input labels,
+unchanged; calib files are copied. Output pixels with no source get ``border_value``; their
+fraction is reported per frame in ``perturb.csv`` and summarised in ``perturb.json``.
+
+A frame without a calib file (e.g. frame 000015 of the shared KITTI sample) is skipped with a
+message and listed in ``perturb.json``; a calib file without ``P2``, an unreadable image or a root
+without ``label_2`` is an error.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import shutil
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from geomono.errors import CalibFormatError, ImageReadError, InputError
+from geomono.images import IMAGE_SUFFIXES, read_image
+from geomono.kitti import KittiObject, read_calib, read_labels, write_labels
+from geomono.rectify import perturb_image
+from geomono.rotation import H_cam_level, R_cam_level_from_angles
+
+
+@dataclass(frozen=True)
+class PerturbedFrame:
+    """One perturbed frame.
+
+    Attributes
+    ----------
+    stem : frame name.
+    pitch_rad, roll_rad : the drawn attitude.
+    border_fraction : fraction of output pixels without a source pixel.
+    n_labels_in, n_labels_out : labels read and labels written to ``label_2``.
+    """
+
+    stem: str
+    pitch_rad: float
+    roll_rad: float
+    border_fraction: float
+    n_labels_in: int
+    n_labels_out: int
+
+
+@dataclass(frozen=True)
+class PerturbSummary:
+    """What :func:`perturb_root` wrote: frames done and frames skipped with their reasons."""
+
+    out_dir: Path
+    frames: list = field(default_factory=list)
+    skipped: list = field(default_factory=list)
+
+
+def p2_from_calib(path: Path) -> np.ndarray:
+    """The 3x4 ``P2`` of a KITTI calib file; a file without it is an error (the image is camera 2's)."""
+    calib = read_calib(path)
+    for key in ("P2", "P_rect_02"):
+        if key in calib:
+            values = calib[key]
+            if values.size != 12:
+                raise CalibFormatError(f"{path}: {key} has {values.size} values, expected 12")
+            P = values.reshape(3, 4)
+            if P[0, 0] <= 0 or P[1, 1] <= 0 or abs(P[2, 2]) < 1e-12:
+                raise CalibFormatError(f"{path}: {key} is not a camera matrix")
+            return P / P[2, 2]
+    raise CalibFormatError(f"{path}: no P2 matrix (the images of image_2 need camera 2's calibration)")
+
+
+def warp_box(bbox: tuple, H: np.ndarray, width: int, height: int) -> tuple[tuple | None, float]:
+    """Map a 2D box by a homography; returns the clipped box (or None) and the fraction inside the image.
+
+    Parameters
+    ----------
+    bbox : (left, top, right, bottom) px.
+    H : (3, 3) float64, source pixels -> destination pixels.
+    """
+    left, top, right, bottom = bbox
+    corners = np.array([[left, top, 1.0], [right, top, 1.0], [right, bottom, 1.0], [left, bottom, 1.0]])
+    p = corners @ np.asarray(H, np.float64).T
+    uv = p[:, :2] / p[:, 2:3]
+    l, t = uv.min(axis=0)
+    r, b = uv.max(axis=0)
+    area = max(r - l, 1e-9) * max(b - t, 1e-9)
+    cl, ct = max(l, 0.0), max(t, 0.0)
+    cr, cb = min(r, width - 1.0), min(b, height - 1.0)
+    if cr <= cl or cb <= ct:
+        return None, 0.0
+    return (float(cl), float(ct), float(cr), float(cb)), float((cr - cl) * (cb - ct) / area)
+
+
+def perturb_labels(
+    labels: list[KittiObject], P2: np.ndarray, R_cam_level: np.ndarray, width: int, height: int
+) -> list[KittiObject]:
+    """Labels of the level image -> labels of the image warped by ``H_cam_level`` (see module doc)."""
+    from geomono.synth.labels import transform_object
+
+    K = P2[:, :3]
+    t_m = np.linalg.solve(K, P2[:, 3])
+    H = H_cam_level(K, R_cam_level)
+    out = []
+    for obj in labels:
+        box, inside = warp_box(obj.bbox, H, width, height)
+        if box is None:
+            continue
+        if obj.type == "DontCare":
+            out.append(obj.with_(bbox=box))
+            continue
+        moved = transform_object(obj, R_cam_level, t_m)
+        trunc = 1.0 - (1.0 - float(np.clip(obj.truncated, 0.0, 1.0))) * min(1.0, inside)
+        out.append(moved.with_(bbox=box, truncated=float(np.clip(trunc, 0.0, 1.0))))
+    return out
+
+
+def _frames(root: Path) -> list[Path]:
+    images = root / "image_2"
+    return sorted(p for p in images.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES and p.is_file())
+
+
+def check_root(root: Path) -> None:
+    """Raise InputError unless ``root`` is a KITTI object root with ``image_2`` and ``label_2``."""
+    if not root.is_dir():
+        raise InputError(f"{root}: not a folder")
+    for sub in ("image_2", "label_2"):
+        if not (root / sub).is_dir():
+            raise InputError(f"{root}: no {sub}/ folder (a KITTI object root with image_2/, label_2/ and calib/)")
+
+
+def perturb_root(
+    data: str | Path,
+    out_dir: str | Path,
+    sigma_rad: float,
+    seed: int,
+    border_value: int = 0,
+    progress: bool = False,
+) -> PerturbSummary:
+    """Apply the perturbation protocol to every frame of a KITTI object root (see module doc).
+
+    Angles are drawn in sorted frame order from ``np.random.default_rng(seed)``, two per frame
+    (pitch then roll), also for skipped frames, so a frame's angles do not depend on the others.
+    """
+    data, out_dir = Path(data), Path(out_dir)
+    if not (math.isfinite(sigma_rad) and sigma_rad >= 0):
+        raise InputError(f"--sigma-deg must be >= 0, got {math.degrees(sigma_rad)}")
+    check_root(data)
+    if out_dir.resolve() == data.resolve():
+        raise InputError(f"{out_dir}: the output folder must differ from the input")
+    frames = _frames(data)
+    if not frames:
+        raise InputError(f"{data / 'image_2'}: no images")
+    for sub in ("image_2", "calib", "label_2", "label_level"):
+        (out_dir / sub).mkdir(parents=True, exist_ok=True)
+    rng = np.random.default_rng(int(seed))
+    done: list[PerturbedFrame] = []
+    skipped: list[dict] = []
+    iterator = frames
+    if progress:
+        from tqdm import tqdm
+
+        iterator = tqdm(frames, desc="perturb", unit="frame")
+    with open(out_dir / "attitude.csv", "w") as att, open(out_dir / "perturb.csv", "w") as rep:
+        att.write("frame,pitch_deg,roll_deg\n")
+        rep.write("frame,pitch_deg,roll_deg,border_fraction,labels_in,labels_out\n")
+        for img_path in iterator:
+            stem = img_path.stem
+            pitch, roll = (float(v) for v in rng.normal(0.0, 1.0, 2) * sigma_rad)
+            calib_path = data / "calib" / f"{stem}.txt"
+            label_path = data / "label_2" / f"{stem}.txt"
+            reason = None
+            if not calib_path.is_file():
+                reason = "no calib file"
+            elif not label_path.is_file():
+                reason = "no label file"
+            if reason:
+                print(f"geomono perturb: skipping {stem}: {reason}", file=sys.stderr)
+                skipped.append({"frame": stem, "reason": reason})
+                continue
+            P2 = p2_from_calib(calib_path)
+            image = read_image(img_path)
+            h, w = image.shape[:2]
+            R = R_cam_level_from_angles(pitch, roll)
+            warped = perturb_image(image, P2[:, :3], R, border_value=(border_value,) * 3)
+            labels = read_labels(label_path)
+            moved = perturb_labels(labels, P2, R, w, h)
+            out_img = out_dir / "image_2" / f"{stem}.png"
+            if not cv2.imwrite(str(out_img), warped.image, [cv2.IMWRITE_PNG_COMPRESSION, 3]):
+                raise ImageReadError(f"{out_img}: cannot write image")
+            shutil.copyfile(calib_path, out_dir / "calib" / f"{stem}.txt")
+            shutil.copyfile(label_path, out_dir / "label_level" / f"{stem}.txt")
+            write_labels(out_dir / "label_2" / f"{stem}.txt", moved)
+            att.write(f"{stem},{math.degrees(pitch):.6f},{math.degrees(roll):.6f}\n")
+            rep.write(
+                f"{stem},{math.degrees(pitch):.6f},{math.degrees(roll):.6f},{warped.border_fraction:.6f},"
+                f"{len(labels)},{len(moved)}\n"
+            )
+            att.flush()
+            rep.flush()
+            done.append(PerturbedFrame(stem, pitch, roll, warped.border_fraction, len(labels), len(moved)))
+    fractions = [f.border_fraction for f in done]
+    report = {
+        "data": str(data),
+        "sigma_deg": math.degrees(sigma_rad),
+        "seed": int(seed),
+        "frames": len(done),
+        "skipped": skipped,
+        "border_fraction_mean": float(np.mean(fractions)) if fractions else None,
+        "border_fraction_max": float(np.max(fractions)) if fractions else None,
+    }
+    (out_dir / "perturb.json").write_text(json.dumps(report, indent=2) + "\n")
+    return PerturbSummary(out_dir, done, skipped)

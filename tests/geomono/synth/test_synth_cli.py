@@ -1,0 +1,26 @@
+import pytest
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--frames", "0"], "--frames must be >= 1"),
+        (["--frames", "1", "--sigma-deg", "-1"], "--sigma-deg must be >= 0"),
+        (["--frames", "1", "--p2", "1,2,3"], "--p2"),
+        (["--frames", "1", "--cam-height-m", "0"], "--cam-height-m"),
+    ],
+)
+def test_bad_input_is_one_line_and_exit_1(cli, tmp_path, args, message):
+    r = cli("synth", "--out", tmp_path / "o", "--seed", "1", *args)
+    assert r.returncode == 1
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and message in lines[0] and "Traceback" not in r.stderr
+
+
+def test_synth_cli_writes_a_kitti_root(cli, tmp_path):
+    r = cli("synth", "--out", tmp_path / "o", "--frames", "2", "--seed", "4", "--sigma-deg", "0.5")
+    assert r.returncode == 0, r.stderr
+    assert "wrote 2 frames" in r.stdout
+    for sub in ("image_2", "calib", "label_2", "label_level"):
+        assert len(list((tmp_path / "o" / sub).iterdir())) == 2
+    assert (tmp_path / "o" / "attitude.csv").read_text().startswith("frame,pitch_deg,roll_deg\n000000,")
