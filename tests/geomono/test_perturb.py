@@ -1,0 +1,161 @@
+import math
+import shutil
+
+import numpy as np
+import pytest
+
+from geomono.errors import CalibFormatError, ImageReadError, InputError
+from geomono.images import read_image
+from geomono.kitti import KittiObject, read_calib, read_labels
+from geomono.perturb import p2_from_calib, perturb_labels, perturb_root, warp_box
+from geomono.rectify import rectify_image
+from geomono.rotation import R_cam_level_from_angles
+from geomono.synth.labels import transform_object
+
+
+def _attitude(root):
+    rows = (root / "attitude.csv").read_text().splitlines()
+    assert rows[0] == "frame,pitch_deg,roll_deg"
+    return {r.split(",")[0]: tuple(math.radians(float(v)) for v in r.split(",")[1:]) for r in rows[1:]}
+
+
+@pytest.fixture(scope="module")
+def perturbed(tmp_path_factory):
+    from conftest import require_data
+
+    data = require_data("kitti_object", "training")
+    out = tmp_path_factory.mktemp("perturbed")
+    summary = perturb_root(data, out, math.radians(1.0), seed=3)
+    return data, out, summary
+
+
+def test_real_kitti_root_is_perturbed_and_frame_without_calib_skipped(perturbed):
+    data, out, summary = perturbed
+    stems = sorted(p.stem for p in (data / "image_2").iterdir())
+    with_calib = [s for s in stems if (data / "calib" / f"{s}.txt").is_file()]
+    assert [f.stem for f in summary.frames] == with_calib and len(with_calib) >= 15
+    assert [s["frame"] for s in summary.skipped] == [s for s in stems if s not in with_calib]
+    att = _attitude(out)
+    assert sorted(att) == with_calib
+    angles = np.array(list(att.values()))
+    assert np.abs(angles).max() < math.radians(5) and angles.std() > math.radians(0.3)
+    for s in with_calib:
+        assert (out / "label_level" / f"{s}.txt").read_bytes() == (data / "label_2" / f"{s}.txt").read_bytes()
+        assert (out / "calib" / f"{s}.txt").read_bytes() == (data / "calib" / f"{s}.txt").read_bytes()
+        assert read_image(out / "image_2" / f"{s}.png").shape == read_image(data / "image_2" / f"{s}.png").shape
+    report = (out / "perturb.json").read_text()
+    assert '"border_fraction_mean"' in report and '"no calib file"' in report
+    assert 0.0 < max(f.border_fraction for f in summary.frames) < 0.2
+
+
+def test_perturbed_labels_project_where_the_warp_moves_the_object(perturbed):
+    data, out, summary = perturbed
+    att = _attitude(out)
+    n = 0
+    for f in summary.frames:
+        P2 = p2_from_calib(data / "calib" / f"{f.stem}.txt")
+        K = P2[:, :3]
+        R = R_cam_level_from_angles(*att[f.stem])
+        H = K @ R @ np.linalg.inv(K)
+        img = read_image(data / "image_2" / f"{f.stem}.png")
+        level = {(o.type, o.dimensions): o for o in read_labels(data / "label_2" / f"{f.stem}.txt")}
+        for o in read_labels(out / "label_2" / f"{f.stem}.txt"):
+            assert 0 <= o.bbox[0] < o.bbox[2] <= img.shape[1] - 1 and 0 <= o.bbox[1] < o.bbox[3] <= img.shape[0] - 1
+            if o.type == "DontCare":
+                continue
+            lv = level[(o.type, o.dimensions)]
+            # The bottom centre of label_2, projected by P2, is the warp of the original's projection
+            # (exact: the perturbation is a rotation about camera 2's centre). Labels are written with
+            # 2 decimals, hence the tolerance.
+            p_new = P2 @ np.append(o.location, 1.0)
+            p_old = H @ (P2 @ np.append(lv.location, 1.0))
+            err = np.abs(p_new[:2] / p_new[2] - p_old[:2] / p_old[2])
+            assert err.max() < 0.01 * 721 / max(o.location[2], 1.0) + 0.05, (f.stem, err)
+            assert 0.0 <= o.truncated <= 1.0 and o.occluded == lv.occluded
+            assert (
+                abs(math.remainder(o.alpha - (o.rotation_y - math.atan2(o.location[0], o.location[2])), 2 * math.pi))
+                < 0.02
+            )
+            n += 1
+    assert n >= 20
+
+
+def test_perturb_then_rectify_gives_back_the_original(perturbed):
+    data, out, summary = perturbed
+    att = _attitude(out)
+    f = max(summary.frames, key=lambda f: abs(f.pitch_rad) + abs(f.roll_rad))
+    P2 = p2_from_calib(data / "calib" / f"{f.stem}.txt")
+    orig = read_image(data / "image_2" / f"{f.stem}.png")
+    back = rectify_image(
+        read_image(out / "image_2" / f"{f.stem}.png"), P2[:, :3], R_cam_level_from_angles(*att[f.stem])
+    )
+    band = 25  # 2 deg at f = 721 px moves the border by ~25 px
+    inner = np.s_[band:-band, band:-band]
+    err = np.abs(back.image[inner].astype(int) - orig[inner].astype(int))
+    assert np.median(err) <= 3 and err.mean() < 8
+    # Far worse against an unrelated attitude: the test can fail.
+    wrong = rectify_image(pert, P2[:, :3], np.eye(3))
+    assert np.abs(wrong.image[inner].astype(int) - orig[inner].astype(int)).mean() > err.mean() + 2
+
+
+def test_label_transform_inverse_and_box_warp():
+    P2 = np.array([[721.5, 0, 609.6, 44.86], [0, 721.5, 172.9, 0.216], [0, 0, 1, 0.0027]])
+    R = R_cam_level_from_angles(math.radians(1.2), math.radians(-0.8))
+    obj = KittiObject("Car", 0.0, 0, 0.3, (500.0, 160.0, 560.0, 200.0), (1.5, 1.6, 3.9), (1.0, 1.7, 20.0), 0.35)
+    (moved,) = perturb_labels([obj], P2, R, 1242, 375)
+    t = np.linalg.solve(P2[:, :3], P2[:, 3])
+    back = transform_object(moved, R.T, t)
+    np.testing.assert_allclose(back.location, obj.location, atol=1e-9)
+    # A box mapped by the identity stays; one mapped out of the image is dropped.
+    assert warp_box(obj.bbox, np.eye(3), 1242, 375) == (obj.bbox, 1.0)
+    far = obj.with_(bbox=(1300.0, 10.0, 1400.0, 50.0))
+    assert perturb_labels([far], P2, R, 1242, 375) == []
+    half = obj.with_(bbox=(-50.0, 150.0, 50.0, 200.0))
+    (h,) = perturb_labels([half], P2, np.eye(3), 1242, 375)
+    assert h.bbox[0] == 0.0 and 0.45 < h.truncated < 0.55
+
+
+def _mini_root(tmp_path, kitti_object_root, stems=("000001",)):
+    root = tmp_path / "in"
+    for sub in ("image_2", "label_2", "calib"):
+        (root / sub).mkdir(parents=True)
+    for s in stems:
+        shutil.copy(kitti_object_root / "image_2" / f"{s}.png", root / "image_2")
+        shutil.copy(kitti_object_root / "label_2" / f"{s}.txt", root / "label_2")
+        shutil.copy(kitti_object_root / "calib" / f"{s}.txt", root / "calib")
+    return root
+
+
+def test_bad_inputs_raise_clear_errors(tmp_path, kitti_object_root):
+    root = _mini_root(tmp_path, kitti_object_root)
+    with pytest.raises(InputError, match="sigma"):
+        perturb_root(root, tmp_path / "o1", -0.1, 0)
+    no_labels = tmp_path / "nolab"
+    (no_labels / "image_2").mkdir(parents=True)
+    with pytest.raises(InputError, match="label_2"):
+        perturb_root(no_labels, tmp_path / "o2", 0.01, 0)
+    (root / "calib" / "000001.txt").write_text("P0: 1 0 0 0 0 1 0 0 0 0 1 0\n")
+    with pytest.raises(CalibFormatError, match="no P2"):
+        perturb_root(root, tmp_path / "o3", 0.01, 0)
+    root = _mini_root(tmp_path / "b", kitti_object_root)
+    (root / "image_2" / "000001.png").write_bytes(b"not a png")
+    with pytest.raises(ImageReadError):
+        perturb_root(root, tmp_path / "o4", 0.01, 0)
+
+
+def test_cli_perturb_and_its_errors(cli, tmp_path, kitti_object_root):
+    root = _mini_root(tmp_path, kitti_object_root, ("000001", "000002"))
+    r = cli("perturb", root, "--out", tmp_path / "o", "--sigma-deg", "1.0", "--seed", "5")
+    assert r.returncode == 0, r.stderr
+    assert "perturbed 2 frames" in r.stdout
+    r2 = cli("perturb", root, "--out", tmp_path / "o2", "--sigma-deg", "1.0", "--seed", "5")
+    assert (tmp_path / "o" / "attitude.csv").read_bytes() == (tmp_path / "o2" / "attitude.csv").read_bytes()
+    assert (tmp_path / "o" / "image_2" / "000002.png").read_bytes() == (
+        tmp_path / "o2" / "image_2" / "000002.png"
+    ).read_bytes()
+    assert r2.returncode == 0
+    for args in (["--sigma-deg", "-1"], []):
+        target = root if args else tmp_path / "missing"
+        r = cli("perturb", target, "--out", tmp_path / "o3", *args)
+        assert r.returncode == 1 and len(r.stderr.strip().splitlines()) == 1 and "Traceback" not in r.stderr
+    assert read_calib(tmp_path / "o" / "calib" / "000001.txt")
