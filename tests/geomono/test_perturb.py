@@ -86,9 +86,8 @@ def test_perturb_then_rectify_gives_back_the_original(perturbed):
     f = max(summary.frames, key=lambda f: abs(f.pitch_rad) + abs(f.roll_rad))
     P2 = p2_from_calib(data / "calib" / f"{f.stem}.txt")
     orig = read_image(data / "image_2" / f"{f.stem}.png")
-    back = rectify_image(
-        read_image(out / "image_2" / f"{f.stem}.png"), P2[:, :3], R_cam_level_from_angles(*att[f.stem])
-    )
+    pert = read_image(out / "image_2" / f"{f.stem}.png")
+    back = rectify_image(pert, P2[:, :3], R_cam_level_from_angles(*att[f.stem]))
     band = 25  # 2 deg at f = 721 px moves the border by ~25 px
     inner = np.s_[band:-band, band:-band]
     err = np.abs(back.image[inner].astype(int) - orig[inner].astype(int))
