@@ -48,7 +48,7 @@ def _prepare(out_dir: Path) -> None:
         (out_dir / sub).mkdir(parents=True, exist_ok=True)
 
 
-def write_frame(out_dir: Path, stem: str, frame: Frame, calib: dict, png_compression: int = 3) -> None:
+def write_frame(out_dir: Path, stem: str, frame: Frame, calib: dict, png_compression: int = 1) -> None:
     """Write one frame's image, calib and both label files."""
     ok = cv2.imwrite(
         str(out_dir / "image_2" / f"{stem}.png"), frame.image, [cv2.IMWRITE_PNG_COMPRESSION, png_compression]

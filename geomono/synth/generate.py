@@ -283,44 +283,92 @@ def apply_ground_texture(
         ]
     )
     H = view.K @ view.R_cam_level @ M
-    warped = cv2.warpPerspective(tex, H, (view.width, view.height), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
-    # Only where the ray meets the road in front of the camera (below the horizon).
+    W, Hh = view.width, view.height
+    # Rows that can hold road pixels: below the highest point of the horizon inside the image.
     n_cam = view.R_cam_level @ np.array([0.0, 1.0, 0.0])
     line = np.linalg.solve(view.K.T, n_cam)
-    u = np.arange(view.width, dtype=np.float32)
-    v = np.arange(view.height, dtype=np.float32)
-    below = (line[0] * u[None, :] + line[1] * v[:, None] + line[2]) * np.sign(line[1]) > 0
-    warped[~below] = 128
-    cv2.multiply(img, cv2.cvtColor(warped, cv2.COLOR_GRAY2BGR), dst=img, scale=1.0 / 128.0)
+    if abs(line[1]) < 1e-12:
+        return
+    v_ends = [-(line[0] * u + line[2]) / line[1] for u in (0.0, W - 1.0)]
+    v0 = int(np.clip(math.floor(min(v_ends)), 0, Hh))
+    v1 = int(np.clip(math.ceil(max(v_ends)) + 1, 0, Hh))
+    if v0 >= Hh:
+        return
+    shift = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, -v0], [0.0, 0.0, 1.0]])
+    # Texture pixels -> image pixels of rows v0..H; warpPerspective wants that map (not its inverse).
+    warped = cv2.warpPerspective(
+        tex,
+        shift @ np.linalg.inv(H),
+        (W, Hh - v0),
+        flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+        borderMode=cv2.BORDER_WRAP,
+    )
+    if v1 > v0:
+        # Only where the ray meets the road in front of the camera (below the horizon).
+        u = np.arange(W, dtype=np.float32)
+        v = np.arange(v0, v1, dtype=np.float32)
+        below = (line[0] * u[None, :] + line[1] * v[:, None] + line[2]) * np.sign(line[1]) > 0
+        band = warped[: v1 - v0]
+        band[~below] = 128
+    sub = img[v0:]
+    cv2.multiply(sub, cv2.cvtColor(warped, cv2.COLOR_GRAY2BGR), dst=sub, scale=1.0 / 128.0)
 
 
-def _vignette(H: int, W: int, strength: float) -> np.ndarray:
-    """A radial fall-off multiplier, (H, W, 1) float32, 1 at the centre."""
-    yy = (np.arange(H, dtype=np.float32) - H / 2) / (H / 2)
-    xx = (np.arange(W, dtype=np.float32) - W / 2) / (W / 2)
-    return (1.0 - strength * (xx[None, :] ** 2 * 0.6 + yy[:, None] ** 2 * 0.4))[..., None]
+_NOISE_CACHE: dict = {}
+
+
+def _noise_tiles(level: int) -> tuple[np.ndarray, np.ndarray]:
+    """Positive and negative parts of a fixed Gaussian noise tile (512, 2048, 3) uint8 of std ``level``.
+
+    Drawn once per process from a constant seed; frames take a random window of it, so images
+    stay a deterministic function of the frame's seed.
+    """
+    if level not in _NOISE_CACHE:
+        g = np.random.default_rng(12345 + level).standard_normal((512, 2048), dtype=np.float32) * level
+        g = np.round(g).astype(np.int16)
+        pos = np.clip(g, 0, 255).astype(np.uint8)
+        neg = np.clip(-g, 0, 255).astype(np.uint8)
+        _NOISE_CACHE[level] = (cv2.merge([pos] * 3), cv2.merge([neg] * 3))
+    return _NOISE_CACHE[level]
+
+
+def _vignette(H: int, W: int, strength_pct: int) -> np.ndarray:
+    """A radial fall-off multiplier (H, W, 3) uint8 (255 at the centre), cached by size and strength."""
+    key = ("vig", H, W, strength_pct)
+    if key not in _NOISE_CACHE:
+        yy = (np.arange(H, dtype=np.float32) - H / 2) / (H / 2)
+        xx = (np.arange(W, dtype=np.float32) - W / 2) / (W / 2)
+        m = 1.0 - strength_pct / 100.0 * (xx[None, :] ** 2 * 0.6 + yy[:, None] ** 2 * 0.4)
+        _NOISE_CACHE[key] = cv2.merge([np.round(m * 255).astype(np.uint8)] * 3)
+    return _NOISE_CACHE[key]
 
 
 def post_effects(img: np.ndarray, rng: np.random.Generator, jpeg: bool = True) -> np.ndarray:
-    """Exposure, colour cast, vignetting, blur, sensor noise and JPEG-like compression, (H, W, 3) uint8."""
+    """Exposure, colour cast, gamma, vignetting, blur, sensor noise and JPEG compression, (H, W, 3) uint8."""
     H, W = img.shape[:2]
     gain = rng.uniform(0.7, 1.25)
-    cast = 1.0 + rng.normal(0.0, 0.05, 3)
+    cast = 1.0 + rng.normal(0.0, 0.03, 3)
     gamma = rng.uniform(0.85, 1.2)
     # Exposure, colour cast and gamma as one lookup table per channel.
     x = np.arange(256, dtype=np.float64) / 255.0
     lut = np.stack([np.clip(255.0 * np.clip(x * gain * c, 0, 1) ** gamma, 0, 255) for c in cast], axis=1)
-    out = cv2.LUT(img, lut.astype(np.uint8).reshape(256, 1, 3))
-    strength = rng.uniform(0.0, 0.3)
-    if strength > 0.05:
-        vig = np.round(_vignette(H, W, strength)[..., 0] * 255).astype(np.uint8)
-        cv2.multiply(out, cv2.merge([vig, vig, vig]), dst=out, scale=1.0 / 255.0)
+    out = cv2.LUT(img, np.round(lut).astype(np.uint8).reshape(256, 1, 3))
+    strength = int(rng.integers(0, 6)) * 5
+    if strength:
+        cv2.multiply(out, _vignette(H, W, strength), dst=out, scale=1.0 / 255.0)
     sigma_blur = rng.uniform(0.0, 1.1)
     if sigma_blur > 0.3:
         out = cv2.GaussianBlur(out, (0, 0), sigma_blur)
-    # Sensor noise: grey-level Gaussian noise, the same in the three channels.
-    noise = (rng.standard_normal((H, W), dtype=np.float32) * rng.uniform(1.0, 5.0)).astype(np.int16)
-    out = np.clip(out.astype(np.int16) + noise[..., None], 0, 255).astype(np.uint8)
+    # Sensor noise: a random window of a fixed Gaussian tile, added with saturation.
+    pos, neg = _noise_tiles(int(rng.integers(1, 6)))
+    if H <= pos.shape[0] and W <= pos.shape[1]:
+        y0 = int(rng.integers(0, pos.shape[0] - H + 1))
+        x0 = int(rng.integers(0, pos.shape[1] - W + 1))
+        cv2.add(out, pos[y0 : y0 + H, x0 : x0 + W], dst=out)
+        cv2.subtract(out, neg[y0 : y0 + H, x0 : x0 + W], dst=out)
+    else:
+        noise = np.round(rng.standard_normal((H, W, 1), dtype=np.float32) * 3).astype(np.int16)
+        out = np.clip(out.astype(np.int16) + noise, 0, 255).astype(np.uint8)
     if jpeg and rng.random() < 0.8:
         ok, buf = cv2.imencode(".jpg", out, [cv2.IMWRITE_JPEG_QUALITY, int(rng.integers(55, 96))])
         if ok:

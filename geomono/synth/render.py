@@ -275,6 +275,8 @@ def render(
                         pts.append(fixed[a + s0 : a + s1])
                     elif P[:, 2].max() >= NEAR_M:
                         pts += project_polys([P], cam_view)
+            elif len(cuts) == 0:
+                pts = [fixed[a:b]]
             else:
                 pts = np.split(fixed[a:b], cuts)
             if not pts:
@@ -309,6 +311,19 @@ def object_silhouette(group: Group, view: View) -> tuple[list, tuple | None]:
     X = view.level_to_cam(np.concatenate(polys, axis=0))
     K = view.K
     out = []
+    if X[:, 2].min() >= NEAR_M:
+        uv = np.empty((len(X), 2))
+        uv[:, 0] = K[0, 0] * X[:, 0] / X[:, 2] + K[0, 2]
+        uv[:, 1] = K[1, 1] * X[:, 1] / X[:, 2] + K[1, 2]
+        start = 0
+        for f in faces:
+            fp = []
+            for p in f.polys:
+                fp.append(uv[start : start + len(p)])
+                start += len(p)
+            out.append(fp)
+        lo, hi = uv.min(axis=0), uv.max(axis=0)
+        return out, (float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1]))
     start = 0
     for f in faces:
         fp = []

@@ -117,6 +117,19 @@ def shade(colour, normal, sun_dir, ambient=0.55, diffuse=0.55) -> tuple:
     return tuple(float(min(255.0, c * k)) for c in colour)
 
 
+_BOX_FACES = (
+    # name, corner indices into (x, y, z) choices (0: low, 1: high), outward normal
+    ("top", ((0, 0, 0), (1, 0, 0), (1, 0, 1), (0, 0, 1)), (0.0, -1.0, 0.0)),
+    ("bottom", ((0, 1, 0), (0, 1, 1), (1, 1, 1), (1, 1, 0)), (0.0, 1.0, 0.0)),
+    ("front", ((1, 0, 0), (1, 1, 0), (1, 1, 1), (1, 0, 1)), (1.0, 0.0, 0.0)),
+    ("back", ((0, 0, 0), (0, 0, 1), (0, 1, 1), (0, 1, 0)), (-1.0, 0.0, 0.0)),
+    ("left", ((0, 0, 1), (1, 0, 1), (1, 1, 1), (0, 1, 1)), (0.0, 0.0, 1.0)),
+    ("right", ((0, 0, 0), (0, 1, 0), (1, 1, 0), (1, 0, 0)), (0.0, 0.0, -1.0)),
+)
+_BOX_IDX = np.array([f[1] for f in _BOX_FACES])  # (6, 4, 3)
+_BOX_N = np.array([f[2] for f in _BOX_FACES])
+
+
 def box_faces(x0, x1, y0, y1, z0, z1, colours, sun_dir, skip=()) -> list:
     """The 6 faces of an axis-aligned box (y down: ``y0 < y1``, ``y0`` the top), shaded.
 
@@ -124,21 +137,16 @@ def box_faces(x0, x1, y0, y1, z0, z1, colours, sun_dir, skip=()) -> list:
     "front", "back") to colour. Face names in the box's own axes: +x "front", -x "back",
     +z "left", -z "right" (KITTI boxes: length along x, width along z).
     """
-    corners = {
-        "top": ([[x0, y0, z0], [x1, y0, z0], [x1, y0, z1], [x0, y0, z1]], (0, -1, 0)),
-        "bottom": ([[x0, y1, z0], [x0, y1, z1], [x1, y1, z1], [x1, y1, z0]], (0, 1, 0)),
-        "front": ([[x1, y0, z0], [x1, y1, z0], [x1, y1, z1], [x1, y0, z1]], (1, 0, 0)),
-        "back": ([[x0, y0, z0], [x0, y0, z1], [x0, y1, z1], [x0, y1, z0]], (-1, 0, 0)),
-        "left": ([[x0, y0, z1], [x1, y0, z1], [x1, y1, z1], [x0, y1, z1]], (0, 0, 1)),
-        "right": ([[x0, y0, z0], [x0, y1, z0], [x1, y1, z0], [x1, y0, z0]], (0, 0, -1)),
-    }
+    lohi = np.array([[x0, y0, z0], [x1, y1, z1]], dtype=np.float64)
+    pts = np.stack([lohi[_BOX_IDX[..., k], k] for k in range(3)], axis=-1)  # (6, 4, 3)
+    lit = _BOX_N @ np.asarray(sun_dir, np.float64)
     faces = []
-    for name, (pts, n) in corners.items():
+    for i, (name, _, _) in enumerate(_BOX_FACES):
         if name in skip:
             continue
         c = colours[name] if isinstance(colours, dict) else colours
-        n = np.array(n, dtype=np.float64)
-        faces.append(Face([np.array(pts, dtype=np.float64)], shade(c, n, sun_dir), n))
+        k = 0.55 + 0.55 * max(0.0, float(lit[i]))
+        faces.append(Face([pts[i]], (min(255.0, c[0] * k), min(255.0, c[1] * k), min(255.0, c[2] * k)), _BOX_N[i]))
     return faces
 
 
@@ -247,8 +255,17 @@ def _car_local(obj: SceneObject, sun_local: np.ndarray) -> list:
     for xw in (wheel_x, -wheel_x):
         for zs in (1, -1):
             z0, z1 = sorted((zs * (w / 2 - tread), zs * w / 2))
-            tyres += box_faces(xw - 0.8 * wheel_r, xw + 0.8 * wheel_r, -1.6 * wheel_r, 0.0, z0, z1, tyre, sun_local,
-                               skip=("top", "bottom"))
+            tyres += box_faces(
+                xw - 0.8 * wheel_r,
+                xw + 0.8 * wheel_r,
+                -1.6 * wheel_r,
+                0.0,
+                z0,
+                z1,
+                tyre,
+                sun_local,
+                skip=("top", "bottom"),
+            )
     faces = tyres + body + faces
     # Lights and a plate on the front and back faces.
     lz = w / 2 - 0.22
@@ -372,7 +389,16 @@ def object_groups(obj: SceneObject, object_id: int, sun_level: np.ndarray) -> Gr
         local = _car_local(obj, sun_local)
     else:
         local = _person_local(obj, sun_local, bike=obj.type == "Cyclist")
-    faces = [
-        Face([(R @ p.T).T + loc for p in f.polys], f.colour, None if f.normal is None else R @ f.normal) for f in local
-    ]
+    # One product for all vertices, then cut back into the faces' polygons.
+    polys = [p for f in local for p in f.polys]
+    V = np.concatenate(polys, axis=0) @ R.T + loc
+    normals = np.array([(0.0, 0.0, 0.0) if f.normal is None else f.normal for f in local]) @ R.T
+    faces = []
+    start = 0
+    for i, f in enumerate(local):
+        fp = []
+        for p in f.polys:
+            fp.append(V[start : start + len(p)])
+            start += len(p)
+        faces.append(Face(fp, f.colour, None if f.normal is None else normals[i]))
     return Group(LAYER_NEAR, faces, loc.copy(), object_id)

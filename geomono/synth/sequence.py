@@ -91,9 +91,7 @@ class Drive:
     pose_rows : (n, 12) float64 KITTI odometry rows ``T_0_i`` (filled as frames are made).
     """
 
-    def __init__(
-        self, cfg: SynthConfig, seed: int, fps: float = 10.0, curvy: bool = True, hilly: bool = True
-    ) -> None:
+    def __init__(self, cfg: SynthConfig, seed: int, fps: float = 10.0, curvy: bool = True, hilly: bool = True) -> None:
         self.cfg = cfg
         self.curvy, self.hilly = curvy, hilly
         self.seed = int(seed)

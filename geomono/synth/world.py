@@ -57,12 +57,25 @@ class Road:
 
     def point(self, s, x, height=0.0) -> np.ndarray:
         """World points of road coordinates (broadcast), (..., 3) float64."""
+        if isinstance(s, float | int) and isinstance(x, float | int) and isinstance(height, float | int):
+            return self._point_scalar(float(s), float(x), float(height))
         s, x, height = np.broadcast_arrays(
             np.asarray(s, np.float64), np.asarray(x, np.float64), np.asarray(height, np.float64)
         )
         c, yaw, _ = self._interp(s)
         right = np.stack([np.cos(yaw), np.zeros_like(yaw), -np.sin(yaw)], axis=-1)
         return c + x[..., None] * right - height[..., None] * np.array([0.0, 1.0, 0.0])
+
+    def _point_scalar(self, s: float, x: float, height: float) -> np.ndarray:
+        """:meth:`point` for one point (the samples are uniform in ``s``)."""
+        ds = float(self.s_m[1] - self.s_m[0])
+        n = len(self.s_m)
+        f = min(max((s - float(self.s_m[0])) / ds, 0.0), n - 1.0)
+        i = min(int(f), n - 2)
+        w = f - i
+        c = self.centre_world[i] * (1.0 - w) + self.centre_world[i + 1] * w
+        yaw = float(self.yaw_rad[i]) * (1.0 - w) + float(self.yaw_rad[i + 1]) * w
+        return np.array([c[0] + x * math.cos(yaw), c[1] - height, c[2] - x * math.sin(yaw)])
 
     def frame(self, s: float) -> np.ndarray:
         """``R_world_road`` at ``s``: columns right, down (road normal), forward; (3, 3) float64."""
