@@ -181,7 +181,8 @@ def place_objects(
     far = cfg.max_depth_m + 5.0
     lane_w = float(road.lanes_x_m[1] - road.lanes_x_m[0]) if len(road.lanes_x_m) > 1 else 3.5
     for x_lane, d in zip(road.lanes_x_m, road.lane_dirs):
-        pos = s_ego + rng.uniform(1.0, 14.0)
+        # In the ego lane the car ahead keeps a gap (its rear at least ~4 m from the camera).
+        pos = s_ego + (rng.uniform(7.0, 20.0) if abs(x_lane) < 0.5 else rng.uniform(1.0, 14.0))
         while pos < s_ego + far:
             if rng.random() < 0.55 * density:
                 x = x_lane + rng.normal(0, 0.25)

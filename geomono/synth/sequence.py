@@ -51,6 +51,7 @@ class Mover:
     yaw_offset_rad: float
     dims: tuple
     style: dict
+    follow: bool = False  # in the ego lane: keeps the gap ``s_m`` to the ego car (slowly varying)
 
 
 def spring_process(rng: np.random.Generator, n: int, dt: float, sigma: float, substeps: int = 10) -> np.ndarray:
@@ -141,6 +142,23 @@ class Drive:
         lane_speeds = {}
         for x_lane, d in zip(road.lanes_x_m, road.lane_dirs):
             lane_speeds[float(x_lane)] = d * rng.uniform(5.0, 15.0)
+            if abs(x_lane) < 0.5:
+                # The ego lane: a car ahead that follows the traffic flow, keeping a varying gap.
+                if rng.random() < 0.7:
+                    movers.append(
+                        Mover(
+                            "Car",
+                            float(rng.uniform(10.0, 45.0)),
+                            float(x_lane),
+                            0.0,
+                            1.0,
+                            float(rng.normal(0, 0.01)),
+                            sample_dimensions(rng, "Car"),
+                            sample_style(rng, "Car"),
+                            follow=True,
+                        )
+                    )
+                continue
             pos = rng.uniform(5.0, 20.0)
             while pos < end:
                 if rng.random() < 0.45 and abs(x_lane) + abs(pos - self.s_ego[0]) > 8.0:
@@ -298,7 +316,10 @@ class Drive:
         from geomono.boxes import box_corners
 
         for m in self._movers:
-            s = m.s_m + m.speed_mps * t
+            if m.follow:
+                s = float(self.s_ego[i]) + m.s_m + 0.25 * m.s_m * math.sin(0.15 * t + m.s_m)
+            else:
+                s = m.s_m + m.speed_mps * t
             if not (0.0 <= s <= road.length_m):
                 continue
             if abs(s - self.s_ego[i]) > self.cfg.max_depth_m + 40.0:
