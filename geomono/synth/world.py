@@ -242,6 +242,16 @@ def build_world(
             if b > a:
                 dashed += _ribbon(road, a, b, xm - lw / 2, xm + lw / 2, 0.0, 8.0)
             ds += period
+    # Zebra crossings and stop lines now and then: stripes along the road, strong lines in the image.
+    pos = s0 + rng.uniform(20, 120)
+    while pos < s1 - 4.0:
+        if rng.random() < 0.5:
+            x = L + 0.5
+            while x < R - 0.5:
+                dashed += _ribbon(road, pos, pos + 3.0, x, x + 0.5, 0.0, 3.0)
+                x += 1.0
+            dashed += _ribbon(road, pos - 1.5, pos - 1.1, L + 0.3, R - 0.3, 0.0, 20.0)
+        pos += rng.uniform(80, 200)
     ground(solid + dashed, st["white"])
     # Curb faces (towards the road).
     curb_col = st["curb"]
@@ -273,6 +283,8 @@ def _buildings(rng, road, groups, side, edge, s0, s1, sun, kind, base_h):
     while pos < s1:
         if kind == "rural":
             length = rng.uniform(10, 40)
+            if rng.random() < 0.4:
+                _rail(road, groups, edge + side * 0.2, pos, min(pos + length, s1), sun)
             if rng.random() < 0.6:
                 _tree_row(rng, road, groups, side, edge + rng.uniform(1, 6), pos, pos + length, sun)
             pos += length + rng.uniform(0, 20)
@@ -341,6 +353,20 @@ def _buildings(rng, road, groups, side, edge, s0, s1, sun, kind, base_h):
             (b, xf - side * 0.03, height),
             (a, xf - side * 0.03, height),
         ]
+        ledges = (
+            [
+                [
+                    (a, xf - side * 0.025, h),
+                    (b, xf - side * 0.025, h),
+                    (b, xf - side * 0.025, h + 0.18),
+                    (a, xf - side * 0.025, h + 0.18),
+                ]
+                for h in (base_h + (f + 1) * floor_h for f in range(n_floors - 1))
+            ]
+            if rng.random() < 0.5
+            else []
+        )
+        frames = frames + ledges
         quads = np.array([front, end_a, end_b, band] + frames + wins, dtype=np.float64)
         world = road.point(quads[..., 0], quads[..., 1], quads[..., 2])
         faces = [
@@ -356,6 +382,26 @@ def _buildings(rng, road, groups, side, edge, s0, s1, sun, kind, base_h):
         faces.append(Face([world[3]], shade(_jitter(rng, colour, 35), nw, sun), nw))
         groups.append(Group(LAYER_FAR, faces, road.point((a + b) / 2, xf, 0.0)))
         pos = b + (rng.uniform(0, 1) if rng.random() < 0.6 else rng.uniform(3, 12))
+
+
+def _rail(road, groups, x, a, b, sun):
+    """A guard rail (a horizontal band on posts) along the road at lateral ``x``."""
+    grey = (150.0, 152.0, 155.0)
+    band = _wall(road, a, b, x, 0.55, 0.85, 4.0)
+    posts = []
+    for s in np.arange(a, b, 2.0):
+        p0, p1 = road.point(float(s), x, 0.0), road.point(float(s) + 0.12, x, 0.0)
+        posts.append(np.array([p0, p1, p1 + [0, -0.6, 0], p0 + [0, -0.6, 0]]))
+    groups.append(
+        Group(
+            LAYER_FAR,
+            [
+                Face(posts, shade((90.0, 90.0, 95.0), None, sun), None),
+                Face(band, shade(grey, None, sun, ambient=0.7), None),
+            ],
+            road.point((a + b) / 2, x, 0.0),
+        )
+    )
 
 
 def up_vec() -> np.ndarray:
