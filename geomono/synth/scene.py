@@ -113,8 +113,9 @@ def shade(colour, normal, sun_dir, ambient=0.55, diffuse=0.55) -> tuple:
     if normal is None:
         k = ambient + 0.5 * diffuse
     else:
-        k = ambient + diffuse * max(0.0, float(np.dot(normal, sun_dir)))
-    return tuple(float(min(255.0, c * k)) for c in colour)
+        d = normal[0] * sun_dir[0] + normal[1] * sun_dir[1] + normal[2] * sun_dir[2]
+        k = ambient + diffuse * max(0.0, float(d))
+    return (min(255.0, float(colour[0]) * k), min(255.0, float(colour[1]) * k), min(255.0, float(colour[2]) * k))
 
 
 _BOX_FACES = (

@@ -161,7 +161,8 @@ def _wall(road: Road, s0, s1, x, h0, h1, step) -> list:
 def _jitter(rng, colour, amount=18.0) -> tuple:
     """A colour varied in brightness by ``amount`` and in hue by a third of it (BGR 0..255)."""
     common = rng.normal(0, amount)
-    return tuple(float(np.clip(c + common + rng.normal(0, amount / 3), 0, 255)) for c in colour)
+    hue = rng.normal(0, amount / 3, 3)
+    return tuple(min(255.0, max(0.0, float(c) + common + float(h))) for c, h in zip(colour, hue))
 
 
 def world_style(rng: np.random.Generator) -> dict:
