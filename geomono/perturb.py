@@ -147,11 +147,13 @@ def perturb_root(
     seed: int,
     border_value: int = 0,
     progress: bool = False,
+    overwrite: bool = False,
 ) -> PerturbSummary:
     """Apply the perturbation protocol to every frame of a KITTI object root (see module doc).
 
     Angles are drawn in sorted frame order from ``np.random.default_rng(seed)``, two per frame
     (pitch then roll), also for skipped frames, so a frame's angles do not depend on the others.
+    An output folder that already holds frames is refused unless ``overwrite``.
     """
     data, out_dir = Path(data), Path(out_dir)
     if not (math.isfinite(sigma_rad) and sigma_rad >= 0):
@@ -162,8 +164,9 @@ def perturb_root(
     frames = _frames(data)
     if not frames:
         raise InputError(f"{data / 'image_2'}: no images")
-    for sub in ("image_2", "calib", "label_2", "label_level"):
-        (out_dir / sub).mkdir(parents=True, exist_ok=True)
+    from geomono.synth import prepare_output
+
+    prepare_output(out_dir, overwrite)
     rng = np.random.default_rng(int(seed))
     done: list[PerturbedFrame] = []
     skipped: list[dict] = []

@@ -20,6 +20,7 @@ def add_parser(subparsers) -> None:
     p.add_argument("--sigma-deg", type=float, default=1.0, help="std of pitch and roll, degrees (MonoEF: 1)")
     p.add_argument("--seed", type=int, default=0, help="random seed")
     p.add_argument("--border-value", type=int, default=0, help="grey value of pixels with no source (0..255)")
+    p.add_argument("--overwrite", action="store_true", help="replace the frames of a previous run in --out")
     p.set_defaults(func=run)
 
 
@@ -35,7 +36,13 @@ def run(args: argparse.Namespace) -> int:
     if not 0 <= args.border_value <= 255:
         raise InputError(f"--border-value must be in 0..255, got {args.border_value}")
     summary = perturb_root(
-        Path(args.data), Path(args.out), math.radians(args.sigma_deg), args.seed, args.border_value, progress=True
+        Path(args.data),
+        Path(args.out),
+        math.radians(args.sigma_deg),
+        args.seed,
+        args.border_value,
+        progress=True,
+        overwrite=args.overwrite,
     )
     fr = [f.border_fraction for f in summary.frames]
     mean = sum(fr) / len(fr) if fr else float("nan")

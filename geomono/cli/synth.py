@@ -32,6 +32,7 @@ def add_parser(subparsers) -> None:
         help="camera-2 projection matrix, row-major, comma or space separated (default: KITTI's P2)",
     )
     p.add_argument("--cam-height-m", type=float, default=1.65, help="camera height above the road, metres")
+    p.add_argument("--overwrite", action="store_true", help="replace the frames of a previous run in --out")
     p.add_argument("--clean", action="store_true", help="no lighting noise, blur or compression (for debugging)")
     p.set_defaults(func=run)
 
@@ -80,7 +81,16 @@ def run(args: argparse.Namespace) -> int:
         mount_roll_rad=math.radians(args.mount_roll_deg),
         effects=not args.clean,
     )
-    summary = write_dataset(args.out, args.frames, args.seed, cfg, progress=True, sequence=args.sequence, fps=args.fps)
+    summary = write_dataset(
+        args.out,
+        args.frames,
+        args.seed,
+        cfg,
+        progress=True,
+        sequence=args.sequence,
+        fps=args.fps,
+        overwrite=args.overwrite,
+    )
     objs = ", ".join(f"{k} {v}" for k, v in sorted(summary.objects.items()))
     print(f"wrote {summary.frames} frames to {summary.out_dir} ({objs or 'no objects'})")
     return 0

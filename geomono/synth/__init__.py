@@ -43,8 +43,31 @@ def frame_stem(index: int) -> str:
     return f"{index:06d}"
 
 
-def _prepare(out_dir: Path) -> None:
-    for sub in ("image_2", "calib", "label_2", "label_level"):
+KITTI_SUBDIRS = ("image_2", "calib", "label_2", "label_level")
+EXTRA_FILES = ("attitude.csv", "video.mp4", "poses.txt", "times.txt", "perturb.csv", "perturb.json", "preview.png")
+
+
+def prepare_output(out_dir: Path, overwrite: bool) -> None:
+    """Create the KITTI folders; refuse a folder that already holds frames unless ``overwrite``.
+
+    With ``overwrite`` the files of a previous run (KITTI folders and the files listed in
+    ``EXTRA_FILES``) are removed first, so that no stale frame survives.
+    """
+    if out_dir.exists() and not out_dir.is_dir():
+        raise InputError(f"{out_dir}: exists and is not a folder")
+    used = [sub for sub in KITTI_SUBDIRS if (out_dir / sub).is_dir() and any((out_dir / sub).iterdir())]
+    if used and not overwrite:
+        raise InputError(f"{out_dir / used[0]}: not empty; choose a new --out or pass --overwrite")
+    if overwrite:
+        for sub in KITTI_SUBDIRS:
+            if (out_dir / sub).is_dir():
+                for p in (out_dir / sub).iterdir():
+                    if p.is_file():
+                        p.unlink()
+        for name in EXTRA_FILES:
+            if (out_dir / name).is_file():
+                (out_dir / name).unlink()
+    for sub in KITTI_SUBDIRS:
         (out_dir / sub).mkdir(parents=True, exist_ok=True)
 
 
@@ -68,11 +91,13 @@ def write_dataset(
     progress: bool = False,
     sequence: bool = False,
     fps: float = 10.0,
+    overwrite: bool = False,
 ) -> SynthSummary:
     """Generate ``frames`` frames into a KITTI object root (see ``CONTRACTS.md``, ``geomono synth``).
 
     Independent frames each have their own scene; with ``sequence`` the frames are one drive and
-    ``video.mp4``, ``poses.txt`` and ``times.txt`` are written too. The attitude file is written as
+    ``video.mp4``, ``poses.txt`` and ``times.txt`` are written too. A folder that already holds
+    frames is refused unless ``overwrite`` (then the old files are removed first). The attitude file is written as
     frames are made (one flushed line per frame), so nothing done is lost on a crash.
     """
     cfg = cfg or SynthConfig()
@@ -81,9 +106,7 @@ def write_dataset(
     if not (math.isfinite(cfg.sigma_rad) and cfg.sigma_rad >= 0):
         raise InputError(f"--sigma-deg must be >= 0, got {math.degrees(cfg.sigma_rad)}")
     out_dir = Path(out_dir)
-    if out_dir.exists() and not out_dir.is_dir():
-        raise InputError(f"{out_dir}: exists and is not a folder")
-    _prepare(out_dir)
+    prepare_output(out_dir, overwrite)
     calib = cfg.camera.calib()
     counts: dict[str, int] = {}
     iterator = range(frames)

@@ -24,3 +24,13 @@ def test_synth_cli_writes_a_kitti_root(cli, tmp_path):
     for sub in ("image_2", "calib", "label_2", "label_level"):
         assert len(list((tmp_path / "o" / sub).iterdir())) == 2
     assert (tmp_path / "o" / "attitude.csv").read_text().startswith("frame,pitch_deg,roll_deg\n000000,")
+
+
+def test_existing_output_needs_overwrite(cli, tmp_path):
+    out = tmp_path / "o"
+    assert cli("synth", "--out", out, "--frames", "2", "--seed", "1").returncode == 0
+    r = cli("synth", "--out", out, "--frames", "1", "--seed", "1")
+    assert r.returncode == 1 and "--overwrite" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    r = cli("synth", "--out", out, "--frames", "1", "--seed", "1", "--overwrite")
+    assert r.returncode == 0, r.stderr
+    assert sorted(p.name for p in (out / "image_2").iterdir()) == ["000000.png"]
