@@ -53,8 +53,8 @@ def main() -> None:
         frame = synth_frame(cfg, args.seed, 0)
         rows.append(
             (
-                "  PNG encode alone (level 3)",
-                *_measure(lambda i: cv2.imencode(".png", frame.image, [cv2.IMWRITE_PNG_COMPRESSION, 3]), n),
+                "  PNG encode alone (level 1, as written)",
+                *_measure(lambda i: cv2.imencode(".png", frame.image, [cv2.IMWRITE_PNG_COMPRESSION, 1]), n),
             )
         )
     drive = Drive(cfg, args.seed)
