@@ -440,11 +440,11 @@ def synth_frame(cfg: SynthConfig, seed: int, index: int) -> Frame:
     """One independent frame: its own road, scenery, objects and attitude, from ``(seed, index)``."""
     rng = np.random.default_rng([int(seed), int(index)])
     cam = cfg.camera
-    road = make_road(rng, 260.0, curvy=rng.random() < 0.3, hilly=False)
+    road = make_road(rng, 230.0, curvy=rng.random() < 0.3, hilly=False)
     s_ego = 20.0
     x_ego = 0.0
     look = random_look(rng)
-    world = rnd.Compiled(build_world(rng, road, look["sun"], (s_ego - 10.0, s_ego + 180.0)))
+    world = rnd.Compiled(build_world(rng, road, look["sun"], (s_ego - 10.0, s_ego + 160.0)))
     pitch, roll = sample_attitude(rng, cfg)
     R_world_road = road.frame(s_ego)
     origin = road.point(s_ego, x_ego, cam.cam_height_m)
