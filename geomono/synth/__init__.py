@@ -92,12 +92,14 @@ def write_dataset(
     sequence: bool = False,
     fps: float = 10.0,
     overwrite: bool = False,
+    preview: bool = True,
 ) -> SynthSummary:
     """Generate ``frames`` frames into a KITTI object root (see ``CONTRACTS.md``, ``geomono synth``).
 
     Independent frames each have their own scene; with ``sequence`` the frames are one drive and
     ``video.mp4``, ``poses.txt`` and ``times.txt`` are written too. A folder that already holds
-    frames is refused unless ``overwrite`` (then the old files are removed first). The attitude file is written as
+    frames is refused unless ``overwrite`` (then the old files are removed first). ``preview``
+    writes ``preview.png``: the first four frames with their labels and horizons. The attitude file is written as
     frames are made (one flushed line per frame), so nothing done is lost on a crash.
     """
     cfg = cfg or SynthConfig()
@@ -122,6 +124,7 @@ def write_dataset(
     else:
         drive = None
         frame_source = (synth_frame(cfg, seed, i) for i in range(frames))
+    first: list = []
     video = None
     if sequence:
         from geomono.video import VideoWriter
@@ -134,6 +137,8 @@ def write_dataset(
             times_f = open(out_dir / "times.txt", "w") if sequence else None
             try:
                 for i, frame in zip(iterator, frame_source):
+                    if len(first) < 4:
+                        first.append(frame)
                     stem = frame_stem(i)
                     write_frame(out_dir, stem, frame, calib)
                     att.write(f"{stem},{math.degrees(frame.pitch_rad):.6f},{math.degrees(frame.roll_rad):.6f}\n")
@@ -152,4 +157,8 @@ def write_dataset(
     finally:
         if video is not None:
             video.close()
+    if preview:
+        from geomono.synth.preview import write_preview
+
+        write_preview(out_dir / "preview.png", first, cfg.camera.P2)
     return SynthSummary(out_dir, frames, counts)
