@@ -114,11 +114,12 @@ class Drive:
             speed[i] = max(v, 2.0)
         self.speed = speed
         self.s_ego = 30.0 + np.concatenate([[0.0], np.cumsum(speed[:-1] * dt)])
-        self.accel = np.gradient(speed, dt)
+        self.accel = np.gradient(speed, dt) if n > 1 else np.zeros(n)
         length = float(self.s_ego[-1]) + AHEAD_M + 2 * CHUNK_M + 40.0
         self.road = make_road(rng, length, curvy=self.curvy, hilly=self.hilly)
         wander_f = rng.uniform(0.05, 0.15)
         self.x_ego = 0.25 * np.sin(2 * math.pi * wander_f * self.times_s + rng.uniform(0, 6))
+        self.dxds = np.gradient(self.x_ego, self.s_ego) if n > 1 else np.zeros(n)
         pitch = spring_process(rng, n, dt, cfg.sigma_rad)
         roll = spring_process(rng, n, dt, cfg.sigma_rad)
         # Braking dives the nose (camera pitches down, pitch > 0): ~0.35 deg per m/s^2.
@@ -300,7 +301,7 @@ class Drive:
         s = float(self.s_ego[i])
         R_world_level = road.frame(s)
         # Ego heading: the road tangent plus the yaw of the lane wander.
-        dxds = np.gradient(self.x_ego, self.s_ego)[i] if len(self.s_ego) > 1 else 0.0
+        dxds = float(self.dxds[i])
         yaw = math.atan(dxds)
         c, sy = math.cos(yaw), math.sin(yaw)
         R_world_level = R_world_level @ np.array([[c, 0, sy], [0, 1, 0], [-sy, 0, c]])
