@@ -325,8 +325,9 @@ def _noise_tiles(level: int) -> tuple[np.ndarray, np.ndarray]:
     stay a deterministic function of the frame's seed.
     """
     if level not in _NOISE_CACHE:
-        g = np.random.default_rng(12345 + level).standard_normal((512, 2048), dtype=np.float32) * level
-        g = np.round(g).astype(np.int16)
+        if "base" not in _NOISE_CACHE:
+            _NOISE_CACHE["base"] = np.random.default_rng(12345).standard_normal((512, 2048), dtype=np.float32)
+        g = np.round(_NOISE_CACHE["base"] * level).astype(np.int16)
         pos = np.clip(g, 0, 255).astype(np.uint8)
         neg = np.clip(-g, 0, 255).astype(np.uint8)
         _NOISE_CACHE[level] = (cv2.merge([pos] * 3), cv2.merge([neg] * 3))

@@ -151,16 +151,22 @@ class Compiled:
     def __init__(self, groups: list) -> None:
         self.groups = groups
         chunks, faces = [], []
+        self.group_range = []
         total = 0
         for gi, g in enumerate(groups):
+            f0 = len(faces)
             for f in g.faces:
                 sizes = [len(p) for p in f.polys]
                 n = sum(sizes)
                 if n == 0:
                     continue
                 chunks.extend(f.polys)
-                faces.append((gi, total, total + n, np.cumsum(sizes)[:-1], f.colour, f.normal, f.radii))
+                ends = np.cumsum(sizes).tolist()
+                bounds = list(zip([0, *ends[:-1]], ends))
+                colour = (int(f.colour[0]), int(f.colour[1]), int(f.colour[2]))
+                faces.append((gi, total, total + n, bounds, colour, f.normal, f.radii))
                 total += n
+            self.group_range.append((f0, len(faces)))
         self.V = np.concatenate(chunks, axis=0) if chunks else np.zeros((0, 3))
         self.faces = faces
         self.N = np.array([np.full(3, np.nan) if f[5] is None else f[5] for f in faces]).reshape(-1, 3)
@@ -239,12 +245,6 @@ def render(
             items.append((g.layer, 0.0 if g.layer == LAYER_GROUND else -float(d[0] ** 2 + d[2] ** 2), pi, gi))
     # Ground in build order (road before markings), then far and near layers far to near.
     items.sort(key=lambda it: (it[0], it[1]) if it[0] != LAYER_GROUND else (it[0], 0.0, it[2], it[3]))
-    group_faces = {}
-    for pi, prep in enumerate(prepared):
-        if prep is None:
-            continue
-        for fi, f in enumerate(prep[0].faces):
-            group_faces.setdefault((pi, f[0]), []).append(fi)
     cam_view = _CAM_ONLY(view)
     ground_done = False
     for layer, _, pi, gi in items:
@@ -253,11 +253,13 @@ def render(
             if after_ground is not None:
                 after_ground(img)
         comp, XC, fixed, zmin, skip = prepared[pi]
-        g = comp.groups[gi]
-        for fi in group_faces.get((pi, gi), ()):
-            if skip[fi]:
-                continue
-            _, a, b, cuts, colour, _, radii = comp.faces[fi]
+        f0, f1 = comp.group_range[gi]
+        if f1 == f0:
+            continue
+        object_id = comp.groups[gi].object_id
+        line_type = cv2.LINE_AA if layer == LAYER_FAR else cv2.LINE_8
+        for fi in np.flatnonzero(~skip[f0:f1]) + f0:
+            _, a, b, bounds, col, _, radii = comp.faces[fi]
             if radii is not None:
                 P = XC[a]
                 if P[2] < 1.0:
@@ -268,23 +270,19 @@ def render(
                 pts = [np.round(np.stack([u, v], axis=1) * (1 << SHIFT)).astype(np.int32)]
             elif zmin[fi] < NEAR_M:
                 pts = []
-                bounds = zip((0, *cuts), (*cuts, b - a))
                 for s0, s1 in bounds:
                     P = XC[a + s0 : a + s1]
                     if P[:, 2].min() >= NEAR_M:
                         pts.append(fixed[a + s0 : a + s1])
                     elif P[:, 2].max() >= NEAR_M:
                         pts += project_polys([P], cam_view)
-            elif len(cuts) == 0:
-                pts = [fixed[a:b]]
             else:
-                pts = np.split(fixed[a:b], cuts)
+                pts = [fixed[a + s0 : a + s1] for s0, s1 in bounds]
             if not pts:
                 continue
-            col = (int(colour[0]), int(colour[1]), int(colour[2]))
-            cv2.fillPoly(img, pts, col, lineType=cv2.LINE_AA if layer == LAYER_FAR else cv2.LINE_8, shift=SHIFT)
+            cv2.fillPoly(img, pts, col, lineType=line_type, shift=SHIFT)
             if layer == LAYER_NEAR:
-                cv2.fillPoly(ids, pts, int(g.object_id), lineType=cv2.LINE_8, shift=SHIFT)
+                cv2.fillPoly(ids, pts, int(object_id), lineType=cv2.LINE_8, shift=SHIFT)
     if not ground_done and after_ground is not None:
         after_ground(img)
     return img, ids

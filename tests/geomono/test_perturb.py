@@ -158,3 +158,16 @@ def test_cli_perturb_and_its_errors(cli, tmp_path, kitti_object_root):
         r = cli("perturb", target, "--out", tmp_path / "o3", *args)
         assert r.returncode == 1 and len(r.stderr.strip().splitlines()) == 1 and "Traceback" not in r.stderr
     assert read_calib(tmp_path / "o" / "calib" / "000001.txt")
+
+
+def test_perturb_runs_on_a_synthetic_root(tmp_path):
+    from geomono.synth import SynthConfig, write_dataset
+    from geomono.synth.generate import KITTI_P2, CameraConfig
+
+    cfg = SynthConfig(camera=CameraConfig(width=621, height=188, P2=KITTI_P2 * [[0.5], [0.5], [1.0]]))
+    write_dataset(tmp_path / "s", 2, 3, cfg, preview=False)
+    summary = perturb_root(tmp_path / "s", tmp_path / "p", math.radians(1.0), seed=1)
+    assert len(summary.frames) == 2 and not summary.skipped
+    for s in ("000000", "000001"):
+        src = (tmp_path / "s" / "label_2" / f"{s}.txt").read_bytes()
+        assert (tmp_path / "p" / "label_level" / f"{s}.txt").read_bytes() == src
