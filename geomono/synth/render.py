@@ -136,8 +136,10 @@ def sky(view: View, rng: np.random.Generator, top_bgr, horizon_bgr) -> np.ndarra
     top = np.asarray(top_bgr, np.float32)
     hor = np.asarray(horizon_bgr, np.float32)
     small = hor + (top - hor) * t
-    img = cv2.resize(small, (len(u) * step, len(v) * step), interpolation=cv2.INTER_LINEAR)[:H, :W]
-    return img.astype(np.uint8)
+    small = np.round(small).astype(np.uint8)
+    return np.ascontiguousarray(
+        cv2.resize(small, (len(u) * step, len(v) * step), interpolation=cv2.INTER_LINEAR)[:H, :W]
+    )
 
 
 class Compiled:
@@ -156,13 +158,17 @@ class Compiled:
         for gi, g in enumerate(groups):
             f0 = len(faces)
             for f in g.faces:
-                sizes = [len(p) for p in f.polys]
-                n = sum(sizes)
+                if len(f.polys) == 1:
+                    n = len(f.polys[0])
+                    bounds = [(0, n)]
+                else:
+                    bounds, n = [], 0
+                    for p in f.polys:
+                        bounds.append((n, n + len(p)))
+                        n += len(p)
                 if n == 0:
                     continue
                 chunks.extend(f.polys)
-                ends = np.cumsum(sizes).tolist()
-                bounds = list(zip([0, *ends[:-1]], ends))
                 colour = (int(f.colour[0]), int(f.colour[1]), int(f.colour[2]))
                 faces.append((gi, total, total + n, bounds, colour, f.normal, f.radii))
                 total += n
