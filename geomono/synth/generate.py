@@ -15,7 +15,6 @@ import cv2
 import numpy as np
 
 from geomono.camera import Intrinsics
-from geomono.kitti import KittiObject
 from geomono.rotation import R_cam_level_from_angles
 from geomono.synth import render as rnd
 from geomono.synth.labels import label_objects
@@ -204,8 +203,8 @@ def place_objects(
         sw = road.sidewalk_m[0 if side < 0 else 1]
         if rng.random() < 0.2:  # crossing the road
             x = rng.uniform(road.road_left_m + 0.5, road.road_right_m - 0.5)
-            direction = _road_dir(road, 0.0, 1.0, math.pi / 2 * (1 if rng.random() < 0.5 else -1))
             s = s_ego + rng.uniform(6, 40)
+            direction = _road_dir(road, s, 1.0, math.pi / 2 * (1 if rng.random() < 0.5 else -1))
             try_add("Pedestrian", s, x, direction)
         else:
             x = edge + side * rng.uniform(0.4, max(0.5, sw - 0.4))
@@ -214,8 +213,6 @@ def place_objects(
             cls_dims = sample_dimensions(rng, "Pedestrian")
             if try_add("Pedestrian", s, x, direction, cls_dims) and rng.random() < 0.25:
                 try_add("Pedestrian", s + rng.uniform(0.8, 1.5), x + rng.normal(0, 0.4), direction)
-            placed_last = placed[-1] if placed else None
-            _ = placed_last
     for _ in range(int(rng.poisson(0.8 * density))):
         x = road.lanes_x_m[-1] + lane_w / 2 - rng.uniform(0.5, 1.0)
         s = s_ego + rng.uniform(4, far)
@@ -405,7 +402,6 @@ def random_look(rng: np.random.Generator) -> dict:
 def render_frame(
     rng: np.random.Generator,
     cfg: SynthConfig,
-    road: Road,
     world: rnd.Compiled,
     objects: list[SceneObject],
     view: rnd.View,
@@ -452,14 +448,4 @@ def synth_frame(cfg: SynthConfig, seed: int, index: int) -> Frame:
     view = rnd.View(cam.K, cam.t_m, R_cam_level_from_angles(pitch, roll), cam.width, cam.height, R_world_road.T, origin)
     objects = place_objects(rng, road, s_ego, view, cfg, density=float(rng.uniform(0.5, 1.5)))
     tex = ground_texture(rng)
-    return render_frame(rng, cfg, road, world, objects, view, look, tex, (x_ego, s_ego))
-
-
-def labels_valid(labels: list[KittiObject]) -> bool:
-    """Quick self-check used by tests and the writer: every field finite and in its KITTI range."""
-    for o in labels:
-        if o.type == "DontCare":
-            continue
-        if not (0 <= o.truncated <= 1 and o.occluded in (0, 1, 2, 3) and -math.pi <= o.alpha <= math.pi):
-            return False
-    return True
+    return render_frame(rng, cfg, world, objects, view, look, tex, (x_ego, s_ego))

@@ -377,7 +377,6 @@ class Drive:
             frame = render_frame(
                 rng,
                 self.cfg,
-                self.road,
                 world,
                 objects,
                 view,
