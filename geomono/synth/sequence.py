@@ -334,7 +334,7 @@ class Drive:
             ry = math.atan2(-d[2], d[0])
             # The box stands on the local road surface, upright in the level frame.
             loc[1] = float(loc[1])
-            if box_corners(m.dims, loc, ry)[:, 2].min() < 1.0:
+            if box_corners(m.dims, loc, ry)[:, 2].max() < 0.5:  # wholly behind the camera
                 continue
             if loc[2] > self.cfg.max_depth_m + 30.0:
                 continue

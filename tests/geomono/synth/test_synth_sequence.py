@@ -36,6 +36,17 @@ def test_flat_straight_drive_poses_agree_with_the_attitude():
         if i:
             step = np.linalg.norm(Ti[:, 3] - T[i - 1][:, 3])
             assert 0.15 < step < 2.0  # 1.5 .. 20 m/s at 10 fps
+    # Labels of every frame: label_2 is the level label moved by the frame's attitude.
+    n_labels = 0
+    for f in frames:
+        R = R_cam_level_from_angles(f.pitch_rad, f.roll_rad)
+        for o, lv in zip(f.labels_cam, f.labels_level):
+            if o.type != "DontCare":
+                t = SMALL.camera.t_m
+                np.testing.assert_allclose(o.location, R @ (np.array(lv.location) + t) - t, atol=1e-9)
+                assert 3.0 <= lv.location[2] <= 70.0 and abs(lv.location[1] - 1.65) < 0.05
+                n_labels += 1
+    assert n_labels >= 5
     # Attitude is a smooth process: frame-to-frame changes well below independent draws.
     pitches = np.array([f.pitch_rad for f in frames])
     assert np.abs(np.diff(pitches)).max() < math.radians(2.0)
