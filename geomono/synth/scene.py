@@ -336,7 +336,7 @@ def _person_local(obj: SceneObject, sun_local: np.ndarray, bike: bool) -> list:
         seat_y = -(r + 0.55)
         torso_x0, torso_x1 = -0.25, 0.05
         torso = box_faces(torso_x0, torso_x1 + 0.1, -0.82 * h, seat_y, -w * 0.3, w * 0.3, s["top"], sun_local)
-        legs = box_faces(-0.1, 0.15, seat_y, -r + 0.05, -w * 0.22, w * 0.22, s["legs"], sun_local)
+        legs = box_faces(-0.1, 0.15, seat_y, -r + 0.05, -w * 0.22, w * 0.22, s["legs"], sun_local, skip=("bottom",))
         arm = [
             np.array(
                 [
@@ -367,6 +367,7 @@ def _person_local(obj: SceneObject, sun_local: np.ndarray, bike: bool) -> list:
             zs * 0.02 + (lw if zs > 0 else 0),
             s["legs"],
             sun_local,
+            skip=("bottom",),
         )
     tw = min(0.22, w / 2 - 0.085)
     faces += box_faces(-0.12, 0.12, -0.82 * h, leg_top, -tw, tw, s["top"], sun_local)

@@ -419,7 +419,9 @@ def _tree(rng, road, s, x, sun, scale=1.0) -> Group:
     faces = []
     faces += [
         Face([p + base for p in f.polys], f.colour, f.normal)
-        for f in box_faces(-trunk_w, trunk_w, -trunk_h - r * 0.5, 0.0, -trunk_w, trunk_w, brown, sun)
+        for f in box_faces(
+            -trunk_w, trunk_w, -trunk_h - r * 0.5, 0.0, -trunk_w, trunk_w, brown, sun, skip=("top", "bottom")
+        )
     ]
     green = _jitter(rng, (50, 110, 70), 18)
     centre = base + np.array([0.0, -(trunk_h + r * 0.8), 0.0])
@@ -457,7 +459,8 @@ def _furniture(rng, road, groups, side, curb_x, s0, s1, sun, curb_h):
         hgt = rng.uniform(5.5, 9.0)
         w = 0.08
         faces = [
-            Face([p + base for p in f.polys], f.colour, f.normal) for f in box_faces(-w, w, -hgt, 0.0, -w, w, grey, sun)
+            Face([p + base for p in f.polys], f.colour, f.normal)
+            for f in box_faces(-w, w, -hgt, 0.0, -w, w, grey, sun, skip=("bottom",))
         ]
         arm_len = rng.uniform(1.0, 2.5)
         arm = (
@@ -482,7 +485,8 @@ def _furniture(rng, road, groups, side, curb_x, s0, s1, sun, curb_h):
         hgt = rng.uniform(2.0, 3.2)
         w = 0.04
         faces = [
-            Face([p + base for p in f.polys], f.colour, f.normal) for f in box_faces(-w, w, -hgt, 0.0, -w, w, grey, sun)
+            Face([p + base for p in f.polys], f.colour, f.normal)
+            for f in box_faces(-w, w, -hgt, 0.0, -w, w, grey, sun, skip=("bottom",))
         ]
         kind = int(rng.integers(3))
         size = rng.uniform(0.5, 0.9)
