@@ -66,6 +66,13 @@ class Road:
         right = np.stack([np.cos(yaw), np.zeros_like(yaw), -np.sin(yaw)], axis=-1)
         return c + x[..., None] * right - height[..., None] * np.array([0.0, 1.0, 0.0])
 
+    def straight(self, s0: float, s1: float) -> bool:
+        """True when the road has constant heading and zero grade over ``[s0, s1]``."""
+        i0 = max(0, int(np.searchsorted(self.s_m, s0)) - 1)
+        i1 = min(len(self.s_m), int(np.searchsorted(self.s_m, s1)) + 2)
+        yaw, grade = self.yaw_rad[i0:i1], self.grade_rad[i0:i1]
+        return bool(np.all(yaw == yaw[0]) and np.all(grade == 0.0))
+
     def _point_scalar(self, s: float, x: float, height: float) -> np.ndarray:
         """:meth:`point` for one point (the samples are uniform in ``s``)."""
         ds = float(self.s_m[1] - self.s_m[0])
@@ -140,22 +147,29 @@ def make_road(rng: np.random.Generator, length_m: float, curvy: bool, hilly: boo
     )
 
 
-def _ribbon(road: Road, s0: float, s1: float, x0: float, x1: float, height: float, step: float) -> list:
-    """Quads covering ``[s0, s1] x [x0, x1]`` at ``height``, (4, 3) arrays, world frame."""
+def _samples(road: Road, s0: float, s1: float, step: float) -> np.ndarray:
+    """Arc lengths from s0 to s1 every ``step`` (one segment where the road is straight and flat)."""
+    if s1 - s0 > step and road.straight(s0, s1):
+        return np.array([s0, s1], dtype=np.float64)
     ss = np.arange(s0, s1 + 1e-9, step)
     if ss[-1] < s1:
         ss = np.append(ss, s1)
+    return ss
+
+
+def _ribbon(road: Road, s0: float, s1: float, x0: float, x1: float, height: float, step: float) -> list:
+    """Quads covering ``[s0, s1] x [x0, x1]`` at ``height``, (4, 3) arrays, world frame."""
+    ss = _samples(road, s0, s1, step)
     a, b = road.point(ss, x0, height), road.point(ss, x1, height)
-    return [np.array([a[i], b[i], b[i + 1], a[i + 1]]) for i in range(len(ss) - 1)]
+    quads = np.stack([a[:-1], b[:-1], b[1:], a[1:]], axis=1)
+    return list(quads)
 
 
 def _wall(road: Road, s0, s1, x, h0, h1, step) -> list:
     """Vertical quads along the road at lateral ``x`` from height h0 to h1."""
-    ss = np.arange(s0, s1 + 1e-9, step)
-    if ss[-1] < s1:
-        ss = np.append(ss, s1)
+    ss = _samples(road, s0, s1, step)
     lo, hi = road.point(ss, x, h0), road.point(ss, x, h1)
-    return [np.array([lo[i], lo[i + 1], hi[i + 1], hi[i]]) for i in range(len(ss) - 1)]
+    return list(np.stack([lo[:-1], lo[1:], hi[1:], hi[:-1]], axis=1))
 
 
 def _jitter(rng, colour, amount=18.0) -> tuple:
