@@ -25,8 +25,9 @@ LAYER_NEAR = 2
 
 CLASSES = ("Car", "Pedestrian", "Cyclist")
 
-# Mean and std of KITTI's training-set box sizes (h, w, l) in metres, as tabulated for the
-# dimension priors of SMOKE (Liu et al., 2020, Table / code `dim_ref`) and Deep3DBox.
+# Class means of KITTI's training boxes (h, w, l) in metres, as tabulated by Frustum PointNets
+# (Qi et al., CVPR 2018, `g_type_mean_size`, given there as l, w, h) and MonoDLE / GUPNet
+# (`cls_mean_size`, h, w, l); the spreads are our own choice.
 DIM_STATS_M = {
     "Car": ((1.53, 1.63, 3.88), (0.14, 0.10, 0.43)),
     "Pedestrian": ((1.76, 0.66, 0.84), (0.11, 0.14, 0.23)),
