@@ -9,7 +9,7 @@ Label fields (KITTI devkit readme): truncation = fraction of the object's projec
 that lies outside the image; occlusion from the visible fraction of the in-image silhouette
 (object-id buffer): 0 when at least ``VISIBLE_FULL`` is visible, 1 down to ``VISIBLE_PARTLY``,
 2 below that; the 2D box frames the in-image part of the projected silhouette (like KITTI, it
-includes parts hidden by other objects); ``DontCare`` for objects whose 2D box is lower than
+includes parts hidden by other objects); ``DontCare`` (truncated and occluded -1, as in KITTI) for objects whose 2D box is lower than
 ``MIN_HEIGHT_PX`` or of which less than ``VISIBLE_MIN`` is visible.
 """
 
@@ -164,8 +164,8 @@ def label_objects(
             or not (depth_range_m[0] <= obj.location[2] <= depth_range_m[1])
         )
         if dont_care:
-            lab_cam = KittiObject(type="DontCare", bbox=lab_cam.bbox)
-            lab_level = KittiObject(type="DontCare", bbox=lab_level.bbox)
+            lab_cam = KittiObject(type="DontCare", truncated=-1.0, occluded=-1, bbox=lab_cam.bbox)
+            lab_level = KittiObject(type="DontCare", truncated=-1.0, occluded=-1, bbox=lab_level.bbox)
         out_cam.append(lab_cam)
         out_level.append(lab_level)
         info.append(
