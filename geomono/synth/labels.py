@@ -9,8 +9,9 @@ Label fields (KITTI devkit readme): truncation = fraction of the object's projec
 that lies outside the image; occlusion from the visible fraction of the in-image silhouette
 (object-id buffer): 0 when at least ``VISIBLE_FULL`` is visible, 1 down to ``VISIBLE_PARTLY``,
 2 below that; the 2D box frames the in-image part of the projected silhouette (like KITTI, it
-includes parts hidden by other objects); ``DontCare`` (truncated and occluded -1, as in KITTI) for objects whose 2D box is lower than
-``MIN_HEIGHT_PX`` or of which less than ``VISIBLE_MIN`` is visible.
+includes parts hidden by other objects); ``DontCare`` (truncated and occluded -1, as in KITTI) for
+objects whose 2D box is lower than ``MIN_HEIGHT_PX``, of which less than ``VISIBLE_MIN`` is visible,
+or whose bottom centre lies outside the depth range.
 """
 
 from __future__ import annotations
