@@ -360,6 +360,19 @@ class Drive:
         T0i = np.linalg.inv(self._T_world_cam0_first) @ T
         return T0i[:3, :].ravel()
 
+    def plan(self, n: int) -> list[np.ndarray]:
+        """Lay out a drive of ``n`` frames without rendering it; returns the ``T_0_i`` rows (n, 12).
+
+        The same layout :meth:`frames` renders (same seed, same road, attitude and poses).
+        """
+        self._setup(n)
+        self._T_world_cam0_first = None
+        return [self._pose_row(self._view(i)) for i in range(n)]
+
+    def road_grade_rad(self, i: int) -> float:
+        """Road grade under the ego car at frame ``i`` (after :meth:`plan` or :meth:`frames`), radians."""
+        return float(np.interp(self.s_ego[i], self.road.s_m, self.road.grade_rad))
+
     def frames(self, n: int):
         """Yield ``n`` consecutive frames (and fill :attr:`pose_rows`)."""
         self._setup(n)

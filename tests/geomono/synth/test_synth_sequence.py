@@ -70,3 +70,25 @@ def test_sequence_writes_video_poses_times_and_is_deterministic(tmp_path, seed):
         assert (root / name).read_bytes() == (tmp_path / "b" / name).read_bytes(), name
     lines = (root / "attitude.csv").read_text().splitlines()
     assert len(lines) == 7 and lines[-1].startswith("000005,")
+
+
+def test_hilly_drive_poses_differ_from_the_attitude_by_the_change_of_grade():
+    d = Drive(SMALL, 8)
+    n = 600
+    rows = d.plan(n)
+    R0 = R_cam_level_from_angles(float(d.pitch[0]), float(d.roll[0]))
+    spread = []
+    for i in range(0, n, 25):
+        T = np.array(rows[i]).reshape(3, 4)
+        pitch, roll, _ = angles_from_R_cam_level(T[:, :3].T @ R0)
+        dgrade = d.road_grade_rad(i) - d.road_grade_rad(0)
+        # Climbing (grade up) tilts the camera up against frame 0's level frame: pitch falls.
+        assert abs(pitch - (d.pitch[i] - dgrade)) < math.radians(0.02)
+        assert abs(roll - d.roll[i]) < math.radians(0.1)
+        spread.append(dgrade)
+    assert np.ptp(spread) > math.radians(0.5)  # the drive does change grade
+    # frames() renders the same layout.
+    d2 = Drive(SMALL, 8)
+    it = d2.frames(n)
+    next(it)
+    np.testing.assert_allclose(d2.pitch, d.pitch)
