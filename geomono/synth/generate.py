@@ -222,7 +222,7 @@ def place_objects(
 
 
 def shadow_group(obj: SceneObject, sun_level: np.ndarray, cam_height_m: float) -> Group:
-    """A soft dark footprint under an object, on the road (ground layer)."""
+    """A dark footprint under an object, offset away from the sun, on the road (ground layer)."""
     from geomono.boxes import box_corners
 
     h, w, l = obj.dimensions

@@ -11,7 +11,11 @@ accelerating pitch the body too.
 ``poses.txt`` (KITTI odometry format): row ``i`` is ``T_0_i`` (3x4, row-major), mapping points in the
 reference camera frame of frame ``i`` (rectified camera 0, the frame of ``label_2``) to that of frame
 0. It contains the road's curves and grade and the camera's attitude; the pitch and roll of frame
-``i`` relative to frame 0's level frame follow ``CONVENTIONS.md``. ``times.txt``: ``i / fps`` seconds.
+``i`` relative to frame 0's level frame follow ``CONVENTIONS.md``: the pitch from the poses is the
+``attitude.csv`` pitch minus the change of road grade since frame 0 (climbing tilts the camera up).
+``times.txt``: ``i / fps`` seconds. Traffic: cars in the other lanes at per-lane speeds (oncoming in
+the opposite lanes), a car ahead in the ego lane keeping a varying gap, parked cars, walking
+pedestrians and cyclists; every object is an upright box standing on the road under it.
 """
 
 from __future__ import annotations
