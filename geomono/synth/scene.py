@@ -152,13 +152,19 @@ def box_faces(x0, x1, y0, y1, z0, z1, colours, sun_dir, skip=()) -> list:
     return faces
 
 
+_UNIT_CIRCLES: dict = {}
+
+
 def disc(centre, axis_u, axis_v, radius, n=12) -> np.ndarray:
     """A regular n-gon, (n, 3) float64, in the plane spanned by unit vectors ``axis_u``, ``axis_v``."""
-    a = np.linspace(0, 2 * math.pi, n, endpoint=False)
+    if n not in _UNIT_CIRCLES:
+        a = np.arange(n) * (2 * math.pi / n)
+        _UNIT_CIRCLES[n] = (np.cos(a)[:, None], np.sin(a)[:, None])
+    cos_a, sin_a = _UNIT_CIRCLES[n]
     return (
         np.asarray(centre, np.float64)
-        + radius * np.cos(a)[:, None] * np.asarray(axis_u, np.float64)
-        + radius * np.sin(a)[:, None] * np.asarray(axis_v, np.float64)
+        + (radius * cos_a) * np.asarray(axis_u, np.float64)
+        + (radius * sin_a) * np.asarray(axis_v, np.float64)
     )
 
 
