@@ -145,6 +145,9 @@ class AttitudeConfig:
         refined on its own inlier segments (the orthogonal frame still labels the segments and gives
         yaw). Real scenes are rarely exactly Manhattan, and the horizontal directions, often with many
         more segments, would otherwise pull the vertical. False: pitch and roll of the orthogonal frame.
+    fit_lateral : bool
+        Whether the lateral direction's segments take part in the orthogonal fit
+        (:func:`geomono.vanishing.estimate_manhattan`).
     """
 
     detector: str = "lsd"
@@ -162,6 +165,7 @@ class AttitudeConfig:
     pitch_prior_std_deg: float = 1.0
     mask_fill: bool = True
     tilt_from_vertical: bool = True
+    fit_lateral: bool = True
 
     def __post_init__(self) -> None:
         if self.detector not in ("lsd", "fld"):
@@ -184,6 +188,14 @@ def _fuse(value: float | None, std: float | None, prior: float, prior_std: float
         return value, std if std is not None else float("nan")
     w1, w2 = 1.0 / std**2, 1.0 / prior_std**2
     return (w1 * value + w2 * prior) / (w1 + w2), math.sqrt(1.0 / (w1 + w2))
+
+
+def _fuse_shared(a: float, a_std: float, b: float, b_std: float) -> tuple[float, float]:
+    """Inverse-variance weighted mean of two correlated estimates; std of the better one."""
+    if not (a_std > 0 and b_std > 0):
+        return (a, a_std) if a_std <= b_std else (b, b_std)
+    wa, wb = 1.0 / a_std**2, 1.0 / b_std**2
+    return (wa * a + wb * b) / (wa + wb), min(a_std, b_std)
 
 
 def angle_stds(R_cam_manhattan: np.ndarray, cov_rot: np.ndarray | None) -> tuple[float, float, float] | None:
@@ -289,6 +301,7 @@ def estimate_attitude(image_bgr: np.ndarray, intr: Intrinsics, config: AttitudeC
         max_hypotheses=cfg.ransac_iterations,
         min_vp_inliers=cfg.min_vp_inliers,
         weight_power=cfg.weight_power,
+        fit_lateral=cfg.fit_lateral,
     )
     extra["n_hypotheses"] = int(vr.n_hypotheses)
     if not vr.success:
@@ -309,8 +322,17 @@ def estimate_attitude(image_bgr: np.ndarray, intr: Intrinsics, config: AttitudeC
         if vert and cfg.tilt_from_vertical:
             L = rays.lengths_px
             d_vert, cov_d = refine_direction(R[:, 1], rays, vr.labels == 1, (L / L.max()) ** cfg.weight_power)
-            pitch, roll, pitch_std, roll_std = _tilt_from_direction(d_vert, cov_d)
-            extra["tilt_source"] = "vertical"
+            pv, rv, pv_std, rv_std = _tilt_from_direction(d_vert, cov_d)
+            if (lat or fwd) and pitch_std is not None and pv_std is not None:
+                # Two estimates of the tilt: the orthogonal frame's (vanishing points of the horizontal
+                # directions included) and the vertical direction's own. Where the scene is not exactly
+                # Manhattan they disagree; the more certain one dominates (inverse-variance weights).
+                # The two share the vertical segments, so the fused std is not reduced below the better one.
+                pitch, pitch_std = _fuse_shared(pitch, pitch_std, pv, pv_std)
+                roll, roll_std = _fuse_shared(roll, roll_std, rv, rv_std)
+            else:
+                pitch, roll, pitch_std, roll_std = pv, rv, pv_std, rv_std
+            extra["tilt_source"] = "fused" if (lat or fwd) else "vertical"
         if not (lat or fwd):
             yaw = None
             reasons.append("yaw unobservable: vertical structure only, no horizontal vanishing point")

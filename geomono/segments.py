@@ -46,7 +46,7 @@ def _detector(method: str):
             det = cv2.createLineSegmentDetector(cv2.LSD_REFINE_STD)
         elif method == "fld":
             # Keep short segments too; the caller filters by length in full-image pixels.
-            det = cv2.ximgproc.createFastLineDetector(10, 1.414, 50, 50, 3, True)
+            det = cv2.ximgproc.createFastLineDetector(10, 1.414, 50, 50, 3, False)
         else:
             raise ValueError(f"segments: unknown method {method!r}, expected one of {METHODS}")
         _detectors[method] = det

@@ -280,6 +280,7 @@ def estimate_manhattan(
     min_vp_inliers: int = 6,
     weight_power: float = 2.0,
     refine_rounds: int = 2,
+    fit_lateral: bool = True,
 ) -> VanishingResult:
     """Fit three orthogonal vanishing directions to lifted segments.
 
@@ -294,6 +295,11 @@ def estimate_manhattan(
     min_vp_inliers : a direction with fewer inlier segments is not observed.
     weight_power : segment weight ``L ** weight_power`` (2 = inverse variance of the angle).
     refine_rounds : refine, re-assign inliers, refine again.
+    fit_lateral : bool
+        Let the lateral direction's segments pull on the rotation. False: when the vertical and
+        forward directions are both observed, only they are fitted (the lateral one follows by
+        orthogonality and still labels its segments); for scenes whose cross-road lines are not
+        orthogonal to the road (roofs, side streets, vehicles at an angle).
     """
     N = len(rays)
     empty_labels = -np.ones(N, dtype=int)
@@ -328,6 +334,8 @@ def estimate_manhattan(
         counts = np.bincount(labels[labels >= 0], minlength=3)
         supported = counts >= min_vp_inliers
         axes = np.flatnonzero(supported)
+        if not fit_lateral and supported[1] and supported[2]:
+            axes = np.array([1, 2])
         if len(axes) == 0:
             break
         R_body, cov, sigma = refine_rotation(R, rays, labels, weights, axes, huber=float(np.median(thresholds)))
