@@ -123,8 +123,8 @@ class AttitudeConfig:
         Shortest segment kept, as a fraction of the image diagonal.
     max_segments : int
         Keep at most this many of the longest segments.
-    ransac_iterations : int
-        Hypotheses at most (the adaptive stop may use fewer).
+    ransac_iterations, ransac_min_iterations : int
+        Hypotheses at most and at least (the adaptive stop lies between).
     seed : int
         Seed of the RANSAC sampling (same image + seed -> same result).
     inlier_px : float
@@ -155,6 +155,7 @@ class AttitudeConfig:
     min_length_frac: float = 0.015
     max_segments: int = 800
     ransac_iterations: int = 512
+    ransac_min_iterations: int = 512
     seed: int = 0
     inlier_px: float = 2.0
     min_vp_inliers: int = 6
@@ -165,7 +166,7 @@ class AttitudeConfig:
     pitch_prior_std_deg: float = 1.0
     mask_fill: bool = True
     tilt_from_vertical: bool = True
-    fit_lateral: bool = True
+    fit_lateral: bool = False
 
     def __post_init__(self) -> None:
         if self.detector not in ("lsd", "fld"):
@@ -299,6 +300,7 @@ def estimate_attitude(image_bgr: np.ndarray, intr: Intrinsics, config: AttitudeC
         rng,
         inlier_px=cfg.inlier_px,
         max_hypotheses=cfg.ransac_iterations,
+        min_hypotheses=cfg.ransac_min_iterations,
         min_vp_inliers=cfg.min_vp_inliers,
         weight_power=cfg.weight_power,
         fit_lateral=cfg.fit_lateral,

@@ -277,7 +277,9 @@ def estimate_manhattan(
     min_inlier_sin: float = np.sin(np.radians(0.5)),
     max_inlier_sin: float = np.sin(np.radians(3.0)),
     max_hypotheses: int = 512,
+    min_hypotheses: int = 128,
     min_vp_inliers: int = 6,
+    min_vp_support: float = 0.05,
     weight_power: float = 2.0,
     refine_rounds: int = 2,
     fit_lateral: bool = True,
@@ -291,8 +293,12 @@ def estimate_manhattan(
     inlier_px : float
         Endpoint tolerance, px: a segment of length L is an inlier below an image angle of about
         ``inlier_px / L`` (clipped to ``[min_inlier_sin, max_inlier_sin]``).
-    max_hypotheses : RANSAC hypotheses at most.
+    max_hypotheses, min_hypotheses : RANSAC hypotheses at most / at least (adaptive stop between).
     min_vp_inliers : a direction with fewer inlier segments is not observed.
+    min_vp_support : float
+        Nor is a direction whose inlier segments make less than this fraction of the total length
+        of all inlier segments: once two directions are fixed, the third has a free angle about them,
+        and a handful of stray short segments always fits some angle.
     weight_power : segment weight ``L ** weight_power`` (2 = inverse variance of the angle).
     refine_rounds : refine, re-assign inliers, refine again.
     fit_lateral : bool
@@ -321,6 +327,7 @@ def estimate_manhattan(
         thresholds,
         rng,
         max_hypotheses=max_hypotheses,
+        min_hypotheses=min(min_hypotheses, max_hypotheses),
         weights=np.sqrt(weights) if weight_power > 0 else None,
         sample_p=L,
         min_inliers=min_vp_inliers,
@@ -330,9 +337,14 @@ def estimate_manhattan(
     R = canonical_axes(result.params)
     cov, sigma = None, float("nan")
     labels, _ = assign(R, rays, thresholds)
-    for _ in range(max(refine_rounds, 1)):
+
+    def support(labels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         counts = np.bincount(labels[labels >= 0], minlength=3)
-        supported = counts >= min_vp_inliers
+        length = np.bincount(labels[labels >= 0], weights=L[labels >= 0], minlength=3)
+        return counts, (counts >= min_vp_inliers) & (length >= min_vp_support * max(length.sum(), 1e-9))
+
+    for _ in range(max(refine_rounds, 1)):
+        counts, supported = support(labels)
         axes = np.flatnonzero(supported)
         if not fit_lateral and supported[1] and supported[2]:
             axes = np.array([1, 2])
@@ -345,8 +357,7 @@ def estimate_manhattan(
             P = np.round(R_body.T @ R)
             cov = P.T @ cov @ P
         labels, _ = assign(R, rays, thresholds)
-    counts = np.bincount(labels[labels >= 0], minlength=3)
-    supported = counts >= min_vp_inliers
+    counts, supported = support(labels)
     if not supported.any():
         return fail(f"no vanishing point with {min_vp_inliers} inlier segments", result.n_hypotheses)
     return VanishingResult(True, None, R, supported, labels, counts, cov, sigma, result.n_hypotheses)
