@@ -148,6 +148,10 @@ class AttitudeConfig:
     fit_lateral : bool
         Whether the lateral direction's segments take part in the orthogonal fit
         (:func:`geomono.vanishing.estimate_manhattan`).
+    manhattan_model_error : bool
+        In the fusion of the two tilt estimates, add their disagreement to the orthogonal estimate's
+        variance (trusts the vertical direction more where the scene is not Manhattan). Better on
+        YUD's buildings (horizon AUC 90.1% vs 87.9%), worse on KITTI warps (pitch 0.23 vs 0.05 deg).
     """
 
     detector: str = "lsd"
@@ -167,6 +171,7 @@ class AttitudeConfig:
     mask_fill: bool = True
     tilt_from_vertical: bool = True
     fit_lateral: bool = False
+    manhattan_model_error: bool = False
 
     def __post_init__(self) -> None:
         if self.detector not in ("lsd", "fld"):
@@ -330,8 +335,12 @@ def estimate_attitude(image_bgr: np.ndarray, intr: Intrinsics, config: AttitudeC
                 # directions included) and the vertical direction's own. Where the scene is not exactly
                 # Manhattan they disagree; the more certain one dominates (inverse-variance weights).
                 # The two share the vertical segments, so the fused std is not reduced below the better one.
-                pitch, pitch_std = _fuse_shared(pitch, pitch_std, pv, pv_std)
-                roll, roll_std = _fuse_shared(roll, roll_std, rv, rv_std)
+                # The orthogonal estimate rests on the Manhattan assumption, the vertical one does not:
+                # their disagreement beyond noise is evidence against the assumption and is added to the
+                # orthogonal estimate's variance (a model-error term measured on the image itself).
+                dp, dr = (pitch - pv, roll - rv) if cfg.manhattan_model_error else (0.0, 0.0)
+                pitch, pitch_std = _fuse_shared(pitch, math.hypot(pitch_std, dp), pv, pv_std)
+                roll, roll_std = _fuse_shared(roll, math.hypot(roll_std, dr), rv, rv_std)
             else:
                 pitch, roll, pitch_std, roll_std = pv, rv, pv_std, rv_std
             extra["tilt_source"] = "fused" if (lat or fwd) else "vertical"
