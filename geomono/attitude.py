@@ -125,6 +125,8 @@ class AttitudeConfig:
         Keep at most this many of the longest segments.
     ransac_iterations, ransac_min_iterations : int
         Hypotheses at most and at least (the adaptive stop lies between).
+    ransac_segments : int or None
+        Draw and score hypotheses on this many of the longest segments only (None: all).
     seed : int
         Seed of the RANSAC sampling (same image + seed -> same result).
     inlier_px : float
@@ -160,6 +162,7 @@ class AttitudeConfig:
     max_segments: int = 800
     ransac_iterations: int = 512
     ransac_min_iterations: int = 512
+    ransac_segments: int | None = 250
     seed: int = 0
     inlier_px: float = 2.0
     min_vp_inliers: int = 6
@@ -309,6 +312,7 @@ def estimate_attitude(image_bgr: np.ndarray, intr: Intrinsics, config: AttitudeC
         min_vp_inliers=cfg.min_vp_inliers,
         weight_power=cfg.weight_power,
         fit_lateral=cfg.fit_lateral,
+        ransac_segments=cfg.ransac_segments,
     )
     extra["n_hypotheses"] = int(vr.n_hypotheses)
     if not vr.success:

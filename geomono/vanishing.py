@@ -283,6 +283,7 @@ def estimate_manhattan(
     weight_power: float = 2.0,
     refine_rounds: int = 2,
     fit_lateral: bool = True,
+    ransac_segments: int | None = None,
 ) -> VanishingResult:
     """Fit three orthogonal vanishing directions to lifted segments.
 
@@ -306,6 +307,9 @@ def estimate_manhattan(
         forward directions are both observed, only they are fitted (the lateral one follows by
         orthogonality and still labels its segments); for scenes whose cross-road lines are not
         orthogonal to the road (roofs, side streets, vehicles at an angle).
+    ransac_segments : int, optional
+        Draw and score the hypotheses on this many of the longest segments only (speed); labelling
+        and refinement always use every segment.
     """
     N = len(rays)
     empty_labels = -np.ones(N, dtype=int)
@@ -320,16 +324,20 @@ def estimate_manhattan(
     L = rays.lengths_px
     thresholds = np.clip(inlier_px / np.maximum(L, 1e-6), min_inlier_sin, max_inlier_sin)
     weights = (L / L.max()) ** weight_power
+    sub = np.arange(N)
+    if ransac_segments is not None and N > ransac_segments:
+        sub = np.sort(np.argsort(-L, kind="stable")[:ransac_segments])
+    sub_rays = rays.subset(sub)
     result = ransac(
         ManhattanModel(),
-        rays,
-        N,
-        thresholds,
+        sub_rays,
+        len(sub),
+        thresholds[sub],
         rng,
         max_hypotheses=max_hypotheses,
         min_hypotheses=min(min_hypotheses, max_hypotheses),
-        weights=np.sqrt(weights) if weight_power > 0 else None,
-        sample_p=L,
+        weights=np.sqrt(weights[sub]) if weight_power > 0 else None,
+        sample_p=L[sub],
         min_inliers=min_vp_inliers,
     )
     if not result.success:
