@@ -162,7 +162,7 @@ class AttitudeConfig:
     max_segments: int = 800
     ransac_iterations: int = 512
     ransac_min_iterations: int = 512
-    ransac_segments: int | None = 250
+    ransac_segments: int | None = None
     seed: int = 0
     inlier_px: float = 2.0
     min_vp_inliers: int = 6

@@ -99,7 +99,7 @@ def test_yud_training_split_horizon_auc(yud_root):
         att = estimate_attitude(read_image(fr.image_path), fr.intr)
         errors.append(horizon_error(att.horizon, fr.horizon, 640, 480))
     assert len(errors) == 51
-    # Measured 0.90 (see BENCHMARKS.md); 0.80 catches a broken estimator or a sign error.
+    # Measured 0.88 (BENCHMARKS.md); 0.80 catches a broken estimator, a sign or a frame error.
     assert horizon_auc(errors) > 0.80
 
 
