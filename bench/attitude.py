@@ -1,0 +1,321 @@
+"""Benchmark: the classical attitude estimator side by side with lu-vp-detect (Lu et al., WACV 2017).
+
+Tables
+1. YUD training split (51 images): horizon error AUC on [0, 0.25], median |pitch| and |roll| error.
+2. KITTI frames of ../shared/data (those with a calib), each warped by ``perturb_image`` with pitch,
+   roll ~ N(0, 1 degree), 10 seeded draws a frame: error of the rotation recovered as
+   "estimate on the warped frame minus estimate on the original" (median, p90; pitch, roll).
+3. Median time per KITTI frame, one process, after warm-up, native resolution.
+
+Both methods get the same K. The peer's three vanishing directions are turned into pitch and roll by
+the same rule as ours (the direction closest to the image's y axis is the vertical; the horizon is
+``K^-T d_vertical``). The peer calls OpenCV's LSD and expects OpenCV 4's ``(N, 1, 4)`` output; on
+OpenCV 5 its detector is wrapped here (never in the package) to reshape the output.
+
+Usage: ``python bench/attitude.py [--data ../shared/data] [--draws 10] [--json FILE]``
+Install the peer with ``pip install --no-deps lu-vp-detect``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from geomono import yud  # noqa: E402
+from geomono.attitude import AttitudeConfig, estimate_attitude  # noqa: E402
+from geomono.images import read_image  # noqa: E402
+from geomono.kitti import intrinsics_from_calib  # noqa: E402
+from geomono.metrics.attitude import (  # noqa: E402
+    angle_diff_rad,
+    horizon_auc,
+    horizon_error,
+    recovered_perturbation_error,
+)
+from geomono.rectify import perturb_image  # noqa: E402
+from geomono.rotation import R_cam_level_from_angles, angles_from_horizon, horizon_from_angles  # noqa: E402
+
+
+# ---------------------------------------------------------------------------------------------- peer
+class _LsdShape4:
+    """Wraps OpenCV 5's LSD so that ``detect`` returns OpenCV 4's ``(N, 1, 4)`` array."""
+
+    def __init__(self, inner):
+        self._inner = inner
+
+    def detect(self, image):
+        out = list(self._inner.detect(image))
+        lines = out[0]
+        out[0] = np.zeros((0, 1, 4), np.float32) if lines is None else np.asarray(lines).reshape(-1, 1, 4)
+        return tuple(out)
+
+
+class _Cv2Shim:
+    """The cv2 module as the peer sees it: everything as is, except the LSD factory."""
+
+    def __init__(self, cv2):
+        self._cv2 = cv2
+
+    def __getattr__(self, name):
+        return getattr(self._cv2, name)
+
+    def createLineSegmentDetector(self, *args, **kwargs):  # noqa: N802 (OpenCV's name)
+        return _LsdShape4(self._cv2.createLineSegmentDetector(*args, **kwargs))
+
+
+def peer_module():
+    """``lu_vp_detect.vp_detection`` with its cv2 replaced by the shape-fixing shim."""
+    import cv2
+    from lu_vp_detect import vp_detection
+
+    if int(cv2.__version__.split(".")[0]) >= 5 and not isinstance(vp_detection.cv2, _Cv2Shim):
+        vp_detection.cv2 = _Cv2Shim(cv2)
+    return vp_detection
+
+
+class Peer:
+    """lu-vp-detect as an attitude estimator: ``(pitch, roll, horizon, time_ms)``."""
+
+    name = "lu-vp-detect"
+
+    def __init__(self, seed: int = 0):
+        self.mod = peer_module()
+        self.seed = seed
+
+    def __call__(self, image, intr):
+        """``(pitch, roll, horizon, time_ms)`` of one image; None angles when it fails."""
+        det = self.mod.VPDetection(
+            length_thresh=30, principal_point=(intr.cx, intr.cy), focal_length=intr.fx, seed=self.seed
+        )
+        t0 = time.perf_counter()
+        try:
+            vps = np.asarray(det.find_vps(image), dtype=np.float64)  # (3, 3) rows: directions, y down
+        except Exception:  # the peer raises on images it cannot handle: count as a failure
+            return None, None, None, (time.perf_counter() - t0) * 1000
+        ms = (time.perf_counter() - t0) * 1000
+        d = vps / np.linalg.norm(vps, axis=1, keepdims=True)
+        v = d[int(np.argmax(np.abs(d[:, 1])))]
+        v = v if v[1] >= 0 else -v
+        line = np.linalg.solve(intr.K.T, v)
+        line = line / math.hypot(line[0], line[1])
+        p, r = angles_from_horizon(line, intr.K)
+        return p, r, line, ms
+
+
+class Ours:
+    """geomono's classical estimator."""
+
+    name = "geomono classical"
+
+    def __init__(self, config: AttitudeConfig | None = None):
+        self.config = config or AttitudeConfig()
+
+    def __call__(self, image, intr):
+        """``(pitch, roll, horizon, time_ms)`` of one image; None angles when invalid."""
+        a = estimate_attitude(image, intr, self.config)
+        if not a.valid:
+            return None, None, None, a.time_ms
+        return a.pitch_rad, a.roll_rad, horizon_from_angles(a.pitch_rad, a.roll_rad, intr.K), a.time_ms
+
+
+# ---------------------------------------------------------------------------------------------- runs
+def bench_yud(methods, root: Path):
+    from tqdm import tqdm
+
+    frames = list(yud.iter_frames(root, "train"))
+    out = {m.name: {"err": [], "dp": [], "dr": []} for m in methods}
+    for fr in tqdm(frames, desc="YUD", file=sys.stderr):
+        img = read_image(fr.image_path)
+        for m in methods:
+            p, r, line, _ = m(img, fr.intr)
+            o = out[m.name]
+            o["err"].append(horizon_error(line, fr.horizon, 640, 480))
+            o["dp"].append(math.inf if p is None else abs(math.degrees(angle_diff_rad(p, fr.pitch_rad))))
+            o["dr"].append(math.inf if r is None else abs(math.degrees(angle_diff_rad(r, fr.roll_rad))))
+    return {
+        k: {
+            "errors": [float(e) for e in v["err"]],
+            "n": len(v["err"]),
+            "auc": horizon_auc(v["err"]),
+            "median_pitch_err_deg": float(np.median(v["dp"])),
+            "median_roll_err_deg": float(np.median(v["dr"])),
+        }
+        for k, v in out.items()
+    }
+
+
+def kitti_frames(root: Path):
+    for img_path in sorted((root / "image_2").glob("*.png")):
+        calib = root / "calib" / f"{img_path.stem}.txt"
+        if calib.is_file():
+            img = read_image(img_path)
+            yield img_path.stem, img, intrinsics_from_calib(calib, img.shape[1], img.shape[0])
+
+
+def bench_kitti(methods, root: Path, draws: int, sigma_deg: float, seed: int):
+    from tqdm import tqdm
+
+    frames = list(kitti_frames(root))
+    errs = {m.name: [] for m in methods}
+    times = {m.name: [] for m in methods}
+    fails = {m.name: 0 for m in methods}
+    for k, (_stem, img, intr) in enumerate(tqdm(frames, desc="KITTI", file=sys.stderr)):
+        rng = np.random.default_rng([seed, k])
+        perts = np.radians(rng.normal(0.0, sigma_deg, size=(draws, 2)))
+        base = {}
+        for m in methods:
+            p, r, _, ms = m(img, intr)
+            base[m.name] = (p, r)
+            times[m.name].append(ms)
+        for dp, dr in perts:
+            warped = perturb_image(img, intr.K, R_cam_level_from_angles(dp, dr)).image
+            for m in methods:
+                p, r, _, ms = m(warped, intr)
+                times[m.name].append(ms)
+                b = base[m.name]
+                if p is None or b[0] is None:
+                    fails[m.name] += 1
+                    errs[m.name].append((math.inf, math.inf))
+                    continue
+                e = recovered_perturbation_error(b, (p, r), (dp, dr))
+                errs[m.name].append(tuple(abs(math.degrees(x)) for x in e))
+    res = {}
+    for name, e in errs.items():
+        e = np.array(e)
+        res[name] = {
+            "errors_deg": e.tolist(),
+            "n_frames": len(frames),
+            "n_warps": len(e),
+            "failures": fails[name],
+            "pitch_median_deg": float(np.median(e[:, 0])),
+            "pitch_p90_deg": float(np.percentile(e[:, 0], 90)),
+            "roll_median_deg": float(np.median(e[:, 1])),
+            "roll_p90_deg": float(np.percentile(e[:, 1], 90)),
+        }
+    return res, times
+
+
+def bench_time(methods, root: Path, repeats: int = 3):
+    """Median time per native-resolution KITTI frame after one warm-up pass."""
+    frames = list(kitti_frames(root))
+    for m in methods:  # warm-up
+        m(frames[0][1], frames[0][2])
+    res = {}
+    for m in methods:
+        ts = [m(img, intr)[3] for _ in range(repeats) for _, img, intr in frames]
+        res[m.name] = float(np.median(ts))
+    # The floor under our time: the segment detector alone, on the same frames.
+    import cv2
+
+    from geomono.segments import detect_segments
+
+    cfg = methods[0].config
+    ts = []
+    for _ in range(repeats):
+        for _, img, _ in frames:
+            gray = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+            t0 = time.perf_counter()
+            detect_segments(gray, cfg.detector, cfg.downscale)
+            ts.append((time.perf_counter() - t0) * 1000)
+    res[f"  of which {cfg.detector} segments"] = float(np.median(ts))
+    return res
+
+
+def plot(yud_res, kitti_res, path: str) -> None:
+    """Cumulative error curves: YUD horizon errors, KITTI recovered pitch and roll errors."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 3, figsize=(14, 4))
+    for name, r in yud_res.items():
+        e = np.sort(np.asarray(r["errors"]))
+        axes[0].step(e, np.arange(1, len(e) + 1) / len(e), where="post", label=f"{name} (AUC {100 * r['auc']:.1f}%)")
+    axes[0].set(xlim=(0, 0.25), ylim=(0, 1), xlabel="horizon error / image height", ylabel="fraction of images")
+    axes[0].set_title("YUD training split")
+    for k, angle in enumerate(("pitch", "roll")):
+        ax = axes[k + 1]
+        for name, r in kitti_res.items():
+            e = np.sort(np.asarray(r["errors_deg"])[:, k])
+            ax.step(e, np.arange(1, len(e) + 1) / len(e), where="post", label=name)
+        ax.set(xscale="log", xlim=(1e-3, 10), ylim=(0, 1), xlabel=f"recovered {angle} error, deg")
+        ax.set_title(f"KITTI warps: {angle}")
+    for ax in axes:
+        ax.grid(alpha=0.3)
+        ax.legend(loc="lower right", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data", default=str(Path(__file__).resolve().parents[2] / "shared" / "data"))
+    ap.add_argument("--draws", type=int, default=10)
+    ap.add_argument("--sigma-deg", type=float, default=1.0)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--json", help="write the numbers here too")
+    ap.add_argument("--plot", help="write a PNG of the error distributions here")
+    ap.add_argument("--time-only", action="store_true", help="table (3) only")
+    ap.add_argument("--no-peer", action="store_true", help="run geomono only (the peer is slow)")
+    ap.add_argument("--detector", default=None, help="override AttitudeConfig.detector")
+    ap.add_argument("--downscale", type=float, default=None, help="override AttitudeConfig.downscale")
+    args = ap.parse_args(argv)
+    data = Path(args.data)
+    kw = {}
+    if args.detector:
+        kw["detector"] = args.detector
+    if args.downscale:
+        kw["downscale"] = args.downscale
+    methods = [Ours(AttitudeConfig(**kw))]
+    if not args.no_peer:
+        methods.append(Peer(seed=args.seed))
+
+    time_res = bench_time(methods, data / "kitti_object" / "training")
+    if args.time_only:
+        for name, t in time_res.items():
+            print(f"{name:<20} {t:>8.1f} ms")
+        return 0
+    yud_res = bench_yud(methods, data / "yud")
+    kitti_res, _ = bench_kitti(methods, data / "kitti_object" / "training", args.draws, args.sigma_deg, args.seed)
+
+    cpu = platform.processor() or platform.machine()
+    print(f"machine: {platform.node()} {cpu}, python {platform.python_version()}")
+    print(f"config: {methods[0].config}")
+    print("\n(1) YUD training split (51 images)")
+    print(f"{'method':<20} {'horizon AUC %':>14} {'med pitch err deg':>18} {'med roll err deg':>17}")
+    for name, r in yud_res.items():
+        print(
+            f"{name:<20} {100 * r['auc']:>14.2f} {r['median_pitch_err_deg']:>18.3f} {r['median_roll_err_deg']:>17.3f}"
+        )
+    n_warps = next(iter(kitti_res.values()))["n_warps"]
+    print(f"\n(2) KITTI warps: {n_warps} = frames x {args.draws} draws, pitch, roll ~ N(0, {args.sigma_deg} deg)")
+    print(f"{'method':<20} {'pitch med':>10} {'pitch p90':>10} {'roll med':>10} {'roll p90':>10} {'failures':>9}")
+    for name, r in kitti_res.items():
+        print(
+            f"{name:<20} {r['pitch_median_deg']:>10.3f} {r['pitch_p90_deg']:>10.3f} "
+            f"{r['roll_median_deg']:>10.3f} {r['roll_p90_deg']:>10.3f} {r['failures']:>9d}"
+        )
+    print("\n(3) median time per KITTI frame (native resolution, after warm-up, one process)")
+    for name, t in time_res.items():
+        print(f"{name:<20} {t:>8.1f} ms")
+    if args.plot:
+        plot(yud_res, kitti_res, args.plot)
+    if args.json:
+        Path(args.json).write_text(
+            json.dumps({"yud": yud_res, "kitti": kitti_res, "time_ms": time_res, "config": str(methods[0].config)})
+        )
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
