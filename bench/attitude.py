@@ -131,13 +131,14 @@ def bench_yud(methods, root: Path):
     from tqdm import tqdm
 
     frames = list(yud.iter_frames(root, "train"))
-    out = {m.name: {"err": [], "dp": [], "dr": []} for m in methods}
+    out = {m.name: {"err": [], "err_v": [], "dp": [], "dr": []} for m in methods}
     for fr in tqdm(frames, desc="YUD", file=sys.stderr):
         img = read_image(fr.image_path)
         for m in methods:
             p, r, line, _ = m(img, fr.intr)
             o = out[m.name]
             o["err"].append(horizon_error(line, fr.horizon, 640, 480))
+            o["err_v"].append(horizon_error(line, fr.horizon_vertical, 640, 480))
             o["dp"].append(math.inf if p is None else abs(math.degrees(angle_diff_rad(p, fr.pitch_rad))))
             o["dr"].append(math.inf if r is None else abs(math.degrees(angle_diff_rad(r, fr.roll_rad))))
     return {
@@ -145,6 +146,7 @@ def bench_yud(methods, root: Path):
             "errors": [float(e) for e in v["err"]],
             "n": len(v["err"]),
             "auc": horizon_auc(v["err"]),
+            "auc_vertical_gt": horizon_auc(v["err_v"]),
             "median_pitch_err_deg": float(np.median(v["dp"])),
             "median_roll_err_deg": float(np.median(v["dr"])),
         }
@@ -292,10 +294,14 @@ def main(argv=None) -> int:
     print(f"machine: {platform.node()} {cpu}, python {platform.python_version()}")
     print(f"config: {methods[0].config}")
     print("\n(1) YUD training split (51 images)")
-    print(f"{'method':<20} {'horizon AUC %':>14} {'med pitch err deg':>18} {'med roll err deg':>17}")
+    print("    horizon AUC: GT horizon through the horizontal GT vanishing points (the literature's);")
+    print("    AUC (vert. GT): GT horizon = vanishing line of the GT vertical, K^-T d_v")
+    hdr = f"{'method':<20} {'horizon AUC %':>14} {'AUC (vert. GT) %':>17} {'med pitch err':>14} {'med roll err':>13}"
+    print(hdr)
     for name, r in yud_res.items():
         print(
-            f"{name:<20} {100 * r['auc']:>14.2f} {r['median_pitch_err_deg']:>18.3f} {r['median_roll_err_deg']:>17.3f}"
+            f"{name:<20} {100 * r['auc']:>14.2f} {100 * r['auc_vertical_gt']:>17.2f} "
+            f"{r['median_pitch_err_deg']:>14.3f} {r['median_roll_err_deg']:>13.3f}"
         )
     n_warps = next(iter(kitti_res.values()))["n_warps"]
     print(f"\n(2) KITTI warps: {n_warps} = frames x {args.draws} draws, pitch, roll ~ N(0, {args.sigma_deg} deg)")

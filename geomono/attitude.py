@@ -143,10 +143,9 @@ class AttitudeConfig:
     mask_fill : bool
         Drop segments that border exact-zero fill (the black border of a warped image).
     tilt_from_vertical : bool
-        When the vertical direction is observed, take pitch and roll from the vertical direction
-        refined on its own inlier segments (the orthogonal frame still labels the segments and gives
-        yaw). Real scenes are rarely exactly Manhattan, and the horizontal directions, often with many
-        more segments, would otherwise pull the vertical. False: pitch and roll of the orthogonal frame.
+        Also refine the vertical direction on its own inlier segments (no orthogonality) and fuse the
+        tilt it gives with the orthogonal frame's by inverse variance (the frame still labels the
+        segments and gives yaw). False (default): pitch and roll of the orthogonal frame.
     fit_lateral : bool
         Whether the lateral direction's segments take part in the orthogonal fit
         (:func:`geomono.vanishing.estimate_manhattan`).
@@ -172,7 +171,7 @@ class AttitudeConfig:
     pitch_prior_deg: float | None = None
     pitch_prior_std_deg: float = 1.0
     mask_fill: bool = True
-    tilt_from_vertical: bool = True
+    tilt_from_vertical: bool = False
     fit_lateral: bool = False
     manhattan_model_error: bool = False
 

@@ -7,8 +7,14 @@ mm, ``pp`` principal point in 1-based MATLAB pixels) and ``train.txt`` (the 51 n
 training split).
 
 Ground truth: the direction among the three closest to the image's y axis is the vertical (the
-scene's up/down); the horizon is ``K^-T d_vertical`` and pitch and roll follow from it exactly as for
-a road normal (``CONVENTIONS.md``: ``n_cam = R_cam_level @ [0, 1, 0]``, pointing down).
+scene's up/down); pitch and roll follow from it exactly as for a road normal (``CONVENTIONS.md``:
+``n_cam = R_cam_level @ [0, 1, 0]``, pointing down). The ground-truth directions are not exactly
+orthogonal (87-90 degrees apart), so two horizons can be drawn from them: the line through the two
+horizontal vanishing points ``K d_h1 x K d_h2`` (:attr:`YudFrame.horizon`, the definition of the YUD
+horizon benchmarks whose AUCs the literature reports, e.g. the evaluation code of Kluger et al., GCPR
+2017, ``trueHorizon = cross(tVP1, tVP3)``), and the vanishing line of the vertical,
+``K^-T d_vertical`` (:attr:`YudFrame.horizon_vertical`). They differ by up to a few percent of the
+image height; benchmarks report both.
 """
 
 from __future__ import annotations
@@ -42,9 +48,11 @@ class YudFrame:
     vertical_index : int
         Column of ``vps_cam`` that is the vertical.
     horizon : (3,) float64
-        Ground-truth horizon line, px, ``hypot(a, b) = 1``.
+        Ground-truth horizon line through the two horizontal vanishing points, px, ``hypot(a, b) = 1``.
+    horizon_vertical : (3,) float64
+        The vanishing line of the vertical direction, ``K^-T d_vertical``, px.
     pitch_rad, roll_rad : float
-        Ground-truth attitude per ``CONVENTIONS.md``.
+        Ground-truth attitude per ``CONVENTIONS.md``, from the vertical direction.
     """
 
     name: str
@@ -53,6 +61,7 @@ class YudFrame:
     vps_cam: np.ndarray
     vertical_index: int
     horizon: np.ndarray
+    horizon_vertical: np.ndarray
     pitch_rad: float
     roll_rad: float
 
@@ -133,10 +142,26 @@ def load_frame(root: str | Path, name: str, intr: Intrinsics | None = None) -> Y
     # The files' camera frame has y pointing up (checked against the image's own line segments: with
     # y as stored, every estimated pitch and roll comes out with the opposite sign); ours points down.
     vps = np.diag([1.0, -1.0, 1.0]) @ vps_file
-    iv, horizon, pitch, roll = ground_truth_attitude(vps, intr.K)
-    if not (math.isfinite(pitch) and math.isfinite(roll)):
+    iv, horizon_vertical, pitch, roll = ground_truth_attitude(vps, intr.K)
+    horizon = horizon_through_horizontal_vps(vps, iv, intr.K)
+    if not (math.isfinite(pitch) and math.isfinite(roll) and np.all(np.isfinite(horizon))):
         raise InputError(f"{mat}: ground-truth directions are degenerate")
-    return YudFrame(name, folder / f"{name}.jpg", intr, vps, iv, horizon, pitch, roll)
+    return YudFrame(name, folder / f"{name}.jpg", intr, vps, iv, horizon, horizon_vertical, pitch, roll)
+
+
+def horizon_through_horizontal_vps(vps_cam: np.ndarray, vertical_index: int, K: np.ndarray) -> np.ndarray:
+    """The line through the two horizontal vanishing points ``K d_h1 x K d_h2``, px, ``hypot(a, b) = 1``, ``b >= 0``.
+
+    Parameters
+    ----------
+    vps_cam : (3, 3) float64, columns are directions in the cam frame.
+    vertical_index : the column that is the vertical.
+    K : (3, 3) float64.
+    """
+    K = np.asarray(K, dtype=np.float64)
+    h = [j for j in range(3) if j != vertical_index]
+    line = normalize_line(np.cross(K @ vps_cam[:, h[0]], K @ vps_cam[:, h[1]]))
+    return line if line[1] >= 0 else -line
 
 
 def iter_frames(root: str | Path, split: str = "train") -> Iterator[YudFrame]:

@@ -96,11 +96,14 @@ def test_yud_training_split_horizon_auc(yud_root):
 
     errors = []
     for fr in yud.iter_frames(yud_root, "train"):
+        assert fr.intr.fx == pytest.approx(674.9, abs=0.1) and fr.intr.cx == pytest.approx(306.55, abs=0.01)
+        # The two ground-truth horizons (through the horizontal VPs / of the vertical) nearly agree.
+        assert horizon_error(fr.horizon_vertical, fr.horizon, 640, 480) < 0.1
         att = estimate_attitude(read_image(fr.image_path), fr.intr)
         errors.append(horizon_error(att.horizon, fr.horizon, 640, 480))
     assert len(errors) == 51
-    # Measured 0.88 (BENCHMARKS.md); 0.80 catches a broken estimator, a sign or a frame error.
-    assert horizon_auc(errors) > 0.80
+    # Measured 0.95 (BENCHMARKS.md); 0.85 catches a broken estimator, a sign or a frame error.
+    assert horizon_auc(errors) > 0.85
 
 
 def test_kitti_warp_recovers_known_rotation(kitti_object_root):
