@@ -150,9 +150,9 @@ class AttitudeConfig:
         Whether the lateral direction's segments take part in the orthogonal fit
         (:func:`geomono.vanishing.estimate_manhattan`).
     manhattan_model_error : bool
-        In the fusion of the two tilt estimates, add their disagreement to the orthogonal estimate's
-        variance (trusts the vertical direction more where the scene is not Manhattan). Better on
-        YUD's buildings (horizon AUC 90.1% vs 87.9%), worse on KITTI warps (pitch 0.23 vs 0.05 deg).
+        With ``tilt_from_vertical``: in the fusion of the two tilt estimates, add their disagreement to
+        the orthogonal estimate's variance (trusts the vertical direction more where the scene is not
+        Manhattan). Worse on KITTI warps (median pitch error 0.23 vs 0.05 deg, BENCHMARKS.md).
     """
 
     detector: str = "lsd"
