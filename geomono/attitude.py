@@ -338,9 +338,9 @@ def estimate_attitude(image_bgr: np.ndarray, intr: Intrinsics, config: AttitudeC
                 # directions included) and the vertical direction's own. Where the scene is not exactly
                 # Manhattan they disagree; the more certain one dominates (inverse-variance weights).
                 # The two share the vertical segments, so the fused std is not reduced below the better one.
-                # The orthogonal estimate rests on the Manhattan assumption, the vertical one does not:
-                # their disagreement beyond noise is evidence against the assumption and is added to the
-                # orthogonal estimate's variance (a model-error term measured on the image itself).
+                # With manhattan_model_error: the orthogonal estimate rests on the Manhattan assumption,
+                # the vertical one does not, so their disagreement is added to the orthogonal estimate's
+                # variance (a model-error term measured on the image itself).
                 dp, dr = (pitch - pv, roll - rv) if cfg.manhattan_model_error else (0.0, 0.0)
                 pitch, pitch_std = _fuse_shared(pitch, math.hypot(pitch_std, dp), pv, pv_std)
                 roll, roll_std = _fuse_shared(roll, math.hypot(roll_std, dr), rv, rv_std)
@@ -358,7 +358,10 @@ def estimate_attitude(image_bgr: np.ndarray, intr: Intrinsics, config: AttitudeC
             stds = angle_stds(R, vr.cov_rot)
             if stds is not None:
                 pitch_std = stds[0]
-        reasons.append("roll unobservable: one vanishing point only, no vertical structure")
+        reasons.append(
+            "roll unobservable: one vanishing point only, no vertical structure"
+            + ("" if cfg.roll_prior_deg is not None else " (pitch and yaw assume roll 0)")
+        )
     else:
         reasons.append("pitch and roll unobservable: only a lateral vanishing point")
 
