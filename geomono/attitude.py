@@ -123,8 +123,10 @@ class AttitudeConfig:
         Shortest segment kept, as a fraction of the image diagonal.
     max_segments : int
         Keep at most this many of the longest segments.
-    ransac_iterations : int
-        Hypotheses at most (the adaptive stop may use fewer).
+    ransac_iterations, ransac_min_iterations : int
+        Hypotheses at most and at least (the adaptive stop lies between).
+    ransac_segments : int or None
+        Draw and score hypotheses on this many of the longest segments only (None: all).
     seed : int
         Seed of the RANSAC sampling (same image + seed -> same result).
     inlier_px : float
@@ -141,10 +143,16 @@ class AttitudeConfig:
     mask_fill : bool
         Drop segments that border exact-zero fill (the black border of a warped image).
     tilt_from_vertical : bool
-        When the vertical direction is observed, take pitch and roll from the vertical direction
-        refined on its own inlier segments (the orthogonal frame still labels the segments and gives
-        yaw). Real scenes are rarely exactly Manhattan, and the horizontal directions, often with many
-        more segments, would otherwise pull the vertical. False: pitch and roll of the orthogonal frame.
+        Also refine the vertical direction on its own inlier segments (no orthogonality) and fuse the
+        tilt it gives with the orthogonal frame's by inverse variance (the frame still labels the
+        segments and gives yaw). False (default): pitch and roll of the orthogonal frame.
+    fit_lateral : bool
+        Whether the lateral direction's segments take part in the orthogonal fit
+        (:func:`geomono.vanishing.estimate_manhattan`).
+    manhattan_model_error : bool
+        With ``tilt_from_vertical``: in the fusion of the two tilt estimates, add their disagreement to
+        the orthogonal estimate's variance (trusts the vertical direction more where the scene is not
+        Manhattan). Worse on KITTI warps (median pitch error 0.23 vs 0.05 deg, BENCHMARKS.md).
     """
 
     detector: str = "lsd"
@@ -152,6 +160,8 @@ class AttitudeConfig:
     min_length_frac: float = 0.015
     max_segments: int = 800
     ransac_iterations: int = 512
+    ransac_min_iterations: int = 512
+    ransac_segments: int | None = None
     seed: int = 0
     inlier_px: float = 2.0
     min_vp_inliers: int = 6
@@ -161,7 +171,9 @@ class AttitudeConfig:
     pitch_prior_deg: float | None = None
     pitch_prior_std_deg: float = 1.0
     mask_fill: bool = True
-    tilt_from_vertical: bool = True
+    tilt_from_vertical: bool = False
+    fit_lateral: bool = False
+    manhattan_model_error: bool = False
 
     def __post_init__(self) -> None:
         if self.detector not in ("lsd", "fld"):
@@ -184,6 +196,14 @@ def _fuse(value: float | None, std: float | None, prior: float, prior_std: float
         return value, std if std is not None else float("nan")
     w1, w2 = 1.0 / std**2, 1.0 / prior_std**2
     return (w1 * value + w2 * prior) / (w1 + w2), math.sqrt(1.0 / (w1 + w2))
+
+
+def _fuse_shared(a: float, a_std: float, b: float, b_std: float) -> tuple[float, float]:
+    """Inverse-variance weighted mean of two correlated estimates; std of the better one."""
+    if not (a_std > 0 and b_std > 0):
+        return (a, a_std) if a_std <= b_std else (b, b_std)
+    wa, wb = 1.0 / a_std**2, 1.0 / b_std**2
+    return (wa * a + wb * b) / (wa + wb), min(a_std, b_std)
 
 
 def angle_stds(R_cam_manhattan: np.ndarray, cov_rot: np.ndarray | None) -> tuple[float, float, float] | None:
@@ -287,8 +307,11 @@ def estimate_attitude(image_bgr: np.ndarray, intr: Intrinsics, config: AttitudeC
         rng,
         inlier_px=cfg.inlier_px,
         max_hypotheses=cfg.ransac_iterations,
+        min_hypotheses=cfg.ransac_min_iterations,
         min_vp_inliers=cfg.min_vp_inliers,
         weight_power=cfg.weight_power,
+        fit_lateral=cfg.fit_lateral,
+        ransac_segments=cfg.ransac_segments,
     )
     extra["n_hypotheses"] = int(vr.n_hypotheses)
     if not vr.success:
@@ -309,8 +332,21 @@ def estimate_attitude(image_bgr: np.ndarray, intr: Intrinsics, config: AttitudeC
         if vert and cfg.tilt_from_vertical:
             L = rays.lengths_px
             d_vert, cov_d = refine_direction(R[:, 1], rays, vr.labels == 1, (L / L.max()) ** cfg.weight_power)
-            pitch, roll, pitch_std, roll_std = _tilt_from_direction(d_vert, cov_d)
-            extra["tilt_source"] = "vertical"
+            pv, rv, pv_std, rv_std = _tilt_from_direction(d_vert, cov_d)
+            if (lat or fwd) and pitch_std is not None and pv_std is not None:
+                # Two estimates of the tilt: the orthogonal frame's (vanishing points of the horizontal
+                # directions included) and the vertical direction's own. Where the scene is not exactly
+                # Manhattan they disagree; the more certain one dominates (inverse-variance weights).
+                # The two share the vertical segments, so the fused std is not reduced below the better one.
+                # With manhattan_model_error: the orthogonal estimate rests on the Manhattan assumption,
+                # the vertical one does not, so their disagreement is added to the orthogonal estimate's
+                # variance (a model-error term measured on the image itself).
+                dp, dr = (pitch - pv, roll - rv) if cfg.manhattan_model_error else (0.0, 0.0)
+                pitch, pitch_std = _fuse_shared(pitch, math.hypot(pitch_std, dp), pv, pv_std)
+                roll, roll_std = _fuse_shared(roll, math.hypot(roll_std, dr), rv, rv_std)
+            else:
+                pitch, roll, pitch_std, roll_std = pv, rv, pv_std, rv_std
+            extra["tilt_source"] = "fused" if (lat or fwd) else "vertical"
         if not (lat or fwd):
             yaw = None
             reasons.append("yaw unobservable: vertical structure only, no horizontal vanishing point")
@@ -322,7 +358,10 @@ def estimate_attitude(image_bgr: np.ndarray, intr: Intrinsics, config: AttitudeC
             stds = angle_stds(R, vr.cov_rot)
             if stds is not None:
                 pitch_std = stds[0]
-        reasons.append("roll unobservable: one vanishing point only, no vertical structure")
+        reasons.append(
+            "roll unobservable: one vanishing point only, no vertical structure"
+            + ("" if cfg.roll_prior_deg is not None else " (pitch and yaw assume roll 0)")
+        )
     else:
         reasons.append("pitch and roll unobservable: only a lateral vanishing point")
 

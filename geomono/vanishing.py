@@ -277,9 +277,13 @@ def estimate_manhattan(
     min_inlier_sin: float = np.sin(np.radians(0.5)),
     max_inlier_sin: float = np.sin(np.radians(3.0)),
     max_hypotheses: int = 512,
+    min_hypotheses: int = 128,
     min_vp_inliers: int = 6,
+    min_vp_support: float = 0.05,
     weight_power: float = 2.0,
     refine_rounds: int = 2,
+    fit_lateral: bool = True,
+    ransac_segments: int | None = None,
 ) -> VanishingResult:
     """Fit three orthogonal vanishing directions to lifted segments.
 
@@ -290,10 +294,22 @@ def estimate_manhattan(
     inlier_px : float
         Endpoint tolerance, px: a segment of length L is an inlier below an image angle of about
         ``inlier_px / L`` (clipped to ``[min_inlier_sin, max_inlier_sin]``).
-    max_hypotheses : RANSAC hypotheses at most.
+    max_hypotheses, min_hypotheses : RANSAC hypotheses at most / at least (adaptive stop between).
     min_vp_inliers : a direction with fewer inlier segments is not observed.
+    min_vp_support : float
+        Nor is a direction whose inlier segments make less than this fraction of the total length
+        of all inlier segments: once two directions are fixed, the third has a free angle about them,
+        and a handful of stray short segments always fits some angle.
     weight_power : segment weight ``L ** weight_power`` (2 = inverse variance of the angle).
     refine_rounds : refine, re-assign inliers, refine again.
+    fit_lateral : bool
+        Let the lateral direction's segments pull on the rotation. False: when the vertical and
+        forward directions are both observed, only they are fitted (the lateral one follows by
+        orthogonality and still labels its segments); for scenes whose cross-road lines are not
+        orthogonal to the road (roofs, side streets, vehicles at an angle).
+    ransac_segments : int, optional
+        Draw and score the hypotheses on this many of the longest segments only (speed); labelling
+        and refinement always use every segment.
     """
     N = len(rays)
     empty_labels = -np.ones(N, dtype=int)
@@ -308,15 +324,20 @@ def estimate_manhattan(
     L = rays.lengths_px
     thresholds = np.clip(inlier_px / np.maximum(L, 1e-6), min_inlier_sin, max_inlier_sin)
     weights = (L / L.max()) ** weight_power
+    sub = np.arange(N)
+    if ransac_segments is not None and N > ransac_segments:
+        sub = np.sort(np.argsort(-L, kind="stable")[:ransac_segments])
+    sub_rays = rays.subset(sub)
     result = ransac(
         ManhattanModel(),
-        rays,
-        N,
-        thresholds,
+        sub_rays,
+        len(sub),
+        thresholds[sub],
         rng,
         max_hypotheses=max_hypotheses,
-        weights=np.sqrt(weights) if weight_power > 0 else None,
-        sample_p=L,
+        min_hypotheses=min(min_hypotheses, max_hypotheses),
+        weights=np.sqrt(weights[sub]) if weight_power > 0 else None,
+        sample_p=L[sub],
         min_inliers=min_vp_inliers,
     )
     if not result.success:
@@ -324,10 +345,17 @@ def estimate_manhattan(
     R = canonical_axes(result.params)
     cov, sigma = None, float("nan")
     labels, _ = assign(R, rays, thresholds)
-    for _ in range(max(refine_rounds, 1)):
+
+    def support(labels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         counts = np.bincount(labels[labels >= 0], minlength=3)
-        supported = counts >= min_vp_inliers
+        length = np.bincount(labels[labels >= 0], weights=L[labels >= 0], minlength=3)
+        return counts, (counts >= min_vp_inliers) & (length >= min_vp_support * max(length.sum(), 1e-9))
+
+    for _ in range(max(refine_rounds, 1)):
+        counts, supported = support(labels)
         axes = np.flatnonzero(supported)
+        if not fit_lateral and supported[1] and supported[2]:
+            axes = np.array([1, 2])
         if len(axes) == 0:
             break
         R_body, cov, sigma = refine_rotation(R, rays, labels, weights, axes, huber=float(np.median(thresholds)))
@@ -337,8 +365,7 @@ def estimate_manhattan(
             P = np.round(R_body.T @ R)
             cov = P.T @ cov @ P
         labels, _ = assign(R, rays, thresholds)
-    counts = np.bincount(labels[labels >= 0], minlength=3)
-    supported = counts >= min_vp_inliers
+    counts, supported = support(labels)
     if not supported.any():
         return fail(f"no vanishing point with {min_vp_inliers} inlier segments", result.n_hypotheses)
     return VanishingResult(True, None, R, supported, labels, counts, cov, sigma, result.n_hypotheses)
