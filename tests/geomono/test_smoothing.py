@@ -1,0 +1,150 @@
+import math
+
+import numpy as np
+import pytest
+
+from geomono.smoothing import (
+    AttitudeSmoother,
+    Measurement,
+    SmootherConfig,
+    discrete_model,
+    initial_state,
+    step,
+)
+
+CFG = SmootherConfig()
+STD = math.radians(0.3)
+
+
+def drive(seed, n=400, fps=30.0, offset=(0.02, -0.01), jitter_dt=0.3, outlier_every=0, missing_every=0):
+    """Seeded pitch/roll truth (offset + damped bumps) and noisy measurements at jittered times."""
+    rng = np.random.default_rng(seed)
+    t = np.cumsum(1.0 / fps * (1.0 + jitter_dt * rng.random(n)))
+    truth = np.stack([offset[0] + 0.006 * np.sin(2 * np.pi * 1.1 * t), offset[1] + 0.004 * np.sin(2 * np.pi * 0.8 * t)])
+    meas = []
+    for k in range(n):
+        if missing_every and k % missing_every == missing_every - 1:
+            meas.append(None)
+            continue
+        z = truth[:, k] + rng.normal(0, STD, 2)
+        if outlier_every and k % outlier_every == outlier_every // 2:
+            z = z + np.radians([8.0, -6.0])
+        meas.append(Measurement(float(z[0]), float(z[1]), STD, STD))
+    return t, truth, meas
+
+
+def test_class_and_pure_functions_agree_on_a_drive_with_gaps_outliers_and_partial_frames():
+    t, _, meas = drive(1, outlier_every=37, missing_every=9)
+    meas[50] = Measurement(0.03, None, STD, None)  # pitch only
+    meas[51] = Measurement(None, -0.02, None, STD)  # roll only
+    cfg = SmootherConfig(max_gap_s=0.5)
+    t = t.copy()
+    t[200:] += 1.0  # one long gap -> re-initialisation in both
+    obj, state = AttitudeSmoother(cfg), initial_state()
+    statuses = []
+    for tk, m in zip(t, meas):
+        a = obj.step(tk, m)
+        state, b = step(state, tk, m, cfg)
+        statuses.append(a.status)
+        assert a.status == b.status
+        if a.valid:
+            for name in ("pitch_rad", "roll_rad", "pitch_std_rad", "roll_std_rad", "pitch_offset_rad"):
+                assert getattr(a, name) == pytest.approx(getattr(b, name), abs=1e-13)
+    np.testing.assert_allclose(obj.x, state.x, atol=1e-13)
+    np.testing.assert_allclose(obj.P, state.P, atol=1e-15)
+    assert obj.counts() == {
+        "updates": state.n_updates,
+        "rejected": state.n_rejected,
+        "predict_only": state.n_predict_only,
+        "reinit": state.n_reinit,
+    }
+    assert {"init", "update", "rejected", "predict", "reinit"} <= set(statuses)
+
+
+def test_smoothing_beats_raw_and_rejects_every_outlier():
+    t, truth, meas = drive(2, n=600, outlier_every=50)
+    s = AttitudeSmoother()
+    err_raw, err_smooth, rejected_at = [], [], []
+    for k, (tk, m) in enumerate(zip(t, meas)):
+        out = s.step(tk, m)
+        if out.status == "rejected":
+            rejected_at.append(k)
+        if k >= 60:  # after convergence
+            err_raw.append(m.pitch_rad - truth[0, k])
+            err_smooth.append(out.pitch_rad - truth[0, k])
+    outliers = [k for k in range(600) if k % 50 == 25]
+    assert rejected_at == outliers
+    assert s.counts()["rejected"] == len(outliers)
+    rms_raw = np.sqrt(np.mean(np.square(err_raw)))
+    rms_smooth = np.sqrt(np.mean(np.square(err_smooth)))
+    assert rms_smooth < 0.6 * rms_raw
+
+
+def test_offset_is_kept_apart_from_the_fast_motion():
+    t, truth, meas = drive(3, n=900, offset=(math.radians(2.0), math.radians(-1.0)))
+    s = AttitudeSmoother()
+    for tk, m in zip(t, meas):
+        out = s.step(tk, m)
+    assert out.pitch_offset_rad == pytest.approx(math.radians(2.0), abs=math.radians(0.15))
+    assert out.roll_offset_rad == pytest.approx(math.radians(-1.0), abs=math.radians(0.15))
+
+
+def test_predict_only_steps_grow_the_uncertainty_and_a_long_gap_restarts():
+    s = AttitudeSmoother(SmootherConfig(max_gap_s=1.0))
+    assert s.step(0.0, None).status == "uninitialised"
+    assert not s.step(0.0, None).valid
+    assert s.step(0.1, Measurement(0.01, 0.0, STD, STD)).status == "init"
+    first = s.step(0.2, Measurement(0.01, 0.0, STD, STD))
+    stds = [s.step(0.2 + 0.1 * k, None).pitch_std_rad for k in range(1, 6)]
+    # grows, then saturates: the fast part is a stationary process, the offset a slow random walk
+    assert first.pitch_std_rad < stds[0] < stds[1] < stds[2]
+    assert max(stds) < math.hypot(CFG.init_offset_std_rad, CFG.fast_std_rad)
+    assert s.step(3.0, None).status == "uninitialised"
+    assert s.step(3.1, Measurement(0.05, 0.0, STD, STD)).status == "reinit"
+    assert s.counts()["reinit"] == 1
+
+
+def test_a_run_of_rejections_reinitialises_on_a_lasting_jump():
+    cfg = SmootherConfig(max_consecutive_rejects=5)
+    s = AttitudeSmoother(cfg)
+    for k in range(30):
+        s.step(k / 30, Measurement(0.0, 0.0, STD, STD))
+    statuses = [s.step(1 + k / 30, Measurement(0.2, 0.0, STD, STD)).status for k in range(8)]
+    assert statuses[:5] == ["rejected"] * 5 and statuses[5] == "reinit"
+    assert s.step(2.0, Measurement(0.2, 0.0, STD, STD)).pitch_rad == pytest.approx(0.2, abs=0.01)
+
+
+def test_discrete_model_composes_over_variable_time_steps():
+    F1, Q1 = discrete_model(0.013, CFG)
+    F2, Q2 = discrete_model(0.029, CFG)
+    F12, Q12 = discrete_model(0.042, CFG)
+    np.testing.assert_allclose(F2 @ F1, F12, atol=1e-12)
+    np.testing.assert_allclose(F2 @ Q1 @ F2.T + Q2, Q12, atol=1e-14)
+    F0, Q0 = discrete_model(0.0, CFG)
+    np.testing.assert_allclose(F0, np.eye(3), atol=1e-15)
+    np.testing.assert_allclose(Q0, 0, atol=1e-18)
+
+
+def test_stationary_spread_of_the_fast_part_matches_the_config():
+    # iterate the covariance of the fast part to steady state: its std must equal fast_std_rad
+    F, Q = discrete_model(0.05, CFG)
+    P = np.zeros((3, 3))
+    for _ in range(4000):
+        P = F @ P @ F.T + Q
+    assert math.sqrt(P[1, 1]) == pytest.approx(CFG.fast_std_rad, rel=1e-3)
+
+
+def test_same_input_same_output():
+    t, _, meas = drive(4, outlier_every=20, missing_every=5)
+    runs = []
+    for _ in range(2):
+        s = AttitudeSmoother()
+        runs.append([s.step(tk, m) for tk, m in zip(t, meas)])
+    assert runs[0] == runs[1]
+
+
+def test_bad_config_is_refused():
+    with pytest.raises(ValueError):
+        SmootherConfig(gate_probability=1.5)
+    with pytest.raises(ValueError):
+        SmootherConfig(fast_freq_hz=0.0)
