@@ -1,0 +1,180 @@
+"""``geomono intrinsics IMAGES... --pattern 9x6 --out FILE``: chessboard calibration with OpenCV.
+
+FILE is a KITTI-style calib (``P0``..``P3`` = ``[K | 0]``) that every ``--calib`` accepts, plus a
+``D:`` line of OpenCV distortion coefficients (k1 k2 p1 p2 k3) and ``image_size:`` (width height, px).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from geomono.errors import ImageReadError, InputError
+
+
+@dataclass(frozen=True)
+class ChessboardCalibration:
+    """Result of a chessboard calibration.
+
+    Attributes
+    ----------
+    K : (3, 3) float64, px.
+    dist : (5,) float64, OpenCV coefficients k1 k2 p1 p2 k3.
+    rms_px : float, RMS reprojection error, px.
+    image_size : (width, height), px.
+    found : list of Path, images where the board was found.
+    missed : list of Path, images where it was not.
+    """
+
+    K: np.ndarray
+    dist: np.ndarray
+    rms_px: float
+    image_size: tuple[int, int]
+    found: list[Path]
+    missed: list[Path]
+
+
+def parse_pattern(text: str) -> tuple[int, int]:
+    """``"9x6"`` -> (9, 6) inner corners (columns, rows)."""
+    try:
+        cols, rows = (int(x) for x in text.lower().split("x"))
+    except ValueError:
+        raise InputError(f"--pattern must look like 9x6 (inner corners), got {text!r}") from None
+    if cols < 2 or rows < 2:
+        raise InputError(f"--pattern needs at least 2x2 inner corners, got {text!r}")
+    return cols, rows
+
+
+def calibrate_chessboard(paths: list[Path], pattern: tuple[int, int], square: float = 1.0) -> ChessboardCalibration:
+    """Find the board in each image and fit ``K`` and distortion (``cv2.calibrateCamera``).
+
+    Raises
+    ------
+    InputError
+        When no image is readable, images differ in size, or no board is found.
+    """
+    import cv2
+
+    from geomono.images import read_image, to_gray
+
+    cols, rows = pattern
+    obj = np.zeros((rows * cols, 3), np.float32)
+    obj[:, :2] = np.mgrid[0:cols, 0:rows].T.reshape(-1, 2) * square
+    obj_points, img_points, found, missed = [], [], [], []
+    size = None
+    criteria = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 30, 1e-3)
+    unreadable = []
+    for path in paths:
+        try:
+            gray = to_gray(read_image(path))
+        except ImageReadError:
+            unreadable.append(path)
+            continue
+        h, w = gray.shape
+        if size is None:
+            size = (w, h)
+        elif (w, h) != size:
+            if w >= size[0] and h >= size[1] and w - size[0] <= 4 and h - size[1] <= 4:
+                # a few pixels more at the right/bottom (1281x721 in the Udacity set): cropping there
+                # keeps the top-left origin, so K is unchanged
+                gray = gray[: size[1], : size[0]]
+            else:
+                print(
+                    f"geomono intrinsics: skipping {path.name}: size {w}x{h} differs from {size[0]}x{size[1]}",
+                    file=sys.stderr,
+                )
+                missed.append(path)
+                continue
+        ok, corners = cv2.findChessboardCorners(gray, (cols, rows), None)
+        if not ok:
+            missed.append(path)
+            continue
+        corners = cv2.cornerSubPix(gray, corners, (11, 11), (-1, -1), criteria)
+        obj_points.append(obj)
+        img_points.append(corners)
+        found.append(path)
+    if size is None:
+        raise InputError(f"none of the {len(paths)} images could be read")
+    if unreadable:
+        print(f"geomono intrinsics: warning: {len(unreadable)} unreadable image(s): {unreadable[0]}", file=sys.stderr)
+    if not found:
+        raise InputError(f"no {cols}x{rows} chessboard found in any of the {len(paths)} images")
+    rms, K, dist, _, _ = cv2.calibrateCamera(obj_points, img_points, size, None, None)
+    return ChessboardCalibration(
+        K=np.asarray(K, np.float64),
+        dist=np.asarray(dist, np.float64).ravel(),
+        rms_px=float(rms),
+        image_size=size,
+        found=found,
+        missed=missed,
+    )
+
+
+def write_intrinsics_file(path: Path, calib: ChessboardCalibration) -> None:
+    """Write the calib file (``P0..P3``, ``R0_rect``, ``D``, ``image_size``)."""
+    from geomono.camera import Intrinsics
+    from geomono.kitti import calib_from_intrinsics, write_calib
+
+    w, h = calib.image_size
+    matrices = calib_from_intrinsics(Intrinsics.from_K(calib.K, w, h))
+    matrices["D"] = calib.dist
+    matrices["image_size"] = np.array([w, h], np.float64)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    write_calib(path, matrices)
+
+
+def _expand(items: list[str]) -> list[Path]:
+    from geomono.inputs import list_images
+
+    paths: list[Path] = []
+    for item in items:
+        p = Path(item)
+        if p.is_dir():
+            paths.extend(list_images(p))
+        elif p.is_file():
+            paths.append(p)
+        else:
+            raise InputError(f"{p}: no such file or folder")
+    if not paths:
+        raise InputError("no input images")
+    return paths
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the command."""
+    pattern = parse_pattern(args.pattern)
+    if args.square_m is not None and args.square_m <= 0:
+        raise InputError(f"--square-m must be > 0, got {args.square_m}")
+    paths = _expand(args.images)
+    calib = calibrate_chessboard(paths, pattern, args.square_m or 1.0)
+    out = Path(args.out)
+    write_intrinsics_file(out, calib)
+    K, d = calib.K, calib.dist
+    print(f"boards found: {len(calib.found)} of {len(paths)} images")
+    print(f"RMS reprojection error: {calib.rms_px:.3f} px")
+    print(
+        f"fx={K[0, 0]:.2f} fy={K[1, 1]:.2f} cx={K[0, 2]:.2f} cy={K[1, 2]:.2f} px, "
+        f"image {calib.image_size[0]}x{calib.image_size[1]}"
+    )
+    print("distortion k1 k2 p1 p2 k3: " + " ".join(f"{v:.5f}" for v in d))
+    print(f"wrote {out}")
+    return 0
+
+
+def add_parser(subparsers) -> None:
+    """Register ``geomono intrinsics``."""
+    p = subparsers.add_parser(
+        "intrinsics",
+        help="chessboard calibration to a calib file every --calib accepts",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("images", nargs="+", metavar="IMAGES", help="chessboard images or folders of them")
+    p.add_argument("--pattern", default="9x6", help="inner corners, columns x rows (default 9x6)")
+    p.add_argument("--square-m", type=float, default=None, help="square size in metres (does not change K)")
+    p.add_argument("--out", required=True, metavar="FILE", help="calib file to write")
+    p.set_defaults(func=run)

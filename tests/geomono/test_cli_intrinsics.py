@@ -1,0 +1,42 @@
+import numpy as np
+import pytest
+
+from geomono.kitti import distortion_from_calib, intrinsics_from_calib, read_calib
+
+
+def test_udacity_chessboards_give_the_known_camera(cli, dashcam_root, tmp_path):
+    images = dashcam_root / "udacity_advanced_lane_lines" / "camera_cal"
+    out = tmp_path / "cam.txt"
+    res = cli("intrinsics", images, "--pattern", "9x6", "--out", out)
+    assert res.returncode == 0, res.stderr
+    assert "boards found: 17 of 20" in res.stdout
+    rms = float(res.stdout.split("RMS reprojection error:")[1].split()[0])
+    assert 0.3 < rms < 1.5
+    intr = intrinsics_from_calib(out, 1280, 720)
+    assert intr.fx == pytest.approx(1156, abs=10)
+    assert intr.cx == pytest.approx(671, abs=10)
+    assert intr.cy == pytest.approx(389, abs=10)
+    d = distortion_from_calib(out)
+    assert d.shape == (5,) and d[0] < -0.1  # strong barrel distortion of that lens
+    assert np.allclose(read_calib(out)["image_size"], [1280, 720])
+
+
+def test_no_board_is_a_one_line_error(cli, tmp_path):
+    import cv2
+
+    cv2.imwrite(str(tmp_path / "plain.png"), np.full((120, 160, 3), 128, np.uint8))
+    res = cli("intrinsics", tmp_path / "plain.png", "--out", tmp_path / "c.txt")
+    assert res.returncode == 1
+    assert "no 9x6 chessboard found" in res.stderr and "Traceback" not in res.stderr
+    assert not (tmp_path / "c.txt").exists()
+
+
+def test_unreadable_images_and_bad_pattern_are_one_line_errors(cli, tmp_path):
+    bad = tmp_path / "broken.jpg"
+    bad.write_bytes(b"not a jpeg")
+    res = cli("intrinsics", bad, "--out", tmp_path / "c.txt")
+    assert res.returncode == 1 and "could be read" in res.stderr and "Traceback" not in res.stderr
+    res = cli("intrinsics", bad, "--pattern", "nine", "--out", tmp_path / "c.txt")
+    assert res.returncode == 1 and "--pattern" in res.stderr
+    res = cli("intrinsics", tmp_path / "missing.jpg", "--out", tmp_path / "c.txt")
+    assert res.returncode == 1 and "no such file" in res.stderr
