@@ -1,16 +1,349 @@
-"""Video writing with PyAV (H.264 in mp4, ``yuv420p``; even frame sizes are padded).
+"""Frame sources and video writing (PyAV).
 
+Sources (:func:`open_source`): video files (mp4, avi, mkv, mov ...; timestamps from the container's
+presentation times, not from a frame count), folders of images (times from a nominal rate), and KITTI
+odometry sequence folders (``image_2/`` or ``image_0/`` plus ``times.txt``; the frame number is the file
+name). Every source yields :class:`Frame` objects; a corrupt or truncated input yields what can be
+decoded and its :class:`SourceReport` says what could not.
+
+Writing: :class:`VideoWriter` (H.264 in mp4, ``yuv420p``; odd frame sizes are padded).
 Frames are (H, W, 3) uint8 BGR as everywhere in geomono.
 """
 
 from __future__ import annotations
 
+import math
+from collections.abc import Iterator
+from dataclasses import dataclass
 from fractions import Fraction
 from pathlib import Path
 
 import numpy as np
 
-from geomono.errors import VideoError
+from geomono.errors import ImageReadError, InputError, VideoError
+
+VIDEO_SUFFIXES = (".mp4", ".avi", ".mkv", ".mov", ".m4v", ".webm", ".mpg", ".mpeg", ".ts")
+#: Rate given to a folder of images when none is known, Hz (KITTI's cameras run at 10 Hz).
+DEFAULT_IMAGE_FOLDER_FPS = 10.0
+
+
+@dataclass(frozen=True)
+class Frame:
+    """One decoded frame.
+
+    Attributes
+    ----------
+    index : int
+        Frame number in the source (decode order of a video, position in a folder, the file number of
+        a KITTI sequence), 0-based.
+    t_s : float
+        Presentation time, seconds from the start of the source.
+    image : (H, W, 3) uint8 BGR
+    name : str
+        ``NNNNNN`` (the index) for videos, the file's stem for images.
+    """
+
+    index: int
+    t_s: float
+    image: np.ndarray
+    name: str
+
+
+@dataclass(frozen=True)
+class SourceReport:
+    """What a source could and could not decode (so far).
+
+    Attributes
+    ----------
+    frames_read : int
+        Frames decoded, selected or not.
+    frames_failed : int
+        Frames that could not be decoded: unreadable images, corrupt packets, and frames the container
+        announces but that never came (a truncated file).
+    frames_expected : int or None
+        Frames the container or folder announces.
+    errors : tuple of str
+        One message per failure (at most the first 50 kept).
+    """
+
+    frames_read: int
+    frames_failed: int
+    frames_expected: int | None
+    errors: tuple[str, ...]
+
+
+def selected(index: int, start: int, stride: int) -> bool:
+    """True when frame ``index`` is in the selection ``start, start + stride, ...``."""
+    return index >= start and (index - start) % stride == 0
+
+
+class FrameSource:
+    """Base of the frame sources; iterate with :meth:`frames`.
+
+    Attributes
+    ----------
+    path : Path
+    kind : str (``video``, ``images``, ``kitti_sequence``)
+    fps : float, nominal frame rate, Hz.
+    frames_expected : int or None
+    calib_path : Path or None, the source's own calib file (KITTI sequences).
+    """
+
+    kind = "?"
+
+    def __init__(self, path: Path) -> None:
+        self.path = Path(path)
+        self.fps = DEFAULT_IMAGE_FOLDER_FPS
+        self.frames_expected: int | None = None
+        self.calib_path: Path | None = None
+        self._read = 0
+        self._failed = 0
+        self._errors: list[str] = []
+
+    def _error(self, message: str, count: int = 1) -> None:
+        self._failed += count
+        if len(self._errors) < 50:
+            self._errors.append(message)
+
+    def report(self) -> SourceReport:
+        """Decoding report of the frames iterated so far."""
+        return SourceReport(self._read, self._failed, self.frames_expected, tuple(self._errors))
+
+    def _iter_all(self, want) -> Iterator[tuple[int, float, np.ndarray | None, str]]:
+        raise NotImplementedError
+
+    def frames(self, start: int = 0, stride: int = 1, max_frames: int | None = None) -> Iterator[Frame]:
+        """Yield the selected frames: indices ``start, start + stride, ...``, at most ``max_frames``.
+
+        Frames outside the selection are decoded (a video cannot skip) but not converted.
+        """
+        if start < 0 or stride < 1 or (max_frames is not None and max_frames < 0):
+            raise InputError(f"bad frame selection: start={start} stride={stride} max_frames={max_frames}")
+        if max_frames == 0:
+            return
+        count = 0
+        gen = self._iter_all(lambda i: selected(i, start, stride))
+        try:
+            for index, t_s, image, name in gen:
+                if image is None:
+                    continue
+                yield Frame(index, t_s, image, name)
+                count += 1
+                if max_frames is not None and count >= max_frames:
+                    return
+        finally:
+            gen.close()
+
+    def estimated_count(self, start: int = 0, stride: int = 1, max_frames: int | None = None) -> int | None:
+        """Number of frames :meth:`frames` should yield, from the announced count (None if unknown)."""
+        if self.frames_expected is None:
+            return max_frames
+        n = max(0, math.ceil((self.frames_expected - start) / stride))
+        return n if max_frames is None else min(n, max_frames)
+
+
+class VideoSource(FrameSource):
+    """A video file decoded with PyAV; times are the frames' presentation times minus the stream's start."""
+
+    kind = "video"
+
+    def __init__(self, path: Path) -> None:
+        super().__init__(path)
+        import av
+
+        if not self.path.is_file():
+            raise InputError(f"{self.path}: no such video file")
+        try:
+            with av.open(str(self.path)) as container:
+                if not container.streams.video:
+                    raise VideoError(f"{self.path}: no video stream")
+                stream = container.streams.video[0]
+                rate = stream.average_rate or stream.guessed_rate
+                self.fps = float(rate) if rate else 25.0
+                self.frames_expected = int(stream.frames) or None
+                if self.frames_expected is None and stream.duration and stream.time_base:
+                    self.frames_expected = int(round(float(stream.duration * stream.time_base) * self.fps)) or None
+                self.width, self.height = stream.codec_context.width, stream.codec_context.height
+        except av.FFmpegError as exc:
+            raise VideoError(f"{self.path}: cannot open video ({exc})") from None
+
+    def _iter_all(self, want):
+        import av
+
+        container = av.open(str(self.path))
+        try:
+            stream = container.streams.video[0]
+            stream.thread_type = "AUTO"
+            tb = stream.time_base
+            t0 = stream.start_time or 0
+            index = 0
+
+            def emit(frame):
+                nonlocal index
+                if frame.pts is not None and tb is not None:
+                    t_s = float((frame.pts - t0) * tb)
+                else:
+                    t_s = index / self.fps
+                    if index == 0:
+                        self._errors.append("frames carry no timestamps: times from the nominal rate")
+                self._read += 1
+                item = (index, t_s, frame.to_ndarray(format="bgr24") if want(index) else None, f"{index:06d}")
+                index += 1
+                return item
+
+            packets = container.demux(stream)
+            while True:
+                try:
+                    packet = next(packets)
+                except StopIteration:
+                    break
+                except av.FFmpegError as exc:
+                    self._error(f"demuxing stopped after frame {index}: {exc}", 0)
+                    break
+                try:
+                    decoded = packet.decode()
+                except av.FFmpegError as exc:
+                    self._error(f"packet at pts {packet.pts} could not be decoded: {exc}")
+                    continue
+                for frame in decoded:
+                    yield emit(frame)
+            if self.frames_expected is not None and index < self.frames_expected:
+                missing = self.frames_expected - index - self._failed
+                if missing > 0:
+                    self._error(
+                        f"decoded {index} of the {self.frames_expected} frames the container announces "
+                        "(truncated or corrupt file)",
+                        missing,
+                    )
+        finally:
+            container.close()
+
+
+class ImageFolderSource(FrameSource):
+    """A folder of images in name order; ``t_s = position / fps``."""
+
+    kind = "images"
+
+    def __init__(self, path: Path, fps: float | None = None, images: list[Path] | None = None) -> None:
+        super().__init__(path)
+        from geomono.inputs import list_images
+
+        self.images = images if images is not None else list_images(self.path)
+        if not self.images:
+            raise InputError(f"{self.path}: folder holds no images")
+        self.fps = float(fps) if fps else DEFAULT_IMAGE_FOLDER_FPS
+        self.frames_expected = len(self.images)
+
+    def _indexed(self) -> list[tuple[int, float, Path]]:
+        return [(i, i / self.fps, p) for i, p in enumerate(self.images)]
+
+    def _iter_all(self, want):
+        from geomono.images import read_image
+
+        for index, t_s, path in self._indexed():
+            if not want(index):
+                continue  # images are independent: no need to read frames outside the selection
+            try:
+                image = read_image(path)
+            except ImageReadError as exc:
+                self._error(str(exc))
+                continue
+            self._read += 1
+            yield index, t_s, image, path.stem
+
+
+class KittiSequenceSource(ImageFolderSource):
+    """A KITTI odometry sequence folder: ``image_2/`` (else ``image_0/``), ``times.txt``, optional ``calib.txt``.
+
+    The frame number is the file's number (``000435.png`` -> 435) and its time is line 435 of ``times.txt``.
+    """
+
+    kind = "kitti_sequence"
+
+    def __init__(self, path: Path) -> None:
+        from geomono.inputs import list_images
+
+        path = Path(path)
+        folder = path / "image_2" if (path / "image_2").is_dir() else path / "image_0"
+        images = list_images(folder) if folder.is_dir() else []
+        if not images:
+            raise InputError(f"{path}: KITTI sequence without images in image_2/ or image_0/")
+        super().__init__(path, images=images)
+        self.times_s = read_times(path / "times.txt")
+        self.calib_path = path / "calib.txt" if (path / "calib.txt").is_file() else None
+        if len(self.times_s) > 1:
+            self.fps = float(1.0 / np.median(np.diff(self.times_s)))
+        self.frames_expected = None  # sparse folders are common; count from the files
+        self._items = []
+        for p in images:
+            if not p.stem.isdigit():
+                raise InputError(f"{p}: KITTI sequence images are named by frame number (000123.png)")
+            n = int(p.stem)
+            if n >= len(self.times_s):
+                raise InputError(f"{p}: frame {n} has no line in times.txt ({len(self.times_s)} lines)")
+            self._items.append((n, float(self.times_s[n]), p))
+        self.frames_expected = len(self._items)
+
+    def _indexed(self):
+        return self._items
+
+    def estimated_count(self, start: int = 0, stride: int = 1, max_frames: int | None = None) -> int | None:
+        """Number of selected frames (exact: the file names are known)."""
+        n = sum(selected(i, start, stride) for i, _, _ in self._items)
+        return n if max_frames is None else min(n, max_frames)
+
+
+def read_times(path: Path) -> np.ndarray:
+    """KITTI ``times.txt``: (N,) float64 seconds, one a line."""
+    try:
+        values = np.loadtxt(path, dtype=np.float64, ndmin=1)
+    except FileNotFoundError:
+        raise InputError(f"{path}: times.txt not found") from None
+    except ValueError as exc:
+        raise InputError(f"{path}: not one time a line ({exc})") from None
+    if values.ndim != 1 or not np.all(np.isfinite(values)):
+        raise InputError(f"{path}: not one finite time a line")
+    return values
+
+
+def is_kitti_sequence(path: Path) -> bool:
+    """True for a folder with ``times.txt`` and ``image_2/`` or ``image_0/``."""
+    return (
+        path.is_dir()
+        and (path / "times.txt").is_file()
+        and ((path / "image_2").is_dir() or (path / "image_0").is_dir())
+    )
+
+
+def is_video_file(path: Path) -> bool:
+    """True for a file whose suffix names a video container."""
+    return path.suffix.lower() in VIDEO_SUFFIXES
+
+
+def open_source(path: str | Path, fps: float | None = None) -> FrameSource:
+    """The frame source for a video file, a KITTI sequence folder or a folder of images.
+
+    Parameters
+    ----------
+    fps : rate of a folder of images, Hz (default :data:`DEFAULT_IMAGE_FOLDER_FPS`); ignored otherwise.
+
+    Raises
+    ------
+    InputError, VideoError
+        For a path that does not exist, is of no known kind, or a video that cannot be opened at all.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise InputError(f"{path}: no such file or folder")
+    if path.is_dir():
+        if is_kitti_sequence(path):
+            return KittiSequenceSource(path)
+        if (path / "image_2").is_dir() and not any(p.is_file() for p in path.iterdir()):
+            return ImageFolderSource(path / "image_2", fps)
+        return ImageFolderSource(path, fps)
+    if is_video_file(path):
+        return VideoSource(path)
+    raise InputError(f"{path}: not a video ({', '.join(VIDEO_SUFFIXES)}) nor a folder of images")
 
 
 class VideoWriter:
@@ -21,16 +354,21 @@ class VideoWriter:
     path : output file (``.mp4``, ``.mkv``, ``.avi``).
     fps : frames per second.
     codec : PyAV codec name (default ``libx264``; ``mpeg4`` when unavailable).
+    fragmented : write a fragmented mp4 (``frag_keyframe+empty_moov``, a key frame every second),
+        playable up to its last complete fragment even when the writing process is killed.
     """
 
-    def __init__(self, path: str | Path, fps: float, codec: str = "libx264", crf: int = 23) -> None:
+    def __init__(
+        self, path: str | Path, fps: float, codec: str = "libx264", crf: int = 23, fragmented: bool = False
+    ) -> None:
         import av
 
         self.path = Path(path)
         self.fps = fps
         self._av = av
+        options = {"movflags": "frag_keyframe+empty_moov", "flush_packets": "1"} if fragmented else {}
         try:
-            self._container = av.open(str(self.path), mode="w")
+            self._container = av.open(str(self.path), mode="w", options=options)
         except (OSError, av.FFmpegError) as exc:
             raise VideoError(f"{self.path}: cannot open for writing ({exc})") from None
         rate = Fraction(fps).limit_denominator(1001)
@@ -41,6 +379,8 @@ class VideoWriter:
         except (ValueError, av.FFmpegError):
             self._stream = self._container.add_stream("mpeg4", rate=rate)
         self._stream.pix_fmt = "yuv420p"
+        if fragmented:  # a key frame (and so a fragment) every second
+            self._stream.codec_context.gop_size = max(1, int(round(fps)))
         self._size: tuple[int, int] | None = None
         self.frames_written = 0
 

@@ -1,0 +1,144 @@
+import shutil
+from fractions import Fraction
+
+import cv2
+import numpy as np
+import pytest
+
+from geomono.errors import InputError, VideoError
+from geomono.video import KittiSequenceSource, VideoSource, VideoWriter, open_source
+
+CLIP = ("udacity_lanelines_p1", "test_videos", "solidWhiteRight.mp4")
+
+
+def test_real_clip_decodes_every_frame_with_container_times(dashcam_root):
+    src = open_source(dashcam_root.joinpath(*CLIP))
+    assert isinstance(src, VideoSource) and src.fps == pytest.approx(25.0)
+    frames = list(src.frames())
+    assert len(frames) == 221 and src.report().frames_failed == 0
+    assert frames[0].image.shape == (540, 960, 3) and frames[0].image.dtype == np.uint8
+    assert [f.index for f in frames] == list(range(221))
+    t = np.array([f.t_s for f in frames])
+    assert t[0] == 0.0 and np.allclose(np.diff(t), 0.04)
+    assert frames[7].name == "000007"
+
+
+def test_selection_start_stride_max_frames(dashcam_root):
+    src = open_source(dashcam_root.joinpath(*CLIP))
+    frames = list(src.frames(start=10, stride=3, max_frames=5))
+    assert [f.index for f in frames] == [10, 13, 16, 19, 22]
+    assert frames[1].t_s == pytest.approx(13 * 0.04)
+    assert src.estimated_count(10, 3, 5) == 5 and src.estimated_count(10, 3) == 71
+    with pytest.raises(InputError):
+        list(src.frames(stride=0))
+
+
+def test_truncated_clip_yields_what_decodes_and_reports_the_rest(dashcam_root, tmp_path):
+    clip = dashcam_root.joinpath(*CLIP)
+    data = clip.read_bytes()
+    cut = tmp_path / "cut.mp4"
+    cut.write_bytes(data[: len(data) // 2])
+    src = open_source(cut)
+    frames = list(src.frames())
+    rep = src.report()
+    assert 50 < len(frames) < 200
+    assert rep.frames_read == len(frames)
+    assert rep.frames_failed == 221 - len(frames)
+    assert any("221" in e for e in rep.errors)
+    # the frames that did decode are the original's
+    full = next(iter(open_source(clip).frames(start=len(frames) // 2, max_frames=1)))
+    assert np.array_equal(frames[len(frames) // 2].image, full.image)
+    # a file cut inside its header cannot be opened at all: one clear error
+    head = tmp_path / "head.mp4"
+    head.write_bytes(data[:2000])
+    with pytest.raises(VideoError, match="cannot open video"):
+        open_source(head)
+
+
+def test_times_come_from_the_container_not_the_frame_count(tmp_path):
+    import av
+
+    path = tmp_path / "vfr.mkv"
+    times_ms = [0, 40, 80, 200, 240, 1000, 1040]
+    with av.open(str(path), mode="w") as c:
+        s = c.add_stream("mpeg4", rate=25)
+        s.width, s.height, s.pix_fmt = 64, 48, "yuv420p"
+        s.codec_context.time_base = Fraction(1, 1000)
+        for k, t in enumerate(times_ms):
+            f = av.VideoFrame.from_ndarray(np.full((48, 64, 3), 30 * k, np.uint8), format="bgr24")
+            f.pts, f.time_base = t, Fraction(1, 1000)
+            for p in s.encode(f):
+                c.mux(p)
+        for p in s.encode():
+            c.mux(p)
+    frames = list(open_source(path).frames())
+    assert [f.index for f in frames] == list(range(7))
+    assert [f.t_s for f in frames] == pytest.approx([t / 1000 for t in times_ms], abs=1e-3)
+
+
+def test_image_folder_reports_an_unreadable_image(tmp_path):
+    for k in range(4):
+        cv2.imwrite(str(tmp_path / f"img_{k:02d}.png"), np.full((20, 30, 3), 40 * k, np.uint8))
+    (tmp_path / "img_02.png").write_bytes(b"broken")
+    src = open_source(tmp_path, fps=5.0)
+    frames = list(src.frames())
+    assert [(f.index, f.t_s, f.name) for f in frames] == [(0, 0.0, "img_00"), (1, 0.2, "img_01"), (3, 0.6, "img_03")]
+    rep = src.report()
+    assert rep.frames_failed == 1 and "img_02.png" in rep.errors[0]
+    assert int(frames[2].image[0, 0, 0]) == 120
+
+
+def test_kitti_sequence_folder_takes_frame_numbers_and_times_txt(odometry_root, tmp_path):
+    seq = odometry_root / "sequences" / "06"
+    src = open_source(seq)
+    assert isinstance(src, KittiSequenceSource)
+    frames = list(src.frames())
+    times = np.loadtxt(seq / "times.txt")
+    assert [f.index for f in frames] == [12, 13, 14, 17]
+    assert [f.t_s for f in frames] == pytest.approx(times[[12, 13, 14, 17]])
+    assert frames[0].image.shape == (370, 1226, 3)
+    assert [f.index for f in src.frames(start=13, stride=2)] == [13, 17]
+    # grey image_0 only
+    grey = tmp_path / "seq"
+    (grey / "image_0").mkdir(parents=True)
+    shutil.copy(seq / "times.txt", grey / "times.txt")
+    for p in (seq / "image_0").iterdir():
+        shutil.copy(p, grey / "image_0" / p.name)
+    frames = list(open_source(grey).frames())
+    assert [f.index for f in frames] == [435, 436] and frames[0].image.shape[2] == 3
+
+
+def test_bad_inputs_are_clear_errors(tmp_path):
+    with pytest.raises(InputError, match="no such"):
+        open_source(tmp_path / "nothing.mp4")
+    (tmp_path / "notes.txt").write_text("x")
+    with pytest.raises(InputError, match="not a video"):
+        open_source(tmp_path / "notes.txt")
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    with pytest.raises(InputError, match="no images"):
+        open_source(empty)
+
+
+def test_fragmented_writer_output_survives_a_killed_process(tmp_path):
+    import os
+    import subprocess
+    import sys
+
+    import av
+
+    from tests.conftest import REPO_ROOT
+
+    path = tmp_path / "frag.mp4"
+    code = (
+        "import os, numpy as np\n"
+        "from geomono.video import VideoWriter\n"
+        f"w = VideoWriter({str(path)!r}, fps=10, fragmented=True)\n"
+        "for i in range(45): w.write(np.full((48, 64, 3), i * 5, np.uint8))\n"
+        "os._exit(0)\n"  # no close(): as if killed
+    )
+    env = dict(os.environ, PYTHONPATH=str(REPO_ROOT))
+    subprocess.run([sys.executable, "-c", code], check=True, env=env, timeout=60)
+    with av.open(str(path)) as c:
+        n = sum(1 for _ in c.decode(video=0))
+    assert 20 <= n <= 45  # everything up to the last complete one-second fragment
