@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from geomono.errors import InputError, VideoError
-from geomono.video import KittiSequenceSource, VideoSource, VideoWriter, open_source
+from geomono.video import KittiSequenceSource, VideoSource, open_source
 
 CLIP = ("udacity_lanelines_p1", "test_videos", "solidWhiteRight.mp4")
 
