@@ -32,7 +32,7 @@ from filterpy.kalman import KalmanFilter
 from filterpy.kalman import predict as kf_predict
 from filterpy.kalman import update as kf_update
 from scipy.linalg import expm
-from scipy.stats import chi2
+from scipy.special import chdtri
 
 ANGLES = ("pitch", "roll")
 #: Measurement matrix of one angle: z = offset + fast.
@@ -85,7 +85,7 @@ class SmootherConfig:
 
     def gate_threshold(self, dof: int) -> float:
         """Squared Mahalanobis distance above which a measurement with ``dof`` angles is rejected."""
-        return float(chi2.ppf(self.gate_probability, dof))
+        return float(chdtri(dof, 1.0 - self.gate_probability))  # chi-square quantile
 
 
 @lru_cache(maxsize=256)

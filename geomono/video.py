@@ -354,12 +354,19 @@ class VideoWriter:
     path : output file (``.mp4``, ``.mkv``, ``.avi``).
     fps : frames per second.
     codec : PyAV codec name (default ``libx264``; ``mpeg4`` when unavailable).
+    preset : libx264 speed preset (``ultrafast`` .. ``veryslow``).
     fragmented : write a fragmented mp4 (``frag_keyframe+empty_moov``, a key frame every second),
         playable up to its last complete fragment even when the writing process is killed.
     """
 
     def __init__(
-        self, path: str | Path, fps: float, codec: str = "libx264", crf: int = 23, fragmented: bool = False
+        self,
+        path: str | Path,
+        fps: float,
+        codec: str = "libx264",
+        crf: int = 23,
+        fragmented: bool = False,
+        preset: str = "veryfast",
     ) -> None:
         import av
 
@@ -375,7 +382,7 @@ class VideoWriter:
         try:
             self._stream = self._container.add_stream(codec, rate=rate)
             if codec == "libx264":
-                self._stream.options = {"crf": str(crf), "preset": "veryfast"}
+                self._stream.options = {"crf": str(crf), "preset": preset}
         except (ValueError, av.FFmpegError):
             self._stream = self._container.add_stream("mpeg4", rate=rate)
         self._stream.pix_fmt = "yuv420p"

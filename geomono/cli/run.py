@@ -1,0 +1,271 @@
+"""``geomono run VIDEO --out DIR [intrinsics] [--detect] [--resume]``: attitude over a dashcam video.
+
+VIDEO: a video file (mp4, avi, mkv, mov ...), a folder of images, or a KITTI odometry sequence folder
+(``image_2/`` or ``image_0/`` with ``times.txt``). Several videos (a folder of video files, a glob, or
+several paths) give one output folder each, ``DIR/<name>/``, processed by ``--workers`` processes.
+
+Writes ``DIR/frames.jsonl`` (flushed frame by frame), ``DIR/overlay.mp4``, ``DIR/summary.json``,
+``DIR/attitude.png`` and with ``--detect`` ``DIR/labels/NNNNNN.txt``. ``--resume`` continues a run
+that was killed; Ctrl-C stops with valid outputs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import glob
+import signal
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+from geomono.errors import InputError
+
+
+@dataclass(frozen=True)
+class CameraSpec:
+    """The intrinsics flags, resolved once a video's frame size is known (picklable for the worker pool)."""
+
+    calib: str | None = None
+    intrinsics: str | None = None
+    fov_deg: float | None = None
+
+    def __call__(self, width: int, height: int, source_calib: Path | None = None):
+        """The :class:`~geomono.runner.Camera` for frames of ``width x height`` px."""
+        from geomono.cli.common import resolve_intrinsics, warn_once
+        from geomono.conventions import DEFAULT_DASHCAM_HFOV_DEG
+        from geomono.kitti import read_calib
+        from geomono.runner import Camera
+
+        ns = argparse.Namespace(calib=self.calib, intrinsics=self.intrinsics, fov_deg=self.fov_deg)
+        intr = resolve_intrinsics(ns, width, height, source_calib)
+        dist = None
+        if self.calib:
+            source = f"from {self.calib}"
+            calib = read_calib(self.calib)
+            size = calib.get("image_size")
+            if size is not None and size.size == 2 and (int(size[0]), int(size[1])) != (width, height):
+                sx, sy = width / size[0], height / size[1]
+                if abs(sx - sy) > 0.01 * max(sx, sy):
+                    raise InputError(
+                        f"{self.calib}: calibrated for {int(size[0])}x{int(size[1])} px, "
+                        f"the video is {width}x{height} px (another aspect ratio)"
+                    )
+                warn_once(
+                    "calib-scaled",
+                    f"{self.calib}: calibrated at {int(size[0])}x{int(size[1])} px, scaled to {width}x{height} px",
+                )
+                intr = intr.scaled(sx, sy).with_size(width, height)
+            d = calib.get("D")
+            dist = None if d is None or d.size == 0 or not d.any() else d
+        elif self.intrinsics:
+            source = "from --intrinsics"
+        elif self.fov_deg is not None:
+            source = f"from --fov-deg {self.fov_deg:g}"
+        elif source_calib is not None:
+            source = f"from {source_calib}"
+        else:
+            source = f"assumed ({DEFAULT_DASHCAM_HFOV_DEG:g} deg horizontal FOV)"
+        return Camera(intr, dist, source)
+
+
+def expand_videos(items: list[str]) -> list[Path]:
+    """Command-line VIDEO arguments -> videos (a file, an image folder or a KITTI sequence each)."""
+    from geomono.images import IMAGE_SUFFIXES
+    from geomono.video import is_kitti_sequence, is_video_file
+
+    videos: list[Path] = []
+    for item in items:
+        path = Path(item)
+        if not path.exists() and any(ch in item for ch in "*?["):
+            matches = sorted(Path(p) for p in glob.glob(item))
+            if not matches:
+                raise InputError(f"{item}: no file matches")
+            videos.extend(matches)
+            continue
+        if not path.exists():
+            raise InputError(f"{path}: no such file or folder")
+        if path.is_dir() and not is_kitti_sequence(path):
+            files = sorted(p for p in path.iterdir() if p.is_file())
+            inner = [p for p in files if is_video_file(p)]
+            has_images = any(p.suffix.lower() in IMAGE_SUFFIXES for p in files) or (path / "image_2").is_dir()
+            if inner and not has_images:
+                videos.extend(inner)
+                continue
+            if not has_images:
+                seqs = sorted(p for p in path.iterdir() if is_kitti_sequence(p))
+                if seqs:
+                    videos.extend(seqs)
+                    continue
+        videos.append(path)
+    return videos
+
+
+def _load_detector(weights: str | None):
+    """The 3D detector as ``(image_bgr, intr) -> list[KittiObject]``, or a one-line error."""
+    from geomono.errors import DetectorError, GeomonoError
+
+    try:
+        from detector.infer import Detector  # lazy: torch only when --detect is asked for
+    except ImportError as exc:
+        raise GeomonoError(
+            f"--detect needs the 3D detector (package 'detector' with its weights), not available here ({exc.name})"
+        ) from None
+    try:
+        model = Detector.from_weights(weights)
+    except (OSError, DetectorError) as exc:
+        raise GeomonoError(f"--detect: cannot load the detector weights ({exc})") from None
+    return _DetectorAdapter(model)
+
+
+class _DetectorAdapter:
+    """Wraps ``detector.infer.Detector`` into the runner's ``(image, intr) -> list[KittiObject]``."""
+
+    def __init__(self, model) -> None:
+        self.model = model
+
+    def __call__(self, image, intr):
+        from geomono.kitti import KittiObject
+
+        out = []
+        for det in self.model.detect(image, intr):
+            if isinstance(det, KittiObject):
+                out.append(det)
+            elif hasattr(det, "to_kitti"):
+                out.append(det.to_kitti())
+            elif isinstance(getattr(det, "obj", None), KittiObject):
+                out.append(det.obj)
+            else:
+                raise InputError(f"--detect: the detector returns {type(det).__name__}, not KITTI objects")
+        return out
+
+
+def _options(args: argparse.Namespace, progress: bool):
+    from geomono.runner import RunOptions
+
+    return RunOptions(
+        start=args.start,
+        stride=args.stride,
+        max_frames=args.max_frames,
+        resume=args.resume,
+        overlay=not args.no_overlay,
+        overlay_width_px=args.overlay_width,
+        plot=True,
+        progress=progress,
+        folder_fps=args.fps,
+    )
+
+
+def _run_one(video: Path, out_dir: Path, camera: CameraSpec, args: argparse.Namespace, progress: bool) -> dict:
+    from geomono.runner import run_video
+
+    detector = _load_detector(args.weights) if args.detect else None
+    result = run_video(video, out_dir, camera, _options(args, progress), detector=detector)
+    return {"video": str(video), "out": str(out_dir), "interrupted": result.interrupted, **_brief(result.summary)}
+
+
+def _worker(job):
+    import cv2
+
+    cv2.setNumThreads(1)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C
+    video, out_dir, camera, args = job
+    try:
+        return _run_one(video, out_dir, camera, args, progress=False)
+    except Exception as exc:  # noqa: BLE001 - one bad video must not stop the others; reported per video
+        return {"video": str(video), "out": str(out_dir), "error": str(exc)}
+
+
+def _brief(summary: dict) -> dict:
+    return {
+        "frames": summary["frames_processed"],
+        "failed_decode": summary["frames_failed_decode"],
+        "valid_rate": summary["valid_rate"],
+        "fps": summary["fps"],
+    }
+
+
+def _line(r: dict) -> str:
+    if "error" in r:
+        return f"{r['video']}: error: {r['error']}"
+    valid = "-" if r["valid_rate"] is None else f"{100 * r['valid_rate']:.0f}%"
+    fps = "-" if r["fps"] is None else f"{r['fps']:.1f}"
+    extra = f", {r['failed_decode']} frames failed to decode" if r["failed_decode"] else ""
+    stop = " (interrupted: --resume continues)" if r.get("interrupted") else ""
+    return f"{r['video']} -> {r['out']}: {r['frames']} frames, valid {valid}, {fps} fps{extra}{stop}"
+
+
+def _sigterm(signum, frame):
+    raise KeyboardInterrupt
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the command."""
+    from geomono.cli.common import check_positive
+
+    for name in ("start", "max_frames"):
+        value = getattr(args, name)
+        if value is not None:
+            check_positive(f"--{name.replace('_', '-')}", value)
+    check_positive("--stride", args.stride, allow_zero=False)
+    check_positive("--workers", args.workers, allow_zero=False)
+    if args.fps is not None:
+        check_positive("--fps", args.fps, allow_zero=False)
+    if args.calib and not Path(args.calib).is_file():
+        raise InputError(f"{args.calib}: calib file not found")
+    camera = CameraSpec(args.calib, args.intrinsics, args.fov_deg)
+    if args.detect:
+        _load_detector(args.weights)  # fail early, once, with one line
+    videos = expand_videos(args.videos)
+    out = Path(args.out)
+    signal.signal(signal.SIGTERM, _sigterm)
+    if len(videos) == 1:
+        r = _run_one(videos[0], out, camera, args, progress=not args.quiet)
+        print(_line(r))
+        return 130 if r["interrupted"] else 0
+    names: dict[str, int] = {}
+    jobs = []
+    for v in videos:
+        stem = v.stem if v.is_file() else v.name
+        k = names.get(stem, 0)
+        names[stem] = k + 1
+        jobs.append((v, out / (stem if k == 0 else f"{stem}_{k}"), camera, args))
+    from concurrent.futures import ProcessPoolExecutor
+
+    failed = 0
+    with ProcessPoolExecutor(max_workers=min(args.workers, len(jobs))) as pool:
+        for r in pool.map(_worker, jobs):
+            print(_line(r), flush=True)
+            failed += "error" in r
+    if failed:
+        print(f"geomono run: {failed} of {len(jobs)} videos failed", file=sys.stderr)
+        return 1
+    return 0
+
+
+def add_parser(subparsers) -> None:
+    """Register ``geomono run``."""
+    from geomono.cli.common import add_intrinsics_args
+
+    p = subparsers.add_parser(
+        "run",
+        help="pitch and roll (smoothed) over a video, with overlay, plot and summary",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument(
+        "videos", nargs="+", metavar="VIDEO", help="video file, image folder, KITTI sequence, folder or glob"
+    )
+    p.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    add_intrinsics_args(p)
+    p.add_argument("--detect", action="store_true", help="3D detection on the rectified frames")
+    p.add_argument("--weights", metavar="FILE", help="detector weights (default: the shipped ones)")
+    p.add_argument("--resume", action="store_true", help="continue a run that was killed, from its frames.jsonl")
+    p.add_argument("--start", type=int, default=0, help="first frame index (default 0)")
+    p.add_argument("--max-frames", type=int, default=None, help="process at most this many frames")
+    p.add_argument("--stride", type=int, default=1, help="process every N-th frame (default 1)")
+    p.add_argument("--workers", type=int, default=1, help="processes for several videos (default 1)")
+    p.add_argument("--fps", type=float, default=None, help="frame rate of a folder of images (default 10)")
+    p.add_argument("--no-overlay", action="store_true", help="do not write overlay.mp4")
+    p.add_argument("--overlay-width", type=int, default=None, metavar="PX", help="downscale the overlay to this width")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=run)

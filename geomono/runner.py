@@ -1,0 +1,511 @@
+"""The video runner behind ``geomono run``: frames -> attitude -> Kalman smoothing -> records, overlay, summary.
+
+State lives here (the smoother, the open output files); the per-frame steps are the library's pure
+functions. Outputs in the run folder (``CONTRACTS.md``):
+
+- ``frames.jsonl``: one record a frame, written and flushed as soon as the frame is done: the
+  ``geomono attitude`` record with ``index`` and ``t_s``; ``pitch_deg``/``roll_deg`` are the smoothed
+  angles, ``pitch_raw_deg``/``roll_raw_deg`` the single-frame ones;
+- ``overlay.mp4`` (fragmented mp4: playable up to its last second even after a crash);
+- ``summary.json``, ``attitude.png`` (pitch and roll over time), ``run.json`` (what the run was asked);
+- with a detector, ``labels/NNNNNN.txt`` (KITTI boxes in the frame's camera frame).
+
+``resume=True`` continues a run that died: the last, possibly torn line of ``frames.jsonl`` is dropped,
+the filter is re-fed the stored raw measurements (the live run feeds it the very same stored numbers,
+so a resumed run's records equal an uninterrupted run's), the overlay is redrawn from the records, and
+processing goes on after the last stored frame.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from geomono.camera import Intrinsics
+from geomono.errors import InputError
+from geomono.smoothing import AttitudeSmoother, Measurement, SmootherConfig
+from geomono.video import FrameSource, open_source
+
+FRAMES_NAME = "frames.jsonl"
+SUMMARY_NAME = "summary.json"
+OVERLAY_NAME = "overlay.mp4"
+PLOT_NAME = "attitude.png"
+RUN_NAME = "run.json"
+
+
+@dataclass(frozen=True)
+class Camera:
+    """The camera of a run.
+
+    Attributes
+    ----------
+    intr : Intrinsics of the (undistorted) frames.
+    dist : (5,) float64 OpenCV distortion coefficients, or None (no undistortion).
+    source : str, where the intrinsics came from (``calib FILE``, ``--fov-deg``, ``assumed ...``).
+    """
+
+    intr: Intrinsics
+    dist: np.ndarray | None = None
+    source: str = "given"
+
+
+#: (width_px, height_px, the source's own calib path or None) -> Camera
+CameraProvider = Callable[[int, int, "Path | None"], Camera]
+#: (image_bgr, intr) -> Attitude
+Estimator = Callable[[np.ndarray, Intrinsics], object]
+#: (image_bgr, intr) -> list[KittiObject] in that image's camera frame
+Detector = Callable[[np.ndarray, Intrinsics], list]
+
+
+@dataclass(frozen=True)
+class RunOptions:
+    """What to process and what to write.
+
+    Attributes
+    ----------
+    start, stride, max_frames : frame selection (indices ``start, start + stride, ...``, at most ``max_frames``).
+    resume : continue the run found in the output folder.
+    overlay : write ``overlay.mp4``.
+    overlay_width_px : width of the overlay video (None: the frames' width).
+    plot : write ``attitude.png``.
+    progress : a tqdm progress bar on stderr.
+    folder_fps : rate of a folder of images, Hz.
+    smoother : the Kalman filter's configuration.
+    """
+
+    start: int = 0
+    stride: int = 1
+    max_frames: int | None = None
+    resume: bool = False
+    overlay: bool = True
+    overlay_width_px: int | None = None
+    plot: bool = True
+    progress: bool = True
+    folder_fps: float | None = None
+    smoother: SmootherConfig = field(default_factory=SmootherConfig)
+
+    def selection(self) -> dict:
+        """The frame selection as a JSON record."""
+        return {"start": self.start, "stride": self.stride, "max_frames": self.max_frames}
+
+
+@dataclass(frozen=True)
+class RunResult:
+    """What a run did.
+
+    Attributes
+    ----------
+    out_dir : Path
+    summary : dict, the content of ``summary.json``.
+    interrupted : bool, True when stopped by Ctrl-C (outputs are still valid; ``resume`` continues).
+    """
+
+    out_dir: Path
+    summary: dict
+    interrupted: bool
+
+
+# ------------------------------------------------------------------------------------------ records
+def measurement_from_record(record: dict) -> Measurement | None:
+    """The filter's measurement from a record's stored raw angles (the one path, live and resumed)."""
+
+    def rad(key):
+        v = record.get(key)
+        return None if v is None else math.radians(v)
+
+    m = Measurement(rad("pitch_raw_deg"), rad("roll_raw_deg"), rad("pitch_std_deg"), rad("roll_std_deg"))
+    return m if m.observed() else None
+
+
+def _deg(x: float | None) -> float | None:
+    return None if x is None else math.degrees(x)
+
+
+def smoothed_fields(smoothed) -> dict:
+    """The smoothed part of a record."""
+    return {
+        "pitch_deg": _deg(smoothed.pitch_rad),
+        "roll_deg": _deg(smoothed.roll_rad),
+        "pitch_smooth_std_deg": _deg(smoothed.pitch_std_rad),
+        "roll_smooth_std_deg": _deg(smoothed.roll_std_rad),
+        "pitch_offset_deg": _deg(smoothed.pitch_offset_rad),
+        "roll_offset_deg": _deg(smoothed.roll_offset_rad),
+        "kalman_status": smoothed.status,
+        "mahalanobis_sq": smoothed.mahalanobis_sq,
+    }
+
+
+def raw_record(attitude, index: int, t_s: float, name: str, path: str) -> dict:
+    """The record of a frame before smoothing: ``index``, ``t_s``, the attitude record with raw angles renamed."""
+    rec = attitude.to_record(name, path)
+    rec["pitch_raw_deg"] = rec.pop("pitch_deg")
+    rec["roll_raw_deg"] = rec.pop("roll_deg")
+    return {"index": index, "t_s": t_s, **rec}
+
+
+def read_records(path: Path, repair: bool = False) -> list[dict]:
+    """Records of a ``frames.jsonl``; a torn last line (a run killed mid-write) is dropped.
+
+    With ``repair`` the file is cut back to its last complete line.
+    """
+    if not path.is_file():
+        return []
+    data = path.read_bytes()
+    records, good_end, pos = [], 0, 0
+    while pos < len(data):
+        nl = data.find(b"\n", pos)
+        if nl < 0:
+            break  # no newline: torn
+        line = data[pos:nl]
+        if line.strip():
+            try:
+                records.append(json.loads(line))
+            except json.JSONDecodeError:
+                break
+        pos = good_end = nl + 1
+    if repair and good_end != len(data):
+        with path.open("r+b") as f:
+            f.truncate(good_end)
+    return records
+
+
+# ------------------------------------------------------------------------------------------ the run
+def default_estimator() -> Estimator:
+    """``geomono.attitude.estimate_attitude`` with its default configuration."""
+    try:
+        from geomono.attitude import estimate_attitude
+    except ImportError:
+        raise InputError(
+            "the classical attitude estimator (geomono.attitude.estimate_attitude) is not in this checkout"
+        ) from None
+    return estimate_attitude
+
+
+class _Undistort:
+    """Lens undistortion by a precomputed map; the undistorted image keeps the same ``K``."""
+
+    def __init__(self, camera: Camera, width: int, height: int) -> None:
+        import cv2
+
+        self._cv2 = cv2
+        self.maps = cv2.initUndistortRectifyMap(
+            camera.intr.K, camera.dist, None, camera.intr.K, (width, height), cv2.CV_16SC2
+        )
+
+    def __call__(self, image: np.ndarray) -> np.ndarray:
+        return self._cv2.remap(image, *self.maps, self._cv2.INTER_LINEAR, borderMode=self._cv2.BORDER_CONSTANT)
+
+
+def _check_resume(out_dir: Path, run_info: dict) -> None:
+    path = out_dir / RUN_NAME
+    if not path.is_file():
+        return
+    old = json.loads(path.read_text())
+    for key in ("input", "selection", "smoother"):
+        if old.get(key) != run_info.get(key):
+            raise InputError(
+                f"{out_dir}: cannot resume: the stored run has a different {key} "
+                f"({old.get(key)!r} vs {run_info.get(key)!r})"
+            )
+
+
+def run_video(
+    input_path: str | Path,
+    out_dir: str | Path,
+    camera_for: CameraProvider,
+    options: RunOptions | None = None,
+    estimator: Estimator | None = None,
+    detector: Detector | None = None,
+) -> RunResult:
+    """Process one video (file, image folder, KITTI sequence) into a run folder.
+
+    Parameters
+    ----------
+    camera_for : gives the :class:`Camera` once the frame size is known.
+    estimator : per-frame attitude; default :func:`default_estimator`.
+    detector : optional; run on the frame rectified with the smoothed attitude, boxes rotated back.
+
+    Returns
+    -------
+    RunResult; on Ctrl-C the outputs are closed and valid and ``interrupted`` is True.
+
+    Raises
+    ------
+    InputError, VideoError
+        For an input that cannot be opened, or a ``resume`` of a different run.
+    """
+    from geomono.cli.common import dumps_json, write_json
+
+    options = options or RunOptions()
+    out_dir = Path(out_dir)
+    source = open_source(input_path, options.folder_fps)
+    estimator = estimator or default_estimator()
+    run_info = {
+        "input": str(Path(input_path)),
+        "source_kind": source.kind,
+        "selection": options.selection(),
+        "smoother": {k: v for k, v in asdict(options.smoother).items()},
+        "detect": detector is not None,
+    }
+    out_dir.mkdir(parents=True, exist_ok=True)
+    frames_path = out_dir / FRAMES_NAME
+    if options.resume:
+        _check_resume(out_dir, run_info)
+        stored = read_records(frames_path, repair=True)
+    else:
+        stored = []
+        frames_path.unlink(missing_ok=True)
+    write_json(out_dir / RUN_NAME, run_info)
+
+    smoother = AttitudeSmoother(options.smoother)
+    for rec in stored:  # re-feed the filter exactly as the live run fed it
+        smoother.step(rec["t_s"], measurement_from_record(rec))
+    stored_by_index = {rec["index"]: rec for rec in stored}
+    last_stored = max(stored_by_index) if stored_by_index else -1
+
+    state = _RunState(out_dir, options, source, stored)
+    t_begin = time.perf_counter()
+    interrupted = False
+    camera = None
+    undistort = None
+    overlay = None
+    labels_dir = out_dir / "labels"
+    if detector is not None:
+        labels_dir.mkdir(exist_ok=True)
+    bar = None
+    try:
+        with frames_path.open("a", encoding="utf-8") as out:
+            for frame in source.frames(options.start, options.stride, options.max_frames):
+                image = frame.image
+                if camera is None:
+                    h, w = image.shape[:2]
+                    camera = camera_for(w, h, source.calib_path)
+                    state.camera = camera
+                    if camera.dist is not None:
+                        undistort = _Undistort(camera, w, h)
+                    if options.overlay:
+                        overlay = _Overlay(out_dir / OVERLAY_NAME, source.fps / options.stride, options, camera)
+                    bar = _progress(options, source, len(stored))  # after the camera's warnings
+                if undistort is not None:
+                    image = undistort(image)
+                if frame.index <= last_stored:
+                    rec = stored_by_index.get(frame.index)
+                    if overlay is not None and rec is not None:
+                        overlay.write(image, rec, None)
+                    continue
+                attitude = estimator(image, camera.intr)
+                rec = raw_record(attitude, frame.index, frame.t_s, frame.name, str(input_path))
+                smoothed = smoother.step(rec["t_s"], measurement_from_record(rec))
+                rec.update(smoothed_fields(smoothed))
+                objects = None
+                if detector is not None:
+                    objects, rec["detect_frame"] = _detect(detector, image, camera.intr, smoothed)
+                    from geomono.kitti import write_labels
+
+                    write_labels(labels_dir / f"{frame.index:06d}.txt", objects)
+                    rec["detections"] = len(objects)
+                out.write(dumps_json(rec) + "\n")
+                out.flush()
+                state.add(rec)
+                if overlay is not None:
+                    overlay.write(image, rec, objects)
+                if bar is not None:
+                    bar.update(1)
+    except KeyboardInterrupt:
+        interrupted = True
+    finally:
+        if bar is not None:
+            bar.close()
+        if overlay is not None:
+            overlay.close()
+    wall_s = time.perf_counter() - t_begin
+    summary = state.summary(smoother, wall_s, interrupted)
+    write_json(out_dir / SUMMARY_NAME, summary)
+    if options.plot and state.records:
+        plot_attitude(state.records, out_dir / PLOT_NAME, title=Path(input_path).name)
+    return RunResult(out_dir, summary, interrupted)
+
+
+def _detect(detector: Detector, image: np.ndarray, intr: Intrinsics, smoothed) -> tuple[list, str]:
+    """Detect on the frame rectified with the smoothed attitude and rotate the boxes back to the camera frame."""
+    from geomono.boxes import rotate_object
+    from geomono.rectify import rectify_image
+    from geomono.rotation import R_cam_level_from_angles
+
+    if not smoothed.valid:
+        return list(detector(image, intr)), "cam (no attitude)"
+    R_cam_level = R_cam_level_from_angles(smoothed.pitch_rad, smoothed.roll_rad)
+    level = rectify_image(image, intr.K, R_cam_level).image
+    objects = detector(level, intr)
+    return [rotate_object(o, R_cam_level, intr) for o in objects], "level->cam"
+
+
+def _progress(options: RunOptions, source: FrameSource, done: int):
+    if not options.progress:
+        return None
+    from tqdm import tqdm
+
+    total = source.estimated_count(options.start, options.stride, options.max_frames)
+    return tqdm(
+        total=None if total is None else max(total - done, 0),
+        unit="frame",
+        desc=source.path.name[:30],
+        file=sys.stderr,
+        dynamic_ncols=True,
+        smoothing=0.1,
+    )
+
+
+class _Overlay:
+    """Draws and encodes the overlay frames."""
+
+    def __init__(self, path: Path, fps: float, options: RunOptions, camera: Camera) -> None:
+        from geomono.video import VideoWriter
+
+        self.writer = VideoWriter(path, fps=fps, fragmented=True, preset="ultrafast")
+        self.width = options.overlay_width_px
+        self.camera = camera
+        self.note = f"intrinsics {camera.source}" if camera.intr.assumed else None
+
+    def write(self, image: np.ndarray, record: dict, objects) -> None:
+        import cv2
+
+        from geomono.overlay import draw_overlay
+
+        frame = draw_overlay(image, record, self.camera.intr, objects, self.note)
+        if self.width and self.width < frame.shape[1]:
+            h = int(round(frame.shape[0] * self.width / frame.shape[1]))
+            frame = cv2.resize(frame, (self.width, h), interpolation=cv2.INTER_AREA)
+        self.writer.write(frame)
+
+    def close(self) -> None:
+        self.writer.close()
+
+
+def _stats(values: list[float]) -> dict | None:
+    arr = np.asarray([v for v in values if v is not None], np.float64)
+    if arr.size == 0:
+        return None
+    return {
+        "mean": float(arr.mean()),
+        "std": float(arr.std()),
+        "median": float(np.median(arr)),
+        "min": float(arr.min()),
+        "max": float(arr.max()),
+        "n": int(arr.size),
+    }
+
+
+def _jitter(values: list[float | None]) -> float | None:
+    """Mean absolute change between consecutive known values."""
+    arr = np.asarray([v for v in values if v is not None], np.float64)
+    return float(np.mean(np.abs(np.diff(arr)))) if arr.size > 1 else None
+
+
+class _RunState:
+    """Records of the run (stored and new) and what the summary needs."""
+
+    def __init__(self, out_dir: Path, options: RunOptions, source: FrameSource, stored: list[dict]) -> None:
+        self.out_dir, self.options, self.source = out_dir, options, source
+        self.records = list(stored)
+        self.resumed_from = len(stored)
+        self.new = 0
+        self.time_ms: list[float] = []
+        self.camera: Camera | None = None
+
+    def add(self, rec: dict) -> None:
+        self.records.append(rec)
+        self.new += 1
+        self.time_ms.append(rec.get("time_ms", 0.0))
+
+    def summary(self, smoother: AttitudeSmoother, wall_s: float, interrupted: bool) -> dict:
+        recs = self.records
+        rep = self.source.report()
+        n = len(recs)
+        valid = sum(bool(r.get("valid")) for r in recs)
+        smoothed = sum(r.get("pitch_deg") is not None for r in recs)
+        statuses: dict[str, int] = {}
+        for r in recs:
+            statuses[r.get("kalman_status", "?")] = statuses.get(r.get("kalman_status", "?"), 0) + 1
+        cam = self.camera
+        intr = None
+        if cam is not None:
+            intr = {**cam.intr.to_dict(), "source": cam.source, "undistorted": cam.dist is not None}
+            if cam.intr.assumed and cam.intr.width:
+                intr["hfov_deg"] = math.degrees(2 * math.atan(cam.intr.width / 2 / cam.intr.fx))
+        return {
+            "input": str(self.source.path),
+            "source_kind": self.source.kind,
+            "source_fps": self.source.fps,
+            "selection": self.options.selection(),
+            "frames_expected": rep.frames_expected,
+            "frames_read": rep.frames_read,
+            "frames_failed_decode": rep.frames_failed,
+            "decode_errors": list(rep.errors),
+            "frames_processed": n,
+            "frames_processed_this_session": self.new,
+            "resumed_from_frames": self.resumed_from,
+            "valid_rate": valid / n if n else None,
+            "smoothed_rate": smoothed / n if n else None,
+            "kalman": {**smoother.counts(), "status_counts": statuses},
+            "pitch_deg": _stats([r.get("pitch_deg") for r in recs]),
+            "roll_deg": _stats([r.get("roll_deg") for r in recs]),
+            "pitch_raw_deg": _stats([r.get("pitch_raw_deg") for r in recs]),
+            "roll_raw_deg": _stats([r.get("roll_raw_deg") for r in recs]),
+            "pitch_jitter_deg": {
+                "raw": _jitter([r.get("pitch_raw_deg") for r in recs]),
+                "smoothed": _jitter([r.get("pitch_deg") for r in recs]),
+            },
+            "roll_jitter_deg": {
+                "raw": _jitter([r.get("roll_raw_deg") for r in recs]),
+                "smoothed": _jitter([r.get("roll_deg") for r in recs]),
+            },
+            "mount_offset_deg": {
+                "pitch": recs[-1].get("pitch_offset_deg") if recs else None,
+                "roll": recs[-1].get("roll_offset_deg") if recs else None,
+            },
+            "intrinsics": intr,
+            "intrinsics_assumed": bool(cam.intr.assumed) if cam is not None else None,
+            "fps": self.new / wall_s if wall_s > 0 and self.new else None,
+            "wall_s": wall_s,
+            "estimator_time_ms_mean": float(np.mean(self.time_ms)) if self.time_ms else None,
+            "interrupted": interrupted,
+            "complete": not interrupted,
+        }
+
+
+def plot_attitude(records: list[dict], path: Path, title: str = "") -> None:
+    """PNG of raw (dots) and smoothed (lines) pitch and roll over time."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    t = np.array([r["t_s"] for r in records], np.float64)
+
+    def col(key):
+        return np.array([np.nan if r.get(key) is None else r[key] for r in records], np.float64)
+
+    fig, axes = plt.subplots(2, 1, sharex=True, figsize=(9, 5), constrained_layout=True)
+    for ax, name in zip(axes, ("pitch", "roll")):
+        raw = col(f"{name}_raw_deg")
+        rejected = np.array([r.get("kalman_status") == "rejected" for r in records])
+        ax.plot(t[~rejected], raw[~rejected], ".", ms=3, color="tab:orange", label="single frame")
+        if rejected.any():
+            ax.plot(t[rejected], raw[rejected], "x", ms=5, color="tab:red", label="rejected by the gate")
+        ax.plot(t, col(f"{name}_deg"), "-", lw=1.5, color="tab:green", label="Kalman smoothed")
+        ax.plot(t, col(f"{name}_offset_deg"), "--", lw=1, color="tab:blue", label="mounting offset")
+        ax.set_ylabel(f"{name} (deg)")
+        ax.grid(alpha=0.3)
+    axes[0].legend(loc="upper right", fontsize=8, ncol=2)
+    axes[1].set_xlabel("time (s)")
+    axes[0].set_title(title)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
