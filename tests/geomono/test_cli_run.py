@@ -1,0 +1,277 @@
+import json
+import math
+import os
+import subprocess
+import sys
+import time
+
+import av
+import numpy as np
+import pytest
+
+from geomono.attitude import Attitude
+from geomono.cli.run import CameraSpec
+from geomono.errors import InputError
+from geomono.runner import RunOptions, read_records, run_video
+from tests.conftest import REPO_ROOT
+
+CLIP = ("udacity_lanelines_p1", "test_videos", "solidWhiteRight.mp4")
+
+
+def lines(path):
+    return [json.loads(x) for x in path.read_text().splitlines()]
+
+
+def without_timing(records):
+    return [{k: v for k, v in r.items() if k != "time_ms"} for r in records]
+
+
+def fake_estimator(image, intr):
+    """Deterministic stand-in for the classical estimator: angles from the image's brightness."""
+    m = float(image[::8, ::8].mean())
+    if int(m) % 4 == 0:
+        return Attitude.invalid("too few segments")
+    pitch = math.radians((m - 100.0) / 20.0)
+    if int(m * 10) % 13 == 0:
+        pitch += math.radians(6.0)  # an outlier now and then
+    return Attitude(pitch_rad=pitch, roll_rad=math.radians(0.2), pitch_std_rad=0.005, roll_std_rad=0.005, valid=True)
+
+
+def test_run_end_to_end_on_the_dashcam_clip_with_assumed_fov(cli, dashcam_root, tmp_path):
+    out = tmp_path / "run"
+    res = cli("run", dashcam_root.joinpath(*CLIP), "--out", out, "--max-frames", "8", "--stride", "3", "--start", "4")
+    assert res.returncode == 0, res.stderr
+    assert "assuming a 70 degree" in res.stderr  # the clear warning
+    recs = lines(out / "frames.jsonl")
+    assert [r["index"] for r in recs] == [4, 7, 10, 13, 16, 19, 22, 25]
+    assert [r["t_s"] for r in recs] == pytest.approx([0.04 * i for i in range(4, 26, 3)])
+    for r in recs:
+        for key in (
+            "frame",
+            "valid",
+            "reason",
+            "pitch_deg",
+            "roll_deg",
+            "pitch_raw_deg",
+            "roll_raw_deg",
+            "pitch_std_deg",
+            "roll_std_deg",
+            "horizon",
+            "vp_forward",
+            "time_ms",
+            "kalman_status",
+        ):
+            assert key in r
+    valid = [r for r in recs if r["valid"]]
+    assert len(valid) >= 6  # the classical estimator sees this highway
+    assert all(abs(r["pitch_raw_deg"]) < 10 and abs(r["roll_raw_deg"]) < 10 for r in valid)
+    assert all(r["pitch_deg"] is not None for r in recs[recs.index(valid[0]) :])
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["frames_processed"] == 8 and summary["frames_failed_decode"] == 0
+    assert summary["intrinsics_assumed"] is True and summary["intrinsics"]["hfov_deg"] == pytest.approx(70.0)
+    assert 0 < summary["valid_rate"] <= 1 and summary["fps"] > 0
+    assert set(summary["pitch_deg"]) >= {"mean", "std", "min", "max"}
+    with av.open(str(out / "overlay.mp4")) as c:
+        frames = [f.to_ndarray(format="bgr24") for f in c.decode(video=0)]
+    assert len(frames) == 8 and frames[0].shape == (540, 960, 3)
+    assert (out / "attitude.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_truncated_video_processes_what_decodes_and_says_what_did_not(cli, dashcam_root, tmp_path):
+    data = dashcam_root.joinpath(*CLIP).read_bytes()
+    cut = tmp_path / "cut.mp4"
+    cut.write_bytes(data[: len(data) // 2])
+    out = tmp_path / "run"
+    res = cli("run", cut, "--out", out, "--stride", "15", "--fov-deg", "60", "--no-overlay")
+    assert res.returncode == 0, res.stderr
+    recs = lines(out / "frames.jsonl")
+    summary = json.loads((out / "summary.json").read_text())
+    assert 3 <= len(recs) < 15 and recs[-1]["index"] < 221 // 2 + 15
+    assert summary["frames_failed_decode"] == 221 - summary["frames_read"] > 50
+    assert "failed to decode" in res.stdout
+    assert summary["intrinsics"]["source"] == "from --fov-deg 60"
+
+
+def test_killed_run_resumes_to_the_uninterrupted_records(dashcam_root, tmp_path, cli):
+    clip = dashcam_root.joinpath(*CLIP)
+    args = ["--max-frames", "14", "--stride", "4", "--no-overlay", "--quiet", "--fov-deg", "65"]
+    full = tmp_path / "full"
+    assert cli("run", clip, "--out", full, *args).returncode == 0
+    reference = lines(full / "frames.jsonl")
+    assert len(reference) == 14
+
+    out = tmp_path / "killed"
+    env = dict(os.environ, PYTHONPATH=str(REPO_ROOT))
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "geomono", "run", clip, "--out", out, *args],
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    frames = out / "frames.jsonl"
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and proc.poll() is None:
+        if frames.is_file() and frames.read_text().count("\n") >= 5:
+            break
+        time.sleep(0.02)
+    proc.kill()
+    proc.wait()
+    kept = frames.read_text().count("\n")
+    assert 5 <= kept < 14, "the run finished before it could be killed"
+    with frames.open("a") as f:
+        f.write('{"index": 999, "t_s": 1.')  # a torn last line, as a kill mid-write leaves
+    res = cli("run", clip, "--out", out, *args, "--resume")
+    assert res.returncode == 0, res.stderr
+    resumed = lines(frames)
+    assert without_timing(resumed) == without_timing(reference)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["resumed_from_frames"] == kept and summary["frames_processed"] == 14
+
+
+def test_ctrl_c_leaves_valid_outputs_and_resume_equals_an_uninterrupted_run(dashcam_root, tmp_path):
+    clip = dashcam_root.joinpath(*CLIP)
+    opts = RunOptions(max_frames=40, progress=False)
+    ref = run_video(clip, tmp_path / "ref", CameraSpec(fov_deg=70.0), opts, estimator=fake_estimator)
+    assert ref.summary["kalman"]["rejected"] >= 1 and ref.summary["kalman"]["predict_only"] >= 2
+
+    calls = {"n": 0}
+
+    def interrupting(image, intr):
+        calls["n"] += 1
+        if calls["n"] == 17:
+            raise KeyboardInterrupt
+        return fake_estimator(image, intr)
+
+    out = tmp_path / "run"
+    res = run_video(clip, out, CameraSpec(fov_deg=70.0), opts, estimator=interrupting)
+    assert res.interrupted and res.summary["interrupted"] and res.summary["frames_processed"] == 16
+    assert json.loads((out / "summary.json").read_text())["complete"] is False
+    with av.open(str(out / "overlay.mp4")) as c:
+        assert sum(1 for _ in c.decode(video=0)) == 16
+    # cut the last line in the middle as well: resume drops it and redoes that frame
+    data = (out / "frames.jsonl").read_bytes()
+    (out / "frames.jsonl").write_bytes(data[: len(data) - 40])
+    done = run_video(
+        clip,
+        out,
+        CameraSpec(fov_deg=70.0),
+        RunOptions(max_frames=40, progress=False, resume=True),
+        estimator=fake_estimator,
+    )
+    assert not done.interrupted and done.summary["resumed_from_frames"] == 15
+    assert (out / "frames.jsonl").read_bytes() == (tmp_path / "ref" / "frames.jsonl").read_bytes()
+    assert done.summary["kalman"] == ref.summary["kalman"]
+    with av.open(str(out / "overlay.mp4")) as c:
+        assert sum(1 for _ in c.decode(video=0)) == 40
+
+
+def test_resume_refuses_a_different_run(dashcam_root, tmp_path):
+    clip = dashcam_root.joinpath(*CLIP)
+    run_video(
+        clip, tmp_path, CameraSpec(), RunOptions(max_frames=3, progress=False, overlay=False), estimator=fake_estimator
+    )
+    with pytest.raises(InputError, match="different selection"):
+        run_video(
+            clip,
+            tmp_path,
+            CameraSpec(),
+            RunOptions(max_frames=3, stride=2, progress=False, resume=True),
+            estimator=fake_estimator,
+        )
+    assert len(read_records(tmp_path / "frames.jsonl")) == 3
+
+
+def test_kitti_sequence_and_a_detector_plug_in(odometry_root, tmp_path):
+    from geomono.kitti import KittiObject, read_labels
+
+    seen = []
+
+    def detector(image, intr):
+        seen.append(image.shape)
+        return [
+            KittiObject(
+                "Car",
+                bbox=(10, 10, 50, 40),
+                dimensions=(1.5, 1.6, 3.9),
+                location=(1.0, 1.6, 15.0),
+                rotation_y=0.1,
+                score=0.9,
+            )
+        ]
+
+    seq = odometry_root / "sequences" / "06"
+    res = run_video(
+        seq,
+        tmp_path,
+        CameraSpec(intrinsics="707.0912,707.0912,601.8873,183.1104"),
+        RunOptions(progress=False),
+        estimator=fake_estimator,
+        detector=detector,
+    )
+    recs = lines(tmp_path / "frames.jsonl")
+    times = np.loadtxt(seq / "times.txt")
+    assert [r["index"] for r in recs] == [12, 13, 14, 17]
+    assert [r["t_s"] for r in recs] == pytest.approx(times[[12, 13, 14, 17]])
+    assert res.summary["intrinsics_assumed"] is False and len(seen) == 4
+    labels = read_labels(tmp_path / "labels" / "000012.txt", require_score=True)
+    assert len(labels) == 1 and recs[0]["detections"] == 1
+    if recs[0]["pitch_deg"] is not None:  # rectified, then rotated back: not the level-frame box
+        assert recs[0]["detect_frame"] == "level->cam"
+        assert labels[0].location[1] != pytest.approx(1.6, abs=1e-3)
+
+
+def test_calibrated_stills_are_undistorted(cli, dashcam_root, tmp_path):
+    calib = tmp_path / "cam.txt"
+    assert (
+        cli("intrinsics", dashcam_root / "udacity_advanced_lane_lines" / "camera_cal", "--out", calib).returncode == 0
+    )
+    out = tmp_path / "run"
+    res = cli(
+        "run",
+        dashcam_root / "udacity_advanced_lane_lines" / "test_images",
+        "--out",
+        out,
+        "--calib",
+        calib,
+        "--max-frames",
+        "3",
+        "--quiet",
+    )
+    assert res.returncode == 0, res.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["intrinsics"]["undistorted"] is True and summary["intrinsics_assumed"] is False
+    assert summary["intrinsics"]["fx"] == pytest.approx(1156, abs=10)
+    assert summary["source_kind"] == "images" and summary["frames_processed"] == 3
+    assert "assuming" not in res.stderr
+
+
+def test_many_videos_with_a_worker_pool(cli, dashcam_root, tmp_path):
+    from geomono.video import VideoWriter, open_source
+
+    src = open_source(dashcam_root.joinpath(*CLIP))
+    folder = tmp_path / "clips"
+    folder.mkdir()
+    frames = [f.image for f in src.frames(max_frames=6, stride=10)]
+    for name, part in (("a", frames[:3]), ("b", frames[3:])):
+        with VideoWriter(folder / f"{name}.mp4", fps=5) as w:
+            for img in part:
+                w.write(img)
+    out = tmp_path / "runs"
+    res = cli("run", folder, "--out", out, "--workers", "2", "--fov-deg", "70")
+    assert res.returncode == 0, res.stderr
+    for name in ("a", "b"):
+        assert len(lines(out / name / "frames.jsonl")) == 3
+        assert (out / name / "summary.json").is_file() and (out / name / "overlay.mp4").is_file()
+    assert res.stdout.count("3 frames") == 2
+
+
+def test_user_mistakes_are_one_line_errors(cli, tmp_path, dashcam_root):
+    res = cli("run", tmp_path / "missing.mp4", "--out", tmp_path / "o")
+    assert res.returncode == 1 and "no such file" in res.stderr and "Traceback" not in res.stderr
+    res = cli("run", dashcam_root.joinpath(*CLIP), "--out", tmp_path / "o", "--stride", "0")
+    assert res.returncode == 1 and "--stride" in res.stderr
+    res = cli("run", dashcam_root.joinpath(*CLIP), "--out", tmp_path / "o", "--detect", "--max-frames", "1")
+    if res.returncode == 1:  # no detector in this checkout yet: one clear line
+        assert "--detect" in res.stderr and "Traceback" not in res.stderr and res.stderr.count("\n") == 1
+    else:
+        assert res.returncode == 0 and (tmp_path / "o" / "labels" / "000000.txt").is_file()
