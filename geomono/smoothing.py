@@ -9,11 +9,11 @@ Model, per angle (pitch and roll, independent of each other), state ``x = [offse
 - measurement ``z = offset + fast`` (the single-frame estimate, rad) with the estimator's own standard
   deviation as measurement noise.
 
-The continuous model is discretised exactly for each time step (Van Loan's method, C. F. Van Loan,
-"Computing integrals involving the matrix exponential", IEEE TAC 23(3), 1978), so frames may come at
-any times. A Mahalanobis gate rejects (and counts) measurements that disagree with the prediction;
-an invalid frame is a predict-only step (``update(None)`` is an ordinary case); a gap longer than
-``max_gap_s`` or a run of ``max_consecutive_rejects`` rejections re-initialises the filter.
+The continuous model is discretised exactly for each time step (closed-form transition; process
+noise as ``P_inf - F P_inf F^T`` of the stationary covariance), so frames may come at any times.
+A Mahalanobis gate rejects (and counts) measurements that disagree with the prediction; an invalid
+frame is a predict-only step (``update(None)`` is an ordinary case); a gap longer than ``max_gap_s``
+or a run of ``max_consecutive_rejects`` rejections re-initialises the filter.
 
 The filter exists twice: :class:`AttitudeSmoother` (state in filterpy ``KalmanFilter`` objects) and the
 pure functions :func:`initial_state`, :func:`predict` and :func:`update` (filterpy's functional
@@ -31,7 +31,6 @@ import numpy as np
 from filterpy.kalman import KalmanFilter
 from filterpy.kalman import predict as kf_predict
 from filterpy.kalman import update as kf_update
-from scipy.linalg import expm
 from scipy.special import chdtri
 
 ANGLES = ("pitch", "roll")
@@ -75,6 +74,10 @@ class SmootherConfig:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"SmootherConfig.{name} must be finite and > 0, got {value}")
+        if not self.fast_damping < 1.0:
+            raise ValueError(
+                f"SmootherConfig.fast_damping must be < 1 (an under-damped motion), got {self.fast_damping}"
+            )
         if not 0.0 < self.gate_probability < 1.0:
             raise ValueError(f"SmootherConfig.gate_probability must be in (0, 1), got {self.gate_probability}")
 
@@ -91,19 +94,20 @@ class SmootherConfig:
 @lru_cache(maxsize=256)
 def _discrete_model_cached(dt_s: float, config: SmootherConfig) -> tuple[np.ndarray, np.ndarray]:
     w, zeta = config.omega_rad_s, config.fast_damping
-    A = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -w * w, -2.0 * zeta * w]])
-    # Stationary variance of a damped spring driven by white acceleration noise of density q is
-    # q / (4 zeta w^3) (e.g. Bar-Shalom, Li & Kirubarajan, Estimation with Applications..., 2001, sec. 1.4).
-    q_fast = 4.0 * zeta * w**3 * config.fast_std_rad**2
-    Qc = np.diag([config.offset_drift_rad**2, 0.0, q_fast])
-    # Van Loan (1978): expm([[-A, Qc], [0, A^T]] dt) = [[., F^-1 Q], [0, F^T]].
-    M = np.zeros((6, 6))
-    M[:3, :3] = -A
-    M[:3, 3:] = Qc
-    M[3:, 3:] = A.T
-    E = expm(M * dt_s)
-    F = E[3:, 3:].T
-    Q = F @ E[:3, 3:]
+    sigma, wd = zeta * w, w * math.sqrt(1.0 - zeta * zeta)
+    # Transition of the under-damped oscillator x'' = -w^2 x - 2 zeta w x': F = expm(A dt) in closed form.
+    e, c, s = math.exp(-sigma * dt_s), math.cos(wd * dt_s), math.sin(wd * dt_s)
+    F = np.eye(3)
+    F[1:, 1:] = e * np.array([[c + sigma / wd * s, s / wd], [-w * w / wd * s, c - sigma / wd * s]])
+    # Process noise, exact for a stable linear system: Q(dt) = P_inf - F P_inf F^T, where P_inf is the
+    # stationary covariance (fast: var x = fast_std^2, var x' = w^2 fast_std^2, uncorrelated, for white
+    # acceleration noise of density 4 zeta w^3 fast_std^2; e.g. Bar-Shalom, Li & Kirubarajan 2001, sec. 1.4)
+    # and the offset is a random walk, Q = drift^2 dt.
+    P_inf = np.diag([config.fast_std_rad**2, (w * config.fast_std_rad) ** 2])
+    Fb = F[1:, 1:]
+    Q = np.zeros((3, 3))
+    Q[0, 0] = config.offset_drift_rad**2 * dt_s
+    Q[1:, 1:] = P_inf - Fb @ P_inf @ Fb.T
     Q = 0.5 * (Q + Q.T)
     F.setflags(write=False)
     Q.setflags(write=False)

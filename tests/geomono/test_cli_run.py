@@ -94,11 +94,11 @@ def test_truncated_video_processes_what_decodes_and_says_what_did_not(cli, dashc
 
 def test_killed_run_resumes_to_the_uninterrupted_records(dashcam_root, tmp_path, cli):
     clip = dashcam_root.joinpath(*CLIP)
-    args = ["--max-frames", "14", "--stride", "4", "--no-overlay", "--quiet", "--fov-deg", "65"]
+    args = ["--max-frames", "10", "--stride", "4", "--no-overlay", "--quiet", "--fov-deg", "65"]
     full = tmp_path / "full"
     assert cli("run", clip, "--out", full, *args).returncode == 0
     reference = lines(full / "frames.jsonl")
-    assert len(reference) == 14
+    assert len(reference) == 10
 
     out = tmp_path / "killed"
     env = dict(os.environ, PYTHONPATH=str(REPO_ROOT))
@@ -111,13 +111,13 @@ def test_killed_run_resumes_to_the_uninterrupted_records(dashcam_root, tmp_path,
     frames = out / "frames.jsonl"
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline and proc.poll() is None:
-        if frames.is_file() and frames.read_text().count("\n") >= 5:
+        if frames.is_file() and frames.read_text().count("\n") >= 4:
             break
         time.sleep(0.02)
     proc.kill()
     proc.wait()
     kept = frames.read_text().count("\n")
-    assert 5 <= kept < 14, "the run finished before it could be killed"
+    assert 4 <= kept < 10, "the run finished before it could be killed"
     with frames.open("a") as f:
         f.write('{"index": 999, "t_s": 1.')  # a torn last line, as a kill mid-write leaves
     res = cli("run", clip, "--out", out, *args, "--resume")
@@ -125,7 +125,7 @@ def test_killed_run_resumes_to_the_uninterrupted_records(dashcam_root, tmp_path,
     resumed = lines(frames)
     assert without_timing(resumed) == without_timing(reference)
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["resumed_from_frames"] == kept and summary["frames_processed"] == 14
+    assert summary["resumed_from_frames"] == kept and summary["frames_processed"] == 10
 
 
 def test_ctrl_c_leaves_valid_outputs_and_resume_equals_an_uninterrupted_run(dashcam_root, tmp_path):

@@ -125,6 +125,23 @@ def test_discrete_model_composes_over_variable_time_steps():
     np.testing.assert_allclose(Q0, 0, atol=1e-18)
 
 
+def test_discrete_model_matches_van_loans_matrix_exponential():
+    # independent check of the closed form: C. F. Van Loan, IEEE TAC 23(3), 1978
+    from scipy.linalg import expm
+
+    w, z = CFG.omega_rad_s, CFG.fast_damping
+    A = np.array([[0.0, 0, 0], [0, 0, 1], [0, -w * w, -2 * z * w]])
+    Qc = np.diag([CFG.offset_drift_rad**2, 0.0, 4 * z * w**3 * CFG.fast_std_rad**2])
+    for dt in (0.01, 0.0333, 0.1, 0.7):
+        M = np.block([[-A, Qc], [np.zeros((3, 3)), A.T]]) * dt
+        E = expm(M)
+        F_ref = E[3:, 3:].T
+        Q_ref = F_ref @ E[:3, 3:]
+        F, Q = discrete_model(dt, CFG)
+        np.testing.assert_allclose(F, F_ref, atol=1e-10)
+        np.testing.assert_allclose(Q, Q_ref, rtol=1e-6, atol=1e-16)
+
+
 def test_stationary_spread_of_the_fast_part_matches_the_config():
     # iterate the covariance of the fast part to steady state: its std must equal fast_std_rad
     F, Q = discrete_model(0.05, CFG)
@@ -148,3 +165,5 @@ def test_bad_config_is_refused():
         SmootherConfig(gate_probability=1.5)
     with pytest.raises(ValueError):
         SmootherConfig(fast_freq_hz=0.0)
+    with pytest.raises(ValueError):
+        SmootherConfig(fast_damping=1.2)
