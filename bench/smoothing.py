@@ -1,0 +1,172 @@
+"""Benchmark: Kalman smoothing of pitch/roll vs the single-frame estimates on simulated drives.
+
+``geomono synth --sequence`` does not exist yet, so the drives are simulated here, seeded:
+truth = mounting offset (slow random walk) + suspension motion (damped oscillations after bumps at
+random times + small road texture); measurements at ~30 fps with jittered timestamps, per-frame noise
+whose standard deviation the "estimator" reports (with a +-30% error in that report), confidently
+wrong outliers, dropped frames (invalid estimates) and one 3 s gap. Compared side by side on the same
+measurements: raw single-frame values, an exponential moving average (alpha 0.3, the obvious peer),
+and the Kalman filter (``geomono.smoothing``, default configuration).
+
+Metrics (degrees, milliseconds), over frames where a method has a value:
+rmse, p95 of |error|, jitter = mean |frame-to-frame change of the error|, lag = the time shift that best
+aligns the estimate with the truth (least median |difference|) in the 1.5 s after each bump
+(0 = no delay; a frame is ~33 ms),
+outliers rejected by the gate (of those injected, and inliers it rejected as well).
+
+Run: ``nice -n 10 python bench/smoothing.py [--seeds 5]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+
+import numpy as np
+
+from geomono.smoothing import AttitudeSmoother, Measurement, SmootherConfig
+
+SCENARIOS = {
+    # name: (bumps per minute, bump amplitude deg, meas std deg range, outlier rate, dropout rate)
+    "highway": (6, (0.3, 1.0), (0.1, 0.4), 0.02, 0.05),
+    "rough road": (40, (0.5, 2.0), (0.1, 0.4), 0.02, 0.05),
+    "noisy estimator": (15, (0.5, 1.5), (0.6, 1.5), 0.05, 0.10),
+    "many outliers": (15, (0.5, 1.5), (0.1, 0.4), 0.15, 0.10),
+}
+
+
+def simulate(seed: int, scenario: str, duration_s: float = 60.0, fps: float = 30.0):
+    """One drive: times (N,), truth (2, N) rad, measurements list, bump onsets (list of (angle, k)), outlier mask."""
+    rate, amp_deg, std_deg, p_out, p_drop = SCENARIOS[scenario]
+    rng = np.random.default_rng(seed)
+    n = int(duration_s * fps)
+    dt = 1.0 / fps * (1.0 + 0.2 * (rng.random(n) - 0.5))
+    t = np.cumsum(dt) - dt[0]
+    t[n // 2 :] += 3.0  # a 3 s gap: the filter must restart
+    offset = np.radians([1.2, -0.6])[:, None] + np.cumsum(rng.normal(0, math.radians(0.003), (2, n)), axis=1)
+    fast = np.zeros((2, n))
+    onsets = []
+    n_bumps = rng.poisson(rate * duration_s / 60.0)
+    for _ in range(n_bumps):
+        k0 = int(rng.integers(30, n - 60))
+        a = 0 if rng.random() < 0.7 else 1  # pitch bumps more often than roll
+        amp = math.radians(rng.uniform(*amp_deg)) * rng.choice([-1, 1]) * (1.0 if a == 0 else 0.6)
+        f_hz, zeta = rng.uniform(1.0, 1.5), rng.uniform(0.2, 0.4)
+        tau = t[k0:] - t[k0]
+        wd = 2 * math.pi * f_hz * math.sqrt(1 - zeta**2)
+        fast[a, k0:] += amp * np.exp(-zeta * 2 * math.pi * f_hz * tau) * np.sin(wd * tau)
+        onsets.append((a, k0, amp))
+    texture = rng.normal(0, 1, (2, n))
+    for a in range(2):  # band-limited road texture, ~0.05 deg
+        texture[a] = np.convolve(texture[a], np.ones(5) / 5, mode="same") * math.radians(0.05) * math.sqrt(5)
+    truth = offset + fast + texture
+    meas, outlier = [], np.zeros(n, bool)
+    for k in range(n):
+        if rng.random() < p_drop:
+            meas.append(None)
+            continue
+        std_true = np.radians(rng.uniform(*std_deg, 2))
+        z = truth[:, k] + rng.normal(0, std_true)
+        if rng.random() < p_out:
+            z = z + np.radians(rng.uniform(4, 15, 2) * rng.choice([-1, 1], 2))
+            outlier[k] = True
+        reported = std_true * np.exp(rng.normal(0, 0.3, 2))
+        meas.append(Measurement(float(z[0]), float(z[1]), float(reported[0]), float(reported[1])))
+    return t, truth, meas, onsets, outlier
+
+
+def run_methods(t, meas, config: SmootherConfig):
+    """(2, N) estimates (NaN where none) of raw, EMA and Kalman; and the Kalman's rejected mask."""
+    n = len(meas)
+    raw = np.full((2, n), np.nan)
+    ema = np.full((2, n), np.nan)
+    kal = np.full((2, n), np.nan)
+    rejected = np.zeros(n, bool)
+    state = None
+    smoother = AttitudeSmoother(config)
+    for k, m in enumerate(meas):
+        if m is not None:
+            raw[:, k] = (m.pitch_rad, m.roll_rad)
+            state = raw[:, k].copy() if state is None else 0.7 * state + 0.3 * raw[:, k]
+        if state is not None:
+            ema[:, k] = state
+        out = smoother.step(t[k], m)
+        rejected[k] = out.status == "rejected"
+        if out.valid:
+            kal[:, k] = (out.pitch_rad, out.roll_rad)
+    return {"raw": raw, "EMA 0.3": ema, "Kalman": kal}, rejected
+
+
+def lag_s(t, truth, est, onsets, max_lead=6, max_lag=15):
+    """Delay of the estimate behind the truth around bumps, s (NaN without bumps).
+
+    The frame shift (times the mean frame time) that best aligns ``est[k + shift]`` with ``truth[k]``
+    (least median absolute difference, so that outliers do not decide) over the 1.5 s after each bump.
+    """
+    n = truth.shape[1]
+    end = lambda k0: int(np.searchsorted(t, t[k0] + 1.5))  # noqa: E731
+    windows = [(a, np.arange(k0, min(end(k0), n - max_lag))) for a, k0, _ in onsets]
+    if not windows:
+        return float("nan")
+    best, best_shift = np.inf, 0
+    for shift in range(-max_lead, max_lag + 1):
+        d = np.concatenate([est[a, k + shift] - truth[a, k] for a, k in windows])
+        d = d[~np.isnan(d)]
+        mad = np.median(np.abs(d)) if d.size else np.inf
+        if mad < best:
+            best, best_shift = mad, shift
+    return best_shift * float(np.mean(np.diff(t[: n // 2])))
+
+
+def metrics(t, truth, est, onsets):
+    """rmse, p95, jitter (deg) and mean lag (ms) of one method on one drive."""
+    err = np.degrees(est - truth)
+    ok = ~np.isnan(err)
+    e = err[ok]
+    jit = []
+    for a in range(2):
+        ea = err[a][ok[a]]
+        jit.append(np.mean(np.abs(np.diff(ea))) if ea.size > 1 else np.nan)
+    return {
+        "rmse": float(np.sqrt(np.mean(e**2))),
+        "p95": float(np.percentile(np.abs(e), 95)),
+        "jitter": float(np.nanmean(jit)),
+        "lag_ms": 1000 * lag_s(t, truth, est, onsets),
+        "coverage": float(ok.mean()),
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", type=int, default=5)
+    args = ap.parse_args()
+    config = SmootherConfig()
+    print(f"{args.seeds} seeded 60 s drives per scenario at ~30 fps; errors in degrees over pitch and roll")
+    header = (
+        f"| {'scenario':<16} | {'method':<8} | {'rmse deg':>8} | {'p95 deg':>7} | {'jitter deg':>10} | "
+        f"{'lag ms':>6} | {'coverage':>8} | {'outliers rejected':>17} |"
+    )
+    print(header)
+    print("|" + "|".join("-" * (len(c)) for c in header.split("|")[1:-1]) + "|")
+    for scenario in SCENARIOS:
+        acc: dict[str, list[dict]] = {}
+        caught = injected = false_rej = 0
+        for seed in range(args.seeds):
+            t, truth, meas, onsets, outlier = simulate(seed, scenario)
+            ests, rejected = run_methods(t, meas, config)
+            for name, est in ests.items():
+                acc.setdefault(name, []).append(metrics(t, truth, est, onsets))
+            injected += int(outlier.sum())
+            caught += int((rejected & outlier).sum())
+            false_rej += int((rejected & ~outlier).sum())
+        for name, rows in acc.items():
+            mean = {k: float(np.nanmean([r[k] for r in rows])) for k in rows[0]}
+            rej = f"{caught}/{injected} (+{false_rej} inliers)" if name == "Kalman" else "-"
+            print(
+                f"| {scenario:<16} | {name:<8} | {mean['rmse']:8.3f} | {mean['p95']:7.3f} | {mean['jitter']:10.3f} | "
+                f"{mean['lag_ms']:6.0f} | {mean['coverage']:8.2f} | {rej:>17} |"
+            )
+
+
+if __name__ == "__main__":
+    main()
