@@ -177,15 +177,37 @@ def read_records(path: Path, repair: bool = False) -> list[dict]:
 
 
 # ------------------------------------------------------------------------------------------ the run
-def default_estimator() -> Estimator:
-    """``geomono.attitude.estimate_attitude`` with its default configuration."""
-    try:
+class ClassicalEstimator:
+    """``geomono.attitude.estimate_attitude`` with a fixed configuration (picklable, for worker pools).
+
+    Parameters
+    ----------
+    config : geomono.attitude.AttitudeConfig or None (its defaults).
+    """
+
+    def __init__(self, config=None) -> None:
+        try:
+            from geomono.attitude import AttitudeConfig, estimate_attitude  # noqa: F401
+        except ImportError:
+            raise InputError(
+                "the classical attitude estimator (geomono.attitude.estimate_attitude) is not in this checkout"
+            ) from None
+        self.config = config if config is not None else AttitudeConfig()
+
+    def __call__(self, image_bgr: np.ndarray, intr: Intrinsics):
+        """The frame's :class:`~geomono.attitude.Attitude`."""
         from geomono.attitude import estimate_attitude
-    except ImportError:
-        raise InputError(
-            "the classical attitude estimator (geomono.attitude.estimate_attitude) is not in this checkout"
-        ) from None
-    return estimate_attitude
+
+        return estimate_attitude(image_bgr, intr, self.config)
+
+    def describe(self) -> dict:
+        """The configuration as a JSON record (``run.json``; a resume must use the same)."""
+        return {"method": "classical", **asdict(self.config)}
+
+
+def default_estimator() -> Estimator:
+    """The classical estimator with its default configuration."""
+    return ClassicalEstimator()
 
 
 class _Undistort:
@@ -208,7 +230,7 @@ def _check_resume(out_dir: Path, run_info: dict) -> None:
     if not path.is_file():
         return
     old = json.loads(path.read_text())
-    for key in ("input", "selection", "smoother"):
+    for key in ("input", "selection", "smoother", "estimator"):
         if old.get(key) != run_info.get(key):
             raise InputError(
                 f"{out_dir}: cannot resume: the stored run has a different {key} "
@@ -252,6 +274,9 @@ def run_video(
         "source_kind": source.kind,
         "selection": options.selection(),
         "smoother": {k: v for k, v in asdict(options.smoother).items()},
+        "estimator": estimator.describe()
+        if hasattr(estimator, "describe")
+        else getattr(estimator, "__name__", "custom"),
         "detect": detector is not None,
     }
     out_dir.mkdir(parents=True, exist_ok=True)

@@ -156,10 +156,12 @@ def _options(args: argparse.Namespace, progress: bool):
 
 
 def _run_one(video: Path, out_dir: Path, camera: CameraSpec, args: argparse.Namespace, progress: bool) -> dict:
-    from geomono.runner import run_video
+    from geomono.attitude import AttitudeConfig
+    from geomono.runner import ClassicalEstimator, run_video
 
     detector = _load_detector(args.weights) if args.detect else None
-    result = run_video(video, out_dir, camera, _options(args, progress), detector=detector)
+    estimator = ClassicalEstimator(AttitudeConfig(detector=args.segments, downscale=args.downscale))
+    result = run_video(video, out_dir, camera, _options(args, progress), estimator=estimator, detector=detector)
     return {"video": str(video), "out": str(out_dir), "interrupted": result.interrupted, **_brief(result.summary)}
 
 
@@ -210,6 +212,8 @@ def run(args: argparse.Namespace) -> int:
     check_positive("--workers", args.workers, allow_zero=False)
     if args.fps is not None:
         check_positive("--fps", args.fps, allow_zero=False)
+    if not 0.0 < args.downscale <= 1.0:
+        raise InputError(f"--downscale must be in (0, 1], got {args.downscale}")
     if args.calib and not Path(args.calib).is_file():
         raise InputError(f"{args.calib}: calib file not found")
     camera = CameraSpec(args.calib, args.intrinsics, args.fov_deg)
@@ -267,5 +271,9 @@ def add_parser(subparsers) -> None:
     p.add_argument("--fps", type=float, default=None, help="frame rate of a folder of images (default 10)")
     p.add_argument("--no-overlay", action="store_true", help="do not write overlay.mp4")
     p.add_argument("--overlay-width", type=int, default=None, metavar="PX", help="downscale the overlay to this width")
+    p.add_argument("--segments", choices=("lsd", "fld"), default="lsd", help="line segment detector (default lsd)")
+    p.add_argument(
+        "--downscale", type=float, default=1.0, help="detect segments on the frame resized by this factor (0..1]"
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run)

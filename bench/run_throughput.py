@@ -1,0 +1,82 @@
+"""Benchmark: throughput of ``geomono run`` (attitude only) on 1280x720 video.
+
+The clip is the Udacity dashcam clip (960x540, ``../shared/data/dashcam``) upscaled to 1280x720 and
+re-encoded (H.264) into a temporary folder; every configuration runs the full runner (decode,
+estimate, smooth, write ``frames.jsonl``, optionally draw and encode ``overlay.mp4``) on the same
+frames, one after the other, in this process. fps = frames / wall time of the run loop.
+
+Run: ``nice -n 10 python bench/run_throughput.py [--frames 120]`` (2 shared cores: note the load).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import tempfile
+import time
+from pathlib import Path
+
+import cv2
+
+from geomono.attitude import AttitudeConfig
+from geomono.cli.run import CameraSpec
+from geomono.runner import ClassicalEstimator, RunOptions, run_video
+from geomono.video import VideoWriter, open_source
+
+CLIP = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "dashcam" / "udacity_lanelines_p1"
+CLIP = (
+    Path(os.environ.get("GEOMONO_DATA", CLIP.parents[1]))
+    / "dashcam/udacity_lanelines_p1/test_videos/solidWhiteRight.mp4"
+)
+
+
+def make_clip(path: Path, frames: int) -> None:
+    """The dashcam clip upscaled to 1280x720, ``frames`` frames (looping back and forth if needed)."""
+    src = [f.image for f in open_source(CLIP).frames()]
+    seq = src + src[::-1]
+    with VideoWriter(path, fps=25) as w:
+        for k in range(frames):
+            w.write(cv2.resize(seq[k % len(seq)], (1280, 720), interpolation=cv2.INTER_LINEAR))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--frames", type=int, default=120)
+    args = ap.parse_args()
+    tmp = Path(tempfile.mkdtemp(prefix="geomono_bench_"))
+    clip = tmp / "clip720.mp4"
+    make_clip(clip, args.frames)
+    camera = CameraSpec(fov_deg=70.0)
+    load0 = os.getloadavg()[0]
+
+    t0 = time.perf_counter()
+    n = sum(1 for _ in open_source(clip).frames())
+    decode_fps = n / (time.perf_counter() - t0)
+
+    configs = [
+        ("lsd, full res, overlay", AttitudeConfig(), True),
+        ("lsd, full res, no overlay", AttitudeConfig(), False),
+        ("lsd, downscale 0.5, overlay", AttitudeConfig(downscale=0.5), True),
+        ("lsd, downscale 0.5, no overlay", AttitudeConfig(downscale=0.5), False),
+        ("fld, downscale 0.5, overlay", AttitudeConfig(detector="fld", downscale=0.5), True),
+        ("fld, downscale 0.5, no overlay", AttitudeConfig(detector="fld", downscale=0.5), False),
+    ]
+    print(f"{n} frames 1280x720; decode only: {decode_fps:.0f} fps; load average at start {load0:.1f} (2 cores)")
+    print(f"| {'configuration':<32} | {'fps':>6} | {'estimator ms':>12} | {'valid':>5} |")
+    print(f"|{'-' * 34}|{'-' * 8}|{'-' * 14}|{'-' * 7}|")
+    for name, cfg, overlay in configs:
+        out = tmp / name.replace(" ", "_").replace(",", "")
+        res = run_video(
+            clip,
+            out,
+            camera,
+            RunOptions(progress=False, overlay=overlay, plot=False),
+            estimator=ClassicalEstimator(cfg),
+        )
+        s = res.summary
+        print(f"| {name:<32} | {s['fps']:6.1f} | {s['estimator_time_ms_mean']:12.1f} | {s['valid_rate']:5.2f} |")
+    print(f"load average at end {os.getloadavg()[0]:.1f}")
+
+
+if __name__ == "__main__":
+    main()
