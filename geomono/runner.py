@@ -231,6 +231,8 @@ def _check_resume(out_dir: Path, run_info: dict) -> None:
         return
     old = json.loads(path.read_text())
     for key in ("input", "selection", "smoother", "estimator"):
+        if key == "estimator" and not (isinstance(old.get(key), dict) and isinstance(run_info.get(key), dict)):
+            continue  # a custom callable has no configuration to compare
         if old.get(key) != run_info.get(key):
             raise InputError(
                 f"{out_dir}: cannot resume: the stored run has a different {key} "
