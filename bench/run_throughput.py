@@ -53,28 +53,30 @@ def main() -> None:
     n = sum(1 for _ in open_source(clip).frames())
     decode_fps = n / (time.perf_counter() - t0)
 
-    configs = [
-        ("lsd, full res, overlay", AttitudeConfig(), True),
-        ("lsd, full res, no overlay", AttitudeConfig(), False),
-        ("lsd, downscale 0.5, overlay", AttitudeConfig(downscale=0.5), True),
-        ("lsd, downscale 0.5, no overlay", AttitudeConfig(downscale=0.5), False),
-        ("fld, downscale 0.5, overlay", AttitudeConfig(detector="fld", downscale=0.5), True),
-        ("fld, downscale 0.5, no overlay", AttitudeConfig(detector="fld", downscale=0.5), False),
+    configs = [  # (name, estimator config, overlay, background threads)
+        ("lsd, full res, overlay", AttitudeConfig(), True, True),
+        ("lsd, full res, overlay, no threads", AttitudeConfig(), True, False),
+        ("lsd, full res, no overlay", AttitudeConfig(), False, True),
+        ("lsd, downscale 0.5, overlay", AttitudeConfig(downscale=0.5), True, True),
+        ("lsd, downscale 0.5, overlay, no threads", AttitudeConfig(downscale=0.5), True, False),
+        ("lsd, downscale 0.5, no overlay", AttitudeConfig(downscale=0.5), False, True),
+        ("fld, downscale 0.5, overlay", AttitudeConfig(detector="fld", downscale=0.5), True, True),
+        ("fld, downscale 0.5, no overlay", AttitudeConfig(detector="fld", downscale=0.5), False, True),
     ]
     print(f"{n} frames 1280x720; decode only: {decode_fps:.0f} fps; load average at start {load0:.1f} (2 cores)")
-    print(f"| {'configuration':<32} | {'fps':>6} | {'estimator ms':>12} | {'valid':>5} |")
-    print(f"|{'-' * 34}|{'-' * 8}|{'-' * 14}|{'-' * 7}|")
-    for name, cfg, overlay in configs:
+    print(f"| {'configuration':<40} | {'fps':>6} | {'estimator ms':>12} | {'valid':>5} |")
+    print(f"|{'-' * 42}|{'-' * 8}|{'-' * 14}|{'-' * 7}|")
+    for name, cfg, overlay, threads in configs:
         out = tmp / name.replace(" ", "_").replace(",", "")
         res = run_video(
             clip,
             out,
             camera,
-            RunOptions(progress=False, overlay=overlay, plot=False),
+            RunOptions(progress=False, overlay=overlay, plot=False, background_io=threads),
             estimator=ClassicalEstimator(cfg),
         )
         s = res.summary
-        print(f"| {name:<32} | {s['fps']:6.1f} | {s['estimator_time_ms_mean']:12.1f} | {s['valid_rate']:5.2f} |")
+        print(f"| {name:<40} | {s['fps']:6.1f} | {s['estimator_time_ms_mean']:12.1f} | {s['valid_rate']:5.2f} |")
     print(f"load average at end {os.getloadavg()[0]:.1f}")
 
 

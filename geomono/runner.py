@@ -77,6 +77,7 @@ class RunOptions:
     plot : write ``attitude.png``.
     progress : a tqdm progress bar on stderr.
     folder_fps : rate of a folder of images, Hz.
+    background_io : decode and encode in background threads, overlapping the estimator (same output).
     smoother : the Kalman filter's configuration.
     """
 
@@ -89,6 +90,7 @@ class RunOptions:
     plot: bool = True
     progress: bool = True
     folder_fps: float | None = None
+    background_io: bool = True
     smoother: SmootherConfig = field(default_factory=SmootherConfig)
 
     def selection(self) -> dict:
@@ -307,9 +309,13 @@ def run_video(
     if detector is not None:
         labels_dir.mkdir(exist_ok=True)
     bar = None
+    frames = None
     try:
         with frames_path.open("a", encoding="utf-8") as out:
-            for frame in source.frames(options.start, options.stride, options.max_frames):
+            frames = _Prefetch(
+                lambda: source.frames(options.start, options.stride, options.max_frames), options.background_io
+            )
+            for frame in frames:
                 image = frame.image
                 if camera is None:
                     h, w = image.shape[:2]
@@ -348,6 +354,8 @@ def run_video(
     except KeyboardInterrupt:
         interrupted = True
     finally:
+        if frames is not None:
+            frames.close()
         if bar is not None:
             bar.close()
         if overlay is not None:
@@ -390,18 +398,94 @@ def _progress(options: RunOptions, source: FrameSource, done: int):
     )
 
 
+class _Prefetch:
+    """Iterate a generator in a background thread (decoding overlaps the estimator); order is kept.
+
+    Exceptions of the generator are raised in the consuming thread; :meth:`close` stops the thread.
+    """
+
+    _END = object()
+
+    def __init__(self, make_iter, threaded: bool = True, maxsize: int = 4) -> None:
+        import queue
+        import threading
+
+        self._direct = None if threaded else make_iter()
+        if self._direct is not None:
+            return
+        self._queue: queue.Queue = queue.Queue(maxsize)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, args=(make_iter,), daemon=True)
+        self._thread.start()
+
+    def _put(self, item) -> bool:
+        import queue
+
+        while not self._stop.is_set():
+            try:
+                self._queue.put(item, timeout=0.1)
+                return True
+            except queue.Full:
+                continue
+        return False
+
+    def _run(self, make_iter) -> None:
+        it = make_iter()
+        try:
+            for item in it:
+                if not self._put(("item", item)):
+                    break
+            else:
+                self._put(("end", None))
+        except BaseException as exc:  # noqa: BLE001 - handed to the consumer
+            self._put(("error", exc))
+        finally:
+            close = getattr(it, "close", None)
+            if close is not None:
+                close()
+
+    def __iter__(self):
+        if self._direct is not None:
+            yield from self._direct
+            return
+        while True:
+            kind, item = self._queue.get()
+            if kind == "end":
+                return
+            if kind == "error":
+                raise item
+            yield item
+
+    def close(self) -> None:
+        """Stop the producer and wait for it (the source's container is closed in its thread)."""
+        if self._direct is not None:
+            self._direct.close()
+            return
+        self._stop.set()
+        self._thread.join()
+
+
 class _Overlay:
-    """Draws and encodes the overlay frames."""
+    """Draws and encodes the overlay frames in a background thread (frames keep their order)."""
 
     def __init__(self, path: Path, fps: float, options: RunOptions, camera: Camera) -> None:
+        import queue
+        import threading
+
         from geomono.video import VideoWriter
 
         self.writer = VideoWriter(path, fps=fps, fragmented=True, preset="ultrafast")
         self.width = options.overlay_width_px
         self.camera = camera
         self.note = f"intrinsics {camera.source}" if camera.intr.assumed else None
+        self._error: BaseException | None = None
+        self._threaded = options.background_io
+        if self._threaded:
+            self._queue: queue.Queue = queue.Queue(4)
+            self._thread = threading.Thread(target=self._run, daemon=True)
+            self._thread.start()
 
-    def write(self, image: np.ndarray, record: dict, objects) -> None:
+    def _draw_and_encode(self, image: np.ndarray, record: dict, objects) -> None:
         import cv2
 
         from geomono.overlay import draw_overlay
@@ -412,8 +496,34 @@ class _Overlay:
             frame = cv2.resize(frame, (self.width, h), interpolation=cv2.INTER_AREA)
         self.writer.write(frame)
 
+    def _run(self) -> None:
+        while True:
+            job = self._queue.get()
+            if job is None:
+                return
+            if self._error is None:
+                try:
+                    self._draw_and_encode(*job)
+                except BaseException as exc:  # noqa: BLE001 - re-raised in the runner's thread
+                    self._error = exc
+
+    def write(self, image: np.ndarray, record: dict, objects) -> None:
+        """Queue one frame (raises an earlier encoding error)."""
+        if self._error is not None:
+            raise self._error
+        if not self._threaded:
+            self._draw_and_encode(image, record, objects)
+            return
+        self._queue.put((image, record, objects))
+
     def close(self) -> None:
+        """Encode what is queued and close the file."""
+        if self._threaded:
+            self._queue.put(None)
+            self._thread.join()
         self.writer.close()
+        if self._error is not None:
+            raise self._error
 
 
 def _stats(values: list[float]) -> dict | None:

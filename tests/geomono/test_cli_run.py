@@ -312,3 +312,17 @@ def test_ctrl_c_on_the_command_line_closes_every_output(dashcam_root, tmp_path):
     assert summary["interrupted"] is True and summary["frames_processed"] == n < 111
     with av.open(str(out / "overlay.mp4")) as c:
         assert sum(1 for _ in c.decode(video=0)) == n
+
+
+def test_background_threads_do_not_change_the_outputs(dashcam_root, tmp_path):
+    clip = dashcam_root.joinpath(*CLIP)
+    for threads in (True, False):
+        opts = RunOptions(max_frames=12, stride=2, progress=False, plot=False, background_io=threads)
+        run_video(clip, tmp_path / str(threads), CameraSpec(fov_deg=70.0), opts, estimator=fake_estimator)
+    assert (tmp_path / "True" / "frames.jsonl").read_bytes() == (tmp_path / "False" / "frames.jsonl").read_bytes()
+    decoded = []
+    for threads in ("True", "False"):
+        with av.open(str(tmp_path / threads / "overlay.mp4")) as c:
+            decoded.append([f.to_ndarray(format="bgr24") for f in c.decode(video=0)])
+    assert len(decoded[0]) == len(decoded[1]) == 12
+    assert all(np.array_equal(a, b) for a, b in zip(*decoded))
