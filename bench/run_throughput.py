@@ -3,7 +3,10 @@
 The clip is the Udacity dashcam clip (960x540, ``../shared/data/dashcam``) upscaled to 1280x720 and
 re-encoded (H.264) into a temporary folder; every configuration runs the full runner (decode,
 estimate, smooth, write ``frames.jsonl``, optionally draw and encode ``overlay.mp4``) on the same
-frames, one after the other, in this process. fps = frames / wall time of the run loop.
+frames, one after the other, in this process. fps = frames / wall time of the run loop; CPU ms/frame =
+process CPU time (all threads) per frame, less sensitive to other jobs on a shared machine than wall
+time; 1-core CPU fps = 1000 / CPU ms (what one free core sustains; two free cores and the background
+threads can reach up to about twice that).
 
 Run: ``nice -n 10 python bench/run_throughput.py [--frames 120]`` (2 shared cores: note the load).
 """
@@ -64,10 +67,14 @@ def main() -> None:
         ("fld, downscale 0.5, no overlay", AttitudeConfig(detector="fld", downscale=0.5), False, True),
     ]
     print(f"{n} frames 1280x720; decode only: {decode_fps:.0f} fps; load average at start {load0:.1f} (2 cores)")
-    print(f"| {'configuration':<40} | {'fps':>6} | {'estimator ms':>12} | {'valid':>5} |")
-    print(f"|{'-' * 42}|{'-' * 8}|{'-' * 14}|{'-' * 7}|")
+    print(
+        f"| {'configuration':<40} | {'fps':>6} | {'CPU ms/frame':>12} | {'1-core CPU fps':>13} | "
+        f"{'estimator ms':>12} | {'valid':>5} |"
+    )
+    print(f"|{'-' * 42}|{'-' * 8}|{'-' * 14}|{'-' * 15}|{'-' * 14}|{'-' * 7}|")
     for name, cfg, overlay, threads in configs:
         out = tmp / name.replace(" ", "_").replace(",", "")
+        cpu0 = time.process_time()
         res = run_video(
             clip,
             out,
@@ -75,8 +82,12 @@ def main() -> None:
             RunOptions(progress=False, overlay=overlay, plot=False, background_io=threads),
             estimator=ClassicalEstimator(cfg),
         )
+        cpu_ms = 1000 * (time.process_time() - cpu0) / res.summary["frames_processed"]
         s = res.summary
-        print(f"| {name:<40} | {s['fps']:6.1f} | {s['estimator_time_ms_mean']:12.1f} | {s['valid_rate']:5.2f} |")
+        print(
+            f"| {name:<40} | {s['fps']:6.1f} | {cpu_ms:12.1f} | {1000 / cpu_ms:13.1f} | "
+            f"{s['estimator_time_ms_mean']:12.1f} | {s['valid_rate']:5.2f} |"
+        )
     print(f"load average at end {os.getloadavg()[0]:.1f}")
 
 
