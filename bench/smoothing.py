@@ -12,7 +12,8 @@ Metrics (degrees, milliseconds), over frames where a method has a value:
 rmse, p95 of |error|, jitter = mean |frame-to-frame change of the error|, lag = the time shift that best
 aligns the estimate with the truth (least median |difference|) in the 1.5 s after each bump
 (0 = no delay; a frame is ~33 ms),
-outliers rejected by the gate (of those injected, and inliers it rejected as well).
+outliers rejected by the gate (frames with an outlier where it rejected at least one angle, of those
+injected; and in brackets frames without one where it rejected an angle).
 
 Run: ``nice -n 10 python bench/smoothing.py [--seeds 5]``
 """
@@ -91,7 +92,7 @@ def run_methods(t, meas, config: SmootherConfig):
         if state is not None:
             ema[:, k] = state
         out = smoother.step(t[k], m)
-        rejected[k] = out.status == "rejected"
+        rejected[k] = bool(out.rejected)  # either angle
         if out.valid:
             kal[:, k] = (out.pitch_rad, out.roll_rad)
     return {"raw": raw, "EMA 0.3": ema, "Kalman": kal}, rejected

@@ -140,6 +140,7 @@ def smoothed_fields(smoothed) -> dict:
         "pitch_offset_deg": _deg(smoothed.pitch_offset_rad),
         "roll_offset_deg": _deg(smoothed.roll_offset_rad),
         "kalman_status": smoothed.status,
+        "kalman_rejected": list(smoothed.rejected),
         "mahalanobis_sq": smoothed.mahalanobis_sq,
     }
 
@@ -633,7 +634,7 @@ def plot_attitude(records: list[dict], path: Path, title: str = "") -> None:
     fig, axes = plt.subplots(2, 1, sharex=True, figsize=(9, 5), constrained_layout=True)
     for ax, name in zip(axes, ("pitch", "roll")):
         raw = col(f"{name}_raw_deg")
-        rejected = np.array([r.get("kalman_status") == "rejected" for r in records])
+        rejected = np.array([name in (r.get("kalman_rejected") or []) for r in records])
         ax.plot(t[~rejected], raw[~rejected], ".", ms=3, color="tab:orange", label="single frame")
         if rejected.any():
             ax.plot(t[rejected], raw[rejected], "x", ms=5, color="tab:red", label="rejected by the gate")

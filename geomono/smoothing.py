@@ -13,7 +13,8 @@ The continuous model is discretised exactly for each time step (closed-form tran
 noise as ``P_inf - F P_inf F^T`` of the stationary covariance), so frames may come at any times.
 A Mahalanobis gate rejects (and counts) measurements that disagree with the prediction; an invalid
 frame is a predict-only step (``update(None)`` is an ordinary case); a gap longer than ``max_gap_s``
-or a run of ``max_consecutive_rejects`` rejections re-initialises the filter.
+re-initialises the filter, and a run of ``max_consecutive_rejects`` rejections of one angle re-initialises
+that angle. Each angle is gated on its own (they are independent in the model).
 
 The filter exists twice: :class:`AttitudeSmoother` (state in filterpy ``KalmanFilter`` objects) and the
 pure functions :func:`initial_state`, :func:`predict` and :func:`update` (filterpy's functional
@@ -55,7 +56,8 @@ class SmootherConfig:
     gate_probability : a measurement whose squared Mahalanobis distance exceeds the chi-square quantile
         of this probability (degrees of freedom = number of observed angles) is rejected.
     max_gap_s : with no accepted measurement for longer than this, the filter starts again.
-    max_consecutive_rejects : this many rejections in a row re-initialise the filter on the next one.
+    max_consecutive_rejects : this many rejections in a row of one angle re-initialise that angle on its next
+        measurement.
     """
 
     fast_freq_hz: float = 1.2
@@ -182,7 +184,9 @@ class Smoothed:
     status : str
         ``uninitialised`` (no estimate yet), ``init`` (started from this measurement), ``reinit``
         (started again after a long gap or a run of rejections), ``update`` (measurement accepted),
-        ``rejected`` (measurement failed the gate: predict-only), ``predict`` (no measurement).
+        ``rejected`` (every measured angle failed the gate: predict-only), ``predict`` (no measurement).
+        Each angle is gated on its own: a frame with a good pitch and a wild roll updates pitch only
+        (status ``update``, ``rejected == ("roll",)``).
     pitch_rad, roll_rad : float or None
         Smoothed angles (offset + fast), radians; None while uninitialised.
     pitch_std_rad, roll_std_rad : float or None
@@ -190,7 +194,9 @@ class Smoothed:
     pitch_offset_rad, roll_offset_rad : float or None
         The slow mounting-offset components, radians.
     mahalanobis_sq : float or None
-        Squared Mahalanobis distance of the measurement to the prediction (None without one).
+        Squared Mahalanobis distance of the gated angles to the prediction (None without gating).
+    rejected : tuple of str
+        Angles whose measurement the gate rejected in this step (``("roll",)``: pitch was used, roll not).
     """
 
     t_s: float
@@ -202,6 +208,7 @@ class Smoothed:
     pitch_offset_rad: float | None = None
     roll_offset_rad: float | None = None
     mahalanobis_sq: float | None = None
+    rejected: tuple[str, ...] = ()
 
     @property
     def valid(self) -> bool:
@@ -224,8 +231,11 @@ class SmootherState:
     last_accept_t_s : float or None
         Time of the last accepted measurement.
     initialised : bool
-    consecutive_rejects, n_updates, n_rejected, n_predict_only, n_reinit : int
-        Counters (rejected measurements are also predict-only steps).
+    consecutive_rejects : (int, int)
+        Rejections in a row of pitch and roll.
+    n_updates, n_rejected, n_rejected_angles, n_predict_only, n_reinit : int
+        Counters: frames with an accepted angle, frames wholly rejected (also predict-only steps),
+        single angle measurements rejected, predict-only steps, re-initialisations.
     """
 
     x: np.ndarray = field(default_factory=lambda: np.zeros((2, 3)))
@@ -233,9 +243,10 @@ class SmootherState:
     t_s: float | None = None
     last_accept_t_s: float | None = None
     initialised: bool = False
-    consecutive_rejects: int = 0
+    consecutive_rejects: tuple[int, int] = (0, 0)
     n_updates: int = 0
     n_rejected: int = 0
+    n_rejected_angles: int = 0
     n_predict_only: int = 0
     n_reinit: int = 0
 
@@ -245,7 +256,9 @@ def initial_state() -> SmootherState:
     return SmootherState()
 
 
-def _summary(x: np.ndarray, P: np.ndarray, t_s: float, status: str, d2: float | None, on: bool) -> Smoothed:
+def _summary(
+    x: np.ndarray, P: np.ndarray, t_s: float, status: str, d2: float | None, on: bool, rejected: tuple = ()
+) -> Smoothed:
     if not on:
         return Smoothed(t_s=t_s, status=status, mahalanobis_sq=d2)
     vals = {}
@@ -253,7 +266,7 @@ def _summary(x: np.ndarray, P: np.ndarray, t_s: float, status: str, d2: float | 
         vals[f"{a}_rad"] = float(x[i, 0] + x[i, 1])
         vals[f"{a}_std_rad"] = float(math.sqrt(max((H_ANGLE @ P[i] @ H_ANGLE.T)[0, 0], 0.0)))
         vals[f"{a}_offset_rad"] = float(x[i, 0])
-    return Smoothed(t_s=t_s, status=status, mahalanobis_sq=d2, **vals)
+    return Smoothed(t_s=t_s, status=status, mahalanobis_sq=d2, rejected=rejected, **vals)
 
 
 def smoothed_of(state: SmootherState, status: str = "predict", d2: float | None = None) -> Smoothed:
@@ -272,7 +285,7 @@ def predict(state: SmootherState, t_s: float, config: SmootherConfig) -> Smoothe
         return replace(state, t_s=t_s)
     dt = t_s - state.t_s
     if dt < 0 or t_s - state.last_accept_t_s > config.max_gap_s:
-        return replace(state, t_s=t_s, initialised=False, consecutive_rejects=0)
+        return replace(state, t_s=t_s, initialised=False, consecutive_rejects=(0, 0))
     if dt == 0:
         return state
     F, Q = discrete_model(dt, config)
@@ -284,16 +297,82 @@ def predict(state: SmootherState, t_s: float, config: SmootherConfig) -> Smoothe
     return replace(state, x=x, P=P, t_s=t_s)
 
 
-def _gate(x: np.ndarray, P: np.ndarray, m: Measurement, config: SmootherConfig) -> tuple[float, bool]:
-    """Squared Mahalanobis distance of ``m`` to the prediction and whether it passes the gate."""
-    d2 = 0.0
+@dataclass(frozen=True)
+class _Plan:
+    """What one update does, decided from the prediction (shared by the class and the functions).
+
+    ``start``: (re)start the whole filter from the measurement; ``actions``: per angle ``update``,
+    ``restart`` (that angle alone, after a run of rejections), ``reject`` or ``none`` (not measured).
+    """
+
+    start: bool
+    actions: tuple[str, str]
+    status: str
+    d2: float | None
+
+    @property
+    def rejected(self) -> tuple[str, ...]:
+        return tuple(a for a, act in zip(ANGLES, self.actions) if act == "reject")
+
+    def counters(self, n_updates, n_rejected, n_rejected_angles, n_predict_only, n_reinit, consecutive):
+        """The counters after this update."""
+        used = self.status != "rejected"
+        consec = tuple(
+            c + 1 if act == "reject" else (0 if act in ("update", "restart") else c)
+            for c, act in zip(consecutive, self.actions)
+        )
+        return {
+            "n_updates": n_updates + used,
+            "n_rejected": n_rejected + (not used),
+            "n_rejected_angles": n_rejected_angles + len(self.rejected),
+            "n_predict_only": n_predict_only + (not used),
+            "n_reinit": n_reinit + (self.status == "reinit"),
+            "consecutive_rejects": consec,
+        }
+
+
+def _plan(
+    x: np.ndarray,
+    P: np.ndarray,
+    m: Measurement,
+    initialised: bool,
+    consecutive: tuple[int, int],
+    had_history: bool,
+    config: SmootherConfig,
+) -> _Plan:
+    """Gate each measured angle on its own squared Mahalanobis distance (chi-square, 1 dof)."""
     names = m.observed()
+    if not initialised:
+        actions = tuple("update" if a in names else "none" for a in ANGLES)
+        return _Plan(True, actions, "reinit" if had_history else "init", None)
+    actions, d2_sum, gated = [], 0.0, False
+    threshold = config.gate_threshold(1)
     for i, a in enumerate(ANGLES):
-        if a in names:
+        if a not in names:
+            actions.append("none")
+        elif consecutive[i] >= config.max_consecutive_rejects:
+            actions.append("restart")
+        else:
             y = m.angle(a) - float(x[i, 0] + x[i, 1])
             s = float((H_ANGLE @ P[i] @ H_ANGLE.T)[0, 0]) + measurement_noise(m.std(a), config)
-            d2 += y * y / s
-    return d2, d2 <= config.gate_threshold(len(names))
+            d2 = y * y / s
+            d2_sum += d2
+            gated = True
+            actions.append("update" if d2 <= threshold else "reject")
+    if "restart" in actions:
+        status = "reinit"
+    elif "update" in actions:
+        status = "update"
+    else:
+        status = "rejected"
+    return _Plan(False, tuple(actions), status, d2_sum if gated else None)
+
+
+def _start_angle(value: float | None, config: SmootherConfig) -> tuple[np.ndarray, np.ndarray]:
+    """One angle started at a measurement: offset = the value (0 when unmeasured), fast part at rest."""
+    x = np.zeros(3)
+    x[0] = 0.0 if value is None else value
+    return x, initial_covariance(config)
 
 
 def _start(m: Measurement, config: SmootherConfig) -> tuple[np.ndarray, np.ndarray]:
@@ -312,8 +391,9 @@ def update(
     """Fuse one frame's measurement (None: predict-only) into a state already predicted to its time.
 
     A pure function; returns the new state and the estimate it holds. The first measurement (and
-    one after a long gap or ``max_consecutive_rejects`` rejections) starts the filter; others pass
-    the Mahalanobis gate or are rejected and counted.
+    one after a long gap) starts the filter; otherwise each measured angle passes the Mahalanobis
+    gate or is rejected and counted, and an angle rejected ``max_consecutive_rejects`` times in a
+    row starts again from its next measurement.
     """
     t_s = state.t_s if state.t_s is not None else 0.0
     if measurement is None or not measurement.observed():
@@ -321,41 +401,44 @@ def update(
             return state, _summary(state.x, state.P, t_s, "uninitialised", None, False)
         new = replace(state, n_predict_only=state.n_predict_only + 1)
         return new, _summary(new.x, new.P, t_s, "predict", None, True)
-    status = "update"
-    if not state.initialised or state.consecutive_rejects >= config.max_consecutive_rejects:
-        status = "reinit" if (state.n_updates or state.n_rejected) else "init"
+    plan = _plan(
+        state.x,
+        state.P,
+        measurement,
+        state.initialised,
+        state.consecutive_rejects,
+        bool(state.n_updates or state.n_rejected),
+        config,
+    )
+    counters = plan.counters(
+        state.n_updates,
+        state.n_rejected,
+        state.n_rejected_angles,
+        state.n_predict_only,
+        state.n_reinit,
+        state.consecutive_rejects,
+    )
+    if plan.start:
         x, P = _start(measurement, config)
-        d2 = None
     else:
-        x, P = state.x, state.P
-        d2, ok = _gate(x, P, measurement, config)
-        if not ok:
-            new = replace(
-                state,
-                consecutive_rejects=state.consecutive_rejects + 1,
-                n_rejected=state.n_rejected + 1,
-                n_predict_only=state.n_predict_only + 1,
-            )
-            return new, _summary(new.x, new.P, t_s, "rejected", d2, True)
-    x, P = x.copy(), P.copy()
-    for i, a in enumerate(ANGLES):
-        value = measurement.angle(a)
-        if value is None:
-            continue
-        R = np.array([[measurement_noise(measurement.std(a), config)]])
-        xi, Pi = kf_update(x[i], P[i], np.array([value]), R, H_ANGLE)
-        x[i], P[i] = xi, Pi
+        x, P = state.x.copy(), state.P.copy()
+    for i, (a, act) in enumerate(zip(ANGLES, plan.actions)):
+        if act == "restart":
+            x[i], P[i] = _start_angle(measurement.angle(a), config)
+        if act in ("update", "restart"):
+            R = np.array([[measurement_noise(measurement.std(a), config)]])
+            xi, Pi = kf_update(x[i], P[i], np.array([measurement.angle(a)]), R, H_ANGLE)
+            x[i], P[i] = xi, Pi
+    used = plan.status != "rejected"
     new = replace(
         state,
         x=x,
         P=P,
         initialised=True,
-        last_accept_t_s=t_s,
-        consecutive_rejects=0,
-        n_updates=state.n_updates + 1,
-        n_reinit=state.n_reinit + (status == "reinit"),
+        last_accept_t_s=t_s if used else state.last_accept_t_s,
+        **counters,
     )
-    return new, _summary(x, P, t_s, status, d2, True)
+    return new, _summary(x, P, t_s, plan.status, plan.d2, True, plan.rejected)
 
 
 def step(
@@ -390,9 +473,10 @@ class AttitudeSmoother:
         self.t_s: float | None = None
         self.last_accept_t_s: float | None = None
         self.initialised = False
-        self.consecutive_rejects = 0
+        self.consecutive_rejects = (0, 0)
         self.n_updates = 0
         self.n_rejected = 0
+        self.n_rejected_angles = 0
         self.n_predict_only = 0
         self.n_reinit = 0
 
@@ -413,7 +497,7 @@ class AttitudeSmoother:
             dt = t_s - self.t_s
             if dt < 0 or t_s - self.last_accept_t_s > self.config.max_gap_s:
                 self.initialised = False
-                self.consecutive_rejects = 0
+                self.consecutive_rejects = (0, 0)
             elif dt > 0:
                 F, Q = discrete_model(dt, self.config)
                 for kf in self._kfs:
@@ -429,30 +513,42 @@ class AttitudeSmoother:
                 return _summary(self.x, self.P, t_s, "uninitialised", None, False)
             self.n_predict_only += 1
             return _summary(self.x, self.P, t_s, "predict", None, True)
-        status, d2 = "update", None
-        if not self.initialised or self.consecutive_rejects >= cfg.max_consecutive_rejects:
-            status = "reinit" if (self.n_updates or self.n_rejected) else "init"
+        plan = _plan(
+            self.x,
+            self.P,
+            measurement,
+            self.initialised,
+            self.consecutive_rejects,
+            bool(self.n_updates or self.n_rejected),
+            cfg,
+        )
+        counters = plan.counters(
+            self.n_updates,
+            self.n_rejected,
+            self.n_rejected_angles,
+            self.n_predict_only,
+            self.n_reinit,
+            self.consecutive_rejects,
+        )
+        if plan.start:
             x0, P0 = _start(measurement, cfg)
             for i, kf in enumerate(self._kfs):
                 kf.x = x0[i].reshape(3, 1).copy()
                 kf.P = P0[i].copy()
-        else:
-            d2, ok = _gate(self.x, self.P, measurement, cfg)
-            if not ok:
-                self.consecutive_rejects += 1
-                self.n_rejected += 1
-                self.n_predict_only += 1
-                return _summary(self.x, self.P, t_s, "rejected", d2, True)
-        for a, kf in zip(ANGLES, self._kfs):
-            value = measurement.angle(a)
-            if value is not None:
-                kf.update(np.array([[value]]), R=np.array([[measurement_noise(measurement.std(a), cfg)]]))
+        for a, kf, act in zip(ANGLES, self._kfs, plan.actions):
+            if act == "restart":
+                xa, Pa = _start_angle(measurement.angle(a), cfg)
+                kf.x, kf.P = xa.reshape(3, 1), Pa
+            if act in ("update", "restart"):
+                kf.update(
+                    np.array([[measurement.angle(a)]]), R=np.array([[measurement_noise(measurement.std(a), cfg)]])
+                )
+        for name, value in counters.items():
+            setattr(self, name, value)
         self.initialised = True
-        self.last_accept_t_s = t_s
-        self.consecutive_rejects = 0
-        self.n_updates += 1
-        self.n_reinit += status == "reinit"
-        return _summary(self.x, self.P, t_s, status, d2, True)
+        if plan.status != "rejected":
+            self.last_accept_t_s = t_s
+        return _summary(self.x, self.P, t_s, plan.status, plan.d2, True, plan.rejected)
 
     def step(self, t_s: float, measurement: Measurement | None) -> Smoothed:
         """:meth:`predict` to ``t_s`` then :meth:`update`."""
@@ -460,10 +556,11 @@ class AttitudeSmoother:
         return self.update(measurement)
 
     def counts(self) -> dict[str, int]:
-        """Counters for reports: accepted updates, rejected outliers, predict-only steps, re-initialisations."""
+        """Counters: frames used, frames wholly rejected, angle measurements rejected, predict-only steps, restarts."""
         return {
             "updates": self.n_updates,
             "rejected": self.n_rejected,
+            "rejected_angles": self.n_rejected_angles,
             "predict_only": self.n_predict_only,
             "reinit": self.n_reinit,
         }

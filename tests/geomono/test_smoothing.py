@@ -48,6 +48,7 @@ def test_class_and_pure_functions_agree_on_a_drive_with_gaps_outliers_and_partia
         statuses.append(a.status)
         assert a.status == b.status
         if a.valid:
+            assert a.rejected == b.rejected
             for name in ("pitch_rad", "roll_rad", "pitch_std_rad", "roll_std_rad", "pitch_offset_rad"):
                 assert getattr(a, name) == pytest.approx(getattr(b, name), abs=1e-13)
     np.testing.assert_allclose(obj.x, state.x, atol=1e-13)
@@ -55,6 +56,7 @@ def test_class_and_pure_functions_agree_on_a_drive_with_gaps_outliers_and_partia
     assert obj.counts() == {
         "updates": state.n_updates,
         "rejected": state.n_rejected,
+        "rejected_angles": state.n_rejected_angles,
         "predict_only": state.n_predict_only,
         "reinit": state.n_reinit,
     }
@@ -109,9 +111,17 @@ def test_a_run_of_rejections_reinitialises_on_a_lasting_jump():
     s = AttitudeSmoother(cfg)
     for k in range(30):
         s.step(k / 30, Measurement(0.0, 0.0, STD, STD))
-    statuses = [s.step(1 + k / 30, Measurement(0.2, 0.0, STD, STD)).status for k in range(8)]
-    assert statuses[:5] == ["rejected"] * 5 and statuses[5] == "reinit"
+    outs = [s.step(1 + k / 30, Measurement(0.2, 0.0, STD, STD)) for k in range(8)]
+    # pitch jumps, roll does not: pitch is rejected five times (roll still used), then restarts alone
+    assert [o.rejected for o in outs[:5]] == [("pitch",)] * 5
+    assert [o.status for o in outs[:5]] == ["update"] * 5
+    assert outs[5].status == "reinit" and outs[5].rejected == ()
     assert s.step(2.0, Measurement(0.2, 0.0, STD, STD)).pitch_rad == pytest.approx(0.2, abs=0.01)
+    assert abs(outs[-1].roll_rad) < 0.005
+    assert s.counts()["rejected_angles"] == 5 and s.counts()["rejected"] == 0
+    # both angles jump: whole frames are rejected (predict-only)
+    both = [s.step(3 + k / 30, Measurement(-0.3, 0.3, STD, STD)) for k in range(3)]
+    assert [o.status for o in both] == ["rejected"] * 3 and s.counts()["rejected"] == 3
 
 
 def test_discrete_model_composes_over_variable_time_steps():
