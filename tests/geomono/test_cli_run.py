@@ -132,7 +132,7 @@ def test_ctrl_c_leaves_valid_outputs_and_resume_equals_an_uninterrupted_run(dash
     clip = dashcam_root.joinpath(*CLIP)
     opts = RunOptions(max_frames=40, progress=False)
     ref = run_video(clip, tmp_path / "ref", CameraSpec(fov_deg=70.0), opts, estimator=fake_estimator)
-    assert ref.summary["kalman"]["rejected"] >= 1 and ref.summary["kalman"]["predict_only"] >= 2
+    assert ref.summary["kalman"]["rejected_angles"] >= 1 and ref.summary["kalman"]["predict_only"] >= 2
 
     calls = {"n": 0}
 
