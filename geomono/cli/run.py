@@ -168,8 +168,7 @@ def _run_one(video: Path, out_dir: Path, camera: CameraSpec, args: argparse.Name
 def _worker(job):
     import cv2
 
-    cv2.setNumThreads(1)
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C
+    cv2.setNumThreads(1)  # one process per core: no nested threading
     video, out_dir, camera, args = job
     try:
         return _run_one(video, out_dir, camera, args, progress=False)
@@ -236,10 +235,19 @@ def run(args: argparse.Namespace) -> int:
     from concurrent.futures import ProcessPoolExecutor
 
     failed = 0
-    with ProcessPoolExecutor(max_workers=min(args.workers, len(jobs))) as pool:
-        for r in pool.map(_worker, jobs):
+    pool = ProcessPoolExecutor(max_workers=min(args.workers, len(jobs)))
+    futures = [pool.submit(_worker, job) for job in jobs]
+    try:
+        for fut in futures:  # in input order
+            r = fut.result()
             print(_line(r), flush=True)
             failed += "error" in r
+    except KeyboardInterrupt:
+        # Ctrl-C reaches the workers too: each closes its outputs (valid, resumable); queued videos are dropped
+        pool.shutdown(wait=True, cancel_futures=True)
+        print("geomono run: interrupted; --resume continues the videos that had started", file=sys.stderr)
+        return 130
+    pool.shutdown()
     if failed:
         print(f"geomono run: {failed} of {len(jobs)} videos failed", file=sys.stderr)
         return 1
