@@ -142,3 +142,17 @@ def test_fragmented_writer_output_survives_a_killed_process(tmp_path):
     with av.open(str(path)) as c:
         n = sum(1 for _ in c.decode(video=0))
     assert 20 <= n <= 45  # everything up to the last complete one-second fragment
+
+
+def test_corrupt_bytes_inside_the_clip_are_reported_not_raised(dashcam_root, tmp_path):
+    data = bytearray(dashcam_root.joinpath(*CLIP).read_bytes())
+    rng = np.random.default_rng(0)
+    for pos in rng.integers(200_000, len(data) - 1000, 40):
+        data[pos : pos + 500] = rng.integers(0, 255, 500, dtype=np.uint8).tobytes()
+    bad = tmp_path / "bad.mp4"
+    bad.write_bytes(bytes(data))
+    src = open_source(bad)
+    n = sum(1 for _ in src.frames())
+    rep = src.report()
+    assert rep.frames_failed >= 1 and n + rep.frames_failed == 221
+    assert "could not be decoded" in rep.errors[0]
