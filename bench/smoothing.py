@@ -6,7 +6,8 @@ random times + small road texture); measurements at ~30 fps with jittered timest
 whose standard deviation the "estimator" reports (with a +-30% error in that report), confidently
 wrong outliers, dropped frames (invalid estimates) and one 3 s gap. Compared side by side on the same
 measurements: raw single-frame values, an exponential moving average (alpha 0.3, the obvious peer),
-and the Kalman filter (``geomono.smoothing``, default configuration).
+the Kalman filter (``geomono.smoothing``, default configuration: fast_std 1 deg) and the same filter
+with fast_std 0.5 deg ("Kalman .5", ``geomono run --smooth-fast-std-deg 0.5``).
 
 Metrics (degrees, milliseconds), over frames where a method has a value:
 rmse, p95 of |error|, jitter = mean |frame-to-frame change of the error|, lag = the time shift that best
@@ -22,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import math
+from dataclasses import replace
 
 import numpy as np
 
@@ -77,7 +79,7 @@ def simulate(seed: int, scenario: str, duration_s: float = 60.0, fps: float = 30
 
 
 def run_methods(t, meas, config: SmootherConfig):
-    """(2, N) estimates (NaN where none) of raw, EMA and Kalman; and the Kalman's rejected mask."""
+    """(2, N) estimates (NaN where none) of raw, EMA, Kalman and Kalman with fast_std 0.5 deg; Kalman's rejections."""
     n = len(meas)
     raw = np.full((2, n), np.nan)
     ema = np.full((2, n), np.nan)
@@ -85,6 +87,8 @@ def run_methods(t, meas, config: SmootherConfig):
     rejected = np.zeros(n, bool)
     state = None
     smoother = AttitudeSmoother(config)
+    other = AttitudeSmoother(replace(config, fast_std_rad=math.radians(0.5)))
+    kal05 = np.full((2, n), np.nan)
     for k, m in enumerate(meas):
         if m is not None:
             raw[:, k] = (m.pitch_rad, m.roll_rad)
@@ -95,7 +99,10 @@ def run_methods(t, meas, config: SmootherConfig):
         rejected[k] = bool(out.rejected)  # either angle
         if out.valid:
             kal[:, k] = (out.pitch_rad, out.roll_rad)
-    return {"raw": raw, "EMA 0.3": ema, "Kalman": kal}, rejected
+        out05 = other.step(t[k], m)
+        if out05.valid:
+            kal05[:, k] = (out05.pitch_rad, out05.roll_rad)
+    return {"raw": raw, "EMA 0.3": ema, "Kalman": kal, "Kalman .5": kal05}, rejected
 
 
 def lag_s(t, truth, est, onsets, max_lead=6, max_lag=15):
@@ -144,7 +151,7 @@ def main() -> None:
     config = SmootherConfig()
     print(f"{args.seeds} seeded 60 s drives per scenario at ~30 fps; errors in degrees over pitch and roll")
     header = (
-        f"| {'scenario':<16} | {'method':<8} | {'rmse deg':>8} | {'p95 deg':>7} | {'jitter deg':>10} | "
+        f"| {'scenario':<16} | {'method':<9} | {'rmse deg':>8} | {'p95 deg':>7} | {'jitter deg':>10} | "
         f"{'lag ms':>6} | {'coverage':>8} | {'outliers rejected':>17} |"
     )
     print(header)
@@ -164,7 +171,7 @@ def main() -> None:
             mean = {k: float(np.nanmean([r[k] for r in rows])) for k in rows[0]}
             rej = f"{caught}/{injected} (+{false_rej} inliers)" if name == "Kalman" else "-"
             print(
-                f"| {scenario:<16} | {name:<8} | {mean['rmse']:8.3f} | {mean['p95']:7.3f} | {mean['jitter']:10.3f} | "
+                f"| {scenario:<16} | {name:<9} | {mean['rmse']:8.3f} | {mean['p95']:7.3f} | {mean['jitter']:10.3f} | "
                 f"{mean['lag_ms']:6.0f} | {mean['coverage']:8.2f} | {rej:>17} |"
             )
 

@@ -62,7 +62,7 @@ class SmootherConfig:
 
     fast_freq_hz: float = 1.2
     fast_damping: float = 0.5
-    fast_std_rad: float = math.radians(0.5)
+    fast_std_rad: float = math.radians(1.0)
     offset_drift_rad: float = math.radians(0.02)
     init_offset_std_rad: float = math.radians(5.0)
     default_meas_std_rad: float = math.radians(1.0)

@@ -140,9 +140,24 @@ class _DetectorAdapter:
 
 
 def _options(args: argparse.Namespace, progress: bool):
-    from geomono.runner import RunOptions
+    import math
 
+    from geomono.runner import RunOptions
+    from geomono.smoothing import SmootherConfig
+
+    changes = {}
+    if args.smooth_fast_std_deg is not None:
+        changes["fast_std_rad"] = math.radians(args.smooth_fast_std_deg)
+    if args.smooth_freq_hz is not None:
+        changes["fast_freq_hz"] = args.smooth_freq_hz
+    if args.gate_probability is not None:
+        changes["gate_probability"] = args.gate_probability
+    try:
+        smoother = SmootherConfig(**changes)
+    except ValueError as exc:
+        raise InputError(f"smoothing options: {exc}") from None
     return RunOptions(
+        smoother=smoother,
         start=args.start,
         stride=args.stride,
         max_frames=args.max_frames,
@@ -215,6 +230,7 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f"--downscale must be in (0, 1], got {args.downscale}")
     if args.calib and not Path(args.calib).is_file():
         raise InputError(f"{args.calib}: calib file not found")
+    _options(args, False)  # bad smoothing options fail here, once
     camera = CameraSpec(args.calib, args.intrinsics, args.fov_deg)
     if args.detect:
         _load_detector(args.weights)  # fail early, once, with one line
@@ -282,6 +298,24 @@ def add_parser(subparsers) -> None:
     p.add_argument("--segments", choices=("lsd", "fld"), default="lsd", help="line segment detector (default lsd)")
     p.add_argument(
         "--downscale", type=float, default=1.0, help="detect segments on the frame resized by this factor (0..1]"
+    )
+    p.add_argument(
+        "--smooth-fast-std-deg",
+        type=float,
+        default=None,
+        help="expected spread of the fast (suspension) pitch/roll motion, degrees (default: SmootherConfig's)",
+    )
+    p.add_argument(
+        "--smooth-freq-hz",
+        type=float,
+        default=None,
+        help="natural frequency of that motion, Hz (default: SmootherConfig's)",
+    )
+    p.add_argument(
+        "--gate-probability",
+        type=float,
+        default=None,
+        help="Mahalanobis gate: reject a measured angle outside this probability (default: SmootherConfig's)",
     )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
