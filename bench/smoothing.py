@@ -16,7 +16,9 @@ aligns the estimate with the truth (least median |difference|) in the 1.5 s afte
 outliers rejected by the gate (frames with an outlier where it rejected at least one angle, of those
 injected; and in brackets frames without one where it rejected an angle).
 
-Run: ``nice -n 10 python bench/smoothing.py [--seeds 5]``
+Run: ``nice -n 10 python bench/smoothing.py [--seeds 5]``. On a synthetic drive with the real estimator:
+``geomono synth --out D --frames 150 --seed 2 --sequence; geomono run D --out R --calib D/calib/000000.txt;
+python bench/smoothing.py --synth D --run R``.
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ from __future__ import annotations
 import argparse
 import math
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 
@@ -144,10 +147,57 @@ def metrics(t, truth, est, onsets):
     }
 
 
+def synth_drive_table(synth_dir: Path, run_dir: Path) -> None:
+    """Raw vs smoothed on a ``geomono synth --sequence`` drive run through ``geomono run`` (real estimator).
+
+    The filter is re-fed the stored raw measurements of ``run_dir/frames.jsonl`` with each
+    configuration; the truth is ``synth_dir/attitude.csv``. "bias-free" columns remove each method's
+    mean error first (the estimator's pitch is measured to gravity-ish vertical structure, the truth
+    to the local road: they differ by the road grade).
+    """
+    import csv
+    import json
+
+    from geomono.runner import measurement_from_record
+
+    recs = [json.loads(x) for x in (run_dir / "frames.jsonl").read_text().splitlines()]
+    truth = {
+        r["frame"]: (float(r["pitch_deg"]), float(r["roll_deg"]))
+        for r in csv.DictReader((synth_dir / "attitude.csv").open())
+    }
+    gt = np.array([truth[r["frame"]] for r in recs])
+    raw = np.array([[np.nan if r[k] is None else r[k] for k in ("pitch_raw_deg", "roll_raw_deg")] for r in recs])
+    methods = {"raw": raw}
+    for name, cfg in (("Kalman", SmootherConfig()), ("Kalman .5", SmootherConfig(fast_std_rad=math.radians(0.5)))):
+        sm = AttitudeSmoother(cfg)
+        est = []
+        for r in recs:
+            out = sm.step(r["t_s"], measurement_from_record(r))
+            est.append((out.pitch_rad, out.roll_rad) if out.valid else (np.nan, np.nan))
+        methods[name] = np.degrees(np.array(est, np.float64))
+    print(f"\n{synth_dir}: {len(recs)} frames, truth std pitch/roll {gt.std(0)[0]:.2f}/{gt.std(0)[1]:.2f} deg")
+    print("| method    | rmse pitch | rmse roll | bias-free pitch | bias-free roll | jitter pitch | jitter roll |")
+    print("|-----------|------------|-----------|-----------------|----------------|--------------|-------------|")
+    for name, est in methods.items():
+        e = est - gt
+        rm = np.sqrt(np.nanmean(e**2, axis=0))
+        bf = np.sqrt(np.nanmean((e - np.nanmean(e, axis=0)) ** 2, axis=0))
+        jit = np.nanmean(np.abs(np.diff(e, axis=0)), axis=0)
+        print(
+            f"| {name:<9} | {rm[0]:10.3f} | {rm[1]:9.3f} | {bf[0]:15.3f} | {bf[1]:14.3f} | "
+            f"{jit[0]:12.3f} | {jit[1]:11.3f} |"
+        )
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=5)
+    ap.add_argument("--synth", type=Path, metavar="DIR", help="a 'geomono synth --sequence' folder ...")
+    ap.add_argument("--run", type=Path, metavar="DIR", help="... and the 'geomono run' output on it")
     args = ap.parse_args()
+    if args.synth and args.run:
+        synth_drive_table(args.synth, args.run)
+        return
     config = SmootherConfig()
     print(f"{args.seeds} seeded 60 s drives per scenario at ~30 fps; errors in degrees over pitch and roll")
     header = (
