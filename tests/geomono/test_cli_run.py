@@ -326,3 +326,25 @@ def test_background_threads_do_not_change_the_outputs(dashcam_root, tmp_path):
             decoded.append([f.to_ndarray(format="bgr24") for f in c.decode(video=0)])
     assert len(decoded[0]) == len(decoded[1]) == 12
     assert all(np.array_equal(a, b) for a, b in zip(*decoded))
+
+
+def test_expand_videos_handles_folders_globs_and_sequences(tmp_path, odometry_root):
+    import cv2
+
+    from geomono.cli.run import expand_videos
+
+    clips = tmp_path / "clips"
+    clips.mkdir()
+    for name in ("b.mp4", "a.mkv", "notes.txt"):
+        (clips / name).write_bytes(b"x")
+    assert expand_videos([str(clips)]) == [clips / "a.mkv", clips / "b.mp4"]
+    assert expand_videos([str(clips / "*.mp4")]) == [clips / "b.mp4"]
+    seq = odometry_root / "sequences" / "06"
+    assert expand_videos([str(seq)]) == [seq]  # one KITTI sequence = one video
+    assert expand_videos([str(odometry_root / "sequences")]) == [seq]  # a folder of sequences
+    stills = tmp_path / "stills"
+    stills.mkdir()
+    cv2.imwrite(str(stills / "0.png"), np.zeros((4, 4, 3), np.uint8))
+    assert expand_videos([str(stills)]) == [stills]  # a folder of images = one video
+    with pytest.raises(InputError, match="no file matches"):
+        expand_videos([str(tmp_path / "*.avi")])
