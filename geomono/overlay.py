@@ -62,7 +62,7 @@ def draw_overlay(
     """
     out = image_bgr.copy()
     h, w = out.shape[:2]
-    thick = max(1, round(w / 640))
+    thick = max(1, round(min(w / 640, h / 360)))  # text and lines scale with the smaller side
     raw_line = record.get("horizon")
     if raw_line is None and record.get("pitch_raw_deg") is not None and record.get("roll_raw_deg") is not None:
         raw_line = horizon_from_angles(
