@@ -67,7 +67,7 @@ class SmootherConfig:
     init_offset_std_rad: float = math.radians(5.0)
     default_meas_std_rad: float = math.radians(1.0)
     min_meas_std_rad: float = math.radians(0.05)
-    gate_probability: float = 0.999
+    gate_probability: float = 0.99999  # 4.4 sigma: a true bump seen by a precise estimator passes
     max_gap_s: float = 2.0
     max_consecutive_rejects: int = 10
 
