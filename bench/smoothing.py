@@ -1,0 +1,230 @@
+"""Benchmark: Kalman smoothing of pitch/roll vs the single-frame estimates on simulated drives.
+
+``geomono synth --sequence`` does not exist yet, so the drives are simulated here, seeded:
+truth = mounting offset (slow random walk) + suspension motion (damped oscillations after bumps at
+random times + small road texture); measurements at ~30 fps with jittered timestamps, per-frame noise
+whose standard deviation the "estimator" reports (with a +-30% error in that report), confidently
+wrong outliers, dropped frames (invalid estimates) and one 3 s gap. Compared side by side on the same
+measurements: raw single-frame values, an exponential moving average (alpha 0.3, the obvious peer),
+the Kalman filter (``geomono.smoothing``, default configuration: fast_std 1 deg) and the same filter
+with fast_std 0.5 deg ("Kalman .5", ``geomono run --smooth-fast-std-deg 0.5``).
+
+Metrics (degrees, milliseconds), over frames where a method has a value:
+rmse, p95 of |error|, jitter = mean |frame-to-frame change of the error|, lag = the time shift that best
+aligns the estimate with the truth (least median |difference|) in the 1.5 s after each bump
+(0 = no delay; a frame is ~33 ms),
+outliers rejected by the gate (frames with an outlier where it rejected at least one angle, of those
+injected; and in brackets frames without one where it rejected an angle).
+
+Run: ``nice -n 10 python bench/smoothing.py [--seeds 5]``. On a synthetic drive with the real estimator:
+``geomono synth --out D --frames 150 --seed 2 --sequence; geomono run D --out R --calib D/calib/000000.txt;
+python bench/smoothing.py --synth D --run R``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from geomono.smoothing import AttitudeSmoother, Measurement, SmootherConfig
+
+SCENARIOS = {
+    # name: (bumps per minute, bump amplitude deg, meas std deg range, outlier rate, dropout rate)
+    "highway": (6, (0.3, 1.0), (0.1, 0.4), 0.02, 0.05),
+    "rough road": (40, (0.5, 2.0), (0.1, 0.4), 0.02, 0.05),
+    "noisy estimator": (15, (0.5, 1.5), (0.6, 1.5), 0.05, 0.10),
+    "many outliers": (15, (0.5, 1.5), (0.1, 0.4), 0.15, 0.10),
+}
+
+
+def simulate(seed: int, scenario: str, duration_s: float = 60.0, fps: float = 30.0):
+    """One drive: times (N,), truth (2, N) rad, measurements list, bump onsets (list of (angle, k)), outlier mask."""
+    rate, amp_deg, std_deg, p_out, p_drop = SCENARIOS[scenario]
+    rng = np.random.default_rng(seed)
+    n = int(duration_s * fps)
+    dt = 1.0 / fps * (1.0 + 0.2 * (rng.random(n) - 0.5))
+    t = np.cumsum(dt) - dt[0]
+    t[n // 2 :] += 3.0  # a 3 s gap: the filter must restart
+    offset = np.radians([1.2, -0.6])[:, None] + np.cumsum(rng.normal(0, math.radians(0.003), (2, n)), axis=1)
+    fast = np.zeros((2, n))
+    onsets = []
+    n_bumps = rng.poisson(rate * duration_s / 60.0)
+    for _ in range(n_bumps):
+        k0 = int(rng.integers(30, n - 60))
+        a = 0 if rng.random() < 0.7 else 1  # pitch bumps more often than roll
+        amp = math.radians(rng.uniform(*amp_deg)) * rng.choice([-1, 1]) * (1.0 if a == 0 else 0.6)
+        f_hz, zeta = rng.uniform(1.0, 1.5), rng.uniform(0.2, 0.4)
+        tau = t[k0:] - t[k0]
+        wd = 2 * math.pi * f_hz * math.sqrt(1 - zeta**2)
+        fast[a, k0:] += amp * np.exp(-zeta * 2 * math.pi * f_hz * tau) * np.sin(wd * tau)
+        onsets.append((a, k0, amp))
+    texture = rng.normal(0, 1, (2, n))
+    for a in range(2):  # band-limited road texture, ~0.05 deg
+        texture[a] = np.convolve(texture[a], np.ones(5) / 5, mode="same") * math.radians(0.05) * math.sqrt(5)
+    truth = offset + fast + texture
+    meas, outlier = [], np.zeros(n, bool)
+    for k in range(n):
+        if rng.random() < p_drop:
+            meas.append(None)
+            continue
+        std_true = np.radians(rng.uniform(*std_deg, 2))
+        z = truth[:, k] + rng.normal(0, std_true)
+        if rng.random() < p_out:
+            z = z + np.radians(rng.uniform(4, 15, 2) * rng.choice([-1, 1], 2))
+            outlier[k] = True
+        reported = std_true * np.exp(rng.normal(0, 0.3, 2))
+        meas.append(Measurement(float(z[0]), float(z[1]), float(reported[0]), float(reported[1])))
+    return t, truth, meas, onsets, outlier
+
+
+def run_methods(t, meas, config: SmootherConfig):
+    """(2, N) estimates (NaN where none) of raw, EMA, Kalman and Kalman with fast_std 0.5 deg; Kalman's rejections."""
+    n = len(meas)
+    raw = np.full((2, n), np.nan)
+    ema = np.full((2, n), np.nan)
+    kal = np.full((2, n), np.nan)
+    rejected = np.zeros(n, bool)
+    state = None
+    smoother = AttitudeSmoother(config)
+    other = AttitudeSmoother(replace(config, fast_std_rad=math.radians(0.5)))
+    kal05 = np.full((2, n), np.nan)
+    for k, m in enumerate(meas):
+        if m is not None:
+            raw[:, k] = (m.pitch_rad, m.roll_rad)
+            state = raw[:, k].copy() if state is None else 0.7 * state + 0.3 * raw[:, k]
+        if state is not None:
+            ema[:, k] = state
+        out = smoother.step(t[k], m)
+        rejected[k] = bool(out.rejected)  # either angle
+        if out.valid:
+            kal[:, k] = (out.pitch_rad, out.roll_rad)
+        out05 = other.step(t[k], m)
+        if out05.valid:
+            kal05[:, k] = (out05.pitch_rad, out05.roll_rad)
+    return {"raw": raw, "EMA 0.3": ema, "Kalman": kal, "Kalman .5": kal05}, rejected
+
+
+def lag_s(t, truth, est, onsets, max_lead=6, max_lag=15):
+    """Delay of the estimate behind the truth around bumps, s (NaN without bumps).
+
+    The frame shift (times the mean frame time) that best aligns ``est[k + shift]`` with ``truth[k]``
+    (least median absolute difference, so that outliers do not decide) over the 1.5 s after each bump.
+    """
+    n = truth.shape[1]
+    end = lambda k0: int(np.searchsorted(t, t[k0] + 1.5))  # noqa: E731
+    windows = [(a, np.arange(k0, min(end(k0), n - max_lag))) for a, k0, _ in onsets]
+    if not windows:
+        return float("nan")
+    best, best_shift = np.inf, 0
+    for shift in range(-max_lead, max_lag + 1):
+        d = np.concatenate([est[a, k + shift] - truth[a, k] for a, k in windows])
+        d = d[~np.isnan(d)]
+        mad = np.median(np.abs(d)) if d.size else np.inf
+        if mad < best:
+            best, best_shift = mad, shift
+    return best_shift * float(np.mean(np.diff(t[: n // 2])))
+
+
+def metrics(t, truth, est, onsets):
+    """rmse, p95, jitter (deg) and mean lag (ms) of one method on one drive."""
+    err = np.degrees(est - truth)
+    ok = ~np.isnan(err)
+    e = err[ok]
+    jit = []
+    for a in range(2):
+        ea = err[a][ok[a]]
+        jit.append(np.mean(np.abs(np.diff(ea))) if ea.size > 1 else np.nan)
+    return {
+        "rmse": float(np.sqrt(np.mean(e**2))),
+        "p95": float(np.percentile(np.abs(e), 95)),
+        "jitter": float(np.nanmean(jit)),
+        "lag_ms": 1000 * lag_s(t, truth, est, onsets),
+        "coverage": float(ok.mean()),
+    }
+
+
+def synth_drive_table(synth_dir: Path, run_dir: Path) -> None:
+    """Raw vs smoothed on a ``geomono synth --sequence`` drive run through ``geomono run`` (real estimator).
+
+    The filter is re-fed the stored raw measurements of ``run_dir/frames.jsonl`` with each
+    configuration; the truth is ``synth_dir/attitude.csv``. "bias-free" columns remove each method's
+    mean error first (the estimator's pitch is measured to gravity-ish vertical structure, the truth
+    to the local road: they differ by the road grade).
+    """
+    import csv
+    import json
+
+    from geomono.runner import measurement_from_record
+
+    recs = [json.loads(x) for x in (run_dir / "frames.jsonl").read_text().splitlines()]
+    truth = {
+        r["frame"]: (float(r["pitch_deg"]), float(r["roll_deg"]))
+        for r in csv.DictReader((synth_dir / "attitude.csv").open())
+    }
+    gt = np.array([truth[r["frame"]] for r in recs])
+    raw = np.array([[np.nan if r[k] is None else r[k] for k in ("pitch_raw_deg", "roll_raw_deg")] for r in recs])
+    methods = {"raw": raw}
+    for name, cfg in (("Kalman", SmootherConfig()), ("Kalman .5", SmootherConfig(fast_std_rad=math.radians(0.5)))):
+        sm = AttitudeSmoother(cfg)
+        est = []
+        for r in recs:
+            out = sm.step(r["t_s"], measurement_from_record(r))
+            est.append((out.pitch_rad, out.roll_rad) if out.valid else (np.nan, np.nan))
+        methods[name] = np.degrees(np.array(est, np.float64))
+    print(f"\n{synth_dir}: {len(recs)} frames, truth std pitch/roll {gt.std(0)[0]:.2f}/{gt.std(0)[1]:.2f} deg")
+    print("| method    | rmse pitch | rmse roll | bias-free pitch | bias-free roll | jitter pitch | jitter roll |")
+    print("|-----------|------------|-----------|-----------------|----------------|--------------|-------------|")
+    for name, est in methods.items():
+        e = est - gt
+        rm = np.sqrt(np.nanmean(e**2, axis=0))
+        bf = np.sqrt(np.nanmean((e - np.nanmean(e, axis=0)) ** 2, axis=0))
+        jit = np.nanmean(np.abs(np.diff(e, axis=0)), axis=0)
+        print(
+            f"| {name:<9} | {rm[0]:10.3f} | {rm[1]:9.3f} | {bf[0]:15.3f} | {bf[1]:14.3f} | "
+            f"{jit[0]:12.3f} | {jit[1]:11.3f} |"
+        )
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", type=int, default=5)
+    ap.add_argument("--synth", type=Path, metavar="DIR", help="a 'geomono synth --sequence' folder ...")
+    ap.add_argument("--run", type=Path, metavar="DIR", help="... and the 'geomono run' output on it")
+    args = ap.parse_args()
+    if args.synth and args.run:
+        synth_drive_table(args.synth, args.run)
+        return
+    config = SmootherConfig()
+    print(f"{args.seeds} seeded 60 s drives per scenario at ~30 fps; errors in degrees over pitch and roll")
+    header = (
+        f"| {'scenario':<16} | {'method':<9} | {'rmse deg':>8} | {'p95 deg':>7} | {'jitter deg':>10} | "
+        f"{'lag ms':>6} | {'coverage':>8} | {'outliers rejected':>17} |"
+    )
+    print(header)
+    print("|" + "|".join("-" * (len(c)) for c in header.split("|")[1:-1]) + "|")
+    for scenario in SCENARIOS:
+        acc: dict[str, list[dict]] = {}
+        caught = injected = false_rej = 0
+        for seed in range(args.seeds):
+            t, truth, meas, onsets, outlier = simulate(seed, scenario)
+            ests, rejected = run_methods(t, meas, config)
+            for name, est in ests.items():
+                acc.setdefault(name, []).append(metrics(t, truth, est, onsets))
+            injected += int(outlier.sum())
+            caught += int((rejected & outlier).sum())
+            false_rej += int((rejected & ~outlier).sum())
+        for name, rows in acc.items():
+            mean = {k: float(np.nanmean([r[k] for r in rows])) for k in rows[0]}
+            rej = f"{caught}/{injected} (+{false_rej} inliers)" if name == "Kalman" else "-"
+            print(
+                f"| {scenario:<16} | {name:<9} | {mean['rmse']:8.3f} | {mean['p95']:7.3f} | {mean['jitter']:10.3f} | "
+                f"{mean['lag_ms']:6.0f} | {mean['coverage']:8.2f} | {rej:>17} |"
+            )
+
+
+if __name__ == "__main__":
+    main()
