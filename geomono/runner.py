@@ -370,17 +370,15 @@ def run_video(
 
 
 def _detect(detector: Detector, image: np.ndarray, intr: Intrinsics, smoothed) -> tuple[list, str]:
-    """Detect on the frame rectified with the smoothed attitude and rotate the boxes back to the camera frame."""
-    from geomono.boxes import rotate_object
-    from geomono.rectify import rectify_image
-    from geomono.rotation import R_cam_level_from_angles
+    """Detect on the frame rectified with the smoothed attitude, boxes rotated back (:mod:`geomono.pipeline`)."""
+    from geomono.attitude import Attitude
+    from geomono.pipeline import detect_frame
 
-    if not smoothed.valid:
-        return list(detector(image, intr)), "cam (no attitude)"
-    R_cam_level = R_cam_level_from_angles(smoothed.pitch_rad, smoothed.roll_rad)
-    level = rectify_image(image, intr.K, R_cam_level).image
-    objects = detector(level, intr)
-    return [rotate_object(o, R_cam_level, intr) for o in objects], "level->cam"
+    attitude = (
+        Attitude(pitch_rad=smoothed.pitch_rad, roll_rad=smoothed.roll_rad, valid=True) if smoothed.valid else None
+    )
+    result = detect_frame(image, intr, detector, attitude)
+    return result.objects_cam, "level->cam" if result.rectified else "cam (no attitude)"
 
 
 def _progress(options: RunOptions, source: FrameSource, done: int):

@@ -1,0 +1,157 @@
+"""``geomono demo``: the main job on a bundled default, with no arguments and no network.
+
+Generates a short synthetic drive with known camera attitude (``geomono synth --sequence``), runs
+``geomono run`` on its video (classical attitude, Kalman smoothing, detection on the rectified frames
+with the shipped weights, boxes rotated back), scores both against the ground truth, and prints where
+to look. Outputs in ``./geomono-demo/``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import shutil
+import sys
+from pathlib import Path
+
+
+def add_parser(subparsers) -> None:
+    """Register ``geomono demo``."""
+    p = subparsers.add_parser(
+        "demo",
+        help="run the whole method on a bundled synthetic drive (no arguments, no network)",
+        description="Synthetic drive -> attitude per frame -> Kalman smoothing -> rectify -> detect -> boxes "
+        "rotated back; scored against the drive's exact ground truth.",
+    )
+    p.add_argument("--out", default="geomono-demo", metavar="DIR", help="output folder (default: %(default)s)")
+    p.add_argument("--frames", type=int, default=40, metavar="N", help="frames of the drive (default: %(default)s)")
+    p.add_argument("--seed", type=int, default=7, help="seed of the drive (default: %(default)s)")
+    p.add_argument("--no-detect", action="store_true", help="attitude only")
+    p.set_defaults(func=run)
+
+
+def _attitude_errors(frames_jsonl: Path, attitude_csv: Path) -> dict:
+    """Median absolute raw and smoothed pitch/roll errors (degrees) of a run against ``attitude.csv``."""
+    import csv
+    import json
+
+    import numpy as np
+
+    with open(attitude_csv) as f:
+        truth = [(float(r["pitch_deg"]), float(r["roll_deg"])) for r in csv.DictReader(f)]
+    errs: dict[str, list[float]] = {"pitch_raw": [], "roll_raw": [], "pitch_smoothed": [], "roll_smoothed": []}
+    valid = 0
+    records = [json.loads(line) for line in frames_jsonl.read_text().splitlines() if line.strip()]
+    for rec in records:
+        i = rec["index"]
+        if i >= len(truth):
+            continue
+        valid += bool(rec["valid"])
+        for angle, k in (("pitch", 0), ("roll", 1)):
+            for kind, key in (("raw", f"{angle}_raw_deg"), ("smoothed", f"{angle}_deg")):
+                if rec.get(key) is not None:
+                    errs[f"{angle}_{kind}"].append(abs(rec[key] - truth[i][k]))
+    out = {f"{k}_median_abs_err_deg": (float(np.median(v)) if v else None) for k, v in errs.items()}
+    out["frames"] = len(records)
+    out["valid_frames"] = valid
+    return out
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run ``geomono demo``."""
+    from geomono.errors import InputError
+
+    if args.frames < 2:
+        raise InputError(f"--frames must be >= 2, got {args.frames}")
+    from geomono.kitti import intrinsics_from_calib
+    from geomono.runner import Camera, RunOptions, run_video
+    from geomono.synth import write_dataset
+
+    out = Path(args.out)
+    drive, run_dir = out / "drive", out / "run"
+    print(f"geomono demo: 1/3 synthesising a {args.frames}-frame drive with known attitude -> {drive}", file=sys.stderr)
+    write_dataset(drive, args.frames, args.seed, progress=True, sequence=True, overwrite=True)
+
+    calib = drive / "calib" / "000000.txt"
+    detector = None
+    if not args.no_detect:
+        detector = _shipped_detector(calib)
+    if run_dir.exists():
+        shutil.rmtree(run_dir)
+
+    def camera_for(width: int, height: int, _source_calib=None) -> Camera:
+        return Camera(intrinsics_from_calib(calib, width, height), None, f"calib {calib}")
+
+    what = "attitude, smoothing" + (", detection" if detector else "")
+    print(f"geomono demo: 2/3 geomono run on {drive / 'video.mp4'} ({what}) -> {run_dir}", file=sys.stderr)
+    result = run_video(drive / "video.mp4", run_dir, camera_for, RunOptions(), detector=detector)
+
+    print("geomono demo: 3/3 scoring against the ground truth", file=sys.stderr)
+    errors = _attitude_errors(run_dir / "frames.jsonl", drive / "attitude.csv")
+    lines = [
+        "",
+        f"geomono demo: {errors['frames']} frames, {errors['valid_frames']} with a valid single-frame attitude, "
+        f"{result.summary.get('fps', float('nan')):.1f} frames/s",
+    ]
+    for angle in ("pitch", "roll"):
+        raw = errors[f"{angle}_raw_median_abs_err_deg"]
+        sm = errors[f"{angle}_smoothed_median_abs_err_deg"]
+        if raw is not None and sm is not None:
+            lines.append(f"  {angle:5s} error vs truth, median: raw {raw:.3f} deg, smoothed {sm:.3f} deg")
+    if detector is not None:
+        lines.append(_detection_score(run_dir / "labels", drive / "label_2"))
+    looks = [
+        (run_dir / "overlay.mp4", "horizon (raw and smoothed), vanishing point, boxes"),
+        (run_dir / "attitude.png", "pitch and roll over time"),
+        (run_dir / "frames.jsonl", "one record per frame (raw and smoothed angles)"),
+        (run_dir / "summary.json", "frames, valid rate, angle statistics, fps"),
+        (drive, "the drive: image_2, label_2, label_level, attitude.csv, video.mp4, poses.txt"),
+    ]
+    if detector is not None:
+        looks.append((run_dir / "labels", "KITTI labels of the detections, camera frame"))
+    width = max(len(str(p)) for p, _ in looks)
+    lines += ["", "Where to look:"] + [f"  {str(p):<{width}}  {what}" for p, what in looks]
+    print("\n".join(lines))
+    return 0
+
+
+def _shipped_detector(calib: Path):
+    """The shipped detector as a ``(image, intr) -> [KittiObject]`` callable, or None with a note."""
+    try:
+        from detector.infer import Detector, default_weights_path
+    except ImportError as exc:
+        print(f"geomono demo: detection skipped ({exc})", file=sys.stderr)
+        return None
+    if not default_weights_path().is_file():
+        print("geomono demo: detection skipped (no shipped weights)", file=sys.stderr)
+        return None
+    import numpy as np
+
+    from geomono.kitti import projection_matrix, read_calib
+
+    P2 = projection_matrix(read_calib(calib), calib)
+    t_cam_m = np.linalg.solve(P2[:, :3], P2[:, 3])
+    det = Detector.from_weights()
+
+    def detect(image, intr):
+        return [d.to_kitti() for d in det.detect(image, intr, t_cam_m=t_cam_m)]
+
+    return detect
+
+
+def _detection_score(det_dir: Path, gt_dir: Path) -> str:
+    """One line: Car AP (R40, moderate) of the run's detections against the drive's labels."""
+    from geomono.metrics.kitti_ap import evaluate_folders
+
+    try:
+        result = evaluate_folders(gt_dir, det_dir, ("Car",)).result
+    except Exception as exc:  # noqa: BLE001 - a score line must not fail the demo
+        return f"  detection: not scored ({exc})"
+    strict, loose = result["Car"], result["Car@0.5"]
+    vals = [strict.ap_2d.R40[1], strict.ap_3d.R40[1], loose.ap_3d.R40[1]]
+    if not all(math.isfinite(v) for v in vals):
+        return "  detection: no Car ground truth to score"
+    return (
+        f"  Car AP R40 moderate: 2D {vals[0]:.1f}, 3D@0.7 {vals[1]:.1f}, 3D@0.5 {vals[2]:.1f} "
+        f"(a {sum(1 for _ in det_dir.glob('*.txt'))}-frame drive; small sets give coarse AP)"
+    )
