@@ -30,6 +30,7 @@ import numpy as np
 
 from geomono.camera import Intrinsics
 from geomono.errors import InputError
+from geomono.mount import Mount, deviation_fields
 from geomono.smoothing import AttitudeSmoother, Measurement, SmootherConfig
 from geomono.video import FrameSource, open_source
 
@@ -79,6 +80,8 @@ class RunOptions:
     folder_fps : rate of a folder of images, Hz.
     background_io : decode and encode in background threads, overlapping the estimator (same output).
     smoother : the Kalman filter's configuration.
+    mount : the calibrated mounting attitude (``geomono calibrate --mount-out``); with it each record also
+        carries ``pitch_dev_deg``, ``roll_dev_deg``, ``yaw_dev_deg``: the smoothed attitude's deviation from it.
     """
 
     start: int = 0
@@ -92,6 +95,7 @@ class RunOptions:
     folder_fps: float | None = None
     background_io: bool = True
     smoother: SmootherConfig = field(default_factory=SmootherConfig)
+    mount: Mount | None = None
 
     def selection(self) -> dict:
         """The frame selection as a JSON record."""
@@ -338,6 +342,8 @@ def run_video(
                 rec = raw_record(attitude, frame.index, frame.t_s, frame.name, str(input_path))
                 smoothed = smoother.step(rec["t_s"], measurement_from_record(rec))
                 rec.update(smoothed_fields(smoothed))
+                if options.mount is not None:
+                    rec.update(deviation_fields(rec, options.mount))
                 objects = None
                 if detector is not None:
                     objects, rec["detect_frame"] = _detect(detector, image, camera.intr, smoothed)

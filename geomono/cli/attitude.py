@@ -24,6 +24,12 @@ def add_parser(subparsers) -> None:
     p.add_argument("inputs", nargs="+", metavar="INPUT", help="image files, folders, or KITTI object roots")
     p.add_argument("--out", metavar="FILE.jsonl", help="output file (default: stdout)")
     p.add_argument("--method", choices=("classical", "learned"), default="classical")
+    p.add_argument(
+        "--mount",
+        metavar="FILE",
+        help="mounting file from 'geomono calibrate --mount-out': also report each frame's deviation from it "
+        "(pitch_dev_deg, roll_dev_deg, yaw_dev_deg)",
+    )
     add_intrinsics_args(p)
     g = p.add_argument_group("classical estimator")
     g.add_argument("--detector", choices=("lsd", "fld"), default=None, help="line segment detector")
@@ -98,6 +104,11 @@ def run(args: argparse.Namespace) -> int:
         cfg = _config(args)
         estimator = estimate_attitude
     explicit_intrinsics(args, 640, 480)  # a bad flag or calib fails before any output
+    mount = None
+    if args.mount:
+        from geomono.mount import deviation_from_mount, read_mount
+
+        mount = read_mount(args.mount)
     out = open(args.out, "w") if args.out else sys.stdout  # noqa: SIM115
     try:
         for fr in frames:
@@ -108,6 +119,8 @@ def run(args: argparse.Namespace) -> int:
             record = att.to_record(fr.frame, str(fr.image_path))
             if intr.assumed:
                 record["intrinsics_assumed"] = True
+            if mount is not None:
+                record.update(deviation_from_mount(att, mount).to_fields())
             out.write(dumps_json(record) + "\n")
             out.flush()
     finally:

@@ -142,6 +142,7 @@ class _DetectorAdapter:
 def _options(args: argparse.Namespace, progress: bool):
     import math
 
+    from geomono.mount import read_mount
     from geomono.runner import RunOptions
     from geomono.smoothing import SmootherConfig
 
@@ -167,6 +168,7 @@ def _options(args: argparse.Namespace, progress: bool):
         plot=True,
         progress=progress,
         folder_fps=args.fps,
+        mount=read_mount(args.mount) if args.mount else None,
     )
 
 
@@ -288,6 +290,11 @@ def add_parser(subparsers) -> None:
     p.add_argument("--detect", action="store_true", help="3D detection on the rectified frames")
     p.add_argument("--weights", metavar="FILE", help="detector weights (default: the shipped ones)")
     p.add_argument("--resume", action="store_true", help="continue a run that was killed, from its frames.jsonl")
+    p.add_argument(
+        "--mount",
+        metavar="FILE",
+        help="mounting file from 'geomono calibrate --mount-out': also report each frame's deviation from it",
+    )
     p.add_argument("--start", type=int, default=0, help="first frame index (default 0)")
     p.add_argument("--max-frames", type=int, default=None, help="process at most this many frames")
     p.add_argument("--stride", type=int, default=1, help="process every N-th frame (default 1)")
