@@ -244,3 +244,36 @@ def write_labels(path: str | Path, objects: Iterable[KittiObject]) -> None:
     """Write objects as a KITTI label file (empty file for no objects)."""
     lines = [o.to_line() for o in objects]
     Path(path).write_text("".join(line + "\n" for line in lines))
+
+
+# ---------------------------------------------------------------------------------------------- attitude.csv
+def read_attitude_csv(path: str | Path) -> dict[str, tuple[float, float]]:
+    """Ground-truth attitude of generated or perturbed images: ``{frame: (pitch_rad, roll_rad)}``.
+
+    The file (``CONVENTIONS.md``) has the header ``frame,pitch_deg,roll_deg``; ``frame`` is the image's
+    stem. Errors name the file and line.
+    """
+    import csv
+
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        raise CalibFormatError(f"{path}: attitude file not found") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise CalibFormatError(f"{path}: cannot read attitude file ({exc})") from None
+    rows = list(csv.reader(text.splitlines()))
+    if not rows or [c.strip() for c in rows[0][:3]] != ["frame", "pitch_deg", "roll_deg"]:
+        raise CalibFormatError(f"{path}:1: expected the header 'frame,pitch_deg,roll_deg'")
+    out: dict[str, tuple[float, float]] = {}
+    for lineno, row in enumerate(rows[1:], start=2):
+        if not row or not "".join(row).strip():
+            continue
+        try:
+            pitch, roll = float(row[1]), float(row[2])
+        except (IndexError, ValueError):
+            raise CalibFormatError(f"{path}:{lineno}: expected 'frame,pitch_deg,roll_deg'") from None
+        if not (math.isfinite(pitch) and math.isfinite(roll)):
+            raise CalibFormatError(f"{path}:{lineno}: NaN or infinity")
+        out[row[0].strip()] = (math.radians(pitch), math.radians(roll))
+    return out

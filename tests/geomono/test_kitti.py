@@ -86,3 +86,17 @@ def test_real_kitti_files(kitti_object_root):
             assert -math.pi - 0.01 <= obj.rotation_y <= math.pi + 0.01
             n += 1
     assert n > 20
+
+
+def test_attitude_csv(tmp_path):
+    path = tmp_path / "attitude.csv"
+    path.write_text("frame,pitch_deg,roll_deg\n000001,1.5,-0.5\n000002_3,0,2\n")
+    att = kitti.read_attitude_csv(path)
+    assert att["000001"] == pytest.approx((math.radians(1.5), math.radians(-0.5)))
+    assert set(att) == {"000001", "000002_3"}
+    path.write_text("frame,pitch_deg,roll_deg\n000001,abc,1\n")
+    with pytest.raises(CalibFormatError, match="attitude.csv:2"):
+        kitti.read_attitude_csv(path)
+    path.write_text("a,b\n")
+    with pytest.raises(CalibFormatError, match="header"):
+        kitti.read_attitude_csv(path)
