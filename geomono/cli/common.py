@@ -94,3 +94,55 @@ def check_positive(name: str, value: float, allow_zero: bool = True) -> None:
     """Raise InputError for a negative (or zero) numeric flag."""
     if not math.isfinite(value) or value < 0 or (value == 0 and not allow_zero):
         raise InputError(f"{name} must be {'>= 0' if allow_zero else '> 0'}, got {value}")
+
+
+ATTITUDE_METHODS = ("none", "classical", "learned", "gt")
+
+
+def attitude_source(method: str, roots: list[Path] | None = None):
+    """Per-frame attitude for ``--attitude none|classical|learned|gt``: ``(frame, image, intr) -> Attitude | None``.
+
+    ``gt`` reads ``attitude.csv`` of each KITTI root in ``roots`` (what ``synth`` and ``perturb`` write);
+    ``learned`` loads the shipped regressor of ``detector.attitude_net`` (torch, imported here, lazily).
+
+    Raises
+    ------
+    InputError
+        ``gt`` without an ``attitude.csv``, a frame missing from it, or ``learned`` without its weights.
+    """
+    from geomono.attitude import Attitude
+
+    if method == "none":
+        return lambda frame, image, intr: None
+    if method == "classical":
+        from geomono.attitude import estimate_attitude
+
+        return lambda frame, image, intr: estimate_attitude(image, intr)
+    if method == "learned":
+        try:
+            from detector.attitude_net import load_default_estimator
+
+            estimator = load_default_estimator()
+        except ImportError as exc:
+            raise InputError(f"--attitude learned needs the learned attitude regressor ({exc})") from None
+        return lambda frame, image, intr: estimator.estimate(image, intr)
+    if method == "gt":
+        from geomono.kitti import read_attitude_csv
+
+        table: dict[str, tuple[float, float]] = {}
+        for root in roots or []:
+            csv_path = Path(root) / "attitude.csv"
+            if not csv_path.is_file():
+                raise InputError(f"--attitude gt: {csv_path} not found (it comes from geomono synth or perturb)")
+            table.update(read_attitude_csv(csv_path))
+        if not table:
+            raise InputError("--attitude gt needs KITTI roots with attitude.csv as INPUT")
+
+        def gt(frame, image, intr):
+            if frame not in table:
+                raise InputError(f"--attitude gt: frame {frame} is not in attitude.csv")
+            pitch, roll = table[frame]
+            return Attitude(pitch_rad=pitch, roll_rad=roll, valid=True, reason=None)
+
+        return gt
+    raise InputError(f"--attitude must be one of {', '.join(ATTITUDE_METHODS)}, got {method!r}")

@@ -1,0 +1,165 @@
+"""The paper's perturbation table: detection AP on original and perturbed images, with and without rectification.
+
+MonoEF's protocol (Zhou et al., CVPR 2021, sec. 4.2): pitch, roll ~ N(0, sigma) per image. Methods:
+
+  (a) the detector alone, (b) rectified with the true attitude, (c) rectified with the classical estimate,
+  (d) rectified with the learned estimate,
+
+scored in the level frame against ``label_level`` and in the camera frame against ``label_2``.
+
+    python bench/perturbation.py --data VAL_ROOT [--sigma-deg 1 --seed 0] [--methods none,gt,classical,learned]
+                                 [--work DIR] [--json FILE] [--weights FILE]
+
+VAL_ROOT: a KITTI object root with ``label_2`` (a synthetic validation set made with ``--sigma-deg 0`` and an
+unseen seed, or the real frames of ``../shared/data/kitti_object/training``). Prints the tables in the paper's
+layout (original / disturbed / decrease), Car AP R40 at IoU 0.7 and 0.5, E/M/H.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from geomono.cli.common import attitude_source  # noqa: E402
+from geomono.images import read_image  # noqa: E402
+from geomono.inputs import expand_inputs  # noqa: E402
+from geomono.kitti import intrinsics_from_calib, projection_matrix, read_calib, write_labels  # noqa: E402
+from geomono.metrics.kitti_ap import evaluate_folders  # noqa: E402
+from geomono.perturb import perturb_root  # noqa: E402
+from geomono.pipeline import detect_frame  # noqa: E402
+
+METHOD_NAMES = {
+    "none": "(a) detector alone",
+    "gt": "(b) true attitude",
+    "classical": "(c) classical",
+    "learned": "(d) learned",
+}
+
+
+def run_set(root: Path, method: str, out: Path, det, threads: int) -> dict:
+    """Detect every frame of ``root`` with ``method``'s rectification; labels in ``out/cam`` and ``out/level``."""
+    source = attitude_source(method, [root])
+    for sub in ("cam", "level"):
+        if (out / sub).exists():
+            shutil.rmtree(out / sub)
+        (out / sub).mkdir(parents=True)
+    times = {"attitude_ms": [], "detect_ms": [], "rectify_ms": []}
+    invalid = 0
+    for fr in expand_inputs([root]):
+        if fr.calib_path is None:
+            continue
+        image = read_image(fr.image_path)
+        h, w = image.shape[:2]
+        intr = intrinsics_from_calib(fr.calib_path, w, h)
+        P2 = projection_matrix(read_calib(fr.calib_path), fr.calib_path)
+        t_cam_m = np.linalg.solve(P2[:, :3], P2[:, 3])
+
+        def detector(img, k, t=t_cam_m):
+            return [d.to_kitti() for d in det.detect(img, k, t_cam_m=t)]
+
+        t0 = time.perf_counter()
+        att = source(fr.frame, image, intr)
+        att_ms = (time.perf_counter() - t0) * 1e3
+        invalid += att is not None and not att.valid
+        res = detect_frame(image, intr, detector, att)
+        times["attitude_ms"].append(att_ms)
+        times["detect_ms"].append(res.time_ms["detect_ms"])
+        times["rectify_ms"].append(res.time_ms["rectify_ms"])
+        write_labels(out / "cam" / f"{fr.frame}.txt", res.objects_cam)
+        write_labels(out / "level" / f"{fr.frame}.txt", res.objects_level)
+    return {k: float(np.median(v)) for k, v in times.items()} | {"invalid_attitude": invalid}
+
+
+def score(gt_dir: Path, det_dir: Path) -> dict:
+    """Car rows of the evaluation: {"0.7": {"3d": [E, M, H], "bev": ..., "2d": ...}, "0.5": ...} (R40)."""
+    result = evaluate_folders(gt_dir, det_dir, ("Car",)).result
+    out = {}
+    for key, name in (("Car", "0.7"), ("Car@0.5", "0.5")):
+        row = result[key]
+        out[name] = {m: list(row.metric(m).R40) for m in ("3d", "bev", "2d")}
+    return out
+
+
+def print_table(results: dict, methods: list[str], frame: str, iou: str, metric: str) -> None:
+    """One table in the paper's layout: rows = methods, columns = original / disturbed / decrease (E/M/H)."""
+    title = f"Car AP{metric.upper()} R40 @ IoU {iou}, scored in the {frame} frame"
+    print(f"\n{title}")
+    print(f"{'method':<22}{'original E/M/H':^24}{'disturbed E/M/H':^24}{'decrease E/M/H':^24}")
+    for m in methods:
+        o = results[m]["original"][frame][iou][metric]
+        d = results[m]["disturbed"][frame][iou][metric]
+        dec = [a - b for a, b in zip(o, d)]
+
+        def fmt(v):
+            return " ".join(f"{x:6.2f}" for x in v)
+
+        print(f"{METHOD_NAMES[m]:<22}{fmt(o):^24}{fmt(d):^24}{fmt(dec):^24}")
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--data", required=True, type=Path, help="KITTI object root with label_2 (the original images)")
+    p.add_argument("--perturbed", type=Path, help="an existing 'geomono perturb' output of --data (else made)")
+    p.add_argument("--sigma-deg", type=float, default=1.0)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--methods", default="none,gt,classical,learned")
+    p.add_argument("--work", type=Path, default=Path("/tmp/geomono-perturbation"))
+    p.add_argument("--weights", type=Path, help="detector weights (default: shipped)")
+    p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--json", type=Path)
+    args = p.parse_args(argv)
+
+    import math
+
+    import torch
+    from detector.infer import Detector
+
+    torch.set_num_threads(args.threads)
+    det = Detector.from_weights(args.weights)
+    methods = [m.strip() for m in args.methods.split(",") if m.strip()]
+    perturbed = args.perturbed
+    if perturbed is None:
+        perturbed = args.work / "perturbed"
+        perturb_root(args.data, perturbed, math.radians(args.sigma_deg), args.seed, overwrite=True)
+    sets = {"original": args.data, "disturbed": perturbed}
+    results: dict = {}
+    for m in methods:
+        results[m] = {}
+        for set_name, root in sets.items():
+            out = args.work / set_name / m
+            timing = run_set(root, m, out, det, args.threads)
+            level_gt = root / "label_level" if (root / "label_level").is_dir() else root / "label_2"
+            results[m][set_name] = {
+                "level": score(level_gt, out / "level"),
+                "cam": score(root / "label_2", out / "cam"),
+                "time": timing,
+            }
+            print(f"{m:>10} {set_name:>9}: {timing}", file=sys.stderr)
+    print(f"data: {args.data}  perturbed: {perturbed} (sigma {args.sigma_deg} deg, seed {args.seed})")
+    for frame in ("level", "cam"):
+        for iou in ("0.7", "0.5"):
+            for metric in ("3d", "bev", "2d"):
+                print_table(results, methods, frame, iou, metric)
+    print("\nmedian ms per frame (disturbed set): attitude / rectify / detect")
+    for m in methods:
+        t = results[m]["disturbed"]["time"]
+        print(
+            f"{METHOD_NAMES[m]:<22}{t['attitude_ms']:8.1f}{t['rectify_ms']:8.1f}{t['detect_ms']:8.1f}"
+            f"   invalid attitudes: {t['invalid_attitude']}"
+        )
+    if args.json:
+        args.json.write_text(json.dumps(results, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
