@@ -1,0 +1,424 @@
+"""The learned attitude regressor: a tiny CNN that reads the horizon and the forward vanishing point.
+
+Following MonoEF (Zhou et al., CVPR 2021, Sec. 3.3, eq. 6), the network does not regress the
+extrinsic matrix directly: it predicts explicit image features, the horizon (``y_gp``) and the
+forward vanishing point (``y_vp``), and a fixed geometric map ``g(y_gp, y_vp)`` turns them into the
+camera's pitch and roll. Our ``g`` is the same geometry as the classical estimator
+(:func:`geomono.rotation.angles_from_horizon`, :func:`geomono.rotation.pitch_yaw_from_vp_forward`),
+written once more in torch (:func:`g_torch`) so that the loss can be taken on the angles; a test
+checks that the two agree.
+
+Resolution independence: every input image is first resampled into a *canonical view*, a virtual
+camera with fixed intrinsics ``K_net`` (``focal_px`` at the canonical size, principal point at the
+canonical centre) that looks along the input camera's optical axis: canonical pixel
+``q = K_net @ inv(K) @ p``. This is a pure change of intrinsics (no rotation), so the attitude of the
+canonical camera is the attitude of the input camera, whatever the input's resolution or focal
+length. The heads are in normalised camera coordinates ``x = (u - cx) / f``:
+
+- ``horizon_offset``: the horizon's ``y`` at ``x = 0`` (``= -tan(pitch) / cos(roll)``),
+- ``horizon_slope_rad``: the angle of the horizon to the image rows (``= roll``, for ``fx = fy``),
+- ``vp_x``, ``vp_y``: the forward vanishing point,
+- ``log_b_pitch``, ``log_b_roll``: log Laplace scales of the pitch and roll errors (degrees).
+
+Torch lives here only; ``geomono`` never imports this module.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+from torch import nn
+
+from geomono.attitude import Attitude
+from geomono.camera import Intrinsics
+from geomono.errors import DetectorError
+from geomono.rotation import angles_from_horizon, normalize_line, pitch_yaw_from_vp_forward
+
+DEFAULT_WEIGHTS = Path(__file__).resolve().parent / "weights" / "attitude_net.pt"
+
+#: Laplace scale b -> standard deviation: var = 2 b^2.
+LAPLACE_STD_PER_B = math.sqrt(2.0)
+
+
+@dataclass(frozen=True)
+class AttitudeNetConfig:
+    """Shape of the network and of its canonical view.
+
+    Attributes
+    ----------
+    width_px, height_px : int
+        Canonical view size (the network input), px.
+    focal_px : float
+        Focal length of the canonical camera, px (square pixels); the view spans
+        ``2 atan(width_px / 2 / focal_px)`` horizontally.
+    channels : tuple of int
+        Output channels of the convolution stages (each followed by 2x2 max pooling but the last).
+    hidden : int
+        Width of the fully connected layer.
+    """
+
+    width_px: int = 256
+    height_px: int = 80
+    focal_px: float = 250.0
+    channels: tuple[int, ...] = (16, 32, 64, 64, 64)
+    hidden: int = 128
+
+    @property
+    def K_net(self) -> np.ndarray:
+        """(3, 3) float64 intrinsics of the canonical camera, principal point at the view's centre."""
+        f = float(self.focal_px)
+        return np.array([[f, 0.0, (self.width_px - 1) / 2.0], [0.0, f, (self.height_px - 1) / 2.0], [0.0, 0.0, 1.0]])
+
+    def to_dict(self) -> dict:
+        """Plain types only (storable in a ``weights_only`` checkpoint)."""
+        d = asdict(self)
+        d["channels"] = list(self.channels)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict) -> AttitudeNetConfig:
+        """Inverse of :meth:`to_dict`."""
+        d = dict(d)
+        d["channels"] = tuple(int(c) for c in d["channels"])
+        return cls(**d)
+
+
+# Names of the output channels, in order; scales map the raw outputs to units of order one.
+HEADS = ("horizon_offset", "horizon_slope_rad", "vp_x", "vp_y", "log_b_pitch", "log_b_roll")
+_HEAD_SCALE = {"horizon_offset": 0.05, "horizon_slope_rad": 0.05, "vp_x": 0.1, "vp_y": 0.05}
+
+
+# ---------------------------------------------------------------------------------------- geometry
+def canonical_homography(K: np.ndarray, cfg: AttitudeNetConfig) -> np.ndarray:
+    """``K_net @ inv(K)``: input-image pixels -> canonical-view pixels, (3, 3) float64."""
+    return cfg.K_net @ np.linalg.inv(np.asarray(K, dtype=np.float64))
+
+
+def to_gray_float(image: np.ndarray) -> np.ndarray:
+    """(H, W) float32 grey in 0..1 from a BGR or grey uint8 image."""
+    img = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+    return img.astype(np.float32) / 255.0
+
+
+def prefilter(image: np.ndarray, K: np.ndarray, cfg: AttitudeNetConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Downscale an image (INTER_AREA) to about twice the canonical focal length, against aliasing.
+
+    Parameters
+    ----------
+    image : (H, W[, C]) uint8.
+    K : (3, 3) float64 intrinsics of ``image``.
+
+    Returns
+    -------
+    image : the downscaled image (unchanged when it is already small enough).
+    K : (3, 3) float64 intrinsics of the returned image (pixel map ``u' = s u``).
+    """
+    K = np.asarray(K, dtype=np.float64)
+    s = min(1.0, 2.0 * cfg.focal_px / max(K[0, 0], K[1, 1]))
+    if s >= 0.999:
+        return image, K
+    h, w = image.shape[:2]
+    new_w, new_h = max(1, int(round(w * s))), max(1, int(round(h * s)))
+    M = np.array([[s, 0.0, 0.0], [0.0, s, 0.0]])
+    out = cv2.warpAffine(image, M, (new_w, new_h), flags=cv2.INTER_AREA, borderMode=cv2.BORDER_REPLICATE)
+    S = np.diag([s, s, 1.0])
+    return out, S @ K
+
+
+def canonical_view(
+    image: np.ndarray, K: np.ndarray, cfg: AttitudeNetConfig, H_pre: np.ndarray | None = None
+) -> tuple[np.ndarray, float]:
+    """Resample an image into the canonical view.
+
+    Parameters
+    ----------
+    image : (H, W) float32 grey (already prefiltered, see :func:`prefilter`).
+    K : (3, 3) float64 intrinsics of ``image``.
+    H_pre : (3, 3) float64 or None
+        A homography applied to ``image`` before the change of intrinsics (training uses it to
+        perturb a level image: ``K @ R_cam_level @ inv(K)``).
+
+    Returns
+    -------
+    view : (height_px, width_px) float32 in 0..1; pixels with no source are 0 (black), as in a
+        perturbed image written by ``geomono perturb``.
+    border_fraction : float, fraction of the view with no source pixel.
+    """
+    H = canonical_homography(K, cfg)
+    if H_pre is not None:
+        H = H @ H_pre
+    size = (cfg.width_px, cfg.height_px)
+    view = cv2.warpPerspective(image, H, size, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+    mask = cv2.warpPerspective(
+        np.ones(image.shape[:2], np.uint8), H, size, flags=cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT
+    )
+    return view, float(np.mean(mask == 0))
+
+
+def targets_from_angles(pitch_rad: float, roll_rad: float, yaw_rad: float = 0.0) -> dict[str, float]:
+    """The geometric heads' true values for an attitude ``Rz(roll) @ Rx(pitch) @ Ry(yaw)``.
+
+    Normalised coordinates (``x = (u - cx) / f``): ``horizon_offset = -tan(pitch) / cos(roll)``,
+    ``horizon_slope_rad = roll``, ``(vp_x, vp_y) = d[:2] / d[2]`` with ``d = R_cam_level Ry(yaw) e_z``.
+    """
+    from geomono.rotation import R_cam_level_from_angles
+
+    d = R_cam_level_from_angles(pitch_rad, roll_rad, yaw_rad)[:, 2]
+    return {
+        "horizon_offset": -math.tan(pitch_rad) / math.cos(roll_rad),
+        "horizon_slope_rad": roll_rad,
+        "vp_x": float(d[0] / d[2]),
+        "vp_y": float(d[1] / d[2]),
+    }
+
+
+def g_torch(heads: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    """MonoEF's ``g(y_gp, y_vp)``: horizon and forward VP (normalised coords) -> pitch, roll, yaw (rad).
+
+    The horizon ``y = y0 + tan(theta) x`` is the image of the road normal
+    ``n = [-sin r cos p, cos r cos p, sin p]`` (``CONVENTIONS.md``: ``l = K^-T n``), so
+    ``roll = theta`` and ``pitch_h = atan(-y0 cos r)``. The forward VP gives
+    ``d = Rz(r)^T [x, y, 1]`` and ``pitch_vp = atan2(-d_y, d_z)``, ``yaw = atan2(d_x, hypot(d_y, d_z))``
+    (:func:`geomono.rotation.pitch_yaw_from_vp_forward`). Pitch is the mean of the two.
+
+    Parameters
+    ----------
+    heads : dict of (B,) tensors, the geometric heads of :data:`HEADS`.
+
+    Returns
+    -------
+    dict with (B,) tensors ``pitch_rad``, ``roll_rad``, ``yaw_rad``, ``pitch_h_rad``, ``pitch_vp_rad``.
+    """
+    roll = heads["horizon_slope_rad"]
+    c, s = torch.cos(roll), torch.sin(roll)
+    pitch_h = torch.atan(-heads["horizon_offset"] * c)
+    x, y = heads["vp_x"], heads["vp_y"]
+    dx, dy = c * x + s * y, -s * x + c * y
+    pitch_vp = torch.atan(-dy)  # atan2(-d_y, d_z) with d_z = 1 > 0
+    yaw = torch.atan2(dx, torch.sqrt(dy * dy + 1.0))
+    return {
+        "pitch_rad": 0.5 * (pitch_h + pitch_vp),
+        "roll_rad": roll,
+        "yaw_rad": yaw,
+        "pitch_h_rad": pitch_h,
+        "pitch_vp_rad": pitch_vp,
+    }
+
+
+# ---------------------------------------------------------------------------------------- network
+class AttitudeNet(nn.Module):
+    """Conv stages (3x3 conv, BatchNorm, ReLU, 2x2 max pool) -> flatten -> FC -> the heads.
+
+    The fully connected head keeps where in the view a feature lies (a horizon is a position, which
+    global pooling would throw away), as in the paper's AlexNet-style ``f^vo``.
+    """
+
+    def __init__(self, cfg: AttitudeNetConfig = AttitudeNetConfig()):
+        super().__init__()
+        self.cfg = cfg
+        layers: list[nn.Module] = []
+        c_in = 1
+        n = len(cfg.channels)
+        for i, c_out in enumerate(cfg.channels):
+            layers += [nn.Conv2d(c_in, c_out, 3, padding=1, bias=False), nn.BatchNorm2d(c_out), nn.ReLU(inplace=True)]
+            if i < n - 1:
+                layers.append(nn.MaxPool2d(2))
+            c_in = c_out
+        self.features = nn.Sequential(*layers)
+        down = 2 ** (n - 1)
+        flat = cfg.channels[-1] * (cfg.height_px // down) * (cfg.width_px // down)
+        self.head = nn.Sequential(
+            nn.Flatten(), nn.Dropout(0.2), nn.Linear(flat, cfg.hidden), nn.ReLU(inplace=True), nn.Linear(cfg.hidden, 6)
+        )
+
+    def forward(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
+        """``x``: (B, 1, H, W) float32 canonical views, 0..1. Returns a dict of (B,) tensors, :data:`HEADS`.
+
+        ``log_b_*`` are log Laplace scales of the angle errors in degrees.
+        """
+        out = self.head(self.features(x - 0.5))  # (B, 6)
+        heads = {}
+        for i, name in enumerate(HEADS):
+            scale = _HEAD_SCALE.get(name)
+            heads[name] = out[:, i] * scale if scale is not None else out[:, i] - 1.0
+        return heads
+
+
+def laplace_nll_deg(pred_rad: torch.Tensor, true_rad: torch.Tensor, log_b_deg: torch.Tensor) -> torch.Tensor:
+    """Laplace negative log likelihood (without ``log 2``) of angle errors in degrees, (B,) tensor."""
+    err_deg = torch.rad2deg(pred_rad - true_rad).abs()
+    log_b = log_b_deg.clamp(-5.0, 3.0)
+    return err_deg * torch.exp(-log_b) + log_b
+
+
+# ---------------------------------------------------------------------------------------- checkpoints
+def save_checkpoint(path: str | Path, model: AttitudeNet, meta: dict | None = None) -> None:
+    """Write the state dict, the config and JSON-like metadata (loadable with ``weights_only=True``)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    torch.save({"state_dict": model.state_dict(), "config": model.cfg.to_dict(), "meta": meta or {}}, tmp)
+    tmp.replace(path)
+
+
+def load_model(path: str | Path) -> AttitudeNet:
+    """Load an :class:`AttitudeNet` checkpoint (``torch.load(weights_only=True)``), in eval mode.
+
+    Raises
+    ------
+    DetectorError
+        When the file is missing or is not an attitude-net checkpoint.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise DetectorError(f"{path}: attitude-net weights not found")
+    try:
+        ckpt = torch.load(path, map_location="cpu", weights_only=True)
+        model = AttitudeNet(AttitudeNetConfig.from_dict(ckpt["config"]))
+        model.load_state_dict(ckpt["state_dict"])
+    except Exception as exc:  # noqa: BLE001 - any unreadable checkpoint is one user-facing error
+        raise DetectorError(f"{path}: not an attitude-net checkpoint ({type(exc).__name__}: {exc})") from None
+    model.eval()
+    return model
+
+
+# ---------------------------------------------------------------------------------------- inference
+@dataclass(frozen=True)
+class LearnedEstimatorConfig:
+    """Inference options.
+
+    Attributes
+    ----------
+    flip_average : bool
+        Also run the mirrored view (roll and yaw negated) and average the two predictions.
+    max_border_fraction : float
+        A view with more pixels outside the input image than this is a failed estimate.
+    min_std_deg : float
+        Floor on the reported standard deviations, degrees.
+    """
+
+    flip_average: bool = True
+    max_border_fraction: float = 0.5
+    min_std_deg: float = 0.05
+
+
+class LearnedAttitudeEstimator:
+    """The learned regressor behind ``geomono attitude --method learned``.
+
+    ``estimate(image_bgr, intr) -> Attitude``, like :func:`geomono.attitude.estimate_attitude`.
+    """
+
+    def __init__(
+        self, model: AttitudeNet, config: LearnedEstimatorConfig = LearnedEstimatorConfig(), threads: int | None = None
+    ):
+        self.model = model.eval()
+        self.cfg = model.cfg
+        self.config = config
+        if threads is not None:
+            torch.set_num_threads(threads)
+
+    @classmethod
+    def from_weights(cls, path: str | Path = DEFAULT_WEIGHTS, **kwargs) -> LearnedAttitudeEstimator:
+        """Load the weights at ``path`` (default: the shipped ``detector/weights/attitude_net.pt``)."""
+        return cls(load_model(path), **kwargs)
+
+    def views(self, image_bgr: np.ndarray, intr: Intrinsics) -> tuple[np.ndarray, float]:
+        """The canonical view of an image: ((H, W) float32, border fraction)."""
+        small, K_small = prefilter(image_bgr, intr.K, self.cfg)
+        return canonical_view(to_gray_float(small), K_small, self.cfg)
+
+    @torch.no_grad()
+    def predict_heads(self, views: np.ndarray) -> dict[str, np.ndarray]:
+        """Run the network on (B, H, W) float32 views; flip-averaged heads as (B,) float64 arrays."""
+        x = torch.from_numpy(np.ascontiguousarray(views, dtype=np.float32))[:, None]
+        heads = {k: v.double().numpy() for k, v in self.model(x).items()}
+        if self.config.flip_average:
+            # Mirroring the view about its centre column (the principal point) negates roll and yaw:
+            # horizon slope and vp_x change sign, the offset at the centre and vp_y do not.
+            hf = {k: v.double().numpy() for k, v in self.model(torch.flip(x, dims=[3])).items()}
+            sign = {"horizon_slope_rad": -1.0, "vp_x": -1.0}
+            heads = {k: 0.5 * (heads[k] + sign.get(k, 1.0) * hf[k]) for k in heads}
+        return heads
+
+    def estimate(self, image_bgr: np.ndarray, intr: Intrinsics) -> Attitude:
+        """Pitch, roll (and yaw) of the camera that took ``image_bgr`` ((H, W, 3) uint8 BGR).
+
+        ``horizon`` and ``vp_forward`` of the result are in the input image's pixels. The angles come
+        from :func:`geomono.rotation.angles_from_horizon` (pitch from the horizon, roll) and
+        :func:`geomono.rotation.pitch_yaw_from_vp_forward` (pitch from the VP, yaw) on the canonical
+        camera; pitch is the mean of the two, as in :func:`g_torch`.
+        """
+        t0 = time.perf_counter()
+        view, border = self.views(image_bgr, intr)
+        if border > self.config.max_border_fraction:
+            return Attitude.invalid(
+                f"image covers too little of the network's view ({100 * (1 - border):.0f}%)",
+                time_ms=(time.perf_counter() - t0) * 1e3,
+                border_fraction=border,
+            )
+        heads = {k: float(v[0]) for k, v in self.predict_heads(view[None]).items()}
+        att = attitude_from_heads(heads, intr.K, self.cfg, self.config.min_std_deg)
+        return Attitude(
+            pitch_rad=att.pitch_rad,
+            roll_rad=att.roll_rad,
+            yaw_rad=att.yaw_rad,
+            pitch_std_rad=att.pitch_std_rad,
+            roll_std_rad=att.roll_std_rad,
+            valid=True,
+            reason=None,
+            horizon=att.horizon,
+            vp_forward=att.vp_forward,
+            time_ms=(time.perf_counter() - t0) * 1e3,
+            extra={**att.extra, "border_fraction": border},
+        )
+
+
+def attitude_from_heads(heads: dict[str, float], K: np.ndarray, cfg: AttitudeNetConfig, min_std_deg: float) -> Attitude:
+    """Decode one frame's heads into an :class:`Attitude` in the pixels of an image with intrinsics ``K``.
+
+    Uses the project's numpy geometry on the canonical camera ``K_net``; lines and points are then
+    carried to the input image by ``H = K_net @ inv(K)`` (``l_in = H^T l_net``, ``p_in = H^-1 p_net``).
+    """
+    K_net = cfg.K_net
+    f, cx, cy = K_net[0, 0], K_net[0, 2], K_net[1, 2]
+    # horizon through (cx, cy + f * y0) with direction (cos t, sin t): normal (-sin t, cos t)
+    t = heads["horizon_slope_rad"]
+    u0, v0 = cx, cy + f * heads["horizon_offset"]
+    line_net = np.array([-math.sin(t), math.cos(t), math.sin(t) * u0 - math.cos(t) * v0])
+    pitch_h, roll = angles_from_horizon(line_net, K_net)
+    vp_net = np.array([cx + f * heads["vp_x"], cy + f * heads["vp_y"]])
+    pitch_vp, yaw = pitch_yaw_from_vp_forward(vp_net, K_net, roll)
+    H = canonical_homography(K, cfg)
+    line_in = normalize_line(H.T @ line_net)
+    line_in = line_in if line_in[1] >= 0 else -line_in
+    p = np.linalg.solve(H, np.array([vp_net[0], vp_net[1], 1.0]))
+    std_p = max(min_std_deg, LAPLACE_STD_PER_B * math.exp(heads["log_b_pitch"]))
+    std_r = max(min_std_deg, LAPLACE_STD_PER_B * math.exp(heads["log_b_roll"]))
+    return Attitude(
+        pitch_rad=0.5 * (pitch_h + pitch_vp),
+        roll_rad=roll,
+        yaw_rad=yaw,
+        pitch_std_rad=math.radians(std_p),
+        roll_std_rad=math.radians(std_r),
+        valid=True,
+        horizon=line_in,
+        vp_forward=p[:2] / p[2],
+        extra={"pitch_horizon_deg": math.degrees(pitch_h), "pitch_vp_deg": math.degrees(pitch_vp)},
+    )
+
+
+def load_default_estimator(weights: str | Path | None = None, **kwargs) -> LearnedAttitudeEstimator:
+    """The estimator with the shipped weights (or ``weights``), for ``geomono attitude --method learned``.
+
+    Raises
+    ------
+    DetectorError
+        When the weights are missing or unreadable.
+    """
+    return LearnedAttitudeEstimator.from_weights(DEFAULT_WEIGHTS if weights is None else weights, **kwargs)

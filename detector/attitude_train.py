@@ -1,0 +1,337 @@
+"""Training of the learned attitude regressor on perturbation-augmented real frames.
+
+Each sample is a real frame warped by a random, known rotation about the optical centre
+(``geomono.rectify``'s ``K @ R_cam_level @ inv(K)``, composed with the change to the canonical
+intrinsics into one warp), so its label is exact up to the frame's own attitude. KITTI cameras are
+level to within their small mounting offset and the road's unevenness (``CONVENTIONS.md``), so a
+real KITTI frame's base attitude is taken as level and the label is the applied rotation: the
+network learns the *difference* structure, and its targets on held-out warped frames are the
+applied rotations. Frames of a root with an ``attitude.csv`` (``geomono synth``) use that file as
+their base instead.
+
+Run (background, niced, checkpoints every ``--eval-every`` steps; ``--resume`` continues)::
+
+    nohup nice -n 5 python -m detector.attitude_train --out detector/weights/attitude_net.pt > train.log 2>&1 &
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+
+from detector.attitude_net import (
+    AttitudeNet,
+    AttitudeNetConfig,
+    canonical_view,
+    g_torch,
+    laplace_nll_deg,
+    prefilter,
+    save_checkpoint,
+    targets_from_angles,
+    to_gray_float,
+)
+from geomono.errors import InputError
+from geomono.images import read_image
+from geomono.kitti import intrinsics_from_calib
+from geomono.rotation import H_cam_level, R_cam_level_from_angles, angles_from_R_cam_level
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+DEFAULT_DATA = REPO_ROOT.parent / "shared" / "data"
+
+#: KITTI object frames held out for validation (000015 has no calib and is not used at all).
+VAL_KITTI_FRAMES = ("000012", "000013", "000014")
+
+_FLIP = np.diag([-1.0, 1.0, 1.0])
+
+
+@dataclass(frozen=True)
+class TrainFrame:
+    """One base image, prefiltered to about twice the canonical focal length.
+
+    Attributes
+    ----------
+    name : str
+    image : (H, W) float32 grey, 0..1.
+    K : (3, 3) float64 intrinsics of ``image``.
+    R_cam_level : (3, 3) float64, the base attitude of the frame (identity for a KITTI frame).
+    """
+
+    name: str
+    image: np.ndarray
+    K: np.ndarray
+    R_cam_level: np.ndarray
+
+    def flipped(self) -> TrainFrame:
+        """The mirror image: ``u -> W - 1 - u``, so ``cx -> W - 1 - cx``; roll and yaw change sign."""
+        w = self.image.shape[1]
+        K = self.K.copy()
+        K[0, 2] = (w - 1) - K[0, 2]
+        return TrainFrame(self.name + "_flip", np.ascontiguousarray(self.image[:, ::-1]), K, _FLIP @ self.R_cam_level @ _FLIP)
+
+
+def _frame(name: str, image_path: Path, calib_path: Path | None, K: np.ndarray | None, cfg: AttitudeNetConfig,
+           R: np.ndarray | None = None) -> TrainFrame:
+    img = read_image(image_path)
+    if K is None:
+        K = intrinsics_from_calib(calib_path, img.shape[1], img.shape[0]).K
+    small, K_small = prefilter(img, K, cfg)
+    return TrainFrame(name, to_gray_float(small), K_small, np.eye(3) if R is None else R)
+
+
+def read_attitude_csv(path: Path) -> dict[str, np.ndarray]:
+    """``frame,pitch_deg,roll_deg`` -> {frame: R_cam_level (3, 3)}."""
+    out = {}
+    with open(path, newline="") as fh:
+        for row in csv.DictReader(fh):
+            out[row["frame"]] = R_cam_level_from_angles(math.radians(float(row["pitch_deg"])),
+                                                        math.radians(float(row["roll_deg"])))
+    return out
+
+
+def load_real_frames(data_root: Path, cfg: AttitudeNetConfig) -> tuple[list[TrainFrame], list[TrainFrame]]:
+    """The real KITTI-camera frames of ``../shared/data``: (train, validation).
+
+    Train: kitti_object 000000-000011, kitti_tracking 0001 frames 10/15/20, kitti_odometry 06 (colour
+    and grey). Validation: kitti_object :data:`VAL_KITTI_FRAMES`. All are taken as level.
+    """
+    obj = data_root / "kitti_object" / "training"
+    if not (obj / "image_2").is_dir():
+        raise InputError(f"{obj}: KITTI object frames not found")
+    train, val = [], []
+    for img in sorted((obj / "image_2").glob("*.png")):
+        calib = obj / "calib" / f"{img.stem}.txt"
+        if not calib.is_file():
+            continue
+        (val if img.stem in VAL_KITTI_FRAMES else train).append(_frame(f"obj_{img.stem}", img, calib, None, cfg))
+    trk = data_root / "kitti_tracking" / "training"
+    for img in sorted((trk / "image_02" / "0001").glob("*.png")):
+        train.append(_frame(f"trk_0001_{img.stem}", img, trk / "calib" / "0001.txt", None, cfg))
+    odo = data_root / "kitti_odometry" / "sequences" / "06"
+    if (odo / "intrinsics_derived.txt").is_file():
+        vals = {}
+        for line in (odo / "intrinsics_derived.txt").read_text().splitlines():
+            parts = line.split()
+            if len(parts) == 2 and parts[0] in ("fx", "fy", "cx", "cy"):
+                vals[parts[0]] = float(parts[1])
+        K = np.array([[vals["fx"], 0, vals["cx"]], [0, vals["fy"], vals["cy"]], [0, 0, 1.0]])
+        for sub in ("image_2", "image_0"):
+            for img in sorted((odo / sub).glob("*.png")):
+                train.append(_frame(f"odo_06_{sub}_{img.stem}", img, None, K, cfg))
+    return train, val
+
+
+def load_root_frames(root: Path, cfg: AttitudeNetConfig, limit: int | None = None) -> list[TrainFrame]:
+    """Frames of a KITTI root with ``attitude.csv`` (``geomono synth`` / ``perturb`` output) as bases."""
+    att = read_attitude_csv(root / "attitude.csv")
+    frames = []
+    for img in sorted((root / "image_2").iterdir())[:limit]:
+        if img.stem in att and (root / "calib" / f"{img.stem}.txt").is_file():
+            frames.append(_frame(f"{root.name}_{img.stem}", img, root / "calib" / f"{img.stem}.txt", None, cfg,
+                                 att[img.stem]))
+    return frames
+
+
+# ---------------------------------------------------------------------------------------- samples
+def sample_rotation(rng: np.random.Generator, sigma_deg: float, max_deg: float, yaw_max_deg: float) -> np.ndarray:
+    """A random applied rotation ``Rz(roll) Rx(pitch) Ry(yaw)``: 70% N(0, sigma), 30% uniform, clipped."""
+    if rng.random() < 0.7:
+        pr = rng.normal(0.0, sigma_deg, 2)
+    else:
+        pr = rng.uniform(-max_deg, max_deg, 2)
+    pr = np.clip(pr, -max_deg, max_deg)
+    yaw = rng.uniform(-yaw_max_deg, yaw_max_deg)
+    return R_cam_level_from_angles(math.radians(pr[0]), math.radians(pr[1]), math.radians(yaw))
+
+
+def photometric(view: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """Random gain, offset, gamma, blur and noise on a (H, W) float32 view in 0..1."""
+    valid = view > 0
+    v = np.clip(view, 0.0, 1.0) ** rng.uniform(0.7, 1.4)
+    v = v * rng.uniform(0.6, 1.4) + rng.uniform(-0.1, 0.1)
+    if rng.random() < 0.3:
+        v = cv2.GaussianBlur(v, (0, 0), rng.uniform(0.3, 1.2))
+    v = v + rng.normal(0.0, rng.uniform(0.0, 0.03), v.shape).astype(np.float32)
+    v = np.where(valid, v, 0.0)
+    return np.clip(v, 0.0, 1.0).astype(np.float32)
+
+
+def make_sample(frame: TrainFrame, R_applied: np.ndarray, cfg: AttitudeNetConfig) -> tuple[np.ndarray, dict]:
+    """The canonical view of ``frame`` rotated by ``R_applied``, and the heads' targets.
+
+    The camera's attitude becomes ``R_applied @ frame.R_cam_level``; the label is its decomposition.
+    """
+    view, _ = canonical_view(frame.image, frame.K, cfg, H_pre=H_cam_level(frame.K, R_applied))
+    pitch, roll, yaw = angles_from_R_cam_level(R_applied @ frame.R_cam_level)
+    tgt = targets_from_angles(pitch, roll, yaw)
+    tgt.update(pitch_rad=pitch, roll_rad=roll, yaw_rad=yaw)
+    return view, tgt
+
+
+def make_batch(frames: list[TrainFrame], rng: np.random.Generator, batch: int, cfg: AttitudeNetConfig, args,
+               augment: bool = True) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+    """A random batch: (B, 1, H, W) float32 views and a dict of (B,) float32 targets."""
+    views, tgts = [], []
+    for _ in range(batch):
+        frame = frames[rng.integers(len(frames))]
+        R = sample_rotation(rng, args.sigma_deg, args.max_deg, args.yaw_max_deg)
+        view, tgt = make_sample(frame, R, cfg)
+        views.append(photometric(view, rng) if augment else view)
+        tgts.append(tgt)
+    x = torch.from_numpy(np.stack(views))[:, None]
+    y = {k: torch.tensor([t[k] for t in tgts], dtype=torch.float32) for k in tgts[0]}
+    return x, y
+
+
+def make_val_set(frames: list[TrainFrame], per_frame: int, sigma_deg: float, seed: int, cfg: AttitudeNetConfig):
+    """Fixed validation samples: each frame warped by ``per_frame`` rotations, pitch, roll ~ N(0, sigma), no yaw."""
+    rng = np.random.default_rng(seed)
+    views, tgts = [], []
+    for frame in frames:
+        for _ in range(per_frame):
+            p, r = np.radians(rng.normal(0.0, sigma_deg, 2))
+            view, tgt = make_sample(frame, R_cam_level_from_angles(p, r), cfg)
+            views.append(view)
+            tgts.append(tgt)
+    x = torch.from_numpy(np.stack(views))[:, None]
+    y = {k: torch.tensor([t[k] for t in tgts], dtype=torch.float32) for k in tgts[0]}
+    return x, y
+
+
+def loss_fn(heads: dict[str, torch.Tensor], y: dict[str, torch.Tensor], aux_weight: float) -> tuple[torch.Tensor, dict]:
+    """Laplace NLL on pitch and roll through ``g`` plus L1 (in degree-like units) on the raw heads."""
+    ang = g_torch(heads)
+    nll = laplace_nll_deg(ang["pitch_rad"], y["pitch_rad"], heads["log_b_pitch"]) + laplace_nll_deg(
+        ang["roll_rad"], y["roll_rad"], heads["log_b_roll"]
+    )
+    deg = 180.0 / math.pi
+    aux = (
+        (heads["horizon_offset"] - y["horizon_offset"]).abs()
+        + (heads["horizon_slope_rad"] - y["horizon_slope_rad"]).abs()
+        + (heads["vp_y"] - y["vp_y"]).abs()
+        + 0.1 * (heads["vp_x"] - y["vp_x"]).abs()
+    ) * deg
+    loss = nll.mean() + aux_weight * aux.mean()
+    return loss, {"nll": float(nll.mean().detach()), "aux_deg": float(aux.mean().detach())}
+
+
+@torch.no_grad()
+def evaluate(model: AttitudeNet, x: torch.Tensor, y: dict[str, torch.Tensor]) -> dict[str, float]:
+    """Median / p90 absolute pitch and roll errors (deg) and the median predicted std (deg)."""
+    model.eval()
+    heads = {}
+    for i in range(0, len(x), 128):
+        out = model(x[i : i + 128])
+        for k, v in out.items():
+            heads.setdefault(k, []).append(v)
+    heads = {k: torch.cat(v) for k, v in heads.items()}
+    ang = g_torch(heads)
+    res = {}
+    for name in ("pitch", "roll"):
+        err = torch.rad2deg(ang[f"{name}_rad"] - y[f"{name}_rad"]).abs().numpy()
+        res[f"{name}_median_abs_err_deg"] = float(np.median(err))
+        res[f"{name}_p90_abs_err_deg"] = float(np.percentile(err, 90))
+        res[f"{name}_median_std_deg"] = float(np.median(math.sqrt(2.0) * np.exp(heads[f"log_b_{name}"].numpy())))
+    return res
+
+
+# ---------------------------------------------------------------------------------------- main
+def build_parser() -> argparse.ArgumentParser:
+    """Command-line flags of the training run."""
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--data", type=Path, default=DEFAULT_DATA, help="the shared real data folder")
+    p.add_argument("--extra-root", type=Path, action="append", default=[],
+                   help="a KITTI root with attitude.csv (e.g. geomono synth output) added to training")
+    p.add_argument("--out", type=Path, default=REPO_ROOT / "detector" / "weights" / "attitude_net.pt")
+    p.add_argument("--steps", type=int, default=6000)
+    p.add_argument("--batch", type=int, default=32)
+    p.add_argument("--lr", type=float, default=2e-3)
+    p.add_argument("--weight-decay", type=float, default=1e-4)
+    p.add_argument("--aux-weight", type=float, default=0.3)
+    p.add_argument("--sigma-deg", type=float, default=1.5, help="training rotations: N(0, sigma) for 70%%")
+    p.add_argument("--max-deg", type=float, default=5.0, help="... and uniform in +-max for 30%%, clipped")
+    p.add_argument("--yaw-max-deg", type=float, default=5.0)
+    p.add_argument("--val-per-frame", type=int, default=100)
+    p.add_argument("--eval-every", type=int, default=250)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--resume", action="store_true", help="continue from OUT.last")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Train; write ``OUT`` (final weights), ``OUT.last`` (resumable state) and ``OUT.log.jsonl``."""
+    args = build_parser().parse_args(argv)
+    torch.set_num_threads(args.threads)
+    torch.manual_seed(args.seed)
+    rng = np.random.default_rng(args.seed)
+    cfg = AttitudeNetConfig()
+    train, val = load_real_frames(args.data, cfg)
+    for root in args.extra_root:
+        train += load_root_frames(root, cfg)
+    train = train + [f.flipped() for f in train]
+    print(f"train frames (with mirrors): {len(train)}, validation frames: {len(val)}", file=sys.stderr)
+    x_val, y_val = make_val_set(val, args.val_per_frame, 1.0, args.seed + 1, cfg)
+
+    model = AttitudeNet(cfg)
+    opt = torch.optim.AdamW(model.parameters(), lr=args.lr, weight_decay=args.weight_decay)
+    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=args.lr, total_steps=args.steps, pct_start=0.1)
+    last = args.out.with_suffix(args.out.suffix + ".last")
+    log_path = args.out.with_suffix(args.out.suffix + ".log.jsonl")
+    step = 0
+    if args.resume and last.is_file():
+        state = torch.load(last, map_location="cpu", weights_only=False)  # our own resumable state
+        model.load_state_dict(state["model"])
+        opt.load_state_dict(state["opt"])
+        sched.load_state_dict(state["sched"])
+        rng.bit_generator.state = state["rng"]
+        torch.set_rng_state(state["torch_rng"])
+        step = state["step"]
+        print(f"resumed at step {step}", file=sys.stderr)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    t_start = time.time()
+    from tqdm import tqdm
+
+    bar = tqdm(total=args.steps, initial=step, file=sys.stderr, mininterval=10)
+    while step < args.steps:
+        model.train()
+        x, y = make_batch(train, rng, args.batch, cfg, args)
+        loss, parts = loss_fn(model(x), y, args.aux_weight)
+        opt.zero_grad()
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), 5.0)
+        opt.step()
+        sched.step()
+        step += 1
+        bar.update(1)
+        if step % args.eval_every == 0 or step == args.steps:
+            metrics = evaluate(model, x_val, y_val)
+            rec = {"step": step, "loss": float(loss), **parts, "lr": sched.get_last_lr()[0],
+                   "elapsed_s": round(time.time() - t_start, 1), **{f"val_{k}": v for k, v in metrics.items()}}
+            with open(log_path, "a") as fh:
+                fh.write(json.dumps(rec) + "\n")
+            bar.write(json.dumps(rec), file=sys.stderr)
+            torch.save({"model": model.state_dict(), "opt": opt.state_dict(), "sched": sched.state_dict(),
+                        "rng": rng.bit_generator.state, "torch_rng": torch.get_rng_state(), "step": step}, last)
+    bar.close()
+    metrics = evaluate(model, x_val, y_val)
+    meta = {"steps": args.steps, "seed": args.seed, "train_frames": [f.name for f in train],
+            "val_frames": [f.name for f in val], "val_sigma_deg": 1.0, "val_per_frame": args.val_per_frame,
+            "command": " ".join(["python -m detector.attitude_train", *(argv if argv is not None else sys.argv[1:])]),
+            **{f"val_{k}": v for k, v in metrics.items()}}
+    save_checkpoint(args.out, model, meta)
+    print(json.dumps(meta, indent=1), file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,560 @@
+"""Attitude estimators against ground truth: classical, learned and their fusion, side by side.
+
+A *ground-truth folder* is what ``geomono synth`` and ``geomono perturb`` write: ``image_2/``,
+``calib/`` and ``attitude.csv`` (``frame,pitch_deg,roll_deg``: the ``R_cam_level`` that made each
+image, ``CONVENTIONS.md``). :func:`write_yud_root` converts York Urban DB's training split into the
+same layout.
+
+Methods are plain callables ``(image_bgr, intr) -> Attitude``, so this module stays free of torch;
+the command line hands it the learned estimator of ``detector/``. The fusion is the attitude Kalman
+filter of :mod:`geomono.smoothing` fed both measurements of a frame with their uncertainties: on a
+fresh filter (independent single images) the learned measurement starts it and the classical one is
+a gated update, which for Gaussian errors is the inverse-variance weighted mean of the two unless
+the gate rejects the classical one as an outlier (``fused``). On a sequence folder (``times.txt``)
+the same filter also runs over time (``fused_kalman``).
+
+Per method: median, p90 and max absolute error of pitch and roll over the frames it estimated, the
+horizon AUC (:mod:`geomono.metrics.attitude`; a failed frame counts as an infinite error), the
+failure rate and the estimator's own milliseconds per frame.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import shutil
+import sys
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from geomono.attitude import Attitude
+from geomono.camera import Intrinsics
+from geomono.errors import InputError
+from geomono.images import read_image
+from geomono.inputs import list_images
+from geomono.kitti import calib_from_intrinsics, intrinsics_from_calib, write_calib
+from geomono.rotation import horizon_from_angles
+
+#: A method: one image (H, W, 3) uint8 BGR and its intrinsics -> the frame's attitude.
+Estimator = Callable[[np.ndarray, Intrinsics], Attitude]
+
+ANGLES = ("pitch", "roll")
+FUSED = "fused"
+FUSED_KALMAN = "fused_kalman"
+
+
+# ---------------------------------------------------------------------------------------- data
+@dataclass(frozen=True)
+class GroundTruthFrame:
+    """One image of a ground-truth folder.
+
+    Attributes
+    ----------
+    frame : str, the image's stem.
+    image_path, calib_path : Path
+    pitch_rad, roll_rad : float, the true attitude (``R_cam_level = Rz(roll) @ Rx(pitch)``).
+    t_s : float or None, the frame's time (from ``times.txt``), seconds.
+    """
+
+    frame: str
+    image_path: Path
+    calib_path: Path
+    pitch_rad: float
+    roll_rad: float
+    t_s: float | None = None
+
+
+def read_attitude_csv(path: str | Path) -> dict[str, tuple[float, float]]:
+    """``attitude.csv`` (``frame,pitch_deg,roll_deg``) -> {frame: (pitch_rad, roll_rad)}.
+
+    Raises
+    ------
+    InputError
+        When the file is missing or malformed.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: attitude.csv not found")
+    out: dict[str, tuple[float, float]] = {}
+    with open(path, newline="") as fh:
+        reader = csv.DictReader(fh)
+        if not reader.fieldnames or not {"frame", "pitch_deg", "roll_deg"} <= set(reader.fieldnames):
+            raise InputError(f"{path}: expected the header frame,pitch_deg,roll_deg")
+        for lineno, row in enumerate(reader, start=2):
+            try:
+                out[row["frame"]] = (math.radians(float(row["pitch_deg"])), math.radians(float(row["roll_deg"])))
+            except (TypeError, ValueError):
+                raise InputError(f"{path}:{lineno}: pitch_deg and roll_deg must be numbers") from None
+    return out
+
+
+def write_attitude_csv(path: str | Path, rows: Sequence[tuple[str, float, float]]) -> None:
+    """Write ``attitude.csv`` from ``(frame, pitch_rad, roll_rad)`` rows (degrees in the file)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["frame", "pitch_deg", "roll_deg"])
+        for frame, p, r in rows:
+            w.writerow([frame, f"{math.degrees(p):.6f}", f"{math.degrees(r):.6f}"])
+
+
+def read_ground_truth(data: str | Path) -> list[GroundTruthFrame]:
+    """The frames of a ground-truth folder that have an image, a calib and a row in ``attitude.csv``.
+
+    Raises
+    ------
+    InputError
+        When the folder lacks ``image_2/``, ``calib/`` or ``attitude.csv``, or no frame is complete.
+    """
+    root = Path(data)
+    if not root.is_dir():
+        raise InputError(f"{root}: no such folder")
+    for sub in ("image_2", "calib"):
+        if not (root / sub).is_dir():
+            raise InputError(f"{root}: no {sub}/ folder (expected what 'geomono synth' or 'perturb' writes)")
+    truth = read_attitude_csv(root / "attitude.csv")
+    times = None
+    if (root / "times.txt").is_file():
+        try:
+            times = [float(x) for x in (root / "times.txt").read_text().split()]
+        except ValueError:
+            raise InputError(f"{root / 'times.txt'}: expected one time in seconds a line") from None
+    frames = []
+    for i, img in enumerate(list_images(root / "image_2")):
+        calib = root / "calib" / f"{img.stem}.txt"
+        if img.stem not in truth or not calib.is_file():
+            continue
+        t_s = times[i] if times is not None and i < len(times) else None
+        frames.append(GroundTruthFrame(img.stem, img, calib, *truth[img.stem], t_s=t_s))
+    if not frames:
+        raise InputError(f"{root}: no frame has an image, a calib file and a row in attitude.csv")
+    return frames
+
+
+def write_yud_root(yud_root: str | Path, out_dir: str | Path, split: str = "train") -> Path:
+    """York Urban DB's split as a ground-truth folder: ``image_2/NAME.jpg`` (copied), ``calib/``, ``attitude.csv``.
+
+    The attitude is the one of the database's vertical vanishing direction
+    (:func:`geomono.yud.load_frame`), i.e. the camera's pitch and roll to gravity.
+    """
+    from geomono import yud
+
+    out = Path(out_dir)
+    (out / "image_2").mkdir(parents=True, exist_ok=True)
+    (out / "calib").mkdir(parents=True, exist_ok=True)
+    rows = []
+    for fr in yud.iter_frames(yud_root, split):
+        shutil.copyfile(fr.image_path, out / "image_2" / fr.image_path.name)
+        write_calib(out / "calib" / f"{fr.name}.txt", calib_from_intrinsics(fr.intr))
+        rows.append((fr.name, fr.pitch_rad, fr.roll_rad))
+    write_attitude_csv(out / "attitude.csv", rows)
+    return out
+
+
+# ---------------------------------------------------------------------------------------- fusion
+def _measurement(att: Attitude | None):
+    from geomono.smoothing import Measurement
+
+    return None if att is None else Measurement.from_attitude(att)
+
+
+def _attitude_of(smoothed, time_ms: float, parts: dict) -> Attitude:
+    if smoothed is None or not smoothed.valid:
+        return Attitude.invalid("no input measurement", time_ms=time_ms, **parts)
+    return Attitude(
+        pitch_rad=smoothed.pitch_rad,
+        roll_rad=smoothed.roll_rad,
+        pitch_std_rad=smoothed.pitch_std_rad,
+        roll_std_rad=smoothed.roll_std_rad,
+        valid=True,
+        time_ms=time_ms,
+        extra=parts,
+    )
+
+
+def fuse_frame(measurements: Sequence[Attitude | None], config=None) -> Attitude:
+    """One frame's measurements fused by a fresh attitude Kalman filter, in the given order.
+
+    The first measurement starts the filter (wide prior centred on it), each further one is a gated
+    Kalman update (:func:`geomono.smoothing.update`): with Gaussian errors the result is the
+    inverse-variance weighted mean, unless a measurement fails the Mahalanobis gate and is left out.
+    ``extra`` says which measurements were used.
+    """
+    from geomono.smoothing import SmootherConfig, initial_state, predict, update
+
+    config = config or SmootherConfig()
+    state = predict(initial_state(), 0.0, config)
+    smoothed = None
+    used = []
+    for i, att in enumerate(measurements):
+        m = _measurement(att)
+        if m is None:
+            used.append("missing")
+            continue
+        state, smoothed = update(state, m, config)
+        used.append("rejected" if smoothed.status == "rejected" else "used")
+    time_ms = float(sum(a.time_ms for a in measurements if a is not None))
+    return _attitude_of(smoothed, time_ms, {"inputs": used})
+
+
+def fuse_sequence(
+    times_s: Sequence[float], measurements: Sequence[Sequence[Attitude | None]], config=None
+) -> list[Attitude]:
+    """A sequence's frames through one attitude Kalman filter, each frame's measurements as updates.
+
+    Parameters
+    ----------
+    times_s : (N,) frame times, seconds.
+    measurements : N sequences of per-frame measurements (e.g. ``[learned, classical]``).
+    """
+    from geomono.smoothing import SmootherConfig, initial_state, predict, update
+
+    config = config or SmootherConfig()
+    state = initial_state()
+    out = []
+    for t_s, frame_meas in zip(times_s, measurements):
+        state = predict(state, float(t_s), config)
+        smoothed = None
+        for att in frame_meas:
+            m = _measurement(att)
+            state, smoothed = update(state, m, config) if m is not None else (state, smoothed)
+        if smoothed is None:
+            from geomono.smoothing import smoothed_of
+
+            smoothed = smoothed_of(state) if state.initialised else None
+        time_ms = float(sum(a.time_ms for a in frame_meas if a is not None))
+        out.append(_attitude_of(smoothed, time_ms, {}))
+    return out
+
+
+# ---------------------------------------------------------------------------------------- scoring
+@dataclass(frozen=True)
+class FrameResult:
+    """One method's estimate of one frame, scored.
+
+    Attributes
+    ----------
+    frame : str
+    attitude : Attitude
+    truth_pitch_rad, truth_roll_rad : float
+    pitch_err_rad, roll_err_rad : float or None
+        Estimate minus truth (wrapped), radians; None where the angle was not estimated.
+    horizon_err : float
+        Horizon error as a fraction of the image height (``inf`` without a horizon).
+    """
+
+    frame: str
+    attitude: Attitude
+    truth_pitch_rad: float
+    truth_roll_rad: float
+    pitch_err_rad: float | None
+    roll_err_rad: float | None
+    horizon_err: float
+
+
+def score_frame(frame: GroundTruthFrame, att: Attitude, intr: Intrinsics) -> FrameResult:
+    """Errors of one estimate against the frame's ground truth."""
+    from geomono.metrics.attitude import angle_diff_rad, horizon_error
+
+    def err(est, true):
+        return None if est is None or not math.isfinite(est) else float(angle_diff_rad(est, true))
+
+    K = intr.K
+    horizon_true = horizon_from_angles(frame.pitch_rad, frame.roll_rad, K)
+    horizon_est = att.horizon
+    if horizon_est is None and att.pitch_rad is not None and att.roll_rad is not None:
+        horizon_est = horizon_from_angles(att.pitch_rad, att.roll_rad, K)
+    h_err = horizon_error(horizon_est if att.valid else None, horizon_true, intr.width, intr.height)
+    return FrameResult(
+        frame.frame,
+        att,
+        frame.pitch_rad,
+        frame.roll_rad,
+        err(att.pitch_rad, frame.pitch_rad) if att.valid else None,
+        err(att.roll_rad, frame.roll_rad) if att.valid else None,
+        h_err,
+    )
+
+
+@dataclass(frozen=True)
+class MethodSummary:
+    """The scores of one method over a folder (degrees, milliseconds, fractions)."""
+
+    method: str
+    n_frames: int
+    n_valid: int
+    failure_rate: float
+    pitch_median_abs_err_deg: float | None
+    pitch_p90_abs_err_deg: float | None
+    pitch_max_abs_err_deg: float | None
+    roll_median_abs_err_deg: float | None
+    roll_p90_abs_err_deg: float | None
+    roll_max_abs_err_deg: float | None
+    pitch_median_std_deg: float | None
+    roll_median_std_deg: float | None
+    horizon_auc: float
+    time_ms_per_frame_mean: float
+    time_ms_per_frame_median: float
+    extra: dict = field(default_factory=dict)
+
+    def to_record(self) -> dict:
+        """JSON-ready numbers, units in the field names."""
+        rec = {k: getattr(self, k) for k in self.__dataclass_fields__ if k not in ("extra", "method")}
+        rec.update(self.extra)
+        return rec
+
+
+def summarize(method: str, results: Sequence[FrameResult]) -> MethodSummary:
+    """Median / p90 / max absolute errors over the estimated frames, AUC and failure rate over all."""
+    from geomono.metrics.attitude import horizon_auc
+
+    n = len(results)
+    valid = [r for r in results if r.attitude.valid]
+    stats: dict[str, float | None] = {}
+    for a in ANGLES:
+        errs = np.array([abs(getattr(r, f"{a}_err_rad")) for r in valid if getattr(r, f"{a}_err_rad") is not None])
+        errs_deg = np.degrees(errs)
+        stats[f"{a}_median_abs_err_deg"] = float(np.median(errs_deg)) if errs.size else None
+        stats[f"{a}_p90_abs_err_deg"] = float(np.percentile(errs_deg, 90)) if errs.size else None
+        stats[f"{a}_max_abs_err_deg"] = float(np.max(errs_deg)) if errs.size else None
+        stds = [getattr(r.attitude, f"{a}_std_rad") for r in valid]
+        stds = [s for s in stds if s is not None and math.isfinite(s)]
+        stats[f"{a}_median_std_deg"] = float(np.degrees(np.median(stds))) if stds else None
+    times = np.array([r.attitude.time_ms for r in results], dtype=np.float64)
+    return MethodSummary(
+        method=method,
+        n_frames=n,
+        n_valid=len(valid),
+        failure_rate=(n - len(valid)) / n if n else float("nan"),
+        horizon_auc=horizon_auc(np.array([r.horizon_err for r in results])),
+        time_ms_per_frame_mean=float(times.mean()) if n else float("nan"),
+        time_ms_per_frame_median=float(np.median(times)) if n else float("nan"),
+        **stats,
+    )
+
+
+# ---------------------------------------------------------------------------------------- running
+@dataclass(frozen=True)
+class CompareReport:
+    """Everything :func:`compare` measured.
+
+    Attributes
+    ----------
+    data : str, the folder.
+    frames : list of str, the frames scored, in order.
+    results : {method: [FrameResult, ...]} in frame order.
+    summaries : {method: MethodSummary}
+    """
+
+    data: str
+    frames: list[str]
+    results: dict[str, list[FrameResult]]
+    summaries: dict[str, MethodSummary]
+
+    def to_json(self) -> dict:
+        """The JSON document of ``geomono compare --json``: summaries and per-frame numbers."""
+
+        def deg(x):
+            return None if x is None or not math.isfinite(x) else math.degrees(x)
+
+        per_frame = {}
+        for m, res in self.results.items():
+            per_frame[m] = [
+                {
+                    "frame": r.frame,
+                    "valid": r.attitude.valid,
+                    "reason": r.attitude.reason,
+                    "pitch_deg": deg(r.attitude.pitch_rad),
+                    "roll_deg": deg(r.attitude.roll_rad),
+                    "pitch_std_deg": deg(r.attitude.pitch_std_rad),
+                    "roll_std_deg": deg(r.attitude.roll_std_rad),
+                    "truth_pitch_deg": math.degrees(r.truth_pitch_rad),
+                    "truth_roll_deg": math.degrees(r.truth_roll_rad),
+                    "pitch_err_deg": deg(r.pitch_err_rad),
+                    "roll_err_deg": deg(r.roll_err_rad),
+                    "horizon_err_frac": r.horizon_err if math.isfinite(r.horizon_err) else None,
+                    "time_ms": r.attitude.time_ms,
+                }
+                for r in res
+            ]
+        return {
+            "data": self.data,
+            "n_frames": len(self.frames),
+            "methods": {m: s.to_record() for m, s in self.summaries.items()},
+            "per_frame": per_frame,
+        }
+
+
+def compare(
+    data: str | Path,
+    estimators: dict[str, Estimator],
+    methods: Sequence[str],
+    fuse_order: Sequence[str] = ("learned", "classical"),
+    progress: bool = True,
+) -> CompareReport:
+    """Run ``methods`` over a ground-truth folder and score them.
+
+    Parameters
+    ----------
+    estimators : {name: Estimator} for the base methods (e.g. ``classical``, ``learned``).
+    methods : names to report; ``fused`` and ``fused_kalman`` are built from the ``fuse_order``
+        estimators (which then run even when not listed themselves).
+    fuse_order : base methods fed to the fusion, in update order.
+
+    Raises
+    ------
+    InputError
+        For an unknown method, a missing estimator or a folder that is not a ground-truth folder.
+    """
+    frames = read_ground_truth(data)
+    needed = []
+    for m in methods:
+        if m in (FUSED, FUSED_KALMAN):
+            needed += list(fuse_order)
+        elif m in estimators:
+            needed.append(m)
+        else:
+            known = ", ".join([*estimators, FUSED, FUSED_KALMAN])
+            raise InputError(f"unknown method {m!r} (known: {known})")
+    for m in needed:
+        if m not in estimators:
+            raise InputError(f"method {m!r} is needed but not available")
+    if FUSED_KALMAN in methods and any(f.t_s is None for f in frames):
+        raise InputError(f"{data}: {FUSED_KALMAN} needs a sequence folder with times.txt")
+    base = list(dict.fromkeys(needed))
+    estimates: dict[str, list[Attitude]] = {m: [] for m in base}
+    intrs = []
+    from tqdm import tqdm
+
+    for fr in tqdm(frames, desc="compare", file=sys.stderr, disable=not progress):
+        image = read_image(fr.image_path)
+        intr = intrinsics_from_calib(fr.calib_path, image.shape[1], image.shape[0])
+        intrs.append(intr)
+        for m in base:
+            estimates[m].append(estimators[m](image, intr))
+    if FUSED in methods:
+        estimates[FUSED] = [fuse_frame([estimates[m][i] for m in fuse_order]) for i in range(len(frames))]
+    if FUSED_KALMAN in methods:
+        estimates[FUSED_KALMAN] = fuse_sequence(
+            [f.t_s for f in frames], [[estimates[m][i] for m in fuse_order] for i in range(len(frames))]
+        )
+    results = {
+        m: [score_frame(fr, att, intr) for fr, att, intr in zip(frames, estimates[m], intrs)] for m in methods
+    }
+    summaries = {m: summarize(m, results[m]) for m in methods}
+    return CompareReport(str(data), [f.frame for f in frames], results, summaries)
+
+
+# ---------------------------------------------------------------------------------------- output
+def format_table(summaries: dict[str, MethodSummary]) -> str:
+    """A plain-text table, one row per method (degrees, milliseconds)."""
+
+    def f(x, nd=3):
+        return "-" if x is None or (isinstance(x, float) and not math.isfinite(x)) else f"{x:.{nd}f}"
+
+    head = (
+        f"{'method':<14}{'frames':>7}{'fail%':>7}"
+        f"{'pitch med':>10}{'p90':>7}{'max':>7}{'roll med':>10}{'p90':>7}{'max':>7}{'hor AUC':>9}{'ms/frame':>10}"
+    )
+    lines = [head, "-" * len(head)]
+    for m, s in summaries.items():
+        lines.append(
+            f"{m:<14}{s.n_frames:>7d}{100 * s.failure_rate:>7.1f}"
+            f"{f(s.pitch_median_abs_err_deg):>10}{f(s.pitch_p90_abs_err_deg, 2):>7}{f(s.pitch_max_abs_err_deg, 2):>7}"
+            f"{f(s.roll_median_abs_err_deg):>10}{f(s.roll_p90_abs_err_deg, 2):>7}{f(s.roll_max_abs_err_deg, 2):>7}"
+            f"{f(100 * s.horizon_auc, 1):>9}{f(s.time_ms_per_frame_mean, 1):>10}"
+        )
+    lines.append("errors: |estimate - truth| in degrees over estimated frames; hor AUC in % (errors <= 0.25 H)")
+    return "\n".join(lines)
+
+
+def write_plots(report: CompareReport, out_dir: str | Path) -> list[Path]:
+    """PNG plots (matplotlib, Agg): errors over frames, error histograms, estimates against truth, AUC curves."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = []
+
+    def series(res, name, what):
+        vals = []
+        for r in res:
+            if what == "err":
+                v = getattr(r, f"{name}_err_rad")
+            elif what == "est":
+                v = getattr(r.attitude, f"{name}_rad") if r.attitude.valid else None
+            else:
+                v = getattr(r, f"truth_{name}_rad")
+            vals.append(np.nan if v is None else math.degrees(v))
+        return np.array(vals)
+
+    fig, axes = plt.subplots(2, 1, figsize=(10, 6), sharex=True)
+    for ax, a in zip(axes, ANGLES):
+        for m, res in report.results.items():
+            ax.plot(series(res, a, "err"), ".-", ms=3, lw=0.6, label=m)
+        ax.axhline(0.0, color="k", lw=0.5)
+        ax.set_ylabel(f"{a} error (deg)")
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=8)
+    axes[1].set_xlabel("frame index")
+    fig.suptitle("estimate - truth over frames")
+    fig.tight_layout()
+    paths.append(out / "errors_over_frames.png")
+    fig.savefig(paths[-1], dpi=110)
+    plt.close(fig)
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    for ax, a in zip(axes, ANGLES):
+        all_err = [np.abs(series(res, a, "err")) for res in report.results.values()]
+        finite = np.concatenate([e[np.isfinite(e)] for e in all_err]) if all_err else np.array([])
+        top = float(np.percentile(finite, 98)) if finite.size else 1.0
+        bins = np.linspace(0.0, max(top, 1e-3), 30)
+        for m, e in zip(report.results, all_err):
+            ax.hist(np.clip(e[np.isfinite(e)], 0, bins[-1]), bins=bins, histtype="step", lw=1.5, label=m)
+        ax.set_xlabel(f"|{a} error| (deg, clipped at p98)")
+        ax.set_ylabel("frames")
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=8)
+    fig.tight_layout()
+    paths.append(out / "error_histograms.png")
+    fig.savefig(paths[-1], dpi=110)
+    plt.close(fig)
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 5))
+    for ax, a in zip(axes, ANGLES):
+        lo, hi = np.inf, -np.inf
+        for m, res in report.results.items():
+            t, e = series(res, a, "truth"), series(res, a, "est")
+            ax.plot(t, e, ".", ms=4, alpha=0.7, label=m)
+            lo, hi = min(lo, np.nanmin(t)), max(hi, np.nanmax(t))
+        ax.plot([lo, hi], [lo, hi], "k-", lw=0.7)
+        ax.set_xlabel(f"true {a} (deg)")
+        ax.set_ylabel(f"estimated {a} (deg)")
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=8)
+    fig.tight_layout()
+    paths.append(out / "estimate_vs_truth.png")
+    fig.savefig(paths[-1], dpi=110)
+    plt.close(fig)
+
+    fig, ax = plt.subplots(figsize=(6, 4.5))
+    grid = np.linspace(0.0, 0.25, 200)
+    for m, res in report.results.items():
+        errs = np.array([r.horizon_err for r in res])
+        ax.plot(grid, [(errs <= g).mean() for g in grid], label=f"{m} ({100 * report.summaries[m].horizon_auc:.1f}%)")
+    ax.set_xlabel("horizon error (fraction of image height)")
+    ax.set_ylabel("fraction of frames")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    paths.append(out / "horizon_error_cdf.png")
+    fig.savefig(paths[-1], dpi=110)
+    plt.close(fig)
+    return paths
