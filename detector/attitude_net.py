@@ -66,7 +66,7 @@ class AttitudeNetConfig:
     width_px: int = 256
     height_px: int = 80
     focal_px: float = 250.0
-    channels: tuple[int, ...] = (16, 32, 64, 64, 64)
+    channels: tuple[int, ...] = (8, 16, 32, 64, 64)
     hidden: int = 128
 
     @property

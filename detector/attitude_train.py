@@ -263,7 +263,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--val-per-frame", type=int, default=100)
     p.add_argument("--eval-every", type=int, default=250)
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--threads", type=int, default=1)
     p.add_argument("--resume", action="store_true", help="continue from OUT.last")
     return p
 
@@ -315,7 +315,7 @@ def main(argv: list[str] | None = None) -> int:
         bar.update(1)
         if step % args.eval_every == 0 or step == args.steps:
             metrics = evaluate(model, x_val, y_val)
-            rec = {"step": step, "loss": float(loss), **parts, "lr": sched.get_last_lr()[0],
+            rec = {"step": step, "loss": float(loss.detach()), **parts, "lr": sched.get_last_lr()[0],
                    "elapsed_s": round(time.time() - t_start, 1), **{f"val_{k}": v for k, v in metrics.items()}}
             with open(log_path, "a") as fh:
                 fh.write(json.dumps(rec) + "\n")

@@ -99,7 +99,7 @@ def write_attitude_csv(path: str | Path, rows: Sequence[tuple[str, float, float]
         w = csv.writer(fh)
         w.writerow(["frame", "pitch_deg", "roll_deg"])
         for frame, p, r in rows:
-            w.writerow([frame, f"{math.degrees(p):.6f}", f"{math.degrees(r):.6f}"])
+            w.writerow([frame, f"{math.degrees(p):.9f}", f"{math.degrees(r):.9f}"])
 
 
 def read_ground_truth(data: str | Path) -> list[GroundTruthFrame]:

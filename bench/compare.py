@@ -1,0 +1,120 @@
+"""Benchmark: classical vs learned vs fused attitude on perturbed real KITTI frames, YUD and a synthetic drive.
+
+Perturbed KITTI: each frame of ``kitti_object/training`` is warped by seeded rotations with pitch and
+roll drawn from N(0, sigma) (the MonoEF protocol, paper Sec. 4.4) through ``geomono.rectify.perturb_image``;
+the ground truth is the applied rotation (a KITTI camera is level to within its mounting offset).
+The held-out frames (000012-000014, never seen in training) and the training frames (000000-000011)
+are reported separately. YUD: the 51 images of the training split, converted by
+:func:`geomono.compare.write_yud_root`. Synthetic: any ground-truth folder given with ``--synth``.
+
+    nice -n 10 python bench/compare.py --work /tmp/compare-bench --per-frame 20
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import shutil
+import sys
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from geomono.attitude import AttitudeConfig, estimate_attitude  # noqa: E402
+from geomono.compare import compare, format_table, write_attitude_csv, write_plots, write_yud_root  # noqa: E402
+from geomono.images import read_image  # noqa: E402
+from geomono.kitti import intrinsics_from_calib  # noqa: E402
+from geomono.rectify import perturb_image  # noqa: E402
+from geomono.rotation import R_cam_level_from_angles  # noqa: E402
+
+HELD_OUT = ("000012", "000013", "000014")
+
+
+def perturbed_kitti_root(src: Path, out: Path, frames: list[str], per_frame: int, sigma_deg: float, seed: int) -> Path:
+    """Warp each frame ``per_frame`` times by ``Rz(roll) Rx(pitch)``, angles ~ N(0, sigma); write a ground-truth folder."""
+    rng = np.random.default_rng(seed)
+    if out.exists():
+        shutil.rmtree(out)
+    (out / "image_2").mkdir(parents=True)
+    (out / "calib").mkdir()
+    rows = []
+    import cv2
+
+    for name in frames:
+        image = read_image(src / "image_2" / f"{name}.png")
+        calib = src / "calib" / f"{name}.txt"
+        intr = intrinsics_from_calib(calib, image.shape[1], image.shape[0])
+        for k in range(per_frame):
+            p, r = np.radians(rng.normal(0.0, sigma_deg, 2))
+            warped = perturb_image(image, intr.K, R_cam_level_from_angles(p, r))
+            stem = f"{name}_{k:02d}"
+            cv2.imwrite(str(out / "image_2" / f"{stem}.png"), warped.image)
+            shutil.copyfile(calib, out / "calib" / f"{stem}.txt")
+            rows.append((stem, float(p), float(r)))
+    write_attitude_csv(out / "attitude.csv", rows)
+    return out
+
+
+def main() -> int:
+    """Build the folders, run the comparison on each, print tables, write JSON and plots under --work."""
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--work", type=Path, default=Path("/tmp/compare-bench"))
+    ap.add_argument("--data", type=Path, default=REPO.parent / "shared" / "data")
+    ap.add_argument("--per-frame", type=int, default=20, help="perturbed copies of each held-out KITTI frame")
+    ap.add_argument("--per-train-frame", type=int, default=3, help="perturbed copies of each training KITTI frame")
+    ap.add_argument("--sigma-deg", type=float, default=1.0)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--synth", type=Path, action="append", default=[], help="a synthetic ground-truth folder")
+    ap.add_argument("--skip-yud", action="store_true")
+    ap.add_argument("--weights", type=Path, default=None)
+    args = ap.parse_args()
+
+    from detector.attitude_net import load_default_estimator
+
+    learned = load_default_estimator(args.weights)
+    config = AttitudeConfig(seed=args.seed)
+    estimators = {"classical": lambda im, intr: estimate_attitude(im, intr, config), "learned": learned.estimate}
+    methods = ["classical", "learned", "fused"]
+
+    kitti = args.data / "kitti_object" / "training"
+    train_frames = [f"{i:06d}" for i in range(12)]
+    sets = {
+        "kitti_heldout": perturbed_kitti_root(
+            kitti, args.work / "kitti_heldout", list(HELD_OUT), args.per_frame, args.sigma_deg, args.seed
+        ),
+        "kitti_train": perturbed_kitti_root(
+            kitti, args.work / "kitti_train", train_frames, args.per_train_frame, args.sigma_deg, args.seed + 1
+        ),
+    }
+    if not args.skip_yud:
+        sets["yud_train"] = write_yud_root(args.data / "yud", args.work / "yud_train")
+    for i, s in enumerate(args.synth):
+        sets[f"synth{i}" if len(args.synth) > 1 else "synth"] = s
+    summary = {}
+    for name, root in sets.items():
+        report = compare(root, estimators, methods)
+        print(f"\n## {name}: {root} ({len(report.frames)} frames)")
+        print(format_table(report.summaries))
+        write_plots(report, args.work / "plots" / name)
+        doc = report.to_json()
+        (args.work / f"{name}.json").write_text(json.dumps(doc, indent=1, allow_nan=False))
+        summary[name] = doc["methods"]
+        best = {
+            a: min(methods[:2], key=lambda m: doc["methods"][m][f"{a}_median_abs_err_deg"] or math.inf)
+            for a in ("pitch", "roll")
+        }
+        for a in ("pitch", "roll"):
+            fused = doc["methods"]["fused"][f"{a}_median_abs_err_deg"]
+            other = doc["methods"][best[a]][f"{a}_median_abs_err_deg"]
+            print(f"  {a}: fused median {fused:.3f} deg vs best input ({best[a]}) {other:.3f} deg -> "
+                  f"{'fusion better' if fused < other else 'fusion NOT better'}")
+    (args.work / "summary.json").write_text(json.dumps(summary, indent=1, allow_nan=False))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,71 @@
+"""``geomono compare DATA [--methods classical,learned,fused] [--json FILE] [--plots DIR]``.
+
+Runs attitude estimators over a folder with ground truth (``image_2/``, ``calib/``, ``attitude.csv``)
+and prints one table row per method; ``--json`` writes the same numbers (and per-frame values).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+DEFAULT_METHODS = "classical,learned,fused"
+
+
+def add_parser(subparsers) -> None:
+    """Register ``compare``."""
+    p = subparsers.add_parser(
+        "compare",
+        help="classical vs learned vs fused attitude on a folder with ground truth",
+        description=__doc__.split("\n\n")[1],
+    )
+    p.add_argument("data", metavar="DATA", help="folder with image_2/, calib/ and attitude.csv")
+    p.add_argument(
+        "--methods",
+        default=DEFAULT_METHODS,
+        help="comma-separated: classical, learned, fused (both, inverse-variance through the Kalman update), "
+        "fused_kalman (sequence folders with times.txt: the filter over time) (default: %(default)s)",
+    )
+    p.add_argument("--json", metavar="FILE", help="write the numbers as JSON")
+    p.add_argument("--plots", metavar="DIR", help="write PNG plots into DIR")
+    p.add_argument("--weights", metavar="FILE", help="weights of the learned estimator (default: shipped)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the classical estimator's RANSAC")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Build the estimators that the methods need, compare, print, write."""
+    from geomono.cli.common import write_json
+    from geomono.compare import FUSED, FUSED_KALMAN, compare, format_table, write_plots
+    from geomono.errors import InputError
+
+    methods = [m.strip() for m in args.methods.split(",") if m.strip()]
+    if not methods:
+        raise InputError("--methods: give at least one method")
+    known = ("classical", "learned", FUSED, FUSED_KALMAN)
+    for m in methods:
+        if m not in known:
+            raise InputError(f"--methods: unknown method {m!r} (known: {', '.join(known)})")
+    need = set(methods)
+    if need & {FUSED, FUSED_KALMAN}:
+        need |= {"classical", "learned"}
+    estimators = {}
+    if "classical" in need:
+        from geomono.attitude import AttitudeConfig, estimate_attitude
+
+        config = AttitudeConfig(seed=args.seed)
+        estimators["classical"] = lambda image, intr: estimate_attitude(image, intr, config)
+    if "learned" in need:
+        from detector.attitude_net import load_default_estimator  # torch, only when asked for
+
+        estimators["learned"] = load_default_estimator(args.weights).estimate
+    report = compare(args.data, estimators, methods, progress=not args.quiet)
+    print(f"{args.data}: {len(report.frames)} frames")
+    print(format_table(report.summaries))
+    if args.json:
+        write_json(args.json, report.to_json())
+    if args.plots:
+        paths = write_plots(report, args.plots)
+        print(f"plots: {', '.join(str(p) for p in paths)}", file=sys.stderr)
+    return 0

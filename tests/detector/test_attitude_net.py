@@ -1,0 +1,190 @@
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from detector.attitude_net import (
+    DEFAULT_WEIGHTS,
+    AttitudeNet,
+    AttitudeNetConfig,
+    LearnedAttitudeEstimator,
+    attitude_from_heads,
+    canonical_view,
+    g_torch,
+    load_default_estimator,
+    load_model,
+    prefilter,
+    save_checkpoint,
+    targets_from_angles,
+    to_gray_float,
+)
+from detector.attitude_train import TrainFrame, make_sample
+from geomono.camera import Intrinsics
+from geomono.errors import DetectorError
+from geomono.images import read_image
+from geomono.kitti import intrinsics_from_calib
+from geomono.rectify import perturb_image
+from geomono.rotation import (
+    R_cam_level_from_angles,
+    angles_from_horizon,
+    horizon_from_angles,
+    horizon_v_at,
+    pitch_yaw_from_vp_forward,
+    vp_forward_from_angles,
+)
+
+CFG = AttitudeNetConfig()
+KITTI_K = np.array([[721.5377, 0.0, 609.5593], [0.0, 721.5377, 172.854], [0.0, 0.0, 1.0]])
+
+
+def random_angles(rng, n, max_deg=6.0):
+    return np.radians(rng.uniform(-max_deg, max_deg, (n, 3)))
+
+
+def test_g_torch_matches_the_numpy_geometry():
+    rng = np.random.default_rng(1)
+    K_net = CFG.K_net
+    for p, r, y in random_angles(rng, 20):
+        t = targets_from_angles(p, r, y)
+        out = g_torch({k: torch.tensor([v], dtype=torch.float64) for k, v in t.items()})
+        # numpy path: the same horizon and VP in canonical pixels through geomono.rotation
+        p_h, r_h = angles_from_horizon(horizon_from_angles(p, r, K_net), K_net)
+        p_vp, y_vp = pitch_yaw_from_vp_forward(vp_forward_from_angles(p, r, y, K_net), K_net, r)
+        assert float(out["pitch_h_rad"]) == pytest.approx(p_h, abs=1e-12)
+        assert float(out["pitch_vp_rad"]) == pytest.approx(p_vp, abs=1e-12)
+        assert float(out["roll_rad"]) == pytest.approx(r_h, abs=1e-12)
+        assert float(out["yaw_rad"]) == pytest.approx(y_vp, abs=1e-12)
+        assert float(out["pitch_rad"]) == pytest.approx(p, abs=1e-12)
+
+
+@pytest.mark.parametrize("K", [KITTI_K, np.array([[674.9, 0, 306.55], [0, 674.9, 250.45], [0, 0, 1.0]])])
+def test_decoded_heads_give_the_input_images_horizon_and_vp(K):
+    rng = np.random.default_rng(2)
+    for p, r, y in random_angles(rng, 10):
+        heads = dict(targets_from_angles(p, r, y), log_b_pitch=math.log(0.2), log_b_roll=math.log(0.1))
+        att = attitude_from_heads(heads, K, CFG, min_std_deg=0.05)
+        assert att.pitch_rad == pytest.approx(p, abs=1e-9)
+        assert att.roll_rad == pytest.approx(r, abs=1e-9)
+        assert att.yaw_rad == pytest.approx(y, abs=1e-9)
+        np.testing.assert_allclose(att.horizon, horizon_from_angles(p, r, K), atol=1e-9)
+        np.testing.assert_allclose(att.vp_forward, vp_forward_from_angles(p, r, y, K), atol=1e-6)
+        assert math.degrees(att.pitch_std_rad) == pytest.approx(math.sqrt(2) * 0.2)
+
+
+def _level_edge_image(K, w=1242, h=375):
+    """A level camera's view of an ideal horizon: bright above the row v = cy, dark below."""
+    img = np.full((h, w, 3), 60, np.uint8)
+    img[: int(round(K[1, 2])) + 1] = 200
+    return img
+
+
+def _edge_rows(view):
+    """Sub-pixel row of the bright-to-dark edge in each column of a (H, W) view."""
+    grad = -np.diff(view.astype(np.float64), axis=0)
+    grad = np.clip(grad, 0, None)
+    rows = np.arange(grad.shape[0]) + 0.5
+    return (grad * rows[:, None]).sum(0) / np.maximum(grad.sum(0), 1e-9)
+
+
+@pytest.mark.parametrize("pitch_deg,roll_deg", [(2.0, 0.0), (-1.5, 1.0), (0.5, -2.5)])
+def test_canonical_view_of_a_perturbed_image_shows_the_labelled_horizon(pitch_deg, roll_deg):
+    p, r = math.radians(pitch_deg), math.radians(roll_deg)
+    perturbed = perturb_image(_level_edge_image(KITTI_K), KITTI_K, R_cam_level_from_angles(p, r)).image
+    small, K_small = prefilter(perturbed, KITTI_K, CFG)
+    view, border = canonical_view(to_gray_float(small), K_small, CFG)
+    assert border < 0.01
+    t = targets_from_angles(p, r)
+    K_net = CFG.K_net
+    line = np.array([-math.sin(t["horizon_slope_rad"]), math.cos(t["horizon_slope_rad"]), 0.0])
+    line[2] = -(line[0] * K_net[0, 2] + line[1] * (K_net[1, 2] + K_net[0, 0] * t["horizon_offset"]))
+    cols = np.arange(20, CFG.width_px - 20)
+    measured = _edge_rows(view)[cols]
+    expected = horizon_v_at(line, cols)
+    assert np.median(np.abs(measured - expected)) < 0.3  # px of the canonical view
+
+
+def test_training_sample_matches_the_inference_path():
+    # Training warps the (prefiltered) level image once; inference sees a full-size perturbed image.
+    rng = np.random.default_rng(3)
+    img = rng.integers(0, 255, (375, 1242), np.uint8)
+    img = np.repeat(np.asarray(__import__("cv2").GaussianBlur(img, (0, 0), 4.0))[:, :, None], 3, axis=2)
+    R = R_cam_level_from_angles(math.radians(1.0), math.radians(-0.7), math.radians(2.0))
+    small, K_small = prefilter(img, KITTI_K, CFG)
+    view_train, tgt = make_sample(TrainFrame("x", to_gray_float(small), K_small, np.eye(3)), R, CFG)
+    est = LearnedAttitudeEstimator(AttitudeNet(CFG))
+    view_inf, _ = est.views(perturb_image(img, KITTI_K, R).image, Intrinsics.from_K(KITTI_K, 1242, 375))
+    assert np.mean(np.abs(view_train - view_inf)) < 0.01
+    assert tgt["pitch_rad"] == pytest.approx(math.radians(1.0))
+    assert tgt["roll_rad"] == pytest.approx(math.radians(-0.7))
+
+
+def test_mirrored_frame_has_mirrored_label():
+    rng = np.random.default_rng(4)
+    frame = TrainFrame("x", rng.random((100, 300), dtype=np.float32), KITTI_K * [[0.4], [0.4], [1]],
+                       R_cam_level_from_angles(0.01, 0.02, 0.03))
+    p, r, y = __import__("geomono.rotation", fromlist=["x"]).angles_from_R_cam_level(frame.flipped().R_cam_level)
+    assert (p, r, y) == pytest.approx((0.01, -0.02, -0.03))
+    assert frame.flipped().K[0, 2] == pytest.approx(299 - frame.K[0, 2])
+
+
+def test_flip_averaged_heads_are_exactly_mirror_symmetric():
+    torch.manual_seed(0)
+    model = AttitudeNet(CFG).eval()
+    with torch.no_grad():
+        model.head[-1].weight.mul_(50.0)  # make the untrained outputs large enough to compare
+    est = LearnedAttitudeEstimator(model)
+    rng = np.random.default_rng(5)
+    view = rng.random((1, CFG.height_px, CFG.width_px), dtype=np.float32)
+    a = est.predict_heads(view)
+    b = est.predict_heads(np.ascontiguousarray(view[:, :, ::-1]))
+    assert abs(a["horizon_slope_rad"][0]) > 1e-4
+    for k, sign in [("horizon_offset", 1), ("horizon_slope_rad", -1), ("vp_x", -1), ("vp_y", 1), ("log_b_roll", 1)]:
+        assert b[k][0] == pytest.approx(sign * a[k][0], abs=1e-6)
+
+
+def test_checkpoint_round_trip_and_bad_files(tmp_path):
+    torch.manual_seed(0)
+    model = AttitudeNet(CFG).eval()
+    path = tmp_path / "w.pt"
+    save_checkpoint(path, model, {"note": "test"})
+    loaded = load_model(path)
+    x = torch.rand(2, 1, CFG.height_px, CFG.width_px)
+    with torch.no_grad():
+        for k, v in model(x).items():
+            torch.testing.assert_close(loaded(x)[k], v)
+    with pytest.raises(DetectorError):
+        load_model(tmp_path / "missing.pt")
+    (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
+    with pytest.raises(DetectorError):
+        load_model(tmp_path / "junk.pt")
+
+
+def test_image_that_misses_the_view_is_a_failed_estimate():
+    est = LearnedAttitudeEstimator(AttitudeNet(CFG).eval())
+    img = np.zeros((40, 60, 3), np.uint8)
+    att = est.estimate(img, Intrinsics(2000.0, 2000.0, 30.0, 20.0, 60, 40))
+    assert not att.valid and "too little" in att.reason
+
+
+@pytest.mark.skipif(not DEFAULT_WEIGHTS.is_file(), reason="shipped weights not built")
+def test_shipped_weights_are_small_and_load_with_weights_only():
+    assert DEFAULT_WEIGHTS.stat().st_size <= 10 * 2**20
+    ckpt = torch.load(DEFAULT_WEIGHTS, map_location="cpu", weights_only=True)
+    assert {"state_dict", "config", "meta"} <= set(ckpt)
+
+
+@pytest.mark.skipif(not DEFAULT_WEIGHTS.is_file(), reason="shipped weights not built")
+def test_shipped_weights_recover_rotations_of_a_held_out_kitti_frame(kitti_object_root):
+    # 000013 is held out of training. Ground truth: the applied rotation (KITTI frames are ~level).
+    est = load_default_estimator()
+    image = read_image(kitti_object_root / "image_2" / "000013.png")
+    intr = intrinsics_from_calib(kitti_object_root / "calib" / "000013.txt", image.shape[1], image.shape[0])
+    rng = np.random.default_rng(7)
+    errs = []
+    for p, r in np.radians(rng.normal(0.0, 1.0, (8, 2))):
+        att = est.estimate(perturb_image(image, intr.K, R_cam_level_from_angles(p, r)).image, intr)
+        assert att.valid
+        errs.append([att.pitch_rad - p, att.roll_rad - r])
+    med = np.degrees(np.median(np.abs(errs), axis=0))
+    assert med[0] < 0.6 and med[1] < 0.6, med

@@ -1,0 +1,186 @@
+import json
+import math
+import shutil
+
+import cv2
+import numpy as np
+import pytest
+
+from geomono.attitude import Attitude
+from geomono.compare import (
+    compare,
+    format_table,
+    fuse_frame,
+    fuse_sequence,
+    read_attitude_csv,
+    read_ground_truth,
+    write_attitude_csv,
+    write_plots,
+    write_yud_root,
+)
+from geomono.errors import InputError
+from geomono.images import read_image
+from geomono.kitti import intrinsics_from_calib
+from geomono.rectify import perturb_image
+from geomono.rotation import R_cam_level_from_angles
+
+
+def make_root(kitti_root, out, frames=("000012", "000013"), per_frame=2, seed=0, scale=0.5):
+    """A small ground-truth folder of perturbed real KITTI frames (downscaled for speed)."""
+    rng = np.random.default_rng(seed)
+    (out / "image_2").mkdir(parents=True)
+    (out / "calib").mkdir()
+    rows = []
+    from geomono.images import resize
+    from geomono.kitti import calib_from_intrinsics, write_calib
+
+    for name in frames:
+        img = read_image(kitti_root / "image_2" / f"{name}.png")
+        intr = intrinsics_from_calib(kitti_root / "calib" / f"{name}.txt", img.shape[1], img.shape[0])
+        img, intr = resize(img, intr, scale)
+        for k in range(per_frame):
+            p, r = np.radians(rng.normal(0.0, 1.0, 2))
+            stem = f"{name}_{k}"
+            cv2.imwrite(str(out / "image_2" / f"{stem}.png"), perturb_image(img, intr.K, R_cam_level_from_angles(p, r)).image)
+            write_calib(out / "calib" / f"{stem}.txt", calib_from_intrinsics(intr))
+            rows.append((stem, p, r))
+    write_attitude_csv(out / "attitude.csv", rows)
+    return rows
+
+
+class Oracle:
+    """Returns the truth plus a fixed offset, in frame order; fails on the frames listed."""
+
+    def __init__(self, rows, offset_deg=(0.0, 0.0), std_deg=0.5, fail=(), time_ms=2.0):
+        self.rows, self.i = rows, 0
+        self.off = np.radians(offset_deg)
+        self.std, self.fail, self.time_ms = math.radians(std_deg), set(fail), time_ms
+
+    def __call__(self, image, intr):
+        frame, p, r = self.rows[self.i]
+        self.i += 1
+        if frame in self.fail:
+            return Attitude.invalid("test failure", time_ms=self.time_ms)
+        return Attitude(p + self.off[0], r + self.off[1], None, self.std, self.std, True, time_ms=self.time_ms)
+
+
+def test_attitude_csv_round_trip_and_errors(tmp_path):
+    write_attitude_csv(tmp_path / "a.csv", [("000001", 0.01, -0.02), ("x_2", 0.0, 0.5)])
+    got = read_attitude_csv(tmp_path / "a.csv")
+    assert got["000001"] == pytest.approx((0.01, -0.02), abs=1e-6)
+    assert got["x_2"] == pytest.approx((0.0, 0.5), abs=1e-6)
+    (tmp_path / "b.csv").write_text("frame,pitch,roll\n1,2,3\n")
+    with pytest.raises(InputError):
+        read_attitude_csv(tmp_path / "b.csv")
+    (tmp_path / "c.csv").write_text("frame,pitch_deg,roll_deg\n1,abc,3\n")
+    with pytest.raises(InputError, match=":2:"):
+        read_attitude_csv(tmp_path / "c.csv")
+    with pytest.raises(InputError):
+        read_ground_truth(tmp_path)
+
+
+def test_fusion_is_the_inverse_variance_mean_and_gates_outliers():
+    a = Attitude(math.radians(1.0), math.radians(-0.5), None, math.radians(0.4), math.radians(0.8), True, time_ms=3)
+    b = Attitude(math.radians(1.6), math.radians(0.1), None, math.radians(0.3), math.radians(0.2), True, time_ms=5)
+    f = fuse_frame([a, b])
+    assert f.valid and f.time_ms == 8
+    for name, (x1, s1), (x2, s2) in [("pitch", (1.0, 0.4), (1.6, 0.3)), ("roll", (-0.5, 0.8), (0.1, 0.2))]:
+        w1, w2 = 1 / s1**2, 1 / s2**2
+        # the filter starts from a wide prior (5 deg offset, 0.5 deg fast motion) on the first: within 1%
+        assert math.degrees(getattr(f, f"{name}_rad")) == pytest.approx((w1 * x1 + w2 * x2) / (w1 + w2), abs=0.01)
+        assert math.degrees(getattr(f, f"{name}_std_rad")) == pytest.approx(math.sqrt(1 / (w1 + w2)), rel=0.02)
+    outlier = Attitude(math.radians(9.0), math.radians(0.0), None, math.radians(0.1), math.radians(0.1), True)
+    g = fuse_frame([a, outlier])
+    assert g.extra["inputs"] == ["used", "rejected"]
+    assert math.degrees(g.pitch_rad) == pytest.approx(1.0, abs=0.01)
+    only = fuse_frame([Attitude.invalid("none"), b])
+    assert math.degrees(only.pitch_rad) == pytest.approx(1.6, abs=0.01)
+    assert not fuse_frame([Attitude.invalid("x"), None]).valid
+
+
+def test_sequence_fusion_smooths_noise():
+    rng = np.random.default_rng(0)
+    t = np.arange(200) / 10.0
+    truth = math.radians(0.5)
+    meas = [
+        [Attitude(truth + rng.normal(0, 0.01), 0.0 + rng.normal(0, 0.01), None, 0.01, 0.01, True) for _ in range(2)]
+        for _ in t
+    ]
+    out = fuse_sequence(t, meas)
+    late = np.array([o.pitch_rad for o in out[50:]])
+    raw = np.array([m[0].pitch_rad for m in meas[50:]])
+    assert np.median(np.abs(late - truth)) < 0.6 * np.median(np.abs(raw - truth))
+
+
+def test_compare_scores_known_errors(kitti_object_root, tmp_path):
+    rows = make_root(kitti_object_root, tmp_path / "gt")
+    frames = read_ground_truth(tmp_path / "gt")
+    assert [f.frame for f in frames] == [r[0] for r in rows]
+    est = {
+        "classical": Oracle(rows, offset_deg=(0.2, -0.1), std_deg=0.3, fail={rows[1][0]}),
+        "learned": Oracle(rows, offset_deg=(-0.2, 0.1), std_deg=0.3, time_ms=1.0),
+    }
+    report = compare(tmp_path / "gt", est, ["classical", "learned", "fused"], progress=False)
+    c, lr, f = (report.summaries[m] for m in ("classical", "learned", "fused"))
+    assert c.failure_rate == pytest.approx(0.25) and c.n_valid == 3
+    assert c.pitch_median_abs_err_deg == pytest.approx(0.2, abs=1e-6)
+    assert c.roll_max_abs_err_deg == pytest.approx(0.1, abs=1e-6)
+    assert lr.failure_rate == 0.0 and lr.pitch_p90_abs_err_deg == pytest.approx(0.2, abs=1e-6)
+    assert lr.horizon_auc > 0.95 and lr.time_ms_per_frame_mean == pytest.approx(1.0)
+    # equal weights: errors cancel where both measured, the learned alone where classical failed
+    errs = [abs(r.pitch_err_rad) for r in report.results["fused"]]
+    assert math.degrees(errs[1]) == pytest.approx(0.2, abs=0.01)
+    assert max(math.degrees(e) for i, e in enumerate(errs) if i != 1) < 0.01
+    assert f.failure_rate == 0.0 and f.time_ms_per_frame_mean == pytest.approx(3.0)
+    doc = report.to_json()
+    json.dumps(doc, allow_nan=False)
+    assert doc["methods"]["classical"]["pitch_median_abs_err_deg"] == pytest.approx(0.2)
+    assert "time_ms_per_frame_mean" in doc["methods"]["learned"] and len(doc["per_frame"]["fused"]) == 4
+    table = format_table(report.summaries)
+    assert "classical" in table and "25.0" in table
+    paths = write_plots(report, tmp_path / "plots")
+    assert len(paths) == 4 and all(p.stat().st_size > 5000 for p in paths)
+    with pytest.raises(InputError, match="unknown method"):
+        compare(tmp_path / "gt", est, ["nonsense"], progress=False)
+
+
+def test_yud_converter_matches_the_loader(yud_root, tmp_path):
+    from geomono import yud
+
+    out = write_yud_root(yud_root, tmp_path / "yud")
+    frames = read_ground_truth(out)
+    ref = {r.name: r for r in yud.iter_frames(yud_root, "train")}
+    assert len(frames) == len(ref) == 51
+    for fr in frames:
+        r = ref[fr.frame]
+        assert (fr.pitch_rad, fr.roll_rad) == pytest.approx((r.pitch_rad, r.roll_rad), abs=1e-6)
+        intr = intrinsics_from_calib(fr.calib_path, 640, 480)
+        np.testing.assert_allclose(intr.K, r.intr.K, atol=1e-6)
+
+
+def test_cli_compare_learned(cli, kitti_object_root, tmp_path):
+    from detector.attitude_net import DEFAULT_WEIGHTS
+
+    if not DEFAULT_WEIGHTS.is_file():
+        pytest.skip("shipped weights not built")
+    make_root(kitti_object_root, tmp_path / "gt", frames=("000014",), per_frame=2)
+    res = cli("compare", tmp_path / "gt", "--methods", "learned", "--json", tmp_path / "c.json", "--plots",
+              tmp_path / "p", "--quiet")
+    assert res.returncode == 0, res.stderr
+    assert "learned" in res.stdout
+    doc = json.loads((tmp_path / "c.json").read_text())
+    rec = doc["methods"]["learned"]
+    assert rec["failure_rate"] == 0.0 and rec["pitch_median_abs_err_deg"] < 2.0
+    assert (tmp_path / "p" / "estimate_vs_truth.png").is_file()
+
+
+def test_cli_compare_bad_input(cli, tmp_path):
+    res = cli("compare", tmp_path / "nothing")
+    assert res.returncode == 1 and res.stderr.count("\n") == 1 and "Traceback" not in res.stderr
+    (tmp_path / "d" / "image_2").mkdir(parents=True)
+    (tmp_path / "d" / "calib").mkdir()
+    res = cli("compare", tmp_path / "d", "--methods", "classical")
+    assert res.returncode == 1 and "attitude.csv" in res.stderr
+    shutil.rmtree(tmp_path / "d")
+    res = cli("compare", tmp_path, "--methods", "bogus")
+    assert res.returncode == 1 and "unknown method" in res.stderr
