@@ -35,7 +35,7 @@ HELD_OUT = ("000012", "000013", "000014")
 
 
 def perturbed_kitti_root(src: Path, out: Path, frames: list[str], per_frame: int, sigma_deg: float, seed: int) -> Path:
-    """Warp each frame ``per_frame`` times by ``Rz(roll) Rx(pitch)``, angles ~ N(0, sigma); write a ground-truth folder."""
+    """Warp each frame ``per_frame`` times by ``Rz(roll) Rx(pitch)``, angles ~ N(0, sigma), into a ground-truth folder."""
     rng = np.random.default_rng(seed)
     if out.exists():
         shutil.rmtree(out)
@@ -110,8 +110,10 @@ def main() -> int:
         for a in ("pitch", "roll"):
             fused = doc["methods"]["fused"][f"{a}_median_abs_err_deg"]
             other = doc["methods"][best[a]][f"{a}_median_abs_err_deg"]
-            print(f"  {a}: fused median {fused:.3f} deg vs best input ({best[a]}) {other:.3f} deg -> "
-                  f"{'fusion better' if fused < other else 'fusion NOT better'}")
+            print(
+                f"  {a}: fused median {fused:.3f} deg vs best input ({best[a]}) {other:.3f} deg -> "
+                f"{'fusion better' if fused < other else 'fusion NOT better'}"
+            )
     (args.work / "summary.json").write_text(json.dumps(summary, indent=1, allow_nan=False))
     return 0
 

@@ -25,6 +25,7 @@ Torch lives here only; ``geomono`` never imports this module.
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from dataclasses import asdict, dataclass
@@ -422,3 +423,17 @@ def load_default_estimator(weights: str | Path | None = None, **kwargs) -> Learn
         When the weights are missing or unreadable.
     """
     return LearnedAttitudeEstimator.from_weights(DEFAULT_WEIGHTS if weights is None else weights, **kwargs)
+
+
+@functools.lru_cache(maxsize=1)
+def _default_estimator() -> LearnedAttitudeEstimator:
+    return load_default_estimator()
+
+
+def estimate_attitude(image_bgr: np.ndarray, intr: Intrinsics) -> Attitude:
+    """The shipped learned estimator on one image (weights loaded once per process).
+
+    Same signature as :func:`geomono.attitude.estimate_attitude` without its config; this is what
+    ``geomono attitude --method learned`` calls.
+    """
+    return _default_estimator().estimate(image_bgr, intr)

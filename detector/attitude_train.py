@@ -76,11 +76,19 @@ class TrainFrame:
         w = self.image.shape[1]
         K = self.K.copy()
         K[0, 2] = (w - 1) - K[0, 2]
-        return TrainFrame(self.name + "_flip", np.ascontiguousarray(self.image[:, ::-1]), K, _FLIP @ self.R_cam_level @ _FLIP)
+        return TrainFrame(
+            self.name + "_flip", np.ascontiguousarray(self.image[:, ::-1]), K, _FLIP @ self.R_cam_level @ _FLIP
+        )
 
 
-def _frame(name: str, image_path: Path, calib_path: Path | None, K: np.ndarray | None, cfg: AttitudeNetConfig,
-           R: np.ndarray | None = None) -> TrainFrame:
+def _frame(
+    name: str,
+    image_path: Path,
+    calib_path: Path | None,
+    K: np.ndarray | None,
+    cfg: AttitudeNetConfig,
+    R: np.ndarray | None = None,
+) -> TrainFrame:
     img = read_image(image_path)
     if K is None:
         K = intrinsics_from_calib(calib_path, img.shape[1], img.shape[0]).K
@@ -93,8 +101,9 @@ def read_attitude_csv(path: Path) -> dict[str, np.ndarray]:
     out = {}
     with open(path, newline="") as fh:
         for row in csv.DictReader(fh):
-            out[row["frame"]] = R_cam_level_from_angles(math.radians(float(row["pitch_deg"])),
-                                                        math.radians(float(row["roll_deg"])))
+            out[row["frame"]] = R_cam_level_from_angles(
+                math.radians(float(row["pitch_deg"])), math.radians(float(row["roll_deg"]))
+            )
     return out
 
 
@@ -136,8 +145,9 @@ def load_root_frames(root: Path, cfg: AttitudeNetConfig, limit: int | None = Non
     frames = []
     for img in sorted((root / "image_2").iterdir())[:limit]:
         if img.stem in att and (root / "calib" / f"{img.stem}.txt").is_file():
-            frames.append(_frame(f"{root.name}_{img.stem}", img, root / "calib" / f"{img.stem}.txt", None, cfg,
-                                 att[img.stem]))
+            frames.append(
+                _frame(f"{root.name}_{img.stem}", img, root / "calib" / f"{img.stem}.txt", None, cfg, att[img.stem])
+            )
     return frames
 
 
@@ -177,8 +187,9 @@ def make_sample(frame: TrainFrame, R_applied: np.ndarray, cfg: AttitudeNetConfig
     return view, tgt
 
 
-def make_batch(frames: list[TrainFrame], rng: np.random.Generator, batch: int, cfg: AttitudeNetConfig, args,
-               augment: bool = True) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+def make_batch(
+    frames: list[TrainFrame], rng: np.random.Generator, batch: int, cfg: AttitudeNetConfig, args, augment: bool = True
+) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
     """A random batch: (B, 1, H, W) float32 views and a dict of (B,) float32 targets."""
     views, tgts = [], []
     for _ in range(batch):
@@ -249,8 +260,13 @@ def build_parser() -> argparse.ArgumentParser:
     """Command-line flags of the training run."""
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--data", type=Path, default=DEFAULT_DATA, help="the shared real data folder")
-    p.add_argument("--extra-root", type=Path, action="append", default=[],
-                   help="a KITTI root with attitude.csv (e.g. geomono synth output) added to training")
+    p.add_argument(
+        "--extra-root",
+        type=Path,
+        action="append",
+        default=[],
+        help="a KITTI root with attitude.csv (e.g. geomono synth output) added to training",
+    )
     p.add_argument("--out", type=Path, default=REPO_ROOT / "detector" / "weights" / "attitude_net.pt")
     p.add_argument("--steps", type=int, default=6000)
     p.add_argument("--batch", type=int, default=32)
@@ -315,19 +331,40 @@ def main(argv: list[str] | None = None) -> int:
         bar.update(1)
         if step % args.eval_every == 0 or step == args.steps:
             metrics = evaluate(model, x_val, y_val)
-            rec = {"step": step, "loss": float(loss.detach()), **parts, "lr": sched.get_last_lr()[0],
-                   "elapsed_s": round(time.time() - t_start, 1), **{f"val_{k}": v for k, v in metrics.items()}}
+            rec = {
+                "step": step,
+                "loss": float(loss.detach()),
+                **parts,
+                "lr": sched.get_last_lr()[0],
+                "elapsed_s": round(time.time() - t_start, 1),
+                **{f"val_{k}": v for k, v in metrics.items()},
+            }
             with open(log_path, "a") as fh:
                 fh.write(json.dumps(rec) + "\n")
             bar.write(json.dumps(rec), file=sys.stderr)
-            torch.save({"model": model.state_dict(), "opt": opt.state_dict(), "sched": sched.state_dict(),
-                        "rng": rng.bit_generator.state, "torch_rng": torch.get_rng_state(), "step": step}, last)
+            torch.save(
+                {
+                    "model": model.state_dict(),
+                    "opt": opt.state_dict(),
+                    "sched": sched.state_dict(),
+                    "rng": rng.bit_generator.state,
+                    "torch_rng": torch.get_rng_state(),
+                    "step": step,
+                },
+                last,
+            )
     bar.close()
     metrics = evaluate(model, x_val, y_val)
-    meta = {"steps": args.steps, "seed": args.seed, "train_frames": [f.name for f in train],
-            "val_frames": [f.name for f in val], "val_sigma_deg": 1.0, "val_per_frame": args.val_per_frame,
-            "command": " ".join(["python -m detector.attitude_train", *(argv if argv is not None else sys.argv[1:])]),
-            **{f"val_{k}": v for k, v in metrics.items()}}
+    meta = {
+        "steps": args.steps,
+        "seed": args.seed,
+        "train_frames": [f.name for f in train],
+        "val_frames": [f.name for f in val],
+        "val_sigma_deg": 1.0,
+        "val_per_frame": args.val_per_frame,
+        "command": " ".join(["python -m detector.attitude_train", *(argv if argv is not None else sys.argv[1:])]),
+        **{f"val_{k}": v for k, v in metrics.items()},
+    }
     save_checkpoint(args.out, model, meta)
     print(json.dumps(meta, indent=1), file=sys.stderr)
     return 0

@@ -190,7 +190,7 @@ def fuse_frame(measurements: Sequence[Attitude | None], config=None) -> Attitude
     state = predict(initial_state(), 0.0, config)
     smoothed = None
     used = []
-    for i, att in enumerate(measurements):
+    for att in measurements:
         m = _measurement(att)
         if m is None:
             used.append("missing")
@@ -442,9 +442,7 @@ def compare(
         estimates[FUSED_KALMAN] = fuse_sequence(
             [f.t_s for f in frames], [[estimates[m][i] for m in fuse_order] for i in range(len(frames))]
         )
-    results = {
-        m: [score_frame(fr, att, intr) for fr, att, intr in zip(frames, estimates[m], intrs)] for m in methods
-    }
+    results = {m: [score_frame(fr, att, intr) for fr, att, intr in zip(frames, estimates[m], intrs)] for m in methods}
     summaries = {m: summarize(m, results[m]) for m in methods}
     return CompareReport(str(data), [f.frame for f in frames], results, summaries)
 

@@ -121,8 +121,12 @@ def test_training_sample_matches_the_inference_path():
 
 def test_mirrored_frame_has_mirrored_label():
     rng = np.random.default_rng(4)
-    frame = TrainFrame("x", rng.random((100, 300), dtype=np.float32), KITTI_K * [[0.4], [0.4], [1]],
-                       R_cam_level_from_angles(0.01, 0.02, 0.03))
+    frame = TrainFrame(
+        "x",
+        rng.random((100, 300), dtype=np.float32),
+        KITTI_K * [[0.4], [0.4], [1]],
+        R_cam_level_from_angles(0.01, 0.02, 0.03),
+    )
     p, r, y = __import__("geomono.rotation", fromlist=["x"]).angles_from_R_cam_level(frame.flipped().R_cam_level)
     assert (p, r, y) == pytest.approx((0.01, -0.02, -0.03))
     assert frame.flipped().K[0, 2] == pytest.approx(299 - frame.K[0, 2])

@@ -41,7 +41,9 @@ def make_root(kitti_root, out, frames=("000012", "000013"), per_frame=2, seed=0,
         for k in range(per_frame):
             p, r = np.radians(rng.normal(0.0, 1.0, 2))
             stem = f"{name}_{k}"
-            cv2.imwrite(str(out / "image_2" / f"{stem}.png"), perturb_image(img, intr.K, R_cam_level_from_angles(p, r)).image)
+            cv2.imwrite(
+                str(out / "image_2" / f"{stem}.png"), perturb_image(img, intr.K, R_cam_level_from_angles(p, r)).image
+            )
             write_calib(out / "calib" / f"{stem}.txt", calib_from_intrinsics(intr))
             rows.append((stem, p, r))
     write_attitude_csv(out / "attitude.csv", rows)
@@ -164,8 +166,17 @@ def test_cli_compare_learned(cli, kitti_object_root, tmp_path):
     if not DEFAULT_WEIGHTS.is_file():
         pytest.skip("shipped weights not built")
     make_root(kitti_object_root, tmp_path / "gt", frames=("000014",), per_frame=2)
-    res = cli("compare", tmp_path / "gt", "--methods", "learned", "--json", tmp_path / "c.json", "--plots",
-              tmp_path / "p", "--quiet")
+    res = cli(
+        "compare",
+        tmp_path / "gt",
+        "--methods",
+        "learned",
+        "--json",
+        tmp_path / "c.json",
+        "--plots",
+        tmp_path / "p",
+        "--quiet",
+    )
     assert res.returncode == 0, res.stderr
     assert "learned" in res.stdout
     doc = json.loads((tmp_path / "c.json").read_text())
