@@ -35,7 +35,7 @@ HELD_OUT = ("000012", "000013", "000014")
 
 
 def perturbed_kitti_root(src: Path, out: Path, frames: list[str], per_frame: int, sigma_deg: float, seed: int) -> Path:
-    """Warp each frame ``per_frame`` times by ``Rz(roll) Rx(pitch)``, angles ~ N(0, sigma), into a ground-truth folder."""
+    """Warp each frame ``per_frame`` times by ``Rz(roll) Rx(pitch)``, angles ~ N(0, sigma): a ground-truth folder."""
     rng = np.random.default_rng(seed)
     if out.exists():
         shutil.rmtree(out)

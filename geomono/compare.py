@@ -282,7 +282,12 @@ def score_frame(frame: GroundTruthFrame, att: Attitude, intr: Intrinsics) -> Fra
 
 @dataclass(frozen=True)
 class MethodSummary:
-    """The scores of one method over a folder (degrees, milliseconds, fractions)."""
+    """The scores of one method over a folder (degrees, milliseconds, fractions).
+
+    Angle errors are over the frames the method estimated; ``failure_rate`` and ``horizon_auc`` are over
+    all frames. ``*_median_std_deg`` is the median reported uncertainty and ``*_median_abs_z`` the median
+    of ``|error| / std`` (0.674 for calibrated Gaussian errors; larger: over-confident).
+    """
 
     method: str
     n_frames: int
@@ -296,6 +301,8 @@ class MethodSummary:
     roll_max_abs_err_deg: float | None
     pitch_median_std_deg: float | None
     roll_median_std_deg: float | None
+    pitch_median_abs_z: float | None
+    roll_median_abs_z: float | None
     horizon_auc: float
     time_ms_per_frame_mean: float
     time_ms_per_frame_median: float
@@ -324,6 +331,13 @@ def summarize(method: str, results: Sequence[FrameResult]) -> MethodSummary:
         stds = [getattr(r.attitude, f"{a}_std_rad") for r in valid]
         stds = [s for s in stds if s is not None and math.isfinite(s)]
         stats[f"{a}_median_std_deg"] = float(np.degrees(np.median(stds))) if stds else None
+        # Calibration of the uncertainty: for Gaussian errors the median of |err| / std is 0.674.
+        z = [
+            abs(getattr(r, f"{a}_err_rad")) / getattr(r.attitude, f"{a}_std_rad")
+            for r in valid
+            if getattr(r, f"{a}_err_rad") is not None and (getattr(r.attitude, f"{a}_std_rad") or 0) > 0
+        ]
+        stats[f"{a}_median_abs_z"] = float(np.median(z)) if z else None
     times = np.array([r.attitude.time_ms for r in results], dtype=np.float64)
     return MethodSummary(
         method=method,

@@ -192,3 +192,22 @@ def test_shipped_weights_recover_rotations_of_a_held_out_kitti_frame(kitti_objec
         errs.append([att.pitch_rad - p, att.roll_rad - r])
     med = np.degrees(np.median(np.abs(errs), axis=0))
     assert med[0] < 0.6 and med[1] < 0.6, med
+
+
+@pytest.mark.skipif(not DEFAULT_WEIGHTS.is_file(), reason="shipped weights not built")
+def test_cli_attitude_method_learned(cli, kitti_object_root, tmp_path):
+    out = tmp_path / "a.jsonl"
+    res = cli(
+        "attitude",
+        kitti_object_root / "image_2" / "000012.png",
+        "--calib",
+        kitti_object_root / "calib" / "000012.txt",
+        "--method",
+        "learned",
+        "--out",
+        out,
+    )
+    assert res.returncode == 0, res.stderr
+    rec = __import__("json").loads(out.read_text().splitlines()[0])
+    assert rec["frame"] == "000012" and rec["valid"] is True
+    assert abs(rec["pitch_deg"]) < 3.0 and abs(rec["roll_deg"]) < 3.0 and rec["pitch_std_deg"] > 0

@@ -127,6 +127,7 @@ def test_compare_scores_known_errors(kitti_object_root, tmp_path):
     assert c.failure_rate == pytest.approx(0.25) and c.n_valid == 3
     assert c.pitch_median_abs_err_deg == pytest.approx(0.2, abs=1e-6)
     assert c.roll_max_abs_err_deg == pytest.approx(0.1, abs=1e-6)
+    assert c.pitch_median_abs_z == pytest.approx(0.2 / 0.3, abs=1e-5)
     assert lr.failure_rate == 0.0 and lr.pitch_p90_abs_err_deg == pytest.approx(0.2, abs=1e-6)
     assert lr.horizon_auc > 0.95 and lr.time_ms_per_frame_mean == pytest.approx(1.0)
     # equal weights: errors cancel where both measured, the learned alone where classical failed
