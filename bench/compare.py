@@ -25,9 +25,17 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from geomono.attitude import AttitudeConfig, estimate_attitude  # noqa: E402
-from geomono.compare import compare, format_table, write_attitude_csv, write_plots, write_yud_root  # noqa: E402
+from geomono.compare import (  # noqa: E402
+    compare,
+    format_table,
+    fuse_frame,
+    write_attitude_csv,
+    write_plots,
+    write_yud_root,
+)
 from geomono.images import read_image  # noqa: E402
 from geomono.kitti import intrinsics_from_calib  # noqa: E402
+from geomono.metrics.attitude import recovered_perturbation_error  # noqa: E402
 from geomono.rectify import perturb_image  # noqa: E402
 from geomono.rotation import R_cam_level_from_angles  # noqa: E402
 
@@ -56,6 +64,54 @@ def perturbed_kitti_root(src: Path, out: Path, frames: list[str], per_frame: int
             shutil.copyfile(calib, out / "calib" / f"{stem}.txt")
             rows.append((stem, float(p), float(r)))
     write_attitude_csv(out / "attitude.csv", rows)
+    return out
+
+
+def recovered_table(kitti: Path, report, estimators: dict, methods: list[str]) -> dict:
+    """Errors of the *recovered rotation*: estimate(warped) composed against estimate(original) vs the applied one.
+
+    Removes each base frame's own (unknown, not exactly level) attitude from the score: the error is
+    ``recovered_perturbation_error(est_orig, est_warped, applied)`` (``geomono.metrics.attitude``).
+    """
+    bases = sorted({r.frame.rsplit("_", 1)[0] for r in report.results[methods[0]]})
+    orig = {}
+    for name in bases:
+        image = read_image(kitti / "image_2" / f"{name}.png")
+        intr = intrinsics_from_calib(kitti / "calib" / f"{name}.txt", image.shape[1], image.shape[0])
+        est = {m: estimators[m](image, intr) for m in ("classical", "learned")}
+        est["fused"] = fuse_frame([est["learned"], est["classical"]])
+        orig[name] = est
+    out = {}
+    print(
+        f"{'recovered rotation':<19}{'fail%':>7}"
+        f"{'pitch med':>10}{'p90':>7}{'max':>7}{'roll med':>10}{'p90':>7}{'max':>7}"
+    )
+    for m in methods:
+        errs, fails = [], 0
+        for r in report.results[m]:
+            o = orig[r.frame.rsplit("_", 1)[0]][m]
+            a = r.attitude
+            if not (a.valid and o.valid):
+                fails += 1
+                continue
+            e = recovered_perturbation_error(
+                (o.pitch_rad, o.roll_rad), (a.pitch_rad, a.roll_rad), (r.truth_pitch_rad, r.truth_roll_rad)
+            )
+            errs.append(np.degrees(np.abs(e)))
+        e = np.array(errs).reshape(-1, 2)
+        rec = {"failure_rate": fails / len(report.results[m])}
+        for i, a in enumerate(("pitch", "roll")):
+            rec[f"{a}_median_abs_err_deg"] = float(np.median(e[:, i])) if len(e) else None
+            rec[f"{a}_p90_abs_err_deg"] = float(np.percentile(e[:, i], 90)) if len(e) else None
+            rec[f"{a}_max_abs_err_deg"] = float(np.max(e[:, i])) if len(e) else None
+        out[m] = rec
+        print(
+            f"{m:<19}{100 * rec['failure_rate']:>7.1f}"
+            + "".join(
+                f"{rec[f'{a}_median_abs_err_deg']:>10.3f}{rec[f'{a}_p90_abs_err_deg']:>7.2f}{rec[f'{a}_max_abs_err_deg']:>7.2f}"
+                for a in ("pitch", "roll")
+            )
+        )
     return out
 
 
@@ -96,13 +152,16 @@ def main() -> int:
         sets[f"synth{i}" if len(args.synth) > 1 else "synth"] = s
     summary = {}
     for name, root in sets.items():
-        report = compare(root, estimators, methods)
+        ms = methods + (["fused_kalman"] if (Path(root) / "times.txt").is_file() else [])
+        report = compare(root, estimators, ms)
         print(f"\n## {name}: {root} ({len(report.frames)} frames)")
         print(format_table(report.summaries))
         write_plots(report, args.work / "plots" / name)
         doc = report.to_json()
         (args.work / f"{name}.json").write_text(json.dumps(doc, indent=1, allow_nan=False))
         summary[name] = doc["methods"]
+        if name.startswith("kitti"):
+            summary[name + "_recovered"] = recovered_table(kitti, report, estimators, methods)
         best = {
             a: min(methods[:2], key=lambda m: doc["methods"][m][f"{a}_median_abs_err_deg"] or math.inf)
             for a in ("pitch", "roll")

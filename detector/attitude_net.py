@@ -316,13 +316,17 @@ class LearnedAttitudeEstimator:
     """
 
     def __init__(
-        self, model: AttitudeNet, config: LearnedEstimatorConfig = LearnedEstimatorConfig(), threads: int | None = None
+        self, model: AttitudeNet, config: LearnedEstimatorConfig = LearnedEstimatorConfig(), threads: int | None = 1
     ):
+        """``threads``: torch threads while the network runs (restored after each call; None: leave as is).
+
+        The network is tiny: one thread takes about 40 ms a frame on a loaded 2-core machine, where
+        torch's default of one thread per core took over a second (spinning workers fight for the cores).
+        """
         self.model = model.eval()
         self.cfg = model.cfg
         self.config = config
-        if threads is not None:
-            torch.set_num_threads(threads)
+        self.threads = threads
 
     @classmethod
     def from_weights(cls, path: str | Path = DEFAULT_WEIGHTS, **kwargs) -> LearnedAttitudeEstimator:
@@ -337,6 +341,16 @@ class LearnedAttitudeEstimator:
     @torch.no_grad()
     def predict_heads(self, views: np.ndarray) -> dict[str, np.ndarray]:
         """Run the network on (B, H, W) float32 views; flip-averaged heads as (B,) float64 arrays."""
+        previous = torch.get_num_threads()
+        if self.threads is not None and self.threads != previous:
+            torch.set_num_threads(self.threads)
+        try:
+            return self._predict_heads(views)
+        finally:
+            if torch.get_num_threads() != previous:
+                torch.set_num_threads(previous)
+
+    def _predict_heads(self, views: np.ndarray) -> dict[str, np.ndarray]:
         x = torch.from_numpy(np.ascontiguousarray(views, dtype=np.float32))[:, None]
         heads = {k: v.double().numpy() for k, v in self.model(x).items()}
         if self.config.flip_average:
