@@ -17,7 +17,6 @@ Run (background, niced, checkpoints every ``--eval-every`` steps; ``--resume`` c
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import math
 import sys
@@ -42,7 +41,7 @@ from detector.attitude_net import (
 )
 from geomono.errors import InputError
 from geomono.images import read_image
-from geomono.kitti import intrinsics_from_calib
+from geomono.kitti import intrinsics_from_calib, read_attitude_csv
 from geomono.rotation import H_cam_level, R_cam_level_from_angles, angles_from_R_cam_level
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
@@ -96,17 +95,6 @@ def _frame(
     return TrainFrame(name, to_gray_float(small), K_small, np.eye(3) if R is None else R)
 
 
-def read_attitude_csv(path: Path) -> dict[str, np.ndarray]:
-    """``frame,pitch_deg,roll_deg`` -> {frame: R_cam_level (3, 3)}."""
-    out = {}
-    with open(path, newline="") as fh:
-        for row in csv.DictReader(fh):
-            out[row["frame"]] = R_cam_level_from_angles(
-                math.radians(float(row["pitch_deg"])), math.radians(float(row["roll_deg"]))
-            )
-    return out
-
-
 def load_real_frames(data_root: Path, cfg: AttitudeNetConfig) -> tuple[list[TrainFrame], list[TrainFrame]]:
     """The real KITTI-camera frames of ``../shared/data``: (train, validation).
 
@@ -141,7 +129,7 @@ def load_real_frames(data_root: Path, cfg: AttitudeNetConfig) -> tuple[list[Trai
 
 def load_root_frames(root: Path, cfg: AttitudeNetConfig, limit: int | None = None) -> list[TrainFrame]:
     """Frames of a KITTI root with ``attitude.csv`` (``geomono synth`` / ``perturb`` output) as bases."""
-    att = read_attitude_csv(root / "attitude.csv")
+    att = {f: R_cam_level_from_angles(p, r) for f, (p, r) in read_attitude_csv(root / "attitude.csv").items()}
     frames = []
     for img in sorted((root / "image_2").iterdir())[:limit]:
         if img.stem in att and (root / "calib" / f"{img.stem}.txt").is_file():

@@ -20,7 +20,6 @@ failure rate and the estimator's own milliseconds per frame.
 
 from __future__ import annotations
 
-import csv
 import math
 import shutil
 import sys
@@ -35,7 +34,13 @@ from geomono.camera import Intrinsics
 from geomono.errors import InputError
 from geomono.images import read_image
 from geomono.inputs import list_images
-from geomono.kitti import calib_from_intrinsics, intrinsics_from_calib, write_calib
+from geomono.kitti import (
+    calib_from_intrinsics,
+    intrinsics_from_calib,
+    read_attitude_csv,
+    write_attitude_csv,
+    write_calib,
+)
 from geomono.rotation import horizon_from_angles
 
 #: A method: one image (H, W, 3) uint8 BGR and its intrinsics -> the frame's attitude.
@@ -65,41 +70,6 @@ class GroundTruthFrame:
     pitch_rad: float
     roll_rad: float
     t_s: float | None = None
-
-
-def read_attitude_csv(path: str | Path) -> dict[str, tuple[float, float]]:
-    """``attitude.csv`` (``frame,pitch_deg,roll_deg``) -> {frame: (pitch_rad, roll_rad)}.
-
-    Raises
-    ------
-    InputError
-        When the file is missing or malformed.
-    """
-    path = Path(path)
-    if not path.is_file():
-        raise InputError(f"{path}: attitude.csv not found")
-    out: dict[str, tuple[float, float]] = {}
-    with open(path, newline="") as fh:
-        reader = csv.DictReader(fh)
-        if not reader.fieldnames or not {"frame", "pitch_deg", "roll_deg"} <= set(reader.fieldnames):
-            raise InputError(f"{path}: expected the header frame,pitch_deg,roll_deg")
-        for lineno, row in enumerate(reader, start=2):
-            try:
-                out[row["frame"]] = (math.radians(float(row["pitch_deg"])), math.radians(float(row["roll_deg"])))
-            except (TypeError, ValueError):
-                raise InputError(f"{path}:{lineno}: pitch_deg and roll_deg must be numbers") from None
-    return out
-
-
-def write_attitude_csv(path: str | Path, rows: Sequence[tuple[str, float, float]]) -> None:
-    """Write ``attitude.csv`` from ``(frame, pitch_rad, roll_rad)`` rows (degrees in the file)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path, "w", newline="") as fh:
-        w = csv.writer(fh)
-        w.writerow(["frame", "pitch_deg", "roll_deg"])
-        for frame, p, r in rows:
-            w.writerow([frame, f"{math.degrees(p):.9f}", f"{math.degrees(r):.9f}"])
 
 
 def read_ground_truth(data: str | Path) -> list[GroundTruthFrame]:
@@ -182,7 +152,8 @@ def fuse_frame(measurements: Sequence[Attitude | None], config=None) -> Attitude
     The first measurement starts the filter (wide prior centred on it), each further one is a gated
     Kalman update (:func:`geomono.smoothing.update`): with Gaussian errors the result is the
     inverse-variance weighted mean, unless a measurement fails the Mahalanobis gate and is left out.
-    ``extra`` says which measurements were used.
+    ``extra["inputs"]`` says, per measurement, ``used``, ``rejected``, ``rejected pitch`` (its roll used) or
+    ``missing``.
     """
     from geomono.smoothing import SmootherConfig, initial_state, predict, update
 
@@ -196,7 +167,12 @@ def fuse_frame(measurements: Sequence[Attitude | None], config=None) -> Attitude
             used.append("missing")
             continue
         state, smoothed = update(state, m, config)
-        used.append("rejected" if smoothed.status == "rejected" else "used")
+        if smoothed.status == "rejected":
+            used.append("rejected")
+        elif smoothed.rejected:  # the gate works per angle: e.g. a wild pitch left out, its roll used
+            used.append("rejected " + ",".join(smoothed.rejected))
+        else:
+            used.append("used")
     time_ms = float(sum(a.time_ms for a in measurements if a is not None))
     return _attitude_of(smoothed, time_ms, {"inputs": used})
 

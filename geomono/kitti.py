@@ -277,3 +277,11 @@ def read_attitude_csv(path: str | Path) -> dict[str, tuple[float, float]]:
             raise CalibFormatError(f"{path}:{lineno}: NaN or infinity")
         out[row[0].strip()] = (math.radians(pitch), math.radians(roll))
     return out
+
+
+def write_attitude_csv(path: str | Path, rows: Iterable[tuple[str, float, float]]) -> None:
+    """Write ``attitude.csv`` from ``(frame, pitch_rad, roll_rad)`` rows (degrees in the file)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    lines = ["frame,pitch_deg,roll_deg"] + [f"{f},{math.degrees(p):.9f},{math.degrees(r):.9f}" for f, p, r in rows]
+    path.write_text("\n".join(lines) + "\n")

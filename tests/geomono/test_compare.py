@@ -12,15 +12,13 @@ from geomono.compare import (
     format_table,
     fuse_frame,
     fuse_sequence,
-    read_attitude_csv,
     read_ground_truth,
-    write_attitude_csv,
     write_plots,
     write_yud_root,
 )
 from geomono.errors import InputError
 from geomono.images import read_image
-from geomono.kitti import intrinsics_from_calib
+from geomono.kitti import intrinsics_from_calib, write_attitude_csv
 from geomono.rectify import perturb_image
 from geomono.rotation import R_cam_level_from_angles
 
@@ -66,17 +64,7 @@ class Oracle:
         return Attitude(p + self.off[0], r + self.off[1], None, self.std, self.std, True, time_ms=self.time_ms)
 
 
-def test_attitude_csv_round_trip_and_errors(tmp_path):
-    write_attitude_csv(tmp_path / "a.csv", [("000001", 0.01, -0.02), ("x_2", 0.0, 0.5)])
-    got = read_attitude_csv(tmp_path / "a.csv")
-    assert got["000001"] == pytest.approx((0.01, -0.02), abs=1e-6)
-    assert got["x_2"] == pytest.approx((0.0, 0.5), abs=1e-6)
-    (tmp_path / "b.csv").write_text("frame,pitch,roll\n1,2,3\n")
-    with pytest.raises(InputError):
-        read_attitude_csv(tmp_path / "b.csv")
-    (tmp_path / "c.csv").write_text("frame,pitch_deg,roll_deg\n1,abc,3\n")
-    with pytest.raises(InputError, match=":2:"):
-        read_attitude_csv(tmp_path / "c.csv")
+def test_ground_truth_needs_attitude_csv(tmp_path):
     with pytest.raises(InputError):
         read_ground_truth(tmp_path)
 
@@ -93,7 +81,7 @@ def test_fusion_is_the_inverse_variance_mean_and_gates_outliers():
         assert math.degrees(getattr(f, f"{name}_std_rad")) == pytest.approx(math.sqrt(1 / (w1 + w2)), rel=0.02)
     outlier = Attitude(math.radians(9.0), math.radians(0.0), None, math.radians(0.1), math.radians(0.1), True)
     g = fuse_frame([a, outlier])
-    assert g.extra["inputs"] == ["used", "rejected"]
+    assert g.extra["inputs"] == ["used", "rejected pitch"]  # the gate is per angle: its roll is consistent
     assert math.degrees(g.pitch_rad) == pytest.approx(1.0, abs=0.01)
     only = fuse_frame([Attitude.invalid("none"), b])
     assert math.degrees(only.pitch_rad) == pytest.approx(1.6, abs=0.01)

@@ -90,6 +90,10 @@ def test_real_kitti_files(kitti_object_root):
 
 def test_attitude_csv(tmp_path):
     path = tmp_path / "attitude.csv"
+    kitti.write_attitude_csv(path, [("000001", 0.01, -0.02), ("x_2", 0.0, 0.5)])
+    got = kitti.read_attitude_csv(path)
+    assert got["000001"] == pytest.approx((0.01, -0.02), abs=1e-9)
+    assert got["x_2"] == pytest.approx((0.0, 0.5), abs=1e-9)
     path.write_text("frame,pitch_deg,roll_deg\n000001,1.5,-0.5\n000002_3,0,2\n")
     att = kitti.read_attitude_csv(path)
     assert att["000001"] == pytest.approx((math.radians(1.5), math.radians(-0.5)))
