@@ -1,0 +1,226 @@
+"""KITTI object roots (synthetic, real, perturbed) -> network inputs and targets with a consistent ``K``.
+
+A root holds ``image_2/``, ``calib/`` and a label folder (``label_2`` by default, ``label_level`` for
+level-frame labels); a list file (one stem a line, like KITTI's ``ImageSets/*.txt``) selects a split.
+Every resize, crop and flip updates the intrinsics with the pixels (``Intrinsics.scaled`` /
+``cropped``, :func:`geomono.images.resize`), and labels are moved into camera 2's frame by the ``P2``
+baseline offset so that ``K`` alone projects them.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from detector.config import InputConfig, ModelConfig
+from detector.targets import NetObject, build_targets
+from geomono.camera import Intrinsics
+from geomono.errors import InputError
+from geomono.images import read_image, resize
+from geomono.inputs import list_images
+from geomono.kitti import KittiObject, projection_matrix, read_calib, read_labels
+
+
+def camera_from_calib(path: str | Path, width: int, height: int) -> tuple[Intrinsics, np.ndarray]:
+    """Intrinsics and camera-2 offset from a KITTI calib.
+
+    Returns
+    -------
+    intr : Intrinsics of ``P2`` (else ``P0``) with the image size.
+    t_cam_m : (3,) float64
+        ``K^-1 P2[:, 3]``: a label point ``X`` (rectified camera-0 frame) is at ``X + t_cam_m`` in the
+        frame whose projection is ``K`` alone (about (0.06, 0, 0) m for KITTI's camera 2).
+    """
+    P = projection_matrix(read_calib(path), path)
+    intr = Intrinsics.from_P(P, width, height)
+    return intr, intr.K_inv @ P[:, 3]
+
+
+@dataclass(frozen=True)
+class InputTransform:
+    """The pixel map ``u' = sx u - u0``, ``v' = sy v - v0`` (then a mirror when ``flip``) of one image.
+
+    Attributes
+    ----------
+    sx, sy : float
+        Resize factors.
+    u0, v0 : int
+        Top-left of the crop in the resized image (negative: padding).
+    width, height : int
+        Network input size, px.
+    flip : bool
+        Mirrored about the vertical centre line after the crop: ``u'' = width - 1 - u'``.
+    """
+
+    sx: float
+    sy: float
+    u0: int
+    v0: int
+    width: int
+    height: int
+    flip: bool = False
+
+    def box_to_net(self, box: np.ndarray) -> np.ndarray:
+        """(4,) or (N, 4) (left, top, right, bottom) original px -> network px."""
+        b = np.asarray(box, dtype=np.float64).copy()
+        b[..., [0, 2]] = b[..., [0, 2]] * self.sx - self.u0
+        b[..., [1, 3]] = b[..., [1, 3]] * self.sy - self.v0
+        if self.flip:
+            b[..., [0, 2]] = self.width - 1 - b[..., [2, 0]]
+        return b
+
+    def box_from_net(self, box: np.ndarray) -> np.ndarray:
+        """Inverse of :meth:`box_to_net`."""
+        b = np.asarray(box, dtype=np.float64).copy()
+        if self.flip:
+            b[..., [0, 2]] = self.width - 1 - b[..., [2, 0]]
+        b[..., [0, 2]] = (b[..., [0, 2]] + self.u0) / self.sx
+        b[..., [1, 3]] = (b[..., [1, 3]] + self.v0) / self.sy
+        return b
+
+
+def base_transform(width: int, height: int, cfg: InputConfig) -> InputTransform:
+    """The inference resize: width to ``input_width_px``, height to the nearest multiple of ``size_multiple``."""
+    sx = cfg.input_width_px / width
+    m = cfg.size_multiple
+    out_w = int(round(width * sx / m)) * m
+    out_h = max(m, int(round(height * sx / m)) * m)
+    return InputTransform(out_w / width, out_h / height, 0, 0, out_w, out_h)
+
+
+def apply_transform(image: np.ndarray, intr: Intrinsics, tf: InputTransform) -> tuple[np.ndarray, Intrinsics]:
+    """Resize, crop/pad (zeros) and flip an image; returns the network image and its intrinsics."""
+    img, intr_r = resize(image, intr, tf.sx, tf.sy)
+    out = np.zeros((tf.height, tf.width, 3), dtype=np.uint8)
+    h, w = img.shape[:2]
+    su0, sv0 = max(tf.u0, 0), max(tf.v0, 0)
+    su1, sv1 = min(tf.u0 + tf.width, w), min(tf.v0 + tf.height, h)
+    if su1 > su0 and sv1 > sv0:
+        out[sv0 - tf.v0 : sv1 - tf.v0, su0 - tf.u0 : su1 - tf.u0] = img[sv0:sv1, su0:su1]
+    intr_c = intr_r.cropped(tf.u0, tf.v0, tf.width, tf.height)
+    if tf.flip:
+        out = np.ascontiguousarray(out[:, ::-1])
+        intr_c = Intrinsics(intr_c.fx, intr_c.fy, tf.width - 1 - intr_c.cx, intr_c.cy, tf.width, tf.height)
+    return out, intr_c
+
+
+def normalize_image(image_bgr: np.ndarray, cfg: InputConfig) -> np.ndarray:
+    """(H, W, 3) uint8 BGR -> (3, H, W) float32 RGB, standardised by ``mean_rgb``/``std_rgb``."""
+    rgb = image_bgr[:, :, ::-1].astype(np.float32) / 255.0
+    rgb = (rgb - np.asarray(cfg.mean_rgb, np.float32)) / np.asarray(cfg.std_rgb, np.float32)
+    return np.ascontiguousarray(rgb.transpose(2, 0, 1))
+
+
+def flip_object(obj: NetObject) -> NetObject:
+    """Mirror an object with the image (``x -> -x``, ``ry -> pi - ry``); the 2D box is mirrored by the caller."""
+    loc = obj.location_m.copy()
+    loc[0] = -loc[0]
+    ry = (math.pi - obj.rotation_y_rad + math.pi) % (2 * math.pi) - math.pi
+    return NetObject(obj.class_id, loc, obj.dims_m, ry, obj.box2d_px)
+
+
+def read_split(root: Path, list_file: str | Path | None) -> list[str]:
+    """Frame stems of a root: those in ``list_file`` (one a line), else every image of ``image_2``."""
+    if list_file is None:
+        return [p.stem for p in list_images(root / "image_2")]
+    path = Path(list_file)
+    if not path.is_file():
+        raise InputError(f"{path}: list file not found")
+    return [line.strip() for line in path.read_text().splitlines() if line.strip()]
+
+
+class KittiDetectionDataset(torch.utils.data.Dataset):
+    """One KITTI object root as training or validation samples.
+
+    ``dataset[i]`` is a dict: ``image (3, H, W) float32``, ``K (3, 3) float32`` of that image, the
+    :func:`detector.targets.build_targets` arrays as tensors, and ``index`` (int). ``train=True``
+    draws a random scale, crop and flip from a generator seeded by ``(seed, epoch, index)``.
+    """
+
+    def __init__(
+        self,
+        root: str | Path,
+        model_cfg: ModelConfig,
+        input_cfg: InputConfig,
+        list_file: str | Path | None = None,
+        label_dir: str = "label_2",
+        train: bool = False,
+        seed: int = 0,
+    ) -> None:
+        self.root = Path(root)
+        if not (self.root / "image_2").is_dir():
+            raise InputError(f"{self.root}: not a KITTI object root (no image_2/)")
+        self.model_cfg, self.input_cfg = model_cfg, input_cfg
+        self.label_dir, self.train, self.seed = label_dir, train, seed
+        self.epoch = 0
+        images = {p.stem: p for p in list_images(self.root / "image_2")}
+        self.frames = []
+        for stem in read_split(self.root, list_file):
+            if stem not in images:
+                raise InputError(f"{self.root}: frame {stem} listed but has no image")
+            if not (self.root / "calib" / f"{stem}.txt").is_file():
+                continue  # a frame without calibration cannot be a 3D sample
+            self.frames.append((stem, images[stem]))
+        if not self.frames:
+            raise InputError(f"{self.root}: no frame with both an image and a calib file")
+
+    def __len__(self) -> int:
+        return len(self.frames)
+
+    def set_epoch(self, epoch: int) -> None:
+        """Change the augmentation draws (call once per epoch)."""
+        self.epoch = epoch
+
+    def load(self, i: int) -> tuple[np.ndarray, Intrinsics, np.ndarray, list[KittiObject]]:
+        """Raw frame ``i``: BGR image, intrinsics, camera-2 offset (3,) m, labels (all classes)."""
+        stem, img_path = self.frames[i]
+        image = read_image(img_path)
+        h, w = image.shape[:2]
+        intr, t_cam = camera_from_calib(self.root / "calib" / f"{stem}.txt", w, h)
+        label_path = self.root / self.label_dir / f"{stem}.txt"
+        labels = read_labels(label_path) if label_path.is_file() else []
+        return image, intr, t_cam, labels
+
+    def transform_for(self, i: int, width: int, height: int) -> InputTransform:
+        """The base transform, plus the seeded random scale/crop/flip when training."""
+        base = base_transform(width, height, self.input_cfg)
+        if not self.train:
+            return base
+        cfg = self.input_cfg
+        rng = np.random.default_rng([self.seed, self.epoch, i])
+        s = rng.uniform(*cfg.scale_range)
+        sx, sy = base.sx * s, base.sy * s
+        rw, rh = int(round(width * sx)), int(round(height * sy))
+        cw, ch = cfg.crop_width_px, cfg.crop_height_px
+        u0 = int(rng.integers(min(0, rw - cw), max(0, rw - cw) + 1))
+        v0 = int(rng.integers(min(0, rh - ch), max(0, rh - ch) + 1))
+        return InputTransform(sx, sy, u0, v0, cw, ch, bool(rng.random() < cfg.flip_prob))
+
+    def __getitem__(self, i: int) -> dict:
+        image, intr, t_cam, labels = self.load(i)
+        tf = self.transform_for(i, image.shape[1], image.shape[0])
+        net_img, net_intr = apply_transform(image, intr, tf)
+        classes = self.model_cfg.classes
+        objects = []
+        for lab in labels:
+            if lab.type not in classes:
+                continue
+            obj = NetObject(
+                classes.index(lab.type),
+                np.asarray(lab.location, np.float64) + t_cam,
+                np.asarray(lab.dimensions, np.float64),
+                float(lab.rotation_y),
+                tf.box_to_net(np.asarray(lab.bbox)),
+            )
+            objects.append(flip_object(obj) if tf.flip else obj)
+        stride = self.model_cfg.stride
+        targets = build_targets(objects, net_intr.K, tf.height // stride, tf.width // stride, self.model_cfg)
+        out = {k: torch.from_numpy(v) for k, v in targets.items()}
+        out["image"] = torch.from_numpy(normalize_image(net_img, self.input_cfg))
+        out["K"] = torch.from_numpy(net_intr.K.astype(np.float32))
+        out["index_in_dataset"] = i
+        return out

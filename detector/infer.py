@@ -1,0 +1,119 @@
+"""Inference: weights -> :class:`Detector`; one image + its intrinsics -> typed detections.
+
+The image and ``K`` go through the same resize as validation (:func:`detector.dataset.base_transform`),
+so any camera and image size works; a rectify step (``geomono.rectify``) goes before :meth:`Detector.detect`.
+"""
+
+from __future__ import annotations
+
+import importlib.resources
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from detector.config import InputConfig, ModelConfig
+from detector.dataset import apply_transform, base_transform, normalize_image
+from detector.decode import Decoder, Detection, detections_from_decoded
+from detector.model import CenterNet3D
+from geomono.camera import Intrinsics
+from geomono.errors import DetectorError
+
+DEFAULT_WEIGHTS_NAME = "default.pt"
+DEFAULT_SCORE_THRESHOLD = 0.2
+
+
+def default_weights_path() -> Path:
+    """The weights shipped with the package (``detector/weights/default.pt``)."""
+    return Path(str(importlib.resources.files("detector") / "weights" / DEFAULT_WEIGHTS_NAME))
+
+
+def save_weights(
+    path: str | Path, model: torch.nn.Module, model_cfg: ModelConfig, input_cfg: InputConfig, **info
+) -> None:
+    """Save a weights file: the state_dict and the configs (plain types, loadable with ``weights_only=True``)."""
+    state = {k: v.detach().cpu() for k, v in model.state_dict().items()}
+    torch.save(
+        {"model": state, "model_cfg": model_cfg.to_dict(), "input_cfg": input_cfg.to_dict(), "info": info}, str(path)
+    )
+
+
+def load_weights(path: str | Path | None = None) -> tuple[CenterNet3D, InputConfig, dict]:
+    """Model (eval mode, CPU), input config and info dict from a weights file or a training checkpoint."""
+    path = Path(path) if path is not None else default_weights_path()
+    if not path.is_file():
+        raise DetectorError(f"{path}: weights file not found")
+    try:
+        ckpt = torch.load(str(path), map_location="cpu", weights_only=True)
+    except Exception as exc:  # noqa: BLE001 - any unpickling failure is a bad weights file
+        raise DetectorError(f"{path}: not a weights file ({type(exc).__name__})") from None
+    if not isinstance(ckpt, dict) or "model" not in ckpt or "model_cfg" not in ckpt:
+        raise DetectorError(f"{path}: not a geomono detector weights file (no model/model_cfg)")
+    model_cfg = ModelConfig.from_dict(ckpt["model_cfg"])
+    input_cfg = InputConfig.from_dict(ckpt.get("input_cfg", {}))
+    model = CenterNet3D(model_cfg)
+    try:
+        model.load_state_dict(ckpt["model"])
+    except RuntimeError as exc:
+        raise DetectorError(f"{path}: weights do not fit the model ({str(exc).splitlines()[0]})") from None
+    model.eval()
+    return model, input_cfg, dict(ckpt.get("info", {}))
+
+
+class Detector:
+    """A loaded model and its decoder; ``detect(image, intr)`` -> detections in the image's camera frame."""
+
+    def __init__(self, model: CenterNet3D, input_cfg: InputConfig, device: str | torch.device = "cpu") -> None:
+        self.model = model.to(device).eval()
+        self.cfg = model.cfg
+        self.input_cfg = input_cfg
+        self.decoder = Decoder(model.cfg).to(device)
+        self.device = torch.device(device)
+
+    @classmethod
+    def from_weights(cls, path: str | Path | None = None, device: str | torch.device = "cpu") -> Detector:
+        """Load :func:`load_weights` (the shipped weights when ``path`` is None)."""
+        model, input_cfg, _ = load_weights(path)
+        return cls(model, input_cfg, device)
+
+    @torch.no_grad()
+    def detect(
+        self,
+        image_bgr: np.ndarray,
+        intr: Intrinsics,
+        t_cam_m: np.ndarray | None = None,
+        score_threshold: float = DEFAULT_SCORE_THRESHOLD,
+    ) -> list[Detection]:
+        """Detect objects in one image.
+
+        Parameters
+        ----------
+        image_bgr : (H, W, 3) uint8 BGR.
+        intr : Intrinsics of this image (its pixels, e.g. after rectification).
+        t_cam_m : (3,) float64 or None
+            Offset of the image's camera from the label frame (KITTI: ``K^-1 P2[:, 3]``); subtracted
+            from the locations. None: zero.
+        score_threshold : float
+            Keep detections with a heatmap score at least this.
+        """
+        return self.detect_with_arrays(image_bgr, intr, t_cam_m, score_threshold)[0]
+
+    @torch.no_grad()
+    def detect_with_arrays(
+        self,
+        image_bgr: np.ndarray,
+        intr: Intrinsics,
+        t_cam_m: np.ndarray | None = None,
+        score_threshold: float = DEFAULT_SCORE_THRESHOLD,
+    ) -> tuple[list[Detection], dict[str, np.ndarray]]:
+        """:meth:`detect`, plus the decoder's arrays for the top-k peaks (network pixels, camera-2 frame)."""
+        h, w = image_bgr.shape[:2]
+        tf = base_transform(w, h, self.input_cfg)
+        net_img, net_intr = apply_transform(image_bgr, intr, tf)
+        x = torch.from_numpy(normalize_image(net_img, self.input_cfg)).unsqueeze(0).to(self.device)
+        K = torch.from_numpy(net_intr.K.astype(np.float32)).unsqueeze(0).to(self.device)
+        decoded = self.decoder(self.model(x), K)
+        arrays = {k: v[0].cpu().numpy() for k, v in decoded.items()}
+        t = np.zeros(3) if t_cam_m is None else np.asarray(t_cam_m, np.float64)
+        dets = detections_from_decoded(arrays, self.cfg.classes, tf.box_from_net, t, (w, h), score_threshold)
+        return dets, arrays

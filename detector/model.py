@@ -1,0 +1,55 @@
+"""The detector network: backbone + neck + heads; raw outputs, decoded with ``K`` by :mod:`detector.decode`."""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from detector.backbone import Backbone
+from detector.config import ModelConfig
+from detector.heads import Heads
+
+
+class CenterNet3D(nn.Module):
+    """A SMOKE-style monocular 3D detector: one keypoint (projected 3D centre) per object.
+
+    ``forward(image)`` with ``image: (B, 3, H, W)`` float32 normalised, ``H, W`` multiples of 32,
+    returns ``{head name: (B, channels, H/4, W/4)}`` raw outputs (see :func:`detector.heads.head_spec`).
+    """
+
+    def __init__(self, cfg: ModelConfig | None = None) -> None:
+        super().__init__()
+        self.cfg = cfg or ModelConfig()
+        self.backbone = Backbone(self.cfg)
+        self.heads = Heads(self.cfg, self.backbone.out_channels)
+
+    def forward(self, image: torch.Tensor) -> dict[str, torch.Tensor]:  # noqa: D102
+        return self.heads(self.backbone(image))
+
+
+def count_parameters(model: nn.Module) -> int:
+    """Number of trainable parameters."""
+    return sum(p.numel() for p in model.parameters() if p.requires_grad)
+
+
+def count_macs(model: nn.Module, height_px: int, width_px: int) -> int:
+    """Multiply-accumulates of one forward pass at ``(height_px, width_px)``, counted over conv layers.
+
+    Convolutions dominate; batch norm, ReLU, additions and upsampling are left out. FLOPs ~ 2 x MACs.
+    """
+    macs = 0
+
+    def hook(mod: nn.Conv2d, _inp, out: torch.Tensor) -> None:
+        nonlocal macs
+        k = mod.kernel_size[0] * mod.kernel_size[1] * (mod.in_channels // mod.groups)
+        macs += int(out.numel() // out.shape[0]) * k
+
+    handles = [m.register_forward_hook(hook) for m in model.modules() if isinstance(m, nn.Conv2d)]
+    was_training = model.training
+    model.eval()
+    with torch.no_grad():
+        model(torch.zeros(1, 3, height_px, width_px))
+    model.train(was_training)
+    for h in handles:
+        h.remove()
+    return macs

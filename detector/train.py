@@ -1,0 +1,336 @@
+"""Training: data -> model, with checkpoints, resume, seeds, periodic validation, and DistributedDataParallel.
+
+Runs as one process (``python -m geomono train``) or under ``torchrun --nproc_per_node N`` (gloo on the
+CPU, nccl on GPUs): each process takes its share of every batch through a ``DistributedSampler``; rank
+0 alone writes checkpoints, logs and validation results. A checkpoint (``OUT/last.pt``) is a dict of
+state_dicts and plain numbers, loaded with ``torch.load(..., weights_only=True)``; ``resume`` continues
+from the exact step (the sampler's order is a function of the seed and the epoch).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import shutil
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.distributed as dist
+from torch.nn.parallel import DistributedDataParallel
+
+from detector.config import InputConfig, ModelConfig, TrainConfig
+from detector.dataset import KittiDetectionDataset
+from detector.infer import Detector, save_weights
+from detector.losses import detection_loss
+from detector.model import CenterNet3D
+from geomono.errors import DetectorError
+from geomono.kitti import write_labels
+
+#: ``evaluate(gt_dir, det_dir) -> {name: AP...}``: the validation hook (``geomono.metrics.kitti_ap`` when present).
+EvaluateFn = Callable[[Path, Path], dict]
+
+
+@dataclass(frozen=True)
+class TrainData:
+    """Where the samples are.
+
+    Attributes
+    ----------
+    root : Path
+        KITTI object root for training.
+    val_root : Path or None
+        KITTI object root for validation (None: no validation).
+    train_list, val_list : Path or None
+        Split files (one stem a line); None: every frame of the root.
+    label_dir : str
+        ``label_2`` (camera frame) or ``label_level``.
+    """
+
+    root: Path
+    val_root: Path | None = None
+    train_list: Path | None = None
+    val_list: Path | None = None
+    label_dir: str = "label_2"
+
+
+@dataclass(frozen=True)
+class TrainResult:
+    """What a run produced."""
+
+    out_dir: Path
+    steps: int
+    epochs: int
+    seconds: float
+    last_metrics: dict
+
+
+# ---------------------------------------------------------------------------------------------- distributed
+def _dist_setup() -> tuple[int, int, torch.device]:
+    """(rank, world size, device); initialises the process group under torchrun."""
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    rank = int(os.environ.get("RANK", "0"))
+    local = int(os.environ.get("LOCAL_RANK", "0"))
+    cuda = torch.cuda.is_available()
+    device = torch.device(f"cuda:{local}") if cuda else torch.device("cpu")
+    if cuda:
+        torch.cuda.set_device(device)
+    if world > 1 and not dist.is_initialized():
+        dist.init_process_group(backend="nccl" if cuda else "gloo")
+    return rank, world, device
+
+
+def _collate(samples: list[dict]) -> dict:
+    out = {}
+    for key in samples[0]:
+        vals = [s[key] for s in samples]
+        out[key] = torch.stack(vals) if isinstance(vals[0], torch.Tensor) else torch.tensor(vals)
+    return out
+
+
+def _atomic_save(obj: dict, path: Path) -> None:
+    tmp = path.with_suffix(".tmp")
+    torch.save(obj, str(tmp))
+    os.replace(tmp, path)
+
+
+def _lr_at(step: int, total: int, base: float, warmup: int = 100) -> float:
+    """Linear warm-up then cosine decay to 5 % of ``base``."""
+    if step < warmup:
+        return base * (step + 1) / warmup
+    t = min(1.0, (step - warmup) / max(1, total - warmup))
+    return base * (0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * t)))
+
+
+# ---------------------------------------------------------------------------------------------- validation
+def default_evaluate() -> EvaluateFn | None:
+    """``geomono.metrics.kitti_ap``'s evaluation when that module exists, else None."""
+    try:
+        from geomono.metrics import kitti_ap  # noqa: F401
+    except ImportError:
+        return None
+    for name in ("evaluate_dirs", "evaluate_folders", "evaluate"):
+        fn = getattr(kitti_ap, name, None)
+        if callable(fn):
+            return lambda gt, det: fn(gt, det)
+    return None
+
+
+def validate(
+    model: CenterNet3D,
+    input_cfg: InputConfig,
+    dataset: KittiDetectionDataset,
+    out_dir: Path,
+    evaluate: EvaluateFn | None,
+    score_threshold: float = 0.05,
+    progress: bool = True,
+) -> dict:
+    """Detect on every validation frame, write ``out_dir/det`` (and ``gt``), score them.
+
+    Returns the evaluator's dict (when there is one) plus ``orientation``: the median absolute
+    orientation error (deg) of both orientation heads on Cars whose keypoint was found (peak within one
+    cell of the true one and score >= 0.3), and the number matched. This is the measurement that picks
+    the decoded head.
+    """
+    from tqdm import tqdm
+
+    det_dir, gt_dir = out_dir / "det", out_dir / "gt"
+    det_dir.mkdir(parents=True, exist_ok=True)
+    gt_dir.mkdir(parents=True, exist_ok=True)
+    was_training = model.training
+    detector = Detector(model, input_cfg, next(model.parameters()).device)
+    err_sc, err_mb, depth_rel = [], [], []
+    n_gt = 0
+    car = model.cfg.classes.index("Car")
+    for i in tqdm(range(len(dataset)), desc="validate", disable=not progress, file=sys.stderr, leave=False):
+        image, intr, t_cam, labels = dataset.load(i)
+        stem = dataset.frames[i][0]
+        dets, arrays = detector.detect_with_arrays(image, intr, t_cam, score_threshold)
+        write_labels(det_dir / f"{stem}.txt", [d.to_kitti() for d in dets])
+        write_labels(gt_dir / f"{stem}.txt", labels)
+        for lab in labels:
+            if lab.type != "Car" or lab.truncated > 0.3 or lab.occluded > 1:
+                continue
+            n_gt += 1
+            loc = np.asarray(lab.location) + t_cam
+            ok = (arrays["class_id"] == car) & (arrays["score"] >= 0.3)
+            if not ok.any():
+                continue
+            d = np.linalg.norm(arrays["location_m"][:, [0, 2]] - loc[[0, 2]], axis=1)
+            d[~ok] = np.inf
+            j = int(np.argmin(d))
+            if d[j] > max(1.5, 0.1 * loc[2]):
+                continue
+            alpha = lab.alpha
+            err_sc.append(abs((arrays["alpha_sincos_rad"][j] - alpha + np.pi) % (2 * np.pi) - np.pi))
+            err_mb.append(abs((arrays["alpha_multibin_rad"][j] - alpha + np.pi) % (2 * np.pi) - np.pi))
+            depth_rel.append(abs(arrays["location_m"][j, 2] - loc[2]) / loc[2])
+    model.train(was_training)
+    metrics: dict = {}
+    if evaluate is not None:
+        metrics = dict(evaluate(gt_dir, det_dir))
+    metrics["orientation"] = {
+        "cars": n_gt,
+        "matched": len(err_sc),
+        "sincos_median_err_deg": float(np.degrees(np.median(err_sc))) if err_sc else None,
+        "multibin_median_err_deg": float(np.degrees(np.median(err_mb))) if err_mb else None,
+        "sincos_within_30deg": float(np.mean(np.array(err_sc) < np.radians(30))) if err_sc else None,
+        "multibin_within_30deg": float(np.mean(np.array(err_mb) < np.radians(30))) if err_mb else None,
+        "depth_median_rel_err": float(np.median(depth_rel)) if depth_rel else None,
+    }
+    return metrics
+
+
+# ---------------------------------------------------------------------------------------------- training
+def train(
+    data: TrainData,
+    out_dir: str | Path,
+    model_cfg: ModelConfig | None = None,
+    input_cfg: InputConfig | None = None,
+    train_cfg: TrainConfig | None = None,
+    resume: bool = False,
+    init_weights: str | Path | None = None,
+    evaluate: EvaluateFn | None = None,
+    threads: int | None = None,
+    progress: bool = True,
+) -> TrainResult:
+    """Train the detector; checkpoints and logs in ``out_dir``.
+
+    Files: ``last.pt`` (checkpoint, every ``checkpoint_every_steps`` and each epoch), ``weights.pt``
+    (model + configs, what ``geomono detect --weights`` takes), ``log.jsonl`` (losses), ``metrics.jsonl``
+    (validation), ``val/epoch_NNN/{det,gt}``.
+    """
+    from tqdm import tqdm
+
+    model_cfg = model_cfg or ModelConfig()
+    input_cfg = input_cfg or InputConfig()
+    tcfg = train_cfg or TrainConfig()
+    out = Path(out_dir)
+    rank, world, device = _dist_setup()
+    if threads:
+        torch.set_num_threads(threads)
+    torch.manual_seed(tcfg.seed + rank)
+    main = rank == 0
+    if main:
+        out.mkdir(parents=True, exist_ok=True)
+
+    ds = KittiDetectionDataset(data.root, model_cfg, input_cfg, data.train_list, data.label_dir, True, tcfg.seed)
+    val_ds = None
+    if data.val_root is not None:
+        val_ds = KittiDetectionDataset(data.val_root, model_cfg, input_cfg, data.val_list, data.label_dir, False)
+
+    model = CenterNet3D(model_cfg).to(device)
+    opt = torch.optim.AdamW(model.parameters(), lr=tcfg.lr, weight_decay=tcfg.weight_decay)
+    start_epoch, step, skip_batches = 0, 0, 0
+    ckpt_path = out / "last.pt"
+    if resume:
+        if not ckpt_path.is_file():
+            raise DetectorError(f"{ckpt_path}: no checkpoint to resume from")
+        ckpt = torch.load(str(ckpt_path), map_location=device, weights_only=True)
+        if ModelConfig.from_dict(ckpt["model_cfg"]) != model_cfg:
+            raise DetectorError(f"{ckpt_path}: checkpoint was made with another model configuration")
+        model.load_state_dict(ckpt["model"])
+        opt.load_state_dict(ckpt["optimizer"])
+        start_epoch, step, skip_batches = int(ckpt["epoch"]), int(ckpt["step"]), int(ckpt["batch_in_epoch"])
+    elif init_weights is not None:
+        from detector.infer import load_weights
+
+        init_model, _, _ = load_weights(init_weights)
+        model.load_state_dict(init_model.state_dict())
+
+    net: torch.nn.Module = model
+    if world > 1:
+        net = DistributedDataParallel(model, device_ids=[device.index] if device.type == "cuda" else None)
+    per_rank = max(1, tcfg.batch_size // world)
+    sampler = torch.utils.data.DistributedSampler(ds, world, rank, shuffle=True, seed=tcfg.seed, drop_last=True)
+    batches_per_epoch = max(1, len(sampler) // per_rank)
+    total_steps = tcfg.epochs * batches_per_epoch
+    if tcfg.max_steps is not None:
+        total_steps = min(total_steps, tcfg.max_steps)
+
+    def checkpoint(epoch: int, batch_in_epoch: int) -> None:
+        if not main:
+            return
+        _atomic_save(
+            {
+                "model": model.state_dict(),
+                "optimizer": opt.state_dict(),
+                "epoch": epoch,
+                "step": step,
+                "batch_in_epoch": batch_in_epoch,
+                "model_cfg": model_cfg.to_dict(),
+                "input_cfg": input_cfg.to_dict(),
+                "train_cfg": {k: v for k, v in asdict(tcfg).items() if k != "loss"},
+            },
+            ckpt_path,
+        )
+        save_weights(out / "weights.pt", model, model_cfg, input_cfg, step=step, epoch=epoch)
+
+    t0 = time.time()
+    metrics: dict = {}
+    log = open(out / "log.jsonl", "a") if main else None  # noqa: SIM115 - kept open for the run
+    bar = tqdm(total=total_steps, initial=step, desc="train", disable=not (main and progress), file=sys.stderr)
+    epoch = start_epoch
+    try:
+        while step < total_steps:
+            ds.set_epoch(epoch)
+            sampler.set_epoch(epoch)
+            order = list(sampler)[skip_batches * per_rank : batches_per_epoch * per_rank]
+            loader = torch.utils.data.DataLoader(
+                torch.utils.data.Subset(ds, order),
+                batch_size=per_rank,
+                shuffle=False,
+                num_workers=tcfg.workers,
+                collate_fn=_collate,
+                drop_last=True,
+                persistent_workers=False,
+            )
+            net.train()
+            for b, batch in enumerate(loader, start=skip_batches):
+                if step >= total_steps:
+                    break
+                for group in opt.param_groups:
+                    group["lr"] = _lr_at(step, total_steps, tcfg.lr)
+                batch = {k: v.to(device, non_blocking=True) for k, v in batch.items()}
+                outputs = net(batch["image"])
+                loss, parts = detection_loss(outputs, batch, model_cfg, tcfg.loss)
+                opt.zero_grad(set_to_none=True)
+                loss.backward()
+                torch.nn.utils.clip_grad_norm_(model.parameters(), 10.0)
+                opt.step()
+                step += 1
+                bar.update(1)
+                bar.set_postfix(loss=f"{float(loss.detach()):.3f}", hm=f"{parts['heatmap']:.3f}", ep=epoch)
+                if main and (step % 10 == 0 or step == 1):
+                    lr = opt.param_groups[0]["lr"]
+                    rec = {"step": step, "epoch": epoch, "loss": float(loss.detach()), "lr": lr, **parts}
+                    log.write(json.dumps(rec) + "\n")
+                    log.flush()
+                if step % tcfg.checkpoint_every_steps == 0:
+                    checkpoint(epoch, b + 1)
+            skip_batches = 0
+            epoch += 1
+            checkpoint(epoch, 0)
+            if main and val_ds is not None and (epoch % tcfg.val_every_epochs == 0 or step >= total_steps):
+                vdir = out / "val" / f"epoch_{epoch:03d}"
+                metrics = validate(model, input_cfg, val_ds, vdir, evaluate, progress=progress)
+                metrics = {"epoch": epoch, "step": step, **metrics}
+                with open(out / "metrics.jsonl", "a") as f:
+                    f.write(json.dumps(metrics) + "\n")
+                prev = sorted((out / "val").glob("epoch_*"))
+                for old in prev[:-2]:
+                    shutil.rmtree(old, ignore_errors=True)
+            if world > 1:
+                dist.barrier()
+    finally:
+        bar.close()
+        if log is not None:
+            log.close()
+    if world > 1:
+        dist.destroy_process_group()
+    return TrainResult(out, step, epoch, time.time() - t0, metrics)

@@ -1,0 +1,40 @@
+"""``geomono export --onnx FILE``: the detector (network + decoder) as ONNX with ``K`` as an input."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from geomono.errors import InputError
+
+
+def add_parser(subparsers) -> None:
+    """Register ``geomono export``."""
+    p = subparsers.add_parser(
+        "export",
+        help="export the detector to ONNX (inputs: normalised image and K)",
+        description="Export network + decoder as one ONNX graph. Inputs: 'image' (B, 3, H, W) float32 normalised "
+        "RGB, H and W multiples of 32; 'K' (B, 3, 3) float32 intrinsics of that image. Outputs: top-k "
+        "detections (score, class_id, center_px, location_m, dims_m, alpha_rad, rotation_y_rad, box2d_px, ...).",
+    )
+    p.add_argument("--onnx", required=True, metavar="FILE", help="output .onnx file")
+    p.add_argument("--weights", metavar="FILE", help="detector weights (default: the shipped weights)")
+    p.add_argument("--check", action="store_true", help="compare onnxruntime's outputs with torch's on a test input")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run ``geomono export``."""
+    if args.weights is not None and not Path(args.weights).is_file():
+        raise InputError(f"{args.weights}: weights file not found")
+    from detector.export import check_onnx, export_onnx
+    from detector.infer import load_weights
+
+    model, _, _ = load_weights(args.weights)
+    path = export_onnx(model, args.onnx)
+    print(f"export: wrote {path}", file=sys.stderr)
+    if args.check:
+        err = check_onnx(model, path)
+        print(f"export: max |onnxruntime - torch| = {err:.3g}", file=sys.stderr)
+    return 0

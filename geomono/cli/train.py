@@ -1,0 +1,98 @@
+"""``geomono train --data DIR --out DIR``: train the 3D detector (torch imported inside the command)."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from geomono.errors import InputError
+
+
+def add_parser(subparsers) -> None:
+    """Register ``geomono train``."""
+    p = subparsers.add_parser(
+        "train",
+        help="train the monocular 3D detector on a KITTI object root",
+        description="Train the CenterNet-style 3D detector. Runs alone or under torchrun (DistributedDataParallel; "
+        "gloo on the CPU, nccl on GPUs); uses a GPU when there is one.",
+    )
+    p.add_argument("--data", required=True, metavar="DIR", help="KITTI object root for training")
+    p.add_argument("--out", required=True, metavar="DIR", help="output folder: checkpoints, logs, validation")
+    p.add_argument("--val-data", metavar="DIR", help="KITTI object root for validation (default: none)")
+    p.add_argument("--train-list", metavar="FILE", help="frames to train on, one stem a line (default: all)")
+    p.add_argument("--val-list", metavar="FILE", help="frames to validate on, one stem a line (default: all)")
+    p.add_argument("--label-dir", default="label_2", help="label folder of the roots (label_2 or label_level)")
+    p.add_argument("--epochs", type=int, default=10)
+    p.add_argument("--batch-size", type=int, default=8, help="global batch size (split over processes)")
+    p.add_argument("--lr", type=float, default=2e-3)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--workers", type=int, default=0, help="data-loader worker processes per training process")
+    p.add_argument("--threads", type=int, default=0, help="torch CPU threads per process (0: torch's default)")
+    p.add_argument("--val-every", type=int, default=1, metavar="EPOCHS")
+    p.add_argument("--max-steps", type=int, help="stop after this many optimiser steps")
+    p.add_argument("--checkpoint-every", type=int, default=200, metavar="STEPS")
+    p.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
+    p.add_argument("--init", metavar="FILE", help="start from these weights (fine-tuning)")
+    p.add_argument("--orientation", choices=("multibin", "sincos"), default="multibin", help="decoded orientation head")
+    p.add_argument("--input-width", type=int, default=640, help="network input width, px (images resized to it)")
+    p.add_argument("--crop", default="448x192", metavar="WxH", help="training crop of the resized image, px")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=run)
+
+
+def _crop(text: str) -> tuple[int, int]:
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise InputError(f"--crop: expected WxH, e.g. 448x192, got {text!r}") from None
+    if w <= 0 or h <= 0 or w % 32 or h % 32:
+        raise InputError(f"--crop: width and height must be positive multiples of 32, got {text!r}")
+    return w, h
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run ``geomono train``."""
+    for name in ("data", "val_data"):
+        value = getattr(args, name)
+        if value is not None and not (Path(value) / "image_2").is_dir():
+            raise InputError(f"{value}: not a KITTI object root (no image_2/)")
+    if args.epochs <= 0 or args.batch_size <= 0:
+        raise InputError("--epochs and --batch-size must be positive")
+    crop_w, crop_h = _crop(args.crop)
+    if args.input_width <= 0 or args.input_width % 32:
+        raise InputError(f"--input-width must be a positive multiple of 32, got {args.input_width}")
+
+    from detector.config import InputConfig, ModelConfig, TrainConfig
+    from detector.train import TrainData, default_evaluate, train
+
+    data = TrainData(
+        root=Path(args.data),
+        val_root=Path(args.val_data) if args.val_data else None,
+        train_list=Path(args.train_list) if args.train_list else None,
+        val_list=Path(args.val_list) if args.val_list else None,
+        label_dir=args.label_dir,
+    )
+    result = train(
+        data,
+        args.out,
+        ModelConfig(orientation=args.orientation),
+        InputConfig(input_width_px=args.input_width, crop_width_px=crop_w, crop_height_px=crop_h),
+        TrainConfig(
+            epochs=args.epochs,
+            batch_size=args.batch_size,
+            lr=args.lr,
+            seed=args.seed,
+            workers=args.workers,
+            val_every_epochs=args.val_every,
+            max_steps=args.max_steps,
+            checkpoint_every_steps=args.checkpoint_every,
+        ),
+        resume=args.resume,
+        init_weights=args.init,
+        evaluate=default_evaluate(),
+        threads=args.threads or None,
+        progress=not args.no_progress,
+    )
+    weights = result.out_dir / "weights.pt"
+    print(f"trained {result.steps} steps ({result.epochs} epochs) in {result.seconds:.0f} s; weights: {weights}")
+    return 0

@@ -1,0 +1,107 @@
+"""Encode then decode: targets written into fake head outputs must decode to the labelled objects."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from detector import encoding as enc
+from detector.config import ModelConfig
+from detector.decode import Decoder
+from detector.targets import NetObject, build_targets
+
+K = np.array([[360.0, 0.0, 320.0], [0.0, 358.0, 95.0], [0.0, 0.0, 1.0]])
+
+
+def _objects(rng, n=6):
+    out = []
+    for _ in range(n):
+        cls = int(rng.integers(0, 3))
+        loc = np.array([rng.uniform(-8, 8), rng.uniform(1.2, 1.9), rng.uniform(8, 50)])
+        dims = np.array(ModelConfig().dim_means_m[cls]) * rng.uniform(0.8, 1.2, 3)
+        ry = rng.uniform(-math.pi, math.pi)
+        uv = enc.projected_center(loc, dims[0], K[0, 0], K[1, 1], K[0, 2], K[1, 2])
+        box = np.array([uv[0] - 20, uv[1] - 15, uv[0] + 25, uv[1] + 12])
+        out.append(NetObject(cls, loc, dims, ry, box))
+    return out
+
+
+def _fake_outputs(t, cfg, h, w):
+    """Raw head maps that hold each target's encoding at its cell, and a confident peak."""
+    outs = {
+        "heatmap": torch.full((1, len(cfg.classes), h, w), -10.0),
+        "offset": torch.zeros(1, 2, h, w),
+        "depth": torch.zeros(1, 1, h, w),
+        "dims": torch.zeros(1, 3, h, w),
+        "orient_sincos": torch.zeros(1, 2, h, w),
+        "orient_bins": torch.zeros(1, 4 * cfg.num_bins, h, w),
+        "box2d": torch.zeros(1, 4, h, w),
+    }
+    nb = cfg.num_bins
+    for k in np.nonzero(t["mask"])[0]:
+        iv, iu = divmod(int(t["index"][k]), w)
+        outs["heatmap"][0, t["class_id"][k], iv, iu] = 10.0
+        outs["offset"][0, :, iv, iu] = torch.from_numpy(t["offset"][k])
+        outs["depth"][0, :, iv, iu] = torch.from_numpy(t["depth"][k])
+        outs["dims"][0, :, iv, iu] = torch.from_numpy(t["dims"][k])
+        outs["orient_sincos"][0, :, iv, iu] = torch.from_numpy(t["sincos"][k])
+        logits = np.stack([1 - t["bin_in"][k], t["bin_in"][k]], axis=1).reshape(-1) * 5.0
+        outs["orient_bins"][0, : 2 * nb, iv, iu] = torch.from_numpy(logits.astype(np.float32))
+        outs["orient_bins"][0, 2 * nb :, iv, iu] = torch.from_numpy(t["bin_resid"][k].reshape(-1))
+        outs["box2d"][0, :, iv, iu] = torch.from_numpy(t["box2d"][k])
+    return outs
+
+
+@pytest.mark.parametrize("orientation", ["multibin", "sincos"])
+def test_targets_decode_back_to_objects(orientation):
+    cfg = ModelConfig(orientation=orientation)
+    rng = np.random.default_rng(3)
+    objs = _objects(rng)
+    h, w = 48, 160
+    t = build_targets(objs, K, h, w, cfg)
+    assert t["mask"].sum() == len(objs)
+    assert np.isclose(t["heatmap"].max(), 1.0)
+    dec = Decoder(cfg)(_fake_outputs(t, cfg, h, w), torch.from_numpy(K[None].astype(np.float32)))
+    n = len(objs)
+    assert torch.all(dec["score"][0, :n] > 0.99) and torch.all(dec["score"][0, n:] < 0.01)
+    for i in range(n):
+        loc = dec["location_m"][0, i].double().numpy()
+        match = min(objs, key=lambda o: np.linalg.norm(o.location_m - loc))
+        assert np.allclose(loc, match.location_m, atol=2e-3 * match.location_m[2])
+        assert np.allclose(dec["dims_m"][0, i].numpy(), match.dims_m, rtol=1e-4)
+        assert abs(enc.wrap(float(dec["rotation_y_rad"][0, i]) - match.rotation_y_rad)) < 1e-3
+        assert int(dec["class_id"][0, i]) == match.class_id
+        uv = enc.projected_center(match.location_m, match.dims_m[0], K[0, 0], K[1, 1], K[0, 2], K[1, 2])
+        assert np.allclose(dec["center_px"][0, i].numpy(), uv, atol=1e-3)
+        assert np.allclose(dec["box2d_px"][0, i].numpy(), match.box2d_px, atol=1e-3)
+
+
+def test_depth_encoding_follows_focal_length():
+    # Doubling the image doubles fy and the object's apparent size: at the same depth the code must equal
+    # that of an object half as far in the original image.
+    z = np.array([10.0, 30.0])
+    c1 = enc.encode_depth(z, 360.0, 20.0, 360.0)
+    c2 = enc.encode_depth(z, 720.0, 20.0, 360.0)
+    assert np.allclose(c1 - c2, math.log(2.0))
+    assert np.allclose(enc.decode_depth(c2, 720.0, 20.0, 360.0), z)
+
+
+def test_multibin_covers_every_angle_and_decodes():
+    alpha = np.linspace(-math.pi, math.pi, 721)[:-1]
+    for nb in (2, 4):
+        in_bin, resid = enc.encode_multibin(alpha, nb)
+        assert np.all(in_bin.sum(axis=1) >= 1)
+        code = np.concatenate(
+            [np.stack([1 - in_bin, in_bin], -1).reshape(len(alpha), -1), resid.reshape(len(alpha), -1)], 1
+        )
+        assert np.allclose(enc.wrap(enc.decode_multibin(code, nb) - alpha), 0.0, atol=1e-9)
+
+
+def test_gaussian_radius_keeps_iou():
+    # Shrinking a box by r on each side at the returned radius gives IoU >= 0.7 (within rounding).
+    for h, w in [(5, 5), (10, 30), (3, 8)]:
+        r = enc.gaussian_radius(h, w, 0.7)
+        assert r > 0
+        assert (h - 2 * r) * (w - 2 * r) / (h * w) >= 0.7 - 1e-9
+        assert h * w / ((h + 2 * r) * (w + 2 * r)) >= 0.7 - 1e-9
