@@ -61,13 +61,14 @@ class TrainData:
 
 @dataclass(frozen=True)
 class TrainResult:
-    """What a run produced."""
+    """What a run produced (``model``: the trained network, unwrapped from DDP)."""
 
     out_dir: Path
     steps: int
     epochs: int
     seconds: float
     last_metrics: dict
+    model: torch.nn.Module | None = None
 
 
 # ---------------------------------------------------------------------------------------------- distributed
@@ -249,9 +250,8 @@ def train(
     per_rank = max(1, tcfg.batch_size // world)
     sampler = torch.utils.data.DistributedSampler(ds, world, rank, shuffle=True, seed=tcfg.seed, drop_last=True)
     batches_per_epoch = max(1, len(sampler) // per_rank)
-    total_steps = tcfg.epochs * batches_per_epoch
-    if tcfg.max_steps is not None:
-        total_steps = min(total_steps, tcfg.max_steps)
+    schedule_steps = tcfg.epochs * batches_per_epoch  # the LR schedule; max_steps only stops early
+    total_steps = schedule_steps if tcfg.max_steps is None else min(schedule_steps, tcfg.max_steps)
 
     def checkpoint(epoch: int, batch_in_epoch: int) -> None:
         if not main:
@@ -270,6 +270,16 @@ def train(
             ckpt_path,
         )
         save_weights(out / "weights.pt", model, model_cfg, input_cfg, step=step, epoch=epoch)
+
+    def run_validation(epoch: int) -> dict:
+        vdir = out / "val" / f"epoch_{epoch:03d}"
+        m = validate(model, input_cfg, val_ds, vdir, evaluate, progress=progress)
+        m = {"epoch": epoch, "step": step, **m}
+        with open(out / "metrics.jsonl", "a") as f:
+            f.write(json.dumps(m) + "\n")
+        for old in sorted((out / "val").glob("epoch_*"))[:-2]:
+            shutil.rmtree(old, ignore_errors=True)
+        return m
 
     t0 = time.time()
     metrics: dict = {}
@@ -291,11 +301,14 @@ def train(
                 persistent_workers=False,
             )
             net.train()
+            stopped_at = None
+            b = skip_batches - 1
             for b, batch in enumerate(loader, start=skip_batches):
                 if step >= total_steps:
+                    stopped_at = b
                     break
                 for group in opt.param_groups:
-                    group["lr"] = _lr_at(step, total_steps, tcfg.lr)
+                    group["lr"] = _lr_at(step, schedule_steps, tcfg.lr)
                 batch = {k: v.to(device, non_blocking=True) for k, v in batch.items()}
                 outputs = net(batch["image"])
                 loss, parts = detection_loss(outputs, batch, model_cfg, tcfg.loss)
@@ -313,24 +326,26 @@ def train(
                     log.flush()
                 if step % tcfg.checkpoint_every_steps == 0:
                     checkpoint(epoch, b + 1)
+            if stopped_at is None and step >= total_steps and b + 1 < batches_per_epoch:
+                stopped_at = b + 1
+            if stopped_at is not None:  # max_steps reached inside the epoch: remember where
+                checkpoint(epoch, stopped_at)
+                break
             skip_batches = 0
             epoch += 1
             checkpoint(epoch, 0)
             if main and val_ds is not None and (epoch % tcfg.val_every_epochs == 0 or step >= total_steps):
-                vdir = out / "val" / f"epoch_{epoch:03d}"
-                metrics = validate(model, input_cfg, val_ds, vdir, evaluate, progress=progress)
-                metrics = {"epoch": epoch, "step": step, **metrics}
-                with open(out / "metrics.jsonl", "a") as f:
-                    f.write(json.dumps(metrics) + "\n")
-                prev = sorted((out / "val").glob("epoch_*"))
-                for old in prev[:-2]:
-                    shutil.rmtree(old, ignore_errors=True)
+                metrics = run_validation(epoch)
             if world > 1:
                 dist.barrier()
+        if world > 1:
+            dist.barrier()
+        if main and val_ds is not None and metrics.get("step") != step:
+            metrics = run_validation(epoch)
     finally:
         bar.close()
         if log is not None:
             log.close()
     if world > 1:
         dist.destroy_process_group()
-    return TrainResult(out, step, epoch, time.time() - t0, metrics)
+    return TrainResult(out, step, epoch, time.time() - t0, metrics, model)

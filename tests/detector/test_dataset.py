@@ -1,0 +1,77 @@
+"""The network input and its K stay consistent under resize, crop and flip (real KITTI frames)."""
+
+import numpy as np
+import torch
+
+from detector import encoding as enc
+from detector.config import InputConfig, ModelConfig
+from detector.dataset import KittiDetectionDataset, apply_transform, base_transform, camera_from_calib
+from geomono.boxes import box_2d_from_corners, object_corners
+from geomono.camera import Intrinsics
+
+
+def test_base_transform_kitti_size():
+    tf = base_transform(1242, 375, InputConfig())
+    assert (tf.width, tf.height) == (640, 192)
+    assert np.isclose(tf.sx, 640 / 1242) and np.isclose(tf.sy, 192 / 375)
+
+
+def test_camera_offset_of_kitti_p2(kitti_object_root):
+    intr, t = camera_from_calib(kitti_object_root / "calib" / "000000.txt", 1224, 370)
+    assert 0.04 < t[0] < 0.08 and abs(t[1]) < 0.01 and abs(t[2]) < 0.01
+    assert 700 < intr.fx < 730
+
+
+def test_transformed_image_matches_transformed_K():
+    # A bright dot at a projected 3D point must land where the network K projects that point.
+    rng = np.random.default_rng(0)
+    intr = Intrinsics(721.5, 721.5, 609.6, 172.9, 1242, 375)
+    X = np.array([[2.0, 1.0, 15.0]])
+    u, v = intr.project(X)[0]
+    img = np.zeros((375, 1242, 3), np.uint8)
+    img[int(round(v)) - 3 : int(round(v)) + 4, int(round(u)) - 3 : int(round(u)) + 4] = 255
+    ds_cfg = InputConfig()
+    for flip in (False, True):
+        base = base_transform(1242, 375, ds_cfg)
+        s = rng.uniform(0.9, 1.1)
+        from detector.dataset import InputTransform
+
+        tf = InputTransform(base.sx * s, base.sy * s, 40, -10, 448, 192, flip)
+        net, net_intr = apply_transform(img, intr, tf)
+        Xf = X.copy()
+        if flip:
+            Xf[0, 0] = -Xf[0, 0]
+        pu, pv = net_intr.project(Xf)[0]
+        ys, xs = np.nonzero(net[:, :, 0] > 100)
+        assert abs(xs.mean() - pu) < 0.6 and abs(ys.mean() - pv) < 0.6
+
+
+def test_augmented_labels_project_onto_their_2d_boxes(kitti_object_root):
+    mcfg, icfg = ModelConfig(), InputConfig()
+    ds = KittiDetectionDataset(kitti_object_root, mcfg, icfg, train=True, seed=1)
+    checked = 0
+    for i in range(len(ds)):
+        sample = ds[i]
+        K = sample["K"].double().numpy()
+        intr = Intrinsics.from_K(K, icfg.crop_width_px, icfg.crop_height_px)
+        t = {k: v.numpy() for k, v in sample.items() if isinstance(v, torch.Tensor)}
+        w = icfg.crop_width_px // mcfg.stride
+        for k in np.nonzero(t["mask"])[0]:
+            iv, iu = divmod(int(t["index"][k]), w)
+            uv = enc.decode_keypoint(np.array([iu, iv], float), t["offset"][k].astype(float), mcfg.stride)
+            z = enc.decode_depth(float(t["depth"][k, 0]), K[1, 1], mcfg.depth_ref_m, mcfg.focal_ref_px)
+            dims = enc.decode_dims(t["dims"][k].astype(float), np.array(mcfg.dim_means_m[t["class_id"][k]]))
+            loc = enc.location_from_center(uv, z, dims[0], K[0, 0], K[1, 1], K[0, 2], K[1, 2])
+            ry = enc.rotation_y_from_alpha(enc.decode_sincos(t["sincos"][k].astype(float)), loc[0], loc[2])
+            box = enc.decode_box2d(t["box2d"][k].astype(float), uv, mcfg.stride)
+            from geomono.kitti import KittiObject
+
+            proj = box_2d_from_corners(
+                object_corners(KittiObject("Car", dimensions=dims, location=loc, rotation_y=ry)), intr
+            )
+            if proj is None or box[0] < 1 or box[2] > intr.width - 2 or box[1] < 1 or box[3] > intr.height - 2:
+                continue  # clipped by the crop: the label's 2D box and the projection differ legitimately
+            # KITTI's 2D boxes are hand-drawn around the object; the projected 3D box agrees to a few px.
+            assert np.allclose(proj, box, atol=max(6.0, 0.15 * (box[3] - box[1]))), (i, proj, box)
+            checked += 1
+    assert checked >= 10

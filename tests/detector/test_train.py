@@ -1,0 +1,78 @@
+"""Training runs, resumes to the same weights, validates through a hook, and runs under torchrun (2 gloo processes)."""
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import torch
+
+from detector.config import InputConfig, ModelConfig, TrainConfig
+from detector.infer import load_weights
+from detector.model import CenterNet3D
+from detector.train import TrainData, train
+
+REPO = Path(__file__).resolve().parents[2]
+TINY_MODEL = ModelConfig(stem_channels=8, stage_channels=(8, 8, 16, 16), neck_channels=8, head_channels=8)
+TINY_INPUT = InputConfig(input_width_px=128, crop_width_px=128, crop_height_px=64)
+
+
+def _split(tmp_path, stems):
+    p = tmp_path / "list.txt"
+    p.write_text("\n".join(stems) + "\n")
+    return p
+
+
+def test_resume_gives_the_same_weights_as_an_uninterrupted_run(kitti_object_root, tmp_path):
+    data = TrainData(kitti_object_root, train_list=_split(tmp_path, ["000000", "000001", "000002", "000003"]))
+    full = TrainConfig(epochs=2, batch_size=2, seed=5, max_steps=4, checkpoint_every_steps=2)
+    ra = train(data, tmp_path / "a", TINY_MODEL, TINY_INPUT, full, threads=1, progress=False)
+    cut = TrainConfig(epochs=2, batch_size=2, seed=5, max_steps=3, checkpoint_every_steps=2)
+    assert train(data, tmp_path / "b", TINY_MODEL, TINY_INPUT, cut, threads=1, progress=False).steps == 3
+    rb = train(data, tmp_path / "b", TINY_MODEL, TINY_INPUT, full, resume=True, threads=1, progress=False)
+    assert ra.steps == rb.steps == 4
+    wa = torch.load(tmp_path / "a" / "weights.pt", weights_only=True)["model"]
+    wb = torch.load(tmp_path / "b" / "weights.pt", weights_only=True)["model"]
+    assert torch.load(tmp_path / "b" / "last.pt", weights_only=True)["step"] == 4
+    for k in wa:
+        assert torch.allclose(wa[k].float(), wb[k].float(), atol=1e-6), k
+    torch.manual_seed(5)
+    init = CenterNet3D(TINY_MODEL).state_dict()
+    assert any(not torch.allclose(init[k].float(), wa[k].float()) for k in init)
+
+
+def test_validation_hook_gets_labels_and_orientation_stats(kitti_object_root, tmp_path):
+    data = TrainData(kitti_object_root, val_root=kitti_object_root, train_list=_split(tmp_path, ["000000", "000001"]))
+    calls = []
+
+    def evaluate(gt, det):
+        calls.append((gt, det))
+        return {"n_det_files": len(list(Path(det).glob("*.txt"))), "n_gt_files": len(list(Path(gt).glob("*.txt")))}
+
+    tc = TrainConfig(epochs=1, batch_size=2, max_steps=1)
+    r = train(data, tmp_path / "v", TINY_MODEL, TINY_INPUT, tc, evaluate=evaluate, threads=1, progress=False)
+    assert len(calls) == 1
+    n_frames = len(list((kitti_object_root / "calib").glob("*.txt")))  # frames with a calib
+    assert r.last_metrics["n_det_files"] == r.last_metrics["n_gt_files"] == n_frames
+    assert r.last_metrics["orientation"]["cars"] > 10
+    model, _, _ = load_weights(tmp_path / "v" / "weights.pt")
+    assert model.cfg == TINY_MODEL
+
+
+def test_torchrun_two_gloo_processes_split_the_batch_and_stay_in_sync(kitti_object_root, tmp_path):
+    env = dict(os.environ, PYTHONPATH=str(REPO), OMP_NUM_THREADS="1")
+    out = tmp_path / "ddp"
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_port", "29517"]
+    cmd += [str(REPO / "tests" / "detector" / "ddp_worker.py"), str(kitti_object_root), str(out)]
+    res = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300, cwd=REPO)
+    assert res.returncode == 0, res.stderr[-3000:]
+    r0, r1 = (torch.load(out / f"rank{r}.pt", weights_only=True) for r in (0, 1))
+    assert r0["seen"] == r1["seen"] == [2, 2]  # a global batch of 4 split over 2 processes, 2 steps
+    # Parameters stay identical (DDP averages the gradients); BN running statistics are each rank's own
+    # between the buffer broadcasts, and rank 0's are the ones saved.
+    params = [k for k in r0["state"] if not k.endswith(("running_mean", "running_var", "num_batches_tracked"))]
+    assert len(params) > 20
+    for k in params:
+        assert torch.equal(r0["state"][k], r1["state"][k]), k
+    saved = torch.load(out / "weights.pt", weights_only=True)["model"]
+    assert all(torch.equal(saved[k], v) for k, v in r0["state"].items())
