@@ -110,16 +110,17 @@ def _lr_at(step: int, total: int, base: float, warmup: int = 100) -> float:
 
 # ---------------------------------------------------------------------------------------------- validation
 def default_evaluate() -> EvaluateFn | None:
-    """``geomono.metrics.kitti_ap``'s evaluation when that module exists, else None."""
+    """KITTI AP (R40/R11, 2D/BEV/3D/AOS) by ``geomono.metrics.kitti_ap``, as the JSON of ``geomono eval``."""
     try:
-        from geomono.metrics import kitti_ap  # noqa: F401
-    except ImportError:
+        from geomono.metrics import kitti_ap
+    except ImportError:  # pragma: no cover - the evaluator ships with geomono
         return None
-    for name in ("evaluate_dirs", "evaluate_folders", "evaluate"):
-        fn = getattr(kitti_ap, name, None)
-        if callable(fn):
-            return lambda gt, det: fn(gt, det)
-    return None
+
+    def evaluate(gt_dir: Path, det_dir: Path) -> dict:
+        folders = kitti_ap.read_label_folders(gt_dir, det_dir)
+        return kitti_ap.evaluate(folders.gt, folders.det).to_dict()
+
+    return evaluate
 
 
 def validate(

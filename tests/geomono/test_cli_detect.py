@@ -1,0 +1,80 @@
+"""``geomono detect`` per CONTRACTS.md: one KITTI label file with scores per image, --viz, errors as one line."""
+
+import numpy as np
+import pytest
+
+from geomono.kitti import read_labels
+
+torch = pytest.importorskip("torch")
+
+
+@pytest.fixture
+def tiny_weights(tmp_path):
+    from detector.config import InputConfig, ModelConfig
+    from detector.infer import save_weights
+    from detector.model import CenterNet3D
+
+    torch.manual_seed(0)
+    cfg = ModelConfig(stem_channels=8, stage_channels=(8, 8, 16, 16), neck_channels=8, head_channels=8)
+    path = tmp_path / "tiny.pt"
+    save_weights(path, CenterNet3D(cfg), cfg, InputConfig(input_width_px=320))
+    return path
+
+
+def test_detect_kitti_root_writes_one_scored_label_file_per_image(cli, kitti_object_root, tiny_weights, tmp_path):
+    out, viz = tmp_path / "labels", tmp_path / "viz"
+    res = cli("detect", kitti_object_root, "--out", out, "--weights", tiny_weights, "--viz", viz,
+              "--score-threshold", "0.05")  # fmt: skip
+    assert res.returncode == 0, res.stderr
+    images = sorted(p.stem for p in (kitti_object_root / "image_2").glob("*.png"))
+    assert sorted(p.stem for p in out.glob("*.txt")) == images
+    assert sorted(p.stem for p in viz.glob("*.png")) == images
+    n = 0
+    for f in out.glob("*.txt"):
+        for obj in read_labels(f, require_score=True):
+            assert obj.type in ("Car", "Pedestrian", "Cyclist") and 0.05 <= obj.score <= 1
+            assert obj.dimensions[0] > 0 and np.isfinite(obj.location).all()
+            n += 1
+    assert n > 0  # an untrained net at a 0.05 threshold still has peaks above it
+    # 000015 has no calib: the assumed field of view is announced
+    assert "assuming" in res.stderr
+
+
+def test_detect_default_weights_on_one_image(cli, kitti_object_root, tmp_path):
+    img = kitti_object_root / "image_2" / "000001.png"
+    res = cli(
+        "detect", img, "--calib", kitti_object_root / "calib" / "000001.txt", "--out", tmp_path, "--frame", "level"
+    )
+    assert res.returncode == 0, res.stderr
+    objs = read_labels(tmp_path / "000001.txt", require_score=True)
+    assert all(o.score >= 0.2 for o in objs)
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--attitude", "classical"], "--attitude classical is not available"),
+        (["--weights", "/nonexistent.pt"], "weights file not found"),
+        (["--intrinsics", "1,2,3"], "fx,fy,cx,cy"),
+    ],
+)
+def test_detect_bad_input_is_one_line(cli, kitti_object_root, tmp_path, args, message):
+    res = cli("detect", kitti_object_root / "image_2" / "000001.png", "--out", tmp_path, *args)
+    assert res.returncode == 1
+    assert message in res.stderr and "Traceback" not in res.stderr
+    assert len(res.stderr.strip().splitlines()) == 1
+
+
+def test_detect_corrupt_weights_is_one_line(cli, kitti_object_root, tmp_path):
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"not a torch file")
+    res = cli("detect", kitti_object_root / "image_2" / "000001.png", "--out", tmp_path / "o", "--weights", bad)
+    assert res.returncode == 1 and "not a weights file" in res.stderr and "Traceback" not in res.stderr
+
+
+def test_export_onnx_cli(cli, tiny_weights, tmp_path):
+    res = cli("export", "--onnx", tmp_path / "d.onnx", "--weights", tiny_weights, "--check")
+    assert res.returncode == 0, res.stderr
+    assert (tmp_path / "d.onnx").is_file()
+    err = float(res.stderr.strip().splitlines()[-1].split("=")[-1])
+    assert err < 1e-3
