@@ -135,8 +135,9 @@ def validate(
     """Detect on every validation frame, write ``out_dir/det`` (and ``gt``), score them.
 
     Returns the evaluator's dict (when there is one) plus ``orientation``: the median absolute
-    orientation error (deg) of both orientation heads on Cars whose keypoint was found (peak within one
-    cell of the true one and score >= 0.3), and the number matched. This is the measurement that picks
+    orientation error (deg) of both orientation heads on Cars (truncation <= 0.3, occlusion <= 1) that
+    have a Car peak with score >= 0.3 within max(1.5 m, 10 % of the depth) in the bird's-eye view, the
+    number of such cars, and their median relative depth error. This is the measurement that picks
     the decoded head.
     """
     from tqdm import tqdm
