@@ -2,9 +2,9 @@
 
 Per frame: read the image and its intrinsics -> attitude (``--attitude``) -> rectify to the level
 camera -> detector -> boxes in the level frame -> rotated back into the image's camera frame
-(``--frame cam``) or left level (``--frame level``). This build supports ``--attitude none``: the
-image is taken as level (``R_cam_level = I``), so both frames coincide; the attitude and rectify steps
-are where the pipeline inserts its estimators.
+(``--frame cam``) or left level (``--frame level``), through :func:`geomono.pipeline.detect_frame`.
+``--attitude none`` takes the image as level (both frames coincide); an invalid estimate leaves the
+frame unrectified.
 """
 
 from __future__ import annotations
@@ -15,10 +15,14 @@ from pathlib import Path
 
 import numpy as np
 
-from geomono.cli.common import add_intrinsics_args, explicit_intrinsics, resolve_intrinsics
+from geomono.cli.common import (
+    ATTITUDE_METHODS,
+    add_intrinsics_args,
+    attitude_source,
+    explicit_intrinsics,
+    resolve_intrinsics,
+)
 from geomono.errors import InputError
-
-ATTITUDE_CHOICES = ("none", "classical", "learned", "gt")
 
 
 def add_parser(subparsers) -> None:
@@ -35,8 +39,9 @@ def add_parser(subparsers) -> None:
     p.add_argument(
         "--attitude",
         default="none",
-        choices=ATTITUDE_CHOICES,
-        help="how the image is rectified before detection; this build supports 'none' (image taken as level)",
+        choices=ATTITUDE_METHODS,
+        help="how the image is rectified before detection: none (taken as level), classical or learned estimate, "
+        "gt (attitude.csv of a KITTI root)",
     )
     p.add_argument(
         "--frame",
@@ -62,47 +67,28 @@ def camera_offset_m(args: argparse.Namespace, calib_path: Path | None, intr) -> 
     return intr.K_inv @ P[:, 3]
 
 
-def estimate_attitude(args: argparse.Namespace, frame, image: np.ndarray, intr) -> np.ndarray:
-    """``R_cam_level`` (3, 3) for one frame; ``--attitude none`` takes the camera as level (identity).
-
-    The place where the pipeline plugs in ``classical`` / ``learned`` / ``gt``.
-    """
-    return np.eye(3)
-
-
-def rectify(image: np.ndarray, intr, R_cam_level: np.ndarray):
-    """The level camera's image and intrinsics (``H_level_cam = K R^T K^-1``, same ``K``)."""
-    if np.allclose(R_cam_level, np.eye(3)):
-        return image
-    from geomono.rectify import warp
-    from geomono.rotation import H_level_cam
-
-    return warp(image, H_level_cam(intr.K, R_cam_level)).image
-
-
 def run(args: argparse.Namespace) -> int:
     """Run ``geomono detect``."""
     from geomono.inputs import expand_inputs
 
-    if args.attitude != "none":
-        raise InputError(
-            f"--attitude {args.attitude} is not available in this build yet (it comes with the rectifying "
-            "pipeline); use --attitude none"
-        )
     if not 0.0 <= args.score_threshold <= 1.0:
         raise InputError(f"--score-threshold must be in [0, 1], got {args.score_threshold}")
     if args.weights is not None and not Path(args.weights).is_file():
         raise InputError(f"{args.weights}: weights file not found")
     frames = expand_inputs(args.inputs)
     explicit_intrinsics(args, 100, 100)  # fail early on a bad --calib/--intrinsics/--fov-deg
+    roots = sorted({fr.root for fr in frames if fr.root is not None})
+    if args.attitude == "gt" and not roots:
+        raise InputError("--attitude gt needs KITTI roots with attitude.csv as INPUT")
+    attitude_for = attitude_source(args.attitude, roots)
 
     import torch
     from tqdm import tqdm
 
     from detector.infer import Detector
-    from geomono.boxes import rotate_object
     from geomono.images import read_image
     from geomono.kitti import read_labels, write_labels
+    from geomono.pipeline import detect_frame
 
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -117,12 +103,12 @@ def run(args: argparse.Namespace) -> int:
         h, w = image.shape[:2]
         intr = resolve_intrinsics(args, w, h, frame.calib_path)
         t_cam = camera_offset_m(args, frame.calib_path, intr)
-        R_cam_level = estimate_attitude(args, frame, image, intr)
-        level_image = rectify(image, intr, R_cam_level)
-        dets = detector.detect(level_image, intr, t_cam, args.score_threshold)
-        objects = [d.to_kitti() for d in dets]
-        if args.frame == "cam" and not np.allclose(R_cam_level, np.eye(3)):
-            objects = [rotate_object(o, R_cam_level, intr) for o in objects]
+
+        def detect(img, k, t=t_cam):
+            return [d.to_kitti() for d in detector.detect(img, k, t, args.score_threshold)]
+
+        result = detect_frame(image, intr, detect, attitude_for(frame.frame, image, intr))
+        objects = result.objects_cam if args.frame == "cam" else result.objects_level
         write_labels(out / f"{frame.frame}.txt", objects)
         if viz is not None:
             import cv2
@@ -132,8 +118,7 @@ def run(args: argparse.Namespace) -> int:
             gt = []
             if frame.root is not None and (frame.root / "label_2" / f"{frame.frame}.txt").is_file():
                 gt = read_labels(frame.root / "label_2" / f"{frame.frame}.txt")
-            cam_objects = objects if args.frame == "cam" else [rotate_object(o, R_cam_level, intr) for o in objects]
-            fig = detection_figure(image, intr, cam_objects, gt, t_cam)
+            fig = detection_figure(image, intr, result.objects_cam, gt, t_cam)
             cv2.imwrite(str(viz / f"{frame.frame}.png"), fig)
     print(f"detect: {len(frames)} image(s) -> {out}", file=sys.stderr)
     return 0

@@ -53,7 +53,7 @@ def test_detect_default_weights_on_one_image(cli, kitti_object_root, tmp_path):
 @pytest.mark.parametrize(
     "args, message",
     [
-        (["--attitude", "classical"], "--attitude classical is not available"),
+        (["--attitude", "gt"], "needs KITTI roots with attitude.csv"),
         (["--weights", "/nonexistent.pt"], "weights file not found"),
         (["--intrinsics", "1,2,3"], "fx,fy,cx,cy"),
     ],
@@ -78,3 +78,43 @@ def test_export_onnx_cli(cli, tiny_weights, tmp_path):
     assert (tmp_path / "d.onnx").is_file()
     err = float(res.stderr.strip().splitlines()[-1].split("=")[-1])
     assert err < 1e-3
+
+
+@pytest.fixture(scope="module")
+def tilted_root(tmp_path_factory):
+    from geomono.synth import write_dataset
+    from geomono.synth.generate import SynthConfig
+
+    root = tmp_path_factory.mktemp("tilted")
+    write_dataset(root, 2, seed=11, cfg=SynthConfig(sigma_rad=math.radians(2.0)), overwrite=True, preview=False)
+    return root
+
+
+def test_detect_with_true_attitude_rotates_level_boxes_back(cli, tilted_root, tmp_path):
+    from geomono.boxes import rotate_object
+    from geomono.kitti import intrinsics_from_calib, read_attitude_csv
+    from geomono.rotation import R_cam_level_from_angles
+
+    for frame in ("level", "cam"):
+        res = cli("detect", tilted_root, "--attitude", "gt", "--frame", frame, "--out", tmp_path / frame)
+        assert res.returncode == 0, res.stderr
+    truth = read_attitude_csv(tilted_root / "attitude.csv")
+    n = 0
+    for stem, (pitch, roll) in truth.items():
+        R = R_cam_level_from_angles(pitch, roll)
+        intr = intrinsics_from_calib(tilted_root / "calib" / f"{stem}.txt", 1242, 375)
+        level = read_labels(tmp_path / "level" / f"{stem}.txt", require_score=True)
+        cam = read_labels(tmp_path / "cam" / f"{stem}.txt", require_score=True)
+        assert len(level) == len(cam)
+        for a, b in zip(level, cam):
+            expected = rotate_object(a, R, intr)
+            assert b.location == pytest.approx(expected.location, abs=0.011)  # labels carry 2 decimals
+            n += 1
+    assert n > 0, "the detector found nothing: the rotation was not exercised"
+
+
+def test_detect_with_classical_and_learned_attitude(cli, tilted_root, tmp_path):
+    for method in ("classical", "learned"):
+        res = cli("detect", tilted_root, "--attitude", method, "--out", tmp_path / method)
+        assert res.returncode == 0, res.stderr
+        assert sorted(p.name for p in (tmp_path / method).glob("*.txt")) == ["000000.txt", "000001.txt"]
