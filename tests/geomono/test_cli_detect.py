@@ -1,5 +1,7 @@
 """``geomono detect`` per CONTRACTS.md: one KITTI label file with scores per image, --viz, errors as one line."""
 
+import math
+
 import numpy as np
 import pytest
 
