@@ -142,6 +142,9 @@ class AttitudeConfig:
         The same for pitch.
     mask_fill : bool
         Drop segments that border exact-zero fill (the black border of a warped image).
+    refine : bool
+        Re-fit every kept segment's line to the full-resolution image's edge, to sub-pixel
+        (:func:`geomono.segments.refine_segments`); gives back the accuracy a downscaled detection lost.
     tilt_from_vertical : bool
         Also refine the vertical direction on its own inlier segments (no orthogonality) and fuse the
         tilt it gives with the orthogonal frame's by inverse variance (the frame still labels the
@@ -171,6 +174,7 @@ class AttitudeConfig:
     pitch_prior_deg: float | None = None
     pitch_prior_std_deg: float = 1.0
     mask_fill: bool = True
+    refine: bool = False
     tilt_from_vertical: bool = False
     fit_lateral: bool = False
     manhattan_model_error: bool = False
@@ -270,7 +274,7 @@ def estimate_attitude(image_bgr: np.ndarray, intr: Intrinsics, config: AttitudeC
         forward vanishing point alone; with vertical structure only, yaw is unobservable.
         ``extra`` holds the numbers of segments and inliers per direction.
     """
-    from geomono.segments import detect_segments, fill_side_mask, gray8, segment_lengths
+    from geomono.segments import detect_segments, fill_side_mask, gray8, refine_segments, segment_lengths
     from geomono.vanishing import AXES, estimate_manhattan, lift_segments, refine_direction
 
     cfg = config or AttitudeConfig()
@@ -296,6 +300,9 @@ def estimate_attitude(image_bgr: np.ndarray, intr: Intrinsics, config: AttitudeC
     if len(segs) > cfg.max_segments:
         order = np.argsort(-lengths, kind="stable")[: cfg.max_segments]
         segs, lengths = segs[np.sort(order)], lengths[np.sort(order)]
+    if cfg.refine and len(segs):
+        segs = refine_segments(gray, segs)[0]
+        lengths = segment_lengths(segs)
     extra = {"n_segments": int(n_detected), "n_used": int(len(segs))}
     if len(segs) < 2 * cfg.min_vp_inliers:
         return Attitude.invalid(f"too few segments ({len(segs)})", elapsed(), **extra)

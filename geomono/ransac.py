@@ -43,6 +43,9 @@ class BatchModel(Protocol):
         """Residuals ``(B, N)`` float64 of every datum under each of ``B`` hypotheses."""
         ...
 
+    # Optional: ``squared_residuals_batch(params, data) -> (B, N)`` float32 or float64, the squared
+    # residuals; used for scoring in place of ``residuals_batch`` where a model has it.
+
 
 @dataclass(frozen=True)
 class RansacResult:
@@ -135,6 +138,8 @@ def ransac(
         p = np.asarray(sample_p, dtype=np.float64)
         p = p / p.sum()
 
+    t2f = np.asarray(t2, dtype=np.float32)
+    wf = w.astype(np.float32)
     best_cost, best_params, best_inliers = math.inf, None, empty
     needed, drawn = max_hypotheses, 0
     w_total = float(w.sum())
@@ -146,9 +151,11 @@ def ransac(
         if not np.any(ok):
             continue
         params = params[ok]
-        r2 = model.residuals_batch(params, data) ** 2  # (B, N)
+        sq = getattr(model, "squared_residuals_batch", None)
+        # A model may give squared residuals directly (cheaper: no square root, lower precision).
+        r2 = sq(params, data) if sq is not None else model.residuals_batch(params, data) ** 2  # (B, N)
         r2 = np.where(np.isfinite(r2), r2, np.inf)
-        costs = np.sum(w * np.minimum(r2, t2), axis=1)
+        costs = (np.minimum(r2, t2) @ w) if r2.dtype == np.float64 else (np.minimum(r2, t2f) @ wf).astype(np.float64)
         k = int(np.argmin(costs))
         if costs[k] < best_cost:
             best_cost, best_params = float(costs[k]), params[k]

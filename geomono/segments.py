@@ -8,6 +8,8 @@ the centre of the top-left pixel is ``(0, 0)``), whatever downscaling was used t
 
 from __future__ import annotations
 
+import math
+
 import cv2
 import numpy as np
 
@@ -108,10 +110,18 @@ def detect_segments(gray_or_bgr: np.ndarray, method: str = "lsd", scale: float =
         new_w, new_h = max(int(round(w * scale)), 1), max(int(round(h * scale)), 1)
         if min(new_w, new_h) < 2:
             return np.zeros((0, 4), dtype=np.float64)
-        # Exact pixel map u' = s u (CONVENTIONS: resizing scales pixel coordinates), as images.resize does.
-        M = np.array([[scale, 0.0, 0.0], [0.0, scale, 0.0]])
-        interp = cv2.INTER_AREA if scale < 1.0 else cv2.INTER_LINEAR
-        gray = cv2.warpAffine(gray, M, (new_w, new_h), flags=interp, borderMode=cv2.BORDER_REPLICATE)
+        if scale == 0.5:
+            # Gaussian pyramid step: 5-tap binomial filter, then every other pixel, so that pixel
+            # u' of the result is centred on pixel 2 u' of the input (the exact map u' = u / 2).
+            gray = cv2.pyrDown(gray, dstsize=((w + 1) // 2, (h + 1) // 2))
+        else:
+            if scale < 1.0:
+                # Low-pass before sampling (warpAffine only interpolates): sigma ~ 0.5 / scale output px.
+                sigma = 0.5 * math.sqrt(max(1.0 / scale**2 - 1.0, 0.0))
+                gray = cv2.GaussianBlur(gray, (0, 0), sigma)
+            # Exact pixel map u' = s u (CONVENTIONS: resizing scales pixel coordinates), as images.resize does.
+            M = np.array([[scale, 0.0, 0.0], [0.0, scale, 0.0]])
+            gray = cv2.warpAffine(gray, M, (new_w, new_h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
     det = _detector(method)
     raw = det.detect(gray)
     if method == "lsd":
@@ -175,3 +185,115 @@ def fill_side_mask(gray: np.ndarray, segments: np.ndarray, offset_px: float = 2.
         v = np.clip(np.round(pv + sign * offset_px * nv[:, None]), 0, h - 1).astype(np.intp)
         flagged |= np.all(gray[v, u] == 0, axis=1)
     return flagged
+
+
+def refine_segments(
+    gray: np.ndarray,
+    segments: np.ndarray,
+    half_width_px: int = 3,
+    samples: int = 32,
+    iterations: int = 2,
+    min_gradient: float = 4.0,
+    max_shift_px: float = 3.0,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Re-fit each segment's line to the image edge at full resolution (sub-pixel).
+
+    For ``samples`` points along the segment, the grey level is read (bilinear) on a profile across
+    it, ``-half_width_px .. +half_width_px`` px along its normal; the directional derivative along the
+    profile peaks at the edge, located to sub-pixel by a parabola through the peak and its two
+    neighbours. A line is fitted to these edge points by total least squares weighted by the peak's
+    gradient, points more than 1 px off are dropped, and it is fitted again; the next iteration reads
+    profiles around the new line (half the width). The segment's end points are projected onto the
+    fitted line. This recovers, at full resolution, what a detector run on a downscaled image lost.
+
+    Parameters
+    ----------
+    gray : (H, W) uint8 or float32 image at full resolution (the segments' pixels).
+    segments : (N, 4) float64, ``(u0, v0, u1, v1)`` px.
+    half_width_px : int
+        Half length of the first iteration's profiles, px.
+    samples : int
+        Profiles per segment (evenly spread over its inner 90 %).
+    iterations : int
+        Re-fits (each around the previous line).
+    min_gradient : float
+        A profile whose peak derivative is below this (grey levels per px) gives no edge point.
+    max_shift_px : float
+        A re-fit that moves an end point further than this from the input segment is discarded.
+
+    Returns
+    -------
+    segments : (N, 4) float64 refined segments (unchanged where refinement failed).
+    refined : (N,) bool, True where the segment was re-fitted.
+    """
+    s0 = np.asarray(segments, dtype=np.float64).reshape(-1, 4)
+    n_seg = len(s0)
+    refined = np.zeros(n_seg, dtype=bool)
+    if n_seg == 0:
+        return s0.copy(), refined
+    img = np.asarray(gray)
+    if img.dtype != np.float32:
+        img = img.astype(np.float32)
+    s = s0.copy()
+    t = np.linspace(0.05, 0.95, samples)
+    for it in range(max(iterations, 1)):
+        R = max(int(round(half_width_px / (2**it))), 1)
+        d = s[:, 2:] - s[:, :2]
+        length = np.maximum(np.hypot(d[:, 0], d[:, 1]), 1e-9)
+        tu = d / length[:, None]  # unit direction (N, 2)
+        nu = np.stack([-tu[:, 1], tu[:, 0]], axis=1)  # unit normal
+        # Profile read at half-integer offsets; their differences are the derivative at integer offsets.
+        offs = np.arange(-R - 0.5, R + 1.0, 1.0)  # (2R + 2,)
+        pu = s[:, None, 0] + t[None, :] * d[:, None, 0]  # (N, S)
+        pv = s[:, None, 1] + t[None, :] * d[:, None, 1]
+        mx = (pu[:, :, None] + offs * nu[:, None, None, 0]).astype(np.float32).reshape(-1, len(offs))
+        my = (pv[:, :, None] + offs * nu[:, None, None, 1]).astype(np.float32).reshape(-1, len(offs))
+        prof = cv2.remap(img, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        g = np.diff(prof.reshape(n_seg, samples, -1).astype(np.float64), axis=2)  # (N, S, 2R + 1)
+        # The segment's polarity: the sign of its mean derivative across (dark-to-bright or the reverse).
+        pol = np.sign(g.sum(axis=(1, 2)))
+        pol[pol == 0] = 1.0
+        g = np.maximum(g * pol[:, None, None], 0.0)
+        k = np.clip(np.argmax(g, axis=2), 1, 2 * R - 1)  # interior peak for the parabola
+        gk = np.take_along_axis(g, k[..., None], axis=2)[..., 0]
+        gm = np.take_along_axis(g, (k - 1)[..., None], axis=2)[..., 0]
+        gp = np.take_along_axis(g, (k + 1)[..., None], axis=2)[..., 0]
+        curv = gm - 2.0 * gk + gp
+        ok = (gk >= min_gradient) & (gk >= gm) & (gk >= gp) & (curv < 0)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            delta = np.where(ok, 0.5 * (gm - gp) / np.where(curv < 0, curv, -1.0), 0.0)
+        delta = np.clip(delta, -0.5, 0.5)
+        off = (k - R) + delta  # (N, S) px along the normal
+        eu = pu + off * nu[:, None, 0]
+        ev = pv + off * nu[:, None, 1]
+        w = np.where(ok, gk, 0.0)
+        for _ in range(2):  # weighted TLS fit, then again without the points > 1 px off
+            sw = w.sum(axis=1)
+            good = sw > 0
+            swn = np.where(good, sw, 1.0)
+            cu = (w * eu).sum(axis=1) / swn
+            cv_ = (w * ev).sum(axis=1) / swn
+            du, dv = eu - cu[:, None], ev - cv_[:, None]
+            suu = (w * du * du).sum(axis=1)
+            svv = (w * dv * dv).sum(axis=1)
+            suv = (w * du * dv).sum(axis=1)
+            ang = 0.5 * np.arctan2(2.0 * suv, suu - svv)
+            lu, lv = np.cos(ang), np.sin(ang)
+            resid = np.abs(-lv[:, None] * du + lu[:, None] * dv)
+            w = np.where(resid <= 1.0, w, 0.0)
+        n_pts = (w > 0).sum(axis=1)
+        good = n_pts >= max(4, samples // 4)
+        # Project the end points onto the fitted line (direction (lu, lv) through (cu, cv_)).
+        new = s.copy()
+        for a in (0, 2):
+            pu0, pv0 = s[:, a] - cu, s[:, a + 1] - cv_
+            proj = pu0 * lu + pv0 * lv
+            new[:, a] = cu + proj * lu
+            new[:, a + 1] = cv_ + proj * lv
+        shift = np.maximum(
+            np.hypot(new[:, 0] - s0[:, 0], new[:, 1] - s0[:, 1]), np.hypot(new[:, 2] - s0[:, 2], new[:, 3] - s0[:, 3])
+        )
+        good &= shift <= max_shift_px
+        s[good] = new[good]
+        refined |= good
+    return s, refined

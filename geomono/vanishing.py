@@ -55,6 +55,14 @@ class SegmentRays:
     def __len__(self) -> int:
         return len(self.lengths_px)
 
+    def nm32(self) -> np.ndarray:
+        """``[normals; mids]^T`` as one ``(3, 2N)`` float32 array (cached), for batch scoring."""
+        cached = self.__dict__.get("_nm32")
+        if cached is None:
+            cached = np.ascontiguousarray(np.concatenate([self.normals, self.mids], axis=0).T.astype(np.float32))
+            object.__setattr__(self, "_nm32", cached)
+        return cached
+
     def subset(self, mask: np.ndarray) -> SegmentRays:
         """The rays of the selected segments."""
         return SegmentRays(self.normals[mask], self.mids[mask], self.lengths_px[mask])
@@ -110,21 +118,42 @@ class ManhattanModel:
     def estimate_batch(self, data: SegmentRays, samples: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Rotations ``(B, 3, 3)`` from samples ``(B, 3)`` and a validity mask ``(B,)``."""
         n = data.normals
-        d1 = np.cross(n[samples[:, 0]], n[samples[:, 1]])
-        d2 = np.cross(d1, n[samples[:, 2]])
+        d1 = _cross(n[samples[:, 0]], n[samples[:, 1]])
+        d2 = _cross(d1, n[samples[:, 2]])
         n1 = np.linalg.norm(d1, axis=1)
         n2 = np.linalg.norm(d2, axis=1)
         # Near-parallel planes (sin < 1e-3) give an ill-defined intersection.
         ok = (n1 > 1e-3) & (n2 > 1e-3 * np.maximum(n1, _EPS))
         d1 = d1 / np.maximum(n1, _EPS)[:, None]
         d2 = d2 / np.maximum(np.linalg.norm(d2, axis=1), _EPS)[:, None]
-        d3 = np.cross(d1, d2)
+        d3 = _cross(d1, d2)
         return np.stack([d1, d2, d3], axis=2), ok
 
     def residuals_batch(self, params: np.ndarray, data: SegmentRays) -> np.ndarray:
         """Smallest residual over the three directions, ``(B, N)``."""
         d = np.swapaxes(params, 1, 2)  # (B, 3 directions, 3)
         return direction_residuals(d, data).min(axis=1)
+
+    def squared_residuals_batch(self, params: np.ndarray, data: SegmentRays) -> np.ndarray:
+        """Smallest squared residual over the three directions, ``(B, N)`` float32 (for scoring).
+
+        ``r^2 = (n . d)^2 / max(1 - (m . d)^2, 1e-6)`` in single precision, one matrix product for
+        all ``3 B`` directions and both the normals and the midpoint rays, in place (the floor on the
+        denominator stands for :func:`direction_residuals`' ``inf`` where ``d`` lies within 0.06
+        degrees of a segment's midpoint ray).
+        """
+        B = len(params)
+        N = len(data)
+        d = np.swapaxes(params, 1, 2).reshape(3 * B, 3).astype(np.float32)
+        prod = d @ data.nm32()  # (3B, 2N): n . d, then m . d
+        nd2 = prod[:, :N]
+        den = prod[:, N:]
+        np.square(nd2, out=nd2)
+        np.square(den, out=den)
+        np.subtract(np.float32(1.0), den, out=den)
+        np.maximum(den, np.float32(1e-6), out=den)
+        np.divide(nd2, den, out=nd2)
+        return prod.reshape(B, 3, 2 * N)[:, :, :N].min(axis=1)
 
 
 @dataclass(frozen=True)
@@ -170,6 +199,18 @@ class VanishingResult:
         if abs(p[2]) < 1e-9:
             return None
         return p[:2] / p[2]
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise cross product of ``(N, 3)`` arrays (np.cross without its per-call overhead)."""
+    return np.stack(
+        [
+            a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1],
+            a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2],
+            a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0],
+        ],
+        axis=1,
+    )
 
 
 def _skew(v: np.ndarray) -> np.ndarray:
@@ -252,7 +293,7 @@ def refine_rotation(
         r = np.sum(n * d, axis=1) / s
         # r(R exp([dw]x)) = r + (R^T n) . (dw x e_j) / s = r + dw . (e_j x R^T n) / s
         nb = n @ R  # R^T n in body coordinates, (M, 3)
-        J = np.cross(E[j], nb) / s[:, None]
+        J = _cross(E[j], nb) / s[:, None]
         a = np.abs(r)
         robust = np.where(a <= huber, 1.0, huber / np.maximum(a, _EPS))
         wr = w0 * robust
