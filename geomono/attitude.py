@@ -115,7 +115,9 @@ class AttitudeConfig:
     Attributes
     ----------
     detector : {"lsd", "fld"}
-        Line segment detector (:func:`geomono.segments.detect_segments`).
+        Line segment detector (:func:`geomono.segments.detect_segments`). The default (fast path) is
+        FastLineDetector on the half-resolution image with every kept segment refined at full
+        resolution; :meth:`accurate` gives the slower LSD path (times and errors of both in BENCHMARKS.md).
     downscale : float
         Detect segments on the image resized by this factor (0 < downscale <= 1); segments are mapped
         back to full-resolution pixels, ``K`` is never changed.
@@ -158,8 +160,8 @@ class AttitudeConfig:
         Manhattan). Worse on KITTI warps (median pitch error 0.23 vs 0.05 deg, BENCHMARKS.md).
     """
 
-    detector: str = "lsd"
-    downscale: float = 1.0
+    detector: str = "fld"
+    downscale: float = 0.5
     min_length_frac: float = 0.015
     max_segments: int = 800
     ransac_iterations: int = 512
@@ -174,10 +176,15 @@ class AttitudeConfig:
     pitch_prior_deg: float | None = None
     pitch_prior_std_deg: float = 1.0
     mask_fill: bool = True
-    refine: bool = False
+    refine: bool = True
     tilt_from_vertical: bool = False
     fit_lateral: bool = False
     manhattan_model_error: bool = False
+
+    @classmethod
+    def accurate(cls, **overrides) -> AttitudeConfig:
+        """The slower, more accurate path: LSD at native resolution, no refinement (BENCHMARKS.md)."""
+        return cls(**{"detector": "lsd", "downscale": 1.0, "refine": False, **overrides})
 
     def __post_init__(self) -> None:
         if self.detector not in ("lsd", "fld"):

@@ -15,7 +15,31 @@ import numpy as np
 
 METHODS = ("lsd", "fld")
 
-_detectors: dict[str, object] = {}
+_detectors: dict[tuple[str, float], object] = {}
+
+# FastLineDetector's straightness tolerance (its ``distance_threshold``), full-resolution px. On an
+# image downscaled by ``s`` it is set to ``s`` times this, so that a segment may deviate from a straight
+# line by the same amount in the input image's pixels whatever the scale: a constant tolerance in the
+# small image lets a segment follow a curved or broken edge ``1 / s`` times further (measured on the
+# KITTI warps of ``bench/attitude.py`` at ``s = 0.5`` with refinement: median pitch / roll errors 0.166 /
+# 0.230 deg with the constant tolerance, 0.092 / 0.136 deg with the scaled one, 150 warps).
+FLD_DISTANCE_PX = 1.414
+
+
+def _detector(method: str, scale: float = 1.0):
+    key = (method, float(scale))
+    det = _detectors.get(key)
+    if det is None:
+        if method == "lsd":
+            det = cv2.createLineSegmentDetector(cv2.LSD_REFINE_STD)
+        elif method == "fld":
+            # Keep short segments too (10 px of the detection image); the caller filters by length in
+            # full-image pixels. No merging: merged segments bridge gaps between different edges.
+            det = cv2.ximgproc.createFastLineDetector(10, FLD_DISTANCE_PX * min(scale, 1.0), 50, 50, 3, False)
+        else:
+            raise ValueError(f"segments: unknown method {method!r}, expected one of {METHODS}")
+        _detectors[key] = det
+    return det
 
 
 def normalize_segments(raw) -> np.ndarray:
@@ -39,20 +63,6 @@ def normalize_segments(raw) -> np.ndarray:
         raise ValueError(f"segments: expected a multiple of 4 values, got shape {arr.shape}")
     arr = arr.reshape(-1, 4)
     return np.ascontiguousarray(arr[np.all(np.isfinite(arr), axis=1)])
-
-
-def _detector(method: str):
-    det = _detectors.get(method)
-    if det is None:
-        if method == "lsd":
-            det = cv2.createLineSegmentDetector(cv2.LSD_REFINE_STD)
-        elif method == "fld":
-            # Keep short segments too; the caller filters by length in full-image pixels.
-            det = cv2.ximgproc.createFastLineDetector(10, 1.414, 50, 50, 3, False)
-        else:
-            raise ValueError(f"segments: unknown method {method!r}, expected one of {METHODS}")
-        _detectors[method] = det
-    return det
 
 
 def gray8(image: np.ndarray) -> np.ndarray:
@@ -122,7 +132,7 @@ def detect_segments(gray_or_bgr: np.ndarray, method: str = "lsd", scale: float =
             # Exact pixel map u' = s u (CONVENTIONS: resizing scales pixel coordinates), as images.resize does.
             M = np.array([[scale, 0.0, 0.0], [0.0, scale, 0.0]])
             gray = cv2.warpAffine(gray, M, (new_w, new_h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-    det = _detector(method)
+    det = _detector(method, scale)
     raw = det.detect(gray)
     if method == "lsd":
         raw = raw[0]
@@ -191,20 +201,24 @@ def refine_segments(
     gray: np.ndarray,
     segments: np.ndarray,
     half_width_px: int = 3,
-    samples: int = 32,
+    step_px: float = 1.0,
+    min_samples: int = 8,
+    max_samples: int = 256,
     iterations: int = 2,
     min_gradient: float = 4.0,
     max_shift_px: float = 3.0,
+    peak: str = "gauss",
 ) -> tuple[np.ndarray, np.ndarray]:
     """Re-fit each segment's line to the image edge at full resolution (sub-pixel).
 
-    For ``samples`` points along the segment, the grey level is read (bilinear) on a profile across
-    it, ``-half_width_px .. +half_width_px`` px along its normal; the directional derivative along the
-    profile peaks at the edge, located to sub-pixel by a parabola through the peak and its two
-    neighbours. A line is fitted to these edge points by total least squares weighted by the peak's
-    gradient, points more than 1 px off are dropped, and it is fitted again; the next iteration reads
-    profiles around the new line (half the width). The segment's end points are projected onto the
-    fitted line. This recovers, at full resolution, what a detector run on a downscaled image lost.
+    At points every ``step_px`` along the segment's inner 90 %, the grey level is read (bilinear) on a
+    profile across it, ``-half_width_px .. +half_width_px`` px along its normal; the derivative along
+    the profile peaks at the edge, located to sub-pixel by a parabola through the peak and its two
+    neighbours (through their logarithms with ``peak="gauss"``: exact for a Gaussian-blurred step).
+    A line is fitted to these edge points by total least squares weighted by the peak's derivative;
+    points more than 1 px off are dropped and it is fitted again. The next iteration reads profiles
+    around the new line, half as wide. The segment's end points are projected onto the fitted line.
+    This gives back, at full resolution, the precision a detection on a downscaled image lost.
 
     Parameters
     ----------
@@ -212,14 +226,17 @@ def refine_segments(
     segments : (N, 4) float64, ``(u0, v0, u1, v1)`` px.
     half_width_px : int
         Half length of the first iteration's profiles, px.
-    samples : int
-        Profiles per segment (evenly spread over its inner 90 %).
+    step_px : float
+        Spacing of the profiles along a segment, px (at least ``min_samples``, at most
+        ``max_samples`` per segment).
     iterations : int
         Re-fits (each around the previous line).
     min_gradient : float
         A profile whose peak derivative is below this (grey levels per px) gives no edge point.
     max_shift_px : float
         A re-fit that moves an end point further than this from the input segment is discarded.
+    peak : {"gauss", "parabola"}
+        Sub-pixel peak interpolation.
 
     Returns
     -------
@@ -231,63 +248,74 @@ def refine_segments(
     refined = np.zeros(n_seg, dtype=bool)
     if n_seg == 0:
         return s0.copy(), refined
+    if peak not in ("gauss", "parabola"):
+        raise ValueError(f"refine_segments: peak must be 'gauss' or 'parabola', got {peak!r}")
     img = np.asarray(gray)
     if img.dtype != np.float32:
         img = img.astype(np.float32)
+    # Flat sample layout: sample k belongs to segment seg[k], at fraction t[k] of its length.
+    length0 = np.hypot(s0[:, 2] - s0[:, 0], s0[:, 3] - s0[:, 1])
+    n_per = np.clip(np.ceil(0.9 * length0 / step_px), min_samples, max_samples).astype(np.intp)
+    seg = np.repeat(np.arange(n_seg), n_per)
+    first = np.cumsum(n_per) - n_per
+    t = 0.05 + 0.9 * (np.arange(len(seg)) - first[seg] + 0.5) / n_per[seg]
     s = s0.copy()
-    t = np.linspace(0.05, 0.95, samples)
     for it in range(max(iterations, 1)):
         R = max(int(round(half_width_px / (2**it))), 1)
         d = s[:, 2:] - s[:, :2]
         length = np.maximum(np.hypot(d[:, 0], d[:, 1]), 1e-9)
         tu = d / length[:, None]  # unit direction (N, 2)
         nu = np.stack([-tu[:, 1], tu[:, 0]], axis=1)  # unit normal
+        nuk = nu[seg]  # (M, 2)
+        pu = s[seg, 0] + t * d[seg, 0]  # (M,)
+        pv = s[seg, 1] + t * d[seg, 1]
         # Profile read at half-integer offsets; their differences are the derivative at integer offsets.
-        offs = np.arange(-R - 0.5, R + 1.0, 1.0)  # (2R + 2,)
-        pu = s[:, None, 0] + t[None, :] * d[:, None, 0]  # (N, S)
-        pv = s[:, None, 1] + t[None, :] * d[:, None, 1]
-        mx = (pu[:, :, None] + offs * nu[:, None, None, 0]).astype(np.float32).reshape(-1, len(offs))
-        my = (pv[:, :, None] + offs * nu[:, None, None, 1]).astype(np.float32).reshape(-1, len(offs))
+        offs = np.arange(-R - 0.5, R + 1.0, 1.0, dtype=np.float32)  # (2R + 2,)
+        mx = pu.astype(np.float32)[:, None] + offs * nuk[:, 0:1].astype(np.float32)
+        my = pv.astype(np.float32)[:, None] + offs * nuk[:, 1:2].astype(np.float32)
         prof = cv2.remap(img, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-        g = np.diff(prof.reshape(n_seg, samples, -1).astype(np.float64), axis=2)  # (N, S, 2R + 1)
-        # The segment's polarity: the sign of its mean derivative across (dark-to-bright or the reverse).
-        pol = np.sign(g.sum(axis=(1, 2)))
+        g = np.diff(prof, axis=1)  # (M, 2R + 1) float32
+        # The segment's polarity: the sign of its summed derivative (dark-to-bright or the reverse).
+        pol = np.sign(np.bincount(seg, weights=g.sum(axis=1), minlength=n_seg))
         pol[pol == 0] = 1.0
-        g = np.maximum(g * pol[:, None, None], 0.0)
-        k = np.clip(np.argmax(g, axis=2), 1, 2 * R - 1)  # interior peak for the parabola
-        gk = np.take_along_axis(g, k[..., None], axis=2)[..., 0]
-        gm = np.take_along_axis(g, (k - 1)[..., None], axis=2)[..., 0]
-        gp = np.take_along_axis(g, (k + 1)[..., None], axis=2)[..., 0]
+        g *= pol[seg, None].astype(np.float32)
+        np.maximum(g, 0.0, out=g)
+        rows = np.arange(len(seg))
+        k = np.clip(np.argmax(g, axis=1), 1, 2 * R - 1)  # interior peak for the parabola
+        gk, gm, gp = g[rows, k], g[rows, k - 1], g[rows, k + 1]
+        strong = gk >= min_gradient
+        g_peak = gk
+        if peak == "gauss":
+            # Parabola through the logarithms: exact for a Gaussian-blurred step, whose derivative
+            # is a Gaussian (a parabola through the raw values is biased by up to ~0.1 px).
+            gk, gm, gp = (np.log(np.maximum(x, 1e-3)) for x in (gk, gm, gp))
         curv = gm - 2.0 * gk + gp
-        ok = (gk >= min_gradient) & (gk >= gm) & (gk >= gp) & (curv < 0)
+        ok = strong & (gk >= gm) & (gk >= gp) & (curv < 0)
         with np.errstate(divide="ignore", invalid="ignore"):
             delta = np.where(ok, 0.5 * (gm - gp) / np.where(curv < 0, curv, -1.0), 0.0)
-        delta = np.clip(delta, -0.5, 0.5)
-        off = (k - R) + delta  # (N, S) px along the normal
-        eu = pu + off * nu[:, None, 0]
-        ev = pv + off * nu[:, None, 1]
-        w = np.where(ok, gk, 0.0)
+        off = (k - R) + np.clip(delta, -0.5, 0.5)  # (M,) px along the normal
+        eu = pu + off * nuk[:, 0]
+        ev = pv + off * nuk[:, 1]
+        w = np.where(ok, g_peak, 0.0).astype(np.float64)
         for _ in range(2):  # weighted TLS fit, then again without the points > 1 px off
-            sw = w.sum(axis=1)
-            good = sw > 0
-            swn = np.where(good, sw, 1.0)
-            cu = (w * eu).sum(axis=1) / swn
-            cv_ = (w * ev).sum(axis=1) / swn
-            du, dv = eu - cu[:, None], ev - cv_[:, None]
-            suu = (w * du * du).sum(axis=1)
-            svv = (w * dv * dv).sum(axis=1)
-            suv = (w * du * dv).sum(axis=1)
+            sw = np.bincount(seg, weights=w, minlength=n_seg)
+            swn = np.where(sw > 0, sw, 1.0)
+            cu = np.bincount(seg, weights=w * eu, minlength=n_seg) / swn
+            cv_ = np.bincount(seg, weights=w * ev, minlength=n_seg) / swn
+            du, dv = eu - cu[seg], ev - cv_[seg]
+            suu = np.bincount(seg, weights=w * du * du, minlength=n_seg)
+            svv = np.bincount(seg, weights=w * dv * dv, minlength=n_seg)
+            suv = np.bincount(seg, weights=w * du * dv, minlength=n_seg)
             ang = 0.5 * np.arctan2(2.0 * suv, suu - svv)
             lu, lv = np.cos(ang), np.sin(ang)
-            resid = np.abs(-lv[:, None] * du + lu[:, None] * dv)
+            resid = np.abs(-lv[seg] * du + lu[seg] * dv)
             w = np.where(resid <= 1.0, w, 0.0)
-        n_pts = (w > 0).sum(axis=1)
-        good = n_pts >= max(4, samples // 4)
+        n_pts = np.bincount(seg, weights=(w > 0).astype(np.float64), minlength=n_seg)
+        good = n_pts >= np.maximum(4, n_per // 4)
         # Project the end points onto the fitted line (direction (lu, lv) through (cu, cv_)).
         new = s.copy()
         for a in (0, 2):
-            pu0, pv0 = s[:, a] - cu, s[:, a + 1] - cv_
-            proj = pu0 * lu + pv0 * lv
+            proj = (s[:, a] - cu) * lu + (s[:, a + 1] - cv_) * lv
             new[:, a] = cu + proj * lu
             new[:, a + 1] = cv_ + proj * lv
         shift = np.maximum(

@@ -26,6 +26,11 @@ def add_parser(subparsers) -> None:
     p.add_argument("--method", choices=("classical", "learned"), default="classical")
     add_intrinsics_args(p)
     g = p.add_argument_group("classical estimator")
+    g.add_argument(
+        "--accurate",
+        action="store_true",
+        help="slower, more accurate path: LSD at native resolution, no refinement (--detector/--downscale override it)",
+    )
     g.add_argument("--detector", choices=("lsd", "fld"), default=None, help="line segment detector")
     g.add_argument("--downscale", type=float, default=None, help="detect segments at this scale (0 < s <= 1)")
     g.add_argument("--seed", type=int, default=0, help="RANSAC seed")
@@ -43,7 +48,7 @@ def _config(args: argparse.Namespace):
     from geomono.attitude import AttitudeConfig
     from geomono.errors import InputError
 
-    cfg = AttitudeConfig(seed=args.seed)
+    cfg = AttitudeConfig.accurate(seed=args.seed) if args.accurate else AttitudeConfig(seed=args.seed)
     if args.detector is not None:
         cfg = replace(cfg, detector=args.detector)
     if args.downscale is not None:

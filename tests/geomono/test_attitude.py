@@ -102,11 +102,13 @@ def test_yud_training_split_horizon_auc(yud_root):
         att = estimate_attitude(read_image(fr.image_path), fr.intr)
         errors.append(horizon_error(att.horizon, fr.horizon, 640, 480))
     assert len(errors) == 51
-    # Measured 0.95 (BENCHMARKS.md); 0.85 catches a broken estimator, a sign or a frame error.
+    # Measured 0.94 (fast default) and 0.95 (accurate path), BENCHMARKS.md;
+    # 0.85 catches a broken estimator, a sign or a frame error.
     assert horizon_auc(errors) > 0.85
 
 
-def test_kitti_warp_recovers_known_rotation(kitti_object_root):
+@pytest.mark.parametrize("config", [AttitudeConfig(), AttitudeConfig.accurate()], ids=["fast", "accurate"])
+def test_kitti_warp_recovers_known_rotation(kitti_object_root, config):
     from geomono.kitti import intrinsics_from_calib
 
     rng = np.random.default_rng(11)
@@ -114,15 +116,22 @@ def test_kitti_warp_recovers_known_rotation(kitti_object_root):
     for stem in ("000001", "000003", "000008"):
         img = read_image(kitti_object_root / "image_2" / f"{stem}.png")
         intr = intrinsics_from_calib(kitti_object_root / "calib" / f"{stem}.txt", img.shape[1], img.shape[0])
-        base = estimate_attitude(img, intr)
+        base = estimate_attitude(img, intr, config)
         assert base.valid
         for _ in range(2):
             dp, dr = np.radians(rng.normal(0, 1.0, 2))
             warped = perturb_image(img, intr.K, R_cam_level_from_angles(dp, dr)).image
-            att = estimate_attitude(warped, intr)
+            att = estimate_attitude(warped, intr, config)
             assert att.valid
             e = recovered_perturbation_error((base.pitch_rad, base.roll_rad), (att.pitch_rad, att.roll_rad), (dp, dr))
             errs.append(np.degrees(np.abs(e)))
     errs = np.array(errs)
     # Tolerance per warp: 0.5 degree (the benchmark reports the distribution over 160 warps).
     assert np.median(errs[:, 0]) < 0.5 and np.median(errs[:, 1]) < 0.5
+
+
+def test_accurate_preset_and_overrides():
+    acc = AttitudeConfig.accurate(seed=5)
+    assert (acc.detector, acc.downscale, acc.refine, acc.seed) == ("lsd", 1.0, False, 5)
+    fast = AttitudeConfig()
+    assert (fast.detector, fast.downscale, fast.refine) == ("fld", 0.5, True)

@@ -6,6 +6,7 @@ from geomono.segments import (
     detect_segments,
     fill_side_mask,
     normalize_segments,
+    refine_segments,
     segment_lengths,
     segment_lines,
 )
@@ -32,7 +33,9 @@ def test_detect_finds_drawn_lines_in_input_pixels(method, scale):
     img = draw_segments(truth, (400, 240), thickness=3)
     segs = detect_segments(img, method, scale)
     assert segs.ndim == 2 and segs.shape[1] == 4 and segs.dtype == np.float64
-    long = segs[segment_lengths(segs) > 100]
+    # At half resolution FLD's straightness tolerance is scaled with the image (segments.FLD_DISTANCE_PX),
+    # so it splits the drawn strokes' pixel staircases into shorter pieces; each must still lie on a line.
+    long = segs[segment_lengths(segs) > (100 if scale == 1.0 else 40)]
     assert len(long) >= 2
     # Every long detection lies along one of the true lines (an edge of the 3 px stroke, blurred).
     lines = segment_lines(truth)
@@ -73,3 +76,72 @@ def test_segment_lines_contain_endpoints():
     np.testing.assert_allclose(np.hypot(lines[:, 0], lines[:, 1]), 1.0)
     for s, l in zip(segs, lines):
         assert abs(l @ [s[0], s[1], 1]) < 1e-9 and abs(l @ [s[2], s[3], 1]) < 1e-9
+
+
+def _edge_image(line: np.ndarray, size=(320, 200), blur_px: float = 1.0, seed: int = 0) -> np.ndarray:
+    """A blurred step edge along the homogeneous ``line`` (dark where ``l . p < 0``), with noise."""
+    import cv2
+
+    w, h = size
+    u, v = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
+    dist = line[0] * u + line[1] * v + line[2]
+    # Supersampled step: the pixel's covered fraction, then a Gaussian blur (an optical edge).
+    img = 60.0 + 120.0 * np.clip(dist + 0.5, 0.0, 1.0)
+    img = cv2.GaussianBlur(img, (0, 0), blur_px)
+    img += np.random.default_rng(seed).normal(0.0, 2.0, img.shape)
+    return np.clip(img, 0, 255).astype(np.uint8)
+
+
+def _endpoint_error(segs: np.ndarray, line: np.ndarray) -> np.ndarray:
+    ends = np.concatenate([segs[:, :2], segs[:, 2:]], axis=0)
+    return np.abs(ends @ line[:2] + line[2])
+
+
+@pytest.mark.parametrize("angle_deg", [0.0, 3.0, 31.0, 88.5])
+def test_refine_recovers_a_known_edge_line(angle_deg):
+    a = np.radians(angle_deg)
+    n = np.array([-np.sin(a), np.cos(a)])
+    c = np.array([160.3, 100.7])
+    line = np.array([n[0], n[1], -n @ c])
+    img = _edge_image(line)
+    # A coarse segment 1.2 px off the edge and 0.4 degrees off its direction (a half-resolution detection).
+    b = np.radians(0.4)
+    t_off = np.array([np.cos(a + b), np.sin(a + b)])
+    p0, p1 = c + 1.2 * n - 70 * t_off, c + 1.2 * n + 70 * t_off
+    coarse = np.array([[*p0, *p1]])
+    refined, ok = refine_segments(img, coarse)
+    assert ok.all()
+    err_coarse = _endpoint_error(coarse, line).max()
+    err_refined = _endpoint_error(refined, line).max()
+    assert err_coarse > 0.6
+    assert err_refined < 0.08, (err_coarse, err_refined)
+    # The end points stay where the segment was, projected onto the edge.
+    assert np.hypot(*(refined[0, :2] - p0)) < 2.0 and np.hypot(*(refined[0, 2:] - p1)) < 2.0
+
+
+def test_refine_beats_half_resolution_detection():
+    a = np.radians(12.0)
+    n = np.array([-np.sin(a), np.cos(a)])
+    c = np.array([161.37, 98.21])
+    line = np.array([n[0], n[1], -n @ c])
+    img = _edge_image(line, seed=3)
+    coarse = detect_segments(img, "fld", 0.5)
+    coarse = coarse[segment_lengths(coarse) > 60]
+    assert len(coarse) >= 1
+    refined, ok = refine_segments(img, coarse)
+    assert ok.all()
+    err_coarse = np.median(_endpoint_error(coarse, line))
+    err_refined = np.median(_endpoint_error(refined, line))
+    assert err_refined < 0.1 and err_refined < 0.5 * err_coarse, (err_coarse, err_refined)
+
+
+def test_refine_leaves_segments_without_an_edge():
+    img = np.full((100, 100), 128, np.uint8)
+    segs = np.array([[10.0, 50.0, 90.0, 50.0]])
+    out, ok = refine_segments(img, segs)
+    assert not ok.any()
+    np.testing.assert_array_equal(out, segs)
+    empty, ok0 = refine_segments(img, np.zeros((0, 4)))
+    assert empty.shape == (0, 4) and ok0.shape == (0,)
+    with pytest.raises(ValueError):
+        refine_segments(img, segs, peak="cubic")
