@@ -5,7 +5,12 @@ Tables
 2. KITTI frames of ../shared/data (those with a calib), each warped by ``perturb_image`` with pitch,
    roll ~ N(0, 1 degree), 10 seeded draws a frame: error of the rotation recovered as
    "estimate on the warped frame minus estimate on the original" (median, p90; pitch, roll).
-3. Median time per KITTI frame, one process, after warm-up, native resolution.
+3. Time per KITTI frame (median and minimum), one process, after warm-up, native resolution.
+4. Time per 1280x720 dashcam still (geomono only), the frame size of ``geomono run``'s video case.
+
+geomono runs twice: its default (accurate) path, LSD at native resolution, and
+``AttitudeConfig.fast()`` (FLD at half resolution + full-resolution refinement of every segment).
+``--detector`` / ``--downscale`` override both (and then they differ only in ``refine``).
 
 Both methods get the same K. The peer's three vanishing directions are turned into pitch and roll by
 the same rule as ours (the direction closest to the image's y axis is the vertical; the horizon is
@@ -21,6 +26,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import platform
 import sys
 import time
@@ -113,10 +119,9 @@ class Peer:
 class Ours:
     """geomono's classical estimator."""
 
-    name = "geomono classical"
-
-    def __init__(self, config: AttitudeConfig | None = None):
+    def __init__(self, config: AttitudeConfig | None = None, name: str = "geomono default"):
         self.config = config or AttitudeConfig()
+        self.name = name
 
     def __call__(self, image, intr):
         """``(pitch, roll, horizon, time_ms)`` of one image; None angles when invalid."""
@@ -205,29 +210,61 @@ def bench_kitti(methods, root: Path, draws: int, sigma_deg: float, seed: int):
     return res, times
 
 
+def _median_min(ts) -> dict:
+    return {"median_ms": float(np.median(ts)), "min_ms": float(np.min(ts)), "n": len(ts)}
+
+
 def bench_time(methods, root: Path, repeats: int = 3):
-    """Median time per native-resolution KITTI frame after one warm-up pass."""
+    """Time per native-resolution KITTI frame after one warm-up pass: median and minimum, ms."""
     frames = list(kitti_frames(root))
     for m in methods:  # warm-up
         m(frames[0][1], frames[0][2])
     res = {}
     for m in methods:
         ts = [m(img, intr)[3] for _ in range(repeats) for _, img, intr in frames]
-        res[m.name] = float(np.median(ts))
-    # The floor under our time: the segment detector alone, on the same frames.
+        res[m.name] = _median_min(ts)
+    # The floor under our times: the segment detector alone, on the same frames.
     import cv2
 
     from geomono.segments import detect_segments
 
-    cfg = methods[0].config
-    ts = []
-    for _ in range(repeats):
-        for _, img, _ in frames:
-            gray = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
-            t0 = time.perf_counter()
-            detect_segments(gray, cfg.detector, cfg.downscale)
-            ts.append((time.perf_counter() - t0) * 1000)
-    res[f"  of which {cfg.detector} segments"] = float(np.median(ts))
+    for m in methods:
+        cfg = getattr(m, "config", None)
+        if cfg is None:
+            continue
+        ts = []
+        for _ in range(repeats):
+            for _, img, _ in frames:
+                gray = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+                t0 = time.perf_counter()
+                detect_segments(gray, cfg.detector, cfg.downscale)
+                ts.append((time.perf_counter() - t0) * 1000)
+        res[f"  of which {cfg.detector} x{cfg.downscale:g}"] = _median_min(ts)
+    return res
+
+
+def dashcam_frames(root: Path):
+    """The 1280x720 stills of udacity_advanced_lane_lines with the chessboard intrinsics of data/README.md."""
+    from geomono.camera import Intrinsics
+
+    for path in sorted((root / "dashcam" / "udacity_advanced_lane_lines" / "test_images").glob("*.jpg")):
+        img = read_image(path)
+        h, w = img.shape[:2]
+        yield path.stem, img, Intrinsics(1156.0, 1156.0, 671.0, 389.0, w, h)
+
+
+def bench_time_720p(methods, data: Path, repeats: int = 5):
+    """Time per 1280x720 dashcam frame (``geomono run``'s video case), geomono only, after warm-up."""
+    frames = list(dashcam_frames(data))
+    if not frames:
+        return {}
+    res = {}
+    for m in methods:
+        if not isinstance(m, Ours):
+            continue
+        m(frames[0][1], frames[0][2])
+        ts = [m(img, intr)[3] for _ in range(repeats) for _, img, intr in frames]
+        res[m.name] = _median_min(ts)
     return res
 
 
@@ -269,6 +306,8 @@ def main(argv=None) -> int:
     ap.add_argument("--plot", help="write a PNG of the error distributions here")
     ap.add_argument("--time-only", action="store_true", help="table (3) only")
     ap.add_argument("--no-peer", action="store_true", help="run geomono only (the peer is slow)")
+    ap.add_argument("--no-fast", action="store_true", help="skip geomono's fast path (AttitudeConfig.fast())")
+    ap.add_argument("--threads", type=int, default=None, help="cv2.setNumThreads(N) first")
     ap.add_argument("--detector", default=None, help="override AttitudeConfig.detector")
     ap.add_argument("--downscale", type=float, default=None, help="override AttitudeConfig.downscale")
     args = ap.parse_args(argv)
@@ -278,14 +317,33 @@ def main(argv=None) -> int:
         kw["detector"] = args.detector
     if args.downscale:
         kw["downscale"] = args.downscale
-    methods = [Ours(AttitudeConfig(**kw))]
+    if args.threads is not None:
+        import cv2
+
+        cv2.setNumThreads(args.threads)
+    methods = [Ours(AttitudeConfig(**kw), "geomono default")]
+    if not args.no_fast:
+        methods.append(Ours(AttitudeConfig.fast(**kw), "geomono fast"))
     if not args.no_peer:
         methods.append(Peer(seed=args.seed))
 
-    time_res = bench_time(methods, data / "kitti_object" / "training")
-    if args.time_only:
+    def print_times(time_res, time_720):
+        print(f"{'method':<24} {'median':>9} {'min':>9}   (ms per frame)")
         for name, t in time_res.items():
-            print(f"{name:<20} {t:>8.1f} ms")
+            print(f"{name:<24} {t['median_ms']:>9.1f} {t['min_ms']:>9.1f}")
+        if time_720:
+            print("\n(4) time per 1280x720 dashcam frame (udacity_advanced_lane_lines stills, after warm-up)")
+            for name, t in time_720.items():
+                print(
+                    f"{name:<24} {t['median_ms']:>9.1f} {t['min_ms']:>9.1f}   ({1000 / t['median_ms']:.0f} fps median)"
+                )
+
+    time_res = bench_time(methods, data / "kitti_object" / "training")
+    time_720 = bench_time_720p(methods, data)
+    if args.time_only:
+        print(f"load average {os.getloadavg()[0]:.2f} {os.getloadavg()[1]:.2f} {os.getloadavg()[2]:.2f}")
+        print("(3) time per KITTI frame (native 1242x375, after warm-up, one process)")
+        print_times(time_res, time_720)
         return 0
     yud_res = bench_yud(methods, data / "yud")
     kitti_res, _ = bench_kitti(methods, data / "kitti_object" / "training", args.draws, args.sigma_deg, args.seed)
@@ -311,14 +369,22 @@ def main(argv=None) -> int:
             f"{name:<20} {r['pitch_median_deg']:>10.3f} {r['pitch_p90_deg']:>10.3f} "
             f"{r['roll_median_deg']:>10.3f} {r['roll_p90_deg']:>10.3f} {r['failures']:>9d}"
         )
-    print("\n(3) median time per KITTI frame (native resolution, after warm-up, one process)")
-    for name, t in time_res.items():
-        print(f"{name:<20} {t:>8.1f} ms")
+    print("\n(3) time per KITTI frame (native 1242x375, after warm-up, one process)")
+    print_times(time_res, time_720)
+    print(f"load average at the end {os.getloadavg()[0]:.2f} {os.getloadavg()[1]:.2f} {os.getloadavg()[2]:.2f}")
     if args.plot:
         plot(yud_res, kitti_res, args.plot)
     if args.json:
         Path(args.json).write_text(
-            json.dumps({"yud": yud_res, "kitti": kitti_res, "time_ms": time_res, "config": str(methods[0].config)})
+            json.dumps(
+                {
+                    "yud": yud_res,
+                    "kitti": kitti_res,
+                    "time_ms": time_res,
+                    "time_720p_ms": time_720,
+                    "config": str(methods[0].config),
+                }
+            )
         )
     return 0
 

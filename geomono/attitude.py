@@ -115,9 +115,10 @@ class AttitudeConfig:
     Attributes
     ----------
     detector : {"lsd", "fld"}
-        Line segment detector (:func:`geomono.segments.detect_segments`). The default (fast path) is
-        FastLineDetector on the half-resolution image with every kept segment refined at full
-        resolution; :meth:`accurate` gives the slower LSD path (times and errors of both in BENCHMARKS.md).
+        Line segment detector (:func:`geomono.segments.detect_segments`). The default is LSD at native
+        resolution (the accurate path); :meth:`fast` is FastLineDetector on the half-resolution image
+        with every kept segment refined at full resolution, about 4 times faster and at the edge of the
+        accuracy targets (times and errors of both in BENCHMARKS.md).
     downscale : float
         Detect segments on the image resized by this factor (0 < downscale <= 1); segments are mapped
         back to full-resolution pixels, ``K`` is never changed.
@@ -160,8 +161,8 @@ class AttitudeConfig:
         Manhattan). Worse on KITTI warps (median pitch error 0.23 vs 0.05 deg, BENCHMARKS.md).
     """
 
-    detector: str = "fld"
-    downscale: float = 0.5
+    detector: str = "lsd"
+    downscale: float = 1.0
     min_length_frac: float = 0.015
     max_segments: int = 800
     ransac_iterations: int = 512
@@ -176,15 +177,20 @@ class AttitudeConfig:
     pitch_prior_deg: float | None = None
     pitch_prior_std_deg: float = 1.0
     mask_fill: bool = True
-    refine: bool = True
+    refine: bool = False
     tilt_from_vertical: bool = False
     fit_lateral: bool = False
     manhattan_model_error: bool = False
 
     @classmethod
     def accurate(cls, **overrides) -> AttitudeConfig:
-        """The slower, more accurate path: LSD at native resolution, no refinement (BENCHMARKS.md)."""
+        """The slower, more accurate path (the default): LSD at native resolution, no refinement."""
         return cls(**{"detector": "lsd", "downscale": 1.0, "refine": False, **overrides})
+
+    @classmethod
+    def fast(cls, **overrides) -> AttitudeConfig:
+        """The fast path: FLD at half resolution, segments refined at full resolution (BENCHMARKS.md)."""
+        return cls(**{"detector": "fld", "downscale": 0.5, "refine": True, **overrides})
 
     def __post_init__(self) -> None:
         if self.detector not in ("lsd", "fld"):

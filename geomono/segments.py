@@ -215,9 +215,11 @@ def refine_segments(
     profile across it, ``-half_width_px .. +half_width_px`` px along its normal; the derivative along
     the profile peaks at the edge, located to sub-pixel by a parabola through the peak and its two
     neighbours (through their logarithms with ``peak="gauss"``: exact for a Gaussian-blurred step).
-    A line is fitted to these edge points by total least squares weighted by the peak's derivative;
-    points more than 1 px off are dropped and it is fitted again. The next iteration reads profiles
-    around the new line, half as wide. The segment's end points are projected onto the fitted line.
+    A line ``b = alpha + beta a`` (``a`` along the segment, ``b`` across it, px) is fitted to these
+    edge points by least squares weighted by the peak's derivative (to first order in the small
+    correction angle, the total least squares line); points more than 1 px off are dropped and it is
+    fitted again. The next iteration reads profiles around the new line, half as wide. The end points
+    keep their positions along the segment and move onto the fitted line.
     This gives back, at full resolution, the precision a detection on a downscaled image lost.
 
     Parameters
@@ -253,71 +255,74 @@ def refine_segments(
     img = np.asarray(gray)
     if img.dtype != np.float32:
         img = img.astype(np.float32)
-    # Flat sample layout: sample k belongs to segment seg[k], at fraction t[k] of its length.
+    # Flat sample layout: the n_per[i] samples of segment i are contiguous, at fractions t of its length.
     length0 = np.hypot(s0[:, 2] - s0[:, 0], s0[:, 3] - s0[:, 1])
     n_per = np.clip(np.ceil(0.9 * length0 / step_px), min_samples, max_samples).astype(np.intp)
     seg = np.repeat(np.arange(n_seg), n_per)
     first = np.cumsum(n_per) - n_per
-    t = 0.05 + 0.9 * (np.arange(len(seg)) - first[seg] + 0.5) / n_per[seg]
+    t = 0.05 + 0.9 * (np.arange(len(seg)) - first[seg] + 0.5) / n_per[seg] - 0.5  # in [-0.45, 0.45]
+    rows = np.arange(len(seg))
     s = s0.copy()
     for it in range(max(iterations, 1)):
         R = max(int(round(half_width_px / (2**it))), 1)
+        mid = 0.5 * (s[:, :2] + s[:, 2:])
         d = s[:, 2:] - s[:, :2]
         length = np.maximum(np.hypot(d[:, 0], d[:, 1]), 1e-9)
         tu = d / length[:, None]  # unit direction (N, 2)
         nu = np.stack([-tu[:, 1], tu[:, 0]], axis=1)  # unit normal
-        nuk = nu[seg]  # (M, 2)
-        pu = s[seg, 0] + t * d[seg, 0]  # (M,)
-        pv = s[seg, 1] + t * d[seg, 1]
+        a = t * length[seg]  # (M,) px along the segment from its midpoint
+        pu = (mid[seg, 0] + a * tu[seg, 0]).astype(np.float32)
+        pv = (mid[seg, 1] + a * tu[seg, 1]).astype(np.float32)
         # Profile read at half-integer offsets; their differences are the derivative at integer offsets.
         offs = np.arange(-R - 0.5, R + 1.0, 1.0, dtype=np.float32)  # (2R + 2,)
-        mx = pu.astype(np.float32)[:, None] + offs * nuk[:, 0:1].astype(np.float32)
-        my = pv.astype(np.float32)[:, None] + offs * nuk[:, 1:2].astype(np.float32)
-        prof = cv2.remap(img, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-        g = np.diff(prof, axis=1)  # (M, 2R + 1) float32
+        nus = nu[seg].astype(np.float32)
+        prof = cv2.remap(
+            img,
+            pu[:, None] + offs * nus[:, :1],
+            pv[:, None] + offs * nus[:, 1:],
+            cv2.INTER_LINEAR,
+            borderMode=cv2.BORDER_REPLICATE,
+        )
+        g = prof[:, 1:] - prof[:, :-1]  # (M, 2R + 1) float32
         # The segment's polarity: the sign of its summed derivative (dark-to-bright or the reverse).
-        pol = np.sign(np.bincount(seg, weights=g.sum(axis=1), minlength=n_seg))
-        pol[pol == 0] = 1.0
-        g *= pol[seg, None].astype(np.float32)
-        np.maximum(g, 0.0, out=g)
-        rows = np.arange(len(seg))
+        pol = np.where(np.add.reduceat(g.sum(axis=1), first) < 0, -1.0, 1.0).astype(np.float32)
+        g *= pol[seg, None]
         k = np.clip(np.argmax(g, axis=1), 1, 2 * R - 1)  # interior peak for the parabola
         gk, gm, gp = g[rows, k], g[rows, k - 1], g[rows, k + 1]
-        strong = gk >= min_gradient
-        g_peak = gk
+        ok = (gk >= min_gradient) & (gk >= gm) & (gk >= gp)
+        w = np.where(ok, gk, 0.0).astype(np.float64)
         if peak == "gauss":
             # Parabola through the logarithms: exact for a Gaussian-blurred step, whose derivative
             # is a Gaussian (a parabola through the raw values is biased by up to ~0.1 px).
             gk, gm, gp = (np.log(np.maximum(x, 1e-3)) for x in (gk, gm, gp))
         curv = gm - 2.0 * gk + gp
-        ok = strong & (gk >= gm) & (gk >= gp) & (curv < 0)
+        ok &= curv < 0
         with np.errstate(divide="ignore", invalid="ignore"):
-            delta = np.where(ok, 0.5 * (gm - gp) / np.where(curv < 0, curv, -1.0), 0.0)
-        off = (k - R) + np.clip(delta, -0.5, 0.5)  # (M,) px along the normal
-        eu = pu + off * nuk[:, 0]
-        ev = pv + off * nuk[:, 1]
-        w = np.where(ok, g_peak, 0.0).astype(np.float64)
-        for _ in range(2):  # weighted TLS fit, then again without the points > 1 px off
-            sw = np.bincount(seg, weights=w, minlength=n_seg)
-            swn = np.where(sw > 0, sw, 1.0)
-            cu = np.bincount(seg, weights=w * eu, minlength=n_seg) / swn
-            cv_ = np.bincount(seg, weights=w * ev, minlength=n_seg) / swn
-            du, dv = eu - cu[seg], ev - cv_[seg]
-            suu = np.bincount(seg, weights=w * du * du, minlength=n_seg)
-            svv = np.bincount(seg, weights=w * dv * dv, minlength=n_seg)
-            suv = np.bincount(seg, weights=w * du * dv, minlength=n_seg)
-            ang = 0.5 * np.arctan2(2.0 * suv, suu - svv)
-            lu, lv = np.cos(ang), np.sin(ang)
-            resid = np.abs(-lv[seg] * du + lu[seg] * dv)
-            w = np.where(resid <= 1.0, w, 0.0)
-        n_pts = np.bincount(seg, weights=(w > 0).astype(np.float64), minlength=n_seg)
-        good = n_pts >= np.maximum(4, n_per // 4)
-        # Project the end points onto the fitted line (direction (lu, lv) through (cu, cv_)).
-        new = s.copy()
-        for a in (0, 2):
-            proj = (s[:, a] - cu) * lu + (s[:, a + 1] - cv_) * lv
-            new[:, a] = cu + proj * lu
-            new[:, a + 1] = cv_ + proj * lv
+            delta = np.where(ok, 0.5 * (gm - gp) / np.where(ok, curv, -1.0), 0.0)
+        b = (k - R) + np.clip(delta, -0.5, 0.5)  # (M,) px along the normal: the edge points (a, b)
+        w[~ok] = 0.0
+        # Weighted least squares line b = alpha + beta a in the segment's own frame (the correction
+        # is a small angle, so this is the total least squares fit to first order); then again
+        # without the points more than 1 px off.
+        for _ in range(2):
+            wa = w * a
+            S = np.add.reduceat(np.stack([w, wa, w * b, wa * a, wa * b], axis=1), first, axis=0)
+            sw, sa, sb, saa, sab = S.T
+            det = sw * saa - sa * sa
+            good = (sw > 0) & (det > 1e-9 * np.maximum(sw * saa, 1e-30))
+            det = np.where(good, det, 1.0)
+            beta = np.where(good, (sw * sab - sa * sb) / det, 0.0)
+            alpha = np.where(good, (sb - beta * sa) / np.where(sw > 0, sw, 1.0), 0.0)
+            w = np.where(np.abs(b - alpha[seg] - beta[seg] * a) <= 1.0, w, 0.0)
+        n_pts = np.add.reduceat((w > 0).astype(np.intp), first)
+        good &= n_pts >= np.maximum(4, n_per // 4)
+        # New end points: the old ones' positions along the segment, moved onto the fitted line.
+        new = np.empty_like(s)
+        for col, half in ((0, -0.5), (2, 0.5)):
+            ae = half * length
+            be = alpha + beta * ae
+            new[:, col] = mid[:, 0] + ae * tu[:, 0] + be * nu[:, 0]
+            new[:, col + 1] = mid[:, 1] + ae * tu[:, 1] + be * nu[:, 1]
         shift = np.maximum(
             np.hypot(new[:, 0] - s0[:, 0], new[:, 1] - s0[:, 1]), np.hypot(new[:, 2] - s0[:, 2], new[:, 3] - s0[:, 3])
         )

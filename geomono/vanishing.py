@@ -82,7 +82,7 @@ def lift_segments(segments: np.ndarray, K: np.ndarray) -> SegmentRays:
     normals = lines @ K  # (K^T l)^T = l^T K
     normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), _EPS)
     mid_px = np.stack([(segs[:, 0] + segs[:, 2]) / 2, (segs[:, 1] + segs[:, 3]) / 2, np.ones(len(segs))], axis=1)
-    mids = np.linalg.solve(K, mid_px.T).T
+    mids = mid_px @ np.linalg.inv(K).T
     mids /= np.linalg.norm(mids, axis=1, keepdims=True)
     return SegmentRays(normals, mids, segment_lengths(segs))
 
@@ -301,7 +301,7 @@ def refine_rotation(
         g = (J * wr[:, None]).T @ r
         dw = -np.linalg.lstsq(H, g, rcond=1e-10)[0]
         R = R @ exp_so3(dw)
-        if np.linalg.norm(dw) < 1e-10:
+        if np.linalg.norm(dw) < 1e-8:  # 6e-7 degrees: converged
             break
     dof = max(len(r) - 3, 1)
     sigma2 = float(np.sum(wr * r * r) / np.sum(wr) * len(r) / dof)

@@ -27,9 +27,10 @@ def add_parser(subparsers) -> None:
     add_intrinsics_args(p)
     g = p.add_argument_group("classical estimator")
     g.add_argument(
-        "--accurate",
+        "--fast",
         action="store_true",
-        help="slower, more accurate path: LSD at native resolution, no refinement (--detector/--downscale override it)",
+        help="fast path: FLD at half resolution + full-resolution refinement, ~4x faster, slightly less accurate "
+        "(--detector/--downscale override it)",
     )
     g.add_argument("--detector", choices=("lsd", "fld"), default=None, help="line segment detector")
     g.add_argument("--downscale", type=float, default=None, help="detect segments at this scale (0 < s <= 1)")
@@ -48,7 +49,7 @@ def _config(args: argparse.Namespace):
     from geomono.attitude import AttitudeConfig
     from geomono.errors import InputError
 
-    cfg = AttitudeConfig.accurate(seed=args.seed) if args.accurate else AttitudeConfig(seed=args.seed)
+    cfg = AttitudeConfig.fast(seed=args.seed) if args.fast else AttitudeConfig(seed=args.seed)
     if args.detector is not None:
         cfg = replace(cfg, detector=args.detector)
     if args.downscale is not None:

@@ -102,12 +102,12 @@ def test_yud_training_split_horizon_auc(yud_root):
         att = estimate_attitude(read_image(fr.image_path), fr.intr)
         errors.append(horizon_error(att.horizon, fr.horizon, 640, 480))
     assert len(errors) == 51
-    # Measured 0.94 (fast default) and 0.95 (accurate path), BENCHMARKS.md;
+    # Measured 0.952 (BENCHMARKS.md);
     # 0.85 catches a broken estimator, a sign or a frame error.
     assert horizon_auc(errors) > 0.85
 
 
-@pytest.mark.parametrize("config", [AttitudeConfig(), AttitudeConfig.accurate()], ids=["fast", "accurate"])
+@pytest.mark.parametrize("config", [AttitudeConfig(), AttitudeConfig.fast()], ids=["default", "fast"])
 def test_kitti_warp_recovers_known_rotation(kitti_object_root, config):
     from geomono.kitti import intrinsics_from_calib
 
@@ -130,8 +130,22 @@ def test_kitti_warp_recovers_known_rotation(kitti_object_root, config):
     assert np.median(errs[:, 0]) < 0.5 and np.median(errs[:, 1]) < 0.5
 
 
-def test_accurate_preset_and_overrides():
+def test_presets_and_overrides():
     acc = AttitudeConfig.accurate(seed=5)
     assert (acc.detector, acc.downscale, acc.refine, acc.seed) == ("lsd", 1.0, False, 5)
-    fast = AttitudeConfig()
-    assert (fast.detector, fast.downscale, fast.refine) == ("fld", 0.5, True)
+    assert AttitudeConfig.accurate() == AttitudeConfig()
+    fast = AttitudeConfig.fast(ransac_iterations=64)
+    assert (fast.detector, fast.downscale, fast.refine, fast.ransac_iterations) == ("fld", 0.5, True, 64)
+
+
+def test_fast_path_yud_horizon_auc(yud_root):
+    from geomono import yud
+
+    errors = [
+        horizon_error(
+            estimate_attitude(read_image(fr.image_path), fr.intr, AttitudeConfig.fast()).horizon, fr.horizon, 640, 480
+        )
+        for fr in yud.iter_frames(yud_root, "train")
+    ]
+    # Measured 0.946 (BENCHMARKS.md); 0.85 catches a broken fast path.
+    assert len(errors) == 51 and horizon_auc(errors) > 0.85

@@ -79,3 +79,14 @@ def test_learned_method_needs_weights(cli, tmp_path):
         assert r.returncode == 1 and "learned" in r.stderr and "Traceback" not in r.stderr
     else:
         assert r.returncode == 0
+
+
+def test_fast_flag_gives_close_angles(cli, kitti_object_root, tmp_path):
+    img = kitti_object_root / "image_2" / "000001.png"
+    calib = kitti_object_root / "calib" / "000001.txt"
+    default = records(cli("attitude", img, "--calib", calib).stdout)[0]
+    fast = records(cli("attitude", img, "--calib", calib, "--fast").stdout)[0]
+    assert default["valid"] and fast["valid"]
+    # Two estimators of the same frame: within a degree of each other (BENCHMARKS.md: both near 0.1 deg
+    # recovered-rotation error on KITTI warps).
+    assert abs(default["pitch_deg"] - fast["pitch_deg"]) < 1.0 and abs(default["roll_deg"] - fast["roll_deg"]) < 1.0
