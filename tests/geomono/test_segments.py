@@ -27,7 +27,7 @@ def test_normalize_drops_nan_rows():
 
 
 @pytest.mark.parametrize("method", ["lsd", "fld"])
-@pytest.mark.parametrize("scale", [1.0, 0.5])
+@pytest.mark.parametrize("scale", [1.0, 0.75, 0.5])
 def test_detect_finds_drawn_lines_in_input_pixels(method, scale):
     truth = np.array([[40.0, 50.0, 300.0, 60.0], [100.0, 200.0, 110.0, 20.0]])
     img = draw_segments(truth, (400, 240), thickness=3)

@@ -93,3 +93,19 @@ def test_failures_carry_reasons():
     rays = lift_segments(np.array([[0.0, 0.0, 10.0, 10.0]]), K_KITTI)
     vr = estimate_manhattan(rays, np.random.default_rng(0))
     assert not vr.success and "too few" in vr.reason
+
+
+def test_squared_scoring_matches_residuals():
+    """The float32 scoring path gives the squared residuals of the float64 one."""
+    rng = np.random.default_rng(2)
+    segs, _ = manhattan_segments(rng, 0.05, -0.03, 0.2)
+    rays = lift_segments(segs, K_KITTI)
+    model = ManhattanModel()
+    samples = rng.integers(0, len(rays), size=(64, 3))
+    params, ok = model.estimate_batch(rays, samples)
+    params = params[ok]
+    r = model.residuals_batch(params, rays)
+    r2 = model.squared_residuals_batch(params, rays)
+    assert r2.shape == r.shape and r2.dtype == np.float32
+    finite = np.isfinite(r) & (r < 1.0)
+    np.testing.assert_allclose(r2[finite], r[finite] ** 2, rtol=2e-3, atol=1e-7)
