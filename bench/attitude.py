@@ -243,6 +243,52 @@ def bench_time(methods, root: Path, repeats: int = 3):
     return res
 
 
+def bench_stages(config: AttitudeConfig, root: Path, repeats: int = 4) -> dict:
+    """Per-stage times of ``estimate_attitude``'s pipeline on the KITTI frames, ms (median, min).
+
+    The stages are called one by one as ``estimate_attitude`` calls them: grey conversion, segment
+    detection, length and fill filtering, refinement (when ``config.refine``), lifting through ``K``,
+    and the Manhattan fit (RANSAC + refinement).
+    """
+    from geomono.segments import detect_segments, fill_side_mask, gray8, refine_segments, segment_lengths
+    from geomono.vanishing import estimate_manhattan, lift_segments
+
+    frames = list(kitti_frames(root))
+    times: dict[str, list[float]] = {}
+
+    def tick(name: str, t0: float) -> float:
+        t1 = time.perf_counter()
+        times.setdefault(name, []).append((t1 - t0) * 1000)
+        return t1
+
+    for _ in range(repeats):
+        for _, img, intr in frames:
+            t = time.perf_counter()
+            gray = gray8(img)
+            t = tick("grey", t)
+            segs = detect_segments(gray, config.detector, config.downscale)
+            t = tick("detect", t)
+            keep = segment_lengths(segs) >= config.min_length_frac * math.hypot(*gray.shape)
+            keep[keep] = ~fill_side_mask(gray, segs[keep])
+            segs = segs[keep]
+            t = tick("filter", t)
+            if config.refine:
+                segs = refine_segments(gray, segs)[0]
+                t = tick("refine", t)
+            rays = lift_segments(segs, intr.K)
+            t = tick("lift", t)
+            estimate_manhattan(
+                rays,
+                np.random.default_rng(config.seed),
+                max_hypotheses=config.ransac_iterations,
+                min_hypotheses=config.ransac_min_iterations,
+                ransac_segments=config.ransac_segments,
+                fit_lateral=config.fit_lateral,
+            )
+            tick("manhattan", t)
+    return {k: _median_min(v) for k, v in times.items()}
+
+
 def dashcam_frames(root: Path):
     """The 1280x720 stills of udacity_advanced_lane_lines with the chessboard intrinsics of data/README.md."""
     from geomono.camera import Intrinsics
@@ -308,6 +354,7 @@ def main(argv=None) -> int:
     ap.add_argument("--no-peer", action="store_true", help="run geomono only (the peer is slow)")
     ap.add_argument("--no-fast", action="store_true", help="skip geomono's fast path (AttitudeConfig.fast())")
     ap.add_argument("--threads", type=int, default=None, help="cv2.setNumThreads(N) first")
+    ap.add_argument("--stages", action="store_true", help="with --time-only: time each stage of the pipeline")
     ap.add_argument("--detector", default=None, help="override AttitudeConfig.detector")
     ap.add_argument("--downscale", type=float, default=None, help="override AttitudeConfig.downscale")
     args = ap.parse_args(argv)
@@ -344,6 +391,14 @@ def main(argv=None) -> int:
         print(f"load average {os.getloadavg()[0]:.2f} {os.getloadavg()[1]:.2f} {os.getloadavg()[2]:.2f}")
         print("(3) time per KITTI frame (native 1242x375, after warm-up, one process)")
         print_times(time_res, time_720)
+        if args.stages:
+            for m in methods:
+                if isinstance(m, Ours):
+                    st = bench_stages(m.config, data / "kitti_object" / "training")
+                    print(
+                        f"stages of {m.name} (median / min ms): "
+                        + ", ".join(f"{k} {v['median_ms']:.1f} / {v['min_ms']:.1f}" for k, v in st.items())
+                    )
         return 0
     yud_res = bench_yud(methods, data / "yud")
     kitti_res, _ = bench_kitti(methods, data / "kitti_object" / "training", args.draws, args.sigma_deg, args.seed)
