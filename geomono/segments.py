@@ -101,7 +101,10 @@ def detect_segments(gray_or_bgr: np.ndarray, method: str = "lsd", scale: float =
         (Lee et al., ICRA 2014).
     scale : float
         Detect on the image resized by ``scale`` (``0 < scale <= 1`` for speed), then map the
-        segments back with ``u = u' / scale``.
+        segments back with ``u = u' / scale``. ``0.5`` is one Gaussian pyramid step (``cv2.pyrDown``),
+        other reductions are a Gaussian low-pass then an exact affine resampling. FLD's straightness
+        tolerance is scaled along (``FLD_DISTANCE_PX``). For full-resolution precision follow with
+        :func:`refine_segments`.
 
     Returns
     -------
