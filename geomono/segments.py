@@ -200,6 +200,18 @@ def fill_side_mask(gray: np.ndarray, segments: np.ndarray, offset_px: float = 2.
     return flagged
 
 
+def _argmax_rows(g: np.ndarray) -> np.ndarray:
+    """``np.argmax(g, axis=1)`` (first maximum) for a narrow ``(M, P)`` array, column by column (faster)."""
+    best = g[:, 0].copy()
+    k = np.zeros(len(g), dtype=np.intp)
+    for j in range(1, g.shape[1]):
+        col = g[:, j]
+        upd = col > best
+        best[upd] = col[upd]
+        k[upd] = j
+    return k
+
+
 def refine_segments(
     gray: np.ndarray,
     segments: np.ndarray,
@@ -290,7 +302,7 @@ def refine_segments(
         # The segment's polarity: the sign of its summed derivative (dark-to-bright or the reverse).
         pol = np.where(np.add.reduceat(g.sum(axis=1), first) < 0, -1.0, 1.0).astype(np.float32)
         g *= pol[seg, None]
-        k = np.clip(np.argmax(g, axis=1), 1, 2 * R - 1)  # interior peak for the parabola
+        k = np.clip(_argmax_rows(g), 1, 2 * R - 1)  # interior peak for the parabola
         gk, gm, gp = g[rows, k], g[rows, k - 1], g[rows, k + 1]
         ok = (gk >= min_gradient) & (gk >= gm) & (gk >= gp)
         w = np.where(ok, gk, 0.0).astype(np.float64)
