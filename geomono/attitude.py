@@ -115,7 +115,10 @@ class AttitudeConfig:
     Attributes
     ----------
     detector : {"lsd", "fld"}
-        Line segment detector (:func:`geomono.segments.detect_segments`).
+        Line segment detector (:func:`geomono.segments.detect_segments`). The default is LSD at native
+        resolution (the accurate path); :meth:`fast` is FastLineDetector on the half-resolution image
+        with every kept segment refined at full resolution, about 4 times faster and at the edge of the
+        accuracy targets (times and errors of both in BENCHMARKS.md).
     downscale : float
         Detect segments on the image resized by this factor (0 < downscale <= 1); segments are mapped
         back to full-resolution pixels, ``K`` is never changed.
@@ -142,6 +145,9 @@ class AttitudeConfig:
         The same for pitch.
     mask_fill : bool
         Drop segments that border exact-zero fill (the black border of a warped image).
+    refine : bool
+        Re-fit every kept segment's line to the full-resolution image's edge, to sub-pixel
+        (:func:`geomono.segments.refine_segments`); gives back the accuracy a downscaled detection lost.
     tilt_from_vertical : bool
         Also refine the vertical direction on its own inlier segments (no orthogonality) and fuse the
         tilt it gives with the orthogonal frame's by inverse variance (the frame still labels the
@@ -171,9 +177,20 @@ class AttitudeConfig:
     pitch_prior_deg: float | None = None
     pitch_prior_std_deg: float = 1.0
     mask_fill: bool = True
+    refine: bool = False
     tilt_from_vertical: bool = False
     fit_lateral: bool = False
     manhattan_model_error: bool = False
+
+    @classmethod
+    def accurate(cls, **overrides) -> AttitudeConfig:
+        """The slower, more accurate path (the default): LSD at native resolution, no refinement."""
+        return cls(**{"detector": "lsd", "downscale": 1.0, "refine": False, **overrides})
+
+    @classmethod
+    def fast(cls, **overrides) -> AttitudeConfig:
+        """The fast path: FLD at half resolution, segments refined at full resolution (BENCHMARKS.md)."""
+        return cls(**{"detector": "fld", "downscale": 0.5, "refine": True, **overrides})
 
     def __post_init__(self) -> None:
         if self.detector not in ("lsd", "fld"):
@@ -270,7 +287,7 @@ def estimate_attitude(image_bgr: np.ndarray, intr: Intrinsics, config: AttitudeC
         forward vanishing point alone; with vertical structure only, yaw is unobservable.
         ``extra`` holds the numbers of segments and inliers per direction.
     """
-    from geomono.segments import detect_segments, fill_side_mask, gray8, segment_lengths
+    from geomono.segments import detect_segments, fill_side_mask, gray8, refine_segments, segment_lengths
     from geomono.vanishing import AXES, estimate_manhattan, lift_segments, refine_direction
 
     cfg = config or AttitudeConfig()
@@ -296,6 +313,9 @@ def estimate_attitude(image_bgr: np.ndarray, intr: Intrinsics, config: AttitudeC
     if len(segs) > cfg.max_segments:
         order = np.argsort(-lengths, kind="stable")[: cfg.max_segments]
         segs, lengths = segs[np.sort(order)], lengths[np.sort(order)]
+    if cfg.refine and len(segs):
+        segs = refine_segments(gray, segs)[0]
+        lengths = segment_lengths(segs)
     extra = {"n_segments": int(n_detected), "n_used": int(len(segs))}
     if len(segs) < 2 * cfg.min_vp_inliers:
         return Attitude.invalid(f"too few segments ({len(segs)})", elapsed(), **extra)

@@ -8,12 +8,38 @@ the centre of the top-left pixel is ``(0, 0)``), whatever downscaling was used t
 
 from __future__ import annotations
 
+import math
+
 import cv2
 import numpy as np
 
 METHODS = ("lsd", "fld")
 
-_detectors: dict[str, object] = {}
+_detectors: dict[tuple[str, float], object] = {}
+
+# FastLineDetector's straightness tolerance (its ``distance_threshold``), full-resolution px. On an
+# image downscaled by ``s`` it is set to ``s`` times this, so that a segment may deviate from a straight
+# line by the same amount in the input image's pixels whatever the scale: a constant tolerance in the
+# small image lets a segment follow a curved or broken edge ``1 / s`` times further (measured on the
+# KITTI warps of ``bench/attitude.py`` at ``s = 0.5`` with refinement: median pitch / roll errors 0.166 /
+# 0.230 deg with the constant tolerance, 0.092 / 0.136 deg with the scaled one, 150 warps).
+FLD_DISTANCE_PX = 1.414
+
+
+def _detector(method: str, scale: float = 1.0):
+    key = (method, float(scale))
+    det = _detectors.get(key)
+    if det is None:
+        if method == "lsd":
+            det = cv2.createLineSegmentDetector(cv2.LSD_REFINE_STD)
+        elif method == "fld":
+            # Keep short segments too (10 px of the detection image); the caller filters by length in
+            # full-image pixels. No merging: merged segments bridge gaps between different edges.
+            det = cv2.ximgproc.createFastLineDetector(10, FLD_DISTANCE_PX * min(scale, 1.0), 50, 50, 3, False)
+        else:
+            raise ValueError(f"segments: unknown method {method!r}, expected one of {METHODS}")
+        _detectors[key] = det
+    return det
 
 
 def normalize_segments(raw) -> np.ndarray:
@@ -37,20 +63,6 @@ def normalize_segments(raw) -> np.ndarray:
         raise ValueError(f"segments: expected a multiple of 4 values, got shape {arr.shape}")
     arr = arr.reshape(-1, 4)
     return np.ascontiguousarray(arr[np.all(np.isfinite(arr), axis=1)])
-
-
-def _detector(method: str):
-    det = _detectors.get(method)
-    if det is None:
-        if method == "lsd":
-            det = cv2.createLineSegmentDetector(cv2.LSD_REFINE_STD)
-        elif method == "fld":
-            # Keep short segments too; the caller filters by length in full-image pixels.
-            det = cv2.ximgproc.createFastLineDetector(10, 1.414, 50, 50, 3, False)
-        else:
-            raise ValueError(f"segments: unknown method {method!r}, expected one of {METHODS}")
-        _detectors[method] = det
-    return det
 
 
 def gray8(image: np.ndarray) -> np.ndarray:
@@ -89,7 +101,10 @@ def detect_segments(gray_or_bgr: np.ndarray, method: str = "lsd", scale: float =
         (Lee et al., ICRA 2014).
     scale : float
         Detect on the image resized by ``scale`` (``0 < scale <= 1`` for speed), then map the
-        segments back with ``u = u' / scale``.
+        segments back with ``u = u' / scale``. ``0.5`` is one Gaussian pyramid step (``cv2.pyrDown``),
+        other reductions are a Gaussian low-pass then an exact affine resampling. FLD's straightness
+        tolerance is scaled along (``FLD_DISTANCE_PX``). For full-resolution precision follow with
+        :func:`refine_segments`.
 
     Returns
     -------
@@ -108,11 +123,19 @@ def detect_segments(gray_or_bgr: np.ndarray, method: str = "lsd", scale: float =
         new_w, new_h = max(int(round(w * scale)), 1), max(int(round(h * scale)), 1)
         if min(new_w, new_h) < 2:
             return np.zeros((0, 4), dtype=np.float64)
-        # Exact pixel map u' = s u (CONVENTIONS: resizing scales pixel coordinates), as images.resize does.
-        M = np.array([[scale, 0.0, 0.0], [0.0, scale, 0.0]])
-        interp = cv2.INTER_AREA if scale < 1.0 else cv2.INTER_LINEAR
-        gray = cv2.warpAffine(gray, M, (new_w, new_h), flags=interp, borderMode=cv2.BORDER_REPLICATE)
-    det = _detector(method)
+        if scale == 0.5:
+            # Gaussian pyramid step: 5-tap binomial filter, then every other pixel, so that pixel
+            # u' of the result is centred on pixel 2 u' of the input (the exact map u' = u / 2).
+            gray = cv2.pyrDown(gray, dstsize=((w + 1) // 2, (h + 1) // 2))
+        else:
+            if scale < 1.0:
+                # Low-pass before sampling (warpAffine only interpolates): sigma ~ 0.5 / scale output px.
+                sigma = 0.5 * math.sqrt(max(1.0 / scale**2 - 1.0, 0.0))
+                gray = cv2.GaussianBlur(gray, (0, 0), sigma)
+            # Exact pixel map u' = s u (CONVENTIONS: resizing scales pixel coordinates), as images.resize does.
+            M = np.array([[scale, 0.0, 0.0], [0.0, scale, 0.0]])
+            gray = cv2.warpAffine(gray, M, (new_w, new_h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    det = _detector(method, scale)
     raw = det.detect(gray)
     if method == "lsd":
         raw = raw[0]
@@ -175,3 +198,150 @@ def fill_side_mask(gray: np.ndarray, segments: np.ndarray, offset_px: float = 2.
         v = np.clip(np.round(pv + sign * offset_px * nv[:, None]), 0, h - 1).astype(np.intp)
         flagged |= np.all(gray[v, u] == 0, axis=1)
     return flagged
+
+
+def _argmax_rows(g: np.ndarray) -> np.ndarray:
+    """``np.argmax(g, axis=1)`` (first maximum) for a narrow ``(M, P)`` array, column by column (faster)."""
+    best = g[:, 0].copy()
+    k = np.zeros(len(g), dtype=np.intp)
+    for j in range(1, g.shape[1]):
+        col = g[:, j]
+        upd = col > best
+        best[upd] = col[upd]
+        k[upd] = j
+    return k
+
+
+def refine_segments(
+    gray: np.ndarray,
+    segments: np.ndarray,
+    half_width_px: int = 3,
+    step_px: float = 1.0,
+    min_samples: int = 8,
+    max_samples: int = 256,
+    iterations: int = 2,
+    min_gradient: float = 4.0,
+    max_shift_px: float = 3.0,
+    peak: str = "gauss",
+) -> tuple[np.ndarray, np.ndarray]:
+    """Re-fit each segment's line to the image edge at full resolution (sub-pixel).
+
+    At points every ``step_px`` along the segment's inner 90 %, the grey level is read (bilinear) on a
+    profile across it, ``-half_width_px .. +half_width_px`` px along its normal; the derivative along
+    the profile peaks at the edge, located to sub-pixel by a parabola through the peak and its two
+    neighbours (through their logarithms with ``peak="gauss"``: exact for a Gaussian-blurred step).
+    A line ``b = alpha + beta a`` (``a`` along the segment, ``b`` across it, px) is fitted to these
+    edge points by least squares weighted by the peak's derivative (to first order in the small
+    correction angle, the total least squares line); points more than 1 px off are dropped and it is
+    fitted again. The next iteration reads profiles around the new line, half as wide. The end points
+    keep their positions along the segment and move onto the fitted line.
+    This gives back, at full resolution, the precision a detection on a downscaled image lost.
+
+    Parameters
+    ----------
+    gray : (H, W) uint8 or float32 image at full resolution (the segments' pixels).
+    segments : (N, 4) float64, ``(u0, v0, u1, v1)`` px.
+    half_width_px : int
+        Half length of the first iteration's profiles, px.
+    step_px : float
+        Spacing of the profiles along a segment, px (at least ``min_samples``, at most
+        ``max_samples`` per segment).
+    iterations : int
+        Re-fits (each around the previous line).
+    min_gradient : float
+        A profile whose peak derivative is below this (grey levels per px) gives no edge point.
+    max_shift_px : float
+        A re-fit that moves an end point further than this from the input segment is discarded.
+    peak : {"gauss", "parabola"}
+        Sub-pixel peak interpolation.
+
+    Returns
+    -------
+    segments : (N, 4) float64 refined segments (unchanged where refinement failed).
+    refined : (N,) bool, True where the segment was re-fitted.
+    """
+    s0 = np.asarray(segments, dtype=np.float64).reshape(-1, 4)
+    n_seg = len(s0)
+    refined = np.zeros(n_seg, dtype=bool)
+    if n_seg == 0:
+        return s0.copy(), refined
+    if peak not in ("gauss", "parabola"):
+        raise ValueError(f"refine_segments: peak must be 'gauss' or 'parabola', got {peak!r}")
+    img = np.asarray(gray)
+    if img.dtype != np.float32:
+        img = img.astype(np.float32)
+    # Flat sample layout: the n_per[i] samples of segment i are contiguous, at fractions t of its length.
+    length0 = np.hypot(s0[:, 2] - s0[:, 0], s0[:, 3] - s0[:, 1])
+    n_per = np.clip(np.ceil(0.9 * length0 / step_px), min_samples, max_samples).astype(np.intp)
+    seg = np.repeat(np.arange(n_seg), n_per)
+    first = np.cumsum(n_per) - n_per
+    t = 0.05 + 0.9 * (np.arange(len(seg)) - first[seg] + 0.5) / n_per[seg] - 0.5  # in [-0.45, 0.45]
+    rows = np.arange(len(seg))
+    s = s0.copy()
+    for it in range(max(iterations, 1)):
+        R = max(int(round(half_width_px / (2**it))), 1)
+        mid = 0.5 * (s[:, :2] + s[:, 2:])
+        d = s[:, 2:] - s[:, :2]
+        length = np.maximum(np.hypot(d[:, 0], d[:, 1]), 1e-9)
+        tu = d / length[:, None]  # unit direction (N, 2)
+        nu = np.stack([-tu[:, 1], tu[:, 0]], axis=1)  # unit normal
+        a = t * length[seg]  # (M,) px along the segment from its midpoint
+        pu = (mid[seg, 0] + a * tu[seg, 0]).astype(np.float32)
+        pv = (mid[seg, 1] + a * tu[seg, 1]).astype(np.float32)
+        # Profile read at half-integer offsets; their differences are the derivative at integer offsets.
+        offs = np.arange(-R - 0.5, R + 1.0, 1.0, dtype=np.float32)  # (2R + 2,)
+        nus = nu[seg].astype(np.float32)
+        prof = cv2.remap(
+            img,
+            pu[:, None] + offs * nus[:, :1],
+            pv[:, None] + offs * nus[:, 1:],
+            cv2.INTER_LINEAR,
+            borderMode=cv2.BORDER_REPLICATE,
+        )
+        g = prof[:, 1:] - prof[:, :-1]  # (M, 2R + 1) float32
+        # The segment's polarity: the sign of its summed derivative (dark-to-bright or the reverse).
+        pol = np.where(np.add.reduceat(g.sum(axis=1), first) < 0, -1.0, 1.0).astype(np.float32)
+        g *= pol[seg, None]
+        k = np.clip(_argmax_rows(g), 1, 2 * R - 1)  # interior peak for the parabola
+        gk, gm, gp = g[rows, k], g[rows, k - 1], g[rows, k + 1]
+        ok = (gk >= min_gradient) & (gk >= gm) & (gk >= gp)
+        w = np.where(ok, gk, 0.0).astype(np.float64)
+        if peak == "gauss":
+            # Parabola through the logarithms: exact for a Gaussian-blurred step, whose derivative
+            # is a Gaussian (a parabola through the raw values is biased by up to ~0.1 px).
+            gk, gm, gp = (np.log(np.maximum(x, 1e-3)) for x in (gk, gm, gp))
+        curv = gm - 2.0 * gk + gp
+        ok &= curv < 0
+        with np.errstate(divide="ignore", invalid="ignore"):
+            delta = np.where(ok, 0.5 * (gm - gp) / np.where(ok, curv, -1.0), 0.0)
+        b = (k - R) + np.clip(delta, -0.5, 0.5)  # (M,) px along the normal: the edge points (a, b)
+        w[~ok] = 0.0
+        # Weighted least squares line b = alpha + beta a in the segment's own frame (the correction
+        # is a small angle, so this is the total least squares fit to first order); then again
+        # without the points more than 1 px off.
+        for _ in range(2):
+            wa = w * a
+            S = np.add.reduceat(np.stack([w, wa, w * b, wa * a, wa * b], axis=1), first, axis=0)
+            sw, sa, sb, saa, sab = S.T
+            det = sw * saa - sa * sa
+            good = (sw > 0) & (det > 1e-9 * np.maximum(sw * saa, 1e-30))
+            det = np.where(good, det, 1.0)
+            beta = np.where(good, (sw * sab - sa * sb) / det, 0.0)
+            alpha = np.where(good, (sb - beta * sa) / np.where(sw > 0, sw, 1.0), 0.0)
+            w = np.where(np.abs(b - alpha[seg] - beta[seg] * a) <= 1.0, w, 0.0)
+        n_pts = np.add.reduceat((w > 0).astype(np.intp), first)
+        good &= n_pts >= np.maximum(4, n_per // 4)
+        # New end points: the old ones' positions along the segment, moved onto the fitted line.
+        new = np.empty_like(s)
+        for col, half in ((0, -0.5), (2, 0.5)):
+            ae = half * length
+            be = alpha + beta * ae
+            new[:, col] = mid[:, 0] + ae * tu[:, 0] + be * nu[:, 0]
+            new[:, col + 1] = mid[:, 1] + ae * tu[:, 1] + be * nu[:, 1]
+        shift = np.maximum(
+            np.hypot(new[:, 0] - s0[:, 0], new[:, 1] - s0[:, 1]), np.hypot(new[:, 2] - s0[:, 2], new[:, 3] - s0[:, 3])
+        )
+        good &= shift <= max_shift_px
+        s[good] = new[good]
+        refined |= good
+    return s, refined
