@@ -47,6 +47,9 @@ METHOD_NAMES = {
 
 def run_set(root: Path, method: str, out: Path, det, threads: int) -> dict:
     """Detect every frame of ``root`` with ``method``'s rectification; labels in ``out/cam`` and ``out/level``."""
+    if method == "gt" and not (root / "attitude.csv").is_file():
+        # A real KITTI root: its own attitude is unknown; KITTI's camera is level to within its mounting.
+        method = "none"
     source = attitude_source(method, [root])
     for sub in ("cam", "level"):
         if (out / sub).exists():
