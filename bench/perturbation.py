@@ -124,6 +124,7 @@ def main(argv=None) -> int:
     import math
 
     import torch
+
     from detector.infer import Detector
 
     torch.set_num_threads(args.threads)
