@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from geomono.errors import InputError
+from geomono.errors import InputError, read_text
 
 _TRAILING_INT = re.compile(r"(\d+)$")
 
@@ -142,12 +142,7 @@ def read_estimates_jsonl(path: str | Path, raw: bool = False) -> AttitudeEstimat
         Missing file, a line that is not a JSON object, or a bad record; the message names ``file:line``.
     """
     path = Path(path)
-    try:
-        lines = path.read_text().splitlines()
-    except FileNotFoundError:
-        raise InputError(f"{path}: estimates file not found") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise InputError(f"{path}: cannot read estimates file ({exc})") from None
+    lines = read_text(path, "estimates file").splitlines()
     records = []
     linenos = []
     for lineno, line in enumerate(lines, start=1):

@@ -43,3 +43,19 @@ class EvalError(GeomonoError):
 
 class DetectorError(GeomonoError):
     """Weights or checkpoints that cannot be loaded, a model that cannot run."""
+
+
+def read_text(path, what: str, error: type[GeomonoError] = InputError) -> str:
+    """The text of a file; a missing or unreadable one raises ``error`` naming the file.
+
+    Messages: ``"{path}: {what} not found"`` and ``"{path}: cannot read {what} (...)"``.
+    """
+    from pathlib import Path
+
+    path = Path(path)
+    try:
+        return path.read_text()
+    except FileNotFoundError:
+        raise error(f"{path}: {what} not found") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise error(f"{path}: cannot read {what} ({exc})") from None

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from geomono.camera import Intrinsics
-from geomono.errors import CalibFormatError, CameraError, LabelFormatError
+from geomono.errors import CalibFormatError, CameraError, LabelFormatError, read_text
 
 _KEY_RE = re.compile(r"^\s*([A-Za-z_][A-Za-z0-9_]*)\s*[:=]?\s*(.*)$")
 
@@ -30,12 +30,7 @@ def read_calib(path: str | Path) -> dict[str, np.ndarray]:
     file and line. Accepts ``KEY: values``, ``KEY values`` (tracking calib) and ``KEY=values``.
     """
     path = Path(path)
-    try:
-        text = path.read_text()
-    except FileNotFoundError:
-        raise CalibFormatError(f"{path}: calib file not found") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise CalibFormatError(f"{path}: cannot read calib file ({exc})") from None
+    text = read_text(path, "calib file", CalibFormatError)
     out: dict[str, np.ndarray] = {}
     for lineno, line in enumerate(text.splitlines(), start=1):
         if not line.strip() or line.lstrip().startswith("#"):
@@ -223,12 +218,7 @@ def read_labels(path: str | Path, require_score: bool = False) -> list[KittiObje
         For detection files: every line must carry a 16th field, the score.
     """
     path = Path(path)
-    try:
-        text = path.read_text()
-    except FileNotFoundError:
-        raise LabelFormatError(f"{path}: label file not found") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise LabelFormatError(f"{path}: cannot read label file ({exc})") from None
+    text = read_text(path, "label file", LabelFormatError)
     objects = []
     for lineno, line in enumerate(text.splitlines(), start=1):
         if not line.strip():
@@ -256,12 +246,7 @@ def read_attitude_csv(path: str | Path) -> dict[str, tuple[float, float]]:
     import csv
 
     path = Path(path)
-    try:
-        text = path.read_text()
-    except FileNotFoundError:
-        raise CalibFormatError(f"{path}: attitude file not found") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise CalibFormatError(f"{path}: cannot read attitude file ({exc})") from None
+    text = read_text(path, "attitude file", CalibFormatError)
     rows = list(csv.reader(text.splitlines()))
     if not rows or [c.strip() for c in rows[0][:3]] != ["frame", "pitch_deg", "roll_deg"]:
         raise CalibFormatError(f"{path}:1: expected the header 'frame,pitch_deg,roll_deg'")

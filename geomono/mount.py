@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from geomono.attitude import Attitude
-from geomono.errors import GeomonoError
+from geomono.errors import GeomonoError, read_text
 from geomono.rotation import R_cam_level_from_angles, angles_from_R_cam_level
 
 MOUNT_FORMAT = "geomono-mount"
@@ -134,12 +134,7 @@ def read_mount(path: str | Path) -> Mount:
         Missing file, invalid JSON, missing or non-numeric ``pitch_deg`` / ``roll_deg``.
     """
     path = Path(path)
-    try:
-        text = path.read_text()
-    except FileNotFoundError:
-        raise MountFileError(f"{path}: mounting file not found") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise MountFileError(f"{path}: cannot read mounting file ({exc})") from None
+    text = read_text(path, "mounting file", MountFileError)
     try:
         obj = json.loads(text)
     except json.JSONDecodeError as exc:

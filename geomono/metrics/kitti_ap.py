@@ -46,7 +46,7 @@ import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
-from geomono.errors import EvalError, InputError
+from geomono.errors import EvalError, InputError, read_text
 from geomono.kitti import KittiObject, read_labels
 from geomono.metrics.iou import iou_2d_pairs, iou_bev_3d_pairs
 
@@ -764,12 +764,7 @@ def read_label_folder(path: str | Path, require_score: bool) -> dict[str, list[K
 def read_frame_list(path: str | Path) -> tuple[str, ...]:
     """Frame names, one a line (KITTI ``ImageSets/val.txt``: ``000001``); blank lines skipped, order kept."""
     path = Path(path)
-    try:
-        lines = path.read_text().split()
-    except FileNotFoundError:
-        raise InputError(f"{path}: frame list not found") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise InputError(f"{path}: cannot read frame list ({exc})") from None
+    lines = read_text(path, "frame list").split()
     names = tuple(dict.fromkeys(n[:-4] if n.endswith(".txt") else n for n in lines))
     if not names:
         raise InputError(f"{path}: empty frame list")
