@@ -56,7 +56,7 @@ def main() -> None:
     n = sum(1 for _ in open_source(clip).frames())
     decode_fps = n / (time.perf_counter() - t0)
 
-    configs = [  # (name, estimator config, overlay, background threads)
+    configs = [  # (name, estimator config, overlay, background threads[, detect])
         ("lsd, full res, overlay", AttitudeConfig(), True, True),
         ("lsd, full res, overlay, no threads", AttitudeConfig(), True, False),
         ("lsd, full res, no overlay", AttitudeConfig(), False, True),
@@ -65,14 +65,23 @@ def main() -> None:
         ("lsd, downscale 0.5, no overlay", AttitudeConfig(downscale=0.5), False, True),
         ("fld, downscale 0.5, overlay", AttitudeConfig(detector="fld", downscale=0.5), True, True),
         ("fld, downscale 0.5, no overlay", AttitudeConfig(detector="fld", downscale=0.5), False, True),
+        ("--fast (fld 0.5 + refine), overlay", AttitudeConfig.fast(), True, True),
+        ("--fast (fld 0.5 + refine), no overlay", AttitudeConfig.fast(), False, True),
+        ("--detect, lsd full res, overlay", AttitudeConfig(), True, True, True),
+        ("--detect --fast, overlay", AttitudeConfig.fast(), True, True, True),
     ]
+    detector = None
     print(f"{n} frames 1280x720; decode only: {decode_fps:.0f} fps; load average at start {load0:.1f} (2 cores)")
     print(
         f"| {'configuration':<40} | {'fps':>6} | {'CPU ms/frame':>12} | {'1-core CPU fps':>13} | "
         f"{'estimator ms':>12} | {'valid':>5} |"
     )
     print(f"|{'-' * 42}|{'-' * 8}|{'-' * 14}|{'-' * 15}|{'-' * 14}|{'-' * 7}|")
-    for name, cfg, overlay, threads in configs:
+    for name, cfg, overlay, threads, *detect in configs:
+        if detect and detector is None:
+            from geomono.cli.run import _load_detector
+
+            detector = _load_detector(None)  # the shipped weights, as 'geomono run --detect'
         out = tmp / name.replace(" ", "_").replace(",", "")
         cpu0 = time.process_time()
         res = run_video(
@@ -81,6 +90,7 @@ def main() -> None:
             camera,
             RunOptions(progress=False, overlay=overlay, plot=False, background_io=threads),
             estimator=ClassicalEstimator(cfg),
+            detector=detector if detect else None,
         )
         cpu_ms = 1000 * (time.process_time() - cpu0) / res.summary["frames_processed"]
         s = res.summary

@@ -177,7 +177,11 @@ def _run_one(video: Path, out_dir: Path, camera: CameraSpec, args: argparse.Name
     from geomono.runner import ClassicalEstimator, run_video
 
     detector = _load_detector(args.weights) if args.detect else None
-    estimator = ClassicalEstimator(AttitudeConfig(detector=args.segments, downscale=args.downscale))
+    if args.fast:
+        config = AttitudeConfig.fast()
+    else:
+        config = AttitudeConfig(detector=args.segments, downscale=args.downscale)
+    estimator = ClassicalEstimator(config)
     result = run_video(video, out_dir, camera, _options(args, progress), estimator=estimator, detector=detector)
     return {"video": str(video), "out": str(out_dir), "interrupted": result.interrupted, **_brief(result.summary)}
 
@@ -303,6 +307,11 @@ def add_parser(subparsers) -> None:
     p.add_argument("--no-overlay", action="store_true", help="do not write overlay.mp4")
     p.add_argument("--overlay-width", type=int, default=None, metavar="PX", help="downscale the overlay to this width")
     p.add_argument("--segments", choices=("lsd", "fld"), default="lsd", help="line segment detector (default lsd)")
+    p.add_argument(
+        "--fast",
+        action="store_true",
+        help="the estimator's fast path (AttitudeConfig.fast(): FLD at half resolution, refined at full)",
+    )
     p.add_argument(
         "--downscale", type=float, default=1.0, help="detect segments on the frame resized by this factor (0..1]"
     )

@@ -348,3 +348,14 @@ def test_expand_videos_handles_folders_globs_and_sequences(tmp_path, odometry_ro
     assert expand_videos([str(stills)]) == [stills]  # a folder of images = one video
     with pytest.raises(InputError, match="no file matches"):
         expand_videos([str(tmp_path / "*.avi")])
+
+
+def test_run_fast_path_on_the_dashcam_clip(cli, dashcam_root, tmp_path):
+    clip = dashcam_root / "udacity_lanelines_p1" / "test_videos" / "solidWhiteRight.mp4"
+    out = tmp_path / "fast"
+    r = cli("run", clip, "--out", out, "--fov-deg", "60", "--fast", "--max-frames", "5", "--no-overlay", "--quiet")
+    assert r.returncode == 0, r.stderr
+    run_info = json.loads((out / "run.json").read_text())
+    assert "fld" in json.dumps(run_info["estimator"])
+    records = [json.loads(line) for line in (out / "frames.jsonl").read_text().splitlines()]
+    assert len(records) == 5 and sum(rec["valid"] for rec in records) >= 3
