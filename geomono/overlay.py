@@ -2,7 +2,7 @@
 
 Everything is drawn from the frame's ``frames.jsonl`` record (and ``K``), so a resumed run redraws
 the overlay of the frames it already had. 3D boxes and a bird's-eye inset come from
-``geomono.draw`` when that module is there; without it, 2D boxes are drawn.
+``geomono.draw`` (projected 3D boxes and a bird's-eye inset).
 """
 
 from __future__ import annotations
@@ -108,18 +108,16 @@ def draw_overlay(
 
 
 def _draw_objects(out: np.ndarray, objects: list, intr: Intrinsics) -> None:
-    """3D boxes and a bird's-eye inset through ``geomono.draw`` when available, else 2D boxes."""
-    try:
-        from geomono import draw  # written on another branch; optional here
-    except ImportError:
-        draw = None
-    boxes_3d = getattr(draw, "draw_boxes_3d", None) if draw is not None else None
-    bev = getattr(draw, "draw_bev_inset", None) if draw is not None else None
-    if boxes_3d is not None:
-        out[:] = boxes_3d(out, objects, intr)
-    else:
-        for obj in objects:
-            x0, y0, x1, y1 = (int(round(v)) for v in obj.bbox)
-            cv2.rectangle(out, (x0, y0), (x1, y1), (0, 255, 255), 2)
-    if bev is not None:
-        out[:] = bev(out, objects)
+    """Projected 3D boxes and a bird's-eye inset (top right) of the frame's detections, in place."""
+    from geomono.draw import bev_image, draw_box3d
+
+    for obj in objects:
+        if obj.type == "DontCare" or not draw_box3d(out, obj, intr):
+            x0, y0, x1, y1 = (int(round(v)) for v in obj.bbox)  # a box reaching behind the camera: 2D only
+            cv2.rectangle(out, (x0, y0), (x1, y1), (0, 255, 255), 1)
+    h, w = out.shape[:2]
+    bev = bev_image([(objects, None)], x_range_m=(-20.0, 20.0), z_range_m=(0.0, 60.0), px_per_m=4.0)
+    inset_h = max(16, min(h // 2, bev.shape[0]))
+    inset_w = max(8, int(round(bev.shape[1] * inset_h / bev.shape[0])))
+    if inset_w < w // 2:
+        out[:inset_h, w - inset_w :] = cv2.resize(bev, (inset_w, inset_h), interpolation=cv2.INTER_AREA)

@@ -3,9 +3,11 @@ import json
 
 def test_demo_runs_end_to_end_and_scores_against_truth(cli, tmp_path):
     out = tmp_path / "demo"
-    r = cli("demo", "--out", out, "--frames", "6", "--no-detect")
+    r = cli("demo", "--out", out, "--frames", "6")
     assert r.returncode == 0, r.stderr
     assert "Where to look" in r.stdout and "pitch error vs truth" in r.stdout
+    assert "Car AP R40 moderate" in r.stdout  # detection ran with the shipped weights and was scored
+    assert len(list((out / "run" / "labels").glob("*.txt"))) == 6
     for name in ("overlay.mp4", "attitude.png", "frames.jsonl", "summary.json"):
         assert (out / "run" / name).is_file(), name
     records = [json.loads(line) for line in (out / "run" / "frames.jsonl").read_text().splitlines()]

@@ -359,3 +359,33 @@ def test_run_fast_path_on_the_dashcam_clip(cli, dashcam_root, tmp_path):
     assert "fld" in json.dumps(run_info["estimator"])
     records = [json.loads(line) for line in (out / "frames.jsonl").read_text().splitlines()]
     assert len(records) == 5 and sum(rec["valid"] for rec in records) >= 3
+
+
+@pytest.fixture(scope="module")
+def synth_drive(tmp_path_factory):
+    from geomono.synth import write_dataset
+
+    root = tmp_path_factory.mktemp("drive")
+    write_dataset(root, 12, seed=21, sequence=True, overwrite=True, preview=False)
+    return root
+
+
+def test_run_on_a_synthetic_drive_follows_its_ground_truth(cli, synth_drive, tmp_path):
+    from geomono.kitti import read_attitude_csv
+
+    out = tmp_path / "drive"
+    calib = synth_drive / "calib" / "000000.txt"
+    r = cli("run", synth_drive / "video.mp4", "--out", out, "--calib", calib, "--detect", "--quiet")
+    assert r.returncode == 0, r.stderr
+    truth = list(read_attitude_csv(synth_drive / "attitude.csv").values())
+    records = [json.loads(line) for line in (out / "frames.jsonl").read_text().splitlines()]
+    assert len(records) == len(truth) == 12
+    for kind in ("", "_raw"):
+        err_p = [abs(rec[f"pitch{kind}_deg"] - math.degrees(truth[rec["index"]][0])) for rec in records]
+        err_r = [abs(rec[f"roll{kind}_deg"] - math.degrees(truth[rec["index"]][1])) for rec in records]
+        assert np.median(err_p) < 0.3 and np.median(err_r) < 0.3, (kind, err_p, err_r)
+    # --detect: one label file per frame, detections rectified and rotated back.
+    labels = sorted((out / "labels").glob("*.txt"))
+    assert len(labels) == 12
+    assert sum(rec.get("detections", 0) for rec in records) > 0
+    assert all(rec["detect_frame"] == "level->cam" for rec in records if rec["pitch_deg"] is not None)
