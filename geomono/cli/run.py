@@ -182,8 +182,47 @@ def _run_one(video: Path, out_dir: Path, camera: CameraSpec, args: argparse.Name
     else:
         config = AttitudeConfig(detector=args.segments, downscale=args.downscale)
     estimator = ClassicalEstimator(config)
+    if args.method != "classical":
+        estimator = LearnedOrFusedEstimator(args.method, estimator)
     result = run_video(video, out_dir, camera, _options(args, progress), estimator=estimator, detector=detector)
     return {"video": str(video), "out": str(out_dir), "interrupted": result.interrupted, **_brief(result.summary)}
+
+
+class LearnedOrFusedEstimator:
+    """``--method learned``: the learned regressor; ``--method fused``: learned and classical fused per frame.
+
+    The fusion is :func:`geomono.compare.fuse_frame` (inverse-variance, gated); the Kalman filter then
+    smooths whichever estimate this returns. Torch is imported on first use (picklable for workers).
+    """
+
+    def __init__(self, method: str, classical) -> None:
+        self.method = method
+        self.classical = classical
+        self._learned = None
+        try:
+            import detector.attitude_net  # noqa: F401 - fail now with one line, not on the first frame
+        except ImportError as exc:
+            raise InputError(f"--method {method} needs the learned attitude regressor ({exc})") from None
+
+    def __call__(self, image_bgr, intr):
+        """The frame's :class:`~geomono.attitude.Attitude`."""
+        if self._learned is None:
+            from detector.attitude_net import load_default_estimator
+
+            self._learned = load_default_estimator()
+        learned = self._learned.estimate(image_bgr, intr)
+        if self.method == "learned":
+            return learned
+        from geomono.compare import fuse_frame
+
+        return fuse_frame([learned, self.classical(image_bgr, intr)])
+
+    def describe(self) -> dict:
+        """The configuration as a JSON record (``run.json``)."""
+        return {"method": self.method, "classical": self.classical.describe() if self.method == "fused" else None}
+
+    def __getstate__(self):
+        return {"method": self.method, "classical": self.classical, "_learned": None}
 
 
 def _worker(job):
@@ -307,6 +346,12 @@ def add_parser(subparsers) -> None:
     p.add_argument("--no-overlay", action="store_true", help="do not write overlay.mp4")
     p.add_argument("--overlay-width", type=int, default=None, metavar="PX", help="downscale the overlay to this width")
     p.add_argument("--segments", choices=("lsd", "fld"), default="lsd", help="line segment detector (default lsd)")
+    p.add_argument(
+        "--method",
+        choices=("classical", "learned", "fused"),
+        default="classical",
+        help="per-frame attitude: classical (default), the learned regressor, or both fused per frame",
+    )
     p.add_argument(
         "--fast",
         action="store_true",

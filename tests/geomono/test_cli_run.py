@@ -389,3 +389,14 @@ def test_run_on_a_synthetic_drive_follows_its_ground_truth(cli, synth_drive, tmp
     assert len(labels) == 12
     assert sum(rec.get("detections", 0) for rec in records) > 0
     assert all(rec["detect_frame"] == "level->cam" for rec in records if rec["pitch_deg"] is not None)
+
+
+@pytest.mark.parametrize("method", ["learned", "fused"])
+def test_run_with_learned_and_fused_attitude(cli, synth_drive, tmp_path, method):
+    out = tmp_path / method
+    calib = synth_drive / "calib" / "000000.txt"
+    r = cli("run", synth_drive / "video.mp4", "--out", out, "--calib", calib, "--method", method, "--quiet")
+    assert r.returncode == 0, r.stderr
+    assert json.loads((out / "run.json").read_text())["estimator"]["method"] == method
+    records = [json.loads(line) for line in (out / "frames.jsonl").read_text().splitlines()]
+    assert len(records) == 12 and all(rec["pitch_raw_deg"] is not None for rec in records)
