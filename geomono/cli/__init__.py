@@ -28,9 +28,16 @@ COMMANDS = (
 )
 
 
+class _Parser(argparse.ArgumentParser):
+    """An argument parser whose usage errors are one line on stderr and exit code 1 (``CONTRACTS.md``)."""
+
+    def error(self, message: str):  # noqa: D102 - argparse's hook
+        self.exit(1, f"{self.prog}: error: {message} (see '{self.prog} --help')\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The top-level parser with every available sub-command."""
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="geomono",
         description="Camera pitch and roll from the image; pitch/roll-immune monocular 3D detection.",
     )
