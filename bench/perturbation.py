@@ -32,7 +32,7 @@ sys.path.insert(0, str(REPO))
 from geomono.cli.common import attitude_source  # noqa: E402
 from geomono.images import read_image  # noqa: E402
 from geomono.inputs import expand_inputs  # noqa: E402
-from geomono.kitti import intrinsics_from_calib, projection_matrix, read_calib, write_labels  # noqa: E402
+from geomono.kitti import calib_camera_offset_m, intrinsics_from_calib, write_labels  # noqa: E402
 from geomono.metrics.kitti_ap import evaluate_folders  # noqa: E402
 from geomono.perturb import perturb_root  # noqa: E402
 from geomono.pipeline import detect_frame  # noqa: E402
@@ -47,6 +47,8 @@ METHOD_NAMES = {
 
 def run_set(root: Path, method: str, out: Path, det, threads: int) -> dict:
     """Detect every frame of ``root`` with ``method``'s rectification; labels in ``out/cam`` and ``out/level``."""
+    from detector.infer import KittiBoxDetector
+
     if method == "gt" and not (root / "attitude.csv").is_file():
         # A real KITTI root: its own attitude is unknown; KITTI's camera is level to within its mounting.
         method = "none"
@@ -63,11 +65,7 @@ def run_set(root: Path, method: str, out: Path, det, threads: int) -> dict:
         image = read_image(fr.image_path)
         h, w = image.shape[:2]
         intr = intrinsics_from_calib(fr.calib_path, w, h)
-        P2 = projection_matrix(read_calib(fr.calib_path), fr.calib_path)
-        t_cam_m = np.linalg.solve(P2[:, :3], P2[:, 3])
-
-        def detector(img, k, t=t_cam_m):
-            return [d.to_kitti() for d in det.detect(img, k, t_cam_m=t)]
+        detector = KittiBoxDetector(det, calib_camera_offset_m(fr.calib_path))
 
         t0 = time.perf_counter()
         att = source(fr.frame, image, intr)

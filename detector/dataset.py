@@ -22,7 +22,7 @@ from geomono.camera import Intrinsics
 from geomono.errors import InputError
 from geomono.images import read_image, resize
 from geomono.inputs import list_images
-from geomono.kitti import KittiObject, projection_matrix, read_calib, read_labels
+from geomono.kitti import KittiObject, camera_offset_m, projection_matrix, read_calib, read_labels
 
 
 def camera_from_calib(path: str | Path, width: int, height: int) -> tuple[Intrinsics, np.ndarray]:
@@ -36,8 +36,7 @@ def camera_from_calib(path: str | Path, width: int, height: int) -> tuple[Intrin
         frame whose projection is ``K`` alone (about (0.06, 0, 0) m for KITTI's camera 2).
     """
     P = projection_matrix(read_calib(path), path)
-    intr = Intrinsics.from_P(P, width, height)
-    return intr, intr.K_inv @ P[:, 3]
+    return Intrinsics.from_P(P, width, height), camera_offset_m(P)
 
 
 @dataclass(frozen=True)

@@ -18,6 +18,7 @@ from detector.decode import Decoder, Detection, detections_from_decoded
 from detector.model import CenterNet3D
 from geomono.camera import Intrinsics
 from geomono.errors import DetectorError
+from geomono.kitti import KittiObject
 
 DEFAULT_WEIGHTS_NAME = "default.pt"
 DEFAULT_SCORE_THRESHOLD = 0.2
@@ -117,3 +118,28 @@ class Detector:
         t = np.zeros(3) if t_cam_m is None else np.asarray(t_cam_m, np.float64)
         dets = detections_from_decoded(arrays, self.cfg.classes, tf.box_from_net, t, (w, h), score_threshold)
         return dets, arrays
+
+
+class KittiBoxDetector:
+    """A :class:`Detector` as the pipeline's ``(image_bgr, Intrinsics) -> list[KittiObject]``.
+
+    The form that ``geomono.pipeline.detect_frame`` and the video runner take (``geomono.pipeline.Detector``).
+
+    Parameters
+    ----------
+    detector : the loaded model.
+    t_cam_m : (3,) float64 or None, the camera's offset from the label frame (``geomono.kitti.camera_offset_m``).
+    score_threshold : keep detections scoring at least this.
+    """
+
+    def __init__(
+        self, detector: Detector, t_cam_m: np.ndarray | None = None, score_threshold: float = DEFAULT_SCORE_THRESHOLD
+    ) -> None:
+        self.detector = detector
+        self.t_cam_m = t_cam_m
+        self.score_threshold = score_threshold
+
+    def __call__(self, image_bgr: np.ndarray, intr: Intrinsics) -> list[KittiObject]:
+        """KITTI boxes (with scores) of one image, in its camera frame."""
+        dets = self.detector.detect(image_bgr, intr, self.t_cam_m, self.score_threshold)
+        return [d.to_kitti() for d in dets]

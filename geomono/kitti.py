@@ -60,6 +60,21 @@ def projection_matrix(calib: dict[str, np.ndarray], path: str | Path = "<calib>"
     raise CalibFormatError(f"{path}: no P2 or P0 matrix")
 
 
+def camera_offset_m(P: np.ndarray) -> np.ndarray:
+    """Offset of a camera from the label frame, ``K^-1 P[:, 3]``, (3,) float64 metres.
+
+    KITTI labels are in the rectified camera-0 frame; a label point ``X`` is at ``X + t`` in the frame
+    whose projection is ``K`` alone (about (0.06, 0, 0) m for camera 2).
+    """
+    P = np.asarray(P, dtype=np.float64)
+    return np.linalg.solve(P[:, :3], P[:, 3])
+
+
+def calib_camera_offset_m(path: str | Path) -> np.ndarray:
+    """:func:`camera_offset_m` of the ``P2`` (else ``P0``) of a calib file."""
+    return camera_offset_m(projection_matrix(read_calib(path), path))
+
+
 def intrinsics_from_calib(path: str | Path, width: int | None = None, height: int | None = None) -> Intrinsics:
     """Intrinsics from a KITTI object calib, odometry ``calib.txt`` or a ``geomono intrinsics`` file."""
     calib = read_calib(path)

@@ -32,7 +32,7 @@ import numpy as np
 
 from geomono.errors import CalibFormatError, ImageReadError, InputError
 from geomono.images import IMAGE_SUFFIXES, read_image
-from geomono.kitti import KittiObject, read_calib, read_labels, write_labels
+from geomono.kitti import KittiObject, camera_offset_m, read_calib, read_labels, write_labels
 from geomono.rectify import perturb_image
 from geomono.rotation import H_cam_level, R_cam_level_from_angles
 
@@ -110,7 +110,7 @@ def perturb_labels(
     from geomono.synth.labels import transform_object
 
     K = P2[:, :3]
-    t_m = np.linalg.solve(K, P2[:, 3])
+    t_m = camera_offset_m(P2)
     H = H_cam_level(K, R_cam_level)
     out = []
     for obj in labels:

@@ -118,25 +118,16 @@ def run(args: argparse.Namespace) -> int:
 def _shipped_detector(calib: Path):
     """The shipped detector as a ``(image, intr) -> [KittiObject]`` callable, or None with a note."""
     try:
-        from detector.infer import Detector, default_weights_path
+        from detector.infer import Detector, KittiBoxDetector, default_weights_path
     except ImportError as exc:
         print(f"geomono demo: detection skipped ({exc})", file=sys.stderr)
         return None
     if not default_weights_path().is_file():
         print("geomono demo: detection skipped (no shipped weights)", file=sys.stderr)
         return None
-    import numpy as np
+    from geomono.kitti import calib_camera_offset_m
 
-    from geomono.kitti import projection_matrix, read_calib
-
-    P2 = projection_matrix(read_calib(calib), calib)
-    t_cam_m = np.linalg.solve(P2[:, :3], P2[:, 3])
-    det = Detector.from_weights()
-
-    def detect(image, intr):
-        return [d.to_kitti() for d in det.detect(image, intr, t_cam_m=t_cam_m)]
-
-    return detect
+    return KittiBoxDetector(Detector.from_weights(), calib_camera_offset_m(calib))
 
 
 def _detection_score(det_dir: Path, gt_dir: Path) -> str:

@@ -58,13 +58,12 @@ def add_parser(subparsers) -> None:
 
 def camera_offset_m(args: argparse.Namespace, calib_path: Path | None, intr) -> np.ndarray:
     """``K^-1 P2[:, 3]`` of the calib that applies (KITTI camera 2's offset from the label frame), else zeros."""
-    from geomono.kitti import projection_matrix, read_calib
+    from geomono.kitti import calib_camera_offset_m
 
     path = Path(args.calib) if getattr(args, "calib", None) else calib_path
     if path is None or getattr(args, "intrinsics", None) or getattr(args, "fov_deg", None) is not None:
         return np.zeros(3)
-    P = projection_matrix(read_calib(path), path)
-    return intr.K_inv @ P[:, 3]
+    return calib_camera_offset_m(path)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -85,7 +84,7 @@ def run(args: argparse.Namespace) -> int:
     import torch
     from tqdm import tqdm
 
-    from detector.infer import Detector
+    from detector.infer import Detector, KittiBoxDetector
     from geomono.images import read_image
     from geomono.kitti import read_labels, write_labels
     from geomono.pipeline import detect_frame
@@ -103,11 +102,8 @@ def run(args: argparse.Namespace) -> int:
         h, w = image.shape[:2]
         intr = resolve_intrinsics(args, w, h, frame.calib_path)
         t_cam = camera_offset_m(args, frame.calib_path, intr)
-
-        def detect(img, k, t=t_cam):
-            return [d.to_kitti() for d in detector.detect(img, k, t, args.score_threshold)]
-
-        result = detect_frame(image, intr, detect, attitude_for(frame.frame, image, intr))
+        boxes = KittiBoxDetector(detector, t_cam, args.score_threshold)
+        result = detect_frame(image, intr, boxes, attitude_for(frame.frame, image, intr))
         objects = result.objects_cam if args.frame == "cam" else result.objects_level
         write_labels(out / f"{frame.frame}.txt", objects)
         if viz is not None:

@@ -105,7 +105,7 @@ def _load_detector(weights: str | None):
     from geomono.errors import DetectorError, GeomonoError
 
     try:
-        from detector.infer import Detector  # lazy: torch only when --detect is asked for
+        from detector.infer import Detector, KittiBoxDetector  # lazy: torch only when --detect is asked for
     except ImportError as exc:
         raise GeomonoError(
             f"--detect needs the 3D detector (package 'detector' with its weights), not available here ({exc.name})"
@@ -114,29 +114,7 @@ def _load_detector(weights: str | None):
         model = Detector.from_weights(weights)
     except (OSError, DetectorError) as exc:
         raise GeomonoError(f"--detect: cannot load the detector weights ({exc})") from None
-    return _DetectorAdapter(model)
-
-
-class _DetectorAdapter:
-    """Wraps ``detector.infer.Detector`` into the runner's ``(image, intr) -> list[KittiObject]``."""
-
-    def __init__(self, model) -> None:
-        self.model = model
-
-    def __call__(self, image, intr):
-        from geomono.kitti import KittiObject
-
-        out = []
-        for det in self.model.detect(image, intr):
-            if isinstance(det, KittiObject):
-                out.append(det)
-            elif hasattr(det, "to_kitti"):
-                out.append(det.to_kitti())
-            elif isinstance(getattr(det, "obj", None), KittiObject):
-                out.append(det.obj)
-            else:
-                raise InputError(f"--detect: the detector returns {type(det).__name__}, not KITTI objects")
-        return out
+    return KittiBoxDetector(model)
 
 
 def _options(args: argparse.Namespace, progress: bool):

@@ -15,6 +15,7 @@ import cv2
 import numpy as np
 
 from geomono.camera import Intrinsics
+from geomono.kitti import camera_offset_m
 from geomono.rotation import R_cam_level_from_angles
 from geomono.synth import render as rnd
 from geomono.synth.labels import label_objects
@@ -68,7 +69,7 @@ class CameraConfig:
     @property
     def t_m(self) -> np.ndarray:
         """Camera 2's offset ``K^-1 P2[:, 3]``, (3,) metres."""
-        return np.linalg.solve(self.K, self.P2[:, 3])
+        return camera_offset_m(self.P2)
 
     @property
     def intrinsics(self) -> Intrinsics:
