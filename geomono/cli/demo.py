@@ -32,25 +32,26 @@ def add_parser(subparsers) -> None:
 
 def _attitude_errors(frames_jsonl: Path, attitude_csv: Path) -> dict:
     """Median absolute raw and smoothed pitch/roll errors (degrees) of a run against ``attitude.csv``."""
-    import csv
-    import json
-
     import numpy as np
 
-    with open(attitude_csv) as f:
-        truth = [(float(r["pitch_deg"]), float(r["roll_deg"])) for r in csv.DictReader(f)]
+    from geomono.kitti import read_attitude_csv
+    from geomono.runner import read_records
+    from geomono.synth import frame_stem
+
+    truth = read_attitude_csv(attitude_csv)
     errs: dict[str, list[float]] = {"pitch_raw": [], "roll_raw": [], "pitch_smoothed": [], "roll_smoothed": []}
     valid = 0
-    records = [json.loads(line) for line in frames_jsonl.read_text().splitlines() if line.strip()]
+    records = read_records(frames_jsonl)
     for rec in records:
-        i = rec["index"]
-        if i >= len(truth):
+        stem = frame_stem(rec["index"])
+        if stem not in truth:
             continue
         valid += bool(rec["valid"])
         for angle, k in (("pitch", 0), ("roll", 1)):
+            true_deg = math.degrees(truth[stem][k])
             for kind, key in (("raw", f"{angle}_raw_deg"), ("smoothed", f"{angle}_deg")):
                 if rec.get(key) is not None:
-                    errs[f"{angle}_{kind}"].append(abs(rec[key] - truth[i][k]))
+                    errs[f"{angle}_{kind}"].append(abs(rec[key] - true_deg))
     out = {f"{k}_median_abs_err_deg": (float(np.median(v)) if v else None) for k, v in errs.items()}
     out["frames"] = len(records)
     out["valid_frames"] = valid
