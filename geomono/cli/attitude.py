@@ -79,32 +79,16 @@ def _config(args: argparse.Namespace):
     )
 
 
-def _learned_estimator():
-    """The learned estimator's function, or an error saying that it needs the learned weights."""
-    from geomono.errors import GeomonoError
-
-    try:
-        from detector import attitude_net  # torch only where the command needs it
-    except ImportError as exc:
-        raise GeomonoError(
-            f"--method learned needs the learned attitude network and its weights (detector.attitude_net): {exc}"
-        ) from None
-    fn = getattr(attitude_net, "estimate_attitude", None)
-    if fn is None:
-        raise GeomonoError("--method learned needs detector.attitude_net.estimate_attitude and its weights")
-    return fn
-
-
 def run(args: argparse.Namespace) -> int:
     """Run the command; returns the exit code."""
     from geomono.attitude import estimate_attitude
-    from geomono.cli.common import dumps_json, explicit_intrinsics, resolve_intrinsics
+    from geomono.cli.common import dumps_json, explicit_intrinsics, learned_estimator, resolve_intrinsics
     from geomono.images import read_image
     from geomono.inputs import expand_inputs
 
     frames = expand_inputs(args.inputs)
     if args.method == "learned":
-        estimator = _learned_estimator()
+        estimator = learned_estimator("--method learned").estimate
         cfg = None
     else:
         cfg = _config(args)

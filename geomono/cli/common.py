@@ -99,6 +99,26 @@ def check_positive(name: str, value: float, allow_zero: bool = True) -> None:
 ATTITUDE_METHODS = ("none", "classical", "learned", "gt")
 
 
+def learned_estimator(flag: str, weights: str | Path | None = None):
+    """The learned attitude regressor (``detector.attitude_net``; torch is imported here, lazily).
+
+    Returns a ``LearnedAttitudeEstimator`` (``.estimate(image_bgr, intr) -> Attitude``) with the shipped
+    weights, or ``weights``.
+
+    Raises
+    ------
+    InputError
+        The ``detector`` package cannot be imported; the message names ``flag`` (``--method learned``).
+    DetectorError
+        The weights are missing or unreadable.
+    """
+    try:
+        from detector.attitude_net import load_default_estimator
+    except ImportError as exc:
+        raise InputError(f"{flag} needs the learned attitude regressor ({exc})") from None
+    return load_default_estimator(weights)
+
+
 def attitude_source(method: str, roots: list[Path] | None = None):
     """Per-frame attitude for ``--attitude none|classical|learned|gt``: ``(frame, image, intr) -> Attitude | None``.
 
@@ -119,12 +139,7 @@ def attitude_source(method: str, roots: list[Path] | None = None):
 
         return lambda frame, image, intr: estimate_attitude(image, intr)
     if method == "learned":
-        try:
-            from detector.attitude_net import load_default_estimator
-
-            estimator = load_default_estimator()
-        except ImportError as exc:
-            raise InputError(f"--attitude learned needs the learned attitude regressor ({exc})") from None
+        estimator = learned_estimator("--attitude learned")
         return lambda frame, image, intr: estimator.estimate(image, intr)
     if method == "gt":
         from geomono.kitti import read_attitude_csv

@@ -36,7 +36,7 @@ def add_parser(subparsers) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Build the estimators that the methods need, compare, print, write."""
-    from geomono.cli.common import write_json
+    from geomono.cli.common import learned_estimator, write_json
     from geomono.compare import FUSED, FUSED_KALMAN, compare, format_table, write_plots
     from geomono.errors import InputError
 
@@ -57,9 +57,7 @@ def run(args: argparse.Namespace) -> int:
         config = AttitudeConfig(seed=args.seed)
         estimators["classical"] = lambda image, intr: estimate_attitude(image, intr, config)
     if "learned" in need:
-        from detector.attitude_net import load_default_estimator  # torch, only when asked for
-
-        estimators["learned"] = load_default_estimator(args.weights).estimate
+        estimators["learned"] = learned_estimator("--methods learned", args.weights).estimate
     report = compare(args.data, estimators, methods, progress=not args.quiet)
     print(f"{args.data}: {len(report.frames)} frames")
     print(format_table(report.summaries))

@@ -18,6 +18,7 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
+from geomono.cli.common import learned_estimator
 from geomono.errors import InputError
 
 
@@ -170,24 +171,19 @@ class LearnedOrFusedEstimator:
     """``--method learned``: the learned regressor; ``--method fused``: learned and classical fused per frame.
 
     The fusion is :func:`geomono.compare.fuse_frame` (inverse-variance, gated); the Kalman filter then
-    smooths whichever estimate this returns. Torch is imported on first use (picklable for workers).
+    smooths whichever estimate this returns. The regressor is loaded at once (a missing package or weights
+    fails before any frame) and again in each worker process (it is not pickled).
     """
 
     def __init__(self, method: str, classical) -> None:
         self.method = method
         self.classical = classical
-        self._learned = None
-        try:
-            import detector.attitude_net  # noqa: F401 - fail now with one line, not on the first frame
-        except ImportError as exc:
-            raise InputError(f"--method {method} needs the learned attitude regressor ({exc})") from None
+        self._learned = learned_estimator(f"--method {method}")
 
     def __call__(self, image_bgr, intr):
         """The frame's :class:`~geomono.attitude.Attitude`."""
         if self._learned is None:
-            from detector.attitude_net import load_default_estimator
-
-            self._learned = load_default_estimator()
+            self._learned = learned_estimator(f"--method {self.method}")
         learned = self._learned.estimate(image_bgr, intr)
         if self.method == "learned":
             return learned
