@@ -176,12 +176,24 @@ def make_sample(frame: TrainFrame, R_applied: np.ndarray, cfg: AttitudeNetConfig
 
 
 def make_batch(
-    frames: list[TrainFrame], rng: np.random.Generator, batch: int, cfg: AttitudeNetConfig, args, augment: bool = True
+    frames: list[TrainFrame],
+    rng: np.random.Generator,
+    batch: int,
+    cfg: AttitudeNetConfig,
+    args,
+    augment: bool = True,
+    extra: list[TrainFrame] | None = None,
 ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-    """A random batch: (B, 1, H, W) float32 views and a dict of (B,) float32 targets."""
+    """A random batch: (B, 1, H, W) float32 views and a dict of (B,) float32 targets.
+
+    With ``extra`` frames (synthetic roots), each sample comes from ``frames`` (the real ones) with
+    probability ``args.real_fraction`` and from ``extra`` otherwise, so a few real scenes are not
+    drowned by a thousand synthetic ones.
+    """
     views, tgts = [], []
     for _ in range(batch):
-        frame = frames[rng.integers(len(frames))]
+        pool = frames if not extra or rng.random() < args.real_fraction else extra
+        frame = pool[rng.integers(len(pool))]
         R = sample_rotation(rng, args.sigma_deg, args.max_deg, args.yaw_max_deg)
         view, tgt = make_sample(frame, R, cfg)
         views.append(photometric(view, rng) if augment else view)
@@ -256,6 +268,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="a KITTI root with attitude.csv (e.g. geomono synth output) added to training",
     )
     p.add_argument("--out", type=Path, default=REPO_ROOT / "detector" / "weights" / "attitude_net.pt")
+    p.add_argument(
+        "--real-fraction",
+        type=float,
+        default=0.5,
+        help="with --extra-root: the fraction of each batch drawn from the real frames",
+    )
     p.add_argument("--steps", type=int, default=6000)
     p.add_argument("--batch", type=int, default=32)
     p.add_argument("--lr", type=float, default=2e-3)
@@ -280,10 +298,14 @@ def main(argv: list[str] | None = None) -> int:
     rng = np.random.default_rng(args.seed)
     cfg = AttitudeNetConfig()
     train, val = load_real_frames(args.data, cfg)
-    for root in args.extra_root:
-        train += load_root_frames(root, cfg)
+    extra = [f for root in args.extra_root for f in load_root_frames(root, cfg)]
     train = train + [f.flipped() for f in train]
-    print(f"train frames (with mirrors): {len(train)}, validation frames: {len(val)}", file=sys.stderr)
+    extra = extra + [f.flipped() for f in extra]
+    print(
+        f"train frames (with mirrors): {len(train)} real, {len(extra)} from --extra-root; "
+        f"validation frames: {len(val)}",
+        file=sys.stderr,
+    )
     x_val, y_val = make_val_set(val, args.val_per_frame, 1.0, args.seed + 1, cfg)
 
     model = AttitudeNet(cfg)
@@ -308,7 +330,7 @@ def main(argv: list[str] | None = None) -> int:
     bar = tqdm(total=args.steps, initial=step, file=sys.stderr, mininterval=10)
     while step < args.steps:
         model.train()
-        x, y = make_batch(train, rng, args.batch, cfg, args)
+        x, y = make_batch(train, rng, args.batch, cfg, args, extra=extra)
         loss, parts = loss_fn(model(x), y, args.aux_weight)
         opt.zero_grad()
         loss.backward()
@@ -347,6 +369,8 @@ def main(argv: list[str] | None = None) -> int:
         "steps": args.steps,
         "seed": args.seed,
         "train_frames": [f.name for f in train],
+        "extra_roots": [str(r) for r in args.extra_root],
+        "extra_frames": len(extra),
         "val_frames": [f.name for f in val],
         "val_sigma_deg": 1.0,
         "val_per_frame": args.val_per_frame,
