@@ -38,6 +38,7 @@ from geomono.kitti import intrinsics_from_calib  # noqa: E402
 from geomono.metrics.attitude import recovered_perturbation_error  # noqa: E402
 from geomono.rectify import perturb_image  # noqa: E402
 from geomono.rotation import R_cam_level_from_angles  # noqa: E402
+from geomono.uncertainty import DEFAULT_CALIBRATIONS  # noqa: E402
 
 HELD_OUT = ("000012", "000013", "000014")
 
@@ -79,7 +80,10 @@ def recovered_table(kitti: Path, report, estimators: dict, methods: list[str]) -
         image = read_image(kitti / "image_2" / f"{name}.png")
         intr = intrinsics_from_calib(kitti / "calib" / f"{name}.txt", image.shape[1], image.shape[0])
         est = {m: estimators[m](image, intr) for m in ("classical", "learned")}
-        est["fused"] = fuse_frame([est["learned"], est["classical"]])
+        est["fused"] = fuse_frame(
+            [est["learned"], est["classical"]],
+            calibrations=[DEFAULT_CALIBRATIONS["learned"], DEFAULT_CALIBRATIONS["classical"]],
+        )
         orig[name] = est
     out = {}
     print(

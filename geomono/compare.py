@@ -7,11 +7,12 @@ same layout.
 
 Methods are plain callables ``(image_bgr, intr) -> Attitude``, so this module stays free of torch;
 the command line hands it the learned estimator of ``detector/``. The fusion is the attitude Kalman
-filter of :mod:`geomono.smoothing` fed both measurements of a frame with their uncertainties: on a
-fresh filter (independent single images) the learned measurement starts it and the classical one is
-a gated update, which for Gaussian errors is the inverse-variance weighted mean of the two unless
-the gate rejects the classical one as an outlier (``fused``). On a sequence folder (``times.txt``)
-the same filter also runs over time (``fused_kalman``).
+filter of :mod:`geomono.smoothing` fed both measurements of a frame with their uncertainties, each
+first calibrated (:mod:`geomono.uncertainty`: the reported standard deviations mapped through a scale
+and floor fitted per method on separate data): on a fresh filter (independent single images) the more
+confident measurement starts it and the other is a gated update, which for Gaussian errors is the
+inverse-variance weighted mean of the two unless the gate rejects it as an outlier (``fused``). On a
+sequence folder (``times.txt``) the same filter also runs over time (``fused_kalman``).
 
 Per method: median, p90 and max absolute error of pitch and roll over the frames it estimated, the
 horizon AUC (:mod:`geomono.metrics.attitude`; a failed frame counts as an infinite error), the
@@ -42,6 +43,7 @@ from geomono.kitti import (
     write_calib,
 )
 from geomono.rotation import horizon_from_angles
+from geomono.uncertainty import DEFAULT_CALIBRATIONS, StdCalibration
 
 #: A method: one image (H, W, 3) uint8 BGR and its intrinsics -> the frame's attitude.
 Estimator = Callable[[np.ndarray, Intrinsics], Attitude]
@@ -146,39 +148,69 @@ def _attitude_of(smoothed, time_ms: float, parts: dict) -> Attitude:
     )
 
 
-def fuse_frame(measurements: Sequence[Attitude | None], config=None) -> Attitude:
-    """One frame's measurements fused by a fresh attitude Kalman filter, in the given order.
+def _calibrated(
+    measurements: Sequence[Attitude | None], calibrations: Sequence[StdCalibration | None] | None
+) -> list[Attitude | None]:
+    if calibrations is None:
+        return list(measurements)
+    if len(calibrations) != len(measurements):
+        raise ValueError(f"{len(calibrations)} calibrations for {len(measurements)} measurements")
+    return [a if a is None or c is None else c.apply(a) for a, c in zip(measurements, calibrations)]
 
-    The first measurement starts the filter (wide prior centred on it), each further one is a gated
-    Kalman update (:func:`geomono.smoothing.update`): with Gaussian errors the result is the
-    inverse-variance weighted mean, unless a measurement fails the Mahalanobis gate and is left out.
-    ``extra["inputs"]`` says, per measurement, ``used``, ``rejected``, ``rejected pitch`` (its roll used) or
-    ``missing``.
+
+def _confidence_key(att: Attitude | None) -> float:
+    if att is None or not att.valid:
+        return math.inf
+    var = 0.0
+    for std in (att.pitch_std_rad, att.roll_std_rad):
+        var += math.inf if std is None else std * std
+    return var
+
+
+def fuse_frame(
+    measurements: Sequence[Attitude | None],
+    config=None,
+    calibrations: Sequence[StdCalibration | None] | None = None,
+) -> Attitude:
+    """One frame's measurements fused by a fresh attitude Kalman filter.
+
+    Each measurement's standard deviations are first mapped through its method's
+    :class:`geomono.uncertainty.StdCalibration` (``calibrations``, aligned with ``measurements``; None:
+    as reported). The most confident measurement (smallest sum of calibrated variances) starts the filter
+    (wide prior centred on it), each further one is a gated Kalman update (:func:`geomono.smoothing.update`):
+    with Gaussian errors the result is the inverse-variance weighted mean, unless a measurement fails the
+    Mahalanobis gate and is left out, so when the two disagree beyond their uncertainties the more
+    confident one is kept. ``extra["inputs"]`` says, per measurement in the given order, ``used``,
+    ``rejected``, ``rejected pitch`` (its roll used) or ``missing``.
     """
     from geomono.smoothing import SmootherConfig, initial_state, predict, update
 
     config = config or SmootherConfig()
+    calibrated = _calibrated(measurements, calibrations)
+    order = sorted(range(len(calibrated)), key=lambda i: _confidence_key(calibrated[i]))
     state = predict(initial_state(), 0.0, config)
     smoothed = None
-    used = []
-    for att in measurements:
-        m = _measurement(att)
+    used = ["missing"] * len(calibrated)
+    for i in order:
+        m = _measurement(calibrated[i])
         if m is None:
-            used.append("missing")
             continue
         state, smoothed = update(state, m, config)
         if smoothed.status == "rejected":
-            used.append("rejected")
+            used[i] = "rejected"
         elif smoothed.rejected:  # the gate works per angle: e.g. a wild pitch left out, its roll used
-            used.append("rejected " + ",".join(smoothed.rejected))
+            used[i] = "rejected " + ",".join(smoothed.rejected)
         else:
-            used.append("used")
+            used[i] = "used"
     time_ms = float(sum(a.time_ms for a in measurements if a is not None))
     return _attitude_of(smoothed, time_ms, {"inputs": used})
 
 
 def fuse_sequence(
-    times_s: Sequence[float], measurements: Sequence[Sequence[Attitude | None]], config=None
+    times_s: Sequence[float],
+    measurements: Sequence[Sequence[Attitude | None]],
+    config=None,
+    calibrations: Sequence[StdCalibration | None] | None = None,
 ) -> list[Attitude]:
     """A sequence's frames through one attitude Kalman filter, each frame's measurements as updates.
 
@@ -186,6 +218,7 @@ def fuse_sequence(
     ----------
     times_s : (N,) frame times, seconds.
     measurements : N sequences of per-frame measurements (e.g. ``[learned, classical]``).
+    calibrations : one :class:`geomono.uncertainty.StdCalibration` (or None) per measurement slot.
     """
     from geomono.smoothing import SmootherConfig, initial_state, predict, update
 
@@ -195,8 +228,9 @@ def fuse_sequence(
     for t_s, frame_meas in zip(times_s, measurements):
         state = predict(state, float(t_s), config)
         smoothed = None
-        for att in frame_meas:
-            m = _measurement(att)
+        calibrated = _calibrated(frame_meas, calibrations)
+        for i in sorted(range(len(calibrated)), key=lambda i: _confidence_key(calibrated[i])):
+            m = _measurement(calibrated[i])
             state, smoothed = update(state, m, config) if m is not None else (state, smoothed)
         if smoothed is None:
             from geomono.smoothing import smoothed_of
@@ -385,6 +419,7 @@ def compare(
     methods: Sequence[str],
     fuse_order: Sequence[str] = ("learned", "classical"),
     progress: bool = True,
+    calibrations: dict[str, StdCalibration] | None = None,
 ) -> CompareReport:
     """Run ``methods`` over a ground-truth folder and score them.
 
@@ -393,7 +428,9 @@ def compare(
     estimators : {name: Estimator} for the base methods (e.g. ``classical``, ``learned``).
     methods : names to report; ``fused`` and ``fused_kalman`` are built from the ``fuse_order``
         estimators (which then run even when not listed themselves).
-    fuse_order : base methods fed to the fusion, in update order.
+    fuse_order : base methods fed to the fusion.
+    calibrations : {method: StdCalibration} applied to the fusion's inputs (default:
+        :data:`geomono.uncertainty.DEFAULT_CALIBRATIONS`; ``{}``: the stds as reported).
 
     Raises
     ------
@@ -401,6 +438,7 @@ def compare(
         For an unknown method, a missing estimator or a folder that is not a ground-truth folder.
     """
     frames = read_ground_truth(data)
+    calibrations = DEFAULT_CALIBRATIONS if calibrations is None else calibrations
     needed = []
     for m in methods:
         if m in (FUSED, FUSED_KALMAN):
@@ -426,11 +464,16 @@ def compare(
         intrs.append(intr)
         for m in base:
             estimates[m].append(estimators[m](image, intr))
+    cals = [calibrations.get(m) for m in fuse_order]
     if FUSED in methods:
-        estimates[FUSED] = [fuse_frame([estimates[m][i] for m in fuse_order]) for i in range(len(frames))]
+        estimates[FUSED] = [
+            fuse_frame([estimates[m][i] for m in fuse_order], calibrations=cals) for i in range(len(frames))
+        ]
     if FUSED_KALMAN in methods:
         estimates[FUSED_KALMAN] = fuse_sequence(
-            [f.t_s for f in frames], [[estimates[m][i] for m in fuse_order] for i in range(len(frames))]
+            [f.t_s for f in frames],
+            [[estimates[m][i] for m in fuse_order] for i in range(len(frames))],
+            calibrations=cals,
         )
     results = {m: [score_frame(fr, att, intr) for fr, att, intr in zip(frames, estimates[m], intrs)] for m in methods}
     summaries = {m: summarize(m, results[m]) for m in methods}

@@ -170,7 +170,8 @@ def _run_one(video: Path, out_dir: Path, camera: CameraSpec, args: argparse.Name
 class LearnedOrFusedEstimator:
     """``--method learned``: the learned regressor; ``--method fused``: learned and classical fused per frame.
 
-    The fusion is :func:`geomono.compare.fuse_frame` (inverse-variance, gated); the Kalman filter then
+    The fusion is :func:`geomono.compare.fuse_frame` (inverse-variance after the per-method std calibration of
+    :data:`geomono.uncertainty.DEFAULT_CALIBRATIONS`, gated); the Kalman filter then
     smooths whichever estimate this returns. The regressor is loaded at once (a missing package or weights
     fails before any frame) and again in each worker process (it is not pickled).
     """
@@ -188,8 +189,10 @@ class LearnedOrFusedEstimator:
         if self.method == "learned":
             return learned
         from geomono.compare import fuse_frame
+        from geomono.uncertainty import DEFAULT_CALIBRATIONS
 
-        return fuse_frame([learned, self.classical(image_bgr, intr)])
+        cals = [DEFAULT_CALIBRATIONS["learned"], DEFAULT_CALIBRATIONS["classical"]]
+        return fuse_frame([learned, self.classical(image_bgr, intr)], calibrations=cals)
 
     def describe(self) -> dict:
         """The configuration as a JSON record (``run.json``)."""

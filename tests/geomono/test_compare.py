@@ -79,10 +79,17 @@ def test_fusion_is_the_inverse_variance_mean_and_gates_outliers():
         # the filter starts from a wide prior (5 deg offset, 0.5 deg fast motion) on the first: within 1%
         assert math.degrees(getattr(f, f"{name}_rad")) == pytest.approx((w1 * x1 + w2 * x2) / (w1 + w2), abs=0.01)
         assert math.degrees(getattr(f, f"{name}_std_rad")) == pytest.approx(math.sqrt(1 / (w1 + w2)), rel=0.02)
-    outlier = Attitude(math.radians(9.0), math.radians(0.0), None, math.radians(0.1), math.radians(0.1), True)
-    g = fuse_frame([a, outlier])
-    assert g.extra["inputs"] == ["used", "rejected pitch"]  # the gate is per angle: its roll is consistent
-    assert math.degrees(g.pitch_rad) == pytest.approx(1.0, abs=0.01)
+    r = fuse_frame([b, a])  # the order of the inputs does not matter
+    assert (r.pitch_rad, r.roll_rad) == pytest.approx((f.pitch_rad, f.roll_rad), abs=1e-12)
+    outlier = Attitude(math.radians(9.0), math.radians(0.0), None, math.radians(1.0), math.radians(1.0), True)
+    for inputs in ([a, outlier], [outlier, a]):
+        # the more confident measurement starts the filter; the other's pitch fails the gate, its roll passes
+        g = fuse_frame(inputs)
+        assert g.extra["inputs"] == ["used", "rejected pitch"][:: 1 if inputs[0] is a else -1]
+        assert math.degrees(g.pitch_rad) == pytest.approx(1.0, abs=0.01)
+    # a confident wrong measurement wins the disagreement: why the stds must be calibrated
+    confident = Attitude(math.radians(9.0), math.radians(-0.5), None, math.radians(0.1), math.radians(0.1), True)
+    assert math.degrees(fuse_frame([a, confident]).pitch_rad) == pytest.approx(9.0, abs=0.01)
     only = fuse_frame([Attitude.invalid("none"), b])
     assert math.degrees(only.pitch_rad) == pytest.approx(1.6, abs=0.01)
     assert not fuse_frame([Attitude.invalid("x"), None]).valid
@@ -110,7 +117,8 @@ def test_compare_scores_known_errors(kitti_object_root, tmp_path):
         "classical": Oracle(rows, offset_deg=(0.2, -0.1), std_deg=0.3, fail={rows[1][0]}),
         "learned": Oracle(rows, offset_deg=(-0.2, 0.1), std_deg=0.3, time_ms=1.0),
     }
-    report = compare(tmp_path / "gt", est, ["classical", "learned", "fused"], progress=False)
+    # calibrations={}: the oracles' stds as reported (the defaults belong to the real estimators)
+    report = compare(tmp_path / "gt", est, ["classical", "learned", "fused"], progress=False, calibrations={})
     c, lr, f = (report.summaries[m] for m in ("classical", "learned", "fused"))
     assert c.failure_rate == pytest.approx(0.25) and c.n_valid == 3
     assert c.pitch_median_abs_err_deg == pytest.approx(0.2, abs=1e-6)
@@ -184,3 +192,18 @@ def test_cli_compare_bad_input(cli, tmp_path):
     shutil.rmtree(tmp_path / "d")
     res = cli("compare", tmp_path, "--methods", "bogus")
     assert res.returncode == 1 and "unknown method" in res.stderr
+
+
+def test_fusion_applies_the_calibrations():
+    from geomono.uncertainty import StdCalibration, StdModel
+
+    a = Attitude(math.radians(1.0), 0.0, None, math.radians(0.5), math.radians(0.5), True)
+    b = Attitude(math.radians(2.0), 0.0, None, math.radians(0.5), math.radians(0.5), True)
+    equal = fuse_frame([a, b], calibrations=[None, None])
+    assert math.degrees(equal.pitch_rad) == pytest.approx(1.5, abs=0.01)
+    # b's std inflated 3x: weights 9 : 1 for a
+    cal = [None, StdCalibration(pitch=StdModel(3.0, 0.0), roll=StdModel())]
+    weighted = fuse_frame([a, b], calibrations=cal)
+    assert math.degrees(weighted.pitch_rad) == pytest.approx(1.1, abs=0.01)
+    with pytest.raises(ValueError):
+        fuse_frame([a, b], calibrations=cal[:1])
