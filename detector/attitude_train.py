@@ -6,12 +6,14 @@ intrinsics into one warp), so its label is exact up to the frame's own attitude.
 level to within their small mounting offset and the road's unevenness (``CONVENTIONS.md``), so a
 real KITTI frame's base attitude is taken as level and the label is the applied rotation: the
 network learns the *difference* structure, and its targets on held-out warped frames are the
-applied rotations. Frames of a root with an ``attitude.csv`` (``geomono synth``) use that file as
-their base instead.
+applied rotations. Frames of a root with an ``attitude.csv`` (``geomono synth``, ``--extra-root``) use
+that file as their base instead; each sample then comes from the real frames with probability
+``--real-fraction`` and from those roots otherwise.
 
 Run (background, niced, checkpoints every ``--eval-every`` steps; ``--resume`` continues)::
 
-    nohup nice -n 5 python -m detector.attitude_train --out detector/weights/attitude_net.pt > train.log 2>&1 &
+    nohup nice -n 5 python -m detector.attitude_train --out detector/weights/attitude_net.pt \
+        --extra-root SYNTH_1 --extra-root SYNTH_2 > train.log 2>&1 &
 """
 
 from __future__ import annotations

@@ -221,3 +221,24 @@ def test_cli_attitude_method_learned(cli, kitti_object_root, tmp_path):
     rec = __import__("json").loads(out.read_text().splitlines()[0])
     assert rec["frame"] == "000012" and rec["valid"] is True
     assert abs(rec["pitch_deg"]) < 3.0 and abs(rec["roll_deg"]) < 3.0 and rec["pitch_std_deg"] > 0
+
+
+def test_batches_mix_real_and_extra_frames_by_the_real_fraction():
+    from types import SimpleNamespace
+
+    from detector.attitude_train import make_batch
+
+    rng = np.random.default_rng(5)
+    K = KITTI_K * [[0.4], [0.4], [1]]
+    real = [TrainFrame("real", np.zeros((150, 500), np.float32), K, np.eye(3))]
+    # the extra frame's base attitude is part of its label: 2 deg pitch on top of the applied rotation
+    extra = [TrainFrame("extra", np.ones((150, 500), np.float32), K, R_cam_level_from_angles(math.radians(2.0), 0.0))]
+    args = SimpleNamespace(sigma_deg=0.0, max_deg=0.0, yaw_max_deg=0.0, real_fraction=0.25)
+    x, y = make_batch(real, rng, 400, CFG, args, augment=False, extra=extra)
+    from_extra = x.reshape(400, -1).amax(dim=1) > 0.5
+    assert 0.68 < float(from_extra.float().mean()) < 0.82  # 75 % expected
+    pitch_deg = np.degrees(y["pitch_rad"].numpy())
+    assert np.allclose(pitch_deg[from_extra.numpy()], 2.0, atol=1e-4)
+    assert np.allclose(pitch_deg[~from_extra.numpy()], 0.0, atol=1e-4)
+    x_real, _ = make_batch(real, rng, 20, CFG, args, augment=False)  # no extra: every sample is real
+    assert float(x_real.max()) == 0.0
