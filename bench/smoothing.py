@@ -81,31 +81,46 @@ def simulate(seed: int, scenario: str, duration_s: float = 60.0, fps: float = 30
     return t, truth, meas, onsets, outlier
 
 
+def kalman_configs(config: SmootherConfig) -> dict[str, SmootherConfig]:
+    """The filter configurations compared: default and fast_std 0.5 deg, each with and without confirmation."""
+    half = replace(config, fast_std_rad=math.radians(0.5))
+    return {
+        "Kalman": config,
+        "Kalman (no confirm)": replace(config, confirm_probability=None),
+        "Kalman .5": half,
+        "Kalman .5 (no confirm)": replace(half, confirm_probability=None),
+    }
+
+
 def run_methods(t, meas, config: SmootherConfig):
-    """(2, N) estimates (NaN where none) of raw, EMA, Kalman and Kalman with fast_std 0.5 deg; Kalman's rejections."""
+    """(2, N) estimates (NaN where none) of raw, EMA and the Kalman filters; per filter its rejections and counts.
+
+    Returns ``(estimates, rejected, counts)``: ``rejected[name]`` (N,) bool, a frame where the filter
+    rejected at least one angle; ``counts[name]`` its :meth:`AttitudeSmoother.counts`.
+    """
     n = len(meas)
     raw = np.full((2, n), np.nan)
     ema = np.full((2, n), np.nan)
-    kal = np.full((2, n), np.nan)
-    rejected = np.zeros(n, bool)
     state = None
-    smoother = AttitudeSmoother(config)
-    other = AttitudeSmoother(replace(config, fast_std_rad=math.radians(0.5)))
-    kal05 = np.full((2, n), np.nan)
     for k, m in enumerate(meas):
         if m is not None:
             raw[:, k] = (m.pitch_rad, m.roll_rad)
             state = raw[:, k].copy() if state is None else 0.7 * state + 0.3 * raw[:, k]
         if state is not None:
             ema[:, k] = state
-        out = smoother.step(t[k], m)
-        rejected[k] = bool(out.rejected)  # either angle
-        if out.valid:
-            kal[:, k] = (out.pitch_rad, out.roll_rad)
-        out05 = other.step(t[k], m)
-        if out05.valid:
-            kal05[:, k] = (out05.pitch_rad, out05.roll_rad)
-    return {"raw": raw, "EMA 0.3": ema, "Kalman": kal, "Kalman .5": kal05}, rejected
+    ests = {"raw": raw, "EMA 0.3": ema}
+    rejected, counts = {}, {}
+    for name, cfg in kalman_configs(config).items():
+        smoother = AttitudeSmoother(cfg)
+        est = np.full((2, n), np.nan)
+        rej = np.zeros(n, bool)
+        for k, m in enumerate(meas):
+            out = smoother.step(t[k], m)
+            rej[k] = bool(out.rejected)  # either angle
+            if out.valid:
+                est[:, k] = (out.pitch_rad, out.roll_rad)
+        ests[name], rejected[name], counts[name] = est, rej, smoother.counts()
+    return ests, rejected, counts
 
 
 def lag_s(t, truth, est, onsets, max_lead=6, max_lag=15):
@@ -167,25 +182,35 @@ def synth_drive_table(synth_dir: Path, run_dir: Path) -> None:
     }
     gt = np.array([truth[r["frame"]] for r in recs])
     raw = np.array([[np.nan if r[k] is None else r[k] for k in ("pitch_raw_deg", "roll_raw_deg")] for r in recs])
-    methods = {"raw": raw}
-    for name, cfg in (("Kalman", SmootherConfig()), ("Kalman .5", SmootherConfig(fast_std_rad=math.radians(0.5)))):
+    methods, counts = {"raw": raw}, {}
+    for name, cfg in kalman_configs(SmootherConfig()).items():
         sm = AttitudeSmoother(cfg)
         est = []
         for r in recs:
             out = sm.step(r["t_s"], measurement_from_record(r))
             est.append((out.pitch_rad, out.roll_rad) if out.valid else (np.nan, np.nan))
         methods[name] = np.degrees(np.array(est, np.float64))
+        counts[name] = sm.counts()
     print(f"\n{synth_dir}: {len(recs)} frames, truth std pitch/roll {gt.std(0)[0]:.2f}/{gt.std(0)[1]:.2f} deg")
-    print("| method    | rmse pitch | rmse roll | bias-free pitch | bias-free roll | jitter pitch | jitter roll |")
-    print("|-----------|------------|-----------|-----------------|----------------|--------------|-------------|")
+    print(
+        "| method                 | rmse pitch | rmse roll | bias-free pitch | bias-free roll | jitter pitch "
+        "| jitter roll | max abs err pitch | rejected | confirmed |"
+    )
+    print(
+        "|------------------------|------------|-----------|-----------------|----------------|--------------"
+        "|-------------|-------------------|----------|-----------|"
+    )
     for name, est in methods.items():
         e = est - gt
         rm = np.sqrt(np.nanmean(e**2, axis=0))
         bf = np.sqrt(np.nanmean((e - np.nanmean(e, axis=0)) ** 2, axis=0))
         jit = np.nanmean(np.abs(np.diff(e, axis=0)), axis=0)
+        c = counts.get(name)
+        rej = f"{c['rejected_angles']:8d}" if c else f"{'-':>8}"
+        conf = f"{c['confirmed']:9d}" if c else f"{'-':>9}"
         print(
-            f"| {name:<9} | {rm[0]:10.3f} | {rm[1]:9.3f} | {bf[0]:15.3f} | {bf[1]:14.3f} | "
-            f"{jit[0]:12.3f} | {jit[1]:11.3f} |"
+            f"| {name:<22} | {rm[0]:10.3f} | {rm[1]:9.3f} | {bf[0]:15.3f} | {bf[1]:14.3f} | "
+            f"{jit[0]:12.3f} | {jit[1]:11.3f} | {np.nanmax(np.abs(e[:, 0])):17.3f} | {rej} | {conf} |"
         )
 
 
@@ -201,29 +226,44 @@ def main() -> None:
     config = SmootherConfig()
     print(f"{args.seeds} seeded 60 s drives per scenario at ~30 fps; errors in degrees over pitch and roll")
     header = (
-        f"| {'scenario':<16} | {'method':<9} | {'rmse deg':>8} | {'p95 deg':>7} | {'jitter deg':>10} | "
-        f"{'lag ms':>6} | {'coverage':>8} | {'outliers rejected':>17} |"
+        f"| {'scenario':<16} | {'method':<22} | {'rmse deg':>8} | {'p95 deg':>7} | {'jitter deg':>10} | "
+        f"{'lag ms':>6} | {'coverage':>8} | {'outliers rejected':>23} | {'confirmed':>9} |"
     )
     print(header)
     print("|" + "|".join("-" * (len(c)) for c in header.split("|")[1:-1]) + "|")
+    totals: dict[str, list[int]] = {}
     for scenario in SCENARIOS:
         acc: dict[str, list[dict]] = {}
-        caught = injected = false_rej = 0
+        injected = 0
+        caught: dict[str, list[int]] = {}  # name -> [caught, inliers rejected, confirmed]
         for seed in range(args.seeds):
             t, truth, meas, onsets, outlier = simulate(seed, scenario)
-            ests, rejected = run_methods(t, meas, config)
+            ests, rejected, counts = run_methods(t, meas, config)
             for name, est in ests.items():
                 acc.setdefault(name, []).append(metrics(t, truth, est, onsets))
             injected += int(outlier.sum())
-            caught += int((rejected & outlier).sum())
-            false_rej += int((rejected & ~outlier).sum())
+            for name, rej in rejected.items():
+                c = caught.setdefault(name, [0, 0, 0])
+                c[0] += int((rej & outlier).sum())
+                c[1] += int((rej & ~outlier).sum())
+                c[2] += counts[name]["confirmed"]
         for name, rows in acc.items():
             mean = {k: float(np.nanmean([r[k] for r in rows])) for k in rows[0]}
-            rej = f"{caught}/{injected} (+{false_rej} inliers)" if name == "Kalman" else "-"
+            rej, conf = "-", "-"
+            if name in caught:
+                c = caught[name]
+                rej, conf = f"{c[0]}/{injected} (+{c[1]} inliers)", str(c[2])
+                tot = totals.setdefault(name, [0, 0, 0, 0])
+                tot[0] += c[0]
+                tot[1] += injected
+                tot[2] += c[1]
+                tot[3] += c[2]
             print(
-                f"| {scenario:<16} | {name:<9} | {mean['rmse']:8.3f} | {mean['p95']:7.3f} | {mean['jitter']:10.3f} | "
-                f"{mean['lag_ms']:6.0f} | {mean['coverage']:8.2f} | {rej:>17} |"
+                f"| {scenario:<16} | {name:<22} | {mean['rmse']:8.3f} | {mean['p95']:7.3f} | {mean['jitter']:10.3f} | "
+                f"{mean['lag_ms']:6.0f} | {mean['coverage']:8.2f} | {rej:>23} | {conf:>9} |"
             )
+    for name, (c, inj, fr, conf) in totals.items():
+        print(f"{name}: {c}/{inj} injected outliers rejected, {fr} inlier frames rejected, {conf} confirmations")
 
 
 if __name__ == "__main__":
