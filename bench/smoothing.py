@@ -214,12 +214,66 @@ def synth_drive_table(synth_dir: Path, run_dir: Path) -> None:
         )
 
 
+def kick_sweep(seeds: int, synth_runs: list[tuple[Path, Path]]) -> None:
+    """The choice of ``kick_std_rad_s``: per value, rmse and confirmations on the simulated drives and synth runs."""
+    import csv
+    import json
+
+    from geomono.runner import measurement_from_record
+
+    drives = []
+    for synth_dir, run_dir in synth_runs:
+        recs = [json.loads(x) for x in (run_dir / "frames.jsonl").read_text().splitlines()]
+        truth = {r["frame"]: float(r["pitch_deg"]) for r in csv.DictReader((synth_dir / "attitude.csv").open())}
+        drives.append((synth_dir.name, recs, np.array([truth[r["frame"]] for r in recs])))
+    cols = [f"{sc} rmse (conf.)" for sc in SCENARIOS] + [f"{name} pitch rmse (conf.)" for name, _, _ in drives]
+    print(f"kick_std sweep, confirm_probability 0.999, {seeds} seeds per scenario; rmse deg (confirmations+reverts)")
+    print("| kick_std deg/s | " + " | ".join(cols) + " |")
+    print("|---|" + "---|" * len(cols))
+    for kick in (None, 10.0, 20.0, 30.0, 50.0, 100.0):
+        cfg = SmootherConfig() if kick is None else SmootherConfig(kick_std_rad_s=math.radians(kick))
+        if kick is None:
+            cfg = replace(cfg, confirm_probability=None)
+        cells = []
+        for scenario in SCENARIOS:
+            rm, conf = [], 0
+            for seed in range(seeds):
+                t, truth, meas, onsets, _ = simulate(seed, scenario)
+                sm = AttitudeSmoother(cfg)
+                est = np.full((2, len(meas)), np.nan)
+                for k, m in enumerate(meas):
+                    out = sm.step(t[k], m)
+                    if out.valid:
+                        est[:, k] = (out.pitch_rad, out.roll_rad)
+                rm.append(metrics(t, truth, est, onsets)["rmse"])
+                conf += sm.counts()["confirmed"] + sm.counts()["reverted"]
+            cells.append(f"{np.mean(rm):.3f} ({conf})")
+        for _, recs, gt in drives:
+            sm = AttitudeSmoother(cfg)
+            est = []
+            for r in recs:
+                out = sm.step(r["t_s"], measurement_from_record(r))
+                est.append(out.pitch_rad if out.valid else np.nan)
+            e = np.degrees(np.array(est, np.float64)) - gt
+            cells.append(f"{np.sqrt(np.nanmean(e**2)):.3f} ({sm.counts()['confirmed'] + sm.counts()['reverted']})")
+        print(f"| {'off' if kick is None else f'{kick:.0f}'} | " + " | ".join(cells) + " |")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=5)
     ap.add_argument("--synth", type=Path, metavar="DIR", help="a 'geomono synth --sequence' folder ...")
     ap.add_argument("--run", type=Path, metavar="DIR", help="... and the 'geomono run' output on it")
+    ap.add_argument(
+        "--kick-sweep",
+        nargs="*",
+        metavar="SYNTH:RUN",
+        help="sweep SmootherConfig.kick_std_rad_s on the simulated drives and these synth/run folder pairs",
+    )
     args = ap.parse_args()
+    if args.kick_sweep is not None:
+        kick_sweep(args.seeds, [tuple(Path(p) for p in pair.split(":")) for pair in args.kick_sweep])
+        return
     if args.synth and args.run:
         synth_drive_table(args.synth, args.run)
         return

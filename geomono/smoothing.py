@@ -18,13 +18,18 @@ that angle. Each angle is gated on its own (they are independent in the model).
 
 A true fast change (a suspension bump faster than the model expects, e.g. 2.8 deg in one frame at
 10 fps) fails the gate exactly like an outlier does; from one frame the two cannot be told apart. The
-confirmation rule (``confirm_probability``) looks at the next one: the last rejected measurement of each
-angle is kept in the state, and when the next measurement of that angle is rejected too but agrees with
-it (their difference within both measurement variances plus what the fast motion can do in the time
-between, ``2 fast_std^2 (1 - rho(dt))``), the two rejected frames tell the same story and the change is
-taken as real: that angle's fast part (``fast``, ``fast_rate``) is started again from the two measurements
-(the offset is kept), and the step's status is ``confirm``. An isolated outlier, or two wild values in a
-row that disagree, is still rejected.
+confirmation rule (``confirm_probability``) looks at the next one. With each rejected measurement the
+state keeps that angle's alternative: "a bump kicked the suspension's rate just before this frame" (the
+prediction with a rate kick allowed, updated with the rejected value). A real bump goes on moving
+the angle as the spring dictates, so the next measurement lands where the alternative predicts it; an
+outlier is followed by a good value (back at the old prediction) or by another wild value that does not
+continue the motion. When the next measurement of that angle fails the gate but fits the alternative
+(chi-square, 1 dof, ``confirm_probability``), the alternative becomes that angle's state, updated with it
+(status ``confirm``), and the old track is kept for one measurement in case the bump was wrong;
+otherwise the measurement is rejected and, if a kick of the allowed size (``kick_std_rad_s``) can
+explain its jump, becomes the new alternative. A lasting
+jump that then stands still (a moved camera) is not a bump: the run of rejections
+(``max_consecutive_rejects``) restarts it, as before.
 
 The filter exists twice: :class:`AttitudeSmoother` (state in filterpy ``KalmanFilter`` objects) and the
 pure functions :func:`initial_state`, :func:`predict` and :func:`update` (filterpy's functional
@@ -69,13 +74,23 @@ class SmootherConfig:
     max_consecutive_rejects : this many rejections in a row of one angle re-initialise that angle on its next
         measurement.
     confirm_probability : float or None
-        The confirmation rule: a measured angle the gate rejects, whose previous measurement was rejected
-        too (at an earlier time, nothing accepted in between), is compared with that previous one; when
-        their squared difference over ``R1 + R2 + 2 fast_std^2 (1 - rho(dt))`` (``rho`` the autocorrelation
-        of the fast motion over the time between them) is within the chi-square quantile (1 dof) of this
-        probability, the change is taken as real and the angle's fast part restarts from both measurements
-        (status ``confirm``). None turns the rule off: every measurement failing the gate is rejected (the
-        behaviour before the rule existed).
+        The confirmation rule. When the gate rejects an angle, the filter also keeps that angle's state
+        under the alternative "a bump kicked the suspension's rate just before this frame" (the prediction
+        with a rate kick of std ``kick_std_rad_s`` allowed, updated with the rejected measurement). When
+        the next measurement of that angle fails the gate too but lies within the chi-square quantile
+        (1 dof) of this probability of that alternative's prediction, the two frames tell the story of one
+        bump: the alternative becomes the angle's state, updated with the new measurement (status
+        ``confirm``), and the track it left is kept for one more measurement in turn: if that one fails
+        the gate but fits the old track, the filter goes back to it (also ``confirm``, counted as
+        ``reverted``). Two wild values that do not continue one motion (an isolated outlier, two
+        disagreeing ones, or a jump that then stands still) are rejected. None turns the rule off (every
+        measurement failing the gate is rejected, the behaviour before the rule existed).
+    kick_std_rad_s : standard deviation of the sudden rate change that hypothesis allows, rad/s (4 times
+        the model's own stationary rate spread ``2 pi fast_freq_hz fast_std_rad`` = 7.5 deg/s by default).
+        A rejected jump larger than a kick of this size can explain in one frame (chi-square at
+        ``confirm_probability``) leaves no hypothesis: at 30 fps and 30 deg/s that is about 3 deg, at
+        10 fps about 6 deg. Chosen by measurement (``bench/smoothing.py``, BENCHMARKS.md): 50 deg/s and more
+        let pairs of outliers confirm each other on the simulated drives.
     """
 
     fast_freq_hz: float = 1.2
@@ -89,9 +104,17 @@ class SmootherConfig:
     max_gap_s: float = 2.0
     max_consecutive_rejects: int = 10
     confirm_probability: float | None = 0.999
+    kick_std_rad_s: float = math.radians(30.0)  # 4x the stationary rate spread; chosen by bench/smoothing.py
 
     def __post_init__(self) -> None:
-        for name in ("fast_freq_hz", "fast_damping", "fast_std_rad", "init_offset_std_rad", "min_meas_std_rad"):
+        for name in (
+            "fast_freq_hz",
+            "fast_damping",
+            "fast_std_rad",
+            "init_offset_std_rad",
+            "min_meas_std_rad",
+            "kick_std_rad_s",
+        ):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"SmootherConfig.{name} must be finite and > 0, got {value}")
@@ -116,7 +139,7 @@ class SmootherConfig:
         return float(chdtri(dof, 1.0 - self.gate_probability))  # chi-square quantile
 
     def confirm_threshold(self) -> float | None:
-        """Squared distance within which two rejected measurements confirm each other (None: rule off)."""
+        """Squared Mahalanobis distance to the kick hypothesis within which a rejected angle confirms it."""
         if self.confirm_probability is None:
             return None
         return float(chdtri(1, 1.0 - self.confirm_probability))
@@ -163,74 +186,64 @@ def measurement_noise(std_rad: float | None, config: SmootherConfig) -> float:
     return max(std, config.min_meas_std_rad) ** 2
 
 
-def change_variance(dt_s: float, config: SmootherConfig) -> float:
-    """Variance, rad^2, of the change of one angle over ``dt_s`` seconds under the model.
+def kick_direction(dt_s: float, config: SmootherConfig) -> np.ndarray:
+    """(3,) change of ``[offset, fast, fast_rate]`` after ``dt_s`` seconds per rad/s of rate kicked at the start.
 
-    For the stationary fast part, ``var(f(t + dt) - f(t)) = 2 fast_std^2 (1 - rho(dt))`` with the
-    autocorrelation ``rho(dt) = F[1, 1]`` (the fast-to-fast entry of the transition: the rate is
-    uncorrelated with the position at one instant); the offset adds its random walk ``drift^2 dt``.
+    The third column of the transition ``F(dt_s)``: a sudden change of the suspension's rate (a bump)
+    moves the angle only through the dynamics, by about ``kick * dt`` in the first frame, and goes on
+    moving it (less the spring's pull) in the next.
     """
     F, _ = discrete_model(dt_s, config)
-    return 2.0 * config.fast_std_rad**2 * (1.0 - float(F[1, 1])) + config.offset_drift_rad**2 * float(dt_s)
+    return F[:, 2].copy()
 
 
-@dataclass(frozen=True)
-class Rejected:
-    """A measurement of one angle that the gate rejected, kept for the confirmation rule.
+def kick_hypothesis(
+    x_pred: np.ndarray, P_pred: np.ndarray, dt_s: float, value_rad: float, var_rad2: float, config: SmootherConfig
+) -> tuple[np.ndarray, np.ndarray]:
+    """One angle's state under "a bump kicked the rate at the start of the last ``dt_s``", given its measurement.
+
+    The prediction ``x_pred`` (3,), ``P_pred`` (3, 3) with the covariance of a rate kick of standard
+    deviation ``config.kick_std_rad_s`` added (rank one, along :func:`kick_direction`), updated with the
+    measurement (filterpy's functional ``update``). Under this hypothesis the measurement that the gate
+    rejected is explained by the kick; the next measurement tests it.
+    """
+    g = kick_direction(dt_s, config)
+    P = P_pred + config.kick_std_rad_s**2 * np.outer(g, g)
+    return kf_update(x_pred, P, np.array([value_rad]), np.array([[var_rad2]]), H_ANGLE)
+
+
+@dataclass(frozen=True, eq=False)
+class Alternative:
+    """One angle's state under the hypothesis the gate did not take, kept one measurement for the next to test.
 
     Attributes
     ----------
-    value_rad : float
-        Measured angle, radians.
-    var_rad2 : float
-        Its measurement variance, rad^2 (after the floor of :func:`measurement_noise`).
     t_s : float
-        Its time, seconds.
+        Time of ``x`` and ``P``, seconds.
+    x : (3,) float64
+        ``[offset, fast, fast_rate]`` of the angle under the hypothesis, rad and rad/s.
+    P : (3, 3) float64
+        Its covariance.
+    origin : str
+        ``kick``: a measurement was rejected and a bump of the allowed size explains it
+        (:func:`kick_hypothesis`); ``track``: the filter's own track, left when a kick was confirmed.
     """
 
-    value_rad: float
-    var_rad2: float
     t_s: float
+    x: np.ndarray
+    P: np.ndarray
+    origin: str
 
 
-def agreement_sq(first: Rejected, second: Rejected, config: SmootherConfig) -> float | None:
-    """Squared normalised difference of two rejected measurements of one angle (None: not comparable).
-
-    ``(z2 - z1)^2 / (R1 + R2 + change_variance(t2 - t1))``; two measurements at the same time (e.g. two
-    estimators of one frame) or out of order are not compared.
-    """
-    dt = second.t_s - first.t_s
+def alternative_prediction(
+    alt: Alternative, t_s: float, config: SmootherConfig
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """``alt`` propagated to ``t_s`` (filterpy's functional ``predict``); None unless ``t_s`` is later."""
+    dt = float(t_s) - alt.t_s
     if not dt > 0:
         return None
-    diff = second.value_rad - first.value_rad
-    return diff * diff / (first.var_rad2 + second.var_rad2 + change_variance(dt, config))
-
-
-def confirmed_start(
-    offset_rad: float, offset_var_rad2: float, first: Rejected, second: Rejected, config: SmootherConfig
-) -> tuple[np.ndarray, np.ndarray]:
-    """``x`` (3,) and ``P`` (3, 3) of one angle whose fast part starts again from two confirmed measurements.
-
-    The offset keeps its mean and variance (its correlations with the old fast part are dropped); the
-    fast part starts from its stationary prior at ``first.t_s``, is updated with ``first``, propagated to
-    ``second.t_s`` and updated with ``second`` (filterpy's functional ``update``/``predict``). The class
-    does the same steps with its ``KalmanFilter``; see :meth:`AttitudeSmoother.update`.
-    """
-    x, P = _confirmed_prior(offset_rad, offset_var_rad2, config)
-    x, P = kf_update(x, P, np.array([first.value_rad]), np.array([[first.var_rad2]]), H_ANGLE)
-    F, Q = discrete_model(second.t_s - first.t_s, config)
-    x, P = kf_predict(x, P, F, Q)
-    x, P = kf_update(x, P, np.array([second.value_rad]), np.array([[second.var_rad2]]), H_ANGLE)
-    return x, P
-
-
-def _confirmed_prior(
-    offset_rad: float, offset_var_rad2: float, config: SmootherConfig
-) -> tuple[np.ndarray, np.ndarray]:
-    x = np.array([offset_rad, 0.0, 0.0])
-    P = initial_covariance(config)
-    P[0, 0] = offset_var_rad2
-    return x, P
+    F, Q = discrete_model(dt, config)
+    return kf_predict(alt.x, alt.P, F, Q)
 
 
 @dataclass(frozen=True)
@@ -282,10 +295,11 @@ class Smoothed:
         Time of the step, seconds.
     status : str
         ``uninitialised`` (no estimate yet), ``init`` (started from this measurement), ``reinit``
-        (started again after a long gap or a run of rejections), ``confirm`` (an angle failed the gate but
-        agreed with its previous, also rejected, measurement: its fast part started again from both, see
-        ``SmootherConfig.confirm_probability``), ``update`` (measurement accepted), ``rejected`` (every
-        measured angle failed the gate: predict-only), ``predict`` (no measurement).
+        (started again after a long gap or a run of rejections), ``confirm`` (an angle failed the gate
+        but fitted the hypothesis its previous measurement left: a bump, after a rejected measurement,
+        or the track left at such a confirmation; see ``SmootherConfig.confirm_probability``),
+        ``update`` (measurement accepted), ``rejected`` (every measured angle failed the gate:
+        predict-only), ``predict`` (no measurement).
         Each angle is gated on its own: a frame with a good pitch and a wild roll updates pitch only
         (status ``update``, ``rejected == ("roll",)``).
     pitch_rad, roll_rad : float or None
@@ -334,13 +348,17 @@ class SmootherState:
     initialised : bool
     consecutive_rejects : (int, int)
         Rejections in a row of pitch and roll.
-    last_rejected : (Rejected or None, Rejected or None)
-        The last measurement of pitch and of roll that the gate rejected, while no later measurement of
-        that angle was accepted or rejected (the confirmation rule compares the next one with it).
+    alternative : (Alternative or None, Alternative or None)
+        Per angle the hypothesis the last measurement of that angle left open (a bump after a rejection,
+        or the track left at a confirmation); the next measurement of that angle tests it.
+    last_dt_s : float
+        Length of the last prediction step, seconds (the interval a kick is assumed at the start of).
     n_updates, n_rejected, n_rejected_angles, n_predict_only, n_reinit, n_confirmed : int
         Counters: frames with an accepted angle, frames wholly rejected (also predict-only steps),
-        single angle measurements rejected, predict-only steps, re-initialisations, angle measurements
-        that confirmed a rejected one (fast part restarted).
+        single angle measurements rejected, predict-only steps, re-initialisations.
+    n_confirmed, n_reverted : int
+        Angle measurements that confirmed a bump (the kick hypothesis of the previous, rejected, one) and
+        that returned to the track left at such a confirmation.
     """
 
     x: np.ndarray = field(default_factory=lambda: np.zeros((2, 3)))
@@ -349,13 +367,15 @@ class SmootherState:
     last_accept_t_s: float | None = None
     initialised: bool = False
     consecutive_rejects: tuple[int, int] = (0, 0)
-    last_rejected: tuple[Rejected | None, Rejected | None] = (None, None)
+    alternative: tuple[Alternative | None, Alternative | None] = (None, None)
+    last_dt_s: float = 0.0
     n_updates: int = 0
     n_rejected: int = 0
     n_rejected_angles: int = 0
     n_predict_only: int = 0
     n_reinit: int = 0
     n_confirmed: int = 0
+    n_reverted: int = 0
 
 
 def initial_state() -> SmootherState:
@@ -392,7 +412,7 @@ def predict(state: SmootherState, t_s: float, config: SmootherConfig) -> Smoothe
         return replace(state, t_s=t_s)
     dt = t_s - state.t_s
     if dt < 0 or t_s - state.last_accept_t_s > config.max_gap_s:
-        return replace(state, t_s=t_s, initialised=False, consecutive_rejects=(0, 0), last_rejected=(None, None))
+        return replace(state, t_s=t_s, initialised=False, consecutive_rejects=(0, 0), alternative=(None, None))
     if dt == 0:
         return state
     F, Q = discrete_model(dt, config)
@@ -401,7 +421,7 @@ def predict(state: SmootherState, t_s: float, config: SmootherConfig) -> Smoothe
     for i in range(len(ANGLES)):
         xi, Pi = kf_predict(state.x[i], state.P[i], F, Q)
         x[i], P[i] = xi, Pi
-    return replace(state, x=x, P=P, t_s=t_s)
+    return replace(state, x=x, P=P, t_s=t_s, last_dt_s=dt)
 
 
 @dataclass(frozen=True)
@@ -409,22 +429,26 @@ class _Plan:
     """What one update does, decided from the prediction (shared by the class and the functions).
 
     ``start``: (re)start the whole filter from the measurement; ``actions``: per angle ``update``,
-    ``restart`` (that angle alone, after a run of rejections), ``confirm`` (rejected, but agreeing with
-    the previous rejected measurement: the fast part restarts from both), ``reject`` or ``none`` (not
-    measured); ``seen``: per angle the measurement as a :class:`Rejected` record (None when not measured).
+    ``restart`` (that angle alone, after a run of rejections), ``confirm`` (the gate rejected it but it
+    fits the kept alternative: ``switch[i]`` is that alternative predicted to now, to be updated),
+    ``reject`` or ``none`` (not measured); ``alternative``: the state's ``alternative`` after this update.
     """
 
     start: bool
     actions: tuple[str, str]
     status: str
     d2: float | None
-    seen: tuple[Rejected | None, Rejected | None]
+    alternative: tuple = (None, None)
+    switch: tuple = (None, None)
+    origins: tuple = (None, None)
 
     @property
     def rejected(self) -> tuple[str, ...]:
         return tuple(a for a, act in zip(ANGLES, self.actions) if act == "reject")
 
-    def counters(self, n_updates, n_rejected, n_rejected_angles, n_predict_only, n_reinit, n_confirmed, consecutive):
+    def counters(
+        self, n_updates, n_rejected, n_rejected_angles, n_predict_only, n_reinit, n_confirmed, n_reverted, consecutive
+    ):
         """The counters after this update."""
         used = self.status != "rejected"
         consec = tuple(
@@ -437,18 +461,10 @@ class _Plan:
             "n_rejected_angles": n_rejected_angles + len(self.rejected),
             "n_predict_only": n_predict_only + (not used),
             "n_reinit": n_reinit + (self.status == "reinit"),
-            "n_confirmed": n_confirmed + sum(act == "confirm" for act in self.actions),
+            "n_confirmed": n_confirmed + sum(o == "kick" for o in self.origins),
+            "n_reverted": n_reverted + sum(o == "track" for o in self.origins),
             "consecutive_rejects": consec,
         }
-
-    def last_rejected(self, previous: tuple) -> tuple:
-        """The state's ``last_rejected`` after this update."""
-        if self.start:
-            return (None, None)
-        return tuple(
-            seen if act == "reject" else (prev if act == "none" else None)
-            for prev, seen, act in zip(previous, self.seen, self.actions)
-        )
 
 
 def _plan(
@@ -458,37 +474,58 @@ def _plan(
     t_s: float,
     initialised: bool,
     consecutive: tuple[int, int],
-    last_rejected: tuple,
+    alternative: tuple,
+    last_dt_s: float,
     had_history: bool,
     config: SmootherConfig,
 ) -> _Plan:
-    """Gate each measured angle on its own squared Mahalanobis distance (chi-square, 1 dof)."""
+    """Gate each measured angle on its own squared Mahalanobis distance (chi-square, 1 dof).
+
+    A rejected angle is then tested against the alternative its previous measurement left (confirmation
+    rule, ``config.confirm_probability``); failing that, it leaves a kick hypothesis when a bump of the
+    allowed size explains it.
+    """
     names = m.observed()
-    seen = tuple(Rejected(m.angle(a), measurement_noise(m.std(a), config), t_s) if a in names else None for a in ANGLES)
     if not initialised:
         actions = tuple("update" if a in names else "none" for a in ANGLES)
-        return _Plan(True, actions, "reinit" if had_history else "init", None, seen)
+        return _Plan(True, actions, "reinit" if had_history else "init", None)
     actions, d2_sum, gated = [], 0.0, False
+    alt_out, switch, origins = list(alternative), [None, None], [None, None]
     threshold = config.gate_threshold(1)
     confirm_threshold = config.confirm_threshold()
     for i, a in enumerate(ANGLES):
         if a not in names:
             actions.append("none")
-        elif consecutive[i] >= config.max_consecutive_rejects:
+            continue
+        alt_out[i] = None  # an alternative lives until the next measurement of its angle
+        if consecutive[i] >= config.max_consecutive_rejects:
             actions.append("restart")
-        else:
-            y = m.angle(a) - float(x[i, 0] + x[i, 1])
-            s = float((H_ANGLE @ P[i] @ H_ANGLE.T)[0, 0]) + seen[i].var_rad2
-            d2 = y * y / s
-            d2_sum += d2
-            gated = True
-            if d2 <= threshold:
-                actions.append("update")
+            continue
+        z, R = m.angle(a), measurement_noise(m.std(a), config)
+        y = z - float(x[i, 0] + x[i, 1])
+        s_i = float((H_ANGLE @ P[i] @ H_ANGLE.T)[0, 0]) + R
+        d2_sum += y * y / s_i
+        gated = True
+        if y * y / s_i <= threshold:
+            actions.append("update")
+            continue
+        if confirm_threshold is None:
+            actions.append("reject")
+            continue
+        pred = None if alternative[i] is None else alternative_prediction(alternative[i], t_s, config)
+        if pred is not None:
+            ya = z - float(pred[0][0] + pred[0][1])
+            if ya * ya / (float((H_ANGLE @ pred[1] @ H_ANGLE.T)[0, 0]) + R) <= confirm_threshold:
+                actions.append("confirm")
+                switch[i], origins[i] = pred, alternative[i].origin
+                if alternative[i].origin == "kick":  # the track left behind, in case the next frame returns to it
+                    alt_out[i] = Alternative(t_s, x[i].copy(), P[i].copy(), "track")
                 continue
-            agree = None
-            if confirm_threshold is not None and last_rejected[i] is not None:
-                agree = agreement_sq(last_rejected[i], seen[i], config)
-            actions.append("confirm" if agree is not None and agree <= confirm_threshold else "reject")
+        actions.append("reject")
+        # keep a kick hypothesis when a bump of the allowed size explains the jump
+        hg = float(H_ANGLE[0] @ kick_direction(last_dt_s, config))
+        if y * y / (s_i + (config.kick_std_rad_s * hg) ** 2) <= confirm_threshold:
+            alt_out[i] = Alternative(t_s, *kick_hypothesis(x[i], P[i], last_dt_s, z, R, config), "kick")
     if "restart" in actions:
         status = "reinit"
     elif "confirm" in actions:
@@ -497,7 +534,9 @@ def _plan(
         status = "update"
     else:
         status = "rejected"
-    return _Plan(False, tuple(actions), status, d2_sum if gated else None, seen)
+    return _Plan(
+        False, tuple(actions), status, d2_sum if gated else None, tuple(alt_out), tuple(switch), tuple(origins)
+    )
 
 
 def _start_angle(value: float | None, config: SmootherConfig) -> tuple[np.ndarray, np.ndarray]:
@@ -524,8 +563,8 @@ def update(
 
     A pure function; returns the new state and the estimate it holds. The first measurement (and
     one after a long gap) starts the filter; otherwise each measured angle passes the Mahalanobis
-    gate or is rejected and counted, a rejected angle that agrees with its previous rejected
-    measurement restarts its fast part from both (``confirm``), and an angle rejected
+    gate or is rejected and counted, a rejected angle that fits the kick hypothesis of its previous
+    rejected measurement takes that hypothesis as its state (``confirm``), and an angle rejected
     ``max_consecutive_rejects`` times in a row starts again from its next measurement.
     """
     t_s = state.t_s if state.t_s is not None else 0.0
@@ -541,7 +580,8 @@ def update(
         t_s,
         state.initialised,
         state.consecutive_rejects,
-        state.last_rejected,
+        state.alternative,
+        state.last_dt_s,
         bool(state.n_updates or state.n_rejected),
         config,
     )
@@ -552,6 +592,7 @@ def update(
         state.n_predict_only,
         state.n_reinit,
         state.n_confirmed,
+        state.n_reverted,
         state.consecutive_rejects,
     )
     if plan.start:
@@ -560,11 +601,10 @@ def update(
         x, P = state.x.copy(), state.P.copy()
     for i, (a, act) in enumerate(zip(ANGLES, plan.actions)):
         if act == "confirm":
-            x[i], P[i] = confirmed_start(x[i, 0], P[i, 0, 0], state.last_rejected[i], plan.seen[i], config)
-            continue
+            x[i], P[i] = plan.switch[i]  # the alternative predicted to now, updated below
         if act == "restart":
             x[i], P[i] = _start_angle(measurement.angle(a), config)
-        if act in ("update", "restart"):
+        if act in ("update", "restart", "confirm"):
             R = np.array([[measurement_noise(measurement.std(a), config)]])
             xi, Pi = kf_update(x[i], P[i], np.array([measurement.angle(a)]), R, H_ANGLE)
             x[i], P[i] = xi, Pi
@@ -575,7 +615,7 @@ def update(
         P=P,
         initialised=True,
         last_accept_t_s=t_s if used else state.last_accept_t_s,
-        last_rejected=plan.last_rejected(state.last_rejected),
+        alternative=plan.alternative,
         **counters,
     )
     return new, _summary(x, P, t_s, plan.status, plan.d2, True, plan.rejected)
@@ -614,13 +654,15 @@ class AttitudeSmoother:
         self.last_accept_t_s: float | None = None
         self.initialised = False
         self.consecutive_rejects = (0, 0)
-        self.last_rejected: tuple[Rejected | None, Rejected | None] = (None, None)
+        self.alternative: tuple[Alternative | None, Alternative | None] = (None, None)
+        self.last_dt_s = 0.0
         self.n_updates = 0
         self.n_rejected = 0
         self.n_rejected_angles = 0
         self.n_predict_only = 0
         self.n_reinit = 0
         self.n_confirmed = 0
+        self.n_reverted = 0
 
     @property
     def x(self) -> np.ndarray:
@@ -640,11 +682,12 @@ class AttitudeSmoother:
             if dt < 0 or t_s - self.last_accept_t_s > self.config.max_gap_s:
                 self.initialised = False
                 self.consecutive_rejects = (0, 0)
-                self.last_rejected = (None, None)
+                self.alternative = (None, None)
             elif dt > 0:
                 F, Q = discrete_model(dt, self.config)
                 for kf in self._kfs:
                     kf.predict(F=F, Q=Q)
+                self.last_dt_s = dt
         self.t_s = t_s
 
     def update(self, measurement: Measurement | None) -> Smoothed:
@@ -663,7 +706,8 @@ class AttitudeSmoother:
             t_s,
             self.initialised,
             self.consecutive_rejects,
-            self.last_rejected,
+            self.alternative,
+            self.last_dt_s,
             bool(self.n_updates or self.n_rejected),
             cfg,
         )
@@ -674,6 +718,7 @@ class AttitudeSmoother:
             self.n_predict_only,
             self.n_reinit,
             self.n_confirmed,
+            self.n_reverted,
             self.consecutive_rejects,
         )
         if plan.start:
@@ -682,25 +727,21 @@ class AttitudeSmoother:
                 kf.x = x0[i].reshape(3, 1).copy()
                 kf.P = P0[i].copy()
         for i, (a, kf, act) in enumerate(zip(ANGLES, self._kfs, plan.actions)):
-            if act == "confirm":
-                first, second = self.last_rejected[i], plan.seen[i]
-                x0, P0 = _confirmed_prior(float(kf.x[0, 0]), float(kf.P[0, 0]), cfg)
-                kf.x, kf.P = x0.reshape(3, 1), P0
-                kf.update(np.array([[first.value_rad]]), R=np.array([[first.var_rad2]]))
-                F, Q = discrete_model(second.t_s - first.t_s, cfg)
+            if act == "confirm":  # the kept alternative, propagated here by this filter, then updated below
+                kept = self.alternative[i]
+                kf.x, kf.P = kept.x.reshape(3, 1).copy(), kept.P.copy()
+                F, Q = discrete_model(t_s - kept.t_s, cfg)
                 kf.predict(F=F, Q=Q)
-                kf.update(np.array([[second.value_rad]]), R=np.array([[second.var_rad2]]))
-                continue
             if act == "restart":
                 xa, Pa = _start_angle(measurement.angle(a), cfg)
                 kf.x, kf.P = xa.reshape(3, 1), Pa
-            if act in ("update", "restart"):
+            if act in ("update", "restart", "confirm"):
                 kf.update(
                     np.array([[measurement.angle(a)]]), R=np.array([[measurement_noise(measurement.std(a), cfg)]])
                 )
         for name, value in counters.items():
             setattr(self, name, value)
-        self.last_rejected = plan.last_rejected(self.last_rejected)
+        self.alternative = plan.alternative
         self.initialised = True
         if plan.status != "rejected":
             self.last_accept_t_s = t_s
@@ -716,7 +757,8 @@ class AttitudeSmoother:
 
         ``updates`` frames used, ``rejected`` frames wholly rejected, ``rejected_angles`` angle measurements
         rejected, ``predict_only`` predict-only steps, ``reinit`` restarts, ``confirmed`` angle measurements
-        that confirmed a rejected one (the confirmation rule fired).
+        that confirmed a bump (the confirmation rule fired), ``reverted`` those that returned to the track
+        left at a confirmation (the confirmed bump was wrong).
         """
         return {
             "updates": self.n_updates,
@@ -725,4 +767,5 @@ class AttitudeSmoother:
             "predict_only": self.n_predict_only,
             "reinit": self.n_reinit,
             "confirmed": self.n_confirmed,
+            "reverted": self.n_reverted,
         }

@@ -132,6 +132,8 @@ def _options(args: argparse.Namespace, progress: bool):
         changes["fast_freq_hz"] = args.smooth_freq_hz
     if args.gate_probability is not None:
         changes["gate_probability"] = args.gate_probability
+    if args.no_confirm:
+        changes["confirm_probability"] = None
     try:
         smoother = SmootherConfig(**changes)
     except ValueError as exc:
@@ -351,6 +353,12 @@ def add_parser(subparsers) -> None:
         type=float,
         default=None,
         help="Mahalanobis gate: reject a measured angle outside this probability (default: SmootherConfig's)",
+    )
+    p.add_argument(
+        "--no-confirm",
+        action="store_true",
+        help="turn off the gate's confirmation rule (a rejected angle followed by one that continues the same "
+        "fast bump is taken as real); every angle failing the gate is then rejected",
     )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run)

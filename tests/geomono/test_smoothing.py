@@ -1,4 +1,5 @@
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -33,10 +34,53 @@ def drive(seed, n=400, fps=30.0, offset=(0.02, -0.01), jitter_dt=0.3, outlier_ev
     return t, truth, meas
 
 
+def bump_drive(seed, kick_deg_s, fps=10.0, n=60, k0=30, f_hz=1.3, zeta=0.35, std_deg=0.03):
+    """A true bump at 10 fps: the rate kicked just after frame k0 - 1, then a damped oscillation.
+
+    The truth's spring (1.3 Hz, zeta 0.35, as ``geomono synth``'s) is not the filter's (1.2 Hz, 0.5).
+    Precise measurements (``std_deg``), roll flat. Returns times (n,), pitch truth (n,) rad, measurements.
+    """
+    rng = np.random.default_rng(seed)
+    std = math.radians(std_deg)
+    t = np.arange(n) / fps
+    w = 2 * math.pi * f_hz
+    wd = w * math.sqrt(1 - zeta**2)
+    tau = np.clip(t - (t[k0] - 0.9 / fps), 0, None)
+    truth = 0.01 + math.radians(kick_deg_s) / wd * np.exp(-zeta * w * tau) * np.sin(wd * tau)
+    meas = [Measurement(float(truth[k] + rng.normal(0, std)), float(rng.normal(0, std)), std, std) for k in range(n)]
+    return t, truth, meas
+
+
+def with_wild(values_deg, fps=10.0, n=40, k0=30, seed=0):
+    """Precise measurements of a slow pitch motion with wild values (deg, added) from frame k0; statuses, errors."""
+    rng = np.random.default_rng(seed)
+    s = AttitudeSmoother()
+    outs, err = [], []
+    for k in range(n):
+        truth = 0.01 + 0.004 * math.sin(2 * math.pi * 0.5 * k / fps)
+        z = truth + rng.normal(0, math.radians(0.03))
+        if k0 <= k < k0 + len(values_deg):
+            z += math.radians(values_deg[k - k0])
+        outs.append(s.step(k / fps, Measurement(z, 0.0, math.radians(0.03), math.radians(0.03))))
+        err.append(math.degrees(outs[-1].pitch_rad - truth))
+    return s, outs, np.array(err)
+
+
 def test_class_and_pure_functions_agree_on_a_drive_with_gaps_outliers_and_partial_frames():
     t, _, meas = drive(1, outlier_every=37, missing_every=9)
     meas[50] = Measurement(0.03, None, STD, None)  # pitch only
     meas[51] = Measurement(None, -0.02, None, STD)  # roll only
+    # the confirmation rule's paths: a true bump (confirmed), and two wild values in a row that continue
+    # one motion (confirmed, wrongly) followed by a good value (reverted to the old track)
+    bump = [math.radians(v) for v in (0.0, -4.0, -5.0, -3.0, -0.5, 1.5)]
+    for j, k in enumerate(range(100, 106)):
+        meas[k] = replace(meas[k], pitch_rad=meas[k].pitch_rad + bump[j])
+    t[100:106] = t[99] + 0.1 * np.arange(1, 7)  # 10 fps here: a bump this fast is one the model does not expect
+    t[106:] += t[105] + 1 / 30 - t[106]
+    for k, extra in zip(range(300, 302), (5.0, 5.0)):
+        meas[k] = replace(meas[k], roll_rad=meas[k].roll_rad + math.radians(extra))
+    t[299:304] = t[298] + 0.1 * np.arange(1, 6)
+    t[304:] += t[303] + 1 / 30 - t[304]
     cfg = SmootherConfig(max_gap_s=0.5)
     t = t.copy()
     t[200:] += 1.0  # one long gap -> re-initialisation in both
@@ -59,8 +103,11 @@ def test_class_and_pure_functions_agree_on_a_drive_with_gaps_outliers_and_partia
         "rejected_angles": state.n_rejected_angles,
         "predict_only": state.n_predict_only,
         "reinit": state.n_reinit,
+        "confirmed": state.n_confirmed,
+        "reverted": state.n_reverted,
     }
-    assert {"init", "update", "rejected", "predict", "reinit"} <= set(statuses)
+    assert {"init", "update", "rejected", "predict", "reinit", "confirm"} <= set(statuses)
+    assert state.n_confirmed >= 2 and state.n_reverted >= 1
 
 
 def test_smoothing_beats_raw_and_rejects_every_outlier():
@@ -119,6 +166,7 @@ def test_a_run_of_rejections_reinitialises_on_a_lasting_jump():
     assert s.step(2.0, Measurement(0.2, 0.0, STD, STD)).pitch_rad == pytest.approx(0.2, abs=0.01)
     assert abs(outs[-1].roll_rad) < 0.005
     assert s.counts()["rejected_angles"] == 5 and s.counts()["rejected"] == 0
+    assert s.counts()["confirmed"] == 0  # a jump that stands still is no bump
     # both angles jump: whole frames are rejected (predict-only)
     both = [s.step(3 + k / 30, Measurement(-0.3, 0.3, STD, STD)) for k in range(3)]
     assert [o.status for o in both] == ["rejected"] * 3 and s.counts()["rejected"] == 3
@@ -177,3 +225,71 @@ def test_bad_config_is_refused():
         SmootherConfig(fast_freq_hz=0.0)
     with pytest.raises(ValueError):
         SmootherConfig(fast_damping=1.2)
+
+
+@pytest.mark.parametrize(("seed", "kick_deg_s"), [(0, -60.0), (1, 75.0), (2, -90.0)])
+def test_a_true_fast_bump_is_followed_from_its_second_frame(seed, kick_deg_s):
+    t, truth, meas = bump_drive(seed, kick_deg_s)
+    k0 = 30
+    runs = {}
+    for name, cfg in (("old", SmootherConfig(confirm_probability=None)), ("new", SmootherConfig())):
+        s = AttitudeSmoother(cfg)
+        outs = [s.step(tk, m) for tk, m in zip(t, meas)]
+        runs[name] = (outs, np.degrees([o.pitch_rad - truth[k] for k, o in enumerate(outs)]), s.counts())
+    jump = math.degrees(truth[k0] - truth[k0 - 1])
+    assert abs(jump) > 3.5  # faster than the filter's model expects in one frame
+    old_outs, old_err, old_counts = runs["old"]
+    # without the rule the gate rejects the bump's first two frames and the filter misses by > 3 deg
+    assert [o.rejected for o in old_outs[k0 : k0 + 2]] == [("pitch",)] * 2
+    assert np.max(np.abs(old_err[k0 + 1 :])) > 3.0
+    outs, err, counts = runs["new"]
+    # with it, the first frame of the bump is still rejected (one frame cannot tell a bump from an
+    # outlier), the second confirms it, and from then on the filter follows the truth within 0.2 deg
+    assert outs[k0].rejected == ("pitch",)
+    assert outs[k0 + 1].status == "confirm" and outs[k0 + 1].rejected == ()
+    assert np.max(np.abs(err[k0 + 1 :])) < 0.2
+    assert counts["confirmed"] == 1 and counts["reverted"] == 0 and counts["rejected_angles"] == 1
+
+
+@pytest.mark.parametrize(
+    ("values_deg", "fps"),
+    [
+        ([5.0], 10.0),
+        ([5.0, -4.0], 10.0),
+        ([8.0, 8.3], 10.0),
+        ([5.0, 8.0], 10.0),
+        ([8.0], 30.0),
+        ([8.0, -6.0], 30.0),
+        ([8.0, 8.0], 30.0),
+        ([2.5, 2.5], 30.0),
+        ([2.5, 5.0], 30.0),
+        ([8.0, 16.0], 30.0),
+    ],
+)
+def test_isolated_outliers_and_two_wild_values_in_a_row_are_still_rejected(values_deg, fps):
+    k0 = 30 if fps == 10.0 else 60
+    s, outs, err = with_wild(values_deg, fps=fps, n=k0 + 20, k0=k0)
+    assert [o.rejected for o in outs[k0 : k0 + len(values_deg)]] == [("pitch",)] * len(values_deg)
+    assert s.counts()["confirmed"] == 0
+    assert np.max(np.abs(err[k0 - 5 :])) < 0.3  # the filter never followed them
+
+
+def test_a_wrongly_confirmed_pair_reverts_on_the_next_good_frame():
+    # at 10 fps a jump of 5 deg that stays for one more frame is what a bump near its peak looks like:
+    # the rule confirms it (a limit of deciding from two frames); the next good value returns to the track
+    k0 = 30
+    s, outs, err = with_wild([5.0, 5.0], fps=10.0, n=k0 + 20, k0=k0)
+    assert outs[k0].rejected == ("pitch",)
+    assert outs[k0 + 1].status == "confirm" and err[k0 + 1] == pytest.approx(5.0, abs=0.3)
+    assert outs[k0 + 2].status == "confirm" and abs(err[k0 + 2]) < 0.3
+    assert np.max(np.abs(err[k0 + 2 :])) < 0.3
+    assert s.counts()["confirmed"] == 1 and s.counts()["reverted"] == 1
+
+
+def test_the_confirmation_rule_is_configurable():
+    assert SmootherConfig(confirm_probability=None).confirm_threshold() is None
+    assert SmootherConfig().confirm_threshold() == pytest.approx(10.83, abs=0.01)  # chi-square(1) at 0.999
+    with pytest.raises(ValueError):
+        SmootherConfig(confirm_probability=1.0)
+    with pytest.raises(ValueError):
+        SmootherConfig(kick_std_rad_s=0.0)
