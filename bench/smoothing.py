@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from geomono.smoothing import AttitudeSmoother, Measurement, SmootherConfig
+from geomono.smoothing import AttitudeSmoother, Measurement, SmootherConfig, smooth_offline
 
 SCENARIOS = {
     # name: (bumps per minute, bump amplitude deg, meas std deg range, outlier rate, dropout rate)
@@ -120,7 +120,18 @@ def run_methods(t, meas, config: SmootherConfig):
             if out.valid:
                 est[:, k] = (out.pitch_rad, out.roll_rad)
         ests[name], rejected[name], counts[name] = est, rej, smoother.counts()
+        if name == "Kalman":
+            ests["Kalman + look-ahead"] = look_ahead(t, meas, cfg)
     return ests, rejected, counts
+
+
+def look_ahead(t, meas, config: SmootherConfig) -> np.ndarray:
+    """(2, N) estimates of :func:`geomono.smoothing.smooth_offline` (the filter with a one-frame look-ahead)."""
+    est = np.full((2, len(meas)), np.nan)
+    for k, out in enumerate(smooth_offline(t, meas, config)):
+        if out.valid:
+            est[:, k] = (out.pitch_rad, out.roll_rad)
+    return est
 
 
 def lag_s(t, truth, est, onsets, max_lead=6, max_lag=15):
@@ -191,6 +202,11 @@ def synth_drive_table(synth_dir: Path, run_dir: Path) -> None:
             est.append((out.pitch_rad, out.roll_rad) if out.valid else (np.nan, np.nan))
         methods[name] = np.degrees(np.array(est, np.float64))
         counts[name] = sm.counts()
+        if name == "Kalman":
+            times = [r["t_s"] for r in recs]
+            methods["Kalman + look-ahead"] = np.degrees(
+                look_ahead(times, [measurement_from_record(r) for r in recs], cfg).T
+            )
     print(f"\n{synth_dir}: {len(recs)} frames, truth std pitch/roll {gt.std(0)[0]:.2f}/{gt.std(0)[1]:.2f} deg")
     print(
         "| method                 | rmse pitch | rmse roll | bias-free pitch | bias-free roll | jitter pitch "

@@ -40,6 +40,7 @@ Angles in radians, times in seconds, ``R_cam_level = Rz(roll) @ Rx(pitch)`` (``C
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from functools import lru_cache
 
@@ -77,14 +78,20 @@ class SmootherConfig:
         The confirmation rule. When the gate rejects an angle, the filter also keeps that angle's state
         under the alternative "a bump kicked the suspension's rate just before this frame" (the prediction
         with a rate kick of std ``kick_std_rad_s`` allowed, updated with the rejected measurement). When
-        the next measurement of that angle fails the gate too but lies within the chi-square quantile
-        (1 dof) of this probability of that alternative's prediction, the two frames tell the story of one
-        bump: the alternative becomes the angle's state, updated with the new measurement (status
-        ``confirm``), and the track it left is kept for one more measurement in turn: if that one fails
-        the gate but fits the old track, the filter goes back to it (also ``confirm``, counted as
-        ``reverted``). Two wild values that do not continue one motion (an isolated outlier, two
-        disagreeing ones, or a jump that then stands still) are rejected. None turns the rule off (every
+        the next measurement of that angle lies within the chi-square quantile (1 dof) of this probability
+        of that alternative's prediction and fits it much better than the filter's own track
+        (``confirm_likelihood_ratio``), the two frames tell the story of one bump: the alternative
+        becomes the angle's state, updated with the new measurement (status ``confirm``), and the track
+        it left is kept for one more measurement in turn: if that one fits the old track in the same way,
+        the filter goes back to it (also ``confirm``, counted as ``reverted``). Two wild values that do not
+        continue one motion (an isolated outlier, two disagreeing ones, or, at 30 fps, a jump that then
+        stands still) are rejected. None turns the rule off (every
         measurement failing the gate is rejected, the behaviour before the rule existed).
+    confirm_likelihood_ratio : the next measurement switches to the alternative only when the alternative
+        explains it at least this many times better (ratio of Gaussian likelihoods) than the filter's own
+        track. This also applies when the gate accepted that measurement: a fast change whose first frame
+        was rejected but whose second frame the widened gate let through is then still recognised (its
+        first frame can be revised, :func:`smooth_offline`).
     kick_std_rad_s : standard deviation of the sudden rate change that hypothesis allows, rad/s (4 times
         the model's own stationary rate spread ``2 pi fast_freq_hz fast_std_rad`` = 7.5 deg/s by default).
         A rejected jump larger than a kick of this size can explain in one frame (chi-square at
@@ -104,6 +111,7 @@ class SmootherConfig:
     max_gap_s: float = 2.0
     max_consecutive_rejects: int = 10
     confirm_probability: float | None = 0.999
+    confirm_likelihood_ratio: float = 100.0
     kick_std_rad_s: float = math.radians(30.0)  # 4x the stationary rate spread; chosen by bench/smoothing.py
 
     def __post_init__(self) -> None:
@@ -124,6 +132,10 @@ class SmootherConfig:
             )
         if not 0.0 < self.gate_probability < 1.0:
             raise ValueError(f"SmootherConfig.gate_probability must be in (0, 1), got {self.gate_probability}")
+        if not (math.isfinite(self.confirm_likelihood_ratio) and self.confirm_likelihood_ratio >= 1.0):
+            raise ValueError(
+                f"SmootherConfig.confirm_likelihood_ratio must be finite and >= 1, got {self.confirm_likelihood_ratio}"
+            )
         if self.confirm_probability is not None and not 0.0 < self.confirm_probability < 1.0:
             raise ValueError(
                 f"SmootherConfig.confirm_probability must be in (0, 1) or None, got {self.confirm_probability}"
@@ -299,7 +311,8 @@ class Smoothed:
         but fitted the hypothesis its previous measurement left: a bump, after a rejected measurement,
         or the track left at such a confirmation; see ``SmootherConfig.confirm_probability``),
         ``update`` (measurement accepted), ``rejected`` (every measured angle failed the gate:
-        predict-only), ``predict`` (no measurement).
+        predict-only), ``predict`` (no measurement); and, only from :func:`smooth_offline`, ``revised``
+        (the next frame confirmed this frame's alternative, whose estimate replaced the filter's).
         Each angle is gated on its own: a frame with a good pitch and a wild roll updates pitch only
         (status ``update``, ``rejected == ("roll",)``).
     pitch_rad, roll_rad : float or None
@@ -312,6 +325,8 @@ class Smoothed:
         Squared Mahalanobis distance of the gated angles to the prediction (None without gating).
     rejected : tuple of str
         Angles whose measurement the gate rejected in this step (``("roll",)``: pitch was used, roll not).
+    confirmed : tuple of str
+        Angles that switched to their alternative in this step (the confirmation rule fired).
     """
 
     t_s: float
@@ -324,6 +339,7 @@ class Smoothed:
     roll_offset_rad: float | None = None
     mahalanobis_sq: float | None = None
     rejected: tuple[str, ...] = ()
+    confirmed: tuple[str, ...] = ()
 
     @property
     def valid(self) -> bool:
@@ -384,7 +400,14 @@ def initial_state() -> SmootherState:
 
 
 def _summary(
-    x: np.ndarray, P: np.ndarray, t_s: float, status: str, d2: float | None, on: bool, rejected: tuple = ()
+    x: np.ndarray,
+    P: np.ndarray,
+    t_s: float,
+    status: str,
+    d2: float | None,
+    on: bool,
+    rejected: tuple = (),
+    confirmed: tuple = (),
 ) -> Smoothed:
     if not on:
         return Smoothed(t_s=t_s, status=status, mahalanobis_sq=d2)
@@ -393,7 +416,7 @@ def _summary(
         vals[f"{a}_rad"] = float(x[i, 0] + x[i, 1])
         vals[f"{a}_std_rad"] = float(math.sqrt(max((H_ANGLE @ P[i] @ H_ANGLE.T)[0, 0], 0.0)))
         vals[f"{a}_offset_rad"] = float(x[i, 0])
-    return Smoothed(t_s=t_s, status=status, mahalanobis_sq=d2, rejected=rejected, **vals)
+    return Smoothed(t_s=t_s, status=status, mahalanobis_sq=d2, rejected=rejected, confirmed=confirmed, **vals)
 
 
 def smoothed_of(state: SmootherState, status: str = "predict", d2: float | None = None) -> Smoothed:
@@ -445,6 +468,10 @@ class _Plan:
     @property
     def rejected(self) -> tuple[str, ...]:
         return tuple(a for a, act in zip(ANGLES, self.actions) if act == "reject")
+
+    @property
+    def confirmed(self) -> tuple[str, ...]:
+        return tuple(a for a, act in zip(ANGLES, self.actions) if act == "confirm")
 
     def counters(
         self, n_updates, n_rejected, n_rejected_angles, n_predict_only, n_reinit, n_confirmed, n_reverted, consecutive
@@ -504,24 +531,30 @@ def _plan(
         z, R = m.angle(a), measurement_noise(m.std(a), config)
         y = z - float(x[i, 0] + x[i, 1])
         s_i = float((H_ANGLE @ P[i] @ H_ANGLE.T)[0, 0]) + R
-        d2_sum += y * y / s_i
+        d2 = y * y / s_i
+        d2_sum += d2
         gated = True
-        if y * y / s_i <= threshold:
-            actions.append("update")
-            continue
-        if confirm_threshold is None:
-            actions.append("reject")
-            continue
-        pred = None if alternative[i] is None else alternative_prediction(alternative[i], t_s, config)
+        pred = None
+        if confirm_threshold is not None and alternative[i] is not None:
+            pred = alternative_prediction(alternative[i], t_s, config)
         if pred is not None:
             ya = z - float(pred[0][0] + pred[0][1])
-            if ya * ya / (float((H_ANGLE @ pred[1] @ H_ANGLE.T)[0, 0]) + R) <= confirm_threshold:
+            s_a = float((H_ANGLE @ pred[1] @ H_ANGLE.T)[0, 0]) + R
+            d2a = ya * ya / s_a
+            # Gaussian log-likelihood ratio of the alternative against the track
+            log_lr = 0.5 * (d2 - d2a) + 0.5 * math.log(s_i / s_a)
+            if d2a <= confirm_threshold and log_lr >= math.log(config.confirm_likelihood_ratio):
                 actions.append("confirm")
                 switch[i], origins[i] = pred, alternative[i].origin
                 if alternative[i].origin == "kick":  # the track left behind, in case the next frame returns to it
                     alt_out[i] = Alternative(t_s, x[i].copy(), P[i].copy(), "track")
                 continue
+        if d2 <= threshold:
+            actions.append("update")
+            continue
         actions.append("reject")
+        if confirm_threshold is None:
+            continue
         # keep a kick hypothesis when a bump of the allowed size explains the jump
         hg = float(H_ANGLE[0] @ kick_direction(last_dt_s, config))
         if y * y / (s_i + (config.kick_std_rad_s * hg) ** 2) <= confirm_threshold:
@@ -618,7 +651,7 @@ def update(
         alternative=plan.alternative,
         **counters,
     )
-    return new, _summary(x, P, t_s, plan.status, plan.d2, True, plan.rejected)
+    return new, _summary(x, P, t_s, plan.status, plan.d2, True, plan.rejected, plan.confirmed)
 
 
 def step(
@@ -626,6 +659,67 @@ def step(
 ) -> tuple[SmootherState, Smoothed]:
     """:func:`predict` to ``t_s`` then :func:`update`; a pure function."""
     return update(predict(state, t_s, config), measurement, config)
+
+
+def smooth_offline(
+    times_s: Sequence[float], measurements: Sequence[Measurement | None], config: SmootherConfig | None = None
+) -> list[Smoothed]:
+    """A whole sequence through the filter with a one-frame look-ahead (offline use; pure).
+
+    The causal filter's estimates (:func:`step`), except where a frame's measurement of an angle
+    confirmed the alternative left by that angle's previous measurement: the frame of that previous
+    measurement then gets the alternative's estimate of that angle (its status becomes ``revised`` and
+    the angle leaves its ``rejected``). So the first frame of a confirmed bump, which a causal filter
+    must reject, follows the bump; and when the next frame reverts a wrongly confirmed pair of wild
+    values, both frames of the pair are put back on the old track. A frame's estimate thus depends on
+    the next frame's measurement (one frame of delay if run live).
+
+    Parameters
+    ----------
+    times_s : (N,) frame times, seconds.
+    measurements : N measurements (None for a frame without one).
+    """
+    config = config or SmootherConfig()
+    state = initial_state()
+    outs: list[Smoothed] = []
+    causal: list[Smoothed] = []
+    last_index: list[int | None] = [None, None]
+    # per angle the last revision from a kick: (revised frame, the confirming frame)
+    revision: list[tuple[int, int] | None] = [None, None]
+    for k, (t_s, m) in enumerate(zip(times_s, measurements)):
+        before = predict(state, t_s, config)
+        state, out = update(before, m, config)
+        outs.append(out)
+        causal.append(out)
+        for i, a in enumerate(ANGLES):
+            j, alt = last_index[i], before.alternative[i]
+            if a not in out.confirmed or j is None or alt is None:
+                continue
+            std = math.sqrt(max(float((H_ANGLE @ alt.P @ H_ANGLE.T)[0, 0]), 0.0))
+            outs[j] = _with_angle(outs[j], a, float(alt.x[0] + alt.x[1]), std, float(alt.x[0]), "revised")
+            if alt.origin == "kick":
+                revision[i] = (j, k)
+            elif revision[i] is not None and revision[i][1] == j:
+                # the confirmed bump was wrong: its first frame goes back to the causal estimate too
+                r = revision[i][0]
+                c = causal[r]
+                value, std, offset = (getattr(c, f"{a}{suffix}") for suffix in ("_rad", "_std_rad", "_offset_rad"))
+                outs[r] = _with_angle(outs[r], a, value, std, offset, c.status, a in c.rejected)
+                revision[i] = None
+        if m is not None:
+            for i, a in enumerate(ANGLES):
+                if m.angle(a) is not None:
+                    last_index[i] = k
+    return outs
+
+
+def _with_angle(
+    out: Smoothed, a: str, value: float, std: float, offset: float, status: str, rejected: bool = False
+) -> Smoothed:
+    """``out`` with angle ``a``'s estimate replaced (and ``a`` in or out of ``rejected``)."""
+    rej = tuple(r for r in out.rejected if r != a) + ((a,) if rejected else ())
+    fields = {f"{a}_rad": value, f"{a}_std_rad": std, f"{a}_offset_rad": offset}
+    return replace(out, status=status, rejected=rej, **fields)
 
 
 class AttitudeSmoother:
@@ -745,7 +839,7 @@ class AttitudeSmoother:
         self.initialised = True
         if plan.status != "rejected":
             self.last_accept_t_s = t_s
-        return _summary(self.x, self.P, t_s, plan.status, plan.d2, True, plan.rejected)
+        return _summary(self.x, self.P, t_s, plan.status, plan.d2, True, plan.rejected, plan.confirmed)
 
     def step(self, t_s: float, measurement: Measurement | None) -> Smoothed:
         """:meth:`predict` to ``t_s`` then :meth:`update`."""

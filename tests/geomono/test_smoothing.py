@@ -10,6 +10,7 @@ from geomono.smoothing import (
     SmootherConfig,
     discrete_model,
     initial_state,
+    smooth_offline,
     step,
 )
 
@@ -92,7 +93,7 @@ def test_class_and_pure_functions_agree_on_a_drive_with_gaps_outliers_and_partia
         statuses.append(a.status)
         assert a.status == b.status
         if a.valid:
-            assert a.rejected == b.rejected
+            assert a.rejected == b.rejected and a.confirmed == b.confirmed
             for name in ("pitch_rad", "roll_rad", "pitch_std_rad", "roll_std_rad", "pitch_offset_rad"):
                 assert getattr(a, name) == pytest.approx(getattr(b, name), abs=1e-13)
     np.testing.assert_allclose(obj.x, state.x, atol=1e-13)
@@ -293,3 +294,48 @@ def test_the_confirmation_rule_is_configurable():
         SmootherConfig(confirm_probability=1.0)
     with pytest.raises(ValueError):
         SmootherConfig(kick_std_rad_s=0.0)
+
+
+def _wild_sequence(values_deg, fps=10.0, n=50, k0=30, seed=0):
+    rng = np.random.default_rng(seed)
+    t, meas, truth = [], [], []
+    for k in range(n):
+        tk = 0.01 + 0.004 * math.sin(2 * math.pi * 0.5 * k / fps)
+        z = tk + rng.normal(0, math.radians(0.03))
+        if k0 <= k < k0 + len(values_deg):
+            z += math.radians(values_deg[k - k0])
+        t.append(k / fps)
+        meas.append(Measurement(z, 0.0, math.radians(0.03), math.radians(0.03)))
+        truth.append(tk)
+    return t, meas, np.array(truth)
+
+
+def _same(a, b):
+    """Two estimates equal up to rounding (the class and the functions differ in the last bits)."""
+    return (a.status, a.rejected, a.confirmed) == (b.status, b.rejected, b.confirmed) and all(
+        getattr(a, f) == pytest.approx(getattr(b, f), abs=1e-12) for f in ("pitch_rad", "roll_rad", "pitch_std_rad")
+    )
+
+
+def test_look_ahead_revises_the_first_frame_of_a_bump_and_undoes_a_wrong_confirmation():
+    t, truth, meas = bump_drive(0, -60.0)
+    k0 = 30
+    outs = smooth_offline(t, meas)
+    s = AttitudeSmoother()
+    causal = [s.step(tk, m) for tk, m in zip(t, meas)]
+    err = np.degrees([o.pitch_rad - truth[k] for k, o in enumerate(outs)])
+    assert outs[k0].status == "revised" and outs[k0].rejected == ()
+    assert abs(np.degrees(causal[k0].pitch_rad - truth[k0])) > 3.0  # the causal filter cannot know yet
+    assert np.max(np.abs(err)) < 0.2
+    # every other frame is the causal filter's
+    assert all(_same(o, c) for k, (o, c) in enumerate(zip(outs, causal)) if k != k0)
+    # a wrongly confirmed pair (see above) is put back on the track, both frames
+    t, meas, truth = _wild_sequence([5.0, 5.0])
+    outs = smooth_offline(t, meas)
+    assert [o.status for o in outs[30:33]] == ["update", "revised", "confirm"]
+    assert outs[30].rejected == ("pitch",)
+    assert np.max(np.abs(np.degrees([o.pitch_rad for o in outs]) - np.degrees(truth))) < 0.3
+    # outliers that confirm nothing: look-ahead changes nothing
+    t, meas, _ = _wild_sequence([5.0, -4.0])
+    s = AttitudeSmoother()
+    assert all(_same(o, s.step(tk, m)) for tk, m, o in zip(t, meas, smooth_offline(t, meas)))
