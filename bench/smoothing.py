@@ -33,17 +33,21 @@ import numpy as np
 from geomono.smoothing import AttitudeSmoother, Measurement, SmootherConfig, smooth_offline
 
 SCENARIOS = {
-    # name: (bumps per minute, bump amplitude deg, meas std deg range, outlier rate, dropout rate)
+    # name: (bumps per minute, bump amplitude deg, meas std deg range, outlier rate, dropout rate[, fps])
     "highway": (6, (0.3, 1.0), (0.1, 0.4), 0.02, 0.05),
     "rough road": (40, (0.5, 2.0), (0.1, 0.4), 0.02, 0.05),
     "noisy estimator": (15, (0.5, 1.5), (0.6, 1.5), 0.05, 0.10),
     "many outliers": (15, (0.5, 1.5), (0.1, 0.4), 0.15, 0.10),
+    # bumps faster than the filter's model at 10 fps (as on a 'geomono synth --sequence' drive), seen by a
+    # precise estimator: the case the confirmation rule is for, with outliers as well
+    "hard bumps 10 fps": (20, (2.0, 5.0), (0.03, 0.1), 0.05, 0.05, 10.0),
 }
 
 
-def simulate(seed: int, scenario: str, duration_s: float = 60.0, fps: float = 30.0):
+def simulate(seed: int, scenario: str, duration_s: float = 60.0):
     """One drive: times (N,), truth (2, N) rad, measurements list, bump onsets (list of (angle, k)), outlier mask."""
-    rate, amp_deg, std_deg, p_out, p_drop = SCENARIOS[scenario]
+    rate, amp_deg, std_deg, p_out, p_drop, *rest = SCENARIOS[scenario]
+    fps = rest[0] if rest else 30.0
     rng = np.random.default_rng(seed)
     n = int(duration_s * fps)
     dt = 1.0 / fps * (1.0 + 0.2 * (rng.random(n) - 0.5))
@@ -54,7 +58,7 @@ def simulate(seed: int, scenario: str, duration_s: float = 60.0, fps: float = 30
     onsets = []
     n_bumps = rng.poisson(rate * duration_s / 60.0)
     for _ in range(n_bumps):
-        k0 = int(rng.integers(30, n - 60))
+        k0 = int(rng.integers(int(fps), n - 2 * int(fps)))
         a = 0 if rng.random() < 0.7 else 1  # pitch bumps more often than roll
         amp = math.radians(rng.uniform(*amp_deg)) * rng.choice([-1, 1]) * (1.0 if a == 0 else 0.6)
         f_hz, zeta = rng.uniform(1.0, 1.5), rng.uniform(0.2, 0.4)
@@ -173,7 +177,7 @@ def metrics(t, truth, est, onsets):
     }
 
 
-def synth_drive_table(synth_dir: Path, run_dir: Path) -> None:
+def synth_drive_table(synth_dir: Path, run_dir: Path, config: SmootherConfig) -> None:
     """Raw vs smoothed on a ``geomono synth --sequence`` drive run through ``geomono run`` (real estimator).
 
     The filter is re-fed the stored raw measurements of ``run_dir/frames.jsonl`` with each
@@ -194,7 +198,7 @@ def synth_drive_table(synth_dir: Path, run_dir: Path) -> None:
     gt = np.array([truth[r["frame"]] for r in recs])
     raw = np.array([[np.nan if r[k] is None else r[k] for k in ("pitch_raw_deg", "roll_raw_deg")] for r in recs])
     methods, counts = {"raw": raw}, {}
-    for name, cfg in kalman_configs(SmootherConfig()).items():
+    for name, cfg in kalman_configs(config).items():
         sm = AttitudeSmoother(cfg)
         est = []
         for r in recs:
@@ -230,7 +234,7 @@ def synth_drive_table(synth_dir: Path, run_dir: Path) -> None:
         )
 
 
-def kick_sweep(seeds: int, synth_runs: list[tuple[Path, Path]]) -> None:
+def kick_sweep(seeds: int, synth_runs: list[tuple[Path, Path]], config: SmootherConfig) -> None:
     """The choice of ``kick_std_rad_s``: per value, rmse and confirmations on the simulated drives and synth runs."""
     import csv
     import json
@@ -243,11 +247,14 @@ def kick_sweep(seeds: int, synth_runs: list[tuple[Path, Path]]) -> None:
         truth = {r["frame"]: float(r["pitch_deg"]) for r in csv.DictReader((synth_dir / "attitude.csv").open())}
         drives.append((synth_dir.name, recs, np.array([truth[r["frame"]] for r in recs])))
     cols = [f"{sc} rmse (conf.)" for sc in SCENARIOS] + [f"{name} pitch rmse (conf.)" for name, _, _ in drives]
-    print(f"kick_std sweep, confirm_probability 0.999, {seeds} seeds per scenario; rmse deg (confirmations+reverts)")
+    print(
+        f"kick_std sweep, confirm_probability {config.confirm_probability}, {seeds} seeds per scenario; "
+        "rmse deg (confirmations+reverts)"
+    )
     print("| kick_std deg/s | " + " | ".join(cols) + " |")
     print("|---|" + "---|" * len(cols))
     for kick in (None, 10.0, 20.0, 30.0, 50.0, 100.0):
-        cfg = SmootherConfig() if kick is None else SmootherConfig(kick_std_rad_s=math.radians(kick))
+        cfg = config if kick is None else replace(config, kick_std_rad_s=math.radians(kick))
         if kick is None:
             cfg = replace(cfg, confirm_probability=None)
         cells = []
@@ -286,14 +293,19 @@ def main() -> None:
         metavar="SYNTH:RUN",
         help="sweep SmootherConfig.kick_std_rad_s on the simulated drives and these synth/run folder pairs",
     )
+    ap.add_argument(
+        "--confirm-probability", type=float, default=None, help="SmootherConfig.confirm_probability (default: its own)"
+    )
     args = ap.parse_args()
+    config = SmootherConfig()
+    if args.confirm_probability is not None:
+        config = replace(config, confirm_probability=args.confirm_probability)
     if args.kick_sweep is not None:
-        kick_sweep(args.seeds, [tuple(Path(p) for p in pair.split(":")) for pair in args.kick_sweep])
+        kick_sweep(args.seeds, [tuple(Path(p) for p in pair.split(":")) for pair in args.kick_sweep], config)
         return
     if args.synth and args.run:
-        synth_drive_table(args.synth, args.run)
+        synth_drive_table(args.synth, args.run, config)
         return
-    config = SmootherConfig()
     print(f"{args.seeds} seeded 60 s drives per scenario at ~30 fps; errors in degrees over pitch and roll")
     header = (
         f"| {'scenario':<16} | {'method':<22} | {'rmse deg':>8} | {'p95 deg':>7} | {'jitter deg':>10} | "

@@ -95,8 +95,8 @@ class SmootherConfig:
     kick_std_rad_s : standard deviation of the sudden rate change that hypothesis allows, rad/s (4 times
         the model's own stationary rate spread ``2 pi fast_freq_hz fast_std_rad`` = 7.5 deg/s by default).
         A rejected jump larger than a kick of this size can explain in one frame (chi-square at
-        ``confirm_probability``) leaves no hypothesis: at 30 fps and 30 deg/s that is about 3 deg, at
-        10 fps about 6 deg. Chosen by measurement (``bench/smoothing.py``, BENCHMARKS.md): 50 deg/s and more
+        ``confirm_probability``) leaves no hypothesis: at 30 fps, 30 deg/s and 0.99 that is about 2.5 deg,
+        at 10 fps about 5 deg. Chosen by measurement (``bench/smoothing.py``, BENCHMARKS.md): 50 deg/s and more
         let pairs of outliers confirm each other on the simulated drives.
     """
 
@@ -110,7 +110,7 @@ class SmootherConfig:
     gate_probability: float = 0.99999  # 4.4 sigma: a true bump seen by a precise estimator passes
     max_gap_s: float = 2.0
     max_consecutive_rejects: int = 10
-    confirm_probability: float | None = 0.999
+    confirm_probability: float | None = 0.99  # chosen by bench/smoothing.py (BENCHMARKS.md)
     confirm_likelihood_ratio: float = 100.0
     kick_std_rad_s: float = math.radians(30.0)  # 4x the stationary rate spread; chosen by bench/smoothing.py
 

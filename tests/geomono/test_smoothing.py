@@ -228,7 +228,7 @@ def test_bad_config_is_refused():
         SmootherConfig(fast_damping=1.2)
 
 
-@pytest.mark.parametrize(("seed", "kick_deg_s"), [(0, -60.0), (1, 75.0), (2, -90.0)])
+@pytest.mark.parametrize(("seed", "kick_deg_s"), [(0, -60.0), (1, 75.0), (2, -80.0)])
 def test_a_true_fast_bump_is_followed_from_its_second_frame(seed, kick_deg_s):
     t, truth, meas = bump_drive(seed, kick_deg_s)
     k0 = 30
@@ -289,7 +289,7 @@ def test_a_wrongly_confirmed_pair_reverts_on_the_next_good_frame():
 
 def test_the_confirmation_rule_is_configurable():
     assert SmootherConfig(confirm_probability=None).confirm_threshold() is None
-    assert SmootherConfig().confirm_threshold() == pytest.approx(10.83, abs=0.01)  # chi-square(1) at 0.999
+    assert SmootherConfig(confirm_probability=0.999).confirm_threshold() == pytest.approx(10.83, abs=0.01)  # chi2(1)
     with pytest.raises(ValueError):
         SmootherConfig(confirm_probability=1.0)
     with pytest.raises(ValueError):
@@ -339,3 +339,15 @@ def test_look_ahead_revises_the_first_frame_of_a_bump_and_undoes_a_wrong_confirm
     t, meas, _ = _wild_sequence([5.0, -4.0])
     s = AttitudeSmoother()
     assert all(_same(o, s.step(tk, m)) for tk, m, o in zip(t, meas, smooth_offline(t, meas)))
+
+
+def test_a_bump_beyond_the_allowed_kick_is_treated_as_before():
+    # a rate kick of 150 deg/s (5 x kick_std_rad_s) moves pitch ~10 deg in one frame: no hypothesis is
+    # kept for a jump that size, so the filter behaves as without the rule (the known limit)
+    t, truth, meas = bump_drive(3, 150.0)
+    outs = {}
+    for name, cfg in (("old", SmootherConfig(confirm_probability=None)), ("new", SmootherConfig())):
+        s = AttitudeSmoother(cfg)
+        outs[name] = [s.step(tk, m) for tk, m in zip(t, meas)]
+    assert [o.rejected for o in outs["new"][30:32]] == [("pitch",)] * 2
+    assert [o.pitch_rad for o in outs["new"][:32]] == [o.pitch_rad for o in outs["old"][:32]]
