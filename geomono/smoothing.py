@@ -508,9 +508,9 @@ def _plan(
 ) -> _Plan:
     """Gate each measured angle on its own squared Mahalanobis distance (chi-square, 1 dof).
 
-    A rejected angle is then tested against the alternative its previous measurement left (confirmation
-    rule, ``config.confirm_probability``); failing that, it leaves a kick hypothesis when a bump of the
-    allowed size explains it.
+    Before the gate, an angle whose previous measurement left an alternative is tested against it
+    (confirmation rule, ``config.confirm_probability`` and ``confirm_likelihood_ratio``); an angle the
+    gate rejects leaves a kick hypothesis when a bump of the allowed size explains its jump.
     """
     names = m.observed()
     if not initialised:
