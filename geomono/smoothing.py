@@ -16,6 +16,21 @@ frame is a predict-only step (``update(None)`` is an ordinary case); a gap longe
 re-initialises the filter, and a run of ``max_consecutive_rejects`` rejections of one angle re-initialises
 that angle. Each angle is gated on its own (they are independent in the model).
 
+A true fast change (a suspension bump faster than the model expects, e.g. 2.8 deg in one frame at
+10 fps) fails the gate exactly like an outlier does; from one frame the two cannot be told apart. The
+confirmation rule (``confirm_probability``) looks at the next one. With each rejected measurement the
+state keeps that angle's alternative: "a bump kicked the suspension's rate just before this frame" (the
+prediction with a rate kick allowed, updated with the rejected value). A real bump goes on moving
+the angle as the spring dictates, so the next measurement lands where the alternative predicts it; an
+outlier is followed by a good value (back at the old prediction) or by another wild value that does not
+continue the motion. When the next measurement of that angle fails the gate but fits the alternative
+(chi-square, 1 dof, ``confirm_probability``), the alternative becomes that angle's state, updated with it
+(status ``confirm``), and the old track is kept for one measurement in case the bump was wrong;
+otherwise the measurement is rejected and, if a kick of the allowed size (``kick_std_rad_s``) can
+explain its jump, becomes the new alternative. A lasting
+jump that then stands still (a moved camera) is not a bump: the run of rejections
+(``max_consecutive_rejects``) restarts it, as before.
+
 The filter exists twice: :class:`AttitudeSmoother` (state in filterpy ``KalmanFilter`` objects) and the
 pure functions :func:`initial_state`, :func:`predict` and :func:`update` (filterpy's functional
 ``predict``/``update`` on an immutable :class:`SmootherState`). Both give the same numbers; a test checks it.
@@ -25,6 +40,7 @@ Angles in radians, times in seconds, ``R_cam_level = Rz(roll) @ Rx(pitch)`` (``C
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from functools import lru_cache
 
@@ -58,6 +74,30 @@ class SmootherConfig:
     max_gap_s : with no accepted measurement for longer than this, the filter starts again.
     max_consecutive_rejects : this many rejections in a row of one angle re-initialise that angle on its next
         measurement.
+    confirm_probability : float or None
+        The confirmation rule. When the gate rejects an angle, the filter also keeps that angle's state
+        under the alternative "a bump kicked the suspension's rate just before this frame" (the prediction
+        with a rate kick of std ``kick_std_rad_s`` allowed, updated with the rejected measurement). When
+        the next measurement of that angle lies within the chi-square quantile (1 dof) of this probability
+        of that alternative's prediction and fits it much better than the filter's own track
+        (``confirm_likelihood_ratio``), the two frames tell the story of one bump: the alternative
+        becomes the angle's state, updated with the new measurement (status ``confirm``), and the track
+        it left is kept for one more measurement in turn: if that one fits the old track in the same way,
+        the filter goes back to it (also ``confirm``, counted as ``reverted``). Two wild values that do not
+        continue one motion (an isolated outlier, two disagreeing ones, or, at 30 fps, a jump that then
+        stands still) are rejected. None turns the rule off (every
+        measurement failing the gate is rejected, the behaviour before the rule existed).
+    confirm_likelihood_ratio : the next measurement switches to the alternative only when the alternative
+        explains it at least this many times better (ratio of Gaussian likelihoods) than the filter's own
+        track. This also applies when the gate accepted that measurement: a fast change whose first frame
+        was rejected but whose second frame the widened gate let through is then still recognised (its
+        first frame can be revised, :func:`smooth_offline`).
+    kick_std_rad_s : standard deviation of the sudden rate change that hypothesis allows, rad/s (4 times
+        the model's own stationary rate spread ``2 pi fast_freq_hz fast_std_rad`` = 7.5 deg/s by default).
+        A rejected jump larger than a kick of this size can explain in one frame (chi-square at
+        ``confirm_probability``) leaves no hypothesis: at 30 fps, 30 deg/s and 0.99 that is about 2.5 deg,
+        at 10 fps about 5 deg. Chosen by measurement (``bench/smoothing.py``, BENCHMARKS.md): 50 deg/s and more
+        let pairs of outliers confirm each other on the simulated drives.
     """
 
     fast_freq_hz: float = 1.2
@@ -70,9 +110,19 @@ class SmootherConfig:
     gate_probability: float = 0.99999  # 4.4 sigma: a true bump seen by a precise estimator passes
     max_gap_s: float = 2.0
     max_consecutive_rejects: int = 10
+    confirm_probability: float | None = 0.99  # chosen by bench/smoothing.py (BENCHMARKS.md)
+    confirm_likelihood_ratio: float = 100.0
+    kick_std_rad_s: float = math.radians(30.0)  # 4x the stationary rate spread; chosen by bench/smoothing.py
 
     def __post_init__(self) -> None:
-        for name in ("fast_freq_hz", "fast_damping", "fast_std_rad", "init_offset_std_rad", "min_meas_std_rad"):
+        for name in (
+            "fast_freq_hz",
+            "fast_damping",
+            "fast_std_rad",
+            "init_offset_std_rad",
+            "min_meas_std_rad",
+            "kick_std_rad_s",
+        ):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"SmootherConfig.{name} must be finite and > 0, got {value}")
@@ -82,6 +132,14 @@ class SmootherConfig:
             )
         if not 0.0 < self.gate_probability < 1.0:
             raise ValueError(f"SmootherConfig.gate_probability must be in (0, 1), got {self.gate_probability}")
+        if not (math.isfinite(self.confirm_likelihood_ratio) and self.confirm_likelihood_ratio >= 1.0):
+            raise ValueError(
+                f"SmootherConfig.confirm_likelihood_ratio must be finite and >= 1, got {self.confirm_likelihood_ratio}"
+            )
+        if self.confirm_probability is not None and not 0.0 < self.confirm_probability < 1.0:
+            raise ValueError(
+                f"SmootherConfig.confirm_probability must be in (0, 1) or None, got {self.confirm_probability}"
+            )
 
     @property
     def omega_rad_s(self) -> float:
@@ -91,6 +149,12 @@ class SmootherConfig:
     def gate_threshold(self, dof: int) -> float:
         """Squared Mahalanobis distance above which a measurement with ``dof`` angles is rejected."""
         return float(chdtri(dof, 1.0 - self.gate_probability))  # chi-square quantile
+
+    def confirm_threshold(self) -> float | None:
+        """Squared Mahalanobis distance to the kick hypothesis within which a rejected angle confirms it."""
+        if self.confirm_probability is None:
+            return None
+        return float(chdtri(1, 1.0 - self.confirm_probability))
 
 
 @lru_cache(maxsize=256)
@@ -132,6 +196,66 @@ def measurement_noise(std_rad: float | None, config: SmootherConfig) -> float:
     """Measurement variance, rad^2, from an estimator's standard deviation (None -> the default)."""
     std = config.default_meas_std_rad if std_rad is None or not math.isfinite(std_rad) else float(std_rad)
     return max(std, config.min_meas_std_rad) ** 2
+
+
+def kick_direction(dt_s: float, config: SmootherConfig) -> np.ndarray:
+    """(3,) change of ``[offset, fast, fast_rate]`` after ``dt_s`` seconds per rad/s of rate kicked at the start.
+
+    The third column of the transition ``F(dt_s)``: a sudden change of the suspension's rate (a bump)
+    moves the angle only through the dynamics, by about ``kick * dt`` in the first frame, and goes on
+    moving it (less the spring's pull) in the next.
+    """
+    F, _ = discrete_model(dt_s, config)
+    return F[:, 2].copy()
+
+
+def kick_hypothesis(
+    x_pred: np.ndarray, P_pred: np.ndarray, dt_s: float, value_rad: float, var_rad2: float, config: SmootherConfig
+) -> tuple[np.ndarray, np.ndarray]:
+    """One angle's state under "a bump kicked the rate at the start of the last ``dt_s``", given its measurement.
+
+    The prediction ``x_pred`` (3,), ``P_pred`` (3, 3) with the covariance of a rate kick of standard
+    deviation ``config.kick_std_rad_s`` added (rank one, along :func:`kick_direction`), updated with the
+    measurement (filterpy's functional ``update``). Under this hypothesis the measurement that the gate
+    rejected is explained by the kick; the next measurement tests it.
+    """
+    g = kick_direction(dt_s, config)
+    P = P_pred + config.kick_std_rad_s**2 * np.outer(g, g)
+    return kf_update(x_pred, P, np.array([value_rad]), np.array([[var_rad2]]), H_ANGLE)
+
+
+@dataclass(frozen=True, eq=False)
+class Alternative:
+    """One angle's state under the hypothesis the gate did not take, kept one measurement for the next to test.
+
+    Attributes
+    ----------
+    t_s : float
+        Time of ``x`` and ``P``, seconds.
+    x : (3,) float64
+        ``[offset, fast, fast_rate]`` of the angle under the hypothesis, rad and rad/s.
+    P : (3, 3) float64
+        Its covariance.
+    origin : str
+        ``kick``: a measurement was rejected and a bump of the allowed size explains it
+        (:func:`kick_hypothesis`); ``track``: the filter's own track, left when a kick was confirmed.
+    """
+
+    t_s: float
+    x: np.ndarray
+    P: np.ndarray
+    origin: str
+
+
+def alternative_prediction(
+    alt: Alternative, t_s: float, config: SmootherConfig
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """``alt`` propagated to ``t_s`` (filterpy's functional ``predict``); None unless ``t_s`` is later."""
+    dt = float(t_s) - alt.t_s
+    if not dt > 0:
+        return None
+    F, Q = discrete_model(dt, config)
+    return kf_predict(alt.x, alt.P, F, Q)
 
 
 @dataclass(frozen=True)
@@ -183,8 +307,12 @@ class Smoothed:
         Time of the step, seconds.
     status : str
         ``uninitialised`` (no estimate yet), ``init`` (started from this measurement), ``reinit``
-        (started again after a long gap or a run of rejections), ``update`` (measurement accepted),
-        ``rejected`` (every measured angle failed the gate: predict-only), ``predict`` (no measurement).
+        (started again after a long gap or a run of rejections), ``confirm`` (an angle failed the gate
+        but fitted the hypothesis its previous measurement left: a bump, after a rejected measurement,
+        or the track left at such a confirmation; see ``SmootherConfig.confirm_probability``),
+        ``update`` (measurement accepted), ``rejected`` (every measured angle failed the gate:
+        predict-only), ``predict`` (no measurement); and, only from :func:`smooth_offline`, ``revised``
+        (the next frame confirmed this frame's alternative, whose estimate replaced the filter's).
         Each angle is gated on its own: a frame with a good pitch and a wild roll updates pitch only
         (status ``update``, ``rejected == ("roll",)``).
     pitch_rad, roll_rad : float or None
@@ -197,6 +325,8 @@ class Smoothed:
         Squared Mahalanobis distance of the gated angles to the prediction (None without gating).
     rejected : tuple of str
         Angles whose measurement the gate rejected in this step (``("roll",)``: pitch was used, roll not).
+    confirmed : tuple of str
+        Angles that switched to their alternative in this step (the confirmation rule fired).
     """
 
     t_s: float
@@ -209,6 +339,7 @@ class Smoothed:
     roll_offset_rad: float | None = None
     mahalanobis_sq: float | None = None
     rejected: tuple[str, ...] = ()
+    confirmed: tuple[str, ...] = ()
 
     @property
     def valid(self) -> bool:
@@ -233,9 +364,17 @@ class SmootherState:
     initialised : bool
     consecutive_rejects : (int, int)
         Rejections in a row of pitch and roll.
-    n_updates, n_rejected, n_rejected_angles, n_predict_only, n_reinit : int
+    alternative : (Alternative or None, Alternative or None)
+        Per angle the hypothesis the last measurement of that angle left open (a bump after a rejection,
+        or the track left at a confirmation); the next measurement of that angle tests it.
+    last_dt_s : float
+        Length of the last prediction step, seconds (the interval a kick is assumed at the start of).
+    n_updates, n_rejected, n_rejected_angles, n_predict_only, n_reinit, n_confirmed : int
         Counters: frames with an accepted angle, frames wholly rejected (also predict-only steps),
         single angle measurements rejected, predict-only steps, re-initialisations.
+    n_confirmed, n_reverted : int
+        Angle measurements that confirmed a bump (the kick hypothesis of the previous, rejected, one) and
+        that returned to the track left at such a confirmation.
     """
 
     x: np.ndarray = field(default_factory=lambda: np.zeros((2, 3)))
@@ -244,11 +383,15 @@ class SmootherState:
     last_accept_t_s: float | None = None
     initialised: bool = False
     consecutive_rejects: tuple[int, int] = (0, 0)
+    alternative: tuple[Alternative | None, Alternative | None] = (None, None)
+    last_dt_s: float = 0.0
     n_updates: int = 0
     n_rejected: int = 0
     n_rejected_angles: int = 0
     n_predict_only: int = 0
     n_reinit: int = 0
+    n_confirmed: int = 0
+    n_reverted: int = 0
 
 
 def initial_state() -> SmootherState:
@@ -257,7 +400,14 @@ def initial_state() -> SmootherState:
 
 
 def _summary(
-    x: np.ndarray, P: np.ndarray, t_s: float, status: str, d2: float | None, on: bool, rejected: tuple = ()
+    x: np.ndarray,
+    P: np.ndarray,
+    t_s: float,
+    status: str,
+    d2: float | None,
+    on: bool,
+    rejected: tuple = (),
+    confirmed: tuple = (),
 ) -> Smoothed:
     if not on:
         return Smoothed(t_s=t_s, status=status, mahalanobis_sq=d2)
@@ -266,7 +416,7 @@ def _summary(
         vals[f"{a}_rad"] = float(x[i, 0] + x[i, 1])
         vals[f"{a}_std_rad"] = float(math.sqrt(max((H_ANGLE @ P[i] @ H_ANGLE.T)[0, 0], 0.0)))
         vals[f"{a}_offset_rad"] = float(x[i, 0])
-    return Smoothed(t_s=t_s, status=status, mahalanobis_sq=d2, rejected=rejected, **vals)
+    return Smoothed(t_s=t_s, status=status, mahalanobis_sq=d2, rejected=rejected, confirmed=confirmed, **vals)
 
 
 def smoothed_of(state: SmootherState, status: str = "predict", d2: float | None = None) -> Smoothed:
@@ -285,7 +435,7 @@ def predict(state: SmootherState, t_s: float, config: SmootherConfig) -> Smoothe
         return replace(state, t_s=t_s)
     dt = t_s - state.t_s
     if dt < 0 or t_s - state.last_accept_t_s > config.max_gap_s:
-        return replace(state, t_s=t_s, initialised=False, consecutive_rejects=(0, 0))
+        return replace(state, t_s=t_s, initialised=False, consecutive_rejects=(0, 0), alternative=(None, None))
     if dt == 0:
         return state
     F, Q = discrete_model(dt, config)
@@ -294,7 +444,7 @@ def predict(state: SmootherState, t_s: float, config: SmootherConfig) -> Smoothe
     for i in range(len(ANGLES)):
         xi, Pi = kf_predict(state.x[i], state.P[i], F, Q)
         x[i], P[i] = xi, Pi
-    return replace(state, x=x, P=P, t_s=t_s)
+    return replace(state, x=x, P=P, t_s=t_s, last_dt_s=dt)
 
 
 @dataclass(frozen=True)
@@ -302,23 +452,34 @@ class _Plan:
     """What one update does, decided from the prediction (shared by the class and the functions).
 
     ``start``: (re)start the whole filter from the measurement; ``actions``: per angle ``update``,
-    ``restart`` (that angle alone, after a run of rejections), ``reject`` or ``none`` (not measured).
+    ``restart`` (that angle alone, after a run of rejections), ``confirm`` (the gate rejected it but it
+    fits the kept alternative: ``switch[i]`` is that alternative predicted to now, to be updated),
+    ``reject`` or ``none`` (not measured); ``alternative``: the state's ``alternative`` after this update.
     """
 
     start: bool
     actions: tuple[str, str]
     status: str
     d2: float | None
+    alternative: tuple = (None, None)
+    switch: tuple = (None, None)
+    origins: tuple = (None, None)
 
     @property
     def rejected(self) -> tuple[str, ...]:
         return tuple(a for a, act in zip(ANGLES, self.actions) if act == "reject")
 
-    def counters(self, n_updates, n_rejected, n_rejected_angles, n_predict_only, n_reinit, consecutive):
+    @property
+    def confirmed(self) -> tuple[str, ...]:
+        return tuple(a for a, act in zip(ANGLES, self.actions) if act == "confirm")
+
+    def counters(
+        self, n_updates, n_rejected, n_rejected_angles, n_predict_only, n_reinit, n_confirmed, n_reverted, consecutive
+    ):
         """The counters after this update."""
         used = self.status != "rejected"
         consec = tuple(
-            c + 1 if act == "reject" else (0 if act in ("update", "restart") else c)
+            c + 1 if act == "reject" else (0 if act in ("update", "restart", "confirm") else c)
             for c, act in zip(consecutive, self.actions)
         )
         return {
@@ -327,6 +488,8 @@ class _Plan:
             "n_rejected_angles": n_rejected_angles + len(self.rejected),
             "n_predict_only": n_predict_only + (not used),
             "n_reinit": n_reinit + (self.status == "reinit"),
+            "n_confirmed": n_confirmed + sum(o == "kick" for o in self.origins),
+            "n_reverted": n_reverted + sum(o == "track" for o in self.origins),
             "consecutive_rejects": consec,
         }
 
@@ -335,37 +498,78 @@ def _plan(
     x: np.ndarray,
     P: np.ndarray,
     m: Measurement,
+    t_s: float,
     initialised: bool,
     consecutive: tuple[int, int],
+    alternative: tuple,
+    last_dt_s: float,
     had_history: bool,
     config: SmootherConfig,
 ) -> _Plan:
-    """Gate each measured angle on its own squared Mahalanobis distance (chi-square, 1 dof)."""
+    """Gate each measured angle on its own squared Mahalanobis distance (chi-square, 1 dof).
+
+    Before the gate, an angle whose previous measurement left an alternative is tested against it
+    (confirmation rule, ``config.confirm_probability`` and ``confirm_likelihood_ratio``); an angle the
+    gate rejects leaves a kick hypothesis when a bump of the allowed size explains its jump.
+    """
     names = m.observed()
     if not initialised:
         actions = tuple("update" if a in names else "none" for a in ANGLES)
         return _Plan(True, actions, "reinit" if had_history else "init", None)
     actions, d2_sum, gated = [], 0.0, False
+    alt_out, switch, origins = list(alternative), [None, None], [None, None]
     threshold = config.gate_threshold(1)
+    confirm_threshold = config.confirm_threshold()
     for i, a in enumerate(ANGLES):
         if a not in names:
             actions.append("none")
-        elif consecutive[i] >= config.max_consecutive_rejects:
+            continue
+        alt_out[i] = None  # an alternative lives until the next measurement of its angle
+        if consecutive[i] >= config.max_consecutive_rejects:
             actions.append("restart")
-        else:
-            y = m.angle(a) - float(x[i, 0] + x[i, 1])
-            s = float((H_ANGLE @ P[i] @ H_ANGLE.T)[0, 0]) + measurement_noise(m.std(a), config)
-            d2 = y * y / s
-            d2_sum += d2
-            gated = True
-            actions.append("update" if d2 <= threshold else "reject")
+            continue
+        z, R = m.angle(a), measurement_noise(m.std(a), config)
+        y = z - float(x[i, 0] + x[i, 1])
+        s_i = float((H_ANGLE @ P[i] @ H_ANGLE.T)[0, 0]) + R
+        d2 = y * y / s_i
+        d2_sum += d2
+        gated = True
+        pred = None
+        if confirm_threshold is not None and alternative[i] is not None:
+            pred = alternative_prediction(alternative[i], t_s, config)
+        if pred is not None:
+            ya = z - float(pred[0][0] + pred[0][1])
+            s_a = float((H_ANGLE @ pred[1] @ H_ANGLE.T)[0, 0]) + R
+            d2a = ya * ya / s_a
+            # Gaussian log-likelihood ratio of the alternative against the track
+            log_lr = 0.5 * (d2 - d2a) + 0.5 * math.log(s_i / s_a)
+            if d2a <= confirm_threshold and log_lr >= math.log(config.confirm_likelihood_ratio):
+                actions.append("confirm")
+                switch[i], origins[i] = pred, alternative[i].origin
+                if alternative[i].origin == "kick":  # the track left behind, in case the next frame returns to it
+                    alt_out[i] = Alternative(t_s, x[i].copy(), P[i].copy(), "track")
+                continue
+        if d2 <= threshold:
+            actions.append("update")
+            continue
+        actions.append("reject")
+        if confirm_threshold is None:
+            continue
+        # keep a kick hypothesis when a bump of the allowed size explains the jump
+        hg = float(H_ANGLE[0] @ kick_direction(last_dt_s, config))
+        if y * y / (s_i + (config.kick_std_rad_s * hg) ** 2) <= confirm_threshold:
+            alt_out[i] = Alternative(t_s, *kick_hypothesis(x[i], P[i], last_dt_s, z, R, config), "kick")
     if "restart" in actions:
         status = "reinit"
+    elif "confirm" in actions:
+        status = "confirm"
     elif "update" in actions:
         status = "update"
     else:
         status = "rejected"
-    return _Plan(False, tuple(actions), status, d2_sum if gated else None)
+    return _Plan(
+        False, tuple(actions), status, d2_sum if gated else None, tuple(alt_out), tuple(switch), tuple(origins)
+    )
 
 
 def _start_angle(value: float | None, config: SmootherConfig) -> tuple[np.ndarray, np.ndarray]:
@@ -392,8 +596,9 @@ def update(
 
     A pure function; returns the new state and the estimate it holds. The first measurement (and
     one after a long gap) starts the filter; otherwise each measured angle passes the Mahalanobis
-    gate or is rejected and counted, and an angle rejected ``max_consecutive_rejects`` times in a
-    row starts again from its next measurement.
+    gate or is rejected and counted, a rejected angle that fits the kick hypothesis of its previous
+    rejected measurement takes that hypothesis as its state (``confirm``), and an angle rejected
+    ``max_consecutive_rejects`` times in a row starts again from its next measurement.
     """
     t_s = state.t_s if state.t_s is not None else 0.0
     if measurement is None or not measurement.observed():
@@ -405,8 +610,11 @@ def update(
         state.x,
         state.P,
         measurement,
+        t_s,
         state.initialised,
         state.consecutive_rejects,
+        state.alternative,
+        state.last_dt_s,
         bool(state.n_updates or state.n_rejected),
         config,
     )
@@ -416,6 +624,8 @@ def update(
         state.n_rejected_angles,
         state.n_predict_only,
         state.n_reinit,
+        state.n_confirmed,
+        state.n_reverted,
         state.consecutive_rejects,
     )
     if plan.start:
@@ -423,9 +633,11 @@ def update(
     else:
         x, P = state.x.copy(), state.P.copy()
     for i, (a, act) in enumerate(zip(ANGLES, plan.actions)):
+        if act == "confirm":
+            x[i], P[i] = plan.switch[i]  # the alternative predicted to now, updated below
         if act == "restart":
             x[i], P[i] = _start_angle(measurement.angle(a), config)
-        if act in ("update", "restart"):
+        if act in ("update", "restart", "confirm"):
             R = np.array([[measurement_noise(measurement.std(a), config)]])
             xi, Pi = kf_update(x[i], P[i], np.array([measurement.angle(a)]), R, H_ANGLE)
             x[i], P[i] = xi, Pi
@@ -436,9 +648,10 @@ def update(
         P=P,
         initialised=True,
         last_accept_t_s=t_s if used else state.last_accept_t_s,
+        alternative=plan.alternative,
         **counters,
     )
-    return new, _summary(x, P, t_s, plan.status, plan.d2, True, plan.rejected)
+    return new, _summary(x, P, t_s, plan.status, plan.d2, True, plan.rejected, plan.confirmed)
 
 
 def step(
@@ -446,6 +659,67 @@ def step(
 ) -> tuple[SmootherState, Smoothed]:
     """:func:`predict` to ``t_s`` then :func:`update`; a pure function."""
     return update(predict(state, t_s, config), measurement, config)
+
+
+def smooth_offline(
+    times_s: Sequence[float], measurements: Sequence[Measurement | None], config: SmootherConfig | None = None
+) -> list[Smoothed]:
+    """A whole sequence through the filter with a one-frame look-ahead (offline use; pure).
+
+    The causal filter's estimates (:func:`step`), except where a frame's measurement of an angle
+    confirmed the alternative left by that angle's previous measurement: the frame of that previous
+    measurement then gets the alternative's estimate of that angle (its status becomes ``revised`` and
+    the angle leaves its ``rejected``). So the first frame of a confirmed bump, which a causal filter
+    must reject, follows the bump; and when the next frame reverts a wrongly confirmed pair of wild
+    values, both frames of the pair are put back on the old track. A frame's estimate thus depends on
+    the next frame's measurement (one frame of delay if run live).
+
+    Parameters
+    ----------
+    times_s : (N,) frame times, seconds.
+    measurements : N measurements (None for a frame without one).
+    """
+    config = config or SmootherConfig()
+    state = initial_state()
+    outs: list[Smoothed] = []
+    causal: list[Smoothed] = []
+    last_index: list[int | None] = [None, None]
+    # per angle the last revision from a kick: (revised frame, the confirming frame)
+    revision: list[tuple[int, int] | None] = [None, None]
+    for k, (t_s, m) in enumerate(zip(times_s, measurements)):
+        before = predict(state, t_s, config)
+        state, out = update(before, m, config)
+        outs.append(out)
+        causal.append(out)
+        for i, a in enumerate(ANGLES):
+            j, alt = last_index[i], before.alternative[i]
+            if a not in out.confirmed or j is None or alt is None:
+                continue
+            std = math.sqrt(max(float((H_ANGLE @ alt.P @ H_ANGLE.T)[0, 0]), 0.0))
+            outs[j] = _with_angle(outs[j], a, float(alt.x[0] + alt.x[1]), std, float(alt.x[0]), "revised")
+            if alt.origin == "kick":
+                revision[i] = (j, k)
+            elif revision[i] is not None and revision[i][1] == j:
+                # the confirmed bump was wrong: its first frame goes back to the causal estimate too
+                r = revision[i][0]
+                c = causal[r]
+                value, std, offset = (getattr(c, f"{a}{suffix}") for suffix in ("_rad", "_std_rad", "_offset_rad"))
+                outs[r] = _with_angle(outs[r], a, value, std, offset, c.status, a in c.rejected)
+                revision[i] = None
+        if m is not None:
+            for i, a in enumerate(ANGLES):
+                if m.angle(a) is not None:
+                    last_index[i] = k
+    return outs
+
+
+def _with_angle(
+    out: Smoothed, a: str, value: float, std: float, offset: float, status: str, rejected: bool = False
+) -> Smoothed:
+    """``out`` with angle ``a``'s estimate replaced (and ``a`` in or out of ``rejected``)."""
+    rej = tuple(r for r in out.rejected if r != a) + ((a,) if rejected else ())
+    fields = {f"{a}_rad": value, f"{a}_std_rad": std, f"{a}_offset_rad": offset}
+    return replace(out, status=status, rejected=rej, **fields)
 
 
 class AttitudeSmoother:
@@ -474,11 +748,15 @@ class AttitudeSmoother:
         self.last_accept_t_s: float | None = None
         self.initialised = False
         self.consecutive_rejects = (0, 0)
+        self.alternative: tuple[Alternative | None, Alternative | None] = (None, None)
+        self.last_dt_s = 0.0
         self.n_updates = 0
         self.n_rejected = 0
         self.n_rejected_angles = 0
         self.n_predict_only = 0
         self.n_reinit = 0
+        self.n_confirmed = 0
+        self.n_reverted = 0
 
     @property
     def x(self) -> np.ndarray:
@@ -498,10 +776,12 @@ class AttitudeSmoother:
             if dt < 0 or t_s - self.last_accept_t_s > self.config.max_gap_s:
                 self.initialised = False
                 self.consecutive_rejects = (0, 0)
+                self.alternative = (None, None)
             elif dt > 0:
                 F, Q = discrete_model(dt, self.config)
                 for kf in self._kfs:
                     kf.predict(F=F, Q=Q)
+                self.last_dt_s = dt
         self.t_s = t_s
 
     def update(self, measurement: Measurement | None) -> Smoothed:
@@ -517,8 +797,11 @@ class AttitudeSmoother:
             self.x,
             self.P,
             measurement,
+            t_s,
             self.initialised,
             self.consecutive_rejects,
+            self.alternative,
+            self.last_dt_s,
             bool(self.n_updates or self.n_rejected),
             cfg,
         )
@@ -528,6 +811,8 @@ class AttitudeSmoother:
             self.n_rejected_angles,
             self.n_predict_only,
             self.n_reinit,
+            self.n_confirmed,
+            self.n_reverted,
             self.consecutive_rejects,
         )
         if plan.start:
@@ -535,20 +820,26 @@ class AttitudeSmoother:
             for i, kf in enumerate(self._kfs):
                 kf.x = x0[i].reshape(3, 1).copy()
                 kf.P = P0[i].copy()
-        for a, kf, act in zip(ANGLES, self._kfs, plan.actions):
+        for i, (a, kf, act) in enumerate(zip(ANGLES, self._kfs, plan.actions)):
+            if act == "confirm":  # the kept alternative, propagated here by this filter, then updated below
+                kept = self.alternative[i]
+                kf.x, kf.P = kept.x.reshape(3, 1).copy(), kept.P.copy()
+                F, Q = discrete_model(t_s - kept.t_s, cfg)
+                kf.predict(F=F, Q=Q)
             if act == "restart":
                 xa, Pa = _start_angle(measurement.angle(a), cfg)
                 kf.x, kf.P = xa.reshape(3, 1), Pa
-            if act in ("update", "restart"):
+            if act in ("update", "restart", "confirm"):
                 kf.update(
                     np.array([[measurement.angle(a)]]), R=np.array([[measurement_noise(measurement.std(a), cfg)]])
                 )
         for name, value in counters.items():
             setattr(self, name, value)
+        self.alternative = plan.alternative
         self.initialised = True
         if plan.status != "rejected":
             self.last_accept_t_s = t_s
-        return _summary(self.x, self.P, t_s, plan.status, plan.d2, True, plan.rejected)
+        return _summary(self.x, self.P, t_s, plan.status, plan.d2, True, plan.rejected, plan.confirmed)
 
     def step(self, t_s: float, measurement: Measurement | None) -> Smoothed:
         """:meth:`predict` to ``t_s`` then :meth:`update`."""
@@ -556,11 +847,19 @@ class AttitudeSmoother:
         return self.update(measurement)
 
     def counts(self) -> dict[str, int]:
-        """Counters: frames used, frames wholly rejected, angle measurements rejected, predict-only steps, restarts."""
+        """Counters of the steps so far.
+
+        ``updates`` frames used, ``rejected`` frames wholly rejected, ``rejected_angles`` angle measurements
+        rejected, ``predict_only`` predict-only steps, ``reinit`` restarts, ``confirmed`` angle measurements
+        that confirmed a bump (the confirmation rule fired), ``reverted`` those that returned to the track
+        left at a confirmation (the confirmed bump was wrong).
+        """
         return {
             "updates": self.n_updates,
             "rejected": self.n_rejected,
             "rejected_angles": self.n_rejected_angles,
             "predict_only": self.n_predict_only,
             "reinit": self.n_reinit,
+            "confirmed": self.n_confirmed,
+            "reverted": self.n_reverted,
         }
