@@ -38,7 +38,7 @@ from geomono.kitti import intrinsics_from_calib  # noqa: E402
 from geomono.metrics.attitude import recovered_perturbation_error  # noqa: E402
 from geomono.rectify import perturb_image  # noqa: E402
 from geomono.rotation import R_cam_level_from_angles  # noqa: E402
-from geomono.uncertainty import DEFAULT_CALIBRATIONS  # noqa: E402
+from geomono.uncertainty import DEFAULT_CALIBRATIONS, median_abs_z  # noqa: E402
 
 HELD_OUT = ("000012", "000013", "000014")
 
@@ -119,6 +119,29 @@ def recovered_table(kitti: Path, report, estimators: dict, methods: list[str]) -
     return out
 
 
+def calibration_check(report) -> dict:
+    """Median ``|error| / std`` of the base methods, reported and calibrated (0.674 = calibrated Gaussian).
+
+    The calibrations (``DEFAULT_CALIBRATIONS``) were fitted on a separate synthetic folder
+    (``bench/std_calibration.py``); this shows how well they carry over to each folder.
+    """
+    out = {}
+    parts = []
+    for m in ("classical", "learned"):
+        rec = {}
+        for a in ("pitch", "roll"):
+            rows = [r for r in report.results[m] if r.attitude.valid]
+            err = np.array([getattr(r, f"{a}_err_rad") for r in rows], dtype=float)
+            std = np.array([getattr(r.attitude, f"{a}_std_rad") or np.nan for r in rows], dtype=float)
+            model = getattr(DEFAULT_CALIBRATIONS[m], a)
+            cal = np.hypot(model.scale * std, model.floor_rad)
+            rec[a] = {"reported": median_abs_z(err, std), "calibrated": median_abs_z(err, cal)}
+            parts.append(f"{m} {a} {rec[a]['reported']:.2f} -> {rec[a]['calibrated']:.2f}")
+        out[m] = rec
+    print("  median |err|/std, reported -> calibrated (0.67 = calibrated): " + ", ".join(parts))
+    return out
+
+
 def main() -> int:
     """Build the folders, run the comparison on each, print tables, write JSON and plots under --work."""
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
@@ -164,6 +187,7 @@ def main() -> int:
         doc = report.to_json()
         (args.work / f"{name}.json").write_text(json.dumps(doc, indent=1, allow_nan=False))
         summary[name] = doc["methods"]
+        summary[name + "_calibration"] = calibration_check(report)
         if name.startswith("kitti"):
             summary[name + "_recovered"] = recovered_table(kitti, report, estimators, methods)
         best = {

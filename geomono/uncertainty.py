@@ -135,6 +135,8 @@ def median_abs_z(err_rad, std_rad) -> float:
 #: 4242, pitch and roll ~ N(0, 1 deg), used for nothing else). The learned entry belongs to the shipped
 #: ``detector/weights/attitude_net.pt``: refit it whenever those weights change.
 DEFAULT_CALIBRATIONS: dict[str, StdCalibration] = {
-    "classical": StdCalibration(pitch=StdModel(4.357, math.radians(0.04389)), roll=StdModel(0.9682, 0.0)),
-    "learned": StdCalibration(pitch=StdModel(4.158, math.radians(0.8171)), roll=StdModel(3.025, math.radians(0.07656))),
+    "classical": StdCalibration(pitch=StdModel(4.357, math.radians(0.0439)), roll=StdModel(0.9682, 0.0)),
+    "learned": StdCalibration(
+        pitch=StdModel(0.6698, math.radians(0.1464)), roll=StdModel(0.7765, math.radians(0.3791))
+    ),
 }

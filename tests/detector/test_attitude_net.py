@@ -179,25 +179,26 @@ def test_shipped_weights_are_small_and_load_with_weights_only():
 
 
 @pytest.mark.skipif(not DEFAULT_WEIGHTS.is_file(), reason="shipped weights not built")
-def test_shipped_weights_recover_rotations_of_a_held_out_kitti_frame(kitti_object_root):
-    # 000013 is held out of training. The frame's own attitude is unknown (about level), so the rotation
+def test_shipped_weights_recover_rotations_of_the_held_out_kitti_frames(kitti_object_root):
+    # 000012-000014 are held out of training. A frame's own attitude is unknown (about level), so the rotation
     # is scored as recovered relative to the estimate on the unwarped frame (geomono.metrics.attitude);
-    # ATTITUDE.md: median 0.09 deg pitch, 0.26 deg roll over the three held-out frames.
+    # ATTITUDE.md: median 0.11 deg pitch, 0.26 deg roll over 60 warps of the three (000013's roll is the worst).
     from geomono.metrics.attitude import recovered_perturbation_error
 
     est = load_default_estimator()
-    image = read_image(kitti_object_root / "image_2" / "000013.png")
-    intr = intrinsics_from_calib(kitti_object_root / "calib" / "000013.txt", image.shape[1], image.shape[0])
-    base = est.estimate(image, intr)
     rng = np.random.default_rng(7)
     errs, abs_errs = [], []
-    for p, r in np.radians(rng.normal(0.0, 1.0, (8, 2))):
-        att = est.estimate(perturb_image(image, intr.K, R_cam_level_from_angles(p, r)).image, intr)
-        assert att.valid
-        errs.append(
-            recovered_perturbation_error((base.pitch_rad, base.roll_rad), (att.pitch_rad, att.roll_rad), (p, r))
-        )
-        abs_errs.append([att.pitch_rad - p, att.roll_rad - r])
+    for stem in ("000012", "000013", "000014"):
+        image = read_image(kitti_object_root / "image_2" / f"{stem}.png")
+        intr = intrinsics_from_calib(kitti_object_root / "calib" / f"{stem}.txt", image.shape[1], image.shape[0])
+        base = est.estimate(image, intr)
+        for p, r in np.radians(rng.normal(0.0, 1.0, (5, 2))):
+            att = est.estimate(perturb_image(image, intr.K, R_cam_level_from_angles(p, r)).image, intr)
+            assert att.valid
+            errs.append(
+                recovered_perturbation_error((base.pitch_rad, base.roll_rad), (att.pitch_rad, att.roll_rad), (p, r))
+            )
+            abs_errs.append([att.pitch_rad - p, att.roll_rad - r])
     med = np.degrees(np.median(np.abs(errs), axis=0))
     assert med[0] < 0.3 and med[1] < 0.5, med
     # absolute errors include the frame's own attitude and the net's bias on an unseen scene
