@@ -9,9 +9,9 @@ deviation is mapped through a two-parameter model fitted on separate calibration
     std_calibrated = sqrt((scale * std) ** 2 + floor ** 2)
 
 ``scale`` corrects the reported spread, ``floor`` adds the error the estimator does not see. The
-fit (:func:`fit_std_model`) maximises the Gaussian likelihood of the errors, robustly: errors beyond
-``trim_sigma`` calibrated standard deviations are left out and the fit repeated, so that a few
-gross failures (which the gate is there to catch) do not inflate every variance.
+fit (:func:`fit_std_model`) makes the quartiles and the median of ``|error| / std_calibrated`` those of
+a Gaussian: the body of the error distribution is calibrated, and a few gross failures (which the
+gate is there to catch) do not inflate every variance.
 
 A calibrated Gaussian has ``median(|error| / std) = 0.674`` (:data:`GAUSSIAN_MEDIAN_ABS_Z`), the check
 the benchmarks print.
@@ -24,6 +24,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy.optimize import minimize
+from scipy.stats import norm
 
 #: median of |z| for a standard normal z.
 GAUSSIAN_MEDIAN_ABS_Z = 0.6744897501960817
@@ -73,26 +74,39 @@ class StdCalibration:
         )
 
 
-def _nll(params: np.ndarray, err: np.ndarray, std: np.ndarray) -> float:
+#: Quantiles of |z| that the fit matches over all errors: the body of the distribution, not its tails.
+FIT_QUANTILES = (0.25, 0.5, 0.75)
+#: The errors are also split into this many groups by reported std, each held to a median |z| of 0.674,
+#: which is what tells a scale (|z| the same at every std) from a floor (|z| larger where std is small).
+FIT_STD_GROUPS = 4
+
+
+def _quantile_misfit(params: np.ndarray, err: np.ndarray, std: np.ndarray, groups: list, targets: np.ndarray) -> float:
     scale, floor = np.exp(params)
-    var = (scale * std) ** 2 + floor**2
-    return float(0.5 * np.sum(np.log(var) + err**2 / var))
+    z = np.abs(err) / np.hypot(scale * std, floor)
+    r = np.log(np.maximum(np.quantile(z, FIT_QUANTILES), 1e-12) / targets)
+    g = np.log(np.maximum([np.median(z[idx]) for idx in groups], 1e-12) / GAUSSIAN_MEDIAN_ABS_Z)
+    return float(np.sum(r**2) + np.sum(g**2))
 
 
-def fit_std_model(err_rad, std_rad, trim_sigma: float = 5.0, iterations: int = 5) -> StdModel:
+def fit_std_model(err_rad, std_rad) -> StdModel:
     """Fit ``scale`` and ``floor`` to errors and the standard deviations reported with them.
+
+    The model is chosen so that the quartiles and the median of ``|error| / std_calibrated`` are those of
+    a standard normal's absolute value (0.319, 0.674, 1.150), over all errors and (the median) within each
+    of :data:`FIT_STD_GROUPS` groups of similar reported std: calibrated in the body of the distribution.
+    The tails are left out on purpose: gross failures are the gate's business, and a likelihood fit that
+    also has to cover them inflates every variance (on the classical estimator's calibration folder a
+    Gaussian maximum-likelihood fit left the median |z| at 0.42).
 
     Parameters
     ----------
     err_rad : (N,) float errors (estimate minus truth), radians; non-finite entries are ignored.
     std_rad : (N,) float the estimator's standard deviations for them, radians (> 0).
-    trim_sigma : errors beyond this many calibrated standard deviations are left out of the next fit.
-    iterations : rounds of fit-and-trim.
 
     Returns
     -------
     StdModel
-        The maximum-likelihood (Gaussian) model on the kept errors.
 
     Raises
     ------
@@ -105,21 +119,27 @@ def fit_std_model(err_rad, std_rad, trim_sigma: float = 5.0, iterations: int = 5
     err, std = err[ok], std[ok]
     if err.size < 5:
         raise ValueError(f"fit_std_model needs at least 5 error/std pairs, got {err.size}")
-    keep = np.ones(err.size, dtype=bool)
-    # Start: a scale that makes the median |z| Gaussian, and a floor of a tenth of the median error.
+    targets = norm.ppf(0.5 + 0.5 * np.asarray(FIT_QUANTILES))
+    groups = [idx for idx in np.array_split(np.argsort(std, kind="stable"), FIT_STD_GROUPS) if idx.size]
     z_med = float(np.median(np.abs(err) / std))
-    x0 = np.log([max(z_med / GAUSSIAN_MEDIAN_ABS_Z, 1e-3), max(0.1 * float(np.median(np.abs(err))), 1e-6)])
-    model = StdModel()
-    for _ in range(iterations):
-        res = minimize(_nll, x0, args=(err[keep], std[keep]), method="Nelder-Mead", options={"xatol": 1e-6})
-        scale, floor = (float(v) for v in np.exp(res.x))
-        model = StdModel(scale, floor)
-        cal = np.hypot(scale * std, floor)
-        new_keep = np.abs(err) <= trim_sigma * cal
-        if np.array_equal(new_keep, keep) or new_keep.sum() < 5:
-            break
-        keep, x0 = new_keep, res.x
-    return model
+    med_err = max(float(np.median(np.abs(err))), 1e-9)
+    best = None
+    # Two starts, scale-dominated and floor-dominated, against the misfit's flat directions.
+    for x0 in (
+        np.log([max(z_med / GAUSSIAN_MEDIAN_ABS_Z, 1e-3), 0.05 * med_err]),
+        np.log([max(0.1 * z_med / GAUSSIAN_MEDIAN_ABS_Z, 1e-3), med_err / GAUSSIAN_MEDIAN_ABS_Z]),
+    ):
+        res = minimize(
+            _quantile_misfit,
+            x0,
+            args=(err, std, groups, targets),
+            method="Nelder-Mead",
+            options={"xatol": 1e-7, "fatol": 1e-12},
+        )
+        if best is None or res.fun < best.fun:
+            best = res
+    scale, floor = (float(v) for v in np.exp(best.x))
+    return StdModel(scale, floor)
 
 
 def median_abs_z(err_rad, std_rad) -> float:
@@ -135,8 +155,6 @@ def median_abs_z(err_rad, std_rad) -> float:
 #: 4242, pitch and roll ~ N(0, 1 deg), used for nothing else). The learned entry belongs to the shipped
 #: ``detector/weights/attitude_net.pt``: refit it whenever those weights change.
 DEFAULT_CALIBRATIONS: dict[str, StdCalibration] = {
-    "classical": StdCalibration(pitch=StdModel(4.357, math.radians(0.0439)), roll=StdModel(0.9682, 0.0)),
-    "learned": StdCalibration(
-        pitch=StdModel(0.6698, math.radians(0.1464)), roll=StdModel(0.7765, math.radians(0.3791))
-    ),
+    "classical": StdCalibration(pitch=StdModel(3.107, 0.0), roll=StdModel(1.011, 0.0)),
+    "learned": StdCalibration(pitch=StdModel(0.7638, math.radians(0.1229)), roll=StdModel(0.7687, math.radians(0.302))),
 }
