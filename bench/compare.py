@@ -27,6 +27,7 @@ sys.path.insert(0, str(REPO))
 from geomono.attitude import AttitudeConfig, estimate_attitude  # noqa: E402
 from geomono.compare import (  # noqa: E402
     compare,
+    errors_and_stds,
     format_table,
     fuse_frame,
     write_attitude_csv,
@@ -38,7 +39,7 @@ from geomono.kitti import intrinsics_from_calib  # noqa: E402
 from geomono.metrics.attitude import recovered_perturbation_error  # noqa: E402
 from geomono.rectify import perturb_image  # noqa: E402
 from geomono.rotation import R_cam_level_from_angles  # noqa: E402
-from geomono.uncertainty import DEFAULT_CALIBRATIONS, median_abs_z  # noqa: E402
+from geomono.uncertainty import DEFAULT_CALIBRATIONS, calibrations_for, median_abs_z  # noqa: E402
 
 HELD_OUT = ("000012", "000013", "000014")
 
@@ -82,7 +83,7 @@ def recovered_table(kitti: Path, report, estimators: dict, methods: list[str]) -
         est = {m: estimators[m](image, intr) for m in ("classical", "learned")}
         est["fused"] = fuse_frame(
             [est["learned"], est["classical"]],
-            calibrations=[DEFAULT_CALIBRATIONS["learned"], DEFAULT_CALIBRATIONS["classical"]],
+            calibrations=calibrations_for(("learned", "classical")),
         )
         orig[name] = est
     out = {}
@@ -130,11 +131,8 @@ def calibration_check(report) -> dict:
     for m in ("classical", "learned"):
         rec = {}
         for a in ("pitch", "roll"):
-            rows = [r for r in report.results[m] if r.attitude.valid]
-            err = np.array([getattr(r, f"{a}_err_rad") for r in rows], dtype=float)
-            std = np.array([getattr(r.attitude, f"{a}_std_rad") or np.nan for r in rows], dtype=float)
-            model = getattr(DEFAULT_CALIBRATIONS[m], a)
-            cal = np.hypot(model.scale * std, model.floor_rad)
+            err, std = errors_and_stds(report.results[m], a)
+            cal = getattr(DEFAULT_CALIBRATIONS[m], a).apply_array(std)
             rec[a] = {"reported": median_abs_z(err, std), "calibrated": median_abs_z(err, cal)}
             parts.append(f"{m} {a} {rec[a]['reported']:.2f} -> {rec[a]['calibrated']:.2f}")
         out[m] = rec

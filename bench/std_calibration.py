@@ -29,7 +29,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from geomono.attitude import AttitudeConfig, estimate_attitude  # noqa: E402
-from geomono.compare import compare  # noqa: E402
+from geomono.compare import compare, errors_and_stds  # noqa: E402
 from geomono.uncertainty import fit_std_model, median_abs_z  # noqa: E402
 
 
@@ -64,11 +64,10 @@ def main() -> int:
     for m, results in report.results.items():
         fitted[m] = {}
         for a in ("pitch", "roll"):
-            err = np.array([getattr(r, f"{a}_err_rad") for r in results if r.attitude.valid], dtype=float)
-            std = np.array([getattr(r.attitude, f"{a}_std_rad") or math.nan for r in results if r.attitude.valid])
+            err, std = errors_and_stds(results, a)
             model = fit_std_model(err, std)
             fitted[m][a] = model
-            cal = np.hypot(model.scale * std, model.floor_rad)
+            cal = model.apply_array(std)
             print(
                 f"{m:<10}{a:<6}{err.size:>5}{np.degrees(np.median(np.abs(err))):>15.3f}"
                 f"{np.degrees(np.nanmedian(std)):>13.3f}{median_abs_z(err, std):>12.2f}"

@@ -43,7 +43,7 @@ from geomono.kitti import (
     write_calib,
 )
 from geomono.rotation import horizon_from_angles
-from geomono.uncertainty import DEFAULT_CALIBRATIONS, StdCalibration
+from geomono.uncertainty import StdCalibration, calibrations_for, median_abs_z
 
 #: A method: one image (H, W, 3) uint8 BGR and its intrinsics -> the frame's attitude.
 Estimator = Callable[[np.ndarray, Intrinsics], Attitude]
@@ -148,16 +148,6 @@ def _attitude_of(smoothed, time_ms: float, parts: dict) -> Attitude:
     )
 
 
-def _calibrated(
-    measurements: Sequence[Attitude | None], calibrations: Sequence[StdCalibration | None] | None
-) -> list[Attitude | None]:
-    if calibrations is None:
-        return list(measurements)
-    if len(calibrations) != len(measurements):
-        raise ValueError(f"{len(calibrations)} calibrations for {len(measurements)} measurements")
-    return [a if a is None or c is None else c.apply(a) for a, c in zip(measurements, calibrations)]
-
-
 def _confidence_key(att: Attitude | None) -> float:
     if att is None or not att.valid:
         return math.inf
@@ -165,6 +155,19 @@ def _confidence_key(att: Attitude | None) -> float:
     for std in (att.pitch_std_rad, att.roll_std_rad):
         var += math.inf if std is None else std * std
     return var
+
+
+def _calibrated_by_confidence(
+    measurements: Sequence[Attitude | None], calibrations: Sequence[StdCalibration | None] | None
+) -> tuple[list[Attitude | None], list[int]]:
+    """The measurements with calibrated stds, and their indices, most confident (smallest variance sum) first."""
+    if calibrations is None:
+        calibrated = list(measurements)
+    elif len(calibrations) != len(measurements):
+        raise ValueError(f"{len(calibrations)} calibrations for {len(measurements)} measurements")
+    else:
+        calibrated = [a if a is None or c is None else c.apply(a) for a, c in zip(measurements, calibrations)]
+    return calibrated, sorted(range(len(calibrated)), key=lambda i: _confidence_key(calibrated[i]))
 
 
 def fuse_frame(
@@ -186,8 +189,7 @@ def fuse_frame(
     from geomono.smoothing import SmootherConfig, initial_state, predict, update
 
     config = config or SmootherConfig()
-    calibrated = _calibrated(measurements, calibrations)
-    order = sorted(range(len(calibrated)), key=lambda i: _confidence_key(calibrated[i]))
+    calibrated, order = _calibrated_by_confidence(measurements, calibrations)
     state = predict(initial_state(), 0.0, config)
     smoothed = None
     used = ["missing"] * len(calibrated)
@@ -228,8 +230,8 @@ def fuse_sequence(
     for t_s, frame_meas in zip(times_s, measurements):
         state = predict(state, float(t_s), config)
         smoothed = None
-        calibrated = _calibrated(frame_meas, calibrations)
-        for i in sorted(range(len(calibrated)), key=lambda i: _confidence_key(calibrated[i])):
+        calibrated, order = _calibrated_by_confidence(frame_meas, calibrations)
+        for i in order:
             m = _measurement(calibrated[i])
             state, smoothed = update(state, m, config) if m is not None else (state, smoothed)
         if smoothed is None:
@@ -325,6 +327,21 @@ class MethodSummary:
         return rec
 
 
+def errors_and_stds(results: Sequence[FrameResult], angle: str) -> tuple[np.ndarray, np.ndarray]:
+    """(N,) errors and (N,) reported standard deviations of ``angle`` over the valid results, radians.
+
+    NaN where the angle has no error or no std.
+    """
+    valid = [r for r in results if r.attitude.valid]
+
+    def value(x):
+        return math.nan if x is None else x
+
+    err = np.array([value(getattr(r, f"{angle}_err_rad")) for r in valid], dtype=np.float64)
+    std = np.array([value(getattr(r.attitude, f"{angle}_std_rad")) for r in valid], dtype=np.float64)
+    return err, std
+
+
 def summarize(method: str, results: Sequence[FrameResult]) -> MethodSummary:
     """Median / p90 / max absolute errors over the estimated frames, AUC and failure rate over all."""
     from geomono.metrics.attitude import horizon_auc
@@ -342,12 +359,8 @@ def summarize(method: str, results: Sequence[FrameResult]) -> MethodSummary:
         stds = [s for s in stds if s is not None and math.isfinite(s)]
         stats[f"{a}_median_std_deg"] = float(np.degrees(np.median(stds))) if stds else None
         # Calibration of the uncertainty: for Gaussian errors the median of |err| / std is 0.674.
-        z = [
-            abs(getattr(r, f"{a}_err_rad")) / getattr(r.attitude, f"{a}_std_rad")
-            for r in valid
-            if getattr(r, f"{a}_err_rad") is not None and (getattr(r.attitude, f"{a}_std_rad") or 0) > 0
-        ]
-        stats[f"{a}_median_abs_z"] = float(np.median(z)) if z else None
+        z = median_abs_z(*errors_and_stds(valid, a))
+        stats[f"{a}_median_abs_z"] = z if math.isfinite(z) else None
     times = np.array([r.attitude.time_ms for r in results], dtype=np.float64)
     return MethodSummary(
         method=method,
@@ -438,7 +451,6 @@ def compare(
         For an unknown method, a missing estimator or a folder that is not a ground-truth folder.
     """
     frames = read_ground_truth(data)
-    calibrations = DEFAULT_CALIBRATIONS if calibrations is None else calibrations
     needed = []
     for m in methods:
         if m in (FUSED, FUSED_KALMAN):
@@ -464,7 +476,7 @@ def compare(
         intrs.append(intr)
         for m in base:
             estimates[m].append(estimators[m](image, intr))
-    cals = [calibrations.get(m) for m in fuse_order]
+    cals = calibrations_for(fuse_order, calibrations)
     if FUSED in methods:
         estimates[FUSED] = [
             fuse_frame([estimates[m][i] for m in fuse_order], calibrations=cals) for i in range(len(frames))

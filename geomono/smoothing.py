@@ -369,7 +369,7 @@ class SmootherState:
         or the track left at a confirmation); the next measurement of that angle tests it.
     last_dt_s : float
         Length of the last prediction step, seconds (the interval a kick is assumed at the start of).
-    n_updates, n_rejected, n_rejected_angles, n_predict_only, n_reinit, n_confirmed : int
+    n_updates, n_rejected, n_rejected_angles, n_predict_only, n_reinit : int
         Counters: frames with an accepted angle, frames wholly rejected (also predict-only steps),
         single angle measurements rejected, predict-only steps, re-initialisations.
     n_confirmed, n_reverted : int

@@ -57,6 +57,10 @@ class StdModel:
             return None
         return math.hypot(self.scale * float(std_rad), self.floor_rad)
 
+    def apply_array(self, std_rad) -> np.ndarray:
+        """The calibrated standard deviations of an array of them, radians (NaN stays NaN)."""
+        return np.hypot(self.scale * np.asarray(std_rad, dtype=np.float64), self.floor_rad)
+
 
 @dataclass(frozen=True)
 class StdCalibration:
@@ -158,3 +162,9 @@ DEFAULT_CALIBRATIONS: dict[str, StdCalibration] = {
     "classical": StdCalibration(pitch=StdModel(3.107, 0.0), roll=StdModel(1.011, 0.0)),
     "learned": StdCalibration(pitch=StdModel(0.7638, math.radians(0.1229)), roll=StdModel(0.7687, math.radians(0.302))),
 }
+
+
+def calibrations_for(methods, table: dict[str, StdCalibration] | None = None) -> list[StdCalibration | None]:
+    """The calibrations of ``methods`` (names) from ``table`` (default :data:`DEFAULT_CALIBRATIONS`), None if absent."""
+    table = DEFAULT_CALIBRATIONS if table is None else table
+    return [table.get(m) for m in methods]

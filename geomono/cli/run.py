@@ -191,9 +191,9 @@ class LearnedOrFusedEstimator:
         if self.method == "learned":
             return learned
         from geomono.compare import fuse_frame
-        from geomono.uncertainty import DEFAULT_CALIBRATIONS
+        from geomono.uncertainty import calibrations_for
 
-        cals = [DEFAULT_CALIBRATIONS["learned"], DEFAULT_CALIBRATIONS["classical"]]
+        cals = calibrations_for(("learned", "classical"))
         return fuse_frame([learned, self.classical(image_bgr, intr)], calibrations=cals)
 
     def describe(self) -> dict:
