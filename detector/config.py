@@ -50,6 +50,14 @@ class ModelConfig:
         same apparent size means the same target whatever the camera or the resize.
     max_objects : int
         Detections kept per image (top-k of the heatmap peaks), and targets per image in training.
+    depth_uncertainty : bool
+        The regression branch also predicts ``log b``, the scale of a Laplace distribution of the depth
+        code's error (so ``b`` is its expected absolute error, about ``|dz| / z``), trained by the
+        Laplace negative log-likelihood (MonoDLE, Ma et al., CVPR 2021, eq. 7) on the detached error, so
+        that the depth itself trains as without it. The decoder multiplies each heatmap score by the 3D
+        confidence ``exp(-b z)``, ``b z`` being the expected depth error in metres (GUPNet, Lu et al.,
+        ICCV 2021, sec. 3.3: score = 2D confidence x depth confidence). Weights files written before this
+        field existed have no such channel and load with ``False``.
     """
 
     classes: tuple[str, ...] = CLASSES
@@ -65,6 +73,7 @@ class ModelConfig:
     depth_ref_m: float = 20.0
     focal_ref_px: float = 360.0
     max_objects: int = 50
+    depth_uncertainty: bool = True
 
     def __post_init__(self) -> None:
         if self.orientation not in ("multibin", "sincos"):
@@ -80,8 +89,8 @@ class ModelConfig:
 
     @classmethod
     def from_dict(cls, d: dict) -> ModelConfig:
-        """Inverse of :meth:`to_dict`; unknown keys are ignored."""
-        return _from_plain(cls, d)
+        """Inverse of :meth:`to_dict`; unknown keys are ignored (a dict without ``depth_uncertainty``: False)."""
+        return _from_plain(cls, {"depth_uncertainty": False, **d})
 
 
 @dataclass(frozen=True)
@@ -125,6 +134,7 @@ class LossConfig:
     weight_dims: float = 1.0
     weight_orientation: float = 1.0
     weight_box2d: float = 0.1
+    weight_depth_uncertainty: float = 0.1
 
 
 @dataclass(frozen=True)

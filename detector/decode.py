@@ -31,6 +31,8 @@ DECODED_NAMES = (
     "box2d_px",
     "alpha_sincos_rad",
     "alpha_multibin_rad",
+    "heat_score",
+    "depth_sigma_m",
 )
 
 
@@ -39,7 +41,8 @@ class Decoder(nn.Module):
 
     ``K: (B, 3, 3)`` float32 intrinsics of the network input; ``k = cfg.max_objects``. Locations are
     bottom centres in the frame whose projection is ``K``, metres; angles radians; pixels of the
-    network input.
+    network input. ``score`` is ``heat_score`` (the heatmap peak) times the 3D confidence
+    ``exp(-depth_sigma_m)`` with a depth uncertainty head, else the heatmap peak (``depth_sigma_m`` 0).
     """
 
     def __init__(self, cfg: ModelConfig) -> None:
@@ -70,8 +73,12 @@ class Decoder(nn.Module):
         alpha = alpha_mb if cfg.orientation == "multibin" else alpha_sc
         ry = enc.rotation_y_from_alpha(alpha, location[..., 0], location[..., 2])
         box2d = enc.decode_box2d(gather(outputs["box2d"], cell_index), center, cfg.stride)
+        if "depth_log_b" in outputs:
+            sigma = torch.exp(gather(outputs["depth_log_b"], cell_index)[..., 0]) * depth
+        else:
+            sigma = torch.zeros_like(depth)
         return {
-            "score": score,
+            "score": score * torch.exp(-sigma),
             "class_id": class_id,
             "center_px": center,
             "location_m": location,
@@ -81,6 +88,8 @@ class Decoder(nn.Module):
             "box2d_px": box2d,
             "alpha_sincos_rad": alpha_sc,
             "alpha_multibin_rad": alpha_mb,
+            "heat_score": score,
+            "depth_sigma_m": sigma,
         }
 
 
@@ -92,7 +101,8 @@ class Detection:
     ----------
     class_name : str
     score : float
-        Heatmap peak, 0..1.
+        0..1: the heatmap peak, times the 3D confidence ``exp(-expected depth error, m)`` with a depth
+        uncertainty head (see :class:`detector.config.ModelConfig`).
     location_m : tuple
         Bottom centre (x, y, z) m, in the frame of the labels (KITTI: rectified camera 0).
     dims_m : tuple

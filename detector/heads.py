@@ -6,6 +6,8 @@ and a regression branch whose output channels are split by :func:`regression_hea
 
 from __future__ import annotations
 
+import math
+
 import torch
 from torch import nn
 
@@ -14,6 +16,9 @@ from detector.config import ModelConfig
 #: Bias of the heatmap logits at start: sigmoid(-2.19) = 0.1 (CenterNet, Zhou et al. 2019, sec. 4).
 HEATMAP_PRIOR_BIAS = -2.19
 
+#: Bias of ``depth_log_b`` at start: an expected depth error of 5 %.
+DEPTH_LOG_B_PRIOR_BIAS = math.log(0.05)
+
 
 def regression_heads(cfg: ModelConfig) -> dict[str, int]:
     """Regression outputs, name -> channels, in channel order.
@@ -21,9 +26,11 @@ def regression_heads(cfg: ModelConfig) -> dict[str, int]:
     ``offset`` (2): sub-cell offset of the projected 3D centre; ``depth`` (1): log normalised depth;
     ``dims`` (3): log (h, w, l) offsets from the class means; ``orient_sincos`` (2): (sin, cos) of
     alpha; ``orient_bins`` (4 per bin): two in-bin logits and (sin, cos) of the residual angle;
-    ``box2d`` (4): distances from the keypoint to the 2D box's left, top, right, bottom, in cells.
+    ``box2d`` (4): distances from the keypoint to the 2D box's left, top, right, bottom, in cells;
+    ``depth_log_b`` (1, with ``cfg.depth_uncertainty``): log of the depth code's expected absolute error.
+    New heads go last, so that the channels of weights trained without them keep their place.
     """
-    return {
+    spec = {
         "offset": 2,
         "depth": 1,
         "dims": 3,
@@ -31,6 +38,9 @@ def regression_heads(cfg: ModelConfig) -> dict[str, int]:
         "orient_bins": 4 * cfg.num_bins,
         "box2d": 4,
     }
+    if cfg.depth_uncertainty:
+        spec["depth_log_b"] = 1
+    return spec
 
 
 def head_spec(cfg: ModelConfig) -> dict[str, int]:
@@ -54,6 +64,10 @@ class Heads(nn.Module):
         nn.init.constant_(self.cls[-1].bias, HEATMAP_PRIOR_BIAS)
         nn.init.normal_(self.reg[-1].weight, std=1e-3)
         nn.init.zeros_(self.reg[-1].bias)
+        if "depth_log_b" in self.reg_spec:
+            start = sum(n for name, n in self.reg_spec.items() if name != "depth_log_b")
+            with torch.no_grad():
+                self.reg[-1].bias[start] = DEPTH_LOG_B_PRIOR_BIAS
 
     def forward(self, feats: torch.Tensor) -> dict[str, torch.Tensor]:  # noqa: D102
         out = {"heatmap": self.cls(feats)}

@@ -37,6 +37,16 @@ def _masked_l1(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) -> 
     return (F.l1_loss(pred, target, reduction="none") * m).sum() / (m.sum() * pred.shape[-1]).clamp(min=1.0)
 
 
+def laplace_nll(log_b: torch.Tensor, error: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """Mean Laplace negative log-likelihood ``|error| / b + log b`` over the real objects (``log 2`` dropped).
+
+    ``log_b, error (B, M, 1)``, ``mask (B, M)``; minimised by ``b = E|error|``.
+    """
+    m = mask.unsqueeze(-1)
+    nll = error.abs() * torch.exp(-log_b) + log_b
+    return (nll * m).sum() / m.sum().clamp(min=1.0)
+
+
 def detection_loss(
     outputs: dict[str, torch.Tensor], batch: dict[str, torch.Tensor], model_cfg: ModelConfig, cfg: LossConfig
 ) -> tuple[torch.Tensor, dict[str, float]]:
@@ -51,7 +61,12 @@ def detection_loss(
         outputs["heatmap"], batch["heatmap"], cfg.focal_alpha, cfg.focal_beta
     )
     parts["offset"] = cfg.weight_offset * _masked_l1(gather(outputs["offset"], index), batch["offset"], mask)
-    parts["depth"] = cfg.weight_depth * _masked_l1(gather(outputs["depth"], index), batch["depth"], mask)
+    depth = gather(outputs["depth"], index)
+    parts["depth"] = cfg.weight_depth * _masked_l1(depth, batch["depth"], mask)
+    if "depth_log_b" in outputs:
+        parts["depth_unc"] = cfg.weight_depth_uncertainty * laplace_nll(
+            gather(outputs["depth_log_b"], index), (depth - batch["depth"]).detach(), mask
+        )
     parts["dims"] = cfg.weight_dims * _masked_l1(gather(outputs["dims"], index), batch["dims"], mask)
     parts["box2d"] = cfg.weight_box2d * _masked_l1(gather(outputs["box2d"], index), batch["box2d"], mask)
     parts["sincos"] = cfg.weight_orientation * _masked_l1(

@@ -190,6 +190,33 @@ def validate(
 
 
 # ---------------------------------------------------------------------------------------------- training
+def init_from(model: torch.nn.Module, state: dict[str, torch.Tensor], source: str) -> list[str]:
+    """Load ``state`` into ``model`` for fine-tuning; returns the names of the tensors that were extended.
+
+    Equal shapes are copied. A tensor of ``state`` that is a leading slice of the model's along the
+    first axis (a head's output conv before a new head was appended, :func:`detector.heads.regression_heads`)
+    fills those rows and leaves the others at their fresh initialisation. Any other difference is an error.
+    """
+    own = model.state_dict()
+    if set(own) != set(state):
+        diff = sorted(set(own) ^ set(state))
+        raise DetectorError(f"{source}: weights do not fit the model (tensors {', '.join(diff[:3])} differ)")
+    extended = []
+    with torch.no_grad():
+        for name, dst in own.items():
+            src = state[name]
+            if src.shape == dst.shape:
+                dst.copy_(src)
+            elif src.dim() == dst.dim() >= 1 and src.shape[1:] == dst.shape[1:] and src.shape[0] < dst.shape[0]:
+                dst[: src.shape[0]].copy_(src)
+                extended.append(name)
+            else:
+                raise DetectorError(
+                    f"{source}: {name} has shape {tuple(src.shape)}, the model needs {tuple(dst.shape)}"
+                )
+    return extended
+
+
 def train(
     data: TrainData,
     out_dir: str | Path,
@@ -244,7 +271,7 @@ def train(
         from detector.infer import load_weights
 
         init_model, _, _ = load_weights(init_weights)
-        model.load_state_dict(init_model.state_dict())
+        init_from(model, init_model.state_dict(), str(init_weights))
 
     net: torch.nn.Module = model
     if world > 1:
