@@ -144,12 +144,14 @@ def detections_from_decoded(
     image_size: tuple[int, int],
     score_threshold: float,
 ) -> list[Detection]:
-    """One image's decoded arrays (no batch axis, numpy) -> detections above ``score_threshold``.
+    """One image's decoded arrays (no batch axis, numpy) -> detections whose heatmap peak >= ``score_threshold``.
 
+    The threshold asks "is there an object", so it looks at ``heat_score``; each detection keeps its
+    ``score`` (3D-confidence weighted), which ranks the boxes in the evaluation's precision-recall order.
     ``box_from_net`` maps ``(N, 4)`` network px to input px; ``t_cam_m`` is subtracted from the locations
     (the camera-2 offset, see :func:`detector.dataset.camera_from_calib`); ``image_size = (W, H)``.
     """
-    keep = np.nonzero(decoded["score"] >= score_threshold)[0]
+    keep = np.nonzero(decoded["heat_score"] >= score_threshold)[0]
     if keep.size == 0:
         return []
     boxes = box_from_net(decoded["box2d_px"][keep].astype(np.float64))

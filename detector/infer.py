@@ -129,7 +129,7 @@ class KittiBoxDetector:
     ----------
     detector : the loaded model.
     t_cam_m : (3,) float64 or None, the camera's offset from the label frame (``geomono.kitti.camera_offset_m``).
-    score_threshold : keep detections scoring at least this.
+    score_threshold : keep detections whose heatmap peak is at least this.
     """
 
     def __init__(

@@ -50,7 +50,9 @@ def add_parser(subparsers) -> None:
         help="boxes in the input camera's frame (cam, default) or the level frame",
     )
     p.add_argument("--viz", metavar="DIR", help="also write NNNNNN.png: projected 3D boxes and a bird's-eye view")
-    p.add_argument("--score-threshold", type=float, default=0.2, help="keep detections scoring at least this")
+    p.add_argument(
+        "--score-threshold", type=float, default=0.2, help="keep detections whose heatmap peak is at least this"
+    )
     p.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: torch's default)")
     add_intrinsics_args(p)
     p.set_defaults(func=run)

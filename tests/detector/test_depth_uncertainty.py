@@ -92,3 +92,21 @@ def test_fine_tuning_from_another_architecture_is_an_error():
     other = CenterNet3D(dataclasses.replace(TINY, head_channels=16))
     with pytest.raises(DetectorError, match="other.pt: heads"):
         init_from(CenterNet3D(TINY), other.state_dict(), "other.pt")
+
+
+def test_threshold_asks_the_heatmap_and_the_score_ranks():
+    from detector.decode import detections_from_decoded
+
+    k = 3
+    decoded = {
+        "heat_score": np.array([0.9, 0.5, 0.1], np.float32),
+        "score": np.array([0.2, 0.4, 0.09], np.float32),  # a far box: high heat, low 3D confidence
+        "class_id": np.zeros(k, np.int64),
+        "location_m": np.array([[0.0, 1.5, 50.0], [1.0, 1.5, 10.0], [2.0, 1.5, 5.0]], np.float32),
+        "dims_m": np.tile(np.array([1.5, 1.6, 3.9], np.float32), (k, 1)),
+        "rotation_y_rad": np.zeros(k, np.float32),
+        "box2d_px": np.tile(np.array([10.0, 10.0, 50.0, 40.0], np.float32), (k, 1)),
+    }
+    dets = detections_from_decoded(decoded, ("Car",), lambda b: b, np.zeros(3), (100, 100), 0.3)
+    assert [d.location_m[2] for d in dets] == [50.0, 10.0]
+    assert [d.score for d in dets] == pytest.approx([0.2, 0.4])
