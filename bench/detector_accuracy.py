@@ -1,6 +1,6 @@
 """Detector accuracy on a KITTI object root: Car (Pedestrian, Cyclist) AP R40 3D/BEV at strict and loose IoU.
 
-Usage: python bench/detector_accuracy.py --data ROOT [--weights FILE] [--out DIR] [--threads 2]
+Usage: python bench/detector_accuracy.py --data ROOT [--weights FILE] [--out DIR] [--threads 2] [--score heat]
 Also prints the orientation measurement (both heads) and the median relative depth error of found cars.
 """
 
@@ -27,15 +27,26 @@ def main() -> int:
     ap.add_argument("--out", help="folder for det/ and gt/ (default: a temporary folder)")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--json", help="write the metrics here")
+    ap.add_argument(
+        "--score",
+        choices=("3d", "heat"),
+        default="3d",
+        help="rank by heatmap peak x 3D confidence (default, what detect does) or by the heatmap peak alone",
+    )
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     model, input_cfg, info = load_weights(args.weights)
     ds = KittiDetectionDataset(args.data, model.cfg, input_cfg, args.list, args.label_dir, train=False)
     out = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="det_acc_"))
     t0 = time.time()
-    m = validate(model, input_cfg, ds, out, default_evaluate(), score_threshold=0.05)
+    m = validate(
+        model, input_cfg, ds, out, default_evaluate(), score_threshold=0.05, depth_confidence=args.score == "3d"
+    )
     dt = time.time() - t0
-    print(f"{len(ds)} frames of {args.data} in {dt:.0f} s; weights {args.weights or 'shipped'} ({info})")
+    print(
+        f"{len(ds)} frames of {args.data} in {dt:.0f} s; weights {args.weights or 'shipped'} ({info}); "
+        f"score: {args.score}"
+    )
     print(f"{'class':<16}{'IoU 3d':>7}  {'AP3D R40 E/M/H':<24}{'APBEV R40 E/M/H':<24}{'AP2D R40 E/M/H':<24}AOS R40 M")
     for key, row in m.items():
         if not isinstance(row, dict) or "3d" not in row:

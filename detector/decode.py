@@ -43,11 +43,13 @@ class Decoder(nn.Module):
     bottom centres in the frame whose projection is ``K``, metres; angles radians; pixels of the
     network input. ``score`` is ``heat_score`` (the heatmap peak) times the 3D confidence
     ``exp(-depth_sigma_m)`` with a depth uncertainty head, else the heatmap peak (``depth_sigma_m`` 0).
+    ``depth_confidence=False`` scores by the heatmap peak alone even with the head (an ablation).
     """
 
-    def __init__(self, cfg: ModelConfig) -> None:
+    def __init__(self, cfg: ModelConfig, depth_confidence: bool = True) -> None:
         super().__init__()
         self.cfg = cfg
+        self.depth_confidence = depth_confidence
         self.register_buffer("dim_means", torch.tensor(cfg.dim_means_m, dtype=torch.float32), persistent=False)
 
     def forward(self, outputs: dict[str, torch.Tensor], K: torch.Tensor) -> dict[str, torch.Tensor]:  # noqa: D102
@@ -78,7 +80,7 @@ class Decoder(nn.Module):
         else:
             sigma = torch.zeros_like(depth)
         return {
-            "score": score * torch.exp(-sigma),
+            "score": score * torch.exp(-sigma) if self.depth_confidence else score,
             "class_id": class_id,
             "center_px": center,
             "location_m": location,

@@ -64,11 +64,17 @@ def load_weights(path: str | Path | None = None) -> tuple[CenterNet3D, InputConf
 class Detector:
     """A loaded model and its decoder; ``detect(image, intr)`` -> detections in the image's camera frame."""
 
-    def __init__(self, model: CenterNet3D, input_cfg: InputConfig, device: str | torch.device = "cpu") -> None:
+    def __init__(
+        self,
+        model: CenterNet3D,
+        input_cfg: InputConfig,
+        device: str | torch.device = "cpu",
+        depth_confidence: bool = True,
+    ) -> None:
         self.model = model.to(device).eval()
         self.cfg = model.cfg
         self.input_cfg = input_cfg
-        self.decoder = Decoder(model.cfg).to(device)
+        self.decoder = Decoder(model.cfg, depth_confidence).to(device)
         self.device = torch.device(device)
 
     @classmethod

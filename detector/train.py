@@ -131,14 +131,15 @@ def validate(
     evaluate: EvaluateFn | None,
     score_threshold: float = 0.05,
     progress: bool = True,
+    depth_confidence: bool = True,
 ) -> dict:
     """Detect on every validation frame, write ``out_dir/det`` (and ``gt``), score them.
 
     Returns the evaluator's dict (when there is one) plus ``orientation``: the median absolute
     orientation error (deg) of both orientation heads on Cars (truncation <= 0.3, occlusion <= 1) that
-    have a Car peak with score >= 0.3 within max(1.5 m, 10 % of the depth) in the bird's-eye view, the
+    have a Car peak (heatmap score >= 0.3) within max(1.5 m, 10 % of the depth) in the bird's-eye view, the
     number of such cars, and their median relative depth error. This is the measurement that picks
-    the decoded head.
+    the decoded head. ``depth_confidence=False``: detections scored by the heatmap peak alone.
     """
     from tqdm import tqdm
 
@@ -146,7 +147,7 @@ def validate(
     det_dir.mkdir(parents=True, exist_ok=True)
     gt_dir.mkdir(parents=True, exist_ok=True)
     was_training = model.training
-    detector = Detector(model, input_cfg, next(model.parameters()).device)
+    detector = Detector(model, input_cfg, next(model.parameters()).device, depth_confidence)
     err_sc, err_mb, depth_rel = [], [], []
     n_gt = 0
     car = model.cfg.classes.index("Car")
@@ -161,7 +162,7 @@ def validate(
                 continue
             n_gt += 1
             loc = np.asarray(lab.location) + t_cam
-            ok = (arrays["class_id"] == car) & (arrays["score"] >= 0.3)
+            ok = (arrays["class_id"] == car) & (arrays["heat_score"] >= 0.3)
             if not ok.any():
                 continue
             d = np.linalg.norm(arrays["location_m"][:, [0, 2]] - loc[[0, 2]], axis=1)

@@ -49,7 +49,17 @@ def test_detect_default_weights_on_one_image(cli, kitti_object_root, tmp_path):
     )
     assert res.returncode == 0, res.stderr
     objs = read_labels(tmp_path / "000001.txt", require_score=True)
-    assert all(o.score >= 0.2 for o in objs)
+    assert all(0.0 < o.score <= 1.0 for o in objs)
+    # The threshold asks the heatmap peak (the score also carries the 3D confidence): a higher threshold
+    # keeps a subset of the same boxes, with the same scores.
+    res = cli(
+        "detect", img, "--calib", kitti_object_root / "calib" / "000001.txt", "--out", tmp_path / "hi",
+        "--frame", "level", "--score-threshold", "0.5",
+    )  # fmt: skip
+    assert res.returncode == 0, res.stderr
+    high = read_labels(tmp_path / "hi" / "000001.txt", require_score=True)
+    assert len(high) < len(objs)
+    assert {(o.location, o.score) for o in high} <= {(o.location, o.score) for o in objs}
 
 
 @pytest.mark.parametrize(
