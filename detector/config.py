@@ -53,10 +53,10 @@ class ModelConfig:
     depth_uncertainty : bool
         The regression branch also predicts ``log b``, the scale of a Laplace distribution of the depth
         code's error (so ``b`` is its expected absolute error, about ``|dz| / z``), trained by the
-        Laplace negative log-likelihood (MonoDLE, Ma et al., CVPR 2021, eq. 7) on the detached error, so
+        Laplace negative log-likelihood (MonoDLE, Ma et al., CVPR 2021) on the detached error, so
         that the depth itself trains as without it. The decoder multiplies each heatmap score by the 3D
         confidence ``exp(-b z)``, ``b z`` being the expected depth error in metres (GUPNet, Lu et al.,
-        ICCV 2021, sec. 3.3: score = 2D confidence x depth confidence). Weights files written before this
+        ICCV 2021: score = 2D confidence x depth confidence). Weights files written before this
         field existed have no such channel and load with ``False``.
     """
 

@@ -1,4 +1,4 @@
-"""Losses: penalty-reduced focal loss on the heatmaps, L1 on the encoded properties at the keypoints."""
+"""Losses: focal loss on the heatmaps, L1 on the properties at the keypoints, Laplace NLL of the depth's error."""
 
 from __future__ import annotations
 
