@@ -16,7 +16,7 @@ import shutil
 import sys
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 
 import numpy as np
@@ -263,8 +263,16 @@ def train(
         if not ckpt_path.is_file():
             raise DetectorError(f"{ckpt_path}: no checkpoint to resume from")
         ckpt = torch.load(str(ckpt_path), map_location=device, weights_only=True)
-        if ModelConfig.from_dict(ckpt["model_cfg"]) != model_cfg:
-            raise DetectorError(f"{ckpt_path}: checkpoint was made with another model configuration")
+        saved_cfg = ModelConfig.from_dict(ckpt["model_cfg"])
+        if saved_cfg != model_cfg:
+            diff = [
+                f"{f.name} {getattr(saved_cfg, f.name)!r} in the checkpoint, {getattr(model_cfg, f.name)!r} now"
+                for f in fields(ModelConfig)
+                if getattr(saved_cfg, f.name) != getattr(model_cfg, f.name)
+            ]
+            raise DetectorError(
+                f"{ckpt_path}: checkpoint was made with another model configuration ({'; '.join(diff)})"
+            )
         model.load_state_dict(ckpt["model"])
         opt.load_state_dict(ckpt["optimizer"])
         start_epoch, step, skip_batches = int(ckpt["epoch"]), int(ckpt["step"]), int(ckpt["batch_in_epoch"])

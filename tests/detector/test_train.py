@@ -1,16 +1,19 @@
 """Training runs, resumes to the same weights, validates through a hook, and runs under torchrun (2 gloo processes)."""
 
+import dataclasses
 import os
 import subprocess
 import sys
 from pathlib import Path
 
+import pytest
 import torch
 
 from detector.config import InputConfig, ModelConfig, TrainConfig
 from detector.infer import load_weights
 from detector.model import CenterNet3D
 from detector.train import TrainData, train
+from geomono.errors import DetectorError
 
 REPO = Path(__file__).resolve().parents[2]
 TINY_MODEL = ModelConfig(stem_channels=8, stage_channels=(8, 8, 16, 16), neck_channels=8, head_channels=8)
@@ -76,3 +79,12 @@ def test_torchrun_two_gloo_processes_split_the_batch_and_stay_in_sync(kitti_obje
         assert torch.equal(r0["state"][k], r1["state"][k]), k
     saved = torch.load(out / "weights.pt", weights_only=True)["model"]
     assert all(torch.equal(saved[k], v) for k, v in r0["state"].items())
+
+
+def test_resume_with_another_model_configuration_names_the_difference(kitti_object_root, tmp_path):
+    data = TrainData(kitti_object_root, train_list=_split(tmp_path, ["000000", "000001"]))
+    tc = TrainConfig(epochs=1, batch_size=2, max_steps=1, checkpoint_every_steps=1)
+    train(data, tmp_path / "r", TINY_MODEL, TINY_INPUT, tc, threads=1, progress=False)
+    other = dataclasses.replace(TINY_MODEL, depth_uncertainty=False)
+    with pytest.raises(DetectorError, match="depth_uncertainty True in the checkpoint, False now"):
+        train(data, tmp_path / "r", other, TINY_INPUT, tc, resume=True, threads=1, progress=False)
