@@ -53,12 +53,17 @@ def main() -> int:
         f"{'frames':<26}{'n':>5}  {'(b) AP3D@0.7 E/M/H':<22}{'(c) AP3D@0.7 E/M/H':<22}{'(b) AP3D@0.5':<22}(c) AP3D@0.5"
     )
     for name, frames in subsets.items():
-        cells = []
-        for key in ("Car", "Car@0.5"):
-            for method in ("gt", "classical"):
-                det = args.work / "original" / method / "level"
-                res = kitti_ap.evaluate_folders(gt_dir, det, frames=frames).result.to_dict()
-                cells.append(" ".join(f"{v:6.2f}" for v in res[key]["3d"]["R40"]))
+        res = {
+            method: kitti_ap.evaluate_folders(
+                gt_dir, args.work / "original" / method / "level", frames=frames
+            ).result.to_dict()
+            for method in ("gt", "classical")
+        }
+        cells = [
+            " ".join(f"{v:6.2f}" for v in res[method][key]["3d"]["R40"])
+            for key in ("Car", "Car@0.5")
+            for method in ("gt", "classical")
+        ]
         print(f"{name:<26}{len(frames):>5}  " + "".join(f"{c:<22}" for c in cells))
     return 0
 

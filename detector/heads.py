@@ -43,6 +43,15 @@ def regression_heads(cfg: ModelConfig) -> dict[str, int]:
     return spec
 
 
+def channel_slices(spec: dict[str, int]) -> dict[str, slice]:
+    """``name -> channels`` in channel order -> ``name -> slice`` of those channels."""
+    out, start = {}, 0
+    for name, n in spec.items():
+        out[name] = slice(start, start + n)
+        start += n
+    return out
+
+
 def head_spec(cfg: ModelConfig) -> dict[str, int]:
     """Every head, name -> channels: ``heatmap`` plus :func:`regression_heads`."""
     return {"heatmap": len(cfg.classes), **regression_heads(cfg)}
@@ -64,16 +73,14 @@ class Heads(nn.Module):
         nn.init.constant_(self.cls[-1].bias, HEATMAP_PRIOR_BIAS)
         nn.init.normal_(self.reg[-1].weight, std=1e-3)
         nn.init.zeros_(self.reg[-1].bias)
-        if "depth_log_b" in self.reg_spec:
-            start = sum(n for name, n in self.reg_spec.items() if name != "depth_log_b")
+        self.reg_slices = channel_slices(self.reg_spec)
+        if "depth_log_b" in self.reg_slices:
             with torch.no_grad():
-                self.reg[-1].bias[start] = DEPTH_LOG_B_PRIOR_BIAS
+                self.reg[-1].bias[self.reg_slices["depth_log_b"]] = DEPTH_LOG_B_PRIOR_BIAS
 
     def forward(self, feats: torch.Tensor) -> dict[str, torch.Tensor]:  # noqa: D102
         out = {"heatmap": self.cls(feats)}
         reg = self.reg(feats)
-        start = 0
-        for name, n in self.reg_spec.items():
-            out[name] = reg[:, start : start + n]
-            start += n
+        for name, sl in self.reg_slices.items():
+            out[name] = reg[:, sl]
         return out

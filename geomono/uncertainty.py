@@ -93,6 +93,14 @@ def _quantile_misfit(params: np.ndarray, err: np.ndarray, std: np.ndarray, group
     return float(np.sum(r**2) + np.sum(g**2))
 
 
+def _finite_pairs(err_rad, std_rad) -> tuple[np.ndarray, np.ndarray]:
+    """The (error, std) pairs with a finite error and a finite, positive std, as flat float64 arrays."""
+    err = np.asarray(err_rad, dtype=np.float64).ravel()
+    std = np.asarray(std_rad, dtype=np.float64).ravel()
+    ok = np.isfinite(err) & np.isfinite(std) & (std > 0)
+    return err[ok], std[ok]
+
+
 def fit_std_model(err_rad, std_rad) -> StdModel:
     """Fit ``scale`` and ``floor`` to errors and the standard deviations reported with them.
 
@@ -117,10 +125,7 @@ def fit_std_model(err_rad, std_rad) -> StdModel:
     ValueError
         With fewer than 5 usable pairs.
     """
-    err = np.asarray(err_rad, dtype=np.float64).ravel()
-    std = np.asarray(std_rad, dtype=np.float64).ravel()
-    ok = np.isfinite(err) & np.isfinite(std) & (std > 0)
-    err, std = err[ok], std[ok]
+    err, std = _finite_pairs(err_rad, std_rad)
     if err.size < 5:
         raise ValueError(f"fit_std_model needs at least 5 error/std pairs, got {err.size}")
     targets = norm.ppf(0.5 + 0.5 * np.asarray(FIT_QUANTILES))
@@ -148,10 +153,8 @@ def fit_std_model(err_rad, std_rad) -> StdModel:
 
 def median_abs_z(err_rad, std_rad) -> float:
     """``median(|err| / std)`` over the finite pairs (0.674 for calibrated Gaussian errors); NaN if none."""
-    err = np.asarray(err_rad, dtype=np.float64).ravel()
-    std = np.asarray(std_rad, dtype=np.float64).ravel()
-    ok = np.isfinite(err) & np.isfinite(std) & (std > 0)
-    return float(np.median(np.abs(err[ok]) / std[ok])) if ok.any() else float("nan")
+    err, std = _finite_pairs(err_rad, std_rad)
+    return float(np.median(np.abs(err) / std)) if err.size else float("nan")
 
 
 #: Per-method calibrations used by the fusion (:func:`geomono.compare.fuse_frame`, ``geomono run
