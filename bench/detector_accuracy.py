@@ -1,6 +1,7 @@
 """Detector accuracy on a KITTI object root: Car (Pedestrian, Cyclist) AP R40 3D/BEV at strict and loose IoU.
 
 Usage: python bench/detector_accuracy.py --data ROOT [--weights FILE] [--out DIR] [--threads 2] [--score heat]
+    [--no-flip-test]
 Also prints the orientation measurement (both heads) and the median relative depth error of found cars.
 """
 
@@ -33,6 +34,7 @@ def main() -> int:
         default="3d",
         help="rank by heatmap peak x 3D confidence (default, what detect does) or by the heatmap peak alone",
     )
+    ap.add_argument("--no-flip-test", action="store_true", help="run the network once per frame (no mirror averaging)")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     model, input_cfg, info = load_weights(args.weights)
@@ -40,12 +42,19 @@ def main() -> int:
     out = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="det_acc_"))
     t0 = time.time()
     m = validate(
-        model, input_cfg, ds, out, default_evaluate(), score_threshold=0.05, depth_confidence=args.score == "3d"
+        model,
+        input_cfg,
+        ds,
+        out,
+        default_evaluate(),
+        score_threshold=0.05,
+        depth_confidence=args.score == "3d",
+        flip_test=not args.no_flip_test,
     )
     dt = time.time() - t0
     print(
         f"{len(ds)} frames of {args.data} in {dt:.0f} s; weights {args.weights or 'shipped'} ({info}); "
-        f"score: {args.score}"
+        f"score: {args.score}; flip test: {not args.no_flip_test}"
     )
     print(f"{'class':<16}{'IoU 3d':>7}  {'AP3D R40 E/M/H':<24}{'APBEV R40 E/M/H':<24}{'AP2D R40 E/M/H':<24}AOS R40 M")
     for key, row in m.items():

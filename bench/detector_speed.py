@@ -3,6 +3,8 @@
 Usage: python bench/detector_speed.py [--weights FILE] [--threads 2] [--runs 30]
 "full" = resize + normalise + network + decode (+ the numpy conversion to detections for torch);
 "net+decode" = the graph alone on the 640x192 network input. Medians over --runs after 5 warm-up runs.
+Both inference modes: "flip test" (the network averaged over the image and its mirror image, the default of
+``geomono detect``) and "once" (one pass, what ``geomono run --detect`` does).
 """
 
 import argparse
@@ -33,6 +35,30 @@ def _median_ms(fn, runs: int) -> float:
     return 1000 * float(np.median(ts))
 
 
+def _time_mode(model, input_cfg, flip, image, intr, x, K, session, opts, runs) -> list[tuple[str, float, float]]:
+    """(name, full ms, net+decode ms) for torch and onnxruntime in one inference mode."""
+    det = Detector(model, input_cfg, flip_test=flip)
+    graph = ExportModule(model, flip).eval()
+    with torch.no_grad():
+        t_full = _median_ms(lambda: det.detect(image, intr), runs)
+        t_net = _median_ms(lambda: graph(x, K), runs)
+    sess = session(
+        str(export_onnx(model, Path(tempfile.mkdtemp()) / "det.onnx", flip_test=flip)),
+        opts,
+        providers=["CPUExecutionProvider"],
+    )
+    tf = base_transform(image.shape[1], image.shape[0], input_cfg)
+
+    def ort_full():
+        img, kk = apply_transform(image, intr, tf)
+        sess.run(None, {"image": normalize_image(img, input_cfg)[None], "K": kk.K.astype(np.float32)[None]})
+
+    o_full = _median_ms(ort_full, runs)
+    o_net = _median_ms(lambda: sess.run(None, {"image": x.numpy(), "K": K.numpy()}), runs)
+    mode = "flip test" if flip else "once"
+    return [(f"torch, {mode}", t_full, t_net), (f"onnxruntime, {mode}", o_full, o_net)]
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--weights")
@@ -47,7 +73,6 @@ def main() -> int:
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     model, input_cfg, _ = load_weights(args.weights)
-    det = Detector(model, input_cfg)
     image = read_image(args.image) if Path(args.image).is_file() else np.full((375, 1242, 3), 128, np.uint8)
     if image.shape[:2] != (375, 1242):
         image = np.ascontiguousarray(np.resize(image, (375, 1242, 3)))
@@ -56,35 +81,24 @@ def main() -> int:
     net_img, net_intr = apply_transform(image, intr, tf)
     x = torch.from_numpy(normalize_image(net_img, input_cfg))[None]
     K = torch.from_numpy(net_intr.K.astype(np.float32))[None]
-    graph = ExportModule(model).eval()
-
-    with torch.no_grad():
-        t_full = _median_ms(lambda: det.detect(image, intr), args.runs)
-        t_net = _median_ms(lambda: graph(x, K), args.runs)
 
     import onnxruntime as ort
 
-    path = export_onnx(model, Path(tempfile.mkdtemp()) / "det.onnx")
     opts = ort.SessionOptions()
     opts.intra_op_num_threads = args.threads
     opts.inter_op_num_threads = 1
-    sess = ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
-    xn, Kn = x.numpy(), K.numpy()
-
-    def ort_full():
-        img, kk = apply_transform(image, intr, tf)
-        sess.run(None, {"image": normalize_image(img, input_cfg)[None], "K": kk.K.astype(np.float32)[None]})
-
-    o_full = _median_ms(ort_full, args.runs)
-    o_net = _median_ms(lambda: sess.run(None, {"image": xn, "K": Kn}), args.runs)
+    rows = []
+    for flip in (True, False):
+        rows += _time_mode(model, input_cfg, flip, image, intr, x, K, ort.InferenceSession, opts, args.runs)
     macs = count_macs(model, tf.height, tf.width)
     print(
         f"input 1242x375 -> network {tf.width}x{tf.height}; {count_parameters(model) / 1e6:.2f} M parameters; "
-        f"{macs / 1e9:.2f} GMAC = {2 * macs / 1e9:.2f} GFLOP (convolutions) per frame; {args.threads} threads, batch 1"
+        f"{macs / 1e9:.2f} GMAC = {2 * macs / 1e9:.2f} GFLOP (convolutions) per network pass (twice that with "
+        f"the flip test, the default of geomono detect); {args.threads} threads, batch 1"
     )
-    print(f"{'runtime':<14}{'full ms':>9}{'net+decode ms':>15}")
-    print(f"{'torch':<14}{t_full:9.1f}{t_net:15.1f}")
-    print(f"{'onnxruntime':<14}{o_full:9.1f}{o_net:15.1f}")
+    print(f"{'runtime':<24}{'full ms':>9}{'net+decode ms':>15}")
+    for name, full, net in rows:
+        print(f"{name:<24}{full:9.1f}{net:15.1f}")
     return 0
 
 

@@ -185,6 +185,39 @@ def decode_box2d(code, keypoint_px, stride: int):
     return _stack([u - d[..., 0], v - d[..., 1], u + d[..., 2], v + d[..., 3]])
 
 
+# ---------------------------------------------------------------------------------------------- mirror
+# The raw head maps of a horizontally mirrored image (``u' = W - 1 - u``, see
+# ``detector.dataset.InputTransform``), mirrored back cell by cell, re-expressed in the encodings of the
+# unmirrored image. Used to average a frame with its mirror image at test time (``detector.model.FlipAveraged``).
+# Maps are torch ``(B, C, h, w)``; channel layouts as in ``detector.heads.regression_heads``.
+def unmirror_offset(code, stride: int):
+    """Keypoint offset ``(B, 2, h, w)``: ``u = (i + o) s`` mirrors to ``o' = (s - 1) / s - o``; ``v`` is unchanged."""
+    return torch.cat([(stride - 1) / stride - code[:, :1], code[:, 1:]], dim=1)
+
+
+def unmirror_box2d(code):
+    """2D box distances ``(B, 4, h, w)`` (left, top, right, bottom): left and right trade places."""
+    return code[:, [2, 1, 0, 3]]
+
+
+def unmirror_sincos(code):
+    """(sin, cos) of alpha ``(B, 2, h, w)``: a mirror maps alpha to ``pi - alpha``, so cos changes sign."""
+    return torch.cat([code[:, :1], -code[:, 1:]], dim=1)
+
+
+def unmirror_multibin(code, num_bins: int):
+    """Multi-bin code ``(B, 4 num_bins, h, w)``: alpha -> ``pi - alpha`` negates the residual's sin.
+
+    It also maps bin ``b`` to bin ``(num_bins - b) mod num_bins``, the centres of :func:`bin_centers` being
+    symmetric about pi/2.
+    """
+    src = [(num_bins - b) % num_bins for b in range(num_bins)]
+    logits = code[:, : 2 * num_bins].reshape(code.shape[0], num_bins, 2, *code.shape[2:])[:, src]
+    resid = code[:, 2 * num_bins :].reshape(code.shape[0], num_bins, 2, *code.shape[2:])[:, src]
+    resid = torch.stack([-resid[:, :, 0], resid[:, :, 1]], dim=2)
+    return torch.cat([logits.flatten(1, 2), resid.flatten(1, 2)], dim=1)
+
+
 # ---------------------------------------------------------------------------------------------- heatmap
 def gaussian_radius(height_cells: float, width_cells: float, min_overlap: float = 0.7) -> float:
     """Radius (cells) within which a perturbed box keeps IoU >= ``min_overlap`` with the true one.

@@ -16,18 +16,22 @@ import torch
 from torch import nn
 
 from detector.decode import DECODED_NAMES, Decoder
-from detector.model import CenterNet3D
+from detector.model import CenterNet3D, FlipAveraged
 from geomono.errors import DetectorError
 
 ONNX_OPSET = 17
 
 
 class ExportModule(nn.Module):
-    """``(image, K)`` -> the decoded tensors as a tuple in :data:`DECODED_NAMES` order."""
+    """``(image, K)`` -> the decoded tensors as a tuple in :data:`DECODED_NAMES` order.
 
-    def __init__(self, model: CenterNet3D) -> None:
+    ``flip_test`` (default, as :class:`detector.infer.Detector`): the heads averaged over the image and its
+    mirror image inside the graph (:class:`detector.model.FlipAveraged`).
+    """
+
+    def __init__(self, model: CenterNet3D, flip_test: bool = True) -> None:
         super().__init__()
-        self.model = model
+        self.model = FlipAveraged(model) if flip_test else model
         self.decoder = Decoder(model.cfg)
 
     def forward(self, image: torch.Tensor, K: torch.Tensor) -> tuple[torch.Tensor, ...]:  # noqa: D102
@@ -35,11 +39,13 @@ class ExportModule(nn.Module):
         return tuple(decoded[name] for name in DECODED_NAMES)
 
 
-def export_onnx(model: CenterNet3D, path: str | Path, height_px: int = 192, width_px: int = 640) -> Path:
+def export_onnx(
+    model: CenterNet3D, path: str | Path, height_px: int = 192, width_px: int = 640, flip_test: bool = True
+) -> Path:
     """Write the ONNX graph of ``model`` (eval mode) to ``path``; batch, height and width are dynamic."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    module = ExportModule(model.eval()).eval()
+    module = ExportModule(model.eval(), flip_test).eval()
     image = torch.zeros(1, 3, height_px, width_px)
     K = torch.tensor([[[360.0, 0.0, width_px / 2], [0.0, 360.0, height_px / 2], [0.0, 0.0, 1.0]]])
     dyn = {"image": {0: "batch", 2: "height", 3: "width"}, "K": {0: "batch"}}
@@ -74,16 +80,17 @@ def run_onnx(path: str | Path, image: np.ndarray, K: np.ndarray, threads: int = 
     return dict(zip(DECODED_NAMES, outs))
 
 
-def check_onnx(model: CenterNet3D, path: str | Path, seed: int = 0) -> float:
+def check_onnx(model: CenterNet3D, path: str | Path, seed: int = 0, flip_test: bool = True) -> float:
     """Largest absolute difference between onnxruntime and torch on a seeded random input (640x192, KITTI-like K).
 
     Every output is compared; the class indices must match exactly, else the result is infinity.
+    ``flip_test`` must be what the graph was exported with.
     """
     g = torch.Generator().manual_seed(seed)
     image = torch.randn(1, 3, 192, 640, generator=g)
     K = torch.tensor([[[371.0, 0.0, 313.0], [0.0, 368.0, 88.0], [0.0, 0.0, 1.0]]])
     with torch.no_grad():
-        ref = ExportModule(model.eval())(image, K)
+        ref = ExportModule(model.eval(), flip_test)(image, K)
     got = run_onnx(path, image.numpy(), K.numpy())
     worst = 0.0
     for name, r in zip(DECODED_NAMES, ref):

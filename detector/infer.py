@@ -15,7 +15,7 @@ import torch
 from detector.config import InputConfig, ModelConfig
 from detector.dataset import apply_transform, base_transform, normalize_image
 from detector.decode import Decoder, Detection, detections_from_decoded
-from detector.model import CenterNet3D
+from detector.model import CenterNet3D, FlipAveraged
 from geomono.camera import Intrinsics
 from geomono.errors import DetectorError
 from geomono.kitti import KittiObject
@@ -62,7 +62,13 @@ def load_weights(path: str | Path | None = None) -> tuple[CenterNet3D, InputConf
 
 
 class Detector:
-    """A loaded model and its decoder; ``detect(image, intr)`` -> detections in the image's camera frame."""
+    """A loaded model and its decoder; ``detect(image, intr)`` -> detections in the image's camera frame.
+
+    ``flip_test`` (default): every head averaged over the image and its mirror image
+    (:class:`detector.model.FlipAveraged`), about twice the network's time for a better depth; False runs
+    the network once (what ``geomono run`` does on video). ``depth_confidence=False``: detections scored by
+    the heatmap peak alone (an ablation).
+    """
 
     def __init__(
         self,
@@ -70,18 +76,23 @@ class Detector:
         input_cfg: InputConfig,
         device: str | torch.device = "cpu",
         depth_confidence: bool = True,
+        flip_test: bool = True,
     ) -> None:
-        self.model = model.to(device).eval()
+        self.net = model.to(device).eval()
+        self.model = FlipAveraged(self.net).eval() if flip_test else self.net
+        self.flip_test = flip_test
         self.cfg = model.cfg
         self.input_cfg = input_cfg
         self.decoder = Decoder(model.cfg, depth_confidence).to(device)
         self.device = torch.device(device)
 
     @classmethod
-    def from_weights(cls, path: str | Path | None = None, device: str | torch.device = "cpu") -> Detector:
+    def from_weights(
+        cls, path: str | Path | None = None, device: str | torch.device = "cpu", flip_test: bool = True
+    ) -> Detector:
         """Load :func:`load_weights` (the shipped weights when ``path`` is None)."""
         model, input_cfg, _ = load_weights(path)
-        return cls(model, input_cfg, device)
+        return cls(model, input_cfg, device, flip_test=flip_test)
 
     @torch.no_grad()
     def detect(

@@ -5,6 +5,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from detector import encoding as enc
 from detector.backbone import Backbone
 from detector.config import ModelConfig
 from detector.heads import Heads
@@ -25,6 +26,47 @@ class CenterNet3D(nn.Module):
 
     def forward(self, image: torch.Tensor) -> dict[str, torch.Tensor]:  # noqa: D102
         return self.heads(self.backbone(image))
+
+
+class FlipAveraged(nn.Module):
+    """Test-time mirror averaging: every head of ``model`` averaged over the image and its mirror image.
+
+    The mirrored image's outputs are mirrored back cell by cell and re-expressed in the unmirrored
+    encodings (:mod:`detector.encoding`, ``unmirror_*``), then each raw head is the mean of the two; one
+    batch of ``2B`` images, so about twice the network's time. CenterNet (Zhou et al., 2019, sec. 5)
+    tests with flip augmentation the same way. Same ``forward`` contract as :class:`CenterNet3D`; the
+    network input must be mirrored about its own centre (no off-centre crop), as at inference.
+    """
+
+    def __init__(self, model: CenterNet3D) -> None:
+        super().__init__()
+        self.model = model
+        self.cfg = model.cfg
+
+    def forward(self, image: torch.Tensor) -> dict[str, torch.Tensor]:  # noqa: D102
+        B = image.shape[0]
+        both = self.model(torch.cat([image, torch.flip(image, dims=[3])], dim=0))
+        out = {}
+        for name, maps in both.items():
+            mirrored = torch.flip(maps[B:], dims=[3])
+            if name in _UNMIRROR:
+                mirrored = _UNMIRROR[name](mirrored, self.cfg)
+            elif name not in MIRROR_INVARIANT_HEADS:
+                raise ValueError(f"head {name!r}: no mirror rule (add it to detector.model._UNMIRROR)")
+            out[name] = 0.5 * (maps[:B] + mirrored)
+        return out
+
+
+#: Heads whose encodings a horizontal mirror leaves unchanged (class scores, depth, sizes, depth uncertainty).
+MIRROR_INVARIANT_HEADS = frozenset({"heatmap", "depth", "dims", "depth_log_b"})
+
+#: The other heads: mirrored-image code -> code of the unmirrored image (:mod:`detector.encoding`).
+_UNMIRROR = {
+    "offset": lambda code, cfg: enc.unmirror_offset(code, cfg.stride),
+    "box2d": lambda code, cfg: enc.unmirror_box2d(code),
+    "orient_sincos": lambda code, cfg: enc.unmirror_sincos(code),
+    "orient_bins": lambda code, cfg: enc.unmirror_multibin(code, cfg.num_bins),
+}
 
 
 def count_parameters(model: nn.Module) -> int:

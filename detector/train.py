@@ -132,6 +132,7 @@ def validate(
     score_threshold: float = 0.05,
     progress: bool = True,
     depth_confidence: bool = True,
+    flip_test: bool = True,
 ) -> dict:
     """Detect on every validation frame, write ``out_dir/det`` (and ``gt``), score them.
 
@@ -139,7 +140,8 @@ def validate(
     orientation error (deg) of both orientation heads on Cars (truncation <= 0.3, occlusion <= 1) that
     have a Car peak (heatmap score >= 0.3) within max(1.5 m, 10 % of the depth) in the bird's-eye view, the
     number of such cars, and their median relative depth error. This is the measurement that picks
-    the decoded head. ``depth_confidence=False``: detections scored by the heatmap peak alone.
+    the decoded head. ``depth_confidence=False``: detections scored by the heatmap peak alone;
+    ``flip_test=False``: the network run once per frame, without mirror averaging (see :class:`Detector`).
     """
     from tqdm import tqdm
 
@@ -147,7 +149,7 @@ def validate(
     det_dir.mkdir(parents=True, exist_ok=True)
     gt_dir.mkdir(parents=True, exist_ok=True)
     was_training = model.training
-    detector = Detector(model, input_cfg, next(model.parameters()).device, depth_confidence)
+    detector = Detector(model, input_cfg, next(model.parameters()).device, depth_confidence, flip_test)
     err_sc, err_mb, depth_rel = [], [], []
     n_gt = 0
     car = model.cfg.classes.index("Car")

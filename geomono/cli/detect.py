@@ -53,6 +53,11 @@ def add_parser(subparsers) -> None:
     p.add_argument(
         "--score-threshold", type=float, default=0.2, help="keep detections whose heatmap peak is at least this"
     )
+    p.add_argument(
+        "--no-flip-test",
+        action="store_true",
+        help="run the network once per image (half the time) instead of averaging it with the mirror image",
+    )
     p.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: torch's default)")
     add_intrinsics_args(p)
     p.set_defaults(func=run)
@@ -93,7 +98,7 @@ def run(args: argparse.Namespace) -> int:
 
     if args.threads:
         torch.set_num_threads(args.threads)
-    detector = Detector.from_weights(args.weights)
+    detector = Detector.from_weights(args.weights, flip_test=not args.no_flip_test)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     viz = Path(args.viz) if args.viz else None

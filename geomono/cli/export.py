@@ -21,6 +21,11 @@ def add_parser(subparsers) -> None:
     p.add_argument("--onnx", required=True, metavar="FILE", help="output .onnx file")
     p.add_argument("--weights", metavar="FILE", help="detector weights (default: the shipped weights)")
     p.add_argument("--check", action="store_true", help="compare onnxruntime's outputs with torch's on a test input")
+    p.add_argument(
+        "--no-flip-test",
+        action="store_true",
+        help="run the network once per image (half the time) instead of averaging it with the mirror image",
+    )
     p.set_defaults(func=run)
 
 
@@ -32,9 +37,10 @@ def run(args: argparse.Namespace) -> int:
     from detector.infer import load_weights
 
     model, _, _ = load_weights(args.weights)
-    path = export_onnx(model, args.onnx)
+    flip = not args.no_flip_test
+    path = export_onnx(model, args.onnx, flip_test=flip)
     print(f"export: wrote {path}", file=sys.stderr)
     if args.check:
-        err = check_onnx(model, path)
+        err = check_onnx(model, path, flip_test=flip)
         print(f"export: max |onnxruntime - torch| = {err:.3g}", file=sys.stderr)
     return 0

@@ -101,8 +101,12 @@ def expand_videos(items: list[str]) -> list[Path]:
     return videos
 
 
-def _load_detector(weights: str | None):
-    """The 3D detector as ``(image_bgr, intr) -> list[KittiObject]``, or a one-line error."""
+def _load_detector(weights: str | None, flip_test: bool = False):
+    """The 3D detector as ``(image_bgr, intr) -> list[KittiObject]``, or a one-line error.
+
+    On video the network runs once per frame by default (``flip_test=False``), unlike ``geomono detect``:
+    mirror averaging would double the detector's time per frame.
+    """
     from geomono.errors import DetectorError, GeomonoError
 
     try:
@@ -112,7 +116,7 @@ def _load_detector(weights: str | None):
             f"--detect needs the 3D detector (package 'detector' with its weights), not available here ({exc.name})"
         ) from None
     try:
-        model = Detector.from_weights(weights)
+        model = Detector.from_weights(weights, flip_test=flip_test)
     except (OSError, DetectorError) as exc:
         raise GeomonoError(f"--detect: cannot load the detector weights ({exc})") from None
     return KittiBoxDetector(model)
@@ -157,7 +161,7 @@ def _run_one(video: Path, out_dir: Path, camera: CameraSpec, args: argparse.Name
     from geomono.attitude import AttitudeConfig
     from geomono.runner import ClassicalEstimator, run_video
 
-    detector = _load_detector(args.weights) if args.detect else None
+    detector = _load_detector(args.weights, args.flip_test) if args.detect else None
     if args.fast:
         config = AttitudeConfig.fast()
     else:
@@ -257,7 +261,7 @@ def run(args: argparse.Namespace) -> int:
     _options(args, False)  # bad smoothing options fail here, once
     camera = CameraSpec(args.calib, args.intrinsics, args.fov_deg)
     if args.detect:
-        _load_detector(args.weights)  # fail early, once, with one line
+        _load_detector(args.weights, args.flip_test)  # fail early, once, with one line
     videos = expand_videos(args.videos)
     out = Path(args.out)
     signal.signal(signal.SIGTERM, _sigterm)
@@ -311,6 +315,12 @@ def add_parser(subparsers) -> None:
     add_intrinsics_args(p)
     p.add_argument("--detect", action="store_true", help="3D detection on the rectified frames")
     p.add_argument("--weights", metavar="FILE", help="detector weights (default: the shipped ones)")
+    p.add_argument(
+        "--flip-test",
+        action="store_true",
+        help="with --detect: average the detector over each frame and its mirror image (as 'geomono detect' does; "
+        "better depth, twice the detector's time)",
+    )
     p.add_argument("--resume", action="store_true", help="continue a run that was killed, from its frames.jsonl")
     p.add_argument(
         "--mount",

@@ -35,3 +35,11 @@ def test_K_is_an_input_not_a_constant(tmp_path):
     z1 = run_onnx(path, image, K1)["location_m"][..., 2]
     z2 = run_onnx(path, image, K2)["location_m"][..., 2]
     assert np.allclose(z2, 2 * z1, rtol=1e-5)  # focal-normalised depth: twice the focal length, twice as far
+
+
+def test_export_with_and_without_mirror_averaging(tmp_path):
+    torch.manual_seed(0)
+    model = CenterNet3D().eval()
+    once = export_onnx(model, tmp_path / "once.onnx", flip_test=False)
+    assert check_onnx(model, once, flip_test=False) < 1e-3
+    assert check_onnx(model, once, flip_test=True) > 1e-3  # the averaged graph gives other outputs

@@ -62,6 +62,41 @@ def test_detect_default_weights_on_one_image(cli, kitti_object_root, tmp_path):
     assert {(o.location, o.score) for o in high} <= {(o.location, o.score) for o in objs}
 
 
+def test_detect_averages_with_the_mirror_image_unless_told_not_to(cli, kitti_object_root, tmp_path):
+    from detector.config import InputConfig, ModelConfig
+    from detector.infer import Detector, save_weights
+    from detector.model import CenterNet3D
+    from geomono.images import read_image
+    from geomono.kitti import calib_camera_offset_m, intrinsics_from_calib
+
+    torch.manual_seed(0)
+    cfg = ModelConfig(stem_channels=8, stage_channels=(8, 8, 16, 16), neck_channels=8, head_channels=8)
+    model = CenterNet3D(cfg)
+    with torch.no_grad():  # outputs that vary over the image, so that the two modes differ visibly
+        model.heads.reg[-1].weight.normal_(0, 0.3)
+        model.heads.cls[-1].weight.normal_(0, 0.3)
+    tiny_weights = tmp_path / "spread.pt"
+    save_weights(tiny_weights, model, cfg, InputConfig(input_width_px=320))
+
+    img = kitti_object_root / "image_2" / "000001.png"
+    calib = kitti_object_root / "calib" / "000001.txt"
+    common = ("--calib", calib, "--frame", "level", "--weights", tiny_weights, "--score-threshold", "0.05")
+    for args, name in (((), "flip"), (("--no-flip-test",), "once")):
+        res = cli("detect", img, "--out", tmp_path / name, *common, *args)
+        assert res.returncode == 0, res.stderr
+    got = {name: read_labels(tmp_path / name / "000001.txt", require_score=True) for name in ("flip", "once")}
+    image = read_image(img)
+    h, w = image.shape[:2]
+    intr = intrinsics_from_calib(calib, w, h)
+    for name, flip in (("flip", True), ("once", False)):
+        det = Detector.from_weights(tiny_weights, flip_test=flip)
+        ref = det.detect(image, intr, calib_camera_offset_m(calib), score_threshold=0.05)
+        assert len(got[name]) == len(ref) > 0
+        assert np.allclose([o.score for o in got[name]], [d.score for d in ref], atol=1e-4)  # files: 4 decimals
+        assert np.allclose([o.location for o in got[name]], [d.location_m for d in ref], atol=0.006)  # 2 decimals
+    assert [o.location for o in got["flip"]] != [o.location for o in got["once"]]
+
+
 @pytest.mark.parametrize(
     "args, message",
     [
@@ -90,6 +125,10 @@ def test_export_onnx_cli(cli, tiny_weights, tmp_path):
     assert (tmp_path / "d.onnx").is_file()
     err = float(res.stderr.strip().splitlines()[-1].split("=")[-1])
     assert err < 1e-3
+    res = cli("export", "--onnx", tmp_path / "once.onnx", "--weights", tiny_weights, "--check", "--no-flip-test")
+    assert res.returncode == 0, res.stderr
+    assert float(res.stderr.strip().splitlines()[-1].split("=")[-1]) < 1e-3
+    assert (tmp_path / "once.onnx").stat().st_size < (tmp_path / "d.onnx").stat().st_size
 
 
 @pytest.fixture(scope="module")
