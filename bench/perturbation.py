@@ -3,12 +3,13 @@
 MonoEF's protocol (Zhou et al., CVPR 2021, sec. 4.2): pitch, roll ~ N(0, sigma) per image. Methods:
 
   (a) the detector alone, (b) rectified with the true attitude, (c) rectified with the classical estimate,
-  (d) rectified with the learned estimate,
+  (d) rectified with the learned estimate; optionally (c') ``classical-fast``, the classical estimator's fast
+  path (``AttitudeConfig.fast()``, ``geomono attitude --fast``),
 
 scored in the level frame against ``label_level`` and in the camera frame against ``label_2``.
 
-    python bench/perturbation.py --data VAL_ROOT [--sigma-deg 1 --seed 0] [--methods none,gt,classical,learned]
-                                 [--work DIR] [--json FILE] [--weights FILE]
+    python bench/perturbation.py --data VAL_ROOT [--sigma-deg 1 --seed 0] [--work DIR] [--json FILE]
+                                 [--methods none,gt,classical,learned[,classical-fast]] [--weights FILE]
 
 VAL_ROOT: a KITTI object root with ``label_2`` (a synthetic validation set made with ``--sigma-deg 0`` and an
 unseen seed, or the real frames of ``../shared/data/kitti_object/training``). Prints the tables in the paper's
@@ -41,6 +42,7 @@ METHOD_NAMES = {
     "none": "(a) detector alone",
     "gt": "(b) true attitude",
     "classical": "(c) classical",
+    "classical-fast": "(c') classical fast",
     "learned": "(d) learned",
 }
 
@@ -52,7 +54,13 @@ def run_set(root: Path, method: str, out: Path, det, threads: int) -> dict:
     if method == "gt" and not (root / "attitude.csv").is_file():
         # A real KITTI root: its own attitude is unknown; KITTI's camera is level to within its mounting.
         method = "none"
-    source = attitude_source(method, [root])
+    if method == "classical-fast":
+        from geomono.attitude import AttitudeConfig, estimate_attitude
+
+        fast = AttitudeConfig.fast()
+        source = lambda frame, image, intr: estimate_attitude(image, intr, fast)  # noqa: E731
+    else:
+        source = attitude_source(method, [root])
     for sub in ("cam", "level"):
         if (out / sub).exists():
             shutil.rmtree(out / sub)
