@@ -124,6 +124,7 @@ def main(argv=None) -> int:
     p.add_argument("--work", type=Path, default=Path("/tmp/geomono-perturbation"))
     p.add_argument("--weights", type=Path, help="detector weights (default: shipped)")
     p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--no-flip-test", action="store_true", help="one network pass per image (no mirror averaging)")
     p.add_argument("--json", type=Path)
     args = p.parse_args(argv)
 
@@ -134,7 +135,7 @@ def main(argv=None) -> int:
     from detector.infer import Detector
 
     torch.set_num_threads(args.threads)
-    det = Detector.from_weights(args.weights)
+    det = Detector.from_weights(args.weights, flip_test=not args.no_flip_test)
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
     perturbed = args.perturbed
     if perturbed is None:
