@@ -128,7 +128,8 @@ def _shipped_detector(calib: Path):
         return None
     from geomono.kitti import calib_camera_offset_m
 
-    return KittiBoxDetector(Detector.from_weights(), calib_camera_offset_m(calib))
+    # One network pass per frame, as `geomono run --detect` does on video (no flip test).
+    return KittiBoxDetector(Detector.from_weights(flip_test=False), calib_camera_offset_m(calib))
 
 
 def _detection_score(det_dir: Path, gt_dir: Path) -> str:
