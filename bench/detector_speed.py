@@ -35,7 +35,7 @@ def _median_ms(fn, runs: int) -> float:
     return 1000 * float(np.median(ts))
 
 
-def _time_mode(model, input_cfg, flip, image, intr, x, K, session, opts, runs) -> list[tuple[str, float, float]]:
+def _time_mode(model, input_cfg, flip, image, intr, tf, x, K, session, opts, runs) -> list[tuple[str, float, float]]:
     """(name, full ms, net+decode ms) for torch and onnxruntime in one inference mode."""
     det = Detector(model, input_cfg, flip_test=flip)
     graph = ExportModule(model, flip).eval()
@@ -47,7 +47,6 @@ def _time_mode(model, input_cfg, flip, image, intr, x, K, session, opts, runs) -
         opts,
         providers=["CPUExecutionProvider"],
     )
-    tf = base_transform(image.shape[1], image.shape[0], input_cfg)
 
     def ort_full():
         img, kk = apply_transform(image, intr, tf)
@@ -89,7 +88,7 @@ def main() -> int:
     opts.inter_op_num_threads = 1
     rows = []
     for flip in (True, False):
-        rows += _time_mode(model, input_cfg, flip, image, intr, x, K, ort.InferenceSession, opts, args.runs)
+        rows += _time_mode(model, input_cfg, flip, image, intr, tf, x, K, ort.InferenceSession, opts, args.runs)
     macs = count_macs(model, tf.height, tf.width)
     print(
         f"input 1242x375 -> network {tf.width}x{tf.height}; {count_parameters(model) / 1e6:.2f} M parameters; "

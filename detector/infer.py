@@ -78,9 +78,8 @@ class Detector:
         depth_confidence: bool = True,
         flip_test: bool = True,
     ) -> None:
-        self.net = model.to(device).eval()
-        self.model = FlipAveraged(self.net).eval() if flip_test else self.net
-        self.flip_test = flip_test
+        model = model.to(device).eval()
+        self.model = FlipAveraged(model).eval() if flip_test else model
         self.cfg = model.cfg
         self.input_cfg = input_cfg
         self.decoder = Decoder(model.cfg, depth_confidence).to(device)

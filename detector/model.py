@@ -46,22 +46,32 @@ class FlipAveraged(nn.Module):
     def forward(self, image: torch.Tensor) -> dict[str, torch.Tensor]:  # noqa: D102
         B = image.shape[0]
         both = self.model(torch.cat([image, torch.flip(image, dims=[3])], dim=0))
-        out = {}
-        for name, maps in both.items():
-            mirrored = torch.flip(maps[B:], dims=[3])
-            if name in _UNMIRROR:
-                mirrored = _UNMIRROR[name](mirrored, self.cfg)
-            elif name not in MIRROR_INVARIANT_HEADS:
-                raise ValueError(f"head {name!r}: no mirror rule (add it to detector.model._UNMIRROR)")
-            out[name] = 0.5 * (maps[:B] + mirrored)
-        return out
+        mirrored = unmirror_outputs({name: maps[B:] for name, maps in both.items()}, self.cfg)
+        return {name: 0.5 * (maps[:B] + mirrored[name]) for name, maps in both.items()}
+
+
+def unmirror_outputs(outputs: dict[str, torch.Tensor], cfg: ModelConfig) -> dict[str, torch.Tensor]:
+    """Raw head maps of a mirrored image -> the same heads for the unmirrored image.
+
+    Each map is mirrored back cell by cell and, where the encoding is not mirror-invariant, re-expressed
+    by its rule in :mod:`detector.encoding`. A head with no rule is an error, not a silent average.
+    """
+    out = {}
+    for name, maps in outputs.items():
+        back = torch.flip(maps, dims=[3])
+        if name in UNMIRROR_RULES:
+            back = UNMIRROR_RULES[name](back, cfg)
+        elif name not in MIRROR_INVARIANT_HEADS:
+            raise ValueError(f"head {name!r}: no mirror rule (add it to detector.model.UNMIRROR_RULES)")
+        out[name] = back
+    return out
 
 
 #: Heads whose encodings a horizontal mirror leaves unchanged (class scores, depth, sizes, depth uncertainty).
 MIRROR_INVARIANT_HEADS = frozenset({"heatmap", "depth", "dims", "depth_log_b"})
 
 #: The other heads: mirrored-image code -> code of the unmirrored image (:mod:`detector.encoding`).
-_UNMIRROR = {
+UNMIRROR_RULES = {
     "offset": lambda code, cfg: enc.unmirror_offset(code, cfg.stride),
     "box2d": lambda code, cfg: enc.unmirror_box2d(code),
     "orient_sincos": lambda code, cfg: enc.unmirror_sincos(code),

@@ -10,7 +10,7 @@ import torch
 from detector import encoding as enc
 from detector.config import ModelConfig
 from detector.decode import Decoder
-from detector.model import MIRROR_INVARIANT_HEADS, CenterNet3D, FlipAveraged
+from detector.model import MIRROR_INVARIANT_HEADS, UNMIRROR_RULES, CenterNet3D, FlipAveraged, unmirror_outputs
 
 TINY = ModelConfig(stem_channels=8, stage_channels=(8, 8, 16, 16), neck_channels=8, head_channels=8)
 
@@ -72,17 +72,10 @@ def test_averaged_heads_are_mirror_equivariant():
     x = torch.randn(1, 3, 64, 128, generator=torch.Generator().manual_seed(1))
     with torch.no_grad():
         direct, of_mirror = model(x), model(torch.flip(x, dims=[3]))
-    rules = {
-        "offset": lambda c: enc.unmirror_offset(c, TINY.stride),
-        "box2d": enc.unmirror_box2d,
-        "orient_sincos": enc.unmirror_sincos,
-        "orient_bins": lambda c: enc.unmirror_multibin(c, TINY.num_bins),
-    }
-    assert set(direct) == set(rules) | MIRROR_INVARIANT_HEADS
-    for name, maps in of_mirror.items():
-        back = torch.flip(maps, dims=[3])
-        back = rules[name](back) if name in rules else back
-        assert torch.allclose(back, direct[name], atol=1e-5), name
+    assert set(direct) == set(UNMIRROR_RULES) | MIRROR_INVARIANT_HEADS
+    back = unmirror_outputs(of_mirror, TINY)
+    for name in direct:
+        assert torch.allclose(back[name], direct[name], atol=1e-5), name
     # The single network is not (random weights): averaging is what makes it so.
     with torch.no_grad():
         plain, plain_m = model.model(x), model.model(torch.flip(x, dims=[3]))
