@@ -22,7 +22,7 @@ from geomono.boxes import rotate_object
 from geomono.camera import Intrinsics
 from geomono.conventions import KITTI_CAM_HEIGHT_M
 from geomono.kitti import KittiObject
-from geomono.rectify import rectify_image
+from geomono.rectify import DETECTOR_BORDER, rectify_image
 
 
 class Detector(Protocol):
@@ -76,6 +76,7 @@ def detect_frame(
     intr: Intrinsics,
     detector: Detector,
     attitude: Attitude | AttitudeSource | None = None,
+    border: str = DETECTOR_BORDER,
 ) -> FrameResult:
     """Rectify one image with its attitude, detect, and rotate the boxes back.
 
@@ -86,6 +87,8 @@ def detect_frame(
     detector : any :class:`Detector`.
     attitude : an :class:`Attitude`, a callable that estimates one, or None (no rectification).
         An invalid attitude leaves the image as it is (the detector sees the tilted image).
+    border : fill of the rectified image's pixels with no source (:func:`geomono.rectify.warp`); by
+        default the nearest edge pixel, which costs the detector less than black (``bench/rectify_loss.py``).
     """
     h, w = image_bgr.shape[:2]
     intr = intr if intr.size == (w, h) else intr.with_size(w, h)
@@ -95,19 +98,19 @@ def detect_frame(
         attitude = attitude(image_bgr, intr)
         times["attitude_ms"] = (time.perf_counter() - t0) * 1e3
     R = attitude.R_cam_level if isinstance(attitude, Attitude) and attitude.valid else None
-    image_in, border, rectified = image_bgr, 0.0, False
+    image_in, border_fraction, rectified = image_bgr, 0.0, False
     if R is not None:
         t0 = time.perf_counter()
-        warped = rectify_image(image_bgr, intr.K, R)
+        warped = rectify_image(image_bgr, intr.K, R, border=border)
         times["rectify_ms"] = (time.perf_counter() - t0) * 1e3
-        image_in, border, rectified = warped.image, warped.border_fraction, True
+        image_in, border_fraction, rectified = warped.image, warped.border_fraction, True
     else:
         R = np.eye(3)
     t0 = time.perf_counter()
     objects_level = list(detector(image_in, intr))
     times["detect_ms"] = (time.perf_counter() - t0) * 1e3
     objects_cam = [rotate_object(o, R, intr) for o in objects_level] if rectified else objects_level
-    return FrameResult(attitude, R, rectified, objects_level, objects_cam, border, times)
+    return FrameResult(attitude, R, rectified, objects_level, objects_cam, border_fraction, times)
 
 
 def level_to_ground(obj: KittiObject, cam_height_m: float = KITTI_CAM_HEIGHT_M) -> KittiObject:

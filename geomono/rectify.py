@@ -3,7 +3,13 @@
 ``H_level_cam = K @ R_cam_level.T @ inv(K)`` maps pixels of the perturbed (tilted) image to the
 level image; its inverse synthesises a perturbed image from a level one. Both are exact for every
 depth: the perturbation is a rotation about the optical centre. Pixels with no source take a
-border value; the fraction of them is reported.
+border value (``border="constant"``) or the nearest edge pixel of the source (``border="replicate"``);
+the fraction of them is reported either way.
+
+The detector sees rectified frames with :data:`DETECTOR_BORDER`: replicated edges. With a black border
+a detector trained on level frames lost 2.0-2.2 Car AP3D@0.5 points on 1800 synthetic frames rectified
+with their true attitude, all of it from the border; with replicated edges it lost nothing at the easy
+and hard levels (``bench/rectify_loss.py``, BENCHMARKS.md).
 """
 
 from __future__ import annotations
@@ -14,6 +20,11 @@ import cv2
 import numpy as np
 
 from geomono.rotation import H_cam_level, H_level_cam
+
+#: How the pipeline fills the border of the frames it rectifies for the detector.
+DETECTOR_BORDER = "replicate"
+
+_BORDER_MODES = {"constant": cv2.BORDER_CONSTANT, "replicate": cv2.BORDER_REPLICATE}
 
 
 @dataclass(frozen=True)
@@ -39,19 +50,24 @@ def warp(
     size: tuple[int, int] | None = None,
     border_value: int | tuple = 0,
     interpolation: int = cv2.INTER_LINEAR,
+    border: str = "constant",
 ) -> Warped:
     """Warp ``image`` by homography ``H`` (source pixels -> destination pixels).
 
     Parameters
     ----------
     size : (W, H) of the destination, px; defaults to the source size.
-    border_value : value given to destination pixels that have no source.
+    border_value : value given to destination pixels that have no source (``border="constant"``).
+    border : {"constant", "replicate"}
+        Fill of the pixels with no source: ``border_value``, or the nearest edge pixel of the source.
     """
+    if border not in _BORDER_MODES:
+        raise ValueError(f"warp: border must be one of {sorted(_BORDER_MODES)}, got {border!r}")
     h, w = image.shape[:2]
     size = (w, h) if size is None else size
     H = np.asarray(H, dtype=np.float64)
     out = cv2.warpPerspective(
-        image, H, size, flags=interpolation, borderMode=cv2.BORDER_CONSTANT, borderValue=border_value
+        image, H, size, flags=interpolation, borderMode=_BORDER_MODES[border], borderValue=border_value
     )
     valid = cv2.warpPerspective(
         np.full((h, w), 255, np.uint8), H, size, flags=cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT

@@ -59,6 +59,17 @@ def test_plug_in_detector_sees_a_level_camera():
     # An invalid attitude leaves the image as it is.
     bad = detect_frame(tilted, INTR, det, Attitude.invalid("no lines"))
     assert not bad.rectified and bad.objects_cam[0].location == plain.objects_cam[0].location
+    # The detector's rectified frame has its border filled from the image's edge, unless asked for black.
+    seen = []
+
+    def darkest(image, intr):
+        seen.append(int(image.max(axis=2).min()))
+        return []
+
+    grey = np.full_like(tilted, 90)
+    detect_frame(grey, INTR, darkest, true_att)
+    detect_frame(grey, INTR, darkest, true_att, border="constant")
+    assert seen == [90, 0]
     # An attitude source is called once per frame and timed.
     calls = []
     res = detect_frame(tilted, INTR, det, lambda img, intr: calls.append(1) or true_att)

@@ -1,4 +1,6 @@
+import cv2
 import numpy as np
+import pytest
 
 from geomono.rectify import perturb_image, rectify_image
 from geomono.rotation import R_cam_level_from_angles
@@ -18,6 +20,33 @@ def test_perturb_then_rectify_gives_back_the_image_inside_the_border():
     err = np.abs(back.image[inner].astype(int) - img[inner].astype(int))
     assert np.median(err) <= 2 and np.mean(err) < 4
     assert rectify_image(img, K, np.eye(3)).border_fraction == 0.0
+
+
+def test_replicate_border_fills_with_the_source_edge():
+    # A tilted frame rectified for the detector: no black pixels, the same border fraction reported, and
+    # each filled pixel takes the colour of the source's nearest edge.
+    img = np.zeros((240, 640, 3), np.uint8)
+    img[:, :] = (10, 200, 60)
+    img[:120] = (200, 30, 90)  # top half another colour
+    R = R_cam_level_from_angles(0.0, np.radians(3.0))  # rolled: two opposite corners have no source
+    black = rectify_image(img, K, R)
+    filled = rectify_image(img, K, R, border="replicate")
+    assert black.border_fraction == filled.border_fraction > 0.01
+    no_source = np.all(black.image == 0, axis=2)
+    assert no_source.any() and not np.all(filled.image == 0, axis=2).any()
+    inside = (
+        cv2.erode(
+            (~no_source).astype(np.uint8), np.ones((5, 5), np.uint8), borderType=cv2.BORDER_CONSTANT, borderValue=0
+        )
+        > 0
+    )  # off the blended edge
+    assert np.abs(filled.image[inside].astype(int) - black.image[inside]).max() <= 1
+    # Rows near the top that have no source take the top half's colour, near the bottom the bottom half's.
+    top, bottom = filled.image[:5][no_source[:5]], filled.image[-5:][no_source[-5:]]
+    assert len(top) and np.all(np.abs(top.astype(int) - (200, 30, 90)) <= 1)
+    assert len(bottom) and np.all(np.abs(bottom.astype(int) - (10, 200, 60)) <= 1)
+    with pytest.raises(ValueError, match="border"):
+        rectify_image(img, K, R, border="mirror")
 
 
 def cv2_blur(img):
