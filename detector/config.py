@@ -101,6 +101,12 @@ class InputConfig:
     multiple of ``size_multiple`` to ``H * sx`` (so 1242x375 -> 640x192, a 0.6 % aspect change that
     ``K`` follows exactly). Training adds a random isotropic scale in ``scale_range``, a random crop
     or pad to ``crop_width_px x crop_height_px`` and a horizontal flip, all with ``K`` updated.
+
+    With probability ``rectify_prob`` a training image first goes through what rectification does to
+    a tilted frame: warped to a camera tilted by pitch and roll ~ N(0, ``rectify_sigma_deg``), then
+    rectified back (``geomono.rectify``, with the pipeline's border fill ``DETECTOR_BORDER``). The geometry
+    is unchanged (the two warps cancel), so the labels are too; the image gains the rectification's filled
+    border and two bilinear resamplings, as the pipeline's rectified frames have them.
     """
 
     input_width_px: int = 640
@@ -109,6 +115,8 @@ class InputConfig:
     crop_height_px: int = 192
     scale_range: tuple[float, float] = (0.85, 1.15)
     flip_prob: float = 0.5
+    rectify_prob: float = 0.0
+    rectify_sigma_deg: float = 1.0
     mean_rgb: tuple[float, float, float] = (0.485, 0.456, 0.406)
     std_rgb: tuple[float, float, float] = (0.229, 0.224, 0.225)
 

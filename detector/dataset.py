@@ -23,6 +23,8 @@ from geomono.errors import InputError
 from geomono.images import read_image, resize
 from geomono.inputs import list_images
 from geomono.kitti import KittiObject, camera_offset_m, projection_matrix, read_calib, read_labels
+from geomono.rectify import DETECTOR_BORDER, perturb_image, rectify_image
+from geomono.rotation import R_cam_level_from_angles
 
 
 def camera_from_calib(path: str | Path, width: int, height: int) -> tuple[Intrinsics, np.ndarray]:
@@ -137,7 +139,8 @@ class KittiDetectionDataset(torch.utils.data.Dataset):
 
     ``dataset[i]`` is a dict: ``image (3, H, W) float32``, ``K (3, 3) float32`` of that image, the
     :func:`detector.targets.build_targets` arrays as tensors, and ``index`` (int). ``train=True``
-    draws a random scale, crop and flip from a generator seeded by ``(seed, epoch, index)``.
+    draws a random scale, crop and flip from a generator seeded by ``(seed, epoch, index)``, and the
+    tilt-and-rectify round trip of ``InputConfig.rectify_prob`` from one seeded by ``(seed, epoch, index, 1)``.
     """
 
     def __init__(
@@ -199,8 +202,27 @@ class KittiDetectionDataset(torch.utils.data.Dataset):
         v0 = int(rng.integers(min(0, rh - ch), max(0, rh - ch) + 1))
         return InputTransform(sx, sy, u0, v0, cw, ch, bool(rng.random() < cfg.flip_prob))
 
+    def rectify_draw(self, i: int) -> np.ndarray | None:
+        """``R_cam_level`` of sample ``i``'s tilt-and-rectify round trip (``InputConfig.rectify_prob``), or None."""
+        cfg = self.input_cfg
+        if not self.train or cfg.rectify_prob <= 0:
+            return None
+        rng = np.random.default_rng([self.seed, self.epoch, i, 1])  # apart from the crop draws
+        if rng.random() >= cfg.rectify_prob:
+            return None
+        pitch, roll = np.radians(rng.normal(0.0, cfg.rectify_sigma_deg, 2))
+        return R_cam_level_from_angles(float(pitch), float(roll))
+
+    def rectify_augment(self, i: int, image: np.ndarray, intr: Intrinsics) -> np.ndarray:
+        """Sample ``i``'s image tilted by :meth:`rectify_draw` and rectified back (unchanged if not drawn)."""
+        R = self.rectify_draw(i)
+        if R is None:
+            return image
+        return rectify_image(perturb_image(image, intr.K, R).image, intr.K, R, border=DETECTOR_BORDER).image
+
     def __getitem__(self, i: int) -> dict:
         image, intr, t_cam, labels = self.load(i)
+        image = self.rectify_augment(i, image, intr)
         tf = self.transform_for(i, image.shape[1], image.shape[0])
         net_img, net_intr = apply_transform(image, intr, tf)
         classes = self.model_cfg.classes

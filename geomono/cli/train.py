@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 from pathlib import Path
 
 from geomono.errors import InputError
@@ -36,6 +37,16 @@ def add_parser(subparsers) -> None:
     p.add_argument("--orientation", choices=("multibin", "sincos"), default="multibin", help="decoded orientation head")
     p.add_argument("--input-width", type=int, default=640, help="network input width, px (images resized to it)")
     p.add_argument("--crop", default="448x192", metavar="WxH", help="training crop of the resized image, px")
+    p.add_argument(
+        "--rectify-prob",
+        type=float,
+        default=0.0,
+        metavar="P",
+        help="share of training images tilted and rectified back (the pipeline's border and resampling)",
+    )
+    p.add_argument(
+        "--rectify-sigma-deg", type=float, default=1.0, metavar="DEG", help="std of that tilt's pitch and roll"
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
 
@@ -62,6 +73,11 @@ def run(args: argparse.Namespace) -> int:
     if args.input_width <= 0 or args.input_width % 32:
         raise InputError(f"--input-width must be a positive multiple of 32, got {args.input_width}")
 
+    if not 0.0 <= args.rectify_prob <= 1.0:
+        raise InputError(f"--rectify-prob must be in [0, 1], got {args.rectify_prob}")
+    if not (args.rectify_sigma_deg >= 0 and math.isfinite(args.rectify_sigma_deg)):
+        raise InputError(f"--rectify-sigma-deg must be >= 0, got {args.rectify_sigma_deg}")
+
     from detector.config import InputConfig, ModelConfig, TrainConfig
     from detector.train import TrainData, default_evaluate, train
 
@@ -76,7 +92,13 @@ def run(args: argparse.Namespace) -> int:
         data,
         args.out,
         ModelConfig(orientation=args.orientation),
-        InputConfig(input_width_px=args.input_width, crop_width_px=crop_w, crop_height_px=crop_h),
+        InputConfig(
+            input_width_px=args.input_width,
+            crop_width_px=crop_w,
+            crop_height_px=crop_h,
+            rectify_prob=args.rectify_prob,
+            rectify_sigma_deg=args.rectify_sigma_deg,
+        ),
         TrainConfig(
             epochs=args.epochs,
             batch_size=args.batch_size,

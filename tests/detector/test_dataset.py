@@ -1,5 +1,6 @@
 """The network input and its K stay consistent under resize, crop and flip (real KITTI frames)."""
 
+import cv2
 import numpy as np
 import torch
 
@@ -8,6 +9,7 @@ from detector.config import InputConfig, ModelConfig
 from detector.dataset import KittiDetectionDataset, apply_transform, base_transform, camera_from_calib
 from geomono.boxes import box_2d_from_corners, object_corners
 from geomono.camera import Intrinsics
+from geomono.rectify import perturb_image, rectify_image
 
 
 def test_base_transform_kitti_size():
@@ -75,3 +77,32 @@ def test_augmented_labels_project_onto_their_2d_boxes(kitti_object_root):
             assert np.allclose(proj, box, atol=max(6.0, 0.15 * (box[3] - box[1]))), (i, proj, box)
             checked += 1
     assert checked >= 10
+
+
+def test_rectify_augment_adds_the_border_and_keeps_geometry_and_labels(kitti_object_root):
+    # The tilt-and-rectify round trip leaves the scene where it was (the labels stay valid) and changes
+    # only the rectification's border, filled as the pipeline fills it; it is seeded, and off by default.
+    mcfg = ModelConfig()
+    ds = KittiDetectionDataset(
+        kitti_object_root, mcfg, InputConfig(rectify_prob=1.0, rectify_sigma_deg=2.0), train=True
+    )
+    off = KittiDetectionDataset(kitti_object_root, mcfg, InputConfig(), train=True)
+    image, intr, _, _ = ds.load(0)
+    out = ds.rectify_augment(0, image, intr)
+    assert np.array_equal(out, ds.rectify_augment(0, image, intr))
+    assert off.rectify_draw(0) is None and off.rectify_augment(0, image, intr) is image
+    R = ds.rectify_draw(0)
+    ones = np.full(image.shape[:2], 255, np.uint8)
+    back = rectify_image(perturb_image(ones, intr.K, R, interpolation=cv2.INTER_NEAREST).image, intr.K, R)
+    border = back.image == 0
+    assert 0.005 < border.mean() < 0.3
+    assert not np.all(out[border] == 0, axis=1).any()  # filled, not black
+    kernel = np.ones((5, 5), np.uint8)
+    inner = cv2.erode((~border).astype(np.uint8), kernel, borderType=cv2.BORDER_CONSTANT, borderValue=0) > 0
+    diff = np.abs(out.astype(float) - image.astype(float))[inner]
+    shifted = np.abs(np.roll(image, 1, axis=0).astype(float) - image.astype(float))[inner]
+    assert diff.mean() < 0.5 * shifted.mean()  # resampled twice, not moved by a pixel
+    sample, plain = ds[0], off[0]
+    for key in ("mask", "index", "depth", "dims", "offset"):
+        assert torch.equal(sample[key], plain[key]), key
+    assert not torch.equal(sample["image"], plain["image"])
