@@ -16,3 +16,11 @@ def test_usage_errors_are_one_line_and_exit_1(cli):
         res = cli(*args)
         assert res.returncode == 1, args
         assert len(res.stderr.strip().splitlines()) == 1 and "error" in res.stderr
+
+
+def test_train_refuses_a_rectify_share_outside_0_1(kitti_object_root, tmp_path, capsys):
+    for bad in (("--rectify-prob", "1.5"), ("--rectify-sigma-deg", "-1")):
+        code = main(["train", "--data", str(kitti_object_root), "--out", str(tmp_path / "run"), *bad])
+        err = capsys.readouterr().err
+        assert code == 1 and bad[0] in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "run").exists()
