@@ -9,7 +9,8 @@ the fraction of them is reported either way.
 The detector sees rectified frames with :data:`DETECTOR_BORDER`: replicated edges. With a black border
 a detector trained on level frames lost 2.0-2.2 Car AP3D@0.5 points on 1800 synthetic frames rectified
 with their true attitude, all of it from the border; with replicated edges it lost nothing at the easy
-and hard levels (``bench/rectify_loss.py``, BENCHMARKS.md).
+and hard levels, and the shipped detector, trained with that fill (``geomono train --rectify-prob``),
+loses nothing at any level (``bench/rectify_loss.py``, BENCHMARKS.md).
 """
 
 from __future__ import annotations
