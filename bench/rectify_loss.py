@@ -12,7 +12,7 @@ perturbation angles, and scores each against the level labels (``label_2`` of th
   border only     the original pixels, with the composition's border blacked out
   resample only   the composition's pixels, with the original pixels in its border
   composed, fill  the composition with its border filled by the tilted image's edge pixels
-                  (``border="replicate"``, the pipeline's ``DETECTOR_BORDER``: what (b) sees now)
+                  (``DETECTOR_BORDER``, replicated edges: what (b) sees now)
   composed, cubic the composition with bicubic resampling (black border)
 
     python bench/rectify_loss.py --data LEVEL_ROOT --perturbed PERTURBED_ROOT [--weights FILE] [--limit N]
@@ -44,8 +44,8 @@ from geomono.images import read_image  # noqa: E402
 from geomono.inputs import expand_inputs  # noqa: E402
 from geomono.kitti import calib_camera_offset_m, intrinsics_from_calib, write_labels  # noqa: E402
 from geomono.metrics.kitti_ap import evaluate_folders  # noqa: E402
-from geomono.rectify import rectify_image, warp  # noqa: E402
-from geomono.rotation import H_cam_level, R_cam_level_from_angles  # noqa: E402
+from geomono.rectify import DETECTOR_BORDER, perturb_image, rectify_image  # noqa: E402
+from geomono.rotation import R_cam_level_from_angles  # noqa: E402
 
 VARIANTS = ("original", "composed", "border only", "resample only", "composed, fill", "composed, cubic")
 
@@ -62,20 +62,18 @@ def read_angles(path: Path) -> dict[str, tuple[float, float]]:
 def variants(image: np.ndarray, K: np.ndarray, pitch: float, roll: float) -> tuple[dict[str, np.ndarray], float]:
     """The level image in every variant of :data:`VARIANTS` for one perturbation, and its border fraction."""
     R = R_cam_level_from_angles(pitch, roll)
-    h, w = image.shape[:2]
-    mask = np.full((h, w), 255, np.uint8)
-    out = {"original": image}
-    for name, interp in (("composed", cv2.INTER_LINEAR), ("composed, cubic", cv2.INTER_CUBIC)):
-        tilted = warp(image, H_cam_level(K, R), interpolation=interp).image
-        out[name] = rectify_image(tilted, K, R, interpolation=interp).image
-    valid = rectify_image(
-        warp(mask, H_cam_level(K, R), interpolation=cv2.INTER_NEAREST).image, K, R, interpolation=cv2.INTER_NEAREST
-    ).image
-    border = valid == 0
+    tilted = {i: perturb_image(image, K, R, interpolation=i).image for i in (cv2.INTER_LINEAR, cv2.INTER_CUBIC)}
+    out = {
+        "original": image,
+        "composed": rectify_image(tilted[cv2.INTER_LINEAR], K, R).image,
+        "composed, cubic": rectify_image(tilted[cv2.INTER_CUBIC], K, R, interpolation=cv2.INTER_CUBIC).image,
+        "composed, fill": rectify_image(tilted[cv2.INTER_LINEAR], K, R, border=DETECTOR_BORDER).image,
+    }
+    ones = np.full(image.shape[:2], 255, np.uint8)
+    valid = perturb_image(ones, K, R, interpolation=cv2.INTER_NEAREST).image
+    border = rectify_image(valid, K, R, interpolation=cv2.INTER_NEAREST).image == 0
     out["border only"] = np.where(border[..., None], 0, image).astype(np.uint8)
     out["resample only"] = np.where(border[..., None], image, out["composed"]).astype(np.uint8)
-    tilted = warp(image, H_cam_level(K, R)).image
-    out["composed, fill"] = rectify_image(tilted, K, R, border="replicate").image
     return out, float(np.mean(border))
 
 
