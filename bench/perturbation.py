@@ -73,13 +73,14 @@ def run_set(root: Path, method: str, out: Path, det, threads: int) -> dict:
         image = read_image(fr.image_path)
         h, w = image.shape[:2]
         intr = intrinsics_from_calib(fr.calib_path, w, h)
-        detector = KittiBoxDetector(det, calib_camera_offset_m(fr.calib_path))
+        t_cam = calib_camera_offset_m(fr.calib_path)
+        detector = KittiBoxDetector(det, t_cam)
 
         t0 = time.perf_counter()
         att = source(fr.frame, image, intr)
         att_ms = (time.perf_counter() - t0) * 1e3
         invalid += att is not None and not att.valid
-        res = detect_frame(image, intr, detector, att)
+        res = detect_frame(image, intr, detector, att, t_cam_m=t_cam)
         times["attitude_ms"].append(att_ms)
         times["detect_ms"].append(res.time_ms["detect_ms"])
         times["rectify_ms"].append(res.time_ms["rectify_ms"])

@@ -80,24 +80,81 @@ def box_2d_from_corners(corners: np.ndarray, intr: Intrinsics, clip: bool = True
     return (float(left), float(top), float(right), float(bottom))
 
 
-def rotate_object(obj: KittiObject, R_new_old: np.ndarray, intr: Intrinsics | None = None) -> KittiObject:
-    """Express a labelled box in a frame rotated about the camera centre: ``X_new = R_new_old @ X_old``.
+def box_through_homography(
+    bbox: tuple, H: np.ndarray, width: int, height: int
+) -> tuple[tuple[float, float, float, float] | None, float]:
+    """Map a 2D box by a homography; the clipped box (or None) and the fraction of it inside the image.
 
-    The bottom centre moves as a point; ``rotation_y`` becomes the heading of the rotated length
-    axis about the new y axis; ``alpha`` follows; with ``intr`` the 2D box is recomputed from the
-    rotated corners (clipped to the image). The box stays upright in the new frame: KITTI labels
+    The result is the bounding box of the four mapped corners: for the small rotations of a tilted
+    camera it holds the pixels the box held (``geomono perturb`` moves its labels' boxes this way).
+
+    Parameters
+    ----------
+    bbox : (left, top, right, bottom) px.
+    H : (3, 3) float64, source pixels -> destination pixels.
+    width, height : the destination image's size, px.
+    """
+    left, top, right, bottom = bbox
+    corners = np.array([[left, top, 1.0], [right, top, 1.0], [right, bottom, 1.0], [left, bottom, 1.0]])
+    p = corners @ np.asarray(H, np.float64).T
+    uv = p[:, :2] / p[:, 2:3]
+    l, t = uv.min(axis=0)
+    r, b = uv.max(axis=0)
+    area = max(r - l, 1e-9) * max(b - t, 1e-9)
+    cl, ct = max(l, 0.0), max(t, 0.0)
+    cr, cb = min(r, width - 1.0), min(b, height - 1.0)
+    if cr <= cl or cb <= ct:
+        return None, 0.0
+    return (float(cl), float(ct), float(cr), float(cb)), float((cr - cl) * (cb - ct) / area)
+
+
+#: How :func:`rotate_object` moves a 2D box: its corners through the image's homography, or the
+#: bounding box of the rotated 3D box's projected corners.
+BOX_2D_RULES = ("pixels", "corners")
+
+
+def rotate_object(
+    obj: KittiObject,
+    R_new_old: np.ndarray,
+    intr: Intrinsics | None = None,
+    t_m: np.ndarray | None = None,
+    box_2d: str = "pixels",
+) -> KittiObject:
+    """Express a labelled box in a frame rotated about the image camera's centre.
+
+    A label point ``X`` becomes ``R (X + t) - t``: the rotation is about the centre of the camera
+    that took the image, ``t`` metres from the label frame (``geomono.kitti.camera_offset_m``; None:
+    the label frame's origin). ``rotation_y`` becomes the heading of the rotated length axis about
+    the new y axis and ``alpha`` follows. The box stays upright in the new frame: KITTI labels
     cannot carry the small tilt that a pitch or roll of a degree or two gives it.
+
+    With ``intr`` the 2D box follows the rotation, by one of :data:`BOX_2D_RULES`:
+
+    - ``"pixels"`` (default): the box's corners mapped by the image homography ``K R K^-1``, clipped
+      to the image; the box keeps holding the pixels it held. This keeps a detector's own 2D box
+      (its best 2D estimate) and is the rule by which ``geomono perturb`` moves the ground truth's boxes.
+    - ``"corners"``: the bounding box of the rotated 3D box's projected corners, so the 2D box
+      inherits every error of the 3D estimate.
+
+    Without ``intr``, or where the new box would leave the image, the 2D box is kept.
     ``DontCare`` entries keep their fields.
     """
+    if box_2d not in BOX_2D_RULES:
+        raise ValueError(f"box_2d must be one of {BOX_2D_RULES}, got {box_2d!r}")
     if obj.type == "DontCare":
         return obj
     R = np.asarray(R_new_old, dtype=np.float64)
-    loc = R @ np.asarray(obj.location, dtype=np.float64)
+    t = np.zeros(3) if t_m is None else np.asarray(t_m, dtype=np.float64)
+    loc = R @ (np.asarray(obj.location, dtype=np.float64) + t) - t
     ry = rotation_y_from_heading(R @ heading_vector(obj.rotation_y))
     bbox = obj.bbox
     if intr is not None:
-        corners = (R @ object_corners(obj).T).T
-        new_box = box_2d_from_corners(corners, intr)
+        if box_2d == "pixels":
+            w, h = intr.size or (math.inf, math.inf)
+            new_box, _ = box_through_homography(bbox, intr.K @ R @ np.linalg.inv(intr.K), w, h)
+        else:
+            corners = (R @ (object_corners(obj) + t).T).T - t
+            new_box = box_2d_from_corners(corners, intr)
         if new_box is not None:
             bbox = new_box
     return obj.with_(

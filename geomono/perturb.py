@@ -30,6 +30,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from geomono.boxes import box_through_homography
 from geomono.errors import CalibFormatError, ImageReadError, InputError
 from geomono.images import IMAGE_SUFFIXES, read_image
 from geomono.kitti import KittiObject, camera_offset_m, read_calib, read_labels, write_labels
@@ -81,28 +82,6 @@ def p2_from_calib(path: Path) -> np.ndarray:
     raise CalibFormatError(f"{path}: no P2 matrix (the images of image_2 need camera 2's calibration)")
 
 
-def warp_box(bbox: tuple, H: np.ndarray, width: int, height: int) -> tuple[tuple | None, float]:
-    """Map a 2D box by a homography; returns the clipped box (or None) and the fraction inside the image.
-
-    Parameters
-    ----------
-    bbox : (left, top, right, bottom) px.
-    H : (3, 3) float64, source pixels -> destination pixels.
-    """
-    left, top, right, bottom = bbox
-    corners = np.array([[left, top, 1.0], [right, top, 1.0], [right, bottom, 1.0], [left, bottom, 1.0]])
-    p = corners @ np.asarray(H, np.float64).T
-    uv = p[:, :2] / p[:, 2:3]
-    l, t = uv.min(axis=0)
-    r, b = uv.max(axis=0)
-    area = max(r - l, 1e-9) * max(b - t, 1e-9)
-    cl, ct = max(l, 0.0), max(t, 0.0)
-    cr, cb = min(r, width - 1.0), min(b, height - 1.0)
-    if cr <= cl or cb <= ct:
-        return None, 0.0
-    return (float(cl), float(ct), float(cr), float(cb)), float((cr - cl) * (cb - ct) / area)
-
-
 def perturb_labels(
     labels: list[KittiObject], P2: np.ndarray, R_cam_level: np.ndarray, width: int, height: int
 ) -> list[KittiObject]:
@@ -114,7 +93,7 @@ def perturb_labels(
     H = H_cam_level(K, R_cam_level)
     out = []
     for obj in labels:
-        box, inside = warp_box(obj.bbox, H, width, height)
+        box, inside = box_through_homography(obj.bbox, H, width, height)
         if box is None:
             continue
         if obj.type == "DontCare":

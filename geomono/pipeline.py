@@ -3,9 +3,11 @@
 Any detector that maps ``(image_bgr, Intrinsics)`` to KITTI boxes of a *level* camera plugs in
 (:class:`Detector`); geomono rectifies the image with ``H_level_cam = K R_cam_level^T K^-1``
 (``CONVENTIONS.md``), runs the detector on it, and rotates its boxes back into the camera frame with
-``X_cam = R_cam_level @ X_level`` (location rotated, ``rotation_y`` the heading of the rotated box,
-2D box from the projected geometry). This replaces MonoEF's feature transfer (Zhou et al., CVPR 2021,
-sec. 3.4) by an exact image warp: a pure rotation about the optical centre needs no depth.
+``X_cam = R_cam_level @ X_level`` about the image camera's centre (location rotated, ``rotation_y`` the
+heading of the rotated box, the detector's 2D box mapped by ``H_cam_level = K R_cam_level K^-1``, the
+projective map from the rectified image back to the camera's: :func:`geomono.boxes.rotate_object`).
+This replaces MonoEF's feature transfer (Zhou et al., CVPR 2021, sec. 3.4) by an exact image warp: a
+pure rotation about the optical centre needs no depth.
 """
 
 from __future__ import annotations
@@ -77,6 +79,7 @@ def detect_frame(
     detector: Detector,
     attitude: Attitude | AttitudeSource | None = None,
     border: str = DETECTOR_BORDER,
+    t_cam_m: np.ndarray | None = None,
 ) -> FrameResult:
     """Rectify one image with its attitude, detect, and rotate the boxes back.
 
@@ -89,6 +92,8 @@ def detect_frame(
         An invalid attitude leaves the image as it is (the detector sees the tilted image).
     border : fill of the rectified image's pixels with no source (:func:`geomono.rectify.warp`); by
         default the nearest edge pixel, which costs the detector less than black (``bench/rectify_loss.py``).
+    t_cam_m : the image camera's offset from the boxes' frame (``geomono.kitti.camera_offset_m`` of KITTI's
+        ``P2``); the boxes rotate back about that camera's centre. None: the boxes' frame is the camera's.
     """
     h, w = image_bgr.shape[:2]
     intr = intr if intr.size == (w, h) else intr.with_size(w, h)
@@ -109,7 +114,7 @@ def detect_frame(
     t0 = time.perf_counter()
     objects_level = list(detector(image_in, intr))
     times["detect_ms"] = (time.perf_counter() - t0) * 1e3
-    objects_cam = [rotate_object(o, R, intr) for o in objects_level] if rectified else objects_level
+    objects_cam = [rotate_object(o, R, intr, t_cam_m) for o in objects_level] if rectified else objects_level
     return FrameResult(attitude, R, rectified, objects_level, objects_cam, border_fraction, times)
 
 

@@ -110,7 +110,7 @@ def run(args: argparse.Namespace) -> int:
         intr = resolve_intrinsics(args, w, h, frame.calib_path)
         t_cam = camera_offset_m(args, frame.calib_path, intr)
         boxes = KittiBoxDetector(detector, t_cam, args.score_threshold)
-        result = detect_frame(image, intr, boxes, attitude_for(frame.frame, image, intr))
+        result = detect_frame(image, intr, boxes, attitude_for(frame.frame, image, intr), t_cam_m=t_cam)
         objects = result.objects_cam if args.frame == "cam" else result.objects_level
         write_labels(out / f"{frame.frame}.txt", objects)
         if viz is not None:

@@ -21,7 +21,7 @@ import math
 import cv2
 import numpy as np
 
-from geomono.boxes import alpha_from_rotation_y, heading_vector, rotation_y_from_heading, wrap_angle
+from geomono.boxes import alpha_from_rotation_y, rotate_object, wrap_angle
 from geomono.kitti import KittiObject
 from geomono.synth.render import View, object_silhouette
 from geomono.synth.scene import Group, SceneObject
@@ -51,18 +51,10 @@ def transform_point(X: np.ndarray, R_new_old: np.ndarray, t_m: np.ndarray) -> np
 def transform_object(obj: KittiObject, R_new_old: np.ndarray, t_m: np.ndarray) -> KittiObject:
     """The 3D fields of a label in the rotated frame (location, rotation_y, alpha); 2D fields kept.
 
-    ``rotation_y`` becomes the heading of the rotated length axis about the new y axis (the box
-    stays upright in the new frame, as a KITTI label must). ``DontCare`` entries are returned as they are.
+    :func:`geomono.boxes.rotate_object` about camera 2's centre, without a 2D box rule: the box
+    stays upright in the new frame, as a KITTI label must. ``DontCare`` entries are returned as they are.
     """
-    if obj.type == "DontCare":
-        return obj
-    loc = transform_point(np.asarray(obj.location, np.float64), R_new_old, t_m)
-    ry = float(wrap_angle(rotation_y_from_heading(R_new_old @ heading_vector(obj.rotation_y))))
-    return obj.with_(
-        location=tuple(float(v) for v in loc),
-        rotation_y=ry,
-        alpha=alpha_from_rotation_y(ry, loc[0], loc[2]),
-    )
+    return rotate_object(obj, R_new_old, t_m=t_m)
 
 
 def _mask_count(faces: list, box: tuple, scale: float) -> tuple[np.ndarray, int]:

@@ -40,6 +40,33 @@ def test_rotate_object_round_trip():
     assert obj.bbox[1] - there.bbox[1] == pytest.approx(721.5 * math.radians(1.2), abs=3.0)
 
 
+def test_rotate_object_2d_box_rules_and_camera_offset():
+    obj = parse_label_line("Car 0.00 0 -1.58 587.01 173.33 614.12 200.12 1.65 1.67 3.64 -0.65 1.71 46.70 -1.59")
+    intr = Intrinsics(721.5, 721.5, 609.6, 172.9, 1242, 375)
+    R = R_cam_level_from_angles(math.radians(1.2), math.radians(-0.8))
+    # The identity keeps a detector's own 2D box under the default rule; projecting the 3D corners replaces it.
+    assert boxes.rotate_object(obj, np.eye(3), intr).bbox == pytest.approx(obj.bbox, abs=1e-9)
+    projected = boxes.box_2d_from_corners(boxes.object_corners(obj), intr)
+    assert boxes.rotate_object(obj, np.eye(3), intr, box_2d="corners").bbox == pytest.approx(projected, abs=1e-9)
+    assert np.abs(np.subtract(projected, obj.bbox)).max() > 0.5  # the two rules differ on this label
+    # "pixels": the corners through K R K^-1, as geomono perturb moves a label's box.
+    H = intr.K @ R @ np.linalg.inv(intr.K)
+    moved, inside = boxes.box_through_homography(obj.bbox, H, 1242, 375)
+    assert inside == pytest.approx(1.0)
+    assert boxes.rotate_object(obj, R, intr).bbox == pytest.approx(moved, abs=1e-9)
+    # A 1.2 deg roll-and-pitch grows the box by its corners' rotation, not more than a few px.
+    assert 0.0 < (moved[3] - moved[1]) - (obj.bbox[3] - obj.bbox[1]) < 3.0
+    # The rotation is about the image camera's centre, t from the label frame: that centre stays put.
+    t = np.array([0.06, -0.0003, 0.0027])
+    at_centre = obj.with_(location=tuple(-t))
+    assert boxes.rotate_object(at_centre, R, t_m=t).location == pytest.approx(tuple(-t), abs=1e-12)
+    there = boxes.rotate_object(obj, R, intr, t)
+    np.testing.assert_allclose(there.location, R @ (np.array(obj.location) + t) - t, atol=1e-12)
+    np.testing.assert_allclose(boxes.rotate_object(there, R.T, intr, t).location, obj.location, atol=1e-9)
+    with pytest.raises(ValueError, match="box_2d"):
+        boxes.rotate_object(obj, R, intr, box_2d="mapped")
+
+
 def test_projected_boxes_frame_real_2d_boxes(kitti_object_root):
     from geomono.kitti import intrinsics_from_calib
 

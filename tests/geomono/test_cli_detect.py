@@ -143,7 +143,7 @@ def tilted_root(tmp_path_factory):
 
 def test_detect_with_true_attitude_rotates_level_boxes_back(cli, tilted_root, tmp_path):
     from geomono.boxes import rotate_object
-    from geomono.kitti import intrinsics_from_calib, read_attitude_csv
+    from geomono.kitti import calib_camera_offset_m, intrinsics_from_calib, read_attitude_csv
     from geomono.rotation import R_cam_level_from_angles
 
     for frame in ("level", "cam"):
@@ -153,13 +153,15 @@ def test_detect_with_true_attitude_rotates_level_boxes_back(cli, tilted_root, tm
     n = 0
     for stem, (pitch, roll) in truth.items():
         R = R_cam_level_from_angles(pitch, roll)
-        intr = intrinsics_from_calib(tilted_root / "calib" / f"{stem}.txt", 1242, 375)
+        calib = tilted_root / "calib" / f"{stem}.txt"
+        intr = intrinsics_from_calib(calib, 1242, 375)
         level = read_labels(tmp_path / "level" / f"{stem}.txt", require_score=True)
         cam = read_labels(tmp_path / "cam" / f"{stem}.txt", require_score=True)
         assert len(level) == len(cam)
         for a, b in zip(level, cam):
-            expected = rotate_object(a, R, intr)
+            expected = rotate_object(a, R, intr, calib_camera_offset_m(calib))
             assert b.location == pytest.approx(expected.location, abs=0.011)  # labels carry 2 decimals
+            assert b.bbox == pytest.approx(expected.bbox, abs=0.011)
             n += 1
     assert n > 0, "the detector found nothing: the rotation was not exercised"
 

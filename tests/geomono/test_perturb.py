@@ -4,10 +4,11 @@ import shutil
 import numpy as np
 import pytest
 
+from geomono.boxes import box_through_homography
 from geomono.errors import CalibFormatError, ImageReadError, InputError
 from geomono.images import read_image
 from geomono.kitti import KittiObject, read_calib, read_labels
-from geomono.perturb import p2_from_calib, perturb_labels, perturb_root, warp_box
+from geomono.perturb import p2_from_calib, perturb_labels, perturb_root
 from geomono.rectify import rectify_image
 from geomono.rotation import R_cam_level_from_angles
 from geomono.synth.labels import transform_object
@@ -106,7 +107,7 @@ def test_label_transform_inverse_and_box_warp():
     back = transform_object(moved, R.T, t)
     np.testing.assert_allclose(back.location, obj.location, atol=1e-9)
     # A box mapped by the identity stays; one mapped out of the image is dropped.
-    assert warp_box(obj.bbox, np.eye(3), 1242, 375) == (obj.bbox, 1.0)
+    assert box_through_homography(obj.bbox, np.eye(3), 1242, 375) == (obj.bbox, 1.0)
     far = obj.with_(bbox=(1300.0, 10.0, 1400.0, 50.0))
     assert perturb_labels([far], P2, R, 1242, 375) == []
     half = obj.with_(bbox=(-50.0, 150.0, 50.0, 200.0))

@@ -89,6 +89,15 @@ def test_rotate_back_matches_label_transform():
     expected = [rotate_object(o, res.R_cam_level, INTR) for o in objs]
     assert res.objects_cam == expected
     assert all(a.location != b.location for a, b in zip(res.objects_cam, objs))
+    # About camera 2's centre when its offset is given; a level attitude changes no field at all,
+    # the detector's 2D boxes included (so the camera frame scores a level camera as the level frame does).
+    t = np.array([0.06, 0.0, 0.003])
+    res_t = detect_frame(blank, INTR, oracle, Attitude(pitch_rad=p, roll_rad=r, valid=True), t_cam_m=t)
+    assert res_t.objects_cam == [rotate_object(o, res.R_cam_level, INTR, t) for o in objs]
+    level = detect_frame(blank, INTR, oracle, Attitude(pitch_rad=0.0, roll_rad=0.0, valid=True), t_cam_m=t)
+    assert level.rectified
+    for a, b in zip(level.objects_cam, objs):
+        assert a.bbox == pytest.approx(b.bbox, abs=1e-9) and a.location == pytest.approx(b.location, abs=1e-12)
 
 
 def test_ground_frame_helpers():
