@@ -1,0 +1,81 @@
+"""How exact are the 2D boxes that ``geomono perturb`` gives the moved labels? Against rendered silhouettes.
+
+``perturb`` moves a label's 2D box to the box of its four corners warped by ``K R K^-1``: an upper bound of
+where the object's pixels went. A synthetic root made with ``--sigma-deg > 0`` holds the truth for the same
+move: ``label_level`` has each object's box as the level camera sees it, ``label_2`` the box of its silhouette
+rendered in the tilted camera. This script moves every untruncated car of ``label_level`` with
+:func:`geomono.perturb.perturb_labels` and compares its box with ``label_2``'s; the projected rotated 3D box
+(:func:`geomono.boxes.rotate_object` with ``box_2d="corners"``) is shown beside it.
+
+    python -m geomono synth --out /tmp/boxcheck --frames 300 --seed 777 --sigma-deg 1
+    python bench/perturb_boxes.py --data /tmp/boxcheck
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from geomono.boxes import rotate_object  # noqa: E402
+from geomono.kitti import calib_camera_offset_m, intrinsics_from_calib, read_attitude_csv, read_labels  # noqa: E402
+from geomono.perturb import p2_from_calib, perturb_labels  # noqa: E402
+from geomono.rotation import R_cam_level_from_angles  # noqa: E402
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--data", required=True, type=Path, help="a geomono synth root made with --sigma-deg > 0")
+    p.add_argument("--width", type=int, default=1242)
+    p.add_argument("--height", type=int, default=375)
+    args = p.parse_args(argv)
+
+    attitude = read_attitude_csv(args.data / "attitude.csv")
+    rows = []
+    for stem, (pitch, roll) in sorted(attitude.items()):
+        level = read_labels(args.data / "label_level" / f"{stem}.txt")
+        cam = read_labels(args.data / "label_2" / f"{stem}.txt")
+        calib = args.data / "calib" / f"{stem}.txt"
+        P2 = p2_from_calib(calib)
+        intr = intrinsics_from_calib(calib, args.width, args.height)
+        t = calib_camera_offset_m(calib)
+        R = R_cam_level_from_angles(pitch, roll)
+        for a, truth in zip(level, cam):
+            if a.type != "Car" or truth.type != "Car" or a.truncated > 0.01 or truth.truncated > 0.01:
+                continue
+            moved = perturb_labels([a], P2, R, args.width, args.height)
+            if not moved:
+                continue
+            boxes = {
+                "warped 2D box (perturb)": np.array(moved[0].bbox),
+                "projected rotated 3D box": np.array(rotate_object(a, R, intr, t, box_2d="corners").bbox),
+            }
+            tb = np.array(truth.bbox)
+            rec = {"roll_deg": abs(math.degrees(roll))}
+            for name, b in boxes.items():
+                rec[name] = ((b[3] - b[1]) - (tb[3] - tb[1]), float(np.abs(b - tb).max()))
+            rows.append(rec)
+    if not rows:
+        print("no untruncated cars with a tilted truth: make the root with --sigma-deg > 0", file=sys.stderr)
+        return 1
+    print(f"{len(rows)} untruncated cars of {len(attitude)} frames in {args.data}")
+    print(f"{'rule':<26}{'height err mean':>16}{'median':>8}{'p90':>8}{'|roll|>1 mean':>15}{'max side med':>14}  px")
+    big = np.array([r["roll_deg"] > 1.0 for r in rows])
+    for name in ("warped 2D box (perturb)", "projected rotated 3D box"):
+        dh = np.array([r[name][0] for r in rows])
+        side = np.array([r[name][1] for r in rows])
+        print(
+            f"{name:<26}{dh.mean():+16.3f}{np.median(dh):+8.3f}{np.percentile(dh, 90):+8.3f}"
+            f"{dh[big].mean() if big.any() else math.nan:+15.3f}{np.median(side):14.3f}"
+        )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
