@@ -6,6 +6,8 @@ the ground truth is the applied rotation (a KITTI camera is level to within its 
 The held-out frames (000012-000014, never seen in training) and the training frames (000000-000011)
 are reported separately. YUD: the 51 images of the training split, converted by
 :func:`geomono.compare.write_yud_root`. Synthetic: any ground-truth folder given with ``--synth``.
+After each folder's table: whether the fusion beats its better input, and as a diagnostic the best
+weighted mean of the two with one fixed weight, the weight chosen with the truth (:func:`best_constant_weight`).
 
     nice -n 10 python bench/compare.py --work /tmp/compare-bench --per-frame 20
 """
@@ -140,6 +142,30 @@ def calibration_check(report) -> dict:
     return out
 
 
+def best_constant_weight(report, angle: str) -> dict:
+    """The weighted mean ``(1 - w) classical + w learned`` with the lowest median |error|, ``w`` picked with the truth.
+
+    A diagnostic, not a method: it bounds what any fusion with one fixed weight can reach on this folder
+    (the Kalman fusion's weights vary per frame with the calibrated stds). Also the two methods'
+    error correlation: correlated errors leave a weighted mean little to gain.
+    Frames where either method has no estimate of ``angle`` are left out.
+    """
+
+    def err(r):
+        e = getattr(r, f"{angle}_err_rad")
+        return math.nan if (e is None or not r.attitude.valid) else e
+
+    c = np.array([err(r) for r in report.results["classical"]], dtype=np.float64)
+    ln = np.array([err(r) for r in report.results["learned"]], dtype=np.float64)
+    ok = np.isfinite(c) & np.isfinite(ln)
+    c, ln = np.degrees(c[ok]), np.degrees(ln[ok])
+    weights = np.linspace(0.0, 1.0, 101)
+    medians = np.array([np.median(np.abs((1.0 - w) * c + w * ln)) for w in weights])
+    k = int(np.argmin(medians))
+    corr = float(np.corrcoef(c, ln)[0, 1]) if len(c) > 2 else math.nan
+    return {"weight_learned": float(weights[k]), "median_abs_err_deg": float(medians[k]), "error_correlation": corr}
+
+
 def main() -> int:
     """Build the folders, run the comparison on each, print tables, write JSON and plots under --work."""
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
@@ -195,9 +221,13 @@ def main() -> int:
         for a in ("pitch", "roll"):
             fused = doc["methods"]["fused"][f"{a}_median_abs_err_deg"]
             other = doc["methods"][best[a]][f"{a}_median_abs_err_deg"]
+            bound = best_constant_weight(report, a)
+            summary.setdefault(name + "_best_constant_weight", {})[a] = bound
             print(
                 f"  {a}: fused median {fused:.3f} deg vs best input ({best[a]}) {other:.3f} deg -> "
-                f"{'fusion better' if fused < other else 'fusion NOT better'}"
+                f"{'fusion better' if fused < other else 'fusion NOT better'}; best fixed weight on learned, "
+                f"chosen with the truth: {bound['weight_learned']:.2f} -> {bound['median_abs_err_deg']:.3f} deg "
+                f"(error correlation {bound['error_correlation']:+.2f})"
             )
     (args.work / "summary.json").write_text(json.dumps(summary, indent=1, allow_nan=False))
     return 0
