@@ -65,6 +65,11 @@ def test_rotate_object_2d_box_rules_and_camera_offset():
     np.testing.assert_allclose(boxes.rotate_object(there, R.T, intr, t).location, obj.location, atol=1e-9)
     with pytest.raises(ValueError, match="box_2d"):
         boxes.rotate_object(obj, R, intr, box_2d="mapped")
+    # Intrinsics without an image size: the mapped box is not clipped.
+    sizeless = Intrinsics(721.5, 721.5, 609.6, 172.9)
+    edge = obj.with_(bbox=(1230.0, 170.0, 1241.0, 200.0))
+    right = boxes.rotate_object(edge, R_cam_level_from_angles(0.0, math.radians(-2.0)), sizeless).bbox
+    assert right[2] > 1241.0
 
 
 def test_projected_boxes_frame_real_2d_boxes(kitti_object_root):
