@@ -55,10 +55,9 @@ def run_set(root: Path, method: str, out: Path, det, threads: int) -> dict:
         # A real KITTI root: its own attitude is unknown; KITTI's camera is level to within its mounting.
         method = "none"
     if method == "classical-fast":
-        from geomono.attitude import AttitudeConfig, estimate_attitude
+        from geomono.attitude import AttitudeConfig
 
-        fast = AttitudeConfig.fast()
-        source = lambda frame, image, intr: estimate_attitude(image, intr, fast)  # noqa: E731
+        source = attitude_source("classical", [root], AttitudeConfig.fast())  # detect --attitude classical --fast
     else:
         source = attitude_source(method, [root])
     for sub in ("cam", "level"):

@@ -119,11 +119,13 @@ def learned_estimator(flag: str, weights: str | Path | None = None):
     return load_default_estimator(weights)
 
 
-def attitude_source(method: str, roots: list[Path] | None = None):
+def attitude_source(method: str, roots: list[Path] | None = None, config=None):
     """Per-frame attitude for ``--attitude none|classical|learned|gt``: ``(frame, image, intr) -> Attitude | None``.
 
-    ``gt`` reads ``attitude.csv`` of each KITTI root in ``roots`` (what ``synth`` and ``perturb`` write);
-    ``learned`` loads the shipped regressor of ``detector.attitude_net`` (torch, imported here, lazily).
+    ``classical`` runs :func:`geomono.attitude.estimate_attitude` with ``config`` (an ``AttitudeConfig``;
+    None: the default, accurate path); ``gt`` reads ``attitude.csv`` of each KITTI root in ``roots`` (what
+    ``synth`` and ``perturb`` write); ``learned`` loads the shipped regressor of ``detector.attitude_net``
+    (torch, imported here, lazily).
 
     Raises
     ------
@@ -137,7 +139,7 @@ def attitude_source(method: str, roots: list[Path] | None = None):
     if method == "classical":
         from geomono.attitude import estimate_attitude
 
-        return lambda frame, image, intr: estimate_attitude(image, intr)
+        return lambda frame, image, intr: estimate_attitude(image, intr, config)
     if method == "learned":
         estimator = learned_estimator("--attitude learned")
         return lambda frame, image, intr: estimator.estimate(image, intr)

@@ -44,6 +44,12 @@ def add_parser(subparsers) -> None:
         "gt (attitude.csv of a KITTI root)",
     )
     p.add_argument(
+        "--fast",
+        action="store_true",
+        help="with --attitude classical: the estimator's fast path (FLD at half resolution, refined at full), "
+        "about a third of the default's time (geomono attitude --fast)",
+    )
+    p.add_argument(
         "--frame",
         default="cam",
         choices=("cam", "level"),
@@ -86,7 +92,16 @@ def run(args: argparse.Namespace) -> int:
     roots = sorted({fr.root for fr in frames if fr.root is not None})
     if args.attitude == "gt" and not roots:
         raise InputError("--attitude gt needs KITTI roots with attitude.csv as INPUT")
-    attitude_for = attitude_source(args.attitude, roots)
+    if args.fast and args.attitude != "classical":
+        raise InputError(
+            f"--fast is the classical estimator's fast path: it needs --attitude classical, not {args.attitude}"
+        )
+    config = None
+    if args.fast:
+        from geomono.attitude import AttitudeConfig
+
+        config = AttitudeConfig.fast()
+    attitude_for = attitude_source(args.attitude, roots, config)
 
     import torch
     from tqdm import tqdm

@@ -171,3 +171,36 @@ def test_detect_with_classical_and_learned_attitude(cli, tilted_root, tmp_path):
         res = cli("detect", tilted_root, "--attitude", method, "--out", tmp_path / method)
         assert res.returncode == 0, res.stderr
         assert sorted(p.name for p in (tmp_path / method).glob("*.txt")) == ["000000.txt", "000001.txt"]
+
+
+def test_detect_fast_uses_the_classical_fast_path(cli, tilted_root, tmp_path):
+    from geomono.attitude import AttitudeConfig, estimate_attitude
+    from geomono.boxes import rotate_object
+    from geomono.images import read_image
+    from geomono.kitti import calib_camera_offset_m, intrinsics_from_calib
+
+    res = cli("detect", tilted_root, "--attitude", "none", "--fast", "--out", tmp_path / "x")
+    assert res.returncode == 1 and "--attitude classical" in res.stderr and len(res.stderr.strip().splitlines()) == 1
+    for frame in ("level", "cam"):
+        res = cli(
+            "detect", tilted_root, "--attitude", "classical", "--fast", "--frame", frame, "--out", tmp_path / frame
+        )
+        assert res.returncode == 0, res.stderr
+    fits = {"fast": [], "default": []}
+    for stem in ("000000", "000001"):
+        image = read_image(tilted_root / "image_2" / f"{stem}.png")
+        calib = tilted_root / "calib" / f"{stem}.txt"
+        intr = intrinsics_from_calib(calib, image.shape[1], image.shape[0])
+        level = read_labels(tmp_path / "level" / f"{stem}.txt", require_score=True)
+        cam = read_labels(tmp_path / "cam" / f"{stem}.txt", require_score=True)
+        for name, cfg in (("fast", AttitudeConfig.fast()), ("default", AttitudeConfig())):
+            R = estimate_attitude(image, intr, cfg).R_cam_level
+            for a, b in zip(level, cam):
+                expected = rotate_object(a, R, intr, calib_camera_offset_m(calib))
+                err = max(
+                    np.abs(np.subtract(b.bbox, expected.bbox)).max(),
+                    np.abs(np.subtract(b.location, expected.location)).max(),
+                )
+                fits[name].append(err)
+    assert fits["fast"] and max(fits["fast"]) <= 0.011  # labels carry 2 decimals
+    assert max(fits["default"]) > 0.011  # the default estimate would have rotated the boxes differently
