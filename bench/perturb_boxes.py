@@ -24,7 +24,8 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from geomono.boxes import rotate_object  # noqa: E402
-from geomono.kitti import calib_camera_offset_m, intrinsics_from_calib, read_attitude_csv, read_labels  # noqa: E402
+from geomono.camera import Intrinsics  # noqa: E402
+from geomono.kitti import camera_offset_m, read_attitude_csv, read_labels  # noqa: E402
 from geomono.perturb import p2_from_calib, perturb_labels  # noqa: E402
 from geomono.rotation import R_cam_level_from_angles  # noqa: E402
 
@@ -43,8 +44,8 @@ def main(argv=None) -> int:
         cam = read_labels(args.data / "label_2" / f"{stem}.txt")
         calib = args.data / "calib" / f"{stem}.txt"
         P2 = p2_from_calib(calib)
-        intr = intrinsics_from_calib(calib, args.width, args.height)
-        t = calib_camera_offset_m(calib)
+        intr = Intrinsics.from_P(P2, args.width, args.height)
+        t = camera_offset_m(P2)
         R = R_cam_level_from_angles(pitch, roll)
         for a, truth in zip(level, cam):
             if a.type != "Car" or truth.type != "Car" or a.truncated > 0.01 or truth.truncated > 0.01:

@@ -24,8 +24,6 @@ Prints Car AP3D R40 at IoU 0.7 and 0.5 (E/M/H) and AP2D@0.7 moderate per variant
 from __future__ import annotations
 
 import argparse
-import csv
-import math
 import shutil
 import sys
 import tempfile
@@ -42,21 +40,12 @@ sys.path.insert(0, str(REPO))
 from detector.infer import Detector  # noqa: E402
 from geomono.images import read_image  # noqa: E402
 from geomono.inputs import expand_inputs  # noqa: E402
-from geomono.kitti import calib_camera_offset_m, intrinsics_from_calib, write_labels  # noqa: E402
+from geomono.kitti import calib_camera_offset_m, intrinsics_from_calib, read_attitude_csv, write_labels  # noqa: E402
 from geomono.metrics.kitti_ap import evaluate_folders  # noqa: E402
 from geomono.rectify import DETECTOR_BORDER, perturb_image, rectify_image  # noqa: E402
 from geomono.rotation import R_cam_level_from_angles  # noqa: E402
 
 VARIANTS = ("original", "composed", "border only", "resample only", "composed, fill", "composed, cubic")
-
-
-def read_angles(path: Path) -> dict[str, tuple[float, float]]:
-    """``attitude.csv`` of a perturbed root -> {frame: (pitch_rad, roll_rad)}."""
-    with open(path) as f:
-        return {
-            r["frame"]: (math.radians(float(r["pitch_deg"])), math.radians(float(r["roll_deg"])))
-            for r in csv.DictReader(f)
-        }
 
 
 def variants(image: np.ndarray, K: np.ndarray, pitch: float, roll: float) -> tuple[dict[str, np.ndarray], float]:
@@ -88,7 +77,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
     det = Detector.from_weights(args.weights, flip_test=not args.no_flip_test)
-    angles = read_angles(args.perturbed / "attitude.csv")
+    angles = read_attitude_csv(args.perturbed / "attitude.csv")
     frames = [fr for fr in expand_inputs([args.data]) if fr.calib_path is not None and fr.frame in angles]
     frames = frames[: args.limit] if args.limit else frames
     work = Path(tempfile.mkdtemp(prefix="rectify_loss_"))

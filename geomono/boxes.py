@@ -12,6 +12,7 @@ import numpy as np
 
 from geomono.camera import Intrinsics
 from geomono.kitti import KittiObject
+from geomono.rotation import H_cam_level
 
 
 def wrap_angle(angle_rad: float | np.ndarray) -> float | np.ndarray:
@@ -108,6 +109,15 @@ def box_through_homography(
     return (float(cl), float(ct), float(cr), float(cb)), float((cr - cl) * (cb - ct) / area)
 
 
+def transform_point(X: np.ndarray, R_new_old: np.ndarray, t_m: np.ndarray) -> np.ndarray:
+    """A point under a rotation about the image camera's centre, ``t_m`` from the label frame: ``R (X + t) - t``.
+
+    ``X``: (3,) or (N, 3) metres.
+    """
+    X = np.asarray(X, np.float64)
+    return (R_new_old @ (X + t_m).T).T - t_m if X.ndim == 2 else R_new_old @ (X + t_m) - t_m
+
+
 #: How :func:`rotate_object` moves a 2D box: its corners through the image's homography, or the
 #: bounding box of the rotated 3D box's projected corners.
 BOX_2D_RULES = ("pixels", "corners")
@@ -145,16 +155,15 @@ def rotate_object(
         return obj
     R = np.asarray(R_new_old, dtype=np.float64)
     t = np.zeros(3) if t_m is None else np.asarray(t_m, dtype=np.float64)
-    loc = R @ (np.asarray(obj.location, dtype=np.float64) + t) - t
+    loc = transform_point(obj.location, R, t)
     ry = rotation_y_from_heading(R @ heading_vector(obj.rotation_y))
     bbox = obj.bbox
     if intr is not None:
         if box_2d == "pixels":
             w, h = intr.size or (math.inf, math.inf)
-            new_box, _ = box_through_homography(bbox, intr.K @ R @ np.linalg.inv(intr.K), w, h)
+            new_box, _ = box_through_homography(bbox, H_cam_level(intr.K, R), w, h)
         else:
-            corners = (R @ (object_corners(obj) + t).T).T - t
-            new_box = box_2d_from_corners(corners, intr)
+            new_box = box_2d_from_corners(transform_point(object_corners(obj), R, t), intr)
         if new_box is not None:
             bbox = new_box
     return obj.with_(

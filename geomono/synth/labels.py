@@ -42,12 +42,6 @@ def occlusion_level(visible_fraction: float) -> int:
     return 2
 
 
-def transform_point(X: np.ndarray, R_new_old: np.ndarray, t_m: np.ndarray) -> np.ndarray:
-    """A point under the rig rotation about camera 2's centre: ``R (X + t) - t``; (3,) or (N, 3)."""
-    X = np.asarray(X, np.float64)
-    return (R_new_old @ (X + t_m).T).T - t_m if X.ndim == 2 else R_new_old @ (X + t_m) - t_m
-
-
 def transform_object(obj: KittiObject, R_new_old: np.ndarray, t_m: np.ndarray) -> KittiObject:
     """The 3D fields of a label in the rotated frame (location, rotation_y, alpha); 2D fields kept.
 

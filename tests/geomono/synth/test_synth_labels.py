@@ -4,9 +4,10 @@ import numpy as np
 import pytest
 from helpers_synth import CAM, car, render_objects, view
 
+from geomono.boxes import transform_point
 from geomono.kitti import KittiObject
 from geomono.rotation import R_cam_level_from_angles
-from geomono.synth.labels import VISIBLE_FULL, VISIBLE_PARTLY, occlusion_level, transform_object, transform_point
+from geomono.synth.labels import VISIBLE_FULL, VISIBLE_PARTLY, occlusion_level, transform_object
 
 
 def test_occlusion_levels_from_visible_fraction():
