@@ -342,6 +342,37 @@ def plot(yud_res, kitti_res, path: str) -> None:
     plt.close(fig)
 
 
+def seed_spread(make_methods, args, data: Path, yud_res: dict, kitti_res: dict) -> dict:
+    """Table (5): tables (1) and (2) again with other RANSAC seeds (same images and warps); mean, min, max."""
+    seeds = [int(s) for s in args.estimator_seeds.split(",") if s.strip()]
+    keys = (
+        ("YUD AUC %", "yud", "auc", 100.0),
+        ("YUD pitch", "yud", "median_pitch_err_deg", 1.0),
+        ("YUD roll", "yud", "median_roll_err_deg", 1.0),
+        ("KITTI pitch", "kitti", "pitch_median_deg", 1.0),
+        ("KITTI roll", "kitti", "roll_median_deg", 1.0),
+    )
+
+    def row(y: dict, k: dict) -> dict:
+        return {m: [scale * (y if src == "yud" else k)[m][key] for _, src, key, scale in keys] for m in y}
+
+    runs = [row(yud_res, kitti_res)]
+    for seed in seeds:
+        methods = make_methods(seed)
+        y = bench_yud(methods, data / "yud")
+        k, _ = bench_kitti(methods, data / "kitti_object" / "training", args.draws, args.sigma_deg, args.seed)
+        runs.append(row(y, k))
+    print(f"\n(5) spread over RANSAC seeds (the main run's, then {', '.join(map(str, seeds))}): mean [min, max]")
+    print(f"{'method':<20}" + "".join(f"{name:>22}" for name, *_ in keys))
+    out = {}
+    for m in runs[0]:
+        vals = np.array([r[m] for r in runs])  # (seeds, keys)
+        out[m] = {name: vals[:, j].tolist() for j, (name, *_) in enumerate(keys)}
+        cells = [f"{v.mean():.3f} [{v.min():.3f}, {v.max():.3f}]" for v in vals.T]
+        print(f"{m:<20}" + "".join(f"{c:>22}" for c in cells))
+    return out
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", default=str(Path(__file__).resolve().parents[2] / "shared" / "data"))
@@ -357,6 +388,12 @@ def main(argv=None) -> int:
     ap.add_argument("--stages", action="store_true", help="with --time-only: time each stage of the pipeline")
     ap.add_argument("--detector", default=None, help="override AttitudeConfig.detector")
     ap.add_argument("--downscale", type=float, default=None, help="override AttitudeConfig.downscale")
+    ap.add_argument(
+        "--estimator-seeds",
+        default="",
+        help="comma-separated extra RANSAC seeds (geomono's config seed, the peer's seed): table (5), the spread of "
+        "tables (1) and (2) over these seeds and the main run's",
+    )
     args = ap.parse_args(argv)
     data = Path(args.data)
     kw = {}
@@ -368,11 +405,18 @@ def main(argv=None) -> int:
         import cv2
 
         cv2.setNumThreads(args.threads)
-    methods = [Ours(AttitudeConfig(**kw), "geomono default")]
-    if not args.no_fast:
-        methods.append(Ours(AttitudeConfig.fast(**kw), "geomono fast"))
-    if not args.no_peer:
-        methods.append(Peer(seed=args.seed))
+
+    def make_methods(seed: int | None) -> list:
+        """The methods compared; ``seed`` replaces the estimators' own seeds (None: geomono 0, peer --seed)."""
+        skw = kw if seed is None else {**kw, "seed": seed}
+        out = [Ours(AttitudeConfig(**skw), "geomono default")]
+        if not args.no_fast:
+            out.append(Ours(AttitudeConfig.fast(**skw), "geomono fast"))
+        if not args.no_peer:
+            out.append(Peer(seed=args.seed if seed is None else seed))
+        return out
+
+    methods = make_methods(None)
 
     def print_times(time_res, time_720):
         print(f"{'method':<24} {'median':>9} {'min':>9}   (ms per frame)")
@@ -426,6 +470,9 @@ def main(argv=None) -> int:
         )
     print("\n(3) time per KITTI frame (native 1242x375, after warm-up, one process)")
     print_times(time_res, time_720)
+    spread = None
+    if args.estimator_seeds:
+        spread = seed_spread(make_methods, args, data, yud_res, kitti_res)
     print(f"load average at the end {os.getloadavg()[0]:.2f} {os.getloadavg()[1]:.2f} {os.getloadavg()[2]:.2f}")
     if args.plot:
         plot(yud_res, kitti_res, args.plot)
@@ -438,6 +485,7 @@ def main(argv=None) -> int:
                     "time_ms": time_res,
                     "time_720p_ms": time_720,
                     "config": str(methods[0].config),
+                    "seed_spread": spread,
                 }
             )
         )

@@ -130,6 +130,12 @@ class AttitudeConfig:
         Hypotheses at most and at least (the adaptive stop lies between).
     ransac_segments : int or None
         Draw and score hypotheses on this many of the longest segments only (None: all).
+    ransac_preview : int or None
+        Preemptive scoring (Nister, ICCV 2003): score each batch of hypotheses on this many of the
+        longest segments first and only the best ``ransac_preview_keep`` of the batch on all segments
+        (None: every hypothesis on all). Makes more hypotheses affordable (BENCHMARKS.md).
+    ransac_preview_keep : float
+        Fraction of each batch kept after the preview, in (0, 1].
     seed : int
         Seed of the RANSAC sampling (same image + seed -> same result).
     inlier_px : float
@@ -168,6 +174,8 @@ class AttitudeConfig:
     ransac_iterations: int = 512
     ransac_min_iterations: int = 512
     ransac_segments: int | None = None
+    ransac_preview: int | None = None
+    ransac_preview_keep: float = 0.125
     seed: int = 0
     inlier_px: float = 2.0
     min_vp_inliers: int = 6
@@ -189,14 +197,24 @@ class AttitudeConfig:
 
     @classmethod
     def fast(cls, **overrides) -> AttitudeConfig:
-        """The fast path: FLD at half resolution, segments refined at full resolution (BENCHMARKS.md)."""
-        return cls(**{"detector": "fld", "downscale": 0.5, "refine": True, **overrides})
+        """The fast path: FLD at half resolution, segments refined at full resolution (BENCHMARKS.md).
+
+        1024 RANSAC hypotheses with a 64-segment preview: as fast as 512 scored on every segment, and
+        less dependent on the seed.
+        """
+        fast = {"detector": "fld", "downscale": 0.5, "refine": True}
+        fast |= {"ransac_iterations": 1024, "ransac_min_iterations": 1024, "ransac_preview": 64}
+        return cls(**{**fast, **overrides})
 
     def __post_init__(self) -> None:
         if self.detector not in ("lsd", "fld"):
             raise ValueError(f"AttitudeConfig: detector must be 'lsd' or 'fld', got {self.detector!r}")
         if not (0.0 < self.downscale <= 1.0):
             raise ValueError(f"AttitudeConfig: downscale must be in (0, 1], got {self.downscale}")
+        if self.ransac_preview is not None and self.ransac_preview < 3:
+            raise ValueError(f"AttitudeConfig: ransac_preview must be None or >= 3, got {self.ransac_preview}")
+        if not (0.0 < self.ransac_preview_keep <= 1.0):
+            raise ValueError(f"AttitudeConfig: ransac_preview_keep must be in (0, 1], got {self.ransac_preview_keep}")
         for name in ("roll_prior_std_deg", "pitch_prior_std_deg"):
             if not (getattr(self, name) > 0 and math.isfinite(getattr(self, name))):
                 raise ValueError(f"AttitudeConfig: {name} must be a positive number")
@@ -332,6 +350,8 @@ def estimate_attitude(image_bgr: np.ndarray, intr: Intrinsics, config: AttitudeC
         weight_power=cfg.weight_power,
         fit_lateral=cfg.fit_lateral,
         ransac_segments=cfg.ransac_segments,
+        preview_segments=cfg.ransac_preview,
+        preview_keep=cfg.ransac_preview_keep,
     )
     extra["n_hypotheses"] = int(vr.n_hypotheses)
     if not vr.success:

@@ -80,16 +80,25 @@ def draw_samples(rng: np.random.Generator, n: int, m: int, count: int, p: np.nda
 
     ``p`` (N,) are optional sampling probabilities (e.g. favouring long segments). Rows with a repeated
     index are redrawn up to three times (vectorised); a row that still repeats one is left for the
-    model's degeneracy test to reject.
+    model's degeneracy test to reject. Indices are drawn by inverting the cumulative distribution of
+    ``p`` at uniform variates (what ``Generator.choice`` does, without its per-call checks).
     """
-    idx = rng.choice(n, size=(count, m), replace=True, p=p)
+    cdf = None if p is None else np.cumsum(p / np.sum(p))
+
+    def draw(rows: int) -> np.ndarray:
+        if cdf is None:
+            return rng.integers(0, n, size=(rows, m))
+        return np.minimum(np.searchsorted(cdf, rng.random((rows, m)), side="right"), n - 1)
+
+    idx = draw(count)
     if m > 1:
         for _ in range(3):
-            s = np.sort(idx, axis=1)
-            dup = np.any(s[:, 1:] == s[:, :-1], axis=1)
+            dup = np.zeros(len(idx), dtype=bool)
+            for a in range(m - 1):
+                dup |= np.any(idx[:, a + 1 :] == idx[:, a : a + 1], axis=1)
             if not dup.any():
                 break
-            idx[dup] = rng.choice(n, size=(int(dup.sum()), m), replace=True, p=p)
+            idx[dup] = draw(int(dup.sum()))
     return idx
 
 
@@ -106,6 +115,8 @@ def ransac(
     weights: np.ndarray | None = None,
     sample_p: np.ndarray | None = None,
     min_inliers: int | None = None,
+    preview: tuple[Any, np.ndarray] | None = None,
+    preview_keep: float = 0.125,
 ) -> RansacResult:
     """Fit ``model`` to ``data`` robustly.
 
@@ -125,6 +136,13 @@ def ransac(
         Sampling probabilities (normalised here).
     min_inliers : int, optional
         Fewer inliers than this is a failure (default ``min_samples + 1``).
+    preview : (data_subset, index), optional
+        Preemptive scoring (Nister, ICCV 2003): every hypothesis of a batch is first scored on
+        ``data_subset``, the data ``index`` (int array into ``data``) in the same model's terms, and only
+        the best ``preview_keep`` fraction of the batch is scored on all data. This makes many more
+        hypotheses affordable; the winner is still the lowest full MSAC cost among those scored.
+    preview_keep : float
+        Fraction of each batch kept after the preview (at least one hypothesis).
     """
     m = int(model.min_samples)
     min_inliers = m + 1 if min_inliers is None else int(min_inliers)
@@ -140,6 +158,21 @@ def ransac(
 
     t2f = np.asarray(t2, dtype=np.float32)
     wf = w.astype(np.float32)
+    sq = getattr(model, "squared_residuals_batch", None)
+
+    def squared(params: np.ndarray, d: Any) -> np.ndarray:
+        # A model may give squared residuals directly (cheaper: no square root, lower precision).
+        r2 = sq(params, d) if sq is not None else model.residuals_batch(params, d) ** 2  # (B, N)
+        return np.where(np.isfinite(r2), r2, np.inf)
+
+    def msac(r2: np.ndarray, t2: np.ndarray, t2f: np.ndarray, w: np.ndarray, wf: np.ndarray) -> np.ndarray:
+        return (np.minimum(r2, t2) @ w) if r2.dtype == np.float64 else (np.minimum(r2, t2f) @ wf).astype(np.float64)
+
+    if preview is not None:
+        preview_data, preview_index = preview[0], np.asarray(preview[1], dtype=np.intp)
+        pt2 = t2[preview_index] if t2.ndim else t2
+        pt2f, pw = np.asarray(pt2, dtype=np.float32), w[preview_index]
+        pwf = pw.astype(np.float32)
     best_cost, best_params, best_inliers = math.inf, None, empty
     needed, drawn = max_hypotheses, 0
     w_total = float(w.sum())
@@ -151,11 +184,12 @@ def ransac(
         if not np.any(ok):
             continue
         params = params[ok]
-        sq = getattr(model, "squared_residuals_batch", None)
-        # A model may give squared residuals directly (cheaper: no square root, lower precision).
-        r2 = sq(params, data) if sq is not None else model.residuals_batch(params, data) ** 2  # (B, N)
-        r2 = np.where(np.isfinite(r2), r2, np.inf)
-        costs = (np.minimum(r2, t2) @ w) if r2.dtype == np.float64 else (np.minimum(r2, t2f) @ wf).astype(np.float64)
+        if preview is not None and len(params) > 1:
+            keep = max(int(math.ceil(preview_keep * len(params))), 1)
+            pre = msac(squared(params, preview_data), pt2, pt2f, pw, pwf)
+            params = params[np.sort(np.argsort(pre, kind="stable")[:keep])]
+        r2 = squared(params, data)
+        costs = msac(r2, t2, t2f, w, wf)
         k = int(np.argmin(costs))
         if costs[k] < best_cost:
             best_cost, best_params = float(costs[k]), params[k]

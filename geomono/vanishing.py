@@ -325,6 +325,8 @@ def estimate_manhattan(
     refine_rounds: int = 2,
     fit_lateral: bool = True,
     ransac_segments: int | None = None,
+    preview_segments: int | None = None,
+    preview_keep: float = 0.125,
 ) -> VanishingResult:
     """Fit three orthogonal vanishing directions to lifted segments.
 
@@ -351,6 +353,10 @@ def estimate_manhattan(
     ransac_segments : int, optional
         Draw and score the hypotheses on this many of the longest segments only (speed); labelling
         and refinement always use every segment.
+    preview_segments : int, optional
+        Preemptive scoring (:func:`geomono.ransac.ransac`'s ``preview``): each batch of hypotheses is
+        first scored on this many of the longest segments (they carry most of the length-weighted
+        cost), and only its best ``preview_keep`` fraction on all of them.
     """
     N = len(rays)
     empty_labels = -np.ones(N, dtype=int)
@@ -369,6 +375,10 @@ def estimate_manhattan(
     if ransac_segments is not None and N > ransac_segments:
         sub = np.sort(np.argsort(-L, kind="stable")[:ransac_segments])
     sub_rays = rays.subset(sub)
+    preview = None
+    if preview_segments is not None and len(sub) > preview_segments:
+        top = np.sort(np.argsort(-L[sub], kind="stable")[:preview_segments])
+        preview = (sub_rays.subset(top), top)
     result = ransac(
         ManhattanModel(),
         sub_rays,
@@ -380,6 +390,9 @@ def estimate_manhattan(
         weights=np.sqrt(weights[sub]) if weight_power > 0 else None,
         sample_p=L[sub],
         min_inliers=min_vp_inliers,
+        preview=preview,
+        preview_keep=preview_keep,
+        batch_size=512 if preview is not None else 128,
     )
     if not result.success:
         return fail(result.reason or "no consensus", result.n_hypotheses)

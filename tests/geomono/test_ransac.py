@@ -66,3 +66,60 @@ def test_draw_samples_distinct():
     p = np.r_[np.ones(10), np.zeros(20)]
     s = draw_samples(np.random.default_rng(0), 30, 2, 500, p=p / p.sum())
     assert s.max() < 10
+
+
+def test_draw_samples_weighted_is_generator_choice():
+    """Inverting the CDF draws exactly what ``Generator.choice(p=...)`` draws from the same stream."""
+    p = np.random.default_rng(7).uniform(0.1, 3.0, 50)
+    p /= p.sum()
+    ours = draw_samples(np.random.default_rng(4), 50, 3, 400, p=p)
+    theirs = np.random.default_rng(4).choice(50, size=(400, 3), replace=True, p=p)
+    repeated = np.any(theirs[:, 1:] == theirs[:, :1], axis=1) | (theirs[:, 1] == theirs[:, 2])
+    np.testing.assert_array_equal(ours[~repeated], theirs[~repeated])  # rows without a repeat are never redrawn
+    assert repeated.any() and not np.array_equal(ours[repeated], theirs[repeated])
+
+
+def test_preview_with_everything_kept_changes_nothing():
+    data, _ = make_data(3)
+    idx = np.arange(0, len(data), 2)
+    plain = ransac(LineModel(), data, len(data), 0.2, np.random.default_rng(1), max_hypotheses=200)
+    kept = ransac(
+        LineModel(),
+        data,
+        len(data),
+        0.2,
+        np.random.default_rng(1),
+        max_hypotheses=200,
+        preview=(data[idx], idx),
+        preview_keep=1.0,
+    )
+    np.testing.assert_array_equal(plain.params, kept.params)
+    assert plain.cost == kept.cost and plain.n_hypotheses == kept.n_hypotheses
+
+
+def test_preview_scores_few_hypotheses_fully_and_still_finds_the_line():
+    data, truth = make_data(4)
+    idx = np.arange(0, len(data), 4)  # a quarter of the data for the preview
+    calls = []
+
+    class Counting(LineModel):
+        def residuals_batch(self, params, d):
+            calls.append((len(params), len(d)))
+            return super().residuals_batch(params, d)
+
+    res = ransac(
+        Counting(),
+        data,
+        len(data),
+        0.2,
+        np.random.default_rng(0),
+        max_hypotheses=256,
+        min_hypotheses=256,
+        batch_size=128,
+        preview=(data[idx], idx),
+        preview_keep=0.125,
+    )
+    assert res.success and (res.inliers & truth).sum() >= 57 and (res.inliers & ~truth).sum() <= 3
+    full = [b for b, n in calls if n == len(data)]
+    assert full and max(full) <= 16  # 1/8 of each 128-hypothesis batch on all the data
+    assert sum(b for b, n in calls if n == len(idx)) > 200  # the rest only on the preview

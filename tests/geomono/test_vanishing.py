@@ -60,6 +60,23 @@ def test_round_trip_recovers_rotation(seed):
     np.testing.assert_allclose(est[:2], np.degrees([p, r]), atol=0.5)
 
 
+@pytest.mark.parametrize("seed", range(4))
+def test_preemptive_scoring_recovers_rotation(seed):
+    # A 32-segment preview of each 512-hypothesis batch, 1/8 kept, finds the same frame as full scoring.
+    rng = np.random.default_rng(200 + seed)
+    p, r = rng.normal(0, np.radians(5), 2)
+    y = rng.uniform(-np.radians(30), np.radians(30))
+    segs, _ = manhattan_segments(rng, p, r, y, noise_px=0.5, n_outliers=40)
+    rays = lift_segments(segs, K_KITTI)
+    full = estimate_manhattan(rays, np.random.default_rng(seed), max_hypotheses=512, min_hypotheses=512)
+    pre = estimate_manhattan(
+        rays, np.random.default_rng(seed), max_hypotheses=512, min_hypotheses=512, preview_segments=32
+    )
+    assert pre.success and pre.supported.all() and pre.n_hypotheses == 512
+    assert math.degrees(rotation_angle_rad(pre.R_cam_manhattan, R_cam_level_from_angles(p, r, y))) < 1.5
+    assert math.degrees(rotation_angle_rad(pre.R_cam_manhattan, full.R_cam_manhattan)) < 0.2
+
+
 def test_covariance_matches_scatter_over_noise_draws():
     # The propagated covariance should match the spread of estimates over noise draws (within 2x).
     p, r, y = np.radians([2.0, 1.0, 5.0])
