@@ -10,7 +10,8 @@ Tables
 
 geomono runs twice: its default (accurate) path, LSD at native resolution, and
 ``AttitudeConfig.fast()`` (FLD at half resolution + full-resolution refinement of every segment).
-``--detector`` / ``--downscale`` override both (and then they differ only in ``refine``).
+``--detector`` / ``--downscale`` override both (and then they differ only in ``refine``), and so do
+``--ransac-iterations`` / ``--ransac-preview``.
 
 Both methods get the same K. The peer's three vanishing directions are turned into pitch and roll by
 the same rule as ours (the direction closest to the image's y axis is the vertical; the horizon is
@@ -388,6 +389,8 @@ def main(argv=None) -> int:
     ap.add_argument("--stages", action="store_true", help="with --time-only: time each stage of the pipeline")
     ap.add_argument("--detector", default=None, help="override AttitudeConfig.detector")
     ap.add_argument("--downscale", type=float, default=None, help="override AttitudeConfig.downscale")
+    ap.add_argument("--ransac-iterations", type=int, default=None, help="override the hypotheses (min = max)")
+    ap.add_argument("--ransac-preview", type=int, default=None, help="override AttitudeConfig.ransac_preview (0: off)")
     ap.add_argument(
         "--estimator-seeds",
         default="",
@@ -401,6 +404,10 @@ def main(argv=None) -> int:
         kw["detector"] = args.detector
     if args.downscale:
         kw["downscale"] = args.downscale
+    if args.ransac_iterations:
+        kw["ransac_iterations"] = kw["ransac_min_iterations"] = args.ransac_iterations
+    if args.ransac_preview is not None:
+        kw["ransac_preview"] = args.ransac_preview or None
     if args.threads is not None:
         import cv2
 

@@ -117,8 +117,8 @@ class AttitudeConfig:
     detector : {"lsd", "fld"}
         Line segment detector (:func:`geomono.segments.detect_segments`). The default is LSD at native
         resolution (the accurate path); :meth:`fast` is FastLineDetector on the half-resolution image
-        with every kept segment refined at full resolution, about 4 times faster and at the edge of the
-        accuracy targets (times and errors of both in BENCHMARKS.md).
+        with every kept segment refined at full resolution, about 3 times faster and less accurate
+        (times and errors of both in BENCHMARKS.md).
     downscale : float
         Detect segments on the image resized by this factor (0 < downscale <= 1); segments are mapped
         back to full-resolution pixels, ``K`` is never changed.

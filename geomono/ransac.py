@@ -138,8 +138,8 @@ def ransac(
         Fewer inliers than this is a failure (default ``min_samples + 1``).
     preview : (data_subset, index), optional
         Preemptive scoring (Nister, ICCV 2003): every hypothesis of a batch is first scored on
-        ``data_subset``, the data ``index`` (int array into ``data``) in the same model's terms, and only
-        the best ``preview_keep`` fraction of the batch is scored on all data. This makes many more
+        ``data_subset`` (the data at ``index``, an int array into ``data``, in the form the model reads),
+        and only the best ``preview_keep`` fraction of the batch is scored on all data. This makes many more
         hypotheses affordable; the winner is still the lowest full MSAC cost among those scored.
     preview_keep : float
         Fraction of each batch kept after the preview (at least one hypothesis).
@@ -165,8 +165,11 @@ def ransac(
         r2 = sq(params, d) if sq is not None else model.residuals_batch(params, d) ** 2  # (B, N)
         return np.where(np.isfinite(r2), r2, np.inf)
 
-    def msac(r2: np.ndarray, t2: np.ndarray, t2f: np.ndarray, w: np.ndarray, wf: np.ndarray) -> np.ndarray:
-        return (np.minimum(r2, t2) @ w) if r2.dtype == np.float64 else (np.minimum(r2, t2f) @ wf).astype(np.float64)
+    def msac(r2: np.ndarray, thr2: np.ndarray, thr2f: np.ndarray, wt: np.ndarray, wtf: np.ndarray) -> np.ndarray:
+        """MSAC costs ``(B,)`` of squared residuals ``(B, N)``, in the residuals' precision."""
+        if r2.dtype == np.float64:
+            return np.minimum(r2, thr2) @ wt
+        return (np.minimum(r2, thr2f) @ wtf).astype(np.float64)
 
     if preview is not None:
         preview_data, preview_index = preview[0], np.asarray(preview[1], dtype=np.intp)

@@ -35,12 +35,27 @@ def add_parser(subparsers) -> None:
     g.add_argument(
         "--fast",
         action="store_true",
-        help="fast path: FLD at half resolution + full-resolution refinement, ~4x faster, slightly less accurate "
-        "(--detector/--downscale override it)",
+        help="fast path: FLD at half resolution + full-resolution refinement, 1024 previewed RANSAC hypotheses; "
+        "~3x faster, slightly less accurate (--detector/--downscale/--hypotheses/--preview override it)",
     )
     g.add_argument("--detector", choices=("lsd", "fld"), default=None, help="line segment detector")
     g.add_argument("--downscale", type=float, default=None, help="detect segments at this scale (0 < s <= 1)")
     g.add_argument("--seed", type=int, default=0, help="RANSAC seed")
+    g.add_argument(
+        "--hypotheses",
+        type=int,
+        default=None,
+        metavar="N",
+        help="RANSAC hypotheses (default 512, 1024 with --fast); more make the result depend less on --seed",
+    )
+    g.add_argument(
+        "--preview",
+        type=int,
+        default=None,
+        metavar="N",
+        help="rank each batch of hypotheses on the N longest segments first and score only its best eighth on all "
+        "(0: off, the default; 64 with --fast)",
+    )
     g.add_argument("--roll-prior-deg", type=float, default=None, help="Gaussian prior on roll, degrees")
     g.add_argument("--roll-prior-std-deg", type=float, default=1.0, help="its standard deviation, degrees")
     g.add_argument("--pitch-prior-deg", type=float, default=None, help="Gaussian prior on pitch, degrees")
@@ -62,6 +77,14 @@ def _config(args: argparse.Namespace):
         if not (math.isfinite(args.downscale) and 0 < args.downscale <= 1):
             raise InputError(f"--downscale must be in (0, 1], got {args.downscale}")
         cfg = replace(cfg, downscale=args.downscale)
+    if args.hypotheses is not None:
+        if args.hypotheses < 1:
+            raise InputError(f"--hypotheses must be >= 1, got {args.hypotheses}")
+        cfg = replace(cfg, ransac_iterations=args.hypotheses, ransac_min_iterations=args.hypotheses)
+    if args.preview is not None:
+        if args.preview != 0 and args.preview < 3:
+            raise InputError(f"--preview must be 0 (off) or >= 3 segments, got {args.preview}")
+        cfg = replace(cfg, ransac_preview=args.preview or None)
     for name in ("roll_prior_deg", "pitch_prior_deg"):
         v = getattr(args, name)
         if v is not None and not math.isfinite(v):

@@ -1,4 +1,5 @@
 import json
+import math
 
 import cv2
 import numpy as np
@@ -90,3 +91,18 @@ def test_fast_flag_gives_close_angles(cli, kitti_object_root, tmp_path):
     # Two estimators of the same frame: within a degree of each other (BENCHMARKS.md: both near 0.1 deg
     # recovered-rotation error on KITTI warps).
     assert abs(default["pitch_deg"] - fast["pitch_deg"]) < 1.0 and abs(default["roll_deg"] - fast["roll_deg"]) < 1.0
+
+
+def test_hypotheses_and_preview_flags(cli, tmp_path):
+    rng = np.random.default_rng(1)
+    segs, _ = manhattan_segments(rng, 0.03, -0.02, 0.2)
+    cv2.imwrite(str(tmp_path / "scene.png"), draw_segments(segs, SIZE_KITTI))
+    args = (tmp_path / "scene.png", "--intrinsics", "721.5,721.5,609.6,172.9")
+    plain = records(cli("attitude", *args).stdout)[0]
+    more = records(cli("attitude", *args, "--hypotheses", "2048", "--preview", "64").stdout)[0]
+    assert plain["valid"] and more["valid"]
+    assert abs(plain["pitch_deg"] - math.degrees(0.03)) < 0.3 and abs(more["pitch_deg"] - math.degrees(0.03)) < 0.3
+    assert abs(more["roll_deg"] - math.degrees(-0.02)) < 0.3
+    for bad in (["--hypotheses", "0"], ["--preview", "2"]):
+        r = cli("attitude", *args, *bad)
+        assert r.returncode == 1 and bad[0] in r.stderr and "Traceback" not in r.stderr

@@ -79,20 +79,16 @@ def test_draw_samples_weighted_is_generator_choice():
     assert repeated.any() and not np.array_equal(ours[repeated], theirs[repeated])
 
 
+def fit_line(data, seed, model=None, **kw):
+    """RANSAC of a line to ``data`` with a 0.2 threshold."""
+    return ransac(model or LineModel(), data, len(data), 0.2, np.random.default_rng(seed), **kw)
+
+
 def test_preview_with_everything_kept_changes_nothing():
     data, _ = make_data(3)
     idx = np.arange(0, len(data), 2)
-    plain = ransac(LineModel(), data, len(data), 0.2, np.random.default_rng(1), max_hypotheses=200)
-    kept = ransac(
-        LineModel(),
-        data,
-        len(data),
-        0.2,
-        np.random.default_rng(1),
-        max_hypotheses=200,
-        preview=(data[idx], idx),
-        preview_keep=1.0,
-    )
+    plain = fit_line(data, 1, max_hypotheses=200)
+    kept = fit_line(data, 1, max_hypotheses=200, preview=(data[idx], idx), preview_keep=1.0)
     np.testing.assert_array_equal(plain.params, kept.params)
     assert plain.cost == kept.cost and plain.n_hypotheses == kept.n_hypotheses
 
@@ -107,19 +103,10 @@ def test_preview_scores_few_hypotheses_fully_and_still_finds_the_line():
             calls.append((len(params), len(d)))
             return super().residuals_batch(params, d)
 
-    res = ransac(
-        Counting(),
-        data,
-        len(data),
-        0.2,
-        np.random.default_rng(0),
-        max_hypotheses=256,
-        min_hypotheses=256,
-        batch_size=128,
-        preview=(data[idx], idx),
-        preview_keep=0.125,
+    res = fit_line(
+        data, 0, Counting(), max_hypotheses=256, min_hypotheses=256, batch_size=128, preview=(data[idx], idx)
     )
     assert res.success and (res.inliers & truth).sum() >= 57 and (res.inliers & ~truth).sum() <= 3
     full = [b for b, n in calls if n == len(data)]
-    assert full and max(full) <= 16  # 1/8 of each 128-hypothesis batch on all the data
+    assert full and max(full) <= 16  # 1/8 (the default preview_keep) of each 128-hypothesis batch on all the data
     assert sum(b for b, n in calls if n == len(idx)) > 200  # the rest only on the preview

@@ -44,12 +44,18 @@ def test_canonical_axes_orders_and_signs():
     assert np.linalg.det(C) == pytest.approx(1.0)
 
 
-@pytest.mark.parametrize("seed", range(6))
-def test_round_trip_recovers_rotation(seed):
-    rng = np.random.default_rng(100 + seed)
+def random_scene(scene_seed):
+    """Pitch, roll (5 deg std), yaw (+-30 deg) and the segments of a Manhattan scene with 40 outliers."""
+    rng = np.random.default_rng(scene_seed)
     p, r = rng.normal(0, np.radians(5), 2)
     y = rng.uniform(-np.radians(30), np.radians(30))
     segs, _ = manhattan_segments(rng, p, r, y, noise_px=0.5, n_outliers=40)
+    return p, r, y, segs
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_round_trip_recovers_rotation(seed):
+    p, r, y, segs = random_scene(100 + seed)
     vr = estimate_manhattan(lift_segments(segs, K_KITTI), np.random.default_rng(seed))
     assert vr.success and vr.supported.all()
     err = rotation_angle_rad(vr.R_cam_manhattan, R_cam_level_from_angles(p, r, y))
@@ -63,10 +69,7 @@ def test_round_trip_recovers_rotation(seed):
 @pytest.mark.parametrize("seed", range(4))
 def test_preemptive_scoring_recovers_rotation(seed):
     # A 32-segment preview of each 512-hypothesis batch, 1/8 kept, finds the same frame as full scoring.
-    rng = np.random.default_rng(200 + seed)
-    p, r = rng.normal(0, np.radians(5), 2)
-    y = rng.uniform(-np.radians(30), np.radians(30))
-    segs, _ = manhattan_segments(rng, p, r, y, noise_px=0.5, n_outliers=40)
+    p, r, y, segs = random_scene(200 + seed)
     rays = lift_segments(segs, K_KITTI)
     full = estimate_manhattan(rays, np.random.default_rng(seed), max_hypotheses=512, min_hypotheses=512)
     pre = estimate_manhattan(
