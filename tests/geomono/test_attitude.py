@@ -153,5 +153,5 @@ def test_fast_path_yud_horizon_auc(yud_root):
         )
         for fr in yud.iter_frames(yud_root, "train")
     ]
-    # Measured 0.946 (BENCHMARKS.md); 0.85 catches a broken fast path.
+    # Measured 0.947 (BENCHMARKS.md); 0.85 catches a broken fast path.
     assert len(errors) == 51 and horizon_auc(errors) > 0.85
