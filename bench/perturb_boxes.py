@@ -83,15 +83,12 @@ def main(argv=None) -> int:
         R = R_cam_level_from_angles(pitch, roll)
         H = H_cam_level(P2[:, :3], R)
         for a, truth in zip(level, cam):
+            moved = perturb_labels([a], P2, R, args.width, args.height)  # [] when the box leaves the image
             hard["level labels"] += is_hard(a, a.bbox[3] - a.bbox[1])
             hard["rendered tilted truth"] += is_hard(truth, truth.bbox[3] - truth.bbox[1])
-        hard["perturb's moved labels"] += sum(
-            is_hard(o, o.bbox[3] - o.bbox[1]) for o in perturb_labels(level, P2, R, args.width, args.height)
-        )
-        for a, truth in zip(level, cam):
+            hard["perturb's moved labels"] += bool(moved) and is_hard(moved[0], moved[0].bbox[3] - moved[0].bbox[1])
             if a.type != "Car" or truth.type != "Car" or a.truncated > 0.01 or truth.truncated > 0.01:
                 continue
-            moved = perturb_labels([a], P2, R, args.width, args.height)
             if not moved:
                 continue
             boxes = {

@@ -5,7 +5,7 @@ N(0, 1 deg). Per image: ``pitch, roll ~ N(0, sigma)``, ``R_cam_level = Rz(roll) 
 image is warped by ``H_cam_level = K @ R_cam_level @ inv(K)`` (exact for every depth: the
 perturbation is a rotation about the optical centre of camera 2, the image's camera); labels move
 with the same rotation about camera 2's centre, ``X' = R (X + t) - t`` with ``t = K^-1 P2[:, 3]``
-(:func:`geomono.synth.labels.transform_object`), ``rotation_y`` becomes the heading of the rotated
+(:func:`geomono.boxes.rotate_object`), ``rotation_y`` becomes the heading of the rotated
 box and ``alpha`` follows. The 2D box is the bounding box of the original 2D box's corners
 mapped by ``H_cam_level`` (the object's pixels move exactly by that map), clipped to the image;
 its truncation grows by the part of the moved box that leaves the image; a label whose moved
@@ -30,7 +30,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from geomono.boxes import box_through_homography
+from geomono.boxes import box_through_homography, rotate_object
 from geomono.errors import CalibFormatError, ImageReadError, InputError
 from geomono.images import IMAGE_SUFFIXES, read_image
 from geomono.kitti import KittiObject, camera_offset_m, read_calib, read_labels, write_labels
@@ -86,8 +86,6 @@ def perturb_labels(
     labels: list[KittiObject], P2: np.ndarray, R_cam_level: np.ndarray, width: int, height: int
 ) -> list[KittiObject]:
     """Labels of the level image -> labels of the image warped by ``H_cam_level`` (see module doc)."""
-    from geomono.synth.labels import transform_object
-
     K = P2[:, :3]
     t_m = camera_offset_m(P2)
     H = H_cam_level(K, R_cam_level)
@@ -99,7 +97,7 @@ def perturb_labels(
         if obj.type == "DontCare":
             out.append(obj.with_(bbox=box))
             continue
-        moved = transform_object(obj, R_cam_level, t_m)
+        moved = rotate_object(obj, R_cam_level, t_m=t_m)  # 3D fields; the 2D box is set below
         trunc = 1.0 - (1.0 - float(np.clip(obj.truncated, 0.0, 1.0))) * min(1.0, inside)
         out.append(moved.with_(bbox=box, truncated=float(np.clip(trunc, 0.0, 1.0))))
     return out
