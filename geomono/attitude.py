@@ -305,11 +305,16 @@ def estimate_attitude(image_bgr: np.ndarray, intr: Intrinsics, config: AttitudeC
         forward vanishing point alone; with vertical structure only, yaw is unobservable.
         ``extra`` holds the numbers of segments and inliers per direction.
     """
+    from geomono.threads import single_threaded_blas
+
+    t0 = time.perf_counter()
+    with single_threaded_blas():  # its matrix products are small; see geomono.threads
+        return _estimate_attitude(image_bgr, intr, config or AttitudeConfig(), t0)
+
+
+def _estimate_attitude(image_bgr: np.ndarray, intr: Intrinsics, cfg: AttitudeConfig, t0: float) -> Attitude:
     from geomono.segments import detect_segments, fill_side_mask, gray8, refine_segments, segment_lengths
     from geomono.vanishing import AXES, estimate_manhattan, lift_segments, refine_direction
-
-    cfg = config or AttitudeConfig()
-    t0 = time.perf_counter()
 
     def elapsed() -> float:
         return (time.perf_counter() - t0) * 1000.0

@@ -1,0 +1,42 @@
+"""numpy's BLAS thread pool, kept out of the way of OpenCV's and torch's.
+
+OpenCV (line detection, remapping), torch (the detector, OpenMP and MKL) and numpy's OpenBLAS each
+keep a pool of one thread per core, and OpenBLAS's threads keep spinning for a while after a call
+returns. On a machine with few cores the pools then take the cores from each other. The classical
+estimator's matrix products are small (the RANSAC scoring's ``(3B, 3) @ (3, 2N)``), so it runs them
+on one thread (:func:`single_threaded_blas`, via threadpoolctl), which removes the contention: on the
+2-core AMD EPYC VM the fast path's frame took 18.3 ms instead of 21.6 (median over 75 KITTI frames,
+both ways interleaved in one process) and ``geomono run --detect --fast`` used about 180 instead of
+300 ms of CPU per frame (BENCHMARKS.md).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from contextlib import contextmanager
+
+_blas = None  # threadpoolctl's controller of the loaded BLAS libraries; False where there is none
+
+
+def _blas_controller():
+    global _blas
+    if _blas is None:
+        try:
+            from threadpoolctl import ThreadpoolController
+
+            ctrl = ThreadpoolController().select(user_api="blas")
+            _blas = ctrl if ctrl.lib_controllers else False
+        except Exception:  # no threadpoolctl, or a BLAS it cannot drive: leave the threads as they are
+            _blas = False
+    return _blas or None
+
+
+@contextmanager
+def single_threaded_blas() -> Iterator[None]:
+    """Run the block with numpy's BLAS on one thread; the previous thread counts are restored after it."""
+    ctrl = _blas_controller()
+    if ctrl is None:
+        yield
+        return
+    with ctrl.limit(limits=1):
+        yield

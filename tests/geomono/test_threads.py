@@ -1,0 +1,44 @@
+import numpy as np
+import pytest
+from attitude_scenes import K_KITTI, SIZE_KITTI, draw_segments, manhattan_segments
+
+import geomono.threads as threads
+from geomono.attitude import AttitudeConfig, _estimate_attitude, estimate_attitude
+from geomono.camera import Intrinsics
+
+threadpoolctl = pytest.importorskip("threadpoolctl")
+
+
+def _blas_threads() -> list[int]:
+    return [i["num_threads"] for i in threadpoolctl.threadpool_info() if i["user_api"] == "blas"]
+
+
+def test_single_threaded_blas_limits_inside_and_restores_after():
+    before = _blas_threads()
+    if not before:
+        pytest.skip("numpy is linked to no BLAS that threadpoolctl can drive")
+    with threadpoolctl.threadpool_limits(2, user_api="blas"):
+        with threads.single_threaded_blas():
+            assert _blas_threads() == [1] * len(before)
+        assert _blas_threads() == [2] * len(before)
+    assert _blas_threads() == before
+
+
+def test_without_a_controllable_blas_it_is_a_no_op(monkeypatch):
+    monkeypatch.setattr(threads, "_blas", False)
+    before = _blas_threads()
+    with threads.single_threaded_blas():
+        assert _blas_threads() == before
+
+
+@pytest.mark.parametrize("config", [AttitudeConfig(), AttitudeConfig.fast()], ids=["default", "fast"])
+def test_estimator_gives_the_same_angles_with_and_without_the_limit(config):
+    rng = np.random.default_rng(11)
+    segs, _ = manhattan_segments(rng, 0.03, -0.02, 0.2, per_axis=(40, 40, 40), noise_px=0.3, n_outliers=30)
+    img = draw_segments(segs, SIZE_KITTI)
+    intr = Intrinsics.from_K(K_KITTI, *SIZE_KITTI)
+    limited = estimate_attitude(img, intr, config)
+    with threadpoolctl.threadpool_limits(2, user_api="blas"):
+        free = _estimate_attitude(img, intr, config, 0.0)
+    assert limited.valid and free.valid
+    assert (limited.pitch_rad, limited.roll_rad, limited.yaw_rad) == (free.pitch_rad, free.roll_rad, free.yaw_rad)
