@@ -245,48 +245,21 @@ def bench_time(methods, root: Path, repeats: int = 3):
 
 
 def bench_stages(config: AttitudeConfig, root: Path, repeats: int = 4) -> dict:
-    """Per-stage times of ``estimate_attitude``'s pipeline on the KITTI frames, ms (median, min).
+    """Per-stage times of ``estimate_attitude`` on the KITTI frames, ms (median, min).
 
-    The stages are called one by one as ``estimate_attitude`` calls them: grey conversion, segment
-    detection, length and fill filtering, refinement (when ``config.refine``), lifting through ``K``,
-    and the Manhattan fit (RANSAC + refinement).
+    The estimator's own ``extra["stage_ms"]`` (grey conversion and segment detection, length and fill
+    filtering, refinement when ``config.refine``, lifting through ``K``, the Manhattan fit: RANSAC and
+    refinement, then the angles), so the stages are timed exactly as the shipped function runs them.
     """
-    from geomono.segments import detect_segments, fill_side_mask, gray8, refine_segments, segment_lengths
-    from geomono.vanishing import estimate_manhattan, lift_segments
-
     frames = list(kitti_frames(root))
+    estimate_attitude(frames[0][1], frames[0][2], config)  # warm-up
     times: dict[str, list[float]] = {}
-
-    def tick(name: str, t0: float) -> float:
-        t1 = time.perf_counter()
-        times.setdefault(name, []).append((t1 - t0) * 1000)
-        return t1
-
     for _ in range(repeats):
         for _, img, intr in frames:
-            t = time.perf_counter()
-            gray = gray8(img)
-            t = tick("grey", t)
-            segs = detect_segments(gray, config.detector, config.downscale)
-            t = tick("detect", t)
-            keep = segment_lengths(segs) >= config.min_length_frac * math.hypot(*gray.shape)
-            keep[keep] = ~fill_side_mask(gray, segs[keep])
-            segs = segs[keep]
-            t = tick("filter", t)
-            if config.refine:
-                segs = refine_segments(gray, segs)[0]
-                t = tick("refine", t)
-            rays = lift_segments(segs, intr.K)
-            t = tick("lift", t)
-            estimate_manhattan(
-                rays,
-                np.random.default_rng(config.seed),
-                max_hypotheses=config.ransac_iterations,
-                min_hypotheses=config.ransac_min_iterations,
-                ransac_segments=config.ransac_segments,
-                fit_lateral=config.fit_lateral,
-            )
-            tick("manhattan", t)
+            a = estimate_attitude(img, intr, config)
+            for name, ms in a.extra.get("stage_ms", {}).items():
+                times.setdefault(name, []).append(ms)
+            times.setdefault("total", []).append(a.time_ms)
     return {k: _median_min(v) for k, v in times.items()}
 
 

@@ -303,7 +303,9 @@ def estimate_attitude(image_bgr: np.ndarray, intr: Intrinsics, config: AttitudeC
         Angles in radians per ``CONVENTIONS.md``. Unobservable angles are None with a ``reason``:
         with one (non-vertical) vanishing point only, roll is unobservable and yaw/pitch come from the
         forward vanishing point alone; with vertical structure only, yaw is unobservable.
-        ``extra`` holds the numbers of segments and inliers per direction.
+        ``extra`` holds the numbers of segments and inliers per direction, and ``stage_ms``, the time
+        of each stage (``detect``: grey conversion and segments, ``filter``, ``refine``, ``lift``,
+        ``manhattan``: RANSAC and the rotation's refinement, ``angles``), milliseconds.
     """
     from geomono.threads import single_threaded_blas
 
@@ -319,6 +321,14 @@ def _estimate_attitude(image_bgr: np.ndarray, intr: Intrinsics, cfg: AttitudeCon
     def elapsed() -> float:
         return (time.perf_counter() - t0) * 1000.0
 
+    stage_ms: dict[str, float] = {}
+    t_stage = [t0]
+
+    def stage(name: str) -> None:
+        t = time.perf_counter()
+        stage_ms[name] = round((t - t_stage[0]) * 1000.0, 3)
+        t_stage[0] = t
+
     img = np.asarray(image_bgr)
     if img.ndim < 2 or min(img.shape[:2]) < MIN_IMAGE_SIDE_PX:
         shape = "x".join(str(x) for x in img.shape[:2][::-1])
@@ -327,6 +337,7 @@ def _estimate_attitude(image_bgr: np.ndarray, intr: Intrinsics, cfg: AttitudeCon
     K = intr.K
     gray = gray8(img)
     segs = detect_segments(gray, cfg.detector, cfg.downscale)
+    stage("detect")
     n_detected = len(segs)
     lengths = segment_lengths(segs)
     keep = lengths >= cfg.min_length_frac * math.hypot(w, h)
@@ -336,14 +347,17 @@ def _estimate_attitude(image_bgr: np.ndarray, intr: Intrinsics, cfg: AttitudeCon
     if len(segs) > cfg.max_segments:
         order = np.argsort(-lengths, kind="stable")[: cfg.max_segments]
         segs, lengths = segs[np.sort(order)], lengths[np.sort(order)]
+    stage("filter")
     if cfg.refine and len(segs):
         segs = refine_segments(gray, segs)[0]
         lengths = segment_lengths(segs)
-    extra = {"n_segments": int(n_detected), "n_used": int(len(segs))}
+        stage("refine")
+    extra = {"n_segments": int(n_detected), "n_used": int(len(segs)), "stage_ms": stage_ms}
     if len(segs) < 2 * cfg.min_vp_inliers:
         return Attitude.invalid(f"too few segments ({len(segs)})", elapsed(), **extra)
 
     rays = lift_segments(segs, K)
+    stage("lift")
     rng = np.random.default_rng(cfg.seed)
     vr = estimate_manhattan(
         rays,
@@ -358,6 +372,7 @@ def _estimate_attitude(image_bgr: np.ndarray, intr: Intrinsics, cfg: AttitudeCon
         preview_segments=cfg.ransac_preview,
         preview_keep=cfg.ransac_preview_keep,
     )
+    stage("manhattan")
     extra["n_hypotheses"] = int(vr.n_hypotheses)
     if not vr.success:
         return Attitude.invalid(vr.reason or "no vanishing points", elapsed(), **extra)
@@ -430,6 +445,7 @@ def _estimate_attitude(image_bgr: np.ndarray, intr: Intrinsics, cfg: AttitudeCon
     vp_forward = None
     if fwd or (valid and lat):
         vp_forward = vr.vp_px(K, 2)
+    stage("angles")
     return Attitude(
         pitch_rad=pitch,
         roll_rad=roll,

@@ -155,3 +155,20 @@ def test_fast_path_yud_horizon_auc(yud_root):
     ]
     # Measured 0.947 (BENCHMARKS.md); 0.85 catches a broken fast path.
     assert len(errors) == 51 and horizon_auc(errors) > 0.85
+
+
+def test_stage_times_cover_the_pipeline_and_sum_to_at_most_the_total():
+    rng = np.random.default_rng(5)
+    segs, _ = manhattan_segments(rng, 0.01, 0.02, -0.1)
+    img = draw_segments(segs, SIZE_KITTI)
+    for config, names in (
+        (AttitudeConfig(), ["detect", "filter", "lift", "manhattan", "angles"]),
+        (AttitudeConfig.fast(), ["detect", "filter", "refine", "lift", "manhattan", "angles"]),
+    ):
+        att = estimate_attitude(img, INTR, config)
+        stages = att.extra["stage_ms"]
+        assert list(stages) == names
+        assert all(v >= 0 for v in stages.values())
+        assert sum(stages.values()) <= att.time_ms + 0.01
+    blank = estimate_attitude(np.zeros((375, 1242, 3), np.uint8), INTR)
+    assert not blank.valid and list(blank.extra["stage_ms"]) == ["detect", "filter"]
