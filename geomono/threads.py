@@ -4,10 +4,10 @@ OpenCV (line detection, remapping), torch (the detector, OpenMP and MKL) and num
 keep a pool of one thread per core, and OpenBLAS's threads keep spinning for a while after a call
 returns. On a machine with few cores the pools then take the cores from each other. The classical
 estimator's matrix products are small (the RANSAC scoring's ``(3B, 3) @ (3, 2N)``), so it runs them
-on one thread (:func:`single_threaded_blas`, via threadpoolctl), which removes the contention: on the
-2-core AMD EPYC VM the fast path's frame took 18.3 ms instead of 21.6 (median over 75 KITTI frames,
-both ways interleaved in one process) and ``geomono run --detect --fast`` used about 180 instead of
-300 ms of CPU per frame (BENCHMARKS.md).
+on one thread (:func:`single_threaded_blas`, via threadpoolctl), which removes the contention. On the
+2-core AMD EPYC VM the detector right after the fast estimator took 91 ms a frame instead of 153 (89
+with no estimator before it), and ``geomono run --detect --fast`` ran at 9.5-10.1 instead of 6.0-6.1
+fps; the estimator alone gains up to a tenth (``bench/blas_threads.py``, BENCHMARKS.md).
 """
 
 from __future__ import annotations
