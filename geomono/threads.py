@@ -12,10 +12,14 @@ fps; the estimator alone gains up to a tenth (``bench/blas_threads.py``, BENCHMA
 
 from __future__ import annotations
 
+import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
 
-_blas = None  # threadpoolctl's controller of the loaded BLAS libraries; False where there is none
+_blas = None  # threadpoolctl's controller of the BLAS libraries loaded at the first use (numpy's); False: none
+_lock = threading.Lock()
+_depth = 0  # blocks inside single_threaded_blas, all threads together
+_limiter = None  # the outermost block's limiter, which restores the counts when the last block ends
 
 
 def _blas_controller():
@@ -33,10 +37,25 @@ def _blas_controller():
 
 @contextmanager
 def single_threaded_blas() -> Iterator[None]:
-    """Run the block with numpy's BLAS on one thread; the previous thread counts are restored after it."""
+    """Run the block with numpy's BLAS on one thread; the previous thread counts are restored after it.
+
+    Blocks may nest and may run in several threads at once: the first to enter sets the limit and the
+    last to leave restores the counts it found (the BLAS thread count is one setting for the process).
+    """
+    global _depth, _limiter
     ctrl = _blas_controller()
     if ctrl is None:
         yield
         return
-    with ctrl.limit(limits=1):
+    with _lock:
+        if _depth == 0:
+            _limiter = ctrl.limit(limits=1)  # takes effect now
+        _depth += 1
+    try:
         yield
+    finally:
+        with _lock:
+            _depth -= 1
+            if _depth == 0:
+                _limiter.restore_original_limits()
+                _limiter = None

@@ -10,7 +10,9 @@ threadpoolctl = pytest.importorskip("threadpoolctl")
 
 
 def _blas_threads() -> list[int]:
-    return [i["num_threads"] for i in threadpoolctl.threadpool_info() if i["user_api"] == "blas"]
+    """Thread counts of the BLAS libraries that single_threaded_blas drives (numpy's)."""
+    ctrl = threads._blas_controller()
+    return [] if ctrl is None else [i["num_threads"] for i in ctrl.info()]
 
 
 def test_single_threaded_blas_limits_inside_and_restores_after():
@@ -25,10 +27,11 @@ def test_single_threaded_blas_limits_inside_and_restores_after():
 
 
 def test_without_a_controllable_blas_it_is_a_no_op(monkeypatch):
+    ctrl = threads._blas_controller()
+    before = [] if ctrl is None else [i["num_threads"] for i in ctrl.info()]
     monkeypatch.setattr(threads, "_blas", False)
-    before = _blas_threads()
     with threads.single_threaded_blas():
-        assert _blas_threads() == before
+        assert ([] if ctrl is None else [i["num_threads"] for i in ctrl.info()]) == before
 
 
 @pytest.mark.parametrize("config", [AttitudeConfig(), AttitudeConfig.fast()], ids=["default", "fast"])
@@ -42,3 +45,18 @@ def test_estimator_gives_the_same_angles_with_and_without_the_limit(config):
         free = _estimate_attitude(img, intr, config, 0.0)
     assert limited.valid and free.valid
     assert (limited.pitch_rad, limited.roll_rad, limited.yaw_rad) == (free.pitch_rad, free.roll_rad, free.yaw_rad)
+
+
+def test_nested_and_overlapping_blocks_restore_the_counts_only_at_the_last_exit():
+    before = _blas_threads()
+    if not before:
+        pytest.skip("numpy is linked to no BLAS that threadpoolctl can drive")
+    with threadpoolctl.threadpool_limits(2, user_api="blas"):
+        outer = threads.single_threaded_blas()
+        inner = threads.single_threaded_blas()
+        outer.__enter__()
+        inner.__enter__()
+        outer.__exit__(None, None, None)  # a block of another thread ends first
+        assert _blas_threads() == [1] * len(before)
+        inner.__exit__(None, None, None)
+        assert _blas_threads() == [2] * len(before)
