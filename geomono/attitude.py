@@ -322,12 +322,14 @@ def _estimate_attitude(image_bgr: np.ndarray, intr: Intrinsics, cfg: AttitudeCon
         return (time.perf_counter() - t0) * 1000.0
 
     stage_ms: dict[str, float] = {}
-    t_stage = [t0]
+    t_stage = t0
 
     def stage(name: str) -> None:
+        """Record the time since the previous stage ended under ``name``."""
+        nonlocal t_stage
         t = time.perf_counter()
-        stage_ms[name] = round((t - t_stage[0]) * 1000.0, 3)
-        t_stage[0] = t
+        stage_ms[name] = round((t - t_stage) * 1000.0, 3)
+        t_stage = t
 
     img = np.asarray(image_bgr)
     if img.ndim < 2 or min(img.shape[:2]) < MIN_IMAGE_SIDE_PX:
