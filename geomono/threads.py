@@ -16,6 +16,8 @@ import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
 
+import numpy  # noqa: F401  (loads numpy's BLAS: threadpoolctl only finds libraries already loaded)
+
 _blas = None  # threadpoolctl's controller of the BLAS libraries loaded at the first use (numpy's); False: none
 _lock = threading.Lock()
 _depth = 0  # blocks inside single_threaded_blas, all threads together

@@ -1,3 +1,6 @@
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 from attitude_scenes import K_KITTI, SIZE_KITTI, draw_segments, manhattan_segments
@@ -60,3 +63,12 @@ def test_nested_and_overlapping_blocks_restore_the_counts_only_at_the_last_exit(
         assert _blas_threads() == [1] * len(before)
         inner.__exit__(None, None, None)
         assert _blas_threads() == [2] * len(before)
+
+
+def test_finds_numpys_blas_even_when_imported_first():
+    if not _blas_threads():
+        pytest.skip("numpy is linked to no BLAS that threadpoolctl can drive")
+    # threadpoolctl sees loaded libraries only; the module loads numpy itself before it looks.
+    code = "import geomono.threads as t; c = t._blas_controller(); print(0 if c is None else len(c.lib_controllers))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert int(out) >= 1
