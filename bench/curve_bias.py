@@ -4,7 +4,8 @@ Renders ``--frames`` frames of ``geomono.synth.sequence.Drive`` for each seed, o
 and flat, once curved (the drive's own curves) and flat, once curved and graded (what ``geomono synth
 --sequence`` writes), and prints the estimator's signed pitch error against the frames' truth (median,
 mean, median absolute), for its default path, its vertical direction alone (the tilt of the vertical
-vanishing direction re-fitted on its inliers, no orthogonality) and the fast path. The frames are
+vanishing direction re-fitted on the default fit's inliers, no orthogonality: ``extra["tilt_vertical_rad"]``
+with ``tilt_from_vertical``) and the fast path. The frames are
 rendered in memory; nothing is written.
 
 Run: ``python bench/curve_bias.py [--seeds 21,5,8] [--frames 12]``.
@@ -14,32 +15,26 @@ from __future__ import annotations
 
 import argparse
 import math
+from dataclasses import replace
 
 import numpy as np
 
-from geomono.attitude import AttitudeConfig, _tilt_from_direction, estimate_attitude
+from geomono.attitude import AttitudeConfig, estimate_attitude
 from geomono.camera import Intrinsics
-from geomono.segments import detect_segments, fill_side_mask, gray8, segment_lengths
 from geomono.synth.generate import SynthConfig
 from geomono.synth.sequence import Drive
-from geomono.vanishing import estimate_manhattan, lift_segments, refine_direction
 
 ROADS = {"straight, flat": (False, False), "curved, flat": (True, False), "curved, graded": (True, True)}
 
 
 def vertical_only_pitch(image: np.ndarray, intr: Intrinsics, cfg: AttitudeConfig) -> float:
-    """Pitch (rad) of the vertical vanishing direction alone, re-fitted on the default fit's vertical inliers."""
-    gray = gray8(image)
-    segs = detect_segments(gray, cfg.detector, cfg.downscale)
-    keep = segment_lengths(segs) >= cfg.min_length_frac * math.hypot(*gray.shape)
-    keep[keep] = ~fill_side_mask(gray, segs[keep])
-    rays = lift_segments(segs[keep], intr.K)
-    vr = estimate_manhattan(rays, np.random.default_rng(cfg.seed), fit_lateral=cfg.fit_lateral)
-    if not vr.success or not vr.supported[1]:
-        return math.nan
-    weights = (rays.lengths_px / rays.lengths_px.max()) ** cfg.weight_power
-    d_vert, _ = refine_direction(vr.R_cam_manhattan[:, 1], rays, vr.labels == 1, weights)
-    return _tilt_from_direction(d_vert, None)[0]
+    """Pitch (rad) of the vertical vanishing direction alone, re-fitted on the fit's vertical inliers.
+
+    The estimator computes it with ``tilt_from_vertical`` (the same segments and orthogonal fit as ``cfg``).
+    """
+    att = estimate_attitude(image, intr, replace(cfg, tilt_from_vertical=True))
+    tilt = att.extra.get("tilt_vertical_rad")
+    return math.nan if tilt is None else tilt[0]
 
 
 def main(argv=None) -> int:

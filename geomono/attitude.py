@@ -157,7 +157,8 @@ class AttitudeConfig:
     tilt_from_vertical : bool
         Also refine the vertical direction on its own inlier segments (no orthogonality) and fuse the
         tilt it gives with the orthogonal frame's by inverse variance (the frame still labels the
-        segments and gives yaw). False (default): pitch and roll of the orthogonal frame.
+        segments and gives yaw); the vertical direction's own ``[pitch, roll]`` goes to
+        ``extra["tilt_vertical_rad"]``. False (default): pitch and roll of the orthogonal frame.
     fit_lateral : bool
         Whether the lateral direction's segments take part in the orthogonal fit
         (:func:`geomono.vanishing.estimate_manhattan`).
@@ -395,6 +396,7 @@ def _estimate_attitude(image_bgr: np.ndarray, intr: Intrinsics, cfg: AttitudeCon
             L = rays.lengths_px
             d_vert, cov_d = refine_direction(R[:, 1], rays, vr.labels == 1, (L / L.max()) ** cfg.weight_power)
             pv, rv, pv_std, rv_std = _tilt_from_direction(d_vert, cov_d)
+            extra["tilt_vertical_rad"] = [pv, rv]
             if (lat or fwd) and pitch_std is not None and pv_std is not None:
                 # Two estimates of the tilt: the orthogonal frame's (vanishing points of the horizontal
                 # directions included) and the vertical direction's own. Where the scene is not exactly

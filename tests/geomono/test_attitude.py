@@ -172,3 +172,17 @@ def test_stage_times_cover_the_pipeline_and_sum_to_at_most_the_total():
         assert sum(stages.values()) <= att.time_ms + 0.01
     blank = estimate_attitude(np.zeros((375, 1242, 3), np.uint8), INTR)
     assert not blank.valid and list(blank.extra["stage_ms"]) == ["detect", "filter"]
+
+
+def test_tilt_from_vertical_reports_the_vertical_directions_own_tilt():
+    rng = np.random.default_rng(8)
+    p, r = np.radians([1.5, -2.0])
+    segs, _ = manhattan_segments(rng, p, r, 0.15, per_axis=(40, 40, 40), noise_px=0.0, n_outliers=20)
+    img = draw_segments(segs, SIZE_KITTI)
+    plain = estimate_attitude(img, INTR)
+    fused = estimate_attitude(img, INTR, AttitudeConfig(tilt_from_vertical=True))
+    assert "tilt_vertical_rad" not in plain.extra
+    assert fused.extra["tilt_source"] == "fused"
+    pv, rv = fused.extra["tilt_vertical_rad"]
+    # The vertical direction alone, from a rendered scene: within the round trip's 0.3 degree.
+    assert abs(math.degrees(pv - p)) < 0.3 and abs(math.degrees(rv - r)) < 0.3

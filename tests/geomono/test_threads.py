@@ -12,9 +12,9 @@ from geomono.camera import Intrinsics
 threadpoolctl = pytest.importorskip("threadpoolctl")
 
 
-def _blas_threads() -> list[int]:
-    """Thread counts of the BLAS libraries that single_threaded_blas drives (numpy's)."""
-    ctrl = threads._blas_controller()
+def _blas_threads(ctrl=None) -> list[int]:
+    """Thread counts of the BLAS libraries that single_threaded_blas drives (numpy's), or of ``ctrl``'s."""
+    ctrl = ctrl or threads._blas_controller()
     return [] if ctrl is None else [i["num_threads"] for i in ctrl.info()]
 
 
@@ -31,10 +31,10 @@ def test_single_threaded_blas_limits_inside_and_restores_after():
 
 def test_without_a_controllable_blas_it_is_a_no_op(monkeypatch):
     ctrl = threads._blas_controller()
-    before = [] if ctrl is None else [i["num_threads"] for i in ctrl.info()]
+    before = _blas_threads(ctrl)
     monkeypatch.setattr(threads, "_blas", False)
     with threads.single_threaded_blas():
-        assert ([] if ctrl is None else [i["num_threads"] for i in ctrl.info()]) == before
+        assert _blas_threads(ctrl) == before
 
 
 @pytest.mark.parametrize("config", [AttitudeConfig(), AttitudeConfig.fast()], ids=["default", "fast"])
