@@ -9,6 +9,7 @@ the centre of the top-left pixel is ``(0, 0)``), whatever downscaling was used t
 from __future__ import annotations
 
 import math
+import threading
 
 import cv2
 import numpy as np
@@ -200,16 +201,57 @@ def fill_side_mask(gray: np.ndarray, segments: np.ndarray, offset_px: float = 2.
     return flagged
 
 
-def _argmax_rows(g: np.ndarray) -> np.ndarray:
-    """``np.argmax(g, axis=1)`` (first maximum) for a narrow ``(M, P)`` array, column by column (faster)."""
-    best = g[:, 0].copy()
-    k = np.zeros(len(g), dtype=np.intp)
-    for j in range(1, g.shape[1]):
-        col = g[:, j]
-        upd = col > best
-        best[upd] = col[upd]
+def _argmax_cols(g: np.ndarray) -> np.ndarray:
+    """``np.argmax(g, axis=0)`` (first maximum) for a short, wide ``(P, M)`` array, row by row (faster)."""
+    best = g[0].copy()
+    k = np.zeros(g.shape[1], dtype=np.intp)
+    for j in range(1, len(g)):
+        row = g[j]
+        upd = row > best
+        best[upd] = row[upd]
         k[upd] = j
     return k
+
+
+_buffers = threading.local()
+
+
+def _float_image(img: np.ndarray) -> np.ndarray:
+    """``img`` as float32, in a buffer that this thread reuses for images of the same shape.
+
+    A fresh 2-4 MB array per frame costs a page fault per 4 KiB page when it is first written (glibc
+    returns large blocks to the system when they are freed): about 450 faults, up to 1 ms a KITTI frame
+    on the 2-core VM. Valid until this thread's next call with an image of the same shape.
+    """
+    buf = getattr(_buffers, "float_image", None)
+    if buf is None or buf.shape != img.shape:
+        buf = np.empty(img.shape, dtype=np.float32)
+        _buffers.float_image = buf
+    np.copyto(buf, img, casting="unsafe")
+    return buf
+
+
+# cv2.remap's maps and output must have fewer than SHRT_MAX columns: profiles are read in blocks this wide.
+_REMAP_COLS = 32000
+
+
+def _read_profiles(img: np.ndarray, map_u: np.ndarray, map_v: np.ndarray) -> np.ndarray:
+    """Bilinear samples of ``img`` at ``(map_u, map_v)``, ``(P, M)`` float32 maps, edge pixels replicated."""
+    if map_u.shape[1] <= _REMAP_COLS:
+        return cv2.remap(img, map_u, map_v, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    return np.concatenate(
+        [
+            cv2.remap(
+                img,
+                map_u[:, i : i + _REMAP_COLS],
+                map_v[:, i : i + _REMAP_COLS],
+                cv2.INTER_LINEAR,
+                borderMode=cv2.BORDER_REPLICATE,
+            )
+            for i in range(0, map_u.shape[1], _REMAP_COLS)
+        ],
+        axis=1,
+    )
 
 
 def refine_segments(
@@ -269,7 +311,7 @@ def refine_segments(
         raise ValueError(f"refine_segments: peak must be 'gauss' or 'parabola', got {peak!r}")
     img = np.asarray(gray)
     if img.dtype != np.float32:
-        img = img.astype(np.float32)
+        img = _float_image(img)
     # Flat sample layout: the n_per[i] samples of segment i are contiguous, at fractions t of its length.
     length0 = np.hypot(s0[:, 2] - s0[:, 0], s0[:, 3] - s0[:, 1])
     n_per = np.clip(np.ceil(0.9 * length0 / step_px), min_samples, max_samples).astype(np.intp)
@@ -289,21 +331,16 @@ def refine_segments(
         pu = (mid[seg, 0] + a * tu[seg, 0]).astype(np.float32)
         pv = (mid[seg, 1] + a * tu[seg, 1]).astype(np.float32)
         # Profile read at half-integer offsets; their differences are the derivative at integer offsets.
-        offs = np.arange(-R - 0.5, R + 1.0, 1.0, dtype=np.float32)  # (2R + 2,)
-        nus = nu[seg].astype(np.float32)
-        prof = cv2.remap(
-            img,
-            pu[:, None] + offs * nus[:, :1],
-            pv[:, None] + offs * nus[:, 1:],
-            cv2.INTER_LINEAR,
-            borderMode=cv2.BORDER_REPLICATE,
-        )
-        g = prof[:, 1:] - prof[:, :-1]  # (M, 2R + 1) float32
+        # Layout (offset, sample): remap reads wide rows much faster than (M, 8) narrow ones.
+        offs = np.arange(-R - 0.5, R + 1.0, 1.0, dtype=np.float32)[:, None]  # (2R + 2, 1)
+        nus = nu.T[:, seg].astype(np.float32)  # (2, M)
+        prof = _read_profiles(img, pu + offs * nus[:1], pv + offs * nus[1:])
+        g = prof[1:] - prof[:-1]  # (2R + 1, M) float32
         # The segment's polarity: the sign of its summed derivative (dark-to-bright or the reverse).
-        pol = np.where(np.add.reduceat(g.sum(axis=1), first) < 0, -1.0, 1.0).astype(np.float32)
-        g *= pol[seg, None]
-        k = np.clip(_argmax_rows(g), 1, 2 * R - 1)  # interior peak for the parabola
-        gk, gm, gp = g[rows, k], g[rows, k - 1], g[rows, k + 1]
+        pol = np.where(np.add.reduceat(g.sum(axis=0), first) < 0, -1.0, 1.0).astype(np.float32)
+        g *= pol[seg]
+        k = np.clip(_argmax_cols(g), 1, 2 * R - 1)  # interior peak for the parabola
+        gk, gm, gp = g[k, rows], g[k - 1, rows], g[k + 1, rows]
         ok = (gk >= min_gradient) & (gk >= gm) & (gk >= gp)
         w = np.where(ok, gk, 0.0).astype(np.float64)
         if peak == "gauss":
@@ -321,8 +358,8 @@ def refine_segments(
         # without the points more than 1 px off.
         for _ in range(2):
             wa = w * a
-            S = np.add.reduceat(np.stack([w, wa, w * b, wa * a, wa * b], axis=1), first, axis=0)
-            sw, sa, sb, saa, sab = S.T
+            # One reduceat per sum: much faster than one over a stacked (M, 5) array, and the same sums.
+            sw, sa, sb, saa, sab = (np.add.reduceat(x, first) for x in (w, wa, w * b, wa * a, wa * b))
             det = sw * saa - sa * sa
             good = (sw > 0) & (det > 1e-9 * np.maximum(sw * saa, 1e-30))
             det = np.where(good, det, 1.0)

@@ -145,3 +145,58 @@ def test_refine_leaves_segments_without_an_edge():
     assert empty.shape == (0, 4) and ok0.shape == (0,)
     with pytest.raises(ValueError):
         refine_segments(img, segs, peak="cubic")
+
+
+def _many_edges_image(seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """A 640x480 image of random blurred rectangles and their edges as segments (noisy, seeded)."""
+    import cv2
+
+    rng = np.random.default_rng(seed)
+    img = np.full((480, 640), 90.0)
+    segs = []
+    for _ in range(60):
+        u0, v0 = rng.uniform(20, 420), rng.uniform(20, 260)
+        w, h = rng.uniform(60, 200), rng.uniform(60, 200)
+        img[int(v0) : int(v0 + h), int(u0) : int(u0 + w)] = rng.uniform(20, 240)
+        segs.append([int(u0) - 0.5, int(v0) - 0.5 + h / 2, int(u0) - 0.5, int(v0) + h / 2 + 20])
+    img = cv2.GaussianBlur(img, (0, 0), 1.0) + rng.normal(0.0, 2.0, img.shape)
+    return np.clip(img, 0, 255).astype(np.uint8), np.array(segs) + rng.normal(0.0, 0.3, (len(segs), 4))
+
+
+def test_refine_is_per_segment_and_reads_long_profile_sets_in_blocks():
+    # The profiles of all segments are read with one remap per block of samples; refining a set at
+    # once must give each segment what refining it alone gives, also past the block width (> 32000
+    # samples: 160 long segments of 256 samples each beside 60 short ones).
+    from geomono import segments as seg_mod
+
+    img, segs = _many_edges_image()
+    long = np.tile(np.array([[100.0, 100.0, 400.0, 100.0], [300.0, 50.0, 300.0, 400.0]]), (80, 1))
+    many = np.concatenate([segs, long])
+    n_samples = np.clip(np.ceil(0.9 * segment_lengths(many)), 8, 256).sum()
+    assert n_samples > seg_mod._REMAP_COLS
+    together, ok = refine_segments(img, many)
+    alone = np.array([refine_segments(img, s[None])[0][0] for s in many])
+    np.testing.assert_array_equal(together, alone)
+    assert ok.sum() >= 10 and not np.array_equal(together[ok], many[ok])  # the comparison is not vacuous
+
+
+def test_refine_float_buffer_is_per_image_and_per_thread():
+    # The float copy of a uint8 image is a reused buffer: a second image of the same shape must not see
+    # the first's pixels, and threads must not share it.
+    from concurrent.futures import ThreadPoolExecutor
+
+    img_a, segs_a = _many_edges_image(seed=1)
+    img_b, segs_b = _many_edges_image(seed=2)
+    ref_a = refine_segments(img_a.astype(np.float32), segs_a)[0]  # float input: no buffer
+    ref_b = refine_segments(img_b.astype(np.float32), segs_b)[0]
+    np.testing.assert_array_equal(refine_segments(img_a, segs_a)[0], ref_a)
+    np.testing.assert_array_equal(refine_segments(img_b, segs_b)[0], ref_b)
+    with ThreadPoolExecutor(2) as pool:
+        jobs = [
+            pool.submit(refine_segments, img, segs)
+            for _ in range(4)
+            for img, segs in ((img_a, segs_a), (img_b, segs_b))
+        ]
+        results = [j.result()[0] for j in jobs]
+    for k, res in enumerate(results):
+        np.testing.assert_array_equal(res, ref_a if k % 2 == 0 else ref_b)
