@@ -41,6 +41,7 @@ from geomono import yud  # noqa: E402
 from geomono.attitude import AttitudeConfig, estimate_attitude  # noqa: E402
 from geomono.images import read_image  # noqa: E402
 from geomono.kitti import intrinsics_from_calib  # noqa: E402
+from geomono.malloc import keep_freed_memory
 from geomono.metrics.attitude import (  # noqa: E402
     angle_diff_rad,
     horizon_auc,
@@ -348,6 +349,7 @@ def seed_spread(make_methods, args, data: Path, yud_res: dict, kitti_res: dict) 
 
 
 def main(argv=None) -> int:
+    keep_freed_memory()  # as the geomono command line does (geomono.malloc)
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", default=str(Path(__file__).resolve().parents[2] / "shared" / "data"))
     ap.add_argument("--draws", type=int, default=10)

@@ -29,6 +29,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from attitude import kitti_frames  # noqa: E402
 
 from geomono.attitude import AttitudeConfig, _estimate_attitude, estimate_attitude  # noqa: E402
+from geomono.malloc import keep_freed_memory
 
 
 def unlimited(image, intr, config):
@@ -100,6 +101,7 @@ def bench_detector(root: Path, n_frames: int, repeats: int) -> None:
 
 
 def main(argv=None) -> int:
+    keep_freed_memory()  # as the geomono command line does (geomono.malloc)
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", type=Path, default=Path(__file__).resolve().parents[2] / "shared" / "data")
     ap.add_argument("--root", type=Path, help="KITTI-layout root for (2); without it only (1) runs")

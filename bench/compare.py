@@ -38,6 +38,7 @@ from geomono.compare import (  # noqa: E402
 )
 from geomono.images import read_image  # noqa: E402
 from geomono.kitti import intrinsics_from_calib  # noqa: E402
+from geomono.malloc import keep_freed_memory  # noqa: E402
 from geomono.metrics.attitude import recovered_perturbation_error  # noqa: E402
 from geomono.rectify import perturb_image  # noqa: E402
 from geomono.rotation import R_cam_level_from_angles  # noqa: E402
@@ -168,6 +169,7 @@ def best_constant_weight(report, angle: str) -> dict:
 
 def main() -> int:
     """Build the folders, run the comparison on each, print tables, write JSON and plots under --work."""
+    keep_freed_memory()  # as the geomono command line does (geomono.malloc)
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--work", type=Path, default=Path("/tmp/compare-bench"))
     ap.add_argument("--data", type=Path, default=REPO.parent / "shared" / "data")

@@ -22,6 +22,7 @@ from detector.infer import Detector, load_weights
 from detector.model import count_macs, count_parameters
 from geomono.camera import Intrinsics
 from geomono.images import read_image
+from geomono.malloc import keep_freed_memory
 
 
 def _median_ms(fn, runs: int) -> float:
@@ -59,6 +60,7 @@ def _time_mode(model, input_cfg, flip, image, intr, tf, x, K, session, opts, run
 
 
 def main() -> int:
+    keep_freed_memory()  # as the geomono command line does (geomono.malloc)
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--weights")
     ap.add_argument("--threads", type=int, default=2)

@@ -31,6 +31,7 @@ sys.path.insert(0, str(REPO))
 from geomono.boxes import alpha_from_rotation_y, box_2d_from_corners, box_corners  # noqa: E402
 from geomono.camera import Intrinsics  # noqa: E402
 from geomono.kitti import KittiObject, write_labels  # noqa: E402
+from geomono.malloc import keep_freed_memory  # noqa: E402
 from geomono.metrics.kitti_ap import evaluate, evaluate_folders, read_label_folders  # noqa: E402
 
 # KITTI 000000's P2 (training calib), image 1242 x 375.
@@ -139,6 +140,7 @@ def generate(rng, n_frames, det_per_frame=0):
 
 
 def main() -> None:
+    keep_freed_memory()  # as the geomono command line does (geomono.malloc)
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--frames", type=int, default=3769)
     ap.add_argument("--seed", type=int, default=0)

@@ -34,6 +34,7 @@ from geomono.cli.common import attitude_source  # noqa: E402
 from geomono.images import read_image  # noqa: E402
 from geomono.inputs import expand_inputs  # noqa: E402
 from geomono.kitti import calib_camera_offset_m, intrinsics_from_calib, write_labels  # noqa: E402
+from geomono.malloc import keep_freed_memory  # noqa: E402
 from geomono.metrics.kitti_ap import evaluate_folders  # noqa: E402
 from geomono.perturb import perturb_root  # noqa: E402
 from geomono.pipeline import detect_frame  # noqa: E402
@@ -115,6 +116,7 @@ def print_table(results: dict, methods: list[str], frame: str, iou: str, metric:
 
 
 def main(argv=None) -> int:
+    keep_freed_memory()  # as the geomono command line does (geomono.malloc)
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--data", required=True, type=Path, help="KITTI object root with label_2 (the original images)")
     p.add_argument("--perturbed", type=Path, help="an existing 'geomono perturb' output of --data (else made)")

@@ -23,6 +23,7 @@ import cv2
 
 from geomono.attitude import AttitudeConfig
 from geomono.cli.run import CameraSpec
+from geomono.malloc import keep_freed_memory
 from geomono.runner import ClassicalEstimator, RunOptions, run_video
 from geomono.video import VideoWriter, open_source
 
@@ -43,6 +44,7 @@ def make_clip(path: Path, frames: int) -> None:
 
 
 def main() -> None:
+    keep_freed_memory()  # as the geomono command line does (geomono.malloc)
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=120)
     args = ap.parse_args()

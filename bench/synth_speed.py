@@ -18,6 +18,7 @@ import cv2
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from geomono.malloc import keep_freed_memory
 from geomono.synth import SynthConfig, synth_frame, write_frame  # noqa: E402
 from geomono.synth.sequence import Drive  # noqa: E402
 
@@ -30,6 +31,7 @@ def _measure(fn, n):
 
 
 def main() -> None:
+    keep_freed_memory()  # as the geomono command line does (geomono.malloc)
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--frames", type=int, default=30)
     ap.add_argument("--seed", type=int, default=0)

@@ -56,7 +56,9 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``geomono`` console script; returns the exit code."""
     from geomono.errors import GeomonoError
+    from geomono.malloc import keep_freed_memory
 
+    keep_freed_memory()  # fewer page faults per frame (geomono.malloc)
     parser = build_parser()
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):

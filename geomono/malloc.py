@@ -1,0 +1,66 @@
+"""glibc's malloc set up for per-frame work: large freed blocks stay in the process.
+
+Every frame allocates the same large temporaries again: the detector's activations (several MB each with
+the flip test), decoded, rectified and resized images. glibc serves a block above its mmap threshold
+(128 KiB at the start, raised adaptively to the largest block freed so far, at most 32 MiB) with a
+fresh ``mmap``, and hands the free memory at the top of a heap back to the system once more than its
+trim threshold (twice the mmap threshold) lies there. Either way the next frame writes to pages the
+process no longer has: one page fault per 4 KiB page. :func:`keep_freed_memory` raises both thresholds
+for the process (``mallopt``), so such blocks come from the heap and stay there when freed.
+
+Measured on the 2-core AMD EPYC VM (processes alternating with ``GEOMONO_KEEP_FREED_MEMORY=0``,
+BENCHMARKS.md): the shipped detector with the flip test (``geomono detect``'s default) took 3300-6600 page
+faults and 58.1 ms a KITTI frame without it (median of 10 processes), 0-29 faults and 46.9 ms with it;
+one pass 32.8 and 30.4 ms. ``geomono detect --attitude classical --fast`` on 60 frames: 6.4-6.8 s
+and 360 000-415 000 faults without, 5.9-6.2 s and 51 000 with. Peak memory grew by 2-9 MB.
+
+``geomono``'s command line calls it at the start, and so do the benchmarks that time it. Set
+``GEOMONO_KEEP_FREED_MEMORY=0`` to leave malloc as it is. Elsewhere than with glibc it does nothing.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import os
+import platform
+
+# Blocks below this come from the heap, not from mmap (glibc accepts up to HEAP_MAX_SIZE / 2 = 32 MiB
+# by default on 64-bit builds and more in recent ones; larger values are refused, see below).
+MMAP_THRESHOLD_BYTES = 32 << 20
+# Free memory at the top of the heap is handed back only beyond this.
+TRIM_THRESHOLD_BYTES = 256 << 20
+
+_M_TRIM_THRESHOLD = -1  # glibc's malloc.h
+_M_MMAP_THRESHOLD = -3
+ENV = "GEOMONO_KEEP_FREED_MEMORY"
+
+_applied: bool | None = None
+
+
+def keep_freed_memory() -> bool:
+    """Raise glibc's mmap and trim thresholds for this process; True where they were set.
+
+    Idempotent (the first call decides). False where the C library is not glibc, where ``mallopt``
+    refuses the values, or where ``GEOMONO_KEEP_FREED_MEMORY=0``.
+    """
+    global _applied
+    if _applied is None:
+        _applied = _apply()
+    return _applied
+
+
+def _apply() -> bool:
+    if os.environ.get(ENV, "1").strip().lower() in ("0", "false", "no", "off"):
+        return False
+    if platform.system() != "Linux" or platform.libc_ver()[0] != "glibc":
+        return False
+    try:
+        mallopt = ctypes.CDLL(None).mallopt
+    except (OSError, AttributeError):
+        return False
+    mallopt.argtypes = [ctypes.c_int, ctypes.c_int]
+    mallopt.restype = ctypes.c_int
+    # mallopt returns 1 on success. Setting either threshold also stops glibc's adaptive adjustment.
+    return bool(mallopt(_M_MMAP_THRESHOLD, MMAP_THRESHOLD_BYTES)) & bool(
+        mallopt(_M_TRIM_THRESHOLD, TRIM_THRESHOLD_BYTES)
+    )
