@@ -24,8 +24,8 @@ import ctypes
 import os
 import platform
 
-# Blocks below this come from the heap, not from mmap (glibc accepts up to HEAP_MAX_SIZE / 2 = 32 MiB
-# by default on 64-bit builds and more in recent ones; larger values are refused, see below).
+# Blocks below this come from the heap, not from mmap: the ceiling of glibc's own adaptive threshold on
+# 64-bit builds (the detector's activations with the flip test are several MB each).
 MMAP_THRESHOLD_BYTES = 32 << 20
 # Free memory at the top of the heap is handed back only beyond this.
 TRIM_THRESHOLD_BYTES = 256 << 20

@@ -9,8 +9,8 @@ import geomono.malloc as malloc
 
 GLIBC = platform.system() == "Linux" and platform.libc_ver()[0] == "glibc"
 
-# Allocates, writes and frees an 8 MB array 50 times (what a detector's activation does every frame)
-# and prints the page faults that took.
+# Allocates and writes an 8 MB and a 2 MB array, frees them, 50 times (what a detector's activations do
+# every frame), and prints whether the setting was applied and the page faults the loop took.
 _FAULTS = textwrap.dedent(
     """
     import resource, sys
