@@ -280,36 +280,40 @@ def test_user_mistakes_are_one_line_errors(cli, tmp_path, dashcam_root):
 def test_ctrl_c_on_the_command_line_closes_every_output(dashcam_root, tmp_path):
     import signal
 
-    out = tmp_path / "run"
     env = dict(os.environ, PYTHONPATH=str(REPO_ROOT))
-    cmd = [
-        sys.executable,
-        "-m",
-        "geomono",
-        "run",
-        dashcam_root.joinpath(*CLIP),
-        "--out",
-        out,
-        "--fov-deg",
-        "70",
-        "--quiet",
-        "--stride",
-        "2",
-    ]
-    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    frames = out / "frames.jsonl"
-    deadline = time.monotonic() + 120
-    while time.monotonic() < deadline and proc.poll() is None:
-        if frames.is_file() and frames.read_text().count("\n") >= 3:
+    for attempt in range(3):  # a stalled machine can let the run finish before the signal: then again
+        out = tmp_path / f"run{attempt}"
+        cmd = [
+            sys.executable,
+            "-m",
+            "geomono",
+            "run",
+            dashcam_root.joinpath(*CLIP),
+            "--out",
+            out,
+            "--fov-deg",
+            "70",
+            "--quiet",
+        ]
+        proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        frames = out / "frames.jsonl"
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and proc.poll() is None:
+            if frames.is_file() and frames.read_text().count("\n") >= 3:
+                break
+            time.sleep(0.02)
+        written = frames.read_text().count("\n") if frames.is_file() else 0
+        finished_before = proc.poll() is not None
+        proc.send_signal(signal.SIGINT)
+        stdout, stderr = proc.communicate(timeout=60)
+        if not finished_before and written < 221:
             break
-        time.sleep(0.02)
-    proc.send_signal(signal.SIGINT)
-    stdout, stderr = proc.communicate(timeout=60)
-    assert proc.returncode == 130, stderr
+    assert not finished_before and written < 221, "the run always ended before Ctrl-C was sent"
+    assert proc.returncode == 130, (written, stdout, stderr)
     assert "Traceback" not in stderr and "--resume continues" in stdout
     summary = json.loads((out / "summary.json").read_text())
     n = len(lines(frames))
-    assert summary["interrupted"] is True and summary["frames_processed"] == n < 111
+    assert summary["interrupted"] is True and summary["frames_processed"] == n < 221
     with av.open(str(out / "overlay.mp4")) as c:
         assert sum(1 for _ in c.decode(video=0)) == n
 
