@@ -8,11 +8,11 @@ trim threshold (twice the mmap threshold) lies there. Either way the next frame 
 process no longer has: one page fault per 4 KiB page. :func:`keep_freed_memory` raises both thresholds
 for the process (``mallopt``), so such blocks come from the heap and stay there when freed.
 
-Measured on the 2-core AMD EPYC VM (processes alternating with ``GEOMONO_KEEP_FREED_MEMORY=0``,
-BENCHMARKS.md): the shipped detector with the flip test (``geomono detect``'s default) took 3300-6600 page
-faults and 58.1 ms a KITTI frame without it (median of 10 processes), 0-29 faults and 46.9 ms with it;
-one pass 32.8 and 30.4 ms. ``geomono detect --attitude classical --fast`` on 60 frames: 6.4-6.8 s
-and 360 000-415 000 faults without, 5.9-6.2 s and 51 000 with. Peak memory grew by 2-9 MB.
+Measured on the 2-core AMD EPYC VM (``bench/page_faults.py``: processes alternating with
+``GEOMONO_KEEP_FREED_MEMORY=0``; BENCHMARKS.md): without it the shipped detector took 2950-6600 page
+faults and 93.1 ms a KITTI frame with the flip test (``geomono detect``'s default), 1200-3300 faults and
+61.6 ms with one pass; with it under 20 faults, 82.0 and 47.1 ms. The fast estimator, whose one large
+array is a reused buffer, neither gains nor loses. Peak memory is the same within 5 MB.
 
 ``geomono``'s command line calls it at the start, and so do the benchmarks that time it. Set
 ``GEOMONO_KEEP_FREED_MEMORY=0`` to leave malloc as it is. Elsewhere than with glibc it does nothing.
