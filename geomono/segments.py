@@ -158,10 +158,8 @@ def segment_lines(segments: np.ndarray) -> np.ndarray:
     ``l = p0 x p1`` with ``p = [u, v, 1]``; ``l @ [u, v, 1] = 0`` on the line (``CONVENTIONS.md``).
     """
     s = np.asarray(segments, dtype=np.float64).reshape(-1, 4)
-    ones = np.ones(len(s))
-    p0 = np.stack([s[:, 0], s[:, 1], ones], axis=1)
-    p1 = np.stack([s[:, 2], s[:, 3], ones], axis=1)
-    lines = np.cross(p0, p1)
+    u0, v0, u1, v1 = s.T
+    lines = np.stack([v0 - v1, u1 - u0, u0 * v1 - v0 * u1], axis=1)  # [u0, v0, 1] x [u1, v1, 1]
     norm = np.hypot(lines[:, 0], lines[:, 1])
     norm[norm == 0] = 1.0
     return lines / norm[:, None]

@@ -146,14 +146,11 @@ class ManhattanModel:
         N = len(data)
         d = np.swapaxes(params, 1, 2).reshape(3 * B, 3).astype(np.float32)
         prod = d @ data.nm32()  # (3B, 2N): n . d, then m . d
-        nd2 = prod[:, :N]
-        den = prod[:, N:]
-        np.square(nd2, out=nd2)
-        np.square(den, out=den)
-        np.subtract(np.float32(1.0), den, out=den)
+        np.square(prod, out=prod)  # the whole array at once: elementwise on a strided half is much slower
+        den = np.subtract(np.float32(1.0), prod[:, N:])  # contiguous (3B, N)
         np.maximum(den, np.float32(1e-6), out=den)
-        np.divide(nd2, den, out=nd2)
-        return prod.reshape(B, 3, 2 * N)[:, :, :N].min(axis=1)
+        r2 = np.divide(prod[:, :N], den, out=den).reshape(B, 3, N)
+        return np.minimum(np.minimum(r2[:, 0], r2[:, 1]), r2[:, 2])
 
 
 @dataclass(frozen=True)
@@ -239,7 +236,7 @@ def canonical_axes(R: np.ndarray) -> np.ndarray:
     ifw = rest[int(np.argmax(np.abs(R[2, rest])))]
     v = R[:, iv] * np.sign(R[1, iv] or 1.0)
     f = R[:, ifw] * np.sign(R[2, ifw] or 1.0)
-    lat = np.cross(v, f)
+    lat = np.array([v[1] * f[2] - v[2] * f[1], v[2] * f[0] - v[0] * f[2], v[0] * f[1] - v[1] * f[0]])  # v x f
     return np.stack([lat, v, f], axis=1)
 
 
@@ -283,7 +280,9 @@ def refine_rotation(
     m = rays.mids[use]
     j = labels[use]
     w0 = weights[use]
-    E = np.eye(3)
+    # e_j x v for the axis e_j: component j+1 is -v[j+2], component j+2 is v[j+1] (indices mod 3), j is 0.
+    rows = np.arange(len(j))
+    j1, j2 = (j + 1) % 3, (j + 2) % 3
     H = np.eye(3)
     r = np.zeros(len(j))
     wr = w0
@@ -293,12 +292,16 @@ def refine_rotation(
         r = np.sum(n * d, axis=1) / s
         # r(R exp([dw]x)) = r + (R^T n) . (dw x e_j) / s = r + dw . (e_j x R^T n) / s
         nb = n @ R  # R^T n in body coordinates, (M, 3)
-        J = _cross(E[j], nb) / s[:, None]
+        J = np.zeros((len(j), 3))
+        J[rows, j1] = -nb[rows, j2]
+        J[rows, j2] = nb[rows, j1]
+        J /= s[:, None]
         a = np.abs(r)
         robust = np.where(a <= huber, 1.0, huber / np.maximum(a, _EPS))
         wr = w0 * robust
-        H = (J * wr[:, None]).T @ J
-        g = (J * wr[:, None]).T @ r
+        Jw = J * wr[:, None]
+        H = Jw.T @ J
+        g = Jw.T @ r
         dw = -np.linalg.lstsq(H, g, rcond=1e-10)[0]
         R = R @ exp_so3(dw)
         if np.linalg.norm(dw) < 1e-8:  # 6e-7 degrees: converged
