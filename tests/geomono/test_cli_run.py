@@ -4,6 +4,7 @@ import os
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import av
 import numpy as np
@@ -20,6 +21,16 @@ CLIP = ("udacity_lanelines_p1", "test_videos", "solidWhiteRight.mp4")
 
 def lines(path):
     return [json.loads(x) for x in path.read_text().splitlines()]
+
+
+def _wait_for_lines(proc: subprocess.Popen, path: Path, n: int, timeout_s: float = 120.0) -> int:
+    """Wait until ``path`` holds ``n`` lines or ``proc`` ends; the lines it holds then."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline and proc.poll() is None:
+        if path.is_file() and path.read_text().count("\n") >= n:
+            break
+        time.sleep(0.02)
+    return path.read_text().count("\n") if path.is_file() else 0
 
 
 def without_timing(records):
@@ -109,11 +120,7 @@ def test_killed_run_resumes_to_the_uninterrupted_records(dashcam_root, tmp_path,
         stderr=subprocess.DEVNULL,
     )
     frames = out / "frames.jsonl"
-    deadline = time.monotonic() + 120
-    while time.monotonic() < deadline and proc.poll() is None:
-        if frames.is_file() and frames.read_text().count("\n") >= 4:
-            break
-        time.sleep(0.02)
+    _wait_for_lines(proc, frames, 4)
     proc.kill()
     proc.wait()
     kept = frames.read_text().count("\n")
@@ -297,12 +304,7 @@ def test_ctrl_c_on_the_command_line_closes_every_output(dashcam_root, tmp_path):
         ]
         proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         frames = out / "frames.jsonl"
-        deadline = time.monotonic() + 120
-        while time.monotonic() < deadline and proc.poll() is None:
-            if frames.is_file() and frames.read_text().count("\n") >= 3:
-                break
-            time.sleep(0.02)
-        written = frames.read_text().count("\n") if frames.is_file() else 0
+        written = _wait_for_lines(proc, frames, 3)
         finished_before = proc.poll() is not None
         proc.send_signal(signal.SIGINT)
         stdout, stderr = proc.communicate(timeout=60)
