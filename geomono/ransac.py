@@ -95,7 +95,8 @@ def draw_samples(rng: np.random.Generator, n: int, m: int, count: int, p: np.nda
         for _ in range(3):
             dup = np.zeros(len(idx), dtype=bool)
             for a in range(m - 1):
-                dup |= np.any(idx[:, a + 1 :] == idx[:, a : a + 1], axis=1)
+                for b in range(a + 1, m):  # column pairs: cheaper than np.any over (count, m) blocks
+                    dup |= idx[:, a] == idx[:, b]
             if not dup.any():
                 break
             idx[dup] = draw(int(dup.sum()))

@@ -125,7 +125,7 @@ class ManhattanModel:
         # Near-parallel planes (sin < 1e-3) give an ill-defined intersection.
         ok = (n1 > 1e-3) & (n2 > 1e-3 * np.maximum(n1, _EPS))
         d1 = d1 / np.maximum(n1, _EPS)[:, None]
-        d2 = d2 / np.maximum(np.linalg.norm(d2, axis=1), _EPS)[:, None]
+        d2 = d2 / np.maximum(n2, _EPS)[:, None]
         d3 = _cross(d1, d2)
         return np.stack([d1, d2, d3], axis=2), ok
 
