@@ -338,7 +338,9 @@ def refine_segments(
         pol = np.where(np.add.reduceat(g.sum(axis=0), first) < 0, -1.0, 1.0).astype(np.float32)
         g *= pol[seg]
         k = np.clip(_argmax_cols(g), 1, 2 * R - 1)  # interior peak for the parabola
-        gk, gm, gp = g[k, rows], g[k - 1, rows], g[k + 1, rows]
+        at = k * g.shape[1] + rows  # flat indices of the peaks in the (2R + 1, M) array
+        flat = g.ravel()
+        gk, gm, gp = flat[at], flat[at - g.shape[1]], flat[at + g.shape[1]]
         ok = (gk >= min_gradient) & (gk >= gm) & (gk >= gp)
         w = np.where(ok, gk, 0.0).astype(np.float64)
         if peak == "gauss":
