@@ -24,19 +24,16 @@ from pathlib import Path
 import numpy as np
 
 WORKLOADS = ("fast estimator", "detector, flip test", "detector, once")
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # bench/attitude.py's frame reader
 DATA = Path(os.environ.get("GEOMONO_DATA", Path(__file__).resolve().parents[2] / "shared" / "data"))
 
 
 def _frames():
-    from geomono.images import read_image
-    from geomono.kitti import intrinsics_from_calib
+    """(image, intrinsics) of the KITTI frames with a calib, as ``bench/attitude.py`` reads them."""
+    from attitude import kitti_frames
 
     root = DATA / "kitti_object" / "training"
-    out = []
-    for calib in sorted((root / "calib").glob("*.txt")):
-        image = root / "image_2" / f"{calib.stem}.png"
-        if image.is_file():
-            out.append((read_image(image), intrinsics_from_calib(calib)))
+    out = [(img, intr) for _, img, intr in kitti_frames(root)]
     if not out:
         raise SystemExit(f"page_faults: no KITTI frames with a calib under {root}")
     return out
