@@ -9,10 +9,11 @@ process no longer has: one page fault per 4 KiB page. :func:`keep_freed_memory` 
 for the process (``mallopt``), so such blocks come from the heap and stay there when freed.
 
 Measured on the 2-core AMD EPYC VM (``bench/page_faults.py``: processes alternating with
-``GEOMONO_KEEP_FREED_MEMORY=0``; BENCHMARKS.md): without it the shipped detector took 2950-6600 page
-faults and 93.1 ms a KITTI frame with the flip test (``geomono detect``'s default), 1200-3300 faults and
-61.6 ms with one pass; with it under 20 faults, 82.0 and 47.1 ms. The fast estimator, whose one large
-array is a reused buffer, neither gains nor loses. Peak memory is the same within 5 MB.
+``GEOMONO_KEEP_FREED_MEMORY=0``; BENCHMARKS.md): without it the shipped detector took 2400-5000 page
+faults and 84.5 ms a KITTI frame with the flip test (``geomono detect``'s default), 130-2200 faults and
+57.9 ms with one pass; with it under 20 faults, 67.4 and 49.7 ms. The fast estimator, whose one large
+array is a reused buffer, does not gain (25.3 ms with it against 24.0 without in the same run; mixed over
+three runs). Peak memory is the same within 10 MB.
 
 ``geomono``'s command line calls it at the start, and so do the benchmarks that time it. Set
 ``GEOMONO_KEEP_FREED_MEMORY=0`` to leave malloc as it is. Elsewhere than with glibc it does nothing.
