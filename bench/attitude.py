@@ -239,7 +239,7 @@ def bench_time(methods, root: Path, repeats: int = 3):
             for _, img, _ in frames:
                 gray = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
                 t0 = time.perf_counter()
-                detect_segments(gray, cfg.detector, cfg.downscale)
+                detect_segments(gray, cfg.detector, cfg.downscale, cfg.bands)
                 ts.append((time.perf_counter() - t0) * 1000)
         res[f"  of which {cfg.detector} x{cfg.downscale:g}"] = _median_min(ts)
     return res
@@ -364,6 +364,7 @@ def main(argv=None) -> int:
     ap.add_argument("--stages", action="store_true", help="with --time-only: time each stage of the pipeline")
     ap.add_argument("--detector", default=None, help="override AttitudeConfig.detector")
     ap.add_argument("--downscale", type=float, default=None, help="override AttitudeConfig.downscale")
+    ap.add_argument("--bands", type=int, default=None, help="override AttitudeConfig.bands")
     ap.add_argument("--ransac-iterations", type=int, default=None, help="override the hypotheses (min = max)")
     ap.add_argument("--ransac-preview", type=int, default=None, help="override AttitudeConfig.ransac_preview (0: off)")
     ap.add_argument(
@@ -379,6 +380,8 @@ def main(argv=None) -> int:
         kw["detector"] = args.detector
     if args.downscale:
         kw["downscale"] = args.downscale
+    if args.bands:
+        kw["bands"] = args.bands
     if args.ransac_iterations:
         kw["ransac_iterations"] = kw["ransac_min_iterations"] = args.ransac_iterations
     if args.ransac_preview is not None:

@@ -122,6 +122,13 @@ class AttitudeConfig:
     downscale : float
         Detect segments on the image resized by this factor (0 < downscale <= 1); segments are mapped
         back to full-resolution pixels, ``K`` is never changed.
+    bands : int
+        Detect segments in this many horizontal bands at once, one thread each, joining the pieces of
+        segments that cross a seam (:func:`geomono.segments.detect_segments`). The results do not
+        depend on the number of cores, only on this number; 1 is the whole image in one call. The
+        default path uses 2: LSD takes about 40 % less time on two cores, with the same accuracy within
+        the spread over RANSAC seeds. The fast path keeps 1: FLD at half resolution gains about 1 ms,
+        and its KITTI errors came out a little larger over five seeds (BENCHMARKS.md).
     min_length_frac : float
         Shortest segment kept, as a fraction of the image diagonal.
     max_segments : int
@@ -170,6 +177,7 @@ class AttitudeConfig:
 
     detector: str = "lsd"
     downscale: float = 1.0
+    bands: int = 2
     min_length_frac: float = 0.015
     max_segments: int = 800
     ransac_iterations: int = 512
@@ -203,13 +211,15 @@ class AttitudeConfig:
         1024 RANSAC hypotheses with a 64-segment preview: as fast as 512 scored on every segment, and
         less dependent on the seed.
         """
-        fast = {"detector": "fld", "downscale": 0.5, "refine": True}
+        fast = {"detector": "fld", "downscale": 0.5, "bands": 1, "refine": True}
         fast |= {"ransac_iterations": 1024, "ransac_min_iterations": 1024, "ransac_preview": 64}
         return cls(**{**fast, **overrides})
 
     def __post_init__(self) -> None:
         if self.detector not in ("lsd", "fld"):
             raise ValueError(f"AttitudeConfig: detector must be 'lsd' or 'fld', got {self.detector!r}")
+        if not (isinstance(self.bands, int) and self.bands >= 1):
+            raise ValueError(f"AttitudeConfig: bands must be an integer >= 1, got {self.bands!r}")
         if not (0.0 < self.downscale <= 1.0):
             raise ValueError(f"AttitudeConfig: downscale must be in (0, 1], got {self.downscale}")
         if self.ransac_preview is not None and self.ransac_preview < 3:
@@ -339,7 +349,7 @@ def _estimate_attitude(image_bgr: np.ndarray, intr: Intrinsics, cfg: AttitudeCon
     h, w = img.shape[:2]
     K = intr.K
     gray = gray8(img)
-    segs = detect_segments(gray, cfg.detector, cfg.downscale)
+    segs = detect_segments(gray, cfg.detector, cfg.downscale, cfg.bands)
     stage("detect")
     n_detected = len(segs)
     lengths = segment_lengths(segs)

@@ -9,14 +9,14 @@ the centre of the top-left pixel is ``(0, 0)``), whatever downscaling was used t
 from __future__ import annotations
 
 import math
+import os
 import threading
+from concurrent.futures import ThreadPoolExecutor
 
 import cv2
 import numpy as np
 
 METHODS = ("lsd", "fld")
-
-_detectors: dict[tuple[str, float], object] = {}
 
 # FastLineDetector's straightness tolerance (its ``distance_threshold``), full-resolution px. On an
 # image downscaled by ``s`` it is set to ``s`` times this, so that a segment may deviate from a straight
@@ -26,10 +26,17 @@ _detectors: dict[tuple[str, float], object] = {}
 # 0.230 deg with the constant tolerance, 0.092 / 0.136 deg with the scaled one, 150 warps).
 FLD_DISTANCE_PX = 1.414
 
+# One detector object per thread and setting: OpenCV's detectors keep state between calls, and two
+# threads calling one FastLineDetector at once corrupt its memory (measured: glibc aborts).
+_local_detectors = threading.local()
+
 
 def _detector(method: str, scale: float = 1.0):
+    cache = getattr(_local_detectors, "cache", None)
+    if cache is None:
+        cache = _local_detectors.cache = {}
     key = (method, float(scale))
-    det = _detectors.get(key)
+    det = cache.get(key)
     if det is None:
         if method == "lsd":
             det = cv2.createLineSegmentDetector(cv2.LSD_REFINE_STD)
@@ -39,7 +46,7 @@ def _detector(method: str, scale: float = 1.0):
             det = cv2.ximgproc.createFastLineDetector(10, FLD_DISTANCE_PX * min(scale, 1.0), 50, 50, 3, False)
         else:
             raise ValueError(f"segments: unknown method {method!r}, expected one of {METHODS}")
-        _detectors[key] = det
+        cache[key] = det
     return det
 
 
@@ -90,7 +97,7 @@ def _to_uint8(img: np.ndarray) -> np.ndarray:
     return np.clip(f, 0, 255).astype(np.uint8)
 
 
-def detect_segments(gray_or_bgr: np.ndarray, method: str = "lsd", scale: float = 1.0) -> np.ndarray:
+def detect_segments(gray_or_bgr: np.ndarray, method: str = "lsd", scale: float = 1.0, bands: int = 1) -> np.ndarray:
     """Detect line segments.
 
     Parameters
@@ -106,6 +113,10 @@ def detect_segments(gray_or_bgr: np.ndarray, method: str = "lsd", scale: float =
         other reductions are a Gaussian low-pass then an exact affine resampling. FLD's straightness
         tolerance is scaled along (``FLD_DISTANCE_PX``). For full-resolution precision follow with
         :func:`refine_segments`.
+    bands : int
+        Detect in this many horizontal bands of the (resized) image at once, one thread each, and
+        join the pieces of segments that cross a seam (1: the whole image in one call). Faster on
+        several cores; the segments are nearly, not exactly, those of one call (BENCHMARKS.md).
 
     Returns
     -------
@@ -116,6 +127,8 @@ def detect_segments(gray_or_bgr: np.ndarray, method: str = "lsd", scale: float =
         raise ValueError(f"segments: unknown method {method!r}, expected one of {METHODS}")
     if not (np.isfinite(scale) and 0.0 < scale <= 4.0):
         raise ValueError(f"segments: scale must be in (0, 4], got {scale}")
+    if not (isinstance(bands, int) and bands >= 1):
+        raise ValueError(f"segments: bands must be an integer >= 1, got {bands!r}")
     gray = gray8(gray_or_bgr)
     if gray.ndim != 2 or min(gray.shape) < 2:
         return np.zeros((0, 4), dtype=np.float64)
@@ -136,14 +149,147 @@ def detect_segments(gray_or_bgr: np.ndarray, method: str = "lsd", scale: float =
             # Exact pixel map u' = s u (CONVENTIONS: resizing scales pixel coordinates), as images.resize does.
             M = np.array([[scale, 0.0, 0.0], [0.0, scale, 0.0]])
             gray = cv2.warpAffine(gray, M, (new_w, new_h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-    det = _detector(method, scale)
-    raw = det.detect(gray)
-    if method == "lsd":
-        raw = raw[0]
-    segs = normalize_segments(raw)
+    if bands > 1 and gray.shape[0] >= bands * MIN_BAND_ROWS:
+        segs = _detect_in_bands(gray, method, scale, bands)
+    else:
+        segs = _detect_raw(gray, method, scale)
     if scale != 1.0:
         segs = segs / scale
     return segs
+
+
+def _detect_raw(img: np.ndarray, method: str, scale: float) -> np.ndarray:
+    """Segments of one image in its own pixels, by this thread's detector."""
+    raw = _detector(method, scale).detect(img)
+    if method == "lsd":
+        raw = raw[0]
+    return normalize_segments(raw)
+
+
+# Horizontal bands (``detect_segments(bands=...)``): each band is detected with this many rows of the
+# neighbouring bands as context (px of the detection image), so that the edge detector's filters near a
+# seam see what they see in the whole image; its segments are then clipped at its seams.
+BAND_CONTEXT_PX = 8
+MIN_BAND_ROWS = 32
+# Two pieces clipped at the same seam are one segment when their directions agree within this angle and
+# each one's point on the seam lies within MERGE_OFFSET_PX of the other's line.
+MERGE_ANGLE_DEG = 3.0
+MERGE_OFFSET_PX = 1.0
+
+_pool: tuple[int, ThreadPoolExecutor] | None = None
+_pool_lock = threading.Lock()
+
+
+def _band_pool(workers: int) -> ThreadPoolExecutor:
+    """A thread pool of ``workers`` threads for this process (a forked child makes its own)."""
+    global _pool
+    with _pool_lock:
+        if _pool is None or _pool[0] != os.getpid() or _pool[1]._max_workers < workers:
+            _pool = (os.getpid(), ThreadPoolExecutor(max_workers=workers, thread_name_prefix="geomono-bands"))
+        return _pool[1]
+
+
+def clip_to_rows(segments: np.ndarray, lo: float, hi: float) -> tuple[np.ndarray, np.ndarray]:
+    """The parts of segments between rows ``lo`` and ``hi`` (``lo <= v <= hi``).
+
+    Returns
+    -------
+    segments : (M, 4) float64, each oriented downwards (``v0 <= v1``); segments outside are dropped, and
+        so are horizontal ones on row ``hi`` (they belong to the band below).
+    cut : (M, 2) bool, whether the upper end was cut at ``lo`` and the lower end at ``hi``.
+    """
+    s = np.asarray(segments, dtype=np.float64).reshape(-1, 4)
+    down = s[:, 1] <= s[:, 3]
+    s = np.where(down[:, None], s, s[:, [2, 3, 0, 1]])
+    dv = s[:, 3] - s[:, 1]
+    flat = dv == 0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t0 = np.where(flat, 0.0, np.clip((lo - s[:, 1]) / dv, 0.0, 1.0))
+        t1 = np.where(flat, 1.0, np.clip((hi - s[:, 1]) / dv, 0.0, 1.0))
+    keep = np.where(flat, (s[:, 1] >= lo) & (s[:, 1] < hi), t1 > t0)
+    s, t0, t1 = s[keep], t0[keep], t1[keep]
+    d = s[:, 2:] - s[:, :2]
+    out = np.concatenate([s[:, :2] + t0[:, None] * d, s[:, :2] + t1[:, None] * d], axis=1)
+    return out, np.stack([t0 > 0.0, t1 < 1.0], axis=1)
+
+
+def _merge_at_seam(upper: np.ndarray, lower: np.ndarray) -> list[tuple[int, int]]:
+    """Pairs ``(i, j)`` of pieces that are one segment: ``upper[i]`` cut at its lower end, ``lower[j]`` at its upper.
+
+    Greedy, the closest points on the seam first; each piece joins at most one other.
+    """
+    if len(upper) == 0 or len(lower) == 0:
+        return []
+    da = upper[:, 2:] - upper[:, :2]
+    db = lower[:, 2:] - lower[:, :2]
+    da /= np.maximum(np.hypot(da[:, 0], da[:, 1]), 1e-12)[:, None]
+    db /= np.maximum(np.hypot(db[:, 0], db[:, 1]), 1e-12)[:, None]
+    sin = np.abs(da[:, None, 0] * db[None, :, 1] - da[:, None, 1] * db[None, :, 0])
+    gap = lower[None, :, 0] - upper[:, None, 2]  # both points lie on the seam's row
+    # Distance of each seam point from the other piece's line (the seam point of a shallow line is
+    # ill-defined along it; its distance from the line is not).
+    offset = np.maximum(np.abs(gap * da[:, None, 1]), np.abs(gap * db[None, :, 1]))
+    ok = (sin <= math.sin(math.radians(MERGE_ANGLE_DEG))) & (offset <= MERGE_OFFSET_PX)
+    pairs, used_a, used_b = [], set(), set()
+    for flat in np.argsort(np.where(ok, np.abs(gap), np.inf), axis=None, kind="stable"):
+        i, j = divmod(int(flat), len(lower))
+        if not ok[i, j]:
+            break
+        if i not in used_a and j not in used_b:
+            pairs.append((i, j))
+            used_a.add(i)
+            used_b.add(j)
+    return pairs
+
+
+def _detect_in_bands(img: np.ndarray, method: str, scale: float, bands: int) -> np.ndarray:
+    """Segments of ``img`` detected in ``bands`` horizontal bands at once (one thread each).
+
+    Each band's segments are clipped at its seams; the pieces of a segment that crosses a seam are
+    joined again (:func:`_merge_at_seam`). The detectors release Python's lock, so two bands take about
+    the time of one on two cores.
+    """
+    h = img.shape[0]
+    seams = [round(k * h / bands) for k in range(bands + 1)]
+    # LSD resamples its input by 4/5 first: bands that start on a multiple of 5 rows keep its grid.
+    align = 5 if method == "lsd" else 1
+    crops = [
+        (max(seams[k] - BAND_CONTEXT_PX, 0) // align * align, min(seams[k + 1] + BAND_CONTEXT_PX, h))
+        for k in range(bands)
+    ]
+    pool = _band_pool(bands - 1)
+    futures = [pool.submit(_detect_raw, img[a:b], method, scale) for a, b in crops[:-1]]
+    last = _detect_raw(img[crops[-1][0] : crops[-1][1]], method, scale)
+    found = [f.result() for f in futures] + [last]
+    pieces, cuts = [], []
+    for k, (segs, (a, _)) in enumerate(zip(found, crops)):
+        segs = segs + np.array([0.0, a, 0.0, a])
+        lo = -np.inf if k == 0 else float(seams[k])
+        hi = np.inf if k == bands - 1 else float(seams[k + 1])
+        clipped, cut = clip_to_rows(segs, lo, hi)
+        pieces.append(clipped)
+        cuts.append(cut)
+    # Join across each seam, top to bottom: a joined segment keeps the lower piece's lower cut, so a
+    # segment that crosses several seams is joined piece by piece.
+    done = [pieces[0][~cuts[0][:, 1]]]
+    open_segs = pieces[0][cuts[0][:, 1]]
+    for k in range(1, bands):
+        segs, cut = pieces[k], cuts[k]
+        top = np.flatnonzero(cut[:, 0])
+        pairs = _merge_at_seam(open_segs, segs[top])
+        joined_a = np.array([i for i, _ in pairs], dtype=np.intp)
+        joined_b = top[np.array([j for _, j in pairs], dtype=np.intp)]
+        merged = np.concatenate([open_segs[joined_a, :2], segs[joined_b, 2:]], axis=1)
+        rest_a = np.setdiff1d(np.arange(len(open_segs)), joined_a)
+        done.append(open_segs[rest_a])  # cut pieces without a partner stay as they are
+        alone = np.setdiff1d(np.arange(len(segs)), joined_b)
+        cand = np.concatenate([merged, segs[alone]])
+        cand_cut = np.concatenate([cut[joined_b, 1], cut[alone, 1]])
+        done.append(cand[~cand_cut])
+        open_segs = cand[cand_cut]
+    done.append(open_segs)
+    out = np.concatenate(done)
+    return np.ascontiguousarray(out[np.hypot(out[:, 2] - out[:, 0], out[:, 3] - out[:, 1]) > 0.0])
 
 
 def segment_lengths(segments: np.ndarray) -> np.ndarray:

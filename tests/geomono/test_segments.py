@@ -3,6 +3,7 @@ import pytest
 from attitude_scenes import draw_segments
 
 from geomono.segments import (
+    clip_to_rows,
     detect_segments,
     fill_side_mask,
     normalize_segments,
@@ -200,3 +201,126 @@ def test_refine_float_buffer_is_per_image_and_per_thread():
         results = [j.result()[0] for j in jobs]
     for k, res in enumerate(results):
         np.testing.assert_array_equal(res, ref_a if k % 2 == 0 else ref_b)
+
+
+def test_clip_to_rows_cuts_orients_and_flags():
+    segs = np.array(
+        [
+            [10.0, 90.0, 20.0, 10.0],  # crosses both rows, given bottom-up
+            [0.0, 30.0, 5.0, 40.0],  # inside
+            [0.0, 0.0, 5.0, 10.0],  # above
+            [0.0, 50.0, 9.0, 50.0],  # horizontal on the lower row: the next band's
+            [0.0, 20.0, 9.0, 20.0],  # horizontal on the upper row: this band's
+        ]
+    )
+    out, cut = clip_to_rows(segs, 20.0, 50.0)
+    np.testing.assert_allclose(out[0], [18.75, 20.0, 15.0, 50.0])
+    assert cut[0].tolist() == [True, True]
+    np.testing.assert_allclose(out[1], segs[1])
+    assert cut[1].tolist() == [False, False]
+    np.testing.assert_allclose(out[2], segs[4])
+    assert len(out) == 3
+
+
+def _grid_scene(size=(640, 360)) -> tuple[np.ndarray, np.ndarray]:
+    """Steep strokes across the middle rows, one shallow stroke across the middle, short ones at the top."""
+    w, h = size
+    steep = []
+    for k, ang in enumerate(np.linspace(70.0, 110.0, 6)):
+        d = np.array([np.cos(np.radians(ang)), np.sin(np.radians(ang))])
+        half = 0.28 * h / d[1]
+        u = 50.0 + 65.0 * k
+        steep.append([u - half * d[0], h / 2 - half * d[1], u + half * d[0], h / 2 + half * d[1]])
+    shallow = [[430.0, h / 2 - 22.0, 620.0, h / 2 + 18.0]]
+    short = [[30.0 + 50 * k, 20.0, 60.0 + 50 * k, 35.0] for k in range(6)]
+    truth = np.array(steep + shallow + short)
+    return draw_segments(truth, size, thickness=3), truth
+
+
+# Not FLD at half resolution in 3 bands: its 60-row bands leave a stroke's last piece too short for FLD
+# to fit one line through its pixel staircase (it finds the steps), whether or not the seam is joined.
+@pytest.mark.parametrize(
+    "method, scale, bands", [("lsd", 1.0, 2), ("lsd", 1.0, 3), ("fld", 1.0, 2), ("fld", 1.0, 3), ("fld", 0.5, 2)]
+)
+def test_bands_join_segments_across_seams(method, scale, bands):
+    img, truth = _grid_scene()
+    whole = detect_segments(img, method, scale)
+    split = detect_segments(img, method, scale, bands=bands)
+    assert np.array_equal(split, detect_segments(img, method, scale, bands=bands))  # deterministic
+
+    def longest(segs, line):
+        ends = np.abs(segs.reshape(-1, 2, 2) @ line[:2] + line[2])
+        return segment_lengths(segs[np.all(ends < 3.0, axis=1)]).max(initial=0.0)
+
+    # Each long stroke crosses a seam; the longest detection along it is as long as the whole image's.
+    for line, length in zip(segment_lines(truth[:7]), segment_lengths(truth[:7])):
+        assert longest(whole, line) > 0.8 * length
+        assert longest(split, line) > longest(whole, line) - 3.0
+    # And nothing is found twice: about as many segments as in one call.
+    assert abs(len(split) - len(whole)) <= 2 + len(whole) // 10
+
+
+def test_bands_need_rows_and_an_integer():
+    img, _ = _grid_scene((200, 40))
+    np.testing.assert_array_equal(detect_segments(img, "fld", 1.0, bands=2), detect_segments(img, "fld"))
+    with pytest.raises(ValueError, match="bands"):
+        detect_segments(img, "fld", 1.0, bands=0)
+
+
+def _coverage(a: np.ndarray, b: np.ndarray, tol: float = 1.0) -> float:
+    """Fraction of the length of segments ``a`` that lies within ``tol`` px of a segment of ``b`` of about
+    the same direction (3 degrees)."""
+    db = b[:, 2:] - b[:, :2]
+    lb = np.hypot(db[:, 0], db[:, 1])
+    ub = db / lb[:, None]
+    total = covered = 0.0
+    for s in a:
+        d = s[2:] - s[:2]
+        length = float(np.hypot(*d))
+        pts = s[:2] + np.linspace(0.0, 1.0, max(int(length), 2))[:, None] * d
+        near = np.abs(ub @ (d / length)) >= np.cos(np.radians(3.0))
+        rel = pts[:, None, :] - b[None, near, :2]
+        along = rel[..., 0] * ub[None, near, 0] + rel[..., 1] * ub[None, near, 1]
+        perp = np.abs(rel[..., 0] * ub[None, near, 1] - rel[..., 1] * ub[None, near, 0])
+        hit = ((perp <= tol) & (along >= -tol) & (along <= lb[None, near] + tol)).any(axis=1)
+        total += length
+        covered += length * hit.mean()
+    return covered / total
+
+
+@pytest.mark.parametrize("method, scale", [("lsd", 1.0), ("fld", 0.5)])
+def test_bands_find_what_one_call_finds_on_real_frames(kitti_object_root, method, scale):
+    import cv2
+
+    for path in sorted((kitti_object_root / "image_2").glob("*.png"))[:6]:
+        img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+        whole, split = detect_segments(img, method, scale), detect_segments(img, method, scale, bands=2)
+        whole, split = whole[segment_lengths(whole) >= 20], split[segment_lengths(split) >= 20]
+        # Measured on the 16 frames: 0.975-1.0 of the length either way (median 0.996), both detectors.
+        assert _coverage(whole, split) > 0.96, path.name
+        assert _coverage(split, whole) > 0.96, path.name
+
+
+def test_detectors_are_per_thread():
+    # Two threads sharing one FastLineDetector corrupt its memory (glibc aborts the process): each thread
+    # has its own, and concurrent calls give what serial ones give.
+    from concurrent.futures import ThreadPoolExecutor
+
+    img, _ = _grid_scene()
+    ref = {m: detect_segments(img, m) for m in ("lsd", "fld")}
+    with ThreadPoolExecutor(4) as pool:
+        jobs = [(m, pool.submit(detect_segments, img, m)) for _ in range(8) for m in ("lsd", "fld")]
+        for m, job in jobs:
+            np.testing.assert_array_equal(job.result(), ref[m])
+
+
+def test_bands_work_in_a_forked_child():
+    # The band threads belong to the process that made them; a forked child makes its own pool.
+    import multiprocessing
+
+    img, _ = _grid_scene()
+    ref = detect_segments(img, "fld", 1.0, bands=2)  # the parent's pool exists now
+    ctx = multiprocessing.get_context("fork")
+    with ctx.Pool(1) as pool:
+        out = pool.apply_async(detect_segments, (img, "fld", 1.0, 2)).get(timeout=60)
+    np.testing.assert_array_equal(out, ref)
