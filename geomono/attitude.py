@@ -124,11 +124,10 @@ class AttitudeConfig:
         back to full-resolution pixels, ``K`` is never changed.
     bands : int
         Detect segments in this many horizontal bands at once, one thread each, joining the pieces of
-        segments that cross a seam (:func:`geomono.segments.detect_segments`). The results do not
-        depend on the number of cores, only on this number; 1 is the whole image in one call. The
-        default path uses 2: LSD takes about 40 % less time on two cores, with the same accuracy within
-        the spread over RANSAC seeds. The fast path keeps 1: FLD at half resolution gains about 1 ms,
-        and its KITTI errors came out a little larger over five seeds (BENCHMARKS.md).
+        segments that cross a seam (:func:`geomono.segments.detect_segments`); 1 (the default) is the
+        whole image in one call. The result depends on this number, not on the number of cores. With 2,
+        LSD takes about 40 % less time on two cores, and the accuracy over five RANSAC seeds stays within
+        their spread, a little lower on YUD (BENCHMARKS.md); FLD at half resolution gains about 1 ms.
     min_length_frac : float
         Shortest segment kept, as a fraction of the image diagonal.
     max_segments : int
@@ -177,7 +176,7 @@ class AttitudeConfig:
 
     detector: str = "lsd"
     downscale: float = 1.0
-    bands: int = 2
+    bands: int = 1
     min_length_frac: float = 0.015
     max_segments: int = 800
     ransac_iterations: int = 512
@@ -211,7 +210,7 @@ class AttitudeConfig:
         1024 RANSAC hypotheses with a 64-segment preview: as fast as 512 scored on every segment, and
         less dependent on the seed.
         """
-        fast = {"detector": "fld", "downscale": 0.5, "bands": 1, "refine": True}
+        fast = {"detector": "fld", "downscale": 0.5, "refine": True}
         fast |= {"ransac_iterations": 1024, "ransac_min_iterations": 1024, "ransac_preview": 64}
         return cls(**{**fast, **overrides})
 

@@ -169,12 +169,11 @@ def _detect_raw(img: np.ndarray, method: str, scale: float) -> np.ndarray:
 # Horizontal bands (``detect_segments(bands=...)``): each band is detected with this many rows of the
 # neighbouring bands as context (px of the detection image), so that the edge detector's filters near a
 # seam see what they see in the whole image; its segments are then clipped at its seams.
-BAND_CONTEXT_PX = 8
+BAND_CONTEXT_PX = 32
 MIN_BAND_ROWS = 32
-# Two pieces clipped at the same seam are one segment when their directions agree within this angle and
-# each one's point on the seam lies within MERGE_OFFSET_PX of the other's line.
-MERGE_ANGLE_DEG = 3.0
-MERGE_OFFSET_PX = 1.0
+# Two pieces clipped at the same seam are one segment when both their points on the seam lie within
+# this distance of the segment they would make together (px of the detection image).
+MERGE_OFFSET_PX = 1.5
 
 _pool: tuple[int, ThreadPoolExecutor] | None = None
 _pool_lock = threading.Lock()
@@ -216,22 +215,27 @@ def clip_to_rows(segments: np.ndarray, lo: float, hi: float) -> tuple[np.ndarray
 def _merge_at_seam(upper: np.ndarray, lower: np.ndarray) -> list[tuple[int, int]]:
     """Pairs ``(i, j)`` of pieces that are one segment: ``upper[i]`` cut at its lower end, ``lower[j]`` at its upper.
 
-    Greedy, the closest points on the seam first; each piece joins at most one other.
+    Two pieces are one segment when their two points on the seam, seen from the segment they would make
+    together (from the upper piece's far end to the lower piece's), lie within ``MERGE_OFFSET_PX`` of it.
+    The test reads the far end points, not the pieces' own directions: a short piece's direction is
+    uncertain by degrees, its end points are not. Greedy, the best-fitting pairs first; each piece
+    joins at most one other.
     """
     if len(upper) == 0 or len(lower) == 0:
         return []
-    da = upper[:, 2:] - upper[:, :2]
-    db = lower[:, 2:] - lower[:, :2]
-    da /= np.maximum(np.hypot(da[:, 0], da[:, 1]), 1e-12)[:, None]
-    db /= np.maximum(np.hypot(db[:, 0], db[:, 1]), 1e-12)[:, None]
-    sin = np.abs(da[:, None, 0] * db[None, :, 1] - da[:, None, 1] * db[None, :, 0])
-    gap = lower[None, :, 0] - upper[:, None, 2]  # both points lie on the seam's row
-    # Distance of each seam point from the other piece's line (the seam point of a shallow line is
-    # ill-defined along it; its distance from the line is not).
-    offset = np.maximum(np.abs(gap * da[:, None, 1]), np.abs(gap * db[None, :, 1]))
-    ok = (sin <= math.sin(math.radians(MERGE_ANGLE_DEG))) & (offset <= MERGE_OFFSET_PX)
+    far_a, seam_a = upper[:, None, :2], upper[:, None, 2:]  # (A, 1, 2)
+    seam_b, far_b = lower[None, :, :2], lower[None, :, 2:]  # (1, B, 2)
+    d = far_b - far_a
+    length = np.maximum(np.hypot(d[..., 0], d[..., 1]), 1e-9)
+
+    def off(p):
+        r = p - far_a
+        return np.abs(r[..., 0] * d[..., 1] - r[..., 1] * d[..., 0]) / length
+
+    worst = np.maximum(off(seam_a), off(seam_b))
+    ok = worst <= MERGE_OFFSET_PX
     pairs, used_a, used_b = [], set(), set()
-    for flat in np.argsort(np.where(ok, np.abs(gap), np.inf), axis=None, kind="stable"):
+    for flat in np.argsort(np.where(ok, worst, np.inf), axis=None, kind="stable"):
         i, j = divmod(int(flat), len(lower))
         if not ok[i, j]:
             break

@@ -40,6 +40,14 @@ def add_parser(subparsers) -> None:
     )
     g.add_argument("--detector", choices=("lsd", "fld"), default=None, help="line segment detector")
     g.add_argument("--downscale", type=float, default=None, help="detect segments at this scale (0 < s <= 1)")
+    g.add_argument(
+        "--bands",
+        type=int,
+        default=None,
+        metavar="N",
+        help="detect segments in N horizontal bands at once, one thread each (default 1: the whole image); "
+        "2 makes LSD about 40%% faster on two cores; the result depends on N, not on the number of cores",
+    )
     g.add_argument("--seed", type=int, default=0, help="RANSAC seed")
     g.add_argument(
         "--hypotheses",
@@ -77,6 +85,10 @@ def _config(args: argparse.Namespace):
         if not (math.isfinite(args.downscale) and 0 < args.downscale <= 1):
             raise InputError(f"--downscale must be in (0, 1], got {args.downscale}")
         cfg = replace(cfg, downscale=args.downscale)
+    if args.bands is not None:
+        if args.bands < 1:
+            raise InputError(f"--bands must be >= 1, got {args.bands}")
+        cfg = replace(cfg, bands=args.bands)
     if args.hypotheses is not None:
         if args.hypotheses < 1:
             raise InputError(f"--hypotheses must be >= 1, got {args.hypotheses}")

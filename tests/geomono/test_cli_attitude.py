@@ -103,6 +103,8 @@ def test_hypotheses_and_preview_flags(cli, tmp_path):
     assert plain["valid"] and more["valid"]
     assert abs(plain["pitch_deg"] - math.degrees(0.03)) < 0.3 and abs(more["pitch_deg"] - math.degrees(0.03)) < 0.3
     assert abs(more["roll_deg"] - math.degrees(-0.02)) < 0.3
-    for bad in (["--hypotheses", "0"], ["--preview", "2"]):
+    two_bands = records(cli("attitude", *args, "--bands", "2").stdout)[0]
+    assert two_bands["valid"] and abs(two_bands["pitch_deg"] - math.degrees(0.03)) < 0.3
+    for bad in (["--hypotheses", "0"], ["--preview", "2"], ["--bands", "0"]):
         r = cli("attitude", *args, *bad)
         assert r.returncode == 1 and bad[0] in r.stderr and "Traceback" not in r.stderr

@@ -277,6 +277,8 @@ def test_user_mistakes_are_one_line_errors(cli, tmp_path, dashcam_root):
     assert res.returncode == 1 and "no such file" in res.stderr and "Traceback" not in res.stderr
     res = cli("run", dashcam_root.joinpath(*CLIP), "--out", tmp_path / "o", "--stride", "0")
     assert res.returncode == 1 and "--stride" in res.stderr
+    res = cli("run", dashcam_root.joinpath(*CLIP), "--out", tmp_path / "o", "--bands", "0")
+    assert res.returncode == 1 and "--bands" in res.stderr and "Traceback" not in res.stderr
     res = cli("run", dashcam_root.joinpath(*CLIP), "--out", tmp_path / "o", "--detect", "--max-frames", "1")
     if res.returncode == 1:  # no detector in this checkout yet: one clear line
         assert "--detect" in res.stderr and "Traceback" not in res.stderr and res.stderr.count("\n") == 1
@@ -365,6 +367,21 @@ def test_run_fast_path_on_the_dashcam_clip(cli, dashcam_root, tmp_path):
     assert "fld" in json.dumps(run_info["estimator"])
     records = [json.loads(line) for line in (out / "frames.jsonl").read_text().splitlines()]
     assert len(records) == 5 and sum(rec["valid"] for rec in records) >= 3
+
+
+def test_run_in_two_bands_on_the_dashcam_clip(cli, dashcam_root, tmp_path):
+    clip = dashcam_root / "udacity_lanelines_p1" / "test_videos" / "solidWhiteRight.mp4"
+    runs = {}
+    for bands in ("1", "2"):
+        out = tmp_path / bands
+        r = cli("run", clip, "--out", out, "--fov-deg", "60", "--bands", bands, "--max-frames", "4", "--no-overlay")
+        assert r.returncode == 0, r.stderr
+        assert json.loads((out / "run.json").read_text())["estimator"]["bands"] == int(bands)
+        runs[bands] = [json.loads(line) for line in (out / "frames.jsonl").read_text().splitlines()]
+    # Nearly the same segments, so nearly the same angles (not the same: RANSAC draws other samples).
+    for one, two in zip(runs["1"], runs["2"]):
+        assert one["valid"] and two["valid"]
+        assert abs(one["pitch_deg"] - two["pitch_deg"]) < 0.5 and abs(one["roll_deg"] - two["roll_deg"]) < 0.5
 
 
 @pytest.fixture(scope="module")
