@@ -8,7 +8,7 @@ process CPU time (all threads) per frame, less sensitive to other jobs on a shar
 time; 1-core CPU fps = 1000 / CPU ms (what one free core sustains; two free cores and the background
 threads can reach up to about twice that).
 
-Run: ``nice -n 10 python bench/run_throughput.py [--frames 120]`` (2 shared cores: note the load).
+Run: ``nice -n 10 python bench/run_throughput.py [--frames 120] [--match NAME ...]`` (2 shared cores: note the load).
 """
 
 from __future__ import annotations
@@ -47,6 +47,7 @@ def main() -> None:
     keep_freed_memory()  # as the geomono command line does (geomono.malloc)
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=120)
+    ap.add_argument("--match", action="append", default=[], help="run only configurations whose name contains this")
     args = ap.parse_args()
     tmp = Path(tempfile.mkdtemp(prefix="geomono_bench_"))
     clip = tmp / "clip720.mp4"
@@ -62,6 +63,8 @@ def main() -> None:
         ("lsd, full res, overlay", AttitudeConfig(), True, True),
         ("lsd, full res, overlay, no threads", AttitudeConfig(), True, False),
         ("lsd, full res, no overlay", AttitudeConfig(), False, True),
+        ("lsd, full res, 2 bands, overlay", AttitudeConfig(bands=2), True, True),
+        ("lsd, full res, 2 bands, no overlay", AttitudeConfig(bands=2), False, True),
         ("lsd, downscale 0.5, overlay", AttitudeConfig(downscale=0.5), True, True),
         ("lsd, downscale 0.5, overlay, no threads", AttitudeConfig(downscale=0.5), True, False),
         ("lsd, downscale 0.5, no overlay", AttitudeConfig(downscale=0.5), False, True),
@@ -71,7 +74,10 @@ def main() -> None:
         ("--fast (fld 0.5 + refine), no overlay", AttitudeConfig.fast(), False, True),
         ("--detect, lsd full res, overlay", AttitudeConfig(), True, True, True),
         ("--detect --fast, overlay", AttitudeConfig.fast(), True, True, True),
+        ("--detect, lsd full res, 2 bands, overlay", AttitudeConfig(bands=2), True, True, True),
     ]
+    if args.match:
+        configs = [c for c in configs if any(m in c[0] for m in args.match)]
     detector = None
     print(f"{n} frames 1280x720; decode only: {decode_fps:.0f} fps; load average at start {load0:.1f} (2 cores)")
     print(

@@ -12,8 +12,8 @@ Measured on the 2-core AMD EPYC VM (``bench/page_faults.py``: processes alternat
 ``GEOMONO_KEEP_FREED_MEMORY=0``; BENCHMARKS.md): without it the shipped detector took 2400-5000 page
 faults and 84.5 ms a KITTI frame with the flip test (``geomono detect``'s default), 130-2200 faults and
 57.9 ms with one pass; with it under 20 faults, 67.4 and 49.7 ms. The fast estimator, whose one large
-array is a reused buffer, does not gain (25.3 ms with it against 24.0 without in the same run; mixed over
-three runs). Peak memory is the same within 10 MB.
+array is a reused buffer, gains nothing measurable (25.3 ms with it against 24.0 without in one run, 21.1
+against 22.1 over 8 pairs in another; faster in two of four runs). Peak memory is the same within 10 MB.
 
 ``geomono``'s command line calls it at the start, and so do the benchmarks that time it. Set
 ``GEOMONO_KEEP_FREED_MEMORY=0`` to leave malloc as it is. Elsewhere than with glibc it does nothing.

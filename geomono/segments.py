@@ -315,6 +315,38 @@ def segment_lines(segments: np.ndarray) -> np.ndarray:
     return lines / norm[:, None]
 
 
+def covered_fraction(a: np.ndarray, b: np.ndarray, tol_px: float = 1.0, max_angle_deg: float = 3.0) -> float:
+    """Fraction of the total length of segments ``a`` that lies along segments of ``b``.
+
+    A point of an ``a`` segment (sampled every pixel) is covered when it lies within ``tol_px`` of a
+    ``b`` segment (and within its extent, ``tol_px`` beyond its ends) whose direction is within
+    ``max_angle_deg`` of its own. For comparing two detections of one image (1.0: nothing of ``a`` is
+    missing from ``b``).
+    """
+    a = np.asarray(a, dtype=np.float64).reshape(-1, 4)
+    b = np.asarray(b, dtype=np.float64).reshape(-1, 4)
+    if len(a) == 0:
+        return 1.0
+    db = b[:, 2:] - b[:, :2]
+    lb = np.maximum(np.hypot(db[:, 0], db[:, 1]), 1e-12)
+    ub = db / lb[:, None]
+    total = covered = 0.0
+    for s in a:
+        d = s[2:] - s[:2]
+        length = float(np.hypot(d[0], d[1]))
+        if length == 0.0:
+            continue
+        near = np.abs(ub @ (d / length)) >= math.cos(math.radians(max_angle_deg))
+        pts = s[:2] + np.linspace(0.0, 1.0, max(int(length), 2))[:, None] * d
+        rel = pts[:, None, :] - b[None, near, :2]
+        along = rel[..., 0] * ub[None, near, 0] + rel[..., 1] * ub[None, near, 1]
+        perp = np.abs(rel[..., 0] * ub[None, near, 1] - rel[..., 1] * ub[None, near, 0])
+        hit = ((perp <= tol_px) & (along >= -tol_px) & (along <= lb[None, near] + tol_px)).any(axis=1)
+        total += length
+        covered += length * float(hit.mean())
+    return covered / total if total > 0 else 1.0
+
+
 def fill_side_mask(gray: np.ndarray, segments: np.ndarray, offset_px: float = 2.5, samples: int = 5) -> np.ndarray:
     """Segments that border a region of exact zeros, such as the fill of a warped (rectified) image.
 

@@ -355,8 +355,8 @@ def add_parser(subparsers) -> None:
         type=int,
         default=1,
         metavar="N",
-        help="detect segments in N horizontal bands at once, one thread each (default 1); 2 makes LSD about 40%% "
-        "faster on two cores",
+        help="detect segments in N horizontal bands at once, one thread each (default 1); 2 takes LSD about a third "
+        "less time on two cores",
     )
     p.add_argument(
         "--smooth-fast-std-deg",

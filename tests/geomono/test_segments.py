@@ -4,6 +4,7 @@ from attitude_scenes import draw_segments
 
 from geomono.segments import (
     clip_to_rows,
+    covered_fraction,
     detect_segments,
     fill_side_mask,
     normalize_segments,
@@ -267,25 +268,13 @@ def test_bands_need_rows_and_an_integer():
         detect_segments(img, "fld", 1.0, bands=0)
 
 
-def _coverage(a: np.ndarray, b: np.ndarray, tol: float = 1.0) -> float:
-    """Fraction of the length of segments ``a`` that lies within ``tol`` px of a segment of ``b`` of about
-    the same direction (3 degrees)."""
-    db = b[:, 2:] - b[:, :2]
-    lb = np.hypot(db[:, 0], db[:, 1])
-    ub = db / lb[:, None]
-    total = covered = 0.0
-    for s in a:
-        d = s[2:] - s[:2]
-        length = float(np.hypot(*d))
-        pts = s[:2] + np.linspace(0.0, 1.0, max(int(length), 2))[:, None] * d
-        near = np.abs(ub @ (d / length)) >= np.cos(np.radians(3.0))
-        rel = pts[:, None, :] - b[None, near, :2]
-        along = rel[..., 0] * ub[None, near, 0] + rel[..., 1] * ub[None, near, 1]
-        perp = np.abs(rel[..., 0] * ub[None, near, 1] - rel[..., 1] * ub[None, near, 0])
-        hit = ((perp <= tol) & (along >= -tol) & (along <= lb[None, near] + tol)).any(axis=1)
-        total += length
-        covered += length * hit.mean()
-    return covered / total
+def test_covered_fraction():
+    a = np.array([[0.0, 0.0, 100.0, 0.0]])
+    assert covered_fraction(a, a) == 1.0
+    assert covered_fraction(a, np.array([[0.0, 0.5, 50.0, 0.5]])) == pytest.approx(0.5, abs=0.02)
+    assert covered_fraction(a, np.array([[0.0, 3.0, 100.0, 3.0]])) == 0.0  # too far
+    assert covered_fraction(a, np.array([[0.0, 0.0, 100.0, 10.0]])) < 0.2  # 5.7 degrees off
+    assert covered_fraction(np.zeros((0, 4)), a) == 1.0
 
 
 @pytest.mark.parametrize("method, scale", [("lsd", 1.0), ("fld", 0.5)])
@@ -296,9 +285,9 @@ def test_bands_find_what_one_call_finds_on_real_frames(kitti_object_root, method
         img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
         whole, split = detect_segments(img, method, scale), detect_segments(img, method, scale, bands=2)
         whole, split = whole[segment_lengths(whole) >= 20], split[segment_lengths(split) >= 20]
-        # Measured on the 16 frames: 0.975-1.0 of the length either way (median 0.996), both detectors.
-        assert _coverage(whole, split) > 0.96, path.name
-        assert _coverage(split, whole) > 0.96, path.name
+        # Measured on the 16 frames and 15 YUD images (bench/bands.py): at least 0.98 either way.
+        assert covered_fraction(whole, split) > 0.96, path.name
+        assert covered_fraction(split, whole) > 0.96, path.name
 
 
 def test_detectors_are_per_thread():
