@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -48,6 +49,14 @@ def add_parser(subparsers) -> None:
         action="store_true",
         help="with --attitude classical: the estimator's fast path (FLD at half resolution, refined at full), "
         "about a third of the default's time (geomono attitude --fast)",
+    )
+    p.add_argument(
+        "--bands",
+        type=int,
+        default=None,
+        metavar="N",
+        help="with --attitude classical: detect the estimator's segments in N horizontal bands at once, one thread "
+        "each (geomono attitude --bands)",
     )
     p.add_argument(
         "--frame",
@@ -96,11 +105,17 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(
             f"--fast is the classical estimator's fast path: it needs --attitude classical, not {args.attitude}"
         )
+    if args.bands is not None and (args.attitude != "classical" or args.bands < 1):
+        raise InputError(
+            f"--bands needs --attitude classical and N >= 1, got --attitude {args.attitude} --bands {args.bands}"
+        )
     config = None
-    if args.fast:
+    if args.fast or args.bands is not None:
         from geomono.attitude import AttitudeConfig
 
-        config = AttitudeConfig.fast()
+        config = AttitudeConfig.fast() if args.fast else AttitudeConfig()
+        if args.bands is not None:
+            config = replace(config, bands=args.bands)
     attitude_for = attitude_source(args.attitude, roots, config)
 
     import torch

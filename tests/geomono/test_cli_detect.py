@@ -181,19 +181,38 @@ def test_detect_fast_uses_the_classical_fast_path(cli, tilted_root, tmp_path):
 
     res = cli("detect", tilted_root, "--attitude", "none", "--fast", "--out", tmp_path / "x")
     assert res.returncode == 1 and "--attitude classical" in res.stderr and len(res.stderr.strip().splitlines()) == 1
+    res = cli("detect", tilted_root, "--attitude", "learned", "--bands", "2", "--out", tmp_path / "x")
+    assert res.returncode == 1 and "--bands" in res.stderr and len(res.stderr.strip().splitlines()) == 1
     for frame in ("level", "cam"):
         res = cli(
             "detect", tilted_root, "--attitude", "classical", "--fast", "--frame", frame, "--out", tmp_path / frame
         )
         assert res.returncode == 0, res.stderr
-    fits = {"fast": [], "default": []}
+        res = cli(
+            "detect",
+            tilted_root,
+            "--attitude",
+            "classical",
+            "--bands",
+            "2",
+            "--frame",
+            frame,
+            "--out",
+            tmp_path / f"{frame}-bands",
+        )
+        assert res.returncode == 0, res.stderr
+    fits = {"fast": [], "default": [], "bands": []}
     for stem in ("000000", "000001"):
         image = read_image(tilted_root / "image_2" / f"{stem}.png")
         calib = tilted_root / "calib" / f"{stem}.txt"
         intr = intrinsics_from_calib(calib, image.shape[1], image.shape[0])
-        level = read_labels(tmp_path / "level" / f"{stem}.txt", require_score=True)
-        cam = read_labels(tmp_path / "cam" / f"{stem}.txt", require_score=True)
-        for name, cfg in (("fast", AttitudeConfig.fast()), ("default", AttitudeConfig())):
+        for name, cfg, out in (
+            ("fast", AttitudeConfig.fast(), ""),
+            ("default", AttitudeConfig(), ""),
+            ("bands", AttitudeConfig(bands=2), "-bands"),
+        ):
+            level = read_labels(tmp_path / f"level{out}" / f"{stem}.txt", require_score=True)
+            cam = read_labels(tmp_path / f"cam{out}" / f"{stem}.txt", require_score=True)
             R = estimate_attitude(image, intr, cfg).R_cam_level
             for a, b in zip(level, cam):
                 expected = rotate_object(a, R, intr, calib_camera_offset_m(calib))
@@ -203,4 +222,5 @@ def test_detect_fast_uses_the_classical_fast_path(cli, tilted_root, tmp_path):
                 )
                 fits[name].append(err)
     assert fits["fast"] and max(fits["fast"]) <= 0.011  # labels carry 2 decimals
+    assert fits["bands"] and max(fits["bands"]) <= 0.011
     assert max(fits["default"]) > 0.011  # the default estimate would have rotated the boxes differently
