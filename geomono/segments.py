@@ -167,25 +167,30 @@ def _detect_raw(img: np.ndarray, method: str, scale: float) -> np.ndarray:
 
 
 # Horizontal bands (``detect_segments(bands=...)``): each band is detected with this many rows of the
-# neighbouring bands as context (px of the detection image), so that the edge detector's filters near a
-# seam see what they see in the whole image; its segments are then clipped at its seams.
+# neighbouring bands as context (px of the detection image), so that the detector near a seam sees what it
+# sees in the whole image, and a segment that crosses the seam is long enough in each band to be fitted
+# well; its segments are then clipped at its seams. 8 rows joined 143 of 177 seam-crossing LSD segments
+# of the KITTI frames, 32 rows all 164 (``bench/bands.py``, BENCHMARKS.md).
 BAND_CONTEXT_PX = 32
 MIN_BAND_ROWS = 32
 # Two pieces clipped at the same seam are one segment when both their points on the seam lie within
 # this distance of the segment they would make together (px of the detection image).
 MERGE_OFFSET_PX = 1.5
 
-_pool: tuple[int, ThreadPoolExecutor] | None = None
+_pool: tuple[int, int, ThreadPoolExecutor] | None = None  # (process id, threads, pool)
 _pool_lock = threading.Lock()
 
 
 def _band_pool(workers: int) -> ThreadPoolExecutor:
-    """A thread pool of ``workers`` threads for this process (a forked child makes its own)."""
+    """A pool of at least ``workers`` threads for this process (a forked child makes its own)."""
     global _pool
     with _pool_lock:
-        if _pool is None or _pool[0] != os.getpid() or _pool[1]._max_workers < workers:
-            _pool = (os.getpid(), ThreadPoolExecutor(max_workers=workers, thread_name_prefix="geomono-bands"))
-        return _pool[1]
+        if _pool is None or _pool[0] != os.getpid() or _pool[1] < workers:
+            if _pool is not None and _pool[0] == os.getpid():
+                _pool[2].shutdown(wait=False)  # its threads end once their work is done
+            pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="geomono-bands")
+            _pool = (os.getpid(), workers, pool)
+        return _pool[2]
 
 
 def clip_to_rows(segments: np.ndarray, lo: float, hi: float) -> tuple[np.ndarray, np.ndarray]:
