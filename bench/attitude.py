@@ -380,7 +380,7 @@ def main(argv=None) -> int:
         kw["detector"] = args.detector
     if args.downscale:
         kw["downscale"] = args.downscale
-    if args.bands:
+    if args.bands is not None:
         kw["bands"] = args.bands
     if args.ransac_iterations:
         kw["ransac_iterations"] = kw["ransac_min_iterations"] = args.ransac_iterations
