@@ -169,8 +169,9 @@ def _detect_raw(img: np.ndarray, method: str, scale: float) -> np.ndarray:
 # Horizontal bands (``detect_segments(bands=...)``): each band is detected with this many rows of the
 # neighbouring bands as context (px of the detection image), so that the detector near a seam sees what it
 # sees in the whole image, and a segment that crosses the seam is long enough in each band to be fitted
-# well; its segments are then clipped at its seams. 8 rows joined 143 of 177 seam-crossing LSD segments
-# of the KITTI frames, 32 rows all 164 (``bench/bands.py``, BENCHMARKS.md).
+# well; its segments are then clipped at its seams. With 8 rows and a join test on the pieces' own
+# directions, 143 of the 177 seam-crossing LSD segments of the 16 KITTI frames were joined; with 32 rows
+# and the test below, all 177 (BENCHMARKS.md).
 BAND_CONTEXT_PX = 32
 MIN_BAND_ROWS = 32
 # Two pieces clipped at the same seam are one segment when both their points on the seam lie within
