@@ -128,8 +128,7 @@ class AttitudeConfig:
         whole image in one call. The result depends on this number, not on the number of cores. With 2,
         LSD takes about a third less time on two cores (the default path 25-31 % less per KITTI frame),
         and the accuracy over five RANSAC seeds stays within their spread, slightly worse on four of five
-        benchmark numbers; FLD at
-        half resolution gains nothing (BENCHMARKS.md, ``bench/bands.py``).
+        benchmark numbers; FLD at half resolution gains nothing (BENCHMARKS.md, ``bench/bands.py``).
     min_length_frac : float
         Shortest segment kept, as a fraction of the image diagonal.
     max_segments : int
