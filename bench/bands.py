@@ -8,11 +8,14 @@ the KITTI frames and the YUD training images of ``../shared/data``:
 - of the one-call segments that cross the seam, how many have a banded segment along them over at least
   90 % of their length (the pieces were joined);
 - the detection time per KITTI frame, median of the per-frame minima over ``--repeats`` calls, the two
-  alternating frame by frame in one process.
+  alternating frame by frame in one process;
+- with ``--root`` (a KITTI-layout root, e.g. a ``geomono perturb`` output): the default estimator with one
+  call and with two bands, each followed by the shipped detector with the flip test, as
+  ``geomono detect --attitude classical`` runs them (``bench/blas_threads.py``'s loop, alternating blocks).
 
 The estimator's accuracy with bands is measured by ``bench/attitude.py --bands 2`` (BENCHMARKS.md).
 
-Run: ``python bench/bands.py [--repeats 5]``.
+Run: ``python bench/bands.py [--repeats 5] [--root DIR --frames 30]``.
 """
 
 from __future__ import annotations
@@ -57,6 +60,8 @@ def main(argv=None) -> int:
     keep_freed_memory()  # as the geomono command line does (geomono.malloc)
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--root", type=Path, help="KITTI-layout root: also time the detector after the estimator")
+    ap.add_argument("--frames", type=int, default=30, help="frames of --root")
     args = ap.parse_args(argv)
     kitti = [gray8(img) for _, img, _ in kitti_frames(DATA / "kitti_object" / "training")]
     yud_imgs = [gray8(read_image(fr.image_path)) for fr in yud.iter_frames(DATA / "yud")]
@@ -103,6 +108,18 @@ def main(argv=None) -> int:
                 times[bands].append(1000.0 * best[bands])
         label = f"{method} x{scale:g}"
         print(f"{label:<10} {np.median(times[1]):>9.1f} {np.median(times[2]):>9.1f}")
+    if args.root:
+        from dataclasses import replace
+
+        from blas_threads import bench_detector
+
+        from geomono.attitude import AttitudeConfig, estimate_attitude
+
+        arms = {
+            "default, one call": estimate_attitude,
+            "default, 2 bands": lambda img, intr, cfg: estimate_attitude(img, intr, replace(cfg, bands=2)),
+        }
+        bench_detector(args.root, args.frames, 3, arms, AttitudeConfig(), "the default estimator then the detector")
     print(f"load average at the end {os.getloadavg()[0]:.2f}")
     return 0
 

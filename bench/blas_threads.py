@@ -62,7 +62,12 @@ def bench_estimator(data: Path, repeats: int) -> None:
     print(f"  estimates identical with and without the limit: {same}")
 
 
-def bench_detector(root: Path, n_frames: int, repeats: int) -> None:
+def bench_detector(root: Path, n_frames: int, repeats: int, arms=None, config=None, title=None) -> None:
+    """The shipped detector right after each estimator arm, in alternating blocks.
+
+    ``arms``: name -> ``f(image, intr, config)``, or None for no estimator (default: no estimator and the
+    two BLAS arms); ``config``: the estimator's configuration (default: the fast path).
+    """
     import torch
 
     from detector.infer import Detector, KittiBoxDetector
@@ -79,8 +84,8 @@ def bench_detector(root: Path, n_frames: int, repeats: int) -> None:
         t_cam = calib_camera_offset_m(fr.calib_path)
         intr = intrinsics_from_calib(fr.calib_path, img.shape[1], img.shape[0])
         frames.append((img, intr, KittiBoxDetector(det, t_cam), t_cam))
-    cfg = AttitudeConfig.fast()
-    arms = {"no estimator": None, **ARMS}
+    cfg = AttitudeConfig.fast() if config is None else config
+    arms = {"no estimator": None, **ARMS} if arms is None else arms
     att_ms = {a: [] for a in arms}
     det_ms = {a: [] for a in arms}
     for rep in range(repeats + 1):
@@ -93,7 +98,8 @@ def bench_detector(root: Path, n_frames: int, repeats: int) -> None:
                 if rep:
                     att_ms[a].append((t1 - t0) * 1e3)
                     det_ms[a].append(res.time_ms["detect_ms"])
-    print(f"\n(2) fast estimator then the detector, {len(frames)} frames of {root} x {repeats}, median ms per frame")
+    title = title or "(2) fast estimator then the detector"
+    print(f"\n{title}, {len(frames)} frames of {root} x {repeats}, median ms per frame")
     print(f"  {'':<28} {'attitude':>9} {'detector':>9} {'attitude / detector':>20}")
     for a in arms:
         at, dt = np.median(att_ms[a]), np.median(det_ms[a])
