@@ -126,7 +126,7 @@ class AttitudeConfig:
         Detect segments in this many horizontal bands at once, one thread each, joining the pieces of
         segments that cross a seam (:func:`geomono.segments.detect_segments`); 1 (the default) is the
         whole image in one call. The result depends on this number, not on the number of cores. With 2,
-        LSD takes about a third less time on two cores (the default path 25-31 % less per KITTI frame),
+        LSD takes 21-35 % less time on two cores (the default path 25-31 % less per KITTI frame),
         and the accuracy over five RANSAC seeds stays within their spread, slightly worse on four of five
         benchmark numbers; FLD at half resolution gains nothing (BENCHMARKS.md, ``bench/bands.py``).
     min_length_frac : float

@@ -46,7 +46,7 @@ def add_parser(subparsers) -> None:
         default=None,
         metavar="N",
         help="detect segments in N horizontal bands at once, one thread each (default 1: the whole image); "
-        "2 takes LSD about a third less time on two cores; the result depends on N, not on the number of cores",
+        "2 takes LSD 21-35%% less time on two cores; the result depends on N, not on the number of cores",
     )
     g.add_argument("--seed", type=int, default=0, help="RANSAC seed")
     g.add_argument(

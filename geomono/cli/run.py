@@ -355,7 +355,7 @@ def add_parser(subparsers) -> None:
         type=int,
         default=1,
         metavar="N",
-        help="detect segments in N horizontal bands at once, one thread each (default 1); 2 takes LSD about a third "
+        help="detect segments in N horizontal bands at once, one thread each (default 1); 2 takes LSD 21-35%% "
         "less time on two cores",
     )
     p.add_argument(
