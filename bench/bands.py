@@ -44,12 +44,12 @@ def seam_joins(whole: np.ndarray, banded: np.ndarray, seam: float) -> tuple[int,
     """(one-call segments crossing ``seam`` by more than 3 px each way, those with a banded one along 90 %)."""
     lengths = segment_lengths(whole)
     crossing = (np.minimum(whole[:, 1], whole[:, 3]) < seam - 3) & (np.maximum(whole[:, 1], whole[:, 3]) > seam + 3)
+    d = banded[:, 2:] - banded[:, :2]
+    lb = np.hypot(d[:, 0], d[:, 1])
     joined = 0
     for s, length in zip(whole[crossing], lengths[crossing]):
         u = (s[2:] - s[:2]) / length
         n = np.array([-u[1], u[0]])
-        d = banded[:, 2:] - banded[:, :2]
-        lb = np.hypot(d[:, 0], d[:, 1])
         along = np.abs(d @ u) >= np.cos(np.radians(3.0)) * lb
         close = (np.abs((banded[:, :2] - s[:2]) @ n) < 1.5) & (np.abs((banded[:, 2:] - s[:2]) @ n) < 1.5)
         joined += bool(lb[along & close].max(initial=0.0) >= 0.9 * length)

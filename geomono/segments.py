@@ -26,15 +26,16 @@ METHODS = ("lsd", "fld")
 # 0.230 deg with the constant tolerance, 0.092 / 0.136 deg with the scaled one, 150 warps).
 FLD_DISTANCE_PX = 1.414
 
-# One detector object per thread and setting: OpenCV's detectors keep state between calls, and two
-# threads calling one FastLineDetector at once corrupt its memory (measured: glibc aborts).
-_local_detectors = threading.local()
+# What each thread keeps for itself: its detector objects (OpenCV's detectors keep state between calls,
+# and two threads calling one FastLineDetector at once corrupt its memory: measured, glibc aborts) and
+# the refinement's float image buffer.
+_per_thread = threading.local()
 
 
 def _detector(method: str, scale: float = 1.0):
-    cache = getattr(_local_detectors, "cache", None)
+    cache = getattr(_per_thread, "detectors", None)
     if cache is None:
-        cache = _local_detectors.cache = {}
+        cache = _per_thread.detectors = {}
     key = (method, float(scale))
     det = cache.get(key)
     if det is None:
@@ -399,9 +400,6 @@ def _argmax_cols(g: np.ndarray) -> np.ndarray:
     return k
 
 
-_buffers = threading.local()
-
-
 def _float_image(img: np.ndarray) -> np.ndarray:
     """``img`` as float32, in a buffer that this thread reuses for images of the same shape.
 
@@ -409,10 +407,10 @@ def _float_image(img: np.ndarray) -> np.ndarray:
     returns large blocks to the system when they are freed): about 450 faults, up to 1 ms a KITTI frame
     on the 2-core VM. Valid until this thread's next call with an image of the same shape.
     """
-    buf = getattr(_buffers, "float_image", None)
+    buf = getattr(_per_thread, "float_image", None)
     if buf is None or buf.shape != img.shape:
         buf = np.empty(img.shape, dtype=np.float32)
-        _buffers.float_image = buf
+        _per_thread.float_image = buf
     np.copyto(buf, img, casting="unsafe")
     return buf
 
