@@ -373,6 +373,11 @@ def main(argv=None) -> int:
         help="comma-separated extra RANSAC seeds (geomono's config seed, the peer's seed): table (5), the spread of "
         "tables (1) and (2) over these seeds and the main run's",
     )
+    ap.add_argument(
+        "--no-complete-vertical",
+        action="store_true",
+        help="AttitudeConfig.complete_vertical=False: no search for a vertical when the fitted frame has none",
+    )
     args = ap.parse_args(argv)
     data = Path(args.data)
     kw = {}
@@ -386,6 +391,8 @@ def main(argv=None) -> int:
         kw["ransac_iterations"] = kw["ransac_min_iterations"] = args.ransac_iterations
     if args.ransac_preview is not None:
         kw["ransac_preview"] = args.ransac_preview or None
+    if args.no_complete_vertical:
+        kw["complete_vertical"] = False
     if args.threads is not None:
         import cv2
 

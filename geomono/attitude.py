@@ -169,6 +169,14 @@ class AttitudeConfig:
     fit_lateral : bool
         Whether the lateral direction's segments take part in the orthogonal fit
         (:func:`geomono.vanishing.estimate_manhattan`).
+    complete_vertical : bool
+        When the fitted frame observes the forward direction but not the vertical one, search a vertical
+        direction orthogonal to the forward one among the remaining segments, and keep that frame where
+        both are observed and it fits the segments better (:func:`geomono.vanishing.search_vertical`).
+        It acts on a few frames in a hundred, those whose RANSAC winner was pulled off the vertical by
+        a lateral family (shadows across the road); on the KITTI warps it cuts the roll error's 90th
+        percentile over five seeds from 0.86 to 0.77 deg (default path) and from 1.87 to 1.30 deg (fast
+        path), and leaves YUD and the synthetic sets unchanged (BENCHMARKS.md).
     manhattan_model_error : bool
         With ``tilt_from_vertical``: in the fusion of the two tilt estimates, add their disagreement to
         the orthogonal estimate's variance (trusts the vertical direction more where the scene is not
@@ -197,6 +205,7 @@ class AttitudeConfig:
     refine: bool = False
     tilt_from_vertical: bool = False
     fit_lateral: bool = False
+    complete_vertical: bool = True
     manhattan_model_error: bool = False
 
     @classmethod
@@ -381,6 +390,7 @@ def _estimate_attitude(image_bgr: np.ndarray, intr: Intrinsics, cfg: AttitudeCon
         min_vp_inliers=cfg.min_vp_inliers,
         weight_power=cfg.weight_power,
         fit_lateral=cfg.fit_lateral,
+        complete_vertical=cfg.complete_vertical,
         ransac_segments=cfg.ransac_segments,
         preview_segments=cfg.ransac_preview,
         preview_keep=cfg.ransac_preview_keep,
@@ -391,6 +401,7 @@ def _estimate_attitude(image_bgr: np.ndarray, intr: Intrinsics, cfg: AttitudeCon
         return Attitude.invalid(vr.reason or "no vanishing points", elapsed(), **extra)
     extra.update({f"n_{name}": int(c) for name, c in zip(AXES, vr.counts)})
     extra["observed"] = [name for name, s in zip(AXES, vr.supported) if s]
+    extra["vertical_completed"] = bool(vr.vertical_completed)
     lat, vert, fwd = (bool(x) for x in vr.supported)
     R = vr.R_cam_manhattan
 

@@ -176,6 +176,9 @@ class VanishingResult:
     residual_sigma : float
         Robust weighted RMS of the inlier residuals (sine of an angle).
     n_hypotheses : int
+    vertical_completed : bool
+        Whether the frame is the one :func:`search_vertical` found after RANSAC's winner had no
+        supported vertical direction (``estimate_manhattan(complete_vertical=True)``).
     """
 
     success: bool
@@ -187,6 +190,7 @@ class VanishingResult:
     cov_rot: np.ndarray | None
     residual_sigma: float
     n_hypotheses: int
+    vertical_completed: bool = False
 
     def vp_px(self, K: np.ndarray, axis: int) -> np.ndarray | None:
         """Vanishing point of an axis in pixels, ``(2,)``; None when it lies at infinity."""
@@ -314,6 +318,34 @@ def refine_rotation(
     return R, cov, float(np.sqrt(sigma2))
 
 
+def search_vertical(
+    R: np.ndarray, rays: SegmentRays, labels: np.ndarray, thresholds: np.ndarray, weights: np.ndarray
+) -> np.ndarray | None:
+    """A frame with ``R``'s forward direction and the best-supported vertical direction orthogonal to it.
+
+    Every segment not labelled forward proposes the vertical ``n_i x f`` (on its interpretation plane and
+    orthogonal to the forward direction ``f``); only proposals closest to the camera's y axis count. The
+    proposal with the largest weighted inlier sum among those segments wins. Returns ``[v x f, v, f]``
+    (a rotation in canonical order), or None without a proposal.
+    """
+    f = R[:, 2]
+    cand = np.flatnonzero(labels != 2)
+    if len(cand) < 2:
+        return None
+    v = _cross(rays.normals[cand], np.broadcast_to(f, (len(cand), 3)))
+    nv = np.linalg.norm(v, axis=1)
+    v = v / np.maximum(nv, _EPS)[:, None]
+    v *= np.where(v[:, 1] < 0, -1.0, 1.0)[:, None]
+    ok = (nv > 1e-6) & (np.abs(v[:, 1]) > np.maximum(np.abs(v[:, 0]), np.abs(v[:, 2])))
+    if not ok.any():
+        return None
+    v = v[ok]
+    inl = direction_residuals(v, rays.subset(cand)) < thresholds[cand]
+    best = v[int(np.argmax(inl.astype(np.float64) @ weights[cand]))]
+    lat = np.cross(best, f)
+    return np.stack([lat / np.linalg.norm(lat), best, f], axis=1)
+
+
 def estimate_manhattan(
     rays: SegmentRays,
     rng: np.random.Generator,
@@ -330,6 +362,7 @@ def estimate_manhattan(
     ransac_segments: int | None = None,
     preview_segments: int | None = None,
     preview_keep: float = 0.125,
+    complete_vertical: bool = False,
 ) -> VanishingResult:
     """Fit three orthogonal vanishing directions to lifted segments.
 
@@ -360,6 +393,10 @@ def estimate_manhattan(
         Preemptive scoring (:func:`geomono.ransac.ransac`'s ``preview``): each batch of hypotheses is
         first scored on this many of the longest segments (they carry most of the length-weighted
         cost), and only its best ``preview_keep`` fraction on all of them.
+    complete_vertical : bool
+        When the refined frame has a supported forward direction but no supported vertical one, search
+        the vertical direction orthogonal to the forward one (:func:`search_vertical`), refine from that
+        frame, and keep it when both directions are supported there.
     """
     N = len(rays)
     empty_labels = -np.ones(N, dtype=int)
@@ -400,7 +437,6 @@ def estimate_manhattan(
     if not result.success:
         return fail(result.reason or "no consensus", result.n_hypotheses)
     R = canonical_axes(result.params)
-    cov, sigma = None, float("nan")
     labels, _ = assign(R, rays, thresholds)
 
     def support(labels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -408,24 +444,55 @@ def estimate_manhattan(
         length = np.bincount(labels[labels >= 0], weights=L[labels >= 0], minlength=3)
         return counts, (counts >= min_vp_inliers) & (length >= min_vp_support * max(length.sum(), 1e-9))
 
-    for _ in range(max(refine_rounds, 1)):
-        counts, supported = support(labels)
-        axes = np.flatnonzero(supported)
-        if not fit_lateral and supported[1] and supported[2]:
-            axes = np.array([1, 2])
-        if len(axes) == 0:
-            break
-        R_body, cov, sigma = refine_rotation(R, rays, labels, weights, axes, huber=float(np.median(thresholds)))
-        R = canonical_axes(R_body)
-        if cov is not None:
-            # Same rotation, columns permuted: R = R_body P, so w' = P^T w and cov' = P^T cov P.
-            P = np.round(R_body.T @ R)
-            cov = P.T @ cov @ P
-        labels, _ = assign(R, rays, thresholds)
+    def refine_from(R: np.ndarray, labels: np.ndarray):
+        """The refinement rounds from a frame and its labels: ``(R, labels, cov, sigma)``."""
+        cov, sigma = None, float("nan")
+        for _ in range(max(refine_rounds, 1)):
+            counts, supported = support(labels)
+            axes = np.flatnonzero(supported)
+            if not fit_lateral and supported[1] and supported[2]:
+                axes = np.array([1, 2])
+            if len(axes) == 0:
+                break
+            R_body, cov, sigma = refine_rotation(R, rays, labels, weights, axes, huber=float(np.median(thresholds)))
+            R = canonical_axes(R_body)
+            if cov is not None:
+                # Same rotation, columns permuted: R = R_body P, so w' = P^T w and cov' = P^T cov P.
+                P = np.round(R_body.T @ R)
+                cov = P.T @ cov @ P
+            labels, _ = assign(R, rays, thresholds)
+        return R, labels, cov, sigma
+
+    def msac_cost(R: np.ndarray) -> float:
+        """A frame's MSAC cost on every segment, with the refinement's weights (``L^2`` by default).
+
+        With the thresholds ``inlier_px / L``, each segment then costs about its end points' squared
+        distance in px, capped at ``inlier_px^2``.
+        """
+        r = direction_residuals(R.T, rays).min(axis=0)
+        return float(np.minimum(r * r, thresholds * thresholds) @ weights)
+
+    R, labels, cov, sigma = refine_from(R, labels)
     counts, supported = support(labels)
+    completed = False
+    if complete_vertical and supported[2] and not supported[1]:
+        # RANSAC's winner left the vertical direction without support (its lateral segments, say shadows
+        # across the road, pulled the frame away from the vertical ones): search the vertical orthogonal
+        # to the forward direction among the other segments, and keep that frame where both directions are
+        # supported and it fits all segments better (a lower MSAC cost) than the frame it replaces.
+        R_v = search_vertical(R, rays, labels, thresholds, weights)
+        if R_v is not None:
+            labels_v, _ = assign(R_v, rays, thresholds)
+            found = refine_from(R_v, labels_v)
+            if all(support(found[1])[1][1:]) and msac_cost(found[0]) < msac_cost(R):
+                R, labels, cov, sigma = found
+                counts, supported = support(labels)
+                completed = True
     if not supported.any():
         return fail(f"no vanishing point with {min_vp_inliers} inlier segments", result.n_hypotheses)
-    return VanishingResult(True, None, R, supported, labels, counts, cov, sigma, result.n_hypotheses)
+    return VanishingResult(
+        True, None, R, supported, labels, counts, cov, sigma, result.n_hypotheses, vertical_completed=completed
+    )
 
 
 def refine_direction(

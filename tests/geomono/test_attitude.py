@@ -130,6 +130,24 @@ def test_kitti_warp_recovers_known_rotation(kitti_object_root, config):
     assert np.median(errs[:, 0]) < 0.5 and np.median(errs[:, 1]) < 0.5
 
 
+def test_vertical_completion_repairs_a_kitti_frame_whose_ransac_winner_lost_the_vertical(kitti_object_root):
+    from geomono.kitti import intrinsics_from_calib
+
+    # Frame 000007 on the fast path with seed 0: RANSAC's winner takes the tree shadows across the road
+    # for the lateral direction and leaves the poles without a vertical (BENCHMARKS.md).
+    img = read_image(kitti_object_root / "image_2" / "000007.png")
+    intr = intrinsics_from_calib(kitti_object_root / "calib" / "000007.txt", img.shape[1], img.shape[0])
+    base = estimate_attitude(img, intr, AttitudeConfig.fast(complete_vertical=False))
+    fixed = estimate_attitude(img, intr, AttitudeConfig.fast())
+    others = [estimate_attitude(img, intr, AttitudeConfig.fast(seed=s, complete_vertical=False)) for s in range(1, 6)]
+    assert all("vertical" in a.extra["observed"] for a in others)
+    consensus = np.median([a.roll_rad for a in others])
+    assert "vertical" not in base.extra["observed"] and not base.extra["vertical_completed"]
+    assert abs(math.degrees(base.roll_rad - consensus)) > 3.0  # measured 4.2 deg: the failure
+    assert fixed.extra["vertical_completed"] and "vertical" in fixed.extra["observed"]
+    assert abs(math.degrees(fixed.roll_rad - consensus)) < 1.0  # measured 0.8 deg
+
+
 def test_presets_and_overrides():
     acc = AttitudeConfig.accurate(seed=5)
     assert (acc.detector, acc.downscale, acc.refine, acc.seed) == ("lsd", 1.0, False, 5)

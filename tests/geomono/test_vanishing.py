@@ -7,12 +7,14 @@ from attitude_scenes import K_KITTI, manhattan_segments
 from geomono.rotation import R_cam_level_from_angles, angles_from_R_cam_level, rotation_angle_rad
 from geomono.vanishing import (
     ManhattanModel,
+    assign,
     canonical_axes,
     direction_residuals,
     estimate_manhattan,
     exp_so3,
     lift_segments,
     refine_direction,
+    search_vertical,
 )
 
 
@@ -129,3 +131,24 @@ def test_squared_scoring_matches_residuals():
     assert r2.shape == r.shape and r2.dtype == np.float32
     finite = np.isfinite(r) & (r < 1.0)
     np.testing.assert_allclose(r2[finite], r[finite] ** 2, rtol=2e-3, atol=1e-7)
+
+
+def test_search_vertical_finds_the_vertical_orthogonal_to_the_forward_direction():
+    rng = np.random.default_rng(7)
+    p, r, y = np.radians([2.0, -1.5, 8.0])
+    segs, axis = manhattan_segments(rng, p, r, y, per_axis=(40, 12, 40), n_outliers=20)
+    rays = lift_segments(segs, K_KITTI)
+    R_true = R_cam_level_from_angles(p, r, y)
+    # A frame with the right forward direction, turned 6 degrees about it: its vertical misses the
+    # vertical segments, as a frame pulled by a family of lateral lines does.
+    R0 = R_true @ exp_so3(np.array([0.0, 0.0, np.radians(6.0)]))
+    L = rays.lengths_px
+    thresholds = np.clip(2.0 / L, np.sin(np.radians(0.5)), np.sin(np.radians(3.0)))
+    labels, _ = assign(R0, rays, thresholds)
+    assert np.sum((labels == 1) & (axis == 1)) < 6
+    R_v = search_vertical(R0, rays, labels, thresholds, (L / L.max()) ** 2)
+    np.testing.assert_allclose(R_v[:, 2], R0[:, 2], atol=1e-12)  # the forward direction is kept
+    np.testing.assert_allclose(R_v.T @ R_v, np.eye(3), atol=1e-9)
+    assert np.linalg.det(R_v) == pytest.approx(1.0)
+    # One segment's proposal with 0.5 px noise: within half a degree of the true vertical.
+    assert math.degrees(math.acos(min(R_v[:, 1] @ R_true[:, 1], 1.0))) < 0.5
