@@ -13,7 +13,7 @@ import sys
 
 def add_parser(subparsers) -> None:
     """Register ``geomono attitude``."""
-    from geomono.cli.common import add_intrinsics_args
+    from geomono.cli.common import add_intrinsics_args, nonnegative_int
 
     p = subparsers.add_parser(
         "attitude",
@@ -48,7 +48,7 @@ def add_parser(subparsers) -> None:
         help="detect segments in N horizontal bands at once, one thread each (default 1: the whole image); "
         "2 takes LSD 21-35%% less time on two cores; the result depends on N, not on the number of cores",
     )
-    g.add_argument("--seed", type=int, default=0, help="RANSAC seed")
+    g.add_argument("--seed", type=nonnegative_int, default=0, help="RANSAC seed")
     g.add_argument(
         "--hypotheses",
         type=int,

@@ -10,7 +10,14 @@ import argparse
 import sys
 from pathlib import Path
 
-from geomono.cli.common import add_intrinsics_args, check_positive, dumps_json, resolve_intrinsics, write_json
+from geomono.cli.common import (
+    add_intrinsics_args,
+    check_positive,
+    dumps_json,
+    nonnegative_int,
+    resolve_intrinsics,
+    write_json,
+)
 
 
 def add_parser(subparsers) -> None:
@@ -72,7 +79,7 @@ def add_parser(subparsers) -> None:
         help="write reference and estimate trajectories of the used frames in KITTI and TUM formats (for evo)",
     )
     p.add_argument("--estimates-out", metavar="FILE.jsonl", help="with --images: save the estimator's records")
-    p.add_argument("--seed", type=int, default=0, help="seed of the estimator's RANSAC (default 0)")
+    p.add_argument("--seed", type=nonnegative_int, default=0, help="seed of the estimator's RANSAC (default 0)")
     p.set_defaults(func=run)
 
 

@@ -90,6 +90,17 @@ def write_json(path: str | Path, obj) -> None:
     Path(path).write_text(dumps_json(obj, indent=2) + "\n")
 
 
+def nonnegative_int(text: str) -> int:
+    """An argparse ``type`` for seeds and counts: an integer >= 0 (numpy's seeds cannot be negative)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {value}")
+    return value
+
+
 def check_positive(name: str, value: float, allow_zero: bool = True) -> None:
     """Raise InputError for a negative (or zero) numeric flag."""
     if not math.isfinite(value) or value < 0 or (value == 0 and not allow_zero):

@@ -9,6 +9,8 @@ from __future__ import annotations
 import argparse
 import sys
 
+from geomono.cli.common import nonnegative_int
+
 DEFAULT_METHODS = "classical,learned,fused"
 
 
@@ -29,7 +31,7 @@ def add_parser(subparsers) -> None:
     p.add_argument("--json", metavar="FILE", help="write the numbers as JSON")
     p.add_argument("--plots", metavar="DIR", help="write PNG plots into DIR")
     p.add_argument("--weights", metavar="FILE", help="weights of the learned estimator (default: shipped)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the classical estimator's RANSAC")
+    p.add_argument("--seed", type=nonnegative_int, default=0, help="seed of the classical estimator's RANSAC")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
 

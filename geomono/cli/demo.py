@@ -14,6 +14,8 @@ import shutil
 import sys
 from pathlib import Path
 
+from geomono.cli.common import nonnegative_int
+
 
 def add_parser(subparsers) -> None:
     """Register ``geomono demo``."""
@@ -25,7 +27,7 @@ def add_parser(subparsers) -> None:
     )
     p.add_argument("--out", default="geomono-demo", metavar="DIR", help="output folder (default: %(default)s)")
     p.add_argument("--frames", type=int, default=40, metavar="N", help="frames of the drive (default: %(default)s)")
-    p.add_argument("--seed", type=int, default=7, help="seed of the drive (default: %(default)s)")
+    p.add_argument("--seed", type=nonnegative_int, default=7, help="seed of the drive (default: %(default)s)")
     p.add_argument("--no-detect", action="store_true", help="attitude only")
     p.set_defaults(func=run)
 

@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import math
 
+from geomono.cli.common import nonnegative_int
+
 
 def add_parser(subparsers) -> None:
     """Register ``synth``."""
@@ -16,7 +18,7 @@ def add_parser(subparsers) -> None:
     )
     p.add_argument("--out", required=True, metavar="DIR", help="output KITTI object root")
     p.add_argument("--frames", type=int, required=True, metavar="N", help="number of frames (>= 1)")
-    p.add_argument("--seed", type=int, default=0, metavar="S", help="random seed (same seed, same bytes)")
+    p.add_argument("--seed", type=nonnegative_int, default=0, metavar="S", help="random seed (same seed, same bytes)")
     p.add_argument("--sigma-deg", type=float, default=1.0, help="std of per-frame pitch and roll, degrees")
     p.add_argument("--mount-pitch-deg", type=float, default=0.0, help="fixed mounting pitch added to every frame")
     p.add_argument("--mount-roll-deg", type=float, default=0.0, help="fixed mounting roll added to every frame")

@@ -1,3 +1,5 @@
+import pytest
+
 from geomono.cli import main
 
 
@@ -24,3 +26,28 @@ def test_train_refuses_a_rectify_share_outside_0_1(kitti_object_root, tmp_path, 
         err = capsys.readouterr().err
         assert code == 1 and bad[0] in err and len(err.strip().splitlines()) == 1
     assert not (tmp_path / "run").exists()
+
+
+@pytest.mark.parametrize(
+    "args",
+    [
+        ("attitude", "x.png", "--seed", "-1"),
+        ("synth", "--out", "{tmp}/s", "--frames", "2", "--seed", "-1"),
+        ("perturb", "{tmp}/d", "--out", "{tmp}/p", "--seed", "-1"),
+        ("compare", "{tmp}/d", "--seed", "-1"),
+        ("calibrate", "--poses", "p.txt", "--images", "{tmp}/i", "--seed", "-1"),
+        ("demo", "--out", "{tmp}/demo", "--seed", "-1"),
+        ("train", "--data", "{tmp}/d", "--out", "{tmp}/o", "--seed", "-1"),
+        ("detect", "x.png", "--out", "{tmp}/o", "--threads", "-1"),
+        ("attitude", "x.png", "--seed", "1.5"),
+    ],
+    ids=lambda a: f"{a[0]} {a[-2]} {a[-1]}",
+)
+def test_negative_seeds_and_thread_counts_are_one_line_usage_errors(args, tmp_path, capsys):
+    # numpy's generators refuse negative seeds with a traceback; torch refuses negative thread counts.
+    with pytest.raises(SystemExit) as exc:
+        main([a.replace("{tmp}", str(tmp_path)) for a in args])
+    assert exc.value.code == 1
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and "integer >= 0" in err and args[-2] in err
+    assert not any(tmp_path.iterdir())  # nothing written
