@@ -21,6 +21,7 @@ from geomono.cli.common import (
     add_intrinsics_args,
     attitude_source,
     explicit_intrinsics,
+    nonnegative_int,
     resolve_intrinsics,
 )
 from geomono.errors import InputError
@@ -73,7 +74,7 @@ def add_parser(subparsers) -> None:
         action="store_true",
         help="run the network once per image (half the time) instead of averaging it with the mirror image",
     )
-    p.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: torch's default)")
+    p.add_argument("--threads", type=nonnegative_int, default=0, help="torch CPU threads (0: torch's default)")
     add_intrinsics_args(p)
     p.set_defaults(func=run)
 
@@ -97,6 +98,15 @@ def run(args: argparse.Namespace) -> int:
     if args.weights is not None and not Path(args.weights).is_file():
         raise InputError(f"{args.weights}: weights file not found")
     frames = expand_inputs(args.inputs)
+    # One label file per frame stem: two inputs with one stem would overwrite each other's boxes.
+    seen: dict[str, Path] = {}
+    for fr in frames:
+        if fr.frame in seen:
+            raise InputError(
+                f"{fr.image_path} and {seen[fr.frame]} have the same stem {fr.frame!r}: their label files would "
+                f"both be {Path(args.out) / (fr.frame + '.txt')}; detect them into separate --out folders"
+            )
+        seen[fr.frame] = fr.image_path
     explicit_intrinsics(args, 100, 100)  # fail early on a bad --calib/--intrinsics/--fov-deg
     roots = sorted({fr.root for fr in frames if fr.root is not None})
     if args.attitude == "gt" and not roots:

@@ -224,3 +224,18 @@ def test_detect_fast_uses_the_classical_fast_path(cli, tilted_root, tmp_path):
     assert fits["fast"] and max(fits["fast"]) <= 0.011  # labels carry 2 decimals
     assert fits["bands"] and max(fits["bands"]) <= 0.011
     assert max(fits["default"]) > 0.011  # the default estimate would have rotated the boxes differently
+
+
+def test_detect_refuses_two_inputs_with_one_stem(kitti_object_root, tmp_path, capsys):
+    # Both would write out/x.txt: the second image's boxes would silently replace the first's.
+    import shutil
+
+    from geomono.cli import main
+
+    for folder in ("a", "b"):
+        (tmp_path / folder).mkdir()
+        shutil.copy(kitti_object_root / "image_2" / "000001.png", tmp_path / folder / "x.png")
+    code = main(["detect", str(tmp_path / "a" / "x.png"), str(tmp_path / "b" / "x.png"), "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err
+    assert code == 1 and len(err.strip().splitlines()) == 1 and "same stem 'x'" in err
+    assert not (tmp_path / "o").exists()
