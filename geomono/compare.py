@@ -96,14 +96,25 @@ def read_ground_truth(data: str | Path) -> list[GroundTruthFrame]:
         except ValueError:
             raise InputError(f"{root / 'times.txt'}: expected one time in seconds a line") from None
     frames = []
-    for i, img in enumerate(list_images(root / "image_2")):
+    skipped: dict[str, list[str]] = {"no calib file": [], "no row in attitude.csv": []}
+    images = list_images(root / "image_2")
+    for i, img in enumerate(images):
         calib = root / "calib" / f"{img.stem}.txt"
-        if img.stem not in truth or not calib.is_file():
+        if img.stem not in truth:
+            skipped["no row in attitude.csv"].append(img.stem)
+            continue
+        if not calib.is_file():
+            skipped["no calib file"].append(img.stem)
             continue
         t_s = times[i] if times is not None and i < len(times) else None
         frames.append(GroundTruthFrame(img.stem, img, calib, *truth[img.stem], t_s=t_s))
+    skipped["a row in attitude.csv but no image"] = sorted(set(truth) - {img.stem for img in images})
     if not frames:
         raise InputError(f"{root}: no frame has an image, a calib file and a row in attitude.csv")
+    for reason, stems in skipped.items():
+        if stems:
+            shown = ", ".join(stems[:5]) + (f" and {len(stems) - 5} more" if len(stems) > 5 else "")
+            print(f"geomono compare: skipping {len(stems)} frame(s) of {root} with {reason}: {shown}", file=sys.stderr)
     return frames
 
 

@@ -109,6 +109,19 @@ def test_sequence_fusion_smooths_noise():
     assert np.median(np.abs(late - truth)) < 0.6 * np.median(np.abs(raw - truth))
 
 
+def test_frames_left_out_of_a_comparison_are_named_on_stderr(kitti_object_root, tmp_path, capsys):
+    rows = make_root(kitti_object_root, tmp_path / "gt", frames=("000012",), per_frame=3)
+    (tmp_path / "gt" / "calib" / f"{rows[1][0]}.txt").unlink()
+    write_attitude_csv(tmp_path / "gt" / "attitude.csv", [*rows[:2], ("999999", 0.0, 0.0)])  # no row for rows[2]
+    frames = read_ground_truth(tmp_path / "gt")
+    assert [f.frame for f in frames] == [rows[0][0]]
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 3
+    assert any("no calib file" in line and rows[1][0] in line for line in err)
+    assert any("no row in attitude.csv" in line and rows[2][0] in line for line in err)
+    assert any("no image" in line and "999999" in line for line in err)
+
+
 def test_compare_scores_known_errors(kitti_object_root, tmp_path):
     rows = make_root(kitti_object_root, tmp_path / "gt")
     frames = read_ground_truth(tmp_path / "gt")
