@@ -302,11 +302,21 @@ class LearnedEstimatorConfig:
         A view with more pixels outside the input image than this is a failed estimate.
     min_std_deg : float
         Floor on the reported standard deviations, degrees.
+    min_view_segments : int
+        A view with fewer straight segments of ``view_segment_px`` or more (FastLineDetector on the view)
+        shows no structure the network could read: a failed estimate, not the network's prior. Measured
+        counts (``view_segment_px = 16``): at least 13 in every real or synthetic frame of the shared data
+        (16 KITTI, 51 YUD, 14 dashcam stills, 6 KITTI odometry frames, 60 synthetic frames; medians 22-46),
+        1 for uniform noise, 0 for blank, white and gradient images.
+    view_segment_px : float
+        Length of a counted segment, px of the view.
     """
 
     flip_average: bool = True
     max_border_fraction: float = 0.5
     min_std_deg: float = 0.05
+    min_view_segments: int = 4
+    view_segment_px: float = 16.0
 
 
 class LearnedAttitudeEstimator:
@@ -377,6 +387,14 @@ class LearnedAttitudeEstimator:
                 time_ms=(time.perf_counter() - t0) * 1e3,
                 border_fraction=border,
             )
+        n_lines = view_segment_count(view, self.config.view_segment_px)
+        if n_lines < self.config.min_view_segments:
+            return Attitude.invalid(
+                f"no line structure in the image ({n_lines} straight segments in the network's view)",
+                time_ms=(time.perf_counter() - t0) * 1e3,
+                border_fraction=border,
+                view_segments=n_lines,
+            )
         heads = {k: float(v[0]) for k, v in self.predict_heads(view[None]).items()}
         att = attitude_from_heads(heads, intr.K, self.cfg, self.config.min_std_deg)
         return Attitude(
@@ -390,8 +408,16 @@ class LearnedAttitudeEstimator:
             horizon=att.horizon,
             vp_forward=att.vp_forward,
             time_ms=(time.perf_counter() - t0) * 1e3,
-            extra={**att.extra, "border_fraction": border},
+            extra={**att.extra, "border_fraction": border, "view_segments": n_lines},
         )
+
+
+def view_segment_count(view: np.ndarray, min_length_px: float) -> int:
+    """Straight segments at least ``min_length_px`` long in a canonical view ((H, W) float32 in 0..1)."""
+    from geomono.segments import detect_segments, segment_lengths
+
+    v8 = np.clip(view * 255.0 + 0.5, 0, 255).astype(np.uint8)
+    return int(np.sum(segment_lengths(detect_segments(v8, "fld")) >= min_length_px))
 
 
 def attitude_from_heads(heads: dict[str, float], K: np.ndarray, cfg: AttitudeNetConfig, min_std_deg: float) -> Attitude:

@@ -171,6 +171,33 @@ def test_image_that_misses_the_view_is_a_failed_estimate():
     assert not att.valid and "too little" in att.reason
 
 
+def test_image_without_line_structure_is_a_failed_estimate():
+    # Blank, white, gradient and noise images: the network would return its prior as a valid estimate.
+    est = LearnedAttitudeEstimator(AttitudeNet(CFG).eval())
+    intr = Intrinsics.from_fov(70.0, 1242, 375)
+    rng = np.random.default_rng(0)
+    ramp = np.tile(np.linspace(0, 255, 1242).astype(np.uint8)[None, :, None], (375, 1, 3))
+    for img in (
+        np.zeros((375, 1242, 3), np.uint8),
+        np.full((375, 1242, 3), 255, np.uint8),
+        ramp,
+        rng.integers(0, 256, (375, 1242, 3), dtype=np.uint8),
+    ):
+        att = est.estimate(img, intr)
+        assert not att.valid and "no line structure" in att.reason
+        assert att.pitch_rad is None and att.extra["view_segments"] < 4
+
+
+def test_real_frames_have_line_structure_in_the_view(kitti_object_root):
+
+    est = LearnedAttitudeEstimator(AttitudeNet(CFG).eval())
+    for stem in ("000001", "000007", "000014"):
+        img = read_image(kitti_object_root / "image_2" / f"{stem}.png")
+        intr = intrinsics_from_calib(kitti_object_root / "calib" / f"{stem}.txt", img.shape[1], img.shape[0])
+        att = est.estimate(img, intr)
+        assert att.valid and att.extra["view_segments"] >= 12  # measured 17-33 on KITTI (attitude_net.py)
+
+
 @pytest.mark.skipif(not DEFAULT_WEIGHTS.is_file(), reason="shipped weights not built")
 def test_shipped_weights_are_small_and_load_with_weights_only():
     assert DEFAULT_WEIGHTS.stat().st_size <= 10 * 2**20
