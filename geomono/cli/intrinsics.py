@@ -7,6 +7,7 @@ FILE is a KITTI-style calib (``P0``..``P3`` = ``[K | 0]``) that every ``--calib`
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from dataclasses import dataclass
 from pathlib import Path
@@ -14,6 +15,9 @@ from pathlib import Path
 import numpy as np
 
 from geomono.errors import ImageReadError, InputError
+
+#: Fewest inner corners along each side of the board (``cv2.findChessboardCorners`` needs more than 2).
+MIN_PATTERN_CORNERS = 3
 
 
 @dataclass(frozen=True)
@@ -27,7 +31,7 @@ class ChessboardCalibration:
     rms_px : float, RMS reprojection error, px.
     image_size : (width, height), px.
     found : list of Path, images where the board was found.
-    missed : list of Path, images where it was not.
+    missed : list of Path, images where it was not (or that are too small, or of another size).
     """
 
     K: np.ndarray
@@ -44,8 +48,10 @@ def parse_pattern(text: str) -> tuple[int, int]:
         cols, rows = (int(x) for x in text.lower().split("x"))
     except ValueError:
         raise InputError(f"--pattern must look like 9x6 (inner corners), got {text!r}") from None
-    if cols < 2 or rows < 2:
-        raise InputError(f"--pattern needs at least 2x2 inner corners, got {text!r}")
+    if cols < MIN_PATTERN_CORNERS or rows < MIN_PATTERN_CORNERS:
+        raise InputError(
+            f"--pattern needs at least {MIN_PATTERN_CORNERS}x{MIN_PATTERN_CORNERS} inner corners, got {text!r}"
+        )
     return cols, rows
 
 
@@ -55,7 +61,8 @@ def calibrate_chessboard(paths: list[Path], pattern: tuple[int, int], square: fl
     Raises
     ------
     InputError
-        When no image is readable, images differ in size, or no board is found.
+        When no image is readable or no board is found. Images of another size than the first one
+        with a board are skipped.
     """
     import cv2
 
@@ -65,7 +72,7 @@ def calibrate_chessboard(paths: list[Path], pattern: tuple[int, int], square: fl
     obj = np.zeros((rows * cols, 3), np.float32)
     obj[:, :2] = np.mgrid[0:cols, 0:rows].T.reshape(-1, 2) * square
     obj_points, img_points, found, missed = [], [], [], []
-    size = None
+    size = None  # the size of the first image with a board: the others must match it
     criteria = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 30, 1e-3)
     unreadable = []
     for path in paths:
@@ -75,9 +82,7 @@ def calibrate_chessboard(paths: list[Path], pattern: tuple[int, int], square: fl
             unreadable.append(path)
             continue
         h, w = gray.shape
-        if size is None:
-            size = (w, h)
-        elif (w, h) != size:
+        if size is not None and (w, h) != size:
             if w >= size[0] and h >= size[1] and w - size[0] <= 4 and h - size[1] <= 4:
                 # a few pixels more at the right/bottom (1281x721 in the Udacity set): cropping there
                 # keeps the top-left origin, so K is unchanged
@@ -89,15 +94,17 @@ def calibrate_chessboard(paths: list[Path], pattern: tuple[int, int], square: fl
                 )
                 missed.append(path)
                 continue
-        ok, corners = cv2.findChessboardCorners(gray, (cols, rows), None)
-        if not ok:
+        corners = _find_board(gray, (cols, rows))
+        if corners is None:
             missed.append(path)
             continue
+        if size is None:
+            size = (w, h)
         corners = cv2.cornerSubPix(gray, corners, (11, 11), (-1, -1), criteria)
         obj_points.append(obj)
         img_points.append(corners)
         found.append(path)
-    if size is None:
+    if len(unreadable) == len(paths):
         raise InputError(f"none of the {len(paths)} images could be read")
     if unreadable:
         print(f"geomono intrinsics: warning: {len(unreadable)} unreadable image(s): {unreadable[0]}", file=sys.stderr)
@@ -112,6 +119,21 @@ def calibrate_chessboard(paths: list[Path], pattern: tuple[int, int], square: fl
         found=found,
         missed=missed,
     )
+
+
+def _find_board(gray: np.ndarray, pattern: tuple[int, int]) -> np.ndarray | None:
+    """The board's inner corners, ``(N, 1, 2) float32`` px, or None where there is no board to find.
+
+    An image too small or too narrow for OpenCV's adaptive threshold (a side under about 15 px) makes
+    ``cv2.findChessboardCorners`` raise: such an image holds no usable board.
+    """
+    import cv2
+
+    try:
+        ok, corners = cv2.findChessboardCorners(gray, pattern, None)
+    except cv2.error:
+        return None
+    return corners if ok else None
 
 
 def write_intrinsics_file(path: Path, calib: ChessboardCalibration) -> None:
@@ -147,8 +169,8 @@ def _expand(items: list[str]) -> list[Path]:
 def run(args: argparse.Namespace) -> int:
     """Run the command."""
     pattern = parse_pattern(args.pattern)
-    if args.square_m is not None and args.square_m <= 0:
-        raise InputError(f"--square-m must be > 0, got {args.square_m}")
+    if args.square_m is not None and not (math.isfinite(args.square_m) and args.square_m > 0):
+        raise InputError(f"--square-m must be a finite number > 0, got {args.square_m}")
     paths = _expand(args.images)
     calib = calibrate_chessboard(paths, pattern, args.square_m or 1.0)
     out = Path(args.out)
@@ -174,7 +196,7 @@ def add_parser(subparsers) -> None:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("images", nargs="+", metavar="IMAGES", help="chessboard images or folders of them")
-    p.add_argument("--pattern", default="9x6", help="inner corners, columns x rows (default 9x6)")
+    p.add_argument("--pattern", default="9x6", help="inner corners, columns x rows, at least 3x3 (default 9x6)")
     p.add_argument("--square-m", type=float, default=None, help="square size in metres (does not change K)")
     p.add_argument("--out", required=True, metavar="FILE", help="calib file to write")
     p.set_defaults(func=run)

@@ -40,3 +40,45 @@ def test_unreadable_images_and_bad_pattern_are_one_line_errors(cli, tmp_path):
     assert res.returncode == 1 and "--pattern" in res.stderr
     res = cli("intrinsics", tmp_path / "missing.jpg", "--out", tmp_path / "c.txt")
     assert res.returncode == 1 and "no such file" in res.stderr
+
+
+def test_tiny_and_extreme_aspect_images_are_skipped_not_fatal(cli, dashcam_root, tmp_path):
+    import cv2
+
+    for name, shape in (("one.png", (1, 1, 3)), ("three.png", (3, 3, 3)), ("wide.png", (4, 4000, 3))):
+        cv2.imwrite(str(tmp_path / name), np.zeros(shape, np.uint8))
+        res = cli("intrinsics", tmp_path / name, "--out", tmp_path / "c.txt")
+        assert res.returncode == 1, res.stderr
+        assert res.stderr == "geomono intrinsics: error: no 9x6 chessboard found in any of the 1 images\n"
+        assert not (tmp_path / "c.txt").exists()
+    # before a good image, a tiny one neither crashes nor sets the size the good one is measured against
+    board = dashcam_root / "udacity_advanced_lane_lines" / "camera_cal" / "calibration2.jpg"
+    res = cli("intrinsics", tmp_path / "one.png", tmp_path / "wide.png", board, "--out", tmp_path / "c.txt")
+    assert res.returncode == 0, res.stderr
+    assert "boards found: 1 of 3 images" in res.stdout and "Traceback" not in res.stderr
+    assert np.allclose(read_calib(tmp_path / "c.txt")["image_size"], [1280, 720])
+
+
+@pytest.mark.parametrize("pattern", ["1x1", "2x2", "2x9", "9x2"])
+def test_a_pattern_under_3x3_is_a_one_line_error(cli, dashcam_root, tmp_path, pattern):
+    board = dashcam_root / "udacity_advanced_lane_lines" / "camera_cal" / "calibration2.jpg"
+    res = cli("intrinsics", board, "--pattern", pattern, "--out", tmp_path / "c.txt")
+    assert res.returncode == 1
+    assert res.stderr == f"geomono intrinsics: error: --pattern needs at least 3x3 inner corners, got '{pattern}'\n"
+    assert not (tmp_path / "c.txt").exists()
+
+
+@pytest.mark.parametrize("square", ["nan", "inf", "-inf", "0", "-0.02"])
+def test_square_size_must_be_finite_and_positive(cli, dashcam_root, tmp_path, square):
+    cal = dashcam_root / "udacity_advanced_lane_lines" / "camera_cal"
+    res = cli(
+        "intrinsics",
+        cal / "calibration2.jpg",
+        cal / "calibration3.jpg",
+        f"--square-m={square}",
+        "--out",
+        tmp_path / "c.txt",
+    )
+    assert res.returncode == 1
+    assert res.stderr == f"geomono intrinsics: error: --square-m must be a finite number > 0, got {float(square)}\n"
+    assert not (tmp_path / "c.txt").exists()
