@@ -13,7 +13,9 @@ functions. Outputs in the run folder (``CONTRACTS.md``):
 ``resume=True`` continues a run that died: the last, possibly torn line of ``frames.jsonl`` is dropped,
 the filter is re-fed the stored raw measurements (the live run feeds it the very same stored numbers,
 so a resumed run's records equal an uninterrupted run's), the overlay is redrawn from the records, and
-processing goes on after the last stored frame.
+processing goes on after the last stored frame. A resume refuses a stored run whose ``run.json`` records
+another input, selection, smoother, estimator, detector, mounting pose or camera (the camera is checked at the first
+frame, before any output is reopened), or that lacks any of these keys (written by an older geomono).
 """
 
 from __future__ import annotations
@@ -232,18 +234,84 @@ class _Undistort:
         return self._cv2.remap(image, *self.maps, self._cv2.INTER_LINEAR, borderMode=self._cv2.BORDER_CONSTANT)
 
 
-def _check_resume(out_dir: Path, run_info: dict) -> None:
+#: What ``run.json`` records and a resume must match. ``camera`` is known only at the first frame.
+RESUME_KEYS = ("input", "selection", "smoother", "estimator", "detect", "detector", "mount", "camera")
+
+
+def camera_record(camera: Camera) -> dict:
+    """The camera as a JSON record (``run.json``: a resume must find the same intrinsics).
+
+    ``source`` is kept for the message only: the same values from another flag are the same camera.
+    """
+    intr = camera.intr.to_dict()
+    intr.pop("assumed")
+    return {
+        **intr,
+        "dist": None if camera.dist is None else [float(v) for v in np.ravel(camera.dist)],
+        "source": camera.source,
+    }
+
+
+def _describe_camera(record: dict) -> str:
+    """``fx=.. fy=.. cx=.. cy=.. px WxH, no distortion, from --fov-deg 60``: one camera record in a message."""
+    values = " ".join(
+        f"{k}={record[k]:.2f}" if isinstance(record.get(k), float) else f"{k}={record.get(k)}"
+        for k in ("fx", "fy", "cx", "cy")
+    )
+    distortion = "with distortion" if record.get("dist") else "no distortion"
+    return f"{values} px {record.get('width')}x{record.get('height')}, {distortion}, {record.get('source')}"
+
+
+def _read_stored_run(out_dir: Path) -> dict | None:
+    """The ``run.json`` of the run to resume, or None when there is none."""
     path = out_dir / RUN_NAME
     if not path.is_file():
-        return
-    old = json.loads(path.read_text())
-    for key in ("input", "selection", "smoother", "estimator"):
-        if key == "estimator" and not (isinstance(old.get(key), dict) and isinstance(run_info.get(key), dict)):
+        return None
+    try:
+        old = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise InputError(f"{path}: cannot resume: unreadable run.json ({exc})") from None
+    if not isinstance(old, dict):
+        raise InputError(f"{path}: cannot resume: run.json is not a JSON object")
+    return old
+
+
+def _check_resume(out_dir: Path, old: dict, run_info: dict, keys=RESUME_KEYS) -> None:
+    """Raise InputError when the stored run (``old``, its ``run.json``) differs from this one in ``keys``.
+
+    A ``run.json`` written before a key was recorded cannot show that the runs agree: refused too.
+    """
+    from geomono.cli.common import dumps_json
+
+    missing = [k for k in RESUME_KEYS if k not in old]
+    if missing:
+        raise InputError(
+            f"{out_dir}: cannot resume: the stored run.json (written by an older geomono) does not record the run's "
+            f"{', '.join(missing)}, so it cannot be checked to match; run again without --resume"
+        )
+    new = json.loads(dumps_json({k: run_info.get(k) for k in keys}))  # as it reads back from run.json
+    for key in keys:
+        if key in ("estimator", "detector") and not (isinstance(old[key], dict) and isinstance(new[key], dict)):
             continue  # a custom callable has no configuration to compare
-        if old.get(key) != run_info.get(key):
+        if key == "camera" and isinstance(old[key], dict) and isinstance(new[key], dict):
+            same = {k: v for k, v in old[key].items() if k != "source"} == {
+                k: v for k, v in new[key].items() if k != "source"
+            }
+            if not same:
+                raise InputError(
+                    f"{out_dir}: cannot resume: the stored run has different intrinsics "
+                    f"({_describe_camera(old[key])} vs {_describe_camera(new[key])})"
+                )
+            continue
+        if key == "detect" and old[key] != new[key]:
+            on_off = {True: "on", False: "off"}
             raise InputError(
-                f"{out_dir}: cannot resume: the stored run has a different {key} "
-                f"({old.get(key)!r} vs {run_info.get(key)!r})"
+                f"{out_dir}: cannot resume: the stored run has a different detect setting "
+                f"(detection {on_off.get(old[key], old[key])} vs {on_off.get(new[key], new[key])})"
+            )
+        if old[key] != new[key]:
+            raise InputError(
+                f"{out_dir}: cannot resume: the stored run has a different {key} ({old[key]!r} vs {new[key]!r})"
             )
 
 
@@ -287,16 +355,25 @@ def run_video(
         if hasattr(estimator, "describe")
         else getattr(estimator, "__name__", "custom"),
         "detect": detector is not None,
+        "detector": (detector.describe() if hasattr(detector, "describe") else "custom") if detector else None,
+        "mount": None
+        if options.mount is None
+        else {k: getattr(options.mount, k) for k in ("pitch_rad", "roll_rad", "yaw_rad")},
+        "camera": None,  # known at the first frame
     }
     out_dir.mkdir(parents=True, exist_ok=True)
     frames_path = out_dir / FRAMES_NAME
+    stored_run = None  # the run.json of the frames resumed; kept until the camera is checked too
     if options.resume:
-        _check_resume(out_dir, run_info)
         stored = read_records(frames_path, repair=True)
+        stored_run = _read_stored_run(out_dir) if stored else None
+        if stored_run is not None:
+            _check_resume(out_dir, stored_run, run_info, [k for k in RESUME_KEYS if k != "camera"])
     else:
         stored = []
         frames_path.unlink(missing_ok=True)
-    write_json(out_dir / RUN_NAME, run_info)
+    if stored_run is None:
+        write_json(out_dir / RUN_NAME, run_info)
 
     smoother = AttitudeSmoother(options.smoother)
     for rec in stored:  # re-feed the filter exactly as the live run fed it
@@ -325,20 +402,41 @@ def run_video(
                 if camera is None:
                     h, w = image.shape[:2]
                     camera = camera_for(w, h, source.calib_path)
+                    run_info["camera"] = camera_record(camera)
+                    if stored_run is not None:  # before the overlay is opened: a refusal loses nothing
+                        _check_resume(out_dir, stored_run, run_info, ["camera"])
+                    write_json(out_dir / RUN_NAME, run_info)
                     state.camera = camera
                     if camera.dist is not None:
                         undistort = _Undistort(camera, w, h)
                     if options.overlay:
                         overlay = _Overlay(out_dir / OVERLAY_NAME, source.fps / options.stride, options, camera)
                     bar = _progress(options, source, len(stored))  # after the camera's warnings
-                if undistort is not None:
-                    image = undistort(image)
+                    cameras = {(w, h): (camera, undistort)}
+                frame_camera, frame_undistort = camera, undistort
+                if image.shape[:2] != (h, w):
+                    # A folder of images of several sizes: each size gets the camera the intrinsics flags give
+                    # for it (run.json records the first); the overlay letterboxes the frame.
+                    size = (image.shape[1], image.shape[0])
+                    if size not in cameras:
+                        from geomono.cli.common import warn_once
+
+                        warn_once(
+                            f"frame-size:{source.path}",
+                            f"{source.path}: frame {frame.name} is {size[0]}x{size[1]} px, the first was {w}x{h} px: "
+                            "it gets the intrinsics for its own size and is letterboxed in the overlay",
+                        )
+                        cam = camera_for(*size, source.calib_path)
+                        cameras[size] = (cam, _Undistort(cam, *size) if cam.dist is not None else None)
+                    frame_camera, frame_undistort = cameras[size]
+                if frame_undistort is not None:
+                    image = frame_undistort(image)
                 if frame.index <= last_stored:
                     rec = stored_by_index.get(frame.index)
                     if overlay is not None and rec is not None:
-                        overlay.write(image, rec, None)
+                        overlay.write(image, rec, None, frame_camera.intr)
                     continue
-                attitude = estimator(image, camera.intr)
+                attitude = estimator(image, frame_camera.intr)
                 rec = raw_record(attitude, frame.index, frame.t_s, frame.name, str(input_path))
                 smoothed = smoother.step(rec["t_s"], measurement_from_record(rec))
                 rec.update(smoothed_fields(smoothed))
@@ -346,7 +444,7 @@ def run_video(
                     rec.update(deviation_fields(rec, options.mount))
                 objects = None
                 if detector is not None:
-                    objects, rec["detect_frame"] = _detect(detector, image, camera.intr, smoothed)
+                    objects, rec["detect_frame"] = _detect(detector, image, frame_camera.intr, smoothed)
                     from geomono.kitti import write_labels
 
                     write_labels(labels_dir / f"{frame.index:06d}.txt", objects)
@@ -355,7 +453,7 @@ def run_video(
                 out.flush()
                 state.add(rec)
                 if overlay is not None:
-                    overlay.write(image, rec, objects)
+                    overlay.write(image, rec, objects, frame_camera.intr)
                 if bar is not None:
                     bar.update(1)
     except KeyboardInterrupt:
@@ -368,11 +466,28 @@ def run_video(
         if overlay is not None:
             overlay.close()
     wall_s = time.perf_counter() - t_begin
+    if not state.records and not interrupted:
+        _warn_no_frames(source, options)
     summary = state.summary(smoother, wall_s, interrupted)
     write_json(out_dir / SUMMARY_NAME, summary)
     if options.plot and state.records:
         plot_attitude(state.records, out_dir / PLOT_NAME, title=Path(input_path).name)
     return RunResult(out_dir, summary, interrupted)
+
+
+def _warn_no_frames(source: FrameSource, options: RunOptions) -> None:
+    """One line on stderr for a run that got no frame at all (not an error: the outputs are written, empty)."""
+    from geomono.cli.common import warn_once
+
+    rep = source.report()
+    if rep.frames_failed and not rep.frames_read:
+        why = f"none of its frames could be decoded ({rep.frames_failed} failed)"
+    else:
+        total = rep.frames_expected if rep.frames_expected is not None else rep.frames_read
+        sel = options.selection()
+        asked = ", ".join(f"{k.replace('_', '-')} {v}" for k, v in sel.items() if v is not None)
+        why = f"the selection ({asked}) holds none of its {total} frames"
+    warn_once(f"no-frames:{source.path}", f"{source.path}: no frame processed: {why}")
 
 
 def _detect(detector: Detector, image: np.ndarray, intr: Intrinsics, smoothed) -> tuple[list, str]:
@@ -479,7 +594,8 @@ class _Overlay:
 
         from geomono.video import VideoWriter
 
-        self.writer = VideoWriter(path, fps=fps, fragmented=True, preset="ultrafast")
+        # fit: a folder of images of several sizes gives one video, each frame letterboxed into the first one's size
+        self.writer = VideoWriter(path, fps=fps, fragmented=True, preset="ultrafast", fit=True)
         self.width = options.overlay_width_px
         self.camera = camera
         self.note = f"intrinsics {camera.source}" if camera.intr.assumed else None
@@ -490,14 +606,14 @@ class _Overlay:
             self._thread = threading.Thread(target=self._run, daemon=True)
             self._thread.start()
 
-    def _draw_and_encode(self, image: np.ndarray, record: dict, objects) -> None:
+    def _draw_and_encode(self, image: np.ndarray, record: dict, objects, intr: Intrinsics) -> None:
         import cv2
 
         from geomono.overlay import draw_overlay
 
-        frame = draw_overlay(image, record, self.camera.intr, objects, self.note)
+        frame = draw_overlay(image, record, intr, objects, self.note)
         if self.width and self.width < frame.shape[1]:
-            h = int(round(frame.shape[0] * self.width / frame.shape[1]))
+            h = max(2, int(round(frame.shape[0] * self.width / frame.shape[1])))
             frame = cv2.resize(frame, (self.width, h), interpolation=cv2.INTER_AREA)
         self.writer.write(frame)
 
@@ -512,14 +628,14 @@ class _Overlay:
                 except BaseException as exc:  # noqa: BLE001 - re-raised in the runner's thread
                     self._error = exc
 
-    def write(self, image: np.ndarray, record: dict, objects) -> None:
-        """Queue one frame (raises an earlier encoding error)."""
+    def write(self, image: np.ndarray, record: dict, objects, intr: Intrinsics) -> None:
+        """Queue one frame drawn with the intrinsics of its size (raises an earlier encoding error)."""
         if self._error is not None:
             raise self._error
         if not self._threaded:
-            self._draw_and_encode(image, record, objects)
+            self._draw_and_encode(image, record, objects, intr)
             return
-        self._queue.put((image, record, objects))
+        self._queue.put((image, record, objects, intr))
 
     def close(self) -> None:
         """Encode what is queued and close the file."""

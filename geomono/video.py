@@ -346,6 +346,30 @@ def open_source(path: str | Path, fps: float | None = None) -> FrameSource:
     raise InputError(f"{path}: not a video ({', '.join(VIDEO_SUFFIXES)}) nor a folder of images")
 
 
+def letterbox(image_bgr: np.ndarray, width: int, height: int) -> np.ndarray:
+    """The image scaled to fit ``width x height`` px whole, aspect ratio kept, centred on black.
+
+    Parameters
+    ----------
+    image_bgr : (H, W, 3) uint8 BGR.
+    width, height : size of the result, px.
+
+    Returns
+    -------
+    (height, width, 3) uint8 BGR.
+    """
+    import cv2
+
+    h, w = image_bgr.shape[:2]
+    scale = min(width / w, height / h)
+    new_w, new_h = max(1, min(width, round(w * scale))), max(1, min(height, round(h * scale)))
+    interp = cv2.INTER_AREA if scale < 1 else cv2.INTER_LINEAR
+    out = np.zeros((height, width, 3), np.uint8)
+    x0, y0 = (width - new_w) // 2, (height - new_h) // 2
+    out[y0 : y0 + new_h, x0 : x0 + new_w] = cv2.resize(image_bgr, (new_w, new_h), interpolation=interp)
+    return out
+
+
 class VideoWriter:
     """Write BGR frames to a video file; use as a context manager.
 
@@ -357,6 +381,8 @@ class VideoWriter:
     preset : libx264 speed preset (``ultrafast`` .. ``veryslow``).
     fragmented : write a fragmented mp4 (``frag_keyframe+empty_moov``, a key frame every second),
         playable up to its last complete fragment even when the writing process is killed.
+    fit : a frame of another size than the first is scaled into the first one's size with black bars
+        (:func:`letterbox`) instead of raising :class:`VideoError`.
     """
 
     def __init__(
@@ -367,11 +393,13 @@ class VideoWriter:
         crf: int = 23,
         fragmented: bool = False,
         preset: str = "veryfast",
+        fit: bool = False,
     ) -> None:
         import av
 
         self.path = Path(path)
         self.fps = fps
+        self.fit = fit
         self._av = av
         options = {"movflags": "frag_keyframe+empty_moov", "flush_packets": "1"} if fragmented else {}
         try:
@@ -392,13 +420,16 @@ class VideoWriter:
         self.frames_written = 0
 
     def write(self, frame_bgr: np.ndarray) -> None:
-        """Append one (H, W, 3) uint8 BGR frame; all frames must share the first one's size."""
+        """Append one (H, W, 3) uint8 BGR frame; all frames must share the first one's size (or ``fit``)."""
         h, w = frame_bgr.shape[:2]
         if self._size is None:
             self._size = (w + w % 2, h + h % 2)
             self._stream.width, self._stream.height = self._size
         if (w + w % 2, h + h % 2) != self._size:
-            raise VideoError(f"{self.path}: frame size {w}x{h} differs from the first frame's")
+            if not self.fit:
+                raise VideoError(f"{self.path}: frame size {w}x{h} differs from the first frame's")
+            frame_bgr = letterbox(frame_bgr, *self._size)
+            h, w = frame_bgr.shape[:2]
         if w % 2 or h % 2:
             frame_bgr = np.pad(frame_bgr, ((0, h % 2), (0, w % 2), (0, 0)), mode="edge")
         frame = self._av.VideoFrame.from_ndarray(np.ascontiguousarray(frame_bgr), format="bgr24")

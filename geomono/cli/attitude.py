@@ -128,7 +128,7 @@ def run(args: argparse.Namespace) -> int:
     else:
         cfg = _config(args)
         estimator = estimate_attitude
-    explicit_intrinsics(args, 640, 480)  # a bad flag or calib fails before any output
+    explicit_intrinsics(args, 640, 480, check_only=True)  # a bad flag or calib fails before any output
     mount = None
     if args.mount:
         from geomono.mount import deviation_from_mount, read_mount

@@ -26,13 +26,46 @@ def add_intrinsics_args(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def explicit_intrinsics(args: argparse.Namespace, width: int, height: int) -> Intrinsics | None:
-    """Intrinsics given on the command line for an image of ``width x height`` px, or None."""
+def calib_file_intrinsics(path: str | Path, width: int, height: int, what: str = "image") -> Intrinsics:
+    """Intrinsics from a ``--calib`` file for an image of ``width x height`` px.
+
+    A file that names the size it was calibrated at (``image_size:``, as ``geomono intrinsics`` writes it)
+    is scaled to the image when the aspect ratios agree (said once on stderr), and refused otherwise.
+    ``what`` names the image in the message ("image", "video").
+    """
+    from geomono.kitti import read_calib
+
+    intr = intrinsics_from_calib(path, width, height)
+    size = read_calib(path).get("image_size")
+    if size is not None and size.size == 2 and (int(size[0]), int(size[1])) != (width, height):
+        sx, sy = width / size[0], height / size[1]
+        if abs(sx - sy) > 0.01 * max(sx, sy):
+            raise InputError(
+                f"{path}: calibrated for {int(size[0])}x{int(size[1])} px, "
+                f"the {what} is {width}x{height} px (another aspect ratio)"
+            )
+        warn_once(
+            f"calib-scaled:{path}:{width}x{height}",
+            f"{path}: calibrated at {int(size[0])}x{int(size[1])} px, scaled to {width}x{height} px",
+        )
+        intr = intr.scaled(sx, sy).with_size(width, height)
+    return intr
+
+
+def explicit_intrinsics(
+    args: argparse.Namespace, width: int, height: int, what: str = "image", check_only: bool = False
+) -> Intrinsics | None:
+    """Intrinsics given on the command line for an image of ``width x height`` px, or None.
+
+    ``check_only``: only check that the flags and the calib file can be read (the size is a placeholder).
+    """
     if getattr(args, "calib", None):
         path = Path(args.calib)
         if not path.is_file():
             raise InputError(f"{path}: calib file not found")
-        return intrinsics_from_calib(path, width, height)
+        if check_only:
+            return intrinsics_from_calib(path, width, height)
+        return calib_file_intrinsics(path, width, height, what)
     if getattr(args, "intrinsics", None):
         return Intrinsics.from_string(args.intrinsics, width, height)
     if getattr(args, "fov_deg", None) is not None:
@@ -50,12 +83,15 @@ def warn_once(key: str, message: str) -> None:
         print(f"geomono: warning: {message}", file=sys.stderr)
 
 
-def resolve_intrinsics(args: argparse.Namespace, width: int, height: int, calib_path: Path | None = None) -> Intrinsics:
+def resolve_intrinsics(
+    args: argparse.Namespace, width: int, height: int, calib_path: Path | None = None, what: str = "image"
+) -> Intrinsics:
     """Intrinsics for one frame: the flags, else the frame's own calib, else an assumed field of view.
 
-    An assumed camera is announced once on stderr and marked ``assumed``.
+    An assumed camera is announced once on stderr and marked ``assumed``. A ``--calib`` file made for
+    another image size is scaled or refused (:func:`calib_file_intrinsics`).
     """
-    intr = explicit_intrinsics(args, width, height)
+    intr = explicit_intrinsics(args, width, height, what)
     if intr is not None:
         return intr
     if calib_path is not None:

@@ -107,7 +107,7 @@ def run(args: argparse.Namespace) -> int:
                 f"both be {Path(args.out) / (fr.frame + '.txt')}; detect them into separate --out folders"
             )
         seen[fr.frame] = fr.image_path
-    explicit_intrinsics(args, 100, 100)  # fail early on a bad --calib/--intrinsics/--fov-deg
+    explicit_intrinsics(args, 100, 100, check_only=True)  # fail early on a bad --calib/--intrinsics/--fov-deg
     roots = sorted({fr.root for fr in frames if fr.root is not None})
     if args.attitude == "gt" and not roots:
         raise InputError("--attitude gt needs KITTI roots with attitude.csv as INPUT")

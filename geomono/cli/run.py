@@ -21,6 +21,9 @@ from pathlib import Path
 from geomono.cli.common import learned_estimator
 from geomono.errors import InputError
 
+#: Narrowest ``--overlay-width``: below it the overlay's text and lines cannot be drawn legibly.
+MIN_OVERLAY_WIDTH_PX = 16
+
 
 @dataclass(frozen=True)
 class CameraSpec:
@@ -32,31 +35,18 @@ class CameraSpec:
 
     def __call__(self, width: int, height: int, source_calib: Path | None = None):
         """The :class:`~geomono.runner.Camera` for frames of ``width x height`` px."""
-        from geomono.cli.common import resolve_intrinsics, warn_once
+        from geomono.cli.common import resolve_intrinsics
         from geomono.conventions import DEFAULT_DASHCAM_HFOV_DEG
         from geomono.kitti import read_calib
         from geomono.runner import Camera
 
         ns = argparse.Namespace(calib=self.calib, intrinsics=self.intrinsics, fov_deg=self.fov_deg)
-        intr = resolve_intrinsics(ns, width, height, source_calib)
+        # A --calib file made at another size is scaled to the video's (or refused) in resolve_intrinsics.
+        intr = resolve_intrinsics(ns, width, height, source_calib, what="video")
         dist = None
         if self.calib:
             source = f"from {self.calib}"
-            calib = read_calib(self.calib)
-            size = calib.get("image_size")
-            if size is not None and size.size == 2 and (int(size[0]), int(size[1])) != (width, height):
-                sx, sy = width / size[0], height / size[1]
-                if abs(sx - sy) > 0.01 * max(sx, sy):
-                    raise InputError(
-                        f"{self.calib}: calibrated for {int(size[0])}x{int(size[1])} px, "
-                        f"the video is {width}x{height} px (another aspect ratio)"
-                    )
-                warn_once(
-                    "calib-scaled",
-                    f"{self.calib}: calibrated at {int(size[0])}x{int(size[1])} px, scaled to {width}x{height} px",
-                )
-                intr = intr.scaled(sx, sy).with_size(width, height)
-            d = calib.get("D")
+            d = read_calib(self.calib).get("D")
             dist = None if d is None or d.size == 0 or not d.any() else d
         elif self.intrinsics:
             source = "from --intrinsics"
@@ -119,7 +109,25 @@ def _load_detector(weights: str | None, flip_test: bool = False):
         model = Detector.from_weights(weights, flip_test=flip_test)
     except (OSError, DetectorError) as exc:
         raise GeomonoError(f"--detect: cannot load the detector weights ({exc})") from None
-    return KittiBoxDetector(model)
+    return _RunDetector(KittiBoxDetector(model), weights, flip_test)
+
+
+class _RunDetector:
+    """The loaded detector with its configuration, which ``run.json`` records (a resume must use the same)."""
+
+    def __init__(self, detect, weights: str | None, flip_test: bool) -> None:
+        self._detect = detect
+        self.weights = weights
+        self.flip_test = flip_test
+
+    def __call__(self, image_bgr, intr):
+        """KITTI boxes of one image, in its camera frame."""
+        return self._detect(image_bgr, intr)
+
+    def describe(self) -> dict:
+        """The configuration as a JSON record (``run.json``)."""
+        weights = str(Path(self.weights).resolve()) if self.weights else "shipped"
+        return {"weights": weights, "flip_test": self.flip_test}
 
 
 def _options(args: argparse.Namespace, progress: bool):
@@ -255,6 +263,8 @@ def run(args: argparse.Namespace) -> int:
     check_positive("--bands", args.bands, allow_zero=False)
     if args.fps is not None:
         check_positive("--fps", args.fps, allow_zero=False)
+    if args.overlay_width is not None and args.overlay_width < MIN_OVERLAY_WIDTH_PX:
+        raise InputError(f"--overlay-width must be at least {MIN_OVERLAY_WIDTH_PX} px, got {args.overlay_width}")
     if not 0.0 < args.downscale <= 1.0:
         raise InputError(f"--downscale must be in (0, 1], got {args.downscale}")
     if args.calib and not Path(args.calib).is_file():
@@ -334,7 +344,13 @@ def add_parser(subparsers) -> None:
     p.add_argument("--workers", type=int, default=1, help="processes for several videos (default 1)")
     p.add_argument("--fps", type=float, default=None, help="frame rate of a folder of images (default 10)")
     p.add_argument("--no-overlay", action="store_true", help="do not write overlay.mp4")
-    p.add_argument("--overlay-width", type=int, default=None, metavar="PX", help="downscale the overlay to this width")
+    p.add_argument(
+        "--overlay-width",
+        type=int,
+        default=None,
+        metavar="PX",
+        help=f"downscale the overlay to this width, at least {MIN_OVERLAY_WIDTH_PX} px (default: the frames' width)",
+    )
     p.add_argument("--segments", choices=("lsd", "fld"), default="lsd", help="line segment detector (default lsd)")
     p.add_argument(
         "--method",

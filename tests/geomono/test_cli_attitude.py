@@ -3,6 +3,7 @@ import math
 
 import cv2
 import numpy as np
+import pytest
 from attitude_scenes import SIZE_KITTI, draw_segments, manhattan_segments
 
 
@@ -108,3 +109,26 @@ def test_hypotheses_and_preview_flags(cli, tmp_path):
     for bad in (["--hypotheses", "0"], ["--preview", "2"], ["--bands", "0"]):
         r = cli("attitude", *args, *bad)
         assert r.returncode == 1 and bad[0] in r.stderr and "Traceback" not in r.stderr
+
+
+def test_a_calib_file_made_at_another_size_is_scaled_or_refused(cli, tmp_path, capsys):
+    # 'geomono intrinsics' writes image_size: a 1280x720 camera on a 960x540 image is the same camera
+    # scaled by 0.75; on a 1242x375 image it is another camera.
+    from geomono.cli.common import calib_file_intrinsics
+    from geomono.errors import InputError
+    from geomono.kitti import write_calib
+
+    K = np.array([[1156.0, 0.0, 671.0], [0.0, 1154.0, 389.0], [0.0, 0.0, 1.0]])
+    P = np.hstack([K, np.zeros((3, 1))])
+    calib = tmp_path / "cam.txt"
+    write_calib(calib, {"P0": P, "P1": P, "P2": P, "P3": P, "image_size": np.array([1280.0, 720.0])})
+    intr = calib_file_intrinsics(calib, 960, 540)
+    assert (intr.fx, intr.fy, intr.cx, intr.cy) == pytest.approx((867.0, 865.5, 503.25, 291.75))
+    assert "scaled to 960x540" in capsys.readouterr().err
+    assert calib_file_intrinsics(calib, 1280, 720).fx == 1156.0
+    with pytest.raises(InputError, match="another aspect ratio"):
+        calib_file_intrinsics(calib, 1242, 375)
+    img = tmp_path / "wide.png"
+    cv2.imwrite(str(img), np.zeros((375, 1242, 3), np.uint8))
+    res = cli("attitude", img, "--calib", calib)
+    assert res.returncode == 1 and len(res.stderr.strip().splitlines()) == 1 and "another aspect ratio" in res.stderr

@@ -432,3 +432,179 @@ def test_run_with_learned_and_fused_attitude(cli, synth_drive, tmp_path, method)
     assert json.loads((out / "run.json").read_text())["estimator"]["method"] == method
     records = [json.loads(line) for line in (out / "frames.jsonl").read_text().splitlines()]
     assert len(records) == 12 and all(rec["pitch_raw_deg"] is not None for rec in records)
+
+
+def test_overlay_width_under_16_px_is_a_one_line_error(cli, dashcam_root, tmp_path):
+    clip = dashcam_root.joinpath(*CLIP)
+    for width in ("-5", "0", "3", "15"):
+        out = tmp_path / f"w{width}"
+        res = cli(
+            "run", clip, "--out", out, "--max-frames", "2", "--fov-deg", "60", "--quiet", "--overlay-width", width
+        )
+        assert res.returncode == 1
+        assert res.stderr == f"geomono run: error: --overlay-width must be at least 16 px, got {width}\n"
+        assert not out.exists()
+    out = tmp_path / "w16"
+    res = cli("run", clip, "--out", out, "--max-frames", "2", "--fov-deg", "60", "--quiet", "--overlay-width", "16")
+    assert res.returncode == 0, res.stderr
+    with av.open(str(out / "overlay.mp4")) as c:
+        assert [(f.width, f.height) for f in c.decode(video=0)] == [(16, 10)] * 2  # 16x9, padded to even
+
+
+def test_resume_refuses_other_intrinsics_or_detect_setting_and_keeps_the_run(cli, dashcam_root, tmp_path):
+    clip = dashcam_root.joinpath(*CLIP)
+    args = ["--max-frames", "6", "--quiet", "--no-overlay"]
+    out = tmp_path / "run"
+    assert cli("run", clip, "--out", out, *args, "--fov-deg", "60").returncode == 0
+    reference = (out / "frames.jsonl").read_text().splitlines(keepends=True)
+    (out / "frames.jsonl").write_text("".join(reference[:3]))  # as a killed run leaves it
+    run_json = (out / "run.json").read_bytes()
+    assert json.loads(run_json)["camera"]["fx"] == pytest.approx(480 / math.tan(math.radians(30)))
+
+    res = cli("run", clip, "--out", out, *args, "--fov-deg", "90", "--resume")
+    assert res.returncode == 1 and res.stderr.count("\n") == 1 and "Traceback" not in res.stderr
+    assert res.stderr.startswith(f"geomono run: error: {out}: cannot resume: the stored run has different intrinsics")
+    assert "from --fov-deg 60 vs fx=480.00" in res.stderr and "from --fov-deg 90)" in res.stderr
+    res = cli("run", clip, "--out", out, *args, "--fov-deg", "60", "--resume", "--detect")
+    assert res.returncode == 1, res.stderr
+    assert res.stderr == (
+        f"geomono run: error: {out}: cannot resume: the stored run has a different detect setting "
+        "(detection off vs on)\n"
+    )
+    # nothing of the stored run was touched by the refusals, and the right flags still resume it
+    assert (out / "frames.jsonl").read_text() == "".join(reference[:3])
+    assert (out / "run.json").read_bytes() == run_json and not (out / "labels").exists()
+    res = cli("run", clip, "--out", out, *args, "--fov-deg", "60", "--resume")
+    assert res.returncode == 0, res.stderr
+    resumed = lines(out / "frames.jsonl")
+    assert without_timing(resumed) == without_timing([json.loads(x) for x in reference])
+    assert json.loads((out / "summary.json").read_text())["resumed_from_frames"] == 3
+
+
+class _NamedDetector:
+    """A detector plug-in that describes its configuration (as ``geomono run --detect``'s does)."""
+
+    def __init__(self, weights: str) -> None:
+        self.weights = weights
+
+    def __call__(self, image, intr):
+        return []
+
+    def describe(self) -> dict:
+        return {"weights": self.weights, "flip_test": False}
+
+
+def test_resume_refuses_other_detector_weights_other_intrinsics_and_an_older_run_json(dashcam_root, tmp_path):
+    clip = dashcam_root.joinpath(*CLIP)
+    opts = RunOptions(max_frames=4, progress=False, plot=False)
+    resume = RunOptions(max_frames=4, progress=False, plot=False, resume=True)
+    run_video(clip, tmp_path, CameraSpec(fov_deg=60.0), opts, estimator=fake_estimator, detector=_NamedDetector("a"))
+    (tmp_path / "frames.jsonl").write_text("".join((tmp_path / "frames.jsonl").read_text().splitlines(True)[:2]))
+    kept = {name: (tmp_path / name).read_bytes() for name in ("frames.jsonl", "run.json", "overlay.mp4")}
+    with pytest.raises(InputError, match=r"different detector \(\{'weights': 'a'.* vs \{'weights': 'b'"):
+        run_video(
+            clip, tmp_path, CameraSpec(fov_deg=60.0), resume, estimator=fake_estimator, detector=_NamedDetector("b")
+        )
+    # the intrinsics are checked at the first frame, before the overlay is reopened
+    with pytest.raises(InputError, match="different intrinsics"):
+        run_video(
+            clip, tmp_path, CameraSpec(fov_deg=61.0), resume, estimator=fake_estimator, detector=_NamedDetector("a")
+        )
+    assert {name: (tmp_path / name).read_bytes() for name in kept} == kept
+    # the same values from another flag are the same camera
+    intr = json.loads(kept["run.json"])["camera"]
+    same = CameraSpec(intrinsics=",".join(repr(intr[k]) for k in ("fx", "fy", "cx", "cy")))
+    done = run_video(clip, tmp_path, same, resume, estimator=fake_estimator, detector=_NamedDetector("a"))
+    assert done.summary["resumed_from_frames"] == 2 and done.summary["frames_processed"] == 4
+    assert sorted(p.name for p in (tmp_path / "labels").iterdir()) == [f"{i:06d}.txt" for i in range(4)]
+
+    # a run.json of the older code (no detector, no camera) cannot show that the runs agree: refused
+    old = json.loads((tmp_path / "run.json").read_text())
+    del old["detector"], old["camera"]
+    (tmp_path / "run.json").write_text(json.dumps(old))
+    (tmp_path / "frames.jsonl").write_text("".join((tmp_path / "frames.jsonl").read_text().splitlines(True)[:2]))
+    with pytest.raises(InputError, match="written by an older geomono.*detector, camera.*without --resume"):
+        run_video(
+            clip, tmp_path, CameraSpec(fov_deg=60.0), resume, estimator=fake_estimator, detector=_NamedDetector("a")
+        )
+    assert len(read_records(tmp_path / "frames.jsonl")) == 2
+
+
+def test_resume_refuses_another_mounting_pose(dashcam_root, tmp_path):
+    # With --mount every record carries its deviation from the rest pose: a run resumed with another (or no)
+    # mounting file would mix records of two meanings.
+    from geomono.mount import Mount
+
+    clip = dashcam_root.joinpath(*CLIP)
+    mount = Mount(math.radians(-1.0), math.radians(0.5))
+    opts = RunOptions(max_frames=4, progress=False, plot=False, overlay=False, mount=mount)
+    run_video(clip, tmp_path, CameraSpec(fov_deg=60.0), opts, estimator=fake_estimator)
+    (tmp_path / "frames.jsonl").write_text("".join((tmp_path / "frames.jsonl").read_text().splitlines(True)[:2]))
+    for other in (None, Mount(math.radians(-1.5), math.radians(0.5))):
+        again = RunOptions(max_frames=4, progress=False, plot=False, overlay=False, mount=other, resume=True)
+        with pytest.raises(InputError, match="different mount"):
+            run_video(clip, tmp_path, CameraSpec(fov_deg=60.0), again, estimator=fake_estimator)
+    same = RunOptions(max_frames=4, progress=False, plot=False, overlay=False, mount=mount, resume=True)
+    done = run_video(clip, tmp_path, CameraSpec(fov_deg=60.0), same, estimator=fake_estimator)
+    assert done.summary["resumed_from_frames"] == 2
+    assert all("pitch_dev_deg" in r for r in read_records(tmp_path / "frames.jsonl"))
+
+
+def test_image_folder_of_two_frame_sizes_completes_with_a_letterboxed_overlay(cli, dashcam_root, tmp_path):
+    import shutil
+
+    folder = tmp_path / "stills"
+    folder.mkdir()
+    shutil.copy(dashcam_root / "udacity_lanelines_p1" / "test_images" / "solidWhiteCurve.jpg", folder / "a.jpg")
+    shutil.copy(dashcam_root / "udacity_advanced_lane_lines" / "test_images" / "test1.jpg", folder / "c.jpg")
+    out = tmp_path / "run"
+    res = cli("run", folder, "--out", out, "--fov-deg", "60", "--quiet")
+    assert res.returncode == 0, res.stderr
+    assert res.stderr == (
+        f"geomono: warning: {folder}: frame c is 1280x720 px, the first was 960x540 px: it gets the intrinsics "
+        "for its own size and is letterboxed in the overlay\n"
+    )
+    recs = lines(out / "frames.jsonl")
+    assert [r["frame"] for r in recs] == ["a", "c"]
+    # c.jpg is estimated with the camera --fov-deg 60 gives a 1280x720 image, as 'geomono attitude' does.
+    alone = cli("attitude", folder / "c.jpg", "--fov-deg", "60")
+    assert alone.returncode == 0, alone.stderr
+    # (the first frame's camera would read about -11 deg)
+    assert recs[1]["pitch_raw_deg"] == pytest.approx(json.loads(alone.stdout)["pitch_deg"], abs=1e-9)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["frames_processed"] == 2 and summary["complete"] is True
+    with av.open(str(out / "overlay.mp4")) as c:
+        assert [(f.width, f.height) for f in c.decode(video=0)] == [(960, 540)] * 2
+
+
+def test_a_selection_without_frames_warns_in_one_line(cli, dashcam_root, tmp_path):
+    clip = dashcam_root.joinpath(*CLIP)
+    out = tmp_path / "run"
+    res = cli("run", clip, "--out", out, "--fov-deg", "60", "--quiet", "--start", "500")
+    assert res.returncode == 0, res.stderr
+    assert res.stderr == (
+        f"geomono: warning: {clip}: no frame processed: the selection (start 500, stride 1) holds none of its "
+        "221 frames\n"
+    )
+    assert "0 frames" in res.stdout and (out / "frames.jsonl").read_text() == ""
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["frames_processed"] == 0 and summary["frames_read"] == 221
+    # a run that selects frames says nothing of the kind
+    res = cli("run", clip, "--out", tmp_path / "some", "--fov-deg", "60", "--quiet", "--start", "220", "--no-overlay")
+    assert res.returncode == 0 and res.stderr == "", res.stderr
+
+
+def test_run_json_records_the_detector_and_resume_refuses_another(cli, dashcam_root, tmp_path):
+    pytest.importorskip("torch")
+    clip = dashcam_root.joinpath(*CLIP)
+    out = tmp_path / "run"
+    args = ["--out", out, "--max-frames", "2", "--fov-deg", "60", "--quiet", "--no-overlay", "--detect"]
+    res = cli("run", clip, *args)
+    assert res.returncode == 0, res.stderr
+    assert json.loads((out / "run.json").read_text())["detector"] == {"weights": "shipped", "flip_test": False}
+    (out / "frames.jsonl").write_text((out / "frames.jsonl").read_text().splitlines(True)[0])
+    res = cli("run", clip, *args, "--flip-test", "--resume")
+    assert res.returncode == 1 and res.stderr.count("\n") == 1, res.stderr
+    assert f"{out}: cannot resume: the stored run has a different detector" in res.stderr
+    assert "'flip_test': False} vs {'weights': 'shipped', 'flip_test': True})" in res.stderr
+    assert len(read_records(out / "frames.jsonl")) == 1

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from geomono.errors import InputError, VideoError
-from geomono.video import KittiSequenceSource, VideoSource, open_source
+from geomono.video import KittiSequenceSource, VideoSource, VideoWriter, letterbox, open_source
 
 CLIP = ("udacity_lanelines_p1", "test_videos", "solidWhiteRight.mp4")
 
@@ -156,3 +156,35 @@ def test_corrupt_bytes_inside_the_clip_are_reported_not_raised(dashcam_root, tmp
     rep = src.report()
     assert rep.frames_failed >= 1 and n + rep.frames_failed == 221
     assert "could not be decoded" in rep.errors[0]
+
+
+def test_letterbox_keeps_the_aspect_ratio_and_centres_on_black():
+    tall = np.full((100, 50, 3), 200, np.uint8)  # 1:2 into 80x40: 20x40 in the middle
+    out = letterbox(tall, 80, 40)
+    assert out.shape == (40, 80, 3) and out.dtype == np.uint8
+    cols = np.flatnonzero(out[:, :, 0].max(axis=0))
+    assert cols[0] == 30 and cols[-1] == 49 and (out[:, 30:50] == 200).all()
+    wide = np.full((20, 160, 3), 90, np.uint8)  # 8:1 into 80x40: 80x10, bars above and below
+    rows = np.flatnonzero(letterbox(wide, 80, 40)[:, :, 0].max(axis=1))
+    assert rows[0] == 15 and rows[-1] == 24
+    same = np.random.default_rng(0).integers(0, 255, (40, 80, 3), dtype=np.uint8)
+    assert np.array_equal(letterbox(same, 80, 40), same)
+
+
+def test_writer_fits_frames_of_another_size_only_when_asked(tmp_path):
+    import av
+
+    small, big = np.full((48, 64, 3), 60, np.uint8), np.full((90, 160, 3), 180, np.uint8)
+    with VideoWriter(tmp_path / "strict.mp4", fps=10) as w:
+        w.write(small)
+        with pytest.raises(VideoError, match="frame size 160x90 differs from the first frame's"):
+            w.write(big)
+    with VideoWriter(tmp_path / "fit.mp4", fps=10, fit=True) as w:
+        for image in (small, big, small):
+            w.write(image)
+        assert w.frames_written == 3
+    with av.open(str(tmp_path / "fit.mp4")) as c:
+        frames = [f.to_ndarray(format="bgr24") for f in c.decode(video=0)]
+    assert [f.shape for f in frames] == [(48, 64, 3)] * 3
+    # 160x90 into 64x48: 64x36 between black bars of 6 rows
+    assert frames[1][:4].max() < 30 and abs(int(frames[1][24, 32, 0]) - 180) < 12
