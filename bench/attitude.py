@@ -326,6 +326,8 @@ def seed_spread(make_methods, args, data: Path, yud_res: dict, kitti_res: dict) 
         ("YUD roll", "yud", "median_roll_err_deg", 1.0),
         ("KITTI pitch", "kitti", "pitch_median_deg", 1.0),
         ("KITTI roll", "kitti", "roll_median_deg", 1.0),
+        ("KITTI pitch p90", "kitti", "pitch_p90_deg", 1.0),
+        ("KITTI roll p90", "kitti", "roll_p90_deg", 1.0),
     )
 
     def row(y: dict, k: dict) -> dict:
@@ -338,13 +340,13 @@ def seed_spread(make_methods, args, data: Path, yud_res: dict, kitti_res: dict) 
         k, _ = bench_kitti(methods, data / "kitti_object" / "training", args.draws, args.sigma_deg, args.seed)
         runs.append(row(y, k))
     print(f"\n(5) spread over RANSAC seeds (the main run's, then {', '.join(map(str, seeds))}): mean [min, max]")
-    print(f"{'method':<20}" + "".join(f"{name:>22}" for name, *_ in keys))
+    print(f"{'method':<20}" + "".join(f"{name:>24}" for name, *_ in keys))
     out = {}
     for m in runs[0]:
         vals = np.array([r[m] for r in runs])  # (seeds, keys)
         out[m] = {name: vals[:, j].tolist() for j, (name, *_) in enumerate(keys)}
         cells = [f"{v.mean():.3f} [{v.min():.3f}, {v.max():.3f}]" for v in vals.T]
-        print(f"{m:<20}" + "".join(f"{c:>22}" for c in cells))
+        print(f"{m:<20}" + "".join(f"{c:>24}" for c in cells))
     return out
 
 
