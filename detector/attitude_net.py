@@ -303,20 +303,22 @@ class LearnedEstimatorConfig:
     min_std_deg : float
         Floor on the reported standard deviations, degrees.
     min_view_segments : int
-        A view with fewer straight segments of ``view_segment_px`` or more (FastLineDetector on the view)
-        shows no structure the network could read: a failed estimate, not the network's prior. Measured
-        counts (``view_segment_px = 16``): at least 13 in every real or synthetic frame of the shared data
-        (16 KITTI, 51 YUD, 14 dashcam stills, 6 KITTI odometry frames, 60 synthetic frames; medians 22-46),
-        1 for uniform noise, 0 for blank, white and gradient images.
+        A view with fewer straight segments than this shows no structure the network could read: a
+        failed estimate ("no line structure"), not the network's prior. Counted by FastLineDetector on the
+        view at half size (:func:`view_segment_count`, 0.8 ms a frame on the AMD VM; 2 ms on the full view).
+        Measured counts (a one-off measurement, 2026-12-17): KITTI 16 frames 16-26,
+        KITTI odometry and tracking 9 frames 15-24, YUD 51 images 15-38, dashcam stills 14 images 11-22, synthetic
+        frames 7-28 (120 independent ones; 11-, 13- on a 150-frame drive and 100 perturbed frames); uniform noise 1;
+        blank, white and gradient images 0. 0 turns the check off.
     view_segment_px : float
-        Length of a counted segment, px of the view.
+        Shortest counted segment, px of the half-size view (FastLineDetector's own shortest is 10).
     """
 
     flip_average: bool = True
     max_border_fraction: float = 0.5
     min_std_deg: float = 0.05
     min_view_segments: int = 4
-    view_segment_px: float = 16.0
+    view_segment_px: float = 10.0
 
 
 class LearnedAttitudeEstimator:
@@ -387,8 +389,8 @@ class LearnedAttitudeEstimator:
                 time_ms=(time.perf_counter() - t0) * 1e3,
                 border_fraction=border,
             )
-        n_lines = view_segment_count(view, self.config.view_segment_px)
-        if n_lines < self.config.min_view_segments:
+        n_lines = view_segment_count(view, self.config.view_segment_px) if self.config.min_view_segments > 0 else None
+        if n_lines is not None and n_lines < self.config.min_view_segments:
             return Attitude.invalid(
                 f"no line structure in the image ({n_lines} straight segments in the network's view)",
                 time_ms=(time.perf_counter() - t0) * 1e3,
@@ -413,10 +415,13 @@ class LearnedAttitudeEstimator:
 
 
 def view_segment_count(view: np.ndarray, min_length_px: float) -> int:
-    """Straight segments at least ``min_length_px`` long in a canonical view ((H, W) float32 in 0..1)."""
+    """Straight segments at least ``min_length_px`` long in a canonical view ((H, W) float32 in 0..1) at half size.
+
+    FastLineDetector on the half-size view (one ``cv2.pyrDown``) takes about a third of its time on the full view.
+    """
     from geomono.segments import detect_segments, segment_lengths
 
-    v8 = np.clip(view * 255.0 + 0.5, 0, 255).astype(np.uint8)
+    v8 = np.clip(cv2.pyrDown(view) * 255.0 + 0.5, 0, 255).astype(np.uint8)
     return int(np.sum(segment_lengths(detect_segments(v8, "fld")) >= min_length_px))
 
 

@@ -195,7 +195,7 @@ def test_real_frames_have_line_structure_in_the_view(kitti_object_root):
         img = read_image(kitti_object_root / "image_2" / f"{stem}.png")
         intr = intrinsics_from_calib(kitti_object_root / "calib" / f"{stem}.txt", img.shape[1], img.shape[0])
         att = est.estimate(img, intr)
-        assert att.valid and att.extra["view_segments"] >= 12  # measured 17-33 on KITTI (attitude_net.py)
+        assert att.valid and att.extra["view_segments"] >= 12  # measured 16-26 on KITTI (attitude_net.py)
 
 
 @pytest.mark.skipif(not DEFAULT_WEIGHTS.is_file(), reason="shipped weights not built")
