@@ -14,7 +14,9 @@ gives ``d2 = d1 x n_c`` and ``d3 = d1 x d2`` (the minimal Manhattan solver, cf. 
 2012, and Lu et al., WACV 2017, who use the same construction with an exhaustive search over ``d2``).
 The winner is refined by robust Gauss-Newton over *all* inlier segments of the supported directions,
 on the rotation itself (so orthogonality holds exactly); its covariance comes from the same normal
-equations, ``cov = sigma^2 H^-1`` with ``sigma^2`` the weighted residual variance.
+equations, ``cov = sigma^2 H^-1`` with ``sigma^2`` the weighted residual variance. Where the refined frame
+has a supported forward direction but no supported vertical one, the vertical orthogonal to the forward one
+can be searched among the other segments (``complete_vertical``, :func:`search_vertical`).
 
 Columns of the returned rotation are ordered like the ``level`` frame: lateral (x, right), vertical
 (y, down: the road normal) and forward (z, along the road), so that
@@ -396,7 +398,8 @@ def estimate_manhattan(
     complete_vertical : bool
         When the refined frame has a supported forward direction but no supported vertical one, search
         the vertical direction orthogonal to the forward one (:func:`search_vertical`), refine from that
-        frame, and keep it when both directions are supported there.
+        frame, and keep it when both directions are supported there and its MSAC cost on all segments is
+        lower (``AttitudeConfig`` turns this on by default).
     """
     N = len(rays)
     empty_labels = -np.ones(N, dtype=int)
