@@ -75,9 +75,16 @@ def calib_camera_offset_m(path: str | Path) -> np.ndarray:
     return camera_offset_m(projection_matrix(read_calib(path), path))
 
 
-def intrinsics_from_calib(path: str | Path, width: int | None = None, height: int | None = None) -> Intrinsics:
-    """Intrinsics from a KITTI object calib, odometry ``calib.txt`` or a ``geomono intrinsics`` file."""
-    calib = read_calib(path)
+def intrinsics_from_calib(
+    path: str | Path, width: int | None = None, height: int | None = None, calib: dict | None = None
+) -> Intrinsics:
+    """Intrinsics from a KITTI object calib, odometry ``calib.txt`` or a ``geomono intrinsics`` file.
+
+    ``calib``: the file's matrices when the caller has already read them (:func:`read_calib`); ``path`` then
+    names the file in messages only.
+    """
+    if calib is None:
+        calib = read_calib(path)
     P = projection_matrix(calib, path)
     try:
         return Intrinsics.from_P(P, width, height)

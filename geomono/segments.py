@@ -300,7 +300,7 @@ def _detect_in_bands(img: np.ndarray, method: str, scale: float, bands: int) -> 
         open_segs = cand[cand_cut]
     done.append(open_segs)
     out = np.concatenate(done)
-    return np.ascontiguousarray(out[np.hypot(out[:, 2] - out[:, 0], out[:, 3] - out[:, 1]) > 0.0])
+    return np.ascontiguousarray(out[segment_lengths(out) > 0.0])
 
 
 def segment_lengths(segments: np.ndarray) -> np.ndarray:

@@ -35,8 +35,9 @@ def calib_file_intrinsics(path: str | Path, width: int, height: int, what: str =
     """
     from geomono.kitti import read_calib
 
-    intr = intrinsics_from_calib(path, width, height)
-    size = read_calib(path).get("image_size")
+    calib = read_calib(path)
+    intr = intrinsics_from_calib(path, width, height, calib)
+    size = calib.get("image_size")
     if size is not None and size.size == 2 and (int(size[0]), int(size[1])) != (width, height):
         sx, sy = width / size[0], height / size[1]
         if abs(sx - sy) > 0.01 * max(sx, sy):
