@@ -440,15 +440,15 @@ def estimate_manhattan(
     if not result.success:
         return fail(result.reason or "no consensus", result.n_hypotheses)
     R = canonical_axes(result.params)
-    labels, _ = assign(R, rays, thresholds)
+    labels, residuals = assign(R, rays, thresholds)
 
     def support(labels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         counts = np.bincount(labels[labels >= 0], minlength=3)
         length = np.bincount(labels[labels >= 0], weights=L[labels >= 0], minlength=3)
         return counts, (counts >= min_vp_inliers) & (length >= min_vp_support * max(length.sum(), 1e-9))
 
-    def refine_from(R: np.ndarray, labels: np.ndarray):
-        """The refinement rounds from a frame and its labels: ``(R, labels, cov, sigma)``."""
+    def refine_from(R: np.ndarray, labels: np.ndarray, residuals: np.ndarray):
+        """The refinement rounds from a frame, its labels and residuals: ``(R, labels, residuals, cov, sigma)``."""
         cov, sigma = None, float("nan")
         for _ in range(max(refine_rounds, 1)):
             counts, supported = support(labels)
@@ -463,19 +463,18 @@ def estimate_manhattan(
                 # Same rotation, columns permuted: R = R_body P, so w' = P^T w and cov' = P^T cov P.
                 P = np.round(R_body.T @ R)
                 cov = P.T @ cov @ P
-            labels, _ = assign(R, rays, thresholds)
-        return R, labels, cov, sigma
+            labels, residuals = assign(R, rays, thresholds)
+        return R, labels, residuals, cov, sigma
 
-    def msac_cost(R: np.ndarray) -> float:
-        """A frame's MSAC cost on every segment, with the refinement's weights (``L^2`` by default).
+    def msac_cost(residuals: np.ndarray) -> float:
+        """A frame's MSAC cost on every segment from its ``assign`` residuals, weights ``L^2`` by default.
 
         With the thresholds ``inlier_px / L``, each segment then costs about its end points' squared
         distance in px, capped at ``inlier_px^2``.
         """
-        r = direction_residuals(R.T, rays).min(axis=0)
-        return float(np.minimum(r * r, thresholds * thresholds) @ weights)
+        return float(np.minimum(residuals * residuals, thresholds * thresholds) @ weights)
 
-    R, labels, cov, sigma = refine_from(R, labels)
+    R, labels, residuals, cov, sigma = refine_from(R, labels, residuals)
     counts, supported = support(labels)
     completed = False
     if complete_vertical and supported[2] and not supported[1]:
@@ -485,10 +484,9 @@ def estimate_manhattan(
         # supported and it fits all segments better (a lower MSAC cost) than the frame it replaces.
         R_v = search_vertical(R, rays, labels, thresholds, weights)
         if R_v is not None:
-            labels_v, _ = assign(R_v, rays, thresholds)
-            found = refine_from(R_v, labels_v)
-            if all(support(found[1])[1][1:]) and msac_cost(found[0]) < msac_cost(R):
-                R, labels, cov, sigma = found
+            found = refine_from(R_v, *assign(R_v, rays, thresholds))
+            if all(support(found[1])[1][1:]) and msac_cost(found[2]) < msac_cost(residuals):
+                R, labels, residuals, cov, sigma = found
                 counts, supported = support(labels)
                 completed = True
     if not supported.any():

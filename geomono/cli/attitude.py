@@ -13,7 +13,7 @@ import sys
 
 def add_parser(subparsers) -> None:
     """Register ``geomono attitude``."""
-    from geomono.cli.common import add_intrinsics_args, nonnegative_int
+    from geomono.cli.common import add_intrinsics_args, nonnegative_int, positive_int
 
     p = subparsers.add_parser(
         "attitude",
@@ -42,7 +42,7 @@ def add_parser(subparsers) -> None:
     g.add_argument("--downscale", type=float, default=None, help="detect segments at this scale (0 < s <= 1)")
     g.add_argument(
         "--bands",
-        type=int,
+        type=positive_int,
         default=None,
         metavar="N",
         help="detect segments in N horizontal bands at once, one thread each (default 1: the whole image); "
@@ -51,7 +51,7 @@ def add_parser(subparsers) -> None:
     g.add_argument("--seed", type=nonnegative_int, default=0, help="RANSAC seed")
     g.add_argument(
         "--hypotheses",
-        type=int,
+        type=positive_int,
         default=None,
         metavar="N",
         help="RANSAC hypotheses (default 4096, 1024 with --fast); more make the result depend less on --seed",
@@ -86,12 +86,8 @@ def _config(args: argparse.Namespace):
             raise InputError(f"--downscale must be in (0, 1], got {args.downscale}")
         cfg = replace(cfg, downscale=args.downscale)
     if args.bands is not None:
-        if args.bands < 1:
-            raise InputError(f"--bands must be >= 1, got {args.bands}")
         cfg = replace(cfg, bands=args.bands)
     if args.hypotheses is not None:
-        if args.hypotheses < 1:
-            raise InputError(f"--hypotheses must be >= 1, got {args.hypotheses}")
         cfg = replace(cfg, ransac_iterations=args.hypotheses, ransac_min_iterations=args.hypotheses)
     if args.preview is not None:
         if args.preview != 0 and args.preview < 3:

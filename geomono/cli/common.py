@@ -138,6 +138,17 @@ def nonnegative_int(text: str) -> int:
     return value
 
 
+def positive_int(text: str) -> int:
+    """An argparse ``type`` for counts that must be at least one (bands, hypotheses)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {value}")
+    return value
+
+
 def check_positive(name: str, value: float, allow_zero: bool = True) -> None:
     """Raise InputError for a negative (or zero) numeric flag."""
     if not math.isfinite(value) or value < 0 or (value == 0 and not allow_zero):

@@ -22,6 +22,7 @@ from geomono.cli.common import (
     attitude_source,
     explicit_intrinsics,
     nonnegative_int,
+    positive_int,
     resolve_intrinsics,
 )
 from geomono.errors import InputError
@@ -53,7 +54,7 @@ def add_parser(subparsers) -> None:
     )
     p.add_argument(
         "--bands",
-        type=int,
+        type=positive_int,
         default=None,
         metavar="N",
         help="with --attitude classical: detect the estimator's segments in N horizontal bands at once, one thread "
@@ -115,10 +116,8 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(
             f"--fast is the classical estimator's fast path: it needs --attitude classical, not {args.attitude}"
         )
-    if args.bands is not None and (args.attitude != "classical" or args.bands < 1):
-        raise InputError(
-            f"--bands needs --attitude classical and N >= 1, got --attitude {args.attitude} --bands {args.bands}"
-        )
+    if args.bands is not None and args.attitude != "classical":
+        raise InputError(f"--bands needs --attitude classical, got --attitude {args.attitude}")
     config = None
     if args.fast or args.bands is not None:
         from geomono.attitude import AttitudeConfig

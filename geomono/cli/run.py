@@ -260,7 +260,6 @@ def run(args: argparse.Namespace) -> int:
             check_positive(f"--{name.replace('_', '-')}", value)
     check_positive("--stride", args.stride, allow_zero=False)
     check_positive("--workers", args.workers, allow_zero=False)
-    check_positive("--bands", args.bands, allow_zero=False)
     if args.fps is not None:
         check_positive("--fps", args.fps, allow_zero=False)
     if args.overlay_width is not None and args.overlay_width < MIN_OVERLAY_WIDTH_PX:
@@ -311,7 +310,7 @@ def run(args: argparse.Namespace) -> int:
 
 def add_parser(subparsers) -> None:
     """Register ``geomono run``."""
-    from geomono.cli.common import add_intrinsics_args
+    from geomono.cli.common import add_intrinsics_args, positive_int
 
     p = subparsers.add_parser(
         "run",
@@ -368,7 +367,7 @@ def add_parser(subparsers) -> None:
     )
     p.add_argument(
         "--bands",
-        type=int,
+        type=positive_int,
         default=1,
         metavar="N",
         help="detect segments in N horizontal bands at once, one thread each (default 1); 2 takes LSD 21-35%% "

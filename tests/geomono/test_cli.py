@@ -51,3 +51,24 @@ def test_negative_seeds_and_thread_counts_are_one_line_usage_errors(args, tmp_pa
     err = capsys.readouterr().err
     assert len(err.strip().splitlines()) == 1 and "integer >= 0" in err and args[-2] in err
     assert not any(tmp_path.iterdir())  # nothing written
+
+
+@pytest.mark.parametrize(
+    "args",
+    [
+        ("attitude", "x.png", "--bands", "0"),
+        ("attitude", "x.png", "--hypotheses", "0"),
+        ("detect", "x.png", "--out", "{tmp}/o", "--bands", "0"),
+        ("run", "x.mp4", "--out", "{tmp}/r", "--bands", "-2"),
+        ("run", "x.mp4", "--out", "{tmp}/r", "--bands", "two"),
+    ],
+    ids=lambda a: f"{a[0]} {a[-2]} {a[-1]}",
+)
+def test_band_and_hypothesis_counts_below_one_are_one_line_usage_errors(args, tmp_path, capsys):
+    # one argparse type (cli.common.positive_int) checks these counts for every command
+    with pytest.raises(SystemExit) as exc:
+        main([a.replace("{tmp}", str(tmp_path)) for a in args])
+    assert exc.value.code == 1
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and "integer >= 1" in err and args[-2] in err
+    assert not any(tmp_path.iterdir())  # nothing written
