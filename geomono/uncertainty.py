@@ -160,10 +160,9 @@ def median_abs_z(err_rad, std_rad) -> float:
 #: Per-method calibrations used by the fusion (:func:`geomono.compare.fuse_frame`, ``geomono run
 #: --method fused``), fitted by ``python bench/std_calibration.py`` (a 200-frame synthetic folder, seed
 #: 4242, pitch and roll ~ N(0, 1 deg), used for nothing else). The learned entry belongs to the shipped
-#: ``detector/weights/attitude_net.pt``: refit it whenever those weights change; the classical entry belongs
-#: to the default ``AttitudeConfig()`` (refitted for its 4096 previewed hypotheses).
+#: ``detector/weights/attitude_net.pt``: refit it whenever those weights change.
 DEFAULT_CALIBRATIONS: dict[str, StdCalibration] = {
-    "classical": StdCalibration(pitch=StdModel(3.141, 0.0), roll=StdModel(0.9746, math.radians(0.0109))),
+    "classical": StdCalibration(pitch=StdModel(3.107, 0.0), roll=StdModel(1.011, 0.0)),
     "learned": StdCalibration(pitch=StdModel(0.7638, math.radians(0.1229)), roll=StdModel(0.7687, math.radians(0.302))),
 }
 
