@@ -134,16 +134,13 @@ class AttitudeConfig:
     max_segments : int
         Keep at most this many of the longest segments.
     ransac_iterations, ransac_min_iterations : int
-        Hypotheses at most and at least (the adaptive stop lies between). The default, 4096 with a
-        64-segment preview, makes the result depend less on ``seed`` than 512 scored in full did, and
-        was better on every benchmark number over five seeds at 10-17 ms more per KITTI frame
-        (BENCHMARKS.md); :meth:`fast` uses 1024.
+        Hypotheses at most and at least (the adaptive stop lies between).
     ransac_segments : int or None
         Draw and score hypotheses on this many of the longest segments only (None: all).
     ransac_preview : int or None
         Preemptive scoring (Nister, ICCV 2003): score each batch of hypotheses on this many of the
         longest segments first and only the best ``ransac_preview_keep`` of the batch on all segments
-        (None: every hypothesis on all; default 64). Makes more hypotheses affordable (BENCHMARKS.md).
+        (None: every hypothesis on all). Makes more hypotheses affordable (BENCHMARKS.md).
     ransac_preview_keep : float
         Fraction of each batch kept after the preview, in (0, 1].
     seed : int
@@ -191,10 +188,10 @@ class AttitudeConfig:
     bands: int = 1
     min_length_frac: float = 0.015
     max_segments: int = 800
-    ransac_iterations: int = 4096
-    ransac_min_iterations: int = 4096
+    ransac_iterations: int = 512
+    ransac_min_iterations: int = 512
     ransac_segments: int | None = None
-    ransac_preview: int | None = 64
+    ransac_preview: int | None = None
     ransac_preview_keep: float = 0.125
     seed: int = 0
     inlier_px: float = 2.0

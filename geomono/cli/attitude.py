@@ -54,7 +54,7 @@ def add_parser(subparsers) -> None:
         type=positive_int,
         default=None,
         metavar="N",
-        help="RANSAC hypotheses (default 4096, 1024 with --fast); more make the result depend less on --seed",
+        help="RANSAC hypotheses (default 512, 1024 with --fast); more make the result depend less on --seed",
     )
     g.add_argument(
         "--preview",
@@ -62,7 +62,7 @@ def add_parser(subparsers) -> None:
         default=None,
         metavar="N",
         help="rank each batch of hypotheses on the N longest segments first and score only its best eighth on all "
-        "(0: off; default 64)",
+        "(0: off, the default; 64 with --fast)",
     )
     g.add_argument("--roll-prior-deg", type=float, default=None, help="Gaussian prior on roll, degrees")
     g.add_argument("--roll-prior-std-deg", type=float, default=1.0, help="its standard deviation, degrees")

@@ -156,8 +156,7 @@ def test_presets_and_overrides():
     assert (fast.detector, fast.downscale, fast.refine, fast.ransac_iterations) == ("fld", 0.5, True, 64)
     fast = AttitudeConfig.fast()
     assert (fast.ransac_iterations, fast.ransac_min_iterations, fast.ransac_preview) == (1024, 1024, 64)
-    default = AttitudeConfig()  # 4096 hypotheses, each batch previewed on the 64 longest segments
-    assert (default.ransac_iterations, default.ransac_min_iterations, default.ransac_preview) == (4096, 4096, 64)
+    assert AttitudeConfig().ransac_preview is None  # the default scores every hypothesis on every segment
     for bad in ({"ransac_preview": 2}, {"ransac_preview_keep": 0.0}, {"ransac_preview_keep": 1.5}):
         with pytest.raises(ValueError, match="ransac_preview"):
             AttitudeConfig(**bad)

@@ -100,10 +100,10 @@ def test_hypotheses_and_preview_flags(cli, tmp_path):
     cv2.imwrite(str(tmp_path / "scene.png"), draw_segments(segs, SIZE_KITTI))
     args = (tmp_path / "scene.png", "--intrinsics", "721.5,721.5,609.6,172.9")
     plain = records(cli("attitude", *args).stdout)[0]
-    fewer = records(cli("attitude", *args, "--hypotheses", "512", "--preview", "0").stdout)[0]
-    assert plain["valid"] and fewer["valid"]
-    assert abs(plain["pitch_deg"] - math.degrees(0.03)) < 0.3 and abs(fewer["pitch_deg"] - math.degrees(0.03)) < 0.3
-    assert abs(fewer["roll_deg"] - math.degrees(-0.02)) < 0.3
+    more = records(cli("attitude", *args, "--hypotheses", "2048", "--preview", "64").stdout)[0]
+    assert plain["valid"] and more["valid"]
+    assert abs(plain["pitch_deg"] - math.degrees(0.03)) < 0.3 and abs(more["pitch_deg"] - math.degrees(0.03)) < 0.3
+    assert abs(more["roll_deg"] - math.degrees(-0.02)) < 0.3
     two_bands = records(cli("attitude", *args, "--bands", "2").stdout)[0]
     assert two_bands["valid"] and abs(two_bands["pitch_deg"] - math.degrees(0.03)) < 0.3
     for bad in (["--hypotheses", "0"], ["--preview", "2"], ["--bands", "0"]):
