@@ -127,26 +127,25 @@ def write_json(path: str | Path, obj) -> None:
     Path(path).write_text(dumps_json(obj, indent=2) + "\n")
 
 
-def nonnegative_int(text: str) -> int:
-    """An argparse ``type`` for seeds and counts: an integer >= 0 (numpy's seeds cannot be negative)."""
+def _int_at_least(text: str, low: int) -> int:
+    """``int(text)`` if it is at least ``low``, else argparse's usage error."""
     try:
         value = int(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {value}")
+        raise argparse.ArgumentTypeError(f"expected an integer >= {low}, got {text!r}") from None
+    if value < low:
+        raise argparse.ArgumentTypeError(f"expected an integer >= {low}, got {value}")
     return value
+
+
+def nonnegative_int(text: str) -> int:
+    """An argparse ``type`` for seeds and counts: an integer >= 0 (numpy's seeds cannot be negative)."""
+    return _int_at_least(text, 0)
 
 
 def positive_int(text: str) -> int:
     """An argparse ``type`` for counts that must be at least one (bands, hypotheses)."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {value}")
-    return value
+    return _int_at_least(text, 1)
 
 
 def check_positive(name: str, value: float, allow_zero: bool = True) -> None:

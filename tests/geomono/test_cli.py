@@ -29,46 +29,31 @@ def test_train_refuses_a_rectify_share_outside_0_1(kitti_object_root, tmp_path, 
 
 
 @pytest.mark.parametrize(
-    "args",
+    "args, least",
     [
-        ("attitude", "x.png", "--seed", "-1"),
-        ("synth", "--out", "{tmp}/s", "--frames", "2", "--seed", "-1"),
-        ("perturb", "{tmp}/d", "--out", "{tmp}/p", "--seed", "-1"),
-        ("compare", "{tmp}/d", "--seed", "-1"),
-        ("calibrate", "--poses", "p.txt", "--images", "{tmp}/i", "--seed", "-1"),
-        ("demo", "--out", "{tmp}/demo", "--seed", "-1"),
-        ("train", "--data", "{tmp}/d", "--out", "{tmp}/o", "--seed", "-1"),
-        ("detect", "x.png", "--out", "{tmp}/o", "--threads", "-1"),
-        ("attitude", "x.png", "--seed", "1.5"),
+        (("attitude", "x.png", "--seed", "-1"), 0),
+        (("synth", "--out", "{tmp}/s", "--frames", "2", "--seed", "-1"), 0),
+        (("perturb", "{tmp}/d", "--out", "{tmp}/p", "--seed", "-1"), 0),
+        (("compare", "{tmp}/d", "--seed", "-1"), 0),
+        (("calibrate", "--poses", "p.txt", "--images", "{tmp}/i", "--seed", "-1"), 0),
+        (("demo", "--out", "{tmp}/demo", "--seed", "-1"), 0),
+        (("train", "--data", "{tmp}/d", "--out", "{tmp}/o", "--seed", "-1"), 0),
+        (("detect", "x.png", "--out", "{tmp}/o", "--threads", "-1"), 0),
+        (("attitude", "x.png", "--seed", "1.5"), 0),
+        # one argparse type (cli.common.positive_int) checks these counts for every command
+        (("attitude", "x.png", "--bands", "0"), 1),
+        (("attitude", "x.png", "--hypotheses", "0"), 1),
+        (("detect", "x.png", "--out", "{tmp}/o", "--bands", "0"), 1),
+        (("run", "x.mp4", "--out", "{tmp}/r", "--bands", "-2"), 1),
+        (("run", "x.mp4", "--out", "{tmp}/r", "--bands", "two"), 1),
     ],
-    ids=lambda a: f"{a[0]} {a[-2]} {a[-1]}",
+    ids=lambda a: f"{a[0]} {a[-2]} {a[-1]}" if isinstance(a, tuple) else f">={a}",
 )
-def test_negative_seeds_and_thread_counts_are_one_line_usage_errors(args, tmp_path, capsys):
+def test_bad_seeds_and_counts_are_one_line_usage_errors(args, least, tmp_path, capsys):
     # numpy's generators refuse negative seeds with a traceback; torch refuses negative thread counts.
     with pytest.raises(SystemExit) as exc:
         main([a.replace("{tmp}", str(tmp_path)) for a in args])
     assert exc.value.code == 1
     err = capsys.readouterr().err
-    assert len(err.strip().splitlines()) == 1 and "integer >= 0" in err and args[-2] in err
-    assert not any(tmp_path.iterdir())  # nothing written
-
-
-@pytest.mark.parametrize(
-    "args",
-    [
-        ("attitude", "x.png", "--bands", "0"),
-        ("attitude", "x.png", "--hypotheses", "0"),
-        ("detect", "x.png", "--out", "{tmp}/o", "--bands", "0"),
-        ("run", "x.mp4", "--out", "{tmp}/r", "--bands", "-2"),
-        ("run", "x.mp4", "--out", "{tmp}/r", "--bands", "two"),
-    ],
-    ids=lambda a: f"{a[0]} {a[-2]} {a[-1]}",
-)
-def test_band_and_hypothesis_counts_below_one_are_one_line_usage_errors(args, tmp_path, capsys):
-    # one argparse type (cli.common.positive_int) checks these counts for every command
-    with pytest.raises(SystemExit) as exc:
-        main([a.replace("{tmp}", str(tmp_path)) for a in args])
-    assert exc.value.code == 1
-    err = capsys.readouterr().err
-    assert len(err.strip().splitlines()) == 1 and "integer >= 1" in err and args[-2] in err
+    assert len(err.strip().splitlines()) == 1 and f"integer >= {least}" in err and args[-2] in err
     assert not any(tmp_path.iterdir())  # nothing written
