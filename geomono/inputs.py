@@ -33,6 +33,13 @@ class FrameInput:
     calib_path: Path | None = None
     root: Path | None = None
 
+    @property
+    def missing_calib(self) -> Path | None:
+        """The calib file a KITTI root's frame should have and lacks, else None."""
+        if self.root is None or self.calib_path is not None:
+            return None
+        return self.root / "calib" / f"{self.frame}.txt"
+
 
 def is_kitti_root(path: Path) -> bool:
     """True for a folder with ``image_2/`` and ``calib/``."""

@@ -135,7 +135,7 @@ def run(args: argparse.Namespace) -> int:
         for fr in frames:
             image = read_image(fr.image_path)
             h, w = image.shape[:2]
-            intr = resolve_intrinsics(args, w, h, fr.calib_path)
+            intr = resolve_intrinsics(args, w, h, fr.calib_path, missing_calib=fr.missing_calib)
             att = estimator(image, intr, cfg) if cfg is not None else estimator(image, intr)
             record = att.to_record(fr.frame, str(fr.image_path))
             if intr.assumed:

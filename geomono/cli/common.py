@@ -85,11 +85,17 @@ def warn_once(key: str, message: str) -> None:
 
 
 def resolve_intrinsics(
-    args: argparse.Namespace, width: int, height: int, calib_path: Path | None = None, what: str = "image"
+    args: argparse.Namespace,
+    width: int,
+    height: int,
+    calib_path: Path | None = None,
+    what: str = "image",
+    missing_calib: Path | None = None,
 ) -> Intrinsics:
     """Intrinsics for one frame: the flags, else the frame's own calib, else an assumed field of view.
 
-    An assumed camera is announced once on stderr and marked ``assumed``. A ``--calib`` file made for
+    An assumed camera is announced once on stderr and marked ``assumed``; ``missing_calib`` (the calib file
+    a KITTI root's frame lacks) is named in a warning of its own, once per file. A ``--calib`` file made for
     another image size is scaled or refused (:func:`calib_file_intrinsics`).
     """
     intr = explicit_intrinsics(args, width, height, what)
@@ -97,11 +103,14 @@ def resolve_intrinsics(
         return intr
     if calib_path is not None:
         return intrinsics_from_calib(calib_path, width, height)
-    warn_once(
-        "assumed-intrinsics",
-        f"no intrinsics given (--calib, --intrinsics or --fov-deg): assuming a {DEFAULT_DASHCAM_HFOV_DEG:g} degree "
-        "horizontal field of view with the principal point at the image centre",
+    assumed = (
+        f"assuming a {DEFAULT_DASHCAM_HFOV_DEG:g} degree horizontal field of view with the principal point at the "
+        "image centre"
     )
+    if missing_calib is not None:
+        warn_once(f"missing-calib:{missing_calib}", f"{missing_calib}: no such calib file for this frame: {assumed}")
+    else:
+        warn_once("assumed-intrinsics", f"no intrinsics given (--calib, --intrinsics or --fov-deg): {assumed}")
     return Intrinsics.from_fov(DEFAULT_DASHCAM_HFOV_DEG, width, height)
 
 

@@ -146,7 +146,7 @@ def run(args: argparse.Namespace) -> int:
     for frame in tqdm(frames, desc="detect", file=sys.stderr, disable=len(frames) < 2):
         image = read_image(frame.image_path)
         h, w = image.shape[:2]
-        intr = resolve_intrinsics(args, w, h, frame.calib_path)
+        intr = resolve_intrinsics(args, w, h, frame.calib_path, missing_calib=frame.missing_calib)
         t_cam = camera_offset_m(args, frame.calib_path, intr)
         boxes = KittiBoxDetector(detector, t_cam, args.score_threshold)
         result = detect_frame(image, intr, boxes, attitude_for(frame.frame, image, intr), t_cam_m=t_cam)

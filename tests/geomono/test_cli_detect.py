@@ -38,8 +38,8 @@ def test_detect_kitti_root_writes_one_scored_label_file_per_image(cli, kitti_obj
             assert obj.dimensions[0] > 0 and np.isfinite(obj.location).all()
             n += 1
     assert n > 0  # an untrained net at a 0.05 threshold still has peaks above it
-    # 000015 has no calib: the assumed field of view is announced
-    assert "assuming" in res.stderr
+    # 000015 has no calib: the assumed field of view is announced, naming the missing file
+    assert "assuming" in res.stderr and str(kitti_object_root / "calib" / "000015.txt") in res.stderr
 
 
 def test_detect_default_weights_on_one_image(cli, kitti_object_root, tmp_path):
