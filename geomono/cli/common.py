@@ -157,6 +157,17 @@ def positive_int(text: str) -> int:
     return _int_at_least(text, 1)
 
 
+#: The largest ``--sigma-deg`` that ``synth`` and ``perturb`` take: their tilts are small perturbations of a
+#: road camera (MonoEF uses 1 degree); three sigmas of 20 degrees already turn the view by 60.
+MAX_SIGMA_DEG = 20.0
+
+
+def check_sigma_deg(value: float) -> None:
+    """Raise InputError unless ``--sigma-deg`` is finite and in ``[0, MAX_SIGMA_DEG]``."""
+    if not (math.isfinite(value) and 0 <= value <= MAX_SIGMA_DEG):
+        raise InputError(f"--sigma-deg must be in [0, {MAX_SIGMA_DEG:g}] degrees, got {value}")
+
+
 def check_positive(name: str, value: float, allow_zero: bool = True) -> None:
     """Raise InputError for a negative (or zero) numeric flag."""
     if not math.isfinite(value) or value < 0 or (value == 0 and not allow_zero):

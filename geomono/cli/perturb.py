@@ -30,11 +30,11 @@ def run(args: argparse.Namespace) -> int:
     """Run ``geomono perturb``."""
     from pathlib import Path
 
+    from geomono.cli.common import check_sigma_deg
     from geomono.errors import InputError
     from geomono.perturb import perturb_root
 
-    if not math.isfinite(args.sigma_deg) or args.sigma_deg < 0:
-        raise InputError(f"--sigma-deg must be >= 0, got {args.sigma_deg}")
+    check_sigma_deg(args.sigma_deg)
     if not 0 <= args.border_value <= 255:
         raise InputError(f"--border-value must be in 0..255, got {args.border_value}")
     summary = perturb_root(

@@ -5,7 +5,11 @@ from __future__ import annotations
 import argparse
 import math
 
-from geomono.cli.common import nonnegative_int
+from geomono.cli.common import check_sigma_deg, nonnegative_int
+
+#: The largest image side ``synth`` renders (8K; a frame's buffers grow with its area, and 100000 px a side
+#: would ask for tens of GB).
+MAX_SIDE_PX = 8192
 
 
 def add_parser(subparsers) -> None:
@@ -64,16 +68,18 @@ def run(args: argparse.Namespace) -> int:
 
     if args.frames < 1:
         raise InputError(f"--frames must be >= 1, got {args.frames}")
-    for name in ("sigma_deg", "cam_height_m", "fps"):
+    check_sigma_deg(args.sigma_deg)
+    for name in ("cam_height_m", "fps"):
         value = getattr(args, name)
-        if not math.isfinite(value) or value < 0 or (value == 0 and name != "sigma_deg"):
-            flag = "--" + name.replace("_", "-")
-            raise InputError(f"{flag} must be {'>= 0' if name == 'sigma_deg' else '> 0'}, got {value}")
+        if not math.isfinite(value) or value <= 0:
+            raise InputError(f"--{name.replace('_', '-')} must be > 0, got {value}")
     for name in ("mount_pitch_deg", "mount_roll_deg"):
         if not math.isfinite(getattr(args, name)) or abs(getattr(args, name)) > 30:
             raise InputError(f"--{name.replace('_', '-')} must be within +-30 degrees")
     if args.width < 16 or args.height < 16:
         raise InputError(f"image size must be at least 16x16, got {args.width}x{args.height}")
+    if args.width > MAX_SIDE_PX or args.height > MAX_SIDE_PX:
+        raise InputError(f"image size must be at most {MAX_SIDE_PX}x{MAX_SIDE_PX}, got {args.width}x{args.height}")
     P2 = _parse_p2(args.p2) if args.p2 else KITTI_P2.copy()
     cam = CameraConfig(P2=P2, width=args.width, height=args.height, cam_height_m=args.cam_height_m)
     cfg = SynthConfig(

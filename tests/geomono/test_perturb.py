@@ -154,10 +154,12 @@ def test_cli_perturb_and_its_errors(cli, tmp_path, kitti_object_root):
         tmp_path / "o2" / "image_2" / "000002.png"
     ).read_bytes()
     assert r2.returncode == 0
-    for args in (["--sigma-deg", "-1"], []):
+    for args in (["--sigma-deg", "-1"], ["--sigma-deg", "1e6"], []):
         target = root if args else tmp_path / "missing"
         r = cli("perturb", target, "--out", tmp_path / "o3", *args)
         assert r.returncode == 1 and len(r.stderr.strip().splitlines()) == 1 and "Traceback" not in r.stderr
+        assert not args or "--sigma-deg must be in [0, 20]" in r.stderr
+        assert not (tmp_path / "o3").exists()
     assert read_calib(tmp_path / "o" / "calib" / "000001.txt")
 
 

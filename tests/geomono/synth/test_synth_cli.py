@@ -5,7 +5,10 @@ import pytest
     "args, message",
     [
         (["--frames", "0"], "--frames must be >= 1"),
-        (["--frames", "1", "--sigma-deg", "-1"], "--sigma-deg must be >= 0"),
+        (["--frames", "1", "--sigma-deg", "-1"], "--sigma-deg must be in [0, 20]"),
+        (["--frames", "1", "--sigma-deg", "1e6"], "--sigma-deg must be in [0, 20]"),
+        (["--frames", "1", "--width", "100000", "--height", "100000"], "at most 8192x8192"),
+        (["--frames", "1", "--width", "8"], "at least 16x16"),
         (["--frames", "1", "--p2", "1,2,3"], "--p2"),
         (["--frames", "1", "--cam-height-m", "0"], "--cam-height-m"),
     ],
