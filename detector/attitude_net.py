@@ -39,7 +39,13 @@ from torch import nn
 from geomono.attitude import Attitude
 from geomono.camera import Intrinsics
 from geomono.errors import DetectorError
-from geomono.rotation import angles_from_horizon, normalize_line, pitch_yaw_from_vp_forward
+from geomono.rotation import (
+    angles_from_horizon,
+    horizon_from_angles,
+    normalize_line,
+    pitch_yaw_from_vp_forward,
+    vp_forward_from_angles,
+)
 
 DEFAULT_WEIGHTS = Path(__file__).resolve().parent / "weights" / "attitude_net.pt"
 
@@ -428,8 +434,11 @@ def view_segment_count(view: np.ndarray, min_length_px: float) -> int:
 def attitude_from_heads(heads: dict[str, float], K: np.ndarray, cfg: AttitudeNetConfig, min_std_deg: float) -> Attitude:
     """Decode one frame's heads into an :class:`Attitude` in the pixels of an image with intrinsics ``K``.
 
-    Uses the project's numpy geometry on the canonical camera ``K_net``; lines and points are then
-    carried to the input image by ``H = K_net @ inv(K)`` (``l_in = H^T l_net``, ``p_in = H^-1 p_net``).
+    Uses the project's numpy geometry on the canonical camera ``K_net``. The record's ``horizon`` and
+    ``vp_forward`` are those of the reported angles in the input image (``CONVENTIONS.md``), as the classical
+    estimator's are; the network's own horizon and vanishing point, carried to the input image by
+    ``H = K_net @ inv(K)`` (``l_in = H^T l_net``, ``p_in = H^-1 p_net``), go to ``extra["horizon_net"]`` and
+    ``extra["vp_forward_net"]`` (they differ because pitch is the mean of the two readings).
     """
     K_net = cfg.K_net
     f, cx, cy = K_net[0, 0], K_net[0, 2], K_net[1, 2]
@@ -446,16 +455,22 @@ def attitude_from_heads(heads: dict[str, float], K: np.ndarray, cfg: AttitudeNet
     p = np.linalg.solve(H, np.array([vp_net[0], vp_net[1], 1.0]))
     std_p = max(min_std_deg, LAPLACE_STD_PER_B * math.exp(heads["log_b_pitch"]))
     std_r = max(min_std_deg, LAPLACE_STD_PER_B * math.exp(heads["log_b_roll"]))
+    pitch = 0.5 * (pitch_h + pitch_vp)
     return Attitude(
-        pitch_rad=0.5 * (pitch_h + pitch_vp),
+        pitch_rad=pitch,
         roll_rad=roll,
         yaw_rad=yaw,
         pitch_std_rad=math.radians(std_p),
         roll_std_rad=math.radians(std_r),
         valid=True,
-        horizon=line_in,
-        vp_forward=p[:2] / p[2],
-        extra={"pitch_horizon_deg": math.degrees(pitch_h), "pitch_vp_deg": math.degrees(pitch_vp)},
+        horizon=horizon_from_angles(pitch, roll, K),
+        vp_forward=vp_forward_from_angles(pitch, roll, yaw, K),
+        extra={
+            "pitch_horizon_deg": math.degrees(pitch_h),
+            "pitch_vp_deg": math.degrees(pitch_vp),
+            "horizon_net": line_in.tolist(),
+            "vp_forward_net": (p[:2] / p[2]).tolist(),
+        },
     )
 
 

@@ -25,6 +25,7 @@ from geomono.rotation import (
     angles_from_R_cam_level,
     horizon_from_angles,
     pitch_yaw_from_vp_forward,
+    vp_forward_from_angles,
 )
 
 
@@ -468,7 +469,11 @@ def _estimate_attitude(image_bgr: np.ndarray, intr: Intrinsics, cfg: AttitudeCon
     valid = pitch is not None and roll is not None
     horizon = horizon_from_angles(pitch, roll, K) if valid else None
     vp_forward = None
-    if fwd or (valid and lat):
+    if valid and yaw is not None:
+        # From the reported angles, as the horizon is: a prior or the vertical's own tilt may have moved them
+        # off the fitted frame (CONVENTIONS.md: the forward vanishing point is K R_cam_level Ry(yaw) e_z).
+        vp_forward = vp_forward_from_angles(pitch, roll, yaw, K)
+    elif fwd or (valid and lat):
         vp_forward = vr.vp_px(K, 2)
     stage("angles")
     return Attitude(

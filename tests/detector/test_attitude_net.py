@@ -72,6 +72,19 @@ def test_decoded_heads_give_the_input_images_horizon_and_vp(K):
         assert math.degrees(att.pitch_std_rad) == pytest.approx(math.sqrt(2) * 0.2)
 
 
+def test_horizon_and_vp_are_those_of_the_reported_angles_when_the_heads_disagree():
+    # pitch is the mean of the horizon's and the vanishing point's readings; the record's horizon and
+    # vanishing point follow the reported angles, the network's own go to extra
+    heads = dict(targets_from_angles(0.02, 0.01, 0.05), log_b_pitch=0.0, log_b_roll=0.0)
+    heads["vp_y"] += 0.01  # the vanishing point reads a pitch ~0.57 deg smaller than the horizon does
+    att = attitude_from_heads(heads, KITTI_K, CFG, min_std_deg=0.05)
+    assert abs(att.extra["pitch_horizon_deg"] - att.extra["pitch_vp_deg"]) > 0.4
+    np.testing.assert_allclose(att.horizon, horizon_from_angles(att.pitch_rad, att.roll_rad, KITTI_K), atol=1e-9)
+    vp = vp_forward_from_angles(att.pitch_rad, att.roll_rad, att.yaw_rad, KITTI_K)
+    np.testing.assert_allclose(att.vp_forward, vp, atol=1e-6)
+    assert np.linalg.norm(np.array(att.extra["vp_forward_net"]) - vp) > 2  # the raw reading is kept apart
+
+
 def _level_edge_image(K, w=1242, h=375):
     """A level camera's view of an ideal horizon: bright above the row v = cy, dark below."""
     img = np.full((h, w, 3), 60, np.uint8)

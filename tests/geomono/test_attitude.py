@@ -9,7 +9,7 @@ from geomono.camera import Intrinsics
 from geomono.images import read_image
 from geomono.metrics.attitude import horizon_auc, horizon_error, recovered_perturbation_error
 from geomono.rectify import perturb_image
-from geomono.rotation import R_cam_level_from_angles, horizon_from_angles
+from geomono.rotation import R_cam_level_from_angles, horizon_from_angles, vp_forward_from_angles
 
 INTR = Intrinsics.from_K(K_KITTI, *SIZE_KITTI)
 
@@ -73,6 +73,24 @@ def test_roll_prior_is_fused():
     tight = estimate_attitude(img, INTR, AttitudeConfig(roll_prior_deg=0.0, roll_prior_std_deg=1e-3))
     assert abs(tight.roll_rad) < 0.2 * abs(free.roll_rad)
     assert tight.roll_std_rad < free.roll_std_rad
+
+
+def test_horizon_and_forward_vp_follow_the_reported_angles_when_a_prior_moves_them():
+    # CONVENTIONS.md: the horizon and the forward vanishing point are those of (pitch, roll, yaw); a tight
+    # pitch prior moves the pitch by 2 deg, so the fitted frame's own vanishing point would be ~25 px off.
+    rng = np.random.default_rng(7)
+    segs, _ = manhattan_segments(rng, math.radians(-1.0), math.radians(1.0), 0.1)
+    img = draw_segments(segs, SIZE_KITTI)
+    free = estimate_attitude(img, INTR)
+    att = estimate_attitude(img, INTR, AttitudeConfig(pitch_prior_deg=1.0, pitch_prior_std_deg=1e-3))
+    assert att.valid and math.degrees(att.pitch_rad) == pytest.approx(1.0, abs=0.01)
+    np.testing.assert_allclose(att.horizon, horizon_from_angles(att.pitch_rad, att.roll_rad, K_KITTI), atol=1e-9)
+    vp = vp_forward_from_angles(att.pitch_rad, att.roll_rad, att.yaw_rad, K_KITTI)
+    np.testing.assert_allclose(att.vp_forward, vp, atol=1e-6)
+    assert np.linalg.norm(att.vp_forward - free.vp_forward) > 20  # it moved with the prior
+    # without a prior the angles' vanishing point is the fitted frame's
+    vp_free = vp_forward_from_angles(free.pitch_rad, free.roll_rad, free.yaw_rad, K_KITTI)
+    np.testing.assert_allclose(free.vp_forward, vp_free, atol=1e-6)
 
 
 @pytest.mark.parametrize(
