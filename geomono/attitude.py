@@ -239,6 +239,15 @@ class AttitudeConfig:
         for name in ("roll_prior_std_deg", "pitch_prior_std_deg"):
             if not (getattr(self, name) > 0 and math.isfinite(getattr(self, name))):
                 raise ValueError(f"AttitudeConfig: {name} must be a positive number")
+        for name, limit in PRIOR_LIMITS_DEG.items():
+            value = getattr(self, name)
+            if value is not None and not (math.isfinite(value) and abs(value) <= limit):
+                raise ValueError(f"AttitudeConfig: {name} must be within +-{limit:g} degrees, got {value}")
+
+
+#: The priors' ranges, degrees: an upright camera's pitch (``CONVENTIONS.md``) and a roll the estimator can
+#: tell from its opposite (the vertical is the direction closest to the image's y axis).
+PRIOR_LIMITS_DEG = {"pitch_prior_deg": 90.0, "roll_prior_deg": 45.0}
 
 
 MIN_IMAGE_SIDE_PX = 16

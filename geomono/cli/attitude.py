@@ -75,7 +75,7 @@ def _config(args: argparse.Namespace):
     import math
     from dataclasses import replace
 
-    from geomono.attitude import AttitudeConfig
+    from geomono.attitude import PRIOR_LIMITS_DEG, AttitudeConfig
     from geomono.errors import InputError
 
     cfg = AttitudeConfig.fast(seed=args.seed) if args.fast else AttitudeConfig(seed=args.seed)
@@ -93,10 +93,10 @@ def _config(args: argparse.Namespace):
         if args.preview != 0 and args.preview < 3:
             raise InputError(f"--preview must be 0 (off) or >= 3 segments, got {args.preview}")
         cfg = replace(cfg, ransac_preview=args.preview or None)
-    for name in ("roll_prior_deg", "pitch_prior_deg"):
+    for name, limit in PRIOR_LIMITS_DEG.items():
         v = getattr(args, name)
-        if v is not None and not math.isfinite(v):
-            raise InputError(f"--{name.replace('_', '-')} must be a finite number, got {v}")
+        if v is not None and not (math.isfinite(v) and abs(v) <= limit):
+            raise InputError(f"--{name.replace('_', '-')} must be within +-{limit:g} degrees, got {v}")
     for name in ("roll_prior_std_deg", "pitch_prior_std_deg"):
         v = getattr(args, name)
         if not (math.isfinite(v) and v > 0):

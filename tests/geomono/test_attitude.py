@@ -178,6 +178,9 @@ def test_presets_and_overrides():
     for bad in ({"ransac_preview": 2}, {"ransac_preview_keep": 0.0}, {"ransac_preview_keep": 1.5}):
         with pytest.raises(ValueError, match="ransac_preview"):
             AttitudeConfig(**bad)
+    for bad in ({"roll_prior_deg": 360.0}, {"pitch_prior_deg": float("nan")}, {"pitch_prior_deg": 91.0}):
+        with pytest.raises(ValueError, match="prior_deg must be within"):
+            AttitudeConfig(**bad)
 
 
 def test_fast_path_yud_horizon_auc(yud_root):

@@ -63,6 +63,11 @@ def test_bad_and_odd_inputs(cli, tmp_path):
     for bad in (["--intrinsics", "nan,700,300,200"], ["--intrinsics", "0,0,300,200"]):
         r = cli("attitude", tmp_path / "grey.png", *bad)
         assert r.returncode == 1 and "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    # priors outside an upright camera's range (a roll prior of 1e9 deg once read roll 4347014 deg)
+    for bad in (["--roll-prior-deg", "1e9"], ["--roll-prior-deg", "360"], ["--pitch-prior-deg", "-95"]):
+        r = cli("attitude", tmp_path / "grey.png", "--intrinsics", intr, *bad)
+        assert r.returncode == 1 and bad[0] in r.stderr and "within +-" in r.stderr
+        assert len(r.stderr.strip().splitlines()) == 1 and not r.stdout
     calib = tmp_path / "calib.txt"
     calib.write_text("P1: 1 0 0 0 0 1 0 0 0 0 1 0\n")
     r = cli("attitude", tmp_path / "grey.png", "--calib", calib)
