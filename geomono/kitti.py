@@ -263,16 +263,18 @@ def read_attitude_csv(path: str | Path) -> dict[str, tuple[float, float]]:
     """Ground-truth attitude of generated or perturbed images: ``{frame: (pitch_rad, roll_rad)}``.
 
     The file (``CONVENTIONS.md``) has the header ``frame,pitch_deg,roll_deg``; ``frame`` is the image's
-    stem. Errors name the file and line.
+    stem, once per file. Errors name the file and line. A leading byte-order mark and CRLF line ends (a
+    spreadsheet's CSV) are accepted.
     """
     import csv
 
     path = Path(path)
-    text = read_text(path, "attitude file", CalibFormatError)
+    text = read_text(path, "attitude file", CalibFormatError).removeprefix("\ufeff")  # a spreadsheet's BOM
     rows = list(csv.reader(text.splitlines()))
     if not rows or [c.strip() for c in rows[0][:3]] != ["frame", "pitch_deg", "roll_deg"]:
         raise CalibFormatError(f"{path}:1: expected the header 'frame,pitch_deg,roll_deg'")
     out: dict[str, tuple[float, float]] = {}
+    first_line: dict[str, int] = {}
     for lineno, row in enumerate(rows[1:], start=2):
         if not row or not "".join(row).strip():
             continue
@@ -282,7 +284,11 @@ def read_attitude_csv(path: str | Path) -> dict[str, tuple[float, float]]:
             raise CalibFormatError(f"{path}:{lineno}: expected 'frame,pitch_deg,roll_deg'") from None
         if not (math.isfinite(pitch) and math.isfinite(roll)):
             raise CalibFormatError(f"{path}:{lineno}: NaN or infinity")
-        out[row[0].strip()] = (math.radians(pitch), math.radians(roll))
+        frame = row[0].strip()
+        if frame in first_line:
+            raise CalibFormatError(f"{path}:{lineno}: frame {frame!r} again (first on line {first_line[frame]})")
+        first_line[frame] = lineno
+        out[frame] = (math.radians(pitch), math.radians(roll))
     return out
 
 

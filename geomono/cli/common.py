@@ -229,7 +229,10 @@ def attitude_source(method: str, roots: list[Path] | None = None, config=None):
             csv_path = Path(root) / "attitude.csv"
             if not csv_path.is_file():
                 raise InputError(f"--attitude gt: {csv_path} not found (it comes from geomono synth or perturb)")
-            table.update(read_attitude_csv(csv_path))
+            rows = read_attitude_csv(csv_path)
+            if not rows:
+                raise InputError(f"--attitude gt: {csv_path} has a header but no rows")
+            table.update(rows)
         if not table:
             raise InputError("--attitude gt needs KITTI roots with attitude.csv as INPUT")
 

@@ -141,6 +141,21 @@ def tilted_root(tmp_path_factory):
     return root
 
 
+def test_detect_gt_with_an_empty_or_repeating_attitude_csv_is_one_line(cli, tilted_root, tmp_path):
+    import shutil
+
+    root = tmp_path / "root"
+    shutil.copytree(tilted_root, root)
+    for text, message in (
+        ("frame,pitch_deg,roll_deg\n", "has a header but no rows"),
+        ("frame,pitch_deg,roll_deg\n000000,1,0\n000000,2,0\n", "attitude.csv:3: frame '000000' again"),
+    ):
+        (root / "attitude.csv").write_text(text)
+        res = cli("detect", root, "--attitude", "gt", "--out", tmp_path / "o")
+        assert res.returncode == 1 and message in res.stderr, res.stderr
+        assert len(res.stderr.strip().splitlines()) == 1 and "Traceback" not in res.stderr
+
+
 def test_detect_with_true_attitude_rotates_level_boxes_back(cli, tilted_root, tmp_path):
     from geomono.boxes import rotate_object
     from geomono.kitti import calib_camera_offset_m, intrinsics_from_calib, read_attitude_csv

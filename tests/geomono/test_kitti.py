@@ -104,3 +104,9 @@ def test_attitude_csv(tmp_path):
     path.write_text("a,b\n")
     with pytest.raises(CalibFormatError, match="header"):
         kitti.read_attitude_csv(path)
+    path.write_text("frame,pitch_deg,roll_deg\n000000,1,0\n000001,0,0\n000000,2,0\n")
+    with pytest.raises(CalibFormatError, match=r"attitude.csv:4: frame '000000' again \(first on line 2\)"):
+        kitti.read_attitude_csv(path)
+    # as a spreadsheet saves it: a byte-order mark and CRLF line ends
+    path.write_bytes("frame,pitch_deg,roll_deg\r\n000001,1.5,-0.5\r\n".encode("utf-8-sig"))
+    assert kitti.read_attitude_csv(path)["000001"] == pytest.approx((math.radians(1.5), math.radians(-0.5)))
