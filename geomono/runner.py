@@ -466,28 +466,37 @@ def run_video(
         if overlay is not None:
             overlay.close()
     wall_s = time.perf_counter() - t_begin
+    undecodable = None
     if not state.records and not interrupted:
-        _warn_no_frames(source, options)
+        undecodable = _no_frames(source, options)
     summary = state.summary(smoother, wall_s, interrupted)
     write_json(out_dir / SUMMARY_NAME, summary)
     if options.plot and state.records:
         plot_attitude(state.records, out_dir / PLOT_NAME, title=Path(input_path).name)
+    if undecodable is not None:
+        raise InputError(undecodable)
     return RunResult(out_dir, summary, interrupted)
 
 
-def _warn_no_frames(source: FrameSource, options: RunOptions) -> None:
-    """One line on stderr for a run that got no frame at all (not an error: the outputs are written, empty)."""
+def _no_frames(source: FrameSource, options: RunOptions) -> str | None:
+    """For a run that got no frame at all: the error message when none could be decoded, else None.
+
+    An input none of whose frames decodes is unreadable, an error. A selection past the end is not: one
+    warning on stderr, and the outputs are written, empty.
+    """
     from geomono.cli.common import warn_once
 
     rep = source.report()
     if rep.frames_failed and not rep.frames_read:
-        why = f"none of its frames could be decoded ({rep.frames_failed} failed)"
-    else:
-        total = rep.frames_expected if rep.frames_expected is not None else rep.frames_read
-        sel = options.selection()
-        asked = ", ".join(f"{k.replace('_', '-')} {v}" for k, v in sel.items() if v is not None)
-        why = f"the selection ({asked}) holds none of its {total} frames"
-    warn_once(f"no-frames:{source.path}", f"{source.path}: no frame processed: {why}")
+        return f"{source.path}: no frame processed: none of its frames could be decoded ({rep.frames_failed} failed)"
+    total = rep.frames_expected if rep.frames_expected is not None else rep.frames_read
+    sel = options.selection()
+    asked = ", ".join(f"{k.replace('_', '-')} {v}" for k, v in sel.items() if v is not None)
+    warn_once(
+        f"no-frames:{source.path}",
+        f"{source.path}: no frame processed: the selection ({asked}) holds none of its {total} frames",
+    )
+    return None
 
 
 def _detect(detector: Detector, image: np.ndarray, intr: Intrinsics, smoothed) -> tuple[list, str]:

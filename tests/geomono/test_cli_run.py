@@ -594,6 +594,20 @@ def test_a_selection_without_frames_warns_in_one_line(cli, dashcam_root, tmp_pat
     assert res.returncode == 0 and res.stderr == "", res.stderr
 
 
+def test_a_folder_without_one_decodable_image_is_a_one_line_error(cli, tmp_path):
+    # CONTRACTS.md: an unreadable input exits 1 (it exited 0 with a warning); the empty outputs are kept
+    folder = tmp_path / "frames"
+    folder.mkdir()
+    (folder / "a.png").write_bytes(b"not an image")
+    (folder / "b.jpg").write_bytes(b"")
+    out = tmp_path / "run"
+    res = cli("run", folder, "--out", out, "--fov-deg", "60", "--quiet")
+    assert res.returncode == 1 and "Traceback" not in res.stderr
+    assert "none of its frames could be decoded (2 failed)" in res.stderr.strip().splitlines()[-1]
+    assert (out / "frames.jsonl").read_text() == ""
+    assert json.loads((out / "summary.json").read_text())["frames_processed"] == 0
+
+
 def test_run_json_records_the_detector_and_resume_refuses_another(cli, dashcam_root, tmp_path):
     pytest.importorskip("torch")
     clip = dashcam_root.joinpath(*CLIP)
