@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
 
 def add_parser(subparsers) -> None:
@@ -114,6 +115,7 @@ def run(args: argparse.Namespace) -> int:
     """Run the command; returns the exit code."""
     from geomono.attitude import estimate_attitude
     from geomono.cli.common import dumps_json, explicit_intrinsics, learned_estimator, resolve_intrinsics
+    from geomono.errors import InputError
     from geomono.images import read_image
     from geomono.inputs import expand_inputs
 
@@ -130,6 +132,11 @@ def run(args: argparse.Namespace) -> int:
         from geomono.mount import deviation_from_mount, read_mount
 
         mount = read_mount(args.mount)
+    if args.out:
+        out_path = Path(args.out)
+        if out_path.is_dir():
+            raise InputError(f"{out_path}: --out is a folder; it names the JSON-lines file to write")
+        out_path.parent.mkdir(parents=True, exist_ok=True)
     out = open(args.out, "w") if args.out else sys.stdout  # noqa: SIM115
     try:
         for fr in frames:

@@ -168,6 +168,14 @@ def check_sigma_deg(value: float) -> None:
         raise InputError(f"--sigma-deg must be in [0, {MAX_SIGMA_DEG:g}] degrees, got {value}")
 
 
+def check_out_folder(path: str | Path) -> Path:
+    """``--out`` as a folder to write into: InputError when it exists and is not a folder."""
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise InputError(f"{path}: --out must be a folder, and this is a file")
+    return path
+
+
 def check_positive(name: str, value: float, allow_zero: bool = True) -> None:
     """Raise InputError for a negative (or zero) numeric flag."""
     if not math.isfinite(value) or value < 0 or (value == 0 and not allow_zero):

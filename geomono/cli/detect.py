@@ -20,6 +20,7 @@ from geomono.cli.common import (
     ATTITUDE_METHODS,
     add_intrinsics_args,
     attitude_source,
+    check_out_folder,
     explicit_intrinsics,
     nonnegative_int,
     positive_int,
@@ -138,7 +139,7 @@ def run(args: argparse.Namespace) -> int:
     if args.threads:
         torch.set_num_threads(args.threads)
     detector = Detector.from_weights(args.weights, flip_test=not args.no_flip_test)
-    out = Path(args.out)
+    out = check_out_folder(args.out)
     out.mkdir(parents=True, exist_ok=True)
     viz = Path(args.viz) if args.viz else None
     if viz is not None:

@@ -252,7 +252,7 @@ def _sigterm(signum, frame):
 
 def run(args: argparse.Namespace) -> int:
     """Run the command."""
-    from geomono.cli.common import check_positive
+    from geomono.cli.common import check_out_folder, check_positive
 
     for name in ("start", "max_frames"):
         value = getattr(args, name)
@@ -273,7 +273,7 @@ def run(args: argparse.Namespace) -> int:
     if args.detect:
         _load_detector(args.weights, args.flip_test)  # fail early, once, with one line
     videos = expand_videos(args.videos)
-    out = Path(args.out)
+    out = check_out_folder(args.out)
     signal.signal(signal.SIGTERM, _sigterm)
     if len(videos) == 1:
         r = _run_one(videos[0], out, camera, args, progress=not args.quiet)

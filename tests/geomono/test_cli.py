@@ -57,3 +57,14 @@ def test_bad_seeds_and_counts_are_one_line_usage_errors(args, least, tmp_path, c
     err = capsys.readouterr().err
     assert len(err.strip().splitlines()) == 1 and f"integer >= {least}" in err and args[-2] in err
     assert not any(tmp_path.iterdir())  # nothing written
+
+
+def test_out_paths_a_file_for_a_folder_and_the_reverse_are_one_line_errors(cli, tmp_path):
+    (tmp_path / "afile").write_text("")
+    (tmp_path / "img.png").write_bytes(b"")  # never read: the --out checks come first
+    for cmd in (("run", tmp_path / "img.png"), ("detect", tmp_path / "img.png")):
+        res = cli(*cmd, "--out", tmp_path / "afile", "--fov-deg", "60")
+        assert res.returncode == 1 and "--out must be a folder, and this is a file" in res.stderr, res.stderr
+        assert len(res.stderr.strip().splitlines()) == 1
+    res = cli("attitude", tmp_path / "img.png", "--fov-deg", "60", "--out", tmp_path)
+    assert res.returncode == 1 and "--out is a folder" in res.stderr and len(res.stderr.strip().splitlines()) == 1

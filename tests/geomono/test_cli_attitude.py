@@ -74,6 +74,9 @@ def test_bad_and_odd_inputs(cli, tmp_path):
     assert r.returncode == 1 and "P2" in r.stderr and "Traceback" not in r.stderr
     r = cli("attitude", tmp_path / "missing.png")
     assert r.returncode == 1 and "Traceback" not in r.stderr
+    # --out in a folder that does not exist yet: made, as eval, compare and intrinsics make theirs
+    r = cli("attitude", tmp_path / "grey.png", "--intrinsics", intr, "--out", tmp_path / "new" / "sub" / "a.jsonl")
+    assert r.returncode == 0 and len(records((tmp_path / "new" / "sub" / "a.jsonl").read_text())) == 1
     (tmp_path / "broken.png").write_bytes(b"not an image")
     r = cli("attitude", tmp_path / "broken.png", "--fov-deg", "60")
     assert r.returncode == 1 and "Traceback" not in r.stderr
