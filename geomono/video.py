@@ -86,7 +86,8 @@ class FrameSource:
     kind : str (``video``, ``images``, ``kitti_sequence``)
     fps : float, nominal frame rate, Hz.
     frames_expected : int or None
-    calib_path : Path or None, the source's own calib file (KITTI sequences).
+    calib_path : Path or None, the source's own calib file (KITTI sequences; a KITTI root whose per-frame
+        calib files agree, :func:`shared_frame_calib`).
     """
 
     kind = "?"
@@ -270,7 +271,7 @@ class KittiSequenceSource(ImageFolderSource):
             raise InputError(f"{path}: KITTI sequence without images in image_2/ or image_0/")
         super().__init__(path, images=images)
         self.times_s = read_times(path / "times.txt")
-        self.calib_path = path / "calib.txt" if (path / "calib.txt").is_file() else None
+        self.calib_path = path / "calib.txt" if (path / "calib.txt").is_file() else shared_frame_calib(path)
         if len(self.times_s) > 1:
             self.fps = float(1.0 / np.median(np.diff(self.times_s)))
         self.frames_expected = None  # sparse folders are common; count from the files
@@ -291,6 +292,32 @@ class KittiSequenceSource(ImageFolderSource):
         """Number of selected frames (exact: the file names are known)."""
         n = sum(selected(i, start, stride) for i, _, _ in self._items)
         return n if max_frames is None else min(n, max_frames)
+
+
+def shared_frame_calib(root: Path) -> Path | None:
+    """The one calib of a KITTI root's per-frame ``calib/*.txt`` files, when they all hold the same camera.
+
+    ``geomono synth`` writes one file per frame, all alike. Where the files differ (KITTI object roots mix
+    recording days), ``run``'s one camera per image size cannot follow them: a warning says so, and None
+    leaves the intrinsics to ``--calib``/``--intrinsics``/``--fov-deg`` or the assumed field of view.
+    """
+    from geomono.cli.common import warn_once
+    from geomono.kitti import projection_matrix, read_calib
+
+    files = sorted((root / "calib").glob("*.txt")) if (root / "calib").is_dir() else []
+    if not files:
+        return None
+    first = projection_matrix(read_calib(files[0]), files[0])
+    for f in files[1:]:
+        if not np.allclose(projection_matrix(read_calib(f), f), first, rtol=1e-9, atol=1e-9):
+            warn_once(
+                f"frame-calibs-differ:{root}",
+                f"{root / 'calib'}: the frames' calib files differ ({files[0].name}, {f.name}); geomono run uses "
+                "one camera per image size, so it reads none of them (give --calib, or use geomono attitude or "
+                "detect, which read each frame's)",
+            )
+            return None
+    return files[0]
 
 
 def read_times(path: Path) -> np.ndarray:
@@ -338,8 +365,11 @@ def open_source(path: str | Path, fps: float | None = None) -> FrameSource:
     if path.is_dir():
         if is_kitti_sequence(path):
             return KittiSequenceSource(path)
-        if (path / "image_2").is_dir() and not any(p.is_file() for p in path.iterdir()):
-            return ImageFolderSource(path / "image_2", fps)
+        if (path / "image_2").is_dir() and ((path / "calib").is_dir() or not any(p.is_file() for p in path.iterdir())):
+            # a KITTI object root (synth and perturb write one, with preview.png and attitude.csv beside)
+            source = ImageFolderSource(path / "image_2", fps)
+            source.calib_path = shared_frame_calib(path)
+            return source
         return ImageFolderSource(path, fps)
     if is_video_file(path):
         return VideoSource(path)

@@ -608,6 +608,32 @@ def test_a_folder_without_one_decodable_image_is_a_one_line_error(cli, tmp_path)
     assert json.loads((out / "summary.json").read_text())["frames_processed"] == 0
 
 
+def test_run_on_a_kitti_root_reads_image_2_and_its_shared_calib(cli, tmp_path):
+    # a synth root holds preview.png and attitude.csv beside image_2/ and calib/: run read only the preview,
+    # with an assumed camera; now the frames of image_2/ with the calib that all of them share
+    from geomono.kitti import read_calib, write_calib
+    from geomono.synth import write_dataset
+
+    root = tmp_path / "root"
+    write_dataset(root, 3, seed=4, overwrite=True)
+    assert (root / "preview.png").is_file()
+    res = cli("run", root, "--out", tmp_path / "r", "--quiet", "--no-overlay")
+    assert res.returncode == 0 and "warning" not in res.stderr, res.stderr
+    summary = json.loads((tmp_path / "r" / "summary.json").read_text())
+    assert summary["frames_processed"] == 3
+    assert summary["intrinsics"]["source"] == f"from {root / 'calib' / '000000.txt'}"
+    assert [r["frame"] for r in read_records(tmp_path / "r" / "frames.jsonl")] == ["000000", "000001", "000002"]
+    # calib files that differ: said, and none of them is used
+    calib = read_calib(root / "calib" / "000002.txt")
+    P2 = calib["P2"].reshape(3, 4).copy()
+    P2[:2] *= 1.1  # another focal length
+    calib["P2"] = P2.ravel()
+    write_calib(root / "calib" / "000002.txt", calib)
+    res = cli("run", root, "--out", tmp_path / "r2", "--quiet", "--no-overlay")
+    assert res.returncode == 0 and "the frames' calib files differ (000000.txt, 000002.txt)" in res.stderr
+    assert json.loads((tmp_path / "r2" / "summary.json").read_text())["intrinsics"]["assumed"] is True
+
+
 def test_run_json_records_the_detector_and_resume_refuses_another(cli, dashcam_root, tmp_path):
     pytest.importorskip("torch")
     clip = dashcam_root.joinpath(*CLIP)
