@@ -145,8 +145,7 @@ def run(args: argparse.Namespace) -> int:
             intr = resolve_intrinsics(args, w, h, fr.calib_path, missing_calib=fr.missing_calib)
             att = estimator(image, intr, cfg) if cfg is not None else estimator(image, intr)
             record = att.to_record(fr.frame, str(fr.image_path))
-            if intr.assumed:
-                record["intrinsics_assumed"] = True
+            record["intrinsics_assumed"] = bool(intr.assumed)  # on every line: the same fields in each
             if mount is not None:
                 record.update(deviation_from_mount(att, mount).to_fields())
             out.write(dumps_json(record) + "\n")

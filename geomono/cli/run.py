@@ -139,6 +139,8 @@ def _options(args: argparse.Namespace, progress: bool):
 
     changes = {}
     if args.smooth_fast_std_deg is not None:
+        if not (math.isfinite(args.smooth_fast_std_deg) and args.smooth_fast_std_deg > 0):
+            raise InputError(f"--smooth-fast-std-deg must be > 0 degrees, got {args.smooth_fast_std_deg}")
         changes["fast_std_rad"] = math.radians(args.smooth_fast_std_deg)
     if args.smooth_freq_hz is not None:
         changes["fast_freq_hz"] = args.smooth_freq_hz

@@ -40,7 +40,7 @@ def test_kitti_root_one_line_per_image_in_order(cli, kitti_object_root, tmp_path
     # 000015 has no calib: the assumed field of view is announced on stderr, naming the missing file, and the
     # record says that its intrinsics were assumed.
     assert "assuming" in res.stderr and "000015.txt: no such calib file" in res.stderr
-    assert [r["frame"] for r in recs if r.get("intrinsics_assumed")] == ["000015"]
+    assert [r["frame"] for r in recs if r["intrinsics_assumed"]] == ["000015"]
 
 
 def test_bad_and_odd_inputs(cli, tmp_path):

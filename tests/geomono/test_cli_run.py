@@ -279,6 +279,8 @@ def test_user_mistakes_are_one_line_errors(cli, tmp_path, dashcam_root):
     assert res.returncode == 1 and "--stride" in res.stderr
     res = cli("run", dashcam_root.joinpath(*CLIP), "--out", tmp_path / "o", "--bands", "0")
     assert res.returncode == 1 and "--bands" in res.stderr and "Traceback" not in res.stderr
+    res = cli("run", dashcam_root.joinpath(*CLIP), "--out", tmp_path / "o", "--smooth-fast-std-deg", "-1")
+    assert res.returncode == 1 and "--smooth-fast-std-deg must be > 0 degrees, got -1.0" in res.stderr
     res = cli("run", dashcam_root.joinpath(*CLIP), "--out", tmp_path / "o", "--detect", "--max-frames", "1")
     if res.returncode == 1:  # no detector in this checkout yet: one clear line
         assert "--detect" in res.stderr and "Traceback" not in res.stderr and res.stderr.count("\n") == 1
