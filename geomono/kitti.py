@@ -292,6 +292,15 @@ def read_attitude_csv(path: str | Path) -> dict[str, tuple[float, float]]:
     return out
 
 
+def attitude_csv_row(frame: str, pitch_rad: float, roll_rad: float, digits: int = 6) -> str:
+    """One ``attitude.csv`` line (degrees, ``digits`` decimals, never ``-0.000000``), with its newline."""
+
+    def deg(x: float) -> str:
+        return f"{round(math.degrees(x), digits) + 0.0:.{digits}f}"  # + 0.0 turns -0.0 into 0.0
+
+    return f"{frame},{deg(pitch_rad)},{deg(roll_rad)}\n"
+
+
 def write_attitude_csv(path: str | Path, rows: Iterable[tuple[str, float, float]]) -> None:
     """Write ``attitude.csv`` from ``(frame, pitch_rad, roll_rad)`` rows (degrees in the file)."""
     path = Path(path)

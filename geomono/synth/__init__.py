@@ -16,7 +16,7 @@ from pathlib import Path
 import cv2
 
 from geomono.errors import InputError
-from geomono.kitti import write_calib, write_labels
+from geomono.kitti import attitude_csv_row, write_calib, write_labels
 from geomono.synth.generate import CameraConfig, Frame, SynthConfig, synth_frame
 
 __all__ = ["CameraConfig", "SynthConfig", "Frame", "synth_frame", "write_dataset", "SynthSummary", "frame_stem"]
@@ -141,7 +141,7 @@ def write_dataset(
                         first.append(frame)
                     stem = frame_stem(i)
                     write_frame(out_dir, stem, frame, calib)
-                    att.write(f"{stem},{math.degrees(frame.pitch_rad):.6f},{math.degrees(frame.roll_rad):.6f}\n")
+                    att.write(attitude_csv_row(stem, frame.pitch_rad, frame.roll_rad))
                     att.flush()
                     for o in frame.labels_cam:
                         counts[o.type] = counts.get(o.type, 0) + 1

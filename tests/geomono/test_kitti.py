@@ -88,6 +88,12 @@ def test_real_kitti_files(kitti_object_root):
     assert n > 20
 
 
+def test_attitude_csv_rows_never_read_minus_zero():
+    # synth and perturb write these lines; -0.0 (a zero roll's sign) printed "-0.000000"
+    assert kitti.attitude_csv_row("000000", -0.0, -1e-12) == "000000,0.000000,0.000000\n"
+    assert kitti.attitude_csv_row("x", math.radians(1.25), math.radians(-0.5)) == "x,1.250000,-0.500000\n"
+
+
 def test_attitude_csv(tmp_path):
     path = tmp_path / "attitude.csv"
     kitti.write_attitude_csv(path, [("000001", 0.01, -0.02), ("x_2", 0.0, 0.5)])
