@@ -168,11 +168,19 @@ def check_sigma_deg(value: float) -> None:
         raise InputError(f"--sigma-deg must be in [0, {MAX_SIGMA_DEG:g}] degrees, got {value}")
 
 
-def check_out_folder(path: str | Path) -> Path:
-    """``--out`` as a folder to write into: InputError when it exists and is not a folder."""
+def check_out_folder(path: str | Path, flag: str = "--out") -> Path:
+    """An output folder (``--out``, ``--plots``): InputError when it exists and is not a folder."""
     path = Path(path)
     if path.exists() and not path.is_dir():
-        raise InputError(f"{path}: --out must be a folder, and this is a file")
+        raise InputError(f"{path}: {flag} must be a folder, and this is a file")
+    return path
+
+
+def check_out_file(path: str | Path, flag: str) -> Path:
+    """An output file (``--json``): InputError when it is an existing folder. Checked before the work."""
+    path = Path(path)
+    if path.is_dir():
+        raise InputError(f"{path}: {flag} names a file to write, and this is a folder")
     return path
 
 

@@ -38,11 +38,15 @@ def add_parser(subparsers) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Build the estimators that the methods need, compare, print, write."""
-    from geomono.cli.common import learned_estimator, write_json
+    from geomono.cli.common import check_out_file, check_out_folder, learned_estimator, write_json
     from geomono.compare import FUSED, FUSED_KALMAN, compare, format_table, write_plots
     from geomono.errors import InputError
 
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
+    if args.json:
+        check_out_file(args.json, "--json")
+    if args.plots:
+        check_out_folder(args.plots, "--plots")
     if not methods:
         raise InputError("--methods: give at least one method")
     known = ("classical", "learned", FUSED, FUSED_KALMAN)

@@ -42,10 +42,14 @@ def add_parser(subparsers) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run the evaluation; returns the exit code."""
-    from geomono.cli.common import write_json
+    from geomono.cli.common import check_out_file, check_out_folder, write_json
     from geomono.metrics.kitti_ap import evaluate_folders, normalise_classes, read_frame_list
 
     classes = normalise_classes(args.classes)
+    if args.json:
+        check_out_file(args.json, "--json")
+    if args.plots:
+        check_out_folder(args.plots, "--plots")
     frames = read_frame_list(args.frames) if args.frames else None
     folders = evaluate_folders(args.gt, args.det, classes, frames, r11_points=args.r11_points, progress=True)
     if folders.missing_det:
