@@ -490,11 +490,14 @@ def _no_frames(source: FrameSource, options: RunOptions) -> str | None:
     if rep.frames_failed and not rep.frames_read:
         return f"{source.path}: no frame processed: none of its frames could be decoded ({rep.frames_failed} failed)"
     total = rep.frames_expected if rep.frames_expected is not None else rep.frames_read
+    frames = f"{total} frames"
+    if rep.frames_failed and rep.frames_read < total:  # a truncated file: what it holds, then what it announces
+        frames = f"{rep.frames_read} decodable frames ({total} announced, {rep.frames_failed} failed)"
     sel = options.selection()
     asked = ", ".join(f"{k.replace('_', '-')} {v}" for k, v in sel.items() if v is not None)
     warn_once(
         f"no-frames:{source.path}",
-        f"{source.path}: no frame processed: the selection ({asked}) holds none of its {total} frames",
+        f"{source.path}: no frame processed: the selection ({asked}) holds none of its {frames}",
     )
     return None
 

@@ -101,6 +101,11 @@ def test_truncated_video_processes_what_decodes_and_says_what_did_not(cli, dashc
     assert summary["frames_failed_decode"] == 221 - summary["frames_read"] > 50
     assert "failed to decode" in res.stdout
     assert summary["intrinsics"]["source"] == "from --fov-deg 60"
+    # a selection past its decodable end says how many frames it holds, not the container's count
+    res = cli("run", cut, "--out", tmp_path / "late", "--start", "200", "--fov-deg", "60", "--no-overlay", "--quiet")
+    assert res.returncode == 0
+    n = summary["frames_read"]
+    assert f"holds none of its {n} decodable frames (221 announced, {221 - n} failed)" in res.stderr
 
 
 def test_killed_run_resumes_to_the_uninterrupted_records(dashcam_root, tmp_path, cli):
