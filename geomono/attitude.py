@@ -241,12 +241,12 @@ class AttitudeConfig:
                 raise ValueError(f"AttitudeConfig: {name} must be a positive number")
         for name, limit in PRIOR_LIMITS_DEG.items():
             value = getattr(self, name)
-            if value is not None and not (math.isfinite(value) and abs(value) <= limit):
-                raise ValueError(f"AttitudeConfig: {name} must be within +-{limit:g} degrees, got {value}")
+            if value is not None and not (math.isfinite(value) and abs(value) < limit):
+                raise ValueError(f"AttitudeConfig: {name} must be in (-{limit:g}, {limit:g}) degrees, got {value}")
 
 
-#: The priors' ranges, degrees: an upright camera's pitch (``CONVENTIONS.md``) and a roll the estimator can
-#: tell from its opposite (the vertical is the direction closest to the image's y axis).
+#: The priors' open ranges, degrees: an upright camera's pitch (``CONVENTIONS.md``) and a roll the estimator
+#: can tell from its opposite (the vertical is the direction closest to the image's y axis).
 PRIOR_LIMITS_DEG = {"pitch_prior_deg": 90.0, "roll_prior_deg": 45.0}
 
 
@@ -482,8 +482,8 @@ def _estimate_attitude(image_bgr: np.ndarray, intr: Intrinsics, cfg: AttitudeCon
         # From the reported angles, as the horizon is: a prior or the vertical's own tilt may have moved them
         # off the fitted frame (CONVENTIONS.md: the forward vanishing point is K R_cam_level Ry(yaw) e_z).
         vp_forward = vp_forward_from_angles(pitch, roll, yaw, K)
-    elif fwd or (valid and lat):
-        vp_forward = vr.vp_px(K, 2)
+    elif fwd and not valid:
+        vp_forward = vr.vp_px(K, 2)  # the one observed vanishing point (roll unobservable, no prior)
     stage("angles")
     return Attitude(
         pitch_rad=pitch,

@@ -96,8 +96,8 @@ def _config(args: argparse.Namespace):
         cfg = replace(cfg, ransac_preview=args.preview or None)
     for name, limit in PRIOR_LIMITS_DEG.items():
         v = getattr(args, name)
-        if v is not None and not (math.isfinite(v) and abs(v) <= limit):
-            raise InputError(f"--{name.replace('_', '-')} must be within +-{limit:g} degrees, got {v}")
+        if v is not None and not (math.isfinite(v) and abs(v) < limit):
+            raise InputError(f"--{name.replace('_', '-')} must be in (-{limit:g}, {limit:g}) degrees, got {v}")
     for name in ("roll_prior_std_deg", "pitch_prior_std_deg"):
         v = getattr(args, name)
         if not (math.isfinite(v) and v > 0):

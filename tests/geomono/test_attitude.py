@@ -88,9 +88,21 @@ def test_horizon_and_forward_vp_follow_the_reported_angles_when_a_prior_moves_th
     vp = vp_forward_from_angles(att.pitch_rad, att.roll_rad, att.yaw_rad, K_KITTI)
     np.testing.assert_allclose(att.vp_forward, vp, atol=1e-6)
     assert np.linalg.norm(att.vp_forward - free.vp_forward) > 20  # it moved with the prior
-    # without a prior the angles' vanishing point is the fitted frame's
-    vp_free = vp_forward_from_angles(free.pitch_rad, free.roll_rad, free.yaw_rad, K_KITTI)
-    np.testing.assert_allclose(free.vp_forward, vp_free, atol=1e-6)
+    # without a prior it is where the scene's forward lines meet (within 3 px, 0.25 deg, of the truth's)
+    truth = vp_forward_from_angles(math.radians(-1.0), math.radians(1.0), 0.1, K_KITTI)
+    assert np.linalg.norm(free.vp_forward - truth) < 3.0
+
+
+def test_a_lateral_vanishing_point_alone_gives_no_forward_one_even_with_priors():
+    # pitch and roll from the priors, yaw unobservable: no forward vanishing point to report (it would be a
+    # frame that was never fitted, tens of px off the reported horizon)
+    rng = np.random.default_rng(3)
+    segs, _ = manhattan_segments(rng, 0.0, 0.0, 0.1, per_axis=(60, 0, 0), n_outliers=5)
+    img = draw_segments(segs, SIZE_KITTI)
+    priors = AttitudeConfig(pitch_prior_deg=2.0, pitch_prior_std_deg=0.5, roll_prior_deg=0.0)
+    att = estimate_attitude(img, INTR, priors)
+    assert att.extra["observed"] == ["lateral"]
+    assert att.valid and att.yaw_rad is None and att.vp_forward is None
 
 
 @pytest.mark.parametrize(
@@ -178,8 +190,9 @@ def test_presets_and_overrides():
     for bad in ({"ransac_preview": 2}, {"ransac_preview_keep": 0.0}, {"ransac_preview_keep": 1.5}):
         with pytest.raises(ValueError, match="ransac_preview"):
             AttitudeConfig(**bad)
-    for bad in ({"roll_prior_deg": 360.0}, {"pitch_prior_deg": float("nan")}, {"pitch_prior_deg": 91.0}):
-        with pytest.raises(ValueError, match="prior_deg must be within"):
+    bad_priors = ({"roll_prior_deg": 360.0}, {"roll_prior_deg": 45.0}, {"pitch_prior_deg": float("nan")})
+    for bad in (*bad_priors, {"pitch_prior_deg": 90.0}, {"pitch_prior_deg": -91.0}):
+        with pytest.raises(ValueError, match=r"prior_deg must be in \(-"):
             AttitudeConfig(**bad)
 
 
