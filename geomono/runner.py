@@ -59,8 +59,8 @@ class Camera:
     source: str = "given"
 
 
-#: (width_px, height_px, the source's own calib path or None) -> Camera
-CameraProvider = Callable[[int, int, "Path | None"], Camera]
+#: (width_px, height_px, the source's own calib path, or a function that finds it, or None) -> Camera
+CameraProvider = Callable[[int, int, "Callable[[], Path | None] | Path | None"], Camera]
 #: (image_bgr, intr) -> Attitude
 Estimator = Callable[[np.ndarray, Intrinsics], object]
 #: (image_bgr, intr) -> list[KittiObject] in that image's camera frame
@@ -323,11 +323,12 @@ def run_video(
     estimator: Estimator | None = None,
     detector: Detector | None = None,
 ) -> RunResult:
-    """Process one video (file, image folder, KITTI sequence) into a run folder.
+    """Process one video (file, image folder, KITTI sequence, KITTI object root) into a run folder.
 
     Parameters
     ----------
-    camera_for : gives the :class:`Camera` once the frame size is known.
+    camera_for : gives the :class:`Camera` once the frame size is known, from ``(width, height,
+        own_calib)``; ``own_calib`` is the source's :meth:`~geomono.video.FrameSource.own_calib`.
     estimator : per-frame attitude; default :func:`default_estimator`.
     detector : optional; run on the frame rectified with the smoothed attitude, boxes rotated back.
 
@@ -338,7 +339,8 @@ def run_video(
     Raises
     ------
     InputError, VideoError
-        For an input that cannot be opened, or a ``resume`` of a different run.
+        For an input that cannot be opened, one none of whose frames decodes (after the empty outputs are
+        written), or a ``resume`` of a different run.
     """
     from geomono.cli.common import dumps_json, write_json
 
@@ -401,7 +403,7 @@ def run_video(
                 image = frame.image
                 if camera is None:
                     h, w = image.shape[:2]
-                    camera = camera_for(w, h, source.calib_path)
+                    camera = camera_for(w, h, source.own_calib)
                     run_info["camera"] = camera_record(camera)
                     if stored_run is not None:  # before the overlay is opened: a refusal loses nothing
                         _check_resume(out_dir, stored_run, run_info, ["camera"])
@@ -426,7 +428,7 @@ def run_video(
                             f"{source.path}: frame {frame.name} is {size[0]}x{size[1]} px, the first was {w}x{h} px: "
                             "it gets the intrinsics for its own size and is letterboxed in the overlay",
                         )
-                        cam = camera_for(*size, source.calib_path)
+                        cam = camera_for(*size, source.own_calib)
                         cameras[size] = (cam, _Undistort(cam, *size) if cam.dist is not None else None)
                     frame_camera, frame_undistort = cameras[size]
                 if frame_undistort is not None:

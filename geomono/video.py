@@ -97,6 +97,7 @@ class FrameSource:
         self.fps = DEFAULT_IMAGE_FOLDER_FPS
         self.frames_expected: int | None = None
         self.calib_path: Path | None = None
+        self._frame_calib_root: Path | None = None  # a KITTI root whose per-frame calibs may hold the camera
         self._read = 0
         self._failed = 0
         self._errors: list[str] = []
@@ -105,6 +106,18 @@ class FrameSource:
         self._failed += count
         if len(self._errors) < 50:
             self._errors.append(message)
+
+    def own_calib(self) -> Path | None:
+        """The source's own calib file: ``calib_path``, else the one its KITTI root's frames share.
+
+        The per-frame files are read on the first call only (:func:`shared_frame_calib`), so a run given
+        ``--calib``, ``--intrinsics`` or ``--fov-deg`` never reads them.
+        """
+        if self._frame_calib_root is not None:
+            root, self._frame_calib_root = self._frame_calib_root, None
+            stems = [p.stem for p in getattr(self, "images", [])]
+            self.calib_path = shared_frame_calib(root, stems)
+        return self.calib_path
 
     def report(self) -> SourceReport:
         """Decoding report of the frames iterated so far."""
@@ -271,7 +284,8 @@ class KittiSequenceSource(ImageFolderSource):
             raise InputError(f"{path}: KITTI sequence without images in image_2/ or image_0/")
         super().__init__(path, images=images)
         self.times_s = read_times(path / "times.txt")
-        self.calib_path = path / "calib.txt" if (path / "calib.txt").is_file() else shared_frame_calib(path)
+        self.calib_path = path / "calib.txt" if (path / "calib.txt").is_file() else None
+        self._frame_calib_root = None if self.calib_path is not None else path
         if len(self.times_s) > 1:
             self.fps = float(1.0 / np.median(np.diff(self.times_s)))
         self.frames_expected = None  # sparse folders are common; count from the files
@@ -294,29 +308,39 @@ class KittiSequenceSource(ImageFolderSource):
         return n if max_frames is None else min(n, max_frames)
 
 
-def shared_frame_calib(root: Path) -> Path | None:
-    """The one calib of a KITTI root's per-frame ``calib/*.txt`` files, when they all hold the same camera.
+def shared_frame_calib(root: Path, stems: list[str]) -> Path | None:
+    """The one calib of a KITTI root's frames (``calib/<stem>.txt`` of ``stems``), when they all hold one camera.
 
-    ``geomono synth`` writes one file per frame, all alike. Where the files differ (KITTI object roots mix
-    recording days), ``run``'s one camera per image size cannot follow them: a warning says so, and None
-    leaves the intrinsics to ``--calib``/``--intrinsics``/``--fov-deg`` or the assumed field of view.
+    ``geomono synth`` writes one file per frame, all alike. Where they differ (KITTI object roots mix
+    recording days) or one cannot be read, ``run``'s one camera per image size cannot follow them: a warning
+    says so, and None leaves the intrinsics to the assumed field of view. Frames without a file are left out.
     """
     from geomono.cli.common import warn_once
+    from geomono.errors import GeomonoError
     from geomono.kitti import projection_matrix, read_calib
 
-    files = sorted((root / "calib").glob("*.txt")) if (root / "calib").is_dir() else []
+    files = [f for f in (root / "calib" / f"{stem}.txt" for stem in stems) if f.is_file()]
     if not files:
         return None
-    first = projection_matrix(read_calib(files[0]), files[0])
-    for f in files[1:]:
-        if not np.allclose(projection_matrix(read_calib(f), f), first, rtol=1e-9, atol=1e-9):
-            warn_once(
-                f"frame-calibs-differ:{root}",
-                f"{root / 'calib'}: the frames' calib files differ ({files[0].name}, {f.name}); geomono run uses "
-                "one camera per image size, so it reads none of them (give --calib, or use geomono attitude or "
-                "detect, which read each frame's)",
-            )
-            return None
+    first = None
+    for f in files:
+        try:
+            P = projection_matrix(read_calib(f), f)
+        except GeomonoError as exc:
+            why = f"{f.name} cannot be read ({exc})"
+        else:
+            if first is None:
+                first = P
+                continue
+            if np.allclose(P, first, rtol=1e-9, atol=1e-9):
+                continue
+            why = f"the frames' calib files differ ({files[0].name}, {f.name})"
+        warn_once(
+            f"frame-calibs:{root}",
+            f"{root / 'calib'}: {why}; geomono run uses one camera per image size, so it reads none of them "
+            "(give --calib, or use geomono attitude or detect, which read each frame's)",
+        )
+        return None
     return files[0]
 
 
@@ -368,7 +392,7 @@ def open_source(path: str | Path, fps: float | None = None) -> FrameSource:
         if (path / "image_2").is_dir() and ((path / "calib").is_dir() or not any(p.is_file() for p in path.iterdir())):
             # a KITTI object root (synth and perturb write one, with preview.png and attitude.csv beside)
             source = ImageFolderSource(path / "image_2", fps)
-            source.calib_path = shared_frame_calib(path)
+            source._frame_calib_root = path
             return source
         return ImageFolderSource(path, fps)
     if is_video_file(path):

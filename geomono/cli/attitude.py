@@ -72,6 +72,17 @@ def add_parser(subparsers) -> None:
     p.set_defaults(func=run)
 
 
+def _classical_flags(args: argparse.Namespace) -> list[tuple[str, bool]]:
+    """The classical estimator's flags and whether each was given (their defaults are None, False, 0 or 1 deg)."""
+    none_default = ("detector", "downscale", "bands", "hypotheses", "preview", "roll_prior_deg", "pitch_prior_deg")
+    given = [("--fast", args.fast), ("--seed", args.seed != 0)]
+    given += [("--" + name.replace("_", "-"), getattr(args, name) is not None) for name in none_default]
+    given += [
+        (f"--{n.replace('_', '-')}", getattr(args, n) != 1.0) for n in ("roll_prior_std_deg", "pitch_prior_std_deg")
+    ]
+    return given
+
+
 def _config(args: argparse.Namespace):
     import math
     from dataclasses import replace
@@ -121,6 +132,9 @@ def run(args: argparse.Namespace) -> int:
 
     frames = expand_inputs(args.inputs)
     if args.method == "learned":
+        given = [flag for flag, value in _classical_flags(args) if value]
+        if given:
+            raise InputError(f"{given[0]} is an option of the classical estimator; --method learned takes none")
         estimator = learned_estimator("--method learned").estimate
         cfg = None
     else:

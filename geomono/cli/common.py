@@ -95,7 +95,7 @@ def resolve_intrinsics(
     """Intrinsics for one frame: the flags, else the frame's own calib, else an assumed field of view.
 
     An assumed camera is announced once on stderr and marked ``assumed``; ``missing_calib`` (the calib file
-    a KITTI root's frame lacks) is named in a warning of its own, once per file. A ``--calib`` file made for
+    a KITTI root's frame lacks) is named in a warning of its own, once per calib folder. A ``--calib`` file made for
     another image size is scaled or refused (:func:`calib_file_intrinsics`).
     """
     intr = explicit_intrinsics(args, width, height, what)
@@ -107,8 +107,12 @@ def resolve_intrinsics(
         f"assuming a {DEFAULT_DASHCAM_HFOV_DEG:g} degree horizontal field of view with the principal point at the "
         "image centre"
     )
-    if missing_calib is not None:
-        warn_once(f"missing-calib:{missing_calib}", f"{missing_calib}: no such calib file for this frame: {assumed}")
+    if missing_calib is not None:  # said once per calib folder: a root without calibs has thousands of frames
+        warn_once(
+            f"missing-calib:{missing_calib.parent}",
+            f"{missing_calib}: no such calib file for this frame: {assumed} (for it and any other frame of "
+            f"{missing_calib.parent} without one)",
+        )
     else:
         warn_once("assumed-intrinsics", f"no intrinsics given (--calib, --intrinsics or --fov-deg): {assumed}")
     return Intrinsics.from_fov(DEFAULT_DASHCAM_HFOV_DEG, width, height)

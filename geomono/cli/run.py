@@ -33,13 +33,20 @@ class CameraSpec:
     intrinsics: str | None = None
     fov_deg: float | None = None
 
-    def __call__(self, width: int, height: int, source_calib: Path | None = None):
-        """The :class:`~geomono.runner.Camera` for frames of ``width x height`` px."""
+    def __call__(self, width: int, height: int, source_calib=None):
+        """The :class:`~geomono.runner.Camera` for frames of ``width x height`` px.
+
+        ``source_calib``: the source's own calib file, or a function that finds it (called only when no
+        flag gives the camera).
+        """
         from geomono.cli.common import resolve_intrinsics
         from geomono.conventions import DEFAULT_DASHCAM_HFOV_DEG
         from geomono.kitti import read_calib
         from geomono.runner import Camera
 
+        if callable(source_calib):
+            given = self.calib or self.intrinsics or self.fov_deg is not None
+            source_calib = None if given else source_calib()
         ns = argparse.Namespace(calib=self.calib, intrinsics=self.intrinsics, fov_deg=self.fov_deg)
         # A --calib file made at another size is scaled to the video's (or refused) in resolve_intrinsics.
         intr = resolve_intrinsics(ns, width, height, source_calib, what="video")

@@ -82,6 +82,15 @@ def test_bad_and_odd_inputs(cli, tmp_path):
     assert r.returncode == 1 and "Traceback" not in r.stderr
 
 
+def test_learned_method_refuses_the_classical_estimators_flags(cli, tmp_path):
+    # they were ignored silently (a roll prior of 1e9 deg exited 0)
+    cv2.imwrite(str(tmp_path / "a.png"), np.full((50, 50), 9, np.uint8))
+    for flags in (["--roll-prior-deg", "1e9"], ["--fast"], ["--hypotheses", "64"], ["--seed", "3"]):
+        r = cli("attitude", tmp_path / "a.png", "--method", "learned", "--fov-deg", "60", *flags)
+        assert r.returncode == 1 and f"{flags[0]} is an option of the classical estimator" in r.stderr
+        assert len(r.stderr.strip().splitlines()) == 1 and not r.stdout
+
+
 def test_learned_method_needs_weights(cli, tmp_path):
     cv2.imwrite(str(tmp_path / "a.png"), np.full((50, 50), 9, np.uint8))
     r = cli("attitude", tmp_path / "a.png", "--method", "learned", "--fov-deg", "60")

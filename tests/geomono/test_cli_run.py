@@ -636,9 +636,13 @@ def test_run_on_a_kitti_root_reads_image_2_and_its_shared_calib(cli, tmp_path):
     P2[:2] *= 1.1  # another focal length
     calib["P2"] = P2.ravel()
     write_calib(root / "calib" / "000002.txt", calib)
+    (root / "calib" / "README.txt").write_text("not a calib")  # no frame of that stem: not read
     res = cli("run", root, "--out", tmp_path / "r2", "--quiet", "--no-overlay")
     assert res.returncode == 0 and "the frames' calib files differ (000000.txt, 000002.txt)" in res.stderr
     assert json.loads((tmp_path / "r2" / "summary.json").read_text())["intrinsics"]["assumed"] is True
+    # a camera given on the command line: the per-frame files are not read, and nothing is said of them
+    res = cli("run", root, "--out", tmp_path / "r3", "--quiet", "--no-overlay", "--fov-deg", "60")
+    assert res.returncode == 0 and res.stderr == "", res.stderr
 
 
 def test_run_json_records_the_detector_and_resume_refuses_another(cli, dashcam_root, tmp_path):
