@@ -294,16 +294,16 @@ def read_attitude_csv(path: str | Path) -> dict[str, tuple[float, float]]:
 
 def attitude_csv_row(frame: str, pitch_rad: float, roll_rad: float, digits: int = 6) -> str:
     """One ``attitude.csv`` line (degrees, ``digits`` decimals, never ``-0.000000``), with its newline."""
+    return f"{frame},{deg_text(pitch_rad, digits)},{deg_text(roll_rad, digits)}\n"
 
-    def deg(x: float) -> str:
-        return f"{round(math.degrees(x), digits) + 0.0:.{digits}f}"  # + 0.0 turns -0.0 into 0.0
 
-    return f"{frame},{deg(pitch_rad)},{deg(roll_rad)}\n"
+def deg_text(angle_rad: float, digits: int = 6) -> str:
+    """An angle in degrees with ``digits`` decimals, never ``-0.000000`` (``+ 0.0`` turns -0.0 into 0.0)."""
+    return f"{round(math.degrees(angle_rad), digits) + 0.0:.{digits}f}"
 
 
 def write_attitude_csv(path: str | Path, rows: Iterable[tuple[str, float, float]]) -> None:
     """Write ``attitude.csv`` from ``(frame, pitch_rad, roll_rad)`` rows (degrees in the file)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    lines = ["frame,pitch_deg,roll_deg"] + [f"{f},{math.degrees(p):.9f},{math.degrees(r):.9f}" for f, p, r in rows]
-    path.write_text("\n".join(lines) + "\n")
+    path.write_text("frame,pitch_deg,roll_deg\n" + "".join(attitude_csv_row(f, p, r, digits=9) for f, p, r in rows))

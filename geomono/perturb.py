@@ -33,7 +33,15 @@ import numpy as np
 from geomono.boxes import box_through_homography, rotate_object
 from geomono.errors import CalibFormatError, ImageReadError, InputError
 from geomono.images import IMAGE_SUFFIXES, read_image
-from geomono.kitti import KittiObject, attitude_csv_row, camera_offset_m, read_calib, read_labels, write_labels
+from geomono.kitti import (
+    KittiObject,
+    attitude_csv_row,
+    camera_offset_m,
+    deg_text,
+    read_calib,
+    read_labels,
+    write_labels,
+)
 from geomono.rectify import perturb_image
 from geomono.rotation import H_cam_level, R_cam_level_from_angles
 
@@ -184,8 +192,7 @@ def perturb_root(
             write_labels(out_dir / "label_2" / f"{stem}.txt", moved)
             att.write(attitude_csv_row(stem, pitch, roll))
             rep.write(
-                f"{stem},{math.degrees(pitch):.6f},{math.degrees(roll):.6f},{warped.border_fraction:.6f},"
-                f"{len(labels)},{len(moved)}\n"
+                f"{stem},{deg_text(pitch)},{deg_text(roll)},{warped.border_fraction:.6f},{len(labels)},{len(moved)}\n"
             )
             att.flush()
             rep.flush()

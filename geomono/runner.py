@@ -490,7 +490,7 @@ def _no_frames(source: FrameSource, options: RunOptions) -> str | None:
 
     rep = source.report()
     if rep.frames_failed and not rep.frames_read:
-        return f"{source.path}: no frame processed: none of its frames could be decoded ({rep.frames_failed} failed)"
+        return f"{source.path}: no frame processed: every frame it tried to decode failed ({rep.frames_failed})"
     total = rep.frames_expected if rep.frames_expected is not None else rep.frames_read
     frames = f"{total} frames"
     if rep.frames_failed and rep.frames_read < total:  # a truncated file: what it holds, then what it announces

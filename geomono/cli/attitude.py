@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-from pathlib import Path
 
 
 def add_parser(subparsers) -> None:
@@ -125,7 +124,13 @@ def _config(args: argparse.Namespace):
 def run(args: argparse.Namespace) -> int:
     """Run the command; returns the exit code."""
     from geomono.attitude import estimate_attitude
-    from geomono.cli.common import dumps_json, explicit_intrinsics, learned_estimator, resolve_intrinsics
+    from geomono.cli.common import (
+        check_out_file,
+        dumps_json,
+        explicit_intrinsics,
+        learned_estimator,
+        resolve_intrinsics,
+    )
     from geomono.errors import InputError
     from geomono.images import read_image
     from geomono.inputs import expand_inputs
@@ -147,10 +152,7 @@ def run(args: argparse.Namespace) -> int:
 
         mount = read_mount(args.mount)
     if args.out:
-        out_path = Path(args.out)
-        if out_path.is_dir():
-            raise InputError(f"{out_path}: --out is a folder; it names the JSON-lines file to write")
-        out_path.parent.mkdir(parents=True, exist_ok=True)
+        check_out_file(args.out, "--out").parent.mkdir(parents=True, exist_ok=True)
     out = open(args.out, "w") if args.out else sys.stdout  # noqa: SIM115
     try:
         for fr in frames:

@@ -110,6 +110,9 @@ def run(args: argparse.Namespace) -> int:
             )
         seen[fr.frame] = fr.image_path
     explicit_intrinsics(args, 100, 100, check_only=True)  # fail early on a bad --calib/--intrinsics/--fov-deg
+    check_out_folder(args.out)
+    if args.viz:
+        check_out_folder(args.viz, "--viz")
     roots = sorted({fr.root for fr in frames if fr.root is not None})
     if args.attitude == "gt" and not roots:
         raise InputError("--attitude gt needs KITTI roots with attitude.csv as INPUT")

@@ -67,7 +67,8 @@ def test_out_paths_a_file_for_a_folder_and_the_reverse_are_one_line_errors(cli, 
         assert res.returncode == 1 and "--out must be a folder, and this is a file" in res.stderr, res.stderr
         assert len(res.stderr.strip().splitlines()) == 1
     res = cli("attitude", tmp_path / "img.png", "--fov-deg", "60", "--out", tmp_path)
-    assert res.returncode == 1 and "--out is a folder" in res.stderr and len(res.stderr.strip().splitlines()) == 1
+    assert res.returncode == 1 and "--out names a file to write, and this is a folder" in res.stderr
+    assert len(res.stderr.strip().splitlines()) == 1
     # eval and compare check --json and --plots before their work (they failed after it)
     for cmd in (("eval", "--gt", tmp_path, "--det", tmp_path), ("compare", tmp_path)):
         res = cli(*cmd, "--json", tmp_path)
