@@ -60,6 +60,10 @@ def _attitude_errors(frames_jsonl: Path, attitude_csv: Path) -> dict:
     return out
 
 
+#: The file that marks a folder as a demo's own output (a later demo may replace its drive/ and run/).
+DEMO_MARKER = ".geomono-demo"
+
+
 def run(args: argparse.Namespace) -> int:
     """Run ``geomono demo``."""
     from geomono.errors import InputError
@@ -72,6 +76,12 @@ def run(args: argparse.Namespace) -> int:
 
     out = Path(args.out)
     drive, run_dir = out / "drive", out / "run"
+    marker = out / DEMO_MARKER
+    if out.exists() and (not out.is_dir() or (any(out.iterdir()) and not marker.is_file())):
+        # a folder of the user's: never overwrite what the demo did not write itself
+        raise InputError(f"{out}: exists and is not a geomono demo folder; give another --out or remove it")
+    out.mkdir(parents=True, exist_ok=True)
+    marker.write_text("written by geomono demo: the next demo into this folder replaces drive/ and run/\n")
     print(f"geomono demo: 1/3 synthesising a {args.frames}-frame drive with known attitude -> {drive}", file=sys.stderr)
     write_dataset(drive, args.frames, args.seed, progress=True, sequence=True, overwrite=True)
 
@@ -88,6 +98,9 @@ def run(args: argparse.Namespace) -> int:
     what = "attitude, smoothing" + (", detection" if detector else "")
     print(f"geomono demo: 2/3 geomono run on {drive / 'video.mp4'} ({what}) -> {run_dir}", file=sys.stderr)
     result = run_video(drive / "video.mp4", run_dir, camera_for, RunOptions(), detector=detector)
+    if result.interrupted:
+        print(f"geomono demo: interrupted; the outputs so far are in {run_dir}", file=sys.stderr)
+        return 130
 
     print("geomono demo: 3/3 scoring against the ground truth", file=sys.stderr)
     errors = _attitude_errors(run_dir / "frames.jsonl", drive / "attitude.csv")
@@ -142,7 +155,10 @@ def _detection_score(det_dir: Path, gt_dir: Path) -> str:
         result = evaluate_folders(gt_dir, det_dir, ("Car",)).result
     except Exception as exc:  # noqa: BLE001 - a score line must not fail the demo
         return f"  detection: not scored ({exc})"
-    strict, loose = result["Car"], result["Car@0.5"]
+    try:
+        strict, loose = result["Car"], result["Car@0.5"]
+    except KeyError:  # a drive without a Car
+        return "  detection: no Car ground truth to score"
     vals = [strict.ap_2d.R40[1], strict.ap_3d.R40[1], loose.ap_3d.R40[1]]
     if not all(math.isfinite(v) for v in vals):
         return "  detection: no Car ground truth to score"

@@ -20,3 +20,34 @@ def test_demo_runs_end_to_end_and_scores_against_truth(cli, tmp_path):
 def test_demo_rejects_bad_frames(cli, tmp_path):
     r = cli("demo", "--out", tmp_path / "d", "--frames", "1")
     assert r.returncode == 1 and "frames" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_demo_refuses_a_folder_it_did_not_write_and_reuses_its_own(cli, tmp_path):
+    # it once deleted a user's files: run/ was removed and drive/ overwritten whatever they held
+    mine = tmp_path / "mine"
+    (mine / "run").mkdir(parents=True)
+    (mine / "run" / "important.txt").write_text("keep me")
+    r = cli("demo", "--out", mine, "--frames", "2", "--no-detect")
+    assert r.returncode == 1 and "is not a geomono demo folder" in r.stderr and "Traceback" not in r.stderr
+    assert (mine / "run" / "important.txt").read_text() == "keep me"
+    out = tmp_path / "demo"
+    for _ in range(2):  # a second demo into its own folder replaces the first
+        r = cli("demo", "--out", out, "--frames", "2", "--no-detect")
+        assert r.returncode == 0, r.stderr
+    assert len((out / "run" / "frames.jsonl").read_text().splitlines()) == 2
+
+
+def test_demo_scores_a_drive_without_cars_in_one_line():
+    # the scorer's own folders: an empty ground truth and no detections (it raised KeyError: 'Car')
+    import tempfile
+    from pathlib import Path
+
+    from geomono.cli.demo import _detection_score
+
+    with tempfile.TemporaryDirectory() as d:
+        gt, det = Path(d) / "gt", Path(d) / "det"
+        gt.mkdir()
+        det.mkdir()
+        (gt / "000000.txt").write_text("Pedestrian 0.00 0 0.0 10 10 40 80 1.7 0.6 0.8 1.0 1.6 10.0 0.0\n")
+        (det / "000000.txt").write_text("")
+        assert "no Car ground truth" in _detection_score(det, gt)
