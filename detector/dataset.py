@@ -156,6 +156,8 @@ class KittiDetectionDataset(torch.utils.data.Dataset):
         self.root = Path(root)
         if not (self.root / "image_2").is_dir():
             raise InputError(f"{self.root}: not a KITTI object root (no image_2/)")
+        if not (self.root / label_dir).is_dir():  # without it every frame would be a frame of no objects
+            raise InputError(f"{self.root / label_dir}: no such label folder (--label-dir)")
         self.model_cfg, self.input_cfg = model_cfg, input_cfg
         self.label_dir, self.train, self.seed = label_dir, train, seed
         self.epoch = 0

@@ -29,7 +29,7 @@ from detector.dataset import KittiDetectionDataset
 from detector.infer import Detector, save_weights
 from detector.losses import detection_loss
 from detector.model import CenterNet3D
-from geomono.errors import DetectorError
+from geomono.errors import DetectorError, InputError
 from geomono.kitti import write_labels
 
 #: ``evaluate(gt_dir, det_dir) -> {name: AP...}``: the validation hook (``geomono.metrics.kitti_ap`` when present).
@@ -249,13 +249,19 @@ def train(
         torch.set_num_threads(threads)
     torch.manual_seed(tcfg.seed + rank)
     main = rank == 0
-    if main:
-        out.mkdir(parents=True, exist_ok=True)
+    if not resume and (out / "last.pt").is_file():
+        # appending a second run's logs to the first's, and overwriting its checkpoint, mixed the two
+        raise InputError(f"{out}: holds a training run (last.pt); --resume continues it, or give another --out")
 
     ds = KittiDetectionDataset(data.root, model_cfg, input_cfg, data.train_list, data.label_dir, True, tcfg.seed)
     val_ds = None
     if data.val_root is not None:
         val_ds = KittiDetectionDataset(data.val_root, model_cfg, input_cfg, data.val_list, data.label_dir, False)
+    if len(ds) // world < max(1, tcfg.batch_size // world):
+        # every batch is dropped as incomplete: no step is ever taken (the loop would never end)
+        raise InputError(f"--batch-size {tcfg.batch_size} is more than the {len(ds)} training frames of {data.root}")
+    if main:
+        out.mkdir(parents=True, exist_ok=True)
 
     model = CenterNet3D(model_cfg).to(device)
     opt = torch.optim.AdamW(model.parameters(), lr=tcfg.lr, weight_decay=tcfg.weight_decay)

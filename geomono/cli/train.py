@@ -6,7 +6,7 @@ import argparse
 import math
 from pathlib import Path
 
-from geomono.cli.common import nonnegative_int
+from geomono.cli.common import nonnegative_int, positive_int
 from geomono.errors import InputError
 
 
@@ -24,17 +24,19 @@ def add_parser(subparsers) -> None:
     p.add_argument("--train-list", metavar="FILE", help="frames to train on, one stem a line (default: all)")
     p.add_argument("--val-list", metavar="FILE", help="frames to validate on, one stem a line (default: all)")
     p.add_argument("--label-dir", default="label_2", help="label folder of the roots (label_2 or label_level)")
-    p.add_argument("--epochs", type=int, default=10)
-    p.add_argument("--batch-size", type=int, default=8, help="global batch size (split over processes)")
+    p.add_argument("--epochs", type=positive_int, default=10)
+    p.add_argument("--batch-size", type=positive_int, default=8, help="global batch size (split over processes)")
     p.add_argument("--lr", type=float, default=2e-3)
     p.add_argument("--seed", type=nonnegative_int, default=0)
-    p.add_argument("--workers", type=int, default=0, help="data-loader worker processes per training process")
+    p.add_argument(
+        "--workers", type=nonnegative_int, default=0, help="data-loader worker processes per training process"
+    )
     p.add_argument(
         "--threads", type=nonnegative_int, default=0, help="torch CPU threads per process (0: torch's default)"
     )
-    p.add_argument("--val-every", type=int, default=1, metavar="EPOCHS")
-    p.add_argument("--max-steps", type=int, help="stop after this many optimiser steps")
-    p.add_argument("--checkpoint-every", type=int, default=200, metavar="STEPS")
+    p.add_argument("--val-every", type=positive_int, default=1, metavar="EPOCHS")
+    p.add_argument("--max-steps", type=positive_int, help="stop after this many optimiser steps")
+    p.add_argument("--checkpoint-every", type=positive_int, default=200, metavar="STEPS")
     p.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
     p.add_argument("--init", metavar="FILE", help="start from these weights (fine-tuning)")
     p.add_argument("--orientation", choices=("multibin", "sincos"), default="multibin", help="decoded orientation head")
@@ -70,8 +72,8 @@ def run(args: argparse.Namespace) -> int:
         value = getattr(args, name)
         if value is not None and not (Path(value) / "image_2").is_dir():
             raise InputError(f"{value}: not a KITTI object root (no image_2/)")
-    if args.epochs <= 0 or args.batch_size <= 0:
-        raise InputError("--epochs and --batch-size must be positive")
+    if not (math.isfinite(args.lr) and args.lr > 0):
+        raise InputError(f"--lr must be > 0, got {args.lr}")
     crop_w, crop_h = _crop(args.crop)
     if args.input_width <= 0 or args.input_width % 32:
         raise InputError(f"--input-width must be a positive multiple of 32, got {args.input_width}")

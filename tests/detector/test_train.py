@@ -88,3 +88,23 @@ def test_resume_with_another_model_configuration_names_the_difference(kitti_obje
     other = dataclasses.replace(TINY_MODEL, depth_uncertainty=False)
     with pytest.raises(DetectorError, match="depth_uncertainty True in the checkpoint, False now"):
         train(data, tmp_path / "r", other, TINY_INPUT, tc, resume=True, threads=1, progress=False)
+
+
+def test_bad_training_setups_are_input_errors_before_any_output(kitti_object_root, tmp_path):
+    from geomono.errors import InputError
+
+    two = TrainData(kitti_object_root, train_list=_split(tmp_path, ["000000", "000001"]))
+    # more frames a batch than frames: every batch was dropped and the loop never ended
+    with pytest.raises(InputError, match="--batch-size 8 is more than the 2 training frames"):
+        train(two, tmp_path / "big", TINY_MODEL, TINY_INPUT, TrainConfig(batch_size=8), threads=1, progress=False)
+    assert not (tmp_path / "big").exists()
+    # a label folder that is not there: it trained on frames without objects
+    with pytest.raises(InputError, match="no such label folder"):
+        nolabel = TrainData(kitti_object_root, train_list=two.train_list, label_dir="nope")
+        train(nolabel, tmp_path / "nolab", TINY_MODEL, TINY_INPUT, TrainConfig(batch_size=2), progress=False)
+    # a second run into the first's folder without --resume: it mixed the two runs' logs
+    cfg = TrainConfig(epochs=1, batch_size=2, max_steps=1)
+    train(two, tmp_path / "run", TINY_MODEL, TINY_INPUT, cfg, threads=1, progress=False)
+    with pytest.raises(InputError, match="holds a training run"):
+        train(two, tmp_path / "run", TINY_MODEL, TINY_INPUT, cfg, threads=1, progress=False)
+    assert len((tmp_path / "run" / "log.jsonl").read_text().splitlines()) == 1

@@ -21,7 +21,7 @@ def test_usage_errors_are_one_line_and_exit_1(cli):
 
 
 def test_train_refuses_a_rectify_share_outside_0_1(kitti_object_root, tmp_path, capsys):
-    for bad in (("--rectify-prob", "1.5"), ("--rectify-sigma-deg", "-1")):
+    for bad in (("--rectify-prob", "1.5"), ("--rectify-sigma-deg", "-1"), ("--lr", "nan"), ("--lr", "-1")):
         code = main(["train", "--data", str(kitti_object_root), "--out", str(tmp_path / "run"), *bad])
         err = capsys.readouterr().err
         assert code == 1 and bad[0] in err and len(err.strip().splitlines()) == 1
@@ -46,6 +46,10 @@ def test_train_refuses_a_rectify_share_outside_0_1(kitti_object_root, tmp_path, 
         (("detect", "x.png", "--out", "{tmp}/o", "--bands", "0"), 1),
         (("run", "x.mp4", "--out", "{tmp}/r", "--bands", "-2"), 1),
         (("run", "x.mp4", "--out", "{tmp}/r", "--bands", "two"), 1),
+        (("train", "--data", "{tmp}/d", "--out", "{tmp}/o", "--val-every", "0"), 1),
+        (("train", "--data", "{tmp}/d", "--out", "{tmp}/o", "--checkpoint-every", "0"), 1),
+        (("train", "--data", "{tmp}/d", "--out", "{tmp}/o", "--max-steps", "0"), 1),
+        (("train", "--data", "{tmp}/d", "--out", "{tmp}/o", "--workers", "-1"), 0),
     ],
     ids=lambda a: f"{a[0]} {a[-2]} {a[-1]}" if isinstance(a, tuple) else f">={a}",
 )
