@@ -274,6 +274,10 @@ class CalibrationResult:
         return T_ref, T_est
 
 
+#: The fewest frames a mount fit takes: more than its two free angles, and enough for held-out residuals.
+MIN_FRAMES = 3
+
+
 def calibrate(
     est: AttitudeEstimates,
     poses: Poses,
@@ -301,6 +305,11 @@ def calibrate(
     a = associate(est, poses, times_s, config.association, offset, times_name)
     if len(a.rows) == 0:
         raise InputError("no valid estimate falls inside the poses' time range: nothing to calibrate")
+    if len(a.rows) < MIN_FRAMES:
+        # two free angles fit one or two frames exactly: an RMSE of 0 and a met target would say nothing
+        raise InputError(
+            f"a mount fit needs at least {MIN_FRAMES} frames with a valid estimate and a pose, got {len(a.rows)}"
+        )
     P, R = est.pitch_rad[a.rows], est.roll_rad[a.rows]
     use_std = config.fit.use_std
     fit = fit_mount(

@@ -12,12 +12,16 @@ from pathlib import Path
 
 from geomono.cli.common import (
     add_intrinsics_args,
+    check_out_file,
     check_positive,
     dumps_json,
     nonnegative_int,
     resolve_intrinsics,
     write_json,
 )
+
+#: What ``--plot`` writes (matplotlib picks the format from the suffix).
+PLOT_SUFFIXES = (".png", ".pdf", ".svg", ".jpg", ".jpeg")
 
 
 def add_parser(subparsers) -> None:
@@ -181,6 +185,11 @@ def run(args: argparse.Namespace) -> int:
         raise InputError("--time-offset-s must be a finite number of seconds")
     if args.estimates_out and not args.images:
         raise InputError("--estimates-out needs --images")
+    if args.plot and Path(args.plot).suffix.lower() not in PLOT_SUFFIXES:  # checked before the fit, not after
+        raise InputError(f"--plot {args.plot}: expected a file name ending in {', '.join(PLOT_SUFFIXES)}")
+    for flag, value in (("--json", args.json), ("--mount-out", args.mount_out), ("--plot", args.plot)):
+        if value:
+            check_out_file(value, flag)
     poses_path = Path(args.poses)
     poses = read_poses(poses_path)
     times_path = _find_times(args, poses_path)

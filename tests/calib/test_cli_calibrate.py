@@ -93,6 +93,19 @@ def test_time_association_without_times(cli, drive_files):
     assert "times" in err
 
 
+def test_fewer_than_three_frames_and_bad_output_paths_are_one_line_errors(cli, drive_files):
+    d, _ = drive_files
+    lines = (d / "est.jsonl").read_text().splitlines()
+    (d / "two.jsonl").write_text("\n".join(lines[:2]) + "\n")  # one frame once read RMSE 0 and "target met"
+    args = ("calibrate", "--poses", d / "poses.txt", "--no-times")
+    err = _one_line_error(cli(*args, "--estimates", d / "two.jsonl", "--mount-out", d / "m.json"))
+    assert "needs at least 3 frames with a valid estimate and a pose, got 2" in err and not (d / "m.json").exists()
+    # --plot's format and the output files are checked before the fit (a bad suffix failed after it)
+    assert "--plot" in _one_line_error(cli(*args, "--estimates", d / "est.jsonl", "--plot", d / "fit.jpgx"))
+    err = _one_line_error(cli(*args, "--estimates", d / "est.jsonl", "--json", d))
+    assert "--json names a file to write, and this is a folder" in err
+
+
 def test_missing_inputs(cli, tmp_path):
     err = _one_line_error(cli("calibrate", "--poses", tmp_path / "no.txt", "--estimates", tmp_path / "no.jsonl"))
     assert "not found" in err
