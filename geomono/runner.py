@@ -436,7 +436,14 @@ def run_video(
                 if frame.index <= last_stored:
                     rec = stored_by_index.get(frame.index)
                     if overlay is not None and rec is not None:
-                        overlay.write(image, rec, None, frame_camera.intr)
+                        # the stored frame's boxes too (the overlay is redrawn; its first frames had lost them)
+                        labels = labels_dir / f"{frame.index:06d}.txt" if detector is not None else None
+                        stored_objects = None
+                        if labels is not None and labels.is_file():
+                            from geomono.kitti import read_labels
+
+                            stored_objects = read_labels(labels)
+                        overlay.write(image, rec, stored_objects, frame_camera.intr)
                     continue
                 attitude = estimator(image, frame_camera.intr)
                 rec = raw_record(attitude, frame.index, frame.t_s, frame.name, str(input_path))

@@ -537,6 +537,37 @@ def test_resume_refuses_other_detector_weights_other_intrinsics_and_an_older_run
     assert len(read_records(tmp_path / "frames.jsonl")) == 2
 
 
+def test_resume_redraws_the_stored_frames_with_their_boxes(dashcam_root, tmp_path, monkeypatch):
+    # the overlay of a resumed --detect run had lost the boxes of every frame before the stop
+    from geomono import runner
+    from geomono.kitti import KittiObject
+
+    car = KittiObject("Car", 0.0, 0, 0.0, (100.0, 100.0, 200.0, 160.0), (1.5, 1.6, 3.9), (0.0, 1.6, 12.0), 0.0, 0.9)
+
+    class OneCar(_NamedDetector):
+        def __call__(self, image, intr):
+            return [car]
+
+    drawn = []
+    write = runner._Overlay.write
+    monkeypatch.setattr(
+        runner._Overlay,
+        "write",
+        lambda self, im, rec, objs, intr: (drawn.append(objs), write(self, im, rec, objs, intr))[1],
+    )
+    clip = dashcam_root.joinpath(*CLIP)
+    opts = RunOptions(max_frames=3, progress=False, plot=False)
+    run_video(clip, tmp_path, CameraSpec(fov_deg=60.0), opts, estimator=fake_estimator, detector=OneCar("a"))
+    (tmp_path / "frames.jsonl").write_text("".join((tmp_path / "frames.jsonl").read_text().splitlines(True)[:2]))
+    drawn.clear()
+    resume = RunOptions(max_frames=3, progress=False, plot=False, resume=True)
+    run_video(clip, tmp_path, CameraSpec(fov_deg=60.0), resume, estimator=fake_estimator, detector=OneCar("a"))
+    assert [len(objs or []) for objs in drawn] == [1, 1, 1]  # two stored frames from labels/, one new
+    from geomono.kitti import read_labels
+
+    assert drawn[0] == read_labels(tmp_path / "labels" / "000000.txt")  # the boxes the first run wrote
+
+
 def test_resume_refuses_another_mounting_pose(dashcam_root, tmp_path):
     # With --mount every record carries its deviation from the rest pose: a run resumed with another (or no)
     # mounting file would mix records of two meanings.
