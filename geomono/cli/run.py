@@ -269,6 +269,15 @@ def run(args: argparse.Namespace) -> int:
             check_positive(f"--{name.replace('_', '-')}", value)
     check_positive("--stride", args.stride, allow_zero=False)
     check_positive("--workers", args.workers, allow_zero=False)
+    # flags that would do nothing are refused, not ignored
+    if not args.detect and (args.flip_test or args.weights):
+        raise InputError(f"{'--flip-test' if args.flip_test else '--weights'} is an option of --detect")
+    if args.method == "learned":
+        classical = [("--fast", args.fast), ("--segments", args.segments != "lsd")]
+        classical += [("--downscale", args.downscale != 1.0), ("--bands", args.bands != 1)]
+        given = [flag for flag, on in classical if on]
+        if given:
+            raise InputError(f"{given[0]} is an option of the classical estimator; --method learned runs none")
     if args.fps is not None:
         check_positive("--fps", args.fps, allow_zero=False)
     if args.overlay_width is not None and args.overlay_width < MIN_OVERLAY_WIDTH_PX:

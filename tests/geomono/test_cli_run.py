@@ -286,6 +286,14 @@ def test_user_mistakes_are_one_line_errors(cli, tmp_path, dashcam_root):
     assert res.returncode == 1 and "--bands" in res.stderr and "Traceback" not in res.stderr
     res = cli("run", dashcam_root.joinpath(*CLIP), "--out", tmp_path / "o", "--smooth-fast-std-deg", "-1")
     assert res.returncode == 1 and "--smooth-fast-std-deg must be > 0 degrees, got -1.0" in res.stderr
+    # flags that would do nothing: refused (they were ignored)
+    for flags, message in (
+        (["--flip-test"], "--flip-test is an option of --detect"),
+        (["--method", "learned", "--fast"], "--fast is an option of the classical estimator"),
+        (["--method", "learned", "--bands", "2"], "--bands is an option of the classical estimator"),
+    ):
+        res = cli("run", dashcam_root.joinpath(*CLIP), "--out", tmp_path / "o", *flags)
+        assert res.returncode == 1 and message in res.stderr and len(res.stderr.strip().splitlines()) == 1
     res = cli("run", dashcam_root.joinpath(*CLIP), "--out", tmp_path / "o", "--detect", "--max-frames", "1")
     if res.returncode == 1:  # no detector in this checkout yet: one clear line
         assert "--detect" in res.stderr and "Traceback" not in res.stderr and res.stderr.count("\n") == 1
