@@ -16,7 +16,7 @@ import shutil
 import sys
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
@@ -220,6 +220,10 @@ def init_from(model: torch.nn.Module, state: dict[str, torch.Tensor], source: st
     return extended
 
 
+#: The training settings a ``--resume`` must find unchanged in the checkpoint.
+RESUME_TRAIN_FIELDS = ("batch_size", "lr", "seed", "weight_decay")
+
+
 def train(
     data: TrainData,
     out_dir: str | Path,
@@ -270,17 +274,24 @@ def train(
     if resume:
         if not ckpt_path.is_file():
             raise DetectorError(f"{ckpt_path}: no checkpoint to resume from")
+        if init_weights is not None:
+            raise InputError("--init starts a new run and --resume continues one: give one of them")
         ckpt = torch.load(str(ckpt_path), map_location=device, weights_only=True)
-        saved_cfg = ModelConfig.from_dict(ckpt["model_cfg"])
-        if saved_cfg != model_cfg:
-            diff = [
-                f"{f.name} {getattr(saved_cfg, f.name)!r} in the checkpoint, {getattr(model_cfg, f.name)!r} now"
-                for f in fields(ModelConfig)
-                if getattr(saved_cfg, f.name) != getattr(model_cfg, f.name)
-            ]
-            raise DetectorError(
-                f"{ckpt_path}: checkpoint was made with another model configuration ({'; '.join(diff)})"
-            )
+        # What an exact continuation needs unchanged (epochs and max_steps may grow): the model, the input
+        # pipeline, and the optimiser's rate, batch and seed.
+        saved_train = {k: ckpt.get("train_cfg", {}).get(k) for k in RESUME_TRAIN_FIELDS}
+        for what, saved, now in (
+            ("model", ModelConfig.from_dict(ckpt["model_cfg"]), model_cfg),
+            ("input", InputConfig.from_dict(ckpt["input_cfg"]), input_cfg),
+            ("training", saved_train, {k: getattr(tcfg, k) for k in RESUME_TRAIN_FIELDS}),
+        ):
+            a = saved if isinstance(saved, dict) else asdict(saved)
+            b = now if isinstance(now, dict) else asdict(now)
+            diff = [f"{k} {a[k]!r} in the checkpoint, {b[k]!r} now" for k in a if a[k] != b[k]]
+            if diff:
+                raise DetectorError(
+                    f"{ckpt_path}: checkpoint was made with another {what} configuration ({'; '.join(diff)})"
+                )
         model.load_state_dict(ckpt["model"])
         opt.load_state_dict(ckpt["optimizer"])
         start_epoch, step, skip_batches = int(ckpt["epoch"]), int(ckpt["step"]), int(ckpt["batch_in_epoch"])

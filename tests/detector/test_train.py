@@ -108,3 +108,23 @@ def test_bad_training_setups_are_input_errors_before_any_output(kitti_object_roo
     with pytest.raises(InputError, match="holds a training run"):
         train(two, tmp_path / "run", TINY_MODEL, TINY_INPUT, cfg, threads=1, progress=False)
     assert len((tmp_path / "run" / "log.jsonl").read_text().splitlines()) == 1
+
+
+def test_resume_refuses_another_input_or_optimiser_setting_and_init(kitti_object_root, tmp_path):
+    data = TrainData(kitti_object_root, train_list=_split(tmp_path, ["000000", "000001"]))
+    cfg = TrainConfig(epochs=1, batch_size=2, max_steps=1, lr=1e-3)
+    train(data, tmp_path / "run", TINY_MODEL, TINY_INPUT, cfg, threads=1, progress=False)
+    wider = dataclasses.replace(TINY_INPUT, input_width_px=256)
+    with pytest.raises(DetectorError, match="another input configuration .*input_width_px 128 in the checkpoint, 256"):
+        train(data, tmp_path / "run", TINY_MODEL, wider, cfg, resume=True, threads=1, progress=False)
+    faster = dataclasses.replace(cfg, lr=0.5, max_steps=2)
+    with pytest.raises(DetectorError, match="another training configuration .*lr 0.001 in the checkpoint, 0.5 now"):
+        train(data, tmp_path / "run", TINY_MODEL, TINY_INPUT, faster, resume=True, threads=1, progress=False)
+    from geomono.errors import InputError
+
+    with pytest.raises(InputError, match="--init starts a new run and --resume continues one"):
+        train(data, tmp_path / "run", TINY_MODEL, TINY_INPUT, cfg, resume=True, init_weights="x.pt", progress=False)
+    longer = dataclasses.replace(cfg, epochs=2, max_steps=2)  # more steps: an allowed continuation
+    assert (
+        train(data, tmp_path / "run", TINY_MODEL, TINY_INPUT, longer, resume=True, threads=1, progress=False).steps == 2
+    )
