@@ -279,11 +279,11 @@ def train(
         ckpt = torch.load(str(ckpt_path), map_location=device, weights_only=True)
         # What an exact continuation needs unchanged (epochs and max_steps may grow): the model, the input
         # pipeline, and the optimiser's rate, batch and seed.
-        saved_train = {k: ckpt.get("train_cfg", {}).get(k) for k in RESUME_TRAIN_FIELDS}
+        saved_train = {k: v for k, v in ckpt.get("train_cfg", {}).items() if k in RESUME_TRAIN_FIELDS}
         for what, saved, now in (
             ("model", ModelConfig.from_dict(ckpt["model_cfg"]), model_cfg),
             ("input", InputConfig.from_dict(ckpt["input_cfg"]), input_cfg),
-            ("training", saved_train, {k: getattr(tcfg, k) for k in RESUME_TRAIN_FIELDS}),
+            ("training", saved_train, {k: getattr(tcfg, k) for k in saved_train}),  # what the checkpoint records
         ):
             a = saved if isinstance(saved, dict) else asdict(saved)
             b = now if isinstance(now, dict) else asdict(now)
