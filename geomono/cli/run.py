@@ -215,7 +215,25 @@ class LearnedOrFusedEstimator:
         from geomono.uncertainty import calibrations_for
 
         cals = calibrations_for(("learned", "classical"))
-        return fuse_frame([learned, self.classical(image_bgr, intr)], calibrations=cals)
+        classical = self.classical(image_bgr, intr)
+        fused = fuse_frame([learned, classical], calibrations=cals)
+        if fused.valid:
+            # the fusion is of pitch and roll; yaw is the classical estimate's (else the learned one's), and the
+            # horizon and vanishing point are those of these angles, as in the other methods' records
+            from dataclasses import replace
+
+            from geomono.rotation import horizon_from_angles, vp_forward_from_angles
+
+            yaw = next((m.yaw_rad for m in (classical, learned) if m.valid and m.yaw_rad is not None), None)
+            fused = replace(
+                fused,
+                yaw_rad=yaw,
+                horizon=horizon_from_angles(fused.pitch_rad, fused.roll_rad, intr.K),
+                vp_forward=None
+                if yaw is None
+                else vp_forward_from_angles(fused.pitch_rad, fused.roll_rad, yaw, intr.K),
+            )
+        return fused
 
     def describe(self) -> dict:
         """The configuration as a JSON record (``run.json``)."""

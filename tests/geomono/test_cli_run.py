@@ -447,6 +447,15 @@ def test_run_with_learned_and_fused_attitude(cli, synth_drive, tmp_path, method)
     assert json.loads((out / "run.json").read_text())["estimator"]["method"] == method
     records = [json.loads(line) for line in (out / "frames.jsonl").read_text().splitlines()]
     assert len(records) == 12 and all(rec["pitch_raw_deg"] is not None for rec in records)
+    # every method's record has the horizon and vanishing point of its raw angles (fused ones had none)
+    from geomono.kitti import intrinsics_from_calib
+    from geomono.rotation import horizon_from_angles
+
+    K = intrinsics_from_calib(calib, 1242, 375).K
+    for rec in records:
+        assert rec["yaw_deg"] is not None and rec["vp_forward"] is not None
+        h = horizon_from_angles(math.radians(rec["pitch_raw_deg"]), math.radians(rec["roll_raw_deg"]), K)
+        np.testing.assert_allclose(rec["horizon"], h, atol=1e-6)
 
 
 def test_overlay_width_under_16_px_is_a_one_line_error(cli, dashcam_root, tmp_path):
