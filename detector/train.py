@@ -390,9 +390,11 @@ def train(
                 break
             skip_batches = 0
             epoch += 1
-            checkpoint(epoch, 0)
             if main and val_ds is not None and (epoch % tcfg.val_every_epochs == 0 or step >= total_steps):
                 metrics = run_validation(epoch)
+            # after the validation: a Ctrl-C during it resumes from the step before and validates again (the
+            # epoch's metrics line was lost when the checkpoint came first)
+            checkpoint(epoch, 0)
             if world > 1:
                 dist.barrier()
         if world > 1:

@@ -128,3 +128,23 @@ def test_resume_refuses_another_input_or_optimiser_setting_and_init(kitti_object
     assert (
         train(data, tmp_path / "run", TINY_MODEL, TINY_INPUT, longer, resume=True, threads=1, progress=False).steps == 2
     )
+
+
+def test_a_ctrl_c_during_validation_keeps_that_epochs_metrics_line_after_a_resume(kitti_object_root, tmp_path):
+    data = TrainData(kitti_object_root, val_root=kitti_object_root, train_list=_split(tmp_path, ["000000", "000001"]))
+    calls = []
+
+    def evaluate(gt, det):
+        calls.append(1)
+        if len(calls) == 2:  # the second epoch's validation is interrupted
+            raise KeyboardInterrupt
+        return {"n": len(calls)}
+
+    tc = TrainConfig(epochs=3, batch_size=2, checkpoint_every_steps=1)
+    with pytest.raises(KeyboardInterrupt):
+        train(data, tmp_path / "v", TINY_MODEL, TINY_INPUT, tc, evaluate=evaluate, threads=1, progress=False)
+    train(data, tmp_path / "v", TINY_MODEL, TINY_INPUT, tc, resume=True, evaluate=evaluate, threads=1, progress=False)
+    import json
+
+    lines = [json.loads(line) for line in (tmp_path / "v" / "metrics.jsonl").read_text().splitlines()]
+    assert [m["epoch"] for m in lines] == [1, 2, 3]
