@@ -224,6 +224,19 @@ def init_from(model: torch.nn.Module, state: dict[str, torch.Tensor], source: st
 RESUME_TRAIN_FIELDS = ("batch_size", "lr", "seed", "weight_decay")
 
 
+def _has_metrics_at(path: Path, step: int) -> bool:
+    """Whether ``metrics.jsonl`` holds a validation at ``step`` (a torn last line is not one)."""
+    if not path.is_file():
+        return False
+    for line in path.read_text().splitlines():
+        try:
+            if json.loads(line).get("step") == step:
+                return True
+        except (json.JSONDecodeError, AttributeError):
+            continue
+    return False
+
+
 def train(
     data: TrainData,
     out_dir: str | Path,
@@ -263,7 +276,11 @@ def train(
         val_ds = KittiDetectionDataset(data.val_root, model_cfg, input_cfg, data.val_list, data.label_dir, False)
     if len(ds) // world < max(1, tcfg.batch_size // world):
         # every batch is dropped as incomplete: no step is ever taken (the loop would never end)
-        raise InputError(f"--batch-size {tcfg.batch_size} is more than the {len(ds)} training frames of {data.root}")
+        per = f" ({world} processes: {len(ds) // world} frames and a batch of {max(1, tcfg.batch_size // world)} each)"
+        raise InputError(
+            f"--batch-size {tcfg.batch_size} is more than the {len(ds)} training frames of {data.root}"
+            + (per if world > 1 else "")
+        )
     if main:
         out.mkdir(parents=True, exist_ok=True)
 
@@ -340,6 +357,11 @@ def train(
 
     t0 = time.time()
     metrics: dict = {}
+    if main and val_ds is not None and resume and skip_batches == 0 and start_epoch > 0 and step < total_steps:
+        # the checkpoint of an epoch's end is written before its validation: a stop during the validation
+        # leaves it owed (its metrics line was lost); the last epoch's is run after the loop in any case
+        if start_epoch % tcfg.val_every_epochs == 0 and not _has_metrics_at(out / "metrics.jsonl", step):
+            metrics = run_validation(start_epoch)
     log = open(out / "log.jsonl", "a") if main else None  # noqa: SIM115 - kept open for the run
     bar = tqdm(total=total_steps, initial=step, desc="train", disable=not (main and progress), file=sys.stderr)
     epoch = start_epoch
@@ -390,11 +412,9 @@ def train(
                 break
             skip_batches = 0
             epoch += 1
+            checkpoint(epoch, 0)
             if main and val_ds is not None and (epoch % tcfg.val_every_epochs == 0 or step >= total_steps):
                 metrics = run_validation(epoch)
-            # after the validation: a Ctrl-C during it resumes from the step before and validates again (the
-            # epoch's metrics line was lost when the checkpoint came first)
-            checkpoint(epoch, 0)
             if world > 1:
                 dist.barrier()
         if world > 1:

@@ -59,8 +59,9 @@ class Camera:
     source: str = "given"
 
 
-#: (width_px, height_px, the source's own calib path, or a function that finds it, or None) -> Camera
-CameraProvider = Callable[[int, int, "Callable[[], Path | None] | Path | None"], Camera]
+#: (width_px, height_px, the source's own calib path or None) -> Camera; a provider with
+#: ``lazy_source_calib = True`` gets a function that finds that path instead
+CameraProvider = Callable[[int, int, "Path | None"], Camera]
 #: (image_bgr, intr) -> Attitude
 Estimator = Callable[[np.ndarray, Intrinsics], object]
 #: (image_bgr, intr) -> list[KittiObject] in that image's camera frame
@@ -327,8 +328,10 @@ def run_video(
 
     Parameters
     ----------
-    camera_for : gives the :class:`Camera` once the frame size is known, from ``(width, height,
-        own_calib)``; ``own_calib`` is the source's :meth:`~geomono.video.FrameSource.own_calib`.
+    camera_for : gives the :class:`Camera` once the frame size is known, from ``(width, height, calib)``:
+        ``calib`` is the source's own calib file or None; a provider with ``lazy_source_calib = True``
+        (:class:`geomono.cli.run.CameraSpec`) gets :meth:`~geomono.video.FrameSource.own_calib` itself,
+        to call only when it needs the file.
     estimator : per-frame attitude; default :func:`default_estimator`.
     detector : optional; run on the frame rectified with the smoothed attitude, boxes rotated back.
 
@@ -394,6 +397,9 @@ def run_video(
         labels_dir.mkdir(exist_ok=True)
     bar = None
     frames = None
+    # the source's own calib: a function for providers that read it only when no flag gives the camera
+    # (CameraSpec), else the path, as the CameraProvider signature says
+    own_calib = source.own_calib if getattr(camera_for, "lazy_source_calib", False) else source.own_calib()
     try:
         with frames_path.open("a", encoding="utf-8") as out:
             frames = _Prefetch(
@@ -403,7 +409,7 @@ def run_video(
                 image = frame.image
                 if camera is None:
                     h, w = image.shape[:2]
-                    camera = camera_for(w, h, source.own_calib)
+                    camera = camera_for(w, h, own_calib)
                     run_info["camera"] = camera_record(camera)
                     if stored_run is not None:  # before the overlay is opened: a refusal loses nothing
                         _check_resume(out_dir, stored_run, run_info, ["camera"])
@@ -428,7 +434,7 @@ def run_video(
                             f"{source.path}: frame {frame.name} is {size[0]}x{size[1]} px, the first was {w}x{h} px: "
                             "it gets the intrinsics for its own size and is letterboxed in the overlay",
                         )
-                        cam = camera_for(*size, source.own_calib)
+                        cam = camera_for(*size, own_calib)
                         cameras[size] = (cam, _Undistort(cam, *size) if cam.dist is not None else None)
                     frame_camera, frame_undistort = cameras[size]
                 if frame_undistort is not None:

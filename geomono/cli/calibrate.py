@@ -13,6 +13,7 @@ from pathlib import Path
 from geomono.cli.common import (
     add_intrinsics_args,
     check_out_file,
+    check_out_folder,
     check_positive,
     dumps_json,
     nonnegative_int,
@@ -20,8 +21,12 @@ from geomono.cli.common import (
     write_json,
 )
 
-#: What ``--plot`` writes (matplotlib picks the format from the suffix).
-PLOT_SUFFIXES = (".png", ".pdf", ".svg", ".jpg", ".jpeg")
+
+def plot_suffixes() -> list[str]:
+    """The file suffixes ``--plot`` can write: matplotlib's formats (it picks one from the suffix)."""
+    from matplotlib.figure import Figure
+
+    return sorted(f".{ext}" for ext in Figure().canvas.get_supported_filetypes())
 
 
 def add_parser(subparsers) -> None:
@@ -185,8 +190,12 @@ def run(args: argparse.Namespace) -> int:
         raise InputError("--time-offset-s must be a finite number of seconds")
     if args.estimates_out and not args.images:
         raise InputError("--estimates-out needs --images")
-    if args.plot and Path(args.plot).suffix.lower() not in PLOT_SUFFIXES:  # checked before the fit, not after
-        raise InputError(f"--plot {args.plot}: expected a file name ending in {', '.join(PLOT_SUFFIXES)}")
+    if args.plot:  # checked before the fit, not after
+        suffixes = plot_suffixes()
+        if Path(args.plot).suffix.lower() not in suffixes:
+            raise InputError(f"--plot {args.plot}: expected a file name ending in one of {', '.join(suffixes)}")
+    if args.trajectory_out:
+        check_out_folder(args.trajectory_out, "--trajectory-out")
     for flag, value in (("--json", args.json), ("--mount-out", args.mount_out), ("--plot", args.plot)):
         if value:
             check_out_file(value, flag)

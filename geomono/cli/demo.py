@@ -64,6 +64,19 @@ def _attitude_errors(frames_jsonl: Path, attitude_csv: Path) -> dict:
 DEMO_MARKER = ".geomono-demo"
 
 
+def _is_demo_folder(out: Path) -> bool:
+    """Whether the demo may write into ``out``: empty, marked as the demo's, or an earlier demo's output.
+
+    An earlier demo (before the marker) left exactly ``drive/``, with its ``video.mp4`` and ``attitude.csv``,
+    and ``run/``.
+    """
+    names = {p.name for p in out.iterdir()}
+    if not names or DEMO_MARKER in names:
+        return True
+    drive = out / "drive"
+    return names <= {"drive", "run"} and (drive / "video.mp4").is_file() and (drive / "attitude.csv").is_file()
+
+
 def run(args: argparse.Namespace) -> int:
     """Run ``geomono demo``."""
     from geomono.errors import InputError
@@ -77,7 +90,7 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     drive, run_dir = out / "drive", out / "run"
     marker = out / DEMO_MARKER
-    if out.exists() and (not out.is_dir() or (any(out.iterdir()) and not marker.is_file())):
+    if out.exists() and (not out.is_dir() or not _is_demo_folder(out)):
         # a folder of the user's: never overwrite what the demo did not write itself
         raise InputError(f"{out}: exists and is not a geomono demo folder; give another --out or remove it")
     out.mkdir(parents=True, exist_ok=True)

@@ -33,6 +33,9 @@ class CameraSpec:
     intrinsics: str | None = None
     fov_deg: float | None = None
 
+    #: ``run_video`` passes this provider a function that finds the source's calib (read only when needed)
+    lazy_source_calib = True
+
     def __call__(self, width: int, height: int, source_calib=None):
         """The :class:`~geomono.runner.Camera` for frames of ``width x height`` px.
 
@@ -218,13 +221,23 @@ class LearnedOrFusedEstimator:
         classical = self.classical(image_bgr, intr)
         fused = fuse_frame([learned, classical], calibrations=cals)
         if fused.valid:
-            # the fusion is of pitch and roll; yaw is the classical estimate's (else the learned one's), and the
-            # horizon and vanishing point are those of these angles, as in the other methods' records
+            # the fusion is of pitch and roll; yaw is the classical estimate's (else the learned one's) where the
+            # fusion used it, and the horizon and vanishing point are those of these angles, as in the other
+            # methods' records
             from dataclasses import replace
 
             from geomono.rotation import horizon_from_angles, vp_forward_from_angles
 
-            yaw = next((m.yaw_rad for m in (classical, learned) if m.valid and m.yaw_rad is not None), None)
+            # inputs in the order given to fuse_frame: learned, then classical; a rejected one gives no yaw
+            used = dict(zip(("learned", "classical"), fused.extra.get("inputs", ())))
+            yaw = next(
+                (
+                    m.yaw_rad
+                    for name, m in (("classical", classical), ("learned", learned))
+                    if used.get(name) == "used" and m.valid and m.yaw_rad is not None
+                ),
+                None,
+            )
             fused = replace(
                 fused,
                 yaw_rad=yaw,

@@ -148,3 +148,11 @@ def test_a_ctrl_c_during_validation_keeps_that_epochs_metrics_line_after_a_resum
 
     lines = [json.loads(line) for line in (tmp_path / "v" / "metrics.jsonl").read_text().splitlines()]
     assert [m["epoch"] for m in lines] == [1, 2, 3]
+    # the last epoch's validation interrupted: the resume validates it once, as that epoch, and trains no more
+    calls.clear()
+    tc2 = TrainConfig(epochs=2, batch_size=2, checkpoint_every_steps=1)
+    with pytest.raises(KeyboardInterrupt):
+        train(data, tmp_path / "w", TINY_MODEL, TINY_INPUT, tc2, evaluate=evaluate, threads=1, progress=False)
+    done = train(data, tmp_path / "w", TINY_MODEL, TINY_INPUT, tc2, resume=True, evaluate=evaluate, progress=False)
+    lines = [json.loads(line) for line in (tmp_path / "w" / "metrics.jsonl").read_text().splitlines()]
+    assert [(m["epoch"], m["step"]) for m in lines] == [(1, 1), (2, 2)] and (done.epochs, done.steps) == (2, 2)

@@ -35,6 +35,10 @@ def test_demo_refuses_a_folder_it_did_not_write_and_reuses_its_own(cli, tmp_path
         r = cli("demo", "--out", out, "--frames", "2", "--no-detect")
         assert r.returncode == 0, r.stderr
     assert len((out / "run" / "frames.jsonl").read_text().splitlines()) == 2
+    # a demo folder of an earlier version (no marker, the demo's own layout) is still the demo's
+    (out / ".geomono-demo").unlink()
+    r = cli("demo", "--out", out, "--frames", "3", "--no-detect")
+    assert r.returncode == 0 and len((out / "run" / "frames.jsonl").read_text().splitlines()) == 3, r.stderr
 
 
 def test_demo_scores_a_drive_without_cars_in_one_line():

@@ -707,3 +707,26 @@ def test_run_json_records_the_detector_and_resume_refuses_another(cli, dashcam_r
     assert f"{out}: cannot resume: the stored run has a different detector" in res.stderr
     assert "'flip_test': False} vs {'weights': 'shipped', 'flip_test': True})" in res.stderr
     assert len(read_records(out / "frames.jsonl")) == 1
+
+
+def test_fused_records_take_yaw_only_from_an_input_the_fusion_used(monkeypatch):
+    # the classical yaw was taken even where the gate had rejected the classical estimate
+    import geomono.cli.run as run_cli
+    from geomono.camera import Intrinsics
+    from geomono.rotation import horizon_from_angles
+
+    def att(pitch_deg, yaw_deg, std_deg):
+        std = math.radians(std_deg)
+        return Attitude(math.radians(pitch_deg), 0.0, math.radians(yaw_deg), std, std, valid=True)
+
+    class Learned:
+        def estimate(self, image, intr):
+            return att(1.0, -2.0, 0.2)
+
+    monkeypatch.setattr(run_cli, "learned_estimator", lambda *a, **k: Learned())
+    intr = Intrinsics.from_fov(60.0, 640, 480)
+    # agreeing and confident: the classical yaw; wild and less confident, so the gate rejects it: the learned one
+    for classical, yaw in ((att(1.05, 3.0, 0.05), 3.0), (att(30.0, 3.0, 1.0), -2.0)):
+        fused = run_cli.LearnedOrFusedEstimator("fused", lambda image, i, c=classical: c)(None, intr)
+        assert math.degrees(fused.yaw_rad) == pytest.approx(yaw), fused.extra
+        np.testing.assert_allclose(fused.horizon, horizon_from_angles(fused.pitch_rad, fused.roll_rad, intr.K))
