@@ -238,10 +238,17 @@ class ImageFolderSource(FrameSource):
 
     kind = "images"
 
-    def __init__(self, path: Path, fps: float | None = None, images: list[Path] | None = None) -> None:
+    def __init__(
+        self,
+        path: Path,
+        fps: float | None = None,
+        images: list[Path] | None = None,
+        frame_calib_root: Path | None = None,
+    ) -> None:
         super().__init__(path)
         from geomono.inputs import list_images
 
+        self._frame_calib_root = frame_calib_root  # a KITTI root: its frames' calibs may hold the camera
         self.images = images if images is not None else list_images(self.path)
         if not self.images:
             raise InputError(f"{self.path}: folder holds no images")
@@ -322,26 +329,26 @@ def shared_frame_calib(root: Path, stems: list[str]) -> Path | None:
     files = [f for f in (root / "calib" / f"{stem}.txt" for stem in stems) if f.is_file()]
     if not files:
         return None
-    first = None
+    why, first = None, None
     for f in files:
         try:
             P = projection_matrix(read_calib(f), f)
         except GeomonoError as exc:
             why = f"{f.name} cannot be read ({exc})"
-        else:
-            if first is None:
-                first = P
-                continue
-            if np.allclose(P, first, rtol=1e-9, atol=1e-9):
-                continue
+            break
+        if first is None:
+            first = P
+        elif not np.allclose(P, first, rtol=1e-9, atol=1e-9):
             why = f"the frames' calib files differ ({files[0].name}, {f.name})"
-        warn_once(
-            f"frame-calibs:{root}",
-            f"{root / 'calib'}: {why}; geomono run uses one camera per image size, so it reads none of them "
-            "(give --calib, or use geomono attitude or detect, which read each frame's)",
-        )
-        return None
-    return files[0]
+            break
+    if why is None:
+        return files[0]
+    warn_once(
+        f"frame-calibs:{root}",
+        f"{root / 'calib'}: {why}; geomono run uses one camera per image size, so it reads none of them "
+        "(give --calib, or use geomono attitude or detect, which read each frame's)",
+    )
+    return None
 
 
 def read_times(path: Path) -> np.ndarray:
@@ -383,17 +390,19 @@ def open_source(path: str | Path, fps: float | None = None) -> FrameSource:
     InputError, VideoError
         For a path that does not exist, is of no known kind, or a video that cannot be opened at all.
     """
+    from geomono.inputs import is_kitti_root
+
     path = Path(path)
     if not path.exists():
         raise InputError(f"{path}: no such file or folder")
     if path.is_dir():
         if is_kitti_sequence(path):
             return KittiSequenceSource(path)
-        if (path / "image_2").is_dir() and ((path / "calib").is_dir() or not any(p.is_file() for p in path.iterdir())):
+        if is_kitti_root(path):
             # a KITTI object root (synth and perturb write one, with preview.png and attitude.csv beside)
-            source = ImageFolderSource(path / "image_2", fps)
-            source._frame_calib_root = path
-            return source
+            return ImageFolderSource(path / "image_2", fps, frame_calib_root=path)
+        if (path / "image_2").is_dir() and not any(p.is_file() for p in path.iterdir()):
+            return ImageFolderSource(path / "image_2", fps)
         return ImageFolderSource(path, fps)
     if is_video_file(path):
         return VideoSource(path)

@@ -142,7 +142,7 @@ def run(args: argparse.Namespace) -> int:
     if args.threads:
         torch.set_num_threads(args.threads)
     detector = Detector.from_weights(args.weights, flip_test=not args.no_flip_test)
-    out = check_out_folder(args.out)
+    out = Path(args.out)  # checked above, before the detector was loaded
     out.mkdir(parents=True, exist_ok=True)
     viz = Path(args.viz) if args.viz else None
     if viz is not None:
