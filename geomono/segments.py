@@ -388,18 +388,6 @@ def fill_side_mask(gray: np.ndarray, segments: np.ndarray, offset_px: float = 2.
     return flagged
 
 
-def _argmax_cols(g: np.ndarray) -> np.ndarray:
-    """``np.argmax(g, axis=0)`` (first maximum) for a short, wide ``(P, M)`` array, row by row (faster)."""
-    best = g[0].copy()
-    k = np.zeros(g.shape[1], dtype=np.intp)
-    for j in range(1, len(g)):
-        row = g[j]
-        upd = row > best
-        best[upd] = row[upd]
-        k[upd] = j
-    return k
-
-
 def _float_image(img: np.ndarray) -> np.ndarray:
     """``img`` as float32, in a buffer that this thread reuses for images of the same shape.
 
@@ -511,19 +499,23 @@ def refine_segments(
         length = np.maximum(np.hypot(d[:, 0], d[:, 1]), 1e-9)
         tu = d / length[:, None]  # unit direction (N, 2)
         nu = np.stack([-tu[:, 1], tu[:, 0]], axis=1)  # unit normal
-        a = t * length[seg]  # (M,) px along the segment from its midpoint
-        pu = (mid[seg, 0] + a * tu[seg, 0]).astype(np.float32)
-        pv = (mid[seg, 1] + a * tu[seg, 1]).astype(np.float32)
+        # Per-sample copies of per-segment values: np.repeat over the contiguous runs is several times
+        # faster than indexing with ``seg`` (ten times for the (2, N) normals).
+        a = t * np.repeat(length, n_per)  # (M,) px along the segment from its midpoint
+        mid_s, tu_s = np.repeat(mid, n_per, axis=0), np.repeat(tu, n_per, axis=0)
+        pu = (mid_s[:, 0] + a * tu_s[:, 0]).astype(np.float32)
+        pv = (mid_s[:, 1] + a * tu_s[:, 1]).astype(np.float32)
         # Profile read at half-integer offsets; their differences are the derivative at integer offsets.
         # Layout (offset, sample): remap reads wide rows much faster than (M, 8) narrow ones.
         offs = np.arange(-R - 0.5, R + 1.0, 1.0, dtype=np.float32)[:, None]  # (2R + 2, 1)
-        nus = nu.T[:, seg].astype(np.float32)  # (2, M)
+        nus = np.repeat(nu.T.astype(np.float32), n_per, axis=1)  # (2, M)
         prof = _read_profiles(img, pu + offs * nus[:1], pv + offs * nus[1:])
         g = prof[1:] - prof[:-1]  # (2R + 1, M) float32
         # The segment's polarity: the sign of its summed derivative (dark-to-bright or the reverse).
         pol = np.where(np.add.reduceat(g.sum(axis=0), first) < 0, -1.0, 1.0).astype(np.float32)
-        g *= pol[seg]
-        k = np.clip(_argmax_cols(g), 1, 2 * R - 1)  # interior peak for the parabola
+        g *= np.repeat(pol, n_per)
+        # The first maximum of each column (as np.argmax(g, axis=0), in about 70 % of its time here).
+        k = np.clip(np.argmax(g == g.max(axis=0), axis=0), 1, 2 * R - 1)  # interior peak for the parabola
         at = k * g.shape[1] + rows  # flat indices of the peaks in the (2R + 1, M) array
         flat = g.ravel()
         gk, gm, gp = flat[at], flat[at - g.shape[1]], flat[at + g.shape[1]]
@@ -551,7 +543,7 @@ def refine_segments(
             det = np.where(good, det, 1.0)
             beta = np.where(good, (sw * sab - sa * sb) / det, 0.0)
             alpha = np.where(good, (sb - beta * sa) / np.where(sw > 0, sw, 1.0), 0.0)
-            w = np.where(np.abs(b - alpha[seg] - beta[seg] * a) <= 1.0, w, 0.0)
+            w = np.where(np.abs(b - np.repeat(alpha, n_per) - np.repeat(beta, n_per) * a) <= 1.0, w, 0.0)
         n_pts = np.add.reduceat((w > 0).astype(np.intp), first)
         good &= n_pts >= np.maximum(4, n_per // 4)
         # New end points: the old ones' positions along the segment, moved onto the fitted line.

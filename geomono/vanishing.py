@@ -25,6 +25,7 @@ Columns of the returned rotation are ordered like the ``level`` frame: lateral (
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -216,17 +217,43 @@ def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     )
 
 
-def _skew(v: np.ndarray) -> np.ndarray:
-    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
-
-
 def exp_so3(w: np.ndarray) -> np.ndarray:
-    """Rodrigues: ``exp([w]x)`` for ``w`` (3,) radians, (3, 3) float64."""
-    theta = float(np.linalg.norm(w))
-    W = _skew(w)
+    """Rodrigues: ``exp([w]x)`` for ``w`` (3,) radians, (3, 3) float64.
+
+    ``I + sin(t) / t [w]x + (1 - cos(t)) / t^2 [w]x^2`` with ``[w]x^2 = w w^T - t^2 I``, in Python floats
+    (a 3-vector's numpy calls cost more than the arithmetic).
+    """
+    x, y, z = (float(c) for c in np.asarray(w, dtype=np.float64).reshape(3))
+    t2 = x * x + y * y + z * z
+    theta = math.sqrt(t2)
     if theta < 1e-12:
-        return np.eye(3) + W
-    return np.eye(3) + np.sin(theta) / theta * W + (1 - np.cos(theta)) / theta**2 * (W @ W)
+        return np.array([[1.0, -z, y], [z, 1.0, -x], [-y, x, 1.0]])
+    a = math.sin(theta) / theta
+    b = (1.0 - math.cos(theta)) / t2
+    return np.array(
+        [
+            [1.0 + b * (x * x - t2), b * x * y - a * z, b * x * z + a * y],
+            [b * x * y + a * z, 1.0 + b * (y * y - t2), b * y * z - a * x],
+            [b * x * z - a * y, b * y * z + a * x, 1.0 + b * (z * z - t2)],
+        ]
+    )
+
+
+def _inverse_sym3(H: np.ndarray, min_rel_det: float = 1e-6) -> np.ndarray | None:
+    """Inverse of a symmetric positive semi-definite ``(3, 3)`` matrix by cofactors; None if near singular.
+
+    None where ``det(H) <= min_rel_det * trace(H)^3``. Otherwise ``sigma_min / sigma_max >= det / trace^3``
+    exceeds ``min_rel_det``, so a pseudo-inverse with a smaller ``rcond`` (those of :func:`refine_rotation`)
+    is this inverse.
+    """
+    (a, b, c), (_, e, f), (_, _, i) = H.tolist()
+    A, B, C = e * i - f * f, c * f - b * i, b * f - c * e
+    det = a * A + b * B + c * C
+    tr = a + e + i
+    if not (tr > 0.0 and det > min_rel_det * tr**3):
+        return None
+    D, E, F = a * i - c * c, b * c - a * f, a * e - b * b
+    return np.array([[A, B, C], [B, D, E], [C, E, F]]) / det
 
 
 def canonical_axes(R: np.ndarray) -> np.ndarray:
@@ -279,7 +306,9 @@ def refine_rotation(
     cov : (3, 3) covariance of ``w`` (pseudo-inverse where a rotation is unobservable), or None.
     sigma : weighted RMS residual.
     """
-    use = np.isin(labels, axes)
+    lut = np.zeros(4, dtype=bool)  # label + 1 -> used (label -1 is an outlier)
+    lut[np.asarray(axes, dtype=np.intp) + 1] = True
+    use = lut[labels + 1]
     if use.sum() < 3:
         return R, None, float("nan")
     n = rays.normals[use]
@@ -289,15 +318,17 @@ def refine_rotation(
     # e_j x v for the axis e_j: component j+1 is -v[j+2], component j+2 is v[j+1] (indices mod 3), j is 0.
     rows = np.arange(len(j))
     j1, j2 = (j + 1) % 3, (j + 2) % 3
+    nm = np.concatenate([n, m])  # (2M, 3): both rotated to body coordinates by one product
     H = np.eye(3)
     r = np.zeros(len(j))
     wr = w0
     for _ in range(iterations):
-        d = R[:, j].T  # (M, 3)
-        s = np.sqrt(np.maximum(1.0 - np.sum(m * d, axis=1) ** 2, 1e-12))
-        r = np.sum(n * d, axis=1) / s
+        nmb = nm @ R  # R^T n and R^T m, body coordinates
+        nb = nmb[: len(j)]
+        # n . R e_j and m . R e_j are the j-th body coordinates.
+        s = np.sqrt(np.maximum(1.0 - nmb[len(j) + rows, j] ** 2, 1e-12))
+        r = nb[rows, j] / s
         # r(R exp([dw]x)) = r + (R^T n) . (dw x e_j) / s = r + dw . (e_j x R^T n) / s
-        nb = n @ R  # R^T n in body coordinates, (M, 3)
         J = np.zeros((len(j), 3))
         J[rows, j1] = -nb[rows, j2]
         J[rows, j2] = nb[rows, j1]
@@ -308,15 +339,17 @@ def refine_rotation(
         Jw = J * wr[:, None]
         H = Jw.T @ J
         g = Jw.T @ r
-        dw = -np.linalg.lstsq(H, g, rcond=1e-10)[0]
+        H_inv = _inverse_sym3(H)
+        dw = -(H_inv @ g if H_inv is not None else np.linalg.lstsq(H, g, rcond=1e-10)[0])
         R = R @ exp_so3(dw)
-        if np.linalg.norm(dw) < 1e-8:  # 6e-7 degrees: converged
+        if math.sqrt(float(dw @ dw)) < 1e-8:  # 6e-7 degrees: converged
             break
     dof = max(len(r) - 3, 1)
     sigma2 = float(np.sum(wr * r * r) / np.sum(wr) * len(r) / dof)
     # Weights are relative; express H in units where sigma2 is the variance of a unit-weight residual.
     H_unit = H / (np.sum(wr) / len(r))
-    cov = sigma2 * np.linalg.pinv(H_unit, rcond=1e-9)
+    H_inv = _inverse_sym3(H_unit)
+    cov = sigma2 * (H_inv if H_inv is not None else np.linalg.pinv(H_unit, rcond=1e-9))
     return R, cov, float(np.sqrt(sigma2))
 
 

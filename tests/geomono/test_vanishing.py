@@ -7,6 +7,7 @@ from attitude_scenes import K_KITTI, manhattan_segments
 from geomono.rotation import R_cam_level_from_angles, angles_from_R_cam_level, rotation_angle_rad
 from geomono.vanishing import (
     ManhattanModel,
+    _inverse_sym3,
     assign,
     canonical_axes,
     direction_residuals,
@@ -14,6 +15,7 @@ from geomono.vanishing import (
     exp_so3,
     lift_segments,
     refine_direction,
+    refine_rotation,
     search_vertical,
 )
 
@@ -152,3 +154,49 @@ def test_search_vertical_finds_the_vertical_orthogonal_to_the_forward_direction(
     assert np.linalg.det(R_v) == pytest.approx(1.0)
     # One segment's proposal with 0.5 px noise: within half a degree of the true vertical.
     assert math.degrees(math.acos(min(R_v[:, 1] @ R_true[:, 1], 1.0))) < 0.5
+
+
+@pytest.mark.parametrize(
+    "w_deg", [(0.0, 0.0, 0.0), (1e-9, 0.0, 0.0), (2.0, -1.0, 0.5), (0.0, 120.0, 0.0), (30.0, 40.0, -50.0)]
+)
+def test_exp_so3_is_rodrigues(w_deg):
+    from scipy.spatial.transform import Rotation
+
+    w = np.radians(w_deg)
+    R = exp_so3(w)
+    np.testing.assert_allclose(R, Rotation.from_rotvec(w).as_matrix(), atol=1e-14)
+    np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-14)
+
+
+def test_inverse_sym3_inverts_and_refuses_near_singular():
+    rng = np.random.default_rng(3)
+    A = rng.normal(size=(40, 3))
+    H = A.T @ A
+    np.testing.assert_allclose(_inverse_sym3(H) @ H, np.eye(3), atol=1e-12)
+    # Rank 2 (a rotation about one direction unobservable): the caller's pseudo-inverse takes over.
+    d = np.array([0.0, 0.6, 0.8])
+    P = np.eye(3) - np.outer(d, d)
+    assert _inverse_sym3(P @ H @ P) is None
+    assert _inverse_sym3(np.zeros((3, 3))) is None
+
+
+def test_refine_rotation_with_one_direction_leaves_its_roll_free():
+    # Segments of the forward direction only: the rotation about that direction is unobservable, so the
+    # normal equations are singular; the refinement must still converge on the observed direction.
+    rng = np.random.default_rng(8)
+    p, r, y = np.radians([1.5, -0.5, 3.0])
+    segs, labels_true = manhattan_segments(rng, p, r, y, noise_px=0.3, n_outliers=0)
+    rays = lift_segments(segs, K_KITTI)
+    R_true = R_cam_level_from_angles(p, r, y)  # columns: lateral, vertical, forward
+    R0 = R_true @ exp_so3(np.radians([0.4, -0.3, 0.2]))
+    labels = np.where(labels_true == 2, 2, -1)
+    weights = np.ones(len(rays))
+    R, cov, _ = refine_rotation(R0, rays, labels, weights, np.array([2]), huber=1.0)  # least squares
+    d_alone, _ = refine_direction(R0[:, 2], rays, labels == 2, weights)
+
+    def angle_deg(a, b):
+        return math.degrees(math.acos(min(1.0, abs(float(a @ b)))))
+
+    assert angle_deg(R[:, 2], R_true[:, 2]) < 0.2  # from 0.5 deg off
+    assert angle_deg(R[:, 2], d_alone) < 1e-4  # the same least-squares direction, found through R
+    assert cov is not None and np.all(np.isfinite(cov))
