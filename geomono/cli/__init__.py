@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import re
 import sys
 
 # In data-flow order; a module that is not there (yet) is simply not offered.
@@ -53,6 +54,26 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+# Options whose value is a comma-separated list of numbers. argparse takes "-700,700,300,200" for an option
+# (only single negative numbers look like values to it), so such a value is joined to its flag first.
+_NUMBER_LIST_OPTIONS = ("--intrinsics",)
+_NEGATIVE_NUMBER_LIST = re.compile(r"^-[0-9.][0-9.eE+-]*(,[^,]*)+$")
+
+
+def _join_negative_number_lists(argv: list[str]) -> list[str]:
+    """``[..., "--intrinsics", "-7,7,3,2", ...]`` -> ``[..., "--intrinsics=-7,7,3,2", ...]``."""
+    out: list[str] = []
+    i = 0
+    while i < len(argv):
+        if argv[i] in _NUMBER_LIST_OPTIONS and i + 1 < len(argv) and _NEGATIVE_NUMBER_LIST.match(argv[i + 1]):
+            out.append(f"{argv[i]}={argv[i + 1]}")
+            i += 2
+        else:
+            out.append(argv[i])
+            i += 1
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``geomono`` console script; returns the exit code."""
     from geomono.errors import GeomonoError
@@ -60,7 +81,7 @@ def main(argv: list[str] | None = None) -> int:
 
     keep_freed_memory()  # fewer page faults per frame (geomono.malloc)
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args = parser.parse_args(_join_negative_number_lists(sys.argv[1:] if argv is None else list(argv)))
     if not getattr(args, "func", None):
         parser.print_help()
         return 1

@@ -13,7 +13,7 @@ import sys
 
 def add_parser(subparsers) -> None:
     """Register ``geomono attitude``."""
-    from geomono.cli.common import add_intrinsics_args, nonnegative_int, positive_int
+    from geomono.cli.common import add_intrinsics_args, nonnegative_int, positive_int, remember_options
 
     p = subparsers.add_parser(
         "attitude",
@@ -32,15 +32,20 @@ def add_parser(subparsers) -> None:
     )
     add_intrinsics_args(p)
     g = p.add_argument_group("classical estimator")
-    g.add_argument(
+    classical = []  # its options: --method learned refuses them (changed_options)
+
+    def add(*names, **kwargs) -> None:
+        classical.append(g.add_argument(*names, **kwargs))
+
+    add(
         "--fast",
         action="store_true",
         help="fast path: FLD at half resolution + full-resolution refinement, 1024 previewed RANSAC hypotheses; "
         "~3x faster, slightly less accurate (--detector/--downscale/--hypotheses/--preview override it)",
     )
-    g.add_argument("--detector", choices=("lsd", "fld"), default=None, help="line segment detector")
-    g.add_argument("--downscale", type=float, default=None, help="detect segments at this scale (0 < s <= 1)")
-    g.add_argument(
+    add("--detector", choices=("lsd", "fld"), default=None, help="line segment detector")
+    add("--downscale", type=float, default=None, help="detect segments at this scale (0 < s <= 1)")
+    add(
         "--bands",
         type=positive_int,
         default=None,
@@ -48,15 +53,15 @@ def add_parser(subparsers) -> None:
         help="detect segments in N horizontal bands at once, one thread each (default 1: the whole image); "
         "2 takes LSD 21-35%% less time on two cores; the result depends on N, not on the number of cores",
     )
-    g.add_argument("--seed", type=nonnegative_int, default=0, help="RANSAC seed")
-    g.add_argument(
+    add("--seed", type=nonnegative_int, default=0, help="RANSAC seed")
+    add(
         "--hypotheses",
         type=positive_int,
         default=None,
         metavar="N",
         help="RANSAC hypotheses (default 512, 1024 with --fast); more make the result depend less on --seed",
     )
-    g.add_argument(
+    add(
         "--preview",
         type=int,
         default=None,
@@ -64,22 +69,12 @@ def add_parser(subparsers) -> None:
         help="rank each batch of hypotheses on the N longest segments first and score only its best eighth on all "
         "(0: off, the default; 64 with --fast)",
     )
-    g.add_argument("--roll-prior-deg", type=float, default=None, help="Gaussian prior on roll, degrees")
-    g.add_argument("--roll-prior-std-deg", type=float, default=1.0, help="its standard deviation, degrees")
-    g.add_argument("--pitch-prior-deg", type=float, default=None, help="Gaussian prior on pitch, degrees")
-    g.add_argument("--pitch-prior-std-deg", type=float, default=1.0, help="its standard deviation, degrees")
+    add("--roll-prior-deg", type=float, default=None, help="Gaussian prior on roll, degrees")
+    add("--roll-prior-std-deg", type=float, default=1.0, help="its standard deviation, degrees")
+    add("--pitch-prior-deg", type=float, default=None, help="Gaussian prior on pitch, degrees")
+    add("--pitch-prior-std-deg", type=float, default=1.0, help="its standard deviation, degrees")
+    remember_options(p, "classical", classical)
     p.set_defaults(func=run)
-
-
-def _classical_flags(args: argparse.Namespace) -> list[tuple[str, bool]]:
-    """The classical estimator's flags and whether each was given (their defaults are None, False, 0 or 1 deg)."""
-    none_default = ("detector", "downscale", "bands", "hypotheses", "preview", "roll_prior_deg", "pitch_prior_deg")
-    given = [("--fast", args.fast), ("--seed", args.seed != 0)]
-    given += [("--" + name.replace("_", "-"), getattr(args, name) is not None) for name in none_default]
-    given += [
-        (f"--{n.replace('_', '-')}", getattr(args, n) != 1.0) for n in ("roll_prior_std_deg", "pitch_prior_std_deg")
-    ]
-    return given
 
 
 def _config(args: argparse.Namespace):
@@ -125,6 +120,7 @@ def run(args: argparse.Namespace) -> int:
     """Run the command; returns the exit code."""
     from geomono.attitude import estimate_attitude
     from geomono.cli.common import (
+        changed_options,
         check_out_file,
         dumps_json,
         explicit_intrinsics,
@@ -137,7 +133,7 @@ def run(args: argparse.Namespace) -> int:
 
     frames = expand_inputs(args.inputs)
     if args.method == "learned":
-        given = [flag for flag, value in _classical_flags(args) if value]
+        given = changed_options(args, "classical")
         if given:
             raise InputError(f"{given[0]} is an option of the classical estimator; --method learned takes none")
         estimator = learned_estimator("--method learned").estimate

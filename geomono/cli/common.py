@@ -166,6 +166,26 @@ def positive_int(text: str) -> int:
 MAX_SIGMA_DEG = 20.0
 
 
+OPTION_GROUPS = "option_groups"  # the namespace attribute that remember_options fills
+
+
+def remember_options(parser: argparse.ArgumentParser, name: str, actions) -> None:
+    """Record ``actions`` (what ``add_argument`` returned) as the option group ``name`` of ``parser``'s namespace.
+
+    :func:`changed_options` then compares each with its own default, so no default is written twice. Kept as
+    plain ``(flag, dest, default)`` tuples: the namespace goes to worker processes, and actions do not pickle.
+    """
+    groups = dict(parser.get_default(OPTION_GROUPS) or {})
+    groups[name] = tuple((a.option_strings[-1], a.dest, a.default) for a in actions)
+    parser.set_defaults(**{OPTION_GROUPS: groups})
+
+
+def changed_options(args: argparse.Namespace, name: str) -> list[str]:
+    """The options of group ``name`` (:func:`remember_options`) whose values differ from their defaults."""
+    options = getattr(args, OPTION_GROUPS, {}).get(name, ())
+    return [flag for flag, dest, default in options if getattr(args, dest) != default]
+
+
 def check_sigma_deg(value: float) -> None:
     """Raise InputError unless ``--sigma-deg`` is finite and in ``[0, MAX_SIGMA_DEG]``."""
     if not (math.isfinite(value) and 0 <= value <= MAX_SIGMA_DEG):

@@ -292,7 +292,7 @@ def _sigterm(signum, frame):
 
 def run(args: argparse.Namespace) -> int:
     """Run the command."""
-    from geomono.cli.common import check_out_folder, check_positive
+    from geomono.cli.common import changed_options, check_out_folder, check_positive
 
     for name in ("start", "max_frames"):
         value = getattr(args, name)
@@ -301,12 +301,11 @@ def run(args: argparse.Namespace) -> int:
     check_positive("--stride", args.stride, allow_zero=False)
     check_positive("--workers", args.workers, allow_zero=False)
     # flags that would do nothing are refused, not ignored
-    if not args.detect and (args.flip_test or args.weights):
-        raise InputError(f"{'--flip-test' if args.flip_test else '--weights'} is an option of --detect")
+    given = changed_options(args, "detect")
+    if not args.detect and given:
+        raise InputError(f"{given[0]} is an option of --detect")
     if args.method == "learned":
-        classical = [("--fast", args.fast), ("--segments", args.segments != "lsd")]
-        classical += [("--downscale", args.downscale != 1.0), ("--bands", args.bands != 1)]
-        given = [flag for flag, on in classical if on]
+        given = changed_options(args, "classical")
         if given:
             raise InputError(f"{given[0]} is an option of the classical estimator; --method learned runs none")
     if args.fps is not None:
@@ -359,7 +358,7 @@ def run(args: argparse.Namespace) -> int:
 
 def add_parser(subparsers) -> None:
     """Register ``geomono run``."""
-    from geomono.cli.common import add_intrinsics_args, positive_int
+    from geomono.cli.common import add_intrinsics_args, positive_int, remember_options
 
     p = subparsers.add_parser(
         "run",
@@ -373,13 +372,16 @@ def add_parser(subparsers) -> None:
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")
     add_intrinsics_args(p)
     p.add_argument("--detect", action="store_true", help="3D detection on the rectified frames")
-    p.add_argument("--weights", metavar="FILE", help="detector weights (default: the shipped ones)")
-    p.add_argument(
-        "--flip-test",
-        action="store_true",
-        help="with --detect: average the detector over each frame and its mirror image (as 'geomono detect' does; "
-        "better depth, twice the detector's time)",
-    )
+    detect_only = [p.add_argument("--weights", metavar="FILE", help="detector weights (default: the shipped ones)")]
+    detect_only += [
+        p.add_argument(
+            "--flip-test",
+            action="store_true",
+            help="with --detect: average the detector over each frame and its mirror image (as 'geomono detect' "
+            "does; better depth, twice the detector's time)",
+        )
+    ]
+    remember_options(p, "detect", detect_only)
     p.add_argument("--resume", action="store_true", help="continue a run that was killed, from its frames.jsonl")
     p.add_argument(
         "--mount",
@@ -399,29 +401,34 @@ def add_parser(subparsers) -> None:
         metavar="PX",
         help=f"downscale the overlay to this width, at least {MIN_OVERLAY_WIDTH_PX} px (default: the frames' width)",
     )
-    p.add_argument("--segments", choices=("lsd", "fld"), default="lsd", help="line segment detector (default lsd)")
+    classical = [
+        p.add_argument("--segments", choices=("lsd", "fld"), default="lsd", help="line segment detector (default lsd)")
+    ]
     p.add_argument(
         "--method",
         choices=("classical", "learned", "fused"),
         default="classical",
         help="per-frame attitude: classical (default), the learned regressor, or both fused per frame",
     )
-    p.add_argument(
-        "--fast",
-        action="store_true",
-        help="the estimator's fast path (AttitudeConfig.fast(): FLD at half resolution, refined at full)",
-    )
-    p.add_argument(
-        "--downscale", type=float, default=1.0, help="detect segments on the frame resized by this factor (0..1]"
-    )
-    p.add_argument(
-        "--bands",
-        type=positive_int,
-        default=1,
-        metavar="N",
-        help="detect segments in N horizontal bands at once, one thread each (default 1); 2 takes LSD 21-35%% "
-        "less time on two cores",
-    )
+    classical += [
+        p.add_argument(
+            "--fast",
+            action="store_true",
+            help="the estimator's fast path (AttitudeConfig.fast(): FLD at half resolution, refined at full)",
+        ),
+        p.add_argument(
+            "--downscale", type=float, default=1.0, help="detect segments on the frame resized by this factor (0..1]"
+        ),
+        p.add_argument(
+            "--bands",
+            type=positive_int,
+            default=1,
+            metavar="N",
+            help="detect segments in N horizontal bands at once, one thread each (default 1); 2 takes LSD 21-35%% "
+            "less time on two cores",
+        ),
+    ]
+    remember_options(p, "classical", classical)
     p.add_argument(
         "--smooth-fast-std-deg",
         type=float,

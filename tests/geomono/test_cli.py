@@ -80,3 +80,70 @@ def test_out_paths_a_file_for_a_folder_and_the_reverse_are_one_line_errors(cli, 
         res = cli(*cmd, "--plots", tmp_path / "afile")
         assert res.returncode == 1 and "--plots must be a folder, and this is a file" in res.stderr
         assert len(res.stderr.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize(
+    ("base", "group", "changes"),
+    [
+        (
+            ("attitude", "x.png"),
+            "classical",
+            [
+                ("--fast",),
+                ("--detector", "fld"),
+                ("--downscale", "0.5"),
+                ("--bands", "2"),
+                ("--seed", "3"),
+                ("--hypotheses", "64"),
+                ("--preview", "16"),
+                ("--roll-prior-deg", "0"),
+                ("--roll-prior-std-deg", "2"),
+                ("--pitch-prior-deg", "1"),
+                ("--pitch-prior-std-deg", "2"),
+            ],
+        ),
+        (
+            ("run", "x.mp4", "--out", "o"),
+            "classical",
+            [("--segments", "fld"), ("--fast",), ("--downscale", "0.5"), ("--bands", "2")],
+        ),
+        (("run", "x.mp4", "--out", "o"), "detect", [("--weights", "w.pt"), ("--flip-test",)]),
+    ],
+    ids=lambda a: a if isinstance(a, str) else None,
+)
+def test_changed_options_names_each_option_of_a_group_given_off_its_default(base, group, changes):
+    # attitude --method learned and run refuse the options of a group that would do nothing; each
+    # option's own default (from its add_argument) decides whether it was given
+    from geomono.cli import build_parser
+    from geomono.cli.common import changed_options
+
+    parser = build_parser()
+    assert changed_options(parser.parse_args(list(base)), group) == []
+    for change in changes:
+        assert changed_options(parser.parse_args([*base, *change]), group) == [change[0]]
+    both = parser.parse_args([*base, *changes[0], *changes[-1]])
+    assert set(changed_options(both, group)) == {changes[0][0], changes[-1][0]}
+
+
+def test_negative_intrinsics_reach_their_own_check(tmp_path, capsys):
+    # argparse took "-700,700,60,50" for an option ("expected one argument"); now the intrinsics' own check
+    # names the bad value, and a negative principal point (a crop) is accepted
+    import cv2
+    import numpy as np
+
+    from geomono.cli import _join_negative_number_lists
+
+    assert _join_negative_number_lists(["attitude", "a.png", "--intrinsics", "-7,7,3,2", "--fast"]) == [
+        "attitude",
+        "a.png",
+        "--intrinsics=-7,7,3,2",
+        "--fast",
+    ]
+    assert _join_negative_number_lists(["--intrinsics", "--fast"]) == ["--intrinsics", "--fast"]
+    assert _join_negative_number_lists(["--fov-deg", "-5"]) == ["--fov-deg", "-5"]
+    image = tmp_path / "a.png"
+    cv2.imwrite(str(image), np.full((60, 80), 9, np.uint8))
+    assert main(["attitude", str(image), "--intrinsics", "-700,700,40,30"]) == 1
+    assert "focal lengths must be positive, got fx=-700.0" in capsys.readouterr().err
+    assert main(["attitude", str(image), "--intrinsics", "700,700,-40,30"]) == 0
+    assert '"valid": false' in capsys.readouterr().out
