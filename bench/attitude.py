@@ -45,6 +45,7 @@ from geomono.malloc import keep_freed_memory
 from geomono.metrics.attitude import (  # noqa: E402
     angle_diff_rad,
     horizon_auc,
+    horizon_auc_trapezoid,
     horizon_error,
     recovered_perturbation_error,
 )
@@ -154,6 +155,7 @@ def bench_yud(methods, root: Path):
             "n": len(v["err"]),
             "auc": horizon_auc(v["err"]),
             "auc_vertical_gt": horizon_auc(v["err_v"]),
+            "auc_trapezoid": horizon_auc_trapezoid(v["err"]),
             "median_pitch_err_deg": float(np.median(v["dp"])),
             "median_roll_err_deg": float(np.median(v["dr"])),
         }
@@ -447,12 +449,13 @@ def main(argv=None) -> int:
     print("\n(1) YUD training split (51 images)")
     print("    horizon AUC: GT horizon through the horizontal GT vanishing points (the literature's);")
     print("    AUC (vert. GT): GT horizon = vanishing line of the GT vertical, K^-T d_v")
+    print("    trapezoid: the horizon AUC integrated as the published evaluation code does (horizon_auc_trapezoid)")
     hdr = f"{'method':<20} {'horizon AUC %':>14} {'AUC (vert. GT) %':>17} {'med pitch err':>14} {'med roll err':>13}"
-    print(hdr)
+    print(hdr + f" {'trapezoid %':>12}")
     for name, r in yud_res.items():
         print(
             f"{name:<20} {100 * r['auc']:>14.2f} {100 * r['auc_vertical_gt']:>17.2f} "
-            f"{r['median_pitch_err_deg']:>14.3f} {r['median_roll_err_deg']:>13.3f}"
+            f"{r['median_pitch_err_deg']:>14.3f} {r['median_roll_err_deg']:>13.3f} {100 * r['auc_trapezoid']:>12.2f}"
         )
     n_warps = next(iter(kitti_res.values()))["n_warps"]
     print(f"\n(2) KITTI warps: {n_warps} = frames x {args.draws} draws, pitch, roll ~ N(0, {args.sigma_deg} deg)")

@@ -61,6 +61,45 @@ def horizon_auc(errors: np.ndarray, max_error: float = 0.25) -> float:
     return float(np.sum(max_error - inside) / (n * max_error))
 
 
+def horizon_auc_trapezoid(errors: np.ndarray, max_error: float = 0.25) -> float:
+    """The horizon AUC as the published YUD evaluations integrate it, for comparison with their numbers.
+
+    Kluger et al.'s evaluation code (``util/auc.py`` of fkluger/consac, CVPR 2020; the YUD horizon AUCs of their
+    GCPR 2017 paper and of later work are computed this way) joins the points ``(e_i, i / n)`` of the sorted
+    errors by straight lines, closes the curve at ``(max_error, F)`` and integrates it by the trapezoidal rule
+    from the smallest error, divided by ``max_error``. ``F`` is 1 when every error is below ``max_error``;
+    otherwise, for the two sorted errors ``e_a < max_error < e_b`` around it, their code takes
+    ``(e_a f_a + e_b f_b) / (e_a + e_b)`` (an infinite ``e_b`` gives its limit ``f_b``). The straight lines
+    credit each gap between two errors with half a step more than the cumulative distribution has there, so
+    this reads higher than :func:`horizon_auc`'s exact integral, by ``(e_max - e_min) / (2 n max_error)``
+    when every error is below ``max_error``.
+    """
+    err = np.sort(np.where(np.isfinite(errors), np.asarray(errors, dtype=np.float64).ravel(), np.inf))
+    n = len(err)
+    if n == 0:
+        return float("nan")
+    frac = np.arange(1, n + 1) / n
+    inside = err <= max_error
+    if not inside.any():
+        return 0.0
+    if err[-1] < max_error:
+        closing = 1.0
+    else:
+        b = int(np.argmax(err > max_error)) if (err > max_error).any() else n - 1
+        a = b - 1
+        if a < 0 or not err[a] < max_error < err[b]:
+            closing = 1.0  # no error on each side of max_error (their code keeps its initial 1)
+        elif math.isinf(err[b]):
+            closing = float(frac[b])
+        else:
+            closing = float((err[a] * frac[a] + err[b] * frac[b]) / (err[a] + err[b]))
+    x = np.append(err[inside], max_error)
+    y = np.append(frac[inside], closing)
+    order = np.argsort(x, kind="stable")
+    x, y = x[order], y[order]
+    return float(np.sum(np.diff(x) * (y[1:] + y[:-1]) / 2.0) / max_error)
+
+
 def perturbed_angles(
     pitch_rad: float, roll_rad: float, pert_pitch_rad: float, pert_roll_rad: float
 ) -> tuple[float, float]:

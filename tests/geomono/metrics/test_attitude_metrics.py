@@ -6,6 +6,7 @@ import pytest
 from geomono.metrics.attitude import (
     angle_diff_rad,
     horizon_auc,
+    horizon_auc_trapezoid,
     horizon_error,
     perturbed_angles,
     recovered_perturbation_error,
@@ -35,6 +36,20 @@ def test_auc_limits_and_value():
     assert horizon_auc([0.3, math.inf]) == 0.0
     # One perfect, one at 0.125: CDF 0.5 on [0, 0.125), 1 after: area (0.5*0.125 + 0.125) / 0.25 = 0.75.
     assert horizon_auc([0.0, 0.125]) == pytest.approx(0.75)
+
+
+def test_trapezoid_auc_as_the_published_evaluations_integrate_it():
+    assert horizon_auc_trapezoid([0.0, 0.0]) == pytest.approx(1.0)
+    # points (0, 0.5), (0.125, 1), closed at (0.25, 1): (0.125 * 0.75 + 0.125 * 1) / 0.25 = 0.875 (exact: 0.75)
+    assert horizon_auc_trapezoid([0.125, 0.0]) == pytest.approx(0.875)
+    # one error past the cutoff: closed at (0.1 * 0.5 + 0.3 * 1) / 0.4 = 0.875, area 0.15 * (0.5 + 0.875) / 2
+    assert horizon_auc_trapezoid([0.1, 0.3]) == pytest.approx(0.15 * 1.375 / 2 / 0.25)
+    assert horizon_auc_trapezoid([0.1, math.inf]) == pytest.approx(0.15 * 1.5 / 2 / 0.25)
+    assert horizon_auc_trapezoid([0.3, math.inf]) == 0.0
+    # below the cutoff it exceeds the exact integral by (e_max - e_min) / (2 n cutoff)
+    e = np.random.default_rng(0).uniform(0.0, 0.06, size=51)
+    gap = (e.max() - e.min()) / (2 * 51 * 0.25)
+    assert horizon_auc_trapezoid(e) - horizon_auc(e) == pytest.approx(gap)
 
 
 def test_recovered_perturbation_is_exact_for_composed_rotation():
