@@ -42,6 +42,12 @@ def kitti_object_root() -> Path:
 
 
 @pytest.fixture
+def kitti_tracking_root() -> Path:
+    """``kitti_tracking/training``: three frames of sequence 0001 with labels and calib."""
+    return require_data("kitti_tracking", "training")
+
+
+@pytest.fixture
 def yud_root() -> Path:
     """York Urban DB, training split."""
     return require_data("yud")

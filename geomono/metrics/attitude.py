@@ -100,6 +100,42 @@ def horizon_auc_trapezoid(errors: np.ndarray, max_error: float = 0.25) -> float:
     return float(np.sum(np.diff(x) * (y[1:] + y[:-1]) / 2.0) / max_error)
 
 
+def ground_plane_attitude(bottoms: np.ndarray) -> tuple[float, float, float, float, float]:
+    """The camera's pitch and roll to the plane through objects' bottom centres (e.g. KITTI labels' ``location``).
+
+    A least-squares plane ``y = a x + b z + c`` (cam frame, metres, y down) through the points; its normal
+    ``(-a, 1, -b)`` is the road normal ``n_cam = R_cam_level @ [0, 1, 0] = [-sin r cos p, cos r cos p, sin p]``
+    of ``CONVENTIONS.md``, so ``roll = atan(a)`` and ``pitch = asin(-b / |(-a, 1, -b)|)``. The standard
+    deviations follow from the fit's covariance (residual variance over ``N - 3`` degrees of freedom, to
+    first order in the angles). It is the attitude to the ground under the objects: on a cambered or
+    cross-sloped road it differs from the attitude to the scene's verticals by the road's slope.
+
+    Parameters
+    ----------
+    bottoms : (N, 3) float64, N >= 4, points on the ground in the cam frame, metres.
+
+    Returns
+    -------
+    ``(pitch_rad, roll_rad, pitch_std_rad, roll_std_rad, rms_m)``, ``rms_m`` the points' RMS distance from
+    the plane along y.
+    """
+    X = np.asarray(bottoms, dtype=np.float64).reshape(-1, 3)
+    if len(X) < 4:
+        raise ValueError(f"ground_plane_attitude: needs at least 4 points, got {len(X)}")
+    A = np.column_stack([X[:, 0], X[:, 2], np.ones(len(X))])
+    coef, *_ = np.linalg.lstsq(A, X[:, 1], rcond=None)
+    resid = X[:, 1] - A @ coef
+    var = float(resid @ resid) / (len(X) - 3)
+    cov = var * np.linalg.pinv(A.T @ A)
+    a, b = float(coef[0]), float(coef[1])
+    norm = math.sqrt(1.0 + a * a + b * b)
+    roll = math.atan(a)
+    pitch = math.asin(-b / norm)
+    roll_std = math.sqrt(max(cov[0, 0], 0.0)) / (1.0 + a * a)
+    pitch_std = math.sqrt(max(cov[1, 1], 0.0)) / norm
+    return pitch, roll, pitch_std, roll_std, float(np.sqrt(np.mean(resid * resid)))
+
+
 def perturbed_angles(
     pitch_rad: float, roll_rad: float, pert_pitch_rad: float, pert_roll_rad: float
 ) -> tuple[float, float]:

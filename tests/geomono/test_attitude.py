@@ -238,3 +238,24 @@ def test_tilt_from_vertical_reports_the_vertical_directions_own_tilt():
     pv, rv = fused.extra["tilt_vertical_rad"]
     # The vertical direction alone, from a rendered scene: within the round trip's 0.3 degree.
     assert abs(math.degrees(pv - p)) < 0.3 and abs(math.degrees(rv - r)) < 0.3
+
+
+@pytest.mark.parametrize("fast", [False, True], ids=["default", "fast"])
+def test_absolute_roll_on_a_rolled_real_frame_matches_the_labelled_vehicles(kitti_tracking_root, fast):
+    # KITTI tracking 0001 was driven with the camera rolled about 3 deg to the road: the plane through the
+    # labelled vehicles' bottom centres says so (bench/label_plane.py). A warp test cannot see an absolute
+    # error like this one; a level reading (the learned regressor's, trained on frames taken as level) fails.
+    from geomono.kitti import intrinsics_from_calib, read_labels
+    from geomono.metrics.attitude import ground_plane_attitude
+
+    intr = intrinsics_from_calib(kitti_tracking_root / "calib" / "0001.txt")
+    cfg = AttitudeConfig.fast() if fast else AttitudeConfig()
+    for frame in ("000010", "000015", "000020"):
+        labels = read_labels(kitti_tracking_root / "label_2_per_frame" / f"0001_{frame}.txt")
+        bottoms = np.array([o.location for o in labels if o.type in ("Car", "Van", "Truck")])
+        _, plane_roll, _, roll_std, _ = ground_plane_attitude(bottoms)
+        assert math.degrees(plane_roll) < -2.5 and math.degrees(roll_std) < 0.3
+        a = estimate_attitude(read_image(kitti_tracking_root / "image_02" / "0001" / f"{frame}.png"), intr, cfg)
+        assert a.valid
+        # measured 0.08-0.48 deg (default) and 0.18-0.58 (fast) off the plane
+        assert abs(math.degrees(a.roll_rad - plane_roll)) < 0.8

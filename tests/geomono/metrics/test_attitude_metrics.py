@@ -5,13 +5,14 @@ import pytest
 
 from geomono.metrics.attitude import (
     angle_diff_rad,
+    ground_plane_attitude,
     horizon_auc,
     horizon_auc_trapezoid,
     horizon_error,
     perturbed_angles,
     recovered_perturbation_error,
 )
-from geomono.rotation import horizon_from_angles
+from geomono.rotation import R_cam_level_from_angles, horizon_from_angles
 
 K = np.array([[700.0, 0, 320], [0, 700.0, 240], [0, 0, 1.0]])
 
@@ -65,3 +66,23 @@ def test_recovered_perturbation_is_exact_for_composed_rotation():
 def test_horizon_error_zero_for_same_attitude():
     line = horizon_from_angles(0.1, 0.05, K)
     assert horizon_error(-line * 3, line, 640, 480) == pytest.approx(0.0, abs=1e-12)
+
+
+@pytest.mark.parametrize("pitch_deg, roll_deg", [(0.0, 0.0), (1.5, -3.0), (-4.0, 2.0), (10.0, 8.0)])
+def test_ground_plane_attitude_recovers_the_camera_attitude(pitch_deg, roll_deg):
+    # points on the road plane (y = 1.65 m in the level frame), seen by a camera with R_cam_level
+    rng = np.random.default_rng(4)
+    level = np.column_stack([rng.uniform(-10, 10, 12), np.full(12, 1.65), rng.uniform(5, 50, 12)])
+    p, r = math.radians(pitch_deg), math.radians(roll_deg)
+    cam = level @ R_cam_level_from_angles(p, r).T
+    pe, re, ps, rs, rms = ground_plane_attitude(cam)
+    assert pe == pytest.approx(p, abs=1e-12) and re == pytest.approx(r, abs=1e-12)
+    assert ps < 1e-9 and rs < 1e-9 and rms < 1e-9
+    # 5 cm of label noise: the stds describe the scatter of the estimates over noise draws
+    draws = [ground_plane_attitude(cam + rng.normal(0, 0.05, cam.shape)) for _ in range(300)]
+    est = np.array([d[:2] for d in draws])
+    std = np.array([d[2:4] for d in draws])
+    assert np.allclose(est.mean(axis=0), [p, r], atol=0.002)
+    assert np.all(np.abs(np.median(std, axis=0) / est.std(axis=0) - 1.0) < 0.35)
+    with pytest.raises(ValueError):
+        ground_plane_attitude(cam[:3])
