@@ -49,7 +49,7 @@ def draw_overlay(
     Parameters
     ----------
     image_bgr : (H, W, 3) uint8 BGR, the frame the record was measured on (after undistortion).
-    record : a ``frames.jsonl`` record: ``horizon`` (raw line, px), ``vp_forward`` (px),
+    record : a ``frames.jsonl`` record: ``horizon_raw`` (single-frame line, px), ``vp_forward_raw`` (px),
         ``pitch_raw_deg``/``roll_raw_deg``, smoothed ``pitch_deg``/``roll_deg``, ``index``, ``t_s``,
         ``kalman_status``.
     intr : intrinsics of ``image_bgr``.
@@ -63,7 +63,8 @@ def draw_overlay(
     out = image_bgr.copy()
     h, w = out.shape[:2]
     thick = max(1, round(min(w / 640, h / 360)))  # text and lines scale with the smaller side
-    raw_line = record.get("horizon")
+    # the single-frame horizon (records written before it was called horizon_raw: from the raw angles)
+    raw_line = record.get("horizon_raw")
     if raw_line is None and record.get("pitch_raw_deg") is not None and record.get("roll_raw_deg") is not None:
         raw_line = horizon_from_angles(
             math.radians(record["pitch_raw_deg"]), math.radians(record["roll_raw_deg"]), intr.K
@@ -77,7 +78,7 @@ def draw_overlay(
         ends = _line_endpoints(line, w, h)
         if ends:
             cv2.line(out, *ends, SMOOTH_COLOUR, 2 * thick, cv2.LINE_AA)
-    vp = record.get("vp_forward")
+    vp = record.get("vp_forward_raw", record.get("vp_forward"))  # the single frame's, beside its horizon
     if vp is not None and all(math.isfinite(x) for x in vp) and -w < vp[0] < 2 * w and -h < vp[1] < 2 * h:
         centre = (int(round(vp[0])), int(round(vp[1])))
         cv2.circle(out, centre, 6 * thick, VP_COLOUR, thick, cv2.LINE_AA)

@@ -20,11 +20,12 @@ from typing import Protocol
 import numpy as np
 
 from geomono.attitude import Attitude
-from geomono.boxes import rotate_object
+from geomono.boxes import box_through_homography, rotate_object
 from geomono.camera import Intrinsics
 from geomono.conventions import KITTI_CAM_HEIGHT_M
 from geomono.kitti import KittiObject
 from geomono.rectify import DETECTOR_BORDER, rectify_image
+from geomono.rotation import H_cam_level
 
 
 class Detector(Protocol):
@@ -57,7 +58,8 @@ class FrameResult:
     objects_level : list of KittiObject
         Detections in the level frame (KITTI boxes of the level camera).
     objects_cam : list of KittiObject
-        The same boxes in the input image's camera frame.
+        The same boxes in the input image's camera frame, less those whose 2D box maps wholly outside the
+        input image (a detection in the rectified image's filled border: the camera did not see it there).
     border_fraction : float
         Fraction of the rectified image without a source pixel.
     time_ms : dict
@@ -114,7 +116,18 @@ def detect_frame(
     t0 = time.perf_counter()
     objects_level = list(detector(image_in, intr))
     times["detect_ms"] = (time.perf_counter() - t0) * 1e3
-    objects_cam = [rotate_object(o, R, intr, t_cam_m) for o in objects_level] if rectified else objects_level
+    objects_cam = objects_level
+    if rectified:
+        # A box in the filled border maps outside the camera's image: dropped, as `geomono perturb` drops a
+        # label whose box leaves the image (rotate_object would keep its old 2D box there).
+        H = H_cam_level(intr.K, R)
+
+        def seen(o: KittiObject) -> bool:
+            left, top, right, bottom = o.bbox
+            no_box = not (right > left and bottom > top)  # a detector that gives no 2D box: nothing to test
+            return o.type == "DontCare" or no_box or box_through_homography(o.bbox, H, w, h)[0] is not None
+
+        objects_cam = [rotate_object(o, R, intr, t_cam_m) for o in objects_level if seen(o)]
     return FrameResult(attitude, R, rectified, objects_level, objects_cam, border_fraction, times)
 
 

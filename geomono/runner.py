@@ -5,7 +5,8 @@ functions. Outputs in the run folder (``CONTRACTS.md``):
 
 - ``frames.jsonl``: one record a frame, written and flushed as soon as the frame is done: the
   ``geomono attitude`` record with ``index`` and ``t_s``; ``pitch_deg``/``roll_deg`` are the smoothed
-  angles, ``pitch_raw_deg``/``roll_raw_deg`` the single-frame ones;
+  angles, ``pitch_raw_deg``/``roll_raw_deg`` the single-frame ones, and ``horizon``/``vp_forward`` those of the
+  smoothed angles (``horizon_raw``/``vp_forward_raw`` the single frame's);
 - ``overlay.mp4`` (fragmented mp4: playable up to its last second even after a crash);
 - ``summary.json``, ``attitude.png`` (pitch and roll over time), ``run.json`` (what the run was asked);
 - with a detector, ``labels/NNNNNN.txt`` (KITTI boxes in the frame's camera frame).
@@ -153,11 +154,44 @@ def smoothed_fields(smoothed) -> dict:
 
 
 def raw_record(attitude, index: int, t_s: float, name: str, path: str) -> dict:
-    """The record of a frame before smoothing: ``index``, ``t_s``, the attitude record with raw angles renamed."""
+    """The record of a frame before smoothing: ``index``, ``t_s``, the attitude record with raw fields renamed.
+
+    ``pitch_deg``, ``roll_deg``, ``horizon`` and ``vp_forward`` become ``pitch_raw_deg``, ``roll_raw_deg``,
+    ``horizon_raw`` and ``vp_forward_raw``; :func:`smoothed_fields` and :func:`reported_geometry` then give the
+    record its reported (smoothed) angles and the horizon and vanishing point of those.
+    """
     rec = attitude.to_record(name, path)
-    rec["pitch_raw_deg"] = rec.pop("pitch_deg")
-    rec["roll_raw_deg"] = rec.pop("roll_deg")
+    for field_name, raw in (
+        ("pitch_deg", "pitch_raw_deg"),
+        ("roll_deg", "roll_raw_deg"),
+        ("horizon", "horizon_raw"),
+        ("vp_forward", "vp_forward_raw"),
+    ):
+        rec[raw] = rec.pop(field_name)
     return {"index": index, "t_s": t_s, **rec}
+
+
+def reported_geometry(record: dict, K: np.ndarray) -> dict:
+    """``horizon`` and ``vp_forward`` of a record's reported (smoothed) ``pitch_deg``/``roll_deg`` (and ``yaw_deg``).
+
+    As in every ``geomono attitude`` record, the two follow the reported angles (CONVENTIONS.md: the horizon
+    ``K^-T R_cam_level e_y``, the forward vanishing point ``K R_cam_level Ry(yaw) e_z``); None where the filter
+    has no estimate yet, or (``vp_forward``) where the frame gave no yaw.
+    """
+    from geomono.rotation import horizon_from_angles, vp_forward_from_angles
+
+    pitch, roll, yaw = (record.get(k) for k in ("pitch_deg", "roll_deg", "yaw_deg"))
+    if pitch is None or roll is None:
+        return {"horizon": None, "vp_forward": None}
+
+    def finite(x) -> list[float] | None:  # as the attitude record writes them: no NaN or inf in the JSON
+        arr = np.asarray(x, dtype=np.float64)
+        return [float(v) for v in arr] if np.all(np.isfinite(arr)) else None
+
+    p, r = math.radians(pitch), math.radians(roll)
+    with np.errstate(divide="ignore", invalid="ignore"):  # a forward direction at infinity: None
+        vp = None if yaw is None else finite(vp_forward_from_angles(p, r, math.radians(yaw), K))
+    return {"horizon": finite(horizon_from_angles(p, r, K)), "vp_forward": vp}
 
 
 def read_records(path: Path, repair: bool = False) -> list[dict]:
@@ -455,6 +489,7 @@ def run_video(
                 rec = raw_record(attitude, frame.index, frame.t_s, frame.name, str(input_path))
                 smoothed = smoother.step(rec["t_s"], measurement_from_record(rec))
                 rec.update(smoothed_fields(smoothed))
+                rec.update(reported_geometry(rec, frame_camera.intr.K))
                 if options.mount is not None:
                     rec.update(deviation_fields(rec, options.mount))
                 objects = None

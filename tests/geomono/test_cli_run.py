@@ -69,6 +69,8 @@ def test_run_end_to_end_on_the_dashcam_clip_with_assumed_fov(cli, dashcam_root, 
             "roll_std_deg",
             "horizon",
             "vp_forward",
+            "horizon_raw",
+            "vp_forward_raw",
             "time_ms",
             "kalman_status",
         ):
@@ -447,15 +449,20 @@ def test_run_with_learned_and_fused_attitude(cli, synth_drive, tmp_path, method)
     assert json.loads((out / "run.json").read_text())["estimator"]["method"] == method
     records = [json.loads(line) for line in (out / "frames.jsonl").read_text().splitlines()]
     assert len(records) == 12 and all(rec["pitch_raw_deg"] is not None for rec in records)
-    # every method's record has the horizon and vanishing point of its raw angles (fused ones had none)
+    # every method's record has the horizon and vanishing point of its raw angles (fused ones had none) as
+    # horizon_raw / vp_forward_raw, and horizon / vp_forward of its reported, smoothed angles (QA, session 13:
+    # they were the raw angles', up to 23 px off the reported ones)
     from geomono.kitti import intrinsics_from_calib
-    from geomono.rotation import horizon_from_angles
+    from geomono.rotation import horizon_from_angles, vp_forward_from_angles
 
     K = intrinsics_from_calib(calib, 1242, 375).K
     for rec in records:
-        assert rec["yaw_deg"] is not None and rec["vp_forward"] is not None
+        assert rec["yaw_deg"] is not None and rec["vp_forward_raw"] is not None
         h = horizon_from_angles(math.radians(rec["pitch_raw_deg"]), math.radians(rec["roll_raw_deg"]), K)
-        np.testing.assert_allclose(rec["horizon"], h, atol=1e-6)
+        np.testing.assert_allclose(rec["horizon_raw"], h, atol=1e-6)
+        p, r, y = (math.radians(rec[k]) for k in ("pitch_deg", "roll_deg", "yaw_deg"))
+        np.testing.assert_allclose(rec["horizon"], horizon_from_angles(p, r, K), atol=1e-6)
+        np.testing.assert_allclose(rec["vp_forward"], vp_forward_from_angles(p, r, y, K), atol=1e-6)
 
 
 def test_overlay_width_under_16_px_is_a_one_line_error(cli, dashcam_root, tmp_path):

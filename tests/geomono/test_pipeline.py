@@ -100,6 +100,26 @@ def test_rotate_back_matches_label_transform():
         assert a.bbox == pytest.approx(b.bbox, abs=1e-9) and a.location == pytest.approx(b.location, abs=1e-12)
 
 
+def test_a_detection_in_the_filled_border_is_not_in_the_camera_frame():
+    # QA (session 13): at a large tilt the rectified image's top rows are filled border; a detection there
+    # mapped above the camera's image, and its level-frame 2D box was kept where no object is.
+    top = KittiObject("Car", 0.0, 0, 0.0, (600.0, 2.0, 640.0, 20.0), (1.5, 1.7, 4.2), (0.0, -3.0, 60.0), 0.0, 0.8)
+    below = car(1.0, 20.0)
+    blank = np.zeros((375, 1242, 3), np.uint8)
+    res = detect_frame(
+        blank,
+        INTR,
+        lambda image, intr: [top, below],
+        Attitude(pitch_rad=12 * math.pi / 180, roll_rad=-8 * math.pi / 180, valid=True),
+    )
+    assert res.objects_level == [top, below]
+    assert res.objects_cam == [rotate_object(below, res.R_cam_level, INTR)]
+    # a detector without 2D boxes (all zero) keeps its detections
+    boxless = top.with_(bbox=(0.0, 0.0, 0.0, 0.0))
+    res = detect_frame(blank, INTR, lambda image, intr: [boxless], res.attitude)
+    assert len(res.objects_cam) == 1
+
+
 def test_ground_frame_helpers():
     obj = car(1.0, 25.0)
     assert level_to_ground(obj).location[1] == pytest.approx(0.0)
