@@ -91,14 +91,18 @@ def main(argv=None) -> int:
         bottoms = [o.location for o in read_labels(label_path) if o.type in VEHICLES]
         if len(bottoms) < args.min_objects:
             continue
-        p, r, ps, rs, rms = ground_plane_attitude(np.array(bottoms))
+        try:
+            g = ground_plane_attitude(np.array(bottoms))
+        except ValueError:  # the vehicles stand in one line: the plane is not fixed
+            continue
         img = read_image(image_path)
         intr = intrinsics_from_calib(calib_path, img.shape[1], img.shape[0])
         est = {}
         for m in methods:
             ep, er, _, _ = m(img, intr)
             est[m.name] = None if ep is None else (ep, er)
-        rows.append({"frame": name, "n": len(bottoms), "plane": (p, r, ps, rs, rms), "estimates": est})
+        plane = (g.pitch_rad, g.roll_rad, g.pitch_std_rad, g.roll_std_rad, g.rms_m)
+        rows.append({"frame": name, "n": len(bottoms), "plane": plane, "estimates": est})
     if not rows:
         print(f"no frame with {args.min_objects} or more labelled vehicles under {args.data}", file=sys.stderr)
         return 1
@@ -123,9 +127,10 @@ def main(argv=None) -> int:
             for row in rows
             if (e := row["estimates"][m.name]) is not None
         ]
+        n_estimated = len(d)
         d = np.array(d) if d else np.full((1, 2), np.nan)
         summary[m.name] = {
-            "frames": len(d),
+            "frames": n_estimated,
             "pitch_median_deg": float(np.median(d[:, 0])),
             "roll_median_deg": float(np.median(d[:, 1])),
             "roll_max_deg": float(np.max(d[:, 1])),

@@ -56,10 +56,10 @@ class FrameResult:
     rectified : bool
         True when the image was warped.
     objects_level : list of KittiObject
-        Detections in the level frame (KITTI boxes of the level camera).
+        Detections in the level frame (KITTI boxes of the level camera), less those whose 2D box lies wholly in
+        the rectified image's filled border (it maps outside the input image: the camera saw nothing there).
     objects_cam : list of KittiObject
-        The same boxes in the input image's camera frame, less those whose 2D box maps wholly outside the
-        input image (a detection in the rectified image's filled border: the camera did not see it there).
+        The same boxes in the input image's camera frame.
     border_fraction : float
         Fraction of the rectified image without a source pixel.
     time_ms : dict
@@ -118,16 +118,25 @@ def detect_frame(
     times["detect_ms"] = (time.perf_counter() - t0) * 1e3
     objects_cam = objects_level
     if rectified:
-        # A box in the filled border maps outside the camera's image: dropped, as `geomono perturb` drops a
-        # label whose box leaves the image (rotate_object would keep its old 2D box there).
+        # Each detector 2D box goes where its pixels came from, K R K^-1 (as `geomono perturb` moves a label's);
+        # a box wholly in the rectified image's filled border maps outside the camera's image: the camera did
+        # not see an object there, and it is dropped from both frames (as perturb drops a label that leaves).
         H = H_cam_level(intr.K, R)
-
-        def seen(o: KittiObject) -> bool:
+        kept_level, objects_cam = [], []
+        for o in objects_level:
+            if o.type == "DontCare":
+                kept_level.append(o)
+                objects_cam.append(o)
+                continue
             left, top, right, bottom = o.bbox
-            no_box = not (right > left and bottom > top)  # a detector that gives no 2D box: nothing to test
-            return o.type == "DontCare" or no_box or box_through_homography(o.bbox, H, w, h)[0] is not None
-
-        objects_cam = [rotate_object(o, R, intr, t_cam_m) for o in objects_level if seen(o)]
+            has_box = right > left and bottom > top  # a detector may give no 2D box: nothing to map or test
+            box = box_through_homography(o.bbox, H, w, h)[0] if has_box else None
+            if has_box and box is None:
+                continue
+            kept_level.append(o)
+            moved = rotate_object(o, R, t_m=t_cam_m)  # the 3D fields (rotate_object(o, R, intr) maps the box too)
+            objects_cam.append(moved if box is None else moved.with_(bbox=box))
+        objects_level = kept_level
     return FrameResult(attitude, R, rectified, objects_level, objects_cam, border_fraction, times)
 
 

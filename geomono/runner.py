@@ -408,6 +408,12 @@ def run_video(
         stored_run = _read_stored_run(out_dir) if stored else None
         if stored_run is not None:
             _check_resume(out_dir, stored_run, run_info, [k for k in RESUME_KEYS if k != "camera"])
+        if stored and "horizon_raw" not in stored[0]:
+            # before horizon_raw, `horizon` and `vp_forward` were the single frame's; appending would mix meanings
+            raise InputError(
+                f"{out_dir}: cannot resume: its frames.jsonl was written by an older geomono (horizon and vp_forward "
+                "of the single-frame angles, no horizon_raw); run again without --resume"
+            )
     else:
         stored = []
         frames_path.unlink(missing_ok=True)

@@ -55,17 +55,25 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 # Options whose value is a comma-separated list of numbers. argparse takes "-700,700,300,200" for an option
-# (only single negative numbers look like values to it), so such a value is joined to its flag first.
+# (only single negative numbers look like values to it), so such a value is joined to its flag first. argparse
+# also accepts a flag's unambiguous prefix; no other flag of a command starts with "--intr".
 _NUMBER_LIST_OPTIONS = ("--intrinsics",)
+_MIN_PREFIX = len("--intr")
 _NEGATIVE_NUMBER_LIST = re.compile(r"^-[0-9.][0-9.eE+-]*(,[^,]*)+$")
 
 
 def _join_negative_number_lists(argv: list[str]) -> list[str]:
-    """``[..., "--intrinsics", "-7,7,3,2", ...]`` -> ``[..., "--intrinsics=-7,7,3,2", ...]``."""
+    """``[..., "--intrinsics", "-7,7,3,2", ...]`` -> ``[..., "--intrinsics=-7,7,3,2", ...]``; nothing after ``--``."""
+
+    def is_list_option(arg: str) -> bool:
+        return len(arg) >= _MIN_PREFIX and any(name.startswith(arg) for name in _NUMBER_LIST_OPTIONS)
+
     out: list[str] = []
     i = 0
     while i < len(argv):
-        if argv[i] in _NUMBER_LIST_OPTIONS and i + 1 < len(argv) and _NEGATIVE_NUMBER_LIST.match(argv[i + 1]):
+        if argv[i] == "--":  # the rest are positional arguments
+            return out + argv[i:]
+        if is_list_option(argv[i]) and i + 1 < len(argv) and _NEGATIVE_NUMBER_LIST.match(argv[i + 1]):
             out.append(f"{argv[i]}={argv[i + 1]}")
             i += 2
         else:

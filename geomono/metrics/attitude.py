@@ -10,6 +10,7 @@ the area under the cumulative error curve for errors in ``[0, 0.25]``, divided b
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -64,8 +65,8 @@ def horizon_auc(errors: np.ndarray, max_error: float = 0.25) -> float:
 def horizon_auc_trapezoid(errors: np.ndarray, max_error: float = 0.25) -> float:
     """The horizon AUC as the published YUD evaluations integrate it, for comparison with their numbers.
 
-    Kluger et al.'s evaluation code (``util/auc.py`` of fkluger/consac, CVPR 2020; the YUD horizon AUCs of their
-    GCPR 2017 paper and of later work are computed this way) joins the points ``(e_i, i / n)`` of the sorted
+    Kluger et al.'s evaluation code (``util/auc.py`` of fkluger/consac, the code of their CVPR 2020 paper, whose
+    YUD horizon AUCs it computes) joins the points ``(e_i, i / n)`` of the sorted
     errors by straight lines, closes the curve at ``(max_error, F)`` and integrates it by the trapezoidal rule
     from the smallest error, divided by ``max_error``. ``F`` is 1 when every error is below ``max_error``;
     otherwise, for the two sorted errors ``e_a < max_error < e_b`` around it, their code takes
@@ -74,7 +75,8 @@ def horizon_auc_trapezoid(errors: np.ndarray, max_error: float = 0.25) -> float:
     this reads higher than :func:`horizon_auc`'s exact integral, by ``(e_max - e_min) / (2 n max_error)``
     when every error is below ``max_error``.
     """
-    err = np.sort(np.where(np.isfinite(errors), np.asarray(errors, dtype=np.float64).ravel(), np.inf))
+    raw = np.asarray(errors, dtype=np.float64).ravel()
+    err = np.sort(np.where(np.isfinite(raw), raw, np.inf))
     n = len(err)
     if n == 0:
         return float("nan")
@@ -100,40 +102,68 @@ def horizon_auc_trapezoid(errors: np.ndarray, max_error: float = 0.25) -> float:
     return float(np.sum(np.diff(x) * (y[1:] + y[:-1]) / 2.0) / max_error)
 
 
-def ground_plane_attitude(bottoms: np.ndarray) -> tuple[float, float, float, float, float]:
+@dataclass(frozen=True)
+class GroundPlaneAttitude:
+    """The camera's attitude to a ground plane fitted to points (:func:`ground_plane_attitude`).
+
+    Attributes
+    ----------
+    pitch_rad, roll_rad : float
+        ``CONVENTIONS.md``'s angles of the plane's normal.
+    pitch_std_rad, roll_std_rad : float
+        Their standard deviations from the fit (first order).
+    rms_m : float
+        The points' RMS distance from the plane along y, metres.
+    """
+
+    pitch_rad: float
+    roll_rad: float
+    pitch_std_rad: float
+    roll_std_rad: float
+    rms_m: float
+
+
+def ground_plane_attitude(bottoms_cam_m: np.ndarray) -> GroundPlaneAttitude:
     """The camera's pitch and roll to the plane through objects' bottom centres (e.g. KITTI labels' ``location``).
 
     A least-squares plane ``y = a x + b z + c`` (cam frame, metres, y down) through the points; its normal
     ``(-a, 1, -b)`` is the road normal ``n_cam = R_cam_level @ [0, 1, 0] = [-sin r cos p, cos r cos p, sin p]``
     of ``CONVENTIONS.md``, so ``roll = atan(a)`` and ``pitch = asin(-b / |(-a, 1, -b)|)``. The standard
     deviations follow from the fit's covariance (residual variance over ``N - 3`` degrees of freedom, to
-    first order in the angles). It is the attitude to the ground under the objects: on a cambered or
-    cross-sloped road it differs from the attitude to the scene's verticals by the road's slope.
+    first order in ``a`` and ``b`` alone). It is the attitude to the ground under the objects: on a cambered
+    or cross-sloped road it differs from the attitude to the scene's verticals by the road's slope.
 
     Parameters
     ----------
-    bottoms : (N, 3) float64, N >= 4, points on the ground in the cam frame, metres.
+    bottoms_cam_m : (N, 3) float64, N >= 4, points on the ground in the cam frame, metres.
 
-    Returns
-    -------
-    ``(pitch_rad, roll_rad, pitch_std_rad, roll_std_rad, rms_m)``, ``rms_m`` the points' RMS distance from
-    the plane along y.
+    Raises
+    ------
+    ValueError
+        Fewer than 4 points, or points on one line of the ground (x, z): a row of cars along a straight
+        kerb does not fix the plane's tilt about that line.
     """
-    X = np.asarray(bottoms, dtype=np.float64).reshape(-1, 3)
+    X = np.asarray(bottoms_cam_m, dtype=np.float64).reshape(-1, 3)
     if len(X) < 4:
         raise ValueError(f"ground_plane_attitude: needs at least 4 points, got {len(X)}")
+    xz = X[:, [0, 2]] - X[:, [0, 2]].mean(axis=0)
+    sv = np.linalg.svd(xz, compute_uv=False)
+    if sv[1] <= 1e-3 * max(sv[0], 1e-12):  # spread across the line under 1/1000 of the spread along it
+        raise ValueError("ground_plane_attitude: the points lie on one line in x and z; the plane is not fixed")
     A = np.column_stack([X[:, 0], X[:, 2], np.ones(len(X))])
     coef, *_ = np.linalg.lstsq(A, X[:, 1], rcond=None)
     resid = X[:, 1] - A @ coef
     var = float(resid @ resid) / (len(X) - 3)
-    cov = var * np.linalg.pinv(A.T @ A)
+    cov = var * np.linalg.inv(A.T @ A)
     a, b = float(coef[0]), float(coef[1])
     norm = math.sqrt(1.0 + a * a + b * b)
-    roll = math.atan(a)
-    pitch = math.asin(-b / norm)
-    roll_std = math.sqrt(max(cov[0, 0], 0.0)) / (1.0 + a * a)
-    pitch_std = math.sqrt(max(cov[1, 1], 0.0)) / norm
-    return pitch, roll, pitch_std, roll_std, float(np.sqrt(np.mean(resid * resid)))
+    return GroundPlaneAttitude(
+        pitch_rad=math.asin(-b / norm),
+        roll_rad=math.atan(a),
+        pitch_std_rad=math.sqrt(max(cov[1, 1], 0.0)) / norm,
+        roll_std_rad=math.sqrt(max(cov[0, 0], 0.0)) / (1.0 + a * a),
+        rms_m=float(np.sqrt(np.mean(resid * resid))),
+    )
 
 
 def perturbed_angles(

@@ -253,8 +253,9 @@ def test_absolute_roll_on_a_rolled_real_frame_matches_the_labelled_vehicles(kitt
     for frame in ("000010", "000015", "000020"):
         labels = read_labels(kitti_tracking_root / "label_2_per_frame" / f"0001_{frame}.txt")
         bottoms = np.array([o.location for o in labels if o.type in ("Car", "Van", "Truck")])
-        _, plane_roll, _, roll_std, _ = ground_plane_attitude(bottoms)
-        assert math.degrees(plane_roll) < -2.5 and math.degrees(roll_std) < 0.3
+        plane = ground_plane_attitude(bottoms)
+        plane_roll = plane.roll_rad
+        assert math.degrees(plane_roll) < -2.5 and math.degrees(plane.roll_std_rad) < 0.3
         a = estimate_attitude(read_image(kitti_tracking_root / "image_02" / "0001" / f"{frame}.png"), intr, cfg)
         assert a.valid
         # measured 0.08-0.48 deg (default) and 0.18-0.58 (fast) off the plane

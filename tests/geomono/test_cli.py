@@ -141,6 +141,13 @@ def test_negative_intrinsics_reach_their_own_check(tmp_path, capsys):
     ]
     assert _join_negative_number_lists(["--intrinsics", "--fast"]) == ["--intrinsics", "--fast"]
     assert _join_negative_number_lists(["--fov-deg", "-5"]) == ["--fov-deg", "-5"]
+    assert _join_negative_number_lists(["--intrin", "-7,7,3,2"]) == ["--intrin=-7,7,3,2"]  # argparse's prefixes
+    assert _join_negative_number_lists(["a", "--", "--intrinsics", "-7,7,3,2"]) == [
+        "a",
+        "--",
+        "--intrinsics",
+        "-7,7,3,2",
+    ]
     image = tmp_path / "a.png"
     cv2.imwrite(str(image), np.full((60, 80), 9, np.uint8))
     assert main(["attitude", str(image), "--intrinsics", "-700,700,40,30"]) == 1

@@ -561,6 +561,24 @@ def test_resume_refuses_other_detector_weights_other_intrinsics_and_an_older_run
     assert len(read_records(tmp_path / "frames.jsonl")) == 2
 
 
+def test_resume_refuses_records_whose_horizon_is_the_single_frames(dashcam_root, tmp_path):
+    # Before horizon_raw, a record's horizon and vp_forward were those of its raw angles; appending records
+    # whose horizon follows the smoothed angles would mix the two meanings in one frames.jsonl.
+    clip = dashcam_root.joinpath(*CLIP)
+    opts = RunOptions(max_frames=4, progress=False, plot=False)
+    run_video(clip, tmp_path, CameraSpec(fov_deg=60.0), opts, estimator=fake_estimator)
+    older = []
+    for line in (tmp_path / "frames.jsonl").read_text().splitlines()[:2]:
+        rec = json.loads(line)
+        rec["horizon"], rec["vp_forward"] = rec.pop("horizon_raw"), rec.pop("vp_forward_raw")
+        older.append(json.dumps(rec) + "\n")
+    (tmp_path / "frames.jsonl").write_text("".join(older))
+    resume = RunOptions(max_frames=4, progress=False, plot=False, resume=True)
+    with pytest.raises(InputError, match="frames.jsonl was written by an older geomono.*without --resume"):
+        run_video(clip, tmp_path, CameraSpec(fov_deg=60.0), resume, estimator=fake_estimator)
+    assert (tmp_path / "frames.jsonl").read_text() == "".join(older)
+
+
 def test_resume_redraws_the_stored_frames_with_their_boxes(dashcam_root, tmp_path, monkeypatch):
     # the overlay of a resumed --detect run had lost the boxes of every frame before the stop
     from geomono import runner

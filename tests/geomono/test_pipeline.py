@@ -112,7 +112,7 @@ def test_a_detection_in_the_filled_border_is_not_in_the_camera_frame():
         lambda image, intr: [top, below],
         Attitude(pitch_rad=12 * math.pi / 180, roll_rad=-8 * math.pi / 180, valid=True),
     )
-    assert res.objects_level == [top, below]
+    assert res.objects_level == [below]  # dropped from both frames: the camera saw nothing there
     assert res.objects_cam == [rotate_object(below, res.R_cam_level, INTR)]
     # a detector without 2D boxes (all zero) keeps its detections
     boxless = top.with_(bbox=(0.0, 0.0, 0.0, 0.0))

@@ -75,14 +75,18 @@ def test_ground_plane_attitude_recovers_the_camera_attitude(pitch_deg, roll_deg)
     level = np.column_stack([rng.uniform(-10, 10, 12), np.full(12, 1.65), rng.uniform(5, 50, 12)])
     p, r = math.radians(pitch_deg), math.radians(roll_deg)
     cam = level @ R_cam_level_from_angles(p, r).T
-    pe, re, ps, rs, rms = ground_plane_attitude(cam)
-    assert pe == pytest.approx(p, abs=1e-12) and re == pytest.approx(r, abs=1e-12)
-    assert ps < 1e-9 and rs < 1e-9 and rms < 1e-9
+    g = ground_plane_attitude(cam)
+    assert g.pitch_rad == pytest.approx(p, abs=1e-12) and g.roll_rad == pytest.approx(r, abs=1e-12)
+    assert g.pitch_std_rad < 1e-9 and g.roll_std_rad < 1e-9 and g.rms_m < 1e-9
     # 5 cm of label noise: the stds describe the scatter of the estimates over noise draws
     draws = [ground_plane_attitude(cam + rng.normal(0, 0.05, cam.shape)) for _ in range(300)]
-    est = np.array([d[:2] for d in draws])
-    std = np.array([d[2:4] for d in draws])
+    est = np.array([(d.pitch_rad, d.roll_rad) for d in draws])
+    std = np.array([(d.pitch_std_rad, d.roll_std_rad) for d in draws])
     assert np.allclose(est.mean(axis=0), [p, r], atol=0.002)
     assert np.all(np.abs(np.median(std, axis=0) / est.std(axis=0) - 1.0) < 0.35)
+    # a row of cars along a straight kerb does not fix the plane (it returned wrong angles with zero stds)
+    row = np.column_stack([np.linspace(-8, 8, 9), np.full(9, 1.65), np.linspace(10, 40, 9)])
+    with pytest.raises(ValueError, match="one line"):
+        ground_plane_attitude(row @ R_cam_level_from_angles(p, r).T)
     with pytest.raises(ValueError):
         ground_plane_attitude(cam[:3])
