@@ -322,7 +322,11 @@ def calibrate(
     )
     before = residuals(a.R_0_i, P, R, 0.0, 0.0)
     after = residuals(a.R_0_i, P, R, fit.pitch_rad, fit.roll_rad)
-    held = held_out_residuals(a.R_0_i, P, R, config.fit) if len(a.rows) >= 3 else (np.full(len(P), np.nan),) * 2
+    stds = (est.pitch_std_rad[a.rows], est.roll_std_rad[a.rows]) if use_std else (None, None)
+    if len(a.rows) >= 3:
+        held = held_out_residuals(a.R_0_i, P, R, config.fit, pitch_std_rad=stds[0], roll_std_rad=stds[1])
+    else:
+        held = (np.full(len(P), np.nan),) * 2
     sp, sr = est.pitch_std_rad[a.rows], est.roll_std_rad[a.rows]
     stats = lambda res: (residual_stats(res[0], sp), residual_stats(res[1], sr))  # noqa: E731
 

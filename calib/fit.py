@@ -86,9 +86,12 @@ def robust_location(
     Returns
     -------
     Location
-        The estimate, its standard error and scale. The standard error uses the sandwich formula
-        ``s^2 mean(psi^2) / mean(psi')^2 / N`` for Huber and Tukey (Huber 1964), ``1.2533 s / sqrt(N)`` for the median
-        and ``std / sqrt(N)`` for the mean.
+        The estimate, its standard error and scale. The standard error is the sandwich estimate of the
+        weighted estimating equation ``sum w_i psi(x_i - mu) = 0``: ``sqrt(sum w_i^2 psi_i^2) / sum w_i psi'_i``
+        (Huber 1964; with equal weights ``s sqrt(mean(psi^2)) / mean(psi') / sqrt(N)``) for Huber and Tukey,
+        ``sqrt(sum w_i^2 (x_i - mu)^2 N / (N - 1)) / sum w_i`` for the mean (with equal weights
+        ``std / sqrt(N)``), and ``1.2533 s / sqrt(N)`` for the median. With inverse-variance weights and
+        Gaussian errors it is ``1 / sqrt(sum w_i)``, and it stays right when the weights are only relative.
     """
     x = np.asarray(x_rad, dtype=np.float64)
     n = x.shape[0]
@@ -100,8 +103,8 @@ def robust_location(
     scale = max(_mad_scale(x), MIN_SCALE_RAD)
     if method == "mean":
         mu = float(np.sum(w0 * x) / np.sum(w0))
-        sd = float(np.std(x, ddof=1)) if n > 1 else 0.0
-        return Location(mu, sd / math.sqrt(n), scale, np.ones(n))
+        sd = math.sqrt(float(np.sum((w0 * (x - mu)) ** 2)) * n / (n - 1)) / float(np.sum(w0)) if n > 1 else 0.0
+        return Location(mu, sd, scale, np.ones(n))
     if method == "median":
         mu = float(np.median(x))
         return Location(mu, 1.2533 * scale / math.sqrt(n), scale, np.ones(n))
@@ -109,7 +112,7 @@ def robust_location(
     if method == "huber":
         u = (x - mu) / scale
         psi = np.clip(u, -huber_k, huber_k)
-        dpsi = np.mean(np.abs(u) <= huber_k)
+        dpsi = (np.abs(u) <= huber_k).astype(np.float64)
     else:
         c = TUKEY_C * scale
         mu = _irls(x, mu, w0, lambda r: _tukey_weight(r, c), max_iter, tol_rad)
@@ -117,9 +120,11 @@ def robust_location(
         inside = np.abs(u) <= TUKEY_C
         q = (u / TUKEY_C) ** 2
         psi = np.where(inside, u * (1 - q) ** 2, 0.0)
-        dpsi = np.mean(np.where(inside, (1 - q) * (1 - 5 * q), 0.0))
+        dpsi = np.where(inside, (1 - q) * (1 - 5 * q), 0.0)
     w = _huber_weight(x - mu, huber_k * scale) if method == "huber" else _tukey_weight(x - mu, TUKEY_C * scale)
-    std = scale * math.sqrt(float(np.mean(psi**2))) / max(float(dpsi), 1.0 / n) / math.sqrt(n)
+    # sandwich: psi in units of the scale; the slope's sum at least one sample's weight (all in the tails)
+    slope = max(float(np.sum(w0 * dpsi)), float(np.sum(w0)) / n)
+    std = scale * math.sqrt(float(np.sum((w0 * psi) ** 2))) / slope
     return Location(mu, std, scale, w)
 
 
@@ -238,12 +243,15 @@ def held_out_residuals(
     config: FitConfig = FitConfig(),
     max_leave_one_out: int = 500,
     folds: int = 10,
+    pitch_std_rad: np.ndarray | None = None,
+    roll_std_rad: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Residual of every frame against a mount fitted without it, (N,) radians each (NaN when N < 2).
 
     Leave-one-out up to ``max_leave_one_out`` frames, else ``folds`` contiguous blocks (a block of a drive
     shares its road and light, so held-out blocks are the stricter test). An honest error on small sets,
-    where a 2-parameter fit to a handful of frames flatters its own residuals.
+    where a 2-parameter fit to a handful of frames flatters its own residuals. Each fit is :func:`fit_mount`'s
+    with the same ``config`` and the kept frames' stds (used when ``config.use_std``).
     """
     n = len(pitch_rad)
     rp, rr = np.full(n, np.nan), np.full(n, np.nan)
@@ -253,7 +261,8 @@ def held_out_residuals(
     for held in groups:
         keep = np.ones(n, dtype=bool)
         keep[held] = False
-        f = fit_mount(R_0_i[keep], pitch_rad[keep], roll_rad[keep], config)
+        stds = [None if s_ is None else np.asarray(s_)[keep] for s_ in (pitch_std_rad, roll_std_rad)]
+        f = fit_mount(R_0_i[keep], pitch_rad[keep], roll_rad[keep], config, *stds)
         p, r = residuals(R_0_i[held], pitch_rad[held], roll_rad[held], f.pitch_rad, f.roll_rad)
         rp[held], rr[held] = p, r
     return rp, rr
@@ -441,7 +450,8 @@ def fit_time_offset(
 ) -> TimeOffsetFit:
     """Search the time offset in ``[-max_offset_s, max_offset_s]`` that minimises the robust residual cost.
 
-    At each offset the mount is re-fitted and the cost is the sum of Huber losses of the pitch and roll
+    At each offset the mount is re-fitted (with the estimates' stds where ``config.use_std``) and the cost is the
+    sum of Huber losses of the pitch and roll
     residuals, scaled by the residual spread at offset 0 (a fixed scale keeps costs comparable). A grid
     (default step: a fifth of the median frame interval) then a bounded scalar search in the best cell.
     Only frames inside the poses' time range for every offset take part.
@@ -465,7 +475,7 @@ def fit_time_offset(
 
     def residual_at(offset: float):
         a = associate(est, poses, times_s, mode, offset, rows=rows)
-        f = fit_mount(a.R_0_i, P[a.rows], Rr[a.rows], config)
+        f = fit_mount(a.R_0_i, P[a.rows], Rr[a.rows], config, est.pitch_std_rad[a.rows], est.roll_std_rad[a.rows])
         return residuals(a.R_0_i, P[a.rows], Rr[a.rows], f.pitch_rad, f.roll_rad)
 
     rp0, rr0 = residual_at(0.0)

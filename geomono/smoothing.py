@@ -69,8 +69,9 @@ class SmootherConfig:
     init_offset_std_rad : prior standard deviation of the offset at (re-)initialisation.
     default_meas_std_rad : measurement standard deviation when the estimate carries none.
     min_meas_std_rad : floor on the measurement standard deviation.
-    gate_probability : a measurement whose squared Mahalanobis distance exceeds the chi-square quantile
-        of this probability (degrees of freedom = number of observed angles) is rejected.
+    gate_probability : an angle's measurement whose squared Mahalanobis distance to the prediction exceeds
+        the chi-square quantile of this probability with one degree of freedom is rejected; each observed
+        angle is gated on its own.
     max_gap_s : with no accepted measurement for longer than this, the filter starts again.
     max_consecutive_rejects : this many rejections in a row of one angle re-initialise that angle on its next
         measurement.
@@ -322,7 +323,9 @@ class Smoothed:
     pitch_offset_rad, roll_offset_rad : float or None
         The slow mounting-offset components, radians.
     mahalanobis_sq : float or None
-        Squared Mahalanobis distance of the gated angles to the prediction (None without gating).
+        The sum over the gated angles of each one's squared Mahalanobis distance to the prediction (None
+        without gating). Each angle is gated on its own against the one-degree-of-freedom threshold, so an
+        accepted frame's sum of two can exceed that threshold.
     rejected : tuple of str
         Angles whose measurement the gate rejected in this step (``("roll",)``: pitch was used, roll not).
     confirmed : tuple of str

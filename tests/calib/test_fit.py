@@ -86,6 +86,38 @@ def test_robust_location():
         robust_location(x, "trimmed")
 
 
+@pytest.mark.parametrize("method", ["huber", "tukey", "mean"])
+def test_weighted_location_reports_the_spread_it_has(method):
+    # QA (session 13): with inverse-variance weights the standard error ignored them (the unweighted one,
+    # 2.5x the weighted estimate's spread). Half the samples 10x more precise than the others.
+    rng = np.random.default_rng(7)
+    sd = np.where(np.arange(200) % 2 == 0, 0.05, 0.5)
+    draws = [robust_location(rng.normal(0.3, sd), method, 1.0 / sd**2) for _ in range(400)]
+    spread = np.std([d.value_rad for d in draws])
+    assert spread == pytest.approx(1.0 / math.sqrt(np.sum(1.0 / sd**2)), rel=0.15)
+    assert np.median([d.std_rad for d in draws]) == pytest.approx(spread, rel=0.2)
+    # relative weights (scaled by 100) give the same standard error
+    x = rng.normal(0.3, sd)
+    a, b = robust_location(x, method, 1.0 / sd**2), robust_location(x, method, 100.0 / sd**2)
+    assert a.std_rad == pytest.approx(b.std_rad, rel=1e-6) and a.value_rad == pytest.approx(b.value_rad, abs=1e-12)
+
+
+def test_held_out_residuals_use_the_same_stds_as_the_fit():
+    drive = simulate_drive(DriveConfig(n_frames=12, invalid_fraction=0.0, outlier_fraction=0.0), seed=4)
+    a = associate(drive.estimates, drive.poses)
+    P, R = drive.estimates.pitch_rad[a.rows], drive.estimates.roll_rad[a.rows]
+    sp = np.where(np.arange(len(P)) % 2 == 0, 0.05, 0.5) * DEG
+    cfg = FitConfig(use_std=True)
+    rp, _ = held_out_residuals(a.R_0_i, P, R, cfg, pitch_std_rad=sp, roll_std_rad=sp)
+    from calib.fit import residuals
+
+    keep = np.arange(len(P)) != 3
+    f = fit_mount(a.R_0_i[keep], P[keep], R[keep], cfg, sp[keep], sp[keep])
+    assert rp[3] == pytest.approx(residuals(a.R_0_i[3:4], P[3:4], R[3:4], f.pitch_rad, f.roll_rad)[0][0], abs=1e-15)
+    unweighted, _ = held_out_residuals(a.R_0_i, P, R, cfg)
+    assert not np.allclose(rp, unweighted)
+
+
 def test_fit_is_exact_on_noiseless_estimates_with_any_heading():
     rng = np.random.default_rng(3)
     heading = rng.uniform(-math.pi, math.pi, 30)
