@@ -53,11 +53,16 @@ class Camera:
     intr : Intrinsics of the (undistorted) frames.
     dist : (5,) float64 OpenCV distortion coefficients, or None (no undistortion).
     source : str, where the intrinsics came from (``calib FILE``, ``--fov-deg``, ``assumed ...``).
+    t_cam_m : (3,) float64 or None
+        The camera's offset from its labels' frame (KITTI camera 2's ``K^-1 P2[:, 3]``,
+        ``geomono.kitti.calib_camera_offset_m``), for a camera from a KITTI calib; None: the labels' frame is
+        the camera's. The detector's boxes are decoded and rotated back with it, as ``geomono detect`` does.
     """
 
     intr: Intrinsics
     dist: np.ndarray | None = None
     source: str = "given"
+    t_cam_m: np.ndarray | None = None
 
 
 #: (width_px, height_px, the source's own calib path or None) -> Camera; a provider with
@@ -500,7 +505,7 @@ def run_video(
                     rec.update(deviation_fields(rec, options.mount))
                 objects = None
                 if detector is not None:
-                    objects, rec["detect_frame"] = _detect(detector, image, frame_camera.intr, smoothed)
+                    objects, rec["detect_frame"] = _detect(detector, image, frame_camera, smoothed)
                     from geomono.kitti import write_labels
 
                     write_labels(labels_dir / f"{frame.index:06d}.txt", objects)
@@ -558,15 +563,21 @@ def _no_frames(source: FrameSource, options: RunOptions) -> str | None:
     return None
 
 
-def _detect(detector: Detector, image: np.ndarray, intr: Intrinsics, smoothed) -> tuple[list, str]:
-    """Detect on the frame rectified with the smoothed attitude, boxes rotated back (:mod:`geomono.pipeline`)."""
+def _detect(detector: Detector, image: np.ndarray, camera: Camera, smoothed) -> tuple[list, str]:
+    """Detect on the frame rectified with the smoothed attitude, boxes rotated back (:mod:`geomono.pipeline`).
+
+    A detector with a ``for_camera(t_cam_m)`` method (the shipped one's ``geomono run`` wrapper) decodes its
+    boxes in the labels' frame of a KITTI camera (``Camera.t_cam_m``); the boxes turn about that camera's centre.
+    """
     from geomono.attitude import Attitude
     from geomono.pipeline import detect_frame
 
     attitude = (
         Attitude(pitch_rad=smoothed.pitch_rad, roll_rad=smoothed.roll_rad, valid=True) if smoothed.valid else None
     )
-    result = detect_frame(image, intr, detector, attitude)
+    for_camera = getattr(detector, "for_camera", None)
+    boxes = for_camera(camera.t_cam_m) if for_camera is not None else detector
+    result = detect_frame(image, camera.intr, boxes, attitude, t_cam_m=camera.t_cam_m)
     return result.objects_cam, "level->cam" if result.rectified else "cam (no attitude)"
 
 

@@ -83,7 +83,7 @@ def run(args: argparse.Namespace) -> int:
 
     if args.frames < 2:
         raise InputError(f"--frames must be >= 2, got {args.frames}")
-    from geomono.kitti import intrinsics_from_calib
+    from geomono.kitti import calib_camera_offset_m, intrinsics_from_calib
     from geomono.runner import Camera, RunOptions, run_video
     from geomono.synth import write_dataset
 
@@ -106,7 +106,7 @@ def run(args: argparse.Namespace) -> int:
         shutil.rmtree(run_dir)
 
     def camera_for(width: int, height: int, _source_calib=None) -> Camera:
-        return Camera(intrinsics_from_calib(calib, width, height), None, f"calib {calib}")
+        return Camera(intrinsics_from_calib(calib, width, height), None, f"calib {calib}", calib_camera_offset_m(calib))
 
     what = "attitude, smoothing" + (", detection" if detector else "")
     print(f"geomono demo: 2/3 geomono run on {drive / 'video.mp4'} ({what}) -> {run_dir}", file=sys.stderr)

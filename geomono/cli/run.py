@@ -44,7 +44,7 @@ class CameraSpec:
         """
         from geomono.cli.common import resolve_intrinsics
         from geomono.conventions import DEFAULT_DASHCAM_HFOV_DEG
-        from geomono.kitti import read_calib
+        from geomono.kitti import calib_camera_offset_m, read_calib
         from geomono.runner import Camera
 
         if callable(source_calib):
@@ -66,7 +66,10 @@ class CameraSpec:
             source = f"from {source_calib}"
         else:
             source = f"assumed ({DEFAULT_DASHCAM_HFOV_DEG:g} deg horizontal FOV)"
-        return Camera(intr, dist, source)
+        # The camera's offset from its labels' frame where a KITTI calib gives the camera (as `geomono detect`)
+        calib_file = self.calib or (None if self.intrinsics or self.fov_deg is not None else source_calib)
+        t_cam_m = calib_camera_offset_m(calib_file) if calib_file else None
+        return Camera(intr, dist, source, t_cam_m)
 
 
 def expand_videos(items: list[str]) -> list[Path]:
@@ -131,8 +134,16 @@ class _RunDetector:
         self.flip_test = flip_test
 
     def __call__(self, image_bgr, intr):
-        """KITTI boxes of one image, in its camera frame."""
+        """KITTI boxes of one image, in its camera frame (the labels' frame is the camera's)."""
         return self._detect(image_bgr, intr)
+
+    def for_camera(self, t_cam_m):
+        """The detector for a camera ``t_cam_m`` metres from its labels' frame (KITTI camera 2's offset; None: 0)."""
+        if t_cam_m is None:
+            return self
+        from detector.infer import KittiBoxDetector
+
+        return KittiBoxDetector(self._detect.detector, t_cam_m, self._detect.score_threshold)
 
     def describe(self) -> dict:
         """The configuration as a JSON record (``run.json``)."""

@@ -755,3 +755,34 @@ def test_fused_records_take_yaw_only_from_an_input_the_fusion_used(monkeypatch):
         fused = run_cli.LearnedOrFusedEstimator("fused", lambda image, i, c=classical: c)(None, intr)
         assert math.degrees(fused.yaw_rad) == pytest.approx(yaw), fused.extra
         np.testing.assert_allclose(fused.horizon, horizon_from_angles(fused.pitch_rad, fused.roll_rad, intr.K))
+
+
+def test_run_detects_in_the_labels_frame_of_a_kitti_camera(kitti_object_root):
+    # QA (session 13): `run --detect` decoded and rotated boxes as if camera 2 were the labels' origin, 6 cm off
+    # `geomono detect` in x; a camera from a KITTI calib now carries K^-1 P2[:, 3] to the detector and the pipeline
+    from geomono.kitti import calib_camera_offset_m
+    from geomono.runner import _detect
+
+    calib = kitti_object_root / "calib" / "000001.txt"
+    camera = CameraSpec(calib=str(calib))(1242, 375)
+    np.testing.assert_allclose(camera.t_cam_m, calib_camera_offset_m(calib))
+    assert abs(camera.t_cam_m[0] - 0.06) < 0.01
+    assert CameraSpec(fov_deg=60.0)(1242, 375).t_cam_m is None
+    assert CameraSpec(intrinsics="700,700,600,180")(1242, 375, calib).t_cam_m is None  # the flag gives the camera
+    assert CameraSpec()(1242, 375, calib).t_cam_m is not None  # the source's own calib does
+
+    seen = []
+
+    class Boxes:
+        def __call__(self, image, intr):
+            return []
+
+        def for_camera(self, t_cam_m):
+            seen.append(t_cam_m)
+            return self
+
+    class Level:
+        valid, pitch_rad, roll_rad = True, 0.01, 0.0
+
+    objects, how = _detect(Boxes(), np.zeros((375, 1242, 3), np.uint8), camera, Level())
+    assert objects == [] and how == "level->cam" and seen[0] is camera.t_cam_m
