@@ -66,12 +66,14 @@ def to_gray(image: np.ndarray) -> np.ndarray:
 def resize(image: np.ndarray, intr: Intrinsics, sx: float, sy: float | None = None) -> tuple[np.ndarray, Intrinsics]:
     """Resize an image by ``(sx, sy)`` with the pixel map ``u' = sx u`` and return the matching intrinsics.
 
-    Uses :meth:`Intrinsics.scaled`, so the image and its ``K`` stay consistent by construction.
+    Uses :meth:`Intrinsics.scaled`, so the image and its ``K`` stay consistent by construction. The pixels are
+    sampled bilinearly, with no low-pass before a reduction: ``cv2.warpAffine`` has no area mode (it used to be
+    asked for ``INTER_AREA`` when shrinking and gave the same bytes as bilinear, checked on KITTI and YUD
+    images), and the shipped detector was trained on these pixels.
     """
     sy = sx if sy is None else sy
     h, w = image.shape[:2]
     new_w, new_h = int(round(w * sx)), int(round(h * sy))
     M = np.array([[sx, 0.0, 0.0], [0.0, sy, 0.0]])
-    interp = cv2.INTER_AREA if sx < 1 and sy < 1 else cv2.INTER_LINEAR
-    out = cv2.warpAffine(image, M, (new_w, new_h), flags=interp, borderMode=cv2.BORDER_REPLICATE)
+    out = cv2.warpAffine(image, M, (new_w, new_h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
     return out, intr.scaled(sx, sy).with_size(new_w, new_h)
