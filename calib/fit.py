@@ -451,8 +451,8 @@ def fit_time_offset(
     """Search the time offset in ``[-max_offset_s, max_offset_s]`` that minimises the robust residual cost.
 
     At each offset the mount is re-fitted (with the estimates' stds where ``config.use_std``) and the cost is the
-    sum of Huber losses of the pitch and roll
-    residuals, scaled by the residual spread at offset 0 (a fixed scale keeps costs comparable). A grid
+    sum of Huber losses of the pitch and roll residuals, scaled by the residual spread at offset 0 (a fixed scale
+    keeps costs comparable). A grid
     (default step: a fifth of the median frame interval) then a bounded scalar search in the best cell.
     Only frames inside the poses' time range for every offset take part.
     """
