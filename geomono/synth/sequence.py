@@ -11,8 +11,10 @@ accelerating pitch the body too.
 ``poses.txt`` (KITTI odometry format): row ``i`` is ``T_0_i`` (3x4, row-major), mapping points in the
 reference camera frame of frame ``i`` (rectified camera 0, the frame of ``label_2``) to that of frame
 0. It contains the road's curves and grade and the camera's attitude; the pitch and roll of frame
-``i`` relative to frame 0's level frame follow ``CONVENTIONS.md``: the pitch from the poses is the
-``attitude.csv`` pitch minus the change of road grade since frame 0 (climbing tilts the camera up).
+``i`` relative to frame 0's level frame follow ``CONVENTIONS.md``: on a straight road the pitch from the poses
+is the ``attitude.csv`` pitch minus the change of road grade since frame 0 (climbing tilts the camera up);
+where the road also turns, the heading change mixes grade into roll and pitch (a QA pass measured +0.35 deg of
+pitch difference for a -0.42 deg grade change on a curving 400-frame drive).
 ``times.txt``: ``i / fps`` seconds. Traffic: cars in the other lanes at per-lane speeds (oncoming in
 the opposite lanes), a car ahead in the ego lane keeping a varying gap, parked cars, walking
 pedestrians and cyclists; every object is an upright box standing on the road under it.
