@@ -35,6 +35,14 @@ def _deg(x: float | None) -> float | None:
     return math.degrees(x)
 
 
+def json_vector(x) -> list[float] | None:
+    """A vector as a record writes it: a list of floats, or None for no vector or one with NaN or inf."""
+    if x is None:
+        return None
+    arr = np.asarray(x, dtype=np.float64)
+    return [float(v) for v in arr] if np.all(np.isfinite(arr)) else None
+
+
 @dataclass(frozen=True)
 class Attitude:
     """One frame's camera attitude to the road.
@@ -85,13 +93,6 @@ class Attitude:
 
     def to_record(self, frame: str, path: str | None) -> dict:
         """The ``geomono attitude`` JSON record (``CONTRACTS.md``); never contains NaN."""
-
-        def vec(x):
-            if x is None:
-                return None
-            arr = np.asarray(x, dtype=np.float64)
-            return [float(v) for v in arr] if np.all(np.isfinite(arr)) else None
-
         return {
             "frame": frame,
             "path": path,
@@ -102,8 +103,8 @@ class Attitude:
             "yaw_deg": _deg(self.yaw_rad),
             "pitch_std_deg": _deg(self.pitch_std_rad),
             "roll_std_deg": _deg(self.roll_std_rad),
-            "horizon": vec(self.horizon),
-            "vp_forward": vec(self.vp_forward),
+            "horizon": json_vector(self.horizon),
+            "vp_forward": json_vector(self.vp_forward),
             "time_ms": round(float(self.time_ms), 3),
         }
 

@@ -183,20 +183,16 @@ def reported_geometry(record: dict, K: np.ndarray) -> dict:
     ``K^-T R_cam_level e_y``, the forward vanishing point ``K R_cam_level Ry(yaw) e_z``); None where the filter
     has no estimate yet, or (``vp_forward``) where the frame gave no yaw.
     """
+    from geomono.attitude import json_vector
     from geomono.rotation import horizon_from_angles, vp_forward_from_angles
 
     pitch, roll, yaw = (record.get(k) for k in ("pitch_deg", "roll_deg", "yaw_deg"))
     if pitch is None or roll is None:
         return {"horizon": None, "vp_forward": None}
-
-    def finite(x) -> list[float] | None:  # as the attitude record writes them: no NaN or inf in the JSON
-        arr = np.asarray(x, dtype=np.float64)
-        return [float(v) for v in arr] if np.all(np.isfinite(arr)) else None
-
     p, r = math.radians(pitch), math.radians(roll)
     with np.errstate(divide="ignore", invalid="ignore"):  # a forward direction at infinity: None
-        vp = None if yaw is None else finite(vp_forward_from_angles(p, r, math.radians(yaw), K))
-    return {"horizon": finite(horizon_from_angles(p, r, K)), "vp_forward": vp}
+        vp = None if yaw is None else json_vector(vp_forward_from_angles(p, r, math.radians(yaw), K))
+    return {"horizon": json_vector(horizon_from_angles(p, r, K)), "vp_forward": vp}
 
 
 def read_records(path: Path, repair: bool = False) -> list[dict]:

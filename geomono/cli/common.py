@@ -8,6 +8,8 @@ import math
 import sys
 from pathlib import Path
 
+import numpy as np
+
 from geomono.camera import Intrinsics
 from geomono.conventions import DEFAULT_DASHCAM_HFOV_DEG
 from geomono.errors import InputError
@@ -75,6 +77,20 @@ def explicit_intrinsics(
 
 
 _warned: set[str] = set()
+
+
+def calib_camera_offset(args: argparse.Namespace, calib_path: Path | None) -> np.ndarray | None:
+    """``K^-1 P2[:, 3]`` of the calib that gives the camera (KITTI camera 2's offset from its labels' frame).
+
+    That calib is ``--calib``, else the frame's or source's own ``calib_path`` unless ``--intrinsics`` or
+    ``--fov-deg`` gives the camera (the order of :func:`resolve_intrinsics`); None when no calib does.
+    """
+    from geomono.kitti import calib_camera_offset_m
+
+    path = getattr(args, "calib", None) or calib_path
+    if path is None or getattr(args, "intrinsics", None) or getattr(args, "fov_deg", None) is not None:
+        return None
+    return calib_camera_offset_m(path)
 
 
 def warn_once(key: str, message: str) -> None:

@@ -14,12 +14,11 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
-import numpy as np
-
 from geomono.cli.common import (
     ATTITUDE_METHODS,
     add_intrinsics_args,
     attitude_source,
+    calib_camera_offset,
     check_out_folder,
     explicit_intrinsics,
     nonnegative_int,
@@ -79,16 +78,6 @@ def add_parser(subparsers) -> None:
     p.add_argument("--threads", type=nonnegative_int, default=0, help="torch CPU threads (0: torch's default)")
     add_intrinsics_args(p)
     p.set_defaults(func=run)
-
-
-def camera_offset_m(args: argparse.Namespace, calib_path: Path | None, intr) -> np.ndarray:
-    """``K^-1 P2[:, 3]`` of the calib that applies (KITTI camera 2's offset from the label frame), else zeros."""
-    from geomono.kitti import calib_camera_offset_m
-
-    path = Path(args.calib) if getattr(args, "calib", None) else calib_path
-    if path is None or getattr(args, "intrinsics", None) or getattr(args, "fov_deg", None) is not None:
-        return np.zeros(3)
-    return calib_camera_offset_m(path)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -151,7 +140,7 @@ def run(args: argparse.Namespace) -> int:
         image = read_image(frame.image_path)
         h, w = image.shape[:2]
         intr = resolve_intrinsics(args, w, h, frame.calib_path, missing_calib=frame.missing_calib)
-        t_cam = camera_offset_m(args, frame.calib_path, intr)
+        t_cam = calib_camera_offset(args, frame.calib_path)  # None: the labels' frame is the camera's
         boxes = KittiBoxDetector(detector, t_cam, args.score_threshold)
         result = detect_frame(image, intr, boxes, attitude_for(frame.frame, image, intr), t_cam_m=t_cam)
         objects = result.objects_cam if args.frame == "cam" else result.objects_level

@@ -42,9 +42,9 @@ class CameraSpec:
         ``source_calib``: the source's own calib file, or a function that finds it (called only when no
         flag gives the camera).
         """
-        from geomono.cli.common import resolve_intrinsics
+        from geomono.cli.common import calib_camera_offset, resolve_intrinsics
         from geomono.conventions import DEFAULT_DASHCAM_HFOV_DEG
-        from geomono.kitti import calib_camera_offset_m, read_calib
+        from geomono.kitti import read_calib
         from geomono.runner import Camera
 
         if callable(source_calib):
@@ -66,10 +66,8 @@ class CameraSpec:
             source = f"from {source_calib}"
         else:
             source = f"assumed ({DEFAULT_DASHCAM_HFOV_DEG:g} deg horizontal FOV)"
-        # The camera's offset from its labels' frame where a KITTI calib gives the camera (as `geomono detect`)
-        calib_file = self.calib or (None if self.intrinsics or self.fov_deg is not None else source_calib)
-        t_cam_m = calib_camera_offset_m(calib_file) if calib_file else None
-        return Camera(intr, dist, source, t_cam_m)
+        # the camera's offset from its labels' frame where a KITTI calib gives the camera, as in `geomono detect`
+        return Camera(intr, dist, source, calib_camera_offset(ns, source_calib))
 
 
 def expand_videos(items: list[str]) -> list[Path]:

@@ -87,7 +87,8 @@ def horizon_auc_trapezoid(errors: np.ndarray, max_error: float = 0.25) -> float:
     if err[-1] < max_error:
         closing = 1.0
     else:
-        b = int(np.argmax(err > max_error)) if (err > max_error).any() else n - 1
+        above = err > max_error
+        b = int(np.argmax(above)) if above.any() else n - 1
         a = b - 1
         if a < 0 or not err[a] < max_error < err[b]:
             closing = 1.0  # no error on each side of max_error (their code keeps its initial 1)
