@@ -188,7 +188,7 @@ def synth_drive_table(synth_dir: Path, run_dir: Path, config: SmootherConfig) ->
     import csv
     import json
 
-    from geomono.runner import measurement_from_record
+    from geomono.run_folder import measurement_from_record
 
     recs = [json.loads(x) for x in (run_dir / "frames.jsonl").read_text().splitlines()]
     truth = {
@@ -239,7 +239,7 @@ def kick_sweep(seeds: int, synth_runs: list[tuple[Path, Path]], config: Smoother
     import csv
     import json
 
-    from geomono.runner import measurement_from_record
+    from geomono.run_folder import measurement_from_record
 
     drives = []
     for synth_dir, run_dir in synth_runs:

@@ -37,7 +37,7 @@ def _attitude_errors(frames_jsonl: Path, attitude_csv: Path) -> dict:
     import numpy as np
 
     from geomono.kitti import read_attitude_csv
-    from geomono.runner import read_records
+    from geomono.run_folder import read_records
     from geomono.synth import frame_stem
 
     truth = read_attitude_csv(attitude_csv)

@@ -13,7 +13,8 @@ import pytest
 from geomono.attitude import Attitude
 from geomono.cli.run import CameraSpec
 from geomono.errors import InputError
-from geomono.runner import RunOptions, read_records, run_video
+from geomono.run_folder import read_records
+from geomono.runner import RunOptions, run_video
 from tests.conftest import REPO_ROOT
 
 CLIP = ("udacity_lanelines_p1", "test_videos", "solidWhiteRight.mp4")
@@ -581,7 +582,7 @@ def test_resume_refuses_records_whose_horizon_is_the_single_frames(dashcam_root,
 
 def test_resume_redraws_the_stored_frames_with_their_boxes(dashcam_root, tmp_path, monkeypatch):
     # the overlay of a resumed --detect run had lost the boxes of every frame before the stop
-    from geomono import runner
+    from geomono import background
     from geomono.kitti import KittiObject
 
     car = KittiObject("Car", 0.0, 0, 0.0, (100.0, 100.0, 200.0, 160.0), (1.5, 1.6, 3.9), (0.0, 1.6, 12.0), 0.0, 0.9)
@@ -591,9 +592,9 @@ def test_resume_redraws_the_stored_frames_with_their_boxes(dashcam_root, tmp_pat
             return [car]
 
     drawn = []
-    write = runner._Overlay.write
+    write = background.OverlayWriter.write
     monkeypatch.setattr(
-        runner._Overlay,
+        background.OverlayWriter,
         "write",
         lambda self, im, rec, objs, intr: (drawn.append(objs), write(self, im, rec, objs, intr))[1],
     )

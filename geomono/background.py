@@ -1,0 +1,152 @@
+"""Background threads of the video runner: frames decoded ahead, overlay frames drawn and encoded behind.
+
+Both keep the frames' order and hand their thread's exceptions to the caller's thread, so a run's outputs
+are the same with and without them (``RunOptions.background_io``).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from geomono.camera import Intrinsics
+
+
+class Prefetch:
+    """Iterate a generator in a background thread (decoding overlaps the estimator); order is kept.
+
+    Exceptions of the generator are raised in the consuming thread; :meth:`close` stops the thread.
+    """
+
+    _END = object()
+
+    def __init__(self, make_iter, threaded: bool = True, maxsize: int = 4) -> None:
+        import queue
+        import threading
+
+        self._direct = None if threaded else make_iter()
+        if self._direct is not None:
+            return
+        self._queue: queue.Queue = queue.Queue(maxsize)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, args=(make_iter,), daemon=True)
+        self._thread.start()
+
+    def _put(self, item) -> bool:
+        import queue
+
+        while not self._stop.is_set():
+            try:
+                self._queue.put(item, timeout=0.1)
+                return True
+            except queue.Full:
+                continue
+        return False
+
+    def _run(self, make_iter) -> None:
+        it = make_iter()
+        try:
+            for item in it:
+                if not self._put(("item", item)):
+                    break
+            else:
+                self._put(("end", None))
+        except BaseException as exc:  # noqa: BLE001 - handed to the consumer
+            self._put(("error", exc))
+        finally:
+            close = getattr(it, "close", None)
+            if close is not None:
+                close()
+
+    def __iter__(self):
+        if self._direct is not None:
+            yield from self._direct
+            return
+        while True:
+            kind, item = self._queue.get()
+            if kind == "end":
+                return
+            if kind == "error":
+                raise item
+            yield item
+
+    def close(self) -> None:
+        """Stop the producer and wait for it (the source's container is closed in its thread)."""
+        if self._direct is not None:
+            self._direct.close()
+            return
+        self._stop.set()
+        self._thread.join()
+
+
+class OverlayWriter:
+    """Draws and encodes the overlay frames in a background thread (frames keep their order).
+
+    Parameters
+    ----------
+    path : the fragmented mp4 to write (playable up to its last second after a crash).
+    fps : frame rate, Hz.
+    width_px : width of the video (None: the first frame's); narrower frames are not enlarged.
+    note : a line drawn on every frame (such as where assumed intrinsics came from), or None.
+    threaded : draw and encode in a background thread; False: in the caller's (the same bytes).
+    """
+
+    def __init__(
+        self, path: Path, fps: float, width_px: int | None = None, note: str | None = None, threaded: bool = True
+    ) -> None:
+        import queue
+        import threading
+
+        from geomono.video import VideoWriter
+
+        # fit: a folder of images of several sizes gives one video, each frame letterboxed into the first one's size
+        self.writer = VideoWriter(path, fps=fps, fragmented=True, preset="ultrafast", fit=True)
+        self.width = width_px
+        self.note = note
+        self._error: BaseException | None = None
+        self._threaded = threaded
+        if self._threaded:
+            self._queue: queue.Queue = queue.Queue(4)
+            self._thread = threading.Thread(target=self._run, daemon=True)
+            self._thread.start()
+
+    def _draw_and_encode(self, image: np.ndarray, record: dict, objects, intr: Intrinsics) -> None:
+        import cv2
+
+        from geomono.overlay import draw_overlay
+
+        frame = draw_overlay(image, record, intr, objects, self.note)
+        if self.width and self.width < frame.shape[1]:
+            h = max(2, int(round(frame.shape[0] * self.width / frame.shape[1])))
+            frame = cv2.resize(frame, (self.width, h), interpolation=cv2.INTER_AREA)
+        self.writer.write(frame)
+
+    def _run(self) -> None:
+        while True:
+            job = self._queue.get()
+            if job is None:
+                return
+            if self._error is None:
+                try:
+                    self._draw_and_encode(*job)
+                except BaseException as exc:  # noqa: BLE001 - re-raised in the runner's thread
+                    self._error = exc
+
+    def write(self, image: np.ndarray, record: dict, objects, intr: Intrinsics) -> None:
+        """Queue one frame drawn with the intrinsics of its size (raises an earlier encoding error)."""
+        if self._error is not None:
+            raise self._error
+        if not self._threaded:
+            self._draw_and_encode(image, record, objects, intr)
+            return
+        self._queue.put((image, record, objects, intr))
+
+    def close(self) -> None:
+        """Encode what is queued and close the file."""
+        if self._threaded:
+            self._queue.put(None)
+            self._thread.join()
+        self.writer.close()
+        if self._error is not None:
+            raise self._error

@@ -1,0 +1,331 @@
+"""The files of a ``geomono run`` folder: the per-frame records, the resume checks, the summary and its plot.
+
+``frames.jsonl`` holds one record a frame (``CONTRACTS.md``): the ``geomono attitude`` record with ``index``
+and ``t_s``; ``pitch_deg``/``roll_deg`` are the smoothed angles, ``pitch_raw_deg``/``roll_raw_deg`` the
+single-frame ones, and ``horizon``/``vp_forward`` those of the smoothed angles (``horizon_raw``/``vp_forward_raw``
+the single frame's). ``run.json`` records what the run was asked, which a resume must match; ``summary.json``
+and ``attitude.png`` describe the whole run. :mod:`geomono.runner` writes them.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from geomono.errors import InputError
+from geomono.smoothing import AttitudeSmoother, Measurement
+
+if TYPE_CHECKING:
+    from geomono.runner import Camera, RunOptions
+    from geomono.video import FrameSource
+
+FRAMES_NAME = "frames.jsonl"
+SUMMARY_NAME = "summary.json"
+OVERLAY_NAME = "overlay.mp4"
+PLOT_NAME = "attitude.png"
+RUN_NAME = "run.json"
+
+
+# ------------------------------------------------------------------------------------------ records
+def measurement_from_record(record: dict) -> Measurement | None:
+    """The filter's measurement from a record's stored raw angles (the one path, live and resumed)."""
+
+    def rad(key):
+        v = record.get(key)
+        return None if v is None else math.radians(v)
+
+    m = Measurement(rad("pitch_raw_deg"), rad("roll_raw_deg"), rad("pitch_std_deg"), rad("roll_std_deg"))
+    return m if m.observed() else None
+
+
+def _deg(x: float | None) -> float | None:
+    return None if x is None else math.degrees(x)
+
+
+def smoothed_fields(smoothed) -> dict:
+    """The smoothed part of a record."""
+    return {
+        "pitch_deg": _deg(smoothed.pitch_rad),
+        "roll_deg": _deg(smoothed.roll_rad),
+        "pitch_smooth_std_deg": _deg(smoothed.pitch_std_rad),
+        "roll_smooth_std_deg": _deg(smoothed.roll_std_rad),
+        "pitch_offset_deg": _deg(smoothed.pitch_offset_rad),
+        "roll_offset_deg": _deg(smoothed.roll_offset_rad),
+        "kalman_status": smoothed.status,
+        "kalman_rejected": list(smoothed.rejected),
+        "mahalanobis_sq": smoothed.mahalanobis_sq,
+    }
+
+
+def raw_record(attitude, index: int, t_s: float, name: str, path: str) -> dict:
+    """The record of a frame before smoothing: ``index``, ``t_s``, the attitude record with raw fields renamed.
+
+    ``pitch_deg``, ``roll_deg``, ``horizon`` and ``vp_forward`` become ``pitch_raw_deg``, ``roll_raw_deg``,
+    ``horizon_raw`` and ``vp_forward_raw``; :func:`smoothed_fields` and :func:`reported_geometry` then give the
+    record its reported (smoothed) angles and the horizon and vanishing point of those.
+    """
+    rec = attitude.to_record(name, path)
+    for field_name, raw in (
+        ("pitch_deg", "pitch_raw_deg"),
+        ("roll_deg", "roll_raw_deg"),
+        ("horizon", "horizon_raw"),
+        ("vp_forward", "vp_forward_raw"),
+    ):
+        rec[raw] = rec.pop(field_name)
+    return {"index": index, "t_s": t_s, **rec}
+
+
+def reported_geometry(record: dict, K: np.ndarray) -> dict:
+    """``horizon`` and ``vp_forward`` of a record's reported (smoothed) ``pitch_deg``/``roll_deg`` (and ``yaw_deg``).
+
+    As in every ``geomono attitude`` record, the two follow the reported angles (CONVENTIONS.md: the horizon
+    ``K^-T R_cam_level e_y``, the forward vanishing point ``K R_cam_level Ry(yaw) e_z``); None where the filter
+    has no estimate yet, or (``vp_forward``) where the frame gave no yaw.
+    """
+    from geomono.attitude import json_vector
+    from geomono.rotation import horizon_from_angles, vp_forward_from_angles
+
+    pitch, roll, yaw = (record.get(k) for k in ("pitch_deg", "roll_deg", "yaw_deg"))
+    if pitch is None or roll is None:
+        return {"horizon": None, "vp_forward": None}
+    p, r = math.radians(pitch), math.radians(roll)
+    with np.errstate(divide="ignore", invalid="ignore"):  # a forward direction at infinity: None
+        vp = None if yaw is None else json_vector(vp_forward_from_angles(p, r, math.radians(yaw), K))
+    return {"horizon": json_vector(horizon_from_angles(p, r, K)), "vp_forward": vp}
+
+
+def read_records(path: Path, repair: bool = False) -> list[dict]:
+    """Records of a ``frames.jsonl``; a torn last line (a run killed mid-write) is dropped.
+
+    With ``repair`` the file is cut back to its last complete line.
+    """
+    if not path.is_file():
+        return []
+    data = path.read_bytes()
+    records, good_end, pos = [], 0, 0
+    while pos < len(data):
+        nl = data.find(b"\n", pos)
+        if nl < 0:
+            break  # no newline: torn
+        line = data[pos:nl]
+        if line.strip():
+            try:
+                records.append(json.loads(line))
+            except json.JSONDecodeError:
+                break
+        pos = good_end = nl + 1
+    if repair and good_end != len(data):
+        with path.open("r+b") as f:
+            f.truncate(good_end)
+    return records
+
+
+# ------------------------------------------------------------------------------------------ resume
+#: What ``run.json`` records and a resume must match. ``camera`` is known only at the first frame.
+RESUME_KEYS = ("input", "selection", "smoother", "estimator", "detect", "detector", "mount", "camera")
+
+
+def camera_record(camera: Camera) -> dict:
+    """The camera as a JSON record (``run.json``: a resume must find the same intrinsics).
+
+    ``source`` is kept for the message only: the same values from another flag are the same camera.
+    """
+    intr = camera.intr.to_dict()
+    intr.pop("assumed")
+    return {
+        **intr,
+        "dist": None if camera.dist is None else [float(v) for v in np.ravel(camera.dist)],
+        "source": camera.source,
+    }
+
+
+def describe_camera(record: dict) -> str:
+    """``fx=.. fy=.. cx=.. cy=.. px WxH, no distortion, from --fov-deg 60``: one camera record in a message."""
+    values = " ".join(
+        f"{k}={record[k]:.2f}" if isinstance(record.get(k), float) else f"{k}={record.get(k)}"
+        for k in ("fx", "fy", "cx", "cy")
+    )
+    distortion = "with distortion" if record.get("dist") else "no distortion"
+    return f"{values} px {record.get('width')}x{record.get('height')}, {distortion}, {record.get('source')}"
+
+
+def read_stored_run(out_dir: Path) -> dict | None:
+    """The ``run.json`` of the run to resume, or None when there is none."""
+    path = out_dir / RUN_NAME
+    if not path.is_file():
+        return None
+    try:
+        old = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise InputError(f"{path}: cannot resume: unreadable run.json ({exc})") from None
+    if not isinstance(old, dict):
+        raise InputError(f"{path}: cannot resume: run.json is not a JSON object")
+    return old
+
+
+def check_resume(out_dir: Path, old: dict, run_info: dict, keys=RESUME_KEYS) -> None:
+    """Raise InputError when the stored run (``old``, its ``run.json``) differs from this one in ``keys``.
+
+    A ``run.json`` written before a key was recorded cannot show that the runs agree: refused too.
+    """
+    from geomono.cli.common import dumps_json
+
+    missing = [k for k in RESUME_KEYS if k not in old]
+    if missing:
+        raise InputError(
+            f"{out_dir}: cannot resume: the stored run.json (written by an older geomono) does not record the run's "
+            f"{', '.join(missing)}, so it cannot be checked to match; run again without --resume"
+        )
+    new = json.loads(dumps_json({k: run_info.get(k) for k in keys}))  # as it reads back from run.json
+    for key in keys:
+        if key in ("estimator", "detector") and not (isinstance(old[key], dict) and isinstance(new[key], dict)):
+            continue  # a custom callable has no configuration to compare
+        if key == "camera" and isinstance(old[key], dict) and isinstance(new[key], dict):
+            same = {k: v for k, v in old[key].items() if k != "source"} == {
+                k: v for k, v in new[key].items() if k != "source"
+            }
+            if not same:
+                raise InputError(
+                    f"{out_dir}: cannot resume: the stored run has different intrinsics "
+                    f"({describe_camera(old[key])} vs {describe_camera(new[key])})"
+                )
+            continue
+        if key == "detect" and old[key] != new[key]:
+            on_off = {True: "on", False: "off"}
+            raise InputError(
+                f"{out_dir}: cannot resume: the stored run has a different detect setting "
+                f"(detection {on_off.get(old[key], old[key])} vs {on_off.get(new[key], new[key])})"
+            )
+        if old[key] != new[key]:
+            raise InputError(
+                f"{out_dir}: cannot resume: the stored run has a different {key} ({old[key]!r} vs {new[key]!r})"
+            )
+
+
+# ------------------------------------------------------------------------------------------ summary
+def _stats(values: list[float]) -> dict | None:
+    arr = np.asarray([v for v in values if v is not None], np.float64)
+    if arr.size == 0:
+        return None
+    return {
+        "mean": float(arr.mean()),
+        "std": float(arr.std()),
+        "median": float(np.median(arr)),
+        "min": float(arr.min()),
+        "max": float(arr.max()),
+        "n": int(arr.size),
+    }
+
+
+def _jitter(values: list[float | None]) -> float | None:
+    """Mean absolute change between consecutive known values."""
+    arr = np.asarray([v for v in values if v is not None], np.float64)
+    return float(np.mean(np.abs(np.diff(arr)))) if arr.size > 1 else None
+
+
+class RunRecords:
+    """Records of a run (stored and new) and what ``summary.json`` needs."""
+
+    def __init__(self, out_dir: Path, options: RunOptions, source: FrameSource, stored: list[dict]) -> None:
+        self.out_dir, self.options, self.source = out_dir, options, source
+        self.records = list(stored)
+        self.resumed_from = len(stored)
+        self.new = 0
+        self.time_ms: list[float] = []
+        self.camera: Camera | None = None
+
+    def add(self, rec: dict) -> None:
+        """A new frame's record."""
+        self.records.append(rec)
+        self.new += 1
+        self.time_ms.append(rec.get("time_ms", 0.0))
+
+    def summary(self, smoother: AttitudeSmoother, wall_s: float, interrupted: bool) -> dict:
+        """The content of ``summary.json``."""
+        recs = self.records
+        rep = self.source.report()
+        n = len(recs)
+        valid = sum(bool(r.get("valid")) for r in recs)
+        smoothed = sum(r.get("pitch_deg") is not None for r in recs)
+        statuses: dict[str, int] = {}
+        for r in recs:
+            statuses[r.get("kalman_status", "?")] = statuses.get(r.get("kalman_status", "?"), 0) + 1
+        cam = self.camera
+        intr = None
+        if cam is not None:
+            intr = {**cam.intr.to_dict(), "source": cam.source, "undistorted": cam.dist is not None}
+            if cam.intr.assumed and cam.intr.width:
+                intr["hfov_deg"] = math.degrees(2 * math.atan(cam.intr.width / 2 / cam.intr.fx))
+        return {
+            "input": str(self.source.path),
+            "source_kind": self.source.kind,
+            "source_fps": self.source.fps,
+            "selection": self.options.selection(),
+            "frames_expected": rep.frames_expected,
+            "frames_read": rep.frames_read,
+            "frames_failed_decode": rep.frames_failed,
+            "decode_errors": list(rep.errors),
+            "frames_processed": n,
+            "frames_processed_this_session": self.new,
+            "resumed_from_frames": self.resumed_from,
+            "valid_rate": valid / n if n else None,
+            "smoothed_rate": smoothed / n if n else None,
+            "kalman": {**smoother.counts(), "status_counts": statuses},
+            "pitch_deg": _stats([r.get("pitch_deg") for r in recs]),
+            "roll_deg": _stats([r.get("roll_deg") for r in recs]),
+            "pitch_raw_deg": _stats([r.get("pitch_raw_deg") for r in recs]),
+            "roll_raw_deg": _stats([r.get("roll_raw_deg") for r in recs]),
+            "pitch_jitter_deg": {
+                "raw": _jitter([r.get("pitch_raw_deg") for r in recs]),
+                "smoothed": _jitter([r.get("pitch_deg") for r in recs]),
+            },
+            "roll_jitter_deg": {
+                "raw": _jitter([r.get("roll_raw_deg") for r in recs]),
+                "smoothed": _jitter([r.get("roll_deg") for r in recs]),
+            },
+            "mount_offset_deg": {
+                "pitch": recs[-1].get("pitch_offset_deg") if recs else None,
+                "roll": recs[-1].get("roll_offset_deg") if recs else None,
+            },
+            "intrinsics": intr,
+            "intrinsics_assumed": bool(cam.intr.assumed) if cam is not None else None,
+            "fps": self.new / wall_s if wall_s > 0 and self.new else None,
+            "wall_s": wall_s,
+            "estimator_time_ms_mean": float(np.mean(self.time_ms)) if self.time_ms else None,
+            "interrupted": interrupted,
+            "complete": not interrupted,
+        }
+
+
+def plot_attitude(records: list[dict], path: Path, title: str = "") -> None:
+    """PNG of raw (dots) and smoothed (lines) pitch and roll over time."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    t = np.array([r["t_s"] for r in records], np.float64)
+
+    def col(key):
+        return np.array([np.nan if r.get(key) is None else r[key] for r in records], np.float64)
+
+    fig, axes = plt.subplots(2, 1, sharex=True, figsize=(9, 5), constrained_layout=True)
+    for ax, name in zip(axes, ("pitch", "roll")):
+        raw = col(f"{name}_raw_deg")
+        rejected = np.array([name in (r.get("kalman_rejected") or []) for r in records])
+        ax.plot(t[~rejected], raw[~rejected], ".", ms=3, color="tab:orange", label="single frame")
+        if rejected.any():
+            ax.plot(t[rejected], raw[rejected], "x", ms=5, color="tab:red", label="rejected by the gate")
+        ax.plot(t, col(f"{name}_deg"), "-", lw=1.5, color="tab:green", label="Kalman smoothed")
+        ax.plot(t, col(f"{name}_offset_deg"), "--", lw=1, color="tab:blue", label="mounting offset")
+        ax.set_ylabel(f"{name} (deg)")
+        ax.grid(alpha=0.3)
+    axes[0].legend(loc="upper right", fontsize=8, ncol=2)
+    axes[1].set_xlabel("time (s)")
+    axes[0].set_title(title)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)

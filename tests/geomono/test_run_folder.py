@@ -1,0 +1,109 @@
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from geomono.errors import InputError
+from geomono.rotation import horizon_from_angles
+from geomono.run_folder import (
+    RESUME_KEYS,
+    RunRecords,
+    check_resume,
+    measurement_from_record,
+    read_records,
+    read_stored_run,
+    reported_geometry,
+)
+from geomono.smoothing import AttitudeSmoother
+
+
+def test_read_records_drops_a_torn_last_line_and_repair_cuts_the_file_back(tmp_path):
+    path = tmp_path / "frames.jsonl"
+    good = [{"index": 0, "t_s": 0.0}, {"index": 1, "t_s": 0.1}]
+    whole = "".join(json.dumps(r) + "\n" for r in good)
+    path.write_text(whole + '{"index": 2, "t_')  # killed mid-write
+    assert read_records(path) == good
+    assert path.read_text().endswith('"t_')  # reading alone leaves the file as it is
+    assert read_records(path, repair=True) == good
+    assert path.read_text() == whole
+    assert read_records(tmp_path / "missing.jsonl") == []
+
+
+def test_a_record_without_raw_angles_is_no_measurement():
+    assert measurement_from_record({"pitch_raw_deg": None, "roll_raw_deg": None}) is None
+    m = measurement_from_record({"pitch_raw_deg": 1.5, "roll_raw_deg": None, "pitch_std_deg": 0.1})
+    assert m.observed() == ("pitch",) and m.angle("pitch") == pytest.approx(math.radians(1.5))
+
+
+def test_reported_geometry_is_that_of_the_reported_angles():
+    K = np.array([[700.0, 0, 600], [0, 700.0, 180], [0, 0, 1]])
+    geo = reported_geometry({"pitch_deg": 2.0, "roll_deg": -1.0, "yaw_deg": None}, K)
+    assert np.allclose(geo["horizon"], horizon_from_angles(math.radians(2.0), math.radians(-1.0), K))
+    assert geo["vp_forward"] is None  # no yaw: no forward vanishing point
+    assert reported_geometry({"pitch_deg": None, "roll_deg": 0.0}, K) == {"horizon": None, "vp_forward": None}
+
+
+def _run_info(**changes):
+    info = {k: None for k in RESUME_KEYS}
+    info.update(input="clip.mp4", selection={"start": 0, "stride": 1, "max_frames": None}, detect=False)
+    info.update(camera={"fx": 700.0, "fy": 700.0, "cx": 320.0, "cy": 240.0, "source": "--fov-deg 60"})
+    info.update(changes)
+    return info
+
+
+def test_check_resume_names_what_differs_and_ignores_where_the_camera_came_from(tmp_path):
+    old = _run_info()
+    check_resume(tmp_path, old, _run_info(camera={**old["camera"], "source": "--intrinsics"}))
+    with pytest.raises(InputError, match="different selection"):
+        check_resume(tmp_path, old, _run_info(selection={"start": 5, "stride": 1, "max_frames": None}))
+    with pytest.raises(InputError, match="different intrinsics .*cx=320.00.* vs .*cx=330.00"):
+        check_resume(tmp_path, old, _run_info(camera={**old["camera"], "cx": 330.0}))
+    with pytest.raises(InputError, match="detection off vs on"):
+        check_resume(tmp_path, old, _run_info(detect=True))
+    # only the keys asked for are compared (the camera is checked once the first frame is read)
+    check_resume(tmp_path, old, _run_info(camera=None), [k for k in RESUME_KEYS if k != "camera"])
+    older = {k: v for k, v in old.items() if k != "mount"}
+    with pytest.raises(InputError, match="older geomono.*mount"):
+        check_resume(tmp_path, older, _run_info())
+
+
+def test_read_stored_run_refuses_an_unreadable_run_json(tmp_path):
+    assert read_stored_run(tmp_path) is None
+    (tmp_path / "run.json").write_text("[1, 2]")
+    with pytest.raises(InputError, match="not a JSON object"):
+        read_stored_run(tmp_path)
+    (tmp_path / "run.json").write_text("{broken")
+    with pytest.raises(InputError, match="unreadable run.json"):
+        read_stored_run(tmp_path)
+
+
+class _Source:
+    path = Path("clip.mp4")
+    kind = "video"
+    fps = 10.0
+
+    def report(self):
+        from geomono.video import SourceReport
+
+        return SourceReport(4, 0, 4, ())
+
+
+def test_summary_counts_stored_and_new_frames_and_measures_jitter(tmp_path):
+    from geomono.runner import RunOptions
+
+    stored = [{"index": 0, "valid": True, "pitch_raw_deg": 1.0, "pitch_deg": 1.0, "kalman_status": "init"}]
+    records = RunRecords(tmp_path, RunOptions(), _Source(), stored)
+    for i, (raw, smooth) in enumerate([(2.0, 1.5), (0.0, 1.4), (None, 1.4)], start=1):
+        records.add(
+            {"index": i, "valid": raw is not None, "pitch_raw_deg": raw, "pitch_deg": smooth, "time_ms": 10.0 * i}
+        )
+    s = records.summary(AttitudeSmoother(), wall_s=2.0, interrupted=False)
+    assert (s["frames_processed"], s["frames_processed_this_session"], s["resumed_from_frames"]) == (4, 3, 1)
+    assert s["valid_rate"] == 0.75
+    assert s["pitch_jitter_deg"]["raw"] == pytest.approx((1.0 + 2.0) / 2)  # the unknown frame is skipped
+    assert s["pitch_jitter_deg"]["smoothed"] == pytest.approx((0.5 + 0.1 + 0.0) / 3)
+    assert s["pitch_raw_deg"]["n"] == 3 and s["pitch_raw_deg"]["median"] == 1.0
+    assert s["fps"] == 1.5 and s["estimator_time_ms_mean"] == 20.0
+    assert s["complete"] and s["roll_deg"] is None
