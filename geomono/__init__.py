@@ -11,6 +11,10 @@ The pipeline, in data-flow order (one module per stage):
 7. ``pipeline``               any detector (``detector/``) on the rectified image
 8. ``boxes``                  boxes rotated back from the level frame into the camera frame
 
+Around it: ``runner`` runs it over a video (``geomono run``; its files ``run_folder``, its threads
+``background``), ``synth`` and ``perturb`` make data with known attitude, ``metrics`` and ``compare``
+score it, ``cli`` holds one thin module per command.
+
 Frames, signs and units: ``geomono.conventions`` (mirrors ``CONVENTIONS.md``).
 """
 
