@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -92,7 +93,13 @@ class Attitude:
         return R_cam_level_from_angles(self.pitch_rad, self.roll_rad)
 
     def to_record(self, frame: str, path: str | None) -> dict:
-        """The ``geomono attitude`` JSON record (``CONTRACTS.md``); never contains NaN."""
+        """The ``geomono attitude`` JSON record (``CONTRACTS.md``); never contains NaN.
+
+        Beside the contract's fields, where the estimator reports them: ``observed_directions`` (the vanishing
+        directions the classical fit observed, of ``lateral``, ``vertical``, ``forward``) and ``roll_source``
+        (``vertical``, ``horizontal``: the lateral vanishing point alone, weakly observed, or ``prior``).
+        """
+        found = {"observed_directions": self.extra.get("observed"), "roll_source": self.extra.get("roll_source")}
         return {
             "frame": frame,
             "path": path,
@@ -106,6 +113,7 @@ class Attitude:
             "horizon": json_vector(self.horizon),
             "vp_forward": json_vector(self.vp_forward),
             "time_ms": round(float(self.time_ms), 3),
+            **{k: v for k, v in found.items() if v is not None},
         }
 
 
@@ -157,7 +165,16 @@ class AttitudeConfig:
         Optional Gaussian prior on roll (e.g. 0 and 1 degree for a dashcam). It is fused with an
         observed roll and used in place of an unobservable one (the record then says so).
     pitch_prior_deg, pitch_prior_std_deg : float or None, float
-        The same for pitch.
+        The same for pitch (used in place of an unobservable pitch, said so in the reason).
+    horizontal_roll_std_deg : float
+        Where the fitted frame has no vertical direction, roll rests on the lateral vanishing point alone,
+        whose segments may not be lateral world lines (a diamond sign's edges, the car's hood): this model
+        error is added in quadrature to that roll's standard deviation, the reason says "weakly observed",
+        and with a roll prior such a roll more than 3 standard deviations from it is dropped for the prior.
+        2 degrees (3 on the :meth:`fast` path): ``bench/horizontal_roll.py`` on the frames of the dashcam clip
+        with all three directions, their vertical segments removed and the frame fitted again, read a median
+        error of 1.40 deg against the vertical-based roll (p90 3.3; 1.4826 x median, a Gaussian's std, 2.08; the
+        fit's own std 0.23), the fast path 2.04 deg (p90 6.5; 3.02); KITTI's 15 frames 0.87 and 0.93 deg.
     mask_fill : bool
         Drop segments that border exact-zero fill (the black border of a warped image).
     refine : bool
@@ -203,6 +220,7 @@ class AttitudeConfig:
     roll_prior_std_deg: float = 1.0
     pitch_prior_deg: float | None = None
     pitch_prior_std_deg: float = 1.0
+    horizontal_roll_std_deg: float = 2.0
     mask_fill: bool = True
     refine: bool = False
     tilt_from_vertical: bool = False
@@ -224,6 +242,7 @@ class AttitudeConfig:
         """
         fast = {"detector": "fld", "downscale": 0.5, "refine": True}
         fast |= {"ransac_iterations": 1024, "ransac_min_iterations": 1024, "ransac_preview": 64}
+        fast |= {"horizontal_roll_std_deg": 3.0}  # its roll from the lateral direction alone is worse
         return cls(**{**fast, **overrides})
 
     def __post_init__(self) -> None:
@@ -237,6 +256,10 @@ class AttitudeConfig:
             raise ValueError(f"AttitudeConfig: ransac_preview must be None or >= 3, got {self.ransac_preview}")
         if not (0.0 < self.ransac_preview_keep <= 1.0):
             raise ValueError(f"AttitudeConfig: ransac_preview_keep must be in (0, 1], got {self.ransac_preview_keep}")
+        if not (math.isfinite(self.horizontal_roll_std_deg) and self.horizontal_roll_std_deg >= 0.0):
+            raise ValueError(
+                f"AttitudeConfig: horizontal_roll_std_deg must be finite and >= 0, got {self.horizontal_roll_std_deg}"
+            )
         for name in ("roll_prior_std_deg", "pitch_prior_std_deg"):
             if not (getattr(self, name) > 0 and math.isfinite(getattr(self, name))):
                 raise ValueError(f"AttitudeConfig: {name} must be a positive number")
@@ -332,8 +355,11 @@ def estimate_attitude(image_bgr: np.ndarray, intr: Intrinsics, config: AttitudeC
     -------
     Attitude
         Angles in radians per ``CONVENTIONS.md``. Unobservable angles are None with a ``reason``:
-        with one (non-vertical) vanishing point only, roll is unobservable and yaw/pitch come from the
-        forward vanishing point alone; with vertical structure only, yaw is unobservable.
+        with the forward vanishing point only, roll is unobservable and pitch and yaw come from that point
+        (roll taken as 0, or as the prior); with the lateral one only, pitch and roll are unobservable; with
+        vertical structure only, yaw is unobservable. With the forward and lateral ones but no vertical, roll
+        rests on the lateral one alone: ``reason`` says "weakly observed" and its std carries
+        ``horizontal_roll_std_deg`` (``extra["roll_source"]``: ``vertical``, ``horizontal`` or ``prior``).
         ``extra`` holds the numbers of segments and inliers per direction, and ``stage_ms``, the time
         of each stage (``detect``: grey conversion and segments, ``filter``, ``refine``, ``lift``,
         ``manhattan``: RANSAC and the rotation's refinement, ``angles``), milliseconds.
@@ -345,8 +371,64 @@ def estimate_attitude(image_bgr: np.ndarray, intr: Intrinsics, config: AttitudeC
         return _estimate_attitude(image_bgr, intr, config or AttitudeConfig(), t0)
 
 
+def select_segments(
+    gray: np.ndarray, cfg: AttitudeConfig, stage: Callable[[str], None] | None = None
+) -> tuple[np.ndarray, int]:
+    """The segments the estimator fits: detected, filtered, and (``cfg.refine``) re-fitted to sub-pixel.
+
+    Kept are the segments at least ``cfg.min_length_frac`` of the image diagonal long that do not border a
+    zero fill (``cfg.mask_fill``), at most the ``cfg.max_segments`` longest.
+
+    Parameters
+    ----------
+    gray : (H, W) uint8 grey image, full resolution.
+    stage : called with ``"detect"``, ``"filter"`` and ``"refine"`` as each step ends (the estimator's timing).
+
+    Returns
+    -------
+    segments : (N, 4) float64, ``(u0, v0, u1, v1)`` full-resolution px.
+    n_detected : int, segments the detector found before filtering.
+    """
+    from geomono.segments import detect_segments, fill_side_mask, refine_segments, segment_lengths
+
+    stage = stage or (lambda name: None)
+    h, w = gray.shape[:2]
+    segs = detect_segments(gray, cfg.detector, cfg.downscale, cfg.bands)
+    stage("detect")
+    n_detected = len(segs)
+    lengths = segment_lengths(segs)
+    keep = lengths >= cfg.min_length_frac * math.hypot(w, h)
+    if cfg.mask_fill and keep.any():
+        keep[keep] = ~fill_side_mask(gray, segs[keep])
+    segs, lengths = segs[keep], lengths[keep]
+    if len(segs) > cfg.max_segments:
+        order = np.argsort(-lengths, kind="stable")[: cfg.max_segments]
+        segs = segs[np.sort(order)]
+    stage("filter")
+    if cfg.refine and len(segs):
+        segs = refine_segments(gray, segs)[0]
+        stage("refine")
+    return segs, n_detected
+
+
+def manhattan_options(cfg: AttitudeConfig) -> dict:
+    """The keyword arguments of :func:`geomono.vanishing.estimate_manhattan` that ``cfg`` sets."""
+    return {
+        "inlier_px": cfg.inlier_px,
+        "max_hypotheses": cfg.ransac_iterations,
+        "min_hypotheses": cfg.ransac_min_iterations,
+        "min_vp_inliers": cfg.min_vp_inliers,
+        "weight_power": cfg.weight_power,
+        "fit_lateral": cfg.fit_lateral,
+        "complete_vertical": cfg.complete_vertical,
+        "ransac_segments": cfg.ransac_segments,
+        "preview_segments": cfg.ransac_preview,
+        "preview_keep": cfg.ransac_preview_keep,
+    }
+
+
 def _estimate_attitude(image_bgr: np.ndarray, intr: Intrinsics, cfg: AttitudeConfig, t0: float) -> Attitude:
-    from geomono.segments import detect_segments, fill_side_mask, gray8, refine_segments, segment_lengths
+    from geomono.segments import gray8
     from geomono.vanishing import AXES, estimate_manhattan, lift_segments, refine_direction
 
     def elapsed() -> float:
@@ -366,25 +448,8 @@ def _estimate_attitude(image_bgr: np.ndarray, intr: Intrinsics, cfg: AttitudeCon
     if img.ndim < 2 or min(img.shape[:2]) < MIN_IMAGE_SIDE_PX:
         shape = "x".join(str(x) for x in img.shape[:2][::-1])
         return Attitude.invalid(f"image too small ({shape} px)", elapsed())
-    h, w = img.shape[:2]
     K = intr.K
-    gray = gray8(img)
-    segs = detect_segments(gray, cfg.detector, cfg.downscale, cfg.bands)
-    stage("detect")
-    n_detected = len(segs)
-    lengths = segment_lengths(segs)
-    keep = lengths >= cfg.min_length_frac * math.hypot(w, h)
-    if cfg.mask_fill and keep.any():
-        keep[keep] = ~fill_side_mask(gray, segs[keep])
-    segs, lengths = segs[keep], lengths[keep]
-    if len(segs) > cfg.max_segments:
-        order = np.argsort(-lengths, kind="stable")[: cfg.max_segments]
-        segs, lengths = segs[np.sort(order)], lengths[np.sort(order)]
-    stage("filter")
-    if cfg.refine and len(segs):
-        segs = refine_segments(gray, segs)[0]
-        lengths = segment_lengths(segs)
-        stage("refine")
+    segs, n_detected = select_segments(gray8(img), cfg, stage)
     extra = {"n_segments": int(n_detected), "n_used": int(len(segs)), "stage_ms": stage_ms}
     if len(segs) < 2 * cfg.min_vp_inliers:
         return Attitude.invalid(f"too few segments ({len(segs)})", elapsed(), **extra)
@@ -392,20 +457,7 @@ def _estimate_attitude(image_bgr: np.ndarray, intr: Intrinsics, cfg: AttitudeCon
     rays = lift_segments(segs, K)
     stage("lift")
     rng = np.random.default_rng(cfg.seed)
-    vr = estimate_manhattan(
-        rays,
-        rng,
-        inlier_px=cfg.inlier_px,
-        max_hypotheses=cfg.ransac_iterations,
-        min_hypotheses=cfg.ransac_min_iterations,
-        min_vp_inliers=cfg.min_vp_inliers,
-        weight_power=cfg.weight_power,
-        fit_lateral=cfg.fit_lateral,
-        complete_vertical=cfg.complete_vertical,
-        ransac_segments=cfg.ransac_segments,
-        preview_segments=cfg.ransac_preview,
-        preview_keep=cfg.ransac_preview_keep,
-    )
+    vr = estimate_manhattan(rays, rng, **manhattan_options(cfg))
     stage("manhattan")
     extra["n_hypotheses"] = int(vr.n_hypotheses)
     if not vr.success:
@@ -424,6 +476,11 @@ def _estimate_attitude(image_bgr: np.ndarray, intr: Intrinsics, cfg: AttitudeCon
         stds = angle_stds(R, vr.cov_rot)
         if stds is not None:
             pitch_std, roll_std = stds[0], stds[1]
+        extra["roll_source"] = "vertical" if vert else "horizontal"
+        if not vert:
+            # Roll from the lateral direction alone: its segments need not be lateral world lines.
+            roll_std = math.hypot(roll_std if roll_std is not None else 0.0, math.radians(cfg.horizontal_roll_std_deg))
+            reasons.append("roll from the horizontal vanishing points only, no vertical structure: weakly observed")
         if vert and cfg.tilt_from_vertical:
             L = rays.lengths_px
             d_vert, cov_d = refine_direction(R[:, 1], rays, vr.labels == 1, (L / L.max()) ** cfg.weight_power)
@@ -461,20 +518,51 @@ def _estimate_attitude(image_bgr: np.ndarray, intr: Intrinsics, cfg: AttitudeCon
     else:
         reasons.append("pitch and roll unobservable: only a lateral vanishing point")
 
+    roll_from_prior = pitch_from_prior = False
     if cfg.roll_prior_deg is not None:
-        had = roll is not None
-        roll, roll_std = _fuse(roll, roll_std, math.radians(cfg.roll_prior_deg), math.radians(cfg.roll_prior_std_deg))
-        if not had:
-            reasons = [r for r in reasons if not r.startswith("roll unobservable")]
-            reasons.append("roll from the prior (one vanishing point only)")
+        prior, prior_std = math.radians(cfg.roll_prior_deg), math.radians(cfg.roll_prior_std_deg)
+        if roll is not None and extra.get("roll_source") == "horizontal":
+            gate = 3.0 * math.hypot(roll_std, prior_std)
+            if abs(roll - prior) > gate:
+                # A lateral family that is not lateral (a diamond sign): the prior's roll, and pitch and yaw
+                # again from the forward vanishing point with that roll, as with the forward one alone.
+                extra["roll_rejected_rad"] = roll
+                reasons = [r for r in reasons if not r.startswith("roll from the horizontal")]
+                reasons.append(
+                    f"roll from the prior: the horizontal vanishing points' {math.degrees(roll):.1f} deg is more than "
+                    f"{math.degrees(gate):.1f} deg (3 std) from it"
+                )
+                roll = roll_std = None
+                vp = vr.vp_px(K, 2)
+                if vp is not None:
+                    pitch, yaw = pitch_yaw_from_vp_forward(vp, K, prior)
+        roll_from_prior = roll is None
+        roll, roll_std = _fuse(roll, roll_std, prior, prior_std)
+        if roll_from_prior:
             extra["roll_source"] = "prior"
     if cfg.pitch_prior_deg is not None:
-        had = pitch is not None
+        pitch_from_prior = pitch is None
         pitch, pitch_std = _fuse(
             pitch, pitch_std, math.radians(cfg.pitch_prior_deg), math.radians(cfg.pitch_prior_std_deg)
         )
-        if not had:
+        if pitch_from_prior:
             extra["pitch_source"] = "prior"
+    if roll_from_prior or pitch_from_prior:
+        # An angle a prior gave is no longer unobservable: the reasons say where it came from instead.
+        kept = []
+        for r in reasons:
+            if r.startswith("roll unobservable") and roll_from_prior:
+                continue
+            if r.startswith("pitch and roll unobservable"):
+                if roll_from_prior and pitch_from_prior:
+                    continue
+                r = r.replace("pitch and roll", "roll" if pitch_from_prior else "pitch", 1)
+            kept.append(r)
+        reasons = kept
+        if roll_from_prior and "roll_rejected_rad" not in extra:
+            reasons.append("roll from the prior (one vanishing point only)")
+        if pitch_from_prior:
+            reasons.append("pitch from the prior")
 
     valid = pitch is not None and roll is not None
     horizon = horizon_from_angles(pitch, roll, K) if valid else None

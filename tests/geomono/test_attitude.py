@@ -22,7 +22,7 @@ def test_drawn_scene_round_trip_through_lsd(seed):
     segs, _ = manhattan_segments(rng, p, r, y, per_axis=(40, 40, 40), noise_px=0.0, n_outliers=20)
     img = draw_segments(segs, SIZE_KITTI)
     att = estimate_attitude(img, INTR, AttitudeConfig(seed=seed))
-    assert att.valid and att.reason is None
+    assert att.valid and att.reason is None and att.to_record("x", None)["roll_source"] == "vertical"
     # Stated tolerance: 0.3 degree for pitch and roll from a rendered (anti-aliased) scene.
     assert abs(math.degrees(att.pitch_rad - p)) < 0.3
     assert abs(math.degrees(att.roll_rad - r)) < 0.3
@@ -103,6 +103,53 @@ def test_a_lateral_vanishing_point_alone_gives_no_forward_one_even_with_priors()
     att = estimate_attitude(img, INTR, priors)
     assert att.extra["observed"] == ["lateral"]
     assert att.valid and att.yaw_rad is None and att.vp_forward is None
+
+
+def test_roll_from_the_horizontal_directions_alone_is_weakly_observed():
+    # forward and lateral lines, no vertical: roll rests on the lateral family alone
+    rng = np.random.default_rng(11)
+    p, r, y = np.radians([1.0, 1.5, 2.0])
+    segs, _ = manhattan_segments(rng, p, r, y, per_axis=(40, 0, 40), n_outliers=5)
+    att = estimate_attitude(draw_segments(segs, SIZE_KITTI), INTR)
+    rec = att.to_record("h", None)
+    assert att.valid and rec["observed_directions"] == ["lateral", "forward"] and rec["roll_source"] == "horizontal"
+    assert "weakly observed" in att.reason and abs(math.degrees(att.roll_rad - r)) < 0.5  # lines truly lateral here
+    cfg = AttitudeConfig()
+    assert att.roll_std_rad >= math.radians(cfg.horizontal_roll_std_deg)  # the model error is in the std
+    assert att.pitch_std_rad < math.radians(0.5)  # pitch rests on the forward direction, as before
+
+
+def test_a_roll_prior_drops_a_lateral_family_that_is_not_lateral():
+    # A diamond sign: its edges lie in a plane facing the camera, orthogonal to the forward direction but
+    # at 30 deg to the horizontal, so a frame of forward + "lateral" reads a 30 deg roll.
+    rng = np.random.default_rng(12)
+    p, y = math.radians(1.0), 0.0
+    fwd, _ = manhattan_segments(rng, p, 0.0, y, per_axis=(0, 0, 40), n_outliers=0)
+    tilted, _ = manhattan_segments(rng, p, math.radians(30.0), y, per_axis=(40, 0, 0), n_outliers=0)
+    img = draw_segments(np.concatenate([fwd, tilted]), SIZE_KITTI)
+    free = estimate_attitude(img, INTR)
+    assert free.extra["roll_source"] == "horizontal" and abs(math.degrees(free.roll_rad) - 30.0) < 1.0
+    att = estimate_attitude(img, INTR, AttitudeConfig(roll_prior_deg=0.0, roll_prior_std_deg=1.0))
+    assert att.valid and att.roll_rad == 0.0 and att.extra["roll_source"] == "prior"
+    assert "roll from the prior" in att.reason and "weakly" not in att.reason
+    # pitch and yaw again from the forward vanishing point with the prior's roll: the truth's
+    assert abs(math.degrees(att.pitch_rad - p)) < 0.2 and abs(math.degrees(att.yaw_rad - y)) < 0.3
+    np.testing.assert_allclose(att.vp_forward, free.vp_forward, atol=0.5)  # the observed vanishing point stays
+    # a horizontal roll within 3 std of the prior is fused with it, not dropped
+    near = estimate_attitude(img, INTR, AttitudeConfig(roll_prior_deg=25.0, roll_prior_std_deg=2.0))
+    assert near.extra["roll_source"] == "horizontal" and 25.0 < math.degrees(near.roll_rad) < 30.0
+
+
+def test_priors_for_both_angles_of_a_lateral_only_frame_say_where_each_came_from():
+    rng = np.random.default_rng(3)
+    segs, _ = manhattan_segments(rng, 0.0, 0.0, 0.1, per_axis=(60, 0, 0), n_outliers=5)
+    img = draw_segments(segs, SIZE_KITTI)
+    att = estimate_attitude(img, INTR, AttitudeConfig(pitch_prior_deg=2.0, roll_prior_deg=0.0))
+    assert att.valid and "unobservable" not in att.reason
+    assert "pitch from the prior" in att.reason and "roll from the prior" in att.reason
+    only_pitch = estimate_attitude(img, INTR, AttitudeConfig(pitch_prior_deg=2.0))
+    assert not only_pitch.valid and only_pitch.reason.startswith("roll unobservable")
+    assert "pitch from the prior" in only_pitch.reason
 
 
 @pytest.mark.parametrize(
