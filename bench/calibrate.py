@@ -5,7 +5,8 @@
 Prints three tables:
 
 1. Synthetic drives (600 frames at 10 Hz, heading through 450 deg, 0.2 deg noise, 10 % one-sided outliers of
-   2..6 deg, 5 % invalid): error of the recovered mount per fit method, side by side on the same drives.
+   +2..6 deg pitch and -1..4 deg roll, 5 % invalid): error of the recovered mount per fit method, side by side
+   on the same drives.
 2. Synthetic time offset (70 ms lag): the recovered offset.
 3. The real sequence 06 frames (image_2 000012-14, 17; image_0 000435-436) with ``poses/06.txt``: the classical
    estimator's residuals to the poses before the fit (mount taken as level), after it, and held out

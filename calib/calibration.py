@@ -77,12 +77,14 @@ class CalibrationResult:
     residual_before, residual_after : (pitch, roll) (M,) radians, estimate minus reference with the mount
         taken as level (identity) and with the fitted mount.
     residual_held_out : (pitch, roll) (M,) radians, each frame against a mount fitted without it
-        (leave-one-out up to 500 frames, else 10 contiguous folds; NaN under 3 frames).
+        (leave-one-out up to 500 frames, else 10 contiguous folds).
     stats_before, stats_after, stats_held_out : (pitch, roll) statistics.
     yaw_stats : statistics of estimated yaw minus the camera's yaw to the direction of travel, or None.
     segment_error : angular error per metre driven.
     n_frames, n_valid : estimates given, and valid ones.
     est : the estimates.
+    yaw_est_median_rad : median estimated yaw of the used frames, radians, or None (no frame has a yaw,
+        or the car never moved).
     poses_only : the mount from the poses alone (a cross-check, :func:`calib.fit.mount_from_poses_only`).
     """
 
@@ -154,7 +156,7 @@ class CalibrationResult:
                 "pitch and roll only) -- MonoEF Table, seq 08: LTMVO 0.0142, MonoEF 0.0287 deg/m"
             )
         else:
-            lines.append("angular error per metre: no segment of >= 100 m between estimated frames")
+            lines.append(f"angular error per metre: no segment of >= {min(s.lengths_m):g} m between estimated frames")
         return "\n".join(lines)
 
     def to_dict(self) -> dict:
@@ -202,8 +204,8 @@ class CalibrationResult:
             else None,
             "angular_error_definition": (
                 "KITTI odometry devkit rotation error (Geiger et al., CVPR 2012): mean over segments of 100..800 m "
-                "between estimated frames of angle(dR_ref^T dR_est) / distance; estimated attitude carries the "
-                "reference heading, so pitch and roll errors only"
+                "between estimated frames of angle(dR_ref^T dR_est) / distance driven (the devkit divides by the "
+                "nominal length); estimated attitude carries the reference heading, so pitch and roll errors only"
             ),
             "paper_angular_error_deg_per_m": {
                 **PAPER_ANGULAR_ERROR_DEG_PER_M,
@@ -255,11 +257,11 @@ class CalibrationResult:
             )
         return out
 
-    def trajectories(self, poses: Poses) -> tuple[np.ndarray, np.ndarray]:
-        """``(T_ref, T_est)`` (M, 4, 4) of the used frames, for the KITTI/TUM writers (evo).
+    def trajectories(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(T_ref, T_est)`` (M, 4, 4) float64 ``T_0_i`` of the used frames, metres, for the KITTI/TUM writers (evo).
 
-        ``T_ref`` are the poses at the matched instants; ``T_est`` keeps their positions and replaces the
-        rotation by ``R_m @ E_i.T`` with the estimated pitch and roll and the reference heading.
+        ``T_ref`` are the poses at the matched instants (``self.association``); ``T_est`` keeps their positions
+        and replaces the rotation by ``R_m @ E_i.T`` with the estimated pitch and roll and the reference heading.
         """
         a, f = self.association, self.mount_fit
         R_m = R_cam_level_from_angles(f.pitch_rad, f.roll_rad)
@@ -287,10 +289,18 @@ def calibrate(
 ) -> CalibrationResult:
     """Fit the mounting attitude to the estimates and report the residuals before and after.
 
+    Parameters
+    ----------
+    est : the per-frame attitude estimates (radians).
+    poses : the sequence's poses ``T_0_i``, metres.
+    times_s : (N_poses,) float64 time of each pose, seconds, or None (association by index only).
+    config : association, time offset, fit and segment lengths.
+    times_name : the times' file name, for messages.
+
     Raises
     ------
     InputError
-        No valid estimate matched to a pose.
+        No valid estimate matched to a pose, or fewer than ``MIN_FRAMES`` matched.
     PosesError
         Estimates past the end of the poses, times of another length than the poses.
     """
@@ -323,10 +333,7 @@ def calibrate(
     before = residuals(a.R_0_i, P, R, 0.0, 0.0)
     after = residuals(a.R_0_i, P, R, fit.pitch_rad, fit.roll_rad)
     stds = (est.pitch_std_rad[a.rows], est.roll_std_rad[a.rows]) if use_std else (None, None)
-    if len(a.rows) >= 3:
-        held = held_out_residuals(a.R_0_i, P, R, config.fit, pitch_std_rad=stds[0], roll_std_rad=stds[1])
-    else:
-        held = (np.full(len(P), np.nan),) * 2
+    held = held_out_residuals(a.R_0_i, P, R, config.fit, pitch_std_rad=stds[0], roll_std_rad=stds[1])
     sp, sr = est.pitch_std_rad[a.rows], est.roll_std_rad[a.rows]
     stats = lambda res: (residual_stats(res[0], sp), residual_stats(res[1], sr))  # noqa: E731
 

@@ -81,7 +81,8 @@ def robust_location(
     ----------
     method : ``"huber"``, ``"tukey"``, ``"median"`` or ``"mean"``.
     prior_weights : (N,) float64 or None
-        Per-sample weights (e.g. ``1 / std**2``) for ``huber`` and ``mean``; None = equal.
+        Per-sample weights (e.g. ``1 / std**2``) for ``huber``, ``tukey`` and ``mean`` (ignored by ``median``);
+        None = equal.
 
     Returns
     -------
@@ -90,8 +91,10 @@ def robust_location(
         weighted estimating equation ``sum w_i psi(x_i - mu) = 0``: ``sqrt(sum w_i^2 psi_i^2) / sum w_i psi'_i``
         (Huber 1964; with equal weights ``s sqrt(mean(psi^2)) / mean(psi') / sqrt(N)``) for Huber and Tukey,
         ``sqrt(sum w_i^2 (x_i - mu)^2 N / (N - 1)) / sum w_i`` for the mean (with equal weights
-        ``std / sqrt(N)``), and ``1.2533 s / sqrt(N)`` for the median. With inverse-variance weights and
-        Gaussian errors it is ``1 / sqrt(sum w_i)``, and it stays right when the weights are only relative.
+        ``std / sqrt(N)``), and ``1.2533 s / sqrt(N)`` for the median (the same sandwich with ``psi = sign``,
+        ``1 / (2 f(mu) sqrt(N))`` (Huber 1964), is ``sqrt(pi / 2) s / sqrt(N)`` at the normal). With
+        inverse-variance weights and Gaussian errors it is ``1 / sqrt(sum w_i)``, and it stays right when the
+        weights are only relative.
     """
     x = np.asarray(x_rad, dtype=np.float64)
     n = x.shape[0]
@@ -107,6 +110,7 @@ def robust_location(
         return Location(mu, sd, scale, np.ones(n))
     if method == "median":
         mu = float(np.median(x))
+        # asymptotic std of the median: 1 / (2 f(mu) sqrt(n)) (Huber 1964), sqrt(pi / 2) s / sqrt(n) at the normal
         return Location(mu, 1.2533 * scale / math.sqrt(n), scale, np.ones(n))
     mu = _irls(x, float(np.median(x)), w0, lambda r: _huber_weight(r, huber_k * scale), max_iter, tol_rad)
     if method == "huber":
@@ -230,7 +234,14 @@ def fit_mount(
 def residuals(
     R_0_i: np.ndarray, pitch_rad: np.ndarray, roll_rad: np.ndarray, pitch_mount_rad: float, roll_mount_rad: float
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Estimate minus reference, ``(pitch, roll)`` (N,) radians wrapped to ``(-pi, pi]``, for a given mount."""
+    """Estimate minus reference, ``(pitch, roll)`` (N,) float64 radians wrapped to ``[-pi, pi)``, for a given mount.
+
+    Parameters
+    ----------
+    R_0_i : (N, 3, 3) float64 pose rotations of the estimated frames (frame ``i`` -> frame 0).
+    pitch_rad, roll_rad : (N,) float64 estimates (attitude to the road), radians.
+    pitch_mount_rad, roll_mount_rad : the mounting attitude ``Rz(roll) @ Rx(pitch)``, radians.
+    """
     ref = reference_attitude(R_0_i, pitch_mount_rad, roll_mount_rad)
     wrap = lambda a: np.remainder(a + np.pi, 2 * np.pi) - np.pi  # noqa: E731
     return wrap(np.asarray(pitch_rad) - ref.pitch_rad), wrap(np.asarray(roll_rad) - ref.roll_rad)
@@ -252,6 +263,12 @@ def held_out_residuals(
     shares its road and light, so held-out blocks are the stricter test). An honest error on small sets,
     where a 2-parameter fit to a handful of frames flatters its own residuals. Each fit is :func:`fit_mount`'s
     with the same ``config`` and the kept frames' stds (used when ``config.use_std``).
+
+    Parameters
+    ----------
+    R_0_i : (N, 3, 3) float64 pose rotations of the estimated frames (frame ``i`` -> frame 0).
+    pitch_rad, roll_rad : (N,) float64 estimates (attitude to the road), radians.
+    pitch_std_rad, roll_std_rad : (N,) float64 radians or None, their stds.
     """
     n = len(pitch_rad)
     rp, rr = np.full(n, np.nan), np.full(n, np.nan)
@@ -293,7 +310,7 @@ def mount_from_poses_only(R_0_i: np.ndarray, max_heading_resultant: float = 0.8)
     mount that minimises ``var(pitch) + var(roll)`` of the reference over all frames removes that part. It
     assumes the attitude to gravity does not depend on the heading (roads graded and banked alike in every
     direction); on a drive that keeps one heading (``heading_resultant`` above ``max_heading_resultant``)
-    the mount is unobservable this way and the result is None with a reason.
+    the mount is unobservable this way and the result is None with a reason, as it is with fewer than 3 poses.
 
     Parameters
     ----------
@@ -304,7 +321,9 @@ def mount_from_poses_only(R_0_i: np.ndarray, max_heading_resultant: float = 0.8)
     R_0_i = np.asarray(R_0_i, dtype=np.float64)
     yaw0 = reference_attitude(R_0_i, 0.0, 0.0).yaw_rad
     resultant = float(np.hypot(np.mean(np.cos(yaw0)), np.mean(np.sin(yaw0))))
-    if len(R_0_i) < 3 or resultant > max_heading_resultant:
+    if len(R_0_i) < 3:
+        return PosesOnlyMount(None, None, resultant, f"too few poses ({len(R_0_i)} < 3)")
+    if resultant > max_heading_resultant:
         return PosesOnlyMount(None, None, resultant, f"heading too uniform (resultant {resultant:.2f})")
 
     def cost(x: np.ndarray) -> float:

@@ -81,7 +81,11 @@ def _read_lines(path: Path, what: str) -> list[str]:
 
 
 def project_to_so3(R: np.ndarray) -> np.ndarray:
-    """Nearest rotation to a (3, 3) matrix in the Frobenius norm (SVD, det +1), (3, 3) float64."""
+    """Nearest rotation to a (3, 3) matrix in the Frobenius norm (SVD, det +1), (3, 3) float64.
+
+    ``R = U diag(1, 1, det(U V^T)) V^T`` for ``M = U S V^T``: the rotation maximising ``trace(R^T M)``
+    (Umeyama, PAMI 1991, eq. 40 and 43, as evo's alignment uses it).
+    """
     U, _, Vt = np.linalg.svd(np.asarray(R, dtype=np.float64))
     D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
     return U @ D @ Vt

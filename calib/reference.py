@@ -150,6 +150,12 @@ def travel_direction_cam(R_0_i: np.ndarray, positions_m: np.ndarray, min_step_m:
 
     Central difference ``p[i+1] - p[i-1]`` (one-sided at the ends) rotated into camera ``i``;
     NaN where the car moved less than ``min_step_m``.
+
+    Parameters
+    ----------
+    R_0_i : (N, 3, 3) float64 pose rotations (frame ``i`` -> frame 0).
+    positions_m : (N, 3) float64 camera centres in frame 0, m.
+    min_step_m : the shortest central difference that gives a direction, m.
     """
     p = np.asarray(positions_m, dtype=np.float64)
     n = p.shape[0]
@@ -174,6 +180,12 @@ def travel_yaw_rad(
     The travel direction ``d_cam`` taken into the camera's level frame, ``d_level = R_cam_level.T @ d_cam``
     with the mounting tilt, and ``yaw = atan2(d_x, d_z)``: the forward vanishing point's yaw
     (``CONVENTIONS.md``, ``K @ R_cam_level @ Ry(yaw) @ [0, 0, 1]``) of the direction the car moves in.
+
+    Parameters
+    ----------
+    R_0_i : (N, 3, 3) float64 pose rotations (frame ``i`` -> frame 0).
+    positions_m : (N, 3) float64 camera centres in frame 0, m.
+    pitch_mount_rad, roll_mount_rad : the mounting tilt ``Rz(roll) @ Rx(pitch)``, radians.
     """
     d_cam = travel_direction_cam(R_0_i, positions_m)
     d_level = d_cam @ R_cam_level_from_angles(pitch_mount_rad, roll_mount_rad)  # rows: R^T d

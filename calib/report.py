@@ -9,11 +9,15 @@ Angular error per metre (the seed paper's metric)
     ``j`` at least ``L`` metres further along the trajectory, form the relative rotations
     ``dR_ref = A_i @ A_j.T`` and ``dR_est = E_i @ E_j.T`` (``A``, ``E``: reference and estimated
     ``R_cam_level0``), and divide the angle of ``dR_ref.T @ dR_est`` by the distance driven from ``i`` to ``j``;
-    the metric is the mean over all segments. Two differences from the devkit, stated wherever it is
+    the metric is the mean over all segments. Three differences from the devkit, stated wherever it is
     printed: only frames with an estimate take part (the devkit uses every frame, with a 10-frame start step;
-    we use every estimated frame as a start and count each ``(i, j)`` pair once), and a single-frame attitude
-    estimator has no heading, so ``E_i`` carries the reference yaw and the metric measures pitch and roll
-    errors only, where the paper's odometry methods also accumulate heading error.
+    we use every estimated frame as a start and count each ``(i, j)`` pair once); the angle is divided by the
+    distance ``d[j] - d[i]`` driven, where the devkit divides by the nominal ``L`` (``r_err / len`` in its
+    ``calcSequenceErrors``): the same on its dense frames, where ``j`` lies just past ``L``, but on sparse
+    estimated frames ``j`` can lie hundreds of metres past ``L``, and one rotation error over the nominal
+    length would count several times, each over a length shorter than the one driven; and a single-frame
+    attitude estimator has no heading, so ``E_i`` carries the reference yaw and the metric measures pitch and
+    roll errors only, where the paper's odometry methods also accumulate heading error.
 """
 
 from __future__ import annotations
@@ -105,14 +109,17 @@ class SegmentError:
 
     Attributes
     ----------
-    deg_per_m : mean over segments, degrees per metre; None when no segment exists.
+    deg_per_m : mean over segments of the angle over the distance driven, degrees per metre; None when no
+        segment exists.
     n_segments : number of ``(i, j)`` segments.
-    mean_length_m : mean distance of the segments, metres (NaN when none).
+    mean_length_m : mean distance driven from ``i`` to ``j`` over the segments, metres (NaN when none).
+    lengths_m : the segment lengths ``L`` searched, metres.
     """
 
     deg_per_m: float | None
     n_segments: int
     mean_length_m: float
+    lengths_m: tuple = KITTI_SEGMENT_LENGTHS_M
 
 
 def angular_error_per_m(
@@ -121,25 +128,29 @@ def angular_error_per_m(
     R_est: np.ndarray,
     lengths_m: tuple = KITTI_SEGMENT_LENGTHS_M,
 ) -> SegmentError:
-    """The KITTI-devkit rotation error per metre over the estimated frames.
+    """The KITTI-devkit rotation error per metre over the estimated frames (module docstring: how it differs).
+
+    For each start frame ``i`` and length ``L``, ``j`` is the first frame at least ``L`` metres further; each
+    distinct ``(i, j)`` pair is one segment, whose error is ``angle(dR_ref.T @ dR_est) / (d[j] - d[i])``.
 
     Parameters
     ----------
     distance_m : (N,) float64 distance driven from frame 0 to each estimated frame, metres, in driving order.
     R_ref, R_est : (N, 3, 3) float64 reference and estimated ``R_cam_level0`` of the same frames.
-    lengths_m : segment lengths, metres.
+    lengths_m : segment lengths ``L`` (> 0), metres.
     """
     d = np.asarray(distance_m, dtype=np.float64)
     order = np.argsort(d, kind="stable")
     d, A, E = d[order], np.asarray(R_ref)[order], np.asarray(R_est)[order]
+    lengths = tuple(float(L) for L in lengths_m)
     pairs = set()
     for i in range(len(d)):
-        for L in lengths_m:
+        for L in lengths:
             j = int(np.searchsorted(d, d[i] + L, side="left"))
             if j < len(d):
                 pairs.add((i, j))
     if not pairs:
-        return SegmentError(None, 0, math.nan)
+        return SegmentError(None, 0, math.nan, lengths)
     errs, lens = [], []
     for i, j in sorted(pairs):
         dR_ref = A[i] @ A[j].T
@@ -149,7 +160,7 @@ def angular_error_per_m(
         length = d[j] - d[i]
         errs.append(math.degrees(angle) / length)
         lens.append(length)
-    return SegmentError(float(np.mean(errs)), len(errs), float(np.mean(lens)))
+    return SegmentError(float(np.mean(errs)), len(errs), float(np.mean(lens)), lengths)
 
 
 def estimated_R_cam_level0(pitch_rad: np.ndarray, roll_rad: np.ndarray, ref_yaw_rad: np.ndarray) -> np.ndarray:

@@ -21,20 +21,38 @@ def wrap_angle(angle_rad: float | np.ndarray) -> float | np.ndarray:
 
 
 def alpha_from_rotation_y(rotation_y: float, x: float, z: float) -> float:
-    """Observation angle ``alpha = ry - atan2(x, z)`` (KITTI devkit), wrapped to [-pi, pi)."""
+    """Observation angle ``alpha = ry - atan2(x, z)`` (KITTI devkit), wrapped to [-pi, pi).
+
+    Parameters
+    ----------
+    rotation_y : heading about the cam frame's y axis, rad.
+    x, z : the box's bottom-centre location, cam frame, m.
+    """
     return float(wrap_angle(rotation_y - math.atan2(x, z)))
 
 
 def rotation_y_from_alpha(alpha: float, x: float, z: float) -> float:
-    """Heading ``ry = alpha + atan2(x, z)``, wrapped to [-pi, pi)."""
+    """Heading ``ry = alpha + atan2(x, z)``, wrapped to [-pi, pi).
+
+    Parameters
+    ----------
+    alpha : observation angle, rad.
+    x, z : the box's bottom-centre location, cam frame, m.
+    """
     return float(wrap_angle(alpha + math.atan2(x, z)))
 
 
 def box_corners(dimensions: np.ndarray, location: np.ndarray, rotation_y: float) -> np.ndarray:
-    """The 8 corners of a box, (8, 3) float64, in the box's frame, metres.
+    """The 8 corners of a box, (8, 3) float64 m, in the frame ``location`` is given in (cam or level).
 
-    Order: bottom face 0-3 then top face 4-7 (y up is negative), each counter-clockwise seen from
-    above starting at the front-left corner.
+    Order: bottom face 0-3 then top face 4-7 (y up is negative), each clockwise seen from above (from -y),
+    starting at the front-left corner.
+
+    Parameters
+    ----------
+    dimensions : (3,) float64 ``(h, w, l)``, m.
+    location : (3,) float64 bottom centre, m.
+    rotation_y : heading about that frame's y axis, rad.
     """
     h, w, l = (float(v) for v in dimensions)
     x = np.array([l, l, -l, -l, l, l, -l, -l]) / 2.0
@@ -51,12 +69,20 @@ def object_corners(obj: KittiObject) -> np.ndarray:
 
 
 def heading_vector(rotation_y: float) -> np.ndarray:
-    """Unit vector of the box's length axis, ``[cos ry, 0, -sin ry]``."""
+    """Unit vector of the box's length axis, ``[cos ry, 0, -sin ry]``, (3,) float64.
+
+    It lies in the frame whose y axis ``rotation_y`` (rad) turns about (cam or level).
+    """
     return np.array([math.cos(rotation_y), 0.0, -math.sin(rotation_y)])
 
 
 def rotation_y_from_heading(direction: np.ndarray) -> float:
-    """Heading about the y axis of a direction vector (its y component is ignored)."""
+    """Heading about the y axis of a direction vector (its y component is ignored), rad.
+
+    Parameters
+    ----------
+    direction : (3,) float64, in the frame whose y axis the heading turns about (cam or level).
+    """
     return math.atan2(-float(direction[2]), float(direction[0]))
 
 
@@ -65,6 +91,10 @@ def box_2d_from_corners(corners: np.ndarray, intr: Intrinsics, clip: bool = True
 
     Corners behind a near plane (z < 0.1 m) are dropped; with ``clip`` the box is clipped to the
     image (which needs ``intr`` to know the image size).
+
+    Parameters
+    ----------
+    corners : (N, 3) float64, cam frame of ``intr``, m.
     """
     front = corners[corners[:, 2] > 0.1]
     if len(front) == 0:
@@ -112,7 +142,16 @@ def box_through_homography(
 def transform_point(X: np.ndarray, R_new_old: np.ndarray, t_m: np.ndarray) -> np.ndarray:
     """A point under a rotation about the image camera's centre, ``t_m`` from the label frame: ``R (X + t) - t``.
 
-    ``X``: (3,) or (N, 3) metres.
+    Parameters
+    ----------
+    X : (3,) or (N, 3) float64, label frame, m.
+    R_new_old : (3, 3) float64 rotation, old -> new.
+    t_m : (3,) float64, label frame -> image camera offset, m.
+
+    Returns
+    -------
+    np.ndarray
+        ``X``'s shape, float64 m, in the new frame.
     """
     X = np.asarray(X, np.float64)
     return (R_new_old @ (X + t_m).T).T - t_m if X.ndim == 2 else R_new_old @ (X + t_m) - t_m

@@ -76,7 +76,15 @@ class PerturbSummary:
 
 
 def p2_from_calib(path: Path) -> np.ndarray:
-    """The 3x4 ``P2`` of a KITTI calib file; a file without it is an error (the image is camera 2's)."""
+    """The 3x4 ``P2`` of a KITTI calib file; a file without it is an error (the image is camera 2's).
+
+    Read from ``P2`` (object calib) or else ``P_rect_02`` (raw ``calib_cam_to_cam.txt``).
+
+    Returns
+    -------
+    (3, 4) float64
+        ``P2 / P2[2, 2]`` (normalised so that ``P[2, 2] = 1``), px.
+    """
     calib = read_calib(path)
     for key in ("P2", "P_rect_02"):
         if key in calib:
@@ -93,7 +101,15 @@ def p2_from_calib(path: Path) -> np.ndarray:
 def perturb_labels(
     labels: list[KittiObject], P2: np.ndarray, R_cam_level: np.ndarray, width: int, height: int
 ) -> list[KittiObject]:
-    """Labels of the level image -> labels of the image warped by ``H_cam_level`` (see module doc)."""
+    """Labels of the level image -> labels of the image warped by ``H_cam_level`` (see module doc).
+
+    Parameters
+    ----------
+    labels : the level image's objects (cam frame of ``P2``, m).
+    P2 : (3, 4) float64 camera matrix, normalised (``P2[2, 2] = 1``), px.
+    R_cam_level : (3, 3) float64 rotation, level -> cam (the perturbation).
+    width, height : the image's size, px.
+    """
     K = P2[:, :3]
     t_m = camera_offset_m(P2)
     H = H_cam_level(K, R_cam_level)
@@ -137,7 +153,8 @@ def perturb_root(
     """Apply the perturbation protocol to every frame of a KITTI object root (see module doc).
 
     Angles are drawn in sorted frame order from ``np.random.default_rng(seed)``, two per frame
-    (pitch then roll), also for skipped frames, so a frame's angles do not depend on the others.
+    (pitch then roll), also for skipped frames, so a frame's angles depend only on its rank in the sorted
+    ``image_2`` listing (not on which frames are skipped).
     An output folder that already holds frames is refused unless ``overwrite``.
     """
     data, out_dir = Path(data), Path(out_dir)

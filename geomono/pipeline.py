@@ -94,7 +94,8 @@ def detect_frame(
         An invalid attitude leaves the image as it is (the detector sees the tilted image).
     border : fill of the rectified image's pixels with no source (:func:`geomono.rectify.warp`); by
         default the nearest edge pixel, which costs the detector less than black (``bench/rectify_loss.py``).
-    t_cam_m : the image camera's offset from the boxes' frame (``geomono.kitti.camera_offset_m`` of KITTI's
+    t_cam_m : (3,) float64 or None
+        The image camera's offset from the boxes' frame, m (``geomono.kitti.camera_offset_m`` of KITTI's
         ``P2``); the boxes rotate back about that camera's centre. None: the boxes' frame is the camera's.
     """
     h, w = image_bgr.shape[:2]

@@ -57,10 +57,13 @@ def warp(
 
     Parameters
     ----------
+    image : (H, W) or (H, W, C) array.
+    H : (3, 3) float64 homography, source px -> destination px.
     size : (W, H) of the destination, px; defaults to the source size.
     border_value : value given to destination pixels that have no source (``border="constant"``).
     border : {"constant", "replicate"}
         Fill of the pixels with no source: ``border_value``, or the nearest edge pixel of the source.
+    interpolation : an OpenCV ``cv2.INTER_*`` flag.
     """
     if border not in _BORDER_MODES:
         raise ValueError(f"warp: border must be one of {sorted(_BORDER_MODES)}, got {border!r}")
@@ -77,10 +80,26 @@ def warp(
 
 
 def rectify_image(image: np.ndarray, K: np.ndarray, R_cam_level: np.ndarray, **kwargs) -> Warped:
-    """The image a level camera would see: warp by ``H_level_cam``. ``K``: (3, 3) float64."""
+    """The image a level camera would see: warp by ``H_level_cam``.
+
+    Parameters
+    ----------
+    image : (H, W) or (H, W, C) array of the perturbed camera.
+    K : (3, 3) float64 camera matrix, px.
+    R_cam_level : (3, 3) float64 rotation, level -> cam.
+    **kwargs : passed to :func:`warp`.
+    """
     return warp(image, H_level_cam(K, R_cam_level), **kwargs)
 
 
 def perturb_image(image: np.ndarray, K: np.ndarray, R_cam_level: np.ndarray, **kwargs) -> Warped:
-    """The image a camera with attitude ``R_cam_level`` would see of a level image: warp by ``H_cam_level``."""
+    """The image a camera with attitude ``R_cam_level`` would see of a level image: warp by ``H_cam_level``.
+
+    Parameters
+    ----------
+    image : (H, W) or (H, W, C) array of the level camera.
+    K : (3, 3) float64 camera matrix, px.
+    R_cam_level : (3, 3) float64 rotation, level -> cam.
+    **kwargs : passed to :func:`warp`.
+    """
     return warp(image, H_cam_level(K, R_cam_level), **kwargs)

@@ -41,6 +41,10 @@ def angles_from_R_cam_level(R_cam_level: np.ndarray) -> tuple[float, float, floa
 
     Exact inverse of :func:`R_cam_level_from_angles` for ``|pitch| < pi / 2``.
     Row 2 of R is ``[-cos p sin y, sin p, cos p cos y]`` and column 1 is ``[-sin r cos p, cos r cos p, sin p]``.
+
+    Parameters
+    ----------
+    R_cam_level : (3, 3) float64 rotation, level -> cam.
     """
     R = np.asarray(R_cam_level, dtype=np.float64)
     pitch = math.asin(float(np.clip(R[2, 1], -1.0, 1.0)))
@@ -82,6 +86,11 @@ def angles_from_horizon(line: np.ndarray, K: np.ndarray) -> tuple[float, float]:
 
     The sign of ``l`` is free; the normal is taken to point down (``n_y > 0``). With
     ``n_cam = [-sin r cos p, cos r cos p, sin p]``: ``pitch = asin(n_z)``, ``roll = atan2(-n_x, n_y)``.
+
+    Parameters
+    ----------
+    line : (3,) float64 horizon in pixels (any scale and sign).
+    K : (3, 3) float64 camera matrix, px.
     """
     n = np.asarray(K, dtype=np.float64).T @ np.asarray(line, dtype=np.float64)
     n = n / np.linalg.norm(n)
@@ -93,13 +102,30 @@ def angles_from_horizon(line: np.ndarray, K: np.ndarray) -> tuple[float, float]:
 
 
 def horizon_v_at(line: np.ndarray, u: np.ndarray | float) -> np.ndarray | float:
-    """Row ``v`` of the horizon at column(s) ``u``: ``v = -(a u + c) / b``."""
+    """Row ``v`` of the horizon at column(s) ``u``: ``v = -(a u + c) / b``.
+
+    Parameters
+    ----------
+    line : (3,) float64 ``(a, b, c)`` in pixels.
+    u : float or (N,) float64 column(s), px.
+
+    Returns
+    -------
+    float or (N,) float64
+        Row(s), px.
+    """
     a, b, c = np.asarray(line, dtype=np.float64)
     return -(a * np.asarray(u, dtype=np.float64) + c) / b
 
 
 def vp_forward_from_angles(pitch_rad: float, roll_rad: float, yaw_rad: float, K: np.ndarray) -> np.ndarray:
-    """Forward vanishing point ``K @ R_cam_level @ Ry(yaw) @ [0, 0, 1]`` in pixels, (2,) float64."""
+    """Forward vanishing point ``K @ R_cam_level @ Ry(yaw) @ [0, 0, 1]`` in pixels, (2,) float64 ``(u, v)``.
+
+    Parameters
+    ----------
+    pitch_rad, roll_rad, yaw_rad : the attitude, radians.
+    K : (3, 3) float64 camera matrix, px.
+    """
     d = R_cam_level_from_angles(pitch_rad, roll_rad, yaw_rad) @ np.array([0.0, 0.0, 1.0])
     p = np.asarray(K, dtype=np.float64) @ d
     return p[:2] / p[2]
@@ -112,6 +138,12 @@ def pitch_yaw_from_vp_forward(vp_px: np.ndarray, K: np.ndarray, roll_rad: float 
     (the horizon, the vertical vanishing point or a prior). With ``d = Rz(roll)^T K^-1 [u, v, 1]``
     ``= Rx(p) [sin y, 0, cos y] = [sin y, -sin p cos y, cos p cos y]``.
     The vanishing point is taken in front of the camera.
+
+    Parameters
+    ----------
+    vp_px : (2,) float64 ``(u, v)`` px.
+    K : (3, 3) float64 camera matrix, px.
+    roll_rad : the roll, radians.
     """
     u, v = float(vp_px[0]), float(vp_px[1])
     d = np.linalg.solve(np.asarray(K, dtype=np.float64), np.array([u, v, 1.0]))
@@ -126,18 +158,44 @@ def H_level_cam(K: np.ndarray, R_cam_level: np.ndarray) -> np.ndarray:
 
     Exact for every depth: the perturbation is a rotation about the optical centre.
     ``cv2.warpPerspective(img, H_level_cam, (W, H))`` renders the level image.
+
+    Parameters
+    ----------
+    K : (3, 3) float64 camera matrix, px.
+    R_cam_level : (3, 3) float64 rotation, level -> cam.
+
+    Returns
+    -------
+    (3, 3) float64
+        Perturbed-image px -> level-image px.
     """
     K = np.asarray(K, dtype=np.float64)
     return K @ np.asarray(R_cam_level, dtype=np.float64).T @ np.linalg.inv(K)
 
 
 def H_cam_level(K: np.ndarray, R_cam_level: np.ndarray) -> np.ndarray:
-    """Perturbing homography ``K @ R_cam_level @ inv(K)``: level-image pixels -> perturbed-image pixels."""
+    """Perturbing homography ``K @ R_cam_level @ inv(K)``: level-image pixels -> perturbed-image pixels.
+
+    Parameters
+    ----------
+    K : (3, 3) float64 camera matrix, px.
+    R_cam_level : (3, 3) float64 rotation, level -> cam.
+
+    Returns
+    -------
+    (3, 3) float64
+        Level-image px -> perturbed-image px.
+    """
     K = np.asarray(K, dtype=np.float64)
     return K @ np.asarray(R_cam_level, dtype=np.float64) @ np.linalg.inv(K)
 
 
 def rotation_angle_rad(R_a: np.ndarray, R_b: np.ndarray) -> float:
-    """Geodesic angle between two rotations, radians."""
+    """Geodesic angle between two rotations, radians.
+
+    Parameters
+    ----------
+    R_a, R_b : (3, 3) float64 rotations.
+    """
     R = np.asarray(R_a, dtype=np.float64).T @ np.asarray(R_b, dtype=np.float64)
     return math.acos(float(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0)))

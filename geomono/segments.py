@@ -109,7 +109,7 @@ def detect_segments(gray_or_bgr: np.ndarray, method: str = "lsd", scale: float =
         OpenCV's LineSegmentDetector (von Gioi et al., PAMI 2010) or ximgproc's FastLineDetector
         (Lee et al., ICRA 2014).
     scale : float
-        Detect on the image resized by ``scale`` (``0 < scale <= 1`` for speed), then map the
+        Detect on the image resized by ``scale``, in ``(0, 4]`` (below 1 for speed), then map the
         segments back with ``u = u' / scale``. ``0.5`` is one Gaussian pyramid step (``cv2.pyrDown``),
         other reductions are a Gaussian low-pass then an exact affine resampling. FLD's straightness
         tolerance is scaled along (``FLD_DISTANCE_PX``). For full-resolution precision follow with
@@ -144,7 +144,9 @@ def detect_segments(gray_or_bgr: np.ndarray, method: str = "lsd", scale: float =
             gray = cv2.pyrDown(gray, dstsize=((w + 1) // 2, (h + 1) // 2))
         else:
             if scale < 1.0:
-                # Low-pass before sampling (warpAffine only interpolates): sigma ~ 0.5 / scale output px.
+                # Low-pass before sampling (warpAffine only interpolates): sigma = sqrt((0.5/s)^2 - 0.5^2)
+                # input px brings the assumed 0.5 px blur of the input to 0.5 output px, since Gaussian
+                # blurs add in quadrature (Lowe, IJCV 2004, sec. 3: an image assumed blurred by 0.5 px).
                 sigma = 0.5 * math.sqrt(max(1.0 / scale**2 - 1.0, 0.0))
                 gray = cv2.GaussianBlur(gray, (0, 0), sigma)
             # Exact pixel map u' = s u (CONVENTIONS: resizing scales pixel coordinates), as images.resize does.
@@ -197,6 +199,11 @@ def _band_pool(workers: int) -> ThreadPoolExecutor:
 
 def clip_to_rows(segments: np.ndarray, lo: float, hi: float) -> tuple[np.ndarray, np.ndarray]:
     """The parts of segments between rows ``lo`` and ``hi`` (``lo <= v <= hi``).
+
+    Parameters
+    ----------
+    segments : (N, 4) float64 ``(u0, v0, u1, v1)`` px.
+    lo, hi : float rows, px (may be ``-inf`` / ``inf``).
 
     Returns
     -------
@@ -329,6 +336,13 @@ def covered_fraction(a: np.ndarray, b: np.ndarray, tol_px: float = 1.0, max_angl
     ``b`` segment (and within its extent, ``tol_px`` beyond its ends) whose direction is within
     ``max_angle_deg`` of its own. For comparing two detections of one image (1.0: nothing of ``a`` is
     missing from ``b``).
+
+    Parameters
+    ----------
+    a : (N, 4) float64 ``(u0, v0, u1, v1)`` px.
+    b : (M, 4) float64 ``(u0, v0, u1, v1)`` px.
+    tol_px : distance tolerance, px.
+    max_angle_deg : direction tolerance, degrees.
     """
     a = np.asarray(a, dtype=np.float64).reshape(-1, 4)
     b = np.asarray(b, dtype=np.float64).reshape(-1, 4)
@@ -443,7 +457,8 @@ def refine_segments(
     At points every ``step_px`` along the segment's inner 90 %, the grey level is read (bilinear) on a
     profile across it, ``-half_width_px .. +half_width_px`` px along its normal; the derivative along
     the profile peaks at the edge, located to sub-pixel by a parabola through the peak and its two
-    neighbours (through their logarithms with ``peak="gauss"``: exact for a Gaussian-blurred step).
+    neighbours (through their logarithms with ``peak="gauss"``: exact for a Gaussian-blurred step; the
+    Gaussian approximation of Naidu & Fisher, BMVC 1991).
     A line ``b = alpha + beta a`` (``a`` along the segment, ``b`` across it, px) is fitted to these
     edge points by least squares weighted by the peak's derivative (to first order in the small
     correction angle, the total least squares line); points more than 1 px off are dropped and it is
@@ -523,7 +538,8 @@ def refine_segments(
         w = np.where(ok, gk, 0.0).astype(np.float64)
         if peak == "gauss":
             # Parabola through the logarithms: exact for a Gaussian-blurred step, whose derivative
-            # is a Gaussian (a parabola through the raw values is biased by up to ~0.1 px).
+            # is a Gaussian (a parabola through the raw values is biased by up to ~0.1 px); the
+            # Gaussian approximation of Naidu & Fisher, BMVC 1991.
             gk, gm, gp = (np.log(np.maximum(x, 1e-3)) for x in (gk, gm, gp))
         curv = gm - 2.0 * gk + gp
         ok &= curv < 0

@@ -6,15 +6,20 @@ the segment, with unit normal ``n = K^T l / |K^T l|`` (``l`` the segment's image
 a segment under a direction is the sine of the angle, seen at the segment's midpoint ray ``m``,
 between the segment's great circle and the great circle through ``m`` and ``d``:
 ``r = |n . d| / |m x d|`` (the image angle between the segment and the line joining its midpoint to
-the vanishing point, in the calibrated camera).
+the vanishing point, in the calibrated camera). This is the right spherical triangle's ``sin A = sin a / sin c``
+(one of Napier's rules; e.g. Todhunter, *Spherical Trigonometry*): ``A`` the angle at ``m``, ``a`` the arc
+from ``d`` to the segment's great circle (``sin a = |n . d|``), ``c`` the arc from ``m`` to ``d``.
 
 Three mutually orthogonal directions (orthogonality enforced through ``K``) are fitted by seeded
 RANSAC (:mod:`geomono.ransac`) over 3-segment samples: two segments give ``d1 = n_a x n_b``, a third
 gives ``d2 = d1 x n_c`` and ``d3 = d1 x d2`` (the minimal Manhattan solver, cf. Bazin et al., IROS
 2012, and Lu et al., WACV 2017, who use the same construction with an exhaustive search over ``d2``).
 The winner is refined by robust Gauss-Newton over *all* inlier segments of the supported directions,
-on the rotation itself (so orthogonality holds exactly); its covariance comes from the same normal
-equations, ``cov = sigma^2 H^-1`` with ``sigma^2`` the weighted residual variance. Where the refined frame
+on the rotation itself (so orthogonality holds exactly; the right perturbation ``R exp([dw]x)``, e.g.
+Sola, Deray & Atchuthan, "A micro Lie theory for state estimation in robotics", 2018), with Huber weights
+by iteratively reweighted least squares (Huber 1964; Holland & Welsch 1977); its covariance comes from the
+same normal equations, ``cov = sigma^2 H^-1`` with ``sigma^2`` the weighted residual variance (backward
+propagation of covariance, Hartley & Zisserman, *Multiple View Geometry*, 2nd ed., sec. 5.2). Where the refined frame
 has a supported forward direction but no supported vertical one, the vertical orthogonal to the forward one
 can be searched among the other segments (``complete_vertical``, :func:`search_vertical`).
 
@@ -100,6 +105,11 @@ def direction_residuals(d: np.ndarray, rays: SegmentRays) -> np.ndarray:
     Returns
     -------
     (..., N) float64, the sine of the image angle (``inf`` when ``d`` lies on the midpoint ray).
+
+    Notes
+    -----
+    ``sin A = sin a / sin c`` in the right spherical triangle (Napier's rules) with ``sin a = |n . d|`` and
+    ``sin c = |m x d|``; see the module docstring.
     """
     nd = np.abs(d @ rays.normals.T)
     md = d @ rays.mids.T
@@ -141,9 +151,10 @@ class ManhattanModel:
         """Smallest squared residual over the three directions, ``(B, N)`` float32 (for scoring).
 
         ``r^2 = (n . d)^2 / max(1 - (m . d)^2, 1e-6)`` in single precision, one matrix product for
-        all ``3 B`` directions and both the normals and the midpoint rays, in place (the floor on the
-        denominator stands for :func:`direction_residuals`' ``inf`` where ``d`` lies within 0.06
-        degrees of a segment's midpoint ray).
+        all ``3 B`` directions and both the normals and the midpoint rays, in place. The floor
+        (``sin phi >= 1e-3``, 0.06 degrees from a segment's midpoint ray) caps what
+        :func:`direction_residuals` computes there; that one is ``inf`` only within 6e-5 degrees
+        (``sin phi <= 1e-6``), so between the two the residuals differ.
         """
         B = len(params)
         N = len(data)
@@ -196,7 +207,13 @@ class VanishingResult:
     vertical_completed: bool = False
 
     def vp_px(self, K: np.ndarray, axis: int) -> np.ndarray | None:
-        """Vanishing point of an axis in pixels, ``(2,)``; None when it lies at infinity."""
+        """Vanishing point of an axis in pixels, ``(2,)`` float64 ``(u, v)``; None when it lies at infinity.
+
+        Parameters
+        ----------
+        K : (3, 3) float64 camera matrix, px.
+        axis : 0 lateral, 1 vertical, 2 forward.
+        """
         if self.R_cam_manhattan is None:
             return None
         p = np.asarray(K, dtype=np.float64) @ self.R_cam_manhattan[:, axis]
@@ -262,6 +279,15 @@ def canonical_axes(R: np.ndarray) -> np.ndarray:
     Vertical is the direction closest to the image's y axis (pointing down, ``d_y > 0``); forward the
     remaining one closest to the optical axis (``d_z > 0``); lateral completes a right-handed frame.
     The result is ``R @ P`` for a signed permutation ``P = R^T R_new`` (a rotation).
+
+    Parameters
+    ----------
+    R : (3, 3) float64 rotation, columns unit directions in the cam frame (any order and sign).
+
+    Returns
+    -------
+    (3, 3) float64
+        Columns (lateral, vertical, forward), cam frame.
     """
     R = np.asarray(R, dtype=np.float64)
     iv = int(np.argmax(np.abs(R[1])))
@@ -276,7 +302,16 @@ def canonical_axes(R: np.ndarray) -> np.ndarray:
 def assign(R: np.ndarray, rays: SegmentRays, thresholds: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Label each segment with its closest direction (column of ``R``) or -1 beyond its threshold.
 
-    Returns ``(labels (N,) int, residuals (N,) float64)``.
+    Parameters
+    ----------
+    R : (3, 3) float64, columns unit directions in the cam frame.
+    rays : SegmentRays of N segments.
+    thresholds : (N,) float64 inlier thresholds, sine of the image angle.
+
+    Returns
+    -------
+    labels : (N,) int, the column of ``R`` (0..2) or -1.
+    residuals : (N,) float64, the residual under the closest direction, sine of the image angle.
     """
     res = direction_residuals(R.T, rays)  # (3, N)
     labels = np.argmin(res, axis=0)
@@ -297,14 +332,26 @@ def refine_rotation(
     """Robust Gauss-Newton on ``R`` over the inlier segments of the directions in ``axes``.
 
     Minimises ``sum_i w_i rho(n_i . R e_j(i) / s_i)`` with ``s_i = |m_i x R e_j(i)|`` held per
-    iteration and ``rho`` Huber's loss (scale ``huber``). The update is ``R <- R exp([dw]x)``, so ``R``
-    stays a rotation: orthogonality of the directions is exact.
+    iteration and ``rho`` Huber's loss (scale ``huber``; IRLS weights, Huber 1964). The update is
+    ``R <- R exp([dw]x)`` (a right perturbation, see the module docstring), so ``R`` stays a rotation:
+    orthogonality of the directions is exact. ``cov = sigma^2 H^-1`` from the last normal equations.
+
+    Parameters
+    ----------
+    R : (3, 3) float64 rotation, body -> cam (columns the directions in the cam frame).
+    rays : SegmentRays of N segments.
+    labels : (N,) int, each segment's column of ``R`` (0..2) or -1 (outlier).
+    weights : (N,) float64 segment weights (relative).
+    axes : (k,) int, the columns whose segments are fitted.
+    huber : Huber's threshold, sine of the image angle.
+    iterations : Gauss-Newton steps at most.
 
     Returns
     -------
-    R : (3, 3) refined rotation.
-    cov : (3, 3) covariance of ``w`` (pseudo-inverse where a rotation is unobservable), or None.
-    sigma : weighted RMS residual.
+    R : (3, 3) float64 refined rotation.
+    cov : (3, 3) float64 covariance of ``w`` in ``R_true = R exp([w]x)``, body frame, rad^2 (pseudo-inverse
+        where a rotation is unobservable), or None (fewer than 3 segments).
+    sigma : weighted RMS residual, sine of the image angle.
     """
     lut = np.zeros(4, dtype=bool)  # label + 1 -> used (label -1 is an outlier)
     lut[np.asarray(axes, dtype=np.intp) + 1] = True
@@ -362,6 +409,19 @@ def search_vertical(
     orthogonal to the forward direction ``f``); only proposals closest to the camera's y axis count. The
     proposal with the largest weighted inlier sum among those segments wins. Returns ``[v x f, v, f]``
     (a rotation in canonical order), or None without a proposal.
+
+    Parameters
+    ----------
+    R : (3, 3) float64, canonical frame (column 2 = forward), cam frame.
+    rays : SegmentRays of N segments.
+    labels : (N,) int, each segment's column (0..2) or -1.
+    thresholds : (N,) float64 inlier thresholds, sine of the image angle.
+    weights : (N,) float64 segment weights.
+
+    Returns
+    -------
+    (3, 3) float64 or None
+        Columns (lateral, vertical, forward), cam frame.
     """
     f = R[:, 2]
     cand = np.flatnonzero(labels != 2)
@@ -414,7 +474,9 @@ def estimate_manhattan(
         Nor is a direction whose inlier segments make less than this fraction of the total length
         of all inlier segments: once two directions are fixed, the third has a free angle about them,
         and a handful of stray short segments always fits some angle.
-    weight_power : segment weight ``L ** weight_power`` (2 = inverse variance of the angle).
+    weight_power : float
+        Segment weight ``(L / L_max) ** weight_power`` (2 = inverse variance of the angle) in the
+        refinement, the labelling and the final MSAC comparison; RANSAC scores with its square root.
     refine_rounds : refine, re-assign inliers, refine again.
     fit_lateral : bool
         Let the lateral direction's segments pull on the rotation. False: when the vertical and
@@ -537,11 +599,22 @@ def refine_direction(
     Minimises ``sum_i w_i (n_i . d)^2 / s_i^2`` over unit ``d`` (``s_i = |m_i x d|`` held per
     iteration): the smallest eigenvector of ``M = sum_i (w_i / s_i^2) n_i n_i^T``. Its covariance,
     to first order, is ``sigma^2 sum_k e_k e_k^T / (lambda_k - lambda_0)`` over the two other
-    eigenvectors, with ``sigma^2 = lambda_0 / (n - 2)`` per unit weight (weights normalised to mean 1).
+    eigenvectors, with ``sigma^2 = lambda_0 / (n - 2)`` per unit weight (weights normalised to mean 1):
+    ``2 (M - lambda_0 I)`` is the Hessian of ``d^T M d`` on the unit sphere at ``e_0``, restricted to its
+    tangent plane, and ``lambda_0`` the weighted residual sum over ``n - 2`` degrees of freedom (cf.
+    Kanatani, *Statistical Optimization for Geometric Computation*, 1996, on the covariance of eigenvector
+    fits).
+
+    Parameters
+    ----------
+    d0 : (3,) float64 unit direction, cam frame (the start, and the sign of the result).
+    rays : SegmentRays of N segments.
+    mask : (N,) bool, the segments fitted.
+    weights : (N,) float64 segment weights (relative).
 
     Returns
     -------
-    d : (3,) unit direction, sign as ``d0``.
+    d : (3,) float64 unit direction, cam frame, sign as ``d0``.
     cov : (3, 3) float64 covariance of ``d`` (rank 2, tangent to the sphere), or None for < 3 segments.
     """
     d = np.asarray(d0, dtype=np.float64)

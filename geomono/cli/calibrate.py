@@ -245,7 +245,7 @@ def run(args: argparse.Namespace) -> int:
             f"roll rmse {np.degrees(result.stats_after[1].rmse_rad):.3f} deg after the fit",
         )
     if args.trajectory_out:
-        T_ref, T_est = result.trajectories(poses)
+        T_ref, T_est = result.trajectories()
         d = Path(args.trajectory_out)
         write_kitti_trajectory(d / "reference.kitti.txt", T_ref)
         write_kitti_trajectory(d / "estimate.kitti.txt", T_est)

@@ -51,6 +51,11 @@ def horizon_auc(errors: np.ndarray, max_error: float = 0.25) -> float:
 
     Missing estimates count as ``inf`` (never below the threshold). The curve is the exact step
     function ``F(e) = #(errors <= e) / n``, integrated exactly.
+
+    Parameters
+    ----------
+    errors : (N,) float64 horizon errors, fractions of the image height (inf or NaN = missing).
+    max_error : the upper limit, a fraction of the image height.
     """
     err = np.sort(np.asarray(errors, dtype=np.float64).ravel())
     n = len(err)
@@ -74,6 +79,11 @@ def horizon_auc_trapezoid(errors: np.ndarray, max_error: float = 0.25) -> float:
     credit each gap between two errors with half a step more than the cumulative distribution has there, so
     this reads higher than :func:`horizon_auc`'s exact integral, by ``(e_max - e_min) / (2 n max_error)``
     when every error is below ``max_error``.
+
+    Parameters
+    ----------
+    errors : (N,) float64 horizon errors, fractions of the image height (inf or NaN = missing).
+    max_error : the upper limit, a fraction of the image height.
     """
     raw = np.asarray(errors, dtype=np.float64).ravel()
     err = np.sort(np.where(np.isfinite(raw), raw, np.inf))

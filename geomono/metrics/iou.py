@@ -19,8 +19,8 @@ Box layouts (all float64):
 
 - ``boxes_2d``: ``(N, 4)``, ``(left, top, right, bottom)`` px.
 - ``boxes_bev``: ``(N, 5)``, ``(x, z, l, w, ry)``, metres and radians, camera frame.
-- ``boxes_3d``: ``(N, 7)``, ``(x, y, z, h, w, l, ry)``, bottom centre in the camera frame, metres,
-  radians (the column order of a KITTI label line).
+- ``boxes_3d``: ``(N, 7)``, ``(x, y, z, h, w, l, ry)``: bottom centre in the camera frame, metres, then
+  dimensions, metres, and ``ry``, radians (not a KITTI label line's order, ``h w l x y z ry``).
 
 A box with a non-positive BEV length or width has no area and overlaps nothing (the devkit's
 result for such boxes is not defined; KITTI DontCare rows carry ``-1`` sizes at ``-1000`` m and

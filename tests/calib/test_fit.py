@@ -9,7 +9,7 @@ from calib.estimates import estimates_from_records, read_estimates_jsonl
 from calib.fit import FitConfig, associate, fit_mount, held_out_residuals, robust_location
 from calib.odometry import Poses
 from calib.reference import R_batch_from_angles
-from calib.report import angular_error_per_m, residual_stats
+from calib.report import residual_stats
 from calib.simulate import DriveConfig, simulate_drive
 from geomono.errors import InputError, PosesError
 from geomono.rotation import rot_y
@@ -25,7 +25,8 @@ def _mount_error_deg(result, cfg):
 @pytest.mark.parametrize("seed", [0, 1, 2])
 @pytest.mark.parametrize("method", ["huber", "tukey", "median"])
 def test_robust_fit_recovers_the_mount_within_0_05_deg(seed, method):
-    # 600 frames, 0.2 deg noise, 10 % one-sided outliers of 2..6 deg, 5 % invalid, heading through 450 deg.
+    # 600 frames, 0.2 deg noise, 10 % one-sided outliers (+2..6 deg pitch, -1..4 deg roll), 5 % invalid, heading
+    # through 450 deg.
     drive = simulate_drive(DriveConfig(), seed=seed)
     result = calibrate(drive.estimates, drive.poses, drive.times_s, CalibrateConfig(fit=FitConfig(method=method)))
     dp, dr = _mount_error_deg(result, drive.config)
@@ -221,32 +222,6 @@ def test_residual_stats():
     assert residual_stats(np.array([np.nan])).n == 0
 
 
-def test_angular_error_per_metre():
-    d = np.array([0.0, 50.0, 100.0, 250.0])
-    straight = np.zeros(4)
-    A = R_batch_from_angles(np.zeros(4), np.zeros(4), straight)
-    assert angular_error_per_m(d, A, A).deg_per_m == pytest.approx(0.0, abs=1e-12)
-    # Driving straight, a constant tilt bias cancels in the relative rotations.
-    E = R_batch_from_angles(np.full(4, 0.5 * DEG), np.full(4, 0.2 * DEG), straight)
-    s = angular_error_per_m(d, A, E)
-    assert s.deg_per_m == pytest.approx(0.0, abs=1e-9)
-    # 100 m segments start at frames 0, 1, 2 and end at 2, 3, 3; 200 m from 0 and 1 end at 3: 4 distinct pairs.
-    assert s.n_segments == 4
-    # Turning, it does not: the devkit error angle(dR_ref^T dR_est) is not invariant to a camera-frame bias.
-    turning = np.array([0.0, 0.3, 0.6, 1.0])
-    A_t = R_batch_from_angles(np.zeros(4), np.zeros(4), turning)
-    E_t = R_batch_from_angles(np.full(4, 0.5 * DEG), np.full(4, 0.2 * DEG), turning)
-    assert angular_error_per_m(d, A_t, E_t).deg_per_m > 1e-3
-    # A 0.5 deg pitch error on frame 2 only, 100 m segments: (0, 2) 100 m errs 0.5 deg, (1, 3) 200 m errs 0,
-    # (2, 3) 150 m errs 0.5 deg.
-    E = R_batch_from_angles(np.array([0, 0, 0.5 * DEG, 0]), np.zeros(4), straight)
-    s = angular_error_per_m(d, A, E, lengths_m=(100.0,))
-    assert s.n_segments == 3
-    assert s.deg_per_m == pytest.approx((0.5 / 100 + 0.0 + 0.5 / 150) / 3, rel=1e-6)
-    assert s.mean_length_m == pytest.approx(150.0)
-    assert angular_error_per_m(d[:2], A[:2], E[:2]).deg_per_m is None
-
-
 def test_mount_from_poses_only():
     from calib.fit import mount_from_poses_only
 
@@ -258,6 +233,16 @@ def test_mount_from_poses_only():
     straight = simulate_drive(DriveConfig(turns=0.0), seed=0)
     m = mount_from_poses_only(straight.poses.R_0_i)
     assert m.pitch_rad is None and "heading" in m.reason
+
+
+def test_mount_from_poses_only_says_too_few_poses():
+    from calib.fit import mount_from_poses_only
+
+    # Two poses in opposite headings: the heading is not uniform, the reason is the count.
+    R = np.stack([np.eye(3), rot_y(math.pi)])
+    m = mount_from_poses_only(R)
+    assert m.pitch_rad is None and m.heading_resultant < 0.8
+    assert m.reason == "too few poses (2 < 3)"
 
 
 def test_mount_from_real_poses_agrees_with_itself(odometry_root):

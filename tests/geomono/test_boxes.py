@@ -28,6 +28,19 @@ def test_corners_geometry():
     np.testing.assert_allclose(front / np.linalg.norm(front), boxes.heading_vector(0.7), atol=1e-12)
 
 
+def test_corner_order_is_clockwise_from_above_from_the_front_left():
+    # Seen from above (looking along +y, y down): screen right = +x, screen up = +z.
+    c = boxes.box_corners((1.5, 1.8, 4.0), (0.0, 0.0, 0.0), 0.3)
+    for face in (c[:4], c[4:]):
+        x, z = face[:, 0], face[:, 2]
+        signed_area = 0.5 * np.sum(x * np.roll(z, -1) - np.roll(x, -1) * z)
+        assert signed_area == pytest.approx(-4.0 * 1.8)  # negative: clockwise
+    # Corner 0 is in front (along the heading) and on the left of it (left of +x is +z at ry = 0).
+    heading = boxes.heading_vector(0.3)
+    left = np.cross([0.0, -1.0, 0.0], heading)  # up x heading, up = -y
+    assert c[0] @ heading > 0 and c[0] @ left > 0
+
+
 def test_rotate_object_round_trip():
     obj = parse_label_line("Car 0.00 0 -1.58 587.01 173.33 614.12 200.12 1.65 1.67 3.64 -0.65 1.71 46.70 -1.59")
     R = R_cam_level_from_angles(math.radians(1.2), math.radians(-0.8))
