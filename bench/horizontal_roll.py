@@ -1,4 +1,4 @@
-"""How well roll is known when the fitted frame has no vertical direction: the horizontal vanishing points alone.
+r"""How well roll is known when the fitted frame has no vertical direction: the horizontal vanishing points alone.
 
 Where a frame shows a vertical direction, the classical estimator's roll rests on it; where it shows only the
 forward and the lateral directions (a highway without poles, a frame cropped to the road), roll rests on the
@@ -113,7 +113,8 @@ def summarize(name: str, frames, cfg: AttitudeConfig) -> str:
     e, s = np.asarray(err), np.asarray(std)
     return (
         f"{name:<28} {n:>6} {len(e):>6} {np.median(e):>8.3f} {np.percentile(e, 90):>7.3f} {e.max():>7.2f}"
-        f" {100 * np.mean(e > 2.0):>6.1f} {np.nanmedian(s):>8.3f} {np.nanmedian(e / s):>7.2f} {1.4826 * np.median(e):>8.3f}"
+        f" {100 * np.mean(e > 2.0):>6.1f} {np.nanmedian(s):>8.3f} {np.nanmedian(e / s):>7.2f}"
+        f" {1.4826 * np.median(e):>8.3f}"
     )
 
 
