@@ -479,7 +479,8 @@ def _estimate_attitude(image_bgr: np.ndarray, intr: Intrinsics, cfg: AttitudeCon
         extra["roll_source"] = "vertical" if vert else "horizontal"
         if not vert:
             # Roll from the lateral direction alone: its segments need not be lateral world lines.
-            roll_std = math.hypot(roll_std if roll_std is not None else 0.0, math.radians(cfg.horizontal_roll_std_deg))
+            floor = math.radians(cfg.horizontal_roll_std_deg)
+            roll_std = math.hypot(roll_std, floor) if roll_std is not None else (floor if floor > 0 else None)
             reasons.append("roll from the horizontal vanishing points only, no vertical structure: weakly observed")
         if vert and cfg.tilt_from_vertical:
             L = rays.lengths_px
@@ -521,11 +522,11 @@ def _estimate_attitude(image_bgr: np.ndarray, intr: Intrinsics, cfg: AttitudeCon
     roll_from_prior = pitch_from_prior = False
     if cfg.roll_prior_deg is not None:
         prior, prior_std = math.radians(cfg.roll_prior_deg), math.radians(cfg.roll_prior_std_deg)
-        if roll is not None and extra.get("roll_source") == "horizontal":
-            gate = 3.0 * math.hypot(roll_std, prior_std)
+        horizontal = extra.get("roll_source") == "horizontal"
+        if roll is not None and horizontal:
+            gate = 3.0 * math.hypot(roll_std or 0.0, prior_std)
             if abs(roll - prior) > gate:
-                # A lateral family that is not lateral (a diamond sign): the prior's roll, and pitch and yaw
-                # again from the forward vanishing point with that roll, as with the forward one alone.
+                # A lateral family that is not lateral (a diamond sign): the prior's roll instead.
                 extra["roll_rejected_rad"] = roll
                 reasons = [r for r in reasons if not r.startswith("roll from the horizontal")]
                 reasons.append(
@@ -533,13 +534,15 @@ def _estimate_attitude(image_bgr: np.ndarray, intr: Intrinsics, cfg: AttitudeCon
                     f"{math.degrees(gate):.1f} deg (3 std) from it"
                 )
                 roll = roll_std = None
-                vp = vr.vp_px(K, 2)
-                if vp is not None:
-                    pitch, yaw = pitch_yaw_from_vp_forward(vp, K, prior)
         roll_from_prior = roll is None
         roll, roll_std = _fuse(roll, roll_std, prior, prior_std)
         if roll_from_prior:
             extra["roll_source"] = "prior"
+        vp = vr.vp_px(K, 2) if horizontal else None
+        if vp is not None:
+            # Pitch and yaw of a frame without a vertical hang on its roll through the forward vanishing point:
+            # with the roll the prior moved (or gave), they come again from that point, which stays where it was seen.
+            pitch, yaw = pitch_yaw_from_vp_forward(vp, K, roll)
     if cfg.pitch_prior_deg is not None:
         pitch_from_prior = pitch is None
         pitch, pitch_std = _fuse(

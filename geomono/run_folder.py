@@ -202,8 +202,18 @@ def check_resume(out_dir: Path, old: dict, run_info: dict, keys=RESUME_KEYS) -> 
             )
         if old[key] != new[key]:
             raise InputError(
-                f"{out_dir}: cannot resume: the stored run has a different {key} ({old[key]!r} vs {new[key]!r})"
+                f"{out_dir}: cannot resume: the stored run has a different {key} ({_difference(old[key], new[key])})"
             )
+
+
+def _difference(old, new) -> str:
+    """``old vs new`` for a message; for two records, only the fields that differ (a missing one reads <none>)."""
+    if not (isinstance(old, dict) and isinstance(new, dict)):
+        return f"{old!r} vs {new!r}"
+    missing = object()
+    fields = [k for k in {**old, **new} if old.get(k, missing) != new.get(k, missing)]
+    shown = lambda d, k: "<none>" if k not in d else repr(d[k])  # noqa: E731
+    return "; ".join(f"{k}: {shown(old, k)} vs {shown(new, k)}" for k in fields)
 
 
 # ------------------------------------------------------------------------------------------ summary

@@ -9,7 +9,12 @@ from geomono.camera import Intrinsics
 from geomono.images import read_image
 from geomono.metrics.attitude import horizon_auc, horizon_error, recovered_perturbation_error
 from geomono.rectify import perturb_image
-from geomono.rotation import R_cam_level_from_angles, horizon_from_angles, vp_forward_from_angles
+from geomono.rotation import (
+    R_cam_level_from_angles,
+    horizon_from_angles,
+    pitch_yaw_from_vp_forward,
+    vp_forward_from_angles,
+)
 
 INTR = Intrinsics.from_K(K_KITTI, *SIZE_KITTI)
 
@@ -116,6 +121,8 @@ def test_roll_from_the_horizontal_directions_alone_is_weakly_observed():
     assert "weakly observed" in att.reason and abs(math.degrees(att.roll_rad - r)) < 0.5  # lines truly lateral here
     cfg = AttitudeConfig()
     assert att.roll_std_rad >= math.radians(cfg.horizontal_roll_std_deg)  # the model error is in the std
+    off = estimate_attitude(draw_segments(segs, SIZE_KITTI), INTR, AttitudeConfig(horizontal_roll_std_deg=0.0))
+    assert 0 < off.roll_std_rad < math.radians(0.5) and off.roll_rad == att.roll_rad  # the fit's own std
     assert att.pitch_std_rad < math.radians(0.5)  # pitch rests on the forward direction, as before
 
 
@@ -135,9 +142,14 @@ def test_a_roll_prior_drops_a_lateral_family_that_is_not_lateral():
     # pitch and yaw again from the forward vanishing point with the prior's roll: the truth's
     assert abs(math.degrees(att.pitch_rad - p)) < 0.2 and abs(math.degrees(att.yaw_rad - y)) < 0.3
     np.testing.assert_allclose(att.vp_forward, free.vp_forward, atol=0.5)  # the observed vanishing point stays
-    # a horizontal roll within 3 std of the prior is fused with it, not dropped
+    # a horizontal roll within 3 std of the prior is fused with it, not dropped; pitch and yaw follow the fused
+    # roll through the observed forward vanishing point, which stays where it was seen
     near = estimate_attitude(img, INTR, AttitudeConfig(roll_prior_deg=25.0, roll_prior_std_deg=2.0))
     assert near.extra["roll_source"] == "horizontal" and 25.0 < math.degrees(near.roll_rad) < 30.0
+    np.testing.assert_allclose(near.vp_forward, free.vp_forward, atol=1e-6)
+    pitch_vp, yaw_vp = pitch_yaw_from_vp_forward(free.vp_forward, K_KITTI, near.roll_rad)
+    assert near.pitch_rad == pytest.approx(pitch_vp, abs=1e-12) and near.yaw_rad == pytest.approx(yaw_vp, abs=1e-12)
+    np.testing.assert_allclose(near.horizon, horizon_from_angles(near.pitch_rad, near.roll_rad, K_KITTI), atol=1e-12)
 
 
 def test_priors_for_both_angles_of_a_lateral_only_frame_say_where_each_came_from():

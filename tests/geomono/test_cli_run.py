@@ -533,7 +533,7 @@ def test_resume_refuses_other_detector_weights_other_intrinsics_and_an_older_run
     run_video(clip, tmp_path, CameraSpec(fov_deg=60.0), opts, estimator=fake_estimator, detector=_NamedDetector("a"))
     (tmp_path / "frames.jsonl").write_text("".join((tmp_path / "frames.jsonl").read_text().splitlines(True)[:2]))
     kept = {name: (tmp_path / name).read_bytes() for name in ("frames.jsonl", "run.json", "overlay.mp4")}
-    with pytest.raises(InputError, match=r"different detector \(\{'weights': 'a'.* vs \{'weights': 'b'"):
+    with pytest.raises(InputError, match=r"different detector \(weights: 'a' vs 'b'\)"):
         run_video(
             clip, tmp_path, CameraSpec(fov_deg=60.0), resume, estimator=fake_estimator, detector=_NamedDetector("b")
         )
@@ -731,7 +731,7 @@ def test_run_json_records_the_detector_and_resume_refuses_another(cli, dashcam_r
     res = cli("run", clip, *args, "--flip-test", "--resume")
     assert res.returncode == 1 and res.stderr.count("\n") == 1, res.stderr
     assert f"{out}: cannot resume: the stored run has a different detector" in res.stderr
-    assert "'flip_test': False} vs {'weights': 'shipped', 'flip_test': True})" in res.stderr
+    assert res.stderr.endswith("different detector (flip_test: False vs True)\n")
     assert len(read_records(out / "frames.jsonl")) == 1
 
 

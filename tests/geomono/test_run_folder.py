@@ -62,6 +62,12 @@ def test_check_resume_names_what_differs_and_ignores_where_the_camera_came_from(
         check_resume(tmp_path, old, _run_info(camera={**old["camera"], "cx": 330.0}))
     with pytest.raises(InputError, match="detection off vs on"):
         check_resume(tmp_path, old, _run_info(detect=True))
+    # a configuration names only the fields that differ (a field a newer geomono added reads <none>)
+    estimator = {"method": "classical", "detector": "lsd", "seed": 0}
+    stored = _run_info(estimator=estimator)
+    with pytest.raises(InputError) as exc:
+        check_resume(tmp_path, stored, _run_info(estimator={**estimator, "seed": 3, "new_option": 2.0}))
+    assert str(exc.value).endswith("different estimator (seed: 0 vs 3; new_option: <none> vs 2.0)")
     # only the keys asked for are compared (the camera is checked once the first frame is read)
     check_resume(tmp_path, old, _run_info(camera=None), [k for k in RESUME_KEYS if k != "camera"])
     older = {k: v for k, v in old.items() if k != "mount"}
