@@ -157,6 +157,11 @@ def detections_from_decoded(
     if keep.size == 0:
         return []
     boxes = box_from_net(decoded["box2d_px"][keep].astype(np.float64))
+    # The box head's distances from the keypoint are not constrained to be positive: a negative extent (a small,
+    # uncertain box, seen on real frames) becomes an empty box at its centre, never left > right.
+    for lo, hi in ((0, 2), (1, 3)):
+        inverted = boxes[:, lo] > boxes[:, hi]
+        boxes[inverted, lo] = boxes[inverted, hi] = 0.5 * (boxes[inverted, lo] + boxes[inverted, hi])
     W, H = image_size
     boxes[:, [0, 2]] = np.clip(boxes[:, [0, 2]], 0, W - 1)
     boxes[:, [1, 3]] = np.clip(boxes[:, [1, 3]], 0, H - 1)

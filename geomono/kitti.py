@@ -218,6 +218,11 @@ def parse_label_line(line: str, path: str | Path = "<labels>", lineno: int = 0) 
     occluded = nums[1]
     if occluded != int(occluded):
         raise LabelFormatError(f"{where}: occluded must be an integer, got {parts[2]}")
+    if nums[3] > nums[5] or nums[4] > nums[6]:
+        raise LabelFormatError(
+            f"{where}: 2D box (left, top, right, bottom) = ({parts[4]}, {parts[5]}, {parts[6]}, {parts[7]}) "
+            "has its left edge right of its right edge or its top below its bottom"
+        )
     return KittiObject(
         type=parts[0],
         truncated=nums[0],

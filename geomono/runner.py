@@ -307,18 +307,11 @@ def run_video(
                     cameras = {(w, h): (camera, undistort)}
                 frame_camera, frame_undistort = camera, undistort
                 if image.shape[:2] != (h, w):
-                    # A folder of images of several sizes: each size gets the camera the intrinsics flags give
-                    # for it (run.json records the first); the overlay letterboxes the frame.
+                    # A folder of images of several sizes: each size gets its own camera (run.json records the
+                    # first); the overlay letterboxes the frame.
                     size = (image.shape[1], image.shape[0])
                     if size not in cameras:
-                        from geomono.cli.common import warn_once
-
-                        warn_once(
-                            f"frame-size:{source.path}",
-                            f"{source.path}: frame {frame.name} is {size[0]}x{size[1]} px, the first was {w}x{h} px: "
-                            "it gets the intrinsics for its own size and is letterboxed in the overlay",
-                        )
-                        cam = camera_for(*size, own_calib)
+                        cam = camera_for_size(camera_for, camera, (w, h), size, own_calib, source.path, frame.name)
                         cameras[size] = (cam, _Undistort(cam, *size) if cam.dist is not None else None)
                     frame_camera, frame_undistort = cameras[size]
                 if frame_undistort is not None:
@@ -376,6 +369,47 @@ def run_video(
     if undecodable is not None:
         raise InputError(undecodable)
     return RunResult(out_dir, summary, interrupted)
+
+
+def camera_for_size(
+    camera_for: CameraProvider,
+    first: Camera,
+    first_size: tuple[int, int],
+    size: tuple[int, int],
+    own_calib,
+    path: Path,
+    frame_name: str,
+) -> Camera:
+    """The camera of a frame of another ``size`` (width, height px) than the first frame's ``first_size``.
+
+    The provider's camera for that size, unless it gives the first frame's pixel intrinsics unchanged (pixel
+    values not tied to a size: ``--intrinsics``, a calib file without an image size): those belong to the
+    first frame, so they are scaled to the new size, and refused for another aspect ratio, as a calib file that
+    names its size is (:func:`geomono.cli.common.calib_file_intrinsics`). Said once on stderr.
+    """
+    from dataclasses import replace
+
+    from geomono.cli.common import warn_once
+
+    cam = camera_for(*size, own_calib)
+    a, b = cam.intr, first.intr
+    what = "its own intrinsics"
+    if (a.fx, a.fy, a.cx, a.cy) == (b.fx, b.fy, b.cx, b.cy):
+        sx, sy = size[0] / first_size[0], size[1] / first_size[1]
+        if abs(sx - sy) > 0.01 * max(sx, sy):
+            raise InputError(
+                f"{path}: frame {frame_name} is {size[0]}x{size[1]} px, another aspect ratio than the first frame's "
+                f"{first_size[0]}x{first_size[1]} px: the pixel intrinsics given for the first cannot be carried over "
+                "(give --fov-deg, or run each size on its own)"
+            )
+        cam = replace(cam, intr=first.intr.scaled(sx, sy).with_size(*size))
+        what = "the first frame's intrinsics scaled to its size"
+    warn_once(
+        f"frame-size:{path}",
+        f"{path}: frame {frame_name} is {size[0]}x{size[1]} px, the first was {first_size[0]}x{first_size[1]} px: "
+        f"it gets {what} and is letterboxed in the overlay",
+    )
+    return cam
 
 
 def _no_frames(source: FrameSource, options: RunOptions) -> str | None:

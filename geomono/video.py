@@ -187,15 +187,26 @@ class VideoSource(FrameSource):
         container = av.open(str(self.path))
         try:
             stream = container.streams.video[0]
-            stream.thread_type = "AUTO"
+            # Slice threads only: frame threading reports a corrupt packet's error a few packets late, and the
+            # frames decoded in between could not be told from the lost one (no slower on the 2-core VM's clips).
+            stream.thread_type = "SLICE"
             tb = stream.time_base
             t0 = stream.start_time or 0
-            index = 0
+            index = 0  # the next frame's number
+            origin = None  # pts of frame number 0
 
             def emit(frame):
-                nonlocal index
+                nonlocal index, origin
                 if frame.pts is not None and tb is not None:
                     t_s = float((frame.pts - t0) * tb)
+                    if origin is None:
+                        origin = frame.pts if self._failed == 0 else t0
+                    if self._failed:
+                        # After a frame lost to decoding, a frame's number comes from its time at the nominal rate:
+                        # the lost frame's number stays out (as a folder's unreadable image's does), so later
+                        # numbers, label files and --start/--stride still name the video's frames. Before any
+                        # loss, frames are numbered in order (a variable-rate video's times need not be regular).
+                        index = max(index, int(round(float((frame.pts - origin) * tb) * self.fps)))
                 else:
                     t_s = index / self.fps
                     if index == 0:
@@ -217,7 +228,8 @@ class VideoSource(FrameSource):
                 try:
                     decoded = packet.decode()
                 except av.FFmpegError as exc:
-                    self._error(f"packet at pts {packet.pts} could not be decoded: {exc}")
+                    at = "" if packet.pts is None or tb is None else f" at {float((packet.pts - t0) * tb):.3f} s"
+                    self._error(f"packet at pts {packet.pts}{at} could not be decoded: {exc}")
                     continue
                 for frame in decoded:
                     yield emit(frame)

@@ -70,7 +70,14 @@ def explicit_intrinsics(
             return intrinsics_from_calib(path, width, height)
         return calib_file_intrinsics(path, width, height, what)
     if getattr(args, "intrinsics", None):
-        return Intrinsics.from_string(args.intrinsics, width, height)
+        intr = Intrinsics.from_string(args.intrinsics, width, height)
+        if not check_only and not (0.0 <= intr.cx <= width and 0.0 <= intr.cy <= height):
+            warn_once(
+                f"pp-outside:{args.intrinsics}:{width}x{height}",
+                f"--intrinsics {args.intrinsics}: the principal point ({intr.cx:g}, {intr.cy:g}) lies outside the "
+                f"{width}x{height} px {what} (a crop can do that; a camera hardly does): check the values",
+            )
+        return intr
     if getattr(args, "fov_deg", None) is not None:
         return Intrinsics.from_fov(args.fov_deg, width, height)
     return None

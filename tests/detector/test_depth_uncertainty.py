@@ -110,3 +110,21 @@ def test_threshold_asks_the_heatmap_and_the_score_ranks():
     dets = detections_from_decoded(decoded, ("Car",), lambda b: b, np.zeros(3), (100, 100), 0.3)
     assert [d.location_m[2] for d in dets] == [50.0, 10.0]
     assert [d.score for d in dets] == pytest.approx([0.2, 0.4])
+
+
+def test_a_negative_box_extent_decodes_to_an_empty_box_at_its_centre():
+    # the box head's distances are not constrained to be positive; a label file never gets left > right
+    from detector.decode import detections_from_decoded
+
+    decoded = {
+        "heat_score": np.array([0.9, 0.9], np.float32),
+        "score": np.array([0.5, 0.5], np.float32),
+        "class_id": np.zeros(2, np.int64),
+        "location_m": np.array([[0.0, 1.5, 50.0], [1.0, 1.5, 10.0]], np.float32),
+        "dims_m": np.tile(np.array([1.5, 1.6, 3.9], np.float32), (2, 1)),
+        "rotation_y_rad": np.zeros(2, np.float32),
+        "box2d_px": np.array([[31.0, 20.0, 29.0, 19.0], [10.0, 10.0, 50.0, 40.0]], np.float32),
+    }
+    dets = detections_from_decoded(decoded, ("Car",), lambda b: b, np.zeros(3), (100, 100), 0.3)
+    assert dets[0].box2d_px == pytest.approx((30.0, 19.5, 30.0, 19.5))
+    assert dets[1].box2d_px == pytest.approx((10.0, 10.0, 50.0, 40.0))  # a proper box is left as it is

@@ -82,6 +82,18 @@ def test_bad_and_odd_inputs(cli, tmp_path):
     assert r.returncode == 1 and "Traceback" not in r.stderr
 
 
+def test_a_principal_point_outside_the_image_is_warned_of_once(cli, tmp_path):
+    rng = np.random.default_rng(0)
+    segs, _ = manhattan_segments(rng, 0.02, 0.01, 0.1)
+    cv2.imwrite(str(tmp_path / "a.png"), draw_segments(segs, SIZE_KITTI))
+    cv2.imwrite(str(tmp_path / "b.png"), draw_segments(segs, SIZE_KITTI))
+    r = cli("attitude", tmp_path / "a.png", tmp_path / "b.png", "--intrinsics", "700,700,5000,180")
+    assert r.returncode == 0 and len(records(r.stdout)) == 2
+    assert r.stderr.count("\n") == 1 and "principal point (5000, 180) lies outside the 1242x375 px image" in r.stderr
+    r = cli("attitude", tmp_path / "a.png", "--intrinsics", "721.5,721.5,609.6,172.9")
+    assert r.returncode == 0 and r.stderr == ""
+
+
 def test_learned_method_refuses_the_classical_estimators_flags(cli, tmp_path):
     # they were ignored silently (a roll prior of 1e9 deg exited 0)
     cv2.imwrite(str(tmp_path / "a.png"), np.full((50, 50), 9, np.uint8))

@@ -642,8 +642,8 @@ def test_image_folder_of_two_frame_sizes_completes_with_a_letterboxed_overlay(cl
     res = cli("run", folder, "--out", out, "--fov-deg", "60", "--quiet")
     assert res.returncode == 0, res.stderr
     assert res.stderr == (
-        f"geomono: warning: {folder}: frame c is 1280x720 px, the first was 960x540 px: it gets the intrinsics "
-        "for its own size and is letterboxed in the overlay\n"
+        f"geomono: warning: {folder}: frame c is 1280x720 px, the first was 960x540 px: it gets its own intrinsics "
+        "and is letterboxed in the overlay\n"
     )
     recs = lines(out / "frames.jsonl")
     assert [r["frame"] for r in recs] == ["a", "c"]
@@ -656,6 +656,34 @@ def test_image_folder_of_two_frame_sizes_completes_with_a_letterboxed_overlay(cl
     assert summary["frames_processed"] == 2 and summary["complete"] is True
     with av.open(str(out / "overlay.mp4")) as c:
         assert [(f.width, f.height) for f in c.decode(video=0)] == [(960, 540)] * 2
+
+
+def test_pixel_intrinsics_of_the_first_frame_are_scaled_to_other_sizes_or_refused(cli, dashcam_root, tmp_path):
+    # --intrinsics are pixel values: for a folder of several sizes they belong to the first frame's size
+    import cv2
+
+    still = cv2.imread(str(dashcam_root / "udacity_lanelines_p1" / "test_images" / "solidWhiteCurve.jpg"))  # 960x540
+    folder = tmp_path / "stills"
+    folder.mkdir()
+    cv2.imwrite(str(folder / "a.png"), still)
+    cv2.imwrite(str(folder / "b.png"), cv2.resize(still, (640, 360), interpolation=cv2.INTER_AREA))
+    K = "685.5,685.5,479.5,269.5"
+    res = cli("run", folder, "--out", tmp_path / "run", "--intrinsics", K, "--quiet", "--no-overlay")
+    assert res.returncode == 0, res.stderr
+    assert "frame b is 640x360 px, the first was 960x540 px: it gets the first frame's intrinsics scaled" in res.stderr
+    a, b = lines(tmp_path / "run" / "frames.jsonl")
+    alone = cli(
+        "attitude", folder / "b.png", "--intrinsics", ",".join(str(v * 2 / 3) for v in (685.5, 685.5, 479.5, 269.5))
+    )
+    assert b["pitch_raw_deg"] == pytest.approx(json.loads(alone.stdout)["pitch_deg"], abs=1e-9)
+    # the same scene: 1.6 deg apart (the estimator is not resolution-invariant); with the unscaled values, 8 deg
+    assert abs(b["pitch_raw_deg"] - a["pitch_raw_deg"]) < 3.0
+    # another aspect ratio: the first frame's pixel intrinsics do not carry over
+    cv2.imwrite(str(folder / "c.png"), cv2.resize(still, (500, 500), interpolation=cv2.INTER_AREA))
+    res = cli("run", folder, "--out", tmp_path / "run2", "--intrinsics", K, "--quiet", "--no-overlay")
+    error = res.stderr.splitlines()[-1]
+    assert res.returncode == 1 and res.stderr.count("error:") == 1, res.stderr
+    assert error.startswith("geomono run: error:") and "frame c is 500x500 px, another aspect ratio" in error
 
 
 def test_a_selection_without_frames_warns_in_one_line(cli, dashcam_root, tmp_path):

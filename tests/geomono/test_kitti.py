@@ -33,6 +33,8 @@ def test_empty_and_whitespace(tmp_path):
         ("Car 0 0 1 2 3", "expected 15 or 16 fields"),
         (LINE.replace("46.70", "nan"), "NaN"),
         (LINE.replace("46.70", "abc"), "non-numeric"),
+        (LINE.replace("587.01", "614.50"), "left edge right of its right edge"),
+        (LINE.replace("173.33", "200.50"), "top below its bottom"),
     ],
 )
 def test_bad_label_lines_name_file_and_line(tmp_path, bad, message):

@@ -152,10 +152,13 @@ def test_corrupt_bytes_inside_the_clip_are_reported_not_raised(dashcam_root, tmp
     bad = tmp_path / "bad.mp4"
     bad.write_bytes(bytes(data))
     src = open_source(bad)
-    n = sum(1 for _ in src.frames())
+    frames = [(f.index, f.t_s, f.name) for f in src.frames()]
     rep = src.report()
-    assert rep.frames_failed >= 1 and n + rep.frames_failed == 221
+    assert rep.frames_failed >= 1 and len(frames) + rep.frames_failed == 221
     assert "could not be decoded" in rep.errors[0]
+    # a lost frame leaves its number out: later frames keep their numbers in the video (the clip is 25 fps)
+    assert all(index == round(t_s * 25.0) and name == f"{index:06d}" for index, t_s, name in frames)
+    assert frames[-1][0] == 220 and len(set(range(221)) - {f[0] for f in frames}) == rep.frames_failed
 
 
 def test_letterbox_keeps_the_aspect_ratio_and_centres_on_black():
