@@ -187,26 +187,34 @@ class VideoSource(FrameSource):
         container = av.open(str(self.path))
         try:
             stream = container.streams.video[0]
-            # Slice threads only: frame threading reports a corrupt packet's error a few packets late, and the
-            # frames decoded in between could not be told from the lost one (no slower on the 2-core VM's clips).
-            stream.thread_type = "SLICE"
+            stream.thread_type = "AUTO"
             tb = stream.time_base
             t0 = stream.start_time or 0
             index = 0  # the next frame's number
             origin = None  # pts of frame number 0
+            regular = True  # every frame so far on the nominal rate's grid
+            decoded_count = 0
 
             def emit(frame):
-                nonlocal index, origin
+                nonlocal index, origin, regular, decoded_count
+                decoded_count += 1
                 if frame.pts is not None and tb is not None:
                     t_s = float((frame.pts - t0) * tb)
                     if origin is None:
                         origin = frame.pts if self._failed == 0 else t0
-                    if self._failed:
-                        # After a frame lost to decoding, a frame's number comes from its time at the nominal rate:
-                        # the lost frame's number stays out (as a folder's unreadable image's does), so later
-                        # numbers, label files and --start/--stride still name the video's frames. Before any
-                        # loss, frames are numbered in order (a variable-rate video's times need not be regular).
-                        index = max(index, int(round(float((frame.pts - origin) * tb) * self.fps)))
+                    if regular:
+                        # On a constant-rate video a frame's number is its time at the nominal rate, so a frame lost
+                        # to decoding (or dropped when it was recorded) leaves its number out, as a folder's
+                        # unreadable image does: later numbers, label files and --start/--stride still name the
+                        # video's frames (threaded decoding reports a corrupt packet a few frames late, so the
+                        # count of errors cannot place the gap). Off that grid (a variable-rate video) frames are
+                        # numbered in order from there on.
+                        position = float((frame.pts - origin) * tb) * self.fps
+                        number = int(round(position))
+                        if abs(position - number) <= 0.2 and number >= index:
+                            index = number
+                        else:
+                            regular = False
                 else:
                     t_s = index / self.fps
                     if index == 0:
@@ -223,21 +231,24 @@ class VideoSource(FrameSource):
                 except StopIteration:
                     break
                 except av.FFmpegError as exc:
-                    self._error(f"demuxing stopped after frame {index}: {exc}", 0)
+                    self._error(f"demuxing stopped after {decoded_count} frames: {exc}", 0)
                     break
                 try:
                     decoded = packet.decode()
                 except av.FFmpegError as exc:
                     at = "" if packet.pts is None or tb is None else f" at {float((packet.pts - t0) * tb):.3f} s"
-                    self._error(f"packet at pts {packet.pts}{at} could not be decoded: {exc}")
+                    # with frame threads the error comes a few packets after the corrupt one: no pts is claimed
+                    self._error(
+                        f"a packet could not be decoded (reported{at}; the lost frame may be a few earlier): {exc}"
+                    )
                     continue
                 for frame in decoded:
                     yield emit(frame)
-            if self.frames_expected is not None and index < self.frames_expected:
-                missing = self.frames_expected - index - self._failed
+            if self.frames_expected is not None and decoded_count < self.frames_expected:
+                missing = self.frames_expected - decoded_count - self._failed
                 if missing > 0:
                     self._error(
-                        f"decoded {index} of the {self.frames_expected} frames the container announces "
+                        f"decoded {decoded_count} of the {self.frames_expected} frames the container announces "
                         "(truncated or corrupt file)",
                         missing,
                     )
