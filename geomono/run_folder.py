@@ -126,7 +126,19 @@ def read_records(path: Path, repair: bool = False) -> list[dict]:
 
 # ------------------------------------------------------------------------------------------ resume
 #: What ``run.json`` records and a resume must match. ``camera`` is known only at the first frame.
-RESUME_KEYS = ("input", "selection", "smoother", "estimator", "detect", "detector", "mount", "camera")
+RESUME_KEYS = (
+    "input",
+    "selection",
+    "frame_numbering",
+    "smoother",
+    "estimator",
+    "detect",
+    "detector",
+    "mount",
+    "camera",
+)
+#: How a run numbers a video's frames (``run.json``): by their time at the nominal rate, a lost frame's number left out.
+FRAME_NUMBERING = "video time"
 
 
 def camera_record(camera: Camera) -> dict:

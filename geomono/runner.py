@@ -35,6 +35,7 @@ from geomono.camera import Intrinsics
 from geomono.errors import InputError
 from geomono.mount import Mount, deviation_fields
 from geomono.run_folder import (
+    FRAME_NUMBERING,
     FRAMES_NAME,
     OVERLAY_NAME,
     PLOT_NAME,
@@ -227,6 +228,7 @@ def run_video(
         "input": str(Path(input_path)),
         "source_kind": source.kind,
         "selection": options.selection(),
+        "frame_numbering": FRAME_NUMBERING,
         "smoother": {k: v for k, v in asdict(options.smoother).items()},
         "estimator": estimator.describe()
         if hasattr(estimator, "describe")
@@ -289,6 +291,15 @@ def run_video(
                     h, w = image.shape[:2]
                     camera = camera_for(w, h, own_calib)
                     run_info["camera"] = camera_record(camera)
+                    if not (0.0 <= camera.intr.cx <= w and 0.0 <= camera.intr.cy <= h):
+                        from geomono.cli.common import warn_once
+
+                        warn_once(
+                            f"pp-outside:{source.path}",
+                            f"{source.path}: the principal point ({camera.intr.cx:g}, {camera.intr.cy:g}) of the "
+                            f"intrinsics {camera.source} lies outside the {w}x{h} px frames (a crop can do that; a "
+                            "camera hardly does): check the values",
+                        )
                     if stored_run is not None:  # before the overlay is opened: a refusal loses nothing
                         check_resume(out_dir, stored_run, run_info, ["camera"])
                     write_json(out_dir / RUN_NAME, run_info)
@@ -312,8 +323,11 @@ def run_video(
                     size = (image.shape[1], image.shape[0])
                     if size not in cameras:
                         cam = camera_for_size(camera_for, camera, (w, h), size, own_calib, source.path, frame.name)
-                        cameras[size] = (cam, _Undistort(cam, *size) if cam.dist is not None else None)
+                        undist = _Undistort(cam, *size) if cam is not None and cam.dist is not None else None
+                        cameras[size] = (cam, undist)
                     frame_camera, frame_undistort = cameras[size]
+                    if frame_camera is None:  # another aspect ratio than pixel intrinsics allow: skipped, said once
+                        continue
                 if frame_undistort is not None:
                     image = frame_undistort(image)
                 if frame.index <= last_stored:
@@ -379,13 +393,14 @@ def camera_for_size(
     own_calib,
     path: Path,
     frame_name: str,
-) -> Camera:
+) -> Camera | None:
     """The camera of a frame of another ``size`` (width, height px) than the first frame's ``first_size``.
 
     The provider's camera for that size, unless it gives the first frame's pixel intrinsics unchanged (pixel
     values not tied to a size: ``--intrinsics``, a calib file without an image size): those belong to the
     first frame, so they are scaled to the new size, and refused for another aspect ratio, as a calib file that
-    names its size is (:func:`geomono.cli.common.calib_file_intrinsics`). Said once on stderr.
+    names its size is (:func:`geomono.cli.common.calib_file_intrinsics`): None, and the frames of that size are
+    skipped. Said once on stderr.
     """
     from dataclasses import replace
 
@@ -397,11 +412,13 @@ def camera_for_size(
     if (a.fx, a.fy, a.cx, a.cy) == (b.fx, b.fy, b.cx, b.cy):
         sx, sy = size[0] / first_size[0], size[1] / first_size[1]
         if abs(sx - sy) > 0.01 * max(sx, sy):
-            raise InputError(
+            warn_once(
+                f"frame-aspect:{path}:{size[0]}x{size[1]}",
                 f"{path}: frame {frame_name} is {size[0]}x{size[1]} px, another aspect ratio than the first frame's "
-                f"{first_size[0]}x{first_size[1]} px: the pixel intrinsics given for the first cannot be carried over "
-                "(give --fov-deg, or run each size on its own)"
+                f"{first_size[0]}x{first_size[1]} px: the pixel intrinsics given for the first cannot be carried over, "
+                "so frames of that size are skipped (give --fov-deg, or run each size on its own)",
             )
+            return None
         cam = replace(cam, intr=first.intr.scaled(sx, sy).with_size(*size))
         what = "the first frame's intrinsics scaled to its size"
     warn_once(

@@ -174,6 +174,10 @@ class VideoSource(FrameSource):
                 stream = container.streams.video[0]
                 rate = stream.average_rate or stream.guessed_rate
                 self.fps = float(rate) if rate else 25.0
+                # The frame grid for numbering: the stream's nominal rate (r_frame_rate). An mp4's average rate is
+                # frames over duration, which a gap in the recording pulls off the grid.
+                grid = stream.guessed_rate or rate
+                self.grid_fps = float(grid) if grid else self.fps
                 self.frames_expected = int(stream.frames) or None
                 if self.frames_expected is None and stream.duration and stream.time_base:
                     self.frames_expected = int(round(float(stream.duration * stream.time_base) * self.fps)) or None
@@ -191,17 +195,14 @@ class VideoSource(FrameSource):
             tb = stream.time_base
             t0 = stream.start_time or 0
             index = 0  # the next frame's number
-            origin = None  # pts of frame number 0
             regular = True  # every frame so far on the nominal rate's grid
             decoded_count = 0
 
             def emit(frame):
-                nonlocal index, origin, regular, decoded_count
+                nonlocal index, regular, decoded_count
                 decoded_count += 1
                 if frame.pts is not None and tb is not None:
                     t_s = float((frame.pts - t0) * tb)
-                    if origin is None:
-                        origin = frame.pts if self._failed == 0 else t0
                     if regular:
                         # On a constant-rate video a frame's number is its time at the nominal rate, so a frame lost
                         # to decoding (or dropped when it was recorded) leaves its number out, as a folder's
@@ -209,7 +210,7 @@ class VideoSource(FrameSource):
                         # video's frames (threaded decoding reports a corrupt packet a few frames late, so the
                         # count of errors cannot place the gap). Off that grid (a variable-rate video) frames are
                         # numbered in order from there on.
-                        position = float((frame.pts - origin) * tb) * self.fps
+                        position = t_s * self.grid_fps  # frame 0 at the stream's start, as t_s
                         number = int(round(position))
                         if abs(position - number) <= 0.2 and number >= index:
                             index = number

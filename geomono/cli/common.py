@@ -71,7 +71,8 @@ def explicit_intrinsics(
         return calib_file_intrinsics(path, width, height, what)
     if getattr(args, "intrinsics", None):
         intr = Intrinsics.from_string(args.intrinsics, width, height)
-        if not check_only and not (0.0 <= intr.cx <= width and 0.0 <= intr.cy <= height):
+        # (a run checks its first frame's camera itself: a folder's other sizes get these values scaled)
+        if not check_only and what != "video" and not (0.0 <= intr.cx <= width and 0.0 <= intr.cy <= height):
             warn_once(
                 f"pp-outside:{args.intrinsics}:{width}x{height}",
                 f"--intrinsics {args.intrinsics}: the principal point ({intr.cx:g}, {intr.cy:g}) lies outside the "

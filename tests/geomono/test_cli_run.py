@@ -667,7 +667,7 @@ def test_pixel_intrinsics_of_the_first_frame_are_scaled_to_other_sizes_or_refuse
     folder.mkdir()
     cv2.imwrite(str(folder / "a.png"), still)
     cv2.imwrite(str(folder / "b.png"), cv2.resize(still, (640, 360), interpolation=cv2.INTER_AREA))
-    K = "685.5,685.5,479.5,269.5"
+    K = "685.5,685.5,479.5,269.5"  # inside 960x540, outside 640x360 until scaled
     res = cli("run", folder, "--out", tmp_path / "run", "--intrinsics", K, "--quiet", "--no-overlay")
     assert res.returncode == 0, res.stderr
     assert "frame b is 640x360 px, the first was 960x540 px: it gets the first frame's intrinsics scaled" in res.stderr
@@ -678,12 +678,21 @@ def test_pixel_intrinsics_of_the_first_frame_are_scaled_to_other_sizes_or_refuse
     assert b["pitch_raw_deg"] == pytest.approx(json.loads(alone.stdout)["pitch_deg"], abs=1e-9)
     # the same scene: 1.6 deg apart (the estimator is not resolution-invariant); with the unscaled values, 8 deg
     assert abs(b["pitch_raw_deg"] - a["pitch_raw_deg"]) < 3.0
-    # another aspect ratio: the first frame's pixel intrinsics do not carry over
+    assert "principal point" not in res.stderr  # the first frame's is inside; scaled, so is b's
+    # another aspect ratio: the first frame's pixel intrinsics do not carry over; such frames are skipped, said once
     cv2.imwrite(str(folder / "c.png"), cv2.resize(still, (500, 500), interpolation=cv2.INTER_AREA))
+    cv2.imwrite(str(folder / "d.png"), still)
     res = cli("run", folder, "--out", tmp_path / "run2", "--intrinsics", K, "--quiet", "--no-overlay")
-    error = res.stderr.splitlines()[-1]
-    assert res.returncode == 1 and res.stderr.count("error:") == 1, res.stderr
-    assert error.startswith("geomono run: error:") and "frame c is 500x500 px, another aspect ratio" in error
+    assert res.returncode == 0, res.stderr
+    assert res.stderr.count("frame c is 500x500 px, another aspect ratio") == 1 and "skipped" in res.stderr
+    assert [r["frame"] for r in lines(tmp_path / "run2" / "frames.jsonl")] == ["a", "b", "d"]
+    assert json.loads((tmp_path / "run2" / "summary.json").read_text())["complete"] is True
+    # a principal point outside the frames is warned of once
+    one = tmp_path / "one"
+    one.mkdir()
+    cv2.imwrite(str(one / "a.png"), still)
+    res = cli("run", one, "--out", tmp_path / "run3", "--intrinsics", "685.5,685.5,2000,269.5", "--quiet")
+    assert res.returncode == 0 and res.stderr.count("principal point (2000, 269.5)") == 1, res.stderr
 
 
 def test_a_selection_without_frames_warns_in_one_line(cli, dashcam_root, tmp_path):

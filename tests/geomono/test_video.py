@@ -76,10 +76,12 @@ def test_times_come_from_the_container_not_the_frame_count(tmp_path):
     assert [f.t_s for f in frames] == pytest.approx([t / 1000 for t in times_ms], abs=1e-3)
 
 
-def test_frames_missing_from_a_constant_rate_video_leave_their_numbers_out(tmp_path):
+@pytest.mark.parametrize("suffix", [".mkv", ".mp4"])
+def test_frames_missing_from_a_constant_rate_video_leave_their_numbers_out(tmp_path, suffix):
+    # (an mp4's average rate is frames over duration, which the gaps pull off the grid: its nominal rate counts)
     import av
 
-    path = tmp_path / "gaps.mkv"
+    path = tmp_path / f"gaps{suffix}"
     numbers = [0, 1, 2, 5, 6, 25, 26]  # at 25 fps: frames 3, 4 and 7-24 were dropped when it was recorded
     with av.open(str(path), mode="w") as c:
         s = c.add_stream("mpeg4", rate=25)
