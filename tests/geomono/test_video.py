@@ -55,11 +55,10 @@ def test_truncated_clip_yields_what_decodes_and_reports_the_rest(dashcam_root, t
         open_source(head)
 
 
-def test_times_come_from_the_container_not_the_frame_count(tmp_path):
+def _write_timed_video(path, times_ms) -> None:
+    """A 25 fps mpeg4 video of 64x48 frames at the given presentation times, ms."""
     import av
 
-    path = tmp_path / "vfr.mkv"
-    times_ms = [0, 40, 80, 213, 251, 1009, 1040]  # off the 25 fps grid from the fourth frame on
     with av.open(str(path), mode="w") as c:
         s = c.add_stream("mpeg4", rate=25)
         s.width, s.height, s.pix_fmt = 64, 48, "yuv420p"
@@ -71,6 +70,12 @@ def test_times_come_from_the_container_not_the_frame_count(tmp_path):
                 c.mux(p)
         for p in s.encode():
             c.mux(p)
+
+
+def test_times_come_from_the_container_not_the_frame_count(tmp_path):
+    path = tmp_path / "vfr.mkv"
+    times_ms = [0, 40, 80, 213, 251, 1009, 1040]  # off the 25 fps grid from the fourth frame on
+    _write_timed_video(path, times_ms)
     frames = list(open_source(path).frames())
     assert [f.index for f in frames] == list(range(7))  # variable rate: numbered in order
     assert [f.t_s for f in frames] == pytest.approx([t / 1000 for t in times_ms], abs=1e-3)
@@ -79,21 +84,9 @@ def test_times_come_from_the_container_not_the_frame_count(tmp_path):
 @pytest.mark.parametrize("suffix", [".mkv", ".mp4"])
 def test_frames_missing_from_a_constant_rate_video_leave_their_numbers_out(tmp_path, suffix):
     # (an mp4's average rate is frames over duration, which the gaps pull off the grid: its nominal rate counts)
-    import av
-
     path = tmp_path / f"gaps{suffix}"
     numbers = [0, 1, 2, 5, 6, 25, 26]  # at 25 fps: frames 3, 4 and 7-24 were dropped when it was recorded
-    with av.open(str(path), mode="w") as c:
-        s = c.add_stream("mpeg4", rate=25)
-        s.width, s.height, s.pix_fmt = 64, 48, "yuv420p"
-        s.codec_context.time_base = Fraction(1, 1000)
-        for k, n in enumerate(numbers):
-            f = av.VideoFrame.from_ndarray(np.full((48, 64, 3), 30 * k, np.uint8), format="bgr24")
-            f.pts, f.time_base = 40 * n, Fraction(1, 1000)
-            for p in s.encode(f):
-                c.mux(p)
-        for p in s.encode():
-            c.mux(p)
+    _write_timed_video(path, [40 * n for n in numbers])
     frames = list(open_source(path).frames())
     assert [f.index for f in frames] == numbers and [f.name for f in frames][-1] == "000026"
     assert [f.index for f in open_source(path).frames(start=5, stride=1)] == [5, 6, 25, 26]
