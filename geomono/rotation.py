@@ -176,18 +176,9 @@ def H_level_cam(K: np.ndarray, R_cam_level: np.ndarray) -> np.ndarray:
 def H_cam_level(K: np.ndarray, R_cam_level: np.ndarray) -> np.ndarray:
     """Perturbing homography ``K @ R_cam_level @ inv(K)``: level-image pixels -> perturbed-image pixels.
 
-    Parameters
-    ----------
-    K : (3, 3) float64 camera matrix, px.
-    R_cam_level : (3, 3) float64 rotation, level -> cam.
-
-    Returns
-    -------
-    (3, 3) float64
-        Level-image px -> perturbed-image px.
+    The inverse of :func:`H_level_cam` (same arguments, shapes and units): ``H_level_cam(K, R_cam_level.T)``.
     """
-    K = np.asarray(K, dtype=np.float64)
-    return K @ np.asarray(R_cam_level, dtype=np.float64) @ np.linalg.inv(K)
+    return H_level_cam(K, np.asarray(R_cam_level, dtype=np.float64).T)
 
 
 def rotation_angle_rad(R_a: np.ndarray, R_b: np.ndarray) -> float:

@@ -291,15 +291,11 @@ def run_video(
                     h, w = image.shape[:2]
                     camera = camera_for(w, h, own_calib)
                     run_info["camera"] = camera_record(camera)
-                    if not (0.0 <= camera.intr.cx <= w and 0.0 <= camera.intr.cy <= h):
-                        from geomono.cli.common import warn_once
+                    from geomono.cli.common import warn_principal_point_outside
 
-                        warn_once(
-                            f"pp-outside:{source.path}",
-                            f"{source.path}: the principal point ({camera.intr.cx:g}, {camera.intr.cy:g}) of the "
-                            f"intrinsics {camera.source} lies outside the {w}x{h} px frames (a crop can do that; a "
-                            "camera hardly does): check the values",
-                        )
+                    warn_principal_point_outside(
+                        camera.intr, w, h, f"{source.path}: the intrinsics {camera.source}", "frames"
+                    )
                     if stored_run is not None:  # before the overlay is opened: a refusal loses nothing
                         check_resume(out_dir, stored_run, run_info, ["camera"])
                     write_json(out_dir / RUN_NAME, run_info)
@@ -404,14 +400,14 @@ def camera_for_size(
     """
     from dataclasses import replace
 
-    from geomono.cli.common import warn_once
+    from geomono.cli.common import rescaled_intrinsics, warn_once
 
     cam = camera_for(*size, own_calib)
     a, b = cam.intr, first.intr
     what = "its own intrinsics"
     if (a.fx, a.fy, a.cx, a.cy) == (b.fx, b.fy, b.cx, b.cy):
-        sx, sy = size[0] / first_size[0], size[1] / first_size[1]
-        if abs(sx - sy) > 0.01 * max(sx, sy):
+        scaled = rescaled_intrinsics(first.intr, first_size, size)
+        if scaled is None:
             warn_once(
                 f"frame-aspect:{path}:{size[0]}x{size[1]}",
                 f"{path}: frame {frame_name} is {size[0]}x{size[1]} px, another aspect ratio than the first frame's "
@@ -419,7 +415,7 @@ def camera_for_size(
                 "so frames of that size are skipped (give --fov-deg, or run each size on its own)",
             )
             return None
-        cam = replace(cam, intr=first.intr.scaled(sx, sy).with_size(*size))
+        cam = replace(cam, intr=scaled)
         what = "the first frame's intrinsics scaled to its size"
     warn_once(
         f"frame-size:{path}",

@@ -41,8 +41,8 @@ def calib_file_intrinsics(path: str | Path, width: int, height: int, what: str =
     intr = intrinsics_from_calib(path, width, height, calib)
     size = calib.get("image_size")
     if size is not None and size.size == 2 and (int(size[0]), int(size[1])) != (width, height):
-        sx, sy = width / size[0], height / size[1]
-        if abs(sx - sy) > 0.01 * max(sx, sy):
+        scaled = rescaled_intrinsics(intr, (int(size[0]), int(size[1])), (width, height))
+        if scaled is None:
             raise InputError(
                 f"{path}: calibrated for {int(size[0])}x{int(size[1])} px, "
                 f"the {what} is {width}x{height} px (another aspect ratio)"
@@ -51,8 +51,33 @@ def calib_file_intrinsics(path: str | Path, width: int, height: int, what: str =
             f"calib-scaled:{path}:{width}x{height}",
             f"{path}: calibrated at {int(size[0])}x{int(size[1])} px, scaled to {width}x{height} px",
         )
-        intr = intr.scaled(sx, sy).with_size(width, height)
+        intr = scaled
     return intr
+
+
+def rescaled_intrinsics(intr: Intrinsics, from_size: tuple[int, int], to_size: tuple[int, int]) -> Intrinsics | None:
+    """Intrinsics of an image of ``from_size`` (width, height px) carried to one of ``to_size``.
+
+    Scaled (:meth:`Intrinsics.scaled`) where the two aspect ratios agree within 1 %; None where they do not
+    (pixel intrinsics do not carry over to another aspect ratio).
+    """
+    sx, sy = to_size[0] / from_size[0], to_size[1] / from_size[1]
+    if abs(sx - sy) > 0.01 * max(sx, sy):
+        return None
+    return intr.scaled(sx, sy).with_size(*to_size)
+
+
+def warn_principal_point_outside(intr: Intrinsics, width: int, height: int, subject: str, where: str) -> None:
+    """Warn once when the principal point of ``intr`` lies outside a ``width x height`` px ``where``.
+
+    ``subject`` names the intrinsics in the message (``--intrinsics 700,700,5000,180``).
+    """
+    if not (0.0 <= intr.cx <= width and 0.0 <= intr.cy <= height):
+        warn_once(
+            f"pp-outside:{subject}:{width}x{height}",
+            f"{subject}: the principal point ({intr.cx:g}, {intr.cy:g}) lies outside the {width}x{height} px "
+            f"{where} (a crop can do that; a camera hardly does): check the values",
+        )
 
 
 def explicit_intrinsics(
@@ -72,12 +97,8 @@ def explicit_intrinsics(
     if getattr(args, "intrinsics", None):
         intr = Intrinsics.from_string(args.intrinsics, width, height)
         # (a run checks its first frame's camera itself: a folder's other sizes get these values scaled)
-        if not check_only and what != "video" and not (0.0 <= intr.cx <= width and 0.0 <= intr.cy <= height):
-            warn_once(
-                f"pp-outside:{args.intrinsics}:{width}x{height}",
-                f"--intrinsics {args.intrinsics}: the principal point ({intr.cx:g}, {intr.cy:g}) lies outside the "
-                f"{width}x{height} px {what} (a crop can do that; a camera hardly does): check the values",
-            )
+        if not check_only and what != "video":
+            warn_principal_point_outside(intr, width, height, f"--intrinsics {args.intrinsics}", what)
         return intr
     if getattr(args, "fov_deg", None) is not None:
         return Intrinsics.from_fov(args.fov_deg, width, height)
