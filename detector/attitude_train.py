@@ -8,7 +8,9 @@ real KITTI frame's base attitude is taken as level and the label is the applied 
 network learns the *difference* structure, and its targets on held-out warped frames are the
 applied rotations. Frames of a root with an ``attitude.csv`` (``geomono synth``, ``--extra-root``) use
 that file as their base instead; each sample then comes from the real frames with probability
-``--real-fraction`` and from those roots otherwise.
+``--real-fraction`` and from those roots otherwise. With ``--pair-weight`` a real frame comes twice in a
+batch, under two rotations, and the loss also scores the difference of the two predictions against the
+difference of the two labels, which the frame's own attitude does not bias (:func:`loss_fn`).
 
 Run (background, niced, checkpoints every ``--eval-every`` steps; ``--resume`` continues)::
 
@@ -190,18 +192,30 @@ def make_batch(
 
     With ``extra`` frames (synthetic roots), each sample comes from ``frames`` (the real ones) with
     probability ``args.real_fraction`` and from ``extra`` otherwise, so a few real scenes are not
-    drowned by a thousand synthetic ones.
+    drowned by a thousand synthetic ones. With ``args.pair_weight > 0`` each real frame drawn fills two
+    consecutive places under two rotations (where two are left), listed in ``y["pairs"]`` ``(P, 2)``.
     """
-    views, tgts = [], []
-    for _ in range(batch):
-        pool = frames if not extra or rng.random() < args.real_fraction else extra
+    views, tgts, pairs = [], [], []
+    paired = getattr(args, "pair_weight", 0.0) > 0
+    # A pair fills two places: drawn with probability f / (2 - f), real frames still fill a fraction f.
+    p_real = args.real_fraction / (2.0 - args.real_fraction) if paired else args.real_fraction
+    while len(views) < batch:
+        real = not extra or rng.random() < p_real
+        pool = frames if real else extra
         frame = pool[rng.integers(len(pool))]
-        R = sample_rotation(rng, args.sigma_deg, args.max_deg, args.yaw_max_deg)
-        view, tgt = make_sample(frame, R, cfg)
-        views.append(photometric(view, rng) if augment else view)
-        tgts.append(tgt)
+        # With the pair loss a real frame comes twice, under two rotations, where two places are left.
+        n = 2 if paired and real and batch - len(views) >= 2 else 1
+        if n == 2:
+            pairs.append((len(views), len(views) + 1))
+        for _ in range(n):
+            R = sample_rotation(rng, args.sigma_deg, args.max_deg, args.yaw_max_deg)
+            view, tgt = make_sample(frame, R, cfg)
+            views.append(photometric(view, rng) if augment else view)
+            tgts.append(tgt)
     x = torch.from_numpy(np.stack(views))[:, None]
     y = {k: torch.tensor([t[k] for t in tgts], dtype=torch.float32) for k in tgts[0]}
+    if paired:
+        y["pairs"] = torch.tensor(pairs, dtype=torch.long).reshape(-1, 2)
     return x, y
 
 
@@ -220,8 +234,19 @@ def make_val_set(frames: list[TrainFrame], per_frame: int, sigma_deg: float, see
     return x, y
 
 
-def loss_fn(heads: dict[str, torch.Tensor], y: dict[str, torch.Tensor], aux_weight: float) -> tuple[torch.Tensor, dict]:
-    """Laplace NLL on pitch and roll through ``g`` plus L1 (in degree-like units) on the raw heads."""
+def loss_fn(
+    heads: dict[str, torch.Tensor], y: dict[str, torch.Tensor], aux_weight: float, pair_weight: float = 0.0
+) -> tuple[torch.Tensor, dict]:
+    """Laplace NLL on pitch and roll through ``g`` plus L1 (in degree-like units) on the raw heads.
+
+    With ``y["pairs"]`` (``(P, 2)`` sample indices: one frame under two rotations) and ``pair_weight > 0``,
+    plus ``pair_weight`` times the L1 error, deg, of the predicted pitch and roll *differences* within each
+    pair against the labels' differences. A real frame's label takes its own attitude as level, which is
+    wrong by that attitude (up to a few degrees); the difference of two of its labels is not, to first
+    order (to second order, about half the product of the two rotations' difference and the frame's own
+    tilt, in rad: under 0.15 deg for 7 and 2.5 deg). So the pairs teach how the horizon moves with a
+    rotation with exact targets, where the absolute labels of real frames carry each frame's tilt.
+    """
     ang = g_torch(heads)
     nll = laplace_nll_deg(ang["pitch_rad"], y["pitch_rad"], heads["log_b_pitch"]) + laplace_nll_deg(
         ang["roll_rad"], y["roll_rad"], heads["log_b_roll"]
@@ -234,12 +259,21 @@ def loss_fn(heads: dict[str, torch.Tensor], y: dict[str, torch.Tensor], aux_weig
         + 0.1 * (heads["vp_x"] - y["vp_x"]).abs()
     ) * deg
     loss = nll.mean() + aux_weight * aux.mean()
-    return loss, {"nll": float(nll.mean().detach()), "aux_deg": float(aux.mean().detach())}
+    parts = {"nll": float(nll.mean().detach()), "aux_deg": float(aux.mean().detach())}
+    pairs = y.get("pairs")
+    if pair_weight > 0 and pairs is not None and len(pairs):
+        a, b = pairs[:, 0], pairs[:, 1]
+        pair = sum(
+            ((ang[k][a] - ang[k][b]) - (y[k][a] - y[k][b])).abs() * deg for k in ("pitch_rad", "roll_rad")
+        ).mean()
+        loss = loss + pair_weight * pair
+        parts["pair_deg"] = float(pair.detach())
+    return loss, parts
 
 
 @torch.no_grad()
-def evaluate(model: AttitudeNet, x: torch.Tensor, y: dict[str, torch.Tensor]) -> dict[str, float]:
-    """Median / p90 absolute pitch and roll errors (deg) and the median predicted std (deg)."""
+def _predict(model: AttitudeNet, x: torch.Tensor) -> tuple[dict[str, torch.Tensor], dict[str, torch.Tensor]]:
+    """The heads and the angles through ``g`` of views ``x``, in blocks of 128, eval mode."""
     model.eval()
     heads = {}
     for i in range(0, len(x), 128):
@@ -247,13 +281,34 @@ def evaluate(model: AttitudeNet, x: torch.Tensor, y: dict[str, torch.Tensor]) ->
         for k, v in out.items():
             heads.setdefault(k, []).append(v)
     heads = {k: torch.cat(v) for k, v in heads.items()}
-    ang = g_torch(heads)
+    return heads, g_torch(heads)
+
+
+def evaluate(
+    model: AttitudeNet, x: torch.Tensor, y: dict[str, torch.Tensor], base: tuple[torch.Tensor, dict] | None = None
+) -> dict[str, float]:
+    """Median / p90 absolute pitch and roll errors (deg) and the median predicted std (deg).
+
+    With ``base`` (the views of the validation frames unrotated, one per frame, and their targets, as
+    :func:`make_val_set` with ``per_frame`` samples a frame in frame order), also the recovered rotation's
+    median error, ``rec_*``: the prediction on a rotated view minus that on its unrotated frame, against
+    the label's difference (the frames' own attitude cancels; ``bench/attitude.py``'s protocol).
+    """
+    heads, ang = _predict(model, x)
     res = {}
     for name in ("pitch", "roll"):
         err = torch.rad2deg(ang[f"{name}_rad"] - y[f"{name}_rad"]).abs().numpy()
         res[f"{name}_median_abs_err_deg"] = float(np.median(err))
         res[f"{name}_p90_abs_err_deg"] = float(np.percentile(err, 90))
         res[f"{name}_median_std_deg"] = float(np.median(math.sqrt(2.0) * np.exp(heads[f"log_b_{name}"].numpy())))
+    if base is not None:
+        _, ang0 = _predict(model, base[0])
+        per_frame = len(x) // len(base[0])
+        for name in ("pitch", "roll"):
+            k = f"{name}_rad"
+            d_pred = ang[k] - ang0[k].repeat_interleave(per_frame)
+            d_true = y[k] - base[1][k].repeat_interleave(per_frame)
+            res[f"rec_{name}_median_abs_err_deg"] = float(np.median(torch.rad2deg(d_pred - d_true).abs().numpy()))
     return res
 
 
@@ -281,6 +336,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--lr", type=float, default=2e-3)
     p.add_argument("--weight-decay", type=float, default=1e-4)
     p.add_argument("--aux-weight", type=float, default=0.3)
+    p.add_argument(
+        "--pair-weight",
+        type=float,
+        default=0.0,
+        help="weight of the loss on pitch / roll differences between two rotations of one real frame (0: off)",
+    )
     p.add_argument("--sigma-deg", type=float, default=1.5, help="training rotations: N(0, sigma) for 70%%")
     p.add_argument("--max-deg", type=float, default=5.0, help="... and uniform in +-max for 30%%, clipped")
     p.add_argument("--yaw-max-deg", type=float, default=5.0)
@@ -309,6 +370,7 @@ def main(argv: list[str] | None = None) -> int:
         file=sys.stderr,
     )
     x_val, y_val = make_val_set(val, args.val_per_frame, 1.0, args.seed + 1, cfg)
+    val_base = make_val_set(val, 1, 0.0, 0, cfg)  # each validation frame unrotated
 
     model = AttitudeNet(cfg)
     opt = torch.optim.AdamW(model.parameters(), lr=args.lr, weight_decay=args.weight_decay)
@@ -333,7 +395,7 @@ def main(argv: list[str] | None = None) -> int:
     while step < args.steps:
         model.train()
         x, y = make_batch(train, rng, args.batch, cfg, args, extra=extra)
-        loss, parts = loss_fn(model(x), y, args.aux_weight)
+        loss, parts = loss_fn(model(x), y, args.aux_weight, args.pair_weight)
         opt.zero_grad()
         loss.backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), 5.0)
@@ -342,7 +404,7 @@ def main(argv: list[str] | None = None) -> int:
         step += 1
         bar.update(1)
         if step % args.eval_every == 0 or step == args.steps:
-            metrics = evaluate(model, x_val, y_val)
+            metrics = evaluate(model, x_val, y_val, val_base)
             rec = {
                 "step": step,
                 "loss": float(loss.detach()),
@@ -366,7 +428,7 @@ def main(argv: list[str] | None = None) -> int:
                 last,
             )
     bar.close()
-    metrics = evaluate(model, x_val, y_val)
+    metrics = evaluate(model, x_val, y_val, val_base)
     meta = {
         "steps": args.steps,
         "seed": args.seed,

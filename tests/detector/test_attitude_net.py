@@ -283,3 +283,55 @@ def test_batches_mix_real_and_extra_frames_by_the_real_fraction():
     assert np.allclose(pitch_deg[~from_extra.numpy()], 0.0, atol=1e-4)
     x_real, _ = make_batch(real, rng, 20, CFG, args, augment=False)  # no extra: every sample is real
     assert float(x_real.max()) == 0.0
+
+
+def test_pair_batches_keep_the_real_fraction_and_pair_two_rotations_of_one_real_frame():
+    from types import SimpleNamespace
+
+    from detector.attitude_train import make_batch
+
+    rng = np.random.default_rng(6)
+    K = KITTI_K * [[0.4], [0.4], [1]]
+    real = [TrainFrame(f"real{i}", np.full((150, 500), 0.1 * i, np.float32), K, np.eye(3)) for i in range(3)]
+    extra = [TrainFrame("extra", np.ones((150, 500), np.float32), K, np.eye(3))]
+    args = SimpleNamespace(sigma_deg=1.0, max_deg=5.0, yaw_max_deg=0.0, real_fraction=0.5, pair_weight=1.0)
+    x, y = make_batch(real, rng, 400, CFG, args, augment=False, extra=extra)
+    from_extra = (x.reshape(400, -1).amax(dim=1) > 0.5).numpy()
+    assert 0.42 < float(from_extra.mean()) < 0.58  # half the samples real, as without pairs
+    pairs = y["pairs"].numpy()
+    assert len(pairs) > 60 and np.all(pairs[:, 1] == pairs[:, 0] + 1)
+    assert not from_extra[pairs].any()  # only real frames are paired
+    # both members show the same frame (its grey level) under different rotations
+    level = x.reshape(400, -1).amax(dim=1).numpy()
+    assert np.allclose(level[pairs[:, 0]], level[pairs[:, 1]])
+    assert np.all(y["roll_rad"].numpy()[pairs[:, 0]] != y["roll_rad"].numpy()[pairs[:, 1]])
+    # no pairs without the pair loss
+    args.pair_weight = 0.0
+    assert "pairs" not in make_batch(real, rng, 32, CFG, args, augment=False, extra=extra)[1]
+
+
+def test_the_pair_loss_is_blind_to_an_offset_shared_by_a_pair_and_sees_a_wrong_difference():
+    from detector.attitude_train import loss_fn
+
+    y = {
+        "pitch_rad": torch.tensor([0.01, 0.03]),
+        "roll_rad": torch.tensor([-0.02, 0.01]),
+        "pairs": torch.tensor([[0, 1]]),
+    }
+    y.update({k: torch.zeros(2) for k in ("horizon_offset", "horizon_slope_rad", "vp_x", "vp_y")})
+
+    def heads_for(pitch, roll):
+        # heads whose angles through g are (pitch, roll): the true heads of that attitude
+        t = [targets_from_angles(p, r, 0.0) for p, r in zip(pitch, roll)]
+        h = {k: torch.tensor([ti[k] for ti in t], dtype=torch.float32) for k in t[0]}
+        h.update(log_b_pitch=torch.zeros(2), log_b_roll=torch.zeros(2))
+        return h
+
+    shifted = heads_for([0.01 + 0.02, 0.03 + 0.02], [-0.02 - 0.01, 0.01 - 0.01])  # both off by the same angles
+    _, parts = loss_fn(shifted, y, 0.3, pair_weight=1.0)
+    assert parts["pair_deg"] < 1e-3
+    wrong = heads_for([0.01, 0.03 + 0.02], [-0.02, 0.01])  # the second off by 0.02 rad of pitch alone
+    loss_w, parts = loss_fn(wrong, y, 0.3, pair_weight=1.0)
+    assert abs(parts["pair_deg"] - math.degrees(0.02)) < 1e-2
+    loss_0, parts_0 = loss_fn(wrong, y, 0.3, pair_weight=0.0)
+    assert "pair_deg" not in parts_0 and abs(float(loss_w - loss_0) - math.degrees(0.02)) < 1e-2
