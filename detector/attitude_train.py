@@ -244,7 +244,7 @@ def loss_fn(
     pair against the labels' differences. A real frame's label takes its own attitude as level, which is
     wrong by that attitude (up to a few degrees); the difference of two of its labels is not, to first
     order (to second order, about half the product of the two rotations' difference and the frame's own
-    tilt, in rad: under 0.15 deg for 7 and 2.5 deg). So the pairs teach how the horizon moves with a
+    tilt, in rad: about 0.15 deg for 7 and 2.5 deg). So the pairs teach how the horizon moves with a
     rotation with exact targets, where the absolute labels of real frames carry each frame's tilt.
     """
     ang = g_torch(heads)
