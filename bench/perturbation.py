@@ -10,6 +10,7 @@ scored in the level frame against ``label_level`` and in the camera frame agains
 
     python bench/perturbation.py --data VAL_ROOT [--sigma-deg 1 --seed 0] [--work DIR] [--json FILE]
                                  [--methods none,gt,classical,learned[,classical-fast]] [--weights FILE]
+                                 [--score-threshold 0.2] [--ransac-seed 0]
 
 VAL_ROOT: a KITTI object root with ``label_2`` (a synthetic validation set made with ``--sigma-deg 0`` and an
 unseen seed, or the real frames of ``../shared/data/kitti_object/training``). Prints the tables in the paper's
@@ -48,17 +49,24 @@ METHOD_NAMES = {
 }
 
 
-def run_set(root: Path, method: str, out: Path, det, threads: int) -> dict:
-    """Detect every frame of ``root`` with ``method``'s rectification; labels in ``out/cam`` and ``out/level``."""
+def run_set(
+    root: Path, method: str, out: Path, det, threads: int, score_threshold: float = 0.2, ransac_seed: int = 0
+) -> dict:
+    """Detect every frame of ``root`` with ``method``'s rectification; labels in ``out/cam`` and ``out/level``.
+
+    ``ransac_seed`` is the classical estimator's ``AttitudeConfig.seed`` (both of its paths).
+    """
     from detector.infer import KittiBoxDetector
+    from geomono.attitude import AttitudeConfig
 
     if method == "gt" and not (root / "attitude.csv").is_file():
         # A real KITTI root: its own attitude is unknown; KITTI's camera is level to within its mounting.
         method = "none"
     if method == "classical-fast":
-        from geomono.attitude import AttitudeConfig
-
-        source = attitude_source("classical", [root], AttitudeConfig.fast())  # detect --attitude classical --fast
+        # detect --attitude classical --fast
+        source = attitude_source("classical", [root], AttitudeConfig.fast(seed=ransac_seed))
+    elif method == "classical":
+        source = attitude_source("classical", [root], AttitudeConfig(seed=ransac_seed))
     else:
         source = attitude_source(method, [root])
     for sub in ("cam", "level"):
@@ -74,7 +82,7 @@ def run_set(root: Path, method: str, out: Path, det, threads: int) -> dict:
         h, w = image.shape[:2]
         intr = intrinsics_from_calib(fr.calib_path, w, h)
         t_cam = calib_camera_offset_m(fr.calib_path)
-        detector = KittiBoxDetector(det, t_cam)
+        detector = KittiBoxDetector(det, t_cam, score_threshold)
 
         t0 = time.perf_counter()
         att = source(fr.frame, image, intr)
@@ -126,6 +134,16 @@ def main(argv=None) -> int:
     p.add_argument("--work", type=Path, default=Path("/tmp/geomono-perturbation"))
     p.add_argument("--weights", type=Path, help="detector weights (default: shipped)")
     p.add_argument("--threads", type=int, default=2)
+    p.add_argument(
+        "--score-threshold",
+        type=float,
+        default=0.2,
+        help="keep detections whose heatmap peak is at least this (default 0.2, 'geomono detect''s default; "
+        "bench/detector_accuracy.py scores at 0.05)",
+    )
+    p.add_argument(
+        "--ransac-seed", type=int, default=0, help="the classical estimator's RANSAC seed (AttitudeConfig.seed)"
+    )
     p.add_argument("--no-flip-test", action="store_true", help="one network pass per image (no mirror averaging)")
     p.add_argument("--json", type=Path)
     args = p.parse_args(argv)
@@ -149,7 +167,7 @@ def main(argv=None) -> int:
         results[m] = {}
         for set_name, root in sets.items():
             out = args.work / set_name / m
-            timing = run_set(root, m, out, det, args.threads)
+            timing = run_set(root, m, out, det, args.threads, args.score_threshold, args.ransac_seed)
             level_gt = root / "label_level" if (root / "label_level").is_dir() else root / "label_2"
             results[m][set_name] = {
                 "level": score(level_gt, out / "level"),
@@ -157,7 +175,10 @@ def main(argv=None) -> int:
                 "time": timing,
             }
             print(f"{m:>10} {set_name:>9}: {timing}", file=sys.stderr)
-    print(f"data: {args.data}  perturbed: {perturbed} (sigma {args.sigma_deg} deg, seed {args.seed})")
+    print(
+        f"data: {args.data}  perturbed: {perturbed} (sigma {args.sigma_deg} deg, seed {args.seed}); "
+        f"score threshold {args.score_threshold}; RANSAC seed {args.ransac_seed}"
+    )
     for frame in ("level", "cam"):
         for iou in ("0.7", "0.5"):
             for metric in ("3d", "bev", "2d"):
