@@ -13,7 +13,7 @@ VAL_ROOT: a level KITTI object root with ``label_2`` (set 3 of BENCHMARKS.md). E
 symbolic links to VAL_ROOT's folders with its own ``attitude.csv`` of drawn angles and runs the
 perturbation benchmark's row (b) on it (rectify by the given attitude, detect, rotate back); the row
 without rectification, (a), is run once. Prints Car AP3D and APBEV R40 at IoU 0.7 and 0.5, E/M/H, scored
-in the camera frame against ``label_2``, per seed, then their mean and standard deviation.
+in the camera frame against ``label_2``, per seed, then their mean, standard deviation and range.
 """
 
 from __future__ import annotations
@@ -42,9 +42,13 @@ def jittered_root(data: Path, out: Path, seed: int, sigma_pitch_rad: float, sigm
     """A root of links to ``data``'s folders whose ``attitude.csv`` holds angles drawn with ``seed``."""
     out.mkdir(parents=True, exist_ok=True)
     for name in LINKED:
-        link = out / name
-        if (data / name).is_dir() and not link.exists():
-            link.symlink_to((data / name).resolve(), target_is_directory=True)
+        link, target = out / name, (data / name).resolve()
+        if not target.is_dir():
+            continue
+        if link.is_symlink() and link.resolve() != target:
+            raise SystemExit(f"{link} links to {link.resolve()}, not {target}: choose a new --work")
+        if not link.is_symlink():
+            link.symlink_to(target, target_is_directory=True)
     frames = sorted(p.stem for p in (data / "image_2").iterdir() if p.is_file())
     rng = np.random.default_rng(seed)
     pitch = rng.normal(0.0, sigma_pitch_rad, len(frames))
