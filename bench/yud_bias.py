@@ -7,9 +7,14 @@ image), for geomono's two configurations and the peer ``lu-vp-detect``, over all
 split by where the true horizon lies (below the row ``--split-row``: the camera looks up). With
 ``--k-scan`` it repeats geomono's default with the intrinsics changed (focal scaled, principal point moved),
 as a diagnosis of how much of the offset follows ``K``. The benchmark itself always uses the dataset's
-``K``; choosing another from these numbers would be tuning to the test.
+``K``; choosing another from these numbers would be tuning to the test. With ``--self-calibrate`` it asks
+the images instead of the scores: the principal point (and focal length) that makes the default
+estimator's three vanishing points of each image, each refitted alone on its segments (no orthogonality),
+most nearly orthogonal over the images (Caprile & Torre, IJCV 1990: orthogonal vanishing points fix the
+principal point and the focal length), with a bootstrap over the images; the same fit on the ground
+truth's own directions; and the AUC with each. No ground truth enters the first fit.
 
-Run: ``python bench/yud_bias.py [--no-peer] [--k-scan]``.
+Run: ``python bench/yud_bias.py [--no-peer] [--k-scan] [--self-calibrate]``.
 """
 
 from __future__ import annotations
@@ -29,6 +34,7 @@ from geomono.camera import Intrinsics  # noqa: E402
 from geomono.images import read_image  # noqa: E402
 from geomono.metrics.attitude import horizon_auc, horizon_error  # noqa: E402
 from geomono.rotation import horizon_v_at  # noqa: E402
+from geomono.vanishing import estimate_manhattan, lift_segments, refine_direction  # noqa: E402
 
 K_SCAN = [(1.0, 0.0, 0.0), (0.95, 0.0, 0.0), (1.05, 0.0, 0.0), (1.0, 0.0, -10.0), (1.0, 0.0, 10.0), (1.0, 26.0, 0.0)]
 
@@ -46,6 +52,79 @@ def offsets(method, frames, images, k_change=(1.0, 0.0, 0.0)):
     return np.array(off), np.array(err)
 
 
+def free_vanishing_points(image: np.ndarray, intr: Intrinsics, cfg: AttitudeConfig) -> np.ndarray | None:
+    """(3, 3) homogeneous pixel vanishing points (columns) of the estimator's three segment families.
+
+    The estimator's own labelling (``estimate_manhattan``), then each family's direction refitted alone
+    (``refine_direction``: no orthogonality), mapped to pixels by ``K``. None unless all three are supported.
+    """
+    from geomono.attitude import manhattan_options, select_segments
+    from geomono.segments import gray8
+
+    segs, _ = select_segments(gray8(image), cfg)
+    rays = lift_segments(segs, intr.K)
+    vr = estimate_manhattan(rays, np.random.default_rng(cfg.seed), **manhattan_options(cfg))
+    if not vr.success or not all(vr.supported):
+        return None
+    w = (rays.lengths_px / rays.lengths_px.max()) ** cfg.weight_power
+    dirs = [refine_direction(vr.R_cam_manhattan[:, j], rays, vr.labels == j, w)[0] for j in range(3)]
+    return intr.K @ np.stack(dirs, axis=1)
+
+
+def orthogonality_fit(vp_sets: list[np.ndarray], K0: np.ndarray, fit_focal: bool) -> np.ndarray:
+    """``(cx, cy[, f])`` that make each set's three pixel vanishing points most nearly orthogonal through ``K``.
+
+    Robust least squares (soft L1, scale 0.02) on the three pairwise cosines of every set; starts at ``K0``.
+    """
+    from scipy.optimize import least_squares
+
+    def cosines(q):
+        f = q[2] if fit_focal else K0[0, 0]
+        Ki = np.linalg.inv(np.array([[f, 0.0, q[0]], [0.0, f, q[1]], [0.0, 0.0, 1.0]]))
+        out = []
+        for vps in vp_sets:
+            d = Ki @ vps
+            d = d / np.linalg.norm(d, axis=0)
+            out += [d[:, 0] @ d[:, 1], d[:, 0] @ d[:, 2], d[:, 1] @ d[:, 2]]
+        return np.array(out)
+
+    q0 = [K0[0, 2], K0[1, 2]] + ([K0[0, 0]] if fit_focal else [])
+    return least_squares(cosines, q0, loss="soft_l1", f_scale=0.02).x
+
+
+def self_calibrate(frames, images, methods, low, seed: int = 0, draws: int = 200) -> None:
+    """Print the principal point the images' own vanishing points imply, and the AUCs with it."""
+    K0 = frames[0].intr.K
+    cfg = methods[0].config
+    sets = [v for fr in frames if (v := free_vanishing_points(images[fr.name], fr.intr, cfg)) is not None]
+    gt_sets = [K0 @ fr.vps_cam for fr in frames]
+    rng = np.random.default_rng(seed)
+    boot = np.array(
+        [orthogonality_fit([sets[i] for i in rng.integers(0, len(sets), len(sets))], K0, False) for _ in range(draws)]
+    )
+    fits = {
+        "images, pp": orthogonality_fit(sets, K0, False),
+        "images, pp and f": orthogonality_fit(sets, K0, True),
+        "ground truth, pp": orthogonality_fit(gt_sets, K0, False),
+    }
+    print("\nself-calibration: principal point (and focal) that makes three vanishing points orthogonal")
+    print(f"dataset K: cx {K0[0, 2]:.1f}, cy {K0[1, 2]:.1f}, f {K0[0, 0]:.1f} px")
+    print(f"{len(sets)} of {len(frames)} images with three supported families (default estimator, no ground truth)")
+    for name, q in fits.items():
+        f = f", f {q[2]:.1f}" if len(q) > 2 else ""
+        print(f"  {name:<18} cx {q[0]:.1f}, cy {q[1]:.1f}{f}")
+    lo, hi = np.percentile(boot, [5, 95], axis=0)
+    print(
+        f"  bootstrap over the images ({draws} draws, seed {seed}), 5-95 %: cx {lo[0]:.1f}-{hi[0]:.1f}, "
+        f"cy {lo[1]:.1f}-{hi[1]:.1f}"
+    )
+    print(f"{'method, intrinsics':<34}{'AUC %':>7}  {'all':^13}   {'looking up':^13}   {'others':^13}")
+    for m in methods[:2]:
+        for name, q in fits.items():
+            change = ((q[2] / K0[0, 0]) if len(q) > 2 else 1.0, q[0] - K0[0, 2], q[1] - K0[1, 2])
+            print(row(f"{m.name.split()[-1]}, {name}", *offsets(m, frames, images, change), low))
+
+
 def row(name: str, off: np.ndarray, err: np.ndarray, low: np.ndarray) -> str:
     def cell(x):
         return f"{np.nanmean(x):6.2f} {np.nanmedian(x):6.2f}"
@@ -59,6 +138,9 @@ def main(argv=None) -> int:
     ap.add_argument("--split-row", type=float, default=300.0, help="true horizon below this row: 'looking up'")
     ap.add_argument("--no-peer", action="store_true")
     ap.add_argument("--k-scan", action="store_true", help="geomono default with changed intrinsics (diagnosis)")
+    ap.add_argument(
+        "--self-calibrate", action="store_true", help="the principal point the images' own vanishing points imply"
+    )
     args = ap.parse_args(argv)
     frames = list(yud.iter_frames(Path(args.data) / "yud", "train"))
     images = {fr.name: read_image(fr.image_path) for fr in frames}
@@ -78,6 +160,8 @@ def main(argv=None) -> int:
         for change in K_SCAN:
             name = f"f x{change[0]:.2f}, dcx {change[1]:+.0f}, dcy {change[2]:+.0f}"
             print(row(name, *offsets(methods[0], frames, images, change), low))
+    if args.self_calibrate:
+        self_calibrate(frames, images, methods, low)
     # The ground truth's own two horizons, for scale: the vertical direction's vanishing line against the
     # line through the horizontal vanishing points.
     gap = np.array([horizon_v_at(fr.horizon_vertical, 319.5) - horizon_v_at(fr.horizon, 319.5) for fr in frames])
