@@ -29,11 +29,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from attitude import Ours, Peer  # noqa: E402  (the benchmark's own wrappers)
 
 from geomono import yud  # noqa: E402
-from geomono.attitude import AttitudeConfig  # noqa: E402
+from geomono.attitude import AttitudeConfig, manhattan_options, select_segments  # noqa: E402
 from geomono.camera import Intrinsics  # noqa: E402
 from geomono.images import read_image  # noqa: E402
 from geomono.metrics.attitude import horizon_auc, horizon_error  # noqa: E402
 from geomono.rotation import horizon_v_at  # noqa: E402
+from geomono.segments import gray8  # noqa: E402
 from geomono.vanishing import estimate_manhattan, lift_segments, refine_direction  # noqa: E402
 
 K_SCAN = [(1.0, 0.0, 0.0), (0.95, 0.0, 0.0), (1.05, 0.0, 0.0), (1.0, 0.0, -10.0), (1.0, 0.0, 10.0), (1.0, 26.0, 0.0)]
@@ -58,9 +59,6 @@ def free_vanishing_points(image: np.ndarray, intr: Intrinsics, cfg: AttitudeConf
     The estimator's own labelling (``estimate_manhattan``), then each family's direction refitted alone
     (``refine_direction``: no orthogonality), mapped to pixels by ``K``. None unless all three are supported.
     """
-    from geomono.attitude import manhattan_options, select_segments
-    from geomono.segments import gray8
-
     segs, _ = select_segments(gray8(image), cfg)
     rays = lift_segments(segs, intr.K)
     vr = estimate_manhattan(rays, np.random.default_rng(cfg.seed), **manhattan_options(cfg))
@@ -93,7 +91,10 @@ def orthogonality_fit(vp_sets: list[np.ndarray], K0: np.ndarray, fit_focal: bool
 
 
 def self_calibrate(frames, images, methods, low, seed: int = 0, draws: int = 200) -> None:
-    """Print the principal point the images' own vanishing points imply, and the AUCs with it."""
+    """Print the principal point the images' own vanishing points imply, and the AUCs with it.
+
+    ``methods[0]`` (the default estimator) labels the segments; the AUC rows are of ``methods[:2]``.
+    """
     K0 = frames[0].intr.K
     cfg = methods[0].config
     sets = [v for fr in frames if (v := free_vanishing_points(images[fr.name], fr.intr, cfg)) is not None]
