@@ -119,11 +119,16 @@ def self_calibrate(frames, images, methods, low, seed: int = 0, draws: int = 200
         f"  bootstrap over the images ({draws} draws, seed {seed}), 5-95 %: cx {lo[0]:.1f}-{hi[0]:.1f}, "
         f"cy {lo[1]:.1f}-{hi[1]:.1f}"
     )
-    print(f"{'method, intrinsics':<34}{'AUC %':>7}  {'all':^13}   {'looking up':^13}   {'others':^13}")
+    print(header("method, intrinsics"))
     for m in methods[:2]:
         for name, q in fits.items():
             change = ((q[2] / K0[0, 0]) if len(q) > 2 else 1.0, q[0] - K0[0, 2], q[1] - K0[1, 2])
             print(row(f"{m.name.split()[-1]}, {name}", *offsets(m, frames, images, change), low))
+
+
+def header(first: str) -> str:
+    """The column heads of :func:`row`'s lines."""
+    return f"{first:<34}{'AUC %':>7}  {'all':^13}   {'looking up':^13}   {'others':^13}"
 
 
 def row(name: str, off: np.ndarray, err: np.ndarray, low: np.ndarray) -> str:
@@ -151,7 +156,7 @@ def main(argv=None) -> int:
         methods.append(Peer(seed=0))
     print(f"YUD training split, {len(frames)} images; true horizon below row {args.split_row:g}: {low.sum()} images")
     print("signed offset of the estimated horizon at the centre column, px (+: estimate lower), mean / median")
-    head = f"{'method':<34}{'AUC %':>7}  {'all':^13}   {'looking up':^13}   {'others':^13}"
+    head = header("method")
     print(head)
     print("-" * len(head))
     for m in methods:
