@@ -44,7 +44,7 @@ class BatchModel(Protocol):
         ...
 
     # Optional: ``squared_residuals_batch(params, data) -> (B, N)`` float32 or float64, the squared
-    # residuals; used for scoring in place of ``residuals_batch`` where a model has it.
+    # residuals, all finite; used for scoring in place of ``residuals_batch`` where a model has it.
 
 
 @dataclass(frozen=True)
@@ -162,8 +162,10 @@ def ransac(
     sq = getattr(model, "squared_residuals_batch", None)
 
     def squared(params: np.ndarray, d: Any) -> np.ndarray:
-        # A model may give squared residuals directly (cheaper: no square root, lower precision).
-        r2 = sq(params, d) if sq is not None else model.residuals_batch(params, d) ** 2  # (B, N)
+        # A model may give squared residuals directly (cheaper: no square root, lower precision; finite).
+        if sq is not None:
+            return sq(params, d)
+        r2 = model.residuals_batch(params, d) ** 2  # (B, N)
         return np.where(np.isfinite(r2), r2, np.inf)
 
     def msac(r2: np.ndarray, thr2: np.ndarray, thr2f: np.ndarray, wt: np.ndarray, wtf: np.ndarray) -> np.ndarray:

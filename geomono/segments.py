@@ -440,6 +440,21 @@ def _read_profiles(img: np.ndarray, map_u: np.ndarray, map_v: np.ndarray) -> np.
     )
 
 
+def _first_max_row(g: np.ndarray) -> np.ndarray:
+    """``np.argmax(g, axis=0)`` for a short, wide ``(P, M)`` array: the row of each column's first maximum.
+
+    Counts, row by row, the columns whose maximum has not yet been seen: a few passes over contiguous rows,
+    where ``np.argmax`` along the short axis (even on ``g == g.max(axis=0)``) is 3-4 times slower.
+    """
+    at_max = g == g.max(axis=0)
+    before = ~at_max[0]
+    k = before.astype(np.intp)
+    for row in at_max[1:-1]:
+        before &= ~row
+        k += before
+    return k
+
+
 def refine_segments(
     gray: np.ndarray,
     segments: np.ndarray,
@@ -529,8 +544,7 @@ def refine_segments(
         # The segment's polarity: the sign of its summed derivative (dark-to-bright or the reverse).
         pol = np.where(np.add.reduceat(g.sum(axis=0), first) < 0, -1.0, 1.0).astype(np.float32)
         g *= np.repeat(pol, n_per)
-        # The first maximum of each column (as np.argmax(g, axis=0), in about 70 % of its time here).
-        k = np.clip(np.argmax(g == g.max(axis=0), axis=0), 1, 2 * R - 1)  # interior peak for the parabola
+        k = np.clip(_first_max_row(g), 1, 2 * R - 1)  # interior peak for the parabola
         at = k * g.shape[1] + rows  # flat indices of the peaks in the (2R + 1, M) array
         flat = g.ravel()
         gk, gm, gp = flat[at], flat[at - g.shape[1]], flat[at + g.shape[1]]

@@ -71,6 +71,14 @@ class SegmentRays:
             object.__setattr__(self, "_nm32", cached)
         return cached
 
+    def normals_t(self) -> np.ndarray:
+        """The normals as one ``(3, N)`` float64 array (cached), for the minimal solver."""
+        cached = self.__dict__.get("_normals_t")
+        if cached is None:
+            cached = np.ascontiguousarray(self.normals.T)
+            object.__setattr__(self, "_normals_t", cached)
+        return cached
+
     def subset(self, mask: np.ndarray) -> SegmentRays:
         """The rays of the selected segments."""
         return SegmentRays(self.normals[mask], self.mids[mask], self.lengths_px[mask])
@@ -129,18 +137,22 @@ class ManhattanModel:
     min_samples = 3
 
     def estimate_batch(self, data: SegmentRays, samples: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Rotations ``(B, 3, 3)`` from samples ``(B, 3)`` and a validity mask ``(B,)``."""
-        n = data.normals
-        d1 = _cross(n[samples[:, 0]], n[samples[:, 1]])
-        d2 = _cross(d1, n[samples[:, 2]])
-        n1 = np.linalg.norm(d1, axis=1)
-        n2 = np.linalg.norm(d2, axis=1)
+        """Rotations ``(B, 3, 3)`` from samples ``(B, 3)`` and a validity mask ``(B,)``.
+
+        Computed component-first, ``(3, B)`` rows, so that every step is arithmetic on contiguous rows.
+        """
+        nt = data.normals_t()
+        a, b, c = (nt[:, samples[:, k]] for k in range(3))
+        d1 = _cross_rows(a, b)
+        d2 = _cross_rows(d1, c)
+        n1 = np.sqrt(d1[0] * d1[0] + d1[1] * d1[1] + d1[2] * d1[2])
+        n2 = np.sqrt(d2[0] * d2[0] + d2[1] * d2[1] + d2[2] * d2[2])
         # Near-parallel planes (sin < 1e-3) give an ill-defined intersection.
         ok = (n1 > 1e-3) & (n2 > 1e-3 * np.maximum(n1, _EPS))
-        d1 = d1 / np.maximum(n1, _EPS)[:, None]
-        d2 = d2 / np.maximum(n2, _EPS)[:, None]
-        d3 = _cross(d1, d2)
-        return np.stack([d1, d2, d3], axis=2), ok
+        d1 = d1 / np.maximum(n1, _EPS)
+        d2 = d2 / np.maximum(n2, _EPS)
+        d3 = _cross_rows(d1, d2)
+        return np.stack([d1, d2, d3]).transpose(2, 1, 0), ok  # (direction, component, B) -> (B, component, direction)
 
     def residuals_batch(self, params: np.ndarray, data: SegmentRays) -> np.ndarray:
         """Smallest residual over the three directions, ``(B, N)``."""
@@ -148,7 +160,7 @@ class ManhattanModel:
         return direction_residuals(d, data).min(axis=1)
 
     def squared_residuals_batch(self, params: np.ndarray, data: SegmentRays) -> np.ndarray:
-        """Smallest squared residual over the three directions, ``(B, N)`` float32 (for scoring).
+        """Smallest squared residual over the three directions, ``(B, N)`` float32 (for scoring), all finite.
 
         ``r^2 = (n . d)^2 / max(1 - (m . d)^2, 1e-6)`` in single precision, one matrix product for
         all ``3 B`` directions and both the normals and the midpoint rays, in place. The floor
@@ -162,7 +174,7 @@ class ManhattanModel:
         prod = d @ data.nm32()  # (3B, 2N): n . d, then m . d
         np.square(prod, out=prod)  # the whole array at once: elementwise on a strided half is much slower
         den = np.subtract(np.float32(1.0), prod[:, N:])  # contiguous (3B, N)
-        np.maximum(den, np.float32(1e-6), out=den)
+        np.copyto(den, np.float32(1e-6), where=den < 1e-6)  # np.maximum with a scalar is 3x slower here
         r2 = np.divide(prod[:, :N], den, out=den).reshape(B, 3, N)
         return np.minimum(np.minimum(r2[:, 0], r2[:, 1]), r2[:, 2])
 
@@ -234,13 +246,18 @@ def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     )
 
 
+def _cross_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Column-wise cross product of ``(3, B)`` arrays, ``(3, B)``: the same arithmetic as :func:`_cross`."""
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+
+
 def exp_so3(w: np.ndarray) -> np.ndarray:
     """Rodrigues: ``exp([w]x)`` for ``w`` (3,) radians, (3, 3) float64.
 
     ``I + sin(t) / t [w]x + (1 - cos(t)) / t^2 [w]x^2`` with ``[w]x^2 = w w^T - t^2 I``, in Python floats
     (a 3-vector's numpy calls cost more than the arithmetic).
     """
-    x, y, z = (float(c) for c in np.asarray(w, dtype=np.float64).reshape(3))
+    x, y, z = np.asarray(w, dtype=np.float64).reshape(3).tolist()
     t2 = x * x + y * y + z * z
     theta = math.sqrt(t2)
     if theta < 1e-12:
@@ -289,14 +306,18 @@ def canonical_axes(R: np.ndarray) -> np.ndarray:
     (3, 3) float64
         Columns (lateral, vertical, forward), cam frame.
     """
-    R = np.asarray(R, dtype=np.float64)
-    iv = int(np.argmax(np.abs(R[1])))
+    # In Python floats: a 3x3 matrix's numpy calls cost more than the arithmetic. Ties go to the first
+    # column, as np.argmax's do.
+    (r0, r1, r2) = np.asarray(R, dtype=np.float64).tolist()
+    iv = max(range(3), key=lambda i: abs(r1[i]))
     rest = [i for i in range(3) if i != iv]
-    ifw = rest[int(np.argmax(np.abs(R[2, rest])))]
-    v = R[:, iv] * np.sign(R[1, iv] or 1.0)
-    f = R[:, ifw] * np.sign(R[2, ifw] or 1.0)
-    lat = np.array([v[1] * f[2] - v[2] * f[1], v[2] * f[0] - v[0] * f[2], v[0] * f[1] - v[1] * f[0]])  # v x f
-    return np.stack([lat, v, f], axis=1)
+    ifw = rest[0] if abs(r2[rest[0]]) >= abs(r2[rest[1]]) else rest[1]
+    sv = -1.0 if r1[iv] < 0 else 1.0
+    sf = -1.0 if r2[ifw] < 0 else 1.0
+    v = (sv * r0[iv], sv * r1[iv], sv * r2[iv])
+    f = (sf * r0[ifw], sf * r1[ifw], sf * r2[ifw])
+    lat = (v[1] * f[2] - v[2] * f[1], v[2] * f[0] - v[0] * f[2], v[0] * f[1] - v[1] * f[0])  # v x f
+    return np.array([[lat[0], v[0], f[0]], [lat[1], v[1], f[1]], [lat[2], v[2], f[2]]])
 
 
 def assign(R: np.ndarray, rays: SegmentRays, thresholds: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -363,22 +384,23 @@ def refine_rotation(
     j = labels[use]
     w0 = weights[use]
     # e_j x v for the axis e_j: component j+1 is -v[j+2], component j+2 is v[j+1] (indices mod 3), j is 0.
-    rows = np.arange(len(j))
-    j1, j2 = (j + 1) % 3, (j + 2) % 3
+    M = len(j)
+    rows3 = 3 * np.arange(M)
+    fj, fj1, fj2 = rows3 + j, rows3 + (j + 1) % 3, rows3 + (j + 2) % 3  # flat indices into (M, 3) arrays
+    fm = fj + 3 * M  # ... and into the midpoint rays' half of (2M, 3)
     nm = np.concatenate([n, m])  # (2M, 3): both rotated to body coordinates by one product
     H = np.eye(3)
-    r = np.zeros(len(j))
+    r = np.zeros(M)
     wr = w0
     for _ in range(iterations):
-        nmb = nm @ R  # R^T n and R^T m, body coordinates
-        nb = nmb[: len(j)]
+        nmb = (nm @ R).ravel()  # R^T n and R^T m, body coordinates, flat
         # n . R e_j and m . R e_j are the j-th body coordinates.
-        s = np.sqrt(np.maximum(1.0 - nmb[len(j) + rows, j] ** 2, 1e-12))
-        r = nb[rows, j] / s
+        s = np.sqrt(np.maximum(1.0 - nmb.take(fm) ** 2, 1e-12))
+        r = nmb.take(fj) / s
         # r(R exp([dw]x)) = r + (R^T n) . (dw x e_j) / s = r + dw . (e_j x R^T n) / s
-        J = np.zeros((len(j), 3))
-        J[rows, j1] = -nb[rows, j2]
-        J[rows, j2] = nb[rows, j1]
+        J = np.zeros((M, 3))
+        J.put(fj1, -nmb.take(fj2))
+        J.put(fj2, nmb.take(fj1))
         J /= s[:, None]
         a = np.abs(r)
         robust = np.where(a <= huber, 1.0, huber / np.maximum(a, _EPS))

@@ -3,6 +3,7 @@ import pytest
 from attitude_scenes import draw_segments
 
 from geomono.segments import (
+    _first_max_row,
     clip_to_rows,
     covered_fraction,
     detect_segments,
@@ -313,3 +314,11 @@ def test_bands_work_in_a_forked_child():
     with ctx.Pool(1) as pool:
         out = pool.apply_async(detect_segments, (img, "fld", 1.0, 2)).get(timeout=60)
     np.testing.assert_array_equal(out, ref)
+
+
+@pytest.mark.parametrize("rows", [2, 3, 5, 7])
+def test_first_max_row_is_argmax_with_ties(rows):
+    rng = np.random.default_rng(rows)
+    g = rng.integers(0, 4, size=(rows, 500)).astype(np.float32)  # many ties
+    g[:, :10] = 1.0  # all rows equal: the first
+    np.testing.assert_array_equal(_first_max_row(g), np.argmax(g, axis=0))

@@ -40,12 +40,44 @@ def test_minimal_solver_is_orthogonal():
         np.testing.assert_allclose(R.T @ R, np.eye(3), atol=1e-9)
 
 
+def test_minimal_solver_puts_its_directions_on_the_sampled_planes():
+    rng = np.random.default_rng(2)
+    segs, _ = manhattan_segments(rng, 0.05, 0.02, 0.3)
+    rays = lift_segments(segs, K_KITTI)
+    samples = rng.integers(0, len(rays), (200, 3))
+    params, ok = ManhattanModel().estimate_batch(rays, samples)
+    assert params.shape == (200, 3, 3) and ok.sum() > 150
+    n = rays.normals[samples[ok]]  # (B, 3 samples, 3)
+    d = params[ok]  # (B, 3 components, 3 directions)
+    # The first direction lies on the first two planes, the second on the third plane.
+    np.testing.assert_allclose(np.einsum("bi,bi->b", n[:, 0], d[:, :, 0]), 0.0, atol=1e-12)
+    np.testing.assert_allclose(np.einsum("bi,bi->b", n[:, 1], d[:, :, 0]), 0.0, atol=1e-12)
+    np.testing.assert_allclose(np.einsum("bi,bi->b", n[:, 2], d[:, :, 1]), 0.0, atol=1e-12)
+    np.testing.assert_allclose(np.linalg.det(d), 1.0, atol=1e-9)
+    # A sample that repeats a segment is degenerate.
+    _, ok_rep = ManhattanModel().estimate_batch(rays, np.array([[0, 0, 1], [2, 3, 4]]))
+    assert ok_rep.tolist() == [False, True]
+
+
 def test_canonical_axes_orders_and_signs():
     R = R_cam_level_from_angles(*np.radians([5.0, 3.0, 20.0]))
     shuffled = R[:, [2, 0, 1]] * np.array([-1.0, 1.0, -1.0])
     C = canonical_axes(shuffled)
     np.testing.assert_allclose(C, R, atol=1e-12)
     assert np.linalg.det(C) == pytest.approx(1.0)
+    assert C.flags.c_contiguous
+
+
+def test_canonical_axes_breaks_ties_towards_the_first_column():
+    # Two columns equally close to the image's y axis: the first is the vertical; a zero y (or z) component
+    # keeps its sign.
+    s = math.sqrt(0.5)
+    R = np.array([[s, -s, 0.0], [s, s, 0.0], [0.0, 0.0, 1.0]])
+    C = canonical_axes(R)
+    np.testing.assert_allclose(C[:, 1], [s, s, 0.0])
+    np.testing.assert_allclose(C[:, 2], [0.0, 0.0, 1.0])
+    np.testing.assert_allclose(C[:, 0], np.cross(C[:, 1], C[:, 2]))
+    np.testing.assert_allclose(canonical_axes(np.eye(3)), np.eye(3))
 
 
 def random_scene(scene_seed):
