@@ -385,21 +385,19 @@ def fill_side_mask(gray: np.ndarray, segments: np.ndarray, offset_px: float = 2.
     (N,) bool, True for a segment along a zero-filled region.
     """
     s = np.asarray(segments, dtype=np.float64).reshape(-1, 4)
-    if len(s) == 0:
-        return np.zeros(0, dtype=bool)
+    if len(s) == 0 or cv2.countNonZero(gray) == gray.size:  # nothing borders a zero where there is none
+        return np.zeros(len(s), dtype=bool)
     h, w = gray.shape[:2]
     t = np.linspace(0.1, 0.9, samples)
     pu = s[:, None, 0] + t * (s[:, None, 2] - s[:, None, 0])  # (N, S)
     pv = s[:, None, 1] + t * (s[:, None, 3] - s[:, None, 1])
     length = np.maximum(segment_lengths(s), 1e-9)
-    nu = -(s[:, 3] - s[:, 1]) / length  # unit normal
-    nv = (s[:, 2] - s[:, 0]) / length
-    flagged = np.zeros(len(s), dtype=bool)
-    for sign in (1.0, -1.0):
-        u = np.clip(np.round(pu + sign * offset_px * nu[:, None]), 0, w - 1).astype(np.intp)
-        v = np.clip(np.round(pv + sign * offset_px * nv[:, None]), 0, h - 1).astype(np.intp)
-        flagged |= np.all(gray[v, u] == 0, axis=1)
-    return flagged
+    du = (offset_px * (-(s[:, 3] - s[:, 1]) / length))[:, None]  # offset_px along the unit normal
+    dv = (offset_px * ((s[:, 2] - s[:, 0]) / length))[:, None]
+    # Both sides at once: (2, N, S) points.
+    u = np.clip(np.round(np.stack([pu + du, pu - du])), 0, w - 1).astype(np.intp)
+    v = np.clip(np.round(np.stack([pv + dv, pv - dv])), 0, h - 1).astype(np.intp)
+    return np.all(gray[v, u] == 0, axis=2).any(axis=0)
 
 
 def _float_image(img: np.ndarray) -> np.ndarray:
