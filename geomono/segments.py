@@ -515,10 +515,9 @@ def refine_segments(
     # Flat sample layout: the n_per[i] samples of segment i are contiguous, at fractions t of its length.
     length0 = np.hypot(s0[:, 2] - s0[:, 0], s0[:, 3] - s0[:, 1])
     n_per = np.clip(np.ceil(0.9 * length0 / step_px), min_samples, max_samples).astype(np.intp)
-    seg = np.repeat(np.arange(n_seg), n_per)
     first = np.cumsum(n_per) - n_per
-    t = 0.05 + 0.9 * (np.arange(len(seg)) - first[seg] + 0.5) / n_per[seg] - 0.5  # in [-0.45, 0.45]
-    rows = np.arange(len(seg))
+    rows = np.arange(int(n_per.sum()))
+    t = 0.05 + 0.9 * (rows - np.repeat(first, n_per) + 0.5) / np.repeat(n_per, n_per) - 0.5  # in [-0.45, 0.45]
     s = s0.copy()
     for it in range(max(iterations, 1)):
         R = max(int(round(half_width_px / (2**it))), 1)
@@ -528,7 +527,7 @@ def refine_segments(
         tu = d / length[:, None]  # unit direction (N, 2)
         nu = np.stack([-tu[:, 1], tu[:, 0]], axis=1)  # unit normal
         # Per-sample copies of per-segment values: np.repeat over the contiguous runs is several times
-        # faster than indexing with ``seg`` (ten times for the (2, N) normals).
+        # faster than indexing with each sample's segment (ten times for the (2, N) normals).
         a = t * np.repeat(length, n_per)  # (M,) px along the segment from its midpoint
         mid_s, tu_s = np.repeat(mid, n_per, axis=0), np.repeat(tu, n_per, axis=0)
         pu = (mid_s[:, 0] + a * tu_s[:, 0]).astype(np.float32)
