@@ -360,6 +360,11 @@ def estimate_attitude(image_bgr: np.ndarray, intr: Intrinsics, config: AttitudeC
         vertical structure only, yaw is unobservable. With the forward and lateral ones but no vertical, roll
         rests on the lateral one alone: ``reason`` says "weakly observed" and its std carries
         ``horizontal_roll_std_deg`` (``extra["roll_source"]``: ``vertical``, ``horizontal`` or ``prior``).
+        An image whose segments or vanishing points chance explains is invalid (``reason`` says which):
+        fewer than ``2 min_vp_inliers`` segments that pass the a-contrario alignment test
+        (``extra["n_meaningful"]``; with ``cfg.refine``, :func:`select_segments`), or no direction whose
+        inlier count stands out from random orientations (``extra["log10_nfa"]`` per direction, below 0 for
+        one that does; :func:`geomono.vanishing.direction_log10_nfa`).
         ``extra`` holds the numbers of segments and inliers per direction, and ``stage_ms``, the time
         of each stage (``detect``: grey conversion and segments, ``filter``, ``refine``, ``lift``,
         ``manhattan``: RANSAC and the rotation's refinement, ``angles``), milliseconds.
@@ -372,8 +377,8 @@ def estimate_attitude(image_bgr: np.ndarray, intr: Intrinsics, config: AttitudeC
 
 
 def select_segments(
-    gray: np.ndarray, cfg: AttitudeConfig, stage: Callable[[str], None] | None = None
-) -> tuple[np.ndarray, int]:
+    gray: np.ndarray, cfg: AttitudeConfig, stage: Callable[[str], None] | None = None, meaningful: bool = False
+) -> tuple:
     """The segments the estimator fits: detected, filtered, and (``cfg.refine``) re-fitted to sub-pixel.
 
     Kept are the segments at least ``cfg.min_length_frac`` of the image diagonal long that do not border a
@@ -383,11 +388,16 @@ def select_segments(
     ----------
     gray : (H, W) uint8 grey image, full resolution.
     stage : called with ``"detect"``, ``"filter"`` and ``"refine"`` as each step ends (the estimator's timing).
+    meaningful : also return which segments are meaningful alignments.
 
     Returns
     -------
     segments : (N, 4) float64, ``(u0, v0, u1, v1)`` full-resolution px.
     n_detected : int, segments the detector found before filtering.
+    meaningful : (N,) bool, only with ``meaningful``: the segments that pass the a-contrario alignment test
+        (:func:`geomono.segments.alignment_log10_nfa`, ``NFA < 1``). That test runs on the refinement's
+        profiles; without ``cfg.refine`` every segment counts (LSD has validated its segments by the same
+        test already).
     """
     from geomono.segments import detect_segments, fill_side_mask, refine_segments, segment_lengths
 
@@ -405,10 +415,12 @@ def select_segments(
         order = np.argsort(-lengths, kind="stable")[: cfg.max_segments]
         segs = segs[np.sort(order)]
     stage("filter")
+    ok = np.ones(len(segs), dtype=bool)
     if cfg.refine and len(segs):
-        segs = refine_segments(gray, segs)[0]
+        segs, _, log10_nfa = refine_segments(gray, segs, nfa=True)
+        ok = log10_nfa < 0.0
         stage("refine")
-    return segs, n_detected
+    return (segs, n_detected, ok) if meaningful else (segs, n_detected)
 
 
 def manhattan_options(cfg: AttitudeConfig) -> dict:
@@ -449,19 +461,41 @@ def _estimate_attitude(image_bgr: np.ndarray, intr: Intrinsics, cfg: AttitudeCon
         shape = "x".join(str(x) for x in img.shape[:2][::-1])
         return Attitude.invalid(f"image too small ({shape} px)", elapsed())
     K = intr.K
-    segs, n_detected = select_segments(gray8(img), cfg, stage)
-    extra = {"n_segments": int(n_detected), "n_used": int(len(segs)), "stage_ms": stage_ms}
+    segs, n_detected, meaningful = select_segments(gray8(img), cfg, stage, meaningful=True)
+    n_meaningful = int(meaningful.sum())
+    extra = {
+        "n_segments": int(n_detected),
+        "n_used": int(len(segs)),
+        "n_meaningful": n_meaningful,
+        "stage_ms": stage_ms,
+    }
     if len(segs) < 2 * cfg.min_vp_inliers:
         return Attitude.invalid(f"too few segments ({len(segs)})", elapsed(), **extra)
+    if n_meaningful < 2 * cfg.min_vp_inliers:
+        return Attitude.invalid(
+            f"too few straight edges: {n_meaningful} of {len(segs)} segments pass the a-contrario alignment test "
+            "(the image shows no line structure, e.g. noise)",
+            elapsed(),
+            **extra,
+        )
 
     rays = lift_segments(segs, K)
     stage("lift")
     rng = np.random.default_rng(cfg.seed)
-    vr = estimate_manhattan(rays, rng, **manhattan_options(cfg))
+    vr = estimate_manhattan(rays, rng, meaningful=meaningful, **manhattan_options(cfg))
     stage("manhattan")
     extra["n_hypotheses"] = int(vr.n_hypotheses)
     if not vr.success:
         return Attitude.invalid(vr.reason or "no vanishing points", elapsed(), **extra)
+    extra["log10_nfa"] = [round(float(x), 2) for x in vr.log10_nfa]
+    if not float(np.min(vr.log10_nfa)) < 0.0:
+        # Every direction's inlier count is what random segment orientations give (a-contrario test).
+        return Attitude.invalid(
+            "no vanishing point stands out from chance: every direction's inlier segments are as many as random "
+            f"orientations would give (a-contrario test, best log10 NFA {float(np.min(vr.log10_nfa)):.1f} >= 0)",
+            elapsed(),
+            **extra,
+        )
     extra.update({f"n_{name}": int(c) for name, c in zip(AXES, vr.counts)})
     extra["observed"] = [name for name, s in zip(AXES, vr.supported) if s]
     extra["vertical_completed"] = bool(vr.vertical_completed)

@@ -400,6 +400,39 @@ def fill_side_mask(gray: np.ndarray, segments: np.ndarray, offset_px: float = 2.
     return np.all(gray[v, u] == 0, axis=2).any(axis=0)
 
 
+def log10_tail_bound(k: np.ndarray, n: np.ndarray, p: float) -> np.ndarray:
+    """Upper bound on ``log10 P[X >= k]`` for ``X ~ Binomial(n, p)``: ``-n KL(k / n || p)`` where ``k > n p``, else 0.
+
+    The Chernoff-Hoeffding bound (Hoeffding, JASA 1963), the large-deviation estimate that a-contrario
+    detection uses for meaningful alignments (Desolneux, Moisan & Morel, *From Gestalt Theory to Image
+    Analysis*, 2008, ch. 3): an upper bound, so a number of false alarms computed with it is never too small.
+    """
+    k = np.asarray(k, dtype=np.float64)
+    n = np.maximum(np.asarray(n, dtype=np.float64), 1.0)
+    r = np.clip(k / n, 0.0, 1.0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        kl = np.where(r > 0, r * np.log(r / p), 0.0) + np.where(r < 1, (1 - r) * np.log((1 - r) / (1 - p)), 0.0)
+    return np.where(r > p, -n * kl / math.log(10.0), 0.0)
+
+
+#: LSD's precision: a point is aligned with a segment when its gradient lies within 22.5 degrees of the
+#: segment's oriented normal, which a gradient of random direction does with probability 1/8 (von Gioi et al.,
+#: PAMI 2010).
+ALIGNMENT_PRECISION = 1.0 / 8.0
+
+
+def alignment_log10_nfa(aligned: np.ndarray, points: np.ndarray, width: int, height: int) -> np.ndarray:
+    """``log10`` of the number of false alarms of segments with ``aligned`` of ``points`` aligned points.
+
+    Desolneux, Moisan & Morel (IJCV 2000), as LSD validates its segments (von Gioi et al., PAMI 2010): in an
+    image without structure a point's gradient is aligned with probability 1/8, so ``k`` of ``n`` happen by
+    chance with probability at most ``10 ** log10_tail_bound(k, n, 1/8)``, and ``NFA = (W H)^(5/2)`` (LSD's
+    number of tests, every segment of a ``W x H`` image) times that. ``NFA < 1``: a meaningful segment, a
+    straight edge rather than a chance alignment.
+    """
+    return 2.5 * math.log10(float(width) * float(height)) + log10_tail_bound(aligned, points, ALIGNMENT_PRECISION)
+
+
 def _float_image(img: np.ndarray) -> np.ndarray:
     """``img`` as float32, in a buffer that this thread reuses for images of the same shape.
 
@@ -464,7 +497,8 @@ def refine_segments(
     min_gradient: float = 4.0,
     max_shift_px: float = 3.0,
     peak: str = "gauss",
-) -> tuple[np.ndarray, np.ndarray]:
+    nfa: bool = False,
+) -> tuple[np.ndarray, ...]:
     """Re-fit each segment's line to the image edge at full resolution (sub-pixel).
 
     At points every ``step_px`` along the segment's inner 90 %, the grey level is read (bilinear) on a
@@ -496,17 +530,23 @@ def refine_segments(
         A re-fit that moves an end point further than this from the input segment is discarded.
     peak : {"gauss", "parabola"}
         Sub-pixel peak interpolation.
+    nfa : bool
+        Also return each segment's a-contrario test as an alignment (:func:`alignment_log10_nfa`), from the
+        last iteration's profiles: between consecutive samples, the derivative across the segment (at its
+        line, polarity applied) against the one along it; a pair is aligned when the gradient lies within
+        22.5 degrees of the oriented normal. About 0.1 ms a KITTI frame.
 
     Returns
     -------
     segments : (N, 4) float64 refined segments (unchanged where refinement failed).
     refined : (N,) bool, True where the segment was re-fitted.
+    log10_nfa : (N,) float64, only with ``nfa``; below 0 for a meaningful segment.
     """
     s0 = np.asarray(segments, dtype=np.float64).reshape(-1, 4)
     n_seg = len(s0)
     refined = np.zeros(n_seg, dtype=bool)
     if n_seg == 0:
-        return s0.copy(), refined
+        return (s0.copy(), refined, np.zeros(0)) if nfa else (s0.copy(), refined)
     if peak not in ("gauss", "parabola"):
         raise ValueError(f"refine_segments: peak must be 'gauss' or 'parabola', got {peak!r}")
     img = np.asarray(gray)
@@ -519,7 +559,9 @@ def refine_segments(
     rows = np.arange(int(n_per.sum()))
     t = 0.05 + 0.9 * (rows - np.repeat(first, n_per) + 0.5) / np.repeat(n_per, n_per) - 0.5  # in [-0.45, 0.45]
     s = s0.copy()
-    for it in range(max(iterations, 1)):
+    log10_nfa = None
+    last = max(iterations, 1) - 1
+    for it in range(last + 1):
         R = max(int(round(half_width_px / (2**it))), 1)
         mid = 0.5 * (s[:, :2] + s[:, 2:])
         d = s[:, 2:] - s[:, :2]
@@ -541,6 +583,8 @@ def refine_segments(
         # The segment's polarity: the sign of its summed derivative (dark-to-bright or the reverse).
         pol = np.where(np.add.reduceat(g.sum(axis=0), first) < 0, -1.0, 1.0).astype(np.float32)
         g *= np.repeat(pol, n_per)
+        if nfa and it == last:
+            log10_nfa = _profile_alignment_nfa(prof, g, R, length, n_per, first, img.shape)
         k = np.clip(_first_max_row(g), 1, 2 * R - 1)  # interior peak for the parabola
         at = k * g.shape[1] + rows  # flat indices of the peaks in the (2R + 1, M) array
         flat = g.ravel()
@@ -586,4 +630,25 @@ def refine_segments(
         good &= shift <= max_shift_px
         s[good] = new[good]
         refined |= good
-    return s, refined
+    return (s, refined, log10_nfa) if nfa else (s, refined)
+
+
+def _profile_alignment_nfa(
+    prof: np.ndarray, g: np.ndarray, R: int, length: np.ndarray, n_per: np.ndarray, first: np.ndarray, shape
+) -> np.ndarray:
+    """:func:`alignment_log10_nfa` of each segment from :func:`refine_segments`' profiles, ``(N,)``.
+
+    ``prof`` ``(2R + 2, M)`` are the grey levels at offsets ``-R - 0.5 .. R + 0.5`` px across the segments and
+    ``g`` ``(2R + 1, M)`` their differences, polarity applied, so ``g[R]`` is the derivative across the line.
+    Along it, the mean of the two middle rows changes between consecutive samples of a segment, which lie
+    ``0.9 L / n`` px apart; the derivative across is taken at the same midpoint.
+    """
+    spacing = np.repeat(0.9 * length / n_per, n_per)[:-1]
+    middle = prof[R] + prof[R + 1]  # twice the grey level on the line
+    along = 0.5 * (middle[1:] - middle[:-1]) / spacing  # (M - 1,) derivative along, between samples i, i + 1
+    across = 0.5 * (g[R, 1:] + g[R, :-1])
+    aligned = np.zeros(len(middle), dtype=bool)
+    aligned[:-1] = (across > 0) & (np.abs(along) <= math.tan(math.pi / 8) * across)
+    aligned[(first + n_per - 1)[:-1]] = False  # no pair across two segments
+    k = np.add.reduceat(aligned.astype(np.intp), first)
+    return alignment_log10_nfa(k, n_per - 1, shape[1], shape[0])

@@ -31,7 +31,7 @@ Columns of the returned rotation are ordered like the ``level`` frame: lateral (
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -205,6 +205,9 @@ class VanishingResult:
     vertical_completed : bool
         Whether the frame is the one :func:`search_vertical` found after RANSAC's winner had no
         supported vertical direction (``estimate_manhattan(complete_vertical=True)``).
+    log10_nfa : (3,) float64
+        Per direction, ``log10`` of its a-contrario number of false alarms (:func:`direction_log10_nfa`,
+        among the ``meaningful`` segments); below 0: more inlier segments than chance explains. NaN on failure.
     """
 
     success: bool
@@ -217,6 +220,7 @@ class VanishingResult:
     residual_sigma: float
     n_hypotheses: int
     vertical_completed: bool = False
+    log10_nfa: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
 
     def vp_px(self, K: np.ndarray, axis: int) -> np.ndarray | None:
         """Vanishing point of an axis in pixels, ``(2,)`` float64 ``(u, v)``; None when it lies at infinity.
@@ -463,6 +467,38 @@ def search_vertical(
     return np.stack([lat / np.linalg.norm(lat), best, f], axis=1)
 
 
+def chance_probability(thresholds: np.ndarray) -> np.ndarray:
+    """Probability that a segment of random orientation passes within its inlier threshold of a direction.
+
+    A segment's residual is the sine of the angle, in the image, between it and the line from its midpoint
+    to the vanishing point (:func:`direction_residuals`); with its orientation uniform on ``[0, pi)`` (the
+    a-contrario null model: no structure), that angle is below ``asin(t)`` with probability ``2 asin(t) / pi``.
+    """
+    return 2.0 * np.arcsin(np.clip(thresholds, 0.0, 1.0)) / math.pi
+
+
+def direction_log10_nfa(
+    labels: np.ndarray, thresholds: np.ndarray, n_tests: int, use: np.ndarray | None = None
+) -> np.ndarray:
+    """``log10`` of each direction's a-contrario number of false alarms, ``(3,)`` float64.
+
+    Among the segments ``use`` (default all), direction ``j`` has ``n_j`` inliers (``labels == j``); if the
+    segments' orientations were random (:func:`chance_probability` each, independently), their count would
+    reach ``n_j`` with probability at most ``exp(-mu) (e mu / n_j) ** n_j`` for ``n_j > mu = sum p_i``
+    (Chernoff's bound for a sum of independent Bernoulli variables; Mitzenmacher & Upfal, *Probability and
+    Computing*, 2005, thm. 4.4), and ``NFA = n_tests`` times that (Desolneux, Moisan & Morel, *From Gestalt
+    Theory to Image Analysis*, 2008). Below 0: the direction is more than chance. ``n_tests``: the directions
+    the search tried, three per RANSAC hypothesis.
+    """
+    use = np.ones(len(labels), dtype=bool) if use is None else np.asarray(use, dtype=bool)
+    mu = float(np.sum(chance_probability(thresholds[use])))
+    lab = labels[use]
+    n = np.bincount(lab[lab >= 0], minlength=3)[:3].astype(np.float64)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        log_tail = np.where(n > mu, -mu + n * (1.0 + math.log(max(mu, 1e-300)) - np.log(np.maximum(n, 1.0))), 0.0)
+    return math.log10(max(n_tests, 1)) + log_tail / math.log(10.0)
+
+
 def estimate_manhattan(
     rays: SegmentRays,
     rng: np.random.Generator,
@@ -480,6 +516,7 @@ def estimate_manhattan(
     preview_segments: int | None = None,
     preview_keep: float = 0.125,
     complete_vertical: bool = False,
+    meaningful: np.ndarray | None = None,
 ) -> VanishingResult:
     """Fit three orthogonal vanishing directions to lifted segments.
 
@@ -517,6 +554,9 @@ def estimate_manhattan(
         the vertical direction orthogonal to the forward one (:func:`search_vertical`), refine from that
         frame, and keep it when both directions are supported there and its MSAC cost on all segments is
         lower (``AttitudeConfig`` turns this on by default).
+    meaningful : (N,) bool, optional
+        The segments that count in each direction's significance (``VanishingResult.log10_nfa``), e.g. those
+        that pass an a-contrario alignment test; default all. The fit uses every segment either way.
     """
     N = len(rays)
     empty_labels = -np.ones(N, dtype=int)
@@ -608,9 +648,8 @@ def estimate_manhattan(
                 completed = True
     if not supported.any():
         return fail(f"no vanishing point with {min_vp_inliers} inlier segments", result.n_hypotheses)
-    return VanishingResult(
-        True, None, R, supported, labels, counts, cov, sigma, result.n_hypotheses, vertical_completed=completed
-    )
+    nfa = direction_log10_nfa(labels, thresholds, 3 * result.n_hypotheses, meaningful)
+    return VanishingResult(True, None, R, supported, labels, counts, cov, sigma, result.n_hypotheses, completed, nfa)
 
 
 def refine_direction(

@@ -319,3 +319,31 @@ def test_absolute_roll_on_a_rolled_real_frame_matches_the_labelled_vehicles(kitt
         assert a.valid
         # measured 0.08-0.48 deg (default) and 0.18-0.58 (fast) off the plane
         assert abs(math.degrees(a.roll_rad - plane_roll)) < 0.8
+
+
+@pytest.mark.parametrize("blur", [0.0, 1.5, 3.0])
+def test_noise_images_give_no_attitude(blur):
+    import cv2
+
+    # FastLineDetector finds segments in noise, and RANSAC fits a frame to any segments: the a-contrario
+    # tests (the segments' alignment, then each direction's inlier count) refuse it on both paths.
+    rng = np.random.default_rng(int(blur * 10))
+    noise = rng.random((375, 1242)) * 255
+    if blur:
+        noise = cv2.normalize(cv2.GaussianBlur(noise, (0, 0), blur), None, 0, 255, cv2.NORM_MINMAX)
+    img = np.dstack([noise.astype(np.uint8)] * 3)
+    for config in (AttitudeConfig(), AttitudeConfig.fast(), AttitudeConfig.fast(seed=1)):
+        att = estimate_attitude(img, INTR, config)
+        assert not att.valid, (config.detector, att.extra.get("log10_nfa"), att.extra.get("n_meaningful"))
+        assert att.pitch_rad is None and att.reason
+
+
+def test_a_scene_passes_the_a_contrario_tests():
+    rng = np.random.default_rng(6)
+    segs, _ = manhattan_segments(rng, 0.01, -0.02, 0.1)
+    img = draw_segments(segs, SIZE_KITTI)
+    for config in (AttitudeConfig(), AttitudeConfig.fast()):
+        att = estimate_attitude(img, INTR, config)
+        assert att.valid
+        assert att.extra["n_meaningful"] >= 0.8 * att.extra["n_used"]
+        assert min(att.extra["log10_nfa"]) < -10

@@ -163,3 +163,13 @@ def test_a_calib_file_made_at_another_size_is_scaled_or_refused(cli, tmp_path, c
     cv2.imwrite(str(img), np.zeros((375, 1242, 3), np.uint8))
     res = cli("attitude", img, "--calib", calib)
     assert res.returncode == 1 and len(res.stderr.strip().splitlines()) == 1 and "another aspect ratio" in res.stderr
+
+
+def test_noise_is_no_attitude_on_either_path(cli, tmp_path):
+    rng = np.random.default_rng(3)
+    cv2.imwrite(str(tmp_path / "noise.png"), rng.integers(0, 256, (375, 1242, 3)).astype(np.uint8))
+    for extra in ([], ["--fast"]):
+        res = cli("attitude", tmp_path / "noise.png", "--intrinsics", "721.5,721.5,609.6,172.9", *extra)
+        assert res.returncode == 0, res.stderr
+        (rec,) = records(res.stdout)
+        assert rec["valid"] is False and rec["pitch_deg"] is None and rec["reason"], rec

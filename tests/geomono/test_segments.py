@@ -3,11 +3,14 @@ import pytest
 from attitude_scenes import draw_segments
 
 from geomono.segments import (
+    ALIGNMENT_PRECISION,
     _first_max_row,
+    alignment_log10_nfa,
     clip_to_rows,
     covered_fraction,
     detect_segments,
     fill_side_mask,
+    log10_tail_bound,
     normalize_segments,
     refine_segments,
     segment_lengths,
@@ -322,3 +325,48 @@ def test_first_max_row_is_argmax_with_ties(rows):
     g = rng.integers(0, 4, size=(rows, 500)).astype(np.float32)  # many ties
     g[:, :10] = 1.0  # all rows equal: the first
     np.testing.assert_array_equal(_first_max_row(g), np.argmax(g, axis=0))
+
+
+def test_tail_bound_is_an_upper_bound_on_the_binomial_tail():
+    from scipy.stats import binom
+
+    for n in (8, 20, 100, 255):
+        for k in range(0, n + 1, max(n // 10, 1)):
+            exact = binom.logsf(k - 1, n, ALIGNMENT_PRECISION) / np.log(10)
+            bound = float(log10_tail_bound(k, n, ALIGNMENT_PRECISION))
+            assert bound >= exact - 1e-9, (k, n)
+            assert bound <= 0.0
+    # All n aligned: the bound is exact, n log10(1/8).
+    assert float(log10_tail_bound(20, 20, 0.125)) == pytest.approx(20 * np.log10(0.125))
+    # At or below the mean the bound says nothing.
+    assert float(log10_tail_bound(2, 20, 0.125)) == 0.0
+
+
+def test_alignment_nfa_tells_straight_edges_from_noise():
+    import cv2
+
+    # The edges of a blurred, slightly noisy rectangle, 25-200 px long: meaningful.
+    rng = np.random.default_rng(1)
+    img = np.full((300, 400), 80.0)
+    img[100:220, 120:320] = 170.0
+    img = np.clip(cv2.GaussianBlur(img, (0, 0), 1.0) + rng.normal(0.0, 3.0, img.shape), 0, 255).astype(np.uint8)
+    edges = np.array([[130, 99.5, 310, 99.5], [119.5, 110, 119.5, 210], [200, 219.5, 225, 219.5]])
+    _, _, nfa_edges = refine_segments(img, edges, nfa=True)
+    assert np.all(nfa_edges < 0), nfa_edges
+    # FastLineDetector's segments on white noise: not.
+    rng = np.random.default_rng(2)
+    noise = rng.integers(0, 256, (375, 1242)).astype(np.uint8)
+    noise_segs = detect_segments(noise, "fld", 0.5)
+    noise_segs = noise_segs[segment_lengths(noise_segs) >= 19.5]
+    assert len(noise_segs) > 30  # FLD finds "segments" in noise
+    out, ok, nfa_noise = refine_segments(noise, noise_segs, nfa=True)
+    assert np.all(nfa_noise >= 0)
+    # The test leaves the refinement as it is.
+    out2, ok2 = refine_segments(noise, noise_segs)
+    np.testing.assert_array_equal(out, out2)
+    np.testing.assert_array_equal(ok, ok2)
+    empty = refine_segments(noise, np.zeros((0, 4)), nfa=True)
+    assert [x.shape for x in empty] == [(0, 4), (0,), (0,)]
+    # A number of tests (W H)^(5/2): 20 of 20 aligned points in a 1242x375 image are meaningful, 12 are not.
+    assert alignment_log10_nfa(np.array([20, 12]), np.array([20, 20]), 1242, 375).tolist()[0] < 0
+    assert alignment_log10_nfa(np.array([20, 12]), np.array([20, 20]), 1242, 375).tolist()[1] > 0

@@ -10,6 +10,8 @@ from geomono.vanishing import (
     _inverse_sym3,
     assign,
     canonical_axes,
+    chance_probability,
+    direction_log10_nfa,
     direction_residuals,
     estimate_manhattan,
     exp_so3,
@@ -232,3 +234,41 @@ def test_refine_rotation_with_one_direction_leaves_its_roll_free():
     assert angle_deg(R[:, 2], R_true[:, 2]) < 0.2  # from 0.5 deg off
     assert angle_deg(R[:, 2], d_alone) < 1e-4  # the same least-squares direction, found through R
     assert cov is not None and np.all(np.isfinite(cov))
+
+
+def test_chance_probability_is_the_share_of_orientations_within_the_threshold():
+    rng = np.random.default_rng(4)
+    # A segment at a random orientation through a fixed point: its image angle to the line towards the
+    # vanishing point is uniform on [0, pi), so |sin| < t holds for 2 asin(t) / pi of the orientations.
+    angles = rng.uniform(0.0, np.pi, 200_000)
+    for t in (0.01, 0.05, 0.3):
+        assert np.mean(np.abs(np.sin(angles)) < t) == pytest.approx(
+            float(chance_probability(np.array([t]))[0]), abs=3e-3
+        )
+
+
+def test_direction_nfa_separates_a_scene_from_random_segments():
+    rng = np.random.default_rng(5)
+    p, r, y = np.radians([2.0, -1.0, 5.0])
+    segs, _ = manhattan_segments(rng, p, r, y, noise_px=0.3, n_outliers=40)
+    fit = estimate_manhattan(lift_segments(segs, K_KITTI), np.random.default_rng(0))
+    assert fit.success and np.all(fit.log10_nfa[fit.supported] < -10)
+    # Segments of random orientation: no direction stands out from chance, however RANSAC fits them.
+    worst = []
+    for seed in range(10):
+        rs = np.random.default_rng(100 + seed)
+        mid = rs.uniform([0, 0], [1242, 375], (150, 2))
+        ang = rs.uniform(0, np.pi, 150)
+        half = rs.uniform(10, 25, 150)[:, None] * np.stack([np.cos(ang), np.sin(ang)], axis=1)
+        fit = estimate_manhattan(
+            lift_segments(np.hstack([mid - half, mid + half]), K_KITTI), np.random.default_rng(seed)
+        )
+        if fit.success:
+            worst.append(float(np.min(fit.log10_nfa)))
+    assert len(worst) >= 8 and np.mean(np.array(worst) >= 0) >= 0.8, worst
+    # Counting only some segments: the same labels, fewer inliers, a larger NFA.
+    labels = np.array([0, 0, 0, 1, 1, -1])
+    t = np.full(6, 0.05)
+    all_ = direction_log10_nfa(labels, t, 300)
+    some = direction_log10_nfa(labels, t, 300, use=np.array([True, True, False, True, True, True]))
+    assert some[0] > all_[0] and some[1] == pytest.approx(all_[1], abs=0.2)
