@@ -401,7 +401,7 @@ def fill_side_mask(gray: np.ndarray, segments: np.ndarray, offset_px: float = 2.
 
 
 def log10_tail_bound(k: np.ndarray, n: np.ndarray, p: float) -> np.ndarray:
-    """Upper bound on ``log10 P[X >= k]`` for ``X ~ Binomial(n, p)``: ``-n KL(k / n || p)`` where ``k > n p``, else 0.
+    """Upper bound on ``log10 P[X >= k]``, ``X ~ Binomial(n, p)``: ``-n KL(k/n || p) / ln 10`` if ``k > n p``, else 0.
 
     The Chernoff-Hoeffding bound (Hoeffding, JASA 1963), the large-deviation estimate that a-contrario
     detection uses for meaningful alignments (Desolneux, Moisan & Morel, *From Gestalt Theory to Image

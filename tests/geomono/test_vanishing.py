@@ -71,8 +71,7 @@ def test_canonical_axes_orders_and_signs():
 
 
 def test_canonical_axes_breaks_ties_towards_the_first_column():
-    # Two columns equally close to the image's y axis: the first is the vertical; a zero y (or z) component
-    # keeps its sign.
+    # Two columns equally close to the image's y axis: the first is the vertical, as np.argmax would pick it.
     s = math.sqrt(0.5)
     R = np.array([[s, -s, 0.0], [s, s, 0.0], [0.0, 0.0, 1.0]])
     C = canonical_axes(R)
