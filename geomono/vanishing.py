@@ -238,20 +238,11 @@ class VanishingResult:
         return p[:2] / p[2]
 
 
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Row-wise cross product of ``(N, 3)`` arrays (np.cross without its per-call overhead)."""
-    return np.stack(
-        [
-            a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1],
-            a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2],
-            a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0],
-        ],
-        axis=1,
-    )
-
-
 def _cross_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Column-wise cross product of ``(3, B)`` arrays, ``(3, B)``: the same arithmetic as :func:`_cross`."""
+    """Column-wise cross product of ``(3, B)`` arrays (or a ``(3, 1)`` column), ``(3, B)``.
+
+    np.cross without its per-call overhead, on contiguous rows.
+    """
     return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
 
 
@@ -453,7 +444,7 @@ def search_vertical(
     cand = np.flatnonzero(labels != 2)
     if len(cand) < 2:
         return None
-    v = _cross(rays.normals[cand], np.broadcast_to(f, (len(cand), 3)))
+    v = _cross_rows(rays.normals[cand].T, f[:, None]).T
     nv = np.linalg.norm(v, axis=1)
     v = v / np.maximum(nv, _EPS)[:, None]
     v *= np.where(v[:, 1] < 0, -1.0, 1.0)[:, None]
