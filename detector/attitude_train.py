@@ -131,6 +131,23 @@ def load_real_frames(data_root: Path, cfg: AttitudeNetConfig) -> tuple[list[Trai
     return train, val
 
 
+#: The Udacity advanced-lane-lines stills' camera (1280x720): the chessboard fit of ``../shared/data/README.md``.
+DASHCAM_K = np.array([[1156.0, 0.0, 671.0], [0.0, 1156.0, 389.0], [0.0, 0.0, 1.0]])
+
+
+def load_dashcam_frames(data_root: Path, cfg: AttitudeNetConfig) -> list[TrainFrame]:
+    """The 8 dashcam stills with known intrinsics (``dashcam/udacity_advanced_lane_lines/test_images``), taken as level.
+
+    Another camera, another car and other roads than KITTI's (``--dashcam``). Their own attitude is not known:
+    like a KITTI frame, each is taken as level, so only the applied rotations are exact labels.
+    """
+    folder = data_root / "dashcam" / "udacity_advanced_lane_lines" / "test_images"
+    paths = sorted(folder.glob("*.jpg"))
+    if not paths:
+        raise InputError(f"{folder}: no dashcam stills found (--dashcam)")
+    return [_frame(f"dashcam_{p.stem}", p, None, DASHCAM_K, cfg) for p in paths]
+
+
 def load_root_frames(root: Path, cfg: AttitudeNetConfig, limit: int | None = None) -> list[TrainFrame]:
     """Frames of a KITTI root with ``attitude.csv`` (``geomono synth`` / ``perturb`` output) as bases."""
     att = {f: R_cam_level_from_angles(p, r) for f, (p, r) in read_attitude_csv(root / "attitude.csv").items()}
@@ -153,6 +170,20 @@ def sample_rotation(rng: np.random.Generator, sigma_deg: float, max_deg: float, 
     pr = np.clip(pr, -max_deg, max_deg)
     yaw = rng.uniform(-yaw_max_deg, yaw_max_deg)
     return R_cam_level_from_angles(math.radians(pr[0]), math.radians(pr[1]), math.radians(yaw))
+
+
+def cutout(view: np.ndarray, rng: np.random.Generator, max_frac: float = 0.35) -> np.ndarray:
+    """``view`` with one random rectangle (sides up to ``max_frac`` of the view's) set to a random grey.
+
+    Random erasing (Zhong et al., AAAI 2020; DeVries & Taylor, 2017): the network cannot rely on any one part
+    of a scene, such as a landmark it could recognise a training frame by.
+    """
+    h, w = view.shape
+    rh, rw = (max(1, int(rng.uniform(0.1, max_frac) * n)) for n in (h, w))
+    y0, x0 = int(rng.integers(0, h - rh + 1)), int(rng.integers(0, w - rw + 1))
+    out = view.copy()
+    out[y0 : y0 + rh, x0 : x0 + rw] = rng.uniform(0.05, 0.95)
+    return out
 
 
 def photometric(view: np.ndarray, rng: np.random.Generator) -> np.ndarray:
@@ -210,7 +241,11 @@ def make_batch(
         for _ in range(n):
             R = sample_rotation(rng, args.sigma_deg, args.max_deg, args.yaw_max_deg)
             view, tgt = make_sample(frame, R, cfg)
-            views.append(photometric(view, rng) if augment else view)
+            if augment:
+                view = photometric(view, rng)
+                if getattr(args, "cutout", 0.0) > 0 and rng.random() < args.cutout:
+                    view = cutout(view, rng)
+            views.append(view)
             tgts.append(tgt)
     x = torch.from_numpy(np.stack(views))[:, None]
     y = {k: torch.tensor([t[k] for t in tgts], dtype=torch.float32) for k in tgts[0]}
@@ -342,6 +377,14 @@ def build_parser() -> argparse.ArgumentParser:
         default=0.0,
         help="weight of the loss on pitch / roll differences between two rotations of one real frame (0: off)",
     )
+    p.add_argument(
+        "--dashcam",
+        action="store_true",
+        help="also train on the 8 dashcam stills with known intrinsics, taken as level (load_dashcam_frames)",
+    )
+    p.add_argument(
+        "--cutout", type=float, default=0.0, help="probability of erasing a random rectangle of a sample's view"
+    )
     p.add_argument("--sigma-deg", type=float, default=1.5, help="training rotations: N(0, sigma) for 70%%")
     p.add_argument("--max-deg", type=float, default=5.0, help="... and uniform in +-max for 30%%, clipped")
     p.add_argument("--yaw-max-deg", type=float, default=5.0)
@@ -361,6 +404,8 @@ def main(argv: list[str] | None = None) -> int:
     rng = np.random.default_rng(args.seed)
     cfg = AttitudeNetConfig()
     train, val = load_real_frames(args.data, cfg)
+    if args.dashcam:
+        train = train + load_dashcam_frames(args.data, cfg)
     extra = [f for root in args.extra_root for f in load_root_frames(root, cfg)]
     train = train + [f.flipped() for f in train]
     extra = extra + [f.flipped() for f in extra]

@@ -335,3 +335,45 @@ def test_the_pair_loss_is_blind_to_an_offset_shared_by_a_pair_and_sees_a_wrong_d
     assert abs(parts["pair_deg"] - math.degrees(0.02)) < 1e-2
     loss_0, parts_0 = loss_fn(wrong, y, 0.3, pair_weight=0.0)
     assert "pair_deg" not in parts_0 and abs(float(loss_w - loss_0) - math.degrees(0.02)) < 1e-2
+
+
+def test_cutout_sets_one_rectangle_to_one_grey_and_leaves_the_rest():
+    from detector.attitude_train import cutout
+
+    view = np.random.default_rng(0).uniform(0.0, 1.0, (CFG.height_px, CFG.width_px)).astype(np.float32)
+    out = cutout(view, np.random.default_rng(1))
+    changed = out != view
+    rows, cols = np.flatnonzero(changed.any(axis=1)), np.flatnonzero(changed.any(axis=0))
+    assert len(rows) >= 0.1 * CFG.height_px - 1 and len(cols) >= 0.1 * CFG.width_px - 1
+    assert len(rows) <= 0.35 * CFG.height_px and len(cols) <= 0.35 * CFG.width_px
+    box = out[rows[0] : rows[-1] + 1, cols[0] : cols[-1] + 1]
+    assert np.all(box == box.flat[0]) and 0.05 <= box.flat[0] <= 0.95  # one grey over the whole rectangle
+    assert np.array_equal(out[~changed], view[~changed]) and view.max() <= 1.0  # the input is not modified
+    assert np.array_equal(cutout(view, np.random.default_rng(1)), out)  # seeded
+
+
+def test_batches_without_cutout_are_those_of_the_training_before_the_option():
+    # --cutout 0 (the default) draws nothing more from the generator: the documented command trains as before
+    from types import SimpleNamespace
+
+    from detector.attitude_train import make_batch
+
+    K = KITTI_K * [[0.4], [0.4], [1]]
+    frames = [TrainFrame("f", np.random.default_rng(2).uniform(0, 1, (150, 500)).astype(np.float32), K, np.eye(3))]
+    base = {"sigma_deg": 1.0, "max_deg": 5.0, "yaw_max_deg": 2.0, "real_fraction": 1.0}
+    x0, _ = make_batch(frames, np.random.default_rng(3), 8, CFG, SimpleNamespace(**base))
+    x1, _ = make_batch(frames, np.random.default_rng(3), 8, CFG, SimpleNamespace(**base, cutout=0.0))
+    x2, _ = make_batch(frames, np.random.default_rng(3), 8, CFG, SimpleNamespace(**base, cutout=1.0))
+    assert torch.equal(x0, x1)
+    assert not torch.equal(x0, x2)
+
+
+def test_dashcam_frames_come_with_the_chessboard_intrinsics(dashcam_root):
+    from detector.attitude_train import DASHCAM_K, load_dashcam_frames
+
+    frames = load_dashcam_frames(dashcam_root.parent, CFG)
+    assert len(frames) == 8 and all(f.name.startswith("dashcam_") for f in frames)
+    for f in frames:
+        s = 2.0 * CFG.focal_px / 1156.0  # prefiltered to about twice the canonical focal length
+        assert f.image.shape == (round(720 * s), round(1280 * s))
+        assert np.allclose(f.K[:2], DASHCAM_K[:2] * s) and np.array_equal(f.R_cam_level, np.eye(3))

@@ -1,0 +1,145 @@
+"""Benchmark: the held-out KITTI recovered rotation over many warp draws, classical vs learned vs fused.
+
+``bench/compare.py`` scores the held-out frames (000012-000014, never trained on) on one draw of 20 warps
+a frame. With three frames, a median over 60 warps moves with the draw: this script repeats that exact
+protocol for the draw seeds ``0 .. --draws - 1`` (seed 0 is compare's ``--seed 0`` folder) and reports
+each draw's medians and their spread. Only the warps change between draws; the classical estimator's
+RANSAC seed stays 0, the learned weights and the fusion's calibrations are the shipped ones.
+
+Recovered rotation: ``estimate(warped)`` against ``applied o estimate(unwarped)``
+(:func:`geomono.metrics.attitude.recovered_perturbation_error`), which removes each frame's own attitude.
+
+    python bench/heldout_draws.py --draws 10
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from geomono.attitude import AttitudeConfig, estimate_attitude  # noqa: E402
+from geomono.compare import fuse_frame  # noqa: E402
+from geomono.images import read_image  # noqa: E402
+from geomono.kitti import intrinsics_from_calib  # noqa: E402
+from geomono.malloc import keep_freed_memory  # noqa: E402
+from geomono.metrics.attitude import recovered_perturbation_error  # noqa: E402
+from geomono.rectify import perturb_image  # noqa: E402
+from geomono.rotation import R_cam_level_from_angles  # noqa: E402
+from geomono.uncertainty import calibrations_for  # noqa: E402
+
+HELD_OUT = ("000012", "000013", "000014")
+METHODS = ("classical", "learned", "fused")
+
+
+def estimates(image, intr, classical, learned) -> dict:
+    """The three methods' attitudes of one image, fused as ``bench/compare.py`` fuses them."""
+    est = {"classical": classical(image, intr), "learned": learned(image, intr)}
+    est["fused"] = fuse_frame(
+        [est["learned"], est["classical"]], calibrations=calibrations_for(("learned", "classical"))
+    )
+    return est
+
+
+def run_draw(
+    frames, seed: int, per_frame: int, sigma_deg: float, bases: dict, classical, learned, changes: dict
+) -> dict:
+    """Recovered-rotation |errors|, deg, ``(n, 2)`` pitch and roll per method, for the draw ``seed``.
+
+    The rotations are drawn exactly as ``bench/compare.py``'s ``perturbed_kitti_root`` draws them.
+    ``changes[(frame, method)]`` collects ``(applied roll, estimated roll change)`` pairs, deg.
+    """
+    rng = np.random.default_rng(seed)
+    errs = {m: [] for m in METHODS}
+    for name, image, intr in frames:
+        for _ in range(per_frame):
+            p, r = np.radians(rng.normal(0.0, sigma_deg, 2))
+            warped = perturb_image(image, intr.K, R_cam_level_from_angles(p, r)).image
+            est = estimates(warped, intr, classical, learned)
+            for m in METHODS:
+                a, o = est[m], bases[name][m]
+                if not (a.valid and o.valid):
+                    errs[m].append((math.inf, math.inf))
+                    continue
+                e = recovered_perturbation_error((o.pitch_rad, o.roll_rad), (a.pitch_rad, a.roll_rad), (p, r))
+                errs[m].append(tuple(abs(math.degrees(x)) for x in e))
+                changes.setdefault((name, m), []).append((math.degrees(r), math.degrees(a.roll_rad - o.roll_rad)))
+    return {m: np.array(v) for m, v in errs.items()}
+
+
+def main(argv=None) -> int:
+    """Run the draws, print a row per draw and a summary table."""
+    keep_freed_memory()  # as the geomono command line does (geomono.malloc)
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--data", type=Path, default=REPO.parent / "shared" / "data")
+    ap.add_argument("--draws", type=int, default=10, help="draw seeds 0 .. N-1")
+    ap.add_argument("--per-frame", type=int, default=20)
+    ap.add_argument("--sigma-deg", type=float, default=1.0)
+    ap.add_argument("--target-deg", type=float, default=0.3, help="the learned regressor's target, median")
+    ap.add_argument("--weights", type=Path, default=None, help="learned weights (default: the shipped ones)")
+    args = ap.parse_args(argv)
+    if args.draws < 1:
+        ap.error("--draws must be at least 1")
+
+    from detector.attitude_net import load_default_estimator
+
+    learned = load_default_estimator(args.weights).estimate
+    config = AttitudeConfig()
+
+    def classical(im, intr):
+        return estimate_attitude(im, intr, config)
+
+    kitti = args.data / "kitti_object" / "training"
+    frames = []
+    for name in HELD_OUT:
+        image = read_image(kitti / "image_2" / f"{name}.png")
+        frames.append(
+            (name, image, intrinsics_from_calib(kitti / "calib" / f"{name}.txt", image.shape[1], image.shape[0]))
+        )
+    bases = {name: estimates(image, intr, classical, learned) for name, image, intr in frames}
+
+    medians = {m: [] for m in METHODS}  # per draw: (pitch, roll) medians
+    head = "".join(f"{m + ' pitch':>16}{'roll':>7}" for m in METHODS)
+    print(
+        f"recovered rotation, held-out KITTI {'/'.join(HELD_OUT)}, {args.per_frame} warps a frame, median |error| deg"
+    )
+    print(f"{'draw':>4}{head}   fused better than both")
+    changes: dict = {}
+    for seed in range(args.draws):
+        errs = run_draw(frames, seed, args.per_frame, args.sigma_deg, bases, classical, learned, changes)
+        row = f"{seed:>4}"
+        for m in METHODS:
+            med = np.median(errs[m], axis=0)
+            medians[m].append(med)
+            row += f"{med[0]:>16.3f}{med[1]:>7.3f}"
+        wins = [medians["fused"][-1][i] < min(medians["classical"][-1][i], medians["learned"][-1][i]) for i in (0, 1)]
+        print(row + f"   pitch {'yes' if wins[0] else 'no'}, roll {'yes' if wins[1] else 'no'}", flush=True)
+
+    print(f"\nover {args.draws} draws: median of the draws' medians (min-max)")
+    print(f"{'method':<10}{'pitch':>22}{'roll':>22}   draws with both <= {args.target_deg:g} deg")
+    for m in METHODS:
+        a = np.array(medians[m])
+        cells = "".join(f"{np.median(a[:, i]):>10.3f} ({a[:, i].min():.3f}-{a[:, i].max():.3f})" for i in (0, 1))
+        print(f"{m:<10}{cells}   {int(np.sum(np.all(a <= args.target_deg, axis=1)))} of {len(a)}")
+    c, lr, f = (np.array(medians[m]) for m in METHODS)
+    for i, angle in enumerate(("pitch", "roll")):
+        n = int(np.sum(f[:, i] < np.minimum(c[:, i], lr[:, i])))
+        print(f"fused better than both inputs in {angle}: {n} of {len(f)} draws")
+    # How closely each method follows an applied roll: least-squares slope of the estimated roll change on
+    # the applied roll, all draws of a frame together (1 = follows it exactly, 0 = does not see it).
+    print("\nslope of the estimated roll change on the applied roll, per frame (all draws)")
+    print(f"{'method':<10}" + "".join(f"{name:>9}" for name in HELD_OUT))
+    for m in METHODS:
+        slopes = [np.polyfit(*np.array(changes[(name, m)]).T, 1)[0] for name in HELD_OUT]
+        print(f"{m:<10}" + "".join(f"{x:>9.2f}" for x in slopes))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
