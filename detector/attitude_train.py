@@ -10,7 +10,9 @@ applied rotations. Frames of a root with an ``attitude.csv`` (``geomono synth``,
 that file as their base instead; each sample then comes from the real frames with probability
 ``--real-fraction`` and from those roots otherwise. With ``--pair-weight`` a real frame comes twice in a
 batch, under two rotations, and the loss also scores the difference of the two predictions against the
-difference of the two labels, which the frame's own attitude does not bias (:func:`loss_fn`).
+difference of the two labels, which the frame's own attitude does not bias (:func:`loss_fn`). ``--dashcam``
+adds the dashcam stills with known intrinsics to the real frames (:func:`load_dashcam_frames`), and ``--cutout P``
+erases a random rectangle of a sample's view with probability P (:func:`cutout`); both are off by default.
 
 Run (background, niced, checkpoints every ``--eval-every`` steps; ``--resume`` continues)::
 
