@@ -222,7 +222,8 @@ def test_shipped_weights_are_small_and_load_with_weights_only():
 def test_shipped_weights_recover_rotations_of_the_held_out_kitti_frames(kitti_object_root):
     # 000012-000014 are held out of training. A frame's own attitude is unknown (about level), so the rotation
     # is scored as recovered relative to the estimate on the unwarped frame (geomono.metrics.attitude);
-    # ATTITUDE.md: median 0.11 deg pitch, 0.26 deg roll over 60 warps of the three (000013's roll is the worst).
+    # ATTITUDE.md: median 0.11 deg pitch, 0.26 deg roll over compare's 60 warps of the three, 0.33 deg roll over ten
+    # such draws (bench/heldout_draws.py); 000013's and 000014's roll are the worst.
     from geomono.metrics.attitude import recovered_perturbation_error
 
     est = load_default_estimator()
