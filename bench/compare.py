@@ -26,6 +26,7 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from detector.attitude_train import VAL_KITTI_FRAMES as HELD_OUT  # noqa: E402  (the frames training holds out)
 from geomono.attitude import AttitudeConfig, estimate_attitude  # noqa: E402
 from geomono.compare import (  # noqa: E402
     compare,
@@ -43,8 +44,6 @@ from geomono.metrics.attitude import recovered_perturbation_error  # noqa: E402
 from geomono.rectify import perturb_image  # noqa: E402
 from geomono.rotation import R_cam_level_from_angles  # noqa: E402
 from geomono.uncertainty import DEFAULT_CALIBRATIONS, calibrations_for, median_abs_z  # noqa: E402
-
-HELD_OUT = ("000012", "000013", "000014")
 
 
 def perturbed_kitti_root(src: Path, out: Path, frames: list[str], per_frame: int, sigma_deg: float, seed: int) -> Path:

@@ -24,6 +24,7 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from detector.attitude_train import VAL_KITTI_FRAMES as HELD_OUT  # noqa: E402  (the frames training holds out)
 from geomono.attitude import AttitudeConfig, estimate_attitude  # noqa: E402
 from geomono.compare import fuse_frame  # noqa: E402
 from geomono.images import read_image  # noqa: E402
@@ -34,7 +35,6 @@ from geomono.rectify import perturb_image  # noqa: E402
 from geomono.rotation import R_cam_level_from_angles  # noqa: E402
 from geomono.uncertainty import calibrations_for  # noqa: E402
 
-HELD_OUT = ("000012", "000013", "000014")
 METHODS = ("classical", "learned", "fused")
 
 

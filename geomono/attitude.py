@@ -488,11 +488,12 @@ def _estimate_attitude(image_bgr: np.ndarray, intr: Intrinsics, cfg: AttitudeCon
     if not vr.success:
         return Attitude.invalid(vr.reason or "no vanishing points", elapsed(), **extra)
     extra["log10_nfa"] = [round(float(x), 2) for x in vr.log10_nfa]
-    if not float(np.min(vr.log10_nfa)) < 0.0:
+    best_log10_nfa = float(np.min(vr.log10_nfa))
+    if not best_log10_nfa < 0.0:
         # Every direction's inlier count is what random segment orientations give (a-contrario test).
         return Attitude.invalid(
             "no vanishing point stands out from chance: every direction's inlier segments are as many as random "
-            f"orientations would give (a-contrario test, best log10 NFA {float(np.min(vr.log10_nfa)):.1f} >= 0)",
+            f"orientations would give (a-contrario test, best log10 NFA {best_log10_nfa:.1f} >= 0)",
             elapsed(),
             **extra,
         )
