@@ -8,6 +8,8 @@ RANSAC seed stays 0, the learned weights and the fusion's calibrations are the s
 
 Recovered rotation: ``estimate(warped)`` against ``applied o estimate(unwarped)``
 (:func:`geomono.metrics.attitude.recovered_perturbation_error`), which removes each frame's own attitude.
+Last, :func:`detector.attitude_net.border_probe` on each frame: whether the net reads a warp from the scene
+or from the black border the warp leaves (warped frames alone cannot tell the two apart).
 
     python bench/heldout_draws.py --draws 10
 """
@@ -87,9 +89,10 @@ def main(argv=None) -> int:
     if args.draws < 1:
         ap.error("--draws must be at least 1")
 
-    from detector.attitude_net import load_default_estimator
+    from detector.attitude_net import border_probe, load_default_estimator
 
-    learned = load_default_estimator(args.weights).estimate
+    estimator = load_default_estimator(args.weights)
+    learned, net = estimator.estimate, estimator.model
     config = AttitudeConfig()
 
     def classical(im, intr):
@@ -138,6 +141,14 @@ def main(argv=None) -> int:
     for m in METHODS:
         slopes = [np.polyfit(*np.array(changes[(name, m)]).T, 1)[0] for name in HELD_OUT]
         print(f"{m:<10}" + "".join(f"{x:>9.2f}" for x in slopes))
+    # Does the net read the warps from their black border rather than from the scene? (border_probe)
+    print("\nborder probe, learned: read change between +-2 deg warps, each with its own border / both with the")
+    print("border of the pair (a net that reads the border gives about 0 there); applied 4.00 deg")
+    print(f"{'frame':<8}{'border':>8}{'pitch own':>11}{'shared':>8}{'roll own':>10}{'shared':>8}")
+    for name, image, intr in frames:
+        probe = border_probe(net, image, intr.K)
+        (po, ps), (ro, rs) = probe["pitch"], probe["roll"]
+        print(f"{name:<8}{probe['border_fraction']:>8.3f}{po:>11.2f}{ps:>8.2f}{ro:>10.2f}{rs:>8.2f}")
     return 0
 
 

@@ -40,6 +40,8 @@ from geomono.attitude import Attitude
 from geomono.camera import Intrinsics
 from geomono.errors import DetectorError
 from geomono.rotation import (
+    H_cam_level,
+    R_cam_level_from_angles,
     angles_from_horizon,
     horizon_from_angles,
     normalize_line,
@@ -429,6 +431,50 @@ def view_segment_count(view: np.ndarray, min_length_px: float) -> int:
 
     v8 = np.clip(cv2.pyrDown(view) * 255.0 + 0.5, 0, 255).astype(np.uint8)
     return int(np.sum(segment_lengths(detect_segments(v8, "fld")) >= min_length_px))
+
+
+@torch.no_grad()
+def border_probe(model: AttitudeNet, image_bgr: np.ndarray, K: np.ndarray, angle_deg: float = 2.0) -> dict:
+    """Does the network read a warp from the black border it leaves? One image, pitch and roll in turn.
+
+    The image is warped about its optical centre by ``+angle_deg`` and ``-angle_deg`` of one angle (as
+    ``geomono perturb`` and the training do, black where there is no source) and the network's reading of
+    that angle is differenced between the two. Once with each warp's own border, once with both views
+    blacked out where either warp has no source: a border shared by the pair says nothing about the warp,
+    so a net that reads the scene gives the same difference both times, and one that reads the border's
+    shape gives about 0 the second time. (A view wide enough to show the image's edge shows the warp in
+    that edge's slope; warped frames alone then cannot tell the two apart.)
+
+    Parameters
+    ----------
+    model : the network, in eval mode.
+    image_bgr : (H, W[, 3]) uint8 image, unwarped.
+    K : (3, 3) float64 intrinsics of ``image_bgr``.
+
+    Returns
+    -------
+    dict ``{angle: (own, shared)}`` for ``"pitch"`` and ``"roll"``: the read differences in degrees (the
+    applied one is ``2 angle_deg``), and ``"border_fraction"``: the largest fraction of a view without source.
+    """
+    cfg = model.cfg
+    small, K_small = prefilter(image_bgr, K, cfg)
+    grey = to_gray_float(small)
+    ones = np.ones_like(grey)
+    out: dict = {"border_fraction": 0.0}
+    a = math.radians(angle_deg)
+    for name, signs in (("pitch", ((a, 0.0), (-a, 0.0))), ("roll", ((0.0, a), (0.0, -a)))):
+        views, masks = [], []
+        for p, r in signs:
+            H = H_cam_level(K_small, R_cam_level_from_angles(p, r))
+            view, border = canonical_view(grey, K_small, cfg, H_pre=H)
+            views.append(view)
+            masks.append(canonical_view(ones, K_small, cfg, H_pre=H)[0] > 0.5)
+            out["border_fraction"] = max(out["border_fraction"], border)
+        shared = masks[0] & masks[1]
+        x = torch.from_numpy(np.stack(views + [v * shared for v in views]))[:, None]
+        read = np.degrees(g_torch(model(x))[f"{name}_rad"].double().numpy())
+        out[name] = (float(read[0] - read[1]), float(read[2] - read[3]))
+    return out
 
 
 def attitude_from_heads(heads: dict[str, float], K: np.ndarray, cfg: AttitudeNetConfig, min_std_deg: float) -> Attitude:

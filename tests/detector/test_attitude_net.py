@@ -378,3 +378,55 @@ def test_dashcam_frames_come_with_the_chessboard_intrinsics(dashcam_root):
         s = 2.0 * CFG.focal_px / 1156.0  # prefiltered to about twice the canonical focal length
         assert f.image.shape == (round(720 * s), round(1280 * s))
         assert np.allclose(f.K[:2], DASHCAM_K[:2] * s) and np.array_equal(f.R_cam_level, np.eye(3))
+
+
+class _BorderReader(torch.nn.Module):
+    """A 'network' that reads roll from nothing but the black border: the difference between the top-left and
+    the top-right corner's share of black pixels."""
+
+    def __init__(self, cfg):
+        super().__init__()
+        self.cfg = cfg
+
+    def forward(self, x):
+        h, w = x.shape[2] // 2, x.shape[3] // 4
+        black = (x <= 0.0).float()
+        slope = black[:, 0, :h, :w].mean(dim=(1, 2)) - black[:, 0, :h, -w:].mean(dim=(1, 2))
+        zero = torch.zeros(len(x))
+        return {"horizon_offset": zero, "horizon_slope_rad": slope, "vp_x": zero, "vp_y": zero}
+
+
+def test_the_border_probe_tells_a_net_that_reads_the_border_from_one_that_reads_the_scene():
+    from detector.attitude_net import border_probe
+
+    rng = np.random.default_rng(7)
+    image = (rng.uniform(0.2, 1.0, (375, 1242)) * 255).astype(np.uint8)  # no black pixel of its own
+    wide = AttitudeNetConfig(focal_px=160.0)  # a view that shows the image's edges
+    own, shared = border_probe(_BorderReader(wide), image, KITTI_K)["roll"]
+    assert abs(own) > 0.5 and abs(shared) < 1e-9  # it reads the warp from the border, and nothing without it
+    probe = border_probe(_BorderReader(CFG), image, KITTI_K)
+    assert probe["border_fraction"] == 0.0 and probe["roll"] == (0.0, 0.0)  # the shipped view shows no border
+    # where the view shows no border the probe's two inputs are the same, whatever the net
+    net = AttitudeNet(CFG).eval()
+    p = border_probe(net, image, KITTI_K)
+    assert p["pitch"][0] == p["pitch"][1] and p["roll"][0] == p["roll"][1]
+    p = border_probe(AttitudeNet(wide).eval(), image, KITTI_K)  # and where it does, they differ
+    assert p["border_fraction"] > 0.0 and p["pitch"][0] != p["pitch"][1]
+
+
+@pytest.mark.skipif(not DEFAULT_WEIGHTS.is_file(), reason="shipped weights not built")
+def test_the_shipped_net_does_not_read_warps_from_their_border(kitti_object_root):
+    # With a view wider than a KITTI frame, a net trained on warped frames reads the warp from the slope of the
+    # image's black edge (ATTITUDE.md, session 20). The shipped view stays inside the frame for +-2 deg warps,
+    # so there is no border to read: the probe's two differences agree.
+    from detector.attitude_net import border_probe
+
+    model = load_model(DEFAULT_WEIGHTS)
+    for stem in ("000012", "000013", "000014"):
+        img = read_image(kitti_object_root / "image_2" / f"{stem}.png")
+        K = intrinsics_from_calib(kitti_object_root / "calib" / f"{stem}.txt", img.shape[1], img.shape[0]).K
+        probe = border_probe(model, img, K)
+        assert probe["border_fraction"] == 0.0
+        for angle in ("pitch", "roll"):
+            own, shared = probe[angle]
+            assert abs(own - shared) < 1e-6 and own > 0.3  # it reads the scene, in the right direction
