@@ -70,6 +70,8 @@ class AttitudeNetConfig:
         Output channels of the convolution stages (each followed by 2x2 max pooling but the last).
     hidden : int
         Width of the fully connected layer.
+    orientation : bool
+        Give the first stage, beside the grey view, its local edge orientation (:func:`orientation_channels`).
     """
 
     width_px: int = 256
@@ -77,6 +79,7 @@ class AttitudeNetConfig:
     focal_px: float = 250.0
     channels: tuple[int, ...] = (8, 16, 32, 64, 64)
     hidden: int = 128
+    orientation: bool = False
 
     @property
     def K_net(self) -> np.ndarray:
@@ -221,6 +224,46 @@ def g_torch(heads: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
 
 
 # ---------------------------------------------------------------------------------------- network
+#: Energy floor of :func:`orientation_channels`: a gradient of about 0.01 a pixel (2.5 grey levels).
+ORIENTATION_EPS = 1e-4
+
+
+def orientation_channels(x: torch.Tensor, sigma_px: float = 1.5) -> torch.Tensor:
+    """Local edge orientation of grey views, from the structure tensor.
+
+    ``J = G_sigma * [[gx^2, gx gy], [gx gy, gy^2]]`` with Sobel gradients per pixel (image axes, y down).
+    Where the gradients point along ``phi`` (an edge runs across them) the first two channels are
+    ``c cos(2 phi)`` and ``c sin(2 phi)``, with ``c`` the coherence (1 on a straight edge, 0 where the
+    gradients point every way): a double angle, so that an edge and its reverse read the same, and about
+    free of the edge's contrast where its energy is well above the floor. The third is the edge energy,
+    ``log10(J_xx + J_yy + eps) / 2 + 1``: -1 at the floor ``eps`` (:data:`ORIENTATION_EPS`), 0 for gradients
+    of 0.1 a pixel.
+
+    Parameters
+    ----------
+    x : (B, 1, H, W) float32 views in 0..1.
+
+    Returns
+    -------
+    (B, 3, H, W) float32.
+    """
+    k = torch.tensor([[-1.0, 0.0, 1.0], [-2.0, 0.0, 2.0], [-1.0, 0.0, 1.0]], dtype=x.dtype) / 8.0
+    sobel = torch.stack([k, k.T])[:, None]  # (2, 1, 3, 3): d/dx, d/dy
+    g = nn.functional.conv2d(nn.functional.pad(x, (1, 1, 1, 1), mode="replicate"), sobel)
+    gx, gy = g[:, :1], g[:, 1:]
+    r = max(1, int(math.ceil(2.5 * sigma_px)))
+    t = torch.arange(-r, r + 1, dtype=x.dtype)
+    w = torch.exp(-0.5 * (t / sigma_px) ** 2)
+    w = w / w.sum()
+    prods = torch.cat([gx * gx, gx * gy, gy * gy], dim=1)
+    pad = nn.functional.pad(prods, (r, r, r, r), mode="replicate")
+    j = nn.functional.conv2d(pad, w.view(1, 1, 1, -1).expand(3, 1, 1, -1).contiguous(), groups=3)
+    j = nn.functional.conv2d(j, w.view(1, 1, -1, 1).expand(3, 1, -1, 1).contiguous(), groups=3)
+    jxx, jxy, jyy = j[:, :1], j[:, 1:2], j[:, 2:]
+    energy = jxx + jyy + ORIENTATION_EPS
+    return torch.cat([(jxx - jyy) / energy, 2.0 * jxy / energy, 0.5 * torch.log10(energy) + 1.0], dim=1)
+
+
 class AttitudeNet(nn.Module):
     """Conv stages (3x3 conv, BatchNorm, ReLU, 2x2 max pool) -> flatten -> FC -> the heads.
 
@@ -232,7 +275,7 @@ class AttitudeNet(nn.Module):
         super().__init__()
         self.cfg = cfg
         layers: list[nn.Module] = []
-        c_in = 1
+        c_in = 4 if cfg.orientation else 1
         n = len(cfg.channels)
         for i, c_out in enumerate(cfg.channels):
             layers += [nn.Conv2d(c_in, c_out, 3, padding=1, bias=False), nn.BatchNorm2d(c_out), nn.ReLU(inplace=True)]
@@ -251,7 +294,10 @@ class AttitudeNet(nn.Module):
 
         ``log_b_*`` are log Laplace scales of the angle errors in degrees.
         """
-        out = self.head(self.features(x - 0.5))  # (B, 6)
+        x = x - 0.5
+        if self.cfg.orientation:
+            x = torch.cat([x, orientation_channels(x + 0.5)], dim=1)
+        out = self.head(self.features(x))  # (B, 6)
         heads = {}
         for i, name in enumerate(HEADS):
             scale = _HEAD_SCALE.get(name)

@@ -387,6 +387,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--cutout", type=float, default=0.0, help="probability of erasing a random rectangle of a sample's view"
     )
+    p.add_argument(
+        "--orientation",
+        action="store_true",
+        help="give the network the view's local edge orientation beside its grey (orientation_channels)",
+    )
     p.add_argument("--sigma-deg", type=float, default=1.5, help="training rotations: N(0, sigma) for 70%%")
     p.add_argument("--max-deg", type=float, default=5.0, help="... and uniform in +-max for 30%%, clipped")
     p.add_argument("--yaw-max-deg", type=float, default=5.0)
@@ -398,13 +403,18 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def net_config(args: argparse.Namespace) -> AttitudeNetConfig:
+    """The network's config from the flags (``--orientation``); the rest is :class:`AttitudeNetConfig`'s."""
+    return AttitudeNetConfig(orientation=args.orientation)
+
+
 def main(argv: list[str] | None = None) -> int:
     """Train; write ``OUT`` (final weights), ``OUT.last`` (resumable state) and ``OUT.log.jsonl``."""
     args = build_parser().parse_args(argv)
     torch.set_num_threads(args.threads)
     torch.manual_seed(args.seed)
     rng = np.random.default_rng(args.seed)
-    cfg = AttitudeNetConfig()
+    cfg = net_config(args)
     train, val = load_real_frames(args.data, cfg)
     if args.dashcam:
         train = train + load_dashcam_frames(args.data, cfg)

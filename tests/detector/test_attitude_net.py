@@ -430,3 +430,49 @@ def test_the_shipped_net_does_not_read_warps_from_their_border(kitti_object_root
         for angle in ("pitch", "roll"):
             own, shared = probe[angle]
             assert abs(own - shared) < 1e-6 and own > 0.3  # it reads the scene, in the right direction
+
+
+def test_orientation_channels_give_the_double_angle_of_an_edge_free_of_its_contrast():
+    from detector.attitude_net import orientation_channels
+
+    h, w = CFG.height_px, CFG.width_px
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
+    for edge_deg in (0.0, 30.0, 90.0, 135.0):
+        t = math.radians(edge_deg)
+        across = -math.sin(t) * (xx - w / 2) + math.cos(t) * (yy - h / 2)  # signed distance to the edge, px
+        side = 0.5 + 0.5 * np.tanh(across / 1.5)  # a slightly blurred step, as a camera takes it
+        out = []
+        for contrast in (0.3, 0.6):
+            img = torch.from_numpy((0.2 + contrast * side).astype(np.float32))[None, None]
+            out.append(orientation_channels(img)[0, :, h // 2, w // 2].numpy())
+        phi = t + math.pi / 2  # the gradient runs across the edge
+        for o in out:
+            assert np.allclose(o[:2], [math.cos(2 * phi), math.sin(2 * phi)], atol=0.03)
+        # well above the energy floor only the energy channel sees the contrast
+        assert np.allclose(out[0][:2], out[1][:2], atol=0.02) and out[1][2] > out[0][2] + 0.2
+    flat = orientation_channels(torch.full((1, 1, h, w), 0.5))
+    assert torch.all(flat[:, :2] == 0) and torch.allclose(flat[:, 2], torch.tensor(-1.0))
+    # mirroring the view negates the double angle's sine, as it does a roll
+    img = torch.rand(1, 1, h, w, generator=torch.Generator().manual_seed(0))
+    a, b = orientation_channels(img), orientation_channels(torch.flip(img, dims=[3]))
+    assert torch.allclose(torch.flip(b, dims=[3]), a * torch.tensor([1.0, -1.0, 1.0])[:, None, None], atol=1e-5)
+
+
+def test_a_net_with_orientation_channels_round_trips_and_older_checkpoints_load_without_them(tmp_path):
+    from detector.attitude_train import build_parser, net_config
+
+    assert net_config(build_parser().parse_args([])) == AttitudeNetConfig()  # the documented command is unchanged
+    cfg = net_config(build_parser().parse_args(["--orientation"]))
+    assert cfg.orientation and cfg == AttitudeNetConfig(orientation=True)
+    model = AttitudeNet(cfg).eval()
+    x = torch.rand(2, 1, cfg.height_px, cfg.width_px, generator=torch.Generator().manual_seed(1))
+    save_checkpoint(tmp_path / "net.pt", model)
+    again = load_model(tmp_path / "net.pt")
+    assert again.cfg == cfg
+    assert all(torch.equal(model(x)[k], again(x)[k]) for k in model(x))
+    # a checkpoint written before the option has no such key: it loads as the grey-only net it is
+    old = AttitudeNet(CFG).eval()
+    d = CFG.to_dict()
+    del d["orientation"]
+    torch.save({"state_dict": old.state_dict(), "config": d, "meta": {}}, tmp_path / "old.pt")
+    assert load_model(tmp_path / "old.pt").cfg == CFG
