@@ -182,8 +182,12 @@ def main() -> int:
     args = ap.parse_args()
 
     from detector.attitude_net import load_default_estimator
+    from geomono.errors import DetectorError
 
-    learned = load_default_estimator(args.weights)
+    try:
+        learned = load_default_estimator(args.weights)
+    except DetectorError as exc:
+        ap.error(str(exc))
     config = AttitudeConfig(seed=args.seed)
     estimators = {"classical": lambda im, intr: estimate_attitude(im, intr, config), "learned": learned.estimate}
     methods = ["classical", "learned", "fused"]

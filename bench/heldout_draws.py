@@ -90,8 +90,12 @@ def main(argv=None) -> int:
         ap.error("--draws must be at least 1")
 
     from detector.attitude_net import border_probe, load_default_estimator
+    from geomono.errors import DetectorError
 
-    estimator = load_default_estimator(args.weights)
+    try:
+        estimator = load_default_estimator(args.weights)
+    except DetectorError as exc:
+        ap.error(str(exc))
     learned, net = estimator.estimate, estimator.model
     config = AttitudeConfig()
 

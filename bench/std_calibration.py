@@ -48,8 +48,12 @@ def main() -> int:
         subprocess.run(cmd, check=True, cwd=REPO)
 
     from detector.attitude_net import load_default_estimator
+    from geomono.errors import DetectorError
 
-    learned = load_default_estimator(args.weights)
+    try:
+        learned = load_default_estimator(args.weights)
+    except DetectorError as exc:
+        ap.error(str(exc))
     estimators = {
         "classical": lambda im, intr: estimate_attitude(im, intr, AttitudeConfig()),
         "learned": learned.estimate,
