@@ -162,15 +162,32 @@ def canonical_view(
         perturbed image written by ``geomono perturb``.
     border_fraction : float, fraction of the view with no source pixel.
     """
-    H = canonical_homography(K, cfg)
-    if H_pre is not None:
-        H = H @ H_pre
+    H = _view_homography(K, cfg, H_pre)
     size = (cfg.width_px, cfg.height_px)
     view = cv2.warpPerspective(image, H, size, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+    return view, float(np.mean(~source_mask(image.shape[:2], K, cfg, H_pre)))
+
+
+def _view_homography(K: np.ndarray, cfg: AttitudeNetConfig, H_pre: np.ndarray | None) -> np.ndarray:
+    H = canonical_homography(K, cfg)
+    return H if H_pre is None else H @ H_pre
+
+
+def source_mask(
+    shape: tuple[int, int], K: np.ndarray, cfg: AttitudeNetConfig, H_pre: np.ndarray | None = None
+) -> np.ndarray:
+    """The pixels of :func:`canonical_view` that have a source pixel, as a (height_px, width_px) bool array.
+
+    ``shape`` is the image's (H, W); ``K``, ``cfg`` and ``H_pre`` are as in :func:`canonical_view`.
+    """
     mask = cv2.warpPerspective(
-        np.ones(image.shape[:2], np.uint8), H, size, flags=cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT
+        np.ones(shape, np.uint8),
+        _view_homography(K, cfg, H_pre),
+        (cfg.width_px, cfg.height_px),
+        flags=cv2.INTER_NEAREST,
+        borderMode=cv2.BORDER_CONSTANT,
     )
-    return view, float(np.mean(mask == 0))
+    return mask > 0
 
 
 def targets_from_angles(pitch_rad: float, roll_rad: float, yaw_rad: float = 0.0) -> dict[str, float]:
@@ -294,10 +311,10 @@ class AttitudeNet(nn.Module):
 
         ``log_b_*`` are log Laplace scales of the angle errors in degrees.
         """
-        x = x - 0.5
+        inputs = x - 0.5
         if self.cfg.orientation:
-            x = torch.cat([x, orientation_channels(x + 0.5)], dim=1)
-        out = self.head(self.features(x))  # (B, 6)
+            inputs = torch.cat([inputs, orientation_channels(x)], dim=1)
+        out = self.head(self.features(inputs))  # (B, 6)
         heads = {}
         for i, name in enumerate(HEADS):
             scale = _HEAD_SCALE.get(name)
@@ -505,7 +522,6 @@ def border_probe(model: AttitudeNet, image_bgr: np.ndarray, K: np.ndarray, angle
     cfg = model.cfg
     small, K_small = prefilter(image_bgr, K, cfg)
     grey = to_gray_float(small)
-    ones = np.ones_like(grey)
     out: dict = {"border_fraction": 0.0}
     a = math.radians(angle_deg)
     for name, signs in (("pitch", ((a, 0.0), (-a, 0.0))), ("roll", ((0.0, a), (0.0, -a)))):
@@ -514,7 +530,7 @@ def border_probe(model: AttitudeNet, image_bgr: np.ndarray, K: np.ndarray, angle
             H = H_cam_level(K_small, R_cam_level_from_angles(p, r))
             view, border = canonical_view(grey, K_small, cfg, H_pre=H)
             views.append(view)
-            masks.append(canonical_view(ones, K_small, cfg, H_pre=H)[0] > 0.5)
+            masks.append(source_mask(grey.shape, K_small, cfg, H_pre=H))
             out["border_fraction"] = max(out["border_fraction"], border)
         shared = masks[0] & masks[1]
         x = torch.from_numpy(np.stack(views + [v * shared for v in views]))[:, None]
