@@ -27,6 +27,7 @@ import json
 import math
 import sys
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -256,6 +257,38 @@ def make_batch(
     return x, y
 
 
+class BatchStream:
+    """The training batches in order, each made on a second thread while the caller trains on the one before.
+
+    ``make(rng)`` is called in turn with the one ``rng``, as a plain loop would call it, so the batches, and the
+    weights trained on them, are the same; only the time changes (the warps and the photometric jitter run
+    beside the network's step; OpenCV and numpy release the GIL for their array work). :attr:`rng_state` is
+    the generator's state right after the last batch returned: what a checkpoint must save to resume there,
+    not the state after the batch being made ahead.
+    """
+
+    def __init__(self, make, rng: np.random.Generator):
+        self._make = make
+        self._rng = rng
+        self._pool = ThreadPoolExecutor(max_workers=1)
+        self._ahead = self._pool.submit(self._one)
+        self.rng_state = rng.bit_generator.state
+
+    def _one(self):
+        batch = self._make(self._rng)
+        return batch, self._rng.bit_generator.state
+
+    def next(self):
+        """The next batch; the one after it starts at once."""
+        batch, self.rng_state = self._ahead.result()
+        self._ahead = self._pool.submit(self._one)
+        return batch
+
+    def close(self) -> None:
+        """Wait for the batch being made ahead, and stop the thread."""
+        self._pool.shutdown(wait=True)
+
+
 def make_val_set(frames: list[TrainFrame], per_frame: int, sigma_deg: float, seed: int, cfg: AttitudeNetConfig):
     """Fixed validation samples: each frame warped by ``per_frame`` rotations, pitch, roll ~ N(0, sigma), no yaw."""
     rng = np.random.default_rng(seed)
@@ -449,9 +482,10 @@ def main(argv: list[str] | None = None) -> int:
     from tqdm import tqdm
 
     bar = tqdm(total=args.steps, initial=step, file=sys.stderr, mininterval=10)
+    batches = BatchStream(lambda g: make_batch(train, g, args.batch, cfg, args, extra=extra), rng)
     while step < args.steps:
         model.train()
-        x, y = make_batch(train, rng, args.batch, cfg, args, extra=extra)
+        x, y = batches.next()
         loss, parts = loss_fn(model(x), y, args.aux_weight, args.pair_weight)
         opt.zero_grad()
         loss.backward()
@@ -478,13 +512,14 @@ def main(argv: list[str] | None = None) -> int:
                     "model": model.state_dict(),
                     "opt": opt.state_dict(),
                     "sched": sched.state_dict(),
-                    "rng": rng.bit_generator.state,
+                    "rng": batches.rng_state,
                     "torch_rng": torch.get_rng_state(),
                     "step": step,
                 },
                 last,
             )
     bar.close()
+    batches.close()
     metrics = evaluate(model, x_val, y_val, val_base)
     meta = {
         "steps": args.steps,

@@ -369,6 +369,32 @@ def test_batches_without_cutout_are_those_of_the_training_before_the_option():
     assert not torch.equal(x0, x2)
 
 
+def test_the_batch_stream_gives_the_batches_and_resume_states_of_a_plain_loop():
+    # batches made ahead on a second thread are those of calling make_batch in turn, and rng_state is the
+    # state after the batch handed out (what a checkpoint saves), not after the one being made ahead
+    from types import SimpleNamespace
+
+    from detector.attitude_train import BatchStream, make_batch
+
+    K = KITTI_K * [[0.4], [0.4], [1]]
+    frames = [TrainFrame("f", np.random.default_rng(2).uniform(0, 1, (150, 500)).astype(np.float32), K, np.eye(3))]
+    args = SimpleNamespace(sigma_deg=1.0, max_deg=5.0, yaw_max_deg=2.0, real_fraction=1.0)
+    plain = np.random.default_rng(4)
+    stream = BatchStream(lambda g: make_batch(frames, g, 4, CFG, args), np.random.default_rng(4))
+    try:
+        for _ in range(3):
+            x_plain, y_plain = make_batch(frames, plain, 4, CFG, args)
+            x, y = stream.next()
+            assert torch.equal(x, x_plain)
+            assert all(torch.equal(y[k], y_plain[k]) for k in y_plain)
+            assert stream.rng_state == plain.bit_generator.state
+    finally:
+        stream.close()
+    resumed = np.random.default_rng(0)
+    resumed.bit_generator.state = stream.rng_state  # a resume from that state goes on with the next batch
+    assert torch.equal(make_batch(frames, resumed, 4, CFG, args)[0], make_batch(frames, plain, 4, CFG, args)[0])
+
+
 def test_dashcam_frames_come_with_the_chessboard_intrinsics(dashcam_root):
     from detector.attitude_train import DASHCAM_K, load_dashcam_frames
 
