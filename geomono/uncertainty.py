@@ -163,7 +163,7 @@ def median_abs_z(err_rad, std_rad) -> float:
 #: ``detector/weights/attitude_net.pt``: refit it whenever those weights change.
 DEFAULT_CALIBRATIONS: dict[str, StdCalibration] = {
     "classical": StdCalibration(pitch=StdModel(3.107, 0.0), roll=StdModel(1.011, 0.0)),
-    "learned": StdCalibration(pitch=StdModel(0.7638, math.radians(0.1229)), roll=StdModel(0.7687, math.radians(0.302))),
+    "learned": StdCalibration(pitch=StdModel(0.878, 0.0), roll=StdModel(0.7705, math.radians(0.1104))),
 }
 
 
