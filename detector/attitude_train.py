@@ -270,9 +270,9 @@ class BatchStream:
     def __init__(self, make, rng: np.random.Generator):
         self._make = make
         self._rng = rng
+        self.rng_state = rng.bit_generator.state  # read before the thread starts to draw from it
         self._pool = ThreadPoolExecutor(max_workers=1)
         self._ahead = self._pool.submit(self._one)
-        self.rng_state = rng.bit_generator.state
 
     def _one(self):
         batch = self._make(self._rng)

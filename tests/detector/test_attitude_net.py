@@ -382,6 +382,7 @@ def test_the_batch_stream_gives_the_batches_and_resume_states_of_a_plain_loop():
     plain = np.random.default_rng(4)
     stream = BatchStream(lambda g: make_batch(frames, g, 4, CFG, args), np.random.default_rng(4))
     try:
+        assert stream.rng_state == np.random.default_rng(4).bit_generator.state  # before any batch is handed out
         for _ in range(3):
             x_plain, y_plain = make_batch(frames, plain, 4, CFG, args)
             x, y = stream.next()
