@@ -488,7 +488,7 @@ def test_orientation_channels_give_the_double_angle_of_an_edge_free_of_its_contr
 def test_a_net_with_orientation_channels_round_trips_and_older_checkpoints_load_without_them(tmp_path):
     from detector.attitude_train import build_parser, net_config
 
-    assert net_config(build_parser().parse_args([])) == AttitudeNetConfig()  # the documented command is unchanged
+    assert net_config(build_parser().parse_args([])) == AttitudeNetConfig()  # without the flag: the grey-only net
     cfg = net_config(build_parser().parse_args(["--orientation"]))
     assert cfg.orientation and cfg == AttitudeNetConfig(orientation=True)
     model = AttitudeNet(cfg).eval()
