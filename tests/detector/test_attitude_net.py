@@ -211,19 +211,20 @@ def test_real_frames_have_line_structure_in_the_view(kitti_object_root):
         assert att.valid and att.extra["view_segments"] >= 12  # measured 16-26 on KITTI (attitude_net.py)
 
 
-@pytest.mark.skipif(not DEFAULT_WEIGHTS.is_file(), reason="shipped weights not built")
 def test_shipped_weights_are_small_and_load_with_weights_only():
+    # tracked in git and shipped as package data (pyproject.toml): a missing file is a failure, not a skip
+    assert DEFAULT_WEIGHTS.is_file(), DEFAULT_WEIGHTS
     assert DEFAULT_WEIGHTS.stat().st_size <= 10 * 2**20
     ckpt = torch.load(DEFAULT_WEIGHTS, map_location="cpu", weights_only=True)
     assert {"state_dict", "config", "meta"} <= set(ckpt)
 
 
-@pytest.mark.skipif(not DEFAULT_WEIGHTS.is_file(), reason="shipped weights not built")
 def test_shipped_weights_recover_rotations_of_the_held_out_kitti_frames(kitti_object_root):
     # 000012-000014 are held out of training. A frame's own attitude is unknown (about level), so the rotation
     # is scored as recovered relative to the estimate on the unwarped frame (geomono.metrics.attitude);
-    # ATTITUDE.md: median 0.11 deg pitch, 0.26 deg roll over compare's 60 warps of the three, 0.33 deg roll over ten
-    # such draws (bench/heldout_draws.py); 000013's and 000014's roll are the worst.
+    # ATTITUDE.md: median 0.068 deg pitch, 0.283 deg roll over compare's 60 warps of the three, 0.276 deg roll over
+    # ten such draws (bench/heldout_draws.py); 000013's and 000014's roll are the worst. The bounds are looser than
+    # that: 15 warps, another draw.
     from geomono.metrics.attitude import recovered_perturbation_error
 
     est = load_default_estimator()
@@ -246,7 +247,6 @@ def test_shipped_weights_recover_rotations_of_the_held_out_kitti_frames(kitti_ob
     assert np.all(np.degrees(np.median(np.abs(abs_errs), axis=0)) < 2.5)
 
 
-@pytest.mark.skipif(not DEFAULT_WEIGHTS.is_file(), reason="shipped weights not built")
 def test_cli_attitude_method_learned(cli, kitti_object_root, tmp_path):
     out = tmp_path / "a.jsonl"
     res = cli(
@@ -441,7 +441,6 @@ def test_the_border_probe_tells_a_net_that_reads_the_border_from_one_that_reads_
     assert p["border_fraction"] > 0.0 and p["pitch"][0] != p["pitch"][1]
 
 
-@pytest.mark.skipif(not DEFAULT_WEIGHTS.is_file(), reason="shipped weights not built")
 def test_the_shipped_net_does_not_read_warps_from_their_border(kitti_object_root):
     # With a view wider than a KITTI frame, a net trained on warped frames reads the warp from the slope of the
     # image's black edge (ATTITUDE.md, session 20). The shipped view stays inside the frame for +-2 deg warps,

@@ -98,10 +98,26 @@ def test_multibin_covers_every_angle_and_decodes():
         assert np.allclose(enc.wrap(enc.decode_multibin(code, nb) - alpha), 0.0, atol=1e-9)
 
 
-def test_gaussian_radius_keeps_iou():
-    # Shrinking a box by r on each side at the returned radius gives IoU >= 0.7 (within rounding).
-    for h, w in [(5, 5), (10, 30), (3, 8)]:
-        r = enc.gaussian_radius(h, w, 0.7)
-        assert r > 0
-        assert (h - 2 * r) * (w - 2 * r) / (h * w) >= 0.7 - 1e-9
-        assert h * w / ((h + 2 * r) * (w + 2 * r)) >= 0.7 - 1e-9
+def _iou(a, b):
+    """IoU of two axis-aligned boxes ``(x0, y0, x1, y1)``."""
+    iw = max(0.0, min(a[2], b[2]) - max(a[0], b[0]))
+    ih = max(0.0, min(a[3], b[3]) - max(a[1], b[1]))
+    inter = iw * ih
+    return inter / ((a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter)
+
+
+@pytest.mark.parametrize("min_overlap", [0.7, 0.5])
+def test_gaussian_radius_keeps_iou(min_overlap):
+    # CornerNet's three perturbations of a w x h box by r (corners shifted diagonally, every side shrunk, every
+    # side grown), scored with a plain box IoU: at the returned radius each keeps IoU >= min_overlap, and the
+    # binding one is at exactly min_overlap, so the radius is the largest that keeps the promise, not just any.
+    for h, w in [(5, 5), (10, 30), (3, 8), (40, 12), (1.5, 2.5), (100, 100)]:
+        r = enc.gaussian_radius(h, w, min_overlap)
+        box = (0.0, 0.0, w, h)
+        ious = [
+            _iou(box, (r, r, w + r, h + r)),
+            _iou(box, (r, r, w - r, h - r)),
+            _iou(box, (-r, -r, w + r, h + r)),
+        ]
+        assert min(ious) >= min_overlap - 1e-9, (h, w, r, ious)
+        assert min(ious) == pytest.approx(min_overlap, abs=1e-9), (h, w, r, ious)

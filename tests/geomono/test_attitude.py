@@ -169,7 +169,7 @@ def test_priors_for_both_angles_of_a_lateral_only_frame_say_where_each_came_from
     [
         (np.zeros((8, 8, 3), np.uint8), "too small"),
         (np.full((200, 300, 3), 128, np.uint8), "too few segments"),
-        (np.random.default_rng(0).integers(0, 255, (120, 160), dtype=np.uint8), ""),
+        (np.random.default_rng(0).integers(0, 255, (120, 160), dtype=np.uint8), "too few segments"),
     ],
 )
 def test_images_without_lines_are_invalid_with_reason(img, reason):

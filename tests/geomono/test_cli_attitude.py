@@ -103,15 +103,23 @@ def test_learned_method_refuses_the_classical_estimators_flags(cli, tmp_path):
         assert len(r.stderr.strip().splitlines()) == 1 and not r.stdout
 
 
-def test_learned_method_needs_weights(cli, tmp_path):
+def test_learned_method_on_a_featureless_image_is_a_failed_estimate(cli, tmp_path):
     cv2.imwrite(str(tmp_path / "a.png"), np.full((50, 50), 9, np.uint8))
     r = cli("attitude", tmp_path / "a.png", "--method", "learned", "--fov-deg", "60")
-    try:
-        import detector.attitude_net  # noqa: F401
-    except ImportError:
-        assert r.returncode == 1 and "learned" in r.stderr and "Traceback" not in r.stderr
-    else:
-        assert r.returncode == 0
+    assert r.returncode == 0, r.stderr
+    (rec,) = records(r.stdout)
+    assert rec["valid"] is False and rec["reason"] and rec["pitch_deg"] is None
+
+
+def test_learned_method_without_its_weights_is_a_one_line_error(tmp_path, monkeypatch, capsys):
+    import detector.attitude_net
+    from geomono.cli import main
+
+    cv2.imwrite(str(tmp_path / "a.png"), np.full((50, 50), 9, np.uint8))
+    monkeypatch.setattr(detector.attitude_net, "DEFAULT_WEIGHTS", tmp_path / "missing.pt")
+    code = main(["attitude", str(tmp_path / "a.png"), "--method", "learned", "--fov-deg", "60"])
+    err = capsys.readouterr().err
+    assert code == 1 and len(err.strip().splitlines()) == 1 and "missing.pt" in err, err
 
 
 def test_fast_flag_gives_close_angles(cli, kitti_object_root, tmp_path):

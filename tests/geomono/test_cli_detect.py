@@ -4,10 +4,9 @@ import math
 
 import numpy as np
 import pytest
+import torch
 
 from geomono.kitti import read_labels
-
-torch = pytest.importorskip("torch")
 
 
 @pytest.fixture
@@ -182,10 +181,36 @@ def test_detect_with_true_attitude_rotates_level_boxes_back(cli, tilted_root, tm
 
 
 def test_detect_with_classical_and_learned_attitude(cli, tilted_root, tmp_path):
+    from detector.attitude_net import load_default_estimator
+    from geomono.attitude import estimate_attitude
+    from geomono.boxes import rotate_object
+    from geomono.images import read_image
+    from geomono.kitti import calib_camera_offset_m, intrinsics_from_calib
+
     for method in ("classical", "learned"):
-        res = cli("detect", tilted_root, "--attitude", method, "--out", tmp_path / method)
-        assert res.returncode == 0, res.stderr
-        assert sorted(p.name for p in (tmp_path / method).glob("*.txt")) == ["000000.txt", "000001.txt"]
+        for frame in ("level", "cam"):
+            out = tmp_path / f"{method}-{frame}"
+            res = cli("detect", tilted_root, "--attitude", method, "--frame", frame, "--out", out)
+            assert res.returncode == 0, res.stderr
+            assert sorted(p.name for p in out.glob("*.txt")) == ["000000.txt", "000001.txt"]
+    # The camera frame's boxes are the level frame's rotated back by that method's own estimate.
+    estimators = {"classical": estimate_attitude, "learned": load_default_estimator().estimate}
+    for method, estimate in estimators.items():
+        n = 0
+        for stem in ("000000", "000001"):
+            image = read_image(tilted_root / "image_2" / f"{stem}.png")
+            calib = tilted_root / "calib" / f"{stem}.txt"
+            intr = intrinsics_from_calib(calib, image.shape[1], image.shape[0])
+            R = estimate(image, intr).R_cam_level
+            level = read_labels(tmp_path / f"{method}-level" / f"{stem}.txt", require_score=True)
+            cam = read_labels(tmp_path / f"{method}-cam" / f"{stem}.txt", require_score=True)
+            assert len(level) == len(cam)
+            for a, b in zip(level, cam):
+                expected = rotate_object(a, R, intr, calib_camera_offset_m(calib))
+                assert b.location == pytest.approx(expected.location, abs=0.011), method  # labels carry 2 decimals
+                assert b.bbox == pytest.approx(expected.bbox, abs=0.011), method
+                n += 1
+        assert n > 0, f"{method}: the detector found nothing, the rotation was not exercised"
 
 
 def test_detect_fast_uses_the_classical_fast_path(cli, tilted_root, tmp_path):

@@ -24,11 +24,15 @@ def test_attitude_reports_deviation_from_mount(cli, odometry_root, mount_file, t
     assert r.returncode == 0, r.stderr
     recs = [json.loads(line) for line in out.read_text().splitlines()]
     assert len(recs) == 4
+    valid = [rec for rec in recs if rec["valid"]]
+    assert valid, "no frame had an attitude: the deviation was not checked"
+    for rec in valid:
+        # Small angles: the deviation is close to the difference of the angles.
+        assert rec["pitch_dev_deg"] == pytest.approx(rec["pitch_deg"] - 1.2, abs=0.1)
+        assert rec["roll_dev_deg"] == pytest.approx(rec["roll_deg"] + 2.3, abs=0.1)
     for rec in recs:
-        if rec["valid"]:
-            # Small angles: the deviation is close to the difference of the angles.
-            assert rec["pitch_dev_deg"] == pytest.approx(rec["pitch_deg"] - 1.2, abs=0.1)
-            assert rec["roll_dev_deg"] == pytest.approx(rec["roll_deg"] + 2.3, abs=0.1)
+        if not rec["valid"]:
+            assert rec["pitch_dev_deg"] is None and rec["roll_dev_deg"] is None
 
 
 def test_run_reports_deviation_of_smoothed_attitude(cli, odometry_root, mount_file, tmp_path):
@@ -37,9 +41,10 @@ def test_run_reports_deviation_of_smoothed_attitude(cli, odometry_root, mount_fi
     assert r.returncode == 0, r.stderr
     recs = [json.loads(line) for line in (tmp_path / "run" / "frames.jsonl").read_text().splitlines()]
     assert recs and all("pitch_dev_deg" in rec for rec in recs)
-    for rec in recs:
-        if rec["pitch_deg"] is not None:
-            assert rec["pitch_dev_deg"] == pytest.approx(rec["pitch_deg"] - 1.2, abs=0.1)
+    with_pitch = [rec for rec in recs if rec["pitch_deg"] is not None]
+    assert with_pitch, "no frame had a pitch: the deviation was not checked"
+    for rec in with_pitch:
+        assert rec["pitch_dev_deg"] == pytest.approx(rec["pitch_deg"] - 1.2, abs=0.1)
 
 
 def test_bad_mount_file_is_one_line_error(cli, odometry_root, tmp_path):

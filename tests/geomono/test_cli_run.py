@@ -119,20 +119,23 @@ def test_killed_run_resumes_to_the_uninterrupted_records(dashcam_root, tmp_path,
     reference = lines(full / "frames.jsonl")
     assert len(reference) == 10
 
-    out = tmp_path / "killed"
     env = dict(os.environ, PYTHONPATH=str(REPO_ROOT))
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "geomono", "run", clip, "--out", out, *args],
-        env=env,
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-    )
-    frames = out / "frames.jsonl"
-    _wait_for_lines(proc, frames, 4)
-    proc.kill()
-    proc.wait()
-    kept = frames.read_text().count("\n")
-    assert 4 <= kept < 10, "the run finished before it could be killed"
+    for attempt in range(3):  # a fast or stalled machine can let the run finish before the kill: then again
+        out = tmp_path / f"killed{attempt}"
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "geomono", "run", clip, "--out", out, *args],
+            env=env,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
+        frames = out / "frames.jsonl"
+        _wait_for_lines(proc, frames, 4)
+        proc.kill()
+        proc.wait()
+        kept = frames.read_text().count("\n")
+        if 4 <= kept < 10:
+            break
+    assert 4 <= kept < 10, "the run always finished before it could be killed"
     with frames.open("a") as f:
         f.write('{"index": 999, "t_s": 1.')  # a torn last line, as a kill mid-write leaves
     res = cli("run", clip, "--out", out, *args, "--resume")
@@ -230,9 +233,9 @@ def test_kitti_sequence_and_a_detector_plug_in(odometry_root, tmp_path):
     assert res.summary["intrinsics_assumed"] is False and len(seen) == 4
     labels = read_labels(tmp_path / "labels" / "000012.txt", require_score=True)
     assert len(labels) == 1 and recs[0]["detections"] == 1
-    if recs[0]["pitch_deg"] is not None:  # rectified, then rotated back: not the level-frame box
-        assert recs[0]["detect_frame"] == "level->cam"
-        assert labels[0].location[1] != pytest.approx(1.6, abs=1e-3)
+    # fake_estimator gives frame 12 an attitude: rectified, then rotated back, so not the level-frame box
+    assert recs[0]["pitch_deg"] is not None and recs[0]["detect_frame"] == "level->cam"
+    assert labels[0].location[1] != pytest.approx(1.6, abs=1e-3)
 
 
 def test_calibrated_stills_are_undistorted(cli, dashcam_root, tmp_path):
@@ -297,11 +300,10 @@ def test_user_mistakes_are_one_line_errors(cli, tmp_path, dashcam_root):
     ):
         res = cli("run", dashcam_root.joinpath(*CLIP), "--out", tmp_path / "o", *flags)
         assert res.returncode == 1 and message in res.stderr and len(res.stderr.strip().splitlines()) == 1
+    # not a mistake: the shipped detector runs (a broken default.pt would be a one-line error, and a failure here)
     res = cli("run", dashcam_root.joinpath(*CLIP), "--out", tmp_path / "o", "--detect", "--max-frames", "1")
-    if res.returncode == 1:  # no detector in this checkout yet: one clear line
-        assert "--detect" in res.stderr and "Traceback" not in res.stderr and res.stderr.count("\n") == 1
-    else:
-        assert res.returncode == 0 and (tmp_path / "o" / "labels" / "000000.txt").is_file()
+    assert res.returncode == 0, res.stderr
+    assert (tmp_path / "o" / "labels" / "000000.txt").is_file()
 
 
 def test_ctrl_c_on_the_command_line_closes_every_output(dashcam_root, tmp_path):
@@ -757,7 +759,6 @@ def test_run_on_a_kitti_root_reads_image_2_and_its_shared_calib(cli, tmp_path):
 
 
 def test_run_json_records_the_detector_and_resume_refuses_another(cli, dashcam_root, tmp_path):
-    pytest.importorskip("torch")
     clip = dashcam_root.joinpath(*CLIP)
     out = tmp_path / "run"
     args = ["--out", out, "--max-frames", "2", "--fov-deg", "60", "--quiet", "--no-overlay", "--detect"]

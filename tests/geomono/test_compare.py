@@ -171,10 +171,6 @@ def test_yud_converter_matches_the_loader(yud_root, tmp_path):
 
 
 def test_cli_compare_learned(cli, kitti_object_root, tmp_path):
-    from detector.attitude_net import DEFAULT_WEIGHTS
-
-    if not DEFAULT_WEIGHTS.is_file():
-        pytest.skip("shipped weights not built")
     make_root(kitti_object_root, tmp_path / "gt", frames=("000014",), per_frame=2)
     res = cli(
         "compare",

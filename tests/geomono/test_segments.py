@@ -268,8 +268,9 @@ def test_bands_join_segments_across_seams(method, bands):
 def test_bands_need_rows_and_an_integer():
     img, _ = _grid_scene((200, 40))
     np.testing.assert_array_equal(detect_segments(img, "fld", 1.0, bands=2), detect_segments(img, "fld"))
-    with pytest.raises(ValueError, match="bands"):
-        detect_segments(img, "fld", 1.0, bands=0)
+    for bad in (0, 2.0):
+        with pytest.raises(ValueError, match="bands"):
+            detect_segments(img, "fld", 1.0, bands=bad)
 
 
 def test_covered_fraction():

@@ -3,13 +3,12 @@ import sys
 
 import numpy as np
 import pytest
+import threadpoolctl
 from attitude_scenes import K_KITTI, SIZE_KITTI, draw_segments, manhattan_segments
 
 import geomono.threads as threads
 from geomono.attitude import AttitudeConfig, _estimate_attitude, estimate_attitude
 from geomono.camera import Intrinsics
-
-threadpoolctl = pytest.importorskip("threadpoolctl")
 
 
 def _blas_threads(ctrl=None) -> list[int]:

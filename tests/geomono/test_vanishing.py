@@ -117,19 +117,29 @@ def test_preemptive_scoring_recovers_rotation(seed):
     assert math.degrees(rotation_angle_rad(pre.R_cam_manhattan, full.R_cam_manhattan)) < 0.2
 
 
-def test_covariance_matches_scatter_over_noise_draws():
-    # The propagated covariance should match the spread of estimates over noise draws (within 2x).
+def _pitch_sigma_and_spread(noise_px: float) -> tuple[float, float]:
+    """Median propagated pitch sigma and the pitch estimates' spread over 12 seeded noise draws, rad."""
     p, r, y = np.radians([2.0, 1.0, 5.0])
     ests, sig = [], []
     for k in range(12):
         rng = np.random.default_rng(500 + k)
-        segs, _ = manhattan_segments(rng, p, r, y, noise_px=1.0, n_outliers=0)
+        segs, _ = manhattan_segments(rng, p, r, y, noise_px=noise_px, n_outliers=0)
         vr = estimate_manhattan(lift_segments(segs, K_KITTI), np.random.default_rng(k))
         ests.append(angles_from_R_cam_level(vr.R_cam_manhattan)[0])
         sig.append(math.sqrt(vr.cov_rot[0, 0]))  # body x ~ pitch axis for a near-level camera
-    spread = np.std(ests)
-    # Measured ratio ~0.4: the first-order covariance ignores labelling noise; this bounds it to a factor 5.
-    assert 0.2 < np.median(sig) / spread < 2.5
+    return float(np.median(sig)), float(np.std(ests))
+
+
+def test_covariance_grows_with_the_noise_and_underestimates_the_scatter():
+    # The first-order covariance from the inliers (refine_rotation) sees only the residuals the inlier test kept,
+    # so it is smaller than the spread of the estimates over noise draws: measured ratios 0.57 at 0.5 px and 0.37
+    # at 1 px of end-point noise. That is why geomono.uncertainty calibrates the reported stds (the classical
+    # pitch's scale is about 3). What must hold: it grows with the noise and never claims more than the scatter.
+    sig_lo, spread_lo = _pitch_sigma_and_spread(0.5)
+    sig_hi, spread_hi = _pitch_sigma_and_spread(1.0)
+    assert sig_hi > 1.3 * sig_lo  # measured 1.63
+    for sig, spread in ((sig_lo, spread_lo), (sig_hi, spread_hi)):
+        assert 0.25 < sig / spread < 1.0
 
 
 def test_refine_direction_uses_all_inliers():

@@ -87,8 +87,9 @@ def test_hilly_drive_poses_differ_from_the_attitude_by_the_change_of_grade():
         assert abs(roll - d.roll[i]) < math.radians(0.1)
         spread.append(dgrade)
     assert np.ptp(spread) > math.radians(0.5)  # the drive does change grade
-    # frames() renders the same layout.
+    # frames() renders the drive plan() describes: the same attitude series and the same first pose.
     d2 = Drive(SMALL, 8)
     it = d2.frames(n)
     next(it)
     np.testing.assert_allclose(d2.pitch, d.pitch)
+    np.testing.assert_allclose(np.array(d2.pose_rows[0]), np.array(rows[0]))
