@@ -20,7 +20,8 @@ length. The heads are in normalised camera coordinates ``x = (u - cx) / f``:
 - ``vp_x``, ``vp_y``: the forward vanishing point,
 - ``log_b_pitch``, ``log_b_roll``: log Laplace scales of the pitch and roll errors (degrees).
 
-Torch lives here only; ``geomono`` never imports this module.
+Torch lives in ``detector/``: ``geomono`` imports this module only lazily, inside the commands that run the
+learned regressor (``geomono.cli.common.learned_estimator``).
 """
 
 from __future__ import annotations
@@ -282,7 +283,7 @@ def orientation_channels(x: torch.Tensor, sigma_px: float = 1.5) -> torch.Tensor
 
 
 class AttitudeNet(nn.Module):
-    """Conv stages (3x3 conv, BatchNorm, ReLU, 2x2 max pool) -> flatten -> FC -> the heads.
+    """Conv stages (3x3 conv, BatchNorm, ReLU, 2x2 max pool after all but the last) -> flatten -> FC -> the heads.
 
     The fully connected head keeps where in the view a feature lies (a horizon is a position, which
     global pooling would throw away), as in the paper's AlexNet-style ``f^vo``.

@@ -14,10 +14,12 @@ difference of the two labels, which the frame's own attitude does not bias (:fun
 adds the dashcam stills with known intrinsics to the real frames (:func:`load_dashcam_frames`), and ``--cutout P``
 erases a random rectangle of a sample's view with probability P (:func:`cutout`); both are off by default.
 
-Run (background, niced, checkpoints every ``--eval-every`` steps; ``--resume`` continues)::
+Run (background, niced, checkpoints every ``--eval-every`` steps; ``--resume`` continues). The shipped weights'
+command (``detector/weights/ATTITUDE.md``, with the two synthetic roots it names)::
 
-    nohup nice -n 5 python -m detector.attitude_train --out detector/weights/attitude_net.pt \
-        --extra-root SYNTH_1 --extra-root SYNTH_2 > train.log 2>&1 &
+    mkdir -p /tmp/att && nohup nice -n 5 python -m detector.attitude_train --steps 10000 \
+        --extra-root SYNTH_1 --extra-root SYNTH_2 --orientation --seed 0 --out /tmp/att/attitude_net.pt \
+        > /tmp/att/train.log 2>&1 &
 """
 
 from __future__ import annotations

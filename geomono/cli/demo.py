@@ -1,4 +1,4 @@
-"""``geomono demo``: the main job on a bundled default, with no arguments and no network.
+"""``geomono demo``: the main job on a bundled default, with no arguments needed and no network.
 
 Generates a short synthetic drive with known camera attitude (``geomono synth --sequence``), runs
 ``geomono run`` on its video (classical attitude, Kalman smoothing, detection on the rectified frames
@@ -21,7 +21,7 @@ def add_parser(subparsers) -> None:
     """Register ``geomono demo``."""
     p = subparsers.add_parser(
         "demo",
-        help="run the whole method on a bundled synthetic drive (no arguments, no network)",
+        help="run the whole method on a bundled synthetic drive (no arguments needed, no network)",
         description="Synthetic drive -> attitude per frame -> Kalman smoothing -> rectify -> detect -> boxes "
         "rotated back; scored against the drive's exact ground truth.",
     )

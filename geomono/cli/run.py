@@ -1,7 +1,8 @@
 """``geomono run VIDEO --out DIR [intrinsics] [--detect] [--resume]``: attitude over a dashcam video.
 
-VIDEO: a video file (mp4, avi, mkv, mov ...), a folder of images, or a KITTI odometry sequence folder
-(``image_2/`` or ``image_0/`` with ``times.txt``). Several videos (a folder of video files, a glob, or
+VIDEO: a video file (mp4, avi, mkv, mov ...), a folder of images, a KITTI odometry sequence folder
+(``image_2/`` or ``image_0/`` with ``times.txt``) or a KITTI object root (``image_2/`` + ``calib/``, as
+``geomono synth`` writes). Several videos (a folder of video files, a glob, or
 several paths) give one output folder each, ``DIR/<name>/``, processed by ``--workers`` processes.
 
 Writes ``DIR/frames.jsonl`` (flushed frame by frame), ``DIR/overlay.mp4``, ``DIR/summary.json``,
