@@ -8,10 +8,13 @@ RANSAC seed stays 0, the learned weights and the fusion's calibrations are the s
 
 Recovered rotation: ``estimate(warped)`` against ``applied o estimate(unwarped)``
 (:func:`geomono.metrics.attitude.recovered_perturbation_error`), which removes each frame's own attitude.
+With ``--fixed-weights W,...`` it also scores fixed mixtures ``W * learned + (1 - W) * classical``
+(the same weight on every image, no gate): whether any one weight would beat both inputs, where the
+fusion's per-image inverse-variance weights do not.
 Last, :func:`detector.attitude_net.border_probe` on each frame: whether the net reads a warp from the scene
 or from the black border the warp leaves (warped frames alone cannot tell the two apart).
 
-    python bench/heldout_draws.py --draws 10
+    python bench/heldout_draws.py --draws 10 [--fixed-weights 0.5,0.7,0.9]
 """
 
 from __future__ import annotations
@@ -49,16 +52,33 @@ def estimates(image, intr, classical, learned) -> dict:
     return est
 
 
+def mixed(est: dict, weight: float) -> tuple[float, float] | None:
+    """``weight * learned + (1 - weight) * classical``, (pitch, roll) rad; None unless both are valid."""
+    c, lr = est["classical"], est["learned"]
+    if not (c.valid and lr.valid):
+        return None
+    return tuple(weight * a + (1.0 - weight) * b for a, b in ((lr.pitch_rad, c.pitch_rad), (lr.roll_rad, c.roll_rad)))
+
+
 def run_draw(
-    frames, seed: int, per_frame: int, sigma_deg: float, bases: dict, classical, learned, changes: dict
+    frames,
+    seed: int,
+    per_frame: int,
+    sigma_deg: float,
+    bases: dict,
+    classical,
+    learned,
+    changes: dict,
+    fixed_weights=(),
 ) -> dict:
     """Recovered-rotation |errors|, deg, ``(n, 2)`` pitch and roll per method, for the draw ``seed``.
 
     The rotations are drawn exactly as ``bench/compare.py``'s ``perturbed_kitti_root`` draws them.
-    ``changes[(frame, method)]`` collects ``(applied roll, estimated roll change)`` pairs, deg.
+    ``changes[(frame, method)]`` collects ``(applied roll, estimated roll change)`` pairs, deg. Each of
+    ``fixed_weights`` adds the key ``w`` (a float): the errors of :func:`mixed` with that weight.
     """
     rng = np.random.default_rng(seed)
-    errs = {m: [] for m in METHODS}
+    errs = {m: [] for m in (*METHODS, *fixed_weights)}
     for name, image, intr in frames:
         for _ in range(per_frame):
             p, r = np.radians(rng.normal(0.0, sigma_deg, 2))
@@ -72,6 +92,10 @@ def run_draw(
                 e = recovered_perturbation_error((o.pitch_rad, o.roll_rad), (a.pitch_rad, a.roll_rad), (p, r))
                 errs[m].append(tuple(abs(math.degrees(x)) for x in e))
                 changes.setdefault((name, m), []).append((math.degrees(r), math.degrees(a.roll_rad - o.roll_rad)))
+            for w in fixed_weights:
+                a, o = mixed(est, w), mixed(bases[name], w)
+                e = (math.inf, math.inf) if a is None or o is None else recovered_perturbation_error(o, a, (p, r))
+                errs[w].append(tuple(abs(math.degrees(x)) for x in e))
     return {m: np.array(v) for m, v in errs.items()}
 
 
@@ -85,9 +109,20 @@ def main(argv=None) -> int:
     ap.add_argument("--sigma-deg", type=float, default=1.0)
     ap.add_argument("--target-deg", type=float, default=0.3, help="the learned regressor's target, median")
     ap.add_argument("--weights", type=Path, default=None, help="learned weights (default: the shipped ones)")
+    ap.add_argument(
+        "--fixed-weights",
+        default="",
+        help="comma-separated weights W in [0, 1]: also score W * learned + (1 - W) * classical on every image",
+    )
     args = ap.parse_args(argv)
     if args.draws < 1:
         ap.error("--draws must be at least 1")
+    try:
+        fixed = tuple(float(x) for x in args.fixed_weights.split(",") if x.strip())
+    except ValueError:
+        ap.error(f"--fixed-weights: not a comma-separated list of numbers: {args.fixed_weights!r}")
+    if any(not 0.0 <= w <= 1.0 for w in fixed):
+        ap.error(f"--fixed-weights: every weight must be in [0, 1], got {args.fixed_weights!r}")
 
     from detector.attitude_net import border_probe, load_default_estimator
     from geomono.errors import DetectorError
@@ -111,7 +146,7 @@ def main(argv=None) -> int:
         )
     bases = {name: estimates(image, intr, classical, learned) for name, image, intr in frames}
 
-    medians = {m: [] for m in METHODS}  # per draw: (pitch, roll) medians
+    medians = {m: [] for m in (*METHODS, *fixed)}  # per draw: (pitch, roll) medians
     head = "".join(f"{m + ' pitch':>16}{'roll':>7}" for m in METHODS)
     print(
         f"recovered rotation, held-out KITTI {'/'.join(HELD_OUT)}, {args.per_frame} warps a frame, median |error| deg"
@@ -119,7 +154,9 @@ def main(argv=None) -> int:
     print(f"{'draw':>4}{head}   fused better than both")
     changes: dict = {}
     for seed in range(args.draws):
-        errs = run_draw(frames, seed, args.per_frame, args.sigma_deg, bases, classical, learned, changes)
+        errs = run_draw(frames, seed, args.per_frame, args.sigma_deg, bases, classical, learned, changes, fixed)
+        for w in fixed:
+            medians[w].append(np.median(errs[w], axis=0))
         row = f"{seed:>4}"
         for m in METHODS:
             med = np.median(errs[m], axis=0)
@@ -138,6 +175,14 @@ def main(argv=None) -> int:
     for i, angle in enumerate(("pitch", "roll")):
         n = int(np.sum(f[:, i] < np.minimum(c[:, i], lr[:, i])))
         print(f"fused better than both inputs in {angle}: {n} of {len(f)} draws")
+    if fixed:
+        print("\nfixed mixtures W * learned + (1 - W) * classical, the same W on every image, no gate")
+        print(f"{'W':<10}{'pitch':>22}{'roll':>22}   draws better than both inputs (pitch, roll)")
+        for w in fixed:
+            a = np.array(medians[w])
+            cells = "".join(f"{np.median(a[:, i]):>10.3f} ({a[:, i].min():.3f}-{a[:, i].max():.3f})" for i in (0, 1))
+            wins = [int(np.sum(a[:, i] < np.minimum(c[:, i], lr[:, i]))) for i in (0, 1)]
+            print(f"{w:<10g}{cells}   {wins[0]}, {wins[1]} of {len(a)}")
     # How closely each method follows an applied roll: least-squares slope of the estimated roll change on
     # the applied roll, all draws of a frame together (1 = follows it exactly, 0 = does not see it).
     print("\nslope of the estimated roll change on the applied roll, per frame (all draws)")
