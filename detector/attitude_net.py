@@ -375,13 +375,19 @@ class LearnedEstimatorConfig:
     min_std_deg : float
         Floor on the reported standard deviations, degrees.
     min_view_segments : int
-        A view with fewer straight segments than this shows no structure the network could read: a
-        failed estimate ("no line structure"), not the network's prior. Counted by FastLineDetector on the
-        view at half size (:func:`view_segment_count`, 0.8 ms a frame on the AMD VM; 2 ms on the full view).
-        Measured counts (a one-off measurement, 2026-12-17): KITTI 16 frames 16-26,
-        KITTI odometry and tracking 9 frames 15-24, YUD 51 images 15-38, dashcam stills 14 images 11-22, synthetic
-        frames 7-28 (120 independent ones; 11-, 13- on a 150-frame drive and 100 perturbed frames); uniform noise 1;
-        blank, white and gradient images 0. 0 turns the check off.
+        A view with fewer meaningful straight segments than this shows no structure the network could read: a
+        failed estimate ("no line structure"), not the network's prior. Counted by :func:`view_segment_count`
+        (FastLineDetector on the view at half size, each segment's a-contrario test on the full view).
+        Measured counts (a one-off measurement, session 22): KITTI object 15 frames with calib 5-19, KITTI
+        odometry and tracking 7 frames 7-14, YUD 51 images 6-37, dashcam stills 28 (both folders, an assumed
+        60-degree field of view) 4-11, synthetic frames 30 of set 3 7-18; uniform grey and colour noise and
+        random 8-px blocks, 10 seeds each, 0 (FastLineDetector alone: 2-10, 0-1 and 13-23). Over whole benchmark
+        folders (the same session): compare's 60 warped held-out KITTI frames 3 and more, set 3's 1800
+        originals 4, its 1800 perturbed frames 3, the 150-frame synthetic drive 5, YUD 7; but 40 warps of
+        each of the 15 KITTI frames (pitch and roll ~ N(0, 1 deg)) went down to 1 on the forest road 000013
+        (median 5 there, 7-15 elsewhere). So one meaningful segment is enough: an image without structure
+        holds none (the test expects fewer than one there), and a real frame with one is read. The count
+        costs about 1.3 ms a KITTI frame on the AMD VM (0.35 ms without the test). 0 turns the check off.
     view_segment_px : float
         Shortest counted segment, px of the half-size view (FastLineDetector's own shortest is 10).
     """
@@ -389,7 +395,7 @@ class LearnedEstimatorConfig:
     flip_average: bool = True
     max_border_fraction: float = 0.5
     min_std_deg: float = 0.05
-    min_view_segments: int = 4
+    min_view_segments: int = 1
     view_segment_px: float = 10.0
 
 
@@ -461,10 +467,12 @@ class LearnedAttitudeEstimator:
                 time_ms=(time.perf_counter() - t0) * 1e3,
                 border_fraction=border,
             )
-        n_lines = view_segment_count(view, self.config.view_segment_px) if self.config.min_view_segments > 0 else None
+        n_lines = None
+        if self.config.min_view_segments > 0:
+            n_lines = view_segment_count(view, self.config.view_segment_px, view_magnification(intr.K, self.cfg))
         if n_lines is not None and n_lines < self.config.min_view_segments:
             return Attitude.invalid(
-                f"no line structure in the image ({n_lines} straight segments in the network's view)",
+                f"no line structure in the image ({n_lines} meaningful straight segments in the network's view)",
                 time_ms=(time.perf_counter() - t0) * 1e3,
                 border_fraction=border,
                 view_segments=n_lines,
@@ -486,15 +494,39 @@ class LearnedAttitudeEstimator:
         )
 
 
-def view_segment_count(view: np.ndarray, min_length_px: float) -> int:
-    """Straight segments at least ``min_length_px`` long in a canonical view ((H, W) float32 in 0..1) at half size.
+def view_segment_count(view: np.ndarray, min_length_px: float, magnification: float = 1.0) -> int:
+    """Meaningful straight segments in a canonical view ((H, W) float32 in 0..1): line structure, not chance.
 
-    FastLineDetector on the half-size view (one ``cv2.pyrDown``) takes about a third of its time on the full view.
+    FastLineDetector finds the segments on the view at half size (one ``cv2.pyrDown``: about a third of its time
+    on the full view); those at least ``min_length_px`` long there are counted when they pass the a-contrario
+    alignment test on the full view (:func:`geomono.segments.refine_segments` with ``nfa``, ``NFA < 1``, as the
+    classical estimator tests its segments). FastLineDetector alone finds 2-10 segments in uniform grey noise.
+    The test takes the gradient orientations of samples one pixel apart as independent, so where the view
+    enlarges its source (``magnification`` view pixels per source pixel, :func:`view_magnification`) the samples
+    are that far apart.
     """
-    from geomono.segments import detect_segments, segment_lengths
+    from geomono.segments import detect_segments, refine_segments, segment_lengths
 
     v8 = np.clip(cv2.pyrDown(view) * 255.0 + 0.5, 0, 255).astype(np.uint8)
-    return int(np.sum(segment_lengths(detect_segments(v8, "fld")) >= min_length_px))
+    segs = detect_segments(v8, "fld")
+    segs = segs[segment_lengths(segs) >= min_length_px]
+    if len(segs) == 0:
+        return 0
+    full = np.clip(view * 255.0 + 0.5, 0, 255).astype(np.uint8)
+    # A half-size pixel centre u lies at 2 u + 0.5 in the full view (pyrDown's 2x2 footprint).
+    step = max(1.0, float(magnification))
+    _, _, log10_nfa = refine_segments(full, 2.0 * segs + 0.5, step_px=step, min_samples=2, nfa=True)
+    return int(np.sum(log10_nfa < 0.0))
+
+
+def view_magnification(K: np.ndarray, cfg: AttitudeNetConfig) -> float:
+    """View pixels per source pixel: the canonical focal over the focal of the image it is resampled from.
+
+    Below 1 the view shrinks its source (:func:`prefilter` first brings it to twice the canonical focal, so 0.5
+    at most of the time); above 1 it enlarges an image with a focal length under ``cfg.focal_px``.
+    """
+    f = max(float(K[0, 0]), float(K[1, 1]))
+    return cfg.focal_px / min(f, 2.0 * cfg.focal_px)
 
 
 @torch.no_grad()

@@ -1,5 +1,6 @@
 import math
 
+import cv2
 import numpy as np
 import pytest
 import torch
@@ -186,19 +187,30 @@ def test_image_that_misses_the_view_is_a_failed_estimate():
 
 def test_image_without_line_structure_is_a_failed_estimate():
     # Blank, white, gradient and noise images: the network would return its prior as a valid estimate.
+    # Grey noise gives FastLineDetector 2-10 segments in the view, none of which passes the a-contrario test;
+    # 8-px random blocks have straight edges, but too short and too few to stand out from chance.
     est = LearnedAttitudeEstimator(AttitudeNet(CFG).eval())
     intr = Intrinsics.from_fov(70.0, 1242, 375)
     rng = np.random.default_rng(0)
     ramp = np.tile(np.linspace(0, 255, 1242).astype(np.uint8)[None, :, None], (375, 1, 3))
+    grey_noise = rng.integers(0, 256, (375, 1242), dtype=np.uint8)
+    blocks = cv2.resize(rng.integers(0, 256, (47, 156), dtype=np.uint8), (1242, 375), interpolation=cv2.INTER_NEAREST)
     for img in (
         np.zeros((375, 1242, 3), np.uint8),
         np.full((375, 1242, 3), 255, np.uint8),
         ramp,
         rng.integers(0, 256, (375, 1242, 3), dtype=np.uint8),
+        cv2.cvtColor(grey_noise, cv2.COLOR_GRAY2BGR),
+        cv2.cvtColor(blocks, cv2.COLOR_GRAY2BGR),
     ):
         att = est.estimate(img, intr)
         assert not att.valid and "no line structure" in att.reason
-        assert att.pitch_rad is None and att.extra["view_segments"] < 4
+        assert att.pitch_rad is None and att.extra["view_segments"] < est.config.min_view_segments
+    # A small image the view enlarges 3.5 times: bilinear resampling makes neighbouring samples' gradients alike,
+    # so the test spaces its samples one source pixel apart (view_magnification) and noise stays noise.
+    tiny = cv2.cvtColor(rng.integers(0, 256, (100, 100), dtype=np.uint8), cv2.COLOR_GRAY2BGR)
+    att = est.estimate(tiny, Intrinsics.from_fov(70.0, 100, 100))
+    assert not att.valid and "no line structure" in att.reason
 
 
 def test_real_frames_have_line_structure_in_the_view(kitti_object_root):
@@ -208,7 +220,12 @@ def test_real_frames_have_line_structure_in_the_view(kitti_object_root):
         img = read_image(kitti_object_root / "image_2" / f"{stem}.png")
         intr = intrinsics_from_calib(kitti_object_root / "calib" / f"{stem}.txt", img.shape[1], img.shape[0])
         att = est.estimate(img, intr)
-        assert att.valid and att.extra["view_segments"] >= 12  # measured 16-26 on KITTI (attitude_net.py)
+        # meaningful segments, measured 5-19 on the KITTI frames (attitude_net.py); the check needs 1
+        assert att.valid and att.extra["view_segments"] >= 4
+        # and at 15 % of the size (184 px wide: the view enlarges it 1.4 times), 6-12 measured
+        small = cv2.resize(img, None, fx=0.15, fy=0.15, interpolation=cv2.INTER_AREA)
+        att = est.estimate(small, intr.scaled(0.15))
+        assert att.valid and att.extra["view_segments"] >= 3
 
 
 def test_shipped_weights_are_small_and_load_with_weights_only():
