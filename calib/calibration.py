@@ -231,7 +231,11 @@ class CalibrationResult:
         return out
 
     def frame_records(self) -> list[dict]:
-        """One record per used frame: estimate, reference, residuals before and after, degrees."""
+        """One record per used frame: estimate, reference, residuals before and after, degrees.
+
+        ``t_s`` is the matched time in seconds when the estimates were associated by time (``None`` when
+        by pose index: ``pose_index`` says it).
+        """
         deg = lambda x: None if x is None or not math.isfinite(x) else math.degrees(float(x))  # noqa: E731
         est, a = self.est, self.association
         ref = reference_attitude(a.R_0_i, self.mount_fit.pitch_rad, self.mount_fit.roll_rad)
@@ -241,7 +245,8 @@ class CalibrationResult:
                 {
                     "frame": est.frames[row],
                     "pose_index": int(est.pose_index[row]),
-                    "x": float(a.x[k]),
+                    # time mode: the estimate's instant on the poses' clock (the offset applied); index mode has none
+                    "t_s": float(a.x[k]) if a.mode == "time" else None,
                     "distance_m": float(a.distance_m[k]),
                     "pitch_est_deg": deg(est.pitch_rad[row]),
                     "roll_est_deg": deg(est.roll_rad[row]),

@@ -42,6 +42,9 @@ def test_calibrate_synthetic_estimates(cli, drive_files):
     assert abs(r["mount"]["pitch_deg"] - drive.config.mount_pitch_deg) < 0.05
     assert abs(r["mount"]["roll_deg"] - drive.config.mount_roll_deg) < 0.05
     assert r["frames_used"] == int(drive.estimates.valid.sum())
+    # associated by pose index (the default): that index says when, and no field goes without a unit (CONTRACTS.md)
+    assert r["association"] == "index"
+    assert all(f["t_s"] is None and "x" not in f for f in r["frames"])
     m = read_mount(d / "mount.json")
     assert np.degrees(m.pitch_rad) == pytest.approx(r["mount"]["pitch_deg"])
     assert np.degrees(m.yaw_rad) == pytest.approx(drive.config.mount_yaw_deg, abs=0.02)
@@ -64,6 +67,10 @@ def test_calibrate_by_time_with_an_offset_search(cli, drive_files):
     assert res.returncode == 0, res.stderr
     r = json.loads((d / "r.json").read_text())
     assert r["association"] == "time" and abs(r["time_offset_fit"]["offset_s"]) < 0.05
+    # each used frame's instant on the poses' clock, seconds, in the poses' time range and in order
+    times = np.loadtxt(d / "times.txt")
+    t = [f["t_s"] for f in r["frames"]]
+    assert all(times[0] <= x <= times[-1] for x in t) and t == sorted(t)
 
 
 def test_bad_poses_line_is_one_clear_error(cli, drive_files):
