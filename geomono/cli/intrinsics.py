@@ -14,10 +14,14 @@ from pathlib import Path
 
 import numpy as np
 
-from geomono.errors import ImageReadError, InputError
+from geomono.errors import InputError
 
 #: Fewest inner corners along each side of the board (``cv2.findChessboardCorners`` needs more than 2).
 MIN_PATTERN_CORNERS = 3
+
+#: Fewer views of the board than this get a warning: one plane fixes only two constraints on ``K`` per view
+#: (Zhang, PAMI 2000), so a single view leaves the focal length and the principal point to the fit's defaults.
+MIN_GOOD_BOARDS = 3
 
 
 @dataclass(frozen=True)
@@ -60,9 +64,11 @@ def calibrate_chessboard(paths: list[Path], pattern: tuple[int, int], square: fl
 
     Raises
     ------
+    ImageReadError
+        An image that is missing or cannot be decoded (the first one).
     InputError
-        When no image is readable or no board is found. Images of another size than the first one
-        with a board are skipped.
+        When no board is found. Images of another size than the first one with a board are skipped. Fewer
+        than :data:`MIN_GOOD_BOARDS` boards found is a warning on stderr.
     """
     import cv2
 
@@ -74,13 +80,8 @@ def calibrate_chessboard(paths: list[Path], pattern: tuple[int, int], square: fl
     obj_points, img_points, found, missed = [], [], [], []
     size = None  # the size of the first image with a board: the others must match it
     criteria = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 30, 1e-3)
-    unreadable = []
     for path in paths:
-        try:
-            gray = to_gray(read_image(path))
-        except ImageReadError:
-            unreadable.append(path)
-            continue
+        gray = to_gray(read_image(path))  # an unreadable image is the user's mistake (CONTRACTS.md)
         h, w = gray.shape
         if size is not None and (w, h) != size:
             if w >= size[0] and h >= size[1] and w - size[0] <= 4 and h - size[1] <= 4:
@@ -104,12 +105,14 @@ def calibrate_chessboard(paths: list[Path], pattern: tuple[int, int], square: fl
         obj_points.append(obj)
         img_points.append(corners)
         found.append(path)
-    if len(unreadable) == len(paths):
-        raise InputError(f"none of the {len(paths)} images could be read")
-    if unreadable:
-        print(f"geomono intrinsics: warning: {len(unreadable)} unreadable image(s): {unreadable[0]}", file=sys.stderr)
     if not found:
         raise InputError(f"no {cols}x{rows} chessboard found in any of the {len(paths)} images")
+    if len(found) < MIN_GOOD_BOARDS:
+        print(
+            f"geomono intrinsics: warning: a chessboard in only {len(found)} image(s): the focal length and the "
+            f"principal point are poorly constrained by fewer than {MIN_GOOD_BOARDS} views of it",
+            file=sys.stderr,
+        )
     rms, K, dist, _, _ = cv2.calibrateCamera(obj_points, img_points, size, None, None)
     return ChessboardCalibration(
         K=np.asarray(K, np.float64),

@@ -35,7 +35,8 @@ def test_unreadable_images_and_bad_pattern_are_one_line_errors(cli, tmp_path):
     bad = tmp_path / "broken.jpg"
     bad.write_bytes(b"not a jpeg")
     res = cli("intrinsics", bad, "--out", tmp_path / "c.txt")
-    assert res.returncode == 1 and "could be read" in res.stderr and "Traceback" not in res.stderr
+    assert res.returncode == 1 and "broken.jpg" in res.stderr and "Traceback" not in res.stderr
+    assert len(res.stderr.strip().splitlines()) == 1 and not (tmp_path / "c.txt").exists()
     res = cli("intrinsics", bad, "--pattern", "nine", "--out", tmp_path / "c.txt")
     assert res.returncode == 1 and "--pattern" in res.stderr
     res = cli("intrinsics", tmp_path / "missing.jpg", "--out", tmp_path / "c.txt")
@@ -82,3 +83,17 @@ def test_square_size_must_be_finite_and_positive(cli, dashcam_root, tmp_path, sq
     assert res.returncode == 1
     assert res.stderr == f"geomono intrinsics: error: --square-m must be a finite number > 0, got {float(square)}\n"
     assert not (tmp_path / "c.txt").exists()
+
+
+def test_an_unreadable_board_among_good_ones_is_an_error_and_one_board_a_warning(cli, dashcam_root, tmp_path):
+    # CONTRACTS.md: an unreadable image is a one-line error and exit 1 (it was a warning, and K came from the rest)
+    boards = dashcam_root / "udacity_advanced_lane_lines" / "camera_cal"
+    bad = tmp_path / "broken.jpg"
+    bad.write_bytes(b"not a jpeg")
+    res = cli("intrinsics", boards / "calibration2.jpg", bad, "--out", tmp_path / "c.txt")
+    assert res.returncode == 1 and "broken.jpg" in res.stderr and len(res.stderr.strip().splitlines()) == 1
+    assert not (tmp_path / "c.txt").exists()
+    # one board: K is written, with a warning that one view constrains it poorly
+    res = cli("intrinsics", boards / "calibration2.jpg", "--out", tmp_path / "c.txt")
+    assert res.returncode == 0 and "a chessboard in only 1 image(s)" in res.stderr
+    assert (tmp_path / "c.txt").is_file()
