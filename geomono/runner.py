@@ -339,7 +339,7 @@ def run_video(
                         overlay.write(image, rec, stored_objects, frame_camera.intr)
                     continue
                 attitude = estimator(image, frame_camera.intr)
-                rec = raw_record(attitude, frame.index, frame.t_s, frame.name, str(input_path))
+                rec = raw_record(attitude, frame.index, frame.t_s, frame.name, str(frame.path or input_path))
                 smoothed = smoother.step(rec["t_s"], measurement_from_record(rec))
                 rec.update(smoothed_fields(smoothed))
                 rec.update(reported_geometry(rec, frame_camera.intr.K))

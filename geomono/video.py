@@ -41,12 +41,15 @@ class Frame:
     image : (H, W, 3) uint8 BGR
     name : str
         ``NNNNNN`` (the index) for videos, the file's stem for images.
+    path : Path or None
+        The frame's own image file (image folders, KITTI sequences); None for a video's frames.
     """
 
     index: int
     t_s: float
     image: np.ndarray
     name: str
+    path: Path | None = None
 
 
 @dataclass(frozen=True)
@@ -126,6 +129,10 @@ class FrameSource:
     def _iter_all(self, want) -> Iterator[tuple[int, float, np.ndarray | None, str]]:
         raise NotImplementedError
 
+    def frame_path(self, name: str) -> Path | None:
+        """The image file of the frame called ``name``; None for a source without one file a frame."""
+        return None
+
     def frames(self, start: int = 0, stride: int = 1, max_frames: int | None = None) -> Iterator[Frame]:
         """Yield the selected frames: indices ``start, start + stride, ...``, at most ``max_frames``.
 
@@ -141,7 +148,7 @@ class FrameSource:
             for index, t_s, image, name in gen:
                 if image is None:
                     continue
-                yield Frame(index, t_s, image, name)
+                yield Frame(index, t_s, image, name, self.frame_path(name))
                 count += 1
                 if max_frames is not None and count >= max_frames:
                     return
@@ -281,6 +288,12 @@ class ImageFolderSource(FrameSource):
 
     def _indexed(self) -> list[tuple[int, float, Path]]:
         return [(i, i / self.fps, p) for i, p in enumerate(self.images)]
+
+    def frame_path(self, name: str) -> Path | None:
+        """The image file whose stem is ``name``."""
+        if getattr(self, "_paths", None) is None:
+            self._paths = {p.stem: p for p in self.images}
+        return self._paths.get(name)
 
     def _iter_all(self, want):
         from geomono.images import read_image

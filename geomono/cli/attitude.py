@@ -107,6 +107,10 @@ def _config(args: argparse.Namespace):
         v = getattr(args, name)
         if not (math.isfinite(v) and v > 0):
             raise InputError(f"--{name.replace('_', '-')} must be > 0, got {v}")
+        prior = name.replace("_std_deg", "_deg")
+        if getattr(args, prior) is None and v != 1.0:  # the std of no prior would be ignored: refused
+            flag = "--" + prior.replace("_", "-")
+            raise InputError(f"--{name.replace('_', '-')} is the standard deviation of {flag}, which is not given")
     return replace(
         cfg,
         roll_prior_deg=args.roll_prior_deg,

@@ -47,9 +47,12 @@ def run(args: argparse.Namespace) -> int:
         overwrite=args.overwrite,
     )
     fr = [f.border_fraction for f in summary.frames]
-    mean = sum(fr) / len(fr) if fr else float("nan")
+    if not fr:  # every frame was skipped (each said why): nothing came of the input
+        raise InputError(
+            f"{args.data}: no frame perturbed, all {len(summary.skipped)} skipped (see the messages above)"
+        )
     print(
         f"perturbed {len(summary.frames)} frames into {summary.out_dir} (skipped {len(summary.skipped)}); "
-        f"border fraction mean {mean:.4f}, max {max(fr) if fr else float('nan'):.4f}"
+        f"border fraction mean {sum(fr) / len(fr):.4f}, max {max(fr):.4f}"
     )
     return 0

@@ -304,10 +304,10 @@ def run(args: argparse.Namespace) -> int:
     """Run the command."""
     from geomono.cli.common import changed_options, check_out_folder, check_positive
 
-    for name in ("start", "max_frames"):
-        value = getattr(args, name)
-        if value is not None:
-            check_positive(f"--{name.replace('_', '-')}", value)
+    if args.start is not None:
+        check_positive("--start", args.start)
+    if args.max_frames is not None:
+        check_positive("--max-frames", args.max_frames, allow_zero=False)  # 0 would write an empty run
     check_positive("--stride", args.stride, allow_zero=False)
     check_positive("--workers", args.workers, allow_zero=False)
     # flags that would do nothing are refused, not ignored

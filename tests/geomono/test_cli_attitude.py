@@ -68,6 +68,10 @@ def test_bad_and_odd_inputs(cli, tmp_path):
         r = cli("attitude", tmp_path / "grey.png", "--intrinsics", intr, *bad)
         assert r.returncode == 1 and bad[0] in r.stderr and "degrees, got" in r.stderr
         assert len(r.stderr.strip().splitlines()) == 1 and not r.stdout
+    # a prior's standard deviation without the prior would do nothing (it was ignored): refused
+    for angle in ("roll", "pitch"):
+        r = cli("attitude", tmp_path / "grey.png", "--intrinsics", intr, f"--{angle}-prior-std-deg", "2")
+        assert r.returncode == 1 and f"--{angle}-prior-deg, which is not given" in r.stderr and not r.stdout
     calib = tmp_path / "calib.txt"
     calib.write_text("P1: 1 0 0 0 0 1 0 0 0 0 1 0\n")
     r = cli("attitude", tmp_path / "grey.png", "--calib", calib)

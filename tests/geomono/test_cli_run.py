@@ -230,6 +230,8 @@ def test_kitti_sequence_and_a_detector_plug_in(odometry_root, tmp_path):
     times = np.loadtxt(seq / "times.txt")
     assert [r["index"] for r in recs] == [12, 13, 14, 17]
     assert [r["t_s"] for r in recs] == pytest.approx(times[[12, 13, 14, 17]])
+    # each record names its own image file, as geomono attitude's records do (not the sequence folder)
+    assert [r["path"] for r in recs] == [str(seq / "image_2" / f"{n:06d}.png") for n in (12, 13, 14, 17)]
     assert res.summary["intrinsics_assumed"] is False and len(seen) == 4
     labels = read_labels(tmp_path / "labels" / "000012.txt", require_score=True)
     assert len(labels) == 1 and recs[0]["detections"] == 1
@@ -288,6 +290,8 @@ def test_user_mistakes_are_one_line_errors(cli, tmp_path, dashcam_root):
     assert res.returncode == 1 and "no such file" in res.stderr and "Traceback" not in res.stderr
     res = cli("run", dashcam_root.joinpath(*CLIP), "--out", tmp_path / "o", "--stride", "0")
     assert res.returncode == 1 and "--stride" in res.stderr
+    res = cli("run", dashcam_root.joinpath(*CLIP), "--out", tmp_path / "o", "--max-frames", "0")
+    assert res.returncode == 1 and "--max-frames must be > 0" in res.stderr
     res = cli("run", dashcam_root.joinpath(*CLIP), "--out", tmp_path / "o", "--bands", "0")
     assert res.returncode == 1 and "--bands" in res.stderr and "Traceback" not in res.stderr
     res = cli("run", dashcam_root.joinpath(*CLIP), "--out", tmp_path / "o", "--smooth-fast-std-deg", "-1")

@@ -161,6 +161,11 @@ def test_cli_perturb_and_its_errors(cli, tmp_path, kitti_object_root):
         assert not args or "--sigma-deg must be in [0, 20]" in r.stderr
         assert not (tmp_path / "o3").exists()
     assert read_calib(tmp_path / "o" / "calib" / "000001.txt")
+    # every frame skipped (no calib): an error that says so, not "border fraction mean nan" and exit 0
+    for f in (root / "calib").iterdir():
+        f.unlink()
+    r = cli("perturb", root, "--out", tmp_path / "o4")
+    assert r.returncode == 1 and "no frame perturbed, all 2 skipped" in r.stderr and "nan" not in r.stdout
 
 
 def test_perturb_runs_on_a_synthetic_root(tmp_path):
