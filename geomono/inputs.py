@@ -79,6 +79,6 @@ def expand_inputs(inputs: list[str | Path]) -> list[FrameInput]:
             if path.suffix.lower() not in IMAGE_SUFFIXES:
                 raise InputError(f"{path}: not an image file (expected one of {', '.join(IMAGE_SUFFIXES)})")
             frames.append(FrameInput(path.stem, path))
-    if not frames:
-        raise InputError("no input images")
+    if not frames:  # only KITTI roots with an empty image_2/ come here
+        raise InputError(f"no input images in {', '.join(str(i) for i in inputs) or 'the inputs'}")
     return frames

@@ -165,7 +165,7 @@ def _expand(items: list[str]) -> list[Path]:
         else:
             raise InputError(f"{p}: no such file or folder")
     if not paths:
-        raise InputError("no input images")
+        raise InputError(f"no input images in {', '.join(items) or 'the inputs'}")
     return paths
 
 

@@ -41,6 +41,9 @@ def test_unreadable_images_and_bad_pattern_are_one_line_errors(cli, tmp_path):
     assert res.returncode == 1 and "--pattern" in res.stderr
     res = cli("intrinsics", tmp_path / "missing.jpg", "--out", tmp_path / "c.txt")
     assert res.returncode == 1 and "no such file" in res.stderr
+    (tmp_path / "empty").mkdir()
+    res = cli("intrinsics", tmp_path / "empty", "--out", tmp_path / "c.txt")
+    assert res.returncode == 1 and f"no input images in {tmp_path / 'empty'}" in res.stderr
 
 
 def test_tiny_and_extreme_aspect_images_are_skipped_not_fatal(cli, dashcam_root, tmp_path):
