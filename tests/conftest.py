@@ -83,3 +83,22 @@ def run_cli(*args, cwd: Path | None = None, timeout: float = 600) -> subprocess.
 def cli():
     """``cli(*args)`` runs ``python -m geomono`` in a subprocess (see :func:`run_cli`)."""
     return run_cli
+
+
+@pytest.fixture(autouse=True)
+def _seed_torch_in_detector_tests(request):
+    """``torch.manual_seed(0)`` before each test of ``tests/detector/``; torch's random state restored after it.
+
+    Networks built there (``CenterNet3D(...)``, ``AttitudeNet(...)``) draw their initial weights, and test
+    inputs ``torch.randn(...)``, from torch's global generator: seeding it makes their outcome the same on every
+    run and in any order. A test that seeds on its own overrides this. (It lives here, not in a
+    ``tests/detector/conftest.py``: a second module named ``conftest`` would shadow ``from conftest import``.)
+    """
+    if "detector" not in Path(request.node.path).relative_to(Path(__file__).parent).parts[:1]:
+        yield
+        return
+    import torch
+
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(0)
+        yield
