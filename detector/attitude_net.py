@@ -120,7 +120,12 @@ def to_gray_float(image: np.ndarray) -> np.ndarray:
 
 
 def prefilter(image: np.ndarray, K: np.ndarray, cfg: AttitudeNetConfig) -> tuple[np.ndarray, np.ndarray]:
-    """Downscale an image (INTER_AREA) to about twice the canonical focal length, against aliasing.
+    """Downscale an image to about twice the canonical focal length, so the view samples it at half that.
+
+    The pixels are sampled bilinearly with no low-pass first: ``cv2.warpAffine`` has no area mode, and the
+    ``INTER_AREA`` flag below gives the same bytes as bilinear (as in :func:`geomono.images.resize`). A true area
+    reduction would change the pixels the shipped weights were trained on, so the flag stays as it is and says
+    what was asked, not what OpenCV does.
 
     Parameters
     ----------
@@ -379,13 +384,13 @@ class LearnedEstimatorConfig:
         failed estimate ("no line structure"), not the network's prior. Counted by :func:`view_segment_count`
         (FastLineDetector on the view at half size, each segment's a-contrario test on the full view).
         Measured counts (a one-off measurement, session 22): KITTI object 15 frames with calib 5-19, KITTI
-        odometry and tracking 7 frames 7-14, YUD 51 images 6-37, dashcam stills 28 (both folders, an assumed
+        odometry and tracking 7 frames 7-14, YUD 51 images 6-37, dashcam stills 14 (both folders, an assumed
         60-degree field of view) 4-11, synthetic frames 30 of set 3 7-18; uniform grey and colour noise and
         random 8-px blocks, 10 seeds each, 0 (FastLineDetector alone: 2-10, 0-1 and 13-23). Over whole benchmark
-        folders (the same session): compare's 60 warped held-out KITTI frames 3 and more, set 3's 1800
-        originals 4, its 1800 perturbed frames 3, the 150-frame synthetic drive 5, YUD 7; but 40 warps of
-        each of the 15 KITTI frames (pitch and roll ~ N(0, 1 deg)) went down to 1 on the forest road 000013
-        (median 5 there, 7-15 elsewhere). So one meaningful segment is enough: an image without structure
+        folders (the same session), the fewest in a view: compare's 60 warped held-out KITTI frames 3, set 3's
+        1800 originals and its 1800 perturbed frames 4, the 150-frame synthetic drive 5, YUD 7; but 40 warps
+        of each of the 15 KITTI frames (pitch and roll ~ N(0, 1 deg)) went down to 1 on the forest road 000013
+        (median 5.5 there, 7.5-15.5 elsewhere). So one meaningful segment is enough: an image without structure
         holds none (the test expects fewer than one there), and a real frame with one is read. The count
         costs about 1.3 ms a KITTI frame on the AMD VM (0.35 ms without the test). 0 turns the check off.
     view_segment_px : float
@@ -513,9 +518,9 @@ def view_segment_count(view: np.ndarray, min_length_px: float, magnification: fl
     if len(segs) == 0:
         return 0
     full = np.clip(view * 255.0 + 0.5, 0, 255).astype(np.uint8)
-    # A half-size pixel centre u lies at 2 u + 0.5 in the full view (pyrDown's 2x2 footprint).
+    # pyrDown's output pixel u is centred on the view's pixel 2 u (its 5x5 kernel is centred there).
     step = max(1.0, float(magnification))
-    _, _, log10_nfa = refine_segments(full, 2.0 * segs + 0.5, step_px=step, min_samples=2, nfa=True)
+    _, _, log10_nfa = refine_segments(full, 2.0 * segs, step_px=step, min_samples=2, nfa=True)
     return int(np.sum(log10_nfa < 0.0))
 
 

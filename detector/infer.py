@@ -50,9 +50,12 @@ def load_weights(path: str | Path | None = None) -> tuple[CenterNet3D, InputConf
         raise DetectorError(f"{path}: not a weights file ({type(exc).__name__})") from None
     if not isinstance(ckpt, dict) or "model" not in ckpt or "model_cfg" not in ckpt:
         raise DetectorError(f"{path}: not a geomono detector weights file (no model/model_cfg)")
-    model_cfg = ModelConfig.from_dict(ckpt["model_cfg"])
-    input_cfg = InputConfig.from_dict(ckpt.get("input_cfg", {}))
-    model = CenterNet3D(model_cfg)
+    try:
+        model_cfg = ModelConfig.from_dict(ckpt["model_cfg"])
+        input_cfg = InputConfig.from_dict(ckpt.get("input_cfg", {}))
+        model = CenterNet3D(model_cfg)
+    except Exception as exc:  # noqa: BLE001 - a config the code cannot build is a bad weights file
+        raise DetectorError(f"{path}: bad model config in the weights file ({type(exc).__name__}: {exc})") from None
     try:
         model.load_state_dict(ckpt["model"])
     except RuntimeError as exc:

@@ -25,7 +25,7 @@ import math
 import shutil
 import sys
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -146,8 +146,11 @@ def _measurement(att: Attitude | None):
 
 
 def _attitude_of(smoothed, time_ms: float, parts: dict) -> Attitude:
-    if smoothed is None or not smoothed.valid:
+    if smoothed is None or (smoothed.pitch_rad is None and smoothed.roll_rad is None):
         return Attitude.invalid("no input measurement", time_ms=time_ms, **parts)
+    if not smoothed.valid:  # one angle observed by no input: reported as such, not as the filter's start value
+        missing = "roll" if smoothed.roll_rad is None else "pitch"
+        return Attitude.invalid(f"{missing} unobservable: no input measured it", time_ms=time_ms, **parts)
     return Attitude(
         pitch_rad=smoothed.pitch_rad,
         roll_rad=smoothed.roll_rad,
@@ -181,6 +184,12 @@ def _calibrated_by_confidence(
     return calibrated, sorted(range(len(calibrated)), key=lambda i: _confidence_key(calibrated[i]))
 
 
+#: The offset's start std of :func:`fuse_frame`'s fresh filter, rad: so wide that one measurement enters as itself
+#: (a diffuse prior: the filter then gives the inverse-variance weighted mean to about 1e-9 of the gap), and not
+#: so wide that the update's subtraction loses the measurement's variance (float64 keeps it to about 1e-6).
+FUSE_PRIOR_STD_RAD = 100.0
+
+
 def fuse_frame(
     measurements: Sequence[Attitude | None],
     config=None,
@@ -191,15 +200,18 @@ def fuse_frame(
     Each measurement's standard deviations are first mapped through its method's
     :class:`geomono.uncertainty.StdCalibration` (``calibrations``, aligned with ``measurements``; None:
     as reported). The most confident measurement (smallest sum of calibrated variances) starts the filter
-    (wide prior centred on it), each further one is a gated Kalman update (:func:`geomono.smoothing.update`):
-    with Gaussian errors the result is the inverse-variance weighted mean, unless a measurement fails the
-    Mahalanobis gate and is left out, so when the two disagree beyond their uncertainties the more
-    confident one is kept. ``extra["inputs"]`` says, per measurement in the given order, ``used``,
-    ``rejected``, ``rejected pitch`` (its roll used) or ``missing``.
+    (from a diffuse prior, :data:`FUSE_PRIOR_STD_RAD`), each further one is a gated Kalman update
+    (:func:`geomono.smoothing.update`): the result is the inverse-variance weighted mean, unless a measurement
+    fails the Mahalanobis gate and is left out, so when the two disagree beyond their uncertainties the more
+    confident one is kept. An angle no input measured makes the result invalid, with that reason.
+    ``extra["inputs"]`` says, per measurement in the given order, ``used``, ``rejected``, ``rejected pitch``
+    (its roll used) or ``missing``.
     """
     from geomono.smoothing import SmootherConfig, initial_state, predict, update
 
-    config = config or SmootherConfig()
+    # One frame has no history: the filter starts from a diffuse prior, so the first measurement enters once
+    # (the video filter's 5-deg start counted it twice over: a shift of 7 % of the gap with two 2-deg stds).
+    config = replace(config or SmootherConfig(), init_offset_std_rad=FUSE_PRIOR_STD_RAD)
     calibrated, order = _calibrated_by_confidence(measurements, calibrations)
     state = predict(initial_state(), 0.0, config)
     smoothed = None

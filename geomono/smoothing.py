@@ -317,7 +317,8 @@ class Smoothed:
         Each angle is gated on its own: a frame with a good pitch and a wild roll updates pitch only
         (status ``update``, ``rejected == ("roll",)``).
     pitch_rad, roll_rad : float or None
-        Smoothed angles (offset + fast), radians; None while uninitialised.
+        Smoothed angles (offset + fast), radians; None while uninitialised, and for an angle not measured
+        since the filter started.
     pitch_std_rad, roll_std_rad : float or None
         Their one-sigma uncertainties, radians.
     pitch_offset_rad, roll_offset_rad : float or None
@@ -346,8 +347,8 @@ class Smoothed:
 
     @property
     def valid(self) -> bool:
-        """True when the filter has an estimate."""
-        return self.pitch_rad is not None
+        """True when the filter has an estimate of both angles (one never measured has none)."""
+        return self.pitch_rad is not None and self.roll_rad is not None
 
 
 @dataclass(frozen=True)
@@ -378,6 +379,9 @@ class SmootherState:
     n_confirmed, n_reverted : int
         Angle measurements that confirmed a bump (the kick hypothesis of the previous, rejected, one) and
         that returned to the track left at such a confirmation.
+    measured : (bool, bool)
+        Whether pitch and roll have been measured since the filter (re)started. An angle never measured has
+        no estimate (None), not its start value; its first measurement starts it without the gate.
     """
 
     x: np.ndarray = field(default_factory=lambda: np.zeros((2, 3)))
@@ -395,6 +399,7 @@ class SmootherState:
     n_reinit: int = 0
     n_confirmed: int = 0
     n_reverted: int = 0
+    measured: tuple[bool, bool] = (False, False)
 
 
 def initial_state() -> SmootherState:
@@ -411,11 +416,14 @@ def _summary(
     on: bool,
     rejected: tuple = (),
     confirmed: tuple = (),
+    measured: tuple[bool, bool] = (True, True),
 ) -> Smoothed:
     if not on:
         return Smoothed(t_s=t_s, status=status, mahalanobis_sq=d2)
     vals = {}
     for i, a in enumerate(ANGLES):
+        if not measured[i]:  # never measured since the start: no estimate, not the start value
+            continue
         vals[f"{a}_rad"] = float(x[i, 0] + x[i, 1])
         vals[f"{a}_std_rad"] = float(math.sqrt(max((H_ANGLE @ P[i] @ H_ANGLE.T)[0, 0], 0.0)))
         vals[f"{a}_offset_rad"] = float(x[i, 0])
@@ -424,7 +432,8 @@ def _summary(
 
 def smoothed_of(state: SmootherState, status: str = "predict", d2: float | None = None) -> Smoothed:
     """The estimate that ``state`` holds."""
-    return _summary(state.x, state.P, state.t_s if state.t_s is not None else 0.0, status, d2, state.initialised)
+    t_s = state.t_s if state.t_s is not None else 0.0
+    return _summary(state.x, state.P, t_s, status, d2, state.initialised, measured=state.measured)
 
 
 def predict(state: SmootherState, t_s: float, config: SmootherConfig) -> SmootherState:
@@ -438,7 +447,14 @@ def predict(state: SmootherState, t_s: float, config: SmootherConfig) -> Smoothe
         return replace(state, t_s=t_s)
     dt = t_s - state.t_s
     if dt < 0 or t_s - state.last_accept_t_s > config.max_gap_s:
-        return replace(state, t_s=t_s, initialised=False, consecutive_rejects=(0, 0), alternative=(None, None))
+        return replace(
+            state,
+            t_s=t_s,
+            initialised=False,
+            consecutive_rejects=(0, 0),
+            alternative=(None, None),
+            measured=(False, False),
+        )
     if dt == 0:
         return state
     F, Q = discrete_model(dt, config)
@@ -450,12 +466,17 @@ def predict(state: SmootherState, t_s: float, config: SmootherConfig) -> Smoothe
     return replace(state, x=x, P=P, t_s=t_s, last_dt_s=dt)
 
 
+#: The actions of :class:`_Plan` that use the angle's measurement.
+USED_ACTIONS = ("update", "restart", "first", "confirm")
+
+
 @dataclass(frozen=True)
 class _Plan:
     """What one update does, decided from the prediction (shared by the class and the functions).
 
     ``start``: (re)start the whole filter from the measurement; ``actions``: per angle ``update``,
-    ``restart`` (that angle alone, after a run of rejections), ``confirm`` (the gate rejected it but it
+    ``restart`` (that angle alone, after a run of rejections), ``first`` (that angle's first measurement
+    since the start: started from it, no gate), ``confirm`` (the gate rejected it but it
     fits the kept alternative: ``switch[i]`` is that alternative predicted to now, to be updated),
     ``reject`` or ``none`` (not measured); ``alternative``: the state's ``alternative`` after this update.
     """
@@ -476,14 +497,18 @@ class _Plan:
     def confirmed(self) -> tuple[str, ...]:
         return tuple(a for a, act in zip(ANGLES, self.actions) if act == "confirm")
 
+    def measured_after(self, measured: tuple[bool, bool]) -> tuple[bool, bool]:
+        """Which angles have been measured after this update (a start forgets the earlier ones)."""
+        before = (False, False) if self.start else measured
+        return tuple(bool(m or act in USED_ACTIONS) for m, act in zip(before, self.actions))
+
     def counters(
         self, n_updates, n_rejected, n_rejected_angles, n_predict_only, n_reinit, n_confirmed, n_reverted, consecutive
     ):
         """The counters after this update."""
         used = self.status != "rejected"
         consec = tuple(
-            c + 1 if act == "reject" else (0 if act in ("update", "restart", "confirm") else c)
-            for c, act in zip(consecutive, self.actions)
+            c + 1 if act == "reject" else (0 if act in USED_ACTIONS else c) for c, act in zip(consecutive, self.actions)
         )
         return {
             "n_updates": n_updates + used,
@@ -508,6 +533,7 @@ def _plan(
     last_dt_s: float,
     had_history: bool,
     config: SmootherConfig,
+    measured: tuple[bool, bool] = (True, True),
 ) -> _Plan:
     """Gate each measured angle on its own squared Mahalanobis distance (chi-square, 1 dof).
 
@@ -528,6 +554,9 @@ def _plan(
             actions.append("none")
             continue
         alt_out[i] = None  # an alternative lives until the next measurement of its angle
+        if not measured[i]:  # nothing to gate against: the start value of an unmeasured angle is no estimate
+            actions.append("first")
+            continue
         if consecutive[i] >= config.max_consecutive_rejects:
             actions.append("restart")
             continue
@@ -566,7 +595,7 @@ def _plan(
         status = "reinit"
     elif "confirm" in actions:
         status = "confirm"
-    elif "update" in actions:
+    elif "update" in actions or "first" in actions:
         status = "update"
     else:
         status = "rejected"
@@ -608,7 +637,7 @@ def update(
         if not state.initialised:
             return state, _summary(state.x, state.P, t_s, "uninitialised", None, False)
         new = replace(state, n_predict_only=state.n_predict_only + 1)
-        return new, _summary(new.x, new.P, t_s, "predict", None, True)
+        return new, _summary(new.x, new.P, t_s, "predict", None, True, measured=state.measured)
     plan = _plan(
         state.x,
         state.P,
@@ -620,6 +649,7 @@ def update(
         state.last_dt_s,
         bool(state.n_updates or state.n_rejected),
         config,
+        state.measured,
     )
     counters = plan.counters(
         state.n_updates,
@@ -638,13 +668,14 @@ def update(
     for i, (a, act) in enumerate(zip(ANGLES, plan.actions)):
         if act == "confirm":
             x[i], P[i] = plan.switch[i]  # the alternative predicted to now, updated below
-        if act == "restart":
+        if act in ("restart", "first"):
             x[i], P[i] = _start_angle(measurement.angle(a), config)
-        if act in ("update", "restart", "confirm"):
+        if act in USED_ACTIONS:
             R = np.array([[measurement_noise(measurement.std(a), config)]])
             xi, Pi = kf_update(x[i], P[i], np.array([measurement.angle(a)]), R, H_ANGLE)
             x[i], P[i] = xi, Pi
     used = plan.status != "rejected"
+    measured = plan.measured_after(state.measured)
     new = replace(
         state,
         x=x,
@@ -652,9 +683,10 @@ def update(
         initialised=True,
         last_accept_t_s=t_s if used else state.last_accept_t_s,
         alternative=plan.alternative,
+        measured=measured,
         **counters,
     )
-    return new, _summary(x, P, t_s, plan.status, plan.d2, True, plan.rejected, plan.confirmed)
+    return new, _summary(x, P, t_s, plan.status, plan.d2, True, plan.rejected, plan.confirmed, measured)
 
 
 def step(
@@ -760,6 +792,7 @@ class AttitudeSmoother:
         self.n_reinit = 0
         self.n_confirmed = 0
         self.n_reverted = 0
+        self.measured = (False, False)
 
     @property
     def x(self) -> np.ndarray:
@@ -780,6 +813,7 @@ class AttitudeSmoother:
                 self.initialised = False
                 self.consecutive_rejects = (0, 0)
                 self.alternative = (None, None)
+                self.measured = (False, False)
             elif dt > 0:
                 F, Q = discrete_model(dt, self.config)
                 for kf in self._kfs:
@@ -795,7 +829,7 @@ class AttitudeSmoother:
             if not self.initialised:
                 return _summary(self.x, self.P, t_s, "uninitialised", None, False)
             self.n_predict_only += 1
-            return _summary(self.x, self.P, t_s, "predict", None, True)
+            return _summary(self.x, self.P, t_s, "predict", None, True, measured=self.measured)
         plan = _plan(
             self.x,
             self.P,
@@ -807,6 +841,7 @@ class AttitudeSmoother:
             self.last_dt_s,
             bool(self.n_updates or self.n_rejected),
             cfg,
+            self.measured,
         )
         counters = plan.counters(
             self.n_updates,
@@ -829,10 +864,10 @@ class AttitudeSmoother:
                 kf.x, kf.P = kept.x.reshape(3, 1).copy(), kept.P.copy()
                 F, Q = discrete_model(t_s - kept.t_s, cfg)
                 kf.predict(F=F, Q=Q)
-            if act == "restart":
+            if act in ("restart", "first"):
                 xa, Pa = _start_angle(measurement.angle(a), cfg)
                 kf.x, kf.P = xa.reshape(3, 1), Pa
-            if act in ("update", "restart", "confirm"):
+            if act in USED_ACTIONS:
                 kf.update(
                     np.array([[measurement.angle(a)]]), R=np.array([[measurement_noise(measurement.std(a), cfg)]])
                 )
@@ -840,9 +875,10 @@ class AttitudeSmoother:
             setattr(self, name, value)
         self.alternative = plan.alternative
         self.initialised = True
+        self.measured = plan.measured_after(self.measured)
         if plan.status != "rejected":
             self.last_accept_t_s = t_s
-        return _summary(self.x, self.P, t_s, plan.status, plan.d2, True, plan.rejected, plan.confirmed)
+        return _summary(self.x, self.P, t_s, plan.status, plan.d2, True, plan.rejected, plan.confirmed, self.measured)
 
     def step(self, t_s: float, measurement: Measurement | None) -> Smoothed:
         """:meth:`predict` to ``t_s`` then :meth:`update`."""

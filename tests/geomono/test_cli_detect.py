@@ -118,6 +118,17 @@ def test_detect_corrupt_weights_is_one_line(cli, kitti_object_root, tmp_path):
     assert res.returncode == 1 and "not a weights file" in res.stderr and "Traceback" not in res.stderr
 
 
+def test_detect_weights_with_a_bad_config_is_one_line(cli, kitti_object_root, tiny_weights, tmp_path):
+    # a config the code cannot build (a misspelt option) was a traceback
+    ckpt = torch.load(tiny_weights, map_location="cpu", weights_only=True)
+    ckpt["model_cfg"]["orientation"] = "multi-bin"
+    bad = tmp_path / "badcfg.pt"
+    torch.save(ckpt, bad)
+    res = cli("detect", kitti_object_root / "image_2" / "000001.png", "--out", tmp_path / "o", "--weights", bad)
+    assert res.returncode == 1 and "bad model config" in res.stderr and "Traceback" not in res.stderr
+    assert len(res.stderr.strip().splitlines()) == 1
+
+
 def test_export_onnx_cli(cli, tiny_weights, tmp_path):
     res = cli("export", "--onnx", tmp_path / "d.onnx", "--weights", tiny_weights, "--check")
     assert res.returncode == 0, res.stderr

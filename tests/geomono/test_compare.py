@@ -76,9 +76,11 @@ def test_fusion_is_the_inverse_variance_mean_and_gates_outliers():
     assert f.valid and f.time_ms == 8
     for name, (x1, s1), (x2, s2) in [("pitch", (1.0, 0.4), (1.6, 0.3)), ("roll", (-0.5, 0.8), (0.1, 0.2))]:
         w1, w2 = 1 / s1**2, 1 / s2**2
-        # the filter starts from a wide prior (5 deg offset, 0.5 deg fast motion) on the first: within 1%
-        assert math.degrees(getattr(f, f"{name}_rad")) == pytest.approx((w1 * x1 + w2 * x2) / (w1 + w2), abs=0.01)
-        assert math.degrees(getattr(f, f"{name}_std_rad")) == pytest.approx(math.sqrt(1 / (w1 + w2)), rel=0.02)
+        # the filter starts from a diffuse prior, so the first measurement enters once: the mean exactly (the
+        # video filter's 5-deg start, used before, counted the first twice over: 0.08 % of the gap off here,
+        # 7 % with two 2-deg stds)
+        assert math.degrees(getattr(f, f"{name}_rad")) == pytest.approx((w1 * x1 + w2 * x2) / (w1 + w2), abs=1e-7)
+        assert math.degrees(getattr(f, f"{name}_std_rad")) == pytest.approx(math.sqrt(1 / (w1 + w2)), rel=1e-6)
     r = fuse_frame([b, a])  # the order of the inputs does not matter
     assert (r.pitch_rad, r.roll_rad) == pytest.approx((f.pitch_rad, f.roll_rad), abs=1e-12)
     outlier = Attitude(math.radians(9.0), math.radians(0.0), None, math.radians(1.0), math.radians(1.0), True)
@@ -93,6 +95,11 @@ def test_fusion_is_the_inverse_variance_mean_and_gates_outliers():
     only = fuse_frame([Attitude.invalid("none"), b])
     assert math.degrees(only.pitch_rad) == pytest.approx(1.6, abs=0.01)
     assert not fuse_frame([Attitude.invalid("x"), None]).valid
+    # an angle no input measured is no estimate (it was the filter's start value, roll 0 with a 5-deg std)
+    pitch_only = Attitude(math.radians(1.6), None, None, math.radians(0.3), None, False, reason="roll unobservable")
+    f = fuse_frame([pitch_only, pitch_only])
+    assert not f.valid and f.roll_rad is None and f.reason == "roll unobservable: no input measured it"
+    assert math.degrees(fuse_frame([pitch_only, a]).roll_rad) == pytest.approx(-0.5, abs=1e-7)  # a's roll alone
 
 
 def test_sequence_fusion_smooths_noise():

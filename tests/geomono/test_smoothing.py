@@ -91,11 +91,12 @@ def test_class_and_pure_functions_agree_on_a_drive_with_gaps_outliers_and_partia
         a = obj.step(tk, m)
         state, b = step(state, tk, m, cfg)
         statuses.append(a.status)
-        assert a.status == b.status
-        if a.valid:
+        assert a.status == b.status and a.valid == b.valid
+        if a.pitch_rad is not None or a.roll_rad is not None:
             assert a.rejected == b.rejected and a.confirmed == b.confirmed
             for name in ("pitch_rad", "roll_rad", "pitch_std_rad", "roll_std_rad", "pitch_offset_rad"):
-                assert getattr(a, name) == pytest.approx(getattr(b, name), abs=1e-13)
+                va, vb = getattr(a, name), getattr(b, name)
+                assert (va is None) == (vb is None) and (va is None or va == pytest.approx(vb, abs=1e-13))
     np.testing.assert_allclose(obj.x, state.x, atol=1e-13)
     np.testing.assert_allclose(obj.P, state.P, atol=1e-15)
     assert obj.counts() == {
@@ -351,3 +352,37 @@ def test_a_bump_beyond_the_allowed_kick_is_treated_as_before():
         outs[name] = [s.step(tk, m) for tk, m in zip(t, meas)]
     assert [o.rejected for o in outs["new"][30:32]] == [("pitch",)] * 2
     assert [o.pitch_rad for o in outs["new"][:32]] == [o.pitch_rad for o in outs["old"][:32]]
+
+
+def test_an_angle_never_measured_has_no_estimate_and_its_first_measurement_starts_it():
+    # It was reported as 0 (its start value) with the prior's std, and its first real measurement was gated
+    # against that 0: a 25 deg roll was rejected for ten frames while the records said 0.00.
+    cfg = SmootherConfig(max_gap_s=0.5)
+    seq = [
+        (0.0, Measurement(0.02, None, STD, None)),
+        (0.1, Measurement(0.021, None, STD, None)),
+        (0.2, Measurement(0.02, math.radians(25.0), STD, STD)),
+        (0.3, Measurement(0.02, math.radians(25.1), STD, STD)),
+        (2.0, Measurement(0.03, None, STD, None)),  # after a gap the filter starts again: roll unknown again
+    ]
+    obj, state = AttitudeSmoother(cfg), initial_state()
+    outs = []
+    for t_s, m in seq:
+        a = obj.step(t_s, m)
+        state, b = step(state, t_s, m, cfg)
+        assert (a.status, a.pitch_rad is None, a.roll_rad is None) == (
+            b.status,
+            b.pitch_rad is None,
+            b.roll_rad is None,
+        )
+        for name in ("pitch_rad", "roll_rad", "pitch_std_rad", "roll_std_rad"):
+            if getattr(a, name) is not None:
+                assert getattr(a, name) == pytest.approx(getattr(b, name), abs=1e-13)
+        outs.append(a)
+    assert [o.status for o in outs] == ["init", "update", "update", "update", "reinit"]
+    assert outs[0].pitch_rad == pytest.approx(0.02, abs=1e-3) and outs[0].roll_rad is None and not outs[0].valid
+    assert outs[1].roll_rad is None and outs[1].roll_std_rad is None and outs[1].roll_offset_rad is None
+    assert outs[2].rejected == () and math.degrees(outs[2].roll_rad) == pytest.approx(25.0, abs=0.01)
+    assert outs[2].valid and math.degrees(outs[3].roll_rad) == pytest.approx(25.05, abs=0.05)
+    assert outs[4].roll_rad is None and outs[4].pitch_rad is not None
+    assert obj.counts()["rejected_angles"] == state.n_rejected_angles == 0
