@@ -202,7 +202,8 @@ def rotate_object(
             w, h = intr.size or (math.inf, math.inf)
             new_box, _ = box_through_homography(bbox, H_cam_level(intr.K, R), w, h)
         else:
-            new_box = box_2d_from_corners(transform_point(object_corners(obj), R, t), intr)
+            # the image camera sees a label point X at X + t (P2 = K [I | t]): project the rotated corners there
+            new_box = box_2d_from_corners(transform_point(object_corners(obj), R, t) + t, intr)
         if new_box is not None:
             bbox = new_box
     return obj.with_(

@@ -73,6 +73,13 @@ def test_rotate_object_2d_box_rules_and_camera_offset():
     t = np.array([0.06, -0.0003, 0.0027])
     at_centre = obj.with_(location=tuple(-t))
     assert boxes.rotate_object(at_centre, R, t_m=t).location == pytest.approx(tuple(-t), abs=1e-12)
+    # "corners" projects through the image camera, at X + t (P2 = K [I | t]): it dropped t, 5-6 px off at 8 m
+    near = obj.with_(location=(1.0, 1.6, 8.0))
+    P2 = np.hstack([intr.K, (intr.K @ t)[:, None]])
+    X = np.hstack([boxes.object_corners(near), np.ones((8, 1))]) @ P2.T
+    uv = X[:, :2] / X[:, 2:]
+    expected = (*uv.min(axis=0), *uv.max(axis=0))
+    assert boxes.rotate_object(near, np.eye(3), intr, t, box_2d="corners").bbox == pytest.approx(expected, abs=1e-9)
     there = boxes.rotate_object(obj, R, intr, t)
     np.testing.assert_allclose(there.location, R @ (np.array(obj.location) + t) - t, atol=1e-12)
     np.testing.assert_allclose(boxes.rotate_object(there, R.T, intr, t).location, obj.location, atol=1e-9)
