@@ -406,7 +406,8 @@ def associate(
     PosesError
         A frame index past the end of the poses (fewer lines than images), times and poses of different lengths.
     InputError
-        Time association without times, a frame with no pose index in index mode.
+        Time association without times, a frame with no pose index in index mode, a frame with no time (no
+        ``t_s`` and no pose index) in time mode.
     """
     if mode not in ASSOCIATIONS:
         raise InputError(f"association must be one of {', '.join(ASSOCIATIONS)}, got {mode!r}")
@@ -427,6 +428,12 @@ def associate(
             use, poses.R_0_i[idx], poses.positions_m[idx], dist[idx], idx.astype(np.float64), mode, 0.0, 0
         )
     t = estimate_times(est, times_s, mode)[use] + time_offset_s
+    timeless = ~np.isfinite(t)
+    if timeless.any():  # not "outside the poses' time range": it has no time at all
+        raise InputError(
+            f"frame {est.frames[use[timeless][0]]!r} has no time: no t_s in its record and no pose index in its "
+            f"name ({int(timeless.sum())} such frame(s))"
+        )
     R_q, inside = interpolate_rotations(times_s, poses.R_0_i, t)
     use, t, R_q = use[inside], t[inside], R_q[inside]
     pos = interpolate_positions(times_s, poses.positions_m, t)

@@ -67,6 +67,10 @@ class Intrinsics:
         if abs(K[2, 2]) < 1e-12:
             raise CameraError("intrinsics: K[2, 2] is zero")
         K = K / K[2, 2]
+        # K[1, 0] in pixels (against the focal length), the last row per pixel of offset (against 1)
+        if abs(K[1, 0]) > 1e-6 * max(abs(K[1, 1]), 1.0) or max(abs(K[2, 0]), abs(K[2, 1])) > 1e-6:
+            # e.g. a transposed K: cx and cy in the last row would be read as 0
+            raise CameraError("intrinsics: K must be upper triangular [[fx, 0, cx], [0, fy, cy], [0, 0, 1]]")
         return cls(K[0, 0], K[1, 1], K[0, 2], K[1, 2], width, height)
 
     @classmethod

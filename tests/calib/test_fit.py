@@ -168,6 +168,10 @@ def test_association_by_index_and_its_errors():
         associate(est, _poses(10), None, "time")
     with pytest.raises(PosesError, match="has 9 lines"):
         associate(est, _poses(10), np.arange(9) * 0.1)
+    # by time, a record with neither t_s nor a pose index has no time at all (it counted as out of the range)
+    timeless = estimates_from_records(_records(["000002"], t_s=0.2) + _records(["snapshot"]))
+    with pytest.raises(InputError, match="'snapshot' has no time"):
+        associate(timeless, _poses(10), np.arange(10) * 0.1, "time")
 
 
 def test_association_by_time_uses_t_s_and_drops_frames_outside():

@@ -51,3 +51,16 @@ def test_bad_fov_raises():
 def test_K_inverse():
     intr = Intrinsics(721.5, 720.0, 609.6, 172.9)
     np.testing.assert_allclose(intr.K @ intr.K_inv, np.eye(3), atol=1e-12)
+
+
+def test_from_K_refuses_a_matrix_that_is_not_a_camera_matrix():
+    K = np.array([[721.5, 0.0, 609.6], [0.0, 721.5, 172.9], [0.0, 0.0, 1.0]])
+    assert Intrinsics.from_K(2.0 * K).cx == pytest.approx(609.6)  # a scaled K is the same camera
+    for bad in (
+        K.T,
+        K + np.array([[0, 0, 0], [3.0, 0, 0], [0, 0, 0]]),
+        K + np.array([[0, 0, 0], [0, 0, 0], [0, 1e-3, 0]]),
+    ):
+        # a transposed K read as cx = cy = 0; a K[1, 0] or K[2, 1] was dropped without a word
+        with pytest.raises(CameraError, match="upper triangular"):
+            Intrinsics.from_K(bad)
