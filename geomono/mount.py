@@ -115,12 +115,16 @@ def mount_from_dict(obj: dict, path: str | Path = "<mount>") -> Mount:
     version = obj.get("version", MOUNT_VERSION)
     if version != MOUNT_VERSION:
         raise MountFileError(f"{path}: mounting file version {version!r}, this geomono reads {MOUNT_VERSION}")
+    stds = {name: _angle(obj, f"{name}_std_deg", path, False) for name in ("pitch", "roll")}
+    for name, std in stds.items():
+        if std is not None and std < 0:
+            raise MountFileError(f"{path}: {name}_std_deg must be >= 0, got {math.degrees(std):g}")
     return Mount(
         pitch_rad=_angle(obj, "pitch_deg", path, True),
         roll_rad=_angle(obj, "roll_deg", path, True),
         yaw_rad=_angle(obj, "yaw_deg", path, False),
-        pitch_std_rad=_angle(obj, "pitch_std_deg", path, False),
-        roll_std_rad=_angle(obj, "roll_std_deg", path, False),
+        pitch_std_rad=stds["pitch"],
+        roll_std_rad=stds["roll"],
         extra={k: v for k, v in obj.items() if k not in _KNOWN},
     )
 
@@ -131,7 +135,7 @@ def read_mount(path: str | Path) -> Mount:
     Raises
     ------
     MountFileError
-        Missing file, invalid JSON, missing or non-numeric ``pitch_deg`` / ``roll_deg``.
+        Missing file, invalid JSON, missing or non-numeric ``pitch_deg`` / ``roll_deg``, a negative std.
     """
     path = Path(path)
     text = read_text(path, "mounting file", MountFileError)

@@ -40,6 +40,7 @@ def test_minimal_mount_file(tmp_path):
         ('{"pitch_deg": 95, "roll_deg": 0}', "not a camera mounting"),
         ('{"format": "other", "pitch_deg": 1, "roll_deg": 0}', "not a geomono mounting file"),
         ('{"version": 7, "pitch_deg": 1, "roll_deg": 0}', "version"),
+        ('{"pitch_deg": 1, "roll_deg": 0, "roll_std_deg": -0.2}', "roll_std_deg must be >= 0"),
     ],
 )
 def test_bad_mount_files(tmp_path, text, needle):
