@@ -46,15 +46,16 @@ class DetectorError(GeomonoError):
 
 
 def read_text(path, what: str, error: type[GeomonoError] = InputError) -> str:
-    """The text of a file; a missing or unreadable one raises ``error`` naming the file.
+    """The text of a file (UTF-8; a leading byte-order mark dropped); a missing or unreadable one raises ``error``.
 
-    Messages: ``"{path}: {what} not found"`` and ``"{path}: cannot read {what} (...)"``.
+    Messages: ``"{path}: {what} not found"`` and ``"{path}: cannot read {what} (...)"``. A byte-order mark, as
+    some Windows editors write, would otherwise stick to the first field (``'\ufeffCar'``).
     """
     from pathlib import Path
 
     path = Path(path)
     try:
-        return path.read_text()
+        return path.read_text(encoding="utf-8-sig")
     except FileNotFoundError:
         raise error(f"{path}: {what} not found") from None
     except (OSError, UnicodeDecodeError) as exc:

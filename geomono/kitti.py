@@ -39,6 +39,8 @@ def read_calib(path: str | Path) -> dict[str, np.ndarray]:
         if not m:
             raise CalibFormatError(f"{path}:{lineno}: not a 'KEY: values' line: {line.strip()[:60]!r}")
         key, rest = m.group(1), m.group(2).replace(",", " ").split()
+        if key == "calib_time":  # the date line of KITTI raw's calib_cam_to_cam.txt (P_rect_02 follows)
+            continue
         try:
             values = np.array([float(x) for x in rest], dtype=np.float64)
         except ValueError:

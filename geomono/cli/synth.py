@@ -57,6 +57,13 @@ def _parse_p2(text: str):
     P = np.array(values).reshape(3, 4)
     if P[0, 0] <= 0 or P[1, 1] <= 0 or abs(P[2, 2] - 1.0) > 1e-9:
         raise InputError("--p2: expected fx > 0, fy > 0 and P[2, 2] = 1")
+    from geomono.camera import Intrinsics
+    from geomono.errors import CameraError
+
+    try:  # the renderer uses fx, fy, cx, cy only: a skew would be in calib/ but not in the images
+        Intrinsics.from_P(P)
+    except CameraError as exc:
+        raise InputError(f"--p2: {exc}") from None
     return P
 
 

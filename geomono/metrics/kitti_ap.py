@@ -809,12 +809,13 @@ def read_label_folders(gt_dir: str | Path, det_dir: str | Path, frames: Sequence
 def _read_rows(path: Path, detections: bool) -> tuple[list[str], np.ndarray]:
     """Types and ``(N, 15)`` numbers of one label file, parsed in bulk.
 
-    Anything unusual (wrong field count, non-numbers, NaN, a non-integer occlusion, a score on a
-    ground-truth line) goes through :func:`geomono.kitti.read_labels`, which names the file and line of
-    an error, so both paths accept and reject exactly the same files.
+    Anything unusual (wrong field count, non-numbers, NaN, a non-integer occlusion, a 2D box whose left edge
+    is right of its right edge or its top below its bottom, a score on a ground-truth line) goes through
+    :func:`geomono.kitti.read_labels`, which names the file and line of an error, so both paths accept and
+    reject exactly the same files.
     """
     try:
-        text = path.read_text()
+        text = path.read_text(encoding="utf-8-sig")  # as geomono.errors.read_text: a byte-order mark dropped
     except (OSError, UnicodeDecodeError):
         text = None
     if text is not None:
@@ -825,7 +826,8 @@ def _read_rows(path: Path, detections: bool) -> tuple[list[str], np.ndarray]:
                 nums = np.array([p[1:] for p in parts], dtype=np.float64).reshape(len(parts), want - 1)
             except ValueError:
                 nums = None
-            if nums is not None and np.all(np.isfinite(nums)) and np.all(nums[:, 1] == np.round(nums[:, 1])):
+            ordered = nums is not None and np.all(nums[:, 3] <= nums[:, 5]) and np.all(nums[:, 4] <= nums[:, 6])
+            if ordered and np.all(np.isfinite(nums)) and np.all(nums[:, 1] == np.round(nums[:, 1])):
                 if not detections:
                     nums = np.column_stack([nums, np.zeros(len(nums))])
                 return [p[0].lower() for p in parts], nums

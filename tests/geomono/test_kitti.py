@@ -73,6 +73,21 @@ def test_calib_variants(tmp_path):
     zero.write_text(kitti.format_calib_line("P2", np.zeros(12)) + "\n")
     with pytest.raises(CalibFormatError):
         kitti.intrinsics_from_calib(zero)
+    # KITTI raw's calib_cam_to_cam.txt: a date line first, then P_rect_02 (the date was a non-numeric error)
+    raw = tmp_path / "calib_cam_to_cam.txt"
+    raw.write_text(
+        "calib_time: 09-Jan-2012 13:57:47\ncorner_dist: 9.950000e-02\n"
+        + kitti.format_calib_line("P_rect_02", P.ravel())
+        + "\n"
+    )
+    assert kitti.intrinsics_from_calib(raw).fx == 700.0
+    # a byte-order mark before the first key (it was read as part of the key)
+    bom = tmp_path / "bom.txt"
+    bom.write_text("\ufeff" + kitti.format_calib_line("P2", P.ravel()) + "\n", encoding="utf-8")
+    assert kitti.intrinsics_from_calib(bom).cx == 600.0
+    label = tmp_path / "bom_label.txt"
+    label.write_text("\ufeff" + LINE + "\n", encoding="utf-8")
+    assert kitti.read_labels(label)[0].type == "Car"
 
 
 def test_real_kitti_files(kitti_object_root):

@@ -665,6 +665,17 @@ def test_folder_path_equals_object_path(tmp_path, kitti_object_root):
     (det_dir / "000002.txt").write_text("Car 0 0 0.1 10 150 90 210 1.5 1.6 3.9 0 1.6 inf 0 0.3\n")
     with pytest.raises(LabelFormatError, match="000002.txt:1: NaN or infinity"):
         evaluate_folders(gt_dir, det_dir)
+    # a box with its left edge right of its right one: the bulk reader let it through, scored as valid
+    (det_dir / "000002.txt").write_text("Car 0 0 0.1 90 150 10 210 1.5 1.6 3.9 0 1.6 15 0 0.3\n")
+    with pytest.raises(LabelFormatError, match="000002.txt:1: 2D box"):
+        evaluate_folders(gt_dir, det_dir)
+    # a byte-order mark (some Windows editors) stuck to the first type, '\ufeffCar': that car was dropped
+    one_gt, one_det = tmp_path / "gt1", tmp_path / "det1"
+    one_gt.mkdir()
+    one_det.mkdir()
+    (one_gt / "000000.txt").write_text("\ufeff" + car().to_line() + "\n", encoding="utf-8")
+    write_labels(one_det / "000000.txt", [car(score=0.9)])
+    assert evaluate_folders(one_gt, one_det).result["Car"].num_gt == (1, 1, 1)
 
 
 def test_matches_literal_devkit_on_real_labels_with_noisy_detections(kitti_object_root):

@@ -10,6 +10,8 @@ import pytest
         (["--frames", "1", "--width", "100000", "--height", "100000"], "at most 8192x8192"),
         (["--frames", "1", "--width", "8"], "at least 16x16"),
         (["--frames", "1", "--p2", "1,2,3"], "--p2"),
+        # a skewed camera: the renderer has no skew, so its calib would disagree with its images
+        (["--frames", "1", "--p2", "700,5,600,45,0,700,180,0,0,0,1,0"], "--p2: intrinsics: skewed cameras"),
         (["--frames", "1", "--cam-height-m", "0"], "--cam-height-m"),
     ],
 )
