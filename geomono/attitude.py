@@ -256,6 +256,22 @@ class AttitudeConfig:
             raise ValueError(f"AttitudeConfig: ransac_preview must be None or >= 3, got {self.ransac_preview}")
         if not (0.0 < self.ransac_preview_keep <= 1.0):
             raise ValueError(f"AttitudeConfig: ransac_preview_keep must be in (0, 1], got {self.ransac_preview_keep}")
+        counts = {
+            "max_segments": (self.max_segments, 1),
+            "ransac_iterations": (self.ransac_iterations, 1),
+            "ransac_min_iterations": (self.ransac_min_iterations, 1),
+            "min_vp_inliers": (self.min_vp_inliers, 2),  # a vanishing point is the meeting of two lines at least
+            "seed": (self.seed, 0),
+        }
+        if self.ransac_segments is not None:
+            counts["ransac_segments"] = (self.ransac_segments, 3)  # a hypothesis needs three segments
+        for name, (value, least) in counts.items():
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < least:
+                raise ValueError(f"AttitudeConfig: {name} must be an integer >= {least}, got {value!r}")
+        for name in ("min_length_frac", "inlier_px", "weight_power"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
+                raise ValueError(f"AttitudeConfig: {name} must be a finite number >= 0, got {value!r}")
         if not (math.isfinite(self.horizontal_roll_std_deg) and self.horizontal_roll_std_deg >= 0.0):
             raise ValueError(
                 f"AttitudeConfig: horizontal_roll_std_deg must be finite and >= 0, got {self.horizontal_roll_std_deg}"

@@ -253,6 +253,20 @@ def test_presets_and_overrides():
     for bad in (*bad_priors, {"pitch_prior_deg": 90.0}, {"pitch_prior_deg": -91.0}):
         with pytest.raises(ValueError, match=r"prior_deg must be in \(-"):
             AttitudeConfig(**bad)
+    # values that gave wrong reasons or exceptions deep in the fit (Python callers; the CLI checks its flags)
+    for name, value in (
+        ("ransac_iterations", 0),
+        ("ransac_min_iterations", -1),
+        ("min_vp_inliers", 0),
+        ("max_segments", 0),
+        ("ransac_segments", 2),
+        ("seed", -1),
+        ("seed", 1.5),
+        ("weight_power", float("nan")),
+        ("inlier_px", -1.0),
+    ):
+        with pytest.raises(ValueError, match=f"AttitudeConfig: {name} must be"):
+            AttitudeConfig(**{name: value})
 
 
 def test_fast_path_yud_horizon_auc(yud_root):
