@@ -90,10 +90,18 @@ class OverlayWriter:
     width_px : width of the video (None: the first frame's); narrower frames are not enlarged.
     note : a line drawn on every frame (such as where assumed intrinsics came from), or None.
     threaded : draw and encode in a background thread; False: in the caller's (the same bytes).
+    cam_offset_m : (3,) the image camera's offset from its boxes' frame (KITTI's camera 2, ``K^-1 P2[:, 3]``),
+        added to their corners before they are projected; None: the boxes are in the camera's own frame.
     """
 
     def __init__(
-        self, path: Path, fps: float, width_px: int | None = None, note: str | None = None, threaded: bool = True
+        self,
+        path: Path,
+        fps: float,
+        width_px: int | None = None,
+        note: str | None = None,
+        threaded: bool = True,
+        cam_offset_m=None,
     ) -> None:
         import queue
         import threading
@@ -104,6 +112,7 @@ class OverlayWriter:
         self.writer = VideoWriter(path, fps=fps, fragmented=True, preset="ultrafast", fit=True)
         self.width = width_px
         self.note = note
+        self.cam_offset_m = cam_offset_m
         self._error: BaseException | None = None
         self._threaded = threaded
         if self._threaded:
@@ -116,7 +125,7 @@ class OverlayWriter:
 
         from geomono.overlay import draw_overlay
 
-        frame = draw_overlay(image, record, intr, objects, self.note)
+        frame = draw_overlay(image, record, intr, objects, self.note, self.cam_offset_m)
         if self.width and self.width < frame.shape[1]:
             h = max(2, int(round(frame.shape[0] * self.width / frame.shape[1])))
             frame = cv2.resize(frame, (self.width, h), interpolation=cv2.INTER_AREA)

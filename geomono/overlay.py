@@ -43,6 +43,7 @@ def draw_overlay(
     intr: Intrinsics,
     objects: list | None = None,
     note: str | None = None,
+    cam_offset_m: np.ndarray | None = None,
 ) -> np.ndarray:
     """Draw one frame's overlay on a copy of the image.
 
@@ -55,6 +56,8 @@ def draw_overlay(
     intr : intrinsics of ``image_bgr``.
     objects : KittiObject list in this image's camera frame, or None.
     note : an extra line of text (e.g. that the intrinsics are assumed).
+    cam_offset_m : (3,) added to the objects' corners before projecting (KITTI's camera-2 offset from the labels'
+        frame, :func:`geomono.draw.draw_box3d`), or None.
 
     Returns
     -------
@@ -84,7 +87,7 @@ def draw_overlay(
         cv2.circle(out, centre, 6 * thick, VP_COLOUR, thick, cv2.LINE_AA)
         cv2.drawMarker(out, centre, VP_COLOUR, cv2.MARKER_CROSS, 10 * thick, thick)
     if objects:
-        _draw_objects(out, objects, intr)
+        _draw_objects(out, objects, intr, cam_offset_m)
     lines = [
         f"#{record.get('index', '?')}  t={record.get('t_s', 0.0):.2f} s  kalman: {record.get('kalman_status', '-')}",
         f"pitch {_fmt(record.get('pitch_deg'))} deg (raw {_fmt(record.get('pitch_raw_deg'))})",
@@ -108,12 +111,12 @@ def draw_overlay(
     return out
 
 
-def _draw_objects(out: np.ndarray, objects: list, intr: Intrinsics) -> None:
+def _draw_objects(out: np.ndarray, objects: list, intr: Intrinsics, cam_offset_m=None) -> None:
     """Projected 3D boxes and a bird's-eye inset (top right) of the frame's detections, in place."""
     from geomono.draw import bev_image, draw_box3d
 
     for obj in objects:
-        if obj.type == "DontCare" or not draw_box3d(out, obj, intr):
+        if obj.type == "DontCare" or not draw_box3d(out, obj, intr, cam_offset_m=cam_offset_m):
             x0, y0, x1, y1 = (int(round(v)) for v in obj.bbox)  # a box reaching behind the camera: 2D only
             cv2.rectangle(out, (x0, y0), (x1, y1), (0, 255, 255), 1)
     h, w = out.shape[:2]

@@ -120,8 +120,11 @@ class RunOptions:
     mount: Mount | None = None
 
     def selection(self) -> dict:
-        """The frame selection as a JSON record."""
-        return {"start": self.start, "stride": self.stride, "max_frames": self.max_frames}
+        """The frame selection as a JSON record (with ``fps`` when an image folder's rate is given: it sets ``t_s``)."""
+        out = {"start": self.start, "stride": self.stride, "max_frames": self.max_frames}
+        if self.folder_fps is not None:
+            out["fps"] = self.folder_fps
+        return out
 
 
 @dataclass(frozen=True)
@@ -309,6 +312,7 @@ def run_video(
                             options.overlay_width_px,
                             f"intrinsics {camera.source}" if camera.intr.assumed else None,
                             options.background_io,
+                            camera.t_cam_m,  # the boxes are in the labels' frame of a KITTI camera
                         )
                     bar = _progress(options, source, len(stored))  # after the camera's warnings
                     cameras = {(w, h): (camera, undistort)}

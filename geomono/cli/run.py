@@ -326,6 +326,10 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f"--downscale must be in (0, 1], got {args.downscale}")
     if args.calib and not Path(args.calib).is_file():
         raise InputError(f"{args.calib}: calib file not found")
+    from geomono.cli.common import explicit_intrinsics
+
+    # a bad --calib / --intrinsics / --fov-deg fails here, before a run's earlier outputs are replaced
+    explicit_intrinsics(args, 640, 480, check_only=True)
     _options(args, False)  # bad smoothing options fail here, once
     camera = CameraSpec(args.calib, args.intrinsics, args.fov_deg)
     if args.detect:
@@ -337,16 +341,19 @@ def run(args: argparse.Namespace) -> int:
         r = _run_one(videos[0], out, camera, args, progress=not args.quiet)
         print(_line(r))
         return 130 if r["interrupted"] else 0
-    names: dict[str, int] = {}
+    used: set[str] = set()
     jobs = []
     for v in videos:
         stem = v.stem if v.is_file() else v.name
-        k = names.get(stem, 0)
-        names[stem] = k + 1
-        jobs.append((v, out / (stem if k == 0 else f"{stem}_{k}"), camera, args))
+        name, k = stem, 0
+        while name in used:  # a.mp4 and a.mkv: a, a_1 (and a_1.mp4 beside them then a_1_1, not a second a_1)
+            k += 1
+            name = f"{stem}_{k}"
+        used.add(name)
+        jobs.append((v, out / name, camera, args))
     from concurrent.futures import ProcessPoolExecutor
 
-    failed = 0
+    failed = interrupted = 0
     pool = ProcessPoolExecutor(max_workers=min(args.workers, len(jobs)))
     futures = [pool.submit(_worker, job) for job in jobs]
     try:
@@ -354,6 +361,7 @@ def run(args: argparse.Namespace) -> int:
             r = fut.result()
             print(_line(r), flush=True)
             failed += "error" in r
+            interrupted += bool(r.get("interrupted"))
     except KeyboardInterrupt:
         # Ctrl-C reaches the workers too: each closes its outputs (valid, resumable); queued videos are dropped
         pool.shutdown(wait=True, cancel_futures=True)
@@ -363,7 +371,7 @@ def run(args: argparse.Namespace) -> int:
     if failed:
         print(f"geomono run: {failed} of {len(jobs)} videos failed", file=sys.stderr)
         return 1
-    return 0
+    return 130 if interrupted else 0  # as for one video: an interrupted one can be --resume'd
 
 
 def add_parser(subparsers) -> None:

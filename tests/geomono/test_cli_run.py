@@ -198,6 +198,31 @@ def test_resume_refuses_a_different_run(dashcam_root, tmp_path):
         )
     assert len(read_records(tmp_path / "frames.jsonl")) == 3
 
+    # an image folder at another rate: its t_s would go back in time (0.3 -> 0.16 s), the filter fed a negative step
+    import cv2
+
+    from geomono.video import open_source
+
+    folder = tmp_path / "stills"
+    folder.mkdir()
+    for k, f in enumerate(open_source(clip).frames(max_frames=4, stride=20)):
+        cv2.imwrite(str(folder / f"{k:03d}.png"), f.image)
+    run_video(
+        folder,
+        tmp_path / "r",
+        CameraSpec(),
+        RunOptions(max_frames=2, folder_fps=10.0, progress=False, overlay=False),
+        estimator=fake_estimator,
+    )
+    with pytest.raises(InputError, match="different selection"):
+        run_video(
+            folder,
+            tmp_path / "r",
+            CameraSpec(),
+            RunOptions(max_frames=2, folder_fps=25.0, progress=False, resume=True),
+            estimator=fake_estimator,
+        )
+
 
 def test_kitti_sequence_and_a_detector_plug_in(odometry_root, tmp_path):
     from geomono.kitti import KittiObject, read_labels
@@ -283,6 +308,19 @@ def test_many_videos_with_a_worker_pool(cli, dashcam_root, tmp_path):
         assert len(lines(out / name / "frames.jsonl")) == 3
         assert (out / name / "summary.json").is_file() and (out / name / "overlay.mp4").is_file()
     assert res.stdout.count("3 frames") == 2
+    # same stems from two folders, and a video named like the second one's folder: three folders, none shared
+    # (a.mp4, a.mp4 and a_1.mp4 wrote both of the last two into a_1, and the first of them was lost)
+    import shutil
+
+    (tmp_path / "more").mkdir()
+    shutil.copy(folder / "a.mp4", tmp_path / "more" / "a.mp4")
+    shutil.copy(folder / "b.mp4", folder / "a_1.mp4")
+    inputs = [folder / "a.mp4", tmp_path / "more" / "a.mp4", folder / "a_1.mp4"]
+    res = cli("run", *inputs, "--out", tmp_path / "runs2", "--workers", "2", "--fov-deg", "70", "--no-overlay")
+    assert res.returncode == 0, res.stderr
+    assert sorted(p.name for p in (tmp_path / "runs2").iterdir()) == ["a", "a_1", "a_1_1"]
+    for name, video in zip(("a", "a_1", "a_1_1"), inputs):
+        assert json.loads((tmp_path / "runs2" / name / "run.json").read_text())["input"] == str(video)
 
 
 def test_user_mistakes_are_one_line_errors(cli, tmp_path, dashcam_root):
@@ -829,3 +867,14 @@ def test_run_detects_in_the_labels_frame_of_a_kitti_camera(kitti_object_root):
 
     objects, how = _detect(Boxes(), np.zeros((375, 1242, 3), np.uint8), camera, Level())
     assert objects == [] and how == "level->cam" and seen[0] is camera.t_cam_m
+
+
+def test_a_rerun_with_a_bad_camera_flag_keeps_the_earlier_run(cli, dashcam_root, tmp_path):
+    # the flag was checked at the first frame, after frames.jsonl had been emptied and run.json rewritten
+    out = tmp_path / "run"
+    args = ["--out", out, "--max-frames", "2", "--fov-deg", "60", "--quiet", "--no-overlay"]
+    assert cli("run", dashcam_root.joinpath(*CLIP), *args).returncode == 0
+    before = {name: (out / name).read_bytes() for name in ("frames.jsonl", "run.json", "summary.json")}
+    res = cli("run", dashcam_root.joinpath(*CLIP), "--out", out, "--intrinsics", "1,2,3", "--quiet")
+    assert res.returncode == 1 and "expected 'fx,fy,cx,cy'" in res.stderr and len(res.stderr.strip().splitlines()) == 1
+    assert {name: (out / name).read_bytes() for name in before} == before

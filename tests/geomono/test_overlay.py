@@ -1,0 +1,28 @@
+"""``geomono.overlay.draw_overlay``: the run's overlay frame."""
+
+import numpy as np
+import pytest
+
+from geomono.camera import Intrinsics
+from geomono.kitti import KittiObject
+from geomono.overlay import draw_overlay
+
+
+def _box_columns(frame: np.ndarray) -> float:
+    """Mean column of the drawn pixels in the image's lower half (below the text, left of the inset)."""
+    h, w = frame.shape[:2]
+    ys, xs = np.nonzero(frame[h // 2 :, : w // 2].any(axis=2))
+    return float(xs.mean())
+
+
+def test_boxes_are_projected_from_the_image_camera_with_its_offset():
+    # A run's detections are in the labels' frame of a KITTI camera 2 (geomono.runner.Camera.t_cam_m); the
+    # overlay drew them as if they were in the camera's own frame, 5-6 px aside at 8 m.
+    intr = Intrinsics(721.5, 721.5, 609.6, 172.9, 1242, 375)
+    car = KittiObject("Car", 0.0, 0, 0.0, (400.0, 150.0, 500.0, 250.0), (1.5, 1.6, 3.9), (-2.0, 1.6, 8.0), 0.0, 0.9)
+    record = {"index": 0, "t_s": 0.0, "valid": True}
+    image = np.zeros((375, 1242, 3), np.uint8)
+    t = np.array([0.06, 0.0, 0.0])
+    plain = draw_overlay(image, record, intr, [car])
+    offset = draw_overlay(image, record, intr, [car], cam_offset_m=t)
+    assert _box_columns(offset) - _box_columns(plain) == pytest.approx(721.5 * 0.06 / 8.0, abs=1.5)
