@@ -455,6 +455,13 @@ def manhattan_options(cfg: AttitudeConfig) -> dict:
     }
 
 
+def _with_roll_uncertainty(pitch_std: float | None, vp: np.ndarray, K: np.ndarray, roll: float, roll_std: float):
+    """``pitch_std`` with the roll's ``roll_std`` carried through ``d pitch / d roll`` at the forward VP."""
+    h = 1e-4
+    slope = (pitch_yaw_from_vp_forward(vp, K, roll + h)[0] - pitch_yaw_from_vp_forward(vp, K, roll - h)[0]) / (2 * h)
+    return math.hypot(pitch_std or 0.0, slope * roll_std)
+
+
 def _estimate_attitude(image_bgr: np.ndarray, intr: Intrinsics, cfg: AttitudeConfig, t0: float) -> Attitude:
     from geomono.segments import gray8
     from geomono.vanishing import AXES, estimate_manhattan, lift_segments, refine_direction
@@ -594,6 +601,12 @@ def _estimate_attitude(image_bgr: np.ndarray, intr: Intrinsics, cfg: AttitudeCon
             # Pitch and yaw of a frame without a vertical hang on its roll through the forward vanishing point:
             # with the roll the prior moved (or gave), they come again from that point, which stays where it was seen.
             pitch, yaw = pitch_yaw_from_vp_forward(vp, K, roll)
+    if not vert and fwd and pitch is not None and roll_std is not None:
+        # Without a vertical, pitch hangs on the roll through the forward vanishing point (the lateral one's roll,
+        # or the prior's): the roll's uncertainty is the pitch's too, by the slope of that dependence.
+        vp = vr.vp_px(K, 2)
+        if vp is not None:
+            pitch_std = _with_roll_uncertainty(pitch_std, vp, K, roll, roll_std)
     if cfg.pitch_prior_deg is not None:
         pitch_from_prior = pitch is None
         pitch, pitch_std = _fuse(

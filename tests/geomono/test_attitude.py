@@ -361,3 +361,18 @@ def test_a_scene_passes_the_a_contrario_tests():
         assert att.valid
         assert att.extra["n_meaningful"] >= 0.8 * att.extra["n_used"]
         assert min(att.extra["log10_nfa"]) < -10
+
+
+def test_a_pitch_from_the_forward_point_carries_the_rolls_uncertainty():
+    # Without a vertical, pitch comes from the forward vanishing point given a roll (here the prior's): it moves
+    # by about tan(yaw) per unit of roll error. Its std ignored that, and a 0 +- 3 deg prior on a true roll of
+    # 3 deg put pitch 0.41 deg off at a reported 0.016 deg (27 sigma).
+    p, r, y = np.radians([1.0, 3.0, 8.0])
+    segs, _ = manhattan_segments(np.random.default_rng(1), p, r, y, per_axis=(0, 0, 60), n_outliers=0)
+    img = draw_segments(segs, SIZE_KITTI)
+    for prior_std in (3.0, 10.0):
+        att = estimate_attitude(img, INTR, AttitudeConfig(roll_prior_deg=0.0, roll_prior_std_deg=prior_std))
+        assert att.valid and att.extra["observed"] == ["forward"] and att.extra["roll_source"] == "prior"
+        err = abs(math.degrees(att.pitch_rad - p))
+        assert 0.2 < err < 2.0 * math.degrees(att.pitch_std_rad)  # the error is real, and within its std
+        assert math.degrees(att.pitch_std_rad) == pytest.approx(math.tan(y) * prior_std, rel=0.15)
