@@ -123,5 +123,5 @@ def _draw_objects(out: np.ndarray, objects: list, intr: Intrinsics, cam_offset_m
     bev = bev_image([(objects, None)], x_range_m=(-20.0, 20.0), z_range_m=(0.0, 60.0), px_per_m=4.0)
     inset_h = max(16, min(h // 2, bev.shape[0]))
     inset_w = max(8, int(round(bev.shape[1] * inset_h / bev.shape[0])))
-    if inset_w < w // 2:
+    if inset_w < w // 2 and inset_h <= h:  # no inset in a frame too small for one
         out[:inset_h, w - inset_w :] = cv2.resize(bev, (inset_w, inset_h), interpolation=cv2.INTER_AREA)

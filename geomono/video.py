@@ -331,7 +331,10 @@ class KittiSequenceSource(ImageFolderSource):
         self.calib_path = path / "calib.txt" if (path / "calib.txt").is_file() else None
         self._frame_calib_root = None if self.calib_path is not None else path
         if len(self.times_s) > 1:
-            self.fps = float(1.0 / np.median(np.diff(self.times_s)))
+            step = float(np.median(np.diff(self.times_s)))
+            if not step > 0:  # equal or falling times would give an infinite or negative frame rate
+                raise InputError(f"{path / 'times.txt'}: the times must increase (median step {step:g} s)")
+            self.fps = 1.0 / step
         self.frames_expected = None  # sparse folders are common; count from the files
         self._items = []
         for p in images:

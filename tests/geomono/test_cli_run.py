@@ -330,6 +330,8 @@ def test_user_mistakes_are_one_line_errors(cli, tmp_path, dashcam_root):
     assert res.returncode == 1 and "--stride" in res.stderr
     res = cli("run", dashcam_root.joinpath(*CLIP), "--out", tmp_path / "o", "--max-frames", "0")
     assert res.returncode == 1 and "--max-frames must be > 0" in res.stderr
+    res = cli("run", dashcam_root.joinpath(*CLIP), "--out", tmp_path / "o", "--fps", "5")
+    assert res.returncode == 1 and "--fps sets the frame rate of a folder of images" in res.stderr
     res = cli("run", dashcam_root.joinpath(*CLIP), "--out", tmp_path / "o", "--bands", "0")
     assert res.returncode == 1 and "--bands" in res.stderr and "Traceback" not in res.stderr
     res = cli("run", dashcam_root.joinpath(*CLIP), "--out", tmp_path / "o", "--smooth-fast-std-deg", "-1")

@@ -26,3 +26,11 @@ def test_boxes_are_projected_from_the_image_camera_with_its_offset():
     plain = draw_overlay(image, record, intr, [car])
     offset = draw_overlay(image, record, intr, [car], cam_offset_m=t)
     assert _box_columns(offset) - _box_columns(plain) == pytest.approx(721.5 * 0.06 / 8.0, abs=1.5)
+
+
+def test_a_frame_too_small_for_the_inset_is_drawn_without_it():
+    # a 12 px tall frame with a detection: the bird's-eye inset (16 px at least) did not fit and raised
+    intr = Intrinsics(50.0, 50.0, 40.0, 6.0, 80, 12)
+    car = KittiObject("Car", 0.0, 0, 0.0, (10.0, 2.0, 30.0, 10.0), (1.5, 1.6, 3.9), (0.0, 1.6, 20.0), 0.0, 0.9)
+    frame = draw_overlay(np.zeros((12, 80, 3), np.uint8), {"index": 0, "t_s": 0.0}, intr, [car])
+    assert frame.shape == (12, 80, 3)
