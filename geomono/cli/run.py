@@ -355,13 +355,21 @@ def run(args: argparse.Namespace) -> int:
         used.add(name)
         jobs.append((v, out / name, camera, args))
     from concurrent.futures import ProcessPoolExecutor
+    from concurrent.futures.process import BrokenProcessPool
 
     failed = interrupted = 0
     pool = ProcessPoolExecutor(max_workers=min(args.workers, len(jobs)))
     futures = [pool.submit(_worker, job) for job in jobs]
     try:
-        for fut in futures:  # in input order
-            r = fut.result()
+        for job, fut in zip(jobs, futures):  # in input order
+            try:
+                r = fut.result()
+            except BrokenProcessPool:  # a worker killed (out of memory, say): its videos fail, one line each
+                r = {
+                    "video": str(job[0]),
+                    "out": str(job[1]),
+                    "error": "its worker process died; --resume continues it",
+                }
             print(_line(r), flush=True)
             failed += "error" in r
             interrupted += bool(r.get("interrupted"))

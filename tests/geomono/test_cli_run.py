@@ -880,3 +880,28 @@ def test_a_rerun_with_a_bad_camera_flag_keeps_the_earlier_run(cli, dashcam_root,
     res = cli("run", dashcam_root.joinpath(*CLIP), "--out", out, "--intrinsics", "1,2,3", "--quiet")
     assert res.returncode == 1 and "expected 'fx,fy,cx,cy'" in res.stderr and len(res.stderr.strip().splitlines()) == 1
     assert {name: (out / name).read_bytes() for name in before} == before
+
+
+def test_a_worker_that_dies_is_one_line_per_video_not_a_traceback(dashcam_root, tmp_path, monkeypatch, capsys):
+    # a worker killed (the out-of-memory killer, say) raised BrokenProcessPool from the pool: a traceback, and
+    # the other videos' results unreported
+    import multiprocessing
+
+    import geomono.cli.run as run_cli
+    from geomono.cli import main
+
+    if multiprocessing.get_start_method() != "fork":
+        pytest.skip("needs the fork start method to hand the workers the patched function")
+    monkeypatch.setattr(run_cli, "_worker", _dying_worker)
+    clip = dashcam_root.joinpath(*CLIP)
+    code = main(["run", str(clip), str(clip), "--out", str(tmp_path / "runs"), "--workers", "2", "--fov-deg", "60"])
+    out, err = capsys.readouterr()
+    assert code == 1 and "Traceback" not in err and "2 of 2 videos failed" in err
+    assert out.count("its worker process died") == 2
+
+
+def _dying_worker(job):
+    """A worker that dies as the out-of-memory killer would have it (module level: the pool pickles it)."""
+    import os
+
+    os._exit(9)
