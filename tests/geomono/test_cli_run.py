@@ -207,21 +207,14 @@ def test_resume_refuses_a_different_run(dashcam_root, tmp_path):
     folder.mkdir()
     for k, f in enumerate(open_source(clip).frames(max_frames=4, stride=20)):
         cv2.imwrite(str(folder / f"{k:03d}.png"), f.image)
-    run_video(
-        folder,
-        tmp_path / "r",
-        CameraSpec(),
-        RunOptions(max_frames=2, folder_fps=10.0, progress=False, overlay=False),
-        estimator=fake_estimator,
-    )
+
+    def run_at(fps, resume):
+        options = RunOptions(max_frames=2, folder_fps=fps, progress=False, overlay=False, resume=resume)
+        return run_video(folder, tmp_path / "r", CameraSpec(), options, estimator=fake_estimator)
+
+    run_at(10.0, False)
     with pytest.raises(InputError, match="different selection"):
-        run_video(
-            folder,
-            tmp_path / "r",
-            CameraSpec(),
-            RunOptions(max_frames=2, folder_fps=25.0, progress=False, resume=True),
-            estimator=fake_estimator,
-        )
+        run_at(25.0, True)
 
 
 def test_kitti_sequence_and_a_detector_plug_in(odometry_root, tmp_path):
