@@ -259,7 +259,12 @@ def run_video(
             )
     else:
         stored = []
-        frames_path.unlink(missing_ok=True)
+        # a run again without --resume replaces the earlier one: none of its outputs may outlive it and mix with
+        # this run's (its overlay and plot where this run writes none, its labels of frames this run does not reach)
+        for name in (FRAMES_NAME, OVERLAY_NAME, PLOT_NAME, SUMMARY_NAME):
+            (out_dir / name).unlink(missing_ok=True)
+        for old_label in (out_dir / "labels").glob("*.txt") if (out_dir / "labels").is_dir() else ():
+            old_label.unlink()
     if stored_run is None:
         write_json(out_dir / RUN_NAME, run_info)
 

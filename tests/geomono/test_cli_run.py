@@ -898,3 +898,21 @@ def _dying_worker(job):
     import os
 
     os._exit(9)
+
+
+def test_a_rerun_without_resume_leaves_nothing_of_the_earlier_run(dashcam_root, tmp_path):
+    # its overlay and plot stayed where the new run wrote none, and its labels of frames the new run did not reach
+    clip = dashcam_root.joinpath(*CLIP)
+
+    def detector(image, intr):
+        return []
+
+    run_video(clip, tmp_path, CameraSpec(), RunOptions(max_frames=3, progress=False), estimator=fake_estimator)
+    (tmp_path / "labels").mkdir(exist_ok=True)
+    (tmp_path / "labels" / "000002.txt").write_text("")
+    assert (tmp_path / "overlay.mp4").is_file() and (tmp_path / "attitude.png").is_file()
+    options = RunOptions(max_frames=1, progress=False, overlay=False, plot=False)
+    run_video(clip, tmp_path, CameraSpec(), options, estimator=fake_estimator, detector=detector)
+    assert not (tmp_path / "overlay.mp4").exists() and not (tmp_path / "attitude.png").exists()
+    assert sorted(p.name for p in (tmp_path / "labels").iterdir()) == ["000000.txt"]
+    assert len(read_records(tmp_path / "frames.jsonl")) == 1
