@@ -188,6 +188,10 @@ class VideoSource(FrameSource):
                 self.frames_expected = int(stream.frames) or None
                 if self.frames_expected is None and stream.duration and stream.time_base:
                     self.frames_expected = int(round(float(stream.duration * stream.time_base) * self.fps)) or None
+                if self.frames_expected is None and container.duration:
+                    # Matroska and WebM give neither a frame count nor a stream duration, only the container's
+                    # (microseconds): without it a truncated file's missing frames went unreported
+                    self.frames_expected = int(round(container.duration / 1e6 * self.fps)) or None
                 self.width, self.height = stream.codec_context.width, stream.codec_context.height
         except av.FFmpegError as exc:
             raise VideoError(f"{self.path}: cannot open video ({exc})") from None

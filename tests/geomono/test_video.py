@@ -211,3 +211,27 @@ def test_writer_fits_frames_of_another_size_only_when_asked(tmp_path):
     assert [f.shape for f in frames] == [(48, 64, 3)] * 3
     # 160x90 into 64x48: 64x36 between black bars of 6 rows
     assert frames[1][:4].max() < 30 and abs(int(frames[1][24, 32, 0]) - 180) < 12
+
+
+def test_a_truncated_matroska_file_reports_its_missing_frames(tmp_path):
+    # Matroska gives no frame count and no stream duration: a half file read as complete ("0 failed to decode")
+    import av
+
+    path = tmp_path / "clip.mkv"
+    with av.open(str(path), "w") as container:
+        stream = container.add_stream("mpeg4", rate=10)
+        stream.width, stream.height, stream.pix_fmt = 64, 48, "yuv420p"
+        for i in range(40):
+            frame = av.VideoFrame.from_ndarray(np.full((48, 64, 3), 5 * i, np.uint8), format="rgb24")
+            for packet in stream.encode(frame):
+                container.mux(packet)
+        for packet in stream.encode():
+            container.mux(packet)
+    whole = open_source(path)
+    assert len(list(whole.frames())) == 40 and whole.report().frames_expected == 40
+    assert whole.report().frames_failed == 0
+    half = tmp_path / "half.mkv"
+    half.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
+    src = open_source(half)
+    n = len(list(src.frames()))
+    assert 0 < n < 40 and src.report().frames_expected == 40 and src.report().frames_failed == 40 - n
