@@ -32,6 +32,7 @@ def read_calib(path: str | Path) -> dict[str, np.ndarray]:
     path = Path(path)
     text = read_text(path, "calib file", CalibFormatError)
     out: dict[str, np.ndarray] = {}
+    seen: dict[str, int] = {}
     for lineno, line in enumerate(text.splitlines(), start=1):
         if not line.strip() or line.lstrip().startswith("#"):
             continue
@@ -47,6 +48,9 @@ def read_calib(path: str | Path) -> dict[str, np.ndarray]:
             raise CalibFormatError(f"{path}:{lineno}: non-numeric value in {key!r}") from None
         if values.size and not np.all(np.isfinite(values)):
             raise CalibFormatError(f"{path}:{lineno}: NaN or infinity in {key!r}")
+        if key in out:  # which of two P2 lines holds the camera? (the last one was kept without a word)
+            raise CalibFormatError(f"{path}:{lineno}: {key!r} given a second time (first on line {seen[key]})")
+        seen[key] = lineno
         out[key] = values
     return out
 

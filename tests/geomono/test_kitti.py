@@ -85,6 +85,12 @@ def test_calib_variants(tmp_path):
     bom = tmp_path / "bom.txt"
     bom.write_text("\ufeff" + kitti.format_calib_line("P2", P.ravel()) + "\n", encoding="utf-8")
     assert kitti.intrinsics_from_calib(bom).cx == 600.0
+    twice = tmp_path / "twice.txt"
+    twice.write_text(
+        kitti.format_calib_line("P2", P.ravel()) + "\n" + kitti.format_calib_line("P2", 2 * P.ravel()) + "\n"
+    )
+    with pytest.raises(CalibFormatError, match="twice.txt:2: 'P2' given a second time"):
+        kitti.read_calib(twice)
     label = tmp_path / "bom_label.txt"
     label.write_text("\ufeff" + LINE + "\n", encoding="utf-8")
     assert kitti.read_labels(label)[0].type == "Car"
