@@ -99,24 +99,36 @@ def reported_geometry(record: dict, K: np.ndarray) -> dict:
 
 
 def read_records(path: Path, repair: bool = False) -> list[dict]:
-    """Records of a ``frames.jsonl``; a torn last line (a run killed mid-write) is dropped.
+    """Records of a ``frames.jsonl``; a torn last line (a run killed mid-write: no newline at its end) is dropped.
 
     With ``repair`` the file is cut back to its last complete line.
+
+    Raises
+    ------
+    InputError
+        A complete line that is not a JSON record: the file is damaged, not torn, and cutting it there would drop
+        every record after it (a resume over a garbage file silently started again).
     """
     if not path.is_file():
         return []
     data = path.read_bytes()
-    records, good_end, pos = [], 0, 0
+    records, good_end, pos, lineno = [], 0, 0, 0
     while pos < len(data):
         nl = data.find(b"\n", pos)
         if nl < 0:
             break  # no newline: torn
+        lineno += 1
         line = data[pos:nl]
         if line.strip():
             try:
-                records.append(json.loads(line))
-            except json.JSONDecodeError:
-                break
+                rec = json.loads(line)
+            except (json.JSONDecodeError, UnicodeDecodeError):
+                rec = None
+            if not isinstance(rec, dict):
+                raise InputError(
+                    f"{path}:{lineno}: not a JSON record: the file is damaged (run again without --resume)"
+                )
+            records.append(rec)
         pos = good_end = nl + 1
     if repair and good_end != len(data):
         with path.open("r+b") as f:

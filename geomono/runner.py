@@ -249,6 +249,11 @@ def run_video(
     if options.resume:
         stored = read_records(frames_path, repair=True)
         stored_run = read_stored_run(out_dir) if stored else None
+        if stored and stored_run is None:  # nothing to check the stored frames against: they were appended to
+            raise InputError(
+                f"{out_dir}: cannot resume: its frames.jsonl has no run.json beside it to check that the runs match; "
+                "run again without --resume"
+            )
         if stored_run is not None:
             check_resume(out_dir, stored_run, run_info, [k for k in RESUME_KEYS if k != "camera"])
         if stored and "horizon_raw" not in stored[0]:

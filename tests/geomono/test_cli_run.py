@@ -916,3 +916,16 @@ def test_a_rerun_without_resume_leaves_nothing_of_the_earlier_run(dashcam_root, 
     assert not (tmp_path / "overlay.mp4").exists() and not (tmp_path / "attitude.png").exists()
     assert sorted(p.name for p in (tmp_path / "labels").iterdir()) == ["000000.txt"]
     assert len(read_records(tmp_path / "frames.jsonl")) == 1
+
+
+def test_resume_refuses_stored_frames_without_their_run_json(dashcam_root, tmp_path):
+    # there was nothing to check them against, and the new run's frames were appended to them
+    clip = dashcam_root.joinpath(*CLIP)
+    run_video(
+        clip, tmp_path, CameraSpec(), RunOptions(max_frames=2, progress=False, overlay=False), estimator=fake_estimator
+    )
+    (tmp_path / "run.json").unlink()
+    with pytest.raises(InputError, match="no run.json beside it"):
+        options = RunOptions(max_frames=4, stride=2, progress=False, overlay=False, resume=True)
+        run_video(clip, tmp_path, CameraSpec(), options, estimator=fake_estimator)
+    assert len(read_records(tmp_path / "frames.jsonl")) == 2

@@ -75,6 +75,15 @@ def test_check_resume_names_what_differs_and_ignores_where_the_camera_came_from(
         check_resume(tmp_path, older, _run_info())
 
 
+def test_a_damaged_line_is_an_error_not_a_torn_end(tmp_path):
+    # a complete line that is no record: the file is damaged, and it was cut there with every record after it
+    frames = tmp_path / "frames.jsonl"
+    frames.write_text('{"index": 0}\ngarbage\n{"index": 2}\n')
+    with pytest.raises(InputError, match="frames.jsonl:2: not a JSON record"):
+        read_records(frames, repair=True)
+    assert frames.read_text() == '{"index": 0}\ngarbage\n{"index": 2}\n'
+
+
 def test_read_stored_run_refuses_an_unreadable_run_json(tmp_path):
     assert read_stored_run(tmp_path) is None
     (tmp_path / "run.json").write_text("[1, 2]")
