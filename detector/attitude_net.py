@@ -512,12 +512,14 @@ def view_segment_count(view: np.ndarray, min_length_px: float, magnification: fl
     """
     from geomono.segments import detect_segments, refine_segments, segment_lengths
 
-    v8 = np.clip(cv2.pyrDown(view) * 255.0 + 0.5, 0, 255).astype(np.uint8)
-    segs = detect_segments(v8, "fld")
+    def to_uint8(v: np.ndarray) -> np.ndarray:
+        return np.clip(v * 255.0 + 0.5, 0, 255).astype(np.uint8)
+
+    segs = detect_segments(to_uint8(cv2.pyrDown(view)), "fld")
     segs = segs[segment_lengths(segs) >= min_length_px]
     if len(segs) == 0:
         return 0
-    full = np.clip(view * 255.0 + 0.5, 0, 255).astype(np.uint8)
+    full = to_uint8(view)
     # pyrDown's output pixel u is centred on the view's pixel 2 u (its 5x5 kernel is centred there).
     step = max(1.0, float(magnification))
     _, _, log10_nfa = refine_segments(full, 2.0 * segs, step_px=step, min_samples=2, nfa=True)

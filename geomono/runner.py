@@ -268,7 +268,7 @@ def run_video(
         # this run's (its overlay and plot where this run writes none, its labels of frames this run does not reach)
         for name in (FRAMES_NAME, OVERLAY_NAME, PLOT_NAME, SUMMARY_NAME):
             (out_dir / name).unlink(missing_ok=True)
-        for old_label in (out_dir / "labels").glob("*.txt") if (out_dir / "labels").is_dir() else ():
+        for old_label in (out_dir / "labels").glob("*.txt"):
             old_label.unlink()
     if stored_run is None:
         write_json(out_dir / RUN_NAME, run_info)

@@ -466,8 +466,9 @@ def predict(state: SmootherState, t_s: float, config: SmootherConfig) -> Smoothe
     return replace(state, x=x, P=P, t_s=t_s, last_dt_s=dt)
 
 
-#: The actions of :class:`_Plan` that use the angle's measurement.
+#: The actions of :class:`_Plan` that use the angle's measurement, and those of them that start the angle afresh.
 USED_ACTIONS = ("update", "restart", "first", "confirm")
+START_ACTIONS = ("restart", "first")
 
 
 @dataclass(frozen=True)
@@ -668,7 +669,7 @@ def update(
     for i, (a, act) in enumerate(zip(ANGLES, plan.actions)):
         if act == "confirm":
             x[i], P[i] = plan.switch[i]  # the alternative predicted to now, updated below
-        if act in ("restart", "first"):
+        if act in START_ACTIONS:
             x[i], P[i] = _start_angle(measurement.angle(a), config)
         if act in USED_ACTIONS:
             R = np.array([[measurement_noise(measurement.std(a), config)]])
@@ -864,7 +865,7 @@ class AttitudeSmoother:
                 kf.x, kf.P = kept.x.reshape(3, 1).copy(), kept.P.copy()
                 F, Q = discrete_model(t_s - kept.t_s, cfg)
                 kf.predict(F=F, Q=Q)
-            if act in ("restart", "first"):
+            if act in START_ACTIONS:
                 xa, Pa = _start_angle(measurement.angle(a), cfg)
                 kf.x, kf.P = xa.reshape(3, 1), Pa
             if act in USED_ACTIONS:

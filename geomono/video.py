@@ -126,12 +126,9 @@ class FrameSource:
         """Decoding report of the frames iterated so far."""
         return SourceReport(self._read, self._failed, self.frames_expected, tuple(self._errors))
 
-    def _iter_all(self, want) -> Iterator[tuple[int, float, np.ndarray | None, str]]:
+    def _iter_all(self, want) -> Iterator[tuple[int, float, np.ndarray | None, str, Path | None]]:
+        """``(index, t_s, image or None outside the selection, name, the frame's own file or None)`` of every frame."""
         raise NotImplementedError
-
-    def frame_path(self, name: str) -> Path | None:
-        """The image file of the frame called ``name``; None for a source without one file a frame."""
-        return None
 
     def frames(self, start: int = 0, stride: int = 1, max_frames: int | None = None) -> Iterator[Frame]:
         """Yield the selected frames: indices ``start, start + stride, ...``, at most ``max_frames``.
@@ -145,10 +142,10 @@ class FrameSource:
         count = 0
         gen = self._iter_all(lambda i: selected(i, start, stride))
         try:
-            for index, t_s, image, name in gen:
+            for index, t_s, image, name, path in gen:
                 if image is None:
                     continue
-                yield Frame(index, t_s, image, name, self.frame_path(name))
+                yield Frame(index, t_s, image, name, path)
                 count += 1
                 if max_frames is not None and count >= max_frames:
                     return
@@ -232,7 +229,7 @@ class VideoSource(FrameSource):
                     if index == 0:
                         self._errors.append("frames carry no timestamps: times from the nominal rate")
                 self._read += 1
-                item = (index, t_s, frame.to_ndarray(format="bgr24") if want(index) else None, f"{index:06d}")
+                item = (index, t_s, frame.to_ndarray(format="bgr24") if want(index) else None, f"{index:06d}", None)
                 index += 1
                 return item
 
@@ -293,12 +290,6 @@ class ImageFolderSource(FrameSource):
     def _indexed(self) -> list[tuple[int, float, Path]]:
         return [(i, i / self.fps, p) for i, p in enumerate(self.images)]
 
-    def frame_path(self, name: str) -> Path | None:
-        """The image file whose stem is ``name``."""
-        if getattr(self, "_paths", None) is None:
-            self._paths = {p.stem: p for p in self.images}
-        return self._paths.get(name)
-
     def _iter_all(self, want):
         from geomono.images import read_image
 
@@ -311,7 +302,7 @@ class ImageFolderSource(FrameSource):
                 self._error(str(exc))
                 continue
             self._read += 1
-            yield index, t_s, image, path.stem
+            yield index, t_s, image, path.stem, path
 
 
 class KittiSequenceSource(ImageFolderSource):

@@ -82,6 +82,7 @@ def _config(args: argparse.Namespace):
     from dataclasses import replace
 
     from geomono.attitude import PRIOR_LIMITS_DEG, AttitudeConfig
+    from geomono.cli.common import changed_options
     from geomono.errors import InputError
 
     cfg = AttitudeConfig.fast(seed=args.seed) if args.fast else AttitudeConfig(seed=args.seed)
@@ -103,14 +104,14 @@ def _config(args: argparse.Namespace):
         v = getattr(args, name)
         if v is not None and not (math.isfinite(v) and abs(v) < limit):
             raise InputError(f"--{name.replace('_', '-')} must be in (-{limit:g}, {limit:g}) degrees, got {v}")
+    given = changed_options(args, "classical")
     for name in ("roll_prior_std_deg", "pitch_prior_std_deg"):
-        v = getattr(args, name)
+        v, flag = getattr(args, name), "--" + name.replace("_", "-")
         if not (math.isfinite(v) and v > 0):
-            raise InputError(f"--{name.replace('_', '-')} must be > 0, got {v}")
+            raise InputError(f"{flag} must be > 0, got {v}")
         prior = name.replace("_std_deg", "_deg")
-        if getattr(args, prior) is None and v != 1.0:  # the std of no prior would be ignored: refused
-            flag = "--" + prior.replace("_", "-")
-            raise InputError(f"--{name.replace('_', '-')} is the standard deviation of {flag}, which is not given")
+        if getattr(args, prior) is None and flag in given:  # the std of no prior would be ignored: refused
+            raise InputError(f"{flag} is the standard deviation of --{prior.replace('_', '-')}, which is not given")
     return replace(
         cfg,
         roll_prior_deg=args.roll_prior_deg,

@@ -335,7 +335,9 @@ def run(args: argparse.Namespace) -> int:
     if args.detect:
         _load_detector(args.weights, args.flip_test)  # fail early, once, with one line
     videos = expand_videos(args.videos)
-    if args.fps is not None and all(v.is_file() or (v / "times.txt").is_file() for v in videos):
+    from geomono.video import is_kitti_sequence
+
+    if args.fps is not None and all(v.is_file() or is_kitti_sequence(v) for v in videos):
         # a video has its own rate and a KITTI sequence its times.txt: the flag would do nothing (it was ignored)
         raise InputError("--fps sets the frame rate of a folder of images; no VIDEO here is one")
     out = check_out_folder(args.out)

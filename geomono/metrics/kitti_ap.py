@@ -46,7 +46,7 @@ import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
-from geomono.errors import EvalError, InputError, read_text
+from geomono.errors import EvalError, InputError, LabelFormatError, read_text
 from geomono.kitti import KittiObject, read_labels
 from geomono.metrics.iou import iou_2d_pairs, iou_bev_3d_pairs
 
@@ -814,23 +814,19 @@ def _read_rows(path: Path, detections: bool) -> tuple[list[str], np.ndarray]:
     :func:`geomono.kitti.read_labels`, which names the file and line of an error, so both paths accept and
     reject exactly the same files.
     """
-    try:
-        text = path.read_text(encoding="utf-8-sig")  # as geomono.errors.read_text: a byte-order mark dropped
-    except (OSError, UnicodeDecodeError):
-        text = None
-    if text is not None:
-        parts = [line.split() for line in text.splitlines() if line.strip()]
-        want = 16 if detections else 15
-        if all(len(p) == want for p in parts):
-            try:
-                nums = np.array([p[1:] for p in parts], dtype=np.float64).reshape(len(parts), want - 1)
-            except ValueError:
-                nums = None
-            ordered = nums is not None and np.all(nums[:, 3] <= nums[:, 5]) and np.all(nums[:, 4] <= nums[:, 6])
-            if ordered and np.all(np.isfinite(nums)) and np.all(nums[:, 1] == np.round(nums[:, 1])):
-                if not detections:
-                    nums = np.column_stack([nums, np.zeros(len(nums))])
-                return [p[0].lower() for p in parts], nums
+    text = read_text(path, "label file", LabelFormatError)  # read_labels's own reader: its errors, its BOM rule
+    parts = [line.split() for line in text.splitlines() if line.strip()]
+    want = 16 if detections else 15
+    if all(len(p) == want for p in parts):
+        try:
+            nums = np.array([p[1:] for p in parts], dtype=np.float64).reshape(len(parts), want - 1)
+        except ValueError:
+            nums = None
+        ordered = nums is not None and np.all(nums[:, 3] <= nums[:, 5]) and np.all(nums[:, 4] <= nums[:, 6])
+        if ordered and np.all(np.isfinite(nums)) and np.all(nums[:, 1] == np.round(nums[:, 1])):
+            if not detections:
+                nums = np.column_stack([nums, np.zeros(len(nums))])
+            return [p[0].lower() for p in parts], nums
     objects = read_labels(path, require_score=detections)  # raises with file:line, or parses the odd file
     return [o.type.lower() for o in objects], _rows_of(objects)
 
