@@ -266,15 +266,45 @@ class LearnedOrFusedEstimator:
         return {"method": self.method, "classical": self.classical, "_learned": None}
 
 
+# A worker's stop: the first SIGINT (Ctrl-C reaches every process of the terminal's group; the main process
+# forwards SIGTERM as SIGINT) interrupts the video it runs, which closes its outputs, and marks the worker as
+# stopping, so that a video already queued to it is not started. A second signal is ignored: it must not cut
+# the closing of the outputs short. A signal between videos only marks the worker.
+_stop_requested = False
+_in_video = False
+
+
+def _worker_signal(signum, frame):
+    global _stop_requested
+    first = not _stop_requested
+    _stop_requested = True
+    if first and _in_video:
+        raise KeyboardInterrupt
+
+
+def _init_worker() -> None:
+    signal.signal(signal.SIGINT, _worker_signal)
+    signal.signal(signal.SIGTERM, _worker_signal)
+
+
 def _worker(job):
+    global _in_video
     import cv2
 
     cv2.setNumThreads(1)  # one process per core: no nested threading
     video, out_dir, camera, args = job
+    not_started = {"video": str(video), "out": str(out_dir), "not_started": True}
+    _in_video = True
     try:
+        if _stop_requested:
+            return not_started
         return _run_one(video, out_dir, camera, args, progress=False)
+    except KeyboardInterrupt:  # before its first frame (run_video closes its outputs after that)
+        return {**not_started, "interrupted": True}
     except Exception as exc:  # noqa: BLE001 - one bad video must not stop the others; reported per video
         return {"video": str(video), "out": str(out_dir), "error": str(exc)}
+    finally:
+        _in_video = False
 
 
 def _brief(summary: dict) -> dict:
@@ -289,6 +319,8 @@ def _brief(summary: dict) -> dict:
 def _line(r: dict) -> str:
     if "error" in r:
         return f"{r['video']}: error: {r['error']}"
+    if r.get("not_started"):
+        return f"{r['video']}: not started (interrupted)"
     valid = "-" if r["valid_rate"] is None else f"{100 * r['valid_rate']:.0f}%"
     fps = "-" if r["fps"] is None else f"{r['fps']:.1f}"
     extra = f", {r['failed_decode']} frames failed to decode" if r["failed_decode"] else ""
@@ -356,28 +388,30 @@ def run(args: argparse.Namespace) -> int:
             name = f"{stem}_{k}"
         used.add(name)
         jobs.append((v, out / name, camera, args))
+    import multiprocessing
     from concurrent.futures import ProcessPoolExecutor
-    from concurrent.futures.process import BrokenProcessPool
 
     failed = interrupted = 0
-    pool = ProcessPoolExecutor(max_workers=min(args.workers, len(jobs)))
+    pool = ProcessPoolExecutor(max_workers=min(args.workers, len(jobs)), initializer=_init_worker)
     futures = [pool.submit(_worker, job) for job in jobs]
+    printed = 0
     try:
         for job, fut in zip(jobs, futures):  # in input order
-            try:
-                r = fut.result()
-            except BrokenProcessPool:  # a worker killed (out of memory, say): its videos fail, one line each
-                r = {
-                    "video": str(job[0]),
-                    "out": str(job[1]),
-                    "error": "its worker process died; --resume continues it",
-                }
+            r = _result(job, fut)
             print(_line(r), flush=True)
+            printed += 1
             failed += "error" in r
             interrupted += bool(r.get("interrupted"))
     except KeyboardInterrupt:
-        # Ctrl-C reaches the workers too: each closes its outputs (valid, resumable); queued videos are dropped
+        # Ctrl-C reached the workers too, SIGTERM only this process: tell them (a second signal is ignored).
+        # Each closes the outputs of the video it runs (valid, resumable) and starts no other; queued videos
+        # are dropped.
+        for child in multiprocessing.active_children():
+            _send_sigint(child.pid)
         pool.shutdown(wait=True, cancel_futures=True)
+        for job, fut in list(zip(jobs, futures))[printed:]:
+            if fut.done() and not fut.cancelled():
+                print(_line(_result(job, fut)), flush=True)
         print("geomono run: interrupted; --resume continues the videos that had started", file=sys.stderr)
         return 130
     pool.shutdown()
@@ -385,6 +419,26 @@ def run(args: argparse.Namespace) -> int:
         print(f"geomono run: {failed} of {len(jobs)} videos failed", file=sys.stderr)
         return 1
     return 130 if interrupted else 0  # as for one video: an interrupted one can be --resume'd
+
+
+def _send_sigint(pid: int | None) -> None:
+    import os
+
+    if pid is not None:
+        try:
+            os.kill(pid, signal.SIGINT)
+        except ProcessLookupError:  # it ended meanwhile
+            pass
+
+
+def _result(job, fut) -> dict:
+    """A video's result line's fields; a killed worker's videos fail, one line each."""
+    from concurrent.futures.process import BrokenProcessPool
+
+    try:
+        return fut.result()
+    except BrokenProcessPool:  # a worker killed (out of memory, say)
+        return {"video": str(job[0]), "out": str(job[1]), "error": "its worker process died; --resume continues it"}
 
 
 def add_parser(subparsers) -> None:

@@ -379,6 +379,45 @@ def test_ctrl_c_on_the_command_line_closes_every_output(dashcam_root, tmp_path):
         assert sum(1 for _ in c.decode(video=0)) == n
 
 
+@pytest.mark.parametrize("how", ["ctrl-c", "sigterm"])
+def test_an_interrupted_multi_video_run_stops_every_worker_and_starts_no_queued_video(dashcam_root, tmp_path, how):
+    import signal
+
+    clip = dashcam_root.joinpath(*CLIP)  # three times: solidWhiteRight, solidWhiteRight_1, solidWhiteRight_2
+    env = dict(os.environ, PYTHONPATH=str(REPO_ROOT))
+    for attempt in range(3):  # a stalled machine can let the first video finish before the signal: then again
+        out = tmp_path / f"runs{attempt}"
+        cmd = [sys.executable, "-m", "geomono", "run", clip, clip, clip, "--out", out, "--workers", "1"]
+        cmd += ["--fov-deg", "70", "--fast", "--no-overlay"]
+        # Ctrl-C in a terminal signals the whole process group, workers included; SIGTERM (a service
+        # manager, `timeout`) only the main process
+        proc = subprocess.Popen(
+            cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True
+        )
+        written = _wait_for_lines(proc, out / "solidWhiteRight" / "frames.jsonl", 3)
+        finished_before = proc.poll() is not None
+        if how == "ctrl-c":
+            os.killpg(proc.pid, signal.SIGINT)
+        else:
+            proc.send_signal(signal.SIGTERM)
+        stdout, stderr = proc.communicate(timeout=120)
+        if not finished_before and written < 221:
+            break
+    assert not finished_before and written < 221, "the first video always ended before the signal was sent"
+    assert proc.returncode == 130, (stdout, stderr)
+    assert "Traceback" not in stderr
+    summary = json.loads((out / "solidWhiteRight" / "summary.json").read_text())
+    # the running video stopped (before, SIGTERM let it run to its end), its outputs closed
+    assert (
+        summary["interrupted"] is True
+        and summary["frames_processed"] == len(lines(out / "solidWhiteRight" / "frames.jsonl")) < 221
+    )
+    # the video already queued to the worker was not started (before, Ctrl-C let it run), the last not either
+    assert "not started (interrupted)" in stdout  # the one already handed to the worker's queue
+    assert not (out / "solidWhiteRight_1" / "frames.jsonl").exists()
+    assert not (out / "solidWhiteRight_2" / "frames.jsonl").exists()
+
+
 def test_background_threads_do_not_change_the_outputs(dashcam_root, tmp_path):
     clip = dashcam_root.joinpath(*CLIP)
     for threads in (True, False):
