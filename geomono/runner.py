@@ -264,13 +264,7 @@ def run_video(
             )
     else:
         stored = []
-        # a run again without --resume replaces the earlier one: none of its outputs may outlive it and mix with
-        # this run's (its overlay and plot where this run writes none, its labels of frames this run does not reach)
-        for name in (FRAMES_NAME, OVERLAY_NAME, PLOT_NAME, SUMMARY_NAME):
-            (out_dir / name).unlink(missing_ok=True)
-        for old_label in (out_dir / "labels").glob("*.txt"):
-            old_label.unlink()
-    if stored_run is None:
+    if options.resume and stored_run is None:
         write_json(out_dir / RUN_NAME, run_info)
 
     smoother = AttitudeSmoother(options.smoother)
@@ -293,89 +287,93 @@ def run_video(
     # the source's own calib: a function for providers that read it only when no flag gives the camera
     # (CameraSpec), else the path, as the CameraProvider signature says
     own_calib = source.own_calib if getattr(camera_for, "lazy_source_calib", False) else source.own_calib()
+    out = None  # frames.jsonl, opened once the first frame's camera is known
     try:
-        with frames_path.open("a", encoding="utf-8") as out:
-            frames = Prefetch(
-                lambda: source.frames(options.start, options.stride, options.max_frames), options.background_io
-            )
-            for frame in frames:
-                image = frame.image
-                if camera is None:
-                    h, w = image.shape[:2]
-                    camera = camera_for(w, h, own_calib)
-                    run_info["camera"] = camera_record(camera)
-                    from geomono.cli.common import warn_principal_point_outside
+        frames = Prefetch(
+            lambda: source.frames(options.start, options.stride, options.max_frames), options.background_io
+        )
+        for frame in frames:
+            image = frame.image
+            if camera is None:
+                h, w = image.shape[:2]
+                camera = camera_for(w, h, own_calib)
+                run_info["camera"] = camera_record(camera)
+                from geomono.cli.common import warn_principal_point_outside
 
-                    warn_principal_point_outside(
-                        camera.intr, w, h, f"{source.path}: the intrinsics {camera.source}", "frames"
+                warn_principal_point_outside(
+                    camera.intr, w, h, f"{source.path}: the intrinsics {camera.source}", "frames"
+                )
+                if stored_run is not None:  # before the overlay is opened: a refusal loses nothing
+                    check_resume(out_dir, stored_run, run_info, ["camera"])
+                # an earlier run is replaced only now, with the camera known: a bad calib loses nothing
+                out = _open_frames(out_dir, options.resume)
+                write_json(out_dir / RUN_NAME, run_info)
+                state.camera = camera
+                if camera.dist is not None:
+                    undistort = _Undistort(camera, w, h)
+                if options.overlay:
+                    overlay = OverlayWriter(
+                        out_dir / OVERLAY_NAME,
+                        source.fps / options.stride,
+                        options.overlay_width_px,
+                        f"intrinsics {camera.source}" if camera.intr.assumed else None,
+                        options.background_io,
+                        camera.t_cam_m,  # the boxes are in the labels' frame of a KITTI camera
                     )
-                    if stored_run is not None:  # before the overlay is opened: a refusal loses nothing
-                        check_resume(out_dir, stored_run, run_info, ["camera"])
-                    write_json(out_dir / RUN_NAME, run_info)
-                    state.camera = camera
-                    if camera.dist is not None:
-                        undistort = _Undistort(camera, w, h)
-                    if options.overlay:
-                        overlay = OverlayWriter(
-                            out_dir / OVERLAY_NAME,
-                            source.fps / options.stride,
-                            options.overlay_width_px,
-                            f"intrinsics {camera.source}" if camera.intr.assumed else None,
-                            options.background_io,
-                            camera.t_cam_m,  # the boxes are in the labels' frame of a KITTI camera
-                        )
-                    bar = _progress(options, source, len(stored))  # after the camera's warnings
-                    cameras = {(w, h): (camera, undistort)}
-                frame_camera, frame_undistort = camera, undistort
-                if image.shape[:2] != (h, w):
-                    # A folder of images of several sizes: each size gets its own camera (run.json records the
-                    # first); the overlay letterboxes the frame.
-                    size = (image.shape[1], image.shape[0])
-                    if size not in cameras:
-                        cam = camera_for_size(camera_for, camera, (w, h), size, own_calib, source.path, frame.name)
-                        undist = _Undistort(cam, *size) if cam is not None and cam.dist is not None else None
-                        cameras[size] = (cam, undist)
-                    frame_camera, frame_undistort = cameras[size]
-                    if frame_camera is None:  # another aspect ratio than pixel intrinsics allow: skipped, said once
-                        continue
-                if frame_undistort is not None:
-                    image = frame_undistort(image)
-                if frame.index <= last_stored:
-                    rec = stored_by_index.get(frame.index)
-                    if overlay is not None and rec is not None:
-                        # the stored frame's boxes too (the overlay is redrawn; its first frames had lost them)
-                        labels = labels_dir / f"{frame.index:06d}.txt" if detector is not None else None
-                        stored_objects = None
-                        if labels is not None and labels.is_file():
-                            from geomono.kitti import read_labels
-
-                            stored_objects = read_labels(labels)
-                        overlay.write(image, rec, stored_objects, frame_camera.intr)
+                bar = _progress(options, source, len(stored))  # after the camera's warnings
+                cameras = {(w, h): (camera, undistort)}
+            frame_camera, frame_undistort = camera, undistort
+            if image.shape[:2] != (h, w):
+                # A folder of images of several sizes: each size gets its own camera (run.json records the
+                # first); the overlay letterboxes the frame.
+                size = (image.shape[1], image.shape[0])
+                if size not in cameras:
+                    cam = camera_for_size(camera_for, camera, (w, h), size, own_calib, source.path, frame.name)
+                    undist = _Undistort(cam, *size) if cam is not None and cam.dist is not None else None
+                    cameras[size] = (cam, undist)
+                frame_camera, frame_undistort = cameras[size]
+                if frame_camera is None:  # another aspect ratio than pixel intrinsics allow: skipped, said once
                     continue
-                attitude = estimator(image, frame_camera.intr)
-                rec = raw_record(attitude, frame.index, frame.t_s, frame.name, str(frame.path or input_path))
-                smoothed = smoother.step(rec["t_s"], measurement_from_record(rec))
-                rec.update(smoothed_fields(smoothed))
-                rec.update(reported_geometry(rec, frame_camera.intr.K))
-                if options.mount is not None:
-                    rec.update(deviation_fields(rec, options.mount))
-                objects = None
-                if detector is not None:
-                    objects, rec["detect_frame"] = _detect(detector, image, frame_camera, smoothed)
-                    from geomono.kitti import write_labels
+            if frame_undistort is not None:
+                image = frame_undistort(image)
+            if frame.index <= last_stored:
+                rec = stored_by_index.get(frame.index)
+                if overlay is not None and rec is not None:
+                    # the stored frame's boxes too (the overlay is redrawn; its first frames had lost them)
+                    labels = labels_dir / f"{frame.index:06d}.txt" if detector is not None else None
+                    stored_objects = None
+                    if labels is not None and labels.is_file():
+                        from geomono.kitti import read_labels
 
-                    write_labels(labels_dir / f"{frame.index:06d}.txt", objects)
-                    rec["detections"] = len(objects)
-                out.write(dumps_json(rec) + "\n")
-                out.flush()
-                state.add(rec)
-                if overlay is not None:
-                    overlay.write(image, rec, objects, frame_camera.intr)
-                if bar is not None:
-                    bar.update(1)
+                        stored_objects = read_labels(labels)
+                    overlay.write(image, rec, stored_objects, frame_camera.intr)
+                continue
+            attitude = estimator(image, frame_camera.intr)
+            rec = raw_record(attitude, frame.index, frame.t_s, frame.name, str(frame.path or input_path))
+            smoothed = smoother.step(rec["t_s"], measurement_from_record(rec))
+            rec.update(smoothed_fields(smoothed))
+            rec.update(reported_geometry(rec, frame_camera.intr.K))
+            if options.mount is not None:
+                rec.update(deviation_fields(rec, options.mount))
+            objects = None
+            if detector is not None:
+                objects, rec["detect_frame"] = _detect(detector, image, frame_camera, smoothed)
+                from geomono.kitti import write_labels
+
+                write_labels(labels_dir / f"{frame.index:06d}.txt", objects)
+                rec["detections"] = len(objects)
+            out.write(dumps_json(rec) + "\n")
+            out.flush()
+            state.add(rec)
+            if overlay is not None:
+                overlay.write(image, rec, objects, frame_camera.intr)
+            if bar is not None:
+                bar.update(1)
     except KeyboardInterrupt:
         interrupted = True
     finally:
+        if out is not None:
+            out.close()
         if frames is not None:
             frames.close()
         if bar is not None:
@@ -383,6 +381,10 @@ def run_video(
         if overlay is not None:
             overlay.close()
     wall_s = time.perf_counter() - t_begin
+    if out is None:  # no frame: an empty run (frames.jsonl empty) replaces an earlier one all the same
+        _open_frames(out_dir, options.resume).close()
+        if not options.resume:
+            write_json(out_dir / RUN_NAME, run_info)
     undecodable = None
     if not state.records and not interrupted:
         undecodable = _no_frames(source, options)
@@ -393,6 +395,20 @@ def run_video(
     if undecodable is not None:
         raise InputError(undecodable)
     return RunResult(out_dir, summary, interrupted)
+
+
+def _open_frames(out_dir: Path, resume: bool):
+    """``frames.jsonl`` for appending; without ``resume`` the earlier run's outputs are removed first.
+
+    A run again without ``--resume`` replaces the earlier one: none of its outputs may outlive it and mix with
+    this run's (its overlay and plot where this run writes none, its labels of frames this run does not reach).
+    """
+    if not resume:
+        for name in (FRAMES_NAME, OVERLAY_NAME, PLOT_NAME, SUMMARY_NAME):
+            (out_dir / name).unlink(missing_ok=True)
+        for old_label in (out_dir / "labels").glob("*.txt"):
+            old_label.unlink()
+    return (out_dir / FRAMES_NAME).open("a", encoding="utf-8")
 
 
 def camera_for_size(

@@ -604,6 +604,24 @@ class _NamedDetector:
         return {"weights": self.weights, "flip_test": False}
 
 
+def test_a_camera_refused_at_the_first_frame_keeps_the_earlier_run(dashcam_root, tmp_path):
+    clip = dashcam_root.joinpath(*CLIP)  # 960x540
+    opts = RunOptions(max_frames=3, progress=False)
+    run_video(clip, tmp_path, CameraSpec(fov_deg=60.0), opts, estimator=fake_estimator, detector=_NamedDetector("a"))
+    names = ("frames.jsonl", "run.json", "overlay.mp4", "summary.json", "attitude.png")
+    kept = {name: (tmp_path / name).read_bytes() for name in names}
+    kept_labels = sorted(p.name for p in (tmp_path / "labels").iterdir())
+    assert len(kept_labels) == 3
+    calib = tmp_path / "square.txt"  # calibrated at a size of another aspect ratio: known only at the first frame
+    calib.write_text("P2: 500 0 320 0 0 500 320 0 0 0 1 0\nimage_size: 640 640\n")
+    with pytest.raises(InputError, match="another aspect ratio"):
+        run_video(clip, tmp_path, CameraSpec(calib=str(calib)), opts, estimator=fake_estimator)
+    # before, the earlier run's frames, overlay, plot, summary and labels were removed first, and its run.json
+    # replaced by one without a camera
+    assert {name: (tmp_path / name).read_bytes() for name in names} == kept
+    assert sorted(p.name for p in (tmp_path / "labels").iterdir()) == kept_labels
+
+
 def test_resume_refuses_other_detector_weights_other_intrinsics_and_an_older_run_json(dashcam_root, tmp_path):
     clip = dashcam_root.joinpath(*CLIP)
     opts = RunOptions(max_frames=4, progress=False, plot=False)
