@@ -89,18 +89,32 @@ def lift_segments(segments: np.ndarray, K: np.ndarray) -> SegmentRays:
 
     Parameters
     ----------
-    segments : (N, 4) float64, ``(u0, v0, u1, v1)`` px.
+    segments : (N, 4) float64, ``(u0, v0, u1, v1)`` px, finite and of non-zero length.
     K : (3, 3) float64 camera matrix.
+
+    Raises
+    ------
+    ValueError
+        For a non-finite or zero-length segment: it has no line, and would poison every fit (a NaN length
+        makes every weight NaN; a zero normal is an inlier of every direction).
     """
     segs = np.asarray(segments, dtype=np.float64).reshape(-1, 4)
     K = np.asarray(K, dtype=np.float64)
+    lengths = segment_lengths(segs)
+    bad = ~(np.isfinite(lengths) & (lengths > 0))
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        raise ValueError(
+            f"lift_segments: {int(bad.sum())} segments are non-finite or of zero length (the first, row {i}: "
+            f"{segs[i].tolist()}); drop them first"
+        )
     lines = segment_lines(segs)
     normals = lines @ K  # (K^T l)^T = l^T K
     normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), _EPS)
     mid_px = np.stack([(segs[:, 0] + segs[:, 2]) / 2, (segs[:, 1] + segs[:, 3]) / 2, np.ones(len(segs))], axis=1)
     mids = mid_px @ np.linalg.inv(K).T
     mids /= np.linalg.norm(mids, axis=1, keepdims=True)
-    return SegmentRays(normals, mids, segment_lengths(segs))
+    return SegmentRays(normals, mids, lengths)
 
 
 def direction_residuals(d: np.ndarray, rays: SegmentRays) -> np.ndarray:

@@ -162,6 +162,14 @@ def test_failures_carry_reasons():
     assert not vr.success and "too few" in vr.reason
 
 
+@pytest.mark.parametrize("bad", [[np.nan, 1.0, 2.0, 3.0], [np.inf, 0.0, 1.0, 1.0], [5.0, 5.0, 5.0, 5.0]])
+def test_segments_without_a_line_are_refused(bad):
+    # one NaN segment made every weight NaN (no fit at all), a zero-length one an inlier of every direction
+    segs, _ = manhattan_segments(np.random.default_rng(3), 0.05, -0.03, 0.2)
+    with pytest.raises(ValueError, match=r"1 segments are non-finite or of zero length \(the first, row 2"):
+        lift_segments(np.insert(segs, 2, bad, axis=0), K_KITTI)
+
+
 def test_squared_scoring_matches_residuals():
     """The float32 scoring path gives the squared residuals of the float64 one."""
     rng = np.random.default_rng(2)
