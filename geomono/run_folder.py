@@ -149,8 +149,6 @@ RESUME_KEYS = (
     "mount",
     "camera",
 )
-#: How a run numbers a video's frames (``run.json``): by their time at the nominal rate, a lost frame's number left out.
-FRAME_NUMBERING = "video time"
 
 
 def camera_record(camera: Camera) -> dict:

@@ -35,7 +35,6 @@ from geomono.camera import Intrinsics
 from geomono.errors import InputError
 from geomono.mount import Mount, deviation_fields
 from geomono.run_folder import (
-    FRAME_NUMBERING,
     FRAMES_NAME,
     OVERLAY_NAME,
     PLOT_NAME,
@@ -231,7 +230,7 @@ def run_video(
         "input": str(Path(input_path)),
         "source_kind": source.kind,
         "selection": options.selection(),
-        "frame_numbering": FRAME_NUMBERING,
+        "frame_numbering": source.frame_numbering,
         "smoother": {k: v for k, v in asdict(options.smoother).items()},
         "estimator": estimator.describe()
         if hasattr(estimator, "describe")

@@ -25,6 +25,13 @@ from geomono.errors import ImageReadError, InputError, VideoError
 VIDEO_SUFFIXES = (".mp4", ".avi", ".mkv", ".mov", ".m4v", ".webm", ".mpg", ".mpeg", ".ts")
 #: Rate given to a folder of images when none is known, Hz (KITTI's cameras run at 10 Hz).
 DEFAULT_IMAGE_FOLDER_FPS = 10.0
+#: How a run numbers a video's frames (``run.json``): by their time at the nominal rate, a lost frame's number left out.
+FRAME_NUMBERING = "video time"
+#: The same on the grid of the frames' own typical spacing, for a video whose nominal rate is a multiple of it
+#: (:class:`VideoSource`).
+FRAME_NUMBERING_OWN_GRID = "video time at the frames' typical spacing"
+#: Frames whose presentation times decide a video's typical spacing (:func:`_typical_grid_step`).
+GRID_PROBE_FRAMES = 64
 
 
 @dataclass(frozen=True)
@@ -89,11 +96,15 @@ class FrameSource:
     kind : str (``video``, ``images``, ``kitti_sequence``)
     fps : float, nominal frame rate, Hz.
     frames_expected : int or None
+    frame_numbering : str, how a run numbers its frames (:data:`FRAME_NUMBERING` or
+        :data:`FRAME_NUMBERING_OWN_GRID`)
     calib_path : Path or None, the source's own calib file (KITTI sequences; a KITTI root whose per-frame
         calib files agree, :func:`shared_frame_calib`).
     """
 
     kind = "?"
+    #: How its frames are numbered (``run.json``'s ``frame_numbering``; a resume must find the same)
+    frame_numbering = FRAME_NUMBERING
 
     def __init__(self, path: Path) -> None:
         self.path = Path(path)
@@ -182,6 +193,13 @@ class VideoSource(FrameSource):
                 # frames over duration, which a gap in the recording pulls off the grid.
                 grid = stream.guessed_rate or rate
                 self.grid_fps = float(grid) if grid else self.fps
+                step = _typical_grid_step(container, stream, self.grid_fps)
+                if step > 1:
+                    # FFmpeg guesses the nominal rate as the coarsest one that holds the first frames' timestamps,
+                    # so one frame off a 30 fps video's grid (half a frame early) makes it 60, and every frame's
+                    # number was doubled (0, 2, 4, ...): the frames' own spacing is the grid then
+                    self.grid_fps /= step
+                    self.frame_numbering = FRAME_NUMBERING_OWN_GRID
                 self.frames_expected = int(stream.frames) or None
                 if self.frames_expected is None and stream.duration and stream.time_base:
                     self.frames_expected = int(round(float(stream.duration * stream.time_base) * self.fps)) or None
@@ -263,6 +281,32 @@ class VideoSource(FrameSource):
                     )
         finally:
             container.close()
+
+
+def _typical_grid_step(container, stream, grid_fps: float) -> int:
+    """The median spacing of a video's first frames in steps of the ``grid_fps`` grid, rounded, at least 1.
+
+    From the first :data:`GRID_PROBE_FRAMES` packets' presentation times (sorted: packets come in decoding
+    order). Frames dropped when the video was recorded leave the median at 1 unless they are most of them.
+    """
+    import av
+
+    tb = stream.time_base
+    if tb is None or not grid_fps > 0:
+        return 1
+    pts = []
+    try:
+        for packet in container.demux(stream):
+            if packet.pts is not None:
+                pts.append(packet.pts)
+            if len(pts) >= GRID_PROBE_FRAMES:
+                break
+    except av.FFmpegError:  # a damaged file: its frames are numbered as they decode
+        pass
+    gaps = np.diff(np.unique(np.asarray(pts, dtype=np.float64))) * float(tb) * grid_fps
+    if len(gaps) < 2:
+        return 1
+    return max(1, int(round(float(np.median(gaps)))))
 
 
 class ImageFolderSource(FrameSource):

@@ -64,7 +64,7 @@ def _write_timed_video(path, times_ms) -> None:
         s.width, s.height, s.pix_fmt = 64, 48, "yuv420p"
         s.codec_context.time_base = Fraction(1, 1000)
         for k, t in enumerate(times_ms):
-            f = av.VideoFrame.from_ndarray(np.full((48, 64, 3), 30 * k, np.uint8), format="bgr24")
+            f = av.VideoFrame.from_ndarray(np.full((48, 64, 3), 30 * k % 256, np.uint8), format="bgr24")
             f.pts, f.time_base = t, Fraction(1, 1000)
             for p in s.encode(f):
                 c.mux(p)
@@ -90,6 +90,21 @@ def test_frames_missing_from_a_constant_rate_video_leave_their_numbers_out(tmp_p
     frames = list(open_source(path).frames())
     assert [f.index for f in frames] == numbers and [f.name for f in frames][-1] == "000026"
     assert [f.index for f in open_source(path).frames(start=5, stride=1)] == [5, 6, 25, 26]
+
+
+@pytest.mark.parametrize("suffix", [".mkv", ".mp4"])
+def test_one_frame_off_the_grid_does_not_multiply_the_frame_numbers(tmp_path, suffix):
+    from geomono.video import FRAME_NUMBERING, FRAME_NUMBERING_OWN_GRID
+
+    path = tmp_path / f"early{suffix}"
+    times_ms = [40 * k for k in range(20)]
+    times_ms[10] = 380  # half a frame early: the mp4's guessed rate is 50, and its frames were numbered 0, 2, 4, ...
+    _write_timed_video(path, times_ms)
+    src = open_source(path)
+    frames = list(src.frames())
+    assert [f.index for f in frames] == list(range(20))  # on the 25 fps grid to frame 9, then off it: in order
+    assert [f.t_s for f in frames] == pytest.approx([t / 1000 for t in times_ms], abs=1e-3)
+    assert src.frame_numbering == (FRAME_NUMBERING_OWN_GRID if suffix == ".mp4" else FRAME_NUMBERING)
 
 
 def test_image_folder_reports_an_unreadable_image(tmp_path):
