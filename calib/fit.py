@@ -202,6 +202,24 @@ class MountFit:
     method: str
 
 
+def implied_mount_variances(
+    R_0_i: np.ndarray, pitch_rad: np.ndarray, roll_rad: np.ndarray, pitch_std_rad: np.ndarray, roll_std_rad: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Variances of each frame's implied mount ``(pitch_m, roll_m)`` (N,) rad^2 from the estimate's stds.
+
+    The implied mount ``R_0_i @ Rz(roll_i) @ Rx(pitch_i)`` turns the estimate's errors with the pose: after a
+    90 degree turn the mount's pitch carries the estimate's roll error. First order, through the Jacobian
+    ``d(pitch_m, roll_m) / d(pitch_i, roll_i)`` (central differences), the two errors taken as independent.
+    """
+    h = 1e-6
+    pitch_rad, roll_rad = np.asarray(pitch_rad, dtype=np.float64), np.asarray(roll_rad, dtype=np.float64)
+    wrap = lambda a: np.remainder(a + np.pi, 2 * np.pi) - np.pi  # noqa: E731
+    d_pitch = [wrap(a - b) / (2 * h) for a, b in zip(*(implied_mount(R_0_i, pitch_rad + s, roll_rad) for s in (h, -h)))]
+    d_roll = [wrap(a - b) / (2 * h) for a, b in zip(*(implied_mount(R_0_i, pitch_rad, roll_rad + s) for s in (h, -h)))]
+    sp2, sr2 = np.square(pitch_std_rad), np.square(roll_std_rad)
+    return d_pitch[0] ** 2 * sp2 + d_roll[0] ** 2 * sr2, d_pitch[1] ** 2 * sp2 + d_roll[1] ** 2 * sr2
+
+
 def fit_mount(
     R_0_i: np.ndarray,
     pitch_rad: np.ndarray,
@@ -216,14 +234,16 @@ def fit_mount(
     ----------
     R_0_i : (N, 3, 3) float64 pose rotations of the estimated frames (frame ``i`` -> frame 0).
     pitch_rad, roll_rad : (N,) float64 estimates (attitude to the road), radians, all finite.
-    pitch_std_rad, roll_std_rad : (N,) float64 or None, used when ``config.use_std``.
+    pitch_std_rad, roll_std_rad : (N,) float64 or None, used when ``config.use_std``: each implied mount angle is
+        weighted by its inverse variance, the stds carried through the pose (:func:`implied_mount_variances`).
     """
     pitch_m, roll_m = implied_mount(R_0_i, pitch_rad, roll_rad)
     wp = wr = None
     if config.use_std and pitch_std_rad is not None and roll_std_rad is not None:
         sp, sr = np.asarray(pitch_std_rad), np.asarray(roll_std_rad)
         if np.all(np.isfinite(sp) & (sp > 0)) and np.all(np.isfinite(sr) & (sr > 0)):
-            wp, wr = 1.0 / sp**2, 1.0 / sr**2
+            var_p, var_r = implied_mount_variances(R_0_i, pitch_rad, roll_rad, sp, sr)
+            wp, wr = 1.0 / var_p, 1.0 / var_r
     lp = robust_location(pitch_m, config.method, wp, config.huber_k)
     lr = robust_location(roll_m, config.method, wr, config.huber_k)
     return MountFit(

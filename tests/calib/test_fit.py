@@ -103,6 +103,41 @@ def test_weighted_location_reports_the_spread_it_has(method):
     assert a.std_rad == pytest.approx(b.std_rad, rel=1e-6) and a.value_rad == pytest.approx(b.value_rad, abs=1e-12)
 
 
+def test_weights_follow_the_errors_through_the_turns_of_the_drive():
+    # QA (session 23): the implied mount's pitch was weighted by the estimate's pitch std, but after a 90 degree
+    # turn it carries the estimate's roll error: with a precise pitch and a poor roll on half the frames, the
+    # weighted fit was worse than no weights (0.075 against 0.055 deg rms over 30 seeds)
+    from calib.fit import implied_mount_variances
+    from calib.reference import implied_mount, reference_attitude
+
+    cfg = DriveConfig(n_frames=600, outlier_fraction=0.0, invalid_fraction=0.0)
+    d = simulate_drive(cfg, seed=0)
+    R, n = d.poses.R_0_i, len(d.poses.R_0_i)
+    heading = reference_attitude(R, 0.0, 0.0).yaw_rad
+    assert np.ptp(np.unwrap(heading)) > math.radians(360)  # the drive turns all the way round
+    sp = np.where(np.arange(n) % 2 == 0, 0.05, 1.0) * DEG
+    sr = np.where(np.arange(n) % 2 == 0, 2.0, 1.0) * DEG
+    # the variances are the first-order ones: against the spread of the implied mount over many draws
+    rng = np.random.default_rng(1)
+    draws = [
+        implied_mount(R, d.true_pitch_rad + rng.normal(0, sp), d.true_roll_rad + rng.normal(0, sr)) for _ in range(400)
+    ]
+    var_p, var_r = implied_mount_variances(R, d.true_pitch_rad, d.true_roll_rad, sp, sr)
+    assert np.var([x[0] for x in draws], axis=0) == pytest.approx(var_p, rel=0.25)
+    assert np.var([x[1] for x in draws], axis=0) == pytest.approx(var_r, rel=0.25)
+    errors = {True: [], False: []}
+    for seed in range(30):
+        rng = np.random.default_rng(seed)
+        p, r = d.true_pitch_rad + rng.normal(0, sp), d.true_roll_rad + rng.normal(0, sr)
+        for use_std in errors:
+            f = fit_mount(R, p, r, FitConfig("huber", use_std=use_std), sp, sr)
+            errors[use_std].append(
+                math.hypot(f.pitch_rad - cfg.mount_pitch_deg * DEG, f.roll_rad - cfg.mount_roll_deg * DEG)
+            )
+    rms = {k: math.sqrt(np.mean(np.square(v))) for k, v in errors.items()}
+    assert rms[True] < 0.6 * rms[False], rms
+
+
 def test_held_out_residuals_use_the_same_stds_as_the_fit():
     drive = simulate_drive(DriveConfig(n_frames=12, invalid_fraction=0.0, outlier_fraction=0.0), seed=4)
     a = associate(drive.estimates, drive.poses)
