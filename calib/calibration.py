@@ -52,7 +52,7 @@ class CalibrateConfig:
     ----------
     association : ``index`` or ``time``.
     time_offset_s : a fixed offset added to the estimates' times, seconds.
-    fit_time_offset_max_s : search an offset in ``[-max, max]`` seconds (None: no search).
+    fit_time_offset_max_s : search an offset in ``time_offset_s +- max`` seconds (None: no search).
     fit : the mount fit.
     segment_lengths_m : lengths of the angular-error-per-metre segments.
     """
@@ -315,7 +315,10 @@ def calibrate(
     toff = None
     offset = config.time_offset_s
     if config.fit_time_offset_max_s is not None:
-        toff = fit_time_offset(est, poses, times_s, config.fit_time_offset_max_s, config.association, config.fit)
+        # around the fixed offset given (it was dropped: the search was centred on 0)
+        toff = fit_time_offset(
+            est, poses, times_s, config.fit_time_offset_max_s, config.association, config.fit, centre_s=offset
+        )
         offset = toff.offset_s
     a = associate(est, poses, times_s, config.association, offset, times_name)
     if len(a.rows) == 0:

@@ -493,14 +493,16 @@ def fit_time_offset(
     mode: str = "index",
     config: FitConfig = FitConfig(),
     step_s: float | None = None,
+    centre_s: float = 0.0,
 ) -> TimeOffsetFit:
-    """Search the time offset in ``[-max_offset_s, max_offset_s]`` that minimises the robust residual cost.
+    """Search the time offset in ``centre_s +- max_offset_s`` that minimises the robust residual cost.
 
     At each offset the mount is re-fitted (with the estimates' stds where ``config.use_std``) and the cost is the
-    sum of Huber losses of the pitch and roll residuals, scaled by the residual spread at offset 0 (a fixed scale
-    keeps costs comparable). A grid
-    (default step: a fifth of the median frame interval) then a bounded scalar search in the best cell.
-    Only frames inside the poses' time range for every offset take part.
+    sum of Huber losses of the pitch and roll residuals, scaled by the residual spread at ``centre_s`` (a fixed
+    scale keeps costs comparable). A grid over the whole range, its ends included (spacing at most the step;
+    default step: a fifth of the median frame interval), then a bounded scalar search in the best cell.
+    Only frames inside the poses' time range for every offset take part. ``centre_s`` is a known offset (the
+    caller's fixed one); the result is the whole offset, centre included.
     """
     if times_s is None:
         raise InputError("fitting a time offset needs the poses' times.txt (--times FILE)")
@@ -512,7 +514,7 @@ def fit_time_offset(
     t_own = estimate_times(est, times_s, mode)
     rows = np.flatnonzero(est.valid & np.isfinite(t_own))
     t = t_own[rows]
-    rows = rows[(t - max_offset_s >= times_s[0]) & (t + max_offset_s <= times_s[-1])]
+    rows = rows[(t + centre_s - max_offset_s >= times_s[0]) & (t + centre_s + max_offset_s <= times_s[-1])]
     if rows.size < 3:
         raise InputError(
             f"fitting a time offset needs at least 3 valid frames inside the poses' times, got {rows.size}"
@@ -524,16 +526,16 @@ def fit_time_offset(
         f = fit_mount(a.R_0_i, P[a.rows], Rr[a.rows], config, est.pitch_std_rad[a.rows], est.roll_std_rad[a.rows])
         return residuals(a.R_0_i, P[a.rows], Rr[a.rows], f.pitch_rad, f.roll_rad)
 
-    rp0, rr0 = residual_at(0.0)
+    rp0, rr0 = residual_at(centre_s)
     sp, sr = max(_mad_scale(rp0), MIN_SCALE_RAD), max(_mad_scale(rr0), MIN_SCALE_RAD)
 
     def cost(offset: float) -> float:
         rp, rr = residual_at(offset)
         return float(np.sum(_huber_rho(rp / sp, config.huber_k)) + np.sum(_huber_rho(rr / sr, config.huber_k)))
 
-    n_steps = int(math.ceil(max_offset_s / step))
-    grid = np.linspace(-n_steps * step, n_steps * step, 2 * n_steps + 1)
-    grid = grid[np.abs(grid) <= max_offset_s + 1e-12]
+    # both ends and at least one point between (a range under one step searched nothing: only 0)
+    n_steps = max(int(math.ceil(max_offset_s / step - 1e-9)), 1)
+    grid = centre_s + np.linspace(-max_offset_s, max_offset_s, 2 * n_steps + 1)
     costs = np.array([cost(g) for g in grid])
     k = int(np.argmin(costs))
     lo, hi = grid[max(k - 1, 0)], grid[min(k + 1, len(grid) - 1)]

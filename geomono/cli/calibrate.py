@@ -71,7 +71,12 @@ def add_parser(subparsers) -> None:
         "index) plus the time offset, poses interpolated",
     )
     p.add_argument("--time-offset-s", type=float, default=0.0, metavar="S", help="added to the estimates' times")
-    p.add_argument("--fit-time-offset", type=float, metavar="MAX_S", help="search a time offset in [-MAX_S, MAX_S]")
+    p.add_argument(
+        "--fit-time-offset",
+        type=float,
+        metavar="MAX_S",
+        help="search a time offset in [-MAX_S, MAX_S] (around --time-offset-s)",
+    )
     p.add_argument(
         "--fit",
         choices=("huber", "tukey", "median", "mean"),

@@ -71,6 +71,28 @@ def test_time_offset_is_recovered():
     assert r.stats_after[0].median_abs_rad < r0.stats_after[0].median_abs_rad
 
 
+def test_the_offset_search_covers_its_whole_range_around_the_fixed_offset():
+    from calib.fit import fit_time_offset
+
+    # QA (session 23): a range under one grid step (20 ms at 10 Hz) searched nothing and returned 0; the part of a
+    # range past its last whole step was never searched
+    for true_s, max_s in ((0.012, 0.015), (0.048, 0.05)):
+        cfg = DriveConfig(
+            time_offset_s=true_s, body_pitch_amp_deg=3.0, noise_deg=0.02, outlier_fraction=0.0, invalid_fraction=0.0
+        )
+        drive = simulate_drive(cfg, seed=3)
+        t = fit_time_offset(drive.estimates, drive.poses, drive.times_s, max_s)
+        assert t.grid_s[0] == pytest.approx(-max_s) and t.grid_s[-1] == pytest.approx(max_s)
+        assert abs(t.offset_s - true_s) < 0.004, (true_s, t.offset_s)
+    # a fixed offset and a search: the search is around it (the fixed one was dropped, the search centred on 0)
+    cfg = DriveConfig(time_offset_s=0.5, body_pitch_amp_deg=2.0, noise_deg=0.1, outlier_fraction=0.0)
+    drive = simulate_drive(cfg, seed=1)
+    r = calibrate(
+        drive.estimates, drive.poses, drive.times_s, CalibrateConfig(time_offset_s=0.45, fit_time_offset_max_s=0.1)
+    )
+    assert abs(r.time_offset.offset_s - 0.5) < 0.015 and r.association.time_offset_s == r.time_offset.offset_s
+
+
 def test_robust_location():
     rng = np.random.default_rng(0)
     x = rng.normal(0.5, 0.1, 2000)
