@@ -424,7 +424,8 @@ def associate(
     Raises
     ------
     PosesError
-        A frame index past the end of the poses (fewer lines than images), times and poses of different lengths.
+        A frame matched through its pose line past the end of the poses (fewer lines than images), times and
+        poses of different lengths.
     InputError
         Time association without times, a frame with no pose index in index mode, a frame with no time (no
         ``t_s`` and no pose index) in time mode.
@@ -432,9 +433,13 @@ def associate(
     if mode not in ASSOCIATIONS:
         raise InputError(f"association must be one of {', '.join(ASSOCIATIONS)}, got {mode!r}")
     _check_times(poses, times_s, times_name)
-    named = est.pose_index >= 0
-    check_covers(poses, est.pose_index[named], "the estimates")
     use = np.flatnonzero(est.valid) if rows is None else np.asarray(rows, dtype=np.int64)
+    # the frames matched through their pose line must have one; a frame matched by its own time (t_s) need not,
+    # nor an invalid one (a run over a video longer than the poses was refused)
+    by_line = use[est.pose_index[use] >= 0]
+    if mode == "time":
+        by_line = by_line[~np.isfinite(est.t_s[by_line])]
+    check_covers(poses, est.pose_index[by_line], "the estimates")
     needs_time = mode == "time" or time_offset_s != 0.0
     if needs_time and times_s is None:
         raise InputError("association by time (or a time offset) needs the poses' times.txt (--times FILE)")

@@ -93,6 +93,28 @@ def test_the_offset_search_covers_its_whole_range_around_the_fixed_offset():
     assert abs(r.time_offset.offset_s - 0.5) < 0.015 and r.association.time_offset_s == r.time_offset.offset_s
 
 
+def test_frames_past_the_poses_are_refused_only_where_their_pose_line_is_used():
+    n = 10
+    T = np.tile(np.eye(4), (n, 1, 1))
+    T[:, 2, 3] = np.arange(n)
+    poses, times = Poses(T), np.arange(n) * 0.1
+    # a `geomono run` over a video longer than the poses: frames 10-12 lie past the last pose's time (0.9 s)
+    recs = [
+        {"frame": f"{i:06d}", "index": i, "t_s": i * 0.1, "valid": True, "pitch_deg": 0.0, "roll_deg": 0.0}
+        for i in range(13)
+    ]
+    a = associate(estimates_from_records(recs), poses, times, "time")  # raised a PosesError before (QA, session 23)
+    assert len(a.rows) == 10 and a.n_out_of_range == 3
+    with pytest.raises(PosesError, match="frame 000012 of the estimates needs line 13"):
+        associate(estimates_from_records(recs), poses, times, "index")  # there, the pose line is the match
+    del recs[11]["t_s"]  # matched by its pose line's time: refused in time mode too
+    with pytest.raises(PosesError, match="frame 000011 of the estimates needs line 12"):
+        associate(estimates_from_records(recs), poses, times, "time")
+    for r in recs[10:]:
+        r["valid"] = False  # frames that are not matched at all: nothing to refuse
+    assert len(associate(estimates_from_records(recs), poses, None, "index").rows) == 10
+
+
 def test_robust_location():
     rng = np.random.default_rng(0)
     x = rng.normal(0.5, 0.1, 2000)
