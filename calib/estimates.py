@@ -89,7 +89,8 @@ def estimates_from_records(
 
     ``linenos`` (the file line of each record) makes messages say ``source:line``; else the record number.
     ``raw``: take ``pitch_raw_deg`` / ``roll_raw_deg`` (``geomono run``'s single-frame angles) where a record
-    has them, instead of the smoothed ``pitch_deg`` / ``roll_deg``.
+    has them, instead of the smoothed ``pitch_deg`` / ``roll_deg``. The stds are those of the angles taken: a
+    run's smoothed angles come with ``pitch_smooth_std_deg`` / ``roll_smooth_std_deg``.
 
     Raises
     ------
@@ -106,6 +107,10 @@ def estimates_from_records(
             raise InputError(f"{where}: frame {frame!r} appears twice (first at {source}:{seen[frame]})")
         seen[frame] = linenos[k - 1] if linenos else k
         pk, rk = ("pitch_raw_deg", "roll_raw_deg") if raw and "pitch_raw_deg" in rec else ("pitch_deg", "roll_deg")
+        # the stds of the angles taken: a run's pitch_std_deg is its single-frame angle's, the smoothed one's is
+        # pitch_smooth_std_deg (the smoothed angles carried the single-frame stds, 10x too large on a steady run)
+        smoothed = pk == "pitch_deg" and "pitch_smooth_std_deg" in rec
+        psk, rsk = ("pitch_smooth_std_deg", "roll_smooth_std_deg") if smoothed else ("pitch_std_deg", "roll_std_deg")
         pitch, roll = _num(rec, pk, where), _num(rec, rk, where)
         valid = bool(rec.get("valid", True)) and math.isfinite(pitch) and math.isfinite(roll)
         rows.append(
@@ -116,8 +121,8 @@ def estimates_from_records(
                 math.radians(pitch),
                 math.radians(roll),
                 math.radians(_num(rec, "yaw_deg", where)),
-                math.radians(_num(rec, "pitch_std_deg", where)),
-                math.radians(_num(rec, "roll_std_deg", where)),
+                math.radians(_num(rec, psk, where)),
+                math.radians(_num(rec, rsk, where)),
             )
         )
         frames.append(frame)

@@ -285,10 +285,15 @@ def test_run_records_raw_or_smoothed(tmp_path):
     p = tmp_path / "frames.jsonl"
     rec = {"frame": "000003", "index": 3, "t_s": 0.3, "valid": True, "pitch_deg": 1.0, "roll_deg": 0.5}
     rec.update({"pitch_raw_deg": 1.4, "roll_raw_deg": 0.1})
+    rec.update({"pitch_std_deg": 1.0, "roll_std_deg": 2.0, "pitch_smooth_std_deg": 0.1, "roll_smooth_std_deg": 0.2})
     p.write_text(json.dumps(rec) + "\n")
-    assert math.degrees(read_estimates_jsonl(p).pitch_rad[0]) == pytest.approx(1.0)
+    est = read_estimates_jsonl(p)
+    assert math.degrees(est.pitch_rad[0]) == pytest.approx(1.0)
+    # each angle with its own std (the smoothed angles carried the single-frame stds: QA, session 23)
+    assert np.degrees([est.pitch_std_rad[0], est.roll_std_rad[0]]) == pytest.approx([0.1, 0.2])
     est = read_estimates_jsonl(p, raw=True)
     assert math.degrees(est.pitch_rad[0]) == pytest.approx(1.4) and math.degrees(est.roll_rad[0]) == pytest.approx(0.1)
+    assert np.degrees([est.pitch_std_rad[0], est.roll_std_rad[0]]) == pytest.approx([1.0, 2.0])
     assert est.pose_index[0] == 3 and est.t_s[0] == 0.3
 
 
