@@ -91,14 +91,13 @@ def read_ground_truth(data: str | Path) -> list[GroundTruthFrame]:
     truth = read_attitude_csv(root / "attitude.csv")
     times = None
     if (root / "times.txt").is_file():
-        try:
-            times = [float(x) for x in (root / "times.txt").read_text().split()]
-        except ValueError:
-            raise InputError(f"{root / 'times.txt'}: expected one time in seconds a line") from None
+        from geomono.video import read_times
+
+        times = read_times(root / "times.txt")
     frames = []
     skipped: dict[str, list[str]] = {"no calib file": [], "no row in attitude.csv": []}
     images = list_images(root / "image_2")
-    for i, img in enumerate(images):
+    for img in images:
         calib = root / "calib" / f"{img.stem}.txt"
         if img.stem not in truth:
             skipped["no row in attitude.csv"].append(img.stem)
@@ -106,7 +105,15 @@ def read_ground_truth(data: str | Path) -> list[GroundTruthFrame]:
         if not calib.is_file():
             skipped["no calib file"].append(img.stem)
             continue
-        t_s = times[i] if times is not None and i < len(times) else None
+        t_s = None
+        if times is not None:
+            # KITTI's rule, as geomono run's: line N of times.txt is image N (by its place in the folder, one missing
+            # image shifted every later time)
+            if not img.stem.isdigit():
+                raise InputError(f"{img}: with a times.txt, images are named by frame number (000123.png)")
+            if int(img.stem) >= len(times):
+                raise InputError(f"{img}: frame {int(img.stem)} has no line in times.txt ({len(times)} lines)")
+            t_s = float(times[int(img.stem)])
         frames.append(GroundTruthFrame(img.stem, img, calib, *truth[img.stem], t_s=t_s))
     skipped["a row in attitude.csv but no image"] = sorted(set(truth) - {img.stem for img in images})
     if not frames:

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from geomono.attitude import Attitude
+from geomono.camera import Intrinsics
 from geomono.compare import (
     compare,
     format_table,
@@ -127,6 +128,23 @@ def test_frames_left_out_of_a_comparison_are_named_on_stderr(kitti_object_root, 
     assert any("no calib file" in line and rows[1][0] in line for line in err)
     assert any("no row in attitude.csv" in line and rows[2][0] in line for line in err)
     assert any("no image" in line and "999999" in line for line in err)
+
+
+def test_a_sequence_folder_times_its_images_by_their_frame_number(tmp_path):
+    from geomono.kitti import calib_from_intrinsics, write_calib
+
+    root = tmp_path / "seq"
+    (root / "image_2").mkdir(parents=True)
+    (root / "calib").mkdir()
+    for stem in ("000000", "000002", "000003"):  # 000001 missing: the later times shifted by one before
+        cv2.imwrite(str(root / "image_2" / f"{stem}.png"), np.zeros((8, 8, 3), np.uint8))
+        write_calib(root / "calib" / f"{stem}.txt", calib_from_intrinsics(Intrinsics(100, 100, 4, 4, 8, 8)))
+    write_attitude_csv(root / "attitude.csv", [(s, 0.0, 0.0) for s in ("000000", "000002", "000003")])
+    (root / "times.txt").write_text("0.0\n0.1\n0.2\n0.3\n")
+    assert {f.frame: f.t_s for f in read_ground_truth(root)} == {"000000": 0.0, "000002": 0.2, "000003": 0.3}
+    (root / "times.txt").write_text("0.0\n0.1\n0.2\n")
+    with pytest.raises(InputError, match="frame 3 has no line in times.txt"):
+        read_ground_truth(root)
 
 
 def test_compare_scores_known_errors(kitti_object_root, tmp_path):
