@@ -188,14 +188,21 @@ def _options(args: argparse.Namespace, progress: bool):
 
 
 def _run_one(video: Path, out_dir: Path, camera: CameraSpec, args: argparse.Namespace, progress: bool) -> dict:
+    from dataclasses import replace
+
     from geomono.attitude import AttitudeConfig
     from geomono.runner import ClassicalEstimator, run_video
 
     detector = _load_detector(args.weights, args.flip_test) if args.detect else None
     if args.fast:
+        # --segments and --downscale override the fast path's, as in geomono attitude (they were dropped)
         config = AttitudeConfig.fast(bands=args.bands)
     else:
-        config = AttitudeConfig(detector=args.segments, downscale=args.downscale, bands=args.bands)
+        config = AttitudeConfig(bands=args.bands)
+    if args.segments is not None:
+        config = replace(config, detector=args.segments)
+    if args.downscale is not None:
+        config = replace(config, downscale=args.downscale)
     estimator = ClassicalEstimator(config)
     if args.method != "classical":
         estimator = LearnedOrFusedEstimator(args.method, estimator)
@@ -354,7 +361,7 @@ def run(args: argparse.Namespace) -> int:
         check_positive("--fps", args.fps, allow_zero=False)
     if args.overlay_width is not None and args.overlay_width < MIN_OVERLAY_WIDTH_PX:
         raise InputError(f"--overlay-width must be at least {MIN_OVERLAY_WIDTH_PX} px, got {args.overlay_width}")
-    if not 0.0 < args.downscale <= 1.0:
+    if args.downscale is not None and not 0.0 < args.downscale <= 1.0:
         raise InputError(f"--downscale must be in (0, 1], got {args.downscale}")
     if args.calib and not Path(args.calib).is_file():
         raise InputError(f"{args.calib}: calib file not found")
@@ -487,7 +494,12 @@ def add_parser(subparsers) -> None:
         help=f"downscale the overlay to this width, at least {MIN_OVERLAY_WIDTH_PX} px (default: the frames' width)",
     )
     classical = [
-        p.add_argument("--segments", choices=("lsd", "fld"), default="lsd", help="line segment detector (default lsd)")
+        p.add_argument(
+            "--segments",
+            choices=("lsd", "fld"),
+            default=None,
+            help="line segment detector (default lsd; fld with --fast)",
+        )
     ]
     p.add_argument(
         "--method",
@@ -499,10 +511,14 @@ def add_parser(subparsers) -> None:
         p.add_argument(
             "--fast",
             action="store_true",
-            help="the estimator's fast path (AttitudeConfig.fast(): FLD at half resolution, refined at full)",
+            help="the estimator's fast path (AttitudeConfig.fast(): FLD at half resolution, refined at full; "
+            "--segments and --downscale override it)",
         ),
         p.add_argument(
-            "--downscale", type=float, default=1.0, help="detect segments on the frame resized by this factor (0..1]"
+            "--downscale",
+            type=float,
+            default=None,
+            help="detect segments on the frame resized by this factor (0..1]; default 1, 0.5 with --fast",
         ),
         p.add_argument(
             "--bands",

@@ -463,6 +463,13 @@ def test_run_fast_path_on_the_dashcam_clip(cli, dashcam_root, tmp_path):
     assert "fld" in json.dumps(run_info["estimator"])
     records = [json.loads(line) for line in (out / "frames.jsonl").read_text().splitlines()]
     assert len(records) == 5 and sum(rec["valid"] for rec in records) >= 3
+    assert run_info["estimator"]["downscale"] == 0.5
+    # --segments and --downscale override the fast path's (they were dropped: QA, session 23)
+    r = cli("run", clip, "--out", out, "--fov-deg", "60", "--fast", "--max-frames", "1", "--no-overlay", "--quiet",
+            "--segments", "lsd", "--downscale", "0.75")  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    estimator = json.loads((out / "run.json").read_text())["estimator"]
+    assert estimator["detector"] == "lsd" and estimator["downscale"] == 0.75 and estimator["refine"] is True
 
 
 def test_run_in_two_bands_on_the_dashcam_clip(cli, dashcam_root, tmp_path):
