@@ -182,6 +182,7 @@ class CalibrationResult:
                 "roll_scale_deg": deg(f.roll_scale_rad),
                 "yaw_estimates_median_deg": deg(self.yaw_est_median_rad),
                 "method": f.method,
+                "weighted_by_std": f.weighted,
                 "convention": "R_cam0_level0 = Rz(roll) @ Rx(pitch); yaw: camera yaw to the direction of travel",
             },
             "mount_poses_only": None
@@ -354,7 +355,8 @@ def calibrate(
     yaw_stats = None
     yaw_med = None
     if yaw_travel is not None and np.any(yaw_ok):
-        yaw_stats = residual_stats(np.where(yaw_ok, yaw_est - yaw_travel, np.nan))
+        yaw_diff = np.remainder(yaw_est - yaw_travel + np.pi, 2 * np.pi) - np.pi  # wrapped, as the other residuals
+        yaw_stats = residual_stats(np.where(yaw_ok, yaw_diff, np.nan))
         yaw_med = float(np.median(yaw_est[yaw_ok]))
 
     ref = reference_attitude(a.R_0_i, fit.pitch_rad, fit.roll_rad)

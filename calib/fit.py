@@ -190,6 +190,7 @@ class MountFit:
     pitch_scale_rad, roll_scale_rad : robust spread of the per-frame implied mounts.
     n_frames : frames used.
     method : the fit method.
+    weighted : whether the frames were weighted by their stds (``FitConfig.use_std`` and every frame has both).
     """
 
     pitch_rad: float
@@ -200,6 +201,15 @@ class MountFit:
     roll_scale_rad: float
     n_frames: int
     method: str
+    weighted: bool = False
+
+
+def _usable_stds(pitch_std_rad, roll_std_rad) -> bool:
+    """Whether every frame has a finite, positive std of both angles (else a fit is unweighted)."""
+    if pitch_std_rad is None or roll_std_rad is None:
+        return False
+    sp, sr = np.asarray(pitch_std_rad), np.asarray(roll_std_rad)
+    return bool(np.all(np.isfinite(sp) & (sp > 0)) and np.all(np.isfinite(sr) & (sr > 0)))
 
 
 def implied_mount_variances(
@@ -239,15 +249,21 @@ def fit_mount(
     """
     pitch_m, roll_m = implied_mount(R_0_i, pitch_rad, roll_rad)
     wp = wr = None
-    if config.use_std and pitch_std_rad is not None and roll_std_rad is not None:
-        sp, sr = np.asarray(pitch_std_rad), np.asarray(roll_std_rad)
-        if np.all(np.isfinite(sp) & (sp > 0)) and np.all(np.isfinite(sr) & (sr > 0)):
-            var_p, var_r = implied_mount_variances(R_0_i, pitch_rad, roll_rad, sp, sr)
-            wp, wr = 1.0 / var_p, 1.0 / var_r
+    if config.use_std and _usable_stds(pitch_std_rad, roll_std_rad):
+        var_p, var_r = implied_mount_variances(R_0_i, pitch_rad, roll_rad, pitch_std_rad, roll_std_rad)
+        wp, wr = 1.0 / var_p, 1.0 / var_r
     lp = robust_location(pitch_m, config.method, wp, config.huber_k)
     lr = robust_location(roll_m, config.method, wr, config.huber_k)
     return MountFit(
-        lp.value_rad, lr.value_rad, lp.std_rad, lr.std_rad, lp.scale_rad, lr.scale_rad, len(pitch_m), config.method
+        lp.value_rad,
+        lr.value_rad,
+        lp.std_rad,
+        lr.std_rad,
+        lp.scale_rad,
+        lr.scale_rad,
+        len(pitch_m),
+        config.method,
+        wp is not None,
     )
 
 
@@ -295,6 +311,9 @@ def held_out_residuals(
     if n < 2:
         return rp, rr
     groups = [np.array([i]) for i in range(n)] if n <= max_leave_one_out else np.array_split(np.arange(n), folds)
+    if not _usable_stds(pitch_std_rad, roll_std_rad):
+        # as the fit of all frames decides: unweighted (a held-out frame without a std left the others weighted)
+        pitch_std_rad = roll_std_rad = None
     for held in groups:
         keep = np.ones(n, dtype=bool)
         keep[held] = False

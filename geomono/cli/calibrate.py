@@ -47,8 +47,8 @@ def add_parser(subparsers) -> None:
         "--images",
         nargs="+",
         metavar="DIR",
-        help="image folders or files (a KITTI sequence folder: all of image_0..image_3); the classical "
-        "estimator runs on them",
+        help="image folders or files (a KITTI sequence folder: one image a frame, from image_2, else image_3, "
+        "image_0, image_1); the classical estimator runs on them",
     )
     src.add_argument("--estimates", metavar="FILE.jsonl", help="'geomono attitude' or 'geomono run' JSONL records")
     p.add_argument(
@@ -195,6 +195,20 @@ def run(args: argparse.Namespace) -> int:
         raise InputError("--time-offset-s must be a finite number of seconds")
     if args.estimates_out and not args.images:
         raise InputError("--estimates-out needs --images")
+    # flags that would do nothing are refused, not ignored
+    if args.estimates:
+        for flag, given in (
+            ("--seed", args.seed != 0),
+            ("--calib", args.calib),
+            ("--intrinsics", args.intrinsics),
+            ("--fov-deg", args.fov_deg is not None),
+        ):
+            if given:
+                raise InputError(f"{flag} is an option of the estimator that --images runs; --estimates runs none")
+    if args.raw and args.images:
+        raise InputError("--raw picks geomono run's single-frame angles in --estimates records; --images has no others")
+    if args.weight_by_std and args.fit == "median":
+        raise InputError("--weight-by-std does not apply to --fit median (it has no weights); use huber or tukey")
     if args.plot:  # checked before the fit, not after
         suffixes = plot_suffixes()
         if Path(args.plot).suffix.lower() not in suffixes:
@@ -216,6 +230,12 @@ def run(args: argparse.Namespace) -> int:
         fit=FitConfig(method=args.fit, use_std=args.weight_by_std),
     )
     result = calibrate(est, poses, times, config, str(times_path) if times_path else "times.txt")
+    if args.weight_by_std and not result.mount_fit.weighted:
+        print(
+            "geomono calibrate: warning: --weight-by-std: not every frame used has a pitch and roll std, so the fit "
+            "is unweighted",
+            file=sys.stderr,
+        )
 
     print(f"poses: {poses_path} ({len(poses)} frames); times: {times_path or 'none'}")
     print(f"estimates: {len(est)} frames, {result.n_valid} valid, {len(result.association.rows)} used")

@@ -113,6 +113,31 @@ def test_fewer_than_three_frames_and_bad_output_paths_are_one_line_errors(cli, d
     assert "--json names a file to write, and this is a folder" in err
 
 
+def test_flags_that_would_do_nothing_are_refused_and_a_dropped_weighting_is_said(cli, drive_files):
+    d, _ = drive_files
+    args = ("calibrate", "--poses", d / "poses.txt", "--no-times", "--estimates", d / "est.jsonl")
+    # QA (session 23): each of these was accepted and did nothing
+    for extra, says in (
+        (("--seed", "3"), "--seed is an option of the estimator"),
+        (("--fov-deg", "60"), "--fov-deg is an option of the estimator"),
+        (("--fit", "median", "--weight-by-std"), "--weight-by-std does not apply to --fit median"),
+    ):
+        assert says in _one_line_error(cli(*args, *extra))
+    err = _one_line_error(cli("calibrate", "--poses", d / "poses.txt", "--images", d, "--raw"))
+    assert "--raw picks geomono run's single-frame angles" in err
+    # a frame without a std: the fit is unweighted, and says so (it did so silently)
+    recs = [json.loads(x) for x in (d / "est.jsonl").read_text().splitlines()]
+    recs[0]["pitch_std_deg"] = None
+    (d / "nostd.jsonl").write_text("\n".join(json.dumps(r) for r in recs) + "\n")
+    res = cli("calibrate", "--poses", d / "poses.txt", "--no-times", "--estimates", d / "nostd.jsonl",
+              "--weight-by-std", "--json", d / "w.json")  # fmt: skip
+    assert res.returncode == 0 and "--weight-by-std: not every frame used has a pitch and roll std" in res.stderr
+    assert json.loads((d / "w.json").read_text())["mount"]["weighted_by_std"] is False
+    res = cli(*args, "--weight-by-std", "--json", d / "w.json")
+    assert res.returncode == 0 and "warning" not in res.stderr, res.stderr
+    assert json.loads((d / "w.json").read_text())["mount"]["weighted_by_std"] is True
+
+
 def test_missing_inputs(cli, tmp_path):
     err = _one_line_error(cli("calibrate", "--poses", tmp_path / "no.txt", "--estimates", tmp_path / "no.jsonl"))
     assert "not found" in err

@@ -115,6 +115,28 @@ def test_frames_past_the_poses_are_refused_only_where_their_pose_line_is_used():
     assert len(associate(estimates_from_records(recs), poses, None, "index").rows) == 10
 
 
+def test_held_out_fits_weigh_as_the_fit_of_all_frames_does():
+    # QA (session 23): one frame without a std makes the fit unweighted, but the fit without that frame (its
+    # held-out residual) was weighted
+    from calib.fit import residuals
+
+    rng = np.random.default_rng(0)
+    n = 40
+    R = np.tile(np.eye(3), (n, 1, 1))
+    std = np.where(np.arange(n) < 20, 0.05, 2.0) * DEG
+    pitch = np.where(np.arange(n) < 20, 0.0, 1.5 * DEG) + rng.normal(0, 1e-4, n)
+    roll = np.zeros(n)
+    sp = std.copy()
+    sp[0] = np.nan
+    cfg = FitConfig(method="mean", use_std=True)
+    assert not fit_mount(R, pitch, roll, cfg, sp, std).weighted
+    held, _ = held_out_residuals(R, pitch, roll, cfg, pitch_std_rad=sp, roll_std_rad=std)
+    keep = np.arange(n) != 0
+    unweighted = fit_mount(R[keep], pitch[keep], roll[keep], FitConfig(method="mean"))
+    assert held[0] == pytest.approx(residuals(R[:1], pitch[:1], roll[:1], unweighted.pitch_rad, 0.0)[0][0], abs=1e-9)
+    assert fit_mount(R[keep], pitch[keep], roll[keep], cfg, sp[keep], std[keep]).weighted
+
+
 def test_robust_location():
     rng = np.random.default_rng(0)
     x = rng.normal(0.5, 0.1, 2000)
