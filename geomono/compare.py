@@ -264,11 +264,12 @@ def fuse_sequence(
         for i in order:
             m = _measurement(calibrated[i])
             state, smoothed = update(state, m, config) if m is not None else (state, smoothed)
-        if smoothed is None:
-            from geomono.smoothing import smoothed_of
-
-            smoothed = smoothed_of(state) if state.initialised else None
         time_ms = float(sum(a.time_ms for a in frame_meas if a is not None))
+        if smoothed is None:
+            # no input measured this frame: the filter's prediction is not an estimate of it, and counted as
+            # one (valid) a sequence whose every estimator failed read a failure rate of 0
+            out.append(Attitude.invalid("no input measured this frame (the filter only predicted)", time_ms=time_ms))
+            continue
         out.append(_attitude_of(smoothed, time_ms, {}))
     return out
 

@@ -115,6 +115,12 @@ def test_sequence_fusion_smooths_noise():
     late = np.array([o.pitch_rad for o in out[50:]])
     raw = np.array([m[0].pitch_rad for m in meas[50:]])
     assert np.median(np.abs(late - truth)) < 0.6 * np.median(np.abs(raw - truth))
+    # a frame no input measured is a failure, not the filter's prediction (QA, session 23: counted valid, a run
+    # whose every estimator failed read a failure rate of 0)
+    meas[100] = [Attitude.invalid("test"), None]
+    out = fuse_sequence(t, meas)
+    assert not out[100].valid and "no input measured" in out[100].reason
+    assert out[99].valid and out[101].valid
 
 
 def test_frames_left_out_of_a_comparison_are_named_on_stderr(kitti_object_root, tmp_path, capsys):
