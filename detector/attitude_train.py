@@ -443,6 +443,32 @@ def net_config(args: argparse.Namespace) -> AttitudeNetConfig:
     return AttitudeNetConfig(orientation=args.orientation)
 
 
+#: Flags a resume may change: they do not change the training (cadence of the log and checkpoints, threads).
+RESUME_FREE_FLAGS = ("resume", "threads", "eval_every")
+
+
+def run_flags(args: argparse.Namespace) -> dict:
+    """The flags that make the training what it is (``OUT.last`` records them; a resume must give the same)."""
+    return {k: str(v) if isinstance(v, Path) else v for k, v in vars(args).items() if k not in RESUME_FREE_FLAGS}
+
+
+def check_resume_flags(last: Path, saved: dict | None, now: dict) -> None:
+    """Raise InputError unless a resume's flags are those of the run it continues.
+
+    The schedule (``--steps``, ``--lr``) is restored from the checkpoint and the batches from its generator,
+    so another value would be silently ignored or, for ``--steps``, fail past the old end.
+    """
+    if saved is None:
+        raise InputError(f"{last}: records no flags (written by an older geomono), so a resume cannot be checked")
+    for key in sorted(set(saved) | set(now)):
+        if saved.get(key) != now.get(key):
+            flag = "--" + key.replace("_", "-")
+            raise InputError(
+                f"{last}: cannot resume: {flag} {saved.get(key)!r} in the checkpoint, {now.get(key)!r} now "
+                "(a resume continues the same run; start another with another --out)"
+            )
+
+
 def main(argv: list[str] | None = None) -> int:
     """Train; write ``OUT`` (final weights), ``OUT.last`` (resumable state) and ``OUT.log.jsonl``."""
     args = build_parser().parse_args(argv)
@@ -472,6 +498,7 @@ def main(argv: list[str] | None = None) -> int:
     step = 0
     if args.resume and last.is_file():
         state = torch.load(last, map_location="cpu", weights_only=False)  # our own resumable state
+        check_resume_flags(last, state.get("flags"), run_flags(args))
         model.load_state_dict(state["model"])
         opt.load_state_dict(state["opt"])
         sched.load_state_dict(state["sched"])
@@ -517,6 +544,7 @@ def main(argv: list[str] | None = None) -> int:
                     "rng": batches.rng_state,
                     "torch_rng": torch.get_rng_state(),
                     "step": step,
+                    "flags": run_flags(args),
                 },
                 last,
             )
@@ -541,4 +569,10 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from geomono.errors import GeomonoError
+
+    try:
+        sys.exit(main())
+    except GeomonoError as exc:
+        print(f"detector.attitude_train: error: {exc}", file=sys.stderr)
+        sys.exit(1)

@@ -53,8 +53,9 @@ class ModelConfig:
     depth_uncertainty : bool
         The regression branch also predicts ``log b``, the scale of a Laplace distribution of the depth
         code's error (so ``b`` is its expected absolute error, about ``|dz| / z``), trained by the
-        Laplace negative log-likelihood (MonoDLE, Ma et al., CVPR 2021) on the detached error, so
-        that the depth itself trains as without it. The decoder multiplies each heatmap score by the 3D
+        Laplace negative log-likelihood (MonoDLE, Ma et al., CVPR 2021) on the detached error: it does not
+        pull the depth output towards its error, but the features the two share (the branch's 3x3 conv and
+        the backbone) learn from it too. The decoder multiplies each heatmap score by the 3D
         confidence ``exp(-b z)``, ``b z`` being the expected depth error in metres (GUPNet, Lu et al.,
         ICCV 2021: score = 2D confidence x depth confidence). Weights files written before this
         field existed have no such channel and load with ``False``.

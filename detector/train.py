@@ -4,7 +4,10 @@ Runs as one process (``python -m geomono train``) or under ``torchrun --nproc_pe
 CPU, nccl on GPUs): each process takes its share of every batch through a ``DistributedSampler``; rank
 0 alone writes checkpoints, logs and validation results. A checkpoint (``OUT/last.pt``) is a dict of
 state_dicts and plain numbers, loaded with ``torch.load(..., weights_only=True)``; ``resume`` continues
-from the exact step (the sampler's order is a function of the seed and the epoch).
+from the exact step (the sampler's order is a function of the seed and the epoch). A resume with more
+``epochs`` stretches the cosine schedule to the new total, so from the resumed step on the learning rate is the
+new schedule's: higher than the old run's would have been there (a warm restart, unless the step lies in the
+warm-up).
 """
 
 from __future__ import annotations
@@ -324,7 +327,8 @@ def train(
     per_rank = max(1, tcfg.batch_size // world)
     sampler = torch.utils.data.DistributedSampler(ds, world, rank, shuffle=True, seed=tcfg.seed, drop_last=True)
     batches_per_epoch = max(1, len(sampler) // per_rank)
-    schedule_steps = tcfg.epochs * batches_per_epoch  # the LR schedule; max_steps only stops early
+    # the LR schedule, from the epochs given now (a resume with more of them stretches it); max_steps only stops early
+    schedule_steps = tcfg.epochs * batches_per_epoch
     total_steps = schedule_steps if tcfg.max_steps is None else min(schedule_steps, tcfg.max_steps)
 
     def checkpoint(epoch: int, batch_in_epoch: int) -> None:

@@ -88,7 +88,7 @@ def detect_frame(
     Parameters
     ----------
     image_bgr : (H, W, 3) uint8 BGR image of the (possibly tilted) camera.
-    intr : intrinsics of that image (with its size).
+    intr : intrinsics of that image (of its size, or of none: then they are taken as its).
     detector : any :class:`Detector`.
     attitude : an :class:`Attitude`, a callable that estimates one, or None (no rectification).
         An invalid attitude leaves the image as it is (the detector sees the tilted image).
@@ -99,7 +99,13 @@ def detect_frame(
         ``P2``); the boxes rotate back about that camera's centre. None: the boxes' frame is the camera's.
     """
     h, w = image_bgr.shape[:2]
-    intr = intr if intr.size == (w, h) else intr.with_size(w, h)
+    if intr.width is not None and intr.size != (w, h):
+        # K belongs to its size: re-tagged, a half-size image's boxes came out metres off, without a word
+        raise ValueError(
+            f"detect_frame: the intrinsics are for a {intr.width}x{intr.height} px image, this one is {w}x{h} px "
+            "(scale them with Intrinsics.scaled)"
+        )
+    intr = intr.with_size(w, h)
     times = {"attitude_ms": 0.0, "rectify_ms": 0.0, "detect_ms": 0.0}
     if callable(attitude) and not isinstance(attitude, Attitude):
         t0 = time.perf_counter()

@@ -519,3 +519,26 @@ def test_a_net_with_orientation_channels_round_trips_and_older_checkpoints_load_
     del d["orientation"]
     torch.save({"state_dict": old.state_dict(), "config": d, "meta": {}}, tmp_path / "old.pt")
     assert load_model(tmp_path / "old.pt").cfg == CFG
+
+
+def test_a_training_resumes_only_with_the_flags_it_was_started_with(kitti_object_root, tmp_path):
+    import detector.attitude_train as at
+    from geomono.errors import InputError
+
+    data = kitti_object_root.parent.parent  # the shared data folder
+    out = tmp_path / "net.pt"
+    flags = ["--data", str(data), "--out", str(out), "--steps", "2", "--batch", "2", "--val-per-frame", "1"]
+    flags += ["--eval-every", "2", "--seed", "3"]
+    assert at.main(flags) == 0
+    before = torch.load(out, weights_only=True)["state_dict"]
+    # QA (session 23): a resume to more --steps failed inside the restored schedule; another --lr or --batch was
+    # accepted and ignored (the restored schedule kept the old rate)
+    for changed, value in (("--steps", "4"), ("--lr", "0.5"), ("--batch", "4")):
+        i = flags.index(changed) + 1 if changed in flags else None
+        again = flags[:i] + [value] + flags[i + 1 :] if i else [*flags, changed, value]
+        with pytest.raises(InputError, match=f"cannot resume: {changed} .* in the checkpoint, .* now"):
+            at.main([*again, "--resume"])
+    # the same flags (threads and the log's cadence are free): it continues, here with nothing left to do
+    assert at.main([*flags, "--resume", "--threads", "2"]) == 0
+    after = torch.load(out, weights_only=True)["state_dict"]
+    assert all(torch.equal(before[k], after[k]) for k in before)

@@ -74,6 +74,15 @@ def test_plug_in_detector_sees_a_level_camera():
     calls = []
     res = detect_frame(tilted, INTR, det, lambda img, intr: calls.append(1) or true_att)
     assert calls == [1] and res.time_ms["attitude_ms"] >= 0.0
+    # intrinsics of another image size are refused (QA, session 23: re-tagged unscaled, a half-size image's marker
+    # came out at x = -7.4 m instead of 2); intrinsics without a size are taken as the image's
+    half = tilted[::2, ::2]
+    with pytest.raises(ValueError, match="intrinsics are for a 1242x375 px image, this one is 621x188 px"):
+        detect_frame(half, INTR, det, true_att)
+    unsized = Intrinsics(INTR.fx, INTR.fy, INTR.cx, INTR.cy)
+    np.testing.assert_allclose(
+        detect_frame(tilted, unsized, det, true_att).objects_level[0].location, X_level, atol=0.05
+    )
 
 
 def test_rotate_back_matches_label_transform():
