@@ -6,6 +6,7 @@ are the same with and without them (``RunOptions.background_io``).
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -87,7 +88,8 @@ class OverlayWriter:
     ----------
     path : the fragmented mp4 to write (playable up to its last second after a crash).
     fps : frame rate, Hz.
-    width_px : width of the video (None: the first frame's); narrower frames are not enlarged.
+    width_px : width of the video (None: the first frame's); narrower frames are not enlarged. Frames larger
+        than the encoder takes (:data:`geomono.video.MAX_VIDEO_SIDE_PX` a side) are scaled down to it, said once.
     note : a line drawn on every frame (such as where assumed intrinsics came from), or None.
     threaded : draw and encode in a background thread; False: in the caller's (the same bytes).
     cam_offset_m : (3,) the image camera's offset from its boxes' frame (KITTI's camera 2, ``K^-1 P2[:, 3]``),
@@ -113,6 +115,7 @@ class OverlayWriter:
         self.width = width_px
         self.note = note
         self.cam_offset_m = cam_offset_m
+        self._said_too_large = False
         self._error: BaseException | None = None
         self._threaded = threaded
         if self._threaded:
@@ -124,11 +127,26 @@ class OverlayWriter:
         import cv2
 
         from geomono.overlay import draw_overlay
+        from geomono.video import MAX_VIDEO_SIDE_PX
 
         frame = draw_overlay(image, record, intr, objects, self.note, self.cam_offset_m)
-        if self.width and self.width < frame.shape[1]:
-            h = max(2, int(round(frame.shape[0] * self.width / frame.shape[1])))
-            frame = cv2.resize(frame, (self.width, h), interpolation=cv2.INTER_AREA)
+        h, w = frame.shape[:2]
+        scale = self.width / w if self.width and self.width < w else 1.0
+        if max(w, h) * scale > MAX_VIDEO_SIDE_PX:  # the encoder's limit: a larger frame failed to open it
+            scale = MAX_VIDEO_SIDE_PX / max(w, h)
+            if not self._said_too_large:
+                self._said_too_large = True
+                print(
+                    f"geomono: warning: {self.writer.path}: frames of {w}x{h} px exceed the video encoder's "
+                    f"{MAX_VIDEO_SIDE_PX} px a side; the overlay is scaled down to fit",
+                    file=sys.stderr,
+                )
+        if scale < 1.0:
+            size = (
+                max(2, min(int(round(w * scale)), MAX_VIDEO_SIDE_PX)),
+                max(2, min(int(round(h * scale)), MAX_VIDEO_SIDE_PX)),
+            )
+            frame = cv2.resize(frame, size, interpolation=cv2.INTER_AREA)
         self.writer.write(frame)
 
     def _run(self) -> None:

@@ -30,6 +30,8 @@ FRAME_NUMBERING = "video time"
 #: The same on the grid of the frames' own typical spacing, for a video whose nominal rate is a multiple of it
 #: (:class:`VideoSource`).
 FRAME_NUMBERING_OWN_GRID = "video time at the frames' typical spacing"
+#: The largest frame side libx264 encodes, px (a larger one fails to open the encoder).
+MAX_VIDEO_SIDE_PX = 16384
 #: Frames whose presentation times decide a video's typical spacing (:func:`_typical_grid_step`).
 GRID_PROBE_FRAMES = 64
 
@@ -565,6 +567,8 @@ class VideoWriter:
         """Append one (H, W, 3) uint8 BGR frame; all frames must share the first one's size (or ``fit``)."""
         h, w = frame_bgr.shape[:2]
         if self._size is None:
+            if max(w, h) > MAX_VIDEO_SIDE_PX:
+                raise VideoError(f"{self.path}: a {w}x{h} px frame exceeds the encoder's {MAX_VIDEO_SIDE_PX} px a side")
             self._size = (w + w % 2, h + h % 2)
             self._stream.width, self._stream.height = self._size
         if (w + w % 2, h + h % 2) != self._size:

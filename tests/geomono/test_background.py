@@ -74,3 +74,19 @@ def test_overlay_writer_gives_the_same_video_threaded_or_not_and_reports_encodin
     w.write(images[0], record, None, None)
     with pytest.raises(RuntimeError, match="encoder gone"):
         w.close()
+
+
+def test_frames_wider_than_the_encoder_takes_are_scaled_down_to_it(tmp_path, capsys):
+    import av
+
+    from geomono.video import MAX_VIDEO_SIDE_PX
+
+    record = {"valid": False, "reason": "test", "pitch_deg": None, "roll_deg": None, "horizon": None}
+    w = OverlayWriter(tmp_path / "wide.mp4", fps=5.0, threaded=False)
+    for _ in range(2):  # a 16500 px panorama failed to open the encoder: a traceback (QA, session 22)
+        w.write(np.zeros((64, MAX_VIDEO_SIDE_PX + 116, 3), np.uint8), record, None, None)
+    w.close()
+    with av.open(str(tmp_path / "wide.mp4")) as c:
+        frames = [f.to_ndarray(format="bgr24") for f in c.decode(video=0)]
+    assert len(frames) == 2 and frames[0].shape[1] == MAX_VIDEO_SIDE_PX
+    assert capsys.readouterr().err.count("exceed the video encoder's 16384 px a side") == 1
