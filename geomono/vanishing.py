@@ -426,8 +426,15 @@ def refine_rotation(
     sigma2 = float(np.sum(wr * r * r) / np.sum(wr) * len(r) / dof)
     # Weights are relative; express H in units where sigma2 is the variance of a unit-weight residual.
     H_unit = H / (np.sum(wr) / len(r))
-    H_inv = _inverse_sym3(H_unit)
-    cov = sigma2 * (H_inv if H_inv is not None else np.linalg.pinv(H_unit, rcond=1e-9))
+    # Inverted with its diagonal scaled to 1 (Jacobi): at a long focal length a pitch moves the vanishing points
+    # by f px while a roll turns the lines by itself, so H's diagonal spans f^2 and the plain inverse lost the
+    # roll's variance (a std of 1e-12 deg at f = 1e8 px, where the lines give 0.1 deg).
+    d = np.sqrt(np.maximum(np.diag(H_unit), 1e-300))
+    H_inv = _inverse_sym3(H_unit / np.outer(d, d))
+    if H_inv is not None:
+        cov = sigma2 * H_inv / np.outer(d, d)
+    else:
+        cov = sigma2 * np.linalg.pinv(H_unit, rcond=1e-9)
     return R, cov, float(np.sqrt(sigma2))
 
 

@@ -376,3 +376,15 @@ def test_a_pitch_from_the_forward_point_carries_the_rolls_uncertainty():
         err = abs(math.degrees(att.pitch_rad - p))
         assert 0.2 < err < 2.0 * math.degrees(att.pitch_std_rad)  # the error is real, and within its std
         assert math.degrees(att.pitch_std_rad) == pytest.approx(math.tan(y) * prior_std, rel=0.15)
+
+
+def test_a_long_focal_length_keeps_the_roll_uncertainty(kitti_object_root):
+    # QA (session 22): at f = 1e8 px the roll's std read 1e-12 deg, the normal equations' diagonal spanning f^2
+    # (a pitch moves the vanishing points by f px, a roll turns the lines by itself) and the plain inverse lost it
+    img = read_image(kitti_object_root / "image_2" / "000000.png")
+    stds = {}
+    for f in (1e4, 1e8):
+        a = estimate_attitude(img, Intrinsics(f, f, 621.0, 187.0, img.shape[1], img.shape[0]))
+        assert a.valid
+        stds[f] = math.degrees(a.roll_std_rad)
+    assert 0.05 < stds[1e4] < 0.5 and stds[1e8] == pytest.approx(stds[1e4], rel=0.5)
