@@ -75,7 +75,11 @@ def normalize_segments(raw) -> np.ndarray:
 
 
 def gray8(image: np.ndarray) -> np.ndarray:
-    """(H, W) uint8 grey from a grey, BGR or BGRA image of any depth."""
+    """(H, W) uint8 grey from a grey, BGR or BGRA image of any depth.
+
+    The range is the type's: uint16 is divided by 257 (12-bit data in 16 bits reads dark); a float image is in
+    [0, 1] when its largest value is at most 1, else in [0, 255] (clipped).
+    """
     img = np.asarray(image)
     if img.ndim == 3 and img.shape[2] == 1:
         img = img[:, :, 0]
