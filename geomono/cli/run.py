@@ -194,11 +194,8 @@ def _run_one(video: Path, out_dir: Path, camera: CameraSpec, args: argparse.Name
     from geomono.runner import ClassicalEstimator, run_video
 
     detector = _load_detector(args.weights, args.flip_test) if args.detect else None
-    if args.fast:
-        # --segments and --downscale override the fast path's, as in geomono attitude (they were dropped)
-        config = AttitudeConfig.fast(bands=args.bands)
-    else:
-        config = AttitudeConfig(bands=args.bands)
+    config = AttitudeConfig.fast(bands=args.bands) if args.fast else AttitudeConfig(bands=args.bands)
+    # --segments and --downscale override the fast path's too, as in geomono attitude (they were dropped)
     if args.segments is not None:
         config = replace(config, detector=args.segments)
     if args.downscale is not None:
