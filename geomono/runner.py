@@ -242,6 +242,18 @@ def run_video(
         else {k: getattr(options.mount, k) for k in ("pitch_rad", "roll_rad", "yaw_rad")},
         "camera": None,  # known at the first frame
     }
+    if source.kind == "images" and out_dir.resolve() == Path(input_path).resolve():
+        # the run's plot would be read as a frame of the next run, and the folder mixes inputs and outputs
+        raise InputError(f"{out_dir}: --out is the folder of the input images; give another")
+    if not options.resume and not (out_dir / RUN_NAME).is_file():
+        # only an earlier run's outputs are replaced: files of these names in another folder are the user's
+        theirs = [name for name in (FRAMES_NAME, OVERLAY_NAME, PLOT_NAME, SUMMARY_NAME) if (out_dir / name).exists()]
+        theirs += [f"labels/{p.name}" for p in sorted((out_dir / "labels").glob("*.txt"))[:1]]
+        if theirs:
+            raise InputError(
+                f"{out_dir}: holds {theirs[0]} but no run.json, so no earlier geomono run whose outputs a run may "
+                "replace; give another --out (or remove the files)"
+            )
     out_dir.mkdir(parents=True, exist_ok=True)
     frames_path = out_dir / FRAMES_NAME
     stored_run = None  # the run.json of the frames resumed; kept until the camera is checked too

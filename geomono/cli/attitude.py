@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
 
 def add_parser(subparsers) -> None:
@@ -153,7 +154,11 @@ def run(args: argparse.Namespace) -> int:
 
         mount = read_mount(args.mount)
     if args.out:
-        check_out_file(args.out, "--out").parent.mkdir(parents=True, exist_ok=True)
+        target = check_out_file(args.out, "--out").resolve()
+        for fr in frames:  # opened for writing first, an input named by mistake was emptied before it was read
+            if Path(fr.image_path).resolve() == target:
+                raise InputError(f"--out {args.out} is one of the input images; give another file")
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     out = open(args.out, "w") if args.out else sys.stdout  # noqa: SIM115
     try:
         for fr in frames:

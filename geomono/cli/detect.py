@@ -101,7 +101,12 @@ def run(args: argparse.Namespace) -> int:
     explicit_intrinsics(args, 100, 100, check_only=True)  # fail early on a bad --calib/--intrinsics/--fov-deg
     check_out_folder(args.out)
     if args.viz:
-        check_out_folder(args.viz, "--viz")
+        viz_dir = check_out_folder(args.viz, "--viz").resolve()
+        for fr in frames:  # a picture NNNNNN.png over the input image of that name
+            if (viz_dir / f"{fr.frame}.png") == Path(fr.image_path).resolve():
+                raise InputError(
+                    f"--viz {args.viz} would write over the input image {fr.image_path}; give another folder"
+                )
     roots = sorted({fr.root for fr in frames if fr.root is not None})
     if args.attitude == "gt" and not roots:
         raise InputError("--attitude gt needs KITTI roots with attitude.csv as INPUT")

@@ -290,3 +290,17 @@ def test_detect_refuses_two_inputs_with_one_stem(kitti_object_root, tmp_path, ca
     err = capsys.readouterr().err
     assert code == 1 and len(err.strip().splitlines()) == 1 and "same stem 'x'" in err
     assert not (tmp_path / "o").exists()
+
+
+def test_outputs_that_would_overwrite_the_inputs_are_refused(cli, kitti_object_root, tmp_path):
+    import shutil
+
+    # QA (session 23): --viz into the input folder replaced the image by its picture; --out on an input image
+    # emptied it (opened for writing before it was read) and then said "cannot decode image"
+    shutil.copy(kitti_object_root / "image_2" / "000001.png", tmp_path / "000001.png")
+    before = (tmp_path / "000001.png").read_bytes()
+    res = cli("detect", tmp_path, "--out", tmp_path / "labels", "--viz", tmp_path, "--fov-deg", "80")
+    assert res.returncode == 1 and "--viz" in res.stderr and "would write over the input image" in res.stderr
+    res = cli("attitude", tmp_path / "000001.png", "--out", tmp_path / "000001.png", "--fov-deg", "80")
+    assert res.returncode == 1 and "--out" in res.stderr and "is one of the input images" in res.stderr
+    assert (tmp_path / "000001.png").read_bytes() == before

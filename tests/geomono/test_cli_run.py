@@ -629,6 +629,27 @@ def test_a_camera_refused_at_the_first_frame_keeps_the_earlier_run(dashcam_root,
     assert sorted(p.name for p in (tmp_path / "labels").iterdir()) == kept_labels
 
 
+def test_a_folder_without_an_earlier_run_keeps_its_files(dashcam_root, tmp_path):
+    clip = dashcam_root.joinpath(*CLIP)
+    opts = RunOptions(max_frames=2, progress=False, plot=False, overlay=False)
+    (tmp_path / "mine" / "labels").mkdir(parents=True)
+    (tmp_path / "mine" / "labels" / "car.txt").write_text("mine")
+    (tmp_path / "mine" / "summary.json").write_text("mine")
+    # QA (session 23): a run into any folder removed its labels/*.txt and replaced summary.json and attitude.png
+    with pytest.raises(InputError, match="holds summary.json but no run.json"):
+        run_video(clip, tmp_path / "mine", CameraSpec(fov_deg=60.0), opts, estimator=fake_estimator)
+    assert (tmp_path / "mine" / "labels" / "car.txt").read_text() == "mine"
+    assert (tmp_path / "mine" / "summary.json").read_text() == "mine"
+    # a folder of images as its own --out: the plot was read as a frame of the next run
+    import cv2
+
+    frames = tmp_path / "frames"
+    frames.mkdir()
+    cv2.imwrite(str(frames / "000000.png"), np.zeros((40, 60, 3), np.uint8))
+    with pytest.raises(InputError, match="--out is the folder of the input images"):
+        run_video(frames, frames, CameraSpec(fov_deg=60.0), opts, estimator=fake_estimator)
+
+
 def test_resume_refuses_other_detector_weights_other_intrinsics_and_an_older_run_json(dashcam_root, tmp_path):
     clip = dashcam_root.joinpath(*CLIP)
     opts = RunOptions(max_frames=4, progress=False, plot=False)
