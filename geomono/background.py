@@ -13,6 +13,10 @@ import numpy as np
 
 from geomono.camera import Intrinsics
 
+#: How often a thread waiting on a queue looks again, s: a Ctrl-C in the middle of a queue operation can lose
+#: the wake-up it waits for.
+POLL_S = 0.1
+
 
 class Prefetch:
     """Iterate a generator in a background thread (decoding overlaps the estimator); order is kept.
@@ -39,7 +43,7 @@ class Prefetch:
 
         while not self._stop.is_set():
             try:
-                self._queue.put(item, timeout=0.1)
+                self._queue.put(item, timeout=POLL_S)
                 return True
             except queue.Full:
                 continue
@@ -64,8 +68,13 @@ class Prefetch:
         if self._direct is not None:
             yield from self._direct
             return
+        import queue
+
         while True:
-            kind, item = self._queue.get()
+            try:
+                kind, item = self._queue.get(timeout=POLL_S)
+            except queue.Empty:
+                continue
             if kind == "end":
                 return
             if kind == "error":
@@ -150,8 +159,15 @@ class OverlayWriter:
         self.writer.write(frame)
 
     def _run(self) -> None:
+        import queue
+
         while True:
-            job = self._queue.get()
+            try:
+                # with a timeout: a Ctrl-C inside the other side's put can leave a stale waiter that takes this
+                # wait's wake-up (the queue's condition is not signal-safe), and close() then waited for ever
+                job = self._queue.get(timeout=POLL_S)
+            except queue.Empty:
+                continue
             if job is None:
                 return
             if self._error is None:
@@ -167,12 +183,24 @@ class OverlayWriter:
         if not self._threaded:
             self._draw_and_encode(image, record, objects, intr)
             return
-        self._queue.put((image, record, objects, intr))
+        self._put((image, record, objects, intr))
+
+    def _put(self, job) -> None:
+        """Queue ``job``, waking every :data:`POLL_S` to look again (a wake-up lost to a Ctrl-C costs no more)."""
+        import queue
+
+        while True:
+            try:
+                self._queue.put(job, timeout=POLL_S)
+                return
+            except queue.Full:
+                if not self._thread.is_alive():  # cannot happen while the thread runs its loop; never wait on it
+                    return
 
     def close(self) -> None:
         """Encode what is queued and close the file."""
         if self._threaded:
-            self._queue.put(None)
+            self._put(None)
             self._thread.join()
         self.writer.close()
         if self._error is not None:

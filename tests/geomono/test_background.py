@@ -90,3 +90,22 @@ def test_frames_wider_than_the_encoder_takes_are_scaled_down_to_it(tmp_path, cap
         frames = [f.to_ndarray(format="bgr24") for f in c.decode(video=0)]
     assert len(frames) == 2 and frames[0].shape[1] == MAX_VIDEO_SIDE_PX
     assert capsys.readouterr().err.count("exceed the video encoder's 16384 px a side") == 1
+
+
+def test_a_wake_up_lost_to_a_ctrl_c_does_not_hang_the_overlay_writer(tmp_path):
+    import threading
+    import time
+
+    # QA (session 23): a Ctrl-C inside queue.put can leave a stale waiter in the queue's condition, which then
+    # takes close()'s wake-up; the drawing thread waited for ever, and so did close(). Made here by hand.
+    w = OverlayWriter(tmp_path / "o.mp4", fps=5.0, threaded=True)
+    deadline = time.monotonic() + 5.0
+    while not w._queue.not_empty._waiters and time.monotonic() < deadline:  # the thread waits for a job
+        time.sleep(0.01)
+    stale = threading.Lock()
+    stale.acquire()
+    w._queue.not_empty._waiters.appendleft(stale)  # first in line: the next notify releases it, not the thread
+    closer = threading.Thread(target=w.close, daemon=True)
+    closer.start()
+    closer.join(timeout=10.0)
+    assert not closer.is_alive(), "close() hangs on the lost wake-up"
