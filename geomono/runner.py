@@ -399,10 +399,14 @@ def run_video(
     undecodable = None
     if not state.records and not interrupted:
         undecodable = _no_frames(source, options)
+    if options.plot and state.records:
+        try:  # before the summary, which says whether the run is complete
+            plot_attitude(state.records, out_dir / PLOT_NAME, title=Path(input_path).name)
+        except KeyboardInterrupt:  # after the last frame: the run is interrupted all the same (--resume draws it)
+            interrupted = True
+            (out_dir / PLOT_NAME).unlink(missing_ok=True)
     summary = state.summary(smoother, wall_s, interrupted)
     write_json(out_dir / SUMMARY_NAME, summary)
-    if options.plot and state.records:
-        plot_attitude(state.records, out_dir / PLOT_NAME, title=Path(input_path).name)
     if undecodable is not None:
         raise InputError(undecodable)
     return RunResult(out_dir, summary, interrupted)

@@ -418,6 +418,22 @@ def test_an_interrupted_multi_video_run_stops_every_worker_and_starts_no_queued_
     assert not (out / "solidWhiteRight_2" / "frames.jsonl").exists()
 
 
+def test_ctrl_c_while_the_plot_is_drawn_leaves_an_interrupted_run(dashcam_root, tmp_path, monkeypatch):
+    import geomono.runner
+
+    def interrupted_plot(records, path, title=None):
+        Path(path).write_bytes(b"partial")
+        raise KeyboardInterrupt
+
+    # QA (session 23): the summary said complete and not interrupted, the exit code 130, and the plot was missing
+    monkeypatch.setattr(geomono.runner, "plot_attitude", interrupted_plot)
+    opts = RunOptions(max_frames=3, progress=False, overlay=False)
+    res = run_video(dashcam_root.joinpath(*CLIP), tmp_path, CameraSpec(fov_deg=60.0), opts, estimator=fake_estimator)
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert res.interrupted and summary["interrupted"] is True and summary["complete"] is False
+    assert not (tmp_path / "attitude.png").exists()
+
+
 def test_background_threads_do_not_change_the_outputs(dashcam_root, tmp_path):
     clip = dashcam_root.joinpath(*CLIP)
     for threads in (True, False):
