@@ -304,3 +304,13 @@ def test_outputs_that_would_overwrite_the_inputs_are_refused(cli, kitti_object_r
     res = cli("attitude", tmp_path / "000001.png", "--out", tmp_path / "000001.png", "--fov-deg", "80")
     assert res.returncode == 1 and "--out" in res.stderr and "is one of the input images" in res.stderr
     assert (tmp_path / "000001.png").read_bytes() == before
+
+
+def test_an_image_far_taller_than_wide_is_refused_before_the_network(cli, tmp_path):
+    import cv2
+
+    # QA (session 23): the width is scaled to the input's 640 px, so a 3x2000 px image became a 640x426,656 input
+    # (12 GB and growing after a minute)
+    cv2.imwrite(str(tmp_path / "tall.png"), np.zeros((2000, 3, 3), np.uint8))
+    res = cli("detect", tmp_path / "tall.png", "--out", tmp_path / "labels", "--fov-deg", "70", timeout=120)
+    assert res.returncode == 1 and "more than 4 times as tall as wide" in res.stderr and "Traceback" not in res.stderr
