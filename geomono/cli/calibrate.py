@@ -18,6 +18,7 @@ from geomono.cli.common import (
     dumps_json,
     nonnegative_int,
     resolve_intrinsics,
+    undistorted,
     write_json,
 )
 
@@ -165,6 +166,7 @@ def _estimate_images(args, poses):
             img = read_image(f.image_path)
             h, w = img.shape[:2]
             intr = resolve_intrinsics(args, w, h, f.calib_path or seq_calib)
+            img = undistorted(args, img, intr)
             rec = estimate_attitude(img, intr, config).to_record(f.frame, str(f.image_path))
             records.append(rec)
             if out is not None:

@@ -185,3 +185,22 @@ def test_noise_is_no_attitude_on_either_path(cli, tmp_path):
         assert res.returncode == 0, res.stderr
         (rec,) = records(res.stdout)
         assert rec["valid"] is False and rec["pitch_deg"] is None and rec["reason"], rec
+
+
+def test_a_calib_with_lens_distortion_undistorts_the_image_first(cli, dashcam_root, tmp_path):
+    # QA (session 23): attitude, detect and calibrate --images ignored the D: line that geomono intrinsics writes
+    # (geomono run used it): the same still and calib read their roll up to 4.6 deg apart
+    still = dashcam_root / "udacity_advanced_lane_lines" / "test_images" / "test4.jpg"
+    K = np.array([[1156.5, 0.0, 671.3], [0.0, 1151.3, 389.2], [0.0, 0.0, 1.0]])
+    D = np.array([-0.247, -0.03, 0.0, 0.0, 0.0])
+    p = " ".join(f"{v:.6e}" for v in np.hstack([K, np.zeros((3, 1))]).ravel())
+    (tmp_path / "lens.txt").write_text(f"P2: {p}\nD: {' '.join(map(str, D))}\n")
+    (tmp_path / "pinhole.txt").write_text(f"P2: {p}\n")
+    img = cv2.imread(str(still))
+    cv2.imwrite(str(tmp_path / "straight.png"), cv2.undistort(img, K, D, None, K))
+    lens = records(cli("attitude", still, "--calib", tmp_path / "lens.txt").stdout)[0]
+    plain = records(cli("attitude", still, "--calib", tmp_path / "pinhole.txt").stdout)[0]
+    by_hand = records(cli("attitude", tmp_path / "straight.png", "--calib", tmp_path / "pinhole.txt").stdout)[0]
+    assert lens["valid"] and by_hand["valid"]
+    assert abs(lens["roll_deg"] - by_hand["roll_deg"]) < 0.2 and abs(lens["pitch_deg"] - by_hand["pitch_deg"]) < 0.2
+    assert abs(lens["roll_deg"] - plain["roll_deg"]) > 1.0  # the distortion matters on this still
