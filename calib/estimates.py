@@ -63,12 +63,19 @@ class AttitudeEstimates:
 _ARRAYS = ("pose_index", "t_s", "valid", "pitch_rad", "roll_rad", "yaw_rad", "pitch_std_rad", "roll_std_rad")
 
 
+#: Digits of the longest frame number taken as a pose index (a longer one is no pose line: it overflowed int64).
+MAX_INDEX_DIGITS = 12
+
+
 def pose_index_of(frame: str, index=None) -> int:
-    """Pose index of a frame: the integer its name ends with, else ``index``, else -1."""
+    """Pose index of a frame: the integer its name ends with, else ``index``, else -1.
+
+    Numbers of more than :data:`MAX_INDEX_DIGITS` digits are none.
+    """
     m = _TRAILING_INT.search(str(frame))
-    if m:
+    if m and len(m.group(1).lstrip("0")) <= MAX_INDEX_DIGITS:
         return int(m.group(1))
-    if isinstance(index, int) and not isinstance(index, bool) and index >= 0:
+    if isinstance(index, int) and not isinstance(index, bool) and 0 <= index < 10**MAX_INDEX_DIGITS:
         return index
     return -1
 

@@ -67,6 +67,10 @@ def _parse_p2(text: str):
     return P
 
 
+#: The frame rates a sequence may have, Hz: a dashcam's video, not a time-lapse.
+MIN_FPS, MAX_FPS = 1.0, 1000.0
+
+
 def run(args: argparse.Namespace) -> int:
     """Run ``geomono synth``."""
     from geomono.errors import InputError
@@ -80,6 +84,9 @@ def run(args: argparse.Namespace) -> int:
         value = getattr(args, name)
         if not math.isfinite(value) or value <= 0:
             raise InputError(f"--{name.replace('_', '-')} must be > 0, got {value}")
+    if not MIN_FPS <= args.fps <= MAX_FPS:
+        # the road is laid out for the whole drive: at 1e-6 fps its 2 frames lie 15,000 km apart (8.6 TiB of road)
+        raise InputError(f"--fps must be in [{MIN_FPS:g}, {MAX_FPS:g}] frames a second, got {args.fps:g}")
     for name in ("mount_pitch_deg", "mount_roll_deg"):
         if not math.isfinite(getattr(args, name)) or abs(getattr(args, name)) > 30:
             raise InputError(f"--{name.replace('_', '-')} must be within +-30 degrees")

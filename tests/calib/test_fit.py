@@ -303,6 +303,15 @@ def test_estimates_jsonl_errors(tmp_path):
         calibrate(est, _poses(5))
 
 
+def test_a_frame_number_too_long_for_a_pose_line_is_none():
+    from calib.estimates import pose_index_of
+
+    # QA (session 23): a 30-digit stem overflowed int64 (a traceback) in estimates_from_records
+    assert pose_index_of("9" * 30) == -1 and pose_index_of("9" * 30, 7) == 7 and pose_index_of("000123") == 123
+    est = estimates_from_records([{"frame": "9" * 30, "valid": True, "pitch_deg": 0.0, "roll_deg": 0.0}])
+    assert est.pose_index[0] == -1
+
+
 def test_run_records_raw_or_smoothed(tmp_path):
     p = tmp_path / "frames.jsonl"
     rec = {"frame": "000003", "index": 3, "t_s": 0.3, "valid": True, "pitch_deg": 1.0, "roll_deg": 0.5}

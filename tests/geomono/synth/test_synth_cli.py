@@ -13,6 +13,8 @@ import pytest
         # a skewed camera: the renderer has no skew, so its calib would disagree with its images
         (["--frames", "1", "--p2", "700,5,600,45,0,700,180,0,0,0,1,0"], "--p2: intrinsics: skewed cameras"),
         (["--frames", "1", "--cam-height-m", "0"], "--cam-height-m"),
+        # the road is laid out for the whole drive: at 1e-6 fps it needed 8.6 TiB (QA, session 23)
+        (["--frames", "2", "--sequence", "--fps", "1e-6"], "--fps must be in [1, 1000]"),
     ],
 )
 def test_bad_input_is_one_line_and_exit_1(cli, tmp_path, args, message):
