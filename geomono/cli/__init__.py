@@ -82,14 +82,29 @@ def _join_negative_number_lists(argv: list[str]) -> list[str]:
     return out
 
 
+def _caused_by_interrupt(exc: BaseException) -> bool:
+    """Whether a KeyboardInterrupt is in ``exc``'s chain of causes and contexts."""
+    seen = set()
+    while exc is not None and id(exc) not in seen:
+        if isinstance(exc, KeyboardInterrupt):
+            return True
+        seen.add(id(exc))
+        exc = exc.__cause__ or exc.__context__
+    return False
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``geomono`` console script; returns the exit code."""
     from geomono.errors import GeomonoError
     from geomono.malloc import keep_freed_memory
 
     keep_freed_memory()  # fewer page faults per frame (geomono.malloc)
-    parser = build_parser()
-    args = parser.parse_args(_join_negative_number_lists(sys.argv[1:] if argv is None else list(argv)))
+    try:
+        parser = build_parser()
+        args = parser.parse_args(_join_negative_number_lists(sys.argv[1:] if argv is None else list(argv)))
+    except KeyboardInterrupt:  # a Ctrl-C at the start gave a traceback
+        print("geomono: interrupted", file=sys.stderr)
+        return 130
     if not getattr(args, "func", None):
         parser.print_help()
         return 1
@@ -101,6 +116,12 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"geomono {args.command}: interrupted", file=sys.stderr)
         return 130
+    except ImportError as exc:
+        if _caused_by_interrupt(exc):  # a Ctrl-C during an extension's import comes as its ImportError
+            print(f"geomono {args.command}: interrupted", file=sys.stderr)
+            return 130
+        print(f"geomono {args.command}: error: a package failed to import ({exc}); reinstall geomono", file=sys.stderr)
+        return 1
     except BrokenPipeError:
         return 0
     except OSError as exc:  # disk full, permission denied...: a user's environment, not a bug

@@ -154,3 +154,25 @@ def test_negative_intrinsics_reach_their_own_check(tmp_path, capsys):
     assert "focal lengths must be positive, got fx=-700.0" in capsys.readouterr().err
     assert main(["attitude", str(image), "--intrinsics", "700,700,-40,30"]) == 0
     assert '"valid": false' in capsys.readouterr().out
+
+
+def test_a_ctrl_c_inside_an_import_is_an_interruption_and_a_broken_import_one_line(monkeypatch, capsys):
+    import geomono.cli.eval as eval_cli
+    from geomono.cli import main
+
+    def interrupted_import(args):
+        try:
+            raise KeyboardInterrupt
+        except KeyboardInterrupt:
+            raise ImportError("initialization failed") from None  # scipy's, with the interrupt as context
+
+    def broken_import(args):
+        raise ImportError("No module named 'shapely'")
+
+    # QA (session 23): a Ctrl-C during scipy's import gave an ImportError traceback and exit 1
+    monkeypatch.setattr(eval_cli, "run", interrupted_import)
+    assert main(["eval", "--gt", "x", "--det", "y"]) == 130 and "interrupted" in capsys.readouterr().err
+    monkeypatch.setattr(eval_cli, "run", broken_import)
+    assert main(["eval", "--gt", "x", "--det", "y"]) == 1
+    err = capsys.readouterr().err
+    assert "a package failed to import (No module named 'shapely')" in err and len(err.strip().splitlines()) == 1
