@@ -318,6 +318,14 @@ def run_video(
                     check_resume(out_dir, stored_run, run_info, ["camera"])
                 # an earlier run is replaced only now, with the camera known: a bad calib loses nothing
                 out = _open_frames(out_dir, options.resume)
+                if options.resume and not options.overlay and (out_dir / OVERLAY_NAME).exists():
+                    # it holds the frames before the resume only, and would outlive this run unmarked
+                    (out_dir / OVERLAY_NAME).unlink()
+                    print(
+                        f"geomono: {out_dir / OVERLAY_NAME}: removed, it held only the frames before the resume "
+                        "(--no-overlay)",
+                        file=sys.stderr,
+                    )
                 write_json(out_dir / RUN_NAME, run_info)
                 state.camera = camera
                 if camera.dist is not None:

@@ -181,6 +181,13 @@ def test_ctrl_c_leaves_valid_outputs_and_resume_equals_an_uninterrupted_run(dash
     assert done.summary["kalman"] == ref.summary["kalman"]
     with av.open(str(out / "overlay.mp4")) as c:
         assert sum(1 for _ in c.decode(video=0)) == 40
+    # a resume without the overlay removes the earlier, partial one (QA, session 23: it stayed, 16 of 40 frames)
+    calls["n"] = 0
+    res = run_video(clip, out, CameraSpec(fov_deg=70.0), opts, estimator=interrupting)  # interrupted again
+    assert res.interrupted and (out / "overlay.mp4").exists()
+    no_overlay = RunOptions(max_frames=40, progress=False, resume=True, overlay=False)
+    run_video(clip, out, CameraSpec(fov_deg=70.0), no_overlay, estimator=fake_estimator)
+    assert not (out / "overlay.mp4").exists()
 
 
 def test_resume_refuses_a_different_run(dashcam_root, tmp_path):
