@@ -225,9 +225,10 @@ class VideoSource(FrameSource):
             index = 0  # the next frame's number
             regular = True  # every frame so far on the nominal rate's grid
             decoded_count = 0
+            last_t_s = None  # the last decoded frame's time
 
             def emit(frame):
-                nonlocal index, regular, decoded_count
+                nonlocal index, regular, decoded_count, last_t_s
                 decoded_count += 1
                 if frame.pts is not None and tb is not None:
                     t_s = float((frame.pts - t0) * tb)
@@ -249,6 +250,7 @@ class VideoSource(FrameSource):
                     if index == 0:
                         self._errors.append("frames carry no timestamps: times from the nominal rate")
                 self._read += 1
+                last_t_s = t_s
                 item = (index, t_s, frame.to_ndarray(format="bgr24") if want(index) else None, f"{index:06d}", None)
                 index += 1
                 return item
@@ -274,7 +276,11 @@ class VideoSource(FrameSource):
                 for frame in decoded:
                     yield emit(frame)
             if self.frames_expected is not None and decoded_count < self.frames_expected:
-                missing = self.frames_expected - decoded_count - self._failed
+                # Frames whose times the decoded ones skip were dropped when it was recorded (or lost to a decoding
+                # error, counted already), not missing from the file (a variable-rate or gappy recording read as
+                # "truncated or corrupt"): missing are those announced past the last decoded frame's time.
+                span = 0 if last_t_s is None else int(round(last_t_s * self.fps)) + 1
+                missing = self.frames_expected - max(span, decoded_count + self._failed)
                 if missing > 0:
                     self._error(
                         f"decoded {decoded_count} of the {self.frames_expected} frames the container announces "

@@ -87,8 +87,12 @@ def test_frames_missing_from_a_constant_rate_video_leave_their_numbers_out(tmp_p
     path = tmp_path / f"gaps{suffix}"
     numbers = [0, 1, 2, 5, 6, 25, 26]  # at 25 fps: frames 3, 4 and 7-24 were dropped when it was recorded
     _write_timed_video(path, [40 * n for n in numbers])
-    frames = list(open_source(path).frames())
+    src = open_source(path)
+    frames = list(src.frames())
     assert [f.index for f in frames] == numbers and [f.name for f in frames][-1] == "000026"
+    # dropped when recorded, not missing from the file (QA, session 23: the mkv read "decoded 7 of the 27 frames
+    # the container announces (truncated or corrupt file)", 20 frames failed to decode)
+    assert src.report().frames_failed == 0 and not src.report().errors
     assert [f.index for f in open_source(path).frames(start=5, stride=1)] == [5, 6, 25, 26]
 
 
