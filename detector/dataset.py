@@ -10,6 +10,7 @@ baseline offset so that ``K`` alone projects them.
 from __future__ import annotations
 
 import math
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -164,14 +165,26 @@ class KittiDetectionDataset(torch.utils.data.Dataset):
         self.epoch = 0
         images = {p.stem: p for p in list_images(self.root / "image_2")}
         self.frames = []
+        unlabelled = []
         for stem in read_split(self.root, list_file):
             if stem not in images:
                 raise InputError(f"{self.root}: frame {stem} listed but has no image")
             if not (self.root / "calib" / f"{stem}.txt").is_file():
                 continue  # a frame without calibration cannot be a 3D sample
+            if not (self.root / label_dir / f"{stem}.txt").is_file():
+                # not a frame without objects (an empty file is one): its cars would be taught as background
+                unlabelled.append(stem)
+                continue
             self.frames.append((stem, images[stem]))
+        if unlabelled:
+            shown = ", ".join(unlabelled[:5]) + (f" and {len(unlabelled) - 5} more" if len(unlabelled) > 5 else "")
+            print(
+                f"geomono: warning: {self.root / label_dir}: no label file for {len(unlabelled)} frame(s), left out: "
+                f"{shown}",
+                file=sys.stderr,
+            )
         if not self.frames:
-            raise InputError(f"{self.root}: no frame with both an image and a calib file")
+            raise InputError(f"{self.root}: no frame with an image, a calib file and a label file")
 
     def __len__(self) -> int:
         return len(self.frames)
@@ -187,8 +200,7 @@ class KittiDetectionDataset(torch.utils.data.Dataset):
         h, w = image.shape[:2]
         intr, t_cam = camera_from_calib(self.root / "calib" / f"{stem}.txt", w, h)
         label_path = self.root / self.label_dir / f"{stem}.txt"
-        labels = read_labels(label_path) if label_path.is_file() else []
-        return image, intr, t_cam, labels
+        return image, intr, t_cam, read_labels(label_path)
 
     def transform_for(self, i: int, width: int, height: int) -> InputTransform:
         """The base transform, plus the seeded random scale/crop/flip when training."""
