@@ -61,7 +61,8 @@ def add_parser(subparsers) -> None:
     p.add_argument(
         "--times",
         metavar="FILE",
-        help="the poses' times.txt (default: found beside the images or at poses/../sequences/XX/times.txt)",
+        help="the poses' times.txt (default: found beside the images, at poses/../sequences/XX/times.txt or "
+        "beside the poses)",
     )
     p.add_argument("--no-times", action="store_true", help="do not look for a times.txt")
     p.add_argument(
@@ -109,6 +110,7 @@ def _find_times(args, poses_path: Path) -> Path | None:
         d = d if d.is_dir() else d.parent
         candidates += [d / "times.txt", d.parent / "times.txt"]
     candidates.append(poses_path.parent.parent / "sequences" / poses_path.stem / "times.txt")
+    candidates.append(poses_path.parent / "times.txt")  # beside the poses, as geomono synth --sequence writes them
     return next((c for c in candidates if c.is_file()), None)
 
 
@@ -195,6 +197,8 @@ def run(args: argparse.Namespace) -> int:
         check_positive("--fit-time-offset", args.fit_time_offset, allow_zero=False)
     if not np.isfinite(args.time_offset_s):
         raise InputError("--time-offset-s must be a finite number of seconds")
+    if args.no_times and args.times:
+        raise InputError("--no-times and --times FILE say opposite things: give one of them")
     if args.estimates_out and not args.images:
         raise InputError("--estimates-out needs --images")
     # flags that would do nothing are refused, not ignored

@@ -71,6 +71,13 @@ def test_calibrate_by_time_with_an_offset_search(cli, drive_files):
     times = np.loadtxt(d / "times.txt")
     t = [f["t_s"] for f in r["frames"]]
     assert all(times[0] <= x <= times[-1] for x in t) and t == sorted(t)
+    # the times.txt beside the poses (geomono synth --sequence's layout) is found without --times (QA, session 23)
+    res = cli("calibrate", "--poses", d / "poses.txt", "--estimates", d / "est.jsonl", "--associate", "time",
+              "--json", d / "found.json")  # fmt: skip
+    assert res.returncode == 0 and f"times: {d / 'times.txt'}" in res.stdout, res.stderr
+    err = _one_line_error(cli("calibrate", "--poses", d / "poses.txt", "--estimates", d / "est.jsonl",
+                              "--no-times", "--times", d / "times.txt"))  # fmt: skip
+    assert "--no-times and --times FILE say opposite things" in err
 
 
 def test_bad_poses_line_is_one_clear_error(cli, drive_files):
