@@ -149,6 +149,8 @@ def undistorted(args: argparse.Namespace, image: np.ndarray, intr: Intrinsics) -
     h, w = image.shape[:2]
     key = (str(calib), w, h, intr.fx, intr.fy, intr.cx, intr.cy)
     if key not in _undistort_maps:
+        if len(_undistort_maps) >= 8:  # a folder of many sizes: a map is 4 bytes a pixel, keep a few
+            _undistort_maps.clear()
         d = distortion_from_calib(calib)
         _undistort_maps[key] = (
             None
