@@ -164,7 +164,9 @@ class FitConfig:
     Attributes
     ----------
     method : ``huber`` (default), ``tukey``, ``median`` or ``mean``.
-    use_std : weight frames by ``1 / std**2`` of their estimates (where every used frame has one).
+    use_std : weight each frame's implied mount angles by their inverse variance, the estimates' stds carried
+        through the pose (:func:`implied_mount_variances`; where every used frame has both stds, and not for the
+        median, which takes no weights).
     huber_k : Huber's constant in units of the MAD scale.
     """
 
@@ -263,7 +265,7 @@ def fit_mount(
         lr.scale_rad,
         len(pitch_m),
         config.method,
-        wp is not None,
+        wp is not None and config.method != "median",  # the median takes no weights
     )
 
 

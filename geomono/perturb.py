@@ -166,6 +166,11 @@ def perturb_root(
     frames = _frames(data)
     if not frames:
         raise InputError(f"{data / 'image_2'}: no images")
+    for img_path in frames:  # a bad calib or label line fails here, before the output folder is made
+        calib_path, label_path = data / "calib" / f"{img_path.stem}.txt", data / "label_2" / f"{img_path.stem}.txt"
+        if calib_path.is_file() and label_path.is_file():
+            p2_from_calib(calib_path)
+            read_labels(label_path)
     from geomono.synth import prepare_output
 
     prepare_output(out_dir, overwrite)

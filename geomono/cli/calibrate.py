@@ -77,7 +77,7 @@ def add_parser(subparsers) -> None:
         "--fit-time-offset",
         type=float,
         metavar="MAX_S",
-        help="search a time offset in [-MAX_S, MAX_S] (around --time-offset-s)",
+        help="search the time offset within MAX_S of --time-offset-s (default 0)",
     )
     p.add_argument(
         "--fit",
@@ -85,7 +85,12 @@ def add_parser(subparsers) -> None:
         default="huber",
         help="robust fit of the mounting attitude (default huber; mean only for comparison)",
     )
-    p.add_argument("--weight-by-std", action="store_true", help="weight frames by 1/std^2 of their estimates")
+    p.add_argument(
+        "--weight-by-std",
+        action="store_true",
+        help="weight each frame's implied mount angles by their inverse variance, the estimates' stds carried "
+        "through the pose (not with --fit median; unweighted, with a warning, where a frame has no std)",
+    )
     p.add_argument("--json", metavar="FILE", help="write the report as JSON")
     p.add_argument("--mount-out", metavar="FILE", help="write the mounting file that --mount FILE accepts")
     p.add_argument("--plot", metavar="FILE.png", help="plot estimates and reference over frames")
@@ -115,7 +120,10 @@ def _find_times(args, poses_path: Path) -> Path | None:
 
 
 def _image_frames(items: list[str]):
-    """Frames of ``--images``: files, folders, or KITTI sequence folders (image_0..image_3, first camera wins)."""
+    """Frames of ``--images``: files, folders, or KITTI sequence folders.
+
+    A sequence folder gives one image a frame: image_2's, else image_3's, image_0's, image_1's.
+    """
     from geomono.errors import InputError
     from geomono.inputs import FrameInput, expand_inputs, list_images
 

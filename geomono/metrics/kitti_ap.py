@@ -26,6 +26,8 @@ its widely used Python port (``kitti_object_eval_python`` by traveller59, shippe
 - AOS: orientation similarity ``(1 + cos(alpha_gt - alpha_det)) / 2`` summed over true positives and
   divided by ``tp + fp`` (Geiger et al., CVPR 2012), on the 2D matching; not computed (NaN) when any
   detection has ``alpha == -10`` (devkit ``loadDetections``).
+- One difference from the C++ devkit, as in the Python port: a class with ground truth but no detection is
+  scored (0), and so are BEV and 3D for detections without a location; ``loadDetections`` leaves them out.
 
 How it is fast: the matching decomposes into connected components of the bipartite graph "ground
 truth -- detection with overlap above the threshold". A component with a single ground truth (nearly

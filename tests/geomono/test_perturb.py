@@ -137,6 +137,8 @@ def test_bad_inputs_raise_clear_errors(tmp_path, kitti_object_root):
     (root / "calib" / "000001.txt").write_text("P0: 1 0 0 0 0 1 0 0 0 0 1 0\n")
     with pytest.raises(CalibFormatError, match="no P2"):
         perturb_root(root, tmp_path / "o3", 0.01, 0)
+    # before any output (QA, session 23: a partial folder was left, and the rerun needed --overwrite)
+    assert not (tmp_path / "o3").exists()
     root = _mini_root(tmp_path / "b", kitti_object_root)
     (root / "image_2" / "000001.png").write_bytes(b"not a png")
     with pytest.raises(ImageReadError):
