@@ -407,7 +407,10 @@ class Association:
 
 def _check_times(poses: Poses, times_s: np.ndarray | None, times_name: str) -> None:
     if times_s is not None and len(times_s) != len(poses):
-        raise PosesError(f"{times_name}: has {len(times_s)} lines, but {poses.path or '<poses>'} has {len(poses)}")
+        raise PosesError(
+            f"{times_name}: has {len(times_s)} lines, but {poses.path or '<poses>'} has {len(poses)} "
+            "(the times of other poses? give the right file with --times FILE, or --no-times)"
+        )
 
 
 def estimate_times(est: AttitudeEstimates, times_s: np.ndarray | None, mode: str) -> np.ndarray:
