@@ -263,7 +263,7 @@ def run_video(
         if stored and stored_run is None:  # nothing to check the stored frames against: they were appended to
             raise InputError(
                 f"{out_dir}: cannot resume: its frames.jsonl has no run.json beside it to check that the runs match; "
-                "run again without --resume"
+                "give another --out, or remove its files to start again"
             )
         if stored_run is not None:
             check_resume(out_dir, stored_run, run_info, [k for k in RESUME_KEYS if k != "camera"])
@@ -299,6 +299,7 @@ def run_video(
     # (CameraSpec), else the path, as the CameraProvider signature says
     own_calib = source.own_calib if getattr(camera_for, "lazy_source_calib", False) else source.own_calib()
     out = None  # frames.jsonl, opened once the first frame's camera is known
+    stale_overlay = options.resume and not options.overlay and (out_dir / OVERLAY_NAME).exists()
     try:
         frames = Prefetch(
             lambda: source.frames(options.start, options.stride, options.max_frames), options.background_io
@@ -318,14 +319,6 @@ def run_video(
                     check_resume(out_dir, stored_run, run_info, ["camera"])
                 # an earlier run is replaced only now, with the camera known: a bad calib loses nothing
                 out = _open_frames(out_dir, options.resume)
-                if options.resume and not options.overlay and (out_dir / OVERLAY_NAME).exists():
-                    # it holds the frames before the resume only, and would outlive this run unmarked
-                    (out_dir / OVERLAY_NAME).unlink()
-                    print(
-                        f"geomono: {out_dir / OVERLAY_NAME}: removed, it held only the frames before the resume "
-                        "(--no-overlay)",
-                        file=sys.stderr,
-                    )
                 write_json(out_dir / RUN_NAME, run_info)
                 state.camera = camera
                 if camera.dist is not None:
@@ -367,6 +360,15 @@ def run_video(
                         stored_objects = read_labels(labels)
                     overlay.write(image, rec, stored_objects, frame_camera.intr)
                 continue
+            if stale_overlay:
+                # a resume without the overlay adds frames the earlier one lacks: it would outlive this run unmarked
+                stale_overlay = False
+                (out_dir / OVERLAY_NAME).unlink(missing_ok=True)
+                print(
+                    f"geomono: {out_dir / OVERLAY_NAME}: removed, it held only the frames before the resume "
+                    "(--no-overlay)",
+                    file=sys.stderr,
+                )
             attitude = estimator(image, frame_camera.intr)
             rec = raw_record(attitude, frame.index, frame.t_s, frame.name, str(frame.path or input_path))
             smoothed = smoother.step(rec["t_s"], measurement_from_record(rec))
@@ -400,6 +402,9 @@ def run_video(
         if overlay is not None:
             overlay.close()
     wall_s = time.perf_counter() - t_begin
+    if out is None and interrupted and not options.resume:
+        # a Ctrl-C before the first frame: nothing was done, and an earlier run stays as it was
+        return RunResult(out_dir, state.summary(smoother, wall_s, interrupted), interrupted)
     if out is None:  # no frame: an empty run (frames.jsonl empty) replaces an earlier one all the same
         _open_frames(out_dir, options.resume).close()
         if not options.resume:

@@ -12,6 +12,15 @@ import sys
 from pathlib import Path
 
 
+def _same_file(a, b) -> bool:
+    import os
+
+    try:
+        return os.path.samefile(a, b)
+    except OSError:  # one of them does not exist
+        return False
+
+
 def add_parser(subparsers) -> None:
     """Register ``geomono attitude``."""
     from geomono.cli.common import add_intrinsics_args, nonnegative_int, positive_int, remember_options
@@ -155,10 +164,13 @@ def run(args: argparse.Namespace) -> int:
 
         mount = read_mount(args.mount)
     if args.out:
-        target = check_out_file(args.out, "--out").resolve()
-        for fr in frames:  # opened for writing first, an input named by mistake was emptied before it was read
-            if Path(fr.image_path).resolve() == target:
-                raise InputError(f"--out {args.out} is one of the input images; give another file")
+        check_out_file(args.out, "--out")
+        # opened for writing first, an input named by mistake (an image, the calib, the mount file, by a link or
+        # another path) was emptied before it was read
+        inputs = [fr.image_path for fr in frames] + [fr.calib_path for fr in frames if fr.calib_path is not None]
+        inputs += [x for x in (args.calib, args.mount) if x]
+        if Path(args.out).exists() and any(_same_file(args.out, x) for x in inputs):
+            raise InputError(f"--out {args.out} is one of the inputs; give another file")
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     out = open(args.out, "w") if args.out else sys.stdout  # noqa: SIM115
     try:

@@ -414,7 +414,9 @@ def run(args: argparse.Namespace) -> int:
             _send_sigint(child.pid)
         pool.shutdown(wait=True, cancel_futures=True)
         for job, fut in list(zip(jobs, futures))[printed:]:
-            if fut.done() and not fut.cancelled():
+            if fut.cancelled():  # still queued: said too, so that stdout names every video that never ran
+                print(_line({"video": str(job[0]), "out": str(job[1]), "not_started": True}), flush=True)
+            elif fut.done():
                 print(_line(_result(job, fut)), flush=True)
         print("geomono run: interrupted; --resume continues the videos that had started", file=sys.stderr)
         return 130

@@ -302,8 +302,18 @@ def test_outputs_that_would_overwrite_the_inputs_are_refused(cli, kitti_object_r
     res = cli("detect", tmp_path, "--out", tmp_path / "labels", "--viz", tmp_path, "--fov-deg", "80")
     assert res.returncode == 1 and "--viz" in res.stderr and "would write over the input image" in res.stderr
     res = cli("attitude", tmp_path / "000001.png", "--out", tmp_path / "000001.png", "--fov-deg", "80")
-    assert res.returncode == 1 and "--out" in res.stderr and "is one of the input images" in res.stderr
+    assert res.returncode == 1 and "--out" in res.stderr and "is one of the inputs" in res.stderr
+    # by another name (a hard link), and the calib file (the regression audit of session 23: both emptied)
+    import os
+
+    os.link(tmp_path / "000001.png", tmp_path / "linked.png")
+    res = cli("attitude", tmp_path / "000001.png", "--out", tmp_path / "linked.png", "--fov-deg", "80")
+    assert res.returncode == 1 and "is one of the inputs" in res.stderr
     assert (tmp_path / "000001.png").read_bytes() == before
+    shutil.copy(kitti_object_root / "calib" / "000001.txt", tmp_path / "cal.txt")
+    calib = (tmp_path / "cal.txt").read_bytes()
+    res = cli("attitude", tmp_path / "000001.png", "--calib", tmp_path / "cal.txt", "--out", tmp_path / "cal.txt")
+    assert res.returncode == 1 and "is one of the inputs" in res.stderr and (tmp_path / "cal.txt").read_bytes() == calib
 
 
 def test_an_image_far_taller_than_wide_is_refused_before_the_network(cli, tmp_path):

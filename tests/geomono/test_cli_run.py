@@ -188,6 +188,10 @@ def test_ctrl_c_leaves_valid_outputs_and_resume_equals_an_uninterrupted_run(dash
     no_overlay = RunOptions(max_frames=40, progress=False, resume=True, overlay=False)
     run_video(clip, out, CameraSpec(fov_deg=70.0), no_overlay, estimator=fake_estimator)
     assert not (out / "overlay.mp4").exists()
+    # ... but not a complete run's, to which the resume adds nothing (the regression audit of session 23)
+    run_video(clip, tmp_path / "ref", CameraSpec(fov_deg=70.0), no_overlay, estimator=fake_estimator)
+    with av.open(str(tmp_path / "ref" / "overlay.mp4")) as c:
+        assert sum(1 for _ in c.decode(video=0)) == 40
 
 
 def test_resume_refuses_a_different_run(dashcam_root, tmp_path):
@@ -420,7 +424,7 @@ def test_an_interrupted_multi_video_run_stops_every_worker_and_starts_no_queued_
         and summary["frames_processed"] == len(lines(out / "solidWhiteRight" / "frames.jsonl")) < 221
     )
     # the video already queued to the worker was not started (before, Ctrl-C let it run), the last not either
-    assert "not started (interrupted)" in stdout  # the one already handed to the worker's queue
+    assert stdout.count("not started (interrupted)") == 2  # the one handed to the worker's queue, and the last
     assert not (out / "solidWhiteRight_1" / "frames.jsonl").exists()
     assert not (out / "solidWhiteRight_2" / "frames.jsonl").exists()
 
@@ -646,6 +650,12 @@ def test_a_camera_refused_at_the_first_frame_keeps_the_earlier_run(dashcam_root,
     calib.write_text("P2: 500 0 320 0 0 500 320 0 0 0 1 0\nimage_size: 640 640\n")
     with pytest.raises(InputError, match="another aspect ratio"):
         run_video(clip, tmp_path, CameraSpec(calib=str(calib)), opts, estimator=fake_estimator)
+
+    def ctrl_c(width, height, calib=None):
+        raise KeyboardInterrupt
+
+    # a Ctrl-C before the first frame keeps it too (it was replaced by an empty run: the regression audit)
+    assert run_video(clip, tmp_path, ctrl_c, opts, estimator=fake_estimator).interrupted
     # before, the earlier run's frames, overlay, plot, summary and labels were removed first, and its run.json
     # replaced by one without a camera
     assert {name: (tmp_path / name).read_bytes() for name in names} == kept
