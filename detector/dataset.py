@@ -140,7 +140,7 @@ class KittiDetectionDataset(torch.utils.data.Dataset):
 
     ``dataset[i]`` is a dict: ``image (3, H, W) float32``, ``K (3, 3) float32`` of that image, the
     :func:`detector.targets.build_targets` arrays as tensors (its ``index`` is the objects' flat heatmap cells),
-    and ``index_in_dataset`` (int), ``i``. ``train=True``
+    and ``index_in_dataset`` (int), the ``i`` of ``dataset[i]``. ``train=True``
     draws a random scale, crop and flip from a generator seeded by ``(seed, epoch, index)``, and the
     tilt-and-rectify round trip of ``InputConfig.rectify_prob`` from one seeded by ``(seed, epoch, index, 1)``.
     """
