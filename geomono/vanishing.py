@@ -429,12 +429,17 @@ def refine_rotation(
     # Inverted with its diagonal scaled to 1 (Jacobi): at a long focal length a pitch moves the vanishing points
     # by f px while a roll turns the lines by itself, so H's diagonal spans f^2 and the plain inverse lost the
     # roll's variance (a std of 1e-12 deg at f = 1e8 px, where the lines give 0.1 deg).
-    d = np.sqrt(np.maximum(np.diag(H_unit), 1e-300))
-    H_inv = _inverse_sym3(H_unit / np.outer(d, d))
-    if H_inv is not None:
-        cov = sigma2 * H_inv / np.outer(d, d)
-    else:
-        cov = sigma2 * np.linalg.pinv(H_unit, rcond=1e-9)
+    # An axis no segment constrains (one direction supported: the rotation about it) has a zero diagonal; it keeps
+    # a zero row, and the pseudo-inverse its zero variance (the angle is reported unobservable), while the weak but
+    # observed axes are scaled too (the unscaled pseudo-inverse cut a 3.7 deg pitch std to 2e-10 at f = 1e7 px).
+    diag = np.diag(H_unit)
+    observed = diag > 1e-24 * max(float(diag.max()), 1e-300)
+    d = np.where(observed, np.sqrt(np.maximum(diag, 1e-300)), 1.0)
+    H_scaled = np.where(np.outer(observed, observed), H_unit / np.outer(d, d), 0.0)
+    H_inv = _inverse_sym3(H_scaled)
+    if H_inv is None:
+        H_inv = np.linalg.pinv(H_scaled, rcond=1e-9)
+    cov = sigma2 * H_inv / np.outer(d, d)
     return R, cov, float(np.sqrt(sigma2))
 
 

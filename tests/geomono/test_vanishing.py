@@ -289,3 +289,28 @@ def test_direction_nfa_separates_a_scene_from_random_segments():
     all_ = direction_log10_nfa(labels, t, 300)
     some = direction_log10_nfa(labels, t, 300, use=np.array([True, True, False, True, True, True]))
     assert some[0] > all_[0] and some[1] == pytest.approx(all_[1], abs=0.2)
+
+
+def test_a_weakly_observed_angle_keeps_its_variance_when_another_is_unobservable():
+    # QA (session 23): with the vertical direction alone (the rotation about it unobservable) the covariance came
+    # from an unscaled pseudo-inverse, whose cut-off zeroed the pitch's variance at long focal lengths (a 3.7 deg
+    # std read 2e-10 deg at f = 1e7 px); the pitch's std grows as f, as the vanishing point's distance
+    from geomono.attitude import angle_stds
+    from geomono.vanishing import refine_rotation
+
+    stds = {}
+    for f in (1e5, 1e8):
+        rng = np.random.default_rng(1)
+        K = np.array([[f, 0.0, 500.0], [0.0, f, 300.0], [0.0, 0.0, 1.0]])
+        R = R_cam_level_from_angles(math.radians(0.3), math.radians(0.5))
+        px = np.column_stack([rng.uniform(0, 1000, 60), rng.uniform(0, 600, 60), np.ones(60)])
+        X = 10.0 * px @ np.linalg.inv(K).T  # points of a 1000x600 px image, 10 m away
+        ends = [X, X + (500.0 / f) * R[:, 1]]  # vertical segments of about 50 px at every f
+        uv = [(K @ E.T).T for E in ends]
+        segs = np.hstack([uv[0][:, :2] / uv[0][:, 2:], uv[1][:, :2] / uv[1][:, 2:]])
+        segs += rng.normal(0, 1e-3, segs.shape)
+        rays = lift_segments(segs, K)
+        w = (rays.lengths_px / rays.lengths_px.max()) ** 2
+        Rr, cov, _ = refine_rotation(R, rays, np.ones(60, int), w, np.array([1]), huber=0.01)
+        stds[f] = angle_stds(Rr, cov)[0]
+    assert 300.0 < stds[1e8] / stds[1e5] < 3000.0, stds  # 1000 for a std growing as f
