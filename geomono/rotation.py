@@ -189,4 +189,6 @@ def rotation_angle_rad(R_a: np.ndarray, R_b: np.ndarray) -> float:
     R_a, R_b : (3, 3) float64 rotations.
     """
     R = np.asarray(R_a, dtype=np.float64).T @ np.asarray(R_b, dtype=np.float64)
-    return math.acos(float(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0)))
+    # atan2 of sin and cos: acos of the trace alone reads an angle under about 1e-8 rad as 0
+    sin = 0.5 * math.sqrt((R[2, 1] - R[1, 2]) ** 2 + (R[0, 2] - R[2, 0]) ** 2 + (R[1, 0] - R[0, 1]) ** 2)
+    return math.atan2(sin, (float(np.trace(R)) - 1.0) / 2.0)

@@ -65,3 +65,7 @@ def test_homography_inverse_and_exactness():
 def test_rotation_angle():
     R = rot.rot_x(0.1)
     assert rot.rotation_angle_rad(np.eye(3), R) == pytest.approx(0.1)
+    # a tiny angle is not 0 (acos of the trace read 1e-8 rad as 0: the numerics review of session 23), pi is pi
+    tiny = rot.R_cam_level_from_angles(1e-8, 0.0)
+    assert rot.rotation_angle_rad(np.eye(3), tiny) == pytest.approx(1e-8, rel=1e-6)
+    assert rot.rotation_angle_rad(np.eye(3), rot.R_cam_level_from_angles(math.pi, 0.0)) == pytest.approx(math.pi)
