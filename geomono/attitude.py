@@ -285,9 +285,10 @@ class AttitudeConfig:
                 raise ValueError(f"AttitudeConfig: {name} must be in (-{limit:g}, {limit:g}) degrees, got {value}")
 
 
-#: The priors' open ranges, degrees: an upright camera's pitch (``CONVENTIONS.md``) and a roll the estimator
-#: can tell from its opposite (the vertical is the direction closest to the image's y axis).
-PRIOR_LIMITS_DEG = {"pitch_prior_deg": 90.0, "roll_prior_deg": 45.0}
+#: The priors' open ranges, degrees: the angles the estimator can tell apart. The vertical is the direction
+#: closest to the image's y axis, so a roll past 45 deg reads as one short of it, and a pitch past 45 deg swaps
+#: the vertical and forward directions (a pitch of 46 read -44: a prior of 46 would have been fused with that).
+PRIOR_LIMITS_DEG = {"pitch_prior_deg": 45.0, "roll_prior_deg": 45.0}
 
 
 MIN_IMAGE_SIDE_PX = 16

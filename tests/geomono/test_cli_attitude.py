@@ -64,7 +64,12 @@ def test_bad_and_odd_inputs(cli, tmp_path):
         r = cli("attitude", tmp_path / "grey.png", *bad)
         assert r.returncode == 1 and "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1
     # priors outside an upright camera's range (a roll prior of 1e9 deg once read roll 4347014 deg)
-    for bad in (["--roll-prior-deg", "1e9"], ["--roll-prior-deg", "360"], ["--pitch-prior-deg", "-95"]):
+    for bad in (
+        ["--roll-prior-deg", "1e9"],
+        ["--roll-prior-deg", "360"],
+        ["--pitch-prior-deg", "-95"],
+        ["--pitch-prior-deg", "46"],
+    ):
         r = cli("attitude", tmp_path / "grey.png", "--intrinsics", intr, *bad)
         assert r.returncode == 1 and bad[0] in r.stderr and "degrees, got" in r.stderr
         assert len(r.stderr.strip().splitlines()) == 1 and not r.stdout
