@@ -18,6 +18,34 @@ from geomono.camera import Intrinsics
 POLL_S = 0.1
 
 
+def _put_polling(q, item, go_on) -> bool:
+    """Put ``item`` on ``q``, looking again every :data:`POLL_S` while ``go_on()``; whether it was put.
+
+    With a timeout: a Ctrl-C inside the other side's queue operation can leave a stale waiter that takes this
+    wait's wake-up (the queue's condition is not signal-safe), and the wait then lasted for ever.
+    """
+    import queue
+
+    while go_on():
+        try:
+            q.put(item, timeout=POLL_S)
+            return True
+        except queue.Full:
+            continue
+    return False
+
+
+def _get_polling(q):
+    """The next item of ``q``, looking again every :data:`POLL_S` (a lost wake-up costs no more)."""
+    import queue
+
+    while True:
+        try:
+            return q.get(timeout=POLL_S)
+        except queue.Empty:
+            continue
+
+
 class Prefetch:
     """Iterate a generator in a background thread (decoding overlaps the estimator); order is kept.
 
@@ -39,15 +67,7 @@ class Prefetch:
         self._thread.start()
 
     def _put(self, item) -> bool:
-        import queue
-
-        while not self._stop.is_set():
-            try:
-                self._queue.put(item, timeout=POLL_S)
-                return True
-            except queue.Full:
-                continue
-        return False
+        return _put_polling(self._queue, item, lambda: not self._stop.is_set())
 
     def _run(self, make_iter) -> None:
         it = make_iter()
@@ -68,13 +88,8 @@ class Prefetch:
         if self._direct is not None:
             yield from self._direct
             return
-        import queue
-
         while True:
-            try:
-                kind, item = self._queue.get(timeout=POLL_S)
-            except queue.Empty:
-                continue
+            kind, item = _get_polling(self._queue)
             if kind == "end":
                 return
             if kind == "error":
@@ -159,15 +174,8 @@ class OverlayWriter:
         self.writer.write(frame)
 
     def _run(self) -> None:
-        import queue
-
         while True:
-            try:
-                # with a timeout: a Ctrl-C inside the other side's put can leave a stale waiter that takes this
-                # wait's wake-up (the queue's condition is not signal-safe), and close() then waited for ever
-                job = self._queue.get(timeout=POLL_S)
-            except queue.Empty:
-                continue
+            job = _get_polling(self._queue)  # a lost wake-up made close() wait for ever
             if job is None:
                 return
             if self._error is None:
@@ -183,24 +191,12 @@ class OverlayWriter:
         if not self._threaded:
             self._draw_and_encode(image, record, objects, intr)
             return
-        self._put((image, record, objects, intr))
-
-    def _put(self, job) -> None:
-        """Queue ``job``, waking every :data:`POLL_S` to look again (a wake-up lost to a Ctrl-C costs no more)."""
-        import queue
-
-        while True:
-            try:
-                self._queue.put(job, timeout=POLL_S)
-                return
-            except queue.Full:
-                if not self._thread.is_alive():  # cannot happen while the thread runs its loop; never wait on it
-                    return
+        _put_polling(self._queue, (image, record, objects, intr), self._thread.is_alive)
 
     def close(self) -> None:
         """Encode what is queued and close the file."""
         if self._threaded:
-            self._put(None)
+            _put_polling(self._queue, None, self._thread.is_alive)  # a dead thread is never waited on
             self._thread.join()
         self.writer.close()
         if self._error is not None:

@@ -91,7 +91,7 @@ def read_ground_truth(data: str | Path) -> list[GroundTruthFrame]:
     truth = read_attitude_csv(root / "attitude.csv")
     times = None
     if (root / "times.txt").is_file():
-        from geomono.video import read_times
+        from geomono.video import frame_time, read_times
 
         times = read_times(root / "times.txt")
     frames = []
@@ -105,15 +105,9 @@ def read_ground_truth(data: str | Path) -> list[GroundTruthFrame]:
         if not calib.is_file():
             skipped["no calib file"].append(img.stem)
             continue
-        t_s = None
-        if times is not None:
-            # KITTI's rule, as geomono run's: line N of times.txt is image N (by its place in the folder, one missing
-            # image shifted every later time)
-            if not img.stem.isdigit():
-                raise InputError(f"{img}: with a times.txt, images are named by frame number (000123.png)")
-            if int(img.stem) >= len(times):
-                raise InputError(f"{img}: frame {int(img.stem)} has no line in times.txt ({len(times)} lines)")
-            t_s = float(times[int(img.stem)])
+        # KITTI's rule, as geomono run's: line N of times.txt is image N (by its place in the folder, one missing
+        # image shifted every later time)
+        t_s = None if times is None else frame_time(img, times)[1]
         frames.append(GroundTruthFrame(img.stem, img, calib, *truth[img.stem], t_s=t_s))
     skipped["a row in attitude.csv but no image"] = sorted(set(truth) - {img.stem for img in images})
     if not frames:

@@ -77,3 +77,21 @@ def resize(image: np.ndarray, intr: Intrinsics, sx: float, sy: float | None = No
     M = np.array([[sx, 0.0, 0.0], [0.0, sy, 0.0]])
     out = cv2.warpAffine(image, M, (new_w, new_h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
     return out, intr.scaled(sx, sy).with_size(new_w, new_h)
+
+
+class Undistortion:
+    """Lens undistortion of ``width x height`` px images by a precomputed map; the undistorted image keeps ``K``.
+
+    ``dist``: OpenCV's distortion coefficients (``k1 k2 p1 p2 k3``, the ``D:`` line of ``geomono intrinsics``).
+    """
+
+    def __init__(self, K: np.ndarray, dist: np.ndarray, width: int, height: int) -> None:
+        import cv2
+
+        self.maps = cv2.initUndistortRectifyMap(K, dist, None, K, (width, height), cv2.CV_16SC2)
+
+    def __call__(self, image: np.ndarray) -> np.ndarray:
+        """The undistorted image (pixels with no source black)."""
+        import cv2
+
+        return cv2.remap(image, *self.maps, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)

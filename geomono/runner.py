@@ -33,6 +33,7 @@ import numpy as np
 from geomono.background import OverlayWriter, Prefetch
 from geomono.camera import Intrinsics
 from geomono.errors import InputError
+from geomono.images import Undistortion
 from geomono.mount import Mount, deviation_fields
 from geomono.run_folder import (
     FRAMES_NAME,
@@ -54,6 +55,10 @@ from geomono.run_folder import (
 )
 from geomono.smoothing import AttitudeSmoother, SmootherConfig
 from geomono.video import FrameSource, open_source
+
+#: The outputs a run again without ``--resume`` replaces, beside ``labels/*.txt`` (and refuses to touch where no
+#: ``run.json`` says they are a run's).
+REPLACED_OUTPUTS = (FRAMES_NAME, OVERLAY_NAME, PLOT_NAME, SUMMARY_NAME)
 
 
 @dataclass(frozen=True)
@@ -176,21 +181,6 @@ def default_estimator() -> Estimator:
     return ClassicalEstimator()
 
 
-class _Undistort:
-    """Lens undistortion by a precomputed map; the undistorted image keeps the same ``K``."""
-
-    def __init__(self, camera: Camera, width: int, height: int) -> None:
-        import cv2
-
-        self._cv2 = cv2
-        self.maps = cv2.initUndistortRectifyMap(
-            camera.intr.K, camera.dist, None, camera.intr.K, (width, height), cv2.CV_16SC2
-        )
-
-    def __call__(self, image: np.ndarray) -> np.ndarray:
-        return self._cv2.remap(image, *self.maps, self._cv2.INTER_LINEAR, borderMode=self._cv2.BORDER_CONSTANT)
-
-
 def run_video(
     input_path: str | Path,
     out_dir: str | Path,
@@ -247,7 +237,7 @@ def run_video(
         raise InputError(f"{out_dir}: --out is the folder of the input images; give another")
     if not options.resume and not (out_dir / RUN_NAME).is_file():
         # only an earlier run's outputs are replaced: files of these names in another folder are the user's
-        theirs = [name for name in (FRAMES_NAME, OVERLAY_NAME, PLOT_NAME, SUMMARY_NAME) if (out_dir / name).exists()]
+        theirs = [name for name in REPLACED_OUTPUTS if (out_dir / name).exists()]
         theirs += [f"labels/{p.name}" for p in sorted((out_dir / "labels").glob("*.txt"))[:1]]
         if theirs:
             raise InputError(
@@ -322,7 +312,7 @@ def run_video(
                 write_json(out_dir / RUN_NAME, run_info)
                 state.camera = camera
                 if camera.dist is not None:
-                    undistort = _Undistort(camera, w, h)
+                    undistort = Undistortion(camera.intr.K, camera.dist, w, h)
                 if options.overlay:
                     overlay = OverlayWriter(
                         out_dir / OVERLAY_NAME,
@@ -341,7 +331,9 @@ def run_video(
                 size = (image.shape[1], image.shape[0])
                 if size not in cameras:
                     cam = camera_for_size(camera_for, camera, (w, h), size, own_calib, source.path, frame.name)
-                    undist = _Undistort(cam, *size) if cam is not None and cam.dist is not None else None
+                    undist = (
+                        Undistortion(cam.intr.K, cam.dist, *size) if cam is not None and cam.dist is not None else None
+                    )
                     cameras[size] = (cam, undist)
                 frame_camera, frame_undistort = cameras[size]
                 if frame_camera is None:  # another aspect ratio than pixel intrinsics allow: skipped, said once
@@ -432,7 +424,7 @@ def _open_frames(out_dir: Path, resume: bool):
     this run's (its overlay and plot where this run writes none, its labels of frames this run does not reach).
     """
     if not resume:
-        for name in (FRAMES_NAME, OVERLAY_NAME, PLOT_NAME, SUMMARY_NAME):
+        for name in REPLACED_OUTPUTS:
             (out_dir / name).unlink(missing_ok=True)
         for old_label in (out_dir / "labels").glob("*.txt"):
             old_label.unlink()

@@ -385,12 +385,7 @@ class KittiSequenceSource(ImageFolderSource):
         self.frames_expected = None  # sparse folders are common; count from the files
         self._items = []
         for p in images:
-            if not p.stem.isdigit():
-                raise InputError(f"{p}: KITTI sequence images are named by frame number (000123.png)")
-            n = int(p.stem)
-            if n >= len(self.times_s):
-                raise InputError(f"{p}: frame {n} has no line in times.txt ({len(self.times_s)} lines)")
-            self._items.append((n, float(self.times_s[n]), p))
+            self._items.append((*frame_time(p, self.times_s), p))
         self.frames_expected = len(self._items)
 
     def _indexed(self):
@@ -436,6 +431,16 @@ def shared_frame_calib(root: Path, stems: list[str]) -> Path | None:
         "(give --calib, or use geomono attitude or detect, which read each frame's)",
     )
     return None
+
+
+def frame_time(image: Path, times_s: np.ndarray) -> tuple[int, float]:
+    """``(frame number, time s)`` of a KITTI sequence's image: ``000435.png`` is line 435 of ``times.txt``."""
+    if not image.stem.isdigit():
+        raise InputError(f"{image}: with a times.txt, images are named by frame number (000123.png)")
+    n = int(image.stem)
+    if n >= len(times_s):
+        raise InputError(f"{image}: frame {n} has no line in times.txt ({len(times_s)} lines)")
+    return n, float(times_s[n])
 
 
 def read_times(path: Path) -> np.ndarray:

@@ -129,7 +129,7 @@ def warn_once(key: str, message: str) -> None:
         print(f"geomono: warning: {message}", file=sys.stderr)
 
 
-_undistort_maps: dict = {}
+_undistortions: dict = {}
 
 
 def undistorted(args: argparse.Namespace, image: np.ndarray, intr: Intrinsics) -> np.ndarray:
@@ -137,30 +137,24 @@ def undistorted(args: argparse.Namespace, image: np.ndarray, intr: Intrinsics) -
 
     As ``geomono run`` does (``geomono.runner``): the angles and boxes are those of the pinhole camera ``K``,
     so the lines must be straight first (a still with ``k1 = -0.25`` read its roll 4.6 deg off without). The
-    image as it is without ``--calib`` or without a ``D:`` line. The maps are kept per calib, size and ``K``.
+    image as it is without ``--calib`` or without a ``D:`` line. The maps (:class:`geomono.images.Undistortion`)
+    are kept per calib, size and ``K``.
     """
     calib = getattr(args, "calib", None)
     if not calib:
         return image
-    import cv2
-
+    from geomono.images import Undistortion
     from geomono.kitti import distortion_from_calib
 
     h, w = image.shape[:2]
     key = (str(calib), w, h, intr.fx, intr.fy, intr.cx, intr.cy)
-    if key not in _undistort_maps:
-        if len(_undistort_maps) >= 8:  # a folder of many sizes: a map is 4 bytes a pixel, keep a few
-            _undistort_maps.clear()
+    if key not in _undistortions:
+        if len(_undistortions) >= 8:  # a folder of many sizes: a map is 4 bytes a pixel, keep a few
+            _undistortions.clear()
         d = distortion_from_calib(calib)
-        _undistort_maps[key] = (
-            None
-            if d is None or not d.any()
-            else cv2.initUndistortRectifyMap(intr.K, d, None, intr.K, (w, h), cv2.CV_16SC2)
-        )
-    maps = _undistort_maps[key]
-    if maps is None:
-        return image
-    return cv2.remap(image, *maps, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
+        _undistortions[key] = None if d is None or not d.any() else Undistortion(intr.K, d, w, h)
+    undistortion = _undistortions[key]
+    return image if undistortion is None else undistortion(image)
 
 
 def resolve_intrinsics(

@@ -291,13 +291,18 @@ def _init_worker() -> None:
     signal.signal(signal.SIGTERM, _worker_signal)
 
 
+def _not_started(job) -> dict:
+    """The result of a video that never ran (its line says so)."""
+    return {"video": str(job[0]), "out": str(job[1]), "not_started": True}
+
+
 def _worker(job):
     global _in_video
     import cv2
 
     cv2.setNumThreads(1)  # one process per core: no nested threading
     video, out_dir, camera, args = job
-    not_started = {"video": str(video), "out": str(out_dir), "not_started": True}
+    not_started = _not_started(job)
     _in_video = True
     try:
         if _stop_requested:
@@ -415,7 +420,7 @@ def run(args: argparse.Namespace) -> int:
         pool.shutdown(wait=True, cancel_futures=True)
         for job, fut in list(zip(jobs, futures))[printed:]:
             if fut.cancelled():  # still queued: said too, so that stdout names every video that never ran
-                print(_line({"video": str(job[0]), "out": str(job[1]), "not_started": True}), flush=True)
+                print(_line(_not_started(job)), flush=True)
             elif fut.done():
                 print(_line(_result(job, fut)), flush=True)
         print("geomono run: interrupted; --resume continues the videos that had started", file=sys.stderr)

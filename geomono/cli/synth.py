@@ -80,11 +80,9 @@ def run(args: argparse.Namespace) -> int:
     if args.frames < 1:
         raise InputError(f"--frames must be >= 1, got {args.frames}")
     check_sigma_deg(args.sigma_deg)
-    for name in ("cam_height_m", "fps"):
-        value = getattr(args, name)
-        if not math.isfinite(value) or value <= 0:
-            raise InputError(f"--{name.replace('_', '-')} must be > 0, got {value}")
-    if not MIN_FPS <= args.fps <= MAX_FPS:
+    if not math.isfinite(args.cam_height_m) or args.cam_height_m <= 0:
+        raise InputError(f"--cam-height-m must be > 0, got {args.cam_height_m}")
+    if not MIN_FPS <= args.fps <= MAX_FPS:  # NaN, 0 and negative rates too
         # the road is laid out for the whole drive: at 1e-6 fps its 2 frames lie 15,000 km apart (8.6 TiB of road)
         raise InputError(f"--fps must be in [{MIN_FPS:g}, {MAX_FPS:g}] frames a second, got {args.fps:g}")
     for name in ("mount_pitch_deg", "mount_roll_deg"):
