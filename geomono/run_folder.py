@@ -55,6 +55,8 @@ def smoothed_fields(smoothed) -> dict:
         "roll_smooth_std_deg": _deg(smoothed.roll_std_rad),
         "pitch_offset_deg": _deg(smoothed.pitch_offset_rad),
         "roll_offset_deg": _deg(smoothed.roll_offset_rad),
+        "pitch_offset_std_deg": _deg(smoothed.pitch_offset_std_rad),
+        "roll_offset_std_deg": _deg(smoothed.roll_offset_std_rad),
         "kalman_status": smoothed.status,
         "kalman_rejected": list(smoothed.rejected),
         "mahalanobis_sq": smoothed.mahalanobis_sq,
@@ -259,6 +261,21 @@ def _jitter(values: list[float | None]) -> float | None:
     return float(np.mean(np.abs(np.diff(arr)))) if arr.size > 1 else None
 
 
+def _last_offsets(recs: list[dict]) -> dict:
+    """The filter's latest mounting offset of each angle, deg, with its std and the frame it is from.
+
+    The latest record that has one (a video may end in a gap or with an angle unmeasured, whose last
+    records have none); None for an angle the filter never estimated.
+    """
+    out: dict = {}
+    for a in ("pitch", "roll"):
+        rec = next((r for r in reversed(recs) if r.get(f"{a}_offset_deg") is not None), None)
+        out[a] = None if rec is None else rec[f"{a}_offset_deg"]
+        out[f"{a}_std"] = None if rec is None else rec.get(f"{a}_offset_std_deg")
+        out[f"{a}_index"] = None if rec is None else rec.get("index")
+    return out
+
+
 class RunRecords:
     """Records of a run (stored and new) and what ``summary.json`` needs."""
 
@@ -319,10 +336,7 @@ class RunRecords:
                 "raw": _jitter([r.get("roll_raw_deg") for r in recs]),
                 "smoothed": _jitter([r.get("roll_deg") for r in recs]),
             },
-            "mount_offset_deg": {
-                "pitch": recs[-1].get("pitch_offset_deg") if recs else None,
-                "roll": recs[-1].get("roll_offset_deg") if recs else None,
-            },
+            "mount_offset_deg": _last_offsets(recs),
             "intrinsics": intr,
             "intrinsics_assumed": bool(cam.intr.assumed) if cam is not None else None,
             "fps": self.new / wall_s if wall_s > 0 and self.new else None,

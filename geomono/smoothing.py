@@ -13,8 +13,11 @@ The continuous model is discretised exactly for each time step (closed-form tran
 noise as ``P_inf - F P_inf F^T`` of the stationary covariance), so frames may come at any times.
 A Mahalanobis gate rejects (and counts) measurements that disagree with the prediction; an invalid
 frame is a predict-only step (``update(None)`` is an ordinary case); a gap longer than ``max_gap_s``
-re-initialises the filter, and a run of ``max_consecutive_rejects`` rejections of one angle re-initialises
-that angle. Each angle is gated on its own (they are independent in the model).
+re-initialises the filter (and an angle not accepted for that long, while the other one is, loses its estimate
+until it is measured again), and a measurement that fails the gate after a run of ``max_consecutive_rejects``
+rejections of its angle re-initialises that angle. Each angle is gated on its own (they are independent in the
+model). Times must be finite; a measurement's standard deviation must be None (the default), positive or
+infinite (no information: that angle counts as not measured).
 
 A true fast change (a suspension bump faster than the model expects, e.g. 2.8 deg in one frame at
 10 fps) fails the gate exactly like an outlier does; from one frame the two cannot be told apart. The
@@ -72,9 +75,11 @@ class SmootherConfig:
     gate_probability : an angle's measurement whose squared Mahalanobis distance to the prediction exceeds
         the chi-square quantile of this probability with one degree of freedom is rejected; each observed
         angle is gated on its own.
-    max_gap_s : with no accepted measurement for longer than this, the filter starts again.
-    max_consecutive_rejects : this many rejections in a row of one angle re-initialise that angle on its next
-        measurement.
+    max_gap_s : with no accepted measurement for longer than this, the filter starts again; with none of one
+        angle for longer than this (the other angle still accepted), that angle has no estimate until its next
+        measurement, which starts it afresh.
+    max_consecutive_rejects : after this many rejections in a row of one angle, its next measurement that also
+        fails the gate re-initialises that angle (one that passes the gate is an ordinary update).
     confirm_probability : float or None
         The confirmation rule. When the gate rejects an angle, the filter also keeps that angle's state
         under the alternative "a bump kicked the suspension's rate just before this frame" (the prediction
@@ -194,8 +199,12 @@ def initial_covariance(config: SmootherConfig) -> np.ndarray:
 
 
 def measurement_noise(std_rad: float | None, config: SmootherConfig) -> float:
-    """Measurement variance, rad^2, from an estimator's standard deviation (None -> the default)."""
-    std = config.default_meas_std_rad if std_rad is None or not math.isfinite(std_rad) else float(std_rad)
+    """Measurement variance, rad^2, from an estimator's finite standard deviation (None -> the default).
+
+    Floored at ``config.min_meas_std_rad``. An infinite std never gets here: :class:`Measurement` counts that
+    angle as not measured.
+    """
+    std = config.default_meas_std_rad if std_rad is None else float(std_rad)
     return max(std, config.min_meas_std_rad) ** 2
 
 
@@ -266,15 +275,23 @@ class Measurement:
     Attributes
     ----------
     pitch_rad, roll_rad : float or None
-        Measured angles, radians; None for an angle the frame did not observe.
+        Measured angles, radians; None (or not finite) for an angle the frame did not observe.
     pitch_std_rad, roll_std_rad : float or None
-        Their one-sigma uncertainties, radians (None -> ``default_meas_std_rad``).
+        Their one-sigma uncertainties, radians: None -> ``default_meas_std_rad``; infinite -> no information,
+        the angle counts as not observed; 0 and small values are floored at ``min_meas_std_rad``. NaN and
+        negative values are refused (ValueError).
     """
 
     pitch_rad: float | None = None
     roll_rad: float | None = None
     pitch_std_rad: float | None = None
     roll_std_rad: float | None = None
+
+    def __post_init__(self) -> None:
+        for a in ANGLES:
+            std = getattr(self, f"{a}_std_rad")
+            if std is not None and not float(std) >= 0.0:  # NaN fails this too
+                raise ValueError(f"Measurement: {a}_std_rad must be None, >= 0 or inf, got {std}")
 
     @classmethod
     def from_attitude(cls, attitude) -> Measurement | None:
@@ -285,9 +302,11 @@ class Measurement:
         return m if m.observed() else None
 
     def angle(self, name: str) -> float | None:
-        """Measured value of ``pitch`` or ``roll`` (None when missing or not finite)."""
-        value = getattr(self, f"{name}_rad")
-        return None if value is None or not math.isfinite(value) else float(value)
+        """Measured value of ``pitch`` or ``roll`` (None when missing, not finite, or of infinite std)."""
+        value, std = getattr(self, f"{name}_rad"), getattr(self, f"{name}_std_rad")
+        if value is None or not math.isfinite(value) or (std is not None and math.isinf(std)):
+            return None
+        return float(value)
 
     def std(self, name: str) -> float | None:
         """Standard deviation of ``pitch`` or ``roll``."""
@@ -323,6 +342,8 @@ class Smoothed:
         Their one-sigma uncertainties, radians.
     pitch_offset_rad, roll_offset_rad : float or None
         The slow mounting-offset components, radians.
+    pitch_offset_std_rad, roll_offset_std_rad : float or None
+        Their one-sigma uncertainties, radians.
     mahalanobis_sq : float or None
         The sum over the gated angles of each one's squared Mahalanobis distance to the prediction (None
         without gating). Each angle is gated on its own against the one-degree-of-freedom threshold, so an
@@ -341,6 +362,8 @@ class Smoothed:
     roll_std_rad: float | None = None
     pitch_offset_rad: float | None = None
     roll_offset_rad: float | None = None
+    pitch_offset_std_rad: float | None = None
+    roll_offset_std_rad: float | None = None
     mahalanobis_sq: float | None = None
     rejected: tuple[str, ...] = ()
     confirmed: tuple[str, ...] = ()
@@ -365,6 +388,8 @@ class SmootherState:
         Time of the last step, seconds (None before the first).
     last_accept_t_s : float or None
         Time of the last accepted measurement.
+    angle_accept_t_s : (float or None, float or None)
+        Per angle the time of its last accepted measurement (the per-angle gap rule).
     initialised : bool
     consecutive_rejects : (int, int)
         Rejections in a row of pitch and roll.
@@ -388,6 +413,7 @@ class SmootherState:
     P: np.ndarray = field(default_factory=lambda: np.zeros((2, 3, 3)))
     t_s: float | None = None
     last_accept_t_s: float | None = None
+    angle_accept_t_s: tuple[float | None, float | None] = (None, None)
     initialised: bool = False
     consecutive_rejects: tuple[int, int] = (0, 0)
     alternative: tuple[Alternative | None, Alternative | None] = (None, None)
@@ -427,6 +453,7 @@ def _summary(
         vals[f"{a}_rad"] = float(x[i, 0] + x[i, 1])
         vals[f"{a}_std_rad"] = float(math.sqrt(max((H_ANGLE @ P[i] @ H_ANGLE.T)[0, 0], 0.0)))
         vals[f"{a}_offset_rad"] = float(x[i, 0])
+        vals[f"{a}_offset_std_rad"] = float(math.sqrt(max(P[i][0, 0], 0.0)))
     return Smoothed(t_s=t_s, status=status, mahalanobis_sq=d2, rejected=rejected, confirmed=confirmed, **vals)
 
 
@@ -436,13 +463,34 @@ def smoothed_of(state: SmootherState, status: str = "predict", d2: float | None 
     return _summary(state.x, state.P, t_s, status, d2, state.initialised, measured=state.measured)
 
 
+def _checked_time(t_s: float) -> float:
+    t = float(t_s)
+    if not math.isfinite(t):
+        raise ValueError(f"smoothing: a frame's time must be finite, got {t_s}")
+    return t
+
+
+def _fresh_angles(
+    measured: tuple[bool, bool], accept_t_s: tuple, t_s: float, config: SmootherConfig
+) -> tuple[bool, bool]:
+    """``measured`` less the angles with no accepted measurement for longer than ``config.max_gap_s``."""
+    return tuple(bool(m and (a is None or t_s - a <= config.max_gap_s)) for m, a in zip(measured, accept_t_s))
+
+
+def _forget(values: tuple, keep: tuple[bool, bool], empty) -> tuple:
+    """``values`` per angle with ``empty`` where ``keep`` is False."""
+    return tuple(v if k else empty for v, k in zip(values, keep))
+
+
 def predict(state: SmootherState, t_s: float, config: SmootherConfig) -> SmootherState:
     """Propagate the state to time ``t_s`` (filterpy's functional ``predict``); a pure function.
 
     An uninitialised filter only records the time. A step back in time or a gap longer than
-    ``config.max_gap_s`` since the last accepted measurement leaves the filter uninitialised.
+    ``config.max_gap_s`` since the last accepted measurement leaves the filter uninitialised; an angle with
+    no accepted measurement for that long loses its estimate (its next measurement starts it). A time that
+    is not finite is a ValueError.
     """
-    t_s = float(t_s)
+    t_s = _checked_time(t_s)
     if not state.initialised:
         return replace(state, t_s=t_s)
     dt = t_s - state.t_s
@@ -454,6 +502,15 @@ def predict(state: SmootherState, t_s: float, config: SmootherConfig) -> Smoothe
             consecutive_rejects=(0, 0),
             alternative=(None, None),
             measured=(False, False),
+            angle_accept_t_s=(None, None),
+        )
+    fresh = _fresh_angles(state.measured, state.angle_accept_t_s, t_s, config)
+    if fresh != state.measured:
+        state = replace(
+            state,
+            measured=fresh,
+            consecutive_rejects=_forget(state.consecutive_rejects, fresh, 0),
+            alternative=_forget(state.alternative, fresh, None),
         )
     if dt == 0:
         return state
@@ -502,6 +559,11 @@ class _Plan:
         """Which angles have been measured after this update (a start forgets the earlier ones)."""
         before = (False, False) if self.start else measured
         return tuple(bool(m or act in USED_ACTIONS) for m, act in zip(before, self.actions))
+
+    def accepted_after(self, accept_t_s: tuple, t_s: float) -> tuple:
+        """Per angle the time of its last accepted measurement after this update."""
+        before = (None, None) if self.start else accept_t_s
+        return tuple(t_s if act in USED_ACTIONS else a for a, act in zip(before, self.actions))
 
     def counters(
         self, n_updates, n_rejected, n_rejected_angles, n_predict_only, n_reinit, n_confirmed, n_reverted, consecutive
@@ -558,15 +620,15 @@ def _plan(
         if not measured[i]:  # nothing to gate against: the start value of an unmeasured angle is no estimate
             actions.append("first")
             continue
-        if consecutive[i] >= config.max_consecutive_rejects:
-            actions.append("restart")
-            continue
         z, R = m.angle(a), measurement_noise(m.std(a), config)
         y = z - float(x[i, 0] + x[i, 1])
         s_i = float((H_ANGLE @ P[i] @ H_ANGLE.T)[0, 0]) + R
         d2 = y * y / s_i
         d2_sum += d2
         gated = True
+        if consecutive[i] >= config.max_consecutive_rejects and d2 > threshold:
+            actions.append("restart")  # a lasting jump (a moved camera): start that angle from here
+            continue
         pred = None
         if confirm_threshold is not None and alternative[i] is not None:
             pred = alternative_prediction(alternative[i], t_s, config)
@@ -631,7 +693,8 @@ def update(
     one after a long gap) starts the filter; otherwise each measured angle passes the Mahalanobis
     gate or is rejected and counted, a rejected angle that fits the kick hypothesis of its previous
     rejected measurement takes that hypothesis as its state (``confirm``), and an angle rejected
-    ``max_consecutive_rejects`` times in a row starts again from its next measurement.
+    ``max_consecutive_rejects`` times in a row starts again from its next measurement that fails the gate.
+    Without an earlier :func:`predict` the time is 0.
     """
     t_s = state.t_s if state.t_s is not None else 0.0
     if measurement is None or not measurement.observed():
@@ -681,8 +744,10 @@ def update(
         state,
         x=x,
         P=P,
+        t_s=t_s,
         initialised=True,
         last_accept_t_s=t_s if used else state.last_accept_t_s,
+        angle_accept_t_s=plan.accepted_after(state.angle_accept_t_s, t_s),
         alternative=plan.alternative,
         measured=measured,
         **counters,
@@ -732,14 +797,16 @@ def smooth_offline(
             if a not in out.confirmed or j is None or alt is None:
                 continue
             std = math.sqrt(max(float((H_ANGLE @ alt.P @ H_ANGLE.T)[0, 0]), 0.0))
-            outs[j] = _with_angle(outs[j], a, float(alt.x[0] + alt.x[1]), std, float(alt.x[0]), "revised")
+            offset = (float(alt.x[0]), math.sqrt(max(float(alt.P[0, 0]), 0.0)))
+            outs[j] = _with_angle(outs[j], a, float(alt.x[0] + alt.x[1]), std, offset, "revised")
             if alt.origin == "kick":
                 revision[i] = (j, k)
             elif revision[i] is not None and revision[i][1] == j:
                 # the confirmed bump was wrong: its first frame goes back to the causal estimate too
                 r = revision[i][0]
                 c = causal[r]
-                value, std, offset = (getattr(c, f"{a}{suffix}") for suffix in ("_rad", "_std_rad", "_offset_rad"))
+                value, std = getattr(c, f"{a}_rad"), getattr(c, f"{a}_std_rad")
+                offset = (getattr(c, f"{a}_offset_rad"), getattr(c, f"{a}_offset_std_rad"))
                 outs[r] = _with_angle(outs[r], a, value, std, offset, c.status, a in c.rejected)
                 revision[i] = None
         if m is not None:
@@ -750,11 +817,11 @@ def smooth_offline(
 
 
 def _with_angle(
-    out: Smoothed, a: str, value: float, std: float, offset: float, status: str, rejected: bool = False
+    out: Smoothed, a: str, value: float, std: float, offset: tuple, status: str, rejected: bool = False
 ) -> Smoothed:
-    """``out`` with angle ``a``'s estimate replaced (and ``a`` in or out of ``rejected``)."""
+    """``out`` with angle ``a``'s estimate and ``offset`` (its value, std) replaced, ``a`` in or out of ``rejected``."""
     rej = tuple(r for r in out.rejected if r != a) + ((a,) if rejected else ())
-    fields = {f"{a}_rad": value, f"{a}_std_rad": std, f"{a}_offset_rad": offset}
+    fields = {f"{a}_rad": value, f"{a}_std_rad": std, f"{a}_offset_rad": offset[0], f"{a}_offset_std_rad": offset[1]}
     return replace(out, status=status, rejected=rej, **fields)
 
 
@@ -782,6 +849,7 @@ class AttitudeSmoother:
             kf.H = H_ANGLE.copy()
         self.t_s: float | None = None
         self.last_accept_t_s: float | None = None
+        self.angle_accept_t_s: tuple[float | None, float | None] = (None, None)
         self.initialised = False
         self.consecutive_rejects = (0, 0)
         self.alternative: tuple[Alternative | None, Alternative | None] = (None, None)
@@ -807,7 +875,7 @@ class AttitudeSmoother:
 
     def predict(self, t_s: float) -> None:
         """Propagate to time ``t_s``; see :func:`predict`."""
-        t_s = float(t_s)
+        t_s = _checked_time(t_s)
         if self.initialised:
             dt = t_s - self.t_s
             if dt < 0 or t_s - self.last_accept_t_s > self.config.max_gap_s:
@@ -815,7 +883,14 @@ class AttitudeSmoother:
                 self.consecutive_rejects = (0, 0)
                 self.alternative = (None, None)
                 self.measured = (False, False)
-            elif dt > 0:
+                self.angle_accept_t_s = (None, None)
+                dt = 0.0
+            fresh = _fresh_angles(self.measured, self.angle_accept_t_s, t_s, self.config)
+            if fresh != self.measured:
+                self.measured = fresh
+                self.consecutive_rejects = _forget(self.consecutive_rejects, fresh, 0)
+                self.alternative = _forget(self.alternative, fresh, None)
+            if dt > 0:
                 F, Q = discrete_model(dt, self.config)
                 for kf in self._kfs:
                     kf.predict(F=F, Q=Q)
@@ -875,7 +950,9 @@ class AttitudeSmoother:
         for name, value in counters.items():
             setattr(self, name, value)
         self.alternative = plan.alternative
+        self.t_s = t_s
         self.initialised = True
+        self.angle_accept_t_s = plan.accepted_after(self.angle_accept_t_s, t_s)
         self.measured = plan.measured_after(self.measured)
         if plan.status != "rejected":
             self.last_accept_t_s = t_s

@@ -122,3 +122,23 @@ def test_summary_counts_stored_and_new_frames_and_measures_jitter(tmp_path):
     assert s["pitch_raw_deg"]["n"] == 3 and s["pitch_raw_deg"]["median"] == 1.0
     assert s["fps"] == 1.5 and s["estimator_time_ms_mean"] == 20.0
     assert s["complete"] and s["roll_deg"] is None
+
+
+def test_summary_reports_the_latest_mount_offset_with_its_std_even_after_a_gap_at_the_end(tmp_path):
+    # The summary took the last record's offset: None when a video ended in a gap, and no std with it
+    from geomono.runner import RunOptions
+
+    recs = [
+        {"index": 0, "pitch_offset_deg": 1.0, "pitch_offset_std_deg": 0.5, "roll_offset_deg": None},
+        {"index": 1, "pitch_offset_deg": 1.2, "pitch_offset_std_deg": 0.1, "roll_offset_deg": -0.3},
+        {"index": 2, "pitch_offset_deg": None, "roll_offset_deg": None},  # the filter restarted, then nothing
+    ]
+    s = RunRecords(tmp_path, RunOptions(), _Source(), recs).summary(AttitudeSmoother(), wall_s=1.0, interrupted=False)
+    assert s["mount_offset_deg"] == {
+        "pitch": 1.2,
+        "pitch_std": 0.1,
+        "pitch_index": 1,
+        "roll": -0.3,
+        "roll_std": None,
+        "roll_index": 1,
+    }

@@ -386,3 +386,123 @@ def test_an_angle_never_measured_has_no_estimate_and_its_first_measurement_start
     assert outs[2].valid and math.degrees(outs[3].roll_rad) == pytest.approx(25.05, abs=0.05)
     assert outs[4].roll_rad is None and outs[4].pitch_rad is not None
     assert obj.counts()["rejected_angles"] == state.n_rejected_angles == 0
+
+
+def _agree(a, b):
+    """The class's and the functions' estimates of one step are the same."""
+    assert (a.status, a.rejected, a.confirmed) == (b.status, b.rejected, b.confirmed)
+    for name in ("pitch", "roll"):
+        for suffix in ("_rad", "_std_rad", "_offset_rad", "_offset_std_rad"):
+            va, vb = getattr(a, name + suffix), getattr(b, name + suffix)
+            assert (va is None) == (vb is None) and (va is None or va == pytest.approx(vb, rel=1e-9, abs=1e-12))
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_class_and_functions_agree_on_edge_cases(seed):
+    # repeated and backward times, gaps, one angle missing for long, stds of 0, inf and None, bursts of wild values
+    rng = np.random.default_rng(seed)
+    cfg = SmootherConfig(max_consecutive_rejects=int(rng.integers(1, 6)), max_gap_s=1.0)
+    t, times, ms = 0.0, [], []
+    for k in range(150):
+        r = rng.random()
+        t += 0.0 if r < 0.05 else (-0.01 if r < 0.08 else (1.5 if r < 0.1 else float(rng.choice([1 / 30, 0.1, 0.3]))))
+        times.append(t)
+        if rng.random() < 0.1:
+            ms.append(None)
+            continue
+        p = 0.02 + rng.normal(0, 0.002) + (math.radians(rng.choice([-6, 4, 8])) if rng.random() < 0.15 else 0.0)
+        q = None if 60 <= k < 100 else -0.01 + rng.normal(0, 0.002)  # roll missing for several seconds
+        std = [math.radians(0.1), 0.0, math.inf, None][int(rng.integers(4))]
+        ms.append(Measurement(p if rng.random() > 0.15 else None, q, std, math.radians(0.1)))
+    obj, state = AttitudeSmoother(cfg), initial_state()
+    for tk, m in zip(times, ms):
+        a = obj.step(tk, m)
+        state, b = step(state, tk, m, cfg)
+        _agree(a, b)
+    assert obj.counts()["reinit"] == state.n_reinit and obj.counts()["updates"] == state.n_updates
+
+
+def test_an_infinite_std_is_no_measurement_and_nan_or_negative_stds_are_refused():
+    # An infinite std was fused as the 1 deg default: a roll "of no information" at 3 deg moved the estimate to 2.45
+    s = AttitudeSmoother()
+    for k in range(30):
+        s.step(k / 30, Measurement(0.0, 0.0, STD, STD))
+    for k in range(10):
+        out = s.step(1 + k / 30, Measurement(0.0, math.radians(3.0), STD, math.inf))
+        assert out.status == "update" and abs(math.degrees(out.roll_rad)) < 0.05
+    assert Measurement(0.1, None, math.inf, None).observed() == ()
+    assert Measurement.from_attitude(None) is None
+    for bad in (math.nan, -1.0):
+        with pytest.raises(ValueError, match="pitch_std_rad"):
+            Measurement(0.0, 0.0, bad, STD)
+
+
+def _stepper(impl: str, cfg: SmootherConfig):
+    """``step(t_s, measurement) -> Smoothed`` of the class or of the pure functions."""
+    if impl == "class":
+        return AttitudeSmoother(cfg).step
+    box = [initial_state()]
+
+    def go(t_s, m):
+        box[0], out = step(box[0], t_s, m, cfg)
+        return out
+
+    return go
+
+
+def test_after_a_run_of_rejections_a_measurement_that_passes_the_gate_is_an_update():
+    # A burst of exactly max_consecutive_rejects wild values used to restart the angle on the good value after it,
+    # throwing away the converged track (its offset)
+    cfg = SmootherConfig(max_consecutive_rejects=5)
+    for impl in ("class", "functions"):
+        go = _stepper(impl, cfg)
+        for k in range(300):
+            go(k / 30, Measurement(math.radians(2.0), 0.0, STD, STD))
+        offset = go(10.0, Measurement(math.radians(2.0), 0.0, STD, STD)).pitch_offset_rad
+        burst = [go(10 + k / 30, Measurement(math.radians(10.0), 0.0, STD, STD)) for k in range(1, 6)]
+        assert all(o.rejected == ("pitch",) for o in burst)
+        back = go(10.2, Measurement(math.radians(2.0), 0.0, STD, STD))
+        assert back.status == "update" and back.rejected == ()
+        assert back.pitch_offset_rad == pytest.approx(offset, abs=math.radians(0.02))
+        # a lasting jump still restarts: the next failing measurement after the run starts the angle afresh
+        outs = [go(10.2 + k / 30, Measurement(math.radians(10.0), 0.0, STD, STD)) for k in range(1, 8)]
+        assert [o.status for o in outs] == ["update"] * 5 + ["reinit", "update"]
+        assert math.degrees(outs[-1].pitch_rad) == pytest.approx(10.0, abs=0.1)
+
+
+def test_an_angle_unmeasured_for_longer_than_the_gap_loses_its_estimate():
+    # Roll missing for minutes while pitch updated stayed "valid" at its old value (and rectified frames with it)
+    cfg = SmootherConfig(max_gap_s=1.0)
+    obj, state = AttitudeSmoother(cfg), initial_state()
+    outs = []
+    for k in range(100):
+        t = k / 10
+        roll = 0.0 if k < 20 or k >= 60 else None
+        if k >= 60:
+            roll = math.radians(6.0)  # the camera was turned meanwhile: no gate against the stale roll
+        m = Measurement(0.01, roll, STD, STD)
+        a = obj.step(t, m)
+        state, b = step(state, t, m, cfg)
+        _agree(a, b)
+        outs.append(a)
+    assert outs[25].roll_rad is not None and outs[25].valid  # within the gap: predicted
+    assert outs[31].roll_rad is None and not outs[31].valid and outs[31].pitch_rad is not None
+    assert outs[60].status == "update" and outs[60].rejected == ()
+    assert math.degrees(outs[60].roll_rad) == pytest.approx(6.0, abs=0.05)
+    assert obj.counts()["rejected_angles"] == 0
+
+
+def test_times_must_be_finite_and_an_update_before_any_predict_is_at_time_zero():
+    for bad in (math.nan, math.inf):
+        with pytest.raises(ValueError, match="finite"):
+            AttitudeSmoother().predict(bad)
+        with pytest.raises(ValueError, match="finite"):
+            step(initial_state(), bad, None, CFG)
+    s = AttitudeSmoother()
+    assert s.update(Measurement(0.01, 0.0, STD, STD)).status == "init"
+    state, out = step(initial_state(), 0.0, None, CFG)
+    from geomono.smoothing import update
+
+    state, out = update(initial_state(), Measurement(0.01, 0.0, STD, STD), CFG)
+    a, (_, b) = s.step(0.1, Measurement(0.011, 0.0, STD, STD)), step(state, 0.1, Measurement(0.011, 0.0, STD, STD), CFG)
+    assert a.status == b.status == "update" and a.pitch_rad == pytest.approx(b.pitch_rad, abs=1e-13)
