@@ -26,8 +26,15 @@ its widely used Python port (``kitti_object_eval_python`` by traveller59, shippe
 - AOS: orientation similarity ``(1 + cos(alpha_gt - alpha_det)) / 2`` summed over true positives and
   divided by ``tp + fp`` (Geiger et al., CVPR 2012), on the 2D matching; not computed (NaN) when any
   detection has ``alpha == -10`` (devkit ``loadDetections``).
-- One difference from the C++ devkit, as in the Python port: a class with ground truth but no detection is
-  scored (0), and so are BEV and 3D for detections without a location; ``loadDetections`` leaves them out.
+- Differences from the C++ devkit: a class with ground truth but no detection is scored (0), as in the
+  Python port, and so are BEV and 3D for detections without a location (``loadDetections`` leaves them out);
+  a class with detections but no counted ground truth is left out (the devkit writes 0); a ground-truth
+  frame without a detection file counts as one with no detections (the devkit stops); a box with
+  left > right or top > bottom is an error (the devkit reads it); a threshold where no detection counts
+  (tp + fp = 0, which needs an ignored box to take the only true positive and a DontCare region to hide the
+  rest) has precision 0 (the devkit divides 0 by 0). DontCare regions ignore detections by each metric's own
+  overlap, as the C++ devkit does (the Python port uses the 2D overlap for all three; the two agree on
+  KITTI's DontCare rows, whose 3D box lies at -1000 m).
 
 How it is fast: the matching decomposes into connected components of the bipartite graph "ground
 truth -- detection with overlap above the threshold". A component with a single ground truth (nearly
@@ -85,7 +92,9 @@ class APValues:
 class PRCurve:
     """Interpolated precision (and AOS) at the 41 recall steps of one class, metric and difficulty.
 
-    ``precision``, ``aos``, ``recall``: (41,) float64; entries past the last threshold are 0.
+    ``precision``, ``aos``: (41,) float64, interpolated (the maximum over all higher recalls); ``recall``:
+    (41,) the recall measured at each threshold (not interpolated, rising); entries past the last threshold
+    are 0.
     """
 
     precision: np.ndarray
@@ -169,8 +178,8 @@ class KittiEvalResult:
             f"{r.class_name} {r.num_gt[0]}/{r.num_gt[1]}/{r.num_gt[2]}" for r in self.rows if "@" not in r.key
         )
         lines.append(
-            f"{self.num_frames} frames, {self.num_gt_objects} ground-truth objects, {self.num_detections} detections; "
-            f"counted ground truth E/M/H: {n_gt or 'none'}"
+            f"{self.num_frames} frames, {self.num_gt_objects} ground-truth label rows, "
+            f"{self.num_detections} detections; counted ground truth E/M/H: {n_gt or 'none'}"
         )
         if not self.aos_computed:
             lines.append("AOS not computed: a detection has alpha = -10 (as the devkit)")
@@ -452,8 +461,9 @@ def _evaluate_one(
 
     # First pass on single-ground-truth components: the highest-scoring candidate (lowest index on ties).
     tp_scores = []
-    if len(sg):
-        order = np.lexsort((sj, -ss, sg))
+    live = np.flatnonzero(ss > _NO_DETECTION)  # the devkit's first pass takes no score at or below NO_DETECTION
+    if len(live):
+        order = live[np.lexsort((sj[live], -ss[live], sg[live]))]
         first = order[np.r_[True, sg[order][1:] != sg[order][:-1]]]
         hit = (sigd[first] == 0) & (sgig[first] == 0)
         tp_scores.append(ss[first][hit])
@@ -565,8 +575,7 @@ def _curves(stats: _Stats, num_thresholds: int, num_points: int) -> tuple[np.nda
     for i in range(k):
         precision[i] = precision[i:].max()
         aos[i] = aos[i:].max()
-        recall[i] = recall[i:].max()
-    return precision, aos, recall
+    return precision, aos, recall  # recall as measured: it rises along the thresholds (devkit ``eval_class``)
 
 
 def _mean_ap(values: np.ndarray, indices: Sequence[int]) -> float:

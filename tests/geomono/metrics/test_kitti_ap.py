@@ -9,18 +9,31 @@ import pytest
 
 from geomono.errors import EvalError, InputError, LabelFormatError
 from geomono.kitti import KittiObject, read_labels, write_labels
+from geomono.metrics import kitti_ap as kitti_ap_module
 from geomono.metrics.iou import iou_2d, iou_3d, iou_bev
 from geomono.metrics.kitti_ap import (
-    LOOSE_IOU,
-    MAX_OCCLUSION,
-    MAX_TRUNCATION,
-    MIN_HEIGHT_PX,
-    STRICT_IOU,
     evaluate,
     evaluate_folders,
     get_thresholds,
     read_label_folders,
 )
+
+# The devkit's own tables, written out here (not imported from the module under test, which the reference
+# below would otherwise copy, right or wrong): evaluate_object.cpp's MIN_HEIGHT, MAX_OCCLUSION,
+# MAX_TRUNCATION and MIN_OVERLAP (per class: 2D, BEV, 3D), and the Python port's looser "@0.5" table.
+MIN_HEIGHT_PX = (40, 25, 25)
+MAX_OCCLUSION = (0, 1, 2)
+MAX_TRUNCATION = (0.15, 0.3, 0.5)
+STRICT_IOU = {"Car": (0.7, 0.7, 0.7), "Pedestrian": (0.5, 0.5, 0.5), "Cyclist": (0.5, 0.5, 0.5)}
+LOOSE_IOU = {"Car": (0.7, 0.5, 0.5), "Pedestrian": (0.5, 0.25, 0.25), "Cyclist": (0.5, 0.25, 0.25)}
+
+
+def test_the_difficulty_and_overlap_tables_are_the_devkits():
+    assert kitti_ap_module.MIN_HEIGHT_PX == MIN_HEIGHT_PX
+    assert kitti_ap_module.MAX_OCCLUSION == MAX_OCCLUSION
+    assert kitti_ap_module.MAX_TRUNCATION == MAX_TRUNCATION
+    assert kitti_ap_module.STRICT_IOU == STRICT_IOU
+    assert kitti_ap_module.LOOSE_IOU == LOOSE_IOU
 
 
 # --------------------------------------------------------------------------------------------- helpers
@@ -593,13 +606,16 @@ def test_difficulty_boundaries_follow_the_devkit():
         "trunc_0.5": dict(trunc=0.5),
         "occ_2": dict(occ=2),
         "occ_3": dict(occ=3),
+        "trunc_0.3": dict(trunc=0.3),
+        "trunc_0.31": dict(trunc=0.31),
+        "trunc_0.51": dict(trunc=0.51),
     }
     for f in gt:
         for k, kwargs in enumerate(extra.values()):
-            gt[f].append(car(x=-40 + 9 * k, z=40, left=20 + 130 * k, **kwargs))
+            gt[f].append(car(x=-40 + 9 * k, z=40, left=20 + 110 * k, **kwargs))
     r = evaluate(gt, {}, ["Car"])
-    # easy: base + 40.01 + trunc 0.15; moderate adds 40, 0.16, occ 1; hard adds trunc 0.5 and occ 2.
-    assert r["Car"].num_gt == (30, 60, 80)
+    # easy: base + 40.01 + trunc 0.15; moderate adds 40, 0.16, occ 1, trunc 0.3; hard adds trunc 0.5, 0.31, occ 2.
+    assert r["Car"].num_gt == (30, 70, 100)
     # Detections: ignored when |bottom - top| < min height, whatever their class; 40 px is not ignored.
     gt = grid_scene()
     det = {k: as_det(v, 0.9) for k, v in gt.items()}
@@ -740,3 +756,25 @@ def test_pair_blocks_change_nothing(monkeypatch):
     monkeypatch.setattr(kitti_ap, "_frame_blocks", lambda a, b, n: blocks(a, b, n, max_pairs=30))
     assert len(kitti_ap._frame_blocks(np.arange(40), np.arange(40).repeat(10), 40)) > 5
     _close(evaluate(gt, det).to_dict(), ref)
+
+
+def test_curve_recall_rises_as_measured_and_the_precision_is_interpolated():
+    # The curve's recall was "interpolated" like precision: every entry read the final recall
+    gt = grid_scene()
+    det = {k: as_det(v, 0.5 + 0.01 * i) for i, (k, v) in enumerate(gt.items())}
+    for k in list(det)[::2]:
+        det[k] = det[k][:2]  # half the frames lose two cars: the recall ends at 0.75
+    curve = evaluate(gt, det, ["Car"])["Car"].curves[("3d", "moderate")]
+    n = int(np.count_nonzero(curve.recall))
+    assert n > 20 and np.all(np.diff(curve.recall[:n]) >= 0)
+    assert curve.recall[0] < 0.1 and curve.recall[n - 1] == pytest.approx(0.75)
+    assert np.all(np.diff(curve.precision) <= 0)
+
+
+def test_a_score_at_or_below_the_devkits_no_detection_value_never_counts():
+    # The devkit's first pass takes no candidate scored at or below -10000; the fast path took them (AP 100, not 0)
+    gt = grid_scene()
+    det = {k: as_det(v, -20000.0) for k, v in gt.items()}
+    assert ap(evaluate(gt, det, ["Car"]), "Car", "3d")[1] == 0.0
+    prec, _ = _devkit_reference(gt, det, "Car", 1, "3d", 0.7, 41, _devkit_overlaps(gt, det))
+    assert sum(prec[1:]) == 0.0
