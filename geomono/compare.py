@@ -240,6 +240,10 @@ def fuse_sequence(
 ) -> list[Attitude]:
     """A sequence's frames through one attitude Kalman filter, each frame's measurements as updates.
 
+    Each measurement is an update of its own, the most confident first: the filter's run of rejections counts
+    measurements (with two inputs, ``max_consecutive_rejects`` is reached in half as many frames), and a kick
+    hypothesis left by the first is tested by the second, taken at the same time.
+
     Parameters
     ----------
     times_s : (N,) frame times, seconds.

@@ -280,6 +280,12 @@ def test_cli_attitude_method_learned(cli, kitti_object_root, tmp_path):
     rec = __import__("json").loads(out.read_text().splitlines()[0])
     assert rec["frame"] == "000012" and rec["valid"] is True
     assert abs(rec["pitch_deg"]) < 3.0 and abs(rec["roll_deg"]) < 3.0 and rec["pitch_std_deg"] > 0
+    # the command's angles are the shipped estimator's (a plumbing test; its accuracy is the held-out test's)
+    img = read_image(kitti_object_root / "image_2" / "000012.png")
+    intr = intrinsics_from_calib(kitti_object_root / "calib" / "000012.txt", img.shape[1], img.shape[0])
+    att = load_default_estimator().estimate(img, intr)
+    assert rec["pitch_deg"] == pytest.approx(math.degrees(att.pitch_rad), abs=1e-6)
+    assert rec["roll_deg"] == pytest.approx(math.degrees(att.roll_rad), abs=1e-6)
 
 
 def test_batches_mix_real_and_extra_frames_by_the_real_fraction():

@@ -1,6 +1,7 @@
 """Training runs, resumes to the same weights, validates through a hook, and runs under torchrun (2 gloo processes)."""
 
 import dataclasses
+import json
 import os
 import subprocess
 import sys
@@ -39,9 +40,36 @@ def test_resume_gives_the_same_weights_as_an_uninterrupted_run(kitti_object_root
     assert torch.load(tmp_path / "b" / "last.pt", weights_only=True)["step"] == 4
     for k in wa:
         assert torch.allclose(wa[k].float(), wb[k].float(), atol=1e-6), k
+    # the optimiser moved every parameter; BatchNorm's running statistics change without any step, so they do
+    # not count (with them, a loop that never called opt.step() passed)
     torch.manual_seed(5)
-    init = CenterNet3D(TINY_MODEL).state_dict()
-    assert any(not torch.allclose(init[k].float(), wa[k].float()) for k in init)
+    fresh = CenterNet3D(TINY_MODEL)
+    init = fresh.state_dict()
+    params = [k for k, _ in fresh.named_parameters()]
+    assert len(params) > 20
+    unmoved = [k for k in params if torch.allclose(init[k].float(), wa[k].float())]
+    assert not unmoved, unmoved
+
+
+def test_a_few_dozen_steps_overfit_two_synthetic_frames(tmp_path):
+    # the objective, its gradients and the optimiser together: on two fixed frames (no augmentation) the loss
+    # must fall, the heatmap's focal term with it, and stay a loss (>= 0); a missing opt.step(), a sign error in
+    # a term or a target the heads cannot fit leaves it flat or sends it below zero
+    from geomono.synth import SynthConfig, write_dataset
+
+    root = tmp_path / "synth"
+    write_dataset(root, 2, seed=3, cfg=SynthConfig(effects=False), preview=False)
+    fixed = dataclasses.replace(TINY_INPUT, crop_height_px=32, scale_range=(1.0, 1.0), flip_prob=0.0)  # 128 x 32
+    tc = TrainConfig(epochs=40, batch_size=2, lr=1e-2, seed=0, max_steps=40, checkpoint_every_steps=1000)
+    r = train(TrainData(root), tmp_path / "o", TINY_MODEL, fixed, tc, threads=1, progress=False)
+    assert r.steps == 40
+    log = [json.loads(line) for line in (tmp_path / "o" / "log.jsonl").read_text().splitlines()]
+    first, last = log[0], log[-1]
+    assert (first["step"], last["step"]) == (1, 40)
+    assert last["loss"] < 0.5 * first["loss"], (first, last)
+    assert 0.0 < last["heatmap"] < 0.5 * first["heatmap"], (first, last)
+    for name in ("offset", "depth", "sincos", "multibin"):
+        assert last[name] < first[name], name
 
 
 def test_validation_hook_gets_labels_and_orientation_stats(kitti_object_root, tmp_path):

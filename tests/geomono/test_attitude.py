@@ -1,10 +1,11 @@
+import json
 import math
 
 import numpy as np
 import pytest
 from attitude_scenes import K_KITTI, SIZE_KITTI, draw_segments, manhattan_segments
 
-from geomono.attitude import AttitudeConfig, estimate_attitude
+from geomono.attitude import Attitude, AttitudeConfig, estimate_attitude
 from geomono.camera import Intrinsics
 from geomono.images import read_image
 from geomono.metrics.attitude import horizon_auc, horizon_error, recovered_perturbation_error
@@ -45,6 +46,8 @@ def test_same_seed_same_result_and_record_is_strict():
     assert (a.pitch_rad, a.roll_rad, a.yaw_rad) == (b.pitch_rad, b.roll_rad, b.yaw_rad)
     rec = a.to_record("x", None)
     assert set(rec) >= {"pitch_deg", "roll_deg", "yaw_deg", "pitch_std_deg", "roll_std_deg", "horizon", "vp_forward"}
+    json.dumps(rec, allow_nan=False)  # strict: no NaN or infinity, here or in an invalid frame's record
+    json.dumps(Attitude.invalid("no lines", time_ms=1.0).to_record("y", None), allow_nan=False)
 
 
 def test_forward_only_leaves_roll_unobserved_unless_prior():

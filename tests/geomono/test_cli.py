@@ -6,6 +6,9 @@ from geomono.cli import main
 def test_help_lists_commands(cli):
     res = cli("--help")
     assert res.returncode == 0 and "geomono" in res.stdout
+    listed = {line.split()[0] for line in res.stdout.splitlines() if line.startswith("    ") and line.split()}
+    expected = {"attitude", "synth", "perturb", "eval", "train", "detect", "export", "run", "compare"}
+    assert expected | {"calibrate", "intrinsics", "demo"} <= listed
 
 
 def test_no_command_prints_help_and_fails(capsys):

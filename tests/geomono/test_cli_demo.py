@@ -1,5 +1,8 @@
 import json
 
+import numpy as np
+import pytest
+
 
 def test_demo_runs_end_to_end_and_scores_against_truth(cli, tmp_path):
     out = tmp_path / "demo"
@@ -12,9 +15,21 @@ def test_demo_runs_end_to_end_and_scores_against_truth(cli, tmp_path):
         assert (out / "run" / name).is_file(), name
     records = [json.loads(line) for line in (out / "run" / "frames.jsonl").read_text().splitlines()]
     assert len(records) == 6 and sum(r["valid"] for r in records) >= 4
-    # The printed errors are real: at most a degree on this clean drive.
-    med = [float(line.split("smoothed ")[1].split()[0]) for line in r.stdout.splitlines() if "error vs truth" in line]
-    assert len(med) == 2 and all(0 <= m < 1.0 for m in med)
+    # The printed errors are those of the records against the drive's truth, at most a degree on this clean
+    # drive, and in pitch well below what taking the camera as level would give (a level stub passed before).
+    lines = [line for line in r.stdout.splitlines() if "error vs truth" in line]
+    printed = {line.split()[0]: float(line.split("raw ")[1].split()[0]) for line in lines}
+    truth = {}
+    for row in (out / "drive" / "attitude.csv").read_text().splitlines()[1:]:
+        frame, pitch, roll = row.split(",")[:3]
+        truth[int(frame)] = (float(pitch), float(roll))
+    for k, angle in enumerate(("pitch", "roll")):
+        key = f"{angle}_raw_deg"
+        errs = [abs(rec[key] - truth[rec["index"]][k]) for rec in records if rec.get(key) is not None]
+        assert printed[angle] == pytest.approx(float(np.median(errs)), abs=1e-3)
+        assert printed[angle] < 1.0
+    level_pitch_err = float(np.median([abs(t[0]) for t in truth.values()]))
+    assert level_pitch_err > 0.3 and printed["pitch"] < 0.8 * level_pitch_err
 
 
 def test_demo_rejects_bad_frames(cli, tmp_path):

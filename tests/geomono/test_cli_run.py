@@ -509,6 +509,7 @@ def test_run_in_two_bands_on_the_dashcam_clip(cli, dashcam_root, tmp_path):
         assert json.loads((out / "run.json").read_text())["estimator"]["bands"] == int(bands)
         runs[bands] = [json.loads(line) for line in (out / "frames.jsonl").read_text().splitlines()]
     # Nearly the same segments, so nearly the same angles (not the same: RANSAC draws other samples).
+    assert len(runs["1"]) == len(runs["2"]) == 4
     for one, two in zip(runs["1"], runs["2"]):
         assert one["valid"] and two["valid"]
         assert abs(one["pitch_deg"] - two["pitch_deg"]) < 0.5 and abs(one["roll_deg"] - two["roll_deg"]) < 0.5

@@ -50,19 +50,20 @@ def make_root(kitti_root, out, frames=("000012", "000013"), per_frame=2, seed=0,
 
 
 class Oracle:
-    """Returns the truth plus a fixed offset, in frame order; fails on the frames listed."""
+    """The truth plus an offset (one for all frames, or one per frame), in frame order; fails on the frames listed."""
 
     def __init__(self, rows, offset_deg=(0.0, 0.0), std_deg=0.5, fail=(), time_ms=2.0):
         self.rows, self.i = rows, 0
-        self.off = np.radians(offset_deg)
+        self.off = np.broadcast_to(np.radians(offset_deg), (len(rows), 2))
         self.std, self.fail, self.time_ms = math.radians(std_deg), set(fail), time_ms
 
     def __call__(self, image, intr):
         frame, p, r = self.rows[self.i]
+        off = self.off[self.i]
         self.i += 1
         if frame in self.fail:
             return Attitude.invalid("test failure", time_ms=self.time_ms)
-        return Attitude(p + self.off[0], r + self.off[1], None, self.std, self.std, True, time_ms=self.time_ms)
+        return Attitude(p + off[0], r + off[1], None, self.std, self.std, True, time_ms=self.time_ms)
 
 
 def test_ground_truth_needs_attitude_csv(tmp_path):
@@ -187,6 +188,22 @@ def test_compare_scores_known_errors(kitti_object_root, tmp_path):
         compare(tmp_path / "gt", est, ["nonsense"], progress=False)
 
 
+def test_compare_median_p90_and_max_are_those_of_the_errors(kitti_object_root, tmp_path):
+    # The known-errors test gives every frame the same error: p90 computed as the max passed it
+    rows = make_root(kitti_object_root, tmp_path / "gt")
+    assert len(rows) == 4
+    offsets = [(0.1, -0.05), (-0.2, 0.1), (0.3, -0.4), (-0.6, 0.2)]
+    est = {"classical": Oracle(rows, offset_deg=offsets, std_deg=0.3)}
+    s = compare(tmp_path / "gt", est, ["classical"], progress=False, calibrations={}).summaries["classical"]
+    # numpy's linear percentile of 4 values: sorted[2] + 0.7 (sorted[3] - sorted[2])
+    assert s.pitch_median_abs_err_deg == pytest.approx(0.25, abs=1e-6)
+    assert s.pitch_p90_abs_err_deg == pytest.approx(0.51, abs=1e-6)
+    assert s.pitch_max_abs_err_deg == pytest.approx(0.6, abs=1e-6)
+    assert s.roll_median_abs_err_deg == pytest.approx(0.15, abs=1e-6)
+    assert s.roll_p90_abs_err_deg == pytest.approx(0.34, abs=1e-6)
+    assert s.roll_max_abs_err_deg == pytest.approx(0.4, abs=1e-6)
+
+
 def test_yud_converter_matches_the_loader(yud_root, tmp_path):
     from geomono import yud
 
@@ -220,6 +237,17 @@ def test_cli_compare_learned(cli, kitti_object_root, tmp_path):
     rec = doc["methods"]["learned"]
     assert rec["failure_rate"] == 0.0 and rec["pitch_median_abs_err_deg"] < 2.0
     assert (tmp_path / "p" / "estimate_vs_truth.png").is_file()
+    # the command's per-frame estimates are the shipped learned estimator's (a plumbing test: the accuracy of
+    # the network itself is test_attitude_net's held-out test)
+    from detector.attitude_net import load_default_estimator
+
+    net = load_default_estimator()
+    for fr in doc["per_frame"]["learned"]:
+        img = read_image(tmp_path / "gt" / "image_2" / f"{fr['frame']}.png")
+        intr = intrinsics_from_calib(tmp_path / "gt" / "calib" / f"{fr['frame']}.txt", img.shape[1], img.shape[0])
+        att = net.estimate(img, intr)
+        assert fr["pitch_deg"] == pytest.approx(math.degrees(att.pitch_rad), abs=1e-6)
+        assert fr["roll_deg"] == pytest.approx(math.degrees(att.roll_rad), abs=1e-6)
 
 
 def test_cli_compare_bad_input(cli, tmp_path):

@@ -34,3 +34,12 @@ def test_a_frame_too_small_for_the_inset_is_drawn_without_it():
     car = KittiObject("Car", 0.0, 0, 0.0, (10.0, 2.0, 30.0, 10.0), (1.5, 1.6, 3.9), (0.0, 1.6, 20.0), 0.0, 0.9)
     frame = draw_overlay(np.zeros((12, 80, 3), np.uint8), {"index": 0, "t_s": 0.0}, intr, [car])
     assert frame.shape == (12, 80, 3)
+    # a frame 60 px wide has no room for the inset either, and its box is drawn below the text
+    intr = Intrinsics(50.0, 50.0, 30.0, 60.0, 60, 100)
+    car = KittiObject("Car", 0.0, 0, 0.0, (20.0, 60.0, 40.0, 90.0), (1.5, 1.6, 3.9), (0.0, 1.6, 5.0), 0.0, 0.9)
+    record = {"index": 0, "t_s": 0.0}
+    blank = draw_overlay(np.zeros((100, 60, 3), np.uint8), record, intr, [])
+    frame = draw_overlay(np.zeros((100, 60, 3), np.uint8), record, intr, [car])
+    drawn = np.nonzero((frame != blank).any(axis=2))
+    assert len(drawn[0]) > 20 and drawn[0].min() >= 60  # the box's pixels, under the text box's 62 rows
+    assert 20 <= np.median(drawn[1]) <= 40

@@ -66,3 +66,17 @@ def test_video_writer_round_trip(tmp_path):
         frames = [f.to_ndarray(format="bgr24") for f in c.decode(video=0)]
     assert len(frames) == 5 and frames[0].shape == (52, 76, 3)
     assert abs(int(frames[4][10, 10, 0]) - 160) < 6
+
+
+@pytest.mark.parametrize("shift", [(10, 5), (-7, 0), (0, -12)])
+def test_border_fraction_is_the_share_of_pixels_without_a_source(shift):
+    # A whole-pixel shift leaves an exact strip without a source: its area over the image's (the learned
+    # estimator's border gate and perturb.json report this number; it could be 1.5x too large unnoticed)
+    from geomono.rectify import warp
+
+    w, h = 100, 80
+    tx, ty = shift
+    H = np.array([[1.0, 0.0, tx], [0.0, 1.0, ty], [0.0, 0.0, 1.0]])
+    out = warp(np.full((h, w, 3), 200, np.uint8), H)
+    assert out.border_fraction == pytest.approx(1.0 - (w - abs(tx)) * (h - abs(ty)) / (w * h), abs=1e-12)
+    assert out.border_fraction == pytest.approx(float(np.mean(out.image[..., 0] == 0)), abs=1e-12)

@@ -30,10 +30,14 @@ def test_single_threaded_blas_limits_inside_and_restores_after():
 
 def test_without_a_controllable_blas_it_is_a_no_op(monkeypatch):
     ctrl = threads._blas_controller()
-    before = _blas_threads(ctrl)
+    if ctrl is None:
+        pytest.skip("numpy is linked to no BLAS that threadpoolctl can drive")
     monkeypatch.setattr(threads, "_blas", False)
-    with threads.single_threaded_blas():
-        assert _blas_threads(ctrl) == before
+    with threadpoolctl.threadpool_limits(2, user_api="blas"):  # else vacuous where BLAS runs one thread anyway
+        before = _blas_threads(ctrl)
+        assert before and set(before) == {2}
+        with threads.single_threaded_blas():
+            assert _blas_threads(ctrl) == before
 
 
 @pytest.mark.parametrize("config", [AttitudeConfig(), AttitudeConfig.fast()], ids=["default", "fast"])
