@@ -14,6 +14,9 @@ def focal_loss(logits: torch.Tensor, target: torch.Tensor, alpha: float = 2.0, b
     Parameters
     ----------
     logits, target : (B, C, h, w) float32; target is the splatted Gaussian heatmap (1 at the peaks).
+
+    Every cell but a peak is pushed towards 0; the Gaussian only lowers its penalty by ``(1 - target)^beta``.
+    So the loss is lowest at 1 on the peaks and 0 elsewhere, not at the splatted target itself.
     """
     p = torch.sigmoid(logits).clamp(1e-4, 1 - 1e-4)
     pos = target.eq(1).float()

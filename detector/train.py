@@ -104,7 +104,7 @@ def _atomic_save(obj: dict, path: Path) -> None:
 
 
 def _lr_at(step: int, total: int, base: float, warmup: int = 100) -> float:
-    """Linear warm-up then cosine decay to 5 % of ``base``."""
+    """Linear warm-up over ``warmup`` steps, then cosine decay to 5 % of ``base`` (a shorter run never reaches it)."""
     if step < warmup:
         return base * (step + 1) / warmup
     t = min(1.0, (step - warmup) / max(1, total - warmup))
