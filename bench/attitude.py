@@ -55,38 +55,51 @@ from geomono.rotation import R_cam_level_from_angles, angles_from_horizon, horiz
 
 # ---------------------------------------------------------------------------------------------- peer
 class _LsdShape4:
-    """Wraps OpenCV 5's LSD so that ``detect`` returns OpenCV 4's ``(N, 1, 4)`` array."""
+    """Wraps OpenCV 5's LSD so that ``detect`` returns OpenCV 4's ``(N, 1, 4)`` array.
 
-    def __init__(self, inner):
+    ``mask_fill``: also drop the segments that border a zero fill (a warp's black border), as geomono's
+    ``AttitudeConfig.mask_fill`` does for its own (:func:`geomono.segments.fill_side_mask`).
+    """
+
+    def __init__(self, inner, mask_fill: bool = False):
         self._inner = inner
+        self.mask_fill = mask_fill
 
     def detect(self, image):
         out = list(self._inner.detect(image))
         lines = out[0]
-        out[0] = np.zeros((0, 1, 4), np.float32) if lines is None else np.asarray(lines).reshape(-1, 1, 4)
+        lines = np.zeros((0, 1, 4), np.float32) if lines is None else np.asarray(lines).reshape(-1, 1, 4)
+        if self.mask_fill and len(lines):
+            from geomono.segments import fill_side_mask
+
+            lines = lines[~fill_side_mask(image, lines.reshape(-1, 4).astype(np.float64))]
+        out[0] = lines
         return tuple(out)
 
 
 class _Cv2Shim:
     """The cv2 module as the peer sees it: everything as is, except the LSD factory."""
 
-    def __init__(self, cv2):
+    def __init__(self, cv2, mask_fill: bool = False):
         self._cv2 = cv2
+        self.mask_fill = mask_fill
 
     def __getattr__(self, name):
         return getattr(self._cv2, name)
 
     def createLineSegmentDetector(self, *args, **kwargs):  # noqa: N802 (OpenCV's name)
-        return _LsdShape4(self._cv2.createLineSegmentDetector(*args, **kwargs))
+        return _LsdShape4(self._cv2.createLineSegmentDetector(*args, **kwargs), self.mask_fill)
 
 
-def peer_module():
-    """``lu_vp_detect.vp_detection`` with its cv2 replaced by the shape-fixing shim."""
+def peer_module(mask_fill: bool = False):
+    """``lu_vp_detect.vp_detection`` with its cv2 replaced by the shim (OpenCV 5's LSD shape; ``mask_fill``)."""
     import cv2
     from lu_vp_detect import vp_detection
 
-    if int(cv2.__version__.split(".")[0]) >= 5 and not isinstance(vp_detection.cv2, _Cv2Shim):
-        vp_detection.cv2 = _Cv2Shim(cv2)
+    current = vp_detection.cv2
+    if int(cv2.__version__.split(".")[0]) >= 5 or mask_fill:
+        if not isinstance(current, _Cv2Shim) or current.mask_fill != mask_fill:
+            vp_detection.cv2 = _Cv2Shim(current._cv2 if isinstance(current, _Cv2Shim) else cv2, mask_fill)
     return vp_detection
 
 
@@ -95,9 +108,11 @@ class Peer:
 
     name = "lu-vp-detect"
 
-    def __init__(self, seed: int = 0):
-        self.mod = peer_module()
+    def __init__(self, seed: int = 0, mask_fill: bool = False):
+        self.mod = peer_module(mask_fill)
         self.seed = seed
+        if mask_fill:
+            self.name = "lu-vp-detect (fill masked)"
 
     def __call__(self, image, intr):
         """``(pitch, roll, horizon, time_ms)`` of one image; None angles when it fails."""
@@ -378,6 +393,11 @@ def main(argv=None) -> int:
         "tables (1) and (2) over these seeds and the main run's",
     )
     ap.add_argument(
+        "--peer-mask-fill",
+        action="store_true",
+        help="also drop the peer's segments along a warp's black fill, as geomono drops its own (mask_fill)",
+    )
+    ap.add_argument(
         "--no-complete-vertical",
         action="store_true",
         help="AttitudeConfig.complete_vertical=False: no search for a vertical when the fitted frame has none",
@@ -409,7 +429,7 @@ def main(argv=None) -> int:
         if not args.no_fast:
             out.append(Ours(AttitudeConfig.fast(**skw), "geomono fast"))
         if not args.no_peer:
-            out.append(Peer(seed=args.seed if seed is None else seed))
+            out.append(Peer(seed=args.seed if seed is None else seed, mask_fill=args.peer_mask_fill))
         return out
 
     methods = make_methods(None)

@@ -14,7 +14,13 @@ fusion's per-image inverse-variance weights do not.
 Last, :func:`detector.attitude_net.border_probe` on each frame: whether the net reads a warp from the scene
 or from the black border the warp leaves (warped frames alone cannot tell the two apart).
 
-    python bench/heldout_draws.py --draws 10 [--fixed-weights 0.5,0.7,0.9]
+The three KITTI frames are the learned regressor's validation frames: no training step saw them, but its
+variants were chosen on them (``detector/weights/ATTITUDE.md``). ``--frames dashcam`` scores instead the 8
+Udacity advanced-lane-lines stills (1280x720, another camera, car and roads), on which nothing of the shipped
+regressor was trained or chosen: undistorted with the chessboard fit of their ``camera_cal`` images
+(``geomono intrinsics``' fit), that fit's ``K`` their intrinsics. Each frame's own medians are printed too.
+
+    python bench/heldout_draws.py --draws 10 [--frames kitti|dashcam] [--fixed-weights 0.5,0.7,0.9]
 """
 
 from __future__ import annotations
@@ -99,6 +105,27 @@ def run_draw(
     return {m: np.array(v) for m, v in errs.items()}
 
 
+def dashcam_frames(data: Path) -> list:
+    """The 8 Udacity advanced-lane-lines stills, undistorted by their chessboard fit: ``(name, image, Intrinsics)``."""
+    from geomono.camera import Intrinsics
+    from geomono.cli.intrinsics import calibrate_chessboard
+    from geomono.images import Undistortion
+
+    root = data / "dashcam" / "udacity_advanced_lane_lines"
+    fit = calibrate_chessboard(sorted((root / "camera_cal").glob("calibration*.jpg")), (9, 6))
+    w, h = fit.image_size
+    undistort = Undistortion(fit.K, fit.dist, w, h)
+    print(
+        f"dashcam stills: chessboard fit of {len(fit.found)} boards, rms {fit.rms_px:.2f} px, fx {fit.K[0, 0]:.1f}, "
+        f"cx {fit.K[0, 2]:.1f}, cy {fit.K[1, 2]:.1f}; k1 {fit.dist[0]:+.3f}"
+    )
+    frames = []
+    for path in sorted((root / "test_images").glob("*.jpg")):
+        image = read_image(path)[:h, :w]
+        frames.append((path.stem, undistort(image), Intrinsics.from_K(fit.K, w, h)))
+    return frames
+
+
 def main(argv=None) -> int:
     """Run the draws, print a row per draw and a summary table."""
     keep_freed_memory()  # as the geomono command line does (geomono.malloc)
@@ -109,6 +136,12 @@ def main(argv=None) -> int:
     ap.add_argument("--sigma-deg", type=float, default=1.0)
     ap.add_argument("--target-deg", type=float, default=0.3, help="the learned regressor's target, median")
     ap.add_argument("--weights", type=Path, default=None, help="learned weights (default: the shipped ones)")
+    ap.add_argument(
+        "--frames",
+        choices=("kitti", "dashcam"),
+        default="kitti",
+        help="kitti: the regressor's three validation frames (default); dashcam: the 8 Udacity stills, never used",
+    )
     ap.add_argument(
         "--fixed-weights",
         default="",
@@ -137,26 +170,34 @@ def main(argv=None) -> int:
     def classical(im, intr):
         return estimate_attitude(im, intr, config)
 
-    kitti = args.data / "kitti_object" / "training"
-    frames = []
-    for name in HELD_OUT:
-        image = read_image(kitti / "image_2" / f"{name}.png")
-        frames.append(
-            (name, image, intrinsics_from_calib(kitti / "calib" / f"{name}.txt", image.shape[1], image.shape[0]))
-        )
+    if args.frames == "dashcam":
+        frames = dashcam_frames(args.data)
+        what = f"{len(frames)} dashcam stills (never trained or chosen on)"
+    else:
+        kitti = args.data / "kitti_object" / "training"
+        frames = []
+        for name in HELD_OUT:
+            image = read_image(kitti / "image_2" / f"{name}.png")
+            frames.append(
+                (name, image, intrinsics_from_calib(kitti / "calib" / f"{name}.txt", image.shape[1], image.shape[0]))
+            )
+        what = f"KITTI {'/'.join(HELD_OUT)} (the regressor's validation frames)"
+    names = [name for name, _, _ in frames]
     bases = {name: estimates(image, intr, classical, learned) for name, image, intr in frames}
 
     medians = {m: [] for m in (*METHODS, *fixed)}  # per draw: (pitch, roll) medians
+    per_frame: dict = {}  # (method, frame) -> the |errors| of all draws
     head = "".join(f"{m + ' pitch':>16}{'roll':>7}" for m in METHODS)
-    print(
-        f"recovered rotation, held-out KITTI {'/'.join(HELD_OUT)}, {args.per_frame} warps a frame, median |error| deg"
-    )
+    print(f"recovered rotation, {what}, {args.per_frame} warps a frame, median |error| deg")
     print(f"{'draw':>4}{head}   fused better than both")
     changes: dict = {}
     for seed in range(args.draws):
         errs = run_draw(frames, seed, args.per_frame, args.sigma_deg, bases, classical, learned, changes, fixed)
         for w in fixed:
             medians[w].append(np.median(errs[w], axis=0))
+        for m in METHODS:
+            for j, name in enumerate(names):
+                per_frame.setdefault((m, name), []).append(errs[m][j * args.per_frame : (j + 1) * args.per_frame])
         row = f"{seed:>4}"
         for m in METHODS:
             med = np.median(errs[m], axis=0)
@@ -171,6 +212,14 @@ def main(argv=None) -> int:
         a = np.array(medians[m])
         cells = "".join(f"{np.median(a[:, i]):>10.3f} ({a[:, i].min():.3f}-{a[:, i].max():.3f})" for i in (0, 1))
         print(f"{m:<10}{cells}   {int(np.sum(np.all(a <= args.target_deg, axis=1)))} of {len(a)}")
+    print("\nper frame, all draws together: median |error| pitch / roll, deg")
+    print(f"{'frame':<16}" + "".join(f"{m:>18}" for m in METHODS))
+    for name in names:
+        cells = ""
+        for m in METHODS:
+            e = np.concatenate(per_frame[(m, name)])
+            cells += f"{np.median(e[:, 0]):>11.3f} /{np.median(e[:, 1]):>5.3f}"
+        print(f"{name:<16}{cells}")
     c, lr, f = (np.array(medians[m]) for m in METHODS)
     for i, angle in enumerate(("pitch", "roll")):
         n = int(np.sum(f[:, i] < np.minimum(c[:, i], lr[:, i])))
@@ -186,10 +235,10 @@ def main(argv=None) -> int:
     # How closely each method follows an applied roll: least-squares slope of the estimated roll change on
     # the applied roll, all draws of a frame together (1 = follows it exactly, 0 = does not see it).
     print("\nslope of the estimated roll change on the applied roll, per frame (all draws)")
-    print(f"{'method':<10}" + "".join(f"{name:>9}" for name in HELD_OUT))
+    print(f"{'method':<10}" + "".join(f"{name[-9:]:>10}" for name in names))
     for m in METHODS:
-        slopes = [np.polyfit(*np.array(changes[(name, m)]).T, 1)[0] for name in HELD_OUT]
-        print(f"{m:<10}" + "".join(f"{x:>9.2f}" for x in slopes))
+        slopes = [np.polyfit(*np.array(changes[(name, m)]).T, 1)[0] for name in names]
+        print(f"{m:<10}" + "".join(f"{x:>10.2f}" for x in slopes))
     # Does the net read the warps from their black border rather than from the scene? (border_probe)
     print("\nborder probe, learned: read change between +-2 deg warps, each with its own border / both with the")
     print("border of the pair (a net that reads the border gives about 0 there); applied 4.00 deg")

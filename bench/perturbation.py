@@ -11,10 +11,12 @@ scored in the level frame against ``label_level`` and in the camera frame agains
     python bench/perturbation.py --data VAL_ROOT [--sigma-deg 1 --seed 0] [--work DIR] [--json FILE]
                                  [--methods none,gt,classical,learned[,classical-fast]] [--weights FILE]
                                  [--score-threshold 0.2] [--ransac-seed 0]
+    python bench/perturbation.py --from-json FILE     # the tables of an earlier run's --json again
 
 VAL_ROOT: a KITTI object root with ``label_2`` (a synthetic validation set made with ``--sigma-deg 0`` and an
 unseen seed, or the real frames of ``../shared/data/kitti_object/training``). Prints the tables in the paper's
-layout (original / disturbed / decrease), Car AP R40 at IoU 0.7 and 0.5, E/M/H.
+layout (original / disturbed / decrease), Car AP R40 at IoU 0.7 and 0.5, E/M/H, and with row (a) the loss
+against the detector alone on the original frames ((a) original minus the row's disturbed).
 """
 
 from __future__ import annotations
@@ -110,23 +112,46 @@ def score(gt_dir: Path, det_dir: Path) -> dict:
 def print_table(results: dict, methods: list[str], frame: str, iou: str, metric: str) -> None:
     """One table in the paper's layout: rows = methods, columns = original / disturbed / decrease (E/M/H)."""
     title = f"Car AP{metric.upper()} R40 @ IoU {iou}, scored in the {frame} frame"
+    # The paper's decrease is each method's own original minus its disturbed. A method can also change its
+    # original (the classical estimate of a level frame is not exactly level), so with row (a) present the last
+    # column is the loss against the detector alone on the original frames: (a) original minus disturbed.
+    ref = results["none"]["original"][frame][iou][metric] if "none" in results else None
     print(f"\n{title}")
-    print(f"{'method':<22}{'original E/M/H':^24}{'disturbed E/M/H':^24}{'decrease E/M/H':^24}")
+    extra = f"{'vs (a) original E/M/H':^24}" if ref is not None else ""
+    print(f"{'method':<22}{'original E/M/H':^24}{'disturbed E/M/H':^24}{'decrease E/M/H':^24}{extra}")
+
+    def fmt(v):
+        return " ".join(f"{x:6.2f}" for x in v)
+
     for m in methods:
         o = results[m]["original"][frame][iou][metric]
         d = results[m]["disturbed"][frame][iou][metric]
         dec = [a - b for a, b in zip(o, d)]
+        row = f"{METHOD_NAMES[m]:<22}{fmt(o):^24}{fmt(d):^24}{fmt(dec):^24}"
+        if ref is not None:
+            row += f"{fmt([a - b for a, b in zip(ref, d)]):^24}"
+        print(row)
 
-        def fmt(v):
-            return " ".join(f"{x:6.2f}" for x in v)
 
-        print(f"{METHOD_NAMES[m]:<22}{fmt(o):^24}{fmt(d):^24}{fmt(dec):^24}")
+def print_all(results: dict, methods: list[str]) -> None:
+    """Every table (level and camera frame, IoU 0.7 and 0.5, 3D / BEV / 2D) and the times per frame."""
+    for frame in ("level", "cam"):
+        for iou in ("0.7", "0.5"):
+            for metric in ("3d", "bev", "2d"):
+                print_table(results, methods, frame, iou, metric)
+    print("\nmedian ms per frame (disturbed set): attitude / rectify / detect")
+    for m in methods:
+        t = results[m]["disturbed"]["time"]
+        print(
+            f"{METHOD_NAMES[m]:<22}{t['attitude_ms']:8.1f}{t['rectify_ms']:8.1f}{t['detect_ms']:8.1f}"
+            f"   invalid attitudes: {t['invalid_attitude']}"
+        )
 
 
 def main(argv=None) -> int:
     keep_freed_memory()  # as the geomono command line does (geomono.malloc)
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--data", required=True, type=Path, help="KITTI object root with label_2 (the original images)")
+    p.add_argument("--data", type=Path, help="KITTI object root with label_2 (the original images); required")
     p.add_argument("--perturbed", type=Path, help="an existing 'geomono perturb' output of --data (else made)")
     p.add_argument("--sigma-deg", type=float, default=1.0)
     p.add_argument("--seed", type=int, default=0)
@@ -146,7 +171,15 @@ def main(argv=None) -> int:
     )
     p.add_argument("--no-flip-test", action="store_true", help="one network pass per image (no mirror averaging)")
     p.add_argument("--json", type=Path)
+    p.add_argument("--from-json", type=Path, help="print the tables of an earlier run's --json (no detection)")
     args = p.parse_args(argv)
+    if args.from_json is not None:
+        results = json.loads(args.from_json.read_text())
+        print(f"tables of {args.from_json}")
+        print_all(results, list(results))
+        return 0
+    if args.data is None:
+        p.error("--data is required (or --from-json)")
 
     import math
 
@@ -179,17 +212,7 @@ def main(argv=None) -> int:
         f"data: {args.data}  perturbed: {perturbed} (sigma {args.sigma_deg} deg, seed {args.seed}); "
         f"score threshold {args.score_threshold}; RANSAC seed {args.ransac_seed}"
     )
-    for frame in ("level", "cam"):
-        for iou in ("0.7", "0.5"):
-            for metric in ("3d", "bev", "2d"):
-                print_table(results, methods, frame, iou, metric)
-    print("\nmedian ms per frame (disturbed set): attitude / rectify / detect")
-    for m in methods:
-        t = results[m]["disturbed"]["time"]
-        print(
-            f"{METHOD_NAMES[m]:<22}{t['attitude_ms']:8.1f}{t['rectify_ms']:8.1f}{t['detect_ms']:8.1f}"
-            f"   invalid attitudes: {t['invalid_attitude']}"
-        )
+    print_all(results, methods)
     if args.json:
         args.json.write_text(json.dumps(results, indent=2))
     return 0

@@ -1,7 +1,10 @@
 """Benchmark: throughput of ``geomono run`` (attitude only) on 1280x720 video.
 
-The clip is the Udacity dashcam clip (960x540, ``../shared/data/dashcam``) upscaled to 1280x720 and
-re-encoded (H.264) into a temporary folder; every configuration runs the full runner (decode,
+The clip (``--source``): ``clip`` (default), the Udacity dashcam clip (960x540, ``../shared/data/dashcam``)
+upscaled to 1280x720: soft edges, about half the line segments of native 720p footage (the fast path finds a
+median 151 segments a frame against 321 on the stills); ``stills``, the 8 native 1280x720 Udacity
+advanced-lane-lines stills in turn (the data holds no native 720p video; a still repeats every 8 frames).
+Either is re-encoded (H.264) into a temporary folder; every configuration runs the full runner (decode,
 estimate, smooth, write ``frames.jsonl``, optionally draw and encode ``overlay.mp4``) on the same
 frames, one after the other, in this process. fps = frames / wall time of the run loop; CPU ms/frame =
 process CPU time (all threads) per frame, less sensitive to other jobs on a shared machine than wall
@@ -28,19 +31,21 @@ from geomono.runner import ClassicalEstimator, RunOptions, run_video
 from geomono.video import VideoWriter, open_source
 
 CLIP = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "dashcam" / "udacity_lanelines_p1"
-CLIP = (
-    Path(os.environ.get("GEOMONO_DATA", CLIP.parents[1]))
-    / "dashcam/udacity_lanelines_p1/test_videos/solidWhiteRight.mp4"
-)
+DATA = Path(os.environ.get("GEOMONO_DATA", CLIP.parents[1]))
+CLIP = DATA / "dashcam/udacity_lanelines_p1/test_videos/solidWhiteRight.mp4"
+STILLS = DATA / "dashcam/udacity_advanced_lane_lines/test_images"
 
 
-def make_clip(path: Path, frames: int) -> None:
-    """The dashcam clip upscaled to 1280x720, ``frames`` frames (looping back and forth if needed)."""
-    src = [f.image for f in open_source(CLIP).frames()]
-    seq = src + src[::-1]
+def make_clip(path: Path, frames: int, source: str = "clip") -> None:
+    """``frames`` frames at 1280x720: the dashcam clip upscaled (looping back and forth) or the stills in turn."""
+    if source == "stills":
+        seq = [cv2.imread(str(p))[:720, :1280] for p in sorted(STILLS.glob("*.jpg"))]
+    else:
+        src = [f.image for f in open_source(CLIP).frames()]
+        seq = [cv2.resize(im, (1280, 720), interpolation=cv2.INTER_LINEAR) for im in src + src[::-1]]
     with VideoWriter(path, fps=25) as w:
         for k in range(frames):
-            w.write(cv2.resize(seq[k % len(seq)], (1280, 720), interpolation=cv2.INTER_LINEAR))
+            w.write(seq[k % len(seq)])
 
 
 def main() -> None:
@@ -48,10 +53,11 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=120)
     ap.add_argument("--match", action="append", default=[], help="run only configurations whose name contains this")
+    ap.add_argument("--source", choices=("clip", "stills"), default="clip", help="the video (module docstring)")
     args = ap.parse_args()
     tmp = Path(tempfile.mkdtemp(prefix="geomono_bench_"))
     clip = tmp / "clip720.mp4"
-    make_clip(clip, args.frames)
+    make_clip(clip, args.frames, args.source)
     camera = CameraSpec(fov_deg=70.0)
     load0 = os.getloadavg()[0]
 
@@ -79,7 +85,10 @@ def main() -> None:
     if args.match:
         configs = [c for c in configs if any(m in c[0] for m in args.match)]
     detector = None
-    print(f"{n} frames 1280x720; decode only: {decode_fps:.0f} fps; load average at start {load0:.1f} (2 cores)")
+    print(
+        f"{n} frames 1280x720 ({args.source}); decode only: {decode_fps:.0f} fps; load average at start {load0:.1f} "
+        "(2 cores)"
+    )
     print(
         f"| {'configuration':<40} | {'fps':>6} | {'CPU ms/frame':>12} | {'1-core CPU fps':>13} | "
         f"{'estimator ms':>12} | {'valid':>5} |"
