@@ -117,16 +117,19 @@ def real_seq06(data: Path) -> None:
     seg = r.segment_error
     print(
         f"angular error (huber): {seg.deg_per_m:.4f} deg/m over {seg.n_segments} segments, "
-        f"mean {seg.mean_length_m:.0f} m (pitch+roll only; MonoEF Table, seq 08: LTMVO 0.0142, MonoEF 0.0287 deg/m)"
+        f"mean {seg.mean_length_m:.0f} m (pitch+roll only, mount fitted on these frames; not comparable to MonoEF's "
+        "full odometry on seq 08: LTMVO 0.0142, MonoEF 0.0287 deg/m)"
     )
     po = r.poses_only
     print(
         f"cross-check, mount from poses/06.txt alone (min. variance over headings): pitch "
         f"{math.degrees(po.pitch_rad):.3f}, roll {math.degrees(po.roll_rad):.3f} deg"
     )
-    sp, sr = r.stats_after
-    met = math.degrees(sp.rmse_rad) <= 0.2 and math.degrees(sr.rmse_rad) <= 0.2
-    print(f"target rmse <= 0.2 deg in pitch and roll after the fit (huber): {'MET' if met else 'NOT MET'}\n")
+    verdicts = []
+    for phase, (sp, sr) in (("in-sample", r.stats_after), ("left out one at a time", r.stats_held_out)):
+        met = math.degrees(sp.rmse_rad) <= 0.2 and math.degrees(sr.rmse_rad) <= 0.2
+        verdicts.append(f"{phase} {'MET' if met else 'NOT MET'}")
+    print(f"target rmse <= 0.2 deg in pitch and roll after the fit (huber): {'; '.join(verdicts)}\n")
 
     print("per frame (huber): estimate / reference / residual, degrees; estimator std")
     ref = reference_attitude(r.association.R_0_i, r.mount_fit.pitch_rad, r.mount_fit.roll_rad)
