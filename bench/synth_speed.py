@@ -18,7 +18,8 @@ import cv2
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from geomono.malloc import keep_freed_memory
+from geomono.images import png_params  # noqa: E402
+from geomono.malloc import keep_freed_memory  # noqa: E402
 from geomono.synth import SynthConfig, synth_frame, write_frame  # noqa: E402
 from geomono.synth.sequence import Drive  # noqa: E402
 
@@ -56,6 +57,12 @@ def main() -> None:
         rows.append(
             (
                 "  PNG encode alone (level 1, as written)",
+                *_measure(lambda i: cv2.imencode(".png", frame.image, png_params(1)), n),
+            )
+        )
+        rows.append(
+            (
+                "  PNG encode, libpng's default filters",
                 *_measure(lambda i: cv2.imencode(".png", frame.image, [cv2.IMWRITE_PNG_COMPRESSION, 1]), n),
             )
         )

@@ -41,6 +41,19 @@ def to_bgr8(image: np.ndarray) -> np.ndarray:
     raise ImageReadError(f"unsupported image shape {img.shape}")
 
 
+def png_params(compression: int) -> list[int]:
+    """``cv2.imwrite`` parameters for a lossless PNG at zlib ``compression``, with every row filtered by "up".
+
+    libpng's default tries each filter on each row; the one "up" filter writes a 1242x375 synthetic frame in
+    about 0.6 of the time, 1 % larger at level 1 and 6 % at level 3 (BENCHMARKS.md, "`geomono synth`").
+    OpenCV builds without ``IMWRITE_PNG_FILTER`` get the default filters.
+    """
+    params = [cv2.IMWRITE_PNG_COMPRESSION, int(compression)]
+    if hasattr(cv2, "IMWRITE_PNG_FILTER"):
+        params += [cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_UP]
+    return params
+
+
 def read_image(path: str | Path) -> np.ndarray:
     """Read an image file as (H, W, 3) uint8 BGR."""
     path = Path(path)

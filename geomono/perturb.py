@@ -32,7 +32,7 @@ import numpy as np
 
 from geomono.boxes import box_through_homography, rotate_object
 from geomono.errors import CalibFormatError, ImageReadError, InputError
-from geomono.images import IMAGE_SUFFIXES, read_image
+from geomono.images import IMAGE_SUFFIXES, png_params, read_image
 from geomono.kitti import (
     KittiObject,
     attitude_csv_row,
@@ -207,7 +207,7 @@ def perturb_root(
             labels = read_labels(label_path)
             moved = perturb_labels(labels, P2, R, w, h)
             out_img = out_dir / "image_2" / f"{stem}.png"
-            if not cv2.imwrite(str(out_img), warped.image, [cv2.IMWRITE_PNG_COMPRESSION, 3]):
+            if not cv2.imwrite(str(out_img), warped.image, png_params(3)):
                 raise ImageReadError(f"{out_img}: cannot write image")
             shutil.copyfile(calib_path, out_dir / "calib" / f"{stem}.txt")
             shutil.copyfile(label_path, out_dir / "label_level" / f"{stem}.txt")

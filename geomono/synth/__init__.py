@@ -16,6 +16,7 @@ from pathlib import Path
 import cv2
 
 from geomono.errors import InputError
+from geomono.images import png_params
 from geomono.kitti import attitude_csv_row, write_calib, write_labels
 from geomono.synth.generate import CameraConfig, Frame, SynthConfig, synth_frame
 
@@ -73,9 +74,7 @@ def prepare_output(out_dir: Path, overwrite: bool) -> None:
 
 def write_frame(out_dir: Path, stem: str, frame: Frame, calib: dict, png_compression: int = 1) -> None:
     """Write one frame's image, calib and both label files."""
-    ok = cv2.imwrite(
-        str(out_dir / "image_2" / f"{stem}.png"), frame.image, [cv2.IMWRITE_PNG_COMPRESSION, png_compression]
-    )
+    ok = cv2.imwrite(str(out_dir / "image_2" / f"{stem}.png"), frame.image, png_params(png_compression))
     if not ok:
         raise InputError(f"{out_dir / 'image_2' / stem}.png: cannot write image")
     write_calib(out_dir / "calib" / f"{stem}.txt", calib)

@@ -47,3 +47,18 @@ def test_expand_inputs(tmp_path, kitti_object_root):
     empty.mkdir()
     with pytest.raises(InputError, match="no images"):
         expand_inputs([empty])
+
+
+def test_png_params_write_a_lossless_png_with_the_up_filter(tmp_path):
+    from geomono.images import png_params
+
+    rng = np.random.default_rng(0)
+    image = rng.integers(0, 256, (37, 53, 3), dtype=np.uint8)
+    for level in (0, 1, 3):
+        params = png_params(level)
+        assert params[:2] == [cv2.IMWRITE_PNG_COMPRESSION, level]
+        if hasattr(cv2, "IMWRITE_PNG_FILTER"):
+            assert params[2:] == [cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_UP]
+        path = tmp_path / f"{level}.png"
+        assert cv2.imwrite(str(path), image, params)
+        assert np.array_equal(cv2.imread(str(path), cv2.IMREAD_UNCHANGED), image)
