@@ -180,14 +180,19 @@ def _view_homography(K: np.ndarray, cfg: AttitudeNetConfig, H_pre: np.ndarray | 
 
 
 def source_mask(
-    shape: tuple[int, int], K: np.ndarray, cfg: AttitudeNetConfig, H_pre: np.ndarray | None = None
+    shape: tuple[int, int],
+    K: np.ndarray,
+    cfg: AttitudeNetConfig,
+    H_pre: np.ndarray | None = None,
+    valid: np.ndarray | None = None,
 ) -> np.ndarray:
     """The pixels of :func:`canonical_view` that have a source pixel, as a (height_px, width_px) bool array.
 
-    ``shape`` is the image's (H, W); ``K``, ``cfg`` and ``H_pre`` are as in :func:`canonical_view`.
+    ``shape`` is the image's (H, W); ``K``, ``cfg`` and ``H_pre`` are as in :func:`canonical_view`; ``valid``, an
+    optional (H, W) uint8 mask of the image's pixels that count as a source (default all).
     """
     mask = cv2.warpPerspective(
-        np.ones(shape, np.uint8),
+        np.ones(shape, np.uint8) if valid is None else valid,
         _view_homography(K, cfg, H_pre),
         (cfg.width_px, cfg.height_px),
         flags=cv2.INTER_NEAREST,
@@ -376,7 +381,11 @@ class LearnedEstimatorConfig:
     flip_average : bool
         Also run the mirrored view (roll and yaw negated) and average the two predictions.
     max_border_fraction : float
-        A view with more pixels outside the input image than this is a failed estimate.
+        A view with more pixels outside the input image than this is a failed estimate. Training saw views with
+        up to 4 % border (the 1-deg warps of its real frames); on centred crops of the 15 KITTI frames with calib
+        (a review, session 24) the reading moved by a median 0.2 deg at 10-30 % border, with the roll's largest
+        change 0.7 deg at 10 %, 1.0 at 20 % and 1.3-1.5 at 30 %, so 0.25.
+        Uniformly black rows and columns at the image's edges (letterbox and pillarbox bars) count as outside it.
     min_std_deg : float
         Floor on the reported standard deviations, degrees.
     min_view_segments : int
@@ -395,13 +404,22 @@ class LearnedEstimatorConfig:
         costs about 1.3 ms a KITTI frame on the AMD VM (0.35 ms without the test). 0 turns the check off.
     view_segment_px : float
         Shortest counted segment, px of the half-size view (FastLineDetector's own shortest is 10).
+    trained_range_deg : float
+        The attitudes the shipped weights were trained on reach +-5 deg (``attitude_train --max-deg``). A reading
+        of pitch or roll within ``edge_margin_deg`` of it or past it is still reported, with a ``reason`` that the
+        tilt may be larger: beyond the range the network saturates (on synthetic frames tilted by 8 deg, true
+        pitches of 12-15 deg read 2 deg), so such a reading is a lower bound at best.
+    edge_margin_deg : float
+        See ``trained_range_deg``.
     """
 
     flip_average: bool = True
-    max_border_fraction: float = 0.5
+    max_border_fraction: float = 0.25
     min_std_deg: float = 0.05
     min_view_segments: int = 1
     view_segment_px: float = 10.0
+    trained_range_deg: float = 5.0
+    edge_margin_deg: float = 1.0
 
 
 class LearnedAttitudeEstimator:
@@ -430,8 +448,24 @@ class LearnedAttitudeEstimator:
 
     def views(self, image_bgr: np.ndarray, intr: Intrinsics) -> tuple[np.ndarray, float]:
         """The canonical view of an image: ((H, W) float32, border fraction)."""
+        view, border, _ = self._view(image_bgr, intr)
+        return view, border
+
+    def _view(self, image_bgr: np.ndarray, intr: Intrinsics) -> tuple[np.ndarray, float, np.ndarray]:
+        """The canonical view, its border fraction, and the view's pixels that have a source (bool (H, W)).
+
+        Uniformly black bars at the image's edges (:func:`black_bars`, of the prefiltered image) are no more a
+        source than the area outside the image: they count in the border, not as the scene. The view itself is
+        resampled from the whole image as always (the bars are black there as the fill is).
+        """
         small, K_small = prefilter(image_bgr, intr.K, self.cfg)
-        return canonical_view(to_gray_float(small), K_small, self.cfg)
+        view, _ = canonical_view(to_gray_float(small), K_small, self.cfg)
+        h, w = small.shape[:2]
+        top, bottom, left, right = black_bars(small)
+        valid = np.zeros((h, w), np.uint8)
+        valid[top : h - bottom, left : w - right] = 1
+        inside = source_mask((h, w), K_small, self.cfg, valid=valid)
+        return view, float(np.mean(~inside)), inside
 
     @torch.no_grad()
     def predict_heads(self, views: np.ndarray) -> dict[str, np.ndarray]:
@@ -464,8 +498,15 @@ class LearnedAttitudeEstimator:
         :func:`geomono.rotation.pitch_yaw_from_vp_forward` (pitch from the VP, yaw) on the canonical
         camera; pitch is the mean of the two, as in :func:`g_torch`.
         """
+        from geomono.images import to_bgr8
+
         t0 = time.perf_counter()
-        view, border = self.views(image_bgr, intr)
+        image_bgr = to_bgr8(image_bgr)  # grey, 16-bit, float and 4-channel images as the command line reads them
+        if black_bars(image_bgr)[0] >= image_bgr.shape[0]:
+            return Attitude.invalid(
+                "no line structure in the image (it is uniformly black)", time_ms=0.0, view_segments=0
+            )
+        view, border, inside = self._view(image_bgr, intr)
         if border > self.config.max_border_fraction:
             return Attitude.invalid(
                 f"image covers too little of the network's view ({100 * (1 - border):.0f}%)",
@@ -474,7 +515,9 @@ class LearnedAttitudeEstimator:
             )
         n_lines = None
         if self.config.min_view_segments > 0:
-            n_lines = view_segment_count(view, self.config.view_segment_px, view_magnification(intr.K, self.cfg))
+            n_lines = view_segment_count(
+                view, self.config.view_segment_px, view_magnification(intr.K, self.cfg), inside=inside
+            )
         if n_lines is not None and n_lines < self.config.min_view_segments:
             return Attitude.invalid(
                 f"no line structure in the image ({n_lines} meaningful straight segments in the network's view)",
@@ -483,7 +526,19 @@ class LearnedAttitudeEstimator:
                 view_segments=n_lines,
             )
         heads = {k: float(v[0]) for k, v in self.predict_heads(view[None]).items()}
+        if not all(math.isfinite(v) for v in heads.values()):
+            return Attitude.invalid(
+                "the network's output is not finite", time_ms=(time.perf_counter() - t0) * 1e3, border_fraction=border
+            )
         att = attitude_from_heads(heads, intr.K, self.cfg, self.config.min_std_deg)
+        edge = self.config.trained_range_deg - self.config.edge_margin_deg
+        largest = max(abs(math.degrees(att.pitch_rad)), abs(math.degrees(att.roll_rad)))
+        reason = None
+        if largest >= edge:
+            reason = (
+                f"a reading of {largest:.1f} deg, at the edge of the +-{self.config.trained_range_deg:g} deg the "
+                "network was trained on: the tilt may be larger (past it the network saturates)"
+            )
         return Attitude(
             pitch_rad=att.pitch_rad,
             roll_rad=att.roll_rad,
@@ -491,7 +546,7 @@ class LearnedAttitudeEstimator:
             pitch_std_rad=att.pitch_std_rad,
             roll_std_rad=att.roll_std_rad,
             valid=True,
-            reason=None,
+            reason=reason,
             horizon=att.horizon,
             vp_forward=att.vp_forward,
             time_ms=(time.perf_counter() - t0) * 1e3,
@@ -499,8 +554,33 @@ class LearnedAttitudeEstimator:
         )
 
 
-def view_segment_count(view: np.ndarray, min_length_px: float, magnification: float = 1.0) -> int:
+def black_bars(image: np.ndarray, max_level: int = 2) -> tuple[int, int, int, int]:
+    """Rows at the top and bottom and columns at the left and right that are uniformly black (letterbox bars).
+
+    ``(top, bottom, left, right)`` counts of the edge rows and columns whose every pixel (every channel) is at
+    most ``max_level``; an image black throughout gives ``top`` = its height.
+    """
+    img = image if image.ndim == 2 else image.max(axis=2)
+    rows = img.max(axis=1) <= max_level
+    cols = img.max(axis=0) <= max_level
+    if rows.all():
+        return img.shape[0], 0, 0, 0
+
+    def run(flags: np.ndarray) -> int:
+        return int(np.argmin(flags)) if not flags[0] else int(np.argmax(~flags))
+
+    return run(rows), run(rows[::-1]), run(cols), run(cols[::-1])
+
+
+def view_segment_count(
+    view: np.ndarray, min_length_px: float, magnification: float = 1.0, inside: np.ndarray | None = None
+) -> int:
     """Meaningful straight segments in a canonical view ((H, W) float32 in 0..1): line structure, not chance.
+
+    ``inside``: the view's pixels that have a source (:func:`source_mask`); a segment counts only when its
+    quarter, mid and three-quarter points lie at least 3 px inside them. The edge between the image and the
+    black fill outside it is a straight line too: with it counted, a blank image narrower than the view read
+    as valid.
 
     FastLineDetector finds the segments on the view at half size (one ``cv2.pyrDown``: about a third of its time
     on the full view); those at least ``min_length_px`` long there are counted when they pass the a-contrario
@@ -517,6 +597,16 @@ def view_segment_count(view: np.ndarray, min_length_px: float, magnification: fl
 
     segs = detect_segments(to_uint8(cv2.pyrDown(view)), "fld")
     segs = segs[segment_lengths(segs) >= min_length_px]
+    if inside is not None and len(segs):
+        core = cv2.erode(inside.astype(np.uint8), np.ones((7, 7), np.uint8), borderType=cv2.BORDER_CONSTANT) > 0
+        h, w = core.shape
+        keep = np.ones(len(segs), bool)
+        for t in (0.25, 0.5, 0.75):
+            pts = 2.0 * (segs[:, :2] + t * (segs[:, 2:] - segs[:, :2]))  # full-view pixels (pyrDown halves)
+            u = np.clip(np.rint(pts[:, 0]).astype(int), 0, w - 1)
+            v = np.clip(np.rint(pts[:, 1]).astype(int), 0, h - 1)
+            keep &= core[v, u]
+        segs = segs[keep]
     if len(segs) == 0:
         return 0
     full = to_uint8(view)

@@ -452,6 +452,25 @@ def run_flags(args: argparse.Namespace) -> dict:
     return {k: str(v) if isinstance(v, Path) else v for k, v in vars(args).items() if k not in RESUME_FREE_FLAGS}
 
 
+def _trim_log(log_path: Path, step: int) -> None:
+    """Keep the log's lines of steps up to ``step`` (none for a fresh run).
+
+    A rerun into the same ``--out`` appended to the old run's lines, and a run killed between a line and its
+    checkpoint left that step twice.
+    """
+    if not log_path.is_file():
+        return
+    kept = []
+    if step > 0:
+        for line in log_path.read_text().splitlines():
+            try:
+                if json.loads(line).get("step", 0) <= step:
+                    kept.append(line)
+            except json.JSONDecodeError:  # a torn last line
+                break
+    log_path.write_text("".join(line + "\n" for line in kept))
+
+
 def check_resume_flags(last: Path, saved: dict | None, now: dict) -> None:
     """Raise InputError unless a resume's flags are those of the run it continues.
 
@@ -497,7 +516,10 @@ def main(argv: list[str] | None = None) -> int:
     log_path = args.out.with_suffix(args.out.suffix + ".log.jsonl")
     step = 0
     if args.resume and last.is_file():
-        state = torch.load(last, map_location="cpu", weights_only=False)  # our own resumable state
+        try:
+            state = torch.load(last, map_location="cpu", weights_only=False)  # our own resumable state
+        except Exception as exc:  # noqa: BLE001 - a damaged file is one line, not a traceback
+            raise InputError(f"{last}: cannot resume, not a readable checkpoint ({type(exc).__name__})") from None
         check_resume_flags(last, state.get("flags"), run_flags(args))
         model.load_state_dict(state["model"])
         opt.load_state_dict(state["opt"])
@@ -507,6 +529,7 @@ def main(argv: list[str] | None = None) -> int:
         step = state["step"]
         print(f"resumed at step {step}", file=sys.stderr)
     args.out.parent.mkdir(parents=True, exist_ok=True)
+    _trim_log(log_path, step)  # a fresh run starts the log afresh; a resume drops lines past its step
     t_start = time.time()
     from tqdm import tqdm
 
@@ -536,6 +559,7 @@ def main(argv: list[str] | None = None) -> int:
             with open(log_path, "a") as fh:
                 fh.write(json.dumps(rec) + "\n")
             bar.write(json.dumps(rec), file=sys.stderr)
+            tmp = last.with_suffix(last.suffix + ".tmp")  # a kill while writing keeps the previous state
             torch.save(
                 {
                     "model": model.state_dict(),
@@ -546,8 +570,9 @@ def main(argv: list[str] | None = None) -> int:
                     "step": step,
                     "flags": run_flags(args),
                 },
-                last,
+                tmp,
             )
+            tmp.replace(last)
     bar.close()
     batches.close()
     metrics = evaluate(model, x_val, y_val, val_base)

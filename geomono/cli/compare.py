@@ -64,6 +64,12 @@ def run(args: argparse.Namespace) -> int:
         estimators["classical"] = lambda image, intr: estimate_attitude(image, intr, config)
     if "learned" in need:
         estimators["learned"] = learned_estimator("--methods learned", args.weights).estimate
+    if args.weights and set(methods) & {FUSED, FUSED_KALMAN}:
+        print(
+            "geomono compare: warning: the fusion weighs the learned estimate by the std calibration fitted for "
+            f"the shipped weights (geomono.uncertainty.DEFAULT_CALIBRATIONS), not for {args.weights}",
+            file=sys.stderr,
+        )
     report = compare(args.data, estimators, methods, progress=not args.quiet)
     print(f"{args.data}: {len(report.frames)} frames")
     print(format_table(report.summaries))

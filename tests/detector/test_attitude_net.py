@@ -180,9 +180,11 @@ def test_checkpoint_round_trip_and_bad_files(tmp_path):
 
 def test_image_that_misses_the_view_is_a_failed_estimate():
     est = LearnedAttitudeEstimator(AttitudeNet(CFG).eval())
-    img = np.zeros((40, 60, 3), np.uint8)
+    img = np.full((40, 60, 3), 128, np.uint8)
     att = est.estimate(img, Intrinsics(2000.0, 2000.0, 30.0, 20.0, 60, 40))
     assert not att.valid and "too little" in att.reason
+    black = est.estimate(np.zeros((40, 60, 3), np.uint8), Intrinsics(2000.0, 2000.0, 30.0, 20.0, 60, 40))
+    assert not black.valid and "uniformly black" in black.reason
 
 
 def test_image_without_line_structure_is_a_failed_estimate():
@@ -548,3 +550,67 @@ def test_a_training_resumes_only_with_the_flags_it_was_started_with(kitti_object
     assert at.main([*flags, "--resume", "--threads", "2"]) == 0
     after = torch.load(out, weights_only=True)["state_dict"]
     assert all(torch.equal(before[k], after[k]) for k in before)
+
+
+def test_a_damaged_resume_file_is_one_error_and_a_fresh_run_starts_its_log_afresh(kitti_object_root, tmp_path):
+    # A kill while OUT.last was written left a torn file (the save was not atomic) and --resume raised a
+    # traceback; a second run into the same --out appended to the first run's log
+    import json
+
+    import detector.attitude_train as at
+    from geomono.errors import InputError
+
+    data = kitti_object_root.parent.parent
+    out = tmp_path / "net.pt"
+    flags = ["--data", str(data), "--out", str(out), "--steps", "4", "--batch", "2", "--val-per-frame", "1"]
+    flags += ["--eval-every", "2", "--seed", "3"]
+    for _ in range(2):
+        assert at.main(flags) == 0
+    log = out.with_suffix(".pt.log.jsonl")
+    assert [json.loads(line)["step"] for line in log.read_text().splitlines()] == [2, 4]
+    assert not out.with_suffix(".pt.last.tmp").exists()
+    last = out.with_suffix(".pt.last")
+    last.write_bytes(last.read_bytes()[: last.stat().st_size // 2])
+    with pytest.raises(InputError, match="cannot resume, not a readable checkpoint"):
+        at.main([*flags, "--resume"])
+
+
+def test_a_blank_image_narrower_than_the_view_or_padded_with_black_is_no_estimate(kitti_object_root):
+    # The structure check counted the straight edge between a narrow image and the view's black fill as a
+    # segment: a uniform grey 700x230 image read as valid (pitch -3 deg). Black padding around a crop hid the
+    # border from the gate: 000012's pitch moved by 2.4 deg, valid.
+    est = load_default_estimator()
+    for w, h in ((700, 230), (660, 215)):
+        att = est.estimate(np.full((h, w, 3), 128, np.uint8), Intrinsics(721.5, 721.5, w / 2 - 0.5, h / 2 - 0.5, w, h))
+        assert not att.valid and "no line structure" in att.reason, (w, h, att.extra)
+        assert 0.0 < att.extra["border_fraction"] <= est.config.max_border_fraction
+    img = read_image(kitti_object_root / "image_2" / "000012.png")
+    intr = intrinsics_from_calib(kitti_object_root / "calib" / "000012.txt", img.shape[1], img.shape[0])
+    padded = np.zeros_like(img)
+    cy, cx = img.shape[0] // 2, img.shape[1] // 2
+    padded[cy - 70 : cy + 70, cx - 200 : cx + 200] = img[cy - 70 : cy + 70, cx - 200 : cx + 200]
+    att = est.estimate(padded, intr)
+    assert not att.valid and "covers too little" in att.reason and att.extra["border_fraction"] > 0.5
+    assert est.estimate(img, intr).valid  # the frame itself
+
+
+def test_a_reading_at_the_edge_of_the_trained_range_says_so_and_inputs_are_read_as_the_cli_reads_them(
+    kitti_object_root,
+):
+    est = load_default_estimator()
+    img = read_image(kitti_object_root / "image_2" / "000012.png")
+    intr = intrinsics_from_calib(kitti_object_root / "calib" / "000012.txt", img.shape[1], img.shape[0])
+    level = est.estimate(img, intr)
+    assert level.valid and level.reason is None
+    tilted = est.estimate(perturb_image(img, intr.K, R_cam_level_from_angles(np.radians(6.0), 0.0)).image, intr)
+    assert tilted.valid and math.degrees(tilted.pitch_rad) > 4.0
+    assert "the tilt may be larger" in tilted.reason
+    # a 16-bit, a float and a grey copy read as the 8-bit image (the API took any array: a float image in 0..1
+    # read as blank, one with a NaN patch as valid with no angles)
+    for other in (img.astype(np.uint16) * 257, img.astype(np.float32) / 255.0, cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)):
+        att = est.estimate(other, intr)
+        assert att.valid and abs(att.pitch_rad - level.pitch_rad) < math.radians(0.2)
+    nan = img.astype(np.float32) / 255.0
+    nan[100:150, 300:400] = np.nan
+    att = est.estimate(nan, intr)
+    assert att.pitch_rad is None or math.isfinite(att.pitch_rad)

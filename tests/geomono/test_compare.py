@@ -275,3 +275,14 @@ def test_fusion_applies_the_calibrations():
     assert math.degrees(weighted.pitch_rad) == pytest.approx(1.1, abs=0.01)
     with pytest.raises(ValueError):
         fuse_frame([a, b], calibrations=cal[:1])
+
+
+def test_cli_compare_says_the_fusion_keeps_the_shipped_calibration_with_other_weights(cli, kitti_object_root, tmp_path):
+    from detector.attitude_net import DEFAULT_WEIGHTS
+
+    make_root(kitti_object_root, tmp_path / "gt", frames=("000014",), per_frame=1)
+    res = cli("compare", tmp_path / "gt", "--methods", "fused", "--weights", DEFAULT_WEIGHTS, "--quiet")
+    assert res.returncode == 0, res.stderr
+    assert "std calibration fitted for the shipped weights" in res.stderr
+    res = cli("compare", tmp_path / "gt", "--methods", "learned", "--weights", DEFAULT_WEIGHTS, "--quiet")
+    assert res.returncode == 0 and "calibration" not in res.stderr
