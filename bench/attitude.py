@@ -110,12 +110,13 @@ class Peer:
 
     def __init__(self, seed: int = 0, mask_fill: bool = False):
         self.mod = peer_module(mask_fill)
-        self.seed = seed
+        self.seed, self.mask_fill = seed, mask_fill
         if mask_fill:
             self.name = "lu-vp-detect (fill masked)"
 
     def __call__(self, image, intr):
         """``(pitch, roll, horizon, time_ms)`` of one image; None angles when it fails."""
+        self.mod = peer_module(self.mask_fill)  # the module is shared: another Peer may have set its shim
         det = self.mod.VPDetection(
             length_thresh=30, principal_point=(intr.cx, intr.cy), focal_length=intr.fx, seed=self.seed
         )

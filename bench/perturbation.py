@@ -141,7 +141,10 @@ def print_all(results: dict, methods: list[str]) -> None:
                 print_table(results, methods, frame, iou, metric)
     print("\nmedian ms per frame (disturbed set): attitude / rectify / detect")
     for m in methods:
-        t = results[m]["disturbed"]["time"]
+        t = results[m]["disturbed"].get("time")
+        if t is None:
+            print(f"{METHOD_NAMES[m]:<22}   (not recorded)")
+            continue
         print(
             f"{METHOD_NAMES[m]:<22}{t['attitude_ms']:8.1f}{t['rectify_ms']:8.1f}{t['detect_ms']:8.1f}"
             f"   invalid attitudes: {t['invalid_attitude']}"

@@ -502,7 +502,7 @@ class LearnedAttitudeEstimator:
 
         t0 = time.perf_counter()
         image_bgr = to_bgr8(image_bgr)  # grey, 16-bit, float and 4-channel images as the command line reads them
-        if black_bars(image_bgr)[0] >= image_bgr.shape[0]:
+        if int(image_bgr.max()) == int(image_bgr.min()) <= 2:
             return Attitude.invalid(
                 "no line structure in the image (it is uniformly black)", time_ms=0.0, view_segments=0
             )
@@ -526,9 +526,11 @@ class LearnedAttitudeEstimator:
                 view_segments=n_lines,
             )
         heads = {k: float(v[0]) for k, v in self.predict_heads(view[None]).items()}
-        if not all(math.isfinite(v) for v in heads.values()):
-            return Attitude.invalid(
-                "the network's output is not finite", time_ms=(time.perf_counter() - t0) * 1e3, border_fraction=border
+        if not all(math.isfinite(v) for v in heads.values()) or max(heads["log_b_pitch"], heads["log_b_roll"]) > 20:
+            return Attitude.invalid(  # a std of e^20 deg would overflow, and says nothing anyway
+                "the network's output is not finite or out of range",
+                time_ms=(time.perf_counter() - t0) * 1e3,
+                border_fraction=border,
             )
         att = attitude_from_heads(heads, intr.K, self.cfg, self.config.min_std_deg)
         edge = self.config.trained_range_deg - self.config.edge_margin_deg
@@ -557,17 +559,21 @@ class LearnedAttitudeEstimator:
 def black_bars(image: np.ndarray, max_level: int = 2) -> tuple[int, int, int, int]:
     """Rows at the top and bottom and columns at the left and right that are uniformly black (letterbox bars).
 
-    ``(top, bottom, left, right)`` counts of the edge rows and columns whose every pixel (every channel) is at
-    most ``max_level``; an image black throughout gives ``top`` = its height.
+    ``(top, bottom, left, right)`` counts of the edge rows and columns whose pixels (every channel) all have one
+    value, at most ``max_level`` (a dark night sky varies, a bar or a warp's fill does not); an image black
+    throughout gives ``top`` = its height.
     """
-    img = image if image.ndim == 2 else image.max(axis=2)
-    rows = img.max(axis=1) <= max_level
-    cols = img.max(axis=0) <= max_level
+    h, w = image.shape[:2]
+    img = image.reshape(h, w, -1)
+    by_row = img.reshape(h, -1)
+    rows = (by_row.max(axis=1) <= max_level) & (by_row.min(axis=1) == by_row.max(axis=1))
     if rows.all():
-        return img.shape[0], 0, 0, 0
+        return h, 0, 0, 0
+    cmax, cmin = img.max(axis=0).max(axis=-1), img.min(axis=0).min(axis=-1)  # reduce over rows first: fast
+    cols = (cmax <= max_level) & (cmin == cmax)
 
     def run(flags: np.ndarray) -> int:
-        return int(np.argmin(flags)) if not flags[0] else int(np.argmax(~flags))
+        return int(np.argmax(~flags)) if flags.any() and not flags.all() else (len(flags) if flags.all() else 0)
 
     return run(rows), run(rows[::-1]), run(cols), run(cols[::-1])
 

@@ -464,10 +464,11 @@ def _trim_log(log_path: Path, step: int) -> None:
     if step > 0:
         for line in log_path.read_text().splitlines():
             try:
-                if json.loads(line).get("step", 0) <= step:
-                    kept.append(line)
-            except json.JSONDecodeError:  # a torn last line
-                break
+                rec = json.loads(line)
+            except json.JSONDecodeError:  # a torn line (the last one, of a run killed while writing it)
+                continue
+            if isinstance(rec, dict) and isinstance(rec.get("step"), int) and rec["step"] <= step:
+                kept.append(line)
     log_path.write_text("".join(line + "\n" for line in kept))
 
 

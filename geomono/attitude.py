@@ -57,7 +57,8 @@ class Attitude:
     valid : bool
         True when pitch and roll are both known.
     reason : str or None
-        Why the estimate is invalid or partial (None when nothing is missing).
+        Why the estimate is invalid or partial, or a caveat of a valid one (the classical estimator's "weakly
+        observed" roll, the learned one's reading at the edge of its trained range); None otherwise.
     horizon : (3,) float64 or None
         Horizon line in pixels, ``hypot(a, b) = 1``.
     vp_forward : (2,) float64 or None

@@ -45,7 +45,8 @@ def png_params(compression: int) -> list[int]:
     """``cv2.imwrite`` parameters for a lossless PNG at zlib ``compression``, with every row filtered by "up".
 
     libpng's default tries each filter on each row; the one "up" filter writes a 1242x375 synthetic frame in
-    about 0.6 of the time, 1 % larger at level 1 and 6 % at level 3 (BENCHMARKS.md, "`geomono synth`").
+    about 0.6 of the time, 1 % larger at level 1 and 6 % at level 3, real KITTI frames up to about 8 % larger
+    (BENCHMARKS.md, "`geomono synth`").
     OpenCV builds without ``IMWRITE_PNG_FILTER`` get the default filters.
     """
     params = [cv2.IMWRITE_PNG_COMPRESSION, int(compression)]

@@ -32,13 +32,19 @@ RUN_NAME = "run.json"
 
 # ------------------------------------------------------------------------------------------ records
 def measurement_from_record(record: dict) -> Measurement | None:
-    """The filter's measurement from a record's stored raw angles (the one path, live and resumed)."""
+    """The filter's measurement from a record's stored raw angles (the one path, live and resumed).
+
+    Raises InputError for a record whose std is negative (a damaged ``frames.jsonl``: the filter refuses it).
+    """
 
     def rad(key):
         v = record.get(key)
         return None if v is None else math.radians(v)
 
-    m = Measurement(rad("pitch_raw_deg"), rad("roll_raw_deg"), rad("pitch_std_deg"), rad("roll_std_deg"))
+    try:
+        m = Measurement(rad("pitch_raw_deg"), rad("roll_raw_deg"), rad("pitch_std_deg"), rad("roll_std_deg"))
+    except ValueError as exc:
+        raise InputError(f"{FRAMES_NAME}: the record of frame {record.get('index')}: {exc}") from None
     return m if m.observed() else None
 
 
@@ -262,17 +268,18 @@ def _jitter(values: list[float | None]) -> float | None:
 
 
 def _last_offsets(recs: list[dict]) -> dict:
-    """The filter's latest mounting offset of each angle, deg, with its std and the frame it is from.
+    """The filter's latest mounting offset of each angle: ``summary.json``'s three ``mount_offset_*`` entries.
 
-    The latest record that has one (a video may end in a gap or with an angle unmeasured, whose last
-    records have none); None for an angle the filter never estimated.
+    ``mount_offset_deg`` and ``mount_offset_std_deg`` ({"pitch", "roll"}, degrees) and ``mount_offset_index`` (the
+    frame each is from): the latest record that has one (a video may end in a gap or with an angle unmeasured,
+    whose last records have none); None for an angle the filter never estimated.
     """
-    out: dict = {}
+    out: dict = {"mount_offset_deg": {}, "mount_offset_std_deg": {}, "mount_offset_index": {}}
     for a in ("pitch", "roll"):
         rec = next((r for r in reversed(recs) if r.get(f"{a}_offset_deg") is not None), None)
-        out[a] = None if rec is None else rec[f"{a}_offset_deg"]
-        out[f"{a}_std"] = None if rec is None else rec.get(f"{a}_offset_std_deg")
-        out[f"{a}_index"] = None if rec is None else rec.get("index")
+        out["mount_offset_deg"][a] = None if rec is None else rec[f"{a}_offset_deg"]
+        out["mount_offset_std_deg"][a] = None if rec is None else rec.get(f"{a}_offset_std_deg")
+        out["mount_offset_index"][a] = None if rec is None else rec.get("index")
     return out
 
 
@@ -336,7 +343,7 @@ class RunRecords:
                 "raw": _jitter([r.get("roll_raw_deg") for r in recs]),
                 "smoothed": _jitter([r.get("roll_deg") for r in recs]),
             },
-            "mount_offset_deg": _last_offsets(recs),
+            **_last_offsets(recs),
             "intrinsics": intr,
             "intrinsics_assumed": bool(cam.intr.assumed) if cam is not None else None,
             "fps": self.new / wall_s if wall_s > 0 and self.new else None,

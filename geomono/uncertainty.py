@@ -52,9 +52,14 @@ class StdModel:
             raise ValueError(f"StdModel.floor_rad must be finite and >= 0, got {self.floor_rad}")
 
     def apply(self, std_rad: float | None) -> float | None:
-        """The calibrated standard deviation, radians (None stays None)."""
-        if std_rad is None or not math.isfinite(std_rad):
+        """The calibrated standard deviation, radians.
+
+        None and NaN give None; an infinite one (no information) stays infinite.
+        """
+        if std_rad is None or math.isnan(std_rad):
             return None
+        if math.isinf(std_rad):
+            return math.inf
         return math.hypot(self.scale * float(std_rad), self.floor_rad)
 
     def apply_array(self, std_rad) -> np.ndarray:

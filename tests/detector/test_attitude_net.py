@@ -614,3 +614,48 @@ def test_a_reading_at_the_edge_of_the_trained_range_says_so_and_inputs_are_read_
     nan[100:150, 300:400] = np.nan
     att = est.estimate(nan, intr)
     assert att.pitch_rad is None or math.isfinite(att.pitch_rad)
+
+
+def test_black_bars_are_uniform_edge_rows_and_columns_not_a_dark_sky():
+    from detector.attitude_net import black_bars
+
+    img = np.full((60, 80, 3), 90, np.uint8)
+    img[:8] = 0
+    img[-5:] = 0
+    img[:, :3] = 0
+    img[:, -4:] = 0
+    assert black_bars(img) == (8, 5, 3, 4)
+    assert black_bars(np.where(img == 0, 2, img)) == (8, 5, 3, 4)  # at most 2: a compressed bar's black
+    sky = img.copy()
+    sky[:20] = np.random.default_rng(0).integers(0, 3, (20, 80, 3))  # very dark, but not one value
+    assert black_bars(sky)[0] == 0
+    assert black_bars(np.zeros((4, 6), np.uint8)) == (4, 0, 0, 0) and black_bars(img[30:31, 10:20]) == (0, 0, 0, 0)
+
+
+def test_huge_or_non_finite_network_outputs_are_no_estimate(monkeypatch, kitti_object_root):
+    # a finite but huge log-scale head overflowed math.exp: a traceback
+    est = load_default_estimator()
+    img = read_image(kitti_object_root / "image_2" / "000012.png")
+    intr = intrinsics_from_calib(kitti_object_root / "calib" / "000012.txt", img.shape[1], img.shape[0])
+    real = est.predict_heads
+    for bad in (1e4, math.nan):
+
+        def heads(views, bad=bad):
+            out = real(views)
+            out["log_b_roll"] = np.array([bad])
+            return out
+
+        monkeypatch.setattr(est, "predict_heads", heads)
+        att = est.estimate(img, intr)
+        assert not att.valid and "not finite or out of range" in att.reason
+
+
+def test_a_resumed_log_keeps_its_lines_up_to_the_step_past_torn_or_odd_ones(tmp_path):
+    from detector.attitude_train import _trim_log
+
+    log = tmp_path / "net.pt.log.jsonl"
+    log.write_text('{"step": 2}\n{"step": 4, "lo\nnull\n{"step": 6}\n[1]\n{"step": 8}\n')
+    _trim_log(log, 6)
+    assert log.read_text() == '{"step": 2}\n{"step": 6}\n'
+    _trim_log(log, 0)
+    assert log.read_text() == ""

@@ -134,11 +134,14 @@ def test_summary_reports_the_latest_mount_offset_with_its_std_even_after_a_gap_a
         {"index": 2, "pitch_offset_deg": None, "roll_offset_deg": None},  # the filter restarted, then nothing
     ]
     s = RunRecords(tmp_path, RunOptions(), _Source(), recs).summary(AttitudeSmoother(), wall_s=1.0, interrupted=False)
-    assert s["mount_offset_deg"] == {
-        "pitch": 1.2,
-        "pitch_std": 0.1,
-        "pitch_index": 1,
-        "roll": -0.3,
-        "roll_std": None,
-        "roll_index": 1,
-    }
+    assert s["mount_offset_deg"] == {"pitch": 1.2, "roll": -0.3}
+    assert s["mount_offset_std_deg"] == {"pitch": 0.1, "roll": None}
+    assert s["mount_offset_index"] == {"pitch": 1, "roll": 1}
+
+
+def test_a_record_with_a_negative_std_is_one_error_not_a_traceback():
+    from geomono.errors import InputError
+    from geomono.run_folder import measurement_from_record
+
+    with pytest.raises(InputError, match="frames.jsonl: the record of frame 7: .*pitch_std_rad"):
+        measurement_from_record({"index": 7, "pitch_raw_deg": 1.0, "pitch_std_deg": -0.5})

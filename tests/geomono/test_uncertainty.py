@@ -51,3 +51,13 @@ def test_calibration_maps_an_attitude():
     assert out.pitch_std_rad == pytest.approx(0.002)
     assert out.roll_std_rad == pytest.approx(0.0025)
     assert set(DEFAULT_CALIBRATIONS) == {"classical", "learned"}
+
+
+def test_an_infinite_std_stays_infinite_through_the_calibration():
+    import math
+
+    from geomono.uncertainty import StdModel
+
+    m = StdModel(scale=2.0, floor_rad=0.01)
+    assert m.apply(math.inf) == math.inf and m.apply(None) is None and m.apply(math.nan) is None
+    assert m.apply(0.03) == math.hypot(0.06, 0.01)
