@@ -60,6 +60,11 @@ def load_weights(path: str | Path | None = None) -> tuple[CenterNet3D, InputConf
         model.load_state_dict(ckpt["model"])
     except RuntimeError as exc:
         raise DetectorError(f"{path}: weights do not fit the model ({str(exc).splitlines()[0]})") from None
+    bad = [k for k, v in model.state_dict().items() if v.is_floating_point() and not torch.isfinite(v).all()]
+    if bad:
+        raise DetectorError(
+            f"{path}: {len(bad)} of the weights' tensors are not finite (e.g. {bad[0]}): a diverged run"
+        )
     model.eval()
     return model, input_cfg, dict(ckpt.get("info", {}))
 

@@ -62,6 +62,38 @@ class TrainData:
     label_dir: str = "label_2"
 
 
+def _worker_errors_unwrapped(loader):
+    """``loader``'s batches; a geomono error raised in a worker process comes out as its own one line.
+
+    torch re-raises a worker's exception with the worker's whole traceback in the message ("Caught ImageReadError
+    in DataLoader worker process 0. Original Traceback ..."), which the command line printed as its error line.
+    """
+    from geomono.errors import GeomonoError
+
+    it = iter(loader)
+    while True:
+        try:
+            batch = next(it)
+        except StopIteration:
+            return
+        except GeomonoError as exc:
+            text = str(exc)
+            if "Original Traceback" not in text:
+                raise
+            last = [line for line in text.splitlines() if line.strip()][-1]
+            raise type(exc)(last.split(": ", 1)[1] if last.startswith(type(exc).__name__ + ": ") else last) from None
+        yield batch
+
+
+def _data_record(data: TrainData) -> dict:
+    """What a checkpoint records of its training data (a resume on other data is refused)."""
+    return {
+        "root": str(Path(data.root).resolve()),
+        "train_list": None if data.train_list is None else str(Path(data.train_list).resolve()),
+        "label_dir": data.label_dir,
+    }
+
+
 @dataclass(frozen=True)
 class TrainResult:
     """What a run produced (``model``: the trained network, unwrapped from DDP)."""
@@ -296,7 +328,21 @@ def train(
             raise DetectorError(f"{ckpt_path}: no checkpoint to resume from")
         if init_weights is not None:
             raise InputError("--init starts a new run and --resume continues one: give one of them")
-        ckpt = torch.load(str(ckpt_path), map_location=device, weights_only=True)
+        try:
+            ckpt = torch.load(str(ckpt_path), map_location=device, weights_only=True)
+            fields = ("model", "optimizer", "epoch", "step", "batch_in_epoch", "model_cfg", "input_cfg")
+            if not isinstance(ckpt, dict) or any(k not in ckpt for k in fields):
+                raise KeyError("not a training checkpoint")
+        except Exception as exc:  # noqa: BLE001 - a damaged or foreign file is one line, not a traceback
+            raise DetectorError(f"{ckpt_path}: cannot resume, not a readable training checkpoint ({exc})") from None
+        saved_data, now_data = ckpt.get("data"), _data_record(data)  # None: a checkpoint of an older geomono
+        if saved_data is not None and saved_data != now_data:
+            diff = [
+                f"{k} {saved_data.get(k)!r} in the checkpoint, {v!r} now"
+                for k, v in now_data.items()
+                if saved_data.get(k) != v
+            ]
+            raise DetectorError(f"{ckpt_path}: checkpoint was made with other training data ({'; '.join(diff)})")
         # What an exact continuation needs unchanged (epochs and max_steps may grow): the model, the input
         # pipeline, and the optimiser's rate, batch and seed.
         saved_train = {k: v for k, v in ckpt.get("train_cfg", {}).items() if k in RESUME_TRAIN_FIELDS}
@@ -344,6 +390,7 @@ def train(
                 "model_cfg": model_cfg.to_dict(),
                 "input_cfg": input_cfg.to_dict(),
                 "train_cfg": {k: v for k, v in asdict(tcfg).items() if k != "loss"},
+                "data": _data_record(data),
             },
             ckpt_path,
         )
@@ -386,7 +433,7 @@ def train(
             net.train()
             stopped_at = None
             b = skip_batches - 1
-            for b, batch in enumerate(loader, start=skip_batches):
+            for b, batch in enumerate(_worker_errors_unwrapped(loader), start=skip_batches):
                 if step >= total_steps:
                     stopped_at = b
                     break
@@ -395,6 +442,11 @@ def train(
                 batch = {k: v.to(device, non_blocking=True) for k, v in batch.items()}
                 outputs = net(batch["image"])
                 loss, parts = detection_loss(outputs, batch, model_cfg, tcfg.loss)
+                if not torch.isfinite(loss):
+                    raise DetectorError(
+                        f"training diverged at step {step + 1}: the loss is {float(loss.detach())} (a lower --lr?); "
+                        f"{out / 'last.pt'} holds the last checkpoint before it"
+                    )
                 opt.zero_grad(set_to_none=True)
                 loss.backward()
                 torch.nn.utils.clip_grad_norm_(model.parameters(), 10.0)

@@ -184,3 +184,55 @@ def test_a_ctrl_c_during_validation_keeps_that_epochs_metrics_line_after_a_resum
     done = train(data, tmp_path / "w", TINY_MODEL, TINY_INPUT, tc2, resume=True, evaluate=evaluate, progress=False)
     lines = [json.loads(line) for line in (tmp_path / "w" / "metrics.jsonl").read_text().splitlines()]
     assert [(m["epoch"], m["step"]) for m in lines] == [(1, 1), (2, 2)] and (done.epochs, done.steps) == (2, 2)
+
+
+def test_a_diverging_run_stops_with_one_error_and_nan_weights_are_refused(kitti_object_root, tmp_path):
+    # --lr 1e9 trained to NaN weights, exited 0, and detect then wrote empty label files without a word
+    data = TrainData(kitti_object_root, train_list=_split(tmp_path, ["000000", "000001"]))
+    cfg = TrainConfig(epochs=4, batch_size=2, max_steps=4, lr=1e9, checkpoint_every_steps=1)
+    with pytest.raises(DetectorError, match="training diverged at step .*a lower --lr"):
+        train(data, tmp_path / "run", TINY_MODEL, TINY_INPUT, cfg, threads=1, progress=False)
+    ok = TrainConfig(epochs=1, batch_size=2, max_steps=1, lr=1e-3)
+    train(data, tmp_path / "good", TINY_MODEL, TINY_INPUT, ok, threads=1, progress=False)
+    ckpt = torch.load(tmp_path / "good" / "weights.pt", weights_only=True)
+    first = next(k for k, v in ckpt["model"].items() if v.is_floating_point())
+    ckpt["model"][first] = torch.full_like(ckpt["model"][first], float("nan"))
+    torch.save(ckpt, tmp_path / "nan.pt")
+    with pytest.raises(DetectorError, match="not finite .*a diverged run"):
+        load_weights(tmp_path / "nan.pt")
+
+
+def test_a_resume_refuses_a_damaged_checkpoint_and_other_training_data(tmp_path):
+    # a torn or foreign last.pt was a 20-line traceback; another --data or --label-dir was resumed without a word
+    from geomono.synth import SynthConfig, write_dataset
+
+    root = tmp_path / "synth"
+    write_dataset(root, 2, seed=3, cfg=SynthConfig(effects=False), preview=False)
+    data = TrainData(root)
+    cfg = TrainConfig(epochs=1, batch_size=2, max_steps=1, lr=1e-3)
+    train(data, tmp_path / "run", TINY_MODEL, TINY_INPUT, cfg, threads=1, progress=False)
+    more = dataclasses.replace(cfg, epochs=2, max_steps=2)
+    other = dataclasses.replace(data, label_dir="label_level")
+    with pytest.raises(DetectorError, match="other training data .*label_dir 'label_2' in the checkpoint"):
+        train(other, tmp_path / "run", TINY_MODEL, TINY_INPUT, more, resume=True, threads=1, progress=False)
+    last = tmp_path / "run" / "last.pt"
+    for damage in (last.read_bytes()[: last.stat().st_size // 3], b"", (tmp_path / "run" / "weights.pt").read_bytes()):
+        last.write_bytes(damage)
+        with pytest.raises(DetectorError, match="cannot resume, not a readable training checkpoint"):
+            train(data, tmp_path / "run", TINY_MODEL, TINY_INPUT, more, resume=True, threads=1, progress=False)
+
+
+def test_an_error_in_a_loader_worker_is_its_own_line(tmp_path):
+    # with --workers 1 a corrupt training image gave torch's whole worker traceback as the error line
+    from geomono.errors import ImageReadError
+    from geomono.synth import SynthConfig, write_dataset
+
+    root = tmp_path / "synth"
+    write_dataset(root, 2, seed=3, cfg=SynthConfig(effects=False), preview=False)
+    for png in (root / "image_2").glob("*.png"):
+        png.write_bytes(png.read_bytes()[:100])
+    cfg = TrainConfig(epochs=1, batch_size=2, max_steps=1, lr=1e-3, workers=1)
+    with pytest.raises(ImageReadError) as err:
+        train(TrainData(root), tmp_path / "o", TINY_MODEL, TINY_INPUT, cfg, threads=1, progress=False)
+    assert "Traceback" not in str(err.value) and len(str(err.value).splitlines()) == 1
+    assert "cannot decode image" in str(err.value)
