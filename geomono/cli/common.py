@@ -52,6 +52,9 @@ def calib_file_intrinsics(path: str | Path, width: int, height: int, what: str =
             f"{path}: calibrated at {int(size[0])}x{int(size[1])} px, scaled to {width}x{height} px",
         )
         intr = scaled
+    elif size is None and what != "video":  # (a run checks its first frame's camera itself)
+        # a KITTI calib names no size: one made for a larger image puts its principal point outside this one
+        warn_principal_point_outside(intr, width, height, f"--calib {path}", what)
     return intr
 
 

@@ -81,6 +81,15 @@ def add_parser(subparsers) -> None:
     p.set_defaults(func=run)
 
 
+def _refuse_input_folders(out: str | Path, flag: str, frames) -> None:
+    """InputError when ``out`` is a folder of the inputs' label or calib files (their .txt would be replaced)."""
+    target = Path(out).resolve()
+    inputs = {fr.root / sub for fr in frames if fr.root is not None for sub in ("label_2", "label_level", "calib")}
+    inputs |= {Path(fr.calib_path).parent for fr in frames if fr.calib_path is not None}
+    if any(target == p.resolve() for p in inputs):
+        raise InputError(f"{flag} {out} is a folder of the input's labels or calibs: its files would be replaced")
+
+
 def run(args: argparse.Namespace) -> int:
     """Run ``geomono detect``."""
     from geomono.inputs import expand_inputs
@@ -101,6 +110,7 @@ def run(args: argparse.Namespace) -> int:
         seen[fr.frame] = fr.image_path
     explicit_intrinsics(args, 100, 100, check_only=True)  # fail early on a bad --calib/--intrinsics/--fov-deg
     check_out_folder(args.out)
+    _refuse_input_folders(args.out, "--out", frames)
     if args.viz:
         viz_dir = check_out_folder(args.viz, "--viz").resolve()
         for fr in frames:  # a picture NNNNNN.png over the input image of that name
@@ -161,6 +171,7 @@ def run(args: argparse.Namespace) -> int:
             if frame.root is not None and (frame.root / "label_2" / f"{frame.frame}.txt").is_file():
                 gt = read_labels(frame.root / "label_2" / f"{frame.frame}.txt")
             fig = detection_figure(image, intr, result.objects_cam, gt, t_cam)
-            cv2.imwrite(str(viz / f"{frame.frame}.png"), fig)
+            if not cv2.imwrite(str(viz / f"{frame.frame}.png"), fig):  # a full disk: libpng only says "Write Error"
+                raise InputError(f"{viz / frame.frame}.png: cannot write the picture (disk full or not writable?)")
     print(f"detect: {len(frames)} image(s) -> {out}", file=sys.stderr)
     return 0

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
 
 def add_parser(subparsers) -> None:
@@ -43,11 +44,16 @@ def add_parser(subparsers) -> None:
 def run(args: argparse.Namespace) -> int:
     """Run the evaluation; returns the exit code."""
     from geomono.cli.common import check_out_file, check_out_folder, write_json
+    from geomono.errors import InputError
     from geomono.metrics.kitti_ap import evaluate_folders, normalise_classes, read_frame_list
 
     classes = normalise_classes(args.classes)
     if args.json:
         check_out_file(args.json, "--json")
+        json_path = Path(args.json).resolve()
+        for flag, folder in (("--gt", args.gt), ("--det", args.det)):
+            if json_path.parent == Path(folder).resolve() and json_path.suffix == ".txt":
+                raise InputError(f"--json {args.json} is a label file of {flag} {folder}: give a file elsewhere")
     if args.plots:
         check_out_folder(args.plots, "--plots")
     frames = read_frame_list(args.frames) if args.frames else None

@@ -29,10 +29,20 @@ def add_parser(subparsers) -> None:
     p.set_defaults(func=run)
 
 
+#: ``--check`` fails above this largest difference between onnxruntime's and torch's outputs (metres, pixels,
+#: radians and scores alike; float32 arithmetic in another order gives about 1e-4 on the test input).
+CHECK_TOLERANCE = 1e-2
+
+
 def run(args: argparse.Namespace) -> int:
     """Run ``geomono export``."""
     if args.weights is not None and not Path(args.weights).is_file():
         raise InputError(f"{args.weights}: weights file not found")
+    onnx = Path(args.onnx)
+    if onnx.is_dir():
+        raise InputError(f"{onnx}: --onnx names a file to write, and this is a folder")
+    if args.weights is not None and onnx.exists() and onnx.resolve() == Path(args.weights).resolve():
+        raise InputError(f"--onnx {onnx} is the --weights file: the export would replace the weights")
     from detector.export import check_onnx, export_onnx
     from detector.infer import load_weights
 
@@ -43,4 +53,9 @@ def run(args: argparse.Namespace) -> int:
     if args.check:
         err = check_onnx(model, path, flip_test=flip)
         print(f"export: max |onnxruntime - torch| = {err:.3g}", file=sys.stderr)
+        if not err <= CHECK_TOLERANCE:
+            raise InputError(
+                f"--check: onnxruntime's outputs differ from torch's by {err:.3g}, more than {CHECK_TOLERANCE:g} "
+                f"({path} was written; it does not reproduce the detector)"
+            )
     return 0

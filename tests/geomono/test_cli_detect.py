@@ -324,3 +324,51 @@ def test_an_image_far_taller_than_wide_is_refused_before_the_network(cli, tmp_pa
     cv2.imwrite(str(tmp_path / "tall.png"), np.zeros((2000, 3, 3), np.uint8))
     res = cli("detect", tmp_path / "tall.png", "--out", tmp_path / "labels", "--fov-deg", "70", timeout=120)
     assert res.returncode == 1 and "more than 4 times as tall as wide" in res.stderr and "Traceback" not in res.stderr
+
+
+def test_detect_refuses_to_write_into_the_inputs_labels_or_calibs_and_warns_of_a_foreign_calib(
+    cli, kitti_object_root, tiny_weights, tmp_path
+):
+    # --out r/label_2 replaced the ground truth with detections, --out r/calib the calibs (exit 0 both)
+    import shutil
+
+    root = tmp_path / "root"
+    for sub in ("image_2", "calib", "label_2"):
+        (root / sub).mkdir(parents=True)
+        for stem in ("000001", "000002"):
+            src = kitti_object_root / sub / f"{stem}{'.png' if sub == 'image_2' else '.txt'}"
+            shutil.copy(src, root / sub / src.name)
+    before = {p.name: p.read_bytes() for p in (root / "label_2").iterdir()}
+    for sub in ("label_2", "calib"):
+        res = cli("detect", root, "--out", root / sub, "--weights", tiny_weights)
+        assert res.returncode == 1 and "is a folder of the input's labels or calibs" in res.stderr, res.stderr
+    assert {p.name: p.read_bytes() for p in (root / "label_2").iterdir()} == before
+    # a KITTI calib (no image_size) on a quarter-size copy: its principal point lies outside, now said
+    import cv2
+
+    small = tmp_path / "small.png"
+    img = cv2.imread(str(root / "image_2" / "000001.png"))
+    cv2.imwrite(str(small), cv2.resize(img, (img.shape[1] // 4, img.shape[0] // 4)))
+    res = cli(
+        "detect", small, "--calib", root / "calib" / "000001.txt", "--out", tmp_path / "o", "--weights", tiny_weights
+    )
+    assert res.returncode == 0 and "principal point" in res.stderr and "lies outside" in res.stderr
+
+
+def test_export_refuses_its_own_weights_as_output_and_check_fails_above_its_tolerance(
+    cli, tiny_weights, tmp_path, monkeypatch
+):
+    before = tiny_weights.read_bytes()
+    res = cli("export", "--onnx", tiny_weights, "--weights", tiny_weights)
+    assert res.returncode == 1 and "would replace the weights" in res.stderr
+    assert tiny_weights.read_bytes() == before
+    import argparse
+
+    import detector.export as ex
+    from geomono.cli import export as export_cli
+    from geomono.errors import InputError
+
+    monkeypatch.setattr(ex, "check_onnx", lambda *a, **k: float("inf"))
+    args = argparse.Namespace(onnx=str(tmp_path / "x.onnx"), weights=str(tiny_weights), check=True, no_flip_test=True)
+    with pytest.raises(InputError, match="--check: onnxruntime's outputs differ"):
+        export_cli.run(args)

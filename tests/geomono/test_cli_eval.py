@@ -200,3 +200,12 @@ def test_plots_written(run, folders, tmp_path):
     pngs = sorted(p.name for p in (tmp_path / "pr").glob("*.png"))
     assert pngs == ["pr_Car.png", "pr_Car_at_0.5.png"]
     assert all((tmp_path / "pr" / p).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" for p in pngs)
+
+
+def test_eval_json_into_a_label_folder_is_refused(cli, folders):
+    # --json det/000000.txt replaced a detection file with JSON (exit 0); the next eval failed on it
+    gt, det = folders
+    before = (det / "000000.txt").read_text()
+    r = cli("eval", "--gt", gt, "--det", det, "--json", det / "000000.txt")
+    assert r.returncode == 1 and "is a label file of --det" in r.stderr
+    assert (det / "000000.txt").read_text() == before
