@@ -66,8 +66,14 @@ def _crop(text: str) -> tuple[int, int]:
     return w, h
 
 
+#: The widest --input-width (the shipped detector reads 640 px; 4096 is a 4K frame at full width).
+MAX_INPUT_WIDTH_PX = 4096
+
+
 def run(args: argparse.Namespace) -> int:
     """Run ``geomono train``."""
+    from geomono.cli.common import MAX_SIGMA_DEG
+
     for name in ("data", "val_data"):
         value = getattr(args, name)
         if value is not None and not (Path(value) / "image_2").is_dir():
@@ -75,13 +81,17 @@ def run(args: argparse.Namespace) -> int:
     if not (math.isfinite(args.lr) and args.lr > 0):
         raise InputError(f"--lr must be > 0, got {args.lr}")
     crop_w, crop_h = _crop(args.crop)
-    if args.input_width <= 0 or args.input_width % 32:
-        raise InputError(f"--input-width must be a positive multiple of 32, got {args.input_width}")
+    if args.input_width <= 0 or args.input_width % 32 or args.input_width > MAX_INPUT_WIDTH_PX:
+        raise InputError(
+            f"--input-width must be a positive multiple of 32 up to {MAX_INPUT_WIDTH_PX}, got {args.input_width}"
+        )
+    if crop_w > args.input_width:
+        raise InputError(f"--crop {args.crop} is wider than the --input-width {args.input_width} it is cut from")
 
     if not 0.0 <= args.rectify_prob <= 1.0:
         raise InputError(f"--rectify-prob must be in [0, 1], got {args.rectify_prob}")
-    if not (args.rectify_sigma_deg >= 0 and math.isfinite(args.rectify_sigma_deg)):
-        raise InputError(f"--rectify-sigma-deg must be >= 0, got {args.rectify_sigma_deg}")
+    if not (math.isfinite(args.rectify_sigma_deg) and 0 <= args.rectify_sigma_deg <= MAX_SIGMA_DEG):
+        raise InputError(f"--rectify-sigma-deg must be in [0, {MAX_SIGMA_DEG:g}], got {args.rectify_sigma_deg}")
 
     from detector.config import InputConfig, ModelConfig, TrainConfig
     from detector.train import TrainData, default_evaluate, train

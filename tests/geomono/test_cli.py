@@ -24,7 +24,11 @@ def test_usage_errors_are_one_line_and_exit_1(cli):
 
 
 def test_train_refuses_a_rectify_share_outside_0_1(kitti_object_root, tmp_path, capsys):
-    for bad in (("--rectify-prob", "1.5"), ("--rectify-sigma-deg", "-1"), ("--lr", "nan"), ("--lr", "-1")):
+    bad_flags = [("--rectify-prob", "1.5"), ("--rectify-sigma-deg", "-1"), ("--lr", "nan"), ("--lr", "-1")]
+    # sizes that ran (a 100000 px input for 30 s a step, a crop wider than its image, a 1000-deg tilt)
+    bad_flags += [("--input-width", "100000"), ("--crop", "448x192", "--input-width", "64")]
+    bad_flags += [("--rectify-sigma-deg", "1000")]
+    for bad in bad_flags:
         code = main(["train", "--data", str(kitti_object_root), "--out", str(tmp_path / "run"), *bad])
         err = capsys.readouterr().err
         assert code == 1 and bad[0] in err and len(err.strip().splitlines()) == 1
