@@ -442,7 +442,12 @@ def train(
                 batch = {k: v.to(device, non_blocking=True) for k, v in batch.items()}
                 outputs = net(batch["image"])
                 loss, parts = detection_loss(outputs, batch, model_cfg, tcfg.loss)
-                if not torch.isfinite(loss):
+                finite = bool(torch.isfinite(loss.detach()))
+                if world > 1:  # every rank stops together (one alone would leave the others waiting in backward)
+                    flag = torch.tensor([1.0 if finite else 0.0], device=device)
+                    dist.all_reduce(flag, op=dist.ReduceOp.MIN)
+                    finite = bool(flag.item() > 0.0)
+                if not finite:
                     raise DetectorError(
                         f"training diverged at step {step + 1}: the loss is {float(loss.detach())} (a lower --lr?); "
                         f"{out / 'last.pt'} holds the last checkpoint before it"
