@@ -358,5 +358,6 @@ def attitude_source(method: str, roots: list[Path] | None = None, config=None):
             pitch, roll = table[frame]
             return Attitude(pitch_rad=pitch, roll_rad=roll, valid=True, reason=None)
 
+        gt.frames = frozenset(table)  # the frames it knows, for a check before any work
         return gt
     raise InputError(f"--attitude must be one of {', '.join(ATTITUDE_METHODS)}, got {method!r}")

@@ -90,6 +90,38 @@ def _refuse_input_folders(out: str | Path, flag: str, frames) -> None:
         raise InputError(f"{flag} {out} is a folder of the input's labels or calibs: its files would be replaced")
 
 
+def _check_before_writing(args: argparse.Namespace, frames, attitude_for) -> None:
+    """Errors any frame would raise mid-run, raised before the first label is written; a warning for old labels.
+
+    Every frame's own calib is read (a malformed one in frame 3 stopped the run after two label files), and with
+    ``--attitude gt`` every frame must be in ``attitude.csv``.
+    """
+    from geomono.cli.common import warn_once
+    from geomono.kitti import intrinsics_from_calib
+
+    own_calibs = not (args.calib or args.intrinsics or args.fov_deg is not None)
+    for fr in frames:
+        if own_calibs and fr.calib_path is not None:
+            intrinsics_from_calib(fr.calib_path)
+    known = getattr(attitude_for, "frames", None)
+    if known is not None:
+        missing = [fr.frame for fr in frames if fr.frame not in known]
+        if missing:
+            raise InputError(
+                f"--attitude gt: {len(missing)} frame(s) are not in attitude.csv (e.g. {missing[0]}); "
+                "nothing was written"
+            )
+    out = Path(args.out)
+    if out.is_dir():
+        others = sorted({p.stem for p in out.glob("*.txt")} - {fr.frame for fr in frames})
+        if others:
+            warn_once(
+                f"stale-labels:{out}",
+                f"{out} already holds {len(others)} label file(s) of frames not in this run (e.g. {others[0]}.txt): "
+                "they stay beside the new ones (an eval of the folder scores them too)",
+            )
+
+
 def run(args: argparse.Namespace) -> int:
     """Run ``geomono detect``."""
     from geomono.inputs import expand_inputs
@@ -135,6 +167,7 @@ def run(args: argparse.Namespace) -> int:
         if args.bands is not None:
             config = replace(config, bands=args.bands)
     attitude_for = attitude_source(args.attitude, roots, config)
+    _check_before_writing(args, frames, attitude_for)
 
     import torch
     from tqdm import tqdm

@@ -372,3 +372,27 @@ def test_export_refuses_its_own_weights_as_output_and_check_fails_above_its_tole
     args = argparse.Namespace(onnx=str(tmp_path / "x.onnx"), weights=str(tiny_weights), check=True, no_flip_test=True)
     with pytest.raises(InputError, match="--check: onnxruntime's outputs differ"):
         export_cli.run(args)
+
+
+def test_detect_checks_every_frame_before_writing_and_warns_of_other_labels_in_out(cli, tiny_weights, tmp_path):
+    # a malformed calib in the third frame, or a frame missing from attitude.csv, stopped the run with two label
+    # files written; labels of other frames in --out were left beside the new ones without a word
+    from geomono.synth import write_dataset
+    from geomono.synth.generate import SynthConfig
+
+    root = tmp_path / "root"
+    write_dataset(root, 3, seed=5, cfg=SynthConfig(effects=False), overwrite=True, preview=False)
+    good = (root / "calib" / "000002.txt").read_text()
+    (root / "calib" / "000002.txt").write_text("P2: 1 2 x\n")
+    res = cli("detect", root, "--out", tmp_path / "o1", "--weights", tiny_weights)
+    assert res.returncode == 1 and "000002.txt" in res.stderr and not list((tmp_path / "o1").glob("*.txt"))
+    (root / "calib" / "000002.txt").write_text(good)
+    rows = (root / "attitude.csv").read_text().splitlines()
+    (root / "attitude.csv").write_text("\n".join(rows[:-1]) + "\n")
+    res = cli("detect", root, "--out", tmp_path / "o2", "--weights", tiny_weights, "--attitude", "gt")
+    assert res.returncode == 1 and "1 frame(s) are not in attitude.csv" in res.stderr
+    assert not list((tmp_path / "o2").glob("*.txt"))
+    (tmp_path / "o3").mkdir()
+    (tmp_path / "o3" / "999999.txt").write_text("")
+    res = cli("detect", root, "--out", tmp_path / "o3", "--weights", tiny_weights)
+    assert res.returncode == 0 and "already holds 1 label file(s) of frames not in this run" in res.stderr
