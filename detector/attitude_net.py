@@ -566,14 +566,15 @@ def black_bars(image: np.ndarray, max_level: int = 2) -> tuple[int, int, int, in
     h, w = image.shape[:2]
     img = image.reshape(h, w, -1)
     by_row = img.reshape(h, -1)
-    rows = (by_row.max(axis=1) <= max_level) & (by_row.min(axis=1) == by_row.max(axis=1))
+    rmax = by_row.max(axis=1)
+    rows = (rmax <= max_level) & (by_row.min(axis=1) == rmax)
     if rows.all():
         return h, 0, 0, 0
     cmax, cmin = img.max(axis=0).max(axis=-1), img.min(axis=0).min(axis=-1)  # reduce over rows first: fast
     cols = (cmax <= max_level) & (cmin == cmax)
 
-    def run(flags: np.ndarray) -> int:
-        return int(np.argmax(~flags)) if flags.any() and not flags.all() else (len(flags) if flags.all() else 0)
+    def run(flags: np.ndarray) -> int:  # the leading run of True (argmax finds the first False)
+        return len(flags) if flags.all() else int(np.argmax(~flags))
 
     return run(rows), run(rows[::-1]), run(cols), run(cols[::-1])
 

@@ -100,12 +100,8 @@ class Undistortion:
     """
 
     def __init__(self, K: np.ndarray, dist: np.ndarray, width: int, height: int) -> None:
-        import cv2
-
         self.maps = cv2.initUndistortRectifyMap(K, dist, None, K, (width, height), cv2.CV_16SC2)
 
     def __call__(self, image: np.ndarray) -> np.ndarray:
         """The undistorted image (pixels with no source black)."""
-        import cv2
-
         return cv2.remap(image, *self.maps, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)

@@ -12,15 +12,6 @@ import sys
 from pathlib import Path
 
 
-def _same_file(a, b) -> bool:
-    import os
-
-    try:
-        return os.path.samefile(a, b)
-    except OSError:  # one of them does not exist
-        return False
-
-
 def add_parser(subparsers) -> None:
     """Register ``geomono attitude``."""
     from geomono.cli.common import add_intrinsics_args, nonnegative_int, positive_int, remember_options
@@ -141,6 +132,7 @@ def run(args: argparse.Namespace) -> int:
         explicit_intrinsics,
         learned_estimator,
         resolve_intrinsics,
+        same_file,
         undistorted,
     )
     from geomono.errors import InputError
@@ -169,7 +161,7 @@ def run(args: argparse.Namespace) -> int:
         # another path) was emptied before it was read
         inputs = [fr.image_path for fr in frames] + [fr.calib_path for fr in frames if fr.calib_path is not None]
         inputs += [x for x in (args.calib, args.mount) if x]
-        if Path(args.out).exists() and any(_same_file(args.out, x) for x in inputs):
+        if any(same_file(args.out, x) for x in inputs):
             raise InputError(f"--out {args.out} is one of the inputs; give another file")
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     out = open(args.out, "w") if args.out else sys.stdout  # noqa: SIM115

@@ -276,6 +276,16 @@ def check_out_folder(path: str | Path, flag: str = "--out") -> Path:
     return path
 
 
+def same_file(a: str | Path, b: str | Path) -> bool:
+    """Whether ``a`` and ``b`` are one existing file (by another path or a link too); False if either is missing."""
+    import os
+
+    try:
+        return os.path.samefile(a, b)
+    except OSError:
+        return False
+
+
 def check_out_file(path: str | Path, flag: str) -> Path:
     """An output file (``--json``): InputError when it is an existing folder. Checked before the work."""
     path = Path(path)

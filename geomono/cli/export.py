@@ -38,11 +38,11 @@ def run(args: argparse.Namespace) -> int:
     """Run ``geomono export``."""
     if args.weights is not None and not Path(args.weights).is_file():
         raise InputError(f"{args.weights}: weights file not found")
-    onnx = Path(args.onnx)
-    if onnx.is_dir():
-        raise InputError(f"{onnx}: --onnx names a file to write, and this is a folder")
-    if args.weights is not None and onnx.exists() and onnx.resolve() == Path(args.weights).resolve():
-        raise InputError(f"--onnx {onnx} is the --weights file: the export would replace the weights")
+    from geomono.cli.common import check_out_file, same_file
+
+    check_out_file(args.onnx, "--onnx")
+    if args.weights is not None and same_file(args.onnx, args.weights):
+        raise InputError(f"--onnx {args.onnx} is the --weights file: the export would replace the weights")
     from detector.export import check_onnx, export_onnx
     from detector.infer import load_weights
 
