@@ -160,7 +160,9 @@ class OverlayWriter:
             scale = MAX_VIDEO_SIDE_PX / max(w, h)
             if not self._said_too_large:
                 self._said_too_large = True
-                print(
+                from tqdm import tqdm
+
+                tqdm.write(  # above the run's progress bar, not onto it
                     f"geomono: warning: {self.writer.path}: frames of {w}x{h} px exceed the video encoder's "
                     f"{MAX_VIDEO_SIDE_PX} px a side; the overlay is scaled down to fit",
                     file=sys.stderr,

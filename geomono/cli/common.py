@@ -126,10 +126,12 @@ def calib_camera_offset(args: argparse.Namespace, calib_path: Path | None) -> np
 
 
 def warn_once(key: str, message: str) -> None:
-    """Print a warning to stderr once per process."""
+    """Print a warning to stderr once per process, on its own line above any progress bar."""
     if key not in _warned:
         _warned.add(key)
-        print(f"geomono: warning: {message}", file=sys.stderr)
+        from tqdm import tqdm
+
+        tqdm.write(f"geomono: warning: {message}", file=sys.stderr)
 
 
 _undistortions: dict = {}

@@ -69,7 +69,11 @@ def add_parser(subparsers) -> None:
     )
     p.add_argument("--viz", metavar="DIR", help="also write NNNNNN.png: projected 3D boxes and a bird's-eye view")
     p.add_argument(
-        "--score-threshold", type=float, default=0.2, help="keep detections whose heatmap peak is at least this"
+        "--score-threshold",
+        type=float,
+        default=0.2,
+        help="keep detections whose heatmap peak is at least this (default 0.2; the score written is the peak "
+        "times the 3D confidence, so it can be lower)",
     )
     p.add_argument(
         "--no-flip-test",

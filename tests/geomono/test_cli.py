@@ -183,3 +183,23 @@ def test_a_ctrl_c_inside_an_import_is_an_interruption_and_a_broken_import_one_li
     assert main(["eval", "--gt", "x", "--det", "y"]) == 1
     err = capsys.readouterr().err
     assert "a package failed to import (No module named 'shapely')" in err and len(err.strip().splitlines()) == 1
+
+
+def test_a_warning_during_a_progress_bar_gets_its_own_line(capsys):
+    import io
+
+    from tqdm import tqdm
+
+    from geomono.cli import common
+
+    stream = io.StringIO()
+    stream.isatty = lambda: True  # tqdm redraws and clears a terminal's bar
+    common._warned.discard("test-bar")
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(common.sys, "stderr", stream)
+        bar = tqdm(total=3, file=stream, desc="detect")
+        bar.update(1)
+        common.warn_once("test-bar", "a calib is missing")
+        bar.close()
+    lines = stream.getvalue().replace("\r", "\n").splitlines()
+    assert "geomono: warning: a calib is missing" in lines  # alone on its line, not after the bar's text
