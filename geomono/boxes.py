@@ -117,26 +117,42 @@ def box_through_homography(
     """Map a 2D box by a homography; the clipped box (or None) and the fraction of it inside the image.
 
     The result is the bounding box of the four mapped corners: for the small rotations of a tilted
-    camera it holds the pixels the box held (``geomono perturb`` moves its labels' boxes this way).
+    camera it holds the pixels the box held (``geomono perturb`` moves its labels' boxes this way). For
+    ``H = K R K^-1`` a point's third homogeneous coordinate is its ray's depth in the destination camera: the
+    part of the box behind that camera is cut off first (at a large tilt, dividing by a negative depth put
+    such a box's corners on the far side and made it the whole image), and a box wholly behind it is None.
+    A zero-area box (a point or a line) maps to the zero-area box of its mapped corners, None outside the image.
 
     Parameters
     ----------
     bbox : (left, top, right, bottom) px.
-    H : (3, 3) float64, source pixels -> destination pixels.
+    H : (3, 3) float64, source pixels -> destination pixels (``H[2] @ (u, v, 1) > 0`` in front of the camera).
     width, height : the destination image's size, px.
     """
     left, top, right, bottom = bbox
     corners = np.array([[left, top, 1.0], [right, top, 1.0], [right, bottom, 1.0], [left, bottom, 1.0]])
     p = corners @ np.asarray(H, np.float64).T
+    near = 1e-9 * float(np.abs(p[:, 2]).max(initial=0.0))
+    if not (near > 0 and np.isfinite(p).all()) or (p[:, 2] <= near).all():
+        return None, 0.0
+    if (p[:, 2] <= near).any():  # the polygon cut at the near plane (linear in homogeneous coordinates)
+        kept = []
+        for a, b in zip(p, np.roll(p, -1, axis=0)):
+            if a[2] > near:
+                kept.append(a)
+            if (a[2] > near) != (b[2] > near):
+                kept.append(a + (near - a[2]) / (b[2] - a[2]) * (b - a))
+        p = np.array(kept)
+        p[:, 2] = np.maximum(p[:, 2], near)
     uv = p[:, :2] / p[:, 2:3]
     l, t = uv.min(axis=0)
     r, b = uv.max(axis=0)
     area = max(r - l, 1e-9) * max(b - t, 1e-9)
     cl, ct = max(l, 0.0), max(t, 0.0)
     cr, cb = min(r, width - 1.0), min(b, height - 1.0)
-    if cr <= cl or cb <= ct:
-        return None, 0.0
-    return (float(cl), float(ct), float(cr), float(cb)), float((cr - cl) * (cb - ct) / area)
+    if cr < cl or cb < ct or (cr == cl and r > l) or (cb == ct and b > t):
+        return None, 0.0  # outside the image, or touching it with only an edge
+    return (float(cl), float(ct), float(cr), float(cb)), float(max(cr - cl, 1e-9) * max(cb - ct, 1e-9) / area)
 
 
 def transform_point(X: np.ndarray, R_new_old: np.ndarray, t_m: np.ndarray) -> np.ndarray:

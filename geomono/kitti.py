@@ -193,7 +193,13 @@ class KittiObject:
         return replace(self, **changes)
 
     def to_line(self) -> str:
-        """The label line in KITTI's text format (2 decimals for px and m, like the devkit)."""
+        """The label line in KITTI's text format (2 decimals for px and m, like the devkit).
+
+        Raises LabelFormatError for a NaN or infinite field, which no reader (this module's, the devkit's) takes.
+        """
+        numbers = (self.truncated, self.alpha, *self.bbox, *self.dimensions, *self.location, self.rotation_y)
+        if not all(math.isfinite(v) for v in numbers) or (self.score is not None and not math.isfinite(self.score)):
+            raise LabelFormatError(f"a {self.type} label with a NaN or infinite field: {self}")
         fields = [
             self.type,
             f"{self.truncated:.2f}",

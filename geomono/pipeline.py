@@ -112,6 +112,8 @@ def detect_frame(
         attitude = attitude(image_bgr, intr)
         times["attitude_ms"] = (time.perf_counter() - t0) * 1e3
     R = attitude.R_cam_level if isinstance(attitude, Attitude) and attitude.valid else None
+    if R is not None and not np.isfinite(R).all():
+        raise ValueError(f"detect_frame: a valid attitude with a non-finite angle ({attitude})")
     image_in, border_fraction, rectified = image_bgr, 0.0, False
     if R is not None:
         t0 = time.perf_counter()
@@ -131,16 +133,14 @@ def detect_frame(
         H = H_cam_level(intr.K, R)
         kept_level, objects_cam = [], []
         for o in objects_level:
-            if o.type == "DontCare":
-                kept_level.append(o)
-                objects_cam.append(o)
-                continue
-            left, top, right, bottom = o.bbox
-            has_box = right > left and bottom > top  # a detector may give no 2D box: nothing to map or test
-            box = box_through_homography(o.bbox, H, w, h)[0] if has_box else None
-            if has_box and box is None:
+            no_box = not any(o.bbox)  # (0, 0, 0, 0): the detector gave no 2D box, nothing to map or test
+            box = None if no_box else box_through_homography(o.bbox, H, w, h)[0]
+            if not no_box and box is None:
                 continue
             kept_level.append(o)
+            if o.type == "DontCare":  # a region, no 3D fields: its pixels move as a box's do
+                objects_cam.append(o if box is None else o.with_(bbox=box))
+                continue
             moved = rotate_object(o, R, t_m=t_cam_m)  # the 3D fields (rotate_object(o, R, intr) maps the box too)
             objects_cam.append(moved if box is None else moved.with_(bbox=box))
         objects_level = kept_level

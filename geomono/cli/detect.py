@@ -95,10 +95,11 @@ def _refuse_input_folders(out: str | Path, flag: str, frames) -> None:
 
 
 def _check_before_writing(args: argparse.Namespace, frames, attitude_for) -> None:
-    """Errors any frame would raise mid-run, raised before the first label is written; a warning for old labels.
+    """Calib and attitude errors a frame would raise mid-run, raised before the first label; a warning for old labels.
 
     Every frame's own calib is read (a malformed one in frame 3 stopped the run after two label files), and with
-    ``--attitude gt`` every frame must be in ``attitude.csv``.
+    ``--attitude gt`` every frame must be in ``attitude.csv``. Images are not decoded here (that would read each
+    twice): an undecodable one still stops the run at its frame, the earlier frames' labels written.
     """
     from geomono.cli.common import warn_once
     from geomono.kitti import intrinsics_from_calib

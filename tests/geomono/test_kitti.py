@@ -139,3 +139,12 @@ def test_attitude_csv(tmp_path):
     # as a spreadsheet saves it: a byte-order mark and CRLF line ends
     path.write_bytes("frame,pitch_deg,roll_deg\r\n000001,1.5,-0.5\r\n".encode("utf-8-sig"))
     assert kitti.read_attitude_csv(path)["000001"] == pytest.approx((math.radians(1.5), math.radians(-0.5)))
+
+
+@pytest.mark.parametrize("field", ["score", "location", "bbox"])
+def test_a_label_with_a_nan_field_is_refused_when_written(tmp_path, field):
+    # QA (session 25): a plug-in detector's NaN score was written as "nan", a file this module's reader refuses
+    obj = kitti.KittiObject("Car", 0.0, 0, 0.1, (1, 2, 30, 40), (1.5, 1.6, 3.9), (1.0, 1.5, 20.0), 0.2, 0.9)
+    bad = {"score": math.nan, "location": (1.0, math.inf, 20.0), "bbox": (1, 2, math.nan, 40)}[field]
+    with pytest.raises(LabelFormatError, match="NaN or infinite"):
+        kitti.write_labels(tmp_path / "x.txt", [obj.with_(**{field: bad})])

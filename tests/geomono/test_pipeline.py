@@ -129,6 +129,54 @@ def test_a_detection_in_the_filled_border_is_not_in_the_camera_frame():
     assert len(res.objects_cam) == 1
 
 
+def test_dontcare_and_zero_area_boxes_move_with_their_pixels_and_a_valid_nan_attitude_is_refused():
+    # QA (session 25): DontCare regions and zero-area boxes kept their rectified-image pixels in the camera frame
+    # (40 px off at 3 / 2 deg), and a zero-area box the camera never saw was kept; a "valid" NaN attitude wrote
+    # NaN boxes.
+    att = Attitude(pitch_rad=math.radians(3.0), roll_rad=math.radians(2.0), valid=True)
+    dontcare = KittiObject("DontCare", -1, -1, -10, (500.0, 150.0, 600.0, 250.0), (-1, -1, -1), (-1000,) * 3, -10)
+    point = car(1.0, 20.0).with_(bbox=(550.0, 200.0, 550.0, 200.0))
+    blank = np.zeros((375, 1242, 3), np.uint8)
+    res = detect_frame(blank, INTR, lambda image, intr: [dontcare, point], att)
+    H = INTR.K @ res.R_cam_level @ np.linalg.inv(INTR.K)
+    corners = np.array([[500, 150, 1], [600, 150, 1], [600, 250, 1], [500, 250, 1], [550, 200, 1]], float) @ H.T
+    uv = corners[:, :2] / corners[:, 2:]
+    moved_dc, moved_point = res.objects_cam
+    np.testing.assert_allclose(moved_dc.bbox, [*uv[:4].min(axis=0), *uv[:4].max(axis=0)], atol=1e-9)
+    np.testing.assert_allclose(moved_point.bbox, [*uv[4], *uv[4]], atol=1e-9)
+    assert abs(moved_dc.bbox[1] - 108.0) < 2.0  # the shift is real: about 42 px up
+    unseen = point.with_(bbox=(600.0, 2.0, 600.0, 2.0))  # maps above the image at 12 deg
+    res = detect_frame(blank, INTR, lambda image, intr: [unseen], Attitude(math.radians(12), 0.0, valid=True))
+    assert res.objects_cam == [] and res.objects_level == []
+    with pytest.raises(ValueError, match="non-finite"):
+        detect_frame(blank, INTR, lambda image, intr: [], Attitude(pitch_rad=math.nan, roll_rad=0.0, valid=True))
+
+
+def test_a_box_behind_the_tilted_camera_is_dropped_not_made_the_whole_image():
+    # QA (session 25): at 78 deg of pitch two corners of a top-row box lie behind the camera (depth -0.026) and
+    # the others at v = -17478: dividing by the negative depth made it the full-image box, and it was kept.
+    from geomono.boxes import box_through_homography
+    from geomono.rotation import H_cam_level
+
+    H = H_cam_level(INTR.K, R_cam_level_from_angles(math.radians(78.0), 0.0))
+    assert box_through_homography((500.0, 0.0, 600.0, 50.0), H, 1242, 375) == (None, 0.0)
+    res = detect_frame(
+        np.zeros((375, 1242, 3), np.uint8),
+        INTR,
+        lambda image, intr: [car(0.0, 30.0).with_(bbox=(500.0, 0.0, 600.0, 50.0))],
+        Attitude(pitch_rad=math.radians(78.0), roll_rad=0.0, valid=True),
+    )
+    assert res.objects_cam == []
+    # partly behind (a 150-deg lens at -50 deg): the part in front is kept, cut at the near plane; it runs from
+    # the top's image (v = 211) down and off the image. Dividing by the bottom's negative depth gave v 0..211.
+    K = Intrinsics(200.0, 200.0, 621.0, 187.0, 1242, 375).K
+    H = H_cam_level(K, R_cam_level_from_angles(math.radians(-50.0), 0.0))
+    depth = (np.array([[621.0, 0.0, 1.0], [621.0, 374.0, 1.0]]) @ H.T)[:, 2]
+    assert depth[0] > 0 > depth[1]  # the column's top in front of the camera, its bottom behind
+    box, inside = box_through_homography((611.0, 0.0, 631.0, 374.0), H, 1242, 375)
+    assert box is not None and abs(box[1] - 211.0) < 1.0 and box[3] == 374.0 and 0.0 < inside < 0.1
+
+
 def test_ground_frame_helpers():
     obj = car(1.0, 25.0)
     assert level_to_ground(obj).location[1] == pytest.approx(0.0)
