@@ -318,7 +318,14 @@ def calibrate(
     if config.fit_time_offset_max_s is not None:
         # around the fixed offset given (it was dropped: the search was centred on 0)
         toff = fit_time_offset(
-            est, poses, times_s, config.fit_time_offset_max_s, config.association, config.fit, centre_s=offset
+            est,
+            poses,
+            times_s,
+            config.fit_time_offset_max_s,
+            config.association,
+            config.fit,
+            centre_s=offset,
+            times_name=times_name,
         )
         offset = toff.offset_s
     a = associate(est, poses, times_s, config.association, offset, times_name)

@@ -19,6 +19,7 @@ import numpy as np
 from geomono.errors import InputError, read_text
 
 _TRAILING_INT = re.compile(r"(\d+)$")
+_SIGNED_OR_DECIMAL = re.compile(r"[+-]\d+|[+-]?\d*\.\d+")
 
 
 @dataclass(frozen=True)
@@ -72,7 +73,8 @@ def pose_index_of(frame: str, index=None) -> int:
 
     Numbers of more than :data:`MAX_INDEX_DIGITS` digits are none.
     """
-    m = _TRAILING_INT.search(str(frame))
+    frame = str(frame)
+    m = None if _SIGNED_OR_DECIMAL.fullmatch(frame) else _TRAILING_INT.search(frame)  # "-5", "12.5": no line 5
     if m and len(m.group(1).lstrip("0")) <= MAX_INDEX_DIGITS:
         return int(m.group(1))
     if isinstance(index, int) and not isinstance(index, bool) and 0 <= index < 10**MAX_INDEX_DIGITS:
@@ -109,20 +111,36 @@ def estimates_from_records(
         where = f"{source}:{linenos[k - 1] if linenos else k}"
         if not isinstance(rec, dict) or "frame" not in rec:
             raise InputError(f"{where}: record has no 'frame'")
+        if isinstance(rec["frame"], (bool, float)):  # 12.5 named pose 5, true pose 1
+            raise InputError(f"{where}: 'frame' must be a name or an integer, got {rec['frame']!r}")
         frame = str(rec["frame"])
         if frame in seen:
-            raise InputError(f"{where}: frame {frame!r} appears twice (first at {source}:{seen[frame]})")
-        seen[frame] = linenos[k - 1] if linenos else k
+            raise InputError(f"{where}: frame {frame!r} appears twice (first at {source}:{seen[frame][0]})")
+        index = pose_index_of(frame, rec.get("index"))
+        twin = next((name for name, (_, i) in seen.items() if i == index >= 0), None)
+        if twin is not None:  # "12" and "000012"
+            raise InputError(
+                f"{where}: frame {frame!r} names pose line {index + 1}, as frame {twin!r} does "
+                f"(at {source}:{seen[twin][0]})"
+            )
+        seen[frame] = (linenos[k - 1] if linenos else k, index)
         pk, rk = ("pitch_raw_deg", "roll_raw_deg") if raw and "pitch_raw_deg" in rec else ("pitch_deg", "roll_deg")
         # the stds of the angles taken: a run's pitch_std_deg is its single-frame angle's, the smoothed one's is
         # pitch_smooth_std_deg (the smoothed angles carried the single-frame stds, 10x too large on a steady run)
         smoothed = pk == "pitch_deg" and "pitch_smooth_std_deg" in rec
         psk, rsk = ("pitch_smooth_std_deg", "roll_smooth_std_deg") if smoothed else ("pitch_std_deg", "roll_std_deg")
         pitch, roll = _num(rec, pk, where), _num(rec, rk, where)
-        valid = bool(rec.get("valid", True)) and math.isfinite(pitch) and math.isfinite(roll)
+        flag = rec.get("valid", True)
+        if not isinstance(flag, bool) and flag is not None:  # "false" was read as valid
+            raise InputError(f"{where}: 'valid' must be true or false, got {flag!r}")
+        for name, angle in ((pk, pitch), (rk, roll)):
+            # 400 deg was wrapped into a residual, 120 gave a mounting file --mount refuses (geomono.mount)
+            if math.isfinite(angle) and abs(angle) >= 90.0:
+                raise InputError(f"{where}: {name} {angle:g} is not a camera attitude (|{name}| < 90)")
+        valid = flag is not False and math.isfinite(pitch) and math.isfinite(roll)
         rows.append(
             (
-                pose_index_of(frame, rec.get("index")),
+                index,
                 _num(rec, "t_s", where),
                 valid,
                 math.radians(pitch),

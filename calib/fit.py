@@ -405,7 +405,8 @@ class Association:
     n_out_of_range: int
 
 
-def _check_times(poses: Poses, times_s: np.ndarray | None, times_name: str) -> None:
+def check_times(poses: Poses, times_s: np.ndarray | None, times_name: str) -> None:
+    """PosesError unless ``times_s`` (None: no times) has one time per pose; ``times_name`` names it."""
     if times_s is not None and len(times_s) != len(poses):
         raise PosesError(
             f"{times_name}: has {len(times_s)} lines, but {poses.path or '<poses>'} has {len(poses)} "
@@ -456,7 +457,7 @@ def associate(
     """
     if mode not in ASSOCIATIONS:
         raise InputError(f"association must be one of {', '.join(ASSOCIATIONS)}, got {mode!r}")
-    _check_times(poses, times_s, times_name)
+    check_times(poses, times_s, times_name)
     use = np.flatnonzero(est.valid) if rows is None else np.asarray(rows, dtype=np.int64)
     # the frames matched through their pose line must have one; a frame matched by its own time (t_s) need not,
     # nor an invalid one (a run over a video longer than the poses was refused)
@@ -523,6 +524,7 @@ def fit_time_offset(
     config: FitConfig = FitConfig(),
     step_s: float | None = None,
     centre_s: float = 0.0,
+    times_name: str = "times.txt",
 ) -> TimeOffsetFit:
     """Search the time offset in ``centre_s +- max_offset_s`` that minimises the robust residual cost.
 
@@ -537,7 +539,7 @@ def fit_time_offset(
         raise InputError("fitting a time offset needs the poses' times.txt (--times FILE)")
     if not (math.isfinite(max_offset_s) and max_offset_s > 0):
         raise InputError(f"the time offset search range must be > 0 s, got {max_offset_s}")
-    _check_times(poses, times_s, "times.txt")
+    check_times(poses, times_s, times_name)
     dt = float(np.median(np.diff(times_s))) if len(times_s) > 1 else 0.1
     step = step_s or max(dt / 5.0, 1e-4)
     t_own = estimate_times(est, times_s, mode)

@@ -71,7 +71,7 @@ class Poses:
 
 def _read_lines(path: Path, what: str) -> list[str]:
     try:
-        return path.read_text().splitlines()
+        return path.read_text(encoding="utf-8-sig").splitlines()  # a byte-order mark, as some editors write one
     except FileNotFoundError:
         raise PosesError(f"{path}: {what} file not found") from None
     except IsADirectoryError:

@@ -122,7 +122,14 @@ def main(argv: list[str] | None = None) -> int:
             return 130
         print(f"geomono {args.command}: error: a package failed to import ({exc}); reinstall geomono", file=sys.stderr)
         return 1
-    except BrokenPipeError:
+    except BrokenPipeError:  # the reader left (`| head -1`): stop quietly, as a filter does
+        # stdout onto /dev/null, so that the interpreter's flush at exit does not fail a second time (exit 120)
+        import os
+
+        try:
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        except (OSError, ValueError, AttributeError):  # no real file under sys.stdout
+            pass
         return 0
     except OSError as exc:  # disk full, permission denied...: a user's environment, not a bug
         print(f"geomono {args.command}: error: {exc}", file=sys.stderr)

@@ -12,12 +12,15 @@ from pathlib import Path
 
 from geomono.cli.common import (
     add_intrinsics_args,
+    calib_file_intrinsics,
     check_out_file,
     check_out_folder,
     check_positive,
     dumps_json,
+    explicit_intrinsics,
     nonnegative_int,
     resolve_intrinsics,
+    same_file,
     undistorted,
     write_json,
 )
@@ -125,12 +128,13 @@ def _image_frames(items: list[str]):
     A sequence folder gives one image a frame: image_2's, else image_3's, image_0's, image_1's.
     """
     from geomono.errors import InputError
-    from geomono.inputs import FrameInput, expand_inputs, list_images
+    from geomono.inputs import FrameInput, expand_inputs, is_kitti_root, list_images
 
     frames: dict[str, FrameInput] = {}
     for item in items:
         path = Path(item)
-        cams = [path / f"image_{k}" for k in (2, 3, 0, 1)] if path.is_dir() else []
+        # a KITTI object root (what geomono synth --sequence writes) pairs its images with calib/ (CONTRACTS.md)
+        cams = [path / f"image_{k}" for k in (2, 3, 0, 1)] if path.is_dir() and not is_kitti_root(path) else []
         cams = [c for c in cams if c.is_dir()]
         if cams:
             found = [FrameInput(p.stem, p) for c in cams for p in list_images(c)]
@@ -153,17 +157,26 @@ def _sequence_calib(items: list[str]) -> Path | None:
     return None
 
 
-def _estimate_images(args, poses):
-    """Run the classical estimator on ``--images``; stream records to ``--estimates-out``."""
+def _estimate_images(args, poses, times, times_path):
+    """Run the classical estimator on ``--images``; stream records to ``--estimates-out``.
+
+    What the association would refuse once every image is estimated (minutes on a sequence) is checked first.
+    """
     from tqdm import tqdm
 
     from calib.estimates import estimates_from_records, pose_index_of
+    from calib.fit import check_times
     from calib.odometry import check_covers
     from geomono.attitude import AttitudeConfig, estimate_attitude
+    from geomono.errors import InputError
     from geomono.images import read_image
 
     frames = _image_frames(args.images)
     check_covers(poses, [pose_index_of(f.frame) for f in frames if pose_index_of(f.frame) >= 0], "the images")
+    check_times(poses, times, str(times_path))
+    nameless = [f.frame for f in frames if pose_index_of(f.frame) < 0]
+    if nameless:  # an image's record has no t_s: by index or by time, its stem must name its pose line
+        raise InputError(f"image {nameless[0]!r} names no pose index (expected a stem like 000012)")
     seq_calib = _sequence_calib(args.images)
     config = AttitudeConfig(seed=args.seed)
     out = None
@@ -175,9 +188,14 @@ def _estimate_images(args, poses):
         for f in tqdm(frames, desc="attitude", unit="frame", file=sys.stderr, disable=len(frames) < 2):
             img = read_image(f.image_path)
             h, w = img.shape[:2]
-            intr = resolve_intrinsics(args, w, h, f.calib_path or seq_calib)
+            intr = explicit_intrinsics(args, w, h)
+            if intr is None and f.calib_path is None and seq_calib is not None:
+                intr = calib_file_intrinsics(seq_calib, w, h)  # checked as a --calib file is
+            if intr is None:
+                intr = resolve_intrinsics(args, w, h, f.calib_path)
             img = undistorted(args, img, intr)
             rec = estimate_attitude(img, intr, config).to_record(f.frame, str(f.image_path))
+            rec["intrinsics_assumed"] = bool(intr.assumed)
             records.append(rec)
             if out is not None:
                 out.write(dumps_json(rec) + "\n")
@@ -185,7 +203,42 @@ def _estimate_images(args, poses):
     finally:
         if out is not None:
             out.close()
-    return estimates_from_records(records, "<images>")
+    return estimates_from_records(records, "<images>"), _intrinsics_source(args, frames, seq_calib, records)
+
+
+def _intrinsics_source(args, frames, seq_calib: Path | None, records: list[dict]) -> dict:
+    """Where ``--images``' camera came from, for the JSON: ``intrinsics`` (in words) and ``intrinsics_assumed``."""
+    from geomono.conventions import DEFAULT_DASHCAM_HFOV_DEG
+
+    if args.calib:
+        source = f"--calib {args.calib}"
+    elif args.intrinsics:
+        source = f"--intrinsics {args.intrinsics}"
+    elif args.fov_deg is not None:
+        source = f"--fov-deg {args.fov_deg:g}"
+    elif any(f.calib_path is not None for f in frames):
+        source = "each frame's calib/ file"
+    elif seq_calib is not None:
+        source = str(seq_calib)
+    else:
+        source = f"assumed (a {DEFAULT_DASHCAM_HFOV_DEG:g} degree horizontal field of view)"
+    return {"intrinsics": source, "intrinsics_assumed": any(r["intrinsics_assumed"] for r in records)}
+
+
+def _refuse_outputs_over_inputs(args, outputs: list[tuple[str, str]], poses_path: Path, times_path) -> None:
+    """InputError when an output file is an input (the poses, times or estimates) or another output."""
+    import os
+
+    from geomono.errors import InputError
+
+    inputs = [("--poses", poses_path), ("--times", times_path), ("--estimates", args.estimates)]
+    for i, (flag, value) in enumerate(outputs):
+        for other, path in inputs:
+            if path and same_file(value, path):
+                raise InputError(f"{value}: {flag} would write over the {other} file")
+        for other, path in outputs[:i]:
+            if same_file(value, path) or os.path.abspath(value) == os.path.abspath(path):
+                raise InputError(f"{value}: {flag} and {other} name the same file")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -229,14 +282,28 @@ def run(args: argparse.Namespace) -> int:
             raise InputError(f"--plot {args.plot}: expected a file name ending in one of {', '.join(suffixes)}")
     if args.trajectory_out:
         check_out_folder(args.trajectory_out, "--trajectory-out")
-    for flag, value in (("--json", args.json), ("--mount-out", args.mount_out), ("--plot", args.plot)):
-        if value:
-            check_out_file(value, flag)
+    outputs = [
+        (flag, value)
+        for flag, value in (
+            ("--json", args.json),
+            ("--mount-out", args.mount_out),
+            ("--plot", args.plot),
+            ("--estimates-out", args.estimates_out),
+        )
+        if value
+    ]
+    for flag, value in outputs:
+        check_out_file(value, flag)
     poses_path = Path(args.poses)
-    poses = read_poses(poses_path)
     times_path = _find_times(args, poses_path)
+    _refuse_outputs_over_inputs(args, outputs, poses_path, times_path)
+    poses = read_poses(poses_path)
     times = read_times(times_path) if times_path is not None else None
-    est = _estimate_images(args, poses) if args.images else read_estimates_jsonl(args.estimates, args.raw)
+    camera = {}
+    if args.images:
+        est, camera = _estimate_images(args, poses, times, times_path)
+    else:
+        est = read_estimates_jsonl(args.estimates, args.raw)
     config = CalibrateConfig(
         association=args.associate,
         time_offset_s=args.time_offset_s,
@@ -251,14 +318,12 @@ def run(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
 
-    print(f"poses: {poses_path} ({len(poses)} frames); times: {times_path or 'none'}")
-    print(f"estimates: {len(est)} frames, {result.n_valid} valid, {len(result.association.rows)} used")
-    print(result.table())
     sources = {
         "poses": str(poses_path),
         "times": str(times_path) if times_path else None,
         "estimates": args.estimates,
         "images": args.images,
+        **camera,
     }
     if args.json:
         write_json(args.json, {**result.to_dict(), **sources})
@@ -297,4 +362,8 @@ def run(args: argparse.Namespace) -> int:
             t = a.x  # no times: the pose index stands in for the time stamp
         write_tum_trajectory(d / "reference.tum.txt", t, T_ref)
         write_tum_trajectory(d / "estimate.tum.txt", t, T_est)
+    # printed after the files are written: a reader that leaves early (`| head -1`) costs no file
+    print(f"poses: {poses_path} ({len(poses)} frames); times: {times_path or 'none'}")
+    print(f"estimates: {len(est)} frames, {result.n_valid} valid, {len(result.association.rows)} used")
+    print(result.table())
     return 0

@@ -209,3 +209,88 @@ def test_attitude_records_feed_calibrate(cli, odometry_root, tmp_path):
     assert res.returncode == 0, res.stderr
     r = json.loads((tmp_path / "r.json").read_text())
     assert r["frames_used"] == 6 and r["times"].endswith("06/times.txt")
+
+
+def test_images_of_a_kitti_object_root_use_its_per_frame_calibs(cli, tmp_path):
+    # QA (session 25): a root with image_2/ and calib/ (what synth --sequence writes) was taken for a sequence
+    # folder, its calibs ignored and a 70-degree camera assumed: the mount came out 0.9 deg off in pitch.
+    root = tmp_path / "drive"
+    assert cli("synth", "--out", root, "--frames", "6", "--seed", "1", "--sequence").returncode == 0
+    runs = {}
+    for name, extra in (("own", []), ("given", ["--calib", root / "calib" / "000000.txt"])):
+        res = cli(
+            "calibrate", "--poses", root / "poses.txt", "--images", root, "--json", tmp_path / f"{name}.json",
+            "--estimates-out", tmp_path / f"{name}.jsonl", *extra,
+        )  # fmt: skip
+        assert res.returncode == 0, res.stderr
+        assert "assuming" not in res.stderr
+        runs[name] = json.loads((tmp_path / f"{name}.json").read_text())
+    assert runs["own"]["intrinsics"] == "each frame's calib/ file" and runs["own"]["intrinsics_assumed"] is False
+    assert runs["own"]["mount"] == runs["given"]["mount"]
+    records = [json.loads(line) for line in (tmp_path / "own.jsonl").read_text().splitlines()]
+    assert len(records) == 6 and not any(r["intrinsics_assumed"] for r in records)
+
+
+@pytest.mark.parametrize(
+    "flags, message",
+    [
+        (["--json", "{d}/est.jsonl"], "would write over the --estimates file"),
+        (["--mount-out", "{d}/poses.txt"], "would write over the --poses file"),
+        (["--json", "{d}/times.txt"], "would write over the --times file"),
+        (["--json", "{d}/out.json", "--mount-out", "{d}/./out.json"], "name the same file"),
+    ],
+)
+def test_an_output_over_an_input_or_another_output_is_refused(drive_files, capsys, flags, message):
+    # QA (session 25): --mount-out onto the poses and --json onto the estimates replaced them, exit 0
+    from geomono.cli import main
+
+    d, _ = drive_files
+    before = {p.name: p.read_bytes() for p in d.iterdir()}
+    args = ["calibrate", "--poses", f"{d}/poses.txt", "--estimates", f"{d}/est.jsonl", "--times", f"{d}/times.txt"]
+    assert main(args + [f.format(d=d) for f in flags]) == 1
+    assert message in capsys.readouterr().err
+    assert {p.name: p.read_bytes() for p in d.iterdir()} == before
+
+
+def test_files_are_written_before_the_table_meets_a_closed_pipe(drive_files, monkeypatch):
+    # QA (session 25): `| head -1` closed stdout at the table, and --json / --mount-out were never written
+    from geomono.cli import main
+
+    class ClosedPipe:
+        def write(self, text):
+            raise BrokenPipeError
+
+        def flush(self):
+            raise BrokenPipeError
+
+    d, _ = drive_files
+    monkeypatch.setattr("sys.stdout", ClosedPipe())
+    args = ["calibrate", "--poses", f"{d}/poses.txt", "--estimates", f"{d}/est.jsonl", "--times", f"{d}/times.txt"]
+    assert main(args + ["--json", f"{d}/r.json", "--mount-out", f"{d}/m.json"]) == 0
+    assert "pitch_rmse_deg" in json.loads((d / "r.json").read_text())
+    read_mount(d / "m.json")
+
+
+def test_a_wrong_times_file_and_a_nameless_image_are_refused_before_any_image_is_estimated(
+    odometry_root, tmp_path, capsys
+):
+    # QA (session 25): both came after the estimator had run on every image (minutes on a sequence); with
+    # --fit-time-offset the message called any times file "times.txt"
+    from geomono.cli import main
+
+    seq = odometry_root / "sequences" / "06"
+    (tmp_path / "short_times.txt").write_text("0.0\n0.1\n")
+    base = ["calibrate", "--poses", str(odometry_root / "poses" / "06.txt"), "--intrinsics", SEQ06_INTRINSICS]
+    out = tmp_path / "e.jsonl"
+    for extra in ([], ["--fit-time-offset", "0.2"]):
+        args = base + ["--images", str(seq), "--times", str(tmp_path / "short_times.txt"), "--estimates-out", str(out)]
+        assert main(args + extra) == 1
+        assert "short_times.txt: has 2 lines" in capsys.readouterr().err
+        assert not out.exists()
+    images = tmp_path / "images"
+    images.mkdir()
+    for name in ("000012.png", "left.png"):
+        (images / name).write_bytes((seq / "image_2" / "000012.png").read_bytes())
+    assert main(base + ["--images", str(images), "--estimates-out", str(out)]) == 1
+    assert "'left' names no pose index" in capsys.readouterr().err
+    assert not out.exists()

@@ -377,3 +377,27 @@ def test_mount_from_real_poses_agrees_with_itself(odometry_root):
     first, second = mount_from_poses_only(poses.R_0_i[:550]), mount_from_poses_only(poses.R_0_i[550:])
     assert abs(math.degrees(first.pitch_rad - second.pitch_rad)) < 0.2
     assert abs(math.degrees(first.roll_rad - second.roll_rad)) < 0.2
+
+
+@pytest.mark.parametrize(
+    "records, message",
+    [
+        ([{"frame": "000012", "valid": "false", "pitch_deg": 50.0, "roll_deg": 0.0}], "'valid' must be true or false"),
+        ([{"frame": "000012", "pitch_deg": 1.0, "roll_deg": 0.0}, {"frame": "12", "pitch_deg": 1.0, "roll_deg": 0.0}],
+         "names pose line 13, as frame '000012' does"),
+        ([{"frame": 12.5, "pitch_deg": 1.0, "roll_deg": 0.0}], "'frame' must be a name or an integer"),
+        ([{"frame": "000012", "pitch_deg": 1.0, "roll_deg": 120.0}], "roll_deg 120 is not a camera attitude"),
+        ([{"frame": "000012", "pitch_deg": 400.0, "roll_deg": 0.0}], "pitch_deg 400 is not a camera attitude"),
+    ],
+)  # fmt: skip
+def test_records_that_would_enter_the_fit_wrongly_are_refused(records, message):
+    # QA (session 25): "false" (a string) counted as valid, "12" and "000012" were two frames of one pose, 12.5 named
+    # pose 5, a roll of 120 deg gave a mounting file --mount refuses and 400 deg wrapped into a residual
+    with pytest.raises(InputError, match=message):
+        estimates_from_records(records, "e.jsonl")
+
+
+def test_signed_or_decimal_names_name_no_pose_line():
+    from calib.estimates import pose_index_of
+
+    assert [pose_index_of(n) for n in ("000012", "12", "frame-12", "-5", "+3", "12.5")] == [12, 12, 12, -1, -1, -1]

@@ -169,3 +169,11 @@ def test_tum_writer_round_trip_and_quaternions(tmp_path):
     np.testing.assert_allclose(quat_xyzw_from_R(Rz), [0, 0, math.sqrt(0.5), math.sqrt(0.5)], atol=1e-15)
     # 180 degrees about x exercises the branch with a vanishing trace.
     np.testing.assert_allclose(quat_xyzw_from_R(np.diag([1.0, -1, -1])), [1, 0, 0, 0], atol=1e-15)
+
+
+def test_a_byte_order_mark_is_read_as_the_other_files_read_it(tmp_path):
+    # QA (session 25): poses and times with a UTF-8 BOM were refused; estimates and calibs took them
+    (tmp_path / "p.txt").write_text("\ufeff" + "1 0 0 0 0 1 0 0 0 0 1 0\n" * 2, encoding="utf-8")
+    (tmp_path / "t.txt").write_text("\ufeff0.0\n0.1\n", encoding="utf-8")
+    assert len(read_poses(tmp_path / "p.txt")) == 2
+    np.testing.assert_array_equal(read_times(tmp_path / "t.txt"), [0.0, 0.1])
