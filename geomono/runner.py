@@ -287,7 +287,15 @@ def run_video(
     frames = None
     # the source's own calib: a function for providers that read it only when no flag gives the camera
     # (CameraSpec), else the path, as the CameraProvider signature says
-    own_calib = source.own_calib if getattr(camera_for, "lazy_source_calib", False) else source.own_calib()
+    lazy = getattr(camera_for, "lazy_source_calib", False)
+    own_calib_asked = []  # whether the provider read the source's own calib (no flag gave the camera)
+
+    def own_calib_lazily():
+        own_calib_asked.append(True)
+        return source.own_calib()
+
+    own_calib = own_calib_lazily if lazy else source.own_calib()
+    per_frame = None  # {stem: calib file}: a KITTI root whose frames' calibs differ, each frame its own camera
     out = None  # frames.jsonl, opened once the first frame's camera is known
     stale_overlay = options.resume and not options.overlay and (out_dir / OVERLAY_NAME).exists()
     try:
@@ -299,6 +307,8 @@ def run_video(
             if camera is None:
                 h, w = image.shape[:2]
                 camera = camera_for(w, h, own_calib)
+                if own_calib_asked or (not lazy and own_calib is not None):
+                    per_frame = source.frame_calib_paths
                 run_info["camera"] = camera_record(camera)
                 from geomono.cli.common import warn_principal_point_outside
 
@@ -325,7 +335,11 @@ def run_video(
                 bar = _progress(options, source, len(stored))  # after the camera's warnings
                 cameras = {(w, h): (camera, undistort)}
             frame_camera, frame_undistort = camera, undistort
-            if image.shape[:2] != (h, w):
+            if per_frame is not None and frame.name in per_frame:  # its own calib (no distortion: a KITTI one)
+                calib = per_frame[frame.name]
+                frame_camera = camera_for(image.shape[1], image.shape[0], (lambda c=calib: c) if lazy else calib)
+                frame_undistort = None
+            elif image.shape[:2] != (h, w):
                 # A folder of images of several sizes: each size gets its own camera (run.json records the
                 # first); the overlay letterboxes the frame.
                 size = (image.shape[1], image.shape[0])

@@ -100,8 +100,10 @@ class FrameSource:
     frames_expected : int or None
     frame_numbering : str, how a run numbers its frames (:data:`FRAME_NUMBERING` or
         :data:`FRAME_NUMBERING_OWN_GRID`)
-    calib_path : Path or None, the source's own calib file (KITTI sequences; a KITTI root whose per-frame
-        calib files agree, :func:`shared_frame_calib`).
+    calib_path : Path or None, the source's own calib file (KITTI sequences; a KITTI root's first frame's,
+        :func:`frame_calibs`).
+    frame_calib_paths : dict or None, ``{stem: calib file}`` of a KITTI root whose frames' calibs differ
+        (set by :meth:`own_calib`): each of those frames has its own camera.
     """
 
     kind = "?"
@@ -113,6 +115,7 @@ class FrameSource:
         self.fps = DEFAULT_IMAGE_FOLDER_FPS
         self.frames_expected: int | None = None
         self.calib_path: Path | None = None
+        self.frame_calib_paths: dict[str, Path] | None = None
         self._frame_calib_root: Path | None = None  # a KITTI root whose per-frame calibs may hold the camera
         self._read = 0
         self._failed = 0
@@ -124,15 +127,16 @@ class FrameSource:
             self._errors.append(message)
 
     def own_calib(self) -> Path | None:
-        """The source's own calib file: ``calib_path``, else the one its KITTI root's frames share.
+        """The source's own calib file: ``calib_path``, else its KITTI root's first frame's.
 
-        The per-frame files are read on the first call only (:func:`shared_frame_calib`), so a run given
-        ``--calib``, ``--intrinsics`` or ``--fov-deg`` never reads them.
+        The per-frame files are read on the first call only (:func:`frame_calibs`), so a run given
+        ``--calib``, ``--intrinsics`` or ``--fov-deg`` never reads them; where they differ,
+        ``frame_calib_paths`` names each frame's.
         """
         if self._frame_calib_root is not None:
             root, self._frame_calib_root = self._frame_calib_root, None
             stems = [p.stem for p in getattr(self, "images", [])]
-            self.calib_path = shared_frame_calib(root, stems)
+            self.calib_path, self.frame_calib_paths = frame_calibs(root, stems)
         return self.calib_path
 
     def report(self) -> SourceReport:
@@ -397,40 +401,37 @@ class KittiSequenceSource(ImageFolderSource):
         return n if max_frames is None else min(n, max_frames)
 
 
-def shared_frame_calib(root: Path, stems: list[str]) -> Path | None:
-    """The one calib of a KITTI root's frames (``calib/<stem>.txt`` of ``stems``), when they all hold one camera.
+def frame_calibs(root: Path, stems: list[str]) -> tuple[Path | None, dict[str, Path] | None]:
+    """A KITTI root's frame calibs (``calib/<stem>.txt`` of ``stems``): the first file, and where they differ each's.
 
-    ``geomono synth`` writes one file per frame, all alike. Where they differ (KITTI object roots mix
-    recording days) or one cannot be read, ``run``'s one camera per image size cannot follow them: a warning
-    says so, and None leaves the intrinsics to the assumed field of view. Frames without a file are left out.
+    ``geomono synth`` writes one file per frame, all alike: ``(first, None)``, one camera. A KITTI object root
+    mixes recording days: ``(first, {stem: file})``, and each of those frames gets its own camera (the
+    contract's per-frame calib), said once on stderr: the smoothing still takes the frames as one drive.
+    Frames without a file get the first frame's camera. An unreadable file is an InputError, as in
+    ``geomono attitude``.
     """
     from geomono.cli.common import warn_once
-    from geomono.errors import GeomonoError
     from geomono.kitti import projection_matrix, read_calib
 
-    files = [f for f in (root / "calib" / f"{stem}.txt" for stem in stems) if f.is_file()]
-    if not files:
-        return None
-    why, first = None, None
-    for f in files:
-        try:
-            P = projection_matrix(read_calib(f), f)
-        except GeomonoError as exc:
-            why = f"{f.name} cannot be read ({exc})"
-            break
+    pairs = [(stem, root / "calib" / f"{stem}.txt") for stem in stems]
+    pairs = [(stem, f) for stem, f in pairs if f.is_file()]
+    if not pairs:
+        return None, None
+    first, differ = None, False
+    for _, f in pairs:
+        P = projection_matrix(read_calib(f), f)
         if first is None:
             first = P
         elif not np.allclose(P, first, rtol=1e-9, atol=1e-9):
-            why = f"the frames' calib files differ ({files[0].name}, {f.name})"
-            break
-    if why is None:
-        return files[0]
+            differ = True
+    if not differ:
+        return pairs[0][1], None
     warn_once(
         f"frame-calibs:{root}",
-        f"{root / 'calib'}: {why}; geomono run uses one camera per image size, so it reads none of them "
-        "(give --calib, or use geomono attitude or detect, which read each frame's)",
+        f"{root / 'calib'}: the frames' calib files differ: each frame gets its own camera, but the smoothing "
+        "takes the frames as one drive (geomono attitude reads each frame alone)",
     )
-    return None
+    return pairs[0][1], dict(pairs)
 
 
 def frame_time(image: Path, times_s: np.ndarray) -> tuple[int, float]:

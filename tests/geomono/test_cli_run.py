@@ -899,7 +899,8 @@ def test_run_on_a_kitti_root_reads_image_2_and_its_shared_calib(cli, tmp_path):
     assert summary["frames_processed"] == 3
     assert summary["intrinsics"]["source"] == f"from {root / 'calib' / '000000.txt'}"
     assert [r["frame"] for r in read_records(tmp_path / "r" / "frames.jsonl")] == ["000000", "000001", "000002"]
-    # calib files that differ: said, and none of them is used
+    # calib files that differ (a KITTI object root mixes recording days): each frame gets its own, as in
+    # geomono attitude (QA, session 25: none was used, a 70-deg camera assumed, pitch 1.4 deg off on KITTI)
     calib = read_calib(root / "calib" / "000002.txt")
     P2 = calib["P2"].reshape(3, 4).copy()
     P2[:2] *= 1.1  # another focal length
@@ -907,8 +908,18 @@ def test_run_on_a_kitti_root_reads_image_2_and_its_shared_calib(cli, tmp_path):
     write_calib(root / "calib" / "000002.txt", calib)
     (root / "calib" / "README.txt").write_text("not a calib")  # no frame of that stem: not read
     res = cli("run", root, "--out", tmp_path / "r2", "--quiet", "--no-overlay")
-    assert res.returncode == 0 and "the frames' calib files differ (000000.txt, 000002.txt)" in res.stderr
-    assert json.loads((tmp_path / "r2" / "summary.json").read_text())["intrinsics"]["assumed"] is True
+    assert res.returncode == 0 and "the frames' calib files differ: each frame gets its own camera" in res.stderr
+    assert json.loads((tmp_path / "r2" / "summary.json").read_text())["intrinsics"]["assumed"] is False
+    res = cli("attitude", root, "--out", tmp_path / "a.jsonl")
+    assert res.returncode == 0, res.stderr
+    single = read_records(tmp_path / "a.jsonl")
+    ran = read_records(tmp_path / "r2" / "frames.jsonl")
+    assert [r["pitch_raw_deg"] for r in ran] == [r["pitch_deg"] for r in single]
+    # an unreadable one is a one-line error, as in geomono attitude, before any output
+    (root / "calib" / "000001.txt").write_text("P2: 1 2\n")
+    res = cli("run", root, "--out", tmp_path / "r4", "--quiet", "--no-overlay")
+    assert res.returncode == 1 and res.stderr.count("\n") == 1 and "000001.txt" in res.stderr, res.stderr
+    assert not (tmp_path / "r4" / "frames.jsonl").exists()
     # a camera given on the command line: the per-frame files are not read, and nothing is said of them
     res = cli("run", root, "--out", tmp_path / "r3", "--quiet", "--no-overlay", "--fov-deg", "60")
     assert res.returncode == 0 and res.stderr == "", res.stderr
