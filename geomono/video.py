@@ -526,6 +526,10 @@ def letterbox(image_bgr: np.ndarray, width: int, height: int) -> np.ndarray:
     return out
 
 
+#: libx264's thread count, the same on every machine: the encoded bytes depend on it
+ENCODER_THREADS = 2
+
+
 class VideoWriter:
     """Write BGR frames to a video file; use as a context manager.
 
@@ -539,6 +543,8 @@ class VideoWriter:
         playable up to its last complete fragment even when the writing process is killed.
     fit : a frame of another size than the first is scaled into the first one's size with black bars
         (:func:`letterbox`) instead of raising :class:`VideoError`.
+    threads : libx264's encoder threads, fixed (:data:`ENCODER_THREADS`): left to the encoder, they follow the
+        machine's CPUs and so do the bytes (``geomono synth``'s "same seed, same bytes" failed under ``taskset``).
     """
 
     def __init__(
@@ -550,6 +556,7 @@ class VideoWriter:
         fragmented: bool = False,
         preset: str = "veryfast",
         fit: bool = False,
+        threads: int | None = None,
     ) -> None:
         import av
 
@@ -566,7 +573,8 @@ class VideoWriter:
         try:
             self._stream = self._container.add_stream(codec, rate=rate)
             if codec == "libx264":
-                self._stream.options = {"crf": str(crf), "preset": preset}
+                threads = ENCODER_THREADS if threads is None else threads
+                self._stream.options = {"crf": str(crf), "preset": preset, "threads": str(threads)}
         except (ValueError, av.FFmpegError):
             self._stream = self._container.add_stream("mpeg4", rate=rate)
         self._stream.pix_fmt = "yuv420p"

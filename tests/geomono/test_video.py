@@ -1,3 +1,4 @@
+import os
 import shutil
 from fractions import Fraction
 
@@ -254,3 +255,25 @@ def test_a_truncated_matroska_file_reports_its_missing_frames(tmp_path):
     src = open_source(half)
     n = len(list(src.frames()))
     assert 0 < n < 40 and src.report().frames_expected == 40 and src.report().frames_failed == 40 - n
+
+
+@pytest.mark.skipif(not hasattr(os, "sched_setaffinity") or len(os.sched_getaffinity(0)) < 2, reason="needs 2 CPUs")
+def test_the_encoded_bytes_do_not_depend_on_the_cpus_the_process_may_use(tmp_path):
+    # QA (session 25): libx264 chose its threads from the CPUs, so `synth --sequence`'s video.mp4 differed under
+    # taskset -c 0 (decoded pixels up to 50 grey levels apart): "same seed, same bytes" failed across machines
+    import subprocess
+    import sys
+
+    script = (
+        "import sys, numpy as np\n"
+        "from geomono.video import VideoWriter\n"
+        "rng = np.random.default_rng(0)\n"
+        "with VideoWriter(sys.argv[1], 10) as w:\n"
+        "    for _ in range(5):\n"
+        "        w.write(rng.integers(0, 255, (376, 1242, 3), dtype=np.uint8))\n"
+    )
+    one_cpu = sorted(os.sched_getaffinity(0))[:1]
+    for name, cpus in (("all.mp4", None), ("one.mp4", one_cpu)):
+        setaffinity = None if cpus is None else (lambda c=cpus: os.sched_setaffinity(0, c))
+        subprocess.run([sys.executable, "-c", script, str(tmp_path / name)], check=True, preexec_fn=setaffinity)
+    assert (tmp_path / "all.mp4").read_bytes() == (tmp_path / "one.mp4").read_bytes()
