@@ -202,13 +202,13 @@ class Intrinsics:
         return d / np.linalg.norm(d, axis=1, keepdims=True)
 
     def to_dict(self) -> dict:
-        """A JSON-ready record of the intrinsics."""
+        """A JSON-ready record of the intrinsics (names with their unit, px, as CONTRACTS.md asks)."""
         return {
-            "fx": self.fx,
-            "fy": self.fy,
-            "cx": self.cx,
-            "cy": self.cy,
-            "width": self.width,
-            "height": self.height,
+            "fx_px": self.fx,
+            "fy_px": self.fy,
+            "cx_px": self.cx,
+            "cy_px": self.cy,
+            "width_px": self.width,
+            "height_px": self.height,
             "assumed": self.assumed,
         }

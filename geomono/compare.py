@@ -350,8 +350,14 @@ class MethodSummary:
     extra: dict = field(default_factory=dict)
 
     def to_record(self) -> dict:
-        """JSON-ready numbers, units in the field names."""
+        """JSON-ready numbers, units in the field names.
+
+        ``failure_rate`` and ``horizon_auc`` are fractions; ``failure_pct`` and ``horizon_auc_pct`` are the same
+        in percent, as the table prints them.
+        """
         rec = {k: getattr(self, k) for k in self.__dataclass_fields__ if k not in ("extra", "method")}
+        rec["failure_pct"] = 100.0 * self.failure_rate
+        rec["horizon_auc_pct"] = 100.0 * self.horizon_auc
         rec.update(self.extra)
         return rec
 

@@ -176,11 +176,12 @@ def camera_record(camera: Camera) -> dict:
 def describe_camera(record: dict) -> str:
     """``fx=.. fy=.. cx=.. cy=.. px WxH, no distortion, from --fov-deg 60``: one camera record in a message."""
     values = " ".join(
-        f"{k}={record[k]:.2f}" if isinstance(record.get(k), float) else f"{k}={record.get(k)}"
+        f"{k}={record[f'{k}_px']:.2f}" if isinstance(record.get(f"{k}_px"), float) else f"{k}={record.get(f'{k}_px')}"
         for k in ("fx", "fy", "cx", "cy")
     )
     distortion = "with distortion" if record.get("dist") else "no distortion"
-    return f"{values} px {record.get('width')}x{record.get('height')}, {distortion}, {record.get('source')}"
+    size = f"{record.get('width_px')}x{record.get('height_px')}"
+    return f"{values} px {size}, {distortion}, {record.get('source')}"
 
 
 def read_stored_run(out_dir: Path) -> dict | None:

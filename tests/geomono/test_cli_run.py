@@ -289,7 +289,7 @@ def test_calibrated_stills_are_undistorted(cli, dashcam_root, tmp_path):
     assert res.returncode == 0, res.stderr
     summary = json.loads((out / "summary.json").read_text())
     assert summary["intrinsics"]["undistorted"] is True and summary["intrinsics_assumed"] is False
-    assert summary["intrinsics"]["fx"] == pytest.approx(1156, abs=10)
+    assert summary["intrinsics"]["fx_px"] == pytest.approx(1156, abs=10)
     assert summary["source_kind"] == "images" and summary["frames_processed"] == 3
     assert "assuming" not in res.stderr
 
@@ -604,7 +604,7 @@ def test_resume_refuses_other_intrinsics_or_detect_setting_and_keeps_the_run(cli
     reference = (out / "frames.jsonl").read_text().splitlines(keepends=True)
     (out / "frames.jsonl").write_text("".join(reference[:3]))  # as a killed run leaves it
     run_json = (out / "run.json").read_bytes()
-    assert json.loads(run_json)["camera"]["fx"] == pytest.approx(480 / math.tan(math.radians(30)))
+    assert json.loads(run_json)["camera"]["fx_px"] == pytest.approx(480 / math.tan(math.radians(30)))
 
     res = cli("run", clip, "--out", out, *args, "--fov-deg", "90", "--resume")
     assert res.returncode == 1 and res.stderr.count("\n") == 1 and "Traceback" not in res.stderr
@@ -703,7 +703,7 @@ def test_resume_refuses_other_detector_weights_other_intrinsics_and_an_older_run
     assert {name: (tmp_path / name).read_bytes() for name in kept} == kept
     # the same values from another flag are the same camera
     intr = json.loads(kept["run.json"])["camera"]
-    same = CameraSpec(intrinsics=",".join(repr(intr[k]) for k in ("fx", "fy", "cx", "cy")))
+    same = CameraSpec(intrinsics=",".join(repr(intr[k]) for k in ("fx_px", "fy_px", "cx_px", "cy_px")))
     done = run_video(clip, tmp_path, same, resume, estimator=fake_estimator, detector=_NamedDetector("a"))
     assert done.summary["resumed_from_frames"] == 2 and done.summary["frames_processed"] == 4
     assert sorted(p.name for p in (tmp_path / "labels").iterdir()) == [f"{i:06d}.txt" for i in range(4)]

@@ -236,6 +236,8 @@ def test_cli_compare_learned(cli, kitti_object_root, tmp_path):
     doc = json.loads((tmp_path / "c.json").read_text())
     rec = doc["methods"]["learned"]
     assert rec["failure_rate"] == 0.0 and rec["pitch_median_abs_err_deg"] < 2.0
+    # the table's percentages, named as such (QA, session 25: the JSON held only the fractions, unnamed)
+    assert rec["failure_pct"] == 0.0 and rec["horizon_auc_pct"] == pytest.approx(100 * rec["horizon_auc"])
     assert (tmp_path / "p" / "estimate_vs_truth.png").is_file()
     # the command's per-frame estimates are the shipped learned estimator's (a plumbing test: the accuracy of
     # the network itself is test_attitude_net's held-out test)

@@ -48,7 +48,7 @@ def test_reported_geometry_is_that_of_the_reported_angles():
 def _run_info(**changes):
     info = {k: None for k in RESUME_KEYS}
     info.update(input="clip.mp4", selection={"start": 0, "stride": 1, "max_frames": None}, detect=False)
-    info.update(camera={"fx": 700.0, "fy": 700.0, "cx": 320.0, "cy": 240.0, "source": "--fov-deg 60"})
+    info.update(camera={"fx_px": 700.0, "fy_px": 700.0, "cx_px": 320.0, "cy_px": 240.0, "source": "--fov-deg 60"})
     info.update(changes)
     return info
 
@@ -59,7 +59,7 @@ def test_check_resume_names_what_differs_and_ignores_where_the_camera_came_from(
     with pytest.raises(InputError, match="different selection"):
         check_resume(tmp_path, old, _run_info(selection={"start": 5, "stride": 1, "max_frames": None}))
     with pytest.raises(InputError, match="different intrinsics .*cx=320.00.* vs .*cx=330.00"):
-        check_resume(tmp_path, old, _run_info(camera={**old["camera"], "cx": 330.0}))
+        check_resume(tmp_path, old, _run_info(camera={**old["camera"], "cx_px": 330.0}))
     with pytest.raises(InputError, match="detection off vs on"):
         check_resume(tmp_path, old, _run_info(detect=True))
     # a configuration names only the fields that differ (a field a newer geomono added reads <none>)
