@@ -277,9 +277,12 @@ class AttitudeConfig:
             raise ValueError(
                 f"AttitudeConfig: horizontal_roll_std_deg must be finite and >= 0, got {self.horizontal_roll_std_deg}"
             )
+        lo, hi = PRIOR_STD_RANGE_DEG
         for name in ("roll_prior_std_deg", "pitch_prior_std_deg"):
-            if not (getattr(self, name) > 0 and math.isfinite(getattr(self, name))):
-                raise ValueError(f"AttitudeConfig: {name} must be a positive number")
+            if not (lo <= getattr(self, name) <= hi):  # 1e-300 and 1e200 overflowed the fusion's weights
+                raise ValueError(
+                    f"AttitudeConfig: {name} must be in [{lo:g}, {hi:g}] degrees, got {getattr(self, name)}"
+                )
         for name, limit in PRIOR_LIMITS_DEG.items():
             value = getattr(self, name)
             if value is not None and not (math.isfinite(value) and abs(value) < limit):
@@ -290,6 +293,11 @@ class AttitudeConfig:
 #: closest to the image's y axis, so a roll past 45 deg reads as one short of it, and a pitch past 45 deg swaps
 #: the vertical and forward directions (a pitch of 46 read -44: a prior of 46 would have been fused with that).
 PRIOR_LIMITS_DEG = {"pitch_prior_deg": 45.0, "roll_prior_deg": 45.0}
+
+
+#: The priors' standard deviations, degrees: the closed range a fusion with them can weigh (a smaller one is
+#: the prior alone, a larger one none).
+PRIOR_STD_RANGE_DEG = (1e-6, 180.0)
 
 
 MIN_IMAGE_SIDE_PX = 16

@@ -29,8 +29,7 @@ def to_bgr8(image: np.ndarray) -> np.ndarray:
         if img.dtype == np.uint16:
             img = (img.astype(np.float32) / 257.0).round()
         elif np.issubdtype(img.dtype, np.floating):
-            finite = np.nan_to_num(img.astype(np.float32))
-            img = finite * 255.0 if finite.size and finite.max() <= 1.0 else finite
+            img = float_to_255(img)
         img = np.clip(img, 0, 255).astype(np.uint8)
     if img.ndim == 2:
         return cv2.cvtColor(img, cv2.COLOR_GRAY2BGR)
@@ -39,6 +38,20 @@ def to_bgr8(image: np.ndarray) -> np.ndarray:
     if img.ndim == 3 and img.shape[2] == 3:
         return img
     raise ImageReadError(f"unsupported image shape {img.shape}")
+
+
+def float_to_255(image: np.ndarray) -> np.ndarray:
+    """A float image on the 0..255 scale, float32: taken as 0..1 when its largest finite value is at most 1.
+
+    NaN reads as 0, -inf as 0 and +inf as the largest finite value: a non-finite pixel does not decide the
+    range (one +inf pixel read a 0..1 image as 0..255, all black).
+    """
+    f = np.asarray(image, dtype=np.float32)
+    finite = np.isfinite(f)
+    top = float(f[finite].max()) if finite.any() else 0.0
+    if not finite.all():
+        f = np.nan_to_num(f, nan=0.0, posinf=top, neginf=0.0)
+    return f * 255.0 if top <= 1.0 else f
 
 
 def png_params(compression: int) -> list[int]:
@@ -61,7 +74,9 @@ def read_image(path: str | Path) -> np.ndarray:
     if not path.is_file():
         raise ImageReadError(f"{path}: image not found")
     data = np.fromfile(str(path), dtype=np.uint8)
-    img = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
+    # any depth and colour, as stored, but turned as the file's EXIF orientation says (IMREAD_UNCHANGED ignores
+    # it: a phone's JPEG tagged "rotate 90" was read sideways, its attitude confidently wrong); alpha is dropped
+    img = cv2.imdecode(data, cv2.IMREAD_ANYCOLOR | cv2.IMREAD_ANYDEPTH) if data.size else None
     if img is None:
         raise ImageReadError(f"{path}: cannot decode image")
     try:
@@ -100,6 +115,8 @@ class Undistortion:
     """
 
     def __init__(self, K: np.ndarray, dist: np.ndarray, width: int, height: int) -> None:
+        if max(width, height) >= 32767:  # OpenCV's remap (SHRT_MAX): a traceback from inside it otherwise
+            raise ImageReadError(f"a {width}x{height} px image is too large to undistort (at most 32766 px a side)")
         self.maps = cv2.initUndistortRectifyMap(K, dist, None, K, (width, height), cv2.CV_16SC2)
 
     def __call__(self, image: np.ndarray) -> np.ndarray:

@@ -96,10 +96,9 @@ def gray8(image: np.ndarray) -> np.ndarray:
 def _to_uint8(img: np.ndarray) -> np.ndarray:
     if img.dtype == np.uint16:
         return (img.astype(np.float32) / 257.0).round().astype(np.uint8)
-    f = np.nan_to_num(img.astype(np.float32))
-    if f.size and f.max() <= 1.0:
-        f = f * 255.0
-    return np.clip(f, 0, 255).astype(np.uint8)
+    from geomono.images import float_to_255
+
+    return np.clip(float_to_255(img), 0, 255).astype(np.uint8)
 
 
 def detect_segments(gray_or_bgr: np.ndarray, method: str = "lsd", scale: float = 1.0, bands: int = 1) -> np.ndarray:
@@ -452,12 +451,21 @@ def _float_image(img: np.ndarray) -> np.ndarray:
     return buf
 
 
-# cv2.remap's maps and output must have fewer than SHRT_MAX columns: profiles are read in blocks this wide.
+# cv2.remap's maps and output must have fewer than SHRT_MAX columns: profiles are read in blocks this wide (and
+# a source image this large a side is read otherwise).
 _REMAP_COLS = 32000
 
 
 def _read_profiles(img: np.ndarray, map_u: np.ndarray, map_v: np.ndarray) -> np.ndarray:
-    """Bilinear samples of ``img`` at ``(map_u, map_v)``, ``(P, M)`` float32 maps, edge pixels replicated."""
+    """Bilinear samples of ``img`` at ``(map_u, map_v)``, ``(P, M)`` float32 maps, edge pixels replicated.
+
+    cv2.remap also refuses a source image with a side of SHRT_MAX px or more: such an image is sampled by
+    scipy (the same bilinear weights, without remap's 1/32-px quantisation of the positions).
+    """
+    if max(img.shape[:2]) >= _REMAP_COLS:
+        from scipy.ndimage import map_coordinates
+
+        return map_coordinates(img, [map_v, map_u], output=np.float32, order=1, mode="nearest")
     if map_u.shape[1] <= _REMAP_COLS:
         return cv2.remap(img, map_u, map_v, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
     return np.concatenate(

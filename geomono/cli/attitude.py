@@ -82,7 +82,7 @@ def _config(args: argparse.Namespace):
     import math
     from dataclasses import replace
 
-    from geomono.attitude import PRIOR_LIMITS_DEG, AttitudeConfig
+    from geomono.attitude import PRIOR_LIMITS_DEG, PRIOR_STD_RANGE_DEG, AttitudeConfig
     from geomono.cli.common import changed_options
     from geomono.errors import InputError
 
@@ -108,8 +108,9 @@ def _config(args: argparse.Namespace):
     given = changed_options(args, "classical")
     for name in ("roll_prior_std_deg", "pitch_prior_std_deg"):
         v, flag = getattr(args, name), "--" + name.replace("_", "-")
-        if not (math.isfinite(v) and v > 0):
-            raise InputError(f"{flag} must be > 0, got {v}")
+        lo, hi = PRIOR_STD_RANGE_DEG
+        if not (lo <= v <= hi):
+            raise InputError(f"{flag} must be in [{lo:g}, {hi:g}] degrees, got {v}")
         prior = name.replace("_std_deg", "_deg")
         if getattr(args, prior) is None and flag in given:  # the std of no prior would be ignored: refused
             raise InputError(f"{flag} is the standard deviation of --{prior.replace('_', '-')}, which is not given")

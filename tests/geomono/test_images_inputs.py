@@ -62,3 +62,34 @@ def test_png_params_write_a_lossless_png_with_the_up_filter(tmp_path):
         path = tmp_path / f"{level}.png"
         assert cv2.imwrite(str(path), image, params)
         assert np.array_equal(cv2.imread(str(path), cv2.IMREAD_UNCHANGED), image)
+
+
+def _with_exif_orientation(jpeg: bytes, orientation: int) -> bytes:
+    """A JPEG with an APP1 EXIF segment whose one tag is Orientation (0x0112), right after the SOI marker."""
+    import struct
+
+    ifd = struct.pack("<H", 1) + struct.pack("<HHIHH", 0x0112, 3, 1, orientation, 0) + struct.pack("<I", 0)
+    payload = b"Exif\x00\x00" + b"II*\x00" + struct.pack("<I", 8) + ifd
+    return jpeg[:2] + b"\xff\xe1" + struct.pack(">H", len(payload) + 2) + payload + jpeg[2:]
+
+
+def test_an_exif_orientation_is_applied_and_a_non_finite_pixel_does_not_decide_the_range(tmp_path):
+    # QA (session 25): IMREAD_UNCHANGED ignored the EXIF orientation (a phone JPEG tagged "rotate 90" read as
+    # 375x1242, valid, its pitch 1.3 deg off); one +inf pixel read a 0..1 float image as 0..255, all black
+    from geomono.images import to_bgr8
+    from geomono.segments import gray8
+
+    upright = np.zeros((40, 120, 3), np.uint8)
+    upright[:, :60] = 200  # bright left half
+    stored = cv2.rotate(upright, cv2.ROTATE_90_COUNTERCLOCKWISE)  # what a camera held sideways stores
+    ok, jpeg = cv2.imencode(".jpg", stored, [cv2.IMWRITE_JPEG_QUALITY, 100])
+    assert ok
+    (tmp_path / "tagged.jpg").write_bytes(_with_exif_orientation(jpeg.tobytes(), 6))  # 6: rotate 90 clockwise
+    image = read_image(tmp_path / "tagged.jpg")
+    assert image.shape == (40, 120, 3)
+    assert image[:, :50].mean() > 150 and image[:, 70:].mean() < 50
+    f = np.full((20, 30), 0.5, np.float32)
+    f[0, 0] = np.inf
+    f[1, 1] = np.nan
+    for out in (to_bgr8(f)[..., 0], gray8(f)):
+        assert out[5, 5] == 127 and out[0, 0] == 127 and out[1, 1] == 0  # 0.5 of 255, truncated

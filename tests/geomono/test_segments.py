@@ -1,3 +1,4 @@
+import cv2
 import numpy as np
 import pytest
 from attitude_scenes import draw_segments
@@ -371,3 +372,25 @@ def test_alignment_nfa_tells_straight_edges_from_noise():
     # A number of tests (W H)^(5/2): 20 of 20 aligned points in a 1242x375 image are meaningful, 12 are not.
     assert alignment_log10_nfa(np.array([20, 12]), np.array([20, 20]), 1242, 375).tolist()[0] < 0
     assert alignment_log10_nfa(np.array([20, 12]), np.array([20, 20]), 1242, 375).tolist()[1] > 0
+
+
+def test_the_refinement_reads_an_image_wider_than_opencvs_remap_takes():
+    # QA (session 25): cv2.remap asserts on a source of SHRT_MAX px a side: --fast's refinement raised a cv2
+    # traceback on a 32767-px-wide image (the default path estimated it); its profiles are now read by scipy there
+    from geomono.errors import ImageReadError
+    from geomono.images import Undistortion
+    from geomono.segments import refine_segments
+
+    small = np.full((60, 400), 40, np.uint8)
+    cv2.fillPoly(small, [np.array([[100, 0], [140, 60], [400, 60], [400, 0]], np.int32)], 230)  # one step edge
+    small = cv2.GaussianBlur(small, (5, 5), 1.0)
+    wide = np.zeros((60, 33000), np.uint8)
+    wide[:, 32600:] = small
+    seg = np.array([[103.0, 6.0, 136.0, 54.0]])
+    a = refine_segments(small, seg)[0]
+    b = refine_segments(wide, seg + [32600, 0, 32600, 0])[0]
+    # the same fit, sampled by scipy (to float32's 0.002 px at u = 32700)
+    np.testing.assert_allclose(b - [32600, 0, 32600, 0], a, atol=2e-3)
+    assert np.abs(a - seg).max() > 0.1  # the refinement moved it
+    with pytest.raises(ImageReadError, match="too large to undistort"):
+        Undistortion(np.diag([1000.0, 1000.0, 1.0]), np.array([-0.1, 0, 0, 0, 0]), 33000, 120)
