@@ -177,7 +177,9 @@ class AttitudeConfig:
         error of 1.40 deg against the vertical-based roll (p90 3.3; 1.4826 x median, a Gaussian's std, 2.08; the
         fit's own std 0.23), the fast path 2.04 deg (p90 6.5; 3.02); KITTI's 15 frames 0.87 and 0.93 deg.
     mask_fill : bool
-        Drop segments that border exact-zero fill (the black border of a warped image).
+        Drop segments that border exact-zero fill (the black border of a warped image). Real edges along
+        exactly black pixels go too (a thresholded 0/255 image kept 2 of 107 segments): off for such images
+        (``geomono attitude --no-mask-fill``).
     refine : bool
         Re-fit every kept segment's line to the full-resolution image's edge, to sub-pixel
         (:func:`geomono.segments.refine_segments`); gives back the accuracy a downscaled detection lost.
@@ -294,6 +296,12 @@ class AttitudeConfig:
 #: the vertical and forward directions (a pitch of 46 read -44: a prior of 46 would have been fused with that).
 PRIOR_LIMITS_DEG = {"pitch_prior_deg": 45.0, "roll_prior_deg": 45.0}
 
+
+#: The estimator's domain, degrees: |pitch| and |roll| below this (the vertical is the vanishing direction closest
+#: to the image's y axis), |yaw| too (the forward direction is the horizontal one closest to the optical axis).
+UPRIGHT_LIMIT_DEG = 45.0
+#: The smallest standard deviation reported, in px of the focal length (a noise-free image's fit gives 0).
+STD_FLOOR_PX = 0.05
 
 #: The priors' standard deviations, degrees: the closed range a fusion with them can weigh (a smaller one is
 #: the prior alone, a larger one none).
@@ -465,6 +473,29 @@ def manhattan_options(cfg: AttitudeConfig) -> dict:
     }
 
 
+def _vp_pitch_std(R_cam_manhattan: np.ndarray, cov_rot: np.ndarray | None, K: np.ndarray, roll: float) -> float | None:
+    """Std of the pitch read from the forward vanishing point with a given roll, radians.
+
+    That pitch depends on the fitted frame only through its forward axis: ``pitch(K R exp([w]x) e_z, roll)``
+    is linearised in ``w`` (central differences) and ``cov_rot`` propagated. The frame's own pitch std is not
+    it: a frame without a vertical turns freely about its forward axis (a fan of lines to one point read roll
+    -26 deg), and its pitch std was 0.57-1.0 times this one.
+    """
+    from geomono.vanishing import exp_so3
+
+    if cov_rot is None or not np.all(np.isfinite(cov_rot)):
+        return None
+
+    def pitch_at(w: np.ndarray) -> float:
+        p = K @ (R_cam_manhattan @ exp_so3(w))[:, 2]
+        return pitch_yaw_from_vp_forward(p[:2] / p[2], K, roll)[0]
+
+    h = 1e-6
+    J = np.array([(pitch_at(h * e) - pitch_at(-h * e)) / (2 * h) for e in np.eye(3)])
+    var = float(J @ cov_rot @ J)
+    return math.sqrt(var) if math.isfinite(var) and var >= 0 else None
+
+
 def _with_roll_uncertainty(pitch_std: float | None, vp: np.ndarray, K: np.ndarray, roll: float, roll_std: float):
     """``pitch_std`` with the roll's ``roll_std`` carried through ``d pitch / d roll`` at the forward VP."""
     h = 1e-4
@@ -577,9 +608,7 @@ def _estimate_attitude(image_bgr: np.ndarray, intr: Intrinsics, cfg: AttitudeCon
         roll_given = 0.0 if cfg.roll_prior_deg is None else math.radians(cfg.roll_prior_deg)
         if vp is not None:
             pitch, yaw = pitch_yaw_from_vp_forward(vp, K, roll_given)
-            stds = angle_stds(R, vr.cov_rot)
-            if stds is not None:
-                pitch_std = stds[0]
+            pitch_std = _vp_pitch_std(R, vr.cov_rot, K, roll_given)
         reasons.append(
             "roll unobservable: one vanishing point only, no vertical structure"
             + ("" if cfg.roll_prior_deg is not None else " (pitch and yaw assume roll 0)")
@@ -587,6 +616,11 @@ def _estimate_attitude(image_bgr: np.ndarray, intr: Intrinsics, cfg: AttitudeCon
     else:
         reasons.append("pitch and roll unobservable: only a lateral vanishing point")
 
+    # A std is never below what a pixel's quantisation allows: a noise-free render gave exactly 0, and a prior
+    # then counted for nothing.
+    std_floor = STD_FLOOR_PX / max(intr.fx, intr.fy)
+    pitch_std = None if pitch_std is None else max(pitch_std, std_floor)
+    roll_std = None if roll_std is None else max(roll_std, std_floor)
     roll_from_prior = pitch_from_prior = False
     if cfg.roll_prior_deg is not None:
         prior, prior_std = math.radians(cfg.roll_prior_deg), math.radians(cfg.roll_prior_std_deg)
@@ -611,6 +645,7 @@ def _estimate_attitude(image_bgr: np.ndarray, intr: Intrinsics, cfg: AttitudeCon
             # Pitch and yaw of a frame without a vertical hang on its roll through the forward vanishing point:
             # with the roll the prior moved (or gave), they come again from that point, which stays where it was seen.
             pitch, yaw = pitch_yaw_from_vp_forward(vp, K, roll)
+            pitch_std = _vp_pitch_std(R, vr.cov_rot, K, roll) or pitch_std
     if not vert and fwd and pitch is not None and roll_std is not None:
         # Without a vertical, pitch hangs on the roll through the forward vanishing point (the lateral one's roll,
         # or the prior's): the roll's uncertainty is the pitch's too, by the slope of that dependence.
@@ -641,6 +676,24 @@ def _estimate_attitude(image_bgr: np.ndarray, intr: Intrinsics, cfg: AttitudeCon
         if pitch_from_prior:
             reasons.append("pitch from the prior")
 
+    # A std wider than the estimator's whole domain says the lines do not fix the angle.
+    limit = math.radians(UPRIGHT_LIMIT_DEG)
+    for name, std in (("pitch", pitch_std), ("roll", roll_std)):
+        if std is not None and std > limit and (pitch if name == "pitch" else roll) is not None:
+            reasons.append(f"{name} unobservable: its std {math.degrees(std):.3g} deg exceeds the estimator's domain")
+            if name == "pitch":
+                pitch = pitch_std = None
+            else:
+                roll = roll_std = None
+    outside = [(n, a) for n, a in (("pitch", pitch), ("roll", roll)) if a is not None and abs(a) >= limit]
+    if outside:
+        # The vertical is the direction closest to the image's y axis: a reading past 45 deg is a wrong frame.
+        extra["outside_domain_deg"] = {n: math.degrees(a) for n, a in outside}
+        reasons.append(
+            " and ".join(f"{n} {math.degrees(a):.1f} deg" for n, a in outside)
+            + f" outside the upright camera's +-{UPRIGHT_LIMIT_DEG:g} deg: no estimate"
+        )
+        pitch = roll = yaw = pitch_std = roll_std = None
     valid = pitch is not None and roll is not None
     horizon = horizon_from_angles(pitch, roll, K) if valid else None
     vp_forward = None

@@ -70,6 +70,12 @@ def add_parser(subparsers) -> None:
         help="rank each batch of hypotheses on the N longest segments first and score only its best eighth on all "
         "(0: off, the default; 64 with --fast)",
     )
+    add(
+        "--no-mask-fill",
+        action="store_true",
+        help="keep segments along exactly black (0) pixels: by default they are taken for a warped image's black "
+        "border and dropped, which also drops real edges of crushed blacks or a 1-bit image",
+    )
     add("--roll-prior-deg", type=float, default=None, help="Gaussian prior on roll, degrees")
     add("--roll-prior-std-deg", type=float, default=1.0, help="its standard deviation, degrees")
     add("--pitch-prior-deg", type=float, default=None, help="Gaussian prior on pitch, degrees")
@@ -95,6 +101,8 @@ def _config(args: argparse.Namespace):
         cfg = replace(cfg, downscale=args.downscale)
     if args.bands is not None:
         cfg = replace(cfg, bands=args.bands)
+    if args.no_mask_fill:
+        cfg = replace(cfg, mask_fill=False)
     if args.hypotheses is not None:
         cfg = replace(cfg, ransac_iterations=args.hypotheses, ransac_min_iterations=args.hypotheses)
     if args.preview is not None:

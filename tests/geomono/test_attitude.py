@@ -1,6 +1,7 @@
 import json
 import math
 
+import cv2
 import numpy as np
 import pytest
 from attitude_scenes import K_KITTI, SIZE_KITTI, draw_segments, manhattan_segments
@@ -391,3 +392,72 @@ def test_a_long_focal_length_keeps_the_roll_uncertainty(kitti_object_root):
         assert a.valid
         stds[f] = math.degrees(a.roll_std_rad)
     assert 0.05 < stds[1e4] < 0.5 and stds[1e8] == pytest.approx(stds[1e4], rel=0.5)
+
+
+def test_a_forward_only_frames_pitch_std_is_that_of_the_pitch_it_reports():
+    # QA (session 25): with one vanishing point the pitch comes from that point at roll 0, but its std came from
+    # the fitted frame, which turns freely about the forward axis: 0.57 of the right value at a VP (1100, 20)
+    from geomono.attitude import manhattan_options, select_segments
+    from geomono.rotation import pitch_yaw_from_vp_forward
+    from geomono.segments import gray8
+    from geomono.vanishing import estimate_manhattan, exp_so3, lift_segments
+
+    K = INTR.K
+    rng = np.random.default_rng(1)
+    img = np.full((375, 1242), 80, np.uint8)
+    for x in np.linspace(-1200, 2400, 25):
+        cv2.line(img, (1100, 20), (int(x), 675), 220, 3, cv2.LINE_AA)
+    img[:28] = 80
+    img = np.clip(img + rng.normal(0, 3, img.shape), 0, 255).astype(np.uint8)
+    cfg = AttitudeConfig()
+    att = estimate_attitude(cv2.cvtColor(img, cv2.COLOR_GRAY2BGR), INTR, cfg)
+    assert att.roll_rad is None and att.pitch_rad is not None
+    segs, _, meaningful = select_segments(gray8(img), cfg, meaningful=True)
+    fit = estimate_manhattan(
+        lift_segments(segs, K), np.random.default_rng(cfg.seed), meaningful=meaningful, **manhattan_options(cfg)
+    )
+
+    def pitch_of(R):
+        p = K @ R[:, 2]
+        return pitch_yaw_from_vp_forward(p[:2] / p[2], K, 0.0)[0]
+
+    R, h = fit.R_cam_manhattan, 1e-5
+    J = np.array([(pitch_of(R @ exp_so3(h * e)) - pitch_of(R @ exp_so3(-h * e))) / (2 * h) for e in np.eye(3)])
+    assert att.pitch_std_rad == pytest.approx(math.sqrt(J @ fit.cov_rot @ J), rel=1e-3)
+
+
+def test_a_noise_free_fit_has_a_std_floor_and_a_prior_then_counts():
+    # QA (session 25): exact vertical bars gave stds of exactly 0, and a roll prior of 3 +- 0.001 deg was ignored
+    from geomono.attitude import STD_FLOOR_PX
+
+    bars = np.full((375, 1242), 80, np.uint8)
+    for u in range(10, 1242, 50):
+        bars[:, u : u + 20] = 200
+    img = cv2.cvtColor(bars, cv2.COLOR_GRAY2BGR)
+    att = estimate_attitude(img, INTR)
+    assert att.valid and att.roll_std_rad == pytest.approx(STD_FLOOR_PX / INTR.fx)
+    prior = estimate_attitude(img, INTR, AttitudeConfig(roll_prior_deg=3.0, roll_prior_std_deg=0.001))
+    assert math.degrees(prior.roll_rad) == pytest.approx(3.0 * 0.004**2 / (0.004**2 + 0.001**2), abs=0.05)
+
+
+def test_an_estimate_outside_the_upright_domain_is_no_estimate(yud_root):
+    # QA (session 25): a YUD frame warped to a pitch of -43 deg read roll -48 deg, valid, outside the +-45 deg the
+    # estimator can tell apart (README: the vertical is the direction closest to the image's y axis)
+    from geomono.rotation import H_cam_level
+    from geomono.yud import load_frame
+
+    fr = load_frame(yud_root, "P1020177")
+    img = read_image(fr.image_path)
+    h, w = img.shape[:2]
+    warped = cv2.warpPerspective(img, H_cam_level(fr.intr.K, R_cam_level_from_angles(math.radians(-30), 0.0)), (w, h))
+    att = estimate_attitude(warped, fr.intr)
+    assert not att.valid and att.pitch_rad is None and att.roll_rad is None
+    assert "outside the upright camera's +-45 deg" in att.reason and att.extra["outside_domain_deg"]["roll"] < -45
+
+
+def test_a_std_wider_than_the_domain_makes_the_angle_unobservable(kitti_object_root):
+    # QA (session 25): at a 1e-4-deg field of view the pitch came with a std of 231 419 deg, valid
+    img = read_image(kitti_object_root / "image_2" / "000002.png")
+    att = estimate_attitude(img, Intrinsics.from_fov(1e-4, img.shape[1], img.shape[0]))
+    assert not att.valid and att.pitch_rad is None and att.pitch_std_rad is None
+    assert "pitch unobservable: its std" in att.reason

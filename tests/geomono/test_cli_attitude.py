@@ -224,3 +224,22 @@ def test_a_prior_std_outside_its_range_is_a_one_line_error(tmp_path, capsys, std
     assert err.count("\n") == 1 and "--roll-prior-std-deg must be in [1e-06, 180] degrees" in err
     with pytest.raises(ValueError, match="pitch_prior_std_deg must be in"):
         AttitudeConfig(pitch_prior_deg=0.0, pitch_prior_std_deg=float(std))
+
+
+def test_no_mask_fill_keeps_the_edges_of_a_one_bit_image(tmp_path, capsys):
+    # QA (session 25): every segment along exactly black pixels is taken for a warp's fill: a thresholded 0/255
+    # image kept 2 of 107 segments and read invalid (here: its vertical direction lost); --no-mask-fill keeps them
+    from geomono.cli import main
+
+    segs, _ = manhattan_segments(np.random.default_rng(1), 0.03, -0.02, 0.2)
+    binary = np.where(draw_segments(segs, SIZE_KITTI) > 128, 255, 0).astype(np.uint8)
+    cv2.imwrite(str(tmp_path / "binary.png"), binary)
+    args = ["attitude", str(tmp_path / "binary.png"), "--intrinsics", "721.5,721.5,609.6,172.9"]
+    out = {}
+    for name, extra in (("masked", []), ("kept", ["--no-mask-fill"])):
+        assert main(args + extra) == 0
+        out[name] = records(capsys.readouterr().out)[0]
+    assert out["masked"]["roll_source"] == "horizontal" and "weakly observed" in out["masked"]["reason"]
+    assert out["kept"]["valid"] and out["kept"]["roll_source"] == "vertical" and out["kept"]["reason"] is None
+    assert out["kept"]["valid"] and abs(out["kept"]["pitch_deg"] - math.degrees(0.03)) < 0.3
+    assert abs(out["kept"]["roll_deg"] - math.degrees(-0.02)) < 0.3
