@@ -106,16 +106,38 @@ def reported_geometry(record: dict, K: np.ndarray) -> dict:
     return {"horizon": json_vector(horizon_from_angles(p, r, K)), "vp_forward": vp}
 
 
-def read_records(path: Path, repair: bool = False) -> list[dict]:
+def _number(value) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def _not_a_run_record(rec: dict, previous: dict | None) -> str | None:
+    """Why ``rec`` cannot be a frame's record after ``previous`` (the fields a resume reads), or None."""
+    index = rec.get("index")
+    if isinstance(index, bool) or not isinstance(index, int) or index < 0:
+        return f"index {index!r}"
+    if previous is not None and index <= previous["index"]:  # two runs into one folder interleave their records
+        return f"index {index} after {previous['index']}"
+    if not _number(rec.get("t_s")):
+        return f"t_s {rec.get('t_s')!r}"
+    for key in ("pitch_raw_deg", "roll_raw_deg", "pitch_std_deg", "roll_std_deg"):
+        if rec.get(key) is not None and not _number(rec[key]):
+            return f"{key} {rec[key]!r}"
+    return None
+
+
+def read_records(path: Path, repair: bool = False, check: bool = False) -> list[dict]:
     """Records of a ``frames.jsonl``; a torn last line (a run killed mid-write: no newline at its end) is dropped.
 
-    With ``repair`` the file is cut back to its last complete line.
+    With ``repair`` the file is cut back to its last complete line; with ``check`` (a resume's) each record must
+    hold what a resume reads.
 
     Raises
     ------
     InputError
         A complete line that is not a JSON record: the file is damaged, not torn, and cutting it there would drop
-        every record after it (a resume over a garbage file silently started again).
+        every record after it (a resume over a garbage file silently started again). With ``check``, likewise a
+        record without an integer ``index`` above the one before, a finite ``t_s``, or numbers (or nulls) for its
+        raw angles and their stds.
     """
     if not path.is_file():
         return []
@@ -136,6 +158,9 @@ def read_records(path: Path, repair: bool = False) -> list[dict]:
                 raise InputError(
                     f"{path}:{lineno}: not a JSON record: the file is damaged (run again without --resume)"
                 )
+            why = _not_a_run_record(rec, records[-1] if records else None) if check else None
+            if why:
+                raise InputError(f"{path}:{lineno}: not a geomono run record ({why}): run again without --resume")
             records.append(rec)
         pos = good_end = nl + 1
     if repair and good_end != len(data):
@@ -169,6 +194,8 @@ def camera_record(camera: Camera) -> dict:
     return {
         **intr,
         "dist": None if camera.dist is None else [float(v) for v in np.ravel(camera.dist)],
+        # the boxes turn about this camera's centre: the same K without a KITTI calib's offset moved them 6 cm
+        "t_cam_m": None if camera.t_cam_m is None else [float(v) for v in np.ravel(camera.t_cam_m)],
         "source": camera.source,
     }
 
@@ -180,6 +207,8 @@ def describe_camera(record: dict) -> str:
         for k in ("fx", "fy", "cx", "cy")
     )
     distortion = "with distortion" if record.get("dist") else "no distortion"
+    if record.get("t_cam_m"):
+        distortion += ", camera offset " + ",".join(f"{v:.3f}" for v in record["t_cam_m"]) + " m"
     size = f"{record.get('width_px')}x{record.get('height_px')}"
     return f"{values} px {size}, {distortion}, {record.get('source')}"
 

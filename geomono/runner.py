@@ -232,8 +232,12 @@ def run_video(
         else {k: getattr(options.mount, k) for k in ("pitch_rad", "roll_rad", "yaw_rad")},
         "camera": None,  # known at the first frame
     }
-    if source.kind == "images" and out_dir.resolve() == Path(input_path).resolve():
+    if source.kind == "images":  # the rate that sets t_s, given or the default (a resume with --fps 10 is the same)
+        run_info["selection"]["fps"] = source.fps
+    image_folders = [Path(input_path), source.path] + [p.parent for p in getattr(source, "images", [])[:1]]
+    if source.kind != "video" and any(out_dir.resolve() == f.resolve() for f in image_folders):
         # the run's plot would be read as a frame of the next run, and the folder mixes inputs and outputs
+        # (a KITTI root's or sequence's image_2/ too)
         raise InputError(f"{out_dir}: --out is the folder of the input images; give another")
     if not options.resume and not (out_dir / RUN_NAME).is_file():
         # only an earlier run's outputs are replaced: files of these names in another folder are the user's
@@ -248,7 +252,7 @@ def run_video(
     frames_path = out_dir / FRAMES_NAME
     stored_run = None  # the run.json of the frames resumed; kept until the camera is checked too
     if options.resume:
-        stored = read_records(frames_path, repair=True)
+        stored = read_records(frames_path, repair=True, check=True)
         stored_run = read_stored_run(out_dir) if stored else None
         if stored and stored_run is None:  # nothing to check the stored frames against: they were appended to
             raise InputError(
@@ -411,13 +415,15 @@ def run_video(
     if out is None and interrupted and not options.resume:
         # a Ctrl-C before the first frame: nothing was done, and an earlier run stays as it was
         return RunResult(out_dir, state.summary(smoother, wall_s, interrupted), interrupted)
-    if out is None:  # no frame: an empty run (frames.jsonl empty) replaces an earlier one all the same
-        _open_frames(out_dir, options.resume).close()
-        if not options.resume:
-            write_json(out_dir / RUN_NAME, run_info)
     undecodable = None
     if not state.records and not interrupted:
         undecodable = _no_frames(source, options)
+    if out is None and undecodable is not None and not options.resume and (out_dir / RUN_NAME).is_file():
+        raise InputError(undecodable)  # an unreadable input: an earlier run in --out stays as it was
+    if out is None:  # no frame in the selection: an empty run (frames.jsonl empty) replaces an earlier one
+        _open_frames(out_dir, options.resume).close()
+        if not options.resume:
+            write_json(out_dir / RUN_NAME, run_info)
     if options.plot and state.records:
         try:  # before the summary, which says whether the run is complete
             plot_attitude(state.records, out_dir / PLOT_NAME, title=Path(input_path).name)
@@ -428,6 +434,14 @@ def run_video(
     write_json(out_dir / SUMMARY_NAME, summary)
     if undecodable is not None:
         raise InputError(undecodable)
+    rep = source.report()
+    if source.kind != "video" and rep.frames_failed and not interrupted:
+        # an image that does not decode is the user's bad input, as in geomono attitude (a video's damaged frames
+        # are the recording's): every other frame is written, the run says which, and exits 1
+        raise InputError(
+            f"{source.path}: {rep.frames_failed} image(s) could not be decoded ({rep.errors[0]}); the other frames "
+            f"are in {out_dir}"
+        )
     return RunResult(out_dir, summary, interrupted)
 
 

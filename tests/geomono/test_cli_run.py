@@ -1059,3 +1059,94 @@ def test_resume_refuses_stored_frames_without_their_run_json(dashcam_root, tmp_p
         options = RunOptions(max_frames=4, stride=2, progress=False, overlay=False, resume=True)
         run_video(clip, tmp_path, CameraSpec(), options, estimator=fake_estimator)
     assert len(read_records(tmp_path / "frames.jsonl")) == 2
+
+
+def _image_folder(path: Path, n: int) -> Path:
+    import cv2
+
+    path.mkdir()
+    for i in range(n):
+        cv2.imwrite(str(path / f"{i:06d}.png"), np.full((60, 80, 3), 60 + 7 * i, np.uint8))
+    return path
+
+
+def test_an_unreadable_input_leaves_an_earlier_run_and_an_undecodable_image_is_an_error(tmp_path):
+    # QA (session 25): a video none of whose frames decodes removed the finished run in --out, then exited 1; a
+    # folder with one undecodable image exited 0 (attitude, detect and perturb exit 1)
+    folder = _image_folder(tmp_path / "frames", 4)
+    out = tmp_path / "run"
+    cam = CameraSpec(fov_deg=60.0)
+    run_video(folder, out, cam, RunOptions(overlay=False, plot=False), estimator=fake_estimator)
+    before = {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()}
+    from geomono.video import VideoWriter
+
+    bad = tmp_path / "bad.mp4"
+    rng = np.random.default_rng(0)
+    with VideoWriter(bad, 10) as w:
+        for _ in range(6):
+            w.write(rng.integers(0, 255, (64, 96, 3), dtype=np.uint8))
+    data = bytearray(bad.read_bytes())
+    at = data.find(b"mdat")
+    size = int.from_bytes(data[at - 4 : at], "big")
+    data[at + 4 : at - 4 + size] = rng.integers(0, 255, size - 8, dtype=np.uint8).tobytes()  # every packet
+    bad.write_bytes(bytes(data))
+    with pytest.raises(InputError, match="every frame it tried to decode failed"):
+        run_video(bad, out, cam, RunOptions(overlay=False, plot=False), estimator=fake_estimator)
+    assert {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()} == before
+    (folder / "000002.png").write_bytes(b"not an image")
+    with pytest.raises(InputError, match=r"1 image\(s\) could not be decoded .*000002.png"):
+        run_video(folder, tmp_path / "run2", cam, RunOptions(overlay=False, plot=False), estimator=fake_estimator)
+    assert [r["index"] for r in read_records(tmp_path / "run2" / "frames.jsonl")] == [0, 1, 3]
+
+
+@pytest.mark.parametrize(
+    "line, why",
+    [
+        ('{"index": 2}', "t_s None"),
+        ('{"index": "x", "t_s": 0.1}', "index 'x'"),
+        ('{"index": 1, "t_s": 0.1}', "index 1 after 1"),
+        ('{"index": 2, "t_s": 0.2, "pitch_raw_deg": "a"}', "pitch_raw_deg 'a'"),
+    ],
+)
+def test_a_resume_refuses_records_it_cannot_read_in_one_line(tmp_path, line, why):
+    # QA (session 25): valid JSON that is no full record gave KeyError / TypeError tracebacks; two runs into one
+    # folder interleaved their records, and a resume took the duplicates
+    folder = _image_folder(tmp_path / "frames", 4)
+    out = tmp_path / "run"
+    opts = RunOptions(overlay=False, plot=False)
+    run_video(folder, out, CameraSpec(fov_deg=60.0), opts, estimator=fake_estimator)
+    kept = (out / "frames.jsonl").read_text().splitlines(True)[:2]
+    (out / "frames.jsonl").write_text("".join(kept) + line + "\n")
+    resume = RunOptions(overlay=False, plot=False, resume=True)
+    with pytest.raises(InputError, match=r"frames.jsonl:3: not a geomono run record \(" + why):
+        run_video(folder, out, CameraSpec(fov_deg=60.0), resume, estimator=fake_estimator)
+
+
+def test_out_in_the_image_folder_read_and_the_default_rate_on_resume(tmp_path):
+    # QA (session 25): --out ROOT/image_2 was taken (the plot then read as a frame); a run at the default 10 fps
+    # could not be resumed with --fps 10 ("fps: <none> vs 10.0")
+    from geomono.synth import write_dataset
+
+    root = tmp_path / "root"
+    write_dataset(root, 2, seed=4, overwrite=True)
+    with pytest.raises(InputError, match="--out is the folder of the input images"):
+        run_video(root, root / "image_2", CameraSpec(fov_deg=60.0), RunOptions(plot=False), estimator=fake_estimator)
+    folder = _image_folder(tmp_path / "frames", 3)
+    out = tmp_path / "run"
+    run_video(folder, out, CameraSpec(fov_deg=60.0), RunOptions(overlay=False, plot=False), estimator=fake_estimator)
+    again = RunOptions(overlay=False, plot=False, resume=True, folder_fps=10.0)
+    assert run_video(folder, out, CameraSpec(fov_deg=60.0), again, estimator=fake_estimator).summary
+
+
+def test_a_resume_compares_the_cameras_offset_from_its_labels_frame(tmp_path):
+    # QA (session 25): the same K without a KITTI calib's camera-2 offset resumed, and the boxes moved 6 cm
+    from geomono.camera import Intrinsics
+    from geomono.run_folder import RESUME_KEYS, camera_record, check_resume
+    from geomono.runner import Camera
+
+    intr = Intrinsics.from_K(np.array([[721.5, 0, 609.6], [0, 721.5, 172.9], [0, 0, 1.0]]), 1242, 375)
+    common = {key: None for key in RESUME_KEYS}
+    with_offset = {**common, "camera": camera_record(Camera(intr, None, "calib", np.array([0.06, 0.0, 0.0])))}
+    without = {**common, "camera": camera_record(Camera(intr, None, "--intrinsics", None))}
+    with pytest.raises(InputError, match="camera offset 0.060,0.000,0.000 m"):
+        check_resume(tmp_path, with_offset, without, ["camera"])
