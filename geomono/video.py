@@ -209,6 +209,11 @@ class VideoSource(FrameSource):
                 self.frames_expected = int(stream.frames) or None
                 if self.frames_expected is None and stream.duration and stream.time_base:
                     self.frames_expected = int(round(float(stream.duration * stream.time_base) * self.fps)) or None
+                tagged = _tag_duration_s(stream.metadata.get("DURATION") or stream.metadata.get("duration"))
+                if self.frames_expected is None and tagged:
+                    # Matroska's per-track DURATION tag: the container's duration is the longest track's, and an
+                    # audio track outlasting the video read as missing (failed) frames
+                    self.frames_expected = int(round(tagged * self.fps)) or None
                 if self.frames_expected is None and container.duration:
                     # Matroska and WebM give neither a frame count nor a stream duration, only the container's
                     # (microseconds): without it a truncated file's missing frames went unreported
@@ -255,7 +260,7 @@ class VideoSource(FrameSource):
                         self._errors.append("frames carry no timestamps: times from the nominal rate")
                 self._read += 1
                 last_t_s = t_s
-                item = (index, t_s, frame.to_ndarray(format="bgr24") if want(index) else None, f"{index:06d}", None)
+                item = (index, t_s, _upright(frame) if want(index) else None, f"{index:06d}", None)
                 index += 1
                 return item
 
@@ -293,6 +298,29 @@ class VideoSource(FrameSource):
                     )
         finally:
             container.close()
+
+
+def _tag_duration_s(text) -> float | None:
+    """Seconds of a Matroska ``DURATION`` tag (``HH:MM:SS.fffffffff``), None if absent or unreadable."""
+    if not isinstance(text, str):
+        return None
+    try:
+        h, m, sec = text.strip().split(":")
+        seconds = int(h) * 3600 + int(m) * 60 + float(sec)
+    except ValueError:
+        return None
+    return seconds if math.isfinite(seconds) and seconds > 0 else None
+
+
+def _upright(frame) -> np.ndarray:
+    """A decoded frame as BGR, turned as its display matrix says (a phone's portrait recording is stored sideways).
+
+    PyAV's ``rotation`` is the matrix's counter-clockwise angle; ``np.rot90`` turns counter-clockwise. Read as
+    stored, such a video gave valid but meaningless angles.
+    """
+    image = frame.to_ndarray(format="bgr24")
+    k = int(round((getattr(frame, "rotation", 0) or 0) / 90.0)) % 4
+    return np.ascontiguousarray(np.rot90(image, k)) if k else image
 
 
 def _typical_grid_step(container, stream, grid_fps: float) -> int:
@@ -581,6 +609,7 @@ class VideoWriter:
         if fragmented:  # a key frame (and so a fragment) every second
             self._stream.codec_context.gop_size = max(1, int(round(fps)))
         self._size: tuple[int, int] | None = None
+        self._broken = False
         self.frames_written = 0
 
     def write(self, frame_bgr: np.ndarray) -> None:
@@ -599,18 +628,32 @@ class VideoWriter:
         if w % 2 or h % 2:
             frame_bgr = np.pad(frame_bgr, ((0, h % 2), (0, w % 2), (0, 0)), mode="edge")
         frame = self._av.VideoFrame.from_ndarray(np.ascontiguousarray(frame_bgr), format="bgr24")
-        for packet in self._stream.encode(frame):
-            self._container.mux(packet)
+        try:
+            for packet in self._stream.encode(frame):
+                self._container.mux(packet)
+        except BaseException:
+            self._broken = True  # a failed write (a full disk): close() must not flush into the container
+            raise
         self.frames_written += 1
 
     def close(self) -> None:
-        """Flush the encoder and close the file."""
+        """Flush the encoder and close the file.
+
+        After a failed write only the file is closed: flushing the encoder into a container whose write failed
+        crashed the interpreter (SIGSEGV on a full disk, where a one-line error was due).
+        """
         if self._container is None:
             return
+        container, self._container = self._container, None
+        if self._broken:
+            try:
+                container.close()
+            except (OSError, self._av.FFmpegError):
+                pass  # the write's own error is the one to report
+            return
         for packet in self._stream.encode():
-            self._container.mux(packet)
-        self._container.close()
-        self._container = None
+            container.mux(packet)
+        container.close()
 
     def __enter__(self) -> VideoWriter:
         return self

@@ -277,3 +277,89 @@ def test_the_encoded_bytes_do_not_depend_on_the_cpus_the_process_may_use(tmp_pat
         setaffinity = None if cpus is None else (lambda c=cpus: os.sched_setaffinity(0, c))
         subprocess.run([sys.executable, "-c", script, str(tmp_path / name)], check=True, preexec_fn=setaffinity)
     assert (tmp_path / "all.mp4").read_bytes() == (tmp_path / "one.mp4").read_bytes()
+
+
+@pytest.mark.skipif(not os.path.exists("/dev/full"), reason="needs /dev/full")
+def test_a_writer_on_a_full_disk_raises_and_closes_without_crashing(tmp_path):
+    # QA (session 25): after a write failed with ENOSPC, close() flushed the encoder into the broken container and
+    # the interpreter died of SIGSEGV (geomono run on a full disk: exit 139, no summary); in a subprocess here
+    import subprocess
+    import sys
+
+    (tmp_path / "full.mp4").symlink_to("/dev/full")
+    script = (
+        "import sys, numpy as np\n"
+        "from geomono.video import VideoWriter\n"
+        "w = VideoWriter(sys.argv[1], 25, fragmented=True, preset='ultrafast')\n"
+        "img = np.random.default_rng(0).integers(0, 255, (540, 960, 3), dtype=np.uint8)\n"
+        "try:\n"
+        "    for _ in range(60):\n"
+        "        w.write(img)\n"
+        "except OSError as exc:\n"
+        "    print('raised', exc.errno)\n"
+        "w.close()\n"
+        "print('closed')\n"
+    )
+    res = subprocess.run([sys.executable, "-c", script, str(tmp_path / "full.mp4")], capture_output=True, text=True)
+    assert res.returncode == 0, res.stderr[-500:]
+    assert res.stdout.split() == ["raised", "28", "closed"]
+
+
+def test_a_videos_display_matrix_turns_its_frames_upright(tmp_path):
+    # QA (session 25): a phone's portrait recording (stored turned, with an mp4 display matrix) was read sideways:
+    # valid, and meaningless angles
+    import struct
+
+    import av
+
+    upright = np.zeros((64, 96, 3), np.uint8)
+    upright[:, :48] = 220  # bright left half
+    stored = cv2.rotate(upright, cv2.ROTATE_90_CLOCKWISE)
+    path = tmp_path / "rot.mp4"
+    out = av.open(str(path), "w")
+    s = out.add_stream("libx264", rate=10)
+    s.width, s.height, s.pix_fmt = 64, 96, "yuv420p"
+    for _ in range(3):
+        for p in s.encode(av.VideoFrame.from_ndarray(np.ascontiguousarray(stored), format="bgr24")):
+            out.mux(p)
+    for p in s.encode():
+        out.mux(p)
+    out.close()
+    data = bytearray(path.read_bytes())
+    i = data.find(b"tkhd")  # version 0: the matrix after flags, times, track id, duration, layer... volume
+    at = i + 4 + 4 + 8 + 4 + 4 + 4 + 8 + 2 + 2 + 2 + 2
+    data[at : at + 36] = struct.pack(">9i", 0, -65536, 0, 65536, 0, 0, 0, 0, 0x40000000)  # turn back 90 deg
+    path.write_bytes(bytes(data))
+    frames = list(open_source(path).frames())
+    assert len(frames) == 3 and frames[0].image.shape == (64, 96, 3)
+    assert frames[0].image[:, :40].mean() > 150 and frames[0].image[:, 56:].mean() < 60
+
+
+def test_an_mkv_whose_audio_outlasts_its_video_is_not_truncated(tmp_path):
+    # QA (session 25): the frames expected came from the container's duration (the longest track): 2 s of video
+    # under 3 s of audio read as "truncated or corrupt", 25 frames failed
+    import av
+
+    path = tmp_path / "av.mkv"
+    out = av.open(str(path), "w")
+    v = out.add_stream("libx264", rate=25)
+    v.width, v.height, v.pix_fmt = 96, 64, "yuv420p"
+    a = out.add_stream("aac", rate=44100)
+    for i in range(50):
+        frame = av.VideoFrame.from_ndarray(np.full((64, 96, 3), i * 4, np.uint8), format="bgr24")
+        for p in v.encode(frame):
+            out.mux(p)
+    for p in v.encode():
+        out.mux(p)
+    for i in range(int(3.0 * 44100 / 1024)):
+        fr = av.AudioFrame.from_ndarray(np.zeros((1, 1024), np.float32), format="fltp", layout="mono")
+        fr.sample_rate, fr.pts = 44100, i * 1024
+        for p in a.encode(fr):
+            out.mux(p)
+    for p in a.encode():
+        out.mux(p)
+    out.close()
+    source = open_source(path)
+    assert sum(1 for _ in source.frames()) == 50
+    report = source.report()
+    assert report.frames_expected == 50 and report.frames_failed == 0, report
