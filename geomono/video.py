@@ -228,7 +228,9 @@ class VideoSource(FrameSource):
         container = av.open(str(self.path))
         try:
             stream = container.streams.video[0]
-            stream.thread_type = "AUTO"
+            # slice threads: frame threads conceal a damaged packet differently from run to run (a damaged video
+            # gave other records each time, and a resumed run no longer equalled an uninterrupted one)
+            stream.thread_type = "SLICE"
             tb = stream.time_base
             t0 = stream.start_time or 0
             index = 0  # the next frame's number

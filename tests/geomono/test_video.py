@@ -363,3 +363,24 @@ def test_an_mkv_whose_audio_outlasts_its_video_is_not_truncated(tmp_path):
     assert sum(1 for _ in source.frames()) == 50
     report = source.report()
     assert report.frames_expected == 50 and report.frames_failed == 0, report
+
+
+def test_a_damaged_video_decodes_to_the_same_frames_every_time(dashcam_root, tmp_path):
+    # QA (session 25): with frame threads the concealment of damaged packets depended on the threads' timing:
+    # three decodes of one damaged clip differed from frame 60 on
+    import hashlib
+
+    data = bytearray(dashcam_root.joinpath(*CLIP).read_bytes())
+    rng = np.random.default_rng(7)
+    for at in rng.integers(len(data) // 10, len(data) - 200, 40):
+        data[at : at + 200] = rng.integers(0, 255, 200, dtype=np.uint8).tobytes()
+    path = tmp_path / "damaged.mp4"
+    path.write_bytes(bytes(data))
+
+    def digest():
+        h = hashlib.sha256()
+        for frame in open_source(path).frames():
+            h.update(frame.image.tobytes())
+        return h.hexdigest()
+
+    assert len({digest() for _ in range(3)}) == 1
