@@ -254,6 +254,14 @@ def check_resume(out_dir: Path, old: dict, run_info: dict, keys=RESUME_KEYS) -> 
                     f"({describe_camera(old[key])} vs {describe_camera(new[key])})"
                 )
             continue
+        if key == "input" and isinstance(old[key], str) and isinstance(new[key], str):
+            import os
+
+            try:
+                if old[key] == new[key] or os.path.samefile(old[key], new[key]):
+                    continue
+            except OSError:
+                pass
         if key == "detect" and old[key] != new[key]:
             on_off = {True: "on", False: "off"}
             raise InputError(

@@ -181,6 +181,23 @@ def default_estimator() -> Estimator:
     return ClassicalEstimator()
 
 
+def lock_run_folder(out_dir: Path) -> int:
+    """An exclusive lock on a run folder (its directory), held until the returned descriptor is closed.
+
+    Two runs into one folder interleaved their records (and a resume took the duplicates): the second is refused.
+    """
+    import fcntl
+    import os
+
+    fd = os.open(out_dir, os.O_RDONLY)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        os.close(fd)
+        raise InputError(f"{out_dir}: another geomono run is writing this folder") from None
+    return fd
+
+
 def run_video(
     input_path: str | Path,
     out_dir: str | Path,
@@ -207,9 +224,29 @@ def run_video(
     Raises
     ------
     InputError, VideoError
-        For an input that cannot be opened, one none of whose frames decodes (after the empty outputs are
-        written), or a ``resume`` of a different run.
+        For an input that cannot be opened, one none of whose frames decodes, a ``resume`` of a different run,
+        or a folder another run is writing (:func:`lock_run_folder`).
     """
+    import os
+
+    locks: list[int] = []
+    try:
+        return _run_video(input_path, out_dir, camera_for, options, estimator, detector, locks)
+    finally:
+        for fd in locks:
+            os.close(fd)
+
+
+def _run_video(
+    input_path: str | Path,
+    out_dir: str | Path,
+    camera_for: CameraProvider,
+    options: RunOptions | None,
+    estimator: Estimator | None,
+    detector: Detector | None,
+    _locks: list[int],
+) -> RunResult:
+    """:func:`run_video`'s work; the run folder's lock goes into ``_locks`` (the caller releases it)."""
     from geomono.cli.common import dumps_json, write_json
 
     options = options or RunOptions()
@@ -217,7 +254,8 @@ def run_video(
     source = open_source(input_path, options.folder_fps)
     estimator = estimator or default_estimator()
     run_info = {
-        "input": str(Path(input_path)),
+        # absolute: a resume from another folder with the same relative name appended another video's frames
+        "input": str(Path(input_path).resolve()),
         "source_kind": source.kind,
         "selection": options.selection(),
         "frame_numbering": source.frame_numbering,
@@ -249,6 +287,7 @@ def run_video(
                 "replace; give another --out (or remove the files)"
             )
     out_dir.mkdir(parents=True, exist_ok=True)
+    _locks.append(lock_run_folder(out_dir))
     frames_path = out_dir / FRAMES_NAME
     stored_run = None  # the run.json of the frames resumed; kept until the camera is checked too
     if options.resume:
@@ -261,6 +300,14 @@ def run_video(
             )
         if stored_run is not None:
             check_resume(out_dir, stored_run, run_info, [k for k in RESUME_KEYS if k != "camera"])
+        names = source.frame_names() if hasattr(source, "frame_names") else None
+        changed = [r for r in stored if names is not None and names.get(r["index"]) != r.get("frame")]
+        if changed:  # an image added to the folder shifted every index: one frame ran twice, another never
+            r = changed[0]
+            raise InputError(
+                f"{out_dir}: cannot resume: the input folder changed since the stored run (its frame {r['index']} "
+                f"was {r.get('frame')!r}, now {names.get(r['index'])!r}); run again without --resume"
+            )
         if stored and "horizon_raw" not in stored[0]:
             # before horizon_raw, `horizon` and `vp_forward` were the single frame's; appending would mix meanings
             raise InputError(

@@ -116,6 +116,7 @@ class FrameSource:
         self.frames_expected: int | None = None
         self.calib_path: Path | None = None
         self.frame_calib_paths: dict[str, Path] | None = None
+        self._last_wanted: int | None = None
         self._frame_calib_root: Path | None = None  # a KITTI root whose per-frame calibs may hold the camera
         self._read = 0
         self._failed = 0
@@ -157,6 +158,8 @@ class FrameSource:
         if max_frames == 0:
             return
         count = 0
+        # the last frame the selection can reach: frames a truncated file lacks past it are not the run's loss
+        self._last_wanted = None if max_frames is None else start + stride * (max_frames - 1)
         gen = self._iter_all(lambda i: selected(i, start, stride))
         try:
             for index, t_s, image, name, path in gen:
@@ -291,7 +294,10 @@ class VideoSource(FrameSource):
                 # error, counted already), not missing from the file (a variable-rate or gappy recording read as
                 # "truncated or corrupt"): missing are those announced past the last decoded frame's time.
                 span = 0 if last_t_s is None else int(round(last_t_s * self.fps)) + 1
-                missing = self.frames_expected - max(span, decoded_count + self._failed)
+                end = self.frames_expected
+                if self._last_wanted is not None:  # --max-frames: only the frames it could have reached
+                    end = min(end, self._last_wanted + 1)
+                missing = end - max(span, decoded_count + self._failed)
                 if missing > 0:
                     self._error(
                         f"decoded {decoded_count} of the {self.frames_expected} frames the container announces "
@@ -375,6 +381,10 @@ class ImageFolderSource(FrameSource):
 
     def _indexed(self) -> list[tuple[int, float, Path]]:
         return [(i, i / self.fps, p) for i, p in enumerate(self.images)]
+
+    def frame_names(self) -> dict[int, str]:
+        """``{index: the image's stem}`` of every frame (a resume checks that the folder still holds its frames)."""
+        return {index: path.stem for index, _, path in self._indexed()}
 
     def _iter_all(self, want):
         from geomono.images import read_image

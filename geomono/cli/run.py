@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import glob
+import os
 import signal
 import sys
 from dataclasses import dataclass
@@ -91,7 +92,13 @@ def expand_videos(items: list[str]) -> list[Path]:
             files = sorted(p for p in path.iterdir() if p.is_file())
             inner = [p for p in files if is_video_file(p)]
             has_images = any(p.suffix.lower() in IMAGE_SUFFIXES for p in files) or (path / "image_2").is_dir()
-            if inner and not has_images:
+            if inner and has_images:
+                # a dashcam card's clips with their thumbnails: the thumbnails were run as the one "video"
+                raise InputError(
+                    f"{path}: holds {len(inner)} video(s) and images: name the videos (or a glob such as "
+                    f"'{path}/*.mp4'), or give a folder of images alone"
+                )
+            if inner:
                 videos.extend(inner)
                 continue
             if not has_images:
@@ -287,8 +294,27 @@ def _worker_signal(signum, frame):
 
 
 def _init_worker() -> None:
+    import threading
+
     signal.signal(signal.SIGINT, _worker_signal)
     signal.signal(signal.SIGTERM, _worker_signal)
+    threading.Thread(target=_watch_parent, args=(os.getppid(),), daemon=True).start()
+
+
+def _watch_parent(parent: int, poll_s: float = 1.0, close_s: float = 60.0) -> None:
+    """End the worker when the main process is gone (killed with -9: its workers wrote on, then idled for ever).
+
+    The video it runs is interrupted as by Ctrl-C (its outputs closed, resumable), then the process exits.
+    """
+    import time
+
+    while os.getppid() == parent:
+        time.sleep(poll_s)
+    os.kill(os.getpid(), signal.SIGINT)
+    deadline = time.monotonic() + close_s
+    while _in_video and time.monotonic() < deadline:
+        time.sleep(0.1)
+    os._exit(1)
 
 
 def _not_started(job) -> dict:

@@ -1064,7 +1064,7 @@ def test_resume_refuses_stored_frames_without_their_run_json(dashcam_root, tmp_p
 def _image_folder(path: Path, n: int) -> Path:
     import cv2
 
-    path.mkdir()
+    path.mkdir(parents=True)
     for i in range(n):
         cv2.imwrite(str(path / f"{i:06d}.png"), np.full((60, 80, 3), 60 + 7 * i, np.uint8))
     return path
@@ -1150,3 +1150,76 @@ def test_a_resume_compares_the_cameras_offset_from_its_labels_frame(tmp_path):
     without = {**common, "camera": camera_record(Camera(intr, None, "--intrinsics", None))}
     with pytest.raises(InputError, match="camera offset 0.060,0.000,0.000 m"):
         check_resume(tmp_path, with_offset, without, ["camera"])
+
+
+def test_a_resume_over_a_changed_folder_or_from_another_folder_and_a_second_writer(tmp_path, monkeypatch):
+    # QA (session 25): an image added to the folder shifted every index (one frame ran twice, one never); the
+    # input was compared as typed, so a resume from another folder with the same relative name appended another
+    # video's frames; a second run into a folder being written interleaved its records
+    import shutil
+
+    from geomono.runner import lock_run_folder
+
+    folder = _image_folder(tmp_path / "frames", 4)
+    out = tmp_path / "run"
+    opts = RunOptions(overlay=False, plot=False)
+    run_video(folder, out, CameraSpec(fov_deg=60.0), opts, estimator=fake_estimator)
+    (out / "frames.jsonl").write_text("".join((out / "frames.jsonl").read_text().splitlines(True)[:2]))
+    resume = RunOptions(overlay=False, plot=False, resume=True)
+    shutil.copy(folder / "000000.png", folder / "00.png")  # sorts first
+    with pytest.raises(InputError, match="the input folder changed since the stored run"):
+        run_video(folder, out, CameraSpec(fov_deg=60.0), resume, estimator=fake_estimator)
+    (folder / "00.png").unlink()
+    other = _image_folder(tmp_path / "elsewhere" / "frames", 4)
+    monkeypatch.chdir(other.parent)
+    with pytest.raises(InputError, match="different input"):
+        run_video("frames", out, CameraSpec(fov_deg=60.0), resume, estimator=fake_estimator)
+    monkeypatch.chdir(tmp_path)
+    held = lock_run_folder(out)
+    try:
+        with pytest.raises(InputError, match="another geomono run is writing this folder"):
+            run_video("frames", out, CameraSpec(fov_deg=60.0), resume, estimator=fake_estimator)
+    finally:
+        os.close(held)
+    done = run_video("frames", out, CameraSpec(fov_deg=60.0), resume, estimator=fake_estimator)
+    assert done.summary["resumed_from_frames"] == 2 and done.summary["frames_processed"] == 4
+
+
+def test_a_folder_of_videos_and_images_is_refused(tmp_path):
+    # QA (session 25): a dashcam card's clips with a thumbnail ran the thumbnail as the one "video"
+    import cv2
+
+    from geomono.cli.run import expand_videos
+
+    cv2.imwrite(str(tmp_path / "clip1.jpg"), np.zeros((8, 8, 3), np.uint8))
+    (tmp_path / "clip1.mp4").write_bytes(b"")
+    with pytest.raises(InputError, match="holds 1 video"):
+        expand_videos([str(tmp_path)])
+
+
+def test_a_worker_whose_main_process_is_gone_interrupts_its_video_and_exits(tmp_path):
+    # QA (session 25): after kill -9 of a --workers run, its workers wrote on, then idled for ever
+    script = (
+        "import os, sys, time, signal\n"
+        "import geomono.cli.run as r\n"
+        "pid = os.fork()\n"
+        "if pid:\n"
+        "    os._exit(0)\n"  # the parent dies at once: the child is an orphan
+        "signal.signal(signal.SIGINT, r._worker_signal)\n"
+        "r._in_video = True\n"
+        "try:\n"
+        "    r._watch_parent(os.getppid() if os.getppid() != 1 else -1, poll_s=0.05)\n"
+        "except KeyboardInterrupt:\n"
+        "    pass\n"
+    )
+    # the watcher runs in a thread in a worker; here in the main thread, so that its SIGINT lands at once
+    marker = tmp_path / "gone"
+    script = script.replace(
+        "    pass\n", f"    open({str(marker)!r}, 'w').write('interrupted')\n    r._in_video = False\n"
+    )
+    subprocess.run([sys.executable, "-c", script], check=True, timeout=60)
+    for _ in range(100):
+        if marker.exists():
+            break
+        time.sleep(0.1)
+    assert marker.read_text() == "interrupted"

@@ -384,3 +384,15 @@ def test_a_damaged_video_decodes_to_the_same_frames_every_time(dashcam_root, tmp
         return h.hexdigest()
 
     assert len({digest() for _ in range(3)}) == 1
+
+
+def test_a_truncated_videos_missing_frames_count_within_the_selection(dashcam_root, tmp_path):
+    # QA (session 25): --max-frames 40 on a truncated copy (23 decodable frames of 221 announced) reported 198
+    # failed frames, most of which the run never asked for
+    path = tmp_path / "cut.mp4"
+    path.write_bytes(dashcam_root.joinpath(*CLIP).read_bytes()[:300_000])
+    source = open_source(path)
+    assert sum(1 for _ in source.frames(max_frames=40)) == 23
+    assert source.report().frames_failed == 40 - 23
+    whole = open_source(path)
+    assert sum(1 for _ in whole.frames()) == 23 and whole.report().frames_failed == 221 - 23
