@@ -36,6 +36,14 @@ class _Parser(argparse.ArgumentParser):
         self.exit(1, f"{self.prog}: error: {message} (see '{self.prog} --help')\n")
 
 
+def _command_parser(parser: argparse.ArgumentParser, command: str | None) -> argparse.ArgumentParser:
+    """The sub-command's parser (the top-level one when there is none)."""
+    for action in parser._actions:  # noqa: SLF001 - argparse keeps its sub-parsers only there
+        if isinstance(action, argparse._SubParsersAction) and command in action.choices:  # noqa: SLF001
+            return action.choices[command]
+    return parser
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The top-level parser with every available sub-command."""
     parser = _Parser(
@@ -101,7 +109,13 @@ def main(argv: list[str] | None = None) -> int:
     keep_freed_memory()  # fewer page faults per frame (geomono.malloc)
     try:
         parser = build_parser()
-        args = parser.parse_args(_join_negative_number_lists(sys.argv[1:] if argv is None else list(argv)))
+        args, unknown = parser.parse_known_args(
+            _join_negative_number_lists(sys.argv[1:] if argv is None else list(argv))
+        )
+        if unknown:  # said by the command's own parser, as its other usage errors are
+            _command_parser(parser, getattr(args, "command", None)).error(
+                f"unrecognized arguments: {' '.join(unknown)}"
+            )
     except KeyboardInterrupt:  # a Ctrl-C at the start gave a traceback
         print("geomono: interrupted", file=sys.stderr)
         return 130

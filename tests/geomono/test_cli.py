@@ -203,3 +203,13 @@ def test_a_warning_during_a_progress_bar_gets_its_own_line(capsys):
         bar.close()
     lines = stream.getvalue().replace("\r", "\n").splitlines()
     assert "geomono: warning: a calib is missing" in lines  # alone on its line, not after the bar's text
+
+
+def test_an_unknown_flag_is_reported_by_its_commands_parser(capsys):
+    # QA (session 25): "geomono: error: unrecognized arguments" where every other usage error names the command
+    with pytest.raises(SystemExit) as exc:
+        main(["attitude", "x.png", "--bogus"])
+    assert exc.value.code == 1
+    assert capsys.readouterr().err == (
+        "geomono attitude: error: unrecognized arguments: --bogus (see 'geomono attitude --help')\n"
+    )
