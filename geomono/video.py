@@ -447,7 +447,7 @@ def frame_calibs(root: Path, stems: list[str]) -> tuple[Path | None, dict[str, P
     ``geomono synth`` writes one file per frame, all alike: ``(first, None)``, one camera. A KITTI object root
     mixes recording days: ``(first, {stem: file})``, and each of those frames gets its own camera (the
     contract's per-frame calib), said once on stderr: the smoothing still takes the frames as one drive.
-    Frames without a file get the first frame's camera. An unreadable file is an InputError, as in
+    Frames without a file get the first file's camera. An unreadable file is an InputError, as in
     ``geomono attitude``.
     """
     from geomono.cli.common import warn_once
