@@ -71,6 +71,42 @@ def clip_near(poly_cam: np.ndarray, near: float = NEAR_M) -> np.ndarray:
     return np.array(out) if out else np.zeros((0, 3))
 
 
+def clip_to_box(uv: np.ndarray, lo_u: float, lo_v: float, hi_u: float, hi_v: float) -> np.ndarray:
+    """Clip a pixel polygon (k, 2) to the box ``[lo_u, hi_u] x [lo_v, hi_v]`` (Sutherland-Hodgman, four sides).
+
+    A polygon cut at the near plane projects to vertices 1e5 px off the image; clamping them (as the fixed-point
+    range needs) moved them and bent the edges that run into them: the road near the camera showed the sky
+    through it on 32 of 40 frames. Cut at the box, the edges inside it stay where they are.
+    """
+    poly = np.asarray(uv, dtype=np.float64)
+    for axis, bound, keep_above in ((0, lo_u, True), (0, hi_u, False), (1, lo_v, True), (1, hi_v, False)):
+        if len(poly) == 0:
+            break
+        inside = poly[:, axis] >= bound if keep_above else poly[:, axis] <= bound
+        if inside.all():
+            continue
+        out = []
+        for i in range(len(poly)):
+            j = (i + 1) % len(poly)
+            a, b = poly[i], poly[j]
+            if inside[i]:
+                out.append(a)
+            if inside[i] != inside[j]:
+                out.append(a + (bound - a[axis]) / (b[axis] - a[axis]) * (b - a))
+        poly = np.array(out) if out else np.zeros((0, 2))
+    return poly
+
+
+def _to_fixed(u: np.ndarray, v: np.ndarray, width: int, height: int, lim: float) -> np.ndarray | None:
+    """A polygon's fixed-point vertices for cv2.fillPoly, cut to the guard band ``lim`` px around the image."""
+    uv = np.stack([u, v], axis=1)
+    if uv.min(axis=0).min() < -lim or uv[:, 0].max() > width + lim or uv[:, 1].max() > height + lim:
+        uv = clip_to_box(uv, -lim, -lim, width + lim, height + lim)
+        if len(uv) < 3:
+            return None
+    return np.round(uv * (1 << SHIFT)).astype(np.int32)
+
+
 def project_polys(polys_level: list, view: View) -> list:
     """Project polygons (level frame) to fixed-point pixel arrays for cv2.fillPoly; drops empty ones.
 
@@ -101,10 +137,10 @@ def project_polys(polys_level: list, view: View) -> list:
         v = K[1, 1] * P[:, 1] / z + K[1, 2]
         if u.max() < 0 or v.max() < 0 or u.min() > view.width or v.min() > view.height:
             continue
-        # Keep fixed-point coordinates in a safe range (very close polygons).
-        u = np.clip(u, -lim, view.width + lim)
-        v = np.clip(v, -lim, view.height + lim)
-        out.append(np.round(np.stack([u, v], axis=1) * (1 << SHIFT)).astype(np.int32))
+        # Keep fixed-point coordinates in a safe range (very close polygons): cut, not clamped.
+        fixed = _to_fixed(u, v, view.width, view.height, lim)
+        if fixed is not None:
+            out.append(fixed)
     return out
 
 
@@ -236,6 +272,7 @@ def render(
         v = K[1, 1] * XC[:, 1] / zs + K[1, 2]
         uv = np.stack([np.clip(u, -lim, W + lim), np.clip(v, -lim, H + lim)], axis=1)
         fixed = np.round(uv * (1 << SHIFT)).astype(np.int32)
+        clamped = (u < -lim) | (u > W + lim) | (v < -lim) | (v > H + lim)  # such polygons are cut at draw time
         st = comp.starts
         zmin = np.minimum.reduceat(z, st)
         zmax = np.maximum.reduceat(z, st)
@@ -245,7 +282,7 @@ def render(
         cull = ~np.isnan(NL[:, 0]) & (facing <= 0.0)
         off = (zmin >= NEAR_M) & ~comp.billboard & ((umax < 0) | (vmax < 0) | (umin > W) | (vmin > H))
         skip = cull | (zmax < NEAR_M) | off
-        prepared.append((comp, XC, fixed, zmin, skip))
+        prepared.append((comp, XC, fixed, zmin, skip, u, v, clamped))
         for gi, g in enumerate(comp.groups):
             d = AL[gi] - c
             items.append((g.layer, 0.0 if g.layer == LAYER_GROUND else -float(d[0] ** 2 + d[2] ** 2), pi, gi))
@@ -258,7 +295,7 @@ def render(
             ground_done = True
             if after_ground is not None:
                 after_ground(img)
-        comp, XC, fixed, zmin, skip = prepared[pi]
+        comp, XC, fixed, zmin, skip, u_all, v_all, clamped = prepared[pi]
         f0, f1 = comp.group_range[gi]
         if f1 == f0:
             continue
@@ -279,11 +316,13 @@ def render(
                 for s0, s1 in bounds:
                     P = XC[a + s0 : a + s1]
                     if P[:, 2].min() >= NEAR_M:
-                        pts.append(fixed[a + s0 : a + s1])
+                        pts += _face_poly(fixed, u_all, v_all, clamped, a + s0, a + s1, W, H, lim)
                     elif P[:, 2].max() >= NEAR_M:
                         pts += project_polys([P], cam_view)
             else:
-                pts = [fixed[a + s0 : a + s1] for s0, s1 in bounds]
+                pts = [
+                    p for s0, s1 in bounds for p in _face_poly(fixed, u_all, v_all, clamped, a + s0, a + s1, W, H, lim)
+                ]
             if not pts:
                 continue
             cv2.fillPoly(img, pts, col, lineType=line_type, shift=SHIFT)
@@ -292,6 +331,14 @@ def render(
     if not ground_done and after_ground is not None:
         after_ground(img)
     return img, ids
+
+
+def _face_poly(fixed, u, v, clamped, i0: int, i1: int, width: int, height: int, lim: float) -> list:
+    """The fixed-point polygon of vertices ``i0:i1`` (all in front of the camera), cut to the guard band."""
+    if not clamped[i0:i1].any():
+        return [fixed[i0:i1]]
+    poly = _to_fixed(u[i0:i1], v[i0:i1], width, height, lim)
+    return [] if poly is None else [poly]
 
 
 def _CAM_ONLY(view: View) -> View:

@@ -77,3 +77,35 @@ def test_sky_gradient_follows_the_tilted_horizon():
     assert right[0] < left[0]
     assert np.argmax(right >= 219) > np.argmax(left >= 219) > 0
     assert math.isfinite(float(sky.mean()))
+
+
+def test_the_ground_near_the_camera_has_no_holes(monkeypatch):
+    # QA (session 25): polygons cut at the near plane project 1e5 px off the image, and clamping those vertices
+    # bent the road's edges: the sky showed through the road below the horizon on 32 of 40 frames (9.8 % of the
+    # lower image on average), and the bent edges moved the classical pitch (mean error 0.086 -> 0.058 deg)
+    import geomono.synth.render as render
+    from geomono.synth.generate import SynthConfig, synth_frame
+
+    sentinel = (255, 0, 255)
+
+    def flat_sky(view, rng, *args, **kwargs):
+        out = np.empty((view.height, view.width, 3), np.uint8)
+        out[:] = sentinel
+        return out
+
+    monkeypatch.setattr(render, "sky", flat_sky)
+    cfg = SynthConfig(sigma_rad=0.0, effects=False)
+    below = int(cfg.camera.K[1, 2]) + 4
+    holes = [np.all(synth_frame(cfg, 0, i).image[below:] == sentinel, axis=2).mean() for i in range(12)]
+    assert max(holes) < 0.01, holes
+
+
+def test_clip_to_box_keeps_the_edges_inside_it():
+    from geomono.synth.render import clip_to_box
+
+    tri = np.array([[0.0, 0.0], [1e5, 50.0], [0.0, 100.0]])  # a vertex far to the right
+    cut = clip_to_box(tri, -10.0, -10.0, 200.0, 200.0)
+    assert cut[:, 0].max() == 200.0
+    # the cut edges lie on the original edges: v/u slopes 50/1e5 and -50/1e5 from the left vertices
+    top = cut[np.isclose(cut[:, 0], 200.0)][:, 1]
+    np.testing.assert_allclose(sorted(top), [200.0 * 50 / 1e5, 100.0 - 200.0 * 50 / 1e5])
