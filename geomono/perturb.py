@@ -127,6 +127,41 @@ def perturb_labels(
     return out
 
 
+def _say(message: str) -> None:
+    """A line on stderr, above the progress bar (not onto it)."""
+    from tqdm import tqdm
+
+    tqdm.write(message, file=sys.stderr)
+
+
+def _warn_if_tilted(data: Path) -> None:
+    """Warn when ``data`` has an ``attitude.csv`` with a tilt: its images are no level camera's.
+
+    perturb takes ``label_2`` as the level labels and writes only its own draw: on a ``synth`` root made with a
+    tilt the written angles were 0.77 deg off the images' attitude on average.
+    """
+    csv = data / "attitude.csv"
+    if not csv.is_file():
+        return
+    from geomono.kitti import read_attitude_csv
+
+    from geomono.errors import GeomonoError
+
+    try:
+        tilts = read_attitude_csv(csv)
+    except GeomonoError:  # not perturb's input to check: it reads no angles from it
+        return
+    tilted = [(f, p, r) for f, (p, r) in tilts.items() if abs(p) > 1e-9 or abs(r) > 1e-9]
+    if tilted:
+        f, p, r = tilted[0]
+        _say(
+            f"geomono perturb: warning: {csv}: {len(tilted)} of its frames are already tilted (frame {f}: pitch "
+            f"{math.degrees(p):.2f}, roll {math.degrees(r):.2f} deg): perturb takes label_2 as level and writes "
+            "only its own draw, so the output's attitude.csv is not its images' attitude (perturb a level root: "
+            "geomono synth --sigma-deg 0)"
+        )
+
+
 def _frames(root: Path) -> list[Path]:
     images = root / "image_2"
     return sorted(p for p in images.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES and p.is_file())
@@ -166,6 +201,11 @@ def perturb_root(
     frames = _frames(data)
     if not frames:
         raise InputError(f"{data / 'image_2'}: no images")
+    stems = [p.stem for p in frames]
+    twice = sorted({s for s in stems if stems.count(s) > 1})
+    if twice:  # 000001.jpg and 000001.png: two rows of one frame in attitude.csv, which every reader refuses
+        raise InputError(f"{data / 'image_2'}: two images of the frame {twice[0]!r}; keep one")
+    _warn_if_tilted(data)
     for img_path in frames:  # a bad calib or label line fails here, before the output folder is made
         calib_path, label_path = data / "calib" / f"{img_path.stem}.txt", data / "label_2" / f"{img_path.stem}.txt"
         if calib_path.is_file() and label_path.is_file():
@@ -196,7 +236,7 @@ def perturb_root(
             elif not label_path.is_file():
                 reason = "no label file"
             if reason:
-                print(f"geomono perturb: skipping {stem}: {reason}", file=sys.stderr)
+                _say(f"geomono perturb: skipping {stem}: {reason}")
                 skipped.append({"frame": stem, "reason": reason})
                 continue
             P2 = p2_from_calib(calib_path)
@@ -207,11 +247,17 @@ def perturb_root(
             labels = read_labels(label_path)
             moved = perturb_labels(labels, P2, R, w, h)
             out_img = out_dir / "image_2" / f"{stem}.png"
-            if not cv2.imwrite(str(out_img), warped.image, png_params(3)):
-                raise ImageReadError(f"{out_img}: cannot write image")
-            shutil.copyfile(calib_path, out_dir / "calib" / f"{stem}.txt")
-            shutil.copyfile(label_path, out_dir / "label_level" / f"{stem}.txt")
-            write_labels(out_dir / "label_2" / f"{stem}.txt", moved)
+            written = [out_dir / sub / f"{stem}.txt" for sub in ("calib", "label_level", "label_2")] + [out_img]
+            try:  # a Ctrl-C within a frame removes its files: no image without its calib, labels or row
+                shutil.copyfile(calib_path, written[0])
+                shutil.copyfile(label_path, written[1])
+                write_labels(written[2], moved)
+                if not cv2.imwrite(str(out_img), warped.image, png_params(3)):
+                    raise ImageReadError(f"{out_img}: cannot write image")
+            except BaseException:
+                for f in written:
+                    f.unlink(missing_ok=True)
+                raise
             att.write(attitude_csv_row(stem, pitch, roll))
             rep.write(
                 f"{stem},{deg_text(pitch)},{deg_text(roll)},{warped.border_fraction:.6f},{len(labels)},{len(moved)}\n"

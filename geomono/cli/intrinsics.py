@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from geomono.cli.common import same_file
 from geomono.errors import InputError
 
 #: Fewest inner corners along each side of the board (``cv2.findChessboardCorners`` needs more than 2).
@@ -67,8 +68,9 @@ def calibrate_chessboard(paths: list[Path], pattern: tuple[int, int], square: fl
     ImageReadError
         An image that is missing or cannot be decoded (the first one).
     InputError
-        When no board is found. Images of another size than the first one with a board are skipped. Fewer
-        than :data:`MIN_GOOD_BOARDS` boards found is a warning on stderr.
+        When no board is found, or the views do not constrain the camera. Images of another size than the most
+        common one are skipped (up to 4 px larger: cropped). Fewer than :data:`MIN_GOOD_BOARDS` boards found is
+        a warning on stderr.
     """
     import cv2
 
@@ -78,29 +80,33 @@ def calibrate_chessboard(paths: list[Path], pattern: tuple[int, int], square: fl
     obj = np.zeros((rows * cols, 3), np.float32)
     obj[:, :2] = np.mgrid[0:cols, 0:rows].T.reshape(-1, 2) * square
     obj_points, img_points, found, missed = [], [], [], []
-    size = None  # the size of the first image with a board: the others must match it
-    criteria = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 30, 1e-3)
+    # An unreadable image is the user's mistake (CONTRACTS.md). The reference size is the one most boards were
+    # found at (the first board's made the result depend on the order: an odd-sized image first skipped the
+    # 15 good boards).
+    views = []
     for path in paths:
-        gray = to_gray(read_image(path))  # an unreadable image is the user's mistake (CONTRACTS.md)
+        gray = to_gray(read_image(path))
+        views.append((path, gray, _find_board(gray, (cols, rows))))
+    sizes = [(g.shape[1], g.shape[0]) for _, g, c in views if c is not None]
+    size = max(sizes, key=lambda s: (sizes.count(s), -sizes.index(s))) if sizes else None
+    criteria = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 30, 1e-3)
+    for path, gray, corners in views:
         h, w = gray.shape
-        if size is not None and (w, h) != size:
+        if corners is not None and (w, h) != size:
             if w >= size[0] and h >= size[1] and w - size[0] <= 4 and h - size[1] <= 4:
                 # a few pixels more at the right/bottom (1281x721 in the Udacity set): cropping there
                 # keeps the top-left origin, so K is unchanged
                 gray = gray[: size[1], : size[0]]
+                corners = _find_board(gray, (cols, rows))
             else:
                 print(
                     f"geomono intrinsics: skipping {path.name}: size {w}x{h} differs from {size[0]}x{size[1]}",
                     file=sys.stderr,
                 )
-                missed.append(path)
-                continue
-        corners = _find_board(gray, (cols, rows))
+                corners = None
         if corners is None:
             missed.append(path)
             continue
-        if size is None:
-            size = (w, h)
         corners = cv2.cornerSubPix(gray, corners, (11, 11), (-1, -1), criteria)
         obj_points.append(obj)
         img_points.append(corners)
@@ -113,7 +119,15 @@ def calibrate_chessboard(paths: list[Path], pattern: tuple[int, int], square: fl
             f"principal point are poorly constrained by fewer than {MIN_GOOD_BOARDS} views of it",
             file=sys.stderr,
         )
-    rms, K, dist, _, _ = cv2.calibrateCamera(obj_points, img_points, size, None, None)
+    try:
+        rms, K, dist, _, _ = cv2.calibrateCamera(obj_points, img_points, size, None, None)
+    except cv2.error:  # e.g. every view square to the board (a scan, a rendering): a traceback from inside
+        raise InputError(
+            f"the calibration failed on the {len(found)} board view(s): they do not constrain the camera (all "
+            "fronto-parallel?); add views with the board tilted by 20-40 degrees"
+        ) from None
+    if not (np.isfinite(K).all() and np.isfinite(dist).all() and math.isfinite(rms)):
+        raise InputError(f"the calibration of the {len(found)} board view(s) did not converge (non-finite values)")
     return ChessboardCalibration(
         K=np.asarray(K, np.float64),
         dist=np.asarray(dist, np.float64).ravel(),
@@ -164,6 +178,8 @@ def _expand(items: list[str]) -> list[Path]:
             paths.append(p)
         else:
             raise InputError(f"{p}: no such file or folder")
+    seen: set[Path] = set()  # a file named and inside a folder given: one view, not two
+    paths = [p for p in paths if not (p.resolve() in seen or seen.add(p.resolve()))]
     if not paths:
         raise InputError(f"no input images in {', '.join(items) or 'the inputs'}")
     return paths
@@ -175,8 +191,10 @@ def run(args: argparse.Namespace) -> int:
     if args.square_m is not None and not (math.isfinite(args.square_m) and args.square_m > 0):
         raise InputError(f"--square-m must be a finite number > 0, got {args.square_m}")
     paths = _expand(args.images)
-    calib = calibrate_chessboard(paths, pattern, args.square_m or 1.0)
     out = Path(args.out)
+    if any(same_file(out, p) for p in paths):
+        raise InputError(f"{out}: --out is one of the input images")
+    calib = calibrate_chessboard(paths, pattern, args.square_m or 1.0)
     write_intrinsics_file(out, calib)
     K, d = calib.K, calib.dist
     print(f"boards found: {len(calib.found)} of {len(paths)} images")

@@ -100,3 +100,33 @@ def test_an_unreadable_board_among_good_ones_is_an_error_and_one_board_a_warning
     res = cli("intrinsics", boards / "calibration2.jpg", "--out", tmp_path / "c.txt")
     assert res.returncode == 0 and "a chessboard in only 1 image(s)" in res.stderr
     assert (tmp_path / "c.txt").is_file()
+
+
+def test_a_fronto_parallel_board_an_out_over_an_input_and_the_order_of_the_inputs(dashcam_root, tmp_path, capsys):
+    # QA (session 25): a board square to the camera (a scan) gave a cv2.error traceback; --out could replace an
+    # input image; an odd-sized image first skipped every other board (fx 2096 for 1156); a file named and inside
+    # its folder counted twice
+    import cv2
+
+    from geomono.cli import main
+    from geomono.cli.intrinsics import calibrate_chessboard
+
+    board = np.full((480, 640), 255, np.uint8)
+    for i in range(10):
+        for j in range(7):
+            if (i + j) % 2 == 0:
+                board[100 + j * 40 : 140 + j * 40, 120 + i * 40 : 160 + i * 40] = 0
+    cv2.imwrite(str(tmp_path / "scan.png"), board)
+    assert main(["intrinsics", str(tmp_path / "scan.png"), "--out", str(tmp_path / "cam.txt")]) == 1
+    err = capsys.readouterr().err.splitlines()  # the one-board warning, then the one-line error
+    assert err[-1].startswith("geomono intrinsics: error:") and "do not constrain the camera" in err[-1]
+    assert "Traceback" not in "".join(err)
+    assert main(["intrinsics", str(tmp_path / "scan.png"), "--out", str(tmp_path / "scan.png")]) == 1
+    assert "--out is one of the input images" in capsys.readouterr().err
+    images = sorted((dashcam_root / "udacity_advanced_lane_lines" / "camera_cal").glob("*.jpg"))
+    odd = [p for p in images if cv2.imread(str(p)).shape[:2] != (720, 1280)]
+    assert odd  # the set holds 1281x721 images
+    a = calibrate_chessboard(images, (9, 6))
+    b = calibrate_chessboard(odd[:1] + [p for p in images if p != odd[0]] + [images[0]], (9, 6))
+    np.testing.assert_allclose(b.K, a.K, rtol=1e-6)
+    assert len(b.found) == len(a.found)

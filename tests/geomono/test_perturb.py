@@ -181,3 +181,21 @@ def test_perturb_runs_on_a_synthetic_root(tmp_path):
     for s in ("000000", "000001"):
         src = (tmp_path / "s" / "label_2" / f"{s}.txt").read_bytes()
         assert (tmp_path / "p" / "label_level" / f"{s}.txt").read_bytes() == src
+
+
+def test_a_tilted_root_is_warned_of_and_one_frame_in_two_images_refused(tmp_path, capsys):
+    # QA (session 25): perturb of a synth root made with a tilt took its tilted label_2 as level, and its angles
+    # were then 0.77 deg off the images' (no word of it); 000001.jpg beside 000001.png wrote two rows of one frame
+    from geomono.synth import SynthConfig, write_dataset
+
+    root = tmp_path / "tilted"
+    write_dataset(root, 2, seed=3, overwrite=True)  # the default 1-deg tilt
+    perturb_root(root, tmp_path / "out", math.radians(1.0), seed=0)
+    assert "already tilted" in capsys.readouterr().err
+    level = tmp_path / "level"
+    write_dataset(level, 2, seed=3, cfg=SynthConfig(sigma_rad=0.0), overwrite=True)
+    perturb_root(level, tmp_path / "out2", math.radians(1.0), seed=0)
+    assert "already tilted" not in capsys.readouterr().err
+    shutil.copy(level / "image_2" / "000001.png", level / "image_2" / "000001.jpg")
+    with pytest.raises(InputError, match="two images of the frame '000001'"):
+        perturb_root(level, tmp_path / "out3", math.radians(1.0), seed=0)
