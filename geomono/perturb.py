@@ -143,9 +143,8 @@ def _warn_if_tilted(data: Path) -> None:
     csv = data / "attitude.csv"
     if not csv.is_file():
         return
-    from geomono.kitti import read_attitude_csv
-
     from geomono.errors import GeomonoError
+    from geomono.kitti import read_attitude_csv
 
     try:
         tilts = read_attitude_csv(csv)
