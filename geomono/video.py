@@ -643,7 +643,7 @@ class VideoWriter:
         try:
             for packet in self._stream.encode(frame):
                 self._container.mux(packet)
-        except BaseException:
+        except (OSError, self._av.FFmpegError):
             self._broken = True  # a failed write (a full disk): close() must not flush into the container
             raise
         self.frames_written += 1

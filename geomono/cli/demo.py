@@ -67,14 +67,22 @@ DEMO_MARKER = ".geomono-demo"
 def _is_demo_folder(out: Path) -> bool:
     """Whether the demo may write into ``out``: empty, marked as the demo's, or an earlier demo's output.
 
-    An earlier demo (before the marker) left exactly ``drive/``, with its ``video.mp4`` and ``attitude.csv``,
-    and ``run/``.
+    An earlier demo (before the marker) left exactly ``drive/``, a synth drive (``video.mp4``, ``attitude.csv``,
+    ``poses.txt`` and only ``NNNNNN.png`` frames in ``image_2/``), and ``run/`` with its ``run.json``: a folder of
+    the user's that merely holds a ``drive/video.mp4`` and an ``attitude.csv`` had its ``drive/image_2`` emptied.
     """
+    import re
+
     names = {p.name for p in out.iterdir()}
     if not names or DEMO_MARKER in names:
         return True
     drive = out / "drive"
-    return names <= {"drive", "run"} and (drive / "video.mp4").is_file() and (drive / "attitude.csv").is_file()
+    if names != {"drive", "run"} or not (out / "run" / "run.json").is_file():
+        return False
+    if not all((drive / f).is_file() for f in ("video.mp4", "attitude.csv", "poses.txt")):
+        return False
+    frames = drive / "image_2"
+    return frames.is_dir() and all(re.fullmatch(r"\d{6}\.png", p.name) for p in frames.iterdir())
 
 
 def run(args: argparse.Namespace) -> int:

@@ -128,7 +128,8 @@ def write_dataset(
     if sequence:
         from geomono.video import VideoWriter
 
-        video = VideoWriter(out_dir / "video.mp4", fps)
+        # fragmented: playable up to its last second when the process is killed, as the other files are complete
+        video = VideoWriter(out_dir / "video.mp4", fps, fragmented=True)
     try:
         with open(out_dir / "attitude.csv", "w") as att:
             att.write("frame,pitch_deg,roll_deg\n")
@@ -140,8 +141,6 @@ def write_dataset(
                         first.append(frame)
                     stem = frame_stem(i)
                     write_frame(out_dir, stem, frame, calib)
-                    att.write(attitude_csv_row(stem, frame.pitch_rad, frame.roll_rad))
-                    att.flush()
                     for o in frame.labels_cam:
                         counts[o.type] = counts.get(o.type, 0) + 1
                     if sequence:
@@ -149,6 +148,11 @@ def write_dataset(
                         pose = drive.pose_rows[i]
                         poses_f.write(" ".join(f"{v:.6e}" for v in pose) + "\n")
                         times_f.write(f"{drive.times_s[i]:.6e}\n")
+                        poses_f.flush()  # frame by frame, as attitude.csv: a killed run's files agree
+                        times_f.flush()
+                    # the frame's row last: a frame in attitude.csv has every file of its own
+                    att.write(attitude_csv_row(stem, frame.pitch_rad, frame.roll_rad))
+                    att.flush()
             finally:
                 if poses_f:
                     poses_f.close()

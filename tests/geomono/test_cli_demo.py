@@ -70,3 +70,18 @@ def test_demo_scores_a_drive_without_cars_in_one_line():
         (gt / "000000.txt").write_text("Pedestrian 0.00 0 0.0 10 10 40 80 1.7 0.6 0.8 1.0 1.6 10.0 0.0\n")
         (det / "000000.txt").write_text("")
         assert "no Car ground truth" in _detection_score(det, gt)
+
+
+def test_a_users_folder_that_only_looks_like_an_old_demo_is_refused(tmp_path, capsys):
+    # QA (session 25): a folder holding drive/ with a video.mp4 and an attitude.csv passed for a demo of before
+    # the marker, and the demo emptied the user's drive/image_2
+    from geomono.cli import main
+
+    drive = tmp_path / "mine" / "drive"
+    (drive / "image_2").mkdir(parents=True)
+    (drive / "image_2" / "my_photo.png").write_bytes(b"mine")
+    (drive / "video.mp4").write_bytes(b"")
+    (drive / "attitude.csv").write_text("frame,pitch_deg,roll_deg\n")
+    assert main(["demo", "--out", str(tmp_path / "mine")]) == 1
+    assert "is not a geomono demo folder" in capsys.readouterr().err
+    assert (drive / "image_2" / "my_photo.png").read_bytes() == b"mine"

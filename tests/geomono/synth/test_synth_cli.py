@@ -41,3 +41,37 @@ def test_existing_output_needs_overwrite(cli, tmp_path):
     r = cli("synth", "--out", out, "--frames", "1", "--seed", "1", "--overwrite")
     assert r.returncode == 0, r.stderr
     assert sorted(p.name for p in (out / "image_2").iterdir()) == ["000000.png"]
+
+
+def test_a_terminated_sequence_keeps_files_that_agree(tmp_path):
+    # QA (session 25): after SIGTERM, poses.txt and times.txt were empty (never flushed) and video.mp4 unreadable
+    # (no moov atom); now the frames in attitude.csv have their poses, times and video frames
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    import cv2
+
+    out = tmp_path / "seq"
+    p = subprocess.Popen(
+        [sys.executable, "-m", "geomono", "synth", "--out", str(out), "--frames", "300", "--seed", "5", "--sequence"],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline:
+        att = out / "attitude.csv"
+        if att.is_file() and len(att.read_text().splitlines()) > 12:
+            break
+        time.sleep(0.2)
+    p.send_signal(signal.SIGTERM)
+    assert p.wait(timeout=60) == 130
+    rows = len((out / "attitude.csv").read_text().splitlines()) - 1
+    poses = len((out / "poses.txt").read_text().splitlines())
+    times = len((out / "times.txt").read_text().splitlines())
+    cap = cv2.VideoCapture(str(out / "video.mp4"))
+    frames = 0
+    while cap.read()[0]:
+        frames += 1
+    assert 12 <= rows < 300 and rows <= poses == times <= rows + 1 and rows <= frames <= rows + 1
