@@ -99,6 +99,14 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f"image size must be at most {MAX_SIDE_PX}x{MAX_SIDE_PX}, got {args.width}x{args.height}")
     P2 = _parse_p2(args.p2) if args.p2 else KITTI_P2.copy()
     cam = CameraConfig(P2=P2, width=args.width, height=args.height, cam_height_m=args.cam_height_m)
+    from geomono.camera import Intrinsics
+    from geomono.cli.common import warn_principal_point_outside
+
+    # --width/--height keep the camera matrix: KITTI's at 320x240 puts its principal point outside the image
+    subject = "--p2" if args.p2 else "KITTI's P2 (the default; give --p2 for another size)"
+    warn_principal_point_outside(
+        Intrinsics.from_P(P2, args.width, args.height), args.width, args.height, subject, "image"
+    )
     cfg = SynthConfig(
         camera=cam,
         sigma_rad=math.radians(args.sigma_deg),

@@ -75,3 +75,12 @@ def test_a_terminated_sequence_keeps_files_that_agree(tmp_path):
     while cap.read()[0]:
         frames += 1
     assert 12 <= rows < 300 and rows <= poses == times <= rows + 1 and rows <= frames <= rows + 1
+
+
+def test_a_size_that_puts_the_principal_point_outside_is_warned_of(tmp_path, capsys):
+    # QA (session 25): --width 320 --height 240 kept KITTI's P2, its principal point at (610, 173), without a word
+    from geomono.cli import main
+
+    assert main(["synth", "--out", str(tmp_path / "s"), "--frames", "1", "--seed", "0", "--width", "320",
+                 "--height", "240"]) == 0  # fmt: skip
+    assert "the principal point (609.559, 172.854) lies outside the 320x240 px image" in capsys.readouterr().err
