@@ -106,7 +106,7 @@ def estimates_from_records(
     InputError
         A record without ``frame``, a non-numeric angle, or the same frame twice.
     """
-    frames, rows, seen = [], [], {}
+    frames, rows, seen, by_index = [], [], {}, {}
     for k, rec in enumerate(records, start=1):
         where = f"{source}:{linenos[k - 1] if linenos else k}"
         if not isinstance(rec, dict) or "frame" not in rec:
@@ -117,13 +117,15 @@ def estimates_from_records(
         if frame in seen:
             raise InputError(f"{where}: frame {frame!r} appears twice (first at {source}:{seen[frame][0]})")
         index = pose_index_of(frame, rec.get("index"))
-        twin = next((name for name, (_, i) in seen.items() if i == index >= 0), None)
+        twin = by_index.get(index) if index >= 0 else None
         if twin is not None:  # "12" and "000012"
             raise InputError(
                 f"{where}: frame {frame!r} names pose line {index + 1}, as frame {twin!r} does "
                 f"(at {source}:{seen[twin][0]})"
             )
         seen[frame] = (linenos[k - 1] if linenos else k, index)
+        if index >= 0:
+            by_index[index] = frame
         pk, rk = ("pitch_raw_deg", "roll_raw_deg") if raw and "pitch_raw_deg" in rec else ("pitch_deg", "roll_deg")
         # the stds of the angles taken: a run's pitch_std_deg is its single-frame angle's, the smoothed one's is
         # pitch_smooth_std_deg (the smoothed angles carried the single-frame stds, 10x too large on a steady run)
@@ -132,12 +134,12 @@ def estimates_from_records(
         pitch, roll = _num(rec, pk, where), _num(rec, rk, where)
         flag = rec.get("valid", True)
         if not isinstance(flag, bool) and flag is not None:  # "false" was read as valid
-            raise InputError(f"{where}: 'valid' must be true or false, got {flag!r}")
+            raise InputError(f"{where}: 'valid' must be true, false or null, got {flag!r}")
         for name, angle in ((pk, pitch), (rk, roll)):
             # 400 deg was wrapped into a residual, 120 gave a mounting file --mount refuses (geomono.mount)
             if math.isfinite(angle) and abs(angle) >= 90.0:
                 raise InputError(f"{where}: {name} {angle:g} is not a camera attitude (|{name}| < 90)")
-        valid = flag is not False and math.isfinite(pitch) and math.isfinite(roll)
+        valid = flag is True and math.isfinite(pitch) and math.isfinite(roll)  # null: not valid, as before
         rows.append(
             (
                 index,

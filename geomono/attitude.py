@@ -304,8 +304,9 @@ UPRIGHT_LIMIT_DEG = 45.0
 STD_FLOOR_PX = 0.05
 
 #: The priors' standard deviations, degrees: the closed range a fusion with them can weigh (a smaller one is
-#: the prior alone, a larger one none).
-PRIOR_STD_RANGE_DEG = (1e-6, 180.0)
+#: the prior alone; a wider one than the estimator's domain, :data:`UPRIGHT_LIMIT_DEG`, says nothing and would
+#: leave the angle it gives unobservable).
+PRIOR_STD_RANGE_DEG = (1e-6, 45.0)
 
 
 MIN_IMAGE_SIDE_PX = 16

@@ -245,6 +245,11 @@ def check_resume(out_dir: Path, old: dict, run_info: dict, keys=RESUME_KEYS) -> 
         if key in ("estimator", "detector") and not (isinstance(old[key], dict) and isinstance(new[key], dict)):
             continue  # a custom callable has no configuration to compare
         if key == "camera" and isinstance(old[key], dict) and isinstance(new[key], dict):
+            if not {"fx_px", "t_cam_m"} <= set(old[key]):  # before session 25: fx ... height, no camera offset
+                raise InputError(
+                    f"{out_dir}: cannot resume: the stored run.json was written by an older geomono (its camera "
+                    "record has no fx_px or t_cam_m, so it cannot be checked to match); run again without --resume"
+                )
             same = {k: v for k, v in old[key].items() if k != "source"} == {
                 k: v for k, v in new[key].items() if k != "source"
             }

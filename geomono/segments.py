@@ -459,8 +459,9 @@ _REMAP_COLS = 32000
 def _read_profiles(img: np.ndarray, map_u: np.ndarray, map_v: np.ndarray) -> np.ndarray:
     """Bilinear samples of ``img`` at ``(map_u, map_v)``, ``(P, M)`` float32 maps, edge pixels replicated.
 
-    cv2.remap also refuses a source image with a side of SHRT_MAX px or more: such an image is sampled by
-    scipy (the same bilinear weights, without remap's 1/32-px quantisation of the positions).
+    cv2.remap also refuses a source image with a side of SHRT_MAX px or more: such an image (from 32000 px a side,
+    the blocks' width) is sampled by scipy (the same bilinear weights, without remap's 1/32-px quantisation of
+    the positions).
     """
     if max(img.shape[:2]) >= _REMAP_COLS:
         from scipy.ndimage import map_coordinates

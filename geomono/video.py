@@ -427,9 +427,8 @@ class KittiSequenceSource(ImageFolderSource):
                 raise InputError(f"{path / 'times.txt'}: the times must increase (median step {step:g} s)")
             self.fps = 1.0 / step
         self.frames_expected = None  # sparse folders are common; count from the files
-        self._items = []
-        for p in images:
-            self._items.append((*frame_time(p, self.times_s), p))
+        # by frame number, not by name: 10, 13, 8, 9 of unpadded names ran out of order (a resume then refused them)
+        self._items = sorted(((*frame_time(p, self.times_s), p) for p in images), key=lambda item: item[0])
         self.frames_expected = len(self._items)
 
     def _indexed(self):
@@ -487,7 +486,7 @@ def frame_time(image: Path, times_s: np.ndarray) -> tuple[int, float]:
 def read_times(path: Path) -> np.ndarray:
     """KITTI ``times.txt``: (N,) float64 seconds, one a line."""
     try:
-        values = np.loadtxt(path, dtype=np.float64, ndmin=1)
+        values = np.loadtxt(path, dtype=np.float64, ndmin=1, encoding="utf-8-sig")  # a BOM, as calibrate reads
     except FileNotFoundError:
         raise InputError(f"{path}: times.txt not found") from None
     except ValueError as exc:

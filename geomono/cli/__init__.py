@@ -109,11 +109,12 @@ def main(argv: list[str] | None = None) -> int:
     keep_freed_memory()  # fewer page faults per frame (geomono.malloc)
     try:
         parser = build_parser()
-        args, unknown = parser.parse_known_args(
-            _join_negative_number_lists(sys.argv[1:] if argv is None else list(argv))
-        )
-        if unknown:  # said by the command's own parser, as its other usage errors are
-            _command_parser(parser, getattr(args, "command", None)).error(
+        words = _join_negative_number_lists(sys.argv[1:] if argv is None else list(argv))
+        args, unknown = parser.parse_known_args(words)
+        if unknown:  # said by the command's own parser, as its other usage errors are (one before it: the top's)
+            command = getattr(args, "command", None)
+            after = command in words and words.index(unknown[0]) > words.index(command)
+            (_command_parser(parser, command) if after else parser).error(
                 f"unrecognized arguments: {' '.join(unknown)}"
             )
     except KeyboardInterrupt:  # a Ctrl-C at the start gave a traceback

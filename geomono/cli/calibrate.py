@@ -175,6 +175,8 @@ def _estimate_images(args, poses, times, times_path):
     check_covers(poses, [pose_index_of(f.frame) for f in frames if pose_index_of(f.frame) >= 0], "the images")
     check_times(poses, times, str(times_path))
     nameless = [f.frame for f in frames if pose_index_of(f.frame) < 0]
+    if times is None and (args.associate == "time" or args.fit_time_offset is not None or args.time_offset_s):
+        raise InputError("association by time (or a time offset) needs the poses' times.txt (--times FILE)")
     if nameless:  # an image's record has no t_s: by index or by time, its stem must name its pose line
         raise InputError(f"image {nameless[0]!r} names no pose index (expected a stem like 000012)")
     seq_calib = _sequence_calib(args.images)

@@ -294,3 +294,7 @@ def test_a_wrong_times_file_and_a_nameless_image_are_refused_before_any_image_is
     assert main(base + ["--images", str(images), "--estimates-out", str(out)]) == 1
     assert "'left' names no pose index" in capsys.readouterr().err
     assert not out.exists()
+    (images / "left.png").unlink()
+    assert main(base + ["--images", str(images), "--no-times", "--associate", "time", "--estimates-out", str(out)]) == 1
+    assert "needs the poses' times.txt" in capsys.readouterr().err
+    assert not out.exists()

@@ -382,7 +382,8 @@ def test_mount_from_real_poses_agrees_with_itself(odometry_root):
 @pytest.mark.parametrize(
     "records, message",
     [
-        ([{"frame": "000012", "valid": "false", "pitch_deg": 50.0, "roll_deg": 0.0}], "'valid' must be true or false"),
+        ([{"frame": "000012", "valid": "false", "pitch_deg": 50.0, "roll_deg": 0.0}],
+         "'valid' must be true, false or null"),
         ([{"frame": "000012", "pitch_deg": 1.0, "roll_deg": 0.0}, {"frame": "12", "pitch_deg": 1.0, "roll_deg": 0.0}],
          "names pose line 13, as frame '000012' does"),
         ([{"frame": 12.5, "pitch_deg": 1.0, "roll_deg": 0.0}], "'frame' must be a name or an integer"),
@@ -395,6 +396,15 @@ def test_records_that_would_enter_the_fit_wrongly_are_refused(records, message):
     # pose 5, a roll of 120 deg gave a mounting file --mount refuses and 400 deg wrapped into a residual
     with pytest.raises(InputError, match=message):
         estimates_from_records(records, "e.jsonl")
+
+
+def test_a_null_valid_is_not_valid():
+    # QA (session 25, the regression audit): `"valid": null` counted as invalid before the check of session 25 and
+    # as valid after it
+    recs = [
+        {"frame": f"{i:06d}", "valid": None if i == 1 else True, "pitch_deg": 1.0, "roll_deg": 0.0} for i in range(3)
+    ]
+    assert estimates_from_records(recs).valid.tolist() == [True, False, True]
 
 
 def test_signed_or_decimal_names_name_no_pose_line():

@@ -213,3 +213,10 @@ def test_an_unknown_flag_is_reported_by_its_commands_parser(capsys):
     assert capsys.readouterr().err == (
         "geomono attitude: error: unrecognized arguments: --bogus (see 'geomono attitude --help')\n"
     )
+
+
+def test_an_unknown_flag_before_the_command_is_the_top_parsers(capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["--bogus", "attitude", "x.png"])
+    assert exc.value.code == 1
+    assert capsys.readouterr().err == "geomono: error: unrecognized arguments: --bogus (see 'geomono --help')\n"

@@ -211,9 +211,10 @@ def test_a_calib_with_lens_distortion_undistorts_the_image_first(cli, dashcam_ro
     assert abs(lens["roll_deg"] - plain["roll_deg"]) > 1.0  # the distortion matters on this still
 
 
-@pytest.mark.parametrize("std", ["1e-300", "1e200", "0", "nan"])
+@pytest.mark.parametrize("std", ["1e-300", "1e200", "0", "nan", "46"])
 def test_a_prior_std_outside_its_range_is_a_one_line_error(tmp_path, capsys, std):
-    # QA (session 25): 1e-300 raised ZeroDivisionError and 1e200 OverflowError in the fusion, with tracebacks
+    # QA (session 25): 1e-300 raised ZeroDivisionError and 1e200 OverflowError in the fusion, with tracebacks;
+    # one wider than the estimator's 45-deg domain left the angle it gave unobservable
     from geomono.attitude import AttitudeConfig
     from geomono.cli import main
 
@@ -221,7 +222,7 @@ def test_a_prior_std_outside_its_range_is_a_one_line_error(tmp_path, capsys, std
     assert main(["attitude", str(tmp_path / "a.png"), "--fov-deg", "60", "--roll-prior-deg", "0",
                  "--roll-prior-std-deg", std]) == 1  # fmt: skip
     err = capsys.readouterr().err
-    assert err.count("\n") == 1 and "--roll-prior-std-deg must be in [1e-06, 180] degrees" in err
+    assert err.count("\n") == 1 and "--roll-prior-std-deg must be in [1e-06, 45] degrees" in err
     with pytest.raises(ValueError, match="pitch_prior_std_deg must be in"):
         AttitudeConfig(pitch_prior_deg=0.0, pitch_prior_std_deg=float(std))
 

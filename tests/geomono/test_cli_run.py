@@ -1134,8 +1134,10 @@ def test_out_in_the_image_folder_read_and_the_default_rate_on_resume(tmp_path):
     folder = _image_folder(tmp_path / "frames", 3)
     out = tmp_path / "run"
     run_video(folder, out, CameraSpec(fov_deg=60.0), RunOptions(overlay=False, plot=False), estimator=fake_estimator)
+    (out / "frames.jsonl").write_text("".join((out / "frames.jsonl").read_text().splitlines(True)[:2]))
     again = RunOptions(overlay=False, plot=False, resume=True, folder_fps=10.0)
-    assert run_video(folder, out, CameraSpec(fov_deg=60.0), again, estimator=fake_estimator).summary
+    done = run_video(folder, out, CameraSpec(fov_deg=60.0), again, estimator=fake_estimator)
+    assert done.summary["resumed_from_frames"] == 2 and done.summary["frames_processed"] == 3
 
 
 def test_a_resume_compares_the_cameras_offset_from_its_labels_frame(tmp_path):
@@ -1198,28 +1200,39 @@ def test_a_folder_of_videos_and_images_is_refused(tmp_path):
 
 
 def test_a_worker_whose_main_process_is_gone_interrupts_its_video_and_exits(tmp_path):
-    # QA (session 25): after kill -9 of a --workers run, its workers wrote on, then idled for ever
+    # QA (session 25): after kill -9 of a --workers run, its workers wrote on, then idled for ever. The watcher,
+    # given a parent that is not its process's (as when the main process is gone), interrupts the video it runs
+    # (a SIGINT, as Ctrl-C) and then exits; in a subprocess, its main thread in a video
     script = (
-        "import os, sys, time, signal\n"
+        "import signal, sys, time\n"
         "import geomono.cli.run as r\n"
-        "pid = os.fork()\n"
-        "if pid:\n"
-        "    os._exit(0)\n"  # the parent dies at once: the child is an orphan
         "signal.signal(signal.SIGINT, r._worker_signal)\n"
+        "import threading\n"
         "r._in_video = True\n"
         "try:\n"
-        "    r._watch_parent(os.getppid() if os.getppid() != 1 else -1, poll_s=0.05)\n"
+        "    threading.Thread(target=r._watch_parent, args=(-1, 0.01, 30.0), daemon=True).start()\n"
+        "    time.sleep(30)\n"
         "except KeyboardInterrupt:\n"
-        "    pass\n"
+        "    print('interrupted', flush=True)\n"
+        "    r._in_video = False\n"
+        "    time.sleep(30)\n"
+        "print('not ended')\n"
     )
-    # the watcher runs in a thread in a worker; here in the main thread, so that its SIGINT lands at once
-    marker = tmp_path / "gone"
-    script = script.replace(
-        "    pass\n", f"    open({str(marker)!r}, 'w').write('interrupted')\n    r._in_video = False\n"
-    )
-    subprocess.run([sys.executable, "-c", script], check=True, timeout=60)
-    for _ in range(100):
-        if marker.exists():
-            break
-        time.sleep(0.1)
-    assert marker.read_text() == "interrupted"
+    res = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=60)
+    assert res.stdout.split() == ["interrupted"] and res.returncode == 1
+
+
+def test_a_run_json_of_an_older_geomono_is_said_to_be_one(tmp_path):
+    # QA (session 25): a run stopped before session 25 was refused as "different selection (fps: <none> vs 10.0)"
+    # or with "fx=None ... NonexNone"; the default rate is read as such, an old camera record is said to be old
+    folder = _image_folder(tmp_path / "frames", 3)
+    out = tmp_path / "run"
+    run_video(folder, out, CameraSpec(fov_deg=60.0), RunOptions(overlay=False, plot=False), estimator=fake_estimator)
+    (out / "frames.jsonl").write_text("".join((out / "frames.jsonl").read_text().splitlines(True)[:2]))
+    info = json.loads((out / "run.json").read_text())
+    del info["selection"]["fps"]
+    info["camera"] = {k.removesuffix("_px"): v for k, v in info["camera"].items() if k != "t_cam_m"}
+    (out / "run.json").write_text(json.dumps(info))
+    resume = RunOptions(overlay=False, plot=False, resume=True)
+    with pytest.raises(InputError, match="written by an older geomono .*no fx_px or t_cam_m"):
+        run_video(folder, out, CameraSpec(fov_deg=60.0), resume, estimator=fake_estimator)

@@ -48,7 +48,16 @@ def test_reported_geometry_is_that_of_the_reported_angles():
 def _run_info(**changes):
     info = {k: None for k in RESUME_KEYS}
     info.update(input="clip.mp4", selection={"start": 0, "stride": 1, "max_frames": None}, detect=False)
-    info.update(camera={"fx_px": 700.0, "fy_px": 700.0, "cx_px": 320.0, "cy_px": 240.0, "source": "--fov-deg 60"})
+    info.update(
+        camera={
+            "fx_px": 700.0,
+            "fy_px": 700.0,
+            "cx_px": 320.0,
+            "cy_px": 240.0,
+            "t_cam_m": None,
+            "source": "--fov-deg 60",
+        }
+    )
     info.update(changes)
     return info
 

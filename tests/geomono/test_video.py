@@ -396,3 +396,13 @@ def test_a_truncated_videos_missing_frames_count_within_the_selection(dashcam_ro
     assert source.report().frames_failed == 40 - 23
     whole = open_source(path)
     assert sum(1 for _ in whole.frames()) == 23 and whole.report().frames_failed == 221 - 23
+
+
+def test_a_kitti_sequence_with_unpadded_names_runs_in_frame_order(tmp_path):
+    # QA (session 25): its frames came in name order (10, 13, 8, 9), and a resume refused the run's own records
+    seq = tmp_path / "seq"
+    (seq / "image_2").mkdir(parents=True)
+    for n in (8, 9, 10, 13):
+        cv2.imwrite(str(seq / "image_2" / f"{n}.png"), np.full((20, 30, 3), n, np.uint8))
+    (seq / "times.txt").write_text("".join(f"{0.1 * i:.6e}\n" for i in range(20)))
+    assert [f.index for f in KittiSequenceSource(seq).frames()] == [8, 9, 10, 13]
