@@ -71,16 +71,19 @@ def _parse_p2(text: str):
 MIN_FPS, MAX_FPS = 1.0, 1000.0
 
 
+def _terminate(signum, frame):
+    raise KeyboardInterrupt
+
+
 def run(args: argparse.Namespace) -> int:
     """Run ``geomono synth``."""
     import signal
 
-    from geomono.cli.run import _sigterm
     from geomono.errors import InputError
-
-    signal.signal(signal.SIGTERM, _sigterm)  # as Ctrl-C: the files of the frames written so far are closed whole
     from geomono.synth import CameraConfig, SynthConfig, write_dataset
     from geomono.synth.generate import KITTI_P2
+
+    signal.signal(signal.SIGTERM, _terminate)  # as Ctrl-C: the files of the frames written so far are closed whole
 
     if args.frames < 1:
         raise InputError(f"--frames must be >= 1, got {args.frames}")
