@@ -646,7 +646,8 @@ def _estimate_attitude(image_bgr: np.ndarray, intr: Intrinsics, cfg: AttitudeCon
             # Pitch and yaw of a frame without a vertical hang on its roll through the forward vanishing point:
             # with the roll the prior moved (or gave), they come again from that point, which stays where it was seen.
             pitch, yaw = pitch_yaw_from_vp_forward(vp, K, roll)
-            pitch_std = _vp_pitch_std(R, vr.cov_rot, K, roll) or pitch_std
+            vp_std = _vp_pitch_std(R, vr.cov_rot, K, roll)
+            pitch_std = pitch_std if vp_std is None else max(vp_std, std_floor)
     if not vert and fwd and pitch is not None and roll_std is not None:
         # Without a vertical, pitch hangs on the roll through the forward vanishing point (the lateral one's roll,
         # or the prior's): the roll's uncertainty is the pitch's too, by the slope of that dependence.
