@@ -282,7 +282,8 @@ def render(
         cull = ~np.isnan(NL[:, 0]) & (facing <= 0.0)
         off = (zmin >= NEAR_M) & ~comp.billboard & ((umax < 0) | (vmax < 0) | (umin > W) | (vmin > H))
         skip = cull | (zmax < NEAR_M) | off
-        prepared.append((comp, XC, fixed, zmin, skip, u, v, clamped))
+        face_clamped = np.logical_or.reduceat(clamped, st)  # a face with a vertex past the guard band
+        prepared.append((comp, XC, fixed, zmin, skip, u, v, clamped, face_clamped))
         for gi, g in enumerate(comp.groups):
             d = AL[gi] - c
             items.append((g.layer, 0.0 if g.layer == LAYER_GROUND else -float(d[0] ** 2 + d[2] ** 2), pi, gi))
@@ -295,7 +296,7 @@ def render(
             ground_done = True
             if after_ground is not None:
                 after_ground(img)
-        comp, XC, fixed, zmin, skip, u_all, v_all, clamped = prepared[pi]
+        comp, XC, fixed, zmin, skip, u_all, v_all, clamped, face_clamped = prepared[pi]
         f0, f1 = comp.group_range[gi]
         if f1 == f0:
             continue
@@ -319,10 +320,12 @@ def render(
                         pts += _face_poly(fixed, u_all, v_all, clamped, a + s0, a + s1, W, H, lim)
                     elif P[:, 2].max() >= NEAR_M:
                         pts += project_polys([P], cam_view)
-            else:
+            elif face_clamped[fi]:
                 pts = [
                     p for s0, s1 in bounds for p in _face_poly(fixed, u_all, v_all, clamped, a + s0, a + s1, W, H, lim)
                 ]
+            else:
+                pts = [fixed[a + s0 : a + s1] for s0, s1 in bounds]
             if not pts:
                 continue
             cv2.fillPoly(img, pts, col, lineType=line_type, shift=SHIFT)
