@@ -111,6 +111,27 @@ def box_2d_from_corners(corners: np.ndarray, intr: Intrinsics, clip: bool = True
     return (float(left), float(top), float(right), float(bottom))
 
 
+def clip_polygon(poly: np.ndarray, axis: int, bound: float, keep_above: bool = True) -> np.ndarray:
+    """A polygon ``(k, d)`` cut to the half-space ``poly[:, axis] >= bound`` (``<=`` unless ``keep_above``).
+
+    One plane of Sutherland-Hodgman: each edge that crosses the plane gets its crossing point, linear in the
+    coordinates (so in homogeneous ones too). An empty ``(0, d)`` array when nothing is left.
+    """
+    poly = np.asarray(poly, dtype=np.float64)
+    inside = poly[:, axis] >= bound if keep_above else poly[:, axis] <= bound
+    if inside.all():
+        return poly
+    out = []
+    for i in range(len(poly)):
+        j = (i + 1) % len(poly)
+        a, b = poly[i], poly[j]
+        if inside[i]:
+            out.append(a)
+        if inside[i] != inside[j]:
+            out.append(a + (bound - a[axis]) / (b[axis] - a[axis]) * (b - a))
+    return np.array(out) if out else np.zeros((0, poly.shape[1]))
+
+
 def box_through_homography(
     bbox: tuple, H: np.ndarray, width: int, height: int
 ) -> tuple[tuple[float, float, float, float] | None, float]:
@@ -136,13 +157,7 @@ def box_through_homography(
     if not (near > 0 and np.isfinite(p).all()) or (p[:, 2] <= near).all():
         return None, 0.0
     if (p[:, 2] <= near).any():  # the polygon cut at the near plane (linear in homogeneous coordinates)
-        kept = []
-        for a, b in zip(p, np.roll(p, -1, axis=0)):
-            if a[2] > near:
-                kept.append(a)
-            if (a[2] > near) != (b[2] > near):
-                kept.append(a + (near - a[2]) / (b[2] - a[2]) * (b - a))
-        p = np.array(kept)
+        p = clip_polygon(p, 2, near)
         p[:, 2] = np.maximum(p[:, 2], near)
     uv = p[:, :2] / p[:, 2:3]
     l, t = uv.min(axis=0)

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from geomono.boxes import clip_polygon
 from geomono.synth.scene import LAYER_FAR, LAYER_GROUND, LAYER_NEAR, Group
 
 SHIFT = 4  # fixed-point bits of cv2.fillPoly coordinates
@@ -58,17 +59,7 @@ class View:
 
 def clip_near(poly_cam: np.ndarray, near: float = NEAR_M) -> np.ndarray:
     """Clip a polygon (k, 3) in camera coordinates to ``z >= near`` (Sutherland-Hodgman, one plane)."""
-    out = []
-    k = len(poly_cam)
-    for i in range(k):
-        a, b = poly_cam[i], poly_cam[(i + 1) % k]
-        ina, inb = a[2] >= near, b[2] >= near
-        if ina:
-            out.append(a)
-        if ina != inb:
-            f = (near - a[2]) / (b[2] - a[2])
-            out.append(a + f * (b - a))
-    return np.array(out) if out else np.zeros((0, 3))
+    return clip_polygon(poly_cam, 2, near)
 
 
 def clip_to_box(uv: np.ndarray, lo_u: float, lo_v: float, hi_u: float, hi_v: float) -> np.ndarray:
@@ -82,18 +73,7 @@ def clip_to_box(uv: np.ndarray, lo_u: float, lo_v: float, hi_u: float, hi_v: flo
     for axis, bound, keep_above in ((0, lo_u, True), (0, hi_u, False), (1, lo_v, True), (1, hi_v, False)):
         if len(poly) == 0:
             break
-        inside = poly[:, axis] >= bound if keep_above else poly[:, axis] <= bound
-        if inside.all():
-            continue
-        out = []
-        for i in range(len(poly)):
-            j = (i + 1) % len(poly)
-            a, b = poly[i], poly[j]
-            if inside[i]:
-                out.append(a)
-            if inside[i] != inside[j]:
-                out.append(a + (bound - a[axis]) / (b[axis] - a[axis]) * (b - a))
-        poly = np.array(out) if out else np.zeros((0, 2))
+        poly = clip_polygon(poly, axis, bound, keep_above)
     return poly
 
 
