@@ -6,7 +6,6 @@ are the same with and without them (``RunOptions.background_io``).
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -139,7 +138,6 @@ class OverlayWriter:
         self.width = width_px
         self.note = note
         self.cam_offset_m = cam_offset_m
-        self._said_too_large = False
         self._error: BaseException | None = None
         self._threaded = threaded
         if self._threaded:
@@ -158,15 +156,13 @@ class OverlayWriter:
         scale = self.width / w if self.width and self.width < w else 1.0
         if max(w, h) * scale > MAX_VIDEO_SIDE_PX:  # the encoder's limit: a larger frame failed to open it
             scale = MAX_VIDEO_SIDE_PX / max(w, h)
-            if not self._said_too_large:
-                self._said_too_large = True
-                from tqdm import tqdm
+            from geomono.cli.common import warn_once
 
-                tqdm.write(  # above the run's progress bar, not onto it
-                    f"geomono: warning: {self.writer.path}: frames of {w}x{h} px exceed the video encoder's "
-                    f"{MAX_VIDEO_SIDE_PX} px a side; the overlay is scaled down to fit",
-                    file=sys.stderr,
-                )
+            warn_once(  # above the run's progress bar, not onto it
+                f"overlay-too-large:{self.writer.path}",
+                f"{self.writer.path}: frames of {w}x{h} px exceed the video encoder's {MAX_VIDEO_SIDE_PX} px a side; "
+                "the overlay is scaled down to fit",
+            )
         if scale < 1.0:
             size = (
                 max(2, min(int(round(w * scale)), MAX_VIDEO_SIDE_PX)),

@@ -23,7 +23,6 @@ from __future__ import annotations
 import json
 import math
 import shutil
-import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -31,6 +30,7 @@ import cv2
 import numpy as np
 
 from geomono.boxes import box_through_homography, rotate_object
+from geomono.cli.common import say
 from geomono.errors import CalibFormatError, ImageReadError, InputError
 from geomono.images import IMAGE_SUFFIXES, png_params, read_image
 from geomono.kitti import (
@@ -127,13 +127,6 @@ def perturb_labels(
     return out
 
 
-def _say(message: str) -> None:
-    """A line on stderr, above the progress bar (not onto it)."""
-    from tqdm import tqdm
-
-    tqdm.write(message, file=sys.stderr)
-
-
 def _warn_if_tilted(data: Path) -> None:
     """Warn when ``data`` has an ``attitude.csv`` with a tilt: its images are no level camera's.
 
@@ -153,7 +146,7 @@ def _warn_if_tilted(data: Path) -> None:
     tilted = [(f, p, r) for f, (p, r) in tilts.items() if abs(p) > 1e-9 or abs(r) > 1e-9]
     if tilted:
         f, p, r = tilted[0]
-        _say(
+        say(
             f"geomono perturb: warning: {csv}: {len(tilted)} of its frames are already tilted (frame {f}: pitch "
             f"{math.degrees(p):.2f}, roll {math.degrees(r):.2f} deg): perturb takes label_2 as level and writes "
             "only its own draw, so the output's attitude.csv is not its images' attitude (perturb a level root: "
@@ -235,7 +228,7 @@ def perturb_root(
             elif not label_path.is_file():
                 reason = "no label file"
             if reason:
-                _say(f"geomono perturb: skipping {stem}: {reason}")
+                say(f"geomono perturb: skipping {stem}: {reason}")
                 skipped.append({"frame": stem, "reason": reason})
                 continue
             P2 = p2_from_calib(calib_path)

@@ -125,13 +125,18 @@ def calib_camera_offset(args: argparse.Namespace, calib_path: Path | None) -> np
     return calib_camera_offset_m(path)
 
 
+def say(message: str) -> None:
+    """Print a line to stderr on its own line, above any progress bar (not onto the bar's line)."""
+    from tqdm import tqdm
+
+    tqdm.write(message, file=sys.stderr)
+
+
 def warn_once(key: str, message: str) -> None:
-    """Print a warning to stderr once per process, on its own line above any progress bar."""
+    """Print a warning to stderr once per process (:func:`say`)."""
     if key not in _warned:
         _warned.add(key)
-        from tqdm import tqdm
-
-        tqdm.write(f"geomono: warning: {message}", file=sys.stderr)
+        say(f"geomono: warning: {message}")
 
 
 _undistortions: dict = {}
