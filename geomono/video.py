@@ -582,8 +582,9 @@ class VideoWriter:
         playable up to its last complete fragment even when the writing process is killed.
     fit : a frame of another size than the first is scaled into the first one's size with black bars
         (:func:`letterbox`) instead of raising :class:`VideoError`.
-    threads : libx264's encoder threads, fixed (:data:`ENCODER_THREADS`): left to the encoder, they follow the
-        machine's CPUs and so do the bytes (``geomono synth``'s "same seed, same bytes" failed under ``taskset``).
+
+    libx264 runs :data:`ENCODER_THREADS` threads: left to the encoder, they follow the machine's CPUs and so do
+    the bytes (``geomono synth``'s "same seed, same bytes" failed under ``taskset``).
     """
 
     def __init__(
@@ -595,7 +596,6 @@ class VideoWriter:
         fragmented: bool = False,
         preset: str = "veryfast",
         fit: bool = False,
-        threads: int | None = None,
     ) -> None:
         import av
 
@@ -612,8 +612,7 @@ class VideoWriter:
         try:
             self._stream = self._container.add_stream(codec, rate=rate)
             if codec == "libx264":
-                threads = ENCODER_THREADS if threads is None else threads
-                self._stream.options = {"crf": str(crf), "preset": preset, "threads": str(threads)}
+                self._stream.options = {"crf": str(crf), "preset": preset, "threads": str(ENCODER_THREADS)}
         except (ValueError, av.FFmpegError):
             self._stream = self._container.add_stream("mpeg4", rate=rate)
         self._stream.pix_fmt = "yuv420p"
