@@ -232,7 +232,7 @@ def check_resume(out_dir: Path, old: dict, run_info: dict, keys=RESUME_KEYS) -> 
 
     A ``run.json`` written before a key was recorded cannot show that the runs agree: refused too.
     """
-    from geomono.cli.common import dumps_json
+    from geomono.cli.common import dumps_json, same_file
 
     missing = [k for k in RESUME_KEYS if k not in old]
     if missing:
@@ -259,23 +259,23 @@ def check_resume(out_dir: Path, old: dict, run_info: dict, keys=RESUME_KEYS) -> 
                     f"({describe_camera(old[key])} vs {describe_camera(new[key])})"
                 )
             continue
-        if key == "input" and isinstance(old[key], str) and isinstance(new[key], str):
-            import os
+        stored = old[key]
+        if key == "input" and isinstance(stored, str) and isinstance(new[key], str) and same_file(stored, new[key]):
+            continue
+        if key == "selection" and isinstance(stored, dict) and "fps" not in stored:
+            if run_info.get("source_kind") == "images":  # before session 25 the default rate went unrecorded
+                from geomono.video import DEFAULT_IMAGE_FOLDER_FPS
 
-            try:
-                if old[key] == new[key] or os.path.samefile(old[key], new[key]):
-                    continue
-            except OSError:
-                pass
-        if key == "detect" and old[key] != new[key]:
+                stored = {**stored, "fps": DEFAULT_IMAGE_FOLDER_FPS}
+        if key == "detect" and stored != new[key]:
             on_off = {True: "on", False: "off"}
             raise InputError(
                 f"{out_dir}: cannot resume: the stored run has a different detect setting "
-                f"(detection {on_off.get(old[key], old[key])} vs {on_off.get(new[key], new[key])})"
+                f"(detection {on_off.get(stored, stored)} vs {on_off.get(new[key], new[key])})"
             )
-        if old[key] != new[key]:
+        if stored != new[key]:
             raise InputError(
-                f"{out_dir}: cannot resume: the stored run has a different {key} ({_difference(old[key], new[key])})"
+                f"{out_dir}: cannot resume: the stored run has a different {key} ({_difference(stored, new[key])})"
             )
 
 

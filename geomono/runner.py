@@ -54,7 +54,7 @@ from geomono.run_folder import (
     smoothed_fields,
 )
 from geomono.smoothing import AttitudeSmoother, SmootherConfig
-from geomono.video import DEFAULT_IMAGE_FOLDER_FPS, FrameSource, open_source
+from geomono.video import FrameSource, open_source
 
 #: The outputs a run again without ``--resume`` replaces, beside ``labels/*.txt`` (and refuses to touch where no
 #: ``run.json`` says they are a run's).
@@ -299,9 +299,6 @@ def _run_video(
                 "give another --out, or remove its files to start again"
             )
         if stored_run is not None:
-            sel = stored_run.get("selection")
-            if source.kind == "images" and isinstance(sel, dict) and "fps" not in sel:
-                sel["fps"] = DEFAULT_IMAGE_FOLDER_FPS  # before session 25 the default rate went unrecorded
             check_resume(out_dir, stored_run, run_info, [k for k in RESUME_KEYS if k != "camera"])
         names = source.frame_names() if hasattr(source, "frame_names") else None
         changed = [r for r in stored if names is not None and names.get(r["index"]) != r.get("frame")]
