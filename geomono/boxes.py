@@ -208,6 +208,10 @@ def rotate_object(
     the new y axis and ``alpha`` follows. The box stays upright in the new frame: KITTI labels
     cannot carry the small tilt that a pitch or roll of a degree or two gives it.
 
+    ``alpha`` changes by what the heading and the ray to the box change by, so a label's own alpha
+    (KITTI's differs from ``ry - atan2(x, z)`` by up to a few hundredths of a radian) is kept under
+    the identity; an alpha outside [-pi, pi] (unknown) is computed from the new heading instead.
+
     With ``intr`` the 2D box follows the rotation, by one of :data:`BOX_2D_RULES`:
 
     - ``"pixels"`` (default): the box's corners mapped by the image homography ``K R K^-1``, clipped
@@ -237,9 +241,14 @@ def rotate_object(
             new_box = box_2d_from_corners(transform_point(object_corners(obj), R, t) + t, intr)
         if new_box is not None:
             bbox = new_box
+    if -math.pi <= obj.alpha <= math.pi:
+        turn = (ry - obj.rotation_y) - (math.atan2(loc[0], loc[2]) - math.atan2(obj.location[0], obj.location[2]))
+        alpha = float(wrap_angle(obj.alpha + turn))
+    else:
+        alpha = alpha_from_rotation_y(ry, loc[0], loc[2])
     return obj.with_(
         location=tuple(float(v) for v in loc),
         rotation_y=float(wrap_angle(ry)),
-        alpha=alpha_from_rotation_y(ry, loc[0], loc[2]),
+        alpha=alpha,
         bbox=tuple(float(v) for v in bbox),
     )

@@ -6,12 +6,13 @@ image is warped by ``H_cam_level = K @ R_cam_level @ inv(K)`` (exact for every d
 perturbation is a rotation about the optical centre of camera 2, the image's camera); labels move
 with the same rotation about camera 2's centre, ``X' = R (X + t) - t`` with ``t = K^-1 P2[:, 3]``
 (:func:`geomono.boxes.rotate_object`), ``rotation_y`` becomes the heading of the rotated
-box and ``alpha`` follows. The 2D box is the bounding box of the original 2D box's corners
-mapped by ``H_cam_level`` (the object's pixels move exactly by that map), clipped to the image;
-its truncation grows by the part of the moved box that leaves the image; a label whose moved
-box leaves the image entirely is dropped from ``label_2``. ``label_level`` is the input labels,
-unchanged; calib files are copied. Output pixels with no source get ``border_value``; their
-fraction is reported per frame in ``perturb.csv`` and summarised in ``perturb.json``.
+box and ``alpha`` turns with it (a label's own alpha is kept at sigma 0). The 2D box is the
+bounding box of the original 2D box's corners mapped by ``H_cam_level`` (the object's pixels
+move exactly by that map), clipped to the image; its truncation grows by the part of the moved
+box that leaves the image; a label whose moved box leaves the image entirely is dropped from
+``label_2``. ``label_level`` is the input labels, unchanged; calib files are copied. Output
+pixels with no source get ``border_value``; their fraction is reported per frame in ``perturb.csv``
+and summarised in ``perturb.json``.
 
 A frame without a calib file (e.g. frame 000015 of the shared KITTI sample) is skipped with a
 message and listed in ``perturb.json``; a calib file without ``P2``, an unreadable image or a root

@@ -53,6 +53,23 @@ def test_rotate_object_round_trip():
     assert obj.bbox[1] - there.bbox[1] == pytest.approx(721.5 * math.radians(1.2), abs=3.0)
 
 
+def test_rotate_object_keeps_the_labels_own_alpha_and_turns_it_by_the_rotation():
+    # KITTI's alpha is not exactly ry - atan2(x, z) (here 0.06 rad off): the identity keeps it.
+    obj = parse_label_line("Car 0.00 0 -0.69 587.01 173.33 614.12 200.12 1.65 1.67 3.64 2.40 1.71 6.70 -0.40")
+    assert obj.alpha != pytest.approx(boxes.alpha_from_rotation_y(obj.rotation_y, 2.40, 6.70), abs=0.05)
+    assert boxes.rotate_object(obj, np.eye(3), t_m=np.array([0.06, 0.0, 0.0])).alpha == pytest.approx(-0.69, abs=1e-12)
+    # A rotation moves alpha by what it moves the heading and the ray by, whatever the label's offset.
+    R = R_cam_level_from_angles(math.radians(2.0), math.radians(-3.0), math.radians(5.0))
+    there = boxes.rotate_object(obj, R)
+    own = boxes.alpha_from_rotation_y(obj.rotation_y, *obj.location[::2])
+    moved = boxes.alpha_from_rotation_y(there.rotation_y, *there.location[::2])
+    assert boxes.wrap_angle(there.alpha - obj.alpha) == pytest.approx(boxes.wrap_angle(moved - own), abs=1e-12)
+    assert abs(there.alpha - obj.alpha) > 5e-3  # a yaw turns heading and ray alike; the tilt does not
+    # An unknown alpha (-10) is computed from the new heading.
+    unknown = boxes.rotate_object(obj.with_(alpha=-10.0), R)
+    assert unknown.alpha == pytest.approx(moved, abs=1e-12)
+
+
 def test_rotate_object_2d_box_rules_and_camera_offset():
     obj = parse_label_line("Car 0.00 0 -1.58 587.01 173.33 614.12 200.12 1.65 1.67 3.64 -0.65 1.71 46.70 -1.59")
     intr = Intrinsics(721.5, 721.5, 609.6, 172.9, 1242, 375)

@@ -49,6 +49,20 @@ def test_real_kitti_root_is_perturbed_and_frame_without_calib_skipped(perturbed)
     assert 0.0 < max(f.border_fraction for f in summary.frames) < 0.2
 
 
+def test_sigma_zero_keeps_every_labels_3d_fields_and_alpha(tmp_path):
+    from conftest import require_data
+
+    data = require_data("kitti_object", "training")
+    perturb_root(data, tmp_path / "out", 0.0, seed=0)
+    kept = 0
+    for path in sorted((tmp_path / "out" / "label_2").iterdir()):
+        for a, b in zip(read_labels(data / "label_2" / path.name), read_labels(path), strict=True):
+            assert (b.type, b.alpha, b.rotation_y) == (a.type, pytest.approx(a.alpha, abs=1e-9), a.rotation_y)
+            assert b.location == pytest.approx(a.location, abs=1e-9)
+            kept += a.type != "DontCare"
+    assert kept >= 30
+
+
 def test_perturbed_labels_project_where_the_warp_moves_the_object(perturbed):
     data, out, summary = perturbed
     att = _attitude(out)
@@ -73,10 +87,12 @@ def test_perturbed_labels_project_where_the_warp_moves_the_object(perturbed):
             err = np.abs(p_new[:2] / p_new[2] - p_old[:2] / p_old[2])
             assert err.max() < 0.01 * 721 / max(o.location[2], 1.0) + 0.05, (f.stem, err)
             assert 0.0 <= o.truncated <= 1.0 and o.occluded == lv.occluded
-            assert (
-                abs(math.remainder(o.alpha - (o.rotation_y - math.atan2(o.location[0], o.location[2])), 2 * math.pi))
-                < 0.02
-            )
+
+            # alpha keeps the label's own offset from ry - atan2(x, z) (KITTI's is up to a few hundredths)
+            def offset(b):
+                return math.remainder(b.alpha - (b.rotation_y - math.atan2(b.location[0], b.location[2])), 2 * math.pi)
+
+            assert abs(math.remainder(offset(o) - offset(lv), 2 * math.pi)) < 0.02
             n += 1
     assert n >= 20
 

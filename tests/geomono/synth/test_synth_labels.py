@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from helpers_synth import CAM, car, render_objects, view
 
-from geomono.boxes import transform_point
+from geomono.boxes import alpha_from_rotation_y, transform_point
 from geomono.kitti import KittiObject
 from geomono.rotation import R_cam_level_from_angles
 from geomono.synth.labels import VISIBLE_FULL, VISIBLE_PARTLY, occlusion_level, transform_object
@@ -24,16 +24,9 @@ def test_label_transform_and_its_inverse():
     t = CAM.t_m
     for _ in range(50):
         R = R_cam_level_from_angles(*np.radians(rng.normal(0, 2, 2)))
-        obj = KittiObject(
-            "Car",
-            0.1,
-            1,
-            0.0,
-            (10, 20, 30, 40),
-            (1.5, 1.6, 4.0),
-            tuple(rng.uniform([-10, 1, 5], [10, 2, 60])),
-            float(rng.uniform(-math.pi, math.pi)),
-        )
+        loc, ry = tuple(rng.uniform([-10, 1, 5], [10, 2, 60])), float(rng.uniform(-math.pi, math.pi))
+        alpha = alpha_from_rotation_y(ry, loc[0], loc[2])  # alpha follows the turn from the label's own
+        obj = KittiObject("Car", 0.1, 1, alpha, (10, 20, 30, 40), (1.5, 1.6, 4.0), loc, ry)
         moved = transform_object(obj, R, t)
         back = transform_object(moved, R.T, t)
         np.testing.assert_allclose(back.location, obj.location, atol=1e-9)
