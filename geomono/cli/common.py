@@ -94,11 +94,12 @@ def explicit_intrinsics(
         path = Path(args.calib)
         if not path.is_file():
             raise InputError(f"{path}: calib file not found")
-        if check_only:
-            return intrinsics_from_calib(path, width, height)
+        if check_only:  # (the placeholder size checks no focal length: each image checks its own)
+            return intrinsics_from_calib(path)
         return calib_file_intrinsics(path, width, height, what)
     if getattr(args, "intrinsics", None):
-        intr = Intrinsics.from_string(args.intrinsics, width, height)
+        size = (None, None) if check_only else (width, height)  # a placeholder checks no focal length
+        intr = Intrinsics.from_string(args.intrinsics, *size)
         # (a run checks its first frame's camera itself: a folder's other sizes get these values scaled)
         if not check_only and what != "video":
             warn_principal_point_outside(intr, width, height, f"--intrinsics {args.intrinsics}", what)

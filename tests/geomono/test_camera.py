@@ -48,6 +48,25 @@ def test_bad_fov_raises():
             Intrinsics.from_fov(fov, 640, 480)
 
 
+def test_focal_lengths_no_pinhole_camera_has_are_refused():
+    # 1e-300 once overflowed inside the estimator (a numpy warning and "no non-degenerate sample")
+    for fx in (1e-300, 1e300):
+        with pytest.raises(CameraError, match="unknown size"):
+            Intrinsics(fx, 700.0, 600.0, 180.0)
+    # with the size: a field of view wider than 179.8 deg or narrower than 0.0006 deg on the longer side
+    with pytest.raises(CameraError, match=r"1242x375 image, a field of view of 179\.8 deg"):
+        Intrinsics(1.0, 1.0, 600.0, 180.0, 1242, 375)
+    with pytest.raises(CameraError, match="fy="):
+        Intrinsics(700.0, 2e8, 600.0, 180.0, 1242, 375)
+    Intrinsics(1.3, 1.3, 600.0, 180.0, 1242, 375)  # 179.8 deg: a fisheye's value, kept
+    Intrinsics(1e8, 1e8, 600.0, 180.0, 1242, 375)
+    with pytest.raises(CameraError, match="179.9 deg is no pinhole camera's"):
+        Intrinsics.from_fov(179.9, 1242, 375)
+    assert Intrinsics.from_fov(179.7, 1242, 375).fx == pytest.approx(1.63, abs=0.01)
+    # scaling keeps a plausible camera plausible
+    assert Intrinsics(1.3, 1.3, 600.0, 180.0, 1242, 375).scaled(0.01).fx == pytest.approx(0.013)
+
+
 def test_K_inverse():
     intr = Intrinsics(721.5, 720.0, 609.6, 172.9)
     np.testing.assert_allclose(intr.K @ intr.K_inv, np.eye(3), atol=1e-12)

@@ -63,6 +63,17 @@ def test_bad_and_odd_inputs(cli, tmp_path):
     for bad in (["--intrinsics", "nan,700,300,200"], ["--intrinsics", "0,0,300,200"]):
         r = cli("attitude", tmp_path / "grey.png", *bad)
         assert r.returncode == 1 and "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    # focal lengths no camera has: a one-line error naming the image's own size, not a numpy warning
+    (tmp_path / "tiny_f.txt").write_text("P2: 1e-300 0 600 0 0 1e-300 180 0 0 0 1 0\n")
+    for bad, says in (
+        (["--intrinsics", "1e-300,1e-300,600,180"], "fx=1e-300 px is no pinhole camera's"),
+        (["--intrinsics", "0.5,0.5,600,180"], "fx=0.5 px is no pinhole camera's for a 1242x375 image"),
+        (["--fov-deg", "179.9999"], "179.9999 deg is no pinhole camera's"),
+        (["--calib", tmp_path / "tiny_f.txt"], "tiny_f.txt: intrinsics: fx=1e-300"),
+    ):
+        r = cli("attitude", tmp_path / "grey.png", *bad)
+        assert r.returncode == 1 and says in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
+        assert not r.stdout
     # priors outside an upright camera's range (a roll prior of 1e9 deg once read roll 4347014 deg)
     for bad in (
         ["--roll-prior-deg", "1e9"],
