@@ -341,11 +341,13 @@ def _run_video(
     lazy = getattr(camera_for, "lazy_source_calib", False)
     own_calib_asked = []  # whether the provider read the source's own calib (no flag gave the camera)
 
+    selection = (options.start, options.stride, options.max_frames)
+
     def own_calib_lazily():
         own_calib_asked.append(True)
-        return source.own_calib()
+        return source.own_calib(*selection)
 
-    own_calib = own_calib_lazily if lazy else source.own_calib()
+    own_calib = own_calib_lazily if lazy else source.own_calib(*selection)
     per_frame = None  # {stem: calib file}: a KITTI root whose frames' calibs differ, each frame its own camera
     out = None  # frames.jsonl, opened once the first frame's camera is known
     stale_overlay = options.resume and not options.overlay and (out_dir / OVERLAY_NAME).exists()
@@ -360,6 +362,9 @@ def _run_video(
                 camera = camera_for(w, h, own_calib)
                 if own_calib_asked or (not lazy and own_calib is not None):
                     per_frame = source.frame_calib_paths
+                    if per_frame is not None and frame.name in per_frame:  # run.json: the first frame's camera
+                        calib = per_frame[frame.name]
+                        camera = camera_for(w, h, (lambda c=calib: c) if lazy else calib)
                 run_info["camera"] = camera_record(camera)
                 from geomono.cli.common import warn_principal_point_outside
 

@@ -127,17 +127,19 @@ class FrameSource:
         if len(self._errors) < 50:
             self._errors.append(message)
 
-    def own_calib(self) -> Path | None:
+    def own_calib(self, start: int = 0, stride: int = 1, max_frames: int | None = None) -> Path | None:
         """The source's own calib file: ``calib_path``, else its KITTI root's first frame's.
 
         The per-frame files are read on the first call only (:func:`frame_calibs`), so a run given
         ``--calib``, ``--intrinsics`` or ``--fov-deg`` never reads them; where they differ,
-        ``frame_calib_paths`` names each frame's.
+        ``frame_calib_paths`` names each frame's. Only the files of the frames that ``start``, ``stride``
+        and ``max_frames`` select must be readable.
         """
         if self._frame_calib_root is not None:
             root, self._frame_calib_root = self._frame_calib_root, None
             stems = [p.stem for p in getattr(self, "images", [])]
-            self.calib_path, self.frame_calib_paths = frame_calibs(root, stems)
+            chosen = stems[start::stride][:max_frames]
+            self.calib_path, self.frame_calib_paths = frame_calibs(root, stems, set(chosen))
         return self.calib_path
 
     def report(self) -> SourceReport:
@@ -440,37 +442,47 @@ class KittiSequenceSource(ImageFolderSource):
         return n if max_frames is None else min(n, max_frames)
 
 
-def frame_calibs(root: Path, stems: list[str]) -> tuple[Path | None, dict[str, Path] | None]:
+def frame_calibs(
+    root: Path, stems: list[str], needed: set[str] | None = None
+) -> tuple[Path | None, dict[str, Path] | None]:
     """A KITTI root's frame calibs (``calib/<stem>.txt`` of ``stems``): the first file, and where they differ each's.
 
     ``geomono synth`` writes one file per frame, all alike: ``(first, None)``, one camera. A KITTI object root
     mixes recording days: ``(first, {stem: file})``, and each of those frames gets its own camera (the
     contract's per-frame calib), said once on stderr: the smoothing still takes the frames as one drive.
-    Frames without a file get the first file's camera. An unreadable file is an InputError, as in
-    ``geomono attitude``.
+    Frames without a file get the first file's camera. An unreadable file of a ``needed`` stem (default:
+    every stem) is an InputError, as in ``geomono attitude``; one of another stem is passed over (it keeps
+    the files apart, so a frame that reaches it after all fails there).
     """
     from geomono.cli.common import warn_once
+    from geomono.errors import GeomonoError
     from geomono.kitti import projection_matrix, read_calib
 
     pairs = [(stem, root / "calib" / f"{stem}.txt") for stem in stems]
     pairs = [(stem, f) for stem, f in pairs if f.is_file()]
     if not pairs:
         return None, None
-    first, differ = None, False
-    for _, f in pairs:
-        P = projection_matrix(read_calib(f), f)
+    first, first_path, differ, unreadable = None, None, False, False
+    for stem, f in pairs:
+        try:
+            P = projection_matrix(read_calib(f), f)
+        except GeomonoError:
+            if needed is None or stem in needed:
+                raise
+            unreadable = True
+            continue
         if first is None:
-            first = P
+            first, first_path = P, f
         elif not np.allclose(P, first, rtol=1e-9, atol=1e-9):
             differ = True
     if not differ:
-        return pairs[0][1], None
+        return (first_path or pairs[0][1]), (dict(pairs) if unreadable else None)
     warn_once(
         f"frame-calibs:{root}",
         f"{root / 'calib'}: the frames' calib files differ: each frame gets its own camera, but the smoothing "
         "takes the frames as one drive (geomono attitude reads each frame alone)",
     )
-    return pairs[0][1], dict(pairs)
+    return first_path, dict(pairs)
 
 
 def frame_time(image: Path, times_s: np.ndarray) -> tuple[int, float]:

@@ -915,11 +915,26 @@ def test_run_on_a_kitti_root_reads_image_2_and_its_shared_calib(cli, tmp_path):
     single = read_records(tmp_path / "a.jsonl")
     ran = read_records(tmp_path / "r2" / "frames.jsonl")
     assert [r["pitch_raw_deg"] for r in ran] == [r["pitch_deg"] for r in single]
+    # run.json and summary.json record the first processed frame's camera (with --start 2 they gave
+    # calib 000000's, which no frame used)
+    res = cli("run", root, "--out", tmp_path / "r5", "--quiet", "--no-overlay", "--start", "2")
+    assert res.returncode == 0, res.stderr
+    for name in ("run.json", "summary.json"):
+        record = json.loads((tmp_path / "r5" / name).read_text())
+        camera = record.get("camera") or record["intrinsics"]
+        assert camera["source"] == f"from {root / 'calib' / '000002.txt'}"
+        assert camera["fx_px"] == pytest.approx(P2[0, 0])
     # an unreadable one is a one-line error, as in geomono attitude, before any output
     (root / "calib" / "000001.txt").write_text("P2: 1 2\n")
     res = cli("run", root, "--out", tmp_path / "r4", "--quiet", "--no-overlay")
     assert res.returncode == 1 and res.stderr.count("\n") == 1 and "000001.txt" in res.stderr, res.stderr
     assert not (tmp_path / "r4" / "frames.jsonl").exists()
+    # ... but only that of a frame the selection takes (a frame left out stopped the run)
+    for selection in (["--start", "2"], ["--max-frames", "1"], ["--stride", "2"]):
+        out = tmp_path / f"r6{selection[0]}"
+        res = cli("run", root, "--out", out, "--quiet", "--no-overlay", *selection)
+        assert res.returncode == 0 and "000001" not in res.stderr, (selection, res.stderr)
+        assert [r["frame"] for r in read_records(out / "frames.jsonl")] != []
     # a camera given on the command line: the per-frame files are not read, and nothing is said of them
     res = cli("run", root, "--out", tmp_path / "r3", "--quiet", "--no-overlay", "--fov-deg", "60")
     assert res.returncode == 0 and res.stderr == "", res.stderr
