@@ -89,6 +89,36 @@ def spring_process(rng: np.random.Generator, n: int, dt: float, sigma: float, su
     return out
 
 
+#: The driver's acceleration: pull towards the cruising speed (1/s), and a smooth Ornstein-Uhlenbeck
+#: part, its std (m/s^2) and correlation time (s). Gentle everyday driving: |a| rarely above 1.5 m/s^2.
+CRUISE_MPS, CRUISE_PULL, ACCEL_STD, ACCEL_TAU_S = 10.0, 0.3, 0.5, 3.0
+
+
+def drive_speed(rng: np.random.Generator, n: int, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Speed (n,) m/s and acceleration (n,) m/s^2 of the ego car at frames ``dt`` seconds apart.
+
+    The acceleration is a smooth random process (an Ornstein-Uhlenbeck part, stepped exactly, plus a
+    pull towards the cruising speed), and the speed its integral: their statistics do not depend on
+    the frame rate, so neither does the braking dive they give the body's pitch. (The speed was once a
+    random walk differentiated per frame, whose acceleration was white noise of std ~0.8 / sqrt(dt).)
+    One uniform and ``n`` normal draws from ``rng``.
+    """
+    speed, accel = np.empty(n), np.empty(n)
+    v = rng.uniform(6.0, 14.0)
+    decay = math.exp(-dt / ACCEL_TAU_S)
+    u = a = 0.0
+    for i in range(n):
+        xi = rng.standard_normal()
+        u = ACCEL_STD * xi if i == 0 else u * decay + ACCEL_STD * math.sqrt(1.0 - decay * decay) * xi
+        if i:
+            v = max(v + a * dt, 2.0)
+        a = CRUISE_PULL * (CRUISE_MPS - v) + u
+        if v <= 2.0:
+            a = max(a, 0.0)
+        speed[i], accel[i] = v, a
+    return speed, accel
+
+
 class Drive:
     """One drive of ``frames`` frames; :meth:`frames` yields :class:`Frame` in order.
 
@@ -113,14 +143,8 @@ class Drive:
         cfg = self.cfg
         dt = 1.0 / self.fps
         self.times_s = np.arange(n) * dt
-        speed = np.empty(n)
-        v = rng.uniform(6.0, 14.0)
-        for i in range(n):  # an Ornstein-Uhlenbeck speed around a cruising value
-            v += 0.3 * (10.0 - v) * dt + 0.8 * math.sqrt(dt) * rng.standard_normal()
-            speed[i] = max(v, 2.0)
-        self.speed = speed
-        self.s_ego = 30.0 + np.concatenate([[0.0], np.cumsum(speed[:-1] * dt)])
-        self.accel = np.gradient(speed, dt) if n > 1 else np.zeros(n)
+        self.speed, self.accel = drive_speed(rng, n, dt)
+        self.s_ego = 30.0 + np.concatenate([[0.0], np.cumsum(self.speed[:-1] * dt)])
         length = float(self.s_ego[-1]) + AHEAD_M + 2 * CHUNK_M + 40.0
         self.road = make_road(rng, length, curvy=self.curvy, hilly=self.hilly)
         wander_f = rng.uniform(0.05, 0.15)

@@ -455,9 +455,21 @@ def test_an_estimate_outside_the_upright_domain_is_no_estimate(yud_root):
     assert "outside the upright camera's +-45 deg" in att.reason and att.extra["outside_domain_deg"]["roll"] < -45
 
 
-def test_a_std_wider_than_the_domain_makes_the_angle_unobservable(kitti_object_root):
-    # QA (session 25): at a 1e-4-deg field of view the pitch came with a std of 231 419 deg, valid
+def test_a_std_wider_than_the_domain_makes_the_angle_unobservable(kitti_object_root, monkeypatch):
+    # QA (session 25): at a 1e-4-deg field of view the pitch came with a std of 231 419 deg, valid. Such a
+    # camera is refused now (Intrinsics), so the lines' std is widened here to reach the rule.
+    import geomono.attitude as attitude_module
+
     img = read_image(kitti_object_root / "image_2" / "000002.png")
-    att = estimate_attitude(img, Intrinsics.from_fov(1e-4, img.shape[1], img.shape[0]))
+    intr = Intrinsics.from_fov(60.0, img.shape[1], img.shape[0])
+    assert estimate_attitude(img, intr).valid
+    real = attitude_module.angle_stds
+
+    def widened(R, cov):
+        stds = real(R, cov)
+        return None if stds is None else (math.radians(50.0), *stds[1:])
+
+    monkeypatch.setattr(attitude_module, "angle_stds", widened)
+    att = estimate_attitude(img, intr)
     assert not att.valid and att.pitch_rad is None and att.pitch_std_rad is None
-    assert "pitch unobservable: its std" in att.reason
+    assert "pitch unobservable: its std 50 deg exceeds" in att.reason

@@ -21,6 +21,28 @@ def test_spring_process_has_about_the_requested_std_and_is_smooth():
     assert np.all(spring_process(rng, 10, 0.1, 0.0) == 0)
 
 
+def test_a_drives_pitch_does_not_depend_on_the_frame_rate():
+    # The braking dive came from a speed differentiated per frame (white noise of std ~0.8 / sqrt(dt)):
+    # over a minute with sigma 1 deg, pitch std 0.91 / 1.35 / 1.70 deg at 2 / 30 / 100 fps, roll 0.81-0.87.
+    sigma = math.radians(1.0)
+    stats = {}
+    for fps in (2.0, 30.0, 100.0):
+        pitch_std, roll_std, rate = [], [], []
+        for seed in range(4):
+            drive = Drive(SynthConfig(sigma_rad=sigma), seed, fps=fps)
+            drive._setup(int(60 * fps))
+            pitch_std.append(drive.pitch.std())
+            roll_std.append(drive.roll.std())
+            rate.append(np.abs(np.diff(drive.pitch)).mean() * fps)
+            assert np.abs(drive.accel).max() < 3.0  # m/s^2: everyday driving, not a 21 m/s^2 jolt
+            assert np.all(drive.speed >= 2.0) and np.allclose(np.diff(drive.speed), drive.accel[:-1] / fps)
+        stats[fps] = np.mean(pitch_std), np.mean(roll_std), np.mean(rate)
+    for fps, (pitch_std, roll_std, _) in stats.items():
+        assert 0.85 < pitch_std / roll_std < 1.2, (fps, pitch_std, roll_std)
+    assert stats[100.0][0] < 1.1 * stats[2.0][0]
+    assert stats[100.0][2] < 1.5 * stats[30.0][2]  # the pitch rate converges (it grew as sqrt(fps))
+
+
 def test_flat_straight_drive_poses_agree_with_the_attitude():
     d = Drive(SMALL, 3, curvy=False, hilly=False)
     frames = list(d.frames(8))
