@@ -13,8 +13,8 @@ import numpy as np
 
 from geomono.errors import CameraError
 
-#: Plausible focal lengths in units of the image's longer side: a field of view under 179.8 deg and over 0.0006.
-FOCAL_RANGE_SIDES = (1e-3, 1e5)
+#: Plausible focal lengths in units of the image's side along them: a field of view under 179.8 deg and over 0.006.
+FOCAL_RANGE_SIDES = (1e-3, 1e4)
 #: Plausible focal lengths in pixels where the image size is not known.
 FOCAL_RANGE_PX = (1e-3, 1e9)
 
@@ -62,18 +62,23 @@ class Intrinsics:
     def _check_focal_plausible(self) -> None:
         """Refuse focal lengths no pinhole camera has (they overflow the geometry downstream).
 
-        With the size known: within ``FOCAL_RANGE_SIDES`` times the image's longer side (a field of
-        view between 179.8 and 0.0006 deg); without it, within ``FOCAL_RANGE_PX``.
+        With the size known: ``fx`` within ``FOCAL_RANGE_SIDES`` times the width and ``fy`` times the
+        height (a field of view between 179.8 and 0.006 deg on that axis); without it, or for an assumed
+        camera (:meth:`from_fov` checks its own view), within ``FOCAL_RANGE_PX``.
         """
-        side = max(self.width or 0, self.height or 0)
-        lo, hi = (FOCAL_RANGE_SIDES[0] * side, FOCAL_RANGE_SIDES[1] * side) if side else FOCAL_RANGE_PX
-        for name in ("fx", "fy"):
+        for name, side in (("fx", self.width), ("fy", self.height)):
+            relative = side is not None and not self.assumed
+            lo, hi = (FOCAL_RANGE_SIDES[0] * side, FOCAL_RANGE_SIDES[1] * side) if relative else FOCAL_RANGE_PX
             f = getattr(self, name)
             if not lo <= f <= hi:
-                where = f"a {self.width}x{self.height} image" if side else "an image of unknown size"
-                fov = f", a field of view of {math.degrees(2 * math.atan(side / (2 * f))):.4g} deg" if side else ""
+                if relative:
+                    axis = "horizontal" if name == "fx" else "vertical"
+                    view = math.degrees(2 * math.atan(side / (2 * f)))
+                    where = f"a {self.width}x{self.height} image, a {axis} field of view of {view:.4g} deg"
+                else:
+                    where = "an image of unknown size" if side is None else f"a {self.width}x{self.height} image"
                 raise CameraError(
-                    f"intrinsics: {name}={f:.6g} px is no pinhole camera's for {where}{fov}; "
+                    f"intrinsics: {name}={f:.6g} px is no pinhole camera's for {where}; "
                     f"expected {lo:.6g} to {hi:.6g} px"
                 )
 
@@ -113,10 +118,11 @@ class Intrinsics:
         """
         if not (math.isfinite(hfov_deg) and 0.0 < hfov_deg < 180.0):
             raise CameraError(f"intrinsics: field of view must be in (0, 180) degrees, got {hfov_deg}")
-        widest = math.degrees(2.0 * math.atan(1.0 / (2.0 * FOCAL_RANGE_SIDES[0])))
-        if hfov_deg > widest:
+        widest, narrowest = (math.degrees(2.0 * math.atan(1.0 / (2.0 * k))) for k in FOCAL_RANGE_SIDES)
+        if not narrowest <= hfov_deg <= widest:
             raise CameraError(
-                f"intrinsics: a field of view of {hfov_deg} deg is no pinhole camera's (at most {widest:.4g})"
+                f"intrinsics: a field of view of {hfov_deg} deg is no pinhole camera's "
+                f"({narrowest:.2g} to {widest:.4g})"
             )
         f = (width / 2.0) / math.tan(math.radians(hfov_deg) / 2.0)
         return cls(f, f, (width - 1) / 2.0, (height - 1) / 2.0, width, height, assumed=True)

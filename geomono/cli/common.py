@@ -12,7 +12,7 @@ import numpy as np
 
 from geomono.camera import Intrinsics
 from geomono.conventions import DEFAULT_DASHCAM_HFOV_DEG
-from geomono.errors import InputError
+from geomono.errors import CameraError, InputError
 from geomono.kitti import intrinsics_from_calib
 
 
@@ -99,13 +99,19 @@ def explicit_intrinsics(
         return calib_file_intrinsics(path, width, height, what)
     if getattr(args, "intrinsics", None):
         size = (None, None) if check_only else (width, height)  # a placeholder checks no focal length
-        intr = Intrinsics.from_string(args.intrinsics, *size)
+        try:
+            intr = Intrinsics.from_string(args.intrinsics, *size)
+        except CameraError as exc:
+            raise CameraError(f"--intrinsics {args.intrinsics}: {exc}") from None
         # (a run checks its first frame's camera itself: a folder's other sizes get these values scaled)
         if not check_only and what != "video":
             warn_principal_point_outside(intr, width, height, f"--intrinsics {args.intrinsics}", what)
         return intr
     if getattr(args, "fov_deg", None) is not None:
-        return Intrinsics.from_fov(args.fov_deg, width, height)
+        try:
+            return Intrinsics.from_fov(args.fov_deg, width, height)
+        except CameraError as exc:
+            raise CameraError(f"--fov-deg {args.fov_deg}: {exc}") from None
     return None
 
 

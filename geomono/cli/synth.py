@@ -43,7 +43,7 @@ def add_parser(subparsers) -> None:
     p.set_defaults(func=run)
 
 
-def _parse_p2(text: str):
+def _parse_p2(text: str, size: tuple[int, int] | tuple[None, None] = (None, None)):
     import numpy as np
 
     from geomono.errors import InputError
@@ -61,7 +61,7 @@ def _parse_p2(text: str):
     from geomono.errors import CameraError
 
     try:  # the renderer uses fx, fy, cx, cy only: a skew would be in calib/ but not in the images
-        Intrinsics.from_P(P)
+        Intrinsics.from_P(P, *size)
     except CameraError as exc:
         raise InputError(f"--p2: {exc}") from None
     return P
@@ -100,7 +100,7 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f"image size must be at least 16x16, got {args.width}x{args.height}")
     if args.width > MAX_SIDE_PX or args.height > MAX_SIDE_PX:
         raise InputError(f"image size must be at most {MAX_SIDE_PX}x{MAX_SIDE_PX}, got {args.width}x{args.height}")
-    P2 = _parse_p2(args.p2) if args.p2 else KITTI_P2.copy()
+    P2 = _parse_p2(args.p2, (args.width, args.height)) if args.p2 else KITTI_P2.copy()
     cam = CameraConfig(P2=P2, width=args.width, height=args.height, cam_height_m=args.cam_height_m)
     from geomono.camera import Intrinsics
     from geomono.cli.common import warn_principal_point_outside

@@ -53,16 +53,22 @@ def test_focal_lengths_no_pinhole_camera_has_are_refused():
     for fx in (1e-300, 1e300):
         with pytest.raises(CameraError, match="unknown size"):
             Intrinsics(fx, 700.0, 600.0, 180.0)
-    # with the size: a field of view wider than 179.8 deg or narrower than 0.0006 deg on the longer side
-    with pytest.raises(CameraError, match=r"1242x375 image, a field of view of 179\.8 deg"):
+    # with the size: fx against the width and fy against the height, a view wider than 179.8 deg or
+    # narrower than 0.006 deg on that axis
+    with pytest.raises(CameraError, match=r"1242x375 image, a horizontal field of view of 179\.8 deg"):
         Intrinsics(1.0, 1.0, 600.0, 180.0, 1242, 375)
-    with pytest.raises(CameraError, match="fy="):
-        Intrinsics(700.0, 2e8, 600.0, 180.0, 1242, 375)
-    Intrinsics(1.3, 1.3, 600.0, 180.0, 1242, 375)  # 179.8 deg: a fisheye's value, kept
-    Intrinsics(1e8, 1e8, 600.0, 180.0, 1242, 375)
+    with pytest.raises(CameraError, match=r"fy=5e\+06 px .* vertical field of view of 0\.004297 deg"):
+        Intrinsics(700.0, 5e6, 600.0, 180.0, 1242, 375)
+    Intrinsics(1.3, 0.4, 600.0, 180.0, 1242, 375)  # 179.8 deg each way: a fisheye's values, kept
+    Intrinsics(1e7, 3e6, 600.0, 180.0, 1242, 375)
+    # a field of view: the same bounds on the width's axis, whatever the height
     with pytest.raises(CameraError, match="179.9 deg is no pinhole camera's"):
         Intrinsics.from_fov(179.9, 1242, 375)
+    with pytest.raises(CameraError, match="0.001 deg is no pinhole camera's"):
+        Intrinsics.from_fov(0.001, 1242, 375)
     assert Intrinsics.from_fov(179.7, 1242, 375).fx == pytest.approx(1.63, abs=0.01)
+    assert Intrinsics.from_fov(179.7, 200, 400).fy == pytest.approx(0.26, abs=0.01)  # portrait: kept
+    assert Intrinsics.from_fov(70.0, 1, 1000).fx == pytest.approx(0.714, abs=1e-3)  # a sliver: kept
     # scaling keeps a plausible camera plausible
     assert Intrinsics(1.3, 1.3, 600.0, 180.0, 1242, 375).scaled(0.01).fx == pytest.approx(0.013)
 

@@ -12,6 +12,8 @@ import pytest
         (["--frames", "1", "--p2", "1,2,3"], "--p2"),
         # a skewed camera: the renderer has no skew, so its calib would disagree with its images
         (["--frames", "1", "--p2", "700,5,600,45,0,700,180,0,0,0,1,0"], "--p2: intrinsics: skewed cameras"),
+        # a focal length no camera has at the frame's size (named by its flag, session 26)
+        (["--frames", "1", "--p2", "0.5,0,600,0,0,0.5,180,0,0,0,1,0"], "--p2: intrinsics: fx=0.5 px is no pinhole"),
         (["--frames", "1", "--cam-height-m", "0"], "--cam-height-m"),
         # the road is laid out for the whole drive: at 1e-6 fps it needed 8.6 TiB (QA, session 23)
         (["--frames", "2", "--sequence", "--fps", "1e-6"], "--fps must be in [1, 1000]"),
