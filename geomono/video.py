@@ -122,6 +122,10 @@ class FrameSource:
         self._failed = 0
         self._errors: list[str] = []
 
+    def _indexed(self) -> list[tuple[int, float, Path]]:
+        """``(index, t_s, file)`` of every frame that has its own file (image folders); none for a video."""
+        return []
+
     def _error(self, message: str, count: int = 1) -> None:
         self._failed += count
         if len(self._errors) < 50:
@@ -137,8 +141,9 @@ class FrameSource:
         """
         if self._frame_calib_root is not None:
             root, self._frame_calib_root = self._frame_calib_root, None
-            stems = [p.stem for p in getattr(self, "images", [])]
-            chosen = stems[start::stride][:max_frames]
+            indexed = self._indexed()  # (a KITTI sequence selects by frame number, a folder by position)
+            chosen = [path.stem for index, _, path in indexed if selected(index, start, stride)][:max_frames]
+            stems = [path.stem for _, _, path in indexed]
             self.calib_path, self.frame_calib_paths = frame_calibs(root, stems, set(chosen))
         return self.calib_path
 
@@ -447,42 +452,47 @@ def frame_calibs(
 ) -> tuple[Path | None, dict[str, Path] | None]:
     """A KITTI root's frame calibs (``calib/<stem>.txt`` of ``stems``): the first file, and where they differ each's.
 
-    ``geomono synth`` writes one file per frame, all alike: ``(first, None)``, one camera. A KITTI object root
-    mixes recording days: ``(first, {stem: file})``, and each of those frames gets its own camera (the
-    contract's per-frame calib), said once on stderr: the smoothing still takes the frames as one drive.
-    Frames without a file get the first file's camera. An unreadable file of a ``needed`` stem (default:
-    every stem) is an InputError, as in ``geomono attitude``; one of another stem is passed over (it keeps
-    the files apart, so a frame that reaches it after all fails there).
+    Only the files of the ``needed`` stems (default: every stem; a run's selected frames) are read, and each
+    must hold a camera: an unreadable one is an InputError (CalibFormatError), as in ``geomono attitude``.
+    ``geomono synth`` writes one file per frame, all alike: ``(first, None)``, one camera. A KITTI object
+    root mixes recording days: ``(first, {stem: file})``, and each frame gets its own camera (the contract's
+    per-frame calib), said once on stderr: the smoothing still takes the frames as one drive. ``first`` is
+    the first needed stem's file; frames without one get its camera. Where no needed stem has a file, the
+    first readable file of the others gives it; none: ``(None, None)``.
     """
+    from geomono.camera import Intrinsics
     from geomono.cli.common import warn_once
-    from geomono.errors import GeomonoError
+    from geomono.errors import CalibFormatError, GeomonoError
     from geomono.kitti import projection_matrix, read_calib
+
+    def camera_matrix(f: Path) -> np.ndarray:
+        P = projection_matrix(read_calib(f), f)
+        try:
+            Intrinsics.from_P(P)  # a camera at all (the image's size is checked at its frame)
+        except GeomonoError as exc:
+            raise CalibFormatError(f"{f}: {exc}") from None
+        return P
 
     pairs = [(stem, root / "calib" / f"{stem}.txt") for stem in stems]
     pairs = [(stem, f) for stem, f in pairs if f.is_file()]
-    if not pairs:
+    mine = [(stem, f) for stem, f in pairs if needed is None or stem in needed]
+    if not mine:
+        for _, f in pairs:  # frames without a file of their own: the first readable one's camera
+            try:
+                camera_matrix(f)
+            except GeomonoError:
+                continue
+            return f, None
         return None, None
-    first, first_path, differ, unreadable = None, None, False, False
-    for stem, f in pairs:
-        try:
-            P = projection_matrix(read_calib(f), f)
-        except GeomonoError:
-            if needed is None or stem in needed:
-                raise
-            unreadable = True
-            continue
-        if first is None:
-            first, first_path = P, f
-        elif not np.allclose(P, first, rtol=1e-9, atol=1e-9):
-            differ = True
-    if not differ:
-        return (first_path or pairs[0][1]), (dict(pairs) if unreadable else None)
+    matrices = [camera_matrix(f) for _, f in mine]
+    if all(np.allclose(P, matrices[0], rtol=1e-9, atol=1e-9) for P in matrices[1:]):
+        return mine[0][1], None
     warn_once(
         f"frame-calibs:{root}",
         f"{root / 'calib'}: the frames' calib files differ: each frame gets its own camera, but the smoothing "
         "takes the frames as one drive (geomono attitude reads each frame alone)",
     )
-    return first_path, dict(pairs)
+    return mine[0][1], dict(pairs)
 
 
 def frame_time(image: Path, times_s: np.ndarray) -> tuple[int, float]:

@@ -940,6 +940,39 @@ def test_run_on_a_kitti_root_reads_image_2_and_its_shared_calib(cli, tmp_path):
     assert res.returncode == 0 and res.stderr == "", res.stderr
 
 
+def test_a_kitti_roots_calibs_are_read_for_the_frames_selected_and_numbered_as_the_source_numbers_them(cli, tmp_path):
+    # QA (session 26): the selection was taken by position, but a root with times.txt numbers its frames by
+    # file number; a calib that parses but is no camera, outside the selection, stopped the run
+    from geomono.kitti import read_calib, write_calib
+    from geomono.synth import write_dataset
+
+    root = tmp_path / "root"
+    write_dataset(root, 4, seed=4, overwrite=True)
+    (root / "times.txt").write_text("".join(f"{i / 10:.6e}\n" for i in range(4)))
+    for sub, ext in (("image_2", "png"), ("calib", "txt"), ("label_2", "txt"), ("label_level", "txt")):
+        (root / sub / f"000001.{ext}").unlink()  # a sparse sequence: frames 0, 2 and 3
+    (root / "calib" / "000003.txt").write_text("P2: 1 2\n")
+    res = cli("run", root, "--out", tmp_path / "a", "--quiet", "--no-overlay", "--start", "2", "--max-frames", "1")
+    assert res.returncode == 0, res.stderr
+    assert [r["frame"] for r in read_records(tmp_path / "a" / "frames.jsonl")] == ["000002"]
+    res = cli("run", root, "--out", tmp_path / "b", "--quiet", "--no-overlay", "--start", "3")
+    assert res.returncode == 1 and "000003.txt: P2 has 2 values" in res.stderr and res.stderr.count("\n") == 1
+    # frame 3 another camera, frame 0 none at all (fx 0.5 px): neither is read for frames 2
+    calib = read_calib(root / "calib" / "000002.txt")
+    other = dict(calib, P2=calib["P2"] * np.r_[[1.1] * 8, [1.0] * 4])
+    write_calib(root / "calib" / "000003.txt", other)
+    absurd = calib["P2"].copy()
+    absurd[[0, 5]] = 0.5
+    write_calib(root / "calib" / "000000.txt", dict(calib, P2=absurd))
+    res = cli("run", root, "--out", tmp_path / "c", "--quiet", "--no-overlay", "--start", "2", "--max-frames", "1")
+    assert res.returncode == 0 and "differ" not in res.stderr, res.stderr
+    summary = json.loads((tmp_path / "c" / "summary.json").read_text())
+    assert summary["intrinsics"]["source"] == f"from {root / 'calib' / '000002.txt'}"
+    res = cli("run", root, "--out", tmp_path / "d", "--quiet", "--no-overlay")
+    assert res.returncode == 1 and "000000.txt: intrinsics: fx=0.5 px is no pinhole camera's" in res.stderr
+    assert not (tmp_path / "d" / "frames.jsonl").exists()
+
+
 def test_run_json_records_the_detector_and_resume_refuses_another(cli, dashcam_root, tmp_path):
     clip = dashcam_root.joinpath(*CLIP)
     out = tmp_path / "run"
