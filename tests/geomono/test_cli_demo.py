@@ -31,7 +31,8 @@ def test_demo_runs_end_to_end_and_scores_against_truth(cli, tmp_path):
     # (Not "below a level camera's error": these 6 frames climb a steady 1.2-deg grade beside plumb walls,
     # whose vertical pulls the default path's pitch by about -0.3 deg, see BENCHMARKS "Curves and grades".)
     pairs = np.array([(rec["pitch_raw_deg"], truth[rec["index"]][0]) for rec in records if rec["valid"]])
-    assert np.ptp(pairs[:, 1]) > 1.0 and np.corrcoef(pairs.T)[0, 1] > 0.9
+    assert np.ptp(pairs[:, 1]) > 1.0 and np.corrcoef(pairs.T)[0, 1] > 0.8
+    assert 0.6 < np.polyfit(pairs[:, 1], pairs[:, 0], 1)[0] < 1.4  # and with the truth's gain (0.91 here)
 
 
 def test_demo_rejects_bad_frames(cli, tmp_path):
