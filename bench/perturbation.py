@@ -99,6 +99,29 @@ def run_set(
     return {k: float(np.median(v)) for k, v in times.items()} | {"invalid_attitude": invalid}
 
 
+#: WORK's record of the run that wrote its detections.
+RUN_RECORD = "run.json"
+
+
+def check_perturbed(data: Path, perturbed: Path, sigma_deg: float, seed: int) -> None:
+    """Refuse a ``--perturbed`` folder that ``geomono perturb`` did not make from ``data``, ``sigma_deg``, ``seed``.
+
+    The tables' header names the command line's sigma and seed as the disturbed set's.
+    """
+    report = perturbed / "perturb.json"
+    if not report.is_file():
+        raise SystemExit(f"{perturbed}: no perturb.json (not a 'geomono perturb' output)")
+    made = json.loads(report.read_text())
+    problems = []
+    source = Path(made.get("data", ""))
+    if source.is_absolute() and source.resolve() != data.resolve():  # (a relative one: perturb's own cwd)
+        problems.append(f"made from {made.get('data')}, not {data}")
+    if made.get("sigma_deg") != sigma_deg or made.get("seed") != seed:
+        problems.append(f"sigma {made.get('sigma_deg')} deg and seed {made.get('seed')}, not {sigma_deg} and {seed}")
+    if problems:
+        raise SystemExit(f"{perturbed}: " + "; ".join(problems))
+
+
 def score(gt_dir: Path, det_dir: Path) -> dict:
     """Car rows of the evaluation: {"0.7": {"3d": [E, M, H], "bev": ..., "2d": ...}, "0.5": ...} (R40)."""
     result = evaluate_folders(gt_dir, det_dir, ("Car",)).result
@@ -134,10 +157,12 @@ def print_table(results: dict, methods: list[str], frame: str, iou: str, metric:
 
 
 def print_all(results: dict, methods: list[str]) -> None:
-    """Every table (level and camera frame, IoU 0.7 and 0.5, 3D / BEV / 2D) and the times per frame."""
+    """Every table (level and camera frame, IoU 0.7 and 0.5, 3D / BEV / 2D; 2D once) and the times per frame."""
     for frame in ("level", "cam"):
         for iou in ("0.7", "0.5"):
             for metric in ("3d", "bev", "2d"):
+                if metric == "2d" and iou == "0.5":
+                    continue  # the devkit's Car@0.5 row keeps the 2D overlap at 0.7: the 0.7 table again
                 print_table(results, methods, frame, iou, metric)
     print("\nmedian ms per frame (disturbed set): attitude / rectify / detect")
     for m in methods:
@@ -197,7 +222,30 @@ def main(argv=None) -> int:
     if perturbed is None:
         perturbed = args.work / "perturbed"
         perturb_root(args.data, perturbed, math.radians(args.sigma_deg), args.seed, overwrite=True)
+    else:
+        check_perturbed(args.data, perturbed, args.sigma_deg, args.seed)
     sets = {"original": args.data, "disturbed": perturbed}
+    # what made WORK's detections (bench/perturbation_bootstrap.py reads them and checks this)
+    args.work.mkdir(parents=True, exist_ok=True)
+    record = {
+        "data": str(args.data.resolve()),
+        "perturbed": str(perturbed.resolve()),
+        "sigma_deg": args.sigma_deg,
+        "seed": args.seed,
+        "weights": str(args.weights) if args.weights else "shipped",
+        "flip_test": not args.no_flip_test,
+        "score_threshold": args.score_threshold,
+        "ransac_seed": args.ransac_seed,
+        "methods_done": [],
+    }
+    earlier = args.work / RUN_RECORD
+    if earlier.is_file():  # an earlier run's methods stand where it ran as this one does
+        kept = json.loads(earlier.read_text())
+        if {k: v for k, v in kept.items() if k != "methods_done"} == {
+            k: v for k, v in record.items() if k != "methods_done"
+        }:
+            record["methods_done"] = [m for m in kept.get("methods_done", []) if m not in methods]
+    (args.work / RUN_RECORD).write_text(json.dumps(record, indent=2))
     results: dict = {}
     for m in methods:
         results[m] = {}
@@ -211,6 +259,8 @@ def main(argv=None) -> int:
                 "time": timing,
             }
             print(f"{m:>10} {set_name:>9}: {timing}", file=sys.stderr)
+        record["methods_done"].append(m)
+        (args.work / RUN_RECORD).write_text(json.dumps(record, indent=2))
     print(
         f"data: {args.data}  perturbed: {perturbed} (sigma {args.sigma_deg} deg, seed {args.seed}); "
         f"score threshold {args.score_threshold}; RANSAC seed {args.ransac_seed}"

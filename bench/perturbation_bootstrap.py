@@ -18,6 +18,7 @@ precision, 1.7-2.5 AP points, at once); the bootstrap shows how often such a ste
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from pathlib import Path
 
@@ -41,6 +42,18 @@ def ap3d(gt: dict, det: dict, frames: list[str]) -> dict[str, np.ndarray]:
     return {iou: np.array(result[row].metric("3d").R40, dtype=np.float64) for iou, row in ROWS.items()}
 
 
+def read_run_record(work: Path, data: Path, perturbed: Path) -> dict:
+    """``WORK/run.json`` of the bench/perturbation.py run that wrote the detections, checked against the roots."""
+    path = work / "run.json"
+    if not path.is_file():
+        raise SystemExit(f"{path}: missing (detections of a bench/perturbation.py run from before it recorded them?)")
+    record = json.loads(path.read_text())
+    for key, root in (("data", data), ("perturbed", perturbed)):
+        if Path(record[key]) != root.resolve():
+            raise SystemExit(f"{work}: its detections are of {key} {record[key]}, not {root.resolve()}")
+    return record
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--data", required=True, type=Path, help="the original KITTI root (label_2, label_level)")
@@ -55,6 +68,15 @@ def main(argv=None) -> int:
 
     from tqdm import tqdm
 
+    record = read_run_record(args.work, args.data, args.perturbed)
+    print(
+        f"detections of {args.work}: data {record['data']}, perturbed {record['perturbed']} (sigma "
+        f"{record['sigma_deg']} deg, seed {record['seed']}), weights {record['weights']}, flip test "
+        f"{record['flip_test']}, score threshold {record['score_threshold']}, RANSAC seed {record['ransac_seed']}"
+    )
+    missing = [m.strip() for m in args.methods.split(",") if m.strip() and m.strip() not in record["methods_done"]]
+    if missing:
+        raise SystemExit(f"{args.work}: bench/perturbation.py did not finish {', '.join(missing)} there")
     roots = {"original": args.data, "disturbed": args.perturbed}
     gts = {}
     for name, root in roots.items():

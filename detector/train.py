@@ -181,8 +181,10 @@ def validate(
     from tqdm import tqdm
 
     det_dir, gt_dir = out_dir / "det", out_dir / "gt"
-    det_dir.mkdir(parents=True, exist_ok=True)
-    gt_dir.mkdir(parents=True, exist_ok=True)
+    for folder in (det_dir, gt_dir):
+        folder.mkdir(parents=True, exist_ok=True)
+        for stale in folder.glob("*.txt"):  # an earlier validation's frames would be scored with these
+            stale.unlink()
     was_training = model.training
     detector = Detector(model, input_cfg, next(model.parameters()).device, depth_confidence, flip_test)
     err_sc, err_mb, depth_rel = [], [], []

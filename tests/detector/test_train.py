@@ -81,6 +81,12 @@ def test_validation_hook_gets_labels_and_orientation_stats(kitti_object_root, tm
         return {"n_det_files": len(list(Path(det).glob("*.txt"))), "n_gt_files": len(list(Path(gt).glob("*.txt")))}
 
     tc = TrainConfig(epochs=1, batch_size=2, max_steps=1)
+    # an earlier validation's frames in the folders are not scored with these (QA, session 26: a
+    # bench/detector_accuracy.py --out reused for another root scored the first root's frames too)
+    for epoch in ("epoch_000", "epoch_001"):
+        for sub in ("det", "gt"):
+            (tmp_path / "v" / "val" / epoch / sub).mkdir(parents=True)
+            (tmp_path / "v" / "val" / epoch / sub / "999999.txt").write_text("")
     r = train(data, tmp_path / "v", TINY_MODEL, TINY_INPUT, tc, evaluate=evaluate, threads=1, progress=False)
     assert len(calls) == 1
     n_frames = len(list((kitti_object_root / "calib").glob("*.txt")))  # frames with a calib
