@@ -16,7 +16,9 @@ import json
 import math
 import os
 import shutil
+import signal
 import sys
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
@@ -156,6 +158,41 @@ def default_evaluate() -> EvaluateFn | None:
         return kitti_ap.evaluate(folders.gt, folders.det).to_dict()
 
     return evaluate
+
+
+#: What a training run writes as it goes (a fresh run refuses a folder holding them).
+RUN_LOGS = ("log.jsonl", "metrics.jsonl")
+
+
+class _StopRequests:
+    """Ctrl-C and SIGTERM as KeyboardInterrupt, but not inside a training step (one process only).
+
+    A signal during a step (``in_step``) is held until :meth:`step_done`, so that the interrupted run's
+    checkpoint never holds a half-applied optimiser step; elsewhere (loading, validation) it interrupts at once.
+    """
+
+    def __init__(self, active: bool) -> None:
+        self.in_step = False
+        self.pending = False
+        self._old: dict = {}
+        if active and threading.current_thread() is threading.main_thread():
+            self._old = {s: signal.signal(s, self._handle) for s in (signal.SIGINT, signal.SIGTERM)}
+
+    def _handle(self, signum, frame) -> None:
+        if self.in_step:
+            self.pending = True
+        else:
+            raise KeyboardInterrupt
+
+    def step_done(self) -> None:
+        self.in_step = False
+        if self.pending:
+            raise KeyboardInterrupt
+
+    def restore(self) -> None:
+        for s, handler in self._old.items():
+            signal.signal(s, handler)
+        self._old = {}
 
 
 def validate(
@@ -306,6 +343,10 @@ def train(
     if not resume and (out / "last.pt").is_file():
         # appending a second run's logs to the first's, and overwriting its checkpoint, mixed the two
         raise InputError(f"{out}: holds a training run (last.pt); --resume continues it, or give another --out")
+    if not resume and any((out / name).is_file() and (out / name).stat().st_size for name in RUN_LOGS):
+        raise InputError(
+            f"{out}: holds the logs of an earlier training run that left no checkpoint; give another --out"
+        )
 
     ds = KittiDetectionDataset(data.root, model_cfg, input_cfg, data.train_list, data.label_dir, True, tcfg.seed)
     val_ds = None
@@ -379,9 +420,12 @@ def train(
     schedule_steps = tcfg.epochs * batches_per_epoch
     total_steps = schedule_steps if tcfg.max_steps is None else min(schedule_steps, tcfg.max_steps)
 
+    saved_step = [step]  # the step of the last checkpoint written (or resumed from; 0: none needed)
+
     def checkpoint(epoch: int, batch_in_epoch: int) -> None:
         if not main:
             return
+        saved_step[0] = step
         _atomic_save(
             {
                 "model": model.state_dict(),
@@ -418,6 +462,8 @@ def train(
     log = open(out / "log.jsonl", "a") if main else None  # noqa: SIM115 - kept open for the run
     bar = tqdm(total=total_steps, initial=step, desc="train", disable=not (main and progress), file=sys.stderr)
     epoch = start_epoch
+    done_batches = skip_batches  # batches of the current epoch taken so far
+    stop = _StopRequests(world == 1)
     try:
         while step < total_steps:
             ds.set_epoch(epoch)
@@ -439,6 +485,7 @@ def train(
                 if step >= total_steps:
                     stopped_at = b
                     break
+                stop.in_step = True  # a Ctrl-C or SIGTERM waits for the step: a half-applied one would be saved
                 for group in opt.param_groups:
                     group["lr"] = _lr_at(step, schedule_steps, tcfg.lr)
                 batch = {k: v.to(device, non_blocking=True) for k, v in batch.items()}
@@ -468,6 +515,8 @@ def train(
                     log.flush()
                 if step % tcfg.checkpoint_every_steps == 0:
                     checkpoint(epoch, b + 1)
+                done_batches = b + 1
+                stop.step_done()
             if stopped_at is None and step >= total_steps and b + 1 < batches_per_epoch:
                 stopped_at = b + 1
             if stopped_at is not None:  # max_steps reached inside the epoch: remember where
@@ -475,6 +524,7 @@ def train(
                 break
             skip_batches = 0
             epoch += 1
+            done_batches = 0
             checkpoint(epoch, 0)
             if main and val_ds is not None and (epoch % tcfg.val_every_epochs == 0 or step >= total_steps):
                 metrics = run_validation(epoch)
@@ -484,7 +534,13 @@ def train(
             dist.barrier()
         if main and val_ds is not None and metrics.get("step") != step:
             metrics = run_validation(epoch)
+    except KeyboardInterrupt:  # Ctrl-C or SIGTERM: the steps since the last checkpoint are kept (--resume)
+        stop.in_step = False
+        if step > saved_step[0]:
+            checkpoint(epoch, done_batches)
+        raise
     finally:
+        stop.restore()
         bar.close()
         if log is not None:
             log.close()

@@ -14,7 +14,7 @@ from detector.config import InputConfig, ModelConfig, TrainConfig
 from detector.infer import load_weights
 from detector.model import CenterNet3D
 from detector.train import TrainData, train
-from geomono.errors import DetectorError
+from geomono.errors import DetectorError, InputError
 
 REPO = Path(__file__).resolve().parents[2]
 TINY_MODEL = ModelConfig(stem_channels=8, stage_channels=(8, 8, 16, 16), neck_channels=8, head_channels=8)
@@ -70,6 +70,58 @@ def test_a_few_dozen_steps_overfit_two_synthetic_frames(tmp_path):
     assert 0.0 < last["heatmap"] < 0.5 * first["heatmap"], (first, last)
     for name in ("offset", "depth", "sincos", "multibin"):
         assert last[name] < first[name], name
+
+
+INTERRUPTED_RUN = """
+import sys, torch
+sys.path.insert(0, {tests!r})
+from test_train import TINY_INPUT, TINY_MODEL, TrainConfig, TrainData, train
+from pathlib import Path
+data = TrainData(Path({root!r}), train_list=Path({split!r}))
+cfg = TrainConfig(epochs=1000, batch_size=2, seed=5, checkpoint_every_steps=1000)
+try:
+    train(data, Path({out!r}), TINY_MODEL, TINY_INPUT, cfg, threads=1, progress=False)
+except KeyboardInterrupt:
+    sys.exit(130)
+"""
+
+
+@pytest.mark.parametrize("sig", ["SIGTERM", "SIGINT"])
+def test_ctrl_c_or_sigterm_keeps_the_steps_taken_and_the_resume_is_exact(kitti_object_root, tmp_path, sig):
+    # QA (session 26): an interrupt saved nothing, up to --checkpoint-every steps or an epoch lost (all of
+    # them before the first checkpoint, after which --resume was refused)
+    import signal
+    import time
+
+    split = _split(tmp_path, ["000000", "000001", "000002", "000003"])
+    out = tmp_path / "cut"
+    code = INTERRUPTED_RUN.format(
+        tests=str(Path(__file__).parent), root=str(kitti_object_root), split=str(split), out=str(out)
+    )
+    proc = subprocess.Popen([sys.executable, "-c", code], cwd=REPO)
+    deadline = time.time() + 120
+    while time.time() < deadline and '"step": 10,' not in (
+        (out / "log.jsonl").read_text() if (out / "log.jsonl").is_file() else ""
+    ):
+        time.sleep(0.05)
+    proc.send_signal(getattr(signal, sig))
+    assert proc.wait(timeout=60) == 130
+    saved = torch.load(out / "last.pt", weights_only=True)["step"]
+    assert saved >= 10  # none of the steps taken before the signal is lost
+    data = TrainData(kitti_object_root, train_list=split)
+    n = saved + 3
+    cfg = TrainConfig(epochs=1000, batch_size=2, seed=5, checkpoint_every_steps=1000, max_steps=n)
+    assert train(data, out, TINY_MODEL, TINY_INPUT, cfg, resume=True, threads=1, progress=False).steps == n
+    train(data, tmp_path / "whole", TINY_MODEL, TINY_INPUT, cfg, threads=1, progress=False)
+    wa = torch.load(tmp_path / "whole" / "weights.pt", weights_only=True)["model"]
+    wb = torch.load(out / "weights.pt", weights_only=True)["model"]
+    for k in wa:
+        assert torch.allclose(wa[k].float(), wb[k].float(), atol=1e-6), k
+    # a fresh run refuses a folder with an earlier run's logs and no checkpoint (it appended to them)
+    (tmp_path / "logs_only").mkdir()
+    (tmp_path / "logs_only" / "log.jsonl").write_text('{"step": 1}\n')
+    with pytest.raises(InputError, match="logs of an earlier training run"):
+        train(data, tmp_path / "logs_only", TINY_MODEL, TINY_INPUT, cfg, threads=1, progress=False)
 
 
 def test_validation_hook_gets_labels_and_orientation_stats(kitti_object_root, tmp_path):
