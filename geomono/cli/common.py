@@ -282,12 +282,40 @@ def check_sigma_deg(value: float) -> None:
         raise InputError(f"--sigma-deg must be in [0, {MAX_SIGMA_DEG:g}] degrees, got {value}")
 
 
+def _check_parents(path: Path, flag: str) -> None:
+    """InputError when the first existing folder above ``path`` is a file or cannot be written (before the work)."""
+    import os
+
+    parent = path.absolute().parent
+    while not parent.exists() and parent != parent.parent:
+        parent = parent.parent
+    if not parent.is_dir():
+        raise InputError(f"{path}: {flag} cannot be made: {parent} is a file, not a folder")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise InputError(f"{path}: {flag} cannot be made: {parent} is not writable")
+
+
 def check_out_folder(path: str | Path, flag: str = "--out") -> Path:
-    """An output folder (``--out``, ``--plots``): InputError when it exists and is not a folder."""
+    """An output folder (``--out``, ``--plots``): InputError when it exists and is not a folder, or cannot be made."""
     path = Path(path)
     if path.exists() and not path.is_dir():
         raise InputError(f"{path}: {flag} must be a folder, and this is a file")
+    if not path.exists():
+        _check_parents(path, flag)
     return path
+
+
+def refuse_output_in_inputs(path: str | Path, flag: str, files=(), folders=()) -> None:
+    """InputError when the output ``path`` is one of the input ``files`` or lies in one of the input ``folders``."""
+    path = Path(path)
+    for f in files:
+        if same_file(path, f):
+            raise InputError(f"{path}: {flag} would overwrite the input {f}: give a path elsewhere")
+    where = path.resolve()
+    for folder in folders:
+        folder = Path(folder).resolve()
+        if where == folder or folder in where.parents:
+            raise InputError(f"{path}: {flag} lies in the input folder {folder}: give a path elsewhere")
 
 
 def same_file(a: str | Path, b: str | Path) -> bool:
@@ -305,6 +333,8 @@ def check_out_file(path: str | Path, flag: str) -> Path:
     path = Path(path)
     if path.is_dir():
         raise InputError(f"{path}: {flag} names a file to write, and this is a folder")
+    if not path.exists():
+        _check_parents(path, flag)
     return path
 
 

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
 from geomono.cli.common import nonnegative_int
 
@@ -38,15 +39,28 @@ def add_parser(subparsers) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Build the estimators that the methods need, compare, print, write."""
-    from geomono.cli.common import check_out_file, check_out_folder, learned_estimator, write_json
+    from geomono.cli.common import (
+        check_out_file,
+        check_out_folder,
+        learned_estimator,
+        refuse_output_in_inputs,
+        write_json,
+    )
     from geomono.compare import FUSED, FUSED_KALMAN, compare, format_table, write_plots
     from geomono.errors import InputError
 
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
+    data = Path(args.data)
+    inputs = {
+        "files": [data / "attitude.csv", data / "times.txt"],
+        "folders": [data / sub for sub in ("image_2", "calib", "label_2", "label_level")],
+    }
     if args.json:
         check_out_file(args.json, "--json")
+        refuse_output_in_inputs(args.json, "--json", **inputs)
     if args.plots:
         check_out_folder(args.plots, "--plots")
+        refuse_output_in_inputs(args.plots, "--plots", **inputs)
     if not methods:
         raise InputError("--methods: give at least one method")
     known = ("classical", "learned", FUSED, FUSED_KALMAN)

@@ -43,7 +43,7 @@ def add_parser(subparsers) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run the evaluation; returns the exit code."""
-    from geomono.cli.common import check_out_file, check_out_folder, write_json
+    from geomono.cli.common import check_out_file, check_out_folder, same_file, write_json
     from geomono.errors import InputError
     from geomono.metrics.kitti_ap import evaluate_folders, normalise_classes, read_frame_list
 
@@ -54,6 +54,8 @@ def run(args: argparse.Namespace) -> int:
         for flag, folder in (("--gt", args.gt), ("--det", args.det)):
             if json_path.parent == Path(folder).resolve() and json_path.suffix == ".txt":
                 raise InputError(f"--json {args.json} is a label file of {flag} {folder}: give a file elsewhere")
+        if args.frames and same_file(args.json, args.frames):
+            raise InputError(f"--json {args.json} is the --frames list: give a file elsewhere")
     if args.plots:
         check_out_folder(args.plots, "--plots")
     frames = read_frame_list(args.frames) if args.frames else None

@@ -72,8 +72,9 @@ MAX_INPUT_WIDTH_PX = 4096
 
 def run(args: argparse.Namespace) -> int:
     """Run ``geomono train``."""
-    from geomono.cli.common import MAX_SIGMA_DEG
+    from geomono.cli.common import MAX_SIGMA_DEG, check_out_folder
 
+    check_out_folder(args.out, "--out")
     for name in ("data", "val_data"):
         value = getattr(args, name)
         if value is not None and not (Path(value) / "image_2").is_dir():

@@ -87,6 +87,46 @@ def test_out_paths_a_file_for_a_folder_and_the_reverse_are_one_line_errors(cli, 
         res = cli(*cmd, "--plots", tmp_path / "afile")
         assert res.returncode == 1 and "--plots must be a folder, and this is a file" in res.stderr
         assert len(res.stderr.strip().splitlines()) == 1
+        # under a file: refused before the work (a bare "[Errno 17] File exists" after it)
+        res = cli(*cmd, "--json", tmp_path / "afile" / "x.json")
+        assert res.returncode == 1 and f"cannot be made: {tmp_path / 'afile'} is a file" in res.stderr, res.stderr
+    res = cli("train", "--data", tmp_path, "--out", tmp_path / "afile" / "run")
+    assert res.returncode == 1 and f"--out cannot be made: {tmp_path / 'afile'} is a file" in res.stderr
+
+
+def test_outputs_that_would_overwrite_inputs_are_refused_before_the_work(cli, tmp_path):
+    # QA (session 26): compare --json DATA/attitude.csv wrote JSON over the truth, --plots DATA/image_2 put
+    # PNGs among the frames, eval --json over its --frames list
+    from geomono.synth import write_dataset
+
+    root = tmp_path / "root"
+    write_dataset(root, 1, seed=3, overwrite=True)
+    truth = (root / "attitude.csv").read_bytes()
+    for flag, path, says in (
+        ("--json", root / "attitude.csv", "would overwrite the input"),
+        ("--json", root / "calib" / "x.json", "lies in the input folder"),
+        ("--plots", root / "image_2", "lies in the input folder"),
+        ("--plots", root / "image_2" / "plots", "lies in the input folder"),
+    ):
+        res = cli("compare", root, "--methods", "classical", "--quiet", flag, path)
+        assert res.returncode == 1 and says in res.stderr and not res.stdout, res.stderr
+    assert (root / "attitude.csv").read_bytes() == truth and sorted(p.name for p in (root / "image_2").iterdir()) == [
+        "000000.png"
+    ]
+    (tmp_path / "val.txt").write_text("000000\n")
+    res = cli(
+        "eval",
+        "--gt",
+        root / "label_2",
+        "--det",
+        root / "label_2",
+        "--frames",
+        tmp_path / "val.txt",
+        "--json",
+        tmp_path / "val.txt",
+    )
+    assert res.returncode == 1 and "is the --frames list" in res.stderr
+    assert (tmp_path / "val.txt").read_text() == "000000\n"
 
 
 @pytest.mark.parametrize(
