@@ -165,24 +165,28 @@ class KittiDetectionDataset(torch.utils.data.Dataset):
         self.epoch = 0
         images = {p.stem: p for p in list_images(self.root / "image_2")}
         self.frames = []
-        unlabelled = []
+        unlabelled, uncalibrated = [], []
         for stem in read_split(self.root, list_file):
             if stem not in images:
                 raise InputError(f"{self.root}: frame {stem} listed but has no image")
             if not (self.root / "calib" / f"{stem}.txt").is_file():
-                continue  # a frame without calibration cannot be a 3D sample
+                if list_file is not None:  # asked for by name: a frame that cannot be used is the list's mistake
+                    raise InputError(f"{self.root}: frame {stem} listed but has no calib file")
+                uncalibrated.append(stem)  # a frame without calibration cannot be a 3D sample
+                continue
             if not (self.root / label_dir / f"{stem}.txt").is_file():
                 # not a frame without objects (an empty file is one): its cars would be taught as background
                 unlabelled.append(stem)
                 continue
             self.frames.append((stem, images[stem]))
-        if unlabelled:
-            shown = ", ".join(unlabelled[:5]) + (f" and {len(unlabelled) - 5} more" if len(unlabelled) > 5 else "")
-            print(
-                f"geomono: warning: {self.root / label_dir}: no label file for {len(unlabelled)} frame(s), left out: "
-                f"{shown}",
-                file=sys.stderr,
-            )
+        for left_out, folder, what in ((unlabelled, label_dir, "label"), (uncalibrated, "calib", "calib")):
+            if left_out:
+                shown = ", ".join(left_out[:5]) + (f" and {len(left_out) - 5} more" if len(left_out) > 5 else "")
+                print(
+                    f"geomono: warning: {self.root / folder}: no {what} file for {len(left_out)} frame(s), left "
+                    f"out: {shown}",
+                    file=sys.stderr,
+                )
         if not self.frames:
             raise InputError(f"{self.root}: no frame with an image, a calib file and a label file")
 

@@ -7,6 +7,7 @@ so any camera and image size works; a rectify step (``geomono.rectify``) goes be
 from __future__ import annotations
 
 import importlib.resources
+import os
 from pathlib import Path
 
 import numpy as np
@@ -34,9 +35,12 @@ def save_weights(
 ) -> None:
     """Save a weights file: the state_dict and the configs (plain types, loadable with ``weights_only=True``)."""
     state = {k: v.detach().cpu() for k, v in model.state_dict().items()}
+    path = Path(path)
+    part = path.with_name(path.name + ".part")  # a kill while writing leaves the previous file whole
     torch.save(
-        {"model": state, "model_cfg": model_cfg.to_dict(), "input_cfg": input_cfg.to_dict(), "info": info}, str(path)
+        {"model": state, "model_cfg": model_cfg.to_dict(), "input_cfg": input_cfg.to_dict(), "info": info}, str(part)
     )
+    os.replace(part, path)
 
 
 def load_weights(path: str | Path | None = None) -> tuple[CenterNet3D, InputConfig, dict]:

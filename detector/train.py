@@ -15,6 +15,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 import shutil
 import signal
 import sys
@@ -83,7 +84,9 @@ def _worker_errors_unwrapped(loader):
             if "Original Traceback" not in text:
                 raise
             last = [line for line in text.splitlines() if line.strip()][-1]
-            raise type(exc)(last.split(": ", 1)[1] if last.startswith(type(exc).__name__ + ": ") else last) from None
+            # the traceback's last line names the class, qualified or not: "geomono.errors.ImageReadError: ..."
+            named = re.match(rf"^(?:[\w.]+\.)?{type(exc).__name__}: (.*)$", last)
+            raise type(exc)(named.group(1) if named else last) from None
         yield batch
 
 

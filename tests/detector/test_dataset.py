@@ -2,6 +2,7 @@
 
 import cv2
 import numpy as np
+import pytest
 import torch
 
 from detector import encoding as enc
@@ -9,6 +10,7 @@ from detector.config import InputConfig, ModelConfig
 from detector.dataset import KittiDetectionDataset, apply_transform, base_transform, camera_from_calib
 from geomono.boxes import box_2d_from_corners, object_corners
 from geomono.camera import Intrinsics
+from geomono.errors import InputError
 from geomono.rectify import perturb_image, rectify_image
 
 
@@ -125,3 +127,12 @@ def test_a_frame_without_its_label_file_is_left_out_not_taught_as_background(kit
     ds = KittiDetectionDataset(root, ModelConfig(), InputConfig())
     assert [s for s, _ in ds.frames] == ["000001"]
     assert "no label file for 1 frame(s), left out: 000002" in capsys.readouterr().err
+    # a frame without a calib file: left out with a word (it was silent), and an error when listed by name
+    shutil.copy(kitti_object_root / "label_2" / "000001.txt", root / "label_2" / "000002.txt")
+    (root / "calib" / "000002.txt").unlink()
+    ds = KittiDetectionDataset(root, ModelConfig(), InputConfig())
+    assert [s for s, _ in ds.frames] == ["000001"]
+    assert "no calib file for 1 frame(s), left out: 000002" in capsys.readouterr().err
+    (tmp_path / "list.txt").write_text("000001\n000002\n")
+    with pytest.raises(InputError, match="frame 000002 listed but has no calib file"):
+        KittiDetectionDataset(root, ModelConfig(), InputConfig(), tmp_path / "list.txt")

@@ -294,3 +294,4 @@ def test_an_error_in_a_loader_worker_is_its_own_line(tmp_path):
         train(TrainData(root), tmp_path / "o", TINY_MODEL, TINY_INPUT, cfg, threads=1, progress=False)
     assert "Traceback" not in str(err.value) and len(str(err.value).splitlines()) == 1
     assert "cannot decode image" in str(err.value)
+    assert str(err.value).startswith(str(root))  # not "geomono.errors.ImageReadError: ..." (QA, session 26)
