@@ -498,8 +498,16 @@ def compare(
     for m in needed:
         if m not in estimators:
             raise InputError(f"method {m!r} is needed but not available")
-    if FUSED_KALMAN in methods and any(f.t_s is None for f in frames):
-        raise InputError(f"{data}: {FUSED_KALMAN} needs a sequence folder with times.txt")
+    if FUSED_KALMAN in methods:
+        if any(f.t_s is None for f in frames):
+            raise InputError(f"{data}: {FUSED_KALMAN} needs a sequence folder with times.txt")
+        steps = np.diff([f.t_s for f in frames])
+        if np.any(steps <= 0):  # the filter's predictions would run backwards or not at all
+            k = int(np.argmax(steps <= 0))
+            raise InputError(
+                f"{Path(data) / 'times.txt'}: {FUSED_KALMAN} needs increasing times; frame {frames[k + 1].frame} "
+                f"is at {frames[k + 1].t_s:g} s, frame {frames[k].frame} at {frames[k].t_s:g} s"
+            )
     base = list(dict.fromkeys(needed))
     estimates: dict[str, list[Attitude]] = {m: [] for m in base}
     intrs = []

@@ -215,6 +215,10 @@ class KittiObject:
         return " ".join(fields)
 
 
+#: The largest magnitude of a label's fields but the score: metres, pixels and radians (1e300 overflowed the IoUs).
+LABEL_FIELD_LIMIT = 1e6
+
+
 def parse_label_line(line: str, path: str | Path = "<labels>", lineno: int = 0) -> KittiObject:
     """Parse one label line; errors name the file and line."""
     parts = line.split()
@@ -227,6 +231,8 @@ def parse_label_line(line: str, path: str | Path = "<labels>", lineno: int = 0) 
         raise LabelFormatError(f"{where}: non-numeric field") from None
     if not all(math.isfinite(x) for x in nums):
         raise LabelFormatError(f"{where}: NaN or infinity in a field")
+    if any(abs(x) > LABEL_FIELD_LIMIT for x in nums[:14]):  # the score may be any number
+        raise LabelFormatError(f"{where}: a field beyond +-{LABEL_FIELD_LIMIT:g} (no box has such metres or pixels)")
     occluded = nums[1]
     if occluded != int(occluded):
         raise LabelFormatError(f"{where}: occluded must be an integer, got {parts[2]}")
@@ -301,6 +307,8 @@ def read_attitude_csv(path: str | Path) -> dict[str, tuple[float, float]]:
             raise CalibFormatError(f"{path}:{lineno}: expected 'frame,pitch_deg,roll_deg'") from None
         if not (math.isfinite(pitch) and math.isfinite(roll)):
             raise CalibFormatError(f"{path}:{lineno}: NaN or infinity")
+        if abs(pitch) >= 90 or abs(roll) >= 90:  # no camera attitude to a road: 90 read as an error of -89.85
+            raise CalibFormatError(f"{path}:{lineno}: pitch and roll must be under 90 degrees, got {pitch:g}, {roll:g}")
         frame = row[0].strip()
         if frame in first_line:
             raise CalibFormatError(f"{path}:{lineno}: frame {frame!r} again (first on line {first_line[frame]})")

@@ -20,7 +20,7 @@ def add_parser(subparsers) -> None:
     p = subparsers.add_parser(
         "compare",
         help="classical vs learned vs fused attitude on a folder with ground truth",
-        description=__doc__.split("\n\n")[1],
+        description=__doc__.split("\n\n")[1].replace("``", ""),
     )
     p.add_argument("data", metavar="DATA", help="folder with image_2/, calib/ and attitude.csv")
     p.add_argument(
@@ -35,6 +35,14 @@ def add_parser(subparsers) -> None:
     p.add_argument("--seed", type=nonnegative_int, default=0, help="seed of the classical estimator's RANSAC")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
+
+
+def _shipped(weights: str) -> bool:
+    """Whether ``weights`` is the shipped attitude net's file (its std calibration is the shipped one)."""
+    from detector.attitude_net import DEFAULT_WEIGHTS
+    from geomono.cli.common import same_file
+
+    return same_file(weights, DEFAULT_WEIGHTS)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -78,7 +86,12 @@ def run(args: argparse.Namespace) -> int:
         estimators["classical"] = lambda image, intr: estimate_attitude(image, intr, config)
     if "learned" in need:
         estimators["learned"] = learned_estimator("--methods learned", args.weights).estimate
-    if args.weights and set(methods) & {FUSED, FUSED_KALMAN}:
+    if args.weights and "learned" not in need:
+        print(
+            f"geomono compare: warning: --weights {args.weights} is not used: no method runs the learned estimator",
+            file=sys.stderr,
+        )
+    if args.weights and set(methods) & {FUSED, FUSED_KALMAN} and not _shipped(args.weights):
         print(
             "geomono compare: warning: the fusion weighs the learned estimate by the std calibration fitted for "
             f"the shipped weights (geomono.uncertainty.DEFAULT_CALIBRATIONS), not for {args.weights}",

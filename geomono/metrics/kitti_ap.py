@@ -56,7 +56,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
 from geomono.errors import EvalError, InputError, LabelFormatError, read_text
-from geomono.kitti import KittiObject, read_labels
+from geomono.kitti import LABEL_FIELD_LIMIT, KittiObject, read_labels
 from geomono.metrics.iou import iou_2d_pairs, iou_bev_3d_pairs
 
 # ------------------------------------------------------------------------------------- devkit constants
@@ -820,8 +820,9 @@ def read_label_folders(gt_dir: str | Path, det_dir: str | Path, frames: Sequence
 def _read_rows(path: Path, detections: bool) -> tuple[list[str], np.ndarray]:
     """Types and ``(N, 15)`` numbers of one label file, parsed in bulk.
 
-    Anything unusual (wrong field count, non-numbers, NaN, a non-integer occlusion, a 2D box whose left edge
-    is right of its right edge or its top below its bottom, a score on a ground-truth line) goes through
+    Anything unusual (wrong field count, non-numbers, NaN, a field beyond ``LABEL_FIELD_LIMIT``, a non-integer
+    occlusion, a 2D box whose left edge is right of its right edge or its top below its bottom, a score on a
+    ground-truth line) goes through
     :func:`geomono.kitti.read_labels`, which names the file and line of an error, so both paths accept and
     reject exactly the same files.
     """
@@ -834,7 +835,8 @@ def _read_rows(path: Path, detections: bool) -> tuple[list[str], np.ndarray]:
         except ValueError:
             nums = None
         ordered = nums is not None and np.all(nums[:, 3] <= nums[:, 5]) and np.all(nums[:, 4] <= nums[:, 6])
-        if ordered and np.all(np.isfinite(nums)) and np.all(nums[:, 1] == np.round(nums[:, 1])):
+        bounded = nums is not None and np.all(np.abs(nums[:, :14]) <= LABEL_FIELD_LIMIT)
+        if ordered and bounded and np.all(np.isfinite(nums)) and np.all(nums[:, 1] == np.round(nums[:, 1])):
             if not detections:
                 nums = np.column_stack([nums, np.zeros(len(nums))])
             return [p[0].lower() for p in parts], nums

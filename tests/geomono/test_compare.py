@@ -17,7 +17,7 @@ from geomono.compare import (
     write_plots,
     write_yud_root,
 )
-from geomono.errors import InputError
+from geomono.errors import CalibFormatError, InputError
 from geomono.images import read_image
 from geomono.kitti import intrinsics_from_calib, write_attitude_csv
 from geomono.rectify import perturb_image
@@ -154,6 +154,28 @@ def test_a_sequence_folder_times_its_images_by_their_frame_number(tmp_path):
         read_ground_truth(root)
 
 
+def test_truth_past_90_degrees_and_times_that_do_not_increase_are_refused(tmp_path):
+    # QA (session 26): a truth of 90 deg read as an error of -89.85, all-zero times ran the filter without
+    # a prediction (roll 0.52 deg against 0.08)
+    from geomono.compare import FUSED_KALMAN, compare
+    from geomono.kitti import calib_from_intrinsics, write_calib
+
+    root = tmp_path / "seq"
+    (root / "image_2").mkdir(parents=True)
+    (root / "calib").mkdir()
+    for stem in ("000000", "000001"):
+        cv2.imwrite(str(root / "image_2" / f"{stem}.png"), np.zeros((8, 8, 3), np.uint8))
+        write_calib(root / "calib" / f"{stem}.txt", calib_from_intrinsics(Intrinsics(100, 100, 4, 4, 8, 8)))
+    (root / "attitude.csv").write_text("frame,pitch_deg,roll_deg\n000000,90,0\n000001,0,0\n")
+    with pytest.raises(CalibFormatError, match=r"attitude.csv:2: pitch and roll must be under 90 degrees"):
+        read_ground_truth(root)
+    write_attitude_csv(root / "attitude.csv", [(s, 0.0, 0.0) for s in ("000000", "000001")])
+    (root / "times.txt").write_text("0.0\n0.0\n")
+    assert [f.t_s for f in read_ground_truth(root)] == [0.0, 0.0]  # read; the filter over time refuses them
+    with pytest.raises(InputError, match="fused_kalman needs increasing times; frame 000001 is at 0 s"):
+        compare(root, {"classical": None, "learned": None}, [FUSED_KALMAN], progress=False)
+
+
 def test_compare_scores_known_errors(kitti_object_root, tmp_path):
     rows = make_root(kitti_object_root, tmp_path / "gt")
     frames = read_ground_truth(tmp_path / "gt")
@@ -283,8 +305,15 @@ def test_cli_compare_says_the_fusion_keeps_the_shipped_calibration_with_other_we
     from detector.attitude_net import DEFAULT_WEIGHTS
 
     make_root(kitti_object_root, tmp_path / "gt", frames=("000014",), per_frame=1)
-    res = cli("compare", tmp_path / "gt", "--methods", "fused", "--weights", DEFAULT_WEIGHTS, "--quiet")
+    other = tmp_path / "other.pt"
+    shutil.copy(DEFAULT_WEIGHTS, other)
+    res = cli("compare", tmp_path / "gt", "--methods", "fused", "--weights", other, "--quiet")
     assert res.returncode == 0, res.stderr
     assert "std calibration fitted for the shipped weights" in res.stderr
-    res = cli("compare", tmp_path / "gt", "--methods", "learned", "--weights", DEFAULT_WEIGHTS, "--quiet")
+    res = cli("compare", tmp_path / "gt", "--methods", "learned", "--weights", other, "--quiet")
     assert res.returncode == 0 and "calibration" not in res.stderr
+    # the shipped file itself is not "other weights"; weights no method uses are said to be unused (QA, session 26)
+    res = cli("compare", tmp_path / "gt", "--methods", "fused", "--weights", DEFAULT_WEIGHTS, "--quiet")
+    assert res.returncode == 0 and "calibration" not in res.stderr, res.stderr
+    res = cli("compare", tmp_path / "gt", "--methods", "classical", "--weights", other, "--quiet")
+    assert res.returncode == 0 and f"--weights {other} is not used" in res.stderr

@@ -35,6 +35,8 @@ def test_empty_and_whitespace(tmp_path):
         (LINE.replace("46.70", "abc"), "non-numeric"),
         (LINE.replace("587.01", "614.50"), "left edge right of its right edge"),
         (LINE.replace("173.33", "200.50"), "top below its bottom"),
+        # 1e300 metres overflowed the evaluator's IoUs into numpy warnings (QA, session 26)
+        (LINE.replace("46.70", "1e300"), "a field beyond"),
     ],
 )
 def test_bad_label_lines_name_file_and_line(tmp_path, bad, message):
@@ -42,6 +44,11 @@ def test_bad_label_lines_name_file_and_line(tmp_path, bad, message):
     path.write_text(LINE + "\n" + bad + "\n")
     with pytest.raises(LabelFormatError, match=rf"bad.txt:2: .*{message}"):
         kitti.read_labels(path)
+    # the evaluator's bulk reader refuses what read_labels refuses
+    from geomono.metrics.kitti_ap import _read_rows
+
+    with pytest.raises(LabelFormatError, match=rf"bad.txt:2: .*{message}"):
+        _read_rows(path, detections=False)
 
 
 def test_detection_needs_score(tmp_path):
