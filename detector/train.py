@@ -109,6 +109,7 @@ class TrainResult:
     seconds: float
     last_metrics: dict
     model: torch.nn.Module | None = None
+    steps_this_run: int | None = None  # ``steps`` less the resumed checkpoint's
 
 
 # ---------------------------------------------------------------------------------------------- distributed
@@ -301,6 +302,22 @@ def init_from(model: torch.nn.Module, state: dict[str, torch.Tensor], source: st
 RESUME_TRAIN_FIELDS = ("batch_size", "lr", "seed", "weight_decay")
 
 
+def _drop_log_lines_after(path: Path, step: int) -> None:
+    """Keep the lines of ``log.jsonl`` up to ``step`` (and a torn last line out): a resume logs the rest again."""
+    if not path.is_file():
+        return
+    kept = []
+    for line in path.read_text().splitlines():
+        try:
+            if json.loads(line).get("step", 0) <= step:
+                kept.append(line)
+        except (json.JSONDecodeError, AttributeError):
+            continue
+    part = path.with_name(path.name + ".part")
+    part.write_text("".join(line + "\n" for line in kept))
+    os.replace(part, path)
+
+
 def _has_metrics_at(path: Path, step: int) -> bool:
     """Whether ``metrics.jsonl`` holds a validation at ``step`` (a torn last line is not one)."""
     if not path.is_file():
@@ -456,12 +473,15 @@ def train(
         return m
 
     t0 = time.time()
+    first_step = step
     metrics: dict = {}
     if main and val_ds is not None and resume and skip_batches == 0 and start_epoch > 0 and step < total_steps:
         # the checkpoint of an epoch's end is written before its validation: a stop during the validation
         # leaves it owed (its metrics line was lost); the last epoch's is run after the loop in any case
         if start_epoch % tcfg.val_every_epochs == 0 and not _has_metrics_at(out / "metrics.jsonl", step):
             metrics = run_validation(start_epoch)
+    if main and resume:
+        _drop_log_lines_after(out / "log.jsonl", step)  # those steps are taken again from the checkpoint
     log = open(out / "log.jsonl", "a") if main else None  # noqa: SIM115 - kept open for the run
     bar = tqdm(total=total_steps, initial=step, desc="train", disable=not (main and progress), file=sys.stderr)
     epoch = start_epoch
@@ -549,4 +569,4 @@ def train(
             log.close()
     if world > 1:
         dist.destroy_process_group()
-    return TrainResult(out, step, epoch, time.time() - t0, metrics, model)
+    return TrainResult(out, step, epoch, time.time() - t0, metrics, model, step - first_step)

@@ -132,5 +132,14 @@ def run(args: argparse.Namespace) -> int:
         progress=not args.no_progress,
     )
     weights = result.out_dir / "weights.pt"
-    print(f"trained {result.steps} steps ({result.epochs} epochs) in {result.seconds:.0f} s; weights: {weights}")
+    if args.resume and not result.steps_this_run:
+        print(
+            f"nothing to train: the checkpoint is at step {result.steps} ({result.epochs} epochs), the schedule's end "
+            f"(more --epochs or --max-steps train on); weights: {weights}"
+        )
+        return 0
+    this_run = "" if result.steps_this_run == result.steps else f", {result.steps_this_run} of them this run"
+    print(
+        f"trained {result.steps} steps ({result.epochs} epochs){this_run} in {result.seconds:.0f} s; weights: {weights}"
+    )
     return 0

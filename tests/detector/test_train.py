@@ -124,6 +124,20 @@ def test_ctrl_c_or_sigterm_keeps_the_steps_taken_and_the_resume_is_exact(kitti_o
         train(data, tmp_path / "logs_only", TINY_MODEL, TINY_INPUT, cfg, threads=1, progress=False)
 
 
+def test_a_resume_logs_each_step_once(kitti_object_root, tmp_path):
+    # QA (session 26): a run killed after logging past its checkpoint logged those steps twice on resume
+    data = TrainData(kitti_object_root, train_list=_split(tmp_path, ["000000", "000001", "000002", "000003"]))
+    cut = TrainConfig(epochs=20, batch_size=2, seed=5, max_steps=10)
+    train(data, tmp_path / "r", TINY_MODEL, TINY_INPUT, cut, threads=1, progress=False)
+    with open(tmp_path / "r" / "log.jsonl", "a") as f:  # steps logged after the checkpoint, then a torn line
+        f.write('{"step": 15, "loss": 1.0}\n{"step": 2')
+    full = TrainConfig(epochs=20, batch_size=2, seed=5, max_steps=20)
+    r = train(data, tmp_path / "r", TINY_MODEL, TINY_INPUT, full, resume=True, threads=1, progress=False)
+    steps = [json.loads(line)["step"] for line in (tmp_path / "r" / "log.jsonl").read_text().splitlines()]
+    assert steps == [1, 10, 20]
+    assert (r.steps, r.steps_this_run) == (20, 10)  # the command line says both (it gave the total as this run's)
+
+
 def test_validation_hook_gets_labels_and_orientation_stats(kitti_object_root, tmp_path):
     data = TrainData(kitti_object_root, val_root=kitti_object_root, train_list=_split(tmp_path, ["000000", "000001"]))
     calls = []
