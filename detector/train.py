@@ -22,6 +22,7 @@ import sys
 import threading
 import time
 from collections.abc import Callable
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -169,16 +170,19 @@ RUN_LOGS = ("log.jsonl", "metrics.jsonl")
 
 
 class _StopRequests:
-    """Ctrl-C and SIGTERM as KeyboardInterrupt, but not inside a training step (one process only).
+    """Ctrl-C and SIGTERM as KeyboardInterrupt, but not inside a training step or a checkpoint (one process only).
 
-    A signal during a step (``in_step``) is held until :meth:`step_done`, so that the interrupted run's
-    checkpoint never holds a half-applied optimiser step; elsewhere (loading, validation) it interrupts at once.
+    A signal during a step (``in_step``) or a checkpoint's write (:meth:`held`) is held until it is done, so
+    that the interrupted run's checkpoint is whole and never holds a half-applied optimiser step; elsewhere
+    (loading, validation) it interrupts at once.
     """
 
-    def __init__(self, active: bool) -> None:
+    def __init__(self) -> None:
         self.in_step = False
         self.pending = False
         self._old: dict = {}
+
+    def install(self, active: bool) -> None:
         if active and threading.current_thread() is threading.main_thread():
             self._old = {s: signal.signal(s, self._handle) for s in (signal.SIGINT, signal.SIGTERM)}
 
@@ -191,6 +195,18 @@ class _StopRequests:
     def step_done(self) -> None:
         self.in_step = False
         if self.pending:
+            raise KeyboardInterrupt
+
+    @contextmanager
+    def held(self):
+        """Signals wait for the block's end (a checkpoint being written)."""
+        outer = self.in_step
+        self.in_step = True
+        try:
+            yield
+        finally:
+            self.in_step = outer
+        if not outer and self.pending:
             raise KeyboardInterrupt
 
     def restore(self) -> None:
@@ -441,11 +457,16 @@ def train(
     total_steps = schedule_steps if tcfg.max_steps is None else min(schedule_steps, tcfg.max_steps)
 
     saved_step = [step]  # the step of the last checkpoint written (or resumed from; 0: none needed)
+    stop = _StopRequests()
 
     def checkpoint(epoch: int, batch_in_epoch: int) -> None:
         if not main:
             return
-        saved_step[0] = step
+        with stop.held():  # a Ctrl-C waits for the files: the interrupted run then saves this step whole
+            _save_checkpoint(epoch, batch_in_epoch)
+            saved_step[0] = step
+
+    def _save_checkpoint(epoch: int, batch_in_epoch: int) -> None:
         _atomic_save(
             {
                 "model": model.state_dict(),
@@ -486,7 +507,7 @@ def train(
     bar = tqdm(total=total_steps, initial=step, desc="train", disable=not (main and progress), file=sys.stderr)
     epoch = start_epoch
     done_batches = skip_batches  # batches of the current epoch taken so far
-    stop = _StopRequests(world == 1)
+    stop.install(world == 1)
     try:
         while step < total_steps:
             ds.set_epoch(epoch)
@@ -558,7 +579,7 @@ def train(
         if main and val_ds is not None and metrics.get("step") != step:
             metrics = run_validation(epoch)
     except KeyboardInterrupt:  # Ctrl-C or SIGTERM: the steps since the last checkpoint are kept (--resume)
-        stop.in_step = False
+        stop.in_step, stop.pending = False, False
         if step > saved_step[0]:
             checkpoint(epoch, done_batches)
         raise
