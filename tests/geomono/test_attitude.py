@@ -382,9 +382,13 @@ def test_a_pitch_from_the_forward_point_carries_the_rolls_uncertainty():
         assert math.degrees(att.pitch_std_rad) == pytest.approx(math.tan(y) * prior_std, rel=0.15)
 
 
-def test_a_long_focal_length_keeps_the_roll_uncertainty(kitti_object_root):
+def test_a_long_focal_length_keeps_the_roll_uncertainty(kitti_object_root, monkeypatch):
     # QA (session 22): at f = 1e8 px the roll's std read 1e-12 deg, the normal equations' diagonal spanning f^2
-    # (a pitch moves the vanishing points by f px, a roll turns the lines by itself) and the plain inverse lost it
+    # (a pitch moves the vanishing points by f px, a roll turns the lines by itself) and the plain inverse lost it.
+    # Intrinsics refuse 1e8 px for an image this size (1e4 times a side at most); the numerics are tested past it.
+    import geomono.camera
+
+    monkeypatch.setattr(geomono.camera, "FOCAL_RANGE_SIDES", (1e-3, 1e6))
     img = read_image(kitti_object_root / "image_2" / "000000.png")
     stds = {}
     for f in (1e4, 1e8):
