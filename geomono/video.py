@@ -142,9 +142,11 @@ class FrameSource:
         if self._frame_calib_root is not None:
             root, self._frame_calib_root = self._frame_calib_root, None
             indexed = self._indexed()  # (a KITTI sequence selects by frame number, a folder by position)
-            chosen = [path.stem for index, _, path in indexed if selected(index, start, stride)][:max_frames]
+            chosen = [path.stem for index, _, path in indexed if selected(index, start, stride)]
             stems = [path.stem for _, _, path in indexed]
-            self.calib_path, self.frame_calib_paths = frame_calibs(root, stems, set(chosen))
+            # the frames past --max-frames: a run reaches them when a selected image fails to decode
+            past = set(chosen[max_frames:]) if max_frames is not None else set()
+            self.calib_path, self.frame_calib_paths = frame_calibs(root, stems, set(chosen[:max_frames]), past)
         return self.calib_path
 
     def report(self) -> SourceReport:
@@ -448,7 +450,7 @@ class KittiSequenceSource(ImageFolderSource):
 
 
 def frame_calibs(
-    root: Path, stems: list[str], needed: set[str] | None = None
+    root: Path, stems: list[str], needed: set[str] | None = None, reachable: set[str] = frozenset()
 ) -> tuple[Path | None, dict[str, Path] | None]:
     """A KITTI root's frame calibs (``calib/<stem>.txt`` of ``stems``): the first file, and where they differ each's.
 
@@ -458,7 +460,9 @@ def frame_calibs(
     root mixes recording days: ``(first, {stem: file})``, and each frame gets its own camera (the contract's
     per-frame calib), said once on stderr: the smoothing still takes the frames as one drive. ``first`` is
     the first needed stem's file; frames without one get its camera. Where no needed stem has a file, the
-    first readable file of the others gives it; none: ``(None, None)``.
+    first readable file of the others gives it; none: ``(None, None)``. The files of the ``reachable``
+    stems (frames a run may still reach) count for "differ" where they can be read; one that cannot puts
+    the frames in the per-frame map too, so that a run reaching it stops there.
     """
     from geomono.camera import Intrinsics
     from geomono.cli.common import warn_once
@@ -485,8 +489,15 @@ def frame_calibs(
             return f, None
         return None, None
     matrices = [camera_matrix(f) for _, f in mine]
+    unread = False
+    for stem, f in pairs:
+        if stem in reachable and not (needed is None or stem in needed):
+            try:
+                matrices.append(camera_matrix(f))
+            except GeomonoError:
+                unread = True
     if all(np.allclose(P, matrices[0], rtol=1e-9, atol=1e-9) for P in matrices[1:]):
-        return mine[0][1], None
+        return mine[0][1], (dict(pairs) if unread else None)
     warn_once(
         f"frame-calibs:{root}",
         f"{root / 'calib'}: the frames' calib files differ: each frame gets its own camera, but the smoothing "

@@ -964,13 +964,32 @@ def test_a_kitti_roots_calibs_are_read_for_the_frames_selected_and_numbered_as_t
     absurd = calib["P2"].copy()
     absurd[[0, 5]] = 0.5
     write_calib(root / "calib" / "000000.txt", dict(calib, P2=absurd))
-    res = cli("run", root, "--out", tmp_path / "c", "--quiet", "--no-overlay", "--start", "2", "--max-frames", "1")
-    assert res.returncode == 0 and "differ" not in res.stderr, res.stderr
+    res = cli("run", root, "--out", tmp_path / "c", "--quiet", "--no-overlay", "--start", "2", "--stride", "2")
+    assert res.returncode == 0 and "differ" not in res.stderr, res.stderr  # (frame 3 is not in the selection)
     summary = json.loads((tmp_path / "c" / "summary.json").read_text())
     assert summary["intrinsics"]["source"] == f"from {root / 'calib' / '000002.txt'}"
     res = cli("run", root, "--out", tmp_path / "d", "--quiet", "--no-overlay")
     assert res.returncode == 1 and "000000.txt: intrinsics: fx=0.5 px is no pinhole camera's" in res.stderr
     assert not (tmp_path / "d" / "frames.jsonl").exists()
+
+
+def test_a_frame_reached_past_max_frames_gets_its_own_calib(cli, tmp_path):
+    # QA (session 26): an undecodable selected image makes the run read one frame further; that frame's calib,
+    # another camera, was not read, and the frame ran with the first frame's camera (pitch 1.9 deg off)
+    from geomono.kitti import read_calib, write_calib
+    from geomono.synth import write_dataset
+
+    root = tmp_path / "root"
+    write_dataset(root, 3, seed=4, overwrite=True)
+    calib = read_calib(root / "calib" / "000002.txt")
+    write_calib(root / "calib" / "000002.txt", dict(calib, P2=calib["P2"] * np.r_[[1.1] * 8, [1.0] * 4]))
+    (root / "image_2" / "000001.png").write_bytes(b"not a png")
+    res = cli("run", root, "--out", tmp_path / "r", "--quiet", "--no-overlay", "--max-frames", "2")
+    assert res.returncode == 1 and "could not be decoded" in res.stderr, res.stderr
+    ran = {r["frame"]: r for r in read_records(tmp_path / "r" / "frames.jsonl")}
+    assert sorted(ran) == ["000000", "000002"]
+    res = cli("attitude", root / "image_2" / "000002.png", "--calib", root / "calib" / "000002.txt")
+    assert ran["000002"]["pitch_raw_deg"] == json.loads(res.stdout)["pitch_deg"]
 
 
 def test_run_json_records_the_detector_and_resume_refuses_another(cli, dashcam_root, tmp_path):
