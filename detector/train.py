@@ -186,6 +186,11 @@ class _StopRequests:
         if active and threading.current_thread() is threading.main_thread():
             self._old = {s: signal.signal(s, self._handle) for s in (signal.SIGINT, signal.SIGTERM)}
 
+    @property
+    def installed(self) -> bool:
+        """Whether the signals are this object's (one process; under torchrun they are not)."""
+        return bool(self._old)
+
     def _handle(self, signum, frame) -> None:
         if self.in_step:
             self.pending = True
@@ -213,6 +218,16 @@ class _StopRequests:
         for s, handler in self._old.items():
             signal.signal(s, handler)
         self._old = {}
+
+
+def _ignore_stop_signals(worker_id: int) -> None:
+    """A loader worker leaves Ctrl-C and SIGTERM to the training process, which saves and stops them.
+
+    Sent to the whole process group (a terminal's Ctrl-C, ``timeout``, a batch scheduler), they killed the
+    workers mid-step and torch raised "DataLoader worker ... killed by signal" in the training process.
+    """
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
 
 
 def validate(
@@ -521,6 +536,7 @@ def train(
                 collate_fn=_collate,
                 drop_last=True,
                 persistent_workers=False,
+                worker_init_fn=_ignore_stop_signals,  # a SIGTERM to the process group: the main process decides
             )
             net.train()
             stopped_at = None
@@ -579,9 +595,12 @@ def train(
         if main and val_ds is not None and metrics.get("step") != step:
             metrics = run_validation(epoch)
     except KeyboardInterrupt:  # Ctrl-C or SIGTERM: the steps since the last checkpoint are kept (--resume)
+        # (under torchrun the interrupt may land inside a step: the last periodic checkpoint stands)
         stop.in_step, stop.pending = False, False
-        if step > saved_step[0]:
+        if stop.installed and step > saved_step[0]:
             checkpoint(epoch, done_batches)
+        if main and saved_step[0] > 0:
+            print(f"geomono train: step {saved_step[0]} is saved in {ckpt_path}; --resume continues", file=sys.stderr)
         raise
     finally:
         stop.restore()

@@ -78,7 +78,7 @@ sys.path.insert(0, {tests!r})
 from test_train import TINY_INPUT, TINY_MODEL, TrainConfig, TrainData, train
 from pathlib import Path
 data = TrainData(Path({root!r}), train_list=Path({split!r}))
-cfg = TrainConfig(epochs=1000, batch_size=2, seed=5, checkpoint_every_steps=1000)
+cfg = TrainConfig(epochs=1000, batch_size=2, seed=5, checkpoint_every_steps=1000, workers={workers})
 try:
     train(data, Path({out!r}), TINY_MODEL, TINY_INPUT, cfg, threads=1, progress=False)
 except KeyboardInterrupt:
@@ -86,31 +86,33 @@ except KeyboardInterrupt:
 """
 
 
-@pytest.mark.parametrize("sig", ["SIGTERM", "SIGINT"])
-def test_ctrl_c_or_sigterm_keeps_the_steps_taken_and_the_resume_is_exact(kitti_object_root, tmp_path, sig):
+@pytest.mark.parametrize(("sig", "workers"), [("SIGTERM", 0), ("SIGINT", 0), ("SIGTERM", 1)])
+def test_ctrl_c_or_sigterm_keeps_the_steps_taken_and_the_resume_is_exact(kitti_object_root, tmp_path, sig, workers):
     # QA (session 26): an interrupt saved nothing, up to --checkpoint-every steps or an epoch lost (all of
-    # them before the first checkpoint, after which --resume was refused)
+    # them before the first checkpoint, after which --resume was refused); sent to the process group (as a
+    # terminal, `timeout` or a scheduler do) it killed the loader workers: a traceback, nothing saved.
+    # Six frames, three steps an epoch: step 10 lies inside an epoch, whose end was the only other save.
     import signal
     import time
 
-    split = _split(tmp_path, ["000000", "000001", "000002", "000003"])
+    split = _split(tmp_path, [f"{i:06d}" for i in range(6)])
     out = tmp_path / "cut"
     code = INTERRUPTED_RUN.format(
-        tests=str(Path(__file__).parent), root=str(kitti_object_root), split=str(split), out=str(out)
+        tests=str(Path(__file__).parent), root=str(kitti_object_root), split=str(split), out=str(out), workers=workers
     )
-    proc = subprocess.Popen([sys.executable, "-c", code], cwd=REPO)
+    proc = subprocess.Popen([sys.executable, "-c", code], cwd=REPO, start_new_session=True)
     deadline = time.time() + 120
     while time.time() < deadline and '"step": 10,' not in (
         (out / "log.jsonl").read_text() if (out / "log.jsonl").is_file() else ""
     ):
         time.sleep(0.05)
-    proc.send_signal(getattr(signal, sig))
+    os.killpg(proc.pid, getattr(signal, sig))  # the whole group: the training process and its loader workers
     assert proc.wait(timeout=60) == 130
     saved = torch.load(out / "last.pt", weights_only=True)["step"]
     assert saved >= 10  # none of the steps taken before the signal is lost
     data = TrainData(kitti_object_root, train_list=split)
     n = saved + 3
-    cfg = TrainConfig(epochs=1000, batch_size=2, seed=5, checkpoint_every_steps=1000, max_steps=n)
+    cfg = TrainConfig(epochs=1000, batch_size=2, seed=5, checkpoint_every_steps=1000, max_steps=n, workers=workers)
     assert train(data, out, TINY_MODEL, TINY_INPUT, cfg, resume=True, threads=1, progress=False).steps == n
     train(data, tmp_path / "whole", TINY_MODEL, TINY_INPUT, cfg, threads=1, progress=False)
     wa = torch.load(tmp_path / "whole" / "weights.pt", weights_only=True)["model"]
