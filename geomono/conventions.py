@@ -27,3 +27,7 @@ KITTI_IMAGE_SIZE = (1242, 375)
 
 #: Default horizontal field of view assumed for an uncalibrated dashcam, degrees.
 DEFAULT_DASHCAM_HFOV_DEG = 70.0
+
+#: Random tilts (``geomono perturb``, ``geomono synth``) are clipped to +-this, degrees: an ``attitude.csv``
+#: angle of 90 or more is refused (4.45 sigma at the largest ``--sigma-deg``, 20).
+DRAWN_TILT_LIMIT_DEG = 89.0

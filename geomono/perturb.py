@@ -32,6 +32,7 @@ import numpy as np
 
 from geomono.boxes import box_through_homography, rotate_object
 from geomono.cli.common import say
+from geomono.conventions import DRAWN_TILT_LIMIT_DEG
 from geomono.errors import CalibFormatError, ImageReadError, InputError
 from geomono.images import IMAGE_SUFFIXES, png_params, read_image
 from geomono.kitti import (
@@ -220,7 +221,8 @@ def perturb_root(
         rep.write("frame,pitch_deg,roll_deg,border_fraction,labels_in,labels_out\n")
         for img_path in iterator:
             stem = img_path.stem
-            pitch, roll = (float(v) for v in rng.normal(0.0, 1.0, 2) * sigma_rad)
+            limit = math.radians(DRAWN_TILT_LIMIT_DEG)  # (attitude.csv refuses 90 deg)
+            pitch, roll = (float(v) for v in np.clip(rng.normal(0.0, 1.0, 2) * sigma_rad, -limit, limit))
             calib_path = data / "calib" / f"{stem}.txt"
             label_path = data / "label_2" / f"{stem}.txt"
             reason = None

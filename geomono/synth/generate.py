@@ -15,6 +15,7 @@ import cv2
 import numpy as np
 
 from geomono.camera import Intrinsics
+from geomono.conventions import DRAWN_TILT_LIMIT_DEG
 from geomono.kitti import camera_offset_m
 from geomono.rotation import R_cam_level_from_angles
 from geomono.synth import render as rnd
@@ -378,10 +379,11 @@ def post_effects(img: np.ndarray, rng: np.random.Generator, jpeg: bool = True) -
 
 # ---------------------------------------------------------------------------------------------- frames
 def sample_attitude(rng: np.random.Generator, cfg: SynthConfig) -> tuple[float, float]:
-    """``(pitch, roll)`` radians: N(0, sigma) each, plus the mounting offset."""
+    """``(pitch, roll)`` radians: N(0, sigma) each, plus the mounting offset, within ``DRAWN_TILT_LIMIT_DEG``."""
     pitch = cfg.mount_pitch_rad + float(rng.normal(0.0, cfg.sigma_rad)) if cfg.sigma_rad > 0 else cfg.mount_pitch_rad
     roll = cfg.mount_roll_rad + float(rng.normal(0.0, cfg.sigma_rad)) if cfg.sigma_rad > 0 else cfg.mount_roll_rad
-    return pitch, roll
+    limit = math.radians(DRAWN_TILT_LIMIT_DEG)
+    return min(max(pitch, -limit), limit), min(max(roll, -limit), limit)
 
 
 def random_look(rng: np.random.Generator) -> dict:

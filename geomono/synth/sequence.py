@@ -27,6 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from geomono.conventions import DRAWN_TILT_LIMIT_DEG
 from geomono.rotation import R_cam_level_from_angles
 from geomono.synth import render as rnd
 from geomono.synth.generate import (
@@ -154,8 +155,9 @@ class Drive:
         roll = spring_process(rng, n, dt, cfg.sigma_rad)
         # Braking dives the nose (camera pitches down, pitch > 0): ~0.35 deg per m/s^2.
         pitch = pitch - math.radians(0.35) * np.clip(self.accel, -6, 6) * (cfg.sigma_rad > 0)
-        self.pitch = pitch + cfg.mount_pitch_rad
-        self.roll = roll + cfg.mount_roll_rad
+        limit = math.radians(DRAWN_TILT_LIMIT_DEG)  # (attitude.csv refuses 90 deg)
+        self.pitch = np.clip(pitch + cfg.mount_pitch_rad, -limit, limit)
+        self.roll = np.clip(roll + cfg.mount_roll_rad, -limit, limit)
         self.look = random_look(rng)
         self.style = world_style(rng)
         self.tex = ground_texture(rng)

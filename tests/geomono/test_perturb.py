@@ -63,6 +63,17 @@ def test_sigma_zero_keeps_every_labels_3d_fields_and_alpha(tmp_path):
     assert kept >= 30
 
 
+def test_draws_past_89_degrees_are_clipped_so_that_attitude_csv_stays_readable(tmp_path):
+    # QA (session 26): at --sigma-deg 20 seed 1950 drew a pitch of 91.09 deg, which attitude.csv readers refuse
+    from conftest import require_data
+
+    from geomono.kitti import read_attitude_csv
+
+    perturb_root(require_data("kitti_object", "training"), tmp_path / "out", math.radians(20.0), seed=1950)
+    angles = np.degrees([v for pr in read_attitude_csv(tmp_path / "out" / "attitude.csv").values() for v in pr])
+    assert np.abs(angles).max() == pytest.approx(89.0) and np.abs(angles).std() > 5.0
+
+
 def test_perturbed_labels_project_where_the_warp_moves_the_object(perturbed):
     data, out, summary = perturbed
     att = _attitude(out)
