@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import shutil
 import sys
 import time
@@ -116,7 +117,7 @@ def check_perturbed(data: Path, perturbed: Path, sigma_deg: float, seed: int) ->
     source = Path(made.get("data", ""))
     if source.is_absolute() and source.resolve() != data.resolve():  # (a relative one: perturb's own cwd)
         problems.append(f"made from {made.get('data')}, not {data}")
-    if made.get("sigma_deg") != sigma_deg or made.get("seed") != seed:
+    if not math.isclose(made.get("sigma_deg", math.nan), sigma_deg, rel_tol=1e-9) or made.get("seed") != seed:
         problems.append(f"sigma {made.get('sigma_deg')} deg and seed {made.get('seed')}, not {sigma_deg} and {seed}")
     if problems:
         raise SystemExit(f"{perturbed}: " + "; ".join(problems))
@@ -208,8 +209,6 @@ def main(argv=None) -> int:
         return 0
     if args.data is None:
         p.error("--data is required (or --from-json)")
-
-    import math
 
     import torch
 

@@ -13,7 +13,7 @@ import numpy as np
 
 from geomono.errors import CameraError
 
-#: Plausible focal lengths in units of the image's side along them: a field of view under 179.8 deg and over 0.006.
+#: Plausible focal lengths in units of the image's side along them: a field of view under 179.8 deg and over 0.0057.
 FOCAL_RANGE_SIDES = (1e-3, 1e4)
 #: Plausible focal lengths in pixels where the image size is not known.
 FOCAL_RANGE_PX = (1e-3, 1e9)
@@ -63,7 +63,7 @@ class Intrinsics:
         """Refuse focal lengths no pinhole camera has (they overflow the geometry downstream).
 
         With the size known: ``fx`` within ``FOCAL_RANGE_SIDES`` times the width and ``fy`` times the
-        height (a field of view between 179.8 and 0.006 deg on that axis); without it, or for an assumed
+        height (a field of view between 179.8 and 0.0057 deg on that axis); without it, or for an assumed
         camera (:meth:`from_fov` checks its own view), within ``FOCAL_RANGE_PX``.
         """
         for name, side in (("fx", self.width), ("fy", self.height)):

@@ -215,8 +215,9 @@ class KittiObject:
         return " ".join(fields)
 
 
-#: The largest magnitude of a label's fields but the score: metres, pixels and radians (1e300 overflowed the IoUs).
-LABEL_FIELD_LIMIT = 1e6
+#: The largest magnitude of a label's fields but the score: metres, pixels and radians (1e300 overflowed the
+#: IoUs; a detection 2e6 m away is still scored).
+LABEL_FIELD_LIMIT = 1e12
 
 
 def parse_label_line(line: str, path: str | Path = "<labels>", lineno: int = 0) -> KittiObject:

@@ -60,7 +60,7 @@ def run(args: argparse.Namespace) -> int:
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
     data = Path(args.data)
     inputs = {
-        "files": [data / "attitude.csv", data / "times.txt"],
+        "files": [data / name for name in ("attitude.csv", "times.txt", "poses.txt", "video.mp4", "preview.png")],
         "folders": [data / sub for sub in ("image_2", "calib", "label_2", "label_level")],
     }
     if args.json:

@@ -51,6 +51,16 @@ def test_bad_label_lines_name_file_and_line(tmp_path, bad, message):
         _read_rows(path, detections=False)
 
 
+def test_a_far_but_finite_box_is_a_box(tmp_path):
+    # the bound is for overflow, not for judging: a detection 2e6 m away is read (and scored) by both readers
+    from geomono.metrics.kitti_ap import _read_rows
+
+    path = tmp_path / "far.txt"
+    path.write_text(LINE.replace("46.70", "2e6") + "\n")
+    assert kitti.read_labels(path)[0].location[2] == 2e6
+    assert _read_rows(path, detections=False)[1][0, 12] == 2e6
+
+
 def test_detection_needs_score(tmp_path):
     path = tmp_path / "det.txt"
     path.write_text(LINE + "\n")
