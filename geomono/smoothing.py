@@ -198,11 +198,15 @@ def initial_covariance(config: SmootherConfig) -> np.ndarray:
     )
 
 
+#: A measurement std wider than this says nothing of the angle (half a turn), radians: not observed.
+NO_INFORMATION_STD_RAD = math.pi
+
+
 def measurement_noise(std_rad: float | None, config: SmootherConfig) -> float:
     """Measurement variance, rad^2, from an estimator's finite standard deviation (None -> the default).
 
-    Floored at ``config.min_meas_std_rad``. An infinite std never gets here: :class:`Measurement` counts that
-    angle as not measured.
+    Floored at ``config.min_meas_std_rad``. A std over ``NO_INFORMATION_STD_RAD`` never gets here:
+    :class:`Measurement` counts that angle as not measured.
     """
     std = config.default_meas_std_rad if std_rad is None else float(std_rad)
     return max(std, config.min_meas_std_rad) ** 2
@@ -277,9 +281,10 @@ class Measurement:
     pitch_rad, roll_rad : float or None
         Measured angles, radians; None (or not finite) for an angle the frame did not observe.
     pitch_std_rad, roll_std_rad : float or None
-        Their one-sigma uncertainties, radians: None -> ``default_meas_std_rad``; infinite -> no information,
-        the angle counts as not observed; 0 and small values are floored at ``min_meas_std_rad``. NaN and
-        negative values are refused (ValueError).
+        Their one-sigma uncertainties, radians: None -> ``default_meas_std_rad``; infinite or wider than
+        ``NO_INFORMATION_STD_RAD`` -> no information, the angle counts as not observed (1e200 overflowed);
+        0 and small values are floored at ``min_meas_std_rad``. NaN and negative values are refused
+        (ValueError).
     """
 
     pitch_rad: float | None = None
@@ -304,7 +309,7 @@ class Measurement:
     def angle(self, name: str) -> float | None:
         """Measured value of ``pitch`` or ``roll`` (None when missing, not finite, or of infinite std)."""
         value, std = getattr(self, f"{name}_rad"), getattr(self, f"{name}_std_rad")
-        if value is None or not math.isfinite(value) or (std is not None and math.isinf(std)):
+        if value is None or not math.isfinite(value) or (std is not None and std > NO_INFORMATION_STD_RAD):
             return None
         return float(value)
 

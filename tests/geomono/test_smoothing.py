@@ -211,6 +211,16 @@ def test_stationary_spread_of_the_fast_part_matches_the_config():
     assert math.sqrt(P[1, 1]) == pytest.approx(CFG.fast_std_rad, rel=1e-3)
 
 
+def test_a_std_wider_than_half_a_turn_is_no_measurement():
+    # QA (session 26): a std of 1e200 rad (a damaged frames.jsonl on --resume) overflowed squaring it
+    huge = Measurement(0.01, 0.0, 1e200, 0.002)
+    assert huge.observed() == ("roll",)
+    smoother = AttitudeSmoother(CFG)
+    out = smoother.step(0.0, huge)
+    assert out.roll_rad == pytest.approx(0.0, abs=1e-9) and math.isfinite(out.roll_std_rad)
+    assert Measurement(0.01, 0.0, 3.0, 0.002).observed() == ("pitch", "roll")  # wide, but some information
+
+
 def test_same_input_same_output():
     t, _, meas = drive(4, outlier_every=20, missing_every=5)
     runs = []
