@@ -97,11 +97,17 @@ def _angle(obj: dict, key: str, path: Path, required: bool) -> float | None:
         if required:
             raise MountFileError(f"{path}: mounting file has no {key!r}")
         return None
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise MountFileError(f"{path}: {key!r} must be a finite number of degrees, got {value!r}")
-    if abs(value) >= 90.0:
-        raise MountFileError(f"{path}: {key!r} = {value} degrees is not a camera mounting attitude")
-    return math.radians(float(value))
+    try:  # (an integer too large for a float overflowed into a traceback)
+        number = float(value) if isinstance(value, (int, float)) and not isinstance(value, bool) else math.nan
+    except OverflowError:
+        number = math.nan
+    if not math.isfinite(number):
+        shown = f"{value!r}" if not isinstance(value, int) or abs(value) < 10**20 else "a number beyond any float"
+        raise MountFileError(f"{path}: {key!r} must be a finite number of degrees, got {shown}")
+    if abs(number) >= 90.0:
+        what = "a standard deviation of a mounting angle" if key.endswith("_std_deg") else "a camera mounting attitude"
+        raise MountFileError(f"{path}: {key!r} = {value} degrees is not {what}")
+    return math.radians(number)
 
 
 def mount_from_dict(obj: dict, path: str | Path = "<mount>") -> Mount:
@@ -113,7 +119,7 @@ def mount_from_dict(obj: dict, path: str | Path = "<mount>") -> Mount:
     if fmt != MOUNT_FORMAT:
         raise MountFileError(f"{path}: not a geomono mounting file (format {fmt!r})")
     version = obj.get("version", MOUNT_VERSION)
-    if version != MOUNT_VERSION:
+    if version != MOUNT_VERSION or isinstance(version, bool):  # (true == 1 in Python)
         raise MountFileError(f"{path}: mounting file version {version!r}, this geomono reads {MOUNT_VERSION}")
     stds = {name: _angle(obj, f"{name}_std_deg", path, False) for name in ("pitch", "roll")}
     for name, std in stds.items():

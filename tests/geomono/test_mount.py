@@ -41,6 +41,10 @@ def test_minimal_mount_file(tmp_path):
         ('{"format": "other", "pitch_deg": 1, "roll_deg": 0}', "not a geomono mounting file"),
         ('{"version": 7, "pitch_deg": 1, "roll_deg": 0}', "version"),
         ('{"pitch_deg": 1, "roll_deg": 0, "roll_std_deg": -0.2}', "roll_std_deg must be >= 0"),
+        # QA (session 26): a huge integer gave an OverflowError traceback; true read as version 1
+        ('{"pitch_deg": 1' + "0" * 400 + ', "roll_deg": 0}', "got a number beyond any float"),
+        ('{"version": true, "pitch_deg": 1, "roll_deg": 0}', "version True"),
+        ('{"pitch_deg": 1, "roll_deg": 0, "roll_std_deg": 90}', "not a standard deviation of a mounting angle"),
     ],
 )
 def test_bad_mount_files(tmp_path, text, needle):
