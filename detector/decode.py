@@ -57,7 +57,8 @@ class Decoder(nn.Module):
         heat = torch.sigmoid(outputs["heatmap"])
         B, C, h, w = heat.shape
         peaks = heat * (F.max_pool2d(heat, 3, 1, 1) == heat).to(heat.dtype)
-        score, flat = torch.topk(peaks.reshape(B, C * h * w), cfg.max_objects)
+        # (a weights file may ask for more objects than the heatmap has cells)
+        score, flat = torch.topk(peaks.reshape(B, C * h * w), min(cfg.max_objects, C * h * w))
         class_id = torch.div(flat, h * w, rounding_mode="floor")
         cell_index = flat - class_id * (h * w)
         iv = torch.div(cell_index, w, rounding_mode="floor")

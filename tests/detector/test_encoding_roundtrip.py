@@ -53,6 +53,16 @@ def _fake_outputs(t, cfg, h, w):
     return outs
 
 
+def test_more_objects_asked_than_the_heatmap_has_cells_decodes_them_all():
+    # QA (session 26): a weights file whose max_objects exceeded the cells crashed topk with a traceback
+    cfg = ModelConfig(max_objects=10_000)
+    rng = np.random.default_rng(3)
+    h, w = 4, 8
+    t = build_targets(_objects(rng)[:1], K, h, w, cfg)
+    dec = Decoder(cfg)(_fake_outputs(t, cfg, h, w), torch.from_numpy(K[None].astype(np.float32)))
+    assert dec["score"].shape[1] == len(cfg.classes) * h * w
+
+
 @pytest.mark.parametrize("orientation", ["multibin", "sincos"])
 def test_targets_decode_back_to_objects(orientation):
     cfg = ModelConfig(orientation=orientation)
