@@ -220,14 +220,15 @@ class _StopRequests:
         self._old = {}
 
 
-def _ignore_stop_signals(worker_id: int) -> None:
-    """A loader worker leaves Ctrl-C and SIGTERM to the training process, which saves and stops them.
+def _quiet_stop_signals(worker_id: int) -> None:
+    """A loader worker stops on SIGTERM with exit code 0, which torch does not report as a failure.
 
-    Sent to the whole process group (a terminal's Ctrl-C, ``timeout``, a batch scheduler), they killed the
-    workers mid-step and torch raised "DataLoader worker ... killed by signal" in the training process.
+    Sent to the whole process group (``timeout``, a batch scheduler), SIGTERM killed the workers, and
+    torch's SIGCHLD check raised "DataLoader worker ... killed by signal" inside the training step, before
+    the training process could save it. The training process decides (its own handler); torch's shutdown
+    of a worker, which sends it SIGTERM, still ends it (ignoring the signal left it alive for ever).
     """
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, lambda signum, frame: os._exit(0))
 
 
 def validate(
@@ -536,7 +537,7 @@ def train(
                 collate_fn=_collate,
                 drop_last=True,
                 persistent_workers=False,
-                worker_init_fn=_ignore_stop_signals,  # a SIGTERM to the process group: the main process decides
+                worker_init_fn=_quiet_stop_signals,  # a SIGTERM to the process group: the main process decides
             )
             net.train()
             stopped_at = None

@@ -119,6 +119,16 @@ def test_ctrl_c_or_sigterm_keeps_the_steps_taken_and_the_resume_is_exact(kitti_o
     wb = torch.load(out / "weights.pt", weights_only=True)["model"]
     for k in wa:
         assert torch.allclose(wa[k].float(), wb[k].float(), atol=1e-6), k
+    # torch's shutdown of the loader workers still ends them (a worker that ignored SIGTERM outlived the run and
+    # held this test process at its exit)
+    import gc
+    import multiprocessing
+
+    gc.collect()
+    deadline = time.time() + 20
+    while multiprocessing.active_children() and time.time() < deadline:
+        time.sleep(0.1)
+    assert not multiprocessing.active_children()
     # a fresh run refuses a folder with an earlier run's logs and no checkpoint (it appended to them)
     (tmp_path / "logs_only").mkdir()
     (tmp_path / "logs_only" / "log.jsonl").write_text('{"step": 1}\n')
@@ -311,3 +321,14 @@ def test_an_error_in_a_loader_worker_is_its_own_line(tmp_path):
     assert "Traceback" not in str(err.value) and len(str(err.value).splitlines()) == 1
     assert "cannot decode image" in str(err.value)
     assert str(err.value).startswith(str(root))  # not "geomono.errors.ImageReadError: ..." (QA, session 26)
+    # the worker torch shut down is gone (one that ignored SIGTERM outlived the error and hung pytest's exit)
+    import gc
+    import multiprocessing
+    import time
+
+    del err
+    gc.collect()
+    deadline = time.time() + 20
+    while multiprocessing.active_children() and time.time() < deadline:
+        time.sleep(0.1)
+    assert not multiprocessing.active_children()
