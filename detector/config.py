@@ -6,6 +6,7 @@ an input of the model (``K``) at every call.
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass, field, fields
 
 #: The detector's classes, in heatmap channel order.
@@ -120,6 +121,18 @@ class InputConfig:
     rectify_sigma_deg: float = 1.0
     mean_rgb: tuple[float, float, float] = (0.485, 0.456, 0.406)
     std_rgb: tuple[float, float, float] = (0.229, 0.224, 0.225)
+
+    def __post_init__(self) -> None:
+        # a weights file carries one: width 0 read as "too tall", an all-zero std gave empty labels, exit 0
+        for name in ("input_width_px", "size_multiple", "crop_width_px", "crop_height_px"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+        for name in ("mean_rgb", "std_rgb"):
+            values = tuple(getattr(self, name))
+            if len(values) != 3 or not all(math.isfinite(v) for v in values):
+                raise ValueError(f"{name} must be three finite numbers, got {values}")
+        if not all(v > 0 for v in self.std_rgb):
+            raise ValueError(f"std_rgb must be positive, got {tuple(self.std_rgb)}")
 
     def to_dict(self) -> dict:
         """Plain, checkpoint-safe dict."""

@@ -129,6 +129,22 @@ def test_detect_weights_with_a_bad_config_is_one_line(cli, kitti_object_root, ti
     assert len(res.stderr.strip().splitlines()) == 1
 
 
+@pytest.mark.parametrize(
+    ("field", "value", "says"),
+    [("std_rgb", [0.0, 0.0, 0.0], "std_rgb must be positive"), ("input_width_px", 0, "input_width_px must be > 0")],
+)
+def test_detect_weights_with_an_input_config_no_image_can_have_is_one_line(
+    cli, kitti_object_root, tiny_weights, tmp_path, field, value, says
+):
+    # QA (session 26): an all-zero std gave a divide-by-zero warning and empty labels with exit 0
+    ckpt = torch.load(tiny_weights, map_location="cpu", weights_only=True)
+    ckpt["input_cfg"][field] = value
+    bad = tmp_path / "badinput.pt"
+    torch.save(ckpt, bad)
+    res = cli("detect", kitti_object_root / "image_2" / "000001.png", "--out", tmp_path / "o", "--weights", bad)
+    assert res.returncode == 1 and says in res.stderr and len(res.stderr.strip().splitlines()) == 1, res.stderr
+
+
 def test_export_onnx_cli(cli, tiny_weights, tmp_path):
     res = cli("export", "--onnx", tmp_path / "d.onnx", "--weights", tiny_weights, "--check")
     assert res.returncode == 0, res.stderr
