@@ -35,12 +35,17 @@ def save_weights(
 ) -> None:
     """Save a weights file: the state_dict and the configs (plain types, loadable with ``weights_only=True``)."""
     state = {k: v.detach().cpu() for k, v in model.state_dict().items()}
-    path = Path(path)
-    part = path.with_name(path.name + ".part")  # a kill while writing leaves the previous file whole
-    torch.save(
-        {"model": state, "model_cfg": model_cfg.to_dict(), "input_cfg": input_cfg.to_dict(), "info": info}, str(part)
+    atomic_save(
+        {"model": state, "model_cfg": model_cfg.to_dict(), "input_cfg": input_cfg.to_dict(), "info": info}, path
     )
-    os.replace(part, path)
+
+
+def atomic_save(obj: dict, path: str | Path) -> None:
+    """``torch.save`` into a temporary file beside ``path``, then renamed: a kill while writing leaves the old file."""
+    path = Path(path)
+    tmp = path.with_suffix(".tmp")
+    torch.save(obj, str(tmp))
+    os.replace(tmp, path)
 
 
 def load_weights(path: str | Path | None = None) -> tuple[CenterNet3D, InputConfig, dict]:

@@ -33,7 +33,7 @@ from torch.nn.parallel import DistributedDataParallel
 
 from detector.config import InputConfig, ModelConfig, TrainConfig
 from detector.dataset import KittiDetectionDataset
-from detector.infer import Detector, save_weights
+from detector.infer import Detector, atomic_save, save_weights
 from detector.losses import detection_loss
 from detector.model import CenterNet3D
 from geomono.errors import DetectorError, InputError
@@ -134,12 +134,6 @@ def _collate(samples: list[dict]) -> dict:
         vals = [s[key] for s in samples]
         out[key] = torch.stack(vals) if isinstance(vals[0], torch.Tensor) else torch.tensor(vals)
     return out
-
-
-def _atomic_save(obj: dict, path: Path) -> None:
-    tmp = path.with_suffix(".tmp")
-    torch.save(obj, str(tmp))
-    os.replace(tmp, path)
 
 
 def _lr_at(step: int, total: int, base: float, warmup: int = 100) -> float:
@@ -334,17 +328,26 @@ def init_from(model: torch.nn.Module, state: dict[str, torch.Tensor], source: st
 RESUME_TRAIN_FIELDS = ("batch_size", "lr", "seed", "weight_decay")
 
 
+def _log_records(path: Path) -> list[tuple[str, dict]]:
+    """``(line, record)`` of a training log's whole JSON objects (a torn last line is none); none without the file."""
+    if not path.is_file():
+        return []
+    out = []
+    for line in path.read_text().splitlines():
+        try:
+            record = json.loads(line)
+        except json.JSONDecodeError:
+            continue
+        if isinstance(record, dict):
+            out.append((line, record))
+    return out
+
+
 def _drop_log_lines_after(path: Path, step: int) -> None:
     """Keep the lines of ``log.jsonl`` up to ``step`` (and a torn last line out): a resume logs the rest again."""
     if not path.is_file():
         return
-    kept = []
-    for line in path.read_text().splitlines():
-        try:
-            if json.loads(line).get("step", 0) <= step:
-                kept.append(line)
-        except (json.JSONDecodeError, AttributeError):
-            continue
+    kept = [line for line, record in _log_records(path) if record.get("step", 0) <= step]
     part = path.with_name(path.name + ".part")
     part.write_text("".join(line + "\n" for line in kept))
     os.replace(part, path)
@@ -352,15 +355,7 @@ def _drop_log_lines_after(path: Path, step: int) -> None:
 
 def _has_metrics_at(path: Path, step: int) -> bool:
     """Whether ``metrics.jsonl`` holds a validation at ``step`` (a torn last line is not one)."""
-    if not path.is_file():
-        return False
-    for line in path.read_text().splitlines():
-        try:
-            if json.loads(line).get("step") == step:
-                return True
-        except (json.JSONDecodeError, AttributeError):
-            continue
-    return False
+    return any(record.get("step") == step for _, record in _log_records(path))
 
 
 def train(
@@ -483,7 +478,7 @@ def train(
             saved_step[0] = step
 
     def _save_checkpoint(epoch: int, batch_in_epoch: int) -> None:
-        _atomic_save(
+        atomic_save(
             {
                 "model": model.state_dict(),
                 "optimizer": opt.state_dict(),

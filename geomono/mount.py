@@ -97,12 +97,12 @@ def _angle(obj: dict, key: str, path: Path, required: bool) -> float | None:
         if required:
             raise MountFileError(f"{path}: mounting file has no {key!r}")
         return None
+    shown = repr(value)
     try:  # (an integer too large for a float overflowed into a traceback)
         number = float(value) if isinstance(value, (int, float)) and not isinstance(value, bool) else math.nan
     except OverflowError:
-        number = math.nan
+        number, shown = math.nan, "a number beyond any float"
     if not math.isfinite(number):
-        shown = f"{value!r}" if not isinstance(value, int) or abs(value) < 10**20 else "a number beyond any float"
         raise MountFileError(f"{path}: {key!r} must be a finite number of degrees, got {shown}")
     if abs(number) >= 90.0:
         what = "a standard deviation of a mounting angle" if key.endswith("_std_deg") else "a camera mounting attitude"

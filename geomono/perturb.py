@@ -216,12 +216,12 @@ def perturb_root(
         from tqdm import tqdm
 
         iterator = tqdm(frames, desc="perturb", unit="frame")
+    limit = math.radians(DRAWN_TILT_LIMIT_DEG)  # the draws are clipped there (attitude.csv refuses 90 deg)
     with open(out_dir / "attitude.csv", "w") as att, open(out_dir / "perturb.csv", "w") as rep:
         att.write("frame,pitch_deg,roll_deg\n")
         rep.write("frame,pitch_deg,roll_deg,border_fraction,labels_in,labels_out\n")
         for img_path in iterator:
             stem = img_path.stem
-            limit = math.radians(DRAWN_TILT_LIMIT_DEG)  # (attitude.csv refuses 90 deg)
             pitch, roll = (float(v) for v in np.clip(rng.normal(0.0, 1.0, 2) * sigma_rad, -limit, limit))
             calib_path = data / "calib" / f"{stem}.txt"
             label_path = data / "label_2" / f"{stem}.txt"

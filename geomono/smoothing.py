@@ -307,7 +307,10 @@ class Measurement:
         return m if m.observed() else None
 
     def angle(self, name: str) -> float | None:
-        """Measured value of ``pitch`` or ``roll`` (None when missing, not finite, or of infinite std)."""
+        """Measured value of ``pitch`` or ``roll``.
+
+        None when missing, not finite, or of a std over ``NO_INFORMATION_STD_RAD``.
+        """
         value, std = getattr(self, f"{name}_rad"), getattr(self, f"{name}_std_rad")
         if value is None or not math.isfinite(value) or (std is not None and std > NO_INFORMATION_STD_RAD):
             return None

@@ -464,18 +464,14 @@ def frame_calibs(
     stems (frames a run may still reach) count for "differ" where they can be read; one that cannot puts
     the frames in the per-frame map too, so that a run reaching it stops there.
     """
-    from geomono.camera import Intrinsics
     from geomono.cli.common import warn_once
-    from geomono.errors import CalibFormatError, GeomonoError
-    from geomono.kitti import projection_matrix, read_calib
+    from geomono.errors import GeomonoError
+    from geomono.kitti import intrinsics_from_calib, projection_matrix, read_calib
 
     def camera_matrix(f: Path) -> np.ndarray:
-        P = projection_matrix(read_calib(f), f)
-        try:
-            Intrinsics.from_P(P)  # a camera at all (the image's size is checked at its frame)
-        except GeomonoError as exc:
-            raise CalibFormatError(f"{f}: {exc}") from None
-        return P
+        calib = read_calib(f)
+        intrinsics_from_calib(f, calib=calib)  # a camera at all (the image's size is checked at its frame)
+        return projection_matrix(calib, f)
 
     pairs = [(stem, root / "calib" / f"{stem}.txt") for stem in stems]
     pairs = [(stem, f) for stem, f in pairs if f.is_file()]
