@@ -37,6 +37,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from detector.infer import load_checkpoint
 from geomono.attitude import Attitude
 from geomono.camera import Intrinsics
 from geomono.errors import DetectorError
@@ -362,7 +363,7 @@ def load_model(path: str | Path) -> AttitudeNet:
     if not path.is_file():
         raise DetectorError(f"{path}: attitude-net weights not found")
     try:
-        ckpt = torch.load(path, map_location="cpu", weights_only=True)
+        ckpt = load_checkpoint(path)
         model = AttitudeNet(AttitudeNetConfig.from_dict(ckpt["config"]))
         model.load_state_dict(ckpt["state_dict"])
     except Exception as exc:  # noqa: BLE001 - any unreadable checkpoint is one user-facing error

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import importlib.resources
 import os
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -48,13 +49,24 @@ def atomic_save(obj: dict, path: str | Path) -> None:
     os.replace(tmp, path)
 
 
+def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu"):
+    """``torch.load(weights_only=True)`` without torch's warnings about a foreign pickle.
+
+    A file that is not a torch checkpoint (a plain pickle of another protocol, say) made torch print a
+    two-line ``UserWarning`` before the caller's one-line error; the caller's error is the message.
+    """
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        return torch.load(str(path), map_location=map_location, weights_only=True)
+
+
 def load_weights(path: str | Path | None = None) -> tuple[CenterNet3D, InputConfig, dict]:
     """Model (eval mode, CPU), input config and info dict from a weights file or a training checkpoint."""
     path = Path(path) if path is not None else default_weights_path()
     if not path.is_file():
         raise DetectorError(f"{path}: weights file not found")
     try:
-        ckpt = torch.load(str(path), map_location="cpu", weights_only=True)
+        ckpt = load_checkpoint(path)
     except Exception as exc:  # noqa: BLE001 - any unpickling failure is a bad weights file
         raise DetectorError(f"{path}: not a weights file ({type(exc).__name__})") from None
     if not isinstance(ckpt, dict) or "model" not in ckpt or "model_cfg" not in ckpt:

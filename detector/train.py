@@ -33,7 +33,7 @@ from torch.nn.parallel import DistributedDataParallel
 
 from detector.config import InputConfig, ModelConfig, TrainConfig
 from detector.dataset import KittiDetectionDataset
-from detector.infer import Detector, atomic_save, save_weights
+from detector.infer import Detector, atomic_save, load_checkpoint, save_weights
 from detector.losses import detection_loss
 from detector.model import CenterNet3D
 from geomono.errors import DetectorError, InputError
@@ -419,7 +419,7 @@ def train(
         if init_weights is not None:
             raise InputError("--init starts a new run and --resume continues one: give one of them")
         try:
-            ckpt = torch.load(str(ckpt_path), map_location=device, weights_only=True)
+            ckpt = load_checkpoint(ckpt_path, map_location=device)
             fields = ("model", "optimizer", "epoch", "step", "batch_in_epoch", "model_cfg", "input_cfg")
             if not isinstance(ckpt, dict) or any(k not in ckpt for k in fields):
                 raise KeyError("not a training checkpoint")

@@ -1,4 +1,6 @@
 import math
+import pickle
+import warnings
 
 import cv2
 import numpy as np
@@ -176,6 +178,16 @@ def test_checkpoint_round_trip_and_bad_files(tmp_path):
     (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
     with pytest.raises(DetectorError):
         load_model(tmp_path / "junk.pt")
+
+
+def test_a_foreign_pickle_is_one_error_without_torch_warnings(tmp_path):
+    path = tmp_path / "plain.pkl"
+    path.write_bytes(pickle.dumps({"x": 1}, protocol=4))  # torch warned about the protocol first
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        with pytest.raises(DetectorError, match="not an attitude-net checkpoint"):
+            load_model(path)
+    assert [str(w.message) for w in caught] == []
 
 
 def test_image_that_misses_the_view_is_a_failed_estimate():

@@ -1,6 +1,7 @@
 """``geomono detect`` per CONTRACTS.md: one KITTI label file with scores per image, --viz, errors as one line."""
 
 import math
+import pickle
 
 import numpy as np
 import pytest
@@ -116,6 +117,15 @@ def test_detect_corrupt_weights_is_one_line(cli, kitti_object_root, tmp_path):
     bad.write_bytes(b"not a torch file")
     res = cli("detect", kitti_object_root / "image_2" / "000001.png", "--out", tmp_path / "o", "--weights", bad)
     assert res.returncode == 1 and "not a weights file" in res.stderr and "Traceback" not in res.stderr
+
+
+def test_detect_foreign_pickle_is_one_line_without_torch_warnings(cli, kitti_object_root, tmp_path):
+    # a plain pickle of protocol 4 made torch print a two-line UserWarning before the error
+    bad = tmp_path / "plain.pkl"
+    bad.write_bytes(pickle.dumps({"x": 1}, protocol=4))
+    res = cli("detect", kitti_object_root / "image_2" / "000001.png", "--out", tmp_path / "o", "--weights", bad)
+    assert res.returncode == 1
+    assert res.stderr.strip().splitlines() == [f"geomono detect: error: {bad}: not a weights file (UnpicklingError)"]
 
 
 def test_detect_weights_with_a_bad_config_is_one_line(cli, kitti_object_root, tiny_weights, tmp_path):
