@@ -74,8 +74,11 @@ class GroundTruthFrame:
     t_s: float | None = None
 
 
-def read_ground_truth(data: str | Path) -> list[GroundTruthFrame]:
+def read_ground_truth(data: str | Path, with_times: bool = True) -> list[GroundTruthFrame]:
     """The frames of a ground-truth folder that have an image, a calib and a row in ``attitude.csv``.
+
+    ``with_times=False`` leaves ``times.txt`` unread (every ``t_s`` None): only the filter over time needs it,
+    and a damaged one should not stop a comparison that does not.
 
     Raises
     ------
@@ -90,7 +93,7 @@ def read_ground_truth(data: str | Path) -> list[GroundTruthFrame]:
             raise InputError(f"{root}: no {sub}/ folder (expected what 'geomono synth' or 'perturb' writes)")
     truth = read_attitude_csv(root / "attitude.csv")
     times = None
-    if (root / "times.txt").is_file():
+    if with_times and (root / "times.txt").is_file():
         from geomono.video import frame_time, read_times
 
         times = read_times(root / "times.txt")
@@ -485,7 +488,7 @@ def compare(
     InputError
         For an unknown method, a missing estimator or a folder that is not a ground-truth folder.
     """
-    frames = read_ground_truth(data)
+    frames = read_ground_truth(data, with_times=FUSED_KALMAN in methods)
     needed = []
     for m in methods:
         if m in (FUSED, FUSED_KALMAN):

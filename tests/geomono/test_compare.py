@@ -152,6 +152,15 @@ def test_a_sequence_folder_times_its_images_by_their_frame_number(tmp_path):
     (root / "times.txt").write_text("0.0\n0.1\n0.2\n")
     with pytest.raises(InputError, match="frame 3 has no line in times.txt"):
         read_ground_truth(root)
+    assert [f.t_s for f in read_ground_truth(root, with_times=False)] == [None, None, None]
+    # only the filter over time reads times.txt: a short one stopped every comparison before
+    from geomono.compare import FUSED, FUSED_KALMAN, compare
+
+    rows = [(s, 0.0, 0.0) for s in ("000000", "000002", "000003")]
+    report = compare(root, {"classical": Oracle(rows), "learned": Oracle(rows)}, [FUSED], progress=False)
+    assert list(report.summaries) == [FUSED] and report.frames == ["000000", "000002", "000003"]
+    with pytest.raises(InputError, match="frame 3 has no line in times.txt"):
+        compare(root, {"classical": Oracle(rows), "learned": Oracle(rows)}, [FUSED_KALMAN], progress=False)
 
 
 def test_truth_past_90_degrees_and_times_that_do_not_increase_are_refused(tmp_path):
