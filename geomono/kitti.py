@@ -99,10 +99,10 @@ def intrinsics_from_calib(
 
 
 def distortion_from_calib(path: str | Path) -> np.ndarray | None:
-    """OpenCV distortion coefficients (``D:`` line written by ``geomono intrinsics``), or None."""
+    """OpenCV distortion coefficients (``D:`` line written by ``geomono intrinsics``), or None (none, or all zero)."""
     calib = read_calib(path)
     d = calib.get("D")
-    return None if d is None or d.size == 0 else d
+    return None if d is None or d.size == 0 or not d.any() else d
 
 
 def format_calib_line(key: str, values: Iterable[float]) -> str:

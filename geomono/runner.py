@@ -391,10 +391,14 @@ def _run_video(
                 bar = _progress(options, source, len(stored))  # after the camera's warnings
                 cameras = {(w, h): (camera, undistort)}
             frame_camera, frame_undistort = camera, undistort
-            if per_frame is not None and frame.name in per_frame:  # its own calib (no distortion: a KITTI one)
+            if per_frame is not None and frame.name in per_frame:  # its own calib
                 calib = per_frame[frame.name]
                 frame_camera = camera_for(image.shape[1], image.shape[0], (lambda c=calib: c) if lazy else calib)
-                frame_undistort = None
+                frame_undistort = (
+                    None
+                    if frame_camera.dist is None
+                    else Undistortion(frame_camera.intr.K, frame_camera.dist, image.shape[1], image.shape[0])
+                )
             elif image.shape[:2] != (h, w):
                 # A folder of images of several sizes: each size gets its own camera (run.json records the
                 # first); the overlay letterboxes the frame.

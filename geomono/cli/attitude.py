@@ -179,7 +179,7 @@ def run(args: argparse.Namespace) -> int:
             image = read_image(fr.image_path)
             h, w = image.shape[:2]
             intr = resolve_intrinsics(args, w, h, fr.calib_path, missing_calib=fr.missing_calib)
-            image = undistorted(args, image, intr)
+            image = undistorted(args, image, intr, fr.calib_path)
             att = estimator(image, intr, cfg) if cfg is not None else estimator(image, intr)
             record = att.to_record(fr.frame, str(fr.image_path))
             record["intrinsics_assumed"] = bool(intr.assumed)  # on every line: the same fields in each

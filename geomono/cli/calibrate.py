@@ -191,11 +191,12 @@ def _estimate_images(args, poses, times, times_path):
             img = read_image(f.image_path)
             h, w = img.shape[:2]
             intr = explicit_intrinsics(args, w, h)
+            calib_path = f.calib_path if f.calib_path is not None else seq_calib
             if intr is None and f.calib_path is None and seq_calib is not None:
                 intr = calib_file_intrinsics(seq_calib, w, h)  # checked as a --calib file is
             if intr is None:
                 intr = resolve_intrinsics(args, w, h, f.calib_path)
-            img = undistorted(args, img, intr)
+            img = undistorted(args, img, intr, calib_path)  # the distortion of the calib that gave K
             rec = estimate_attitude(img, intr, config).to_record(f.frame, str(f.image_path))
             rec["intrinsics_assumed"] = bool(intr.assumed)
             records.append(rec)

@@ -149,16 +149,33 @@ def warn_once(key: str, message: str) -> None:
 _undistortions: dict = {}
 
 
-def undistorted(args: argparse.Namespace, image: np.ndarray, intr: Intrinsics) -> np.ndarray:
-    """``image`` with the lens distortion of the ``--calib`` file's ``D:`` line removed, ``K`` kept.
+def intrinsics_calib(args: argparse.Namespace, calib_path: Path | None = None) -> Path | None:
+    """The calib file that gives a frame's ``K``, in :func:`resolve_intrinsics`' order.
 
+    ``--calib``, else the frame's own ``calib_path`` unless ``--intrinsics`` or ``--fov-deg`` gives the camera,
+    else None.
+    """
+    if getattr(args, "calib", None):
+        return Path(args.calib)
+    if getattr(args, "intrinsics", None) or getattr(args, "fov_deg", None) is not None:
+        return None
+    return None if calib_path is None else Path(calib_path)
+
+
+def undistorted(
+    args: argparse.Namespace, image: np.ndarray, intr: Intrinsics, calib_path: Path | None = None
+) -> np.ndarray:
+    """``image`` with the lens distortion of its calib file's ``D:`` line removed, ``K`` kept.
+
+    The calib file is the one that gave ``K`` (:func:`intrinsics_calib`: ``--calib``, else the frame's own
+    ``calib_path``; a found calib's ``D:`` line was ignored, so one camera read two ways).
     As ``geomono run`` does (``geomono.runner``): the angles and boxes are those of the pinhole camera ``K``,
     so the lines must be straight first (a still with ``k1 = -0.25`` read its roll 4.6 deg off without). The
-    image as it is without ``--calib`` or without a ``D:`` line. The maps (:class:`geomono.images.Undistortion`)
+    image as it is without a calib file or without a ``D:`` line. The maps (:class:`geomono.images.Undistortion`)
     are kept per calib, size and ``K``.
     """
-    calib = getattr(args, "calib", None)
-    if not calib:
+    calib = intrinsics_calib(args, calib_path)
+    if calib is None:
         return image
     from geomono.images import Undistortion
     from geomono.kitti import distortion_from_calib
@@ -169,7 +186,7 @@ def undistorted(args: argparse.Namespace, image: np.ndarray, intr: Intrinsics) -
         if len(_undistortions) >= 8:  # a folder of many sizes: a map is 4 bytes a pixel, keep a few
             _undistortions.clear()
         d = distortion_from_calib(calib)
-        _undistortions[key] = None if d is None or not d.any() else Undistortion(intr.K, d, w, h)
+        _undistortions[key] = None if d is None else Undistortion(intr.K, d, w, h)
     undistortion = _undistortions[key]
     return image if undistortion is None else undistortion(image)
 

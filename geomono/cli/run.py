@@ -46,7 +46,7 @@ class CameraSpec:
         """
         from geomono.cli.common import calib_camera_offset, resolve_intrinsics
         from geomono.conventions import DEFAULT_DASHCAM_HFOV_DEG
-        from geomono.kitti import read_calib
+        from geomono.kitti import distortion_from_calib
         from geomono.runner import Camera
 
         if callable(source_calib):
@@ -58,14 +58,14 @@ class CameraSpec:
         dist = None
         if self.calib:
             source = f"from {self.calib}"
-            d = read_calib(self.calib).get("D")
-            dist = None if d is None or d.size == 0 or not d.any() else d
+            dist = distortion_from_calib(self.calib)
         elif self.intrinsics:
             source = "from --intrinsics"
         elif self.fov_deg is not None:
             source = f"from --fov-deg {self.fov_deg:g}"
         elif source_calib is not None:
             source = f"from {source_calib}"
+            dist = distortion_from_calib(source_calib)  # the distortion of the calib that gives K
         else:
             source = f"assumed ({DEFAULT_DASHCAM_HFOV_DEG:g} deg horizontal FOV)"
         # the camera's offset from its labels' frame where a KITTI calib gives the camera, as in `geomono detect`

@@ -298,3 +298,23 @@ def test_a_wrong_times_file_and_a_nameless_image_are_refused_before_any_image_is
     assert main(base + ["--images", str(images), "--no-times", "--associate", "time", "--estimates-out", str(out)]) == 1
     assert "needs the poses' times.txt" in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_images_beside_a_calib_txt_with_lens_distortion_are_undistorted(cli, odometry_root, dashcam_root, tmp_path):
+    # QA (session 27): the calib.txt found beside --images gave K but its D: line was ignored, where the same file
+    # as --calib undistorted: the mount's roll read -0.26 against -0.94 deg
+    stills = dashcam_root / "udacity_advanced_lane_lines" / "test_images"
+    seq = tmp_path / "seq"
+    seq.mkdir()
+    for i, name in enumerate(("test4.jpg", "test1.jpg", "test5.jpg")):
+        (seq / f"{i:06d}.jpg").write_bytes((stills / name).read_bytes())
+    (seq / "calib.txt").write_text("P2: 1156.5 0 671.3 0 0 1151.3 389.2 0 0 0 1 0\nD: -0.247 -0.03 0 0 0\n")
+    base = ["calibrate", "--poses", odometry_root / "poses" / "06.txt", "--images", seq, "--no-times"]
+    found = cli(*base, "--estimates-out", tmp_path / "found.jsonl")
+    given = cli(*base, "--calib", seq / "calib.txt", "--estimates-out", tmp_path / "given.jsonl")
+    assert found.returncode == 0 and given.returncode == 0, found.stderr + given.stderr
+    angles = {}
+    for name in ("found", "given"):
+        recs = [json.loads(line) for line in (tmp_path / f"{name}.jsonl").read_text().splitlines()]
+        angles[name] = [(r["pitch_deg"], r["roll_deg"]) for r in recs]
+    assert len(angles["found"]) == 3 and angles["found"] == angles["given"]

@@ -222,6 +222,38 @@ def test_a_calib_with_lens_distortion_undistorts_the_image_first(cli, dashcam_ro
     assert abs(lens["roll_deg"] - plain["roll_deg"]) > 1.0  # the distortion matters on this still
 
 
+def _lens_root(dashcam_root, tmp_path):
+    """A KITTI root of two distorted stills whose calib/ files carry the lens's D: line; and that calib file."""
+    stills = dashcam_root / "udacity_advanced_lane_lines" / "test_images"
+    K = np.array([[1156.5, 0.0, 671.3], [0.0, 1151.3, 389.2], [0.0, 0.0, 1.0]])
+    p = " ".join(f"{v:.6e}" for v in np.hstack([K, np.zeros((3, 1))]).ravel())
+    lens = tmp_path / "lens.txt"
+    lens.write_text(f"P2: {p}\nD: -0.247 -0.03 0 0 0\n")
+    root = tmp_path / "root"
+    (root / "image_2").mkdir(parents=True)
+    (root / "calib").mkdir()
+    for i, name in enumerate(("test4.jpg", "test1.jpg")):
+        (root / "image_2" / f"{i:06d}.jpg").write_bytes((stills / name).read_bytes())
+        (root / "calib" / f"{i:06d}.txt").write_text(lens.read_text())
+    return root, lens
+
+
+def test_a_frames_own_calib_with_lens_distortion_undistorts_it_as_the_same_calib_given_does(
+    cli, dashcam_root, tmp_path
+):
+    # QA (session 27): a KITTI root's calib/ file (or a sequence's calib.txt) gave K but its D: line was ignored,
+    # so one camera read two ways: rolls up to 1.1 deg apart
+    root, lens = _lens_root(dashcam_root, tmp_path)
+    own = records(cli("attitude", root).stdout)
+    given = records(cli("attitude", root / "image_2", "--calib", lens).stdout)
+    assert len(own) == len(given) == 2 and all(r["valid"] for r in own)
+    for a, b in zip(own, given):
+        assert (a["pitch_deg"], a["roll_deg"]) == (b["pitch_deg"], b["roll_deg"])
+    # --fov-deg gives the camera: the frames' calibs (and their distortion) are not used
+    fov = records(cli("attitude", root, "--fov-deg", "60").stdout)
+    assert fov[0]["roll_deg"] != own[0]["roll_deg"]
+
+
 @pytest.mark.parametrize("std", ["1e-300", "1e200", "0", "nan", "46"])
 def test_a_prior_std_outside_its_range_is_a_one_line_error(tmp_path, capsys, std):
     # QA (session 25): 1e-300 raised ZeroDivisionError and 1e200 OverflowError in the fusion, with tracebacks;

@@ -269,6 +269,28 @@ def test_kitti_sequence_and_a_detector_plug_in(odometry_root, tmp_path):
     assert labels[0].location[1] != pytest.approx(1.6, abs=1e-3)
 
 
+def test_a_roots_own_calibs_with_lens_distortion_undistort_their_frames(cli, dashcam_root, tmp_path):
+    # QA (session 27): the D: line of a calib that gave K (a root's calib/ files, a sequence's calib.txt) was
+    # ignored, where the same file as --calib undistorted: frame by frame as `geomono attitude` on the same root
+    stills = dashcam_root / "udacity_advanced_lane_lines" / "test_images"
+    root = tmp_path / "root"
+    (root / "image_2").mkdir(parents=True)
+    (root / "calib").mkdir()
+    for i, (name, fx) in enumerate((("test4.jpg", 1156.5), ("test1.jpg", 1150.0))):  # two cameras: per frame
+        P = f"{fx} 0 671.3 0 0 1151.3 389.2 0 0 0 1 0"
+        (root / "calib" / f"{i:06d}.txt").write_text(f"P2: {P}\nD: -0.247 -0.03 0 0 0\n")
+        (root / "image_2" / f"{i:06d}.jpg").write_bytes((stills / name).read_bytes())
+    res = cli("run", root, "--out", tmp_path / "run", "--no-overlay", "--quiet")
+    assert res.returncode == 0, res.stderr
+    recs = [json.loads(line) for line in (tmp_path / "run" / "frames.jsonl").read_text().splitlines()]
+    still = [json.loads(line) for line in cli("attitude", root).stdout.splitlines()]
+    assert [(r["pitch_raw_deg"], r["roll_raw_deg"]) for r in recs] == [(a["pitch_deg"], a["roll_deg"]) for a in still]
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert summary["intrinsics"]["undistorted"] is True
+    plain = cli("attitude", root, "--intrinsics", "1150,1151.3,671.3,389.2").stdout.splitlines()
+    assert json.loads(plain[1])["roll_deg"] != still[1]["roll_deg"]  # undistorting changes the frames' reading
+
+
 def test_calibrated_stills_are_undistorted(cli, dashcam_root, tmp_path):
     calib = tmp_path / "cam.txt"
     assert (
