@@ -229,16 +229,27 @@ def _intrinsics_source(args, frames, seq_calib: Path | None, records: list[dict]
 
 
 def _refuse_outputs_over_inputs(args, outputs: list[tuple[str, str]], poses_path: Path, times_path) -> None:
-    """InputError when an output file is an input (the poses, times or estimates) or another output."""
+    """InputError when an output file is an input or another output.
+
+    The inputs: the poses, times and estimates, and with ``--images`` every image and the calib files that give
+    their camera (``--calib``, a found ``calib.txt``, a root's ``calib/`` files): ``--estimates-out`` named as one
+    of the images emptied it before it was read.
+    """
     import os
 
     from geomono.errors import InputError
 
     inputs = [("--poses", poses_path), ("--times", times_path), ("--estimates", args.estimates)]
+    if args.images:
+        frames = _image_frames(args.images)
+        inputs += [("--images", f.image_path) for f in frames]
+        calibs = [args.calib, _sequence_calib(args.images)] + [f.calib_path for f in frames]
+        inputs += [("calib", c) for c in dict.fromkeys(calibs) if c is not None]
     for i, (flag, value) in enumerate(outputs):
         for other, path in inputs:
             if path and same_file(value, path):
-                raise InputError(f"{value}: {flag} would write over the {other} file")
+                what = "an --images" if other == "--images" else f"the {other}"
+                raise InputError(f"{value}: {flag} would write over {what} file")
         for other, path in outputs[:i]:
             if same_file(value, path) or os.path.abspath(value) == os.path.abspath(path):
                 raise InputError(f"{value}: {flag} and {other} name the same file")

@@ -318,3 +318,28 @@ def test_images_beside_a_calib_txt_with_lens_distortion_are_undistorted(cli, odo
         recs = [json.loads(line) for line in (tmp_path / f"{name}.jsonl").read_text().splitlines()]
         angles[name] = [(r["pitch_deg"], r["roll_deg"]) for r in recs]
     assert len(angles["found"]) == 3 and angles["found"] == angles["given"]
+
+
+def test_outputs_over_an_image_or_a_calib_of_images_are_refused(cli, odometry_root, tmp_path):
+    # QA (session 27): --estimates-out named as an input image emptied it before it was read; --json, --plot and
+    # --mount-out overwrote an image or the --calib file
+    seq = tmp_path / "06"
+    (seq / "image_2").mkdir(parents=True)
+    for stem in ("000012", "000013", "000014"):
+        name = f"image_2/{stem}.png"
+        (seq / name).write_bytes((odometry_root / "sequences" / "06" / name).read_bytes())
+    image = seq / "image_2" / "000013.png"
+    calib = tmp_path / "cam.txt"
+    calib.write_text("P2: 707.0912 0 601.8873 0 0 707.0912 183.1104 0 0 0 1 0\n")
+    before = image.read_bytes(), calib.read_text()
+    base = ["calibrate", "--poses", odometry_root / "poses" / "06.txt", "--images", seq, "--calib", calib, "--no-times"]
+    for flag, target, what in (
+        ("--estimates-out", image, "an --images file"),
+        ("--json", image, "an --images file"),
+        ("--plot", image, "an --images file"),
+        ("--mount-out", calib, "the calib file"),
+    ):
+        res = cli(*base, flag, target)
+        assert f"{target}: {flag} would write over {what}" in _one_line_error(res)
+    assert (image.read_bytes(), calib.read_text()) == before
+    assert cli(*base, "--json", seq / "r.json").returncode == 0  # beside them is fine
