@@ -44,7 +44,11 @@ def run(args: argparse.Namespace) -> int:
     if args.weights is not None and same_file(args.onnx, args.weights):
         raise InputError(f"--onnx {args.onnx} is the --weights file: the export would replace the weights")
     from detector.export import check_onnx, export_onnx
-    from detector.infer import load_weights
+    from detector.infer import default_weights_path, load_weights
+
+    shipped = default_weights_path().parent
+    if any(same_file(args.onnx, f) for f in shipped.iterdir()):  # without --weights the default was unguarded
+        raise InputError(f"--onnx {args.onnx} is a file geomono ships in {shipped}: the export would replace it")
 
     model, _, _ = load_weights(args.weights)
     flip = not args.no_flip_test

@@ -381,6 +381,24 @@ def test_detect_refuses_to_write_into_the_inputs_labels_or_calibs_and_warns_of_a
     assert res.returncode == 0 and "principal point" in res.stderr and "lies outside" in res.stderr
 
 
+def test_export_without_weights_refuses_to_write_over_a_shipped_file(tiny_weights, tmp_path, monkeypatch, capsys):
+    # QA (session 27): `geomono export --onnx detector/weights/default.pt` replaced the shipped weights (the
+    # guard covered an explicit --weights only); the shipped folder is a copy here, so a failure harms nothing
+    import detector.infer
+    from geomono.cli import main
+
+    shipped = tmp_path / "weights"
+    shipped.mkdir()
+    for name in ("default.pt", "attitude_net.pt"):
+        (shipped / name).write_bytes(tiny_weights.read_bytes())
+    monkeypatch.setattr(detector.infer, "default_weights_path", lambda: shipped / "default.pt")
+    for name in ("default.pt", "attitude_net.pt"):
+        assert main(["export", "--onnx", str(shipped / name)]) == 1
+        assert f"is a file geomono ships in {shipped}" in capsys.readouterr().err
+        assert (shipped / name).read_bytes() == tiny_weights.read_bytes()
+    assert main(["export", "--onnx", str(tmp_path / "d.onnx")]) == 0 and (tmp_path / "d.onnx").is_file()
+
+
 def test_export_refuses_its_own_weights_as_output_and_check_fails_above_its_tolerance(
     cli, tiny_weights, tmp_path, monkeypatch
 ):
