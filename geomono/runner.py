@@ -272,7 +272,14 @@ def _run_video(
     }
     if source.kind == "images":  # the rate that sets t_s, given or the default (a resume with --fps 10 is the same)
         run_info["selection"]["fps"] = source.fps
+    if source.kind == "video":  # which file: a resume must find the same one at that path
+        run_info["input_file"] = video_fingerprint(source.path)
     image_folders = [Path(input_path), source.path] + [p.parent for p in getattr(source, "images", [])[:1]]
+    from geomono.cli.common import same_file
+
+    if source.kind == "video" and any(same_file(source.path, out_dir / name) for name in REPLACED_OUTPUTS):
+        # an earlier run's overlay.mp4 as the input of a run into its folder: the run removed its own input
+        raise InputError(f"{out_dir}: --out holds the input {source.path} as a run's output, which it would replace")
     if source.kind != "video" and any(out_dir.resolve() == f.resolve() for f in image_folders):
         # the run's plot would be read as a frame of the next run, and the folder mixes inputs and outputs
         # (a KITTI root's or sequence's image_2/ too)
@@ -300,6 +307,24 @@ def _run_video(
             )
         if stored_run is not None:
             check_resume(out_dir, stored_run, run_info, [k for k in RESUME_KEYS if k != "camera"])
+            if stored_run.get("input_file", run_info.get("input_file")) != run_info.get("input_file"):
+                # dashcams reuse their file names: another clip copied over this one was appended as one drive
+                raise InputError(
+                    f"{out_dir}: cannot resume: {input_path} is not the video the stored run read (its size or first "
+                    "MiB differ); run again without --resume"
+                )
+        if not stored:
+            other = out_dir / source.path.stem / RUN_NAME
+            hint = (
+                f"; {other.parent} holds this video's run from a run of several videos: --out {other.parent} resumes it"
+                if other.is_file()
+                else ""
+            )
+            print(
+                f"geomono: warning: {out_dir}: --resume: no frames stored there, so the run starts from its first "
+                f"frame{hint}",
+                file=sys.stderr,
+            )
         names = source.frame_names() if hasattr(source, "frame_names") else None
         changed = [r for r in stored if names is not None and names.get(r["index"]) != r.get("frame")]
         if changed:  # an image added to the folder shifted every index: one frame ran twice, another never
@@ -559,6 +584,18 @@ def camera_for_size(
     return cam
 
 
+def video_fingerprint(path: Path, head_bytes: int = 1 << 20) -> dict:
+    """A video file's size and the SHA-256 of its first MiB (``run.json``'s ``input_file``).
+
+    Enough to tell two recordings apart without reading a whole file.
+    """
+    import hashlib
+
+    with open(path, "rb") as f:
+        head = f.read(head_bytes)
+    return {"bytes": path.stat().st_size, "sha256_first_mib": hashlib.sha256(head).hexdigest()}
+
+
 def _no_frames(source: FrameSource, options: RunOptions) -> str | None:
     """For a run that got no frame at all: the error message when none could be decoded, else None.
 
@@ -570,6 +607,9 @@ def _no_frames(source: FrameSource, options: RunOptions) -> str | None:
     rep = source.report()
     if rep.frames_failed and not rep.frames_read:
         return f"{source.path}: no frame processed: every frame it tried to decode failed ({rep.frames_failed})"
+    if source.kind == "video" and not rep.frames_read and options.max_frames != 0:
+        # a video decodes every frame up to the selection's: none at all is an empty recording, not the selection's
+        return f"{source.path}: the video stream holds no frames"
     total = rep.frames_expected if rep.frames_expected is not None else rep.frames_read
     frames = f"{total} frames"
     if rep.frames_failed and rep.frames_read < total:  # a truncated file: what it holds, then what it announces

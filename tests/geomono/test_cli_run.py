@@ -1,6 +1,8 @@
+import dataclasses
 import json
 import math
 import os
+import shutil
 import subprocess
 import sys
 import time
@@ -192,6 +194,32 @@ def test_ctrl_c_leaves_valid_outputs_and_resume_equals_an_uninterrupted_run(dash
     run_video(clip, tmp_path / "ref", CameraSpec(fov_deg=70.0), no_overlay, estimator=fake_estimator)
     with av.open(str(tmp_path / "ref" / "overlay.mp4")) as c:
         assert sum(1 for _ in c.decode(video=0)) == 40
+
+
+def test_resume_refuses_another_video_at_the_same_path_and_says_when_nothing_is_stored(dashcam_root, tmp_path, capsys):
+    # QA (session 27): another clip copied over the video (dashcams reuse file names) was appended to the stored
+    # frames as one drive; a --resume that found no frames started again without a word
+    import cv2
+
+    video = tmp_path / "clip.mp4"
+    shutil.copy(dashcam_root.joinpath(*CLIP), video)
+    options = RunOptions(max_frames=3, progress=False, overlay=False)
+    run_video(video, tmp_path / "r", CameraSpec(), options, estimator=fake_estimator)
+    frames = tmp_path / "r" / "frames.jsonl"
+    frames.write_text("".join(frames.read_text().splitlines(keepends=True)[:2]))  # as if killed after two frames
+    capsys.readouterr()
+    again = dataclasses.replace(options, resume=True)
+    writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"mp4v"), 25, (960, 540))
+    for k in range(5):
+        writer.write(np.full((540, 960, 3), 40 * k, np.uint8))
+    writer.release()
+    with pytest.raises(InputError, match="clip.mp4 is not the video the stored run read"):
+        run_video(video, tmp_path / "r", CameraSpec(), again, estimator=fake_estimator)
+    assert len(read_records(frames)) == 2
+    run_video(video, tmp_path / "new", CameraSpec(), again, estimator=fake_estimator)
+    err = capsys.readouterr().err
+    assert "--resume: no frames stored there, so the run starts from its first frame" in err
+    assert len(read_records(tmp_path / "new" / "frames.jsonl")) == 3
 
 
 def test_resume_refuses_a_different_run(dashcam_root, tmp_path):
@@ -890,6 +918,25 @@ def test_a_selection_without_frames_warns_in_one_line(cli, dashcam_root, tmp_pat
     # a run that selects frames says nothing of the kind
     res = cli("run", clip, "--out", tmp_path / "some", "--fov-deg", "60", "--quiet", "--start", "220", "--no-overlay")
     assert res.returncode == 0 and res.stderr == "", res.stderr
+
+
+def test_a_video_without_frames_is_an_error_and_an_overlay_in_out_is_not_its_input(cli, dashcam_root, tmp_path):
+    # QA (session 27): a video stream with no frame exited 0, blaming the selection; a run of an earlier run's
+    # overlay.mp4 into that run's folder removed its own input and wrote over it
+    import cv2
+
+    empty = tmp_path / "zero.avi"
+    cv2.VideoWriter(str(empty), cv2.VideoWriter_fourcc(*"MJPG"), 10, (64, 48)).release()
+    res = cli("run", empty, "--out", tmp_path / "z", "--fov-deg", "60", "--quiet")
+    assert res.returncode == 1 and res.stderr == f"geomono run: error: {empty}: the video stream holds no frames\n"
+    out = tmp_path / "run"
+    res = cli("run", dashcam_root.joinpath(*CLIP), "--out", out, "--fov-deg", "60", "--quiet", "--max-frames", "3")
+    assert res.returncode == 0, res.stderr
+    overlay = (out / "overlay.mp4").read_bytes()
+    res = cli("run", out / "overlay.mp4", "--out", out, "--fov-deg", "60", "--quiet")
+    assert res.returncode == 1 and "--out holds the input" in res.stderr and "would replace" in res.stderr
+    assert (out / "overlay.mp4").read_bytes() == overlay
+    assert cli("run", out / "overlay.mp4", "--out", tmp_path / "again", "--fov-deg", "60", "--quiet").returncode == 0
 
 
 def test_a_folder_without_one_decodable_image_is_a_one_line_error(cli, tmp_path):
