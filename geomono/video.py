@@ -459,10 +459,10 @@ def frame_calibs(
     ``geomono synth`` writes one file per frame, all alike: ``(first, None)``, one camera. A KITTI object
     root mixes recording days: ``(first, {stem: file})``, and each frame gets its own camera (the contract's
     per-frame calib), said once on stderr: the smoothing still takes the frames as one drive. ``first`` is
-    the first needed stem's file; frames without one get its camera. Where no needed stem has a file, the
-    first readable file of the others gives it; none: ``(None, None)``. The files of the ``reachable``
-    stems (frames a run may still reach) count for "differ" where they can be read; one that cannot puts
-    the frames in the per-frame map too, so that a run reaching it stops there.
+    the first needed stem's file; frames without one get its camera (named once on stderr). Where no needed
+    stem has a file, the first readable file of the others gives it; none: ``(None, None)``. The files of
+    the ``reachable`` stems (frames a run may still reach) count for "differ" where they can be read; one
+    that cannot puts the frames in the per-frame map too, so that a run reaching it stops there.
     """
     from geomono.cli.common import warn_once
     from geomono.errors import GeomonoError
@@ -474,16 +474,30 @@ def frame_calibs(
         return projection_matrix(calib, f)
 
     pairs = [(stem, root / "calib" / f"{stem}.txt") for stem in stems]
+    without = [stem for stem, f in pairs if (needed is None or stem in needed) and not f.is_file()]
     pairs = [(stem, f) for stem, f in pairs if f.is_file()]
     mine = [(stem, f) for stem, f in pairs if needed is None or stem in needed]
+
+    def say_without(camera: Path) -> None:
+        # geomono attitude warns for such a frame and assumes its camera; a run takes the drive's, said once
+        if without:
+            shown = ", ".join(without[:5]) + (f" and {len(without) - 5} more" if len(without) > 5 else "")
+            warn_once(
+                f"frames-without-calib:{root}",
+                f"{root / 'calib'}: {len(without)} frame(s) have no calib file ({shown}): they take the camera of "
+                f"{camera}",
+            )
+
     if not mine:
         for _, f in pairs:  # frames without a file of their own: the first readable one's camera
             try:
                 camera_matrix(f)
             except GeomonoError:
                 continue
+            say_without(f)
             return f, None
         return None, None
+    say_without(mine[0][1])
     matrices = [camera_matrix(f) for _, f in mine]
     unread = False
     for stem, f in pairs:

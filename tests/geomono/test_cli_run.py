@@ -319,6 +319,26 @@ def test_a_roots_own_calibs_with_lens_distortion_undistort_their_frames(cli, das
     assert json.loads(plain[1])["roll_deg"] != still[1]["roll_deg"]  # undistorting changes the frames' reading
 
 
+def test_frames_without_a_calib_file_are_named_with_the_camera_they_take(cli, kitti_object_root, tmp_path):
+    # QA (session 27): a KITTI root's frame without calib/<stem>.txt took another frame's camera without a word
+    root = tmp_path / "root"
+    (root / "image_2").mkdir(parents=True)
+    (root / "calib").mkdir()
+    for stem in ("000001", "000002", "000003"):
+        shutil.copy(kitti_object_root / "image_2" / f"{stem}.png", root / "image_2")
+        if stem != "000001":
+            shutil.copy(kitti_object_root / "calib" / f"{stem}.txt", root / "calib")
+    res = cli("run", root, "--out", tmp_path / "run", "--quiet", "--no-overlay")
+    assert res.returncode == 0, res.stderr
+    assert (
+        f"{root / 'calib'}: 1 frame(s) have no calib file (000001): they take the camera of "
+        f"{root / 'calib' / '000002.txt'}"
+    ) in res.stderr
+    # a selection whose frames all have one says nothing of it
+    res = cli("run", root, "--out", tmp_path / "run2", "--quiet", "--no-overlay", "--start", "1")
+    assert res.returncode == 0 and "no calib file" not in res.stderr, res.stderr
+
+
 def test_calibrated_stills_are_undistorted(cli, dashcam_root, tmp_path):
     calib = tmp_path / "cam.txt"
     assert (
