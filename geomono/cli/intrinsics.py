@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from geomono.cli.common import same_file
+from geomono.cli.common import check_out_file, same_file
 from geomono.errors import InputError
 
 #: Fewest inner corners along each side of the board (``cv2.findChessboardCorners`` needs more than 2).
@@ -191,7 +191,7 @@ def run(args: argparse.Namespace) -> int:
     if args.square_m is not None and not (math.isfinite(args.square_m) and args.square_m > 0):
         raise InputError(f"--square-m must be a finite number > 0, got {args.square_m}")
     paths = _expand(args.images)
-    out = Path(args.out)
+    out = check_out_file(args.out, "--out")  # before the calibration: a bad path failed after it with a bare errno
     if any(same_file(out, p) for p in paths):
         raise InputError(f"{out}: --out is one of the input images")
     calib = calibrate_chessboard(paths, pattern, args.square_m or 1.0)

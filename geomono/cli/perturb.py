@@ -30,11 +30,12 @@ def run(args: argparse.Namespace) -> int:
     """Run ``geomono perturb``."""
     from pathlib import Path
 
-    from geomono.cli.common import check_sigma_deg
+    from geomono.cli.common import check_out_folder, check_sigma_deg
     from geomono.errors import InputError
     from geomono.perturb import perturb_root
 
     check_sigma_deg(args.sigma_deg)
+    check_out_folder(args.out)  # a parent that is a file was a bare errno
     if not 0 <= args.border_value <= 255:
         raise InputError(f"--border-value must be in 0..255, got {args.border_value}")
     summary = perturb_root(

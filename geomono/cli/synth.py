@@ -100,6 +100,9 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f"image size must be at least 16x16, got {args.width}x{args.height}")
     if args.width > MAX_SIDE_PX or args.height > MAX_SIDE_PX:
         raise InputError(f"image size must be at most {MAX_SIDE_PX}x{MAX_SIDE_PX}, got {args.width}x{args.height}")
+    from geomono.cli.common import check_out_folder
+
+    check_out_folder(args.out)
     P2 = _parse_p2(args.p2, (args.width, args.height)) if args.p2 else KITTI_P2.copy()
     cam = CameraConfig(P2=P2, width=args.width, height=args.height, cam_height_m=args.cam_height_m)
     from geomono.camera import Intrinsics

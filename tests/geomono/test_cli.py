@@ -92,6 +92,13 @@ def test_out_paths_a_file_for_a_folder_and_the_reverse_are_one_line_errors(cli, 
         assert res.returncode == 1 and f"cannot be made: {tmp_path / 'afile'} is a file" in res.stderr, res.stderr
     res = cli("train", "--data", tmp_path, "--out", tmp_path / "afile" / "run")
     assert res.returncode == 1 and f"--out cannot be made: {tmp_path / 'afile'} is a file" in res.stderr
+    # QA (session 27): perturb and synth gave a bare "[Errno 20] Not a directory", intrinsics a misleading
+    # "[Errno 17] File exists" after the whole calibration
+    (tmp_path / "board.png").write_bytes(b"")  # never read: --out is checked first
+    for cmd in (("perturb", tmp_path), ("synth", "--frames", "1"), ("intrinsics", tmp_path / "board.png")):
+        res = cli(*cmd, "--out", tmp_path / "afile" / "x")
+        assert res.returncode == 1 and f"--out cannot be made: {tmp_path / 'afile'} is a file" in res.stderr, cmd
+        assert len(res.stderr.strip().splitlines()) == 1
 
 
 def test_outputs_that_would_overwrite_inputs_are_refused_before_the_work(cli, tmp_path):
