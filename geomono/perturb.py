@@ -235,7 +235,13 @@ def perturb_root(
                 skipped.append({"frame": stem, "reason": reason})
                 continue
             P2 = p2_from_calib(calib_path)
-            image = read_image(img_path)
+            try:  # (decoded here, not in the check above: every image read twice would cost a KITTI run minutes)
+                image = read_image(img_path)
+            except ImageReadError as exc:
+                raise ImageReadError(
+                    f"{exc}; {out_dir} holds the {len(done)} frame(s) before it and no perturb.json (incomplete): "
+                    "mend or remove the image, then run again with --overwrite"
+                ) from None
             h, w = image.shape[:2]
             R = R_cam_level_from_angles(pitch, roll)
             warped = perturb_image(image, P2[:, :3], R, border_value=(border_value,) * 3)

@@ -168,7 +168,8 @@ def test_bad_inputs_raise_clear_errors(tmp_path, kitti_object_root):
     assert not (tmp_path / "o3").exists()
     root = _mini_root(tmp_path / "b", kitti_object_root)
     (root / "image_2" / "000001.png").write_bytes(b"not a png")
-    with pytest.raises(ImageReadError):
+    # an image is decoded at its frame: the message says what the partial folder holds (QA, session 27)
+    with pytest.raises(ImageReadError, match=r"o4 holds the 0 frame\(s\) before it and no perturb.json"):
         perturb_root(root, tmp_path / "o4", 0.01, 0)
 
 
