@@ -468,6 +468,13 @@ def associate(
     needs_time = mode == "time" or time_offset_s != 0.0
     if needs_time and times_s is None:
         raise InputError("association by time (or a time offset) needs the poses' times.txt (--times FILE)")
+    if needs_time and len(times_s) > 1 and not np.all(np.diff(times_s) > 0):
+        # a time shared by two poses matches either: all-equal times matched every estimate to the first pose
+        k = int(np.argmax(np.diff(times_s) <= 0))
+        raise InputError(
+            f"{times_name}: association by time (or a time offset) needs increasing times; lines {k + 1} and "
+            f"{k + 2} both read {times_s[k]:g} s"
+        )
     if not needs_time:
         nameless = [est.frames[i] for i in use if est.pose_index[i] < 0]
         if nameless:
@@ -547,8 +554,10 @@ def fit_time_offset(
     t = t_own[rows]
     rows = rows[(t + centre_s - max_offset_s >= times_s[0]) & (t + centre_s + max_offset_s <= times_s[-1])]
     if rows.size < 3:
+        wide = max_offset_s >= times_s[-1] - times_s[0]
         raise InputError(
-            f"fitting a time offset needs at least 3 valid frames inside the poses' times, got {rows.size}"
+            "fitting a time offset needs at least 3 valid frames inside the poses' times at every offset within "
+            f"+-{max_offset_s:g} s, got {rows.size}" + (" (the range is as long as the drive)" if wide else "")
         )
     P, Rr = est.pitch_rad, est.roll_rad
 

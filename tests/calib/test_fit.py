@@ -285,6 +285,19 @@ def test_association_by_time_uses_t_s_and_drops_frames_outside():
     np.testing.assert_allclose(a.distance_m, [3.0, 6.0])
 
 
+def test_association_by_time_refuses_times_that_do_not_increase_and_a_range_as_long_as_the_drive():
+    # QA (session 27): all-equal times matched every estimate to the first pose without a word; a search range
+    # wider than the drive said "got 0" valid frames inside the poses' times, where all were inside
+    recs = _records(["000001", "000002", "000003"])
+    est = estimates_from_records(recs)
+    with pytest.raises(InputError, match=r"t.txt: association by time .* needs increasing times; lines 1 and 2 both"):
+        associate(est, _poses(10), np.full(10, 5.0), "time", times_name="t.txt")
+    assert associate(est, _poses(10), np.full(10, 5.0), "index").rows.tolist() == [0, 1, 2]  # times unused
+    drive = simulate_drive(DriveConfig(), seed=1)
+    with pytest.raises(InputError, match=r"at every offset within \+-1e\+06 s, got 0 \(the range is as long as"):
+        calibrate(drive.estimates, drive.poses, drive.times_s, CalibrateConfig(fit_time_offset_max_s=1e6))
+
+
 def test_estimates_jsonl_errors(tmp_path):
     p = tmp_path / "e.jsonl"
     p.write_text('{"frame": "000001", "pitch_deg": 1, "roll_deg": 0}\nnot json\n')
