@@ -139,6 +139,10 @@ def estimates_from_records(
             # 400 deg was wrapped into a residual, 120 gave a mounting file --mount refuses (geomono.mount)
             if math.isfinite(angle) and abs(angle) >= 90.0:
                 raise InputError(f"{where}: {name} {angle:g} is not a camera attitude (|{name}| < 90)")
+        for name in (psk, rsk):
+            std = _num(rec, name, where)
+            if math.isfinite(std) and not 0.0 <= std <= 180.0:  # 1e300 overflowed in the weighted fit
+                raise InputError(f"{where}: {name} {std:g} is not the standard deviation of an angle (0..180)")
         valid = flag is True and math.isfinite(pitch) and math.isfinite(roll)  # null: not valid, as before
         rows.append(
             (

@@ -27,6 +27,8 @@ from geomono.kitti import projection_matrix, read_calib
 #: Largest ``max |R^T R - I|`` accepted for a pose's rotation. KITTI prints 7 significant digits
 #: (errors ~2e-7); 1e-3 still admits files rounded to 4 decimals and rejects anything that is not a rotation.
 ORTHONORMAL_TOL = 1e-3
+#: Largest translation a pose may have, m (ten thousand km): beyond it the distances overflowed into NaN statistics.
+MAX_TRANSLATION_M = 1e7
 
 
 @dataclass(frozen=True)
@@ -110,6 +112,8 @@ def parse_pose_line(line: str, where: str) -> np.ndarray:
         raise PosesError(
             f"{where}: rotation is not orthonormal (max |R^T R - I| = {err:.2g}, det = {np.linalg.det(R):.4g})"
         )
+    if np.abs(M[:, 3]).max() > MAX_TRANSLATION_M:
+        raise PosesError(f"{where}: a translation of {np.abs(M[:, 3]).max():g} m is not a vehicle's pose")
     T = np.eye(4)
     T[:3, :3] = project_to_so3(R)
     T[:3, 3] = M[:, 3]

@@ -402,6 +402,10 @@ def test_mount_from_real_poses_agrees_with_itself(odometry_root):
         ([{"frame": 12.5, "pitch_deg": 1.0, "roll_deg": 0.0}], "'frame' must be a name or an integer"),
         ([{"frame": "000012", "pitch_deg": 1.0, "roll_deg": 120.0}], "roll_deg 120 is not a camera attitude"),
         ([{"frame": "000012", "pitch_deg": 400.0, "roll_deg": 0.0}], "pitch_deg 400 is not a camera attitude"),
+        ([{"frame": "000012", "pitch_deg": 1.0, "roll_deg": 0.0, "pitch_std_deg": 1e300}],
+         "pitch_std_deg 1e\\+300 is not the standard deviation of an angle"),  # overflowed in the fit (s27)
+        ([{"frame": "000012", "pitch_deg": 1.0, "roll_deg": 0.0, "roll_std_deg": -0.1}],
+         "roll_std_deg -0.1 is not the standard deviation"),
     ],
 )  # fmt: skip
 def test_records_that_would_enter_the_fit_wrongly_are_refused(records, message):

@@ -69,6 +69,7 @@ def test_real_times_match_poses(odometry_root):
         ("1 0.2 0 0 0 1 0 0 0 0 1 0", "not orthonormal"),
         ("2 0 0 0 0 2 0 0 0 0 2 0", "not orthonormal"),
         ("-1 0 0 0 0 1 0 0 0 0 1 0", "not orthonormal"),  # a reflection, det -1
+        ("1 0 0 1e308 0 1 0 0 0 0 1 0", "a translation of 1e+308 m is not a vehicle's pose"),  # NaN stats (s27)
         ("", "blank line"),
     ],
 )
