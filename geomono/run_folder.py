@@ -336,6 +336,8 @@ class RunRecords:
         self.new = 0
         self.time_ms: list[float] = []
         self.camera: Camera | None = None
+        #: frames read but not processed: of another aspect ratio than the camera's pixels allow
+        self.skipped: list[str] = []
 
     def add(self, rec: dict) -> None:
         """A new frame's record."""
@@ -369,6 +371,8 @@ class RunRecords:
             "frames_failed_decode": rep.frames_failed,
             "decode_errors": list(rep.errors),
             "frames_processed": n,
+            # read and decoded but left out (said on stderr): read = processed + skipped where nothing failed
+            "frames_skipped_aspect_ratio": {"count": len(self.skipped), "frames": self.skipped[:20]},
             "frames_processed_this_session": self.new,
             "resumed_from_frames": self.resumed_from,
             "valid_rate": valid / n if n else None,

@@ -436,6 +436,7 @@ def _run_video(
                     cameras[size] = (cam, undist)
                 frame_camera, frame_undistort = cameras[size]
                 if frame_camera is None:  # another aspect ratio than pixel intrinsics allow: skipped, said once
+                    state.skipped.append(frame.name)
                     continue
             if frame_undistort is not None:
                 image = frame_undistort(image)

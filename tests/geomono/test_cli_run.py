@@ -914,7 +914,9 @@ def test_pixel_intrinsics_of_the_first_frame_are_scaled_to_other_sizes_or_refuse
     assert res.returncode == 0, res.stderr
     assert res.stderr.count("frame c is 500x500 px, another aspect ratio") == 1 and "skipped" in res.stderr
     assert [r["frame"] for r in lines(tmp_path / "run2" / "frames.jsonl")] == ["a", "b", "d"]
-    assert json.loads((tmp_path / "run2" / "summary.json").read_text())["complete"] is True
+    summary = json.loads((tmp_path / "run2" / "summary.json").read_text())
+    assert summary["complete"] is True and summary["frames_read"] == 4 and summary["frames_processed"] == 3
+    assert summary["frames_skipped_aspect_ratio"] == {"count": 1, "frames": ["c"]}  # nowhere before (s27)
     # a principal point outside the frames is warned of once
     one = tmp_path / "one"
     one.mkdir()
