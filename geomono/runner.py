@@ -471,10 +471,13 @@ def _run_video(
             objects = None
             if detector is not None:
                 objects, rec["detect_frame"] = _detect(detector, image, frame_camera, smoothed)
-                from geomono.kitti import write_labels
+                from geomono.kitti import parse_label_line, write_labels
 
                 write_labels(labels_dir / f"{frame.index:06d}.txt", objects)
                 rec["detections"] = len(objects)
+                # drawn as written (2 decimals), as a resume redraws a stored frame from its label file: the
+                # overlay after a resume equals an uninterrupted run's (full precision moved edges and score tags)
+                objects = [parse_label_line(o.to_line()) for o in objects]
             out.write(dumps_json(rec) + "\n")
             out.flush()
             state.add(rec)

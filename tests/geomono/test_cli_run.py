@@ -813,7 +813,11 @@ def test_resume_redraws_the_stored_frames_with_their_boxes(dashcam_root, tmp_pat
     from geomono import background
     from geomono.kitti import KittiObject
 
-    car = KittiObject("Car", 0.0, 0, 0.0, (100.0, 100.0, 200.0, 160.0), (1.5, 1.6, 3.9), (0.0, 1.6, 12.0), 0.0, 0.9)
+    # values the label files round (QA, session 27: the resumed overlay's stored frames were drawn from the rounded
+    # labels, the live ones at full precision, and thousands of pixels differed)
+    car = KittiObject(
+        "Car", 0.0, 0, 0.0, (100.123, 100.0, 200.0, 160.0), (1.5, 1.6, 3.9), (0.01234, 1.6049, 12.3456), 0.0, 0.91234
+    )
 
     class OneCar(_NamedDetector):
         def __call__(self, image, intr):
@@ -829,6 +833,7 @@ def test_resume_redraws_the_stored_frames_with_their_boxes(dashcam_root, tmp_pat
     clip = dashcam_root.joinpath(*CLIP)
     opts = RunOptions(max_frames=3, progress=False, plot=False)
     run_video(clip, tmp_path, CameraSpec(fov_deg=60.0), opts, estimator=fake_estimator, detector=OneCar("a"))
+    live = list(drawn)
     (tmp_path / "frames.jsonl").write_text("".join((tmp_path / "frames.jsonl").read_text().splitlines(True)[:2]))
     drawn.clear()
     resume = RunOptions(max_frames=3, progress=False, plot=False, resume=True)
@@ -837,6 +842,7 @@ def test_resume_redraws_the_stored_frames_with_their_boxes(dashcam_root, tmp_pat
     from geomono.kitti import read_labels
 
     assert drawn[0] == read_labels(tmp_path / "labels" / "000000.txt")  # the boxes the first run wrote
+    assert drawn == live  # the boxes the uninterrupted run drew
 
 
 def test_resume_refuses_another_mounting_pose(dashcam_root, tmp_path):
