@@ -26,6 +26,9 @@ import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
+sys.path.insert(0, str(REPO / "bench"))
+
+from perturbation import RUN_RECORD  # noqa: E402
 
 from geomono.metrics.kitti_ap import evaluate, read_label_folder  # noqa: E402
 
@@ -44,7 +47,7 @@ def ap3d(gt: dict, det: dict, frames: list[str]) -> dict[str, np.ndarray]:
 
 def read_run_record(work: Path, data: Path, perturbed: Path) -> dict:
     """``WORK/run.json`` of the bench/perturbation.py run that wrote the detections, checked against the roots."""
-    path = work / "run.json"
+    path = work / RUN_RECORD
     if not path.is_file():
         raise SystemExit(f"{path}: missing (detections of a bench/perturbation.py run from before it recorded them?)")
     record = json.loads(path.read_text())
