@@ -82,6 +82,10 @@ def pose_index_of(frame: str, index=None) -> int:
     return -1
 
 
+#: Largest standard deviation a record may give, degrees: its square must stay finite in the weighted fit.
+MAX_STD_DEG = 1e100
+
+
 def _num(record: dict, key: str, where: str) -> float:
     value = record.get(key)
     if value is None:
@@ -141,8 +145,10 @@ def estimates_from_records(
                 raise InputError(f"{where}: {name} {angle:g} is not a camera attitude (|{name}| < 90)")
         for name in (psk, rsk):
             std = _num(rec, name, where)
-            if math.isfinite(std) and not 0.0 <= std <= 180.0:  # 1e300 overflowed in the weighted fit
-                raise InputError(f"{where}: {name} {std:g} is not the standard deviation of an angle (0..180)")
+            # 1e300 overflowed in the weighted fit; a large one is an estimator's "knows little" (the learned
+            # net's reach 1e8 deg) and weighs next to nothing
+            if math.isfinite(std) and not 0.0 <= std <= MAX_STD_DEG:
+                raise InputError(f"{where}: {name} {std:g} is not a standard deviation in degrees (0..{MAX_STD_DEG:g})")
         valid = flag is True and math.isfinite(pitch) and math.isfinite(roll)  # null: not valid, as before
         rows.append(
             (

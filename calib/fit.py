@@ -472,8 +472,8 @@ def associate(
         # a time shared by two poses matches either: all-equal times matched every estimate to the first pose
         k = int(np.argmax(np.diff(times_s) <= 0))
         raise InputError(
-            f"{times_name}: association by time (or a time offset) needs increasing times; lines {k + 1} and "
-            f"{k + 2} both read {times_s[k]:g} s"
+            f"{times_name}: association by time (or a time offset) needs increasing times; line {k + 2} reads "
+            f"{times_s[k + 1]:g} s after {times_s[k]:g} s on line {k + 1}"
         )
     if not needs_time:
         nameless = [est.frames[i] for i in use if est.pose_index[i] < 0]

@@ -122,3 +122,24 @@ class Undistortion:
     def __call__(self, image: np.ndarray) -> np.ndarray:
         """The undistorted image (pixels with no source black)."""
         return cv2.remap(image, *self.maps, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
+
+    @classmethod
+    def cached(cls, K: np.ndarray, dist: np.ndarray, width: int, height: int) -> Undistortion:
+        """The same, kept for the last few cameras (by ``K``, ``dist`` and size, not by file).
+
+        Frames that each carry their own calib file with one lens built a map a frame (about 5 ms at 1280x720).
+        """
+        key = (
+            width,
+            height,
+            *np.asarray(K, np.float64).ravel().tolist(),
+            *np.asarray(dist, np.float64).ravel().tolist(),
+        )
+        if key not in _undistortions:
+            if len(_undistortions) >= 8:  # a folder of many sizes: a map is 4 bytes a pixel, keep a few
+                _undistortions.clear()
+            _undistortions[key] = cls(K, dist, width, height)
+        return _undistortions[key]
+
+
+_undistortions: dict[tuple, Undistortion] = {}

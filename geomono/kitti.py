@@ -99,10 +99,19 @@ def intrinsics_from_calib(
 
 
 def distortion_from_calib(path: str | Path) -> np.ndarray | None:
-    """OpenCV distortion coefficients (``D:`` line written by ``geomono intrinsics``), or None (none, or all zero)."""
+    """OpenCV distortion coefficients (``D:`` line written by ``geomono intrinsics``), or None (none, or all zero).
+
+    Raises CalibFormatError for a count OpenCV does not take (4, 5, 8, 12 or 14; :func:`read_calib` refuses NaN).
+    """
     calib = read_calib(path)
     d = calib.get("D")
-    return None if d is None or d.size == 0 or not d.any() else d
+    if d is None or d.size == 0:
+        return None
+    if d.size not in (4, 5, 8, 12, 14):
+        raise CalibFormatError(
+            f"{path}: D: expected 4, 5, 8, 12 or 14 distortion coefficients (k1 k2 p1 p2 [k3 ...]), got {d.size}"
+        )
+    return d if d.any() else None
 
 
 def format_calib_line(key: str, values: Iterable[float]) -> str:
@@ -191,6 +200,24 @@ class KittiObject:
     def with_(self, **changes) -> KittiObject:
         """A copy with fields replaced."""
         return replace(self, **changes)
+
+    def as_written(self) -> KittiObject:
+        """The object as its label line holds it: the fields rounded as :meth:`to_line` writes them.
+
+        What a reader of the file gets back, without the reader's checks (a type with a space, a field past
+        :data:`LABEL_FIELD_LIMIT`): ``geomono run`` draws its boxes so, as a resume draws them from the files.
+        """
+        r2 = lambda v: float(f"{v:.2f}")  # noqa: E731
+        return replace(
+            self,
+            truncated=r2(self.truncated),
+            alpha=r2(self.alpha),
+            bbox=tuple(r2(v) for v in self.bbox),
+            dimensions=tuple(r2(v) for v in self.dimensions),
+            location=tuple(r2(v) for v in self.location),
+            rotation_y=r2(self.rotation_y),
+            score=None if self.score is None else float(f"{self.score:.4f}"),
+        )
 
     def to_line(self) -> str:
         """The label line in KITTI's text format (2 decimals for px and m, like the devkit).

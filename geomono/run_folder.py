@@ -371,7 +371,7 @@ class RunRecords:
             "frames_failed_decode": rep.frames_failed,
             "decode_errors": list(rep.errors),
             "frames_processed": n,
-            # read and decoded but left out (said on stderr): read = processed + skipped where nothing failed
+            # selected and decoded but left out (said on stderr); the first 20 named
             "frames_skipped_aspect_ratio": {"count": len(self.skipped), "frames": self.skipped[:20]},
             "frames_processed_this_session": self.new,
             "resumed_from_frames": self.resumed_from,

@@ -310,21 +310,9 @@ def _run_video(
             if stored_run.get("input_file", run_info.get("input_file")) != run_info.get("input_file"):
                 # dashcams reuse their file names: another clip copied over this one was appended as one drive
                 raise InputError(
-                    f"{out_dir}: cannot resume: {input_path} is not the video the stored run read (its size or first "
-                    "MiB differ); run again without --resume"
+                    f"{out_dir}: cannot resume: {input_path} is not the video the stored run read (its first MiB "
+                    "differs); run again without --resume"
                 )
-        if not stored:
-            other = out_dir / source.path.stem / RUN_NAME
-            hint = (
-                f"; {other.parent} holds this video's run from a run of several videos: --out {other.parent} resumes it"
-                if other.is_file()
-                else ""
-            )
-            print(
-                f"geomono: warning: {out_dir}: --resume: no frames stored there, so the run starts from its first "
-                f"frame{hint}",
-                file=sys.stderr,
-            )
         names = source.frame_names() if hasattr(source, "frame_names") else None
         changed = [r for r in stored if names is not None and names.get(r["index"]) != r.get("frame")]
         if changed:  # an image added to the folder shifted every index: one frame ran twice, another never
@@ -422,7 +410,7 @@ def _run_video(
                 frame_undistort = (
                     None
                     if frame_camera.dist is None
-                    else Undistortion(frame_camera.intr.K, frame_camera.dist, image.shape[1], image.shape[0])
+                    else Undistortion.cached(frame_camera.intr.K, frame_camera.dist, image.shape[1], image.shape[0])
                 )
             elif image.shape[:2] != (h, w):
                 # A folder of images of several sizes: each size gets its own camera (run.json records the
@@ -471,13 +459,13 @@ def _run_video(
             objects = None
             if detector is not None:
                 objects, rec["detect_frame"] = _detect(detector, image, frame_camera, smoothed)
-                from geomono.kitti import parse_label_line, write_labels
+                from geomono.kitti import write_labels
 
                 write_labels(labels_dir / f"{frame.index:06d}.txt", objects)
                 rec["detections"] = len(objects)
                 # drawn as written (2 decimals), as a resume redraws a stored frame from its label file: the
                 # overlay after a resume equals an uninterrupted run's (full precision moved edges and score tags)
-                objects = [parse_label_line(o.to_line()) for o in objects]
+                objects = [o.as_written() for o in objects]
             out.write(dumps_json(rec) + "\n")
             out.flush()
             state.add(rec)
@@ -589,15 +577,16 @@ def camera_for_size(
 
 
 def video_fingerprint(path: Path, head_bytes: int = 1 << 20) -> dict:
-    """A video file's size and the SHA-256 of its first MiB (``run.json``'s ``input_file``).
+    """The SHA-256 of a video file's first MiB (``run.json``'s ``input_file``).
 
-    Enough to tell two recordings apart without reading a whole file.
+    Enough to tell two recordings apart without reading a whole file. Not the size: a resume after a truncated
+    copy was completed reads the same frames.
     """
     import hashlib
 
     with open(path, "rb") as f:
         head = f.read(head_bytes)
-    return {"bytes": path.stat().st_size, "sha256_first_mib": hashlib.sha256(head).hexdigest()}
+    return {"sha256_first_mib": hashlib.sha256(head).hexdigest()}
 
 
 def _no_frames(source: FrameSource, options: RunOptions) -> str | None:

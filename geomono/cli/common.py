@@ -146,9 +146,6 @@ def warn_once(key: str, message: str) -> None:
         say(f"geomono: warning: {message}")
 
 
-_undistortions: dict = {}
-
-
 def intrinsics_calib(args: argparse.Namespace, calib_path: Path | None = None) -> Path | None:
     """The calib file that gives a frame's ``K``, in :func:`resolve_intrinsics`' order.
 
@@ -171,8 +168,8 @@ def undistorted(
     ``calib_path``; a found calib's ``D:`` line was ignored, so one camera read two ways).
     As ``geomono run`` does (``geomono.runner``): the angles and boxes are those of the pinhole camera ``K``,
     so the lines must be straight first (a still with ``k1 = -0.25`` read its roll 4.6 deg off without). The
-    image as it is without a calib file or without a ``D:`` line. The maps (:class:`geomono.images.Undistortion`)
-    are kept per calib, size and ``K``.
+    image as it is without a calib file or without a ``D:`` line. The maps are kept per camera
+    (:meth:`geomono.images.Undistortion.cached`).
     """
     calib = intrinsics_calib(args, calib_path)
     if calib is None:
@@ -180,15 +177,11 @@ def undistorted(
     from geomono.images import Undistortion
     from geomono.kitti import distortion_from_calib
 
+    d = distortion_from_calib(calib)
+    if d is None:
+        return image
     h, w = image.shape[:2]
-    key = (str(calib), w, h, intr.fx, intr.fy, intr.cx, intr.cy)
-    if key not in _undistortions:
-        if len(_undistortions) >= 8:  # a folder of many sizes: a map is 4 bytes a pixel, keep a few
-            _undistortions.clear()
-        d = distortion_from_calib(calib)
-        _undistortions[key] = None if d is None else Undistortion(intr.K, d, w, h)
-    undistortion = _undistortions[key]
-    return image if undistortion is None else undistortion(image)
+    return Undistortion.cached(intr.K, d, w, h)(image)
 
 
 def resolve_intrinsics(

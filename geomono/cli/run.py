@@ -194,6 +194,28 @@ def _options(args: argparse.Namespace, progress: bool):
     )
 
 
+def _say_if_nothing_to_resume(video: Path, out: Path) -> None:
+    """A warning when ``--resume`` finds no stored frame in ``out`` (a mistyped --out started again silently).
+
+    For one video only: a resume of several videos starts the ones that had not started, as it should.
+    """
+    from geomono.run_folder import FRAMES_NAME, RUN_NAME
+
+    frames = out / FRAMES_NAME
+    if frames.is_file() and frames.stat().st_size > 0:
+        return
+    other = out / (video.stem if video.is_file() else video.name)
+    hint = (
+        f"; {other} holds this video's run from a run of several videos: --out {other} resumes it"
+        if (other / RUN_NAME).is_file()
+        else ""
+    )
+    print(
+        f"geomono: warning: {out}: --resume: no frames stored there, so the run starts from its first frame{hint}",
+        file=sys.stderr,
+    )
+
+
 def _run_one(video: Path, out_dir: Path, camera: CameraSpec, args: argparse.Namespace, progress: bool) -> dict:
     from dataclasses import replace
 
@@ -410,6 +432,8 @@ def run(args: argparse.Namespace) -> int:
     out = check_out_folder(args.out)
     signal.signal(signal.SIGTERM, _sigterm)
     if len(videos) == 1:
+        if args.resume:
+            _say_if_nothing_to_resume(videos[0], out)
         r = _run_one(videos[0], out, camera, args, progress=not args.quiet)
         print(_line(r))
         return 130 if r["interrupted"] else 0

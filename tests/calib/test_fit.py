@@ -290,7 +290,9 @@ def test_association_by_time_refuses_times_that_do_not_increase_and_a_range_as_l
     # wider than the drive said "got 0" valid frames inside the poses' times, where all were inside
     recs = _records(["000001", "000002", "000003"])
     est = estimates_from_records(recs)
-    with pytest.raises(InputError, match=r"t.txt: association by time .* needs increasing times; lines 1 and 2 both"):
+    with pytest.raises(
+        InputError, match=r"t.txt: association .* increasing times; line 2 reads 5 s after 5 s on line 1"
+    ):
         associate(est, _poses(10), np.full(10, 5.0), "time", times_name="t.txt")
     assert associate(est, _poses(10), np.full(10, 5.0), "index").rows.tolist() == [0, 1, 2]  # times unused
     drive = simulate_drive(DriveConfig(), seed=1)
@@ -403,9 +405,9 @@ def test_mount_from_real_poses_agrees_with_itself(odometry_root):
         ([{"frame": "000012", "pitch_deg": 1.0, "roll_deg": 120.0}], "roll_deg 120 is not a camera attitude"),
         ([{"frame": "000012", "pitch_deg": 400.0, "roll_deg": 0.0}], "pitch_deg 400 is not a camera attitude"),
         ([{"frame": "000012", "pitch_deg": 1.0, "roll_deg": 0.0, "pitch_std_deg": 1e300}],
-         "pitch_std_deg 1e\\+300 is not the standard deviation of an angle"),  # overflowed in the fit (s27)
+         "pitch_std_deg 1e\\+300 is not a standard deviation in degrees"),  # overflowed in the fit (s27)
         ([{"frame": "000012", "pitch_deg": 1.0, "roll_deg": 0.0, "roll_std_deg": -0.1}],
-         "roll_std_deg -0.1 is not the standard deviation"),
+         "roll_std_deg -0.1 is not a standard deviation"),
     ],
 )  # fmt: skip
 def test_records_that_would_enter_the_fit_wrongly_are_refused(records, message):
@@ -413,6 +415,12 @@ def test_records_that_would_enter_the_fit_wrongly_are_refused(records, message):
     # pose 5, a roll of 120 deg gave a mounting file --mount refuses and 400 deg wrapped into a residual
     with pytest.raises(InputError, match=message):
         estimates_from_records(records, "e.jsonl")
+
+
+def test_a_large_std_is_an_estimate_that_knows_little_not_an_error():
+    # the regression audit (session 27): the learned net writes valid records with stds up to 1e8 deg
+    est = estimates_from_records([{"frame": "000012", "pitch_deg": 1.0, "roll_deg": 0.0, "pitch_std_deg": 7e8}])
+    assert est.valid.tolist() == [True] and math.degrees(est.pitch_std_rad[0]) == pytest.approx(7e8)
 
 
 def test_a_null_valid_is_not_valid():

@@ -216,10 +216,14 @@ def test_resume_refuses_another_video_at_the_same_path_and_says_when_nothing_is_
     with pytest.raises(InputError, match="clip.mp4 is not the video the stored run read"):
         run_video(video, tmp_path / "r", CameraSpec(), again, estimator=fake_estimator)
     assert len(read_records(frames)) == 2
-    run_video(video, tmp_path / "new", CameraSpec(), again, estimator=fake_estimator)
+    from geomono.cli import main
+
+    args = ["run", str(video), "--fov-deg", "60", "--quiet", "--no-overlay", "--max-frames", "2", "--resume"]
+    assert main([*args, "--out", str(tmp_path / "new")]) == 0
     err = capsys.readouterr().err
-    assert "--resume: no frames stored there, so the run starts from its first frame" in err
-    assert len(read_records(tmp_path / "new" / "frames.jsonl")) == 3
+    assert f"{tmp_path / 'new'}: --resume: no frames stored there, so the run starts from its first frame" in err
+    assert len(read_records(tmp_path / "new" / "frames.jsonl")) == 2
+    assert main([*args, "--out", str(tmp_path / "new")]) == 0 and "no frames stored" not in capsys.readouterr().err
 
 
 def test_resume_refuses_a_different_run(dashcam_root, tmp_path):

@@ -93,3 +93,16 @@ def test_an_exif_orientation_is_applied_and_a_non_finite_pixel_does_not_decide_t
     f[1, 1] = np.nan
     for out in (to_bgr8(f)[..., 0], gray8(f)):
         assert out[5, 5] == 127 and out[0, 0] == 127 and out[1, 1] == 0  # 0.5 of 255, truncated
+
+
+def test_undistortion_maps_are_kept_per_camera_not_per_file():
+    # QA (session 27): frames each with its own calib file of one lens built a map a frame
+    from geomono.images import Undistortion
+
+    K = np.array([[500.0, 0, 160], [0, 500.0, 120], [0, 0, 1]])
+    d = np.array([-0.2, 0.05, 0, 0, 0])
+    a = Undistortion.cached(K, d, 320, 240)
+    assert Undistortion.cached(K.copy(), d.copy(), 320, 240) is a
+    assert Undistortion.cached(K, d * 0.5, 320, 240) is not a and Undistortion.cached(K, d, 321, 240) is not a
+    img = np.random.default_rng(0).integers(0, 255, (240, 320, 3), dtype=np.uint8)
+    np.testing.assert_array_equal(a(img), Undistortion(K, d, 320, 240)(img))

@@ -165,3 +165,29 @@ def test_a_label_with_a_nan_field_is_refused_when_written(tmp_path, field):
     bad = {"score": math.nan, "location": (1.0, math.inf, 20.0), "bbox": (1, 2, math.nan, 40)}[field]
     with pytest.raises(LabelFormatError, match="NaN or infinite"):
         kitti.write_labels(tmp_path / "x.txt", [obj.with_(**{field: bad})])
+
+
+def test_as_written_is_what_the_label_line_reads_back_and_needs_no_reader():
+    from geomono.kitti import KittiObject, parse_label_line
+
+    obj = KittiObject(
+        "Car", 0.123, 1, -1.2345, (100.126, 50.0, 200.004, 90.5), (1.234, 1.6, 3.9), (0.01234, 1.6049, 12.3456), 0.6789,
+        0.91234,
+    )  # fmt: skip
+    assert obj.as_written() == parse_label_line(obj.to_line())
+    assert obj.with_(score=None).as_written() == parse_label_line(obj.with_(score=None).to_line())
+    # run draws its boxes so: a plug-in detector's type with a space (which no reader takes) still draws (s27)
+    assert obj.with_(type="Traffic sign").as_written().bbox == (100.13, 50.0, 200.0, 90.5)
+
+
+@pytest.mark.parametrize("d, says", [("-0.2 0.1 0", "got 3"), ("-0.2 0.1 0 0 0 0", "got 6")])
+def test_a_distortion_opencv_cannot_take_is_a_calib_error(tmp_path, d, says):
+    # QA (session 27): 3 coefficients were a cv2 traceback once a frame's own calib undistorted it
+    path = tmp_path / "c.txt"
+    path.write_text(f"P2: 700 0 600 0 0 700 180 0 0 0 1 0\nD: {d}\n")
+    with pytest.raises(CalibFormatError, match=f"c.txt: D: expected 4, 5, 8, 12 or 14 distortion .*{says}"):
+        kitti.distortion_from_calib(path)
+    path.write_text("P2: 700 0 600 0 0 700 180 0 0 0 1 0\nD: 0 0 0 0 0\n")
+    assert kitti.distortion_from_calib(path) is None
+    path.write_text("P2: 700 0 600 0 0 700 180 0 0 0 1 0\nD: -0.2 0.1 0 0\n")
+    assert kitti.distortion_from_calib(path).tolist() == [-0.2, 0.1, 0.0, 0.0]
