@@ -33,10 +33,11 @@ import numpy as np
 from geomono.attitude import Attitude
 from geomono.camera import Intrinsics
 from geomono.errors import InputError
-from geomono.images import read_image
+from geomono.images import Undistortion, read_image
 from geomono.inputs import list_images
 from geomono.kitti import (
     calib_from_intrinsics,
+    distortion_from_calib,
     intrinsics_from_calib,
     read_attitude_csv,
     write_attitude_csv,
@@ -519,6 +520,9 @@ def compare(
     for fr in tqdm(frames, desc="compare", file=sys.stderr, disable=not progress):
         image = read_image(fr.image_path)
         intr = intrinsics_from_calib(fr.calib_path, image.shape[1], image.shape[0])
+        dist = distortion_from_calib(fr.calib_path)  # as geomono attitude reads the frame's own calib
+        if dist is not None:
+            image = Undistortion.cached(intr.K, dist, image.shape[1], image.shape[0])(image)
         intrs.append(intr)
         for m in base:
             estimates[m].append(estimators[m](image, intr))

@@ -326,3 +326,26 @@ def test_cli_compare_says_the_fusion_keeps_the_shipped_calibration_with_other_we
     assert res.returncode == 0 and "calibration" not in res.stderr, res.stderr
     res = cli("compare", tmp_path / "gt", "--methods", "classical", "--weights", other, "--quiet")
     assert res.returncode == 0 and f"--weights {other} is not used" in res.stderr
+
+
+def test_a_frames_calib_with_lens_distortion_undistorts_it_as_attitude_does(tmp_path):
+    # the regression audit (session 27): attitude undistorted by a frame's own D: line, compare did not
+    from geomono.compare import compare
+    from geomono.images import Undistortion
+
+    root = tmp_path / "gt"
+    (root / "image_2").mkdir(parents=True)
+    (root / "calib").mkdir()
+    img = np.random.default_rng(0).integers(0, 255, (120, 160, 3), dtype=np.uint8)
+    cv2.imwrite(str(root / "image_2" / "000000.png"), img)
+    (root / "calib" / "000000.txt").write_text("P2: 150 0 80 0 0 150 60 0 0 0 1 0\nD: -0.3 0.1 0 0 0\n")
+    write_attitude_csv(root / "attitude.csv", [("000000", 0.0, 0.0)])
+    seen = []
+
+    def looking(image, intr):
+        seen.append(image)
+        return Attitude(0.0, 0.0, None, 0.01, 0.01, True, time_ms=1.0)
+
+    compare(root, {"classical": looking}, ["classical"], progress=False)
+    K = np.array([[150.0, 0, 80], [0, 150.0, 60], [0, 0, 1]])
+    np.testing.assert_array_equal(seen[0], Undistortion(K, np.array([-0.3, 0.1, 0, 0, 0]), 160, 120)(img))
