@@ -26,7 +26,7 @@ from geomono.cli.common import (
     resolve_intrinsics,
     undistorted,
 )
-from geomono.errors import InputError
+from geomono.errors import GeomonoError, InputError
 
 
 def add_parser(subparsers) -> None:
@@ -85,13 +85,36 @@ def add_parser(subparsers) -> None:
     p.set_defaults(func=run)
 
 
-def _refuse_input_folders(out: str | Path, flag: str, frames) -> None:
-    """InputError when ``out`` is a folder of the inputs' label or calib files (their .txt would be replaced)."""
+def _refuse_input_folders(out: str | Path, flag: str, frames, calib: str | None = None) -> None:
+    """InputError when ``out`` is a folder of the inputs' label or calib files (their .txt would be replaced).
+
+    Those of a KITTI root given as the input, of the root above an ``image_N/`` folder whose images are given
+    (``x/image_2`` as the input, ``x/label_2`` as --out replaced the truth) and the ``--calib`` file's folder. And
+    a file ``out/<frame>.txt`` that exists and is not a label file of scored detections (an earlier detect's),
+    wherever it lies, is not replaced either.
+    """
+    from geomono.kitti import read_labels
+
     target = Path(out).resolve()
-    inputs = {fr.root / sub for fr in frames if fr.root is not None for sub in ("label_2", "label_level", "calib")}
+    subs = ("label_2", "label_level", "calib")
+    inputs = {fr.root / sub for fr in frames if fr.root is not None for sub in subs}
     inputs |= {Path(fr.calib_path).parent for fr in frames if fr.calib_path is not None}
+    image_dirs = {Path(fr.image_path).parent for fr in frames}
+    inputs |= {d.parent / sub for d in image_dirs if d.name.startswith("image_") for sub in subs}
+    if calib:
+        inputs.add(Path(calib).parent)
     if any(target == p.resolve() for p in inputs):
         raise InputError(f"{flag} {out} is a folder of the input's labels or calibs: its files would be replaced")
+    for fr in frames:
+        path = target / f"{fr.frame}.txt"
+        if path.is_file() and path.stat().st_size > 0:
+            try:
+                read_labels(path, require_score=True)
+            except GeomonoError:
+                raise InputError(
+                    f"{flag} {out}: {path.name} there is not a label file of detections (no scores: ground truth, a "
+                    "calib?), and the run would replace it; give another folder"
+                ) from None
 
 
 def _check_before_writing(args: argparse.Namespace, frames, attitude_for) -> None:
@@ -147,7 +170,7 @@ def run(args: argparse.Namespace) -> int:
         seen[fr.frame] = fr.image_path
     explicit_intrinsics(args, 100, 100, check_only=True)  # fail early on a bad --calib/--intrinsics/--fov-deg
     check_out_folder(args.out)
-    _refuse_input_folders(args.out, "--out", frames)
+    _refuse_input_folders(args.out, "--out", frames, args.calib)
     if args.viz:
         viz_dir = check_out_folder(args.viz, "--viz").resolve()
         for fr in frames:  # a picture NNNNNN.png over the input image of that name

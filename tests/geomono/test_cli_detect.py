@@ -368,7 +368,27 @@ def test_detect_refuses_to_write_into_the_inputs_labels_or_calibs_and_warns_of_a
     for sub in ("label_2", "calib"):
         res = cli("detect", root, "--out", root / sub, "--weights", tiny_weights)
         assert res.returncode == 1 and "is a folder of the input's labels or calibs" in res.stderr, res.stderr
+    # QA (session 27): the same with the images given (image_2/ or a file) and the calib named, and a copy of
+    # the truth anywhere: each was replaced, exit 0
+    image, calib = root / "image_2" / "000001.png", root / "calib" / "000001.txt"
+    for inputs, out in (
+        ([root / "image_2", "--fov-deg", "80"], root / "label_2"),
+        ([image, "--calib", calib], root / "calib"),
+        ([image, "--calib", calib], root / "label_2"),
+    ):
+        res = cli("detect", *inputs, "--out", out, "--weights", tiny_weights)
+        assert res.returncode == 1 and "is a folder of the input's labels or calibs" in res.stderr, res.stderr
+    copy = tmp_path / "truth"
+    shutil.copytree(root / "label_2", copy)
+    res = cli("detect", image, "--out", copy, "--weights", tiny_weights, "--fov-deg", "80")
+    assert res.returncode == 1 and "000001.txt there is not a label file of detections" in res.stderr
+    assert {p.name: p.read_bytes() for p in copy.iterdir()} == before
     assert {p.name: p.read_bytes() for p in (root / "label_2").iterdir()} == before
+    assert calib.read_bytes() == (kitti_object_root / "calib" / "000001.txt").read_bytes()
+    out = tmp_path / "dets"  # an earlier detect's files are replaced, as before
+    for _ in range(2):
+        res = cli("detect", image, "--out", out, "--weights", tiny_weights, "--fov-deg", "80")
+        assert res.returncode == 0, res.stderr
     # a KITTI calib (no image_size) on a quarter-size copy: its principal point lies outside, now said
     import cv2
 
