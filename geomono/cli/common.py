@@ -377,13 +377,14 @@ def learned_estimator(flag: str, weights: str | Path | None = None):
     return load_default_estimator(weights)
 
 
-def attitude_source(method: str, roots: list[Path] | None = None, config=None):
+def attitude_source(method: str, roots: list[Path] | None = None, config=None, frame_roots: dict | None = None):
     """Per-frame attitude for ``--attitude none|classical|learned|gt``: ``(frame, image, intr) -> Attitude | None``.
 
     ``classical`` runs :func:`geomono.attitude.estimate_attitude` with ``config`` (an ``AttitudeConfig``;
     None: the default, accurate path); ``gt`` reads ``attitude.csv`` of each KITTI root in ``roots`` (what
-    ``synth`` and ``perturb`` write); ``learned`` loads the shipped regressor of ``detector.attitude_net``
-    (torch, imported here, lazily).
+    ``synth`` and ``perturb`` write), each frame in its own root's (``frame_roots``: ``{frame: root}``; several
+    roots' files merged by frame name let one root's rows stand for another's frames); ``learned`` loads the
+    shipped regressor of ``detector.attitude_net`` (torch, imported here, lazily).
 
     Raises
     ------
@@ -405,6 +406,7 @@ def attitude_source(method: str, roots: list[Path] | None = None, config=None):
         from geomono.kitti import read_attitude_csv
 
         table: dict[str, tuple[float, float]] = {}
+        per_root = {}
         for root in roots or []:
             csv_path = Path(root) / "attitude.csv"
             if not csv_path.is_file():
@@ -412,8 +414,15 @@ def attitude_source(method: str, roots: list[Path] | None = None, config=None):
             rows = read_attitude_csv(csv_path)
             if not rows:
                 raise InputError(f"--attitude gt: {csv_path} has a header but no rows")
+            per_root[Path(root)] = rows
             table.update(rows)
-        if not table:
+        if frame_roots is not None:
+            table = {
+                f: per_root[Path(r)][f]
+                for f, r in frame_roots.items()
+                if Path(r) in per_root and f in per_root[Path(r)]
+            }
+        if not per_root:
             raise InputError("--attitude gt needs KITTI roots with attitude.csv as INPUT")
 
         def gt(frame, image, intr):

@@ -136,7 +136,7 @@ def _check_before_writing(args: argparse.Namespace, frames, attitude_for) -> Non
         missing = [fr.frame for fr in frames if fr.frame not in known]
         if missing:
             raise InputError(
-                f"--attitude gt: {len(missing)} frame(s) are not in attitude.csv (e.g. {missing[0]}); "
+                f"--attitude gt: {len(missing)} frame(s) are not in their root's attitude.csv (e.g. {missing[0]}); "
                 "nothing was written"
             )
     out = Path(args.out)
@@ -194,7 +194,8 @@ def run(args: argparse.Namespace) -> int:
         config = AttitudeConfig.fast() if args.fast else AttitudeConfig()
         if args.bands is not None:
             config = replace(config, bands=args.bands)
-    attitude_for = attitude_source(args.attitude, roots, config)
+    own = {fr.frame: fr.root for fr in frames if fr.root is not None}  # (stems are unique: checked above)
+    attitude_for = attitude_source(args.attitude, roots, config, frame_roots=own)
     _check_before_writing(args, frames, attitude_for)
 
     import torch

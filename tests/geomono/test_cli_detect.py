@@ -438,6 +438,23 @@ def test_export_refuses_its_own_weights_as_output_and_check_fails_above_its_tole
         export_cli.run(args)
 
 
+def test_detect_gt_reads_each_frame_in_its_own_roots_attitude_csv(tiny_weights, tmp_path, monkeypatch):
+    # QA (session 27): the roots' attitude.csv were merged by frame name, so a root whose file still listed
+    # frames it had no images for gave its rows to another root's frames of those names
+    from geomono.cli.common import attitude_source
+    from geomono.kitti import write_attitude_csv
+
+    a, b = tmp_path / "a", tmp_path / "b"
+    for root in (a, b):
+        (root / "image_2").mkdir(parents=True)
+    write_attitude_csv(a / "attitude.csv", [("000000", 0.01, 0.02)])
+    write_attitude_csv(b / "attitude.csv", [("000000", 0.05, -0.03), ("000001", 0.0, 0.0)])  # b has image 000001
+    gt = attitude_source("gt", [a, b], frame_roots={"000000": a, "000001": b})  # a sorts before b
+    att = gt("000000", None, None)
+    assert (att.pitch_rad, att.roll_rad) == pytest.approx((0.01, 0.02), abs=1e-9) and gt.frames == {"000000", "000001"}
+    assert attitude_source("gt", [b], frame_roots={"000002": b}).frames == frozenset()  # not in its own root's
+
+
 def test_detect_checks_every_frame_before_writing_and_warns_of_other_labels_in_out(cli, tiny_weights, tmp_path):
     # a malformed calib in the third frame, or a frame missing from attitude.csv, stopped the run with two label
     # files written; labels of other frames in --out were left beside the new ones without a word
@@ -454,7 +471,7 @@ def test_detect_checks_every_frame_before_writing_and_warns_of_other_labels_in_o
     rows = (root / "attitude.csv").read_text().splitlines()
     (root / "attitude.csv").write_text("\n".join(rows[:-1]) + "\n")
     res = cli("detect", root, "--out", tmp_path / "o2", "--weights", tiny_weights, "--attitude", "gt")
-    assert res.returncode == 1 and "1 frame(s) are not in attitude.csv" in res.stderr
+    assert res.returncode == 1 and "1 frame(s) are not in their root's attitude.csv" in res.stderr
     assert not list((tmp_path / "o2").glob("*.txt"))
     (tmp_path / "o3").mkdir()
     (tmp_path / "o3" / "999999.txt").write_text("")
