@@ -261,6 +261,19 @@ def positive_int(text: str) -> int:
     return _int_at_least(text, 1)
 
 
+#: The most threads or processes a ``--threads`` / ``--workers`` flag asks for: 99999999999 overflowed torch's
+#: setter (a traceback) and 40000 threads crashed OpenMP (a segfault).
+MAX_PARALLEL = 1024
+
+
+def thread_count(text: str) -> int:
+    """An argparse ``type`` for ``--threads`` and ``--workers``: an integer in ``0..MAX_PARALLEL``."""
+    value = _int_at_least(text, 0)
+    if value > MAX_PARALLEL:
+        raise argparse.ArgumentTypeError(f"expected an integer of at most {MAX_PARALLEL}, got {value}")
+    return value
+
+
 #: The largest ``--sigma-deg`` that ``synth`` and ``perturb`` take: their tilts are small perturbations of a
 #: road camera (MonoEF uses 1 degree); three sigmas of 20 degrees already turn the view by 60.
 MAX_SIGMA_DEG = 20.0

@@ -21,9 +21,9 @@ from geomono.cli.common import (
     calib_camera_offset,
     check_out_folder,
     explicit_intrinsics,
-    nonnegative_int,
     positive_int,
     resolve_intrinsics,
+    thread_count,
     undistorted,
 )
 from geomono.errors import GeomonoError, InputError
@@ -80,7 +80,7 @@ def add_parser(subparsers) -> None:
         action="store_true",
         help="run the network once per image (half the time) instead of averaging it with the mirror image",
     )
-    p.add_argument("--threads", type=nonnegative_int, default=0, help="torch CPU threads (0: torch's default)")
+    p.add_argument("--threads", type=thread_count, default=0, help="torch CPU threads (0: torch's default)")
     add_intrinsics_args(p)
     p.set_defaults(func=run)
 

@@ -20,7 +20,7 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
-from geomono.cli.common import learned_estimator
+from geomono.cli.common import learned_estimator, thread_count
 from geomono.errors import InputError
 
 #: Narrowest ``--overlay-width``: below it the overlay's text and lines cannot be drawn legibly.
@@ -537,7 +537,7 @@ def add_parser(subparsers) -> None:
     p.add_argument("--start", type=int, default=0, help="first frame index (default 0)")
     p.add_argument("--max-frames", type=int, default=None, help="process at most this many frames")
     p.add_argument("--stride", type=int, default=1, help="process every N-th frame (default 1)")
-    p.add_argument("--workers", type=int, default=1, help="processes for several videos (default 1)")
+    p.add_argument("--workers", type=thread_count, default=1, help="processes for several videos (default 1)")
     p.add_argument("--fps", type=float, default=None, help="frame rate of a folder of images (default 10)")
     p.add_argument("--no-overlay", action="store_true", help="do not write overlay.mp4")
     p.add_argument(

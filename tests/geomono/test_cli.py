@@ -267,3 +267,22 @@ def test_an_unknown_flag_before_the_command_is_the_top_parsers(capsys):
         main(["--bogus", "attitude", "x.png"])
     assert exc.value.code == 1
     assert capsys.readouterr().err == "geomono: error: unrecognized arguments: --bogus (see 'geomono --help')\n"
+
+
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["detect", "{tmp}/a.png", "--out", "{tmp}/o", "--threads", "99999999999"],
+        ["detect", "{tmp}/a.png", "--out", "{tmp}/o", "--threads", "40000"],
+        ["train", "--data", "{tmp}", "--out", "{tmp}/o", "--workers", "5000"],
+        ["run", "{tmp}/a.png", "--out", "{tmp}/o", "--workers", "2000"],
+    ],
+    ids=lambda a: f"{a[0]} {a[-2]} {a[-1]}",
+)
+def test_thread_and_worker_counts_past_the_bound_are_one_line_usage_errors(args, tmp_path, capsys):
+    # QA (session 27): --threads 99999999999 was a traceback from torch, 40000 a segfault in OpenMP
+    with pytest.raises(SystemExit) as exc:
+        main([a.replace("{tmp}", str(tmp_path)) for a in args])
+    assert exc.value.code == 1
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and f"{args[-2]}: expected an integer of at most 1024" in err
