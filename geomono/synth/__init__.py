@@ -56,9 +56,18 @@ def prepare_output(out_dir: Path, overwrite: bool) -> None:
     """
     if out_dir.exists() and not out_dir.is_dir():
         raise InputError(f"{out_dir}: exists and is not a folder")
+    for sub in KITTI_SUBDIRS:  # checked before anything is made (a bare errno, and empty folders left behind)
+        if (out_dir / sub).exists() and not (out_dir / sub).is_dir():
+            raise InputError(f"{out_dir / sub}: is a file, and the output needs a folder of that name")
+    for name in EXTRA_FILES:
+        if (out_dir / name).is_dir():
+            raise InputError(f"{out_dir / name}: is a folder, and the output writes a file of that name")
     used = [sub for sub in KITTI_SUBDIRS if (out_dir / sub).is_dir() and any((out_dir / sub).iterdir())]
     if used and not overwrite:
         raise InputError(f"{out_dir / used[0]}: not empty; choose a new --out or pass --overwrite")
+    theirs = [name for name in EXTRA_FILES if (out_dir / name).exists()]
+    if theirs and not overwrite:  # a user's video.mp4 or poses.txt beside empty folders was replaced without a word
+        raise InputError(f"{out_dir / theirs[0]}: exists and would be replaced; choose a new --out or pass --overwrite")
     if overwrite:
         for sub in KITTI_SUBDIRS:
             if (out_dir / sub).is_dir():
@@ -73,13 +82,23 @@ def prepare_output(out_dir: Path, overwrite: bool) -> None:
 
 
 def write_frame(out_dir: Path, stem: str, frame: Frame, calib: dict, png_compression: int = 1) -> None:
-    """Write one frame's image, calib and both label files."""
-    ok = cv2.imwrite(str(out_dir / "image_2" / f"{stem}.png"), frame.image, png_params(png_compression))
-    if not ok:
-        raise InputError(f"{out_dir / 'image_2' / stem}.png: cannot write image")
-    write_calib(out_dir / "calib" / f"{stem}.txt", calib)
-    write_labels(out_dir / "label_2" / f"{stem}.txt", frame.labels_cam)
-    write_labels(out_dir / "label_level" / f"{stem}.txt", frame.labels_level)
+    """Write one frame's image, calib and both label files: all of them or, on an error or Ctrl-C, none.
+
+    (A Ctrl-C while the image was written left it without its calib and labels: an image_2 frame of a root
+    that ``detect --attitude gt`` refused and plain ``detect`` ran with an assumed camera.)
+    """
+    image = out_dir / "image_2" / f"{stem}.png"
+    written = [image] + [out_dir / sub / f"{stem}.txt" for sub in ("calib", "label_2", "label_level")]
+    try:
+        if not cv2.imwrite(str(image), frame.image, png_params(png_compression)):
+            raise InputError(f"{image}: cannot write image")
+        write_calib(written[1], calib)
+        write_labels(written[2], frame.labels_cam)
+        write_labels(written[3], frame.labels_level)
+    except BaseException:
+        for f in written:
+            f.unlink(missing_ok=True)
+        raise
 
 
 def write_dataset(

@@ -45,6 +45,45 @@ def test_existing_output_needs_overwrite(cli, tmp_path):
     assert sorted(p.name for p in (out / "image_2").iterdir()) == ["000000.png"]
 
 
+def test_a_users_files_or_a_file_where_a_folder_goes_are_refused_before_anything_is_made(tmp_path):
+    # QA (session 27): a video.mp4 or poses.txt beside empty folders was replaced without --overwrite; an image_2
+    # file or an attitude.csv folder was a bare errno (the second after making the KITTI folders)
+    from geomono.errors import InputError
+    from geomono.synth import prepare_output
+
+    user = tmp_path / "user"
+    user.mkdir()
+    (user / "video.mp4").write_bytes(b"my clip")
+    with pytest.raises(InputError, match=r"video.mp4: exists and would be replaced; .* --overwrite"):
+        prepare_output(user, overwrite=False)
+    prepare_output(user, overwrite=True)
+    assert not (user / "video.mp4").exists() and (user / "image_2").is_dir()
+    for name, make, says in (("image_2", "write_text", "is a file"), ("attitude.csv", "mkdir", "is a folder")):
+        out = tmp_path / name.replace(".", "_")
+        out.mkdir()
+        getattr(out / name, make)(*([""] if make == "write_text" else []))
+        with pytest.raises(InputError, match=f"{name}: {says}"):
+            prepare_output(out, overwrite=True)
+        assert sorted(p.name for p in out.iterdir()) == [name]  # nothing made
+
+
+def test_an_interrupted_frame_leaves_none_of_its_files(tmp_path, monkeypatch):
+    # QA (session 27): a Ctrl-C while the image was written left it without its calib and labels
+    from geomono import synth
+    from geomono.synth import prepare_output, write_frame
+
+    prepare_output(tmp_path, overwrite=False)
+    frame = synth.synth_frame(synth.SynthConfig(effects=False), 0, 0)
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(synth, "write_labels", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        write_frame(tmp_path, "000000", frame, {})
+    assert [p for sub in ("image_2", "calib", "label_2", "label_level") for p in (tmp_path / sub).iterdir()] == []
+
+
 def test_a_terminated_sequence_keeps_files_that_agree(tmp_path):
     # QA (session 25): after SIGTERM, poses.txt and times.txt were empty (never flushed) and video.mp4 unreadable
     # (no moov atom); now the frames in attitude.csv have their poses, times and video frames
