@@ -218,9 +218,8 @@ def run(args: argparse.Namespace) -> int:
         image = read_image(frame.image_path)
         h, w = image.shape[:2]
         intr = resolve_intrinsics(args, w, h, frame.calib_path, missing_calib=frame.missing_calib)
-        image = undistorted(
-            args, image, intr, frame.calib_path
-        )  # the boxes and --viz are those of the undistorted image
+        # the boxes and --viz are those of the undistorted image
+        image = undistorted(args, image, intr, frame.calib_path)
         t_cam = calib_camera_offset(args, frame.calib_path)  # None: the labels' frame is the camera's
         boxes = KittiBoxDetector(detector, t_cam, args.score_threshold)
         result = detect_frame(image, intr, boxes, attitude_for(frame.frame, image, intr), t_cam_m=t_cam)
