@@ -104,6 +104,9 @@ class Prefetch:
         self._thread.join()
 
 
+_WRITERS = object()  # OverlayWriter.write's default: the writer's own camera offset
+
+
 class OverlayWriter:
     """Draws and encodes the overlay frames in a background thread (frames keep their order).
 
@@ -145,13 +148,13 @@ class OverlayWriter:
             self._thread = threading.Thread(target=self._run, daemon=True)
             self._thread.start()
 
-    def _draw_and_encode(self, image: np.ndarray, record: dict, objects, intr: Intrinsics) -> None:
+    def _draw_and_encode(self, image: np.ndarray, record: dict, objects, intr: Intrinsics, cam_offset_m) -> None:
         import cv2
 
         from geomono.overlay import draw_overlay
         from geomono.video import MAX_VIDEO_SIDE_PX
 
-        frame = draw_overlay(image, record, intr, objects, self.note, self.cam_offset_m)
+        frame = draw_overlay(image, record, intr, objects, self.note, cam_offset_m)
         h, w = frame.shape[:2]
         scale = self.width / w if self.width and self.width < w else 1.0
         if max(w, h) * scale > MAX_VIDEO_SIDE_PX:  # the encoder's limit: a larger frame failed to open it
@@ -182,14 +185,19 @@ class OverlayWriter:
                 except BaseException as exc:  # noqa: BLE001 - re-raised in the runner's thread
                     self._error = exc
 
-    def write(self, image: np.ndarray, record: dict, objects, intr: Intrinsics) -> None:
-        """Queue one frame drawn with the intrinsics of its size (raises an earlier encoding error)."""
+    def write(self, image: np.ndarray, record: dict, objects, intr: Intrinsics, cam_offset_m=_WRITERS) -> None:
+        """Queue one frame drawn with the intrinsics of its size (raises an earlier encoding error).
+
+        ``cam_offset_m``: the frame's own camera offset (a KITTI root's frames each have theirs); by default
+        the writer's.
+        """
         if self._error is not None:
             raise self._error
+        offset = self.cam_offset_m if cam_offset_m is _WRITERS else cam_offset_m
         if not self._threaded:
-            self._draw_and_encode(image, record, objects, intr)
+            self._draw_and_encode(image, record, objects, intr, offset)
             return
-        _put_polling(self._queue, (image, record, objects, intr), self._thread.is_alive)
+        _put_polling(self._queue, (image, record, objects, intr, offset), self._thread.is_alive)
 
     def close(self) -> None:
         """Encode what is queued and close the file."""

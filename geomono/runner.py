@@ -438,7 +438,7 @@ def _run_video(
                         from geomono.kitti import read_labels
 
                         stored_objects = read_labels(labels)
-                    overlay.write(image, rec, stored_objects, frame_camera.intr)
+                    overlay.write(image, rec, stored_objects, frame_camera.intr, frame_camera.t_cam_m)
                 continue
             if stale_overlay:
                 # a resume without the overlay adds frames the earlier one lacks: it would outlive this run unmarked
@@ -470,7 +470,7 @@ def _run_video(
             out.flush()
             state.add(rec)
             if overlay is not None:
-                overlay.write(image, rec, objects, frame_camera.intr)
+                overlay.write(image, rec, objects, frame_camera.intr, frame_camera.t_cam_m)
             if bar is not None:
                 bar.update(1)
     except KeyboardInterrupt:

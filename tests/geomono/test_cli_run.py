@@ -832,7 +832,7 @@ def test_resume_redraws_the_stored_frames_with_their_boxes(dashcam_root, tmp_pat
     monkeypatch.setattr(
         background.OverlayWriter,
         "write",
-        lambda self, im, rec, objs, intr: (drawn.append(objs), write(self, im, rec, objs, intr))[1],
+        lambda self, im, rec, objs, intr, *off: (drawn.append(objs), write(self, im, rec, objs, intr, *off))[1],
     )
     clip = dashcam_root.joinpath(*CLIP)
     opts = RunOptions(max_frames=3, progress=False, plot=False)
@@ -847,6 +847,34 @@ def test_resume_redraws_the_stored_frames_with_their_boxes(dashcam_root, tmp_pat
 
     assert drawn[0] == read_labels(tmp_path / "labels" / "000000.txt")  # the boxes the first run wrote
     assert drawn == live  # the boxes the uninterrupted run drew
+
+
+def test_the_overlay_draws_each_frames_boxes_with_its_own_cameras_offset(kitti_object_root, tmp_path, monkeypatch):
+    # the detect audit (session 27): every frame's boxes were projected with the first camera's KITTI offset
+    from geomono import background
+    from geomono.kitti import calib_camera_offset_m
+
+    root = tmp_path / "root"
+    for sub, ext in (("image_2", "png"), ("calib", "txt")):
+        (root / sub).mkdir(parents=True)
+        for stem in ("000005", "000006"):  # two recording days: their camera offsets differ by 1.1 mm
+            shutil.copy(kitti_object_root / sub / f"{stem}.{ext}", root / sub)
+    offsets = []
+    write = background.OverlayWriter.write
+    monkeypatch.setattr(
+        background.OverlayWriter,
+        "write",
+        lambda self, im, rec, objs, intr, *off: (
+            offsets.append(off[0] if off else self.cam_offset_m),  # what the frame is drawn with
+            write(self, im, rec, objs, intr, *off),
+        )[1],
+    )
+    opts = RunOptions(progress=False, plot=False)
+    run_video(root, tmp_path / "run", CameraSpec(), opts, estimator=fake_estimator, detector=_NamedDetector("a"))
+    expected = [calib_camera_offset_m(root / "calib" / f"{s}.txt") for s in ("000005", "000006")]
+    assert len(offsets) == 2 and not np.allclose(expected[0], expected[1])
+    for got, want in zip(offsets, expected):
+        np.testing.assert_allclose(got, want)
 
 
 def test_resume_refuses_another_mounting_pose(dashcam_root, tmp_path):
