@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import math
 import sys
@@ -291,12 +292,36 @@ def remember_options(parser: argparse.ArgumentParser, name: str, actions) -> Non
     groups = dict(parser.get_default(OPTION_GROUPS) or {})
     groups[name] = tuple((a.option_strings[-1], a.dest, a.default) for a in actions)
     parser.set_defaults(**{OPTION_GROUPS: groups})
+    for a in actions:  # each also notes that it was given, for a value equal to its default too
+        a.__class__ = _noting_given(type(a))
+
+
+#: The namespace attribute that holds the ``dest`` of every remembered option given on the command line.
+GIVEN_OPTIONS = "_given_options"
+
+
+@functools.cache
+def _noting_given(action_class: type) -> type:
+    """``action_class`` that also adds its ``dest`` to the namespace's :data:`GIVEN_OPTIONS`."""
+
+    class Noted(action_class):
+        def __call__(self, parser, namespace, values, option_string=None):
+            super().__call__(parser, namespace, values, option_string)
+            setattr(namespace, GIVEN_OPTIONS, frozenset(getattr(namespace, GIVEN_OPTIONS, ())) | {self.dest})
+
+    Noted.__name__ = f"Noted{action_class.__name__}"
+    return Noted
 
 
 def changed_options(args: argparse.Namespace, name: str) -> list[str]:
-    """The options of group ``name`` (:func:`remember_options`) whose values differ from their defaults."""
+    """The options of group ``name`` (:func:`remember_options`) that were given or differ from their defaults.
+
+    Given counts too: ``--roll-prior-std-deg 1`` (its default) without its prior, or ``--seed 0`` with
+    ``--method learned``, were taken without a word where any other value was refused.
+    """
     options = getattr(args, OPTION_GROUPS, {}).get(name, ())
-    return [flag for flag, dest, default in options if getattr(args, dest) != default]
+    given = getattr(args, GIVEN_OPTIONS, frozenset())
+    return [flag for flag, dest, default in options if dest in given or getattr(args, dest) != default]
 
 
 def check_sigma_deg(value: float) -> None:

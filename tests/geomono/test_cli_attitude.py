@@ -85,8 +85,8 @@ def test_bad_and_odd_inputs(cli, tmp_path):
         assert r.returncode == 1 and bad[0] in r.stderr and "degrees, got" in r.stderr
         assert len(r.stderr.strip().splitlines()) == 1 and not r.stdout
     # a prior's standard deviation without the prior would do nothing (it was ignored): refused
-    for angle in ("roll", "pitch"):
-        r = cli("attitude", tmp_path / "grey.png", "--intrinsics", intr, f"--{angle}-prior-std-deg", "2")
+    for angle, std in (("roll", "2"), ("pitch", "2"), ("roll", "1")):  # 1 is the default: refused as well (s27)
+        r = cli("attitude", tmp_path / "grey.png", "--intrinsics", intr, f"--{angle}-prior-std-deg", std)
         assert r.returncode == 1 and f"--{angle}-prior-deg, which is not given" in r.stderr and not r.stdout
     calib = tmp_path / "calib.txt"
     calib.write_text("P1: 1 0 0 0 0 1 0 0 0 0 1 0\n")
@@ -117,7 +117,8 @@ def test_a_principal_point_outside_the_image_is_warned_of_once(cli, tmp_path):
 def test_learned_method_refuses_the_classical_estimators_flags(cli, tmp_path):
     # they were ignored silently (a roll prior of 1e9 deg exited 0)
     cv2.imwrite(str(tmp_path / "a.png"), np.full((50, 50), 9, np.uint8))
-    for flags in (["--roll-prior-deg", "1e9"], ["--fast"], ["--hypotheses", "64"], ["--seed", "3"]):
+    # a value equal to the default is refused too (the doc audit, session 27: --seed 0 was taken without a word)
+    for flags in (["--roll-prior-deg", "1e9"], ["--fast"], ["--hypotheses", "64"], ["--seed", "3"], ["--seed", "0"]):
         r = cli("attitude", tmp_path / "a.png", "--method", "learned", "--fov-deg", "60", *flags)
         assert r.returncode == 1 and f"{flags[0]} is an option of the classical estimator" in r.stderr
         assert len(r.stderr.strip().splitlines()) == 1 and not r.stdout

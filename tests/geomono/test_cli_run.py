@@ -419,6 +419,7 @@ def test_user_mistakes_are_one_line_errors(cli, tmp_path, dashcam_root):
         (["--flip-test"], "--flip-test is an option of --detect"),
         (["--method", "learned", "--fast"], "--fast is an option of the classical estimator"),
         (["--method", "learned", "--bands", "2"], "--bands is an option of the classical estimator"),
+        (["--method", "learned", "--bands", "1"], "--bands is an option of the classical estimator"),  # the default
     ):
         res = cli("run", dashcam_root.joinpath(*CLIP), "--out", tmp_path / "o", *flags)
         assert res.returncode == 1 and message in res.stderr and len(res.stderr.strip().splitlines()) == 1
