@@ -33,8 +33,8 @@ its widely used Python port (``kitti_object_eval_python`` by traveller59, shippe
   left > right or top > bottom is an error (the devkit reads it); a threshold where no detection counts
   (tp + fp = 0, which needs an ignored box to take the only true positive and a DontCare region to hide the
   rest) has precision 0 (the devkit divides 0 by 0). DontCare regions ignore detections by each metric's own
-  overlap, as the C++ devkit does (the Python port uses the 2D overlap for all three; the two agree on
-  KITTI's DontCare rows, whose 3D box lies at -1000 m).
+  overlap, as the C++ devkit does (the Python port excuses detections by DontCare only in the 2D metric; the
+  two agree on KITTI's DontCare rows, whose 3D box lies at -1000 m).
 
 How it is fast: the matching decomposes into connected components of the bipartite graph "ground
 truth -- detection with overlap above the threshold". A component with a single ground truth (nearly
@@ -72,7 +72,7 @@ NEIGHBOUR_CLASS = {"car": "van", "pedestrian": "person_sitting"}
 STRICT_IOU = {"Car": (0.7, 0.7, 0.7), "Pedestrian": (0.5, 0.5, 0.5), "Cyclist": (0.5, 0.5, 0.5)}
 LOOSE_IOU = {"Car": (0.7, 0.5, 0.5), "Pedestrian": (0.5, 0.25, 0.25), "Cyclist": (0.5, 0.25, 0.25)}
 INVALID_ALPHA = -10.0
-_NO_DETECTION = -10000.0
+_NO_DETECTION = -10000000.0  # the devkit's NO_DETECTION (computeStatistics): no score at or below it counts
 
 
 # ---------------------------------------------------------------------------------------------- results

@@ -322,7 +322,7 @@ def _devkit_reference(gt, det, cls, difficulty, metric, min_overlap, n_points, o
         data.append((g, d, ig_gt, ig_det, ov, ovdc))
 
     def stats(g, d, ig_gt, ig_det, ov, ovdc, compute_fp, thresh):
-        NO = -10000
+        NO = -10000000  # the devkit's NO_DETECTION
         assigned = [False] * len(d)
         ign_thr = [compute_fp and o.score < thresh for o in d]
         tp = fp = fn = 0
@@ -772,9 +772,13 @@ def test_curve_recall_rises_as_measured_and_the_precision_is_interpolated():
 
 
 def test_a_score_at_or_below_the_devkits_no_detection_value_never_counts():
-    # The devkit's first pass takes no candidate scored at or below -10000; the fast path took them (AP 100, not 0)
+    # The devkit's first pass takes no candidate scored at or below NO_DETECTION, -1e7 (the fast path took them:
+    # AP 100, not 0); -1e4, as this file said before session 27's audit, is no bound (there AP 100, as the devkit)
     gt = grid_scene()
-    det = {k: as_det(v, -20000.0) for k, v in gt.items()}
+    det = {k: as_det(v, -2e7) for k, v in gt.items()}
     assert ap(evaluate(gt, det, ["Car"]), "Car", "3d")[1] == 0.0
+    above = {k: as_det(v, -20000.0) for k, v in gt.items()}
+    same = {k: as_det(v) for k, v in gt.items()}
+    assert ap(evaluate(gt, above, ["Car"]), "Car", "3d")[1] == ap(evaluate(gt, same, ["Car"]), "Car", "3d")[1] > 0
     prec, _ = _devkit_reference(gt, det, "Car", 1, "3d", 0.7, 41, _devkit_overlaps(gt, det))
     assert sum(prec[1:]) == 0.0
