@@ -466,8 +466,13 @@ def _run_video(
                 # drawn as written (2 decimals), as a resume redraws a stored frame from its label file: the
                 # overlay after a resume equals an uninterrupted run's (full precision moved edges and score tags)
                 objects = [o.as_written() for o in objects]
-            out.write(dumps_json(rec) + "\n")
-            out.flush()
+            try:
+                out.write(dumps_json(rec) + "\n")
+                out.flush()
+            except OSError as exc:  # a full disk's error named no file
+                if exc.filename is not None:
+                    raise
+                raise OSError(exc.errno, exc.strerror, str(frames_path)) from None
             state.add(rec)
             if overlay is not None:
                 overlay.write(image, rec, objects, frame_camera.intr, frame_camera.t_cam_m)

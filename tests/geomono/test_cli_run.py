@@ -878,6 +878,30 @@ def test_the_overlay_draws_each_frames_boxes_with_its_own_cameras_offset(kitti_o
         np.testing.assert_allclose(got, want)
 
 
+def test_a_full_disk_names_the_file_it_could_not_write(dashcam_root, tmp_path, monkeypatch):
+    # the run audit (session 27): without the overlay, a full disk said only "[Errno 28] No space left on device"
+    import errno
+
+    from geomono import runner
+
+    class Full:
+        def __init__(self, f):
+            self.f = f
+
+        def write(self, text):
+            raise OSError(errno.ENOSPC, "No space left on device")
+
+        def __getattr__(self, name):
+            return getattr(self.f, name)
+
+    opened = runner._open_frames
+    monkeypatch.setattr(runner, "_open_frames", lambda out_dir, resume: Full(opened(out_dir, resume)))
+    opts = RunOptions(max_frames=2, progress=False, overlay=False, plot=False)
+    with pytest.raises(OSError, match="No space left on device") as exc:
+        run_video(dashcam_root.joinpath(*CLIP), tmp_path, CameraSpec(fov_deg=60.0), opts, estimator=fake_estimator)
+    assert exc.value.filename == str(tmp_path / "frames.jsonl") and exc.value.errno == errno.ENOSPC
+
+
 def test_resume_refuses_another_mounting_pose(dashcam_root, tmp_path):
     # With --mount every record carries its deviation from the rest pose: a run resumed with another (or no)
     # mounting file would mix records of two meanings.
