@@ -67,7 +67,7 @@ def test_overlay_writer_gives_the_same_video_threaded_or_not_and_reports_encodin
     assert sizes[True] == sizes[False] == (6, (48, 64, 3))  # narrowed to width_px, the aspect kept
 
     class Broken(OverlayWriter):
-        def _draw_and_encode(self, image, record, objects, intr):
+        def _draw_and_encode(self, image, record, objects, intr, cam_offset_m):
             raise RuntimeError("encoder gone")
 
     w = Broken(tmp_path / "broken.mp4", fps=10.0, threaded=True)
