@@ -20,7 +20,7 @@ import torch
 from detector.config import InputConfig, ModelConfig
 from detector.targets import NetObject, build_targets
 from geomono.camera import Intrinsics
-from geomono.errors import InputError
+from geomono.errors import InputError, first_names
 from geomono.images import read_image, resize
 from geomono.inputs import list_images
 from geomono.kitti import KittiObject, camera_offset_m, projection_matrix, read_calib, read_labels
@@ -181,7 +181,7 @@ class KittiDetectionDataset(torch.utils.data.Dataset):
             self.frames.append((stem, images[stem]))
         for left_out, folder, what in ((unlabelled, label_dir, "label"), (uncalibrated, "calib", "calib")):
             if left_out:
-                shown = ", ".join(left_out[:5]) + (f" and {len(left_out) - 5} more" if len(left_out) > 5 else "")
+                shown = first_names(left_out)
                 print(
                     f"geomono: warning: {self.root / folder}: no {what} file for {len(left_out)} frame(s), left "
                     f"out: {shown}",

@@ -32,7 +32,7 @@ import numpy as np
 
 from geomono.attitude import Attitude
 from geomono.camera import Intrinsics
-from geomono.errors import InputError
+from geomono.errors import InputError, first_names
 from geomono.images import Undistortion, read_image
 from geomono.inputs import list_images
 from geomono.kitti import (
@@ -118,7 +118,7 @@ def read_ground_truth(data: str | Path, with_times: bool = True) -> list[GroundT
         raise InputError(f"{root}: no frame has an image, a calib file and a row in attitude.csv")
     for reason, stems in skipped.items():
         if stems:
-            shown = ", ".join(stems[:5]) + (f" and {len(stems) - 5} more" if len(stems) > 5 else "")
+            shown = first_names(stems)
             print(f"geomono compare: skipping {len(stems)} frame(s) of {root} with {reason}: {shown}", file=sys.stderr)
     return frames
 

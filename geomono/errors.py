@@ -60,3 +60,9 @@ def read_text(path, what: str, error: type[GeomonoError] = InputError) -> str:
         raise error(f"{path}: {what} not found") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise error(f"{path}: cannot read {what} ({exc})") from None
+
+
+def first_names(names, shown: int = 5) -> str:
+    """The first ``shown`` of ``names`` for a message, comma-separated, and how many more: ``a, b and 3 more``."""
+    names = list(names)
+    return ", ".join(names[:shown]) + (f" and {len(names) - shown} more" if len(names) > shown else "")

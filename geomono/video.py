@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from geomono.errors import ImageReadError, InputError, VideoError
+from geomono.errors import ImageReadError, InputError, VideoError, first_names
 
 VIDEO_SUFFIXES = (".mp4", ".avi", ".mkv", ".mov", ".m4v", ".webm", ".mpg", ".mpeg", ".ts")
 #: Rate given to a folder of images when none is known, Hz (KITTI's cameras run at 10 Hz).
@@ -481,7 +481,7 @@ def frame_calibs(
     def say_without(camera: Path) -> None:
         # geomono attitude warns for such a frame and assumes its camera; a run takes the drive's, said once
         if without:
-            shown = ", ".join(without[:5]) + (f" and {len(without) - 5} more" if len(without) > 5 else "")
+            shown = first_names(without)
             warn_once(
                 f"frames-without-calib:{root}",
                 f"{root / 'calib'}: {len(without)} frame(s) have no calib file ({shown}): they take the camera of "
