@@ -443,8 +443,7 @@ def attitude_source(method: str, roots: list[Path] | None = None, config=None, f
     if method == "gt":
         from geomono.kitti import read_attitude_csv
 
-        table: dict[str, tuple[float, float]] = {}
-        per_root = {}
+        per_root: dict[Path, dict[str, tuple[float, float]]] = {}
         for root in roots or []:
             csv_path = Path(root) / "attitude.csv"
             if not csv_path.is_file():
@@ -453,13 +452,10 @@ def attitude_source(method: str, roots: list[Path] | None = None, config=None, f
             if not rows:
                 raise InputError(f"--attitude gt: {csv_path} has a header but no rows")
             per_root[Path(root)] = rows
-            table.update(rows)
-        if frame_roots is not None:
-            table = {
-                f: per_root[Path(r)][f]
-                for f, r in frame_roots.items()
-                if Path(r) in per_root and f in per_root[Path(r)]
-            }
+        if frame_roots is None:  # every root's rows by frame name
+            table = {f: angles for rows in per_root.values() for f, angles in rows.items()}
+        else:
+            table = {f: per_root[Path(r)][f] for f, r in frame_roots.items() if f in per_root.get(Path(r), {})}
         if not per_root:
             raise InputError("--attitude gt needs KITTI roots with attitude.csv as INPUT")
 
