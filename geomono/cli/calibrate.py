@@ -157,8 +157,8 @@ def _sequence_calib(items: list[str]) -> Path | None:
     return None
 
 
-def _estimate_images(args, poses, times, times_path):
-    """Run the classical estimator on ``--images``; stream records to ``--estimates-out``.
+def _estimate_images(args, frames, poses, times, times_path):
+    """Run the classical estimator on ``--images``' ``frames`` (:func:`_image_frames`); records to ``--estimates-out``.
 
     What the association would refuse once every image is estimated (minutes on a sequence) is checked first.
     """
@@ -171,7 +171,6 @@ def _estimate_images(args, poses, times, times_path):
     from geomono.errors import InputError
     from geomono.images import read_image
 
-    frames = _image_frames(args.images)
     check_covers(poses, [pose_index_of(f.frame) for f in frames if pose_index_of(f.frame) >= 0], "the images")
     check_times(poses, times, str(times_path))
     nameless = [f.frame for f in frames if pose_index_of(f.frame) < 0]
@@ -228,7 +227,7 @@ def _intrinsics_source(args, frames, seq_calib: Path | None, records: list[dict]
     return {"intrinsics": source, "intrinsics_assumed": any(r["intrinsics_assumed"] for r in records)}
 
 
-def _refuse_outputs_over_inputs(args, outputs: list[tuple[str, str]], poses_path: Path, times_path) -> None:
+def _refuse_outputs_over_inputs(args, frames, outputs: list[tuple[str, str]], poses_path: Path, times_path) -> None:
     """InputError when an output file is an input or another output.
 
     The inputs: the poses, times and estimates, and with ``--images`` every image and the calib files that give
@@ -240,8 +239,7 @@ def _refuse_outputs_over_inputs(args, outputs: list[tuple[str, str]], poses_path
     from geomono.errors import InputError
 
     inputs = [("--poses", poses_path), ("--times", times_path), ("--estimates", args.estimates)]
-    if args.images:
-        frames = _image_frames(args.images)
+    if frames is not None:  # the frames of --images
         inputs += [("--images", f.image_path) for f in frames]
         calibs = [args.calib, _sequence_calib(args.images)] + [f.calib_path for f in frames]
         inputs += [("calib", c) for c in dict.fromkeys(calibs) if c is not None]
@@ -310,12 +308,13 @@ def run(args: argparse.Namespace) -> int:
         check_out_file(value, flag)
     poses_path = Path(args.poses)
     times_path = _find_times(args, poses_path)
-    _refuse_outputs_over_inputs(args, outputs, poses_path, times_path)
+    frames = _image_frames(args.images) if args.images else None
+    _refuse_outputs_over_inputs(args, frames, outputs, poses_path, times_path)
     poses = read_poses(poses_path)
     times = read_times(times_path) if times_path is not None else None
     camera = {}
     if args.images:
-        est, camera = _estimate_images(args, poses, times, times_path)
+        est, camera = _estimate_images(args, frames, poses, times, times_path)
     else:
         est = read_estimates_jsonl(args.estimates, args.raw)
     config = CalibrateConfig(
