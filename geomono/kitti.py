@@ -207,7 +207,7 @@ class KittiObject:
         What a reader of the file gets back, without the reader's checks (a type with a space, a field past
         :data:`LABEL_FIELD_LIMIT`): ``geomono run`` draws its boxes so, as a resume draws them from the files.
         """
-        r2 = lambda v: float(f"{v:.2f}")  # noqa: E731
+        r2 = lambda v: float(_label_field(v))  # noqa: E731
         return replace(
             self,
             truncated=r2(self.truncated),
@@ -216,7 +216,7 @@ class KittiObject:
             dimensions=tuple(r2(v) for v in self.dimensions),
             location=tuple(r2(v) for v in self.location),
             rotation_y=r2(self.rotation_y),
-            score=None if self.score is None else float(f"{self.score:.4f}"),
+            score=None if self.score is None else float(_label_score(self.score)),
         )
 
     def to_line(self) -> str:
@@ -229,17 +229,27 @@ class KittiObject:
             raise LabelFormatError(f"a {self.type} label with a NaN or infinite field: {self}")
         fields = [
             self.type,
-            f"{self.truncated:.2f}",
+            _label_field(self.truncated),
             f"{int(self.occluded)}",
-            f"{self.alpha:.2f}",
-            *(f"{v:.2f}" for v in self.bbox),
-            *(f"{v:.2f}" for v in self.dimensions),
-            *(f"{v:.2f}" for v in self.location),
-            f"{self.rotation_y:.2f}",
+            _label_field(self.alpha),
+            *(_label_field(v) for v in self.bbox),
+            *(_label_field(v) for v in self.dimensions),
+            *(_label_field(v) for v in self.location),
+            _label_field(self.rotation_y),
         ]
         if self.score is not None:
-            fields.append(f"{self.score:.4f}")
+            fields.append(_label_score(self.score))
         return " ".join(fields)
+
+
+def _label_field(value: float) -> str:
+    """A label line's number: 2 decimals for px, m and rad, like the devkit (:meth:`KittiObject.to_line`)."""
+    return f"{value:.2f}"
+
+
+def _label_score(score: float) -> str:
+    """A label line's score: 4 decimals."""
+    return f"{score:.4f}"
 
 
 #: The largest magnitude of a label's fields but the score: metres, pixels and radians (1e300 overflowed the
