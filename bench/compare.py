@@ -71,6 +71,17 @@ def perturbed_kitti_root(src: Path, out: Path, frames: list[str], per_frame: int
     return out
 
 
+def _finite(x) -> float | None:
+    """``x`` as a float, None where it is None or not finite (the JSON is strict: no NaN)."""
+    return None if x is None or not math.isfinite(x) else float(x)
+
+
+def _num(x, spec: str) -> str:
+    """``x`` formatted by ``spec``, ``-`` where there is no number (a method that failed every frame)."""
+    width = "".join(ch for ch in spec.split(".")[0] if ch.isdigit())
+    return format(x, spec) if x is not None else "-".rjust(int(width or 0))
+
+
 def recovered_table(kitti: Path, report, estimators: dict, methods: list[str]) -> dict:
     """Errors of the *recovered rotation*: estimate(warped) composed against estimate(original) vs the applied one.
 
@@ -115,7 +126,9 @@ def recovered_table(kitti: Path, report, estimators: dict, methods: list[str]) -
         print(
             f"{m:<19}{100 * rec['failure_rate']:>7.1f}"
             + "".join(
-                f"{rec[f'{a}_median_abs_err_deg']:>10.3f}{rec[f'{a}_p90_abs_err_deg']:>7.2f}{rec[f'{a}_max_abs_err_deg']:>7.2f}"
+                _num(rec[f"{a}_median_abs_err_deg"], ">10.3f")
+                + _num(rec[f"{a}_p90_abs_err_deg"], ">7.2f")
+                + _num(rec[f"{a}_max_abs_err_deg"], ">7.2f")
                 for a in ("pitch", "roll")
             )
         )
@@ -135,8 +148,8 @@ def calibration_check(report) -> dict:
         for a in ("pitch", "roll"):
             err, std = errors_and_stds(report.results[m], a)
             cal = getattr(DEFAULT_CALIBRATIONS[m], a).apply_array(std)
-            rec[a] = {"reported": median_abs_z(err, std), "calibrated": median_abs_z(err, cal)}
-            parts.append(f"{m} {a} {rec[a]['reported']:.2f} -> {rec[a]['calibrated']:.2f}")
+            rec[a] = {"reported": _finite(median_abs_z(err, std)), "calibrated": _finite(median_abs_z(err, cal))}
+            parts.append(f"{m} {a} {_num(rec[a]['reported'], '.2f')} -> {_num(rec[a]['calibrated'], '.2f')}")
         out[m] = rec
     print("  median |err|/std, reported -> calibrated (0.67 = calibrated): " + ", ".join(parts))
     return out
@@ -159,10 +172,12 @@ def best_constant_weight(report, angle: str) -> dict:
     ln = np.array([err(r) for r in report.results["learned"]], dtype=np.float64)
     ok = np.isfinite(c) & np.isfinite(ln)
     c, ln = np.degrees(c[ok]), np.degrees(ln[ok])
+    corr = _finite(np.corrcoef(c, ln)[0, 1]) if len(c) > 2 else None
+    if not len(c):  # no frame where both estimated the angle
+        return {"weight_learned": None, "median_abs_err_deg": None, "error_correlation": corr}
     weights = np.linspace(0.0, 1.0, 101)
     medians = np.array([np.median(np.abs((1.0 - w) * c + w * ln)) for w in weights])
     k = int(np.argmin(medians))
-    corr = float(np.corrcoef(c, ln)[0, 1]) if len(c) > 2 else math.nan
     return {"weight_learned": float(weights[k]), "median_abs_err_deg": float(medians[k]), "error_correlation": corr}
 
 
@@ -228,11 +243,13 @@ def main() -> int:
             other = doc["methods"][best[a]][f"{a}_median_abs_err_deg"]
             bound = best_constant_weight(report, a)
             summary.setdefault(name + "_best_constant_weight", {})[a] = bound
+            better = fused is not None and (other is None or fused < other)
             print(
-                f"  {a}: fused median {fused:.3f} deg vs best input ({best[a]}) {other:.3f} deg -> "
-                f"{'fusion better' if fused < other else 'fusion NOT better'}; best fixed weight on learned, "
-                f"chosen with the truth: {bound['weight_learned']:.2f} -> {bound['median_abs_err_deg']:.3f} deg "
-                f"(error correlation {bound['error_correlation']:+.2f})"
+                f"  {a}: fused median {_num(fused, '.3f')} deg vs best input ({best[a]}) {_num(other, '.3f')} deg -> "
+                f"{'fusion better' if better else 'fusion NOT better'}; best fixed weight on learned, "
+                f"chosen with the truth: {_num(bound['weight_learned'], '.2f')} -> "
+                f"{_num(bound['median_abs_err_deg'], '.3f')} deg "
+                f"(error correlation {_num(bound['error_correlation'], '+.2f')})"
             )
     (args.work / "summary.json").write_text(json.dumps(summary, indent=1, allow_nan=False))
     return 0

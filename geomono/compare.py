@@ -24,6 +24,7 @@ from __future__ import annotations
 import math
 import shutil
 import sys
+from collections import Counter
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -101,6 +102,10 @@ def read_ground_truth(data: str | Path, with_times: bool = True) -> list[GroundT
     frames = []
     skipped: dict[str, list[str]] = {"no calib file": [], "no row in attitude.csv": []}
     images = list_images(root / "image_2")
+    stems = Counter(img.stem for img in images)
+    twice = sorted(stem for stem, n in stems.items() if n > 1)
+    if twice:  # 000001.jpg and 000001.png were both scored against the one row, and counted twice
+        raise InputError(f"{root / 'image_2'}: two images of the frame {twice[0]!r}; keep one")
     for img in images:
         calib = root / "calib" / f"{img.stem}.txt"
         if img.stem not in truth:
@@ -167,26 +172,31 @@ def _attitude_of(smoothed, time_ms: float, parts: dict) -> Attitude:
     )
 
 
-def _confidence_key(att: Attitude | None) -> float:
+def _confidence_key(att: Attitude | None, angles: Sequence[str] = ("pitch", "roll")) -> float:
+    """The sum of ``att``'s variances of ``angles`` (inf: invalid, missing, or an angle without a std)."""
     if att is None or not att.valid:
         return math.inf
     var = 0.0
-    for std in (att.pitch_std_rad, att.roll_std_rad):
+    for angle in angles:
+        std = getattr(att, f"{angle}_std_rad")
         var += math.inf if std is None else std * std
     return var
 
 
-def _calibrated_by_confidence(
+def _calibrated(
     measurements: Sequence[Attitude | None], calibrations: Sequence[StdCalibration | None] | None
-) -> tuple[list[Attitude | None], list[int]]:
-    """The measurements with calibrated stds, and their indices, most confident (smallest variance sum) first."""
+) -> list[Attitude | None]:
+    """The measurements with their stds mapped through their calibrations (None: as reported)."""
     if calibrations is None:
-        calibrated = list(measurements)
-    elif len(calibrations) != len(measurements):
+        return list(measurements)
+    if len(calibrations) != len(measurements):
         raise ValueError(f"{len(calibrations)} calibrations for {len(measurements)} measurements")
-    else:
-        calibrated = [a if a is None or c is None else c.apply(a) for a, c in zip(measurements, calibrations)]
-    return calibrated, sorted(range(len(calibrated)), key=lambda i: _confidence_key(calibrated[i]))
+    return [a if a is None or c is None else c.apply(a) for a, c in zip(measurements, calibrations)]
+
+
+def _by_confidence(calibrated: Sequence[Attitude | None], angles: Sequence[str] = ("pitch", "roll")) -> list[int]:
+    """Indices of the measurements, the most confident in ``angles`` (smallest sum of variances) first."""
+    return sorted(range(len(calibrated)), key=lambda i: _confidence_key(calibrated[i], angles))
 
 
 #: The offset's start std of :func:`fuse_frame`'s fresh filter, rad: so wide that one measurement enters as itself
@@ -204,34 +214,58 @@ def fuse_frame(
 
     Each measurement's standard deviations are first mapped through its method's
     :class:`geomono.uncertainty.StdCalibration` (``calibrations``, aligned with ``measurements``; None:
-    as reported). The most confident measurement (smallest sum of calibrated variances) starts the filter
-    (from a diffuse prior, :data:`FUSE_PRIOR_STD_RAD`), each further one is a gated Kalman update
-    (:func:`geomono.smoothing.update`): the result is the inverse-variance weighted mean, unless a measurement
-    fails the Mahalanobis gate and is left out, so when the two disagree beyond their uncertainties the more
-    confident one is kept. An angle no input measured makes the result invalid, with that reason.
+    as reported). Each angle is fused on its own (a fresh filter's angles are independent): the measurement
+    with the smallest calibrated variance of that angle starts it (from a diffuse prior,
+    :data:`FUSE_PRIOR_STD_RAD`), each further one is a gated Kalman update (:func:`geomono.smoothing.update`):
+    the result is the inverse-variance weighted mean, unless a measurement fails the Mahalanobis gate and is
+    left out, so when the two disagree about an angle beyond their uncertainties the one more confident of
+    that angle is kept. An angle no input measured makes the result invalid, with that reason.
     ``extra["inputs"]`` says, per measurement in the given order, ``used``, ``rejected``, ``rejected pitch``
     (its roll used) or ``missing``.
     """
-    from geomono.smoothing import SmootherConfig, initial_state, predict, update
+    from geomono.smoothing import ANGLES, SmootherConfig, initial_state, predict, update
 
     # One frame has no history: the filter starts from a diffuse prior, so the first measurement enters once
     # (the video filter's 5-deg start counted it twice over: a shift of 7 % of the gap with two 2-deg stds).
     config = replace(config or SmootherConfig(), init_offset_std_rad=FUSE_PRIOR_STD_RAD)
-    calibrated, order = _calibrated_by_confidence(measurements, calibrations)
-    state = predict(initial_state(), 0.0, config)
-    smoothed = None
-    used = ["missing"] * len(calibrated)
-    for i in order:
-        m = _measurement(calibrated[i])
-        if m is None:
+    calibrated = _calibrated(measurements, calibrations)
+
+    def fused_in(order: Sequence[int]):
+        """The filter over the measurements in ``order``; and per measurement the angles the gate refused."""
+        state = predict(initial_state(), 0.0, config)
+        smoothed, refused = None, [None] * len(calibrated)
+        for i in order:
+            m = _measurement(calibrated[i])
+            if m is None:
+                continue
+            state, smoothed = update(state, m, config)
+            refused[i] = ANGLES if smoothed.status == "rejected" else smoothed.rejected
+        return smoothed, refused
+
+    # A fresh filter's angles are independent, and where two inputs disagree the gate keeps the first one's
+    # value: each angle is fused in its own order, the most confident in that angle first (one order for both
+    # sums the variances, so an input sure of its roll kept its doubtful pitch over a sure one)
+    runs = {}
+    for angle in ANGLES:
+        order = tuple(_by_confidence(calibrated, (angle,)))
+        runs[angle] = runs.get(order) or fused_in(order)
+        runs[order] = runs[angle]
+    smoothed = runs["pitch"][0]
+    if runs["roll"] is not runs["pitch"] and smoothed is not None:
+        roll = runs["roll"][0]
+        smoothed = replace(smoothed, roll_rad=roll.roll_rad, roll_std_rad=roll.roll_std_rad)
+    used = []
+    for i in range(len(calibrated)):
+        if runs["pitch"][1][i] is None:
+            used.append("missing")
             continue
-        state, smoothed = update(state, m, config)
-        if smoothed.status == "rejected":
-            used[i] = "rejected"
-        elif smoothed.rejected:  # the gate works per angle: e.g. a wild pitch left out, its roll used
-            used[i] = "rejected " + ",".join(smoothed.rejected)
-        else:
-            used[i] = "used"
+        refused = [a for a in ANGLES if a in runs[a][1][i]]
+        # "rejected": every angle it gave was left out (the gate's per-angle rejections, e.g. a wild pitch
+        # left out and its roll used, read "rejected pitch")
+        measured = [a for a in ANGLES if getattr(calibrated[i], f"{a}_rad") is not None]
+        used.append(
+            "used" if not refused else "rejected" if set(measured) <= set(refused) else "rejected " + ",".join(refused)
+        )
     time_ms = float(sum(a.time_ms for a in measurements if a is not None))
     return _attitude_of(smoothed, time_ms, {"inputs": used})
 
@@ -262,8 +296,8 @@ def fuse_sequence(
     for t_s, frame_meas in zip(times_s, measurements):
         state = predict(state, float(t_s), config)
         smoothed = None
-        calibrated, order = _calibrated_by_confidence(frame_meas, calibrations)
-        for i in order:
+        calibrated = _calibrated(frame_meas, calibrations)
+        for i in _by_confidence(calibrated):
             m = _measurement(calibrated[i])
             state, smoothed = update(state, m, config) if m is not None else (state, smoothed)
         time_ms = float(sum(a.time_ms for a in frame_meas if a is not None))
@@ -308,6 +342,13 @@ def score_frame(frame: GroundTruthFrame, att: Attitude, intr: Intrinsics) -> Fra
     def err(est, true):
         return None if est is None or not math.isfinite(est) else float(angle_diff_rad(est, true))
 
+    finite = [v is not None and math.isfinite(v) for v in (att.pitch_rad, att.roll_rad)]
+    if att.valid and not all(finite):
+        # an estimator's bug: its angle dropped out of the error statistics while the frame counted as estimated
+        # (and the horizon AUC counted it as a failure); it is a failure in both
+        att = Attitude.invalid(
+            "a valid estimate without a finite pitch and roll", time_ms=att.time_ms, **(att.extra or {})
+        )
     K = intr.K
     horizon_true = horizon_from_angles(frame.pitch_rad, frame.roll_rad, K)
     horizon_est = att.horizon

@@ -13,8 +13,11 @@ orthogonal (87-90 degrees apart), so two horizons can be drawn from them: the li
 horizontal vanishing points ``K d_h1 x K d_h2`` (:attr:`YudFrame.horizon`, the definition of the YUD
 horizon benchmarks whose AUCs the literature reports, e.g. the evaluation code of Kluger et al., GCPR
 2017, ``trueHorizon = cross(tVP1, tVP3)``), and the vanishing line of the vertical,
-``K^-T d_vertical`` (:attr:`YudFrame.horizon_vertical`). They differ by up to a few percent of the
-image height; benchmarks report both.
+``K^-T d_vertical`` (:attr:`YudFrame.horizon_vertical`). On the 51 training images they differ by a median
+2.7 % and up to 9.4 % of the image height (session 28's audit); ``bench/attitude.py`` reports both, and
+``geomono compare`` on :func:`geomono.compare.write_yud_root`'s folder scores against the vertical's (its
+``attitude.csv`` holds the vertical's pitch and roll): an estimate of exactly the literature's horizon reads an
+AUC of 87.2 % there.
 """
 
 from __future__ import annotations

@@ -100,9 +100,15 @@ def run(args: argparse.Namespace) -> int:
     report = compare(args.data, estimators, methods, progress=not args.quiet)
     print(f"{args.data}: {len(report.frames)} frames")
     print(format_table(report.summaries))
-    if args.json:
-        write_json(args.json, report.to_json())
-    if args.plots:
-        paths = write_plots(report, args.plots)
-        print(f"plots: {', '.join(str(p) for p in paths)}", file=sys.stderr)
+    try:
+        if args.json:
+            write_json(args.json, report.to_json())
+    except OSError as e:  # checked before the run; a folder that could not be made, a full disk: say which flag
+        raise InputError(f"{args.json}: --json cannot be written: {e.strerror or e}") from None
+    try:
+        if args.plots:
+            paths = write_plots(report, args.plots)
+            print(f"plots: {', '.join(str(p) for p in paths)}", file=sys.stderr)
+    except OSError as e:
+        raise InputError(f"{args.plots}: --plots cannot be written: {e.strerror or e}") from None
     return 0

@@ -101,6 +101,26 @@ def test_out_paths_a_file_for_a_folder_and_the_reverse_are_one_line_errors(cli, 
         assert len(res.stderr.strip().splitlines()) == 1
 
 
+def test_compare_names_the_flag_whose_file_cannot_be_written(tmp_path, monkeypatch, capsys):
+    # a full disk after the run said only "[Errno 28] No space left on device", naming no file or flag
+    import errno
+
+    import geomono.cli.common as common
+    from geomono.synth import write_dataset
+
+    root = tmp_path / "root"
+    write_dataset(root, 1, seed=3, overwrite=True)
+
+    def full(path, obj):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(common, "write_json", full)
+    out = tmp_path / "out.json"
+    assert main(["compare", str(root), "--methods", "classical", "--quiet", "--json", str(out)]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [f"geomono compare: error: {out}: --json cannot be written: No space left on device"]
+
+
 def test_outputs_that_would_overwrite_inputs_are_refused_before_the_work(cli, tmp_path):
     # QA (session 26): compare --json DATA/attitude.csv wrote JSON over the truth, --plots DATA/image_2 put
     # PNGs among the frames, eval --json over its --frames list

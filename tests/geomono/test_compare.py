@@ -104,6 +104,55 @@ def test_fusion_is_the_inverse_variance_mean_and_gates_outliers():
     assert math.degrees(fuse_frame([pitch_only, a]).roll_rad) == pytest.approx(-0.5, abs=1e-7)  # a's roll alone
 
 
+def test_a_valid_estimate_with_a_nan_angle_is_a_failure_in_every_statistic(tmp_path):
+    # it counted as estimated (failure rate 0) while its angle left the error statistics and the horizon AUC
+    # counted it as a failure
+    from geomono.kitti import calib_from_intrinsics, write_calib
+
+    root = tmp_path / "gt"
+    (root / "image_2").mkdir(parents=True)
+    (root / "calib").mkdir()
+    for stem in ("000000", "000001"):
+        cv2.imwrite(str(root / "image_2" / f"{stem}.png"), np.zeros((8, 8, 3), np.uint8))
+        write_calib(root / "calib" / f"{stem}.txt", calib_from_intrinsics(Intrinsics(100, 100, 4, 4, 8, 8)))
+    write_attitude_csv(root / "attitude.csv", [(s, 0.0, 0.0) for s in ("000000", "000001")])
+
+    def buggy(image, intr):
+        return Attitude(math.nan, 0.0, pitch_std_rad=0.01, roll_std_rad=0.01, valid=True)
+
+    s = compare(root, {"classical": buggy}, ["classical"], progress=False).summaries["classical"]
+    assert s.failure_rate == 1.0 and s.n_valid == 0 and s.horizon_auc == 0.0
+
+
+def test_two_images_of_one_frame_are_refused(tmp_path):
+    # 000000.png and 000000.jpg were both scored against the one row of attitude.csv, the frame counted twice
+    from geomono.synth import write_dataset
+
+    root = tmp_path / "root"
+    write_dataset(root, 2, seed=3, overwrite=True)
+    cv2.imwrite(str(root / "image_2" / "000000.jpg"), read_image(root / "image_2" / "000000.png"))
+    with pytest.raises(InputError, match="two images of the frame '000000'"):
+        read_ground_truth(root)
+
+
+def test_each_angle_keeps_the_input_more_confident_of_it():
+    # The inputs' confidences cross: one is sure of its pitch, the other of its roll, and each angle's values
+    # disagree beyond the gate. One order for both angles (by the sum of the variances) kept the doubtful
+    # pitch: 3.0 +- 0.5 deg over 0.0 +- 0.05.
+    d = math.radians
+    sure_pitch = Attitude(0.0, d(5.0), pitch_std_rad=d(0.05), roll_std_rad=d(1.0), valid=True)
+    sure_roll = Attitude(d(3.0), 0.0, pitch_std_rad=d(0.5), roll_std_rad=d(0.06), valid=True)
+    for inputs in ([sure_pitch, sure_roll], [sure_roll, sure_pitch]):
+        f = fuse_frame(inputs)
+        assert f.valid
+        assert math.degrees(f.pitch_rad) == pytest.approx(0.0, abs=1e-6)
+        assert math.degrees(f.pitch_std_rad) == pytest.approx(0.05, rel=1e-6)
+        assert math.degrees(f.roll_rad) == pytest.approx(0.0, abs=1e-6)
+        assert math.degrees(f.roll_std_rad) == pytest.approx(0.06, rel=1e-6)
+        expected = {id(sure_pitch): "rejected roll", id(sure_roll): "rejected pitch"}
+        assert f.extra["inputs"] == [expected[id(a)] for a in inputs]
+
+
 def test_sequence_fusion_smooths_noise():
     rng = np.random.default_rng(0)
     t = np.arange(200) / 10.0
