@@ -40,7 +40,7 @@ from torch import nn
 from detector.infer import load_checkpoint
 from geomono.attitude import Attitude
 from geomono.camera import Intrinsics
-from geomono.errors import DetectorError
+from geomono.errors import DetectorError, first_names
 from geomono.rotation import (
     H_cam_level,
     R_cam_level_from_angles,
@@ -97,9 +97,31 @@ class AttitudeNetConfig:
 
     @classmethod
     def from_dict(cls, d: dict) -> AttitudeNetConfig:
-        """Inverse of :meth:`to_dict`."""
+        """Inverse of :meth:`to_dict`; ValueError for a field of the wrong type or out of range (a damaged file).
+
+        A focal length of the string ``"250"`` loaded and failed at the first image; a negative or NaN one read
+        every image as "too little of the network's view".
+        """
         d = dict(d)
-        d["channels"] = tuple(int(c) for c in d["channels"])
+
+        def positive_int(name, value):
+            if isinstance(value, bool) or not isinstance(value, int) or value <= 0:
+                raise ValueError(f"{name} must be a positive integer, got {value!r}")
+            return value
+
+        for name in ("width_px", "height_px", "hidden"):
+            if name in d:
+                positive_int(name, d[name])
+        if "focal_px" in d:
+            f = d["focal_px"]
+            if isinstance(f, bool) or not isinstance(f, (int, float)) or not (math.isfinite(f) and f > 0):
+                raise ValueError(f"focal_px must be a positive finite number, got {f!r}")
+        if "orientation" in d and not isinstance(d["orientation"], bool):
+            raise ValueError(f"orientation must be true or false, got {d['orientation']!r}")
+        if "channels" in d:
+            if not isinstance(d["channels"], (list, tuple)) or not d["channels"]:
+                raise ValueError(f"channels must be a list of positive integers, got {d['channels']!r}")
+            d["channels"] = tuple(positive_int("channels", c) for c in d["channels"])
         return cls(**d)
 
 
@@ -334,10 +356,15 @@ class AttitudeNet(nn.Module):
         return heads
 
 
+#: The log Laplace scales (degrees) the loss trains: outside them the head has no gradient, so an output past the
+#: top (a std over 1.41 e^3 = 28 deg) is no reading; under the bottom the std floor holds (``min_std_deg``).
+LOG_B_RANGE = (-5.0, 3.0)
+
+
 def laplace_nll_deg(pred_rad: torch.Tensor, true_rad: torch.Tensor, log_b_deg: torch.Tensor) -> torch.Tensor:
     """Laplace negative log likelihood (without ``log 2``) of angle errors in degrees, (B,) tensor."""
     err_deg = torch.rad2deg(pred_rad - true_rad).abs()
-    log_b = log_b_deg.clamp(-5.0, 3.0)
+    log_b = log_b_deg.clamp(*LOG_B_RANGE)
     return err_deg * torch.exp(-log_b) + log_b
 
 
@@ -367,7 +394,16 @@ def load_model(path: str | Path) -> AttitudeNet:
         model = AttitudeNet(AttitudeNetConfig.from_dict(ckpt["config"]))
         model.load_state_dict(ckpt["state_dict"])
     except Exception as exc:  # noqa: BLE001 - any unreadable checkpoint is one user-facing error
-        raise DetectorError(f"{path}: not an attitude-net checkpoint ({type(exc).__name__}: {exc})") from None
+        # one line: torch's weights-only refusal runs to five lines, and advises weights_only=False
+        import pickle
+
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
+        if isinstance(exc, pickle.UnpicklingError):
+            first = "not a torch checkpoint of tensors and plain values; torch refuses to unpickle it"
+        raise DetectorError(f"{path}: not an attitude-net checkpoint ({type(exc).__name__}: {first})") from None
+    bad = [name for name, t in model.state_dict().items() if t.is_floating_point() and not torch.isfinite(t).all()]
+    if bad:  # every image would read "the network's output is not finite"
+        raise DetectorError(f"{path}: the attitude-net weights are not finite ({first_names(bad)})")
     model.eval()
     return model
 
@@ -527,8 +563,10 @@ class LearnedAttitudeEstimator:
                 view_segments=n_lines,
             )
         heads = {k: float(v[0]) for k, v in self.predict_heads(view[None]).items()}
-        if not all(math.isfinite(v) for v in heads.values()) or max(heads["log_b_pitch"], heads["log_b_roll"]) > 20:
-            return Attitude.invalid(  # a std of e^20 deg would overflow, and says nothing anyway
+        if not all(math.isfinite(v) for v in heads.values()) or (
+            max(heads["log_b_pitch"], heads["log_b_roll"]) > LOG_B_RANGE[1]
+        ):
+            return Attitude.invalid(  # a scale past what the loss trains (e^1e4 overflowed, too)
                 "the network's output is not finite or out of range",
                 time_ms=(time.perf_counter() - t0) * 1e3,
                 border_fraction=border,

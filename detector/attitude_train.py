@@ -385,8 +385,26 @@ def evaluate(
 
 
 # ---------------------------------------------------------------------------------------- main
+def _number(low: float, high: float = math.inf, low_open: bool = False):
+    """An argparse ``type``: a finite float in ``[low, high]`` (``(low, high]`` with ``low_open``)."""
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+        if not math.isfinite(value) or value > high or value < low or (low_open and value == low):
+            interval = f"{'(' if low_open else '['}{low:g}, {high:g}{']' if math.isfinite(high) else ')'}"
+            raise argparse.ArgumentTypeError(f"expected a number in {interval}, got {text}")
+        return value
+
+    return parse
+
+
 def build_parser() -> argparse.ArgumentParser:
-    """Command-line flags of the training run."""
+    """Command-line flags of the training run (a value out of range is a usage error, not a traceback)."""
+    from geomono.cli.common import nonnegative_int, positive_int, thread_count
+
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--data", type=Path, default=DEFAULT_DATA, help="the shared real data folder")
     p.add_argument(
@@ -399,18 +417,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, default=REPO_ROOT / "detector" / "weights" / "attitude_net.pt")
     p.add_argument(
         "--real-fraction",
-        type=float,
+        type=_number(0.0, 1.0),
         default=0.5,
         help="with --extra-root: the fraction of each batch drawn from the real frames",
     )
-    p.add_argument("--steps", type=int, default=6000)
-    p.add_argument("--batch", type=int, default=32)
-    p.add_argument("--lr", type=float, default=2e-3)
-    p.add_argument("--weight-decay", type=float, default=1e-4)
-    p.add_argument("--aux-weight", type=float, default=0.3)
+    p.add_argument("--steps", type=positive_int, default=6000)
+    p.add_argument("--batch", type=positive_int, default=32)
+    p.add_argument("--lr", type=_number(0.0, low_open=True), default=2e-3)
+    p.add_argument("--weight-decay", type=_number(0.0), default=1e-4)
+    p.add_argument("--aux-weight", type=_number(0.0), default=0.3)
     p.add_argument(
         "--pair-weight",
-        type=float,
+        type=_number(0.0),
         default=0.0,
         help="weight of the loss on pitch / roll differences between two rotations of one real frame (0: off)",
     )
@@ -420,20 +438,28 @@ def build_parser() -> argparse.ArgumentParser:
         help="also train on the 8 dashcam stills with known intrinsics, taken as level (load_dashcam_frames)",
     )
     p.add_argument(
-        "--cutout", type=float, default=0.0, help="probability of erasing a random rectangle of a sample's view"
+        "--cutout",
+        type=_number(0.0, 1.0),
+        default=0.0,
+        help="probability of erasing a random rectangle of a sample's view",
     )
     p.add_argument(
         "--orientation",
         action="store_true",
         help="give the network the view's local edge orientation beside its grey (orientation_channels)",
     )
-    p.add_argument("--sigma-deg", type=float, default=1.5, help="training rotations: N(0, sigma) for 70%%")
-    p.add_argument("--max-deg", type=float, default=5.0, help="... and uniform in +-max for 30%%, clipped")
-    p.add_argument("--yaw-max-deg", type=float, default=5.0)
-    p.add_argument("--val-per-frame", type=int, default=100)
-    p.add_argument("--eval-every", type=int, default=250)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--sigma-deg", type=_number(0.0, 45.0), default=1.5, help="training rotations: N(0, sigma) for 70%%")
+    p.add_argument("--max-deg", type=_number(0.0, 45.0), default=5.0, help="... and uniform in +-max for 30%%, clipped")
+    p.add_argument("--yaw-max-deg", type=_number(0.0, 45.0), default=5.0)
+    p.add_argument("--val-per-frame", type=positive_int, default=100)
+    p.add_argument("--eval-every", type=positive_int, default=250)
+    p.add_argument("--seed", type=nonnegative_int, default=0)
+    p.add_argument(
+        "--threads",
+        type=lambda text: positive_int(text) and thread_count(text),
+        default=1,
+        help="torch threads (the weights depend on it: a resume must give the same)",
+    )
     p.add_argument("--resume", action="store_true", help="continue from OUT.last")
     return p
 
@@ -443,8 +469,10 @@ def net_config(args: argparse.Namespace) -> AttitudeNetConfig:
     return AttitudeNetConfig(orientation=args.orientation)
 
 
-#: Flags a resume may change: they do not change the training (cadence of the log and checkpoints, threads).
-RESUME_FREE_FLAGS = ("resume", "threads", "eval_every")
+#: Flags a resume may change: they do not change the training (the cadence of the log and checkpoints). Not
+#: ``--threads``: torch's backward sums in another order on another thread count (gradients differ by about 4e-4),
+#: so the weights depend on it as on ``--seed``.
+RESUME_FREE_FLAGS = ("resume", "eval_every")
 
 
 def run_flags(args: argparse.Namespace) -> dict:

@@ -180,6 +180,40 @@ def test_checkpoint_round_trip_and_bad_files(tmp_path):
         load_model(tmp_path / "junk.pt")
 
 
+def test_a_checkpoint_with_a_bad_config_or_weights_is_one_error_at_load(tmp_path):
+    # the audit of session 28: a focal of "250" loaded and raised a traceback at the first image, a negative or
+    # NaN one and NaN weights loaded and read every image as a failure with a misleading reason, and torch's
+    # refusal of a pickle was a five-line message advising weights_only=False
+    torch.manual_seed(0)
+    path = tmp_path / "w.pt"
+    save_checkpoint(path, AttitudeNet(CFG).eval(), {})
+    good = torch.load(path, weights_only=True)
+
+    def variant(name, **config):
+        ckpt = {**good, "config": {**good["config"], **config}}
+        torch.save(ckpt, tmp_path / name)
+        return tmp_path / name
+
+    cases = {
+        variant("str.pt", focal_px="250"): "focal_px must be a positive finite number",
+        variant("neg.pt", focal_px=-5.0): "focal_px must be a positive finite number",
+        variant("nan.pt", focal_px=math.nan): "focal_px must be a positive finite number",
+        variant("h0.pt", height_px=0): "height_px must be a positive integer",
+        variant("ch.pt", channels=[8, "16"]): "channels must be a positive integer",
+    }
+    nan_weights = {**good, "state_dict": {k: v.clone() for k, v in good["state_dict"].items()}}
+    next(v for v in nan_weights["state_dict"].values() if v.is_floating_point()).fill_(math.nan)
+    torch.save(nan_weights, tmp_path / "nanw.pt")
+    cases[tmp_path / "nanw.pt"] = "weights are not finite"
+
+    torch.save({"config": tmp_path}, tmp_path / "foreign.pt")  # a class weights_only does not unpickle
+    cases[tmp_path / "foreign.pt"] = "torch refuses to unpickle it"
+    for bad, says in cases.items():
+        with pytest.raises(DetectorError, match=says) as err:
+            load_model(bad)
+        assert len(str(err.value).splitlines()) == 1 and "weights_only" not in str(err.value), bad
+
+
 def test_a_foreign_pickle_is_one_error_without_torch_warnings(tmp_path):
     path = tmp_path / "plain.pkl"
     path.write_bytes(pickle.dumps({"x": 1}, protocol=4))  # torch warned about the protocol first
@@ -541,6 +575,21 @@ def test_a_net_with_orientation_channels_round_trips_and_older_checkpoints_load_
     assert load_model(tmp_path / "old.pt").cfg == CFG
 
 
+@pytest.mark.parametrize(
+    "flag, value",
+    [("--steps", "0"), ("--val-per-frame", "0"), ("--real-fraction", "2"), ("--threads", "0"), ("--sigma-deg", "nan")],
+)
+def test_the_training_refuses_flags_out_of_range_in_one_line(flag, value, capsys):
+    # the audit of session 28: --steps 0 and --val-per-frame 0 were tracebacks from deep in the run, and
+    # --real-fraction 2 divided by zero with --pair-weight
+    import detector.attitude_train as at
+
+    with pytest.raises(SystemExit) as exc:
+        at.build_parser().parse_args([flag, value])
+    assert exc.value.code == 2
+    assert f"argument {flag}: expected" in capsys.readouterr().err
+
+
 def test_a_training_resumes_only_with_the_flags_it_was_started_with(kitti_object_root, tmp_path):
     import detector.attitude_train as at
     from geomono.errors import InputError
@@ -553,13 +602,14 @@ def test_a_training_resumes_only_with_the_flags_it_was_started_with(kitti_object
     before = torch.load(out, weights_only=True)["state_dict"]
     # QA (session 23): a resume to more --steps failed inside the restored schedule; another --lr or --batch was
     # accepted and ignored (the restored schedule kept the old rate)
-    for changed, value in (("--steps", "4"), ("--lr", "0.5"), ("--batch", "4")):
+    # the audit of session 28: another --threads sums the gradients in another order (they differ by 4e-4)
+    for changed, value in (("--steps", "4"), ("--lr", "0.5"), ("--batch", "4"), ("--threads", "2")):
         i = flags.index(changed) + 1 if changed in flags else None
         again = flags[:i] + [value] + flags[i + 1 :] if i else [*flags, changed, value]
         with pytest.raises(InputError, match=f"cannot resume: {changed} .* in the checkpoint, .* now"):
             at.main([*again, "--resume"])
-    # the same flags (threads and the log's cadence are free): it continues, here with nothing left to do
-    assert at.main([*flags, "--resume", "--threads", "2"]) == 0
+    # the same flags (the log's cadence is free): it continues, here with nothing left to do
+    assert at.main([*flags, "--resume", "--eval-every", "1"]) == 0
     after = torch.load(out, weights_only=True)["state_dict"]
     assert all(torch.equal(before[k], after[k]) for k in before)
 
@@ -650,7 +700,8 @@ def test_huge_or_non_finite_network_outputs_are_no_estimate(monkeypatch, kitti_o
     img = read_image(kitti_object_root / "image_2" / "000012.png")
     intr = intrinsics_from_calib(kitti_object_root / "calib" / "000012.txt", img.shape[1], img.shape[0])
     real = est.predict_heads
-    for bad in (1e4, math.nan):
+    # and one past the scales the loss trains (log b <= 3, a std of 28 deg) is no reading (session 28's audit)
+    for bad in (1e4, math.nan, 3.5):
 
         def heads(views, bad=bad):
             out = real(views)
