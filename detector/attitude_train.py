@@ -508,6 +508,8 @@ def check_resume_flags(last: Path, saved: dict | None, now: dict) -> None:
     """
     if saved is None:
         raise InputError(f"{last}: records no flags (written by an older geomono), so a resume cannot be checked")
+    if "threads" not in saved:  # written when --threads was free (before session 28): its count was not kept
+        now = {k: v for k, v in now.items() if k != "threads"}
     for key in sorted(set(saved) | set(now)):
         if saved.get(key) != now.get(key):
             flag = "--" + key.replace("_", "-")

@@ -9,8 +9,8 @@ Methods are plain callables ``(image_bgr, intr) -> Attitude``, so this module st
 the command line hands it the learned estimator of ``detector/``. The fusion is the attitude Kalman
 filter of :mod:`geomono.smoothing` fed both measurements of a frame with their uncertainties, each
 first calibrated (:mod:`geomono.uncertainty`: the reported standard deviations mapped through a scale
-and floor fitted per method on separate data): on a fresh filter (independent single images) the more
-confident measurement starts it and the other is a gated update, which for Gaussian errors is the
+and floor fitted per method on separate data): on a fresh filter (independent single images) each angle's
+more confident measurement starts it and the other is a gated update, which for Gaussian errors is the
 inverse-variance weighted mean of the two unless the gate rejects it as an outlier (``fused``). On a
 sequence folder (``times.txt``) the same filter also runs over time (``fused_kalman``).
 
@@ -102,7 +102,7 @@ def read_ground_truth(data: str | Path, with_times: bool = True) -> list[GroundT
     frames = []
     skipped: dict[str, list[str]] = {"no calib file": [], "no row in attitude.csv": []}
     images = list_images(root / "image_2")
-    stems = Counter(img.stem for img in images)
+    stems = Counter(img.stem for img in images if img.stem in truth)
     twice = sorted(stem for stem, n in stems.items() if n > 1)
     if twice:  # 000001.jpg and 000001.png were both scored against the one row, and counted twice
         raise InputError(f"{root / 'image_2'}: two images of the frame {twice[0]!r}; keep one")
@@ -220,8 +220,9 @@ def fuse_frame(
     the result is the inverse-variance weighted mean, unless a measurement fails the Mahalanobis gate and is
     left out, so when the two disagree about an angle beyond their uncertainties the one more confident of
     that angle is kept. An angle no input measured makes the result invalid, with that reason.
-    ``extra["inputs"]`` says, per measurement in the given order, ``used``, ``rejected``, ``rejected pitch``
-    (its roll used) or ``missing``.
+    ``extra["inputs"]`` says, per measurement in the given order, ``used``, ``rejected`` (every angle it observed
+    left out), ``rejected pitch`` (its roll used), ``rejected roll`` (its pitch used) or ``missing``. A valid
+    result may have no ``used`` input: two inputs each more confident of one angle can each lose the other.
     """
     from geomono.smoothing import ANGLES, SmootherConfig, initial_state, predict, update
 
@@ -259,13 +260,15 @@ def fuse_frame(
         if runs["pitch"][1][i] is None:
             used.append("missing")
             continue
-        refused = [a for a in ANGLES if a in runs[a][1][i]]
-        # "rejected": every angle it gave was left out (the gate's per-angle rejections, e.g. a wild pitch
-        # left out and its roll used, read "rejected pitch")
-        measured = [a for a in ANGLES if getattr(calibrated[i], f"{a}_rad") is not None]
-        used.append(
-            "used" if not refused else "rejected" if set(measured) <= set(refused) else "rejected " + ",".join(refused)
-        )
+        # an angle the gate left out (of those it observed: a step whose every angle failed lists both);
+        # "rejected" where that is every angle it observed, else e.g. "rejected pitch" (its roll used)
+        observed = _measurement(calibrated[i])
+        measured = [a for a in ANGLES if observed.angle(a) is not None]
+        refused = [a for a in measured if a in runs[a][1][i]]
+        if not measured:  # a measurement of no angle (e.g. an invalid estimate without one) gave nothing
+            used.append("missing")
+            continue
+        used.append("used" if not refused else "rejected" if refused == measured else "rejected " + ",".join(refused))
     time_ms = float(sum(a.time_ms for a in measurements if a is not None))
     return _attitude_of(smoothed, time_ms, {"inputs": used})
 

@@ -271,13 +271,16 @@ class LearnedOrFusedEstimator:
 
             from geomono.rotation import horizon_from_angles, vp_forward_from_angles
 
-            # inputs in the order given to fuse_frame: learned, then classical; a rejected one gives no yaw
+            # inputs in the order given to fuse_frame: learned, then classical. The yaw goes with the pitch (both
+            # come from the forward vanishing point): an input whose pitch the fusion left out gives none. Each
+            # angle is gated on its own, so an input can have its pitch used and its roll left out; only "used"
+            # lost the yaw when the two inputs were each refused one angle
             used = dict(zip(("learned", "classical"), fused.extra.get("inputs", ())))
             yaw = next(
                 (
                     m.yaw_rad
                     for name, m in (("classical", classical), ("learned", learned))
-                    if used.get(name) == "used" and m.valid and m.yaw_rad is not None
+                    if used.get(name) in ("used", "rejected roll") and m.valid and m.yaw_rad is not None
                 ),
                 None,
             )

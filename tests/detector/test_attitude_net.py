@@ -590,6 +590,16 @@ def test_the_training_refuses_flags_out_of_range_in_one_line(flag, value, capsys
     assert f"argument {flag}: expected" in capsys.readouterr().err
 
 
+def test_a_checkpoint_from_before_threads_was_recorded_still_resumes(tmp_path):
+    # the review of session 28: a .last written while --threads was free could not be resumed at all
+    from detector.attitude_train import check_resume_flags
+    from geomono.errors import InputError
+
+    check_resume_flags(tmp_path / "x.last", {"steps": 2}, {"steps": 2, "threads": 1})
+    with pytest.raises(InputError, match="--threads 2 in the checkpoint, 1 now"):
+        check_resume_flags(tmp_path / "x.last", {"steps": 2, "threads": 2}, {"steps": 2, "threads": 1})
+
+
 def test_a_training_resumes_only_with_the_flags_it_was_started_with(kitti_object_root, tmp_path):
     import detector.attitude_train as at
     from geomono.errors import InputError

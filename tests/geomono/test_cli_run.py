@@ -1182,6 +1182,20 @@ def test_fused_records_take_yaw_only_from_an_input_the_fusion_used(monkeypatch):
         fused = run_cli.LearnedOrFusedEstimator("fused", lambda image, i, c=classical: c)(None, intr)
         assert math.degrees(fused.yaw_rad) == pytest.approx(yaw), fused.extra
         np.testing.assert_allclose(fused.horizon, horizon_from_angles(fused.pitch_rad, fused.roll_rad, intr.K))
+    # each input refused one angle (the learned one sure of its roll, the classical one of its pitch): the yaw
+    # goes with the pitch used, the classical one's (review, session 28: it was lost, and the record had no VP)
+    d = math.radians
+    sure_roll = Attitude(0.0, d(5.0), d(-2.0), d(0.5), d(0.06), valid=True)
+    sure_pitch = Attitude(d(3.0), 0.0, d(3.0), d(0.05), d(1.0), valid=True)
+
+    class SureRoll:
+        def estimate(self, image, intr):
+            return sure_roll
+
+    monkeypatch.setattr(run_cli, "learned_estimator", lambda *a, **k: SureRoll())
+    fused = run_cli.LearnedOrFusedEstimator("fused", lambda image, i: sure_pitch)(None, intr)
+    assert fused.extra["inputs"] == ["rejected pitch", "rejected roll"]
+    assert math.degrees(fused.yaw_rad) == pytest.approx(3.0) and fused.vp_forward is not None
 
 
 def test_run_detects_in_the_labels_frame_of_a_kitti_camera(kitti_object_root):
