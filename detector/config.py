@@ -60,6 +60,11 @@ class ModelConfig:
         confidence ``exp(-b z)``, ``b z`` being the expected depth error in metres (GUPNet, Lu et al.,
         ICCV 2021: score = 2D confidence x depth confidence). Weights files written before this
         field existed have no such channel and load with ``False``.
+    keypoint_shift_px : float
+        The keypoint's cell is ``floor((u + shift) / stride)`` (:func:`detector.encoding.encode_keypoint`):
+        0.5, each pixel the centre of its span, a rule symmetric under the mirror ``u' = W - 1 - u`` (session
+        28); weights files written before this field existed were trained with 0, ``floor(u / stride)``, and
+        load with it, so they decode as they were trained.
     """
 
     classes: tuple[str, ...] = CLASSES
@@ -76,8 +81,11 @@ class ModelConfig:
     focal_ref_px: float = 360.0
     max_objects: int = 50
     depth_uncertainty: bool = True
+    keypoint_shift_px: float = 0.5
 
     def __post_init__(self) -> None:
+        if self.keypoint_shift_px not in (0.0, 0.5):
+            raise ValueError(f"keypoint_shift_px must be 0 or 0.5, got {self.keypoint_shift_px!r}")
         if self.orientation not in ("multibin", "sincos"):
             raise ValueError(f"orientation must be 'multibin' or 'sincos', got {self.orientation!r}")
         if len(self.dim_means_m) != len(self.classes):
@@ -91,8 +99,12 @@ class ModelConfig:
 
     @classmethod
     def from_dict(cls, d: dict) -> ModelConfig:
-        """Inverse of :meth:`to_dict`; unknown keys are ignored (a dict without ``depth_uncertainty``: False)."""
-        return _from_plain(cls, {"depth_uncertainty": False, **d})
+        """Inverse of :meth:`to_dict`; unknown keys are ignored.
+
+        A dict without ``depth_uncertainty`` reads False, without ``keypoint_shift_px`` 0: the rules of the files
+        written before those fields.
+        """
+        return _from_plain(cls, {"depth_uncertainty": False, "keypoint_shift_px": 0.0, **d})
 
 
 @dataclass(frozen=True)

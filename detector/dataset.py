@@ -75,6 +75,17 @@ class InputTransform:
             b[..., [0, 2]] = self.width - 1 - b[..., [2, 0]]
         return b
 
+    def clip_box(self, box: np.ndarray) -> np.ndarray:
+        """A network-px box cut to the network image ``[0, width - 1] x [0, height - 1]``.
+
+        KITTI's labels are cut to their image, so a box that the random crop cuts is its visible part: the box a
+        truncated object has at inference.
+        """
+        b = np.asarray(box, dtype=np.float64).copy()
+        b[..., [0, 2]] = np.clip(b[..., [0, 2]], 0.0, self.width - 1)
+        b[..., [1, 3]] = np.clip(b[..., [1, 3]], 0.0, self.height - 1)
+        return b
+
     def box_from_net(self, box: np.ndarray) -> np.ndarray:
         """Inverse of :meth:`box_to_net`."""
         b = np.asarray(box, dtype=np.float64).copy()
@@ -254,7 +265,7 @@ class KittiDetectionDataset(torch.utils.data.Dataset):
                 np.asarray(lab.location, np.float64) + t_cam,
                 np.asarray(lab.dimensions, np.float64),
                 float(lab.rotation_y),
-                tf.box_to_net(np.asarray(lab.bbox)),
+                tf.clip_box(tf.box_to_net(np.asarray(lab.bbox))),
             )
             objects.append(flip_object(obj) if tf.flip else obj)
         stride = self.model_cfg.stride

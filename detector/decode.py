@@ -67,7 +67,7 @@ class Decoder(nn.Module):
         fx, fy = K[:, 0, 0].unsqueeze(1), K[:, 1, 1].unsqueeze(1)
         cx, cy = K[:, 0, 2].unsqueeze(1), K[:, 1, 2].unsqueeze(1)
 
-        center = enc.decode_keypoint(cell, gather(outputs["offset"], cell_index), cfg.stride)
+        center = enc.decode_keypoint(cell, gather(outputs["offset"], cell_index), cfg.stride, cfg.keypoint_shift_px)
         depth = enc.decode_depth(gather(outputs["depth"], cell_index)[..., 0], fy, cfg.depth_ref_m, cfg.focal_ref_px)
         dims = enc.decode_dims(gather(outputs["dims"], cell_index), self.dim_means[class_id])
         location = enc.location_from_center(center, depth, dims[..., 0], fx, fy, cx, cy)

@@ -4,7 +4,8 @@ Each ``encode_*`` / ``decode_*`` pair works on numpy arrays (target building, in
 torch tensors (decoding, inside the exported graph) alike. Pixels are network-input pixels; ``fx, fy,
 cx, cy`` are the intrinsics of the network input (after resize/crop); metres and radians.
 
-Convention for the keypoint: a point ``(u, v)`` px lies at feature coordinates ``(u, v) / stride``;
+Convention for the keypoint: a point ``(u, v)`` px lies at feature coordinates ``((u, v) + shift) / stride``
+(``shift`` 0.5, each pixel the centre of its span; 0 in weights before session 28, ``ModelConfig.keypoint_shift_px``);
 its cell is the floor of those and its offset the remainder in ``[0, 1)``.
 """
 
@@ -54,16 +55,23 @@ def wrap(angle):
 
 
 # ---------------------------------------------------------------------------------------------- keypoint
-def encode_keypoint(uv, stride: int):
-    """Keypoint ``uv: (..., 2)`` px -> (cell ``(..., 2)`` integer-valued floats ``(i_u, i_v)``, offset ``(..., 2)``)."""
-    c = uv / stride
+def encode_keypoint(uv, stride: int, shift: float = 0.5):
+    """Keypoint ``uv: (..., 2)`` px -> (cell ``(..., 2)`` integer-valued floats ``(i_u, i_v)``, offset ``(..., 2)``).
+
+    Cell ``i`` holds the points of ``(u + shift) / stride`` in ``[i, i + 1)``. With ``shift = 0.5`` (each pixel
+    the centre of the span ``[u - 0.5, u + 0.5)``; ``ModelConfig.keypoint_shift_px``) the rule is symmetric under
+    the mirror ``u' = W - 1 - u``: a point in cell ``i`` lands in cell ``W / stride - 1 - i``. ``floor(u / stride)``
+    (``shift = 0``, the rule of weights before session 28) put a quarter of the mirrored points one cell over, so
+    the flip test averaged two neighbouring peaks for them.
+    """
+    c = (uv + shift) / stride
     cell = np.floor(c) if not _is_torch(c) else torch.floor(c)
     return cell, c - cell
 
 
-def decode_keypoint(cell, offset, stride: int):
-    """Inverse of :func:`encode_keypoint`: ``(cell + offset) * stride`` px."""
-    return (cell + offset) * stride
+def decode_keypoint(cell, offset, stride: int, shift: float = 0.5):
+    """Inverse of :func:`encode_keypoint`: ``(cell + offset) * stride - shift`` px."""
+    return (cell + offset) * stride - shift
 
 
 def projected_center(location_m, h_m, fx, fy, cx, cy):
@@ -190,9 +198,12 @@ def decode_box2d(code, keypoint_px, stride: int):
 # ``detector.dataset.InputTransform``), mirrored back cell by cell, re-expressed in the encodings of the
 # unmirrored image. Used to average a frame with its mirror image at test time (``detector.model.FlipAveraged``).
 # Maps are torch ``(B, C, h, w)``; channel layouts as in ``detector.heads.regression_heads``.
-def unmirror_offset(code, stride: int):
-    """Keypoint offset ``(B, 2, h, w)``: ``u = (i + o) s`` mirrors to ``o' = (s - 1) / s - o``; ``v`` is unchanged."""
-    return torch.cat([(stride - 1) / stride - code[:, :1], code[:, 1:]], dim=1)
+def unmirror_offset(code, stride: int, shift: float = 0.5):
+    """Keypoint offset ``(B, 2, h, w)``: ``u + shift = (i + o) s`` mirrors to ``o' = (s - 1 + 2 shift) / s - o``.
+
+    (``1 - o`` for the symmetric rule ``shift = 0.5``; ``v`` is unchanged.)
+    """
+    return torch.cat([(stride - 1 + 2 * shift) / stride - code[:, :1], code[:, 1:]], dim=1)
 
 
 def unmirror_box2d(code):

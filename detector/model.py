@@ -72,7 +72,7 @@ MIRROR_INVARIANT_HEADS = frozenset({"heatmap", "depth", "dims", "depth_log_b"})
 
 #: The other heads: mirrored-image code -> code of the unmirrored image (:mod:`detector.encoding`).
 UNMIRROR_RULES = {
-    "offset": lambda code, cfg: enc.unmirror_offset(code, cfg.stride),
+    "offset": lambda code, cfg: enc.unmirror_offset(code, cfg.stride, cfg.keypoint_shift_px),
     "box2d": lambda code, cfg: enc.unmirror_box2d(code),
     "orient_sincos": lambda code, cfg: enc.unmirror_sincos(code),
     "orient_bins": lambda code, cfg: enc.unmirror_multibin(code, cfg.num_bins),

@@ -89,7 +89,7 @@ def build_targets(
         if loc[2] < MIN_DEPTH_M:
             continue
         uv = enc.projected_center(loc, dims[0], fx, fy, cx, cy)
-        cell, offset = enc.encode_keypoint(uv, cfg.stride)
+        cell, offset = enc.encode_keypoint(uv, cfg.stride, cfg.keypoint_shift_px)
         iu, iv = int(cell[0]), int(cell[1])
         if not (0 <= iu < out_width and 0 <= iv < out_height):
             continue  # keypoint outside the image: SMOKE drops these too

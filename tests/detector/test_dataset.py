@@ -81,6 +81,28 @@ def test_augmented_labels_project_onto_their_2d_boxes(kitti_object_root):
     assert checked >= 10
 
 
+def test_2d_box_targets_are_cut_to_the_crop_as_kittis_labels_are_cut_to_their_image(kitti_object_root):
+    # A truncated object's label box is its visible part (KITTI's boxes lie in [0, W - 1]); the random crop
+    # truncates objects too, so their target boxes are cut to the crop, not left running past it.
+    mcfg, icfg = ModelConfig(), InputConfig()
+    W, H = icfg.crop_width_px, icfg.crop_height_px
+    cut = 0
+    for epoch in range(2):
+        ds = KittiDetectionDataset(kitti_object_root, mcfg, icfg, train=True, seed=3)
+        ds.set_epoch(epoch)
+        for i in range(len(ds)):
+            t = {k: v.numpy() for k, v in ds[i].items() if isinstance(v, torch.Tensor)}
+            w = W // mcfg.stride
+            for k in np.nonzero(t["mask"])[0]:
+                iv, iu = divmod(int(t["index"][k]), w)
+                uv = enc.decode_keypoint(np.array([iu, iv], float), t["offset"][k].astype(float), mcfg.stride)
+                box = enc.decode_box2d(t["box2d"][k].astype(float), uv, mcfg.stride)
+                assert box[0] >= -1e-3 and box[1] >= -1e-3, (i, box)
+                assert box[2] <= W - 1 + 1e-3 and box[3] <= H - 1 + 1e-3, (i, box)
+                cut += bool(box[0] < 1e-3 or box[2] > W - 1 - 1e-3)
+    assert cut >= 3  # the crop did cut boxes
+
+
 def test_rectify_augment_adds_the_border_and_keeps_geometry_and_labels(kitti_object_root):
     # The tilt-and-rectify round trip leaves the scene where it was (the labels stay valid) and changes
     # only the rectification's border, filled as the pipeline fills it; it is seeded, and off by default.

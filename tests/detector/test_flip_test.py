@@ -50,12 +50,38 @@ def test_unmirror_rules_invert_each_encoding():
     uv_m = np.stack([W - 1 - uv[:, 0], uv[:, 1]], axis=1)
     box_m = np.stack([W - 1 - box[:, 2], box[:, 1], W - 1 - box[:, 0], box[:, 3]], axis=1)
     cell_m, offset_m = enc.encode_keypoint(uv_m, stride)
-    same_cell = cell_m[:, 0] == W // stride - 1 - cell[:, 0]  # else the mirrored point is one cell over
-    assert same_cell.mean() > 0.5
+    # every mirrored point lands in the mirrored cell (floor(u / stride) put a quarter of them one cell over)
+    assert np.array_equal(cell_m[:, 0], W // stride - 1 - cell[:, 0])
+    assert np.array_equal(cell_m[:, 1], cell[:, 1])
     got = _codes(enc.unmirror_offset(_maps(offset_m), stride))
-    assert np.allclose(got[same_cell], offset[same_cell], atol=1e-5)
+    assert np.allclose(got, offset, atol=1e-5)
+    assert np.allclose(enc.decode_keypoint(cell, offset, stride), uv, atol=1e-9)
     got = _codes(enc.unmirror_box2d(_maps(enc.encode_box2d(box_m, uv_m, stride))))
     assert np.allclose(got, enc.encode_box2d(box, uv, stride), atol=1e-4)
+
+
+def test_weights_before_the_symmetric_cell_rule_decode_by_their_own_rule():
+    # Weights files without ``keypoint_shift_px`` were trained with floor(u / stride): they load with shift 0 and
+    # decode as trained (the review of session 28: decoded by the new rule, stage 6 lost 2.4 AP3D@0.7 moderate)
+    from detector.infer import default_weights_path, load_checkpoint
+
+    assert ModelConfig().keypoint_shift_px == 0.5
+    old = ModelConfig.from_dict({k: v for k, v in ModelConfig().to_dict().items() if k != "keypoint_shift_px"})
+    assert old.keypoint_shift_px == 0.0
+    assert load_checkpoint(default_weights_path())["model_cfg"]["keypoint_shift_px"] == 0.5
+    rng = np.random.default_rng(1)
+    W, stride = 640, 4
+    uv = np.stack([rng.uniform(0, W - 1, 300), rng.uniform(0, 191, 300)], axis=1)
+    for shift in (0.0, 0.5):
+        cell, offset = enc.encode_keypoint(uv, stride, shift)
+        assert np.allclose(enc.decode_keypoint(cell, offset, stride, shift), uv, atol=1e-9)
+        cell_m, offset_m = enc.encode_keypoint(np.stack([W - 1 - uv[:, 0], uv[:, 1]], axis=1), stride, shift)
+        same = cell_m[:, 0] == W // stride - 1 - cell[:, 0]
+        assert same.all() if shift else 0.5 < same.mean() < 1.0  # the old rule: a quarter one cell over
+        got = _codes(enc.unmirror_offset(_maps(offset_m), stride, shift))
+        assert np.allclose(got[same], offset[same], atol=1e-5)
+    with pytest.raises(ValueError, match="keypoint_shift_px"):
+        ModelConfig(keypoint_shift_px=0.25)
 
 
 def _random_model(seed: int = 0) -> CenterNet3D:
