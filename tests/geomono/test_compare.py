@@ -24,6 +24,18 @@ from geomono.rectify import perturb_image
 from geomono.rotation import R_cam_level_from_angles
 
 
+def tiny_root(root, stems=("000000", "000001")):
+    """A ground-truth folder of black 8x8 frames and their calibs, without attitude.csv."""
+    from geomono.kitti import calib_from_intrinsics, write_calib
+
+    (root / "image_2").mkdir(parents=True)
+    (root / "calib").mkdir()
+    for stem in stems:
+        cv2.imwrite(str(root / "image_2" / f"{stem}.png"), np.zeros((8, 8, 3), np.uint8))
+        write_calib(root / "calib" / f"{stem}.txt", calib_from_intrinsics(Intrinsics(100, 100, 4, 4, 8, 8)))
+    return root
+
+
 def make_root(kitti_root, out, frames=("000012", "000013"), per_frame=2, seed=0, scale=0.5):
     """A small ground-truth folder of perturbed real KITTI frames (downscaled for speed)."""
     rng = np.random.default_rng(seed)
@@ -107,14 +119,7 @@ def test_fusion_is_the_inverse_variance_mean_and_gates_outliers():
 def test_a_valid_estimate_with_a_nan_angle_is_a_failure_in_every_statistic(tmp_path):
     # it counted as estimated (failure rate 0) while its angle left the error statistics and the horizon AUC
     # counted it as a failure
-    from geomono.kitti import calib_from_intrinsics, write_calib
-
-    root = tmp_path / "gt"
-    (root / "image_2").mkdir(parents=True)
-    (root / "calib").mkdir()
-    for stem in ("000000", "000001"):
-        cv2.imwrite(str(root / "image_2" / f"{stem}.png"), np.zeros((8, 8, 3), np.uint8))
-        write_calib(root / "calib" / f"{stem}.txt", calib_from_intrinsics(Intrinsics(100, 100, 4, 4, 8, 8)))
+    root = tiny_root(tmp_path / "gt")
     write_attitude_csv(root / "attitude.csv", [(s, 0.0, 0.0) for s in ("000000", "000001")])
 
     def buggy(image, intr):
@@ -216,14 +221,8 @@ def test_truth_past_90_degrees_and_times_that_do_not_increase_are_refused(tmp_pa
     # QA (session 26): a truth of 90 deg read as an error of -89.85, all-zero times ran the filter without
     # a prediction (roll 0.52 deg against 0.08)
     from geomono.compare import FUSED_KALMAN, compare
-    from geomono.kitti import calib_from_intrinsics, write_calib
 
-    root = tmp_path / "seq"
-    (root / "image_2").mkdir(parents=True)
-    (root / "calib").mkdir()
-    for stem in ("000000", "000001"):
-        cv2.imwrite(str(root / "image_2" / f"{stem}.png"), np.zeros((8, 8, 3), np.uint8))
-        write_calib(root / "calib" / f"{stem}.txt", calib_from_intrinsics(Intrinsics(100, 100, 4, 4, 8, 8)))
+    root = tiny_root(tmp_path / "seq")
     (root / "attitude.csv").write_text("frame,pitch_deg,roll_deg\n000000,90,0\n000001,0,0\n")
     with pytest.raises(CalibFormatError, match=r"attitude.csv:2: pitch and roll must be under 90 degrees"):
         read_ground_truth(root)
