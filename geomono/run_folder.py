@@ -338,6 +338,13 @@ class RunRecords:
         self.camera: Camera | None = None
         #: frames read but not processed: of another aspect ratio than the camera's pixels allow
         self.skipped: list[str] = []
+        #: the distinct cameras (K and image size) of this session's frames: a KITTI root mixes recording days
+        self.cameras_seen: set[tuple] = set()
+
+    def note_camera(self, camera: Camera) -> None:
+        """The camera of a frame processed (``summary.json``'s ``cameras_used``)."""
+        intr = camera.intr
+        self.cameras_seen.add((intr.fx, intr.fy, intr.cx, intr.cy, intr.width, intr.height))
 
     def add(self, rec: dict) -> None:
         """A new frame's record."""
@@ -391,8 +398,9 @@ class RunRecords:
                 "smoothed": _jitter([r.get("roll_deg") for r in recs]),
             },
             **_last_offsets(recs),
-            "intrinsics": intr,
+            "intrinsics": intr,  # the first frame's camera; where frames have others, cameras_used says how many
             "intrinsics_assumed": bool(cam.intr.assumed) if cam is not None else None,
+            "cameras_used": len(self.cameras_seen) if self.cameras_seen else None,
             "fps": self.new / wall_s if wall_s > 0 and self.new else None,
             "wall_s": wall_s,
             "estimator_time_ms_mean": float(np.mean(self.time_ms)) if self.time_ms else None,

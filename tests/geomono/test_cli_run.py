@@ -1064,6 +1064,9 @@ def test_run_on_a_kitti_root_reads_image_2_and_its_shared_calib(cli, tmp_path):
     res = cli("run", root, "--out", tmp_path / "r2", "--quiet", "--no-overlay")
     assert res.returncode == 0 and "the frames' calib files differ: each frame gets its own camera" in res.stderr
     assert json.loads((tmp_path / "r2" / "summary.json").read_text())["intrinsics"]["assumed"] is False
+    # summary.json records the first frame's camera and counts the cameras used (two here; one above)
+    assert json.loads((tmp_path / "r2" / "summary.json").read_text())["cameras_used"] == 2
+    assert summary["cameras_used"] == 1
     res = cli("attitude", root, "--out", tmp_path / "a.jsonl")
     assert res.returncode == 0, res.stderr
     single = read_records(tmp_path / "a.jsonl")
