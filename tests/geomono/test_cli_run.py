@@ -453,9 +453,12 @@ def test_ctrl_c_on_the_command_line_closes_every_output(dashcam_root, tmp_path):
         finished_before = proc.poll() is not None
         proc.send_signal(signal.SIGINT)
         stdout, stderr = proc.communicate(timeout=60)
-        if not finished_before and written < 221:
+        # the run can also end between the check and the signal (this test stalled for the whole 6-s clip in a
+        # loaded CI run: every frame written, exit 0): that is a run the signal never reached, so again
+        ended_first = proc.returncode == 0 and "interrupted" not in stdout
+        if not finished_before and written < 221 and not ended_first:
             break
-    assert not finished_before and written < 221, "the run always ended before Ctrl-C was sent"
+    assert not finished_before and written < 221 and not ended_first, "the run always ended before Ctrl-C was sent"
     assert proc.returncode == 130, (written, stdout, stderr)
     assert "Traceback" not in stderr and "--resume continues" in stdout
     summary = json.loads((out / "summary.json").read_text())
@@ -487,9 +490,14 @@ def test_an_interrupted_multi_video_run_stops_every_worker_and_starts_no_queued_
         else:
             proc.send_signal(signal.SIGTERM)
         stdout, stderr = proc.communicate(timeout=120)
-        if not finished_before and written < 221:
+        # the first video can also end between the check and the signal (a stalled test process): again
+        first = out / "solidWhiteRight" / "summary.json"
+        ended_first = first.is_file() and json.loads(first.read_text())["interrupted"] is False
+        if not finished_before and written < 221 and not ended_first:
             break
-    assert not finished_before and written < 221, "the first video always ended before the signal was sent"
+    assert not finished_before and written < 221 and not ended_first, (
+        "the first video always ended before the signal was sent"
+    )
     assert proc.returncode == 130, (stdout, stderr)
     assert "Traceback" not in stderr
     summary = json.loads((out / "solidWhiteRight" / "summary.json").read_text())
