@@ -36,6 +36,17 @@ def _wait_for_lines(proc: subprocess.Popen, path: Path, n: int, timeout_s: float
     return path.read_text().count("\n") if path.is_file() else 0
 
 
+def _sigint_default() -> None:
+    """In a child before exec: Ctrl-C's default action, which Python turns into KeyboardInterrupt.
+
+    A test suite started in the background of a non-interactive shell (``nohup .ci/run &``) inherits SIGINT
+    ignored, and Python then leaves it ignored: the run went on to its end and exited 0 (session 28's CI).
+    """
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def without_timing(records):
     return [{k: v for k, v in r.items() if k != "time_ms"} for r in records]
 
@@ -447,14 +458,15 @@ def test_ctrl_c_on_the_command_line_closes_every_output(dashcam_root, tmp_path):
             "70",
             "--quiet",
         ]
-        proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        proc = subprocess.Popen(
+            cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=_sigint_default
+        )
         frames = out / "frames.jsonl"
         written = _wait_for_lines(proc, frames, 3)
         finished_before = proc.poll() is not None
         proc.send_signal(signal.SIGINT)
         stdout, stderr = proc.communicate(timeout=60)
-        # the run can also end between the check and the signal (this test stalled for the whole 6-s clip in a
-        # loaded CI run: every frame written, exit 0): that is a run the signal never reached, so again
+        # the run can also end between the check and the signal: a run the signal never reached, so again
         ended_first = proc.returncode == 0 and "interrupted" not in stdout
         if not finished_before and written < 221 and not ended_first:
             break
@@ -481,7 +493,13 @@ def test_an_interrupted_multi_video_run_stops_every_worker_and_starts_no_queued_
         # Ctrl-C in a terminal signals the whole process group, workers included; SIGTERM (a service
         # manager, `timeout`) only the main process
         proc = subprocess.Popen(
-            cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True
+            cmd,
+            env=env,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            start_new_session=True,
+            preexec_fn=_sigint_default,
         )
         written = _wait_for_lines(proc, out / "solidWhiteRight" / "frames.jsonl", 3)
         finished_before = proc.poll() is not None
