@@ -445,7 +445,9 @@ class LearnedEstimatorConfig:
         The attitudes the shipped weights were trained on reach +-5 deg (``attitude_train --max-deg``). A reading
         of pitch or roll within ``edge_margin_deg`` of it or past it is still reported, with a ``reason`` that the
         tilt may be larger: beyond the range the network saturates (on synthetic frames tilted by 8 deg, true
-        pitches of 12-15 deg read 2 deg), so such a reading is a lower bound at best.
+        pitches of 12-15 deg read 2 deg), so such a reading is a lower bound at best. A saturated reading mostly
+        lies well inside the range, and then carries no reason: the network cannot tell it (a 12.0-deg pitch read
+        1.4 deg with a 0.7-deg std, session 28's audit).
     edge_margin_deg : float
         See ``trained_range_deg``.
     """
