@@ -246,11 +246,9 @@ def fuse_frame(
     # A fresh filter's angles are independent, and where two inputs disagree the gate keeps the first one's
     # value: each angle is fused in its own order, the most confident in that angle first (one order for both
     # sums the variances, so an input sure of its roll kept its doubtful pitch over a sure one)
-    runs = {}
-    for angle in ANGLES:
-        order = tuple(_by_confidence(calibrated, (angle,)))
-        runs[angle] = runs.get(order) or fused_in(order)
-        runs[order] = runs[angle]
+    orders = {angle: tuple(_by_confidence(calibrated, (angle,))) for angle in ANGLES}
+    by_order = {order: fused_in(order) for order in set(orders.values())}  # one run when the orders agree
+    runs = {angle: by_order[order] for angle, order in orders.items()}
     smoothed = runs["pitch"][0]
     if runs["roll"] is not runs["pitch"] and smoothed is not None:
         roll = runs["roll"][0]
@@ -264,10 +262,10 @@ def fuse_frame(
         # "rejected" where that is every angle it observed, else e.g. "rejected pitch" (its roll used)
         observed = _measurement(calibrated[i])
         measured = [a for a in ANGLES if observed.angle(a) is not None]
-        refused = [a for a in measured if a in runs[a][1][i]]
         if not measured:  # a measurement of no angle (e.g. an invalid estimate without one) gave nothing
             used.append("missing")
             continue
+        refused = [a for a in measured if a in runs[a][1][i]]
         used.append("used" if not refused else "rejected" if refused == measured else "rejected " + ",".join(refused))
     time_ms = float(sum(a.time_ms for a in measurements if a is not None))
     return _attitude_of(smoothed, time_ms, {"inputs": used})
