@@ -95,33 +95,31 @@ class AttitudeNetConfig:
         d["channels"] = list(self.channels)
         return d
 
-    @classmethod
-    def from_dict(cls, d: dict) -> AttitudeNetConfig:
-        """Inverse of :meth:`to_dict`; ValueError for a field of the wrong type or out of range (a damaged file).
-
-        A focal length of the string ``"250"`` loaded and failed at the first image; a negative or NaN one read
-        every image as "too little of the network's view".
-        """
-        d = dict(d)
-
+    def __post_init__(self) -> None:
+        # a checkpoint carries one: a focal of the string "250" loaded and failed at the first image, a negative or
+        # NaN one read every image as "too little of the network's view"
         def positive_int(name, value):
             if isinstance(value, bool) or not isinstance(value, int) or value <= 0:
                 raise ValueError(f"{name} must be a positive integer, got {value!r}")
-            return value
 
         for name in ("width_px", "height_px", "hidden"):
-            if name in d:
-                positive_int(name, d[name])
-        if "focal_px" in d:
-            f = d["focal_px"]
-            if isinstance(f, bool) or not isinstance(f, (int, float)) or not (math.isfinite(f) and f > 0):
-                raise ValueError(f"focal_px must be a positive finite number, got {f!r}")
-        if "orientation" in d and not isinstance(d["orientation"], bool):
-            raise ValueError(f"orientation must be true or false, got {d['orientation']!r}")
-        if "channels" in d:
-            if not isinstance(d["channels"], (list, tuple)) or not d["channels"]:
-                raise ValueError(f"channels must be a list of positive integers, got {d['channels']!r}")
-            d["channels"] = tuple(positive_int("channels", c) for c in d["channels"])
+            positive_int(name, getattr(self, name))
+        f = self.focal_px
+        if isinstance(f, bool) or not isinstance(f, (int, float)) or not (math.isfinite(f) and f > 0):
+            raise ValueError(f"focal_px must be a positive finite number, got {f!r}")
+        if not isinstance(self.orientation, bool):
+            raise ValueError(f"orientation must be true or false, got {self.orientation!r}")
+        if not isinstance(self.channels, tuple) or not self.channels:
+            raise ValueError(f"channels must be a list of positive integers, got {self.channels!r}")
+        for c in self.channels:
+            positive_int("channels", c)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> AttitudeNetConfig:
+        """Inverse of :meth:`to_dict`; ValueError for a field of the wrong type or out of range (a damaged file)."""
+        d = dict(d)
+        if isinstance(d.get("channels"), list):
+            d["channels"] = tuple(d["channels"])
         return cls(**d)
 
 
