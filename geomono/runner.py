@@ -479,6 +479,10 @@ def _run_video(
                 overlay.write(image, rec, objects, frame_camera.intr, frame_camera.t_cam_m)
             if bar is not None:
                 bar.update(1)
+        if bar is not None and bar.total != bar.n:
+            # the source ended: its count was an estimate (a variable-rate video's) or frames failed to decode
+            bar.total = bar.n
+            bar.refresh()
     except KeyboardInterrupt:
         interrupted = True
     finally:

@@ -211,7 +211,8 @@ class VideoSource(FrameSource):
                 # frames over duration, which a gap in the recording pulls off the grid.
                 grid = stream.guessed_rate or rate
                 self.grid_fps = float(grid) if grid else self.fps
-                step = _typical_grid_step(container, stream, self.grid_fps)
+                probed_s = _probe_times_s(container, stream)
+                step = _typical_grid_step(probed_s, self.grid_fps)
                 if step > 1:
                     # FFmpeg guesses the nominal rate as the coarsest one that holds the first frames' timestamps,
                     # so one frame off a 30 fps video's grid (half a frame early) makes it 60, and every frame's
@@ -219,17 +220,21 @@ class VideoSource(FrameSource):
                     self.grid_fps /= step
                     self.frame_numbering = FRAME_NUMBERING_OWN_GRID
                 self.frames_expected = int(stream.frames) or None
+                # Without a count, frames over a duration: at the first frames' mean rate, where the probe saw some
+                # (a variable-rate mkv's nominal rate is no frame rate: 60 frames at 10-30 fps announced 120, and
+                # the progress bar stopped at half); a constant-rate video's mean rate is its rate
+                count_fps = _mean_rate(probed_s) or self.fps
                 if self.frames_expected is None and stream.duration and stream.time_base:
-                    self.frames_expected = int(round(float(stream.duration * stream.time_base) * self.fps)) or None
+                    self.frames_expected = int(round(float(stream.duration * stream.time_base) * count_fps)) or None
                 tagged = _tag_duration_s(stream.metadata.get("DURATION") or stream.metadata.get("duration"))
                 if self.frames_expected is None and tagged:
                     # Matroska's per-track DURATION tag: the container's duration is the longest track's, and an
                     # audio track outlasting the video read as missing (failed) frames
-                    self.frames_expected = int(round(tagged * self.fps)) or None
+                    self.frames_expected = int(round(tagged * count_fps)) or None
                 if self.frames_expected is None and container.duration:
                     # Matroska and WebM give neither a frame count nor a stream duration, only the container's
                     # (microseconds): without it a truncated file's missing frames went unreported
-                    self.frames_expected = int(round(container.duration / 1e6 * self.fps)) or None
+                    self.frames_expected = int(round(container.duration / 1e6 * count_fps)) or None
                 self.width, self.height = stream.codec_context.width, stream.codec_context.height
         except av.FFmpegError as exc:
             raise VideoError(f"{self.path}: cannot open video ({exc})") from None
@@ -340,17 +345,16 @@ def _upright(frame) -> np.ndarray:
     return np.ascontiguousarray(np.rot90(image, k)) if k else image
 
 
-def _typical_grid_step(container, stream, grid_fps: float) -> int:
-    """The median spacing of a video's first frames in steps of the ``grid_fps`` grid, rounded, at least 1.
+def _probe_times_s(container, stream) -> np.ndarray:
+    """The distinct presentation times, s, of a video's first :data:`GRID_PROBE_FRAMES` packets, sorted.
 
-    From the first :data:`GRID_PROBE_FRAMES` packets' presentation times (sorted: packets come in decoding
-    order). Frames dropped when the video was recorded leave the median at 1 unless they are most of them.
+    Packets come in decoding order; a damaged file gives what demuxed before the damage.
     """
     import av
 
     tb = stream.time_base
-    if tb is None or not grid_fps > 0:
-        return 1
+    if tb is None:
+        return np.zeros(0)
     pts = []
     try:
         for packet in container.demux(stream):
@@ -360,10 +364,26 @@ def _typical_grid_step(container, stream, grid_fps: float) -> int:
                 break
     except av.FFmpegError:  # a damaged file: its frames are numbered as they decode
         pass
-    gaps = np.diff(np.unique(np.asarray(pts, dtype=np.float64))) * float(tb) * grid_fps
-    if len(gaps) < 2:
+    return np.unique(np.asarray(pts, dtype=np.float64)) * float(tb)
+
+
+def _typical_grid_step(times_s: np.ndarray, grid_fps: float) -> int:
+    """The probed frames' median spacing in steps of the ``grid_fps`` grid, rounded, at least 1.
+
+    The frames are :func:`_probe_times_s`'s. Frames dropped when the video was recorded leave the median at 1
+    unless they are most of them.
+    """
+    gaps = np.diff(times_s) * grid_fps
+    if len(gaps) < 2 or not grid_fps > 0:
         return 1
     return max(1, int(round(float(np.median(gaps)))))
+
+
+def _mean_rate(times_s: np.ndarray) -> float | None:
+    """Frames per second over the probed frames' span (:func:`_probe_times_s`), None for fewer than 3 frames."""
+    if len(times_s) < 3 or not times_s[-1] > times_s[0]:
+        return None
+    return (len(times_s) - 1) / float(times_s[-1] - times_s[0])
 
 
 class ImageFolderSource(FrameSource):

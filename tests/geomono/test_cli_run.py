@@ -1500,3 +1500,20 @@ def test_a_run_json_of_an_older_geomono_is_said_to_be_one(tmp_path):
     resume = RunOptions(overlay=False, plot=False, resume=True)
     with pytest.raises(InputError, match="written by an older geomono .*no fx_px or t_cam_m"):
         run_video(folder, out, CameraSpec(fov_deg=60.0), resume, estimator=fake_estimator)
+
+
+def test_the_progress_bar_ends_at_the_frames_the_source_gave(tmp_path, capsys):
+    # a count announced before decoding (a folder's images, a variable-rate mkv's duration) can be more than the
+    # frames that decode: the bar stopped at 5/6 and looked like a run cut short
+    import cv2
+
+    folder = tmp_path / "stills"
+    folder.mkdir()
+    for k in range(6):
+        cv2.imwrite(str(folder / f"{k:03d}.png"), np.full((48, 64, 3), 30 * k + 8, np.uint8))
+    (folder / "003.png").write_bytes(b"broken")
+    with pytest.raises(InputError, match="1 image"):
+        run_video(folder, tmp_path / "r", CameraSpec(fov_deg=60.0), RunOptions(overlay=False), estimator=fake_estimator)
+    assert len(read_records(tmp_path / "r" / "frames.jsonl")) == 5
+    bar = capsys.readouterr().err.split("\r")[-1]
+    assert "5/5" in bar and "/6" not in bar, bar

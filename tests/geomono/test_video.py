@@ -82,6 +82,18 @@ def test_times_come_from_the_container_not_the_frame_count(tmp_path):
     assert [f.t_s for f in frames] == pytest.approx([t / 1000 for t in times_ms], abs=1e-3)
 
 
+def test_a_variable_rate_matroska_file_announces_about_its_frame_count(tmp_path):
+    # Matroska gives no frame count: it came from the duration at the nominal rate (25 here), so 60 frames 40-120 ms
+    # apart announced 120 and the progress bar stopped at half
+    path = tmp_path / "vfr.mkv"
+    gaps_ms = np.random.default_rng(0).choice([40, 80, 120], 59)
+    _write_timed_video(path, np.r_[0, np.cumsum(gaps_ms)].tolist())
+    src = open_source(path)
+    assert len(list(src.frames())) == 60
+    assert abs(src.report().frames_expected - 60) <= 2, src.report()
+    assert src.report().frames_failed == 0 and not src.report().errors
+
+
 @pytest.mark.parametrize("suffix", [".mkv", ".mp4"])
 def test_frames_missing_from_a_constant_rate_video_leave_their_numbers_out(tmp_path, suffix):
     # (an mp4's average rate is frames over duration, which the gaps pull off the grid: its nominal rate counts)
