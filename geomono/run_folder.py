@@ -338,6 +338,8 @@ class RunRecords:
         self.camera: Camera | None = None
         #: frames read but not processed: of another aspect ratio than the camera's pixels allow
         self.skipped: list[str] = []
+        #: frames read but not processed: their own calib cannot be read (``(frame, error)``)
+        self.calib_unreadable: list[tuple[str, str]] = []
         #: the distinct cameras (K and image size) of this session's frames: a KITTI root mixes recording days
         self.cameras_seen: set[tuple] = set()
 
@@ -380,6 +382,11 @@ class RunRecords:
             "frames_processed": n,
             # selected and decoded but left out (said on stderr); the first 20 named
             "frames_skipped_aspect_ratio": {"count": len(self.skipped), "frames": self.skipped[:20]},
+            "frames_skipped_calib": {
+                "count": len(self.calib_unreadable),
+                "frames": [name for name, _ in self.calib_unreadable[:20]],
+                "errors": [error for _, error in self.calib_unreadable[:20]],
+            },
             "frames_processed_this_session": self.new,
             "resumed_from_frames": self.resumed_from,
             "valid_rate": valid / n if n else None,

@@ -32,7 +32,7 @@ import numpy as np
 
 from geomono.background import OverlayWriter, Prefetch
 from geomono.camera import Intrinsics
-from geomono.errors import InputError
+from geomono.errors import CalibFormatError, CameraError, InputError
 from geomono.images import Undistortion
 from geomono.mount import Mount, deviation_fields
 from geomono.run_folder import (
@@ -406,7 +406,15 @@ def _run_video(
             frame_camera, frame_undistort = camera, undistort
             if per_frame is not None and frame.name in per_frame:  # its own calib
                 calib = per_frame[frame.name]
-                frame_camera = camera_for(image.shape[1], image.shape[0], (lambda c=calib: c) if lazy else calib)
+                try:
+                    frame_camera = camera_for(image.shape[1], image.shape[0], (lambda c=calib: c) if lazy else calib)
+                except (CalibFormatError, CameraError) as exc:
+                    # The selected frames' calibs were read before the run, so this is a frame reached past
+                    # --max-frames (a selected image did not decode) or one whose image size its calib refuses:
+                    # skipped like an undecodable image, the other frames written, the run exits 1 naming it
+                    # (it stopped here, without a summary.json)
+                    state.calib_unreadable.append((frame.name, str(exc)))
+                    continue
                 frame_undistort = (
                     None
                     if frame_camera.dist is None
@@ -518,13 +526,16 @@ def _run_video(
     if undecodable is not None:
         raise InputError(undecodable)
     rep = source.report()
-    if source.kind != "video" and rep.frames_failed and not interrupted:
+    bad = []
+    if source.kind != "video" and rep.frames_failed:
         # an image that does not decode is the user's bad input, as in geomono attitude (a video's damaged frames
         # are the recording's): every other frame is written, the run says which, and exits 1
-        raise InputError(
-            f"{source.path}: {rep.frames_failed} image(s) could not be decoded ({rep.errors[0]}); the other frames "
-            f"are in {out_dir}"
-        )
+        bad.append(f"{rep.frames_failed} image(s) could not be decoded ({rep.errors[0]})")
+    if state.calib_unreadable:
+        name, error = state.calib_unreadable[0]
+        bad.append(f"{len(state.calib_unreadable)} frame(s) skipped, their calib unreadable (frame {name}: {error})")
+    if bad and not interrupted:
+        raise InputError(f"{source.path}: {'; '.join(bad)}; the other frames are in {out_dir}")
     return RunResult(out_dir, summary, interrupted)
 
 

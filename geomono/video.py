@@ -482,7 +482,8 @@ def frame_calibs(
     the first needed stem's file; frames without one get its camera (named once on stderr). Where no needed
     stem has a file, the first readable file of the others gives it; none: ``(None, None)``. The files of
     the ``reachable`` stems (frames a run may still reach) count for "differ" where they can be read; one
-    that cannot puts the frames in the per-frame map too, so that a run reaching it stops there.
+    that cannot puts the frames in the per-frame map too, so that a run reaching it skips that frame and
+    names it.
     """
     from geomono.cli.common import warn_once
     from geomono.errors import GeomonoError

@@ -1175,6 +1175,25 @@ def test_a_frame_reached_past_max_frames_gets_its_own_calib(cli, tmp_path):
     assert ran["000002"]["pitch_raw_deg"] == json.loads(res.stdout)["pitch_deg"]
 
 
+def test_a_frame_reached_past_max_frames_with_a_bad_calib_is_skipped_and_named(cli, tmp_path):
+    # (listed as not done in earlier sessions' notes): that frame's calib stopped the run there, without a
+    # summary.json, and the error named the calib only, not the image whose failure made the run read that frame
+    from geomono.synth import write_dataset
+
+    root = tmp_path / "root"
+    write_dataset(root, 4, seed=4, overwrite=True)
+    (root / "image_2" / "000001.png").write_bytes(b"not a png")
+    (root / "calib" / "000002.txt").write_text("P2: 1 2 3\n")
+    res = cli("run", root, "--out", tmp_path / "r", "--quiet", "--no-overlay", "--max-frames", "2")
+    assert res.returncode == 1 and res.stderr.count("\n") == 1, res.stderr
+    assert "000001.png: cannot decode" in res.stderr and "frame 000002: " in res.stderr
+    assert "000002.txt: P2 has 3 values" in res.stderr
+    # the skipped frame counts in --max-frames, as the undecodable one does not: the run read frames 0-2
+    assert [r["frame"] for r in read_records(tmp_path / "r" / "frames.jsonl")] == ["000000"]
+    summary = json.loads((tmp_path / "r" / "summary.json").read_text())
+    assert summary["frames_skipped_calib"]["frames"] == ["000002"] and summary["frames_processed"] == 1
+
+
 def test_run_json_records_the_detector_and_resume_refuses_another(cli, dashcam_root, tmp_path):
     clip = dashcam_root.joinpath(*CLIP)
     out = tmp_path / "run"
