@@ -15,8 +15,8 @@ pixels with no source get ``border_value``; their fraction is reported per frame
 and summarised in ``perturb.json``.
 
 A frame without a calib file (e.g. frame 000015 of the shared KITTI sample) is skipped with a
-message and listed in ``perturb.json``; a calib file without ``P2``, an unreadable image or a root
-without ``label_2`` is an error.
+message and listed in ``perturb.json``; a calib file without ``P2`` or with a non-zero ``D:`` line (the warp is
+a pinhole camera's), an unreadable image or a root without ``label_2`` is an error.
 """
 
 from __future__ import annotations
@@ -40,6 +40,7 @@ from geomono.kitti import (
     attitude_csv_row,
     camera_offset_m,
     deg_text,
+    distortion_from_calib,
     read_calib,
     read_labels,
     write_labels,
@@ -204,6 +205,12 @@ def perturb_root(
         calib_path, label_path = data / "calib" / f"{img_path.stem}.txt", data / "label_2" / f"{img_path.stem}.txt"
         if calib_path.is_file() and label_path.is_file():
             p2_from_calib(calib_path)
+            if distortion_from_calib(calib_path) is not None:
+                # K R K^-1 rotates a pinhole image; a distorted one came out neither rotated nor with its D: line
+                raise InputError(
+                    f"{calib_path}: a D: line (lens distortion): perturb rotates pinhole images; undistort the frames "
+                    "first (geomono run and detect undistort by it) and write their calib without it"
+                )
             read_labels(label_path)
     from geomono.synth import prepare_output
 

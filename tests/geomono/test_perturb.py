@@ -166,6 +166,14 @@ def test_bad_inputs_raise_clear_errors(tmp_path, kitti_object_root):
         perturb_root(root, tmp_path / "o3", 0.01, 0)
     # before any output (QA, session 23: a partial folder was left, and the rerun needed --overwrite)
     assert not (tmp_path / "o3").exists()
+    # a D: line: the distorted image was warped as a pinhole one and the calib copied with its D: line
+    calib = (kitti_object_root / "calib" / "000001.txt").read_text()
+    (root / "calib" / "000001.txt").write_text(calib + "D: -0.25 0.05 0 0 0\n")
+    with pytest.raises(InputError, match=r"000001.txt: a D: line .*undistort the frames first"):
+        perturb_root(root, tmp_path / "o3", 0.01, 0)
+    assert not (tmp_path / "o3").exists()
+    (root / "calib" / "000001.txt").write_text(calib + "D: 0 0 0 0 0\n")  # all zero: no distortion
+    perturb_root(root, tmp_path / "o3z", 0.01, 0)
     root = _mini_root(tmp_path / "b", kitti_object_root)
     (root / "image_2" / "000001.png").write_bytes(b"not a png")
     # an image is decoded at its frame: the message says what the partial folder holds (QA, session 27)
