@@ -220,10 +220,11 @@ class VideoSource(FrameSource):
                     self.grid_fps /= step
                     self.frame_numbering = FRAME_NUMBERING_OWN_GRID
                 self.frames_expected = int(stream.frames) or None
-                # Without a count, frames over a duration: at the first frames' mean rate, where the probe saw some
-                # (a variable-rate mkv's nominal rate is no frame rate: 60 frames at 10-30 fps announced 120, and
-                # the progress bar stopped at half); a constant-rate video's mean rate is its rate
-                count_fps = _mean_rate(probed_s) or self.fps
+                # Without a count, frames over a duration at the nominal rate; where the first frames leave its grid
+                # (a variable-rate mkv, whose nominal rate is no frame rate: 60 frames at 10-30 fps announced 120,
+                # and the progress bar stopped at half), at their mean rate. (On the grid the nominal rate is exact:
+                # a mean over rounded timestamps would miscount a long video and report frames missing.)
+                count_fps = (None if _on_grid(probed_s, self.grid_fps) else _mean_rate(probed_s)) or self.fps
                 if self.frames_expected is None and stream.duration and stream.time_base:
                     self.frames_expected = int(round(float(stream.duration * stream.time_base) * count_fps)) or None
                 tagged = _tag_duration_s(stream.metadata.get("DURATION") or stream.metadata.get("duration"))
@@ -377,6 +378,15 @@ def _typical_grid_step(times_s: np.ndarray, grid_fps: float) -> int:
     if len(gaps) < 2 or not grid_fps > 0:
         return 1
     return max(1, int(round(float(np.median(gaps)))))
+
+
+def _on_grid(times_s: np.ndarray, grid_fps: float) -> bool:
+    """Whether every probed frame (:func:`_probe_times_s`) is within 0.2 frame of the ``grid_fps`` grid from the first.
+
+    The tolerance is the decoder's, which numbers such frames by their time.
+    """
+    position = (times_s - times_s[:1]) * grid_fps
+    return bool(np.all(np.abs(position - np.round(position)) <= 0.2))
 
 
 def _mean_rate(times_s: np.ndarray) -> float | None:

@@ -94,6 +94,26 @@ def test_a_variable_rate_matroska_file_announces_about_its_frame_count(tmp_path)
     assert src.report().frames_failed == 0 and not src.report().errors
 
 
+def test_a_long_constant_rate_matroska_file_announces_its_exact_frame_count(tmp_path):
+    # at 29.97 fps in milliseconds the first frames' mean rate is 29.9715: counted at it, 25000 frames announced
+    # 25001 and one read as missing ("truncated or corrupt"); on its grid the nominal rate counts
+    import av
+
+    path = tmp_path / "ntsc.mkv"
+    with av.open(str(path), "w") as container:
+        stream = container.add_stream("mpeg4", rate=Fraction(30000, 1001))
+        stream.width, stream.height, stream.pix_fmt = 16, 16, "yuv420p"
+        for i in range(25000):
+            frame = av.VideoFrame.from_ndarray(np.full((16, 16, 3), i % 200, np.uint8), format="bgr24")
+            for packet in stream.encode(frame):
+                container.mux(packet)
+        for packet in stream.encode():
+            container.mux(packet)
+    src = open_source(path)
+    assert sum(1 for _ in src.frames()) == 25000
+    assert src.report().frames_expected == 25000 and src.report().frames_failed == 0, src.report()
+
+
 @pytest.mark.parametrize("suffix", [".mkv", ".mp4"])
 def test_frames_missing_from_a_constant_rate_video_leave_their_numbers_out(tmp_path, suffix):
     # (an mp4's average rate is frames over duration, which the gaps pull off the grid: its nominal rate counts)
