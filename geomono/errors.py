@@ -66,3 +66,30 @@ def first_names(names, shown: int = 5) -> str:
     """The first ``shown`` of ``names`` for a message, comma-separated, and how many more: ``a, b and 3 more``."""
     names = list(names)
     return ", ".join(names[:shown]) + (f" and {len(names) - shown} more" if len(names) > shown else "")
+
+
+def write_file_atomic(path, data: str | bytes) -> None:
+    """Write ``data`` (text as UTF-8) to a temporary file beside ``path``, then rename it over ``path``.
+
+    A failure part-way (a full disk, a file-size limit, a kill) leaves the file as it was, never cut mid-line (a
+    half-written label file made the next ``geomono detect`` into that folder refuse it as "not a label file of
+    detections"); the temporary file is removed. An OSError that names no file gets ``path``. A link or anything
+    but a regular file (``/dev/stdout``, a pipe) is written through, as it is.
+    """
+    import os
+    from pathlib import Path
+
+    path = Path(path)
+    raw = data.encode("utf-8") if isinstance(data, str) else data
+    if path.is_symlink() or (path.exists() and not path.is_file()):
+        path.write_bytes(raw)
+        return
+    tmp = path.with_name(f".{path.name}.part")
+    try:
+        tmp.write_bytes(raw)
+        os.replace(tmp, path)
+    except BaseException as exc:
+        tmp.unlink(missing_ok=True)
+        if isinstance(exc, OSError) and exc.filename in (None, str(tmp)):
+            raise OSError(exc.errno, exc.strerror, str(path)) from None
+        raise

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from geomono.camera import Intrinsics
-from geomono.errors import CalibFormatError, CameraError, LabelFormatError, read_text
+from geomono.errors import CalibFormatError, CameraError, LabelFormatError, read_text, write_file_atomic
 
 _KEY_RE = re.compile(r"^\s*([A-Za-z_][A-Za-z0-9_]*)\s*[:=]?\s*(.*)$")
 
@@ -314,9 +314,12 @@ def read_labels(path: str | Path, require_score: bool = False) -> list[KittiObje
 
 
 def write_labels(path: str | Path, objects: Iterable[KittiObject]) -> None:
-    """Write objects as a KITTI label file (empty file for no objects)."""
+    """Write objects as a KITTI label file (empty file for no objects), whole or not at all.
+
+    :func:`geomono.errors.write_file_atomic`: a failure part-way leaves the file as it was.
+    """
     lines = [o.to_line() for o in objects]
-    Path(path).write_text("".join(line + "\n" for line in lines))
+    write_file_atomic(path, "".join(line + "\n" for line in lines))
 
 
 # ---------------------------------------------------------------------------------------------- attitude.csv

@@ -236,9 +236,11 @@ def dumps_json(obj, **kwargs) -> str:
 
 
 def write_json(path: str | Path, obj) -> None:
-    """Write a strict, indented JSON file."""
+    """Write a strict, indented JSON file, whole or not at all (:func:`geomono.errors.write_file_atomic`)."""
+    from geomono.errors import write_file_atomic
+
     Path(path).parent.mkdir(parents=True, exist_ok=True)
-    Path(path).write_text(dumps_json(obj, indent=2) + "\n")
+    write_file_atomic(path, dumps_json(obj, indent=2) + "\n")
 
 
 def _int_at_least(text: str, low: int) -> int:

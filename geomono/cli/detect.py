@@ -26,7 +26,7 @@ from geomono.cli.common import (
     thread_count,
     undistorted,
 )
-from geomono.errors import GeomonoError, InputError
+from geomono.errors import GeomonoError, InputError, write_file_atomic
 
 
 def add_parser(subparsers) -> None:
@@ -120,17 +120,22 @@ def _refuse_input_folders(out: str | Path, flag: str, frames, calib: str | None 
 def _check_before_writing(args: argparse.Namespace, frames, attitude_for) -> None:
     """Calib and attitude errors a frame would raise mid-run, raised before the first label; a warning for old labels.
 
-    Every frame's own calib is read (a malformed one in frame 3 stopped the run after two label files), and with
-    ``--attitude gt`` every frame must be in ``attitude.csv``. Images are not decoded here (that would read each
-    twice): an undecodable one still stops the run at its frame, the earlier frames' labels written.
+    Every frame's own calib is read (a malformed one in frame 3 stopped the run after two label files), with the
+    ``D:`` line of each calib that gives a ``K``, and with ``--attitude gt`` every frame must be in
+    ``attitude.csv``. Images are not decoded here (that would read each twice): an undecodable one, or one whose
+    size its calib's focal length does not fit, still stops the run at its frame, the earlier frames' labels
+    written.
     """
-    from geomono.cli.common import warn_once
-    from geomono.kitti import intrinsics_from_calib
+    from geomono.cli.common import intrinsics_calib, warn_once
+    from geomono.kitti import distortion_from_calib, intrinsics_from_calib
 
     own_calibs = not (args.calib or args.intrinsics or args.fov_deg is not None)
     for fr in frames:
         if own_calibs and fr.calib_path is not None:
             intrinsics_from_calib(fr.calib_path)
+    # the D: line of each calib that gives a frame's K (a bad one in frame 3 stopped the run after two labels)
+    for calib in {intrinsics_calib(args, fr.calib_path) for fr in frames} - {None}:
+        distortion_from_calib(calib)
     known = getattr(attitude_for, "frames", None)
     if known is not None:
         missing = [fr.frame for fr in frames if fr.frame not in known]
@@ -234,7 +239,11 @@ def run(args: argparse.Namespace) -> int:
             if frame.root is not None and (frame.root / "label_2" / f"{frame.frame}.txt").is_file():
                 gt = read_labels(frame.root / "label_2" / f"{frame.frame}.txt")
             fig = detection_figure(image, intr, result.objects_cam, gt, t_cam)
-            if not cv2.imwrite(str(viz / f"{frame.frame}.png"), fig):  # a full disk: libpng only says "Write Error"
-                raise InputError(f"{viz / frame.frame}.png: cannot write the picture (disk full or not writable?)")
+            ok, png = cv2.imencode(".png", fig)
+            if not ok:
+                raise InputError(f"{viz / frame.frame}.png: cannot encode the picture")
+            # whole or not at all, as the labels (cv2.imwrite on a full disk left a cut file, and libpng only said
+            # "Write Error")
+            write_file_atomic(viz / f"{frame.frame}.png", png.tobytes())
     print(f"detect: {len(frames)} image(s) -> {out}", file=sys.stderr)
     return 0

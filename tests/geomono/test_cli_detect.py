@@ -2,6 +2,8 @@
 
 import math
 import pickle
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -467,6 +469,12 @@ def test_detect_checks_every_frame_before_writing_and_warns_of_other_labels_in_o
     (root / "calib" / "000002.txt").write_text("P2: 1 2 x\n")
     res = cli("detect", root, "--out", tmp_path / "o1", "--weights", tiny_weights)
     assert res.returncode == 1 and "000002.txt" in res.stderr and not list((tmp_path / "o1").glob("*.txt"))
+    # a D: line OpenCV refuses (QA, session 29: frames 0 and 1 were written first), with --calib too
+    (root / "calib" / "000002.txt").write_text(good + "D: 0.1 0.2 0.3\n")
+    for extra in ([], ["--calib", root / "calib" / "000002.txt"]):
+        res = cli("detect", root, "--out", tmp_path / "o1", "--weights", tiny_weights, *extra)
+        assert res.returncode == 1 and "000002.txt: D: expected 4, 5, 8, 12 or 14" in res.stderr, res.stderr
+        assert not list((tmp_path / "o1").glob("*.txt"))
     (root / "calib" / "000002.txt").write_text(good)
     rows = (root / "attitude.csv").read_text().splitlines()
     (root / "attitude.csv").write_text("\n".join(rows[:-1]) + "\n")
@@ -477,3 +485,45 @@ def test_detect_checks_every_frame_before_writing_and_warns_of_other_labels_in_o
     (tmp_path / "o3" / "999999.txt").write_text("")
     res = cli("detect", root, "--out", tmp_path / "o3", "--weights", tiny_weights)
     assert res.returncode == 0 and "already holds 1 label file(s) of frames not in this run" in res.stderr
+
+
+def test_detect_writes_each_label_file_and_picture_whole_or_not_at_all(cli, tiny_weights, tmp_path):
+    # QA (session 29): under a file-size limit a label file was cut mid-line, and the next detect into that folder
+    # refused it as "not a label file of detections"
+    import resource
+
+    from geomono.synth import write_dataset
+    from geomono.synth.generate import SynthConfig
+
+    root = tmp_path / "root"
+    write_dataset(root, 1, seed=5, cfg=SynthConfig(effects=False), overwrite=True, preview=False)
+    out, viz = tmp_path / "o", tmp_path / "viz"
+    res = cli("detect", root, "--out", out, "--weights", tiny_weights, "--viz", viz, "--score-threshold", "0")
+    assert res.returncode == 0, res.stderr
+    whole = (out / "000000.txt").read_bytes()
+    assert len(whole) > 1024 and (viz / "000000.png").stat().st_size > 1024
+
+    def small_files():  # in the child: files of at most 1 KiB
+        resource.setrlimit(resource.RLIMIT_FSIZE, (1024, 1024))
+
+    import signal
+
+    signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # (inherited: a write past the limit fails, it does not kill)
+    picture = (viz / "000000.png").read_bytes()
+    try:
+        for threshold, more in (("0", []), ("1", ["--viz", viz])):  # the labels over the limit, then the picture
+            res = subprocess.run(
+                [sys.executable, "-m", "geomono", "detect", root, "--out", out, "--weights", tiny_weights]
+                + ["--score-threshold", threshold, *more],
+                capture_output=True,
+                text=True,
+                preexec_fn=small_files,
+            )
+            assert res.returncode == 1 and res.stderr.count("\n") == 1, res.stderr
+            if not more:
+                assert (out / "000000.txt").read_bytes() == whole  # the earlier file, as it was
+            assert sorted(p.name for p in out.iterdir()) == ["000000.txt"]
+    finally:
+        signal.signal(signal.SIGXFSZ, signal.SIG_DFL)
+    assert (viz / "000000.png").read_bytes() == picture
+    assert sorted(p.name for p in viz.iterdir()) == ["000000.png"]

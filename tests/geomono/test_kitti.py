@@ -191,3 +191,15 @@ def test_a_distortion_opencv_cannot_take_is_a_calib_error(tmp_path, d, says):
     assert kitti.distortion_from_calib(path) is None
     path.write_text("P2: 700 0 600 0 0 700 180 0 0 0 1 0\nD: -0.2 0.1 0 0\n")
     assert kitti.distortion_from_calib(path).tolist() == [-0.2, 0.1, 0.0, 0.0]
+
+
+def test_write_labels_writes_a_link_through_not_over(tmp_path):
+    obj = kitti.KittiObject("Car", bbox=(1, 2, 30, 40), dimensions=(1.5, 1.6, 3.9), location=(1, 1.6, 20), score=0.9)
+    path = tmp_path / "000000.txt"
+    kitti.write_labels(path, [obj])
+    # a link (as /dev/stdout is) is written through, not replaced by a file (a failure part-way is tested through
+    # geomono detect, test_cli_detect.py)
+    link = tmp_path / "link.txt"
+    link.symlink_to(path)
+    kitti.write_labels(link, [obj, obj])
+    assert link.is_symlink() and len(kitti.read_labels(path)) == 2
