@@ -199,12 +199,6 @@ def _by_confidence(calibrated: Sequence[Attitude | None], angles: Sequence[str] 
     return sorted(range(len(calibrated)), key=lambda i: _confidence_key(calibrated[i], angles))
 
 
-#: The offset's start std of :func:`fuse_frame`'s fresh filter, rad: so wide that one measurement enters as itself
-#: (a diffuse prior: the filter then gives the inverse-variance weighted mean to about 1e-9 of the gap), and not
-#: so wide that the update's subtraction loses the measurement's variance (float64 keeps it to about 1e-6).
-FUSE_PRIOR_STD_RAD = 100.0
-
-
 def fuse_frame(
     measurements: Sequence[Attitude | None],
     config=None,
@@ -215,8 +209,8 @@ def fuse_frame(
     Each measurement's standard deviations are first mapped through its method's
     :class:`geomono.uncertainty.StdCalibration` (``calibrations``, aligned with ``measurements``; None:
     as reported). Each angle is fused on its own (a fresh filter's angles are independent): the measurement
-    with the smallest calibrated variance of that angle starts it (from a diffuse prior,
-    :data:`FUSE_PRIOR_STD_RAD`), each further one is a gated Kalman update (:func:`geomono.smoothing.update`):
+    with the smallest calibrated variance of that angle starts it (taken once, with its own variance), each
+    further one is a gated Kalman update (:func:`geomono.smoothing.update`):
     the result is the inverse-variance weighted mean, unless a measurement fails the Mahalanobis gate and is
     left out, so when the two disagree about an angle beyond their uncertainties the one more confident of
     that angle is kept. An angle no input measured makes the result invalid, with that reason.
@@ -226,9 +220,8 @@ def fuse_frame(
     """
     from geomono.smoothing import ANGLES, SmootherConfig, initial_state, predict, update
 
-    # One frame has no history: the filter starts from a diffuse prior, so the first measurement enters once
-    # (the video filter's 5-deg start counted it twice over: a shift of 7 % of the gap with two 2-deg stds).
-    config = replace(config or SmootherConfig(), init_offset_std_rad=FUSE_PRIOR_STD_RAD)
+    # One frame has no history: the filter's start takes the first measurement once, with its own variance
+    config = config or SmootherConfig()
     calibrated = _calibrated(measurements, calibrations)
 
     def fused_in(order: Sequence[int]):

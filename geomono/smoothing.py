@@ -16,8 +16,9 @@ frame is a predict-only step (``update(None)`` is an ordinary case); a gap longe
 re-initialises the filter (and an angle not accepted for that long, while the other one is, loses its estimate
 until it is measured again), and a measurement that fails the gate after a run of ``max_consecutive_rejects``
 rejections of its angle re-initialises that angle. Each angle is gated on its own (they are independent in the
-model). Times must be finite; a measurement's standard deviation must be None (the default), positive or
-infinite (no information: that angle counts as not measured).
+model). A (re)start takes its measurement once, from a diffuse offset: the angle starts with the measurement's
+own variance (:func:`_start_angle`). Times must be finite; a measurement's standard deviation must be None (the
+default), positive or infinite (no information: that angle counts as not measured).
 
 A true fast change (a suspension bump faster than the model expects, e.g. 2.8 deg in one frame at
 10 fps) fails the gate exactly like an outlier does; from one frame the two cannot be told apart. The
@@ -126,12 +127,20 @@ class SmootherConfig:
             "fast_damping",
             "fast_std_rad",
             "init_offset_std_rad",
+            "default_meas_std_rad",
             "min_meas_std_rad",
             "kick_std_rad_s",
+            "max_gap_s",
         ):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"SmootherConfig.{name} must be finite and > 0, got {value}")
+        if not (math.isfinite(self.offset_drift_rad) and self.offset_drift_rad >= 0):
+            raise ValueError(f"SmootherConfig.offset_drift_rad must be finite and >= 0, got {self.offset_drift_rad}")
+        if not (isinstance(self.max_consecutive_rejects, int) and self.max_consecutive_rejects >= 1):
+            raise ValueError(
+                f"SmootherConfig.max_consecutive_rejects must be an integer >= 1, got {self.max_consecutive_rejects}"
+            )
         if not self.fast_damping < 1.0:
             raise ValueError(
                 f"SmootherConfig.fast_damping must be < 1 (an under-damped motion), got {self.fast_damping}"
@@ -605,6 +614,7 @@ def _plan(
     had_history: bool,
     config: SmootherConfig,
     measured: tuple[bool, bool] = (True, True),
+    accept_t_s: tuple = (None, None),
 ) -> _Plan:
     """Gate each measured angle on its own squared Mahalanobis distance (chi-square, 1 dof).
 
@@ -614,7 +624,7 @@ def _plan(
     """
     names = m.observed()
     if not initialised:
-        actions = tuple("update" if a in names else "none" for a in ANGLES)
+        actions = tuple("first" if a in names else "none" for a in ANGLES)
         return _Plan(True, actions, "reinit" if had_history else "init", None)
     actions, d2_sum, gated = [], 0.0, False
     alt_out, switch, origins = list(alternative), [None, None], [None, None]
@@ -626,7 +636,9 @@ def _plan(
             continue
         alt_out[i] = None  # an alternative lives until the next measurement of its angle
         if not measured[i]:  # nothing to gate against: the start value of an unmeasured angle is no estimate
-            actions.append("first")
+            # an angle accepted before but not for max_gap_s (the per-angle gap rule) starts again: a restart,
+            # reported and counted as the one after a run of rejections is (it read as an ordinary update)
+            actions.append("first" if accept_t_s[i] is None else "restart")
             continue
         z, R = m.angle(a), measurement_noise(m.std(a), config)
         y = z - float(x[i, 0] + x[i, 1])
@@ -675,21 +687,31 @@ def _plan(
     )
 
 
-def _start_angle(value: float | None, config: SmootherConfig) -> tuple[np.ndarray, np.ndarray]:
-    """One angle started at a measurement: offset = the value (0 when unmeasured), fast part at rest."""
-    x = np.zeros(3)
-    x[0] = 0.0 if value is None else value
-    return x, initial_covariance(config)
+def _start_angle(value: float | None, std_rad: float | None, config: SmootherConfig) -> tuple[np.ndarray, np.ndarray]:
+    """One angle started at a measurement: the posterior of a diffuse offset and the fast part's prior given it.
+
+    The measurement ``z = offset + fast + e`` (variance ``R``, :func:`measurement_noise`) with the fast part and
+    its rate at rest, ``N(0, Pf)``: offset = ``z - fast - e``, so ``x = [z, 0, 0]`` and the offset's variance is
+    ``Pf[0, 0] + R``, its covariance with the fast part ``-Pf[0, :]``; the angle (offset + fast) then has the
+    measurement's own variance ``R``. The measurement enters once: a start at ``z`` with the
+    ``init_offset_std_rad`` prior, then an update by ``z``, counted it twice (a first estimate of std 60 deg gave
+    5.1 deg, and ten precise measurements 30 deg away were rejected). An unmeasured angle (``value`` None)
+    gets ``x = 0`` and :func:`initial_covariance`.
+    """
+    if value is None:
+        return np.zeros(3), initial_covariance(config)
+    Pf = initial_covariance(config)[1:, 1:]
+    P = np.zeros((3, 3))
+    P[0, 0] = Pf[0, 0] + measurement_noise(std_rad, config)
+    P[0, 1:] = P[1:, 0] = -Pf[0, :]
+    P[1:, 1:] = Pf
+    return np.array([float(value), 0.0, 0.0]), P
 
 
 def _start(m: Measurement, config: SmootherConfig) -> tuple[np.ndarray, np.ndarray]:
-    """State started at a measurement: offset = measured angle (0 for an unobserved one), fast at rest."""
-    x = np.zeros((2, 3))
-    P = np.stack([initial_covariance(config)] * 2)
-    for i, a in enumerate(ANGLES):
-        value = m.angle(a)
-        x[i, 0] = 0.0 if value is None else value
-    return x, P
+    """State started at a measurement: each angle as :func:`_start_angle` (an unobserved one at 0, unmeasured)."""
+    started = [_start_angle(m.angle(a), m.std(a), config) for a in ANGLES]
+    return np.stack([x for x, _ in started]), np.stack([P for _, P in started])
 
 
 def update(
@@ -722,6 +744,7 @@ def update(
         bool(state.n_updates or state.n_rejected),
         config,
         state.measured,
+        state.angle_accept_t_s,
     )
     counters = plan.counters(
         state.n_updates,
@@ -740,9 +763,9 @@ def update(
     for i, (a, act) in enumerate(zip(ANGLES, plan.actions)):
         if act == "confirm":
             x[i], P[i] = plan.switch[i]  # the alternative predicted to now, updated below
-        if act in START_ACTIONS:
-            x[i], P[i] = _start_angle(measurement.angle(a), config)
-        if act in USED_ACTIONS:
+        if act in START_ACTIONS:  # started from the measurement, which entered then
+            x[i], P[i] = _start_angle(measurement.angle(a), measurement.std(a), config)
+        elif act in USED_ACTIONS:
             R = np.array([[measurement_noise(measurement.std(a), config)]])
             xi, Pi = kf_update(x[i], P[i], np.array([measurement.angle(a)]), R, H_ANGLE)
             x[i], P[i] = xi, Pi
@@ -926,6 +949,7 @@ class AttitudeSmoother:
             bool(self.n_updates or self.n_rejected),
             cfg,
             self.measured,
+            self.angle_accept_t_s,
         )
         counters = plan.counters(
             self.n_updates,
@@ -948,10 +972,10 @@ class AttitudeSmoother:
                 kf.x, kf.P = kept.x.reshape(3, 1).copy(), kept.P.copy()
                 F, Q = discrete_model(t_s - kept.t_s, cfg)
                 kf.predict(F=F, Q=Q)
-            if act in START_ACTIONS:
-                xa, Pa = _start_angle(measurement.angle(a), cfg)
+            if act in START_ACTIONS:  # started from the measurement, which entered then
+                xa, Pa = _start_angle(measurement.angle(a), measurement.std(a), cfg)
                 kf.x, kf.P = xa.reshape(3, 1), Pa
-            if act in USED_ACTIONS:
+            elif act in USED_ACTIONS:
                 kf.update(
                     np.array([[measurement.angle(a)]]), R=np.array([[measurement_noise(measurement.std(a), cfg)]])
                 )
@@ -975,7 +999,8 @@ class AttitudeSmoother:
         """Counters of the steps so far.
 
         ``updates`` frames used, ``rejected`` frames wholly rejected, ``rejected_angles`` angle measurements
-        rejected, ``predict_only`` predict-only steps, ``reinit`` restarts, ``confirmed`` angle measurements
+        rejected, ``predict_only`` steps that only predicted (frames without a measurement and frames wholly
+        rejected), ``reinit`` restarts (of the filter or of one angle), ``confirmed`` angle measurements
         that confirmed a bump (the confirmation rule fired), ``reverted`` those that returned to the track
         left at a confirmation (the confirmed bump was wrong).
         """

@@ -497,9 +497,10 @@ def test_an_angle_unmeasured_for_longer_than_the_gap_loses_its_estimate():
         outs.append(a)
     assert outs[25].roll_rad is not None and outs[25].valid  # within the gap: predicted
     assert outs[31].roll_rad is None and not outs[31].valid and outs[31].pitch_rad is not None
-    assert outs[60].status == "update" and outs[60].rejected == ()
+    # the roll starts again: a restart, reported and counted (QA, session 29: it read "update", reinit 0)
+    assert outs[60].status == "reinit" and outs[60].rejected == () and outs[61].status == "update"
     assert math.degrees(outs[60].roll_rad) == pytest.approx(6.0, abs=0.05)
-    assert obj.counts()["rejected_angles"] == 0
+    assert obj.counts()["rejected_angles"] == 0 and obj.counts()["reinit"] == 1
 
 
 def test_times_must_be_finite_and_an_update_before_any_predict_is_at_time_zero():
@@ -516,3 +517,47 @@ def test_times_must_be_finite_and_an_update_before_any_predict_is_at_time_zero()
     state, out = update(initial_state(), Measurement(0.01, 0.0, STD, STD), CFG)
     a, (_, b) = s.step(0.1, Measurement(0.011, 0.0, STD, STD)), step(state, 0.1, Measurement(0.011, 0.0, STD, STD), CFG)
     assert a.status == b.status == "update" and a.pitch_rad == pytest.approx(b.pitch_rad, abs=1e-13)
+
+
+@pytest.mark.parametrize("first_std_deg", [0.05, 1.0, 60.0])
+def test_a_start_takes_the_measurement_once_with_its_own_std(first_std_deg):
+    # QA (session 29): the start (offset at the value, a 5-deg prior) was then updated by the same value: a first
+    # estimate of std 60 deg read 5.1 deg, and ten precise estimates 30 deg away were rejected before a restart
+    std = math.radians(first_std_deg)
+    obj, state = AttitudeSmoother(), initial_state()
+    first = Measurement(math.radians(10.0), math.radians(-2.0), std, None)
+    a = obj.step(0.0, first)
+    state, b = step(state, 0.0, first, CFG)
+    _agree(a, b)
+    assert a.status == "init" and a.pitch_rad == pytest.approx(math.radians(10.0), abs=1e-12)
+    assert a.pitch_std_rad == pytest.approx(max(std, CFG.min_meas_std_rad), rel=1e-9)
+    assert a.roll_std_rad == pytest.approx(CFG.default_meas_std_rad, rel=1e-9)  # None: the default std
+    outs = []
+    for k in range(1, 13):
+        m = Measurement(math.radians(-20.0), math.radians(-2.0), math.radians(0.2), math.radians(0.2))
+        a = obj.step(0.1 * k, m)
+        state, b = step(state, 0.1 * k, m, CFG)
+        _agree(a, b)
+        outs.append(a)
+    if first_std_deg > 30:  # 30 deg is half a sigma of the start: taken at once
+        assert obj.counts()["rejected_angles"] == 0 and obj.counts()["reinit"] == 0
+        assert math.degrees(outs[0].pitch_rad) == pytest.approx(-20.0, abs=0.05)
+    else:  # a confident start: rejected, then restarted after the run of rejections
+        assert obj.counts()["rejected_angles"] == CFG.max_consecutive_rejects and obj.counts()["reinit"] == 1
+
+
+def test_the_config_refuses_values_that_break_the_filter():
+    # NaN default_meas_std_rad or offset_drift_rad made every later frame "rejected"; a negative max_gap_s
+    # restarted the filter on every frame
+    for field, bad in (
+        ("default_meas_std_rad", math.nan),
+        ("offset_drift_rad", math.nan),
+        ("offset_drift_rad", -1e-3),
+        ("max_gap_s", -1.0),
+        ("max_gap_s", 0.0),
+        ("max_consecutive_rejects", 0),
+        ("max_consecutive_rejects", 2.5),
+    ):
+        with pytest.raises(ValueError, match=field):
+            SmootherConfig(**{field: bad})
+    assert SmootherConfig(offset_drift_rad=0.0).offset_drift_rad == 0.0
