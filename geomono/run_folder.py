@@ -74,8 +74,12 @@ def raw_record(attitude, index: int, t_s: float, name: str, path: str) -> dict:
 
     ``pitch_deg``, ``roll_deg``, ``horizon`` and ``vp_forward`` become ``pitch_raw_deg``, ``roll_raw_deg``,
     ``horizon_raw`` and ``vp_forward_raw``; :func:`smoothed_fields` and :func:`reported_geometry` then give the
-    record its reported (smoothed) angles and the horizon and vanishing point of those.
+    record its reported (smoothed) angles and the horizon and vanishing point of those. An angle whose std is
+    infinite or wider than :data:`geomono.smoothing.NO_INFORMATION_STD_RAD` says nothing, as the filter reads it:
+    its raw angle is null (JSON has no infinity, and its null std read back as the filter's default 1 deg).
     """
+    from geomono.smoothing import NO_INFORMATION_STD_RAD
+
     rec = attitude.to_record(name, path)
     for field_name, raw in (
         ("pitch_deg", "pitch_raw_deg"),
@@ -84,6 +88,10 @@ def raw_record(attitude, index: int, t_s: float, name: str, path: str) -> dict:
         ("vp_forward", "vp_forward_raw"),
     ):
         rec[raw] = rec.pop(field_name)
+    for angle in ("pitch", "roll"):
+        std = getattr(attitude, f"{angle}_std_rad", None)
+        if std is not None and not std <= NO_INFORMATION_STD_RAD:
+            rec[f"{angle}_raw_deg"] = rec[f"{angle}_std_deg"] = None
     return {"index": index, "t_s": t_s, **rec}
 
 

@@ -37,6 +37,18 @@ def test_a_record_without_raw_angles_is_no_measurement():
     assert m.observed() == ("pitch",) and m.angle("pitch") == pytest.approx(math.radians(1.5))
 
 
+def test_an_angle_with_an_infinite_std_is_recorded_as_not_measured():
+    # QA (session 29): JSON has no infinity, so the std was written null and read back as the default 1 deg: an
+    # angle of no information was smoothed as a measured one (live and on resume, both from the record)
+    from geomono.attitude import Attitude
+    from geomono.run_folder import raw_record
+
+    att = Attitude(pitch_rad=0.02, roll_rad=0.01, pitch_std_rad=0.003, roll_std_rad=math.inf, valid=True)
+    rec = json.loads(json.dumps(raw_record(att, 0, 0.0, "000000", "x.png"), allow_nan=False))
+    assert rec["roll_raw_deg"] is None and rec["pitch_raw_deg"] == pytest.approx(math.degrees(0.02))
+    assert measurement_from_record(rec).observed() == ("pitch",)
+
+
 def test_reported_geometry_is_that_of_the_reported_angles():
     K = np.array([[700.0, 0, 600], [0, 700.0, 180], [0, 0, 1]])
     geo = reported_geometry({"pitch_deg": 2.0, "roll_deg": -1.0, "yaw_deg": None}, K)
