@@ -273,8 +273,14 @@ class Alternative:
 def alternative_prediction(
     alt: Alternative, t_s: float, config: SmootherConfig
 ) -> tuple[np.ndarray, np.ndarray] | None:
-    """``alt`` propagated to ``t_s`` (filterpy's functional ``predict``); None unless ``t_s`` is later."""
+    """``alt`` propagated to ``t_s`` (filterpy's functional ``predict``); None if ``t_s`` is earlier.
+
+    At its own time ``alt`` is its own prediction: a second measurement of that time (``compare.fuse_sequence``'s
+    second input) tests it, as its docstring says (it was never tested, and that measurement dropped it).
+    """
     dt = float(t_s) - alt.t_s
+    if dt == 0:
+        return alt.x.copy(), alt.P.copy()
     if not dt > 0:
         return None
     F, Q = discrete_model(dt, config)

@@ -12,6 +12,7 @@ from geomono.smoothing import (
     initial_state,
     smooth_offline,
     step,
+    update,
 )
 
 CFG = SmootherConfig()
@@ -561,3 +562,21 @@ def test_the_config_refuses_values_that_break_the_filter():
         with pytest.raises(ValueError, match=field):
             SmootherConfig(**{field: bad})
     assert SmootherConfig(offset_drift_rad=0.0).offset_drift_rad == 0.0
+
+
+def test_a_second_measurement_of_the_same_time_tests_the_bump_the_first_left():
+    # compare.fuse_sequence feeds a frame's two inputs at one time and says the second tests the first's kick
+    # hypothesis; it never did (the alternative was predicted only to later times), and the second dropped it
+    obj, state = AttitudeSmoother(), initial_state()
+    still = Measurement(0.0, 0.0, math.radians(0.1), math.radians(0.1))
+    for k in range(30):
+        a = obj.step(k / 30, still)
+        state, b = step(state, k / 30, still, CFG)
+    jump = Measurement(math.radians(2.0), 0.0, math.radians(0.1), math.radians(0.1))
+    a, (state, b) = obj.step(1.0, jump), step(state, 1.0, jump, CFG)
+    _agree(a, b)
+    assert a.rejected == ("pitch",) and state.alternative[0] is not None
+    a, (state, b) = obj.update(jump), update(state, jump, CFG)  # the other input, the same frame
+    _agree(a, b)
+    assert a.status == "confirm" and a.confirmed == ("pitch",) and a.rejected == ()
+    assert math.degrees(a.pitch_rad) == pytest.approx(2.0, abs=0.1)
