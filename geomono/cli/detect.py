@@ -167,6 +167,8 @@ def run(args: argparse.Namespace) -> int:
     # One label file per frame stem: two inputs with one stem would overwrite each other's boxes.
     seen: dict[str, Path] = {}
     for fr in frames:
+        if fr.frame in seen and Path(fr.image_path).resolve() == Path(seen[fr.frame]).resolve():
+            raise InputError(f"{fr.image_path} is given twice (its label file would be written twice); give it once")
         if fr.frame in seen:
             raise InputError(
                 f"{fr.image_path} and {seen[fr.frame]} have the same stem {fr.frame!r}: their label files would "

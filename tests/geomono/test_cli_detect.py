@@ -318,6 +318,11 @@ def test_detect_refuses_two_inputs_with_one_stem(kitti_object_root, tmp_path, ca
     err = capsys.readouterr().err
     assert code == 1 and len(err.strip().splitlines()) == 1 and "same stem 'x'" in err
     assert not (tmp_path / "o").exists()
+    # one image twice (QA, session 29: "a/x.png and a/x.png have the same stem"), or as itself and in its folder
+    for second in (tmp_path / "a" / "x.png", tmp_path / "a"):
+        code = main(["detect", str(tmp_path / "a" / "x.png"), str(second), "--out", str(tmp_path / "o")])
+        err = capsys.readouterr().err
+        assert code == 1 and len(err.strip().splitlines()) == 1 and "x.png is given twice" in err, err
 
 
 def test_outputs_that_would_overwrite_the_inputs_are_refused(cli, kitti_object_root, tmp_path):
