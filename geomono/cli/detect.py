@@ -221,6 +221,7 @@ def run(args: argparse.Namespace) -> int:
     viz = Path(args.viz) if args.viz else None
     if viz is not None:
         viz.mkdir(parents=True, exist_ok=True)
+    unrectified, assumed = [], 0  # frames left as they are (no valid attitude), frames of an assumed camera
     for frame in tqdm(frames, desc="detect", file=sys.stderr, disable=len(frames) < 2):
         image = read_image(frame.image_path)
         h, w = image.shape[:2]
@@ -232,6 +233,9 @@ def run(args: argparse.Namespace) -> int:
         result = detect_frame(image, intr, boxes, attitude_for(frame.frame, image, intr), t_cam_m=t_cam)
         objects = result.objects_cam if args.frame == "cam" else result.objects_level
         write_labels(out / f"{frame.frame}.txt", objects)
+        assumed += bool(intr.assumed)
+        if args.attitude != "none" and not result.rectified:
+            unrectified.append(frame.frame)
         if viz is not None:
             import cv2
 
@@ -247,5 +251,13 @@ def run(args: argparse.Namespace) -> int:
             # whole or not at all, as the labels (cv2.imwrite on a full disk left a cut file, and libpng only said
             # "Write Error")
             write_file_atomic(viz / f"{frame.frame}.png", png.tobytes())
-    print(f"detect: {len(frames)} image(s) -> {out}", file=sys.stderr)
+    notes = []
+    if unrectified:  # their boxes are the camera's, in --frame level too (said per run; labels cannot carry it)
+        notes.append(
+            f"{len(unrectified)} not rectified, no valid --attitude {args.attitude} estimate (e.g. {unrectified[0]}): "
+            "their boxes are those of the unrectified camera"
+        )
+    if assumed:
+        notes.append(f"{assumed} with assumed intrinsics (a field of view, no calibration)")
+    print(f"detect: {len(frames)} image(s) -> {out}" + "".join(f"; {n}" for n in notes), file=sys.stderr)
     return 0

@@ -532,3 +532,19 @@ def test_detect_writes_each_label_file_and_picture_whole_or_not_at_all(cli, tiny
         signal.signal(signal.SIGXFSZ, signal.SIG_DFL)
     assert (viz / "000000.png").read_bytes() == picture
     assert sorted(p.name for p in viz.iterdir()) == ["000000.png"]
+
+
+def test_detect_says_which_frames_it_could_not_rectify_and_whose_camera_it_assumed(cli, tiny_weights, tmp_path):
+    # QA (session 29): a frame without a valid estimate was detected unrectified, its --frame level boxes those of
+    # the tilted camera, and an assumed camera was said only once as a warning: the labels cannot carry either
+    import cv2
+
+    cv2.imwrite(str(tmp_path / "blank.png"), np.full((120, 360, 3), 90, np.uint8))  # no lines: no attitude
+    args = ["detect", tmp_path / "blank.png", "--out", tmp_path / "o", "--weights", tiny_weights]
+    res = cli(*args, "--attitude", "classical", "--frame", "level")
+    assert res.returncode == 0, res.stderr
+    last = res.stderr.strip().splitlines()[-1]
+    assert "1 not rectified, no valid --attitude classical estimate (e.g. blank)" in last, last
+    assert "1 with assumed intrinsics (a field of view, no calibration)" in last
+    res = cli(*args, "--intrinsics", "300,300,180,60")  # --attitude none, a given camera: nothing to say
+    assert res.stderr.strip().splitlines()[-1].endswith(f"-> {tmp_path / 'o'}"), res.stderr
