@@ -92,6 +92,8 @@ def _num(record: dict, key: str, where: str) -> float:
         return math.nan
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise InputError(f"{where}: {key!r} must be a number or null, got {value!r}")
+    if not math.isfinite(value):  # JSON's Infinity and NaN (Python reads them) passed every check as "absent"
+        raise InputError(f"{where}: {key!r} must be a finite number or null, got {value!r}")
     return float(value)
 
 

@@ -107,6 +107,32 @@ def add_parser(subparsers) -> None:
     p.set_defaults(func=run)
 
 
+def _refuse_times_of_positions(args: argparse.Namespace) -> None:
+    """With ``--associate time``, refuse the records of a ``geomono run`` over a plain image folder.
+
+    Their ``t_s`` are positions over the folder's rate (``--fps``), not a clock: seq 06's frames 12, 13, 14
+    and 17 read 0.0-0.3 s and were matched to poses 0-3 without a word (their residuals looked fine). The run's
+    ``run.json`` beside the records says what it read; a KITTI sequence's times and a video's are clocks.
+    """
+    if args.associate != "time":
+        return
+    import json
+
+    from geomono.errors import InputError
+
+    run_json = Path(args.estimates).parent / "run.json"
+    try:
+        kind = json.loads(run_json.read_text(encoding="utf-8")).get("source_kind")
+    except (OSError, ValueError, AttributeError):  # no run folder, or not one geomono wrote: nothing to say
+        return
+    if kind == "images":
+        raise InputError(
+            f"--associate time: {args.estimates} is a run over a folder of images ({run_json}), whose t_s are "
+            "positions over its --fps, not the poses' clock; use --associate index (frames named by pose line), "
+            "or run over the KITTI sequence folder, whose times.txt the run reads"
+        )
+
+
 def _find_times(args, poses_path: Path) -> Path | None:
     if args.no_times:
         return None
@@ -227,6 +253,10 @@ def _intrinsics_source(args, frames, seq_calib: Path | None, records: list[dict]
     return {"intrinsics": source, "intrinsics_assumed": any(r["intrinsics_assumed"] for r in records)}
 
 
+#: The files ``--trajectory-out DIR`` writes, in that folder.
+TRAJECTORY_FILES = ("reference.kitti.txt", "estimate.kitti.txt", "reference.tum.txt", "estimate.tum.txt")
+
+
 def _refuse_outputs_over_inputs(args, frames, outputs: list[tuple[str, str]], poses_path: Path, times_path) -> None:
     """InputError when an output file is an input or another output.
 
@@ -306,6 +336,8 @@ def run(args: argparse.Namespace) -> int:
     ]
     for flag, value in outputs:
         check_out_file(value, flag)
+    if args.trajectory_out:  # its four files are outputs too: reference.kitti.txt is a poses file, --poses again
+        outputs += [("--trajectory-out", str(Path(args.trajectory_out) / name)) for name in TRAJECTORY_FILES]
     poses_path = Path(args.poses)
     times_path = _find_times(args, poses_path)
     frames = _image_frames(args.images) if args.images else None
@@ -316,6 +348,7 @@ def run(args: argparse.Namespace) -> int:
     if args.images:
         est, camera = _estimate_images(args, frames, poses, times, times_path)
     else:
+        _refuse_times_of_positions(args)
         est = read_estimates_jsonl(args.estimates, args.raw)
     config = CalibrateConfig(
         association=args.associate,
@@ -364,8 +397,8 @@ def run(args: argparse.Namespace) -> int:
     if args.trajectory_out:
         T_ref, T_est = result.trajectories()
         d = Path(args.trajectory_out)
-        write_kitti_trajectory(d / "reference.kitti.txt", T_ref)
-        write_kitti_trajectory(d / "estimate.kitti.txt", T_est)
+        write_kitti_trajectory(d / TRAJECTORY_FILES[0], T_ref)
+        write_kitti_trajectory(d / TRAJECTORY_FILES[1], T_est)
         a = result.association
         if a.mode == "time":
             t = a.x
@@ -373,8 +406,8 @@ def run(args: argparse.Namespace) -> int:
             t = times[est.pose_index[a.rows]] + a.time_offset_s
         else:
             t = a.x  # no times: the pose index stands in for the time stamp
-        write_tum_trajectory(d / "reference.tum.txt", t, T_ref)
-        write_tum_trajectory(d / "estimate.tum.txt", t, T_est)
+        write_tum_trajectory(d / TRAJECTORY_FILES[2], t, T_ref)
+        write_tum_trajectory(d / TRAJECTORY_FILES[3], t, T_est)
     # printed after the files are written: a reader that leaves early (`| head -1`) costs no file
     print(f"poses: {poses_path} ({len(poses)} frames); times: {times_path or 'none'}")
     print(f"estimates: {len(est)} frames, {result.n_valid} valid, {len(result.association.rows)} used")

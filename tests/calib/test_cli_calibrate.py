@@ -238,6 +238,8 @@ def test_images_of_a_kitti_object_root_use_its_per_frame_calibs(cli, tmp_path):
         (["--mount-out", "{d}/poses.txt"], "would write over the --poses file"),
         (["--json", "{d}/times.txt"], "would write over the --times file"),
         (["--json", "{d}/out.json", "--mount-out", "{d}/./out.json"], "name the same file"),
+        # QA (session 29): --trajectory-out's four files were checked against nothing
+        (["--trajectory-out", "{d}", "--json", "{d}/estimate.tum.txt"], "name the same file"),
     ],
 )
 def test_an_output_over_an_input_or_another_output_is_refused(drive_files, capsys, flags, message):
@@ -343,3 +345,46 @@ def test_outputs_over_an_image_or_a_calib_of_images_are_refused(cli, odometry_ro
         assert f"{target}: {flag} would write over {what}" in _one_line_error(res)
     assert (image.read_bytes(), calib.read_text()) == before
     assert cli(*base, "--json", seq / "r.json").returncode == 0  # beside them is fine
+
+
+def test_json_infinity_in_a_record_is_an_error_not_an_absent_value(cli, drive_files):
+    # QA (session 29): Python reads JSON's Infinity; a valid frame with pitch Infinity was silently dropped, a std
+    # of Infinity accepted, and a t_s of Infinity taken as absent
+    d, _ = drive_files
+    lines = (d / "est.jsonl").read_text().splitlines()
+    for key in ("pitch_deg", "pitch_std_deg", "t_s"):
+        rec = json.loads(lines[3])
+        rec[key] = float("inf")
+        (d / "bad.jsonl").write_text("\n".join(lines[:3] + [json.dumps(rec)] + lines[4:]) + "\n")
+        res = cli("calibrate", "--poses", d / "poses.txt", "--estimates", d / "bad.jsonl", "--times", d / "times.txt")
+        assert f"bad.jsonl:4: '{key}' must be a finite number or null, got inf" in _one_line_error(res)
+
+
+def test_time_association_refuses_the_positions_of_an_image_folder_run(cli, odometry_root, tmp_path):
+    # QA (session 29): a run over copies of seq 06's frames 12, 13, 14 and 17 reads t_s 0.0-0.3 s (positions over
+    # --fps), and --associate time matched them to poses 0-3, exit 0, residuals that looked fine
+    import shutil
+
+    seq = odometry_root / "sequences" / "06"
+    folder = tmp_path / "stills"
+    folder.mkdir()
+    for n in (12, 13, 14, 17):
+        shutil.copy(seq / "image_2" / f"{n:06d}.png", folder)
+    res = cli("run", folder, "--out", tmp_path / "r", "--intrinsics", SEQ06_INTRINSICS, "--quiet", "--no-overlay")
+    assert res.returncode == 0, res.stderr
+    args = ["calibrate", "--poses", odometry_root / "poses" / "06.txt", "--estimates", tmp_path / "r" / "frames.jsonl"]
+    args += ["--times", seq / "times.txt"]
+    assert "is a run over a folder of images" in _one_line_error(cli(*args, "--associate", "time"))
+    assert cli(*args, "--associate", "index").returncode == 0
+
+
+def test_trajectory_out_refuses_to_write_over_the_poses_it_reads(cli, drive_files):
+    # QA (session 29): reference.kitti.txt, which --trajectory-out writes, is a poses file: given as --poses from
+    # that folder, 300 poses were replaced by the fit's few, exit 0
+    d, _ = drive_files
+    (d / "T").mkdir()
+    (d / "T" / "reference.kitti.txt").write_bytes((d / "poses.txt").read_bytes())
+    args = ["calibrate", "--poses", d / "T" / "reference.kitti.txt", "--estimates", d / "est.jsonl"]
+    res = cli(*args, "--times", d / "times.txt", "--trajectory-out", d / "T")
+    assert "reference.kitti.txt: --trajectory-out would write over the --poses file" in _one_line_error(res)
+    assert (d / "T" / "reference.kitti.txt").read_bytes() == (d / "poses.txt").read_bytes()
