@@ -357,6 +357,14 @@ def run(args: argparse.Namespace) -> int:
         fit=FitConfig(method=args.fit, use_std=args.weight_by_std),
     )
     result = calibrate(est, poses, times, config, str(times_path) if times_path else "times.txt")
+    toff = result.time_offset
+    if toff is not None and len(toff.grid_s) and toff.offset_s in (toff.grid_s[0], toff.grid_s[-1]):
+        # the search's best is its edge: the cost may fall further outside it (QA, session 29: -0.2 s of +-0.2)
+        print(
+            f"geomono calibrate: warning: --fit-time-offset: the offset found, {toff.offset_s:+.3f} s, is the edge of "
+            "the search: the best one may lie beyond it (widen --fit-time-offset)",
+            file=sys.stderr,
+        )
     if args.weight_by_std and not result.mount_fit.weighted:
         print(
             "geomono calibrate: warning: --weight-by-std: not every frame used has a pitch and roll std, so the fit "

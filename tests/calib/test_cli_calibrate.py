@@ -64,9 +64,15 @@ def test_calibrate_by_time_with_an_offset_search(cli, drive_files):
         "calibrate", "--poses", d / "poses.txt", "--estimates", d / "est.jsonl", "--times", d / "times.txt",
         "--associate", "time", "--fit-time-offset", "0.2", "--json", d / "r.json",
     )  # fmt: skip
-    assert res.returncode == 0, res.stderr
+    assert res.returncode == 0 and "edge of the search" not in res.stderr, res.stderr
     r = json.loads((d / "r.json").read_text())
     assert r["association"] == "time" and abs(r["time_offset_fit"]["offset_s"]) < 0.05
+    # searched around 0.5 s within 0.1: the best is the search's edge, 0.4 s, and the true 0 lies beyond it
+    res = cli(
+        "calibrate", "--poses", d / "poses.txt", "--estimates", d / "est.jsonl", "--times", d / "times.txt",
+        "--associate", "time", "--time-offset-s", "0.5", "--fit-time-offset", "0.1",
+    )  # fmt: skip
+    assert res.returncode == 0 and "the offset found, +0.400 s, is the edge of the search" in res.stderr, res.stderr
     # each used frame's instant on the poses' clock, seconds, in the poses' time range and in order
     times = np.loadtxt(d / "times.txt")
     t = [f["t_s"] for f in r["frames"]]
