@@ -39,7 +39,6 @@ from geomono.inputs import list_images
 from geomono.kitti import (
     calib_from_intrinsics,
     distortion_from_calib,
-    intrinsics_from_calib,
     read_attitude_csv,
     write_attitude_csv,
     write_calib,
@@ -552,10 +551,13 @@ def compare(
     intrs = []
     from tqdm import tqdm
 
+    from geomono.cli.common import calib_file_intrinsics
+
     for fr in tqdm(frames, desc="compare", file=sys.stderr, disable=not progress):
         image = read_image(fr.image_path)
-        intr = intrinsics_from_calib(fr.calib_path, image.shape[1], image.shape[0])
-        dist = distortion_from_calib(fr.calib_path)  # as geomono attitude reads the frame's own calib
+        # as geomono attitude reads the frame's own calib: scaled by its image_size line, undistorted by its D: line
+        intr = calib_file_intrinsics(fr.calib_path, image.shape[1], image.shape[0])
+        dist = distortion_from_calib(fr.calib_path)
         if dist is not None:
             image = Undistortion.cached(intr.K, dist, image.shape[1], image.shape[0])(image)
         intrs.append(intr)

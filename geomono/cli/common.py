@@ -196,14 +196,16 @@ def resolve_intrinsics(
     """Intrinsics for one frame: the flags, else the frame's own calib, else an assumed field of view.
 
     An assumed camera is announced once on stderr and marked ``assumed``; ``missing_calib`` (the calib file
-    a KITTI root's frame lacks) is named in a warning of its own, once per calib folder. A ``--calib`` file made for
-    another image size is scaled or refused (:func:`calib_file_intrinsics`).
+    a KITTI root's frame lacks) is named in a warning of its own, once per calib folder. A calib file, ``--calib``
+    or the frame's own, made for another image size is scaled or refused (:func:`calib_file_intrinsics`).
     """
     intr = explicit_intrinsics(args, width, height, what)
     if intr is not None:
         return intr
     if calib_path is not None:
-        return intrinsics_from_calib(calib_path, width, height)
+        # read as a --calib file is: one from geomono intrinsics made at another size is scaled (its image_size
+        # line was ignored, and a 640x360 frame with a 1280x720 calibration read pitch 9.3 deg for 1.2, valid)
+        return calib_file_intrinsics(calib_path, width, height, what)
     assumed = (
         f"assuming a {DEFAULT_DASHCAM_HFOV_DEG:g} degree horizontal field of view with the principal point at the "
         "image centre"

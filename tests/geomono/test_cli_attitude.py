@@ -194,6 +194,31 @@ def test_a_calib_file_made_at_another_size_is_scaled_or_refused(cli, tmp_path, c
     assert res.returncode == 1 and len(res.stderr.strip().splitlines()) == 1 and "another aspect ratio" in res.stderr
 
 
+def test_a_frames_own_calib_made_at_another_size_is_scaled_as_a_given_one(cli, dashcam_root, tmp_path):
+    # QA (session 29): a KITTI root's own calib from geomono intrinsics (1280x720) beside a 640x360 frame had its
+    # image_size line ignored: attitude and run read pitch 9.3 deg for 1.2, valid, without a word
+    from geomono.kitti import write_calib
+
+    still = cv2.imread(str(dashcam_root / "udacity_advanced_lane_lines" / "test_images" / "test4.jpg"))
+    root = tmp_path / "root"
+    for sub in ("image_2", "calib"):
+        (root / sub).mkdir(parents=True)
+    cv2.imwrite(str(root / "image_2" / "000000.png"), cv2.resize(still, (640, 360), interpolation=cv2.INTER_AREA))
+    K = np.array([[1156.0, 0.0, 671.0], [0.0, 1154.0, 389.0], [0.0, 0.0, 1.0]])
+    P = np.hstack([K, np.zeros((3, 1))])
+    write_calib(root / "calib" / "000000.txt", {"P2": P, "image_size": np.array([1280.0, 720.0])})
+    given = cli("attitude", root / "image_2" / "000000.png", "--calib", root / "calib" / "000000.txt")
+    own = cli("attitude", root)
+    assert given.returncode == 0 and own.returncode == 0, own.stderr
+    (a,), (b,) = records(given.stdout), records(own.stdout)
+    assert a["valid"] and (a["pitch_deg"], a["roll_deg"]) == (b["pitch_deg"], b["roll_deg"])
+    assert "scaled to 640x360" in own.stderr
+    res = cli("run", root, "--out", tmp_path / "r", "--quiet", "--no-overlay")
+    assert res.returncode == 0, res.stderr
+    summary = json.loads((tmp_path / "r" / "summary.json").read_text())
+    assert summary["intrinsics"]["fx_px"] == pytest.approx(578.0)
+
+
 def test_noise_is_no_attitude_on_either_path(cli, tmp_path):
     rng = np.random.default_rng(3)
     cv2.imwrite(str(tmp_path / "noise.png"), rng.integers(0, 256, (375, 1242, 3)).astype(np.uint8))
