@@ -403,7 +403,7 @@ def _number(low: float, high: float = math.inf, low_open: bool = False):
 
 def build_parser() -> argparse.ArgumentParser:
     """Command-line flags of the training run (a value out of range is a usage error, not a traceback)."""
-    from geomono.cli.common import nonnegative_int, positive_int, thread_count
+    from geomono.cli.common import positive_int, thread_count, torch_seed
 
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--data", type=Path, default=DEFAULT_DATA, help="the shared real data folder")
@@ -453,7 +453,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--yaw-max-deg", type=_number(0.0, 45.0), default=5.0)
     p.add_argument("--val-per-frame", type=positive_int, default=100)
     p.add_argument("--eval-every", type=positive_int, default=250)
-    p.add_argument("--seed", type=nonnegative_int, default=0)
+    p.add_argument("--seed", type=torch_seed, default=0)
     p.add_argument(
         "--threads",
         type=lambda text: positive_int(text) and thread_count(text),

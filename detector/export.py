@@ -8,6 +8,7 @@ and in the frame whose projection is ``K``.
 
 from __future__ import annotations
 
+import os
 import warnings
 from pathlib import Path
 
@@ -42,9 +43,15 @@ class ExportModule(nn.Module):
 def export_onnx(
     model: CenterNet3D, path: str | Path, height_px: int = 192, width_px: int = 640, flip_test: bool = True
 ) -> Path:
-    """Write the ONNX graph of ``model`` (eval mode) to ``path``; batch, height and width are dynamic."""
+    """Write the ONNX graph of ``model`` (eval mode) to ``path``; batch, height and width are dynamic.
+
+    Written beside ``path`` and renamed over it, whole or not at all (a size limit left a cut file onnxruntime
+    refused as an invalid protobuf); a link or a device (``/dev/null``) is written through.
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
+    through = path.is_symlink() or (path.exists() and not path.is_file())
+    target = path if through else path.with_name(f".{path.name}.part")
     module = ExportModule(model.eval(), flip_test).eval()
     image = torch.zeros(1, 3, height_px, width_px)
     K = torch.tensor([[[360.0, 0.0, width_px / 2], [0.0, 360.0, height_px / 2], [0.0, 0.0, 1.0]]])
@@ -56,15 +63,24 @@ def export_onnx(
             torch.onnx.export(
                 module,
                 (image, K),
-                str(path),
+                str(target),
                 input_names=["image", "K"],
                 output_names=list(DECODED_NAMES),
                 dynamic_axes=dyn,
                 opset_version=ONNX_OPSET,
                 dynamo=False,
             )
-        except Exception as exc:  # noqa: BLE001 - report any exporter failure as one line
+        except BaseException as exc:
+            if target != path:
+                target.unlink(missing_ok=True)
+            if isinstance(exc, OSError):  # a full disk, a size limit: the user's environment, as elsewhere
+                raise OSError(exc.errno, exc.strerror, str(path)) from None
+            if not isinstance(exc, Exception):  # Ctrl-C
+                raise
+            # report any exporter failure as one line
             raise DetectorError(f"ONNX export failed: {type(exc).__name__}: {str(exc).splitlines()[0]}") from None
+    if target != path:
+        os.replace(target, path)
     return path
 
 
@@ -75,7 +91,10 @@ def run_onnx(path: str | Path, image: np.ndarray, K: np.ndarray, threads: int = 
     opts = ort.SessionOptions()
     opts.intra_op_num_threads = threads
     opts.inter_op_num_threads = 1
-    sess = ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
+    try:
+        sess = ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
+    except Exception as exc:  # noqa: BLE001 - onnxruntime's errors have no common base: one line
+        raise DetectorError(f"{path}: onnxruntime cannot load it ({str(exc).splitlines()[0]})") from None
     outs = sess.run(None, {"image": image.astype(np.float32), "K": K.astype(np.float32)})
     return dict(zip(DECODED_NAMES, outs))
 

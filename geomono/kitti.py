@@ -120,9 +120,13 @@ def format_calib_line(key: str, values: Iterable[float]) -> str:
 
 
 def write_calib(path: str | Path, matrices: dict[str, np.ndarray]) -> None:
-    """Write ``{key: array}`` as a KITTI calib file (values flattened row-major)."""
+    """Write ``{key: array}`` as a KITTI calib file (values flattened row-major), whole or not at all.
+
+    :func:`geomono.errors.write_file_atomic`: ``geomono intrinsics`` cut under a size limit left a file without its
+    ``D:`` and ``image_size:`` lines, which every command then read as a pinhole camera of that size.
+    """
     lines = [format_calib_line(k, np.asarray(v, dtype=np.float64).ravel()) for k, v in matrices.items()]
-    Path(path).write_text("\n".join(lines) + "\n")
+    write_file_atomic(path, "\n".join(lines) + "\n")
 
 
 def calib_from_intrinsics(intr: Intrinsics) -> dict[str, np.ndarray]:

@@ -266,6 +266,18 @@ def positive_int(text: str) -> int:
     return _int_at_least(text, 1)
 
 
+#: torch seeds a generator with a 64-bit integer: a larger --seed ended in "Overflow when unpacking long long"
+TORCH_SEED_LIMIT = 2**63
+
+
+def torch_seed(text: str) -> int:
+    """An argparse ``type`` for the seed of a torch training: an integer in [0, 2**63)."""
+    value = _int_at_least(text, 0)
+    if value >= TORCH_SEED_LIMIT:
+        raise argparse.ArgumentTypeError(f"expected an integer below 2**63 (a torch seed), got {value}")
+    return value
+
+
 #: The most threads or processes a ``--threads`` / ``--workers`` flag asks for: 99999999999 overflowed torch's
 #: setter (a traceback) and 40000 threads crashed OpenMP (a segfault).
 MAX_PARALLEL = 1024

@@ -6,7 +6,7 @@ import argparse
 import math
 from pathlib import Path
 
-from geomono.cli.common import nonnegative_int, positive_int, thread_count
+from geomono.cli.common import positive_int, thread_count, torch_seed
 from geomono.errors import InputError
 
 
@@ -27,7 +27,7 @@ def add_parser(subparsers) -> None:
     p.add_argument("--epochs", type=positive_int, default=10)
     p.add_argument("--batch-size", type=positive_int, default=8, help="global batch size (split over processes)")
     p.add_argument("--lr", type=float, default=2e-3)
-    p.add_argument("--seed", type=nonnegative_int, default=0)
+    p.add_argument("--seed", type=torch_seed, default=0)
     p.add_argument("--workers", type=thread_count, default=0, help="data-loader worker processes per training process")
     p.add_argument("--threads", type=thread_count, default=0, help="torch CPU threads per process (0: torch's default)")
     p.add_argument("--val-every", type=positive_int, default=1, metavar="EPOCHS")

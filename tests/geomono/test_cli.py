@@ -70,6 +70,22 @@ def test_bad_seeds_and_counts_are_one_line_usage_errors(args, least, tmp_path, c
     assert not any(tmp_path.iterdir())  # nothing written
 
 
+def test_a_torch_seed_past_64_bits_is_a_usage_error(tmp_path, capsys):
+    # QA (session 29): train --seed 99999999999999999999999 ended in torch's "Overflow when unpacking long long"
+    from detector.attitude_train import build_parser
+
+    for seed in (str(2**63), "99999999999999999999999"):
+        with pytest.raises(SystemExit) as exc:
+            main(["train", "--data", str(tmp_path / "d"), "--out", str(tmp_path / "o"), "--seed", seed])
+        assert exc.value.code == 1
+        err = capsys.readouterr().err
+        assert len(err.strip().splitlines()) == 1 and "below 2**63 (a torch seed)" in err
+        with pytest.raises(SystemExit):
+            build_parser().parse_args(["--seed", seed])
+        assert "below 2**63" in capsys.readouterr().err
+    assert not any(tmp_path.iterdir())
+
+
 def test_out_paths_a_file_for_a_folder_and_the_reverse_are_one_line_errors(cli, tmp_path):
     (tmp_path / "afile").write_text("")
     (tmp_path / "img.png").write_bytes(b"")  # never read: the --out checks come first

@@ -4,6 +4,7 @@ import math
 import pickle
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -167,6 +168,43 @@ def test_export_onnx_cli(cli, tiny_weights, tmp_path):
     assert res.returncode == 0, res.stderr
     assert float(res.stderr.strip().splitlines()[-1].split("=")[-1]) < 1e-3
     assert (tmp_path / "once.onnx").stat().st_size < (tmp_path / "d.onnx").stat().st_size
+    # QA (session 29): a file onnxruntime cannot load gave its traceback; a device is written through, not replaced
+    res = cli("export", "--onnx", "/dev/null", "--weights", tiny_weights, "--check")
+    assert res.returncode == 1 and "/dev/null: onnxruntime cannot load it" in res.stderr, res.stderr
+    assert "Traceback" not in res.stderr and Path("/dev/null").is_char_device()
+
+
+def test_export_writes_the_onnx_file_whole_or_not_at_all(tiny_weights, tmp_path):
+    # QA (session 29): under a file-size limit the export left a cut file over a good one (INVALID_PROTOBUF)
+    import resource
+    import signal
+
+    (tmp_path / "o").mkdir()
+    good = tmp_path / "o" / "d.onnx"
+    assert (
+        subprocess.run(
+            [sys.executable, "-m", "geomono", "export", "--onnx", good, "--weights", tiny_weights]
+        ).returncode
+        == 0
+    )
+    before = good.read_bytes()
+    limit = len(before) // 2
+
+    def small_files():
+        resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
+
+    signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+    try:
+        res = subprocess.run(
+            [sys.executable, "-m", "geomono", "export", "--onnx", good, "--weights", tiny_weights, "--no-flip-test"],
+            capture_output=True,
+            text=True,
+            preexec_fn=small_files,
+        )
+    finally:
+        signal.signal(signal.SIGXFSZ, signal.SIG_DFL)
+    assert res.returncode == 1 and "Traceback" not in res.stderr, res.stderr
+    assert good.read_bytes() == before and sorted(p.name for p in good.parent.iterdir()) == ["d.onnx"]
 
 
 @pytest.fixture(scope="module")

@@ -203,3 +203,32 @@ def test_write_labels_writes_a_link_through_not_over(tmp_path):
     link.symlink_to(path)
     kitti.write_labels(link, [obj, obj])
     assert link.is_symlink() and len(kitti.read_labels(path)) == 2
+
+
+def test_a_calib_file_is_replaced_whole_or_not_at_all(tmp_path):
+    # QA (session 29): geomono intrinsics cut under a size limit left a calib without its D: and image_size lines,
+    # which every command then read as a pinhole camera
+    import resource
+    import signal
+    import subprocess
+    import sys
+
+    path = tmp_path / "cam.txt"
+    P = np.hstack([np.diag([700.0, 700.0, 1.0]), np.zeros((3, 1))])
+    kitti.write_calib(path, {"P2": P, "D": np.array([-0.2, 0.05, 0.0, 0.0, 0.0]), "image_size": np.array([640, 360])})
+    before = path.read_bytes()
+    code = (
+        "from geomono import kitti; import numpy as np; "
+        f"kitti.write_calib({str(path)!r}, {{f'P{{i}}': np.eye(3, 4) for i in range(9)}})"
+    )
+
+    def small_files():
+        resource.setrlimit(resource.RLIMIT_FSIZE, (256, 256))
+
+    signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+    try:
+        res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, preexec_fn=small_files)
+    finally:
+        signal.signal(signal.SIGXFSZ, signal.SIG_DFL)
+    assert res.returncode != 0 and "File too large" in res.stderr, res.stderr
+    assert path.read_bytes() == before and sorted(p.name for p in tmp_path.iterdir()) == ["cam.txt"]
