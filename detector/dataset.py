@@ -20,7 +20,7 @@ import torch
 from detector.config import InputConfig, ModelConfig
 from detector.targets import NetObject, build_targets
 from geomono.camera import Intrinsics
-from geomono.errors import InputError, first_names
+from geomono.errors import CalibFormatError, CameraError, InputError, LabelFormatError, first_names
 from geomono.images import read_image, resize
 from geomono.inputs import list_images
 from geomono.kitti import KittiObject, camera_offset_m, projection_matrix, read_calib, read_labels
@@ -39,7 +39,10 @@ def camera_from_calib(path: str | Path, width: int, height: int) -> tuple[Intrin
         frame whose projection is ``K`` alone (about (0.06, 0, 0) m for KITTI's camera 2).
     """
     P = projection_matrix(read_calib(path), path)
-    return Intrinsics.from_P(P, width, height), camera_offset_m(P)
+    try:
+        return Intrinsics.from_P(P, width, height), camera_offset_m(P)
+    except CameraError as exc:  # a P2 of zeros stopped a training with "K[2, 2] is zero", no file named
+        raise CalibFormatError(f"{path}: {exc}") from None
 
 
 @dataclass(frozen=True)
@@ -189,6 +192,7 @@ class KittiDetectionDataset(torch.utils.data.Dataset):
                 # not a frame without objects (an empty file is one): its cars would be taught as background
                 unlabelled.append(stem)
                 continue
+            self._check_labels(self.root / label_dir / f"{stem}.txt")
             self.frames.append((stem, images[stem]))
         for left_out, folder, what in ((unlabelled, label_dir, "label"), (uncalibrated, "calib", "calib")):
             if left_out:
@@ -200,6 +204,20 @@ class KittiDetectionDataset(torch.utils.data.Dataset):
                 )
         if not self.frames:
             raise InputError(f"{self.root}: no frame with an image, a calib file and a label file")
+
+    def _check_labels(self, path: Path) -> None:
+        """Read a frame's label file before training; a malformed line or a trained object of no size is an error.
+
+        An object of a trained class needs positive dimensions: a zero height made the loss infinite at step 1,
+        reported as "training diverged".
+        """
+        for k, lab in enumerate(read_labels(path), start=1):
+            if lab.type in self.model_cfg.classes and not all(d > 0 for d in lab.dimensions):
+                h, w, length = lab.dimensions
+                raise LabelFormatError(
+                    f"{path}: object {k} ({lab.type}) has dimensions h={h:g} w={w:g} l={length:g} m: a trained "
+                    "class needs positive sizes"
+                )
 
     def __len__(self) -> int:
         return len(self.frames)

@@ -353,9 +353,14 @@ def _drop_log_lines_after(path: Path, step: int) -> None:
     os.replace(part, path)
 
 
+def _metrics_at(path: Path, step: int) -> dict | None:
+    """The validation ``metrics.jsonl`` holds at ``step``, None if none (a torn last line is not one)."""
+    return next((record for _, record in _log_records(path) if record.get("step") == step), None)
+
+
 def _has_metrics_at(path: Path, step: int) -> bool:
     """Whether ``metrics.jsonl`` holds a validation at ``step`` (a torn last line is not one)."""
-    return any(record.get("step") == step for _, record in _log_records(path))
+    return _metrics_at(path, step) is not None
 
 
 def train(
@@ -553,9 +558,15 @@ def train(
                     dist.all_reduce(flag, op=dist.ReduceOp.MIN)
                     finite = bool(flag.item() > 0.0)
                 if not finite:
-                    raise DetectorError(
-                        f"training diverged at step {step + 1}: the loss is {float(loss.detach())} (a lower --lr?); "
+                    # (a resume keeps the run's settings: another --lr is a new run, in another --out)
+                    kept = (
                         f"{out / 'last.pt'} holds the last checkpoint before it"
+                        if (out / "last.pt").is_file()
+                        else "no checkpoint was saved before it"
+                    )
+                    raise DetectorError(
+                        f"training diverged at step {step + 1}: the loss is {float(loss.detach())}; {kept} (a lower "
+                        "--lr? that is a new run: give another --out)"
                     )
                 opt.zero_grad(set_to_none=True)
                 loss.backward()
@@ -589,7 +600,10 @@ def train(
         if world > 1:
             dist.barrier()
         if main and val_ds is not None and metrics.get("step") != step:
-            metrics = run_validation(epoch)
+            # a finished run resumed ("nothing to train") has its last validation already: it was run and logged
+            # again, a second line of the same step
+            stored = _metrics_at(out / "metrics.jsonl", step)
+            metrics = stored if stored is not None else run_validation(epoch)
     except KeyboardInterrupt:  # Ctrl-C or SIGTERM: the steps since the last checkpoint are kept (--resume)
         # (under torchrun the interrupt may land inside a step: the last periodic checkpoint stands)
         stop.in_step, stop.pending = False, False

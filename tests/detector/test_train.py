@@ -222,6 +222,33 @@ def test_bad_training_setups_are_input_errors_before_any_output(kitti_object_roo
     assert len((tmp_path / "run" / "log.jsonl").read_text().splitlines()) == 1
 
 
+def test_a_trained_object_of_no_size_and_a_degenerate_calib_name_their_file(kitti_object_root, tmp_path):
+    # QA (session 29): a Car of height 0 made the loss infinite at step 1 ("training diverged", a lower --lr
+    # advised), and a P2 of zeros stopped the training with "K[2, 2] is zero", no file named
+    import shutil
+
+    from geomono.errors import CalibFormatError, LabelFormatError
+
+    root = tmp_path / "root"
+    for sub in ("image_2", "label_2", "calib"):
+        shutil.copytree(kitti_object_root / sub, root / sub, ignore=shutil.ignore_patterns("00001[0-9]*"))
+    lines = (root / "label_2" / "000001.txt").read_text().splitlines()
+    car = next(k for k, line in enumerate(lines) if line.startswith("Car"))
+    fields = lines[car].split()
+    fields[8] = "0"  # h
+    lines[car] = " ".join(fields)
+    (root / "label_2" / "000001.txt").write_text("\n".join(lines) + "\n")
+    data = TrainData(root, train_list=_split(tmp_path, ["000000", "000001"]))
+    cfg = TrainConfig(epochs=1, batch_size=2, max_steps=1)
+    with pytest.raises(LabelFormatError, match=rf"000001.txt: object {car + 1} \(Car\) has dimensions h=0 "):
+        train(data, tmp_path / "a", TINY_MODEL, TINY_INPUT, cfg, threads=1, progress=False)
+    assert not (tmp_path / "a").exists()
+    shutil.copy(kitti_object_root / "label_2" / "000001.txt", root / "label_2" / "000001.txt")
+    (root / "calib" / "000001.txt").write_text("P2: " + " ".join(["0"] * 12) + "\n")
+    with pytest.raises(CalibFormatError, match=r"000001.txt: intrinsics"):
+        train(data, tmp_path / "b", TINY_MODEL, TINY_INPUT, cfg, threads=1, progress=False)
+
+
 def test_resume_refuses_another_input_or_optimiser_setting_and_init(kitti_object_root, tmp_path):
     data = TrainData(kitti_object_root, train_list=_split(tmp_path, ["000000", "000001"]))
     cfg = TrainConfig(epochs=1, batch_size=2, max_steps=1, lr=1e-3)
@@ -268,14 +295,33 @@ def test_a_ctrl_c_during_validation_keeps_that_epochs_metrics_line_after_a_resum
     done = train(data, tmp_path / "w", TINY_MODEL, TINY_INPUT, tc2, resume=True, evaluate=evaluate, progress=False)
     lines = [json.loads(line) for line in (tmp_path / "w" / "metrics.jsonl").read_text().splitlines()]
     assert [(m["epoch"], m["step"]) for m in lines] == [(1, 1), (2, 2)] and (done.epochs, done.steps) == (2, 2)
+    # a finished run resumed: nothing to train, its last validation is the one logged (QA, session 29: it was run
+    # and logged again, two lines of step 2)
+    calls.clear()
+    again = train(data, tmp_path / "w", TINY_MODEL, TINY_INPUT, tc2, resume=True, evaluate=evaluate, progress=False)
+    lines = [json.loads(line) for line in (tmp_path / "w" / "metrics.jsonl").read_text().splitlines()]
+    assert [(m["epoch"], m["step"]) for m in lines] == [(1, 1), (2, 2)] and not calls
+    assert again.last_metrics == lines[-1]
 
 
-def test_a_diverging_run_stops_with_one_error_and_nan_weights_are_refused(kitti_object_root, tmp_path):
+def test_a_diverging_run_stops_with_one_error_and_nan_weights_are_refused(kitti_object_root, tmp_path, monkeypatch):
     # --lr 1e9 trained to NaN weights, exited 0, and detect then wrote empty label files without a word
     data = TrainData(kitti_object_root, train_list=_split(tmp_path, ["000000", "000001"]))
     cfg = TrainConfig(epochs=4, batch_size=2, max_steps=4, lr=1e9, checkpoint_every_steps=1)
     with pytest.raises(DetectorError, match="training diverged at step .*a lower --lr"):
         train(data, tmp_path / "run", TINY_MODEL, TINY_INPUT, cfg, threads=1, progress=False)
+    # at step 1 no checkpoint exists to point to (QA, session 29: it named a last.pt that was not there)
+    import detector.train as train_module
+
+    def infinite(*args, **kwargs):
+        total, parts = real(*args, **kwargs)
+        return total * float("inf"), parts
+
+    real = train_module.detection_loss
+    monkeypatch.setattr(train_module, "detection_loss", infinite)
+    with pytest.raises(DetectorError, match="step 1: the loss is inf; no checkpoint was saved before it"):
+        train(data, tmp_path / "run1", TINY_MODEL, TINY_INPUT, cfg, threads=1, progress=False)
+    monkeypatch.undo()
     ok = TrainConfig(epochs=1, batch_size=2, max_steps=1, lr=1e-3)
     train(data, tmp_path / "good", TINY_MODEL, TINY_INPUT, ok, threads=1, progress=False)
     ckpt = torch.load(tmp_path / "good" / "weights.pt", weights_only=True)
