@@ -23,6 +23,8 @@ MIN_PATTERN_CORNERS = 3
 #: Fewer views of the board than this get a warning: one plane fixes only two constraints on ``K`` per view
 #: (Zhang, PAMI 2000), so a single view leaves the focal length and the principal point to the fit's defaults.
 MIN_GOOD_BOARDS = 3
+#: The board's tilt to the image plane, deg, that at least one view needs: with less the focal length is free
+MIN_BOARD_TILT_DEG = 5.0
 
 
 @dataclass(frozen=True)
@@ -120,7 +122,7 @@ def calibrate_chessboard(paths: list[Path], pattern: tuple[int, int], square: fl
             file=sys.stderr,
         )
     try:
-        rms, K, dist, _, _ = cv2.calibrateCamera(obj_points, img_points, size, None, None)
+        rms, K, dist, rvecs, _ = cv2.calibrateCamera(obj_points, img_points, size, None, None)
     except cv2.error:  # e.g. every view square to the board (a scan, a rendering): a traceback from inside
         raise InputError(
             f"the calibration failed on the {len(found)} board view(s): they do not constrain the camera (all "
@@ -128,6 +130,14 @@ def calibrate_chessboard(paths: list[Path], pattern: tuple[int, int], square: fl
         ) from None
     if not (np.isfinite(K).all() and np.isfinite(dist).all() and math.isfinite(rms)):
         raise InputError(f"the calibration of the {len(found)} board view(s) did not converge (non-finite values)")
+    # Zhang's method needs boards at angles to the image plane: views all square to the camera leave the focal
+    # length free (three fronto-parallel views gave RMS 0.000 px and fx = 3.6e6 px, written as a valid camera)
+    tilts = [math.degrees(math.acos(min(1.0, abs(cv2.Rodrigues(r)[0][2, 2])))) for r in rvecs]
+    if max(tilts) < MIN_BOARD_TILT_DEG:
+        raise InputError(
+            f"every board view is within {max(tilts):.1f} deg of square to the camera: the focal length is not "
+            f"constrained (fx = {K[0, 0]:.4g} px); add views with the board tilted by 20-40 degrees"
+        )
     return ChessboardCalibration(
         K=np.asarray(K, np.float64),
         dist=np.asarray(dist, np.float64).ravel(),

@@ -130,3 +130,22 @@ def test_a_fronto_parallel_board_an_out_over_an_input_and_the_order_of_the_input
     b = calibrate_chessboard(odd[:1] + [p for p in images if p != odd[0]] + [images[0]], (9, 6))
     np.testing.assert_allclose(b.K, a.K, rtol=1e-6)
     assert len(b.found) == len(a.found)
+
+
+def test_board_views_all_square_to_the_camera_are_refused(cli, tmp_path):
+    # QA (session 29): three fronto-parallel views (scaled and shifted, as a scan is) calibrated without a
+    # cv2.error: RMS 0.000 px, fx = 3.6e6 px, written as a valid camera that every command then read
+    import cv2
+
+    board = np.full((9 * 40, 12 * 40), 255, np.uint8)
+    for j in range(7):
+        for i in range(10):
+            if (i + j) % 2 == 0:
+                board[(j + 1) * 40 : (j + 2) * 40, (i + 1) * 40 : (i + 2) * 40] = 0
+    for n, (scale, dx, dy) in enumerate([(1.0, 100, 50), (1.3, 300, 100), (0.8, 500, 200)]):
+        M = np.array([[scale, 0, dx], [0, scale, dy]], np.float64)
+        cv2.imwrite(str(tmp_path / f"f{n}.png"), cv2.warpAffine(board, M, (1280, 720), borderValue=200))
+    res = cli("intrinsics", *sorted(tmp_path.glob("f*.png")), "--out", tmp_path / "cam.txt")
+    assert res.returncode == 1 and "Traceback" not in res.stderr, res.stderr
+    assert "of square to the camera: the focal length is not constrained" in res.stderr.strip().splitlines()[-1]
+    assert not (tmp_path / "cam.txt").exists()
