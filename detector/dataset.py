@@ -23,7 +23,14 @@ from geomono.camera import Intrinsics
 from geomono.errors import CalibFormatError, CameraError, InputError, LabelFormatError, first_names
 from geomono.images import read_image, resize
 from geomono.inputs import list_images
-from geomono.kitti import KittiObject, camera_offset_m, projection_matrix, read_calib, read_labels
+from geomono.kitti import (
+    KittiObject,
+    camera_offset_m,
+    distortion_from_calib,
+    projection_matrix,
+    read_calib,
+    read_labels,
+)
 from geomono.rectify import DETECTOR_BORDER, perturb_image, rectify_image
 from geomono.rotation import R_cam_level_from_angles
 
@@ -38,7 +45,15 @@ def camera_from_calib(path: str | Path, width: int, height: int) -> tuple[Intrin
         ``K^-1 P2[:, 3]``: a label point ``X`` (rectified camera-0 frame) is at ``X + t_cam_m`` in the
         frame whose projection is ``K`` alone (about (0.06, 0, 0) m for KITTI's camera 2).
     """
-    P = projection_matrix(read_calib(path), path)
+    calib = read_calib(path)
+    size = calib.get("image_size")
+    if size is not None and size.size == 2 and (int(size[0]), int(size[1])) != (width, height):
+        # a calib from geomono intrinsics made at another size: P2 is that size's camera, not this image's
+        raise CalibFormatError(
+            f"{path}: calibrated for {int(size[0])}x{int(size[1])} px, the image is {width}x{height} px (a "
+            "training root's calib must be its images' camera)"
+        )
+    P = projection_matrix(calib, path)
     try:
         return Intrinsics.from_P(P, width, height), camera_offset_m(P)
     except CameraError as exc:  # a P2 of zeros stopped a training with "K[2, 2] is zero", no file named
@@ -193,6 +208,12 @@ class KittiDetectionDataset(torch.utils.data.Dataset):
                 unlabelled.append(stem)
                 continue
             self._check_labels(self.root / label_dir / f"{stem}.txt")
+            if distortion_from_calib(self.root / "calib" / f"{stem}.txt") is not None:
+                # trained on its distorted pixels, validated unlike detect (which undistorts), as perturb refuses
+                raise InputError(
+                    f"{self.root / 'calib' / (stem + '.txt')}: a D: line (lens distortion): the detector trains on "
+                    "pinhole images; undistort the frames first and write their calib without it"
+                )
             self.frames.append((stem, images[stem]))
         for left_out, folder, what in ((unlabelled, label_dir, "label"), (uncalibrated, "calib", "calib")):
             if left_out:

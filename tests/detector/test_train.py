@@ -222,7 +222,7 @@ def test_bad_training_setups_are_input_errors_before_any_output(kitti_object_roo
     assert len((tmp_path / "run" / "log.jsonl").read_text().splitlines()) == 1
 
 
-def test_a_trained_object_of_no_size_and_a_degenerate_calib_name_their_file(kitti_object_root, tmp_path):
+def test_a_trained_object_of_no_size_and_a_calib_not_of_its_image_name_their_file(kitti_object_root, tmp_path):
     # QA (session 29): a Car of height 0 made the loss infinite at step 1 ("training diverged", a lower --lr
     # advised), and a P2 of zeros stopped the training with "K[2, 2] is zero", no file named
     import shutil
@@ -247,6 +247,12 @@ def test_a_trained_object_of_no_size_and_a_degenerate_calib_name_their_file(kitt
     (root / "calib" / "000001.txt").write_text("P2: " + " ".join(["0"] * 12) + "\n")
     with pytest.raises(CalibFormatError, match=r"000001.txt: intrinsics"):
         train(data, tmp_path / "b", TINY_MODEL, TINY_INPUT, cfg, threads=1, progress=False)
+    # a calib with lens distortion, or made at another size (geomono intrinsics writes both): trained as it was
+    good = (kitti_object_root / "calib" / "000001.txt").read_text()
+    for extra, message in (("D: -0.2 0.05 0 0 0", "a D: line"), ("image_size: 640 360", "calibrated for 640x360")):
+        (root / "calib" / "000001.txt").write_text(good + extra + "\n")
+        with pytest.raises((InputError, CalibFormatError), match=message):
+            train(data, tmp_path / "c", TINY_MODEL, TINY_INPUT, cfg, threads=1, progress=False)
 
 
 def test_resume_refuses_another_input_or_optimiser_setting_and_init(kitti_object_root, tmp_path):
