@@ -91,12 +91,20 @@ def _worker_errors_unwrapped(loader):
         yield batch
 
 
-def _data_record(data: TrainData) -> dict:
-    """What a checkpoint records of its training data (a resume on other data is refused)."""
+def _data_record(data: TrainData, stems: list[str]) -> dict:
+    """What a checkpoint records of its training data (a resume on other data is refused).
+
+    ``frames``: the number of training frames and a SHA-256 of their stems in order; the paths alone let a resume
+    train on a list file rewritten with other frames, or a root with frames added or removed (the schedule
+    changed with it).
+    """
+    import hashlib
+
     return {
         "root": str(Path(data.root).resolve()),
         "train_list": None if data.train_list is None else str(Path(data.train_list).resolve()),
         "label_dir": data.label_dir,
+        "frames": f"{len(stems)} frames, sha256 {hashlib.sha256(chr(10).join(stems).encode()).hexdigest()[:16]}",
     }
 
 
@@ -401,6 +409,7 @@ def train(
         )
 
     ds = KittiDetectionDataset(data.root, model_cfg, input_cfg, data.train_list, data.label_dir, True, tcfg.seed)
+    stems = [stem for stem, _ in ds.frames]
     val_ds = None
     if data.val_root is not None:
         val_ds = KittiDetectionDataset(data.val_root, model_cfg, input_cfg, data.val_list, data.label_dir, False)
@@ -430,7 +439,9 @@ def train(
                 raise KeyError("not a training checkpoint")
         except Exception as exc:  # noqa: BLE001 - a damaged or foreign file is one line, not a traceback
             raise DetectorError(f"{ckpt_path}: cannot resume, not a readable training checkpoint ({exc})") from None
-        saved_data, now_data = ckpt.get("data"), _data_record(data)  # None: a checkpoint of an older geomono
+        # None: a checkpoint of an older geomono; what it does not record (an older one's frames) is not compared
+        saved_data = ckpt.get("data")
+        now_data = {k: v for k, v in _data_record(data, stems).items() if saved_data is None or k in saved_data}
         if saved_data is not None and saved_data != now_data:
             diff = [
                 f"{k} {saved_data.get(k)!r} in the checkpoint, {v!r} now"
@@ -493,7 +504,7 @@ def train(
                 "model_cfg": model_cfg.to_dict(),
                 "input_cfg": input_cfg.to_dict(),
                 "train_cfg": {k: v for k, v in asdict(tcfg).items() if k != "loss"},
-                "data": _data_record(data),
+                "data": _data_record(data, stems),
             },
             ckpt_path,
         )

@@ -351,6 +351,24 @@ def test_a_resume_refuses_a_damaged_checkpoint_and_other_training_data(tmp_path)
     other = dataclasses.replace(data, label_dir="label_level")
     with pytest.raises(DetectorError, match="other training data .*label_dir 'label_2' in the checkpoint"):
         train(other, tmp_path / "run", TINY_MODEL, TINY_INPUT, more, resume=True, threads=1, progress=False)
+    # the same root with a frame added (QA, session 29: only the paths were compared, and a rewritten list file
+    # or a grown root resumed without a word, its schedule changed)
+    write_dataset(tmp_path / "three", 3, seed=3, cfg=SynthConfig(effects=False), preview=False)
+    for sub in ("image_2", "label_2", "calib"):
+        (root / sub / "000002.png" if sub == "image_2" else root / sub / "000002.txt").write_bytes(
+            (tmp_path / "three" / sub / ("000002.png" if sub == "image_2" else "000002.txt")).read_bytes()
+        )
+    with pytest.raises(DetectorError, match="other training data .*frames '2 frames, sha256 .* in the checkpoint"):
+        train(data, tmp_path / "run", TINY_MODEL, TINY_INPUT, more, resume=True, threads=1, progress=False)
+    for sub in ("image_2", "label_2", "calib"):
+        next((root / sub).glob("000002.*")).unlink()
+    # a checkpoint of an older geomono, which recorded no frames, still resumes
+    ckpt = torch.load(tmp_path / "run" / "last.pt", weights_only=True)
+    del ckpt["data"]["frames"]
+    torch.save(ckpt, tmp_path / "run" / "last.pt")
+    assert (
+        train(data, tmp_path / "run", TINY_MODEL, TINY_INPUT, more, resume=True, threads=1, progress=False).steps == 2
+    )
     last = tmp_path / "run" / "last.pt"
     for damage in (last.read_bytes()[: last.stat().st_size // 3], b"", (tmp_path / "run" / "weights.pt").read_bytes()):
         last.write_bytes(damage)
