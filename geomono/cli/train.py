@@ -75,6 +75,8 @@ def run(args: argparse.Namespace) -> int:
         value = getattr(args, name)
         if value is not None and not (Path(value) / "image_2").is_dir():
             raise InputError(f"{value}: not a KITTI object root (no image_2/)")
+    if args.val_list and not args.val_data:  # it was ignored: no validation ran, and nothing said so
+        raise InputError("--val-list needs --val-data (the root whose frames it lists)")
     if not (math.isfinite(args.lr) and args.lr > 0):
         raise InputError(f"--lr must be > 0, got {args.lr}")
     crop_w, crop_h = _crop(args.crop)

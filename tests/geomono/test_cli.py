@@ -86,6 +86,23 @@ def test_a_torch_seed_past_64_bits_is_a_usage_error(tmp_path, capsys):
     assert not any(tmp_path.iterdir())
 
 
+def test_train_val_list_without_val_data_is_refused(tmp_path, capsys):
+    # QA (session 29): it was ignored, no validation ran, and nothing said so
+    (tmp_path / "d" / "image_2").mkdir(parents=True)
+    (tmp_path / "list.txt").write_text("000000\n")
+    args = [
+        "train",
+        "--data",
+        str(tmp_path / "d"),
+        "--out",
+        str(tmp_path / "o"),
+        "--val-list",
+        str(tmp_path / "list.txt"),
+    ]
+    assert main(args) == 1
+    assert "--val-list needs --val-data" in capsys.readouterr().err and not (tmp_path / "o").exists()
+
+
 def test_out_paths_a_file_for_a_folder_and_the_reverse_are_one_line_errors(cli, tmp_path):
     (tmp_path / "afile").write_text("")
     (tmp_path / "img.png").write_bytes(b"")  # never read: the --out checks come first
