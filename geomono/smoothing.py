@@ -70,7 +70,8 @@ class SmootherConfig:
     fast_damping : damping ratio zeta of that motion (dimensionless).
     fast_std_rad : stationary standard deviation of the fast (suspension) part.
     offset_drift_rad : random-walk density of the mounting offset, rad / sqrt(s).
-    init_offset_std_rad : prior standard deviation of the offset at (re-)initialisation.
+    init_offset_std_rad : prior standard deviation of the offset of an angle a (re)start does not measure (a
+        measured one starts from its measurement, with that measurement's own variance).
     default_meas_std_rad : measurement standard deviation when the estimate carries none.
     min_meas_std_rad : floor on the measurement standard deviation.
     gate_probability : an angle's measurement whose squared Mahalanobis distance to the prediction exceeds
