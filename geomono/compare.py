@@ -556,7 +556,7 @@ def compare(
     for fr in tqdm(frames, desc="compare", file=sys.stderr, disable=not progress):
         image = read_image(fr.image_path)
         # as geomono attitude reads the frame's own calib: scaled by its image_size line, undistorted by its D: line
-        intr = calib_file_intrinsics(fr.calib_path, image.shape[1], image.shape[0])
+        intr = calib_file_intrinsics(fr.calib_path, image.shape[1], image.shape[0], flag=None)
         dist = distortion_from_calib(fr.calib_path)
         if dist is not None:
             image = Undistortion.cached(intr.K, dist, image.shape[1], image.shape[0])(image)

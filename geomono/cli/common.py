@@ -29,8 +29,10 @@ def add_intrinsics_args(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def calib_file_intrinsics(path: str | Path, width: int, height: int, what: str = "image") -> Intrinsics:
-    """Intrinsics from a ``--calib`` file for an image of ``width x height`` px.
+def calib_file_intrinsics(
+    path: str | Path, width: int, height: int, what: str = "image", flag: str | None = "--calib"
+) -> Intrinsics:
+    """Intrinsics from a ``--calib`` file (or a frame's own, ``flag`` None) for an image of ``width x height`` px.
 
     A file that names the size it was calibrated at (``image_size:``, as ``geomono intrinsics`` writes it)
     is scaled to the image when the aspect ratios agree (said once on stderr), and refused otherwise.
@@ -55,7 +57,7 @@ def calib_file_intrinsics(path: str | Path, width: int, height: int, what: str =
         intr = scaled
     elif size is None and what != "video":  # (a run checks its first frame's camera itself)
         # a KITTI calib names no size: one made for a larger image puts its principal point outside this one
-        warn_principal_point_outside(intr, width, height, f"--calib {path}", what)
+        warn_principal_point_outside(intr, width, height, f"{flag} {path}" if flag else str(path), what)
     return intr
 
 
@@ -205,7 +207,7 @@ def resolve_intrinsics(
     if calib_path is not None:
         # read as a --calib file is: one from geomono intrinsics made at another size is scaled (its image_size
         # line was ignored, and a 640x360 frame with a 1280x720 calibration read pitch 9.3 deg for 1.2, valid)
-        return calib_file_intrinsics(calib_path, width, height, what)
+        return calib_file_intrinsics(calib_path, width, height, what, flag=None)
     assumed = (
         f"assuming a {DEFAULT_DASHCAM_HFOV_DEG:g} degree horizontal field of view with the principal point at the "
         "image centre"
