@@ -11,6 +11,9 @@ from geomono.cli.common import check_sigma_deg, nonnegative_int
 #: would ask for tens of GB).
 MAX_SIDE_PX = 8192
 
+#: The most frames one synth run makes: KITTI's six-digit frame stems.
+MAX_FRAMES = 1_000_000
+
 
 def add_parser(subparsers) -> None:
     """Register ``synth``."""
@@ -85,8 +88,10 @@ def run(args: argparse.Namespace) -> int:
 
     signal.signal(signal.SIGTERM, _terminate)  # as Ctrl-C: the files of the frames written so far are closed whole
 
-    if args.frames < 1:
-        raise InputError(f"--frames must be >= 1, got {args.frames}")
+    if not 1 <= args.frames <= MAX_FRAMES:
+        # KITTI's six-digit stems end at 999999 (later ones sorted out of order), and a --sequence lays out its whole
+        # drive first: 1e8 frames ended in a MemoryError traceback and a half-made folder
+        raise InputError(f"--frames must be in [1, {MAX_FRAMES}], got {args.frames}")
     check_sigma_deg(args.sigma_deg)
     if not math.isfinite(args.cam_height_m) or args.cam_height_m <= 0:
         raise InputError(f"--cam-height-m must be > 0, got {args.cam_height_m}")

@@ -81,14 +81,21 @@ def prepare_output(out_dir: Path, overwrite: bool) -> None:
         (out_dir / sub).mkdir(parents=True, exist_ok=True)
 
 
+def frame_files(out_dir: Path, stem: str) -> list[Path]:
+    """A frame's four files: image, calib and both label files."""
+    return [out_dir / "image_2" / f"{stem}.png"] + [
+        out_dir / sub / f"{stem}.txt" for sub in ("calib", "label_2", "label_level")
+    ]
+
+
 def write_frame(out_dir: Path, stem: str, frame: Frame, calib: dict, png_compression: int = 1) -> None:
     """Write one frame's image, calib and both label files: all of them or, on an error or Ctrl-C, none.
 
     (A Ctrl-C while the image was written left it without its calib and labels: an image_2 frame of a root
     that ``detect --attitude gt`` refused and plain ``detect`` ran with an assumed camera.)
     """
-    image = out_dir / "image_2" / f"{stem}.png"
-    written = [image] + [out_dir / sub / f"{stem}.txt" for sub in ("calib", "label_2", "label_level")]
+    written = frame_files(out_dir, stem)
+    image = written[0]
     try:
         if not cv2.imwrite(str(image), frame.image, png_params(png_compression)):
             raise InputError(f"{image}: cannot write image")
@@ -159,19 +166,30 @@ def write_dataset(
                     if len(first) < 4:
                         first.append(frame)
                     stem = frame_stem(i)
+                    ends = (poses_f.tell(), times_f.tell()) if sequence else None
                     write_frame(out_dir, stem, frame, calib)
+                    try:
+                        if sequence:
+                            video.write(frame.image)
+                            pose = drive.pose_rows[i]
+                            poses_f.write(" ".join(f"{v:.6e}" for v in pose) + "\n")
+                            times_f.write(f"{drive.times_s[i]:.6e}\n")
+                            poses_f.flush()  # frame by frame, as attitude.csv: a killed run's files agree
+                            times_f.flush()
+                        # the frame's row last: a frame in attitude.csv has every file of its own
+                        att.write(attitude_csv_row(stem, frame.pitch_rad, frame.roll_rad))
+                        att.flush()
+                    except BaseException:
+                        # a Ctrl-C in the video's encoder (the slow step) left the frame's files without its
+                        # attitude.csv, poses.txt and times.txt rows: the frame goes, and its rows with it
+                        for f in frame_files(out_dir, stem):
+                            f.unlink(missing_ok=True)
+                        if ends is not None:
+                            for f, end in zip((poses_f, times_f), ends):
+                                f.truncate(end)
+                        raise
                     for o in frame.labels_cam:
                         counts[o.type] = counts.get(o.type, 0) + 1
-                    if sequence:
-                        video.write(frame.image)
-                        pose = drive.pose_rows[i]
-                        poses_f.write(" ".join(f"{v:.6e}" for v in pose) + "\n")
-                        times_f.write(f"{drive.times_s[i]:.6e}\n")
-                        poses_f.flush()  # frame by frame, as attitude.csv: a killed run's files agree
-                        times_f.flush()
-                    # the frame's row last: a frame in attitude.csv has every file of its own
-                    att.write(attitude_csv_row(stem, frame.pitch_rad, frame.roll_rad))
-                    att.flush()
             finally:
                 if poses_f:
                     poses_f.close()

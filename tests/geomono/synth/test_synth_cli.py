@@ -4,7 +4,9 @@ import pytest
 @pytest.mark.parametrize(
     "args, message",
     [
-        (["--frames", "0"], "--frames must be >= 1"),
+        (["--frames", "0"], "--frames must be in [1, 1000000]"),
+        # KITTI's six-digit stems; a drive laid out for 1e8 frames ended in a MemoryError traceback (QA, session 29)
+        (["--frames", "100000000", "--sequence"], "--frames must be in [1, 1000000]"),
         (["--frames", "1", "--sigma-deg", "-1"], "--sigma-deg must be in [0, 20]"),
         (["--frames", "1", "--sigma-deg", "1e6"], "--sigma-deg must be in [0, 20]"),
         (["--frames", "1", "--width", "100000", "--height", "100000"], "at most 8192x8192"),
@@ -82,6 +84,35 @@ def test_an_interrupted_frame_leaves_none_of_its_files(tmp_path, monkeypatch):
     with pytest.raises(KeyboardInterrupt):
         write_frame(tmp_path, "000000", frame, {})
     assert [p for sub in ("image_2", "calib", "label_2", "label_level") for p in (tmp_path / sub).iterdir()] == []
+
+
+def test_a_sequence_interrupted_in_the_video_encoder_leaves_no_frame_without_its_rows(tmp_path, monkeypatch):
+    # QA (session 29): a Ctrl-C in video.write (the slow step, after the frame's files) left 70 images beside 69
+    # attitude.csv rows, and detect --attitude gt then refused the root
+    from geomono import synth
+    from geomono.video import VideoWriter
+
+    calls = []
+    real = VideoWriter.write
+
+    def interrupted(self, image):
+        calls.append(1)
+        if len(calls) == 3:
+            raise KeyboardInterrupt
+        real(self, image)
+
+    monkeypatch.setattr(VideoWriter, "write", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        synth.write_dataset(tmp_path / "seq", 5, 1, synth.SynthConfig(effects=False), sequence=True, preview=False)
+    out = tmp_path / "seq"
+    assert sorted(p.stem for p in (out / "image_2").iterdir()) == ["000000", "000001"]
+    for sub in ("calib", "label_2", "label_level"):
+        assert sorted(p.stem for p in (out / sub).iterdir()) == ["000000", "000001"]
+    assert len((out / "attitude.csv").read_text().splitlines()) == 3  # the header and two rows
+    assert (
+        len((out / "poses.txt").read_text().splitlines()) == 2
+        and len((out / "times.txt").read_text().splitlines()) == 2
+    )
 
 
 def test_a_terminated_sequence_keeps_files_that_agree(tmp_path):
