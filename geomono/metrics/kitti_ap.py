@@ -882,6 +882,13 @@ def evaluate_folders(
             + (f" ({len(extra)} such files)" if len(extra) > 1 else "")
         )
     names = sorted(gt_files)
+    if names and not any(name in det_files for name in names):
+        # an empty folder, a KITTI root for its label folder, other stems: a table of zeros and exit 0 said nothing
+        # but "no detection file" per frame (a detector that found nothing writes empty files)
+        raise EvalError(
+            f"{det_dir}: no detection file for any of the {len(names)} ground-truth frame(s) (e.g. {names[0]}.txt): "
+            "not the detections of these frames?"
+        )
     bar = None
     if progress:
         from tqdm import tqdm

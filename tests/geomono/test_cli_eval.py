@@ -138,6 +138,8 @@ def test_detection_without_ground_truth_and_missing_folders(run, folders, tmp_pa
     empty = tmp_path / "empty"
     empty.mkdir()
     _one_line_error(run("eval", "--gt", empty, "--det", det), "no ground-truth label files")
+    # no detection file for any frame: a wrong folder (QA, session 29: a table of zeros and exit 0)
+    _one_line_error(run("eval", "--gt", gt, "--det", empty), "no detection file for any of the", "ground-truth")
 
 
 def test_real_labels_as_detections(cli, kitti_object_root, tmp_path):
