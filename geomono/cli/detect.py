@@ -126,16 +126,12 @@ def _check_before_writing(args: argparse.Namespace, frames, attitude_for) -> Non
     size its calib's focal length does not fit, still stops the run at its frame, the earlier frames' labels
     written.
     """
-    from geomono.cli.common import intrinsics_calib, warn_once
-    from geomono.kitti import distortion_from_calib, intrinsics_from_calib
+    from geomono.cli.common import check_calib_file, intrinsics_calib, warn_once
 
-    own_calibs = not (args.calib or args.intrinsics or args.fov_deg is not None)
-    for fr in frames:
-        if own_calibs and fr.calib_path is not None:
-            intrinsics_from_calib(fr.calib_path)
-    # the D: line of each calib that gives a frame's K (a bad one in frame 3 stopped the run after two labels)
+    # each calib that gives a frame's K, with its D: and image_size lines (a bad one in frame 3 stopped the run
+    # after two labels)
     for calib in {intrinsics_calib(args, fr.calib_path) for fr in frames} - {None}:
-        distortion_from_calib(calib)
+        check_calib_file(calib)
     known = getattr(attitude_for, "frames", None)
     if known is not None:
         missing = [fr.frame for fr in frames if fr.frame not in known]

@@ -313,3 +313,24 @@ def test_no_mask_fill_keeps_the_edges_of_a_one_bit_image(tmp_path, capsys):
     assert out["kept"]["valid"] and out["kept"]["roll_source"] == "vertical" and out["kept"]["reason"] is None
     assert out["kept"]["valid"] and abs(out["kept"]["pitch_deg"] - math.degrees(0.03)) < 0.3
     assert abs(out["kept"]["roll_deg"] - math.degrees(-0.02)) < 0.3
+
+
+def test_a_bad_calib_of_a_later_frame_fails_before_out_is_touched(cli, kitti_object_root, tmp_path):
+    # QA (session 29): a root's own calibs were read in the loop, after --out was opened: a bad calib of the
+    # second frame emptied an earlier --out file; image_size 0 0 divided by zero (a traceback)
+    import shutil
+
+    root = tmp_path / "root"
+    for sub in ("image_2", "calib"):
+        (root / sub).mkdir(parents=True)
+        for stem in ("000000", "000001", "000002"):
+            name = f"{stem}.png" if sub == "image_2" else f"{stem}.txt"
+            shutil.copy(kitti_object_root / sub / name, root / sub / name)
+    good = (root / "calib" / "000001.txt").read_text()
+    (tmp_path / "prev.jsonl").write_text("old\n")
+    for bad, message in (("P2: 1 2\n", "P2 has 2 values"), (good + "image_size: 0 0\n", "image_size must be two")):
+        (root / "calib" / "000001.txt").write_text(bad)
+        res = cli("attitude", root, "--out", tmp_path / "prev.jsonl")
+        assert res.returncode == 1 and len(res.stderr.strip().splitlines()) == 1, res.stderr
+        assert "000001.txt" in res.stderr and message in res.stderr and "Traceback" not in res.stderr
+        assert (tmp_path / "prev.jsonl").read_text() == "old\n"
