@@ -76,7 +76,10 @@ def read_image(path: str | Path) -> np.ndarray:
     data = np.fromfile(str(path), dtype=np.uint8)
     # any depth and colour, as stored, but turned as the file's EXIF orientation says (IMREAD_UNCHANGED ignores
     # it: a phone's JPEG tagged "rotate 90" was read sideways, its attitude confidently wrong); alpha is dropped
-    img = cv2.imdecode(data, cv2.IMREAD_ANYCOLOR | cv2.IMREAD_ANYDEPTH) if data.size else None
+    try:
+        img = cv2.imdecode(data, cv2.IMREAD_ANYCOLOR | cv2.IMREAD_ANYDEPTH) if data.size else None
+    except cv2.error as exc:  # over OpenCV's pixel limit (2^30: a 40000x30000 PNG of 1.1 MB) it raises
+        raise ImageReadError(f"{path}: cannot decode image ({str(exc).strip().splitlines()[-1]})") from None
     if img is None:
         raise ImageReadError(f"{path}: cannot decode image")
     try:

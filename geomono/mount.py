@@ -149,6 +149,8 @@ def read_mount(path: str | Path) -> Mount:
         obj = json.loads(text)
     except json.JSONDecodeError as exc:
         raise MountFileError(f"{path}: not valid JSON (line {exc.lineno}: {exc.msg})") from None
+    except (RecursionError, ValueError) as exc:  # arrays nested thousands deep; an integer of 5000 digits
+        raise MountFileError(f"{path}: not a mounting file ({type(exc).__name__}: {exc})") from None
     return mount_from_dict(obj, path)
 
 

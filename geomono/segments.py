@@ -32,6 +32,10 @@ FLD_DISTANCE_PX = 1.414
 _per_thread = threading.local()
 
 
+#: The smallest side, px, of an image the detectors are given: FLD asserts below 6 px (no segment fits anyway).
+MIN_DETECT_SIDE_PX = 6
+
+
 def _detector(method: str, scale: float = 1.0):
     cache = getattr(_per_thread, "detectors", None)
     if cache is None:
@@ -155,6 +159,9 @@ def detect_segments(gray_or_bgr: np.ndarray, method: str = "lsd", scale: float =
             # Exact pixel map u' = s u (CONVENTIONS: resizing scales pixel coordinates), as images.resize does.
             M = np.array([[scale, 0.0, 0.0], [0.0, scale, 0.0]])
             gray = cv2.warpAffine(gray, M, (new_w, new_h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    if min(gray.shape) < MIN_DETECT_SIDE_PX:
+        # FLD asserts on an image under 6 px a side (--downscale 0.01; a 16x1000 image at --fast's 0.5 and 0.3)
+        return np.zeros((0, 4), dtype=np.float64)
     if bands > 1 and gray.shape[0] >= bands * MIN_BAND_ROWS:
         segs = _detect_in_bands(gray, method, scale, bands)
     else:

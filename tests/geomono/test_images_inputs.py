@@ -106,3 +106,23 @@ def test_undistortion_maps_are_kept_per_camera_not_per_file():
     assert Undistortion.cached(K, d * 0.5, 320, 240) is not a and Undistortion.cached(K, d, 321, 240) is not a
     img = np.random.default_rng(0).integers(0, 255, (240, 320, 3), dtype=np.uint8)
     np.testing.assert_array_equal(a(img), Undistortion(K, d, 320, 240)(img))
+
+
+def test_an_image_past_opencvs_pixel_limit_is_a_read_error(tmp_path):
+    # QA (session 29): a 40000x30000 PNG header (2^30 pixels is OpenCV's limit) gave a cv2.error traceback
+    import struct
+    import zlib
+
+    from geomono.errors import ImageReadError
+    from geomono.images import read_image
+
+    def chunk(kind, data):
+        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data) & 0xFFFFFFFF)
+
+    header = struct.pack(">IIBBBBB", 40000, 30000, 8, 0, 0, 0, 0)
+    png = (
+        b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", header) + chunk(b"IDAT", zlib.compress(b"\0" * 100)) + chunk(b"IEND", b"")
+    )
+    (tmp_path / "huge.png").write_bytes(png)
+    with pytest.raises(ImageReadError, match="huge.png: cannot decode image"):
+        read_image(tmp_path / "huge.png")

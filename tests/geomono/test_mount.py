@@ -45,6 +45,9 @@ def test_minimal_mount_file(tmp_path):
         ('{"pitch_deg": 1' + "0" * 400 + ', "roll_deg": 0}', "got a number beyond any float"),
         ('{"version": true, "pitch_deg": 1, "roll_deg": 0}', "version True"),
         ('{"pitch_deg": 1, "roll_deg": 0, "roll_std_deg": 90}', "not a standard deviation of a mounting angle"),
+        # QA (session 29): arrays nested thousands deep (RecursionError) and a 5000-digit integer (ValueError)
+        pytest.param("[" * 100000 + "]" * 100000, "not a mounting file", id="nested-arrays"),
+        pytest.param('{"pitch_deg": 1' + "0" * 5000 + ', "roll_deg": 0}', "not a mounting file", id="5000-digits"),
     ],
 )
 def test_bad_mount_files(tmp_path, text, needle):

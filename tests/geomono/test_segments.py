@@ -394,3 +394,12 @@ def test_the_refinement_reads_an_image_wider_than_opencvs_remap_takes():
     assert np.abs(a - seg).max() > 0.1  # the refinement moved it
     with pytest.raises(ImageReadError, match="too large to undistort"):
         Undistortion(np.diag([1000.0, 1000.0, 1.0]), np.array([-0.1, 0, 0, 0, 0]), 33000, 120)
+
+
+@pytest.mark.parametrize("shape, scale", [((16, 1000), 0.3), ((375, 1242), 0.01), ((5, 400), 1.0)])
+def test_an_image_too_small_for_the_detectors_has_no_segments(shape, scale):
+    # QA (session 29): FLD asserted (a cv2.error traceback) on an image under 6 px a side after --downscale
+    rng = np.random.default_rng(0)
+    gray = rng.integers(0, 256, shape).astype(np.uint8)
+    for method in ("fld", "lsd"):
+        assert detect_segments(gray, method, scale=scale).shape == (0, 4)
