@@ -101,12 +101,42 @@ def _caused_by_interrupt(exc: BaseException) -> bool:
     return False
 
 
+def _empty_value(command_parser, args: argparse.Namespace) -> str | None:
+    """The flag (or argument) given an empty string, None if none was."""
+    for action in command_parser._actions:
+        value = getattr(args, action.dest, None)
+        if value == "" or (isinstance(value, list) and "" in value):
+            return action.option_strings[0] if action.option_strings else (action.metavar or action.dest).upper()
+    return None
+
+
+def _open_closed_streams() -> None:
+    """Standard output or error closed by the caller (`>&-`, `2>&-`): onto /dev/null, said on stderr if it is open.
+
+    Closed, the first record written to stdout ended in an AttributeError traceback, and with stderr closed a
+    warning's EBADF made the error handler fail as well (exit 1, no word).
+    """
+    import os
+
+    for fd, name in ((2, "stderr"), (1, "stdout")):
+        try:
+            os.fstat(fd)
+            if getattr(sys, name) is not None:
+                continue
+        except OSError:
+            pass
+        setattr(sys, name, open(os.devnull, "w"))  # noqa: SIM115 - for the process's life
+        if name == "stdout":
+            print("geomono: warning: standard output is closed: what it prints is lost", file=sys.stderr)
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``geomono`` console script; returns the exit code."""
     from geomono.errors import GeomonoError
     from geomono.malloc import keep_freed_memory
 
     keep_freed_memory()  # fewer page faults per frame (geomono.malloc)
+    _open_closed_streams()
     try:
         parser = build_parser()
         words = _join_negative_number_lists(sys.argv[1:] if argv is None else list(argv))
@@ -123,6 +153,9 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return 1
+    empty = _empty_value(_command_parser(parser, args.command), args)
+    if empty is not None:  # `--calib "$CALIB"` with the variable unset fell back to an assumed camera without a word
+        _command_parser(parser, args.command).error(f"{empty}: an empty value (an unset shell variable?)")
     try:
         code = args.func(args)
     except GeomonoError as exc:

@@ -339,3 +339,30 @@ def test_thread_and_worker_counts_past_the_bound_are_one_line_usage_errors(args,
     assert exc.value.code == 1
     err = capsys.readouterr().err
     assert len(err.strip().splitlines()) == 1 and f"{args[-2]}: expected an integer of at most 1024" in err
+
+
+def test_an_empty_flag_value_is_a_usage_error_not_a_default(cli, kitti_object_root, tmp_path):
+    # QA (session 29): `--calib "$CALIB"` with the variable unset fell back to an assumed 70-deg camera (pitch
+    # 1.146 for 1.078) with only the generic warning; --mount "" dropped the deviations, --out "" wrote to stdout
+    image = kitti_object_root / "image_2" / "000001.png"
+    for args in (["--calib", ""], ["--intrinsics", ""], ["--mount", ""], ["--fov-deg", "60", "--out", ""]):
+        res = cli("attitude", image, *args)
+        assert res.returncode == 1 and f"{args[-2]}: an empty value" in res.stderr and not res.stdout, res.stderr
+    res = cli("attitude", "")
+    assert res.returncode == 1 and "INPUT: an empty value" in res.stderr
+
+
+def test_a_closed_stdout_is_said_not_a_traceback(kitti_object_root):
+    # QA (session 29): `geomono attitude ... >&-` ended in "'NoneType' object has no attribute 'write'"
+    import subprocess
+    import sys
+
+    image = kitti_object_root / "image_2" / "000001.png"
+    res = subprocess.run(
+        [sys.executable, "-m", "geomono", "attitude", str(image), "--fov-deg", "60"],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+        preexec_fn=lambda: __import__("os").close(1),
+    )
+    assert res.returncode == 0 and "standard output is closed" in res.stderr and "Traceback" not in res.stderr
