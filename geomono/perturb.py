@@ -201,10 +201,21 @@ def perturb_root(
     if twice:  # 000001.jpg and 000001.png: two rows of one frame in attitude.csv, which every reader refuses
         raise InputError(f"{data / 'image_2'}: two images of the frame {twice[0]!r}; keep one")
     _warn_if_tilted(data)
+    usable = 0
     for img_path in frames:  # a bad calib or label line fails here, before the output folder is made
         calib_path, label_path = data / "calib" / f"{img_path.stem}.txt", data / "label_2" / f"{img_path.stem}.txt"
         if calib_path.is_file() and label_path.is_file():
+            usable += 1
             p2_from_calib(calib_path)
+            size = read_calib(calib_path).get("image_size")
+            if size is not None:
+                # P2 is the camera of that size (geomono intrinsics writes the line); the image may be another
+                # size, and the warp took the unscaled K (83 grey levels off at half size) while every other
+                # command reads the copied calib scaled: attitude.csv was not the rotation applied
+                raise InputError(
+                    f"{calib_path}: an image_size line (a camera calibrated at one size): perturb needs the images' "
+                    "own P2; write the calib for the images' size without it"
+                )
             if distortion_from_calib(calib_path) is not None:
                 # K R K^-1 rotates a pinhole image; a distorted one came out neither rotated nor with its D: line
                 raise InputError(
@@ -212,6 +223,10 @@ def perturb_root(
                     "first (geomono run and detect undistort by it) and write their calib without it"
                 )
             read_labels(label_path)
+    if not usable:  # every frame would be skipped: said before any output (one left files a rerun refused)
+        raise InputError(
+            f"{data}: no frame has both a calib and a label file ({len(frames)} image(s)): nothing to perturb"
+        )
     from geomono.synth import prepare_output
 
     prepare_output(out_dir, overwrite)
@@ -256,22 +271,26 @@ def perturb_root(
             moved = perturb_labels(labels, P2, R, w, h)
             out_img = out_dir / "image_2" / f"{stem}.png"
             written = [out_dir / sub / f"{stem}.txt" for sub in ("calib", "label_level", "label_2")] + [out_img]
-            try:  # a Ctrl-C within a frame removes its files: no image without its calib, labels or row
+            ends = (att.tell(), rep.tell())
+            try:  # a Ctrl-C within a frame removes its files and rows: no image without its calib, labels or rows
                 shutil.copyfile(calib_path, written[0])
                 shutil.copyfile(label_path, written[1])
                 write_labels(written[2], moved)
                 if not cv2.imwrite(str(out_img), warped.image, png_params(3)):
                     raise ImageReadError(f"{out_img}: cannot write image")
+                att.write(attitude_csv_row(stem, pitch, roll))
+                rep.write(
+                    f"{stem},{deg_text(pitch)},{deg_text(roll)},{warped.border_fraction:.6f},{len(labels)},"
+                    f"{len(moved)}\n"
+                )
+                att.flush()
+                rep.flush()
             except BaseException:
                 for f in written:
                     f.unlink(missing_ok=True)
+                for f, end in zip((att, rep), ends):  # (a row written before the interrupt goes with the frame)
+                    f.truncate(end)
                 raise
-            att.write(attitude_csv_row(stem, pitch, roll))
-            rep.write(
-                f"{stem},{deg_text(pitch)},{deg_text(roll)},{warped.border_fraction:.6f},{len(labels)},{len(moved)}\n"
-            )
-            att.flush()
-            rep.flush()
             done.append(PerturbedFrame(stem, pitch, roll, warped.border_fraction, len(labels), len(moved)))
     fractions = [f.border_fraction for f in done]
     report = {

@@ -47,11 +47,7 @@ def run(args: argparse.Namespace) -> int:
         progress=True,
         overwrite=args.overwrite,
     )
-    fr = [f.border_fraction for f in summary.frames]
-    if not fr:  # every frame was skipped (each said why): nothing came of the input
-        raise InputError(
-            f"{args.data}: no frame perturbed, all {len(summary.skipped)} skipped (see the messages above)"
-        )
+    fr = [f.border_fraction for f in summary.frames]  # (a root whose every frame would be skipped is refused)
     print(
         f"perturbed {len(summary.frames)} frames into {summary.out_dir} (skipped {len(summary.skipped)}); "
         f"border fraction mean {sum(fr) / len(fr):.4f}, max {max(fr):.4f}"

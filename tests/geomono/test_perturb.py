@@ -166,6 +166,13 @@ def test_bad_inputs_raise_clear_errors(tmp_path, kitti_object_root):
         perturb_root(root, tmp_path / "o3", 0.01, 0)
     # before any output (QA, session 23: a partial folder was left, and the rerun needed --overwrite)
     assert not (tmp_path / "o3").exists()
+    # an image_size line: the warp took that size's P2 whatever the image's size (QA, session 29)
+    (root / "calib" / "000001.txt").write_text(
+        (kitti_object_root / "calib" / "000001.txt").read_text() + "image_size: 621 188\n"
+    )
+    with pytest.raises(InputError, match=r"000001.txt: an image_size line"):
+        perturb_root(root, tmp_path / "o3", 0.01, 0)
+    assert not (tmp_path / "o3").exists()
     # a D: line: the distorted image was warped as a pinhole one and the calib copied with its D: line
     calib = (kitti_object_root / "calib" / "000001.txt").read_text()
     (root / "calib" / "000001.txt").write_text(calib + "D: -0.25 0.05 0 0 0\n")
@@ -203,7 +210,9 @@ def test_cli_perturb_and_its_errors(cli, tmp_path, kitti_object_root):
     for f in (root / "calib").iterdir():
         f.unlink()
     r = cli("perturb", root, "--out", tmp_path / "o4")
-    assert r.returncode == 1 and "no frame perturbed, all 2 skipped" in r.stderr and "nan" not in r.stdout
+    assert r.returncode == 1 and "no frame has both a calib and a label file (2 image(s))" in r.stderr
+    # before any output (QA, session 29: its attitude.csv and perturb.json made the rerun refuse the folder)
+    assert not (tmp_path / "o4").exists()
 
 
 def test_perturb_runs_on_a_synthetic_root(tmp_path):
@@ -235,3 +244,28 @@ def test_a_tilted_root_is_warned_of_and_one_frame_in_two_images_refused(tmp_path
     shutil.copy(level / "image_2" / "000001.png", level / "image_2" / "000001.jpg")
     with pytest.raises(InputError, match="two images of the frame '000001'"):
         perturb_root(level, tmp_path / "out3", math.radians(1.0), seed=0)
+
+
+def test_an_interrupted_frame_goes_with_its_rows(tmp_path, kitti_object_root, monkeypatch):
+    # QA (session 29): the attitude.csv and perturb.csv rows came after the guarded files: a Ctrl-C between them
+    # left frame 3 in attitude.csv and not in perturb.csv
+    import geomono.perturb as perturb_module
+
+    root = _mini_root(tmp_path, kitti_object_root, ("000001", "000002", "000003"))
+    calls = []
+    real = perturb_module.deg_text
+
+    def interrupted(x):
+        calls.append(1)
+        if len(calls) == 5:  # the third frame's perturb.csv row, after its attitude.csv row
+            raise KeyboardInterrupt
+        return real(x)
+
+    monkeypatch.setattr(perturb_module, "deg_text", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        perturb_root(root, tmp_path / "o", 0.01, 0)
+    out = tmp_path / "o"
+    assert sorted(p.stem for p in (out / "image_2").iterdir()) == ["000001", "000002"]
+    for name in ("attitude.csv", "perturb.csv"):
+        rows = (out / name).read_text().splitlines()[1:]
+        assert [r.split(",")[0] for r in rows] == ["000001", "000002"], name
