@@ -573,8 +573,18 @@ def camera_for_size(
     from dataclasses import replace
 
     from geomono.cli.common import rescaled_intrinsics, warn_once
+    from geomono.errors import GeomonoError
 
-    cam = camera_for(*size, own_calib)
+    try:
+        cam = camera_for(*size, own_calib)
+    except GeomonoError as exc:  # a calib that names its size refuses another aspect ratio: skipped, as above
+        # (it stopped the run at that frame, without a summary.json, and a resume stopped there again)
+        warn_once(
+            f"frame-aspect:{path}:{size[0]}x{size[1]}",
+            f"{path}: frame {frame_name} is {size[0]}x{size[1]} px, and the camera cannot be had for that size "
+            f"({exc}): frames of that size are skipped",
+        )
+        return None
     a, b = cam.intr, first.intr
     what = "its own intrinsics"
     if (a.fx, a.fy, a.cx, a.cy) == (b.fx, b.fy, b.cx, b.cy):

@@ -412,6 +412,8 @@ def run(args: argparse.Namespace) -> int:
             raise InputError(f"{given[0]} is an option of the classical estimator; --method learned runs none")
     if args.fps is not None:
         check_positive("--fps", args.fps, allow_zero=False)
+    if args.overlay_width is not None and args.no_overlay:
+        raise InputError("--overlay-width is an option of the overlay; --no-overlay writes none")
     if args.overlay_width is not None and args.overlay_width < MIN_OVERLAY_WIDTH_PX:
         raise InputError(f"--overlay-width must be at least {MIN_OVERLAY_WIDTH_PX} px, got {args.overlay_width}")
     if args.downscale is not None and not 0.0 < args.downscale <= 1.0:
@@ -435,6 +437,8 @@ def run(args: argparse.Namespace) -> int:
     out = check_out_folder(args.out)
     signal.signal(signal.SIGTERM, _sigterm)
     if len(videos) == 1:
+        if args.workers > 1:  # one video runs in this process: the flag did nothing, without a word
+            raise InputError(f"--workers {args.workers} runs several videos at once; one VIDEO was given")
         if args.resume:
             _say_if_nothing_to_resume(videos[0], out)
         r = _run_one(videos[0], out, camera, args, progress=not args.quiet)

@@ -1536,3 +1536,36 @@ def test_the_progress_bar_ends_at_the_frames_the_source_gave(tmp_path, capsys):
     assert len(read_records(tmp_path / "r" / "frames.jsonl")) == 5
     bar = capsys.readouterr().err.split("\r")[-1]
     assert "5/5" in bar and "/6" not in bar, bar
+
+
+def test_flags_that_would_do_nothing_in_a_run_are_refused(cli, dashcam_root, tmp_path):
+    # QA (session 29): --overlay-width with --no-overlay, and --workers 2 with one video, exited 0 without a word
+    clip = dashcam_root.joinpath(*CLIP)
+    for args, message in (
+        (["--no-overlay", "--overlay-width", "200"], "--overlay-width is an option of the overlay"),
+        (["--workers", "2"], "--workers 2 runs several videos at once; one VIDEO was given"),
+    ):
+        res = cli("run", clip, "--out", tmp_path / "r", "--fov-deg", "60", "--max-frames", "2", *args)
+        assert res.returncode == 1 and message in res.stderr and res.stderr.count("\n") == 1, res.stderr
+        assert not (tmp_path / "r").exists()
+
+
+def test_a_calib_that_names_its_size_skips_the_frames_of_another_aspect_ratio(cli, dashcam_root, tmp_path):
+    # QA (session 29): in a folder of several sizes, such a --calib stopped the run at the first 400x400 frame,
+    # without a summary.json (--intrinsics skipped those frames and counted them, as the README says)
+    import cv2
+
+    from geomono.kitti import write_calib
+
+    still = cv2.imread(str(dashcam_root / "udacity_advanced_lane_lines" / "test_images" / "test4.jpg"))
+    folder = tmp_path / "mixed"
+    folder.mkdir()
+    for k, size in enumerate([(640, 360), (400, 400), (640, 360), (400, 400), (1280, 720)]):
+        cv2.imwrite(str(folder / f"{k:02d}.png"), cv2.resize(still, size, interpolation=cv2.INTER_AREA))
+    K = np.array([[1156.0, 0.0, 671.0], [0.0, 1154.0, 389.0], [0.0, 0.0, 1.0]])
+    write_calib(tmp_path / "cam.txt", {"P2": np.hstack([K, np.zeros((3, 1))]), "image_size": np.array([1280, 720])})
+    res = cli("run", folder, "--out", tmp_path / "r", "--calib", tmp_path / "cam.txt", "--fast", "--no-overlay")
+    assert res.returncode == 0 and "frames of that size are skipped" in res.stderr, res.stderr
+    summary = json.loads((tmp_path / "r" / "summary.json").read_text())
+    assert summary["frames_skipped_aspect_ratio"] == {"count": 2, "frames": ["01", "03"]}
+    assert [r["frame"] for r in lines(tmp_path / "r" / "frames.jsonl")] == ["00", "02", "04"]
