@@ -22,6 +22,7 @@ frame, before any output is reopened), or that lacks any of these keys (written 
 
 from __future__ import annotations
 
+import os
 import sys
 import time
 from collections.abc import Callable
@@ -59,6 +60,8 @@ from geomono.video import FrameSource, open_source
 #: The outputs a run again without ``--resume`` replaces, beside ``labels/*.txt`` (and refuses to touch where no
 #: ``run.json`` says they are a run's).
 REPLACED_OUTPUTS = (FRAMES_NAME, OVERLAY_NAME, PLOT_NAME, SUMMARY_NAME)
+#: A resume redraws the overlay here, beside the earlier one, and renames it over that one at its end.
+OVERLAY_RESUMED = ".overlay.resumed.mp4"
 
 
 @dataclass(frozen=True)
@@ -394,7 +397,7 @@ def _run_video(
                     undistort = Undistortion(camera.intr.K, camera.dist, w, h)
                 if options.overlay:
                     overlay = OverlayWriter(
-                        out_dir / OVERLAY_NAME,
+                        out_dir / (OVERLAY_RESUMED if options.resume else OVERLAY_NAME),
                         source.fps / options.stride,
                         options.overlay_width_px,
                         f"intrinsics {camera.source}" if camera.intr.assumed else None,
@@ -502,7 +505,19 @@ def _run_video(
             bar.close()
         if overlay is not None:
             overlay.close()
+            if options.resume:
+                # redrawn beside the earlier overlay: it replaces it unless the resume was stopped (a Ctrl-C, an
+                # error) before a new frame (a Ctrl-C in the redraw of a finished run's frames left 37 of its 200)
+                stopped = interrupted or sys.exc_info()[0] is not None
+                if stopped and state.new == 0:
+                    (out_dir / OVERLAY_RESUMED).unlink(missing_ok=True)
+                else:
+                    os.replace(out_dir / OVERLAY_RESUMED, out_dir / OVERLAY_NAME)
     wall_s = time.perf_counter() - t_begin
+    if interrupted and options.resume and state.new == 0 and (out_dir / SUMMARY_NAME).is_file():
+        # stopped before a frame of its own: the earlier run's summary and plot stay as they were (its summary read
+        # "interrupted" and "incomplete" for a finished run)
+        return RunResult(out_dir, state.summary(smoother, wall_s, interrupted), interrupted)
     if out is None and interrupted and not options.resume:
         # a Ctrl-C before the first frame: nothing was done, and an earlier run stays as it was
         return RunResult(out_dir, state.summary(smoother, wall_s, interrupted), interrupted)

@@ -1569,3 +1569,33 @@ def test_a_calib_that_names_its_size_skips_the_frames_of_another_aspect_ratio(cl
     summary = json.loads((tmp_path / "r" / "summary.json").read_text())
     assert summary["frames_skipped_aspect_ratio"] == {"count": 2, "frames": ["01", "03"]}
     assert [r["frame"] for r in lines(tmp_path / "r" / "frames.jsonl")] == ["00", "02", "04"]
+
+
+def test_a_ctrl_c_in_the_redraw_of_a_resume_leaves_the_finished_run_as_it_was(dashcam_root, tmp_path, monkeypatch):
+    # QA (session 29): a resume of a finished run reopened overlay.mp4 and redrew its frames; a Ctrl-C in the redraw
+    # left 37 of its 200 frames, and summary.json said "interrupted", "incomplete" for a run whose frames were all
+    from geomono.background import OverlayWriter
+
+    clip = dashcam_root.joinpath(*CLIP)
+    out = tmp_path / "run"
+    run_video(clip, out, CameraSpec(fov_deg=70.0), RunOptions(max_frames=20, progress=False), estimator=fake_estimator)
+    summary, plot = (out / "summary.json").read_bytes(), (out / "attitude.png").read_bytes()
+    calls = []
+    real = OverlayWriter.write
+
+    def interrupted(self, *args, **kwargs):
+        calls.append(1)
+        if len(calls) == 5:
+            raise KeyboardInterrupt
+        return real(self, *args, **kwargs)
+
+    monkeypatch.setattr(OverlayWriter, "write", interrupted)
+    again = RunOptions(max_frames=20, progress=False, resume=True)
+    res = run_video(clip, out, CameraSpec(fov_deg=70.0), again, estimator=fake_estimator)
+    assert res.interrupted
+    with av.open(str(out / "overlay.mp4")) as c:
+        assert sum(1 for _ in c.decode(video=0)) == 20
+    assert (out / "summary.json").read_bytes() == summary and (out / "attitude.png").read_bytes() == plot
+    assert sorted(p.name for p in out.iterdir() if p.name.startswith(".")) == []
+    # (a resume that adds frames replaces the overlay with the redrawn one:
+    # test_ctrl_c_leaves_valid_outputs_and_resume_equals_an_uninterrupted_run)
