@@ -87,6 +87,7 @@ def _is_demo_folder(out: Path) -> bool:
 
 def run(args: argparse.Namespace) -> int:
     """Run ``geomono demo``."""
+    from geomono.cli.common import check_out_folder
     from geomono.errors import InputError
 
     if args.frames < 2:
@@ -95,14 +96,17 @@ def run(args: argparse.Namespace) -> int:
     from geomono.runner import Camera, RunOptions, run_video
     from geomono.synth import write_dataset
 
-    out = Path(args.out)
+    out = check_out_folder(args.out)  # a path that cannot be made is named with its flag, not a bare errno
     drive, run_dir = out / "drive", out / "run"
     marker = out / DEMO_MARKER
     if out.exists() and (not out.is_dir() or not _is_demo_folder(out)):
         # a folder of the user's: never overwrite what the demo did not write itself
         raise InputError(f"{out}: exists and is not a geomono demo folder; give another --out or remove it")
-    out.mkdir(parents=True, exist_ok=True)
-    marker.write_text("written by geomono demo: the next demo into this folder replaces drive/ and run/\n")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        marker.write_text("written by geomono demo: the next demo into this folder replaces drive/ and run/\n")
+    except OSError as exc:  # an earlier demo's folder made read-only: "[Errno 13] ... '.geomono-demo'"
+        raise InputError(f"--out {out}: cannot write there ({exc.strerror})") from None
     print(f"geomono demo: 1/3 synthesising a {args.frames}-frame drive with known attitude -> {drive}", file=sys.stderr)
     write_dataset(drive, args.frames, args.seed, progress=True, sequence=True, overwrite=True)
 

@@ -88,3 +88,11 @@ def test_a_users_folder_that_only_looks_like_an_old_demo_is_refused(tmp_path, ca
     assert main(["demo", "--out", str(tmp_path / "mine")]) == 1
     assert "is not a geomono demo folder" in capsys.readouterr().err
     assert (drive / "image_2" / "my_photo.png").read_bytes() == b"mine"
+
+
+def test_an_out_that_cannot_be_made_names_its_flag(cli, tmp_path):
+    # QA (session 29): demo made --out without the check the other commands make: "[Errno 20] Not a directory"
+    (tmp_path / "afile").write_text("")
+    res = cli("demo", "--out", tmp_path / "afile" / "x")
+    assert res.returncode == 1 and res.stderr.count("\n") == 1, res.stderr
+    assert "--out cannot be made" in res.stderr and "is a file, not a folder" in res.stderr
