@@ -15,8 +15,9 @@ pixels with no source get ``border_value``; their fraction is reported per frame
 and summarised in ``perturb.json``.
 
 A frame without a calib file (e.g. frame 000015 of the shared KITTI sample) is skipped with a
-message and listed in ``perturb.json``; a calib file without ``P2`` or with a non-zero ``D:`` line (the warp is
-a pinhole camera's), an unreadable image or a root without ``label_2`` is an error.
+message and listed in ``perturb.json``; a calib file without ``P2``, with a non-zero ``D:`` line (the warp is a
+pinhole camera's) or with an ``image_size:`` line (its ``P2`` may be another size's), an unreadable image, a root
+without ``label_2`` or one whose every frame would be skipped is an error.
 """
 
 from __future__ import annotations
