@@ -437,7 +437,8 @@ def _run_video(
                 if frame_camera is None:  # another aspect ratio than pixel intrinsics allow: skipped, said once
                     state.skipped.append(frame.name)
                     continue
-            state.note_camera(frame_camera)
+            if frame.index > last_stored:  # a stored frame a resume reads again is not processed (cameras_used)
+                state.note_camera(frame_camera)
             if frame_undistort is not None:
                 image = frame_undistort(image)
             if frame.index <= last_stored:

@@ -1093,6 +1093,11 @@ def test_run_on_a_kitti_root_reads_image_2_and_its_shared_calib(cli, tmp_path):
     # summary.json records the first frame's camera and counts the cameras used (two here; one above)
     assert json.loads((tmp_path / "r2" / "summary.json").read_text())["cameras_used"] == 2
     assert summary["cameras_used"] == 1
+    # of the frames this session processed: a resume that adds none counts none (QA, session 29: the stored frames
+    # it reads again counted)
+    res = cli("run", root, "--out", tmp_path / "r2", "--quiet", "--no-overlay", "--resume")
+    assert res.returncode == 0, res.stderr
+    assert json.loads((tmp_path / "r2" / "summary.json").read_text())["cameras_used"] is None
     res = cli("attitude", root, "--out", tmp_path / "a.jsonl")
     assert res.returncode == 0, res.stderr
     single = read_records(tmp_path / "a.jsonl")
