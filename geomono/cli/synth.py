@@ -11,6 +11,9 @@ from geomono.cli.common import check_sigma_deg, nonnegative_int
 #: would ask for tens of GB).
 MAX_SIDE_PX = 8192
 
+#: A drive's frame rate without --fps, Hz (KITTI's).
+DEFAULT_FPS = 10.0
+
 #: The most frames one synth run makes: KITTI's six-digit frame stems.
 MAX_FRAMES = 1_000_000
 
@@ -32,7 +35,7 @@ def add_parser(subparsers) -> None:
     p.add_argument(
         "--sequence", action="store_true", help="one continuous drive (also video.mp4, poses.txt, times.txt)"
     )
-    p.add_argument("--fps", type=float, default=10.0, help="frame rate of --sequence (KITTI: 10)")
+    p.add_argument("--fps", type=float, default=None, help="frame rate of --sequence (default 10, as KITTI)")
     p.add_argument("--width", type=int, default=1242, help="image width, px")
     p.add_argument("--height", type=int, default=375, help="image height, px")
     p.add_argument(
@@ -95,6 +98,10 @@ def run(args: argparse.Namespace) -> int:
     check_sigma_deg(args.sigma_deg)
     if not math.isfinite(args.cam_height_m) or args.cam_height_m <= 0:
         raise InputError(f"--cam-height-m must be > 0, got {args.cam_height_m}")
+    if args.fps is not None and not args.sequence:  # independent frames have no rate: it did nothing
+        raise InputError("--fps is the frame rate of a --sequence drive; independent frames have none")
+    if args.fps is None:
+        args.fps = DEFAULT_FPS
     if not MIN_FPS <= args.fps <= MAX_FPS:  # NaN, 0 and negative rates too
         # the road is laid out for the whole drive: at 1e-6 fps its 2 frames lie 15,000 km apart (8.6 TiB of road)
         raise InputError(f"--fps must be in [{MIN_FPS:g}, {MAX_FPS:g}] frames a second, got {args.fps:g}")

@@ -19,6 +19,8 @@ import pytest
         (["--frames", "1", "--cam-height-m", "0"], "--cam-height-m"),
         # the road is laid out for the whole drive: at 1e-6 fps it needed 8.6 TiB (QA, session 23)
         (["--frames", "2", "--sequence", "--fps", "1e-6"], "--fps must be in [1, 1000]"),
+        # independent frames have no rate: it was validated and ignored (QA, session 29)
+        (["--frames", "2", "--fps", "20"], "--fps is the frame rate of a --sequence drive"),
     ],
 )
 def test_bad_input_is_one_line_and_exit_1(cli, tmp_path, args, message):
