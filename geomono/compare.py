@@ -24,7 +24,6 @@ from __future__ import annotations
 import math
 import shutil
 import sys
-from collections import Counter
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -35,7 +34,7 @@ from geomono.attitude import Attitude
 from geomono.camera import Intrinsics
 from geomono.errors import InputError, first_names
 from geomono.images import Undistortion, read_image
-from geomono.inputs import list_images
+from geomono.inputs import list_images, refuse_two_images_of_a_frame
 from geomono.kitti import (
     calib_from_intrinsics,
     distortion_from_calib,
@@ -101,10 +100,7 @@ def read_ground_truth(data: str | Path, with_times: bool = True) -> list[GroundT
     frames = []
     skipped: dict[str, list[str]] = {"no calib file": [], "no row in attitude.csv": []}
     images = list_images(root / "image_2")
-    stems = Counter(img.stem for img in images if img.stem in truth)
-    twice = sorted(stem for stem, n in stems.items() if n > 1)
-    if twice:  # 000001.jpg and 000001.png were both scored against the one row, and counted twice
-        raise InputError(f"{root / 'image_2'}: two images of the frame {twice[0]!r}; keep one")
+    refuse_two_images_of_a_frame(root / "image_2", [img for img in images if img.stem in truth])
     for img in images:
         calib = root / "calib" / f"{img.stem}.txt"
         if img.stem not in truth:

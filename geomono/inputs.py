@@ -51,6 +51,20 @@ def list_images(folder: Path) -> list[Path]:
     return sorted(p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES)
 
 
+def refuse_two_images_of_a_frame(folder: Path, images: list[Path]) -> None:
+    """InputError when two of ``images`` (in ``folder``) share a stem: ``000001.jpg`` and ``000001.png``.
+
+    A KITTI root names a frame by its stem: both would be one row of ``attitude.csv`` (written twice by
+    ``perturb``, which every reader refuses; scored twice against one row by ``compare``).
+    """
+    seen: set[str] = set()
+    twice: set[str] = set()
+    for p in images:
+        (twice if p.stem in seen else seen).add(p.stem)
+    if twice:
+        raise InputError(f"{folder}: two images of the frame {min(twice)!r}; keep one")
+
+
 def expand_inputs(inputs: list[str | Path]) -> list[FrameInput]:
     """Expand command-line INPUTs into frames, in input order (folders sorted by name).
 

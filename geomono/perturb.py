@@ -36,6 +36,7 @@ from geomono.cli.common import say
 from geomono.conventions import DRAWN_TILT_LIMIT_DEG
 from geomono.errors import CalibFormatError, ImageReadError, InputError
 from geomono.images import IMAGE_SUFFIXES, png_params, read_image
+from geomono.inputs import refuse_two_images_of_a_frame
 from geomono.kitti import (
     KittiObject,
     attitude_csv_row,
@@ -197,10 +198,7 @@ def perturb_root(
     frames = _frames(data)
     if not frames:
         raise InputError(f"{data / 'image_2'}: no images")
-    stems = [p.stem for p in frames]
-    twice = sorted({s for s in stems if stems.count(s) > 1})
-    if twice:  # 000001.jpg and 000001.png: two rows of one frame in attitude.csv, which every reader refuses
-        raise InputError(f"{data / 'image_2'}: two images of the frame {twice[0]!r}; keep one")
+    refuse_two_images_of_a_frame(data / "image_2", frames)
     _warn_if_tilted(data)
     usable = 0
     for img_path in frames:  # a bad calib or label line fails here, before the output folder is made
