@@ -37,7 +37,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from detector.infer import load_checkpoint
+from detector.infer import atomic_save, load_checkpoint
 from geomono.attitude import Attitude
 from geomono.camera import Intrinsics
 from geomono.errors import DetectorError, first_names
@@ -371,9 +371,7 @@ def save_checkpoint(path: str | Path, model: AttitudeNet, meta: dict | None = No
     """Write the state dict, the config and JSON-like metadata (loadable with ``weights_only=True``)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    torch.save({"state_dict": model.state_dict(), "config": model.cfg.to_dict(), "meta": meta or {}}, tmp)
-    tmp.replace(path)
+    atomic_save({"state_dict": model.state_dict(), "config": model.cfg.to_dict(), "meta": meta or {}}, path)
 
 
 def load_model(path: str | Path) -> AttitudeNet:

@@ -48,6 +48,7 @@ from detector.attitude_net import (
     targets_from_angles,
     to_gray_float,
 )
+from detector.infer import atomic_save
 from geomono.errors import InputError
 from geomono.images import read_image
 from geomono.kitti import intrinsics_from_calib, read_attitude_csv
@@ -590,8 +591,7 @@ def main(argv: list[str] | None = None) -> int:
             with open(log_path, "a") as fh:
                 fh.write(json.dumps(rec) + "\n")
             bar.write(json.dumps(rec), file=sys.stderr)
-            tmp = last.with_suffix(last.suffix + ".tmp")  # a kill while writing keeps the previous state
-            torch.save(
+            atomic_save(  # a kill while writing keeps the previous state
                 {
                     "model": model.state_dict(),
                     "opt": opt.state_dict(),
@@ -601,9 +601,8 @@ def main(argv: list[str] | None = None) -> int:
                     "step": step,
                     "flags": run_flags(args),
                 },
-                tmp,
+                last,
             )
-            tmp.replace(last)
     bar.close()
     batches.close()
     metrics = evaluate(model, x_val, y_val, val_base)

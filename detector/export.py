@@ -8,7 +8,6 @@ and in the frame whose projection is ``K``.
 
 from __future__ import annotations
 
-import os
 import warnings
 from pathlib import Path
 
@@ -18,7 +17,7 @@ from torch import nn
 
 from detector.decode import DECODED_NAMES, Decoder
 from detector.model import CenterNet3D, FlipAveraged
-from geomono.errors import DetectorError
+from geomono.errors import DetectorError, replaced_whole
 
 ONNX_OPSET = 17
 
@@ -50,14 +49,12 @@ def export_onnx(
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    through = path.is_symlink() or (path.exists() and not path.is_file())
-    target = path if through else path.with_name(f".{path.name}.part")
     module = ExportModule(model.eval(), flip_test).eval()
     image = torch.zeros(1, 3, height_px, width_px)
     K = torch.tensor([[[360.0, 0.0, width_px / 2], [0.0, 360.0, height_px / 2], [0.0, 0.0, 1.0]]])
     dyn = {"image": {0: "batch", 2: "height", 3: "width"}, "K": {0: "batch"}}
     dyn.update({name: {0: "batch"} for name in DECODED_NAMES})
-    with warnings.catch_warnings():
+    with warnings.catch_warnings(), replaced_whole(path) as target:
         warnings.simplefilter("ignore")
         try:
             torch.onnx.export(
@@ -70,17 +67,10 @@ def export_onnx(
                 opset_version=ONNX_OPSET,
                 dynamo=False,
             )
-        except BaseException as exc:
-            if target != path:
-                target.unlink(missing_ok=True)
-            if isinstance(exc, OSError):  # a full disk, a size limit: the user's environment, as elsewhere
-                raise OSError(exc.errno, exc.strerror, str(path)) from None
-            if not isinstance(exc, Exception):  # Ctrl-C
-                raise
-            # report any exporter failure as one line
+        except OSError:  # a full disk, a size limit: the user's environment, named by replaced_whole
+            raise
+        except Exception as exc:  # noqa: BLE001 - report any exporter failure as one line
             raise DetectorError(f"ONNX export failed: {type(exc).__name__}: {str(exc).splitlines()[0]}") from None
-    if target != path:
-        os.replace(target, path)
     return path
 
 

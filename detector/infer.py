@@ -7,7 +7,6 @@ so any camera and image size works; a rectify step (``geomono.rectify``) goes be
 from __future__ import annotations
 
 import importlib.resources
-import os
 import warnings
 from pathlib import Path
 
@@ -19,7 +18,7 @@ from detector.dataset import apply_transform, base_transform, normalize_image
 from detector.decode import Decoder, Detection, detections_from_decoded
 from detector.model import CenterNet3D, FlipAveraged
 from geomono.camera import Intrinsics
-from geomono.errors import DetectorError, InputError
+from geomono.errors import DetectorError, InputError, replaced_whole
 from geomono.kitti import KittiObject
 
 DEFAULT_WEIGHTS_NAME = "default.pt"
@@ -42,11 +41,9 @@ def save_weights(
 
 
 def atomic_save(obj: dict, path: str | Path) -> None:
-    """``torch.save`` into a temporary file beside ``path``, then renamed: a kill while writing leaves the old file."""
-    path = Path(path)
-    tmp = path.with_suffix(".tmp")
-    torch.save(obj, str(tmp))
-    os.replace(tmp, path)
+    """``torch.save`` whole or not at all (:func:`geomono.errors.replaced_whole`): a kill leaves the old file."""
+    with replaced_whole(path) as target:
+        torch.save(obj, str(target))
 
 
 def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu"):

@@ -36,7 +36,7 @@ from detector.dataset import KittiDetectionDataset
 from detector.infer import Detector, atomic_save, load_checkpoint, save_weights
 from detector.losses import detection_loss
 from detector.model import CenterNet3D
-from geomono.errors import DetectorError, InputError
+from geomono.errors import DetectorError, InputError, write_file_atomic
 from geomono.kitti import write_labels
 
 #: ``evaluate(gt_dir, det_dir) -> {name: AP...}``: the validation hook (``geomono.metrics.kitti_ap`` when present).
@@ -356,9 +356,7 @@ def _drop_log_lines_after(path: Path, step: int) -> None:
     if not path.is_file():
         return
     kept = [line for line, record in _log_records(path) if record.get("step", 0) <= step]
-    part = path.with_name(path.name + ".part")
-    part.write_text("".join(line + "\n" for line in kept))
-    os.replace(part, path)
+    write_file_atomic(path, "".join(line + "\n" for line in kept))
 
 
 def _metrics_at(path: Path, step: int) -> dict | None:

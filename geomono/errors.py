@@ -4,6 +4,12 @@ The CLI turns every :class:`GeomonoError` into one line on stderr and exit code 
 failures (too few segments, no consensus) are *results* that carry a reason, not exceptions.
 """
 
+from __future__ import annotations
+
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
 
 class GeomonoError(Exception):
     """Root of every error that geomono raises on purpose (bad input, bad files)."""
@@ -51,8 +57,6 @@ def read_text(path, what: str, error: type[GeomonoError] = InputError) -> str:
     Messages: ``"{path}: {what} not found"`` and ``"{path}: cannot read {what} (...)"``. A byte-order mark, as
     some Windows editors write, would otherwise stick to the first field (``'\ufeffCar'``).
     """
-    from pathlib import Path
-
     path = Path(path)
     try:
         return path.read_text(encoding="utf-8-sig")
@@ -68,28 +72,37 @@ def first_names(names, shown: int = 5) -> str:
     return ", ".join(names[:shown]) + (f" and {len(names) - shown} more" if len(names) > shown else "")
 
 
-def write_file_atomic(path, data: str | bytes) -> None:
-    """Write ``data`` (text as UTF-8) to a temporary file beside ``path``, then rename it over ``path``.
+@contextmanager
+def replaced_whole(path) -> Iterator[Path]:
+    """The path to write ``path``'s new content to: a file beside it, renamed over ``path`` when the block ends.
 
-    A failure part-way (a full disk, a file-size limit, a kill) leaves the file as it was, never cut mid-line (a
-    half-written label file made the next ``geomono detect`` into that folder refuse it as "not a label file of
-    detections"); the temporary file is removed. An OSError that names no file gets ``path``. A link or anything
-    but a regular file (``/dev/stdout``, a pipe) is written through, as it is.
+    Whole or not at all: a failure part-way (a full disk, a file-size limit, a kill, an error in the block) leaves
+    ``path`` as it was, never cut mid-line, and the temporary file is removed. An OSError that names no file (or
+    the temporary one) gets ``path``. A link or anything but a regular file (``/dev/stdout``, ``/dev/null``, a
+    pipe) is yielded as itself, written through.
     """
     import os
-    from pathlib import Path
 
     path = Path(path)
-    raw = data.encode("utf-8") if isinstance(data, str) else data
     if path.is_symlink() or (path.exists() and not path.is_file()):
-        path.write_bytes(raw)
+        yield path
         return
     tmp = path.with_name(f".{path.name}.part")
     try:
-        tmp.write_bytes(raw)
+        yield tmp
         os.replace(tmp, path)
     except BaseException as exc:
         tmp.unlink(missing_ok=True)
         if isinstance(exc, OSError) and exc.filename in (None, str(tmp)):
             raise OSError(exc.errno, exc.strerror, str(path)) from None
         raise
+
+
+def write_file_atomic(path, data: str | bytes) -> None:
+    """Write ``data`` (text as UTF-8) whole or not at all (:func:`replaced_whole`).
+
+    A half-written label file made the next ``geomono detect`` into that folder refuse it as "not a label file of
+    detections".
+    """
+    with replaced_whole(path) as target:
+        target.write_bytes(data.encode("utf-8") if isinstance(data, str) else data)

@@ -640,7 +640,7 @@ def test_a_damaged_resume_file_is_one_error_and_a_fresh_run_starts_its_log_afres
         assert at.main(flags) == 0
     log = out.with_suffix(".pt.log.jsonl")
     assert [json.loads(line)["step"] for line in log.read_text().splitlines()] == [2, 4]
-    assert not out.with_suffix(".pt.last.tmp").exists()
+    assert sorted(p.name for p in tmp_path.iterdir() if p.name.startswith(".")) == []  # no temporary file left
     last = out.with_suffix(".pt.last")
     last.write_bytes(last.read_bytes()[: last.stat().st_size // 2])
     with pytest.raises(InputError, match="cannot resume, not a readable checkpoint"):
