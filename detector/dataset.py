@@ -25,6 +25,7 @@ from geomono.images import read_image, resize
 from geomono.inputs import list_images
 from geomono.kitti import (
     KittiObject,
+    calib_image_size,
     camera_offset_m,
     distortion_from_calib,
     projection_matrix,
@@ -46,8 +47,8 @@ def camera_from_calib(path: str | Path, width: int, height: int) -> tuple[Intrin
         frame whose projection is ``K`` alone (about (0.06, 0, 0) m for KITTI's camera 2).
     """
     calib = read_calib(path)
-    size = calib.get("image_size")
-    if size is not None and size.size == 2 and (int(size[0]), int(size[1])) != (width, height):
+    size = calib_image_size(path, calib)
+    if size is not None and (int(size[0]), int(size[1])) != (width, height):
         # a calib from geomono intrinsics made at another size: P2 is that size's camera, not this image's
         raise CalibFormatError(
             f"{path}: calibrated for {int(size[0])}x{int(size[1])} px, the image is {width}x{height} px (a "

@@ -98,12 +98,28 @@ def intrinsics_from_calib(
         raise CalibFormatError(f"{path}: {exc}") from None
 
 
-def distortion_from_calib(path: str | Path) -> np.ndarray | None:
+def calib_image_size(path: str | Path, calib: dict | None = None) -> np.ndarray | None:
+    """A calib file's ``image_size:`` (width, height), None without one; CalibFormatError unless two positive integers.
+
+    ``calib``: the file's :func:`read_calib`, when read already. ``0 0`` divided by zero in the scaling (a
+    traceback), and one value was ignored.
+    """
+    size = (read_calib(path) if calib is None else calib).get("image_size")
+    if size is None:
+        return None
+    if size.size != 2 or not all(v >= 1 and v == int(v) for v in size):
+        shown = " ".join(f"{v:g}" for v in size)
+        raise CalibFormatError(f"{path}: image_size must be two positive integers (width height), got {shown!r}")
+    return size
+
+
+def distortion_from_calib(path: str | Path, calib: dict | None = None) -> np.ndarray | None:
     """OpenCV distortion coefficients (``D:`` line written by ``geomono intrinsics``), or None (none, or all zero).
 
-    Raises CalibFormatError for a count OpenCV does not take (4, 5, 8, 12 or 14; :func:`read_calib` refuses NaN).
+    ``calib``: the file's :func:`read_calib`, when read already. Raises CalibFormatError for a count OpenCV does
+    not take (4, 5, 8, 12 or 14; :func:`read_calib` refuses NaN).
     """
-    calib = read_calib(path)
+    calib = read_calib(path) if calib is None else calib
     d = calib.get("D")
     if d is None or d.size == 0:
         return None

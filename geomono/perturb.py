@@ -206,8 +206,8 @@ def perturb_root(
         if calib_path.is_file() and label_path.is_file():
             usable += 1
             p2_from_calib(calib_path)
-            size = read_calib(calib_path).get("image_size")
-            if size is not None:
+            calib = read_calib(calib_path)
+            if calib.get("image_size") is not None:
                 # P2 is the camera of that size (geomono intrinsics writes the line); the image may be another
                 # size, and the warp took the unscaled K (83 grey levels off at half size) while every other
                 # command reads the copied calib scaled: attitude.csv was not the rotation applied
@@ -215,7 +215,7 @@ def perturb_root(
                     f"{calib_path}: an image_size line (a camera calibrated at one size): perturb needs the images' "
                     "own P2; write the calib for the images' size without it"
                 )
-            if distortion_from_calib(calib_path) is not None:
+            if distortion_from_calib(calib_path, calib) is not None:
                 # K R K^-1 rotates a pinhole image; a distorted one came out neither rotated nor with its D: line
                 raise InputError(
                     f"{calib_path}: a D: line (lens distortion): perturb rotates pinhole images; undistort the frames "

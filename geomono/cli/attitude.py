@@ -136,11 +136,10 @@ def run(args: argparse.Namespace) -> int:
     from geomono.attitude import estimate_attitude
     from geomono.cli.common import (
         changed_options,
-        check_calib_file,
+        check_frame_calibs,
         check_out_file,
         dumps_json,
         explicit_intrinsics,
-        intrinsics_calib,
         learned_estimator,
         resolve_intrinsics,
         same_file,
@@ -161,10 +160,7 @@ def run(args: argparse.Namespace) -> int:
         cfg = _config(args)
         estimator = estimate_attitude
     explicit_intrinsics(args, 640, 480, check_only=True)  # a bad flag or calib fails before any output
-    for calib in {intrinsics_calib(args, fr.calib_path) for fr in frames} - {None}:
-        # the frames' own calibs too: a bad one of a root's second frame stopped the run after the first record,
-        # and --out had emptied an earlier file by then
-        check_calib_file(calib)
+    check_frame_calibs(args, frames)  # the frames' own calibs too, before --out is opened
     mount = None
     if args.mount:
         from geomono.mount import deviation_from_mount, read_mount

@@ -29,35 +29,22 @@ def add_intrinsics_args(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def calib_image_size(path: str | Path, calib: dict | None = None) -> np.ndarray | None:
-    """A calib file's ``image_size:`` (width, height), None without one; CalibFormatError unless two positive integers.
+def check_frame_calibs(args: argparse.Namespace, frames) -> None:
+    """Check, before any output, each calib file that gives a frame's ``K`` (:func:`intrinsics_calib`).
 
-    ``0 0`` divided by zero in the scaling (a traceback), and one value was ignored.
+    All that can be checked without its image: the camera, ``D:`` and ``image_size:``. For ``geomono attitude``
+    and ``detect``: a bad calib of a later frame stopped the run after the earlier frames' output, and
+    ``attitude --out`` had emptied an earlier file by then.
     """
-    from geomono.errors import CalibFormatError
-    from geomono.kitti import read_calib
+    from geomono.kitti import calib_image_size, distortion_from_calib, read_calib
 
-    size = (read_calib(path) if calib is None else calib).get("image_size")
-    if size is None:
-        return None
-    if size.size != 2 or not all(v >= 1 and v == int(v) for v in size):
-        shown = " ".join(f"{v:g}" for v in size)
-        raise CalibFormatError(f"{path}: image_size must be two positive integers (width height), got {shown!r}")
-    return size
-
-
-def check_calib_file(path: str | Path) -> None:
-    """Everything of a calib file that can be checked without its image: the camera, ``D:`` and ``image_size:``.
-
-    For the checks before any output (``geomono attitude`` and ``detect``): a bad calib of a later frame stopped
-    the run after the earlier frames' output, and ``attitude --out`` had emptied an earlier file by then.
-    """
-    from geomono.kitti import distortion_from_calib, read_calib
-
-    calib = read_calib(path)
-    intrinsics_from_calib(path, calib=calib)
-    distortion_from_calib(path)
-    calib_image_size(path, calib)
+    for path in dict.fromkeys(intrinsics_calib(args, fr.calib_path) for fr in frames):
+        if path is None:
+            continue
+        calib = read_calib(path)
+        intrinsics_from_calib(path, calib=calib)
+        distortion_from_calib(path, calib)
+        calib_image_size(path, calib)
 
 
 def calib_file_intrinsics(
@@ -69,7 +56,7 @@ def calib_file_intrinsics(
     is scaled to the image when the aspect ratios agree (said once on stderr), and refused otherwise.
     ``what`` names the image in the message ("image", "video").
     """
-    from geomono.kitti import read_calib
+    from geomono.kitti import calib_image_size, read_calib
 
     calib = read_calib(path)
     intr = intrinsics_from_calib(path, width, height, calib)

@@ -126,12 +126,9 @@ def _check_before_writing(args: argparse.Namespace, frames, attitude_for) -> Non
     size its calib's focal length does not fit, still stops the run at its frame, the earlier frames' labels
     written.
     """
-    from geomono.cli.common import check_calib_file, intrinsics_calib, warn_once
+    from geomono.cli.common import check_frame_calibs, warn_once
 
-    # each calib that gives a frame's K, with its D: and image_size lines (a bad one in frame 3 stopped the run
-    # after two labels)
-    for calib in {intrinsics_calib(args, fr.calib_path) for fr in frames} - {None}:
-        check_calib_file(calib)
+    check_frame_calibs(args, frames)  # (a bad calib in frame 3 stopped the run after two labels)
     known = getattr(attitude_for, "frames", None)
     if known is not None:
         missing = [fr.frame for fr in frames if fr.frame not in known]
