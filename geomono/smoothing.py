@@ -715,10 +715,12 @@ def _start_angle(value: float | None, std_rad: float | None, config: SmootherCon
     return np.array([float(value), 0.0, 0.0]), P
 
 
-def _start(m: Measurement, config: SmootherConfig) -> tuple[np.ndarray, np.ndarray]:
-    """State started at a measurement: each angle as :func:`_start_angle` (an unobserved one at 0, unmeasured)."""
-    started = [_start_angle(m.angle(a), m.std(a), config) for a in ANGLES]
-    return np.stack([x for x, _ in started]), np.stack([P for _, P in started])
+def _unstarted(config: SmootherConfig) -> tuple[np.ndarray, np.ndarray]:
+    """The state a (re)start begins from: every angle at 0 with :func:`initial_covariance`.
+
+    Its measured angles then start from the measurement (:func:`_start_angle`, the ``first`` actions).
+    """
+    return np.zeros((2, 3)), np.stack([initial_covariance(config)] * 2)
 
 
 def update(
@@ -764,7 +766,7 @@ def update(
         state.consecutive_rejects,
     )
     if plan.start:
-        x, P = _start(measurement, config)
+        x, P = _unstarted(config)
     else:
         x, P = state.x.copy(), state.P.copy()
     for i, (a, act) in enumerate(zip(ANGLES, plan.actions)):
@@ -969,7 +971,7 @@ class AttitudeSmoother:
             self.consecutive_rejects,
         )
         if plan.start:
-            x0, P0 = _start(measurement, cfg)
+            x0, P0 = _unstarted(cfg)
             for i, kf in enumerate(self._kfs):
                 kf.x = x0[i].reshape(3, 1).copy()
                 kf.P = P0[i].copy()
