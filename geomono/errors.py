@@ -98,6 +98,27 @@ def replaced_whole(path) -> Iterator[Path]:
         raise
 
 
+@contextmanager
+def whole_frame(files, streams=()) -> Iterator[None]:
+    """One frame's files and rows, all of them or none.
+
+    On an error or Ctrl-C in the block, ``files`` are removed and each open text file of ``streams`` (None ones
+    skipped) is cut back to where it stood at the start: its rows of the frame go. ``synth`` and ``perturb``
+    write a frame's image, calib and labels, then its rows in ``attitude.csv`` (and ``poses.txt`` / ``times.txt``
+    or ``perturb.csv``): a Ctrl-C between the two left a frame without its rows.
+    """
+    streams = [f for f in streams if f is not None]
+    ends = [f.tell() for f in streams]
+    try:
+        yield
+    except BaseException:
+        for f in files:
+            Path(f).unlink(missing_ok=True)
+        for f, end in zip(streams, ends):
+            f.truncate(end)
+        raise
+
+
 def write_file_atomic(path, data: str | bytes) -> None:
     """Write ``data`` (text as UTF-8) whole or not at all (:func:`replaced_whole`).
 

@@ -34,7 +34,7 @@ import numpy as np
 from geomono.boxes import box_through_homography, rotate_object
 from geomono.cli.common import say
 from geomono.conventions import DRAWN_TILT_LIMIT_DEG
-from geomono.errors import CalibFormatError, ImageReadError, InputError
+from geomono.errors import CalibFormatError, ImageReadError, InputError, whole_frame
 from geomono.images import IMAGE_SUFFIXES, png_params, read_image
 from geomono.inputs import refuse_two_images_of_a_frame
 from geomono.kitti import (
@@ -270,8 +270,7 @@ def perturb_root(
             moved = perturb_labels(labels, P2, R, w, h)
             out_img = out_dir / "image_2" / f"{stem}.png"
             written = [out_dir / sub / f"{stem}.txt" for sub in ("calib", "label_level", "label_2")] + [out_img]
-            ends = (att.tell(), rep.tell())
-            try:  # a Ctrl-C within a frame removes its files and rows: no image without its calib, labels or rows
+            with whole_frame(written, (att, rep)):  # no image without its calib, labels or rows
                 shutil.copyfile(calib_path, written[0])
                 shutil.copyfile(label_path, written[1])
                 write_labels(written[2], moved)
@@ -284,12 +283,6 @@ def perturb_root(
                 )
                 att.flush()
                 rep.flush()
-            except BaseException:
-                for f in written:
-                    f.unlink(missing_ok=True)
-                for f, end in zip((att, rep), ends):  # (a row written before the interrupt goes with the frame)
-                    f.truncate(end)
-                raise
             done.append(PerturbedFrame(stem, pitch, roll, warped.border_fraction, len(labels), len(moved)))
     fractions = [f.border_fraction for f in done]
     report = {

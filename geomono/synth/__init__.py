@@ -15,7 +15,7 @@ from pathlib import Path
 
 import cv2
 
-from geomono.errors import InputError
+from geomono.errors import InputError, whole_frame
 from geomono.images import png_params
 from geomono.kitti import attitude_csv_row, write_calib, write_labels
 from geomono.synth.generate import CameraConfig, Frame, SynthConfig, synth_frame
@@ -96,16 +96,12 @@ def write_frame(out_dir: Path, stem: str, frame: Frame, calib: dict, png_compres
     """
     written = frame_files(out_dir, stem)
     image = written[0]
-    try:
+    with whole_frame(written):
         if not cv2.imwrite(str(image), frame.image, png_params(png_compression)):
             raise InputError(f"{image}: cannot write image")
         write_calib(written[1], calib)
         write_labels(written[2], frame.labels_cam)
         write_labels(written[3], frame.labels_level)
-    except BaseException:
-        for f in written:
-            f.unlink(missing_ok=True)
-        raise
 
 
 def write_dataset(
@@ -166,9 +162,10 @@ def write_dataset(
                     if len(first) < 4:
                         first.append(frame)
                     stem = frame_stem(i)
-                    ends = (poses_f.tell(), times_f.tell()) if sequence else None
-                    write_frame(out_dir, stem, frame, calib)
-                    try:
+                    # a Ctrl-C in the video's encoder (the slow step) left the frame's files without its attitude.csv,
+                    # poses.txt and times.txt rows: the frame goes, and its rows with it
+                    with whole_frame(frame_files(out_dir, stem), (att, poses_f, times_f)):
+                        write_frame(out_dir, stem, frame, calib)
                         if sequence:
                             video.write(frame.image)
                             pose = drive.pose_rows[i]
@@ -179,15 +176,6 @@ def write_dataset(
                         # the frame's row last: a frame in attitude.csv has every file of its own
                         att.write(attitude_csv_row(stem, frame.pitch_rad, frame.roll_rad))
                         att.flush()
-                    except BaseException:
-                        # a Ctrl-C in the video's encoder (the slow step) left the frame's files without its
-                        # attitude.csv, poses.txt and times.txt rows: the frame goes, and its rows with it
-                        for f in frame_files(out_dir, stem):
-                            f.unlink(missing_ok=True)
-                        if ends is not None:
-                            for f, end in zip((poses_f, times_f), ends):
-                                f.truncate(end)
-                        raise
                     for o in frame.labels_cam:
                         counts[o.type] = counts.get(o.type, 0) + 1
             finally:
