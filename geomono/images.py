@@ -71,6 +71,19 @@ def png_params(compression: int) -> list[int]:
 def read_image(path: str | Path) -> np.ndarray:
     """Read an image file as (H, W, 3) uint8 BGR."""
     path = Path(path)
+    img = read_image_stored(path)
+    try:
+        return to_bgr8(img)
+    except ImageReadError as exc:
+        raise ImageReadError(f"{path}: {exc}") from None
+
+
+def read_image_stored(path: str | Path) -> np.ndarray:
+    """Read an image file in the depth it stores, grey or colour as stored: (H, W) or (H, W, 3) BGR, any dtype.
+
+    Turned as the file's EXIF orientation says and without alpha, like :func:`read_image`.
+    """
+    path = Path(path)
     if not path.is_file():
         raise ImageReadError(f"{path}: image not found")
     data = np.fromfile(str(path), dtype=np.uint8)
@@ -82,10 +95,7 @@ def read_image(path: str | Path) -> np.ndarray:
         raise ImageReadError(f"{path}: cannot decode image ({str(exc).strip().splitlines()[-1]})") from None
     if img is None:
         raise ImageReadError(f"{path}: cannot decode image")
-    try:
-        return to_bgr8(img)
-    except ImageReadError as exc:
-        raise ImageReadError(f"{path}: {exc}") from None
+    return img[:, :, 0] if img.ndim == 3 and img.shape[2] == 1 else img
 
 
 def to_gray(image: np.ndarray) -> np.ndarray:

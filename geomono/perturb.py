@@ -10,9 +10,10 @@ box and ``alpha`` turns with it (a label's own alpha is kept at sigma 0). The 2D
 bounding box of the original 2D box's corners mapped by ``H_cam_level`` (the object's pixels
 move exactly by that map), clipped to the image; its truncation grows by the part of the moved
 box that leaves the image; a label whose moved box leaves the image entirely is dropped from
-``label_2``. ``label_level`` is the input labels, unchanged; calib files are copied. Output
-pixels with no source get ``border_value``; their fraction is reported per frame in ``perturb.csv``
-and summarised in ``perturb.json``.
+``label_2``. ``label_level`` is the input labels, unchanged; calib files are copied. Images are written as PNG
+in their own depth, grey or colour as read (a float image as 8-bit colour). Output
+pixels with no source get ``border_value`` (an 8-bit grey, times 257 on a 16-bit image); their fraction is
+reported per frame in ``perturb.csv`` and summarised in ``perturb.json``.
 
 A frame without a calib file (e.g. frame 000015 of the shared KITTI sample) is skipped with a
 message and listed in ``perturb.json``; a calib file without ``P2``, with a non-zero ``D:`` line (the warp is a
@@ -35,7 +36,7 @@ from geomono.boxes import box_through_homography, rotate_object
 from geomono.cli.common import say
 from geomono.conventions import DRAWN_TILT_LIMIT_DEG
 from geomono.errors import CalibFormatError, ImageReadError, InputError, whole_frame
-from geomono.images import IMAGE_SUFFIXES, png_params, read_image
+from geomono.images import IMAGE_SUFFIXES, png_params, read_image_stored, to_bgr8
 from geomono.inputs import refuse_two_images_of_a_frame
 from geomono.kitti import (
     KittiObject,
@@ -257,15 +258,18 @@ def perturb_root(
                 continue
             P2 = p2_from_calib(calib_path)
             try:  # (decoded here, not in the check above: every image read twice would cost a KITTI run minutes)
-                image = read_image(img_path)
+                image = read_image_stored(img_path)  # written back in its own depth: grey stays grey, 16-bit 16-bit
             except ImageReadError as exc:
                 raise ImageReadError(
                     f"{exc}; {out_dir} holds the {len(done)} frame(s) before it and no perturb.json (incomplete): "
                     "mend or remove the image, then run again with --overwrite"
                 ) from None
+            if image.dtype not in (np.uint8, np.uint16):  # what a PNG can hold
+                image = to_bgr8(image)
             h, w = image.shape[:2]
             R = R_cam_level_from_angles(pitch, roll)
-            warped = perturb_image(image, P2[:, :3], R, border_value=(border_value,) * 3)
+            fill = border_value * (257 if image.dtype == np.uint16 else 1)  # the same grey on a 16-bit scale
+            warped = perturb_image(image, P2[:, :3], R, border_value=(fill,) * 3)
             labels = read_labels(label_path)
             moved = perturb_labels(labels, P2, R, w, h)
             out_img = out_dir / "image_2" / f"{stem}.png"

@@ -269,3 +269,28 @@ def test_an_interrupted_frame_goes_with_its_rows(tmp_path, kitti_object_root, mo
     for name in ("attitude.csv", "perturb.csv"):
         rows = (out / name).read_text().splitlines()[1:]
         assert [r.split(",")[0] for r in rows] == ["000001", "000002"], name
+
+
+def test_grey_and_16_bit_frames_keep_their_depth(tmp_path, kitti_object_root):
+    # QA (session 30): every frame was written as 8-bit colour: a 16-bit root lost its low byte, a grey one
+    # tripled in size
+    import cv2
+
+    root = _mini_root(tmp_path, kitti_object_root, ("000001", "000002"))
+    colour = perturb_root(root, tmp_path / "c", 0.02, 5, border_value=40)
+    grey8 = cv2.cvtColor(read_image(root / "image_2" / "000001.png"), cv2.COLOR_BGR2GRAY)
+    cv2.imwrite(str(root / "image_2" / "000001.png"), grey8)
+    cv2.imwrite(
+        str(root / "image_2" / "000002.png"), read_image(root / "image_2" / "000002.png").astype(np.uint16) * 257
+    )
+    deep = perturb_root(root, tmp_path / "d", 0.02, 5, border_value=40)
+    assert [(f.pitch_rad, f.roll_rad) for f in deep.frames] == [(f.pitch_rad, f.roll_rad) for f in colour.frames]
+    out1 = cv2.imread(str(tmp_path / "d" / "image_2" / "000001.png"), cv2.IMREAD_UNCHANGED)
+    out2 = cv2.imread(str(tmp_path / "d" / "image_2" / "000002.png"), cv2.IMREAD_UNCHANGED)
+    assert out1.dtype == np.uint8 and out1.ndim == 2
+    assert out2.dtype == np.uint16 and out2.shape[2] == 3
+    ref1 = cv2.cvtColor(cv2.imread(str(tmp_path / "c" / "image_2" / "000001.png")), cv2.COLOR_BGR2GRAY)
+    ref2 = cv2.imread(str(tmp_path / "c" / "image_2" / "000002.png")).astype(np.int32) * 257
+    assert np.abs(out1.astype(np.int32) - ref1).max() <= 1  # the same warp, grey of the colour one
+    assert np.abs(out2.astype(np.int32) - ref2).max() <= 257  # the same warp (one 8-bit level of rounding)
+    assert (out2[0, 0] == 40 * 257).all() or (out2[-1, -1] == 40 * 257).all()  # the border grey on 16 bits
