@@ -68,6 +68,14 @@ def run(args: argparse.Namespace) -> int:
             + ("" if args.frames else " (--frames FILE evaluates a split only)"),
             file=sys.stderr,
         )
+    if folders.scored_gt:
+        n = len(folders.scored_gt)
+        print(
+            f"geomono eval: warning: the ground truth of {n} frame{'s' if n > 1 else ''} has scores (16 fields; "
+            f"KITTI's has 15), e.g. {Path(args.gt) / folders.scored_gt[0]}.txt: detections given as --gt? "
+            "(scored as ground truth, the scores ignored)",
+            file=sys.stderr,
+        )
     result = folders.result
     if not result.rows:
         print("geomono eval: warning: no ground truth of the evaluated classes: nothing to score", file=sys.stderr)

@@ -817,8 +817,8 @@ def read_label_folders(gt_dir: str | Path, det_dir: str | Path, frames: Sequence
 
 
 # ------------------------------------------------------------------------------- fast folder path
-def _read_rows(path: Path, detections: bool) -> tuple[list[str], np.ndarray]:
-    """Types and ``(N, 15)`` numbers of one label file, parsed in bulk.
+def _read_rows(path: Path, detections: bool) -> tuple[list[str], np.ndarray, bool]:
+    """Types and ``(N, 15)`` numbers of one label file, parsed in bulk, and whether any line has a score.
 
     Anything unusual (wrong field count, non-numbers, NaN, a field beyond ``LABEL_FIELD_LIMIT``, a non-integer
     occlusion, a 2D box whose left edge is right of its right edge or its top below its bottom, a score on a
@@ -839,9 +839,9 @@ def _read_rows(path: Path, detections: bool) -> tuple[list[str], np.ndarray]:
         if ordered and bounded and np.all(np.isfinite(nums)) and np.all(nums[:, 1] == np.round(nums[:, 1])):
             if not detections:
                 nums = np.column_stack([nums, np.zeros(len(nums))])
-            return [p[0].lower() for p in parts], nums
+            return [p[0].lower() for p in parts], nums, detections and bool(parts)
     objects = read_labels(path, require_score=detections)  # raises with file:line, or parses the odd file
-    return [o.type.lower() for o in objects], _rows_of(objects)
+    return [o.type.lower() for o in objects], _rows_of(objects), any(o.score is not None for o in objects)
 
 
 @dataclass(frozen=True)
@@ -850,6 +850,8 @@ class FolderEvaluation:
 
     result: KittiEvalResult
     missing_det: tuple[str, ...]
+    #: ground-truth frames with a score on a line (KITTI's ground truth has 15 fields): detections given as --gt?
+    scored_gt: tuple[str, ...] = ()
 
 
 def evaluate_folders(
@@ -895,11 +897,14 @@ def evaluate_folders(
 
         bar = tqdm(total=len(names), desc="read", unit="frame", leave=False, disable=None)
     parts = {True: ([], [], []), False: ([], [], [])}
+    scored_gt = []
     for i, name in enumerate(names):
         for is_det, path in ((False, gt_files[name]), (True, det_files.get(name))):
             if path is None:
                 continue
-            types, rows = _read_rows(path, is_det)
+            types, rows, scored = _read_rows(path, is_det)
+            if scored and not is_det:
+                scored_gt.append(name)
             fid, ty, nums = parts[is_det]
             fid.append(np.full(len(rows), i, dtype=np.int64))
             ty.extend(types)
@@ -916,4 +921,5 @@ def evaluate_folders(
             np.concatenate(nums) if nums else np.zeros((0, 15)),
         )
     result = _evaluate_objects(len(names), objs[False], objs[True], classes, r11_points, progress)
-    return FolderEvaluation(result=result, missing_det=tuple(n for n in names if n not in det_files))
+    missing = tuple(n for n in names if n not in det_files)
+    return FolderEvaluation(result=result, missing_det=missing, scored_gt=tuple(scored_gt))

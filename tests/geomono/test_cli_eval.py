@@ -104,6 +104,17 @@ def test_missing_detection_file_said_once(run, folders):
     assert len(warnings) == 1 and "10 ground-truth frames" in warnings[0]
 
 
+def test_ground_truth_with_scores_is_warned_of(run, folders):
+    # QA (session 30): the detections given as --gt too were scored without a word
+    gt, det = folders
+    r = run("eval", "--gt", gt, "--det", det)
+    assert r.returncode == 0 and "has scores" not in r.stderr, r.stderr
+    r = run("eval", "--gt", det, "--det", det)
+    assert r.returncode == 0, r.stderr
+    warnings = [line for line in r.stderr.splitlines() if "has scores" in line]
+    assert len(warnings) == 1 and "ground truth of 10 frames" in warnings[0], r.stderr  # 10 empty files have none
+
+
 def _one_line_error(r, *needles):
     assert r.returncode == 1
     lines = [line for line in r.stderr.splitlines() if line.strip()]
