@@ -135,20 +135,35 @@ def mount_from_dict(obj: dict, path: str | Path = "<mount>") -> Mount:
     )
 
 
+class _DuplicateKey(Exception):
+    pass
+
+
+def _refuse_duplicate_keys(pairs: list[tuple[str, object]]) -> dict:
+    keys = [k for k, _ in pairs]
+    for k in keys:
+        if keys.count(k) > 1:
+            raise _DuplicateKey(json.dumps(k))
+    return dict(pairs)
+
+
 def read_mount(path: str | Path) -> Mount:
     """Read a mounting file (``--mount FILE``).
 
     Raises
     ------
     MountFileError
-        Missing file, invalid JSON, missing or non-numeric ``pitch_deg`` / ``roll_deg``, a negative std.
+        Missing file, invalid JSON, a key given twice, missing or non-numeric ``pitch_deg`` / ``roll_deg``, a
+        negative std.
     """
     path = Path(path)
     text = read_text(path, "mounting file", MountFileError)
     try:
-        obj = json.loads(text)
+        obj = json.loads(text, object_pairs_hook=_refuse_duplicate_keys)
     except json.JSONDecodeError as exc:
         raise MountFileError(f"{path}: not valid JSON (line {exc.lineno}: {exc.msg})") from None
+    except _DuplicateKey as exc:  # json keeps the last silently: {"pitch_deg": 1.2, "pitch_deg": -1.2} read -1.2
+        raise MountFileError(f"{path}: the key {exc} is given twice") from None
     except (RecursionError, ValueError) as exc:  # arrays nested thousands deep; an integer of 5000 digits
         raise MountFileError(f"{path}: not a mounting file ({type(exc).__name__}: {exc})") from None
     return mount_from_dict(obj, path)

@@ -48,6 +48,8 @@ def test_minimal_mount_file(tmp_path):
         # QA (session 29): arrays nested thousands deep (RecursionError) and a 5000-digit integer (ValueError)
         pytest.param("[" * 100000 + "]" * 100000, "not a mounting file", id="nested-arrays"),
         pytest.param('{"pitch_deg": 1' + "0" * 5000 + ', "roll_deg": 0}', "not a mounting file", id="5000-digits"),
+        # QA (session 30): the last of two pitch_deg keys was read without a word
+        ('{"pitch_deg": 1.2, "roll_deg": 0, "pitch_deg": -1.2}', 'key "pitch_deg" is given twice'),
     ],
 )
 def test_bad_mount_files(tmp_path, text, needle):
