@@ -58,6 +58,23 @@ class Intrinsics:
                     raise CameraError(f"intrinsics: {name} must be positive, got {value}")
                 object.__setattr__(self, name, int(value))
         self._check_focal_plausible()
+        self._check_principal_point_plausible()
+
+    def _check_principal_point_plausible(self) -> None:
+        """Refuse a principal point no crop of a camera's image has (it overflows the geometry downstream).
+
+        With the size known: within ``FOCAL_RANGE_SIDES[1]`` times the width and the height of the image (a crop
+        can put it outside, not ten thousand images away); without it, within ``FOCAL_RANGE_PX[1]`` px.
+        """
+        for name, side in (("cx", self.width), ("cy", self.height)):
+            limit = FOCAL_RANGE_SIDES[1] * side if side is not None else FOCAL_RANGE_PX[1]
+            c = getattr(self, name)
+            if abs(c) > limit:
+                where = "an image of unknown size" if side is None else f"a {self.width}x{self.height} image"
+                raise CameraError(
+                    f"intrinsics: {name}={c:.6g} px is no camera's principal point for {where}; "
+                    f"expected within {limit:.6g} px of the origin"
+                )
 
     def _check_focal_plausible(self) -> None:
         """Refuse focal lengths no pinhole camera has (they overflow the geometry downstream).

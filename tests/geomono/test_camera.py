@@ -73,6 +73,17 @@ def test_focal_lengths_no_pinhole_camera_has_are_refused():
     assert Intrinsics(1.3, 1.3, 600.0, 180.0, 1242, 375).scaled(0.01).fx == pytest.approx(0.013)
 
 
+def test_a_principal_point_no_camera_has_is_refused():
+    # QA (session 30): cx=1e300 was only warned of (outside the image), then overflowed in the estimator
+    for cx in (1e300, -2e9):
+        with pytest.raises(CameraError, match="cx=.* no camera's principal point for an image of unknown size"):
+            Intrinsics(700.0, 700.0, cx, 180.0)
+    with pytest.raises(CameraError, match=r"cy=4e\+06 px .* 1242x375 image; expected within 3.75e\+06"):
+        Intrinsics(700.0, 700.0, 600.0, 4e6, 1242, 375)
+    Intrinsics(700.0, 700.0, -5000.0, 3e6, 1242, 375)  # outside the image, as a crop can put it: kept
+    Intrinsics(700.0, 700.0, 9e8, 180.0)
+
+
 def test_K_inverse():
     intr = Intrinsics(721.5, 720.0, 609.6, 172.9)
     np.testing.assert_allclose(intr.K @ intr.K_inv, np.eye(3), atol=1e-12)
