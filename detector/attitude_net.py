@@ -537,6 +537,7 @@ class LearnedAttitudeEstimator:
 
         t0 = time.perf_counter()
         image_bgr = to_bgr8(image_bgr)  # grey, 16-bit, float and 4-channel images as the command line reads them
+        intr = intr.for_image(image_bgr.shape[1], image_bgr.shape[0], "LearnedAttitudeEstimator.estimate")
         if int(image_bgr.max()) == int(image_bgr.min()) <= 2:
             return Attitude.invalid(
                 "no line structure in the image (it is uniformly black)", time_ms=0.0, view_segments=0

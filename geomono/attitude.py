@@ -383,7 +383,8 @@ def estimate_attitude(image_bgr: np.ndarray, intr: Intrinsics, config: AttitudeC
     Parameters
     ----------
     image_bgr : (H, W, 3) uint8 BGR (grey and other depths are accepted too).
-    intr : Intrinsics of this image (its ``K`` in pixels of ``image_bgr``).
+    intr : Intrinsics of this image (its ``K`` in pixels of ``image_bgr``); ValueError when they are tagged with
+        another image size.
     config : AttitudeConfig, optional.
 
     Returns
@@ -522,6 +523,8 @@ def _estimate_attitude(image_bgr: np.ndarray, intr: Intrinsics, cfg: AttitudeCon
         t_stage = t
 
     img = np.asarray(image_bgr)
+    if img.ndim >= 2:  # a K of another size's image gave confident, wrong angles
+        intr.for_image(img.shape[1], img.shape[0], "estimate_attitude")
     if img.ndim < 2 or min(img.shape[:2]) < MIN_IMAGE_SIDE_PX:
         shape = "x".join(str(x) for x in img.shape[:2][::-1])
         return Attitude.invalid(f"image too small ({shape} px)", elapsed())

@@ -19,6 +19,19 @@ FOCAL_RANGE_SIDES = (1e-3, 1e4)
 FOCAL_RANGE_PX = (1e-3, 1e9)
 
 
+def _points(values, n: int, who: str) -> np.ndarray:
+    """``values`` as (N, n) float64: one point of ``n`` coordinates, (n,), or a stack of them, (N, n).
+
+    Any other shape is an error: reshaped, a (3, 4) stack of homogeneous points read as four meaningless ones.
+    """
+    X = np.asarray(values, dtype=np.float64)
+    if X.shape == (n,):
+        return X.reshape(1, n)
+    if X.ndim != 2 or X.shape[1] != n:
+        raise ValueError(f"{who}: expected ({n},) or (N, {n}) coordinates, got shape {X.shape}")
+    return X
+
+
 @dataclass(frozen=True)
 class Intrinsics:
     """Pinhole camera intrinsics, optionally with the image size they belong to.
@@ -180,6 +193,19 @@ class Intrinsics:
         """The same intrinsics, tagged with an image size."""
         return replace(self, width=width, height=height)
 
+    def for_image(self, width: int, height: int, who: str) -> Intrinsics:
+        """These intrinsics tagged with a ``width x height`` px image's size; ValueError if tagged with another.
+
+        ``K`` belongs to its image's size: the intrinsics of a half-size image, re-tagged, put a frame's angles and
+        boxes off without a word. ``who`` names the caller in the message.
+        """
+        if self.width is not None and self.size != (width, height):
+            raise ValueError(
+                f"{who}: the intrinsics are for a {self.width}x{self.height} px image, this one is {width}x{height} "
+                "px (scale them with Intrinsics.scaled)"
+            )
+        return self.with_size(width, height)
+
     # ------------------------------------------------------------------ image operations
     def scaled(self, sx: float, sy: float | None = None) -> Intrinsics:
         """Intrinsics of the image resized by ``(sx, sy)``.
@@ -223,7 +249,7 @@ class Intrinsics:
         -------
         (N, 2) float64 pixels ``(u, v)``.
         """
-        X = np.asarray(points_cam, dtype=np.float64).reshape(-1, 3)
+        X = _points(points_cam, 3, "project")
         z = X[:, 2]
         with np.errstate(divide="ignore", invalid="ignore"):
             u = self.fx * X[:, 0] / z + self.cx
@@ -242,7 +268,7 @@ class Intrinsics:
         -------
         (N, 3) float64 points in the cam frame.
         """
-        uv = np.asarray(pixels, dtype=np.float64).reshape(-1, 2)
+        uv = _points(pixels, 2, "unproject")
         z = np.broadcast_to(np.asarray(depth_m, dtype=np.float64), (uv.shape[0],))
         x = (uv[:, 0] - self.cx) / self.fx * z
         y = (uv[:, 1] - self.cy) / self.fy * z

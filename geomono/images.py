@@ -115,6 +115,7 @@ def resize(image: np.ndarray, intr: Intrinsics, sx: float, sy: float | None = No
     """
     sy = sx if sy is None else sy
     h, w = image.shape[:2]
+    intr = intr.for_image(w, h, "resize")
     new_w, new_h = int(round(w * sx)), int(round(h * sy))
     M = np.array([[sx, 0.0, 0.0], [0.0, sy, 0.0]])
     out = cv2.warpAffine(image, M, (new_w, new_h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)

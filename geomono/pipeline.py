@@ -99,13 +99,7 @@ def detect_frame(
         ``P2``); the boxes rotate back about that camera's centre. None: the boxes' frame is the camera's.
     """
     h, w = image_bgr.shape[:2]
-    if intr.width is not None and intr.size != (w, h):
-        # K belongs to its size: re-tagged, a half-size image's boxes came out metres off, without a word
-        raise ValueError(
-            f"detect_frame: the intrinsics are for a {intr.width}x{intr.height} px image, this one is {w}x{h} px "
-            "(scale them with Intrinsics.scaled)"
-        )
-    intr = intr.with_size(w, h)
+    intr = intr.for_image(w, h, "detect_frame")  # re-tagged, a half-size image's boxes came out metres off
     times = {"attitude_ms": 0.0, "rectify_ms": 0.0, "detect_ms": 0.0}
     if callable(attitude) and not isinstance(attitude, Attitude):
         t0 = time.perf_counter()

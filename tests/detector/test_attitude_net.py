@@ -231,6 +231,8 @@ def test_image_that_misses_the_view_is_a_failed_estimate():
     assert not att.valid and "too little" in att.reason
     black = est.estimate(np.zeros((40, 60, 3), np.uint8), Intrinsics(2000.0, 2000.0, 30.0, 20.0, 60, 40))
     assert not black.valid and "uniformly black" in black.reason
+    with pytest.raises(ValueError, match="intrinsics are for a 120x80 px image, this one is 60x40"):
+        est.estimate(img, Intrinsics(2000.0, 2000.0, 30.0, 20.0, 120, 80))  # QA (session 30): taken as this one's
 
 
 def test_image_without_line_structure_is_a_failed_estimate():

@@ -51,6 +51,21 @@ def test_same_seed_same_result_and_record_is_strict():
     json.dumps(Attitude.invalid("no lines", time_ms=1.0).to_record("y", None), allow_nan=False)
 
 
+def test_intrinsics_of_another_image_size_are_refused():
+    # QA (session 30): the K of a half-size image, tagged with its size, gave a valid, confident -1.45 deg pitch for
+    # a frame whose own K gives -2.38; untagged intrinsics are taken as the image's
+    from geomono.images import resize
+
+    img = draw_segments(manhattan_segments(np.random.default_rng(4), 0.02, -0.01, 0.1)[0], SIZE_KITTI)
+    half = INTR.scaled(0.5)
+    with pytest.raises(ValueError, match=r"intrinsics are for a 621x188 px image, this one is 1242x375"):
+        estimate_attitude(img, half)
+    with pytest.raises(ValueError, match="resize: the intrinsics are for a 621x188 px image"):
+        resize(img, half, 0.5)
+    untagged = Intrinsics(INTR.fx, INTR.fy, INTR.cx, INTR.cy)
+    assert estimate_attitude(img, untagged).pitch_rad == estimate_attitude(img, INTR).pitch_rad
+
+
 def test_forward_only_leaves_roll_unobserved_unless_prior():
     rng = np.random.default_rng(5)
     p, r, y = np.radians([2.0, 1.5, 3.0])

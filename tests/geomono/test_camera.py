@@ -14,6 +14,14 @@ def test_project_unproject_round_trip():
     uv = intr.project(pts)
     back = intr.unproject(uv, pts[:, 2])
     np.testing.assert_allclose(back, pts, atol=1e-9)
+    # one point as (3,) or (2,); any other shape is refused (QA, session 30: homogeneous (3, 4) points were reshaped
+    # into four meaningless ones)
+    np.testing.assert_allclose(intr.project(pts[0]), uv[:1])
+    np.testing.assert_allclose(intr.unproject(uv[0], pts[0, 2]), pts[:1], atol=1e-9)
+    with pytest.raises(ValueError, match=r"project: expected \(3,\) or \(N, 3\) coordinates, got shape \(3, 4\)"):
+        intr.project(np.vstack([pts[:4].T, np.ones(4)])[:3])
+    with pytest.raises(ValueError, match=r"unproject: expected .* got shape \(4, 3\)"):
+        intr.unproject(np.column_stack([uv[:4], np.ones(4)]))
 
 
 def test_scale_and_crop_keep_projection_consistent():
