@@ -108,7 +108,7 @@ def ransac(
     data: Any,
     n_data: int,
     threshold: float | np.ndarray,
-    rng: np.random.Generator,
+    rng: np.random.Generator | int,
     max_hypotheses: int = 1000,
     min_hypotheses: int = 64,
     batch_size: int = 128,
@@ -127,7 +127,7 @@ def ransac(
     data : anything ``model`` understands, holding ``n_data`` data.
     threshold : float or (N,) float64
         Inlier threshold(s) on the residuals, in the residuals' unit.
-    rng : numpy Generator; the only source of randomness (same seed, same result).
+    rng : numpy Generator, or an int seed; the only source of randomness (same seed, same result).
     max_hypotheses, min_hypotheses : bounds on the number of hypotheses drawn.
     batch_size : hypotheses estimated and scored together.
     confidence : probability of drawing at least one all-inlier sample, for the adaptive stop.
@@ -145,6 +145,7 @@ def ransac(
     preview_keep : float
         Fraction of each batch kept after the preview (at least one hypothesis).
     """
+    rng = np.random.default_rng(rng)  # a Generator comes back as it is
     m = int(model.min_samples)
     min_inliers = m + 1 if min_inliers is None else int(min_inliers)
     empty = np.zeros(n_data, dtype=bool)

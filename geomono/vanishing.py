@@ -518,7 +518,7 @@ def direction_log10_nfa(
 
 def estimate_manhattan(
     rays: SegmentRays,
-    rng: np.random.Generator,
+    rng: np.random.Generator | int,
     inlier_px: float = 2.0,
     min_inlier_sin: float = np.sin(np.radians(0.5)),
     max_inlier_sin: float = np.sin(np.radians(3.0)),
@@ -540,7 +540,7 @@ def estimate_manhattan(
     Parameters
     ----------
     rays : SegmentRays of N segments.
-    rng : numpy Generator (seeded by the caller).
+    rng : numpy Generator (seeded by the caller), or an int seed.
     inlier_px : float
         Endpoint tolerance, px: a segment of length L is an inlier below an image angle of about
         ``inlier_px / L`` (clipped to ``[min_inlier_sin, max_inlier_sin]``).
@@ -575,6 +575,7 @@ def estimate_manhattan(
         The segments that count in each direction's significance (``VanishingResult.log10_nfa``), e.g. those
         that pass an a-contrario alignment test; default all. The fit uses every segment either way.
     """
+    rng = np.random.default_rng(rng)  # a Generator comes back as it is
     N = len(rays)
     empty_labels = -np.ones(N, dtype=int)
 

@@ -101,6 +101,9 @@ def test_round_trip_recovers_rotation(seed):
     assert math.degrees(err) < 1.5
     est = np.degrees(angles_from_R_cam_level(vr.R_cam_manhattan))
     np.testing.assert_allclose(est[:2], np.degrees([p, r]), atol=0.5)
+    # an int seed is the Generator it seeds (QA, session 30: AttributeError 'int' object has no attribute 'random')
+    by_int = estimate_manhattan(lift_segments(segs, K_KITTI), seed)
+    np.testing.assert_array_equal(by_int.R_cam_manhattan, vr.R_cam_manhattan)
 
 
 @pytest.mark.parametrize("seed", range(4))
