@@ -26,6 +26,7 @@ from geomono.rotation import H_cam_level, H_level_cam
 DETECTOR_BORDER = "replicate"
 
 _BORDER_MODES = {"constant": cv2.BORDER_CONSTANT, "replicate": cv2.BORDER_REPLICATE}
+_WARP_DTYPES = (np.dtype(np.uint8), np.dtype(np.uint16), np.dtype(np.int16), np.dtype(np.float32), np.dtype(np.float64))
 
 
 @dataclass(frozen=True)
@@ -67,12 +68,23 @@ def warp(
     """
     if border not in _BORDER_MODES:
         raise ValueError(f"warp: border must be one of {sorted(_BORDER_MODES)}, got {border!r}")
+    image = np.asarray(image)
+    if image.dtype not in _WARP_DTYPES or image.ndim not in (2, 3):  # (OpenCV's remap asserted on int32 and bool)
+        raise ValueError(
+            f"warp: an (H, W) or (H, W, C) image of uint8, uint16, int16, float32 or float64, got {image.dtype} "
+            f"{image.shape}"
+        )
     h, w = image.shape[:2]
-    size = (w, h) if size is None else size
+    size = (w, h) if size is None else (int(size[0]), int(size[1]))
     H = np.asarray(H, dtype=np.float64)
+    if H.shape != (3, 3) or not np.all(np.isfinite(H)) or abs(np.linalg.det(H)) < 1e-300:
+        # a NaN or singular H gave an all-border image, border_fraction 1.0, without a word
+        raise ValueError(f"warp: H must be a finite, invertible 3x3 homography, got {H.tolist()}")
     out = cv2.warpPerspective(
         image, H, size, flags=interpolation, borderMode=_BORDER_MODES[border], borderValue=border_value
     )
+    if image.ndim == 3 and out.ndim == 2:  # OpenCV drops a single channel's axis
+        out = out[:, :, None]
     valid = cv2.warpPerspective(
         np.full((h, w), 255, np.uint8), H, size, flags=cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT
     )

@@ -80,3 +80,19 @@ def test_border_fraction_is_the_share_of_pixels_without_a_source(shift):
     out = warp(np.full((h, w, 3), 200, np.uint8), H)
     assert out.border_fraction == pytest.approx(1.0 - (w - abs(tx)) * (h - abs(ty)) / (w * h), abs=1e-12)
     assert out.border_fraction == pytest.approx(float(np.mean(out.image[..., 0] == 0)), abs=1e-12)
+
+
+def test_warp_refuses_what_it_cannot_warp_and_keeps_a_single_channel():
+    # QA (session 30): int32 and bool images raised OpenCV's remap assertion; a NaN homography gave an all-border
+    # image (border fraction 1.0) without a word; an (H, W, 1) image came back (H, W)
+    from geomono.rectify import warp
+
+    one = warp(np.arange(120, dtype=np.uint8).reshape(10, 12, 1), np.eye(3))
+    assert one.image.shape == (10, 12, 1) and (one.image[:, :, 0] == np.arange(120).reshape(10, 12)).all()
+    for dtype in (np.int32, bool):
+        with pytest.raises(ValueError, match="uint8, uint16, int16, float32 or float64"):
+            warp(np.zeros((10, 12), dtype), np.eye(3))
+    for H in (np.full((3, 3), np.nan), np.zeros((3, 3)), np.eye(2)):
+        with pytest.raises(ValueError, match="finite, invertible 3x3 homography"):
+            warp(np.zeros((10, 12), np.uint8), H)
+    assert warp(np.zeros((10, 12), np.float32), np.eye(3), size=(5.0, 4.0)).image.shape == (4, 5)
