@@ -53,6 +53,24 @@ def test_rotate_object_round_trip():
     assert obj.bbox[1] - there.bbox[1] == pytest.approx(721.5 * math.radians(1.2), abs=3.0)
 
 
+@pytest.mark.parametrize("angles_deg", [(0.0, 0.0, 17.0), (10.0, 10.0, 0.0), (-6.0, 8.0, 25.0)])
+def test_rotated_heading_is_the_rotated_boxs_length_axis(angles_deg):
+    # QA (session 30): rotate_object's heading turned by R.T instead of R passed every test (the round trip
+    # undoes either, the other checks derived the expected value from rotate_object itself); here it comes from the
+    # rotated corners: the axis from the back face's centre to the front face's, projected onto the new x-z plane
+    obj = parse_label_line("Car 0.00 0 -0.69 587.01 173.33 614.12 200.12 1.65 1.67 3.64 2.40 1.71 16.70 0.9")
+    R = R_cam_level_from_angles(*np.radians(angles_deg))
+    t = np.array([0.06, -0.01, 0.003])
+    there = boxes.rotate_object(obj, R, t_m=t)
+    corners = boxes.transform_point(boxes.object_corners(obj), R, t)
+    axis = corners[[0, 1, 4, 5]].mean(axis=0) - corners[[2, 3, 6, 7]].mean(axis=0)  # back -> front
+    axis[1] = 0.0
+    axis /= np.linalg.norm(axis)
+    np.testing.assert_allclose(boxes.heading_vector(there.rotation_y), axis, atol=1e-12)
+    if angles_deg[:2] == (0.0, 0.0):  # a yaw about y alone turns the heading by its angle
+        assert boxes.wrap_angle(there.rotation_y - obj.rotation_y) == pytest.approx(math.radians(17.0), abs=1e-12)
+
+
 def test_rotate_object_keeps_the_labels_own_alpha_and_turns_it_by_the_rotation():
     # KITTI's alpha is not exactly ry - atan2(x, z) (here 0.06 rad off): the identity keeps it.
     obj = parse_label_line("Car 0.00 0 -0.69 587.01 173.33 614.12 200.12 1.65 1.67 3.64 2.40 1.71 6.70 -0.40")
