@@ -53,6 +53,19 @@ def _fake_outputs(t, cfg, h, w):
     return outs
 
 
+def test_projected_center_is_the_projection_of_the_boxs_3d_centre():
+    # QA (session 30): the centre taken h/2 below the bottom instead of above (in both directions) passed every
+    # detector test; here the centre comes from the box's corners
+    from geomono.boxes import box_corners
+
+    fx, fy, cx, cy = 721.5, 710.0, 609.6, 172.9
+    loc, dims = np.array([2.4, 1.71, 16.7]), np.array([1.65, 1.67, 3.64])  # bottom centre; (h, w, l)
+    centre = box_corners(dims, loc, 0.9).mean(axis=0)
+    uv = enc.projected_center(loc, dims[0], fx, fy, cx, cy)
+    np.testing.assert_allclose(uv, [fx * centre[0] / centre[2] + cx, fy * centre[1] / centre[2] + cy], atol=1e-9)
+    np.testing.assert_allclose(enc.location_from_center(uv, loc[2], dims[0], fx, fy, cx, cy), loc, atol=1e-9)
+
+
 def test_more_objects_asked_than_the_heatmap_has_cells_decodes_them_all():
     # QA (session 26): a weights file whose max_objects exceeded the cells crashed topk with a traceback
     cfg = ModelConfig(max_objects=10_000)

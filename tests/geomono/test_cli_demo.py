@@ -10,6 +10,11 @@ def test_demo_runs_end_to_end_and_scores_against_truth(cli, tmp_path):
     assert r.returncode == 0, r.stderr
     assert "Where to look" in r.stdout and "pitch error vs truth" in r.stdout
     assert "Car AP R40 moderate" in r.stdout  # detection ran with the shipped weights and was scored
+    # and found the cars where they are (QA, session 30: boxes decoded a box height too high passed; here 2D 84.1,
+    # 3D@0.7 32.2, 3D@0.5 67.0 with the shipped weights; with that bug 84.1 / 0.0 / 0.0)
+    ap = r.stdout.split("Car AP R40 moderate:")[1].split("(")[0]
+    ap2d, ap07, ap05 = (float(part.split()[-1]) for part in ap.split(","))
+    assert ap2d > 60 and ap05 > 30 and ap07 > 10, ap
     assert len(list((out / "run" / "labels").glob("*.txt"))) == 6
     for name in ("overlay.mp4", "attitude.png", "frames.jsonl", "summary.json"):
         assert (out / "run" / name).is_file(), name
