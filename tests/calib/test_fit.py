@@ -153,6 +153,17 @@ def test_robust_location():
         robust_location(x, "trimmed")
 
 
+@pytest.mark.parametrize("method", ["huber", "tukey"])
+def test_robust_standard_errors_are_the_m_estimators_asymptotic_ones(method):
+    # QA (session 30): a wrong derivative of Tukey's psi (0.85 of the std) passed the 15 % tolerance above. Huber's
+    # k = 1.345 and Tukey's c = 4.685 are the constants of 95 % asymptotic efficiency at the normal (Huber 1981;
+    # Beaton and Tukey 1974): the standard error is sigma / sqrt(0.95 n)
+    rng = np.random.default_rng(3)
+    n, sigma = 20000, 0.1
+    loc = robust_location(rng.normal(0.5, sigma, n), method)
+    assert loc.std_rad == pytest.approx(sigma / math.sqrt(0.95 * n), rel=0.03)
+
+
 @pytest.mark.parametrize("method", ["huber", "tukey", "mean"])
 def test_weighted_location_reports_the_spread_it_has(method):
     # QA (session 13): with inverse-variance weights the standard error ignored them (the unweighted one,

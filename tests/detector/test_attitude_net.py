@@ -296,7 +296,7 @@ def test_shipped_weights_recover_rotations_of_the_held_out_kitti_frames(kitti_ob
 
     est = load_default_estimator()
     rng = np.random.default_rng(7)
-    errs, abs_errs = [], []
+    errs, abs_errs, applied = [], [], []
     for stem in ("000012", "000013", "000014"):
         image = read_image(kitti_object_root / "image_2" / f"{stem}.png")
         intr = intrinsics_from_calib(kitti_object_root / "calib" / f"{stem}.txt", image.shape[1], image.shape[0])
@@ -308,8 +308,12 @@ def test_shipped_weights_recover_rotations_of_the_held_out_kitti_frames(kitti_ob
                 recovered_perturbation_error((base.pitch_rad, base.roll_rad), (att.pitch_rad, att.roll_rad), (p, r))
             )
             abs_errs.append([att.pitch_rad - p, att.roll_rad - r])
+            applied.append([p, r])
     med = np.degrees(np.median(np.abs(errs), axis=0))
-    assert med[0] < 0.3 and med[1] < 0.5, med
+    # measured 0.060 / 0.222 deg, where an estimator that sees no change errs by the applied angles, 0.455 / 0.539
+    # (QA, session 30: the roll bound of 0.5 deg passed one that recovered a tenth of the roll)
+    assert med[0] < 0.2 and med[1] < 0.35, med
+    assert np.all(med < 0.6 * np.degrees(np.median(np.abs(applied), axis=0))), med
     # absolute errors include the frame's own attitude and the net's bias on an unseen scene
     assert np.all(np.degrees(np.median(np.abs(abs_errs), axis=0)) < 2.5)
 

@@ -220,7 +220,7 @@ def test_kitti_warp_recovers_known_rotation(kitti_object_root, config):
     from geomono.kitti import intrinsics_from_calib
 
     rng = np.random.default_rng(11)
-    errs = []
+    errs, applied = [], []
     for stem in ("000001", "000003", "000008"):
         img = read_image(kitti_object_root / "image_2" / f"{stem}.png")
         intr = intrinsics_from_calib(kitti_object_root / "calib" / f"{stem}.txt", img.shape[1], img.shape[0])
@@ -233,9 +233,14 @@ def test_kitti_warp_recovers_known_rotation(kitti_object_root, config):
             assert att.valid
             e = recovered_perturbation_error((base.pitch_rad, base.roll_rad), (att.pitch_rad, att.roll_rad), (dp, dr))
             errs.append(np.degrees(np.abs(e)))
-    errs = np.array(errs)
-    # Tolerance per warp: 0.5 degree (the benchmark reports the distribution over 160 warps).
-    assert np.median(errs[:, 0]) < 0.5 and np.median(errs[:, 1]) < 0.5
+            applied.append(np.degrees(np.abs([dp, dr])))
+    errs, applied = np.array(errs), np.array(applied)
+    # (the benchmark reports the distribution over 150 warps). Measured on these 6: 0.096 / 0.139 deg default, 0.339 /
+    # 0.217 fast, where an estimator that sees no change errs by the applied angles, 0.658 / 0.519 (QA, session 30:
+    # the bound of 0.5 deg passed an estimator that recovered a quarter of the rotation)
+    med = np.median(errs, axis=0)
+    assert np.all(med < 0.6 * np.median(applied, axis=0)), med
+    assert np.all(med < (0.25 if config == AttitudeConfig() else 0.45)), med
 
 
 def test_vertical_completion_repairs_a_kitti_frame_whose_ransac_winner_lost_the_vertical(kitti_object_root):

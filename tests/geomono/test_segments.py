@@ -33,6 +33,16 @@ def test_normalize_drops_nan_rows():
     assert normalize_segments(raw).shape == (1, 4)
 
 
+def test_normalize_keeps_each_segments_values_in_order():
+    # QA (session 30): the shape checks above pass a reshape that scrambles the numbers; OpenCV 4's (N, 1, 4) and
+    # OpenCV 5's (N, 4) give the same rows, (x1, y1, x2, y2) each
+    rows = np.arange(20, dtype=np.float32).reshape(5, 4) * 1.5
+    for raw in (rows, rows[:, None, :]):
+        np.testing.assert_array_equal(normalize_segments(raw), rows.astype(np.float64))
+    with_nan = np.vstack([rows[:2], [[np.nan, 1, 2, 3]], rows[2:]])
+    np.testing.assert_array_equal(normalize_segments(with_nan), rows)
+
+
 @pytest.mark.parametrize("method", ["lsd", "fld"])
 @pytest.mark.parametrize("scale", [1.0, 0.75, 0.5])
 def test_detect_finds_drawn_lines_in_input_pixels(method, scale):

@@ -580,3 +580,31 @@ def test_a_second_measurement_of_the_same_time_tests_the_bump_the_first_left():
     _agree(a, b)
     assert a.status == "confirm" and a.confirmed == ("pitch",) and a.rejected == ()
     assert math.degrees(a.pitch_rad) == pytest.approx(2.0, abs=0.1)
+
+
+@pytest.mark.parametrize("std_deg", [0.05, 1.5])
+def test_the_gate_is_the_innovation_against_the_predicted_and_the_measurement_variance(std_deg):
+    # QA (session 30): a gate without the measurement's variance (S = H P H' alone) or at another quantile passed
+    # every test (their measurements were precise, their outliers 5-8 deg); here a measurement 1 % inside the gate's
+    # edge, sqrt(thr (H P H' + R)) from the prediction, is taken and one 1 % outside it is rejected
+    from scipy.stats import chi2
+
+    from geomono.smoothing import H_ANGLE, measurement_noise, predict
+
+    assert CFG.gate_threshold(1) == pytest.approx(chi2.ppf(CFG.gate_probability, 1), rel=1e-9)
+    assert CFG.gate_threshold(2) == pytest.approx(chi2.ppf(CFG.gate_probability, 2), rel=1e-9)
+    std = math.radians(std_deg)
+    state = initial_state()
+    for k in range(20):  # a level drive measured at that std
+        state = predict(state, k / 30.0, CFG)
+        state, _ = update(state, Measurement(0.0, 0.0, std, std), CFG)
+    ahead = predict(state, 20 / 30.0, CFG)
+    R = measurement_noise(std, CFG)
+    for i, angle in enumerate(("pitch", "roll")):
+        s = float((H_ANGLE @ ahead.P[i] @ H_ANGLE.T)[0, 0]) + R
+        edge = math.sqrt(CFG.gate_threshold(1) * s)
+        centre = float(ahead.x[i, 0] + ahead.x[i, 1])
+        for factor, taken in ((0.99, True), (1.01, False)):
+            values = {"pitch": 0.0, "roll": 0.0, angle: centre + factor * edge}
+            _, out = update(ahead, Measurement(values["pitch"], values["roll"], std, std), CFG)
+            assert (angle not in out.rejected) == taken, (angle, factor, out.status)
