@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from geomono.camera import Intrinsics
-from geomono.errors import CalibFormatError, CameraError, PosesError
+from geomono.errors import CalibFormatError, CameraError, PosesError, write_file_atomic
 from geomono.kitti import projection_matrix, read_calib
 
 #: Largest ``max |R^T R - I|`` accepted for a pose's rotation. KITTI prints 7 significant digits
@@ -325,7 +325,7 @@ def write_kitti_trajectory(path: str | Path, T_0_i: np.ndarray) -> None:
     T = _as_T(T_0_i)
     lines = [" ".join(f"{v:.9e}" for v in T[i, :3, :4].ravel()) for i in range(T.shape[0])]
     Path(path).parent.mkdir(parents=True, exist_ok=True)
-    Path(path).write_text("\n".join(lines) + "\n")
+    write_file_atomic(path, "\n".join(lines) + "\n")
 
 
 def write_tum_trajectory(path: str | Path, times_s: np.ndarray, T_0_i: np.ndarray) -> None:
@@ -346,7 +346,7 @@ def write_tum_trajectory(path: str | Path, times_s: np.ndarray, T_0_i: np.ndarra
         values = [t, *Ti[:3, 3], *q]
         lines.append(" ".join(f"{v:.9f}" if k == 0 else f"{v:.9e}" for k, v in enumerate(values)))
     Path(path).parent.mkdir(parents=True, exist_ok=True)
-    Path(path).write_text("\n".join(lines) + "\n")
+    write_file_atomic(path, "\n".join(lines) + "\n")
 
 
 def read_tum_trajectory(path: str | Path) -> tuple[np.ndarray, np.ndarray]:

@@ -214,6 +214,8 @@ def plot_calibration(
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from geomono.draw import save_figure
+
     fig, axes = plt.subplots(3, 1, figsize=(10, 8), sharex=True)
     for ax, name, k in ((axes[0], "pitch", 0), (axes[1], "roll", 1)):
         ax.plot(x_all, ref_before_all_deg[k], color="0.6", lw=0.8, ls="--", label="poses, mount level (before fit)")
@@ -232,5 +234,5 @@ def plot_calibration(
     if title:
         fig.suptitle(title, fontsize=10)
     fig.tight_layout()
-    fig.savefig(str(path), dpi=110)
+    save_figure(fig, path, 110)
     plt.close(fig)

@@ -49,7 +49,7 @@ from detector.attitude_net import (
     to_gray_float,
 )
 from detector.infer import atomic_save
-from geomono.errors import InputError
+from geomono.errors import InputError, write_file_atomic
 from geomono.images import read_image
 from geomono.kitti import intrinsics_from_calib, read_attitude_csv
 from geomono.rotation import H_cam_level, R_cam_level_from_angles, angles_from_R_cam_level
@@ -498,7 +498,7 @@ def _trim_log(log_path: Path, step: int) -> None:
                 continue
             if isinstance(rec, dict) and isinstance(rec.get("step"), int) and rec["step"] <= step:
                 kept.append(line)
-    log_path.write_text("".join(line + "\n" for line in kept))
+    write_file_atomic(log_path, "".join(line + "\n" for line in kept))
 
 
 def check_resume_flags(last: Path, saved: dict | None, now: dict) -> None:

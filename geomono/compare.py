@@ -605,6 +605,8 @@ def write_plots(report: CompareReport, out_dir: str | Path) -> list[Path]:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from geomono.draw import save_figure
+
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     paths = []
@@ -633,7 +635,7 @@ def write_plots(report: CompareReport, out_dir: str | Path) -> list[Path]:
     fig.suptitle("estimate - truth over frames")
     fig.tight_layout()
     paths.append(out / "errors_over_frames.png")
-    fig.savefig(paths[-1], dpi=110)
+    save_figure(fig, paths[-1], 110)
     plt.close(fig)
 
     fig, axes = plt.subplots(1, 2, figsize=(10, 4))
@@ -650,7 +652,7 @@ def write_plots(report: CompareReport, out_dir: str | Path) -> list[Path]:
     axes[0].legend(fontsize=8)
     fig.tight_layout()
     paths.append(out / "error_histograms.png")
-    fig.savefig(paths[-1], dpi=110)
+    save_figure(fig, paths[-1], 110)
     plt.close(fig)
 
     fig, axes = plt.subplots(1, 2, figsize=(10, 5))
@@ -667,7 +669,7 @@ def write_plots(report: CompareReport, out_dir: str | Path) -> list[Path]:
     axes[0].legend(fontsize=8)
     fig.tight_layout()
     paths.append(out / "estimate_vs_truth.png")
-    fig.savefig(paths[-1], dpi=110)
+    save_figure(fig, paths[-1], 110)
     plt.close(fig)
 
     fig, ax = plt.subplots(figsize=(6, 4.5))
@@ -681,6 +683,6 @@ def write_plots(report: CompareReport, out_dir: str | Path) -> list[Path]:
     ax.legend(fontsize=8)
     fig.tight_layout()
     paths.append(out / "horizon_error_cdf.png")
-    fig.savefig(paths[-1], dpi=110)
+    save_figure(fig, paths[-1], 110)
     plt.close(fig)
     return paths

@@ -123,3 +123,14 @@ def detection_figure(
         draw_box3d(canvas, obj, intr, None, 2, cam_offset_m)
     bev = bev_image([(ground_truth, GT_COLOR_BGR), (detections, None)])
     return side_by_side(canvas, bev)
+
+
+def save_figure(fig, path, dpi: int) -> None:
+    """Save a matplotlib figure as PNG, whole or not at all (:func:`geomono.errors.replaced_whole`).
+
+    ``savefig`` writes in place: a kill part-way left a cut picture at the final name.
+    """
+    from geomono.errors import replaced_whole
+
+    with replaced_whole(path) as target:
+        fig.savefig(target, dpi=dpi, format="png")  # (the temporary name's suffix says nothing of the format)

@@ -68,6 +68,20 @@ def png_params(compression: int) -> list[int]:
     return params
 
 
+def write_png(path: str | Path, image: np.ndarray, compression: int = 3) -> None:
+    """Write ``image`` as a PNG (:func:`png_params`), whole or not at all (:func:`geomono.errors.write_file_atomic`).
+
+    ``cv2.imwrite`` writes in place: a kill or a full disk left a cut PNG at the final name (and libpng only said
+    "Write Error"). Raises :class:`~geomono.errors.ImageReadError` naming ``path`` if it cannot be encoded.
+    """
+    from geomono.errors import write_file_atomic
+
+    ok, png = cv2.imencode(".png", image, png_params(compression))
+    if not ok:
+        raise ImageReadError(f"{path}: cannot encode the image as PNG")
+    write_file_atomic(path, png.tobytes())
+
+
 def read_image(path: str | Path) -> np.ndarray:
     """Read an image file as (H, W, 3) uint8 BGR."""
     path = Path(path)

@@ -389,7 +389,9 @@ def deg_text(angle_rad: float, digits: int = 6) -> str:
 
 
 def write_attitude_csv(path: str | Path, rows: Iterable[tuple[str, float, float]]) -> None:
-    """Write ``attitude.csv`` from ``(frame, pitch_rad, roll_rad)`` rows (degrees in the file)."""
+    """Write ``attitude.csv`` from ``(frame, pitch_rad, roll_rad)`` rows (degrees in the file), whole or not at all."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text("frame,pitch_deg,roll_deg\n" + "".join(attitude_csv_row(f, p, r, digits=9) for f, p, r in rows))
+    write_file_atomic(
+        path, "frame,pitch_deg,roll_deg\n" + "".join(attitude_csv_row(f, p, r, digits=9) for f, p, r in rows)
+    )

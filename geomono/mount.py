@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from geomono.attitude import Attitude
-from geomono.errors import GeomonoError, read_text
+from geomono.errors import GeomonoError, read_text, write_file_atomic
 from geomono.rotation import R_cam_level_from_angles, angles_from_R_cam_level
 
 MOUNT_FORMAT = "geomono-mount"
@@ -170,10 +170,10 @@ def read_mount(path: str | Path) -> Mount:
 
 
 def write_mount(path: str | Path, mount: Mount) -> None:
-    """Write a mounting file (strict, indented JSON)."""
+    """Write a mounting file (strict, indented JSON), whole or not at all."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(mount.to_dict(), indent=2, allow_nan=False) + "\n")
+    write_file_atomic(path, json.dumps(mount.to_dict(), indent=2, allow_nan=False) + "\n")
 
 
 @dataclass(frozen=True)

@@ -29,14 +29,13 @@ import shutil
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 from geomono.boxes import box_through_homography, rotate_object
 from geomono.cli.common import say
 from geomono.conventions import DRAWN_TILT_LIMIT_DEG
-from geomono.errors import CalibFormatError, ImageReadError, InputError, whole_frame
-from geomono.images import IMAGE_SUFFIXES, png_params, read_image_stored, to_bgr8
+from geomono.errors import CalibFormatError, ImageReadError, InputError, whole_frame, write_file_atomic
+from geomono.images import IMAGE_SUFFIXES, read_image_stored, to_bgr8, write_png
 from geomono.inputs import refuse_two_images_of_a_frame
 from geomono.kitti import (
     KittiObject,
@@ -278,8 +277,7 @@ def perturb_root(
                 shutil.copyfile(calib_path, written[0])
                 shutil.copyfile(label_path, written[1])
                 write_labels(written[2], moved)
-                if not cv2.imwrite(str(out_img), warped.image, png_params(3)):
-                    raise ImageReadError(f"{out_img}: cannot write image")
+                write_png(out_img, warped.image, 3)  # (a kill mid-write left a cut PNG)
                 att.write(attitude_csv_row(stem, pitch, roll))
                 rep.write(
                     f"{stem},{deg_text(pitch)},{deg_text(roll)},{warped.border_fraction:.6f},{len(labels)},"
@@ -298,5 +296,5 @@ def perturb_root(
         "border_fraction_mean": float(np.mean(fractions)) if fractions else None,
         "border_fraction_max": float(np.max(fractions)) if fractions else None,
     }
-    (out_dir / "perturb.json").write_text(json.dumps(report, indent=2) + "\n")
+    write_file_atomic(out_dir / "perturb.json", json.dumps(report, indent=2) + "\n")
     return PerturbSummary(out_dir, done, skipped)

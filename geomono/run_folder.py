@@ -431,6 +431,8 @@ def plot_attitude(records: list[dict], path: Path, title: str = "") -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from geomono.draw import save_figure
+
     t = np.array([r["t_s"] for r in records], np.float64)
 
     def col(key):
@@ -450,5 +452,5 @@ def plot_attitude(records: list[dict], path: Path, title: str = "") -> None:
     axes[0].legend(loc="upper right", fontsize=8, ncol=2)
     axes[1].set_xlabel("time (s)")
     axes[0].set_title(title)
-    fig.savefig(path, dpi=100)
+    save_figure(fig, path, 100)
     plt.close(fig)

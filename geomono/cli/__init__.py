@@ -130,6 +130,24 @@ def _open_closed_streams() -> None:
             print("geomono: warning: standard output is closed: what it prints is lost", file=sys.stderr)
 
 
+def _interrupt(signum, frame):
+    raise KeyboardInterrupt
+
+
+def _terminate_as_interrupt():
+    """Take SIGTERM (``kill``, ``timeout``, a service manager) as Ctrl-C; the handler it replaces, or None.
+
+    Every command closes its outputs whole on Ctrl-C; on SIGTERM perturb died mid-frame, leaving a cut PNG and a
+    frame without its rows. (``run`` sets its own handlers; only the main thread can set one.)
+    """
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        return None
+    return signal.signal(signal.SIGTERM, _interrupt)
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``geomono`` console script; returns the exit code."""
     from geomono.errors import GeomonoError
@@ -156,6 +174,7 @@ def main(argv: list[str] | None = None) -> int:
     empty = _empty_value(_command_parser(parser, args.command), args)
     if empty is not None:  # `--calib "$CALIB"` with the variable unset fell back to an assumed camera without a word
         _command_parser(parser, args.command).error(f"{empty}: an empty value (an unset shell variable?)")
+    previous = _terminate_as_interrupt()
     try:
         code = args.func(args)
     except GeomonoError as exc:
@@ -182,4 +201,9 @@ def main(argv: list[str] | None = None) -> int:
     except OSError as exc:  # disk full, permission denied...: a user's environment, not a bug
         print(f"geomono {args.command}: error: {exc}", file=sys.stderr)
         return 1
+    finally:
+        if previous is not None:  # (main called in a process of its own: its handler back)
+            import signal
+
+            signal.signal(signal.SIGTERM, previous)
     return int(code or 0)

@@ -26,7 +26,7 @@ from geomono.cli.common import (
     thread_count,
     undistorted,
 )
-from geomono.errors import GeomonoError, InputError, write_file_atomic
+from geomono.errors import GeomonoError, InputError
 
 
 def add_parser(subparsers) -> None:
@@ -230,20 +230,14 @@ def run(args: argparse.Namespace) -> int:
         if args.attitude != "none" and not result.rectified:
             unrectified.append(frame.frame)
         if viz is not None:
-            import cv2
-
             from geomono.draw import detection_figure
+            from geomono.images import write_png
 
             gt = []
             if frame.root is not None and (frame.root / "label_2" / f"{frame.frame}.txt").is_file():
                 gt = read_labels(frame.root / "label_2" / f"{frame.frame}.txt")
             fig = detection_figure(image, intr, result.objects_cam, gt, t_cam)
-            ok, png = cv2.imencode(".png", fig)
-            if not ok:
-                raise InputError(f"{viz / frame.frame}.png: cannot encode the picture")
-            # whole or not at all, as the labels (cv2.imwrite on a full disk left a cut file, and libpng only said
-            # "Write Error")
-            write_file_atomic(viz / f"{frame.frame}.png", png.tobytes())
+            write_png(viz / f"{frame.frame}.png", fig)  # whole or not at all, as the labels
     notes = []
     if unrectified:  # their boxes are the camera's, in --frame level too (said per run; labels cannot carry it)
         notes.append(

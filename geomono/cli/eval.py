@@ -97,6 +97,8 @@ def write_pr_plots(result, out_dir) -> list:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from geomono.draw import save_figure
+
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     recall = [i / 40 for i in range(41)]
@@ -119,7 +121,7 @@ def write_pr_plots(result, out_dir) -> list:
         axes[0].set_ylabel("precision (AOS: orientation similarity)")
         fig.tight_layout()
         path = out_dir / f"pr_{row.key.replace('@', '_at_')}.png"
-        fig.savefig(path, dpi=80)
+        save_figure(fig, path, 80)
         plt.close(fig)
         paths.append(path)
     return paths

@@ -77,19 +77,11 @@ def _parse_p2(text: str, size: tuple[int, int] | tuple[None, None] = (None, None
 MIN_FPS, MAX_FPS = 1.0, 1000.0
 
 
-def _terminate(signum, frame):
-    raise KeyboardInterrupt
-
-
 def run(args: argparse.Namespace) -> int:
     """Run ``geomono synth``."""
-    import signal
-
     from geomono.errors import InputError
     from geomono.synth import CameraConfig, SynthConfig, write_dataset
     from geomono.synth.generate import KITTI_P2
-
-    signal.signal(signal.SIGTERM, _terminate)  # as Ctrl-C: the files of the frames written so far are closed whole
 
     if not 1 <= args.frames <= MAX_FRAMES:
         # KITTI's six-digit stems end at 999999 (later ones sorted out of order), and a --sequence lays out its whole

@@ -13,10 +13,8 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
-import cv2
-
 from geomono.errors import InputError, whole_frame
-from geomono.images import png_params
+from geomono.images import write_png
 from geomono.kitti import attitude_csv_row, write_calib, write_labels
 from geomono.synth.generate import CameraConfig, Frame, SynthConfig, synth_frame
 
@@ -97,8 +95,7 @@ def write_frame(out_dir: Path, stem: str, frame: Frame, calib: dict, png_compres
     written = frame_files(out_dir, stem)
     image = written[0]
     with whole_frame(written):
-        if not cv2.imwrite(str(image), frame.image, png_params(png_compression)):
-            raise InputError(f"{image}: cannot write image")
+        write_png(image, frame.image, png_compression)  # (a kill mid-write left a cut PNG)
         write_calib(written[1], calib)
         write_labels(written[2], frame.labels_cam)
         write_labels(written[3], frame.labels_level)

@@ -13,6 +13,7 @@ import cv2
 import numpy as np
 
 from geomono.boxes import object_corners
+from geomono.images import write_png
 from geomono.rotation import horizon_from_angles
 
 _EDGES = ((0, 1), (1, 2), (2, 3), (3, 0), (4, 5), (5, 6), (6, 7), (7, 4), (0, 4), (1, 5), (2, 6), (3, 7))
@@ -53,4 +54,4 @@ def write_preview(path: str | Path, frames: list, P2: np.ndarray, max_width: int
     if sheet.shape[1] > max_width:
         s = max_width / sheet.shape[1]
         sheet = cv2.resize(sheet, (max_width, int(math.ceil(sheet.shape[0] * s))), interpolation=cv2.INTER_AREA)
-    cv2.imwrite(str(path), sheet)
+    write_png(path, sheet, 3)  # whole or not at all; a failed write is an error (it was ignored)
