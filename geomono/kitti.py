@@ -242,11 +242,19 @@ class KittiObject:
     def to_line(self) -> str:
         """The label line in KITTI's text format (2 decimals for px and m, like the devkit).
 
-        Raises LabelFormatError for a NaN or infinite field, which no reader (this module's, the devkit's) takes.
+        Raises LabelFormatError for what no reader (this module's, the devkit's) takes back: a NaN or infinite
+        field, a field beyond :data:`LABEL_FIELD_LIMIT`, a non-integer ``occluded``, a type that is not one word.
         """
         numbers = (self.truncated, self.alpha, *self.bbox, *self.dimensions, *self.location, self.rotation_y)
         if not all(math.isfinite(v) for v in numbers) or (self.score is not None and not math.isfinite(self.score)):
             raise LabelFormatError(f"a {self.type} label with a NaN or infinite field: {self}")
+        # each of these was written, then refused by read_labels (or read as another line)
+        if len(str(self.type).split()) != 1 or str(self.type).split()[0] != self.type:
+            raise LabelFormatError(f"a label's type must be one word (KITTI's Person_sitting), got {self.type!r}")
+        if any(abs(v) > LABEL_FIELD_LIMIT for v in numbers):
+            raise LabelFormatError(f"a {self.type} label with a field beyond +-{LABEL_FIELD_LIMIT:g}: {self}")
+        if self.occluded != int(self.occluded):
+            raise LabelFormatError(f"a {self.type} label's occluded must be an integer, got {self.occluded}")
         fields = [
             self.type,
             _label_field(self.truncated),

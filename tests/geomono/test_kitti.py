@@ -167,6 +167,26 @@ def test_a_label_with_a_nan_field_is_refused_when_written(tmp_path, field):
         kitti.write_labels(tmp_path / "x.txt", [obj.with_(**{field: bad})])
 
 
+@pytest.mark.parametrize(
+    "change, says",
+    [
+        ({"type": "Person sitting"}, "one word"),
+        ({"type": ""}, "one word"),
+        ({"type": " Car"}, "one word"),
+        ({"location": (1.0, 1.5, 2e12)}, "beyond"),
+        ({"occluded": 1.7}, "occluded must be an integer"),
+    ],
+)
+def test_a_label_no_reader_takes_back_is_refused_when_written(tmp_path, change, says):
+    # QA (session 30): each was written, then refused by read_labels ("non-numeric field", 14 fields) or read as 1
+    obj = kitti.KittiObject("Car", 0.0, 0, 0.1, (1, 2, 30, 40), (1.5, 1.6, 3.9), (1.0, 1.5, 20.0), 0.2, 0.9)
+    kitti.write_labels(tmp_path / "ok.txt", [obj.with_(type="Person_sitting")])
+    assert kitti.read_labels(tmp_path / "ok.txt")[0].type == "Person_sitting"
+    with pytest.raises(LabelFormatError, match=says):
+        kitti.write_labels(tmp_path / "x.txt", [obj.with_(**change)])
+    assert not (tmp_path / "x.txt").exists()
+
+
 def test_as_written_is_what_the_label_line_reads_back_and_needs_no_reader():
     from geomono.kitti import KittiObject, parse_label_line
 
