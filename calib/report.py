@@ -28,6 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from calib.reference import R_batch_from_angles
+from geomono.rotation import rotation_angle_rad
 
 #: The KITTI odometry devkit's segment lengths, metres (Geiger et al., CVPR 2012).
 KITTI_SEGMENT_LENGTHS_M = (100.0, 200.0, 300.0, 400.0, 500.0, 600.0, 700.0, 800.0)
@@ -155,8 +156,7 @@ def angular_error_per_m(
     for i, j in sorted(pairs):
         dR_ref = A[i] @ A[j].T
         dR_est = E[i] @ E[j].T
-        err = dR_ref.T @ dR_est
-        angle = math.acos(float(np.clip((np.trace(err) - 1.0) / 2.0, -1.0, 1.0)))
+        angle = rotation_angle_rad(dR_ref, dR_est)  # (acos of the trace read an angle under 1e-8 rad as 0)
         length = d[j] - d[i]
         errs.append(math.degrees(angle) / length)
         lens.append(length)

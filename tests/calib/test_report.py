@@ -33,6 +33,11 @@ def test_angular_error_per_metre():
     assert s.deg_per_m == pytest.approx((0.5 / 100 + 0.0 + 0.5 / 150) / 3, rel=1e-6)
     assert s.mean_length_m == pytest.approx(150.0)
     assert angular_error_per_m(d[:2], A[:2], E[:2]).deg_per_m is None
+    # a tiny error is measured, not read as 0 (QA, session 30: acos of the trace read 1e-9 rad as 0, 1e-7 1.2 % low)
+    for err_rad in (1e-9, 1e-7):
+        E = R_batch_from_angles(np.array([0, 0, err_rad, 0]), np.zeros(4), straight)
+        s = angular_error_per_m(d, A, E, lengths_m=(100.0,))
+        assert s.deg_per_m == pytest.approx(math.degrees(err_rad) * (1 / 100 + 1 / 150) / 3, rel=1e-6)
 
 
 def test_angular_error_divides_by_the_distance_driven_and_counts_each_pair_once():
