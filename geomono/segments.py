@@ -378,6 +378,25 @@ def covered_fraction(a: np.ndarray, b: np.ndarray, tol_px: float = 1.0, max_angl
     return covered / total if total > 0 else 1.0
 
 
+def _checked_segments(gray: np.ndarray, segments, who: str) -> np.ndarray:
+    """``segments`` as (N, 4) float64 after checking them and ``gray``: ValueError naming ``who`` otherwise.
+
+    (A BGR frame for ``gray`` or a NaN segment failed deep inside: an IndexError at -9223372036854775808, a
+    broadcast error, "negative dimensions are not allowed".)
+    """
+    if np.ndim(gray) != 2:
+        raise ValueError(
+            f"{who}: gray must be an (H, W) grey image, got shape {np.shape(gray)} (geomono.segments.gray8)"
+        )
+    s = np.asarray(segments, dtype=np.float64)
+    if s.size and (s.ndim not in (1, 2) or s.shape[-1] != 4 or (s.ndim == 1 and s.size != 4)):
+        raise ValueError(f"{who}: segments must be (N, 4), got shape {s.shape}")
+    s = s.reshape(-1, 4)
+    if not np.all(np.isfinite(s)):
+        raise ValueError(f"{who}: segments with NaN or infinite end points (normalize_segments drops them)")
+    return s
+
+
 def fill_side_mask(gray: np.ndarray, segments: np.ndarray, offset_px: float = 2.5, samples: int = 5) -> np.ndarray:
     """Segments that border a region of exact zeros, such as the fill of a warped (rectified) image.
 
@@ -394,7 +413,7 @@ def fill_side_mask(gray: np.ndarray, segments: np.ndarray, offset_px: float = 2.
     -------
     (N,) bool, True for a segment along a zero-filled region.
     """
-    s = np.asarray(segments, dtype=np.float64).reshape(-1, 4)
+    s = _checked_segments(gray, segments, "fill_side_mask")
     if len(s) == 0 or cv2.countNonZero(gray) == gray.size:  # nothing borders a zero where there is none
         return np.zeros(len(s), dtype=bool)
     h, w = gray.shape[:2]
@@ -562,7 +581,7 @@ def refine_segments(
     refined : (N,) bool, True where the segment was re-fitted.
     log10_nfa : (N,) float64, only with ``nfa``; below 0 for a meaningful segment.
     """
-    s0 = np.asarray(segments, dtype=np.float64).reshape(-1, 4)
+    s0 = _checked_segments(gray, segments, "refine_segments")
     n_seg = len(s0)
     refined = np.zeros(n_seg, dtype=bool)
     if n_seg == 0:

@@ -413,3 +413,20 @@ def test_an_image_too_small_for_the_detectors_has_no_segments(shape, scale):
     gray = rng.integers(0, 256, shape).astype(np.uint8)
     for method in ("fld", "lsd"):
         assert detect_segments(gray, method, scale=scale).shape == (0, 4)
+
+
+def test_refinement_and_fill_mask_refuse_a_colour_frame_and_nan_segments():
+    # QA (session 30): a BGR frame or a NaN segment failed deep inside (a broadcast error, "negative dimensions
+    # are not allowed", an IndexError at -9223372036854775808)
+    grey = np.zeros((60, 80), np.uint8)
+    grey[:, 40:] = 200
+    seg = np.array([[40.0, 5.0, 40.0, 55.0]])
+    for fn in (refine_segments, fill_side_mask):
+        with pytest.raises(ValueError, match=r"gray must be an \(H, W\) grey image, got shape \(60, 80, 3\)"):
+            fn(np.dstack([grey] * 3), seg)
+        with pytest.raises(ValueError, match="NaN or infinite end points"):
+            fn(grey, np.array([[np.nan, 0, 10, 10]]))
+        with pytest.raises(ValueError, match=r"segments must be \(N, 4\), got shape \(2, 3\)"):
+            fn(grey, np.ones((2, 3)))
+    out, refined = refine_segments(grey, seg[0])  # one segment as (4,)
+    assert refined.all() and abs(out[0, 0] - 39.5) < 0.3
