@@ -113,9 +113,13 @@ def read_image_stored(path: str | Path) -> np.ndarray:
 
 
 def to_gray(image: np.ndarray) -> np.ndarray:
-    """(H, W) uint8 grey from a BGR or grey image."""
-    if image.ndim == 2:
+    """(H, W) uint8 grey from an image of any depth and channels (:func:`to_bgr8` first; uint8 grey as it is).
+
+    (It returned a uint16 image as uint16 and raised OpenCV's assertion on float64 and (H, W, 1) images.)
+    """
+    if image.ndim == 2 and image.dtype == np.uint8:
         return image
+    image = to_bgr8(image)
     return cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
 
 

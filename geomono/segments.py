@@ -329,7 +329,8 @@ def segment_lengths(segments: np.ndarray) -> np.ndarray:
 def segment_lines(segments: np.ndarray) -> np.ndarray:
     """Homogeneous lines through the segments' end points, ``(N, 3)`` float64, ``hypot(a, b) = 1``.
 
-    ``l = p0 x p1`` with ``p = [u, v, 1]``; ``l @ [u, v, 1] = 0`` on the line (``CONVENTIONS.md``).
+    ``l = p0 x p1`` with ``p = [u, v, 1]``; ``l @ [u, v, 1] = 0`` on the line (``CONVENTIONS.md``). A segment of
+    zero length has no line: its row is ``[0, 0, 0]``.
     """
     s = np.asarray(segments, dtype=np.float64).reshape(-1, 4)
     u0, v0, u1, v1 = s.T

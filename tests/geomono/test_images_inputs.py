@@ -126,3 +126,17 @@ def test_an_image_past_opencvs_pixel_limit_is_a_read_error(tmp_path):
     (tmp_path / "huge.png").write_bytes(png)
     with pytest.raises(ImageReadError, match="huge.png: cannot decode image"):
         read_image(tmp_path / "huge.png")
+
+
+def test_to_gray_gives_8_bit_grey_of_any_image():
+    # QA (session 30): a uint16 image came back uint16; float64 and (H, W, 1) images raised OpenCV's assertion
+    from geomono.images import to_gray
+
+    bgr = np.zeros((4, 5, 3), np.uint8)
+    bgr[..., 1] = 200
+    want = cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY)
+    for image in (bgr, bgr.astype(np.uint16) * 257, bgr.astype(np.float64) / 255.0):
+        out = to_gray(image)
+        assert out.dtype == np.uint8 and out.shape == (4, 5)
+        assert np.abs(out.astype(int) - want).max() <= 1
+    assert (to_gray(want[:, :, None]) == want).all() and to_gray(want) is want
