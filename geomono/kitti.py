@@ -387,7 +387,17 @@ def read_attitude_csv(path: str | Path) -> dict[str, tuple[float, float]]:
 
 
 def attitude_csv_row(frame: str, pitch_rad: float, roll_rad: float, digits: int = 6) -> str:
-    """One ``attitude.csv`` line (degrees, ``digits`` decimals, never ``-0.000000``), with its newline."""
+    """One ``attitude.csv`` line (degrees, ``digits`` decimals, never ``-0.000000``), with its newline.
+
+    CalibFormatError for a row :func:`read_attitude_csv` would refuse or misread: a NaN or infinite angle, one of
+    90 degrees or more, a frame name with a comma, quote or line break, or with spaces around it.
+    """
+    frame = str(frame)
+    if not frame or frame != frame.strip() or any(c in frame for c in ',"\r\n'):
+        raise CalibFormatError(f"attitude.csv: frame name {frame!r} cannot be written as a row that reads back")
+    for angle in (pitch_rad, roll_rad):
+        if not (math.isfinite(angle) and abs(round(math.degrees(angle), digits)) < 90.0):
+            raise CalibFormatError(f"attitude.csv: frame {frame}: pitch and roll must be finite and under 90 degrees")
     return f"{frame},{deg_text(pitch_rad, digits)},{deg_text(roll_rad, digits)}\n"
 
 

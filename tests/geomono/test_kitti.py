@@ -134,6 +134,19 @@ def test_attitude_csv_rows_never_read_minus_zero():
     assert kitti.attitude_csv_row("x", math.radians(1.25), math.radians(-0.5)) == "x,1.250000,-0.500000\n"
 
 
+@pytest.mark.parametrize(
+    "frame, pitch_deg",
+    [("000001", math.nan), ("000001", 90.0), ("000001", -120.0), ("a,b", 1.0), (" a", 1.0), ("", 1.0)],
+)
+def test_an_attitude_row_that_would_not_read_back_is_refused(tmp_path, frame, pitch_deg):
+    # QA (session 30): written without a word, then refused by read_attitude_csv (or read as another frame)
+    with pytest.raises(CalibFormatError, match="attitude.csv"):
+        kitti.write_attitude_csv(tmp_path / "a.csv", [(frame, math.radians(pitch_deg), 0.0)])
+    assert not (tmp_path / "a.csv").exists()
+    kitti.write_attitude_csv(tmp_path / "ok.csv", [("000001", math.radians(89.9), 0.0)])
+    assert kitti.read_attitude_csv(tmp_path / "ok.csv")["000001"][0] == pytest.approx(math.radians(89.9))
+
+
 def test_attitude_csv(tmp_path):
     path = tmp_path / "attitude.csv"
     kitti.write_attitude_csv(path, [("000001", 0.01, -0.02), ("x_2", 0.0, 0.5)])
