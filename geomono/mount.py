@@ -170,10 +170,19 @@ def read_mount(path: str | Path) -> Mount:
 
 
 def write_mount(path: str | Path, mount: Mount) -> None:
-    """Write a mounting file (strict, indented JSON), whole or not at all."""
+    """Write a mounting file (strict, indented JSON), whole or not at all.
+
+    MountFileError, and nothing written, for a mount :func:`read_mount` would refuse (a NaN pitch was written as
+    ``null`` and read back as "no 'pitch_deg'"; a pitch of 2 rad as 114.6 degrees, refused).
+    """
     path = Path(path)
+    text = json.dumps(mount.to_dict(), indent=2, allow_nan=False) + "\n"
+    try:
+        mount_from_dict(json.loads(text), path)
+    except MountFileError as exc:
+        raise MountFileError(f"cannot write a mounting file that would not read back: {exc}") from None
     path.parent.mkdir(parents=True, exist_ok=True)
-    write_file_atomic(path, json.dumps(mount.to_dict(), indent=2, allow_nan=False) + "\n")
+    write_file_atomic(path, text)
 
 
 @dataclass(frozen=True)

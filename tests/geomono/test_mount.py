@@ -23,6 +23,14 @@ def test_mount_file_round_trip(tmp_path):
     assert back.extra == {"frames_used": 12}
 
 
+@pytest.mark.parametrize("mount, says", [(Mount(math.nan, 0.0), "no 'pitch_deg'"), (Mount(2.0, 0.0), "114.59")])
+def test_a_mount_that_would_not_read_back_is_not_written(tmp_path, mount, says):
+    # QA (session 30): a NaN pitch was written as null, a pitch of 2 rad as 114.6 deg: files read_mount refuses
+    with pytest.raises(MountFileError, match=f"would not read back: .*{says}"):
+        write_mount(tmp_path / "m.json", mount)
+    assert not (tmp_path / "m.json").exists()
+
+
 def test_minimal_mount_file(tmp_path):
     (tmp_path / "m.json").write_text('{"pitch_deg": 0.5, "roll_deg": 0}')
     m = read_mount(tmp_path / "m.json")
