@@ -202,7 +202,7 @@ class Intrinsics:
         if self.width is not None and self.size != (width, height):
             raise ValueError(
                 f"{who}: the intrinsics are for a {self.width}x{self.height} px image, this one is {width}x{height} "
-                "px (scale them with Intrinsics.scaled)"
+                "px (Intrinsics.resized_to gives those of another size)"
             )
         return self.with_size(width, height)
 

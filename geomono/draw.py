@@ -126,11 +126,15 @@ def detection_figure(
 
 
 def save_figure(fig, path, dpi: int) -> None:
-    """Save a matplotlib figure as PNG, whole or not at all (:func:`geomono.errors.replaced_whole`).
+    """Save a matplotlib figure in the format of ``path``'s suffix (PNG without one), whole or not at all.
 
-    ``savefig`` writes in place: a kill part-way left a cut picture at the final name.
+    ``savefig`` writes in place: a kill part-way left a cut picture at the final name
+    (:func:`geomono.errors.replaced_whole`).
     """
+    from pathlib import Path
+
     from geomono.errors import replaced_whole
 
+    fmt = Path(path).suffix.lstrip(".").lower() or "png"
     with replaced_whole(path) as target:
-        fig.savefig(target, dpi=dpi, format="png")  # (the temporary name's suffix says nothing of the format)
+        fig.savefig(target, dpi=dpi, format=fmt)  # (the temporary name's suffix says nothing of the format)

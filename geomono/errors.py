@@ -90,6 +90,10 @@ def replaced_whole(path) -> Iterator[Path]:
     tmp = path.with_name(f".{path.name}.part")
     try:
         yield tmp
+        if path.exists():  # the file it replaces keeps its permissions (a new file took the umask's)
+            import shutil
+
+            shutil.copymode(path, tmp)
         os.replace(tmp, path)
     except BaseException as exc:
         tmp.unlink(missing_ok=True)

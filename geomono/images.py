@@ -1,7 +1,7 @@
-"""Reading images into one form: 8-bit, 3-channel BGR, whatever the file holds.
+"""Reading images into one form, 8-bit 3-channel BGR, whatever the file holds (or as stored), and writing PNGs whole.
 
-Grey, 16-bit and 4-channel files are converted; a missing or undecodable file raises
-:class:`~geomono.errors.ImageReadError` naming it.
+Grey, 16-bit and 4-channel files are converted by :func:`read_image` (:func:`read_image_stored` keeps the stored
+depth and grey); a missing or undecodable file raises :class:`~geomono.errors.ImageReadError` naming it.
 """
 
 from __future__ import annotations
@@ -55,7 +55,7 @@ def float_to_255(image: np.ndarray) -> np.ndarray:
 
 
 def png_params(compression: int) -> list[int]:
-    """``cv2.imwrite`` parameters for a lossless PNG at zlib ``compression``, with every row filtered by "up".
+    """``cv2.imencode`` parameters for a lossless PNG at zlib ``compression``, with every row filtered by "up".
 
     libpng's default tries each filter on each row; the one "up" filter writes a 1242x375 synthetic frame in
     about 0.6 of the time, 1 % larger at level 1 and 6 % at level 3, real KITTI frames up to about 8 % larger
@@ -68,15 +68,18 @@ def png_params(compression: int) -> list[int]:
     return params
 
 
-def write_png(path: str | Path, image: np.ndarray, compression: int = 3) -> None:
-    """Write ``image`` as a PNG (:func:`png_params`), whole or not at all (:func:`geomono.errors.write_file_atomic`).
+def write_png(path: str | Path, image: np.ndarray, compression: int | None = None) -> None:
+    """Write ``image`` as a PNG, whole or not at all (:func:`geomono.errors.write_file_atomic`).
 
+    ``compression``: :func:`png_params` at that zlib level (the frames of ``synth`` and ``perturb``), or None for
+    OpenCV's default parameters (its own filter choice per row, smaller for pictures of real scenes).
     ``cv2.imwrite`` writes in place: a kill or a full disk left a cut PNG at the final name (and libpng only said
     "Write Error"). Raises :class:`~geomono.errors.ImageReadError` naming ``path`` if it cannot be encoded.
     """
     from geomono.errors import write_file_atomic
 
-    ok, png = cv2.imencode(".png", image, png_params(compression))
+    params = [] if compression is None else png_params(compression)
+    ok, png = cv2.imencode(".png", image, params)
     if not ok:
         raise ImageReadError(f"{path}: cannot encode the image as PNG")
     write_file_atomic(path, png.tobytes())
@@ -95,7 +98,8 @@ def read_image(path: str | Path) -> np.ndarray:
 def read_image_stored(path: str | Path) -> np.ndarray:
     """Read an image file in the depth it stores, grey or colour as stored: (H, W) or (H, W, 3) BGR, any dtype.
 
-    Turned as the file's EXIF orientation says and without alpha, like :func:`read_image`.
+    Turned as the file's EXIF orientation says and without alpha, like :func:`read_image` (grey with alpha comes
+    back as colour, as OpenCV decodes it).
     """
     path = Path(path)
     if not path.is_file():

@@ -243,9 +243,12 @@ class KittiObject:
         """The label line in KITTI's text format (2 decimals for px and m, like the devkit).
 
         Raises LabelFormatError for what no reader (this module's, the devkit's) takes back: a NaN or infinite
-        field, a field beyond :data:`LABEL_FIELD_LIMIT`, a non-integer ``occluded``, a type that is not one word.
+        field, a field beyond :data:`LABEL_FIELD_LIMIT`, a non-integer ``occluded``, a type that is not one word, a 2D
+        box whose left edge is right of its right edge or top below its bottom.
         """
-        numbers = (self.truncated, self.alpha, *self.bbox, *self.dimensions, *self.location, self.rotation_y)
+        numbers = (
+            self.truncated, self.occluded, self.alpha, *self.bbox, *self.dimensions, *self.location, self.rotation_y
+        )  # fmt: skip
         if not all(math.isfinite(v) for v in numbers) or (self.score is not None and not math.isfinite(self.score)):
             raise LabelFormatError(f"a {self.type} label with a NaN or infinite field: {self}")
         # each of these was written, then refused by read_labels (or read as another line)
@@ -255,6 +258,11 @@ class KittiObject:
             raise LabelFormatError(f"a {self.type} label with a field beyond +-{LABEL_FIELD_LIMIT:g}: {self}")
         if self.occluded != int(self.occluded):
             raise LabelFormatError(f"a {self.type} label's occluded must be an integer, got {self.occluded}")
+        left, top, right, bottom = (float(_label_field(v)) for v in self.bbox)
+        if left > right or top > bottom:
+            raise LabelFormatError(
+                f"a {self.type} label's 2D box has its left edge right of its right or top below bottom: {self}"
+            )
         fields = [
             self.type,
             _label_field(self.truncated),

@@ -174,7 +174,7 @@ def main(argv: list[str] | None = None) -> int:
     empty = _empty_value(_command_parser(parser, args.command), args)
     if empty is not None:  # `--calib "$CALIB"` with the variable unset fell back to an assumed camera without a word
         _command_parser(parser, args.command).error(f"{empty}: an empty value (an unset shell variable?)")
-    previous = _terminate_as_interrupt()
+    previous = _terminate_as_interrupt() if args.command != "train" else None  # (train handles its own)
     try:
         code = args.func(args)
     except GeomonoError as exc:

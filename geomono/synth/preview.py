@@ -54,4 +54,4 @@ def write_preview(path: str | Path, frames: list, P2: np.ndarray, max_width: int
     if sheet.shape[1] > max_width:
         s = max_width / sheet.shape[1]
         sheet = cv2.resize(sheet, (max_width, int(math.ceil(sheet.shape[0] * s))), interpolation=cv2.INTER_AREA)
-    write_png(path, sheet, 3)  # whole or not at all; a failed write is an error (it was ignored)
+    write_png(path, sheet)  # whole or not at all; a failed write is an error (it was ignored)

@@ -103,6 +103,16 @@ def test_fewer_pose_lines_than_frames(cli, drive_files):
     assert "has 100 lines" in err and "line" in err
 
 
+def test_the_plot_is_written_in_its_suffixs_format(cli, drive_files, tmp_path):
+    # QA (session 30): written whole since this session, the plot came out as PNG bytes under any suffix
+    d, _ = drive_files
+    for name, magic in (("fit.pdf", b"%PDF"), ("fit.svg", b"<?xml"), ("fit.png", b"\x89PNG")):
+        res = cli("calibrate", "--poses", d / "poses.txt", "--estimates", d / "est.jsonl", "--no-times",
+                  "--plot", tmp_path / name)  # fmt: skip
+        assert res.returncode == 0, res.stderr
+        assert (tmp_path / name).read_bytes().startswith(magic), name
+
+
 def test_time_association_without_times(cli, drive_files):
     d, _ = drive_files
     err = _one_line_error(

@@ -188,6 +188,9 @@ def test_a_label_with_a_nan_field_is_refused_when_written(tmp_path, field):
         ({"type": " Car"}, "one word"),
         ({"location": (1.0, 1.5, 2e12)}, "beyond"),
         ({"occluded": 1.7}, "occluded must be an integer"),
+        ({"occluded": math.nan}, "NaN or infinite"),
+        ({"occluded": 2e12}, "beyond"),
+        ({"bbox": (10, 0, 5, 10)}, "left edge right of its right"),
     ],
 )
 def test_a_label_no_reader_takes_back_is_refused_when_written(tmp_path, change, says):
@@ -265,3 +268,17 @@ def test_a_calib_file_is_replaced_whole_or_not_at_all(tmp_path):
         signal.signal(signal.SIGXFSZ, signal.SIG_DFL)
     assert res.returncode != 0 and "File too large" in res.stderr, res.stderr
     assert path.read_bytes() == before and sorted(p.name for p in tmp_path.iterdir()) == ["cam.txt"]
+
+
+def test_a_file_replaced_whole_keeps_its_permissions(tmp_path):
+    # QA (session 30): the renamed temporary file took the umask's mode: a read-only-for-others or executable file
+    # changed its permissions when a command wrote it again
+    import os
+
+    from geomono.errors import write_file_atomic
+
+    path = tmp_path / "labels.txt"
+    path.write_text("old\n")
+    os.chmod(path, 0o640)
+    write_file_atomic(path, "new\n")
+    assert path.read_text() == "new\n" and (os.stat(path).st_mode & 0o777) == 0o640
