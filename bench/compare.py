@@ -1,7 +1,7 @@
 """Benchmark: classical vs learned vs fused attitude on perturbed real KITTI frames, YUD and a synthetic drive.
 
 Perturbed KITTI: each frame of ``kitti_object/training`` is warped by seeded rotations with pitch and
-roll drawn from N(0, sigma) (the MonoEF protocol, paper Sec. 4.4) through ``geomono.rectify.perturb_image``;
+roll drawn from N(0, sigma) (the MonoEF protocol, paper Sec. 4.2) through ``geomono.rectify.perturb_image``;
 the ground truth is the applied rotation (a KITTI camera is level to within its mounting offset).
 The held-out frames (000012-000014, never seen in training) and the training frames (000000-000011)
 are reported separately. YUD: the 51 images of the training split, converted by

@@ -1,6 +1,7 @@
 """Benchmark: Kalman smoothing of pitch/roll vs the single-frame estimates on simulated drives.
 
-``geomono synth --sequence`` does not exist yet, so the drives are simulated here, seeded:
+The measurements are simulated here, seeded, so that their noise, its reported std and the outliers are known
+(``--synth``/``--run`` below score a ``geomono synth --sequence`` drive through the real estimator instead):
 truth = mounting offset (slow random walk) + suspension motion (damped oscillations after bumps at
 random times + small road texture); measurements at ~30 fps with jittered timestamps, per-frame noise
 whose standard deviation the "estimator" reports (with a +-30% error in that report), confidently

@@ -1,6 +1,6 @@
 """The learned attitude regressor: a tiny CNN that reads the horizon and the forward vanishing point.
 
-Following MonoEF (Zhou et al., CVPR 2021, Sec. 3.3, eq. 6), the network does not regress the
+Following MonoEF (Zhou et al., CVPR 2021, Sec. 3.4, eq. 7), the network does not regress the
 extrinsic matrix directly: it predicts explicit image features, the horizon (``y_gp``) and the
 forward vanishing point (``y_vp``), and a fixed geometric map ``g(y_gp, y_vp)`` turns them into the
 camera's pitch and roll. Our ``g`` is the same geometry as the classical estimator

@@ -1,6 +1,6 @@
 """The seed paper's perturbation protocol on a KITTI object root (``geomono perturb``).
 
-MonoEF (Zhou et al., CVPR 2021, Sec. 5.1) perturbs KITTI images by camera pitch and roll drawn from
+MonoEF (Zhou et al., CVPR 2021, Sec. 4.2) perturbs KITTI images by camera pitch and roll drawn from
 N(0, 1 deg). Per image: ``pitch, roll ~ N(0, sigma)``, ``R_cam_level = Rz(roll) @ Rx(pitch)``; the
 image is warped by ``H_cam_level = K @ R_cam_level @ inv(K)`` (exact for every depth: the
 perturbation is a rotation about the optical centre of camera 2, the image's camera); labels move

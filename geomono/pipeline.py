@@ -6,7 +6,7 @@ Any detector that maps ``(image_bgr, Intrinsics)`` to KITTI boxes of a *level* c
 ``X_cam = R_cam_level @ X_level`` about the image camera's centre (location rotated, ``rotation_y`` the
 heading of the rotated box, the detector's 2D box mapped by ``H_cam_level = K R_cam_level K^-1``, the
 projective map from the rectified image back to the camera's: :func:`geomono.boxes.rotate_object`).
-This replaces MonoEF's feature transfer (Zhou et al., CVPR 2021, sec. 3.4) by an exact image warp: a
+This replaces MonoEF's feature transfer (Zhou et al., CVPR 2021, sec. 3.5) by an exact image warp: a
 pure rotation about the optical centre needs no depth.
 """
 

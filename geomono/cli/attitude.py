@@ -24,7 +24,12 @@ def add_parser(subparsers) -> None:
     )
     p.add_argument("inputs", nargs="+", metavar="INPUT", help="image files, folders, or KITTI object roots")
     p.add_argument("--out", metavar="FILE.jsonl", help="output file (default: stdout)")
-    p.add_argument("--method", choices=("classical", "learned"), default="classical")
+    p.add_argument(
+        "--method",
+        choices=("classical", "learned"),
+        default="classical",
+        help="geometry (vanishing points; default) or the shipped attitude network",
+    )
     p.add_argument(
         "--mount",
         metavar="FILE",
@@ -44,8 +49,13 @@ def add_parser(subparsers) -> None:
         help="fast path: FLD at half resolution + full-resolution refinement, 1024 previewed RANSAC hypotheses; "
         "~3x faster, slightly less accurate (--detector/--downscale/--hypotheses/--preview override it)",
     )
-    add("--detector", choices=("lsd", "fld"), default=None, help="line segment detector")
-    add("--downscale", type=float, default=None, help="detect segments at this scale (0 < s <= 1)")
+    add("--detector", choices=("lsd", "fld"), default=None, help="line segment detector (default lsd, fld with --fast)")
+    add(
+        "--downscale",
+        type=float,
+        default=None,
+        help="detect segments at this scale (0 < s <= 1; default 1, 0.5 with --fast)",
+    )
     add(
         "--bands",
         type=positive_int,
@@ -54,7 +64,7 @@ def add_parser(subparsers) -> None:
         help="detect segments in N horizontal bands at once, one thread each (default 1: the whole image); "
         "2 takes LSD 21-35%% less time on two cores; the result depends on N, not on the number of cores",
     )
-    add("--seed", type=nonnegative_int, default=0, help="RANSAC seed")
+    add("--seed", type=nonnegative_int, default=0, help="RANSAC seed (default 0)")
     add(
         "--hypotheses",
         type=positive_int,
@@ -77,9 +87,19 @@ def add_parser(subparsers) -> None:
         "border and dropped, which also drops real edges of crushed blacks or a 1-bit image",
     )
     add("--roll-prior-deg", type=float, default=None, help="Gaussian prior on roll, degrees")
-    add("--roll-prior-std-deg", type=float, default=1.0, help="its standard deviation, degrees")
+    add(
+        "--roll-prior-std-deg",
+        type=float,
+        default=1.0,
+        help="its standard deviation, degrees (default 1; needs the prior)",
+    )
     add("--pitch-prior-deg", type=float, default=None, help="Gaussian prior on pitch, degrees")
-    add("--pitch-prior-std-deg", type=float, default=1.0, help="its standard deviation, degrees")
+    add(
+        "--pitch-prior-std-deg",
+        type=float,
+        default=1.0,
+        help="its standard deviation, degrees (default 1; needs the prior)",
+    )
     remember_options(p, "classical", classical)
     p.set_defaults(func=run)
 

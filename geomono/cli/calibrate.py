@@ -42,7 +42,8 @@ def add_parser(subparsers) -> None:
             "Associate per-frame attitude estimates with KITTI odometry ground-truth poses (a frame's stem is "
             "its pose line, or by time), fit the constant mounting attitude R_cam0_level0 robustly, and report "
             "pitch/roll residuals before and after the fit (RMSE, median, p95, max, degrees) and the angular "
-            "error per metre driven."
+            "error per metre driven. The intrinsics options and --seed are those of the estimator --images runs "
+            "(refused with --estimates)."
         ),
     )
     p.add_argument("--poses", required=True, metavar="FILE", help="KITTI odometry poses/XX.txt (T_0_i of camera 0)")
@@ -80,7 +81,7 @@ def add_parser(subparsers) -> None:
         "--fit-time-offset",
         type=float,
         metavar="MAX_S",
-        help="search the time offset within MAX_S of --time-offset-s (default 0)",
+        help="search the time offset within MAX_S seconds (> 0) of --time-offset-s (default: no search)",
     )
     p.add_argument(
         "--fit",

@@ -32,7 +32,9 @@ def add_parser(subparsers) -> None:
     p.add_argument("--json", metavar="FILE", help="write the numbers as JSON")
     p.add_argument("--plots", metavar="DIR", help="write PNG plots into DIR")
     p.add_argument("--weights", metavar="FILE", help="weights of the learned estimator (default: shipped)")
-    p.add_argument("--seed", type=nonnegative_int, default=0, help="seed of the classical estimator's RANSAC")
+    p.add_argument(
+        "--seed", type=nonnegative_int, default=0, help="seed of the classical estimator's RANSAC (default 0)"
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
 

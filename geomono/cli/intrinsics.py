@@ -223,7 +223,7 @@ def add_parser(subparsers) -> None:
     p = subparsers.add_parser(
         "intrinsics",
         help="chessboard calibration to a calib file every --calib accepts",
-        description=__doc__,
+        description=__doc__.replace("``", ""),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("images", nargs="+", metavar="IMAGES", help="chessboard images or folders of them")

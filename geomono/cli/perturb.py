@@ -19,13 +19,15 @@ def add_parser(subparsers) -> None:
     )
     p.add_argument("data", metavar="DATA", help="KITTI object root with image_2/, label_2/ and calib/")
     p.add_argument("--out", required=True, metavar="DIR", help="output KITTI object root")
-    p.add_argument("--sigma-deg", type=float, default=1.0, help="std of pitch and roll, degrees (MonoEF: 1)")
-    p.add_argument("--seed", type=nonnegative_int, default=0, help="random seed")
+    p.add_argument(
+        "--sigma-deg", type=float, default=1.0, help="std of pitch and roll, degrees (0..20, default 1 as MonoEF)"
+    )
+    p.add_argument("--seed", type=nonnegative_int, default=0, help="random seed (default 0)")
     p.add_argument(
         "--border-value",
         type=int,
         default=0,
-        help="grey value of pixels with no source (0..255; times 257 on a 16-bit image)",
+        help="grey value of pixels with no source (0..255, default 0; times 257 on a 16-bit image)",
     )
     p.add_argument("--overwrite", action="store_true", help="replace the frames of a previous run in --out")
     p.set_defaults(func=run)

@@ -6,8 +6,8 @@ VIDEO: a video file (mp4, avi, mkv, mov ...), a folder of images, a KITTI odomet
 several paths) give one output folder each, ``DIR/<name>/``, processed by ``--workers`` processes.
 
 Writes ``DIR/frames.jsonl`` (flushed frame by frame), ``DIR/overlay.mp4``, ``DIR/summary.json``,
-``DIR/attitude.png`` and with ``--detect`` ``DIR/labels/NNNNNN.txt``. ``--resume`` continues a run
-that was killed; Ctrl-C stops with valid outputs.
+``DIR/attitude.png``, ``DIR/run.json`` (the run's settings, which ``--resume`` checks) and with ``--detect``
+``DIR/labels/NNNNNN.txt``. ``--resume`` continues a run that was killed; Ctrl-C stops with valid outputs.
 """
 
 from __future__ import annotations
@@ -516,7 +516,7 @@ def add_parser(subparsers) -> None:
     p = subparsers.add_parser(
         "run",
         help="pitch and roll (smoothed) over a video, with overlay, plot and summary",
-        description=__doc__,
+        description=__doc__.replace("``", ""),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument(
@@ -595,19 +595,19 @@ def add_parser(subparsers) -> None:
         "--smooth-fast-std-deg",
         type=float,
         default=None,
-        help="expected spread of the fast (suspension) pitch/roll motion, degrees (default: SmootherConfig's)",
+        help="expected spread of the fast (suspension) pitch/roll motion, degrees (default 1)",
     )
     p.add_argument(
         "--smooth-freq-hz",
         type=float,
         default=None,
-        help="natural frequency of that motion, Hz (default: SmootherConfig's)",
+        help="natural frequency of that motion, Hz (default 1.2)",
     )
     p.add_argument(
         "--gate-probability",
         type=float,
         default=None,
-        help="Mahalanobis gate: reject a measured angle outside this probability (default: SmootherConfig's)",
+        help="Mahalanobis gate: reject a measured angle outside this probability (default 0.99999)",
     )
     p.add_argument(
         "--no-confirm",

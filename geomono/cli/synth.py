@@ -28,22 +28,28 @@ def add_parser(subparsers) -> None:
     )
     p.add_argument("--out", required=True, metavar="DIR", help="output KITTI object root")
     p.add_argument("--frames", type=int, required=True, metavar="N", help="number of frames (>= 1)")
-    p.add_argument("--seed", type=nonnegative_int, default=0, metavar="S", help="random seed (same seed, same bytes)")
-    p.add_argument("--sigma-deg", type=float, default=1.0, help="std of per-frame pitch and roll, degrees")
+    p.add_argument(
+        "--seed", type=nonnegative_int, default=0, metavar="S", help="random seed (default 0; same seed, same bytes)"
+    )
+    p.add_argument(
+        "--sigma-deg", type=float, default=1.0, help="std of per-frame pitch and roll, degrees (0..20, default 1)"
+    )
     p.add_argument("--mount-pitch-deg", type=float, default=0.0, help="fixed mounting pitch added to every frame")
     p.add_argument("--mount-roll-deg", type=float, default=0.0, help="fixed mounting roll added to every frame")
     p.add_argument(
         "--sequence", action="store_true", help="one continuous drive (also video.mp4, poses.txt, times.txt)"
     )
     p.add_argument("--fps", type=float, default=None, help="frame rate of --sequence (default 10, as KITTI)")
-    p.add_argument("--width", type=int, default=1242, help="image width, px")
-    p.add_argument("--height", type=int, default=375, help="image height, px")
+    p.add_argument("--width", type=int, default=1242, help="image width, px (default 1242)")
+    p.add_argument("--height", type=int, default=375, help="image height, px (default 375)")
     p.add_argument(
         "--p2",
         metavar="12 NUMBERS",
         help="camera-2 projection matrix, row-major, comma or space separated (default: KITTI's P2)",
     )
-    p.add_argument("--cam-height-m", type=float, default=1.65, help="camera height above the road, metres")
+    p.add_argument(
+        "--cam-height-m", type=float, default=1.65, help="camera height above the road, metres (default 1.65)"
+    )
     p.add_argument("--overwrite", action="store_true", help="replace the frames of a previous run in --out")
     p.add_argument("--clean", action="store_true", help="no lighting noise, blur or compression (for debugging)")
     p.set_defaults(func=run)

@@ -23,30 +23,50 @@ def add_parser(subparsers) -> None:
     p.add_argument("--val-data", metavar="DIR", help="KITTI object root for validation (default: none)")
     p.add_argument("--train-list", metavar="FILE", help="frames to train on, one stem a line (default: all)")
     p.add_argument("--val-list", metavar="FILE", help="frames to validate on, one stem a line (default: all)")
-    p.add_argument("--label-dir", default="label_2", help="label folder of the roots (label_2 or label_level)")
-    p.add_argument("--epochs", type=positive_int, default=10)
-    p.add_argument("--batch-size", type=positive_int, default=8, help="global batch size (split over processes)")
-    p.add_argument("--lr", type=float, default=2e-3)
-    p.add_argument("--seed", type=torch_seed, default=0)
+    p.add_argument(
+        "--label-dir", default="label_2", help="label folder of the roots (label_2, the default, or label_level)"
+    )
+    p.add_argument("--epochs", type=positive_int, default=10, help="passes over the training frames (default 10)")
+    p.add_argument(
+        "--batch-size", type=positive_int, default=8, help="global batch size (split over processes; default 8)"
+    )
+    p.add_argument("--lr", type=float, default=2e-3, help="peak learning rate (default 2e-3)")
+    p.add_argument("--seed", type=torch_seed, default=0, help="seed of every random step (default 0)")
     p.add_argument("--workers", type=thread_count, default=0, help="data-loader worker processes per training process")
     p.add_argument("--threads", type=thread_count, default=0, help="torch CPU threads per process (0: torch's default)")
-    p.add_argument("--val-every", type=positive_int, default=1, metavar="EPOCHS")
+    p.add_argument(
+        "--val-every", type=positive_int, default=1, metavar="EPOCHS", help="validate every EPOCHS epochs (default 1)"
+    )
     p.add_argument("--max-steps", type=positive_int, help="stop after this many optimiser steps")
-    p.add_argument("--checkpoint-every", type=positive_int, default=200, metavar="STEPS")
+    p.add_argument(
+        "--checkpoint-every",
+        type=positive_int,
+        default=200,
+        metavar="STEPS",
+        help="write last.pt every STEPS steps (default 200)",
+    )
     p.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
     p.add_argument("--init", metavar="FILE", help="start from these weights (fine-tuning)")
     p.add_argument("--orientation", choices=("multibin", "sincos"), default="multibin", help="decoded orientation head")
-    p.add_argument("--input-width", type=int, default=640, help="network input width, px (images resized to it)")
-    p.add_argument("--crop", default="448x192", metavar="WxH", help="training crop of the resized image, px")
+    p.add_argument(
+        "--input-width", type=int, default=640, help="network input width, px (images resized to it; default 640)"
+    )
+    p.add_argument(
+        "--crop", default="448x192", metavar="WxH", help="training crop of the resized image, px (default 448x192)"
+    )
     p.add_argument(
         "--rectify-prob",
         type=float,
         default=0.0,
         metavar="P",
-        help="share of training images tilted and rectified back (the pipeline's border and resampling)",
+        help="share of training images tilted and rectified back (the pipeline's border and resampling; default 0)",
     )
     p.add_argument(
-        "--rectify-sigma-deg", type=float, default=1.0, metavar="DEG", help="std of that tilt's pitch and roll"
+        "--rectify-sigma-deg",
+        type=float,
+        default=1.0,
+        metavar="DEG",
+        help="std of that tilt's pitch and roll (default 1)",
     )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
