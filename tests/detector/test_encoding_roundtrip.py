@@ -144,3 +144,69 @@ def test_gaussian_radius_keeps_iou(min_overlap):
         ]
         assert min(ious) >= min_overlap - 1e-9, (h, w, r, ious)
         assert min(ious) == pytest.approx(min_overlap, abs=1e-9), (h, w, r, ious)
+
+
+def test_a_splatted_peak_decodes_once_and_its_neighbours_not():
+    # QA (session 30): without the 3x3 peak suppression every cell of a Gaussian splat was a detection (594 -> 1403
+    # on 30 frames, 2D AP 96 -> 72), and no test saw it
+    cfg = ModelConfig()
+    objs = []
+    for x in (-4.0, 4.0):  # near cars, boxes of 200x180 px: splats of radius 3 cells
+        loc, dims = np.array([x, 1.6, 8.0]), np.array([1.5, 1.6, 3.9])
+        uv = enc.projected_center(loc, dims[0], K[0, 0], K[1, 1], K[0, 2], K[1, 2])
+        objs.append(NetObject(0, loc, dims, 0.3, np.array([uv[0] - 100, uv[1] - 90, uv[0] + 100, uv[1] + 90])))
+    h, w = 48, 160
+    t = build_targets(objs, K, h, w, cfg)
+    outs = _fake_outputs(t, cfg, h, w)
+    p = np.clip(t["heatmap"], 1e-4, 1 - 1e-4)
+    outs["heatmap"] = torch.from_numpy(np.log(p / (1 - p))[None])  # the splats themselves as the network's heatmap
+    assert (t["heatmap"] > 0.3).sum() > 3 * len(objs)  # each splat spreads over its neighbours
+    dec = Decoder(cfg)(outs, torch.from_numpy(K[None].astype(np.float32)))
+    assert int((dec["heat_score"][0] > 0.3).sum()) == len(objs)
+
+
+def test_targets_spread_each_object_over_its_box_in_cells_and_keep_the_nearest():
+    # QA (session 30): the radius computed from the box in pixels instead of cells (6 cells for 1) and the depth
+    # order reversed (the nearest dropped past max_objects) passed every test
+    from detector.targets import MIN_RADIUS_CELLS
+
+    cfg = ModelConfig()
+    obj = NetObject(
+        0, np.array([0.5, 1.6, 20.0]), np.array([1.5, 1.6, 3.9]), 0.2, np.array([200.0, 60.0, 300.0, 120.0])
+    )
+    h, w = 48, 160
+    t = build_targets([obj], K, h, w, cfg)
+    radius = max(MIN_RADIUS_CELLS, int(enc.gaussian_radius(60.0 / cfg.stride, 100.0 / cfg.stride)))
+    rows, cols = np.nonzero(t["heatmap"][0] > 0)
+    assert np.ptp(cols) + 1 == 2 * radius + 1 and np.ptp(rows) + 1 == 2 * radius + 1
+    small = ModelConfig(max_objects=4)
+    objs = [
+        NetObject(
+            0, np.array([x, 1.6, z]), np.array([1.5, 1.6, 3.9]), 0.0, np.array([10.0 + 60 * i, 40, 50 + 60 * i, 70])
+        )
+        for i, (x, z) in enumerate([(-6.0, 30.0), (-3.0, 12.0), (0.0, 45.0), (3.0, 9.0), (6.0, 20.0)])
+    ]
+    t = build_targets(objs, K, h, w, small)
+    depths = sorted(enc.decode_depth(t["depth"][:, 0], K[1, 1], small.depth_ref_m, small.focal_ref_px))
+    np.testing.assert_allclose(depths, [9.0, 12.0, 20.0, 30.0], rtol=1e-5)  # the farthest (45 m) is the one dropped
+
+
+def test_detections_take_the_camera_offset_out_of_the_locations():
+    # QA (session 30): the camera-2 offset added instead of subtracted (boxes 12 cm sideways, AP3D@0.7 34 -> 24)
+    # passed every test: they compared with the same code path
+    from detector.decode import detections_from_decoded
+
+    decoded = {
+        "heat_score": np.array([0.9, 0.1]),
+        "score": np.array([0.8, 0.05]),
+        "class_id": np.array([0, 0]),
+        "location_m": np.array([[2.0, 1.5, 20.0], [0.0, 1.5, 10.0]]),
+        "dims_m": np.array([[1.5, 1.6, 3.9], [1.5, 1.6, 3.9]]),
+        "rotation_y_rad": np.array([0.3, 0.0]),
+        "box2d_px": np.array([[10.0, 20.0, 50.0, 60.0], [0.0, 0.0, 1.0, 1.0]]),
+    }
+    t = np.array([0.06, -0.01, 0.002])
+    (d,) = detections_from_decoded(decoded, ("Car",), lambda b: 2.0 * b, t, (1242, 375), 0.5)
+    np.testing.assert_allclose(d.location_m, [1.94, 1.51, 19.998], atol=1e-12)
+    assert d.alpha_rad == pytest.approx(0.3 - math.atan2(1.94, 19.998), abs=1e-12)
+    assert d.box2d_px == (20.0, 40.0, 100.0, 120.0) and d.score == 0.8 and d.class_name == "Car"
