@@ -22,7 +22,10 @@ def test_base_transform_kitti_size():
 
 def test_camera_offset_of_kitti_p2(kitti_object_root):
     intr, t = camera_from_calib(kitti_object_root / "calib" / "000000.txt", 1224, 370)
-    assert 0.04 < t[0] < 0.08 and abs(t[1]) < 0.01 and abs(t[2]) < 0.01
+    # K^-1 P2[:, 3] of that file's P2 (fx 707.0493, cx 604.0814, cy 180.5066; last column 45.75831, -0.3454157,
+    # 0.004981016), worked by hand: t_z = 0.004981016, t_x = (45.75831 - cx t_z) / fx, t_y = (-0.3454157 - cy t_z) / fx
+    # (QA, session 30: P2[:, 3] / fx, 2.3 mm off, passed the bounds 0.04 < t_x < 0.08 of before)
+    np.testing.assert_allclose(t, [0.0604617, -0.0017602, 0.004981016], atol=2e-7)
     assert 700 < intr.fx < 730
 
 

@@ -33,6 +33,11 @@ def test_horizon_round_trip_and_signs():
     assert rot.horizon_v_at(line, K[0, 2]) < K[1, 2]
     line = rot.horizon_from_angles(0.0, math.radians(3.0), K)
     assert rot.horizon_v_at(line, 1000.0) > rot.horizon_v_at(line, 100.0)
+    # the documented sign, l[1] > 0, so that l @ p < 0 above the horizon (QA, session 30: the flipped sign passed)
+    for p, r, _ in random_angles(3):
+        line = rot.horizon_from_angles(p, r, K)
+        v = rot.horizon_v_at(line, K[0, 2])
+        assert line[1] > 0 and line @ [K[0, 2], v - 50.0, 1.0] < 0 < line @ [K[0, 2], v + 50.0, 1.0]
 
 
 def test_horizon_contains_vanishing_points_of_level_directions():

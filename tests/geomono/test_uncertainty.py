@@ -24,6 +24,16 @@ def test_std_model_applies_scale_and_floor():
         StdModel(1.0, -0.1)
 
 
+def test_the_array_form_is_the_scalar_one_elementwise():
+    # QA (session 30): apply_array without the scale passed every test (only the benchmarks call it)
+    from geomono.uncertainty import StdModel
+
+    model = StdModel(scale=1.7, floor_rad=math.radians(0.03))
+    stds = np.radians([0.0, 0.01, 0.2, 1.5])
+    np.testing.assert_allclose(model.apply_array(stds), [model.apply(float(x)) for x in stds], rtol=1e-15)
+    assert np.isnan(model.apply_array([math.nan]))[0]
+
+
 def test_fit_recovers_a_known_scale_and_floor():
     rng = np.random.default_rng(0)
     std = rng.uniform(0.01, 0.2, 4000)

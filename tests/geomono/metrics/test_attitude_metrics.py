@@ -37,6 +37,10 @@ def test_auc_limits_and_value():
     assert horizon_auc([0.3, math.inf]) == 0.0
     # One perfect, one at 0.125: CDF 0.5 on [0, 0.125), 1 after: area (0.5*0.125 + 0.125) / 0.25 = 0.75.
     assert horizon_auc([0.0, 0.125]) == pytest.approx(0.75)
+    # a failed frame or one past the cutoff counts in the denominator (QA, session 30: dropping them read 1.0 here)
+    assert horizon_auc([0.0, math.inf]) == pytest.approx(0.5)
+    assert horizon_auc([0.0, 0.3]) == pytest.approx(0.5)
+    assert horizon_auc([0.1, math.nan, 0.3, 0.0]) == pytest.approx((0.6 + 1.0) / 4)
 
 
 def test_trapezoid_auc_as_the_published_evaluations_integrate_it():
@@ -61,6 +65,21 @@ def test_recovered_perturbation_is_exact_for_composed_rotation():
     np.testing.assert_allclose(e, 0.0, atol=1e-12)
     # And for small angles this is nearly the plain difference.
     assert abs((pw - p0) - dp) < math.radians(0.05) and abs((rw - r0) - dr) < math.radians(0.05)
+
+
+@pytest.mark.parametrize("angles_deg", [(1.0, -0.5, 0.8, 1.2), (10.0, 10.0, -6.0, 8.0), (-3.0, 4.0, 5.0, 5.0)])
+def test_perturbed_angles_are_those_of_the_road_normal_the_perturbed_camera_sees(angles_deg):
+    # QA (session 30): the rotations composed in the other order passed the test above (it used perturbed_angles for
+    # its own expectation); here the road's down direction in the camera, d = Rz(r) Rx(p) e_y = (-sin r cos p,
+    # cos r cos p, sin p) (CONVENTIONS.md), is rotated by the perturbation and read back as asin(d_z), atan2(-d_x, d_y)
+    p0, r0, dp, dr = np.radians(angles_deg)
+    d = np.array([-math.sin(r0) * math.cos(p0), math.cos(r0) * math.cos(p0), math.sin(p0)])
+    Rx = np.array([[1, 0, 0], [0, math.cos(dp), -math.sin(dp)], [0, math.sin(dp), math.cos(dp)]])
+    Rz = np.array([[math.cos(dr), -math.sin(dr), 0], [math.sin(dr), math.cos(dr), 0], [0, 0, 1]])
+    n = Rz @ Rx @ d  # the perturbed camera sees X_cam' = R_pert X_cam
+    pitch, roll = perturbed_angles(p0, r0, dp, dr)
+    assert pitch == pytest.approx(math.asin(n[2]), abs=1e-12)
+    assert roll == pytest.approx(math.atan2(-n[0], n[1]), abs=1e-12)
 
 
 def test_horizon_error_zero_for_same_attitude():
