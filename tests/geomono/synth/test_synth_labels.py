@@ -109,3 +109,28 @@ def test_labels_follow_the_perturbed_camera():
     assert lab_level[0].location == obj.location
     # With pitch > 0 the image content moves up: the label_2 box lies above the level one.
     assert cam.bbox[1] < lab_level[0].bbox[1]
+
+
+@pytest.mark.parametrize("sequence", [False, True])
+def test_attitude_csv_holds_the_rotation_between_label_level_and_label_2(tmp_path, sequence):
+    # QA (session 30): attitude.csv's roll written with the wrong sign passed every synth test (they read its format
+    # only): here each row rotates a frame's label_level locations about camera 2's centre onto its label_2 ones
+    from geomono.kitti import calib_camera_offset_m, read_attitude_csv, read_labels
+    from geomono.synth import SynthConfig, write_dataset
+
+    root = tmp_path / "s"
+    write_dataset(root, 4, seed=12, cfg=SynthConfig(sigma_rad=math.radians(3.0)), preview=False, sequence=sequence)
+    rows = read_attitude_csv(root / "attitude.csv")
+    assert len(rows) == 4 and max(abs(r) for _, r in rows.values()) > math.radians(0.5)
+    checked = 0
+    for stem, (pitch, roll) in rows.items():
+        t = calib_camera_offset_m(root / "calib" / f"{stem}.txt")
+        R = R_cam_level_from_angles(pitch, roll)
+        for level, cam in zip(
+            read_labels(root / "label_level" / f"{stem}.txt"), read_labels(root / "label_2" / f"{stem}.txt")
+        ):
+            if level.type == "DontCare":
+                continue
+            np.testing.assert_allclose(cam.location, transform_point(np.array(level.location), R, t), atol=0.02)
+            checked += 1
+    assert checked >= 4
