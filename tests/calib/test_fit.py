@@ -153,6 +153,21 @@ def test_robust_location():
         robust_location(x, "trimmed")
 
 
+def test_the_huber_location_solves_its_estimating_equation():
+    # QA (session 30): IRLS weights (c / |r|)^2 instead of c / |r| (0.09 deg off with 20 % outliers) and a stop at
+    # 1e-3 rad passed every test; here the location is the root of sum psi((x - mu) / s) = 0, psi = clip(u, -k, k),
+    # with s the samples' MAD scale (1.4826 median |x - median|), found by bisection
+    from scipy.optimize import brentq
+
+    from calib.fit import HUBER_K
+
+    rng = np.random.default_rng(11)
+    x = np.concatenate([rng.normal(0.5, 0.1, 200), rng.normal(2.0, 0.3, 50)])
+    s = 1.4826 * np.median(np.abs(x - np.median(x)))
+    mu = brentq(lambda m: np.sum(np.clip((x - m) / s, -HUBER_K, HUBER_K)), -1.0, 3.0, xtol=1e-14)
+    assert robust_location(x, "huber").value_rad == pytest.approx(mu, abs=1e-9)
+
+
 @pytest.mark.parametrize("method", ["huber", "tukey"])
 def test_robust_standard_errors_are_the_m_estimators_asymptotic_ones(method):
     # QA (session 30): a wrong derivative of Tukey's psi (0.85 of the std) passed the 15 % tolerance above. Huber's

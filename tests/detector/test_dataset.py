@@ -161,3 +161,19 @@ def test_a_frame_without_its_label_file_is_left_out_not_taught_as_background(kit
     (tmp_path / "list.txt").write_text("000001\n000002\n")
     with pytest.raises(InputError, match="frame 000002 listed but has no calib file"):
         KittiDetectionDataset(root, ModelConfig(), InputConfig(), tmp_path / "list.txt")
+
+
+@pytest.mark.parametrize("flip", [False, True])
+def test_a_box_maps_to_the_network_and_back(flip):
+    # QA (session 30): box_from_net dividing the rows by sx (0.6 % off at 1242x375 -> 640x192) passed every test
+    from detector.dataset import InputTransform
+
+    tr = InputTransform(0.515, 0.512, 13, -4, 448, 192, flip)
+    boxes = np.array([[100.0, 50.0, 300.0, 180.0], [700.0, 10.0, 820.0, 370.0]])
+    net = tr.box_to_net(boxes)
+    expect_u = boxes[:, [0, 2]] * 0.515 - 13
+    if flip:
+        expect_u = 448 - 1 - expect_u[:, ::-1]
+    np.testing.assert_allclose(net[:, [0, 2]], expect_u, atol=1e-12)
+    np.testing.assert_allclose(net[:, [1, 3]], boxes[:, [1, 3]] * 0.512 + 4, atol=1e-12)
+    np.testing.assert_allclose(tr.box_from_net(net), boxes, atol=1e-9)

@@ -43,3 +43,13 @@ def test_a_frame_too_small_for_the_inset_is_drawn_without_it():
     drawn = np.nonzero((frame != blank).any(axis=2))
     assert len(drawn[0]) > 20 and drawn[0].min() >= 60  # the box's pixels, under the text box's 62 rows
     assert 20 <= np.median(drawn[1]) <= 40
+
+
+def test_the_horizon_is_drawn_where_the_line_runs():
+    # QA (session 30): the left end at v = +c / b instead of -c / b (hundreds of px off) passed every test
+    from geomono.overlay import _line_endpoints
+
+    line = np.array([-0.05, 1.0, -120.0])  # v = 120 + 0.05 u
+    (u0, v0), (u1, v1) = _line_endpoints(line, 1242, 375)
+    assert (u0, v0) == (0, 120) and (u1, v1) == (1241, round(120 + 0.05 * 1241))
+    assert _line_endpoints(np.array([1.0, 0.0, -300.0]), 1242, 375) is None  # a vertical line

@@ -608,3 +608,17 @@ def test_the_gate_is_the_innovation_against_the_predicted_and_the_measurement_va
             values = {"pitch": 0.0, "roll": 0.0, angle: centre + factor * edge}
             _, out = update(ahead, Measurement(values["pitch"], values["roll"], std, std), CFG)
             assert (angle not in out.rejected) == taken, (angle, factor, out.status)
+
+
+def test_the_reported_stds_are_those_of_the_state_covariance():
+    # QA (session 30): the offset's std read from the fast part's variance (0.37 deg for 0.14 at 30 fps) passed every
+    # test; the angle's std is that of offset + fast, the offset's that of the offset alone
+    state = initial_state()
+    t, _, meas = drive(4, n=90)
+    for t_s, m in zip(t, meas):
+        state, out = step(state, float(t_s), m, CFG)
+    for i, angle in enumerate(("pitch", "roll")):
+        P = state.P[i]
+        assert getattr(out, f"{angle}_offset_std_rad") == pytest.approx(math.sqrt(P[0, 0]), rel=1e-12)
+        assert getattr(out, f"{angle}_std_rad") == pytest.approx(math.sqrt(P[0, 0] + 2 * P[0, 1] + P[1, 1]), rel=1e-12)
+        assert getattr(out, f"{angle}_offset_std_rad") < CFG.fast_std_rad  # the offset is known better than the bumps
