@@ -72,10 +72,11 @@ class Oracle:
     def __call__(self, image, intr):
         frame, p, r = self.rows[self.i]
         off = self.off[self.i]
+        time_ms = self.time_ms if np.isscalar(self.time_ms) else self.time_ms[self.i]  # one for all, or per frame
         self.i += 1
         if frame in self.fail:
-            return Attitude.invalid("test failure", time_ms=self.time_ms)
-        return Attitude(p + off[0], r + off[1], None, self.std, self.std, True, time_ms=self.time_ms)
+            return Attitude.invalid("test failure", time_ms=time_ms)
+        return Attitude(p + off[0], r + off[1], None, self.std, self.std, True, time_ms=time_ms)
 
 
 def test_ground_truth_needs_attitude_csv(tmp_path):
@@ -272,8 +273,10 @@ def test_compare_median_p90_and_max_are_those_of_the_errors(kitti_object_root, t
     rows = make_root(kitti_object_root, tmp_path / "gt")
     assert len(rows) == 4
     offsets = [(0.1, -0.05), (-0.2, 0.1), (0.3, -0.4), (-0.6, 0.2)]
-    est = {"classical": Oracle(rows, offset_deg=offsets, std_deg=0.3)}
+    est = {"classical": Oracle(rows, offset_deg=offsets, std_deg=0.3, time_ms=(1.0, 2.0, 3.0, 10.0))}
     s = compare(tmp_path / "gt", est, ["classical"], progress=False, calibrations={}).summaries["classical"]
+    # per-frame times that differ (QA, session 30: the mean taken as the median passed with equal times)
+    assert s.time_ms_per_frame_mean == pytest.approx(4.0) and s.time_ms_per_frame_median == pytest.approx(2.5)
     # numpy's linear percentile of 4 values: sorted[2] + 0.7 (sorted[3] - sorted[2])
     assert s.pitch_median_abs_err_deg == pytest.approx(0.25, abs=1e-6)
     assert s.pitch_p90_abs_err_deg == pytest.approx(0.51, abs=1e-6)

@@ -130,19 +130,26 @@ def test_summary_counts_stored_and_new_frames_and_measures_jitter(tmp_path):
     from geomono.runner import RunOptions
 
     stored = [{"index": 0, "valid": True, "pitch_raw_deg": 1.0, "pitch_deg": 1.0, "kalman_status": "init"}]
+    stored[0].update(roll_raw_deg=0.0, roll_deg=0.0)
     records = RunRecords(tmp_path, RunOptions(), _Source(), stored)
+    rolls = [(0.5, 0.2), (-0.5, 0.1), (None, 0.1)]
     for i, (raw, smooth) in enumerate([(2.0, 1.5), (0.0, 1.4), (None, 1.4)], start=1):
         records.add(
             {"index": i, "valid": raw is not None, "pitch_raw_deg": raw, "pitch_deg": smooth, "time_ms": 10.0 * i}
+            | {"roll_raw_deg": rolls[i - 1][0], "roll_deg": rolls[i - 1][1]}
         )
     s = records.summary(AttitudeSmoother(), wall_s=2.0, interrupted=False)
     assert (s["frames_processed"], s["frames_processed_this_session"], s["resumed_from_frames"]) == (4, 3, 1)
     assert s["valid_rate"] == 0.75
+    assert s["smoothed_rate"] == 1.0  # the invalid frame has a smoothed (predicted) value (QA, session 30)
     assert s["pitch_jitter_deg"]["raw"] == pytest.approx((1.0 + 2.0) / 2)  # the unknown frame is skipped
     assert s["pitch_jitter_deg"]["smoothed"] == pytest.approx((0.5 + 0.1 + 0.0) / 3)
+    # roll's from roll's values (QA, session 30: the raw roll jitter read from the pitch passed)
+    assert s["roll_jitter_deg"]["raw"] == pytest.approx((0.5 + 1.0) / 2)
+    assert s["roll_jitter_deg"]["smoothed"] == pytest.approx((0.2 + 0.1 + 0.0) / 3)
     assert s["pitch_raw_deg"]["n"] == 3 and s["pitch_raw_deg"]["median"] == 1.0
     assert s["fps"] == 1.5 and s["estimator_time_ms_mean"] == 20.0
-    assert s["complete"] and s["roll_deg"] is None
+    assert s["complete"] and s["roll_deg"]["n"] == 4
 
 
 def test_summary_reports_the_latest_mount_offset_with_its_std_even_after_a_gap_at_the_end(tmp_path):
