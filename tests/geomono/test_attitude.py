@@ -142,7 +142,17 @@ def test_roll_from_the_horizontal_directions_alone_is_weakly_observed():
     assert att.roll_std_rad >= math.radians(cfg.horizontal_roll_std_deg)  # the model error is in the std
     off = estimate_attitude(draw_segments(segs, SIZE_KITTI), INTR, AttitudeConfig(horizontal_roll_std_deg=0.0))
     assert 0 < off.roll_std_rad < math.radians(0.5) and off.roll_rad == att.roll_rad  # the fit's own std
+    # the model error adds to the fit's std (QA, session 30: the larger of the two passed the bound above)
+    assert att.roll_std_rad == pytest.approx(math.hypot(off.roll_std_rad, math.radians(2.0)), rel=1e-12)
     assert att.pitch_std_rad < math.radians(0.5)  # pitch rests on the forward direction, as before
+    # a 5-deg roll from the horizontal directions, 0 +- 1 deg prior: within 3 std of the two (>= 6.7 deg), so fused,
+    # not dropped (QA, session 30: a gate of the prior's std alone, 3 deg, passed every test)
+    segs5, _ = manhattan_segments(
+        np.random.default_rng(11), p, math.radians(5.0), y, per_axis=(40, 0, 40), n_outliers=5
+    )
+    fused = estimate_attitude(draw_segments(segs5, SIZE_KITTI), INTR, AttitudeConfig(roll_prior_deg=0.0))
+    assert fused.extra["roll_source"] == "horizontal" and "roll_rejected_rad" not in fused.extra
+    assert 0.0 < math.degrees(fused.roll_rad) < 5.0
 
 
 def test_a_roll_prior_drops_a_lateral_family_that_is_not_lateral():
