@@ -338,6 +338,10 @@ def test_look_ahead_revises_the_first_frame_of_a_bump_and_undoes_a_wrong_confirm
     err = np.degrees([o.pitch_rad - truth[k] for k, o in enumerate(outs)])
     assert outs[k0].status == "revised" and outs[k0].rejected == ()
     assert abs(np.degrees(causal[k0].pitch_rad - truth[k0])) > 3.0  # the causal filter cannot know yet
+    # the bump is fast motion: the revised frame's mounting offset stays with its neighbours' (QA, session 30: the
+    # offset given the bump's whole value passed)
+    offsets = np.degrees([outs[k].pitch_offset_rad for k in (k0 - 1, k0, k0 + 1)])
+    assert np.ptp(offsets) < 0.5 and abs(np.degrees(outs[k0].pitch_rad) - offsets[1]) > 2.0
     assert np.max(np.abs(err)) < 0.2
     # every other frame is the causal filter's
     assert all(_same(o, c) for k, (o, c) in enumerate(zip(outs, causal)) if k != k0)
