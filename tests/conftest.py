@@ -79,6 +79,31 @@ def run_cli(*args, cwd: Path | None = None, timeout: float = 600) -> subprocess.
     )
 
 
+def terminate_after_rows(args, csv_path: Path, rows: int, timeout: float = 120) -> int:
+    """Run ``python -m geomono ARGS``, SIGTERM it once ``csv_path`` holds more than ``rows`` lines; its exit code.
+
+    The command must write ``csv_path`` row by row (synth's and perturb's ``attitude.csv``).
+    """
+    import signal
+    import time
+
+    env = dict(os.environ)
+    env["PYTHONPATH"] = str(REPO_ROOT) + os.pathsep + env.get("PYTHONPATH", "")
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "geomono", *map(str, args)],
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline and proc.poll() is None:
+        if csv_path.is_file() and len(csv_path.read_text().splitlines()) > rows:
+            break
+        time.sleep(0.02)
+    proc.send_signal(signal.SIGTERM)
+    return proc.wait(timeout=60)
+
+
 @pytest.fixture
 def cli():
     """``cli(*args)`` runs ``python -m geomono`` in a subprocess (see :func:`run_cli`)."""

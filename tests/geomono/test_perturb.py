@@ -298,12 +298,8 @@ def test_grey_and_16_bit_frames_keep_their_depth(tmp_path, kitti_object_root):
 
 def test_a_terminated_perturb_keeps_whole_frames_with_their_rows(tmp_path, kitti_object_root):
     # QA (session 30): SIGTERM (and a kill) stopped perturb mid-frame: a cut PNG, its calib and labels, no rows
-    import signal
-    import subprocess
-    import sys
-    import time
-
     import cv2
+    from conftest import terminate_after_rows
 
     root = tmp_path / "in"
     for sub in ("image_2", "label_2", "calib"):
@@ -315,19 +311,7 @@ def test_a_terminated_perturb_keeps_whole_frames_with_their_rows(tmp_path, kitti
         shutil.copy(kitti_object_root / "label_2" / f"{s}.txt", root / "label_2" / f"{k:06d}.txt")
         shutil.copy(kitti_object_root / "calib" / f"{s}.txt", root / "calib" / f"{k:06d}.txt")
     out = tmp_path / "out"
-    p = subprocess.Popen(
-        [sys.executable, "-m", "geomono", "perturb", str(root), "--out", str(out), "--seed", "2"],
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-    )
-    deadline = time.monotonic() + 120
-    while time.monotonic() < deadline:
-        att = out / "attitude.csv"
-        if att.is_file() and len(att.read_text().splitlines()) > 6:
-            break
-        time.sleep(0.02)
-    p.send_signal(signal.SIGTERM)
-    assert p.wait(timeout=60) == 130
+    assert terminate_after_rows(("perturb", root, "--out", out, "--seed", 2), out / "attitude.csv", 6) == 130
     rows = [r.split(",")[0] for r in (out / "attitude.csv").read_text().splitlines()[1:]]
     images = sorted(q.stem for q in (out / "image_2").iterdir() if not q.name.startswith("."))
     assert 6 <= len(rows) < 120 and images == rows == sorted(q.stem for q in (out / "label_2").iterdir())

@@ -120,27 +120,12 @@ def test_a_sequence_interrupted_in_the_video_encoder_leaves_no_frame_without_its
 def test_a_terminated_sequence_keeps_files_that_agree(tmp_path):
     # QA (session 25): after SIGTERM, poses.txt and times.txt were empty (never flushed) and video.mp4 unreadable
     # (no moov atom); now the frames in attitude.csv have their poses, times and video frames
-    import signal
-    import subprocess
-    import sys
-    import time
-
     import cv2
+    from conftest import terminate_after_rows
 
     out = tmp_path / "seq"
-    p = subprocess.Popen(
-        [sys.executable, "-m", "geomono", "synth", "--out", str(out), "--frames", "300", "--seed", "5", "--sequence"],
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-    )
-    deadline = time.monotonic() + 120
-    while time.monotonic() < deadline:
-        att = out / "attitude.csv"
-        if att.is_file() and len(att.read_text().splitlines()) > 12:
-            break
-        time.sleep(0.2)
-    p.send_signal(signal.SIGTERM)
-    assert p.wait(timeout=60) == 130
+    args = ("synth", "--out", out, "--frames", 300, "--seed", 5, "--sequence")
+    assert terminate_after_rows(args, out / "attitude.csv", 12) == 130
     rows = len((out / "attitude.csv").read_text().splitlines()) - 1
     poses = len((out / "poses.txt").read_text().splitlines())
     times = len((out / "times.txt").read_text().splitlines())
