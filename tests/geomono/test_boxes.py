@@ -144,3 +144,18 @@ def test_projected_boxes_frame_real_2d_boxes(kitti_object_root):
 def test_dontcare_untouched():
     obj = KittiObject("DontCare", bbox=(1, 2, 3, 4))
     assert boxes.rotate_object(obj, np.eye(3)) is obj
+
+
+def test_clipping_a_polygon_puts_its_crossings_on_the_plane():
+    # QA (session 30): a crossing point interpolated from the edge's other end passed every test (only boxes that
+    # straddle the camera's z = 0 plane reach it)
+    square = np.array([[0.0, 0.0], [4.0, 0.0], [4.0, 2.0], [0.0, 2.0]])
+    cut = boxes.clip_polygon(square, 0, 1.0)
+    np.testing.assert_allclose(cut, [[1.0, 0.0], [4.0, 0.0], [4.0, 2.0], [1.0, 2.0]])
+    tri = np.array([[0.0, 0.0, 1.0], [2.0, 4.0, 3.0], [-2.0, 2.0, -1.0]])
+    below = boxes.clip_polygon(tri, 2, 0.5, keep_above=False)
+    crossings = [p for p in below if not any(np.allclose(p, q) for q in tri)]
+    assert len(crossings) == 2 and all(abs(p[2] - 0.5) < 1e-12 for p in crossings)
+    for p in crossings:  # on an edge of the triangle
+        assert any(np.allclose(np.cross(p - tri[i], tri[(i + 1) % 3] - tri[i]), 0.0) for i in range(3))
+    assert boxes.clip_polygon(square, 1, 5.0).shape == (0, 2)
