@@ -110,3 +110,18 @@ def test_preview_scores_few_hypotheses_fully_and_still_finds_the_line():
     full = [b for b, n in calls if n == len(data)]
     assert full and max(full) <= 16  # 1/8 (the default preview_keep) of each 128-hypothesis batch on all the data
     assert sum(b for b, n in calls if n == len(idx)) > 200  # the rest only on the preview
+
+
+def test_the_adaptive_stop_draws_what_the_inlier_ratio_needs():
+    # QA (session 30): the stop with ratio^(m - 1) for ratio^m passed every test (both presets fix the count). 60 of
+    # 100 points exactly on a line: the first all-inlier pair is the winner, and RANSAC then needs
+    # ceil(log(1 - 0.99) / log(1 - 0.6^2)) = 11 draws in all (6 with the exponent m - 1)
+    rng = np.random.default_rng(3)
+    t = rng.uniform(-10, 10, 60)
+    data = np.concatenate([np.stack([t, 0.5 * t + 2.0], axis=1), rng.uniform(-10, 10, (40, 2))])
+    res = ransac(
+        LineModel(), data, len(data), 1e-6, np.random.default_rng(0), max_hypotheses=1000, min_hypotheses=1,
+        batch_size=1, confidence=0.99,
+    )  # fmt: skip
+    assert res.success and res.inliers[:60].all() and res.inliers.sum() == 60
+    assert res.n_hypotheses == int(np.ceil(np.log(0.01) / np.log(1 - 0.6**2))) == 11
