@@ -317,3 +317,31 @@ def test_a_weakly_observed_angle_keeps_its_variance_when_another_is_unobservable
         Rr, cov, _ = refine_rotation(R, rays, np.ones(60, int), w, np.array([1]), huber=0.01)
         stds[f] = angle_stds(Rr, cov)[0]
     assert 300.0 < stds[1e8] / stds[1e5] < 3000.0, stds  # 1000 for a std growing as f
+
+
+def test_refine_rotation_stops_where_the_huber_objective_is_flat():
+    # QA (session 30): IRLS weights (huber / |r|)^2 instead of huber / |r| passed every test (0.06 deg on KITTI);
+    # at the returned rotation the gradient of sum w rho_huber(n . R e_j / s), s held there, vanishes (2e-9 here;
+    # 4e-4 with the squared weights), with 8 segments given the wrong direction
+    rng = np.random.default_rng(21)
+    p, r, y = np.radians([2.0, -1.0, 3.0])
+    segs, axis = manhattan_segments(rng, p, r, y, noise_px=0.3, n_outliers=0)
+    rays = lift_segments(segs, K_KITTI)
+    labels = axis.copy()
+    labels[np.nonzero(axis == 0)[0][:8]] = 1
+    w = (rays.lengths_px / rays.lengths_px.max()) ** 2
+    h = 0.004
+    R0 = exp_so3(np.radians([0.5, -0.3, 0.4])) @ R_cam_level_from_angles(p, r, y)
+    R, _, _ = refine_rotation(R0, rays, labels, w, np.array([0, 1, 2]), h, iterations=60)
+    use = labels >= 0
+    n, m, j, w0 = rays.normals[use], rays.mids[use], labels[use], w[use]
+    s = np.sqrt(1 - np.einsum("ij,ij->i", m, R[:, j].T) ** 2)
+
+    def objective(dw):
+        res = np.einsum("ij,ij->i", n, (R @ exp_so3(dw))[:, j].T) / s
+        a = np.abs(res)
+        return float(np.sum(w0 * np.where(a <= h, 0.5 * res * res, h * a - 0.5 * h * h)))
+
+    assert (np.abs(np.einsum("ij,ij->i", n, R[:, j].T) / s) > h).sum() > 8  # the Huber tails are in play
+    grad = [(objective(1e-7 * e) - objective(-1e-7 * e)) / 2e-7 for e in np.eye(3)]
+    assert np.linalg.norm(grad) < 1e-7, grad
