@@ -89,6 +89,18 @@ def test_vertical_only_leaves_yaw_unobserved():
     assert abs(math.degrees(att.roll_rad - r)) < 0.5 and abs(math.degrees(att.pitch_rad - p)) < 1.0
 
 
+def test_with_a_vertical_the_pitch_does_not_hang_on_the_roll():
+    # QA (session 30): the roll's uncertainty added to the pitch's on frames with a vertical too passed every test;
+    # there the pitch comes from the vertical, so a roll prior that narrows the roll leaves the pitch and its std
+    rng = np.random.default_rng(5)
+    segs, _ = manhattan_segments(rng, *np.radians([1.0, 2.0, 15.0]), per_axis=(30, 30, 30), n_outliers=5)
+    img = draw_segments(segs, SIZE_KITTI)
+    free = estimate_attitude(img, INTR)
+    held = estimate_attitude(img, INTR, AttitudeConfig(roll_prior_deg=0.0, roll_prior_std_deg=0.05))
+    assert free.extra["roll_source"] == "vertical" and held.roll_std_rad < 0.7 * free.roll_std_rad
+    assert (held.pitch_rad, held.pitch_std_rad) == (free.pitch_rad, free.pitch_std_rad)
+
+
 def test_roll_prior_is_fused():
     rng = np.random.default_rng(7)
     segs, _ = manhattan_segments(rng, 0.0, math.radians(2.0), 0.0)
