@@ -226,7 +226,7 @@ def perturb_root(
         raise InputError(
             f"{data}: no frame has both a calib and a label file ({len(frames)} image(s)): nothing to perturb"
         )
-    from geomono.synth import prepare_output
+    from geomono.synth import frame_files, prepare_output
 
     prepare_output(out_dir, overwrite)
     rng = np.random.default_rng(int(seed))
@@ -271,12 +271,12 @@ def perturb_root(
             warped = perturb_image(image, P2[:, :3], R, border_value=(fill,) * 3)
             labels = read_labels(label_path)
             moved = perturb_labels(labels, P2, R, w, h)
-            out_img = out_dir / "image_2" / f"{stem}.png"
-            written = [out_dir / sub / f"{stem}.txt" for sub in ("calib", "label_level", "label_2")] + [out_img]
+            written = frame_files(out_dir, stem)
+            out_img, out_calib, out_label_cam, out_label_level = written
             with whole_frame(written, (att, rep)):  # no image without its calib, labels or rows
-                shutil.copyfile(calib_path, written[0])
-                shutil.copyfile(label_path, written[1])
-                write_labels(written[2], moved)
+                shutil.copyfile(calib_path, out_calib)
+                shutil.copyfile(label_path, out_label_level)
+                write_labels(out_label_cam, moved)
                 write_png(out_img, warped.image, 3)  # (a kill mid-write left a cut PNG)
                 att.write(attitude_csv_row(stem, pitch, roll))
                 rep.write(
