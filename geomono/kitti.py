@@ -252,7 +252,7 @@ class KittiObject:
         if not all(math.isfinite(v) for v in numbers) or (self.score is not None and not math.isfinite(self.score)):
             raise LabelFormatError(f"a {self.type} label with a NaN or infinite field: {self}")
         # each of these was written, then refused by read_labels (or read as another line)
-        if len(str(self.type).split()) != 1 or str(self.type).split()[0] != self.type:
+        if str(self.type).split() != [self.type]:
             raise LabelFormatError(f"a label's type must be one word (KITTI's Person_sitting), got {self.type!r}")
         if any(abs(v) > LABEL_FIELD_LIMIT for v in numbers):
             raise LabelFormatError(f"a {self.type} label with a field beyond +-{LABEL_FIELD_LIMIT:g}: {self}")
