@@ -124,6 +124,22 @@ def base_transform(width: int, height: int, cfg: InputConfig) -> InputTransform:
     return InputTransform(out_w / width, out_h / height, 0, 0, out_w, out_h)
 
 
+#: The tallest image the detector takes, as a multiple of its width (its input's width is fixed).
+MAX_INPUT_ASPECT = 4
+
+
+def check_input_size(width: int, height: int, cfg: InputConfig) -> InputTransform:
+    """The inference transform of a ``width`` x ``height`` image; InputError for one too tall for the detector."""
+    tf = base_transform(width, height, cfg)
+    if tf.height > MAX_INPUT_ASPECT * tf.width:
+        # the width goes to input_width_px: a 3x2000 px image became a 640x426,667 input (12 GB and growing)
+        raise InputError(
+            f"a {width}x{height} px image is more than {MAX_INPUT_ASPECT} times as tall as wide: the detector's "
+            f"input would be {tf.width}x{tf.height} px (it scales the width to {cfg.input_width_px}); crop it"
+        )
+    return tf
+
+
 def apply_transform(image: np.ndarray, intr: Intrinsics, tf: InputTransform) -> tuple[np.ndarray, Intrinsics]:
     """Resize, crop/pad (zeros) and flip an image; returns the network image and its intrinsics."""
     img, intr_r = resize(image, intr, tf.sx, tf.sy)
@@ -256,6 +272,21 @@ class KittiDetectionDataset(torch.utils.data.Dataset):
         intr, t_cam = camera_from_calib(self.root / "calib" / f"{stem}.txt", w, h)
         label_path = self.root / self.label_dir / f"{stem}.txt"
         return image, intr, t_cam, read_labels(label_path)
+
+    def check_frames(self, progress: bool = False) -> None:
+        """Read every frame as :meth:`load` does and check that the detector takes its image size.
+
+        For a validation root before training: a tall image or a calib of another size there had stopped
+        the run at its first validation, an epoch in.
+        """
+        from tqdm import tqdm
+
+        for i in tqdm(range(len(self)), desc="check val", disable=not progress, file=sys.stderr, leave=False):
+            image = self.load(i)[0]
+            try:
+                check_input_size(image.shape[1], image.shape[0], self.input_cfg)
+            except InputError as exc:
+                raise InputError(f"{self.frames[i][1]}: {exc}") from None
 
     def transform_for(self, i: int, width: int, height: int) -> InputTransform:
         """The base transform, plus the seeded random scale/crop/flip when training."""

@@ -14,11 +14,11 @@ import numpy as np
 import torch
 
 from detector.config import InputConfig, ModelConfig
-from detector.dataset import apply_transform, base_transform, normalize_image
+from detector.dataset import apply_transform, check_input_size, normalize_image
 from detector.decode import Decoder, Detection, detections_from_decoded
 from detector.model import CenterNet3D, FlipAveraged
 from geomono.camera import Intrinsics
-from geomono.errors import DetectorError, InputError, replaced_whole
+from geomono.errors import DetectorError, replaced_whole
 from geomono.kitti import KittiObject
 
 DEFAULT_WEIGHTS_NAME = "default.pt"
@@ -87,10 +87,6 @@ def load_weights(path: str | Path | None = None) -> tuple[CenterNet3D, InputConf
     return model, input_cfg, dict(ckpt.get("info", {}))
 
 
-#: The tallest image the detector takes, as a multiple of its width (its input's width is fixed).
-MAX_INPUT_ASPECT = 4
-
-
 class Detector:
     """A loaded model and its decoder; ``detect(image, intr)`` -> detections in the image's camera frame.
 
@@ -155,13 +151,7 @@ class Detector:
     ) -> tuple[list[Detection], dict[str, np.ndarray]]:
         """:meth:`detect`, plus the decoder's arrays for the top-k peaks (network pixels, camera-2 frame)."""
         h, w = image_bgr.shape[:2]
-        tf = base_transform(w, h, self.input_cfg)
-        if tf.height > MAX_INPUT_ASPECT * tf.width:
-            # the width goes to input_width_px: a 3x2000 px image became a 640x426,667 input (12 GB and growing)
-            raise InputError(
-                f"a {w}x{h} px image is more than {MAX_INPUT_ASPECT} times as tall as wide: the detector's input "
-                f"would be {tf.width}x{tf.height} px (it scales the width to {self.input_cfg.input_width_px}); crop it"
-            )
+        tf = check_input_size(w, h, self.input_cfg)
         net_img, net_intr = apply_transform(image_bgr, intr, tf)
         x = torch.from_numpy(normalize_image(net_img, self.input_cfg)).unsqueeze(0).to(self.device)
         K = torch.from_numpy(net_intr.K.astype(np.float32)).unsqueeze(0).to(self.device)

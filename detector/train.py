@@ -411,6 +411,8 @@ def train(
     val_ds = None
     if data.val_root is not None:
         val_ds = KittiDetectionDataset(data.val_root, model_cfg, input_cfg, data.val_list, data.label_dir, False)
+        if main:
+            val_ds.check_frames(progress)
     if len(ds) // world < max(1, tcfg.batch_size // world):
         # every batch is dropped as incomplete: no step is ever taken (the loop would never end)
         per = f" ({world} processes: {len(ds) // world} frames and a batch of {max(1, tcfg.batch_size // world)} each)"

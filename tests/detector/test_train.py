@@ -402,3 +402,26 @@ def test_an_error_in_a_loader_worker_is_its_own_line(tmp_path):
     while multiprocessing.active_children() and time.time() < deadline:
         time.sleep(0.1)
     assert not multiprocessing.active_children()
+
+
+def test_a_validation_frame_the_detector_cannot_take_stops_the_run_before_its_first_step(kitti_object_root, tmp_path):
+    # a tall image in --val-data had stopped training at its first validation, an epoch in; now before any step
+    import shutil
+
+    import cv2
+    import numpy as np
+
+    val = tmp_path / "val"
+    for sub in ("image_2", "calib", "label_2"):
+        (val / sub).mkdir(parents=True)
+    for stem in ("000000", "000001"):
+        shutil.copy(kitti_object_root / "calib" / f"{stem}.txt", val / "calib")
+        shutil.copy(kitti_object_root / "label_2" / f"{stem}.txt", val / "label_2")
+        shutil.copy(kitti_object_root / "image_2" / f"{stem}.png", val / "image_2")
+    tall = np.full((1300, 300, 3), 90, np.uint8)  # more than 4 widths tall
+    cv2.imwrite(str(val / "image_2" / "000001.png"), tall)
+    data = TrainData(kitti_object_root, val_root=val, train_list=_split(tmp_path, ["000000", "000001"]))
+    tc = TrainConfig(epochs=1, batch_size=2, max_steps=1)
+    with pytest.raises(InputError, match=r"000001\.png: a 300x1300 px image is more than 4 times as tall"):
+        train(data, tmp_path / "t", TINY_MODEL, TINY_INPUT, tc, threads=1, progress=False)
+    assert not (tmp_path / "t" / "last.pt").exists()  # no step was taken
