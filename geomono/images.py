@@ -98,8 +98,8 @@ def read_image(path: str | Path) -> np.ndarray:
 def read_image_stored(path: str | Path) -> np.ndarray:
     """Read an image file in the depth it stores, grey or colour as stored: (H, W) or (H, W, 3) BGR, any dtype.
 
-    Turned as the file's EXIF orientation says and without alpha, like :func:`read_image` (grey with alpha comes
-    back as colour, as OpenCV decodes it).
+    Turned as the file's EXIF orientation says and without alpha, like :func:`read_image`; a grey PNG with alpha
+    comes back grey (OpenCV decodes it as colour).
     """
     path = Path(path)
     if not path.is_file():
@@ -113,7 +113,18 @@ def read_image_stored(path: str | Path) -> np.ndarray:
         raise ImageReadError(f"{path}: cannot decode image ({str(exc).strip().splitlines()[-1]})") from None
     if img is None:
         raise ImageReadError(f"{path}: cannot decode image")
-    return img[:, :, 0] if img.ndim == 3 and img.shape[2] == 1 else img
+    if img.ndim == 3 and (img.shape[2] == 1 or _is_grey_alpha_png(data)):
+        return np.ascontiguousarray(img[:, :, 0])  # (grey with alpha: three equal channels)
+    return img
+
+
+#: A PNG file's first 8 bytes; its IHDR chunk follows, the colour type at byte 25 (4: grey with alpha).
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+
+
+def _is_grey_alpha_png(data: np.ndarray) -> bool:
+    """Whether the bytes of an image file are a PNG of grey with alpha (PNG spec, IHDR: colour type 4)."""
+    return data.size > 25 and data[:8].tobytes() == PNG_SIGNATURE and int(data[25]) == 4
 
 
 def to_gray(image: np.ndarray) -> np.ndarray:

@@ -140,3 +140,40 @@ def test_to_gray_gives_8_bit_grey_of_any_image():
         assert out.dtype == np.uint8 and out.shape == (4, 5)
         assert np.abs(out.astype(int) - want).max() <= 1
     assert (to_gray(want[:, :, None]) == want).all() and to_gray(want) is want
+
+
+def _grey_alpha_png(grey: np.ndarray, alpha: np.ndarray) -> bytes:
+    """A PNG of colour type 4 (grey with alpha), built from the PNG spec (OpenCV writes none)."""
+    import struct
+    import zlib
+
+    def chunk(kind: bytes, body: bytes) -> bytes:
+        return struct.pack(">I", len(body)) + kind + body + struct.pack(">I", zlib.crc32(kind + body))
+
+    depth = 16 if grey.dtype == np.uint16 else 8
+    h, w = grey.shape
+    pixels = np.dstack([grey, alpha]).astype(">u2" if depth == 16 else np.uint8)
+    rows = b"".join(b"\x00" + pixels[y].tobytes() for y in range(h))  # filter 0 on every row
+    ihdr = struct.pack(">IIBBBBB", w, h, depth, 4, 0, 0, 0)
+    return b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IDAT", zlib.compress(rows)) + chunk(b"IEND", b"")
+
+
+@pytest.mark.parametrize("dtype", [np.uint8, np.uint16])
+def test_a_grey_png_with_alpha_is_read_as_stored_grey_without_its_alpha(tmp_path, dtype):
+    # OpenCV decodes grey + alpha as three equal colour channels: perturb then wrote a grey frame as colour
+    from geomono.images import read_image_stored
+
+    rng = np.random.default_rng(0)
+    top = 65535 if dtype == np.uint16 else 255
+    grey = rng.integers(0, top + 1, (12, 20)).astype(dtype)
+    alpha = rng.integers(0, top + 1, (12, 20)).astype(dtype)
+    path = tmp_path / "ga.png"
+    path.write_bytes(_grey_alpha_png(grey, alpha))
+    stored = read_image_stored(path)
+    assert stored.shape == (12, 20) and stored.dtype == dtype
+    np.testing.assert_array_equal(stored, grey)
+    assert read_image(path).shape == (12, 20, 3)  # the detector's reader still gives colour
+    # a colour PNG is not taken for one (its colour type is 2)
+    colour = rng.integers(0, 256, (12, 20, 3)).astype(np.uint8)
+    cv2.imwrite(str(tmp_path / "c.png"), colour)
+    np.testing.assert_array_equal(read_image_stored(tmp_path / "c.png"), colour)
