@@ -39,6 +39,7 @@ from geomono.kitti import (
     calib_from_intrinsics,
     distortion_from_calib,
     read_attitude_csv,
+    read_calib,
     write_attitude_csv,
     write_calib,
 )
@@ -552,8 +553,9 @@ def compare(
     for fr in tqdm(frames, desc="compare", file=sys.stderr, disable=not progress):
         image = read_image(fr.image_path)
         # as geomono attitude reads the frame's own calib: scaled by its image_size line, undistorted by its D: line
-        intr = calib_file_intrinsics(fr.calib_path, image.shape[1], image.shape[0], flag=None)
-        dist = distortion_from_calib(fr.calib_path)
+        calib = read_calib(fr.calib_path)
+        intr = calib_file_intrinsics(fr.calib_path, image.shape[1], image.shape[0], flag=None, calib=calib)
+        dist = distortion_from_calib(fr.calib_path, calib)
         if dist is not None:
             image = Undistortion.cached(intr.K, dist, image.shape[1], image.shape[0])(image)
         intrs.append(intr)

@@ -48,17 +48,23 @@ def check_frame_calibs(args: argparse.Namespace, frames) -> None:
 
 
 def calib_file_intrinsics(
-    path: str | Path, width: int, height: int, what: str = "image", flag: str | None = "--calib"
+    path: str | Path,
+    width: int,
+    height: int,
+    what: str = "image",
+    flag: str | None = "--calib",
+    calib: dict | None = None,
 ) -> Intrinsics:
     """Intrinsics from a ``--calib`` file (or a frame's own, ``flag`` None) for an image of ``width x height`` px.
 
     A file that names the size it was calibrated at (``image_size:``, as ``geomono intrinsics`` writes it)
     is scaled to the image when the aspect ratios agree (said once on stderr), and refused otherwise.
-    ``what`` names the image in the message ("image", "video").
+    ``what`` names the image in the message ("image", "video"); ``calib``: the file's
+    :func:`geomono.kitti.read_calib`, when read already.
     """
     from geomono.kitti import calib_image_size, read_calib
 
-    calib = read_calib(path)
+    calib = read_calib(path) if calib is None else calib
     intr = intrinsics_from_calib(path, width, height, calib)
     size = calib_image_size(path, calib)
     if size is not None and (int(size[0]), int(size[1])) != (width, height):

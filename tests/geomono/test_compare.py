@@ -379,8 +379,9 @@ def test_cli_compare_says_the_fusion_keeps_the_shipped_calibration_with_other_we
     assert res.returncode == 0 and f"--weights {other} is not used" in res.stderr
 
 
-def test_a_frames_calib_with_lens_distortion_undistorts_it_as_attitude_does(tmp_path):
+def test_a_frames_calib_with_lens_distortion_undistorts_it_as_attitude_does(tmp_path, monkeypatch):
     # the regression audit (session 27): attitude undistorted by a frame's own D: line, compare did not
+    import geomono.compare
     from geomono.compare import compare
     from geomono.images import Undistortion
 
@@ -397,6 +398,13 @@ def test_a_frames_calib_with_lens_distortion_undistorts_it_as_attitude_does(tmp_
         seen.append(image)
         return Attitude(0.0, 0.0, None, 0.01, 0.01, True, time_ms=1.0)
 
+    import geomono.kitti
+
+    reads = []
+    read_calib = geomono.kitti.read_calib
+    monkeypatch.setattr(geomono.kitti, "read_calib", lambda path: reads.append(path) or read_calib(path))
+    monkeypatch.setattr(geomono.compare, "read_calib", geomono.kitti.read_calib, raising=False)
     compare(root, {"classical": looking}, ["classical"], progress=False)
+    assert len(reads) == 1  # the frame's calib is read once, for its K and its D: line both
     K = np.array([[150.0, 0, 80], [0, 150.0, 60], [0, 0, 1]])
     np.testing.assert_array_equal(seen[0], Undistortion(K, np.array([-0.3, 0.1, 0, 0, 0]), 160, 120)(img))
