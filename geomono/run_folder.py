@@ -424,6 +424,24 @@ class RunRecords:
         }
 
 
+def _record_column(records: list[dict], key: str) -> np.ndarray:
+    """One field of the records as floats, NaN where it is None or missing."""
+    return np.array([np.nan if r.get(key) is None else r[key] for r in records], np.float64)
+
+
+def _plot_angle(ax, t: np.ndarray, records: list[dict], name: str) -> None:
+    """Raw (dots; gate rejections as crosses), smoothed and mounting offset of one angle over time."""
+    raw = _record_column(records, f"{name}_raw_deg")
+    rejected = np.array([name in (r.get("kalman_rejected") or []) for r in records])
+    ax.plot(t[~rejected], raw[~rejected], ".", ms=3, color="tab:orange", label="single frame")
+    if rejected.any():
+        ax.plot(t[rejected], raw[rejected], "x", ms=5, color="tab:red", label="rejected by the gate")
+    ax.plot(t, _record_column(records, f"{name}_deg"), "-", lw=1.5, color="tab:green", label="Kalman smoothed")
+    ax.plot(t, _record_column(records, f"{name}_offset_deg"), "--", lw=1, color="tab:blue", label="mounting offset")
+    ax.set_ylabel(f"{name} (deg)")
+    ax.grid(alpha=0.3)
+
+
 def plot_attitude(records: list[dict], path: Path, title: str = "") -> None:
     """PNG of raw (dots) and smoothed (lines) pitch and roll over time."""
     import matplotlib
@@ -433,24 +451,49 @@ def plot_attitude(records: list[dict], path: Path, title: str = "") -> None:
 
     from geomono.draw import save_figure
 
-    t = np.array([r["t_s"] for r in records], np.float64)
-
-    def col(key):
-        return np.array([np.nan if r.get(key) is None else r[key] for r in records], np.float64)
-
+    t = _record_column(records, "t_s")
     fig, axes = plt.subplots(2, 1, sharex=True, figsize=(9, 5), constrained_layout=True)
     for ax, name in zip(axes, ("pitch", "roll")):
-        raw = col(f"{name}_raw_deg")
-        rejected = np.array([name in (r.get("kalman_rejected") or []) for r in records])
-        ax.plot(t[~rejected], raw[~rejected], ".", ms=3, color="tab:orange", label="single frame")
-        if rejected.any():
-            ax.plot(t[rejected], raw[rejected], "x", ms=5, color="tab:red", label="rejected by the gate")
-        ax.plot(t, col(f"{name}_deg"), "-", lw=1.5, color="tab:green", label="Kalman smoothed")
-        ax.plot(t, col(f"{name}_offset_deg"), "--", lw=1, color="tab:blue", label="mounting offset")
-        ax.set_ylabel(f"{name} (deg)")
-        ax.grid(alpha=0.3)
+        _plot_angle(ax, t, records, name)
     axes[0].legend(loc="upper right", fontsize=8, ncol=2)
     axes[1].set_xlabel("time (s)")
     axes[0].set_title(title)
+    save_figure(fig, path, 100)
+    plt.close(fig)
+
+
+def plot_attitude_vs_truth(records: list[dict], truth_deg: dict[str, np.ndarray], path: Path, title: str = "") -> None:
+    """PNG of :func:`plot_attitude`'s curves with the truth (left) and the raw and smoothed errors (right).
+
+    ``truth_deg``: the true ``"pitch"`` and ``"roll"`` in degrees, one per record (NaN where unknown).
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from geomono.draw import save_figure
+
+    t = _record_column(records, "t_s")
+    fig, axes = plt.subplots(2, 2, sharex=True, figsize=(13, 5), constrained_layout=True)
+    for row, name in enumerate(("pitch", "roll")):
+        truth = np.asarray(truth_deg[name], np.float64)
+        _plot_angle(axes[row, 0], t, records, name)
+        axes[row, 0].plot(t, truth, "-", lw=1, color="black", label="truth")
+        ax = axes[row, 1]
+        ax.axhline(0.0, color="black", lw=1)
+        ax.plot(
+            t, _record_column(records, f"{name}_raw_deg") - truth, ".", ms=4, color="tab:orange", label="single frame"
+        )
+        ax.plot(
+            t, _record_column(records, f"{name}_deg") - truth, "-", lw=1.5, color="tab:green", label="Kalman smoothed"
+        )
+        ax.set_ylabel(f"{name} error (deg)")
+        ax.grid(alpha=0.3)
+    axes[0, 0].legend(loc="upper right", fontsize=8, ncol=2)
+    axes[0, 1].legend(loc="upper right", fontsize=8)
+    for ax in axes[1]:
+        ax.set_xlabel("time (s)")
+    fig.suptitle(title)
     save_figure(fig, path, 100)
     plt.close(fig)

@@ -104,7 +104,9 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f"{out}: exists and is not a geomono demo folder; give another --out or remove it")
     try:
         out.mkdir(parents=True, exist_ok=True)
-        marker.write_text("written by geomono demo: the next demo into this folder replaces drive/ and run/\n")
+        marker.write_text(
+            "written by geomono demo: the next demo into this folder replaces drive/, run/ and its pictures\n"
+        )
     except OSError as exc:  # an earlier demo's folder made read-only: "[Errno 13] ... '.geomono-demo'"
         raise InputError(f"--out {out}: cannot write there ({exc.strerror})") from None
     print(f"geomono demo: 1/3 synthesising a {args.frames}-frame drive with known attitude -> {drive}", file=sys.stderr)
@@ -116,6 +118,8 @@ def run(args: argparse.Namespace) -> int:
         detector = _shipped_detector(calib)
     if run_dir.exists():
         shutil.rmtree(run_dir)
+    for name in (TRUTH_PLOT_NAME, DETECTIONS_PICTURE_NAME):  # an earlier demo's (a --no-detect one draws no boxes)
+        (out / name).unlink(missing_ok=True)
 
     def camera_for(width: int, height: int, _source_calib=None) -> Camera:
         return Camera(intrinsics_from_calib(calib, width, height), None, f"calib {calib}", calib_camera_offset_m(calib))
@@ -129,6 +133,7 @@ def run(args: argparse.Namespace) -> int:
 
     print("geomono demo: 3/3 scoring against the ground truth", file=sys.stderr)
     errors = _attitude_errors(run_dir / "frames.jsonl", drive / "attitude.csv")
+    pictures = _pictures(out, drive, run_dir, detector is not None)
     lines = [
         "",
         f"geomono demo: {errors['frames']} frames, {errors['valid_frames']} with a valid single-frame attitude, "
@@ -142,6 +147,7 @@ def run(args: argparse.Namespace) -> int:
     if detector is not None:
         lines.append(_detection_score(run_dir / "labels", drive / "label_2"))
     looks = [
+        *pictures,
         (run_dir / "overlay.mp4", "horizon (raw and smoothed), vanishing point, boxes"),
         (run_dir / "attitude.png", "pitch and roll over time"),
         (run_dir / "frames.jsonl", "one record per frame (raw and smoothed angles)"),
@@ -154,6 +160,58 @@ def run(args: argparse.Namespace) -> int:
     lines += ["", "Where to look:"] + [f"  {str(p):<{width}}  {what}" for p, what in looks]
     print("\n".join(lines))
     return 0
+
+
+#: The demo's own pictures, beside drive/ and run/.
+TRUTH_PLOT_NAME = "attitude_vs_truth.png"
+DETECTIONS_PICTURE_NAME = "detections.png"
+#: The lowest score of a box in the picture (the labels keep every box, for the scoring).
+PICTURE_MIN_SCORE = 0.1
+
+
+def _pictures(out: Path, drive: Path, run_dir: Path, detected: bool) -> list[tuple[Path, str]]:
+    """Write the estimates against the truth over time and, with detection, one frame's boxes; ``looks`` rows.
+
+    The frame pictured is the one with the most labelled cars (the first of them): the run's boxes (camera
+    frame) scored :data:`PICTURE_MIN_SCORE` or more over the drive's frame, the true boxes thin and white, with
+    a bird's-eye view.
+    """
+    import numpy as np
+
+    from geomono.draw import detection_figure
+    from geomono.images import read_image, write_png
+    from geomono.kitti import calib_camera_offset_m, intrinsics_from_calib, read_attitude_csv, read_labels
+    from geomono.run_folder import plot_attitude_vs_truth, read_records
+    from geomono.synth import frame_stem
+
+    records = read_records(run_dir / "frames.jsonl")
+    truth = read_attitude_csv(drive / "attitude.csv")
+    nan = (math.nan, math.nan)
+    truth_deg = {
+        angle: np.degrees([truth.get(frame_stem(r["index"]), nan)[k] for r in records])
+        for k, angle in enumerate(("pitch", "roll"))
+    }
+    plot_attitude_vs_truth(records, truth_deg, out / TRUTH_PLOT_NAME, "the attitude against the drive's truth")
+    looks = [(out / TRUTH_PLOT_NAME, "pitch and roll against the truth, and their errors, over time")]
+    if not detected:
+        return looks
+    stems = [
+        frame_stem(r["index"]) for r in records if (run_dir / "labels" / f"{frame_stem(r['index'])}.txt").is_file()
+    ]
+    if not stems:
+        return looks
+    cars = [sum(o.type == "Car" for o in read_labels(drive / "label_2" / f"{s}.txt")) for s in stems]
+    stem = stems[int(np.argmax(cars))]
+    image = read_image(drive / "image_2" / f"{stem}.png")
+    calib = drive / "calib" / f"{stem}.txt"
+    intr = intrinsics_from_calib(calib, image.shape[1], image.shape[0])
+    detections = [o for o in read_labels(run_dir / "labels" / f"{stem}.txt") if (o.score or 0.0) >= PICTURE_MIN_SCORE]
+    ground_truth = read_labels(drive / "label_2" / f"{stem}.txt")
+    figure = detection_figure(image, intr, detections, ground_truth, calib_camera_offset_m(calib))
+    write_png(out / DETECTIONS_PICTURE_NAME, figure)
+    what = f"frame {stem}: boxes scored {PICTURE_MIN_SCORE:g} or more, true ones thin white; bird's-eye view"
+    looks.append((out / DETECTIONS_PICTURE_NAME, what))
+    return looks
 
 
 def _shipped_detector(calib: Path):

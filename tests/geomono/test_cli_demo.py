@@ -18,6 +18,23 @@ def test_demo_runs_end_to_end_and_scores_against_truth(cli, tmp_path):
     assert len(list((out / "run" / "labels").glob("*.txt"))) == 6
     for name in ("overlay.mp4", "attitude.png", "frames.jsonl", "summary.json"):
         assert (out / "run" / name).is_file(), name
+    # its own pictures, listed: the truth plot, and the most crowded frame's boxes beside a bird's-eye view
+    import cv2
+
+    for name in ("attitude_vs_truth.png", "detections.png"):
+        assert str(out / name) in r.stdout, name
+    plot = cv2.imread(str(out / "attitude_vs_truth.png"))
+    assert plot is not None and plot.shape[1] > plot.shape[0] > 300
+    picture = cv2.imread(str(out / "detections.png"))
+    frame = cv2.imread(str(out / "drive" / "image_2" / "000000.png"))
+    assert picture.shape[0] == frame.shape[0] and picture.shape[1] > frame.shape[1]
+    stem = r.stdout.split("detections.png")[1].split("frame ")[1].split(":")[0]
+    cars = {
+        p.stem: sum(line.split()[0] == "Car" for line in p.read_text().splitlines())
+        for p in (out / "drive" / "label_2").glob("*.txt")
+    }
+    assert cars[stem] == max(cars.values()) > 0
+    assert not np.array_equal(picture[:, : frame.shape[1]], cv2.imread(str(out / "drive" / "image_2" / f"{stem}.png")))
     records = [json.loads(line) for line in (out / "run" / "frames.jsonl").read_text().splitlines()]
     assert len(records) == 6 and sum(r["valid"] for r in records) >= 4
     # The printed errors are those of the records against the drive's truth, at most a degree on this clean
@@ -58,8 +75,12 @@ def test_demo_refuses_a_folder_it_did_not_write_and_reuses_its_own(cli, tmp_path
         r = cli("demo", "--out", out, "--frames", "2", "--no-detect")
         assert r.returncode == 0, r.stderr
     assert len((out / "run" / "frames.jsonl").read_text().splitlines()) == 2
-    # a demo folder of an earlier version (no marker, the demo's own layout) is still the demo's
-    (out / ".geomono-demo").unlink()
+    (out / "detections.png").write_bytes(b"an earlier demo's, with detection")
+    r = cli("demo", "--out", out, "--frames", "2", "--no-detect")
+    assert r.returncode == 0 and not (out / "detections.png").exists()  # no boxes drawn: none left from before
+    # a demo folder of an earlier version (no marker and no pictures: the demo's own layout then) is still the demo's
+    for name in (".geomono-demo", "attitude_vs_truth.png"):
+        (out / name).unlink()
     r = cli("demo", "--out", out, "--frames", "3", "--no-detect")
     assert r.returncode == 0 and len((out / "run" / "frames.jsonl").read_text().splitlines()) == 3, r.stderr
 
