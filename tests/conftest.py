@@ -79,6 +79,21 @@ def run_cli(*args, cwd: Path | None = None, timeout: float = 600) -> subprocess.
     )
 
 
+def copy_kitti_frames(src: Path, dst: Path, stems, subs=("image_2", "calib", "label_2")) -> Path:
+    """Copy frames ``stems`` of the KITTI object root ``src`` (PNG images, calib and label files) into ``dst``.
+
+    Each folder of ``subs`` is made in ``dst`` (empty where no stem is copied); returns ``dst``.
+    """
+    import shutil
+
+    for sub in subs:
+        (dst / sub).mkdir(parents=True, exist_ok=True)
+        for stem in stems:
+            name = f"{stem}.png" if sub == "image_2" else f"{stem}.txt"
+            shutil.copy(src / sub / name, dst / sub / name)
+    return dst
+
+
 def terminate_after_rows(args, csv_path: Path, rows: int, timeout: float = 120) -> int:
     """Run ``python -m geomono ARGS``, SIGTERM it once ``csv_path`` holds more than ``rows`` lines; its exit code.
 

@@ -138,13 +138,10 @@ def test_rectify_augment_adds_the_border_and_keeps_geometry_and_labels(kitti_obj
 def test_a_frame_without_its_label_file_is_left_out_not_taught_as_background(kitti_object_root, tmp_path, capsys):
     import shutil
 
-    root = tmp_path / "root"
-    for sub in ("image_2", "calib", "label_2"):
-        (root / sub).mkdir(parents=True)
-    for stem in ("000001", "000002"):
-        shutil.copy(kitti_object_root / "image_2" / f"{stem}.png", root / "image_2")
-        shutil.copy(kitti_object_root / "calib" / f"{stem}.txt", root / "calib")
-    shutil.copy(kitti_object_root / "label_2" / "000001.txt", root / "label_2")
+    from conftest import copy_kitti_frames
+
+    root = copy_kitti_frames(kitti_object_root, tmp_path / "root", ["000001", "000002"], ("image_2", "calib"))
+    copy_kitti_frames(kitti_object_root, root, ["000001"], ("label_2",))
     (root / "label_2" / "000002.txt").write_text("")  # an empty file is a frame of no objects: kept
     ds = KittiDetectionDataset(root, ModelConfig(), InputConfig())
     assert [s for s, _ in ds.frames] == ["000001", "000002"]

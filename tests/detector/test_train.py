@@ -406,18 +406,11 @@ def test_an_error_in_a_loader_worker_is_its_own_line(tmp_path):
 
 def test_a_validation_frame_the_detector_cannot_take_stops_the_run_before_its_first_step(kitti_object_root, tmp_path):
     # a tall image in --val-data had stopped training at its first validation, an epoch in; now before any step
-    import shutil
-
     import cv2
     import numpy as np
+    from conftest import copy_kitti_frames
 
-    val = tmp_path / "val"
-    for sub in ("image_2", "calib", "label_2"):
-        (val / sub).mkdir(parents=True)
-    for stem in ("000000", "000001"):
-        shutil.copy(kitti_object_root / "calib" / f"{stem}.txt", val / "calib")
-        shutil.copy(kitti_object_root / "label_2" / f"{stem}.txt", val / "label_2")
-        shutil.copy(kitti_object_root / "image_2" / f"{stem}.png", val / "image_2")
+    val = copy_kitti_frames(kitti_object_root, tmp_path / "val", ["000000", "000001"])
     tall = np.full((1300, 300, 3), 90, np.uint8)  # more than 4 widths tall
     cv2.imwrite(str(val / "image_2" / "000001.png"), tall)
     data = TrainData(kitti_object_root, val_root=val, train_list=_split(tmp_path, ["000000", "000001"]))

@@ -403,12 +403,9 @@ def test_detect_refuses_to_write_into_the_inputs_labels_or_calibs_and_warns_of_a
     # --out r/label_2 replaced the ground truth with detections, --out r/calib the calibs (exit 0 both)
     import shutil
 
-    root = tmp_path / "root"
-    for sub in ("image_2", "calib", "label_2"):
-        (root / sub).mkdir(parents=True)
-        for stem in ("000001", "000002"):
-            src = kitti_object_root / sub / f"{stem}{'.png' if sub == 'image_2' else '.txt'}"
-            shutil.copy(src, root / sub / src.name)
+    from conftest import copy_kitti_frames
+
+    root = copy_kitti_frames(kitti_object_root, tmp_path / "root", ["000001", "000002"])
     before = {p.name: p.read_bytes() for p in (root / "label_2").iterdir()}
     for sub in ("label_2", "calib"):
         res = cli("detect", root, "--out", root / sub, "--weights", tiny_weights)
