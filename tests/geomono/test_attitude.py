@@ -519,3 +519,113 @@ def test_a_std_wider_than_the_domain_makes_the_angle_unobservable(kitti_object_r
     att = estimate_attitude(img, intr)
     assert not att.valid and att.pitch_rad is None and att.pitch_std_rad is None
     assert "pitch unobservable: its std 50 deg exceeds" in att.reason
+
+
+def test_the_tilt_of_a_down_direction_inverts_it_and_carries_its_covariance_back_to_the_angles():
+    # _tilt_from_direction reads pitch and roll off the down direction n = R_cam_level e_y and propagates the
+    # direction's covariance through its Jacobian. A covariance pushed forward from known angle stds and
+    # correlation (through the Jacobian of the forward map, by central differences) must come back to those stds:
+    # the two Jacobians are inverses on the sphere's tangent plane. Large angles and correlated stds, so that 1/cos(p)
+    # and each sign of the roll's row change the result.
+    from geomono.attitude import _tilt_from_direction
+
+    p, r = math.radians(20.0), math.radians(-25.0)
+    n = R_cam_level_from_angles(p, r)[:, 1]
+    h = 1e-6
+    J = np.column_stack(
+        [
+            (R_cam_level_from_angles(p + h, r)[:, 1] - R_cam_level_from_angles(p - h, r)[:, 1]) / (2 * h),
+            (R_cam_level_from_angles(p, r + h)[:, 1] - R_cam_level_from_angles(p, r - h)[:, 1]) / (2 * h),
+        ]
+    )
+    sp, sr, rho = 0.004, 0.007, 0.6
+    cov_angles = np.array([[sp * sp, rho * sp * sr], [rho * sp * sr, sr * sr]])
+    cov_d = J @ cov_angles @ J.T
+    for d in (n, -n):  # the direction's sign is free: the down one is taken
+        pitch, roll, pitch_std, roll_std = _tilt_from_direction(d, cov_d)
+        assert pitch == pytest.approx(p, abs=1e-12) and roll == pytest.approx(r, abs=1e-12)
+        assert pitch_std == pytest.approx(sp, rel=1e-6) and roll_std == pytest.approx(sr, rel=1e-6)
+    assert _tilt_from_direction(3.0 * n, None) == pytest.approx((p, r, None, None))
+
+
+def test_the_shared_fusion_weighs_by_inverse_variance_and_keeps_the_better_std():
+    # The orthogonal frame's tilt and the vertical direction's own share the vertical segments: their inverse-variance
+    # mean (worked by hand: weights 1 and 1/4) with the better one's std, never a smaller one
+    from geomono.attitude import _fuse_shared
+
+    assert _fuse_shared(1.0, 1.0, 2.0, 2.0) == pytest.approx((1.2, 1.0))
+    assert _fuse_shared(2.0, 2.0, 1.0, 1.0) == pytest.approx((1.2, 1.0))
+    assert _fuse_shared(0.3, 0.1, 0.3 + 1e-3, 0.1) == pytest.approx((0.3005, 0.1))
+    assert _fuse_shared(1.0, 0.0, 2.0, 1.0) == (1.0, 0.0)  # an exact estimate is taken as it is
+
+
+def test_tilt_from_vertical_fuses_the_two_tilts_by_inverse_variance(monkeypatch):
+    # With tilt_from_vertical the reported pitch and roll are the inverse-variance mean of the orthogonal frame's
+    # (the default estimate of the same image: the same segments, fit and stds) and the vertical direction's own,
+    # with the better std (AttitudeConfig's docstring); with manhattan_model_error their disagreement widens the
+    # orthogonal one's std first. The vertical direction's stds are not reported: they are read where they are made.
+    import geomono.attitude as attitude_module
+    from geomono.attitude import STD_FLOOR_PX
+
+    made = []
+    real = attitude_module._tilt_from_direction
+
+    def recorded(d, cov):
+        made.append(real(d, cov))
+        return made[-1]
+
+    monkeypatch.setattr(attitude_module, "_tilt_from_direction", recorded)
+    rng = np.random.default_rng(8)
+    segs, _ = manhattan_segments(rng, *np.radians([1.5, -2.0]), 0.15, per_axis=(40, 40, 40), n_outliers=20)
+    img = draw_segments(segs, SIZE_KITTI)
+    plain = estimate_attitude(img, INTR)
+    assert not made  # the default does not fit the vertical direction on its own
+    for model_error in (False, True):
+        att = estimate_attitude(img, INTR, AttitudeConfig(tilt_from_vertical=True, manhattan_model_error=model_error))
+        pv, rv, pv_std, rv_std = made.pop()
+        assert att.extra["tilt_source"] == "fused" and att.extra["tilt_vertical_rad"] == [pv, rv]
+        for angle, own, own_std in (("pitch", pv, pv_std), ("roll", rv, rv_std)):
+            frame, frame_std = getattr(plain, f"{angle}_rad"), getattr(plain, f"{angle}_std_rad")
+            assert frame_std > 3 * STD_FLOOR_PX / INTR.fx  # the reported std is the fit's, not the floor
+            if model_error:
+                frame_std = math.hypot(frame_std, frame - own)
+            w_frame, w_own = frame_std**-2, own_std**-2
+            assert getattr(att, f"{angle}_rad") == pytest.approx(
+                (w_frame * frame + w_own * own) / (w_frame + w_own), rel=1e-9
+            )
+            assert getattr(att, f"{angle}_std_rad") == pytest.approx(min(frame_std, own_std), rel=1e-9)
+        # the two estimates differ (by 0.07 deg in pitch here), so the fusion is seen
+        assert abs(math.degrees(plain.pitch_rad - pv)) > 0.03
+
+
+def _segments_with_meaningful(monkeypatch, n_meaningful, n_segments=60):
+    """A Manhattan scene's segments as the estimator's selection, the first ``n_meaningful`` of them meaningful."""
+    import geomono.attitude as attitude_module
+
+    segs, _ = manhattan_segments(np.random.default_rng(3), 0.02, -0.01, 0.1, per_axis=(20, 20, 20), n_outliers=0)
+    segs = segs[np.random.default_rng(4).permutation(len(segs))[:n_segments]]
+    ok = np.arange(len(segs)) < n_meaningful
+
+    def selected(gray, cfg, stage=None, meaningful=False):
+        return (segs, len(segs), ok) if meaningful else (segs, len(segs))
+
+    monkeypatch.setattr(attitude_module, "select_segments", selected)
+    return np.zeros((SIZE_KITTI[1], SIZE_KITTI[0], 3), np.uint8)
+
+
+@pytest.mark.parametrize("min_vp_inliers", [6, 4])
+def test_the_straight_edge_gate_needs_twice_min_vp_inliers_meaningful_segments(monkeypatch, min_vp_inliers):
+    # estimate_attitude's docstring: an image with fewer than 2 min_vp_inliers segments that pass the a-contrario
+    # alignment test is invalid (two directions' worth); at exactly that many the gate lets the frame through. The
+    # same count of segments at all comes first, with its own reason.
+    cfg = AttitudeConfig(min_vp_inliers=min_vp_inliers)
+    least = 2 * min_vp_inliers
+    att = estimate_attitude(_segments_with_meaningful(monkeypatch, least - 1), INTR, cfg)
+    assert not att.valid and att.reason.startswith(f"too few straight edges: {least - 1} of 60 segments")
+    att = estimate_attitude(_segments_with_meaningful(monkeypatch, least), INTR, cfg)
+    assert att.extra["n_meaningful"] == least and "n_hypotheses" in att.extra  # the fit ran
+    assert "straight edges" not in (att.reason or "")
+    att = estimate_attitude(_segments_with_meaningful(monkeypatch, least, n_segments=least - 1), INTR, cfg)
+    assert not att.valid and att.reason == f"too few segments ({least - 1})"
+    att = estimate_attitude(_segments_with_meaningful(monkeypatch, least, n_segments=least), INTR, cfg)
+    assert "n_hypotheses" in att.extra and "too few" not in (att.reason or "")

@@ -626,3 +626,40 @@ def test_the_reported_stds_are_those_of_the_state_covariance():
         assert getattr(out, f"{angle}_offset_std_rad") == pytest.approx(math.sqrt(P[0, 0]), rel=1e-12)
         assert getattr(out, f"{angle}_std_rad") == pytest.approx(math.sqrt(P[0, 0] + 2 * P[0, 1] + P[1, 1]), rel=1e-12)
         assert getattr(out, f"{angle}_offset_std_rad") < CFG.fast_std_rad  # the offset is known better than the bumps
+
+
+@pytest.mark.parametrize("ratio", [10.0, 100.0])
+def test_a_bump_is_confirmed_where_its_gaussian_likelihood_ratio_reaches_the_configured_one(ratio):
+    # confirm_likelihood_ratio: the next measurement switches to the kick hypothesis only where that hypothesis
+    # explains it at least this many times better than the track, a ratio of the two Gaussian predictive densities,
+    # each with its own variance (here the track's std is 1.6 times the hypothesis's, a factor 1.6 in the ratio).
+    # At 10 fps a 2.5 deg jump is rejected and leaves a hypothesis; within that hypothesis's chi-square region, a
+    # next measurement at log ratio log(ratio) + 0.2 confirms it, one at log(ratio) - 0.2 does not.
+    from scipy.optimize import brentq
+    from scipy.stats import norm
+
+    from geomono.smoothing import H_ANGLE, alternative_prediction, measurement_noise, predict
+
+    cfg = SmootherConfig(confirm_likelihood_ratio=ratio)
+    std, fps = math.radians(0.1), 10.0
+    state = initial_state()
+    for k in range(30):
+        state, _ = step(state, k / fps, Measurement(0.0, 0.0, std, std), cfg)
+    state, out = step(state, 30 / fps, Measurement(math.radians(2.5), 0.0, std, std), cfg)
+    assert out.rejected == ("pitch",) and state.alternative[0].origin == "kick"
+    t = 31 / fps
+    ahead = predict(state, t, cfg)
+    R = measurement_noise(std, cfg)
+    x_alt, P_alt = alternative_prediction(state.alternative[0], t, cfg)
+    track = (float(ahead.x[0, 0] + ahead.x[0, 1]), math.sqrt(float((H_ANGLE @ ahead.P[0] @ H_ANGLE.T)[0, 0]) + R))
+    kick = (float(x_alt[0] + x_alt[1]), math.sqrt(float((H_ANGLE @ P_alt @ H_ANGLE.T)[0, 0]) + R))
+    assert track[1] / kick[1] > 1.5  # the variances differ: their ratio counts
+
+    def log_lr(z):
+        return norm.logpdf(z, *kick) - norm.logpdf(z, *track)
+
+    for margin, confirmed in ((0.2, True), (-0.2, False)):
+        z = brentq(lambda z, m=margin: log_lr(z) - math.log(ratio) - m, track[0], kick[0])
+        assert ((z - kick[0]) / kick[1]) ** 2 < cfg.confirm_threshold()  # within the hypothesis's own region
+        _, out = update(ahead, Measurement(z, 0.0, std, std), cfg)
+        assert (out.status == "confirm") == confirmed, (margin, out.status)

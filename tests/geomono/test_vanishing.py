@@ -345,3 +345,122 @@ def test_refine_rotation_stops_where_the_huber_objective_is_flat():
     assert (np.abs(np.einsum("ij,ij->i", n, R[:, j].T) / s) > h).sum() > 8  # the Huber tails are in play
     grad = [(objective(1e-7 * e) - objective(-1e-7 * e)) / 2e-7 for e in np.eye(3)]
     assert np.linalg.norm(grad) < 1e-7, grad
+
+
+def test_a_completed_vertical_that_fits_worse_is_not_kept():
+    # estimate_manhattan(complete_vertical=True) keeps the searched frame only where both its vertical and forward
+    # directions are supported *and* its MSAC cost on all segments is lower. Here 10 short segments meet at a point
+    # orthogonal to the forward direction but turned 8 deg about it from the lateral family's true vertical: a
+    # frame with that vertical supports both (checked below), yet its lateral direction then misses the 40 lateral
+    # segments, so it fits worse (2.1 times the cost) and the frame RANSAC found, without a vertical, stays.
+    rng = np.random.default_rng(0)
+    roll = math.radians(1.0)
+    segs, _ = manhattan_segments(rng, 0.0, roll, 0.0, per_axis=(40, 0, 40), noise_px=0.3, n_outliers=10)
+    tilted, _ = manhattan_segments(rng, 0.0, roll + math.radians(8.0), 0.0, per_axis=(0, 10, 0), noise_px=0.3)
+    rays = lift_segments(np.vstack([segs, tilted]), K_KITTI)
+    options = {"fit_lateral": False, "min_hypotheses": 512, "max_hypotheses": 512}
+    fit = estimate_manhattan(rays, np.random.default_rng(0), complete_vertical=True, **options)
+    assert list(fit.supported) == [True, False, True] and not fit.vertical_completed
+    plain = estimate_manhattan(rays, np.random.default_rng(0), complete_vertical=False, **options)
+    np.testing.assert_array_equal(fit.R_cam_manhattan, plain.R_cam_manhattan)
+    # the frame with the tilted family's vertical: supported in both directions, and a higher MSAC cost
+    tilted_frame = R_cam_level_from_angles(0.0, roll + math.radians(8.0))
+    labels, cost = _labels_and_msac_cost(tilted_frame, rays)
+    counts = np.bincount(labels[labels >= 0], minlength=3)
+    assert counts[1] >= 10 and counts[2] >= 30
+    assert cost > 1.5 * _labels_and_msac_cost(fit.R_cam_manhattan, rays)[1]
+
+
+def _labels_and_msac_cost(R, rays):
+    """A frame's segment labels and its MSAC cost, worked from estimate_manhattan's documented defaults.
+
+    Thresholds ``inlier_px / L`` (2 px) clipped to [sin 0.5 deg, sin 3 deg], weights ``(L / L_max)^2``.
+    """
+    L = rays.lengths_px
+    thresholds = np.clip(2.0 / L, np.sin(np.radians(0.5)), np.sin(np.radians(3.0)))
+    labels, res = assign(R, rays, thresholds)
+    return labels, float(np.minimum(res**2, thresholds**2) @ ((L / L.max()) ** 2))
+
+
+def _rays_with_residuals(rng, R, labels, sigma):
+    """Rays of segments of the directions ``R[:, labels]`` whose residual under their direction is ``sigma`` z.
+
+    Each interpretation-plane normal is turned, towards its direction ``d``, off the exact one (through the
+    midpoint ray ``m`` and ``d``) so that ``n . d / |m x d|`` (the residual of :func:`refine_rotation` and
+    :func:`refine_direction`) is exactly ``sigma`` times a standard normal draw: the noise model those fits assume.
+    """
+    from geomono.vanishing import SegmentRays
+
+    mids = np.column_stack([rng.normal(0, 0.3, (len(labels), 2)), np.ones(len(labels))])
+    mids /= np.linalg.norm(mids, axis=1, keepdims=True)
+    d = R[:, labels].T
+    n = np.cross(mids, d)
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    sin_e = sigma * rng.normal(size=len(labels)) * np.sqrt(1 - np.einsum("ij,ij->i", mids, d) ** 2)
+    normals = np.sqrt(1 - sin_e**2)[:, None] * n + sin_e[:, None] * d
+    return SegmentRays(normals, mids, np.full(len(labels), 100.0))
+
+
+def test_refine_rotations_residual_variance_counts_its_three_degrees_of_freedom():
+    # A least-squares fit of 3 rotation parameters to n residuals of variance sigma^2 leaves a residual sum whose
+    # mean is (n - 3) sigma^2: its variance estimate is unbiased only over n - 3 degrees of freedom. With 6 segments
+    # of two directions, sigma^2 over 1000 draws is 1.04 of the truth (standard error 0.026); over n - 2 it would
+    # be 0.75, over n 0.5.
+    R = R_cam_level_from_angles(*np.radians([2.0, -3.0, 10.0]))
+    rng = np.random.default_rng(0)
+    labels = np.array([1, 1, 1, 2, 2, 2])
+    sigma = 1e-3
+    s2 = []
+    for _ in range(1000):
+        rays = _rays_with_residuals(rng, R, labels, sigma)
+        _, _, s = refine_rotation(R, rays, labels, np.ones(6), np.array([1, 2]), huber=1.0)  # least squares
+        s2.append(s * s)
+    assert np.mean(s2) / sigma**2 == pytest.approx(1.0, abs=0.12)
+
+
+def test_refine_directions_covariance_is_the_scatter_of_few_segments():
+    # The covariance of a direction fitted to 5 segments (2 parameters, 3 degrees of freedom left) predicts the
+    # scatter of the fitted direction over noise draws: mean trace of cov against the mean squared error, 1.06 here
+    # over 1000 draws; a residual variance over n - 3 degrees of freedom would give 1.5, over n 0.6.
+    R = R_cam_level_from_angles(*np.radians([2.0, -3.0, 10.0]))
+    rng = np.random.default_rng(0)
+    labels = np.ones(5, dtype=int)
+    traces, errors = [], []
+    for _ in range(1000):
+        rays = _rays_with_residuals(rng, R, labels, 1e-3)
+        d, cov = refine_direction(R[:, 1], rays, np.ones(5, dtype=bool), np.ones(5))
+        traces.append(np.trace(cov))
+        errors.append(np.sum((d - R[:, 1]) ** 2))
+    assert np.mean(traces) / np.mean(errors) == pytest.approx(1.0, abs=0.2)
+
+
+def _family(rng, roll, axis, count, length_px):
+    """``count`` segments of one direction of the frame ``R_cam_level_from_angles(0, roll)``, ``length_px`` long."""
+    per_axis = [0, 0, 0]
+    per_axis[axis] = count
+    segs, _ = manhattan_segments(rng, 0.0, roll, 0.0, per_axis=tuple(per_axis), noise_px=0.0, n_outliers=0)
+    mid, d = (segs[:, :2] + segs[:, 2:]) / 2, segs[:, 2:] - segs[:, :2]
+    half = d / np.linalg.norm(d, axis=1, keepdims=True) * length_px / 2  # on the same line: through the same point
+    return np.hstack([mid - half, mid + half]) + rng.normal(0, 0.2, segs.shape)
+
+
+def test_a_completed_frame_that_fits_better_without_a_supported_vertical_is_not_kept():
+    # The other half of the completion's rule: both directions supported. RANSAC (its cost weighted by L) takes
+    # 8 short segments 8 deg off the lateral for the lateral direction; the true frame fits all segments better by
+    # the final MSAC cost (weights L^2: 0.66 of it), and its vertical has 6 segments, but they make 3.7 % of the
+    # inlier length, under min_vp_support's 5 %: not supported, so that frame is not kept.
+    rng = np.random.default_rng(0)
+    roll = math.radians(1.0)
+    forward, _ = manhattan_segments(rng, 0.0, roll, 0.0, per_axis=(0, 0, 40), noise_px=0.2, n_outliers=0)
+    segs = [forward, _family(rng, roll, 0, 10, 150.0), _family(rng, roll, 1, 6, 25.0)]
+    segs.append(_family(rng, roll + math.radians(8.0), 0, 8, 40.0))
+    rays = lift_segments(np.vstack(segs), K_KITTI)
+    options = {"fit_lateral": False, "min_hypotheses": 512, "max_hypotheses": 512}
+    fit = estimate_manhattan(rays, np.random.default_rng(0), complete_vertical=True, **options)
+    assert list(fit.supported) == [True, False, True] and not fit.vertical_completed
+    plain = estimate_manhattan(rays, np.random.default_rng(0), complete_vertical=False, **options)
+    np.testing.assert_array_equal(fit.R_cam_manhattan, plain.R_cam_manhattan)
+    L = rays.lengths_px
+    labels, cost = _labels_and_msac_cost(R_cam_level_from_angles(0.0, roll), rays)
+    assert np.sum(labels == 1) == 6 and L[labels == 1].sum() < 0.05 * L[labels >= 0].sum()
+    assert cost < 0.8 * _labels_and_msac_cost(fit.R_cam_manhattan, rays)[1]

@@ -109,3 +109,24 @@ def test_ground_plane_attitude_recovers_the_camera_attitude(pitch_deg, roll_deg)
         ground_plane_attitude(row @ R_cam_level_from_angles(p, r).T)
     with pytest.raises(ValueError):
         ground_plane_attitude(cam[:3])
+
+
+def test_ground_plane_roll_std_is_the_fits_residual_variance_through_the_rolls_sensitivity():
+    # First order, the roll's variance is sigma^2 sum_i (d roll / d y_i)^2: the fitted roll's sensitivity to each
+    # point's height (central differences through the function itself; the fit is linear in the heights) times the
+    # residual variance over N - 3 degrees of freedom (rms^2 N / (N - 3)). At a roll of 30 deg, d roll / d a =
+    # 1 / (1 + a^2) = 0.75 differs from 1 / sqrt(1 + a^2) = 0.87 and from 1 (the small-angle forms).
+    rng = np.random.default_rng(7)
+    level = np.column_stack([rng.uniform(-10, 10, 10), np.full(10, 1.65), rng.uniform(5, 50, 10)])
+    cam = level @ R_cam_level_from_angles(math.radians(3.0), math.radians(30.0)).T + rng.normal(0, 0.05, (10, 3))
+    g = ground_plane_attitude(cam)
+    h = 1e-6
+    slope = []
+    for i in range(len(cam)):
+        up, down = cam.copy(), cam.copy()
+        up[i, 1] += h
+        down[i, 1] -= h
+        slope.append((ground_plane_attitude(up).roll_rad - ground_plane_attitude(down).roll_rad) / (2 * h))
+    var = g.rms_m**2 * len(cam) / (len(cam) - 3)
+    assert g.roll_std_rad == pytest.approx(math.sqrt(var * np.sum(np.square(slope))), rel=1e-5)
+    assert g.roll_std_rad > 1e-3  # the noise is seen (0.05 m on 10 points: 0.17 deg)

@@ -120,3 +120,27 @@ def test_dataset_layout_calib_and_determinism(tmp_path):
             q = tmp_path / "b" / p.relative_to(root)
             assert p.read_bytes() == q.read_bytes(), p
     assert (root / "image_2" / "000000.png").read_bytes() != (tmp_path / "c" / "image_2" / "000000.png").read_bytes()
+
+
+def test_cars_on_a_curve_follow_the_roads_tangent_where_they_stand():
+    # place_objects heads every car along the road at its own arc length (plus a yaw of a few hundredths of a
+    # radian): on a curve of 80 m radius the road ahead has turned by up to 0.9 rad from the ego car's heading,
+    # and each car's heading must follow that turn (the tangent worked out from the circle's geometry)
+    from helpers_synth import car_heading_errors, circular_road
+
+    from geomono.synth import render as rnd
+    from geomono.synth.generate import place_objects
+    from geomono.synth.world import make_road
+
+    cfg = SynthConfig()
+    cam = cfg.camera
+    rng = np.random.default_rng(5)
+    radius = 80.0
+    road = circular_road(make_road(rng, 230.0, curvy=False, hilly=False), radius)
+    s_ego = 20.0
+    origin = road.point(s_ego, 0.0, cam.cam_height_m)
+    view = rnd.View(cam.K, cam.t_m, np.eye(3), cam.width, cam.height, road.frame(s_ego).T, origin)
+    objects = place_objects(rng, road, s_ego, view, cfg, density=1.5)
+    errors, turns = car_heading_errors(objects, view, radius)
+    assert np.sum(turns > 0.3) >= 3, turns  # cars where the road has turned well past the yaw noise
+    assert np.all(errors < 0.15), errors  # the yaw noise: N(0, 0.03) in lanes, N(0, 0.04) parked

@@ -115,3 +115,26 @@ def test_hilly_drive_poses_differ_from_the_attitude_by_the_change_of_grade():
     next(it)
     np.testing.assert_allclose(d2.pitch, d.pitch)
     np.testing.assert_allclose(np.array(d2.pose_rows[0]), np.array(rows[0]))
+
+
+def test_traffic_on_a_curve_follows_the_roads_tangent_where_it_stands(monkeypatch):
+    # A drive's cars (moving, parked, the one ahead) head along the road at their own arc length: on a road bent
+    # into an 80 m circle the road ahead has turned by up to 1.3 rad from the ego car's heading, and every car's
+    # heading follows that turn (the tangent worked out from the circle), within its yaw of a few hundredths of a rad
+    from helpers_synth import car_heading_errors, circular_road
+
+    import geomono.synth.sequence as sequence
+
+    radius = 80.0
+    real = sequence.make_road
+    monkeypatch.setattr(sequence, "make_road", lambda *a, **k: circular_road(real(*a, **k), radius))
+    d = Drive(SMALL, 4, curvy=False, hilly=False)
+    d._setup(30)
+    errors, turns = [], []
+    for i in (0, 15, 29):
+        view = d._view(i)
+        e, t = car_heading_errors(d._objects(i, view), view, radius)
+        errors.extend(e)
+        turns.extend(t)
+    assert np.sum(np.array(turns) > 0.3) >= 3, turns  # cars where the road has turned well past the yaw noise
+    assert np.max(errors) < 0.15, errors  # the yaw noise: N(0, 0.01) ahead, N(0, 0.02) moving, N(0, 0.03) parked
