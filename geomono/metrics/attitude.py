@@ -140,9 +140,10 @@ def ground_plane_attitude(bottoms_cam_m: np.ndarray) -> GroundPlaneAttitude:
     A least-squares plane ``y = a x + b z + c`` (cam frame, metres, y down) through the points; its normal
     ``(-a, 1, -b)`` is the road normal ``n_cam = R_cam_level @ [0, 1, 0] = [-sin r cos p, cos r cos p, sin p]``
     of ``CONVENTIONS.md``, so ``roll = atan(a)`` and ``pitch = asin(-b / |(-a, 1, -b)|)``. The standard
-    deviations follow from the fit's covariance (residual variance over ``N - 3`` degrees of freedom, to
-    first order in ``a`` and ``b`` alone). It is the attitude to the ground under the objects: on a cambered
-    or cross-sloped road it differs from the attitude to the scene's verticals by the road's slope.
+    deviations follow from the fit's covariance (residual variance over ``N - 3`` degrees of freedom) through
+    the angles' gradients in ``a`` and ``b`` (first order, their covariance included). It is the attitude to the
+    ground under the objects: on a cambered or cross-sloped road it differs from the attitude to the scene's
+    verticals by the road's slope.
 
     Parameters
     ----------
@@ -167,11 +168,13 @@ def ground_plane_attitude(bottoms_cam_m: np.ndarray) -> GroundPlaneAttitude:
     var = float(resid @ resid) / (len(X) - 3)
     cov = var * np.linalg.inv(A.T @ A)
     a, b = float(coef[0]), float(coef[1])
-    norm = math.sqrt(1.0 + a * a + b * b)
+    norm2 = 1.0 + a * a + b * b
+    # gradients of pitch = asin(-b / sqrt(norm2)) and roll = atan(a) in (a, b)
+    g_pitch = np.array([a * b / math.sqrt(1.0 + a * a), -math.sqrt(1.0 + a * a)]) / norm2
     return GroundPlaneAttitude(
-        pitch_rad=math.asin(-b / norm),
+        pitch_rad=math.asin(-b / math.sqrt(norm2)),
         roll_rad=math.atan(a),
-        pitch_std_rad=math.sqrt(max(cov[1, 1], 0.0)) / norm,
+        pitch_std_rad=math.sqrt(max(float(g_pitch @ cov[:2, :2] @ g_pitch), 0.0)),
         roll_std_rad=math.sqrt(max(cov[0, 0], 0.0)) / (1.0 + a * a),
         rms_m=float(np.sqrt(np.mean(resid * resid))),
     )

@@ -111,22 +111,30 @@ def test_ground_plane_attitude_recovers_the_camera_attitude(pitch_deg, roll_deg)
         ground_plane_attitude(cam[:3])
 
 
-def test_ground_plane_roll_std_is_the_fits_residual_variance_through_the_rolls_sensitivity():
-    # First order, the roll's variance is sigma^2 sum_i (d roll / d y_i)^2: the fitted roll's sensitivity to each
+@pytest.mark.parametrize("pitch_deg", [3.0, 10.0])
+def test_ground_plane_stds_are_the_fits_residual_variance_through_the_angles_sensitivity(pitch_deg):
+    # First order, an angle's variance is sigma^2 sum_i (d angle / d y_i)^2: the fitted angle's sensitivity to each
     # point's height (central differences through the function itself; the fit is linear in the heights) times the
     # residual variance over N - 3 degrees of freedom (rms^2 N / (N - 3)). At a roll of 30 deg, d roll / d a =
-    # 1 / (1 + a^2) = 0.75 differs from 1 / sqrt(1 + a^2) = 0.87 and from 1 (the small-angle forms).
+    # 1 / (1 + a^2) = 0.75 differs from 1 / sqrt(1 + a^2) = 0.87 and from 1 (the small-angle forms); the pitch's
+    # std taken as b's alone over |n| was 2.3 % low there (the mutation audit, session 31).
     rng = np.random.default_rng(7)
     level = np.column_stack([rng.uniform(-10, 10, 10), np.full(10, 1.65), rng.uniform(5, 50, 10)])
-    cam = level @ R_cam_level_from_angles(math.radians(3.0), math.radians(30.0)).T + rng.normal(0, 0.05, (10, 3))
+    R = R_cam_level_from_angles(math.radians(pitch_deg), math.radians(30.0))
+    cam = level @ R.T + rng.normal(0, 0.05, (10, 3))
     g = ground_plane_attitude(cam)
-    h = 1e-6
-    slope = []
-    for i in range(len(cam)):
-        up, down = cam.copy(), cam.copy()
-        up[i, 1] += h
-        down[i, 1] -= h
-        slope.append((ground_plane_attitude(up).roll_rad - ground_plane_attitude(down).roll_rad) / (2 * h))
     var = g.rms_m**2 * len(cam) / (len(cam) - 3)
-    assert g.roll_std_rad == pytest.approx(math.sqrt(var * np.sum(np.square(slope))), rel=1e-5)
-    assert g.roll_std_rad > 1e-3  # the noise is seen (0.05 m on 10 points: 0.17 deg)
+    h = 1e-6
+    for angle in ("roll", "pitch"):
+        slope = []
+        for i in range(len(cam)):
+            up, down = cam.copy(), cam.copy()
+            up[i, 1] += h
+            down[i, 1] -= h
+            delta = getattr(ground_plane_attitude(up), f"{angle}_rad") - getattr(
+                ground_plane_attitude(down), f"{angle}_rad"
+            )
+            slope.append(delta / (2 * h))
+        std = getattr(g, f"{angle}_std_rad")
+        assert std == pytest.approx(math.sqrt(var * np.sum(np.square(slope))), rel=1e-5), angle
+        assert std > 1e-4  # the noise is seen (0.05 m on 10 points)
