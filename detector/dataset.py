@@ -28,6 +28,8 @@ from geomono.kitti import (
     calib_image_size,
     camera_offset_m,
     distortion_from_calib,
+    key_place,
+    projection_key,
     projection_matrix,
     read_calib,
     read_labels,
@@ -58,7 +60,7 @@ def camera_from_calib(path: str | Path, width: int, height: int) -> tuple[Intrin
     try:
         return Intrinsics.from_P(P, width, height), camera_offset_m(P)
     except CameraError as exc:  # a P2 of zeros stopped a training with "K[2, 2] is zero", no file named
-        raise CalibFormatError(f"{path}: {exc}") from None
+        raise CalibFormatError(f"{key_place(calib, path, projection_key(calib))}: {exc}") from None
 
 
 @dataclass(frozen=True)

@@ -23,16 +23,29 @@ _KEY_RE = re.compile(r"^\s*([A-Za-z_][A-Za-z0-9_]*)\s*[:=]?\s*(.*)$")
 
 
 # ---------------------------------------------------------------------------------------------- calib
-def read_calib(path: str | Path) -> dict[str, np.ndarray]:
-    """Read a KITTI calib file into ``{key: float64 array}`` (flat, as written).
+class CalibLines(dict):
+    """:func:`read_calib`'s ``{key: float64 array}``, with ``lines``: the line each key was read from."""
+
+    lines: dict[str, int]
+
+
+def key_place(calib: dict, path: str | Path, key: str) -> str:
+    """``path:line`` of ``key`` where ``calib`` came from :func:`read_calib`, else ``path``: an error's prefix."""
+    line = getattr(calib, "lines", {}).get(key)
+    return f"{path}:{line}" if line is not None else str(path)
+
+
+def read_calib(path: str | Path) -> CalibLines:
+    """Read a KITTI calib file into ``{key: float64 array}`` (flat, as written; ``.lines`` the keys' lines).
 
     Blank lines are skipped; a line that has a key but non-numeric values is an error naming the
     file and line. Accepts ``KEY: values``, ``KEY values`` (tracking calib) and ``KEY=values``.
     """
     path = Path(path)
     text = read_text(path, "calib file", CalibFormatError)
-    out: dict[str, np.ndarray] = {}
+    out = CalibLines()
     seen: dict[str, int] = {}
+    out.lines = seen
     for lineno, line in enumerate(text.splitlines(), start=1):
         if not line.strip() or line.lstrip().startswith("#"):
             continue
@@ -55,15 +68,24 @@ def read_calib(path: str | Path) -> dict[str, np.ndarray]:
     return out
 
 
+#: The keys of the camera matrix, in the order they are looked for: camera 2, else camera 0.
+PROJECTION_KEYS = ("P2", "P_rect_02", "P0", "P_rect_00")
+
+
+def projection_key(calib: dict) -> str | None:
+    """The key :func:`projection_matrix` reads (:data:`PROJECTION_KEYS`' first present), None without one."""
+    return next((key for key in PROJECTION_KEYS if key in calib), None)
+
+
 def projection_matrix(calib: dict[str, np.ndarray], path: str | Path = "<calib>") -> np.ndarray:
     """The 3x4 matrix of camera 2 (``P2``), else camera 0 (``P0``), from :func:`read_calib`'s dict."""
-    for key in ("P2", "P_rect_02", "P0", "P_rect_00"):
-        if key in calib:
-            values = calib[key]
-            if values.size != 12:
-                raise CalibFormatError(f"{path}: {key} has {values.size} values, expected 12")
-            return values.reshape(3, 4)
-    raise CalibFormatError(f"{path}: no P2 or P0 matrix")
+    key = projection_key(calib)
+    if key is None:
+        raise CalibFormatError(f"{path}: no P2 or P0 matrix")
+    values = calib[key]
+    if values.size != 12:
+        raise CalibFormatError(f"{key_place(calib, path, key)}: {key} has {values.size} values, expected 12")
+    return values.reshape(3, 4)
 
 
 def camera_offset_m(P: np.ndarray) -> np.ndarray:
@@ -95,7 +117,7 @@ def intrinsics_from_calib(
     try:
         return Intrinsics.from_P(P, width, height)
     except CameraError as exc:
-        raise CalibFormatError(f"{path}: {exc}") from None
+        raise CalibFormatError(f"{key_place(calib, path, projection_key(calib))}: {exc}") from None
 
 
 def calib_image_size(path: str | Path, calib: dict | None = None) -> np.ndarray | None:
@@ -104,12 +126,16 @@ def calib_image_size(path: str | Path, calib: dict | None = None) -> np.ndarray 
     ``calib``: the file's :func:`read_calib`, when read already. ``0 0`` divided by zero in the scaling (a
     traceback), and one value was ignored.
     """
-    size = (read_calib(path) if calib is None else calib).get("image_size")
+    calib = read_calib(path) if calib is None else calib
+    size = calib.get("image_size")
     if size is None:
         return None
     if size.size != 2 or not all(v >= 1 and v == int(v) for v in size):
         shown = " ".join(f"{v:g}" for v in size)
-        raise CalibFormatError(f"{path}: image_size must be two positive integers (width height), got {shown!r}")
+        raise CalibFormatError(
+            f"{key_place(calib, path, 'image_size')}: image_size must be two positive integers (width height), "
+            f"got {shown!r}"
+        )
     return size
 
 
@@ -125,7 +151,8 @@ def distortion_from_calib(path: str | Path, calib: dict | None = None) -> np.nda
         return None
     if d.size not in (4, 5, 8, 12, 14):
         raise CalibFormatError(
-            f"{path}: D: expected 4, 5, 8, 12 or 14 distortion coefficients (k1 k2 p1 p2 [k3 ...]), got {d.size}"
+            f"{key_place(calib, path, 'D')}: D: expected 4, 5, 8, 12 or 14 distortion coefficients "
+            f"(k1 k2 p1 p2 [k3 ...]), got {d.size}"
         )
     return d if d.any() else None
 

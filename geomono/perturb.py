@@ -43,6 +43,7 @@ from geomono.kitti import (
     camera_offset_m,
     deg_text,
     distortion_from_calib,
+    key_place,
     read_calib,
     read_labels,
     write_labels,
@@ -95,10 +96,10 @@ def p2_from_calib(path: Path) -> np.ndarray:
         if key in calib:
             values = calib[key]
             if values.size != 12:
-                raise CalibFormatError(f"{path}: {key} has {values.size} values, expected 12")
+                raise CalibFormatError(f"{key_place(calib, path, key)}: {key} has {values.size} values, expected 12")
             P = values.reshape(3, 4)
             if P[0, 0] <= 0 or P[1, 1] <= 0 or abs(P[2, 2]) < 1e-12:
-                raise CalibFormatError(f"{path}: {key} is not a camera matrix")
+                raise CalibFormatError(f"{key_place(calib, path, key)}: {key} is not a camera matrix")
             return P / P[2, 2]
     raise CalibFormatError(f"{path}: no P2 matrix (the images of image_2 need camera 2's calibration)")
 

@@ -245,7 +245,7 @@ def test_a_trained_object_of_no_size_and_a_calib_not_of_its_image_name_their_fil
     assert not (tmp_path / "a").exists()
     shutil.copy(kitti_object_root / "label_2" / "000001.txt", root / "label_2" / "000001.txt")
     (root / "calib" / "000001.txt").write_text("P2: " + " ".join(["0"] * 12) + "\n")
-    with pytest.raises(CalibFormatError, match=r"000001.txt: intrinsics"):
+    with pytest.raises(CalibFormatError, match=r"000001.txt:1: intrinsics"):
         train(data, tmp_path / "b", TINY_MODEL, TINY_INPUT, cfg, threads=1, progress=False)
     # a calib with lens distortion, or made at another size (geomono intrinsics writes both): trained as it was
     good = (kitti_object_root / "calib" / "000001.txt").read_text()

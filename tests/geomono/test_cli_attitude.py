@@ -69,7 +69,7 @@ def test_bad_and_odd_inputs(cli, tmp_path):
         (["--intrinsics", "1e-300,1e-300,600,180"], "fx=1e-300 px is no pinhole camera's"),
         (["--intrinsics", "0.5,0.5,600,180"], "fx=0.5 px is no pinhole camera's for a 1242x375 image"),
         (["--fov-deg", "179.9999"], "179.9999 deg is no pinhole camera's"),
-        (["--calib", tmp_path / "tiny_f.txt"], "tiny_f.txt: intrinsics: fx=1e-300"),
+        (["--calib", tmp_path / "tiny_f.txt"], "tiny_f.txt:1: intrinsics: fx=1e-300"),
     ):
         r = cli("attitude", tmp_path / "grey.png", *bad)
         assert r.returncode == 1 and says in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr

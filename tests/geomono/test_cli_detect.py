@@ -513,7 +513,8 @@ def test_detect_checks_every_frame_before_writing_and_warns_of_other_labels_in_o
     (root / "calib" / "000002.txt").write_text(good + "D: 0.1 0.2 0.3\n")
     for extra in ([], ["--calib", root / "calib" / "000002.txt"]):
         res = cli("detect", root, "--out", tmp_path / "o1", "--weights", tiny_weights, *extra)
-        assert res.returncode == 1 and "000002.txt: D: expected 4, 5, 8, 12 or 14" in res.stderr, res.stderr
+        line = len(good.splitlines()) + 1  # the error names the file and the D: line
+        assert res.returncode == 1 and f"000002.txt:{line}: D: expected 4, 5, 8, 12 or 14" in res.stderr, res.stderr
         assert not list((tmp_path / "o1").glob("*.txt"))
     (root / "calib" / "000002.txt").write_text(good)
     rows = (root / "attitude.csv").read_text().splitlines()

@@ -1144,7 +1144,7 @@ def test_a_kitti_roots_calibs_are_read_for_the_frames_selected_and_numbered_as_t
     assert res.returncode == 0, res.stderr
     assert [r["frame"] for r in read_records(tmp_path / "a" / "frames.jsonl")] == ["000002"]
     res = cli("run", root, "--out", tmp_path / "b", "--quiet", "--no-overlay", "--start", "3")
-    assert res.returncode == 1 and "000003.txt: P2 has 2 values" in res.stderr and res.stderr.count("\n") == 1
+    assert res.returncode == 1 and "000003.txt:1: P2 has 2 values" in res.stderr and res.stderr.count("\n") == 1
     # frame 3 another camera, frame 0 none at all (fx 0.5 px): neither is read for frames 2
     calib = read_calib(root / "calib" / "000002.txt")
     other = dict(calib, P2=calib["P2"] * np.r_[[1.1] * 8, [1.0] * 4])
@@ -1157,7 +1157,8 @@ def test_a_kitti_roots_calibs_are_read_for_the_frames_selected_and_numbered_as_t
     summary = json.loads((tmp_path / "c" / "summary.json").read_text())
     assert summary["intrinsics"]["source"] == f"from {root / 'calib' / '000002.txt'}"
     res = cli("run", root, "--out", tmp_path / "d", "--quiet", "--no-overlay")
-    assert res.returncode == 1 and "000000.txt: intrinsics: fx=0.5 px is no pinhole camera's" in res.stderr
+    line = read_calib(root / "calib" / "000000.txt").lines["P2"]  # the error names the file and the line
+    assert res.returncode == 1 and f"000000.txt:{line}: intrinsics: fx=0.5 px is no pinhole camera's" in res.stderr
     assert not (tmp_path / "d" / "frames.jsonl").exists()
 
 
@@ -1192,7 +1193,7 @@ def test_a_frame_reached_past_max_frames_with_a_bad_calib_is_skipped_and_named(c
     res = cli("run", root, "--out", tmp_path / "r", "--quiet", "--no-overlay", "--max-frames", "2")
     assert res.returncode == 1 and res.stderr.count("\n") == 1, res.stderr
     assert "000001.png: cannot decode" in res.stderr and "frame 000002: " in res.stderr
-    assert "000002.txt: P2 has 3 values" in res.stderr
+    assert "000002.txt:1: P2 has 3 values" in res.stderr
     # the skipped frame counts in --max-frames, as the undecodable one does not: the run read frames 0-2
     assert [r["frame"] for r in read_records(tmp_path / "r" / "frames.jsonl")] == ["000000"]
     summary = json.loads((tmp_path / "r" / "summary.json").read_text())

@@ -51,6 +51,39 @@ def test_bad_label_lines_name_file_and_line(tmp_path, bad, message):
         _read_rows(path, detections=False)
 
 
+GOOD_P2 = "P2: 721.5 0 609.6 44.9 0 721.5 172.9 0.2 0 0 1 0.003"
+
+
+@pytest.mark.parametrize(
+    "bad,message",
+    [
+        ("P2: 1 2 3", "P2 has 3 values, expected 12"),
+        (GOOD_P2.replace("721.5", "0"), "focal"),
+        ("image_size: 0 0", "image_size must be two positive integers"),
+        ("D: 0.1 0.2 0.3", "expected 4, 5, 8, 12 or 14 distortion coefficients"),
+    ],
+)
+def test_bad_calib_lines_name_file_and_line(tmp_path, bad, message):
+    # issue 2: a malformed line is an error that names the file and the line (a P2 of the wrong size named the
+    # file only: the checks after reading did not know the line, the audit of session 31)
+    path = tmp_path / "bad.txt"
+    lines = ["# a comment", "P0: " + GOOD_P2[4:], GOOD_P2, "R0_rect: 1 0 0 0 1 0 0 0 1"]
+    key = bad.split(":")[0]
+    lines = [bad if line.startswith(key + ":") else line for line in lines]
+    if key not in ("P2",):
+        lines.insert(2, bad)  # line 3
+    path.write_text("\n".join(lines) + "\n")
+    line = next(k for k, text in enumerate(lines, start=1) if text == bad)
+    with pytest.raises(CalibFormatError, match=rf"bad.txt:{line}: .*{message}"):
+        calib = kitti.read_calib(path)
+        kitti.intrinsics_from_calib(path, 1242, 375, calib)
+        kitti.calib_image_size(path, calib)
+        kitti.distortion_from_calib(path, calib)
+    # the same message from a dict made by hand names the file alone
+    with pytest.raises(CalibFormatError, match=r"^<calib>: P2 has 3 values"):
+        kitti.projection_matrix({"P2": np.zeros(3)})
+
+
 def test_a_far_but_finite_box_is_a_box(tmp_path):
     # the bound is for overflow, not for judging: a detection 2e6 m away is read (and scored) by both readers
     from geomono.metrics.kitti_ap import _read_rows
@@ -221,7 +254,7 @@ def test_a_distortion_opencv_cannot_take_is_a_calib_error(tmp_path, d, says):
     # QA (session 27): 3 coefficients were a cv2 traceback once a frame's own calib undistorted it
     path = tmp_path / "c.txt"
     path.write_text(f"P2: 700 0 600 0 0 700 180 0 0 0 1 0\nD: {d}\n")
-    with pytest.raises(CalibFormatError, match=f"c.txt: D: expected 4, 5, 8, 12 or 14 distortion .*{says}"):
+    with pytest.raises(CalibFormatError, match=f"c.txt:2: D: expected 4, 5, 8, 12 or 14 distortion .*{says}"):
         kitti.distortion_from_calib(path)
     path.write_text("P2: 700 0 600 0 0 700 180 0 0 0 1 0\nD: 0 0 0 0 0\n")
     assert kitti.distortion_from_calib(path) is None
