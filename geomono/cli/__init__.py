@@ -130,6 +130,21 @@ def _open_closed_streams() -> None:
             print("geomono: warning: standard output is closed: what it prints is lost", file=sys.stderr)
 
 
+def _say(message: str) -> None:
+    """Print a command's last word on stderr, on a line of its own.
+
+    The progress bars still drawn are closed first: an error raised inside a frame loop had been printed after
+    the bar's carriage return, on the bar's line.
+    """
+    tqdm = sys.modules.get("tqdm")
+    for bar in list(getattr(getattr(tqdm, "tqdm", None), "_instances", ())):
+        try:
+            bar.close()
+        except Exception:  # noqa: BLE001 - a bar that cannot close must not hide the message
+            pass
+    print(message, file=sys.stderr)
+
+
 def _interrupt(signum, frame):
     raise KeyboardInterrupt
 
@@ -178,16 +193,16 @@ def main(argv: list[str] | None = None) -> int:
     try:
         code = args.func(args)
     except GeomonoError as exc:
-        print(f"geomono {args.command}: error: {exc}", file=sys.stderr)
+        _say(f"geomono {args.command}: error: {exc}")
         return 1
     except KeyboardInterrupt:
-        print(f"geomono {args.command}: interrupted", file=sys.stderr)
+        _say(f"geomono {args.command}: interrupted")
         return 130
     except ImportError as exc:
         if _caused_by_interrupt(exc):  # a Ctrl-C during an extension's import comes as its ImportError
-            print(f"geomono {args.command}: interrupted", file=sys.stderr)
+            _say(f"geomono {args.command}: interrupted")
             return 130
-        print(f"geomono {args.command}: error: a package failed to import ({exc}); reinstall geomono", file=sys.stderr)
+        _say(f"geomono {args.command}: error: a package failed to import ({exc}); reinstall geomono")
         return 1
     except BrokenPipeError:  # the reader left (`| head -1`): stop quietly, as a filter does
         # stdout onto /dev/null, so that the interpreter's flush at exit does not fail a second time (exit 120)
@@ -199,7 +214,7 @@ def main(argv: list[str] | None = None) -> int:
             pass
         return 0
     except OSError as exc:  # disk full, permission denied...: a user's environment, not a bug
-        print(f"geomono {args.command}: error: {exc}", file=sys.stderr)
+        _say(f"geomono {args.command}: error: {exc}")
         return 1
     finally:
         if previous is not None:  # (main called in a process of its own: its handler back)
