@@ -2,14 +2,16 @@
 
 Per frame: read the image and its intrinsics -> attitude (``--attitude``) -> rectify to the level
 camera -> detector -> boxes in the level frame -> rotated back into the image's camera frame
-(``--frame cam``) or left level (``--frame level``), through :func:`geomono.pipeline.detect_frame`.
-``--attitude none`` takes the image as level (both frames coincide); an invalid estimate leaves the
-frame unrectified.
+(``--frame cam``), left level (``--frame level``) or moved down to the road (``--frame ground``,
+:func:`geomono.pipeline.level_to_ground` by ``--cam-height-m``), through :func:`geomono.pipeline.detect_frame`.
+``--attitude none`` takes the image as level (the camera and level frames coincide); an invalid estimate leaves
+the frame unrectified.
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from dataclasses import replace
 from pathlib import Path
@@ -26,7 +28,11 @@ from geomono.cli.common import (
     thread_count,
     undistorted,
 )
+from geomono.conventions import KITTI_CAM_HEIGHT_M
 from geomono.errors import GeomonoError, InputError
+
+#: The highest --cam-height-m taken (a truck's or a bus's camera is under 4 m; 100 m is a typo's size).
+MAX_CAM_HEIGHT_M = 100.0
 
 
 def add_parser(subparsers) -> None:
@@ -64,8 +70,16 @@ def add_parser(subparsers) -> None:
     p.add_argument(
         "--frame",
         default="cam",
-        choices=("cam", "level"),
-        help="boxes in the input camera's frame (cam, default) or the level frame",
+        choices=("cam", "level", "ground"),
+        help="boxes in the input camera's frame (cam, default), the level frame, or the ground frame (the level "
+        "frame moved down to the road by --cam-height-m: y ~ 0 for a box on the road)",
+    )
+    p.add_argument(
+        "--cam-height-m",
+        type=float,
+        default=None,
+        metavar="H",
+        help=f"with --frame ground: the camera's height above the road, m (default {KITTI_CAM_HEIGHT_M:g}, KITTI's)",
     )
     p.add_argument("--viz", metavar="DIR", help="also write NNNNNN.png: projected 3D boxes and a bird's-eye view")
     p.add_argument(
@@ -154,6 +168,11 @@ def run(args: argparse.Namespace) -> int:
 
     if not 0.0 <= args.score_threshold <= 1.0:
         raise InputError(f"--score-threshold must be in [0, 1], got {args.score_threshold}")
+    if args.cam_height_m is not None and args.frame != "ground":  # it would be ignored without a word
+        raise InputError(f"--cam-height-m places the boxes of --frame ground; this is --frame {args.frame}")
+    cam_height_m = KITTI_CAM_HEIGHT_M if args.cam_height_m is None else args.cam_height_m
+    if not (math.isfinite(cam_height_m) and 0.0 < cam_height_m <= MAX_CAM_HEIGHT_M):
+        raise InputError(f"--cam-height-m must be in (0, {MAX_CAM_HEIGHT_M:g}] m, got {args.cam_height_m}")
     if args.weights is not None and not Path(args.weights).is_file():
         raise InputError(f"{args.weights}: weights file not found")
     frames = expand_inputs(args.inputs)
@@ -204,7 +223,7 @@ def run(args: argparse.Namespace) -> int:
     from detector.infer import Detector, KittiBoxDetector
     from geomono.images import read_image
     from geomono.kitti import read_labels, write_labels
-    from geomono.pipeline import detect_frame
+    from geomono.pipeline import detect_frame, level_to_ground
 
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -224,7 +243,9 @@ def run(args: argparse.Namespace) -> int:
         t_cam = calib_camera_offset(args, frame.calib_path)  # None: the labels' frame is the camera's
         boxes = KittiBoxDetector(detector, t_cam, args.score_threshold)
         result = detect_frame(image, intr, boxes, attitude_for(frame.frame, image, intr), t_cam_m=t_cam)
-        objects = result.objects_cam if args.frame == "cam" else result.objects_level
+        objects = {"cam": result.objects_cam, "level": result.objects_level}.get(args.frame)
+        if args.frame == "ground":
+            objects = [level_to_ground(o, cam_height_m) for o in result.objects_level]
         write_labels(out / f"{frame.frame}.txt", objects)
         assumed += bool(intr.assumed)
         if args.attitude != "none" and not result.rectified:

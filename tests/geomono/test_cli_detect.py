@@ -257,6 +257,38 @@ def test_detect_with_true_attitude_rotates_level_boxes_back(cli, tilted_root, tm
     assert n > 0, "the detector found nothing: the rotation was not exercised"
 
 
+def test_detect_frame_ground_is_the_level_frame_moved_down_by_the_camera_height(cli, tilted_root, tmp_path):
+    # issue 6: the boxes "with the camera height, on the ground" (level_to_ground was reachable from no command)
+    res = cli("detect", tilted_root, "--attitude", "gt", "--frame", "level", "--out", tmp_path / "level")
+    assert res.returncode == 0, res.stderr
+    for height, extra in ((1.65, []), (2.4, ["--cam-height-m", "2.4"])):
+        out = tmp_path / f"ground{height}"
+        res = cli("detect", tilted_root, "--attitude", "gt", "--frame", "ground", "--out", out, *extra)
+        assert res.returncode == 0, res.stderr
+        n = 0
+        for path in sorted((tmp_path / "level").glob("*.txt")):
+            level = read_labels(path, require_score=True)
+            ground = read_labels(out / path.name, require_score=True)
+            assert len(ground) == len(level)
+            for a, b in zip(level, ground):
+                assert b.location == pytest.approx((a.location[0], a.location[1] - height, a.location[2]), abs=0.011)
+                assert (b.bbox, b.dimensions, b.rotation_y) == (a.bbox, a.dimensions, a.rotation_y)
+                n += 1
+        assert n > 0, "the detector found nothing"
+    # the boxes of the ground truth stand on the road in the level frame: at the camera's height there
+    truth = read_labels(tilted_root / "label_level" / "000000.txt")
+    cars = [o for o in truth if o.type == "Car"]
+    assert cars and all(abs(o.location[1] - 1.65) < 0.3 for o in cars)
+    for bad, says in (
+        (["--frame", "cam", "--cam-height-m", "1.5"], "--cam-height-m places the boxes of --frame ground"),
+        (["--frame", "ground", "--cam-height-m", "0"], "--cam-height-m must be in (0, 100] m"),
+        (["--frame", "ground", "--cam-height-m", "nan"], "--cam-height-m must be in (0, 100] m"),
+    ):
+        res = cli("detect", tilted_root, "--out", tmp_path / "bad", *bad)
+        assert res.returncode == 1 and says in res.stderr and len(res.stderr.strip().splitlines()) == 1, res.stderr
+        assert not (tmp_path / "bad").exists()
+
+
 def test_detect_with_classical_and_learned_attitude(cli, tilted_root, tmp_path):
     from detector.attitude_net import load_default_estimator
     from geomono.attitude import estimate_attitude
