@@ -110,6 +110,15 @@ def warn_principal_point_outside(intr: Intrinsics, width: int, height: int, subj
         )
 
 
+def _intrinsics_flag(args: argparse.Namespace) -> str:
+    """The intrinsics flag given, with its value, as typed (``--fov-deg 60``)."""
+    if getattr(args, "calib", None):
+        return f"--calib {args.calib}"
+    if getattr(args, "intrinsics", None):
+        return f"--intrinsics {args.intrinsics}"
+    return f"--fov-deg {args.fov_deg:g}"
+
+
 def explicit_intrinsics(
     args: argparse.Namespace, width: int, height: int, what: str = "image", check_only: bool = False
 ) -> Intrinsics | None:
@@ -227,6 +236,14 @@ def resolve_intrinsics(
     """
     intr = explicit_intrinsics(args, width, height, what)
     if intr is not None:
+        if calib_path is not None and not (getattr(args, "calib", None) and same_file(args.calib, calib_path)):
+            # a KITTI root's frames have their own cameras: the flag replaced them without a word
+            flag = _intrinsics_flag(args)
+            warn_once(
+                f"flag-over-calib:{Path(calib_path).parent}",
+                f"{flag} gives the camera of every frame: the frames' own calib files ({Path(calib_path).parent}) "
+                "are not read",
+            )
         return intr
     if calib_path is not None:
         # read as a --calib file is: one from geomono intrinsics made at another size is scaled (its image_size

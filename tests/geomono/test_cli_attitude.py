@@ -334,3 +334,20 @@ def test_a_bad_calib_of_a_later_frame_fails_before_out_is_touched(cli, kitti_obj
         assert res.returncode == 1 and len(res.stderr.strip().splitlines()) == 1, res.stderr
         assert "000001.txt" in res.stderr and message in res.stderr and "Traceback" not in res.stderr
         assert (tmp_path / "prev.jsonl").read_text() == "old\n"
+
+
+def test_an_intrinsics_flag_over_a_roots_own_calibs_is_said_once(cli, kitti_object_root, tmp_path):
+    # the issue checklist audit (session 31): --fov-deg, --intrinsics or --calib replaced a KITTI root's per-frame
+    # cameras without a word (the pitch then reads off another K)
+    from conftest import copy_kitti_frames
+
+    root = copy_kitti_frames(kitti_object_root, tmp_path / "root", ["000001", "000002"], ("image_2", "calib"))
+    for flag in (["--fov-deg", "60"], ["--intrinsics", "700,700,600,180"], ["--calib", root / "calib" / "000002.txt"]):
+        res = cli("attitude", root, *flag)
+        assert res.returncode == 0, res.stderr
+        said = [line for line in res.stderr.splitlines() if "are not read" in line]
+        assert said == [f"geomono: warning: {flag[0]} {flag[1]} gives the camera of every frame: the frames' own calib "
+                        f"files ({root / 'calib'}) are not read"], res.stderr  # fmt: skip
+    # a frame's own calib given as --calib is no replacement (one image, its own file)
+    res = cli("attitude", root / "image_2" / "000001.png", "--calib", root / "calib" / "000001.txt")
+    assert res.returncode == 0 and "warning" not in res.stderr, res.stderr
