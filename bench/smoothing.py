@@ -178,13 +178,19 @@ def metrics(t, truth, est, onsets):
     }
 
 
+#: A synthetic drive's bumps, read off its truth: the frames whose change from the frame before is in this top share.
+BUMP_QUANTILE = 0.95
+
+
 def synth_drive_table(synth_dir: Path, run_dir: Path, config: SmootherConfig) -> None:
     """Raw vs smoothed on a ``geomono synth --sequence`` drive run through ``geomono run`` (real estimator).
 
     The filter is re-fed the stored raw measurements of ``run_dir/frames.jsonl`` with each
     configuration; the truth is ``synth_dir/attitude.csv``. "bias-free" columns remove each method's
     mean error first (the estimator's pitch is measured to gravity-ish vertical structure, the truth
-    to the local road: they differ by the road grade).
+    to the local road: they differ by the road grade). "lag ms": :func:`lag_s` in the 1.5 s after each of the
+    drive's bumps, read off the truth (the frames where an angle's frame-to-frame change is in its top
+    :data:`BUMP_QUANTILE`; the drive's own bump times are not written), both angles together.
     """
     import csv
     import json
@@ -212,14 +218,21 @@ def synth_drive_table(synth_dir: Path, run_dir: Path, config: SmootherConfig) ->
             methods["Kalman + look-ahead"] = np.degrees(
                 look_ahead(times, [measurement_from_record(r) for r in recs], cfg).T
             )
+    t = np.array([r["t_s"] for r in recs], np.float64)
+    steps = np.abs(np.diff(gt, axis=0))
+    onsets = [
+        (a, k + 1, None)
+        for a in range(2)
+        for k in np.flatnonzero(steps[:, a] >= np.quantile(steps[:, a], BUMP_QUANTILE))
+    ]
     print(f"\n{synth_dir}: {len(recs)} frames, truth std pitch/roll {gt.std(0)[0]:.2f}/{gt.std(0)[1]:.2f} deg")
     print(
         "| method                 | rmse pitch | rmse roll | bias-free pitch | bias-free roll | jitter pitch "
-        "| jitter roll | max abs err pitch | rejected | confirmed |"
+        "| jitter roll | max abs err pitch | lag ms | rejected | confirmed |"
     )
     print(
         "|------------------------|------------|-----------|-----------------|----------------|--------------"
-        "|-------------|-------------------|----------|-----------|"
+        "|-------------|-------------------|--------|----------|-----------|"
     )
     for name, est in methods.items():
         e = est - gt
@@ -229,9 +242,10 @@ def synth_drive_table(synth_dir: Path, run_dir: Path, config: SmootherConfig) ->
         c = counts.get(name)
         rej = f"{c['rejected_angles']:8d}" if c else f"{'-':>8}"
         conf = f"{c['confirmed']:9d}" if c else f"{'-':>9}"
+        lag_ms = 1000 * lag_s(t, gt.T, est.T, onsets)
         print(
             f"| {name:<22} | {rm[0]:10.3f} | {rm[1]:9.3f} | {bf[0]:15.3f} | {bf[1]:14.3f} | "
-            f"{jit[0]:12.3f} | {jit[1]:11.3f} | {np.nanmax(np.abs(e[:, 0])):17.3f} | {rej} | {conf} |"
+            f"{jit[0]:12.3f} | {jit[1]:11.3f} | {np.nanmax(np.abs(e[:, 0])):17.3f} | {lag_ms:6.0f} | {rej} | {conf} |"
         )
 
 
