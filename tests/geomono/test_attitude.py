@@ -232,9 +232,10 @@ def test_yud_training_split_horizon_auc(yud_root):
         att = estimate_attitude(read_image(fr.image_path), fr.intr)
         errors.append(horizon_error(att.horizon, fr.horizon, 640, 480))
     assert len(errors) == 51
-    # Measured 0.952 (BENCHMARKS.md);
-    # 0.85 catches a broken estimator, a sign or a frame error.
-    assert horizon_auc(errors) > 0.85
+    # Measured 0.952 (BENCHMARKS.md; the same on every VM so far, 0.950 over five RANSAC seeds); a level camera
+    # reads 0.515. The bound catches a broken estimator, a sign or a frame error, and a loss of 0.7 points (it was
+    # 0.85: an estimator a fifth of the way to the level camera passed, the issue audit of session 31).
+    assert horizon_auc(errors) > 0.945
 
 
 @pytest.mark.parametrize("config", [AttitudeConfig(), AttitudeConfig.fast()], ids=["default", "fast"])
