@@ -133,8 +133,8 @@ def _open_closed_streams() -> None:
 def _say(message: str) -> None:
     """Print a command's last word on stderr, on a line of its own.
 
-    The progress bars still drawn are closed first: an error raised inside a frame loop had been printed after
-    the bar's carriage return, on the bar's line.
+    The progress bars still drawn are closed first: a bar still referenced when the error reached here (its
+    frame kept alive by the traceback) had the message printed after its carriage return, on its line.
     """
     tqdm = sys.modules.get("tqdm")
     for bar in list(getattr(getattr(tqdm, "tqdm", None), "_instances", ())):

@@ -243,9 +243,10 @@ def run(args: argparse.Namespace) -> int:
         t_cam = calib_camera_offset(args, frame.calib_path)  # None: the labels' frame is the camera's
         boxes = KittiBoxDetector(detector, t_cam, args.score_threshold)
         result = detect_frame(image, intr, boxes, attitude_for(frame.frame, image, intr), t_cam_m=t_cam)
-        objects = {"cam": result.objects_cam, "level": result.objects_level}.get(args.frame)
         if args.frame == "ground":
             objects = [level_to_ground(o, cam_height_m) for o in result.objects_level]
+        else:
+            objects = result.objects_cam if args.frame == "cam" else result.objects_level
         write_labels(out / f"{frame.frame}.txt", objects)
         assumed += bool(intr.assumed)
         if args.attitude != "none" and not result.rectified:
