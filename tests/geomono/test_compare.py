@@ -408,3 +408,31 @@ def test_a_frames_calib_with_lens_distortion_undistorts_it_as_attitude_does(tmp_
     assert len(reads) == 1  # the frame's calib is read once, for its K and its D: line both
     K = np.array([[150.0, 0, 80], [0, 150.0, 60], [0, 0, 1]])
     np.testing.assert_array_equal(seen[0], Undistortion(K, np.array([-0.3, 0.1, 0, 0, 0]), 160, 120)(img))
+
+
+def test_the_plots_draw_each_methods_errors_and_estimates_against_the_truth(kitti_object_root, tmp_path, monkeypatch):
+    # the issue checklist audit (session 31): the plots were checked by their file size only. The lines drawn are
+    # recorded as matplotlib receives them: per method, the per-frame errors over frames (NaN where it failed)
+    # and its estimates against the truth, in degrees
+    import matplotlib.axes
+
+    rows = make_root(kitti_object_root, tmp_path / "gt")
+    offsets = [(0.1, -0.05), (-0.2, 0.1), (0.3, -0.4), (-0.6, 0.2)]
+    est = {"classical": Oracle(rows, offset_deg=offsets, fail={rows[2][0]}), "learned": Oracle(rows, (0.4, 0.2))}
+    report = compare(tmp_path / "gt", est, ["classical", "learned"], progress=False, calibrations={})
+    drawn = []
+    plot = matplotlib.axes.Axes.plot
+    monkeypatch.setattr(matplotlib.axes.Axes, "plot", lambda ax, *a, **k: drawn.append((ax, a, k)) or plot(ax, *a, **k))
+    write_plots(report, tmp_path / "plots")
+    drawn = [(ax.get_ylabel(), a, k) for ax, a, k in drawn]  # (the labels are set after the lines)
+    truth = np.degrees([[p, r] for _, p, r in rows])
+    errors = np.array(offsets)
+    errors[2] = np.nan  # the failed frame
+    for k, angle in enumerate(("pitch", "roll")):
+        lines = {kw.get("label"): args for ylabel, args, kw in drawn if ylabel == f"{angle} error (deg)"}
+        np.testing.assert_allclose(lines["classical"][0], errors[:, k], atol=1e-9)
+        np.testing.assert_allclose(lines["learned"][0], [(0.4, 0.2)[k]] * 4, atol=1e-9)
+        scatter = {kw.get("label"): args for ylabel, args, kw in drawn if ylabel == f"estimated {angle} (deg)"}
+        x, y = scatter["learned"][:2]
+        np.testing.assert_allclose(x, truth[:, k], atol=1e-9)
+        np.testing.assert_allclose(y, truth[:, k] + (0.4, 0.2)[k], atol=1e-9)
