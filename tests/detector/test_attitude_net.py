@@ -311,8 +311,9 @@ def test_shipped_weights_recover_rotations_of_the_held_out_kitti_frames(kitti_ob
             applied.append([p, r])
     med = np.degrees(np.median(np.abs(errs), axis=0))
     # measured 0.060 / 0.222 deg, where an estimator that sees no change errs by the applied angles, 0.455 / 0.539
-    # (QA, session 30: the roll bound of 0.5 deg passed one that recovered a tenth of the roll)
-    assert med[0] < 0.2 and med[1] < 0.35, med
+    # (QA, session 30: the roll bound of 0.5 deg passed one that recovered a tenth of the roll); the roll bound is
+    # issue 7's target, 0.3 deg (it was 0.35, the issue audit of session 31)
+    assert med[0] < 0.15 and med[1] < 0.3, med
     assert np.all(med < 0.6 * np.degrees(np.median(np.abs(applied), axis=0))), med
     # absolute errors include the frame's own attitude and the net's bias on an unseen scene
     assert np.all(np.degrees(np.median(np.abs(abs_errs), axis=0)) < 2.5)
