@@ -22,7 +22,7 @@ import numpy as np
 
 from geomono.camera import Intrinsics
 from geomono.errors import CalibFormatError, CameraError, PosesError, write_file_atomic
-from geomono.kitti import projection_matrix, read_calib
+from geomono.kitti import key_place, projection_matrix, read_calib
 
 #: Largest ``max |R^T R - I|`` accepted for a pose's rotation. KITTI prints 7 significant digits
 #: (errors ~2e-7); 1e-3 still admits files rounded to 4 decimals and rejects anything that is not a rotation.
@@ -257,7 +257,7 @@ def read_odometry_calib(path: str | Path) -> OdometryCalib:
     for key in ("P0", "P1", "P2", "P3"):
         if key in raw:
             if raw[key].size != 12:
-                raise PosesError(f"{path}: {key} has {raw[key].size} values, expected 12")
+                raise PosesError(f"{key_place(raw, path, key)}: {key} has {raw[key].size} values, expected 12")
             P[key] = raw[key].reshape(3, 4)
     if not P:
         try:
@@ -267,7 +267,7 @@ def read_odometry_calib(path: str | Path) -> OdometryCalib:
     T = None
     if "Tr" in raw:
         if raw["Tr"].size != 12:
-            raise PosesError(f"{path}: Tr has {raw['Tr'].size} values, expected 12")
+            raise PosesError(f"{key_place(raw, path, 'Tr')}: Tr has {raw['Tr'].size} values, expected 12")
         T = np.eye(4)
         T[:3, :4] = raw["Tr"].reshape(3, 4)
     return OdometryCalib(P, T, path)

@@ -178,3 +178,12 @@ def test_a_byte_order_mark_is_read_as_the_other_files_read_it(tmp_path):
     (tmp_path / "t.txt").write_text("\ufeff0.0\n0.1\n", encoding="utf-8")
     assert len(read_poses(tmp_path / "p.txt")) == 2
     np.testing.assert_array_equal(read_times(tmp_path / "t.txt"), [0.0, 0.1])
+
+
+@pytest.mark.parametrize(("line", "says"), [("P1: 1 2 3", "P1 has 3 values"), ("Tr: 1 0 0 0 1 0", "Tr has 6 values")])
+def test_an_odometry_calib_matrix_of_the_wrong_size_names_its_line(tmp_path, line, says):
+    # issue 2: a malformed line names the file and the line (these named the file only; the review of session 31)
+    path = tmp_path / "calib.txt"
+    path.write_text("P0: 718.9 0 607.2 0 0 718.9 185.2 0 0 0 1 0\n" + line + "\n")
+    with pytest.raises(PosesError, match=rf"calib\.txt:2: {says}, expected 12"):
+        read_odometry_calib(path)
