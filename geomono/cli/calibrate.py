@@ -22,6 +22,7 @@ from geomono.cli.common import (
     resolve_intrinsics,
     same_file,
     undistorted,
+    warn_flag_over_calib,
     write_json,
 )
 
@@ -218,6 +219,8 @@ def _estimate_images(args, frames, poses, times, times_path):
             h, w = img.shape[:2]
             intr = explicit_intrinsics(args, w, h)
             calib_path = f.calib_path if f.calib_path is not None else seq_calib
+            if intr is not None:
+                warn_flag_over_calib(args, calib_path)
             if intr is None and f.calib_path is None and seq_calib is not None:
                 intr = calib_file_intrinsics(seq_calib, w, h)  # checked as a --calib file is
             if intr is None:

@@ -119,6 +119,22 @@ def _intrinsics_flag(args: argparse.Namespace) -> str:
     return f"--fov-deg {args.fov_deg:g}"
 
 
+def warn_flag_over_calib(args: argparse.Namespace, calib_path: Path | None) -> None:
+    """Say once per calib folder that an intrinsics flag replaces a frame's own calib file ``calib_path``.
+
+    Nothing without one, or where ``--calib`` is that very file. A KITTI root's frames have their own cameras:
+    the flag had replaced them without a word.
+    """
+    if calib_path is None or (getattr(args, "calib", None) and same_file(args.calib, calib_path)):
+        return
+    folder = Path(calib_path).parent
+    warn_once(
+        f"flag-over-calib:{folder}",
+        f"{_intrinsics_flag(args)} gives the camera of every frame: the frames' own calib files ({folder}) are "
+        "not read",
+    )
+
+
 def explicit_intrinsics(
     args: argparse.Namespace, width: int, height: int, what: str = "image", check_only: bool = False
 ) -> Intrinsics | None:
@@ -230,20 +246,14 @@ def resolve_intrinsics(
 ) -> Intrinsics:
     """Intrinsics for one frame: the flags, else the frame's own calib, else an assumed field of view.
 
-    An assumed camera is announced once on stderr and marked ``assumed``; ``missing_calib`` (the calib file
+    A flag over a frame's own calib file is said once (:func:`warn_flag_over_calib`); an assumed camera is
+    announced once on stderr and marked ``assumed``; ``missing_calib`` (the calib file
     a KITTI root's frame lacks) is named in a warning of its own, once per calib folder. A calib file, ``--calib``
     or the frame's own, made for another image size is scaled or refused (:func:`calib_file_intrinsics`).
     """
     intr = explicit_intrinsics(args, width, height, what)
     if intr is not None:
-        if calib_path is not None and not (getattr(args, "calib", None) and same_file(args.calib, calib_path)):
-            # a KITTI root's frames have their own cameras: the flag replaced them without a word
-            flag = _intrinsics_flag(args)
-            warn_once(
-                f"flag-over-calib:{Path(calib_path).parent}",
-                f"{flag} gives the camera of every frame: the frames' own calib files ({Path(calib_path).parent}) "
-                "are not read",
-            )
+        warn_flag_over_calib(args, calib_path)
         return intr
     if calib_path is not None:
         # read as a --calib file is: one from geomono intrinsics made at another size is scaled (its image_size

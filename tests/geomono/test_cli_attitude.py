@@ -351,3 +351,5 @@ def test_an_intrinsics_flag_over_a_roots_own_calibs_is_said_once(cli, kitti_obje
     # a frame's own calib given as --calib is no replacement (one image, its own file)
     res = cli("attitude", root / "image_2" / "000001.png", "--calib", root / "calib" / "000001.txt")
     assert res.returncode == 0 and "warning" not in res.stderr, res.stderr
+    res = cli("detect", root, "--fov-deg", "60", "--out", tmp_path / "det")  # detect says it too
+    assert res.returncode == 0 and res.stderr.count("--fov-deg 60 gives the camera of every frame") == 1, res.stderr
