@@ -147,7 +147,8 @@ def lag_s(t, truth, est, onsets, max_lead=6, max_lag=15):
     """
     n = truth.shape[1]
     end = lambda k0: int(np.searchsorted(t, t[k0] + 1.5))  # noqa: E731
-    windows = [(a, np.arange(k0, min(end(k0), n - max_lag))) for a, k0, _ in onsets]
+    # (from frame max_lead on: an earlier onset's shifted frames would wrap to the drive's end)
+    windows = [(a, np.arange(max(k0, max_lead), min(end(k0), n - max_lag))) for a, k0, _ in onsets]
     if not windows:
         return float("nan")
     best, best_shift = np.inf, 0
@@ -178,7 +179,8 @@ def metrics(t, truth, est, onsets):
     }
 
 
-#: A synthetic drive's bumps, read off its truth: the frames whose change from the frame before is in this top share.
+#: A synthetic drive's bumps, read off its truth: the frames whose change from the frame before is at or above this
+#: quantile of an angle's changes (0.95: the top 5 %).
 BUMP_QUANTILE = 0.95
 
 

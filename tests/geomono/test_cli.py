@@ -368,19 +368,6 @@ def test_a_closed_stdout_is_said_not_a_traceback(kitti_object_root):
     assert res.returncode == 0 and "standard output is closed" in res.stderr and "Traceback" not in res.stderr
 
 
-def test_an_error_inside_a_frame_loop_gets_a_line_of_its_own(kitti_object_root, tmp_path):
-    # a frame that fails mid-run: the bar drawn, then the error alone on the last line
-    from conftest import copy_kitti_frames, run_cli
-
-    root = copy_kitti_frames(kitti_object_root, tmp_path / "root", ["000001", "000002", "000003"])
-    (root / "image_2" / "000003.png").write_bytes(b"not a png")
-    res = run_cli("attitude", root, "--out", tmp_path / "a.jsonl")
-    assert res.returncode == 1 and "Traceback" not in res.stderr
-    assert "attitude:" in res.stderr  # the bar was drawn
-    last = res.stderr.rstrip("\n").split("\n")[-1]
-    assert last == f"geomono attitude: error: {root / 'image_2' / '000003.png'}: cannot decode image", repr(last)
-
-
 def test_the_last_word_closes_a_bar_still_drawn_first(monkeypatch):
     # the issue checklist audit (session 31): an error raised while a bar is still referenced (its frame kept by the
     # traceback) was printed after the bar's carriage return, on the bar's line

@@ -1157,7 +1157,8 @@ def test_a_kitti_roots_calibs_are_read_for_the_frames_selected_and_numbered_as_t
     summary = json.loads((tmp_path / "c" / "summary.json").read_text())
     assert summary["intrinsics"]["source"] == f"from {root / 'calib' / '000002.txt'}"
     res = cli("run", root, "--out", tmp_path / "d", "--quiet", "--no-overlay")
-    line = read_calib(root / "calib" / "000000.txt").lines["P2"]  # the error names the file and the line
+    text = (root / "calib" / "000000.txt").read_text().splitlines()
+    line = next(k for k, row in enumerate(text, start=1) if row.startswith("P2:"))  # the error names the P2 line
     assert res.returncode == 1 and f"000000.txt:{line}: intrinsics: fx=0.5 px is no pinhole camera's" in res.stderr
     assert not (tmp_path / "d" / "frames.jsonl").exists()
 
