@@ -339,6 +339,15 @@ def test_images_beside_a_calib_txt_with_lens_distortion_are_undistorted(cli, odo
         recs = [json.loads(line) for line in (tmp_path / f"{name}.jsonl").read_text().splitlines()]
         angles[name] = [(r["pitch_deg"], r["roll_deg"]) for r in recs]
     assert len(angles["found"]) == 3 and angles["found"] == angles["given"]
+    assert "are not read" not in given.stderr  # --calib is the sequence's own file
+    # another camera given over the sequence's calib.txt is said, once (the mutation audit of session 31)
+    other = cli(*base, "--fov-deg", "60", "--estimates-out", tmp_path / "other.jsonl")
+    assert other.returncode == 0, other.stderr
+    said = [line for line in other.stderr.splitlines() if "are not read" in line]
+    assert said == [
+        f"geomono: warning: --fov-deg 60 gives the camera of every frame: the frames' own calib files ({seq}) are "
+        "not read"
+    ]
 
 
 def test_outputs_over_an_image_or_a_calib_of_images_are_refused(cli, odometry_root, tmp_path):

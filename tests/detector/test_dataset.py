@@ -174,3 +174,15 @@ def test_a_box_maps_to_the_network_and_back(flip):
     np.testing.assert_allclose(net[:, [0, 2]], expect_u, atol=1e-12)
     np.testing.assert_allclose(net[:, [1, 3]], boxes[:, [1, 3]] * 0.512 + 4, atol=1e-12)
     np.testing.assert_allclose(tr.box_from_net(net), boxes, atol=1e-9)
+
+
+def test_the_tallest_image_the_detector_takes_is_four_widths():
+    # check_input_size: an input up to MAX_INPUT_ASPECT (4) times as tall as wide is taken, one row of cells more
+    # is not (160x640 px -> a 640x2560 input, exactly 4; 160x660 -> 640x2656)
+    from detector.dataset import MAX_INPUT_ASPECT, check_input_size
+
+    assert MAX_INPUT_ASPECT == 4
+    tf = check_input_size(160, 640, InputConfig())
+    assert (tf.width, tf.height) == (640, 2560)
+    with pytest.raises(InputError, match="more than 4 times as tall as wide"):
+        check_input_size(160, 660, InputConfig())

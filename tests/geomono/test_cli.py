@@ -384,3 +384,39 @@ def test_the_last_word_closes_a_bar_still_drawn_first(monkeypatch):
     cli_module._say("geomono detect: error: frame 2 cannot be read")
     assert stream.getvalue().endswith("\ngeomono detect: error: frame 2 cannot be read\n")
     assert bar.disable or bar not in tqdm._instances  # closed
+
+
+@pytest.mark.parametrize(
+    ("raised", "code", "said"),
+    [
+        ("input", 1, "geomono demo: error: boom"),
+        ("os", 1, "geomono demo: error: [Errno 28] No space left on device"),
+        ("interrupt", 130, "geomono demo: interrupted"),
+    ],
+)
+def test_main_says_its_last_word_after_closing_a_bar_the_failed_command_still_holds(
+    monkeypatch, capsys, raised, code, said
+):
+    # main's error branches go through _say (the mutation audit of session 31: a branch that printed directly passed)
+    import errno
+    import sys
+
+    from tqdm import tqdm
+
+    import geomono.cli.demo
+    from geomono.errors import InputError
+
+    held = []
+
+    def failing(args):
+        held.append(tqdm(total=3, file=sys.stderr, desc="demo"))  # still referenced when main prints
+        held[-1].update(1)
+        raise {"input": InputError("boom"), "os": OSError(errno.ENOSPC, "No space left on device")}.get(
+            raised, KeyboardInterrupt()
+        )
+
+    monkeypatch.setattr(geomono.cli.demo, "run", failing)
+    assert main(["demo"]) == code
+    err = capsys.readouterr().err
+    assert err.endswith(f"\n{said}\n"), repr(err[-200:])
+    assert "demo:  33%" in err  # the bar was drawn, then closed before the message

@@ -348,8 +348,9 @@ def test_an_intrinsics_flag_over_a_roots_own_calibs_is_said_once(cli, kitti_obje
         said = [line for line in res.stderr.splitlines() if "are not read" in line]
         assert said == [f"geomono: warning: {flag[0]} {flag[1]} gives the camera of every frame: the frames' own calib "
                         f"files ({root / 'calib'}) are not read"], res.stderr  # fmt: skip
-    # a frame's own calib given as --calib is no replacement (one image, its own file)
-    res = cli("attitude", root / "image_2" / "000001.png", "--calib", root / "calib" / "000001.txt")
+    # a frame's own calib given as --calib is no replacement: a root of one frame, and that frame's own file
+    one = copy_kitti_frames(kitti_object_root, tmp_path / "one", ["000001"], ("image_2", "calib"))
+    res = cli("attitude", one, "--calib", one / "calib" / "000001.txt")
     assert res.returncode == 0 and "warning" not in res.stderr, res.stderr
     res = cli("detect", root, "--fov-deg", "60", "--out", tmp_path / "det")  # detect says it too
     assert res.returncode == 0 and res.stderr.count("--fov-deg 60 gives the camera of every frame") == 1, res.stderr

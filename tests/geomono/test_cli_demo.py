@@ -122,3 +122,41 @@ def test_an_out_that_cannot_be_made_names_its_flag(cli, tmp_path):
     res = cli("demo", "--out", tmp_path / "afile" / "x")
     assert res.returncode == 1 and res.stderr.count("\n") == 1, res.stderr
     assert "--out cannot be made" in res.stderr and "is a file, not a folder" in res.stderr
+
+
+def test_the_demos_pictures_get_the_drives_truth_and_only_the_boxes_scored_enough(tmp_path, monkeypatch):
+    # the mutation audit of session 31: pitch and roll swapped in the truth, or every box drawn, passed
+    import geomono.draw
+    import geomono.run_folder
+    from geomono.cli.demo import PICTURE_MIN_SCORE, _pictures
+    from geomono.kitti import KittiObject, read_attitude_csv, read_labels, write_labels
+    from geomono.synth import write_dataset
+
+    out = tmp_path / "demo"
+    drive, run_dir = out / "drive", out / "run"
+    write_dataset(drive, 3, seed=7, sequence=True, overwrite=True, preview=False)
+    (run_dir / "labels").mkdir(parents=True)
+    records = [{"index": i, "t_s": 0.1 * i, "pitch_raw_deg": 0.0, "roll_raw_deg": 0.0} for i in range(3)]
+    (run_dir / "frames.jsonl").write_text("".join(json.dumps(r) + "\n" for r in records))
+    box = KittiObject("Car", 0.0, 0, 0.0, (100.0, 150.0, 200.0, 220.0), (1.5, 1.6, 3.9), (0.0, 1.65, 15.0), 0.0)
+    for i in range(3):
+        write_labels(run_dir / "labels" / f"{i:06d}.txt", [box.with_(score=0.05), box.with_(score=0.5)])
+    seen = {}
+    monkeypatch.setattr(
+        geomono.run_folder, "plot_attitude_vs_truth", lambda recs, truth, path, title: seen.update(truth=truth)
+    )
+
+    def figure(image, intr, detections, ground_truth, cam_offset_m=None):
+        seen.update(detections=detections, ground_truth=ground_truth)
+        return image
+
+    monkeypatch.setattr(geomono.draw, "detection_figure", figure)
+    looks = _pictures(out, drive, run_dir, detected=True)
+    truth = read_attitude_csv(drive / "attitude.csv")
+    for k, angle in enumerate(("pitch", "roll")):
+        np.testing.assert_allclose(seen["truth"][angle], [np.degrees(truth[f"{i:06d}"][k]) for i in range(3)])
+    assert [d.score for d in seen["detections"]] == [0.5] and PICTURE_MIN_SCORE == 0.1
+    cars = {i: sum(o.type == "Car" for o in read_labels(drive / "label_2" / f"{i:06d}.txt")) for i in range(3)}
+    stem = f"{max(cars, key=lambda i: (cars[i], -i)):06d}"  # the most cars, the first of them
+    assert seen["ground_truth"] == read_labels(drive / "label_2" / f"{stem}.txt")
+    assert [p.name for p, _ in looks] == ["attitude_vs_truth.png", "detections.png"] and stem in looks[1][1]

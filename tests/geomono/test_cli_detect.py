@@ -283,6 +283,7 @@ def test_detect_frame_ground_is_the_level_frame_moved_down_by_the_camera_height(
         (["--frame", "cam", "--cam-height-m", "1.5"], "--cam-height-m places the boxes of --frame ground"),
         (["--frame", "ground", "--cam-height-m", "0"], "--cam-height-m must be in (0, 100] m"),
         (["--frame", "ground", "--cam-height-m", "nan"], "--cam-height-m must be in (0, 100] m"),
+        (["--frame", "ground", "--cam-height-m", "100.1"], "--cam-height-m must be in (0, 100] m"),
     ):
         res = cli("detect", tilted_root, "--out", tmp_path / "bad", *bad)
         assert res.returncode == 1 and says in res.stderr and len(res.stderr.strip().splitlines()) == 1, res.stderr

@@ -173,7 +173,12 @@ def test_a_grey_png_with_alpha_is_read_as_stored_grey_without_its_alpha(tmp_path
     assert stored.shape == (12, 20) and stored.dtype == dtype
     np.testing.assert_array_equal(stored, grey)
     assert read_image(path).shape == (12, 20, 3)  # the detector's reader still gives colour
-    # a colour PNG is not taken for one (its colour type is 2)
+    # a colour PNG is not taken for one (its colour type is 2), nor a colour JPEG whose 26th byte happens to be 4
+    # (a quantisation table's value: quality 88 here; the mutation audit of session 31)
     colour = rng.integers(0, 256, (12, 20, 3)).astype(np.uint8)
     cv2.imwrite(str(tmp_path / "c.png"), colour)
     np.testing.assert_array_equal(read_image_stored(tmp_path / "c.png"), colour)
+    ok, jpeg = cv2.imencode(".jpg", colour, [cv2.IMWRITE_JPEG_QUALITY, 88])
+    assert ok and jpeg[25] == 4
+    (tmp_path / "c.jpg").write_bytes(jpeg.tobytes())
+    np.testing.assert_array_equal(read_image_stored(tmp_path / "c.jpg"), cv2.imdecode(jpeg, cv2.IMREAD_COLOR))

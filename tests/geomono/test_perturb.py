@@ -318,3 +318,17 @@ def test_a_terminated_perturb_keeps_whole_frames_with_their_rows(tmp_path, kitti
     for stem in rows:
         assert cv2.imread(str(out / "image_2" / f"{stem}.png")) is not None, stem
     assert not list((out / "image_2").glob(".*.part"))
+
+
+@pytest.mark.parametrize(
+    ("line", "says"), [("P2: 1 2 3", "P2 has 3 values"), ("P2: 0 0 600 0 0 0 180 0 0 0 1 0", "P2 is not")]
+)
+def test_perturbs_calib_errors_name_the_p2_line(tmp_path, line, says):
+    # issue 2: a malformed line names the file and the line (the mutation audit of session 31: untested here)
+    from geomono.errors import CalibFormatError
+    from geomono.perturb import p2_from_calib
+
+    path = tmp_path / "bad.txt"
+    path.write_text("P0: 700 0 600 0 0 700 180 0 0 0 1 0\n" + line + "\n")
+    with pytest.raises(CalibFormatError, match=rf"bad\.txt:2: {says}"):
+        p2_from_calib(path)

@@ -173,3 +173,41 @@ def test_a_record_with_a_negative_std_is_one_error_not_a_traceback():
 
     with pytest.raises(InputError, match="frames.jsonl: the record of frame 7: .*pitch_std_rad"):
         measurement_from_record({"index": 7, "pitch_raw_deg": 1.0, "pitch_std_deg": -0.5})
+
+
+def test_the_truth_plot_draws_the_estimates_the_truth_and_their_errors(tmp_path, monkeypatch):
+    # plot_attitude_vs_truth (geomono demo's picture; the mutation audit of session 31: only its file was checked):
+    # per angle, the single-frame values (a gate rejection drawn apart), the smoothed line, the truth, and the
+    # errors raw - truth and smoothed - truth, NaN where a value is missing
+    import matplotlib.axes
+
+    from geomono.run_folder import plot_attitude_vs_truth
+
+    records = [
+        {"t_s": 0.0, "pitch_raw_deg": 1.0, "roll_raw_deg": -0.5, "pitch_deg": 0.9, "roll_deg": -0.4},
+        {"t_s": 0.1, "pitch_raw_deg": 1.2, "roll_raw_deg": None, "pitch_deg": 1.0, "roll_deg": -0.3},
+        {"t_s": 0.2, "pitch_raw_deg": 3.0, "roll_raw_deg": -0.1, "pitch_deg": 1.1, "roll_deg": -0.2,
+         "kalman_rejected": ["pitch"]},
+    ]  # fmt: skip
+    truth = {"pitch": np.array([0.8, 1.1, 1.3]), "roll": np.array([-0.6, -0.2, np.nan])}
+    drawn = []
+    plot = matplotlib.axes.Axes.plot
+    monkeypatch.setattr(matplotlib.axes.Axes, "plot", lambda ax, *a, **k: drawn.append((ax, a, k)) or plot(ax, *a, **k))
+    plot_attitude_vs_truth(records, truth, tmp_path / "t.png", "title")
+    assert (tmp_path / "t.png").stat().st_size > 5000
+    lines = {(ax.get_ylabel(), k.get("label")): a for ax, a, k in drawn}
+    t = np.array([0.0, 0.1, 0.2])
+    raw = {"pitch": np.array([1.0, 1.2, 3.0]), "roll": np.array([-0.5, np.nan, -0.1])}
+    smoothed = {"pitch": np.array([0.9, 1.0, 1.1]), "roll": np.array([-0.4, -0.3, -0.2])}
+    for angle in ("pitch", "roll"):
+        x, y = lines[(f"{angle} (deg)", "truth")][:2]
+        np.testing.assert_array_equal(x, t)
+        np.testing.assert_array_equal(y, truth[angle])
+        np.testing.assert_array_equal(lines[(f"{angle} (deg)", "Kalman smoothed")][1], smoothed[angle])
+        np.testing.assert_array_equal(lines[(f"{angle} error (deg)", "single frame")][1], raw[angle] - truth[angle])
+        np.testing.assert_array_equal(
+            lines[(f"{angle} error (deg)", "Kalman smoothed")][1], smoothed[angle] - truth[angle]
+        )
+    # the rejected pitch is drawn as a rejection, not as a single-frame value
+    np.testing.assert_array_equal(lines[("pitch (deg)", "rejected by the gate")][1], [3.0])
+    np.testing.assert_array_equal(lines[("pitch (deg)", "single frame")][1], [1.0, 1.2])
