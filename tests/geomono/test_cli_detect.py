@@ -261,7 +261,7 @@ def test_detect_frame_ground_is_the_level_frame_moved_down_by_the_camera_height(
     # issue 6: the boxes "with the camera height, on the ground" (level_to_ground was reachable from no command)
     res = cli("detect", tilted_root, "--attitude", "gt", "--frame", "level", "--out", tmp_path / "level")
     assert res.returncode == 0, res.stderr
-    for height, extra in ((1.65, []), (2.4, ["--cam-height-m", "2.4"])):
+    for height, extra in ((1.65, []), (100.0, ["--cam-height-m", "100"])):  # the default, and the highest taken
         out = tmp_path / f"ground{height}"
         res = cli("detect", tilted_root, "--attitude", "gt", "--frame", "ground", "--out", out, *extra)
         assert res.returncode == 0, res.stderr
