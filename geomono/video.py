@@ -149,6 +149,20 @@ class FrameSource:
             self.calib_path, self.frame_calib_paths = frame_calibs(root, stems, set(chosen[:max_frames]), past)
         return self.calib_path
 
+    def calib_files_unread(self) -> list[Path]:
+        """The source's own calib files, found without reading them: what an intrinsics flag replaces.
+
+        A KITTI sequence's ``calib.txt``, or the ``calib/`` files of a KITTI root's frames; none for a video.
+        """
+        if self._frame_calib_root is None:
+            return [self.calib_path] if self.calib_path is not None else []
+        folder = self._frame_calib_root / "calib"
+        if not folder.is_dir():
+            return []
+        return [
+            folder / f"{path.stem}.txt" for _, _, path in self._indexed() if (folder / f"{path.stem}.txt").is_file()
+        ]
+
     def report(self) -> SourceReport:
         """Decoding report of the frames iterated so far."""
         return SourceReport(self._read, self._failed, self.frames_expected, tuple(self._errors))

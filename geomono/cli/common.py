@@ -119,13 +119,23 @@ def _intrinsics_flag(args: argparse.Namespace) -> str:
     return f"--fov-deg {args.fov_deg:g}"
 
 
+def same_calib(a: str | Path, b: str | Path) -> bool:
+    """Whether two calib files are one file or hold the same bytes (a synth root's frames share one camera)."""
+    if same_file(a, b):
+        return True
+    try:
+        return Path(a).read_bytes() == Path(b).read_bytes()
+    except OSError:
+        return False
+
+
 def warn_flag_over_calib(args: argparse.Namespace, calib_path: Path | None) -> None:
     """Say once per calib folder that an intrinsics flag replaces a frame's own calib file ``calib_path``.
 
-    Nothing without one, or where ``--calib`` is that very file. A KITTI root's frames have their own cameras:
-    the flag had replaced them without a word.
+    Nothing without one, or where ``--calib`` is that very file or a copy of it (:func:`same_calib`). A KITTI
+    root's frames have their own cameras: the flag had replaced them without a word.
     """
-    if calib_path is None or (getattr(args, "calib", None) and same_file(args.calib, calib_path)):
+    if calib_path is None or (getattr(args, "calib", None) and same_calib(args.calib, calib_path)):
         return
     folder = Path(calib_path).parent
     warn_once(

@@ -240,9 +240,8 @@ def test_images_of_a_kitti_object_root_use_its_per_frame_calibs(cli, tmp_path):
         )  # fmt: skip
         assert res.returncode == 0, res.stderr
         assert "assuming" not in res.stderr
-        # --calib over the frames' own files is said (session 31), once: frame 0's file is its own, the others not
-        said = [line for line in res.stderr.splitlines() if "are not read" in line]
-        assert len(said) == (1 if extra else 0), res.stderr
+        # a --calib that is the frames' own camera is not said (a synth root's calib files are one file's copies)
+        assert "are not read" not in res.stderr, res.stderr
         runs[name] = json.loads((tmp_path / f"{name}.json").read_text())
     assert runs["own"]["intrinsics"] == "each frame's calib/ file" and runs["own"]["intrinsics_assumed"] is False
     assert runs["own"]["mount"] == runs["given"]["mount"]

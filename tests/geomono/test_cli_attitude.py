@@ -341,16 +341,25 @@ def test_an_intrinsics_flag_over_a_roots_own_calibs_is_said_once(cli, kitti_obje
     # cameras without a word (the pitch then reads off another K)
     from conftest import copy_kitti_frames
 
+    from geomono.kitti import read_calib, write_calib
+
     root = copy_kitti_frames(kitti_object_root, tmp_path / "root", ["000001", "000002"], ("image_2", "calib"))
-    for flag in (["--fov-deg", "60"], ["--intrinsics", "700,700,600,180"], ["--calib", root / "calib" / "000002.txt"]):
+    other = read_calib(root / "calib" / "000001.txt")
+    other["P2"] = other["P2"] * np.r_[[1.05] * 8, [1.0] * 4]  # another focal length
+    write_calib(tmp_path / "other.txt", other)
+    for flag in (["--fov-deg", "60"], ["--intrinsics", "700,700,600,180"], ["--calib", tmp_path / "other.txt"]):
         res = cli("attitude", root, *flag)
         assert res.returncode == 0, res.stderr
         said = [line for line in res.stderr.splitlines() if "are not read" in line]
         assert said == [f"geomono: warning: {flag[0]} {flag[1]} gives the camera of every frame: the frames' own calib "
                         f"files ({root / 'calib'}) are not read"], res.stderr  # fmt: skip
-    # a frame's own calib given as --calib is no replacement: a root of one frame, and that frame's own file
+    # a frame's own calib given as --calib is no replacement: a root of one frame, and that frame's own file; nor a
+    # copy of the frames' files (these two frames share one: a synth root's frames all do)
     one = copy_kitti_frames(kitti_object_root, tmp_path / "one", ["000001"], ("image_2", "calib"))
     res = cli("attitude", one, "--calib", one / "calib" / "000001.txt")
+    assert res.returncode == 0 and "warning" not in res.stderr, res.stderr
+    (tmp_path / "copy.txt").write_bytes((root / "calib" / "000001.txt").read_bytes())
+    res = cli("attitude", root, "--calib", tmp_path / "copy.txt")
     assert res.returncode == 0 and "warning" not in res.stderr, res.stderr
     res = cli("detect", root, "--fov-deg", "60", "--out", tmp_path / "det")  # detect says it too
     assert res.returncode == 0 and res.stderr.count("--fov-deg 60 gives the camera of every frame") == 1, res.stderr

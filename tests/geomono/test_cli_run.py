@@ -1123,9 +1123,13 @@ def test_run_on_a_kitti_root_reads_image_2_and_its_shared_calib(cli, tmp_path):
         res = cli("run", root, "--out", out, "--quiet", "--no-overlay", *selection)
         assert res.returncode == 0 and "000001" not in res.stderr, (selection, res.stderr)
         assert [r["frame"] for r in read_records(out / "frames.jsonl")] != []
-    # a camera given on the command line: the per-frame files are not read, and nothing is said of them
+    # a camera given on the command line: the per-frame files are not read (frame 1's bad one is no error), and
+    # that they are replaced is said, once (session 31; before, nothing was said of them)
     res = cli("run", root, "--out", tmp_path / "r3", "--quiet", "--no-overlay", "--fov-deg", "60")
-    assert res.returncode == 0 and res.stderr == "", res.stderr
+    assert res.returncode == 0 and res.stderr == (
+        "geomono: warning: --fov-deg 60 gives the camera of every frame: the frames' own calib files "
+        f"({root / 'calib'}) are not read\n"
+    ), res.stderr
 
 
 def test_a_kitti_roots_calibs_are_read_for_the_frames_selected_and_numbered_as_the_source_numbers_them(cli, tmp_path):
@@ -1606,3 +1610,25 @@ def test_a_ctrl_c_in_the_redraw_of_a_resume_leaves_the_finished_run_as_it_was(da
     assert sorted(p.name for p in out.iterdir() if p.name.startswith(".")) == []
     # (a resume that adds frames replaces the overlay with the redrawn one:
     # test_ctrl_c_leaves_valid_outputs_and_resume_equals_an_uninterrupted_run)
+
+
+def test_run_says_a_flag_over_a_roots_own_calibs_once(cli, tmp_path):
+    # as attitude, detect and calibrate say it (the review of session 31: run read none and said nothing)
+    from geomono.synth import write_dataset
+
+    root = tmp_path / "root"
+    write_dataset(root, 2, seed=4, sequence=True, overwrite=True, preview=False)  # (a drive: its video too)
+    res = cli("run", root, "--out", tmp_path / "a", "--quiet", "--no-overlay", "--fov-deg", "60")
+    assert res.returncode == 0, res.stderr
+    said = [line for line in res.stderr.splitlines() if "are not read" in line]
+    assert said == [
+        "geomono: warning: --fov-deg 60 gives the camera of every frame: the frames' own calib files "
+        f"({root / 'calib'}) are not read"
+    ], res.stderr
+    # the frames' own camera given as --calib (a copy of their shared file) replaces nothing
+    (tmp_path / "copy.txt").write_bytes((root / "calib" / "000001.txt").read_bytes())
+    res = cli("run", root, "--out", tmp_path / "b", "--quiet", "--no-overlay", "--calib", tmp_path / "copy.txt")
+    assert res.returncode == 0 and "are not read" not in res.stderr, res.stderr
+    # a video has no calib files of its own
+    res = cli("run", root / "video.mp4", "--out", tmp_path / "c", "--quiet", "--no-overlay", "--fov-deg", "60")
+    assert res.returncode == 0 and "are not read" not in res.stderr, res.stderr
