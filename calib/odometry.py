@@ -22,7 +22,7 @@ import numpy as np
 
 from geomono.camera import Intrinsics
 from geomono.errors import CalibFormatError, CameraError, PosesError, write_file_atomic
-from geomono.kitti import key_place, projection_matrix, read_calib
+from geomono.kitti import calib_matrix, projection_matrix, read_calib
 
 #: Largest ``max |R^T R - I|`` accepted for a pose's rotation. KITTI prints 7 significant digits
 #: (errors ~2e-7); 1e-3 still admits files rounded to 4 decimals and rejects anything that is not a rotation.
@@ -253,23 +253,16 @@ def read_odometry_calib(path: str | Path) -> OdometryCalib:
         raw = read_calib(path)
     except CalibFormatError as exc:
         raise PosesError(str(exc)) from None
-    P = {}
-    for key in ("P0", "P1", "P2", "P3"):
-        if key in raw:
-            if raw[key].size != 12:
-                raise PosesError(f"{key_place(raw, path, key)}: {key} has {raw[key].size} values, expected 12")
-            P[key] = raw[key].reshape(3, 4)
-    if not P:
-        try:
+    try:
+        P = {key: calib_matrix(raw, path, key) for key in ("P0", "P1", "P2", "P3") if key in raw}
+        if not P:
             projection_matrix(raw, path)
-        except CalibFormatError as exc:
-            raise PosesError(str(exc)) from None
-    T = None
-    if "Tr" in raw:
-        if raw["Tr"].size != 12:
-            raise PosesError(f"{key_place(raw, path, 'Tr')}: Tr has {raw['Tr'].size} values, expected 12")
-        T = np.eye(4)
-        T[:3, :4] = raw["Tr"].reshape(3, 4)
+        T = None
+        if "Tr" in raw:
+            T = np.eye(4)
+            T[:3, :4] = calib_matrix(raw, path, "Tr")
+    except CalibFormatError as exc:
+        raise PosesError(str(exc)) from None
     return OdometryCalib(P, T, path)
 
 

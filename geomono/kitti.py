@@ -77,15 +77,20 @@ def projection_key(calib: dict) -> str | None:
     return next((key for key in PROJECTION_KEYS if key in calib), None)
 
 
+def calib_matrix(calib: dict[str, np.ndarray], path: str | Path, key: str) -> np.ndarray:
+    """``calib[key]`` as a 3x4 matrix; without 12 values a CalibFormatError naming its file and line."""
+    values = calib[key]
+    if values.size != 12:
+        raise CalibFormatError(f"{key_place(calib, path, key)}: {key} has {values.size} values, expected 12")
+    return values.reshape(3, 4)
+
+
 def projection_matrix(calib: dict[str, np.ndarray], path: str | Path = "<calib>") -> np.ndarray:
     """The 3x4 matrix of camera 2 (``P2``), else camera 0 (``P0``), from :func:`read_calib`'s dict."""
     key = projection_key(calib)
     if key is None:
         raise CalibFormatError(f"{path}: no P2 or P0 matrix")
-    values = calib[key]
-    if values.size != 12:
-        raise CalibFormatError(f"{key_place(calib, path, key)}: {key} has {values.size} values, expected 12")
-    return values.reshape(3, 4)
+    return calib_matrix(calib, path, key)
 
 
 def camera_offset_m(P: np.ndarray) -> np.ndarray:

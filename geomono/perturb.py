@@ -40,6 +40,7 @@ from geomono.inputs import refuse_two_images_of_a_frame
 from geomono.kitti import (
     KittiObject,
     attitude_csv_row,
+    calib_matrix,
     camera_offset_m,
     deg_text,
     distortion_from_calib,
@@ -94,10 +95,7 @@ def p2_from_calib(path: Path) -> np.ndarray:
     calib = read_calib(path)
     for key in ("P2", "P_rect_02"):
         if key in calib:
-            values = calib[key]
-            if values.size != 12:
-                raise CalibFormatError(f"{key_place(calib, path, key)}: {key} has {values.size} values, expected 12")
-            P = values.reshape(3, 4)
+            P = calib_matrix(calib, path, key)
             if P[0, 0] <= 0 or P[1, 1] <= 0 or abs(P[2, 2]) < 1e-12:
                 raise CalibFormatError(f"{key_place(calib, path, key)}: {key} is not a camera matrix")
             return P / P[2, 2]
