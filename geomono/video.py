@@ -159,9 +159,8 @@ class FrameSource:
         folder = self._frame_calib_root / "calib"
         if not folder.is_dir():
             return []
-        return [
-            folder / f"{path.stem}.txt" for _, _, path in self._indexed() if (folder / f"{path.stem}.txt").is_file()
-        ]
+        named = (folder / f"{path.stem}.txt" for _, _, path in self._indexed())
+        return [calib for calib in named if calib.is_file()]
 
     def report(self) -> SourceReport:
         """Decoding report of the frames iterated so far."""

@@ -135,11 +135,14 @@ def warn_flag_over_calib(args: argparse.Namespace, calib_path: Path | None) -> N
     Nothing without one, or where ``--calib`` is that very file or a copy of it (:func:`same_calib`). A KITTI
     root's frames have their own cameras: the flag had replaced them without a word.
     """
-    if calib_path is None or (getattr(args, "calib", None) and same_calib(args.calib, calib_path)):
+    if calib_path is None:
         return
     folder = Path(calib_path).parent
+    key = f"flag-over-calib:{folder}"
+    if key in _warned or (getattr(args, "calib", None) and same_calib(args.calib, calib_path)):
+        return  # (said already: the files of every later frame of the folder need not be read and compared)
     warn_once(
-        f"flag-over-calib:{folder}",
+        key,
         f"{_intrinsics_flag(args)} gives the camera of every frame: the frames' own calib files ({folder}) are "
         "not read",
     )

@@ -195,18 +195,16 @@ def _pictures(out: Path, drive: Path, run_dir: Path, detected: bool) -> list[tup
     looks = [(out / TRUTH_PLOT_NAME, "pitch and roll against the truth, and their errors, over time")]
     if not detected:
         return looks
-    stems = [
-        frame_stem(r["index"]) for r in records if (run_dir / "labels" / f"{frame_stem(r['index'])}.txt").is_file()
-    ]
+    stems = [s for s in (frame_stem(r["index"]) for r in records) if (run_dir / "labels" / f"{s}.txt").is_file()]
     if not stems:
         return looks
-    cars = [sum(o.type == "Car" for o in read_labels(drive / "label_2" / f"{s}.txt")) for s in stems]
-    stem = stems[int(np.argmax(cars))]
+    truths = [read_labels(drive / "label_2" / f"{s}.txt") for s in stems]
+    most = int(np.argmax([sum(o.type == "Car" for o in labels) for labels in truths]))
+    stem, ground_truth = stems[most], truths[most]
     image = read_image(drive / "image_2" / f"{stem}.png")
     calib = drive / "calib" / f"{stem}.txt"
     intr = intrinsics_from_calib(calib, image.shape[1], image.shape[0])
     detections = [o for o in read_labels(run_dir / "labels" / f"{stem}.txt") if (o.score or 0.0) >= PICTURE_MIN_SCORE]
-    ground_truth = read_labels(drive / "label_2" / f"{stem}.txt")
     figure = detection_figure(image, intr, detections, ground_truth, calib_camera_offset_m(calib))
     write_png(out / DETECTIONS_PICTURE_NAME, figure)
     what = f"frame {stem}: boxes scored {PICTURE_MIN_SCORE:g} or more, true ones thin white; bird's-eye view"
