@@ -94,6 +94,19 @@ def copy_kitti_frames(src: Path, dst: Path, stems, subs=("image_2", "calib", "la
     return dst
 
 
+def record_plot_calls(monkeypatch) -> list:
+    """Record every ``Axes.plot`` call as ``(axes, args, kwargs)`` (still drawn); the list fills as they come.
+
+    Read an axes' labels after the figure is made: they are often set after its lines.
+    """
+    import matplotlib.axes
+
+    drawn = []
+    plot = matplotlib.axes.Axes.plot
+    monkeypatch.setattr(matplotlib.axes.Axes, "plot", lambda ax, *a, **k: drawn.append((ax, a, k)) or plot(ax, *a, **k))
+    return drawn
+
+
 def terminate_after_rows(args, csv_path: Path, rows: int, timeout: float = 120) -> int:
     """Run ``python -m geomono ARGS``, SIGTERM it once ``csv_path`` holds more than ``rows`` lines; its exit code.
 

@@ -414,15 +414,13 @@ def test_the_plots_draw_each_methods_errors_and_estimates_against_the_truth(kitt
     # the issue checklist audit (session 31): the plots were checked by their file size only. The lines drawn are
     # recorded as matplotlib receives them: per method, the per-frame errors over frames (NaN where it failed)
     # and its estimates against the truth, in degrees
-    import matplotlib.axes
+    from conftest import record_plot_calls
 
     rows = make_root(kitti_object_root, tmp_path / "gt")
     offsets = [(0.1, -0.05), (-0.2, 0.1), (0.3, -0.4), (-0.6, 0.2)]
     est = {"classical": Oracle(rows, offset_deg=offsets, fail={rows[2][0]}), "learned": Oracle(rows, (0.4, 0.2))}
     report = compare(tmp_path / "gt", est, ["classical", "learned"], progress=False, calibrations={})
-    drawn = []
-    plot = matplotlib.axes.Axes.plot
-    monkeypatch.setattr(matplotlib.axes.Axes, "plot", lambda ax, *a, **k: drawn.append((ax, a, k)) or plot(ax, *a, **k))
+    drawn = record_plot_calls(monkeypatch)
     write_plots(report, tmp_path / "plots")
     drawn = [(ax.get_ylabel(), a, k) for ax, a, k in drawn]  # (the labels are set after the lines)
     truth = np.degrees([[p, r] for _, p, r in rows])

@@ -179,7 +179,7 @@ def test_the_truth_plot_draws_the_estimates_the_truth_and_their_errors(tmp_path,
     # plot_attitude_vs_truth (geomono demo's picture; the mutation audit of session 31: only its file was checked):
     # per angle, the single-frame values (a gate rejection drawn apart), the smoothed line, the truth, and the
     # errors raw - truth and smoothed - truth, NaN where a value is missing
-    import matplotlib.axes
+    from conftest import record_plot_calls
 
     from geomono.run_folder import plot_attitude_vs_truth
 
@@ -190,9 +190,7 @@ def test_the_truth_plot_draws_the_estimates_the_truth_and_their_errors(tmp_path,
          "kalman_rejected": ["pitch"]},
     ]  # fmt: skip
     truth = {"pitch": np.array([0.8, 1.1, 1.3]), "roll": np.array([-0.6, -0.2, np.nan])}
-    drawn = []
-    plot = matplotlib.axes.Axes.plot
-    monkeypatch.setattr(matplotlib.axes.Axes, "plot", lambda ax, *a, **k: drawn.append((ax, a, k)) or plot(ax, *a, **k))
+    drawn = record_plot_calls(monkeypatch)
     plot_attitude_vs_truth(records, truth, tmp_path / "t.png", "title")
     assert (tmp_path / "t.png").stat().st_size > 5000
     lines = {(ax.get_ylabel(), k.get("label")): a for ax, a, k in drawn}
