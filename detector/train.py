@@ -36,6 +36,7 @@ from detector.dataset import KittiDetectionDataset
 from detector.infer import Detector, atomic_save, load_checkpoint, save_weights
 from detector.losses import detection_loss
 from detector.model import CenterNet3D
+from geomono import interrupts
 from geomono.errors import DetectorError, InputError, write_file_atomic
 from geomono.kitti import write_labels
 
@@ -194,6 +195,7 @@ class _StopRequests:
         return bool(self._old)
 
     def _handle(self, signum, frame) -> None:
+        interrupts.note(signum)  # the exit code says which (130 Ctrl-C, 143 SIGTERM)
         if self.in_step:
             self.pending = True
         else:

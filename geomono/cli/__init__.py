@@ -145,10 +145,6 @@ def _say(message: str) -> None:
     print(message, file=sys.stderr)
 
 
-def _interrupt(signum, frame):
-    raise KeyboardInterrupt
-
-
 def _terminate_as_interrupt():
     """Take SIGTERM (``kill``, ``timeout``, a service manager) as Ctrl-C; the handler it replaces, or None.
 
@@ -160,14 +156,18 @@ def _terminate_as_interrupt():
 
     if threading.current_thread() is not threading.main_thread():
         return None
-    return signal.signal(signal.SIGTERM, _interrupt)
+    from geomono import interrupts
+
+    return signal.signal(signal.SIGTERM, interrupts.stop)
 
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``geomono`` console script; returns the exit code."""
+    from geomono import interrupts
     from geomono.errors import GeomonoError
     from geomono.malloc import keep_freed_memory
 
+    interrupts.reset()
     keep_freed_memory()  # fewer page faults per frame (geomono.malloc)
     _open_closed_streams()
     try:
@@ -197,11 +197,11 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     except KeyboardInterrupt:
         _say(f"geomono {args.command}: interrupted")
-        return 130
+        return interrupts.exit_code()
     except ImportError as exc:
         if _caused_by_interrupt(exc):  # a Ctrl-C during an extension's import comes as its ImportError
             _say(f"geomono {args.command}: interrupted")
-            return 130
+            return interrupts.exit_code()
         _say(f"geomono {args.command}: error: a package failed to import ({exc}); reinstall geomono")
         return 1
     except BrokenPipeError:  # the reader left (`| head -1`): stop quietly, as a filter does

@@ -14,6 +14,7 @@ import shutil
 import sys
 from pathlib import Path
 
+from geomono import interrupts
 from geomono.cli.common import nonnegative_int
 
 
@@ -129,7 +130,7 @@ def run(args: argparse.Namespace) -> int:
     result = run_video(drive / "video.mp4", run_dir, camera_for, RunOptions(), detector=detector)
     if result.interrupted:
         print(f"geomono demo: interrupted; the outputs so far are in {run_dir}", file=sys.stderr)
-        return 130
+        return interrupts.exit_code()
 
     print("geomono demo: 3/3 scoring against the ground truth", file=sys.stderr)
     errors = _attitude_errors(run_dir / "frames.jsonl", drive / "attitude.csv")

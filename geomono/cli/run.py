@@ -20,6 +20,7 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
+from geomono import interrupts
 from geomono.cli.common import learned_estimator, thread_count
 from geomono.errors import InputError
 
@@ -392,10 +393,6 @@ def _line(r: dict) -> str:
     return f"{r['video']} -> {r['out']}: {r['frames']} frames, valid {valid}, {fps} fps{extra}{stop}"
 
 
-def _sigterm(signum, frame):
-    raise KeyboardInterrupt
-
-
 def run(args: argparse.Namespace) -> int:
     """Run the command."""
     from geomono.cli.common import changed_options, check_out_folder, check_positive
@@ -439,7 +436,7 @@ def run(args: argparse.Namespace) -> int:
         # a video has its own rate and a KITTI sequence its times.txt: the flag would do nothing (it was ignored)
         raise InputError("--fps sets the frame rate of a folder of images; no VIDEO here is one")
     out = check_out_folder(args.out)
-    signal.signal(signal.SIGTERM, _sigterm)
+    signal.signal(signal.SIGTERM, interrupts.stop)
     if len(videos) == 1:
         if args.workers > 1:  # one video runs in this process: the flag did nothing, without a word
             raise InputError(f"--workers {args.workers} runs several videos at once; one VIDEO was given")
@@ -447,7 +444,7 @@ def run(args: argparse.Namespace) -> int:
             _say_if_nothing_to_resume(videos[0], out)
         r = _run_one(videos[0], out, camera, args, progress=not args.quiet)
         print(_line(r))
-        return 130 if r["interrupted"] else 0
+        return interrupts.exit_code() if r["interrupted"] else 0
     used: set[str] = set()
     jobs = []
     for v in videos:
@@ -485,12 +482,12 @@ def run(args: argparse.Namespace) -> int:
             elif fut.done():
                 print(_line(_result(job, fut)), flush=True)
         print("geomono run: interrupted; --resume continues the videos that had started", file=sys.stderr)
-        return 130
+        return interrupts.exit_code()
     pool.shutdown()
     if failed:
         print(f"geomono run: {failed} of {len(jobs)} videos failed", file=sys.stderr)
         return 1
-    return 130 if interrupted else 0  # as for one video: an interrupted one can be --resume'd
+    return interrupts.exit_code() if interrupted else 0  # as for one video: an interrupted one can be --resume'd
 
 
 def _send_sigint(pid: int | None) -> None:

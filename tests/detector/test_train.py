@@ -77,12 +77,13 @@ import sys, torch
 sys.path.insert(0, {tests!r})
 from test_train import TINY_INPUT, TINY_MODEL, TrainConfig, TrainData, train
 from pathlib import Path
+from geomono import interrupts
 data = TrainData(Path({root!r}), train_list=Path({split!r}))
 cfg = TrainConfig(epochs=1000, batch_size=2, seed=5, checkpoint_every_steps=1000, workers={workers})
 try:
     train(data, Path({out!r}), TINY_MODEL, TINY_INPUT, cfg, threads=1, progress=False)
 except KeyboardInterrupt:
-    sys.exit(130)
+    sys.exit(interrupts.exit_code())
 """
 
 
@@ -107,7 +108,7 @@ def test_ctrl_c_or_sigterm_keeps_the_steps_taken_and_the_resume_is_exact(kitti_o
     ):
         time.sleep(0.05)
     os.killpg(proc.pid, getattr(signal, sig))  # the whole group: the training process and its loader workers
-    assert proc.wait(timeout=60) == 130
+    assert proc.wait(timeout=60) == {"SIGINT": 130, "SIGTERM": 143}[sig]  # the signal recorded for the exit code
     saved = torch.load(out / "last.pt", weights_only=True)["step"]
     assert saved >= 10  # none of the steps taken before the signal is lost
     data = TrainData(kitti_object_root, train_list=split)

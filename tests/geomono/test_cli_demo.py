@@ -160,3 +160,25 @@ def test_the_demos_pictures_get_the_drives_truth_and_only_the_boxes_scored_enoug
     stem = f"{max(cars, key=lambda i: (cars[i], -i)):06d}"  # the most cars, the first of them
     assert seen["ground_truth"] == read_labels(drive / "label_2" / f"{stem}.txt")
     assert [p.name for p, _ in looks] == ["attitude_vs_truth.png", "detections.png"] and stem in looks[1][1]
+
+
+def test_a_demo_stopped_by_sigterm_keeps_its_run_and_exits_143(tmp_path, monkeypatch, capsys):
+    import os
+    import signal
+    import time
+    import types
+
+    import geomono.runner
+    from geomono.cli import main
+
+    def stopped_run(video, out_dir, camera_for, options, detector=None):  # run_video closes its outputs on it
+        try:
+            os.kill(os.getpid(), signal.SIGTERM)  # to the handler the command line installs
+            time.sleep(5)
+        except KeyboardInterrupt:
+            return types.SimpleNamespace(interrupted=True)
+        raise AssertionError("SIGTERM did not interrupt")
+
+    monkeypatch.setattr(geomono.runner, "run_video", stopped_run)
+    assert main(["demo", "--out", str(tmp_path / "d"), "--frames", "2", "--no-detect"]) == 143
+    assert "geomono demo: interrupted; the outputs so far are in" in capsys.readouterr().err

@@ -440,7 +440,8 @@ def test_user_mistakes_are_one_line_errors(cli, tmp_path, dashcam_root):
     assert (tmp_path / "o" / "labels" / "000000.txt").is_file()
 
 
-def test_ctrl_c_on_the_command_line_closes_every_output(dashcam_root, tmp_path):
+@pytest.mark.parametrize(("sig", "code"), [("SIGINT", 130), ("SIGTERM", 143)])
+def test_ctrl_c_on_the_command_line_closes_every_output(dashcam_root, tmp_path, sig, code):
     import signal
 
     env = dict(os.environ, PYTHONPATH=str(REPO_ROOT))
@@ -464,14 +465,14 @@ def test_ctrl_c_on_the_command_line_closes_every_output(dashcam_root, tmp_path):
         frames = out / "frames.jsonl"
         written = _wait_for_lines(proc, frames, 3)
         finished_before = proc.poll() is not None
-        proc.send_signal(signal.SIGINT)
+        proc.send_signal(getattr(signal, sig))
         stdout, stderr = proc.communicate(timeout=60)
         # the run can also end between the check and the signal: a run the signal never reached, so again
         ended_first = proc.returncode == 0 and "interrupted" not in stdout
         if not finished_before and written < 221 and not ended_first:
             break
-    assert not finished_before and written < 221 and not ended_first, "the run always ended before Ctrl-C was sent"
-    assert proc.returncode == 130, (written, stdout, stderr)
+    assert not finished_before and written < 221 and not ended_first, "the run always ended before the signal was sent"
+    assert proc.returncode == code, (written, stdout, stderr)  # 128 + the signal
     assert "Traceback" not in stderr and "--resume continues" in stdout
     summary = json.loads((out / "summary.json").read_text())
     n = len(lines(frames))
@@ -516,7 +517,7 @@ def test_an_interrupted_multi_video_run_stops_every_worker_and_starts_no_queued_
     assert not finished_before and written < 221 and not ended_first, (
         "the first video always ended before the signal was sent"
     )
-    assert proc.returncode == 130, (stdout, stderr)
+    assert proc.returncode == (130 if how == "ctrl-c" else 143), (stdout, stderr)  # 128 + the signal, as a shell says
     assert "Traceback" not in stderr
     summary = json.loads((out / "solidWhiteRight" / "summary.json").read_text())
     # the running video stopped (before, SIGTERM let it run to its end), its outputs closed

@@ -311,7 +311,9 @@ def test_a_terminated_perturb_keeps_whole_frames_with_their_rows(tmp_path, kitti
         shutil.copy(kitti_object_root / "label_2" / f"{s}.txt", root / "label_2" / f"{k:06d}.txt")
         shutil.copy(kitti_object_root / "calib" / f"{s}.txt", root / "calib" / f"{k:06d}.txt")
     out = tmp_path / "out"
-    assert terminate_after_rows(("perturb", root, "--out", out, "--seed", 2), out / "attitude.csv", 6) == 130
+    assert (
+        terminate_after_rows(("perturb", root, "--out", out, "--seed", 2), out / "attitude.csv", 6) == 143
+    )  # 128 + SIGTERM
     rows = [r.split(",")[0] for r in (out / "attitude.csv").read_text().splitlines()[1:]]
     images = sorted(q.stem for q in (out / "image_2").iterdir() if not q.name.startswith("."))
     assert 6 <= len(rows) < 120 and images == rows == sorted(q.stem for q in (out / "label_2").iterdir())

@@ -125,7 +125,7 @@ def test_a_terminated_sequence_keeps_files_that_agree(tmp_path):
 
     out = tmp_path / "seq"
     args = ("synth", "--out", out, "--frames", 300, "--seed", 5, "--sequence")
-    assert terminate_after_rows(args, out / "attitude.csv", 12) == 130
+    assert terminate_after_rows(args, out / "attitude.csv", 12) == 143  # 128 + SIGTERM
     rows = len((out / "attitude.csv").read_text().splitlines()) - 1
     poses = len((out / "poses.txt").read_text().splitlines())
     times = len((out / "times.txt").read_text().splitlines())
