@@ -10,7 +10,10 @@ Recovered rotation: ``estimate(warped)`` against ``applied o estimate(unwarped)`
 (:func:`geomono.metrics.attitude.recovered_perturbation_error`), which removes each frame's own attitude.
 With ``--fixed-weights W,...`` it also scores fixed mixtures ``W * learned + (1 - W) * classical``
 (the same weight on every image, no gate): whether any one weight would beat both inputs, where the
-fusion's per-image inverse-variance weights do not.
+fusion's per-image inverse-variance weights do not. With ``--aligned`` it also scores the fusion of the learned
+estimate shifted, per frame, by the classical-minus-learned difference on the unwarped frame (a diagnosis: the
+two methods' disagreement about each frame's own tilt taken out, which moves the fused value between them as
+the weights change from a frame to its warps; :func:`aligned`).
 Last, :func:`detector.attitude_net.border_probe` on each frame: whether the net reads a warp from the scene
 or from the black border the warp leaves (warped frames alone cannot tell the two apart).
 
@@ -20,7 +23,7 @@ Udacity advanced-lane-lines stills (1280x720, another camera, car and roads), on
 regressor was trained or chosen: undistorted with the chessboard fit of their ``camera_cal`` images
 (``geomono intrinsics``' fit), that fit's ``K`` their intrinsics. Each frame's own medians are printed too.
 
-    python bench/heldout_draws.py --draws 10 [--frames kitti|dashcam] [--fixed-weights 0.5,0.7,0.9]
+    python bench/heldout_draws.py --draws 10 [--frames kitti|dashcam] [--fixed-weights 0.5,0.7,0.9] [--aligned]
 """
 
 from __future__ import annotations
@@ -28,6 +31,7 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -66,6 +70,24 @@ def mixed(est: dict, weight: float) -> tuple[float, float] | None:
     return tuple(weight * a + (1.0 - weight) * b for a, b in ((lr.pitch_rad, c.pitch_rad), (lr.roll_rad, c.roll_rad)))
 
 
+def offset(est: dict) -> tuple[float, float] | None:
+    """Classical minus learned (pitch, roll), rad, on one image; None unless both are valid."""
+    c, lr = est["classical"], est["learned"]
+    if not (c.valid and lr.valid):
+        return None
+    return c.pitch_rad - lr.pitch_rad, c.roll_rad - lr.roll_rad
+
+
+def aligned(est: dict, shift: tuple[float, float] | None) -> tuple[float, float] | None:
+    """The fusion of the learned estimate moved by ``shift`` (rad) and the classical one: (pitch, roll) rad or None."""
+    c, lr = est["classical"], est["learned"]
+    if shift is None or not (c.valid and lr.valid):
+        return None
+    moved = replace(lr, pitch_rad=lr.pitch_rad + shift[0], roll_rad=lr.roll_rad + shift[1])
+    f = fuse_frame([moved, c], calibrations=calibrations_for(("learned", "classical")))
+    return (f.pitch_rad, f.roll_rad) if f.valid else None
+
+
 def run_draw(
     frames,
     seed: int,
@@ -76,15 +98,17 @@ def run_draw(
     learned,
     changes: dict,
     fixed_weights=(),
+    shifts: dict | None = None,
 ) -> dict:
     """Recovered-rotation |errors|, deg, ``(n, 2)`` pitch and roll per method, for the draw ``seed``.
 
     The rotations are drawn exactly as ``bench/compare.py``'s ``perturbed_kitti_root`` draws them.
     ``changes[(frame, method)]`` collects ``(applied roll, estimated roll change)`` pairs, deg. Each of
-    ``fixed_weights`` adds the key ``w`` (a float): the errors of :func:`mixed` with that weight.
+    ``fixed_weights`` adds the key ``w`` (a float): the errors of :func:`mixed` with that weight; ``shifts``
+    (frame -> :func:`offset` of its unwarped image) the key ``"aligned"``: those of :func:`aligned`.
     """
     rng = np.random.default_rng(seed)
-    errs = {m: [] for m in (*METHODS, *fixed_weights)}
+    errs = {m: [] for m in (*METHODS, *fixed_weights, *(("aligned",) if shifts is not None else ()))}
     for name, image, intr in frames:
         for _ in range(per_frame):
             p, r = np.radians(rng.normal(0.0, sigma_deg, 2))
@@ -102,6 +126,10 @@ def run_draw(
                 a, o = mixed(est, w), mixed(bases[name], w)
                 e = (math.inf, math.inf) if a is None or o is None else recovered_perturbation_error(o, a, (p, r))
                 errs[w].append(tuple(abs(math.degrees(x)) for x in e))
+            if shifts is not None:
+                a, o = aligned(est, shifts[name]), aligned(bases[name], shifts[name])
+                e = (math.inf, math.inf) if a is None or o is None else recovered_perturbation_error(o, a, (p, r))
+                errs["aligned"].append(tuple(abs(math.degrees(x)) for x in e))
     return {m: np.array(v) for m, v in errs.items()}
 
 
@@ -147,6 +175,12 @@ def main(argv=None) -> int:
         default="",
         help="comma-separated weights W in [0, 1]: also score W * learned + (1 - W) * classical on every image",
     )
+    ap.add_argument(
+        "--aligned",
+        action="store_true",
+        help="also score the fusion with the learned input shifted per frame to agree with the classical one on the "
+        "unwarped frame (a diagnosis)",
+    )
     args = ap.parse_args(argv)
     if args.draws < 1:
         ap.error("--draws must be at least 1")
@@ -185,15 +219,17 @@ def main(argv=None) -> int:
     names = [name for name, _, _ in frames]
     bases = {name: estimates(image, intr, classical, learned) for name, image, intr in frames}
 
-    medians = {m: [] for m in (*METHODS, *fixed)}  # per draw: (pitch, roll) medians
+    shifts = {name: offset(est) for name, est in bases.items()} if args.aligned else None
+    extra = (*fixed, *(("aligned",) if args.aligned else ()))
+    medians = {m: [] for m in (*METHODS, *extra)}  # per draw: (pitch, roll) medians
     per_frame: dict = {}  # (method, frame) -> the |errors| of all draws
     head = "".join(f"{m + ' pitch':>16}{'roll':>7}" for m in METHODS)
     print(f"recovered rotation, {what}, {args.per_frame} warps a frame, median |error| deg")
     print(f"{'draw':>4}{head}   fused better than both")
     changes: dict = {}
     for seed in range(args.draws):
-        errs = run_draw(frames, seed, args.per_frame, args.sigma_deg, bases, classical, learned, changes, fixed)
-        for w in fixed:
+        errs = run_draw(frames, seed, args.per_frame, args.sigma_deg, bases, classical, learned, changes, fixed, shifts)
+        for w in extra:
             medians[w].append(np.median(errs[w], axis=0))
         for m in METHODS:
             for j, name in enumerate(names):
@@ -232,6 +268,19 @@ def main(argv=None) -> int:
             cells = "".join(f"{np.median(a[:, i]):>10.3f} ({a[:, i].min():.3f}-{a[:, i].max():.3f})" for i in (0, 1))
             wins = [int(np.sum(a[:, i] < np.minimum(c[:, i], lr[:, i]))) for i in (0, 1)]
             print(f"{w:<10g}{cells}   {wins[0]}, {wins[1]} of {len(a)}")
+    if args.aligned:
+        print(
+            "\nthe fusion with the learned input shifted per frame by classical - learned on the unwarped frame, deg:"
+        )
+        print(
+            "  "
+            + ", ".join(f"{name} {np.degrees(v[0]):+.3f} / {np.degrees(v[1]):+.3f}" for name, v in shifts.items() if v)
+        )
+        a = np.array(medians["aligned"])
+        cells = "".join(f"{np.median(a[:, i]):>10.3f} ({a[:, i].min():.3f}-{a[:, i].max():.3f})" for i in (0, 1))
+        wins = [int(np.sum(a[:, i] < np.minimum(c[:, i], lr[:, i]))) for i in (0, 1)]
+        print(f"{'method':<10}{'pitch':>22}{'roll':>22}   draws better than both inputs (pitch, roll)")
+        print(f"{'aligned':<10}{cells}   {wins[0]}, {wins[1]} of {len(a)}")
     # How closely each method follows an applied roll: least-squares slope of the estimated roll change on
     # the applied roll, all draws of a frame together (1 = follows it exactly, 0 = does not see it).
     print("\nslope of the estimated roll change on the applied roll, per frame (all draws)")
