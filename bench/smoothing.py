@@ -140,7 +140,7 @@ def look_ahead(t, meas, config: SmootherConfig) -> np.ndarray:
 
 
 def lag_s(t, truth, est, onsets, max_lead=6, max_lag=15):
-    """Delay of the estimate behind the truth around bumps, s (NaN without bumps).
+    """Delay of the estimate behind the truth around bumps, s (NaN without bumps, or without estimates in them).
 
     The frame shift (times the mean frame time) that best aligns ``est[k + shift]`` with ``truth[k]``
     (least median absolute difference, so that outliers do not decide) over the 1.5 s after each bump.
@@ -158,6 +158,8 @@ def lag_s(t, truth, est, onsets, max_lead=6, max_lag=15):
         mad = np.median(np.abs(d)) if d.size else np.inf
         if mad < best:
             best, best_shift = mad, shift
+    if not np.isfinite(best):  # no estimate in any window at any shift: nothing to align (it read 0 ms)
+        return float("nan")
     return best_shift * float(np.mean(np.diff(t[: n // 2])))
 
 
