@@ -11,7 +11,7 @@ Tables
 geomono runs twice: its default (accurate) path, LSD at native resolution, and
 ``AttitudeConfig.fast()`` (FLD at half resolution + full-resolution refinement of every segment).
 ``--detector`` / ``--downscale`` override both (and then they differ only in ``refine``), and so do
-``--ransac-iterations`` / ``--ransac-preview``.
+``--ransac-iterations`` / ``--ransac-preview`` / ``--ransac-restarts``.
 
 Both methods get the same K. The peer's three vanishing directions are turned into pitch and roll by
 the same rule as ours (the direction closest to the image's y axis is the vertical; the horizon is
@@ -387,6 +387,7 @@ def main(argv=None) -> int:
     ap.add_argument("--bands", type=int, default=None, help="override AttitudeConfig.bands")
     ap.add_argument("--ransac-iterations", type=int, default=None, help="override the hypotheses (min = max)")
     ap.add_argument("--ransac-preview", type=int, default=None, help="override AttitudeConfig.ransac_preview (0: off)")
+    ap.add_argument("--ransac-restarts", type=int, default=None, help="override AttitudeConfig.ransac_restarts")
     ap.add_argument(
         "--estimator-seeds",
         default="",
@@ -416,6 +417,8 @@ def main(argv=None) -> int:
         kw["ransac_iterations"] = kw["ransac_min_iterations"] = args.ransac_iterations
     if args.ransac_preview is not None:
         kw["ransac_preview"] = args.ransac_preview or None
+    if args.ransac_restarts is not None:
+        kw["ransac_restarts"] = args.ransac_restarts
     if args.no_complete_vertical:
         kw["complete_vertical"] = False
     if args.threads is not None:

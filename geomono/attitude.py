@@ -154,6 +154,12 @@ class AttitudeConfig:
         (None: every hypothesis on all). Makes more hypotheses affordable (BENCHMARKS.md).
     ransac_preview_keep : float
         Fraction of each batch kept after the preview, in (0, 1].
+    ransac_restarts : int
+        Independent RANSAC runs of ``ransac_iterations`` hypotheses each; every winner is refined, and the
+        frame that fits all segments best after refinement is kept (:func:`geomono.vanishing.estimate_manhattan`).
+        Where a scene admits frames of about equal fit, one run's winner depends on its draw (the pitch of
+        KITTI 000012 moved by 0.3 deg between seeds and between warps of 0.01 deg). 4 on the default path,
+        1 on the :meth:`fast` one (each run costs it as much as its detection; BENCHMARKS.md).
     seed : int
         Seed of the RANSAC sampling (same image + seed -> same result).
     inlier_px : float
@@ -210,11 +216,12 @@ class AttitudeConfig:
     bands: int = 1
     min_length_frac: float = 0.015
     max_segments: int = 800
-    ransac_iterations: int = 512
-    ransac_min_iterations: int = 512
+    ransac_iterations: int = 256
+    ransac_min_iterations: int = 256
     ransac_segments: int | None = None
     ransac_preview: int | None = None
     ransac_preview_keep: float = 0.125
+    ransac_restarts: int = 4
     seed: int = 0
     inlier_px: float = 2.0
     min_vp_inliers: int = 6
@@ -244,7 +251,7 @@ class AttitudeConfig:
         less dependent on the seed.
         """
         fast = {"detector": "fld", "downscale": 0.5, "refine": True}
-        fast |= {"ransac_iterations": 1024, "ransac_min_iterations": 1024, "ransac_preview": 64}
+        fast |= {"ransac_iterations": 1024, "ransac_min_iterations": 1024, "ransac_preview": 64, "ransac_restarts": 1}
         fast |= {"horizontal_roll_std_deg": 3.0}  # its roll from the lateral direction alone is worse
         return cls(**{**fast, **overrides})
 
@@ -263,6 +270,7 @@ class AttitudeConfig:
             "max_segments": (self.max_segments, 1),
             "ransac_iterations": (self.ransac_iterations, 1),
             "ransac_min_iterations": (self.ransac_min_iterations, 1),
+            "ransac_restarts": (self.ransac_restarts, 1),
             "min_vp_inliers": (self.min_vp_inliers, 2),  # a vanishing point is the meeting of two lines at least
             "seed": (self.seed, 0),
         }
@@ -472,6 +480,7 @@ def manhattan_options(cfg: AttitudeConfig) -> dict:
         "ransac_segments": cfg.ransac_segments,
         "preview_segments": cfg.ransac_preview,
         "preview_keep": cfg.ransac_preview_keep,
+        "restarts": cfg.ransac_restarts,
     }
 
 

@@ -516,6 +516,17 @@ def direction_log10_nfa(
     return math.log10(max(n_tests, 1)) + log_tail / math.log(10.0)
 
 
+@dataclass(frozen=True)
+class _Start:
+    """One RANSAC run of :func:`estimate_manhattan` and its refined frame (``fit`` None: ``reason`` says why)."""
+
+    n_hypotheses: int
+    reason: str | None
+    fit: tuple | None = None  # (R, supported, labels, counts, cov, sigma)
+    completed: bool = False
+    cost: float = math.inf
+
+
 def estimate_manhattan(
     rays: SegmentRays,
     rng: np.random.Generator | int,
@@ -534,6 +545,7 @@ def estimate_manhattan(
     preview_keep: float = 0.125,
     complete_vertical: bool = False,
     meaningful: np.ndarray | None = None,
+    restarts: int = 1,
 ) -> VanishingResult:
     """Fit three orthogonal vanishing directions to lifted segments.
 
@@ -574,6 +586,13 @@ def estimate_manhattan(
     meaningful : (N,) bool, optional
         The segments that count in each direction's significance (``VanishingResult.log10_nfa``), e.g. those
         that pass an a-contrario alignment test; default all. The fit uses every segment either way.
+    restarts : int
+        Independent RANSAC runs (generators spawned from ``rng``; 1: ``rng`` itself), each winner refined (and
+        completed); the frame of lowest MSAC cost on all segments after refinement is kept. Its significance
+        counts the hypotheses of every run.
+
+    Where exactly two directions are supported, each must also be more than chance (``log10_nfa < 0``), or it
+    is not supported: the angle of the second about the first was free.
     """
     rng = np.random.default_rng(rng)  # a Generator comes back as it is
     N = len(rays)
@@ -597,25 +616,6 @@ def estimate_manhattan(
     if preview_segments is not None and len(sub) > preview_segments:
         top = np.sort(np.argsort(-L[sub], kind="stable")[:preview_segments])
         preview = (sub_rays.subset(top), top)
-    result = ransac(
-        ManhattanModel(),
-        sub_rays,
-        len(sub),
-        thresholds[sub],
-        rng,
-        max_hypotheses=max_hypotheses,
-        min_hypotheses=min(min_hypotheses, max_hypotheses),
-        weights=np.sqrt(weights[sub]) if weight_power > 0 else None,
-        sample_p=L[sub],
-        min_inliers=min_vp_inliers,
-        preview=preview,
-        preview_keep=preview_keep,
-        batch_size=512 if preview is not None else 128,
-    )
-    if not result.success:
-        return fail(result.reason or "no consensus", result.n_hypotheses)
-    R = canonical_axes(result.params)
-    labels, residuals = assign(R, rays, thresholds)
 
     def support(labels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         counts = np.bincount(labels[labels >= 0], minlength=3)
@@ -649,25 +649,65 @@ def estimate_manhattan(
         """
         return float(np.minimum(residuals * residuals, thresholds * thresholds) @ weights)
 
-    R, labels, residuals, cov, sigma = refine_from(R, labels, residuals)
-    counts, supported = support(labels)
-    completed = False
-    if complete_vertical and supported[2] and not supported[1]:
-        # RANSAC's winner left the vertical direction without support (its lateral segments, say shadows
-        # across the road, pulled the frame away from the vertical ones): search the vertical orthogonal
-        # to the forward direction among the other segments, and keep that frame where both directions are
-        # supported and it fits all segments better (a lower MSAC cost) than the frame it replaces.
-        R_v = search_vertical(R, rays, labels, thresholds, weights)
-        if R_v is not None:
-            found = refine_from(R_v, *assign(R_v, rays, thresholds))
-            if all(support(found[1])[1][1:]) and msac_cost(found[2]) < msac_cost(residuals):
-                R, labels, residuals, cov, sigma = found
-                counts, supported = support(labels)
-                completed = True
-    if not supported.any():
-        return fail(f"no vanishing point with {min_vp_inliers} inlier segments", result.n_hypotheses)
-    nfa = direction_log10_nfa(labels, thresholds, 3 * result.n_hypotheses, meaningful)
-    return VanishingResult(True, None, R, supported, labels, counts, cov, sigma, result.n_hypotheses, completed, nfa)
+    def one_start(gen: np.random.Generator) -> _Start:
+        """RANSAC with ``gen``, its winner refined (and the vertical completed); a failed start says why."""
+        result = ransac(
+            ManhattanModel(),
+            sub_rays,
+            len(sub),
+            thresholds[sub],
+            gen,
+            max_hypotheses=max_hypotheses,
+            min_hypotheses=min(min_hypotheses, max_hypotheses),
+            weights=np.sqrt(weights[sub]) if weight_power > 0 else None,
+            sample_p=L[sub],
+            min_inliers=min_vp_inliers,
+            preview=preview,
+            preview_keep=preview_keep,
+            batch_size=512 if preview is not None else 128,
+        )
+        if not result.success:
+            return _Start(result.n_hypotheses, result.reason or "no consensus")
+        R = canonical_axes(result.params)
+        R, labels, residuals, cov, sigma = refine_from(R, *assign(R, rays, thresholds))
+        counts, supported = support(labels)
+        completed = False
+        if complete_vertical and supported[2] and not supported[1]:
+            # RANSAC's winner left the vertical direction without support (its lateral segments, say shadows
+            # across the road, pulled the frame away from the vertical ones): search the vertical orthogonal
+            # to the forward direction among the other segments, and keep that frame where both directions are
+            # supported and it fits all segments better (a lower MSAC cost) than the frame it replaces.
+            R_v = search_vertical(R, rays, labels, thresholds, weights)
+            if R_v is not None:
+                found = refine_from(R_v, *assign(R_v, rays, thresholds))
+                if all(support(found[1])[1][1:]) and msac_cost(found[2]) < msac_cost(residuals):
+                    R, labels, residuals, cov, sigma = found
+                    counts, supported = support(labels)
+                    completed = True
+        if not supported.any():
+            return _Start(result.n_hypotheses, f"no vanishing point with {min_vp_inliers} inlier segments")
+        fit = (R, supported, labels, counts, cov, sigma)
+        return _Start(result.n_hypotheses, None, fit, completed, msac_cost(residuals))
+
+    # Restarts: independent RANSAC runs, each winner refined; the lowest MSAC cost after refinement is kept. Where
+    # the segments admit frames of about equal cost (a few leaning poles, two road directions), one run's winner
+    # depends on its draw, and a refined cost compares the frames better than RANSAC's (BENCHMARKS.md).
+    starts = [one_start(g) for g in ([rng] if restarts == 1 else rng.spawn(restarts))]
+    n_hypotheses = sum(start.n_hypotheses for start in starts)
+    fitted = [start for start in starts if start.fit is not None]
+    if not fitted:
+        return fail(starts[0].reason, n_hypotheses)
+    best = min(fitted, key=lambda start: start.cost)  # (the first of equal costs)
+    R, supported, labels, counts, cov, sigma = best.fit
+    nfa = direction_log10_nfa(labels, thresholds, 3 * n_hypotheses, meaningful)
+    if supported.sum() == 2:
+        # With two directions, the second's angle about the first was free, and the search tries every angle:
+        # a handful of stray segments fits one (a forward-only drawing read a lateral family of 7 once four
+        # restarts had looked). Each counts only where its inliers are more than chance.
+        supported = supported & (nfa < 0.0)
+        if not supported.any():
+            return fail("no vanishing point more than chance alignments explain", n_hypotheses)
+    return VanishingResult(True, None, R, supported, labels, counts, cov, sigma, n_hypotheses, best.completed, nfa)
 
 
 def refine_direction(

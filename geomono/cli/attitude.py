@@ -47,7 +47,7 @@ def add_parser(subparsers) -> None:
         "--fast",
         action="store_true",
         help="fast path: FLD at half resolution + full-resolution refinement, 1024 previewed RANSAC hypotheses; "
-        "~3x faster, slightly less accurate (--detector/--downscale/--hypotheses/--preview override it)",
+        "about 4-5x faster, less accurate (--detector/--downscale/--hypotheses/--restarts/--preview override it)",
     )
     add("--detector", choices=("lsd", "fld"), default=None, help="line segment detector (default lsd, fld with --fast)")
     add(
@@ -70,7 +70,14 @@ def add_parser(subparsers) -> None:
         type=positive_int,
         default=None,
         metavar="N",
-        help="RANSAC hypotheses (default 512, 1024 with --fast); more make the result depend less on --seed",
+        help="RANSAC hypotheses a run (default 256, 1024 with --fast); more make the result depend less on --seed",
+    )
+    add(
+        "--restarts",
+        type=positive_int,
+        default=None,
+        metavar="N",
+        help="independent RANSAC runs, the best fit after refinement kept (default 4, 1 with --fast)",
     )
     add(
         "--preview",
@@ -125,6 +132,8 @@ def _config(args: argparse.Namespace):
         cfg = replace(cfg, mask_fill=False)
     if args.hypotheses is not None:
         cfg = replace(cfg, ransac_iterations=args.hypotheses, ransac_min_iterations=args.hypotheses)
+    if args.restarts is not None:
+        cfg = replace(cfg, ransac_restarts=args.restarts)
     if args.preview is not None:
         if args.preview != 0 and args.preview < 3:
             raise InputError(f"--preview must be 0 (off) or >= 3 segments, got {args.preview}")

@@ -292,6 +292,7 @@ def test_presets_and_overrides():
     assert (fast.detector, fast.downscale, fast.refine, fast.ransac_iterations) == ("fld", 0.5, True, 64)
     fast = AttitudeConfig.fast()
     assert (fast.ransac_iterations, fast.ransac_min_iterations, fast.ransac_preview) == (1024, 1024, 64)
+    assert (fast.ransac_restarts, AttitudeConfig().ransac_restarts, AttitudeConfig().ransac_iterations) == (1, 4, 256)
     assert AttitudeConfig().ransac_preview is None  # the default scores every hypothesis on every segment
     for bad in ({"ransac_preview": 2}, {"ransac_preview_keep": 0.0}, {"ransac_preview_keep": 1.5}):
         with pytest.raises(ValueError, match="ransac_preview"):
@@ -304,6 +305,8 @@ def test_presets_and_overrides():
     for name, value in (
         ("ransac_iterations", 0),
         ("ransac_min_iterations", -1),
+        ("ransac_restarts", 0),
+        ("ransac_restarts", 2.0),
         ("min_vp_inliers", 0),
         ("max_segments", 0),
         ("ransac_segments", 2),
@@ -498,6 +501,12 @@ def test_an_estimate_outside_the_upright_domain_is_no_estimate(yud_root):
     h, w = img.shape[:2]
     warped = cv2.warpPerspective(img, H_cam_level(fr.intr.K, R_cam_level_from_angles(math.radians(-30), 0.0)), (w, h))
     att = estimate_attitude(warped, fr.intr)
+    # (since session 32 its 6 vertical segments are no more than chance alignments: the roll is unobservable)
+    assert not att.valid and att.roll_rad is None
+    # a camera rolled past the domain: no estimate, and the reason says why (a roll of 46 deg at a pitch of
+    # -30 reads -49.7, the lateral direction taken for the vertical)
+    segs, _ = manhattan_segments(np.random.default_rng(3), math.radians(-30), math.radians(46), 0.2)
+    att = estimate_attitude(draw_segments(segs, SIZE_KITTI), INTR)
     assert not att.valid and att.pitch_rad is None and att.roll_rad is None
     assert "outside the upright camera's +-45 deg" in att.reason and att.extra["outside_domain_deg"]["roll"] < -45
 

@@ -166,7 +166,7 @@ def test_hypotheses_and_preview_flags(cli, tmp_path):
     assert abs(more["roll_deg"] - math.degrees(-0.02)) < 0.3
     two_bands = records(cli("attitude", *args, "--bands", "2").stdout)[0]
     assert two_bands["valid"] and abs(two_bands["pitch_deg"] - math.degrees(0.03)) < 0.3
-    for bad in (["--hypotheses", "0"], ["--preview", "2"], ["--bands", "0"]):
+    for bad in (["--hypotheses", "0"], ["--preview", "2"], ["--bands", "0"], ["--restarts", "0"]):
         r = cli("attitude", *args, *bad)
         assert r.returncode == 1 and bad[0] in r.stderr and "Traceback" not in r.stderr
 
@@ -309,7 +309,8 @@ def test_no_mask_fill_keeps_the_edges_of_a_one_bit_image(tmp_path, capsys):
     for name, extra in (("masked", []), ("kept", ["--no-mask-fill"])):
         assert main(args + extra) == 0
         out[name] = records(capsys.readouterr().out)[0]
-    assert out["masked"]["roll_source"] == "horizontal" and "weakly observed" in out["masked"]["reason"]
+    # masked, 17 of 592 segments are left and the vertical direction is lost
+    assert "vertical" not in out["masked"]["observed_directions"] and out["masked"].get("roll_source") != "vertical"
     assert out["kept"]["valid"] and out["kept"]["roll_source"] == "vertical" and out["kept"]["reason"] is None
     assert out["kept"]["valid"] and abs(out["kept"]["pitch_deg"] - math.degrees(0.03)) < 0.3
     assert abs(out["kept"]["roll_deg"] - math.degrees(-0.02)) < 0.3
@@ -363,3 +364,15 @@ def test_an_intrinsics_flag_over_a_roots_own_calibs_is_said_once(cli, kitti_obje
     assert res.returncode == 0 and "warning" not in res.stderr, res.stderr
     res = cli("detect", root, "--fov-deg", "60", "--out", tmp_path / "det")  # detect says it too
     assert res.returncode == 0 and res.stderr.count("--fov-deg 60 gives the camera of every frame") == 1, res.stderr
+
+
+def test_restarts_and_hypotheses_flags_set_the_estimator():
+    """--restarts and --hypotheses reach AttitudeConfig, over --fast's values too."""
+    from geomono.cli import build_parser
+    from geomono.cli.attitude import _config
+
+    parse = build_parser().parse_args
+    cfg = _config(parse(["attitude", "x.png", "--restarts", "2", "--hypotheses", "64"]))
+    assert (cfg.ransac_restarts, cfg.ransac_iterations, cfg.ransac_min_iterations) == (2, 64, 64)
+    assert _config(parse(["attitude", "x.png", "--fast", "--restarts", "3"])).ransac_restarts == 3
+    assert _config(parse(["attitude", "x.png"])).ransac_restarts == 4

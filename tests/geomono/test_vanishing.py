@@ -283,9 +283,9 @@ def test_direction_nfa_separates_a_scene_from_random_segments():
         fit = estimate_manhattan(
             lift_segments(np.hstack([mid - half, mid + half]), K_KITTI), np.random.default_rng(seed)
         )
-        if fit.success:
-            worst.append(float(np.min(fit.log10_nfa)))
-    assert len(worst) >= 8 and np.mean(np.array(worst) >= 0) >= 0.8, worst
+        # (no fit: two directions found, neither more than chance; the rule for two directions, session 32)
+        worst.append(float(np.min(fit.log10_nfa)) if fit.success else math.inf)
+    assert np.mean(np.array(worst) >= 0) >= 0.8, worst
     # Counting only some segments: the same labels, fewer inliers, a larger NFA.
     labels = np.array([0, 0, 0, 1, 1, -1])
     t = np.full(6, 0.05)
@@ -464,3 +464,31 @@ def test_a_completed_frame_that_fits_better_without_a_supported_vertical_is_not_
     labels, cost = _labels_and_msac_cost(R_cam_level_from_angles(0.0, roll), rays)
     assert np.sum(labels == 1) == 6 and L[labels == 1].sum() < 0.05 * L[labels >= 0].sum()
     assert cost < 0.8 * _labels_and_msac_cost(fit.R_cam_manhattan, rays)[1]
+
+
+def test_restarts_keep_the_start_of_lowest_refined_cost():
+    """restarts=N runs N RANSACs on generators spawned from the seed and keeps the best fit after refinement."""
+    from geomono.vanishing import assign
+
+    rng = np.random.default_rng(11)
+    segs, _ = manhattan_segments(rng, *np.radians([1.0, -2.0, 4.0]), per_axis=(8, 8, 30), n_outliers=120)
+    rays = lift_segments(segs, K_KITTI)
+    L = rays.lengths_px
+    thresholds = np.clip(2.0 / L, np.sin(np.radians(0.5)), np.sin(np.radians(3.0)))  # the defaults' thresholds
+
+    def cost(fit):  # the MSAC cost on every segment, weights (L / L_max)^2
+        _, residuals = assign(fit.R_cam_manhattan, rays, thresholds)
+        return float(np.minimum(residuals**2, thresholds**2) @ (L / L.max()) ** 2)
+
+    starts = [
+        estimate_manhattan(rays, g, max_hypotheses=32, min_hypotheses=32) for g in np.random.default_rng(3).spawn(4)
+    ]
+    costs = [cost(f) for f in starts]
+    assert len({round(c, 9) for c in costs}) > 1  # the starts differ, so the choice is a real one
+    kept = estimate_manhattan(rays, np.random.default_rng(3), max_hypotheses=32, min_hypotheses=32, restarts=4)
+    np.testing.assert_array_equal(kept.R_cam_manhattan, starts[int(np.argmin(costs))].R_cam_manhattan)
+    assert kept.n_hypotheses == sum(f.n_hypotheses for f in starts) == 128
+    # one restart is the generator itself: the result of no restarts
+    one = estimate_manhattan(rays, np.random.default_rng(3), max_hypotheses=32, min_hypotheses=32, restarts=1)
+    plain = estimate_manhattan(rays, np.random.default_rng(3), max_hypotheses=32, min_hypotheses=32)
+    np.testing.assert_array_equal(one.R_cam_manhattan, plain.R_cam_manhattan)
