@@ -165,11 +165,13 @@ def median_abs_z(err_rad, std_rad) -> float:
 #: Per-method calibrations used by the fusion (:func:`geomono.compare.fuse_frame`, ``geomono run
 #: --method fused``), fitted by ``python bench/std_calibration.py`` (a 200-frame synthetic folder, seed
 #: 4242, pitch and roll ~ N(0, 1 deg), used for nothing else). The learned entry belongs to the shipped
-#: ``detector/weights/attitude_net.pt``: refit it whenever those weights change. Fitted again in session 28 on
-#: that folder as the current renderer makes it (session 25's near-plane fix changed every synthetic frame; the
-#: values before: classical 3.107 / 1.011, learned 0.878 and 0.7705 with a 0.1104-deg floor).
+#: ``detector/weights/attitude_net.pt``: refit it whenever those weights change, and the classical entry whenever
+#: the estimator does. Fitted again in session 28 on that folder as the current renderer makes it (session 25's
+#: near-plane fix changed every synthetic frame; the values before: classical 3.107 / 1.011, learned 0.878 and
+#: 0.7705 with a 0.1104-deg floor); the classical entry again in session 32, after the default path's RANSAC
+#: restarts (2.674 / 0.973 before).
 DEFAULT_CALIBRATIONS: dict[str, StdCalibration] = {
-    "classical": StdCalibration(pitch=StdModel(2.674, 0.0), roll=StdModel(0.973, 0.0)),
+    "classical": StdCalibration(pitch=StdModel(2.523, 0.0), roll=StdModel(1.016, 0.0)),
     "learned": StdCalibration(pitch=StdModel(0.9157, 0.0), roll=StdModel(0.4878, math.radians(0.3165))),
 }
 
