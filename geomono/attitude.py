@@ -159,7 +159,8 @@ class AttitudeConfig:
         frame that fits all segments best after refinement is kept (:func:`geomono.vanishing.estimate_manhattan`).
         Where a scene admits frames of about equal fit, one run's winner depends on its draw (the pitch of
         KITTI 000012 moved by 0.3 deg between seeds and between warps of 0.01 deg). 4 on the default path,
-        1 on the :meth:`fast` one (each run costs it as much as its detection; BENCHMARKS.md).
+        1 on the :meth:`fast` one, whose time is its target (a run of its fit took 1.6 of its 7.4 ms a KITTI frame in
+        session 28; BENCHMARKS.md).
     seed : int
         Seed of the RANSAC sampling (same image + seed -> same result).
     inlier_px : float
