@@ -594,6 +594,8 @@ def estimate_manhattan(
     Where exactly two directions are supported, each must also be more than chance (``log10_nfa < 0``), or it
     is not supported: the angle of the second about the first was free.
     """
+    if isinstance(restarts, bool) or not isinstance(restarts, (int, np.integer)) or restarts < 1:
+        raise ValueError(f"estimate_manhattan: restarts must be an integer >= 1, got {restarts!r}")
     rng = np.random.default_rng(rng)  # a Generator comes back as it is
     N = len(rays)
     empty_labels = -np.ones(N, dtype=int)

@@ -492,3 +492,5 @@ def test_restarts_keep_the_start_of_lowest_refined_cost():
     one = estimate_manhattan(rays, np.random.default_rng(3), max_hypotheses=32, min_hypotheses=32, restarts=1)
     plain = estimate_manhattan(rays, np.random.default_rng(3), max_hypotheses=32, min_hypotheses=32)
     np.testing.assert_array_equal(one.R_cam_manhattan, plain.R_cam_manhattan)
+    with pytest.raises(ValueError, match="restarts must be an integer >= 1"):
+        estimate_manhattan(rays, np.random.default_rng(3), restarts=0)
