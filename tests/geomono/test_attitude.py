@@ -232,9 +232,10 @@ def test_yud_training_split_horizon_auc(yud_root):
         att = estimate_attitude(read_image(fr.image_path), fr.intr)
         errors.append(horizon_error(att.horizon, fr.horizon, 640, 480))
     assert len(errors) == 51
-    # Measured 0.952 (BENCHMARKS.md; the same on every VM so far, 0.950 over five RANSAC seeds); a level camera
-    # reads 0.515. The bound catches a broken estimator, a sign or a frame error, and a loss of 0.7 points (it was
-    # 0.85: an estimator a fifth of the way to the level camera passed, the issue audit of session 31).
+    # Measured 0.9525 (BENCHMARKS.md, session 32's restarts; 0.953 over five RANSAC seeds; one run of 512: 0.952 and
+    # 0.950); a level camera reads 0.515. The bound catches a broken estimator, a sign or a frame error, and a loss
+    # of 0.75 points (it was 0.85: an estimator a fifth of the way to the level camera passed, the issue audit of
+    # session 31).
     assert horizon_auc(errors) > 0.945
 
 
@@ -258,9 +259,10 @@ def test_kitti_warp_recovers_known_rotation(kitti_object_root, config):
             errs.append(np.degrees(np.abs(e)))
             applied.append(np.degrees(np.abs([dp, dr])))
     errs, applied = np.array(errs), np.array(applied)
-    # (the benchmark reports the distribution over 150 warps). Measured on these 6: 0.096 / 0.139 deg default, 0.339 /
-    # 0.217 fast, where an estimator that sees no change errs by the applied angles, 0.658 / 0.519 (QA, session 30:
-    # the bound of 0.5 deg passed an estimator that recovered a quarter of the rotation)
+    # (the benchmark reports the distribution over 150 warps). Measured on these 6: 0.161 / 0.037 deg default
+    # (0.096 / 0.139 with one RANSAC run of 512), 0.339 / 0.217 fast, where an estimator that sees no change errs
+    # by the applied angles, 0.658 / 0.519 (QA, session 30: the bound of 0.5 deg passed an estimator that recovered
+    # a quarter of the rotation)
     med = np.median(errs, axis=0)
     assert np.all(med < 0.6 * np.median(applied, axis=0)), med
     assert np.all(med < (0.25 if config == AttitudeConfig() else 0.45)), med
