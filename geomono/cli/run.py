@@ -45,7 +45,7 @@ class CameraSpec:
         ``source_calib``: the source's own calib file, or a function that finds it (called only when no
         flag gives the camera).
         """
-        from geomono.cli.common import calib_camera_offset, resolve_intrinsics, same_calib, warn_flag_over_calib
+        from geomono.cli.common import calib_camera_offset, resolve_intrinsics, warn_flag_over_calib
         from geomono.conventions import DEFAULT_DASHCAM_HFOV_DEG
         from geomono.kitti import distortion_from_calib
         from geomono.runner import Camera
@@ -54,9 +54,8 @@ class CameraSpec:
         if callable(source_calib):
             given = self.calib or self.intrinsics or self.fov_deg is not None
             if given:  # the source's own calib files are not read: said once, as attitude and detect say it
-                files = getattr(source_calib, "unread", list)()
-                replaced = next((f for f in files if not (self.calib and same_calib(self.calib, f))), None)
-                warn_flag_over_calib(ns, replaced)
+                for calib in getattr(source_calib, "unread", list)():  # (said at the first one --calib is not)
+                    warn_flag_over_calib(ns, calib)
             source_calib = None if given else source_calib()
         # A --calib file made at another size is scaled to the video's (or refused) in resolve_intrinsics.
         intr = resolve_intrinsics(ns, width, height, source_calib, what="video")
