@@ -33,7 +33,12 @@ continue the motion. When the next measurement of that angle fails the gate but 
 otherwise the measurement is rejected and, if a kick of the allowed size (``kick_std_rad_s``) can
 explain its jump, becomes the new alternative. A lasting
 jump that then stands still (a moved camera) is not a bump: the run of rejections
-(``max_consecutive_rejects``) restarts it, as before.
+(``max_consecutive_rejects``) restarts it, as before. The other way round, a wrong value that the
+gate lets through (its reported std too small: a surprise, but inside the gate) moves the track, and
+the next, correct, measurement may then fail the gate: so an accepted measurement farther than the
+``confirm_probability`` quantile from the prediction keeps the track it left (the prediction) as the
+alternative, and a next measurement that fits that track in the same way takes the filter back to it
+(``confirm``, counted as ``reverted``), as if the surprising frame had had no measurement.
 
 The filter exists twice: :class:`AttitudeSmoother` (state in filterpy ``KalmanFilter`` objects) and the
 pure functions :func:`initial_state`, :func:`predict` and :func:`update` (filterpy's functional
@@ -49,7 +54,7 @@ from dataclasses import dataclass, field, replace
 from functools import lru_cache
 
 import numpy as np
-from filterpy.kalman import KalmanFilter
+from filterpy.kalman import KalmanFilter, rts_smoother
 from filterpy.kalman import predict as kf_predict
 from filterpy.kalman import update as kf_update
 from scipy.special import chdtri
@@ -93,8 +98,11 @@ class SmootherConfig:
         it left is kept for one more measurement in turn: if that one fits the old track in the same way,
         the filter goes back to it (also ``confirm``, counted as ``reverted``). Two wild values that do not
         continue one motion (an isolated outlier, two disagreeing ones, or, at 30 fps, a jump that then
-        stands still) are rejected. None turns the rule off (every
-        measurement failing the gate is rejected, the behaviour before the rule existed).
+        stands still) are rejected. The same quantile marks an accepted measurement as a surprise: the
+        prediction it moved the track from is kept as the alternative (origin ``update``), and a next
+        measurement that fits it in the same way returns the filter there (``confirm``, ``reverted``).
+        None turns the rule off (every measurement failing the gate is rejected, every one passing it
+        taken, the behaviour before the rule existed).
     confirm_likelihood_ratio : the next measurement switches to the alternative only when the alternative
         explains it at least this many times better (ratio of Gaussian likelihoods) than the filter's own
         track. This also applies when the gate accepted that measurement: a fast change whose first frame
@@ -262,7 +270,9 @@ class Alternative:
         Its covariance.
     origin : str
         ``kick``: a measurement was rejected and a bump of the allowed size explains it
-        (:func:`kick_hypothesis`); ``track``: the filter's own track, left when a kick was confirmed.
+        (:func:`kick_hypothesis`); ``track``: the filter's own track, left when a kick was confirmed;
+        ``update``: the prediction before an accepted but surprising measurement moved the track
+        (the origins in :data:`RETURN_ORIGINS` are tracks left: taking one again is counted as ``reverted``).
     """
 
     t_s: float
@@ -353,7 +363,8 @@ class Smoothed:
         ``uninitialised`` (no estimate yet), ``init`` (started from this measurement), ``reinit``
         (started again after a long gap or a run of rejections), ``confirm`` (an angle failed the gate
         but fitted the hypothesis its previous measurement left: a bump, after a rejected measurement,
-        or the track left at such a confirmation; see ``SmootherConfig.confirm_probability``),
+        or the track left at such a confirmation or at a surprising accepted measurement; see
+        ``SmootherConfig.confirm_probability``),
         ``update`` (measurement accepted), ``rejected`` (every measured angle failed the gate:
         predict-only), ``predict`` (no measurement); and, only from :func:`smooth_offline`, ``revised``
         (the next frame confirmed this frame's alternative, whose estimate replaced the filter's).
@@ -419,7 +430,8 @@ class SmootherState:
         Rejections in a row of pitch and roll.
     alternative : (Alternative or None, Alternative or None)
         Per angle the hypothesis the last measurement of that angle left open (a bump after a rejection,
-        or the track left at a confirmation); the next measurement of that angle tests it.
+        or the track left at a confirmation or at a surprising accepted measurement); the next measurement
+        of that angle tests it.
     last_dt_s : float
         Length of the last prediction step, seconds (the interval a kick is assumed at the start of).
     n_updates, n_rejected, n_rejected_angles, n_predict_only, n_reinit : int
@@ -427,7 +439,7 @@ class SmootherState:
         single angle measurements rejected, predict-only steps, re-initialisations.
     n_confirmed, n_reverted : int
         Angle measurements that confirmed a bump (the kick hypothesis of the previous, rejected, one) and
-        that returned to the track left at such a confirmation.
+        that returned to a track left (at such a confirmation, or at a surprising accepted measurement).
     measured : (bool, bool)
         Whether pitch and roll have been measured since the filter (re)started. An angle never measured has
         no estimate (None), not its start value; its first measurement starts it without the gate.
@@ -550,6 +562,8 @@ def predict(state: SmootherState, t_s: float, config: SmootherConfig) -> Smoothe
 #: The actions of :class:`_Plan` that use the angle's measurement, and those of them that start the angle afresh.
 USED_ACTIONS = ("update", "restart", "first", "confirm")
 START_ACTIONS = ("restart", "first")
+#: The origins of an :class:`Alternative` that is a track the filter left (taking it again is a return, ``reverted``).
+RETURN_ORIGINS = ("track", "update")
 
 
 @dataclass(frozen=True)
@@ -604,7 +618,7 @@ class _Plan:
             "n_predict_only": n_predict_only + (not used),
             "n_reinit": n_reinit + (self.status == "reinit"),
             "n_confirmed": n_confirmed + sum(o == "kick" for o in self.origins),
-            "n_reverted": n_reverted + sum(o == "track" for o in self.origins),
+            "n_reverted": n_reverted + sum(o in RETURN_ORIGINS for o in self.origins),
             "consecutive_rejects": consec,
         }
 
@@ -673,6 +687,10 @@ def _plan(
                 continue
         if d2 <= threshold:
             actions.append("update")
+            if confirm_threshold is not None and d2 > confirm_threshold:
+                # a surprising value the gate let through moves the track: keep the track it left, in case
+                # the next measurement returns to it (an outlier the estimator's std did not flag)
+                alt_out[i] = Alternative(t_s, x[i].copy(), P[i].copy(), "update")
             continue
         actions.append("reject")
         if confirm_threshold is None:
@@ -809,10 +827,12 @@ def smooth_offline(
 
     The causal filter's estimates (:func:`step`), except where a frame's measurement of an angle
     confirmed the alternative left by that angle's previous measurement: the frame of that previous
-    measurement then gets the alternative's estimate of that angle (its status becomes ``revised`` and
+    measurement then gets the alternative's estimate of that angle, smoothed with the confirming
+    measurement (one Rauch-Tung-Striebel step, :func:`_smoothed_back`; its status becomes ``revised`` and
     the angle leaves its ``rejected``). So the first frame of a confirmed bump, which a causal filter
-    must reject, follows the bump; and when the next frame reverts a wrongly confirmed pair of wild
-    values, both frames of the pair are put back on the old track. A frame's estimate thus depends on
+    must reject, follows the bump; when the next frame reverts a wrongly confirmed pair of wild
+    values, both frames of the pair are put back on the old track; and the frame of a surprising value
+    that the next frame undid is estimated from its neighbours alone. A frame's estimate thus depends on
     the next frame's measurement (one frame of delay if run live).
 
     Parameters
@@ -836,9 +856,10 @@ def smooth_offline(
             j, alt = last_index[i], before.alternative[i]
             if a not in out.confirmed or j is None or alt is None:
                 continue
-            std = math.sqrt(max(float((H_ANGLE @ alt.P @ H_ANGLE.T)[0, 0]), 0.0))
-            offset = (float(alt.x[0]), math.sqrt(max(float(alt.P[0, 0]), 0.0)))
-            outs[j] = _with_angle(outs[j], a, float(alt.x[0] + alt.x[1]), std, offset, "revised")
+            xs, Ps = _smoothed_back(alt, state.t_s, state.x[i], state.P[i], config)
+            std = math.sqrt(max(float((H_ANGLE @ Ps @ H_ANGLE.T)[0, 0]), 0.0))
+            offset = (float(xs[0]), math.sqrt(max(float(Ps[0, 0]), 0.0)))
+            outs[j] = _with_angle(outs[j], a, float(xs[0] + xs[1]), std, offset, "revised")
             if alt.origin == "kick":
                 revision[i] = (j, k)
             elif revision[i] is not None and revision[i][1] == j:
@@ -854,6 +875,21 @@ def smooth_offline(
                 if m.angle(a) is not None:
                     last_index[i] = k
     return outs
+
+
+def _smoothed_back(
+    alt: Alternative, t_s: float, x: np.ndarray, P: np.ndarray, config: SmootherConfig
+) -> tuple[np.ndarray, np.ndarray]:
+    """The state ``alt`` of one angle at its own time given the next measurement too (one RTS smoother step).
+
+    ``x`` (3,), ``P`` (3, 3): that angle's filtered state at ``t_s`` on the track continuing ``alt`` (``alt``
+    propagated to ``t_s`` and updated with the measurement that confirmed it). filterpy's ``rts_smoother`` over
+    the two (Rauch, Tung & Striebel 1965): ``alt`` alone is the track's state before that measurement, a mere
+    prediction where ``alt`` is a track left behind.
+    """
+    F, Q = discrete_model(t_s - alt.t_s, config)
+    xs, Ps, _, _ = rts_smoother(np.stack([alt.x, x]), np.stack([alt.P, P]), [F, F], [Q, Q])
+    return xs[0], Ps[0]
 
 
 def _with_angle(
@@ -1010,8 +1046,9 @@ class AttitudeSmoother:
         ``updates`` frames used, ``rejected`` frames wholly rejected, ``rejected_angles`` angle measurements
         rejected, ``predict_only`` steps that only predicted (frames without a measurement and frames wholly
         rejected), ``reinit`` restarts (of the filter or of one angle), ``confirmed`` angle measurements
-        that confirmed a bump (the confirmation rule fired), ``reverted`` those that returned to the track
-        left at a confirmation (the confirmed bump was wrong).
+        that confirmed a bump (the confirmation rule fired), ``reverted`` those that returned to a track
+        left at a confirmation (the confirmed bump was wrong) or at a surprising accepted measurement (that
+        one was wrong).
         """
         return {
             "updates": self.n_updates,

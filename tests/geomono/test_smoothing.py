@@ -299,6 +299,97 @@ def test_a_wrongly_confirmed_pair_reverts_on_the_next_good_frame():
     assert s.counts()["confirmed"] == 1 and s.counts()["reverted"] == 1
 
 
+def _one_surprise(jump_deg, none_there=False, n=40, k0=30, fps=10.0):
+    """Precise pitch measurements (0.03 deg, roll unmeasured) of a slow motion, frame k0's ``jump_deg`` off.
+
+    ``none_there``: frame k0 has no measurement instead (its noise is drawn all the same). Times, measurements, truth.
+    """
+    rng = np.random.default_rng(0)
+    std = math.radians(0.03)
+    t, meas, truth = [], [], []
+    for k in range(n):
+        tk = 0.01 + 0.004 * math.sin(2 * math.pi * 0.5 * k / fps)
+        z = tk + rng.normal(0, std)
+        t.append(k / fps)
+        truth.append(tk)
+        if k == k0:
+            meas.append(None if none_there else Measurement(z + math.radians(jump_deg), None, std, None))
+        else:
+            meas.append(Measurement(z, None, std, None))
+    return t, meas, np.array(truth)
+
+
+@pytest.mark.parametrize("jump_deg", [2.0, -1.8])
+def test_a_wrong_value_inside_the_gate_is_undone_when_the_next_returns_to_the_track(jump_deg):
+    # session 33: with the estimator's std too small for a wrong frame (synth drive seed 13: 2.4 deg off at a std of
+    # 0.12), the gate took it, the track moved, and the next, correct, frame failed the gate; the filter was worse
+    # than the raw estimate. A surprise the gate takes now keeps the track it left, and the next value returns to it
+    k0 = 30
+    t, meas, truth = _one_surprise(jump_deg)
+    s, state = AttitudeSmoother(), initial_state()
+    outs = [s.step(tk, m) for tk, m in zip(t, meas)]
+    for tk, m, o in zip(t, meas, outs):
+        state, b = step(state, tk, m, CFG)
+        assert _same(o, b)  # the class and the functions agree
+    err = np.degrees([o.pitch_rad for o in outs]) - np.degrees(truth)
+    assert CFG.confirm_threshold() < outs[k0].mahalanobis_sq < CFG.gate_threshold(1)  # a surprise the gate takes
+    assert outs[k0].status == "update" and abs(err[k0]) > 1.5  # a causal filter follows it
+    assert outs[k0 + 1].status == "confirm" and outs[k0 + 1].rejected == () and abs(err[k0 + 1]) < 0.05
+    assert s.counts()["reverted"] == 1 and s.counts()["confirmed"] == 0
+    # from then on it is the filter that never had the wrong value
+    s2 = AttitudeSmoother()
+    t2, meas2, _ = _one_surprise(jump_deg, none_there=True)
+    for k, (o, tk, m) in enumerate(zip(outs, t2, meas2)):
+        o2 = s2.step(tk, m)
+        if k > k0:
+            assert (o.pitch_rad, o.pitch_std_rad) == pytest.approx((o2.pitch_rad, o2.pitch_std_rad), abs=1e-12)
+    # without the rule (the behaviour before), the correct value fails the gate and the error stays
+    s3 = AttitudeSmoother(SmootherConfig(confirm_probability=None))
+    outs3 = [s3.step(tk, m) for tk, m in zip(t, meas)]
+    assert outs3[k0 + 1].rejected == ("pitch",) and abs(outs3[k0 + 1].pitch_rad - truth[k0 + 1]) > math.radians(2.0)
+
+
+@pytest.mark.parametrize("kick_deg_s", [-25.0, 30.0])
+def test_a_true_bump_whose_first_frame_is_a_surprise_inside_the_gate_is_followed(kick_deg_s):
+    # the other side of the rule above: a bump goes on, so the next value fits the moved track, not the one left
+    k0 = 30
+    t, truth, meas = bump_drive(0, kick_deg_s)
+    s = AttitudeSmoother()
+    outs = [s.step(tk, m) for tk, m in zip(t, meas)]
+    assert CFG.confirm_threshold() < outs[k0].mahalanobis_sq < CFG.gate_threshold(1)
+    assert {o.status for o in outs[1:]} == {"update"} and s.counts()["reverted"] == 0
+    assert np.max(np.abs(np.degrees([o.pitch_rad for o in outs]) - np.degrees(truth))) < 0.1
+    assert all(_same(o, c) for o, c in zip(smooth_offline(t, meas), outs))  # nothing for the look-ahead to revise
+
+
+def test_look_ahead_estimates_an_undone_frame_from_its_neighbours():
+    # the frame of the undone value gets the prediction there conditioned on the next measurement (one RTS step),
+    # here checked against the Gaussian conditioning written out
+    from geomono.smoothing import H_ANGLE, measurement_noise, predict
+
+    k0 = 30
+    t, meas, truth = _one_surprise(2.0)
+    outs = smooth_offline(t, meas)
+    state = initial_state()
+    for tk, m in zip(t[:k0], meas[:k0]):
+        state, _ = step(state, tk, m, CFG)
+    ahead = predict(state, t[k0], CFG)
+    x, P = ahead.x[0], ahead.P[0]
+    F, Q = discrete_model(t[k0 + 1] - t[k0], CFG)
+    h = (H_ANGLE @ F)[0]  # the next measurement of x: h x + H w + noise
+    var = float(h @ P @ h) + float((H_ANGLE @ Q @ H_ANGLE.T)[0, 0]) + measurement_noise(meas[k0 + 1].pitch_std_rad, CFG)
+    gain = P @ h / var
+    xs = x + gain * (meas[k0 + 1].pitch_rad - float(h @ x))
+    Ps = P - np.outer(gain, P @ h)
+    assert outs[k0].status == "revised"
+    assert outs[k0].pitch_rad == pytest.approx(float(H_ANGLE[0] @ xs), abs=1e-12)
+    assert outs[k0].pitch_std_rad == pytest.approx(math.sqrt(float(H_ANGLE[0] @ Ps @ H_ANGLE[0])), rel=1e-9)
+    assert abs(outs[k0].pitch_rad - truth[k0]) < math.radians(0.05)
+    s = AttitudeSmoother()
+    causal = [s.step(tk, m) for tk, m in zip(t, meas)]
+    assert all(_same(o, c) for k, (o, c) in enumerate(zip(outs, causal)) if k != k0)
+
+
 def test_the_confirmation_rule_is_configurable():
     assert SmootherConfig(confirm_probability=None).confirm_threshold() is None
     assert SmootherConfig(confirm_probability=0.999).confirm_threshold() == pytest.approx(10.83, abs=0.01)  # chi2(1)
