@@ -613,7 +613,8 @@ def add_parser(subparsers) -> None:
         "--no-confirm",
         action="store_true",
         help="turn off the gate's confirmation rule (a rejected angle followed by one that continues the same "
-        "fast bump is taken as real); every angle failing the gate is then rejected",
+        "fast bump is taken as real) and its return rule (a surprising accepted angle followed by one back on the "
+        "track it left is undone); every angle failing the gate is then rejected, every one passing it taken",
     )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
