@@ -10,7 +10,8 @@ overlay's encoding the threads of :mod:`geomono.background`. Outputs in the run 
   smoothed angles (``horizon_raw``/``vp_forward_raw`` the single frame's);
 - ``overlay.mp4`` (fragmented mp4: playable up to its last second even after a crash);
 - ``summary.json``, ``attitude.png`` (pitch and roll over time), ``run.json`` (what the run was asked);
-- with a detector, ``labels/NNNNNN.txt`` (KITTI boxes in the frame's camera frame).
+- with a detector, ``labels/<frame>.txt`` (KITTI boxes in the frame's camera frame), named by the record's
+  ``frame``: an image's stem, a video's frame number ``NNNNNN``.
 
 ``resume=True`` continues a run that died: the last, possibly torn line of ``frames.jsonl`` is dropped,
 the filter is re-fed the stored raw measurements (the live run feeds it the very same stored numbers,
@@ -35,6 +36,7 @@ from geomono.background import OverlayWriter, Prefetch
 from geomono.camera import Intrinsics
 from geomono.errors import CalibFormatError, CameraError, InputError
 from geomono.images import Undistortion
+from geomono.inputs import refuse_two_images_of_a_frame
 from geomono.mount import Mount, deviation_fields
 from geomono.run_folder import (
     FRAMES_NAME,
@@ -60,6 +62,8 @@ from geomono.video import FrameSource, open_source
 #: The outputs a run again without ``--resume`` replaces, beside ``labels/*.txt`` (and refuses to touch where no
 #: ``run.json`` says they are a run's).
 REPLACED_OUTPUTS = (FRAMES_NAME, OVERLAY_NAME, PLOT_NAME, SUMMARY_NAME)
+#: How ``labels/`` files are named (``run.json``'s ``label_names``): by the frame's name, an image's stem.
+LABEL_NAMES = "frame name"
 #: A resume redraws the overlay here, beside the earlier one, and renames it over that one at its end.
 OVERLAY_RESUMED = ".overlay.resumed.mp4"
 
@@ -277,6 +281,12 @@ def _run_video(
         run_info["selection"]["fps"] = source.fps
     if source.kind == "video":  # which file: a resume must find the same one at that path
         run_info["input_file"] = video_fingerprint(source.path)
+    if detector is not None:
+        # labels/<frame>.txt: an image's stem (a KITTI root's 000005 is 000005.txt, as its label_2 names it), a
+        # video's frame number; a run before it named an image folder's files by position
+        run_info["label_names"] = LABEL_NAMES
+        if source.kind == "images":
+            refuse_two_images_of_a_frame(source.path, getattr(source, "images", []))
     image_folders = [Path(input_path), source.path] + [p.parent for p in getattr(source, "images", [])[:1]]
     from geomono.cli.common import same_file
 
@@ -310,6 +320,11 @@ def _run_video(
             )
         if stored_run is not None:
             check_resume(out_dir, stored_run, run_info, [k for k in RESUME_KEYS if k != "camera"])
+            if stored_run.get("detect") and stored_run.get("label_names") != run_info.get("label_names"):
+                raise InputError(
+                    f"{out_dir}: cannot resume: its labels/ files were named by an older geomono (by the frame's "
+                    "position in the folder, not its name); run again without --resume"
+                )
             if stored_run.get("input_file", run_info.get("input_file")) != run_info.get("input_file"):
                 # dashcams reuse their file names: another clip copied over this one was appended as one drive
                 raise InputError(
@@ -446,7 +461,7 @@ def _run_video(
                 rec = stored_by_index.get(frame.index)
                 if overlay is not None and rec is not None:
                     # the stored frame's boxes too (the overlay is redrawn; its first frames had lost them)
-                    labels = labels_dir / f"{frame.index:06d}.txt" if detector is not None else None
+                    labels = labels_dir / f"{frame.name}.txt" if detector is not None else None
                     stored_objects = None
                     if labels is not None and labels.is_file():
                         from geomono.kitti import read_labels
@@ -475,7 +490,7 @@ def _run_video(
                 objects, rec["detect_frame"] = _detect(detector, image, frame_camera, smoothed)
                 from geomono.kitti import write_labels
 
-                write_labels(labels_dir / f"{frame.index:06d}.txt", objects)
+                write_labels(labels_dir / f"{frame.name}.txt", objects)
                 rec["detections"] = len(objects)
                 # drawn as written (2 decimals), as a resume redraws a stored frame from its label file: the
                 # overlay after a resume equals an uninterrupted run's (full precision moved edges and score tags)

@@ -312,6 +312,51 @@ def test_kitti_sequence_and_a_detector_plug_in(odometry_root, tmp_path):
     assert labels[0].location[1] != pytest.approx(1.6, abs=1e-3)
 
 
+def _box_detector(image, intr):
+    from geomono.kitti import KittiObject
+
+    return [KittiObject("Car", bbox=(10, 10, 50, 40), dimensions=(1.5, 1.6, 3.9), location=(1.0, 1.6, 15.0), score=0.9)]
+
+
+def test_labels_of_an_image_folder_are_named_by_the_frame(kitti_object_root, tmp_path):
+    # audit (session 33): `run --detect` on a KITTI root of frames 000005, 000009 and 000012 wrote labels/000000.txt,
+    # 000001.txt and 000002.txt (the frames' positions), which `geomono eval --gt ROOT/label_2` paired with other frames
+    root = tmp_path / "root"
+    for sub in ("image_2", "calib", "label_2"):
+        (root / sub).mkdir(parents=True)
+    stems = ["000005", "000009", "000012"]
+    for stem in stems:
+        shutil.copy(kitti_object_root / "image_2" / f"{stem}.png", root / "image_2")
+        shutil.copy(kitti_object_root / "calib" / f"{stem}.txt", root / "calib")
+        shutil.copy(kitti_object_root / "label_2" / f"{stem}.txt", root / "label_2")
+    out = tmp_path / "run"
+    options = RunOptions(progress=False, overlay=False, plot=False)
+    run_video(root, out, CameraSpec(), options, estimator=fake_estimator, detector=_box_detector)
+    recs = lines(out / "frames.jsonl")
+    assert [r["index"] for r in recs] == [0, 1, 2] and [r["frame"] for r in recs] == stems  # t_s by position
+    assert sorted(p.stem for p in (out / "labels").iterdir()) == stems
+    assert json.loads((out / "run.json").read_text())["label_names"] == "frame name"
+    # a run of an older geomono named them by position: its resume is refused, not mixed with names
+    run_json = json.loads((out / "run.json").read_text())
+    del run_json["label_names"]
+    (out / "run.json").write_text(json.dumps(run_json))
+    with pytest.raises(InputError, match="labels/ files were named by an older geomono"):
+        run_video(
+            root,
+            out,
+            CameraSpec(),
+            dataclasses.replace(options, resume=True),
+            estimator=fake_estimator,
+            detector=_box_detector,
+        )
+    # two images of one frame would write one label file: refused with a detector (an attitude-only run is not)
+    shutil.copy(root / "image_2" / "000005.png", root / "image_2" / "000005.jpg")
+    with pytest.raises(InputError, match="two images of the frame '000005'"):
+        run_video(root, tmp_path / "run2", CameraSpec(), options, estimator=fake_estimator, detector=_box_detector)
+    run_video(root, tmp_path / "run3", CameraSpec(), options, estimator=fake_estimator)
+    assert len(lines(tmp_path / "run3" / "frames.jsonl")) == 4
+
+
 def test_a_roots_own_calibs_with_lens_distortion_undistort_their_frames(cli, dashcam_root, tmp_path):
     # QA (session 27): the D: line of a calib that gave K (a root's calib/ files, a sequence's calib.txt) was
     # ignored, where the same file as --calib undistorted: frame by frame as `geomono attitude` on the same root
