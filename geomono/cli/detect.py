@@ -100,7 +100,7 @@ def add_parser(subparsers) -> None:
 
 
 def _refuse_input_folders(out: str | Path, flag: str, frames, calib: str | None = None) -> None:
-    """InputError when ``out`` is a folder of the inputs' label or calib files (their .txt would be replaced).
+    """InputError when ``out`` is a folder of the inputs' labels, calibs or images (their folder would mix in labels).
 
     Those of a KITTI root given as the input, of the root above an ``image_N/`` folder whose images are given
     (``x/image_2`` as the input, ``x/label_2`` as --out replaced the truth) and the ``--calib`` file's folder. And
@@ -119,6 +119,9 @@ def _refuse_input_folders(out: str | Path, flag: str, frames, calib: str | None 
         inputs.add(Path(calib).parent)
     if any(target == p.resolve() for p in inputs):
         raise InputError(f"{flag} {out} is a folder of the input's labels or calibs: its files would be replaced")
+    if any(target == d.resolve() for d in image_dirs):
+        # labels among the images (a KITTI root's image_2/ became a folder of images and labels), as run refuses
+        raise InputError(f"{flag} {out} is the folder of the input images; give another")
     for fr in frames:
         path = target / f"{fr.frame}.txt"
         if path.is_file() and path.stat().st_size > 0:

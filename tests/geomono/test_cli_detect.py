@@ -460,6 +460,11 @@ def test_detect_refuses_to_write_into_the_inputs_labels_or_calibs_and_warns_of_a
     assert {p.name: p.read_bytes() for p in copy.iterdir()} == before
     assert {p.name: p.read_bytes() for p in (root / "label_2").iterdir()} == before
     assert calib.read_bytes() == (kitti_object_root / "calib" / "000001.txt").read_bytes()
+    # audit (session 33): the images' own folder as --out mixed label files into it (exit 0), as run refuses
+    for inputs in ([root], [root / "image_2"], [image]):
+        res = cli("detect", *inputs, "--out", root / "image_2", "--weights", tiny_weights, "--fov-deg", "80")
+        assert res.returncode == 1 and "is the folder of the input images" in res.stderr, res.stderr
+    assert sorted(p.suffix for p in (root / "image_2").iterdir()) == [".png", ".png"]
     out = tmp_path / "dets"  # an earlier detect's files are replaced, as before
     for _ in range(2):
         res = cli("detect", image, "--out", out, "--weights", tiny_weights, "--fov-deg", "80")
