@@ -47,7 +47,7 @@ def add_parser(subparsers) -> None:
         "--fast",
         action="store_true",
         help="fast path: FLD at half resolution + full-resolution refinement, 1024 previewed RANSAC hypotheses; "
-        "about 4-5x faster, less accurate (--detector/--downscale/--hypotheses/--restarts/--preview override it)",
+        "4-5x faster, less accurate (--detector/--downscale/--hypotheses/--restarts/--preview override it)",
     )
     add("--detector", choices=("lsd", "fld"), default=None, help="line segment detector (default lsd, fld with --fast)")
     add(

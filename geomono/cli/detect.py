@@ -57,7 +57,7 @@ def add_parser(subparsers) -> None:
         "--fast",
         action="store_true",
         help="with --attitude classical: the estimator's fast path (FLD at half resolution, refined at full), "
-        "about a third of the default's time (geomono attitude --fast)",
+        "a quarter to a fifth of the default's time per KITTI frame (geomono attitude --fast)",
     )
     p.add_argument(
         "--bands",
