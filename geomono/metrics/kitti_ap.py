@@ -876,6 +876,12 @@ def evaluate_folders(
             raise EvalError(f"{gt_dir}: no ground-truth label files (*.txt)")
     else:
         gt_files = {name: gt_dir / f"{name}.txt" for name in frames}
+        lacking = [f for f in gt_files.values() if not f.is_file()]
+        if lacking:  # said first: "no detection file" for a listed frame with no ground truth misled
+            raise EvalError(
+                f"{lacking[0]}: label file not found (a frame of the list with no ground truth"
+                + (f"; {len(lacking)} such frames)" if len(lacking) > 1 else ")")
+            )
     det_files = {f.stem: f for f in sorted(det_dir.glob("*.txt")) if f.is_file()}
     extra = [f for name, f in det_files.items() if name not in gt_files]
     if extra and frames is None:

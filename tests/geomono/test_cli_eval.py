@@ -189,6 +189,9 @@ def test_frames_list_selects_a_split(run, folders, tmp_path):
     assert json.loads(out.read_text())["Car"]["3d"]["R11"] == pytest.approx([8 / 11 * 100] * 3)
     split.write_text("000000\n000999\n")
     _one_line_error(run("eval", "--gt", gt, "--det", det, "--frames", split), "000999.txt", "not found")
+    # audit (session 33): a list of frames none of which has ground truth read "no detection file for any of them"
+    split.write_text("000999\n")
+    _one_line_error(run("eval", "--gt", gt, "--det", det, "--frames", split), "000999.txt: label file not found")
     _one_line_error(run("eval", "--gt", gt, "--det", det, "--frames", tmp_path / "none.txt"), "frame list not found")
 
 
