@@ -32,7 +32,7 @@ class DriveConfig:
     body_pitch_amp_deg, body_roll_amp_deg : amplitude of the suspension motion.
     turns : heading turned over the drive, in full circles.
     noise_deg : per-frame estimate noise (one sigma, pitch and roll; yaw gets twice as much).
-    outlier_fraction : frames whose estimate is offset by +2..6 deg in pitch and -1..4 deg in roll (one-sided).
+    outlier_fraction : frames whose estimate is offset by +2..+6 deg in pitch and -4..-1 deg in roll (one-sided).
     invalid_fraction : frames where the estimator returns ``valid: false``.
     time_offset_s : the estimates measure the attitude at ``t + time_offset_s`` (an estimator clock lag).
     """

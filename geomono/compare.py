@@ -85,6 +85,8 @@ def read_ground_truth(data: str | Path, with_times: bool = True) -> list[GroundT
     ------
     InputError
         When the folder lacks ``image_2/``, ``calib/`` or ``attitude.csv``, or no frame is complete.
+    CalibFormatError
+        For a damaged ``attitude.csv`` (``geomono.kitti.read_attitude_csv``).
     """
     root = Path(data)
     if not root.is_dir():
@@ -92,6 +94,8 @@ def read_ground_truth(data: str | Path, with_times: bool = True) -> list[GroundT
     for sub in ("image_2", "calib"):
         if not (root / sub).is_dir():
             raise InputError(f"{root}: no {sub}/ folder (expected what 'geomono synth' or 'perturb' writes)")
+    if not (root / "attitude.csv").is_file():
+        raise InputError(f"{root}: no attitude.csv (expected what 'geomono synth' or 'perturb' writes)")
     truth = read_attitude_csv(root / "attitude.csv")
     times = None
     if with_times and (root / "times.txt").is_file():

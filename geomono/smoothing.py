@@ -23,12 +23,14 @@ default), positive or infinite (no information: that angle counts as not measure
 A true fast change (a suspension bump faster than the model expects, e.g. 2.8 deg in one frame at
 10 fps) fails the gate exactly like an outlier does; from one frame the two cannot be told apart. The
 confirmation rule (``confirm_probability``) looks at the next one. With each rejected measurement the
-state keeps that angle's alternative: "a bump kicked the suspension's rate just before this frame" (the
-prediction with a rate kick allowed, updated with the rejected value). A real bump goes on moving
+state keeps that angle's alternative: "a bump kicked the suspension's rate at the start of this frame's
+interval, just after the previous frame" (the prediction with a rate kick allowed, updated with the rejected
+value). A real bump goes on moving
 the angle as the spring dictates, so the next measurement lands where the alternative predicts it; an
 outlier is followed by a good value (back at the old prediction) or by another wild value that does not
-continue the motion. When the next measurement of that angle fails the gate but fits the alternative
-(chi-square, 1 dof, ``confirm_probability``), the alternative becomes that angle's state, updated with it
+continue the motion. When the next measurement of that angle fits the alternative (chi-square, 1 dof,
+``confirm_probability``) far better than the track (``confirm_likelihood_ratio``; whether or not it passes
+the gate), the alternative becomes that angle's state, updated with it
 (status ``confirm``), and the old track is kept for one measurement in case the bump was wrong;
 otherwise the measurement is rejected and, if a kick of the allowed size (``kick_std_rad_s``) can
 explain its jump, becomes the new alternative. A lasting
@@ -89,7 +91,7 @@ class SmootherConfig:
         fails the gate re-initialises that angle (one that passes the gate is an ordinary update).
     confirm_probability : float or None
         The confirmation rule. When the gate rejects an angle, the filter also keeps that angle's state
-        under the alternative "a bump kicked the suspension's rate just before this frame" (the prediction
+        under the alternative "a bump kicked the suspension's rate just after the previous frame" (the prediction
         with a rate kick of std ``kick_std_rad_s`` allowed, updated with the rejected measurement). When
         the next measurement of that angle lies within the chi-square quantile (1 dof) of this probability
         of that alternative's prediction and fits it much better than the filter's own track
@@ -361,9 +363,9 @@ class Smoothed:
         Time of the step, seconds.
     status : str
         ``uninitialised`` (no estimate yet), ``init`` (started from this measurement), ``reinit``
-        (started again after a long gap or a run of rejections), ``confirm`` (an angle failed the gate
-        but fitted the hypothesis its previous measurement left: a bump, after a rejected measurement,
-        or the track left at such a confirmation or at a surprising accepted measurement; see
+        (started again after a long gap or a run of rejections), ``confirm`` (an angle fitted the hypothesis
+        its previous measurement left far better than the track, within the gate or not: a bump, after a
+        rejected measurement, or the track left at such a confirmation or at a surprising accepted measurement; see
         ``SmootherConfig.confirm_probability``),
         ``update`` (measurement accepted), ``rejected`` (every measured angle failed the gate:
         predict-only), ``predict`` (no measurement); and, only from :func:`smooth_offline`, ``revised``
@@ -572,8 +574,8 @@ class _Plan:
 
     ``start``: (re)start the whole filter from the measurement; ``actions``: per angle ``update``,
     ``restart`` (that angle alone, after a run of rejections), ``first`` (that angle's first measurement
-    since the start: started from it, no gate), ``confirm`` (the gate rejected it but it
-    fits the kept alternative: ``switch[i]`` is that alternative predicted to now, to be updated),
+    since the start: started from it, no gate), ``confirm`` (it fits the kept alternative far better than
+    the track, within the gate or not: ``switch[i]`` is that alternative predicted to now, to be updated),
     ``reject`` or ``none`` (not measured); ``alternative``: the state's ``alternative`` after this update.
     """
 
@@ -748,8 +750,9 @@ def update(
 
     A pure function; returns the new state and the estimate it holds. The first measurement (and
     one after a long gap) starts the filter; otherwise each measured angle passes the Mahalanobis
-    gate or is rejected and counted, a rejected angle that fits the kick hypothesis of its previous
-    rejected measurement takes that hypothesis as its state (``confirm``), and an angle rejected
+    gate or is rejected and counted, an angle that fits the alternative its previous measurement left (a kick
+    hypothesis after a rejection, or a track left) far better than the track takes that alternative as its
+    state (``confirm``, within the gate or not), and an angle rejected
     ``max_consecutive_rejects`` times in a row starts again from its next measurement that fails the gate.
     Without an earlier :func:`predict` the time is 0.
     """

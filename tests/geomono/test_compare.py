@@ -82,6 +82,12 @@ class Oracle:
 def test_ground_truth_needs_attitude_csv(tmp_path):
     with pytest.raises(InputError):
         read_ground_truth(tmp_path)
+    # audit (session 33): with image_2/ and calib/ there, the missing attitude.csv was a CalibFormatError, not the
+    # InputError the docstring names (the empty folder above stopped at image_2/)
+    (tmp_path / "image_2").mkdir()
+    (tmp_path / "calib").mkdir()
+    with pytest.raises(InputError, match="no attitude.csv"):
+        read_ground_truth(tmp_path)
 
 
 def test_fusion_is_the_inverse_variance_mean_and_gates_outliers():
