@@ -1,4 +1,5 @@
 import numpy as np
+import pytest
 
 from geomono.ransac import draw_samples, ransac
 
@@ -125,3 +126,20 @@ def test_the_adaptive_stop_draws_what_the_inlier_ratio_needs():
     )  # fmt: skip
     assert res.success and res.inliers[:60].all() and res.inliers.sum() == 60
     assert res.n_hypotheses == int(np.ceil(np.log(0.01) / np.log(1 - 0.6**2))) == 11
+
+
+def test_weights_decide_between_two_lines_and_enter_the_msac_cost():
+    # the MSAC cost is sum_i w_i min(r_i^2, t^2) (Torr & Zisserman 2000): 30 points on one line and 20 on another;
+    # unweighted the first wins, with the second's points weighted 3 (60 against 30) the second does
+    rng = np.random.default_rng(7)
+    t = rng.uniform(-10, 10, 50)
+    a = np.stack([t[:30], 0.5 * t[:30] + 2.0], axis=1)
+    b = np.stack([t[30:], -1.5 * t[30:] - 4.0], axis=1)
+    data = np.concatenate([a, b]) + rng.normal(0, 0.02, (50, 2))
+    w = np.r_[np.ones(30), np.full(20, 3.0)]
+    plain = fit_line(data, 0, max_hypotheses=500, min_hypotheses=500)
+    weighted = fit_line(data, 0, max_hypotheses=500, min_hypotheses=500, weights=w)
+    assert plain.inliers[:30].all() and not plain.inliers[30:].any()
+    assert weighted.inliers[30:].all() and not weighted.inliers[:30].any()
+    r2 = np.minimum(LineModel().residuals_batch(weighted.params[None], data)[0] ** 2, 0.2**2)
+    assert weighted.cost == pytest.approx(float(r2 @ w), rel=1e-12)
