@@ -31,8 +31,29 @@ def test_robust_fit_recovers_the_mount_within_0_05_deg(seed, method):
     result = calibrate(drive.estimates, drive.poses, drive.times_s, CalibrateConfig(fit=FitConfig(method=method)))
     dp, dr = _mount_error_deg(result, drive.config)
     assert dp < 0.05 and dr < 0.05, (dp, dr)
-    # The reported uncertainty is honest: the error is within 4 sigma.
-    assert dp < 4 * math.degrees(result.mount_fit.pitch_std_rad) + 0.01
+
+
+@pytest.mark.parametrize("method", ["huber", "tukey", "median"])
+def test_the_reported_mount_std_is_honest_over_twenty_drives(method):
+    # audit (session 33): "the error within 4 sigma + 0.01 deg" held for any std at these 0.003-0.013 deg errors (0
+    # too). Over 20 simulated drives the median |error| / std of a calibrated std is 0.674 (half-normal); it read
+    # 0.49-0.92 per method and angle when written, so a std 2x too small or too large leaves [0.4, 1.1]
+    z = []
+    for seed in range(20):
+        drive = simulate_drive(DriveConfig(), seed=seed)
+        f = calibrate(
+            drive.estimates, drive.poses, drive.times_s, CalibrateConfig(fit=FitConfig(method=method))
+        ).mount_fit
+        c = drive.config
+        z.append(
+            [
+                (f.pitch_rad - math.radians(c.mount_pitch_deg)) / f.pitch_std_rad,
+                (f.roll_rad - math.radians(c.mount_roll_deg)) / f.roll_std_rad,
+            ]
+        )
+    z = np.abs(np.array(z))
+    assert np.all((np.median(z, axis=0) > 0.4) & (np.median(z, axis=0) < 1.1)), np.median(z, axis=0)
+    assert z.max() < 4.0
 
 
 def test_plain_mean_is_pulled_by_the_outliers():
