@@ -692,7 +692,12 @@ def test_a_reading_at_the_edge_of_the_trained_range_says_so_and_inputs_are_read_
     nan = img.astype(np.float32) / 255.0
     nan[100:150, 300:400] = np.nan
     att = est.estimate(nan, intr)
-    assert att.pitch_rad is None or math.isfinite(att.pitch_rad)
+    # valid with finite angles, or invalid with none: never "valid with no angles" (audit, session 33: the check
+    # before passed that very case)
+    if att.valid:
+        assert math.isfinite(att.pitch_rad) and math.isfinite(att.roll_rad)
+    else:
+        assert att.pitch_rad is None and att.roll_rad is None and att.reason
 
 
 def test_black_bars_are_uniform_edge_rows_and_columns_not_a_dark_sky():

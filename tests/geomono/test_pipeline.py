@@ -1,4 +1,5 @@
 import math
+import time
 
 import numpy as np
 import pytest
@@ -72,8 +73,15 @@ def test_plug_in_detector_sees_a_level_camera():
     assert seen == [90, 0]
     # An attitude source is called once per frame and timed.
     calls = []
-    res = detect_frame(tilted, INTR, det, lambda img, intr: calls.append(1) or true_att)
-    assert calls == [1] and res.time_ms["attitude_ms"] >= 0.0
+
+    def slow_source(img, intr):  # 20 ms: the timing must see it (">= 0" could not fail; audit, session 33)
+        calls.append(1)
+        time.sleep(0.02)
+        return true_att
+
+    res = detect_frame(tilted, INTR, det, slow_source)
+    assert calls == [1] and 20.0 <= res.time_ms["attitude_ms"] < 2000.0
+    assert detect_frame(tilted, INTR, det, true_att).time_ms["attitude_ms"] == 0.0  # a given attitude costs nothing
     # intrinsics of another image size are refused (QA, session 23: re-tagged unscaled, a half-size image's marker
     # came out at x = -7.4 m instead of 2); intrinsics without a size are taken as the image's
     half = tilted[::2, ::2]

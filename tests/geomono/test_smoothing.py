@@ -10,6 +10,7 @@ from geomono.smoothing import (
     SmootherConfig,
     discrete_model,
     initial_state,
+    predict,
     smooth_offline,
     step,
     update,
@@ -135,10 +136,20 @@ def test_smoothing_beats_raw_and_rejects_every_outlier():
 def test_offset_is_kept_apart_from_the_fast_motion():
     t, truth, meas = drive(3, n=900, offset=(math.radians(2.0), math.radians(-1.0)))
     s = AttitudeSmoother()
+    offsets = []
     for tk, m in zip(t, meas):
         out = s.step(tk, m)
+        if tk > 10.0 and abs(truth[1, len(offsets)] - math.radians(-1.0)) > math.radians(0.2):
+            offsets.append((out.roll_offset_rad, truth[1, len(offsets)]))
+        else:
+            offsets.append(None)
     assert out.pitch_offset_rad == pytest.approx(math.radians(2.0), abs=math.radians(0.15))
     assert out.roll_offset_rad == pytest.approx(math.radians(-1.0), abs=math.radians(0.15))
+    # audit (session 33): at the last frame the roll's fast part is 0.03 deg, so an offset reporting the whole angle
+    # passed; where the fast part is over 0.2 deg the offset still stays at the mounting roll
+    far = [o for o in offsets if o is not None]
+    assert len(far) > 50
+    assert all(abs(off - math.radians(-1.0)) < math.radians(0.15) for off, _ in far)
 
 
 def test_predict_only_steps_grow_the_uncertainty_and_a_long_gap_restarts():
@@ -599,6 +610,21 @@ def test_an_angle_unmeasured_for_longer_than_the_gap_loses_its_estimate():
     assert obj.counts()["rejected_angles"] == 0 and obj.counts()["reinit"] == 1
 
 
+def test_a_step_back_in_time_restarts_the_filter_and_a_repeated_time_is_a_second_update():
+    # audit (session 33): only the class-against-functions test had such times, and it asserts their agreement alone
+    m = Measurement(0.01, 0.0, STD, STD)
+    s, state = AttitudeSmoother(), initial_state()
+    for k in range(5):
+        s.step(k / 10, m)
+        state, _ = step(state, k / 10, m, CFG)
+    same = s.step(0.4, Measurement(0.012, 0.0, STD, STD))  # the same time again: an update, no prediction step
+    assert same.status == "update" and same.t_s == 0.4
+    assert s.step(0.35, None).status == "uninitialised" and not predict(state, 0.35, CFG).initialised
+    back = s.step(0.36, m)
+    assert back.status == "reinit" and s.counts()["reinit"] == 1
+    assert back.pitch_std_rad == pytest.approx(STD, rel=1e-9)  # started afresh from this measurement alone
+
+
 def test_times_must_be_finite_and_an_update_before_any_predict_is_at_time_zero():
     for bad in (math.nan, math.inf):
         with pytest.raises(ValueError, match="finite"):
@@ -606,11 +632,14 @@ def test_times_must_be_finite_and_an_update_before_any_predict_is_at_time_zero()
         with pytest.raises(ValueError, match="finite"):
             step(initial_state(), bad, None, CFG)
     s = AttitudeSmoother()
-    assert s.update(Measurement(0.01, 0.0, STD, STD)).status == "init"
+    first = s.update(Measurement(0.01, 0.0, STD, STD))
+    assert first.status == "init" and first.t_s == 0.0 and s.t_s == 0.0
     state, out = step(initial_state(), 0.0, None, CFG)
+    assert out.status == "uninitialised" and state.t_s == 0.0
     from geomono.smoothing import update
 
     state, out = update(initial_state(), Measurement(0.01, 0.0, STD, STD), CFG)
+    assert out.status == "init" and out.t_s == 0.0 and state.t_s == 0.0
     a, (_, b) = s.step(0.1, Measurement(0.011, 0.0, STD, STD)), step(state, 0.1, Measurement(0.011, 0.0, STD, STD), CFG)
     assert a.status == b.status == "update" and a.pitch_rad == pytest.approx(b.pitch_rad, abs=1e-13)
 

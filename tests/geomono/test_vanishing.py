@@ -38,6 +38,7 @@ def test_minimal_solver_is_orthogonal():
     segs, _ = manhattan_segments(rng, 0.05, 0.02, 0.3)
     rays = lift_segments(segs, K_KITTI)
     params, ok = ManhattanModel().estimate_batch(rays, rng.integers(0, len(rays), (50, 3)))
+    assert ok.sum() > 25  # the loop below checks something
     for R in params[ok]:
         np.testing.assert_allclose(R.T @ R, np.eye(3), atol=1e-9)
 
@@ -157,6 +158,22 @@ def test_refine_direction_uses_all_inliers():
     assert math.degrees(err) < 0.5  # from 2.2 degrees off, 40 segments with 0.3 px noise
     assert err < 4 * math.sqrt(np.trace(cov))
     assert cov.shape == (3, 3) and abs(d @ cov @ d) < 1e-12  # tangent to the sphere
+    # audit (session 33): 3 or 5 of the 40 inliers passed the lines above too (0.42 / 0.18 deg). The result is the
+    # smallest eigenvector of M = sum_i (w_i / s_i^2) n_i n_i^T over every inlier, s_i at the result, and fits them
+    # better than the direction of the first five alone
+    inl = axis == 1
+    n, m, w = rays.normals[inl], rays.mids[inl], rays.lengths_px[inl] ** 2
+    w = w / w.mean()
+
+    def cost(u):
+        return float(np.sum(w * (n @ u) ** 2 / np.maximum(1.0 - (m @ u) ** 2, 1e-12)))
+
+    M = (n * (w / np.maximum(1.0 - (m @ d) ** 2, 1e-12))[:, None]).T @ n
+    e0 = np.linalg.eigh(M)[1][:, 0]
+    assert abs(abs(e0 @ d) - 1.0) < 1e-9
+    first5 = inl & (np.cumsum(inl) <= 5)
+    d5, _ = refine_direction(d0, rays, first5, rays.lengths_px**2)
+    assert cost(d) < cost(d5)
 
 
 def test_failures_carry_reasons():
