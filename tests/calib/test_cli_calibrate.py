@@ -338,6 +338,14 @@ def test_images_beside_a_calib_txt_with_lens_distortion_are_undistorted(cli, odo
         recs = [json.loads(line) for line in (tmp_path / f"{name}.jsonl").read_text().splitlines()]
         angles[name] = [(r["pitch_deg"], r["roll_deg"]) for r in recs]
     assert len(angles["found"]) == 3 and angles["found"] == angles["given"]
+    # and the D: line is used at all (audit, session 33: a loader dropping it in both paths passed): without it the
+    # same K reads other angles
+    (tmp_path / "no_d.txt").write_text("P2: 1156.5 0 671.3 0 0 1151.3 389.2 0 0 0 1 0\n")
+    plain = cli(*base, "--calib", tmp_path / "no_d.txt", "--estimates-out", tmp_path / "plain.jsonl")
+    assert plain.returncode == 0, plain.stderr
+    recs = [json.loads(line) for line in (tmp_path / "plain.jsonl").read_text().splitlines()]
+    moved = [abs(r["roll_deg"] - g[1]) + abs(r["pitch_deg"] - g[0]) for r, g in zip(recs, angles["given"])]
+    assert max(moved) > 0.1, moved
     assert "are not read" not in given.stderr  # --calib is the sequence's own file
     # another camera given over the sequence's calib.txt is said, once (the mutation audit of session 31)
     other = cli(*base, "--fov-deg", "60", "--estimates-out", tmp_path / "other.jsonl")
