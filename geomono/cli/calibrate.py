@@ -12,17 +12,14 @@ from pathlib import Path
 
 from geomono.cli.common import (
     add_intrinsics_args,
-    calib_file_intrinsics,
     check_out_file,
     check_out_folder,
     check_positive,
     dumps_json,
-    explicit_intrinsics,
     nonnegative_int,
     resolve_intrinsics,
     same_file,
     undistorted,
-    warn_flag_over_calib,
     write_json,
 )
 
@@ -217,14 +214,8 @@ def _estimate_images(args, frames, poses, times, times_path):
         for f in tqdm(frames, desc="attitude", unit="frame", file=sys.stderr, disable=len(frames) < 2):
             img = read_image(f.image_path)
             h, w = img.shape[:2]
-            intr = explicit_intrinsics(args, w, h)
-            calib_path = f.calib_path if f.calib_path is not None else seq_calib
-            if intr is not None:
-                warn_flag_over_calib(args, calib_path)
-            if intr is None and f.calib_path is None and seq_calib is not None:
-                intr = calib_file_intrinsics(seq_calib, w, h)  # checked as a --calib file is
-            if intr is None:
-                intr = resolve_intrinsics(args, w, h, f.calib_path)
+            calib_path = f.calib_path if f.calib_path is not None else seq_calib  # the frame's own, else the sequence's
+            intr = resolve_intrinsics(args, w, h, calib_path)
             img = undistorted(args, img, intr, calib_path)  # the distortion of the calib that gave K
             rec = estimate_attitude(img, intr, config).to_record(f.frame, str(f.image_path))
             rec["intrinsics_assumed"] = bool(intr.assumed)
