@@ -162,6 +162,9 @@ def test_predict_only_steps_grow_the_uncertainty_and_a_long_gap_restarts():
     # grows, then saturates: the fast part is a stationary process, the offset a slow random walk
     assert first.pitch_std_rad < stds[0] < stds[1] < stds[2]
     assert max(stds) < math.hypot(CFG.init_offset_std_rad, CFG.fast_std_rad)
+    # and it does saturate (audit, session 33: the bound above is 5 times the std reached): after 0.5 s the change
+    # per step is under a tenth of the first step's (measured 0.004 against 0.44 deg)
+    assert abs(stds[4] - stds[3]) < 0.1 * (stds[1] - stds[0])
     assert s.step(3.0, None).status == "uninitialised"
     assert s.step(3.1, Measurement(0.05, 0.0, STD, STD)).status == "reinit"
     assert s.counts()["reinit"] == 1
