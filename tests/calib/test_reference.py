@@ -104,6 +104,11 @@ def test_real_sequence_06_reference(odometry_root):
     poses = read_poses(odometry_root / "poses" / "06.txt")
     ref = reference_attitude(poses.R_0_i, 0.0, 0.0)
     assert ref.pitch_rad[0] == 0.0 or abs(ref.pitch_rad[0]) < 1e-9
+    # while the heading turns through 180 degrees, pitch and roll stay those of a road (at most 5.0 / 5.6 deg here):
+    # an Euler order that leaks the heading into them reads tens of degrees (audit, session 33: the line above holds
+    # for any order, KITTI's first pose being the identity)
+    assert np.degrees(np.abs(ref.yaw_rad)).max() > 170.0
+    assert np.degrees(np.abs(ref.pitch_rad)).max() < 8.0 and np.degrees(np.abs(ref.roll_rad)).max() < 8.0
     # Sequence 06 drives a loop: by frame 435 the heading has turned by about 180 degrees.
     assert abs(abs(math.degrees(ref.yaw_rad[435])) - 180.0) < 5.0
     # Consecutive frames (10 Hz) differ by a small fraction of a degree in pitch and roll.
