@@ -179,7 +179,8 @@ def test_real_sequence_06_frames_from_images(cli, odometry_root, tmp_path):
     assert sorted(f["frame"] for f in r["frames"]) == ["000012", "000013", "000014", "000017", "000435", "000436"]
     assert r["times"].endswith("times.txt")
     for key in ("pitch_rmse_deg", "roll_rmse_deg"):
-        assert r[key] is not None and 0 <= r[key] < 5
+        # measured 0.10 / 0.19 deg (BENCHMARKS.md, calibrate section); 5 deg, the bound before, held for nonsense too
+        assert r[key] is not None and 0 <= r[key] < 0.5
     assert r["pitch_rmse_deg"] <= r["before"]["pitch_rmse_deg"]
     assert len((tmp_path / "e.jsonl").read_text().splitlines()) == 6
     read_mount(tmp_path / "m.json")
