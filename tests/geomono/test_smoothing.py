@@ -313,24 +313,12 @@ def test_a_wrongly_confirmed_pair_reverts_on_the_next_good_frame():
     assert s.counts()["confirmed"] == 1 and s.counts()["reverted"] == 1
 
 
-def _one_surprise(jump_deg, none_there=False, n=40, k0=30, fps=10.0):
-    """Precise pitch measurements (0.03 deg, roll unmeasured) of a slow motion, frame k0's ``jump_deg`` off.
+def _one_surprise(jump_deg, none_there=False):
+    """:func:`_wild_sequence` with one value ``jump_deg`` off at frame 30 of 40, roll unmeasured.
 
-    ``none_there``: frame k0 has no measurement instead (its noise is drawn all the same). Times, measurements, truth.
+    ``none_there``: frame 30 has no measurement instead (its noise is drawn all the same). Times, measurements, truth.
     """
-    rng = np.random.default_rng(0)
-    std = math.radians(0.03)
-    t, meas, truth = [], [], []
-    for k in range(n):
-        tk = 0.01 + 0.004 * math.sin(2 * math.pi * 0.5 * k / fps)
-        z = tk + rng.normal(0, std)
-        t.append(k / fps)
-        truth.append(tk)
-        if k == k0:
-            meas.append(None if none_there else Measurement(z + math.radians(jump_deg), None, std, None))
-        else:
-            meas.append(Measurement(z, None, std, None))
-    return t, meas, np.array(truth)
+    return _wild_sequence([jump_deg], n=40, roll=None, missing=(30,) if none_there else ())
 
 
 @pytest.mark.parametrize("jump_deg", [2.0, -1.8])
@@ -413,16 +401,23 @@ def test_the_confirmation_rule_is_configurable():
         SmootherConfig(kick_std_rad_s=0.0)
 
 
-def _wild_sequence(values_deg, fps=10.0, n=50, k0=30, seed=0):
+def _wild_sequence(values_deg, fps=10.0, n=50, k0=30, seed=0, roll=0.0, missing=()):
+    """Precise pitch measurements (0.03 deg) of a slow motion, ``values_deg`` added from frame ``k0``.
+
+    ``roll``: every frame's roll (None: unmeasured); frames in ``missing`` have no measurement (their noise is
+    drawn all the same). Times, measurements, pitch truth.
+    """
     rng = np.random.default_rng(seed)
+    std = math.radians(0.03)
+    roll_std = None if roll is None else std
     t, meas, truth = [], [], []
     for k in range(n):
         tk = 0.01 + 0.004 * math.sin(2 * math.pi * 0.5 * k / fps)
-        z = tk + rng.normal(0, math.radians(0.03))
+        z = tk + rng.normal(0, std)
         if k0 <= k < k0 + len(values_deg):
             z += math.radians(values_deg[k - k0])
         t.append(k / fps)
-        meas.append(Measurement(z, 0.0, math.radians(0.03), math.radians(0.03)))
+        meas.append(None if k in missing else Measurement(z, roll, std, roll_std))
         truth.append(tk)
     return t, meas, np.array(truth)
 
