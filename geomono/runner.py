@@ -286,7 +286,7 @@ def _run_video(
         # video's frame number; a run before it named an image folder's files by position
         run_info["label_names"] = LABEL_NAMES
         if source.kind == "images":
-            refuse_two_images_of_a_frame(source.path, getattr(source, "images", []))
+            refuse_two_images_of_a_frame(source.path, source.images)
     image_folders = [Path(input_path), source.path] + [p.parent for p in getattr(source, "images", [])[:1]]
     from geomono.cli.common import same_file
 
@@ -320,7 +320,8 @@ def _run_video(
             )
         if stored_run is not None:
             check_resume(out_dir, stored_run, run_info, [k for k in RESUME_KEYS if k != "camera"])
-            if stored_run.get("detect") and stored_run.get("label_names") != run_info.get("label_names"):
+            named = stored_run.get("label_names") == run_info.get("label_names")
+            if stored_run.get("detect") and source.kind == "images" and not named:  # a video's were always numbers
                 raise InputError(
                     f"{out_dir}: cannot resume: its labels/ files were named by an older geomono (by the frame's "
                     "position in the folder, not its name); run again without --resume"

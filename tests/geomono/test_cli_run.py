@@ -318,7 +318,7 @@ def _box_detector(image, intr):
     return [KittiObject("Car", bbox=(10, 10, 50, 40), dimensions=(1.5, 1.6, 3.9), location=(1.0, 1.6, 15.0), score=0.9)]
 
 
-def test_labels_of_an_image_folder_are_named_by_the_frame(kitti_object_root, tmp_path):
+def test_labels_of_an_image_folder_are_named_by_the_frame(kitti_object_root, dashcam_root, tmp_path):
     # audit (session 33): `run --detect` on a KITTI root of frames 000005, 000009 and 000012 wrote labels/000000.txt,
     # 000001.txt and 000002.txt (the frames' positions), which `geomono eval --gt ROOT/label_2` paired with other frames
     root = tmp_path / "root"
@@ -349,6 +349,21 @@ def test_labels_of_an_image_folder_are_named_by_the_frame(kitti_object_root, tmp
             estimator=fake_estimator,
             detector=_box_detector,
         )
+    # a video's labels were always named by frame number: its older run resumes
+    clip = tmp_path / "clip"
+    three = dataclasses.replace(options, max_frames=3)
+    run_video(dashcam_root.joinpath(*CLIP), clip, CameraSpec(fov_deg=60.0), three, estimator=fake_estimator,
+              detector=_box_detector)  # fmt: skip
+    run_json = json.loads((clip / "run.json").read_text())
+    del run_json["label_names"]
+    (clip / "run.json").write_text(json.dumps(run_json))
+    stored = (clip / "frames.jsonl").read_text().splitlines(keepends=True)
+    (clip / "frames.jsonl").write_text("".join(stored[:2]))  # killed after two frames
+    (clip / "labels" / "000002.txt").unlink()
+    run_video(dashcam_root.joinpath(*CLIP), clip, CameraSpec(fov_deg=60.0), dataclasses.replace(three, resume=True),
+              estimator=fake_estimator, detector=_box_detector)  # fmt: skip
+    assert len(lines(clip / "frames.jsonl")) == 3
+    assert sorted(p.name for p in (clip / "labels").iterdir()) == ["000000.txt", "000001.txt", "000002.txt"]
     # two images of one frame would write one label file: refused with a detector (an attitude-only run is not)
     shutil.copy(root / "image_2" / "000005.png", root / "image_2" / "000005.jpg")
     with pytest.raises(InputError, match="two images of the frame '000005'"):
