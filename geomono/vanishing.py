@@ -222,6 +222,10 @@ class VanishingResult:
     log10_nfa : (3,) float64
         Per direction, ``log10`` of its a-contrario number of false alarms (:func:`direction_log10_nfa`,
         among the ``meaningful`` segments); below 0: more inlier segments than chance explains. NaN on failure.
+    other_frames : tuple of ((3, 3) float64, (3,) bool)
+        The refined frame and supported directions (by the kept frame's rules) of every other restart that fitted one
+        (``estimate_manhattan(restarts=...)``); empty with one start. How far they lie from the kept frame
+        measures how much the estimate depends on RANSAC's draw.
     """
 
     success: bool
@@ -235,6 +239,7 @@ class VanishingResult:
     n_hypotheses: int
     vertical_completed: bool = False
     log10_nfa: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
+    other_frames: tuple = ()
 
     def vp_px(self, K: np.ndarray, axis: int) -> np.ndarray | None:
         """Vanishing point of an axis in pixels, ``(2,)`` float64 ``(u, v)``; None when it lies at infinity.
@@ -700,16 +705,26 @@ def estimate_manhattan(
     if not fitted:
         return fail(starts[0].reason, n_hypotheses)
     best = min(fitted, key=lambda start: start.cost)  # (the first of equal costs)
-    R, supported, labels, counts, cov, sigma = best.fit
-    nfa = direction_log10_nfa(labels, thresholds, 3 * n_hypotheses, meaningful)
-    if supported.sum() == 2:
-        # With two directions, the second's angle about the first was free, and the search tries every angle:
-        # a handful of stray segments fits one (a forward-only drawing read a lateral family of 7 once four
-        # restarts had looked). Each counts only where its inliers are more than chance.
-        supported = supported & (nfa < 0.0)
-        if not supported.any():
-            return fail("no vanishing point more than chance alignments explain", n_hypotheses)
-    return VanishingResult(True, None, R, supported, labels, counts, cov, sigma, n_hypotheses, best.completed, nfa)
+
+    def significant(fit: tuple) -> tuple[np.ndarray, np.ndarray]:
+        """A frame's directions that count, and their ``log10_nfa``."""
+        supported, labels = fit[1], fit[2]
+        nfa = direction_log10_nfa(labels, thresholds, 3 * n_hypotheses, meaningful)
+        if supported.sum() == 2:
+            # With two directions, the second's angle about the first was free, and the search tries every
+            # angle: a handful of stray segments fits one (a forward-only drawing read a lateral family of 7
+            # once four restarts had looked). Each counts only where its inliers are more than chance.
+            supported = supported & (nfa < 0.0)
+        return supported, nfa
+
+    R, _, labels, counts, cov, sigma = best.fit
+    supported, nfa = significant(best.fit)
+    if not supported.any():
+        return fail("no vanishing point more than chance alignments explain", n_hypotheses)
+    others = tuple((start.fit[0], significant(start.fit)[0]) for start in fitted if start is not best)
+    return VanishingResult(
+        True, None, R, supported, labels, counts, cov, sigma, n_hypotheses, best.completed, nfa, others
+    )
 
 
 def refine_direction(

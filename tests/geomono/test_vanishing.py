@@ -511,3 +511,20 @@ def test_restarts_keep_the_start_of_lowest_refined_cost():
     np.testing.assert_array_equal(one.R_cam_manhattan, plain.R_cam_manhattan)
     with pytest.raises(ValueError, match="restarts must be an integer >= 1"):
         estimate_manhattan(rays, np.random.default_rng(3), restarts=0)
+
+
+def test_restarts_report_the_other_starts_frames():
+    """``other_frames``: the refined frame and supported directions of every start but the kept one."""
+    rng = np.random.default_rng(11)
+    segs, _ = manhattan_segments(rng, *np.radians([1.0, -2.0, 4.0]), per_axis=(8, 8, 30), n_outliers=120)
+    rays = lift_segments(segs, K_KITTI)
+    opts = {"max_hypotheses": 32, "min_hypotheses": 32}
+    starts = [estimate_manhattan(rays, g, **opts) for g in np.random.default_rng(3).spawn(4)]
+    kept = estimate_manhattan(rays, np.random.default_rng(3), restarts=4, **opts)
+    assert len(kept.other_frames) == 3
+    rest = [s for s in starts if not np.array_equal(s.R_cam_manhattan, kept.R_cam_manhattan)]
+    assert len(rest) == 3  # the starts differ (test_restarts_keep_the_start_of_lowest_refined_cost)
+    for (R, supported), start in zip(kept.other_frames, rest):
+        np.testing.assert_array_equal(R, start.R_cam_manhattan)
+        np.testing.assert_array_equal(supported, start.supported)
+    assert estimate_manhattan(rays, np.random.default_rng(3), **opts).other_frames == ()
