@@ -210,6 +210,13 @@ class AttitudeConfig:
         With ``tilt_from_vertical``: in the fusion of the two tilt estimates, add their disagreement to
         the orthogonal estimate's variance (trusts the vertical direction more where the scene is not
         Manhattan). Worse on KITTI warps (median pitch error 0.23 vs 0.05 deg, BENCHMARKS.md).
+    restart_spread : bool
+        With ``ransac_restarts > 1``: add to the pitch and roll standard deviations, in quadrature, the RMS
+        deviation of the restarts' refined frames from the kept one (:func:`restart_spread`). Where the segments
+        admit frames of about equal fit, the inlier geometry of the kept frame alone reports a precision the
+        estimate does not have (KITTI 000012: 0.033-0.044 deg of pitch std where the restarts' frames lie
+        0.14-0.92 deg apart and the recovered pitch of 19 of 20 warps is 0.24-0.62 deg off; BENCHMARKS.md). The
+        estimate itself does not change.
     """
 
     detector: str = "lsd"
@@ -238,6 +245,7 @@ class AttitudeConfig:
     fit_lateral: bool = False
     complete_vertical: bool = True
     manhattan_model_error: bool = False
+    restart_spread: bool = True
 
     @classmethod
     def accurate(cls, **overrides) -> AttitudeConfig:
@@ -361,6 +369,26 @@ def angle_stds(R_cam_manhattan: np.ndarray, cov_rot: np.ndarray | None) -> tuple
         J[:, k] = diff / (2 * h)
     cov = J @ cov_rot @ J.T
     return tuple(float(math.sqrt(max(c, 0.0))) for c in np.diag(cov))
+
+
+def restart_spread(R_kept: np.ndarray, others) -> tuple[float, float] | None:
+    """RMS deviation ``(pitch, roll)``, radians, of the restarts' frames from the kept one; None without any.
+
+    ``others`` are :attr:`geomono.vanishing.VanishingResult.other_frames` (frame, supported). A frame counts
+    where its pitch and roll are observed (a vertical direction, or the lateral and forward ones together);
+    the mean of squares runs over those frames and the kept one (whose deviation is 0): with four restarts of
+    which one lies ``d`` away, ``d / 2``.
+    """
+    p0, r0, _ = angles_from_R_cam_level(R_kept)
+    devs = []
+    for R_k, sup in others:
+        if sup[1] or (sup[0] and sup[2]):
+            p, r, _ = angles_from_R_cam_level(R_k)
+            devs.append((p - p0, (r - r0 + math.pi) % (2 * math.pi) - math.pi))
+    if not devs:
+        return None
+    rms = np.sqrt(np.sum(np.square(devs), axis=0) / (len(devs) + 1))
+    return float(rms[0]), float(rms[1])
 
 
 def _tilt_from_direction(
@@ -614,6 +642,12 @@ def _estimate_attitude(image_bgr: np.ndarray, intr: Intrinsics, cfg: AttitudeCon
             else:
                 pitch, roll, pitch_std, roll_std = pv, rv, pv_std, rv_std
             extra["tilt_source"] = "fused" if (lat or fwd) else "vertical"
+        spread = restart_spread(R, vr.other_frames) if cfg.restart_spread else None
+        if spread is not None:
+            # How far the other restarts' frames lie: the part of the error the kept frame's inliers do not see.
+            extra["restart_spread_rad"] = [round(spread[0], 7), round(spread[1], 7)]
+            pitch_std = None if pitch_std is None else math.hypot(pitch_std, spread[0])
+            roll_std = None if roll_std is None else math.hypot(roll_std, spread[1])
         if not (lat or fwd):
             yaw = None
             reasons.append("yaw unobservable: vertical structure only, no horizontal vanishing point")

@@ -169,9 +169,10 @@ def median_abs_z(err_rad, std_rad) -> float:
 #: the estimator does. Fitted again in session 28 on that folder as the current renderer makes it (session 25's
 #: near-plane fix changed every synthetic frame; the values before: classical 3.107 / 1.011, learned 0.878 and
 #: 0.7705 with a 0.1104-deg floor); the classical entry again in session 32, after the default path's RANSAC
-#: restarts (2.674 / 0.973 before).
+#: restarts (2.674 / 0.973 before), and in session 34, once its stds carried the restarts' spread
+#: (``AttitudeConfig.restart_spread``; 2.523 / 1.016 before, both without a floor).
 DEFAULT_CALIBRATIONS: dict[str, StdCalibration] = {
-    "classical": StdCalibration(pitch=StdModel(2.523, 0.0), roll=StdModel(1.016, 0.0)),
+    "classical": StdCalibration(pitch=StdModel(1.104, math.radians(0.0409)), roll=StdModel(0.971, 0.0)),
     "learned": StdCalibration(pitch=StdModel(0.9157, 0.0), roll=StdModel(0.4878, math.radians(0.3165))),
 }
 

@@ -440,7 +440,9 @@ def test_a_long_focal_length_keeps_the_roll_uncertainty(kitti_object_root, monke
     img = read_image(kitti_object_root / "image_2" / "000000.png")
     stds = {}
     for f in (1e4, 1e8):
-        a = estimate_attitude(img, Intrinsics(f, f, 621.0, 187.0, img.shape[1], img.shape[0]))
+        # the inlier geometry's std alone (the restarts' frames also differ by more at f = 1e8: 0.31 deg with them)
+        cfg = AttitudeConfig(restart_spread=False)
+        a = estimate_attitude(img, Intrinsics(f, f, 621.0, 187.0, img.shape[1], img.shape[0]), cfg)
         assert a.valid
         stds[f] = math.degrees(a.roll_std_rad)
     assert 0.05 < stds[1e4] < 0.5 and stds[1e8] == pytest.approx(stds[1e4], rel=0.5)
@@ -590,10 +592,12 @@ def test_tilt_from_vertical_fuses_the_two_tilts_by_inverse_variance(monkeypatch)
     rng = np.random.default_rng(8)
     segs, _ = manhattan_segments(rng, *np.radians([1.5, -2.0]), 0.15, per_axis=(40, 40, 40), n_outliers=20)
     img = draw_segments(segs, SIZE_KITTI)
-    plain = estimate_attitude(img, INTR)
+    # (the restarts' spread widens the stds after this fusion: test_the_restarts_spread_widens_the_std_...)
+    plain = estimate_attitude(img, INTR, AttitudeConfig(restart_spread=False))
     assert not made  # the default does not fit the vertical direction on its own
     for model_error in (False, True):
-        att = estimate_attitude(img, INTR, AttitudeConfig(tilt_from_vertical=True, manhattan_model_error=model_error))
+        cfg = AttitudeConfig(tilt_from_vertical=True, manhattan_model_error=model_error, restart_spread=False)
+        att = estimate_attitude(img, INTR, cfg)
         pv, rv, pv_std, rv_std = made.pop()
         assert att.extra["tilt_source"] == "fused" and att.extra["tilt_vertical_rad"] == [pv, rv]
         for angle, own, own_std in (("pitch", pv, pv_std), ("roll", rv, rv_std)):
@@ -641,3 +645,56 @@ def test_the_straight_edge_gate_needs_twice_min_vp_inliers_meaningful_segments(m
     assert not att.valid and att.reason == f"too few segments ({least - 1})"
     att = estimate_attitude(_segments_with_meaningful(monkeypatch, least, n_segments=least), INTR, cfg)
     assert "n_hypotheses" in att.extra and "too few" not in (att.reason or "")
+
+
+def test_restart_spread_is_the_rms_deviation_of_the_restarts_frames_that_observe_the_tilt():
+    from geomono.attitude import restart_spread
+
+    p0, r0 = math.radians(1.0), math.radians(-2.0)
+    kept = R_cam_level_from_angles(p0, r0, 0.3)
+    vertical, lat_fwd, fwd_only = [False, True, False], [True, False, True], [False, False, True]
+    others = [
+        (R_cam_level_from_angles(p0 + 0.02, r0, -0.4), vertical),  # yaw does not count
+        (R_cam_level_from_angles(p0, r0 - 0.01, 0.3), lat_fwd),
+        (R_cam_level_from_angles(p0 + 0.5, r0 + 0.5, 0.0), fwd_only),  # its tilt is not observed: left out
+    ]
+    sp, sr = restart_spread(kept, others)
+    assert sp == pytest.approx(0.02 / math.sqrt(3), rel=1e-9) and sr == pytest.approx(0.01 / math.sqrt(3), rel=1e-9)
+    assert restart_spread(kept, []) is None and restart_spread(kept, others[2:]) is None
+    # a roll across +-pi is the short way round
+    near = R_cam_level_from_angles(p0, math.pi - 0.001, 0.0)
+    assert restart_spread(near, [(R_cam_level_from_angles(p0, -math.pi + 0.001, 0.0), vertical)])[1] == pytest.approx(
+        0.002 / math.sqrt(2), rel=1e-6
+    )
+
+
+def test_the_restarts_spread_widens_the_std_where_the_kept_frames_inliers_overstate_the_precision(kitti_object_root):
+    """KITTI 000012: the restarts' frames lie up to 0.9 deg apart in pitch and a warp moves the estimate by 0.1-0.6 deg,
+    where the kept frame's inliers report 0.04 deg (BENCHMARKS.md). With the spread the recovered pitch error is within
+    2.5 combined stds on each of four warps; without it, it is not (the estimates are the same)."""
+    from geomono.kitti import intrinsics_from_calib
+
+    img = read_image(kitti_object_root / "image_2" / "000012.png")
+    intr = intrinsics_from_calib(kitti_object_root / "calib" / "000012.txt", img.shape[1], img.shape[0])
+    rng = np.random.default_rng(5)
+    warps = [np.radians(rng.normal(0.0, 1.0, 2)) for _ in range(4)]
+    z = {}
+    for spread in (True, False):
+        cfg = AttitudeConfig() if spread else AttitudeConfig(restart_spread=False)  # on by default
+        base = estimate_attitude(img, intr, cfg)
+        z[spread] = []
+        for dp, dr in warps:
+            warped = perturb_image(img, intr.K, R_cam_level_from_angles(dp, dr)).image
+            att = estimate_attitude(warped, intr, cfg)
+            e = recovered_perturbation_error((base.pitch_rad, base.roll_rad), (att.pitch_rad, att.roll_rad), (dp, dr))
+            z[spread].append(abs(e[0]) / math.hypot(base.pitch_std_rad, att.pitch_std_rad))
+            if spread:  # the same estimate, its stds widened by the spread (rounded to 1e-7 rad in the record)
+                sp, sr = att.extra["restart_spread_rad"]
+                plain = estimate_attitude(warped, intr, AttitudeConfig(restart_spread=False))
+                assert (att.pitch_rad, att.roll_rad) == (plain.pitch_rad, plain.roll_rad)
+                assert att.pitch_std_rad == pytest.approx(math.hypot(plain.pitch_std_rad, sp), abs=1e-7)
+                assert att.roll_std_rad == pytest.approx(math.hypot(plain.roll_std_rad, sr), abs=1e-7)
+    # measured |z| 0.27 / 1.22 / 1.61 / 1.62 with the spread, 1.64 / 5.37 / 3.62 / 10.73 without
+    assert max(z[True]) < 2.5, z
+    assert np.median(z[False]) > 3.0, z
+    assert "restart_spread_rad" not in estimate_attitude(img, intr, AttitudeConfig.fast()).extra  # one start: no spread
