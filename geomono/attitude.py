@@ -211,12 +211,16 @@ class AttitudeConfig:
         the orthogonal estimate's variance (trusts the vertical direction more where the scene is not
         Manhattan). Worse on KITTI warps (median pitch error 0.23 vs 0.05 deg, BENCHMARKS.md).
     restart_spread : bool
-        With ``ransac_restarts > 1``: add to the pitch and roll standard deviations, in quadrature, the RMS
-        deviation of the restarts' refined frames from the kept one (:func:`restart_spread`). Where the segments
-        admit frames of about equal fit, the inlier geometry of the kept frame alone reports a precision the
-        estimate does not have (KITTI 000012: 0.033-0.044 deg of pitch std where the restarts' frames lie
-        0.14-0.92 deg apart and the recovered pitch of 19 of 20 warps is 0.24-0.62 deg off; BENCHMARKS.md). The
-        estimate itself does not change.
+        With ``ransac_restarts > 1``, where the kept frame observes pitch and roll (a vertical direction, or the
+        lateral and forward ones): add to each angle's standard deviation, in quadrature, the RMS deviation of
+        that angle over the restarts' refined frames from the kept one (:func:`restart_spread`); a std the fit
+        could not give stays unknown (None). Where the segments admit frames of about equal fit, the inlier
+        geometry of the kept frame alone reports a precision the estimate does not have (KITTI 000012:
+        0.033-0.044 deg of pitch std where the restarts' frames lie 0.14-0.92 deg apart and the recovered pitch of
+        19 of 20 warps is 0.24-0.62 deg off; BENCHMARKS.md). Every restart counts, however far: their refined
+        costs do not tell the right frame from the wrong ones (within 9 % of the kept one's on the frames
+        probed, the kept frame the wrong one on one of them), so one start 12 deg away (a KITTI 000014 warp)
+        adds 6 deg. The estimate itself does not change.
     """
 
     detector: str = "lsd"
@@ -611,6 +615,7 @@ def _estimate_attitude(image_bgr: np.ndarray, intr: Intrinsics, cfg: AttitudeCon
 
     pitch = roll = yaw = None
     pitch_std = roll_std = None
+    spread = None  # the restarts' spread (pitch, roll), where the frame observes both
     reasons: list[str] = []
     if vert or (lat and fwd):
         pitch, roll, yaw = angles_from_R_cam_level(R)
@@ -694,7 +699,8 @@ def _estimate_attitude(image_bgr: np.ndarray, intr: Intrinsics, cfg: AttitudeCon
             # with the roll the prior moved (or gave), they come again from that point, which stays where it was seen.
             pitch, yaw = pitch_yaw_from_vp_forward(vp, K, roll)
             vp_std = _vp_pitch_std(R, vr.cov_rot, K, roll)
-            pitch_std = pitch_std if vp_std is None else max(vp_std, std_floor)
+            if vp_std is not None:  # that point's own std replaces the frame's, the restarts' spread kept
+                pitch_std = math.hypot(max(vp_std, std_floor), spread[0] if spread is not None else 0.0)
     if not vert and fwd and pitch is not None and roll_std is not None:
         # Without a vertical, pitch hangs on the roll through the forward vanishing point (the lateral one's roll,
         # or the prior's): the roll's uncertainty is the pitch's too, by the slope of that dependence.

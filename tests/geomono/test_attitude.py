@@ -657,10 +657,11 @@ def test_restart_spread_is_the_rms_deviation_of_the_restarts_frames_that_observe
         (R_cam_level_from_angles(p0 + 0.02, r0, -0.4), vertical),  # yaw does not count
         (R_cam_level_from_angles(p0, r0 - 0.01, 0.3), lat_fwd),
         (R_cam_level_from_angles(p0 + 0.5, r0 + 0.5, 0.0), fwd_only),  # its tilt is not observed: left out
+        (R_cam_level_from_angles(p0 - 0.5, r0 - 0.5, 0.0), [True, False, False]),  # nor this one's
     ]
     sp, sr = restart_spread(kept, others)
     assert sp == pytest.approx(0.02 / math.sqrt(3), rel=1e-9) and sr == pytest.approx(0.01 / math.sqrt(3), rel=1e-9)
-    assert restart_spread(kept, []) is None and restart_spread(kept, others[2:]) is None
+    assert restart_spread(kept, []) is None and restart_spread(kept, others[2:]) is None  # none observes the tilt
     # a roll across +-pi is the short way round
     near = R_cam_level_from_angles(p0, math.pi - 0.001, 0.0)
     assert restart_spread(near, [(R_cam_level_from_angles(p0, -math.pi + 0.001, 0.0), vertical)])[1] == pytest.approx(
@@ -698,3 +699,18 @@ def test_the_restarts_spread_widens_the_std_where_the_kept_frames_inliers_overst
     assert max(z[True]) < 2.5, z
     assert np.median(z[False]) > 3.0, z
     assert "restart_spread_rad" not in estimate_attitude(img, intr, AttitudeConfig.fast()).extra  # one start: no spread
+
+
+def test_the_restarts_spread_stays_in_a_pitch_read_again_from_the_forward_point_for_a_roll_prior(monkeypatch):
+    """Without a vertical, a roll prior reads pitch again from the forward vanishing point, with that point's std:
+    the restarts' pitch spread stays in it (a review, session 34: it was dropped there)."""
+    import geomono.attitude as attitude_module
+
+    rng = np.random.default_rng(11)
+    segs, _ = manhattan_segments(rng, *np.radians([1.0, 1.5, 2.0]), per_axis=(40, 0, 40), n_outliers=5)
+    img = draw_segments(segs, SIZE_KITTI)
+    monkeypatch.setattr(attitude_module, "restart_spread", lambda R, others: (0.02, 0.0))
+    for cfg in (AttitudeConfig(), AttitudeConfig(roll_prior_deg=0.0)):
+        att = estimate_attitude(img, INTR, cfg)
+        assert att.extra["roll_source"] == "horizontal" and att.extra["restart_spread_rad"] == [0.02, 0.0]
+        assert 0.02 <= att.pitch_std_rad < 0.03, cfg  # the spread, and the rest of a well observed pitch
