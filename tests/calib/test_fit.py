@@ -178,15 +178,33 @@ def test_the_huber_location_solves_its_estimating_equation():
     # QA (session 30): IRLS weights (c / |r|)^2 instead of c / |r| (0.09 deg off with 20 % outliers) and a stop at
     # 1e-3 rad passed every test; here the location is the root of sum psi((x - mu) / s) = 0, psi = clip(u, -k, k),
     # with s the samples' MAD scale (1.4826 median |x - median|), found by bisection
+    # (k written out here: the code's own constant passed k = 1 and k = 2 too, a review, session 34)
     from scipy.optimize import brentq
-
-    from calib.fit import HUBER_K
 
     rng = np.random.default_rng(11)
     x = np.concatenate([rng.normal(0.5, 0.1, 200), rng.normal(2.0, 0.3, 50)])
     s = 1.4826 * np.median(np.abs(x - np.median(x)))
-    mu = brentq(lambda m: np.sum(np.clip((x - m) / s, -HUBER_K, HUBER_K)), -1.0, 3.0, xtol=1e-14)
+    mu = brentq(lambda m: np.sum(np.clip((x - m) / s, -1.345, 1.345)), -1.0, 3.0, xtol=1e-14)
     assert robust_location(x, "huber").value_rad == pytest.approx(mu, abs=1e-9)
+
+
+def test_the_tukey_location_solves_its_estimating_equation():
+    # Tukey's biweight psi(u) = u (1 - (u / c)^2)^2 for |u| <= c, else 0, c = 4.685 (Beaton and Tukey 1974), u in
+    # units of the MAD scale; its root next to the bulk of the samples (a review, session 34: c = 6, 8 or 20 and the
+    # weight (1 - q) instead of (1 - q)^2 passed every test)
+    from scipy.optimize import brentq
+
+    rng = np.random.default_rng(11)
+    x = np.concatenate([rng.normal(0.5, 0.1, 200), rng.normal(1.2, 0.3, 50)])
+    s = 1.4826 * np.median(np.abs(x - np.median(x)))
+
+    def psi_sum(m):
+        u = (x - m) / s
+        return np.sum(np.where(np.abs(u) <= 4.685, u * (1 - (u / 4.685) ** 2) ** 2, 0.0))
+
+    mu = brentq(psi_sum, 0.3, 0.8, xtol=1e-14)
+    assert robust_location(x, "tukey").value_rad == pytest.approx(mu, abs=1e-9)
+    assert abs(mu - robust_location(x, "huber").value_rad) > 1e-3  # the two estimating equations differ here
 
 
 @pytest.mark.parametrize("method", ["huber", "tukey"])
@@ -291,6 +309,25 @@ def test_held_out_residuals_are_not_flattering():
     rp_in, _ = residuals(a.R_0_i, P, R, f.pitch_rad, f.roll_rad)
     rp_out, _ = held_out_residuals(a.R_0_i, P, R)
     assert np.sqrt(np.mean(rp_out**2)) > np.sqrt(np.mean(rp_in**2))
+
+
+def test_held_out_residuals_in_folds_are_those_of_fits_without_each_block():
+    # more frames than max_leave_one_out: contiguous blocks held out in turn (the drives of 600 frames take this
+    # branch; only leave-one-out was tested, a review, session 34)
+    from calib.fit import residuals
+
+    drive = simulate_drive(DriveConfig(n_frames=12, invalid_fraction=0.0, outlier_fraction=0.0), seed=2)
+    a = associate(drive.estimates, drive.poses)
+    P, R = drive.estimates.pitch_rad[a.rows], drive.estimates.roll_rad[a.rows]
+    rp, rr = held_out_residuals(a.R_0_i, P, R, max_leave_one_out=5, folds=3)
+    n = len(P)
+    for block in np.array_split(np.arange(n), 3):
+        keep = ~np.isin(np.arange(n), block)
+        f = fit_mount(a.R_0_i[keep], P[keep], R[keep])
+        p, r = residuals(a.R_0_i[block], P[block], R[block], f.pitch_rad, f.roll_rad)
+        np.testing.assert_allclose(rp[block], p, atol=1e-15)
+        np.testing.assert_allclose(rr[block], r, atol=1e-15)
+    assert not np.allclose(rp, held_out_residuals(a.R_0_i, P, R)[0])  # the blocks are not leave-one-out
 
 
 # ------------------------------------------------------------------------------------------ association

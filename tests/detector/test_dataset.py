@@ -1,5 +1,7 @@
 """The network input and its K stay consistent under resize, crop and flip (real KITTI frames)."""
 
+import math
+
 import cv2
 import numpy as np
 import pytest
@@ -56,13 +58,27 @@ def test_transformed_image_matches_transformed_K():
 def test_augmented_labels_project_onto_their_2d_boxes(kitti_object_root):
     mcfg, icfg = ModelConfig(), InputConfig()
     ds = KittiDetectionDataset(kitti_object_root, mcfg, icfg, train=True, seed=1)
-    checked = 0
+    checked = flipped = 0
     for i in range(len(ds)):
         sample = ds[i]
         K = sample["K"].double().numpy()
         intr = Intrinsics.from_K(K, icfg.crop_width_px, icfg.crop_height_px)
         t = {k: v.numpy() for k, v in sample.items() if isinstance(v, torch.Tensor)}
         w = icfg.crop_width_px // mcfg.stride
+        # each target decodes to a label of its frame exactly: at the label's location plus the camera offset
+        # (K^-1 P2[:, 3]), mirrored with the image (x -> -x, ry -> pi - ry); the 2D test below passed without
+        # the offset and with a heading off by pi (a review, session 34)
+        image, _, t_cam, labels = ds.load(i)
+        tf = ds.transform_for(i, image.shape[1], image.shape[0])
+        flipped += tf.flip
+        truth = []
+        for lab in labels:
+            if lab.type in mcfg.classes:
+                loc_true = np.asarray(lab.location, float) + t_cam
+                ry_true = float(lab.rotation_y)
+                if tf.flip:
+                    loc_true[0], ry_true = -loc_true[0], math.pi - ry_true
+                truth.append((loc_true, ry_true))
         for k in np.nonzero(t["mask"])[0]:
             iv, iu = divmod(int(t["index"][k]), w)
             uv = enc.decode_keypoint(np.array([iu, iv], float), t["offset"][k].astype(float), mcfg.stride)
@@ -71,6 +87,9 @@ def test_augmented_labels_project_onto_their_2d_boxes(kitti_object_root):
             loc = enc.location_from_center(uv, z, dims[0], K[0, 0], K[1, 1], K[0, 2], K[1, 2])
             ry = enc.rotation_y_from_alpha(enc.decode_sincos(t["sincos"][k].astype(float)), loc[0], loc[2])
             box = enc.decode_box2d(t["box2d"][k].astype(float), uv, mcfg.stride)
+            loc_true, ry_true = min(truth, key=lambda lr: np.linalg.norm(lr[0] - loc))
+            assert np.allclose(loc, loc_true, atol=1e-3), (i, loc, loc_true)  # measured 4e-6 m
+            assert abs(enc.wrap(ry - ry_true)) < 1e-4, (i, ry, ry_true)
             from geomono.kitti import KittiObject
 
             proj = box_2d_from_corners(
@@ -81,7 +100,7 @@ def test_augmented_labels_project_onto_their_2d_boxes(kitti_object_root):
             # KITTI's 2D boxes are hand-drawn around the object; the projected 3D box agrees to a few px.
             assert np.allclose(proj, box, atol=max(6.0, 0.15 * (box[3] - box[1]))), (i, proj, box)
             checked += 1
-    assert checked >= 10
+    assert checked >= 10 and flipped > 0  # mirrored samples among them
 
 
 def test_2d_box_targets_are_cut_to_the_crop_as_kittis_labels_are_cut_to_their_image(kitti_object_root):

@@ -100,6 +100,26 @@ def test_targets_decode_back_to_objects(orientation):
         assert np.allclose(dec["box2d_px"][0, i].numpy(), match.box2d_px, atol=1e-3)
 
 
+def test_the_observation_angle_is_the_kitti_devkits_and_the_targets_carry_it():
+    # alpha = ry - atan2(x, z) (KITTI devkit's readme): an error made the same way in the encoding and its inverse
+    # (alpha = ry + atan2) passed every round trip (a review, session 34); here the values are written out
+    assert enc.alpha_from_rotation_y(0.3, 2.0, 20.0) == pytest.approx(0.3 - math.atan2(2.0, 20.0), abs=1e-12)
+    assert enc.rotation_y_from_alpha(0.3, -4.0, 10.0) == pytest.approx(0.3 + math.atan2(-4.0, 10.0), abs=1e-12)
+    assert enc.alpha_from_rotation_y(3.1, -1.0, 5.0) == pytest.approx(3.1 + math.atan2(1.0, 5.0) - 2 * math.pi)
+    objs = _objects(np.random.default_rng(3))
+    t = build_targets(objs, K, 48, 160, ModelConfig())
+    expected = []
+    for obj in objs:
+        x, _, z = obj.location_m
+        alpha = obj.rotation_y_rad - math.atan2(x, z)
+        expected.append([math.sin(alpha), math.cos(alpha)])
+    n = int(t["mask"].sum())
+    assert n == len(objs)
+    got = t["sincos"][:n].astype(float)
+    # each target row is one object's (the rows follow build_targets' own order): sorted, the sets are equal
+    np.testing.assert_allclose(got[np.lexsort(got.T)], np.array(expected)[np.lexsort(np.array(expected).T)], atol=1e-6)
+
+
 def test_depth_encoding_follows_focal_length():
     # Doubling the image doubles fy and the object's apparent size: at the same depth the code must equal
     # that of an object half as far in the original image.
