@@ -175,6 +175,53 @@ def test_validation_hook_gets_labels_and_orientation_stats(kitti_object_root, tm
     assert model.cfg == TINY_MODEL
 
 
+def test_validation_scores_each_orientation_head_against_the_labels(kitti_object_root, tmp_path, monkeypatch):
+    """validate's orientation statistics, with a detector that reads every Car at its label, alpha off by known
+    angles and the depth by 5 %: the untrained net of the test above matches no car (every median None), so a
+    wrong angle there (``rotation_y`` for ``alpha``) passed (a review, session 34)."""
+    import numpy as np
+
+    import detector.train as train_module
+    from detector.dataset import KittiDetectionDataset
+
+    class Reads:
+        def __init__(self, *args):
+            pass
+
+        def detect_with_arrays(self, image, intr, t_cam, score_threshold):
+            cars = [lab for lab in frames[id(image)] if lab.type == "Car"]
+            loc = np.array([np.asarray(lab.location) + t_cam for lab in cars]).reshape(-1, 3) * [1.0, 1.0, 1.05]
+            alpha = np.array([lab.alpha for lab in cars])
+            arrays = {
+                "class_id": np.zeros(len(cars), int),  # Car
+                "heat_score": np.ones(len(cars)),
+                "location_m": loc,
+                "alpha_sincos_rad": alpha + np.radians(10.0),
+                "alpha_multibin_rad": alpha - np.radians(20.0),
+            }
+            return [], arrays
+
+    dataset = KittiDetectionDataset(kitti_object_root, TINY_MODEL, TINY_INPUT)
+    frames = {}
+    real_load = dataset.load
+
+    def load(i):
+        image, intr, t_cam, labels = real_load(i)
+        frames[id(image)] = labels
+        return image, intr, t_cam, labels
+
+    monkeypatch.setattr(dataset, "load", load)
+    monkeypatch.setattr(train_module, "Detector", Reads)
+    assert TINY_MODEL.classes.index("Car") == 0
+    m = train_module.validate(CenterNet3D(TINY_MODEL), TINY_INPUT, dataset, tmp_path / "val", None, progress=False)
+    o = m["orientation"]
+    assert o["cars"] > 10 and o["matched"] == o["cars"]
+    assert o["sincos_median_err_deg"] == pytest.approx(10.0, abs=1e-6)
+    assert o["multibin_median_err_deg"] == pytest.approx(20.0, abs=1e-6)
+    assert o["sincos_within_30deg"] == o["multibin_within_30deg"] == 1.0
+    assert o["depth_median_rel_err"] == pytest.approx(0.05, rel=1e-6)
+
+
 def test_torchrun_two_gloo_processes_split_the_batch_and_stay_in_sync(kitti_object_root, tmp_path):
     env = dict(os.environ, PYTHONPATH=str(REPO), OMP_NUM_THREADS="1")
     out = tmp_path / "ddp"
