@@ -130,7 +130,14 @@ def test_training_sample_matches_the_inference_path():
     view_train, tgt = make_sample(TrainFrame("x", to_gray_float(small), K_small, np.eye(3)), R, CFG)
     est = LearnedAttitudeEstimator(AttitudeNet(CFG))
     view_inf, _ = est.views(perturb_image(img, KITTI_K, R).image, Intrinsics.from_K(KITTI_K, 1242, 375))
-    assert np.mean(np.abs(view_train - view_inf)) < 0.01
+    diff = np.mean(np.abs(view_train - view_inf))
+    assert diff < 0.01
+    # each angle of the warp is in the training sample: with one of them left out the views differ several times
+    # more (a review, session 34: a warp that ignored the 0.7-deg roll read 0.0066, within the 0.01 above)
+    frame = TrainFrame("x", to_gray_float(small), K_small, np.eye(3))
+    for angles in ((0.0, -0.7, 2.0), (1.0, 0.0, 2.0), (1.0, -0.7, 0.0)):
+        wrong, _ = make_sample(frame, R_cam_level_from_angles(*np.radians(angles)), CFG)
+        assert np.mean(np.abs(wrong - view_inf)) > 4.0 * diff, angles
     assert tgt["pitch_rad"] == pytest.approx(math.radians(1.0))
     assert tgt["roll_rad"] == pytest.approx(math.radians(-0.7))
 
