@@ -540,7 +540,10 @@ def test_the_shipped_net_does_not_read_warps_from_their_border(kitti_object_root
         assert probe["border_fraction"] == 0.0
         for angle in ("pitch", "roll"):
             own, shared = probe[angle]
-            assert abs(own - shared) < 1e-6 and own > 0.3  # it reads the scene, in the right direction
+            # with no border the two readings see the same pixels (so they agree by construction); the read change
+            # is at least a quarter of the 4 deg applied, in the right direction (measured 1.41-3.77; a review,
+            # session 34: the bound of 0.3 passed a net that read 8 % of it)
+            assert abs(own - shared) < 1e-6 and own > 1.0
 
 
 def test_orientation_channels_give_the_double_angle_of_an_edge_free_of_its_contrast():
