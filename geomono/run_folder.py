@@ -348,6 +348,9 @@ class RunRecords:
         self.skipped: list[str] = []
         #: frames read but not processed: their own calib cannot be read (``(frame, error)``)
         self.calib_unreadable: list[tuple[str, str]] = []
+        #: frames a resume reads before the stored run's last frame that have no record there (they did not
+        #: decode then, and decode now): a resume does not go back to them, the run says so and exits 1
+        self.not_resumed: list[str] = []
         #: the distinct cameras (K and image size) of this session's frames: a KITTI root mixes recording days
         self.cameras_seen: set[tuple] = set()
 
@@ -395,6 +398,7 @@ class RunRecords:
                 "frames": [name for name, _ in self.calib_unreadable[:20]],
                 "errors": [error for _, error in self.calib_unreadable[:20]],
             },
+            "frames_not_resumed": {"count": len(self.not_resumed), "frames": self.not_resumed[:20]},
             "frames_processed_this_session": self.new,
             "resumed_from_frames": self.resumed_from,
             "valid_rate": valid / n if n else None,

@@ -460,6 +460,10 @@ def _run_video(
                 image = frame_undistort(image)
             if frame.index <= last_stored:
                 rec = stored_by_index.get(frame.index)
+                if rec is None:
+                    # not processed by the stored run (it did not decode then), read now: the filter has gone past
+                    # it, so it is not processed here either, and the run says so (it was left out silently)
+                    state.not_resumed.append(frame.name)
                 if overlay is not None and rec is not None:
                     # the stored frame's boxes too (the overlay is redrawn; its first frames had lost them)
                     labels = labels_dir / f"{frame.name}.txt" if detector is not None else None
@@ -567,6 +571,12 @@ def _run_video(
     if state.calib_unreadable:
         name, error = state.calib_unreadable[0]
         bad.append(f"{len(state.calib_unreadable)} frame(s) skipped, their calib unreadable (frame {name}: {error})")
+    if state.not_resumed:
+        bad.append(
+            f"{len(state.not_resumed)} frame(s) that the stored run could not decode decode now "
+            f"({', '.join(state.not_resumed[:3])}{', ...' if len(state.not_resumed) > 3 else ''}), but a resume does "
+            "not go back to frames before the stored run's last: run again without --resume to process them"
+        )
     if bad and not interrupted:
         raise InputError(f"{source.path}: {'; '.join(bad)}; the other frames are in {out_dir}")
     return RunResult(out_dir, summary, interrupted)

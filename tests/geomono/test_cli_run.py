@@ -1452,6 +1452,26 @@ def test_an_unreadable_input_leaves_an_earlier_run_and_an_undecodable_image_is_a
     with pytest.raises(InputError, match=r"1 image\(s\) could not be decoded .*000002.png"):
         run_video(folder, tmp_path / "run2", cam, RunOptions(overlay=False, plot=False), estimator=fake_estimator)
     assert [r["index"] for r in read_records(tmp_path / "run2" / "frames.jsonl")] == [0, 1, 3]
+    # a resume of it, still undecodable: the same error, the same frames (the stored run's failure is said again)
+    resume = RunOptions(overlay=False, plot=False, resume=True)
+    with pytest.raises(InputError, match=r"1 image\(s\) could not be decoded .*000002.png"):
+        run_video(folder, tmp_path / "run2", cam, resume, estimator=fake_estimator)
+    # mended, a resume cannot go back to it (the filter has passed it): it says so and exits 1 (a crash-safety
+    # audit, session 34: it read "5 frames, valid 100 %", exit 0, the frame silently never processed)
+    import shutil
+
+    shutil.copy(folder / "000001.png", folder / "000002.png")
+    with pytest.raises(
+        InputError,
+        match=r"1 frame\(s\) that the stored run could not decode decode now \(000002\).*"
+        r"run again without --resume",
+    ):
+        run_video(folder, tmp_path / "run2", cam, resume, estimator=fake_estimator)
+    summary = json.loads((tmp_path / "run2" / "summary.json").read_text())
+    assert summary["frames_not_resumed"] == {"count": 1, "frames": ["000002"]}
+    assert [r["index"] for r in read_records(tmp_path / "run2" / "frames.jsonl")] == [0, 1, 3]
+    run_video(folder, tmp_path / "run2", cam, RunOptions(overlay=False, plot=False), estimator=fake_estimator)
+    assert [r["index"] for r in read_records(tmp_path / "run2" / "frames.jsonl")] == [0, 1, 2, 3]  # run again
 
 
 @pytest.mark.parametrize(
