@@ -104,7 +104,10 @@ def read_image_stored(path: str | Path) -> np.ndarray:
     path = Path(path)
     if not path.is_file():
         raise ImageReadError(f"{path}: image not found")
-    data = np.fromfile(str(path), dtype=np.uint8)
+    try:
+        data = np.fromfile(str(path), dtype=np.uint8)
+    except OSError as exc:  # e.g. no permission: bad input like an undecodable file (a folder run stopped there)
+        raise ImageReadError(f"{path}: cannot read image ({exc.strerror or exc})") from None
     # any depth and colour, as stored, but turned as the file's EXIF orientation says (IMREAD_UNCHANGED ignores
     # it: a phone's JPEG tagged "rotate 90" was read sideways, its attitude confidently wrong); alpha is dropped
     try:

@@ -1713,3 +1713,33 @@ def test_run_says_a_flag_over_a_roots_own_calibs_once(cli, tmp_path):
     # a video has no calib files of its own
     res = cli("run", root / "video.mp4", "--out", tmp_path / "c", "--quiet", "--no-overlay", "--fov-deg", "60")
     assert res.returncode == 0 and "are not read" not in res.stderr, res.stderr
+
+
+def test_an_image_that_cannot_be_read_is_bad_input_like_one_that_does_not_decode(tmp_path, monkeypatch):
+    # a crash-safety audit (session 34): a folder run stopped at an image without read permission ("[Errno 13]
+    # Permission denied", no summary.json, the later frames never processed); now it is one of the frames that
+    # could not be decoded, the others written. (Simulated: as root, chmod 000 does not stop a read.)
+    import numpy as np
+
+    from geomono.errors import ImageReadError
+    from geomono.images import read_image
+
+    folder = _image_folder(tmp_path / "frames", 4)
+    locked = folder / "000002.png"
+    real = np.fromfile
+
+    def fromfile(path, *args, **kwargs):
+        if str(path) == str(locked):
+            raise PermissionError(13, "Permission denied", str(path))
+        return real(path, *args, **kwargs)
+
+    monkeypatch.setattr(np, "fromfile", fromfile)
+    with pytest.raises(ImageReadError, match="000002.png: cannot read image \\(Permission denied\\)"):
+        read_image(locked)
+    out = tmp_path / "run"
+    with pytest.raises(InputError, match=r"1 image\(s\) could not be decoded .*000002.png: cannot read image"):
+        run_video(
+            folder, out, CameraSpec(fov_deg=60.0), RunOptions(overlay=False, plot=False), estimator=fake_estimator
+        )
+    assert [r["index"] for r in read_records(out / "frames.jsonl")] == [0, 1, 3]
+    assert json.loads((out / "summary.json").read_text())["frames_failed_decode"] == 1
