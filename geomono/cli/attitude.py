@@ -204,10 +204,17 @@ def run(args: argparse.Namespace) -> int:
         if any(same_file(args.out, x) for x in inputs):
             raise InputError(f"--out {args.out} is one of the inputs; give another file")
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    from geomono.errors import ImageReadError
+
     out = open(args.out, "w") if args.out else sys.stdout  # noqa: SIM115
+    unread: list[str] = []  # images that could not be read: the others are still estimated, then the run exits 1
     try:
         for fr in frames:
-            image = read_image(fr.image_path)
+            try:
+                image = read_image(fr.image_path)
+            except ImageReadError as exc:
+                unread.append(str(exc))
+                continue
             h, w = image.shape[:2]
             intr = resolve_intrinsics(args, w, h, fr.calib_path, missing_calib=fr.missing_calib)
             image = undistorted(args, image, intr, fr.calib_path)
@@ -221,4 +228,10 @@ def run(args: argparse.Namespace) -> int:
     finally:
         if out is not sys.stdout:
             out.close()
+    if unread:
+        where = f" in {args.out}" if args.out else ""
+        raise InputError(
+            f"{len(unread)} image(s) could not be read ({unread[0]}); the records of the other "
+            f"{len(frames) - len(unread)} are written{where}"
+        )
     return 0

@@ -236,9 +236,16 @@ def run(args: argparse.Namespace) -> int:
     viz = Path(args.viz) if args.viz else None
     if viz is not None:
         viz.mkdir(parents=True, exist_ok=True)
+    from geomono.errors import ImageReadError
+
     unrectified, assumed = [], 0  # frames left as they are (no valid attitude), frames of an assumed camera
+    unread: list[str] = []  # images that could not be read: the others are still detected, then the run exits 1
     for frame in tqdm(frames, desc="detect", file=sys.stderr, disable=len(frames) < 2):
-        image = read_image(frame.image_path)
+        try:
+            image = read_image(frame.image_path)
+        except ImageReadError as exc:
+            unread.append(str(exc))
+            continue
         h, w = image.shape[:2]
         intr = resolve_intrinsics(args, w, h, frame.calib_path, missing_calib=frame.missing_calib)
         # the boxes and --viz are those of the undistorted image
@@ -271,5 +278,11 @@ def run(args: argparse.Namespace) -> int:
         )
     if assumed:
         notes.append(f"{assumed} with assumed intrinsics (a field of view, no calibration)")
-    print(f"detect: {len(frames)} image(s) -> {out}" + "".join(f"; {n}" for n in notes), file=sys.stderr)
+    done = len(frames) - len(unread)
+    if unread:
+        raise InputError(
+            f"{len(unread)} image(s) could not be read ({unread[0]}); the labels of the other {done} are in {out}"
+            + "".join(f"; {n}" for n in notes)
+        )
+    print(f"detect: {done} image(s) -> {out}" + "".join(f"; {n}" for n in notes), file=sys.stderr)
     return 0

@@ -1,5 +1,6 @@
 """``geomono detect`` per CONTRACTS.md: one KITTI label file with scores per image, --viz, errors as one line."""
 
+import json
 import math
 import pickle
 import subprocess
@@ -622,3 +623,28 @@ def test_detect_says_which_frames_it_could_not_rectify_and_whose_camera_it_assum
     assert "1 with assumed intrinsics (a field of view, no calibration)" in last
     res = cli(*args, "--intrinsics", "300,300,180,60")  # --attitude none, a given camera: nothing to say
     assert res.stderr.strip().splitlines()[-1].endswith(f"-> {tmp_path / 'o'}"), res.stderr
+
+
+def test_an_unreadable_image_among_good_ones_is_named_and_the_others_are_detected(
+    cli, kitti_object_root, tiny_weights, tmp_path
+):
+    # a crash-safety audit (session 34): detect (and attitude) stopped at the first bad image of a folder, the later
+    # good ones never processed, without saying the output was partial
+    import shutil
+
+    folder = tmp_path / "images"
+    folder.mkdir()
+    for stem in ("000001", "000003"):
+        shutil.copy(kitti_object_root / "image_2" / f"{stem}.png", folder / f"{stem}.png")
+    (folder / "000002.png").write_bytes(b"not an image")
+    out = tmp_path / "det"
+    res = cli("detect", folder, "--out", out, "--weights", tiny_weights, "--fov-deg", "80", "--attitude", "none")
+    assert res.returncode == 1 and "Traceback" not in res.stderr, res.stderr
+    assert "1 image(s) could not be read" in res.stderr and "000002.png: cannot decode image" in res.stderr
+    assert "the labels of the other 2 are in" in res.stderr
+    assert sorted(p.name for p in out.glob("*.txt")) == ["000001.txt", "000003.txt"]
+    res = cli("attitude", folder, "--fov-deg", "80", "--out", tmp_path / "att.jsonl")
+    assert res.returncode == 1 and "1 image(s) could not be read" in res.stderr, res.stderr
+    assert "the records of the other 2 are written in" in res.stderr
+    frames = [json.loads(line)["frame"] for line in (tmp_path / "att.jsonl").read_text().splitlines()]
+    assert frames == ["000001", "000003"]
