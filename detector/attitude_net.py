@@ -443,7 +443,8 @@ class LearnedEstimatorConfig:
         tilt may be larger: beyond the range the network saturates (on synthetic frames tilted by 8 deg, true
         pitches of 12-15 deg read 2 deg), so such a reading is a lower bound at best. A saturated reading mostly
         lies well inside the range, and then carries no reason: the network cannot tell it (a 12.0-deg pitch read
-        1.4 deg with a 0.7-deg std, session 28's audit).
+        1.4 deg with a 0.7-deg std, session 28's audit). Each estimate carries it (``extra["trained_range_deg"]``):
+        :func:`geomono.compare.fuse_frame` leaves out a reading of an angle that another input puts beyond it.
     edge_margin_deg : float
         See ``trained_range_deg``.
     """
@@ -590,7 +591,12 @@ class LearnedAttitudeEstimator:
             horizon=att.horizon,
             vp_forward=att.vp_forward,
             time_ms=(time.perf_counter() - t0) * 1e3,
-            extra={**att.extra, "border_fraction": border, "view_segments": n_lines},
+            extra={
+                **att.extra,
+                "border_fraction": border,
+                "view_segments": n_lines,
+                "trained_range_deg": self.config.trained_range_deg,  # a fusion leaves a reading past it out
+            },
         )
 
 

@@ -194,6 +194,42 @@ def _calibrated(
     return [a if a is None or c is None else c.apply(a) for a, c in zip(measurements, calibrations)]
 
 
+#: An input's angle is beyond its trained range when another input puts it there by this many of that input's
+#: standard deviations (:func:`_within_trained_ranges`).
+BEYOND_RANGE_STDS = 3.0
+
+
+def _within_trained_ranges(calibrated: Sequence[Attitude | None]) -> tuple[list[Attitude | None], list[list[str]]]:
+    """The measurements without the angles that another input puts beyond their estimator's trained range.
+
+    An estimator that reads only a bounded range of attitudes says so in ``extra["trained_range_deg"]`` (the
+    learned regressor: +-5 deg; past it the network saturates, a 12-deg pitch read 2 deg,
+    :class:`detector.attitude_net.LearnedEstimatorConfig`). Where another valid input's angle lies beyond that
+    range by more than :data:`BEYOND_RANGE_STDS` of its own (calibrated) std, the bounded input's reading of the
+    angle is no measurement of it and is left out. Returns the measurements and, per measurement, the angles
+    left out.
+    """
+    out, dropped = list(calibrated), [[] for _ in calibrated]
+    for i, a in enumerate(calibrated):
+        limit = None if a is None else a.extra.get("trained_range_deg")
+        if limit is None:
+            continue
+        for angle in ("pitch", "roll"):
+            beyond = False
+            for j, b in enumerate(calibrated):
+                value, std = (
+                    (None, None)
+                    if b is None or j == i
+                    else (getattr(b, f"{angle}_rad"), getattr(b, f"{angle}_std_rad"))
+                )
+                if value is not None and std is not None and abs(value) - BEYOND_RANGE_STDS * std > math.radians(limit):
+                    beyond = True
+            if beyond and getattr(out[i], f"{angle}_rad") is not None:
+                out[i] = replace(out[i], **{f"{angle}_rad": None, f"{angle}_std_rad": None})
+                dropped[i].append(angle)
+    return out, dropped
+
+
 def _by_confidence(calibrated: Sequence[Attitude | None], angles: Sequence[str] = ("pitch", "roll")) -> list[int]:
     """Indices of the measurements, the most confident in ``angles`` (smallest sum of variances) first."""
     return sorted(range(len(calibrated)), key=lambda i: _confidence_key(calibrated[i], angles))
@@ -213,7 +249,9 @@ def fuse_frame(
     further one is a gated Kalman update (:func:`geomono.smoothing.update`):
     the result is the inverse-variance weighted mean, unless a measurement fails the Mahalanobis gate and is
     left out, so when the two disagree about an angle beyond their uncertainties the one more confident of
-    that angle is kept. An angle no input measured makes the result invalid, with that reason.
+    that angle is kept. An angle no input measured makes the result invalid, with that reason. An input's angle
+    that another input puts beyond the first one's trained range is left out first (:func:`_within_trained_ranges`;
+    ``extra["beyond_trained_range"]``, per measurement, lists such angles where there are any).
     ``extra["inputs"]`` says, per measurement in the given order, ``used``, ``rejected`` (every angle it observed
     left out), ``rejected pitch`` (its roll used), ``rejected roll`` (its pitch used) or ``missing``. A valid
     result may have no ``used`` input: two inputs each more confident of one angle can each lose the other.
@@ -222,7 +260,7 @@ def fuse_frame(
 
     # One frame has no history: the filter's start takes the first measurement once, with its own variance
     config = config or SmootherConfig()
-    calibrated = _calibrated(measurements, calibrations)
+    calibrated, beyond = _within_trained_ranges(_calibrated(measurements, calibrations))
 
     def fused_in(order: Sequence[int]):
         """The filter over the measurements in ``order``; and per measurement the angles the gate refused."""
@@ -261,7 +299,10 @@ def fuse_frame(
         refused = [a for a in measured if a in runs[a][1][i]]
         used.append("used" if not refused else "rejected" if refused == measured else "rejected " + ",".join(refused))
     time_ms = float(sum(a.time_ms for a in measurements if a is not None))
-    return _attitude_of(smoothed, time_ms, {"inputs": used})
+    parts = {"inputs": used}
+    if any(beyond):
+        parts["beyond_trained_range"] = beyond
+    return _attitude_of(smoothed, time_ms, parts)
 
 
 def fuse_sequence(
@@ -290,7 +331,7 @@ def fuse_sequence(
     for t_s, frame_meas in zip(times_s, measurements):
         state = predict(state, float(t_s), config)
         smoothed = None
-        calibrated = _calibrated(frame_meas, calibrations)
+        calibrated, _ = _within_trained_ranges(_calibrated(frame_meas, calibrations))
         for i in _by_confidence(calibrated):
             m = _measurement(calibrated[i])
             state, smoothed = update(state, m, config) if m is not None else (state, smoothed)

@@ -1,6 +1,7 @@
 import json
 import math
 import shutil
+from dataclasses import replace
 
 import cv2
 import numpy as np
@@ -121,6 +122,36 @@ def test_fusion_is_the_inverse_variance_mean_and_gates_outliers():
     f = fuse_frame([pitch_only, pitch_only])
     assert not f.valid and f.roll_rad is None and f.reason == "roll unobservable: no input measured it"
     assert math.degrees(fuse_frame([pitch_only, a]).roll_rad) == pytest.approx(-0.5, abs=1e-7)  # a's roll alone
+
+
+def test_a_reading_another_input_puts_beyond_its_trained_range_is_left_out():
+    """The learned net reads +-5 deg (past it it saturates: a 12-deg pitch read 2): where the classical estimate is
+    confidently beyond that, the net's reading of that angle is no measurement of it (YUD, session 34: cameras
+    pitched up to 30 deg, the net's readings there 5 deg off in the median)."""
+    rad = math.radians
+
+    def learned(p, r):
+        a = Attitude(rad(p), rad(r), None, rad(0.3), rad(0.4), True)
+        return replace(a, extra={"trained_range_deg": 5.0})
+
+    steep = Attitude(rad(12.0), rad(1.0), None, rad(0.1), rad(0.1), True)
+    for inputs in ([learned(2.0, 1.2), steep], [steep, learned(2.0, 1.2)]):
+        f = fuse_frame(inputs)
+        beyond = f.extra["beyond_trained_range"]
+        assert beyond == ([["pitch"], []] if inputs[0] is not steep else [[], ["pitch"]])
+        assert math.degrees(f.pitch_rad) == pytest.approx(12.0, abs=1e-9)  # the classical pitch alone
+        w1, w2 = 1 / 0.4**2, 1 / 0.1**2  # the roll, within the range, still fused
+        assert math.degrees(f.roll_rad) == pytest.approx((w1 * 1.2 + w2 * 1.0) / (w1 + w2), abs=1e-7)
+    # within the range, or beyond it by less than 3 of its stds (6 - 3 x 0.5 < 5): the net's pitch is still an input
+    # (the gate then judges the two pitches, 2.8 and 4.0 deg apart: it leaves the less confident one out)
+    within = Attitude(rad(4.8), 0.0, None, rad(0.1), rad(0.1), True)
+    unsure = Attitude(rad(6.0), 0.0, None, rad(0.5), rad(0.1), True)
+    for other in (within, unsure):
+        f = fuse_frame([learned(2.0, 0.0), other])
+        assert "beyond_trained_range" not in f.extra and "rejected pitch" in f.extra["inputs"]
+    # an input without a trained range is never left out, however far the other input's angle lies
+    plain = Attitude(rad(2.0), rad(1.2), None, rad(0.3), rad(0.4), True)
+    assert "beyond_trained_range" not in fuse_frame([plain, steep]).extra
 
 
 def test_a_valid_estimate_with_a_nan_angle_is_a_failure_in_every_statistic(tmp_path):
