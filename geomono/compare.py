@@ -204,9 +204,9 @@ def _within_trained_ranges(calibrated: Sequence[Attitude | None]) -> tuple[list[
 
     An estimator that reads only a bounded range of attitudes says so in ``extra["trained_range_deg"]`` (the
     learned regressor: +-5 deg; past it the network saturates, a 12-deg pitch read 2 deg,
-    :class:`detector.attitude_net.LearnedEstimatorConfig`). Where another valid input's angle lies beyond that
-    range by more than :data:`BEYOND_RANGE_STDS` of its own (calibrated) std, the bounded input's reading of the
-    angle is no measurement of it and is left out. Returns the measurements and, per measurement, the angles
+    :class:`detector.attitude_net.LearnedEstimatorConfig`). Where another input's angle (with a std) lies beyond
+    that range by more than :data:`BEYOND_RANGE_STDS` of its own (calibrated) std, the bounded input's reading of
+    the angle is no measurement of it and is left out. Returns the measurements and, per measurement, the angles
     left out.
     """
     out, dropped = list(calibrated), [[] for _ in calibrated]
@@ -251,7 +251,8 @@ def fuse_frame(
     left out, so when the two disagree about an angle beyond their uncertainties the one more confident of
     that angle is kept. An angle no input measured makes the result invalid, with that reason. An input's angle
     that another input puts beyond the first one's trained range is left out first (:func:`_within_trained_ranges`;
-    ``extra["beyond_trained_range"]``, per measurement, lists such angles where there are any).
+    ``extra["beyond_trained_range"]``, per measurement, lists such angles where there are any; ``inputs`` counts
+    them as rejected).
     ``extra["inputs"]`` says, per measurement in the given order, ``used``, ``rejected`` (every angle it observed
     left out), ``rejected pitch`` (its roll used), ``rejected roll`` (its pitch used) or ``missing``. A valid
     result may have no ``used`` input: two inputs each more confident of one angle can each lose the other.
@@ -260,7 +261,8 @@ def fuse_frame(
 
     # One frame has no history: the filter's start takes the first measurement once, with its own variance
     config = config or SmootherConfig()
-    calibrated, beyond = _within_trained_ranges(_calibrated(measurements, calibrations))
+    as_given = _calibrated(measurements, calibrations)
+    calibrated, beyond = _within_trained_ranges(as_given)
 
     def fused_in(order: Sequence[int]):
         """The filter over the measurements in ``order``; and per measurement the angles the gate refused."""
@@ -286,17 +288,15 @@ def fuse_frame(
         smoothed = replace(smoothed, roll_rad=roll.roll_rad, roll_std_rad=roll.roll_std_rad)
     used = []
     for i in range(len(calibrated)):
-        if runs["pitch"][1][i] is None:
-            used.append("missing")
-            continue
-        # an angle the gate left out (of those it observed: a step whose every angle failed lists both);
-        # "rejected" where that is every angle it observed, else e.g. "rejected pitch" (its roll used)
-        observed = _measurement(calibrated[i])
-        measured = [a for a in ANGLES if observed.angle(a) is not None]
+        # an angle the gate left out (of those it observed: a step whose every angle failed lists both), or one
+        # left out beyond the input's trained range; "rejected" where that is every angle it observed, else e.g.
+        # "rejected pitch" (its roll used)
+        observed = _measurement(as_given[i])
+        measured = [] if observed is None else [a for a in ANGLES if observed.angle(a) is not None]
         if not measured:  # a measurement of no angle (e.g. an invalid estimate without one) gave nothing
             used.append("missing")
             continue
-        refused = [a for a in measured if a in runs[a][1][i]]
+        refused = [a for a in measured if a in beyond[i] or a in (runs[a][1][i] or ())]
         used.append("used" if not refused else "rejected" if refused == measured else "rejected " + ",".join(refused))
     time_ms = float(sum(a.time_ms for a in measurements if a is not None))
     parts = {"inputs": used}

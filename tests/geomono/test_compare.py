@@ -139,6 +139,11 @@ def test_a_reading_another_input_puts_beyond_its_trained_range_is_left_out():
         f = fuse_frame(inputs)
         beyond = f.extra["beyond_trained_range"]
         assert beyond == ([["pitch"], []] if inputs[0] is not steep else [[], ["pitch"]])
+        # counted as rejected (`run --method fused` takes no yaw from an input whose pitch was left out; the review
+        # of this rule found the learned yaw taken with the classical pitch while the input read "used")
+        assert f.extra["inputs"] == (
+            ["rejected pitch", "used"] if inputs[0] is not steep else ["used", "rejected pitch"]
+        )
         assert math.degrees(f.pitch_rad) == pytest.approx(12.0, abs=1e-9)  # the classical pitch alone
         w1, w2 = 1 / 0.4**2, 1 / 0.1**2  # the roll, within the range, still fused
         assert math.degrees(f.roll_rad) == pytest.approx((w1 * 1.2 + w2 * 1.0) / (w1 + w2), abs=1e-7)
@@ -149,6 +154,10 @@ def test_a_reading_another_input_puts_beyond_its_trained_range_is_left_out():
     for other in (within, unsure):
         f = fuse_frame([learned(2.0, 0.0), other])
         assert "beyond_trained_range" not in f.extra and "rejected pitch" in f.extra["inputs"]
+    # both of its angles beyond the range: "rejected", not "missing" (it measured them)
+    steeper = Attitude(rad(12.0), rad(-9.0), None, rad(0.1), rad(0.1), True)
+    f = fuse_frame([learned(2.0, 1.2), steeper])
+    assert f.extra["beyond_trained_range"] == [["pitch", "roll"], []] and f.extra["inputs"] == ["rejected", "used"]
     # an input without a trained range is never left out, however far the other input's angle lies
     plain = Attitude(rad(2.0), rad(1.2), None, rad(0.3), rad(0.4), True)
     assert "beyond_trained_range" not in fuse_frame([plain, steep]).extra
