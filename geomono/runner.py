@@ -573,7 +573,7 @@ def _run_video(
         bad.append(f"{len(state.calib_unreadable)} frame(s) skipped, their calib unreadable (frame {name}: {error})")
     if state.not_resumed:
         bad.append(
-            f"{len(state.not_resumed)} frame(s) that the stored run could not decode decode now "
+            f"{len(state.not_resumed)} frame(s) that the stored run left out (it could not read them) are readable now "
             f"({', '.join(state.not_resumed[:3])}{', ...' if len(state.not_resumed) > 3 else ''}), but a resume does "
             "not go back to frames before the stored run's last: run again without --resume to process them"
         )

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import functools
 import json
 import math
@@ -456,6 +457,52 @@ def same_file(a: str | Path, b: str | Path) -> bool:
         return os.path.samefile(a, b)
     except OSError:
         return False
+
+
+class UnreadImages:
+    """The images of a command's inputs that could not be read: the others are processed, then the command names them.
+
+    ``attitude`` and ``detect`` stopped at the first one, the later images never processed. Use::
+
+        unread = UnreadImages()
+        with unread.named_in_errors():
+            for frame in frames:
+                try:
+                    image = read_image(frame.image_path)
+                except ImageReadError as exc:
+                    unread.add(exc)
+                    continue
+                ...
+        unread.raise_if_any("records", "written to out.jsonl", len(frames) - len(unread.errors))
+    """
+
+    def __init__(self) -> None:
+        self.errors: list[str] = []
+
+    def add(self, exc: Exception) -> None:
+        """One image that could not be read (its error)."""
+        self.errors.append(str(exc))
+
+    def _said(self) -> str:
+        return f"{len(self.errors)} image(s) could not be read ({self.errors[0]})"
+
+    @contextlib.contextmanager
+    def named_in_errors(self):
+        """A later one-line error of the loop also names the images already found unreadable (it hid them)."""
+        from geomono.errors import GeomonoError
+
+        try:
+            yield
+        except GeomonoError as exc:
+            if not self.errors:
+                raise
+            raise InputError(f"{exc}; before it, {self._said()}") from None
+
+    def raise_if_any(self, what: str, where: str, done: int) -> None:
+        """InputError naming them when there are any: ``done`` other images' ``what`` are ``where``."""
+        if self.errors:
+            others = f"the {what} of the other {done} are {where}" if done else f"no {what} were written"
+            raise InputError(f"{self._said()}; {others}")
 
 
 def check_out_file(path: str | Path, flag: str) -> Path:

@@ -236,40 +236,46 @@ def run(args: argparse.Namespace) -> int:
     viz = Path(args.viz) if args.viz else None
     if viz is not None:
         viz.mkdir(parents=True, exist_ok=True)
+    from geomono.cli.common import UnreadImages
     from geomono.errors import ImageReadError
 
     unrectified, assumed = [], 0  # frames left as they are (no valid attitude), frames of an assumed camera
-    unread: list[str] = []  # images that could not be read: the others are still detected, then the run exits 1
-    for frame in tqdm(frames, desc="detect", file=sys.stderr, disable=len(frames) < 2):
-        try:
-            image = read_image(frame.image_path)
-        except ImageReadError as exc:
-            unread.append(str(exc))
-            continue
-        h, w = image.shape[:2]
-        intr = resolve_intrinsics(args, w, h, frame.calib_path, missing_calib=frame.missing_calib)
-        # the boxes and --viz are those of the undistorted image
-        image = undistorted(args, image, intr, frame.calib_path)
-        t_cam = calib_camera_offset(args, frame.calib_path)  # None: the labels' frame is the camera's
-        boxes = KittiBoxDetector(detector, t_cam, args.score_threshold)
-        result = detect_frame(image, intr, boxes, attitude_for(frame.frame, image, intr), t_cam_m=t_cam)
-        if args.frame == "ground":
-            objects = [level_to_ground(o, cam_height_m) for o in result.objects_level]
-        else:
-            objects = result.objects_cam if args.frame == "cam" else result.objects_level
-        write_labels(out / f"{frame.frame}.txt", objects)
-        assumed += bool(intr.assumed)
-        if args.attitude != "none" and not result.rectified:
-            unrectified.append(frame.frame)
-        if viz is not None:
-            from geomono.draw import detection_figure
-            from geomono.images import write_png
+    unread = UnreadImages()  # images that could not be read: the others are still detected, then the run exits 1
+    with unread.named_in_errors():
+        for frame in tqdm(frames, desc="detect", file=sys.stderr, disable=len(frames) < 2):
+            try:
+                image = read_image(frame.image_path)
+            except ImageReadError as exc:
+                unread.add(exc)
+                # an earlier run's label (and picture) of this frame would be scored as this run's
+                (out / f"{frame.frame}.txt").unlink(missing_ok=True)
+                if viz is not None:
+                    (viz / f"{frame.frame}.png").unlink(missing_ok=True)
+                continue
+            h, w = image.shape[:2]
+            intr = resolve_intrinsics(args, w, h, frame.calib_path, missing_calib=frame.missing_calib)
+            # the boxes and --viz are those of the undistorted image
+            image = undistorted(args, image, intr, frame.calib_path)
+            t_cam = calib_camera_offset(args, frame.calib_path)  # None: the labels' frame is the camera's
+            boxes = KittiBoxDetector(detector, t_cam, args.score_threshold)
+            result = detect_frame(image, intr, boxes, attitude_for(frame.frame, image, intr), t_cam_m=t_cam)
+            if args.frame == "ground":
+                objects = [level_to_ground(o, cam_height_m) for o in result.objects_level]
+            else:
+                objects = result.objects_cam if args.frame == "cam" else result.objects_level
+            write_labels(out / f"{frame.frame}.txt", objects)
+            assumed += bool(intr.assumed)
+            if args.attitude != "none" and not result.rectified:
+                unrectified.append(frame.frame)
+            if viz is not None:
+                from geomono.draw import detection_figure
+                from geomono.images import write_png
 
-            gt = []
-            if frame.root is not None and (frame.root / "label_2" / f"{frame.frame}.txt").is_file():
-                gt = read_labels(frame.root / "label_2" / f"{frame.frame}.txt")
-            fig = detection_figure(image, intr, result.objects_cam, gt, t_cam)
-            write_png(viz / f"{frame.frame}.png", fig)  # whole or not at all, as the labels
+                gt = []
+                if frame.root is not None and (frame.root / "label_2" / f"{frame.frame}.txt").is_file():
+                    gt = read_labels(frame.root / "label_2" / f"{frame.frame}.txt")
+                fig = detection_figure(image, intr, result.objects_cam, gt, t_cam)
+                write_png(viz / f"{frame.frame}.png", fig)  # whole or not at all, as the labels
     notes = []
     if unrectified:  # their boxes are the camera's, in --frame level too (said per run; labels cannot carry it)
         notes.append(
@@ -278,11 +284,7 @@ def run(args: argparse.Namespace) -> int:
         )
     if assumed:
         notes.append(f"{assumed} with assumed intrinsics (a field of view, no calibration)")
-    done = len(frames) - len(unread)
-    if unread:
-        raise InputError(
-            f"{len(unread)} image(s) could not be read ({unread[0]}); the labels of the other {done} are in {out}"
-            + "".join(f"; {n}" for n in notes)
-        )
+    done = len(frames) - len(unread.errors)
+    unread.raise_if_any("labels", f"in {out}" + "".join(f"; {n}" for n in notes), done)
     print(f"detect: {done} image(s) -> {out}" + "".join(f"; {n}" for n in notes), file=sys.stderr)
     return 0

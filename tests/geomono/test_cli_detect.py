@@ -638,13 +638,30 @@ def test_an_unreadable_image_among_good_ones_is_named_and_the_others_are_detecte
         shutil.copy(kitti_object_root / "image_2" / f"{stem}.png", folder / f"{stem}.png")
     (folder / "000002.png").write_bytes(b"not an image")
     out = tmp_path / "det"
+    out.mkdir()
+    (out / "000002.txt").write_text("Car 0 0 0 0 0 10 10 1 1 1 0 1 10 0 0.9\n")  # an earlier run's: not this run's
     res = cli("detect", folder, "--out", out, "--weights", tiny_weights, "--fov-deg", "80", "--attitude", "none")
     assert res.returncode == 1 and "Traceback" not in res.stderr, res.stderr
     assert "1 image(s) could not be read" in res.stderr and "000002.png: cannot decode image" in res.stderr
     assert "the labels of the other 2 are in" in res.stderr
-    assert sorted(p.name for p in out.glob("*.txt")) == ["000001.txt", "000003.txt"]
+    assert sorted(p.name for p in out.glob("*.txt")) == ["000001.txt", "000003.txt"]  # the earlier 000002 removed
     res = cli("attitude", folder, "--fov-deg", "80", "--out", tmp_path / "att.jsonl")
     assert res.returncode == 1 and "1 image(s) could not be read" in res.stderr, res.stderr
-    assert "the records of the other 2 are written in" in res.stderr
+    assert f"the records of the other 2 are written to {tmp_path / 'att.jsonl'}" in res.stderr
     frames = [json.loads(line)["frame"] for line in (tmp_path / "att.jsonl").read_text().splitlines()]
     assert frames == ["000001", "000003"]
+    # a later error of the loop names the unreadable image too (a review: it hid it until the flag was mended)
+    first_bad = tmp_path / "first_bad"
+    first_bad.mkdir()
+    (first_bad / "a.png").write_bytes(b"not an image")
+    shutil.copy(kitti_object_root / "image_2" / "000001.png", first_bad / "b.png")
+    res = cli("attitude", first_bad, "--intrinsics", "0.5,0.5,160,120")  # no camera for b.png's size
+    assert res.returncode == 1 and "no pinhole camera's" in res.stderr, res.stderr
+    assert "; before it, 1 image(s) could not be read (" in res.stderr and "a.png: cannot decode" in res.stderr
+    # none readable: said so, not "the records of the other 0"
+    for stem in ("000001", "000003"):
+        (folder / f"{stem}.png").write_bytes(b"")
+    res = cli("attitude", folder, "--fov-deg", "80")
+    assert (
+        res.returncode == 1 and "3 image(s) could not be read" in res.stderr and "no records were written" in res.stderr
+    )

@@ -1463,7 +1463,7 @@ def test_an_unreadable_input_leaves_an_earlier_run_and_an_undecodable_image_is_a
     shutil.copy(folder / "000001.png", folder / "000002.png")
     with pytest.raises(
         InputError,
-        match=r"1 frame\(s\) that the stored run could not decode decode now \(000002\).*"
+        match=r"1 frame\(s\) that the stored run left out \(it could not read them\) are readable now \(000002\).*"
         r"run again without --resume",
     ):
         run_video(folder, tmp_path / "run2", cam, resume, estimator=fake_estimator)
