@@ -462,18 +462,9 @@ def same_file(a: str | Path, b: str | Path) -> bool:
 class UnreadImages:
     """The images of a command's inputs that could not be read: the others are processed, then the command names them.
 
-    ``attitude`` and ``detect`` stopped at the first one, the later images never processed. Use::
-
-        unread = UnreadImages()
-        with unread.named_in_errors():
-            for frame in frames:
-                try:
-                    image = read_image(frame.image_path)
-                except ImageReadError as exc:
-                    unread.add(exc)
-                    continue
-                ...
-        unread.raise_if_any("records", "written to out.jsonl", len(frames) - len(unread.errors))
+    ``attitude`` and ``detect`` stopped at the first one, the later images never processed. The loop over the
+    images runs inside :meth:`named_in_errors`, :meth:`add` takes each :class:`~geomono.errors.ImageReadError`
+    (the loop goes on to the next image), and :meth:`raise_if_any` ends the command after it.
     """
 
     def __init__(self) -> None:
