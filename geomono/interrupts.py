@@ -10,8 +10,13 @@ handler that raises later); an interrupt no handler recorded (Python's own Ctrl-
 from __future__ import annotations
 
 import signal
+import time
 
 _stopped_by: int | None = None
+_first_at: float | None = None  # time.monotonic() of the first signal stop_once raised for
+
+#: A second signal this soon after the first is a double press (:func:`stop_once`), seconds.
+DOUBLE_PRESS_S = 1.0
 
 
 def note(signum: int) -> None:
@@ -27,6 +32,21 @@ def stop(signum: int, frame=None) -> None:
     raise KeyboardInterrupt
 
 
+def stop_once(signum: int, frame=None) -> None:
+    """A signal handler as :func:`stop`, but a signal within :data:`DOUBLE_PRESS_S` of the first is only recorded.
+
+    A double Ctrl-C cut ``geomono run``'s closing short (no summary.json, no plot; a crash-safety audit, session
+    34). A later one raises again, so a closing that hangs can still be stopped.
+    """
+    global _first_at
+    now = time.monotonic()
+    if _first_at is not None and now - _first_at < DOUBLE_PRESS_S:
+        note(signum)
+        return
+    _first_at = now
+    stop(signum, frame)
+
+
 def exit_code() -> int:
     """128 + the recorded signal: 143 after SIGTERM, 130 after Ctrl-C or when none was recorded."""
     return 128 + (signal.SIGINT if _stopped_by is None else _stopped_by)
@@ -34,5 +54,5 @@ def exit_code() -> int:
 
 def reset() -> None:
     """Forget the recorded signal (a command's start: ``geomono.cli.main`` may run several in one process)."""
-    global _stopped_by
-    _stopped_by = None
+    global _stopped_by, _first_at
+    _stopped_by = _first_at = None

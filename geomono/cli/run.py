@@ -435,13 +435,17 @@ def run(args: argparse.Namespace) -> int:
         # a video has its own rate and a KITTI sequence its times.txt: the flag would do nothing (it was ignored)
         raise InputError("--fps sets the frame rate of a folder of images; no VIDEO here is one")
     out = check_out_folder(args.out)
-    signal.signal(signal.SIGTERM, interrupts.stop)
+    signal.signal(signal.SIGTERM, interrupts.stop_once)
     if len(videos) == 1:
         if args.workers > 1:  # one video runs in this process: the flag did nothing, without a word
             raise InputError(f"--workers {args.workers} runs several videos at once; one VIDEO was given")
         if args.resume:
             _say_if_nothing_to_resume(videos[0], out)
-        r = _run_one(videos[0], out, camera, args, progress=not args.quiet)
+        previous = signal.signal(signal.SIGINT, interrupts.stop_once)  # (several videos: the workers' own)
+        try:
+            r = _run_one(videos[0], out, camera, args, progress=not args.quiet)
+        finally:
+            signal.signal(signal.SIGINT, previous)
         print(_line(r))
         return interrupts.exit_code() if r["interrupted"] else 0
     used: set[str] = set()
