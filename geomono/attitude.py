@@ -383,12 +383,14 @@ def restart_spread(R_kept: np.ndarray, others) -> tuple[float, float] | None:
     the mean of squares runs over those frames and the kept one (whose deviation is 0): with four restarts of
     which one lies ``d`` away, ``d / 2``.
     """
+    from geomono.boxes import wrap_angle
+
     p0, r0, _ = angles_from_R_cam_level(R_kept)
     devs = []
     for R_k, sup in others:
         if sup[1] or (sup[0] and sup[2]):
             p, r, _ = angles_from_R_cam_level(R_k)
-            devs.append((p - p0, (r - r0 + math.pi) % (2 * math.pi) - math.pi))
+            devs.append((p - p0, float(wrap_angle(r - r0))))
     if not devs:
         return None
     rms = np.sqrt(np.sum(np.square(devs), axis=0) / (len(devs) + 1))

@@ -209,22 +209,19 @@ def _within_trained_ranges(calibrated: Sequence[Attitude | None]) -> tuple[list[
     the angle is no measurement of it and is left out. Returns the measurements and, per measurement, the angles
     left out.
     """
+
+    def beyond(b: Attitude, angle: str, limit_rad: float) -> bool:
+        value, std = getattr(b, f"{angle}_rad"), getattr(b, f"{angle}_std_rad")
+        return value is not None and std is not None and abs(value) - BEYOND_RANGE_STDS * std > limit_rad
+
     out, dropped = list(calibrated), [[] for _ in calibrated]
     for i, a in enumerate(calibrated):
         limit = None if a is None else a.extra.get("trained_range_deg")
         if limit is None:
             continue
+        others = [b for j, b in enumerate(calibrated) if j != i and b is not None]
         for angle in ("pitch", "roll"):
-            beyond = False
-            for j, b in enumerate(calibrated):
-                value, std = (
-                    (None, None)
-                    if b is None or j == i
-                    else (getattr(b, f"{angle}_rad"), getattr(b, f"{angle}_std_rad"))
-                )
-                if value is not None and std is not None and abs(value) - BEYOND_RANGE_STDS * std > math.radians(limit):
-                    beyond = True
-            if beyond and getattr(out[i], f"{angle}_rad") is not None:
+            if getattr(a, f"{angle}_rad") is not None and any(beyond(b, angle, math.radians(limit)) for b in others):
                 out[i] = replace(out[i], **{f"{angle}_rad": None, f"{angle}_std_rad": None})
                 dropped[i].append(angle)
     return out, dropped

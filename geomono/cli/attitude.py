@@ -230,5 +230,5 @@ def run(args: argparse.Namespace) -> int:
     finally:
         if out is not sys.stdout:
             out.close()
-    unread.raise_if_any("records", f"written to {args.out or 'stdout'}", len(frames) - len(unread.errors))
+    unread.raise_if_any("records", f"written to {args.out or 'stdout'}", len(frames))
     return 0

@@ -489,9 +489,10 @@ class UnreadImages:
                 raise
             raise InputError(f"{exc}; before it, {self._said()}") from None
 
-    def raise_if_any(self, what: str, where: str, done: int) -> None:
-        """InputError naming them when there are any: ``done`` other images' ``what`` are ``where``."""
+    def raise_if_any(self, what: str, where: str, total: int) -> None:
+        """InputError naming them when there are any: the other images of ``total``, their ``what`` ``where``."""
         if self.errors:
+            done = total - len(self.errors)
             others = f"the {what} of the other {done} are {where}" if done else f"no {what} were written"
             raise InputError(f"{self._said()}; {others}")
 

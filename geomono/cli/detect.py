@@ -284,7 +284,7 @@ def run(args: argparse.Namespace) -> int:
         )
     if assumed:
         notes.append(f"{assumed} with assumed intrinsics (a field of view, no calibration)")
-    done = len(frames) - len(unread.errors)
-    unread.raise_if_any("labels", f"in {out}" + "".join(f"; {n}" for n in notes), done)
-    print(f"detect: {done} image(s) -> {out}" + "".join(f"; {n}" for n in notes), file=sys.stderr)
+    said = "".join(f"; {n}" for n in notes)
+    unread.raise_if_any("labels", f"in {out}{said}", len(frames))
+    print(f"detect: {len(frames)} image(s) -> {out}{said}", file=sys.stderr)
     return 0
