@@ -6,6 +6,7 @@ depth and grey); a missing or undecodable file raises :class:`~geomono.errors.Im
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import cv2
@@ -103,6 +104,8 @@ def read_image_stored(path: str | Path) -> np.ndarray:
     """
     path = Path(path)
     if not path.is_file():
+        if path.is_symlink() and not path.exists():
+            raise ImageReadError(f"{path}: image not found (a broken link to {os.readlink(path)})")
         raise ImageReadError(f"{path}: image not found")
     try:
         data = np.fromfile(str(path), dtype=np.uint8)

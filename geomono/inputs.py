@@ -47,8 +47,16 @@ def is_kitti_root(path: Path) -> bool:
 
 
 def list_images(folder: Path) -> list[Path]:
-    """Image files directly in a folder, sorted by name."""
-    return sorted(p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES)
+    """Image files directly in a folder, sorted by name; a broken link with an image's name is one too.
+
+    (A dangling link was left out silently: a frame missing from every output with exit 0. Kept, it fails to
+    read like any unreadable image, and the command names it.)
+    """
+    return sorted(
+        p
+        for p in folder.iterdir()
+        if p.suffix.lower() in IMAGE_SUFFIXES and (p.is_file() or (p.is_symlink() and not p.exists()))
+    )
 
 
 def refuse_two_images_of_a_frame(folder: Path, images: list[Path]) -> None:

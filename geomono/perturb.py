@@ -35,8 +35,8 @@ from geomono.boxes import box_through_homography, rotate_object
 from geomono.cli.common import say
 from geomono.conventions import DRAWN_TILT_LIMIT_DEG
 from geomono.errors import CalibFormatError, ImageReadError, InputError, whole_frame, write_file_atomic
-from geomono.images import IMAGE_SUFFIXES, read_image_stored, to_bgr8, write_png
-from geomono.inputs import refuse_two_images_of_a_frame
+from geomono.images import read_image_stored, to_bgr8, write_png
+from geomono.inputs import list_images, refuse_two_images_of_a_frame
 from geomono.kitti import (
     KittiObject,
     attitude_csv_row,
@@ -159,8 +159,7 @@ def _warn_if_tilted(data: Path) -> None:
 
 
 def _frames(root: Path) -> list[Path]:
-    images = root / "image_2"
-    return sorted(p for p in images.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES and p.is_file())
+    return list_images(root / "image_2")
 
 
 def check_root(root: Path) -> None:

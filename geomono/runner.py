@@ -567,7 +567,7 @@ def _run_video(
     if source.kind != "video" and rep.frames_failed:
         # an image that does not decode is the user's bad input, as in geomono attitude (a video's damaged frames
         # are the recording's): every other frame is written, the run says which, and exits 1
-        bad.append(f"{rep.frames_failed} image(s) could not be decoded ({rep.errors[0]})")
+        bad.append(f"{rep.frames_failed} image(s) could not be read ({rep.errors[0]})")
     if state.calib_unreadable:
         name, error = state.calib_unreadable[0]
         bad.append(f"{len(state.calib_unreadable)} frame(s) skipped, their calib unreadable (frame {name}: {error})")

@@ -658,6 +658,13 @@ def test_an_unreadable_image_among_good_ones_is_named_and_the_others_are_detecte
     res = cli("attitude", first_bad, "--intrinsics", "0.5,0.5,160,120")  # no camera for b.png's size
     assert res.returncode == 1 and "no pinhole camera's" in res.stderr, res.stderr
     assert "; before it, 1 image(s) could not be read (" in res.stderr and "a.png: cannot decode" in res.stderr
+    # a broken link is named like an undecodable file (it was left out silently, exit 0; session 35)
+    (first_bad / "a.png").unlink()
+    (first_bad / "a.png").symlink_to(tmp_path / "gone.png")
+    res = cli("attitude", first_bad, "--fov-deg", "80")
+    assert res.returncode == 1 and "1 image(s) could not be read" in res.stderr, res.stderr
+    assert f"a.png: image not found (a broken link to {tmp_path / 'gone.png'})" in res.stderr
+    assert [json.loads(line)["frame"] for line in res.stdout.splitlines()] == ["b"]
     # none readable: said so, not "the records of the other 0"
     for stem in ("000001", "000003"):
         (folder / f"{stem}.png").write_bytes(b"")

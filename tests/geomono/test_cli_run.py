@@ -1240,7 +1240,7 @@ def test_a_frame_reached_past_max_frames_gets_its_own_calib(cli, tmp_path):
     write_calib(root / "calib" / "000002.txt", dict(calib, P2=calib["P2"] * np.r_[[1.1] * 8, [1.0] * 4]))
     (root / "image_2" / "000001.png").write_bytes(b"not a png")
     res = cli("run", root, "--out", tmp_path / "r", "--quiet", "--no-overlay", "--max-frames", "2")
-    assert res.returncode == 1 and "could not be decoded" in res.stderr, res.stderr
+    assert res.returncode == 1 and "could not be read" in res.stderr, res.stderr
     ran = {r["frame"]: r for r in read_records(tmp_path / "r" / "frames.jsonl")}
     assert sorted(ran) == ["000000", "000002"]
     res = cli("attitude", root / "image_2" / "000002.png", "--calib", root / "calib" / "000002.txt")
@@ -1449,12 +1449,12 @@ def test_an_unreadable_input_leaves_an_earlier_run_and_an_undecodable_image_is_a
         run_video(bad, out, cam, RunOptions(overlay=False, plot=False), estimator=fake_estimator)
     assert {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()} == before
     (folder / "000002.png").write_bytes(b"not an image")
-    with pytest.raises(InputError, match=r"1 image\(s\) could not be decoded .*000002.png"):
+    with pytest.raises(InputError, match=r"1 image\(s\) could not be read .*000002.png"):
         run_video(folder, tmp_path / "run2", cam, RunOptions(overlay=False, plot=False), estimator=fake_estimator)
     assert [r["index"] for r in read_records(tmp_path / "run2" / "frames.jsonl")] == [0, 1, 3]
     # a resume of it, still undecodable: the same error, the same frames (the stored run's failure is said again)
     resume = RunOptions(overlay=False, plot=False, resume=True)
-    with pytest.raises(InputError, match=r"1 image\(s\) could not be decoded .*000002.png"):
+    with pytest.raises(InputError, match=r"1 image\(s\) could not be read .*000002.png"):
         run_video(folder, tmp_path / "run2", cam, resume, estimator=fake_estimator)
     # mended, a resume cannot go back to it (the filter has passed it): it says so and exits 1 (a crash-safety
     # audit, session 34: it read "5 frames, valid 100 %", exit 0, the frame silently never processed)
@@ -1718,7 +1718,7 @@ def test_run_says_a_flag_over_a_roots_own_calibs_once(cli, tmp_path):
 def test_an_image_that_cannot_be_read_is_bad_input_like_one_that_does_not_decode(tmp_path, monkeypatch):
     # a crash-safety audit (session 34): a folder run stopped at an image without read permission ("[Errno 13]
     # Permission denied", no summary.json, the later frames never processed); now it is one of the frames that
-    # could not be decoded, the others written. (Simulated: as root, chmod 000 does not stop a read.)
+    # could not be read, the others written. (Simulated: as root, chmod 000 does not stop a read.)
     import numpy as np
 
     from geomono.errors import ImageReadError
@@ -1737,7 +1737,7 @@ def test_an_image_that_cannot_be_read_is_bad_input_like_one_that_does_not_decode
     with pytest.raises(ImageReadError, match="000002.png: cannot read image \\(Permission denied\\)"):
         read_image(locked)
     out = tmp_path / "run"
-    with pytest.raises(InputError, match=r"1 image\(s\) could not be decoded .*000002.png: cannot read image"):
+    with pytest.raises(InputError, match=r"1 image\(s\) could not be read .*000002.png: cannot read image"):
         run_video(
             folder, out, CameraSpec(fov_deg=60.0), RunOptions(overlay=False, plot=False), estimator=fake_estimator
         )

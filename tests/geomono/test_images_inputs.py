@@ -49,6 +49,18 @@ def test_expand_inputs(tmp_path, kitti_object_root):
         expand_inputs([empty])
 
 
+def test_a_broken_link_in_a_folder_is_a_frame_that_fails_to_read_naming_its_target(tmp_path):
+    # session 35: list_images kept only is_file() entries, so a dangling link was left out of every command's
+    # frames silently (exit 0, a frame missing from the outputs)
+    cv2.imwrite(str(tmp_path / "a.png"), np.zeros((8, 8), np.uint8))
+    (tmp_path / "b.png").symlink_to(tmp_path / "gone" / "b.png")
+    (tmp_path / "c.png").mkdir()  # a folder with an image's name is still no image
+    (tmp_path / "d.txt").symlink_to(tmp_path / "gone" / "d.txt")  # nor a link with another suffix
+    assert [f.image_path.name for f in expand_inputs([tmp_path])] == ["a.png", "b.png"]
+    with pytest.raises(ImageReadError, match=r"b.png: image not found \(a broken link to .*gone/b.png\)"):
+        read_image(tmp_path / "b.png")
+
+
 def test_png_params_write_a_lossless_png_with_the_up_filter(tmp_path):
     from geomono.images import png_params
 

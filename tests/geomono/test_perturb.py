@@ -186,6 +186,12 @@ def test_bad_inputs_raise_clear_errors(tmp_path, kitti_object_root):
     # an image is decoded at its frame: the message says what the partial folder holds (QA, session 27)
     with pytest.raises(ImageReadError, match=r"o4 holds the 0 frame\(s\) before it and no perturb.json"):
         perturb_root(root, tmp_path / "o4", 0.01, 0)
+    # a broken link is a frame that fails to read, not one left out (perturbed 1 frame, exit 0; session 35)
+    root = _mini_root(tmp_path / "c", kitti_object_root, ("000001", "000002"))
+    (root / "image_2" / "000002.png").unlink()
+    (root / "image_2" / "000002.png").symlink_to(tmp_path / "gone.png")
+    with pytest.raises(ImageReadError, match=r"000002.png: image not found \(a broken link"):
+        perturb_root(root, tmp_path / "o5", 0.01, 0)
 
 
 def test_cli_perturb_and_its_errors(cli, tmp_path, kitti_object_root):
