@@ -51,6 +51,10 @@ class DetectorError(GeomonoError):
     """Weights or checkpoints that cannot be loaded, a model that cannot run."""
 
 
+class OutputError(GeomonoError):
+    """An output that could not be written (a full disk): named, with what it holds."""
+
+
 def read_text(path, what: str, error: type[GeomonoError] = InputError) -> str:
     """The text of a file (UTF-8; a leading byte-order mark dropped); a missing or unreadable one raises ``error``.
 
@@ -121,6 +125,27 @@ def whole_frame(files, streams=()) -> Iterator[None]:
         for f, end in zip(streams, ends):
             f.truncate(end)
         raise
+
+
+def append_whole_line(f, line: str, path) -> None:
+    """Append ``line`` to ``f`` whole or not at all; ``f`` a binary file opened unbuffered (``buffering=0``).
+
+    On an OSError (a full disk) the part of the line already written is cut off again, so the file still ends with
+    its last whole line, and the error names ``path``. (``geomono attitude --out`` on a full disk left a torn JSON
+    line, which a JSON-lines reader refuses, and said only "[Errno 28] No space left on device".)
+    """
+    end = f.tell()
+    view = memoryview(line.encode("utf-8"))
+    try:
+        while view:
+            view = view[f.write(view) :]
+    except OSError as exc:
+        try:
+            f.truncate(end)
+            f.seek(end)
+        except OSError:  # (nothing more to do: the error below says what failed)
+            pass
+        raise OSError(exc.errno, exc.strerror, str(path)) from None
 
 
 def write_file_atomic(path, data: str | bytes) -> None:

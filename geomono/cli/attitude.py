@@ -8,7 +8,6 @@ bad intrinsics or calib) is one line on stderr and exit code 1.
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 
@@ -167,7 +166,6 @@ def run(args: argparse.Namespace) -> int:
         changed_options,
         check_frame_calibs,
         check_out_file,
-        dumps_json,
         explicit_intrinsics,
         learned_estimator,
         resolve_intrinsics,
@@ -204,31 +202,25 @@ def run(args: argparse.Namespace) -> int:
         if any(same_file(args.out, x) for x in inputs):
             raise InputError(f"--out {args.out} is one of the inputs; give another file")
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    from geomono.cli.common import UnreadImages
+    from geomono.cli.common import RecordLines, UnreadImages
     from geomono.errors import ImageReadError
 
-    out = open(args.out, "w") if args.out else sys.stdout  # noqa: SIM115
     unread = UnreadImages()  # images that could not be read: the others are still estimated, then the run exits 1
-    try:
-        with unread.named_in_errors():
-            for fr in frames:
-                try:
-                    image = read_image(fr.image_path)
-                except ImageReadError as exc:
-                    unread.add(exc)
-                    continue
-                h, w = image.shape[:2]
-                intr = resolve_intrinsics(args, w, h, fr.calib_path, missing_calib=fr.missing_calib)
-                image = undistorted(args, image, intr, fr.calib_path)
-                att = estimator(image, intr, cfg) if cfg is not None else estimator(image, intr)
-                record = att.to_record(fr.frame, str(fr.image_path))
-                record["intrinsics_assumed"] = bool(intr.assumed)  # on every line: the same fields in each
-                if mount is not None:
-                    record.update(deviation_from_mount(att, mount).to_fields())
-                out.write(dumps_json(record) + "\n")
-                out.flush()
-    finally:
-        if out is not sys.stdout:
-            out.close()
+    with RecordLines(args.out, len(frames)) as out, unread.named_in_errors():
+        for fr in frames:
+            try:
+                image = read_image(fr.image_path)
+            except ImageReadError as exc:
+                unread.add(exc)
+                continue
+            h, w = image.shape[:2]
+            intr = resolve_intrinsics(args, w, h, fr.calib_path, missing_calib=fr.missing_calib)
+            image = undistorted(args, image, intr, fr.calib_path)
+            att = estimator(image, intr, cfg) if cfg is not None else estimator(image, intr)
+            record = att.to_record(fr.frame, str(fr.image_path))
+            record["intrinsics_assumed"] = bool(intr.assumed)  # on every line: the same fields in each
+            if mount is not None:
+                record.update(deviation_from_mount(att, mount).to_fields())
+            out.write(record)
     unread.raise_if_any("records", f"written to {args.out or 'stdout'}", len(frames))
     return 0

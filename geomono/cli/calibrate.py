@@ -7,15 +7,16 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import sys
 from pathlib import Path
 
 from geomono.cli.common import (
+    RecordLines,
     add_intrinsics_args,
     check_out_file,
     check_out_folder,
     check_positive,
-    dumps_json,
     nonnegative_int,
     resolve_intrinsics,
     same_file,
@@ -205,12 +206,11 @@ def _estimate_images(args, frames, poses, times, times_path):
         raise InputError(f"image {nameless[0]!r} names no pose index (expected a stem like 000012)")
     seq_calib = _sequence_calib(args.images)
     config = AttitudeConfig(seed=args.seed)
-    out = None
     if args.estimates_out:
         Path(args.estimates_out).parent.mkdir(parents=True, exist_ok=True)
-        out = open(args.estimates_out, "w")  # noqa: SIM115 -- closed in finally; lines flushed as they come
     records = []
-    try:
+    out = RecordLines(args.estimates_out, len(frames)) if args.estimates_out else contextlib.nullcontext()
+    with out:
         for f in tqdm(frames, desc="attitude", unit="frame", file=sys.stderr, disable=len(frames) < 2):
             img = read_image(f.image_path)
             h, w = img.shape[:2]
@@ -220,12 +220,8 @@ def _estimate_images(args, frames, poses, times, times_path):
             rec = estimate_attitude(img, intr, config).to_record(f.frame, str(f.image_path))
             rec["intrinsics_assumed"] = bool(intr.assumed)
             records.append(rec)
-            if out is not None:
-                out.write(dumps_json(rec) + "\n")
-                out.flush()
-    finally:
-        if out is not None:
-            out.close()
+            if args.estimates_out:
+                out.write(rec)  # flushed as it comes, each line whole
     return estimates_from_records(records, "<images>"), _intrinsics_source(args, frames, seq_calib, records)
 
 

@@ -304,6 +304,50 @@ def dumps_json(obj, **kwargs) -> str:
     return json.dumps(_clean(obj), allow_nan=False, **kwargs)
 
 
+class RecordLines:
+    """JSON records, one a line, into a file (each line whole or not at all) or onto stdout (``path`` None).
+
+    A write that fails (a full disk) is an :class:`~geomono.errors.OutputError` naming the output and how many of
+    the ``total`` images' records it holds: the file ends with its last whole line (it was left with a torn one, the
+    error naming no file). Opened and closed as a context manager.
+    """
+
+    def __init__(self, path: str | Path | None, total: int) -> None:
+        self.path, self.total, self.written = path, total, 0
+        self._file = None
+
+    def __enter__(self) -> RecordLines:
+        if self.path is not None:
+            self._file = open(self.path, "wb", buffering=0)  # noqa: SIM115 (closed by __exit__)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self._file is not None:
+            self._file.close()
+
+    def write(self, record: dict) -> None:
+        """One record as a line, flushed."""
+        from geomono.errors import OutputError, append_whole_line
+
+        line = dumps_json(record) + "\n"
+        try:
+            if self._file is None:
+                sys.stdout.write(line)
+                sys.stdout.flush()
+            else:
+                append_whole_line(self._file, line, self.path)
+        except BrokenPipeError:  # (the reader left: main stops quietly)
+            raise
+        except OSError as exc:  # (a full disk; on stdout a part of the line may be out already)
+            why, n = exc.strerror or exc, f"{self.written} of {self.total} image(s)"
+            raise OutputError(
+                f"stdout: cannot write ({why}) after the records of {n}"
+                if self._file is None
+                else f"{self.path}: cannot write ({why}); it holds the whole records of {n}"
+            ) from None
+        self.written += 1
+
+
 def write_json(path: str | Path, obj) -> None:
     """Write a strict, indented JSON file, whole or not at all (:func:`geomono.errors.write_file_atomic`)."""
     from geomono.errors import write_file_atomic

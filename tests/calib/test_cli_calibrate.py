@@ -1,4 +1,5 @@
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -319,6 +320,10 @@ def test_a_wrong_times_file_and_a_nameless_image_are_refused_before_any_image_is
     assert main(base + ["--images", str(images), "--no-times", "--associate", "time", "--estimates-out", str(out)]) == 1
     assert "needs the poses' times.txt" in capsys.readouterr().err
     assert not out.exists()
+    if Path("/dev/full").exists():  # a full disk: named, one line (it said only "[Errno 28] ..."; session 35)
+        assert main(base + ["--images", str(images), "--no-times", "--estimates-out", "/dev/full"]) == 1
+        err = capsys.readouterr().err
+        assert "/dev/full: cannot write (No space left on device); it holds the whole records of 0 of 1" in err, err
 
 
 def test_images_beside_a_calib_txt_with_lens_distortion_are_undistorted(cli, odometry_root, dashcam_root, tmp_path):

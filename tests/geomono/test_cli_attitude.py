@@ -376,3 +376,63 @@ def test_restarts_and_hypotheses_flags_set_the_estimator():
     assert (cfg.ransac_restarts, cfg.ransac_iterations, cfg.ransac_min_iterations) == (2, 64, 64)
     assert _config(parse(["attitude", "x.png", "--fast", "--restarts", "3"])).ransac_restarts == 3
     assert _config(parse(["attitude", "x.png"])).ransac_restarts == 4
+
+
+def test_a_line_that_does_not_fit_on_the_disk_is_cut_off_again_and_the_file_named(tmp_path):
+    # session 35: on a full disk `attitude --out` left a torn JSON line (a JSON-lines reader refuses the file) and
+    # said only "[Errno 28] No space left on device"
+    import errno
+    import io
+
+    from geomono.errors import append_whole_line
+
+    class Full(io.FileIO):  # a disk with `room` bytes left: writes what fits, then ENOSPC
+        def __init__(self, path, room):
+            super().__init__(path, "wb")
+            self.room = room
+
+        def write(self, b):
+            if self.room <= 0:
+                raise OSError(errno.ENOSPC, "No space left on device")
+            n = min(len(b), self.room)
+            self.room -= n
+            return super().write(bytes(b[:n]))
+
+    path = tmp_path / "a.jsonl"
+    lines = [json.dumps({"frame": f"{i:06d}", "x": i * 0.5}) + "\n" for i in range(5)]
+    with Full(path, len(lines[0]) + len(lines[1]) + 7) as f:
+        append_whole_line(f, lines[0], path)
+        append_whole_line(f, lines[1], path)
+        with pytest.raises(OSError, match="No space left") as info:
+            append_whole_line(f, lines[2], path)
+    assert info.value.filename == str(path) and info.value.errno == errno.ENOSPC
+    assert path.read_text() == lines[0] + lines[1]
+
+
+@pytest.mark.skipif(not __import__("os").path.exists("/dev/full"), reason="needs /dev/full (Linux)")
+def test_a_full_disk_is_one_line_naming_the_output_and_what_it_holds(cli, tmp_path):
+    import os
+    import subprocess
+    import sys
+
+    from conftest import REPO_ROOT
+
+    rng = np.random.default_rng(0)
+    segs, _ = manhattan_segments(rng, 0.02, 0.01, 0.1)
+    cv2.imwrite(str(tmp_path / "a.png"), draw_segments(segs, SIZE_KITTI))
+    r = cli("attitude", tmp_path / "a.png", "--fov-deg", "80", "--out", "/dev/full")
+    assert r.returncode == 1 and len(r.stderr.strip().splitlines()) == 1, r.stderr
+    assert "/dev/full: cannot write (No space left on device); it holds the whole records of 0 of 1 image(s)" in (
+        r.stderr
+    )
+    with open("/dev/full", "w") as full:  # stdout onto a full disk
+        r = subprocess.run(
+            [sys.executable, "-m", "geomono", "attitude", str(tmp_path / "a.png"), "--fov-deg", "80"],
+            stdout=full,
+            stderr=subprocess.PIPE,
+            env={**os.environ, "PYTHONPATH": str(REPO_ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")},
+            text=True,
+            timeout=120,
+        )
+    assert r.returncode == 1 and len(r.stderr.strip().splitlines()) == 1, r.stderr
+    assert "stdout: cannot write (No space left on device) after the records of 0 of 1 image(s)" in r.stderr
