@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from geomono.attitude import Attitude
+from geomono.attitude import UPRIGHT_LIMIT_DEG, Attitude
 from geomono.errors import GeomonoError, read_text, write_file_atomic
 from geomono.rotation import R_cam_level_from_angles, angles_from_R_cam_level
 
@@ -107,6 +107,12 @@ def _angle(obj: dict, key: str, path: Path, required: bool) -> float | None:
     if abs(number) >= 90.0:
         what = "a standard deviation of a mounting angle" if key.endswith("_std_deg") else "a camera mounting attitude"
         raise MountFileError(f"{path}: {key!r} = {value} degrees is not {what}")
+    if key in ("pitch_deg", "roll_deg") and abs(number) >= UPRIGHT_LIMIT_DEG:
+        # (a pitch of 89.9 was taken: every frame then deviated from it by some 90 degrees, as no estimate reaches it)
+        raise MountFileError(
+            f"{path}: {key!r} = {value} degrees lies outside the upright camera's +-{UPRIGHT_LIMIT_DEG:g} degrees "
+            "that geomono estimates"
+        )
     return math.radians(number)
 
 

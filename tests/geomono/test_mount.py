@@ -46,6 +46,9 @@ def test_minimal_mount_file(tmp_path):
         ('{"pitch_deg": "up", "roll_deg": 0}', "finite number"),
         ('{"pitch_deg": NaN, "roll_deg": 0}', "finite number"),
         ('{"pitch_deg": 95, "roll_deg": 0}', "not a camera mounting"),
+        # session 35: a mount the estimator cannot reach was taken (every deviation then some 90 degrees)
+        ('{"pitch_deg": 89.9, "roll_deg": 0}', r"'pitch_deg' = 89.9 degrees lies outside the upright camera's \+-45"),
+        ('{"pitch_deg": 1, "roll_deg": -45}', r"'roll_deg' = -45 degrees lies outside the upright camera's \+-45"),
         ('{"format": "other", "pitch_deg": 1, "roll_deg": 0}', "not a geomono mounting file"),
         ('{"version": 7, "pitch_deg": 1, "roll_deg": 0}', "version"),
         ('{"pitch_deg": 1, "roll_deg": 0, "roll_std_deg": -0.2}', "roll_std_deg must be >= 0"),
