@@ -673,7 +673,8 @@ def _no_frames(source: FrameSource, options: RunOptions) -> str | None:
 
     rep = source.report()
     if rep.frames_failed and not rep.frames_read:
-        return f"{source.path}: no frame processed: every frame it tried to decode failed ({rep.frames_failed})"
+        first = f"; the first: {rep.errors[0]}" if rep.errors else ""  # (which file, and why, was not said)
+        return f"{source.path}: no frame processed: every frame it tried to decode failed ({rep.frames_failed}){first}"
     if source.kind == "video" and not rep.frames_read and options.max_frames != 0:
         # a video decodes every frame up to the selection's: none at all is an empty recording, not the selection's
         return f"{source.path}: the video stream holds no frames"

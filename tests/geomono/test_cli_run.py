@@ -1121,6 +1121,7 @@ def test_a_folder_without_one_decodable_image_is_a_one_line_error(cli, tmp_path)
     res = cli("run", folder, "--out", out, "--fov-deg", "60", "--quiet")
     assert res.returncode == 1 and "Traceback" not in res.stderr
     assert "every frame it tried to decode failed (2)" in res.stderr.strip().splitlines()[-1]
+    assert "; the first: " in res.stderr and "a.png: cannot decode image" in res.stderr  # named (session 35)
     assert (out / "frames.jsonl").read_text() == ""
     assert json.loads((out / "summary.json").read_text())["frames_processed"] == 0
 
