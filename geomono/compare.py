@@ -10,8 +10,9 @@ the command line hands it the learned estimator of ``detector/``. The fusion is 
 filter of :mod:`geomono.smoothing` fed both measurements of a frame with their uncertainties, each
 first calibrated (:mod:`geomono.uncertainty`: the reported standard deviations mapped through a scale
 and floor fitted per method on separate data): on a fresh filter (independent single images) each angle's
-more confident measurement starts it and the other is a gated update, which for Gaussian errors is the
-inverse-variance weighted mean of the two unless the gate rejects it as an outlier (``fused``). On a
+more confident measurement starts it and the other is an update, which for Gaussian errors is the
+inverse-variance weighted mean of the two, an outlier beyond the gate first having its variance inflated onto
+the gate (``fused``). On a
 sequence folder (``times.txt``) the same filter also runs over time (``fused_kalman``).
 
 Per method: median, p90 and max absolute error of pitch and roll over the frames it estimated, the
@@ -243,16 +244,21 @@ def fuse_frame(
     :class:`geomono.uncertainty.StdCalibration` (``calibrations``, aligned with ``measurements``; None:
     as reported). Each angle is fused on its own (a fresh filter's angles are independent): the measurement
     with the smallest calibrated variance of that angle starts it (taken once, with its own variance), each
-    further one is a gated Kalman update (:func:`geomono.smoothing.update`):
-    the result is the inverse-variance weighted mean, unless a measurement fails the Mahalanobis gate and is
-    left out, so when the two disagree about an angle beyond their uncertainties the one more confident of
-    that angle is kept. An angle no input measured makes the result invalid, with that reason. An input's angle
+    further one is a Kalman update (:func:`geomono.smoothing.update`): the result is the inverse-variance
+    weighted mean, unless a measurement lies beyond the Mahalanobis gate (``SmootherConfig.gate_probability``):
+    then its variance is first inflated until it lies on the gate (:func:`_inflated_onto_gate`, Chang 2014), so
+    when the two disagree about an angle beyond their uncertainties the result stays near the one more confident
+    of it, pulled the less the farther the other lies, and moves continuously with the inputs. (The gate left
+    such a measurement out: from a frame to its slightly rotated copy the fused angle jumped between the mean
+    and the confident input, by their disagreement about the frame's own tilt.) ``extra["inflated_std"]``, where
+    any angle was inflated, gives per measurement ``{angle: inflated std / std}``. An angle no input measured
+    makes the result invalid, with that reason. An input's angle
     that another input puts beyond the first one's trained range is left out first (:func:`_within_trained_ranges`;
     ``extra["beyond_trained_range"]``, per measurement, lists such angles where there are any; ``inputs`` counts
     them as rejected).
     ``extra["inputs"]`` says, per measurement in the given order, ``used``, ``rejected`` (every angle it observed
-    left out), ``rejected pitch`` (its roll used), ``rejected roll`` (its pitch used) or ``missing``. A valid
-    result may have no ``used`` input: two inputs each more confident of one angle can each lose the other.
+    left out), ``rejected pitch`` (its roll used), ``rejected roll`` (its pitch used) or ``missing``; an inflated
+    angle counts as used.
     """
     from geomono.smoothing import ANGLES, SmootherConfig, initial_state, predict, update
 
@@ -261,20 +267,27 @@ def fuse_frame(
     as_given = _calibrated(measurements, calibrations)
     calibrated, beyond = _within_trained_ranges(as_given)
 
+    gate_sq = config.gate_threshold(1)
+    # the gate's work is done by the inflation: the update itself gates at a far wider threshold (an inflated
+    # measurement lies on the gate, where rounding could tip it either way)
+    wide = replace(config, gate_probability=WIDE_GATE_PROBABILITY)
+
     def fused_in(order: Sequence[int]):
-        """The filter over the measurements in ``order``; and per measurement the angles the gate refused."""
+        """The filter over the measurements in ``order``; per measurement the angles refused, and the inflations."""
         state = predict(initial_state(), 0.0, config)
-        smoothed, refused = None, [None] * len(calibrated)
+        smoothed, refused, inflated = None, [None] * len(calibrated), [{} for _ in calibrated]
         for i in order:
             m = _measurement(calibrated[i])
             if m is None:
                 continue
-            state, smoothed = update(state, m, config)
+            if smoothed is not None:
+                m, inflated[i] = _inflated_onto_gate(m, smoothed, gate_sq, config)
+            state, smoothed = update(state, m, wide)
             refused[i] = ANGLES if smoothed.status == "rejected" else smoothed.rejected
-        return smoothed, refused
+        return smoothed, refused, inflated
 
-    # A fresh filter's angles are independent, and where two inputs disagree the gate keeps the first one's
-    # value: each angle is fused in its own order, the most confident in that angle first (one order for both
+    # A fresh filter's angles are independent, and where two inputs disagree the result stays near the first
+    # one's value: each angle is fused in its own order, the most confident in that angle first (one order for both
     # sums the variances, so an input sure of its roll kept its doubtful pitch over a sure one)
     orders = {angle: tuple(_by_confidence(calibrated, (angle,))) for angle in ANGLES}
     by_order = {order: fused_in(order) for order in set(orders.values())}  # one run when the orders agree
@@ -285,7 +298,7 @@ def fuse_frame(
         smoothed = replace(smoothed, roll_rad=roll.roll_rad, roll_std_rad=roll.roll_std_rad)
     used = []
     for i in range(len(calibrated)):
-        # an angle the gate left out (of those it observed: a step whose every angle failed lists both), or one
+        # an angle the gate left out (none since the inflation: only rounding past the wide gate could), or one
         # left out beyond the input's trained range; "rejected" where that is every angle it observed, else e.g.
         # "rejected pitch" (its roll used)
         observed = _measurement(as_given[i])
@@ -297,9 +310,42 @@ def fuse_frame(
         used.append("used" if not refused else "rejected" if refused == measured else "rejected " + ",".join(refused))
     time_ms = float(sum(a.time_ms for a in measurements if a is not None))
     parts = {"inputs": used}
+    inflated = [{a: runs[a][2][i][a] for a in ANGLES if a in runs[a][2][i]} for i in range(len(calibrated))]
+    if any(inflated):
+        parts["inflated_std"] = inflated
     if any(beyond):
         parts["beyond_trained_range"] = beyond
     return _attitude_of(smoothed, time_ms, parts)
+
+
+#: The gate of :func:`fuse_frame`'s updates once :func:`_inflated_onto_gate` has put every measurement on or
+#: inside the configured gate (so only a measurement that rounding puts past the gate could meet it).
+WIDE_GATE_PROBABILITY = 1.0 - 1e-12
+
+
+def _inflated_onto_gate(m, smoothed, gate_sq: float, config):
+    """``m`` with the variance of each angle beyond the gate inflated until it lies on the gate (Chang 2014).
+
+    For an angle whose squared Mahalanobis distance to the filter's estimate, ``d^2 / (P + R)``, exceeds
+    ``gate_sq``, the measurement variance becomes ``R' = d^2 / gate_sq - P``: the distance is then the gate's,
+    and the update moves the estimate by ``P gate_sq / d``, less the farther the measurement lies (G. Chang,
+    "Robust Kalman filtering based on Mahalanobis distance as outlier judging criterion", J. Geodesy 88, 2014).
+    Returns the measurement and ``{angle: inflated std / std}`` of the angles inflated.
+    """
+    from geomono.smoothing import ANGLES, measurement_noise
+
+    changes, factors = {}, {}
+    for a in ANGLES:
+        value, mean, std = m.angle(a), getattr(smoothed, f"{a}_rad"), getattr(smoothed, f"{a}_std_rad")
+        if value is None or mean is None or std is None:
+            continue
+        P, R = std * std, measurement_noise(m.std(a), config)
+        d_sq = (value - mean) ** 2
+        if d_sq > gate_sq * (P + R):
+            inflated = math.sqrt(d_sq / gate_sq - P)
+            changes[f"{a}_std_rad"] = inflated
+            factors[a] = inflated / math.sqrt(R)
+    return (replace(m, **changes) if changes else m), factors
 
 
 def fuse_sequence(

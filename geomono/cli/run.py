@@ -244,8 +244,8 @@ class LearnedOrFusedEstimator:
     """``--method learned``: the learned regressor; ``--method fused``: learned and classical fused per frame.
 
     The fusion is :func:`geomono.compare.fuse_frame` (inverse-variance after the per-method std calibration of
-    :data:`geomono.uncertainty.DEFAULT_CALIBRATIONS`, gated); the Kalman filter then
-    smooths whichever estimate this returns. The regressor is loaded at once (a missing package or weights
+    :data:`geomono.uncertainty.DEFAULT_CALIBRATIONS`, an outlier's variance inflated onto the gate); the Kalman
+    filter then smooths whichever estimate this returns. The regressor is loaded at once (a missing package or weights
     fails before any frame) and again in each worker process (it is not pickled).
     """
 
@@ -276,15 +276,21 @@ class LearnedOrFusedEstimator:
             from geomono.rotation import horizon_from_angles, vp_forward_from_angles
 
             # inputs in the order given to fuse_frame: learned, then classical. The yaw goes with the pitch (both
-            # come from the forward vanishing point): an input whose pitch the fusion left out gives none. Each
-            # angle is gated on its own, so an input can have its pitch used and its roll left out; only "used"
-            # lost the yaw when the two inputs were each refused one angle
-            used = dict(zip(("learned", "classical"), fused.extra.get("inputs", ())))
+            # come from the forward vanishing point): an input whose pitch the fusion left out, or took with its
+            # variance inflated onto the gate (an outlier of it), gives none. Each angle is fused on its own, so an
+            # input can have its pitch used and its roll left out; only "used" lost the yaw when the two inputs
+            # were each refused one angle
+            names = ("learned", "classical")
+            used = dict(zip(names, fused.extra.get("inputs", ())))
+            inflated = dict(zip(names, fused.extra.get("inflated_std", ({}, {}))))
             yaw = next(
                 (
                     m.yaw_rad
                     for name, m in (("classical", classical), ("learned", learned))
-                    if used.get(name) in ("used", "rejected roll") and m.valid and m.yaw_rad is not None
+                    if used.get(name) in ("used", "rejected roll")
+                    and "pitch" not in inflated.get(name, {})
+                    and m.valid
+                    and m.yaw_rad is not None
                 ),
                 None,
             )

@@ -1298,7 +1298,8 @@ def test_fused_records_take_yaw_only_from_an_input_the_fusion_used(monkeypatch):
 
     monkeypatch.setattr(run_cli, "learned_estimator", lambda *a, **k: Learned())
     intr = Intrinsics.from_fov(60.0, 640, 480)
-    # agreeing and confident: the classical yaw; wild and less confident, so the gate rejects it: the learned one
+    # agreeing and confident: the classical yaw; wild and less confident, so the fusion inflates its pitch's variance
+    # onto the gate (an outlier of it): the learned one
     for classical, yaw in ((att(1.05, 3.0, 0.05), 3.0), (att(30.0, 3.0, 1.0), -2.0)):
         fused = run_cli.LearnedOrFusedEstimator("fused", lambda image, i, c=classical: c)(None, intr)
         assert math.degrees(fused.yaw_rad) == pytest.approx(yaw), fused.extra
@@ -1315,8 +1316,13 @@ def test_fused_records_take_yaw_only_from_an_input_the_fusion_used(monkeypatch):
 
     monkeypatch.setattr(run_cli, "learned_estimator", lambda *a, **k: SureRoll())
     fused = run_cli.LearnedOrFusedEstimator("fused", lambda image, i: sure_pitch)(None, intr)
-    assert fused.extra["inputs"] == ["rejected pitch", "rejected roll"]
+    assert fused.extra["inputs"] == ["used", "used"]
+    assert fused.extra["inflated_std"][0].keys() == {"pitch"} and fused.extra["inflated_std"][1].keys() == {"roll"}
     assert math.degrees(fused.yaw_rad) == pytest.approx(3.0) and fused.vp_forward is not None
+    # the classical pitch an outlier (inflated), the learned one's taken: the learned yaw, not the classical one
+    wild = Attitude(d(9.0), 0.0, d(3.0), d(1.0), d(1.0), valid=True)
+    fused = run_cli.LearnedOrFusedEstimator("fused", lambda image, i: wild)(None, intr)
+    assert "pitch" in fused.extra["inflated_std"][1] and math.degrees(fused.yaw_rad) == pytest.approx(-2.0)
 
 
 def test_run_detects_in_the_labels_frame_of_a_kitti_camera(kitti_object_root):

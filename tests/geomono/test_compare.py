@@ -23,6 +23,7 @@ from geomono.images import read_image
 from geomono.kitti import intrinsics_from_calib, write_attitude_csv
 from geomono.rectify import perturb_image
 from geomono.rotation import R_cam_level_from_angles
+from geomono.smoothing import SmootherConfig
 
 
 def tiny_root(root, stems=("000000", "000001")):
@@ -91,7 +92,7 @@ def test_ground_truth_needs_attitude_csv(tmp_path):
         read_ground_truth(tmp_path)
 
 
-def test_fusion_is_the_inverse_variance_mean_and_gates_outliers():
+def test_fusion_is_the_inverse_variance_mean_and_inflates_outliers_onto_the_gate():
     a = Attitude(math.radians(1.0), math.radians(-0.5), None, math.radians(0.4), math.radians(0.8), True, time_ms=3)
     b = Attitude(math.radians(1.6), math.radians(0.1), None, math.radians(0.3), math.radians(0.2), True, time_ms=5)
     f = fuse_frame([a, b])
@@ -106,14 +107,34 @@ def test_fusion_is_the_inverse_variance_mean_and_gates_outliers():
     r = fuse_frame([b, a])  # the order of the inputs does not matter
     assert (r.pitch_rad, r.roll_rad) == pytest.approx((f.pitch_rad, f.roll_rad), abs=1e-12)
     outlier = Attitude(math.radians(9.0), math.radians(0.0), None, math.radians(1.0), math.radians(1.0), True)
+    gate_sq = SmootherConfig().gate_threshold(1)  # 4.42 sigma
     for inputs in ([a, outlier], [outlier, a]):
-        # the more confident measurement starts the filter; the other's pitch fails the gate, its roll passes
+        # the more confident measurement starts the filter; the other's pitch lies beyond the gate, so its variance
+        # is inflated until it lies on it (Chang 2014), which moves the pitch by P g^2 / d; its roll passes as it is
         g = fuse_frame(inputs)
-        assert g.extra["inputs"] == ["used", "rejected pitch"][:: 1 if inputs[0] is a else -1]
-        assert math.degrees(g.pitch_rad) == pytest.approx(1.0, abs=0.01)
+        assert g.extra["inputs"] == ["used", "used"]
+        P, d = 0.4**2, 9.0 - 1.0
+        inflated = math.sqrt(d * d / gate_sq - P)
+        assert g.extra["inflated_std"] == [{}, {"pitch": pytest.approx(inflated / 1.0)}][:: 1 if inputs[0] is a else -1]
+        assert math.degrees(g.pitch_rad) == pytest.approx(1.0 + P * gate_sq / d, abs=1e-7)
+        assert math.degrees(g.pitch_std_rad) == pytest.approx(math.sqrt(P * inflated**2 / (P + inflated**2)), rel=1e-6)
+        w1, w2 = 1 / 0.8**2, 1 / 1.0**2
+        assert math.degrees(g.roll_rad) == pytest.approx((w1 * -0.5 + w2 * 0.0) / (w1 + w2), abs=1e-7)
+
+    # continuous at the gate (a measurement just past it was left out: the fused pitch jumped back to a's 1.0),
+    # and the farther the other lies beyond it, the less it pulls
+    def pitch_with(x2_deg: float) -> float:
+        other = Attitude(math.radians(x2_deg), math.radians(-0.5), None, math.radians(1.0), math.radians(0.8), True)
+        return math.degrees(fuse_frame([a, other]).pitch_rad)
+
+    edge = 1.0 + math.sqrt(gate_sq * (0.4**2 + 1.0**2))
+    assert pitch_with(edge + 1e-6) == pytest.approx(pitch_with(edge - 1e-6), abs=1e-5)
+    assert pitch_with(edge - 1e-6) - 1.0 == pytest.approx(0.4**2 / (0.4**2 + 1.0) * (edge - 1.0), rel=1e-5)
+    pulls = [pitch_with(x) - 1.0 for x in (edge, edge + 2.0, edge + 10.0, edge + 50.0)]
+    assert all(p > q > 0 for p, q in zip(pulls, pulls[1:]))
     # a confident wrong measurement wins the disagreement: why the stds must be calibrated
     confident = Attitude(math.radians(9.0), math.radians(-0.5), None, math.radians(0.1), math.radians(0.1), True)
-    assert math.degrees(fuse_frame([a, confident]).pitch_rad) == pytest.approx(9.0, abs=0.01)
+    assert math.degrees(fuse_frame([a, confident]).pitch_rad) == pytest.approx(9.0 - 0.1**2 * gate_sq / 8.0, abs=1e-7)
     only = fuse_frame([Attitude.invalid("none"), b])
     assert math.degrees(only.pitch_rad) == pytest.approx(1.6, abs=0.01)
     assert not fuse_frame([Attitude.invalid("x"), None]).valid
@@ -148,12 +169,13 @@ def test_a_reading_another_input_puts_beyond_its_trained_range_is_left_out():
         w1, w2 = 1 / 0.4**2, 1 / 0.1**2  # the roll, within the range, still fused
         assert math.degrees(f.roll_rad) == pytest.approx((w1 * 1.2 + w2 * 1.0) / (w1 + w2), abs=1e-7)
     # within the range, or beyond it by less than 3 of its stds (6 - 3 x 0.5 < 5): the net's pitch is still an input
-    # (the gate then judges the two pitches, 2.8 and 4.0 deg apart: it leaves the less confident one out)
+    # (the gate then judges the two pitches, 2.8 and 4.0 deg apart: the less confident one's variance is inflated)
     within = Attitude(rad(4.8), 0.0, None, rad(0.1), rad(0.1), True)
     unsure = Attitude(rad(6.0), 0.0, None, rad(0.5), rad(0.1), True)
-    for other in (within, unsure):
+    for other, less_sure in ((within, 0), (unsure, 1)):
         f = fuse_frame([learned(2.0, 0.0), other])
-        assert "beyond_trained_range" not in f.extra and "rejected pitch" in f.extra["inputs"]
+        assert "beyond_trained_range" not in f.extra and f.extra["inputs"] == ["used", "used"]
+        assert [sorted(x) for x in f.extra["inflated_std"]] == [["pitch"] if i == less_sure else [] for i in (0, 1)]
     # both of its angles beyond the range: "rejected", not "missing" (it measured them)
     steeper = Attitude(rad(12.0), rad(-9.0), None, rad(0.1), rad(0.1), True)
     f = fuse_frame([learned(2.0, 1.2), steeper])
@@ -194,15 +216,19 @@ def test_each_angle_keeps_the_input_more_confident_of_it():
     d = math.radians
     sure_pitch = Attitude(0.0, d(5.0), pitch_std_rad=d(0.05), roll_std_rad=d(1.0), valid=True)
     sure_roll = Attitude(d(3.0), 0.0, pitch_std_rad=d(0.5), roll_std_rad=d(0.06), valid=True)
+    gate_sq = SmootherConfig().gate_threshold(1)
     for inputs in ([sure_pitch, sure_roll], [sure_roll, sure_pitch]):
         f = fuse_frame(inputs)
-        assert f.valid
-        assert math.degrees(f.pitch_rad) == pytest.approx(0.0, abs=1e-6)
-        assert math.degrees(f.pitch_std_rad) == pytest.approx(0.05, rel=1e-6)
-        assert math.degrees(f.roll_rad) == pytest.approx(0.0, abs=1e-6)
-        assert math.degrees(f.roll_std_rad) == pytest.approx(0.06, rel=1e-6)
-        expected = {id(sure_pitch): "rejected roll", id(sure_roll): "rejected pitch"}
-        assert f.extra["inputs"] == [expected[id(a)] for a in inputs]
+        assert f.valid and f.extra["inputs"] == ["used", "used"]
+        # each angle starts from its sure input, and the other input's reading, beyond the gate, pulls it by
+        # P g^2 / d only (its variance inflated onto the gate): 0.016 deg of pitch, 0.006 of roll
+        for angle, std, d in (("pitch", 0.05, 3.0), ("roll", 0.06, 5.0)):
+            assert math.degrees(getattr(f, f"{angle}_rad")) == pytest.approx(std**2 * gate_sq / d, abs=1e-7)
+            inflated_sq = d * d / gate_sq - std**2
+            fused_std = math.sqrt(std**2 * inflated_sq / (std**2 + inflated_sq))
+            assert math.degrees(getattr(f, f"{angle}_std_rad")) == pytest.approx(fused_std, rel=1e-6)
+        expected = {id(sure_pitch): ["roll"], id(sure_roll): ["pitch"]}
+        assert [list(x) for x in f.extra["inflated_std"]] == [expected[id(a)] for a in inputs]
 
 
 def test_sequence_fusion_smooths_noise():
