@@ -146,6 +146,18 @@ class SmootherConfig:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"SmootherConfig.{name} must be finite and > 0, got {value}")
+        # past these a std says nothing of an angle, a frequency is no motion a video samples, and the covariances
+        # overflowed (--smooth-fast-std-deg 1e200 ended in an OverflowError traceback)
+        for name in ("fast_std_rad", "init_offset_std_rad", "default_meas_std_rad", "min_meas_std_rad"):
+            value = getattr(self, name)
+            if value > NO_INFORMATION_STD_RAD:
+                raise ValueError(
+                    f"SmootherConfig.{name} must be at most pi (180 degrees), got {math.degrees(value):g} deg"
+                )
+        if self.fast_freq_hz > MAX_FAST_FREQ_HZ:
+            raise ValueError(
+                f"SmootherConfig.fast_freq_hz must be at most {MAX_FAST_FREQ_HZ:g} Hz, got {self.fast_freq_hz}"
+            )
         if not (math.isfinite(self.offset_drift_rad) and self.offset_drift_rad >= 0):
             raise ValueError(f"SmootherConfig.offset_drift_rad must be finite and >= 0, got {self.offset_drift_rad}")
         if not (isinstance(self.max_consecutive_rejects, int) and self.max_consecutive_rejects >= 1):
@@ -220,6 +232,8 @@ def initial_covariance(config: SmootherConfig) -> np.ndarray:
 
 #: A measurement std wider than this says nothing of the angle (half a turn), radians: not observed.
 NO_INFORMATION_STD_RAD = math.pi
+#: The highest natural frequency of the fast motion a configuration may give, Hz (a thousand-frame-a-second video's).
+MAX_FAST_FREQ_HZ = 1000.0
 
 
 def measurement_noise(std_rad: float | None, config: SmootherConfig) -> float:

@@ -485,6 +485,14 @@ def test_user_mistakes_are_one_line_errors(cli, tmp_path, dashcam_root):
     assert res.returncode == 1 and "--bands" in res.stderr and "Traceback" not in res.stderr
     res = cli("run", dashcam_root.joinpath(*CLIP), "--out", tmp_path / "o", "--smooth-fast-std-deg", "-1")
     assert res.returncode == 1 and "--smooth-fast-std-deg must be > 0 degrees, got -1.0" in res.stderr
+    # values past any motion: one line, no run folder (an OverflowError traceback left one half made; session 35)
+    for flag, value, says in (
+        ("--smooth-fast-std-deg", "1e200", "fast_std_rad must be at most pi (180 degrees), got 1e+200 deg"),
+        ("--smooth-freq-hz", "1e300", "fast_freq_hz must be at most 1000 Hz, got 1e+300"),
+    ):
+        res = cli("run", dashcam_root.joinpath(*CLIP), "--out", tmp_path / "big", flag, value)
+        assert res.returncode == 1 and says in res.stderr and len(res.stderr.strip().splitlines()) == 1, res.stderr
+        assert not (tmp_path / "big").exists()
     # flags that would do nothing: refused (they were ignored)
     for flags, message in (
         (["--flip-test"], "--flip-test is an option of --detect"),
