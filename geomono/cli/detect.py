@@ -195,11 +195,13 @@ def run(args: argparse.Namespace) -> int:
     _refuse_input_folders(args.out, "--out", frames, args.calib)
     if args.viz:
         viz_dir = check_out_folder(args.viz, "--viz").resolve()
-        for fr in frames:  # a picture NNNNNN.png over the input image of that name
-            if (viz_dir / f"{fr.frame}.png") == Path(fr.image_path).resolve():
-                raise InputError(
-                    f"--viz {args.viz} would write over the input image {fr.image_path}; give another folder"
-                )
+        # the pictures among the images: one over an input image of its name, or beside them as inputs of the next
+        # run (which then refused two images of one stem; session 35's QA)
+        if any(viz_dir == Path(fr.image_path).resolve().parent for fr in frames):
+            raise InputError(
+                f"--viz {args.viz} is the folder of the input images (its pictures NNNNNN.png would join them, or "
+                "write over one); give another folder"
+            )
     roots = sorted({fr.root for fr in frames if fr.root is not None})
     if args.attitude == "gt" and not roots:
         raise InputError("--attitude gt needs KITTI roots with attitude.csv as INPUT")

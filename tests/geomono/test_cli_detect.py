@@ -405,7 +405,16 @@ def test_outputs_that_would_overwrite_the_inputs_are_refused(cli, kitti_object_r
     shutil.copy(kitti_object_root / "image_2" / "000001.png", tmp_path / "000001.png")
     before = (tmp_path / "000001.png").read_bytes()
     res = cli("detect", tmp_path, "--out", tmp_path / "labels", "--viz", tmp_path, "--fov-deg", "80")
-    assert res.returncode == 1 and "--viz" in res.stderr and "would write over the input image" in res.stderr
+    assert res.returncode == 1 and "--viz" in res.stderr and "is the folder of the input images" in res.stderr
+    # nor beside them under other names (a.jpg's picture a.png: the next run refused two images of one stem)
+    import cv2
+
+    jpg = tmp_path / "jpg"
+    jpg.mkdir()
+    cv2.imwrite(str(jpg / "a.jpg"), cv2.imread(str(tmp_path / "000001.png")))
+    res = cli("detect", jpg, "--out", tmp_path / "labels", "--viz", jpg, "--fov-deg", "80")
+    assert res.returncode == 1 and "is the folder of the input images" in res.stderr, res.stderr
+    assert sorted(p.name for p in jpg.iterdir()) == ["a.jpg"]
     res = cli("attitude", tmp_path / "000001.png", "--out", tmp_path / "000001.png", "--fov-deg", "80")
     assert res.returncode == 1 and "--out" in res.stderr and "is one of the inputs" in res.stderr
     # by another name (a hard link), and the calib file (the regression audit of session 23: both emptied)
