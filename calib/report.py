@@ -214,7 +214,7 @@ def plot_calibration(
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from geomono.draw import save_figure
+    from geomono.draw import figure_text, save_figure
 
     fig, axes = plt.subplots(3, 1, figsize=(10, 8), sharex=True)
     for ax, name, k in ((axes[0], "pitch", 0), (axes[1], "roll", 1)):
@@ -232,7 +232,7 @@ def plot_calibration(
     axes[2].legend(loc="best", fontsize=8)
     axes[2].grid(alpha=0.3)
     if title:
-        fig.suptitle(title, fontsize=10)
+        fig.suptitle(figure_text(title), fontsize=10)
     fig.tight_layout()
     save_figure(fig, path, 110)
     plt.close(fig)

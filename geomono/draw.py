@@ -125,16 +125,32 @@ def detection_figure(
     return side_by_side(canvas, bev)
 
 
+def figure_text(text: str) -> str:
+    r"""``text`` as a figure can draw it: a file name's undecodable bytes as ``\xNN``.
+
+    Python gives the bytes of a file name that are not UTF-8 as lone surrogates (``'\udcff'``), which
+    matplotlib refuses with a TypeError: ``geomono run`` on such a video stopped before its summary and plot, and
+    so did every ``--resume`` of it.
+    """
+    try:
+        return text.encode("utf-8", "surrogateescape").decode("utf-8", "backslashreplace")
+    except UnicodeEncodeError:  # a surrogate no file name's byte gives
+        return text.encode("utf-8", "backslashreplace").decode("utf-8")
+
+
 def save_figure(fig, path, dpi: int) -> None:
     """Save a matplotlib figure in the format of ``path``'s suffix (PNG without one), whole or not at all.
 
     ``savefig`` writes in place: a kill part-way left a cut picture at the final name
-    (:func:`geomono.errors.replaced_whole`).
+    (:func:`geomono.errors.replaced_whole`). A character the font lacks (a Chinese file name in a title) is drawn
+    as a box without matplotlib's warning (five blocks of it on stderr, under ``--quiet`` too).
     """
+    import warnings
     from pathlib import Path
 
     from geomono.errors import replaced_whole
 
     fmt = Path(path).suffix.lstrip(".").lower() or "png"
-    with replaced_whole(path) as target:
+    with replaced_whole(path) as target, warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=r"Glyph \d+ .*missing from", category=UserWarning)
         fig.savefig(target, dpi=dpi, format=fmt)  # (the temporary name's suffix says nothing of the format)

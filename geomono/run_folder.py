@@ -453,7 +453,7 @@ def plot_attitude(records: list[dict], path: Path, title: str = "") -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from geomono.draw import save_figure
+    from geomono.draw import figure_text, save_figure
 
     t = _record_column(records, "t_s")
     fig, axes = plt.subplots(2, 1, sharex=True, figsize=(9, 5), constrained_layout=True)
@@ -461,7 +461,7 @@ def plot_attitude(records: list[dict], path: Path, title: str = "") -> None:
         _plot_angle(ax, t, records, name)
     axes[0].legend(loc="upper right", fontsize=8, ncol=2)
     axes[1].set_xlabel("time (s)")
-    axes[0].set_title(title)
+    axes[0].set_title(figure_text(title))
     save_figure(fig, path, 100)
     plt.close(fig)
 
@@ -476,7 +476,7 @@ def plot_attitude_vs_truth(records: list[dict], truth_deg: dict[str, np.ndarray]
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from geomono.draw import save_figure
+    from geomono.draw import figure_text, save_figure
 
     t = _record_column(records, "t_s")
     fig, axes = plt.subplots(2, 2, sharex=True, figsize=(13, 5), constrained_layout=True)
@@ -498,6 +498,6 @@ def plot_attitude_vs_truth(records: list[dict], truth_deg: dict[str, np.ndarray]
     axes[0, 1].legend(loc="upper right", fontsize=8)
     for ax in axes[1]:
         ax.set_xlabel("time (s)")
-    fig.suptitle(title)
+    fig.suptitle(figure_text(title))
     save_figure(fig, path, 100)
     plt.close(fig)

@@ -209,3 +209,24 @@ def test_the_truth_plot_draws_the_estimates_the_truth_and_their_errors(tmp_path,
     # the rejected pitch is drawn as a rejection, not as a single-frame value
     np.testing.assert_array_equal(lines[("pitch (deg)", "rejected by the gate")][1], [3.0])
     np.testing.assert_array_equal(lines[("pitch (deg)", "single frame")][1], [1.0, 1.2])
+
+
+def test_a_file_name_that_is_not_utf8_or_lacks_glyphs_titles_a_plot(tmp_path):
+    # QA (session 35): a video named b"\xff.mp4" (Python's '\udcff.mp4') stopped `run` in matplotlib's set_text with
+    # a traceback, before its summary and plot, on every --resume too; a Chinese name printed five glyph warnings
+    import warnings
+
+    from geomono.draw import figure_text
+    from geomono.run_folder import plot_attitude, plot_attitude_vs_truth
+
+    assert figure_text("a\udcffb.mp4") == "a\\xffb.mp4" and figure_text("行车.mp4") == "行车.mp4"
+    assert figure_text("x\ud800") == "x\\ud800"  # a surrogate no file name's byte gives: escaped as well
+    records = [{"t_s": 0.1 * i, "pitch_raw_deg": 1.0, "roll_raw_deg": -0.5, "pitch_deg": 0.9, "roll_deg": -0.4}
+               for i in range(3)]  # fmt: skip
+    truth = {"pitch": np.ones(3), "roll": np.zeros(3)}
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # a glyph warning fails the test
+        for title in ("\udcff.mp4", "行车记录🚗.mp4"):
+            plot_attitude(records, tmp_path / "a.png", title)
+            plot_attitude_vs_truth(records, truth, tmp_path / "t.png", title)
+            assert (tmp_path / "a.png").stat().st_size > 5000 and (tmp_path / "t.png").stat().st_size > 5000
