@@ -23,7 +23,8 @@ class FrameInput:
         The file's stem (``000123``).
     image_path : Path
     calib_path : Path or None
-        The frame's own KITTI calib when it comes from a KITTI root and the file exists.
+        The frame's own KITTI calib when it comes from a KITTI root and the file exists, or a KITTI odometry
+        sequence's ``calib.txt`` for the frames of its ``image_2/`` (else ``image_0/``) folder.
     root : Path or None
         The KITTI root the frame belongs to, if any.
     """
@@ -76,6 +77,9 @@ def refuse_two_images_of_a_frame(folder: Path, images: list[Path]) -> None:
 def expand_inputs(inputs: list[str | Path]) -> list[FrameInput]:
     """Expand command-line INPUTs into frames, in input order (folders sorted by name).
 
+    A folder without images of its own stands for those of its ``image_2/`` (else ``image_0/``) folder, with its
+    ``calib.txt`` (a KITTI odometry sequence) as their calib when there is one.
+
     Raises
     ------
     InputError
@@ -91,12 +95,16 @@ def expand_inputs(inputs: list[str | Path]) -> list[FrameInput]:
                 calib = path / "calib" / f"{img.stem}.txt"
                 frames.append(FrameInput(img.stem, img, calib if calib.is_file() else None, path))
         elif path.is_dir():
-            images = list_images(path)
-            if not images and (path / "image_2").is_dir():
-                images = list_images(path / "image_2")
+            images, calib = list_images(path), None
+            for sub in ("image_2", "image_0"):  # a KITTI odometry sequence's camera folders, colour first
+                if not images and (path / sub).is_dir():
+                    images = list_images(path / sub)
+                    # its calib.txt is the frames' own calib, as in run and calibrate (it was ignored: a
+                    # 70-degree view assumed, other angles and boxes at wrong depths; session 35's QA)
+                    calib = path / "calib.txt" if (path / "calib.txt").is_file() else None
             if not images:
                 raise InputError(f"{path}: folder holds no images")
-            frames.extend(FrameInput(p.stem, p) for p in images)
+            frames.extend(FrameInput(p.stem, p, calib) for p in images)
         else:
             if path.suffix.lower() not in IMAGE_SUFFIXES:
                 raise InputError(f"{path}: not an image file (expected one of {', '.join(IMAGE_SUFFIXES)})")

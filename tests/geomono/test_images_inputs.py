@@ -49,6 +49,24 @@ def test_expand_inputs(tmp_path, kitti_object_root):
         expand_inputs([empty])
 
 
+def test_a_kitti_odometry_sequence_folder_gives_its_images_with_its_calib_txt(tmp_path):
+    # QA (session 35): attitude and detect took image_2/ without the sequence's calib.txt (a 70-degree view assumed,
+    # where run and calibrate read it) and called an image_0/-only sequence a folder without images
+    for sub in ("image_2", "image_0"):
+        seq = tmp_path / sub / "06"
+        (seq / sub).mkdir(parents=True)
+        cv2.imwrite(str(seq / sub / "000000.png"), np.zeros((8, 8), np.uint8))
+        (seq / "times.txt").write_text("0.0\n")
+        assert [(f.image_path, f.calib_path) for f in expand_inputs([seq])] == [(seq / sub / "000000.png", None)]
+        (seq / "calib.txt").write_text("P0: 1 0 4 0 0 1 4 0 0 0 1 0\n")
+        assert [(f.image_path, f.calib_path) for f in expand_inputs([seq])] == [
+            (seq / sub / "000000.png", seq / "calib.txt")
+        ]
+    (seq / "image_2").mkdir()  # both: the colour camera's, as run takes
+    cv2.imwrite(str(seq / "image_2" / "000000.png"), np.zeros((8, 8), np.uint8))
+    assert [f.image_path for f in expand_inputs([seq])] == [seq / "image_2" / "000000.png"]
+
+
 def test_a_broken_link_in_a_folder_is_a_frame_that_fails_to_read_naming_its_target(tmp_path):
     # session 35: list_images kept only is_file() entries, so a dangling link was left out of every command's
     # frames silently (exit 0, a frame missing from the outputs)
