@@ -89,6 +89,26 @@ class Camera:
     t_cam_m: np.ndarray | None = None
 
 
+def with_pixel_aspect(camera: Camera, source, width: int, height: int) -> Camera:
+    """``camera`` with ``fy = fx * aspect`` where its intrinsics are assumed and the source's pixels are not square.
+
+    ``aspect`` is ``source.pixel_aspect`` (a stored pixel's width over its height), inverted for frames turned by
+    a quarter; assumed intrinsics are those of a field of view (``--fov-deg`` or none given). A focal length in
+    pixels counts pixels: a pixel ``a`` times as wide as tall has ``fy = a fx``. A field of view gave ``fx = fy``,
+    and an anamorphic video (720x540 stored, 16:9 shown) read pitch 0.8 deg off its square-pixel copy (session
+    35's QA). Intrinsics a calib or ``--intrinsics`` gives are the user's, as they are.
+    """
+    aspect = float(getattr(source, "pixel_aspect", 1.0) or 1.0)
+    if (width, height) != (getattr(source, "width", width), getattr(source, "height", height)):
+        aspect = 1.0 / aspect  # a frame turned by its display matrix: its rows are the stored columns
+    if aspect == 1.0 or not camera.intr.assumed:
+        return camera
+    from dataclasses import replace
+
+    intr = replace(camera.intr, fy=camera.intr.fx * aspect)
+    return replace(camera, intr=intr, source=f"{camera.source}, pixels {aspect:.4g} times as wide as tall")
+
+
 #: (width_px, height_px, the source's own calib path or None) -> Camera; a provider with
 #: ``lazy_source_calib = True`` gets a function that finds that path instead
 CameraProvider = Callable[[int, int, "Path | None"], Camera]
@@ -398,6 +418,7 @@ def _run_video(
                     if per_frame is not None and frame.name in per_frame:  # run.json: the first frame's camera
                         calib = per_frame[frame.name]
                         camera = camera_for(w, h, (lambda c=calib: c) if lazy else calib)
+                camera = with_pixel_aspect(camera, source, w, h)
                 run_info["camera"] = camera_record(camera)
                 from geomono.cli.common import warn_principal_point_outside
 

@@ -104,9 +104,12 @@ class FrameSource:
         :func:`frame_calibs`).
     frame_calib_paths : dict or None, ``{stem: calib file}`` of a KITTI root whose frames' calibs differ
         (set by :meth:`own_calib`): each of those frames has its own camera.
+    pixel_aspect : float, the width of a stored pixel over its height (a video's sample aspect ratio; 1 for
+        square pixels and for images).
     """
 
     kind = "?"
+    pixel_aspect = 1.0
     #: How its frames are numbered (``run.json``'s ``frame_numbering``; a resume must find the same)
     frame_numbering = FRAME_NUMBERING
 
@@ -250,6 +253,10 @@ class VideoSource(FrameSource):
                     # (microseconds): without it a truncated file's missing frames went unreported
                     self.frames_expected = int(round(container.duration / 1e6 * count_fps)) or None
                 self.width, self.height = stream.codec_context.width, stream.codec_context.height
+                # anamorphic video (DV, broadcast MPEG-2: 720x540 shown 16:9) stores pixels wider than tall
+                sar = stream.sample_aspect_ratio or stream.codec_context.sample_aspect_ratio
+                if sar is not None and sar.numerator > 0 and sar.denominator > 0:
+                    self.pixel_aspect = float(sar)
         except av.FFmpegError as exc:
             raise VideoError(f"{self.path}: cannot open video ({exc})") from None
 

@@ -438,3 +438,39 @@ def test_a_kitti_sequence_with_unpadded_names_runs_in_frame_order(tmp_path):
         cv2.imwrite(str(seq / "image_2" / f"{n}.png"), np.full((20, 30, 3), n, np.uint8))
     (seq / "times.txt").write_text("".join(f"{0.1 * i:.6e}\n" for i in range(20)))
     assert [f.index for f in KittiSequenceSource(seq).frames()] == [8, 9, 10, 13]
+
+
+def test_an_anamorphic_video_gives_an_assumed_camera_its_pixel_aspect(tmp_path):
+    # QA (session 35): a 720x540 video shown 16:9 (pixels 4:3 as wide as tall) was given fx = fy by --fov-deg, and
+    # read pitch 0.8 deg off its square-pixel copy; a calib's or --intrinsics' camera is the user's, as it is
+    import av
+
+    from geomono.camera import Intrinsics
+    from geomono.runner import Camera, with_pixel_aspect
+
+    path = tmp_path / "anamorphic.mp4"
+    with av.open(str(path), "w") as container:
+        stream = container.add_stream("mpeg4", rate=10)
+        stream.width, stream.height, stream.pix_fmt = 64, 48, "yuv420p"
+        stream.codec_context.sample_aspect_ratio = Fraction(4, 3)
+        for i in range(3):
+            frame = av.VideoFrame.from_ndarray(np.full((48, 64, 3), 40 * i, np.uint8), format="bgr24")
+            for packet in stream.encode(frame):
+                container.mux(packet)
+        for packet in stream.encode():
+            container.mux(packet)
+    source = VideoSource(path)
+    assert source.pixel_aspect == pytest.approx(4 / 3)
+    assumed = Camera(Intrinsics.from_fov(60.0, 64, 48), source="from --fov-deg 60")
+    camera = with_pixel_aspect(assumed, source, 64, 48)
+    assert camera.intr.fy == pytest.approx(camera.intr.fx * 4 / 3) and camera.intr.fx == assumed.intr.fx
+    assert camera.source == "from --fov-deg 60, pixels 1.333 times as wide as tall"
+    turned = with_pixel_aspect(Camera(Intrinsics.from_fov(60.0, 48, 64)), source, 48, 64)  # by a display matrix
+    assert turned.intr.fy == pytest.approx(turned.intr.fx * 3 / 4)
+    given = Camera(Intrinsics(700.0, 700.0, 31.5, 23.5, 64, 48))
+    assert with_pixel_aspect(given, source, 64, 48) is given
+    with VideoWriter(tmp_path / "square.mp4", 10) as w:  # square pixels: the camera as it is
+        for _ in range(2):
+            w.write(np.zeros((48, 64, 3), np.uint8))
+    square = VideoSource(tmp_path / "square.mp4")
+    assert square.pixel_aspect == 1.0 and with_pixel_aspect(assumed, square, 64, 48) is assumed
