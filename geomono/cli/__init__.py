@@ -130,6 +130,32 @@ def _open_closed_streams() -> None:
             print("geomono: warning: standard output is closed: what it prints is lost", file=sys.stderr)
 
 
+class _Diagnostics:
+    """``sys.stderr`` for a command's run: what cannot be written (a full disk, ``2>/dev/full``) is dropped.
+
+    Warnings and progress bars are words about the work, not the work: a warning that failed to write ended the
+    command with exit 1 and no record written (session 35's QA). Everything else is the stream's own.
+    """
+
+    def __init__(self, stream) -> None:
+        self._stream = stream
+
+    def write(self, text: str) -> int:
+        try:
+            return self._stream.write(text)
+        except (OSError, ValueError):  # (ValueError: a stream closed under it)
+            return len(text)
+
+    def flush(self) -> None:
+        try:
+            self._stream.flush()
+        except (OSError, ValueError):
+            pass
+
+    def __getattr__(self, name: str):
+        return getattr(self._stream, name)
+
+
 def _say(message: str) -> None:
     """Print a command's last word on stderr, on a line of its own.
 
@@ -164,12 +190,24 @@ def _terminate_as_interrupt():
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``geomono`` console script; returns the exit code."""
     from geomono import interrupts
-    from geomono.errors import GeomonoError
     from geomono.malloc import keep_freed_memory
 
     interrupts.reset()
     keep_freed_memory()  # fewer page faults per frame (geomono.malloc)
     _open_closed_streams()
+    stderr = sys.stderr
+    sys.stderr = _Diagnostics(stderr)
+    try:
+        return _main(argv)
+    finally:
+        sys.stderr = stderr
+
+
+def _main(argv: list[str] | None) -> int:
+    """:func:`main`'s work, with stderr's failures dropped."""
+    from geomono import interrupts
+    from geomono.errors import GeomonoError
+
     try:
         parser = build_parser()
         words = _join_negative_number_lists(sys.argv[1:] if argv is None else list(argv))

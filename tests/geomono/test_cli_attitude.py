@@ -436,3 +436,30 @@ def test_a_full_disk_is_one_line_naming_the_output_and_what_it_holds(cli, tmp_pa
         )
     assert r.returncode == 1 and len(r.stderr.strip().splitlines()) == 1, r.stderr
     assert "stdout: cannot write (No space left on device) after the records of 0 of 1 image(s)" in r.stderr
+
+
+@pytest.mark.skipif(not __import__("os").path.exists("/dev/full"), reason="needs /dev/full (Linux)")
+def test_a_stderr_that_cannot_be_written_loses_the_words_not_the_records(tmp_path):
+    # QA (session 35): with stderr on a full disk the assumed-camera warning failed to write and the command exited
+    # 1 with no record
+    import os
+    import subprocess
+    import sys
+
+    from conftest import REPO_ROOT
+
+    rng = np.random.default_rng(0)
+    segs, _ = manhattan_segments(rng, 0.02, 0.01, 0.1)
+    cv2.imwrite(str(tmp_path / "a.png"), draw_segments(segs, SIZE_KITTI))
+    env = {**os.environ, "PYTHONPATH": str(REPO_ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    with open("/dev/full", "w") as full:
+        r = subprocess.run(
+            [sys.executable, "-m", "geomono", "attitude", str(tmp_path / "a.png")],  # no camera: a warning
+            stdout=subprocess.PIPE,
+            stderr=full,
+            text=True,
+            env=env,
+            timeout=120,
+        )
+    assert r.returncode == 0 and [rec["frame"] for rec in records(r.stdout)] == ["a"]
+    assert records(r.stdout)[0]["intrinsics_assumed"] is True
