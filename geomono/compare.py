@@ -248,11 +248,14 @@ def fuse_frame(
     weighted mean, unless a measurement lies beyond the Mahalanobis gate (``SmootherConfig.gate_probability``):
     then its variance is first inflated until it lies on the gate (:func:`_inflated_onto_gate`, Chang 2014), so
     when the two disagree about an angle beyond their uncertainties the result stays near the one more confident
-    of it, pulled the less the farther the other lies, and moves continuously with the inputs. (The gate left
-    such a measurement out: from a frame to its slightly rotated copy the fused angle jumped between the mean
-    and the confident input, by their disagreement about the frame's own tilt.) ``extra["inflated_std"]``, where
-    any angle was inflated, gives per measurement ``{angle: inflated std / std}``. An angle no input measured
-    makes the result invalid, with that reason. An input's angle
+    of it, pulled the less the farther the other lies, and moves continuously with the inputs' values. (The gate
+    left such a measurement out: from a frame to its slightly rotated copy the fused angle jumped between the mean
+    and the confident input, by their disagreement about the frame's own tilt.) It still jumps where the inputs'
+    stds cross (the other one then starts the filter), and with more than two inputs the result depends on the
+    order of equally confident ones. ``extra["inflated_std"]``, where any angle was inflated, gives per
+    measurement ``{angle: inflated std / the filter's std of it}`` (the filter's: floored at
+    ``SmootherConfig.min_meas_std_rad``, ``default_meas_std_rad`` for none). An angle no input measured makes the
+    result invalid, with that reason. An input's angle
     that another input puts beyond the first one's trained range is left out first (:func:`_within_trained_ranges`;
     ``extra["beyond_trained_range"]``, per measurement, lists such angles where there are any; ``inputs`` counts
     them as rejected).
@@ -268,9 +271,9 @@ def fuse_frame(
     calibrated, beyond = _within_trained_ranges(as_given)
 
     gate_sq = config.gate_threshold(1)
-    # the gate's work is done by the inflation: the update itself gates at a far wider threshold (an inflated
-    # measurement lies on the gate, where rounding could tip it either way)
-    wide = replace(config, gate_probability=WIDE_GATE_PROBABILITY)
+    # the updates run without the confirmation rule, a rule of a sequence's bumps (each inflated measurement left
+    # it a hypothesis that a third input could switch to); the gate they keep passes every inflated measurement
+    single = replace(config, confirm_probability=None)
 
     def fused_in(order: Sequence[int]):
         """The filter over the measurements in ``order``; per measurement the angles refused, and the inflations."""
@@ -282,7 +285,7 @@ def fuse_frame(
                 continue
             if smoothed is not None:
                 m, inflated[i] = _inflated_onto_gate(m, smoothed, gate_sq, config)
-            state, smoothed = update(state, m, wide)
+            state, smoothed = update(state, m, single)
             refused[i] = ANGLES if smoothed.status == "rejected" else smoothed.rejected
         return smoothed, refused, inflated
 
@@ -298,7 +301,7 @@ def fuse_frame(
         smoothed = replace(smoothed, roll_rad=roll.roll_rad, roll_std_rad=roll.roll_std_rad)
     used = []
     for i in range(len(calibrated)):
-        # an angle the gate left out (none since the inflation: only rounding past the wide gate could), or one
+        # an angle the gate left out (none since the inflation puts every measurement inside it), or one
         # left out beyond the input's trained range; "rejected" where that is every angle it observed, else e.g.
         # "rejected pitch" (its roll used)
         observed = _measurement(as_given[i])
@@ -318,19 +321,21 @@ def fuse_frame(
     return _attitude_of(smoothed, time_ms, parts)
 
 
-#: The gate of :func:`fuse_frame`'s updates once :func:`_inflated_onto_gate` has put every measurement on or
-#: inside the configured gate (so only a measurement that rounding puts past the gate could meet it).
-WIDE_GATE_PROBABILITY = 1.0 - 1e-12
+#: How far inside the gate :func:`_inflated_onto_gate` puts a measurement, as a fraction of its inflated variance
+#: (on the gate itself, rounding could tip the update's own gate test either way).
+INSIDE_GATE = 1e-9
 
 
 def _inflated_onto_gate(m, smoothed, gate_sq: float, config):
     """``m`` with the variance of each angle beyond the gate inflated until it lies on the gate (Chang 2014).
 
     For an angle whose squared Mahalanobis distance to the filter's estimate, ``d^2 / (P + R)``, exceeds
-    ``gate_sq``, the measurement variance becomes ``R' = d^2 / gate_sq - P``: the distance is then the gate's,
+    ``gate_sq``, the measurement variance becomes ``R' = d^2 / gate_sq - P`` (times ``1 + INSIDE_GATE``): the
+    distance is then the gate's,
     and the update moves the estimate by ``P gate_sq / d``, less the farther the measurement lies (G. Chang,
     "Robust Kalman filtering based on Mahalanobis distance as outlier judging criterion", J. Geodesy 88, 2014).
-    Returns the measurement and ``{angle: inflated std / std}`` of the angles inflated.
+    Returns the measurement and ``{angle: inflated std / the filter's std}`` of the angles inflated (the filter's
+    std: :func:`geomono.smoothing.measurement_noise`'s).
     """
     from geomono.smoothing import ANGLES, measurement_noise
 
@@ -342,7 +347,7 @@ def _inflated_onto_gate(m, smoothed, gate_sq: float, config):
         P, R = std * std, measurement_noise(m.std(a), config)
         d_sq = (value - mean) ** 2
         if d_sq > gate_sq * (P + R):
-            inflated = math.sqrt(d_sq / gate_sq - P)
+            inflated = math.sqrt((d_sq / gate_sq - P) * (1.0 + INSIDE_GATE))
             changes[f"{a}_std_rad"] = inflated
             factors[a] = inflated / math.sqrt(R)
     return (replace(m, **changes) if changes else m), factors

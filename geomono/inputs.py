@@ -96,12 +96,13 @@ def expand_inputs(inputs: list[str | Path]) -> list[FrameInput]:
                 frames.append(FrameInput(img.stem, img, calib if calib.is_file() else None, path))
         elif path.is_dir():
             images, calib = list_images(path), None
-            for sub in ("image_2", "image_0"):  # a KITTI odometry sequence's camera folders, colour first
-                if not images and (path / sub).is_dir():
-                    images = list_images(path / sub)
-                    # its calib.txt is the frames' own calib, as in run and calibrate (it was ignored: a
-                    # 70-degree view assumed, other angles and boxes at wrong depths; session 35's QA)
-                    calib = path / "calib.txt" if (path / "calib.txt").is_file() else None
+            # a KITTI odometry sequence's camera folder: image_2/ where there is one, else image_0/, as run reads it
+            sub = path / "image_2" if (path / "image_2").is_dir() else path / "image_0"
+            if not images and sub.is_dir():
+                images = list_images(sub)
+                # its calib.txt is the frames' own calib, as in run and calibrate (it was ignored: a 70-degree view
+                # assumed, other angles and boxes at wrong depths; session 35's QA)
+                calib = path / "calib.txt" if (path / "calib.txt").is_file() else None
             if not images:
                 raise InputError(f"{path}: folder holds no images")
             frames.extend(FrameInput(p.stem, p, calib) for p in images)

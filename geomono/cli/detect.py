@@ -197,7 +197,12 @@ def run(args: argparse.Namespace) -> int:
         viz_dir = check_out_folder(args.viz, "--viz").resolve()
         # the pictures among the images: one over an input image of its name, or beside them as inputs of the next
         # run (which then refused two images of one stem; session 35's QA)
-        if any(viz_dir == Path(fr.image_path).resolve().parent for fr in frames):
+        # (the folders as given, not those a link's target lies in; and a folder given as INPUT, whose images
+        # may lie in its image_2/: its pictures would be read as the images next time)
+        image_dirs = {Path(fr.image_path).parent.resolve() for fr in frames}
+        image_dirs |= {Path(i).resolve() for i in args.inputs if Path(i).is_dir()}
+        over = [fr for fr in frames if (viz_dir / f"{fr.frame}.png").resolve() == Path(fr.image_path).resolve()]
+        if viz_dir in image_dirs or over:
             raise InputError(
                 f"--viz {args.viz} is the folder of the input images (its pictures NNNNNN.png would join them, or "
                 "write over one); give another folder"

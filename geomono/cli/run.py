@@ -331,6 +331,10 @@ def _worker_signal(signum, frame):
 def _init_worker() -> None:
     import threading
 
+    from geomono.cli import _Diagnostics
+
+    if not isinstance(sys.stderr, _Diagnostics):  # (a fork has it; a spawned or forkserver worker starts without)
+        sys.stderr = _Diagnostics(sys.stderr)
     signal.signal(signal.SIGINT, _worker_signal)
     signal.signal(signal.SIGTERM, _worker_signal)
     threading.Thread(target=_watch_parent, args=(os.getppid(),), daemon=True).start()

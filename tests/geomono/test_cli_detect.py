@@ -415,6 +415,18 @@ def test_outputs_that_would_overwrite_the_inputs_are_refused(cli, kitti_object_r
     res = cli("detect", jpg, "--out", tmp_path / "labels", "--viz", jpg, "--fov-deg", "80")
     assert res.returncode == 1 and "is the folder of the input images" in res.stderr, res.stderr
     assert sorted(p.name for p in jpg.iterdir()) == ["a.jpg"]
+    # the folder as given, not a link's target's (a folder of links to the images: the image was overwritten by its
+    # picture), and a folder given as INPUT whose images lie in its image_2/ (a review, session 35)
+    links = tmp_path / "links"
+    links.mkdir()
+    (links / "a.png").symlink_to(tmp_path / "000001.png")
+    seq = tmp_path / "seq"
+    (seq / "image_2").mkdir(parents=True)
+    shutil.copy(tmp_path / "000001.png", seq / "image_2" / "000000.png")
+    for folder in (links, seq):
+        res = cli("detect", folder, "--out", tmp_path / "labels", "--viz", folder, "--fov-deg", "80")
+        assert res.returncode == 1 and "is the folder of the input images" in res.stderr, res.stderr
+    assert (tmp_path / "000001.png").read_bytes() == before and not (seq / "000000.png").exists()
     res = cli("attitude", tmp_path / "000001.png", "--out", tmp_path / "000001.png", "--fov-deg", "80")
     assert res.returncode == 1 and "--out" in res.stderr and "is one of the inputs" in res.stderr
     # by another name (a hard link), and the calib file (the regression audit of session 23: both emptied)

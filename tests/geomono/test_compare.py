@@ -127,6 +127,12 @@ def test_fusion_is_the_inverse_variance_mean_and_inflates_outliers_onto_the_gate
         other = Attitude(math.radians(x2_deg), math.radians(-0.5), None, math.radians(1.0), math.radians(0.8), True)
         return math.degrees(fuse_frame([a, other]).pitch_rad)
 
+    # a wider configured gate than the updates' own: still inflated onto it, not then rejected (a review)
+    wider = SmootherConfig(gate_probability=1 - 1e-13)  # 7.4 sigma
+    far = replace(outlier, pitch_rad=math.radians(12.0))
+    g = fuse_frame([a, far], config=wider)
+    assert g.extra["inputs"] == ["used", "used"] and "pitch" in g.extra["inflated_std"][1]
+    assert math.degrees(g.pitch_rad) == pytest.approx(1.0 + 0.4**2 * wider.gate_threshold(1) / 11.0, abs=1e-7)
     edge = 1.0 + math.sqrt(gate_sq * (0.4**2 + 1.0**2))
     assert pitch_with(edge + 1e-6) == pytest.approx(pitch_with(edge - 1e-6), abs=1e-5)
     assert pitch_with(edge - 1e-6) - 1.0 == pytest.approx(0.4**2 / (0.4**2 + 1.0) * (edge - 1.0), rel=1e-5)

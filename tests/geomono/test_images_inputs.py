@@ -62,7 +62,9 @@ def test_a_kitti_odometry_sequence_folder_gives_its_images_with_its_calib_txt(tm
         assert [(f.image_path, f.calib_path) for f in expand_inputs([seq])] == [
             (seq / sub / "000000.png", seq / "calib.txt")
         ]
-    (seq / "image_2").mkdir()  # both: the colour camera's, as run takes
+    (seq / "image_2").mkdir()  # both: the colour camera's, as run takes, even empty (run refuses that too)
+    with pytest.raises(InputError, match="no images"):
+        expand_inputs([seq])
     cv2.imwrite(str(seq / "image_2" / "000000.png"), np.zeros((8, 8), np.uint8))
     assert [f.image_path for f in expand_inputs([seq])] == [seq / "image_2" / "000000.png"]
 
