@@ -267,18 +267,8 @@ def test_writer_fits_frames_of_another_size_only_when_asked(tmp_path):
 
 def test_a_truncated_matroska_file_reports_its_missing_frames(tmp_path):
     # Matroska gives no frame count and no stream duration: a half file read as complete ("0 failed to decode")
-    import av
-
     path = tmp_path / "clip.mkv"
-    with av.open(str(path), "w") as container:
-        stream = container.add_stream("mpeg4", rate=10)
-        stream.width, stream.height, stream.pix_fmt = 64, 48, "yuv420p"
-        for i in range(40):
-            frame = av.VideoFrame.from_ndarray(np.full((48, 64, 3), 5 * i, np.uint8), format="rgb24")
-            for packet in stream.encode(frame):
-                container.mux(packet)
-        for packet in stream.encode():
-            container.mux(packet)
+    _write_mpeg4(path, [np.full((48, 64, 3), 5 * i, np.uint8) for i in range(40)])
     whole = open_source(path)
     assert len(list(whole.frames())) == 40 and whole.report().frames_expected == 40
     assert whole.report().frames_failed == 0
@@ -443,22 +433,11 @@ def test_a_kitti_sequence_with_unpadded_names_runs_in_frame_order(tmp_path):
 def test_an_anamorphic_video_gives_an_assumed_camera_its_pixel_aspect(tmp_path):
     # QA (session 35): a 720x540 video shown 16:9 (pixels 4:3 as wide as tall) was given fx = fy by --fov-deg, and
     # read pitch 0.8 deg off its square-pixel copy; a calib's or --intrinsics' camera is the user's, as it is
-    import av
-
     from geomono.camera import Intrinsics
     from geomono.runner import Camera, with_pixel_aspect
 
     path = tmp_path / "anamorphic.mp4"
-    with av.open(str(path), "w") as container:
-        stream = container.add_stream("mpeg4", rate=10)
-        stream.width, stream.height, stream.pix_fmt = 64, 48, "yuv420p"
-        stream.codec_context.sample_aspect_ratio = Fraction(4, 3)
-        for i in range(3):
-            frame = av.VideoFrame.from_ndarray(np.full((48, 64, 3), 40 * i, np.uint8), format="bgr24")
-            for packet in stream.encode(frame):
-                container.mux(packet)
-        for packet in stream.encode():
-            container.mux(packet)
+    _write_mpeg4(path, [np.full((48, 64, 3), 40 * i, np.uint8) for i in range(3)], Fraction(4, 3))
     source = VideoSource(path)
     assert source.pixel_aspect == pytest.approx(4 / 3)
     assumed = Camera(Intrinsics.from_fov(60.0, 64, 48), source="from --fov-deg 60")
@@ -474,3 +453,20 @@ def test_an_anamorphic_video_gives_an_assumed_camera_its_pixel_aspect(tmp_path):
             w.write(np.zeros((48, 64, 3), np.uint8))
     square = VideoSource(tmp_path / "square.mp4")
     assert square.pixel_aspect == 1.0 and with_pixel_aspect(assumed, square, 64, 48) is assumed
+
+
+def _write_mpeg4(path, frames, sample_aspect: Fraction | None = None) -> None:
+    """A 10 fps MPEG-4 video of ``frames`` ((H, W, 3) uint8 each) by PyAV, with a sample aspect ratio if given."""
+    import av
+
+    h, w = frames[0].shape[:2]
+    with av.open(str(path), "w") as container:
+        stream = container.add_stream("mpeg4", rate=10)
+        stream.width, stream.height, stream.pix_fmt = w, h, "yuv420p"
+        if sample_aspect is not None:
+            stream.codec_context.sample_aspect_ratio = sample_aspect
+        for image in frames:
+            for packet in stream.encode(av.VideoFrame.from_ndarray(image, format="bgr24")):
+                container.mux(packet)
+        for packet in stream.encode():
+            container.mux(packet)
