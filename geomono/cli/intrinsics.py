@@ -138,6 +138,15 @@ def calibrate_chessboard(paths: list[Path], pattern: tuple[int, int], square: fl
             f"every board view is within {max(tilts):.1f} deg of square to the camera: the focal length is not "
             f"constrained (fx = {K[0, 0]:.4g} px); add views with the board tilted by 20-40 degrees"
         )
+    # a principal point outside the image is no camera's (a 3x3 board in one view gave cy = 2030 px for a 720-px
+    # image, p1 = -1.1: written with exit 0, and every image it undistorted then read "too few segments (0)")
+    w, h = size
+    if not (0.0 <= K[0, 2] <= w - 1 and 0.0 <= K[1, 2] <= h - 1):
+        raise InputError(
+            f"the calibration of the {len(found)} board view(s) puts the principal point at ({K[0, 2]:.0f}, "
+            f"{K[1, 2]:.0f}) px, outside the {w}x{h} image: no camera's; add views of the board across the image, "
+            "tilted by 20-40 degrees"
+        )
     return ChessboardCalibration(
         K=np.asarray(K, np.float64),
         dist=np.asarray(dist, np.float64).ravel(),

@@ -1,3 +1,5 @@
+import re
+
 import numpy as np
 import pytest
 
@@ -149,3 +151,13 @@ def test_board_views_all_square_to_the_camera_are_refused(cli, tmp_path):
     assert res.returncode == 1 and "Traceback" not in res.stderr, res.stderr
     assert "of square to the camera: the focal length is not constrained" in res.stderr.strip().splitlines()[-1]
     assert not (tmp_path / "cam.txt").exists()
+
+
+def test_a_fit_that_puts_the_principal_point_outside_the_image_is_refused(cli, dashcam_root, tmp_path):
+    # QA (session 35): a 3x3 pattern found in one view fitted cy = 2030 px for a 720-px image (p1 = -1.1), written
+    # with exit 0; every image undistorted by it then read "too few segments (0)"
+    cal = dashcam_root / "udacity_advanced_lane_lines" / "camera_cal"
+    res = cli("intrinsics", cal, "--pattern", "3x3", "--out", tmp_path / "c.txt")
+    assert res.returncode == 1 and "Traceback" not in res.stderr, res.stderr
+    assert re.search(r"puts the principal point at \(-?\d+, -?\d+\) px, outside the 1280x720 image", res.stderr)
+    assert not (tmp_path / "c.txt").exists()
