@@ -193,6 +193,9 @@ def perturb_root(
     check_root(data)
     if out_dir.resolve() == data.resolve():
         raise InputError(f"{out_dir}: the output folder must differ from the input")
+    from geomono.cli.common import refuse_output_in_root
+
+    refuse_output_in_root(out_dir, "--out", data)
     frames = _frames(data)
     if not frames:
         raise InputError(f"{data / 'image_2'}: no images")

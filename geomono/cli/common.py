@@ -493,6 +493,22 @@ def refuse_output_in_inputs(path: str | Path, flag: str, files=(), folders=()) -
             raise InputError(f"{path}: {flag} lies in the input folder {folder}: give a path elsewhere")
 
 
+#: The folders of a KITTI object root that its readers read.
+KITTI_ROOT_FOLDERS = ("image_2", "label_2", "label_level", "calib")
+
+
+def refuse_output_in_root(path: str | Path, flag: str, root: str | Path) -> None:
+    """InputError when the output folder ``path`` is the input KITTI ``root`` or lies in one of its data folders.
+
+    (``perturb k1 --out k1/label_2`` wrote a whole root into the labels, and ``train --data s4 --out s4/label_2`` its
+    checkpoints; session 35's QA.)
+    """
+    where, root = Path(path).resolve(), Path(root).resolve()
+    if where == root:
+        raise InputError(f"{path}: {flag} is the input root {root}: give a folder outside it")
+    refuse_output_in_inputs(path, flag, folders=[root / sub for sub in KITTI_ROOT_FOLDERS])
+
+
 def same_file(a: str | Path, b: str | Path) -> bool:
     """Whether ``a`` and ``b`` are one existing file (by another path or a link too); False if either is missing."""
     import os

@@ -88,13 +88,15 @@ MAX_INPUT_WIDTH_PX = 4096
 
 def run(args: argparse.Namespace) -> int:
     """Run ``geomono train``."""
-    from geomono.cli.common import MAX_SIGMA_DEG, check_out_folder
+    from geomono.cli.common import MAX_SIGMA_DEG, check_out_folder, refuse_output_in_root
 
     check_out_folder(args.out, "--out")
     for name in ("data", "val_data"):
         value = getattr(args, name)
         if value is not None and not (Path(value) / "image_2").is_dir():
             raise InputError(f"{value}: not a KITTI object root (no image_2/)")
+        if value is not None:
+            refuse_output_in_root(args.out, "--out", value)
     if args.val_list and not args.val_data:  # it was ignored: no validation ran, and nothing said so
         raise InputError("--val-list needs --val-data (the root whose frames it lists)")
     if not (math.isfinite(args.lr) and args.lr > 0):

@@ -35,6 +35,18 @@ def test_train_refuses_a_rectify_share_outside_0_1(kitti_object_root, tmp_path, 
     assert not (tmp_path / "run").exists()
 
 
+def test_train_refuses_an_output_in_its_data_root(tmp_path, capsys):
+    # QA (session 35): --out s4/label_2 wrote the checkpoints among the labels, --out s4 into the root
+    from geomono.synth import write_dataset
+
+    root = tmp_path / "s4"
+    write_dataset(root, 2, seed=0)
+    for out, says in ((root / "label_2", "--out lies in the input folder"), (root, "--out is the input root")):
+        assert main(["train", "--data", str(root), "--out", str(out), "--epochs", "1", "--batch-size", "1"]) == 1
+        assert says in capsys.readouterr().err
+    assert sorted(p.name for p in (root / "label_2").iterdir()) == ["000000.txt", "000001.txt"]
+
+
 @pytest.mark.parametrize(
     "args, least",
     [

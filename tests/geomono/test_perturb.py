@@ -196,6 +196,11 @@ def test_bad_inputs_raise_clear_errors(tmp_path, kitti_object_root):
 
 def test_cli_perturb_and_its_errors(cli, tmp_path, kitti_object_root):
     root = _mini_root(tmp_path, kitti_object_root, ("000001", "000002"))
+    # an output in the input root's folders: a whole root was written into its label_2/ (session 35's QA)
+    for sub in ("label_2", "image_2/x"):
+        r = cli("perturb", root, "--out", root / sub, "--sigma-deg", "1.0")
+        assert r.returncode == 1 and "--out lies in the input folder" in r.stderr, r.stderr
+    assert sorted(p.name for p in (root / "label_2").iterdir()) == ["000001.txt", "000002.txt"]
     r = cli("perturb", root, "--out", tmp_path / "o", "--sigma-deg", "1.0", "--seed", "5")
     assert r.returncode == 0, r.stderr
     assert "perturbed 2 frames" in r.stdout
