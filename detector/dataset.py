@@ -180,7 +180,20 @@ def read_split(root: Path, list_file: str | Path | None) -> list[str]:
     path = Path(list_file)
     if not path.is_file():
         raise InputError(f"{path}: list file not found")
-    return [line.strip() for line in path.read_text().splitlines() if line.strip()]
+    names = [line.strip() for line in path.read_text().splitlines() if line.strip()]
+    unique = list(dict.fromkeys(names))
+    if len(unique) < len(names):  # a repeated frame trained twice an epoch without a word (session 35's QA)
+        from collections import Counter
+
+        from geomono.cli.common import warn_once
+
+        repeated = [n for n, k in Counter(names).items() if k > 1]
+        warn_once(
+            f"repeated-frames:{path}",
+            f"{path}: {len(repeated)} frame(s) listed more than once (e.g. {repeated[0]}): each is taken once, as "
+            "eval --frames takes them",
+        )
+    return unique
 
 
 class KittiDetectionDataset(torch.utils.data.Dataset):

@@ -205,3 +205,16 @@ def test_the_tallest_image_the_detector_takes_is_four_widths():
     assert (tf.width, tf.height) == (640, 2560)
     with pytest.raises(InputError, match="more than 4 times as tall as wide"):
         check_input_size(160, 660, InputConfig())
+
+
+def test_a_frame_listed_twice_is_taken_once_and_said(tmp_path, capsys):
+    # QA (session 35): `train --train-list` with a repeated stem trained that frame twice an epoch without a word
+    from detector.dataset import read_split
+
+    listed = tmp_path / "list.txt"
+    listed.write_text("000000\n000000\n\n000001\n000000\n")
+    assert read_split(tmp_path, listed) == ["000000", "000001"]
+    err = capsys.readouterr().err
+    assert "1 frame(s) listed more than once (e.g. 000000): each is taken once" in err
+    listed.write_text("000001\n000000\n")
+    assert read_split(tmp_path, listed) == ["000001", "000000"] and capsys.readouterr().err == ""
