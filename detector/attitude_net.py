@@ -534,8 +534,10 @@ class LearnedAttitudeEstimator:
         :func:`geomono.rotation.pitch_yaw_from_vp_forward` (pitch from the VP, yaw) on the canonical
         camera; pitch is the mean of the two, as in :func:`g_torch`.
         """
+        from geomono.attitude import check_estimator_arguments
         from geomono.images import to_bgr8
 
+        check_estimator_arguments(image_bgr, intr, "LearnedAttitudeEstimator.estimate")
         t0 = time.perf_counter()
         image_bgr = to_bgr8(image_bgr)  # grey, 16-bit, float and 4-channel images as the command line reads them
         intr = intr.for_image(image_bgr.shape[1], image_bgr.shape[0], "LearnedAttitudeEstimator.estimate")

@@ -17,6 +17,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
@@ -450,9 +451,26 @@ def estimate_attitude(image_bgr: np.ndarray, intr: Intrinsics, config: AttitudeC
     """
     from geomono.threads import single_threaded_blas
 
+    check_estimator_arguments(image_bgr, intr, "estimate_attitude")
     t0 = time.perf_counter()
     with single_threaded_blas():  # its matrix products are small; see geomono.threads
         return _estimate_attitude(image_bgr, intr, config or AttitudeConfig(), t0)
+
+
+def check_estimator_arguments(image, intr, where: str) -> None:
+    """TypeError unless ``image`` is an ndarray and ``intr`` an :class:`~geomono.camera.Intrinsics`.
+
+    (A path given as the image read ``valid: false``, "image too small ( px)"; a tuple as the intrinsics an
+    AttributeError from deep inside; the learned estimator a numpy ufunc error.)
+    """
+    if not isinstance(image, np.ndarray):
+        hint = " (read it first: geomono.images.read_image)" if isinstance(image, (str, Path)) else ""
+        raise TypeError(f"{where}: the image must be a numpy array, got {type(image).__name__}{hint}")
+    if not isinstance(intr, Intrinsics):
+        raise TypeError(
+            f"{where}: the intrinsics must be a geomono.camera.Intrinsics (e.g. Intrinsics.from_K), got "
+            f"{type(intr).__name__}"
+        )
 
 
 def select_segments(

@@ -714,3 +714,20 @@ def test_the_restarts_spread_stays_in_a_pitch_read_again_from_the_forward_point_
         att = estimate_attitude(img, INTR, cfg)
         assert att.extra["roll_source"] == "horizontal" and att.extra["restart_spread_rad"] == [0.02, 0.0]
         assert 0.02 <= att.pitch_std_rad < 0.03, cfg  # the spread, and the rest of a well observed pitch
+
+
+def test_wrong_argument_types_are_a_type_error_saying_what_is_needed():
+    # QA (session 35): a path as the image read valid: false, "image too small ( px)"; a tuple as the intrinsics
+    # an AttributeError from deep inside; the learned estimator a numpy ufunc error
+    from detector.attitude_net import load_default_estimator
+
+    intr = Intrinsics(721.5, 721.5, 609.5, 172.8, 1242, 375)
+    image = np.zeros((375, 1242, 3), np.uint8)
+    learned = load_default_estimator().estimate
+    for estimate in (estimate_attitude, learned):
+        with pytest.raises(TypeError, match=r"the image must be a numpy array, got str \(read it first"):
+            estimate("frame.png", intr)
+        with pytest.raises(TypeError, match="the image must be a numpy array, got NoneType"):
+            estimate(None, intr)
+        with pytest.raises(TypeError, match="the intrinsics must be a geomono.camera.Intrinsics .* got tuple"):
+            estimate(image, (721.5, 721.5, 609.5, 172.8))
