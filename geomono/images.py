@@ -21,11 +21,20 @@ IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".ppm", ".pg
 def to_bgr8(image: np.ndarray) -> np.ndarray:
     """Convert an (H, W), (H, W, 1), (H, W, 3) or (H, W, 4) array of any integer or float depth to uint8 BGR.
 
-    16-bit images are scaled by 1/257; float images are taken as 0..1 when their maximum is <= 1.
+    16-bit images are scaled by 1/257; float images are taken as 0..1 when their maximum is <= 1. A float image's
+    NaN pixels (no data) are filled from their surroundings (OpenCV's inpainting, Telea 2004): read as black, 1 %
+    of them scattered over a KITTI frame made edges of their own and moved its roll by up to 20 degrees, valid.
     """
     img = np.asarray(image)
     if img.ndim == 3 and img.shape[2] == 1:
         img = img[:, :, 0]
+    nan = None
+    if np.issubdtype(img.dtype, np.floating):
+        nan = np.isnan(img) if img.ndim == 2 else np.isnan(img).any(axis=2)
+        nan = nan if nan.any() else None
+    if nan is not None:
+        bgr = to_bgr8(np.where(nan if img.ndim == 2 else nan[:, :, None], 0.0, img))
+        return cv2.inpaint(bgr, nan.astype(np.uint8), NAN_FILL_RADIUS_PX, cv2.INPAINT_TELEA)
     if img.dtype != np.uint8:
         if img.dtype == np.uint16:
             img = (img.astype(np.float32) / 257.0).round()
@@ -39,6 +48,10 @@ def to_bgr8(image: np.ndarray) -> np.ndarray:
     if img.ndim == 3 and img.shape[2] == 3:
         return img
     raise ImageReadError(f"unsupported image shape {img.shape}")
+
+
+#: The neighbourhood :func:`to_bgr8` fills a NaN pixel from, px.
+NAN_FILL_RADIUS_PX = 3
 
 
 def float_to_255(image: np.ndarray) -> np.ndarray:

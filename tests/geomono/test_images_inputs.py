@@ -124,7 +124,33 @@ def test_an_exif_orientation_is_applied_and_a_non_finite_pixel_does_not_decide_t
     f[0, 0] = np.inf
     f[1, 1] = np.nan
     for out in (to_bgr8(f)[..., 0], gray8(f)):
-        assert out[5, 5] == 127 and out[0, 0] == 127 and out[1, 1] == 0  # 0.5 of 255, truncated
+        # 0.5 of 255, truncated; the NaN pixel filled from its surroundings (it read 0: session 35, below)
+        assert out[5, 5] == 127 and out[0, 0] == 127 and abs(int(out[1, 1]) - 127) <= 3
+
+
+def test_a_float_images_nan_pixels_are_filled_not_black_and_make_no_edges(kitti_object_root):
+    # QA (session 35): NaN read as black; 1 % of them scattered over a KITTI frame made edges of their own and moved
+    # the estimate (roll 18.5 deg where the clean frame reads -2.3, valid) through the API and the command line
+    import math
+
+    from geomono.attitude import estimate_attitude
+    from geomono.images import to_bgr8
+    from geomono.kitti import intrinsics_from_calib
+    from geomono.segments import gray8
+
+    image = read_image(kitti_object_root / "image_2" / "000001.png")
+    f = image.astype(np.float64) / 255.0
+    holes = np.random.default_rng(1).random(image.shape[:2]) < 0.01
+    with_nan = np.where(holes[:, :, None], np.nan, f)
+    filled = to_bgr8(with_nan)
+    assert np.abs(filled[holes].astype(int) - image[holes].astype(int)).mean() < 12  # black would be ~90 off
+    np.testing.assert_array_equal(filled[~holes], image[~holes])
+    np.testing.assert_array_equal(gray8(with_nan), cv2.cvtColor(filled, cv2.COLOR_BGR2GRAY))
+    intr = intrinsics_from_calib(kitti_object_root / "calib" / "000001.txt", image.shape[1], image.shape[0])
+    clean, holed = estimate_attitude(image, intr), estimate_attitude(with_nan, intr)
+    for angle in ("pitch", "roll"):
+        d = math.degrees(getattr(holed, f"{angle}_rad") - getattr(clean, f"{angle}_rad"))
+        assert abs(d) < 0.1, (angle, d)
 
 
 def test_undistortion_maps_are_kept_per_camera_not_per_file():
