@@ -106,6 +106,12 @@ def write_pr_plots(result, out_dir) -> list:
     for row in result.rows:
         fig, axes = plt.subplots(1, 4, figsize=(16, 3.6), sharey=True)
         for ax, metric in zip(axes, ("2d", "bev", "3d", "aos")):
+            if metric == "aos" and not result.aos_computed:  # (curves were drawn, their legend "easy nan")
+                ax.set_title(f"{row.key} AOS")
+                ax.text(0.5, 0.5, "not computed\n(a detection has alpha = -10)", ha="center", va="center")
+                ax.set_xlim(0, 1)
+                ax.set_xlabel("recall step i / 40 (the devkit's axis)")
+                continue
             for diff in ("easy", "moderate", "hard"):
                 curve = row.curves[(metric, diff)]
                 values = curve.aos if metric == "aos" else curve.precision

@@ -218,6 +218,22 @@ def test_plots_written(run, folders, tmp_path):
     assert all((tmp_path / "pr" / p).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" for p in pngs)
 
 
+def test_an_aos_not_computed_is_no_curve_in_the_plots(run, folders, tmp_path, monkeypatch):
+    # QA (session 35): with a detection's alpha -10 (AOS off: "-" in the table, null in the JSON) the AOS panel
+    # still drew full curves, its legend "easy nan"
+    from conftest import record_plot_calls
+
+    gt, det = folders
+    f = det / "000000.txt"
+    objs = read_labels(f, require_score=True)
+    write_labels(f, [objs[0].with_(alpha=-10.0), *objs[1:]])
+    drawn = record_plot_calls(monkeypatch)
+    r = run("eval", "--gt", gt, "--det", det, "--classes", "Car", "--plots", tmp_path / "pr")
+    assert r.returncode == 0, r.stderr
+    titles = [ax.get_title() for ax, _, _ in drawn]
+    assert titles and not any("AOS" in t for t in titles) and any("3D" in t for t in titles)
+
+
 def test_eval_json_into_a_label_folder_is_refused(cli, folders):
     # --json det/000000.txt replaced a detection file with JSON (exit 0); the next eval failed on it
     gt, det = folders
