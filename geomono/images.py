@@ -22,19 +22,23 @@ def to_bgr8(image: np.ndarray) -> np.ndarray:
     """Convert an (H, W), (H, W, 1), (H, W, 3) or (H, W, 4) array of any integer or float depth to uint8 BGR.
 
     16-bit images are scaled by 1/257; float images are taken as 0..1 when their maximum is <= 1. A float image's
-    NaN pixels (no data) are filled from their surroundings (OpenCV's inpainting, Telea 2004): read as black, 1 %
-    of them scattered over a KITTI frame made edges of their own and moved its roll by up to 20 degrees, valid.
+    NaN pixels (no data) read as black, but those in small patches (:data:`NAN_FILL_MAX_AREA_PX` or fewer pixels
+    together) are filled from their surroundings (OpenCV's inpainting, Telea 2004): read as black, 1 % of the
+    pixels of a KITTI frame scattered as NaN made edges of their own and moved its roll by up to 20 degrees, valid.
+    (Inpainted, a large area streaks, and its streaks read as segments: a NaN border is black, as a warp's is.)
     """
     img = np.asarray(image)
     if img.ndim == 3 and img.shape[2] == 1:
         img = img[:, :, 0]
-    nan = None
-    if np.issubdtype(img.dtype, np.floating):
-        nan = np.isnan(img) if img.ndim == 2 else np.isnan(img).any(axis=2)
-        nan = nan if nan.any() else None
+    nan = _nan_pixels(img)
     if nan is not None:
-        bgr = to_bgr8(np.where(nan if img.ndim == 2 else nan[:, :, None], 0.0, img))
-        return cv2.inpaint(bgr, nan.astype(np.uint8), NAN_FILL_RADIUS_PX, cv2.INPAINT_TELEA)
+        bgr = to_bgr8(np.where(nan if img.ndim == 2 else nan[:, :, None], 0.0, img[..., :3] if img.ndim == 3 else img))
+        n, labels, stats, _ = cv2.connectedComponentsWithStats(nan.astype(np.uint8), connectivity=8)
+        small = np.flatnonzero(stats[1:, cv2.CC_STAT_AREA] <= NAN_FILL_MAX_AREA_PX) + 1
+        if small.size:
+            holes = np.isin(labels, small).astype(np.uint8)
+            bgr = cv2.inpaint(bgr, holes, NAN_FILL_RADIUS_PX, cv2.INPAINT_TELEA)
+        return bgr
     if img.dtype != np.uint8:
         if img.dtype == np.uint16:
             img = (img.astype(np.float32) / 257.0).round()
@@ -50,8 +54,17 @@ def to_bgr8(image: np.ndarray) -> np.ndarray:
     raise ImageReadError(f"unsupported image shape {img.shape}")
 
 
-#: The neighbourhood :func:`to_bgr8` fills a NaN pixel from, px.
+#: The neighbourhood :func:`to_bgr8` fills a NaN pixel from, px; and the largest patch of them it fills, px.
 NAN_FILL_RADIUS_PX = 3
+NAN_FILL_MAX_AREA_PX = 64
+
+
+def _nan_pixels(img: np.ndarray) -> np.ndarray | None:
+    """(H, W) bool of a float (H, W) or (H, W, 3|4) image's pixels with a NaN colour; None where there are none."""
+    if not np.issubdtype(img.dtype, np.floating) or img.ndim not in (2, 3) or not np.isnan(img).any():
+        return None
+    nan = np.isnan(img) if img.ndim == 2 else np.isnan(img[..., :3]).any(axis=2)
+    return nan if nan.any() else None  # (a NaN of the alpha alone: dropped with the alpha)
 
 
 def float_to_255(image: np.ndarray) -> np.ndarray:

@@ -87,13 +87,26 @@ def gray8(image: np.ndarray) -> np.ndarray:
     img = np.asarray(image)
     if img.ndim == 3 and img.shape[2] == 1:
         img = img[:, :, 0]
-    if img.dtype != np.uint8:  # as the command line reads an image (a float one's NaN pixels filled, too)
+    if np.issubdtype(img.dtype, np.floating) and np.isnan(img).any():  # NaN pixels as the command line reads them
         from geomono.images import to_gray
 
         return np.ascontiguousarray(to_gray(img))
     if img.ndim == 3:
-        img = cv2.cvtColor(img, cv2.COLOR_BGRA2GRAY if img.shape[2] == 4 else cv2.COLOR_BGR2GRAY)
+        code = cv2.COLOR_BGRA2GRAY if img.shape[2] == 4 else cv2.COLOR_BGR2GRAY
+        if img.dtype != np.uint8:
+            img = _to_uint8(img)
+        img = cv2.cvtColor(img, code)
+    elif img.dtype != np.uint8:
+        img = _to_uint8(img)
     return np.ascontiguousarray(img)
+
+
+def _to_uint8(img: np.ndarray) -> np.ndarray:
+    if img.dtype == np.uint16:
+        return (img.astype(np.float32) / 257.0).round().astype(np.uint8)
+    from geomono.images import float_to_255
+
+    return np.clip(float_to_255(img), 0, 255).astype(np.uint8)
 
 
 def detect_segments(gray_or_bgr: np.ndarray, method: str = "lsd", scale: float = 1.0, bands: int = 1) -> np.ndarray:

@@ -497,8 +497,10 @@ def refuse_output_in_inputs(path: str | Path, flag: str, files=(), folders=()) -
 KITTI_ROOT_FOLDERS = ("image_2", "label_2", "label_level", "calib")
 
 
-def refuse_output_in_root(path: str | Path, flag: str, root: str | Path) -> None:
+def refuse_output_in_root(path: str | Path, flag: str, root: str | Path, extra: tuple[str, ...] = ()) -> None:
     """InputError when the output folder ``path`` is the input KITTI ``root`` or lies in one of its data folders.
+
+    Those are :data:`KITTI_ROOT_FOLDERS` and ``extra`` (e.g. train's ``--label-dir``).
 
     (``perturb k1 --out k1/label_2`` wrote a whole root into the labels, and ``train --data s4 --out s4/label_2`` its
     checkpoints; session 35's QA.)
@@ -506,7 +508,7 @@ def refuse_output_in_root(path: str | Path, flag: str, root: str | Path) -> None
     where, root = Path(path).resolve(), Path(root).resolve()
     if where == root:
         raise InputError(f"{path}: {flag} is the input root {root}: give a folder outside it")
-    refuse_output_in_inputs(path, flag, folders=[root / sub for sub in KITTI_ROOT_FOLDERS])
+    refuse_output_in_inputs(path, flag, folders=[root / sub for sub in (*KITTI_ROOT_FOLDERS, *extra)])
 
 
 def same_file(a: str | Path, b: str | Path) -> bool:

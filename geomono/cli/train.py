@@ -96,7 +96,7 @@ def run(args: argparse.Namespace) -> int:
         if value is not None and not (Path(value) / "image_2").is_dir():
             raise InputError(f"{value}: not a KITTI object root (no image_2/)")
         if value is not None:
-            refuse_output_in_root(args.out, "--out", value)
+            refuse_output_in_root(args.out, "--out", value, extra=(args.label_dir,))
     if args.val_list and not args.val_data:  # it was ignored: no validation ran, and nothing said so
         raise InputError("--val-list needs --val-data (the root whose frames it lists)")
     if not (math.isfinite(args.lr) and args.lr > 0):

@@ -1,3 +1,5 @@
+import shutil
+
 import pytest
 
 from geomono.cli import main
@@ -45,6 +47,10 @@ def test_train_refuses_an_output_in_its_data_root(tmp_path, capsys):
         assert main(["train", "--data", str(root), "--out", str(out), "--epochs", "1", "--batch-size", "1"]) == 1
         assert says in capsys.readouterr().err
     assert sorted(p.name for p in (root / "label_2").iterdir()) == ["000000.txt", "000001.txt"]
+    shutil.copytree(root / "label_2", root / "labels_v2")  # a --label-dir of its own is read too (a review)
+    args = ["train", "--data", str(root), "--label-dir", "labels_v2", "--out", str(root / "labels_v2" / "run")]
+    assert main([*args, "--epochs", "1", "--batch-size", "1"]) == 1
+    assert "--out lies in the input folder" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize(

@@ -151,6 +151,20 @@ def test_a_float_images_nan_pixels_are_filled_not_black_and_make_no_edges(kitti_
     for angle in ("pitch", "roll"):
         d = math.degrees(getattr(holed, f"{angle}_rad") - getattr(clean, f"{angle}_rad"))
         assert abs(d) < 0.1, (angle, d)
+    # a large NaN area stays black, as a warp's border is (inpainted, its streaks read as segments: a NaN border of
+    # a tilted frame read roll 22.7 deg, valid, where the black one reads 2.97; a review of this change)
+    from geomono.rectify import perturb_image
+    from geomono.rotation import R_cam_level_from_angles
+
+    warped = perturb_image(image, intr.K, R_cam_level_from_angles(math.radians(4.0), math.radians(5.0))).image
+    border = np.all(warped == 0, axis=2)
+    nan_border = np.where(border[:, :, None], np.nan, warped / 255.0)
+    np.testing.assert_array_equal(to_bgr8(nan_border), warped)
+    # a NaN in the alpha alone is dropped with it; other shapes are the usual error
+    bgra = np.dstack([f, np.where(holes, np.nan, 1.0)])
+    np.testing.assert_array_equal(to_bgr8(bgra), image)
+    with pytest.raises(ImageReadError, match="unsupported image shape"):
+        to_bgr8(np.full(5, np.nan))
 
 
 def test_undistortion_maps_are_kept_per_camera_not_per_file():
