@@ -103,9 +103,22 @@ def camera_offset_m(P: np.ndarray) -> np.ndarray:
     return np.linalg.solve(P[:, :3], P[:, 3])
 
 
-def calib_camera_offset_m(path: str | Path) -> np.ndarray:
-    """:func:`camera_offset_m` of the ``P2`` (else ``P0``) of a calib file."""
-    return camera_offset_m(projection_matrix(read_calib(path), path))
+def calib_camera_offset_m(path: str | Path, camera: int | None = None) -> np.ndarray:
+    """:func:`camera_offset_m` of the ``P2`` (else ``P0``) of a calib file; of ``P<camera>`` where it has one.
+
+    ``camera``: the camera the frames are of (a KITTI odometry sequence's ``image_0/`` frames are camera 0's,
+    whose ``P0`` has no offset; with ``P2``'s their boxes were 6 cm off), :func:`camera_of_image`.
+    """
+    calib = read_calib(path)
+    if camera is not None and f"P{camera}" in calib:
+        return camera_offset_m(calib_matrix(calib, path, f"P{camera}"))
+    return camera_offset_m(projection_matrix(calib, path))
+
+
+def camera_of_image(image_path: str | Path) -> int | None:
+    """The KITTI camera of an image by its folder (``.../image_0/000001.png`` -> 0), None in another folder."""
+    name = Path(image_path).parent.name
+    return int(name[6:]) if re.fullmatch(r"image_\d", name) else None
 
 
 def intrinsics_from_calib(

@@ -400,6 +400,7 @@ def _run_video(
         return source.own_calib(*selection)
 
     own_calib_lazily.unread = source.calib_files_unread  # what a flag replaces, for the provider to say so
+    own_calib_lazily.camera = source.camera  # the frames' KITTI camera, whose P<N> gives the offset
     own_calib = own_calib_lazily if lazy else source.own_calib(*selection)
     per_frame = None  # {stem: calib file}: a KITTI root whose frames' calibs differ, each frame its own camera
     out = None  # frames.jsonl, opened once the first frame's camera is known

@@ -106,10 +106,12 @@ class FrameSource:
         (set by :meth:`own_calib`): each of those frames has its own camera.
     pixel_aspect : float, the width of a stored pixel over its height (a video's sample aspect ratio; 1 for
         square pixels and for images).
+    camera : int or None, the KITTI camera of an ``image_N/`` folder's frames (:func:`geomono.kitti.camera_of_image`).
     """
 
     kind = "?"
     pixel_aspect = 1.0
+    camera: int | None = None
     #: How its frames are numbered (``run.json``'s ``frame_numbering``; a resume must find the same)
     frame_numbering = FRAME_NUMBERING
 
@@ -437,6 +439,9 @@ class ImageFolderSource(FrameSource):
             raise InputError(f"{self.path}: folder holds no images")
         self.fps = float(fps) if fps else DEFAULT_IMAGE_FOLDER_FPS
         self.frames_expected = len(self.images)
+        from geomono.kitti import camera_of_image
+
+        self.camera = camera_of_image(self.images[0])  # a KITTI image_N/ folder's camera N (its P<N> offset)
 
     def _indexed(self) -> list[tuple[int, float, Path]]:
         return [(i, i / self.fps, p) for i, p in enumerate(self.images)]

@@ -184,18 +184,22 @@ def explicit_intrinsics(
 _warned: set[str] = set()
 
 
-def calib_camera_offset(args: argparse.Namespace, calib_path: Path | None) -> np.ndarray | None:
+def calib_camera_offset(
+    args: argparse.Namespace, calib_path: Path | None, camera: int | None = None
+) -> np.ndarray | None:
     """``K^-1 P2[:, 3]`` of the calib that gives the camera (KITTI camera 2's offset from its labels' frame).
 
     That calib is ``--calib``, else the frame's or source's own ``calib_path`` unless ``--intrinsics`` or
-    ``--fov-deg`` gives the camera (the order of :func:`resolve_intrinsics`); None when no calib does.
+    ``--fov-deg`` gives the camera (the order of :func:`resolve_intrinsics`); None when no calib does. ``camera``:
+    the frames' KITTI camera (:func:`geomono.kitti.camera_of_image`), whose ``P<camera>`` is taken where the calib
+    has it (an odometry sequence's ``image_0/`` frames: ``P0``).
     """
     from geomono.kitti import calib_camera_offset_m
 
     path = getattr(args, "calib", None) or calib_path
     if path is None or getattr(args, "intrinsics", None) or getattr(args, "fov_deg", None) is not None:
         return None
-    return calib_camera_offset_m(path)
+    return calib_camera_offset_m(path, camera)
 
 
 def say(message: str) -> None:

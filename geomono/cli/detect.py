@@ -232,7 +232,7 @@ def run(args: argparse.Namespace) -> int:
 
     from detector.infer import Detector, KittiBoxDetector
     from geomono.images import read_image
-    from geomono.kitti import read_labels, write_labels
+    from geomono.kitti import camera_of_image, read_labels, write_labels
     from geomono.pipeline import detect_frame, level_to_ground
 
     if args.threads:
@@ -263,7 +263,8 @@ def run(args: argparse.Namespace) -> int:
             intr = resolve_intrinsics(args, w, h, frame.calib_path, missing_calib=frame.missing_calib)
             # the boxes and --viz are those of the undistorted image
             image = undistorted(args, image, intr, frame.calib_path)
-            t_cam = calib_camera_offset(args, frame.calib_path)  # None: the labels' frame is the camera's
+            # None: the labels' frame is the camera's; an image_0/ frame's camera is P0's
+            t_cam = calib_camera_offset(args, frame.calib_path, camera_of_image(frame.image_path))
             boxes = KittiBoxDetector(detector, t_cam, args.score_threshold)
             result = detect_frame(image, intr, boxes, attitude_for(frame.frame, image, intr), t_cam_m=t_cam)
             if args.frame == "ground":

@@ -51,6 +51,7 @@ class CameraSpec:
         from geomono.runner import Camera
 
         ns = argparse.Namespace(calib=self.calib, intrinsics=self.intrinsics, fov_deg=self.fov_deg)
+        camera = getattr(source_calib, "camera", None)  # the frames' KITTI camera (image_0/: P0's offset)
         if callable(source_calib):
             given = self.calib or self.intrinsics or self.fov_deg is not None
             if given:  # the source's own calib files are not read: said once, as attitude and detect say it
@@ -73,7 +74,7 @@ class CameraSpec:
         else:
             source = f"assumed ({DEFAULT_DASHCAM_HFOV_DEG:g} deg horizontal FOV)"
         # the camera's offset from its labels' frame where a KITTI calib gives the camera, as in `geomono detect`
-        return Camera(intr, dist, source, calib_camera_offset(ns, source_calib))
+        return Camera(intr, dist, source, calib_camera_offset(ns, source_calib, camera))
 
 
 def expand_videos(items: list[str]) -> list[Path]:

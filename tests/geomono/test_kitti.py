@@ -315,3 +315,39 @@ def test_a_file_replaced_whole_keeps_its_permissions(tmp_path):
     os.chmod(path, 0o640)
     write_file_atomic(path, "new\n")
     assert path.read_text() == "new\n" and (os.stat(path).st_mode & 0o777) == 0o640
+
+
+def test_an_image_0_frame_takes_camera_0s_offset_from_a_sequence_calib(tmp_path):
+    # a review (session 35): a KITTI odometry sequence's image_0/ frames took calib.txt's P2 offset (6 cm) in detect
+    # and run, though camera 0's P0 has none
+    import argparse
+
+    from geomono.cli.common import calib_camera_offset
+    from geomono.cli.run import CameraSpec
+    from geomono.kitti import calib_camera_offset_m, camera_of_image
+
+    calib = tmp_path / "calib.txt"
+    k = "707.0912 0 601.8873 {} 0 707.0912 183.1104 0 0 0 1 0"
+    calib.write_text(
+        f"P0: {k.format(0)}\nP1: {k.format(-379.8145)}\nP2: {k.format(46.88783)}\nP3: {k.format(-333.459)}\n"
+    )
+    p2 = np.array([46.88783 / 707.0912, 0.0, 0.0])
+    assert camera_of_image(tmp_path / "image_0" / "000001.png") == 0
+    assert camera_of_image(tmp_path / "image_2" / "000001.png") == 2
+    assert camera_of_image(tmp_path / "frames" / "000001.png") is None
+    np.testing.assert_allclose(calib_camera_offset_m(calib, 0), 0.0, atol=1e-12)
+    np.testing.assert_allclose(calib_camera_offset_m(calib, 2), p2)
+    np.testing.assert_allclose(calib_camera_offset_m(calib), p2)  # no camera: P2, as before
+    np.testing.assert_allclose(calib_camera_offset_m(calib, 5), p2)  # a camera the calib lacks: P2 too
+    ns = argparse.Namespace(calib=None, intrinsics=None, fov_deg=None)
+    np.testing.assert_allclose(calib_camera_offset(ns, calib, 0), 0.0, atol=1e-12)
+
+    def own(camera):  # run's lazy source calib, as geomono.runner hands it to the provider
+        def found():
+            return calib
+
+        found.unread, found.camera = list, camera
+        return found
+
+    np.testing.assert_allclose(CameraSpec()(1226, 370, own(0)).t_cam_m, 0.0, atol=1e-12)
+    np.testing.assert_allclose(CameraSpec()(1226, 370, own(2)).t_cam_m, p2)

@@ -174,6 +174,7 @@ def test_kitti_sequence_folder_takes_frame_numbers_and_times_txt(odometry_root, 
         shutil.copy(p, grey / "image_0" / p.name)
     frames = list(open_source(grey).frames())
     assert [f.index for f in frames] == [435, 436] and frames[0].image.shape[2] == 3
+    assert open_source(grey).camera == 0 and src.camera == 2  # whose P<N> gives run its camera's offset
     # times that do not increase: the frame rate was infinite and the overlay raised OverflowError
     (grey / "times.txt").write_text("0.0\n" * 500)
     with pytest.raises(InputError, match="the times must increase"):
