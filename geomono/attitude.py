@@ -376,11 +376,20 @@ def angle_stds(R_cam_manhattan: np.ndarray, cov_rot: np.ndarray | None) -> tuple
     return tuple(float(math.sqrt(max(c, 0.0))) for c in np.diag(cov))
 
 
+def observes_tilt(supported) -> bool:
+    """Whether a frame of ``supported`` (lateral, vertical, forward) directions gives pitch and roll.
+
+    A vertical direction does, and so do the lateral and forward ones together.
+    """
+    lat, vert, fwd = (bool(x) for x in supported)
+    return vert or (lat and fwd)
+
+
 def restart_spread(R_kept: np.ndarray, others) -> tuple[float, float] | None:
     """RMS deviation ``(pitch, roll)``, radians, of the restarts' frames from the kept one; None without any.
 
     ``others`` are :attr:`geomono.vanishing.VanishingResult.other_frames` (frame, supported). A frame counts
-    where its pitch and roll are observed (a vertical direction, or the lateral and forward ones together);
+    where its pitch and roll are observed (:func:`observes_tilt`);
     the mean of squares runs over those frames and the kept one (whose deviation is 0): with four restarts of
     which one lies ``d`` away, ``d / 2``.
     """
@@ -389,7 +398,7 @@ def restart_spread(R_kept: np.ndarray, others) -> tuple[float, float] | None:
     p0, r0, _ = angles_from_R_cam_level(R_kept)
     devs = []
     for R_k, sup in others:
-        if sup[1] or (sup[0] and sup[2]):
+        if observes_tilt(sup):
             p, r, _ = angles_from_R_cam_level(R_k)
             devs.append((p - p0, float(wrap_angle(r - r0))))
     if not devs:
@@ -637,7 +646,7 @@ def _estimate_attitude(image_bgr: np.ndarray, intr: Intrinsics, cfg: AttitudeCon
     pitch_std = roll_std = None
     spread = None  # the restarts' spread (pitch, roll), where the frame observes both
     reasons: list[str] = []
-    if vert or (lat and fwd):
+    if observes_tilt(vr.supported):
         pitch, roll, yaw = angles_from_R_cam_level(R)
         stds = angle_stds(R, vr.cov_rot)
         if stds is not None:

@@ -60,6 +60,11 @@ def list_images(folder: Path) -> list[Path]:
     )
 
 
+def sequence_camera_folder(path: Path) -> Path:
+    """A KITTI odometry sequence's camera folder: its ``image_2/`` where there is one, else its ``image_0/``."""
+    return path / "image_2" if (path / "image_2").is_dir() else path / "image_0"
+
+
 def refuse_two_images_of_a_frame(folder: Path, images: list[Path]) -> None:
     """InputError when two of ``images`` (in ``folder``) share a stem: ``000001.jpg`` and ``000001.png``.
 
@@ -96,8 +101,7 @@ def expand_inputs(inputs: list[str | Path]) -> list[FrameInput]:
                 frames.append(FrameInput(img.stem, img, calib if calib.is_file() else None, path))
         elif path.is_dir():
             images, calib = list_images(path), None
-            # a KITTI odometry sequence's camera folder: image_2/ where there is one, else image_0/, as run reads it
-            sub = path / "image_2" if (path / "image_2").is_dir() else path / "image_0"
+            sub = sequence_camera_folder(path)  # (as run reads a sequence)
             if not images and sub.is_dir():
                 images = list_images(sub)
                 # its calib.txt is the frames' own calib, as in run and calibrate (it was ignored: a 70-degree view

@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from geomono.boxes import box_through_homography, rotate_object
-from geomono.cli.common import say
+from geomono.cli.common import refuse_output_in_root, say
 from geomono.conventions import DRAWN_TILT_LIMIT_DEG
 from geomono.errors import CalibFormatError, ImageReadError, InputError, whole_frame, write_file_atomic
 from geomono.images import read_image_stored, to_bgr8, write_png
@@ -191,11 +191,7 @@ def perturb_root(
     if not (math.isfinite(sigma_rad) and sigma_rad >= 0):
         raise InputError(f"--sigma-deg must be >= 0, got {math.degrees(sigma_rad)}")
     check_root(data)
-    if out_dir.resolve() == data.resolve():
-        raise InputError(f"{out_dir}: the output folder must differ from the input")
-    from geomono.cli.common import refuse_output_in_root
-
-    refuse_output_in_root(out_dir, "--out", data)
+    refuse_output_in_root(out_dir, "--out", data)  # the root itself too
     frames = _frames(data)
     if not frames:
         raise InputError(f"{data / 'image_2'}: no images")

@@ -474,10 +474,10 @@ class KittiSequenceSource(ImageFolderSource):
     kind = "kitti_sequence"
 
     def __init__(self, path: Path) -> None:
-        from geomono.inputs import list_images
+        from geomono.inputs import list_images, sequence_camera_folder
 
         path = Path(path)
-        folder = path / "image_2" if (path / "image_2").is_dir() else path / "image_0"
+        folder = sequence_camera_folder(path)
         images = list_images(folder) if folder.is_dir() else []
         if not images:
             raise InputError(f"{path}: KITTI sequence without images in image_2/ or image_0/")

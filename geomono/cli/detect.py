@@ -195,10 +195,9 @@ def run(args: argparse.Namespace) -> int:
     _refuse_input_folders(args.out, "--out", frames, args.calib)
     if args.viz:
         viz_dir = check_out_folder(args.viz, "--viz").resolve()
-        # the pictures among the images: one over an input image of its name, or beside them as inputs of the next
-        # run (which then refused two images of one stem; session 35's QA)
-        # (the folders as given, not those a link's target lies in; and a folder given as INPUT, whose images
-        # may lie in its image_2/: its pictures would be read as the images next time)
+        # the pictures among the images: one over an input image of its name (through a link too), or beside them
+        # as inputs of the next run (which then refused two images of one stem; session 35's QA); the folders as
+        # given, and a folder given as INPUT, whose images may lie in its image_2/
         image_dirs = {Path(fr.image_path).parent.resolve() for fr in frames}
         image_dirs |= {Path(i).resolve() for i in args.inputs if Path(i).is_dir()}
         over = [fr for fr in frames if (viz_dir / f"{fr.frame}.png").resolve() == Path(fr.image_path).resolve()]

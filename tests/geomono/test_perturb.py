@@ -200,6 +200,8 @@ def test_cli_perturb_and_its_errors(cli, tmp_path, kitti_object_root):
     for sub in ("label_2", "image_2/x"):
         r = cli("perturb", root, "--out", root / sub, "--sigma-deg", "1.0")
         assert r.returncode == 1 and "--out lies in the input folder" in r.stderr, r.stderr
+    r = cli("perturb", root, "--out", root, "--sigma-deg", "1.0")
+    assert r.returncode == 1 and "--out is the input root" in r.stderr, r.stderr
     assert sorted(p.name for p in (root / "label_2").iterdir()) == ["000001.txt", "000002.txt"]
     r = cli("perturb", root, "--out", tmp_path / "o", "--sigma-deg", "1.0", "--seed", "5")
     assert r.returncode == 0, r.stderr
