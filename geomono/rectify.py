@@ -65,6 +65,11 @@ def warp(
     border : {"constant", "replicate"}
         Fill of the pixels with no source: ``border_value``, or the nearest edge pixel of the source.
     interpolation : an OpenCV ``cv2.INTER_*`` flag.
+
+    H's sign counts, as :func:`~geomono.rotation.H_level_cam` builds it (``K R K^-1``, positive scale): a
+    destination pixel whose source ray lies behind the camera (the third coordinate of ``inv(H) @ (u, v, 1)``
+    not positive) has no source and takes ``border_value`` whatever ``border`` says (there is no nearest edge
+    pixel behind the camera); it counts in ``border_fraction``.
     """
     if border not in _BORDER_MODES:
         raise ValueError(f"warp: border must be one of {sorted(_BORDER_MODES)}, got {border!r}")
@@ -88,7 +93,38 @@ def warp(
     valid = cv2.warpPerspective(
         np.full((h, w), 255, np.uint8), H, size, flags=cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT
     )
+    behind = _behind_source(H, size)
+    if behind is not None:
+        # OpenCV divides by the negative depth and samples the point opposite: a mirrored ghost of the image
+        out[behind] = _border_pixel(border_value, out)
+        valid[behind] = 0
     return Warped(out, H, float(np.mean(valid == 0)))
+
+
+def _behind_source(H: np.ndarray, size: tuple[int, int]) -> np.ndarray | None:
+    """``(H, W)`` bool: the destination pixels whose source ray lies behind the source camera; None if none.
+
+    The third homogeneous coordinate of ``inv(H) @ (u, v, 1)`` is that ray's depth (up to H's positive scale,
+    for ``K' R K^-1``). It is linear in ``(u, v)``, so it is smallest at a corner of the destination.
+    """
+    depth_row = np.linalg.inv(H)[2]
+    u = np.array([0.0, size[0] - 1.0, 0.0, size[0] - 1.0])
+    v = np.array([0.0, 0.0, size[1] - 1.0, size[1] - 1.0])
+    if np.min(depth_row[0] * u + depth_row[1] * v + depth_row[2]) > 0:
+        return None
+    uu = np.arange(size[0], dtype=np.float64)[None, :]
+    vv = np.arange(size[1], dtype=np.float64)[:, None]
+    return depth_row[0] * uu + depth_row[1] * vv + depth_row[2] <= 0
+
+
+def _border_pixel(border_value: int | tuple, out: np.ndarray) -> np.ndarray:
+    """The pixel value ``cv2.BORDER_CONSTANT`` writes for ``border_value`` (missing channels 0, as OpenCV's)."""
+    given = np.atleast_1d(np.asarray(border_value, dtype=np.float64)).ravel()
+    channels = out.shape[2] if out.ndim == 3 else 1
+    pixel = np.zeros(channels)
+    pixel[: min(channels, given.size)] = given[:channels]
+    pixel = pixel.astype(out.dtype)
+    return pixel if out.ndim == 3 else pixel[0]
 
 
 def rectify_image(image: np.ndarray, K: np.ndarray, R_cam_level: np.ndarray, **kwargs) -> Warped:

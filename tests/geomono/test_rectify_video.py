@@ -96,3 +96,32 @@ def test_warp_refuses_what_it_cannot_warp_and_keeps_a_single_channel():
         with pytest.raises(ValueError, match="finite, invertible 3x3 homography"):
             warp(np.zeros((10, 12), np.uint8), H)
     assert warp(np.zeros((10, 12), np.float32), np.eye(3), size=(5.0, 4.0)).image.shape == (4, 5)
+
+
+@pytest.mark.parametrize("border", ["constant", "replicate"])
+def test_pixels_whose_source_lies_behind_the_camera_are_border(border):
+    # QA (session 36): a wide lens turned far enough sees rays from behind the first camera; OpenCV divided by
+    # their negative depth and filled 41 000 of them with a mirrored copy of the image, and border_fraction
+    # left them out (0.39 reported where 0.53 had no source)
+    from geomono.camera import Intrinsics
+    from geomono.rotation import H_level_cam
+
+    intr = Intrinsics.from_fov(140, 640, 480)
+    R = R_cam_level_from_angles(np.radians(60), 0.0)
+    out = rectify_image(np.full((480, 640, 3), 200, np.uint8), intr.K, R, border=border, border_value=(1, 2, 3))
+    uu, vv = np.meshgrid(np.arange(640.0), np.arange(480.0))
+    depth = (np.linalg.inv(H_level_cam(intr.K, R)) @ np.stack([uu.ravel(), vv.ravel(), np.ones(uu.size)]))[2]
+    behind = depth.reshape(480, 640) <= 0
+    assert 0.3 < behind.mean() < 0.4
+    assert (out.image[behind] == (1, 2, 3)).all()
+    assert out.border_fraction >= behind.mean()
+    if border == "constant":
+        assert out.border_fraction == pytest.approx(
+            float(np.mean(out.image[..., 0] == 1)), abs=1e-3
+        )  # interpolated edge
+    # a camera that sees nothing behind the other is untouched by the rule: the same pixels as before
+    small = R_cam_level_from_angles(np.radians(5), np.radians(-3))
+    img = np.random.default_rng(0).integers(0, 255, (120, 160, 3), dtype=np.uint8)
+    K = Intrinsics.from_fov(60, 160, 120).K
+    expected = cv2.warpPerspective(img, H_level_cam(K, small), (160, 120), flags=cv2.INTER_LINEAR)
+    assert (rectify_image(img, K, small).image == expected).all()
