@@ -86,19 +86,33 @@ def rotation_y_from_heading(direction: np.ndarray) -> float:
     return math.atan2(-float(direction[2]), float(direction[0]))
 
 
-def box_2d_from_corners(corners: np.ndarray, intr: Intrinsics, clip: bool = True) -> tuple[float, ...] | None:
-    """The 2D box ``(left, top, right, bottom)`` px of projected corners, or None when behind the camera.
+#: The near plane at which :func:`box_2d_from_corners` cuts a box, m (cam frame z).
+NEAR_PLANE_M = 0.1
 
-    Corners behind a near plane (z < 0.1 m) are dropped; with ``clip`` the box is clipped to the
-    image (which needs ``intr`` to know the image size).
+
+def box_2d_from_corners(corners: np.ndarray, intr: Intrinsics, clip: bool = True) -> tuple[float, ...] | None:
+    """The 2D box ``(left, top, right, bottom)`` px of a projected convex body, or None when behind the camera.
+
+    The body (the convex hull of ``corners``, a 3D box's eight) is cut at the near plane z = 0.1 m: the
+    corners in front count, and so does every point where the segment between two corners crosses the plane
+    (the hull's section there lies among them). Dropping the corners behind it alone left out the nearest
+    part of a box, the part that covers the most pixels. With ``clip`` the box is clipped to the image
+    (which needs ``intr`` to know the image size).
 
     Parameters
     ----------
     corners : (N, 3) float64, cam frame of ``intr``, m.
     """
-    front = corners[corners[:, 2] > 0.1]
-    if len(front) == 0:
+    corners = np.asarray(corners, dtype=np.float64)
+    ahead = corners[:, 2] > NEAR_PLANE_M
+    if not ahead.any():
         return None
+    front = corners[ahead]
+    if not ahead.all():
+        a, b = front[:, None, :], corners[~ahead][None, :, :]
+        t = (NEAR_PLANE_M - a[..., 2]) / (b[..., 2] - a[..., 2])  # in [0, 1): a is in front, b is not
+        front = np.concatenate([front, (a + t[..., None] * (b - a)).reshape(-1, 3)])
+        front[:, 2] = np.maximum(front[:, 2], NEAR_PLANE_M)
     uv = intr.project(front)
     left, top = uv.min(axis=0)
     right, bottom = uv.max(axis=0)

@@ -159,3 +159,25 @@ def test_clipping_a_polygon_puts_its_crossings_on_the_plane():
     for p in crossings:  # on an edge of the triangle
         assert any(np.allclose(np.cross(p - tri[i], tri[(i + 1) % 3] - tri[i]), 0.0) for i in range(3))
     assert boxes.clip_polygon(square, 1, 5.0).shape == (0, 2)
+
+
+def test_2d_box_of_a_box_partly_behind_the_camera_covers_its_projected_geometry():
+    # QA (session 36): the corners behind the near plane were dropped, and with them the nearest part of the
+    # box: a car beside the camera (z from -1 to 3 m) got a box 385 px wide where its edges cover the image
+    intr = Intrinsics(721.5, 721.5, 609.6, 172.9, 1242, 375)
+    corners = boxes.box_corners((1.5, 1.6, 4.0), (0.0, 1.5, 1.0), math.pi / 2)
+    assert corners[:, 2].min() < 0 < corners[:, 2].max()
+    # dense points of the twelve edges, cut at the near plane, as the reference
+    pairs = [(i, j) for i in range(8) for j in range(i + 1, 8)]
+    t = np.linspace(0.0, 1.0, 2001)[:, None]
+    pts = np.concatenate([corners[i] + t * (corners[j] - corners[i]) for i, j in pairs])
+    uv = intr.project(pts[pts[:, 2] >= boxes.NEAR_PLANE_M])
+    left, top, right, bottom = boxes.box_2d_from_corners(corners, intr, clip=False)
+    assert (left, top) == pytest.approx(tuple(uv.min(axis=0)), rel=1e-3)
+    assert (right, bottom) == pytest.approx(tuple(uv.max(axis=0)), rel=1e-3)
+    assert boxes.box_2d_from_corners(corners, intr) == pytest.approx((0.0, 172.9, 1241.0, 374.0))
+    # a box wholly in front is its corners' box; wholly behind, None
+    ahead = boxes.box_corners((1.5, 1.6, 4.0), (1.0, 1.5, 20.0), 0.3)
+    uv = intr.project(ahead)
+    assert boxes.box_2d_from_corners(ahead, intr) == pytest.approx((*uv.min(axis=0), *uv.max(axis=0)))
+    assert boxes.box_2d_from_corners(ahead * [1, 1, -1], intr) is None
