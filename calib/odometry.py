@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from geomono import video
 from geomono.camera import Intrinsics
 from geomono.errors import CalibFormatError, CameraError, PosesError, write_file_atomic
 from geomono.kitti import calib_matrix, projection_matrix, read_calib
@@ -180,7 +181,7 @@ def check_covers(poses: Poses, frame_indices, source: str = "the images") -> Non
 
 
 def read_times(path: str | Path) -> np.ndarray:
-    """Read a KITTI ``times.txt``: (N,) float64 seconds, one a line, non-decreasing.
+    """Read a KITTI ``times.txt``: (N,) float64 seconds, one a line, non-decreasing (:func:`geomono.video.read_times`).
 
     Raises
     ------
@@ -188,28 +189,7 @@ def read_times(path: str | Path) -> np.ndarray:
         Missing file, a line with other than one number, NaN/inf, or a time earlier than the one before;
         the message names ``file:line``.
     """
-    path = Path(path)
-    lines = _read_lines(path, "times")
-    while lines and not lines[-1].strip():
-        lines.pop()
-    if not lines:
-        raise PosesError(f"{path}: times file is empty")
-    out = np.empty(len(lines))
-    for lineno, line in enumerate(lines, start=1):
-        fields = line.split()
-        where = f"{path}:{lineno}"
-        if len(fields) != 1:
-            raise PosesError(f"{where}: expected one time in seconds, got {len(fields)} fields")
-        try:
-            t = float(fields[0])
-        except ValueError:
-            raise PosesError(f"{where}: not a number: {fields[0]!r}") from None
-        if not math.isfinite(t):
-            raise PosesError(f"{where}: NaN or infinity")
-        if lineno > 1 and t < out[lineno - 2]:
-            raise PosesError(f"{where}: time {t} s is earlier than the line before ({out[lineno - 2]} s)")
-        out[lineno - 1] = t
-    return out
+    return video.read_times(path, error=PosesError)
 
 
 @dataclass(frozen=True)

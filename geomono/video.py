@@ -582,17 +582,48 @@ def frame_time(image: Path, times_s: np.ndarray) -> tuple[int, float]:
     return n, float(times_s[n])
 
 
-def read_times(path: Path) -> np.ndarray:
-    """KITTI ``times.txt``: (N,) float64 seconds, one a line."""
+def read_times(path: str | Path, error: type[Exception] = InputError) -> np.ndarray:
+    """KITTI ``times.txt``: (N,) float64 seconds, one a line, non-decreasing.
+
+    Line N is image N's time (:func:`frame_time`), so a blank or comment line inside, which a loose reader
+    skips, would shift every image after it: it is refused, as is a time earlier than the one before. Blank
+    lines at the end are ignored; a UTF-8 byte-order mark is read past.
+
+    Raises
+    ------
+    ``error`` (:class:`~geomono.errors.InputError` unless told; ``calib`` raises its PosesError)
+        Missing or empty file, a line with other than one number, NaN/inf, or a time earlier than the one
+        before; the message names ``file:line``.
+    """
+    path = Path(path)
     try:
-        values = np.loadtxt(path, dtype=np.float64, ndmin=1, encoding="utf-8-sig")  # a BOM, as calibrate reads
+        lines = path.read_text(encoding="utf-8-sig").splitlines()  # a byte-order mark, as some editors write
     except FileNotFoundError:
-        raise InputError(f"{path}: times.txt not found") from None
-    except ValueError as exc:
-        raise InputError(f"{path}: not one time a line ({exc})") from None
-    if values.ndim != 1 or not np.all(np.isfinite(values)):
-        raise InputError(f"{path}: not one finite time a line")
-    return values
+        raise error(f"{path}: times file not found") from None
+    except IsADirectoryError:
+        raise error(f"{path}: is a folder, expected a times file") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise error(f"{path}: cannot read times file ({exc})") from None
+    while lines and not lines[-1].strip():
+        lines.pop()
+    if not lines:
+        raise error(f"{path}: times file is empty")
+    out = np.empty(len(lines))
+    for lineno, line in enumerate(lines, start=1):
+        fields = line.split()
+        where = f"{path}:{lineno}"
+        if len(fields) != 1:
+            raise error(f"{where}: expected one time in seconds, got {len(fields)} fields")
+        try:
+            t = float(fields[0])
+        except ValueError:
+            raise error(f"{where}: not a number: {fields[0]!r}") from None
+        if not math.isfinite(t):
+            raise error(f"{where}: NaN or infinity")
+        if lineno > 1 and t < out[lineno - 2]:
+            raise error(f"{where}: time {t} s is earlier than the line before ({out[lineno - 2]} s)")
+        out[lineno - 1] = t
+    return out
 
 
 def is_kitti_sequence(path: Path) -> bool:

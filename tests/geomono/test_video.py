@@ -179,6 +179,20 @@ def test_kitti_sequence_folder_takes_frame_numbers_and_times_txt(odometry_root, 
     (grey / "times.txt").write_text("0.0\n" * 500)
     with pytest.raises(InputError, match="the times must increase"):
         open_source(grey)
+    # QA (session 36): a blank or comment line inside was skipped, so every later image took the next line's
+    # time; a time earlier than the one before and an empty file were taken (calibrate refused all of them)
+    good = "".join(f"{0.1 * i:.6f}\n" for i in range(500))
+    for text, needle in [
+        (good.replace("0.200000\n", "\n0.200000\n"), r"times.txt:3: expected one time in seconds, got 0"),
+        (good.replace("0.200000\n", "# x\n0.200000\n"), r"times.txt:3: expected one time in seconds, got 2"),
+        (good.replace("0.200000\n", "0.050000\n"), r"times.txt:3: time 0.05 s is earlier"),
+        ("", "times file is empty"),
+    ]:
+        (grey / "times.txt").write_text(text)
+        with pytest.raises(InputError, match=needle):
+            open_source(grey)
+    (grey / "times.txt").write_text(good + "\n\n")  # blank lines at the end are no line of an image
+    assert len(open_source(grey).times_s) == 500
 
 
 def test_bad_inputs_are_clear_errors(tmp_path):
