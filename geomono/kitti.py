@@ -110,9 +110,13 @@ def calib_camera_offset_m(path: str | Path, camera: int | None = None) -> np.nda
     whose ``P0`` has no offset; with ``P2``'s their boxes were 6 cm off), :func:`camera_of_image`.
     """
     calib = read_calib(path)
-    if camera is not None and f"P{camera}" in calib:
-        return camera_offset_m(calib_matrix(calib, path, f"P{camera}"))
-    return camera_offset_m(projection_matrix(calib, path))
+    key = f"P{camera}" if camera is not None and f"P{camera}" in calib else projection_key(calib)
+    P = projection_matrix(calib, path) if key is None else calib_matrix(calib, path, key)
+    try:
+        Intrinsics.from_P(P)  # a P0 of zeros (only P2 had been checked, by the intrinsics) was LinAlgError
+    except CameraError as exc:
+        raise CalibFormatError(f"{key_place(calib, path, key)}: {exc}") from None
+    return camera_offset_m(P)
 
 
 def camera_of_image(image_path: str | Path) -> int | None:

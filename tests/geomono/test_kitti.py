@@ -351,3 +351,9 @@ def test_an_image_0_frame_takes_camera_0s_offset_from_a_sequence_calib(tmp_path)
 
     np.testing.assert_allclose(CameraSpec()(1226, 370, own(0)).t_cam_m, 0.0, atol=1e-12)
     np.testing.assert_allclose(CameraSpec()(1226, 370, own(2)).t_cam_m, p2)
+    # QA (session 36): a P0 of zeros beside a good P2 (whose intrinsics were all that was checked) ended detect
+    # on an image_0 frame with numpy's LinAlgError traceback
+    calib.write_text(f"P0: {' '.join(['0'] * 12)}\nP2: {k.format(46.88783)}\n")
+    np.testing.assert_allclose(calib_camera_offset_m(calib, 2), p2)
+    with pytest.raises(CalibFormatError, match=r"calib.txt:1: intrinsics: "):
+        calib_camera_offset_m(calib, 0)
