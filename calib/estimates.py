@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from geomono.errors import InputError, read_text
+from geomono.errors import InputError, read_text, strict_json
 
 _TRAILING_INT = re.compile(r"(\d+)$")
 _SIGNED_OR_DECIMAL = re.compile(r"[+-]\d+|[+-]?\d*\.\d+")
@@ -92,9 +92,13 @@ def _num(record: dict, key: str, where: str) -> float:
         return math.nan
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise InputError(f"{where}: {key!r} must be a number or null, got {value!r}")
+    try:
+        value = float(value)  # an integer of 400 digits: OverflowError
+    except OverflowError:
+        value = math.inf
     if not math.isfinite(value):  # JSON's Infinity and NaN (Python reads them) passed every check as "absent"
-        raise InputError(f"{where}: {key!r} must be a finite number or null, got {value!r}")
-    return float(value)
+        raise InputError(f"{where}: {key!r} must be a finite number or null, got {str(record.get(key))[:40]}")
+    return value
 
 
 def estimates_from_records(
@@ -117,8 +121,9 @@ def estimates_from_records(
         where = f"{source}:{linenos[k - 1] if linenos else k}"
         if not isinstance(rec, dict) or "frame" not in rec:
             raise InputError(f"{where}: record has no 'frame'")
-        if isinstance(rec["frame"], (bool, float)):  # 12.5 named pose 5, true pose 1
-            raise InputError(f"{where}: 'frame' must be a name or an integer, got {rec['frame']!r}")
+        if not isinstance(rec["frame"], (str, int)) or isinstance(rec["frame"], bool):
+            # 12.5 named pose 5, true pose 1; null was a frame named 'None'
+            raise InputError(f"{where}: 'frame' must be a name or an integer, got {json.dumps(rec['frame'])[:40]}")
         frame = str(rec["frame"])
         if frame in seen:
             raise InputError(f"{where}: frame {frame!r} appears twice (first at {source}:{seen[frame][0]})")
@@ -192,10 +197,7 @@ def read_estimates_jsonl(path: str | Path, raw: bool = False) -> AttitudeEstimat
     for lineno, line in enumerate(lines, start=1):
         if not line.strip():
             continue
-        try:
-            rec = json.loads(line)
-        except json.JSONDecodeError as exc:
-            raise InputError(f"{path}:{lineno}: not a JSON record ({exc.msg})") from None
+        rec = strict_json(line, f"{path}:{lineno}")  # a key given twice, 5000 digits, arrays nested deep
         if not isinstance(rec, dict):
             raise InputError(f"{path}:{lineno}: not a JSON object")
         records.append(rec)

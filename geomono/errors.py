@@ -6,6 +6,7 @@ failures (too few segments, no consensus) are *results* that carry a reason, not
 
 from __future__ import annotations
 
+import json
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -68,6 +69,36 @@ def read_text(path, what: str, error: type[GeomonoError] = InputError) -> str:
         raise error(f"{path}: {what} not found") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise error(f"{path}: cannot read {what} ({exc})") from None
+
+
+class _DuplicateKey(Exception):
+    pass
+
+
+def _refuse_duplicate_keys(pairs: list[tuple[str, object]]) -> dict:
+    keys = [k for k, _ in pairs]
+    for k in keys:
+        if keys.count(k) > 1:
+            raise _DuplicateKey(json.dumps(k))
+    return dict(pairs)
+
+
+def strict_json(text: str, where, error: type[GeomonoError] = InputError) -> object:
+    """``json.loads`` of a file the user gives; what it would read wrong or not at all raises ``error``.
+
+    ``json`` keeps the last of a key given twice without a word (``{"pitch_deg": 1.2, "pitch_deg": -1.2}``
+    read -1.2), and arrays nested thousands deep or an integer of 5000 digits raise RecursionError and
+    ValueError. Messages: ``"{where}: not valid JSON (line N: ...)"``, ``"{where}: the key "k" is given
+    twice"``, ``"{where}: not JSON that can be read (...)"``.
+    """
+    try:
+        return json.loads(text, object_pairs_hook=_refuse_duplicate_keys)
+    except json.JSONDecodeError as exc:
+        raise error(f"{where}: not valid JSON (line {exc.lineno}: {exc.msg})") from None
+    except _DuplicateKey as exc:
+        raise error(f"{where}: the key {exc} is given twice") from None
+    except (RecursionError, ValueError) as exc:
+        raise error(f"{where}: not JSON that can be read ({type(exc).__name__}: {exc})") from None
 
 
 def first_names(names, shown: int = 5) -> str:

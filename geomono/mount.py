@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from geomono.attitude import UPRIGHT_LIMIT_DEG, Attitude
-from geomono.errors import GeomonoError, read_text, write_file_atomic
+from geomono.errors import GeomonoError, read_text, strict_json, write_file_atomic
 from geomono.rotation import R_cam_level_from_angles, angles_from_R_cam_level
 
 MOUNT_FORMAT = "geomono-mount"
@@ -141,18 +141,6 @@ def mount_from_dict(obj: dict, path: str | Path = "<mount>") -> Mount:
     )
 
 
-class _DuplicateKey(Exception):
-    pass
-
-
-def _refuse_duplicate_keys(pairs: list[tuple[str, object]]) -> dict:
-    keys = [k for k, _ in pairs]
-    for k in keys:
-        if keys.count(k) > 1:
-            raise _DuplicateKey(json.dumps(k))
-    return dict(pairs)
-
-
 def read_mount(path: str | Path) -> Mount:
     """Read a mounting file (``--mount FILE``).
 
@@ -164,14 +152,7 @@ def read_mount(path: str | Path) -> Mount:
     """
     path = Path(path)
     text = read_text(path, "mounting file", MountFileError)
-    try:
-        obj = json.loads(text, object_pairs_hook=_refuse_duplicate_keys)
-    except json.JSONDecodeError as exc:
-        raise MountFileError(f"{path}: not valid JSON (line {exc.lineno}: {exc.msg})") from None
-    except _DuplicateKey as exc:  # json keeps the last silently: {"pitch_deg": 1.2, "pitch_deg": -1.2} read -1.2
-        raise MountFileError(f"{path}: the key {exc} is given twice") from None
-    except (RecursionError, ValueError) as exc:  # arrays nested thousands deep; an integer of 5000 digits
-        raise MountFileError(f"{path}: not a mounting file ({type(exc).__name__}: {exc})") from None
+    obj = strict_json(text, path, MountFileError)
     return mount_from_dict(obj, path)
 
 

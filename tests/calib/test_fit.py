@@ -395,6 +395,18 @@ def test_estimates_jsonl_errors(tmp_path):
     p.write_text('{"frame": "000001", "pitch_deg": "high", "roll_deg": 0}\n')
     with pytest.raises(InputError, match=r"e.jsonl:1: 'pitch_deg'"):
         read_estimates_jsonl(p)
+    # QA (session 36): a 400-digit integer (OverflowError), 5000 digits (ValueError) and arrays nested 100 000 deep
+    # (RecursionError) were tracebacks; the last of a key given twice was taken; a null frame was one named 'None'
+    for line, needle in [
+        ('{"frame": "000001", "pitch_deg": 1' + "0" * 400 + ', "roll_deg": 0}', "'pitch_deg' must be a finite"),
+        ('{"frame": "000001", "pitch_deg": 1' + "0" * 5000 + ', "roll_deg": 0}', "not JSON that can be read"),
+        ('{"frame": "000001", "pitch_deg": ' + "[" * 100000 + "]" * 100000 + "}", "not JSON that can be read"),
+        ('{"frame": "000001", "pitch_deg": 1, "roll_deg": 0, "pitch_deg": 50}', 'the key "pitch_deg" is given twice'),
+        ('{"frame": null, "pitch_deg": 1, "roll_deg": 0}', "'frame' must be a name or an integer, got null"),
+    ]:
+        p.write_text('{"frame": "000000", "pitch_deg": 1, "roll_deg": 0}\n' + line + "\n")
+        with pytest.raises(InputError, match=rf"e.jsonl:2: {needle}"):
+            read_estimates_jsonl(p)
     p.write_text('{"frame": "000001", "valid": false, "pitch_deg": null, "roll_deg": null}\n')
     est = read_estimates_jsonl(p)
     assert est.valid.tolist() == [False]

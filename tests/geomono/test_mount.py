@@ -57,8 +57,10 @@ def test_minimal_mount_file(tmp_path):
         ('{"version": true, "pitch_deg": 1, "roll_deg": 0}', "version True"),
         ('{"pitch_deg": 1, "roll_deg": 0, "roll_std_deg": 90}', "not a standard deviation of a mounting angle"),
         # QA (session 29): arrays nested thousands deep (RecursionError) and a 5000-digit integer (ValueError)
-        pytest.param("[" * 100000 + "]" * 100000, "not a mounting file", id="nested-arrays"),
-        pytest.param('{"pitch_deg": 1' + "0" * 5000 + ', "roll_deg": 0}', "not a mounting file", id="5000-digits"),
+        pytest.param("[" * 100000 + "]" * 100000, "not JSON that can be read", id="nested-arrays"),
+        pytest.param(
+            '{"pitch_deg": 1' + "0" * 5000 + ', "roll_deg": 0}', "not JSON that can be read", id="5000-digits"
+        ),
         # QA (session 30): the last of two pitch_deg keys was read without a word
         ('{"pitch_deg": 1.2, "roll_deg": 0, "pitch_deg": -1.2}', 'key "pitch_deg" is given twice'),
     ],
