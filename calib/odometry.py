@@ -285,6 +285,8 @@ def _as_T(T_0_i: np.ndarray) -> np.ndarray:
     T = np.asarray(T_0_i, dtype=np.float64)
     if T.ndim != 3 or T.shape[1:] not in ((4, 4), (3, 4)):
         raise ValueError(f"T_0_i must be (N, 4, 4) or (N, 3, 4), got {T.shape}")
+    if T.shape[0] == 0 or not np.all(np.isfinite(T[:, :3, :4])):  # files the readers refuse (empty, NaN)
+        raise ValueError(f"T_0_i must hold at least one pose, all finite, got {T.shape[0]} poses")
     return T
 
 
@@ -313,6 +315,8 @@ def write_tum_trajectory(path: str | Path, times_s: np.ndarray, T_0_i: np.ndarra
     times_s = np.asarray(times_s, dtype=np.float64).ravel()
     if times_s.shape[0] != T.shape[0]:
         raise ValueError(f"{times_s.shape[0]} times for {T.shape[0]} poses")
+    if not np.all(np.isfinite(times_s)):
+        raise ValueError("the times must be finite (read_tum_trajectory refuses a NaN)")
     lines = ["# timestamp tx ty tz qx qy qz qw"]
     for t, Ti in zip(times_s, T):
         q = quat_xyzw_from_R(Ti[:3, :3])

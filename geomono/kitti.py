@@ -187,9 +187,17 @@ def format_calib_line(key: str, values: Iterable[float]) -> str:
 def write_calib(path: str | Path, matrices: dict[str, np.ndarray]) -> None:
     """Write ``{key: array}`` as a KITTI calib file (values flattened row-major), whole or not at all.
 
+    A key :func:`read_calib` would not read back, or a NaN or infinite value, raises ValueError.
+
     :func:`geomono.errors.write_file_atomic`: ``geomono intrinsics`` cut under a size limit left a file without its
     ``D:`` and ``image_size:`` lines, which every command then read as a pinhole camera of that size.
     """
+    for key, values in matrices.items():  # what read_calib refuses is not written (P2: nan ... read back as an error)
+        m = _KEY_RE.match(str(key))
+        if m is None or m.group(1) != key or key == "calib_time":
+            raise ValueError(f"write_calib: {key!r} is not a key read_calib reads back")
+        if not np.all(np.isfinite(np.asarray(values, dtype=np.float64))):
+            raise ValueError(f"write_calib: NaN or infinity in {key!r}")
     lines = [format_calib_line(k, np.asarray(v, dtype=np.float64).ravel()) for k, v in matrices.items()]
     write_file_atomic(path, "\n".join(lines) + "\n")
 

@@ -187,3 +187,22 @@ def test_an_odometry_calib_matrix_of_the_wrong_size_names_its_line(tmp_path, lin
     path.write_text("P0: 718.9 0 607.2 0 0 718.9 185.2 0 0 0 1 0\n" + line + "\n")
     with pytest.raises(PosesError, match=rf"calib\.txt:2: {says}, expected 12"):
         read_odometry_calib(path)
+
+
+def test_trajectory_writers_refuse_what_the_readers_refuse(tmp_path):
+    # QA (session 36): a NaN in a pose or a time was written as "nan", which read_poses / read_tum_trajectory
+    # refuse; an empty pose array wrote a file read_poses calls empty
+    from calib.odometry import write_kitti_trajectory, write_tum_trajectory
+
+    T = np.tile(np.eye(4), (2, 1, 1))
+    bad = T.copy()
+    bad[1, 2, 3] = np.nan
+    for write in (write_kitti_trajectory, lambda p, x: write_tum_trajectory(p, [0.0, 1.0], x)):
+        for poses in (bad, np.zeros((0, 4, 4))):
+            with pytest.raises(ValueError, match="at least one pose, all finite"):
+                write(tmp_path / "t.txt", poses)
+    with pytest.raises(ValueError, match="the times must be finite"):
+        write_tum_trajectory(tmp_path / "t.txt", [np.nan, 1.0], T)
+    assert not (tmp_path / "t.txt").exists()
+    write_kitti_trajectory(tmp_path / "t.txt", T)
+    assert len(read_poses(tmp_path / "t.txt")) == 2

@@ -357,3 +357,21 @@ def test_an_image_0_frame_takes_camera_0s_offset_from_a_sequence_calib(tmp_path)
     np.testing.assert_allclose(calib_camera_offset_m(calib, 2), p2)
     with pytest.raises(CalibFormatError, match=r"calib.txt:1: intrinsics: "):
         calib_camera_offset_m(calib, 0)
+
+
+def test_write_calib_refuses_what_read_calib_would_not_read_back(tmp_path):
+    # QA (session 36): P2 of NaNs was written as "P2: nan nan ...", and a key with a space as one read_calib refuses
+    from geomono.kitti import read_calib, write_calib
+
+    path = tmp_path / "c.txt"
+    for matrices, needle in [
+        ({"P2": np.full(12, np.nan)}, "NaN or infinity in 'P2'"),
+        ({"P2": np.eye(3, 4), "R0_rect": np.array([np.inf])}, "NaN or infinity in 'R0_rect'"),
+        ({"P 2": np.eye(3, 4)}, "'P 2' is not a key"),
+        ({"calib_time": np.zeros(1)}, "'calib_time' is not a key"),
+    ]:
+        with pytest.raises(ValueError, match=needle):
+            write_calib(path, matrices)
+        assert not path.exists()
+    write_calib(path, {"P2": np.eye(3, 4), "P_rect_02": np.eye(3, 4)})
+    assert sorted(read_calib(path)) == ["P2", "P_rect_02"]
