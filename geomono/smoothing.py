@@ -858,6 +858,9 @@ def smooth_offline(
     measurements : N measurements (None for a frame without one).
     """
     config = config or SmootherConfig()
+    times_s, measurements = list(times_s), list(measurements)
+    if len(times_s) != len(measurements):  # zip cut the longer one off without a word
+        raise ValueError(f"smooth_offline: {len(times_s)} times for {len(measurements)} measurements")
     state = initial_state()
     outs: list[Smoothed] = []
     causal: list[Smoothed] = []

@@ -781,3 +781,10 @@ def test_a_bump_is_confirmed_where_its_gaussian_likelihood_ratio_reaches_the_con
         assert ((z - kick[0]) / kick[1]) ** 2 < cfg.confirm_threshold()  # within the hypothesis's own region
         _, out = update(ahead, Measurement(z, 0.0, std, std), cfg)
         assert (out.status == "confirm") == confirmed, (margin, out.status)
+
+
+def test_smooth_offline_refuses_times_and_measurements_of_two_lengths():
+    # QA (session 36): three times and one measurement gave one result, the rest cut off without a word
+    with pytest.raises(ValueError, match="3 times for 1 measurements"):
+        smooth_offline([0.0, 0.1, 0.2], [Measurement(0.01, 0.02, 1e-3, 1e-3)])
+    assert len(smooth_offline(np.array([0.0, 0.1]), iter([None, Measurement(0.01, 0.02, 1e-3, 1e-3)]))) == 2
