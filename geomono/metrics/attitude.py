@@ -30,16 +30,21 @@ def horizon_error(line_est: np.ndarray | None, line_true: np.ndarray, width: int
     Parameters
     ----------
     line_est, line_true : (3,) float64 lines in pixels (any scale and sign); ``line_est`` None -> ``inf``.
+        A vertical ``line_true`` raises ValueError.
 
     Returns
     -------
     float, a fraction of the image height (``inf`` for a missing or vertical estimate).
     """
+    lt = np.asarray(line_true, dtype=np.float64)
+    if lt.shape != (3,) or not np.all(np.isfinite(lt)) or abs(lt[1]) < 1e-12 * math.hypot(lt[0], lt[1]):
+        # a vertical true horizon has no vertical distance to another (the gap was NaN, with numpy's warnings)
+        raise ValueError(f"horizon_error: the true horizon must be a finite, non-vertical line, got {lt.tolist()}")
     if line_est is None:
         return math.inf
     le = np.asarray(line_est, dtype=np.float64)
-    lt = np.asarray(line_true, dtype=np.float64)
-    if not np.all(np.isfinite(le)) or abs(le[1]) < 1e-12:
+    # the test is on the direction, whatever the scale (a line scaled by 1e-13 read as vertical: inf)
+    if not np.all(np.isfinite(le)) or abs(le[1]) < 1e-12 * math.hypot(le[0], le[1]) or le[1] == 0.0:
         return math.inf
     u = np.array([0.0, width - 1.0])
     gap = np.abs(horizon_v_at(le, u) - horizon_v_at(lt, u))

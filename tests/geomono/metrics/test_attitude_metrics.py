@@ -30,6 +30,13 @@ def test_horizon_error_of_parallel_and_tilted_lines():
     assert horizon_error(tilted, a, 640, 480) == pytest.approx(0.1 * 639 / 480)
     assert horizon_error(None, a, 640, 480) == math.inf
     assert horizon_error(a, a, 640, 480) == 0.0
+    # QA (session 36): the vertical-line test depended on the scale (a scaled by 1e-13 read inf), and a vertical
+    # true horizon gave NaN with numpy's warnings
+    assert horizon_error(a * 1e-13, a, 640, 480) == 0.0
+    assert horizon_error(np.array([1.0, 0.0, -320.0]), a, 640, 480) == math.inf
+    for vertical in ([1.0, 0.0, 0.0], [1.0, 0.0, -320.0], [np.nan, 1.0, 0.0]):
+        with pytest.raises(ValueError, match="true horizon must be a finite, non-vertical line"):
+            horizon_error(a, np.array(vertical), 640, 480)
 
 
 def test_auc_limits_and_value():
