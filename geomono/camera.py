@@ -67,6 +67,12 @@ class Intrinsics:
         for name in ("width", "height"):
             value = getattr(self, name)
             if value is not None:
+                # NaN raised a bare ValueError from int(), 1242.9 was cut to 1242 and the string '1242' taken
+                whole = isinstance(value, (int, np.integer)) or (
+                    isinstance(value, (float, np.floating)) and math.isfinite(value) and value == int(value)
+                )
+                if isinstance(value, (bool, np.bool_)) or not whole:
+                    raise CameraError(f"intrinsics: {name} must be a whole number of pixels, got {value!r}")
                 if int(value) <= 0:
                     raise CameraError(f"intrinsics: {name} must be positive, got {value}")
                 object.__setattr__(self, name, int(value))
@@ -215,6 +221,9 @@ class Intrinsics:
         differs by ``0.5 (sx - 1)`` px; :func:`geomono.images.resize` warps with ``u' = sx u`` exactly.
         """
         sy = sx if sy is None else sy
+        for s in (sx, sy):
+            if not (isinstance(s, (int, float, np.integer, np.floating)) and math.isfinite(s) and s > 0):
+                raise CameraError(f"intrinsics: a resize factor must be a finite positive number, got {s!r}")
         width = None if self.width is None else int(round(self.width * sx))
         height = None if self.height is None else int(round(self.height * sy))
         return replace(

@@ -108,3 +108,17 @@ def test_from_K_refuses_a_matrix_that_is_not_a_camera_matrix():
         # a transposed K read as cx = cy = 0; a K[1, 0] or K[2, 1] was dropped without a word
         with pytest.raises(CameraError, match="upper triangular"):
             Intrinsics.from_K(bad)
+
+
+def test_image_sizes_are_whole_pixels_and_resize_factors_finite():
+    # QA (session 36): a NaN width raised a bare ValueError from int(), 1242.9 was cut to 1242 and '1242' taken;
+    # scaled(nan) raised the same bare ValueError
+    for width in (float("nan"), 1242.9, "1242", True, math.inf):
+        with pytest.raises(CameraError, match="width must be a whole number of pixels"):
+            Intrinsics(700, 700, 600, 180, width=width, height=375)
+    assert Intrinsics(700, 700, 600, 180, width=np.float64(1242.0), height=np.int64(375)).size == (1242, 375)
+    intr = Intrinsics(700, 700, 600, 180, 1242, 375)
+    for s in (float("nan"), 0.0, -1.0, math.inf):
+        with pytest.raises(CameraError, match="a resize factor must be a finite positive number"):
+            intr.scaled(s)
+    assert intr.scaled(0.5).size == (621, 188)
