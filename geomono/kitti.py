@@ -420,8 +420,8 @@ def read_attitude_csv(path: str | Path) -> dict[str, tuple[float, float]]:
     """Ground-truth attitude of generated or perturbed images: ``{frame: (pitch_rad, roll_rad)}``.
 
     The file (``CONVENTIONS.md``) has the header ``frame,pitch_deg,roll_deg``; ``frame`` is the image's
-    stem, once per file. Errors name the file and line. A leading byte-order mark and CRLF line ends (a
-    spreadsheet's CSV) are accepted.
+    stem, once per file; every row has as many fields as the header. Errors name the file and line. A leading
+    byte-order mark and CRLF line ends (a spreadsheet's CSV) are accepted.
     """
     import csv
 
@@ -435,15 +435,22 @@ def read_attitude_csv(path: str | Path) -> dict[str, tuple[float, float]]:
     for lineno, row in enumerate(rows[1:], start=2):
         if not row or not "".join(row).strip():
             continue
+        if len(row) != len(rows[0]):  # "000001,1.0,2.0,99" under the three-column header: which is which?
+            raise CalibFormatError(
+                f"{path}:{lineno}: expected {len(rows[0])} fields as the header has, got {len(row)}: "
+                f"{','.join(row)[:60]!r}"
+            )
         try:
             pitch, roll = float(row[1]), float(row[2])
-        except (IndexError, ValueError):
+        except ValueError:
             raise CalibFormatError(f"{path}:{lineno}: expected 'frame,pitch_deg,roll_deg'") from None
         if not (math.isfinite(pitch) and math.isfinite(roll)):
             raise CalibFormatError(f"{path}:{lineno}: NaN or infinity")
         if abs(pitch) >= 90 or abs(roll) >= 90:  # no camera attitude to a road: 90 read as an error of -89.85
             raise CalibFormatError(f"{path}:{lineno}: pitch and roll must be under 90 degrees, got {pitch:g}, {roll:g}")
         frame = row[0].strip()
+        if not frame:  # no image has an empty stem (attitude_csv_row refuses to write one)
+            raise CalibFormatError(f"{path}:{lineno}: the frame name is empty")
         if frame in first_line:
             raise CalibFormatError(f"{path}:{lineno}: frame {frame!r} again (first on line {first_line[frame]})")
         first_line[frame] = lineno
