@@ -7,6 +7,7 @@ import contextlib
 import functools
 import json
 import math
+import os
 import sys
 from pathlib import Path
 
@@ -564,7 +565,12 @@ class UnreadImages:
 
 
 def check_out_file(path: str | Path, flag: str) -> Path:
-    """An output file (``--json``): InputError when it is an existing folder. Checked before the work."""
+    """An output file (``--json``): InputError when it is an existing folder. Checked before the work.
+
+    A name ending in ``/`` is a folder's too (``Path`` drops the slash: ``--json out/`` wrote a file ``out``).
+    """
+    if str(path).endswith(("/", os.sep)):
+        raise InputError(f"{path}: {flag} names a file to write, and a name ending in '/' is a folder's")
     path = Path(path)
     if path.is_dir():
         raise InputError(f"{path}: {flag} names a file to write, and this is a folder")

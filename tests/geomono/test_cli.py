@@ -141,6 +141,12 @@ def test_out_paths_a_file_for_a_folder_and_the_reverse_are_one_line_errors(cli, 
         # under a file: refused before the work (a bare "[Errno 17] File exists" after it)
         res = cli(*cmd, "--json", tmp_path / "afile" / "x.json")
         assert res.returncode == 1 and f"cannot be made: {tmp_path / 'afile'} is a file" in res.stderr, res.stderr
+    # QA (session 36): a new name ending in '/' (a folder's) wrote a file without the slash (eval, compare) or
+    # ended attitude with a bare "[Errno 21] Is a directory"
+    for args in (("eval", "--gt", tmp_path, "--det", tmp_path), ("attitude", tmp_path / "img.png", "--fov-deg", "60")):
+        res = cli(*args, "--json" if args[0] == "eval" else "--out", f"{tmp_path / 'new'}/")
+        assert res.returncode == 1 and "a name ending in '/' is a folder's" in res.stderr, res.stderr
+        assert len(res.stderr.strip().splitlines()) == 1 and not (tmp_path / "new").exists()
     res = cli("train", "--data", tmp_path, "--out", tmp_path / "afile" / "run")
     assert res.returncode == 1 and f"--out cannot be made: {tmp_path / 'afile'} is a file" in res.stderr
     # QA (session 27): perturb and synth gave a bare "[Errno 20] Not a directory", intrinsics a misleading
