@@ -163,17 +163,20 @@ def append_whole_line(f, line: str, path) -> None:
 
     On an OSError (a full disk) the part of the line already written is cut off again, so the file still ends with
     its last whole line, and the error names ``path``. (``geomono attitude --out`` on a full disk left a torn JSON
-    line, which a JSON-lines reader refuses, and said only "[Errno 28] No space left on device".)
+    line, which a JSON-lines reader refuses, and said only "[Errno 28] No space left on device".) A pipe or another
+    file without a position is written as it comes.
     """
-    end = f.tell()
+    seekable = f.seekable()  # a pipe (--out /dev/stdout | cat) has no position to go back to: "Illegal seek"
+    end = f.tell() if seekable else None
     view = memoryview(line.encode("utf-8"))
     try:
         while view:
             view = view[f.write(view) :]
     except OSError as exc:
         try:
-            f.truncate(end)
-            f.seek(end)
+            if seekable:
+                f.truncate(end)
+                f.seek(end)
         except OSError:  # (nothing more to do: the error below says what failed)
             pass
         raise OSError(exc.errno, exc.strerror, str(path)) from None

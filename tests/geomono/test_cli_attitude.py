@@ -463,3 +463,15 @@ def test_a_stderr_that_cannot_be_written_loses_the_words_not_the_records(tmp_pat
         )
     assert r.returncode == 0 and [rec["frame"] for rec in records(r.stdout)] == ["a"]
     assert records(r.stdout)[0]["intrinsics_assumed"] is True
+
+
+@pytest.mark.skipif(not __import__("os").path.exists("/dev/stdout"), reason="needs /dev/stdout (Linux)")
+def test_out_may_be_a_pipe(cli, tmp_path):
+    # QA (session 36): --out /dev/stdout into a pipe (or --out >(...)) failed with "Illegal seek": the whole-line
+    # writer asked a pipe for its position
+    rng = np.random.default_rng(0)
+    segs, _ = manhattan_segments(rng, 0.02, 0.01, 0.1)
+    cv2.imwrite(str(tmp_path / "a.png"), draw_segments(segs, SIZE_KITTI))
+    r = cli("attitude", tmp_path / "a.png", "--fov-deg", "80", "--out", "/dev/stdout")  # stdout is a pipe here
+    assert r.returncode == 0, r.stderr
+    assert [json.loads(line)["frame"] for line in r.stdout.splitlines()] == ["a"]
