@@ -34,7 +34,7 @@ import numpy as np
 
 from geomono.background import OverlayWriter, Prefetch
 from geomono.camera import Intrinsics
-from geomono.errors import CalibFormatError, CameraError, InputError
+from geomono.errors import CalibFormatError, CameraError, InputError, append_whole_line
 from geomono.images import Undistortion
 from geomono.inputs import refuse_two_images_of_a_frame
 from geomono.mount import Mount, deviation_fields
@@ -522,13 +522,9 @@ def _run_video(
                 # drawn as written (2 decimals), as a resume redraws a stored frame from its label file: the
                 # overlay after a resume equals an uninterrupted run's (full precision moved edges and score tags)
                 objects = [o.as_written() for o in objects]
-            try:
-                out.write(dumps_json(rec) + "\n")
-                out.flush()
-            except OSError as exc:  # a full disk's error named no file
-                if exc.filename is not None:
-                    raise
-                raise OSError(exc.errno, exc.strerror, str(frames_path)) from None
+            # whole or not at all, naming the file: a full disk left a torn last line, and the buffered file's
+            # flush on closing raised an error that named no file
+            append_whole_line(out, dumps_json(rec) + "\n", frames_path)
             state.add(rec)
             if overlay is not None:
                 overlay.write(image, rec, objects, frame_camera.intr, frame_camera.t_cam_m)
@@ -615,7 +611,7 @@ def _open_frames(out_dir: Path, resume: bool):
             (out_dir / name).unlink(missing_ok=True)
         for old_label in (out_dir / "labels").glob("*.txt"):
             old_label.unlink()
-    return (out_dir / FRAMES_NAME).open("a", encoding="utf-8")
+    return (out_dir / FRAMES_NAME).open("ab", buffering=0)  # (for append_whole_line)
 
 
 def camera_for_size(

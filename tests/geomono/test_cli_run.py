@@ -997,6 +997,44 @@ def test_a_full_disk_names_the_file_it_could_not_write(dashcam_root, tmp_path, m
     assert exc.value.filename == str(tmp_path / "frames.jsonl") and exc.value.errno == errno.ENOSPC
 
 
+def test_a_full_disk_leaves_frames_jsonl_with_its_last_whole_line(dashcam_root, tmp_path, monkeypatch):
+    # QA (session 36): on a disk that fills in the middle of a record, frames.jsonl ended with a torn line and the
+    # error, raised again by the buffered file's flush on closing, named no file
+    import errno
+    import io
+
+    from geomono import runner
+
+    class Room(io.FileIO):  # takes `room` bytes, then ENOSPC
+        room = 0
+
+        def write(self, b):
+            if Room.room <= 0:
+                raise OSError(errno.ENOSPC, "No space left on device")
+            b = b.encode() if isinstance(b, str) else bytes(b)  # (text too, as the file before the fix took it)
+            n = min(len(b), Room.room)
+            Room.room -= n
+            return super().write(b[:n])
+
+    original = runner._open_frames
+
+    def opened(out_dir, resume):
+        original(out_dir, resume).close()  # the earlier run's outputs removed, as the run does
+        return Room(out_dir / "frames.jsonl", "ab")
+
+    opts = RunOptions(max_frames=3, progress=False, overlay=False, plot=False)
+    clip = dashcam_root.joinpath(*CLIP)
+    run_video(clip, tmp_path / "whole", CameraSpec(fov_deg=60.0), opts, estimator=fake_estimator)
+    whole = (tmp_path / "whole" / "frames.jsonl").read_bytes().splitlines(keepends=True)
+    Room.room = len(whole[0]) + len(whole[1]) // 2
+    monkeypatch.setattr(runner, "_open_frames", opened)
+    with pytest.raises(OSError, match="No space left on device") as exc:
+        run_video(clip, tmp_path / "full", CameraSpec(fov_deg=60.0), opts, estimator=fake_estimator)
+    assert exc.value.filename == str(tmp_path / "full" / "frames.jsonl") and exc.value.errno == errno.ENOSPC
+    got = (tmp_path / "full" / "frames.jsonl").read_bytes()
+    assert without_timing([json.loads(got)]) == without_timing([json.loads(whole[0])])
+
+
 def test_resume_refuses_another_mounting_pose(dashcam_root, tmp_path):
     # With --mount every record carries its deviation from the rest pose: a run resumed with another (or no)
     # mounting file would mix records of two meanings.
