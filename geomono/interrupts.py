@@ -9,8 +9,11 @@ handler that raises later); an interrupt no handler recorded (Python's own Ctrl-
 
 from __future__ import annotations
 
+import contextlib
 import signal
+import threading
 import time
+from collections.abc import Iterator
 
 _stopped_by: int | None = None
 _first_at: float | None = None  # time.monotonic() of the first signal stop_once raised for
@@ -56,3 +59,22 @@ def reset() -> None:
     """Forget the recorded signal (a command's start: ``geomono.cli.main`` may run several in one process)."""
     global _stopped_by, _first_at
     _stopped_by = _first_at = None
+
+
+@contextlib.contextmanager
+def deferred() -> Iterator[None]:
+    """Hold Ctrl-C and SIGTERM back while the block runs; one that came meanwhile stops the command after it.
+
+    For ``import torch``: a Ctrl-C in the middle of it aborted the process from inside a C++ extension
+    (``terminate called after throwing ... KeyboardInterrupt``, exit 134) or left torch half-initialised (a
+    RuntimeError traceback). Outside the main thread, or where signals cannot be blocked, the block just runs.
+    """
+    held = {signal.SIGINT, signal.SIGTERM}
+    if not hasattr(signal, "pthread_sigmask") or threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    before = signal.pthread_sigmask(signal.SIG_BLOCK, held)
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, before)  # a signal held back is delivered here

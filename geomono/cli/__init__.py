@@ -254,6 +254,11 @@ def _main(argv: list[str] | None) -> int:
     except OSError as exc:  # disk full, permission denied...: a user's environment, not a bug
         _say(f"geomono {args.command}: error: {exc}")
         return 1
+    except Exception as exc:
+        if _caused_by_interrupt(exc):  # an extension's own error for a Ctrl-C inside it (torch: a RuntimeError)
+            _say(f"geomono {args.command}: interrupted")
+            return interrupts.exit_code()
+        raise
     finally:
         if previous is not None:  # (main called in a process of its own: its handler back)
             import signal

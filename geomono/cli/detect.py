@@ -226,15 +226,16 @@ def run(args: argparse.Namespace) -> int:
     attitude_for = attitude_source(args.attitude, roots, config, frame_roots=own)
     _check_before_writing(args, frames, attitude_for)
 
-    import torch
     from tqdm import tqdm
 
-    from detector.infer import Detector, KittiBoxDetector
+    from detector.infer import Detector, KittiBoxDetector  # (torch's import: geomono.interrupts.deferred)
     from geomono.images import read_image
     from geomono.kitti import camera_of_image, read_labels, write_labels
     from geomono.pipeline import detect_frame, level_to_ground
 
     if args.threads:
+        import torch
+
         torch.set_num_threads(args.threads)
     detector = Detector.from_weights(args.weights, flip_test=not args.no_flip_test)
     out = Path(args.out)  # checked above, before the detector was loaded

@@ -308,6 +308,20 @@ def test_a_ctrl_c_inside_an_import_is_an_interruption_and_a_broken_import_one_li
     err = capsys.readouterr().err
     assert "a package failed to import (No module named 'shapely')" in err and len(err.strip().splitlines()) == 1
 
+    # QA (session 36): torch's import stopped by a Ctrl-C raised a RuntimeError (its logging half set up), a
+    # traceback; an error that is no interruption's still is one
+    def torch_import(args):
+        try:
+            raise KeyboardInterrupt
+        except KeyboardInterrupt:
+            raise RuntimeError("Error calling __set_name__ on 'Field' instance 'log_qname_to_level'")  # noqa: B904
+
+    monkeypatch.setattr(eval_cli, "run", torch_import)
+    assert main(["eval", "--gt", "x", "--det", "y"]) == 130 and "interrupted" in capsys.readouterr().err
+    monkeypatch.setattr(eval_cli, "run", lambda args: 1 / 0)
+    with pytest.raises(ZeroDivisionError):
+        main(["eval", "--gt", "x", "--det", "y"])
+
 
 def test_a_warning_during_a_progress_bar_gets_its_own_line(capsys):
     import io

@@ -1,6 +1,7 @@
 """geomono.interrupts: the signal that stopped a command, and its exit code."""
 
 import signal
+import time
 
 import pytest
 
@@ -72,3 +73,24 @@ def test_run_takes_ctrl_c_through_the_double_press_handler_and_gives_the_handler
     (tmp_path / "frames").mkdir()
     assert main(["run", str(tmp_path / "frames"), "--out", str(tmp_path / "out"), "--fov-deg", "60"]) == 0
     assert seen == [interrupts.stop_once] and signal.getsignal(signal.SIGINT) is before
+
+
+def test_a_signal_in_a_deferred_block_stops_the_command_after_it():
+    # QA (session 36): a Ctrl-C inside `import torch` aborted the process from a C++ extension (exit 134);
+    # detector's import of torch now holds the signal back until the import is done
+    import os
+
+    finished = []
+    previous = signal.signal(signal.SIGINT, interrupts.stop)
+    interrupts.reset()
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            with interrupts.deferred():
+                os.kill(os.getpid(), signal.SIGINT)
+                time.sleep(0.05)  # (time for a signal that was not held back to interrupt the block)
+                finished.append(True)
+        assert finished == [True] and interrupts.exit_code() == 130
+        assert signal.SIGINT not in signal.pthread_sigmask(signal.SIG_BLOCK, set())  # the mask is given back
+    finally:
+        signal.signal(signal.SIGINT, previous)
+        interrupts.reset()
