@@ -11,8 +11,10 @@ the frame unrectified.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
 import sys
+from collections.abc import Iterator
 from dataclasses import replace
 from pathlib import Path
 
@@ -248,7 +250,9 @@ def run(args: argparse.Namespace) -> int:
 
     unrectified, assumed = [], 0  # frames left as they are (no valid attitude), frames of an assumed camera
     unread = UnreadImages()  # images that could not be read: the others are still detected, then the run exits 1
-    with unread.named_in_errors():
+    earlier = {p.name for p in out.glob("*.txt")}  # label files of an earlier run into this folder
+    done: set[str] = set()
+    with unread.named_in_errors(), _said_if_interrupted(out, earlier, done, len(frames)):
         for frame in tqdm(frames, desc="detect", file=sys.stderr, disable=len(frames) < 2):
             try:
                 image = read_image(frame.image_path)
@@ -272,6 +276,7 @@ def run(args: argparse.Namespace) -> int:
             else:
                 objects = result.objects_cam if args.frame == "cam" else result.objects_level
             write_labels(out / f"{frame.frame}.txt", objects)
+            done.add(f"{frame.frame}.txt")
             assumed += bool(intr.assumed)
             if args.attitude != "none" and not result.rectified:
                 unrectified.append(frame.frame)
@@ -296,3 +301,15 @@ def run(args: argparse.Namespace) -> int:
     unread.raise_if_any("labels", f"in {out}{said}", len(frames))
     print(f"detect: {len(frames)} image(s) -> {out}{said}", file=sys.stderr)
     return 0
+
+
+@contextlib.contextmanager
+def _said_if_interrupted(out: Path, earlier: set[str], done: set[str], total: int) -> Iterator[None]:
+    """On a Ctrl-C, say how many label files are this run's and how many an earlier one's (they look alike)."""
+    try:
+        yield
+    except KeyboardInterrupt:
+        stale = len(earlier - done)
+        older = f"; the other {stale} label file(s) in {out} are an earlier run's" if stale else ""
+        print(f"detect: stopped after {len(done)} of {total} image(s){older}", file=sys.stderr)
+        raise

@@ -693,3 +693,32 @@ def test_an_unreadable_image_among_good_ones_is_named_and_the_others_are_detecte
     assert (
         res.returncode == 1 and "3 image(s) could not be read" in res.stderr and "no records were written" in res.stderr
     )
+
+
+def test_a_stopped_detect_says_how_many_label_files_are_an_earlier_runs(tiny_weights, tmp_path, monkeypatch, capsys):
+    # QA (session 36): stopped after 2 of 150 frames, a folder of an earlier run's labels held 2 new files and 148
+    # old ones, all alike, and the run said only "interrupted"
+    import geomono.kitti
+    from geomono.cli import main
+    from geomono.synth import write_dataset
+    from geomono.synth.generate import SynthConfig
+
+    root = tmp_path / "root"
+    write_dataset(root, 3, seed=5, cfg=SynthConfig(effects=False), overwrite=True, preview=False)
+    out = tmp_path / "o"
+    assert main(["detect", str(root), "--out", str(out), "--weights", str(tiny_weights)]) == 0
+    capsys.readouterr()
+    write = geomono.kitti.write_labels
+
+    written = []
+
+    def stopped_after_one(path, objects):  # a Ctrl-C as the second frame's labels are about to be written
+        if written:
+            raise KeyboardInterrupt
+        written.append(path)
+        write(path, objects)
+
+    monkeypatch.setattr(geomono.kitti, "write_labels", stopped_after_one)
+    assert main(["detect", str(root), "--out", str(out), "--weights", str(tiny_weights)]) == 130
+    err = capsys.readouterr().err
+    assert f"detect: stopped after 1 of 3 image(s); the other 2 label file(s) in {out} are an earlier run's" in err
