@@ -115,6 +115,27 @@ def expand_videos(items: list[str]) -> list[Path]:
     return videos
 
 
+def _refuse_output_in_input_folders(out: Path, videos: list[Path]) -> None:
+    """InputError when ``--out`` is a folder of input frames, or a KITTI root of them or one of its data folders.
+
+    (``run sc/image_2 --out sc`` wrote frames.jsonl and overlay.mp4 into the root, whose next run was refused as
+    a folder of videos and images; ``run sc --out sc/label_2 --detect`` wrote its labels/ among the root's.)
+    """
+    from geomono.cli.common import refuse_output_in_inputs, refuse_output_in_root
+    from geomono.inputs import is_kitti_root
+    from geomono.video import is_kitti_sequence
+
+    for v in videos:
+        if not v.is_dir():
+            continue
+        if is_kitti_root(v) or is_kitti_sequence(v):
+            refuse_output_in_root(out, "--out", v, extra=("image_0",))
+        elif v.name in ("image_2", "image_0") and is_kitti_root(v.parent):
+            refuse_output_in_root(out, "--out", v.parent, extra=("image_0",))
+        elif out.resolve() == v.resolve():
+            refuse_output_in_inputs(out, "--out", folders=[v])
+
+
 def _load_detector(weights: str | None, flip_test: bool = False):
     """The 3D detector as ``(image_bgr, intr) -> list[KittiObject]``, or a one-line error.
 
@@ -446,6 +467,7 @@ def run(args: argparse.Namespace) -> int:
         # a video has its own rate and a KITTI sequence its times.txt: the flag would do nothing (it was ignored)
         raise InputError("--fps sets the frame rate of a folder of images; no VIDEO here is one")
     out = check_out_folder(args.out)
+    _refuse_output_in_input_folders(out, videos)
     signal.signal(signal.SIGTERM, interrupts.stop_once)
     if len(videos) == 1:
         if args.workers > 1:  # one video runs in this process: the flag did nothing, without a word

@@ -1796,3 +1796,27 @@ def test_an_image_that_cannot_be_read_is_bad_input_like_one_that_does_not_decode
         )
     assert [r["index"] for r in read_records(out / "frames.jsonl")] == [0, 1, 3]
     assert json.loads((out / "summary.json").read_text())["frames_failed_decode"] == 1
+
+
+def test_out_in_the_input_frames_folder_or_its_kitti_root_is_refused(cli, tmp_path):
+    # QA (session 36): `run sc/image_2 --out sc` wrote frames.jsonl and overlay.mp4 into the root (whose next run
+    # was refused as a folder of videos and images), `run sc --out sc/label_2` its outputs among the labels
+    from geomono.synth import write_dataset
+    from geomono.synth.generate import SynthConfig
+
+    root = tmp_path / "sc"
+    write_dataset(root, 2, seed=5, cfg=SynthConfig(effects=False), overwrite=True, preview=False)
+    plain = tmp_path / "frames"
+    shutil.copytree(root / "image_2", plain)
+    for video, out, needle in [
+        (root / "image_2", root, "--out is the input root"),
+        (root, root / "label_2", "--out lies in the input folder"),
+        (root, root / "image_2" / "x", "--out lies in the input folder"),
+        (plain, plain, "--out lies in the input folder"),
+    ]:
+        before = sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*"))
+        res = cli("run", video, "--out", out, "--fov-deg", "60", "--quiet")
+        assert res.returncode == 1 and needle in res.stderr and len(res.stderr.strip().splitlines()) == 1, res.stderr
+        assert sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*")) == before
+    res = cli("run", root, "--out", root / "results", "--fov-deg", "60", "--quiet", "--no-overlay")
+    assert res.returncode == 0, res.stderr  # a folder of its own beside the data folders is no input's
