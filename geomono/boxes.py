@@ -231,8 +231,8 @@ def rotate_object(
     - ``"pixels"`` (default): the box's corners mapped by the image homography ``K R K^-1``, clipped
       to the image; the box keeps holding the pixels it held. This keeps a detector's own 2D box
       (its best 2D estimate) and is the rule by which ``geomono perturb`` moves the ground truth's boxes.
-    - ``"corners"``: the bounding box of the rotated 3D box's projected corners, so the 2D box
-      inherits every error of the 3D estimate.
+    - ``"corners"``: the bounding box of the rotated 3D box's projection (:func:`box_2d_from_corners`, the box
+      cut at the near plane), so the 2D box inherits every error of the 3D estimate.
 
     Without ``intr``, or where the new box would leave the image, the 2D box is kept.
     ``DontCare`` entries keep their fields.
