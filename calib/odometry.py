@@ -23,7 +23,7 @@ import numpy as np
 from geomono import video
 from geomono.camera import Intrinsics
 from geomono.errors import CalibFormatError, CameraError, PosesError, write_file_atomic
-from geomono.kitti import calib_matrix, projection_matrix, read_calib
+from geomono.kitti import PROJECTION_KEYS, calib_matrix, projection_key, projection_matrix, read_calib
 
 #: Largest ``max |R^T R - I|`` accepted for a pose's rotation. KITTI prints 7 significant digits
 #: (errors ~2e-7); 1e-3 still admits files rounded to 4 decimals and rejects anything that is not a rotation.
@@ -199,7 +199,8 @@ class OdometryCalib:
     Attributes
     ----------
     P : dict of str -> (3, 4) float64
-        Projection matrices present (``P0`` .. ``P3``), rectified camera frames, px.
+        Projection matrices present (``P0`` .. ``P3``, and KITTI raw's ``P_rect_00`` / ``P_rect_02``), rectified
+        camera frames, px.
     T_cam0_velo : (4, 4) float64 or None
         ``Tr`` (velodyne -> camera 0), metres, when the file has it.
     path : Path or None
@@ -210,14 +211,14 @@ class OdometryCalib:
     path: Path | None = None
 
     def intrinsics(self, width: int | None = None, height: int | None = None) -> Intrinsics:
-        """Intrinsics of camera 2 (``P2``), else camera 0 (``P0``), as ``--calib`` does everywhere."""
-        for key in ("P2", "P0"):
-            if key in self.P:
-                try:
-                    return Intrinsics.from_P(self.P[key], width, height)
-                except CameraError as exc:
-                    raise PosesError(f"{self.path}: {key}: {exc}") from None
-        raise PosesError(f"{self.path}: no P2 or P0 matrix")
+        """Intrinsics of camera 2 (``P2``), else camera 0 (``P0``), as ``--calib`` does (``PROJECTION_KEYS``)."""
+        key = projection_key(self.P)
+        if key is None:
+            raise PosesError(f"{self.path}: no P2 or P0 matrix")
+        try:
+            return Intrinsics.from_P(self.P[key], width, height)
+        except CameraError as exc:
+            raise PosesError(f"{self.path}: {key}: {exc}") from None
 
 
 def read_odometry_calib(path: str | Path) -> OdometryCalib:
@@ -234,7 +235,7 @@ def read_odometry_calib(path: str | Path) -> OdometryCalib:
     except CalibFormatError as exc:
         raise PosesError(str(exc)) from None
     try:
-        P = {key: calib_matrix(raw, path, key) for key in ("P0", "P1", "P2", "P3") if key in raw}
+        P = {key: calib_matrix(raw, path, key) for key in ("P0", "P1", "P2", "P3", *PROJECTION_KEYS) if key in raw}
         if not P:
             projection_matrix(raw, path)
         T = None

@@ -142,6 +142,9 @@ def test_odometry_calib(tmp_path):
         read_odometry_calib(_write(tmp_path, "bad.txt", ["P0: " + " ".join(map(str, P0[:11]))]))
     with pytest.raises(PosesError, match="P2 or P0"):
         read_odometry_calib(_write(tmp_path, "none.txt", ["Tr: " + " ".join(map(str, Tr))]))
+    # a review (session 36): a KITTI raw calib's P_rect_02 alone, which --calib reads, read as no matrix at all
+    raw = read_odometry_calib(_write(tmp_path, "raw.txt", [f"P_rect_02: {' '.join(map(str, P1))}"]))
+    assert set(raw.P) == {"P_rect_02"} and raw.intrinsics(1226, 370).fx == 707.0912
 
 
 # ------------------------------------------------------------------------------------------ writers
