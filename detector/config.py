@@ -12,8 +12,9 @@ from dataclasses import asdict, dataclass, field, fields
 #: The detector's classes, in heatmap channel order.
 CLASSES = ("Car", "Pedestrian", "Cyclist")
 
-#: Mean (h, w, l) metres per class; KITTI training-set statistics as used by SMOKE (Liu et al., CVPRW 2020,
-#: their ``DIMENSION_REFERENCE``), reordered to KITTI's (h, w, l).
+#: Mean (h, w, l) metres per class, near the KITTI training-set means other monocular detectors use: Car and
+#: Pedestrian are MonoDLE's ``cls_mean_size`` (Ma et al., CVPR 2021) rounded, its Cyclist is (1.74, 0.60, 1.76).
+#: Kept as they are: the shipped weights were trained with them.
 DIM_MEANS_M = ((1.53, 1.63, 3.88), (1.76, 0.66, 0.84), (1.73, 0.58, 1.77))
 
 

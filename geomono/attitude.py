@@ -503,7 +503,7 @@ def select_segments(
     meaningful : (N,) bool, only with ``meaningful``: the segments that pass the a-contrario alignment test
         (:func:`geomono.segments.alignment_log10_nfa`, ``NFA < 1``). That test runs on the refinement's
         profiles; without ``cfg.refine`` every segment counts (LSD has validated its segments by the same
-        test already).
+        test already; FastLineDetector's, a configuration no shipped path uses, are then taken untested).
     """
     from geomono.segments import detect_segments, fill_side_mask, refine_segments, segment_lengths
 

@@ -115,8 +115,8 @@ def read_ground_truth(data: str | Path, with_times: bool = True) -> list[GroundT
         if not calib.is_file():
             skipped["no calib file"].append(img.stem)
             continue
-        # KITTI's rule, as geomono run's: line N of times.txt is image N (by its place in the folder, one missing
-        # image shifted every later time)
+        # KITTI's rule, as geomono run's: image N takes times.txt's line N + 1 (index N; by its place in the
+        # folder, one missing image shifted every later time)
         t_s = None if times is None else frame_time(img, times)[1]
         frames.append(GroundTruthFrame(img.stem, img, calib, *truth[img.stem], t_s=t_s))
     skipped["a row in attitude.csv but no image"] = sorted(set(truth) - {img.stem for img in images})

@@ -569,7 +569,8 @@ def estimate_manhattan(
         and a handful of stray short segments always fits some angle.
     weight_power : float
         Segment weight ``(L / L_max) ** weight_power`` (2 = inverse variance of the angle) in the
-        refinement, the labelling and the final MSAC comparison; RANSAC scores with its square root.
+        refinement, the vertical search and the final MSAC comparison (the labelling is by thresholds alone);
+        RANSAC scores with its square root.
     refine_rounds : refine, re-assign inliers, refine again.
     fit_lateral : bool
         Let the lateral direction's segments pull on the rotation. False: when the vertical and

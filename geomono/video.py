@@ -468,7 +468,7 @@ class ImageFolderSource(FrameSource):
 class KittiSequenceSource(ImageFolderSource):
     """A KITTI odometry sequence folder: ``image_2/`` (else ``image_0/``), ``times.txt``, optional ``calib.txt``.
 
-    The frame number is the file's number (``000435.png`` -> 435) and its time is line 435 of ``times.txt``.
+    The frame number is the file's number (``000435.png`` -> 435) and its time is line 436 of ``times.txt``
     """
 
     kind = "kitti_sequence"
@@ -573,7 +573,7 @@ def frame_calibs(
 
 
 def frame_time(image: Path, times_s: np.ndarray) -> tuple[int, float]:
-    """``(frame number, time s)`` of a KITTI sequence's image: ``000435.png`` is line 435 of ``times.txt``."""
+    """``(frame number, time s)`` of a KITTI sequence's image: ``000435.png``'s is line 436 of ``times.txt``."""
     if not image.stem.isdigit():
         raise InputError(f"{image}: with a times.txt, images are named by frame number (000123.png)")
     n = int(image.stem)
@@ -585,7 +585,7 @@ def frame_time(image: Path, times_s: np.ndarray) -> tuple[int, float]:
 def read_times(path: str | Path, error: type[Exception] = InputError) -> np.ndarray:
     """KITTI ``times.txt``: (N,) float64 seconds, one a line, non-decreasing.
 
-    Line N is image N's time (:func:`frame_time`), so a blank or comment line inside, which a loose reader
+    Image N's time is line N + 1 (:func:`frame_time`), so a blank or comment line inside, which a loose reader
     skips, would shift every image after it: it is refused, as is a time earlier than the one before. Blank
     lines at the end are ignored; a UTF-8 byte-order mark is read past.
 
