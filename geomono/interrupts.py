@@ -67,14 +67,20 @@ def deferred() -> Iterator[None]:
 
     For ``import torch``: a Ctrl-C in the middle of it aborted the process from inside a C++ extension
     (``terminate called after throwing ... KeyboardInterrupt``, exit 134) or left torch half-initialised (a
-    RuntimeError traceback). Outside the main thread, or where signals cannot be blocked, the block just runs.
+    RuntimeError traceback). The block runs under handlers that only record a signal (Python runs handlers in
+    the main thread, whichever thread the signal reached; a blocked signal mask in the main thread alone did
+    not hold it back); the first one is raised again once the command's own handlers are back. Outside the main
+    thread the block just runs.
     """
-    held = {signal.SIGINT, signal.SIGTERM}
-    if not hasattr(signal, "pthread_sigmask") or threading.current_thread() is not threading.main_thread():
+    if threading.current_thread() is not threading.main_thread():
         yield
         return
-    before = signal.pthread_sigmask(signal.SIG_BLOCK, held)
+    came: list[int] = []
+    before = {s: signal.signal(s, lambda signum, frame: came.append(signum)) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         yield
     finally:
-        signal.pthread_sigmask(signal.SIG_SETMASK, before)  # a signal held back is delivered here
+        for s, handler in before.items():
+            signal.signal(s, handler)
+    if came:
+        signal.raise_signal(came[0])  # to the command's own handler now (interrupts.stop: KeyboardInterrupt)

@@ -77,9 +77,13 @@ def test_run_takes_ctrl_c_through_the_double_press_handler_and_gives_the_handler
 
 def test_a_signal_in_a_deferred_block_stops_the_command_after_it():
     # QA (session 36): a Ctrl-C inside `import torch` aborted the process from a C++ extension (exit 134);
-    # detector's import of torch now holds the signal back until the import is done
+    # detector's import of torch now holds the signal back until the import is done (also with other threads
+    # about, which a signal mask in the main thread alone did not hold it from)
     import os
+    import threading
 
+    worker = threading.Thread(target=time.sleep, args=(0.5,))
+    worker.start()
     finished = []
     previous = signal.signal(signal.SIGINT, interrupts.stop)
     interrupts.reset()
@@ -90,7 +94,8 @@ def test_a_signal_in_a_deferred_block_stops_the_command_after_it():
                 time.sleep(0.05)  # (time for a signal that was not held back to interrupt the block)
                 finished.append(True)
         assert finished == [True] and interrupts.exit_code() == 130
-        assert signal.SIGINT not in signal.pthread_sigmask(signal.SIG_BLOCK, set())  # the mask is given back
+        assert signal.getsignal(signal.SIGINT) is interrupts.stop  # the command's handler is back
     finally:
         signal.signal(signal.SIGINT, previous)
         interrupts.reset()
+        worker.join()
