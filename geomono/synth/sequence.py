@@ -73,8 +73,10 @@ def spring_process(rng: np.random.Generator, n: int, dt: float, sigma: float, su
     z = DAMPING
     q = math.sqrt(0.7) * sigma * math.sqrt(4 * z * w**3)
     rate = 0.25
-    # A kick dv gives an excursion decaying as exp(-z w t); its variance contribution is rate*dv^2/(4 z w^3) * w^2.
-    kick = math.sqrt(0.3 * sigma**2 * 4 * z * w / rate)
+    # Kicks dv at `rate` drive the spring as white noise of intensity rate * E[dv^2] does: variance
+    # rate * E[dv^2] / (4 z w^3). (The w^3 was once w, which left the bumps 0.5 % of sigma^2, not 30 %, and the
+    # stationary std 0.84 sigma.) E[u^2] = 13/12 for the kick's uniform(0.5, 1.5) size factor u.
+    kick = math.sqrt(0.3 * sigma**2 * 4 * z * w**3 / (rate * 13.0 / 12.0))
     h = dt / substeps
     x = rng.normal(0, sigma)
     v = rng.normal(0, sigma * w)

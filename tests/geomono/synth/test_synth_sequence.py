@@ -21,6 +21,16 @@ def test_spring_process_has_about_the_requested_std_and_is_smooth():
     assert np.all(spring_process(rng, 10, 0.1, 0.0) == 0)
 
 
+def test_spring_process_std_is_sigma_with_bumps_as_heavy_tails():
+    # a docstring audit (session 36): the kicks were sized with w where w^3 belongs, so the bumps carried 0.5 % of
+    # sigma^2 (not 30 %) and the std was 0.84 sigma; a Gaussian process has excess kurtosis 0 (it read -0.1..0.0)
+    from scipy.stats import kurtosis
+
+    for seed in range(3):
+        x = spring_process(np.random.default_rng(seed), 20000, 0.1, 1.0)
+        assert 0.95 < x.std() < 1.05 and kurtosis(x) > 0.8
+
+
 def test_a_drives_pitch_does_not_depend_on_the_frame_rate():
     # The braking dive came from a speed differentiated per frame (white noise of std ~0.8 / sqrt(dt)):
     # over a minute with sigma 1 deg, pitch std 0.91 / 1.35 / 1.70 deg at 2 / 30 / 100 fps, roll 0.81-0.87.
