@@ -203,15 +203,14 @@ def test_attitude_csv(tmp_path):
     path.write_bytes("frame,pitch_deg,roll_deg\r\n000001,1.5,-0.5\r\n".encode("utf-8-sig"))
     assert kitti.read_attitude_csv(path)["000001"] == pytest.approx((math.radians(1.5), math.radians(-0.5)))
     # QA (session 36): a fourth field under the three-column header was dropped, an empty frame name read as ''
-    path.write_text("frame,pitch_deg,roll_deg\n000001,1.0,2.0,99\n")
-    with pytest.raises(CalibFormatError, match="attitude.csv:2: expected 3 fields as the header has, got 4"):
-        kitti.read_attitude_csv(path)
-    path.write_text("frame,pitch_deg,roll_deg\n000001,1.0\n")
-    with pytest.raises(CalibFormatError, match="attitude.csv:2: expected 3 fields as the header has, got 2"):
-        kitti.read_attitude_csv(path)
-    path.write_text("frame,pitch_deg,roll_deg\n ,1.0,2.0\n")
-    with pytest.raises(CalibFormatError, match="attitude.csv:2: the frame name is empty"):
-        kitti.read_attitude_csv(path)
+    for row, needle in [
+        ("000001,1.0,2.0,99", "expected 3 fields as the header has, got 4"),
+        ("000001,1.0", "expected 3 fields as the header has, got 2"),
+        (" ,1.0,2.0", "the frame name is empty"),
+    ]:
+        path.write_text(f"frame,pitch_deg,roll_deg\n{row}\n")
+        with pytest.raises(CalibFormatError, match=f"attitude.csv:2: {needle}"):
+            kitti.read_attitude_csv(path)
     path.write_text("frame,pitch_deg,roll_deg,note\n000001,1.0,2.0,x\n")  # a column of one's own, in every row
     assert set(kitti.read_attitude_csv(path)) == {"000001"}
 
