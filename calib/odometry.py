@@ -297,9 +297,17 @@ def write_kitti_trajectory(path: str | Path, T_0_i: np.ndarray) -> None:
     Parameters
     ----------
     T_0_i : (N, 4, 4) or (N, 3, 4) float64, frame ``i`` -> frame 0, metres.
+
+    Raises ValueError for a pose :func:`read_poses` would refuse (each line is read back first: a rotation that
+    is not one, a translation no vehicle has).
     """
     T = _as_T(T_0_i)
     lines = [" ".join(f"{v:.9e}" for v in T[i, :3, :4].ravel()) for i in range(T.shape[0])]
+    for i, line in enumerate(lines):
+        try:
+            parse_pose_line(line, f"pose {i}")
+        except PosesError as exc:
+            raise ValueError(f"write_kitti_trajectory: {exc}") from None
     Path(path).parent.mkdir(parents=True, exist_ok=True)
     write_file_atomic(path, "\n".join(lines) + "\n")
 

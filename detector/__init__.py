@@ -1,4 +1,8 @@
-"""Everything torch: the CenterNet-style monocular 3D detector and the learned attitude regressor."""
+"""Everything torch: the CenterNet-style monocular 3D detector and the learned attitude regressor.
+
+Importing any module of the package imports torch first (about a second), with Ctrl-C held back until it is done
+(:func:`geomono.interrupts.deferred`): the pure modules (``config``, ``encoding``) pay it too.
+"""
 
 from geomono import interrupts
 

@@ -374,6 +374,9 @@ def fuse_sequence(
     from geomono.smoothing import SmootherConfig, initial_state, predict, update
 
     config = config or SmootherConfig()
+    times_s, measurements = list(times_s), list(measurements)
+    if len(times_s) != len(measurements):  # zip cut the longer one off without a word (as smooth_offline's did)
+        raise ValueError(f"fuse_sequence: {len(times_s)} times for {len(measurements)} frames of measurements")
     state = initial_state()
     out = []
     for t_s, frame_meas in zip(times_s, measurements):

@@ -76,10 +76,11 @@ class _DuplicateKey(Exception):
 
 
 def _refuse_duplicate_keys(pairs: list[tuple[str, object]]) -> dict:
-    keys = [k for k, _ in pairs]
-    for k in keys:
-        if keys.count(k) > 1:
+    seen = set()
+    for k, _ in pairs:
+        if k in seen:
             raise _DuplicateKey(json.dumps(k))
+        seen.add(k)
     return dict(pairs)
 
 
@@ -89,12 +90,13 @@ def strict_json(text: str, where, error: type[GeomonoError] = InputError) -> obj
     ``json`` keeps the last of a key given twice without a word (``{"pitch_deg": 1.2, "pitch_deg": -1.2}``
     read -1.2), and arrays nested thousands deep or an integer of 5000 digits raise RecursionError and
     ValueError. Messages: ``"{where}: not valid JSON (line N: ...)"``, ``"{where}: the key "k" is given
-    twice"``, ``"{where}: not JSON that can be read (...)"``.
+    twice"``, ``"{where}: not JSON that can be read (...)"``; a text of one line is placed by its column.
     """
     try:
         return json.loads(text, object_pairs_hook=_refuse_duplicate_keys)
-    except json.JSONDecodeError as exc:
-        raise error(f"{where}: not valid JSON (line {exc.lineno}: {exc.msg})") from None
+    except json.JSONDecodeError as exc:  # (one line of a JSON-lines file: its column; ``where`` names the line)
+        at = f"line {exc.lineno}" if "\n" in text.strip() else f"column {exc.colno}"
+        raise error(f"{where}: not valid JSON ({at}: {exc.msg})") from None
     except _DuplicateKey as exc:
         raise error(f"{where}: the key {exc} is given twice") from None
     except (RecursionError, ValueError) as exc:

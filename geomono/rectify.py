@@ -123,6 +123,9 @@ def _border_pixel(border_value: int | tuple, out: np.ndarray) -> np.ndarray:
     channels = out.shape[2] if out.ndim == 3 else 1
     pixel = np.zeros(channels)
     pixel[: min(channels, given.size)] = given[:channels]
+    if np.issubdtype(out.dtype, np.integer):  # OpenCV rounds and saturates (astype wrapped 300 to 44)
+        info = np.iinfo(out.dtype)
+        pixel = np.clip(np.rint(pixel), info.min, info.max)
     pixel = pixel.astype(out.dtype)
     return pixel if out.ndim == 3 else pixel[0]
 

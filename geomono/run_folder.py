@@ -160,7 +160,7 @@ def read_records(path: Path, repair: bool = False, check: bool = False) -> list[
         if line.strip():
             try:
                 rec = json.loads(line)
-            except (json.JSONDecodeError, UnicodeDecodeError):
+            except (ValueError, UnicodeDecodeError, RecursionError):  # (5000 digits, arrays nested deep too)
                 rec = None
             if not isinstance(rec, dict):
                 raise InputError(
@@ -228,8 +228,8 @@ def read_stored_run(out_dir: Path) -> dict | None:
         return None
     try:
         old = json.loads(path.read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise InputError(f"{path}: cannot resume: unreadable run.json ({exc})") from None
+    except (OSError, UnicodeDecodeError, ValueError, RecursionError) as exc:  # (5000 digits, arrays nested deep)
+        raise InputError(f"{path}: cannot resume: unreadable run.json ({type(exc).__name__}: {exc})") from None
     if not isinstance(old, dict):
         raise InputError(f"{path}: cannot resume: run.json is not a JSON object")
     return old

@@ -123,7 +123,7 @@ def _refuse_times_of_positions(args: argparse.Namespace) -> None:
     run_json = Path(args.estimates).parent / "run.json"
     try:
         kind = json.loads(run_json.read_text(encoding="utf-8")).get("source_kind")
-    except (OSError, ValueError, AttributeError):  # no run folder, or not one geomono wrote: nothing to say
+    except (OSError, ValueError, AttributeError, RecursionError):  # no run folder, or not one geomono wrote
         return
     if kind == "images":
         raise InputError(

@@ -130,7 +130,7 @@ def _refuse_output_in_input_folders(out: Path, videos: list[Path]) -> None:
             continue
         if is_kitti_root(v) or is_kitti_sequence(v):
             refuse_output_in_root(out, "--out", v, extra=("image_0",))
-        elif v.name in ("image_2", "image_0") and is_kitti_root(v.parent):
+        elif v.name in ("image_2", "image_0") and (is_kitti_root(v.parent) or is_kitti_sequence(v.parent)):
             refuse_output_in_root(out, "--out", v.parent, extra=("image_0",))
         elif out.resolve() == v.resolve():
             refuse_output_in_inputs(out, "--out", folders=[v])

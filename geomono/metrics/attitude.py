@@ -37,7 +37,7 @@ def horizon_error(line_est: np.ndarray | None, line_true: np.ndarray, width: int
     float, a fraction of the image height (``inf`` for a missing or vertical estimate).
     """
     lt = np.asarray(line_true, dtype=np.float64)
-    if lt.shape != (3,) or not np.all(np.isfinite(lt)) or abs(lt[1]) < 1e-12 * math.hypot(lt[0], lt[1]):
+    if lt.shape != (3,) or not np.all(np.isfinite(lt)) or abs(lt[1]) < 1e-12 * math.hypot(lt[0], lt[1]) or lt[1] == 0:
         # a vertical true horizon has no vertical distance to another (the gap was NaN, with numpy's warnings)
         raise ValueError(f"horizon_error: the true horizon must be a finite, non-vertical line, got {lt.tolist()}")
     if line_est is None:

@@ -402,6 +402,7 @@ def test_estimates_jsonl_errors(tmp_path):
         ('{"frame": "000001", "pitch_deg": 1' + "0" * 5000 + ', "roll_deg": 0}', "not JSON that can be read"),
         ('{"frame": "000001", "pitch_deg": ' + "[" * 100000 + "]" * 100000 + "}", "not JSON that can be read"),
         ('{"frame": "000001", "pitch_deg": 1, "roll_deg": 0, "pitch_deg": 50}', 'the key "pitch_deg" is given twice'),
+        ('{"frame": "000001", "pitch_deg": 1,', "not valid JSON \\(column 36: "),  # the line is the file's
         ('{"frame": null, "pitch_deg": 1, "roll_deg": 0}', "'frame' must be a name or an integer, got null"),
     ]:
         p.write_text('{"frame": "000000", "pitch_deg": 1, "roll_deg": 0}\n' + line + "\n")

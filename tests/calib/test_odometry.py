@@ -206,6 +206,8 @@ def test_trajectory_writers_refuse_what_the_readers_refuse(tmp_path):
                 write(tmp_path / "t.txt", poses)
     with pytest.raises(ValueError, match="the times must be finite"):
         write_tum_trajectory(tmp_path / "t.txt", [np.nan, 1.0], T)
+    with pytest.raises(ValueError, match="pose 0: rotation is not orthonormal"):  # (a review: it was written)
+        write_kitti_trajectory(tmp_path / "t.txt", np.zeros((2, 4, 4)))
     assert not (tmp_path / "t.txt").exists()
     write_kitti_trajectory(tmp_path / "t.txt", T)
     assert len(read_poses(tmp_path / "t.txt")) == 2

@@ -1808,7 +1808,11 @@ def test_out_in_the_input_frames_folder_or_its_kitti_root_is_refused(cli, tmp_pa
     write_dataset(root, 2, seed=5, cfg=SynthConfig(effects=False), overwrite=True, preview=False)
     plain = tmp_path / "frames"
     shutil.copytree(root / "image_2", plain)
+    seq = tmp_path / "seq"  # a KITTI sequence folder: image_2/ and times.txt (a review found it let through)
+    shutil.copytree(root / "image_2", seq / "image_2")
+    (seq / "times.txt").write_text("0.0\n0.1\n")
     for video, out, needle in [
+        (seq / "image_2", seq, "--out is the input root"),
         (root / "image_2", root, "--out is the input root"),
         (root, root / "label_2", "--out lies in the input folder"),
         (root, root / "image_2" / "x", "--out lies in the input folder"),

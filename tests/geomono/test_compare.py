@@ -512,3 +512,9 @@ def test_the_plots_draw_each_methods_errors_and_estimates_against_the_truth(kitt
         x, y = scatter["learned"][:2]
         np.testing.assert_allclose(x, truth[:, k], atol=1e-9)
         np.testing.assert_allclose(y, truth[:, k] + (0.4, 0.2)[k], atol=1e-9)
+
+
+def test_fuse_sequence_refuses_times_and_frames_of_two_lengths():
+    # a review (session 36): three times and one frame of measurements gave one result, the rest cut off
+    with pytest.raises(ValueError, match="3 times for 1 frames of measurements"):
+        fuse_sequence([0.0, 0.1, 0.2], [[None]])

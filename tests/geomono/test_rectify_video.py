@@ -119,6 +119,9 @@ def test_pixels_whose_source_lies_behind_the_camera_are_border(border):
         assert out.border_fraction == pytest.approx(
             float(np.mean(out.image[..., 0] == 1)), abs=1e-3
         )  # interpolated edge
+    # the border value as OpenCV writes it, rounded and saturated (astype wrapped 300 to 44; a review)
+    odd = rectify_image(np.full((480, 640, 3), 200, np.uint8), intr.K, R, border_value=(300, -5, 2.6))
+    assert (odd.image[behind] == (255, 0, 3)).all() and (odd.image[0, 0] == (255, 0, 3)).all()
     # a camera that sees nothing behind the other is untouched by the rule: the same pixels as before
     small = R_cam_level_from_angles(np.radians(5), np.radians(-3))
     img = np.random.default_rng(0).integers(0, 255, (120, 160, 3), dtype=np.uint8)

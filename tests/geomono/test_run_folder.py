@@ -230,3 +230,15 @@ def test_a_file_name_that_is_not_utf8_or_lacks_glyphs_titles_a_plot(tmp_path):
             plot_attitude(records, tmp_path / "a.png", title)
             plot_attitude_vs_truth(records, truth, tmp_path / "t.png", title)
             assert (tmp_path / "a.png").stat().st_size > 5000 and (tmp_path / "t.png").stat().st_size > 5000
+
+
+def test_json_a_reader_cannot_hold_is_a_damaged_file_not_a_traceback(tmp_path):
+    # a review (session 36): a frames.jsonl line with a 5000-digit number (ValueError) or a run.json of arrays
+    # nested 100 000 deep (RecursionError) ended run --resume with a traceback
+    frames = tmp_path / "frames.jsonl"
+    frames.write_text('{"index": 0}\n{"index": 1' + "0" * 5000 + "}\n")
+    with pytest.raises(InputError, match="frames.jsonl:2: not a JSON record: the file is damaged"):
+        read_records(frames)
+    (tmp_path / "run.json").write_text("[" * 100000 + "]" * 100000)
+    with pytest.raises(InputError, match="cannot resume: unreadable run.json \\(RecursionError"):
+        read_stored_run(tmp_path)

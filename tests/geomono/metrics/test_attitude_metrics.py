@@ -34,7 +34,7 @@ def test_horizon_error_of_parallel_and_tilted_lines():
     # true horizon gave NaN with numpy's warnings
     assert horizon_error(a * 1e-13, a, 640, 480) == 0.0
     assert horizon_error(np.array([1.0, 0.0, -320.0]), a, 640, 480) == math.inf
-    for vertical in ([1.0, 0.0, 0.0], [1.0, 0.0, -320.0], [np.nan, 1.0, 0.0]):
+    for vertical in ([1.0, 0.0, 0.0], [1.0, 0.0, -320.0], [np.nan, 1.0, 0.0], [0.0, 0.0, 1.0]):
         with pytest.raises(ValueError, match="true horizon must be a finite, non-vertical line"):
             horizon_error(a, np.array(vertical), 640, 480)
 
