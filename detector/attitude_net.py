@@ -575,12 +575,14 @@ class LearnedAttitudeEstimator:
             )
         att = attitude_from_heads(heads, intr.K, self.cfg, self.config.min_std_deg)
         edge = self.config.trained_range_deg - self.config.edge_margin_deg
-        largest = max(abs(math.degrees(att.pitch_rad)), abs(math.degrees(att.roll_rad)))
+        readings = {"pitch": math.degrees(att.pitch_rad), "roll": math.degrees(att.roll_rad)}
+        at_edge = tuple(a for a, deg in readings.items() if abs(deg) >= edge)
         reason = None
-        if largest >= edge:
+        if at_edge:  # (the message named neither the angle nor its sign)
+            said = " and ".join(f"{a} {readings[a]:+.1f} deg" for a in at_edge)
             reason = (
-                f"a reading of {largest:.1f} deg, at the edge of the +-{self.config.trained_range_deg:g} deg the "
-                "network was trained on: the tilt may be larger (past it the network saturates)"
+                f"{said}: at the edge of the +-{self.config.trained_range_deg:g} deg the network was trained on, "
+                "where it saturates: the tilt may be larger, or the reading wrong"
             )
         return Attitude(
             pitch_rad=att.pitch_rad,
@@ -598,6 +600,7 @@ class LearnedAttitudeEstimator:
                 "border_fraction": border,
                 "view_segments": n_lines,
                 "trained_range_deg": self.config.trained_range_deg,  # a fusion leaves a reading past it out
+                "at_range_edge": at_edge,  # and one at its edge, where another input measures the angle
             },
         )
 

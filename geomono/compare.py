@@ -207,13 +207,18 @@ def _within_trained_ranges(calibrated: Sequence[Attitude | None]) -> tuple[list[
     learned regressor: +-5 deg; past it the network saturates, a 12-deg pitch read 2 deg,
     :class:`detector.attitude_net.LearnedEstimatorConfig`). Where another input's angle (with a std) lies beyond
     that range by more than :data:`BEYOND_RANGE_STDS` of its own (calibrated) std, the bounded input's reading of
-    the angle is no measurement of it and is left out. Returns the measurements and, per measurement, the angles
-    left out.
+    the angle is no measurement of it and is left out; so is a reading the bounded input itself puts at the edge
+    of its range (``extra["at_range_edge"]``) where another input measures that angle (the learned net read the
+    dashcam clip's level roll -5 deg, saturated, and its calibrated std, smaller than the classical one's, made
+    the fused roll -4 deg). Returns the measurements and, per measurement, the angles left out.
     """
 
     def beyond(b: Attitude, angle: str, limit_rad: float) -> bool:
         value, std = getattr(b, f"{angle}_rad"), getattr(b, f"{angle}_std_rad")
         return value is not None and std is not None and abs(value) - BEYOND_RANGE_STDS * std > limit_rad
+
+    def measures(b: Attitude, angle: str) -> bool:
+        return b.valid and getattr(b, f"{angle}_rad") is not None and getattr(b, f"{angle}_std_rad") is not None
 
     out, dropped = list(calibrated), [[] for _ in calibrated]
     for i, a in enumerate(calibrated):
@@ -222,7 +227,10 @@ def _within_trained_ranges(calibrated: Sequence[Attitude | None]) -> tuple[list[
             continue
         others = [b for j, b in enumerate(calibrated) if j != i and b is not None]
         for angle in ("pitch", "roll"):
-            if getattr(a, f"{angle}_rad") is not None and any(beyond(b, angle, math.radians(limit)) for b in others):
+            at_edge = angle in a.extra.get("at_range_edge", ()) and any(measures(b, angle) for b in others)
+            if getattr(a, f"{angle}_rad") is not None and (
+                at_edge or any(beyond(b, angle, math.radians(limit)) for b in others)
+            ):
                 out[i] = replace(out[i], **{f"{angle}_rad": None, f"{angle}_std_rad": None})
                 dropped[i].append(angle)
     return out, dropped

@@ -316,8 +316,16 @@ class LearnedOrFusedEstimator:
                 ),
                 None,
             )
+            # the inputs' own warnings, by method (a saturated learned reading was dropped without a word), and the
+            # classical input's account of what it observed
+            reasons = [
+                f"{name}: {m.reason}" for name, m in zip(names, (learned, classical)) if m is not None and m.reason
+            ]
+            carried = {k: classical.extra[k] for k in ("observed", "roll_source") if k in classical.extra}
             fused = replace(
                 fused,
+                reason="; ".join(reasons) or None,
+                extra={**fused.extra, **carried},
                 yaw_rad=yaw,
                 horizon=horizon_from_angles(fused.pitch_rad, fused.roll_rad, intr.K),
                 vp_forward=None

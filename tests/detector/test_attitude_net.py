@@ -694,6 +694,9 @@ def test_a_reading_at_the_edge_of_the_trained_range_says_so_and_inputs_are_read_
     tilted = est.estimate(perturb_image(img, intr.K, R_cam_level_from_angles(np.radians(6.0), 0.0)).image, intr)
     assert tilted.valid and math.degrees(tilted.pitch_rad) > 4.0
     assert "the tilt may be larger" in tilted.reason
+    # the angle and its sign said (QA, session 36: "a reading of 5.1 deg" of a roll of -5.1), for the fusion too
+    assert tilted.reason.startswith(f"pitch {math.degrees(tilted.pitch_rad):+.1f} deg: at the edge")
+    assert tilted.extra["at_range_edge"] == ("pitch",) and level.extra["at_range_edge"] == ()
     # a 16-bit, a float and a grey copy read as the 8-bit image (the API took any array: a float image in 0..1
     # read as blank, one with a NaN patch as valid with no angles)
     for other in (img.astype(np.uint16) * 257, img.astype(np.float32) / 255.0, cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)):

@@ -189,6 +189,17 @@ def test_a_reading_another_input_puts_beyond_its_trained_range_is_left_out():
     # an input without a trained range is never left out, however far the other input's angle lies
     plain = Attitude(rad(2.0), rad(1.2), None, rad(0.3), rad(0.4), True)
     assert "beyond_trained_range" not in fuse_frame([plain, steep]).extra
+    # QA (session 36): a reading the net itself puts at the edge of its range (the dashcam clip's level roll read
+    # -5.2 deg, with a calibrated std under the classical one's) outweighed a classical roll of about 0; left out
+    # where another input measures that angle, kept where none does
+    edge = replace(learned(1.0, -5.2), extra={"trained_range_deg": 5.0, "at_range_edge": ("roll",)})
+    level = Attitude(rad(1.1), rad(0.3), None, rad(0.2), rad(0.7), True)
+    f = fuse_frame([edge, level])
+    assert f.extra["beyond_trained_range"] == [["roll"], []] and f.extra["inputs"] == ["rejected roll", "used"]
+    assert math.degrees(f.roll_rad) == pytest.approx(0.3, abs=1e-9)
+    no_roll = Attitude(rad(1.1), None, None, rad(0.2), None, True)
+    f = fuse_frame([edge, no_roll])
+    assert "beyond_trained_range" not in f.extra and math.degrees(f.roll_rad) == pytest.approx(-5.2, abs=1e-9)
 
 
 def test_a_valid_estimate_with_a_nan_angle_is_a_failure_in_every_statistic(tmp_path):
