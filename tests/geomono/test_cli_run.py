@@ -1369,6 +1369,23 @@ def test_fused_records_take_yaw_only_from_an_input_the_fusion_used(monkeypatch):
     wild = Attitude(d(9.0), 0.0, d(3.0), d(1.0), d(1.0), valid=True)
     fused = run_cli.LearnedOrFusedEstimator("fused", lambda image, i: wild)(None, intr)
     assert "pitch" in fused.extra["inflated_std"][1] and math.degrees(fused.yaw_rad) == pytest.approx(-2.0)
+    # QA (session 36): the fused record lost its inputs' warnings (a saturated learned reading, a weakly observed
+    # classical roll) and the classical roll_source and observed_directions
+    edge = dataclasses.replace(
+        att(1.0, -2.0, 0.2), reason="roll -5.2 deg: at the edge", extra={"at_range_edge": ("roll",)}
+    )
+    weak = dataclasses.replace(
+        att(1.05, 3.0, 0.3), reason="roll weakly observed", extra={"observed": ["lateral"], "roll_source": "horizontal"}
+    )
+
+    class Edge:
+        def estimate(self, image, intr):
+            return edge
+
+    monkeypatch.setattr(run_cli, "learned_estimator", lambda *a, **k: Edge())
+    fused = run_cli.LearnedOrFusedEstimator("fused", lambda image, i: weak)(None, intr)
+    assert fused.reason == "learned: roll -5.2 deg: at the edge; classical: roll weakly observed"
+    assert fused.extra["roll_source"] == "horizontal" and fused.extra["observed"] == ["lateral"]
 
 
 def test_run_detects_in_the_labels_frame_of_a_kitti_camera(kitti_object_root):
