@@ -286,7 +286,7 @@ def perturb_root(
     fractions = [f.border_fraction for f in done]
     report = {
         "data": str(data),
-        "sigma_deg": math.degrees(sigma_rad),
+        "sigma_deg": round(math.degrees(sigma_rad), 12),  # the flag's degrees back (3 read 3.0000000000000004)
         "seed": int(seed),
         "frames": len(done),
         "skipped": skipped,

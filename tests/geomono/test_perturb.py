@@ -347,3 +347,15 @@ def test_perturbs_calib_errors_name_the_p2_line(tmp_path, line, says):
     path.write_text("P0: 700 0 600 0 0 700 180 0 0 0 1 0\n" + line + "\n")
     with pytest.raises(CalibFormatError, match=rf"bad\.txt:2: {says}"):
         p2_from_calib(path)
+
+
+def test_perturb_json_holds_the_sigma_as_given(tmp_path):
+    # QA (session 36): --sigma-deg 3 was stored as 3.0000000000000004 (degrees -> radians -> degrees)
+    import json
+
+    from geomono.synth import write_dataset
+    from geomono.synth.generate import SynthConfig
+
+    write_dataset(tmp_path / "s", 1, seed=5, cfg=SynthConfig(effects=False), overwrite=True, preview=False)
+    perturb_root(tmp_path / "s", tmp_path / "p", math.radians(3.0), seed=7)
+    assert json.loads((tmp_path / "p" / "perturb.json").read_text())["sigma_deg"] == 3.0
