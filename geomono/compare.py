@@ -210,7 +210,8 @@ def _within_trained_ranges(calibrated: Sequence[Attitude | None]) -> tuple[list[
     the angle is no measurement of it and is left out; so is a reading the bounded input itself puts at the edge
     of its range (``extra["at_range_edge"]``) where another input measures that angle (the learned net read the
     dashcam clip's level roll -5 deg, saturated, and its calibrated std, smaller than the classical one's, made
-    the fused roll -4 deg). Returns the measurements and, per measurement, the angles left out.
+    the fused roll -3.5 deg in the median of 30 frames). Returns the measurements and, per measurement, the
+    angles left out.
     """
 
     def beyond(b: Attitude, angle: str, limit_rad: float) -> bool:
@@ -264,7 +265,8 @@ def fuse_frame(
     measurement ``{angle: inflated std / the filter's std of it}`` (the filter's: floored at
     ``SmootherConfig.min_meas_std_rad``, ``default_meas_std_rad`` for none). An angle no input measured makes the
     result invalid, with that reason. An input's angle
-    that another input puts beyond the first one's trained range is left out first (:func:`_within_trained_ranges`;
+    that another input puts beyond the first one's trained range, or that the input itself reads at that range's
+    edge where another input measures it, is left out first (:func:`_within_trained_ranges`;
     ``extra["beyond_trained_range"]``, per measurement, lists such angles where there are any; ``inputs`` counts
     them as rejected).
     ``extra["inputs"]`` says, per measurement in the given order, ``used``, ``rejected`` (every angle it observed

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from geomono.errors import ImageReadError, InputError, VideoError, first_names
+from geomono.errors import GeomonoError, ImageReadError, InputError, VideoError, first_names, read_text
 
 VIDEO_SUFFIXES = (".mp4", ".avi", ".mkv", ".mov", ".m4v", ".webm", ".mpg", ".mpeg", ".ts")
 #: Rate given to a folder of images when none is known, Hz (KITTI's cameras run at 10 Hz).
@@ -468,7 +468,7 @@ class ImageFolderSource(FrameSource):
 class KittiSequenceSource(ImageFolderSource):
     """A KITTI odometry sequence folder: ``image_2/`` (else ``image_0/``), ``times.txt``, optional ``calib.txt``.
 
-    The frame number is the file's number (``000435.png`` -> 435) and its time is line 436 of ``times.txt``
+    The frame number is the file's number (``000435.png`` -> 435) and its time is line 436 of ``times.txt``.
     """
 
     kind = "kitti_sequence"
@@ -582,7 +582,7 @@ def frame_time(image: Path, times_s: np.ndarray) -> tuple[int, float]:
     return n, float(times_s[n])
 
 
-def read_times(path: str | Path, error: type[Exception] = InputError) -> np.ndarray:
+def read_times(path: str | Path, error: type[GeomonoError] = InputError) -> np.ndarray:
     """KITTI ``times.txt``: (N,) float64 seconds, one a line, non-decreasing.
 
     Image N's time is line N + 1 (:func:`frame_time`), so a blank or comment line inside, which a loose reader
@@ -596,14 +596,9 @@ def read_times(path: str | Path, error: type[Exception] = InputError) -> np.ndar
         before; the message names ``file:line``.
     """
     path = Path(path)
-    try:
-        lines = path.read_text(encoding="utf-8-sig").splitlines()  # a byte-order mark, as some editors write
-    except FileNotFoundError:
-        raise error(f"{path}: times file not found") from None
-    except IsADirectoryError:
-        raise error(f"{path}: is a folder, expected a times file") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise error(f"{path}: cannot read times file ({exc})") from None
+    if path.is_dir():
+        raise error(f"{path}: is a folder, expected a times file")
+    lines = read_text(path, "times file", error).splitlines()
     while lines and not lines[-1].strip():
         lines.pop()
     if not lines:

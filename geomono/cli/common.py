@@ -518,8 +518,6 @@ def refuse_output_in_root(path: str | Path, flag: str, root: str | Path, extra: 
 
 def same_file(a: str | Path, b: str | Path) -> bool:
     """Whether ``a`` and ``b`` are one existing file (by another path or a link too); False if either is missing."""
-    import os
-
     try:
         return os.path.samefile(a, b)
     except OSError:
