@@ -45,8 +45,16 @@ SCENARIOS = {
 }
 
 
-def simulate(seed: int, scenario: str, duration_s: float = 60.0):
-    """One drive: times (N,), truth (2, N) rad, measurements list, bump onsets (list of (angle, k)), outlier mask."""
+def simulate(seed: int, scenario: str, duration_s: float = 60.0, onset: str = "between"):
+    """One drive: times (N,), truth (2, N) rad, measurements list, bump onsets (list of (angle, k)), outlier mask.
+
+    ``onset``: ``"between"`` starts each bump at a uniform random time in the interval before its frame ``k``, as a
+    road's bumps come; ``"frame"`` starts it on frame ``k``'s time (sessions before 37: the case the filter's kick
+    hypothesis, a kick just after the previous frame, models exactly). The onsets' fractions come from their own
+    generator, so the two give the same drives, outliers and noise otherwise.
+    """
+    if onset not in ("between", "frame"):
+        raise ValueError(f"onset must be 'between' or 'frame', got {onset!r}")
     rate, amp_deg, std_deg, p_out, p_drop, *rest = SCENARIOS[scenario]
     fps = rest[0] if rest else 30.0
     rng = np.random.default_rng(seed)
@@ -57,13 +65,15 @@ def simulate(seed: int, scenario: str, duration_s: float = 60.0):
     offset = np.radians([1.2, -0.6])[:, None] + np.cumsum(rng.normal(0, math.radians(0.003), (2, n)), axis=1)
     fast = np.zeros((2, n))
     onsets = []
+    onset_rng = np.random.default_rng([seed, 37])
     n_bumps = rng.poisson(rate * duration_s / 60.0)
     for _ in range(n_bumps):
         k0 = int(rng.integers(int(fps), n - 2 * int(fps)))
         a = 0 if rng.random() < 0.7 else 1  # pitch bumps more often than roll
         amp = math.radians(rng.uniform(*amp_deg)) * rng.choice([-1, 1]) * (1.0 if a == 0 else 0.6)
         f_hz, zeta = rng.uniform(1.0, 1.5), rng.uniform(0.2, 0.4)
-        tau = t[k0:] - t[k0]
+        early = onset_rng.random() * dt[k0] if onset == "between" else 0.0  # how long before frame k0 it starts
+        tau = t[k0:] - t[k0] + early
         wd = 2 * math.pi * f_hz * math.sqrt(1 - zeta**2)
         fast[a, k0:] += amp * np.exp(-zeta * 2 * math.pi * f_hz * tau) * np.sin(wd * tau)
         onsets.append((a, k0, amp))
@@ -253,7 +263,7 @@ def synth_drive_table(synth_dir: Path, run_dir: Path, config: SmootherConfig) ->
         )
 
 
-def kick_sweep(seeds: int, synth_runs: list[tuple[Path, Path]], config: SmootherConfig) -> None:
+def kick_sweep(seeds: int, synth_runs: list[tuple[Path, Path]], config: SmootherConfig, onset: str = "between") -> None:
     """The choice of ``kick_std_rad_s``: per value, rmse and confirmations on the simulated drives and synth runs."""
     import csv
     import json
@@ -280,7 +290,7 @@ def kick_sweep(seeds: int, synth_runs: list[tuple[Path, Path]], config: Smoother
         for scenario in SCENARIOS:
             rm, conf = [], 0
             for seed in range(seeds):
-                t, truth, meas, onsets, _ = simulate(seed, scenario)
+                t, truth, meas, onsets, _ = simulate(seed, scenario, onset=onset)
                 sm = AttitudeSmoother(cfg)
                 est = np.full((2, len(meas)), np.nan)
                 for k, m in enumerate(meas):
@@ -315,17 +325,29 @@ def main() -> None:
     ap.add_argument(
         "--confirm-probability", type=float, default=None, help="SmootherConfig.confirm_probability (default: its own)"
     )
+    ap.add_argument(
+        "--onset",
+        choices=("between", "frame"),
+        default="between",
+        help="where a simulated bump starts: at a random time between two frames (default) or on a frame's time "
+        "(the tables before session 37)",
+    )
     args = ap.parse_args()
     config = SmootherConfig()
     if args.confirm_probability is not None:
         config = replace(config, confirm_probability=args.confirm_probability)
     if args.kick_sweep is not None:
-        kick_sweep(args.seeds, [tuple(Path(p) for p in pair.split(":")) for pair in args.kick_sweep], config)
+        kick_sweep(
+            args.seeds, [tuple(Path(p) for p in pair.split(":")) for pair in args.kick_sweep], config, args.onset
+        )
         return
     if args.synth and args.run:
         synth_drive_table(args.synth, args.run, config)
         return
-    print(f"{args.seeds} seeded 60 s drives per scenario at ~30 fps; errors in degrees over pitch and roll")
+    print(
+        f"{args.seeds} seeded 60 s drives per scenario at ~30 fps, bumps starting {args.onset} frames; "
+        "errors in degrees over pitch and roll"
+    )
     header = (
         f"| {'scenario':<16} | {'method':<22} | {'rmse deg':>8} | {'p95 deg':>7} | {'jitter deg':>10} | "
         f"{'lag ms':>6} | {'coverage':>8} | {'outliers rejected':>23} | {'confirmed':>9} |"
@@ -338,7 +360,7 @@ def main() -> None:
         injected = 0
         caught: dict[str, list[int]] = {}  # name -> [caught, inliers rejected, confirmed]
         for seed in range(args.seeds):
-            t, truth, meas, onsets, outlier = simulate(seed, scenario)
+            t, truth, meas, onsets, outlier = simulate(seed, scenario, onset=args.onset)
             ests, rejected, counts = run_methods(t, meas, config)
             for name, est in ests.items():
                 acc.setdefault(name, []).append(metrics(t, truth, est, onsets))

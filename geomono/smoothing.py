@@ -23,10 +23,12 @@ default), positive or infinite (no information: that angle counts as not measure
 A true fast change (a suspension bump faster than the model expects, e.g. 2.8 deg in one frame at
 10 fps) fails the gate exactly like an outlier does; from one frame the two cannot be told apart. The
 confirmation rule (``confirm_probability``) looks at the next one. With each rejected measurement the
-state keeps that angle's alternative: "a bump kicked the suspension's rate at the start of this frame's
-interval, just after the previous frame" (the prediction with a rate kick allowed, updated with the rejected
-value). A real bump goes on moving
-the angle as the spring dictates, so the next measurement lands where the alternative predicts it; an
+state keeps that angle's alternative: "a bump kicked the suspension's rate at some time in this frame's
+interval" (the prediction with a rate kick at a uniform unknown time allowed, :func:`kick_covariance`, updated
+with the rejected value). Where that hypothesis is more likely than an outlier already from this one frame
+(posterior odds with a Poisson bump rate against an outlier probability, :func:`bump_log_odds`), the filter takes
+it at once (status ``bump``) and keeps the track it left for the next measurement to return to. A real bump goes
+on moving the angle as the spring dictates, so the next measurement lands where the alternative predicts it; an
 outlier is followed by a good value (back at the old prediction) or by another wild value that does not
 continue the motion. When the next measurement of that angle fits the alternative (chi-square, 1 dof,
 ``confirm_probability``) far better than the track (``confirm_likelihood_ratio``; whether or not it passes
@@ -115,7 +117,21 @@ class SmootherConfig:
         A rejected jump larger than a kick of this size can explain in one frame (chi-square at
         ``confirm_probability``) leaves no hypothesis: at 30 fps, 30 deg/s and 0.99 that is about 2.5 deg,
         at 10 fps about 5 deg. Chosen by measurement (``bench/smoothing.py``, BENCHMARKS.md): 50 deg/s and more
-        let pairs of outliers confirm each other on the simulated drives.
+        let pairs of outliers confirm each other on the simulated drives. The kick comes at an unknown time in the
+        interval (:func:`kick_covariance`).
+    bump_rate_hz : how often, per second, a bump kicks the suspension (a Poisson rate): the prior of the
+        hypothesis "a bump" when the gate rejects an angle. Against it stands "an outlier", of prior
+        ``outlier_probability`` and a density uniform over ``+-outlier_range_rad`` around the prediction. When
+        the kick hypothesis explains the rejected value (as above) and its posterior odds over an outlier are
+        at least 1 (:func:`bump_log_odds`), the angle takes that hypothesis at once, updated with the value
+        (action and status ``bump``, counted in ``counts()["bumps"]``), and keeps the track it left for the
+        next measurement to return to (``confirm``, ``reverted``). So a precise estimator's hard bump is followed
+        from its first frame where a one-frame hypothesis test favours it; where it does not, the next frame
+        can still confirm it as before. 0 turns this off. 0.25 per second is the bump rate of
+        ``geomono synth --sequence``'s drives; with ``outlier_probability`` 0.01 it was chosen on
+        ``bench/smoothing.py``'s simulations and those drives (only their ratio matters much), not on real data.
+    outlier_probability : prior probability that a frame's value of an angle is wrong beyond its std (in (0, 1)).
+    outlier_range_rad : half-width of the uniform density of such wrong values around the prediction, rad.
     """
 
     fast_freq_hz: float = 1.2
@@ -131,6 +147,9 @@ class SmootherConfig:
     confirm_probability: float | None = 0.99  # chosen by bench/smoothing.py (BENCHMARKS.md)
     confirm_likelihood_ratio: float = 100.0
     kick_std_rad_s: float = math.radians(30.0)  # 4x the stationary rate spread; chosen by bench/smoothing.py
+    bump_rate_hz: float = 0.25
+    outlier_probability: float = 0.01  # chosen by bench/smoothing.py (BENCHMARKS.md, session 37)
+    outlier_range_rad: float = math.radians(15.0)
 
     def __post_init__(self) -> None:
         for name in (
@@ -158,6 +177,12 @@ class SmootherConfig:
             raise ValueError(
                 f"SmootherConfig.fast_freq_hz must be at most {MAX_FAST_FREQ_HZ:g} Hz, got {self.fast_freq_hz}"
             )
+        if not (math.isfinite(self.bump_rate_hz) and self.bump_rate_hz >= 0):
+            raise ValueError(f"SmootherConfig.bump_rate_hz must be finite and >= 0, got {self.bump_rate_hz}")
+        if not 0.0 < self.outlier_probability < 1.0:
+            raise ValueError(f"SmootherConfig.outlier_probability must be in (0, 1), got {self.outlier_probability}")
+        if not (math.isfinite(self.outlier_range_rad) and 0.0 < self.outlier_range_rad <= NO_INFORMATION_STD_RAD):
+            raise ValueError(f"SmootherConfig.outlier_range_rad must be in (0, pi], got {self.outlier_range_rad}")
         if not (math.isfinite(self.offset_drift_rad) and self.offset_drift_rad >= 0):
             raise ValueError(f"SmootherConfig.offset_drift_rad must be finite and >= 0, got {self.offset_drift_rad}")
         if not (isinstance(self.max_consecutive_rejects, int) and self.max_consecutive_rejects >= 1):
@@ -257,18 +282,65 @@ def kick_direction(dt_s: float, config: SmootherConfig) -> np.ndarray:
     return F[:, 2].copy()
 
 
+#: The kick times :func:`kick_covariance` averages over: the midpoints of this many equal parts of the interval.
+KICK_TIME_POINTS = 8
+
+
+@lru_cache(maxsize=256)
+def _kick_covariance_cached(dt_s: float, config: SmootherConfig) -> np.ndarray:
+    C = np.zeros((3, 3))
+    for j in range(KICK_TIME_POINTS):
+        g = kick_direction(dt_s * (1.0 - (j + 0.5) / KICK_TIME_POINTS), config)  # the time left after the kick
+        C += np.outer(g, g)
+    C *= config.kick_std_rad_s**2 / KICK_TIME_POINTS
+    C.setflags(write=False)
+    return C
+
+
+def kick_covariance(dt_s: float, config: SmootherConfig) -> np.ndarray:
+    """(3, 3) covariance that a rate kick at an unknown time in the last ``dt_s`` seconds adds to the state (read-only).
+
+    A kick ``k`` (std ``config.kick_std_rad_s``) at ``tau`` seconds after the previous frame changes
+    ``[offset, fast, fast_rate]`` by ``k`` times :func:`kick_direction` of the time left, ``dt_s - tau``. With
+    ``tau`` uniform over the interval (a bump does not wait for a frame) the covariance is ``kick_std^2`` times
+    the mean of ``g g^T`` over ``tau``: one Gaussian for every kick time (moment-matched), the mean over
+    :data:`KICK_TIME_POINTS` midpoints. (Until session 37 the kick was put just after the previous frame, rank
+    one along ``kick_direction(dt_s)``: a hard bump that came late between two frames, the angle moved little
+    by the frame but still falling fast, was then taken for a slow one and its next frame rejected too.)
+    """
+    return _kick_covariance_cached(float(dt_s), config)
+
+
+def bump_log_odds(innovation_rad: float, var_rad2: float, dt_s: float, config: SmootherConfig) -> float:
+    """Log posterior odds of "a bump in the last ``dt_s``" over "an outlier" for one angle the gate rejected.
+
+    ``innovation_rad``: the measurement minus the prediction; ``var_rad2``: its variance with no kick (the
+    prediction's and the measurement's). A bump (Poisson, ``config.bump_rate_hz``; the measurement good)
+    explains the innovation as a Gaussian of that variance plus the kick's (:func:`kick_covariance`); an
+    outlier (``config.outlier_probability``, no bump) as a density uniform over ``+-config.outlier_range_rad``.
+    ``-inf`` when ``bump_rate_hz`` is 0.
+    """
+    p_bump = -math.expm1(-config.bump_rate_hz * dt_s)
+    if not p_bump > 0:
+        return -math.inf
+    s = var_rad2 + float(H_ANGLE[0] @ kick_covariance(dt_s, config) @ H_ANGLE[0])
+    log_bump = math.log(p_bump) + math.log1p(-config.outlier_probability)
+    log_bump += -0.5 * innovation_rad * innovation_rad / s - 0.5 * math.log(2.0 * math.pi * s)
+    log_outlier = math.log(config.outlier_probability) + math.log1p(-p_bump) - math.log(2.0 * config.outlier_range_rad)
+    return log_bump - log_outlier
+
+
 def kick_hypothesis(
     x_pred: np.ndarray, P_pred: np.ndarray, dt_s: float, value_rad: float, var_rad2: float, config: SmootherConfig
 ) -> tuple[np.ndarray, np.ndarray]:
-    """One angle's state under "a bump kicked the rate at the start of the last ``dt_s``", given its measurement.
+    """One angle's state under "a bump kicked the rate in the last ``dt_s``", given its measurement.
 
     The prediction ``x_pred`` (3,), ``P_pred`` (3, 3) with the covariance of a rate kick of standard
-    deviation ``config.kick_std_rad_s`` added (rank one, along :func:`kick_direction`), updated with the
-    measurement (filterpy's functional ``update``). Under this hypothesis the measurement that the gate
-    rejected is explained by the kick; the next measurement tests it.
+    deviation ``config.kick_std_rad_s`` at an unknown time in the interval added (:func:`kick_covariance`),
+    updated with the measurement (filterpy's functional ``update``). Under this hypothesis the measurement that
+    the gate rejected is explained by the kick; the next measurement tests it.
     """
-    g = kick_direction(dt_s, config)
-    P = P_pred + config.kick_std_rad_s**2 * np.outer(g, g)
+    P = P_pred + kick_covariance(dt_s, config)
     return kf_update(x_pred, P, np.array([value_rad]), np.array([[var_rad2]]), H_ANGLE)
 
 
@@ -380,7 +452,8 @@ class Smoothed:
         (started again after a long gap or a run of rejections), ``confirm`` (an angle fitted the hypothesis
         its previous measurement left far better than the track, within the gate or not: a bump, after a
         rejected measurement, or the track left at such a confirmation or at a surprising accepted measurement; see
-        ``SmootherConfig.confirm_probability``),
+        ``SmootherConfig.confirm_probability``), ``bump`` (an angle the gate rejected, taken at once as a bump's
+        first frame, :func:`bump_log_odds`; its track is kept for the next measurement to return to),
         ``update`` (measurement accepted), ``rejected`` (every measured angle failed the gate:
         predict-only), ``predict`` (no measurement); and, only from :func:`smooth_offline`, ``revised``
         (the next frame confirmed this frame's alternative, whose estimate replaced the filter's).
@@ -449,13 +522,15 @@ class SmootherState:
         or the track left at a confirmation or at a surprising accepted measurement); the next measurement
         of that angle tests it.
     last_dt_s : float
-        Length of the last prediction step, seconds (the interval a kick is assumed at the start of).
+        Length of the last prediction step, seconds (the interval a kick is assumed in).
     n_updates, n_rejected, n_rejected_angles, n_predict_only, n_reinit : int
         Counters: frames with an accepted angle, frames wholly rejected (also predict-only steps),
         single angle measurements rejected, predict-only steps, re-initialisations.
     n_confirmed, n_reverted : int
         Angle measurements that confirmed a bump (the kick hypothesis of the previous, rejected, one) and
         that returned to a track left (at such a confirmation, or at a surprising accepted measurement).
+    n_bumps : int
+        Angle measurements the gate rejected but the filter took at once as a bump's first frame (status ``bump``).
     measured : (bool, bool)
         Whether pitch and roll have been measured since the filter (re)started. An angle never measured has
         no estimate (None), not its start value; its first measurement starts it without the gate.
@@ -477,6 +552,7 @@ class SmootherState:
     n_reinit: int = 0
     n_confirmed: int = 0
     n_reverted: int = 0
+    n_bumps: int = 0
     measured: tuple[bool, bool] = (False, False)
 
 
@@ -576,7 +652,7 @@ def predict(state: SmootherState, t_s: float, config: SmootherConfig) -> Smoothe
 
 
 #: The actions of :class:`_Plan` that use the angle's measurement, and those of them that start the angle afresh.
-USED_ACTIONS = ("update", "restart", "first", "confirm")
+USED_ACTIONS = ("update", "restart", "first", "confirm", "bump")
 START_ACTIONS = ("restart", "first")
 #: The origins of an :class:`Alternative` that is a track the filter left (taking it again is a return, ``reverted``).
 RETURN_ORIGINS = ("track", "update")
@@ -590,7 +666,9 @@ class _Plan:
     ``restart`` (that angle alone, after a run of rejections), ``first`` (that angle's first measurement
     since the start: started from it, no gate), ``confirm`` (it fits the kept alternative far better than
     the track, within the gate or not: ``switch[i]`` is that alternative predicted to now, to be updated),
-    ``reject`` or ``none`` (not measured); ``alternative``: the state's ``alternative`` after this update.
+    ``bump`` (rejected by the gate but more likely a bump than an outlier, :func:`bump_log_odds`: ``switch[i]``
+    is the prediction with :func:`kick_covariance` added, to be updated), ``reject`` or ``none`` (not measured);
+    ``alternative``: the state's ``alternative`` after this update.
     """
 
     start: bool
@@ -620,7 +698,16 @@ class _Plan:
         return tuple(t_s if act in USED_ACTIONS else a for a, act in zip(before, self.actions))
 
     def counters(
-        self, n_updates, n_rejected, n_rejected_angles, n_predict_only, n_reinit, n_confirmed, n_reverted, consecutive
+        self,
+        n_updates,
+        n_rejected,
+        n_rejected_angles,
+        n_predict_only,
+        n_reinit,
+        n_confirmed,
+        n_reverted,
+        n_bumps,
+        consecutive,
     ):
         """The counters after this update."""
         used = self.status != "rejected"
@@ -635,6 +722,7 @@ class _Plan:
             "n_reinit": n_reinit + (self.status == "reinit"),
             "n_confirmed": n_confirmed + sum(o == "kick" for o in self.origins),
             "n_reverted": n_reverted + sum(o in RETURN_ORIGINS for o in self.origins),
+            "n_bumps": n_bumps + sum(act == "bump" for act in self.actions),
             "consecutive_rejects": consec,
         }
 
@@ -712,13 +800,22 @@ def _plan(
         if confirm_threshold is None:
             continue
         # keep a kick hypothesis when a bump of the allowed size explains the jump
-        hg = float(H_ANGLE[0] @ kick_direction(last_dt_s, config))
-        if y * y / (s_i + (config.kick_std_rad_s * hg) ** 2) <= confirm_threshold:
-            alt_out[i] = Alternative(t_s, *kick_hypothesis(x[i], P[i], last_dt_s, z, R, config), "kick")
+        hkh = float(H_ANGLE[0] @ kick_covariance(last_dt_s, config) @ H_ANGLE[0])
+        if y * y / (s_i + hkh) > confirm_threshold:
+            continue
+        if bump_log_odds(y, s_i, last_dt_s, config) >= 0.0:
+            # more likely a bump than an outlier: take the kick hypothesis now, keep the track to return to
+            actions[-1] = "bump"
+            switch[i] = (x[i].copy(), P[i] + kick_covariance(last_dt_s, config))
+            alt_out[i] = Alternative(t_s, x[i].copy(), P[i].copy(), "track")
+            continue
+        alt_out[i] = Alternative(t_s, *kick_hypothesis(x[i], P[i], last_dt_s, z, R, config), "kick")
     if "restart" in actions:
         status = "reinit"
     elif "confirm" in actions:
         status = "confirm"
+    elif "bump" in actions:
+        status = "bump"
     elif "update" in actions or "first" in actions:
         status = "update"
     else:
@@ -798,6 +895,7 @@ def update(
         state.n_reinit,
         state.n_confirmed,
         state.n_reverted,
+        state.n_bumps,
         state.consecutive_rejects,
     )
     if plan.start:
@@ -805,8 +903,8 @@ def update(
     else:
         x, P = state.x.copy(), state.P.copy()
     for i, (a, act) in enumerate(zip(ANGLES, plan.actions)):
-        if act == "confirm":
-            x[i], P[i] = plan.switch[i]  # the alternative predicted to now, updated below
+        if act in ("confirm", "bump"):
+            x[i], P[i] = plan.switch[i]  # the alternative predicted to now, or the kick's prediction; updated below
         if act in START_ACTIONS:  # started from the measurement, which entered then
             x[i], P[i] = _start_angle(measurement.angle(a), measurement.std(a), config)
         elif act in USED_ACTIONS:
@@ -957,6 +1055,7 @@ class AttitudeSmoother:
         self.n_reinit = 0
         self.n_confirmed = 0
         self.n_reverted = 0
+        self.n_bumps = 0
         self.measured = (False, False)
 
     @property
@@ -1024,6 +1123,7 @@ class AttitudeSmoother:
             self.n_reinit,
             self.n_confirmed,
             self.n_reverted,
+            self.n_bumps,
             self.consecutive_rejects,
         )
         if plan.start:
@@ -1037,6 +1137,8 @@ class AttitudeSmoother:
                 kf.x, kf.P = kept.x.reshape(3, 1).copy(), kept.P.copy()
                 F, Q = discrete_model(t_s - kept.t_s, cfg)
                 kf.predict(F=F, Q=Q)
+            if act == "bump":  # the prediction with the kick's covariance, updated below
+                kf.P = kf.P + kick_covariance(self.last_dt_s, cfg)
             if act in START_ACTIONS:  # started from the measurement, which entered then
                 xa, Pa = _start_angle(measurement.angle(a), measurement.std(a), cfg)
                 kf.x, kf.P = xa.reshape(3, 1), Pa
@@ -1068,7 +1170,8 @@ class AttitudeSmoother:
         rejected), ``reinit`` restarts (of the filter or of one angle), ``confirmed`` angle measurements
         that confirmed a bump (the confirmation rule fired), ``reverted`` those that returned to a track
         left at a confirmation (the confirmed bump was wrong) or at a surprising accepted measurement (that
-        one was wrong).
+        one was wrong), ``bumps`` angle measurements the gate rejected but the filter took at once as a
+        bump's first frame (:func:`bump_log_odds`).
         """
         return {
             "updates": self.n_updates,
@@ -1078,4 +1181,5 @@ class AttitudeSmoother:
             "reinit": self.n_reinit,
             "confirmed": self.n_confirmed,
             "reverted": self.n_reverted,
+            "bumps": self.n_bumps,
         }

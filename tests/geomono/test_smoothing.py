@@ -37,8 +37,8 @@ def drive(seed, n=400, fps=30.0, offset=(0.02, -0.01), jitter_dt=0.3, outlier_ev
     return t, truth, meas
 
 
-def bump_drive(seed, kick_deg_s, fps=10.0, n=60, k0=30, f_hz=1.3, zeta=0.35, std_deg=0.03):
-    """A true bump at 10 fps: the rate kicked just after frame k0 - 1, then a damped oscillation.
+def bump_drive(seed, kick_deg_s, fps=10.0, n=60, k0=30, f_hz=1.3, zeta=0.35, std_deg=0.03, lead=0.9):
+    """A true bump at 10 fps: the rate kicked ``lead`` of a frame interval before frame k0, then a damped oscillation.
 
     The truth's spring (1.3 Hz, zeta 0.35, as ``geomono synth``'s) is not the filter's (1.2 Hz, 0.5).
     Precise measurements (``std_deg``), roll flat. Returns times (n,), pitch truth (n,) rad, measurements.
@@ -48,7 +48,7 @@ def bump_drive(seed, kick_deg_s, fps=10.0, n=60, k0=30, f_hz=1.3, zeta=0.35, std
     t = np.arange(n) / fps
     w = 2 * math.pi * f_hz
     wd = w * math.sqrt(1 - zeta**2)
-    tau = np.clip(t - (t[k0] - 0.9 / fps), 0, None)
+    tau = np.clip(t - (t[k0] - lead / fps), 0, None)
     truth = 0.01 + math.radians(kick_deg_s) / wd * np.exp(-zeta * w * tau) * np.sin(wd * tau)
     meas = [Measurement(float(truth[k] + rng.normal(0, std)), float(rng.normal(0, std)), std, std) for k in range(n)]
     return t, truth, meas
@@ -73,45 +73,49 @@ def test_class_and_pure_functions_agree_on_a_drive_with_gaps_outliers_and_partia
     t, _, meas = drive(1, outlier_every=37, missing_every=9)
     meas[50] = Measurement(0.03, None, STD, None)  # pitch only
     meas[51] = Measurement(None, -0.02, None, STD)  # roll only
-    # the confirmation rule's paths: a true bump (confirmed), and two wild values in a row that continue
-    # one motion (confirmed, wrongly) followed by a good value (reverted to the old track)
-    bump = [math.radians(v) for v in (0.0, -4.0, -5.0, -3.0, -0.5, 1.5)]
+    # the confirmation rule's paths: a true bump (taken at once, or confirmed), two wild values in a row (rejected),
+    # and a wrong value inside the gate followed by a good value (reverted to the old track)
+    bump = [math.radians(v) for v in (0.0, -3.0, -4.0, -3.0, -0.5, 1.5)]
     for j, k in enumerate(range(100, 106)):
         meas[k] = replace(meas[k], pitch_rad=meas[k].pitch_rad + bump[j])
     t[100:106] = t[99] + 0.1 * np.arange(1, 7)  # 10 fps here: a bump this fast is one the model does not expect
     t[106:] += t[105] + 1 / 30 - t[106]
-    for k, extra in zip(range(300, 302), (5.0, 5.0)):
+    for k, extra in zip(range(300, 304), (5.0, 5.0, 0.0, 3.0)):
         meas[k] = replace(meas[k], roll_rad=meas[k].roll_rad + math.radians(extra))
     t[299:304] = t[298] + 0.1 * np.arange(1, 6)
     t[304:] += t[303] + 1 / 30 - t[304]
-    cfg = SmootherConfig(max_gap_s=0.5)
     t = t.copy()
     t[200:] += 1.0  # one long gap -> re-initialisation in both
-    obj, state = AttitudeSmoother(cfg), initial_state()
-    statuses = []
-    for tk, m in zip(t, meas):
-        a = obj.step(tk, m)
-        state, b = step(state, tk, m, cfg)
-        statuses.append(a.status)
-        assert a.status == b.status and a.valid == b.valid
-        if a.pitch_rad is not None or a.roll_rad is not None:
-            assert a.rejected == b.rejected and a.confirmed == b.confirmed
-            for name in ("pitch_rad", "roll_rad", "pitch_std_rad", "roll_std_rad", "pitch_offset_rad"):
-                va, vb = getattr(a, name), getattr(b, name)
-                assert (va is None) == (vb is None) and (va is None or va == pytest.approx(vb, abs=1e-13))
-    np.testing.assert_allclose(obj.x, state.x, atol=1e-13)
-    np.testing.assert_allclose(obj.P, state.P, atol=1e-15)
-    assert obj.counts() == {
-        "updates": state.n_updates,
-        "rejected": state.n_rejected,
-        "rejected_angles": state.n_rejected_angles,
-        "predict_only": state.n_predict_only,
-        "reinit": state.n_reinit,
-        "confirmed": state.n_confirmed,
-        "reverted": state.n_reverted,
-    }
-    assert {"init", "update", "rejected", "predict", "reinit", "confirm"} <= set(statuses)
-    assert state.n_confirmed >= 2 and state.n_reverted >= 1
+    statuses, counts = [], []
+    # the default takes the 10 fps bump at once (bump); without that, the confirmation rule follows it (confirm)
+    for cfg in (SmootherConfig(max_gap_s=0.5), SmootherConfig(max_gap_s=0.5, bump_rate_hz=0.0)):
+        obj, state = AttitudeSmoother(cfg), initial_state()
+        for tk, m in zip(t, meas):
+            a = obj.step(tk, m)
+            state, b = step(state, tk, m, cfg)
+            statuses.append(a.status)
+            assert a.status == b.status and a.valid == b.valid
+            if a.pitch_rad is not None or a.roll_rad is not None:
+                assert a.rejected == b.rejected and a.confirmed == b.confirmed
+                for name in ("pitch_rad", "roll_rad", "pitch_std_rad", "roll_std_rad", "pitch_offset_rad"):
+                    va, vb = getattr(a, name), getattr(b, name)
+                    assert (va is None) == (vb is None) and (va is None or va == pytest.approx(vb, abs=1e-13))
+        np.testing.assert_allclose(obj.x, state.x, atol=1e-13)
+        np.testing.assert_allclose(obj.P, state.P, atol=1e-15)
+        assert obj.counts() == {
+            "updates": state.n_updates,
+            "rejected": state.n_rejected,
+            "rejected_angles": state.n_rejected_angles,
+            "predict_only": state.n_predict_only,
+            "reinit": state.n_reinit,
+            "confirmed": state.n_confirmed,
+            "reverted": state.n_reverted,
+            "bumps": state.n_bumps,
+        }
+        counts.append(obj.counts())
+    assert {"init", "update", "rejected", "predict", "reinit", "confirm", "bump"} <= set(statuses)
+    assert counts[0]["bumps"] >= 1 and counts[1]["bumps"] == 0
+    assert counts[1]["confirmed"] >= 1 and counts[0]["reverted"] + counts[1]["reverted"] >= 1
 
 
 def test_smoothing_beats_raw_and_rejects_every_outlier():
@@ -254,21 +258,24 @@ def test_bad_config_is_refused():
         SmootherConfig(fast_damping=1.2)
 
 
-@pytest.mark.parametrize(("seed", "kick_deg_s"), [(0, -60.0), (1, 75.0), (2, -80.0)])
-def test_a_true_fast_bump_is_followed_from_its_second_frame(seed, kick_deg_s):
+@pytest.mark.parametrize(("seed", "kick_deg_s"), [(0, -45.0), (1, 45.0), (2, -50.0)])
+def test_the_confirmation_rule_follows_a_true_fast_bump_from_its_second_frame(seed, kick_deg_s):
+    # the rule alone (bump_rate_hz 0: no bump taken at its first frame)
     t, truth, meas = bump_drive(seed, kick_deg_s)
     k0 = 30
     runs = {}
-    for name, cfg in (("old", SmootherConfig(confirm_probability=None)), ("new", SmootherConfig())):
+    no_bump = SmootherConfig(bump_rate_hz=0.0)
+    for name, cfg in (("old", replace(no_bump, confirm_probability=None)), ("new", no_bump)):
         s = AttitudeSmoother(cfg)
         outs = [s.step(tk, m) for tk, m in zip(t, meas)]
         runs[name] = (outs, np.degrees([o.pitch_rad - truth[k] for k, o in enumerate(outs)]), s.counts())
     jump = math.degrees(truth[k0] - truth[k0 - 1])
-    assert abs(jump) > 3.5  # faster than the filter's model expects in one frame
+    assert abs(jump) > 2.5  # faster than the filter's model expects in one frame
     old_outs, old_err, old_counts = runs["old"]
-    # without the rule the gate rejects the bump's first two frames and the filter misses by > 3 deg
-    assert [o.rejected for o in old_outs[k0 : k0 + 2]] == [("pitch",)] * 2
-    assert np.max(np.abs(old_err[k0 + 1 :])) > 3.0
+    # without the rule the gate rejects the bump's first frame too, and nothing confirms it (at these kicks its second
+    # frame passes the gate: since session 37's kick times, the rule's confirmation seldom changes an estimate)
+    assert old_outs[k0].rejected == ("pitch",) and abs(old_err[k0]) > 2.5 and old_counts["confirmed"] == 0
+    assert old_outs[k0 + 1].status == "update"
     outs, err, counts = runs["new"]
     # with it, the first frame of the bump is still rejected (one frame cannot tell a bump from an
     # outlier), the second confirms it, and from then on the filter follows the truth within 0.2 deg
@@ -278,6 +285,28 @@ def test_a_true_fast_bump_is_followed_from_its_second_frame(seed, kick_deg_s):
     assert counts["confirmed"] == 1 and counts["reverted"] == 0 and counts["rejected_angles"] == 1
 
 
+@pytest.mark.parametrize("lead", [0.9, 0.1])
+@pytest.mark.parametrize(("seed", "kick_deg_s"), [(0, -40.0), (1, 45.0), (2, -50.0)])
+def test_a_hard_bump_is_followed_from_its_first_frame_whenever_it_came_between_two(seed, kick_deg_s, lead):
+    # session 36: on a synth drive at 10 fps a hard bump that came late between two frames was rejected twice (the kick
+    # hypothesis put the kick just after the previous frame), and every rejected first frame cost the bump's size:
+    # the filter was worse than the raw estimates. The kick's time is now unknown in the interval, and a rejected
+    # value that is more likely a bump than an outlier is taken at once (bump_log_odds)
+    # (a kick early in the interval shows at frame k0, one late in it at k0 + 1: the angle has hardly moved by k0)
+    t, truth, meas = bump_drive(seed, kick_deg_s, lead=lead)
+    first = 30 if lead > 0.5 else 31
+    s = AttitudeSmoother()
+    outs = [s.step(tk, m) for tk, m in zip(t, meas)]
+    err = np.degrees([o.pitch_rad - truth[k] for k, o in enumerate(outs)])
+    assert outs[first].status == "bump" and outs[first].rejected == ()
+    assert np.max(np.abs(err)) < 0.3
+    assert s.counts()["bumps"] == 1 and s.counts()["rejected_angles"] == 0
+    for cfg in (SmootherConfig(bump_rate_hz=0.0), SmootherConfig(confirm_probability=None)):  # the rule, the gate alone
+        other = AttitudeSmoother(cfg)
+        other_err = np.degrees([other.step(tk, m).pitch_rad - truth[k] for k, (tk, m) in enumerate(zip(t, meas))])
+        assert np.max(np.abs(other_err)) > 2.0
+
+
 @pytest.mark.parametrize(
     ("values_deg", "fps"),
     [
@@ -285,6 +314,7 @@ def test_a_true_fast_bump_is_followed_from_its_second_frame(seed, kick_deg_s):
         ([5.0, -4.0], 10.0),
         ([8.0, 8.3], 10.0),
         ([5.0, 8.0], 10.0),
+        ([5.0, 5.0], 10.0),  # session 36 confirmed this pair as a bump (its kick just after the previous frame)
         ([8.0], 30.0),
         ([8.0, -6.0], 30.0),
         ([8.0, 8.0], 30.0),
@@ -301,16 +331,19 @@ def test_isolated_outliers_and_two_wild_values_in_a_row_are_still_rejected(value
     assert np.max(np.abs(err[k0 - 5 :])) < 0.3  # the filter never followed them
 
 
-def test_a_wrongly_confirmed_pair_reverts_on_the_next_good_frame():
-    # at 10 fps a jump of 5 deg that stays for one more frame is what a bump near its peak looks like:
-    # the rule confirms it (a limit of deciding from two frames); the next good value returns to the track
+def test_a_wrongly_taken_bump_reverts_on_the_next_good_frame():
+    # at 10 fps a single precise value 3 deg off is more likely a bump than an outlier (bump_log_odds) and is taken at
+    # once; the next good value fits the track it left far better and returns the filter there
     k0 = 30
-    s, outs, err = with_wild([5.0, 5.0], fps=10.0, n=k0 + 20, k0=k0)
-    assert outs[k0].rejected == ("pitch",)
-    assert outs[k0 + 1].status == "confirm" and err[k0 + 1] == pytest.approx(5.0, abs=0.3)
-    assert outs[k0 + 2].status == "confirm" and abs(err[k0 + 2]) < 0.3
-    assert np.max(np.abs(err[k0 + 2 :])) < 0.3
-    assert s.counts()["confirmed"] == 1 and s.counts()["reverted"] == 1
+    s, outs, err = with_wild([3.0], fps=10.0, n=k0 + 20, k0=k0)
+    assert outs[k0].status == "bump" and err[k0] == pytest.approx(3.0, abs=0.3)
+    assert outs[k0 + 1].status == "confirm" and np.max(np.abs(err[k0 + 1 :])) < 0.3
+    assert s.counts()["bumps"] == 1 and s.counts()["reverted"] == 1 and s.counts()["confirmed"] == 0
+    # with one frame of look-ahead the bump's frame is put back on the track too
+    t, meas, truth = _wild_sequence([3.0])
+    outs = smooth_offline(t, meas)
+    assert [o.status for o in outs[30:32]] == ["revised", "confirm"]
+    assert np.max(np.abs(np.degrees([o.pitch_rad for o in outs]) - np.degrees(truth))) < 0.3
 
 
 def _one_surprise(jump_deg, none_there=False):
@@ -430,14 +463,15 @@ def _same(a, b):
 
 
 def test_look_ahead_revises_the_first_frame_of_a_bump_and_undoes_a_wrong_confirmation():
-    t, truth, meas = bump_drive(0, -60.0)
+    cfg = SmootherConfig(bump_rate_hz=0.0)  # the confirmation rule alone: a bump's first frame rejected
+    t, truth, meas = bump_drive(0, -45.0)
     k0 = 30
-    outs = smooth_offline(t, meas)
-    s = AttitudeSmoother()
+    outs = smooth_offline(t, meas, cfg)
+    s = AttitudeSmoother(cfg)
     causal = [s.step(tk, m) for tk, m in zip(t, meas)]
     err = np.degrees([o.pitch_rad - truth[k] for k, o in enumerate(outs)])
     assert outs[k0].status == "revised" and outs[k0].rejected == ()
-    assert abs(np.degrees(causal[k0].pitch_rad - truth[k0])) > 3.0  # the causal filter cannot know yet
+    assert abs(np.degrees(causal[k0].pitch_rad - truth[k0])) > 2.5  # the causal filter cannot know yet
     # the bump is fast motion: the revised frame's mounting offset stays with its neighbours' (QA, session 30: the
     # offset given the bump's whole value passed)
     offsets = np.degrees([outs[k].pitch_offset_rad for k in (k0 - 1, k0, k0 + 1)])
@@ -446,15 +480,15 @@ def test_look_ahead_revises_the_first_frame_of_a_bump_and_undoes_a_wrong_confirm
     # every other frame is the causal filter's
     assert all(_same(o, c) for k, (o, c) in enumerate(zip(outs, causal)) if k != k0)
     # a wrongly confirmed pair (see above) is put back on the track, both frames
-    t, meas, truth = _wild_sequence([5.0, 5.0])
-    outs = smooth_offline(t, meas)
+    t, meas, truth = _wild_sequence([3.0, 3.0])
+    outs = smooth_offline(t, meas, cfg)
     assert [o.status for o in outs[30:33]] == ["update", "revised", "confirm"]
     assert outs[30].rejected == ("pitch",)
     assert np.max(np.abs(np.degrees([o.pitch_rad for o in outs]) - np.degrees(truth))) < 0.3
     # outliers that confirm nothing: look-ahead changes nothing
     t, meas, _ = _wild_sequence([5.0, -4.0])
-    s = AttitudeSmoother()
-    assert all(_same(o, s.step(tk, m)) for tk, m, o in zip(t, meas, smooth_offline(t, meas)))
+    s = AttitudeSmoother(cfg)
+    assert all(_same(o, s.step(tk, m)) for tk, m, o in zip(t, meas, smooth_offline(t, meas, cfg)))
 
 
 def test_a_bump_beyond_the_allowed_kick_is_treated_as_before():
@@ -689,19 +723,20 @@ def test_the_config_refuses_values_that_break_the_filter():
 def test_a_second_measurement_of_the_same_time_tests_the_bump_the_first_left():
     # compare.fuse_sequence feeds a frame's two inputs at one time and says the second tests the first's kick
     # hypothesis; it never did (the alternative was predicted only to later times), and the second dropped it
-    obj, state = AttitudeSmoother(), initial_state()
+    cfg = SmootherConfig(bump_rate_hz=0.0)  # the 3 deg jump would be taken at once as a bump
+    obj, state = AttitudeSmoother(cfg), initial_state()
     still = Measurement(0.0, 0.0, math.radians(0.1), math.radians(0.1))
     for k in range(30):
-        a = obj.step(k / 30, still)
-        state, b = step(state, k / 30, still, CFG)
-    jump = Measurement(math.radians(2.0), 0.0, math.radians(0.1), math.radians(0.1))
-    a, (state, b) = obj.step(1.0, jump), step(state, 1.0, jump, CFG)
+        a = obj.step(k / 10, still)
+        state, b = step(state, k / 10, still, cfg)
+    jump = Measurement(math.radians(3.0), 0.0, math.radians(0.1), math.radians(0.1))
+    a, (state, b) = obj.step(3.0, jump), step(state, 3.0, jump, cfg)
     _agree(a, b)
     assert a.rejected == ("pitch",) and state.alternative[0] is not None
-    a, (state, b) = obj.update(jump), update(state, jump, CFG)  # the other input, the same frame
+    a, (state, b) = obj.update(jump), update(state, jump, cfg)  # the other input, the same frame
     _agree(a, b)
     assert a.status == "confirm" and a.confirmed == ("pitch",) and a.rejected == ()
-    assert math.degrees(a.pitch_rad) == pytest.approx(2.0, abs=0.1)
+    assert math.degrees(a.pitch_rad) == pytest.approx(3.0, abs=0.1)
 
 
 @pytest.mark.parametrize("std_deg", [0.05, 1.5])
@@ -716,19 +751,20 @@ def test_the_gate_is_the_innovation_against_the_predicted_and_the_measurement_va
     assert CFG.gate_threshold(1) == pytest.approx(chi2.ppf(CFG.gate_probability, 1), rel=1e-9)
     assert CFG.gate_threshold(2) == pytest.approx(chi2.ppf(CFG.gate_probability, 2), rel=1e-9)
     std = math.radians(std_deg)
+    cfg = SmootherConfig(bump_rate_hz=0.0)  # the gate alone: at 0.05 deg a value just outside it would be a bump
     state = initial_state()
     for k in range(20):  # a level drive measured at that std
-        state = predict(state, k / 30.0, CFG)
-        state, _ = update(state, Measurement(0.0, 0.0, std, std), CFG)
-    ahead = predict(state, 20 / 30.0, CFG)
-    R = measurement_noise(std, CFG)
+        state = predict(state, k / 30.0, cfg)
+        state, _ = update(state, Measurement(0.0, 0.0, std, std), cfg)
+    ahead = predict(state, 20 / 30.0, cfg)
+    R = measurement_noise(std, cfg)
     for i, angle in enumerate(("pitch", "roll")):
         s = float((H_ANGLE @ ahead.P[i] @ H_ANGLE.T)[0, 0]) + R
-        edge = math.sqrt(CFG.gate_threshold(1) * s)
+        edge = math.sqrt(cfg.gate_threshold(1) * s)
         centre = float(ahead.x[i, 0] + ahead.x[i, 1])
         for factor, taken in ((0.99, True), (1.01, False)):
             values = {"pitch": 0.0, "roll": 0.0, angle: centre + factor * edge}
-            _, out = update(ahead, Measurement(values["pitch"], values["roll"], std, std), CFG)
+            _, out = update(ahead, Measurement(values["pitch"], values["roll"], std, std), cfg)
             assert (angle not in out.rejected) == taken, (angle, factor, out.status)
 
 
@@ -750,7 +786,7 @@ def test_the_reported_stds_are_those_of_the_state_covariance():
 def test_a_bump_is_confirmed_where_its_gaussian_likelihood_ratio_reaches_the_configured_one(ratio):
     # confirm_likelihood_ratio: the next measurement switches to the kick hypothesis only where that hypothesis
     # explains it at least this many times better than the track, a ratio of the two Gaussian predictive densities,
-    # each with its own variance (here the track's std is 1.6 times the hypothesis's, a factor 1.6 in the ratio).
+    # each with its own variance (here the two stds differ by some 20 %, a factor of that size in the ratio).
     # At 10 fps a 2.5 deg jump is rejected and leaves a hypothesis; within that hypothesis's chi-square region, a
     # next measurement at log ratio log(ratio) + 0.2 confirms it, one at log(ratio) - 0.2 does not.
     from scipy.optimize import brentq
@@ -758,7 +794,7 @@ def test_a_bump_is_confirmed_where_its_gaussian_likelihood_ratio_reaches_the_con
 
     from geomono.smoothing import H_ANGLE, alternative_prediction, measurement_noise, predict
 
-    cfg = SmootherConfig(confirm_likelihood_ratio=ratio)
+    cfg = SmootherConfig(confirm_likelihood_ratio=ratio, bump_rate_hz=0.0)  # the rule alone
     std, fps = math.radians(0.1), 10.0
     state = initial_state()
     for k in range(30):
@@ -771,7 +807,7 @@ def test_a_bump_is_confirmed_where_its_gaussian_likelihood_ratio_reaches_the_con
     x_alt, P_alt = alternative_prediction(state.alternative[0], t, cfg)
     track = (float(ahead.x[0, 0] + ahead.x[0, 1]), math.sqrt(float((H_ANGLE @ ahead.P[0] @ H_ANGLE.T)[0, 0]) + R))
     kick = (float(x_alt[0] + x_alt[1]), math.sqrt(float((H_ANGLE @ P_alt @ H_ANGLE.T)[0, 0]) + R))
-    assert track[1] / kick[1] > 1.5  # the variances differ: their ratio counts
+    assert abs(math.log(track[1] / kick[1])) > 0.15  # the variances differ: their ratio counts
 
     def log_lr(z):
         return norm.logpdf(z, *kick) - norm.logpdf(z, *track)
@@ -788,3 +824,82 @@ def test_smooth_offline_refuses_times_and_measurements_of_two_lengths():
     with pytest.raises(ValueError, match="3 times for 1 measurements"):
         smooth_offline([0.0, 0.1, 0.2], [Measurement(0.01, 0.02, 1e-3, 1e-3)])
     assert len(smooth_offline(np.array([0.0, 0.1]), iter([None, Measurement(0.01, 0.02, 1e-3, 1e-3)]))) == 2
+
+
+def test_the_kick_covariance_is_the_mean_over_a_kick_time_uniform_in_the_interval():
+    # session 37: a kick at tau after the previous frame moves the state by kick_direction(dt - tau); the covariance is
+    # kick_std^2 times the mean of g g^T over tau (integrated here), not the kick just after the previous frame's
+    from scipy.integrate import quad
+
+    from geomono.smoothing import kick_covariance, kick_direction
+
+    dt = 0.1
+    exact = (
+        np.array(
+            [
+                [
+                    quad(
+                        lambda tau, r=r, c=c: kick_direction(dt - tau, CFG)[r] * kick_direction(dt - tau, CFG)[c], 0, dt
+                    )[0]
+                    for c in range(3)
+                ]
+                for r in range(3)
+            ]
+        )
+        * CFG.kick_std_rad_s**2
+        / dt
+    )
+    np.testing.assert_allclose(kick_covariance(dt, CFG), exact, rtol=0.02, atol=1e-12)
+    g = kick_direction(dt, CFG)
+    start = CFG.kick_std_rad_s**2 * np.outer(g, g)
+    assert kick_covariance(dt, CFG)[1, 1] < 0.5 * start[1, 1]  # a late kick has moved the angle less by the frame
+
+
+def test_a_rejected_value_is_taken_as_a_bump_where_the_posterior_odds_favour_it():
+    # bump_log_odds: Poisson bump prior and the kick's Gaussian against the outlier prior and its uniform density;
+    # on either side of the innovation where the odds are 1 the filter takes the value as a bump or rejects it
+    from scipy.optimize import brentq
+    from scipy.stats import norm
+
+    from geomono.smoothing import H_ANGLE, bump_log_odds, kick_covariance, measurement_noise
+
+    std, fps = math.radians(0.03), 10.0
+    state = initial_state()
+    for k in range(30):
+        state, _ = step(state, k / fps, Measurement(0.0, 0.0, std, std), CFG)
+    ahead = predict(state, 30 / fps, CFG)
+    R = measurement_noise(std, CFG)
+    s = float(H_ANGLE[0] @ ahead.P[0] @ H_ANGLE[0]) + R
+    centre = float(ahead.x[0, 0] + ahead.x[0, 1])
+    dt = ahead.last_dt_s
+    p_b = 1 - math.exp(-CFG.bump_rate_hz * dt)
+    sk = s + float(H_ANGLE[0] @ kick_covariance(dt, CFG) @ H_ANGLE[0])
+    for y in (math.radians(1.0), math.radians(3.0)):
+        expected = math.log(p_b * (1 - CFG.outlier_probability) * norm.pdf(y, 0, math.sqrt(sk))) - math.log(
+            CFG.outlier_probability * (1 - p_b) / (2 * CFG.outlier_range_rad)
+        )
+        assert bump_log_odds(y, s, dt, CFG) == pytest.approx(expected, rel=1e-9)
+    edge = math.sqrt(CFG.gate_threshold(1) * s)
+    y0 = brentq(lambda y: bump_log_odds(y, s, dt, CFG), edge, math.radians(10.0))
+    assert ((y0 / math.sqrt(sk)) ** 2) < CFG.confirm_threshold()  # the kick explains values on both sides of y0
+    for factor, status in ((0.97, "bump"), (1.03, "rejected")):
+        new, out = update(ahead, Measurement(centre + factor * y0, None, std, None), CFG)
+        assert out.status == status, (factor, out.status)
+        if status == "rejected":
+            assert new.alternative[0].origin == "kick"  # left for the next frame to confirm
+        else:
+            assert new.alternative[0].origin == "track" and new.n_bumps == 1
+    assert bump_log_odds(math.radians(3.0), s, dt, replace(CFG, bump_rate_hz=0.0)) == -math.inf
+
+
+def test_the_bump_prior_is_validated():
+    for bad in (
+        {"bump_rate_hz": -0.1},
+        {"bump_rate_hz": math.inf},
+        {"outlier_probability": 0.0},
+        {"outlier_probability": 1.0},
+        {"outlier_range_rad": 0.0},
+        {"outlier_range_rad": 4.0},
+    ):
+        with pytest.raises(ValueError, match=next(iter(bad))):
+            SmootherConfig(**bad)
