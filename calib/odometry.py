@@ -22,7 +22,7 @@ import numpy as np
 
 from geomono import video
 from geomono.camera import Intrinsics
-from geomono.errors import CalibFormatError, CameraError, PosesError, write_file_atomic
+from geomono.errors import CalibFormatError, CameraError, PosesError, read_text, write_file_atomic
 from geomono.kitti import PROJECTION_KEYS, calib_matrix, projection_key, projection_matrix, read_calib
 
 #: Largest ``max |R^T R - I|`` accepted for a pose's rotation. KITTI prints 7 significant digits
@@ -73,14 +73,8 @@ class Poses:
 
 
 def _read_lines(path: Path, what: str) -> list[str]:
-    try:
-        return path.read_text(encoding="utf-8-sig").splitlines()  # a byte-order mark, as some editors write one
-    except FileNotFoundError:
-        raise PosesError(f"{path}: {what} file not found") from None
-    except IsADirectoryError:
-        raise PosesError(f"{path}: is a folder, expected a {what} file") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise PosesError(f"{path}: cannot read {what} file ({exc})") from None
+    """The lines of a poses or trajectory file; a missing, folder or unreadable one raises PosesError."""
+    return read_text(path, f"{what} file", PosesError).splitlines()
 
 
 def project_to_so3(R: np.ndarray) -> np.ndarray:

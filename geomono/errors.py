@@ -59,14 +59,17 @@ class OutputError(GeomonoError):
 def read_text(path, what: str, error: type[GeomonoError] = InputError) -> str:
     """The text of a file (UTF-8; a leading byte-order mark dropped); a missing or unreadable one raises ``error``.
 
-    Messages: ``"{path}: {what} not found"`` and ``"{path}: cannot read {what} (...)"``. A byte-order mark, as
-    some Windows editors write, would otherwise stick to the first field (``'\ufeffCar'``).
+    Messages: ``"{path}: {what} not found"``, ``"{path}: is a folder, expected a {what}"`` and ``"{path}: cannot
+    read {what} (...)"``. A byte-order mark, as some Windows editors write, would otherwise stick to the first field
+    (``'\ufeffCar'``).
     """
     path = Path(path)
     try:
         return path.read_text(encoding="utf-8-sig")
     except FileNotFoundError:
         raise error(f"{path}: {what} not found") from None
+    except IsADirectoryError:  # its message was a bare "[Errno 21] Is a directory" in brackets
+        raise error(f"{path}: is a folder, expected a {what}") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise error(f"{path}: cannot read {what} ({exc})") from None
 

@@ -86,6 +86,16 @@ def test_missing_and_empty_poses(tmp_path):
         read_poses(tmp_path / "nope.txt")
     with pytest.raises(PosesError, match="empty"):
         read_poses(_write(tmp_path, "e.txt", [""]))
+    with pytest.raises(PosesError, match="is a folder, expected a poses file"):
+        read_poses(tmp_path)
+    # the same message from every reader of geomono.errors.read_text (its folder case said "[Errno 21] Is a directory")
+    from geomono.errors import CalibFormatError, LabelFormatError
+    from geomono.kitti import read_calib, read_labels
+
+    with pytest.raises(CalibFormatError, match="is a folder, expected a calib file"):
+        read_calib(tmp_path)
+    with pytest.raises(LabelFormatError, match="is a folder, expected a label file"):
+        read_labels(tmp_path)
 
 
 def test_rounded_poses_are_accepted_and_projected(tmp_path):
