@@ -110,8 +110,9 @@ def kalman_configs(config: SmootherConfig) -> dict[str, SmootherConfig]:
 def run_methods(t, meas, config: SmootherConfig):
     """(2, N) estimates (NaN where none) of raw, EMA and the Kalman filters; per filter its rejections and counts.
 
-    Returns ``(estimates, rejected, counts)``: ``rejected[name]`` (N,) bool, a frame where the filter
-    rejected at least one angle; ``counts[name]`` its :meth:`AttitudeSmoother.counts`.
+    Returns ``(estimates, rejected, counts, bumped)``: ``rejected[name]`` (N,) bool, a frame where the filter
+    rejected at least one angle; ``counts[name]`` its :meth:`AttitudeSmoother.counts`; ``bumped[name]`` (N,) bool, a
+    frame of status ``bump`` (a rejected angle taken at once as a bump).
     """
     n = len(meas)
     raw = np.full((2, n), np.nan)
@@ -124,20 +125,23 @@ def run_methods(t, meas, config: SmootherConfig):
         if state is not None:
             ema[:, k] = state
     ests = {"raw": raw, "EMA 0.3": ema}
-    rejected, counts = {}, {}
+    rejected, counts, bumped = {}, {}, {}
     for name, cfg in kalman_configs(config).items():
         smoother = AttitudeSmoother(cfg)
         est = np.full((2, n), np.nan)
         rej = np.zeros(n, bool)
+        bump = np.zeros(n, bool)
         for k, m in enumerate(meas):
             out = smoother.step(t[k], m)
             rej[k] = bool(out.rejected)  # either angle
+            bump[k] = out.status == "bump"
             if out.valid:
                 est[:, k] = (out.pitch_rad, out.roll_rad)
         ests[name], rejected[name], counts[name] = est, rej, smoother.counts()
+        bumped[name] = bump
         if name == "Kalman":
             ests["Kalman + look-ahead"] = look_ahead(t, meas, cfg)
-    return ests, rejected, counts
+    return ests, rejected, counts, bumped
 
 
 def look_ahead(t, meas, config: SmootherConfig) -> np.ndarray:
@@ -242,7 +246,7 @@ def synth_drive_table(synth_dir: Path, run_dir: Path, config: SmootherConfig) ->
     print(f"\n{synth_dir}: {len(recs)} frames, truth std pitch/roll {gt.std(0)[0]:.2f}/{gt.std(0)[1]:.2f} deg")
     print(
         "| method                 | rmse pitch | rmse roll | bias-free pitch | bias-free roll | jitter pitch "
-        "| jitter roll | max abs err pitch | lag ms | rejected | confirmed |"
+        "| jitter roll | max abs err pitch | lag ms | rejected | confirmed | bumps |"
     )
     print(
         "|------------------------|------------|-----------|-----------------|----------------|--------------"
@@ -255,7 +259,7 @@ def synth_drive_table(synth_dir: Path, run_dir: Path, config: SmootherConfig) ->
         jit = np.nanmean(np.abs(np.diff(e, axis=0)), axis=0)
         c = counts.get(name)
         rej = f"{c['rejected_angles']:8d}" if c else f"{'-':>8}"
-        conf = f"{c['confirmed']:9d}" if c else f"{'-':>9}"
+        conf = f"{c['confirmed']:9d} | {c['bumps']:5d}" if c else f"{'-':>9} | {'-':>5}"
         lag_ms = 1000 * lag_s(t, gt.T, est.T, onsets)
         print(
             f"| {name:<22} | {rm[0]:10.3f} | {rm[1]:9.3f} | {bf[0]:15.3f} | {bf[1]:14.3f} | "
@@ -278,7 +282,7 @@ def kick_sweep(seeds: int, synth_runs: list[tuple[Path, Path]], config: Smoother
     cols = [f"{sc} rmse (conf.)" for sc in SCENARIOS] + [f"{name} pitch rmse (conf.)" for name, _, _ in drives]
     print(
         f"kick_std sweep, confirm_probability {config.confirm_probability}, {seeds} seeds per scenario; "
-        "rmse deg (confirmations+reverts)"
+        "rmse deg (confirmations+reverts+bumps)"
     )
     print("| kick_std deg/s | " + " | ".join(cols) + " |")
     print("|---|" + "---|" * len(cols))
@@ -298,7 +302,7 @@ def kick_sweep(seeds: int, synth_runs: list[tuple[Path, Path]], config: Smoother
                     if out.valid:
                         est[:, k] = (out.pitch_rad, out.roll_rad)
                 rm.append(metrics(t, truth, est, onsets)["rmse"])
-                conf += sm.counts()["confirmed"] + sm.counts()["reverted"]
+                conf += sm.counts()["confirmed"] + sm.counts()["reverted"] + sm.counts()["bumps"]
             cells.append(f"{np.mean(rm):.3f} ({conf})")
         for _, recs, gt in drives:
             sm = AttitudeSmoother(cfg)
@@ -307,7 +311,8 @@ def kick_sweep(seeds: int, synth_runs: list[tuple[Path, Path]], config: Smoother
                 out = sm.step(r["t_s"], measurement_from_record(r))
                 est.append(out.pitch_rad if out.valid else np.nan)
             e = np.degrees(np.array(est, np.float64)) - gt
-            cells.append(f"{np.sqrt(np.nanmean(e**2)):.3f} ({sm.counts()['confirmed'] + sm.counts()['reverted']})")
+            n = sm.counts()["confirmed"] + sm.counts()["reverted"] + sm.counts()["bumps"]
+            cells.append(f"{np.sqrt(np.nanmean(e**2)):.3f} ({n})")
         print(f"| {'off' if kick is None else f'{kick:.0f}'} | " + " | ".join(cells) + " |")
 
 
@@ -350,7 +355,8 @@ def main() -> None:
     )
     header = (
         f"| {'scenario':<16} | {'method':<22} | {'rmse deg':>8} | {'p95 deg':>7} | {'jitter deg':>10} | "
-        f"{'lag ms':>6} | {'coverage':>8} | {'outliers rejected':>23} | {'confirmed':>9} |"
+        f"{'lag ms':>6} | {'coverage':>8} | {'outliers rejected':>23} | {'confirmed':>9} | "
+        f"{'bumps (outliers)':>16} |"
     )
     print(header)
     print("|" + "|".join("-" * (len(c)) for c in header.split("|")[1:-1]) + "|")
@@ -358,24 +364,27 @@ def main() -> None:
     for scenario in SCENARIOS:
         acc: dict[str, list[dict]] = {}
         injected = 0
-        caught: dict[str, list[int]] = {}  # name -> [caught, inliers rejected, confirmed]
+        # name -> [caught, inliers rejected, confirmed, bump frames, of them with an outlier]
+        caught: dict[str, list[int]] = {}
         for seed in range(args.seeds):
             t, truth, meas, onsets, outlier = simulate(seed, scenario, onset=args.onset)
-            ests, rejected, counts = run_methods(t, meas, config)
+            ests, rejected, counts, bumped = run_methods(t, meas, config)
             for name, est in ests.items():
                 acc.setdefault(name, []).append(metrics(t, truth, est, onsets))
             injected += int(outlier.sum())
             for name, rej in rejected.items():
-                c = caught.setdefault(name, [0, 0, 0])
+                c = caught.setdefault(name, [0, 0, 0, 0, 0])
                 c[0] += int((rej & outlier).sum())
                 c[1] += int((rej & ~outlier).sum())
                 c[2] += counts[name]["confirmed"]
+                c[3] += int(bumped[name].sum())
+                c[4] += int((bumped[name] & outlier).sum())
         for name, rows in acc.items():
             mean = {k: float(np.nanmean([r[k] for r in rows])) for k in rows[0]}
-            rej, conf = "-", "-"
+            rej, conf, bumps = "-", "-", "-"
             if name in caught:
                 c = caught[name]
-                rej, conf = f"{c[0]}/{injected} (+{c[1]} inliers)", str(c[2])
+                rej, conf, bumps = f"{c[0]}/{injected} (+{c[1]} inliers)", str(c[2]), f"{c[3]} ({c[4]})"
                 tot = totals.setdefault(name, [0, 0, 0, 0])
                 tot[0] += c[0]
                 tot[1] += injected
@@ -383,7 +392,7 @@ def main() -> None:
                 tot[3] += c[2]
             print(
                 f"| {scenario:<16} | {name:<22} | {mean['rmse']:8.3f} | {mean['p95']:7.3f} | {mean['jitter']:10.3f} | "
-                f"{mean['lag_ms']:6.0f} | {mean['coverage']:8.2f} | {rej:>23} | {conf:>9} |"
+                f"{mean['lag_ms']:6.0f} | {mean['coverage']:8.2f} | {rej:>23} | {conf:>9} | {bumps:>16} |"
             )
     for name, (c, inj, fr, conf) in totals.items():
         print(f"{name}: {c}/{inj} injected outliers rejected, {fr} inlier frames rejected, {conf} confirmations")

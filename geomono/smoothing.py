@@ -115,10 +115,11 @@ class SmootherConfig:
     kick_std_rad_s : standard deviation of the sudden rate change that hypothesis allows, rad/s (4 times
         the model's own stationary rate spread ``2 pi fast_freq_hz fast_std_rad`` = 7.5 deg/s by default).
         A rejected jump larger than a kick of this size can explain in one frame (chi-square at
-        ``confirm_probability``) leaves no hypothesis: at 30 fps, 30 deg/s and 0.99 that is about 2.5 deg,
-        at 10 fps about 5 deg. Chosen by measurement (``bench/smoothing.py``, BENCHMARKS.md): 50 deg/s and more
-        let pairs of outliers confirm each other on the simulated drives. The kick comes at an unknown time in the
-        interval (:func:`kick_covariance`).
+        ``confirm_probability``) leaves no hypothesis: at 30 fps, 30 deg/s and 0.99 that is about 1.3 deg,
+        at 10 fps about 3.2 deg, for a precise measurement (2.5 and 5 deg before session 37's kick times).
+        Chosen by measurement (``bench/smoothing.py``, BENCHMARKS.md): 50 deg/s and more let pairs of outliers
+        confirm each other on the simulated drives. The kick comes at an unknown time in the interval since the
+        angle's last measurement (:func:`kick_covariance`).
     bump_rate_hz : how often, per second, a bump kicks the suspension (a Poisson rate): the prior of the
         hypothesis "a bump" when the gate rejects an angle. Against it stands "an outlier", of prior
         ``outlier_probability`` and a density uniform over ``+-outlier_range_rad`` around the prediction. When
@@ -317,12 +318,14 @@ def bump_log_odds(innovation_rad: float, var_rad2: float, dt_s: float, config: S
     ``innovation_rad``: the measurement minus the prediction; ``var_rad2``: its variance with no kick (the
     prediction's and the measurement's). A bump (Poisson, ``config.bump_rate_hz``; the measurement good)
     explains the innovation as a Gaussian of that variance plus the kick's (:func:`kick_covariance`); an
-    outlier (``config.outlier_probability``, no bump) as a density uniform over ``+-config.outlier_range_rad``.
-    ``-inf`` when ``bump_rate_hz`` is 0.
+    outlier (``config.outlier_probability``, no bump) as a density uniform over ``+-config.outlier_range_rad``
+    (``inf`` beyond it). ``-inf`` when ``bump_rate_hz`` is 0 or ``dt_s`` is not positive.
     """
     p_bump = -math.expm1(-config.bump_rate_hz * dt_s)
     if not p_bump > 0:
         return -math.inf
+    if abs(innovation_rad) > config.outlier_range_rad:  # no outlier lands there
+        return math.inf
     s = var_rad2 + float(H_ANGLE[0] @ kick_covariance(dt_s, config) @ H_ANGLE[0])
     log_bump = math.log(p_bump) + math.log1p(-config.outlier_probability)
     log_bump += -0.5 * innovation_rad * innovation_rad / s - 0.5 * math.log(2.0 * math.pi * s)
@@ -359,8 +362,10 @@ class Alternative:
     origin : str
         ``kick``: a measurement was rejected and a bump of the allowed size explains it
         (:func:`kick_hypothesis`); ``track``: the filter's own track, left when a kick was confirmed;
-        ``update``: the prediction before an accepted but surprising measurement moved the track
-        (the origins in :data:`RETURN_ORIGINS` are tracks left: taking one again is counted as ``reverted``).
+        ``update``: the prediction before an accepted but surprising measurement moved the track;
+        ``bump``: the filter's own track, left when a rejected measurement was taken at once as a bump (a next
+        measurement that fits neither returns to it, ``drop``) (the origins in :data:`RETURN_ORIGINS` are
+        tracks left: taking one again is counted as ``reverted``).
     """
 
     t_s: float
@@ -512,6 +517,8 @@ class SmootherState:
         Time of the last step, seconds (None before the first).
     last_accept_t_s : float or None
         Time of the last accepted measurement.
+    angle_measure_t_s : (float or None, float or None)
+        Per angle the time of its last measurement, accepted or not (the interval a kick is assumed in ends there).
     angle_accept_t_s : (float or None, float or None)
         Per angle the time of its last accepted measurement (the per-angle gap rule).
     initialised : bool
@@ -528,7 +535,8 @@ class SmootherState:
         single angle measurements rejected, predict-only steps, re-initialisations.
     n_confirmed, n_reverted : int
         Angle measurements that confirmed a bump (the kick hypothesis of the previous, rejected, one) and
-        that returned to a track left (at such a confirmation, or at a surprising accepted measurement).
+        that returned to a track left (at such a confirmation, at a bump taken at once, or at a surprising accepted
+        measurement).
     n_bumps : int
         Angle measurements the gate rejected but the filter took at once as a bump's first frame (status ``bump``).
     measured : (bool, bool)
@@ -541,6 +549,7 @@ class SmootherState:
     t_s: float | None = None
     last_accept_t_s: float | None = None
     angle_accept_t_s: tuple[float | None, float | None] = (None, None)
+    angle_measure_t_s: tuple[float | None, float | None] = (None, None)
     initialised: bool = False
     consecutive_rejects: tuple[int, int] = (0, 0)
     alternative: tuple[Alternative | None, Alternative | None] = (None, None)
@@ -631,6 +640,7 @@ def predict(state: SmootherState, t_s: float, config: SmootherConfig) -> Smoothe
             alternative=(None, None),
             measured=(False, False),
             angle_accept_t_s=(None, None),
+            angle_measure_t_s=(None, None),
         )
     fresh = _fresh_angles(state.measured, state.angle_accept_t_s, t_s, config)
     if fresh != state.measured:
@@ -653,9 +663,11 @@ def predict(state: SmootherState, t_s: float, config: SmootherConfig) -> Smoothe
 
 #: The actions of :class:`_Plan` that use the angle's measurement, and those of them that start the angle afresh.
 USED_ACTIONS = ("update", "restart", "first", "confirm", "bump")
+#: The actions that reject the angle's measurement (``drop`` also returns to the track a bump left).
+REJECT_ACTIONS = ("reject", "drop")
 START_ACTIONS = ("restart", "first")
 #: The origins of an :class:`Alternative` that is a track the filter left (taking it again is a return, ``reverted``).
-RETURN_ORIGINS = ("track", "update")
+RETURN_ORIGINS = ("track", "update", "bump")
 
 
 @dataclass(frozen=True)
@@ -681,7 +693,7 @@ class _Plan:
 
     @property
     def rejected(self) -> tuple[str, ...]:
-        return tuple(a for a, act in zip(ANGLES, self.actions) if act == "reject")
+        return tuple(a for a, act in zip(ANGLES, self.actions) if act in REJECT_ACTIONS)
 
     @property
     def confirmed(self) -> tuple[str, ...]:
@@ -691,6 +703,11 @@ class _Plan:
         """Which angles have been measured after this update (a start forgets the earlier ones)."""
         before = (False, False) if self.start else measured
         return tuple(bool(m or act in USED_ACTIONS) for m, act in zip(before, self.actions))
+
+    def measured_at_after(self, measure_t_s: tuple, t_s: float) -> tuple:
+        """Per angle the time of its last measurement, accepted or not, after this update."""
+        before = (None, None) if self.start else measure_t_s
+        return tuple(b if act == "none" else t_s for b, act in zip(before, self.actions))
 
     def accepted_after(self, accept_t_s: tuple, t_s: float) -> tuple:
         """Per angle the time of its last accepted measurement after this update."""
@@ -712,7 +729,8 @@ class _Plan:
         """The counters after this update."""
         used = self.status != "rejected"
         consec = tuple(
-            c + 1 if act == "reject" else (0 if act in USED_ACTIONS else c) for c, act in zip(consecutive, self.actions)
+            c + 1 if act in REJECT_ACTIONS else (0 if act in USED_ACTIONS else c)
+            for c, act in zip(consecutive, self.actions)
         )
         return {
             "n_updates": n_updates + used,
@@ -740,6 +758,7 @@ def _plan(
     config: SmootherConfig,
     measured: tuple[bool, bool] = (True, True),
     accept_t_s: tuple = (None, None),
+    measure_t_s: tuple = (None, None),
 ) -> _Plan:
     """Gate each measured angle on its own squared Mahalanobis distance (chi-square, 1 dof).
 
@@ -799,17 +818,26 @@ def _plan(
         actions.append("reject")
         if confirm_threshold is None:
             continue
-        # keep a kick hypothesis when a bump of the allowed size explains the jump
-        hkh = float(H_ANGLE[0] @ kick_covariance(last_dt_s, config) @ H_ANGLE[0])
-        if y * y / (s_i + hkh) > confirm_threshold:
+        if pred is not None and alternative[i].origin == "bump":
+            # the bump taken at this angle's last measurement is not continued by this one, which fits neither it
+            # nor the track it left: the bump was more likely an outlier after all, so go back to that track
+            actions[-1] = "drop"
+            switch[i], origins[i] = pred, "bump"
             continue
-        if bump_log_odds(y, s_i, last_dt_s, config) >= 0.0:
+        # keep a kick hypothesis when a bump of the allowed size explains the jump; the kick came after this
+        # angle's last measurement (not merely after the last prediction step: a frame without an estimate
+        # shortened that interval, and a second measurement of the same time was allowed a kick of its own)
+        kick_dt = t_s - measure_t_s[i] if measure_t_s[i] is not None else last_dt_s
+        K = kick_covariance(kick_dt, config)
+        if y * y / (s_i + float(H_ANGLE[0] @ K @ H_ANGLE[0])) > confirm_threshold:
+            continue
+        if bump_log_odds(y, s_i, kick_dt, config) >= 0.0:
             # more likely a bump than an outlier: take the kick hypothesis now, keep the track to return to
             actions[-1] = "bump"
-            switch[i] = (x[i].copy(), P[i] + kick_covariance(last_dt_s, config))
-            alt_out[i] = Alternative(t_s, x[i].copy(), P[i].copy(), "track")
+            switch[i] = (x[i].copy(), P[i] + K)
+            alt_out[i] = Alternative(t_s, x[i].copy(), P[i].copy(), "bump")
             continue
-        alt_out[i] = Alternative(t_s, *kick_hypothesis(x[i], P[i], last_dt_s, z, R, config), "kick")
+        alt_out[i] = Alternative(t_s, *kick_hypothesis(x[i], P[i], kick_dt, z, R, config), "kick")
     if "restart" in actions:
         status = "reinit"
     elif "confirm" in actions:
@@ -886,6 +914,7 @@ def update(
         config,
         state.measured,
         state.angle_accept_t_s,
+        state.angle_measure_t_s,
     )
     counters = plan.counters(
         state.n_updates,
@@ -903,8 +932,9 @@ def update(
     else:
         x, P = state.x.copy(), state.P.copy()
     for i, (a, act) in enumerate(zip(ANGLES, plan.actions)):
-        if act in ("confirm", "bump"):
-            x[i], P[i] = plan.switch[i]  # the alternative predicted to now, or the kick's prediction; updated below
+        if act in ("confirm", "bump", "drop"):
+            # the alternative predicted to now, or the kick's prediction; updated below unless dropped
+            x[i], P[i] = plan.switch[i]
         if act in START_ACTIONS:  # started from the measurement, which entered then
             x[i], P[i] = _start_angle(measurement.angle(a), measurement.std(a), config)
         elif act in USED_ACTIONS:
@@ -921,6 +951,7 @@ def update(
         initialised=True,
         last_accept_t_s=t_s if used else state.last_accept_t_s,
         angle_accept_t_s=plan.accepted_after(state.angle_accept_t_s, t_s),
+        angle_measure_t_s=plan.measured_at_after(state.angle_measure_t_s, t_s),
         alternative=plan.alternative,
         measured=measured,
         **counters,
@@ -941,12 +972,13 @@ def smooth_offline(
     """A whole sequence through the filter with a one-frame look-ahead (offline use; pure).
 
     The causal filter's estimates (:func:`step`), except where a frame's measurement of an angle
-    confirmed the alternative left by that angle's previous measurement: the frame of that previous
-    measurement then gets the alternative's estimate of that angle, smoothed with the confirming
-    measurement (one Rauch-Tung-Striebel step, :func:`_smoothed_back`; its status becomes ``revised`` and
-    the angle leaves its ``rejected``). So the first frame of a confirmed bump, which a causal filter
-    must reject, follows the bump; when the next frame reverts a wrongly confirmed pair of wild
-    values, both frames of the pair are put back on the old track; and the frame of a surprising value
+    confirmed the alternative left by that angle's previous measurement, or dropped a bump that measurement
+    took (status ``bump``, not continued): the frame of that previous measurement then gets the alternative's
+    estimate of that angle, smoothed with the confirming measurement (one Rauch-Tung-Striebel step,
+    :func:`_smoothed_back`; its status becomes ``revised`` and the angle leaves its ``rejected``). So the first
+    frame of a confirmed bump, which the causal filter rejected, follows the bump; a bump taken at once that the
+    next frame undid or dropped is put back on the old track; when the next frame reverts a wrongly confirmed pair
+    of wild values, both frames of the pair are put back on the old track; and the frame of a surprising value
     that the next frame undid is estimated from its neighbours alone. A frame's estimate thus depends on
     the next frame's measurement (one frame of delay if run live).
 
@@ -972,7 +1004,9 @@ def smooth_offline(
         causal.append(out)
         for i, a in enumerate(ANGLES):
             j, alt = last_index[i], before.alternative[i]
-            if a not in out.confirmed or j is None or alt is None:
+            # a confirmation, or a bump the next measurement did not continue (dropped: back to the track it left)
+            dropped = alt is not None and alt.origin == "bump" and a in out.rejected
+            if (a not in out.confirmed and not dropped) or j is None or alt is None:
                 continue
             xs, Ps = _smoothed_back(alt, state.t_s, state.x[i], state.P[i], config)
             std = math.sqrt(max(float((H_ANGLE @ Ps @ H_ANGLE.T)[0, 0]), 0.0))
@@ -1044,6 +1078,7 @@ class AttitudeSmoother:
         self.t_s: float | None = None
         self.last_accept_t_s: float | None = None
         self.angle_accept_t_s: tuple[float | None, float | None] = (None, None)
+        self.angle_measure_t_s: tuple[float | None, float | None] = (None, None)
         self.initialised = False
         self.consecutive_rejects = (0, 0)
         self.alternative: tuple[Alternative | None, Alternative | None] = (None, None)
@@ -1079,6 +1114,7 @@ class AttitudeSmoother:
                 self.alternative = (None, None)
                 self.measured = (False, False)
                 self.angle_accept_t_s = (None, None)
+                self.angle_measure_t_s = (None, None)
                 dt = 0.0
             fresh = _fresh_angles(self.measured, self.angle_accept_t_s, t_s, self.config)
             if fresh != self.measured:
@@ -1114,6 +1150,7 @@ class AttitudeSmoother:
             cfg,
             self.measured,
             self.angle_accept_t_s,
+            self.angle_measure_t_s,
         )
         counters = plan.counters(
             self.n_updates,
@@ -1132,13 +1169,16 @@ class AttitudeSmoother:
                 kf.x = x0[i].reshape(3, 1).copy()
                 kf.P = P0[i].copy()
         for i, (a, kf, act) in enumerate(zip(ANGLES, self._kfs, plan.actions)):
-            if act == "confirm":  # the kept alternative, propagated here by this filter, then updated below
+            if act in (
+                "confirm",
+                "drop",
+            ):  # the kept alternative, propagated here by this filter; updated unless dropped
                 kept = self.alternative[i]
                 kf.x, kf.P = kept.x.reshape(3, 1).copy(), kept.P.copy()
                 F, Q = discrete_model(t_s - kept.t_s, cfg)
                 kf.predict(F=F, Q=Q)
             if act == "bump":  # the prediction with the kick's covariance, updated below
-                kf.P = kf.P + kick_covariance(self.last_dt_s, cfg)
+                kf.P = plan.switch[i][1].copy()
             if act in START_ACTIONS:  # started from the measurement, which entered then
                 xa, Pa = _start_angle(measurement.angle(a), measurement.std(a), cfg)
                 kf.x, kf.P = xa.reshape(3, 1), Pa
@@ -1152,6 +1192,7 @@ class AttitudeSmoother:
         self.t_s = t_s
         self.initialised = True
         self.angle_accept_t_s = plan.accepted_after(self.angle_accept_t_s, t_s)
+        self.angle_measure_t_s = plan.measured_at_after(self.angle_measure_t_s, t_s)
         self.measured = plan.measured_after(self.measured)
         if plan.status != "rejected":
             self.last_accept_t_s = t_s
@@ -1169,7 +1210,8 @@ class AttitudeSmoother:
         rejected, ``predict_only`` steps that only predicted (frames without a measurement and frames wholly
         rejected), ``reinit`` restarts (of the filter or of one angle), ``confirmed`` angle measurements
         that confirmed a bump (the confirmation rule fired), ``reverted`` those that returned to a track
-        left at a confirmation (the confirmed bump was wrong) or at a surprising accepted measurement (that
+        left at a confirmation (the confirmed bump was wrong), at a bump taken at once (returned to, or dropped
+        for, when the next measurement does not continue it) or at a surprising accepted measurement (that
         one was wrong), ``bumps`` angle measurements the gate rejected but the filter took at once as a
         bump's first frame (:func:`bump_log_odds`).
         """

@@ -658,8 +658,9 @@ def add_parser(subparsers) -> None:
         "--no-confirm",
         action="store_true",
         help="turn off the gate's confirmation rule (a rejected angle followed by one that continues the same "
-        "fast bump is taken as real) and its return rule (a surprising accepted angle followed by one back on the "
-        "track it left is undone); every angle failing the gate is then rejected, every one passing it taken",
+        "fast bump is taken as real), its bump rule (a rejected angle more likely a bump than an outlier is taken "
+        "at once) and its return rule (a surprising accepted angle followed by one back on the track it left is "
+        "undone); every angle failing the gate is then rejected, every one passing it taken",
     )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run)

@@ -222,17 +222,17 @@ def test_synth_drive_table_raw_row_reports_the_injected_error(tmp_path, capsys):
         "Kalman .5",
         "Kalman .5 (no confirm)",
     ]
-    rmse_p, rmse_r, bf_p, bf_r, jit_p, jit_r, max_p, lag, rej, conf = rows["raw"]
+    rmse_p, rmse_r, bf_p, bf_r, jit_p, jit_r, max_p, lag, rej, conf, bumps = rows["raw"]
     assert (float(rmse_p), float(rmse_r)) == (0.05, 0.1)  # sqrt(bias^2 + noise^2): 3-4-5
     assert (float(bf_p), float(bf_r)) == (0.04, 0.08)
     assert (float(jit_p), float(jit_r)) == (0.08, 0.16)
     assert float(max_p) == 0.07
     assert float(lag) == 0.0
-    assert (rej, conf) == ("-", "-")
+    assert (rej, conf, bumps) == ("-", "-", "-")
     for name in ("Kalman", "Kalman (no confirm)", "Kalman .5", "Kalman .5 (no confirm)"):
         assert all(math.isfinite(float(c)) for c in rows[name][:8]), name
-        assert rows[name][8].isdigit() and rows[name][9].isdigit(), name
-    assert rows["Kalman + look-ahead"][8:] == ["-", "-"]
+        assert rows[name][8].isdigit() and rows[name][9].isdigit() and rows[name][10].isdigit(), name
+    assert rows["Kalman + look-ahead"][8:] == ["-", "-", "-"]
 
 
 def test_synth_drive_table_reads_the_bumps_off_the_truth(tmp_path, monkeypatch, capsys):
@@ -275,10 +275,11 @@ def test_run_methods_raw_and_ema_follow_the_measurements():
     deg = [(1.0, -1.0), None, (2.0, 1.0), (4.0, 3.0), None, (0.0, 0.0)]
     s = math.radians(0.2)
     meas = [None if d is None else Measurement(*np.radians(d), s, s) for d in deg]
-    ests, rejected, counts = bench.run_methods(t, meas, SmootherConfig())
+    ests, rejected, counts, bumped = bench.run_methods(t, meas, SmootherConfig())
     kalman = list(bench.kalman_configs(SmootherConfig()))
     assert list(ests) == ["raw", "EMA 0.3", "Kalman", "Kalman + look-ahead", *kalman[1:]]
-    assert list(rejected) == list(counts) == kalman
+    assert list(rejected) == list(counts) == list(bumped) == kalman
+    assert all(b.shape == (6,) and b.dtype == bool for b in bumped.values())
     nan = np.nan
     np.testing.assert_allclose(np.degrees(ests["raw"]), [[1, nan, 2, 4, nan, 0], [-1, nan, 1, 3, nan, 0]])
     p = [1.0, 1.0, 1.3, 2.11, 2.11, 1.477]  # 0.7 * 1 + 0.3 * 2 = 1.3; 0.7 * 1.3 + 0.3 * 4 = 2.11; 0.7 * 2.11

@@ -888,7 +888,7 @@ def test_a_rejected_value_is_taken_as_a_bump_where_the_posterior_odds_favour_it(
         if status == "rejected":
             assert new.alternative[0].origin == "kick"  # left for the next frame to confirm
         else:
-            assert new.alternative[0].origin == "track" and new.n_bumps == 1
+            assert new.alternative[0].origin == "bump" and new.n_bumps == 1
     assert bump_log_odds(math.radians(3.0), s, dt, replace(CFG, bump_rate_hz=0.0)) == -math.inf
 
 
@@ -903,3 +903,47 @@ def test_the_bump_prior_is_validated():
     ):
         with pytest.raises(ValueError, match=next(iter(bad))):
             SmootherConfig(**bad)
+
+
+def test_a_frame_without_an_estimate_or_a_second_input_of_the_same_time_leaves_the_bump_decision_alone():
+    # review (session 37): the kick's interval was the last prediction step, so a predict-only frame before a bump
+    # shrank it (the same prediction, another decision), and a second measurement of the same time was allowed a
+    # second kick of its own. The interval is now the time since the angle's last measurement
+    std = math.radians(0.03)
+
+    def level(n=30):
+        st = initial_state()
+        for k in range(n):
+            st, _ = step(st, k / 10, Measurement(0.0, 0.0, std, std), CFG)
+        return st
+
+    jump = Measurement(math.radians(4.0), 0.0, std, std)
+    with_gap, _ = step(level(), 3.0, None, CFG)
+    _, a = step(with_gap, 3.1, jump, CFG)
+    _, b = step(level(), 3.1, jump, CFG)
+    assert a.status == b.status == "bump"
+    assert a.pitch_rad == pytest.approx(b.pitch_rad, abs=1e-12)
+    state, first = step(level(), 3.0, Measurement(math.radians(3.0), 0.0, std, std), CFG)
+    assert first.status == "bump"
+    state, second = update(state, Measurement(math.radians(5.0), 0.0, std, std), CFG)  # the other input, same frame
+    assert second.rejected == ("pitch",) and state.n_bumps == 1
+
+
+def test_a_bump_the_next_value_does_not_continue_is_dropped_for_the_track_it_left():
+    # review (session 37): after a bump taken at once, a next value that fits neither the bump nor the old track
+    # (two precise wild values, 3 then -3 deg at 10 fps) left the filter on the bump, 4.5 deg off; it now goes back
+    k0 = 30
+    s, outs, err = with_wild([3.0, -3.0], fps=10.0, n=k0 + 20, k0=k0)
+    assert outs[k0].status == "bump" and outs[k0 + 1].rejected == ("pitch",)
+    assert np.max(np.abs(err[k0 + 1 :])) < 0.3
+    assert s.counts()["bumps"] == 1 and s.counts()["reverted"] == 1
+    state = initial_state()
+    t, meas, _ = _wild_sequence([3.0, -3.0])
+    for tk, m in zip(t, meas):  # the pure functions the same
+        state, out = step(state, tk, m, CFG)
+    assert (state.n_bumps, state.n_reverted) == (1, 1)
+    assert math.degrees(out.pitch_rad) == pytest.approx(math.degrees(outs[-1].pitch_rad), abs=0.05)
+    # with the look-ahead the bump's frame is put back on the track too
+    truth = np.degrees(_wild_sequence([3.0, -3.0])[2])
+    ahead = smooth_offline(t, meas)
+    assert ahead[30].status == "revised" and np.max(np.abs(np.degrees([o.pitch_rad for o in ahead]) - truth)) < 0.3
