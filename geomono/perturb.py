@@ -32,9 +32,10 @@ from pathlib import Path
 import numpy as np
 
 from geomono.boxes import box_through_homography, rotate_object
+from geomono.camera import Intrinsics
 from geomono.cli.common import refuse_output_in_root, say
 from geomono.conventions import DRAWN_TILT_LIMIT_DEG
-from geomono.errors import CalibFormatError, ImageReadError, InputError, whole_frame, write_file_atomic
+from geomono.errors import CalibFormatError, CameraError, ImageReadError, InputError, whole_frame, write_file_atomic
 from geomono.images import read_image_stored, to_bgr8, write_png
 from geomono.inputs import list_images, refuse_two_images_of_a_frame
 from geomono.kitti import (
@@ -100,6 +101,18 @@ def p2_from_calib(path: Path) -> np.ndarray:
                 raise CalibFormatError(f"{key_place(calib, path, key)}: {key} is not a camera matrix")
             return P / P[2, 2]
     raise CalibFormatError(f"{path}: no P2 matrix (the images of image_2 need camera 2's calibration)")
+
+
+def _plausible_camera(P2: np.ndarray, calib_path: Path, width: int | None = None, height: int | None = None) -> None:
+    """CalibFormatError naming the file when P2's camera is no pinhole camera's (:class:`Intrinsics`' own checks).
+
+    (QA, session 37: a principal point of 1e300 px ended in a warp traceback, and a focal length of 1e300 px wrote an
+    all-grey image without its labels at exit 0.)
+    """
+    try:
+        Intrinsics.from_P(P2, width, height)
+    except CameraError as exc:
+        raise CalibFormatError(f"{calib_path}: P2: {exc}") from None
 
 
 def perturb_labels(
@@ -202,7 +215,7 @@ def perturb_root(
         calib_path, label_path = data / "calib" / f"{img_path.stem}.txt", data / "label_2" / f"{img_path.stem}.txt"
         if calib_path.is_file() and label_path.is_file():
             usable += 1
-            p2_from_calib(calib_path)
+            _plausible_camera(p2_from_calib(calib_path), calib_path)
             calib = read_calib(calib_path)
             if calib.get("image_size") is not None:
                 # P2 is the camera of that size (geomono intrinsics writes the line); the image may be another
@@ -263,6 +276,7 @@ def perturb_root(
             if image.dtype not in (np.uint8, np.uint16):  # what a PNG can hold
                 image = to_bgr8(image)
             h, w = image.shape[:2]
+            _plausible_camera(P2, calib_path, w, h)  # against the image's size, now known
             R = R_cam_level_from_angles(pitch, roll)
             fill = border_value * (257 if image.dtype == np.uint16 else 1)  # the same grey on a 16-bit scale
             warped = perturb_image(image, P2[:, :3], R, border_value=(fill,) * 3)

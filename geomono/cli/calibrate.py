@@ -315,6 +315,8 @@ def run(args: argparse.Namespace) -> int:
             raise InputError(f"--plot {args.plot}: expected a file name ending in one of {', '.join(suffixes)}")
     if args.trajectory_out:
         check_out_folder(args.trajectory_out, "--trajectory-out")
+        for name in TRAJECTORY_FILES:  # checked before the work, not when the fourth fails after the others
+            check_out_file(Path(args.trajectory_out) / name, "--trajectory-out")
     outputs = [
         (flag, value)
         for flag, value in (

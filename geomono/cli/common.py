@@ -482,7 +482,19 @@ def check_out_folder(path: str | Path, flag: str = "--out") -> Path:
         raise InputError(f"{path}: {flag} must be a folder, and this is a file")
     if not path.exists():
         _check_parents(path, flag)
+    else:
+        _check_writable(path, flag)
     return path
+
+
+def _check_writable(folder: Path, flag: str) -> None:
+    """InputError when this user cannot make files in the existing ``folder`` (checked before the work).
+
+    (QA, session 37: a read-only output folder failed with a bare "[Errno 13] Permission denied" after the work,
+    the outputs written before it left behind.)
+    """
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise InputError(f"{folder}: {flag}: this user cannot write into that folder")
 
 
 def refuse_output_in_inputs(path: str | Path, flag: str, files=(), folders=()) -> None:
@@ -574,6 +586,8 @@ def check_out_file(path: str | Path, flag: str) -> Path:
         raise InputError(f"{path}: {flag} names a file to write, and this is a folder")
     if not path.exists():
         _check_parents(path, flag)
+    else:  # an existing file is replaced by one written beside it: its folder must be writable too
+        _check_writable(path.parent, flag)
     return path
 
 

@@ -80,11 +80,11 @@ def run(args: argparse.Namespace) -> int:
     if not result.rows:
         print("geomono eval: warning: no ground truth of the evaluated classes: nothing to score", file=sys.stderr)
     print(result.format_table())
-    if args.json:
-        write_json(args.json, result.to_dict())
-    if args.plots:
+    if args.plots:  # before the JSON: a plot that cannot be written leaves no JSON behind
         for path in write_pr_plots(result, args.plots):
             print(f"wrote {path}", file=sys.stderr)
+    if args.json:
+        write_json(args.json, result.to_dict())
     return 0
 
 
@@ -97,13 +97,17 @@ def write_pr_plots(result, out_dir) -> list:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from geomono.cli.common import check_out_file
     from geomono.draw import save_figure
 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     recall = [i / 40 for i in range(41)]
     paths = []
-    for row in result.rows:
+    names = [out_dir / f"pr_{row.key.replace('@', '_at_')}.png" for row in result.rows]
+    for path in names:  # every name checked before the first is written (a folder pr_Car.png failed midway)
+        check_out_file(path, "--plots")
+    for row, path in zip(result.rows, names):
         fig, axes = plt.subplots(1, 4, figsize=(16, 3.6), sharey=True)
         for ax, metric in zip(axes, ("2d", "bev", "3d", "aos")):
             if metric == "aos" and not result.aos_computed:  # (curves were drawn, their legend "easy nan")
@@ -126,7 +130,6 @@ def write_pr_plots(result, out_dir) -> list:
             ax.legend(title="AP R40", fontsize=8)
         axes[0].set_ylabel("precision (AOS: orientation similarity)")
         fig.tight_layout()
-        path = out_dir / f"pr_{row.key.replace('@', '_at_')}.png"
         save_figure(fig, path, 80)
         plt.close(fig)
         paths.append(path)

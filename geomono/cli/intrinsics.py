@@ -19,6 +19,8 @@ from geomono.errors import InputError
 
 #: Fewest inner corners along each side of the board (``cv2.findChessboardCorners`` needs more than 2).
 MIN_PATTERN_CORNERS = 3
+#: The most inner corners a board side may have: more is no printed board (99999x99999 asked numpy for 112 GiB).
+MAX_PATTERN_CORNERS = 100
 
 #: Fewer views of the board than this get a warning: one plane fixes only two constraints on ``K`` per view
 #: (Zhang, PAMI 2000), so a single view leaves the focal length and the principal point to the fit's defaults.
@@ -58,6 +60,11 @@ def parse_pattern(text: str) -> tuple[int, int]:
     if cols < MIN_PATTERN_CORNERS or rows < MIN_PATTERN_CORNERS:
         raise InputError(
             f"--pattern needs at least {MIN_PATTERN_CORNERS}x{MIN_PATTERN_CORNERS} inner corners, got {text!r}"
+        )
+    if cols > MAX_PATTERN_CORNERS or rows > MAX_PATTERN_CORNERS:
+        raise InputError(
+            f"--pattern has at most {MAX_PATTERN_CORNERS}x{MAX_PATTERN_CORNERS} inner corners (a printed board's), "
+            f"got {text!r}"
         )
     return cols, rows
 

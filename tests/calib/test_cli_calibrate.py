@@ -260,6 +260,8 @@ def test_images_of_a_kitti_object_root_use_its_per_frame_calibs(cli, tmp_path):
         (["--json", "{d}/out.json", "--mount-out", "{d}/./out.json"], "name the same file"),
         # QA (session 29): --trajectory-out's four files were checked against nothing
         (["--trajectory-out", "{d}", "--json", "{d}/estimate.tum.txt"], "name the same file"),
+        # QA (session 37): a folder named like one of them failed after --json and the other three were written
+        (["--trajectory-out", "{d}/T", "--json", "{d}/r.json"], "estimate.tum.txt: --trajectory-out names a file"),
     ],
 )
 def test_an_output_over_an_input_or_another_output_is_refused(drive_files, capsys, flags, message):
@@ -267,11 +269,13 @@ def test_an_output_over_an_input_or_another_output_is_refused(drive_files, capsy
     from geomono.cli import main
 
     d, _ = drive_files
-    before = {p.name: p.read_bytes() for p in d.iterdir()}
+    (d / "T" / "estimate.tum.txt").mkdir(parents=True)
+    before = {p.name: p.read_bytes() for p in d.iterdir() if p.is_file()}
     args = ["calibrate", "--poses", f"{d}/poses.txt", "--estimates", f"{d}/est.jsonl", "--times", f"{d}/times.txt"]
     assert main(args + [f.format(d=d) for f in flags]) == 1
     assert message in capsys.readouterr().err
-    assert {p.name: p.read_bytes() for p in d.iterdir()} == before
+    assert {p.name: p.read_bytes() for p in d.iterdir() if p.is_file()} == before
+    assert sorted(p.name for p in (d / "T").iterdir()) == ["estimate.tum.txt"]
 
 
 def test_files_are_written_before_the_table_meets_a_closed_pipe(drive_files, monkeypatch):

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+from pathlib import Path
 
 import pytest
 
@@ -241,3 +242,35 @@ def test_eval_json_into_a_label_folder_is_refused(cli, folders):
     r = cli("eval", "--gt", gt, "--det", det, "--json", det / "000000.txt")
     assert r.returncode == 1 and "is a label file of --det" in r.stderr
     assert (det / "000000.txt").read_text() == before
+
+
+def test_a_plot_that_cannot_be_written_is_refused_before_any_output(run, folders, tmp_path):
+    # QA (session 37): a folder named like a plot (pr_Car.png) failed with a bare "[Errno 21] Is a directory" after
+    # --json was written
+    gt, det = folders
+    (tmp_path / "pr" / "pr_Car_at_0.5.png").mkdir(parents=True)
+    r = run(
+        "eval", "--gt", gt, "--det", det, "--classes", "Car", "--plots", tmp_path / "pr", "--json", tmp_path / "r.json"
+    )
+    assert r.returncode == 1 and "pr_Car_at_0.5.png: --plots names a file to write, and this is a folder" in r.stderr
+    assert not (tmp_path / "r.json").exists() and not (tmp_path / "pr" / "pr_Car.png").exists()
+
+
+def test_an_output_folder_this_user_cannot_write_into_is_refused_before_the_work(tmp_path, monkeypatch):
+    # QA (session 37): a read-only --plots or --trajectory-out folder failed with "[Errno 13] Permission denied" after
+    # the work and after other outputs were written (as root the permission bits do not apply: os.access decides)
+    import os
+
+    from geomono.cli import common
+    from geomono.errors import InputError
+
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    real = os.access
+    monkeypatch.setattr(common.os, "access", lambda p, mode: False if Path(p) == ro else real(p, mode))
+    with pytest.raises(InputError, match="this user cannot write into that folder"):
+        common.check_out_folder(ro, "--plots")
+    (ro / "r.json").write_text("{}")  # an existing file is replaced by one written beside it
+    with pytest.raises(InputError, match="--json: this user cannot write into that folder"):
+        common.check_out_file(ro / "r.json", "--json")
+    assert common.check_out_folder(tmp_path, "--plots") == tmp_path

@@ -161,3 +161,10 @@ def test_a_fit_that_puts_the_principal_point_outside_the_image_is_refused(cli, d
     assert res.returncode == 1 and "Traceback" not in res.stderr, res.stderr
     assert re.search(r"puts the principal point at \(-?\d+, -?\d+\) px, outside the 1280x720 image", res.stderr)
     assert not (tmp_path / "c.txt").exists()
+
+
+def test_a_board_too_large_to_print_is_a_one_line_error(cli, tmp_path):
+    # QA (session 37): --pattern 99999x99999 ended in an _ArrayMemoryError traceback (112 GiB of object points)
+    res = cli("intrinsics", tmp_path / "any.jpg", "--pattern", "99999x99999", "--out", tmp_path / "c.txt")
+    assert res.returncode == 1 and "at most 100x100 inner corners" in res.stderr, res.stderr
+    assert len(res.stderr.strip().splitlines()) == 1

@@ -359,3 +359,25 @@ def test_perturb_json_holds_the_sigma_as_given(tmp_path):
     write_dataset(tmp_path / "s", 1, seed=5, cfg=SynthConfig(effects=False), overwrite=True, preview=False)
     perturb_root(tmp_path / "s", tmp_path / "p", math.radians(3.0), seed=7)
     assert json.loads((tmp_path / "p" / "perturb.json").read_text())["sigma_deg"] == 3.0
+
+
+@pytest.mark.parametrize(
+    "p2",
+    [
+        "721 0 1e300 0 0 721 1e300 0 0 0 1 0",  # a principal point no camera has: a warp traceback
+        "1e300 0 609 0 0 1e300 172 0 0 0 1 0",  # a focal length no camera has: an all-grey frame at exit 0
+    ],
+)
+def test_a_camera_no_pinhole_camera_has_is_a_one_line_error_naming_the_calib(cli, kitti_object_root, tmp_path, p2):
+    # QA (session 37): perturb used P2 as it came
+    import shutil
+
+    root = tmp_path / "r"
+    for sub in ("image_2", "label_2", "calib"):
+        (root / sub).mkdir(parents=True)
+    shutil.copy(kitti_object_root / "image_2" / "000001.png", root / "image_2")
+    shutil.copy(kitti_object_root / "label_2" / "000001.txt", root / "label_2")
+    (root / "calib" / "000001.txt").write_text(f"P2: {p2}\n")
+    res = cli("perturb", root, "--out", tmp_path / "o")
+    assert res.returncode == 1 and f"{root / 'calib' / '000001.txt'}: P2: intrinsics:" in res.stderr, res.stderr
+    assert len(res.stderr.strip().splitlines()) == 1 and "Traceback" not in res.stderr
