@@ -158,9 +158,7 @@ def explicit_intrinsics(
     ``check_only``: only check that the flags and the calib file can be read (the size is a placeholder).
     """
     if getattr(args, "calib", None):
-        path = Path(args.calib)
-        if not path.is_file():
-            raise InputError(f"{path}: calib file not found")
+        path = require_file(args.calib, "calib file")
         if check_only:  # (the placeholder size checks no focal length: each image checks its own)
             return intrinsics_from_calib(path)
         return calib_file_intrinsics(path, width, height, what)
@@ -485,6 +483,16 @@ def _check_parents(path: Path, flag: str) -> None:
         raise InputError(f"{path}: {flag} cannot be made: {parent} is a file, not a folder")
     if not os.access(parent, os.W_OK | os.X_OK):
         raise InputError(f"{path}: {flag} cannot be made: {parent} is not writable")
+
+
+def require_file(path: str | Path, what: str) -> Path:
+    """``path`` as a Path; InputError when it is a folder or no file (a folder read "calib file not found")."""
+    path = Path(path)
+    if path.is_dir():
+        raise InputError(f"{path}: is a folder, expected a {what}")
+    if not path.is_file():
+        raise InputError(f"{path}: {what} not found")
+    return path
 
 
 def check_out_folder(path: str | Path, flag: str = "--out") -> Path:

@@ -26,6 +26,7 @@ from geomono.cli.common import (
     check_out_folder,
     explicit_intrinsics,
     positive_int,
+    require_file,
     resolve_intrinsics,
     thread_count,
     undistorted,
@@ -178,8 +179,8 @@ def run(args: argparse.Namespace) -> int:
     cam_height_m = KITTI_CAM_HEIGHT_M if args.cam_height_m is None else args.cam_height_m
     if not (math.isfinite(cam_height_m) and 0.0 < cam_height_m <= MAX_CAM_HEIGHT_M):
         raise InputError(f"--cam-height-m must be in (0, {MAX_CAM_HEIGHT_M:g}] m, got {args.cam_height_m}")
-    if args.weights is not None and not Path(args.weights).is_file():
-        raise InputError(f"{args.weights}: weights file not found")
+    if args.weights is not None:
+        require_file(args.weights, "weights file")
     frames = expand_inputs(args.inputs)
     # One label file per frame stem: two inputs with one stem would overwrite each other's boxes.
     seen: dict[str, Path] = {}

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-from pathlib import Path
 
 from geomono.errors import InputError
 
@@ -36,9 +35,10 @@ CHECK_TOLERANCE = 1e-2
 
 def run(args: argparse.Namespace) -> int:
     """Run ``geomono export``."""
-    if args.weights is not None and not Path(args.weights).is_file():
-        raise InputError(f"{args.weights}: weights file not found")
-    from geomono.cli.common import check_out_file, same_file
+    from geomono.cli.common import check_out_file, require_file, same_file
+
+    if args.weights is not None:
+        require_file(args.weights, "weights file")
 
     check_out_file(args.onnx, "--onnx")
     if args.weights is not None and same_file(args.onnx, args.weights):

@@ -458,10 +458,10 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f"--overlay-width must be at least {MIN_OVERLAY_WIDTH_PX} px, got {args.overlay_width}")
     if args.downscale is not None and not 0.0 < args.downscale <= 1.0:
         raise InputError(f"--downscale must be in (0, 1], got {args.downscale}")
-    if args.calib and not Path(args.calib).is_file():
-        raise InputError(f"{args.calib}: calib file not found")
-    from geomono.cli.common import explicit_intrinsics
+    from geomono.cli.common import explicit_intrinsics, require_file
 
+    if args.calib:
+        require_file(args.calib, "calib file")
     # a bad --calib / --intrinsics / --fov-deg fails here, before a run's earlier outputs are replaced
     explicit_intrinsics(args, 640, 480, check_only=True)
     _options(args, False)  # bad smoothing options fail here, once

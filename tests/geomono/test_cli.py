@@ -1,5 +1,6 @@
 import shutil
 
+import numpy as np
 import pytest
 
 from geomono.cli import main
@@ -458,3 +459,23 @@ def test_main_says_its_last_word_after_closing_a_bar_the_failed_command_still_ho
     err = capsys.readouterr().err
     assert err.endswith(f"\n{said}\n"), repr(err[-200:])
     assert "demo:  33%" in err  # the bar was drawn, then closed before the message
+
+
+@pytest.mark.parametrize(
+    "args, what",
+    [
+        (("calibrate", "--poses", "{d}/poses.txt", "--images", "{d}", "--calib", "{d}"), "calib file"),
+        (("run", "{d}", "--out", "{d}/run", "--calib", "{d}"), "calib file"),
+        (("detect", "{d}/000000.png", "--out", "{d}/det", "--weights", "{d}"), "weights file"),
+        (("export", "--weights", "{d}", "--onnx", "{d}/m.onnx"), "weights file"),
+    ],
+)
+def test_a_folder_given_for_a_file_is_named_a_folder(cli, tmp_path, args, what):
+    # QA (session 37): --calib FOLDER read "calib file not found"
+    import cv2
+
+    cv2.imwrite(str(tmp_path / "000000.png"), np.zeros((64, 64, 3), np.uint8))  # an image: the folder holds one
+    (tmp_path / "poses.txt").write_text("1 0 0 0 0 1 0 0 0 0 1 0\n")
+    res = cli(*(a.format(d=tmp_path) for a in args))
+    assert res.returncode == 1 and f"{tmp_path}: is a folder, expected a {what}" in res.stderr, res.stderr
+    assert len(res.stderr.strip().splitlines()) == 1
