@@ -220,7 +220,9 @@ def run(args: argparse.Namespace) -> int:
     out = check_out_file(args.out, "--out")  # before the calibration: a bad path failed after it with a bare errno
     if any(same_file(out, p) for p in paths):
         raise InputError(f"{out}: --out is one of the input images")
-    calib = calibrate_chessboard(paths, pattern, args.square_m or 1.0)
+    # in units of squares: K and the distortion do not depend on the size, and a size far from 1 ill-conditioned
+    # OpenCV's solve (QA, session 37: --square-m 1e-30 failed as "all fronto-parallel?", 1e38 overflowed a cast)
+    calib = calibrate_chessboard(paths, pattern, 1.0)
     write_intrinsics_file(out, calib)
     K, d = calib.K, calib.dist
     print(f"boards found: {len(calib.found)} of {len(paths)} images")
@@ -244,6 +246,11 @@ def add_parser(subparsers) -> None:
     )
     p.add_argument("images", nargs="+", metavar="IMAGES", help="chessboard images or folders of them")
     p.add_argument("--pattern", default="9x6", help="inner corners, columns x rows, at least 3x3 (default 9x6)")
-    p.add_argument("--square-m", type=float, default=None, help="square size in metres (does not change K)")
+    p.add_argument(
+        "--square-m",
+        type=float,
+        default=None,
+        help="square size in metres; nothing written depends on it (K and the distortion are scale-free)",
+    )
     p.add_argument("--out", required=True, metavar="FILE", help="calib file to write")
     p.set_defaults(func=run)

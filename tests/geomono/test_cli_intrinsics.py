@@ -168,3 +168,17 @@ def test_a_board_too_large_to_print_is_a_one_line_error(cli, tmp_path):
     res = cli("intrinsics", tmp_path / "any.jpg", "--pattern", "99999x99999", "--out", tmp_path / "c.txt")
     assert res.returncode == 1 and "at most 100x100 inner corners" in res.stderr, res.stderr
     assert len(res.stderr.strip().splitlines()) == 1
+
+
+def test_the_square_size_changes_nothing_written(cli, dashcam_root, tmp_path):
+    # QA (session 37): --square-m 1e-30 failed as "all fronto-parallel?" and 1e38 overflowed a cast: the size only
+    # scales the boards' translations, which nothing writes
+    cal = dashcam_root / "udacity_advanced_lane_lines" / "camera_cal"
+    views = [cal / f"calibration{k}.jpg" for k in (2, 3, 6)]
+    outs = []
+    for square in ("0.025", "1e-30", "1e38"):
+        out = tmp_path / f"{square}.txt"
+        res = cli("intrinsics", *views, "--square-m", square, "--out", out)
+        assert res.returncode == 0 and "Warning" not in res.stderr, res.stderr
+        outs.append(out.read_text())
+    assert outs[0] == outs[1] == outs[2]
