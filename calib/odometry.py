@@ -102,11 +102,11 @@ def parse_pose_line(line: str, where: str) -> np.ndarray:
         raise PosesError(f"{where}: NaN or infinity in the pose")
     M = values.reshape(3, 4)
     R = M[:, :3]
-    err = float(np.abs(R.T @ R - np.eye(3)).max())
-    if err > ORTHONORMAL_TOL or np.linalg.det(R) <= 0:
-        raise PosesError(
-            f"{where}: rotation is not orthonormal (max |R^T R - I| = {err:.2g}, det = {np.linalg.det(R):.4g})"
-        )
+    with np.errstate(over="ignore", invalid="ignore"):  # entries of 1e300: inf, refused below (a warning on stderr)
+        err = float(np.abs(R.T @ R - np.eye(3)).max())
+        det = float(np.linalg.det(R))
+    if not err <= ORTHONORMAL_TOL or not det > 0:
+        raise PosesError(f"{where}: rotation is not orthonormal (max |R^T R - I| = {err:.2g}, det = {det:.4g})")
     if np.abs(M[:, 3]).max() > MAX_TRANSLATION_M:
         raise PosesError(f"{where}: a translation of {np.abs(M[:, 3]).max():g} m is not a vehicle's pose")
     T = np.eye(4)

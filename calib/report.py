@@ -92,7 +92,12 @@ def residual_stats(residual_rad: np.ndarray, std_rad: np.ndarray | None = None) 
         s = np.asarray(std_rad, dtype=np.float64)[ok]
         good = np.isfinite(s) & (s > 0)
         if np.any(good):
-            z = float(np.sqrt(np.mean((r_ok[good] / s[good]) ** 2)))
+            with np.errstate(over="ignore"):  # a residual over a std of 1e-300 rad: the ratio is huge, not an error
+                q = np.abs(r_ok[good] / s[good])
+            top = float(np.max(q))
+            # scaled by the largest before squaring (QA, session 37: the square overflowed, a RuntimeWarning on
+            # stderr and the z-RMS null though every frame had a std)
+            z = top * float(np.sqrt(np.mean((q / top) ** 2))) if 0.0 < top < math.inf else top
     return ResidualStats(
         int(r_ok.size),
         float(np.mean(r_ok)),

@@ -69,13 +69,17 @@ def test_real_times_match_poses(odometry_root):
         ("1 0.2 0 0 0 1 0 0 0 0 1 0", "not orthonormal"),
         ("2 0 0 0 0 2 0 0 0 0 2 0", "not orthonormal"),
         ("-1 0 0 0 0 1 0 0 0 0 1 0", "not orthonormal"),  # a reflection, det -1
+        ("1e300 0 0 0 0 1e300 0 0 0 0 1e300 0", "not orthonormal"),  # (session 37: overflow warnings first)
         ("1 0 0 1e308 0 1 0 0 0 0 1 0", "a translation of 1e+308 m is not a vehicle's pose"),  # NaN stats (s27)
         ("", "blank line"),
     ],
 )
 def test_bad_poses_name_the_line(tmp_path, bad_line, needle):
+    import warnings
+
     p = _write(tmp_path, "07.txt", [IDENTITY_LINE, IDENTITY_LINE, bad_line, IDENTITY_LINE])
-    with pytest.raises(PosesError) as exc:
+    with pytest.raises(PosesError) as exc, warnings.catch_warnings():
+        warnings.simplefilter("error")  # no RuntimeWarning on the way
         read_poses(p)
     msg = str(exc.value)
     assert f"{p}:3:" in msg and needle in msg

@@ -52,3 +52,16 @@ def test_angular_error_divides_by_the_distance_driven_and_counts_each_pair_once(
         assert s.n_segments == 1 and s.lengths_m == lengths
         assert s.deg_per_m == pytest.approx(0.3 / 150.0, rel=1e-9)
         assert s.mean_length_m == pytest.approx(150.0)
+
+
+def test_the_z_rms_of_tiny_stds_is_a_number_without_a_warning():
+    # QA (session 37): stds of 1e-300 rad overflowed the square (a RuntimeWarning) and the z-RMS became null
+    import warnings
+
+    from calib.report import residual_stats
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        z = residual_stats(np.array([1e-3, 2e-3]), np.array([1e-300, 1e-300])).z_rms
+    assert z == pytest.approx(math.sqrt(2.5) * 1e297, rel=1e-12)
+    assert residual_stats(np.array([1e-3, 2e-3]), np.array([1e-3, 1e-3])).z_rms == pytest.approx(math.sqrt(2.5))
