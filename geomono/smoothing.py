@@ -679,7 +679,9 @@ class _Plan:
     since the start: started from it, no gate), ``confirm`` (it fits the kept alternative far better than
     the track, within the gate or not: ``switch[i]`` is that alternative predicted to now, to be updated),
     ``bump`` (rejected by the gate but more likely a bump than an outlier, :func:`bump_log_odds`: ``switch[i]``
-    is the prediction with :func:`kick_covariance` added, to be updated), ``reject`` or ``none`` (not measured);
+    is the prediction with :func:`kick_covariance` added, to be updated), ``drop`` (rejected after a bump that it does
+    not continue: ``switch[i]`` is the track the bump left, predicted to now, not updated), ``reject`` or ``none``
+    (not measured);
     ``alternative``: the state's ``alternative`` after this update.
     """
 
