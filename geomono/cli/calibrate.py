@@ -209,8 +209,8 @@ def _estimate_images(args, frames, poses, times, times_path):
     if args.estimates_out:
         Path(args.estimates_out).parent.mkdir(parents=True, exist_ok=True)
     records = []
-    out = RecordLines(args.estimates_out, len(frames), staged=True) if args.estimates_out else contextlib.nullcontext()
-    with out, _estimates_out_named(out):
+    out = RecordLines(args.estimates_out, len(frames)) if args.estimates_out else contextlib.nullcontext()
+    with out:
         for f in tqdm(frames, desc="attitude", unit="frame", file=sys.stderr, disable=len(frames) < 2):
             img = read_image(f.image_path)
             h, w = img.shape[:2]
@@ -223,22 +223,6 @@ def _estimate_images(args, frames, poses, times, times_path):
             if args.estimates_out:
                 out.write(rec)  # flushed as it comes, each line whole
     return estimates_from_records(records, "<images>"), _intrinsics_source(args, frames, seq_calib, records)
-
-
-@contextlib.contextmanager
-def _estimates_out_named(out):
-    """An error of the frames' loop says what became of ``--estimates-out`` (unchanged; the records in its .partial)."""
-    from geomono.errors import GeomonoError
-
-    try:
-        yield
-    except GeomonoError as exc:
-        if getattr(out, "partial", None) is None:
-            raise
-        raise type(exc)(
-            f"{exc} (--estimates-out {out.path} is as it was; the {out.written} record(s) before this frame are in "
-            f"{out.partial})"
-        ) from None
 
 
 def _intrinsics_source(args, frames, seq_calib: Path | None, records: list[dict]) -> dict:

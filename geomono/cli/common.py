@@ -313,32 +313,20 @@ class RecordLines:
     A write that fails (a full disk) is an :class:`~geomono.errors.OutputError` naming the output and how many of
     the ``total`` images' records it holds: the file ends with its last whole line (it was left with a torn one, the
     error naming no file). Opened and closed as a context manager.
-
-    ``staged``: the lines go to ``path`` + ``.partial``, renamed to ``path`` when the block ends without an
-    exception; after one, ``path`` is as it was and the ``.partial`` file holds the records written
-    (:attr:`partial`). Only for a new or regular file: a device or a pipe is written directly. (QA, session 37:
-    ``calibrate --estimates-out`` over an earlier file, stopped by an unreadable image, had replaced it with the
-    records before the image, or with nothing.)
     """
 
-    def __init__(self, path: str | Path | None, total: int, staged: bool = False) -> None:
+    def __init__(self, path: str | Path | None, total: int) -> None:
         self.path, self.total, self.written = path, total, 0
-        # a device or a pipe (/dev/full, /dev/stdout) is written as it is: a rename would replace it by a file
-        regular = path is not None and (not Path(path).exists() or Path(path).is_file())
-        self.partial = Path(f"{path}.partial") if staged and regular else None
         self._file = None
 
     def __enter__(self) -> RecordLines:
         if self.path is not None:
-            target = self.partial if self.partial is not None else self.path
-            self._file = open(target, "wb", buffering=0)  # noqa: SIM115 (closed by __exit__)
+            self._file = open(self.path, "wb", buffering=0)  # noqa: SIM115 (closed by __exit__)
         return self
 
-    def __exit__(self, exc_type, *exc) -> None:
+    def __exit__(self, *exc) -> None:
         if self._file is not None:
             self._file.close()
-            if self.partial is not None and exc_type is None:
-                os.replace(self.partial, self.path)
 
     def write(self, record: dict) -> None:
         """One record as a line, flushed."""

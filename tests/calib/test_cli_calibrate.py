@@ -433,36 +433,3 @@ def test_trajectory_out_refuses_to_write_over_the_poses_it_reads(cli, drive_file
     res = cli(*args, "--times", d / "times.txt", "--trajectory-out", d / "T")
     assert "reference.kitti.txt: --trajectory-out would write over the --poses file" in _one_line_error(res)
     assert (d / "T" / "reference.kitti.txt").read_bytes() == (d / "poses.txt").read_bytes()
-
-
-def test_an_unreadable_image_leaves_an_earlier_estimates_out_as_it_was(cli, odometry_root, tmp_path):
-    # QA (session 37): the earlier file was replaced by the records before the bad image (or by nothing)
-    import shutil
-
-    seq = tmp_path / "seq"
-    (seq / "image_2").mkdir(parents=True)
-    for stem in ("000012", "000013", "000014"):
-        shutil.copy(odometry_root / "sequences" / "06" / "image_2" / f"{stem}.png", seq / "image_2")
-    (seq / "image_2" / "000017.png").write_bytes(b"\x89PNG not really")
-    out = tmp_path / "e.jsonl"
-    out.write_text('{"frame": "earlier"}\n')
-    res = cli(
-        "calibrate", "--poses", odometry_root / "poses" / "06.txt", "--images", seq,
-        "--intrinsics", SEQ06_INTRINSICS, "--estimates-out", out,
-    )  # fmt: skip
-    assert res.returncode == 1 and "000017.png" in res.stderr and "Traceback" not in res.stderr
-    assert f"--estimates-out {out} is as it was; the 3 record(s) before this frame are in {out}.partial" in res.stderr
-    assert res.stderr.strip().splitlines()[-1].startswith("geomono calibrate: error:")  # after the progress bar
-    assert out.read_text() == '{"frame": "earlier"}\n'
-    assert len(Path(f"{out}.partial").read_text().splitlines()) == 3
-    shutil.rmtree(seq / "image_2")  # a clean run replaces it and leaves no .partial
-    (seq / "image_2").mkdir()
-    for stem in ("000012", "000013", "000014"):
-        shutil.copy(odometry_root / "sequences" / "06" / "image_2" / f"{stem}.png", seq / "image_2")
-    Path(f"{out}.partial").unlink()
-    res = cli(
-        "calibrate", "--poses", odometry_root / "poses" / "06.txt", "--images", seq,
-        "--intrinsics", SEQ06_INTRINSICS, "--estimates-out", out,
-    )  # fmt: skip
-    assert res.returncode == 0, res.stderr
-    assert len(out.read_text().splitlines()) == 3 and not Path(f"{out}.partial").exists()
