@@ -276,7 +276,13 @@ def perturb_root(
             if image.dtype not in (np.uint8, np.uint16):  # what a PNG can hold
                 image = to_bgr8(image)
             h, w = image.shape[:2]
-            _plausible_camera(P2, calib_path, w, h)  # against the image's size, now known
+            try:  # against the image's size, now known
+                _plausible_camera(P2, calib_path, w, h)
+            except CalibFormatError as exc:
+                raise CalibFormatError(
+                    f"{exc}; {out_dir} holds the {len(done)} frame(s) before it and no perturb.json (incomplete): "
+                    "mend the calib, then run again with --overwrite"
+                ) from None
             R = R_cam_level_from_angles(pitch, roll)
             fill = border_value * (257 if image.dtype == np.uint16 else 1)  # the same grey on a 16-bit scale
             warped = perturb_image(image, P2[:, :3], R, border_value=(fill,) * 3)

@@ -210,7 +210,7 @@ def _estimate_images(args, frames, poses, times, times_path):
         Path(args.estimates_out).parent.mkdir(parents=True, exist_ok=True)
     records = []
     out = RecordLines(args.estimates_out, len(frames)) if args.estimates_out else contextlib.nullcontext()
-    with out:
+    with out, _estimates_out_named(out):
         for f in tqdm(frames, desc="attitude", unit="frame", file=sys.stderr, disable=len(frames) < 2):
             img = read_image(f.image_path)
             h, w = img.shape[:2]
@@ -223,6 +223,27 @@ def _estimate_images(args, frames, poses, times, times_path):
             if args.estimates_out:
                 out.write(rec)  # flushed as it comes, each line whole
     return estimates_from_records(records, "<images>"), _intrinsics_source(args, frames, seq_calib, records)
+
+
+@contextlib.contextmanager
+def _estimates_out_named(out):
+    """An input error in the frames' loop also says what ``--estimates-out`` now holds.
+
+    (QA, session 37: an unreadable image stopped the run with the file already rewritten, the records before the image
+    in it, and the error said nothing of it.) A write error of the file says so itself (:class:`RecordLines`).
+    """
+    from geomono.errors import GeomonoError, OutputError
+
+    try:
+        yield
+    except OutputError:
+        raise
+    except GeomonoError as exc:
+        if getattr(out, "path", None) is None:
+            raise
+        raise type(exc)(
+            f"{exc} (--estimates-out {out.path} now holds the {out.written} record(s) before this frame)"
+        ) from None
 
 
 def _intrinsics_source(args, frames, seq_calib: Path | None, records: list[dict]) -> dict:

@@ -594,8 +594,6 @@ def check_out_file(path: str | Path, flag: str) -> Path:
         raise InputError(f"{path}: {flag} names a file to write, and this is a folder")
     if not path.exists():
         _check_parents(path, flag)
-    else:  # an existing file is replaced by one written beside it: its folder must be writable too
-        _check_writable(path.parent, flag)
     return path
 
 

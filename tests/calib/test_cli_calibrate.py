@@ -433,3 +433,25 @@ def test_trajectory_out_refuses_to_write_over_the_poses_it_reads(cli, drive_file
     res = cli(*args, "--times", d / "times.txt", "--trajectory-out", d / "T")
     assert "reference.kitti.txt: --trajectory-out would write over the --poses file" in _one_line_error(res)
     assert (d / "T" / "reference.kitti.txt").read_bytes() == (d / "poses.txt").read_bytes()
+
+
+def test_an_unreadable_image_says_what_estimates_out_now_holds(cli, odometry_root, tmp_path):
+    # QA (session 37): the run stopped with --estimates-out already rewritten (the records before the bad image in
+    # it, an earlier file's gone) and said nothing of it
+    import shutil
+
+    seq = tmp_path / "seq"
+    (seq / "image_2").mkdir(parents=True)
+    for stem in ("000012", "000013", "000014"):
+        shutil.copy(odometry_root / "sequences" / "06" / "image_2" / f"{stem}.png", seq / "image_2")
+    (seq / "image_2" / "000017.png").write_bytes(b"\x89PNG not really")
+    out = tmp_path / "e.jsonl"
+    out.write_text('{"frame": "earlier"}\n')
+    res = cli(
+        "calibrate", "--poses", odometry_root / "poses" / "06.txt", "--images", seq,
+        "--intrinsics", SEQ06_INTRINSICS, "--estimates-out", out,
+    )  # fmt: skip
+    assert res.returncode == 1 and "000017.png" in res.stderr and "Traceback" not in res.stderr
+    assert f"(--estimates-out {out} now holds the 3 record(s) before this frame)" in res.stderr, res.stderr
+    assert res.stderr.strip().splitlines()[-1].startswith("geomono calibrate: error:")  # after the progress bar
+    assert [json.loads(line)["frame"] for line in out.read_text().splitlines()] == ["000012", "000013", "000014"]

@@ -270,7 +270,6 @@ def test_an_output_folder_this_user_cannot_write_into_is_refused_before_the_work
     monkeypatch.setattr(common.os, "access", lambda p, mode: False if Path(p) == ro else real(p, mode))
     with pytest.raises(InputError, match="this user cannot write into that folder"):
         common.check_out_folder(ro, "--plots")
-    (ro / "r.json").write_text("{}")  # an existing file is replaced by one written beside it
-    with pytest.raises(InputError, match="--json: this user cannot write into that folder"):
-        common.check_out_file(ro / "r.json", "--json")
+    (ro / "r.json").write_text("{}")  # an existing file may be written in place (a link, a pipe): not refused
+    assert common.check_out_file(ro / "r.json", "--json") == ro / "r.json"
     assert common.check_out_folder(tmp_path, "--plots") == tmp_path

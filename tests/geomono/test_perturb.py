@@ -381,3 +381,21 @@ def test_a_camera_no_pinhole_camera_has_is_a_one_line_error_naming_the_calib(cli
     res = cli("perturb", root, "--out", tmp_path / "o")
     assert res.returncode == 1 and f"{root / 'calib' / '000001.txt'}: P2: intrinsics:" in res.stderr, res.stderr
     assert len(res.stderr.strip().splitlines()) == 1 and "Traceback" not in res.stderr
+
+
+def test_a_camera_implausible_for_its_image_size_says_the_output_is_incomplete(cli, kitti_object_root, tmp_path):
+    # review (session 37): a focal length of 1e8 px passes the check without the image's size and fails the one
+    # with it, in the loop: the error did not say that the output folder holds the frames before it
+    import shutil
+
+    root = tmp_path / "r"
+    for sub in ("image_2", "label_2", "calib"):
+        (root / sub).mkdir(parents=True)
+    for stem in ("000000", "000001"):
+        shutil.copy(kitti_object_root / "image_2" / f"{stem}.png", root / "image_2")
+        shutil.copy(kitti_object_root / "label_2" / f"{stem}.txt", root / "label_2")
+    shutil.copy(kitti_object_root / "calib" / "000000.txt", root / "calib")
+    (root / "calib" / "000001.txt").write_text("P2: 1e8 0 609 0 0 1e8 172 0 0 0 1 0\n")
+    res = cli("perturb", root, "--out", tmp_path / "o")
+    assert res.returncode == 1 and "000001.txt: P2: intrinsics: fx=1e+08 px" in res.stderr, res.stderr
+    assert f"{tmp_path / 'o'} holds the 1 frame(s) before it and no perturb.json (incomplete)" in res.stderr
