@@ -131,10 +131,13 @@ def run_methods(t, meas, config: SmootherConfig):
         est = np.full((2, n), np.nan)
         rej = np.zeros(n, bool)
         bump = np.zeros(n, bool)
+        bumps_before = 0
         for k, m in enumerate(meas):
             out = smoother.step(t[k], m)
             rej[k] = bool(out.rejected)  # either angle
-            bump[k] = out.status == "bump"
+            bumps = smoother.counts()["bumps"]
+            bump[k] = bumps > bumps_before  # (status "bump" only where no angle confirms or restarts)
+            bumps_before = bumps
             if out.valid:
                 est[:, k] = (out.pitch_rad, out.roll_rad)
         ests[name], rejected[name], counts[name] = est, rej, smoother.counts()
@@ -350,7 +353,8 @@ def main() -> None:
         synth_drive_table(args.synth, args.run, config)
         return
     print(
-        f"{args.seeds} seeded 60 s drives per scenario at ~30 fps, bumps starting {args.onset} frames; "
+        f"{args.seeds} seeded 60 s drives per scenario at ~30 fps, bumps starting "
+        f"{'between frames' if args.onset == 'between' else 'on frames'}; "
         "errors in degrees over pitch and roll"
     )
     header = (

@@ -69,7 +69,7 @@ def read_text(path, what: str, error: type[GeomonoError] = InputError) -> str:
     except FileNotFoundError:
         raise error(f"{path}: {what} not found") from None
     except IsADirectoryError:  # its message was a bare "[Errno 21] Is a directory" in brackets
-        raise error(f"{path}: is a folder, expected a {what}") from None
+        raise error(f"{path}: is a folder, expected {'an' if what[:1] in 'aeiou' else 'a'} {what}") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise error(f"{path}: cannot read {what} ({exc})") from None
 

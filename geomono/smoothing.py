@@ -35,7 +35,8 @@ continue the motion. When the next measurement of that angle fits the alternativ
 the gate), the alternative becomes that angle's state, updated with it
 (status ``confirm``), and the old track is kept for one measurement in case the bump was wrong;
 otherwise the measurement is rejected and, if a kick of the allowed size (``kick_std_rad_s``) can
-explain its jump, becomes the new alternative. A lasting
+explain its jump, becomes the new alternative (after a bump taken at once, a measurement that fits neither it nor
+the track it left is rejected and the filter goes back to that track: ``drop``). A lasting
 jump that then stands still (a moved camera) is not a bump: the run of rejections
 (``max_consecutive_rejects``) restarts it, as before. The other way round, a wrong value that the
 gate lets through (its reported std too small: a surprise, but inside the gate) moves the track, and
@@ -93,8 +94,9 @@ class SmootherConfig:
         fails the gate re-initialises that angle (one that passes the gate is an ordinary update).
     confirm_probability : float or None
         The confirmation rule. When the gate rejects an angle, the filter also keeps that angle's state
-        under the alternative "a bump kicked the suspension's rate just after the previous frame" (the prediction
-        with a rate kick of std ``kick_std_rad_s`` allowed, updated with the rejected measurement). When
+        under the alternative "a bump kicked the suspension's rate since the angle's last measurement" (the
+        prediction with a rate kick of std ``kick_std_rad_s`` at an unknown time allowed, updated with the rejected
+        measurement; where already that one frame favours a bump, see ``bump_rate_hz``, it is taken at once). When
         the next measurement of that angle lies within the chi-square quantile (1 dof) of this probability
         of that alternative's prediction and fits it much better than the filter's own track
         (``confirm_likelihood_ratio``), the two frames tell the story of one bump: the alternative
@@ -461,7 +463,8 @@ class Smoothed:
         first frame, :func:`bump_log_odds`; its track is kept for the next measurement to return to),
         ``update`` (measurement accepted), ``rejected`` (every measured angle failed the gate:
         predict-only), ``predict`` (no measurement); and, only from :func:`smooth_offline`, ``revised``
-        (the next frame confirmed this frame's alternative, whose estimate replaced the filter's).
+        (the next frame confirmed this frame's alternative, or dropped the bump this frame took, and the
+        alternative's estimate replaced the filter's).
         Each angle is gated on its own: a frame with a good pitch and a wild roll updates pitch only
         (status ``update``, ``rejected == ("roll",)``).
     pitch_rad, roll_rad : float or None
@@ -518,7 +521,7 @@ class SmootherState:
     last_accept_t_s : float or None
         Time of the last accepted measurement.
     angle_measure_t_s : (float or None, float or None)
-        Per angle the time of its last measurement, accepted or not (the interval a kick is assumed in ends there).
+        Per angle the time of its last measurement, accepted or not (the interval a kick is assumed in starts there).
     angle_accept_t_s : (float or None, float or None)
         Per angle the time of its last accepted measurement (the per-angle gap rule).
     initialised : bool
@@ -526,10 +529,10 @@ class SmootherState:
         Rejections in a row of pitch and roll.
     alternative : (Alternative or None, Alternative or None)
         Per angle the hypothesis the last measurement of that angle left open (a bump after a rejection,
-        or the track left at a confirmation or at a surprising accepted measurement); the next measurement
-        of that angle tests it.
+        or the track left at a confirmation, at a bump taken at once or at a surprising accepted measurement); the
+        next measurement of that angle tests it.
     last_dt_s : float
-        Length of the last prediction step, seconds (the interval a kick is assumed in).
+        Length of the last prediction step, seconds (the kick's interval for an angle with no measurement time).
     n_updates, n_rejected, n_rejected_angles, n_predict_only, n_reinit : int
         Counters: frames with an accepted angle, frames wholly rejected (also predict-only steps),
         single angle measurements rejected, predict-only steps, re-initialisations.
@@ -766,7 +769,8 @@ def _plan(
 
     Before the gate, an angle whose previous measurement left an alternative is tested against it
     (confirmation rule, ``config.confirm_probability`` and ``confirm_likelihood_ratio``); an angle the
-    gate rejects leaves a kick hypothesis when a bump of the allowed size explains its jump.
+    gate rejects leaves a kick hypothesis when a bump of the allowed size explains its jump, or is taken at once as
+    a bump (:func:`bump_log_odds`), or, after a bump that it does not continue, returns to the track (``drop``).
     """
     names = m.observed()
     if not initialised:

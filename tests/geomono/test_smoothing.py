@@ -890,6 +890,8 @@ def test_a_rejected_value_is_taken_as_a_bump_where_the_posterior_odds_favour_it(
         else:
             assert new.alternative[0].origin == "bump" and new.n_bumps == 1
     assert bump_log_odds(math.radians(3.0), s, dt, replace(CFG, bump_rate_hz=0.0)) == -math.inf
+    narrow = replace(CFG, outlier_range_rad=math.radians(1.0))  # no outlier lands 2 deg away: a bump, whatever
+    assert bump_log_odds(math.radians(2.0), s, dt, narrow) == math.inf
 
 
 def test_the_bump_prior_is_validated():
