@@ -161,6 +161,11 @@ def calib_image_size(path: str | Path, calib: dict | None = None) -> np.ndarray 
     return size
 
 
+#: The largest |distortion coefficient| a calib's ``D:`` line may hold: real lenses, the rational model's
+#: denominator terms included, stay far below it.
+MAX_DISTORTION_COEFF = 1e4
+
+
 def distortion_from_calib(path: str | Path, calib: dict | None = None) -> np.ndarray | None:
     """OpenCV distortion coefficients (``D:`` line written by ``geomono intrinsics``), or None (none, or all zero).
 
@@ -175,6 +180,12 @@ def distortion_from_calib(path: str | Path, calib: dict | None = None) -> np.nda
         raise CalibFormatError(
             f"{key_place(calib, path, 'D')}: D: expected 4, 5, 8, 12 or 14 distortion coefficients "
             f"(k1 k2 p1 p2 [k3 ...]), got {d.size}"
+        )
+    if np.abs(d).max() > MAX_DISTORTION_COEFF:
+        # QA (session 37): D: 1e300 was taken, and every frame's undistortion then failed ("no valid estimate")
+        raise CalibFormatError(
+            f"{key_place(calib, path, 'D')}: D: a coefficient of {np.abs(d).max():.6g} is no lens' distortion "
+            f"(OpenCV's coefficients of real lenses stay well within +-{MAX_DISTORTION_COEFF:g})"
         )
     return d if d.any() else None
 

@@ -386,3 +386,14 @@ def test_write_calib_refuses_what_read_calib_would_not_read_back(tmp_path):
         assert not path.exists()
     write_calib(path, {"P2": np.eye(3, 4), "P_rect_02": np.eye(3, 4)})
     assert sorted(read_calib(path)) == ["P2", "P_rect_02"]
+
+
+def test_a_distortion_no_lens_has_is_a_calib_error(tmp_path):
+    # QA (session 37): D: 1e300 was taken, and every frame then failed as "no valid estimate"
+    path = tmp_path / "c.txt"
+    path.write_text("P2: 700 0 600 0 0 700 180 0 0 0 1 0\nD: 1e300 0 0 0 0\n")
+    with pytest.raises(CalibFormatError, match=r"c.txt:2: D: a coefficient of 1e\+300 is no lens' distortion"):
+        kitti.distortion_from_calib(path)
+    # the rational model's terms of a real wide lens (k4..k6 in the tens) are taken
+    path.write_text("P2: 700 0 600 0 0 700 180 0 0 0 1 0\nD: 12.5 -3.1 0.001 -0.002 40.2 12.9 -1.7 45.0\n")
+    assert kitti.distortion_from_calib(path)[4] == 40.2
