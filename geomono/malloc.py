@@ -15,8 +15,7 @@ faults and 84.5 ms a KITTI frame with the flip test (``geomono detect``'s defaul
 array is a reused buffer, gains nothing measurable (25.3 ms with it against 24.0 without in one run, 21.1
 against 22.1 over 8 pairs in another; faster in two of four runs). Peak memory is the same within 10 MB.
 
-``geomono``'s command line calls it at the start (``synth`` not at all, ``demo`` after its drive's video:
-``geomono.cli.VIDEO_FIRST_COMMANDS``), and so do the benchmarks that time it. Set
+``geomono``'s command line calls it at the start, and so do the benchmarks that time it. Set
 ``GEOMONO_KEEP_FREED_MEMORY=0`` to leave malloc as it is. Elsewhere than with glibc it does nothing.
 """
 

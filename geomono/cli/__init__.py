@@ -187,22 +187,13 @@ def _terminate_as_interrupt():
     return signal.signal(signal.SIGTERM, interrupts.stop)
 
 
-#: Commands that encode a video before any per-frame work: geomono.malloc's setting is left off for them (synth) or
-#: until the video is written (demo). With it, the H.264 encoder's bytes depended on what the heap held: it reads
-#: memory it did not write (session 37: a 40-frame drive's video.mp4 came in three encodings from identical frames,
-#: and geomono demo's AP moved by 0.1; with fresh, zeroed pages from mmap, one).
-VIDEO_FIRST_COMMANDS = ("synth", "demo")
-
-
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``geomono`` console script; returns the exit code."""
     from geomono import interrupts
     from geomono.malloc import keep_freed_memory
 
     interrupts.reset()
-    words = sys.argv[1:] if argv is None else [str(w) for w in argv]
-    if next((w for w in words if not w.startswith("-")), None) not in VIDEO_FIRST_COMMANDS:
-        keep_freed_memory()  # fewer page faults per frame (geomono.malloc)
+    keep_freed_memory()  # fewer page faults per frame (geomono.malloc)
     _open_closed_streams()
     stderr = sys.stderr
     sys.stderr = _Diagnostics(stderr)

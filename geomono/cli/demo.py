@@ -112,9 +112,6 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f"--out {out}: cannot write there ({exc.strerror})") from None
     print(f"geomono demo: 1/3 synthesising a {args.frames}-frame drive with known attitude -> {drive}", file=sys.stderr)
     write_dataset(drive, args.frames, args.seed, progress=True, sequence=True, overwrite=True)
-    from geomono.malloc import keep_freed_memory
-
-    keep_freed_memory()  # after the drive's video (geomono.cli.VIDEO_FIRST_COMMANDS), for the run's frames
 
     calib = drive / "calib" / "000000.txt"
     detector = None

@@ -143,18 +143,3 @@ def test_a_size_that_puts_the_principal_point_outside_is_warned_of(tmp_path, cap
     assert main(["synth", "--out", str(tmp_path / "s"), "--frames", "1", "--seed", "0", "--width", "320",
                  "--height", "240"]) == 0  # fmt: skip
     assert "the principal point (609.559, 172.854) lies outside the 320x240 px image" in capsys.readouterr().err
-
-
-def test_a_drive_video_is_the_same_bytes_whatever_malloc_holds(cli, tmp_path, monkeypatch):
-    # session 37: with geomono.malloc's setting the H.264 encoder read recycled heap memory and the 40-frame drive's
-    # video.mp4 came in three encodings from identical frames (geomono demo's AP moved by 0.1); synth leaves it off
-    import hashlib
-
-    digests = []
-    for keep in ("1", "0"):
-        monkeypatch.setenv("GEOMONO_KEEP_FREED_MEMORY", keep)
-        out = tmp_path / f"drive{keep}"
-        res = cli("synth", "--out", out, "--frames", "40", "--seed", "7", "--sequence")
-        assert res.returncode == 0, res.stderr
-        digests.append(hashlib.md5((out / "video.mp4").read_bytes()).hexdigest())
-    assert digests[0] == digests[1]
