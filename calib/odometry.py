@@ -72,11 +72,6 @@ class Poses:
         return f"{self.path.parent.name}/{self.path.name}" if self.path.parent.name else self.path.name
 
 
-def _read_lines(path: Path, what: str) -> list[str]:
-    """The lines of a poses or trajectory file; a missing, folder or unreadable one raises PosesError."""
-    return read_text(path, f"{what} file", PosesError).splitlines()
-
-
 def project_to_so3(R: np.ndarray) -> np.ndarray:
     """Nearest rotation to a (3, 3) matrix in the Frobenius norm (SVD, det +1), (3, 3) float64.
 
@@ -140,7 +135,7 @@ def read_poses(path: str | Path) -> Poses:
         rotation that is not orthonormal; the message names ``file:line``.
     """
     path = Path(path)
-    lines = _read_lines(path, "poses")
+    lines = read_text(path, "poses file", PosesError).splitlines()
     while lines and not lines[-1].strip():
         lines.pop()
     if not lines:
@@ -339,7 +334,7 @@ def read_tum_trajectory(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     """
     path = Path(path)
     times, Ts = [], []
-    for lineno, line in enumerate(_read_lines(path, "TUM trajectory"), start=1):
+    for lineno, line in enumerate(read_text(path, "TUM trajectory file", PosesError).splitlines(), start=1):
         if not line.strip() or line.lstrip().startswith("#"):
             continue
         where = f"{path}:{lineno}"

@@ -56,6 +56,11 @@ class OutputError(GeomonoError):
     """An output that could not be written (a full disk): named, with what it holds."""
 
 
+def folder_for_file(path, what: str) -> str:
+    """The message for a folder given where a file is read: ``"{path}: is a folder, expected a {what}"``."""
+    return f"{path}: is a folder, expected {'an' if what[:1] in 'aeiou' else 'a'} {what}"
+
+
 def read_text(path, what: str, error: type[GeomonoError] = InputError) -> str:
     """The text of a file (UTF-8; a leading byte-order mark dropped); a missing or unreadable one raises ``error``.
 
@@ -69,7 +74,7 @@ def read_text(path, what: str, error: type[GeomonoError] = InputError) -> str:
     except FileNotFoundError:
         raise error(f"{path}: {what} not found") from None
     except IsADirectoryError:  # its message was a bare "[Errno 21] Is a directory" in brackets
-        raise error(f"{path}: is a folder, expected {'an' if what[:1] in 'aeiou' else 'a'} {what}") from None
+        raise error(folder_for_file(path, what)) from None
     except (OSError, UnicodeDecodeError) as exc:
         raise error(f"{path}: cannot read {what} ({exc})") from None
 

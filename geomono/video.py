@@ -596,8 +596,6 @@ def read_times(path: str | Path, error: type[GeomonoError] = InputError) -> np.n
         before; the message names ``file:line``.
     """
     path = Path(path)
-    if path.is_dir():
-        raise error(f"{path}: is a folder, expected a times file")
     lines = read_text(path, "times file", error).splitlines()
     while lines and not lines[-1].strip():
         lines.pop()

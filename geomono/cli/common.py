@@ -15,7 +15,7 @@ import numpy as np
 
 from geomono.camera import Intrinsics
 from geomono.conventions import DEFAULT_DASHCAM_HFOV_DEG
-from geomono.errors import CameraError, InputError
+from geomono.errors import CameraError, InputError, folder_for_file
 from geomono.kitti import intrinsics_from_calib
 
 
@@ -477,7 +477,7 @@ def require_file(path: str | Path, what: str) -> Path:
     """``path`` as a Path; InputError when it is a folder or no file (a folder read "calib file not found")."""
     path = Path(path)
     if path.is_dir():
-        raise InputError(f"{path}: is a folder, expected a {what}")
+        raise InputError(folder_for_file(path, what))
     if not path.is_file():
         raise InputError(f"{path}: {what} not found")
     return path
