@@ -1175,10 +1175,8 @@ class AttitudeSmoother:
                 kf.x = x0[i].reshape(3, 1).copy()
                 kf.P = P0[i].copy()
         for i, (a, kf, act) in enumerate(zip(ANGLES, self._kfs, plan.actions)):
-            if act in (
-                "confirm",
-                "drop",
-            ):  # the kept alternative, propagated here by this filter; updated unless dropped
+            # the kept alternative, propagated here by this filter; updated below unless dropped
+            if act in ("confirm", "drop"):
                 kept = self.alternative[i]
                 kf.x, kf.P = kept.x.reshape(3, 1).copy(), kept.P.copy()
                 F, Q = discrete_model(t_s - kept.t_s, cfg)
